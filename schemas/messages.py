@@ -1,0 +1,487 @@
+"""Every message the services exchange. Units are in field names; frames per ARCHITECTURE.md.
+
+Board frame: origin at the centre of the board surface, x toward the h-file, y toward rank 8,
+z up, metres and radians. Times are simulated (or robot) seconds unless a name says `wall`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from schemas.codec import Message
+
+Color = Literal["white", "black"]
+ArmId = Literal["w", "b"]
+PieceType = Literal["pawn", "knight", "bishop", "rook", "queen", "king"]
+ImageEncoding = Literal["mono8", "rgb8"]
+
+
+# --- generic replies -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class ErrorReply(Message):
+    """A request was refused or failed; nothing was changed by it."""
+
+    KIND = "error"
+    code: str
+    """Machine-readable reason, e.g. `invalid_fen`, `unknown_piece`, `unreachable`, `timeout`."""
+    message: str
+    """Human-readable reason that names what was wrong."""
+    service: str = ""
+    """The service that produced the error."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class OkReply(Message):
+    """A command was carried out."""
+
+    KIND = "ok"
+    detail: str = ""
+    """What was done, for logs."""
+    stamp_s: float = 0.0
+    """Robot time when it was done."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Empty(Message):
+    """A request with no parameters (ready?, image?)."""
+
+    KIND = "empty"
+
+
+# --- chess -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class MoveAnatomy:
+    """What a physical board needs to know about one legal move."""
+
+    uci: str
+    """The move in UCI (e2e4, e7e8q, e1g1)."""
+    san: str
+    """The move in SAN, in the position before it."""
+    color: Color
+    """Side that moves."""
+    piece: PieceType
+    """Type of the moving piece (before promotion)."""
+    from_square: str
+    """Square the moving piece leaves."""
+    to_square: str
+    """Square the moving piece lands on."""
+    captured_piece: PieceType | None = None
+    """Type of the captured piece, if any."""
+    captured_square: str | None = None
+    """Where the captured piece stands (differs from to_square for en passant)."""
+    rook_from_square: str | None = None
+    """Castling: the rook's start square."""
+    rook_to_square: str | None = None
+    """Castling: the rook's end square."""
+    promotion: PieceType | None = None
+    """Promotion: the new piece's type."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardState(Message):
+    """A position as FEN, as the game believes it."""
+
+    KIND = "board_state"
+    fen: str
+    """Full FEN (placement, side, castling, en passant, clocks)."""
+    stamp_s: float = 0.0
+    """Robot time of the image it was read from."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BestMoveRequest(Message):
+    """Ask the solver for a move. Exactly one limit applies; the first set of time, depth, nodes."""
+
+    KIND = "best_move_request"
+    fen: str
+    """Position to search."""
+    movetime_s: float | None = None
+    """Search time limit."""
+    depth: int | None = None
+    """Search depth limit, plies."""
+    nodes: int | None = None
+    """Search node limit."""
+    skill_level: int | None = None
+    """Stockfish Skill Level 0..20 (None: full strength)."""
+    elo: int | None = None
+    """UCI_Elo (with UCI_LimitStrength); overrides skill_level."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BestMoveReply(Message):
+    """The engine's move, with everything the planner needs."""
+
+    KIND = "best_move_reply"
+    move: MoveAnatomy
+    """The chosen move."""
+    score_cp: int | None = None
+    """Score for the side to move in centipawns (None when a mate score is given)."""
+    mate_in: int | None = None
+    """Mate in this many moves (negative: being mated)."""
+    pv_uci: tuple[str, ...] = ()
+    """Principal variation, starting with the move."""
+    engine_ms: float = 0.0
+    """Wall time the engine spent."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class GameState(Message):
+    """Published by the conductor after every ply."""
+
+    KIND = "game_state"
+    fen: str
+    """Position after the ply."""
+    ply: int
+    """Plies played so far."""
+    last_move_uci: str | None = None
+    """The ply's move."""
+    last_move_san: str | None = None
+    """The ply's move in SAN."""
+    result: str = "*"
+    """PGN result."""
+    termination: str | None = None
+    """Why the game ended, when it has."""
+    stamp_s: float = 0.0
+    """Robot time at the end of the ply."""
+
+
+# --- robot: sim or hardware ------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReadyReply(Message):
+    """The robot's answer to `ready?`."""
+
+    KIND = "ready_reply"
+    ready: bool
+    """True when it accepts commands."""
+    backend: Literal["sim", "hardware"]
+    """What stands behind the robot keys."""
+    stamp_s: float = 0.0
+    """Robot time now."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Image(Message):
+    """One camera frame, row-major, row 0 at the top (rank 8 at the top, file a on the left)."""
+
+    KIND = "image"
+    width_px: int
+    """Columns."""
+    height_px: int
+    """Rows."""
+    encoding: ImageEncoding
+    """mono8: one byte a pixel; rgb8: three."""
+    stamp_s: float
+    """Robot time the frame shows."""
+    data_b64: str
+    """Pixels, base64 of the raw bytes."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class TeleportCommand(Message):
+    """Move a piece without the arms (the human's hand, set-up)."""
+
+    KIND = "teleport"
+    piece: str
+    """Piece name per ARCHITECTURE.md (`whitepawn5`, `blackqueen2`)."""
+    space: str
+    """A square `a1`..`h8`, or `off` for the next free tray slot."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResetCommand(Message):
+    """Place the pieces of a position (start set first, then the reserve); arms to rest."""
+
+    KIND = "reset"
+    fen: str
+    """Position to set up; only the placement field is used."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrajectoryPoint:
+    """One sample of an arm trajectory, in Cartesian and joint space (IK already done)."""
+
+    t_s: float
+    """Time from the start of the trajectory."""
+    x_m: float
+    """Magnet tip x, board frame."""
+    y_m: float
+    """Magnet tip y, board frame."""
+    z_m: float
+    """Magnet tip z, board frame."""
+    shoulder_rad: float
+    """Shoulder joint angle."""
+    elbow_rad: float
+    """Elbow joint angle."""
+    quill_m: float
+    """Prismatic quill extension (tip height above the board surface)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MagnetEvent:
+    """Switch the magnet at a time within the trajectory (the arm is at rest there)."""
+
+    t_s: float
+    """Time from the start of the trajectory."""
+    on: bool
+    """True: grip; False: release."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmTrajectory(Message):
+    """Time-stamped setpoints for one arm, sampled at a fixed rate, with magnet switches."""
+
+    KIND = "arm_trajectory"
+    arm: ArmId
+    """Which arm."""
+    sample_period_s: float
+    """Spacing of the points."""
+    points: tuple[TrajectoryPoint, ...]
+    """Setpoints, t_s increasing from 0."""
+    magnet_events: tuple[MagnetEvent, ...] = ()
+    """Magnet switches, t_s increasing."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrajectoryDone(Message):
+    """Reply when an arm has finished a trajectory or a move-to-point."""
+
+    KIND = "trajectory_done"
+    arm: ArmId
+    """Which arm."""
+    duration_s: float
+    """Robot time the motion took."""
+    stamp_s: float
+    """Robot time at the end."""
+    final_x_m: float
+    """Tip x at the end."""
+    final_y_m: float
+    """Tip y at the end."""
+    final_z_m: float
+    """Tip z at the end."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MoveToPointCommand(Message):
+    """Move the magnet tip to a point along a jerk-limited straight line (UDP `a`)."""
+
+    KIND = "move_to_point"
+    arm: ArmId
+    """Which arm."""
+    x_m: float
+    """Target x, board frame."""
+    y_m: float
+    """Target y, board frame."""
+    z_m: float
+    """Target z, board frame (>= 0: above the board surface)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MagnetCommand(Message):
+    """Switch an arm's electromagnet (UDP `m`)."""
+
+    KIND = "magnet"
+    arm: ArmId
+    """Which arm."""
+    on: bool
+    """True: grip the piece under the magnet; False: release."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmState(Message):
+    """Published by the robot at a fixed rate, and returned by state queries."""
+
+    KIND = "arm_state"
+    arm: ArmId
+    """Which arm."""
+    stamp_s: float
+    """Robot time."""
+    x_m: float
+    """Tip x, board frame."""
+    y_m: float
+    """Tip y, board frame."""
+    z_m: float
+    """Tip z, board frame."""
+    shoulder_rad: float
+    """Shoulder joint angle."""
+    elbow_rad: float
+    """Elbow joint angle."""
+    quill_m: float
+    """Quill extension."""
+    magnet_on: bool
+    """Magnet state."""
+    holding: str | None = None
+    """Piece under the magnet (sim only; None on hardware)."""
+    busy: bool = False
+    """True while executing a motion."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PiecePose:
+    """Ground truth of one piece (sim only: reports and tests, never game decisions)."""
+
+    piece: str
+    """Piece name."""
+    x_m: float
+    """Base centre x."""
+    y_m: float
+    """Base centre y."""
+    z_m: float
+    """Base z (0 when standing on the board)."""
+    tilt_rad: float
+    """Angle between the piece's axis and vertical."""
+    square: str | None = None
+    """Square whose area holds the base centre, if any."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PiecePoses(Message):
+    """Ground truth of every piece (sim only)."""
+
+    KIND = "piece_poses"
+    stamp_s: float
+    """Sim time."""
+    poses: tuple[PiecePose, ...]
+    """Every piece, on or off the board."""
+
+
+# --- planner ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanRequest(Message):
+    """Plan the arm motion of one chess move in a position."""
+
+    KIND = "plan_request"
+    fen: str
+    """Position before the move (as vision read it)."""
+    move_uci: str
+    """The move to carry out; the side to move's arm does it."""
+    discard_slot: int
+    """Index of the moving arm's next free tray slot."""
+    reserve_piece: str | None = None
+    """Promotion: the reserve piece to fetch (`whitequeen2`)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PickPlaceAction:
+    """Carry one piece from one space to another."""
+
+    piece: PieceType
+    """Type of the carried piece."""
+    color: Color
+    """Colour of the carried piece."""
+    pick_space: str
+    """Square, `tray:<arm>:<slot>` or `reserve:<piece name>`."""
+    place_space: str
+    """Square, `tray:<arm>:<slot>` or `reserve:<piece name>`."""
+    grip_height_m: float
+    """Tip height when touching the piece's top."""
+    carry_height_m: float
+    """Tip height while carrying."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanReply(Message):
+    """The actions and the one trajectory that carries them out, ending at rest."""
+
+    KIND = "plan_reply"
+    actions: tuple[PickPlaceAction, ...]
+    """Pick/place actions in execution order."""
+    trajectory: ArmTrajectory
+    """The whole motion, rest to rest."""
+    plan_ms: float = 0.0
+    """Wall time spent planning."""
+
+
+# --- vision ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectMoveRequest(Message):
+    """Which legal move explains the change between two images."""
+
+    KIND = "detect_move_request"
+    fen_before: str
+    """Position shown by image_before."""
+    image_before: Image
+    """Frame before the ply."""
+    image_after: Image
+    """Frame after the ply."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectMoveReply(Message):
+    """The best explanation, or a desync naming the squares that disagree."""
+
+    KIND = "detect_move_reply"
+    move_uci: str | None
+    """The detected move; None on desync."""
+    confidence: float
+    """0..1 for the chosen move."""
+    runner_up_uci: str | None = None
+    """Second-best legal move."""
+    runner_up_confidence: float = 0.0
+    """Its confidence."""
+    desync_squares: tuple[str, ...] = ()
+    """Squares whose reading no legal move explains."""
+    reason: str = ""
+    """Why it is a desync."""
+    vision_ms: float = 0.0
+    """Wall time spent."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReadBoardRequest(Message):
+    """Read a whole position from one image."""
+
+    KIND = "read_board_request"
+    image: Image
+    """The frame."""
+    expected_fen: str | None = None
+    """When given, the reply says which squares differ from it."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReadBoardReply(Message):
+    """The piece placement seen in an image."""
+
+    KIND = "read_board_reply"
+    placement: str
+    """FEN placement field."""
+    mismatched_squares: tuple[str, ...] = ()
+    """Squares that differ from expected_fen."""
+    matches_expected: bool | None = None
+    """None when no expected_fen was given."""
+    vision_ms: float = 0.0
+    """Wall time spent."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrateReply(Message):
+    """Board calibration from an image: the grid corners found and how well they fit."""
+
+    KIND = "calibrate_reply"
+    ok: bool
+    """True when a board was found and the homography is sane."""
+    corners_px: tuple[float, ...] = field(default_factory=tuple)
+    """Outer board corners a8, h8, h1, a1 as x0,y0,x1,y1,... in image pixels."""
+    reprojection_error_px: float = 0.0
+    """RMS error of the grid fit."""
+    detail: str = ""
+    """Why calibration failed."""
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    ErrorReply, OkReply, Empty, BoardState, BestMoveRequest, BestMoveReply, GameState,
+    ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
+    MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, PlanRequest, PlanReply,
+    DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
+)
+"""Every message type, for JSON Schema export."""

@@ -1,0 +1,1 @@
+"""The Zenoh rendezvous router that every service of one run connects to."""

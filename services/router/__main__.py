@@ -1,0 +1,39 @@
+"""`python -m services.router --listen tcp/127.0.0.1:7447`: a Zenoh router in a Python process.
+
+No zenohd binary is needed (FACTS.md): a session in router mode routes for the peers that connect.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from services.common.bus import DEFAULT_ENDPOINT, BusOptions, open_session
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
+    parser.add_argument("--listen", default=DEFAULT_ENDPOINT,
+                        help="endpoint to listen on (default %(default)s)")
+    parser.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file instead")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    options = BusOptions(connect=(), listen=(args.listen,), mode="router",
+                         config_file=args.zenoh_config)
+    try:
+        session = open_session(options)
+    except Exception as exc:
+        print(f"router: cannot listen on {args.listen}: {exc}", file=sys.stderr)
+        return 1
+    print(f"router: listening on {args.listen}", flush=True)
+    stop.wait()
+    session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
