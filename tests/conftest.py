@@ -1,0 +1,85 @@
+"""Shared fixtures: a real Zenoh router on a free loopback port, and service subprocesses."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from services.common.bus import BusOptions, client_session, wait_for_services
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"router did not listen on {port} within {timeout_s} s")
+
+
+@pytest.fixture()
+def bus_endpoint() -> Iterator[str]:
+    """A real Zenoh router process on a free loopback port; yields its endpoint."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
+                            cwd=ROOT)
+    try:
+        _wait_port(port, 20.0)
+        yield endpoint
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@pytest.fixture()
+def bus_options(bus_endpoint: str) -> BusOptions:
+    """BusOptions for a test process joining the fixture's router."""
+    return BusOptions(connect=(bus_endpoint,))
+
+
+ServiceStarter = Callable[..., subprocess.Popen[bytes]]
+
+
+@pytest.fixture()
+def start_service(bus_endpoint: str) -> Iterator[ServiceStarter]:
+    """Start `python -m services.<name> --bus <router> [args]` and wait for its liveliness."""
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(name: str, *args: str, alive_as: str | None = None,
+              timeout_s: float = 60.0) -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen([sys.executable, "-m", f"services.{name}", "--bus", bus_endpoint,
+                                 *args], cwd=ROOT)
+        procs.append(proc)
+        with client_session(BusOptions(connect=(bus_endpoint,))) as session:
+            wait_for_services(session, "cell0", [alive_as or name], timeout_s=timeout_s)
+        return proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
