@@ -110,16 +110,41 @@ def zenoh_config(options: BusOptions) -> zenoh.Config:
     return conf
 
 
-def open_session(options: BusOptions) -> zenoh.Session:
-    """Open a Zenoh session with the options."""
-    return zenoh.open(zenoh_config(options))
+def open_session(options: BusOptions, *, connect_timeout_s: float = 10.0) -> zenoh.Session:
+    """Open a Zenoh session; when it connects somewhere, wait (bounded) until it has.
+
+    With `connect/timeout_ms -1` the connection is made in the background, and a session used
+    before it is up sees an empty bus. A router that is not up within the timeout is not an
+    error here: the session keeps retrying, and requests fail with a clear `no_reply`.
+    """
+    session = zenoh.open(zenoh_config(options))
+    if options.connect and options.mode != "router" and not options.config_file:
+        deadline = time.monotonic() + connect_timeout_s
+        while time.monotonic() < deadline:
+            info = session.info
+            if list(info.routers_zid()) or list(info.peers_zid()):
+                break
+            time.sleep(0.01)
+    return session
 
 
 def request(session: zenoh.Session, key: str, payload: Message, reply_type: type[R], *,
             timeout_s: float) -> R:
-    """Send a query and return the first reply, decoded; raise BusError on anything else."""
-    replies = session.get(key, payload=payload.to_json(), timeout=timeout_s)
+    """Send a query and return the first reply, decoded; raise BusError on anything else.
+
+    Waits (within timeout_s) until a queryable matches the key: a session that has just joined
+    may not have heard the router's declarations yet, and a query sent then finds nobody.
+    """
     started = time.monotonic()
+    querier = session.declare_querier(key, timeout=timeout_s)
+    try:
+        while not _matching(querier):
+            if time.monotonic() - started >= min(timeout_s, 5.0):
+                raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
+            time.sleep(0.01)
+        replies = list(querier.get(payload=payload.to_json()))
+    finally:
+        querier.undeclare()
     for reply in replies:
         ok = reply.ok
         if ok is None:
@@ -127,8 +152,7 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             text = err.payload.to_string() if err is not None else "unknown"
             raise BusError(f"{key}: the bus returned an error: {text}", code="bad_reply")
         data = ok.payload.to_bytes()
-        kind = _kind_of(data)
-        if kind == ErrorReply.KIND:
+        if _kind_of(data) == ErrorReply.KIND:
             error = ErrorReply.from_json(data)
             raise BusError(f"{error.service or key}: {error.message}", code=error.code,
                            reply=error)
@@ -136,10 +160,12 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             return reply_type.from_json(data)
         except MessageError as exc:
             raise BusError(f"{key}: malformed reply: {exc}", code="bad_reply") from None
-    waited = time.monotonic() - started
-    if waited >= timeout_s * 0.95:
-        raise BusError(f"{key}: no reply within {timeout_s:.1f} s", code="timeout")
-    raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
+    raise BusError(f"{key}: no reply within {timeout_s:.1f} s", code="timeout")
+
+
+def _matching(querier: zenoh.Querier) -> bool:
+    status: Any = querier.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 def _kind_of(data: bytes) -> Any:
@@ -203,8 +229,7 @@ class Service:
         self._queue: queue.Queue[_Pending] = queue.Queue()
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._token = self.session.liveliness().declare_token(
-            keys.build(keys.Routes.ALIVE, self.cell, service=name))
+        self._token: zenoh.LivelinessToken | None = None
 
     def __enter__(self) -> Service:
         return self
@@ -258,7 +283,10 @@ class Service:
         return self._stopping.is_set()
 
     def serve(self, *, tick: Callable[[], None] | None = None, tick_period_s: float = 0.1) -> None:
-        """Run handlers in this thread until stop(); call `tick` about every tick_period_s."""
+        """Announce liveliness, then run handlers in this thread until stop(); call `tick`
+        about every tick_period_s. The token comes only now, once every route is declared, so
+        a peer that sees it can use them."""
+        self.announce()
         next_tick = time.monotonic()
         while not self._stopping.is_set():
             timeout = max(0.0, next_tick - time.monotonic()) if tick else 0.2
@@ -271,6 +299,12 @@ class Service:
             if tick and time.monotonic() >= next_tick:
                 tick()
                 next_tick = time.monotonic() + tick_period_s
+
+    def announce(self) -> None:
+        """Declare this service's liveliness token (idempotent)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                keys.build(keys.Routes.ALIVE, self.cell, service=self.name))
 
     def _answer(self, pending: _Pending) -> None:
         reply: Message
@@ -303,7 +337,8 @@ class Service:
             entity.undeclare()
         for pub in self._publishers.values():
             pub.undeclare()
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
         self.session.close()
 
 

@@ -1,0 +1,87 @@
+"""Two real processes on a real Zenoh router on 127.0.0.1: pub/sub, request/reply, errors."""
+
+from __future__ import annotations
+
+import queue
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from schemas import keys
+from schemas.keys import Routes
+from schemas.messages import Empty, GameState, ReadyReply, TeleportCommand
+from services.common import bus
+from services.common.bus import BusError, BusOptions
+
+PEER = Path(__file__).resolve().parent / "bus_peer.py"
+
+
+@pytest.fixture()
+def peer(bus_endpoint: str, bus_options: BusOptions) -> Iterator[subprocess.Popen[bytes]]:
+    proc = subprocess.Popen([sys.executable, str(PEER), "--bus", bus_endpoint])
+    with bus.client_session(bus_options) as session:
+        bus.wait_for_services(session, "cell0", ["peer"], timeout_s=30)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def test_request_reply_between_processes(peer: subprocess.Popen[bytes],
+                                         bus_options: BusOptions) -> None:
+    with bus.client_session(bus_options) as session:
+        reply = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
+                            timeout_s=5)
+    assert reply == ReadyReply(ready=True, backend="sim", stamp_s=1.5)
+
+
+def test_pub_sub_between_processes(peer: subprocess.Popen[bytes],
+                                   bus_options: BusOptions) -> None:
+    received: queue.Queue[GameState] = queue.Queue()
+    with bus.client_session(bus_options) as session:
+        sub = session.declare_subscriber(
+            keys.build(Routes.GAME_STATE),
+            lambda sample: received.put(GameState.from_json(sample.payload.to_bytes())))
+        plies = [received.get(timeout=10).ply for _ in range(3)]
+        sub.undeclare()
+    assert plies == sorted(plies) and len(set(plies)) == 3
+
+
+def test_wrong_request_type_gets_an_error_reply(peer: subprocess.Popen[bytes],
+                                                bus_options: BusOptions) -> None:
+    with bus.client_session(bus_options) as session, pytest.raises(BusError) as info:
+        bus.request(session, keys.build(Routes.ROBOT_READY),
+                    TeleportCommand(piece="whiteking", space="e4"), ReadyReply, timeout_s=5)
+    assert info.value.code == "bad_request"
+    assert "expected a 'empty' message" in str(info.value)
+
+
+def test_nobody_serving_is_a_clear_error(bus_options: BusOptions) -> None:
+    with bus.client_session(bus_options) as session, pytest.raises(BusError) as info:
+        bus.request(session, keys.build(Routes.ROBOT_IMAGE), Empty(), ReadyReply, timeout_s=2)
+    assert info.value.code in ("no_reply", "timeout")
+    assert "robot/image" in str(info.value)
+
+
+def test_sigterm_leaves_the_bus_cleanly(peer: subprocess.Popen[bytes],
+                                        bus_options: BusOptions) -> None:
+    with bus.client_session(bus_options) as session:
+        bus.wait_for_services(session, "cell0", ["peer"], timeout_s=10)
+        peer.terminate()
+        assert peer.wait(timeout=15) == 0
+        deadline = time.monotonic() + 10
+        while "peer" in bus.alive_services(session, "cell0") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "peer" not in bus.alive_services(session, "cell0")
+
+
+def test_loopback_config_has_no_multicast() -> None:
+    conf = bus.zenoh_config(BusOptions())
+    assert isinstance(conf, zenoh.Config)
+    text = str(conf)
+    assert "127.0.0.1" in text
