@@ -1,0 +1,44 @@
+"""`python -m services.solver`: Stockfish best moves on the bus.
+
+Engine from --engine, else `stockfish` on PATH, else /usr/games/stockfish (Debian).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from services.common import bus
+from services.common.recording import close_recording, init_recording
+from services.solver.adapter import SERVICE_NAME, SolverService
+from services.solver.core import Solver, SolverConfig, SolverError, find_engine
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.solver", description=__doc__)
+    bus.add_bus_arguments(parser)
+    parser.add_argument("--engine", default=None, help="UCI engine binary (default: Stockfish)")
+    parser.add_argument("--threads", type=int, default=1, help="engine threads")
+    parser.add_argument("--hash-mb", type=int, default=16, help="engine hash table size")
+    parser.add_argument("--movetime", type=float, default=0.1,
+                        help="seconds per move when a request sets no limit")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="solver: %(message)s")
+    try:
+        engine_path = find_engine(args.engine)
+    except SolverError as exc:
+        print(f"solver: {exc.message}", file=sys.stderr)
+        return 2
+    config = SolverConfig(engine_path=engine_path, threads=args.threads, hash_mb=args.hash_mb,
+                          default_movetime_s=args.movetime)
+    init_recording(SERVICE_NAME)
+    service = SolverService(Solver(config), bus.options_from_args(args))
+    logging.info("serving best moves with %s", engine_path)
+    service.run()
+    close_recording()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+"""The solver on the bus: answers SOLVER_BEST_MOVE with the core's reply or an ErrorReply."""
+
+from __future__ import annotations
+
+import rerun as rr
+
+from schemas.keys import Routes
+from schemas.messages import BestMoveReply, BestMoveRequest
+from services.common import recording
+from services.common.bus import BusOptions, RequestRefused, Service
+from services.solver.core import Solver, SolverError
+
+SERVICE_NAME = "solver"
+
+
+class SolverService:
+    """Binds a Solver to the bus and logs each answer to Rerun."""
+
+    def __init__(self, solver: Solver, options: BusOptions):
+        self.solver = solver
+        self.service = Service(SERVICE_NAME, options)
+        self.service.serve_route(Routes.SOLVER_BEST_MOVE, self.handle_best_move)
+
+    def handle_best_move(self, request: BestMoveRequest) -> BestMoveReply:
+        """One best-move request; errors become ErrorReply with the solver's code."""
+        try:
+            reply = self.solver.best_move(request)
+        except SolverError as exc:
+            raise RequestRefused(exc.code, exc.message) from None
+        recording.log("solver/best_move", rr.TextLog(
+            f"{request.fen} -> {reply.move.san} ({reply.move.uci}) "
+            f"cp={reply.score_cp} mate={reply.mate_in} {reply.engine_ms:.0f} ms"))
+        return reply
+
+    def run(self) -> None:
+        """Serve until SIGINT/SIGTERM, then quit the engine and leave the bus."""
+        self.service.install_signal_handlers()
+        try:
+            self.service.serve()
+        finally:
+            self.solver.close()
+            self.service.close()

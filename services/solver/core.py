@@ -1,0 +1,238 @@
+"""Best moves from Stockfish over UCI, with the facts a physical board needs.
+
+No bus here: `Solver.best_move` takes a BestMoveRequest and returns a BestMoveReply or raises
+SolverError with a code the adapter turns into an ErrorReply. The engine process is owned by the
+Solver; a crashed or hung engine is restarted and the request retried once.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import chess
+import chess.engine
+
+from schemas.messages import BestMoveReply, BestMoveRequest
+from services.common.chess_moves import anatomy
+
+log = logging.getLogger("chessbot.solver")
+DEBIAN_STOCKFISH = "/usr/games/stockfish"
+
+
+class SolverError(Exception):
+    """A request the solver cannot answer; `code` says which kind of problem."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+def find_engine(explicit: str | None = None) -> str:
+    """The engine binary: `explicit`, else `stockfish` on PATH, else Debian's /usr/games path."""
+    if explicit:
+        if not (os.path.isfile(explicit) and os.access(explicit, os.X_OK)):
+            raise SolverError("engine_missing", f"engine {explicit!r} is not an executable file")
+        return explicit
+    on_path = shutil.which("stockfish")
+    if on_path:
+        return on_path
+    if os.access(DEBIAN_STOCKFISH, os.X_OK):
+        return DEBIAN_STOCKFISH
+    raise SolverError("engine_missing",
+                      "no Stockfish found: pass --engine, put stockfish on PATH, or install "
+                      "Debian's stockfish package (/usr/games/stockfish)")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """How the engine runs."""
+
+    engine_path: str
+    """Stockfish binary."""
+    threads: int = 1
+    """UCI Threads (1 keeps depth/node searches reproducible)."""
+    hash_mb: int = 16
+    """UCI Hash."""
+    default_movetime_s: float = 0.1
+    """Limit when a request sets none."""
+    max_search_s: float = 60.0
+    """Upper bound on any search; depth/node searches are capped by it so a hang is detected."""
+    command_timeout_s: float = 5.0
+    """Time the engine may exceed a search's limit before it counts as hung."""
+
+
+def validate_request(request: BestMoveRequest, config: SolverConfig) -> chess.Board:
+    """The position to search, or SolverError naming what is wrong with the request."""
+    try:
+        board = chess.Board(request.fen)
+    except ValueError as exc:
+        raise SolverError("invalid_fen", f"invalid FEN {request.fen!r}: {exc}") from None
+    status = board.status()
+    if status != chess.STATUS_VALID:
+        problems = [flag.name.lower().replace("_", " ") for flag in chess.Status
+                    if flag and flag in status and flag.name]
+        raise SolverError("impossible_position",
+                          f"impossible position {request.fen!r}: {', '.join(problems)}")
+    outcome = board.outcome(claim_draw=False)
+    if outcome is not None:
+        raise SolverError("game_over",
+                          f"the game is already over ({outcome.termination.name.lower()}, "
+                          f"{outcome.result()}) in {request.fen!r}")
+    if request.movetime_s is not None and not 0 < request.movetime_s <= config.max_search_s:
+        raise SolverError("bad_limit",
+                          f"movetime_s {request.movetime_s} must be in (0, {config.max_search_s}]")
+    if request.depth is not None and not 1 <= request.depth <= 100:
+        raise SolverError("bad_limit", f"depth {request.depth} must be in 1..100")
+    if request.nodes is not None and request.nodes < 1:
+        raise SolverError("bad_limit", f"nodes {request.nodes} must be positive")
+    if request.skill_level is not None and not 0 <= request.skill_level <= 20:
+        raise SolverError("bad_strength", f"skill_level {request.skill_level} must be in 0..20")
+    if request.elo is not None and not 1350 <= request.elo <= 2850:
+        raise SolverError("bad_strength", f"elo {request.elo} must be in 1350..2850 (UCI_Elo)")
+    return board
+
+
+def search_limit(request: BestMoveRequest, config: SolverConfig) -> chess.engine.Limit:
+    """The UCI limit: the request's time, depth or nodes, always capped in time."""
+    if request.movetime_s is not None:
+        return chess.engine.Limit(time=request.movetime_s)
+    if request.depth is not None or request.nodes is not None:
+        return chess.engine.Limit(depth=request.depth, nodes=request.nodes,
+                                  time=config.max_search_s)
+    return chess.engine.Limit(time=config.default_movetime_s)
+
+
+def strength_options(request: BestMoveRequest) -> dict[str, str | int | bool]:
+    """UCI options for the request's strength; full strength when it sets none."""
+    if request.elo is not None:
+        return {"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20}
+    level = 20 if request.skill_level is None else request.skill_level
+    return {"UCI_LimitStrength": False, "Skill Level": level}
+
+
+EngineFactory = Callable[[SolverConfig], chess.engine.SimpleEngine]
+
+
+def open_engine(config: SolverConfig) -> chess.engine.SimpleEngine:
+    """Start Stockfish and configure threads and hash."""
+    engine = chess.engine.SimpleEngine.popen_uci(config.engine_path,
+                                                 timeout=config.command_timeout_s)
+    engine.configure({"Threads": config.threads, "Hash": config.hash_mb})
+    return engine
+
+
+class Solver:
+    """Owns one engine process; answers best-move requests; restarts the engine when it dies."""
+
+    def __init__(self, config: SolverConfig, factory: EngineFactory = open_engine):
+        self.config = config
+        self._factory = factory
+        self._engine: chess.engine.SimpleEngine | None = None
+        self.restarts = 0
+        """How often the engine had to be restarted."""
+
+    def __enter__(self) -> Solver:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    @property
+    def engine_pid(self) -> int | None:
+        """PID of the running engine process (None before the first request)."""
+        if self._engine is None:
+            return None
+        transport = getattr(self._engine.protocol, "transport", None)
+        pid = transport.get_pid() if transport is not None else None
+        return int(pid) if pid is not None else None
+
+    def engine(self) -> chess.engine.SimpleEngine:
+        """The running engine, started on first use."""
+        if self._engine is None:
+            try:
+                self._engine = self._factory(self.config)
+            except (OSError, chess.engine.EngineError, TimeoutError) as exc:
+                raise SolverError("engine_failed",
+                                  f"cannot start engine {self.config.engine_path}: {exc}") from None
+        return self._engine
+
+    def best_move(self, request: BestMoveRequest) -> BestMoveReply:
+        """Search the request's position; retry once on a fresh engine if the engine fails."""
+        board = validate_request(request, self.config)
+        limit = search_limit(request, self.config)
+        options = strength_options(request)
+        last_error = ""
+        for attempt in (1, 2):
+            engine = self.engine()
+            started = time.perf_counter()
+            try:
+                result = engine.play(board, limit, info=chess.engine.INFO_SCORE
+                                     | chess.engine.INFO_PV, options=options)
+            except (chess.engine.EngineError, chess.engine.EngineTerminatedError,
+                    TimeoutError) as exc:
+                last_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                log.warning("engine failed on attempt %d (%s); restarting", attempt, last_error)
+                self._restart()
+                continue
+            engine_ms = (time.perf_counter() - started) * 1000.0
+            if result.move is None:
+                raise SolverError("no_move", f"engine returned no move for {request.fen!r}")
+            return _reply(board, result, engine_ms)
+        raise SolverError("engine_failed",
+                          f"engine failed twice on {request.fen!r} (last: {last_error}); "
+                          "it was restarted and will be used for the next request")
+
+    def _restart(self) -> None:
+        """Kill the engine process (it may be wedged, so no polite quit) and forget it."""
+        self.restarts += 1
+        engine, self._engine = self._engine, None
+        if engine is None:
+            return
+        transport = getattr(engine.protocol, "transport", None)
+        if transport is not None:
+            try:
+                transport.kill()
+            except (ProcessLookupError, OSError, RuntimeError):
+                log.debug("engine process already gone")
+        try:
+            engine.close()
+        except Exception:  # the event loop may already be dead; nothing left to release
+            log.debug("closing the failed engine raised", exc_info=True)
+
+    def close(self) -> None:
+        """Quit the engine."""
+        if self._engine is not None:
+            try:
+                self._engine.quit()
+            except (chess.engine.EngineError, chess.engine.EngineTerminatedError,
+                    TimeoutError):
+                self._engine.close()
+            self._engine = None
+
+
+def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float) -> BestMoveReply:
+    assert result.move is not None
+    score = result.info.get("score")
+    score_cp = mate_in = None
+    if score is not None:
+        pov = score.relative
+        mate_in = pov.mate()
+        score_cp = None if mate_in is not None else pov.score()
+    pv = [m.uci() for m in result.info.get("pv", [])] or [result.move.uci()]
+    if pv[0] != result.move.uci():
+        pv = [result.move.uci()]
+    return BestMoveReply(move=anatomy(board, result.move), score_cp=score_cp, mate_in=mate_in,
+                         pv_uci=tuple(pv), engine_ms=engine_ms)
+
+
+def engine_version(path: str | Path) -> str:
+    """The engine's `id name` (for logs)."""
+    with chess.engine.SimpleEngine.popen_uci(str(path)) as engine:
+        return str(engine.id.get("name", "unknown"))

@@ -1,0 +1,127 @@
+"""The solver core with real Stockfish, and the paper's board matrix -> FEN."""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Iterator
+
+import chess
+import pytest
+
+from schemas.messages import BestMoveRequest
+from services.common.chess_moves import anatomy
+from services.solver.core import Solver, SolverConfig, SolverError, find_engine
+from services.solver.matrix import PAPER_START_MATRIX, MatrixError, matrix_to_fen
+
+
+@pytest.fixture(scope="module")
+def solver() -> Iterator[Solver]:
+    with Solver(SolverConfig(engine_path=find_engine(), command_timeout_s=2.0)) as s:
+        yield s
+
+
+@pytest.mark.parametrize(("fen", "mate"), [
+    ("6k1/5ppp/8/8/8/8/8/R5K1 w - - 0 1", "a1a8"),              # back-rank mate
+    ("rnbqkbnr/ppppp2p/5p2/6p1/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 3", "d1h5"),  # fool's mate
+    ("k7/8/1K6/8/8/8/8/6Q1 w - - 0 1", "g1g8"),                 # queen to the back rank
+    ("6rk/6pp/8/6N1/8/8/8/6K1 w - - 0 1", "g5f7"),              # smothered mate
+])
+def test_mate_in_one_is_found(solver: Solver, fen: str, mate: str) -> None:
+    reply = solver.best_move(BestMoveRequest(fen=fen, depth=6))
+    board = chess.Board(fen)
+    board.push_uci(reply.move.uci)
+    assert board.is_checkmate()
+    assert reply.mate_in == 1
+    assert reply.pv_uci[0] == reply.move.uci
+    if mate != reply.move.uci:  # several mates exist in some positions; any mate is right
+        assert chess.Move.from_uci(mate) in chess.Board(fen).legal_moves
+
+
+def test_special_move_fields_castling_en_passant_promotion() -> None:
+    castle = chess.Board("r3k2r/8/8/8/8/8/8/R3K2R w KQkq - 0 1")
+    short = anatomy(castle, chess.Move.from_uci("e1g1"))
+    assert (short.san, short.rook_from_square, short.rook_to_square) == ("O-O", "h1", "f1")
+    long = anatomy(chess.Board("r3k2r/8/8/8/8/8/8/R3K2R b KQkq - 0 1"),
+                   chess.Move.from_uci("e8c8"))
+    assert (long.san, long.rook_from_square, long.rook_to_square) == ("O-O-O", "a8", "d8")
+    ep = anatomy(chess.Board("4k3/8/8/3pP3/8/8/8/4K3 w - d6 0 2"), chess.Move.from_uci("e5d6"))
+    assert (ep.captured_piece, ep.captured_square, ep.to_square) == ("pawn", "d5", "d6")
+    promo = anatomy(chess.Board("1r2k3/P7/8/8/8/8/8/4K3 w - - 0 1"), chess.Move.from_uci("a7b8n"))
+    assert (promo.promotion, promo.captured_piece, promo.captured_square, promo.piece) == (
+        "knight", "rook", "b8", "pawn")
+
+
+def test_engine_reply_carries_the_anatomy(solver: Solver) -> None:
+    # The only legal move is the en passant capture (the king is in check from the pawn).
+    fen = "8/8/8/2k5/3Pp3/8/8/4K3 b - d3 0 1"
+    reply = solver.best_move(BestMoveRequest(fen=fen, depth=4))
+    legal = {m.uci() for m in chess.Board(fen).legal_moves}
+    assert reply.move.uci in legal
+    assert reply.move == anatomy(chess.Board(fen), chess.Move.from_uci(reply.move.uci))
+
+
+@pytest.mark.parametrize(("fen", "code"), [
+    ("not a fen", "invalid_fen"),
+    ("8/8/8/8/8/8/8/8 w - - 0 1", "impossible_position"),
+    ("4k3/8/8/8/8/8/8/3QK2q b - - 0 1", "impossible_position"),  # side not to move in check
+    ("7k/5Q2/6K1/8/8/8/8/8 b - - 0 1", "game_over"),           # stalemate
+    ("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1", "game_over"),           # checkmate
+])
+def test_bad_positions_are_refused_by_name(solver: Solver, fen: str, code: str) -> None:
+    with pytest.raises(SolverError) as info:
+        solver.best_move(BestMoveRequest(fen=fen, movetime_s=0.05))
+    assert info.value.code == code
+    assert fen in info.value.message
+
+
+def test_bad_limits_and_strength_are_refused(solver: Solver) -> None:
+    start = chess.STARTING_FEN
+    for request, code in ((BestMoveRequest(fen=start, movetime_s=-1.0), "bad_limit"),
+                          (BestMoveRequest(fen=start, depth=0), "bad_limit"),
+                          (BestMoveRequest(fen=start, skill_level=21), "bad_strength"),
+                          (BestMoveRequest(fen=start, elo=100), "bad_strength")):
+        with pytest.raises(SolverError) as info:
+            solver.best_move(request)
+        assert info.value.code == code
+
+
+def test_strength_settings_still_give_legal_moves(solver: Solver) -> None:
+    for request in (BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, skill_level=0),
+                    BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, elo=1400)):
+        reply = solver.best_move(request)
+        assert chess.Move.from_uci(reply.move.uci) in chess.Board().legal_moves
+
+
+def test_killed_and_hung_engines_are_restarted(solver: Solver) -> None:
+    fen = "6k1/5ppp/8/8/8/8/8/R5K1 w - - 0 1"
+    solver.best_move(BestMoveRequest(fen=fen, depth=3))
+    before = solver.restarts
+    for sig in (signal.SIGKILL, signal.SIGSTOP):
+        pid = solver.engine_pid
+        assert pid is not None
+        os.kill(pid, sig)
+        reply = solver.best_move(BestMoveRequest(fen=fen, movetime_s=0.05))
+        assert reply.move.uci == "a1a8"
+        assert solver.engine_pid != pid
+    assert solver.restarts == before + 2
+
+
+def test_a_missing_engine_is_a_clear_error() -> None:
+    with pytest.raises(SolverError, match="not an executable"):
+        find_engine("/nonexistent/stockfish")
+
+
+def test_paper_start_matrix_gives_the_start_fen() -> None:
+    assert matrix_to_fen(PAPER_START_MATRIX) == chess.STARTING_FEN
+
+
+def test_matrix_accepts_long_names_and_rejects_junk() -> None:
+    rows = [["" for _ in range(8)] for _ in range(8)]
+    rows[7][4], rows[0][4], rows[3][3] = "whiteking", "Bk", "whitequeen2"
+    assert matrix_to_fen(rows, white_to_move=False) == "4k3/8/8/3Q4/8/8/8/4K3 b - - 0 1"
+    rows[2][2] = "Xz9"
+    with pytest.raises(MatrixError, match="row 2 column 2"):
+        matrix_to_fen(rows)
+    with pytest.raises(MatrixError, match="8 rows of 8"):
+        matrix_to_fen(rows[:7])
