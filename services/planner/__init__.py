@@ -1,0 +1,1 @@
+"""Planner service: chess move + board -> pick/place actions -> jerk-limited arm trajectory."""

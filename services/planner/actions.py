@@ -1,0 +1,173 @@
+"""Chess move + board -> ordered pick/place actions for the side to move's arm (pure).
+
+Paper section VIII: a capture first takes the victim to the discard tray; castling moves the
+king, then the rook; en passant removes the pawn from its own square; promotion takes the pawn
+to the tray and fetches the reserve piece to the promotion square (capture + promotion: victim
+and pawn go to two consecutive tray slots).
+
+Spaces: a square `e4`, `tray:<arm>:<slot>` or `reserve:<piece name>`; all of them lie on the
+board-surface plane z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import chess
+
+from schemas.messages import Color, MoveAnatomy, PickPlaceAction, PieceType
+from services.common import geometry
+from services.common.chess_moves import PIECE_TYPE_NAMES, anatomy
+from services.planner.config import PlannerConfig
+from services.planner.errors import PlanError
+
+UNKNOWN_TRAY_PIECE: PieceType = "queen"
+"""Stand-in for a tray slot that is taken by a piece we cannot name: the tallest and widest
+piece that can be discarded (kings never are)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Standing:
+    """A piece standing still somewhere: an obstacle for every motion that does not carry it."""
+
+    space: str
+    """Where it stands."""
+    x_m: float
+    """Base centre x."""
+    y_m: float
+    """Base centre y."""
+    piece: PieceType
+    """Its type (its size)."""
+
+    @property
+    def height_m(self) -> float:
+        """Top above the surface."""
+        return geometry.PIECES[self.piece].height_m
+
+    @property
+    def radius_m(self) -> float:
+        """Footprint radius."""
+        return geometry.PIECES[self.piece].base_diameter_m / 2
+
+
+def tray_space(arm: str, slot: int) -> str:
+    """Space name of a discard tray slot."""
+    return f"tray:{arm}:{slot}"
+
+
+def reserve_space(piece: str) -> str:
+    """Space name of a reserve piece's slot."""
+    return f"reserve:{geometry.canonical_piece(piece)}"
+
+
+def space_xy(space: str) -> tuple[float, float]:
+    """Centre (x, y) of a square, tray slot or reserve slot; ValueError for anything else."""
+    if geometry.is_square(space):
+        return geometry.square_center(space)
+    parts = space.split(":")
+    if len(parts) == 3 and parts[0] == "tray" and parts[2].isdigit():
+        return geometry.tray_slot_xy(parts[1], int(parts[2]))
+    if len(parts) == 2 and parts[0] == "reserve":
+        return geometry.reserve_slot_xy(parts[1])
+    raise ValueError(f"unknown space {space!r}: want a square, tray:<arm>:<slot> or "
+                     "reserve:<piece>")
+
+
+def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, MoveAnatomy]:
+    """The board, the move and its anatomy; PlanError invalid_fen / illegal_move otherwise."""
+    try:
+        board = chess.Board(fen)
+    except ValueError as exc:
+        raise PlanError("invalid_fen", f"bad FEN {fen!r}: {exc}") from None
+    status = board.status()
+    if status != chess.STATUS_VALID:
+        raise PlanError("invalid_fen", f"FEN {fen!r} is not a valid position ({status!r})")
+    try:
+        move = chess.Move.from_uci(move_uci)
+    except ValueError:
+        raise PlanError("illegal_move", f"{move_uci!r} is not a UCI move") from None
+    try:
+        facts = anatomy(board, move)
+    except ValueError as exc:
+        raise PlanError("illegal_move", str(exc)) from None
+    return board, move, facts
+
+
+def standing_pieces(board: chess.Board, arm: str, discard_slot: int) -> list[Standing]:
+    """Every piece the arm may meet: the board's, the arm's taken tray slots (below
+    discard_slot, as UNKNOWN_TRAY_PIECE) and every reserve slot of both colours."""
+    out: list[Standing] = []
+    for sq, piece in board.piece_map().items():
+        name = chess.square_name(sq)
+        x, y = geometry.square_center(name)
+        out.append(Standing(space=name, x_m=x, y_m=y, piece=PIECE_TYPE_NAMES[piece.piece_type]))
+    for slot in range(min(discard_slot, geometry.TRAY_SLOTS)):
+        x, y = geometry.tray_slot_xy(arm, slot)
+        out.append(Standing(space=tray_space(arm, slot), x_m=x, y_m=y, piece=UNKNOWN_TRAY_PIECE))
+    for name, (_, kind) in geometry.RESERVE_PIECES.items():
+        x, y = geometry.reserve_slot_xy(name)
+        out.append(Standing(space=reserve_space(name), x_m=x, y_m=y, piece=kind))  # type: ignore[arg-type]
+    return out
+
+
+def carry_height_m(board: chess.Board, carried: PieceType, config: PlannerConfig) -> float:
+    """Tip height while carrying: tallest piece on the board + the carried piece + clearance,
+    so the carried piece's bottom clears every piece top by the clearance."""
+    tallest = max((geometry.PIECES[PIECE_TYPE_NAMES[p.piece_type]].height_m
+                   for p in board.piece_map().values()), default=0.0)
+    # Tray and reserve pieces are never taller than a king, which is always on the board.
+    tallest = max(tallest, geometry.PIECES[UNKNOWN_TRAY_PIECE].height_m)
+    return tallest + geometry.PIECES[carried].height_m + config.clearance_m
+
+
+def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
+    if reserve_piece is None:
+        raise PlanError("bad_reserve", f"{facts.uci} promotes: the request names no "
+                        "reserve_piece to fetch")
+    try:
+        full = geometry.canonical_piece(reserve_piece)
+    except ValueError as exc:
+        raise PlanError("bad_reserve", str(exc)) from None
+    if full not in geometry.RESERVE_PIECES:
+        raise PlanError("bad_reserve", f"{reserve_piece!r} is not a reserve piece")
+    color, kind = geometry.RESERVE_PIECES[full]
+    if color != facts.color or kind != facts.promotion:
+        raise PlanError("bad_reserve", f"{facts.uci} promotes to a {facts.color} "
+                        f"{facts.promotion}, but {full} is a {color} {kind}")
+    return full
+
+
+def plan_actions(board: chess.Board, facts: MoveAnatomy, *, discard_slot: int,
+                 reserve_piece: str | None, config: PlannerConfig) -> list[PickPlaceAction]:
+    """Ordered pick/place actions for the move described by `facts` in `board`."""
+    arm = geometry.ARM_OF_COLOR[facts.color]
+    mover: Color = facts.color
+    victim: Color = "black" if mover == "white" else "white"
+    slots_needed = int(facts.captured_piece is not None) + int(facts.promotion is not None)
+    if slots_needed and not 0 <= discard_slot <= geometry.TRAY_SLOTS - slots_needed:
+        raise PlanError("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
+                        f"{discard_slot}, the tray has 0..{geometry.TRAY_SLOTS - 1}")
+    reserve = _check_reserve(facts, reserve_piece) if facts.promotion else None
+
+    def action(piece: PieceType, color: Color, pick: str, place: str) -> PickPlaceAction:
+        return PickPlaceAction(piece=piece, color=color, pick_space=pick, place_space=place,
+                               grip_height_m=geometry.PIECES[piece].height_m,
+                               carry_height_m=carry_height_m(board, piece, config))
+
+    actions: list[PickPlaceAction] = []
+    slot = discard_slot
+    if facts.captured_piece is not None:
+        assert facts.captured_square is not None
+        actions.append(action(facts.captured_piece, victim, facts.captured_square,
+                              tray_space(arm, slot)))
+        slot += 1
+    if facts.promotion is not None:
+        assert reserve is not None
+        actions.append(action(facts.piece, mover, facts.from_square, tray_space(arm, slot)))
+        actions.append(action(facts.promotion, mover, reserve_space(reserve), facts.to_square))
+    else:
+        actions.append(action(facts.piece, mover, facts.from_square, facts.to_square))
+    if facts.rook_from_square is not None:
+        assert facts.rook_to_square is not None
+        actions.append(action("rook", mover, facts.rook_from_square, facts.rook_to_square))
+    return actions

@@ -1,0 +1,73 @@
+"""Planner limits and margins: one frozen config, defaults from issue 5, overridable by flags."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True, kw_only=True)
+class MotionLimits:
+    """Per-axis Cartesian limits of the magnet tip (ruckig bounds each of x, y, z separately)."""
+
+    max_velocity_m_s: float
+    """Bound on |vx|, |vy| and |vz|."""
+    max_acceleration_m_s2: float
+    """Bound on |ax|, |ay| and |az|."""
+    max_jerk_m_s3: float
+    """Bound on |jx|, |jy| and |jz|."""
+
+    def scaled(self, factor: float) -> MotionLimits:
+        """The same motion slowed down in time by 1/factor (v*f, a*f^2, j*f^3)."""
+        return MotionLimits(max_velocity_m_s=self.max_velocity_m_s * factor,
+                            max_acceleration_m_s2=self.max_acceleration_m_s2 * factor ** 2,
+                            max_jerk_m_s3=self.max_jerk_m_s3 * factor ** 3)
+
+
+def _free() -> MotionLimits:
+    return MotionLimits(max_velocity_m_s=0.5, max_acceleration_m_s2=2.0, max_jerk_m_s3=20.0)
+
+
+def _carrying() -> MotionLimits:
+    return MotionLimits(max_velocity_m_s=0.3, max_acceleration_m_s2=1.0, max_jerk_m_s3=10.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerConfig:
+    """Everything the planner core needs besides geometry.py; all SI units."""
+
+    free: MotionLimits = field(default_factory=_free)
+    """Limits with the magnet off."""
+    carrying: MotionLimits = field(default_factory=_carrying)
+    """Limits with a piece under the magnet (lower, so the piece does not swing or slip)."""
+    clearance_m: float = 0.015
+    """Vertical margin: the carried piece's bottom above every other piece's top (and the
+    carry height is chosen so that it is)."""
+    lateral_clearance_m: float = 0.005
+    """Horizontal margin between footprints where the vertical margin is not met (a piece
+    lowered onto its square next to a neighbour)."""
+    magnet_radius_m: float = 0.012
+    """Radius of the magnet and quill, a vertical cylinder from the tip upward."""
+    sample_period_s: float = 0.004
+    """Spacing of the trajectory samples (250 Hz: a capture + promotion stays under 1 MB of
+    JSON; linear interpolation between samples is off the ruckig curve by < 5 µm)."""
+    pre_switch_dwell_s: float = 0.05
+    """Standstill before a magnet switch."""
+    post_switch_dwell_s: float = 0.15
+    """Standstill after a magnet switch, so the magnet settles before the arm moves."""
+    pass_through_fraction: float = 0.5
+    """Speed at pass-through points as a fraction of the lower adjoining vertical limit."""
+    pass_through: bool = True
+    """False: stop at every waypoint (for comparison in the benchmark)."""
+    min_base_distance_m: float = 0.16
+    """A straight segment whose xy comes closer than this to the arm's shoulder axis between
+    its ends gets a via point (IK fails inside 0.137 m where the elbow reaches its limit, and
+    the joints spin fast near it). The nearest squares (d1/e1, d8/e8) are 0.178 m away."""
+    via_base_distance_m: float = 0.22
+    """Distance from the shoulder axis at which such a via point is placed."""
+    other_arm_margin_m: float = 0.05
+    """Least xy distance between the moving arm (links, quill) and the resting arm's links
+    and quill; both arms' links share one height, so the check is planar."""
+    velocity_retry_factor: float = 0.8
+    """When joint speeds exceed their limits, re-time with limits scaled by this ..."""
+    velocity_retries: int = 4
+    """... at most this many times, then refuse with `joint_velocity`."""

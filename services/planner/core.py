@@ -1,0 +1,250 @@
+"""The planner's pure core: PlanRequest -> actions -> seven-point paths -> checked trajectory.
+
+Each pick/place is the paper's seven-point path (section VIII): rest -> above the piece ->
+down to its top (stop, magnet on) -> up to carry height -> across -> down (stop, magnet off)
+-> up -> rest. Chained actions go from one place straight to the next pick; only the last
+returns to rest. "Above" points are at the action's carry height. A straight line whose xy
+passes closer than `min_base_distance_m` to the shoulder axis (IK fails or the joints spin
+too fast there: the SCARA folds up) is bent through a via point at `via_base_distance_m`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import chess
+
+from schemas.messages import (
+    ArmId,
+    ArmTrajectory,
+    MagnetEvent,
+    PickPlaceAction,
+    PlanRequest,
+    TrajectoryPoint,
+)
+from services.common import geometry
+from services.planner import safety
+from services.planner.actions import (
+    Standing,
+    parse_position,
+    plan_actions,
+    space_xy,
+    standing_pieces,
+)
+from services.planner.config import MotionLimits, PlannerConfig
+from services.planner.errors import PlanError
+from services.planner.trajectory import (
+    Leg,
+    Samples,
+    Segment,
+    Vec3,
+    Waypoint,
+    ruckig_segment,
+    sample,
+    time_segments,
+    total_duration_s,
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Path:
+    """Waypoints and what holds between them, before timing."""
+
+    waypoints: tuple[Waypoint, ...]
+    legs: tuple[Leg, ...]
+    """legs[i]: from waypoints[i] to waypoints[i + 1]."""
+    limits: tuple[MotionLimits, ...]
+    """limits[i]: the nominal limits of legs[i]."""
+    obstacle_sets: tuple[tuple[Standing, ...], ...]
+    """Board states referred to by Leg.obstacle_set."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plan:
+    """A checked plan: the actions, the message for the robot, and what the checks saw."""
+
+    actions: tuple[PickPlaceAction, ...]
+    trajectory: ArmTrajectory
+    path: Path
+    segments: tuple[Segment, ...]
+    samples: Samples
+    motion_s: float
+    """Duration including dwells."""
+    clearance_vertical_m: float
+    """Vertical gap at the tightest sample/obstacle pair (see safety.clearance_m)."""
+    clearance_lateral_m: float
+    """Lateral gap at that pair."""
+    other_arm_distance_m: float
+    """Least planar distance to the resting arm."""
+    slowdowns: dict[int, float]
+    """Segments that were re-timed for joint speed: index -> limit scale factor."""
+
+
+def _via_points(a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConfig,
+                depth: int = 0) -> list[Vec3]:
+    """Via points that keep the straight xy line a-b away from the shoulder axis."""
+    ax, ay, bx, by = a[0] - base[0], a[1] - base[1], b[0] - base[0], b[1] - base[1]
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    if length2 < 1e-12 or depth >= 3:
+        return []
+    t = -(ax * dx + ay * dy) / length2
+    cx, cy = ax + t * dx, ay + t * dy
+    d = math.hypot(cx, cy)
+    # Only a line that dips toward the base between its ends needs bending; an end point that
+    # is itself close to the base (squares d1/e1 for white) is where the arm must go anyway.
+    if not 0.05 < t < 0.95 or d >= config.min_base_distance_m:
+        return []
+    if d < 1e-6:
+        n = math.sqrt(length2)
+        ux, uy = -dy / n, dx / n
+    else:
+        ux, uy = cx / d, cy / d
+    via = (base[0] + ux * config.via_base_distance_m, base[1] + uy * config.via_base_distance_m,
+           max(a[2], b[2]))
+    return [*_via_points(a, via, base, config, depth + 1), via,
+            *_via_points(via, b, base, config, depth + 1)]
+
+
+def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[Standing],
+               config: PlannerConfig) -> Path:
+    """The seven-point paths of the actions, chained, from rest to rest."""
+    spec = geometry.ARMS[arm]
+    waypoints: list[Waypoint] = [Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest")]
+    legs: list[Leg] = []
+    limits: list[MotionLimits] = []
+    occupancy = {o.space: o for o in standing}
+    sets: list[tuple[Standing, ...]] = []
+
+    def go(point: Waypoint, leg: Leg, lim: MotionLimits, *, straight: bool = False) -> None:
+        if not straight:
+            for via in _via_points(waypoints[-1].xyz_m, point.xyz_m, spec.base_xy_m, config):
+                waypoints.append(Waypoint(xyz_m=via, stop=False, kind="via"))
+                legs.append(leg)
+                limits.append(lim)
+        waypoints.append(point)
+        legs.append(leg)
+        limits.append(lim)
+
+    dwell = config.pre_switch_dwell_s + config.post_switch_dwell_s
+    for k, act in enumerate(actions):
+        sets.append(tuple(occupancy.values()))
+        before = len(sets) - 1
+        px, py = space_xy(act.pick_space)
+        qx, qy = space_xy(act.place_space)
+        above_pick = Waypoint(xyz_m=(px, py, act.carry_height_m), stop=False, kind="above")
+        above_place = Waypoint(xyz_m=(qx, qy, act.carry_height_m), stop=False, kind="above")
+        empty = Leg(carrying=None, action_index=k, exclude_space=None, obstacle_set=before)
+        to_grip = Leg(carrying=None, action_index=k, exclude_space=act.pick_space,
+                      obstacle_set=before)
+        held = Leg(carrying=act.piece, action_index=k, exclude_space=act.pick_space,
+                   obstacle_set=before)
+        go(above_pick, empty, config.free)
+        go(Waypoint(xyz_m=(px, py, act.grip_height_m), stop=True, kind="grip", dwell_s=dwell,
+                    magnet_on=True), to_grip, config.free, straight=True)
+        go(above_pick, held, config.carrying, straight=True)
+        go(above_place, held, config.carrying)
+        go(Waypoint(xyz_m=(qx, qy, act.grip_height_m), stop=True, kind="grip", dwell_s=dwell,
+                    magnet_on=False), held, config.carrying, straight=True)
+        occupancy.pop(act.pick_space, None)
+        occupancy[act.place_space] = Standing(space=act.place_space, x_m=qx, y_m=qy,
+                                              piece=act.piece)
+        sets.append(tuple(occupancy.values()))
+        go(above_place, Leg(carrying=None, action_index=k, exclude_space=act.place_space,
+                            obstacle_set=len(sets) - 1), config.free, straight=True)
+    go(Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest"),
+       Leg(carrying=None, action_index=-1, exclude_space=None, obstacle_set=len(sets) - 1),
+       config.free)
+    return Path(waypoints=tuple(waypoints), legs=tuple(legs), limits=tuple(limits),
+                obstacle_sets=tuple(sets))
+
+
+def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
+    points = tuple(
+        TrajectoryPoint(t_s=float(t), x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
+                        shoulder_rad=float(j[0]), elbow_rad=float(j[1]), quill_m=float(j[2]))
+        for t, p, j in zip(samples.t_s, samples.xyz_m, samples.joints, strict=True))
+    events = tuple(MagnetEvent(t_s=t, on=on) for t, on in samples.magnet_events)
+    return ArmTrajectory(arm=arm, sample_period_s=samples.period_s, points=points,
+                         magnet_events=events)
+
+
+def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
+               config: PlannerConfig) -> Plan:
+    """Time, sample and check the actions' path; PlanError names the first failed check.
+
+    Joint speeds above the ArmSpec limits re-time the offending segments with lower limits
+    (config.velocity_retry_factor, at most config.velocity_retries times) before refusing.
+    """
+    spec = geometry.ARMS[arm]
+    other = geometry.ARMS["b" if arm == "w" else "w"]
+    path = build_path(actions, arm, standing, config)
+    factors = [1.0] * len(path.legs)
+    for attempt in range(config.velocity_retries + 1):
+        limits = [lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors,
+                                                                      strict=True)]
+        segments = time_segments(path.waypoints, path.legs, limits, config)
+        samples = sample(segments, spec, config)
+        too_fast = safety.joint_velocity_violations(spec, samples)
+        if not too_fast:
+            break
+        if attempt == config.velocity_retries:
+            worst = max(too_fast, key=lambda i: too_fast[i])
+            raise PlanError("joint_velocity", f"segment {worst} ({segments[worst].start.kind} "
+                            f"-> {segments[worst].end.kind}) still needs "
+                            f"{too_fast[worst]:.2f}x the joint speed limit after "
+                            f"{attempt} slow-downs")
+        for i, ratio in too_fast.items():
+            factors[i] *= min(config.velocity_retry_factor, 1.0 / ratio)
+    safety.check_above_board(samples)
+    safety.check_joint_limits(spec, samples)
+    excess = safety.cartesian_limit_excess(samples, segments)
+    if excess is not None:
+        raise PlanError("trajectory", f"sampled trajectory exceeds a Cartesian limit: {excess}")
+    safety.check_clearance(samples, segments, path.obstacle_sets, config)
+    safety.check_other_arm(spec, other, samples, config)
+    gap_v, gap_h, _, _ = safety.clearance_m(samples, segments, path.obstacle_sets, config)
+    other_d, _ = safety.other_arm_distance_m(spec, other, samples)
+    return Plan(actions=tuple(actions), trajectory=_to_message(arm, samples), path=path,
+                segments=tuple(segments), samples=samples,
+                motion_s=total_duration_s(segments), clearance_vertical_m=gap_v,
+                clearance_lateral_m=gap_h, other_arm_distance_m=other_d,
+                slowdowns={i: f for i, f in enumerate(factors) if f != 1.0})
+
+
+def plan_move(request: PlanRequest, config: PlannerConfig, *,
+              clock: Callable[[], float] = time.perf_counter) -> tuple[Plan, float]:
+    """Plan a request; returns the plan and the wall milliseconds it took (clock injected)."""
+    started = clock()
+    board, _, facts = parse_position(request.fen, request.move_uci)
+    arm: ArmId = "w" if facts.color == "white" else "b"
+    actions = plan_actions(board, facts, discard_slot=request.discard_slot,
+                           reserve_piece=request.reserve_piece, config=config)
+    standing = standing_pieces(board, arm, request.discard_slot)
+    plan = build_plan(actions, arm, standing, config)
+    return plan, (clock() - started) * 1000.0
+
+
+def lower_bound_motion_s(path: Path, config: PlannerConfig) -> float:
+    """A bound no plan through these stops can beat: per stretch between full stops, the
+    time-optimal single ruckig segment from its start to its end (ignoring the waypoints in
+    between), plus the dwells."""
+    total = 0.0
+    start = 0
+    for i in range(1, len(path.waypoints)):
+        if path.waypoints[i].stop:
+            traj = ruckig_segment(path.waypoints[start].xyz_m, path.waypoints[i].xyz_m,
+                                  path.limits[i - 1])
+            total += max(traj.independent_min_durations) + path.waypoints[i].dwell_s
+            start = i
+    return total
+
+
+def board_after(fen: str, move_uci: str) -> str:
+    """FEN after the move (for callers that chain plans)."""
+    board = chess.Board(fen)
+    board.push_uci(move_uci)
+    return board.fen()
