@@ -1,0 +1,586 @@
+"""The MuJoCo world: pieces, arms, magnets, camera. No bus, no Rerun; randomness seeded.
+
+Everything that changes the world validates first and raises SimError (code, message) without
+changing anything when a command is wrong. Motions run in simulated time: `start_trajectory`
+loads a setpoint stream into an arm's executor, `step()` advances physics, and the caller (the
+adapter, or a test) paces and publishes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone
+from services.common import geometry as g
+from services.common import kinematics as kin
+from services.sim import model as sim_model
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+SETTLE_S = 0.25
+"""The last setpoint is held this long before a trajectory counts as done."""
+MAGNET_CAPTURE_RADIUS_M = 0.008
+"""The magnet grips a piece whose axis passes within this of the tip ..."""
+MAGNET_CAPTURE_GAP_M = 0.004
+"""... and whose top is within this of the tip, above or below (touching)."""
+START_TOLERANCE_RAD = 0.03
+"""A trajectory's first point may differ this much from the arm's joints (and 5 mm quill)."""
+START_TOLERANCE_M = 0.005
+"""Quill tolerance for a trajectory's first point."""
+FK_TOLERANCE_M = 0.001
+"""A trajectory point's Cartesian setpoint must match FK of its joints this closely."""
+VELOCITY_TOLERANCE = 1.05
+"""Joint speed between samples may exceed the ArmSpec limit by this factor (sampling)."""
+SLOT_RADIUS_M = 0.02
+"""A tray slot is taken when a piece's base centre is this close to it."""
+ON_SURFACE_M = 0.01
+"""A piece whose base is lower than this stands on the surface."""
+MOVE_MAX_VELOCITY_M_S = 0.4
+"""Move-to-point: Cartesian limits (halved until the joint limits hold)."""
+MOVE_MAX_ACCELERATION_M_S2 = 2.0
+MOVE_MAX_JERK_M_S3 = 20.0
+
+
+class SimError(Exception):
+    """A refused command; `code` is machine-readable, the message names what was wrong."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that shapes one sim instance."""
+
+    camera: sim_model.CameraConfig = field(default_factory=sim_model.CameraConfig)
+    """Camera resolution, pose offset, noise."""
+    seed: int = 0
+    """Seeds sensor noise and lighting changes."""
+    settle_s: float = SETTLE_S
+    """Hold time after a trajectory's last point."""
+
+
+@dataclass
+class _Executor:
+    """One arm's running motion."""
+
+    traj: ArmTrajectory
+    start_s: float
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    events: list[tuple[float, bool]]
+    end_s: float
+
+
+def arm_joint_names(arm: str) -> tuple[str, str, str]:
+    """MuJoCo joint names of an arm: shoulder, elbow, quill."""
+    return (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")
+
+
+def _check_arm(arm: str) -> g.ArmSpec:
+    spec = g.ARMS.get(arm)
+    if spec is None:
+        raise SimError("unknown_arm", f"unknown arm {arm!r}: want w or b")
+    return spec
+
+
+def _check_piece(name: str) -> str:
+    try:
+        return g.canonical_piece(name)
+    except ValueError as exc:
+        raise SimError("unknown_piece", str(exc)) from None
+
+
+def parse_placement(fen: str) -> dict[str, tuple[str, str]]:
+    """FEN (or its placement field) -> square -> (colour, type); SimError naming the fault."""
+    letters = {"p": "pawn", "n": "knight", "b": "bishop", "r": "rook", "q": "queen", "k": "king"}
+    placement = fen.strip().split(" ")[0] if fen.strip() else ""
+    ranks = placement.split("/")
+    if len(ranks) != 8:
+        raise SimError("invalid_fen", f"FEN placement {placement!r} must have 8 ranks")
+    out: dict[str, tuple[str, str]] = {}
+    for i, text in enumerate(ranks):
+        rank = 8 - i
+        file = 0
+        for ch in text:
+            if ch.isdigit() and ch != "0":
+                file += int(ch)
+            elif ch.lower() in letters:
+                if file >= 8:
+                    raise SimError("invalid_fen", f"FEN rank {rank} {text!r} has over 8 files")
+                color = "white" if ch.isupper() else "black"
+                out[f"{g.FILES[file]}{rank}"] = (color, letters[ch.lower()])
+                file += 1
+            else:
+                raise SimError("invalid_fen", f"FEN rank {rank} {text!r}: bad character {ch!r}")
+        if file != 8:  # digits may overshoot, too
+            raise SimError("invalid_fen", f"FEN rank {rank} {text!r} does not have 8 files")
+    return out
+
+
+def assign_pieces(placement: dict[str, tuple[str, str]]) -> dict[str, str]:
+    """Square -> piece name: a start piece on its own start square first, then other start
+    pieces of that colour and type, then the reserve in order. Raises when one runs out."""
+    free = {n: (c, k) for n, (c, k, _) in g.START_PIECES.items()}
+    out: dict[str, str] = {}
+    for sq, (c, k) in placement.items():
+        for n, (c0, k0, s0) in g.START_PIECES.items():
+            if (c0, k0, s0) == (c, k, sq):
+                out[sq] = n
+                free.pop(n)
+    reserve = dict(g.RESERVE_PIECES)
+    for sq in sorted(placement):
+        if sq in out:
+            continue
+        c, k = placement[sq]
+        pick = next((n for n, ck in free.items() if ck == (c, k)), None)
+        if pick is not None:
+            free.pop(pick)
+        else:
+            pick = next((n for n, ck in reserve.items() if ck == (c, k)), None)
+            if pick is None:
+                have = sum(1 for ck in g.START_PIECES.values() if ck[:2] == (c, k))
+                have += sum(1 for ck in g.RESERVE_PIECES.values() if ck == (c, k))
+                need = sum(1 for v in placement.values() if v == (c, k))
+                raise SimError("reserve_exhausted",
+                               f"position needs {need} {c} {k}(s); the start set and reserve "
+                               f"hold {have}")
+            reserve.pop(pick)
+        out[sq] = pick
+    return out
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+class World:
+    """The simulated cell. Not thread-safe: one caller at a time."""
+
+    def __init__(self, config: SimConfig | None = None):
+        self.config = config or SimConfig()
+        self.camera = self.config.camera
+        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera))
+        self.data = mujoco.MjData(self.model)
+        self._rng = np.random.default_rng(self.config.seed)
+        m = self.model
+        self._piece_qadr: dict[str, int] = {}
+        self._piece_dadr: dict[str, int] = {}
+        self._piece_body: dict[str, int] = {}
+        for n in g.ALL_PIECES:
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
+            self._piece_qadr[n] = int(m.jnt_qposadr[j])
+            self._piece_dadr[n] = int(m.jnt_dofadr[j])
+            self._piece_body[n] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"piece_{n}")
+        self._arm_qadr: dict[str, list[int]] = {}
+        self._arm_dadr: dict[str, list[int]] = {}
+        self._arm_pos_act: dict[str, list[int]] = {}
+        self._arm_vel_act: dict[str, list[int]] = {}
+        self._tip_site: dict[str, int] = {}
+        self._quill_body: dict[str, int] = {}
+        for a in g.ARMS:
+            js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in arm_joint_names(a)]
+            self._arm_qadr[a] = [int(m.jnt_qposadr[j]) for j in js]
+            self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
+            self._arm_pos_act[a] = [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_pos")
+                for n in arm_joint_names(a)]
+            self._arm_vel_act[a] = [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_vel")
+                for n in arm_joint_names(a)]
+            self._tip_site[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"arm_{a}_tip")
+            self._quill_body[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                    f"arm_{a}_quill")
+        self._weld: dict[tuple[str, str], int] = {
+            (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
+            for a in g.ARMS for n in g.ALL_PIECES}
+        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARMS, False)
+        self._holding: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
+        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARMS, None)
+        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARMS, None)
+        self._renderer: mujoco.Renderer | None = None
+        self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self.reset_arms()
+        mujoco.mj_forward(m, self.data)
+
+    # --- state ---------------------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time."""
+        return float(self.data.time)
+
+    def joints(self, arm: str) -> kin.Joints:
+        """An arm's measured joint positions."""
+        q = self.data.qpos[self._arm_qadr[_check_arm(arm).arm]]
+        return kin.Joints(float(q[0]), float(q[1]), float(q[2]))
+
+    def tip_xyz(self, arm: str) -> tuple[float, float, float]:
+        """MuJoCo's magnet-tip site position (board frame)."""
+        p = self.data.site_xpos[self._tip_site[_check_arm(arm).arm]]
+        return (float(p[0]), float(p[1]), float(p[2]))
+
+    def holding(self, arm: str) -> str | None:
+        """The piece welded to an arm's magnet."""
+        return self._holding[_check_arm(arm).arm]
+
+    def magnet_on(self, arm: str) -> bool:
+        """An arm's magnet state."""
+        return self._magnet_on[_check_arm(arm).arm]
+
+    def busy(self, arm: str) -> bool:
+        """True while an arm runs a motion."""
+        return self._exec[_check_arm(arm).arm] is not None
+
+    def arm_state(self, arm: str) -> ArmState:
+        """An arm's state message."""
+        j = self.joints(arm)
+        x, y, z = self.tip_xyz(arm)
+        return ArmState(arm=arm, stamp_s=self.time_s, x_m=x, y_m=y, z_m=z,  # type: ignore[arg-type]
+                        shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad, quill_m=j.quill_m,
+                        magnet_on=self._magnet_on[arm], holding=self._holding[arm],
+                        busy=self.busy(arm))
+
+    def piece_pose(self, name: str) -> PiecePose:
+        """Ground truth of one piece: base centre, tilt, square."""
+        name = _check_piece(name)
+        b = self._piece_body[name]
+        p = self.data.xpos[b]
+        zz = float(self.data.xmat[b][8])
+        tilt = math.acos(max(-1.0, min(1.0, zz)))
+        square = g.square_at(float(p[0]), float(p[1]))
+        return PiecePose(piece=name, x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
+                         tilt_rad=tilt, square=square)
+
+    def piece_poses(self) -> list[PiecePose]:
+        """Ground truth of every piece (start set and reserve)."""
+        return [self.piece_pose(n) for n in g.ALL_PIECES]
+
+    def piece_on(self, square: str) -> str | None:
+        """The piece standing on a square (base on the surface, centre inside it)."""
+        for n in g.ALL_PIECES:
+            pose = self.piece_pose(n)
+            if pose.square == square and pose.z_m < ON_SURFACE_M and self._held_by(n) is None:
+                return n
+        return None
+
+    def board(self) -> dict[str, str]:
+        """Square -> piece name for every occupied square."""
+        out: dict[str, str] = {}
+        for n in g.ALL_PIECES:
+            pose = self.piece_pose(n)
+            if pose.square and pose.z_m < ON_SURFACE_M and self._held_by(n) is None:
+                out[pose.square] = n
+        return out
+
+    def _held_by(self, piece: str) -> str | None:
+        return next((a for a, p in self._holding.items() if p == piece), None)
+
+    # --- placing pieces --------------------------------------------------------------------------
+
+    def _place(self, name: str, x: float, y: float, yaw: float = 0.0) -> None:
+        qa, da = self._piece_qadr[name], self._piece_dadr[name]
+        self.data.qpos[qa:qa + 3] = (x, y, 0.0)
+        self.data.qpos[qa + 3:qa + 7] = _yaw_quat(yaw)
+        self.data.qvel[da:da + 6] = 0.0
+
+    def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
+        """Index of an arm's first free tray slot; SimError when the tray is full."""
+        _check_arm(arm)
+        poses = [p for p in self.piece_poses() if p.piece != ignore]
+        for s in range(g.TRAY_SLOTS):
+            sx, sy = g.tray_slot_xy(arm, s)
+            if not any(math.hypot(p.x_m - sx, p.y_m - sy) < SLOT_RADIUS_M for p in poses):
+                return s
+        raise SimError("tray_full", f"arm {arm}'s tray has no free slot (all {g.TRAY_SLOTS})")
+
+    def teleport(self, piece: str, space: str) -> str:
+        """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
+        the arm that captures it (the opponent's). Returns where it went."""
+        name = _check_piece(piece)
+        holder = self._held_by(name)
+        if holder is not None:
+            raise SimError("piece_held", f"{name} is held by arm {holder}'s magnet")
+        if space == "off":
+            color, _ = g.piece_color_type(name)
+            arm = "b" if color == "white" else "w"
+            slot = self.free_tray_slot(arm, ignore=name)
+            x, y = g.tray_slot_xy(arm, slot)
+            where = f"tray:{arm}:{slot}"
+        elif g.is_square(space):
+            other = self.piece_on(space)
+            if other is not None and other != name:
+                raise SimError("occupied", f"square {space} is occupied by {other}")
+            x, y = g.square_center(space)
+            where = space
+        else:
+            raise SimError("unknown_space", f"unknown space {space!r}: want a1..h8 or off")
+        self._place(name, x, y)
+        mujoco.mj_forward(self.model, self.data)
+        return where
+
+    def reset(self, fen: str) -> dict[str, str]:
+        """Set up a position: the start set first, then the reserve; others to the trays (start
+        pieces, in the capturing arm's tray) or their reserve slots. Arms to rest, magnets off.
+        Returns square -> piece name."""
+        assignment = assign_pieces(parse_placement(fen))
+        for a in g.ARMS:
+            self._exec[a] = None
+            self._release(a)
+            self._magnet_on[a] = False
+        used = set(assignment.values())
+        for sq, n in assignment.items():
+            self._place(n, *g.square_center(sq))
+        next_slot = {"w": 0, "b": 0}
+        for n in g.START_PIECES:
+            if n not in used:
+                arm = "b" if g.START_PIECES[n][0] == "white" else "w"
+                self._place(n, *g.tray_slot_xy(arm, next_slot[arm]))
+                next_slot[arm] += 1
+        for n in g.RESERVE_PIECES:
+            if n not in used:
+                self._place(n, *g.reserve_slot_xy(n))
+        self.reset_arms()
+        mujoco.mj_forward(self.model, self.data)
+        return assignment
+
+    def reset_arms(self) -> None:
+        """Both arms to their rest pose, at rest, magnets off, no motion."""
+        for a, spec in g.ARMS.items():
+            j = kin.inverse(spec, *spec.rest_xyz_m)
+            q = (j.shoulder_rad, j.elbow_rad, j.quill_m)
+            self.data.qpos[self._arm_qadr[a]] = q
+            self.data.qvel[self._arm_dadr[a]] = 0.0
+            self._set_ctrl(a, q, (0.0, 0.0, 0.0))
+            self._exec[a] = None
+
+    def _set_ctrl(self, arm: str, q: tuple[float, float, float] | np.ndarray,
+                  v: tuple[float, float, float] | np.ndarray) -> None:
+        self.data.ctrl[self._arm_pos_act[arm]] = q
+        self.data.ctrl[self._arm_vel_act[arm]] = v
+
+    # --- magnet ----------------------------------------------------------------------------------
+
+    def piece_under_magnet(self, arm: str) -> str | None:
+        """The piece directly under the tip and touching it (within a few mm), if any."""
+        tip = np.array(self.tip_xyz(arm))
+        best: tuple[float, str] | None = None
+        for n in g.ALL_PIECES:
+            if self._held_by(n) is not None:
+                continue
+            b = self._piece_body[n]
+            _, kind = g.piece_color_type(n)
+            axis = self.data.xmat[b].reshape(3, 3)[:, 2]
+            top = self.data.xpos[b] + axis * g.PIECES[kind].height_m
+            horiz = math.hypot(tip[0] - top[0], tip[1] - top[1])
+            gap = abs(tip[2] - top[2])
+            if horiz <= MAGNET_CAPTURE_RADIUS_M and gap <= MAGNET_CAPTURE_GAP_M and (
+                    best is None or horiz < best[0]):
+                best = (horiz, n)
+        return best[1] if best else None
+
+    def set_magnet(self, arm: str, on: bool) -> str | None:
+        """Switch a magnet. On: weld the piece under it (if any) at its current relative pose.
+        Off: release. Returns the piece gripped (on) or released (off)."""
+        spec = _check_arm(arm)
+        a = spec.arm
+        if not on:
+            released = self._release(a)
+            self._magnet_on[a] = False
+            return released
+        self._magnet_on[a] = True
+        if self._holding[a] is not None:
+            return self._holding[a]
+        mujoco.mj_forward(self.model, self.data)
+        piece = self.piece_under_magnet(a)
+        if piece is None:
+            return None
+        eq = self._weld[(a, piece)]
+        b1, b2 = self._quill_body[a], self._piece_body[piece]
+        # relpose = pose of body2 (piece) in body1's (quill) frame.
+        q1_inv = np.zeros(4)
+        mujoco.mju_negQuat(q1_inv, self.data.xquat[b1])
+        rel_pos = np.zeros(3)
+        mujoco.mju_rotVecQuat(rel_pos, self.data.xpos[b2] - self.data.xpos[b1], q1_inv)
+        rel_quat = np.zeros(4)
+        mujoco.mju_mulQuat(rel_quat, q1_inv, self.data.xquat[b2])
+        self.model.eq_data[eq, 0:3] = 0.0
+        self.model.eq_data[eq, 3:6] = rel_pos
+        self.model.eq_data[eq, 6:10] = rel_quat
+        self.data.eq_active[eq] = 1
+        self._holding[a] = piece
+        return piece
+
+    def _release(self, arm: str) -> str | None:
+        piece = self._holding[arm]
+        if piece is not None:
+            self.data.eq_active[self._weld[(arm, piece)]] = 0
+        self._holding[arm] = None
+        return piece
+
+    # --- motion ----------------------------------------------------------------------------------
+
+    def check_trajectory(self, traj: ArmTrajectory) -> None:
+        """Raise SimError naming the first fault: arm, timing, joint or velocity limits, FK
+        mismatch, a start away from the arm's pose, magnet events outside the motion."""
+        spec = _check_arm(traj.arm)
+        pts = traj.points
+        if not pts:
+            raise SimError("bad_trajectory", "trajectory has no points")
+        if not traj.sample_period_s > 0:
+            raise SimError("bad_trajectory", "sample_period_s must be positive")
+        if abs(pts[0].t_s) > 1e-9:
+            raise SimError("bad_trajectory", f"first point at t={pts[0].t_s} s, want 0")
+        limits = ((spec.shoulder_range_rad, spec.shoulder_max_velocity_rad_s, "shoulder"),
+                  (spec.elbow_range_rad, spec.elbow_max_velocity_rad_s, "elbow"),
+                  (spec.quill_range_m, spec.quill_max_velocity_m_s, "quill"))
+        prev = None
+        for i, p in enumerate(pts):
+            q = (p.shoulder_rad, p.elbow_rad, p.quill_m)
+            for value, ((lo, hi), _, name) in zip(q, limits, strict=True):
+                if not lo - 1e-9 <= value <= hi + 1e-9:
+                    raise SimError("joint_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
+                                   f"{value:.4f} outside its limits [{lo}, {hi}]")
+            if p.z_m < -1e-9:
+                raise SimError("below_board", f"point {i}: z {p.z_m:.4f} m is below the board")
+            fx, fy, fz = kin.forward(spec, kin.Joints(*q))
+            err = math.dist((fx, fy, fz), (p.x_m, p.y_m, p.z_m))
+            if err > FK_TOLERANCE_M:
+                raise SimError("bad_trajectory", f"point {i}: Cartesian setpoint is {err * 1e3:.1f}"
+                               " mm from the forward kinematics of its joints")
+            if prev is not None:
+                dt = p.t_s - prev.t_s
+                if not dt > 0:
+                    raise SimError("bad_trajectory", f"point {i}: t_s does not increase")
+                pq = (prev.shoulder_rad, prev.elbow_rad, prev.quill_m)
+                for value, before, (_, vmax, name) in zip(q, pq, limits, strict=True):
+                    speed = abs(value - before) / dt
+                    if speed > vmax * VELOCITY_TOLERANCE:
+                        raise SimError("velocity_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
+                                       f"speed {speed:.3f} exceeds its limit {vmax}")
+            prev = p
+        now = self.joints(spec.arm)
+        first = pts[0]
+        if (abs(first.shoulder_rad - now.shoulder_rad) > START_TOLERANCE_RAD
+                or abs(first.elbow_rad - now.elbow_rad) > START_TOLERANCE_RAD
+                or abs(first.quill_m - now.quill_m) > START_TOLERANCE_M):
+            raise SimError("bad_start", f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
+                           f"{first.elbow_rad:.3f}, {first.quill_m:.4f}), arm {spec.arm} is at "
+                           f"({now.shoulder_rad:.3f}, {now.elbow_rad:.3f}, {now.quill_m:.4f})")
+        last_t = pts[-1].t_s
+        t_prev = -1.0
+        for e in traj.magnet_events:
+            if not 0 <= e.t_s <= last_t + 1e-9 or e.t_s < t_prev:
+                raise SimError("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
+                               f"0..{last_t:.3f} s or out of order")
+            t_prev = e.t_s
+        if self.busy(spec.arm):
+            raise SimError("busy", f"arm {spec.arm} is already moving")
+
+    def start_trajectory(self, traj: ArmTrajectory) -> None:
+        """Validate, then let the arm follow the trajectory from now on (see step())."""
+        self.check_trajectory(traj)
+        t = np.array([p.t_s for p in traj.points])
+        q = np.array([(p.shoulder_rad, p.elbow_rad, p.quill_m) for p in traj.points])
+        v = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+        if len(t) > 1:
+            v[0] = 0.0
+            v[-1] = 0.0
+        self._done[traj.arm] = None
+        self._exec[traj.arm] = _Executor(
+            traj=traj, start_s=self.time_s, t=t, q=q, v=v,
+            events=[(e.t_s, e.on) for e in traj.magnet_events],
+            end_s=float(t[-1]) + self.config.settle_s)
+
+    def take_done(self, arm: str) -> TrajectoryDone | None:
+        """The finished-motion report of an arm, once (None while moving or never moved)."""
+        done = self._done[arm]
+        self._done[arm] = None
+        return done
+
+    def step(self, n: int = 1) -> None:
+        """Advance physics n steps, feeding each running executor its setpoints."""
+        for _ in range(n):
+            for a in g.ARMS:
+                ex = self._exec[a]
+                if ex is not None:
+                    self._drive(a, ex)
+            mujoco.mj_step(self.model, self.data)
+
+    def _drive(self, arm: str, ex: _Executor) -> None:
+        tau = self.time_s - ex.start_s
+        while ex.events and ex.events[0][0] <= tau + 1e-9:
+            _, on = ex.events.pop(0)
+            self.set_magnet(arm, on)
+        if tau >= ex.end_s:
+            self._exec[arm] = None
+            x, y, z = self.tip_xyz(arm)
+            self._done[arm] = TrajectoryDone(arm=arm, duration_s=tau,  # type: ignore[arg-type]
+                                             stamp_s=self.time_s, final_x_m=x, final_y_m=y,
+                                             final_z_m=z)
+            return
+        i = int(np.searchsorted(ex.t, tau, side="right")) - 1
+        if i >= len(ex.t) - 1:
+            self._set_ctrl(arm, ex.q[-1], (0.0, 0.0, 0.0))
+            return
+        i = max(i, 0)
+        w = (tau - ex.t[i]) / (ex.t[i + 1] - ex.t[i])
+        q = ex.q[i] + w * (ex.q[i + 1] - ex.q[i])
+        v = ex.v[i] + w * (ex.v[i + 1] - ex.v[i])
+        self._set_ctrl(arm, q, v)
+
+    def run_until_idle(self, arm: str, *, max_s: float = 120.0) -> TrajectoryDone:
+        """Step until the arm's motion is done (bounded); return its report."""
+        steps = int(max_s / self.model.opt.timestep)
+        for _ in range(steps):
+            if not self.busy(arm):
+                break
+            self.step()
+        done = self.take_done(arm)
+        if done is None:
+            raise SimError("timeout", f"arm {arm} did not finish within {max_s} s")
+        return done
+
+    def run_trajectory(self, traj: ArmTrajectory) -> TrajectoryDone:
+        """Start a trajectory and step until it is done."""
+        self.start_trajectory(traj)
+        return self.run_until_idle(traj.arm, max_s=traj.points[-1].t_s + 10.0)
+
+    # --- camera ----------------------------------------------------------------------------------
+
+    def render(self) -> np.ndarray:
+        """One camera frame: HxW uint8 (gray) or HxWx3 (rgb), row 0 at the top (rank 8)."""
+        cam = self.camera
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        hl = self.model.vis.headlight
+        if cam.lighting_jitter > 0:
+            k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
+            hl.ambient[:] = self._base_headlight[0] * k
+            hl.diffuse[:] = self._base_headlight[1] * k
+        self._renderer.update_scene(self.data, "overhead")
+        rgb: np.ndarray = self._renderer.render()
+        img: np.ndarray
+        if cam.rgb:
+            img = rgb.astype(np.float32)
+        else:
+            img = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        if cam.noise_std > 0:
+            img = img + self._rng.normal(0.0, cam.noise_std, img.shape).astype(np.float32)
+        out: np.ndarray = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return out
+
+    def close(self) -> None:
+        """Free the renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
