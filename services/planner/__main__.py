@@ -1,0 +1,63 @@
+"""`python -m services.planner`: pick/place trajectories for chess moves on the bus."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+
+from services.common import bus
+from services.common.recording import close_recording, init_recording
+from services.planner.adapter import SERVICE_NAME, PlannerService
+from services.planner.config import MotionLimits, PlannerConfig
+
+
+def config_from_args(args: argparse.Namespace) -> PlannerConfig:
+    """PlannerConfig from the flags of add_config_arguments."""
+    return PlannerConfig(
+        free=MotionLimits(max_velocity_m_s=args.vmax, max_acceleration_m_s2=args.amax,
+                          max_jerk_m_s3=args.jmax),
+        carrying=MotionLimits(max_velocity_m_s=args.carry_vmax,
+                              max_acceleration_m_s2=args.carry_amax,
+                              max_jerk_m_s3=args.carry_jmax),
+        clearance_m=args.clearance,
+        sample_period_s=1.0 / args.sample_rate,
+        pass_through=not args.stop_at_every_point,
+    )
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """Limits and margins (defaults: PlannerConfig)."""
+    d = PlannerConfig()
+    g = parser.add_argument_group("motion")
+    g.add_argument("--vmax", type=float, default=d.free.max_velocity_m_s, help="m/s per axis")
+    g.add_argument("--amax", type=float, default=d.free.max_acceleration_m_s2, help="m/s^2")
+    g.add_argument("--jmax", type=float, default=d.free.max_jerk_m_s3, help="m/s^3")
+    g.add_argument("--carry-vmax", type=float, default=d.carrying.max_velocity_m_s)
+    g.add_argument("--carry-amax", type=float, default=d.carrying.max_acceleration_m_s2)
+    g.add_argument("--carry-jmax", type=float, default=d.carrying.max_jerk_m_s3)
+    g.add_argument("--clearance", type=float, default=d.clearance_m,
+                   help="m between the carried piece and every other piece top")
+    g.add_argument("--sample-rate", type=float, default=1.0 / d.sample_period_s, help="Hz")
+    g.add_argument("--stop-at-every-point", action="store_true",
+                   help="no pass-through velocities (slower; for comparison)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.planner", description=__doc__)
+    bus.add_bus_arguments(parser)
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="planner: %(message)s")
+    config = config_from_args(args)
+    init_recording(SERVICE_NAME)
+    service = PlannerService(config, bus.options_from_args(args))
+    logging.info("serving plans: %s", dataclasses.asdict(config))
+    service.run()
+    close_recording()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Planned trajectories: limits by finite differences, joints, stops, magnet timing, checks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from schemas.messages import ArmTrajectory, PlanRequest
+from services.common import geometry
+from services.common.kinematics import Joints, forward
+from services.planner.actions import parse_position, plan_actions, space_xy, standing_pieces
+from services.planner.core import build_plan, lower_bound_motion_s, plan_move
+from services.planner.errors import PlanError
+from services.planner.examples import CASES, CONFIG, planned
+from services.planner.trajectory import finite_differences
+
+TOL = 0.02  # relative slack on finite-difference estimates
+
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_no_sample_exceeds_a_limit(name: str) -> None:
+    plan = planned(name)
+    traj = plan.trajectory
+    xyz = np.array([(p.x_m, p.y_m, p.z_m) for p in traj.points])
+    joints = np.array([(p.shoulder_rad, p.elbow_rad, p.quill_m) for p in traj.points])
+    dt = traj.sample_period_s
+    # Cartesian, from the message's samples, against the loosest limit (free motion) ...
+    v, a, j = finite_differences(xyz, dt)
+    free = CONFIG.free
+    assert np.abs(v).max() <= free.max_velocity_m_s * (1 + TOL)
+    assert np.abs(a).max() <= free.max_acceleration_m_s2 * (1 + TOL)
+    assert np.abs(j).max() <= free.max_jerk_m_s3 * (1 + TOL) + 1e-6
+    # ... and while carrying, against the carrying limits (samples strictly inside legs
+    # with the magnet on).
+    carrying = np.array([plan.segments[int(s)].leg.carrying is not None
+                         for s in plan.samples.segment])
+    inside = carrying[:-3] & carrying[1:-2] & carrying[2:-1] & carrying[3:]
+    c = CONFIG.carrying
+    assert np.abs(v[:-2][inside]).max() <= c.max_velocity_m_s * (1 + TOL)
+    assert np.abs(a[:-1][inside]).max() <= c.max_acceleration_m_s2 * (1 + TOL)
+    assert np.abs(j[inside]).max() <= c.max_jerk_m_s3 * (1 + TOL) + 1e-6
+    # Joint ranges and speeds.
+    spec = geometry.ARMS[traj.arm]
+    for col, (lo, hi) in enumerate((spec.shoulder_range_rad, spec.elbow_range_rad,
+                                    spec.quill_range_m)):
+        assert lo - 1e-9 <= joints[:, col].min() and joints[:, col].max() <= hi + 1e-9
+    speeds = np.abs(np.diff(joints, axis=0)) / dt
+    assert speeds[:, 0].max() <= spec.shoulder_max_velocity_rad_s * (1 + TOL)
+    assert speeds[:, 1].max() <= spec.elbow_max_velocity_rad_s * (1 + TOL)
+    assert speeds[:, 2].max() <= spec.quill_max_velocity_m_s * (1 + TOL)
+    # Joints and Cartesian agree (FK of the joints is the tip), and z stays on/above the board.
+    for p in traj.points[:: max(1, len(traj.points) // 50)]:
+        tip = forward(spec, Joints(p.shoulder_rad, p.elbow_rad, p.quill_m))
+        assert tip == pytest.approx((p.x_m, p.y_m, p.z_m), abs=1e-9)
+    assert xyz[:, 2].min() >= 0.0
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_rest_to_rest_with_magnet_at_standstill(name: str) -> None:
+    plan = planned(name)
+    traj: ArmTrajectory = plan.trajectory
+    spec = geometry.ARMS[traj.arm]
+    first, last = traj.points[0], traj.points[-1]
+    assert (first.x_m, first.y_m, first.z_m) == pytest.approx(spec.rest_xyz_m, abs=1e-9)
+    assert (last.x_m, last.y_m, last.z_m) == pytest.approx(spec.rest_xyz_m, abs=1e-9)
+    ts = np.array([p.t_s for p in traj.points])
+    assert np.allclose(np.diff(ts), traj.sample_period_s)
+    xyz = np.array([(p.x_m, p.y_m, p.z_m) for p in traj.points])
+    events = traj.magnet_events
+    assert [e.on for e in events] == [True, False] * len(plan.actions)
+    for k, action in enumerate(plan.actions):
+        for event, space in ((events[2 * k], action.pick_space),
+                             (events[2 * k + 1], action.place_space)):
+            i = round(event.t_s / traj.sample_period_s)
+            x, y = space_xy(space)
+            # Tip on the piece's top, and stopped for the dwell around the switch.
+            window = xyz[i - 10: i + 30]
+            assert np.allclose(window, (x, y, action.grip_height_m), atol=1e-6)
+    # Chained actions never pass the rest pose in between.
+    rest = np.array(spec.rest_xyz_m)
+    at_rest = np.nonzero(np.linalg.norm(xyz - rest, axis=1) < 1e-3)[0]
+    t_first_on, t_last_off = events[0].t_s, events[-1].t_s
+    assert not np.any((ts[at_rest] > t_first_on) & (ts[at_rest] < t_last_off))
+
+
+def test_message_size_is_reasonable() -> None:
+    assert len(planned("capture_promotion").trajectory.to_json()) < 2_000_000
+
+
+def test_clearance_refuses_a_too_low_carry_height() -> None:
+    req = CASES["castle_w_queen"]  # the rook crosses the king standing on c1
+    board, _, facts = parse_position(req.fen, req.move_uci)
+    acts = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=CONFIG)
+    standing = standing_pieces(board, "w", 0)
+    build_plan(acts, "w", standing, CONFIG)  # as planned: fine
+    low = [dataclasses.replace(a, carry_height_m=a.carry_height_m - 0.03) for a in acts]
+    with pytest.raises(PlanError) as info:
+        build_plan(low, "w", standing, CONFIG)
+    assert info.value.code == "clearance"
+
+
+def test_clearance_margin_holds_in_every_plan() -> None:
+    for name in CASES:
+        plan = planned(name)
+        assert (plan.clearance_vertical_m >= CONFIG.clearance_m - 1e-6
+                or plan.clearance_lateral_m >= CONFIG.lateral_clearance_m - 1e-6), name
+        assert plan.other_arm_distance_m >= CONFIG.other_arm_margin_m, name
+
+
+def test_unreachable_point_is_refused() -> None:
+    # A reachable move but the arm cannot reach the far side: shorten the quill range via a
+    # carry height above it (the quill tops out at 0.26 m).
+    req = CASES["quiet"]
+    board, _, facts = parse_position(req.fen, req.move_uci)
+    acts = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=CONFIG)
+    high = [dataclasses.replace(a, carry_height_m=0.3) for a in acts]
+    with pytest.raises(PlanError) as info:
+        build_plan(high, "w", standing_pieces(board, "w", 0), CONFIG)
+    assert info.value.code == "unreachable"
+
+
+def test_passing_through_is_faster_than_stopping_and_above_the_bound() -> None:
+    stop_cfg = dataclasses.replace(CONFIG, pass_through=False)
+    for name in ("quiet", "capture"):
+        fast = planned(name)
+        slow, _ = plan_move(CASES[name], stop_cfg)
+        bound = lower_bound_motion_s(fast.path, CONFIG)
+        assert bound <= fast.motion_s < slow.motion_s
+
+
+def test_via_point_keeps_the_line_away_from_the_base() -> None:
+    # Rest (0.34, -0.27) -> a1 runs within 0.137 m of white's shoulder, where IK fails.
+    req = PlanRequest(fen="4k3/8/8/8/8/8/8/R3K3 w - - 0 1", move_uci="a1b1", discard_slot=0)
+    plan, _ = plan_move(req, CONFIG)
+    assert any(w.kind == "via" for w in plan.path.waypoints)
+    base = np.array(geometry.ARMS["w"].base_xy_m)
+    assert np.linalg.norm(plan.samples.xyz_m[:, :2] - base, axis=1).min() > 0.137
