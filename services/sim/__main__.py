@@ -1,0 +1,82 @@
+"""`python -m services.sim`: the MuJoCo robot cell on the bus (liveliness name "sim")."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import sys
+
+from services.common import bus, recording
+from services.sim.model import CameraConfig
+
+START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    parts = [float(p) for p in text.split(",")]
+    if len(parts) != 3 or not all(math.isfinite(p) for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r}: want three numbers a,b,c")
+    return (parts[0], parts[1], parts[2])
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The CLI."""
+    p = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__)
+    bus.add_bus_arguments(p)
+    p.add_argument("--realtime", type=float, default=0.0,
+                   help="sim speed: 0 = as fast as possible (default), 1 = wall clock")
+    p.add_argument("--seed", type=int, default=0, help="seeds camera noise and lighting")
+    p.add_argument("--camera-width", type=int, default=250)
+    p.add_argument("--camera-height", type=int, default=250)
+    p.add_argument("--rgb", action="store_true", help="rgb8 images instead of mono8")
+    p.add_argument("--noise-std", type=float, default=0.0, help="sensor noise, gray levels")
+    p.add_argument("--lighting-jitter", type=float, default=0.0,
+                   help="per-frame relative light change (0.1 = +-10%%)")
+    p.add_argument("--camera-offset-mm", type=_triple, default=(0.0, 0.0, 0.0),
+                   help="camera position error x,y,z in mm")
+    p.add_argument("--camera-offset-deg", type=_triple, default=(0.0, 0.0, 0.0),
+                   help="camera orientation error roll,pitch,yaw in degrees")
+    p.add_argument("--start-fen", default=START_FEN, help="position set up at start")
+    p.add_argument("--log-level", default="INFO")
+    args = p.parse_args(argv)
+    if args.realtime < 0 or not math.isfinite(args.realtime):
+        p.error("--realtime must be >= 0")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the sim service until SIGINT/SIGTERM."""
+    args = parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s sim %(levelname)s %(message)s")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.sim.adapter import SimAdapter
+    from services.sim.world import SimConfig, SimError, World
+
+    cam = CameraConfig(
+        width_px=args.camera_width, height_px=args.camera_height, rgb=args.rgb,
+        noise_std=args.noise_std, lighting_jitter=args.lighting_jitter,
+        offset_xyz_m=tuple(v / 1000 for v in args.camera_offset_mm),  # type: ignore[arg-type]
+        offset_rpy_rad=tuple(math.radians(v) for v in args.camera_offset_deg),  # type: ignore[arg-type]
+    )
+    world = World(SimConfig(camera=cam, seed=args.seed))
+    try:
+        world.reset(args.start_fen)
+    except SimError as exc:
+        print(f"sim: --start-fen: {exc.message}", file=sys.stderr)
+        return 2
+    rerun_on = recording.init_recording("sim")
+    with bus.Service("sim", bus.options_from_args(args)) as service:
+        adapter = SimAdapter(world, service, realtime=args.realtime, rerun_enabled=rerun_on)
+        service.install_signal_handlers()
+        logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
+        service.serve(tick=adapter.tick, tick_period_s=0.1)
+    world.close()
+    if rerun_on:
+        recording.close_recording()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
