@@ -1,0 +1,135 @@
+"""The conductor's ports on the bus: robot (sim or hardware gateway), solver, planner, vision."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import rerun as rr
+
+from schemas.keys import Routes
+from schemas.messages import (
+    ArmTrajectory,
+    BestMoveReply,
+    BestMoveRequest,
+    DetectMoveReply,
+    DetectMoveRequest,
+    Empty,
+    GameState,
+    Image,
+    PiecePoses,
+    PlanReply,
+    PlanRequest,
+    ReadBoardReply,
+    ReadBoardRequest,
+    ReadyReply,
+    ResetCommand,
+    TeleportCommand,
+)
+from services.common import recording
+from services.common.bus import BusError, Service
+from services.conductor.loop import GameFault
+
+SERVICE_NAME = "conductor"
+
+
+@dataclass(frozen=True)
+class EngineSettings:
+    """Engine limits and strength per side."""
+
+    movetime_s: float = 0.1
+    skill_white: int | None = None
+    skill_black: int | None = None
+
+
+class BusPorts:
+    """Ports implemented with bus requests; every failure becomes a GameFault with a reason."""
+
+    def __init__(self, service: Service, engine: EngineSettings, *,
+                 request_timeout_s: float = 30.0):
+        self.service = service
+        self.engine = engine
+        self.timeout_s = request_timeout_s
+
+    def _ask(self, route: Routes, payload: object, *, timeout_s: float | None = None,
+             arm: str | None = None) -> object:
+        try:
+            return self.service.request(route, payload,  # type: ignore[arg-type]
+                                        timeout_s=timeout_s or self.timeout_s, arm=arm)
+        except BusError as exc:
+            raise GameFault(f"{route.value.pattern}: {exc}") from None
+
+    def wait_ready(self, timeout_s: float) -> ReadyReply:
+        """Poll the robot's ready route until it answers ready (bounded)."""
+        deadline = time.monotonic() + timeout_s
+        last = "no answer"
+        while time.monotonic() < deadline:
+            try:
+                reply = self.service.request(Routes.ROBOT_READY, Empty(), timeout_s=5.0)
+                if isinstance(reply, ReadyReply) and reply.ready:
+                    return reply
+                last = "robot answered not ready"
+            except BusError as exc:
+                last = str(exc)
+            time.sleep(0.2)
+        raise GameFault(f"robot not ready after {timeout_s:.0f} s: {last}")
+
+    def image(self) -> Image:
+        reply = self._ask(Routes.ROBOT_IMAGE, Empty())
+        assert isinstance(reply, Image)
+        return reply
+
+    def teleport(self, piece: str, space: str) -> None:
+        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space))
+
+    def reset(self, fen: str) -> None:
+        self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen))
+
+    def best_move(self, fen: str, color: str) -> BestMoveReply:
+        skill = self.engine.skill_white if color == "white" else self.engine.skill_black
+        reply = self._ask(Routes.SOLVER_BEST_MOVE,
+                          BestMoveRequest(fen=fen, movetime_s=self.engine.movetime_s,
+                                          skill_level=skill),
+                          timeout_s=self.timeout_s + self.engine.movetime_s)
+        assert isinstance(reply, BestMoveReply)
+        return reply
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        reply = self._ask(Routes.PLANNER_PLAN, request)
+        assert isinstance(reply, PlanReply)
+        return reply
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        duration = trajectory.points[-1].t_s if trajectory.points else 0.0
+        # Generous: a real-time robot takes the trajectory's duration plus settling.
+        reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, arm=trajectory.arm,
+                          timeout_s=self.timeout_s + 3.0 * duration)
+        return float(getattr(reply, "duration_s", duration))
+
+    def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        reply = self._ask(Routes.VISION_DETECT_MOVE,
+                          DetectMoveRequest(fen_before=fen, image_before=before,
+                                            image_after=after))
+        assert isinstance(reply, DetectMoveReply)
+        return reply
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        reply = self._ask(Routes.VISION_READ_BOARD,
+                          ReadBoardRequest(image=image, expected_fen=expected_fen))
+        assert isinstance(reply, ReadBoardReply)
+        return reply
+
+    def truth(self) -> PiecePoses | None:
+        """Ground truth for the report, when a sim provides it (never on hardware)."""
+        try:
+            reply = self.service.request(Routes.SIM_TRUTH, Empty(), timeout_s=5.0)
+        except BusError:
+            return None
+        return reply if isinstance(reply, PiecePoses) else None
+
+    def publish(self, state: GameState, image: Image | None) -> None:
+        self.service.publish(Routes.GAME_STATE, state)
+        recording.set_sim_time(state.stamp_s)
+        recording.log("game/state", rr.TextLog(
+            f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci}) -> {state.fen}"))
+        recording.log("game/ply", rr.Scalars(float(state.ply)))

@@ -1,0 +1,57 @@
+"""The game directory: game.pgn, state.json (resume), report.json — each written atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from services.conductor.game import Game, GameRecord
+
+STATE_FILE = "state.json"
+PGN_FILE = "game.pgn"
+REPORT_FILE = "report.json"
+REPORT_SCHEMA_VERSION = 1
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write via a temp file + rename in the same folder, so a crash never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def report(game: Game) -> dict[str, Any]:
+    """report.json per ARCHITECTURE.md."""
+    rec = game.record
+    return {"schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
+            "termination": rec.termination, "start_fen": rec.start_fen,
+            "final_fen": game.fen, "faults": rec.faults, "plies": rec.plies}
+
+
+def save(out_dir: Path, game: Game, headers: dict[str, str]) -> None:
+    """Persist everything after a ply (state first: it is what resume trusts)."""
+    write_atomic(out_dir / STATE_FILE, game.record.to_json())
+    write_atomic(out_dir / PGN_FILE, game.pgn(headers))
+    write_atomic(out_dir / REPORT_FILE, json.dumps(report(game), indent=1) + "\n")
+
+
+def load(out_dir: Path) -> Game:
+    """The game persisted in a directory; ValueError naming what is missing or broken."""
+    path = out_dir / STATE_FILE
+    if not path.is_file():
+        raise ValueError(f"no {STATE_FILE} in {out_dir}: nothing to resume")
+    try:
+        return Game(GameRecord.from_json(path.read_text()))
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"{path} is not a valid game state: {exc}") from None

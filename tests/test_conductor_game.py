@@ -1,0 +1,156 @@
+"""The conductor's pure core: move input, rules, piece bookkeeping, the loop's fault handling."""
+
+from __future__ import annotations
+
+import chess
+import pytest
+
+from schemas.messages import (
+    ArmTrajectory,
+    BestMoveReply,
+    DetectMoveReply,
+    GameState,
+    Image,
+    PiecePose,
+    PiecePoses,
+    PlanReply,
+    PlanRequest,
+    ReadBoardReply,
+)
+from services.common import geometry as g
+from services.common.chess_moves import anatomy
+from services.conductor.game import Game, GameRecord, MoveInputError, parse_move, termination
+from services.conductor.loop import Conductor, GameFault, Sides
+
+
+def test_parse_move_accepts_san_and_uci_and_refuses_with_reasons() -> None:
+    board = chess.Board()
+    assert parse_move(board, "Nf3") == chess.Move.from_uci("g1f3")
+    assert parse_move(board, " e2e4 ") == chess.Move.from_uci("e2e4")
+    with pytest.raises(MoveInputError, match="not legal here"):
+        parse_move(board, "e2e5")
+    with pytest.raises(MoveInputError, match="not legal here"):
+        parse_move(board, "Ke2")
+    with pytest.raises(MoveInputError, match="cannot read"):
+        parse_move(board, "hello")
+    with pytest.raises(MoveInputError, match="empty"):
+        parse_move(board, "   ")
+
+
+def test_termination_covers_automatic_endings() -> None:
+    assert termination(chess.Board("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1")) == ("1-0", "checkmate")
+    assert termination(chess.Board("7k/5Q2/6K1/8/8/8/8/8 b - - 0 1")) == ("1/2-1/2", "stalemate")
+    assert termination(chess.Board("8/8/4k3/8/8/4K3/8/8 w - - 0 1")) == (
+        "1/2-1/2", "insufficient_material")
+    assert termination(chess.Board("8/8/4k3/8/8/4K3/8/R7 w - - 150 100")) == (
+        "1/2-1/2", "seventyfive_moves")
+    assert termination(chess.Board()) is None
+
+
+def test_hand_teleports_and_bookkeeping_for_special_moves() -> None:
+    game = Game.new("r3k2r/6P1/8/3pP3/8/8/8/R3K2R w KQkq d6 0 1")
+    ep = chess.Move.from_uci("e5d6")
+    assert [(t.piece, t.space) for t in game.hand_teleports(ep)] == [
+        (game.record.pieces["d5"], "off"), (game.record.pieces["e5"], "d6")]
+    tray_w = game.record.tray_used["w"]
+    game.advance(ep, by_robot=False)
+    assert game.record.tray_used["w"] == tray_w + 1  # black pawn -> the captor's (w) tray
+    game.advance(chess.Move.from_uci("e8c8"), by_robot=True)
+    assert game.record.pieces["d8"] == "blackrook1" and game.record.pieces["c8"] == "blackking1"
+    promo = chess.Move.from_uci("g7g8q")
+    pawn = game.record.pieces["g7"]
+    steps = game.hand_teleports(promo)
+    assert [t.space for t in steps] == ["off", "g8"] and steps[0].piece == pawn
+    assert steps[1].piece == "whitequeen2"
+    game.advance(promo, by_robot=True)
+    assert game.record.pieces["g8"] == "whitequeen2"
+    assert "whitequeen2" in game.record.reserve_used
+    assert game.next_reserve("white", "queen") == "whitequeen3"
+
+
+def test_state_round_trips_and_replays_the_board() -> None:
+    game = Game.new()
+    for uci in ("e2e4", "e7e5", "g1f3"):
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+    again = Game(GameRecord.from_json(game.record.to_json()))
+    assert again.fen == game.fen and again.record.pieces == game.record.pieces
+    assert "1. e4 e5 2. Nf3" in again.pgn()
+
+
+class FakePorts:
+    """Ports for the pure loop test: executes moves on a python-chess board as 'the robot'."""
+
+    def __init__(self, game: Game, *, vision_lies: bool, board_matches: bool):
+        self.game, self.vision_lies, self.board_matches = game, vision_lies, board_matches
+        self.published: list[GameState] = []
+
+    def image(self) -> Image:
+        return Image(width_px=1, height_px=1, encoding="mono8", stamp_s=1.0, data_b64="AA==")
+
+    def teleport(self, piece: str, space: str) -> None: ...
+    def reset(self, fen: str) -> None: ...
+
+    def best_move(self, fen: str, color: str) -> BestMoveReply:
+        board = chess.Board(fen)
+        move = sorted(board.legal_moves, key=lambda m: m.uci())[0]
+        return BestMoveReply(move=anatomy(board, move))
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        return PlanReply(actions=(), trajectory=ArmTrajectory(arm="w", sample_period_s=0.01,
+                                                              points=()))
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        return 2.5
+
+    def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        if self.vision_lies:
+            return DetectMoveReply(move_uci=None, confidence=0.0, desync_squares=("e4",),
+                                   reason="no legal move explains it")
+        move = sorted(chess.Board(fen).legal_moves, key=lambda m: m.uci())[0]
+        return DetectMoveReply(move_uci=move.uci(), confidence=0.99)
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        return ReadBoardReply(placement="", matches_expected=self.board_matches,
+                              mismatched_squares=() if self.board_matches else ("e4", "e2"))
+
+    def truth(self) -> PiecePoses | None:
+        x, y = g.square_center("a3")
+        return PiecePoses(stamp_s=1.0, poses=(PiecePose(piece="whitepawn1", x_m=x + 0.001,
+                                                        y_m=y, z_m=0.0, tilt_rad=0.0),))
+
+    def publish(self, state: GameState, image: Image | None) -> None:
+        self.published.append(state)
+
+
+def test_loop_advances_on_a_confirmed_move_and_reports_it() -> None:
+    game = Game.new()
+    ports = FakePorts(game, vision_lies=False, board_matches=True)
+    row = Conductor(game, ports, Sides()).play_ply()
+    assert row["move_uci"] == "a2a3" and row["detection_ok"] and row["faults"] == []
+    assert row["placement_error_mm"] == {"whitepawn1": pytest.approx(1.0)}
+    assert game.ply == 1 and ports.published[0].last_move_uci == "a2a3"
+
+
+def test_loop_resyncs_by_full_read_or_stops_without_advancing() -> None:
+    game = Game.new()
+    row = Conductor(game, FakePorts(game, vision_lies=True, board_matches=True),
+                    Sides()).play_ply()
+    assert not row["detection_ok"] and game.ply == 1
+    assert any("resync" in f for f in row["faults"])
+
+    game = Game.new()
+    with pytest.raises(GameFault, match="squares e4, e2 differ"):
+        Conductor(game, FakePorts(game, vision_lies=True, board_matches=False),
+                  Sides()).play_ply()
+    assert game.ply == 0 and game.record.pending_uci == "a2a3"
+
+
+def test_human_input_is_asked_again_after_a_refusal() -> None:
+    game = Game.new()
+    typed = iter(["e2e5", "Qh5", "e4"])
+    refusals: list[str] = []
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(white="human"), human_input=lambda b, p: next(typed),
+                          on_prompt_error=refusals.append)
+    assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
+    assert len(refusals) == 2 and "not legal" in refusals[0]
