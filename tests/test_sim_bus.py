@@ -150,3 +150,19 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     assert _truth(sim) == before
     done = _req(sim, R.ARM_TRAJECTORY, good, arm="w")
     assert isinstance(done, TrajectoryDone) and done.duration_s >= good.points[-1].t_s
+
+
+def test_rerun_recording_and_clean_shutdown(start_service, bus_options, monkeypatch,  # type: ignore[no-untyped-def]
+                                            tmp_path) -> None:
+    monkeypatch.setenv("CHESSBOT_RERUN_DIR", str(tmp_path))
+    monkeypatch.setenv("CHESSBOT_RECORDING_ID", "test-sim")
+    proc = start_service("sim", "--realtime", "1")
+    with bus.client_session(bus_options) as session:
+        done = _req(session, keys.Routes.ARM_MOVE_TO,
+                    MoveToPointCommand(arm="b", x_m=-0.3, y_m=0.2, z_m=0.2), arm="b")
+        assert done.duration_s > 0
+        _req(session, keys.Routes.ROBOT_IMAGE, Empty())
+    proc.terminate()
+    assert proc.wait(timeout=20) == 0
+    files = list(tmp_path.glob("sim-*.rrd"))
+    assert len(files) == 1 and files[0].stat().st_size > 1000

@@ -49,6 +49,9 @@ ARM_RGB = (0.85, 0.45, 0.15)
 MAGNET_RGB = (0.6, 0.1, 0.1)
 """Electromagnet disc under the quill."""
 
+RENDER_SLICES = 24
+"""Cylinder/disc polygon sides; with 2 stacks a frame costs ~4 ms instead of ~12 ms here."""
+
 HEADLIGHT_AMBIENT = 0.45
 """Headlight ambient term: with diffuse 0.55 a face toward the camera shows its albedo."""
 HEADLIGHT_DIFFUSE = 0.55
@@ -375,7 +378,8 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
   <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"
             fovy="{cam.fovy_deg:.12g}"/>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="{RENDER_SLICES}" numstacks="2"
+             numquads="1"/>
     <headlight ambient="{_f(*(3 * [HEADLIGHT_AMBIENT]))}"
                diffuse="{_f(*(3 * [HEADLIGHT_DIFFUSE]))}" specular="0 0 0"/>
     <map znear="0.05" zfar="20"/>

@@ -12,6 +12,8 @@ import math
 import os
 from dataclasses import dataclass, field
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before MuJoCo picks a GL backend
+
 import mujoco
 import numpy as np
 
@@ -19,8 +21,6 @@ from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.sim import model as sim_model
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 SETTLE_S = 0.25
 """The last setpoint is held this long before a trajectory counts as done."""
