@@ -164,3 +164,18 @@ def test_reset_uses_reserve_and_faults_when_exhausted(world: World) -> None:
     with pytest.raises(SimError) as err:
         world.reset("8/8/8/8/8/8/8/PPPPPPPPP w - - 0 1")
     assert err.value.code == "invalid_fen"
+
+
+def test_camera_offset_moves_the_image_and_sizes_are_configurable() -> None:
+    shifted = sim_model.CameraConfig(offset_xyz_m=(0.005, 0.0, 0.0),
+                                     offset_rpy_rad=(0.0, 0.0, math.radians(1.0)))
+    wide = sim_model.CameraConfig(width_px=320, height_px=240, rgb=True)
+    images = []
+    for cam in (sim_model.CameraConfig(), shifted, wide):
+        w = World(SimConfig(camera=cam))
+        w.reset(START_FEN)
+        images.append(w.render())
+        w.close()
+    assert images[1].shape == images[0].shape
+    assert np.abs(images[1].astype(int) - images[0]).mean() > 2
+    assert images[2].shape == (240, 320, 3)

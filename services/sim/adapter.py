@@ -66,6 +66,7 @@ class SimAdapter:
         self._sleep = sleep
         self._clock = clock
         self._next_state_s = 0.0
+        self._arms_logged_s = -1.0
         s = service
         s.serve_route(keys.Routes.ROBOT_READY, self.on_ready)
         s.serve_route(keys.Routes.ROBOT_IMAGE, self.on_image)
@@ -195,8 +196,8 @@ class SimAdapter:
         """Publish both arms' states (and log them)."""
         for arm in g.ARMS:
             self.service.publish(keys.Routes.ARM_STATE, self.world.arm_state(arm), arm=arm)
-        if self.rerun_enabled:
-            self._log_arms()
+        if self.rerun_enabled and self.world.time_s != self._arms_logged_s:
+            self._log_arms()  # idle ticks repeat the same sim time: log once
 
     def tick(self) -> None:
         """Idle-time work: arm states at a steady wall rate even when nothing moves."""
@@ -243,6 +244,7 @@ class SimAdapter:
                                               labels=labels))
 
     def _log_arms(self) -> None:
+        self._arms_logged_s = self.world.time_s
         recording.set_sim_time(self.world.time_s)
         for arm, spec in g.ARMS.items():
             j = self.world.joints(arm)
