@@ -176,10 +176,6 @@ def _f(*values: float) -> str:
     return " ".join(f"{v:.12g}" for v in values)
 
 
-def _gray(v: float) -> str:
-    return _f(v, v, v, 1.0)
-
-
 def piece_visual_geoms(kind: str, color: str) -> list[str]:
     """MJCF <geom> elements (visual only) for one piece, in its body frame (base centre)."""
     spec = g.PIECES[kind]
