@@ -130,6 +130,10 @@ class BusPorts:
     def publish(self, state: GameState, image: Image | None) -> None:
         self.service.publish(Routes.GAME_STATE, state)
         recording.set_sim_time(state.stamp_s)
+        if recording.enabled():
+            rr.set_time("ply", sequence=state.ply)
+        recording.log("game/move", rr.TextLog(f"{state.ply} {state.last_move_uci} "
+                                              f"{state.last_move_san}"))
         recording.log("game/state", rr.TextLog(
             f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci}) -> {state.fen}"))
         recording.log("game/ply", rr.Scalars(float(state.ply)))

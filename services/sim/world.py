@@ -20,6 +20,7 @@ import numpy as np
 from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common import pieces
 from services.sim import model as sim_model
 
 SETTLE_S = 0.25
@@ -99,63 +100,16 @@ def _check_piece(name: str) -> str:
         raise SimError("unknown_piece", str(exc)) from None
 
 
-def parse_placement(fen: str) -> dict[str, tuple[str, str]]:
-    """FEN (or its placement field) -> square -> (colour, type); SimError naming the fault."""
-    letters = {"p": "pawn", "n": "knight", "b": "bishop", "r": "rook", "q": "queen", "k": "king"}
-    placement = fen.strip().split(" ")[0] if fen.strip() else ""
-    ranks = placement.split("/")
-    if len(ranks) != 8:
-        raise SimError("invalid_fen", f"FEN placement {placement!r} must have 8 ranks")
-    out: dict[str, tuple[str, str]] = {}
-    for i, text in enumerate(ranks):
-        rank = 8 - i
-        file = 0
-        for ch in text:
-            if ch.isdigit() and ch != "0":
-                file += int(ch)
-            elif ch.lower() in letters:
-                if file >= 8:
-                    raise SimError("invalid_fen", f"FEN rank {rank} {text!r} has over 8 files")
-                color = "white" if ch.isupper() else "black"
-                out[f"{g.FILES[file]}{rank}"] = (color, letters[ch.lower()])
-                file += 1
-            else:
-                raise SimError("invalid_fen", f"FEN rank {rank} {text!r}: bad character {ch!r}")
-        if file != 8:  # digits may overshoot, too
-            raise SimError("invalid_fen", f"FEN rank {rank} {text!r} does not have 8 files")
-    return out
-
-
-def assign_pieces(placement: dict[str, tuple[str, str]]) -> dict[str, str]:
-    """Square -> piece name: a start piece on its own start square first, then other start
-    pieces of that colour and type, then the reserve in order. Raises when one runs out."""
-    free = {n: (c, k) for n, (c, k, _) in g.START_PIECES.items()}
-    out: dict[str, str] = {}
-    for sq, (c, k) in placement.items():
-        for n, (c0, k0, s0) in g.START_PIECES.items():
-            if (c0, k0, s0) == (c, k, sq):
-                out[sq] = n
-                free.pop(n)
-    reserve = dict(g.RESERVE_PIECES)
-    for sq in sorted(placement):
-        if sq in out:
-            continue
-        c, k = placement[sq]
-        pick = next((n for n, ck in free.items() if ck == (c, k)), None)
-        if pick is not None:
-            free.pop(pick)
-        else:
-            pick = next((n for n, ck in reserve.items() if ck == (c, k)), None)
-            if pick is None:
-                have = sum(1 for ck in g.START_PIECES.values() if ck[:2] == (c, k))
-                have += sum(1 for ck in g.RESERVE_PIECES.values() if ck == (c, k))
-                need = sum(1 for v in placement.values() if v == (c, k))
-                raise SimError("reserve_exhausted",
-                               f"position needs {need} {c} {k}(s); the start set and reserve "
-                               f"hold {have}")
-            reserve.pop(pick)
-        out[sq] = pick
-    return out
+def board_assignment(fen: str) -> dict[str, str]:
+    """Square -> piece name for a FEN (services.common.pieces rule); SimError naming the fault."""
+    try:
+        placement = pieces.placement_of(fen)
+    except ValueError as exc:
+        raise SimError("invalid_fen", f"invalid FEN {fen!r}: {exc}") from None
+    try:
+        return pieces.assign_pieces(placement)
+    except pieces.PieceSetError as exc:
+        raise SimError("reserve_exhausted", str(exc)) from None
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -331,7 +285,7 @@ class World:
         """Set up a position: the start set first, then the reserve; others to the trays (start
         pieces, in the capturing arm's tray) or their reserve slots. Arms to rest, magnets off.
         Returns square -> piece name."""
-        assignment = assign_pieces(parse_placement(fen))
+        assignment = board_assignment(fen)
         for a in g.ARMS:
             self._exec[a] = None
             self._release(a)
