@@ -1,0 +1,57 @@
+"""The vision service's pure core: keeps the calibration, turns images into boards and moves.
+
+Calibration is computed on request (calibrate) or from the first image, and every image is
+checked against it: the board's corners are found again (cheap) and, when they moved more than
+config.max_corner_drift_px, the calibration is recomputed from that image.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.vision import calibration as calib
+from services.vision import inference
+from services.vision.config import VisionConfig
+from services.vision.squares import BoardImage, PieceModel
+
+
+class VisionCore:
+    """Calibration state plus the three operations of the service."""
+
+    def __init__(self, config: VisionConfig | None = None):
+        self.config = config or VisionConfig()
+        self.model: PieceModel | None = None
+        self.recalibrations = 0
+        """How many times an image forced a new calibration (for logs)."""
+
+    def calibrate(self, gray: np.ndarray) -> calib.Calibration:
+        """Find the board in this image and rebuild the piece model; CalibrationError if not."""
+        cal = calib.calibrate(gray, self.config)
+        self.model = PieceModel(cal, self.config)
+        return cal
+
+    def board_image(self, gray: np.ndarray) -> BoardImage:
+        """Check the calibration on this image (recalibrating if the board moved), warp and
+        normalize it."""
+        if self.model is None or self.model.cal.image_shape != gray.shape:
+            self.calibrate(gray)
+        else:
+            try:
+                drift = calib.corner_drift_px(gray, self.model.cal)
+            except calib.CalibrationError:
+                drift = 0.0  # board partly hidden (an arm?): keep the last good calibration
+            if drift > self.config.max_corner_drift_px:
+                self.calibrate(gray)
+                self.recalibrations += 1
+        assert self.model is not None
+        return BoardImage.from_canonical(self.model, calib.warp(gray, self.model.cal))
+
+    def detect_move(self, fen_before: str, before: np.ndarray,
+                    after: np.ndarray) -> inference.MoveResult:
+        """The legal move between two images, or a desync."""
+        return inference.detect_move(fen_before, self.board_image(before),
+                                     self.board_image(after))
+
+    def read_board(self, gray: np.ndarray) -> str:
+        """FEN placement field seen in one image."""
+        return inference.placement_fen(inference.read_placement(self.board_image(gray)))

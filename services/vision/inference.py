@@ -1,0 +1,181 @@
+"""Move inference and full-board reads on top of the per-square fits (squares.py).
+
+A legal move is scored by how much better its predicted after-board explains the after image than
+"nothing happened" does, summed over the squares the move changes (python-chess's piece maps
+before and after the move: two squares for a normal move or capture, three for en passant, four
+for castling; a promotion's new piece is scored with its own type's template). The best move is
+accepted only when it also explains everything that changed: every piece it puts down is seen,
+every piece it lifts is gone, and no change between the two images lies outside the squares it
+touches. Otherwise the reply is a desync naming the squares where the images changed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import chess
+import cv2
+import numpy as np
+
+from services.common import geometry as g
+from services.common.chess_moves import PIECE_TYPE_NAMES
+from services.vision.squares import SQUARES, BoardImage
+
+MID_HEIGHT_M = 0.035
+"""Height at which a change blob is traced back to its square (about half a piece)."""
+
+
+@dataclass(frozen=True)
+class MoveResult:
+    """What detect_move found."""
+
+    move_uci: str | None
+    """Chosen move; None on desync."""
+    confidence: float
+    runner_up_uci: str | None
+    runner_up_confidence: float
+    desync_squares: tuple[str, ...]
+    reason: str
+    scores: dict[str, float]
+    """Score of every legal move (loss reduction, normalized gray squared x pixels)."""
+    change_map: np.ndarray
+    """Per-pixel absolute normalized difference after - before (canonical)."""
+
+
+def _hyp(piece: chess.Piece | None) -> tuple[str, str] | None:
+    if piece is None:
+        return None
+    return ("white" if piece.color == chess.WHITE else "black"), PIECE_TYPE_NAMES[piece.piece_type]
+
+
+def _gain(img: BoardImage, square: str, h: tuple[str, str] | None) -> float:
+    return 0.0 if h is None else img.fit(square, *h).gain
+
+
+def changed_squares(board: chess.Board, move: chess.Move) -> dict[str, tuple[
+        tuple[str, str] | None, tuple[str, str] | None]]:
+    """Square -> (piece before, piece after) for every square the move changes."""
+    before = board.piece_map()
+    after_board = board.copy(stack=False)
+    after_board.push(move)
+    after = after_board.piece_map()
+    out = {}
+    for sq in set(before) | set(after):
+        if before.get(sq) != after.get(sq):
+            out[chess.square_name(sq)] = (_hyp(before.get(sq)), _hyp(after.get(sq)))
+    return out
+
+
+def change_blobs(before: BoardImage, after: BoardImage, min_area_px: int,
+                 threshold: float, ignore: np.ndarray | None = None) -> list[np.ndarray]:
+    """Connected regions where the two images differ (boolean masks), larger than min_area_px."""
+    diff = np.abs(after.normalized - before.normalized) > threshold
+    if ignore is not None:
+        diff &= ~ignore
+    diff = cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(diff, connectivity=8)
+    return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area_px]
+
+
+def blob_squares(img: BoardImage, blob: np.ndarray) -> list[str]:
+    """Squares holding at least a quarter of a change blob, traced back to the board at half a
+    piece's height (a tall piece's top leans away from the camera's nadir)."""
+    cal = img.model.cal
+    vs, us = np.nonzero(blob)
+    x, y = cal.canonical_to_board(us.astype(np.float64), vs.astype(np.float64))
+    cx, cy, cz = cal.camera_m
+    k = (cz - MID_HEIGHT_M) / cz
+    x, y = cx + (x - cx) * k, cy + (y - cy) * k
+    names = [g.square_at(float(a), float(b)) for a, b in zip(x, y, strict=True)]
+    counts: dict[str, int] = {}
+    for s in names:
+        if s is not None:
+            counts[s] = counts.get(s, 0) + 1
+    total = max(len(names), 1)
+    return sorted(s for s, c in counts.items() if c >= 0.25 * total)
+
+
+def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveResult:
+    """Choose the legal move that best explains before -> after, or report a desync."""
+    config = before.model.config
+    board = chess.Board(fen_before)
+    change = np.abs(after.normalized - before.normalized)
+    scores: dict[str, float] = {}
+    anatomy: dict[str, dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]] = {}
+    for move in board.legal_moves:
+        ch = changed_squares(board, move)
+        anatomy[move.uci()] = ch
+        scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
+                                 for s, (b, a) in ch.items())
+    min_area = int(config.min_change_area_frac * config.px_per_square ** 2)
+    all_blobs = change_blobs(before, after, min_area, config.change_threshold)
+    changed = sorted({s for blob in all_blobs for s in blob_squares(after, blob)})
+
+    def desync(reason: str, best: str | None = None, runner: str | None = None
+               ) -> MoveResult:
+        return MoveResult(None, 0.0, best, 0.0, tuple(changed), reason, scores, change)
+
+    if not scores:
+        return desync("no legal move in the position")
+    ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
+    best = ranked[0]
+    s1 = scores[best]
+    s2 = scores[ranked[1]] if len(ranked) > 1 else 0.0
+    if s1 <= 0:
+        return desync("nothing changed that a legal move explains" if changed
+                      else "no change between the images", best)
+    # Does the best move explain everything?
+    bad: list[str] = []
+    explained = np.zeros(change.shape, bool)
+    for s, (b, a) in anatomy[best].items():
+        if a is not None:
+            loc = after.fit(s, *a)
+            if loc.ratio < config.present_frac:
+                bad.append(s)
+            explained |= after.silhouette_mask(s, a[1], loc.shift_px)
+        if b is not None:
+            loc_b = before.fit(s, *b)
+            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px)
+            if a is None and after.fit(s, *b).ratio >= config.present_frac:
+                bad.append(s)
+    left = change_blobs(before, after, min_area, config.change_threshold, ignore=explained)
+    extra = sorted({s for blob in left for s in blob_squares(after, blob)})
+    if bad or extra:
+        what = []
+        if bad:
+            what.append(f"{best} does not fit {', '.join(sorted(set(bad)))}")
+        if extra:
+            what.append(f"changes at {', '.join(extra)} that {best} does not explain")
+        return desync("; ".join(what), best)
+    conf = float(np.clip((s1 - max(s2, 0.0)) / s1, 0.0, 1.0))
+    runner = ranked[1] if len(ranked) > 1 else None
+    return MoveResult(best, conf, runner, float(np.clip(max(s2, 0.0) / s1, 0.0, 1.0)), (),
+                      "", scores, change)
+
+
+def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
+    """Square -> (colour, type) for every square where a piece explains the image."""
+    out: dict[str, tuple[str, str]] = {}
+    for sq in SQUARES:
+        h, _ = img.read_square(sq)
+        if h is not None:
+            out[sq] = h
+    return out
+
+
+def placement_fen(placement: dict[str, tuple[str, str]]) -> str:
+    """FEN placement field of a square -> (colour, type) map."""
+    board = chess.Board(None)
+    types = {v: k for k, v in PIECE_TYPE_NAMES.items()}
+    for sq, (c, t) in placement.items():
+        board.set_piece_at(chess.parse_square(sq), chess.Piece(types[t], c == "white"))  # type: ignore[index]
+    return board.board_fen()
+
+
+def mismatched_squares(placement_field: str, expected_fen: str) -> tuple[str, ...]:
+    """Squares whose piece differs between a read placement and an expected FEN."""
+    a = chess.Board(None)
+    a.set_board_fen(placement_field)
+    b = chess.Board(None)
+    b.set_board_fen(expected_fen.split(" ")[0])
+    return tuple(chess.square_name(s) for s in chess.SQUARES if a.piece_at(s) != b.piece_at(s))

@@ -1,0 +1,274 @@
+"""Per-square reading of the canonical board: is a piece there, which colour, which type.
+
+The model is a prediction of what a piece looks like from the calibrated camera: its footprint
+(config.PieceSetLook) lifted to its height, so its top appears shifted away from the camera's
+nadir (tall pieces near the edge lean into the next square), its side walls between base and top.
+Everything else shows the empty board (light / dark squares, the frame).
+
+Gray levels are normalized per image from the board itself: dark square = 0, light square = 1
+(medians over the squares' visible parts), so a lighting change cancels out.
+
+A hypothesis "piece P on square s" is scored by its gain: how much better it explains the pixels
+it covers than the empty board does, with a capped squared loss per pixel:
+    gain = sum over P's pixels of  min((n - e)^2, c^2) - min((n - v)^2, c^2)
+(n: image, e: empty board, v: P's predicted gray). The gain is maximized over small shifts (pieces
+stand up to ~8 mm off centre), and compared with the ideal gain (a perfect image) so that a
+hypothesis "explains" a square when it reaches a share of what it could.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from services.common import geometry as g
+from services.vision.calibration import HALF_PLATE_M, Calibration
+from services.vision.config import VisionConfig
+
+SUPERSAMPLE = 4
+SQUARES: tuple[str, ...] = tuple(f + r for r in g.RANKS for f in g.FILES)
+Hypothesis = tuple[str, str]
+"""(colour, type) of a piece."""
+HYPOTHESES: tuple[Hypothesis, ...] = tuple((c, t) for c in g.COLORS for t in g.PIECE_TYPES)
+
+
+@dataclass(frozen=True)
+class Template:
+    """Where a piece of one type on one square shows in the canonical image (coverage 0..1)."""
+
+    u0: int
+    """Window's first column."""
+    v0: int
+    """Window's first row."""
+    top: np.ndarray
+    """Top face (without the marker)."""
+    marker: np.ndarray
+    """Marker disc on the top (queen), zeros otherwise."""
+    side: np.ndarray
+    """Side walls: silhouette minus top."""
+
+    @property
+    def silhouette(self) -> np.ndarray:
+        """Everything of the piece that shows."""
+        return np.clip(self.top + self.marker + self.side, 0.0, 1.0)
+
+
+def _raster(polys: list[np.ndarray], u0: int, v0: int, shape: tuple[int, int]) -> np.ndarray:
+    """Coverage of a union of polygons (canonical px coordinates) in a window, antialiased."""
+    ss = SUPERSAMPLE
+    canvas = np.zeros((shape[0] * ss, shape[1] * ss), np.uint8)
+    for p in polys:
+        q = np.stack([(p[:, 0] - u0 + 0.5) * ss - 0.5, (p[:, 1] - v0 + 0.5) * ss - 0.5], axis=1)
+        cv2.fillPoly(canvas, [np.round(q * 16).astype(np.int32)], 255, cv2.LINE_8, shift=4)
+    out = cv2.resize(canvas.astype(np.float32) / 255.0, (shape[1], shape[0]),
+                     interpolation=cv2.INTER_AREA)
+    return out
+
+
+def _empty_board(cal: Calibration, config: VisionConfig) -> np.ndarray:
+    """The empty board's normalized gray in the canonical image: squares, frame, table."""
+    look = config.look
+    ss = SUPERSAMPLE
+    n = cal.size_px * ss
+    idx = (np.arange(n) + 0.5) / ss - 0.5
+    x, _ = cal.canonical_to_board(idx, idx)
+    _, y = cal.canonical_to_board(idx, idx)
+    xx, yy = np.meshgrid(x, y)
+    out = np.full(xx.shape, look.normalized(look.table), np.float32)
+    plate = (np.abs(xx) <= HALF_PLATE_M) & (np.abs(yy) <= HALF_PLATE_M)
+    out[plate] = look.normalized(look.border)
+    half = 4 * g.SQUARE_M
+    inside = (np.abs(xx) < half) & (np.abs(yy) < half)
+    f = np.floor(xx / g.SQUARE_M + 4.0)
+    r = np.floor(yy / g.SQUARE_M + 4.0)
+    light = ((f + r) % 2 == 1)
+    out[inside & light] = 1.0
+    out[inside & ~light] = 0.0
+    return cv2.resize(out, (cal.size_px, cal.size_px), interpolation=cv2.INTER_AREA)
+
+
+class PieceModel:
+    """Templates of every type on every square for one calibration (built once per calibration)."""
+
+    def __init__(self, cal: Calibration, config: VisionConfig):
+        self.cal = cal
+        self.config = config
+        self.shift_px = int(np.ceil(config.shift_m / cal.m_per_px))
+        self.empty = _empty_board(cal, config)
+        self.light_mask, self.dark_mask = self._square_masks()
+        self._templates: dict[tuple[str, str], Template] = {}
+
+    def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels well inside light / dark squares (for the gray-level normalization)."""
+        e = self.empty
+        inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8), np.ones((5, 5), np.uint8))
+        plate = np.zeros_like(inner)
+        lo = int(round(self.cal.board_to_canonical(np.array(-4 * g.SQUARE_M),
+                                                   np.array(0.0))[0].item()))
+        hi = self.cal.size_px - lo
+        plate[lo:hi, lo:hi] = 1
+        inner &= plate
+        return (inner.astype(bool) & (e > 0.5)), (inner.astype(bool) & (e < 0.5))
+
+    def template(self, square: str, kind: str) -> Template:
+        """The template of a piece of `kind` standing centred on `square` (cached)."""
+        key = (square, kind)
+        cached = self._templates.get(key)
+        if cached is not None:
+            return cached
+        look = self.config.look
+        h = look.heights_m[kind]
+        cx, cy = g.square_center(square)
+        tops: list[np.ndarray] = []
+        hulls: list[np.ndarray] = []
+        for part in look.footprints[kind]:
+            pts = np.array(part, dtype=np.float64)
+            bu, bv = self.cal.board_to_canonical(cx + pts[:, 0], cy + pts[:, 1], 0.0)
+            tu, tv = self.cal.board_to_canonical(cx + pts[:, 0], cy + pts[:, 1], h)
+            top = np.stack([tu, tv], axis=1)
+            both = np.vstack([np.stack([bu, bv], axis=1), top]).astype(np.float32)
+            tops.append(top)
+            hulls.append(cv2.convexHull(both).reshape(-1, 2).astype(np.float64))
+        allp = np.vstack(hulls)
+        u0 = int(np.floor(allp[:, 0].min())) - 1
+        v0 = int(np.floor(allp[:, 1].min())) - 1
+        shape = (int(np.ceil(allp[:, 1].max())) - v0 + 2, int(np.ceil(allp[:, 0].max())) - u0 + 2)
+        top_cov = _raster(tops, u0, v0, shape)
+        sil = _raster(hulls, u0, v0, shape)
+        marker = np.zeros_like(top_cov)
+        if kind == "queen":
+            r = look.footprints["queen"][0][0][0] * look.queen_marker_frac
+            ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+            mu, mv = self.cal.board_to_canonical(cx + r * np.cos(ang), cy + r * np.sin(ang), h)
+            marker = np.minimum(_raster([np.stack([mu, mv], axis=1)], u0, v0, shape), top_cov)
+        t = Template(u0=u0, v0=v0, top=(top_cov - marker).astype(np.float32),
+                     marker=marker.astype(np.float32),
+                     side=np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32))
+        self._templates[key] = t
+        return t
+
+    def values(self, color: str) -> tuple[float, float, float]:
+        """Predicted normalized gray of a piece's top, marker and side walls."""
+        look = self.config.look
+        albedo = look.white_piece if color == "white" else look.black_piece
+        return (look.normalized(albedo), look.normalized(look.marker),
+                look.normalized(albedo * look.ambient))
+
+
+@dataclass(frozen=True)
+class Located:
+    """A hypothesis' best fit on a square."""
+
+    gain: float
+    """Loss reduction over the empty board, at the best shift."""
+    ideal: float
+    """What the gain would be on a perfect image at zero shift."""
+    shift_px: tuple[int, int]
+    """(du, dv) of the best fit."""
+
+    @property
+    def ratio(self) -> float:
+        """gain / ideal: about 1 when the piece is there, about 0 or below when not."""
+        return self.gain / self.ideal if self.ideal > 0 else 0.0
+
+
+@dataclass
+class BoardImage:
+    """One image on the canonical board, normalized, with cached hypothesis fits."""
+
+    model: PieceModel
+    canonical: np.ndarray
+    """Warped gray (0..255)."""
+    normalized: np.ndarray
+    """Dark square = 0, light square = 1."""
+    levels: tuple[float, float]
+    """Measured (dark, light) square gray."""
+    _gains: dict[float, np.ndarray] = field(default_factory=dict)
+    _fits: dict[tuple[str, str, str], Located] = field(default_factory=dict)
+    _ideal: dict[float, np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def from_canonical(cls, model: PieceModel, canonical: np.ndarray) -> BoardImage:
+        """Normalize a warped image by its own light and dark squares."""
+        dark = float(np.median(canonical[model.dark_mask]))
+        light = float(np.median(canonical[model.light_mask]))
+        if light - dark < 10.0:
+            raise ValueError(f"no light/dark square contrast (dark {dark:.0f}, light {light:.0f})")
+        norm = ((canonical - dark) / (light - dark)).astype(np.float32)
+        return cls(model=model, canonical=canonical, normalized=norm, levels=(dark, light))
+
+    def _gain_map(self, v: float) -> np.ndarray:
+        key = round(v, 4)
+        m = self._gains.get(key)
+        if m is None:
+            c2 = self.model.config.loss_cap ** 2
+            n, e = self.normalized, self.model.empty
+            m = (np.minimum((n - e) ** 2, c2) - np.minimum((n - v) ** 2, c2)).astype(np.float32)
+            self._gains[key] = m
+        return m
+
+    def _ideal_map(self, v: float) -> np.ndarray:
+        key = round(v, 4)
+        m = self._ideal.get(key)
+        if m is None:
+            c2 = self.model.config.loss_cap ** 2
+            m = np.minimum((v - self.model.empty) ** 2, c2).astype(np.float32)
+            self._ideal[key] = m
+        return m
+
+    def fit(self, square: str, color: str, kind: str) -> Located:
+        """Best fit of a `color` `kind` on `square` within the shift range (cached)."""
+        key = (square, color, kind)
+        hit = self._fits.get(key)
+        if hit is not None:
+            return hit
+        t = self.model.template(square, kind)
+        r = self.model.shift_px
+        vt, vm, vs = self.model.values(color)
+        w_side = self.model.config.side_weight
+        th, tw = t.top.shape
+        sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
+        score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
+        ideal = 0.0
+        zero = (slice(t.v0, t.v0 + th), slice(t.u0, t.u0 + tw))
+        for mask, v, w in ((t.top, vt, 1.0), (t.marker, vm, 1.0), (t.side, vs, w_side)):
+            if not mask.any():
+                continue
+            patch = self._gain_map(v)[sl]
+            score += w * cv2.matchTemplate(patch, mask, cv2.TM_CCORR)
+            ideal += w * float(np.sum(mask * self._ideal_map(v)[zero]))
+        # Prefer the centred fit among equals: a tiny penalty per pixel of shift.
+        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
+        score = score - 1e-3 * (np.abs(du) + np.abs(dv))
+        iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
+        loc = Located(gain=float(score[iv, iu]), ideal=ideal,
+                      shift_px=(int(iu) - r, int(iv) - r))
+        self._fits[key] = loc
+        return loc
+
+    def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
+                        dilate_px: int = 2) -> np.ndarray:
+        """Boolean canonical-size mask of a piece's silhouette at a shift (for change masks)."""
+        t = self.model.template(square, kind)
+        out = np.zeros(self.normalized.shape, np.uint8)
+        th, tw = t.top.shape
+        v0, u0 = t.v0 + shift_px[1], t.u0 + shift_px[0]
+        out[v0:v0 + th, u0:u0 + tw] = (t.silhouette > 0.2).astype(np.uint8)
+        if dilate_px > 0:
+            k = 2 * dilate_px + 1
+            out = cv2.dilate(out, np.ones((k, k), np.uint8))
+        return out.astype(bool)
+
+    def read_square(self, square: str) -> tuple[Hypothesis | None, Located | None]:
+        """The best-explaining piece on a square, or None when nothing explains enough."""
+        best: tuple[Hypothesis, Located] | None = None
+        for h in HYPOTHESES:
+            loc = self.fit(square, *h)
+            if best is None or loc.gain > best[1].gain:
+                best = (h, loc)
+        assert best is not None
+        if best[1].ratio < self.model.config.present_frac:
+            return None, best[1]
+        return best

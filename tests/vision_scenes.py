@@ -1,0 +1,146 @@
+"""Sim scenes for the vision tests and bench: seeded random legal games played by teleports.
+
+Each ply is done as a human hand would: a captured piece (the en-passant pawn too) goes `off`,
+the mover goes to its square, a castling rook follows, a promoting pawn goes `off` and a reserve
+piece of the new type is put on the square. Pieces that are put down can land up to
+`max_offset_m` off their square's centre: the World has no option for that, so `place_off_centre`
+edits the piece's free-joint qpos on world.model/world.data directly (then mj_forward).
+Camera pose error, sensor noise and lighting changes use the sim's own CameraConfig options.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import chess
+import mujoco
+import numpy as np
+
+from services.common import geometry as g
+from services.common.chess_moves import PIECE_TYPE_NAMES
+from services.sim import model as sim_model
+from services.sim.world import SimConfig, World
+
+PERTURBED_CAMERA = sim_model.CameraConfig(
+    offset_xyz_m=(0.004, -0.003, 0.003),
+    offset_rpy_rad=(math.radians(0.3), math.radians(-0.3), math.radians(1.0)),
+    noise_std=3.0, lighting_jitter=0.12)
+"""Camera 4-5 mm off, turned 1 degree about its axis and tilted 0.3 degree, noise 3 gray levels,
++-12 % light from frame to frame (so before and after images differ in lighting)."""
+
+
+@dataclass
+class Ply:
+    """One ply with its images."""
+
+    fen_before: str
+    move: chess.Move
+    before: np.ndarray
+    after: np.ndarray
+
+
+def make_world(perturbed: bool, seed: int = 0) -> World:
+    """A World with the nominal or the perturbed camera."""
+    cam = PERTURBED_CAMERA if perturbed else sim_model.CameraConfig()
+    return World(SimConfig(camera=cam, seed=seed))
+
+
+class Scene:
+    """A World plus the square -> piece-name map a human's hand keeps track of."""
+
+    def __init__(self, world: World, rng: random.Random, max_offset_m: float = 0.0):
+        self.world = world
+        self.rng = rng
+        self.max_offset_m = max_offset_m
+        self.names: dict[str, str] = {}
+        self.used_reserve: set[str] = set()
+
+    def reset(self, fen: str) -> None:
+        """Set up a position (pieces centred, then nudged when offsets are on)."""
+        self.names = dict(self.world.reset(fen))
+        self.used_reserve = {n for n in self.names.values() if n in g.RESERVE_PIECES}
+        for sq, n in self.names.items():
+            self.place_off_centre(n, sq)
+        mujoco.mj_forward(self.world.model, self.world.data)
+
+    def place_off_centre(self, name: str, square: str) -> None:
+        """Nudge a piece standing on `square` up to max_offset_m off its centre."""
+        if self.max_offset_m <= 0:
+            return
+        r = self.max_offset_m * math.sqrt(self.rng.random())
+        a = self.rng.uniform(0, 2 * math.pi)
+        x, y = g.square_center(square)
+        j = mujoco.mj_name2id(self.world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        adr = int(self.world.model.jnt_qposadr[j])
+        self.world.data.qpos[adr:adr + 2] = (x + r * math.cos(a), y + r * math.sin(a))
+
+    def put(self, name: str, square: str) -> None:
+        """Teleport a piece to a square (nudged)."""
+        self.world.teleport(name, square)
+        self.names[square] = name
+        self.place_off_centre(name, square)
+
+    def play(self, board: chess.Board, move: chess.Move) -> None:
+        """Carry out a legal move by teleports; `board` is the position before it."""
+        fr, to = chess.square_name(move.from_square), chess.square_name(move.to_square)
+        mover = self.names.pop(fr)
+        if board.is_en_passant(move):
+            cap = chess.square_name(chess.square(chess.square_file(move.to_square),
+                                                 chess.square_rank(move.from_square)))
+            self.world.teleport(self.names.pop(cap), "off")
+        elif board.is_capture(move):
+            self.world.teleport(self.names.pop(to), "off")
+        if move.promotion:
+            self.world.teleport(mover, "off")
+            color = "white" if board.turn == chess.WHITE else "black"
+            kind = PIECE_TYPE_NAMES[move.promotion]
+            mover = next(n for n, ck in g.RESERVE_PIECES.items()
+                         if ck == (color, kind) and n not in self.used_reserve)
+            self.used_reserve.add(mover)
+        self.put(mover, to)
+        if board.is_castling(move):
+            rank = chess.square_rank(move.from_square)
+            king_side = board.is_kingside_castling(move)
+            rf = chess.square_name(chess.square(7 if king_side else 0, rank))
+            rt = chess.square_name(chess.square(5 if king_side else 3, rank))
+            self.put(self.names.pop(rf), rt)
+        mujoco.mj_forward(self.world.model, self.world.data)
+
+
+def reserve_ok(board: chess.Board, move: chess.Move) -> bool:
+    """False for a promotion the reserve cannot supply (start set and reserve both used up)."""
+    if not move.promotion:
+        return True
+    color = board.turn
+    have = len(board.pieces(move.promotion, color))
+    start = {chess.QUEEN: 1, chess.ROOK: 2, chess.BISHOP: 2, chess.KNIGHT: 2}[move.promotion]
+    return have < start + g.RESERVE_COUNTS[PIECE_TYPE_NAMES[move.promotion]]
+
+
+def random_game_plies(world: World, *, seed: int, plies: int, max_offset_m: float = 0.0,
+                      ) -> Iterator[Ply]:
+    """Seeded random legal plies (restarting when a game ends), with before/after renders."""
+    rng = random.Random(seed)
+    scene = Scene(world, rng, max_offset_m)
+    board = chess.Board()
+    scene.reset(board.fen())
+    image = world.render()
+    for _ in range(plies):
+        moves = [m for m in board.legal_moves if reserve_ok(board, m)]
+        if board.is_game_over() or not moves or board.ply() > 160:
+            board = chess.Board()
+            scene.reset(board.fen())
+            image = world.render()
+            moves = list(board.legal_moves)
+        # Prefer the interesting moves now and then so every kind shows up.
+        special = [m for m in moves if board.is_capture(m) or board.is_castling(m) or m.promotion]
+        move = rng.choice(special) if special and rng.random() < 0.4 else rng.choice(moves)
+        fen = board.fen()
+        scene.play(board, move)
+        after = world.render()
+        yield Ply(fen, move, image, after)
+        board.push(move)
+        image = after
