@@ -62,19 +62,14 @@ fi
 export CHESSBOT_RECORDING_ID
 
 py=.venv/bin/python
-pids=()
+supervisor_pid=""
 cleanup() {
     local status=$?
     trap - EXIT INT TERM
-    for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
-    for _ in $(seq 1 100); do
-        alive=0
-        for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
-        [ "$alive" -eq 0 ] && break
-        sleep 0.1
-    done
-    for pid in "${pids[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
-    wait 2>/dev/null || true
+    if [ -n "$supervisor_pid" ]; then
+        kill -TERM "$supervisor_pid" 2>/dev/null || true
+        wait "$supervisor_pid" 2>/dev/null || true
+    fi
     if ls "$game_dir"/rrd/*.rrd >/dev/null 2>&1; then
         .venv/bin/rerun rrd merge "$game_dir"/rrd/*.rrd -o "$game_dir/recording.rrd" \
             >"$logs/rrd-merge.log" 2>&1 || echo "run_all: merging the recording failed, see $logs/rrd-merge.log" >&2
@@ -90,24 +85,31 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-start() {  # start NAME ARGS...: one service in the background, its output in logs/NAME.log
-    local name="$1"; shift
-    "$py" -m "services.$name" --bus "$bus_endpoint" "$@" >"$logs/$name.log" 2>&1 &
-    pids+=($!)
-}
-
-"$py" -m services.router --listen "$bus_endpoint" >"$logs/router.log" 2>&1 &
-pids+=($!)
-start sim --seed "$seed" --realtime "$realtime"
-start vision
-start planner
-start solver ${engine:+--engine "$engine"}
+# Every service runs under the supervisor, which restarts one that dies (issue 8).
+services=(
+    "router|-m services.router --listen $bus_endpoint"
+    "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime"
+    "vision|-m services.vision --bus $bus_endpoint"
+    "planner|-m services.planner --bus $bus_endpoint"
+    "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}"
+)
+"$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
+import json, shlex, sys
+logs, py, *entries = sys.argv[1:]
+services = []
+for entry in entries:
+    name, args = entry.split("|", 1)
+    services.append({"name": name, "argv": [py, *shlex.split(args)], "log": f"{logs}/{name}.log"})
+print(json.dumps({"services": services, "max_restarts": 5}, indent=1))
+PY
+"$py" -m services.supervisor --spec "$logs/supervisor.json" >"$logs/supervisor.log" 2>&1 &
+supervisor_pid=$!
 
 if [ "$serve" -eq 1 ]; then
     echo "run_all: services up on $bus_endpoint; Ctrl-C stops them"
-    wait -n "${pids[@]}" || true
-    echo "run_all: a service exited; stopping" >&2
-    exit 1
+    wait "$supervisor_pid" || true
+    supervisor_pid=""
+    exit 0
 fi
 
 echo "run_all: playing; outputs in $game_dir" >&2

@@ -121,6 +121,9 @@ class FakePorts:
     def publish(self, state: GameState, image: Image | None) -> None:
         self.published.append(state)
 
+    def notes(self) -> list[str]:
+        return []
+
 
 def test_loop_advances_on_a_confirmed_move_and_reports_it() -> None:
     game = Game.new()

@@ -24,10 +24,14 @@ from services.conductor.game import Game
 from services.conductor.loop import (
     Conductor,
     GameFault,
+    ServiceLost,
     Sides,
     placement_errors_mm,
     ply_targets,
 )
+
+MAX_RECOVERIES = 5
+"""Re-synchronisations with a restarted robot before the game gives up."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
                               on_ply=lambda row: print(progress_line(row), flush=True),
                               on_prompt_error=lambda text: print(text, flush=True))
         persistence.save(out, game, headers)
+        recoveries = 0
         while True:
             over = game.over()
             if over is not None:
@@ -204,6 +209,17 @@ def run(args: argparse.Namespace) -> int:
                 break
             try:
                 conductor.play_ply()
+            except ServiceLost as exc:
+                recoveries += 1
+                if recoveries > MAX_RECOVERIES:
+                    raise GameFault(f"gave up after {MAX_RECOVERIES} recoveries: {exc}"
+                                    ) from None
+                note = f"ply {game.ply + 1}: {exc}; re-synchronised with the robot"
+                print(f"fault: {note}", flush=True)
+                game.record.faults.append(note)
+                conductor.carried_faults.append(note)
+                ports.wait_ready(args.ready_timeout)
+                resume(ports, game)
             finally:
                 persistence.save(out, game, headers)
         persistence.save(out, game, headers)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import rerun as rr
@@ -28,9 +29,11 @@ from schemas.messages import (
 )
 from services.common import recording
 from services.common.bus import BusError, Service
-from services.conductor.loop import GameFault
+from services.conductor.loop import GameFault, ServiceLost
 
 SERVICE_NAME = "conductor"
+LOST_CODES = ("no_reply", "timeout")
+"""BusError codes that mean the service is gone (not that it refused the request)."""
 
 
 @dataclass(frozen=True)
@@ -46,18 +49,41 @@ class BusPorts:
     """Ports implemented with bus requests; every failure becomes a GameFault with a reason."""
 
     def __init__(self, service: Service, engine: EngineSettings, *,
-                 request_timeout_s: float = 30.0):
+                 request_timeout_s: float = 30.0, retry_window_s: float = 60.0,
+                 sleep: Callable[[float], None] = time.sleep):
         self.service = service
         self.engine = engine
         self.timeout_s = request_timeout_s
+        self.retry_window_s = retry_window_s
+        self._sleep = sleep
+        self.retries: list[str] = []
+        """One line per retried request since the caller last cleared it (for the report)."""
 
     def _ask(self, route: Routes, payload: object, *, timeout_s: float | None = None,
-             arm: str | None = None) -> object:
-        try:
-            return self.service.request(route, payload,  # type: ignore[arg-type]
-                                        timeout_s=timeout_s or self.timeout_s, arm=arm)
-        except BusError as exc:
-            raise GameFault(f"{route.value.pattern}: {exc}") from None
+             arm: str | None = None, stateful: bool = False) -> object:
+        """One request. A service that does not answer (dead, restarting) is retried with
+        bounded backoff — unless the request changes the robot (`stateful`): a restarted robot
+        has lost its board, so the loop must re-synchronise instead (ServiceLost)."""
+        deadline = time.monotonic() + self.retry_window_s
+        delay = 0.5
+        while True:
+            try:
+                return self.service.request(route, payload,  # type: ignore[arg-type]
+                                            timeout_s=timeout_s or self.timeout_s, arm=arm)
+            except BusError as exc:
+                lost = exc.code in LOST_CODES
+                if lost and stateful:
+                    raise ServiceLost(f"{route.value.pattern}: {exc}") from None
+                if not lost or time.monotonic() + delay > deadline:
+                    raise GameFault(f"{route.value.pattern}: {exc}") from None
+                self.retries.append(f"retried {route.value.pattern} after: {exc}")
+                self._sleep(delay)
+                delay = min(8.0, delay * 2)
+
+    def notes(self) -> list[str]:
+        """Retries since the last call (they go into the ply's faults)."""
+        out, self.retries = self.retries, []
+        return out
 
     def wait_ready(self, timeout_s: float) -> ReadyReply:
         """Poll the robot's ready route until it answers ready (bounded)."""
@@ -80,10 +106,11 @@ class BusPorts:
         return reply
 
     def teleport(self, piece: str, space: str) -> None:
-        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space))
+        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space),
+                  stateful=True)
 
     def reset(self, fen: str) -> None:
-        self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen))
+        self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), stateful=True)
 
     def best_move(self, fen: str, color: str) -> BestMoveReply:
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
@@ -103,7 +130,7 @@ class BusPorts:
         duration = trajectory.points[-1].t_s if trajectory.points else 0.0
         # Generous: a real-time robot takes the trajectory's duration plus settling.
         reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, arm=trajectory.arm,
-                          timeout_s=self.timeout_s + 3.0 * duration)
+                          timeout_s=self.timeout_s + 3.0 * duration, stateful=True)
         return float(getattr(reply, "duration_s", duration))
 
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:

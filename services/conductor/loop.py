@@ -38,6 +38,10 @@ class GameFault(RuntimeError):
     """The game cannot go on; the text is the one-line reason."""
 
 
+class ServiceLost(GameFault):
+    """The robot stopped answering in the middle of a command: re-synchronise, then go on."""
+
+
 class Ports(Protocol):
     """What the loop needs from the rest of the system (the bus adapter implements it)."""
 
@@ -51,6 +55,7 @@ class Ports(Protocol):
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply: ...
     def truth(self) -> PiecePoses | None: ...
     def publish(self, state: GameState, image: Image | None) -> None: ...
+    def notes(self) -> list[str]: ...
 
 
 HumanInput = Callable[[chess.Board, str], str]
@@ -85,6 +90,8 @@ class Conductor:
         self.on_ply = on_ply
         self.on_prompt_error = on_prompt_error
         self.persist = persist
+        self.carried_faults: list[str] = []
+        """Faults seen since the last ply (a recovery), reported with the next ply."""
 
     def choose_robot_move(self) -> tuple[chess.Move, float]:
         """The robot's move and the solver's ms (0 for PGN moves)."""
@@ -152,7 +159,8 @@ class Conductor:
         t = time.perf_counter()
         detection = ports.detect(board.fen(), before, after)
         vision_ms = (time.perf_counter() - t) * 1000.0
-        faults: list[str] = []
+        faults: list[str] = [*self.carried_faults, *ports.notes()]
+        self.carried_faults = []
         san = board.san(move)
         if detection.move_uci != move.uci():
             seen = detection.move_uci or "no legal move"
