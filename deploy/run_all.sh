@@ -113,4 +113,16 @@ if [ "$serve" -eq 1 ]; then
 fi
 
 echo "run_all: playing; outputs in $game_dir" >&2
-"$py" -m services.conductor --bus "$bus_endpoint" "${conductor_args[@]}"
+# A conductor killed by a signal (crash, OOM, kill -9) is resumed from the game directory.
+for attempt in 1 2 3 4 5 6; do
+    set +e
+    "$py" -m services.conductor --bus "$bus_endpoint" "${conductor_args[@]}"
+    code=$?
+    set -e
+    if [ "$code" -le 128 ] || [ "$code" -eq 130 ] || [ "$attempt" -eq 6 ] \
+        || [ ! -f "$game_dir/state.json" ]; then
+        exit "$code"
+    fi
+    echo "run_all: the conductor died (exit $code); resuming from $game_dir" >&2
+    conductor_args=(--resume "$game_dir")
+done
