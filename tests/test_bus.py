@@ -85,3 +85,28 @@ def test_loopback_config_has_no_multicast() -> None:
     assert isinstance(conf, zenoh.Config)
     text = str(conf)
     assert "127.0.0.1" in text
+
+
+def test_two_clients_meet_only_through_the_router(bus_endpoint: str) -> None:
+    """Client-mode sessions never link directly: every message passes the router process."""
+    proc = subprocess.Popen([sys.executable, str(PEER), "--bus", bus_endpoint, "--mode",
+                             "client"])
+    options = BusOptions(connect=(bus_endpoint,), listen=(), mode="client")
+    try:
+        with bus.client_session(options) as session:
+            bus.wait_for_services(session, "cell0", ["peer"], timeout_s=30)
+            reply = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
+                                timeout_s=5)
+            assert reply.ready
+            assert list(session.info.peers_zid()) == []  # no direct link to the peer
+            assert len(list(session.info.routers_zid())) == 1
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
+
+
+def test_deploy_configs_parse() -> None:
+    root = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
+    for name in ("router.json5", "service.json5"):
+        conf = zenoh.Config.from_file(str(root / name))
+        assert "192.0.2.10" in str(conf)
