@@ -136,7 +136,7 @@ class Conductor:
         color = "white" if board.turn == chess.WHITE else "black"
         actor = self.sides.actor(board.turn)
         before = ports.image()
-        solver_ms = plan_ms = motion_s = 0.0
+        solver_ms = plan_ms = motion_s = execute_wall_s = 0.0
         if actor == "robot":
             move, solver_ms = self.choose_robot_move()
             slot, reserve = game.robot_plan_inputs(move)
@@ -151,7 +151,9 @@ class Conductor:
         if self.persist:
             self.persist()  # write-ahead: a crash from here on is resumed knowing the move
         if actor == "robot":
+            t = time.perf_counter()
             motion_s = ports.execute(plan.trajectory)
+            execute_wall_s = time.perf_counter() - t
         else:
             for tp in game.hand_teleports(move):
                 ports.teleport(tp.piece, tp.space)
@@ -186,6 +188,7 @@ class Conductor:
             "fen_after": game.fen,
             "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
                        "plan_ms": round(plan_ms, 2), "motion_s": round(motion_s, 3),
+                       "execute_wall_s": round(execute_wall_s, 3),
                        "wall_s": round(time.perf_counter() - started, 3)},
             "placement_error_mm": errors,
             "faults": faults,
