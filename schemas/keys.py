@@ -61,6 +61,8 @@ class Routes(Enum):
     VISION_READ_BOARD = Route("vision/read_board", m.ReadBoardRequest, m.ReadBoardReply)
     VISION_CALIBRATE = Route("vision/calibrate", m.Image, m.CalibrateReply)
     GAME_STATE = Route("game/state", None, m.GameState)
+    GATEWAY_INBOUND_STATS = Route("gateway/inbound/stats", m.Empty, m.GatewayStats)
+    GATEWAY_HARDWARE_STATS = Route("gateway/hardware/stats", m.Empty, m.GatewayStats)
 
 
 @dataclass(frozen=True)

@@ -478,10 +478,46 @@ class CalibrateReply(Message):
     """Why calibration failed."""
 
 
+# --- gateway ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class GatewayStats(Message):
+    """Counters of a UDP gateway since it started (inbound: what it executed; hardware: what
+    it sent). Tests compare `commands_executed` with the distinct commands a controller sent."""
+
+    KIND = "gateway_stats"
+    role: Literal["inbound", "hardware"]
+    """Which gateway answers."""
+    datagrams_received: int = 0
+    """UDP datagrams received (requests inbound, replies on hardware)."""
+    commands_executed: int = 0
+    """Inbound: commands handed to the robot's bus routes (each tagged seq at most once)."""
+    executed_by_command: dict[str, int] = field(default_factory=dict)
+    """Inbound: commands_executed split by command letter (r, i, p, a, m)."""
+    errors_sent: int = 0
+    """Inbound: `err` replies sent (bad datagrams and refused commands)."""
+    duplicates_ignored: int = 0
+    """Inbound: copies of a command still executing, dropped."""
+    replies_replayed: int = 0
+    """Inbound: stored replies sent again for an already executed seq."""
+    commands_sent: int = 0
+    """Hardware: distinct tagged commands sent."""
+    datagrams_sent: int = 0
+    """Hardware: datagrams sent, resends included."""
+    resends: int = 0
+    """Hardware: resends after a silence."""
+    stray_replies: int = 0
+    """Hardware: replies dropped (another seq, unparsable)."""
+    timeouts: int = 0
+    """Hardware: commands that got no reply before their deadline."""
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ErrorReply, OkReply, Empty, BoardState, BestMoveRequest, BestMoveReply, GameState,
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
+    GatewayStats,
 )
 """Every message type, for JSON Schema export."""

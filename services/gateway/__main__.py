@@ -1,0 +1,137 @@
+"""`python -m services.gateway inbound|hardware`: the paper's UDP protocol <-> the bus.
+
+    inbound   a UDP controller drives the sim: listens on --udp-listen (default
+              127.0.0.1:8555), a bus client of the robot routes (liveliness "gateway-inbound").
+    hardware  the sim's place on the bus (liveliness "gateway-hardware"): serves the robot
+              routes and drives the robot at --robot udp://HOST:PORT from --local-port 8556.
+
+Bus flags (--bus, --cell, ...) are the same as every service's; the UDP address flag is
+`--udp-listen` because `--listen` is already the Zenoh listen endpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import sys
+import time
+
+from services.common import bus
+
+DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
+DEFAULT_ROBOT = "udp://127.0.0.1:8555"
+DEFAULT_LOCAL_PORT = 8556
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: want HOST:PORT")
+    return host, int(port)
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m services.gateway", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    bus.add_bus_arguments(p)
+    p.add_argument("role", choices=("inbound", "hardware"))
+    p.add_argument("--udp-listen", type=_host_port, default=_host_port(DEFAULT_UDP_LISTEN),
+                   help="inbound: UDP address to listen on (default %(default)s)")
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help="hardware: the robot's UDP address (default %(default)s)")
+    p.add_argument("--local-host", default="127.0.0.1",
+                   help="hardware: local address to send from (default %(default)s)")
+    p.add_argument("--local-port", type=int, default=DEFAULT_LOCAL_PORT,
+                   help="hardware: local UDP port (default %(default)s; 0: any free port)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback UDP address (off by default: loopback only)")
+    p.add_argument("--tolerance-mm", type=float, default=2.0,
+                   help="hardware: path-following tolerance of the `a` stream")
+    p.add_argument("--resend-s", type=float, default=0.2,
+                   help="hardware: resend a command after this much silence")
+    p.add_argument("--move-deadline-s", type=float, default=120.0,
+                   help="hardware: give up on one `a` after this long")
+    p.add_argument("--command-deadline-s", type=float, default=10.0,
+                   help="hardware: give up on r, i, p, m after this long")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def run_inbound(args: argparse.Namespace) -> int:
+    from services.gateway.inbound import InboundGateway
+
+    if not _is_loopback(args.udp_listen[0]) and not args.allow_remote:
+        print(f"gateway: {args.udp_listen[0]} is not loopback; pass --allow-remote",
+              file=sys.stderr)
+        return 2
+    with bus.Service("gateway-inbound", bus.options_from_args(args)) as service:
+        try:
+            gateway = InboundGateway(service, args.udp_listen)
+        except OSError as exc:
+            print(f"gateway: cannot listen on {args.udp_listen}: {exc}", file=sys.stderr)
+            return 1
+        service.install_signal_handlers()
+        gateway.start()
+        host, port = gateway.address
+        logging.getLogger("chessbot.gateway").info("inbound: UDP on %s:%d", host, port)
+        print(f"gateway inbound: listening on udp://{host}:{port}", flush=True)
+        try:
+            service.serve()
+        finally:
+            gateway.close()
+    return 0
+
+
+def run_hardware(args: argparse.Namespace) -> int:
+    from services.gateway.hardware import HardwareAdapter, UdpChannel, UdpRobot, parse_robot_url
+    from services.gateway.reliability import Link
+
+    try:
+        robot_addr = parse_robot_url(args.robot)
+    except ValueError as exc:
+        print(f"gateway: {exc}", file=sys.stderr)
+        return 2
+    if not args.allow_remote and not (_is_loopback(robot_addr[0])
+                                      and _is_loopback(args.local_host)):
+        print("gateway: the robot or the local address is not loopback; pass --allow-remote",
+              file=sys.stderr)
+        return 2
+    try:
+        channel = UdpChannel(robot_addr, (args.local_host, args.local_port))
+    except OSError as exc:
+        print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}",
+              file=sys.stderr)
+        return 1
+    link = Link(channel.send, channel.receive, time.monotonic,
+                first_seq=int(time.time() * 1000), resend_s=args.resend_s)
+    robot = UdpRobot(link, move_deadline_s=args.move_deadline_s,
+                     command_deadline_s=args.command_deadline_s)
+    try:
+        with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
+            HardwareAdapter(robot, service, channel=channel, tolerance_m=args.tolerance_mm / 1e3)
+            service.install_signal_handlers()
+            print(f"gateway hardware: robot {args.robot} from udp://{args.local_host}:"
+                  f"{channel.sock.getsockname()[1]}", flush=True)
+            service.serve()
+    finally:
+        channel.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level,
+                        format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s")
+    return run_inbound(args) if args.role == "inbound" else run_hardware(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,331 @@
+"""Hardware gateway: takes the sim's place on the bus and drives a robot over the UDP protocol.
+
+The robot routes are the sim's (ready, image, teleport, reset, trajectory, move_to, magnet;
+arm states are published from the commanded poses); SIM_TRUTH is deliberately not served, since
+real hardware has no ground truth and nothing in the game may depend on it.
+
+Every command goes out tagged, one at a time (the paper's send_commands waits for each
+acknowledgement): `Link.exchange` resends it until its tagged reply comes. A trajectory becomes
+the `a`/`m` sequence of services.gateway.subsample; reset becomes the `p` sequence of
+services.gateway.reset (on real hardware: a person sets the board up, the robot acknowledges).
+"""
+
+from __future__ import annotations
+
+import base64
+import logging
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import urlsplit
+
+from schemas import keys
+from schemas.codec import Message
+from schemas.messages import (
+    ArmState,
+    ArmTrajectory,
+    Empty,
+    GatewayStats,
+    Image,
+    MagnetCommand,
+    MoveToPointCommand,
+    OkReply,
+    ReadyReply,
+    ResetCommand,
+    TeleportCommand,
+    TrajectoryDone,
+)
+from services.common import bus
+from services.common import geometry as g
+from services.common import kinematics as kin
+from services.common.pieces import PieceSetError
+from services.gateway import protocol as proto
+from services.gateway.reliability import Address, Link, LinkTimeout
+from services.gateway.reset import reset_teleports
+from services.gateway.subsample import TOLERANCE_M, MagnetStep, MoveStep, subsample
+
+log = logging.getLogger("chessbot.gateway.hardware")
+
+SOCKET_BUFFER_BYTES = 1 << 20
+"""SO_RCVBUF / SO_SNDBUF: an image reply and its duplicates fit."""
+RESEND_S = 0.2
+"""Resend a command after this much silence."""
+COMMAND_DEADLINE_S = 10.0
+"""Give up on r, i, p, m after this long without the tagged reply."""
+MOVE_DEADLINE_S = 120.0
+"""Give up on one `a` after this long (a real arm moves at its own pace)."""
+
+
+def parse_robot_url(url: str) -> Address:
+    """`udp://HOST:PORT` -> (host, port); ValueError naming what is wrong."""
+    parts = urlsplit(url)
+    if parts.scheme != "udp" or not parts.hostname or parts.port is None:
+        raise ValueError(f"robot address {url!r}: want udp://HOST:PORT")
+    return parts.hostname, parts.port
+
+
+class UdpChannel:
+    """A UDP socket bound to the local port, talking to one robot address; datagrams from any
+    other address are ignored."""
+
+    def __init__(self, robot: Address, local: Address):
+        self.robot = (socket.gethostbyname(robot[0]), robot[1])
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
+        self.sock.bind(local)
+        self.received = 0
+
+    def send(self, datagram: bytes) -> None:
+        self.sock.sendto(datagram, self.robot)
+
+    def receive(self, timeout_s: float) -> bytes | None:
+        end = time.monotonic() + timeout_s
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self.sock.settimeout(left)
+            try:
+                data, sender = self.sock.recvfrom(65535)
+            except TimeoutError:
+                return None
+            if (sender[0], sender[1]) == self.robot:
+                self.received += 1
+                return bytes(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class RobotRefused(Exception):
+    """The robot answered `err`, or did not answer; `code` as in the reply."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+@dataclass
+class _ArmPose:
+    xyz: tuple[float, float, float] | None = None
+    magnet_on: bool = False
+
+
+class UdpRobot:
+    """The robot behind a Link, command by command; raises RobotRefused."""
+
+    def __init__(self, link: Link, *, move_deadline_s: float = MOVE_DEADLINE_S,
+                 command_deadline_s: float = COMMAND_DEADLINE_S):
+        self.link = link
+        self.move_deadline_s = move_deadline_s
+        self.command_deadline_s = command_deadline_s
+        self.arms = {a: _ArmPose() for a in g.ARMS}
+
+    def _do(self, command: proto.Command, *, deadline_s: float | None = None) -> proto.Reply:
+        text = proto.format_command(command)
+        try:
+            reply = self.link.exchange(text, deadline_s=deadline_s or self.command_deadline_s)
+        except LinkTimeout as exc:
+            raise RobotRefused("robot_timeout", str(exc)) from None
+        if reply.kind == "err":
+            raise RobotRefused(reply.code or "robot_error", f"robot refused {text!r}: "
+                               f"{reply.detail or reply.code}")
+        return reply
+
+    def ready(self) -> bool:
+        return self._do(proto.Ready()).kind == "ready"
+
+    def image(self) -> bytes:
+        reply = self._do(proto.GetImage())
+        if reply.kind != "image":
+            raise RobotRefused("bad_reply", f"`i` got a {reply.kind!r} reply, not an image")
+        return reply.body
+
+    def teleport(self, piece: str, space: str) -> None:
+        self._expect_ok(self._do(proto.Teleport(piece=piece, space=space)), "p")
+
+    def move(self, arm: str, xyz: tuple[float, float, float]) -> None:
+        self._expect_ok(self._do(proto.MoveArm(arm, *xyz), deadline_s=self.move_deadline_s),
+                        "a")
+        self.arms[arm].xyz = xyz
+
+    def magnet(self, arm: str, on: bool) -> None:
+        self._expect_ok(self._do(proto.Magnet(arm, on)), "m")
+        self.arms[arm].magnet_on = on
+
+    @staticmethod
+    def _expect_ok(reply: proto.Reply, what: str) -> None:
+        if reply.kind != "ok":
+            raise RobotRefused("bad_reply", f"`{what}` got a {reply.kind!r} reply, not ok")
+
+
+def check_reachable(arm: str, xyz: tuple[float, float, float]) -> None:
+    """RequestRefused `below_board` / `unreachable`, the codes the sim uses."""
+    if xyz[2] < 0:
+        raise bus.RequestRefused("below_board",
+                                 f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
+    try:
+        kin.inverse(g.ARMS[arm], *xyz)
+    except kin.Unreachable as exc:
+        raise bus.RequestRefused("unreachable", str(exc)) from None
+
+
+class HardwareAdapter:
+    """Serves the robot routes on a bus.Service with a UdpRobot behind them."""
+
+    def __init__(self, robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
+                 tolerance_m: float = TOLERANCE_M,
+                 clock: Callable[[], float] = time.monotonic):
+        self.robot = robot
+        self.service = service
+        self.channel = channel
+        self.tolerance_m = tolerance_m
+        self._clock = clock
+        self._t0 = clock()
+        s = service
+        s.serve_route(keys.Routes.ROBOT_READY, self._guard(self.on_ready))
+        s.serve_route(keys.Routes.ROBOT_IMAGE, self._guard(self.on_image))
+        s.serve_route(keys.Routes.ROBOT_TELEPORT, self._guard(self.on_teleport))
+        s.serve_route(keys.Routes.ROBOT_RESET, self._guard(self.on_reset))
+        s.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, self.on_stats)
+        for arm in g.ARMS:
+            s.serve_route(keys.Routes.ARM_TRAJECTORY,
+                          self._guard(self._for_arm(arm, self.on_trajectory)), arm=arm)
+            s.serve_route(keys.Routes.ARM_MOVE_TO,
+                          self._guard(self._for_arm(arm, self.on_move_to)), arm=arm)
+            s.serve_route(keys.Routes.ARM_MAGNET,
+                          self._guard(self._for_arm(arm, self.on_magnet)), arm=arm)
+
+    @property
+    def stamp_s(self) -> float:
+        """Gateway time since start: the hardware reports no clock of its own."""
+        return self._clock() - self._t0
+
+    @staticmethod
+    def _guard(handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
+        def handle(msg: Any) -> Message:
+            try:
+                return handler(msg)
+            except RobotRefused as exc:
+                raise bus.RequestRefused(exc.code, exc.message) from None
+        return handle
+
+    @staticmethod
+    def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
+        def handle(msg: Any) -> Message:
+            if getattr(msg, "arm", None) != arm:
+                raise bus.RequestRefused("arm_mismatch", f"message for arm "
+                                         f"{getattr(msg, 'arm', None)!r} sent to arm {arm}'s key")
+            return handler(arm, msg)
+        return handle
+
+    # --- handlers --------------------------------------------------------------------------------
+
+    def on_ready(self, _msg: object) -> ReadyReply:
+        return ReadyReply(ready=self.robot.ready(), backend="hardware", stamp_s=self.stamp_s)
+
+    def on_image(self, _msg: object) -> Image:
+        data = self.robot.image()
+        return Image(width_px=proto.IMAGE_WIDTH_PX, height_px=proto.IMAGE_HEIGHT_PX,
+                     encoding="mono8", stamp_s=self.stamp_s,
+                     data_b64=base64.b64encode(data).decode("ascii"))
+
+    def on_teleport(self, msg: object) -> OkReply:
+        assert isinstance(msg, TeleportCommand)
+        try:
+            piece = g.canonical_piece(msg.piece)
+        except ValueError as exc:
+            raise bus.RequestRefused("unknown_piece", str(exc)) from None
+        if msg.space != "off" and not g.is_square(msg.space):
+            raise bus.RequestRefused("unknown_space",
+                                     f"unknown space {msg.space!r}: want a1..h8 or off")
+        self.robot.teleport(piece, msg.space)
+        return OkReply(detail=f"{piece} -> {msg.space}", stamp_s=self.stamp_s)
+
+    def on_reset(self, msg: object) -> OkReply:
+        """Magnets off, arms to rest, then the teleport sequence of services.gateway.reset."""
+        assert isinstance(msg, ResetCommand)
+        try:
+            plan = reset_teleports(msg.fen)
+        except PieceSetError as exc:
+            raise bus.RequestRefused("reserve_exhausted", str(exc)) from None
+        except ValueError as exc:
+            raise bus.RequestRefused("invalid_fen", str(exc)) from None
+        for arm, spec in g.ARMS.items():
+            self.robot.magnet(arm, False)
+            self.robot.move(arm, spec.rest_xyz_m)
+        self.publish_states()
+        for piece, space in plan:
+            self.robot.teleport(piece, space)
+        placed = sum(1 for _, space in plan if space != "off")
+        return OkReply(detail=f"{placed} pieces placed with {len(plan)} teleports",
+                       stamp_s=self.stamp_s)
+
+    def on_trajectory(self, arm: str, msg: object) -> TrajectoryDone:
+        """Subsample, check every target, then send the `a`/`m` stream one by one."""
+        assert isinstance(msg, ArmTrajectory)
+        if not msg.points:
+            raise bus.RequestRefused("bad_trajectory", "trajectory has no points")
+        steps = subsample(msg, tolerance_m=self.tolerance_m)
+        for step in steps:
+            if isinstance(step, MoveStep):
+                check_reachable(arm, (step.x_m, step.y_m, step.z_m))
+        start = self._clock()
+        for step in steps:
+            if isinstance(step, MoveStep):
+                self.robot.move(arm, (step.x_m, step.y_m, step.z_m))
+            else:
+                assert isinstance(step, MagnetStep)
+                self.robot.magnet(arm, step.on)
+            self.publish_state(arm)
+        return self._done(arm, self._clock() - start)
+
+    def on_move_to(self, arm: str, msg: object) -> TrajectoryDone:
+        assert isinstance(msg, MoveToPointCommand)
+        xyz = (msg.x_m, msg.y_m, msg.z_m)
+        check_reachable(arm, xyz)
+        start = self._clock()
+        self.robot.move(arm, xyz)
+        self.publish_state(arm)
+        return self._done(arm, self._clock() - start)
+
+    def on_magnet(self, arm: str, msg: object) -> OkReply:
+        assert isinstance(msg, MagnetCommand)
+        self.robot.magnet(arm, msg.on)
+        self.publish_state(arm)
+        return OkReply(detail=f"magnet {arm} {'on' if msg.on else 'off'}", stamp_s=self.stamp_s)
+
+    def on_stats(self, _msg: Empty) -> GatewayStats:
+        st = self.robot.link.stats
+        return GatewayStats(role="hardware",
+                            datagrams_received=self.channel.received if self.channel else 0,
+                            commands_sent=st.commands, datagrams_sent=st.datagrams,
+                            resends=st.resends, stray_replies=st.stray_replies,
+                            timeouts=st.timeouts)
+
+    # --- arm states ------------------------------------------------------------------------------
+
+    def _done(self, arm: str, duration_s: float) -> TrajectoryDone:
+        x, y, z = self.robot.arms[arm].xyz or (0.0, 0.0, 0.0)
+        return TrajectoryDone(arm=arm, duration_s=duration_s,  # type: ignore[arg-type]
+                              stamp_s=self.stamp_s, final_x_m=x, final_y_m=y, final_z_m=z)
+
+    def publish_state(self, arm: str) -> None:
+        """The commanded pose as the arm's state (hardware reports no joint feedback here)."""
+        pose = self.robot.arms[arm]
+        if pose.xyz is None:
+            return
+        j = kin.inverse(g.ARMS[arm], *pose.xyz)
+        self.service.publish(keys.Routes.ARM_STATE, ArmState(
+            arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
+            y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
+            elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on, holding=None,
+            busy=False), arm=arm)
+
+    def publish_states(self) -> None:
+        for arm in g.ARMS:
+            self.publish_state(arm)

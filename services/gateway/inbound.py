@@ -1,0 +1,245 @@
+"""Inbound gateway: a UDP controller (the paper's, or our hardware gateway) drives the sim.
+
+Threads: one receives datagrams and answers at once everything that needs no robot (parse
+errors, replays of executed seqs, stale seqs, a full queue); one worker executes the valid
+commands in arrival order through the sim's bus routes and sends their replies. The bus
+service thread (main) answers the stats route. So a long `a` move never stops the gateway
+from answering, and the robot still does one command at a time, like the paper's.
+
+Counting: `commands_executed` counts the commands handed to the sim (whatever the sim
+answered); a tagged seq is handed over at most once. It is served on
+Routes.GATEWAY_INBOUND_STATS, so tests can check that no command was lost or run twice.
+"""
+
+from __future__ import annotations
+
+import base64
+import logging
+import queue
+import socket
+import threading
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import keys
+from schemas.messages import (
+    Empty,
+    GatewayStats,
+    Image,
+    MagnetCommand,
+    MoveToPointCommand,
+    OkReply,
+    ReadyReply,
+    TeleportCommand,
+)
+from services.common import bus
+from services.gateway import protocol as proto
+from services.gateway.reliability import Address, Seen, SeqCache
+
+log = logging.getLogger("chessbot.gateway.inbound")
+
+SOCKET_BUFFER_BYTES = 1 << 20
+"""SO_RCVBUF / SO_SNDBUF: room for several 62.5 kB image replies (the kernel may cap it)."""
+RECV_BYTES = 65535
+"""Read whole datagrams of any size, so an oversize one is refused rather than truncated."""
+QUEUE_LIMIT = 64
+"""Valid commands waiting for the worker; beyond this a command gets `err,busy`."""
+MOVE_TIMEOUT_S = 330.0
+"""Bus timeout of an `a` move (the sim aborts a motion after 300 s of sim time)."""
+REQUEST_TIMEOUT_S = 30.0
+"""Bus timeout of every other command."""
+
+
+@dataclass(frozen=True)
+class _Job:
+    sender: Address
+    seq: int | None
+    command: proto.Command
+
+
+def image_bytes(image: Image) -> bytes:
+    """A bus Image -> the 62,500-byte gray datagram; ValueError when it cannot be one."""
+    if (image.width_px, image.height_px) != (proto.IMAGE_WIDTH_PX, proto.IMAGE_HEIGHT_PX):
+        raise ValueError(f"the camera gives {image.width_px}x{image.height_px} px; the UDP "
+                         f"image is {proto.IMAGE_WIDTH_PX}x{proto.IMAGE_HEIGHT_PX}")
+    raw = np.frombuffer(base64.b64decode(image.data_b64), dtype=np.uint8)
+    if image.encoding == "rgb8":
+        rgb = raw.reshape(image.height_px, image.width_px, 3).astype(np.float32)
+        gray = np.clip(np.rint(rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)), 0, 255)
+        raw = gray.astype(np.uint8).ravel()
+    if raw.size != proto.IMAGE_BYTES:
+        raise ValueError(f"image has {raw.size} bytes, want {proto.IMAGE_BYTES}")
+    return raw.tobytes()
+
+
+class InboundGateway:
+    """UDP server on `listen` translating the protocol to the robot routes of `service`."""
+
+    def __init__(self, service: bus.Service, listen: Address):
+        self.service = service
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
+        self.sock.bind(listen)
+        self.sock.settimeout(0.2)
+        self.address: Address = self.sock.getsockname()
+        """Where it listens (the real port when 0 was asked for)."""
+        self.cache = SeqCache()
+        self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._received = 0
+        self._executed: Counter[str] = Counter()
+        self._errors = 0
+        self._duplicates = 0
+        self._replayed = 0
+        self._threads = [threading.Thread(target=self._receive_loop, name="udp-receive",
+                                          daemon=True),
+                         threading.Thread(target=self._work_loop, name="udp-worker",
+                                          daemon=True)]
+        service.serve_route(keys.Routes.GATEWAY_INBOUND_STATS, self.on_stats)
+
+    def start(self) -> None:
+        """Start the receive and worker threads."""
+        for t in self._threads:
+            t.start()
+
+    def close(self) -> None:
+        """Stop the threads (bounded wait) and close the socket."""
+        self._stop.set()
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=MOVE_TIMEOUT_S if t.name == "udp-worker" else 2.0)
+        self.sock.close()
+
+    def on_stats(self, _msg: Empty) -> GatewayStats:
+        """Counters since start."""
+        with self._lock:
+            return GatewayStats(role="inbound", datagrams_received=self._received,
+                                commands_executed=sum(self._executed.values()),
+                                executed_by_command=dict(self._executed),
+                                errors_sent=self._errors, duplicates_ignored=self._duplicates,
+                                replies_replayed=self._replayed)
+
+    # --- receive thread --------------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, sender = self.sock.recvfrom(RECV_BYTES)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                raise
+            try:
+                self.handle_datagram(data, (str(sender[0]), int(sender[1])))
+            except Exception:
+                log.exception("datagram from %s failed", sender)
+
+    def handle_datagram(self, data: bytes, sender: Address) -> None:
+        """Classify one datagram: answer it now, or queue it for the worker."""
+        with self._lock:
+            self._received += 1
+        try:
+            request = proto.parse(data)
+        except proto.ParseError as exc:
+            self._send_error(sender, proto.parse_tag(data), exc.code, exc.detail)
+            return
+        seq = request.seq
+        if seq is not None:
+            with self._lock:
+                seen, stored = self.cache.check(sender, seq)
+            if seen is Seen.RUNNING:
+                with self._lock:
+                    self._duplicates += 1
+                return
+            if seen is Seen.DONE:
+                with self._lock:
+                    self._replayed += 1
+                self._send(sender, proto.tag(seq, stored or b""))
+                return
+            if seen is Seen.STALE:
+                self._send_error(sender, seq, "stale_seq", f"seq {seq} is older than the "
+                                 f"last {self.cache.window} remembered; not executed")
+                return
+        try:
+            self._jobs.put_nowait(_Job(sender, seq, request.command))
+        except queue.Full:
+            if seq is not None:
+                with self._lock:
+                    self.cache.forget(sender, seq)
+            self._send_error(sender, seq, "busy", f"{QUEUE_LIMIT} commands are waiting")
+
+    # --- worker thread ---------------------------------------------------------------------------
+
+    def _work_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                job = self._jobs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            letter = proto.format_command(job.command)[0]
+            with self._lock:
+                self._executed[letter] += 1
+            try:
+                reply = self.execute(job.command)
+            except bus.BusError as exc:
+                reply = proto.error_reply(exc.code, str(exc))
+            except ValueError as exc:
+                reply = proto.error_reply("image_format", str(exc))
+            except Exception as exc:
+                log.exception("command %s failed", job.command)
+                reply = proto.error_reply("internal", f"{type(exc).__name__}: {exc}")
+            if reply.startswith(b"err"):
+                with self._lock:
+                    self._errors += 1
+            if job.seq is not None:
+                with self._lock:
+                    self.cache.done(job.sender, job.seq, reply)
+            self._send(job.sender, proto.tag(job.seq, reply))
+
+    def execute(self, command: proto.Command) -> bytes:
+        """Run one parsed command through the robot's bus routes; the reply datagram body."""
+        s = self.service
+        if isinstance(command, proto.Ready):
+            ready = s.request(keys.Routes.ROBOT_READY, Empty(), timeout_s=REQUEST_TIMEOUT_S)
+            assert isinstance(ready, ReadyReply)
+            return proto.READY_REPLY if ready.ready else proto.error_reply(
+                "not_ready", "the robot does not accept commands now")
+        if isinstance(command, proto.GetImage):
+            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), timeout_s=REQUEST_TIMEOUT_S)
+            assert isinstance(image, Image)
+            return image_bytes(image)
+        if isinstance(command, proto.Teleport):
+            ok = s.request(keys.Routes.ROBOT_TELEPORT,
+                           TeleportCommand(piece=command.piece, space=command.space),
+                           timeout_s=REQUEST_TIMEOUT_S)
+            assert isinstance(ok, OkReply)
+            return proto.OK_REPLY
+        if isinstance(command, proto.MoveArm):
+            s.request(keys.Routes.ARM_MOVE_TO,
+                      MoveToPointCommand(arm=command.arm,  # type: ignore[arg-type]
+                                         x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
+                      arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
+            return proto.OK_REPLY
+        s.request(keys.Routes.ARM_MAGNET,
+                  MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
+                  arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
+        return proto.OK_REPLY
+
+    # --- sending ---------------------------------------------------------------------------------
+
+    def _send_error(self, sender: Address, seq: int | None, code: str, detail: str) -> None:
+        with self._lock:
+            self._errors += 1
+        self._send(sender, proto.tag(seq, proto.error_reply(code, detail)))
+
+    def _send(self, sender: Address, datagram: bytes) -> None:
+        try:
+            self.sock.sendto(datagram, sender)
+        except OSError as exc:
+            log.warning("reply to %s failed: %s", sender, exc)
