@@ -124,7 +124,8 @@ def _refine_side(gray: np.ndarray, p0: np.ndarray, p1: np.ndarray, level: float,
 def _intersect(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray:
     a = np.array([d, -e]).T
     s = np.linalg.solve(a, q - p)
-    return p + s[0] * d
+    out: np.ndarray = p + s[0] * d
+    return out
 
 
 def find_corners(gray: np.ndarray) -> tuple[np.ndarray, float]:
@@ -173,7 +174,7 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     pps = config.px_per_square
     mpp = g.SQUARE_M / pps
     origin = -(HALF_PLATE_M + config.margin_m)
-    size = int(round(2 * -origin / mpp))
+    size = round(2 * -origin / mpp)
     plate = np.array([[-HALF_PLATE_M, HALF_PLATE_M], [HALF_PLATE_M, HALF_PLATE_M],
                       [HALF_PLATE_M, -HALF_PLATE_M], [-HALF_PLATE_M, -HALF_PLATE_M]])
     canon = np.stack([(plate[:, 0] - origin) / mpp - 0.5, (-origin - plate[:, 1]) / mpp - 0.5],

@@ -17,8 +17,8 @@ Polygon = tuple[tuple[float, float], ...]
 
 
 def _circle(radius_m: float, n: int = 24) -> Polygon:
-    return tuple((radius_m * math.cos(2 * math.pi * k / n), radius_m * math.sin(2 * math.pi * k / n))
-                 for k in range(n))
+    angles = [2 * math.pi * k / n for k in range(n)]
+    return tuple((radius_m * math.cos(a), radius_m * math.sin(a)) for a in angles)
 
 
 def _rect(half_x_m: float, half_y_m: float) -> Polygon:

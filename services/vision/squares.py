@@ -52,7 +52,8 @@ class Template:
     @property
     def silhouette(self) -> np.ndarray:
         """Everything of the piece that shows."""
-        return np.clip(self.top + self.marker + self.side, 0.0, 1.0)
+        sil: np.ndarray = np.clip(self.top + self.marker + self.side, 0.0, 1.0)
+        return sil
 
 
 def _raster(polys: list[np.ndarray], u0: int, v0: int, shape: tuple[int, int]) -> np.ndarray:
@@ -62,8 +63,8 @@ def _raster(polys: list[np.ndarray], u0: int, v0: int, shape: tuple[int, int]) -
     for p in polys:
         q = np.stack([(p[:, 0] - u0 + 0.5) * ss - 0.5, (p[:, 1] - v0 + 0.5) * ss - 0.5], axis=1)
         cv2.fillPoly(canvas, [np.round(q * 16).astype(np.int32)], 255, cv2.LINE_8, shift=4)
-    out = cv2.resize(canvas.astype(np.float32) / 255.0, (shape[1], shape[0]),
-                     interpolation=cv2.INTER_AREA)
+    out: np.ndarray = cv2.resize(canvas.astype(np.float32) / 255.0, (shape[1], shape[0]),
+                                 interpolation=cv2.INTER_AREA)
     return out
 
 
@@ -86,7 +87,8 @@ def _empty_board(cal: Calibration, config: VisionConfig) -> np.ndarray:
     light = ((f + r) % 2 == 1)
     out[inside & light] = 1.0
     out[inside & ~light] = 0.0
-    return cv2.resize(out, (cal.size_px, cal.size_px), interpolation=cv2.INTER_AREA)
+    board: np.ndarray = cv2.resize(out, (cal.size_px, cal.size_px), interpolation=cv2.INTER_AREA)
+    return board
 
 
 class PieceModel:
@@ -103,14 +105,15 @@ class PieceModel:
     def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixels well inside light / dark squares (for the gray-level normalization)."""
         e = self.empty
-        inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8), np.ones((5, 5), np.uint8))
-        plate = np.zeros_like(inner)
-        lo = int(round(self.cal.board_to_canonical(np.array(-4 * g.SQUARE_M),
-                                                   np.array(0.0))[0].item()))
+        inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8),
+                          np.ones((5, 5), np.uint8)).astype(bool)
+        plate = np.zeros(inner.shape, bool)
+        lo = round(self.cal.board_to_canonical(np.array(-4 * g.SQUARE_M),
+                                                   np.array(0.0))[0].item())
         hi = self.cal.size_px - lo
-        plate[lo:hi, lo:hi] = 1
-        inner &= plate
-        return (inner.astype(bool) & (e > 0.5)), (inner.astype(bool) & (e < 0.5))
+        plate[lo:hi, lo:hi] = True
+        inner = inner & plate
+        return (inner & (e > 0.5)), (inner & (e < 0.5))
 
     def template(self, square: str, kind: str) -> Template:
         """The template of a piece of `kind` standing centred on `square` (cached)."""
@@ -252,7 +255,7 @@ class BoardImage:
                         dilate_px: int = 2) -> np.ndarray:
         """Boolean canonical-size mask of a piece's silhouette at a shift (for change masks)."""
         t = self.model.template(square, kind)
-        out = np.zeros(self.normalized.shape, np.uint8)
+        out: np.ndarray = np.zeros(self.normalized.shape, np.uint8)
         th, tw = t.top.shape
         v0, u0 = t.v0 + shift_px[1], t.u0 + shift_px[0]
         out[v0:v0 + th, u0:u0 + tw] = (t.silhouette > 0.2).astype(np.uint8)

@@ -1,0 +1,21 @@
+"""python -m services.vision: the vision service (camera image -> board)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from services.common import bus
+from services.vision.adapter import run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m services.vision", description=__doc__)
+    bus.add_bus_arguments(parser)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO)
+    run(bus.options_from_args(args))
+
+
+if __name__ == "__main__":
+    main()

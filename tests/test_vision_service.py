@@ -1,0 +1,47 @@
+"""The vision service over a real bus: calibrate, detect a move, read a board."""
+
+from __future__ import annotations
+
+import base64
+
+import chess
+import numpy as np
+from vision_scenes import make_world
+
+from schemas.keys import Routes, build
+from schemas.messages import (
+    CalibrateReply,
+    DetectMoveReply,
+    DetectMoveRequest,
+    Image,
+    ReadBoardReply,
+    ReadBoardRequest,
+)
+from services.common.bus import BusOptions, client_session, request
+
+
+def _image(a: np.ndarray) -> Image:
+    return Image(width_px=a.shape[1], height_px=a.shape[0], encoding="mono8", stamp_s=0.0,
+                 data_b64=base64.b64encode(a.tobytes()).decode())
+
+
+def test_service_answers(start_service, bus_options: BusOptions) -> None:  # type: ignore[no-untyped-def]
+    start_service("vision")
+    world = make_world(False)
+    world.reset(chess.STARTING_FEN)
+    before = world.render()
+    world.teleport("whitepawn5", "e4")
+    after = world.render()
+    with client_session(bus_options) as s:
+        cal = request(s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply,
+                      timeout_s=20)
+        assert cal.ok and len(cal.corners_px) == 8
+        rep = request(s, build(Routes.VISION_DETECT_MOVE),
+                      DetectMoveRequest(fen_before=chess.STARTING_FEN, image_before=_image(before),
+                                        image_after=_image(after)), DetectMoveReply, timeout_s=20)
+        assert rep.move_uci == "e2e4"
+        board = request(s, build(Routes.VISION_READ_BOARD),
+                        ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
+                        ReadBoardReply, timeout_s=20)
+        assert board.placement == "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR"
+        assert board.mismatched_squares == ("e2", "e4") and board.matches_expected is False
