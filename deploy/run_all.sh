@@ -4,7 +4,8 @@
 # solver and bus options are peeled off for their services, and all go to the conductor.
 #   deploy/run_all.sh                      robot vs robot, default engine settings
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
-#   deploy/run_all.sh --serve              services only, until Ctrl-C
+#   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
+#   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -30,16 +31,20 @@ while [ $# -gt 0 ]; do
         --serve) serve=1; shift ;;
         --robot) robot="$2"; shift 2 ;;
         -h|--help)
-            sed -n '2,8p' "$0"; echo
+            sed -n '2,9p' "$0"; echo
             .venv/bin/python -m services.conductor --help
             exit 0 ;;
         *) conductor_args+=("$1"); shift ;;
     esac
 done
-if [ -n "$robot" ]; then
-    echo "run_all: --robot (the hardware gateway) is not available yet; see issue 7" >&2
+if [ -n "$robot" ] && [ "$serve" -eq 1 ]; then
+    echo "run_all: --robot and --serve exclude each other (--serve is the robot side)" >&2
     exit 2
 fi
+case "$robot" in
+    ""|udp://*:*) ;;
+    *) echo "run_all: --robot $robot: want udp://HOST:PORT" >&2; exit 2 ;;
+esac
 if [ -z "$out" ] && [ -z "$resume" ]; then
     out="games/$(date +%Y%m%d-%H%M%S)"
     conductor_args+=(--out "$out")
@@ -93,6 +98,14 @@ services=(
     "planner|-m services.planner --bus $bus_endpoint"
     "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}"
 )
+if [ -n "$robot" ]; then
+    # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
+    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}"
+fi
+if [ "$serve" -eq 1 ]; then
+    # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
+    services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}")
+fi
 "$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
 import json, shlex, sys
 logs, py, *entries = sys.argv[1:]
