@@ -295,3 +295,18 @@ def test_reset_sequence_sets_up_position_with_packed_trays() -> None:
         assert sorted(tray) == list(range(len(tray)))
     # 4 white pieces on the board, one of them from the reserve; 1 black piece
     assert len(trays["b"]) == 16 - 3 and len(trays["w"]) == 16 - 1
+
+
+@pytest.mark.parametrize("case", ["quiet", "capture", "castle_w_king", "promotion"])
+def test_subsample_planner_trajectories(case: str) -> None:
+    from services.planner import examples
+
+    traj = examples.planned(case).trajectory
+    steps = subsample(traj)
+    assert max_deviation_m(traj, steps) <= 0.002
+    assert [s.on for s in steps if isinstance(s, MagnetStep)] == [
+        e.on for e in traj.magnet_events]
+    end = traj.points[-1]
+    last = [s for s in steps if isinstance(s, MoveStep)][-1]
+    assert math.dist((last.x_m, last.y_m, last.z_m), (end.x_m, end.y_m, end.z_m)) < 1e-9
+    assert len(steps) < len(traj.points) / 20

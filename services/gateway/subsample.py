@@ -65,9 +65,12 @@ def subsample(traj: ArmTrajectory, *, tolerance_m: float = TOLERANCE_M,
     steps: list[Step] = []
     last: np.ndarray | None = None
     for i in sorted(keep):
+        move = MoveStep(float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2]))
         if last is None or float(np.linalg.norm(xyz[i] - last)) > SAME_POINT_M:
-            steps.append(MoveStep(float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])))
+            steps.append(move)
             last = xyz[i]
+        elif isinstance(steps[-1], MoveStep):
+            steps[-1] = move  # the same stop: aim at its latest sample (the exact end)
         steps.extend(MagnetStep(on) for on in events.get(i, ()))
     return steps
 
