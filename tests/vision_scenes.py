@@ -67,7 +67,8 @@ class Scene:
         mujoco.mj_forward(self.world.model, self.world.data)
 
     def place_off_centre(self, name: str, square: str) -> None:
-        """Nudge a piece standing on `square` up to max_offset_m off its centre."""
+        """Nudge a piece standing on `square` up to max_offset_m off its centre, and turn it
+        about its axis at random (a hand, or a wrist-less arm, puts pieces down at any angle)."""
         if self.max_offset_m <= 0:
             return
         r = self.max_offset_m * math.sqrt(self.rng.random())
@@ -76,6 +77,8 @@ class Scene:
         j = mujoco.mj_name2id(self.world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
         adr = int(self.world.model.jnt_qposadr[j])
         self.world.data.qpos[adr:adr + 2] = (x + r * math.cos(a), y + r * math.sin(a))
+        yaw = self.rng.uniform(0, 2 * math.pi)
+        self.world.data.qpos[adr + 3:adr + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
     def put(self, name: str, square: str) -> None:
         """Teleport a piece to a square (nudged)."""

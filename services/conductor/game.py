@@ -128,8 +128,11 @@ class Game:
             ) -> Game:
         """A fresh game from a position whose pieces were placed by the sim's reset rule."""
         board = chess.Board(start_fen)
-        if board.status() != chess.STATUS_VALID:
-            raise ValueError(f"start FEN {start_fen!r} is not a valid position")
+        status = board.status()
+        if status != chess.STATUS_VALID:
+            problems = ", ".join(f.name.lower().replace("_", " ") for f in chess.Status
+                                 if f and f in status and f.name)
+            raise ValueError(f"start FEN {start_fen!r} is not a valid position: {problems}")
         pieces = assign_pieces(placement_of(start_fen))
         used = set(pieces.values())
         tray = {"w": 0, "b": 0}

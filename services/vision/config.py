@@ -95,3 +95,10 @@ class VisionConfig:
     """An unexplained change blob larger than this share of a square is a desync."""
     max_corner_drift_px: float = 0.75
     """An image whose board corners moved more than this triggers recalibration."""
+    rotation_step_deg: float = 15.0
+    """Pieces are fitted at every rotation of this step: the arms have no wrist, so a carried
+    piece turns with the forearm (and a human puts pieces down at any angle)."""
+    symmetry_deg: dict[str, float] = field(default_factory=lambda: {
+        "pawn": 360.0, "queen": 360.0, "rook": 90.0, "king": 90.0, "knight": 180.0,
+        "bishop": 120.0})
+    """Rotation after which a footprint looks the same again (discs: never turned)."""

@@ -132,10 +132,11 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
             loc = after.fit(s, *a)
             if loc.ratio < config.present_frac:
                 bad.append(s)
-            explained |= after.silhouette_mask(s, a[1], loc.shift_px)
+            explained |= after.silhouette_mask(s, a[1], loc.shift_px, angle_rad=loc.angle_rad)
         if b is not None:
             loc_b = before.fit(s, *b)
-            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px)
+            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px,
+                                                angle_rad=loc_b.angle_rad)
             if a is None and after.fit(s, *b).ratio >= config.present_frac:
                 bad.append(s)
     left = change_blobs(before, after, min_area, config.change_threshold, ignore=explained)

@@ -18,6 +18,7 @@ hypothesis "explains" a square when it reaches a share of what it could.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -100,7 +101,7 @@ class PieceModel:
         self.shift_px = int(np.ceil(config.shift_m / cal.m_per_px))
         self.empty = _empty_board(cal, config)
         self.light_mask, self.dark_mask = self._square_masks()
-        self._templates: dict[tuple[str, str], Template] = {}
+        self._templates: dict[tuple[str, str, float], Template] = {}
 
     def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixels well inside light / dark squares (for the gray-level normalization)."""
@@ -115,9 +116,16 @@ class PieceModel:
         inner = inner & plate
         return (inner & (e > 0.5)), (inner & (e < 0.5))
 
-    def template(self, square: str, kind: str) -> Template:
-        """The template of a piece of `kind` standing centred on `square` (cached)."""
-        key = (square, kind)
+    def angles_rad(self, kind: str) -> tuple[float, ...]:
+        """Rotations a `kind` is fitted at: one footprint period in rotation_step_deg steps."""
+        period = self.config.symmetry_deg[kind]
+        steps = max(1, round(period / self.config.rotation_step_deg)) if period < 360 else 1
+        return tuple(math.radians(period * k / steps) for k in range(steps))
+
+    def template(self, square: str, kind: str, angle_rad: float = 0.0) -> Template:
+        """The template of a piece of `kind` standing centred on `square`, turned by angle_rad
+        about its axis (cached)."""
+        key = (square, kind, round(angle_rad, 6))
         cached = self._templates.get(key)
         if cached is not None:
             return cached
@@ -126,8 +134,10 @@ class PieceModel:
         cx, cy = g.square_center(square)
         tops: list[np.ndarray] = []
         hulls: list[np.ndarray] = []
+        c, s_ = math.cos(angle_rad), math.sin(angle_rad)
+        turn = np.array([[c, s_], [-s_, c]])
         for part in look.footprints[kind]:
-            pts = np.array(part, dtype=np.float64)
+            pts = np.array(part, dtype=np.float64) @ turn
             bu, bv = self.cal.board_to_canonical(cx + pts[:, 0], cy + pts[:, 1], 0.0)
             tu, tv = self.cal.board_to_canonical(cx + pts[:, 0], cy + pts[:, 1], h)
             top = np.stack([tu, tv], axis=1)
@@ -170,6 +180,8 @@ class Located:
     """What the gain would be on a perfect image at zero shift."""
     shift_px: tuple[int, int]
     """(du, dv) of the best fit."""
+    angle_rad: float = 0.0
+    """Rotation of the best fit about the piece's axis."""
 
     @property
     def ratio(self) -> float:
@@ -222,12 +234,22 @@ class BoardImage:
         return m
 
     def fit(self, square: str, color: str, kind: str) -> Located:
-        """Best fit of a `color` `kind` on `square` within the shift range (cached)."""
+        """Best fit of a `color` `kind` on `square` over shifts and rotations (cached)."""
         key = (square, color, kind)
         hit = self._fits.get(key)
         if hit is not None:
             return hit
-        t = self.model.template(square, kind)
+        best: Located | None = None
+        for angle in self.model.angles_rad(kind):
+            loc = self._fit_at(square, color, kind, angle)
+            if best is None or loc.gain > best.gain:
+                best = loc
+        assert best is not None
+        self._fits[key] = best
+        return best
+
+    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float) -> Located:
+        t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
         vt, vm, vs = self.model.values(color)
         w_side = self.model.config.side_weight
@@ -242,19 +264,18 @@ class BoardImage:
             patch = self._gain_map(v)[sl]
             score += w * cv2.matchTemplate(patch, mask, cv2.TM_CCORR)
             ideal += w * float(np.sum(mask * self._ideal_map(v)[zero]))
-        # Prefer the centred fit among equals: a tiny penalty per pixel of shift.
+        # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
         dv, du = np.mgrid[-r:r + 1, -r:r + 1]
-        score = score - 1e-3 * (np.abs(du) + np.abs(dv))
+        score = score - 1e-3 * (np.abs(du) + np.abs(dv) + angle_rad)
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
-        loc = Located(gain=float(score[iv, iu]), ideal=ideal,
-                      shift_px=(int(iu) - r, int(iv) - r))
-        self._fits[key] = loc
-        return loc
+        return Located(gain=float(score[iv, iu]), ideal=ideal,
+                       shift_px=(int(iu) - r, int(iv) - r), angle_rad=angle_rad)
 
     def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
-                        dilate_px: int = 2) -> np.ndarray:
-        """Boolean canonical-size mask of a piece's silhouette at a shift (for change masks)."""
-        t = self.model.template(square, kind)
+                        dilate_px: int = 2, angle_rad: float = 0.0) -> np.ndarray:
+        """Boolean canonical-size mask of a piece's silhouette at a shift and rotation (for
+        change masks)."""
+        t = self.model.template(square, kind, angle_rad)
         out: np.ndarray = np.zeros(self.normalized.shape, np.uint8)
         th, tw = t.top.shape
         v0, u0 = t.v0 + shift_px[1], t.u0 + shift_px[0]
