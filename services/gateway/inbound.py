@@ -111,7 +111,7 @@ class InboundGateway:
         self._stop.set()
         for t in self._threads:
             if t.is_alive():
-                t.join(timeout=MOVE_TIMEOUT_S if t.name == "udp-worker" else 2.0)
+                t.join(timeout=5.0)  # daemon threads: a move in progress is abandoned
         self.sock.close()
 
     def on_stats(self, _msg: Empty) -> GatewayStats:
