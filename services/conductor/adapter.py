@@ -56,6 +56,8 @@ class BusPorts:
         self.timeout_s = request_timeout_s
         self.retry_window_s = retry_window_s
         self._sleep = sleep
+        self.has_truth = True
+        """False behind a hardware robot: no ground truth exists, so none is asked for."""
         self.retries: list[str] = []
         """One line per retried request since the caller last cleared it (for the report)."""
 
@@ -93,6 +95,7 @@ class BusPorts:
             try:
                 reply = self.service.request(Routes.ROBOT_READY, Empty(), timeout_s=5.0)
                 if isinstance(reply, ReadyReply) and reply.ready:
+                    self.has_truth = reply.backend == "sim"
                     return reply
                 last = "robot answered not ready"
             except BusError as exc:
@@ -148,6 +151,8 @@ class BusPorts:
 
     def truth(self) -> PiecePoses | None:
         """Ground truth for the report, when a sim provides it (never on hardware)."""
+        if not self.has_truth:
+            return None
         try:
             reply = self.service.request(Routes.SIM_TRUTH, Empty(), timeout_s=5.0)
         except BusError:

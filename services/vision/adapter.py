@@ -92,6 +92,11 @@ class VisionService:
         if model is None:
             return
         recording.log("vision/heatmap", rr.Tensor(result.change_map))
+        recording.log("vision/square_heat", rr.Tensor(self.core.square_heat(result.change_map),
+                                                       dim_names=("rank", "file")))
+        if self.core.last_after is not None:
+            warped = np.clip(self.core.last_after.canonical, 0, 255).astype(np.uint8)
+            recording.log("vision/warped", rr.Image(warped))
         text = (f"{result.move_uci} ({result.confidence:.2f}), runner-up "
                 f"{result.runner_up_uci}" if result.move_uci else
                 f"desync {', '.join(result.desync_squares)}: {result.reason}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.common import geometry as g
 from services.vision import calibration as calib
 from services.vision import inference
 from services.vision.config import VisionConfig
@@ -23,6 +24,8 @@ class VisionCore:
         self.model: PieceModel | None = None
         self.recalibrations = 0
         """How many times an image forced a new calibration (for logs)."""
+        self.last_after: BoardImage | None = None
+        """The warped, normalized after-image of the last detect_move (for Rerun)."""
 
     def calibrate(self, gray: np.ndarray) -> calib.Calibration:
         """Find the board in this image and rebuild the piece model; CalibrationError if not."""
@@ -49,8 +52,24 @@ class VisionCore:
     def detect_move(self, fen_before: str, before: np.ndarray,
                     after: np.ndarray) -> inference.MoveResult:
         """The legal move between two images, or a desync."""
-        return inference.detect_move(fen_before, self.board_image(before),
-                                     self.board_image(after))
+        before_img = self.board_image(before)
+        self.last_after = self.board_image(after)
+        return inference.detect_move(fen_before, before_img, self.last_after)
+
+    def square_heat(self, change_map: np.ndarray) -> np.ndarray:
+        """8x8 mean change per square (row 0 = rank 8, column 0 = file a): the paper's
+        discretised difference image, generalised."""
+        assert self.model is not None
+        cal = self.model.cal
+        heat = np.zeros((8, 8), np.float32)
+        for r in range(8):
+            for f in range(8):
+                x0, y0 = (f - 4) * g.SQUARE_M, (3 - r) * g.SQUARE_M
+                u0, v0 = cal.board_to_canonical(np.array(x0), np.array(y0 + g.SQUARE_M))
+                u1, v1 = cal.board_to_canonical(np.array(x0 + g.SQUARE_M), np.array(y0))
+                patch = change_map[int(v0.item()):int(v1.item()), int(u0.item()):int(u1.item())]
+                heat[r, f] = float(patch.mean()) if patch.size else 0.0
+        return heat
 
     def read_board(self, gray: np.ndarray) -> str:
         """FEN placement field seen in one image."""
