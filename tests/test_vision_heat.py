@@ -22,6 +22,7 @@ def test_square_heat_lights_the_moved_squares() -> None:
     result = core.detect_move(chess.STARTING_FEN.replace(" w ", " b "), before, after)
     assert result.move_uci == "g8f6"
     heat = core.square_heat(result.change_map)
-    hot = {(int(r), int(f)) for r, f in np.argwhere(heat > 0.5 * heat.max())}
-    assert hot == {(0, 6), (2, 5)}  # g8 and f6 (row 0 = rank 8, column 0 = file a)
+    top_two = {divmod(int(i), 8) for i in np.argsort(heat, axis=None)[-2:]}
+    assert top_two == {(0, 6), (2, 5)}  # g8 and f6 (row 0 = rank 8, column 0 = file a)
+    assert np.sort(heat, axis=None)[-3] < 0.2 * np.sort(heat, axis=None)[-2]
     assert core.last_after is not None
