@@ -55,6 +55,7 @@ class Routes(Enum):
     ARM_MAGNET = Route("robot/arm/{arm}/magnet", m.MagnetCommand, m.OkReply)
     ARM_STATE = Route("robot/arm/{arm}/state", None, m.ArmState)
     SIM_TRUTH = Route("sim/truth/pieces", m.Empty, m.PiecePoses)
+    SIM_FAULT = Route("sim/fault", m.FaultCommand, m.OkReply)
     SOLVER_BEST_MOVE = Route("solver/best_move", m.BestMoveRequest, m.BestMoveReply)
     PLANNER_PLAN = Route("planner/plan", m.PlanRequest, m.PlanReply)
     VISION_DETECT_MOVE = Route("vision/detect_move", m.DetectMoveRequest, m.DetectMoveReply)

@@ -353,6 +353,38 @@ class PiecePoses(Message):
 
 # --- planner ---------------------------------------------------------------------------------
 
+FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultCommand(Message):
+    """Inject a physical fault into the sim (sim only: tests and the soak bench).
+
+    nudge: push `piece` by (dx_m, dy_m) on the surface, now. drop_next_carry: during the next
+    trajectory, release the magnet `drop_after_s` after it gripped. place_between: the next
+    teleport of `piece` (a human hand) puts it down at (x_m, y_m) instead of its space.
+    jam: `arm`'s shoulder loses its drive (a blocked arm). clear: every fault is undone.
+    """
+
+    KIND = "fault"
+    fault: FaultKind
+    """Which fault (not `kind`: that key names the message type on the wire)."""
+    piece: str = ""
+    """nudge, place_between: the piece."""
+    dx_m: float = 0.0
+    """nudge: shift x."""
+    dy_m: float = 0.0
+    """nudge: shift y."""
+    drop_after_s: float = 0.1
+    """drop_next_carry: seconds after the grip."""
+    x_m: float = 0.0
+    """place_between: base centre x."""
+    y_m: float = 0.0
+    """place_between: base centre y."""
+    arm: ArmId | None = None
+    """jam: the arm; drop_next_carry: the arm (None: whichever moves next)."""
+
+
 
 @dataclass(frozen=True, kw_only=True)
 class PlanRequest(Message):
@@ -369,6 +401,23 @@ class PlanRequest(Message):
     """Promotion: the reserve piece to fetch (`whitequeen2`)."""
 
 
+    repositions: tuple[Reposition, ...] = ()
+    """Pieces to put back on their square's centre, after the move's actions. With
+    `move_uci` empty the plan is only these (a repair: re-centre, re-place a dropped piece)."""
+    arm: ArmId | None = None
+    """Repositions only (empty move_uci): the arm that does them (None: the side to move's)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Reposition:
+    """Pick a piece where vision measured it and put it down on a square's centre."""
+
+    square: str
+    """Square it belongs on: in `fen` (the position as it should be) this square holds it."""
+    x_m: float
+    """Measured base centre x, board frame."""
+    y_m: float
+    """Measured base centre y, board frame."""
 @dataclass(frozen=True, kw_only=True)
 class PickPlaceAction:
     """Carry one piece from one space to another."""
@@ -387,6 +436,9 @@ class PickPlaceAction:
     """Tip height while carrying."""
 
 
+    pick_xy_m: tuple[float, ...] | None = None
+    """Where to pick when the piece is not at pick_space's centre (x, y measured by vision);
+    pick_space then names the space it belongs to."""
 @dataclass(frozen=True, kw_only=True)
 class PlanReply(Message):
     """The actions and the one trajectory that carries them out, ending at rest."""
@@ -437,6 +489,11 @@ class DetectMoveReply(Message):
     """Wall time spent."""
 
 
+    off_centre_mm: dict[str, float] = field(default_factory=dict)
+    """Detected move only: square -> how far its piece stands from the square's centre, for
+    the squares of the after-position beyond the vision's report threshold."""
+    off_centre_xy_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    """Same squares -> (dx, dy) of the piece's base centre from the square's centre."""
 @dataclass(frozen=True, kw_only=True)
 class ReadBoardRequest(Message):
     """Read a whole position from one image."""
@@ -463,6 +520,11 @@ class ReadBoardReply(Message):
     """Wall time spent."""
 
 
+    off_centre_mm: dict[str, float] = field(default_factory=dict)
+    """Square -> how far its piece stands from the square's centre, for occupied squares
+    beyond the vision's report threshold."""
+    off_centre_xy_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    """Same squares -> (dx, dy) of the piece's base centre from the square's centre."""
 @dataclass(frozen=True, kw_only=True)
 class CalibrateReply(Message):
     """Board calibration from an image: the grid corners found and how well they fit."""
@@ -516,7 +578,7 @@ class GatewayStats(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ErrorReply, OkReply, Empty, BoardState, BestMoveRequest, BestMoveReply, GameState,
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
-    MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, PlanRequest, PlanReply,
+    MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
     GatewayStats,
 )

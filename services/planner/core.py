@@ -20,15 +20,18 @@ import chess
 from schemas.messages import (
     ArmId,
     ArmTrajectory,
+    Color,
     MagnetEvent,
     PickPlaceAction,
     PlanRequest,
     TrajectoryPoint,
 )
 from services.common import geometry
+from services.common.chess_moves import PIECE_TYPE_NAMES
 from services.planner import safety
 from services.planner.actions import (
     Standing,
+    carry_height_m,
     parse_position,
     plan_actions,
     space_xy,
@@ -133,7 +136,8 @@ def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[
     for k, act in enumerate(actions):
         sets.append(tuple(occupancy.values()))
         before = len(sets) - 1
-        px, py = space_xy(act.pick_space)
+        px, py = (act.pick_xy_m[0], act.pick_xy_m[1]) if act.pick_xy_m else (
+            space_xy(act.pick_space))
         qx, qy = space_xy(act.place_space)
         above_pick = Waypoint(xyz_m=(px, py, act.carry_height_m), stop=False, kind="above")
         above_place = Waypoint(xyz_m=(qx, qy, act.carry_height_m), stop=False, kind="above")
@@ -219,6 +223,13 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
               clock: Callable[[], float] = time.perf_counter) -> tuple[Plan, float]:
     """Plan a request; returns the plan and the wall milliseconds it took (clock injected)."""
     started = clock()
+    if not request.move_uci:
+        board, by, fixes = reposition_actions(request, config)
+        plan = build_plan(fixes, by, standing_pieces(board, by, request.discard_slot), config)
+        return plan, (clock() - started) * 1000.0
+    if request.repositions:
+        raise PlanError("bad_request", "repositions go in a request of their own (with an "
+                        "empty move_uci)")
     board, _, facts = parse_position(request.fen, request.move_uci)
     arm: ArmId = "w" if facts.color == "white" else "b"
     actions = plan_actions(board, facts, discard_slot=request.discard_slot,
@@ -226,6 +237,38 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
     standing = standing_pieces(board, arm, request.discard_slot)
     plan = build_plan(actions, arm, standing, config)
     return plan, (clock() - started) * 1000.0
+
+
+def reposition_actions(request: PlanRequest, config: PlannerConfig
+                       ) -> tuple[chess.Board, ArmId, list[PickPlaceAction]]:
+    """A repositions-only request as actions: each picks its piece where it was measured and
+    puts it on its square's centre. PlanError names a bad square or a point off the board."""
+    try:
+        board = chess.Board(request.fen)
+    except ValueError as exc:
+        raise PlanError("invalid_fen", f"bad FEN {request.fen!r}: {exc}") from None
+    if not request.repositions:
+        raise PlanError("bad_request", "no move_uci and no repositions: nothing to plan")
+    arm: ArmId = request.arm or ("w" if board.turn == chess.WHITE else "b")
+    half = 4 * geometry.SQUARE_M
+    actions: list[PickPlaceAction] = []
+    for r in request.repositions:
+        if not geometry.is_square(r.square):
+            raise PlanError("bad_reposition", f"reposition to {r.square!r}: not a square")
+        piece = board.piece_at(chess.parse_square(r.square))
+        if piece is None:
+            raise PlanError("bad_reposition", f"reposition to {r.square}: the position has "
+                            "no piece there")
+        if not (abs(r.x_m) < half and abs(r.y_m) < half):
+            raise PlanError("outside_workspace", f"reposition of the piece of {r.square}: "
+                            f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares")
+        kind = PIECE_TYPE_NAMES[piece.piece_type]
+        color: Color = "white" if piece.color == chess.WHITE else "black"
+        actions.append(PickPlaceAction(
+            piece=kind, color=color, pick_space=r.square, place_space=r.square,
+            grip_height_m=geometry.PIECES[kind].height_m,
+            carry_height_m=carry_height_m(board, kind, config), pick_xy_m=(r.x_m, r.y_m)))
+    return board, arm, actions
 
 
 def lower_bound_motion_s(path: Path, config: PlannerConfig) -> float:

@@ -7,7 +7,8 @@ class PlanError(ValueError):
     """A request the planner refuses; `code` becomes the ErrorReply code on the bus.
 
     Codes: invalid_fen, illegal_move, bad_reserve, tray_full, unreachable, joint_velocity,
-    clearance, other_arm, trajectory.
+    clearance, other_arm, trajectory; repositions: bad_request, bad_reposition,
+    outside_workspace.
     """
 
     def __init__(self, code: str, message: str):

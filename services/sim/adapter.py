@@ -22,6 +22,7 @@ from schemas.messages import (
     ArmTrajectory,
     Empty,
     Image,
+    FaultCommand,
     MagnetCommand,
     MoveToPointCommand,
     OkReply,
@@ -76,6 +77,7 @@ class SimAdapter:
         for arm in g.ARMS:
             s.serve_route(keys.Routes.ARM_TRAJECTORY, self._for_arm(arm, self.on_trajectory),
                           arm=arm)
+        s.serve_route(keys.Routes.SIM_FAULT, self.on_fault)
             s.serve_route(keys.Routes.ARM_MOVE_TO, self._for_arm(arm, self.on_move_to), arm=arm)
             s.serve_route(keys.Routes.ARM_MAGNET, self._for_arm(arm, self.on_magnet), arm=arm)
         if rerun_enabled:
@@ -137,6 +139,28 @@ class SimAdapter:
         """Follow a trajectory; reply when it is done and settled."""
         try:
             self.world.start_trajectory(msg)
+    def on_fault(self, msg: FaultCommand) -> OkReply:
+        """Inject a physical fault (sim only; the hardware gateway has no such route)."""
+        w = self.world
+        try:
+            if msg.fault == "nudge":
+                detail = w.nudge(msg.piece, msg.dx_m, msg.dy_m)
+            elif msg.fault == "drop_next_carry":
+                detail = w.drop_next_carry(msg.arm, msg.drop_after_s)
+            elif msg.fault == "place_between":
+                detail = w.place_between(msg.piece, msg.x_m, msg.y_m)
+            elif msg.fault == "jam":
+                if msg.arm is None:
+                    raise SimError("bad_fault", "jam needs an arm")
+                detail = w.jam(msg.arm)
+            else:
+                detail = w.clear_faults()
+        except SimError as exc:
+            raise _refuse(exc) from None
+        log.warning("fault injected: %s", detail)
+        self._after_command()
+        return OkReply(detail=detail, stamp_s=w.time_s)
+
         except SimError as exc:
             raise _refuse(exc) from None
         return self._run_motion(arm)
@@ -187,6 +211,11 @@ class SimAdapter:
         if done is None:
             world.reset_arms()
             raise bus.RequestRefused("timeout", f"arm {arm}: motion did not finish within "
+        stall = world.take_stall(arm)
+        if stall is not None:
+            self.publish_states()
+            self._after_command()
+            raise bus.RequestRefused("stalled", stall)
                                      f"{MAX_MOTION_S} s of sim time; arms reset to rest")
         self.publish_states()
         self._after_command()

@@ -45,6 +45,12 @@ MOVE_MAX_VELOCITY_M_S = 0.4
 """Move-to-point: Cartesian limits (halved until the joint limits hold)."""
 MOVE_MAX_ACCELERATION_M_S2 = 2.0
 MOVE_MAX_JERK_M_S3 = 20.0
+STALL_ERROR_RAD = 0.05
+"""Watchdog: a revolute joint this far from its setpoint ..."""
+STALL_ERROR_M = 0.01
+"""... or the quill this far ..."""
+STALL_TIMEOUT_S = 0.3
+"""... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
 
 
 class SimError(Exception):
@@ -79,6 +85,10 @@ class _Executor:
     v: np.ndarray
     events: list[tuple[float, bool]]
     end_s: float
+    gripped_at_s: float | None = None
+    """Trajectory time of the last grip (for the drop fault)."""
+    lagging_since_s: float | None = None
+    """Sim time since which the tracking error has been above the watchdog's bound."""
 
 
 def arm_joint_names(arm: str) -> tuple[str, str, str]:
@@ -160,6 +170,14 @@ class World:
         self._holding: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
         self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARMS, None)
         self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARMS, None)
+        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
+        self._drop_after_s: dict[str | None, float] = {}
+        """Armed drop faults: arm (None: any) -> seconds after the next grip."""
+        self._place_at: dict[str, tuple[float, float]] = {}
+        """Armed place_between faults: piece -> where its next teleport puts it."""
+        self._gains = (m.actuator_gainprm.copy(), m.actuator_biasprm.copy())
+        self.fault_log: list[str] = []
+        """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
         self.reset_arms()
@@ -269,6 +287,10 @@ class World:
             slot = self.free_tray_slot(arm, ignore=name)
             x, y = g.tray_slot_xy(arm, slot)
             where = f"tray:{arm}:{slot}"
+        elif name in self._place_at:
+            x, y = self._place_at.pop(name)
+            where = f"({x:.3f}, {y:.3f}) instead of {space} (place_between fault)"
+            self.fault_log.append(f"{name} put down at {where}")
         elif g.is_square(space):
             other = self.piece_on(space)
             if other is not None and other != name:
@@ -305,6 +327,68 @@ class World:
         self.reset_arms()
         mujoco.mj_forward(self.model, self.data)
         return assignment
+
+    # --- faults (sim only) -------------------------------------------------------------------
+
+    def nudge(self, piece: str, dx_m: float, dy_m: float) -> str:
+        """Push a piece standing on the surface by (dx, dy), keeping its orientation."""
+        name = _check_piece(piece)
+        holder = self._held_by(name)
+        if holder is not None:
+            raise SimError("piece_held", f"{name} is held by arm {holder}'s magnet")
+        if not (math.isfinite(dx_m) and math.isfinite(dy_m)) or math.hypot(dx_m, dy_m) > 0.1:
+            raise SimError("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most 0.1 m")
+        qa, da = self._piece_qadr[name], self._piece_dadr[name]
+        self.data.qpos[qa] += dx_m
+        self.data.qpos[qa + 1] += dy_m
+        self.data.qvel[da:da + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        p = self.piece_pose(name)
+        what = (f"{name} nudged by ({dx_m * 1e3:.1f}, {dy_m * 1e3:.1f}) mm to "
+                f"({p.x_m:.4f}, {p.y_m:.4f}) on {p.square}")
+        self.fault_log.append(what)
+        return what
+
+    def drop_next_carry(self, arm: str | None, after_s: float) -> str:
+        """Arm a drop: during the next trajectory of `arm` (None: either) the magnet lets go
+        `after_s` after it gripped."""
+        if arm is not None:
+            _check_arm(arm)
+        if not (math.isfinite(after_s) and after_s >= 0):
+            raise SimError("bad_fault", f"drop_after_s {after_s}: want >= 0")
+        self._drop_after_s[arm] = after_s
+        return f"armed: arm {arm or 'w/b'} drops its next carry {after_s:.2f} s after the grip"
+
+    def place_between(self, piece: str, x_m: float, y_m: float) -> str:
+        """Arm a sloppy hand: the next teleport of `piece` puts it down at (x, y)."""
+        name = _check_piece(piece)
+        if not (abs(x_m) < 0.25 and abs(y_m) < 0.25):
+            raise SimError("bad_fault", f"place_between ({x_m}, {y_m}) is not on the board")
+        self._place_at[name] = (x_m, y_m)
+        return f"armed: the next teleport of {name} puts it at ({x_m:.3f}, {y_m:.3f})"
+
+    def jam(self, arm: str) -> str:
+        """Take the drive off an arm's shoulder (a blocked arm): its setpoints go unfollowed."""
+        a = _check_arm(arm).arm
+        for act in (self._arm_pos_act[a][0], self._arm_vel_act[a][0]):
+            self.model.actuator_gainprm[act, :] = 0.0
+            self.model.actuator_biasprm[act, :] = 0.0
+        self.fault_log.append(f"arm {a}'s shoulder jammed")
+        return f"arm {a}'s shoulder jammed"
+
+    def clear_faults(self) -> str:
+        """Undo every fault: drives back, armed faults disarmed (moved pieces stay moved)."""
+        self.model.actuator_gainprm[:] = self._gains[0]
+        self.model.actuator_biasprm[:] = self._gains[1]
+        self._drop_after_s.clear()
+        self._place_at.clear()
+        return "faults cleared"
+
+    def take_stall(self, arm: str) -> str | None:
+        """The watchdog's report when it stopped an arm's motion (once)."""
+        msg = self._stalled[arm]
+        self._stalled[arm] = None
+        return msg
 
     def reset_arms(self) -> None:
         """Both arms to their rest pose, at rest, magnets off, no motion."""
@@ -449,6 +533,7 @@ class World:
             v[0] = 0.0
             v[-1] = 0.0
         self._done[traj.arm] = None
+        self._stalled[traj.arm] = None
         self._exec[traj.arm] = _Executor(
             traj=traj, start_s=self.time_s, t=t, q=q, v=v,
             events=[(e.t_s, e.on) for e in traj.magnet_events],
@@ -468,12 +553,53 @@ class World:
                 if ex is not None:
                     self._drive(a, ex)
             mujoco.mj_step(self.model, self.data)
+            for a in g.ARMS:
+                ex = self._exec[a]
+                if ex is not None:
+                    self._watch(a, ex)
+
+    def _watch(self, arm: str, ex: _Executor) -> None:
+        """The watchdog: an arm that lags its setpoints too far for too long is stopped where
+        it is (setpoint = measured pose, zero velocity). The magnet stays as it is: letting a
+        stuck arm drop its piece would only add a second fault."""
+        q = self.data.qpos[self._arm_qadr[arm]]
+        target = self.data.ctrl[self._arm_pos_act[arm]]
+        err = np.abs(target - q)
+        bound = np.array([STALL_ERROR_RAD, STALL_ERROR_RAD, STALL_ERROR_M])
+        if not (err > bound).any():
+            ex.lagging_since_s = None
+            return
+        if ex.lagging_since_s is None:
+            ex.lagging_since_s = self.time_s
+            return
+        if self.time_s - ex.lagging_since_s < STALL_TIMEOUT_S:
+            return
+        names = ("shoulder", "elbow", "quill")
+        worst = int(np.argmax(err / bound))
+        unit = "m" if worst == 2 else "rad"
+        self._exec[arm] = None
+        self._set_ctrl(arm, q.copy(), (0.0, 0.0, 0.0))
+        self._stalled[arm] = (
+            f"arm {arm} stalled at t={self.time_s - ex.start_s:.2f} s of its trajectory: "
+            f"{names[worst]} {float(err[worst]):.3f} {unit} from its setpoint for "
+            f"{STALL_TIMEOUT_S} s; stopped where it is, magnet "
+            f"{'on' if self._magnet_on[arm] else 'off'}")
+        self.fault_log.append(self._stalled[arm] or "")
 
     def _drive(self, arm: str, ex: _Executor) -> None:
         tau = self.time_s - ex.start_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
-            self.set_magnet(arm, on)
+            if self.set_magnet(arm, on) and on:
+                ex.gripped_at_s = tau
+        if ex.gripped_at_s is not None and self._holding[arm] is not None:
+            after = self._drop_after_s.get(arm, self._drop_after_s.get(None))
+            if after is not None and tau - ex.gripped_at_s >= after:
+                self._drop_after_s.pop(arm, None)
+                self._drop_after_s.pop(None, None)
+                dropped = self.set_magnet(arm, False)
+                self.fault_log.append(f"arm {arm} dropped {dropped} {after:.2f} s after the "
+                                      "grip (drop_next_carry fault)")
         if tau >= ex.end_s:
             self._exec[arm] = None
             x, y, z = self.tip_xyz(arm)
@@ -498,6 +624,9 @@ class World:
             if not self.busy(arm):
                 break
             self.step()
+        stall = self.take_stall(arm)
+        if stall is not None:
+            raise SimError("stalled", stall)
         done = self.take_done(arm)
         if done is None:
             raise SimError("timeout", f"arm {arm} did not finish within {max_s} s")

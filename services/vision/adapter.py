@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import base64
+import math
 import time
+from typing import Any
 
+import chess
 import numpy as np
 
 from schemas.keys import Routes
@@ -38,6 +41,14 @@ def decode_image(msg: Image) -> np.ndarray:
     return np.clip(np.rint(img.reshape(msg.height_px, msg.width_px)), 0, 255).astype(np.uint8)
 
 
+def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]:
+    """The off_centre_mm / off_centre_xy_m reply fields of measured offsets."""
+    return {"off_centre_mm": {sq: round(math.hypot(dx, dy) * 1e3, 2)
+                              for sq, (dx, dy) in offsets.items()},
+            "off_centre_xy_m": {sq: (round(dx, 5), round(dy, 5))
+                                for sq, (dx, dy) in offsets.items()}}
+
+
 class VisionService:
     """Handlers around a VisionCore."""
 
@@ -60,6 +71,11 @@ class VisionService:
                                            decode_image(req.image_after))
         except (CalibrationError, ValueError) as exc:
             raise RequestRefused("no_board", str(exc)) from None
+        offsets: dict[str, tuple[float, float]] = {}
+        if result.move_uci is not None:
+            after = chess.Board(req.fen_before)
+            after.push_uci(result.move_uci)
+            offsets = self.core.off_centre_after(after.fen())
         ms = (time.perf_counter() - started) * 1e3
         if recording.enabled():
             recording.set_sim_time(req.image_after.stamp_s)
@@ -68,12 +84,12 @@ class VisionService:
                                runner_up_uci=result.runner_up_uci,
                                runner_up_confidence=result.runner_up_confidence,
                                desync_squares=result.desync_squares, reason=result.reason,
-                               vision_ms=ms)
+                               vision_ms=ms, **off_centre_fields(offsets))
 
     def read_board(self, req: ReadBoardRequest) -> ReadBoardReply:
         started = time.perf_counter()
         try:
-            placement = self.core.read_board(decode_image(req.image))
+            placement, offsets = self.core.read_board_offsets(decode_image(req.image))
         except (CalibrationError, ValueError) as exc:
             raise RequestRefused("no_board", str(exc)) from None
         mismatched: tuple[str, ...] = ()
@@ -83,7 +99,8 @@ class VisionService:
             matches = not mismatched
         return ReadBoardReply(placement=placement, mismatched_squares=mismatched,
                               matches_expected=matches,
-                              vision_ms=(time.perf_counter() - started) * 1e3)
+                              vision_ms=(time.perf_counter() - started) * 1e3,
+                              **off_centre_fields(offsets))
 
     def _log(self, result: inference.MoveResult) -> None:
         import rerun as rr

@@ -93,6 +93,9 @@ class VisionConfig:
     """Before/after pixel difference (normalized) that counts as a change."""
     min_change_area_frac: float = 0.05
     """An unexplained change blob larger than this share of a square is a desync."""
+    report_off_centre_m: float = 0.003
+    """Replies name the pieces standing farther than this from their square's centre (the fit
+    moves in steps of one canonical pixel, ~1.6 mm, so smaller offsets are noise)."""
     max_corner_drift_px: float = 0.75
     """An image whose board corners moved more than this triggers recalibration."""
     rotation_step_deg: float = 15.0

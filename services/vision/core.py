@@ -73,4 +73,15 @@ class VisionCore:
 
     def read_board(self, gray: np.ndarray) -> str:
         """FEN placement field seen in one image."""
-        return inference.placement_fen(inference.read_placement(self.board_image(gray)))
+        return self.read_board_offsets(gray)[0]
+
+    def read_board_offsets(self, gray: np.ndarray) -> tuple[str, dict[str, tuple[float, float]]]:
+        """FEN placement field seen in one image, and the off-centre pieces' offsets."""
+        img = self.board_image(gray)
+        placement = inference.read_placement(img)
+        return inference.placement_fen(placement), inference.off_centre(img, placement)
+
+    def off_centre_after(self, fen_after: str) -> dict[str, tuple[float, float]]:
+        """Offsets of the off-centre pieces in the last after-image, read as `fen_after`."""
+        assert self.last_after is not None
+        return inference.off_centre(self.last_after, inference.placement_of_fen(fen_after))

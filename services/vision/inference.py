@@ -180,3 +180,39 @@ def mismatched_squares(placement_field: str, expected_fen: str) -> tuple[str, ..
     b = chess.Board(None)
     b.set_board_fen(expected_fen.split(" ")[0])
     return tuple(chess.square_name(s) for s in chess.SQUARES if a.piece_at(s) != b.piece_at(s))
+
+
+def placement_of_fen(fen: str) -> dict[str, tuple[str, str]]:
+    """Square -> (colour, type) of a FEN's placement."""
+    board = chess.Board(None)
+    board.set_board_fen(fen.split(" ")[0])
+    return {chess.square_name(sq): h for sq, p in board.piece_map().items()
+            if (h := _hyp(p)) is not None}
+
+
+def piece_offset_m(img: BoardImage, square: str, hyp: tuple[str, str]) -> tuple[float, float]:
+    """(dx, dy) of a piece's base centre from its square's centre, from its best fit.
+
+    The fit shifts the whole projected template (top, sides) in the canonical (board-plane)
+    image; the top, which dominates the fit, moves by cz / (cz - h) times the base's shift, so
+    the shift is scaled back by the camera height over the piece's mid height."""
+    loc = img.fit(square, *hyp)
+    cal = img.model.cal
+    h = img.model.config.look.heights_m[hyp[1]]
+    cz = cal.camera_m[2]
+    k = (cz - 0.75 * h) / cz
+    du, dv = loc.shift_px
+    return (du * cal.m_per_px * k, -dv * cal.m_per_px * k)
+
+
+def off_centre(img: BoardImage, placement: dict[str, tuple[str, str]]
+               ) -> dict[str, tuple[float, float]]:
+    """Square -> (dx, dy) for the pieces of `placement` farther than the config's report
+    threshold from their square's centre."""
+    limit = img.model.config.report_off_centre_m
+    out: dict[str, tuple[float, float]] = {}
+    for sq, hyp in placement.items():
+        dx, dy = piece_offset_m(img, sq, hyp)
+        if float(np.hypot(dx, dy)) > limit:
+            out[sq] = (dx, dy)
+    return out
