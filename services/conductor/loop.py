@@ -5,10 +5,18 @@ move → the sim's hand teleports → image after → vision detects the move �
 the detected move. A detection that disagrees with what was executed makes the loop re-read the
 whole board; if the board does not show the executed move the game stops with a fault — it never
 advances on a wrong board.
+
+Physical faults: a piece vision sees more than RECENTRE_MM off its square's centre is put back
+on the centre by an arm (planner repositions), then checked. A robot move whose piece ended on
+another square (dropped mid-carry, upright) is re-placed where the move says it belongs, then
+checked. A human move whose board is wrong (a piece left between squares) asks the human to put
+it right. Anything else stops the game with one line naming the squares; the move stays pending
+in the persisted state, so `--resume` after a human fixed the board goes on from there.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -27,11 +35,19 @@ from schemas.messages import (
     PlanReply,
     PlanRequest,
     ReadBoardReply,
+    Reposition,
 )
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.pieces import tray_arm_for
 from services.conductor.game import Game, MoveInputError, parse_move
+
+RECENTRE_MM = 4.0
+"""A piece farther than this from its square's centre is re-centred by an arm after the ply."""
+MAX_RECENTRES = 4
+"""Re-centres per ply at most (each is a motion and a check): every loop bounded."""
+HUMAN_FIX_TRIES = 3
+"""Times a human is asked to put the board right before the game stops."""
 
 
 class GameFault(RuntimeError):
@@ -164,20 +180,23 @@ class Conductor:
         faults: list[str] = [*self.carried_faults, *ports.notes()]
         self.carried_faults = []
         san = board.san(move)
+        expected = board.copy()
+        expected.push(move)
+        offsets = detection.off_centre_xy_m
         if detection.move_uci != move.uci():
             seen = detection.move_uci or "no legal move"
             squares = ", ".join(detection.desync_squares) or "none named"
             faults.append(f"detection: vision read {seen} (confidence "
                           f"{detection.confidence:.2f}; {detection.reason or 'no reason'}; "
                           f"squares {squares}) but {move.uci()} was executed")
-            expected = board.copy()
-            expected.push(move)
             reread = ports.read_board(after, expected.fen())
-            if not reread.matches_expected:
-                raise GameFault(f"ply {game.ply + 1} ({san}): the board does not show the move; "
-                                f"squares {', '.join(reread.mismatched_squares)} differ; "
-                                "game stopped without advancing")
-            faults.append("resync: a full board read matches the executed move")
+            if reread.matches_expected:
+                faults.append("resync: a full board read matches the executed move")
+            else:
+                reread, after = self._repair_or_stop(move, san, expected, reread, actor,
+                                                     detection, faults)
+            offsets = reread.off_centre_xy_m
+        after = self._recentre(move, expected, offsets, faults) or after
         errors = placement_errors_mm(ports.truth(), targets)
         game.advance(move, by_robot=actor == "robot")
         row: dict[str, Any] = {
@@ -200,6 +219,125 @@ class Conductor:
         if self.on_ply:
             self.on_ply(row)
         return row
+
+
+    def _repair_or_stop(self, move: chess.Move, san: str, expected: chess.Board,
+                        read: ReadBoardReply, actor: str, detection: DetectMoveReply,
+                        faults: list[str]) -> tuple[ReadBoardReply, Image]:
+        """The board does not show the executed move: re-place a robot's dropped piece, or ask
+        a human to put the board right; GameFault naming the squares when neither works."""
+        ports, game = self.ports, self.game
+        what = f"ply {game.ply + 1} ({san})"
+        if actor == "robot":
+            found = misplaced_piece(read, expected)
+            if found is not None:
+                seen_on, belongs_on = found
+                dx, dy = read.off_centre_xy_m.get(seen_on, (0.0, 0.0))[:2]
+                cx, cy = g.square_center(seen_on)
+                name = game_after(game, move).record.pieces.get(belongs_on, "the piece")
+                self._reposition(move, expected, Reposition(square=belongs_on, x_m=cx + dx,
+                                                            y_m=cy + dy))
+                image = ports.image()
+                check = ports.read_board(image, expected.fen())
+                if check.matches_expected:
+                    faults.append(f"repaired: {name} of {move.uci()} lay on {seen_on} instead "
+                                  f"of {belongs_on} (dropped?); re-placed on {belongs_on}")
+                    return check, image
+                read = check
+            raise GameFault(self._board_fault(what, read, detection))
+        if self.human_input is not None:
+            for _ in range(HUMAN_FIX_TRIES):
+                prompt = (f"{self._board_fault(what, read, detection, stopped=False)}: put "
+                          "the pieces right and press Enter (or type stop): ")
+                try:
+                    text = self.human_input(game.board, prompt)
+                except EOFError:
+                    break
+                if text.strip().lower() == "stop":
+                    break
+                image = ports.image()
+                read = ports.read_board(image, expected.fen())
+                if read.matches_expected:
+                    faults.append(f"human fixed the board after {move.uci()}; a full read "
+                                  "matches it")
+                    return read, image
+        raise GameFault(self._board_fault(what, read, detection))
+
+    @staticmethod
+    def _board_fault(what: str, read: ReadBoardReply, detection: DetectMoveReply, *,
+                     stopped: bool = True) -> str:
+        text = (f"{what}: the board does not show the move; squares "
+                f"{', '.join(read.mismatched_squares)} differ")
+        if detection.desync_squares:
+            text += f" (vision saw changes at {', '.join(detection.desync_squares)})"
+        if stopped:
+            text += ("; game stopped without advancing (a piece fallen or standing between "
+                     "squares? put it right, then --resume)")
+        return text
+
+    def _reposition(self, move: chess.Move, expected: chess.Board, fix: Reposition) -> None:
+        """Plan and execute one reposition in the position after `move` (`expected`), by the
+        arm on the square's half of the board (both reach every square)."""
+        arm = "w" if fix.square[1] in "1234" else "b"
+        actor = self.sides.actor(self.game.board.turn)
+        slots = game_after(self.game, move, by_robot=actor == "robot").record.tray_used
+        plan = self.ports.plan(PlanRequest(fen=expected.fen(), move_uci="",
+                                           discard_slot=slots[arm], repositions=(fix,),
+                                           arm=arm))  # type: ignore[arg-type]
+        self.ports.execute(plan.trajectory)
+
+    def _recentre(self, move: chess.Move, expected: chess.Board,
+                  offsets: dict[str, tuple[float, ...]], faults: list[str]) -> Image | None:
+        """Re-centre every piece standing more than RECENTRE_MM off; returns the last check
+        image (None when nothing was done). GameFault if a check shows a wrong board."""
+        far = sorted((sq for sq, d in offsets.items() if math.hypot(d[0], d[1]) * 1e3
+                      > RECENTRE_MM), key=lambda sq: -math.hypot(*offsets[sq][:2]))
+        if not far:
+            return None
+        names = game_after(self.game, move).record.pieces
+        image: Image | None = None
+        for sq in far[:MAX_RECENTRES]:
+            dx, dy = offsets[sq][:2]
+            cx, cy = g.square_center(sq)
+            self._reposition(move, expected, Reposition(square=sq, x_m=cx + dx, y_m=cy + dy))
+            image = self.ports.image()
+            check = self.ports.read_board(image, expected.fen())
+            if not check.matches_expected:
+                raise GameFault(f"ply {self.game.ply + 1}: re-centring the piece on {sq} left "
+                                f"a wrong board; squares {', '.join(check.mismatched_squares)} "
+                                "differ; game stopped without advancing")
+            now = check.off_centre_mm.get(sq, 0.0)
+            mm = math.hypot(dx, dy) * 1e3
+            faults.append(f"repaired: {names.get(sq, 'the piece')} on {sq} was {mm:.1f} mm off "
+                          f"centre; re-centred" + (f" (still {now:.1f} mm off)"
+                                                   if now > RECENTRE_MM else ""))
+        return image
+
+
+def game_after(game: Game, move: chess.Move, *, by_robot: bool = True) -> Game:
+    """A copy of the game with `move` played (piece names, trays); the game is unchanged."""
+    trial = Game(copy.deepcopy(game.record))
+    trial.advance(move, by_robot=by_robot)
+    return trial
+
+
+def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, str] | None:
+    """(square seen on, square it belongs on) when the read board differs from the expected one
+    by exactly one piece standing on the wrong square, else None."""
+    seen = chess.Board(None)
+    try:
+        seen.set_board_fen(read.placement)
+    except ValueError:
+        return None
+    if len(read.mismatched_squares) != 2:
+        return None
+    a, b = (chess.parse_square(s) for s in read.mismatched_squares)
+    for on, home in ((a, b), (b, a)):
+        piece = seen.piece_at(on)
+        if (piece is not None and expected.piece_at(home) == piece
+                and seen.piece_at(home) is None and expected.piece_at(on) is None):
+            return chess.square_name(on), chess.square_name(home)
+    return None
 
 
 def ply_targets(game: Game, move: chess.Move, *, by_robot: bool) -> dict[str, tuple[float, float]]:

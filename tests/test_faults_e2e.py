@@ -1,0 +1,200 @@
+"""Physical faults injected into the sim during short games with every real process (issue 8,
+part 2): a nudged piece is re-centred, a piece dropped mid-carry onto a square is re-placed, a
+piece dropped between two squares stops the game cleanly (and --resume goes on once the board
+is fixed), and a human's piece left between two squares is reported until the human fixes it.
+
+The faults go over the sim's `sim/fault` route (FaultCommand). Robots play a fixed PGN, so every
+trajectory, and so where a dropped piece lands, is the same on every run.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import chess
+import chess.pgn
+import pytest
+
+from schemas import keys
+from schemas.messages import Empty, FaultCommand, OkReply, PiecePoses, TeleportCommand
+from services.common import bus
+from services.common import geometry as g
+from tests.conftest import ROOT, ServiceStarter
+
+PGN = "1. e4 e5 2. Nf3 Nc6 *\n"
+DROP_ONTO_E3_S = 1.0
+"""The e2e4 carry: the pawn let go this long after the grip lands upright on e3, ~9 mm off."""
+DROP_BETWEEN_E3_E4_S = 1.09
+"""... and this long after, on the e3/e4 line (vision finds it on neither square)."""
+
+
+@pytest.fixture()
+def services(start_service: ServiceStarter) -> None:
+    for name in ("sim", "vision", "planner"):
+        start_service(name)
+
+
+@pytest.fixture()
+def pgn(tmp_path: Path) -> Path:
+    path = tmp_path / "game_in.pgn"
+    path.write_text(PGN)
+    return path
+
+
+def send(bus_endpoint: str, route: keys.Routes, msg: object) -> object:
+    with bus.client_session(bus.BusOptions(connect=(bus_endpoint,))) as session:
+        reply_type = route.value.reply
+        return bus.request(session, keys.build(route), msg, reply_type,  # type: ignore[arg-type]
+                           timeout_s=30.0)
+
+
+def conductor(bus_endpoint: str, *args: str, timeout_s: float = 300
+              ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
+                           *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+
+
+def report(out: Path) -> dict:  # type: ignore[type-arg]
+    return json.loads((out / "report.json").read_text())  # type: ignore[no-any-return]
+
+
+def faults_of(out: Path) -> list[str]:
+    return [f for p in report(out)["plies"] for f in p["faults"]]
+
+
+def legal_pgn(out: Path) -> list[str]:
+    game = chess.pgn.read_game(io.StringIO((out / "game.pgn").read_text()))
+    assert game is not None and not game.errors
+    board = game.board()
+    moves = []
+    for move in game.mainline_moves():
+        assert move in board.legal_moves
+        board.push(move)
+        moves.append(move.uci())
+    return moves
+
+
+def off_centre_mm(bus_endpoint: str, piece: str, square: str) -> float:
+    truth = send(bus_endpoint, keys.Routes.SIM_TRUTH, Empty())
+    assert isinstance(truth, PiecePoses)
+    pose = next(p for p in truth.poses if p.piece == piece)
+    x, y = g.square_center(square)
+    return float(((pose.x_m - x) ** 2 + (pose.y_m - y) ** 2) ** 0.5 * 1000)
+
+
+def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, pgn: Path,
+                                   tmp_path: Path) -> None:
+    out = tmp_path / "game"
+    proc = subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
+                             "--pgn-in", str(pgn), "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        state = out / "state.json"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if state.is_file() and json.loads(state.read_text())["moves_uci"]:
+                break
+            time.sleep(0.05)
+        # Between plies (or inside ply 2: the sim runs one command at a time either way).
+        ok = send(bus_endpoint, keys.Routes.SIM_FAULT,
+                  FaultCommand(fault="nudge", piece="whiterook1", dx_m=0.007, dy_m=0.0))
+        assert isinstance(ok, OkReply) and "on a1" in ok.detail
+        _stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5", "g1f3", "b8c6"]
+    repaired = [f for f in faults_of(out) if f.startswith("repaired: whiterook1 on a1")]
+    assert len(repaired) == 1 and "off centre; re-centred" in repaired[0], faults_of(out)
+    assert off_centre_mm(bus_endpoint, "whiterook1", "a1") < 3.0
+
+
+def test_piece_dropped_onto_a_square_is_replaced(services: None, bus_endpoint: str, pgn: Path,
+                                                 tmp_path: Path) -> None:
+    send(bus_endpoint, keys.Routes.SIM_FAULT,
+         FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_ONTO_E3_S))
+    out = tmp_path / "game"
+    result = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies", "2")
+    assert result.returncode == 0, result.stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5"]
+    first = report(out)["plies"][0]
+    assert not first["detection_ok"]
+    assert any(f.startswith("repaired: whitepawn5 of e2e4 lay on e3 instead of e4")
+               for f in first["faults"]), first["faults"]
+    assert first["placement_error_mm"]["whitepawn5"] < 3.0
+
+
+def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
+        services: None, bus_endpoint: str, pgn: Path, tmp_path: Path) -> None:
+    send(bus_endpoint, keys.Routes.SIM_FAULT,
+         FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_BETWEEN_E3_E4_S))
+    out = tmp_path / "game"
+    result = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies", "2")
+    assert result.returncode == 1
+    line = result.stderr.strip().splitlines()[-1]
+    assert "ply 1 (e4): the board does not show the move; squares" in line and "e4" in line
+    assert "game stopped without advancing" in line
+    state = json.loads((out / "state.json").read_text())
+    assert state["moves_uci"] == [] and state["pending_uci"] == "e2e4"
+    assert report(out)["plies"] == [] and legal_pgn(out) == []
+    # A human puts the pawn on e4; the resumed game confirms the pending move and goes on.
+    send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5",
+                                                                   space="e4"))
+    # (--pgn-in again: a resume waits for the solver unless the command line says PGN.)
+    resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
+    assert resumed.returncode == 0, resumed.stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5"]
+    assert [p["ply"] for p in report(out)["plies"]] == [1, 2]
+
+
+def test_human_piece_between_squares_is_reported_until_fixed(
+        services: None, bus_endpoint: str, pgn: Path, tmp_path: Path) -> None:
+    x, _ = g.square_center("e4")
+    send(bus_endpoint, keys.Routes.SIM_FAULT,  # the hand leaves e2e4's pawn on the e4/e5 line
+         FaultCommand(fault="place_between", piece="whitepawn5", x_m=x, y_m=0.0))
+    out = tmp_path / "game"
+    proc = subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
+                             "--white", "human", "--pgn-in", str(pgn), "--max-plies", "2",
+                             "--out", str(out)], cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdin is not None and proc.stdout is not None
+    seen: list[str] = []
+    reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stdout.read(1), "")),  # type: ignore[union-attr]
+                              daemon=True)
+    reader.start()
+    try:
+        proc.stdin.write("e4\n")
+        proc.stdin.flush()
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if "press Enter" in "".join(seen):
+                break
+            time.sleep(0.05)
+        prompt = "".join(seen)
+        assert "ply 1 (e4): the board does not show the move; squares" in prompt
+        assert "e4" in prompt.split("squares", 1)[1]
+        state = json.loads((out / "state.json").read_text())
+        assert state["moves_uci"] == [] and state["pending_uci"] == "e2e4"
+        send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5",
+                                                                       space="e4"))
+        proc.stdin.write("\n")
+        proc.stdin.close()
+        proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    reader.join(timeout=10)
+    assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
+    assert legal_pgn(out) == ["e2e4", "e7e5"]
+    first = report(out)["plies"][0]
+    assert first["actor"] == "human" and not first["detection_ok"]
+    assert any(f.startswith("human fixed the board after e2e4") for f in first["faults"])
