@@ -7,8 +7,9 @@ Refusals already covered elsewhere (not repeated here):
   (move_to below_board, outside the reach, trajectory joint_limit, joint speed, bad_start);
 - UDP protocol: `tests/test_gateway_protocol.py::test_transcript_errors` (`err,below_board`,
   `err,outside_workspace` for x, z and y too far), `test_tagged_errors_keep_their_tag`;
-- hardware gateway: `tests/test_gateway_bus.py::test_scripted_pick_place_through_lossy_udp_runs_each_command_once`
-  (below_board refused before anything is sent);
+- hardware gateway: `tests/test_gateway_bus.py::
+  test_scripted_pick_place_through_lossy_udp_runs_each_command_once` (below_board refused
+  before anything is sent);
 - planner: `tests/test_planner_service.py::test_unreachable_plan_is_refused` (carry height
   above the quill's reach, over the bus), `tests/test_planner_trajectory.py::
   test_unreachable_point_is_refused` and `test_clearance_refuses_a_too_low_carry_height`.
@@ -31,7 +32,6 @@ from schemas.messages import (
     FaultCommand,
     MoveToPointCommand,
     OkReply,
-    PlanReply,
     PlanRequest,
     Reposition,
     TrajectoryDone,
