@@ -351,8 +351,6 @@ class PiecePoses(Message):
     """Every piece, on or off the board."""
 
 
-# --- planner ---------------------------------------------------------------------------------
-
 FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear"]
 
 
@@ -385,6 +383,8 @@ class FaultCommand(Message):
     """jam: the arm; drop_next_carry: the arm (None: whichever moves next)."""
 
 
+# --- planner ---------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, kw_only=True)
 class PlanRequest(Message):
@@ -399,8 +399,6 @@ class PlanRequest(Message):
     """Index of the moving arm's next free tray slot."""
     reserve_piece: str | None = None
     """Promotion: the reserve piece to fetch (`whitequeen2`)."""
-
-
     repositions: tuple[Reposition, ...] = ()
     """Pieces to put back on their square's centre, after the move's actions. With
     `move_uci` empty the plan is only these (a repair: re-centre, re-place a dropped piece)."""
@@ -418,6 +416,8 @@ class Reposition:
     """Measured base centre x, board frame."""
     y_m: float
     """Measured base centre y, board frame."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PickPlaceAction:
     """Carry one piece from one space to another."""
@@ -434,11 +434,11 @@ class PickPlaceAction:
     """Tip height when touching the piece's top."""
     carry_height_m: float
     """Tip height while carrying."""
-
-
     pick_xy_m: tuple[float, ...] | None = None
     """Where to pick when the piece is not at pick_space's centre (x, y measured by vision);
     pick_space then names the space it belongs to."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlanReply(Message):
     """The actions and the one trajectory that carries them out, ending at rest."""
@@ -487,13 +487,13 @@ class DetectMoveReply(Message):
     """Why it is a desync."""
     vision_ms: float = 0.0
     """Wall time spent."""
-
-
     off_centre_mm: dict[str, float] = field(default_factory=dict)
     """Detected move only: square -> how far its piece stands from the square's centre, for
     the squares of the after-position beyond the vision's report threshold."""
     off_centre_xy_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
     """Same squares -> (dx, dy) of the piece's base centre from the square's centre."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class ReadBoardRequest(Message):
     """Read a whole position from one image."""
@@ -518,13 +518,13 @@ class ReadBoardReply(Message):
     """None when no expected_fen was given."""
     vision_ms: float = 0.0
     """Wall time spent."""
-
-
     off_centre_mm: dict[str, float] = field(default_factory=dict)
     """Square -> how far its piece stands from the square's centre, for occupied squares
     beyond the vision's report threshold."""
     off_centre_xy_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
     """Same squares -> (dx, dy) of the piece's base centre from the square's centre."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class CalibrateReply(Message):
     """Board calibration from an image: the grid corners found and how well they fit."""

@@ -21,8 +21,8 @@ from schemas import keys
 from schemas.messages import (
     ArmTrajectory,
     Empty,
-    Image,
     FaultCommand,
+    Image,
     MagnetCommand,
     MoveToPointCommand,
     OkReply,
@@ -74,10 +74,10 @@ class SimAdapter:
         s.serve_route(keys.Routes.ROBOT_TELEPORT, self.on_teleport)
         s.serve_route(keys.Routes.ROBOT_RESET, self.on_reset)
         s.serve_route(keys.Routes.SIM_TRUTH, self.on_truth)
+        s.serve_route(keys.Routes.SIM_FAULT, self.on_fault)
         for arm in g.ARMS:
             s.serve_route(keys.Routes.ARM_TRAJECTORY, self._for_arm(arm, self.on_trajectory),
                           arm=arm)
-        s.serve_route(keys.Routes.SIM_FAULT, self.on_fault)
             s.serve_route(keys.Routes.ARM_MOVE_TO, self._for_arm(arm, self.on_move_to), arm=arm)
             s.serve_route(keys.Routes.ARM_MAGNET, self._for_arm(arm, self.on_magnet), arm=arm)
         if rerun_enabled:
@@ -135,10 +135,6 @@ class SimAdapter:
         """Ground truth of every piece (reports and tests only)."""
         return PiecePoses(stamp_s=self.world.time_s, poses=tuple(self.world.piece_poses()))
 
-    def on_trajectory(self, arm: str, msg: ArmTrajectory) -> TrajectoryDone:
-        """Follow a trajectory; reply when it is done and settled."""
-        try:
-            self.world.start_trajectory(msg)
     def on_fault(self, msg: FaultCommand) -> OkReply:
         """Inject a physical fault (sim only; the hardware gateway has no such route)."""
         w = self.world
@@ -161,6 +157,10 @@ class SimAdapter:
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
 
+    def on_trajectory(self, arm: str, msg: ArmTrajectory) -> TrajectoryDone:
+        """Follow a trajectory; reply when it is done and settled."""
+        try:
+            self.world.start_trajectory(msg)
         except SimError as exc:
             raise _refuse(exc) from None
         return self._run_motion(arm)
@@ -207,15 +207,15 @@ class SimAdapter:
                 ahead = (world.time_s - sim0) / self.realtime - (self._clock() - wall0)
                 if ahead > 0:
                     self._sleep(ahead)
-        done = world.take_done(arm)
-        if done is None:
-            world.reset_arms()
-            raise bus.RequestRefused("timeout", f"arm {arm}: motion did not finish within "
         stall = world.take_stall(arm)
         if stall is not None:
             self.publish_states()
             self._after_command()
             raise bus.RequestRefused("stalled", stall)
+        done = world.take_done(arm)
+        if done is None:
+            world.reset_arms()
+            raise bus.RequestRefused("timeout", f"arm {arm}: motion did not finish within "
                                      f"{MAX_MOTION_S} s of sim time; arms reset to rest")
         self.publish_states()
         self._after_command()
