@@ -75,6 +75,19 @@ cleanup() {
         kill -TERM "$supervisor_pid" 2>/dev/null || true
         wait "$supervisor_pid" 2>/dev/null || true
     fi
+    if [ -f "$logs/restarts.jsonl" ] && [ -f "$game_dir/report.json" ]; then
+        # The supervisor's restarts are faults of the run: they go into the report too.
+        .venv/bin/python - "$game_dir/report.json" "$logs/restarts.jsonl" <<'PY' || true
+import json, os, sys
+report_path, restarts_path = sys.argv[1:]
+report = json.load(open(report_path))
+report["service_restarts"] = [json.loads(line) for line in open(restarts_path) if line.strip()]
+tmp = report_path + ".tmp"
+with open(tmp, "w") as f:
+    json.dump(report, f, indent=1)
+os.replace(tmp, report_path)
+PY
+    fi
     if ls "$game_dir"/rrd/*.rrd >/dev/null 2>&1; then
         .venv/bin/rerun rrd merge "$game_dir"/rrd/*.rrd -o "$game_dir/recording.rrd" \
             >"$logs/rrd-merge.log" 2>&1 || echo "run_all: merging the recording failed, see $logs/rrd-merge.log" >&2

@@ -164,6 +164,8 @@ class ReadyReply(Message):
     """What stands behind the robot keys."""
     stamp_s: float = 0.0
     """Robot time now."""
+    boot_id: str = ""
+    """Changes whenever the robot process restarts (its board may then be gone)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -164,11 +164,16 @@ def run(args: argparse.Namespace) -> int:
                "skill_white": args.skill_white, "skill_black": args.skill_black,
                "seed": args.seed, "max_plies": args.max_plies, "pgn_moves": pgn_moves,
                "date": datetime.date.today().strftime("%Y.%m.%d")}
+    # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
+    saved = persistence.load(args.resume) if args.resume else None
+    opts = saved.record.options if saved else options
+    if saved:
+        pgn_moves = opts.get("pgn_moves")
     service = bus.Service(SERVICE_NAME, bus.options_from_args(args))
     try:
         service.announce()
-        ports = BusPorts(service, EngineSettings(args.movetime, args.skill_white,
-                                                 args.skill_black))
+        ports = BusPorts(service, EngineSettings(opts.get("movetime", args.movetime),
+                                                 opts.get("skill_white"), opts.get("skill_black")))
         needed = ["vision", "planner"] + (["solver"] if pgn_moves is None else [])
         try:
             bus.wait_for_services(service.session, service.cell, needed,
@@ -176,10 +181,9 @@ def run(args: argparse.Namespace) -> int:
         except bus.BusError as exc:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
-        if args.resume:
-            game = persistence.load(args.resume)
+        if saved:
+            game = saved
             resume(ports, game)
-            pgn_moves = game.record.options.get("pgn_moves")
             print(f"resuming {out} at ply {game.ply + 1}", flush=True)
         else:
             game = Game.new(start_fen, options)
@@ -208,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
                 game.record.result, game.record.termination = "*", "pgn_end"
                 break
             try:
+                ports.check_robot()
                 conductor.play_ply()
             except ServiceLost as exc:
                 recoveries += 1

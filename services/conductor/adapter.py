@@ -32,6 +32,11 @@ from services.common.bus import BusError, Service
 from services.conductor.loop import GameFault, ServiceLost
 
 SERVICE_NAME = "conductor"
+COMPUTE_TIMEOUT_S = 15.0
+"""Vision and planner answer in well under a second; a query to one that was killed while it
+worked only ends by timing out, so this bounds what a crash costs before the retry."""
+SOLVER_TIMEOUT_S = 15.0
+"""The solver's own hang detection restarts the engine after movetime + 5 s, then retries."""
 LOST_CODES = ("no_reply", "timeout")
 """BusError codes that mean the service is gone (not that it refused the request)."""
 
@@ -56,6 +61,8 @@ class BusPorts:
         self.timeout_s = request_timeout_s
         self.retry_window_s = retry_window_s
         self._sleep = sleep
+        self.boot_id: str | None = None
+        """The robot's boot id when the game last synchronised with it."""
         self.has_truth = True
         """False behind a hardware robot: no ground truth exists, so none is asked for."""
         self.retries: list[str] = []
@@ -70,8 +77,13 @@ class BusPorts:
         delay = 0.5
         while True:
             try:
-                return self.service.request(route, payload,  # type: ignore[arg-type]
-                                            timeout_s=timeout_s or self.timeout_s, arm=arm)
+                reply = self.service.request(route, payload,  # type: ignore[arg-type]
+                                             timeout_s=timeout_s or self.timeout_s, arm=arm)
+                if stateful and route is not Routes.ROBOT_READY:
+                    # A robot restarted by its supervisor answers at once, on a fresh board:
+                    # what it did for us is void if its boot id changed.
+                    self.check_robot()
+                return reply
             except BusError as exc:
                 lost = exc.code in LOST_CODES
                 if lost and stateful:
@@ -96,6 +108,7 @@ class BusPorts:
                 reply = self.service.request(Routes.ROBOT_READY, Empty(), timeout_s=5.0)
                 if isinstance(reply, ReadyReply) and reply.ready:
                     self.has_truth = reply.backend == "sim"
+                    self.boot_id = reply.boot_id
                     return reply
                 last = "robot answered not ready"
             except BusError as exc:
@@ -103,8 +116,17 @@ class BusPorts:
             time.sleep(0.2)
         raise GameFault(f"robot not ready after {timeout_s:.0f} s: {last}")
 
+    def check_robot(self) -> None:
+        """ServiceLost when the robot restarted since the last synchronisation (its board, and
+        any piece it held, are gone): the loop must re-synchronise before it acts."""
+        reply = self._ask(Routes.ROBOT_READY, Empty(), stateful=True)
+        assert isinstance(reply, ReadyReply)
+        if self.boot_id is not None and reply.boot_id != self.boot_id:
+            raise ServiceLost(f"the robot restarted (boot {self.boot_id[:8]} -> "
+                              f"{reply.boot_id[:8]})")
+
     def image(self) -> Image:
-        reply = self._ask(Routes.ROBOT_IMAGE, Empty())
+        reply = self._ask(Routes.ROBOT_IMAGE, Empty(), stateful=True)
         assert isinstance(reply, Image)
         return reply
 
@@ -120,12 +142,12 @@ class BusPorts:
         reply = self._ask(Routes.SOLVER_BEST_MOVE,
                           BestMoveRequest(fen=fen, movetime_s=self.engine.movetime_s,
                                           skill_level=skill),
-                          timeout_s=self.timeout_s + self.engine.movetime_s)
+                          timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
         assert isinstance(reply, BestMoveReply)
         return reply
 
     def plan(self, request: PlanRequest) -> PlanReply:
-        reply = self._ask(Routes.PLANNER_PLAN, request)
+        reply = self._ask(Routes.PLANNER_PLAN, request, timeout_s=COMPUTE_TIMEOUT_S)
         assert isinstance(reply, PlanReply)
         return reply
 
@@ -139,13 +161,14 @@ class BusPorts:
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
         reply = self._ask(Routes.VISION_DETECT_MOVE,
                           DetectMoveRequest(fen_before=fen, image_before=before,
-                                            image_after=after))
+                                            image_after=after), timeout_s=COMPUTE_TIMEOUT_S)
         assert isinstance(reply, DetectMoveReply)
         return reply
 
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
         reply = self._ask(Routes.VISION_READ_BOARD,
-                          ReadBoardRequest(image=image, expected_fen=expected_fen))
+                          ReadBoardRequest(image=image, expected_fen=expected_fen),
+                          timeout_s=COMPUTE_TIMEOUT_S)
         assert isinstance(reply, ReadBoardReply)
         return reply
 

@@ -16,6 +16,7 @@ import base64
 import logging
 import socket
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -186,6 +187,8 @@ class HardwareAdapter:
         self.tolerance_m = tolerance_m
         self._clock = clock
         self._t0 = clock()
+        self.boot_id = uuid.uuid4().hex
+        """The UDP protocol cannot tell a robot restart; a gateway restart at least shows."""
         s = service
         s.serve_route(keys.Routes.ROBOT_READY, self._guard(self.on_ready))
         s.serve_route(keys.Routes.ROBOT_IMAGE, self._guard(self.on_image))
@@ -226,7 +229,8 @@ class HardwareAdapter:
     # --- handlers --------------------------------------------------------------------------------
 
     def on_ready(self, _msg: object) -> ReadyReply:
-        return ReadyReply(ready=self.robot.ready(), backend="hardware", stamp_s=self.stamp_s)
+        return ReadyReply(ready=self.robot.ready(), backend="hardware", stamp_s=self.stamp_s,
+                          boot_id=self.boot_id)
 
     def on_image(self, _msg: object) -> Image:
         data = self.robot.image()

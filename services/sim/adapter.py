@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import logging
 import time
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -67,6 +68,8 @@ class SimAdapter:
         self._sleep = sleep
         self._clock = clock
         self._next_state_s = 0.0
+        self.boot_id = uuid.uuid4().hex
+        """New at every start: a conductor that sees it change knows the board was lost."""
         self._arms_logged_s = -1.0
         s = service
         s.serve_route(keys.Routes.ROBOT_READY, self.on_ready)
@@ -98,7 +101,8 @@ class SimAdapter:
 
     def on_ready(self, _msg: Empty) -> ReadyReply:
         """`ready?`: always ready between commands (commands run one at a time)."""
-        return ReadyReply(ready=True, backend="sim", stamp_s=self.world.time_s)
+        return ReadyReply(ready=True, backend="sim", stamp_s=self.world.time_s,
+                          boot_id=self.boot_id)
 
     def on_image(self, _msg: Empty) -> Image:
         """One camera frame at the current sim time."""
