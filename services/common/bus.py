@@ -273,6 +273,11 @@ class Service:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self.stop())
 
+    def run(self, *, tick: Callable[[], None] | None = None, tick_period_s: float = 0.1) -> None:
+        """A service's main loop: serve() until SIGINT or SIGTERM."""
+        self.install_signal_handlers()
+        self.serve(tick=tick, tick_period_s=tick_period_s)
+
     def stop(self) -> None:
         """Ask serve() to return."""
         self._stopping.set()

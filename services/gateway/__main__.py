@@ -117,10 +117,9 @@ def run_hardware(args: argparse.Namespace) -> int:
     try:
         with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
             HardwareAdapter(robot, service, channel=channel, tolerance_m=args.tolerance_mm / 1e3)
-            service.install_signal_handlers()
             print(f"gateway hardware: robot {args.robot} from udp://{args.local_host}:"
                   f"{channel.sock.getsockname()[1]}", flush=True)
-            service.serve()
+            service.run()
     finally:
         channel.close()
     return 0

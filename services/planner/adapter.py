@@ -92,8 +92,7 @@ class PlannerService:
 
     def run(self) -> None:
         """Serve until SIGINT/SIGTERM, then leave the bus."""
-        self.service.install_signal_handlers()
         try:
-            self.service.serve()
+            self.service.run()
         finally:
             self.service.close()

@@ -69,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
         adapter = SimAdapter(world, service, realtime=args.realtime, rerun_enabled=rerun_on)
-        service.install_signal_handlers()
         logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
-        service.serve(tick=adapter.tick, tick_period_s=0.1)
+        service.run(tick=adapter.tick, tick_period_s=0.1)
     world.close()
     if rerun_on:
         recording.close_recording()

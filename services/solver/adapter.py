@@ -34,9 +34,8 @@ class SolverService:
 
     def run(self) -> None:
         """Serve until SIGINT/SIGTERM, then quit the engine and leave the bus."""
-        self.service.install_signal_handlers()
         try:
-            self.service.serve()
+            self.service.run()
         finally:
             self.solver.close()
             self.service.close()

@@ -128,6 +128,5 @@ def run(options: BusOptions) -> None:
         service.serve_route(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route(Routes.VISION_CALIBRATE, handlers.calibrate)
-        service.install_signal_handlers()
-        service.serve()
+        service.run()
     recording.close_recording()
