@@ -21,8 +21,11 @@ def moves_in_recording(path: Path) -> list[str]:
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path != MOVE_ENTITY:
             continue
-        columns = chunk.to_record_batch().to_pydict()
-        for texts in columns.get("TextLog:text", []):
+        batch = chunk.to_record_batch()
+        if "TextLog:text" not in batch.schema.names:
+            continue
+        # Only the text column: converting the time columns needs pandas (nanoseconds).
+        for texts in batch.column("TextLog:text").to_pylist():
             for text in texts or []:
                 ply, uci = text.split()[:2]
                 by_ply[int(ply)] = uci
