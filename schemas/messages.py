@@ -110,6 +110,9 @@ class BestMoveRequest(Message):
     """Stockfish Skill Level 0..20 (None: full strength)."""
     elo: int | None = None
     """UCI_Elo (with UCI_LimitStrength); overrides skill_level."""
+    seed: int | None = None
+    """With skill_level < 20: draw the weakened move from this seed (reproducible) instead of
+    Stockfish's clock-seeded Skill Level."""
 
 
 @dataclass(frozen=True, kw_only=True)

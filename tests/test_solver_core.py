@@ -125,3 +125,30 @@ def test_matrix_accepts_long_names_and_rejects_junk() -> None:
         matrix_to_fen(rows)
     with pytest.raises(MatrixError, match="8 rows of 8"):
         matrix_to_fen(rows[:7])
+
+
+def test_skill_pick_follows_stockfish_rule() -> None:
+    from services.solver.core import skill_pick
+
+    scores = [50, 40, -20, -300]
+    assert skill_pick(scores, 20, [0, 0, 0, 0]) == 0  # full strength: the best move
+    # Level 0: weakness 120, delta capped at 100; a big draw on a close second move wins.
+    assert skill_pick(scores, 0, [0, 119, 0, 0]) == 1
+    # Without a random push the best move wins: the deterministic push (weakness/128 of the
+    # gap) never closes a gap.
+    assert skill_pick(scores, 0, [0, 0, 0, 0]) == 0
+    # A blunder 350 cp worse: a top draw lifts it at level 0 (weakness 120), not at level 19.
+    assert skill_pick(scores, 0, [0, 0, 0, 119]) == 3
+    assert skill_pick(scores, 19, [0, 0, 0, 81]) == 0
+    assert skill_pick([10], 5, [7]) == 0
+
+
+def test_seeded_skill_is_reproducible(solver: Solver) -> None:
+    def move(seed: int) -> str:
+        return solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6,
+                                                skill_level=0, seed=seed)).move.uci
+
+    first = [move(seed) for seed in range(6)]
+    assert [move(seed) for seed in range(6)] == first
+    assert len(set(first)) > 1  # the seed really changes the draw
+    assert all(chess.Move.from_uci(m) in chess.Board().legal_moves for m in first)

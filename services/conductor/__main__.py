@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
     p.add_argument("--skill-white", type=int, default=None, help="Skill Level 0..20 for white")
     p.add_argument("--skill-black", type=int, default=None, help="Skill Level 0..20 for black")
-    p.add_argument("--seed", type=int, default=0, help="(for the sim; recorded here)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
     p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
     p.add_argument("--out", type=Path, default=None, help="game directory")
     p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
@@ -173,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         service.announce()
         ports = BusPorts(service, EngineSettings(opts.get("movetime", args.movetime),
-                                                 opts.get("skill_white"), opts.get("skill_black")))
+                                                 opts.get("skill_white"), opts.get("skill_black"),
+                                                 opts.get("seed", args.seed)))
         needed = ["vision", "planner"] + (["solver"] if pgn_moves is None else [])
         try:
             bus.wait_for_services(service.session, service.cell, needed,

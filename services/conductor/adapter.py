@@ -48,6 +48,8 @@ class EngineSettings:
     movetime_s: float = 0.1
     skill_white: int | None = None
     skill_black: int | None = None
+    seed: int | None = None
+    """Seeds the weakened sides' move draws (the solver's seeded Skill Level)."""
 
 
 class BusPorts:
@@ -141,7 +143,7 @@ class BusPorts:
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
         reply = self._ask(Routes.SOLVER_BEST_MOVE,
                           BestMoveRequest(fen=fen, movetime_s=self.engine.movetime_s,
-                                          skill_level=skill),
+                                          skill_level=skill, seed=self.engine.seed),
                           timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
         assert isinstance(reply, BestMoveReply)
         return reply

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import shutil
 import time
 from collections.abc import Callable
@@ -68,6 +69,11 @@ class SolverConfig:
     """Time the engine may exceed a search's limit before it counts as hung."""
 
 
+def _seeded_skill(request: BestMoveRequest) -> bool:
+    return (request.seed is not None and request.elo is None
+            and request.skill_level is not None and request.skill_level < 20)
+
+
 def validate_request(request: BestMoveRequest, config: SolverConfig) -> chess.Board:
     """The position to search, or SolverError naming what is wrong with the request."""
     try:
@@ -115,6 +121,29 @@ def strength_options(request: BestMoveRequest) -> dict[str, str | int | bool]:
         return {"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20}
     level = 20 if request.skill_level is None else request.skill_level
     return {"UCI_LimitStrength": False, "Skill Level": level}
+
+
+SKILL_MULTIPV = 4
+"""Candidate moves a weakened side chooses among (Stockfish uses at least 4 with Skill Level)."""
+
+
+def skill_pick(scores_cp: list[int], level: int, draws: list[int]) -> int:
+    """Index of the move a weakened engine plays, by Stockfish's Skill Level rule
+    (search.cpp, Skill::pick_best) with the random draws supplied: each candidate's score gets
+    a deterministic push, bigger for weaker levels, and a random one; the highest total wins.
+
+    `scores_cp` are the candidates' scores, best first; `draws` one random integer per
+    candidate.
+    """
+    weakness = 120 - 2 * level
+    top = scores_cp[0]
+    delta = min(top - scores_cp[-1], 100)
+    best, best_total = 0, None
+    for i, score in enumerate(scores_cp):
+        push = (weakness * (top - score) + delta * (draws[i] % weakness)) // 128
+        if best_total is None or score + push >= best_total:
+            best, best_total = i, score + push
+    return best
 
 
 EngineFactory = Callable[[SolverConfig], chess.engine.SimpleEngine]
@@ -173,8 +202,11 @@ class Solver:
             engine = self.engine()
             started = time.perf_counter()
             try:
-                result = engine.play(board, limit, info=chess.engine.INFO_SCORE
-                                     | chess.engine.INFO_PV, options=options)
+                if _seeded_skill(request):
+                    result = self._seeded_skill_play(engine, board, limit, request)
+                else:
+                    result = engine.play(board, limit, info=chess.engine.INFO_SCORE
+                                         | chess.engine.INFO_PV, options=options)
             except (chess.engine.EngineError, chess.engine.EngineTerminatedError,
                     TimeoutError) as exc:
                 last_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
@@ -188,6 +220,23 @@ class Solver:
         raise SolverError("engine_failed",
                           f"engine failed twice on {request.fen!r} (last: {last_error}); "
                           "it was restarted and will be used for the next request")
+
+    def _seeded_skill_play(self, engine: chess.engine.SimpleEngine, board: chess.Board,
+                           limit: chess.engine.Limit, request: BestMoveRequest
+                           ) -> chess.engine.PlayResult:
+        """A weakened move whose random part comes from the request's seed: full-strength
+        MultiPV search, then skill_pick over the candidates."""
+        # A new game object makes python-chess send ucinewgame (a clean hash): with a depth
+        # or node limit and one thread, the same position then gives the same candidates.
+        infos = engine.analyse(board, limit, multipv=SKILL_MULTIPV, game=object(),
+                               options={"UCI_LimitStrength": False, "Skill Level": 20})
+        candidates = [i for i in infos if i.get("pv")]
+        scores = [i["score"].relative.score(mate_score=32000) or 0 for i in candidates]
+        rng = random.Random(f"{request.seed}:{board.fen()}")
+        draws = [rng.getrandbits(32) for _ in candidates]
+        assert request.skill_level is not None
+        chosen = candidates[skill_pick(scores, request.skill_level, draws)]
+        return chess.engine.PlayResult(chosen["pv"][0], None, chosen)
 
     def _restart(self) -> None:
         """Kill the engine process (it may be wedged, so no polite quit) and forget it."""
