@@ -8,6 +8,7 @@ is the only place that knows how a dataclass becomes JSON and back.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -77,19 +78,28 @@ def _encode(value: Any) -> Any:
     return value
 
 
-def _decode_dataclass(cls: type, raw: Mapping[str, Any], path: str) -> Any:
+@functools.cache
+def _field_specs(cls: type) -> tuple[tuple[str, Any, bool], ...]:
+    """(name, type, required) of a dataclass's fields; cached, since resolving type hints is
+    the slowest part of decoding a trajectory of thousands of points."""
     hints = get_type_hints(cls)
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise MessageError(f"{path}: unknown field(s) {', '.join(unknown)}")
+    return tuple((f.name, hints[f.name], f.default is dataclasses.MISSING
+                  and f.default_factory is dataclasses.MISSING) for f in dataclasses.fields(cls))
+
+
+def _decode_dataclass(cls: type, raw: Mapping[str, Any], path: str) -> Any:
+    specs = _field_specs(cls)
     kwargs: dict[str, Any] = {}
-    for name, field in known.items():
-        where = f"{path}.{name}"
+    seen = 0
+    for name, tp, required in specs:
         if name in raw:
-            kwargs[name] = _decode(hints[name], raw[name], where)
-        elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
-            raise MessageError(f"{where}: missing")
+            seen += 1
+            kwargs[name] = _decode(tp, raw[name], f"{path}.{name}")
+        elif required:
+            raise MessageError(f"{path}.{name}: missing")
+    if seen != len(raw):
+        unknown = sorted(set(raw) - {name for name, _, _ in specs})
+        raise MessageError(f"{path}: unknown field(s) {', '.join(unknown)}")
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
