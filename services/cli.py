@@ -1,0 +1,26 @@
+"""`chessbot <service> [options]`: the console-script form of `python -m services.<service>`."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+
+SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] not in SERVICES:
+        print(f"usage: chessbot {{{','.join(SERVICES)}}} [options]", file=sys.stderr)
+        return 2
+    name, rest = args[0], args[1:]
+    sys.argv = [f"chessbot {name}", *rest]
+    try:
+        runpy.run_module(f"services.{name}", run_name="__main__", alter_sys=True)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
