@@ -31,7 +31,7 @@ while [ $# -gt 0 ]; do
         --serve) serve=1; shift ;;
         --robot) robot="$2"; shift 2 ;;
         -h|--help)
-            sed -n '2,9p' "$0"; echo
+            awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
             .venv/bin/python -m services.conductor --help
             exit 0 ;;
         *) conductor_args+=("$1"); shift ;;
