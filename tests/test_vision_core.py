@@ -136,10 +136,8 @@ def random_positions(n: int, seed: int) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("perturbed", [False])
+@pytest.mark.parametrize("perturbed", [False, True])
 def test_full_board_read_is_exact(perturbed: bool) -> None:
-    # Known gap: with pieces 8 mm off centre, a black bishop's triangle can read as a pawn
-    # (6 squares in 20 positions); move inference is unaffected (types come from the FEN).
     world = make_world(perturbed, seed=4)
     scene = Scene(world, random.Random(9), OFFSET_M if perturbed else 0.0)
     core = VisionCore()

@@ -155,12 +155,26 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
 
 
 def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
-    """Square -> (colour, type) for every square where a piece explains the image."""
+    """Square -> (colour, type) for every square where a piece explains the image.
+
+    First pass, per square: is a piece there and which colour (the best gain over the empty board,
+    squares.BoardImage.read_square)."""
     out: dict[str, tuple[str, str]] = {}
     for sq in SQUARES:
         h, _ = img.read_square(sq)
         if h is not None:
             out[sq] = h
+    # Second pass, the type: a hypothesis on one square must not get credit for a neighbour's
+    # pixels (a tall piece's top leans into the next square, and a bigger footprint shifted
+    # toward it would claim that dark or bright blob as its own). Each square's candidates of the
+    # seen colour are compared by how well they explain the window (squares.BoardImage.explain)
+    # with the other pieces' fitted silhouettes discounted.
+    cover = {sq: img.coverage(sq, h[1], img.fit(sq, *h)) for sq, h in out.items()}
+    total = sum(cover.values(), np.zeros(img.normalized.shape, np.float32))
+    for sq, (color, _) in out.items():
+        free = 1.0 - np.clip(total - cover[sq], 0.0, 1.0)
+        scores = {kind: img.explain(sq, color, kind, weight=free) for kind in g.PIECE_TYPES}
+        out[sq] = (color, max(scores, key=lambda kind: scores[kind]))
     return out
 
 

@@ -14,6 +14,12 @@ it covers than the empty board does, with a capped squared loss per pixel:
 (n: image, e: empty board, v: P's predicted gray). The gain is maximized over small shifts (pieces
 stand up to ~8 mm off centre), and compared with the ideal gain (a perfect image) so that a
 hypothesis "explains" a square when it reaches a share of what it could.
+
+That gain decides whether a piece is there and its colour. The type is chosen by `explain`
+(inference.read_placement): every pixel of the hypothesis counted at full weight, the walls
+allowed any shade the headlight can give them at that square (a black bishop's dark walls then
+count as much as a pawn's dark top would), and the pixels of the neighbours' fitted pieces left
+out (a bigger footprint shifted toward a leaning neighbour would otherwise claim its top).
 """
 
 from __future__ import annotations
@@ -162,6 +168,21 @@ class PieceModel:
         self._templates[key] = t
         return t
 
+    def wall_range(self, color: str, square: str, kind: str) -> tuple[float, float]:
+        """Normalized gray a side wall of `kind` on `square` can show. The light is a headlight
+        at the camera (ambient + diffuse = 1: a face toward the camera shows its albedo), so a
+        vertical wall gets ambient plus diffuse times the cosine between its normal and the
+        view ray, which is at most the sine of the ray's angle from vertical there."""
+        look = self.config.look
+        albedo = look.white_piece if color == "white" else look.black_piece
+        cx, cy, cz = self.cal.camera_m
+        x, y = g.square_center(square)
+        reach = float(np.hypot(x - cx, y - cy)) + g.SQUARE_M / math.sqrt(2) + self.config.shift_m
+        drop = max(cz - look.heights_m[kind], 1e-3)
+        cos_max = reach / math.hypot(reach, drop)
+        lit = look.ambient + (1.0 - look.ambient) * cos_max
+        return look.normalized(albedo * look.ambient), look.normalized(albedo * lit)
+
     def values(self, color: str) -> tuple[float, float, float]:
         """Predicted normalized gray of a piece's top, marker and side walls."""
         look = self.config.look
@@ -223,6 +244,43 @@ class BoardImage:
             m = (np.minimum((n - e) ** 2, c2) - np.minimum((n - v) ** 2, c2)).astype(np.float32)
             self._gains[key] = m
         return m
+
+    def explain(self, square: str, color: str, kind: str,
+                weight: np.ndarray | None = None) -> float:
+        """How much better a `color` `kind` explains its whole window than the empty board does,
+        every pixel counted once: top and marker at their albedo, walls anywhere in their
+        possible shade range (wall_range), best over shifts and rotations. `weight` (canonical,
+        0..1) discounts pixels already explained by other pieces."""
+        r = self.model.shift_px
+        vt, vm, _ = self.model.values(color)
+        lo, hi = self.model.wall_range(color, square, kind)
+        c2 = self.model.config.loss_cap ** 2
+        best = -np.inf
+        for angle in self.model.angles_rad(kind):
+            t = self.model.template(square, kind, angle)
+            th, tw = t.top.shape
+            sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
+            n, e = self.normalized[sl], self.model.empty[sl]
+            d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
+            walls = (np.minimum((n - e) ** 2, c2) - np.minimum(d ** 2, c2)).astype(np.float32)
+            score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
+            for mask, gains in ((t.top, self._gain_map(vt)[sl]), (t.marker, self._gain_map(vm)[sl]),
+                                (t.side, walls)):
+                if mask.any():
+                    if weight is not None:
+                        gains = gains * weight[sl]
+                    score += cv2.matchTemplate(gains, mask, cv2.TM_CCORR)
+            best = max(best, float(score.max()))
+        return best
+
+    def coverage(self, square: str, kind: str, loc: Located) -> np.ndarray:
+        """Canonical-size coverage (0..1) of a piece's silhouette at its fitted shift and turn."""
+        t = self.model.template(square, kind, loc.angle_rad)
+        out = np.zeros(self.normalized.shape, np.float32)
+        th, tw = t.top.shape
+        v0, u0 = t.v0 + loc.shift_px[1], t.u0 + loc.shift_px[0]
+        out[v0:v0 + th, u0:u0 + tw] = t.silhouette
+        return out
 
     def _ideal_map(self, v: float) -> np.ndarray:
         key = round(v, 4)
