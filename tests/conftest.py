@@ -47,7 +47,7 @@ def bus_endpoint() -> Iterator[str]:
         yield endpoint
     finally:
         proc.terminate()
-        proc.wait(timeout=10)
+        assert proc.wait(timeout=20) == 0, "the router did not stop cleanly on SIGTERM"
 
 
 @pytest.fixture()

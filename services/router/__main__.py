@@ -6,11 +6,14 @@ No zenohd binary is needed (FACTS.md): a session in router mode routes for the p
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
 
 from services.common.bus import DEFAULT_ENDPOINT, BusOptions, open_session
+
+CLOSE_TIMEOUT_S = 3.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +34,14 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"router: listening on {args.listen}", flush=True)
     stop.wait()
-    session.close()
+    # Closing waits for the links to wind down; a peer killed without goodbye can hold that
+    # up, and a router asked to stop must stop: give it CLOSE_TIMEOUT_S, then leave anyway.
+    closer = threading.Thread(target=session.close, daemon=True)
+    closer.start()
+    closer.join(CLOSE_TIMEOUT_S)
+    if closer.is_alive():
+        print(f"router: links did not close within {CLOSE_TIMEOUT_S} s; exiting", flush=True)
+        os._exit(0)
     return 0
 
 
