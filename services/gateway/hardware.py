@@ -46,11 +46,10 @@ from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Link, LinkTimeout
 from services.gateway.reset import reset_teleports
 from services.gateway.subsample import TOLERANCE_M, MagnetStep, MoveStep, subsample
+from services.gateway.udp import open_udp
 
 log = logging.getLogger("chessbot.gateway.hardware")
 
-SOCKET_BUFFER_BYTES = 1 << 20
-"""SO_RCVBUF / SO_SNDBUF: an image reply and its duplicates fit."""
 RESEND_S = 0.2
 """Resend a command after this much silence."""
 COMMAND_DEADLINE_S = 10.0
@@ -73,10 +72,7 @@ class UdpChannel:
 
     def __init__(self, robot: Address, local: Address):
         self.robot = (socket.gethostbyname(robot[0]), robot[1])
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
-        self.sock.bind(local)
+        self.sock = open_udp(local)
         self.received = 0
 
     def send(self, datagram: bytes) -> None:

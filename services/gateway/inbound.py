@@ -16,7 +16,6 @@ from __future__ import annotations
 import base64
 import logging
 import queue
-import socket
 import threading
 from collections import Counter
 from dataclasses import dataclass
@@ -37,11 +36,10 @@ from schemas.messages import (
 from services.common import bus
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Seen, SeqCache
+from services.gateway.udp import open_udp
 
 log = logging.getLogger("chessbot.gateway.inbound")
 
-SOCKET_BUFFER_BYTES = 1 << 20
-"""SO_RCVBUF / SO_SNDBUF: room for several 62.5 kB image replies (the kernel may cap it)."""
 RECV_BYTES = 65535
 """Read whole datagrams of any size, so an oversize one is refused rather than truncated."""
 QUEUE_LIMIT = 64
@@ -79,10 +77,7 @@ class InboundGateway:
 
     def __init__(self, service: bus.Service, listen: Address):
         self.service = service
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
-        self.sock.bind(listen)
+        self.sock = open_udp(listen)
         self.sock.settimeout(0.2)
         self.address: Address = self.sock.getsockname()
         """Where it listens (the real port when 0 was asked for)."""
