@@ -7,6 +7,10 @@ cd "$root"
 
 need_apt=()
 [ -x /usr/games/stockfish ] || command -v stockfish >/dev/null 2>&1 || need_apt+=(stockfish)
+# A second UCI engine (Toga II, a Fruit descendant without Stockfish's options) and a second PGN
+# reader: the tests play against it and check game.pgn with a tool other than python-chess.
+[ -x /usr/games/toga2 ] || need_apt+=(toga2)
+[ -x /usr/games/pgn-extract ] || command -v pgn-extract >/dev/null 2>&1 || need_apt+=(pgn-extract)
 for pkg in libegl1 libopengl0 libgl1-mesa-dri; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
@@ -15,7 +19,7 @@ if [ ${#need_apt[@]} -gt 0 ]; then
     sudo_cmd=()
     [ "$(id -u)" -eq 0 ] || sudo_cmd=(sudo)
     "${sudo_cmd[@]}" apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${need_apt[@]}" >/dev/null
+    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >/dev/null
 fi
 
 python_bin="${PYTHON:-python3}"

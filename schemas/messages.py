@@ -113,6 +113,14 @@ class BestMoveRequest(Message):
     seed: int | None = None
     """With skill_level < 20: draw the weakened move from this seed (reproducible) instead of
     Stockfish's clock-seeded Skill Level."""
+    start_fen: str | None = None
+    """With moves_uci: the game's start position; the engine is given start + moves, so that
+    repetitions and the fifty-move count are its to see. `fen` must be where they lead."""
+    moves_uci: tuple[str, ...] = ()
+    """The game's moves from start_fen to `fen`."""
+    side_engine: Color | None = None
+    """Use the engine the solver was given for this side (--engine-white/--engine-black);
+    None, or a side without its own: the default engine."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -130,6 +138,11 @@ class BestMoveReply(Message):
     """Principal variation, starting with the move."""
     engine_ms: float = 0.0
     """Wall time the engine spent."""
+    engine_name: str = ""
+    """The engine's UCI `id name`."""
+    skill_emulated: bool = False
+    """True when the engine has no Skill Level option and the solver weakened it itself
+    (Stockfish's rule over a MultiPV search)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -14,17 +14,21 @@ SERVICE_NAME = "solver"
 
 
 class SolverService:
-    """Binds a Solver to the bus and logs each answer to Rerun."""
+    """Binds Solvers to the bus (a default one, and one per side that has its own engine) and
+    logs each answer to Rerun."""
 
-    def __init__(self, solver: Solver, options: BusOptions):
+    def __init__(self, solver: Solver, options: BusOptions, *,
+                 side_solvers: dict[str, Solver] | None = None):
         self.solver = solver
+        self.side_solvers = dict(side_solvers or {})
         self.service = Service(SERVICE_NAME, options)
         self.service.serve_route(Routes.SOLVER_BEST_MOVE, self.handle_best_move)
 
     def handle_best_move(self, request: BestMoveRequest) -> BestMoveReply:
         """One best-move request; errors become ErrorReply with the solver's code."""
+        solver = self.side_solvers.get(request.side_engine or "", self.solver)
         try:
-            reply = self.solver.best_move(request)
+            reply = solver.best_move(request)
         except SolverError as exc:
             raise RequestRefused(exc.code, exc.message) from None
         recording.log("solver/best_move", rr.TextLog(
@@ -37,5 +41,6 @@ class SolverService:
         try:
             self.service.run()
         finally:
-            self.solver.close()
+            for solver in (self.solver, *self.side_solvers.values()):
+                solver.close()
             self.service.close()

@@ -1,8 +1,10 @@
-"""Best moves from Stockfish over UCI, with the facts a physical board needs.
+"""Best moves from any UCI engine (Stockfish by default), with the facts a physical board needs.
 
 No bus here: `Solver.best_move` takes a BestMoveRequest and returns a BestMoveReply or raises
 SolverError with a code the adapter turns into an ErrorReply. The engine process is owned by the
-Solver; a crashed or hung engine is restarted and the request retried once.
+Solver; a crashed or hung engine is restarted and the request retried once. Only options the
+engine declares are set: a skill level for an engine without `Skill Level` is emulated by
+Stockfish's own rule over a MultiPV search, or refused when it has no MultiPV either.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import os
 import random
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,17 +71,44 @@ class SolverConfig:
     """Time the engine may exceed a search's limit before it counts as hung."""
 
 
-def _seeded_skill(request: BestMoveRequest) -> bool:
-    return (request.seed is not None and request.elo is None
-            and request.skill_level is not None and request.skill_level < 20)
+def _weakened(request: BestMoveRequest) -> bool:
+    return request.elo is None and request.skill_level is not None and request.skill_level < 20
+
+
+def _emulate_skill(request: BestMoveRequest, options: Mapping[str, object]) -> bool:
+    """The solver draws the weakened move itself: seeded, or the engine has no Skill Level."""
+    return _weakened(request) and (request.seed is not None or "Skill Level" not in options)
+
+
+def history_board(request: BestMoveRequest) -> chess.Board:
+    """The position to search, with the game's moves on its stack when the request has them."""
+    if request.start_fen is None:
+        if request.moves_uci:
+            raise SolverError("bad_history", "moves_uci given without start_fen")
+        try:
+            return chess.Board(request.fen)
+        except ValueError as exc:
+            raise SolverError("invalid_fen", f"invalid FEN {request.fen!r}: {exc}") from None
+    try:
+        board = chess.Board(request.start_fen)
+    except ValueError as exc:
+        raise SolverError("invalid_fen",
+                          f"invalid start_fen {request.start_fen!r}: {exc}") from None
+    for i, uci in enumerate(request.moves_uci):
+        try:
+            board.push(board.parse_uci(uci))
+        except ValueError:
+            raise SolverError("bad_history", f"moves_uci[{i}] {uci!r} is not legal after "
+                              f"{' '.join(request.moves_uci[:i]) or 'the start'}") from None
+    if board.fen() != request.fen:
+        raise SolverError("bad_history", f"start_fen + moves_uci lead to {board.fen()!r}, "
+                          f"not fen {request.fen!r}")
+    return board
 
 
 def validate_request(request: BestMoveRequest, config: SolverConfig) -> chess.Board:
     """The position to search, or SolverError naming what is wrong with the request."""
-    try:
-        board = chess.Board(request.fen)
-    except ValueError as exc:
-        raise SolverError("invalid_fen", f"invalid FEN {request.fen!r}: {exc}") from None
+    board = history_board(request)
     status = board.status()
     if status != chess.STATUS_VALID:
         problems = [flag.name.lower().replace("_", " ") for flag in chess.Status
@@ -115,12 +144,28 @@ def search_limit(request: BestMoveRequest, config: SolverConfig) -> chess.engine
     return chess.engine.Limit(time=config.default_movetime_s)
 
 
-def strength_options(request: BestMoveRequest) -> dict[str, str | int | bool]:
-    """UCI options for the request's strength; full strength when it sets none."""
+def strength_options(request: BestMoveRequest, available: Mapping[str, object], name: str
+                     ) -> dict[str, str | int | bool]:
+    """UCI options for the request's strength, only those the engine declares; full strength
+    when the request sets none. SolverError when the engine cannot give what is asked."""
     if request.elo is not None:
-        return {"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20}
+        if "UCI_Elo" not in available or "UCI_LimitStrength" not in available:
+            raise SolverError("bad_strength", f"engine {name} has no UCI_Elo option: an Elo "
+                              "limit cannot be set (use a skill level)")
+        return _present({"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20},
+                        available)
+    if _weakened(request) and "Skill Level" not in available and "MultiPV" not in available:
+        raise SolverError("bad_strength", f"engine {name} has neither a Skill Level nor a "
+                          "MultiPV option: it cannot be weakened")
+    if _emulate_skill(request, available):
+        return _present({"UCI_LimitStrength": False, "Skill Level": 20}, available)
     level = 20 if request.skill_level is None else request.skill_level
-    return {"UCI_LimitStrength": False, "Skill Level": level}
+    return _present({"UCI_LimitStrength": False, "Skill Level": level}, available)
+
+
+def _present(options: dict[str, str | int | bool], available: Mapping[str, object]
+             ) -> dict[str, str | int | bool]:
+    return {k: v for k, v in options.items() if k in available}
 
 
 SKILL_MULTIPV = 4
@@ -150,10 +195,11 @@ EngineFactory = Callable[[SolverConfig], chess.engine.SimpleEngine]
 
 
 def open_engine(config: SolverConfig) -> chess.engine.SimpleEngine:
-    """Start Stockfish and configure threads and hash."""
+    """Start the engine and set threads and hash, where it has those options."""
     engine = chess.engine.SimpleEngine.popen_uci(config.engine_path,
                                                  timeout=config.command_timeout_s)
-    engine.configure({"Threads": config.threads, "Hash": config.hash_mb})
+    engine.configure(_present({"Threads": config.threads, "Hash": config.hash_mb},
+                              engine.options))
     return engine
 
 
@@ -196,14 +242,16 @@ class Solver:
         """Search the request's position; retry once on a fresh engine if the engine fails."""
         board = validate_request(request, self.config)
         limit = search_limit(request, self.config)
-        options = strength_options(request)
         last_error = ""
         for attempt in (1, 2):
             engine = self.engine()
+            name = str(engine.id.get("name", self.config.engine_path))
+            options = strength_options(request, engine.options, name)
+            emulated = _emulate_skill(request, engine.options)
             started = time.perf_counter()
             try:
-                if _seeded_skill(request):
-                    result = self._seeded_skill_play(engine, board, limit, request)
+                if emulated:
+                    result = self._seeded_skill_play(engine, board, limit, request, options)
                 else:
                     result = engine.play(board, limit, info=chess.engine.INFO_SCORE
                                          | chess.engine.INFO_PV, options=options)
@@ -216,23 +264,24 @@ class Solver:
             engine_ms = (time.perf_counter() - started) * 1000.0
             if result.move is None:
                 raise SolverError("no_move", f"engine returned no move for {request.fen!r}")
-            return _reply(board, result, engine_ms)
+            return _reply(board, result, engine_ms, name,
+                          emulated and "Skill Level" not in engine.options)
         raise SolverError("engine_failed",
                           f"engine failed twice on {request.fen!r} (last: {last_error}); "
                           "it was restarted and will be used for the next request")
 
     def _seeded_skill_play(self, engine: chess.engine.SimpleEngine, board: chess.Board,
-                           limit: chess.engine.Limit, request: BestMoveRequest
-                           ) -> chess.engine.PlayResult:
-        """A weakened move whose random part comes from the request's seed: full-strength
-        MultiPV search, then skill_pick over the candidates."""
+                           limit: chess.engine.Limit, request: BestMoveRequest,
+                           options: dict[str, str | int | bool]) -> chess.engine.PlayResult:
+        """A weakened move whose random part comes from the request's seed (0 without one):
+        full-strength MultiPV search, then skill_pick over the candidates."""
         # A new game object makes python-chess send ucinewgame (a clean hash): with a depth
         # or node limit and one thread, the same position then gives the same candidates.
         infos = engine.analyse(board, limit, multipv=SKILL_MULTIPV, game=object(),
-                               options={"UCI_LimitStrength": False, "Skill Level": 20})
+                               options=options)
         candidates = [i for i in infos if i.get("pv")]
         scores = [i["score"].relative.score(mate_score=32000) or 0 for i in candidates]
-        rng = random.Random(f"{request.seed}:{board.fen()}")
+        rng = random.Random(f"{request.seed or 0}:{board.fen()}")
         draws = [rng.getrandbits(32) for _ in candidates]
         assert request.skill_level is not None
         chosen = candidates[skill_pick(scores, request.skill_level, draws)]
@@ -266,7 +315,8 @@ class Solver:
             self._engine = None
 
 
-def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float) -> BestMoveReply:
+def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float,
+           engine_name: str, skill_emulated: bool) -> BestMoveReply:
     assert result.move is not None
     score = result.info.get("score")
     score_cp = mate_in = None
@@ -278,7 +328,8 @@ def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float
     if pv[0] != result.move.uci():
         pv = [result.move.uci()]
     return BestMoveReply(move=anatomy(board, result.move), score_cp=score_cp, mate_in=mate_in,
-                         pv_uci=tuple(pv), engine_ms=engine_ms)
+                         pv_uci=tuple(pv), engine_ms=engine_ms, engine_name=engine_name,
+                         skill_emulated=skill_emulated)
 
 
 def engine_version(path: str | Path) -> str:
