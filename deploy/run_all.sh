@@ -6,10 +6,27 @@
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
 #   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
 #   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+#   deploy/run_all.sh --engine-white /usr/games/toga2 --engine-black stockfish
+# Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
+# A wrong option is one line and exit 2 before anything starts; an existing game directory is
+# refused unless continued with --resume.
 set -euo pipefail
+caller="$PWD"
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
-bash deploy/setup.sh >&2
+
+die() { echo "run_all: $*" >&2; exit 2; }
+# An option's path as the caller meant it: relative to the caller's directory.
+from_caller() { case "$1" in /*) printf '%s' "$1" ;; *) printf '%s' "$caller/$1" ;; esac; }
+# An engine is a path, or a name looked up on PATH and in /usr/games (Debian's engines).
+engine_path() {
+    case "$1" in
+        */*) from_caller "$1" ;;
+        *) if [ -e "$caller/$1" ]; then from_caller "$1"
+           else PATH="$PATH:/usr/games" command -v "$1" || die "engine $1: not found on PATH or in /usr/games"; fi ;;
+    esac
+}
+need_value() { [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value"; }
 
 bus_endpoint="tcp/127.0.0.1:7447"
 out=""
@@ -17,22 +34,36 @@ resume=""
 seed=0
 realtime=0
 engine=""
+engine_white=""
+engine_black=""
 serve=0
 robot=""
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
+        --bus|--out|--resume|--seed|--realtime|--engine|--engine-white|--engine-black|--robot|--pgn-in|--zenoh-config)
+            need_value "$@" ;;
+    esac
+    case "$1" in
         --bus) bus_endpoint="$2"; shift 2 ;;
-        --out) out="$2"; conductor_args+=(--out "$2"); shift 2 ;;
-        --resume) resume="$2"; conductor_args+=(--resume "$2"); shift 2 ;;
+        --out) out="$(from_caller "$2")"; conductor_args+=(--out "$out"); shift 2 ;;
+        --resume) resume="$(from_caller "$2")"; conductor_args+=(--resume "$resume"); shift 2 ;;
         --seed) seed="$2"; conductor_args+=(--seed "$2"); shift 2 ;;
         --realtime) realtime="$2"; conductor_args+=(--realtime "$2"); shift 2 ;;
-        --engine) engine="$2"; conductor_args+=(--engine "$2"); shift 2 ;;
+        --engine) engine="$(engine_path "$2")"; conductor_args+=(--engine "$engine"); shift 2 ;;
+        --engine-white) engine_white="$(engine_path "$2")"; conductor_args+=(--engine-white "$engine_white"); shift 2 ;;
+        --engine-black) engine_black="$(engine_path "$2")"; conductor_args+=(--engine-black "$engine_black"); shift 2 ;;
+        --pgn-in|--zenoh-config) conductor_args+=("$1" "$(from_caller "$2")"); shift 2 ;;
         --serve) serve=1; shift ;;
-        --robot) robot="$2"; shift 2 ;;
+        --robot) robot="$2"; conductor_args+=(--robot-url "$2"); shift 2 ;;
         -h|--help)
+            # No set-up for help: the header, then the conductor's options when installed.
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
-            .venv/bin/python -m services.conductor --help
+            if [ -x .venv/bin/python ]; then
+                .venv/bin/python -m services.conductor --help
+            else
+                echo "(run deploy/setup.sh, or any game, to install; then --help lists every option)"
+            fi
             exit 0 ;;
         *) conductor_args+=("$1"); shift ;;
     esac
@@ -45,8 +76,19 @@ case "$robot" in
     ""|udp://*:*) ;;
     *) echo "run_all: --robot $robot: want udp://HOST:PORT" >&2; exit 2 ;;
 esac
+if [ -n "$resume" ]; then
+    [ -z "$out" ] || [ "$out" = "$resume" ] || die "--out and --resume name different directories"
+    [ -d "$resume" ] || die "--resume $resume: no such directory"
+    [ -f "$resume/state.json" ] || die "--resume $resume: no state.json there, nothing to resume"
+elif [ -n "$out" ] && [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null || echo x)" ]; then
+    die "--out $out already exists: continue that game with --resume $out, or choose another directory"
+fi
+bash deploy/setup.sh >&2
+# Every conductor option that can be checked, before any service starts (one line, exit 2).
+.venv/bin/python -m services.conductor --check --bus "$bus_endpoint" "${conductor_args[@]}" || exit 2
 if [ -z "$out" ] && [ -z "$resume" ]; then
-    out="games/$(date +%Y%m%d-%H%M%S)"
+    # Date-time and this shell's pid: runs started in the same second get their own directory.
+    out="$root/games/$(date +%Y%m%d-%H%M%S)-$$"
     conductor_args+=(--out "$out")
 fi
 game_dir="${resume:-$out}"
@@ -109,7 +151,7 @@ services=(
     "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime"
     "vision|-m services.vision --bus $bus_endpoint"
     "planner|-m services.planner --bus $bus_endpoint"
-    "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}"
+    "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}${engine_white:+ --engine-white $(printf %q "$engine_white")}${engine_black:+ --engine-black $(printf %q "$engine_black")}"
 )
 if [ -n "$robot" ]; then
     # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).

@@ -558,6 +558,130 @@ class CalibrateReply(Message):
     """Why calibration failed."""
 
 
+# --- conductor's game directory --------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlyTiming:
+    """Where a ply's wall time went."""
+
+    vision_ms: float
+    """Move detection."""
+    solver_ms: float
+    """Engine search."""
+    plan_ms: float
+    """Planning."""
+    motion_s: float
+    """Robot (sim or hardware) time of the arm motion."""
+    wall_s: float
+    """The whole ply."""
+    execute_wall_s: float = 0.0
+    """Wall time of the execution."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlyRecord:
+    """One report.json ply row (schema in docs/ARCHITECTURE.md)."""
+
+    ply: int
+    """1-based ply number."""
+    color: Color
+    """Who moved."""
+    actor: Literal["robot", "human"]
+    """What moved for that side."""
+    move_uci: str
+    """The move executed (engine, PGN or typed)."""
+    san: str
+    """The same in SAN."""
+    detected_uci: str | None
+    """What vision read from the images alone; None when no detection confirmed the ply."""
+    detection_ok: bool
+    """The ply's move was confirmed."""
+    detection_confidence: float
+    """Vision's confidence in its reading."""
+    fen_after: str
+    """Position after the ply."""
+    timing: PlyTiming
+    """Where the time went."""
+    placement_error_mm: dict[str, float]
+    """Moved piece -> ground-truth distance from its target (sim only)."""
+    faults: tuple[str, ...]
+    """What went wrong and how it was repaired."""
+    confirmed_by: Literal["detection", "board_read"] = "detection"
+    """How the ply was confirmed: vision's move detection, or a full-board read (--resume)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class GameOptions:
+    """The options a game was started with (a resumed game keeps them)."""
+
+    white: Literal["robot", "human"] = "robot"
+    """Who plays white."""
+    black: Literal["robot", "human"] = "robot"
+    """Who plays black."""
+    movetime: float = 0.1
+    """Engine seconds per move."""
+    skill_white: int | None = None
+    """White's skill level (None: full strength)."""
+    skill_black: int | None = None
+    """Black's skill level."""
+    seed: int = 0
+    """Seed of the skill draws."""
+    max_plies: int | None = None
+    """Stop after this many plies."""
+    pgn_moves: tuple[str, ...] | None = None
+    """UCI moves the robots play instead of asking the engine (--pgn-in)."""
+    pgn_result: str = "*"
+    """Result of the --pgn-in game, given when its moves run out."""
+    pgn_termination: str = ""
+    """Termination tag of the --pgn-in game."""
+    date: str = "????.??.??"
+    """PGN date the game started."""
+    site: str = ""
+    """PGN Site: the sim, or the robot's URL."""
+    engine_white: str = ""
+    """Name of the engine that played white (filled on its first move)."""
+    engine_black: str = ""
+    """Name of the engine that played black."""
+    skill_emulated_white: bool = False
+    """White's skill was emulated by the solver (the engine has no Skill Level)."""
+    skill_emulated_black: bool = False
+    """Black's skill was emulated by the solver."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class GameRecordFile(Message):
+    """state.json: everything --resume needs to continue a game."""
+
+    KIND = "game_record"
+    state_version: int
+    """Layout version of this file (the conductor refuses any other)."""
+    start_fen: str
+    """Position the game started from."""
+    moves_uci: tuple[str, ...]
+    """Confirmed moves."""
+    pieces: dict[str, str]
+    """Square -> physical piece name."""
+    tray_used: dict[str, int]
+    """Arm -> filled discard slots."""
+    reserve_used: tuple[str, ...]
+    """Promotion pieces taken from the reserve."""
+    plies: tuple[PlyRecord, ...]
+    """report.json rows, one per confirmed ply."""
+    pending_uci: str | None
+    """A move being executed when the file was written (write-ahead for resume)."""
+    options: GameOptions
+    """How the game was started."""
+    result: str
+    """PGN result so far."""
+    termination: str | None
+    """Why the game ended (report.json's token), None while it runs."""
+    termination_text: str = ""
+    """The same for a reader (PGN Termination tag)."""
+    faults: tuple[str, ...] = ()
+    """Faults outside any ply (resume, resync)."""
+
+
 # --- gateway ---------------------------------------------------------------------------------
 
 
@@ -598,6 +722,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
-    GatewayStats,
+    GatewayStats, GameRecordFile,
 )
 """Every message type, for JSON Schema export."""

@@ -90,8 +90,7 @@ class FakePorts:
     def teleport(self, piece: str, space: str) -> None: ...
     def reset(self, fen: str) -> None: ...
 
-    def best_move(self, fen: str, color: str) -> BestMoveReply:
-        board = chess.Board(fen)
+    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
         move = sorted(board.legal_moves, key=lambda m: m.uci())[0]
         return BestMoveReply(move=anatomy(board, move))
 

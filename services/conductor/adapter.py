@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import chess
 import rerun as rr
 
 from schemas.keys import Routes
@@ -13,6 +14,7 @@ from schemas.messages import (
     ArmTrajectory,
     BestMoveReply,
     BestMoveRequest,
+    Color,
     DetectMoveReply,
     DetectMoveRequest,
     Empty,
@@ -139,11 +141,17 @@ class BusPorts:
     def reset(self, fen: str) -> None:
         self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), stateful=True)
 
-    def best_move(self, fen: str, color: str) -> BestMoveReply:
+    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
+        """The engine's move in `board`, given with the game's history (start + moves), by
+        the engine the solver has for `color` (or its default one)."""
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
-        reply = self._ask(Routes.SOLVER_BEST_MOVE,
-                          BestMoveRequest(fen=fen, movetime_s=self.engine.movetime_s,
-                                          skill_level=skill, seed=self.engine.seed),
+        side: Color = "white" if color == "white" else "black"
+        request = BestMoveRequest(fen=board.fen(), movetime_s=self.engine.movetime_s,
+                                  skill_level=skill, seed=self.engine.seed,
+                                  start_fen=board.root().fen(),
+                                  moves_uci=tuple(m.uci() for m in board.move_stack),
+                                  side_engine=side)
+        reply = self._ask(Routes.SOLVER_BEST_MOVE, request,
                           timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
         assert isinstance(reply, BestMoveReply)
         return reply

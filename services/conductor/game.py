@@ -14,11 +14,13 @@ from typing import Any
 import chess
 import chess.pgn
 
+from schemas.codec import SCHEMA_VERSION, MessageError
+from schemas.messages import GameRecordFile
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.pieces import assign_pieces, placement_of, tray_arm_for
 
-STATE_VERSION = 1
+STATE_VERSION = 2
 
 
 class MoveInputError(ValueError):
@@ -35,11 +37,14 @@ def parse_move(board: chess.Board, text: str) -> chess.Move:
     except ValueError:
         move = None
     if move is not None:
+        if not move:
+            raise MoveInputError(f"{text} is a null move (a pass), which the rules do not "
+                                 f"allow; legal moves: {_legal_list(board)}")
         if move in board.legal_moves:
             return move
         raise MoveInputError(f"{text} is not legal here; legal moves: {_legal_list(board)}")
     try:
-        return board.parse_san(text)
+        move = board.parse_san(text)
     except chess.IllegalMoveError:
         raise MoveInputError(f"{text} is not legal here; legal moves: {_legal_list(board)}"
                              ) from None
@@ -48,10 +53,63 @@ def parse_move(board: chess.Board, text: str) -> chess.Move:
     except ValueError:
         raise MoveInputError(f"cannot read {text!r} as a move (SAN like Nf3, UCI like g1f3)"
                              ) from None
+    if not move:  # python-chess reads "--", "Z0", "0000", "@@@@" as a null move
+        raise MoveInputError(f"{text} is a null move (a pass), which the rules do not allow; "
+                             f"legal moves: {_legal_list(board)}")
+    return move
 
 
 def _legal_list(board: chess.Board) -> str:
     return " ".join(sorted(board.san(m) for m in board.legal_moves))
+
+
+def claimable_draw(board: chess.Board) -> str | None:
+    """The rule a draw claim rests on in this position, or None: the position has occurred
+    three times (threefold repetition), or fifty moves passed without capture or pawn move."""
+    if board.is_repetition(3):
+        return "threefold_repetition"
+    if board.halfmove_clock >= 100:
+        return "fifty_moves"
+    return None
+
+
+def why_no_draw(board: chess.Board) -> str:
+    """Why a draw claim is refused here (for the human)."""
+    def key(b: chess.Board) -> tuple[str, bool, int, int | None]:
+        return (b.board_fen(), b.turn, b.castling_rights,
+                b.ep_square if b.has_legal_en_passant() else None)
+
+    seen, wanted, trial = 0, key(board), board.copy()
+    while True:
+        seen += key(trial) == wanted
+        if not trial.move_stack:
+            break
+        trial.pop()
+    return (f"this position has occurred {seen} time(s), a claim needs 3; "
+            f"{board.halfmove_clock // 2} of 50 moves without a capture or pawn move")
+
+
+def board_diagram(board: chess.Board, pov: chess.Color) -> str:
+    """The board from `pov`'s side in Unicode, with coordinates, the last move and check."""
+    ranks = range(7, -1, -1) if pov == chess.WHITE else range(8)
+    files = list(range(8)) if pov == chess.WHITE else list(range(7, -1, -1))
+    lines = []
+    for r in ranks:
+        cells = []
+        for f in files:
+            piece = board.piece_at(chess.square(f, r))
+            cells.append(piece.unicode_symbol() if piece else (" " if (f + r) % 2 else "·"))
+        lines.append(f"{r + 1} " + " ".join(cells))
+    lines.append("  " + " ".join(chess.FILE_NAMES[f] for f in files))
+    if board.move_stack:
+        before = board.copy()
+        last = before.pop()
+        san = before.san(last)
+        mover = "White" if board.turn == chess.BLACK else "Black"
+        lines.append(f"last move: {mover} {san} ({last.uci()})")
+    if board.is_check():
+        lines.append(f"{'White' if board.turn == chess.WHITE else 'Black'} is in check")
+    return "\n".join(lines)
 
 
 def termination(board: chess.Board) -> tuple[str, str] | None:
@@ -101,17 +159,64 @@ class GameRecord:
     termination: str | None = None
     faults: list[str] = field(default_factory=list)
     """Faults outside any ply (resume, resync)."""
+    termination_text: str = ""
+    """Why the game ended, for a reader (PGN Termination)."""
     state_version: int = STATE_VERSION
 
+    def to_message(self) -> GameRecordFile:
+        """The typed state.json message; MessageError naming the field a bug filled wrongly."""
+        raw = {"kind": GameRecordFile.KIND, "schema_version": SCHEMA_VERSION, **asdict(self)}
+        return GameRecordFile.from_dict(raw)
+
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=1)
+        return json.dumps(json.loads(self.to_message().to_json()), indent=1) + "\n"
 
     @classmethod
     def from_json(cls, text: str) -> GameRecord:
-        raw = json.loads(text)
-        if raw.get("state_version") != STATE_VERSION:
-            raise ValueError(f"state_version {raw.get('state_version')!r} is not {STATE_VERSION}")
-        return cls(**raw)
+        """A record from state.json text; MessageError naming the first wrong field."""
+        msg = GameRecordFile.from_json(text)
+        if msg.state_version != STATE_VERSION:
+            raise MessageError(f"state_version {msg.state_version} is not {STATE_VERSION}")
+        record = cls(
+            start_fen=msg.start_fen, moves_uci=list(msg.moves_uci), pieces=dict(msg.pieces),
+            tray_used=dict(msg.tray_used), reserve_used=list(msg.reserve_used),
+            plies=[{**asdict(p), "faults": list(p.faults)} for p in msg.plies],
+            pending_uci=msg.pending_uci,
+            options={k: list(v) if isinstance(v, tuple) else v
+                     for k, v in asdict(msg.options).items()},
+            result=msg.result, termination=msg.termination, faults=list(msg.faults),
+            termination_text=msg.termination_text)
+        check_record(record)
+        return record
+
+
+def check_record(rec: GameRecord) -> None:
+    """MessageError naming the field of a record whose content the rules do not allow."""
+    try:
+        board = chess.Board(rec.start_fen)
+    except ValueError as exc:
+        raise MessageError(f"start_fen {rec.start_fen!r}: {exc}") from None
+    if board.status() != chess.STATUS_VALID:
+        raise MessageError(f"start_fen {rec.start_fen!r} is not a valid position")
+    for i, uci in enumerate(rec.moves_uci):
+        try:
+            board.push(board.parse_uci(uci))
+        except ValueError:
+            raise MessageError(f"moves_uci[{i}] {uci!r} is not a legal move there") from None
+    if rec.pending_uci is not None:
+        try:
+            board.parse_uci(rec.pending_uci)
+        except ValueError:
+            raise MessageError(f"pending_uci {rec.pending_uci!r} is not a legal move in the "
+                               "saved position") from None
+    occupied = {chess.square_name(sq) for sq in chess.SQUARES if board.piece_at(sq)}
+    if set(rec.pieces) != occupied:
+        wrong = sorted(set(rec.pieces) ^ occupied)
+        raise MessageError(f"pieces: squares {', '.join(wrong)} disagree with the position")
+    if set(rec.tray_used) != {"w", "b"} or min(rec.tray_used.values()) < 0:
+        raise MessageError(f"tray_used {rec.tray_used}: want counts >= 0 for arms w and b")
+    if rec.result not in ("1-0", "0-1", "1/2-1/2", "*"):
+        raise MessageError(f"result {rec.result!r} is not a PGN result")
 
 
 class Game:
@@ -210,7 +315,8 @@ class Game:
         rec.pending_uci = None
 
     def pgn(self, headers: dict[str, str] | None = None) -> str:
-        """The game so far as PGN (with a FEN header when it did not start from the start)."""
+        """The game so far in PGN export format (lines of at most 80 characters), with a FEN
+        header when it did not start from the start and PlyCount."""
         game = chess.pgn.Game()
         start = chess.Board(self.record.start_fen)
         if self.record.start_fen != chess.STARTING_FEN:
@@ -221,4 +327,7 @@ class Game:
         for uci in self.record.moves_uci:
             node = node.add_variation(chess.Move.from_uci(uci))
         game.headers["Result"] = self.record.result
-        return str(game) + "\n"
+        game.headers["PlyCount"] = str(self.ply)
+        if self.record.termination_text:
+            game.headers["Termination"] = self.record.termination_text
+        return game.accept(chess.pgn.StringExporter(columns=80)) + "\n"

@@ -40,7 +40,14 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.pieces import tray_arm_for
-from services.conductor.game import Game, MoveInputError, parse_move
+from services.conductor.game import (
+    Game,
+    MoveInputError,
+    board_diagram,
+    claimable_draw,
+    parse_move,
+    why_no_draw,
+)
 
 RECENTRE_MM = 4.0
 """A piece farther than this from its square's centre is re-centred by an arm after the ply."""
@@ -58,13 +65,32 @@ class ServiceLost(GameFault):
     """The robot stopped answering in the middle of a command: re-synchronise, then go on."""
 
 
+class GameEnd(Exception):
+    """A human ended the game (resigned, or claimed a draw the rules allow)."""
+
+    def __init__(self, result: str, termination: str, text: str):
+        super().__init__(text)
+        self.result, self.termination, self.text = result, termination, text
+
+
+DRAW_RULES = {"threefold_repetition": "threefold repetition",
+              "fifty_moves": "fifty moves without a capture or pawn move"}
+
+HUMAN_HELP = """Type a move in SAN (Nf3, exd5, O-O, e8=Q) or UCI (g1f3, e7e8q), or:
+  help          this text and the legal moves
+  resign        give up the game
+  draw          claim a draw: granted when this position has occurred three times, or after
+                fifty moves without a capture or pawn move
+  draw MOVE     play MOVE and claim the draw that the position after it allows"""
+
+
 class Ports(Protocol):
     """What the loop needs from the rest of the system (the bus adapter implements it)."""
 
     def image(self) -> Image: ...
     def teleport(self, piece: str, space: str) -> None: ...
     def reset(self, fen: str) -> None: ...
-    def best_move(self, fen: str, color: str) -> BestMoveReply: ...
+    def best_move(self, board: chess.Board, color: str) -> BestMoveReply: ...
     def plan(self, request: PlanRequest) -> PlanReply: ...
     def execute(self, trajectory: ArmTrajectory) -> float: ...
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply: ...
@@ -98,7 +124,8 @@ class Conductor:
                  human_input: HumanInput | None = None,
                  on_ply: Callable[[dict[str, Any]], None] | None = None,
                  on_prompt_error: Callable[[str], None] | None = None,
-                 persist: Callable[[], None] | None = None):
+                 persist: Callable[[], None] | None = None,
+                 show: Callable[[str], None] | None = None):
         self.game = game
         self.ports = ports
         self.sides = sides
@@ -106,6 +133,10 @@ class Conductor:
         self.on_ply = on_ply
         self.on_prompt_error = on_prompt_error
         self.persist = persist
+        self.show = show
+        """Shows the human the board and help (None: nothing is shown)."""
+        self.claim_after: GameEnd | None = None
+        """A draw claimed with the move just played ("draw MOVE"): the game ends after it."""
         self.carried_faults: list[str] = []
         """Faults seen since the last ply (a recovery), reported with the next ply."""
 
@@ -123,26 +154,67 @@ class Conductor:
                                 f"{self.game.ply + 1}")
             return move, 0.0
         color = "white" if board.turn == chess.WHITE else "black"
-        reply = self.ports.best_move(board.fen(), color)
+        reply = self.ports.best_move(board, color)
+        options = self.game.record.options
+        if reply.engine_name:
+            options[f"engine_{color}"] = reply.engine_name
+        options[f"skill_emulated_{color}"] = reply.skill_emulated
         return chess.Move.from_uci(reply.move.uci), reply.engine_ms
 
     def read_human_move(self) -> chess.Move:
-        """Ask until the human types a legal move (SAN or UCI); refused ones say why."""
+        """Show the board, then ask until the human types a legal move (SAN or UCI) or a
+        command (help, resign, draw); refused input says why. GameEnd on resign or a granted
+        draw claim."""
         if self.human_input is None:
             raise GameFault("a human side needs standard input")
         board = self.game.board
         color = "White" if board.turn == chess.WHITE else "Black"
+        if self.show:
+            self.show(board_diagram(board, board.turn))
         for _ in range(1000):
             try:
-                text = self.human_input(board, f"{color} to move (SAN or UCI): ")
+                text = self.human_input(board, f"{color} to move (SAN or UCI, or help): ")
             except EOFError:
                 raise GameFault("standard input ended while waiting for a human move") from None
             try:
-                return parse_move(board, text)
+                move = self._human_command(board, color, text)
             except MoveInputError as exc:
                 if self.on_prompt_error:
                     self.on_prompt_error(f"refused: {exc}")
+                continue
+            if move is not None:
+                return move
         raise GameFault("no legal move after 1000 tries")
+
+    def _human_command(self, board: chess.Board, color: str, text: str) -> chess.Move | None:
+        """A move to play, None after help; GameEnd, or MoveInputError saying why not."""
+        words = text.strip().split()
+        command = words[0].lower() if words else ""
+        if command in ("help", "?"):
+            if self.show:
+                legal = " ".join(sorted(board.san(m) for m in board.legal_moves))
+                self.show(f"{HUMAN_HELP}\nlegal moves: {legal}")
+            return None
+        if command == "resign" and len(words) == 1:
+            result = "0-1" if board.turn == chess.WHITE else "1-0"
+            raise GameEnd(result, "resignation", f"{color} resigned")
+        if command == "draw":
+            if len(words) == 1:
+                rule = claimable_draw(board)
+                if rule is None:
+                    raise MoveInputError(f"no draw to claim: {why_no_draw(board)}")
+                raise GameEnd("1/2-1/2", rule, f"draw claimed by {color}: {DRAW_RULES[rule]}")
+            move = parse_move(board, " ".join(words[1:]))
+            after = board.copy()
+            after.push(move)
+            rule = claimable_draw(after)
+            if rule is None:
+                raise MoveInputError(f"no draw to claim after {board.san(move)}: "
+                                     f"{why_no_draw(after)}")
+            self.claim_after = GameEnd("1/2-1/2", rule, f"draw claimed by {color} with "
+                                       f"{board.san(move)}: {DRAW_RULES[rule]}")
+            return move
+        return parse_move(board, text)
 
     def play_ply(self) -> dict[str, Any]:
         """One whole ply; returns its report row (also appended to the record)."""
@@ -204,6 +276,7 @@ class Conductor:
             "move_uci": move.uci(), "san": san,
             "detected_uci": detection.move_uci, "detection_ok": detection.move_uci == move.uci(),
             "detection_confidence": detection.confidence,
+            "confirmed_by": "detection" if detection.move_uci == move.uci() else "board_read",
             "fen_after": game.fen,
             "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
                        "plan_ms": round(plan_ms, 2), "motion_s": round(motion_s, 3),

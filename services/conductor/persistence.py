@@ -8,6 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from schemas.codec import MessageError
 from services.conductor.game import Game, GameRecord
 
 STATE_FILE = "state.json"
@@ -35,10 +36,11 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def report(game: Game) -> dict[str, Any]:
-    """report.json per ARCHITECTURE.md."""
+    """report.json per docs/ARCHITECTURE.md."""
     rec = game.record
     return {"schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
-            "termination": rec.termination, "start_fen": rec.start_fen,
+            "termination": rec.termination, "termination_text": rec.termination_text,
+            "start_fen": rec.start_fen,
             "final_fen": game.fen, "faults": rec.faults, "plies": rec.plies}
 
 
@@ -50,11 +52,20 @@ def save(out_dir: Path, game: Game, headers: dict[str, str]) -> None:
 
 
 def load(out_dir: Path) -> Game:
-    """The game persisted in a directory; ValueError naming what is missing or broken."""
+    """The game persisted in a directory; ValueError, one line naming what is missing or the
+    field that is wrong."""
+    if not out_dir.is_dir():
+        raise ValueError(f"{out_dir} is not a directory")
     path = out_dir / STATE_FILE
     if not path.is_file():
         raise ValueError(f"no {STATE_FILE} in {out_dir}: nothing to resume")
     try:
-        return Game(GameRecord.from_json(path.read_text()))
-    except (ValueError, TypeError, KeyError) as exc:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read {path}: {exc}") from None
+    if not text.strip():
+        raise ValueError(f"{path} is empty: not a game state")
+    try:
+        return Game(GameRecord.from_json(text))
+    except MessageError as exc:
         raise ValueError(f"{path} is not a valid game state: {exc}") from None
