@@ -352,7 +352,8 @@ def run(args: argparse.Namespace, source: SourceGame | None) -> int:
             if max_plies is not None and game.ply >= max_plies:
                 finish(game, "*", "max_plies")
                 break
-            if pgn_moves is not None and game.ply >= len(pgn_moves):
+            if (pgn_moves is not None and game.ply >= len(pgn_moves)
+                    and sides.actor(game.board.turn) == "robot"):
                 finish(game, opts.get("pgn_result", "*"), "pgn_end")
                 break
             try:
