@@ -175,9 +175,12 @@ supervisor_pid=$!
 
 if [ "$serve" -eq 1 ]; then
     echo "run_all: services up on $bus_endpoint; Ctrl-C stops them"
-    wait "$supervisor_pid" || true
+    set +e
+    wait "$supervisor_pid"  # non-zero when the supervisor gave up on a service
+    code=$?
+    set -e
     supervisor_pid=""
-    exit 0
+    exit "$code"
 fi
 
 echo "run_all: playing; outputs in $game_dir" >&2

@@ -1,25 +1,53 @@
 """`python -m services.supervisor --spec FILE`: start services, restart the ones that die.
 
 The spec is JSON: {"services": [{"name": "sim", "argv": ["python", "-m", ...],
-"log": "logs/sim.log"}, ...], "max_restarts": 5}. A service that exits while the supervisor
-runs is restarted with exponential backoff (0.5 s doubling, at most 8 s) up to max_restarts
-times; each restart is printed as one line `supervisor: restarted <name> (exit <code>)` and
-appended to `restarts.jsonl` next to the spec. SIGINT/SIGTERM stop every child (TERM, then
-KILL after 10 s) and the supervisor exits 0.
+"log": "logs/sim.log"}, ...], "max_restarts": 5, "stable_s": 30}. A service that exits while
+the supervisor runs is restarted with exponential backoff (0.5 s doubling, at most 8 s; back to
+0.5 s after a run of stable_s) up to max_restarts times; each restart is printed as one line
+`supervisor: restarted <name> (exit <code>)` and appended to `restarts.jsonl` next to the spec.
+When a service has used up its restarts the supervisor stops everything and exits 1.
+SIGINT/SIGTERM stop every child (TERM, then KILL after 10 s) and the supervisor exits 0.
+
+No service outlives the supervisor: each runs in its own process group (stopped as a group,
+with whatever it started); when the supervisor dies, even by SIGKILL, the kernel sends each
+service SIGTERM (Linux PR_SET_PDEATHSIG), and a guard process (services.supervisor.guard)
+that sees its pipe from the supervisor close stops every group.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
+
+from services.supervisor.core import STABLE_S, RestartState
+
+PR_SET_PDEATHSIG = 1
+STOP_GRACE_S = 10.0
+
+
+def die_with_parent(parent_pid: int) -> Callable[[], None]:
+    """A preexec function: the child gets SIGTERM when its parent dies (and at once when the
+    parent is already gone by the time it runs)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def preexec() -> None:
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return preexec
 
 
 @dataclass
@@ -29,34 +57,51 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
+    policy: RestartState
     proc: subprocess.Popen[bytes] | None = None
-    restarts: int = 0
-    next_start: float = 0.0
-    backoff_s: float = 0.5
     log_file: IO[bytes] | None = field(default=None, repr=False)
 
-    def start(self) -> None:
+    def start(self, guard: IO[str] | None = None) -> None:
+        """Start the service (its own process group), its log appended to; the previous
+        run's log file is closed first. The group is reported to the guard."""
+        self.close_log()
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self.log_file = self.log_path.open("ab")
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, process_group=0,
+                                     preexec_fn=die_with_parent(os.getpid()))
+        if guard is not None:
+            guard.write(f"{self.proc.pid}\n")
+            guard.flush()
+
+    def close_log(self) -> None:
+        if self.log_file is not None:
+            self.log_file.close()
+            self.log_file = None
+
+    def signal_group(self, sig: int) -> None:
+        """Send `sig` to the service's process group (the service and what it started)."""
+        if self.proc is None:
+            return
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, sig)
 
 
-def backoff(previous_s: float) -> float:
-    """Next restart delay: doubling, capped at 8 s."""
-    return min(8.0, previous_s * 2.0)
-
-
-def load_spec(path: Path) -> tuple[list[Child], int]:
+def load_spec(path: Path) -> list[Child]:
     raw: dict[str, Any] = json.loads(path.read_text())
-    children = [Child(s["name"], list(s["argv"]), Path(s["log"])) for s in raw["services"]]
-    return children, int(raw.get("max_restarts", 5))
+    max_restarts = int(raw.get("max_restarts", 5))
+    stable_s = float(raw.get("stable_s", STABLE_S))
+    return [Child(s["name"], list(s["argv"]), Path(s["log"]),
+                  RestartState(max_restarts=max_restarts, stable_s=stable_s))
+            for s in raw["services"]]
 
 
 def stop_all(children: list[Child]) -> None:
+    """TERM every service's group, KILL what is left after STOP_GRACE_S, close the logs."""
     for c in children:
         if c.proc is not None and c.proc.poll() is None:
-            c.proc.terminate()
-    deadline = time.monotonic() + 10.0
+            c.signal_group(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
     for c in children:
         if c.proc is None:
             continue
@@ -65,19 +110,26 @@ def stop_all(children: list[Child]) -> None:
         except subprocess.TimeoutExpired:
             c.proc.kill()
             c.proc.wait()
+        c.signal_group(signal.SIGKILL)  # anything the service left behind in its group
+        c.close_log()
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.supervisor", description=__doc__)
     parser.add_argument("--spec", type=Path, required=True)
     args = parser.parse_args(argv)
-    children, max_restarts = load_spec(args.spec)
+    children = load_spec(args.spec)
     restarts_log = args.spec.with_name("restarts.jsonl")
     stopping = threading.Event()
+    gave_up = False
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())
+    guard = subprocess.Popen([sys.executable, "-m", "services.supervisor.guard"],
+                             stdin=subprocess.PIPE, text=True, process_group=0)
+    assert guard.stdin is not None
     for c in children:
-        c.start()
+        c.start(guard.stdin)
+        c.policy.started(time.monotonic())
     print(f"supervisor: started {', '.join(c.name for c in children)}", flush=True)
     while not stopping.wait(0.1):
         now = time.monotonic()
@@ -86,25 +138,24 @@ def main(argv: list[str] | None = None) -> int:
             code = c.proc.poll()
             if code is None:
                 continue
-            if c.restarts >= max_restarts:
-                print(f"supervisor: {c.name} exited ({code}) and used up {max_restarts} "
-                      "restarts; stopping everything", flush=True)
+            if not c.policy.exited(now):
+                print(f"supervisor: {c.name} exited ({code}) and used up "
+                      f"{c.policy.max_restarts} restarts; stopping everything", flush=True)
+                gave_up = True
                 stopping.set()
                 break
-            if c.next_start == 0.0:
-                c.next_start = now + c.backoff_s
-            elif now >= c.next_start:
-                c.restarts += 1
-                c.start()
-                c.backoff_s = backoff(c.backoff_s)
-                c.next_start = 0.0
-                print(f"supervisor: restarted {c.name} (exit {code}, restart {c.restarts})",
-                      flush=True)
+            if c.policy.due(now):
+                waited = c.policy.restarting(now)
+                c.start(guard.stdin)
+                print(f"supervisor: restarted {c.name} (exit {code}, restart "
+                      f"{c.policy.restarts})", flush=True)
                 with restarts_log.open("a") as f:
-                    f.write(json.dumps({"service": c.name, "exit": code,
+                    f.write(json.dumps({"service": c.name, "exit": code, "backoff_s": waited,
                                         "wall_time": time.time()}) + "\n")
     stop_all(children)
-    return 0
+    guard.stdin.close()
+    guard.wait(timeout=30)
+    return 1 if gave_up else 0
 
 
 if __name__ == "__main__":
