@@ -38,8 +38,12 @@ class SolverError(Exception):
 
 
 def find_engine(explicit: str | None = None) -> str:
-    """The engine binary: `explicit`, else `stockfish` on PATH, else Debian's /usr/games path."""
+    """The engine binary: `explicit` (a path, or a name on PATH or in /usr/games), else
+    `stockfish` on PATH, else Debian's /usr/games path."""
     if explicit:
+        if "/" not in explicit:
+            found = shutil.which(explicit, path=f"{os.environ.get('PATH', '')}:/usr/games")
+            explicit = found or explicit
         if not (os.path.isfile(explicit) and os.access(explicit, os.X_OK)):
             raise SolverError("engine_missing", f"engine {explicit!r} is not an executable file")
         return explicit
@@ -245,11 +249,12 @@ class Solver:
         last_error = ""
         for attempt in (1, 2):
             engine = self.engine()
-            name = str(engine.id.get("name", self.config.engine_path))
-            options = strength_options(request, engine.options, name)
-            emulated = _emulate_skill(request, engine.options)
             started = time.perf_counter()
             try:
+                name = str(engine.id.get("name", self.config.engine_path))
+                available = engine.options
+                options = strength_options(request, available, name)
+                emulated = _emulate_skill(request, available)
                 if emulated:
                     result = self._seeded_skill_play(engine, board, limit, request, options)
                 else:
@@ -265,7 +270,7 @@ class Solver:
             if result.move is None:
                 raise SolverError("no_move", f"engine returned no move for {request.fen!r}")
             return _reply(board, result, engine_ms, name,
-                          emulated and "Skill Level" not in engine.options)
+                          emulated and "Skill Level" not in available)
         raise SolverError("engine_failed",
                           f"engine failed twice on {request.fen!r} (last: {last_error}); "
                           "it was restarted and will be used for the next request")
