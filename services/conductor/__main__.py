@@ -247,6 +247,7 @@ def complete_pending(ports: BusPorts, game: Game) -> None:
                    "wall_s": 0.0},
         "placement_error_mm": errors,
         "faults": ["resume: executed before the crash; confirmed by a full board read"]})
+    print(progress_line(rec.plies[-1]), flush=True)
 
 
 def progress_line(row: dict[str, Any]) -> str:

@@ -1,0 +1,111 @@
+"""state.json through the typed codec: anything that is not a valid state is refused in one
+line naming the field, and a ply confirmed by a board read after --resume says so."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import chess
+import pytest
+
+from services.conductor import persistence
+from services.conductor.game import Game
+from tests.conftest import ROOT, ServiceStarter
+
+
+def _saved(tmp_path: Path) -> dict[str, Any]:
+    game = Game.new(options={"white": "human", "black": "robot"})
+    game.record.plies.append({
+        "ply": 1, "color": "white", "actor": "human", "move_uci": "e2e4", "san": "e4",
+        "detected_uci": "e2e4", "detection_ok": True, "detection_confidence": 0.9,
+        "confirmed_by": "detection", "fen_after": "", "placement_error_mm": {"whitepawn5": 0.4},
+        "timing": {"vision_ms": 1.0, "solver_ms": 0.0, "plan_ms": 0.0, "motion_s": 0.0,
+                   "wall_s": 0.1}, "faults": []})
+    game.advance(chess.Move.from_uci("e2e4"), by_robot=False)
+    game.record.pending_uci = "e7e5"
+    persistence.save(tmp_path, game, {})
+    raw: dict[str, Any] = json.loads((tmp_path / persistence.STATE_FILE).read_text())
+    return raw
+
+
+def test_a_saved_state_is_a_typed_message_and_loads_back(tmp_path: Path) -> None:
+    raw = _saved(tmp_path)
+    assert raw["kind"] == "game_record" and raw["options"]["white"] == "human"
+    game = persistence.load(tmp_path)
+    assert game.record.moves_uci == ["e2e4"] and game.record.pending_uci == "e7e5"
+    assert game.record.plies[0]["timing"]["execute_wall_s"] == 0.0  # defaults filled in
+
+
+def _set(raw: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
+    node: Any = raw
+    *parents, last = path.split(".")
+    for part in parents:
+        node = node[int(part)] if part.isdigit() else node[part]
+    node[int(last) if last.isdigit() else last] = value
+    return raw
+
+
+@pytest.mark.parametrize("content, field", [
+    ("", "is empty"),
+    ("[]", "payload is not a JSON object"),
+    ("null", "payload is not a JSON object"),
+    ("{", "payload is not JSON"),
+    ('{"moves_uci": []}', "expected a 'game_record' message, got kind None"),
+    (("moves_uci", 5), "game_record.moves_uci: expected a list"),
+    (("options.white", "alien"), "game_record.options.white: 'alien' is not one of"),
+    (("plies.0.timing.vision_ms", "fast"), "game_record.plies[0].timing.vision_ms: expected a"),
+    (("plies.0.confirmed_by", "guess"), "game_record.plies[0].confirmed_by"),
+    (("tray_used.w", 1.5), "game_record.tray_used.w: expected an integer"),
+    (("pending_uci", "e7e4"), "pending_uci 'e7e4' is not a legal move in the saved position"),
+    (("moves_uci", ["e2e5"]), "moves_uci[0] 'e2e5' is not a legal move"),
+    (("pieces.e4", None), "game_record.pieces.e4: expected a string"),
+    (("start_fen", "nonsense"), "start_fen 'nonsense'"),
+    (("state_version", 1), "state_version 1 is not 2"),
+    (("surprise", 1), "unknown field(s) surprise"),
+])
+def test_anything_but_a_valid_state_is_refused_naming_the_field(
+        tmp_path: Path, content: str | tuple[str, Any], field: str) -> None:
+    raw = _saved(tmp_path)
+    text = content if isinstance(content, str) else json.dumps(_set(raw, *content))
+    (tmp_path / persistence.STATE_FILE).write_text(text)
+    with pytest.raises(ValueError) as info:
+        persistence.load(tmp_path)
+    message = str(info.value)
+    assert field in message and "\n" not in message
+    assert (tmp_path / persistence.STATE_FILE).read_text() == text  # nothing lost
+
+
+def _conductor(bus_endpoint: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
+                           "--movetime", "0.05", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_a_ply_executed_before_a_crash_is_confirmed_by_a_board_read(
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    for name in ("sim", "vision", "planner", "solver"):
+        start_service(name)
+    first = _conductor(bus_endpoint, "--out", str(tmp_path), "--max-plies", "1")
+    assert first.returncode == 0, first.stderr
+    state = tmp_path / persistence.STATE_FILE
+    after_one = json.loads(state.read_text())
+    after_one["options"]["max_plies"] = 2
+    state.write_text(json.dumps(after_one))
+    second = _conductor(bus_endpoint, "--resume", str(tmp_path))  # the robot plays ply 2
+    assert second.returncode == 0, second.stderr
+    move_2 = json.loads(state.read_text())["moves_uci"][1]
+    # The state of a conductor that crashed after ply 2 was executed, before it was confirmed.
+    state.write_text(json.dumps({**after_one, "pending_uci": move_2}))
+    third = _conductor(bus_endpoint, "--resume", str(tmp_path))
+    assert third.returncode == 0, third.stderr
+    assert "ok (board read)" in third.stdout
+    rows = json.loads((tmp_path / persistence.REPORT_FILE).read_text())["plies"]
+    assert [r["move_uci"] for r in rows] == json.loads(state.read_text())["moves_uci"]
+    assert rows[0]["confirmed_by"] == "detection" and rows[0]["detected_uci"] == rows[0][
+        "move_uci"]
+    assert rows[1]["move_uci"] == move_2
+    assert rows[1]["confirmed_by"] == "board_read" and rows[1]["detected_uci"] is None
