@@ -143,3 +143,23 @@ def test_help_prints_without_set_up(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=30)
     assert run.returncode == 0 and "--white human" in run.stdout, run.stderr
     assert run.stderr == "" and sorted(p.name for p in tmp_path.iterdir()) == ["deploy"]
+
+
+def test_runs_started_at_once_get_their_own_default_directories(tmp_path: Path) -> None:
+    runs = [subprocess.Popen(["bash", RUN_ALL, "--bus", f"tcp/127.0.0.1:{free_port()}",
+                              "--max-plies", "0"], cwd=tmp_path, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+    outputs = [run.communicate(timeout=300)[0] for run in runs]
+    dirs = [Path(line.split(": ", 1)[1]) for out in outputs for line in out.splitlines()
+            if line.startswith("game directory: ")]
+    try:
+        assert all(run.returncode == 0 for run in runs), outputs
+        assert len(dirs) == 2 and dirs[0] != dirs[1], outputs
+        assert all(d.parent == ROOT / "games" for d in dirs)
+        for d in dirs:
+            report = json.loads((d / "report.json").read_text())
+            assert report["termination"] == "max_plies" and report["plies"] == []
+    finally:
+        for d in dirs:
+            if d.parent == ROOT / "games":
+                shutil.rmtree(d, ignore_errors=True)
