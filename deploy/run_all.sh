@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job: set up on first use, start the bus and every service, play one game, stop
-# everything, and say where the outputs are. Options per ../shared/ARCHITECTURE.md; the sim,
+# everything, and say where the outputs are. Options per docs/ARCHITECTURE.md; the sim,
 # solver and bus options are peeled off for their services, and all go to the conductor.
 #   deploy/run_all.sh                      robot vs robot, default engine settings
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
