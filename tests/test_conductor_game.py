@@ -20,7 +20,7 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.conductor.game import Game, GameRecord, MoveInputError, parse_move, termination
-from services.conductor.loop import Conductor, GameFault, Sides
+from services.conductor.loop import Conductor, GameEnd, GameFault, Sides
 
 
 def test_parse_move_accepts_san_and_uci_and_refuses_with_reasons() -> None:
@@ -156,3 +156,40 @@ def test_human_input_is_asked_again_after_a_refusal() -> None:
                           on_prompt_error=refusals.append)
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert len(refusals) == 2 and "not legal" in refusals[0]
+
+
+def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
+    from services.conductor.__main__ import finish, headers_for
+
+    game = Game.new(options={"white": "robot", "black": "human", "skill_white": 3,
+                             "engine_white": "Toga II 3.0", "skill_emulated_white": True,
+                             "site": "udp://192.0.2.7:8555"})
+    game.advance(chess.Move.from_uci("f2f3"), by_robot=True)
+    for uci in ("e7e5", "g2g4", "d8h4"):
+        game.advance(chess.Move.from_uci(uci), by_robot=False)
+    over = termination(game.board)
+    assert over is not None
+    finish(game, *over)
+    pgn = game.pgn(headers_for(game))
+    assert '[White "ChessBot robot (Toga II 3.0, skill 3 emulated)"]' in pgn
+    assert '[Black "Human"]' in pgn and '[BlackType "human"]' in pgn
+    assert '[Site "udp://192.0.2.7:8555"]' in pgn and '[PlyCount "4"]' in pgn
+    assert '[Termination "White checkmated"]' in pgn and pgn.rstrip().endswith("0-1")
+
+
+def test_null_moves_and_commands_at_the_prompt() -> None:
+    game = Game.new()
+    for text in ("--", "0000", "Z0", "@@@@"):
+        with pytest.raises(MoveInputError, match="null move"):
+            parse_move(game.board, text)
+    shown: list[str] = []
+    typed = iter(["draw", "help", "resign"])
+    refusals: list[str] = []
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(white="human"), human_input=lambda b, p: next(typed),
+                          on_prompt_error=refusals.append, show=shown.append)
+    with pytest.raises(GameEnd) as ended:
+        conductor.read_human_move()
+    assert (ended.value.result, ended.value.termination) == ("0-1", "resignation")
+    assert "no draw to claim" in refusals[0]
+    assert shown[0].startswith("8 ♜ ♞ ♝ ♛ ♚ ♝ ♞ ♜") and "legal moves:" in shown[1]

@@ -267,6 +267,8 @@ def human_input(_board: chess.Board, prompt: str) -> str:
     line = sys.stdin.readline()
     if not line:
         raise EOFError
+    if not sys.stdin.isatty():
+        print(line.rstrip("\n"), flush=True)  # piped moves: the transcript shows what was read
     return line
 
 
