@@ -105,6 +105,17 @@ def test_toga_against_stockfish_plays_a_whole_game(tmp_path: Path) -> None:
     assert game.end().board().is_checkmate()
 
 
+def test_toga_plays_a_whole_game_against_itself_with_an_emulated_skill(tmp_path: Path) -> None:
+    run = run_all(tmp_path, "--engine", "toga2", "--skill-black", "5", "--movetime", "0.05",
+                  "--max-plies", "40", "--start-fen", "k7/8/2K5/8/8/8/8/1Q6 b - - 0 1",
+                  "--out", "toga")
+    assert run.returncode == 0, run.stdout + run.stderr
+    game = read_pgn(tmp_path / "toga" / "game.pgn")
+    assert game.headers["White"] == "ChessBot robot (Toga II 3.0, full strength)"
+    assert game.headers["Black"] == "ChessBot robot (Toga II 3.0, skill 5 emulated)"
+    assert game.headers["Termination"] == "Black checkmated" and game.headers["Result"] == "1-0"
+
+
 @pytest.mark.parametrize("args, message", [
     (["--bus", "foo"], "--bus 'foo' is not an endpoint like tcp/127.0.0.1:7447"),
     (["--bus", "tcp/127.0.0.1:99999"], "port 1..65535"),
@@ -116,6 +127,8 @@ def test_toga_against_stockfish_plays_a_whole_game(tmp_path: Path) -> None:
     (["--zenoh-config", "list.json5"], "list.json5: not a JSON5 object"),
     (["--skill-white", "21"], "--skill-white 21 must be in 0..20"),
     (["--engine-black", "no-such-engine"], "engine no-such-engine: not found"),
+    (["--seed", "many"], "argument --seed: invalid int value: 'many'"),
+    (["--white", "alien"], "argument --white: invalid choice: 'alien'"),
 ])
 def test_bad_options_are_one_line_and_exit_2_before_anything_starts(
         tmp_path: Path, args: list[str], message: str) -> None:

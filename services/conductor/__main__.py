@@ -16,7 +16,7 @@ import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import chess
 import chess.pgn
@@ -45,8 +45,15 @@ class UsageError(ValueError):
     """An option that cannot work; the text is the one line that says why."""
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose refusals are one line (and exit 2), not a usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"conductor: {message} (--help lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m services.conductor", description=__doc__)
+    p = OneLineParser(prog="python -m services.conductor", description=__doc__)
     bus.add_bus_arguments(p)
     p.add_argument("--white", choices=("robot", "human"), default="robot")
     p.add_argument("--black", choices=("robot", "human"), default="robot")
