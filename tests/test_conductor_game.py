@@ -193,3 +193,26 @@ def test_null_moves_and_commands_at_the_prompt() -> None:
     assert (ended.value.result, ended.value.termination) == ("0-1", "resignation")
     assert "no draw to claim" in refusals[0]
     assert shown[0].startswith("8 ♜ ♞ ♝ ♛ ♚ ♝ ♞ ♜") and "legal moves:" in shown[1]
+
+
+def test_draw_claims_follow_the_rules() -> None:
+    from services.conductor.game import claimable_draw
+
+    # Fifty moves without a capture or pawn move: claimable; one short of it: not.
+    assert claimable_draw(chess.Board("4k3/8/8/8/8/8/8/R3K3 w - - 100 80")) == "fifty_moves"
+    assert claimable_draw(chess.Board("4k3/8/8/8/8/8/8/R3K3 w - - 99 80")) is None
+    # "draw MOVE": the move that repeats the position a third time is played, then granted.
+    game = Game.new()
+    for uci in ("g1f3", "g8f6", "f3g1", "f6g8", "g1f3", "g8f6", "f3g1"):
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+    typed = iter(["draw Nf6", "draw Ng8"])
+    refusals: list[str] = []
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(black="human"), human_input=lambda b, p: next(typed),
+                          on_prompt_error=refusals.append)
+    assert conductor.read_human_move() == chess.Move.from_uci("f6g8")
+    assert "Nf6 is not legal here" in refusals[0]
+    assert conductor.claim_after is not None
+    assert conductor.claim_after.termination == "threefold_repetition"
+    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold "
+                                          "repetition")
