@@ -271,6 +271,8 @@ def progress_line(row: dict[str, Any]) -> str:
 
 def human_input(_board: chess.Board, prompt: str) -> str:
     print(prompt, end="", flush=True)
+    if isinstance(sys.stdin, io.TextIOWrapper):
+        sys.stdin.reconfigure(errors="replace")  # bytes that are not UTF-8: refused, not fatal
     line = sys.stdin.readline()
     if not line:
         raise EOFError
