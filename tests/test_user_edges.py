@@ -21,11 +21,14 @@ PGN_EXTRACT = shutil.which("pgn-extract") or "/usr/games/pgn-extract"
 TOGA = shutil.which("toga2") or "/usr/games/toga2"
 
 
-def run_all(cwd: Path, *args: str, stdin: str = "", timeout_s: float = 300
+def run_all(cwd: Path, *args: str, stdin: str | bytes = "", timeout_s: float = 300
             ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["bash", RUN_ALL, "--bus", f"tcp/127.0.0.1:{free_port()}", *args],
-                          cwd=cwd, input=stdin, capture_output=True, text=True,
-                          timeout=timeout_s)
+    run = subprocess.run(["bash", RUN_ALL, "--bus", f"tcp/127.0.0.1:{free_port()}", *args],
+                         cwd=cwd, input=stdin.encode() if isinstance(stdin, str) else stdin,
+                         capture_output=True, timeout=timeout_s)
+    return subprocess.CompletedProcess(run.args, run.returncode,
+                                       run.stdout.decode(errors="replace"),
+                                       run.stderr.decode(errors="replace"))
 
 
 def read_pgn(path: Path) -> chess.pgn.Game:
@@ -49,12 +52,13 @@ def test_human_black_sees_the_board_is_refused_and_claims_a_threefold_draw(
     typed = ["", "help", "--", "0000", "Z0", "@@@@", "e2e4", "Ke2", "draw", "resign please",
              "Nf6", "Ng8", "g8f6", "Ng8", "draw"]
     run = run_all(tmp_path, "--black", "human", "--pgn-in", "dance.pgn", "--out", "game",
-                  stdin="\n".join(typed) + "\n")
+                  stdin=b"\xff\xfe\n" + ("\n".join(typed) + "\n").encode())
     assert run.returncode == 0, run.stdout + run.stderr
     out = run.stdout
     for bad in ("--", "0000", "Z0", "@@@@"):
         assert f"refused: {bad} is a null move" in out
     assert "refused: e2e4 is not legal here" in out and "refused: empty input" in out
+    assert "refused: cannot read '\ufffd\ufffd' as a move" in out  # bytes that are not UTF-8
     assert "refused: no draw to claim: this position has occurred 1 time(s)" in out
     assert "draw MOVE" in out and "legal moves: Na6 Nc6 Nf6 Nh6" in out  # help
     # Black's view: rank 1 on top, file h on the left, with the last move.

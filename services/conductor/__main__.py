@@ -271,8 +271,6 @@ def progress_line(row: dict[str, Any]) -> str:
 
 def human_input(_board: chess.Board, prompt: str) -> str:
     print(prompt, end="", flush=True)
-    if isinstance(sys.stdin, io.TextIOWrapper):
-        sys.stdin.reconfigure(errors="replace")  # bytes that are not UTF-8: refused, not fatal
     line = sys.stdin.readline()
     if not line:
         raise EOFError
@@ -409,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.check:
         return 0
+    if isinstance(sys.stdin, io.TextIOWrapper):
+        sys.stdin.reconfigure(errors="replace")  # typed bytes that are not UTF-8: refused
     recording.init_recording(SERVICE_NAME)
     try:
         return run(args, source)
