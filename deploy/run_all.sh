@@ -6,6 +6,11 @@
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
 #   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
 #   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+#       udp://H:P?dialect=paper (or --dialect paper): a robot that knows only Table 3; the
+#       default dialect is tagged (<seq># tags + timed plans, docs/PROTOCOL.md)
+#       --allow-remote: the robot may be off loopback; --local-host ADDR: the local address
+#       the gateway sends from (default 127.0.0.1; for a remote robot, this host's address)
+#   deploy/run_all.sh --serve --dialect paper   the UDP gateway answers Table 3 only
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -19,6 +24,9 @@ realtime=0
 engine=""
 serve=0
 robot=""
+dialect=""
+allow_remote=0
+local_host=127.0.0.1
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -30,6 +38,9 @@ while [ $# -gt 0 ]; do
         --engine) engine="$2"; conductor_args+=(--engine "$2"); shift 2 ;;
         --serve) serve=1; shift ;;
         --robot) robot="$2"; shift 2 ;;
+        --dialect) dialect="$2"; shift 2 ;;
+        --allow-remote) allow_remote=1; shift ;;
+        --local-host) local_host="$2"; shift 2 ;;
         -h|--help)
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
             .venv/bin/python -m services.conductor --help
@@ -43,8 +54,19 @@ if [ -n "$robot" ] && [ "$serve" -eq 1 ]; then
 fi
 case "$robot" in
     ""|udp://*:*) ;;
-    *) echo "run_all: --robot $robot: want udp://HOST:PORT" >&2; exit 2 ;;
+    *) echo "run_all: --robot $robot: want udp://HOST:PORT[?dialect=paper|tagged]" >&2; exit 2 ;;
 esac
+case "$dialect" in
+    ""|paper|tagged) ;;
+    *) echo "run_all: --dialect $dialect: want paper or tagged" >&2; exit 2 ;;
+esac
+if [ -n "$robot" ]; then
+    # Checked here, before anything starts: the address, the dialect, loopback or --allow-remote.
+    remote_flag=""
+    if [ "$allow_remote" -eq 1 ]; then remote_flag="--allow-remote"; fi
+    .venv/bin/python -m services.gateway.check "$robot" --dialect "$dialect" \
+        --local-host "$local_host" $remote_flag || exit 2
+fi
 if [ -z "$out" ] && [ -z "$resume" ]; then
     out="games/$(date +%Y%m%d-%H%M%S)"
     conductor_args+=(--out "$out")
@@ -113,11 +135,12 @@ services=(
 )
 if [ -n "$robot" ]; then
     # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
-    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}"
+    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-host $(printf %q "$local_host") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}${dialect:+ --dialect $dialect}${CHESSBOT_GATEWAY_ARGS:+ $CHESSBOT_GATEWAY_ARGS}"
+    if [ "$allow_remote" -eq 1 ]; then services[1]+=" --allow-remote"; fi
 fi
 if [ "$serve" -eq 1 ]; then
     # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
-    services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}")
+    services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}${dialect:+ --dialect $dialect}")
 fi
 "$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
 import json, shlex, sys

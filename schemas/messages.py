@@ -196,7 +196,8 @@ class TeleportCommand(Message):
     piece: str
     """Piece name per ARCHITECTURE.md (`whitepawn5`, `blackqueen2`)."""
     space: str
-    """A square `a1`..`h8`, or `off` for the next free tray slot."""
+    """A square `a1`..`h8`, `off` for the next free tray slot, or `reserve` (a reserve piece
+    back to its own reserve slot)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -578,6 +579,12 @@ class GatewayStats(Message):
     """Hardware: replies dropped (another seq, unparsable)."""
     timeouts: int = 0
     """Hardware: commands that got no reply before their deadline."""
+    dialect: str = "tagged"
+    """`tagged` or `paper` (docs/PROTOCOL.md)."""
+    controller_restarts: int = 0
+    """Inbound: controllers recognised as restarted (their tags counted from the start)."""
+    probes: int = 0
+    """Hardware, paper dialect: `r` probes sent to flush the copies of a resent command."""
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

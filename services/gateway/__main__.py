@@ -5,6 +5,14 @@
     hardware  the sim's place on the bus (liveliness "gateway-hardware"): serves the robot
               routes and drives the robot at --robot udp://HOST:PORT from --local-port 8556.
 
+Dialects (docs/PROTOCOL.md): `tagged` (default) is Table 3 plus `<seq>#` tags, timed plans
+and the `reserve` space; `paper` is Table 3 alone. hardware: `--robot
+udp://HOST:PORT?dialect=paper` or `--dialect paper` (the URL wins if both are given and
+differ: that is refused). inbound: `--dialect paper` is a strict Table 3 robot that refuses
+tags and extensions with `err`.
+
+A socket error ends the process with status 1 (its supervisor restarts it).
+
 Bus flags (--bus, --cell, ...) are the same as every service's; the UDP address flag is
 `--udp-listen` because `--listen` is already the Zenoh listen endpoint.
 """
@@ -12,12 +20,12 @@ Bus flags (--bus, --cell, ...) are the same as every service's; the UDP address 
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import logging
 import sys
 import time
 
-from services.common import bus
+from services.common import bus, recording
+from services.gateway.check import is_loopback, robot_target
 
 DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
 DEFAULT_ROBOT = "udp://127.0.0.1:8555"
@@ -29,13 +37,6 @@ def _host_port(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
         raise argparse.ArgumentTypeError(f"{text!r}: want HOST:PORT")
     return host, int(port)
-
-
-def _is_loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return host == "localhost"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hardware: give up on one `a` after this long")
     p.add_argument("--command-deadline-s", type=float, default=10.0,
                    help="hardware: give up on r, i, p, m after this long")
+    p.add_argument("--dialect", choices=("tagged", "paper"), default=None,
+                   help="protocol dialect (default tagged; hardware: or ?dialect= in --robot)")
+    p.add_argument("--move-resend-s", type=float, default=None,
+                   help="hardware: resend an `a` or `g` after this long (default: --resend-s "
+                        "tagged, 2.0 paper: an untagged copy of a move runs again)")
+    p.add_argument("--settle-s", type=float, default=0.2,
+                   help="hardware, paper dialect: the network's reordering window; after a "
+                        "resent command the link waits this long around an `r` probe")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -68,13 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
 def run_inbound(args: argparse.Namespace) -> int:
     from services.gateway.inbound import InboundGateway
 
-    if not _is_loopback(args.udp_listen[0]) and not args.allow_remote:
+    if not is_loopback(args.udp_listen[0]) and not args.allow_remote:
         print(f"gateway: {args.udp_listen[0]} is not loopback; pass --allow-remote",
               file=sys.stderr)
         return 2
+    failed: list[BaseException] = []
     with bus.Service("gateway-inbound", bus.options_from_args(args)) as service:
+        def fatal(exc: BaseException) -> None:
+            failed.append(exc)
+            service.stop()
+
         try:
-            gateway = InboundGateway(service, args.udp_listen)
+            gateway = InboundGateway(service, args.udp_listen,
+                                     dialect=args.dialect or "tagged", on_fatal=fatal)
         except OSError as exc:
             print(f"gateway: cannot listen on {args.udp_listen}: {exc}", file=sys.stderr)
             return 1
@@ -82,27 +97,27 @@ def run_inbound(args: argparse.Namespace) -> int:
         gateway.start()
         host, port = gateway.address
         logging.getLogger("chessbot.gateway").info("inbound: UDP on %s:%d", host, port)
-        print(f"gateway inbound: listening on udp://{host}:{port}", flush=True)
+        print(f"gateway inbound: listening on udp://{host}:{port} ({gateway.dialect} "
+              "dialect)", flush=True)
         try:
             service.serve()
         finally:
             gateway.close()
+    if failed:
+        print(f"gateway: UDP receive failed: {failed[0]}", file=sys.stderr)
+        return 1
     return 0
 
 
 def run_hardware(args: argparse.Namespace) -> int:
-    from services.gateway.hardware import HardwareAdapter, UdpChannel, UdpRobot, parse_robot_url
-    from services.gateway.reliability import Link
+    from services.gateway.hardware import HardwareAdapter, UdpChannel, UdpRobot
+    from services.gateway.reliability import Link, PaperLink
 
     try:
-        robot_addr = parse_robot_url(args.robot)
+        robot_addr, dialect = robot_target(args.robot, args.dialect, args.local_host,
+                                           args.allow_remote)
     except ValueError as exc:
         print(f"gateway: {exc}", file=sys.stderr)
-        return 2
-    if not args.allow_remote and not (_is_loopback(robot_addr[0])
-                                      and _is_loopback(args.local_host)):
-        print("gateway: the robot or the local address is not loopback; pass --allow-remote",
-              file=sys.stderr)
         return 2
     try:
         channel = UdpChannel(robot_addr, (args.local_host, args.local_port))
@@ -110,18 +125,37 @@ def run_hardware(args: argparse.Namespace) -> int:
         print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}",
               file=sys.stderr)
         return 1
-    link = Link(channel.send, channel.receive, time.monotonic,
-                first_seq=int(time.time() * 1000), resend_s=args.resend_s)
+    link: Link | PaperLink
+    if dialect == "paper":
+        link = PaperLink(channel.send, channel.receive, time.monotonic,
+                         resend_s=args.resend_s, settle_s=args.settle_s)
+        move_resend = 2.0 if args.move_resend_s is None else args.move_resend_s
+    else:
+        link = Link(channel.send, channel.receive, time.monotonic,
+                    first_seq=int(time.time() * 1000), resend_s=args.resend_s)
+        move_resend = args.move_resend_s
     robot = UdpRobot(link, move_deadline_s=args.move_deadline_s,
-                     command_deadline_s=args.command_deadline_s)
+                     command_deadline_s=args.command_deadline_s, move_resend_s=move_resend)
+    failed: list[BaseException] = []
+    rerun_on = recording.init_recording("gateway-hardware")
     try:
         with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
-            HardwareAdapter(robot, service, channel=channel, tolerance_m=args.tolerance_mm / 1e3)
-            print(f"gateway hardware: robot {args.robot} from udp://{args.local_host}:"
-                  f"{channel.sock.getsockname()[1]}", flush=True)
+            def fatal(exc: BaseException) -> None:
+                failed.append(exc)
+                service.stop()
+
+            HardwareAdapter(robot, service, channel=channel, tolerance_m=args.tolerance_mm / 1e3,
+                            on_fatal=fatal)
+            print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
+                  f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
             service.run()
     finally:
         channel.close()
+        if rerun_on:
+            recording.close_recording()
+    if failed:
+        print(f"gateway: UDP link failed: {failed[0]}", file=sys.stderr)
+        return 1
     return 0
 
 

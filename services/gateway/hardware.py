@@ -4,10 +4,19 @@ The robot routes are the sim's (ready, image, teleport, reset, trajectory, move_
 arm states are published from the commanded poses); SIM_TRUTH is deliberately not served, since
 real hardware has no ground truth and nothing in the game may depend on it.
 
-Every command goes out tagged, one at a time (the paper's send_commands waits for each
-acknowledgement): `Link.exchange` resends it until its tagged reply comes. A trajectory becomes
-the `a`/`m` sequence of services.gateway.subsample; reset becomes the `p` sequence of
-services.gateway.reset (on real hardware: a person sets the board up, the robot acknowledges).
+One command at a time, each waiting for the robot's reply that it is done (the paper's
+send_commands), in one of two dialects (docs/PROTOCOL.md):
+
+- `tagged` (default): every command `<seq>#`-tagged (reliability.Link, at most once); a
+  trajectory goes out as a timed plan (`s` chunks, then `g`: services.gateway.plan), so the
+  planned timing, carrying limits and magnet dwell survive; a robot that answers `s` with
+  `err,unknown_command` gets the Table 3 stream below instead, from then on.
+- `paper`: Table 3 only, untagged (reliability.PaperLink); a trajectory becomes the `a`/`m`
+  sequence of services.gateway.subsample, which the robot re-times with its own limits.
+
+Reset becomes the `p` sequence of services.gateway.reset (on real hardware: a person sets the
+board up, the robot acknowledges). What goes to the robot is logged into the game's Rerun
+recording: each command's text, arm targets as 3D points, every image fetched.
 """
 
 from __future__ import annotations
@@ -20,7 +29,9 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
-from urllib.parse import urlsplit
+
+import numpy as np
+import rerun as rr
 
 from schemas import keys
 from schemas.codec import Message
@@ -38,12 +49,13 @@ from schemas.messages import (
     TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus
+from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
+from services.gateway import plan as plans
 from services.gateway import protocol as proto
-from services.gateway.reliability import Address, Link, LinkTimeout
+from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink
 from services.gateway.reset import reset_teleports
 from services.gateway.subsample import TOLERANCE_M, MagnetStep, MoveStep, subsample
 from services.gateway.udp import open_udp
@@ -56,14 +68,6 @@ COMMAND_DEADLINE_S = 10.0
 """Give up on r, i, p, m after this long without the tagged reply."""
 MOVE_DEADLINE_S = 120.0
 """Give up on one `a` after this long (a real arm moves at its own pace)."""
-
-
-def parse_robot_url(url: str) -> Address:
-    """`udp://HOST:PORT` -> (host, port); ValueError naming what is wrong."""
-    parts = urlsplit(url)
-    if parts.scheme != "udp" or not parts.hostname or parts.port is None:
-        raise ValueError(f"robot address {url!r}: want udp://HOST:PORT")
-    return parts.hostname, parts.port
 
 
 class UdpChannel:
@@ -113,24 +117,47 @@ class _ArmPose:
 
 
 class UdpRobot:
-    """The robot behind a Link, command by command; raises RobotRefused."""
+    """The robot behind a link, command by command; raises RobotRefused naming the command
+    and the reply."""
 
-    def __init__(self, link: Link, *, move_deadline_s: float = MOVE_DEADLINE_S,
-                 command_deadline_s: float = COMMAND_DEADLINE_S):
+    def __init__(self, link: Link | PaperLink, *, move_deadline_s: float = MOVE_DEADLINE_S,
+                 command_deadline_s: float = COMMAND_DEADLINE_S,
+                 move_resend_s: float | None = None, plans_ok: bool | None = None,
+                 on_command: Callable[[proto.Command], None] | None = None):
         self.link = link
+        self.dialect = "paper" if isinstance(link, PaperLink) else "tagged"
         self.move_deadline_s = move_deadline_s
         self.command_deadline_s = command_deadline_s
+        self.move_resend_s = move_resend_s
+        """Resend an `a` or `g` after this long (None: the link's resend_s). An untagged copy
+        of a move runs again, so in the paper dialect this should exceed the move's time."""
+        self.plans_ok = self.dialect == "tagged" if plans_ok is None else plans_ok
+        """Send trajectories as timed plans (False: as Table 3 `a`/`m` streams)."""
+        self.on_command = on_command
+        """Called with each command before it goes out (for the recording)."""
         self.arms = {a: _ArmPose() for a in g.ARMS}
+        self._next_plan = int(time.time() * 1000) % proto.MAX_PLAN_ID
 
-    def _do(self, command: proto.Command, *, deadline_s: float | None = None) -> proto.Reply:
+    def _do(self, command: proto.Command, *, move: bool = False,
+            deadline_s: float | None = None) -> proto.Reply:
         text = proto.format_command(command)
+        if self.on_command is not None:
+            self.on_command(command)
+        short = text if len(text) <= 48 else text[:45] + "..."
         try:
-            reply = self.link.exchange(text, deadline_s=deadline_s or self.command_deadline_s)
+            reply = self.link.exchange(
+                text, deadline_s=deadline_s or (self.move_deadline_s if move
+                                                else self.command_deadline_s),
+                resend_s=self.move_resend_s if move else None)
         except LinkTimeout as exc:
-            raise RobotRefused("robot_timeout", str(exc)) from None
+            raise RobotRefused("robot_timeout", f"robot: {exc}") from None
         if reply.kind == "err":
-            raise RobotRefused(reply.code or "robot_error", f"robot refused {text!r}: "
-                               f"{reply.detail or reply.code}")
+            if reply.code == "tag_refused":
+                raise RobotRefused("tag_refused", f"robot refused {short!r} with "
+                                   f"'err,{reply.code}': it speaks only the paper dialect; "
+                                   "drive it with ?dialect=paper")
+            raise RobotRefused(reply.code or "robot_error", f"robot refused {short!r}: "
+                               f"'err,{reply.body.decode('ascii', 'replace')}'")
         return reply
 
     def ready(self) -> bool:
@@ -139,25 +166,50 @@ class UdpRobot:
     def image(self) -> bytes:
         reply = self._do(proto.GetImage())
         if reply.kind != "image":
-            raise RobotRefused("bad_reply", f"`i` got a {reply.kind!r} reply, not an image")
+            raise RobotRefused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
+                               "image")
         return reply.body
 
     def teleport(self, piece: str, space: str) -> None:
         self._expect_ok(self._do(proto.Teleport(piece=piece, space=space)), "p")
 
     def move(self, arm: str, xyz: tuple[float, float, float]) -> None:
-        self._expect_ok(self._do(proto.MoveArm(arm, *xyz), deadline_s=self.move_deadline_s),
-                        "a")
+        self._expect_ok(self._do(proto.MoveArm(arm, *xyz), move=True), "a")
         self.arms[arm].xyz = xyz
 
     def magnet(self, arm: str, on: bool) -> None:
         self._expect_ok(self._do(proto.Magnet(arm, on)), "m")
         self.arms[arm].magnet_on = on
 
+    def run_plan(self, arm: str, traj: ArmTrajectory) -> bool:
+        """Upload and run a trajectory as a timed plan; False (nothing moved) when the robot
+        does not know `s`, which turns plans off for good."""
+        plan = self._next_plan
+        self._next_plan = (plan + 1) % proto.MAX_PLAN_ID
+        parts = plans.chunks(arm, plan, traj)
+        for chunk in parts:
+            try:
+                self._expect_ok(self._do(chunk), "s")
+            except RobotRefused as exc:
+                if exc.code == "unknown_command" and chunk.index == 0:
+                    log.warning("the robot does not know timed plans (%s); sending Table 3 "
+                                "moves from now on", exc.message)
+                    self.plans_ok = False
+                    return False
+                raise
+        self._expect_ok(self._do(proto.RunPlan(arm, plan), move=True,
+                                 deadline_s=self.move_deadline_s + traj.points[-1].t_s), "g")
+        end = traj.points[-1]
+        self.arms[arm].xyz = (end.x_m, end.y_m, end.z_m)
+        if traj.magnet_events:
+            self.arms[arm].magnet_on = traj.magnet_events[-1].on
+        return True
+
     @staticmethod
     def _expect_ok(reply: proto.Reply, what: str) -> None:
         if reply.kind != "ok":
-            raise RobotRefused("bad_reply", f"`{what}` got a {reply.kind!r} reply, not ok")
+            raise RobotRefused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
+                               "not ok")
 
 
 def check_reachable(arm: str, xyz: tuple[float, float, float]) -> None:
@@ -176,13 +228,17 @@ class HardwareAdapter:
 
     def __init__(self, robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
                  tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 on_fatal: Callable[[BaseException], None] | None = None):
         self.robot = robot
         self.service = service
         self.channel = channel
         self.tolerance_m = tolerance_m
+        self.on_fatal = on_fatal
+        """Called with a socket error: the link is gone, the process should end non-zero."""
         self._clock = clock
         self._t0 = clock()
+        robot.on_command = self._record_command
         self.boot_id = uuid.uuid4().hex
         """The UDP protocol cannot tell a robot restart; a gateway restart at least shows."""
         s = service
@@ -204,14 +260,35 @@ class HardwareAdapter:
         """Gateway time since start: the hardware reports no clock of its own."""
         return self._clock() - self._t0
 
-    @staticmethod
-    def _guard(handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
+    def _guard(self, handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
         def handle(msg: Any) -> Message:
             try:
                 return handler(msg)
             except RobotRefused as exc:
+                log.error("%s", exc.message)
                 raise bus.RequestRefused(exc.code, exc.message) from None
+            except OSError as exc:
+                log.error("UDP link to the robot failed: %s; the gateway stops", exc)
+                if self.on_fatal is not None:
+                    self.on_fatal(exc)
+                raise bus.RequestRefused("link_failed", f"UDP link to the robot failed: "
+                                         f"{exc}") from None
         return handle
+
+    def _record_command(self, command: proto.Command) -> None:
+        """Each command into the recording: its text, and the arm targets as 3D points."""
+        if not recording.enabled():
+            return
+        recording.set_sim_time(self.stamp_s)
+        text = proto.format_command(command)
+        recording.log("robot/udp/commands", rr.TextLog(text if len(text) <= 120
+                                                      else text[:117] + "..."))
+        if isinstance(command, proto.MoveArm):
+            recording.log(f"robot/arm/{command.arm}/target",
+                          rr.Points3D([(command.x_m, command.y_m, command.z_m)], radii=0.004))
+        elif isinstance(command, proto.PlanChunk):
+            recording.log(f"robot/arm/{command.arm}/plan",
+                          rr.Points3D([p[1:] for p in command.points], radii=0.002))
 
     @staticmethod
     def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
@@ -230,6 +307,10 @@ class HardwareAdapter:
 
     def on_image(self, _msg: object) -> Image:
         data = self.robot.image()
+        if recording.enabled():
+            recording.set_sim_time(self.stamp_s)
+            recording.log("robot/image", rr.Image(np.frombuffer(data, dtype=np.uint8).reshape(
+                proto.IMAGE_HEIGHT_PX, proto.IMAGE_WIDTH_PX)))
         return Image(width_px=proto.IMAGE_WIDTH_PX, height_px=proto.IMAGE_HEIGHT_PX,
                      encoding="mono8", stamp_s=self.stamp_s,
                      data_b64=base64.b64encode(data).decode("ascii"))
@@ -240,9 +321,10 @@ class HardwareAdapter:
             piece = g.canonical_piece(msg.piece)
         except ValueError as exc:
             raise bus.RequestRefused("unknown_piece", str(exc)) from None
-        if msg.space != "off" and not g.is_square(msg.space):
-            raise bus.RequestRefused("unknown_space",
-                                     f"unknown space {msg.space!r}: want a1..h8 or off")
+        spaces = ("off",) if self.robot.dialect == "paper" else ("off", "reserve")
+        if msg.space not in spaces and not g.is_square(msg.space):
+            raise bus.RequestRefused("unknown_space", f"unknown space {msg.space!r}: want "
+                                     f"a1..h8 or {' or '.join(spaces)}")
         self.robot.teleport(piece, msg.space)
         return OkReply(detail=f"{piece} -> {msg.space}", stamp_s=self.stamp_s)
 
@@ -250,7 +332,7 @@ class HardwareAdapter:
         """Magnets off, arms to rest, then the teleport sequence of services.gateway.reset."""
         assert isinstance(msg, ResetCommand)
         try:
-            plan = reset_teleports(msg.fen)
+            plan = reset_teleports(msg.fen, reserve_home=self.robot.dialect == "tagged")
         except PieceSetError as exc:
             raise bus.RequestRefused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
@@ -266,10 +348,18 @@ class HardwareAdapter:
                        stamp_s=self.stamp_s)
 
     def on_trajectory(self, arm: str, msg: object) -> TrajectoryDone:
-        """Subsample, check every target, then send the `a`/`m` stream one by one."""
+        """A timed plan where the robot knows them; else subsample, check every target, then
+        send the `a`/`m` stream one by one."""
         assert isinstance(msg, ArmTrajectory)
         if not msg.points:
             raise bus.RequestRefused("bad_trajectory", "trajectory has no points")
+        if self.robot.plans_ok:
+            for p in msg.points:
+                check_reachable(arm, (p.x_m, p.y_m, p.z_m))
+            start = self._clock()
+            if self.robot.run_plan(arm, msg):
+                self.publish_state(arm)
+                return self._done(arm, self._clock() - start)
         steps = subsample(msg, tolerance_m=self.tolerance_m)
         for step in steps:
             if isinstance(step, MoveStep):
@@ -305,7 +395,8 @@ class HardwareAdapter:
                             datagrams_received=self.channel.received if self.channel else 0,
                             commands_sent=st.commands, datagrams_sent=st.datagrams,
                             resends=st.resends, stray_replies=st.stray_replies,
-                            timeouts=st.timeouts)
+                            timeouts=st.timeouts, dialect=self.robot.dialect,
+                            probes=st.probes)
 
     # --- arm states ------------------------------------------------------------------------------
 

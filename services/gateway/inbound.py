@@ -6,6 +6,14 @@ commands in arrival order through the sim's bus routes and sends their replies. 
 service thread (main) answers the stats route. So a long `a` move never stops the gateway
 from answering, and the robot still does one command at a time, like the paper's.
 
+Dialects: `tagged` (the default) answers Table 3 with or without `<seq>#` tags and the plan
+extension; `paper` is a robot that knows nothing else: a tag or an extension gets an untagged
+`err` and nothing runs (docs/PROTOCOL.md).
+
+A socket error in the receive thread is logged and handed to `on_fatal` (the process then
+exits non-zero and its supervisor restarts it) instead of ending the thread silently while
+the service's liveliness token stays up.
+
 Counting: `commands_executed` counts the commands handed to the sim (whatever the sim
 answered); a tagged seq is handed over at most once. It is served on
 Routes.GATEWAY_INBOUND_STATS, so tests can check that no command was lost or run twice.
@@ -18,6 +26,7 @@ import logging
 import queue
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,8 +41,10 @@ from schemas.messages import (
     OkReply,
     ReadyReply,
     TeleportCommand,
+    TrajectoryDone,
 )
 from services.common import bus
+from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Seen, SeqCache
 from services.gateway.udp import open_udp
@@ -75,8 +86,15 @@ def image_bytes(image: Image) -> bytes:
 class InboundGateway:
     """UDP server on `listen` translating the protocol to the robot routes of `service`."""
 
-    def __init__(self, service: bus.Service, listen: Address):
+    def __init__(self, service: bus.Service, listen: Address, *, dialect: str = "tagged",
+                 on_fatal: Callable[[BaseException], None] | None = None):
+        if dialect not in proto.DIALECTS:
+            raise ValueError(f"dialect {dialect!r}: want {' or '.join(proto.DIALECTS)}")
         self.service = service
+        self.dialect = dialect
+        self.on_fatal = on_fatal
+        """Called (from the receive thread) with a socket error that ends the gateway."""
+        self.plans = plans.PlanStore()
         self.sock = open_udp(listen)
         self.sock.settimeout(0.2)
         self.address: Address = self.sock.getsockname()
@@ -116,7 +134,8 @@ class InboundGateway:
                                 commands_executed=sum(self._executed.values()),
                                 executed_by_command=dict(self._executed),
                                 errors_sent=self._errors, duplicates_ignored=self._duplicates,
-                                replies_replayed=self._replayed)
+                                replies_replayed=self._replayed, dialect=self.dialect,
+                                controller_restarts=self.cache.restarts)
 
     # --- receive thread --------------------------------------------------------------------------
 
@@ -126,10 +145,15 @@ class InboundGateway:
                 data, sender = self.sock.recvfrom(RECV_BYTES)
             except TimeoutError:
                 continue
-            except OSError:
+            except OSError as exc:
                 if self._stop.is_set():
                     return
-                raise
+                log.error("UDP receive on %s:%d failed: %s; the gateway stops", *self.address,
+                          exc)
+                self._stop.set()
+                if self.on_fatal is not None:
+                    self.on_fatal(exc)
+                return
             try:
                 self.handle_datagram(data, (str(sender[0]), int(sender[1])))
             except Exception:
@@ -140,14 +164,20 @@ class InboundGateway:
         with self._lock:
             self._received += 1
         try:
-            request = proto.parse(data)
+            request = proto.parse(data, self.dialect)
         except proto.ParseError as exc:
-            self._send_error(sender, proto.parse_tag(data), exc.code, exc.detail)
+            seq = proto.parse_tag(data) if self.dialect == "tagged" else None
+            self._send_error(sender, seq, exc.code, exc.detail)
             return
         seq = request.seq
         if seq is not None:
+            text = proto.format_command(request.command).encode("ascii")
             with self._lock:
-                seen, stored = self.cache.check(sender, seq)
+                restarts = self.cache.restarts
+                seen, stored = self.cache.check(sender, seq, text)
+                if self.cache.restarts != restarts:
+                    log.info("controller %s:%d restarted (seq %d); its old replies are "
+                             "forgotten", sender[0], sender[1], seq)
             if seen is Seen.RUNNING:
                 with self._lock:
                     self._duplicates += 1
@@ -158,8 +188,8 @@ class InboundGateway:
                 self._send(sender, proto.tag(seq, stored or b""))
                 return
             if seen is Seen.STALE:
-                self._send_error(sender, seq, "stale_seq", f"seq {seq} is older than the "
-                                 f"last {self.cache.window} remembered; not executed")
+                self._send_error(sender, seq, "stale_seq", f"seq {seq} was seen but is "
+                                 "forgotten; not executed")
                 return
         try:
             self._jobs.put_nowait(_Job(sender, seq, request.command))
@@ -181,7 +211,9 @@ class InboundGateway:
             with self._lock:
                 self._executed[letter] += 1
             try:
-                reply = self.execute(job.command)
+                reply = self.execute(job.command, job.sender)
+            except plans.PlanError as exc:
+                reply = proto.error_reply(exc.code, exc.detail)
             except bus.BusError as exc:
                 reply = proto.error_reply(exc.code, str(exc))
             except ValueError as exc:
@@ -197,9 +229,19 @@ class InboundGateway:
                     self.cache.done(job.sender, job.seq, reply)
             self._send(job.sender, proto.tag(job.seq, reply))
 
-    def execute(self, command: proto.Command) -> bytes:
+    def execute(self, command: proto.Command, sender: Address = ("", 0)) -> bytes:
         """Run one parsed command through the robot's bus routes; the reply datagram body."""
         s = self.service
+        if isinstance(command, proto.PlanChunk):
+            self.plans.add(sender, command)
+            return proto.OK_REPLY
+        if isinstance(command, proto.RunPlan):
+            points, magnet = self.plans.take(sender, command.arm, command.plan)
+            traj = plans.to_trajectory(command.arm, points, magnet)
+            done = s.request(keys.Routes.ARM_TRAJECTORY, traj, arm=command.arm,
+                             timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
+            assert isinstance(done, TrajectoryDone)
+            return proto.OK_REPLY
         if isinstance(command, proto.Ready):
             ready = s.request(keys.Routes.ROBOT_READY, Empty(), timeout_s=REQUEST_TIMEOUT_S)
             assert isinstance(ready, ReadyReply)

@@ -1,4 +1,9 @@
-"""The paper's UDP protocol (Table 3) plus the `<seq>#` tag: parse, check, format. Pure.
+"""The paper's UDP protocol (Table 3) plus our extensions: parse, check, format. Pure.
+
+docs/PROTOCOL.md is the reference of what is on the wire. Two dialects:
+`paper` is Table 3 only (untagged `r`, `i`, `p`, `a`, `m`; spaces a1..h8 and `off`);
+`tagged` (the default) adds the `<seq>#` tag, the timed-plan commands `s` (upload a chunk of
+setpoints) and `g` (run an uploaded plan), and the space `reserve`.
 
 Every function here is a function of its arguments (no sockets, no bus, no clock), so the
 transcript tests can drive request line -> reply line directly. Parsing validates everything a
@@ -26,8 +31,9 @@ from services.common import kinematics as kin
 
 UU_PER_M = 5000.0
 """Unreal units per metre (50 uu per cm)."""
-MAX_COMMAND_BYTES = 512
-"""Longest command datagram accepted; longer ones get `err,oversize`."""
+MAX_COMMAND_BYTES = 1400
+"""Longest command datagram accepted; longer ones get `err,oversize` (a plan chunk fills up
+to this; it stays under a 1500-byte Ethernet MTU, so no IP fragmentation)."""
 IMAGE_WIDTH_PX = 250
 IMAGE_HEIGHT_PX = 250
 IMAGE_BYTES = IMAGE_WIDTH_PX * IMAGE_HEIGHT_PX
@@ -38,9 +44,18 @@ MAX_SEQ_DIGITS = 18
 _NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = {"nan", "inf", "infinity"}
 _SEQ_RE = re.compile(r"^\d{1,18}$")
-_FIELDS = {"r": 1, "i": 1, "p": 3, "a": 5, "m": 3}
+_FIELDS = {"r": 1, "i": 1, "p": 3, "a": 5, "m": 3, "g": 3}
 _FORMS = {"r": "r", "i": "i", "p": "p,<piece>,<space>", "a": "a,<arm>,<x>,<y>,<z>",
-          "m": "m,<arm>,<0|1>"}
+          "m": "m,<arm>,<0|1>", "g": "g,<arm>,<plan>",
+          "s": "s,<arm>,<plan>,<chunk>,<chunks>,<t>,<x>,<y>,<z>|m,<t>,<0|1>..."}
+PAPER_COMMANDS = frozenset("ripam")
+"""Table 3: all that the `paper` dialect knows."""
+DIALECTS = ("tagged", "paper")
+"""`tagged`: Table 3 + `<seq>#` + plans + `reserve`; `paper`: Table 3 only."""
+MAX_PLAN_ID = 10**9
+"""Plan ids are 0..10^9."""
+MAX_PLAN_CHUNKS = 256
+"""A plan has at most this many chunks."""
 
 
 # --- commands --------------------------------------------------------------------------------
@@ -90,7 +105,39 @@ class Magnet:
     """True for `1`."""
 
 
-Command = Ready | GetImage | Teleport | MoveArm | Magnet
+@dataclass(frozen=True)
+class PlanChunk:
+    """`s,<arm>,<plan>,<chunk>,<chunks>,<records>`: part of a timed plan, stored, not run.
+
+    Records are setpoints `<t>,<x>,<y>,<z>` (t: seconds from the plan's start; x, y, z: uu,
+    paper frame) and magnet switches `m,<t>,<0|1>`, in time order."""
+
+    arm: str
+    """`w` or `b`."""
+    plan: int
+    """The plan's id, chosen by the controller."""
+    index: int
+    """This chunk's number, 0..count-1."""
+    count: int
+    """How many chunks the plan has."""
+    points: tuple[tuple[float, float, float, float], ...]
+    """(t_s, x_m, y_m, z_m), board frame."""
+    magnet: tuple[tuple[float, bool], ...] = ()
+    """(t_s, on)."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """`g,<arm>,<plan>`: follow an uploaded plan, setpoints interpolated in time; `ok` when
+    done."""
+
+    arm: str
+    """`w` or `b`."""
+    plan: int
+    """The plan's id."""
+
+
+Command = Ready | GetImage | Teleport | MoveArm | Magnet | PlanChunk | RunPlan
 
 
 class ParseError(ValueError):
@@ -161,22 +208,26 @@ def parse_tag(datagram: bytes) -> int | None:
         return None
 
 
-def parse(datagram: bytes) -> Request:
-    """A datagram -> Request, or ParseError naming the first thing wrong."""
+def parse(datagram: bytes, dialect: str = "tagged") -> Request:
+    """A datagram -> Request, or ParseError naming the first thing wrong. The `paper`
+    dialect refuses tags (`tag_refused`) and everything beyond Table 3."""
     seq, text = split_tag(datagram)
-    return Request(seq=seq, command=parse_command(text))
+    if seq is not None and dialect == "paper":
+        raise ParseError("tag_refused", "this robot speaks the paper dialect: Table 3 only; "
+                         "no <seq># tags")
+    return Request(seq=seq, command=parse_command(text, dialect))
 
 
-def parse_command(text: str) -> Command:
+def parse_command(text: str, dialect: str = "tagged") -> Command:
     """One untagged command line -> Command, or ParseError."""
     fields = [f.strip() for f in text.split(",")]
     name = fields[0]
     if not name:
         raise ParseError("empty", "no command")
-    want = _FIELDS.get(name)
-    if want is None:
-        raise ParseError("unknown_command", f"unknown command {_show(name)}; want r, i, p, a "
-                         "or m")
+    want = _FIELDS.get(name) if name != "s" else len(fields)
+    if want is None or (dialect == "paper" and name not in PAPER_COMMANDS):
+        known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s or g"
+        raise ParseError("unknown_command", f"unknown command {_show(name)}; want {known}")
     if len(fields) != want:
         raise ParseError("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
                          f"got {len(fields)}")
@@ -185,7 +236,11 @@ def parse_command(text: str) -> Command:
     if name == "i":
         return GetImage()
     if name == "p":
-        return Teleport(piece=_piece(fields[1]), space=_space(fields[2]))
+        return Teleport(piece=_piece(fields[1]), space=_space(fields[2], dialect))
+    if name == "s":
+        return _plan_chunk(fields)
+    if name == "g":
+        return RunPlan(arm=_arm(fields[1]), plan=_integer(fields[2], "plan", MAX_PLAN_ID))
     if name == "m":
         arm = _arm(fields[1])
         if fields[2] not in ("0", "1"):
@@ -222,10 +277,56 @@ def _piece(text: str) -> str:
                          "<white|black><type><n> e.g. whitepawn5") from None
 
 
-def _space(text: str) -> str:
-    if text == "off" or g.is_square(text):
+def _space(text: str, dialect: str) -> str:
+    if text == "off" or g.is_square(text) or (text == "reserve" and dialect != "paper"):
         return text
-    raise ParseError("unknown_space", f"unknown space {_show(text)}; want a1..h8 or off")
+    known = "a1..h8 or off" if dialect == "paper" else "a1..h8, off or reserve"
+    raise ParseError("unknown_space", f"unknown space {_show(text)}; want {known}")
+
+
+def _integer(text: str, what: str, most: int) -> int:
+    if not text.isdigit() or len(text) > 10 or int(text) > most:
+        raise ParseError("bad_plan", f"{what} {_show(text)}: want an integer 0..{most}")
+    return int(text)
+
+
+def _plan_chunk(fields: list[str]) -> PlanChunk:
+    """`s,<arm>,<plan>,<chunk>,<chunks>,<records>` with at least one record."""
+    if len(fields) < 9:
+        raise ParseError("field_count", f"s takes {_FORMS['s']}, got {len(fields)} field(s)")
+    arm = _arm(fields[1])
+    plan = _integer(fields[2], "plan", MAX_PLAN_ID)
+    count = _integer(fields[4], "chunk count", MAX_PLAN_CHUNKS)
+    index = _integer(fields[3], "chunk", MAX_PLAN_CHUNKS)
+    if not 0 <= index < count:
+        raise ParseError("bad_plan", f"chunk {index} of {count}: want 0..count-1")
+    points: list[tuple[float, float, float, float]] = []
+    magnet: list[tuple[float, bool]] = []
+    last_t = -math.inf
+    i = 5
+    while i < len(fields):
+        if fields[i] == "m":
+            if i + 3 > len(fields) or fields[i + 2] not in ("0", "1"):
+                raise ParseError("bad_plan", f"field {i}: a magnet record is m,<t>,<0|1>")
+            t = _number(fields[i + 1], "t")
+            if t < 0:
+                raise ParseError("bad_plan", f"field {i + 1}: magnet time {t:g} s is negative")
+            magnet.append((t, fields[i + 2] == "1"))
+            i += 3
+            continue
+        if i + 4 > len(fields):
+            raise ParseError("field_count", f"field {i}: a setpoint is <t>,<x>,<y>,<z>")
+        t = _number(fields[i], "t")
+        if not t > last_t or t < 0:
+            raise ParseError("bad_plan", f"field {i}: setpoint time {t:g} s does not increase")
+        last_t = t
+        x_m, y_m, z_m = uu_to_m(*(_number(f, a) for f, a in zip(fields[i + 1:i + 4], "xyz",
+                                                                  strict=True)))
+        check_target(arm, x_m, y_m, z_m)
+        points.append((t, x_m, y_m, z_m))
+        i += 4
+    return PlanChunk(arm=arm, plan=plan, index=index, count=count, points=tuple(points),
+                     magnet=tuple(magnet))
 
 
 def _number(text: str, axis: str) -> float:
@@ -262,13 +363,35 @@ def format_command(command: Command) -> str:
         return f"p,{command.piece},{command.space}"
     if isinstance(command, Magnet):
         return f"m,{command.arm},{1 if command.on else 0}"
+    if isinstance(command, RunPlan):
+        return f"g,{command.arm},{command.plan}"
+    if isinstance(command, PlanChunk):
+        return ",".join([f"s,{command.arm},{command.plan},{command.index},{command.count}",
+                         *chunk_records(command.points, command.magnet)])
     x, y, z = m_to_uu(command.x_m, command.y_m, command.z_m)
     return f"a,{command.arm},{_num(x)},{_num(y)},{_num(z)}"
 
 
-def _num(value: float) -> str:
-    text = f"{value:.3f}"
-    return "0.000" if text == "-0.000" else text
+def chunk_records(points: tuple[tuple[float, float, float, float], ...],
+                  magnet: tuple[tuple[float, bool], ...]) -> list[str]:
+    """The records of a chunk in time order (a magnet switch after the setpoint at its time);
+    setpoints to 0.01 uu (2 um), times to 0.1 ms."""
+    out: list[tuple[float, int, str]] = []
+    for t, x_m, y_m, z_m in points:
+        x, y, z = m_to_uu(x_m, y_m, z_m)
+        out.append((t, 0, f"{_time(t)},{_num(x, 2)},{_num(y, 2)},{_num(z, 2)}"))
+    for t, on in magnet:
+        out.append((t, 1, f"m,{_time(t)},{1 if on else 0}"))
+    return [text for _, _, text in sorted(out)]
+
+
+def _time(t_s: float) -> str:
+    return f"{t_s:.4f}".rstrip("0").rstrip(".") or "0"
+
+
+def _num(value: float, digits: int = 3) -> str:
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text
 
 
 def tag(seq: int | None, body: bytes) -> bytes:

@@ -1,16 +1,22 @@
-"""The `<seq>#` extension's two halves, pure: the robot's duplicate filter and the controller's
-stop-and-wait link. No sockets here: the link sends and receives through injected callables
-and reads an injected clock, so loss, duplication and reordering are unit-testable.
+"""The link layer, pure: the robot's duplicate filter for `<seq>#` tags, and the controller's
+stop-and-wait links of both dialects. No sockets here: the links send and receive through
+injected callables and read an injected clock, so loss, duplication and reordering are
+unit-testable. docs/PROTOCOL.md explains the rules for people.
 
-Robot side (SeqCache): per sender address, the replies of the last `window` seqs. A seq seen
-before is not executed again: its stored reply is sent again, or nothing while it still runs
-(its reply follows when done). A seq older than everything remembered cannot be told apart
-from an executed one, so it is refused (`err,stale_seq`) rather than risk running it twice.
+Robot side (SeqCache): per sender address, the command and reply of its recent seqs. A seq
+seen before with the same command is not executed again: its stored reply is sent again, or
+nothing while it still runs (its reply follows when done). A controller that restarted on
+the same address and counts its tags from 1 again is recognised (`restart`): a known seq with
+a different command, or a seq more than `restart_gap` below the highest one seen (a
+stop-and-wait controller never has that many commands in flight, so it cannot be a late
+duplicate); its log is then started afresh and the command runs. A seq forgotten within the
+gap is refused (`err,stale_seq`) rather than risk running it twice. The cache is bounded in
+senders, in seqs per sender and in reply bytes (images are 62.5 kB each).
 
-Controller side (Link): one command in flight; resend the same tagged datagram every
-`resend_s` until a reply with that tag arrives or `deadline_s` passes; replies with another tag
-(late duplicates of earlier commands) are dropped. Seqs start at the wall clock in ms so that a
-restarted controller never reuses a seq that the robot still remembers.
+Controller side: `Link` (tagged dialect) resends the same tagged datagram every `resend_s`
+until a reply with that tag comes; replies with another tag are dropped. Seqs start at the
+wall clock in ms, so a restarted controller never even needs the restart rule.
+`PaperLink` (paper dialect: no tags) is explained on the class.
 """
 
 from __future__ import annotations
@@ -35,78 +41,141 @@ class Seen(Enum):
     DONE = "done"
     """Executed before: send the stored reply again."""
     STALE = "stale"
-    """Older than the remembered window: refuse."""
+    """Forgotten although recent: refuse."""
 
 
 @dataclass
 class _SenderLog:
-    replies: OrderedDict[int, bytes | None] = field(default_factory=OrderedDict)
+    entries: OrderedDict[int, tuple[bytes, bytes | None]] = field(default_factory=OrderedDict)
+    """seq -> (command text, reply or None while running), oldest first."""
+    highest: int = -1
     oldest_forgotten: int = -1
+    bytes: int = 0
 
 
 class SeqCache:
-    """Replies of recent tagged commands, per sender; bounded in senders and in seqs."""
+    """Commands and replies of recent tagged commands, per sender; bounded in senders, seqs
+    per sender and bytes."""
 
-    def __init__(self, *, window: int = 1024, max_senders: int = 64):
+    def __init__(self, *, window: int = 1024, max_senders: int = 64,
+                 max_bytes: int = 8 << 20, restart_gap: int = 64):
         self.window = window
         self.max_senders = max_senders
+        self.max_bytes = max_bytes
+        """Bound on the stored commands and replies of all senders together."""
+        self.restart_gap = restart_gap
+        self.restarts = 0
+        """Controller restarts recognised."""
+        self.bytes = 0
         self._senders: OrderedDict[Address, _SenderLog] = OrderedDict()
 
-    def check(self, sender: Address, seq: int) -> tuple[Seen, bytes | None]:
+    def check(self, sender: Address, seq: int, command: bytes = b"") -> tuple[Seen, bytes | None]:
         """Classify a tagged command; NEW marks it running. Returns the stored reply for DONE."""
         log = self._senders.get(sender)
         if log is None:
-            log = _SenderLog()
-            self._senders[sender] = log
-            while len(self._senders) > self.max_senders:
-                self._senders.popitem(last=False)
+            log = self._new_log(sender)
         self._senders.move_to_end(sender)
-        if seq in log.replies:
-            reply = log.replies[seq]
+        entry = log.entries.get(seq)
+        restarted = (seq < log.highest - self.restart_gap
+                     or (entry is not None and entry[0] != command))
+        if restarted:
+            self.restarts += 1
+            self._drop(sender)
+            log = self._new_log(sender)
+            entry = None
+        if entry is not None:
+            reply = entry[1]
             return (Seen.RUNNING, None) if reply is None else (Seen.DONE, reply)
         if seq <= log.oldest_forgotten:
             return Seen.STALE, None
-        log.replies[seq] = None
-        while len(log.replies) > self.window:
-            old, _ = log.replies.popitem(last=False)
-            log.oldest_forgotten = max(log.oldest_forgotten, old)
+        log.entries[seq] = (command, None)
+        log.highest = max(log.highest, seq)
+        self._account(log, len(command))
+        while len(log.entries) > self.window:
+            self._evict(log)
+        self._bound()
         return Seen.NEW, None
 
     def forget(self, sender: Address, seq: int) -> None:
         """Drop a seq that was marked running but never executed (it may come again)."""
         log = self._senders.get(sender)
-        if log is not None and log.replies.get(seq, b"") is None:
-            del log.replies[seq]
+        if log is not None and seq in log.entries and log.entries[seq][1] is None:
+            self._account(log, -len(log.entries.pop(seq)[0]))
 
     def done(self, sender: Address, seq: int, reply: bytes) -> None:
         """Store the reply of an executed command (a no-op if it was forgotten meanwhile)."""
         log = self._senders.get(sender)
-        if log is not None and seq in log.replies:
-            log.replies[seq] = reply
+        if log is not None and seq in log.entries:
+            command, _ = log.entries[seq]
+            log.entries[seq] = (command, reply)
+            self._account(log, len(reply))
+            self._bound()
+
+    def _new_log(self, sender: Address) -> _SenderLog:
+        log = _SenderLog()
+        self._senders[sender] = log
+        while len(self._senders) > self.max_senders:
+            self._drop(next(iter(self._senders)))
+        return log
+
+    def _drop(self, sender: Address) -> None:
+        log = self._senders.pop(sender, None)
+        if log is not None:
+            self.bytes -= log.bytes
+
+    def _account(self, log: _SenderLog, n: int) -> None:
+        log.bytes += n
+        self.bytes += n
+
+    def _evict(self, log: _SenderLog) -> None:
+        old, (command, reply) = log.entries.popitem(last=False)
+        log.oldest_forgotten = max(log.oldest_forgotten, old)
+        self._account(log, -len(command) - len(reply or b""))
+
+    def _bound(self) -> None:
+        """Forget the oldest seqs of the least recently active senders until under max_bytes;
+        a running entry is never forgotten."""
+        for log in list(self._senders.values()):
+            while self.bytes > self.max_bytes and log.entries:
+                first = next(iter(log.entries.values()))
+                if first[1] is None:
+                    break
+                self._evict(log)
+            if self.bytes <= self.max_bytes:
+                return
 
 
 class LinkTimeout(RuntimeError):
-    """No reply with the command's tag before the deadline."""
+    """No fitting reply before the deadline."""
 
 
 @dataclass
 class LinkStats:
-    """Counters of a Link, for the stats route and the logs."""
+    """Counters of a link, for the stats route and the logs."""
 
     commands: int = 0
-    """Distinct commands sent (each with a new seq)."""
+    """Distinct commands sent (each with a new seq in the tagged dialect)."""
     datagrams: int = 0
-    """Datagrams sent, resends included."""
+    """Datagrams sent, resends and probes included."""
     resends: int = 0
     """Datagrams sent again after a silence."""
     stray_replies: int = 0
-    """Replies dropped: another seq (late duplicates) or unparsable."""
+    """Replies dropped: another seq, another kind, left over, or unparsable."""
     timeouts: int = 0
     """Commands that got no reply before their deadline."""
+    probes: int = 0
+    """Paper dialect: `r` probes sent to flush duplicates of a resent command."""
+
+
+def _show(data: bytes) -> str:
+    """A received datagram for a one-line error: its size, and its start when it is short."""
+    if len(data) > 60:
+        return f"{len(data)} bytes"
+    return repr(data)
 
 
 class Link:
-    """Stop-and-wait over an unreliable datagram channel.
+    """Tagged stop-and-wait over an unreliable datagram channel.
 
     `send(datagram)` transmits; `receive(timeout_s)` returns one datagram or None after the
     timeout; `clock()` is monotonic seconds.
@@ -124,18 +193,24 @@ class Link:
         """Silence after which the same datagram is sent again."""
         self.stats = LinkStats()
 
-    def exchange(self, command: str, *, deadline_s: float) -> proto.Reply:
-        """Send one command and return its reply; LinkTimeout after deadline_s of silence."""
+    def exchange(self, command: str, *, deadline_s: float,
+                 resend_s: float | None = None) -> proto.Reply:
+        """Send one command and return its reply; LinkTimeout after deadline_s without one.
+
+        An untagged `err,tag_refused` is taken as the answer: a paper-dialect robot says so
+        without echoing tags."""
         seq = self.next_seq
         self.next_seq += 1
         datagram = proto.tag(seq, command.encode("ascii"))
         self.stats.commands += 1
         start = self._clock()
         end = start + deadline_s
+        every = self.resend_s if resend_s is None else resend_s
+        last_stray: bytes | None = None
         while True:
             self._send(datagram)
             self.stats.datagrams += 1
-            resend_at = min(end, self._clock() + self.resend_s)
+            resend_at = min(end, self._clock() + every)
             while True:
                 wait = resend_at - self._clock()
                 if wait <= 0:
@@ -147,13 +222,125 @@ class Link:
                     reply = proto.parse_reply(data)
                 except proto.ParseError:
                     self.stats.stray_replies += 1
+                    last_stray = data
                     continue
+                if reply.seq is None and reply.kind == "err" and reply.code == "tag_refused":
+                    return reply
                 if reply.seq != seq:
                     self.stats.stray_replies += 1
+                    if reply.seq is None:
+                        last_stray = data
                     continue
                 return reply
             if self._clock() >= end:
                 self.stats.timeouts += 1
+                got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
                 raise LinkTimeout(f"no reply to {command!r} (seq {seq}) within "
-                                  f"{deadline_s:.1f} s")
+                                  f"{deadline_s:.1f} s{got}")
             self.stats.resends += 1
+
+
+EXPECTED_REPLY = {"r": "ready", "i": "image", "p": "ok", "a": "ok", "m": "ok"}
+"""The reply kind each Table 3 command gets when it succeeds."""
+
+
+class PaperLink:
+    """Untagged stop-and-wait for a robot that knows only Table 3 (the paper's send_commands).
+
+    Every Table 3 command is absolute (a target point, a magnet state, a piece's place), so
+    executing one twice in a row changes nothing: a lost command or reply is simply resent.
+    The danger is a *late* reply: without tags, a reply to an earlier copy could be taken for
+    the next command's, and a late copy of an earlier `a` could even run after a later
+    command. Three rules keep that from happening; the robot is assumed to execute datagrams
+    one at a time in arrival order (as the paper's robot and our inbound gateway do), and the
+    network to deliver or lose a datagram within `settle_s` (its reordering window; like
+    TCP's maximum segment lifetime, a bound the link must assume because it cannot see it).
+
+    1. Replies differ per kind (`ready`, image, `ok`): a reply of another kind than the
+       command's is a leftover and is dropped, so an `ok` can never pass for an image.
+    2. Drain: whatever waits in the socket before a send is a leftover, read and dropped.
+    3. Flush after a resend: once a command that went out more than once is answered, the
+       link waits `settle_s` after its last copy (every copy has reached the robot, or never
+       will), then sends an `r` probe until `ready` comes back. The robot answers in order,
+       so every copy of the command has run and had its `ok` sent before that `ready`; the
+       link waits `settle_s` once more for replies overtaken by the `ready` (and surplus
+       `ready`s of a resent probe) and drops them; the next command's reply is its own.
+    A command sent once and answered needs no flush: no other copy of it exists. The probes'
+    own surplus `ready`s can only be taken for a later `r`, whose answer they are anyway.
+    """
+
+    def __init__(self, send: Callable[[bytes], None],
+                 receive: Callable[[float], bytes | None], clock: Callable[[], float], *,
+                 resend_s: float = 0.2, settle_s: float = 0.2):
+        self._send = send
+        self._receive = receive
+        self._clock = clock
+        self.resend_s = resend_s
+        self.settle_s = settle_s
+        """The network's reordering window: a copy older than this is delivered or lost."""
+        self.stats = LinkStats()
+
+    def exchange(self, command: str, *, deadline_s: float,
+                 resend_s: float | None = None) -> proto.Reply:
+        """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
+        self.stats.commands += 1
+        reply, copies, last_send = self._until(command, deadline_s,
+                                               self.resend_s if resend_s is None else resend_s)
+        if copies > 1:
+            self._flush(last_send, deadline_s)
+        return reply
+
+    def _drain(self) -> None:
+        while self._receive(0.0) is not None:
+            self.stats.stray_replies += 1
+
+    def _until(self, command: str, deadline_s: float,
+               every: float) -> tuple[proto.Reply, int, float]:
+        """(reply, copies sent, time of the last copy)."""
+        want = EXPECTED_REPLY[command[0]]
+        datagram = command.encode("ascii")
+        self._drain()
+        end = self._clock() + deadline_s
+        copies = 0
+        last_stray: bytes | None = None
+        while True:
+            self._send(datagram)
+            copies += 1
+            last_send = self._clock()
+            self.stats.datagrams += 1
+            resend_at = min(end, last_send + every)
+            while True:
+                wait = resend_at - self._clock()
+                if wait <= 0:
+                    break
+                data = self._receive(wait)
+                if data is None:
+                    continue
+                try:
+                    reply = proto.parse_reply(data)
+                except proto.ParseError:
+                    self.stats.stray_replies += 1
+                    last_stray = data
+                    continue
+                if reply.seq is None and reply.kind in (want, "err"):
+                    return reply, copies, last_send
+                self.stats.stray_replies += 1
+            if self._clock() >= end:
+                self.stats.timeouts += 1
+                got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
+                raise LinkTimeout(f"no reply to {command!r} within {deadline_s:.1f} s{got}")
+            self.stats.resends += 1
+
+    def _flush(self, last_send: float, deadline_s: float) -> None:
+        """Rule 3: wait out the window, probe with `r` until `ready`, wait out the window
+        again (late `ok`s of the copies, surplus `ready`s of the probe), then drain."""
+        self._quiet_until(last_send + self.settle_s)
+        self.stats.probes += 1
+        _, _, probe_sent = self._until("r", deadline_s, self.resend_s)
+        self._quiet_until(max(self._clock(), probe_sent) + self.settle_s)
+        self._drain()
+
+    def _quiet_until(self, until: float) -> None:
+        while (left := until - self._clock()) > 0:
+            if self._receive(left) is not None:
+                self.stats.stray_replies += 1

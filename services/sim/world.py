@@ -276,7 +276,8 @@ class World:
 
     def teleport(self, piece: str, space: str) -> str:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
-        the arm that captures it (the opponent's). Returns where it went."""
+        the arm that captures it (the opponent's), or (`reserve`) a reserve piece back to its
+        reserve slot. Returns where it went."""
         name = _check_piece(piece)
         holder = self._held_by(name)
         if holder is not None:
@@ -287,6 +288,12 @@ class World:
             slot = self.free_tray_slot(arm, ignore=name)
             x, y = g.tray_slot_xy(arm, slot)
             where = f"tray:{arm}:{slot}"
+        elif space == "reserve":
+            if name not in g.RESERVE_PIECES:
+                raise SimError("not_reserve", f"{name} is a start piece; only reserve pieces "
+                               "go to `reserve`")
+            x, y = g.reserve_slot_xy(name)
+            where = "reserve"
         elif name in self._place_at:
             x, y = self._place_at.pop(name)
             where = f"({x:.3f}, {y:.3f}) instead of {space} (place_between fault)"
@@ -298,7 +305,8 @@ class World:
             x, y = g.square_center(space)
             where = space
         else:
-            raise SimError("unknown_space", f"unknown space {space!r}: want a1..h8 or off")
+            raise SimError("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
+                           "reserve")
         self._place(name, x, y)
         mujoco.mj_forward(self.model, self.data)
         return where
