@@ -1,5 +1,9 @@
-"""The hardware swap, end to end: `run_all.sh --robot` plays a game whose robot is the sim of a
-second `run_all.sh --serve`, through real UDP and a lossy proxy between the two."""
+"""The hardware swap, end to end, once per dialect: `run_all.sh --robot` plays a whole game
+(tests/data/udp_whole_game.pgn: 60 plies with both castlings, en passant and two promotions)
+whose robot is the sim of a second `run_all.sh --serve`, through real UDP and a lossy proxy
+(30 % loss, duplicates, reordering) between the two. Vision reads every ply from the images
+fetched with `i`. Tagged: every distinct command ran exactly once. Paper: the robot side is
+strict Table 3 (tags and extensions refused), and the board ends where the game says."""
 
 from __future__ import annotations
 
@@ -9,24 +13,48 @@ import signal
 import subprocess
 from pathlib import Path
 
+import chess
+import chess.pgn
+import pytest
+
 from schemas import keys
-from schemas.messages import Empty, GatewayStats
+from schemas.messages import Empty, GatewayStats, PiecePoses
 from services.common import bus
+from services.common import geometry as g
 from tests.conftest import ROOT, free_port
 from tests.test_gateway_bus import LossyProxy, free_udp_port
 
-MATE_IN_ONE = "7k/8/6K1/8/8/8/8/1Q6 w - - 0 1"
+PGN = ROOT / "tests" / "data" / "udp_whole_game.pgn"
+LINK_ARGS = "--resend-s 0.05 --move-resend-s 0.15 --settle-s 0.06 --command-deadline-s 30"
+"""Loopback timings: short resends (the proxy delays a datagram by at most ~50 ms)."""
 
 
-def test_full_game_through_udp_with_the_hardware_gateway(tmp_path: Path) -> None:
+def final_board() -> chess.Board:
+    with PGN.open() as f:
+        game = chess.pgn.read_game(f)
+    assert game is not None
+    return game.end().board()
+
+
+def truth_squares(poses: PiecePoses) -> dict[str, tuple[str, str]]:
+    """square -> (color, type) of every piece standing on a square, from the sim's truth."""
+    out = {}
+    for p in poses.poses:
+        if p.square is not None and g.is_square(p.square):
+            out[p.square] = g.piece_color_type(p.piece)
+    return out
+
+
+@pytest.mark.parametrize("dialect", ["tagged", "paper"])
+def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     udp_port = free_udp_port()
     env = {**os.environ, "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
-           "CHESSBOT_GATEWAY_LOCAL_PORT": "0"}
+           "CHESSBOT_GATEWAY_LOCAL_PORT": "0", "CHESSBOT_GATEWAY_ARGS": LINK_ARGS}
     serve = subprocess.Popen(["bash", "deploy/run_all.sh", "--serve", "--bus", robot_bus,
-                              "--out", str(tmp_path / "robot")], cwd=ROOT, env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                             start_new_session=True)
+                              "--dialect", dialect, "--out", str(tmp_path / "robot")],
+                             cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     proxy: LossyProxy | None = None
     try:
         with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as session:
@@ -34,26 +62,44 @@ def test_full_game_through_udp_with_the_hardware_gateway(tmp_path: Path) -> None
             proxy = LossyProxy(("127.0.0.1", udp_port), seed=3)
             game = subprocess.run(
                 ["bash", "deploy/run_all.sh", "--robot",
-                 f"udp://{proxy.address[0]}:{proxy.address[1]}", "--bus", game_bus,
-                 "--out", str(tmp_path / "game"), "--start-fen", MATE_IN_ONE,
-                 "--movetime", "0.2", "--max-plies", "6"],
-                cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
-            assert game.returncode == 0, game.stdout + game.stderr
+                 f"udp://{proxy.address[0]}:{proxy.address[1]}?dialect={dialect}",
+                 "--bus", game_bus, "--out", str(tmp_path / "game"), "--pgn-in", str(PGN)],
+                cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
+            assert game.returncode == 0, game.stdout[-3000:] + game.stderr[-3000:]
             report = json.loads((tmp_path / "game" / "report.json").read_text())
-            assert (report["result"], report["termination"]) == ("1-0", "checkmate")
-            assert all(p["detection_ok"] for p in report["plies"])
-            # No ground truth behind the hardware gateway: no placement errors in the report.
-            assert all(p["placement_error_mm"] == {} for p in report["plies"])
-            log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
-            assert "gateway hardware: robot udp://" in log
+            plies = report["plies"]
+            assert report["termination"] == "pgn_end" and len(plies) == 60
+            # Vision read every ply right, from the images fetched over UDP alone.
+            assert all(p["detection_ok"] and p["detected_uci"] == p["move_uci"]
+                       for p in plies), [p["move_uci"] for p in plies if not p["detection_ok"]]
+            assert all(p["placement_error_mm"] == {} for p in plies)  # no truth behind UDP
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
+            log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
+            assert f"({dialect} dialect)" in log
             stats = bus.request(session, keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
                                 Empty(), GatewayStats, timeout_s=30)
-            # Every distinct command the hardware gateway sent ran exactly once on the sim.
-            assert stats.commands_executed == len(proxy.seqs)
-            assert stats.executed_by_command.get("a", 0) > 0
-            assert stats.executed_by_command.get("p", 0) >= 64  # reset by teleports
-            assert proxy.counts["dropped"] > 0
+            truth = bus.request(session, keys.build(keys.Routes.SIM_TRUTH), Empty(),
+                                PiecePoses, timeout_s=30)
+            board = final_board()
+            want = {chess.square_name(sq): ("white" if pc.color else "black",
+                                            chess.piece_name(pc.piece_type))
+                    for sq, pc in board.piece_map().items()}
+            assert truth_squares(truth) == want
+            assert stats.dialect == dialect
+            assert proxy.counts["dropped"] > 0 and proxy.counts["duplicated"] > 0
+            assert proxy.counts["reordered"] > 0
+            if dialect == "tagged":
+                # Every distinct command the hardware gateway sent ran exactly once.
+                assert stats.commands_executed == len(proxy.seqs)
+                assert stats.executed_by_command.get("g", 0) > 0
+                # Trajectories went as plans: the only `a`s are the reset's moves to rest.
+                assert stats.executed_by_command.get("a", 0) == 2
+            else:
+                assert proxy.seqs == set()  # nothing tagged went out
+                assert set(stats.executed_by_command) <= set("ripam")
+                assert stats.errors_sent == 0  # nothing the strict robot had to refuse
+            print(f"{dialect}: {len(plies)} plies, inbound {stats.to_json()!r}, "
+                  f"proxy {proxy.counts}")
     finally:
         if proxy is not None:
             proxy.close()

@@ -310,3 +310,201 @@ def test_subsample_planner_trajectories(case: str) -> None:
     last = [s for s in steps if isinstance(s, MoveStep)][-1]
     assert math.dist((last.x_m, last.y_m, last.z_m), (end.x_m, end.y_m, end.z_m)) < 1e-9
     assert len(steps) < len(traj.points) / 20
+
+
+# --- dialects, plans, restarts, the paper link ------------------------------------------------
+
+
+@pytest.mark.parametrize(("line", "reason"), [
+    (b"17#r", "tag_refused"),
+    (b"0#m,w,1", "tag_refused"),
+    (b"s,w,1,0,1,0,0,1000,500", "unknown_command"),
+    (b"g,w,1", "unknown_command"),
+    (b"p,whitequeen2,reserve", "unknown_space"),
+])
+def test_paper_dialect_refuses_everything_beyond_table_3(line: bytes, reason: str) -> None:
+    with pytest.raises(proto.ParseError) as err:
+        proto.parse(line, "paper")
+    assert err.value.code == reason
+    for plain in (b"r", b"i", b"p,whiteking,e4", b"m,w,1", b"a,w," + W_OK.encode()):
+        assert proto.parse(plain, "paper").seq is None
+
+
+def test_plan_commands_parse_and_round_trip() -> None:
+    x, y, z = proto.m_to_uu(E4[0], E4[1], 0.1)
+    line = f"5#s,w,42,1,3,0,{x},{y},{z},m,0.5,1,1.25,{x},{y},{z + 10}".encode()
+    req = proto.parse(line)
+    chunk = req.command
+    assert isinstance(chunk, proto.PlanChunk) and req.seq == 5
+    assert (chunk.arm, chunk.plan, chunk.index, chunk.count) == ("w", 42, 1, 3)
+    assert chunk.magnet == ((0.5, True),) and len(chunk.points) == 2
+    assert chunk.points[1][3] == pytest.approx(0.102)
+    assert proto.parse(proto.format_command(chunk).encode()).command == chunk
+    assert proto.parse(b"g,b,7").command == proto.RunPlan("b", 7)
+    assert proto.parse(b"p,whitequeen2,reserve").command == proto.Teleport("whitequeen2",
+                                                                           "reserve")
+    for bad, reason in [(b"s,w,1,3,3,0,0,1000,500", "bad_plan"),  # chunk >= count
+                        (f"s,w,1,0,1,1,{x},{y},{z},0.5,{x},{y},{z}".encode(), "bad_plan"),
+                        (b"s,w,1,0,1,0,0,1000", "field_count"),
+                        (f"s,w,1,0,1,0,{x},{y},-5".encode(), "below_board"),
+                        (b"g,w,-1", "bad_plan")]:
+        with pytest.raises(proto.ParseError) as err:
+            proto.parse(bad)
+        assert err.value.code == reason, bad
+
+
+@pytest.mark.parametrize("case", ["quiet", "capture", "castle_w_king", "promotion"])
+def test_plan_keeps_path_timing_and_magnet_through_the_wire(case: str) -> None:
+    import numpy as np
+
+    from services.gateway import plan
+    from services.planner import examples
+
+    traj = examples.planned(case).trajectory
+    parts = plan.chunks(traj.arm, 9, traj)
+    wire = [proto.format_command(c).encode() for c in parts]
+    assert all(len(d) + plan.TAG_ROOM <= proto.MAX_COMMAND_BYTES for d in wire)
+    store = plan.PlanStore()
+    for d in reversed(wire):  # any order
+        c = proto.parse(d).command
+        assert isinstance(c, proto.PlanChunk)
+        store.add("me", c)
+    points, magnet = store.take("me", traj.arm, 9)
+    rebuilt = plan.to_trajectory(traj.arm, points, magnet)
+    assert rebuilt.points[-1].t_s == pytest.approx(traj.points[-1].t_s, abs=1e-4)
+    assert [e.on for e in rebuilt.magnet_events] == [e.on for e in traj.magnet_events]
+    for a, b in zip(rebuilt.magnet_events, traj.magnet_events, strict=True):
+        assert a.t_s == pytest.approx(b.t_s, abs=1e-4)  # the dwell is kept
+    t = np.array([p.t_s for p in rebuilt.points])
+    xyz = np.array([(p.x_m, p.y_m, p.z_m) for p in rebuilt.points])
+    worst = max(math.dist([float(np.interp(p.t_s, t, xyz[:, k])) for k in range(3)],
+                          (p.x_m, p.y_m, p.z_m)) for p in traj.points)
+    assert worst <= plan.PLAN_TOLERANCE_M + 1e-5  # at the planned time, not just on the path
+    assert len(wire) < len(subsample(traj)) / 4
+    with pytest.raises(plan.PlanError) as err:
+        store.take("me", traj.arm, 9)  # run once, then gone
+    assert err.value.code == "unknown_plan"
+    store.add("me", proto.parse(wire[0]).command)  # type: ignore[arg-type]
+    if len(wire) > 1:
+        with pytest.raises(plan.PlanError) as err:
+            store.take("me", traj.arm, 9)
+        assert err.value.code == "incomplete_plan"
+
+
+def test_seq_cache_recognises_a_restarted_controller() -> None:
+    cache = SeqCache(restart_gap=8)
+    a = ("127.0.0.1", 1)
+    for seq in range(1, 21):
+        assert cache.check(a, seq, b"m,w,1")[0] is Seen.NEW
+        cache.done(a, seq, b"ok")
+    assert cache.check(a, 19, b"m,w,1") == (Seen.DONE, b"ok")  # a late duplicate
+    assert cache.check(a, 1, b"m,w,1")[0] is Seen.NEW  # 19 below the highest: a restart
+    assert cache.restarts == 1
+    cache.done(a, 1, b"ok")
+    assert cache.check(a, 2, b"p,whitepawn5,e4")[0] is Seen.NEW  # now a fresh log
+    cache.done(a, 2, b"ok")
+    assert cache.check(a, 2, b"p,whitepawn5,e4") == (Seen.DONE, b"ok")
+    assert cache.check(a, 1, b"m,w,0")[0] is Seen.NEW  # known seq, other command: restart
+    assert cache.restarts == 2
+
+
+def test_seq_cache_is_bounded_in_bytes() -> None:
+    cache = SeqCache(max_bytes=300_000)
+    image = bytes(proto.IMAGE_BYTES)
+    for sender in range(3):
+        for seq in range(50):
+            cache.check(("h", sender), 1000 + seq, b"i")
+            cache.done(("h", sender), 1000 + seq, image)
+            assert cache.bytes <= 300_000
+    assert cache.check(("h", 2), 1049, b"i") == (Seen.DONE, image)  # the newest is kept
+    assert cache.check(("h", 2), 1040, b"i")[0] is Seen.STALE  # an old one was forgotten
+
+
+class SequentialRobot:
+    """A Table 3 robot that knows no tags, behind a wire that loses, duplicates and delays
+    datagrams (by up to `late_s`, so they overtake each other). It executes in arrival order;
+    every `i` answers a distinct frame counter, so a stale image would show."""
+
+    def __init__(self, rng: random.Random, late_s: float = 0.05):
+        self.rng = rng
+        self.late_s = late_s
+        self.now = 0.0
+        self.to_robot: list[tuple[float, bytes]] = []
+        self.to_host: list[tuple[float, bytes]] = []
+        self.state = {"w": "", "b": ""}
+        self.frames = 0
+        self.log: list[str] = []
+
+    def clock(self) -> float:
+        return self.now
+
+    def _post(self, queue: list[tuple[float, bytes]], data: bytes) -> None:
+        if self.rng.random() < 0.3:
+            return
+        for _ in range(2 if self.rng.random() < 0.2 else 1):
+            queue.append((self.now + self.rng.uniform(0.0, self.late_s), data))
+
+    def send(self, datagram: bytes) -> None:
+        self._post(self.to_robot, datagram)
+
+    def _run_robot(self) -> None:
+        self.to_robot.sort()
+        while self.to_robot and self.to_robot[0][0] <= self.now:
+            _, data = self.to_robot.pop(0)
+            cmd = proto.parse(data, "paper").command
+            text = data.decode()
+            self.log.append(text)
+            if isinstance(cmd, proto.GetImage):
+                self.frames += 1
+                reply = self.frames.to_bytes(4, "big") * (proto.IMAGE_BYTES // 4)
+            elif isinstance(cmd, proto.Ready):
+                reply = b"ready"
+            else:
+                self.state[text[2]] = text
+                reply = b"ok"
+            self._post(self.to_host, reply)
+
+    def receive(self, timeout_s: float) -> bytes | None:
+        end = self.now + timeout_s
+        while True:
+            self._run_robot()
+            self.to_host.sort()
+            if self.to_host and self.to_host[0][0] <= self.now:
+                return self.to_host.pop(0)[1]
+            if self.now >= end:
+                return None
+            self.now = min(end, self.now + 0.005)
+
+
+def test_paper_link_never_takes_a_late_reply_for_the_next_command() -> None:
+    from services.gateway.reliability import PaperLink
+
+    robot = SequentialRobot(random.Random(4))
+    link = PaperLink(robot.send, robot.receive, robot.clock, resend_s=0.06, settle_s=0.06)
+    frames = 0
+    sent: list[str] = []
+    for k in range(200):
+        if k % 5 == 0:
+            reply = link.exchange("i", deadline_s=30)
+            frame = int.from_bytes(reply.body[:4], "big")
+            assert frame > frames  # a fresh image, never a leftover of an earlier `i`
+            frames = frame
+        arm = "wb"[k % 2]
+        text = f"a,{arm},0.000,{-1000 if arm == 'w' else 1000}.000,{400 + k}.000"
+        sent.append(text)
+        assert link.exchange(text, deadline_s=30).kind == "ok"
+        assert robot.state[arm] == text  # done when acknowledged: no late `ok` passed for it
+    assert link.stats.resends > 20 and link.stats.probes > 10
+    # Copies ran (resends), but never one after a later command: the order held.
+    order = [sent.index(c) for c in robot.log if c.startswith("a")]
+    assert len(order) > len(sent) and order == sorted(order)
+
+
+def test_reset_sends_reserve_pieces_home_in_the_tagged_dialect() -> None:
+    fen = "4k3/8/8/8/8/8/4P3/QQ2K3 w - - 0 1"
+    tagged = reset_teleports(fen, reserve_home=True)
+    paper = reset_teleports(fen)
+    used = set(assign_pieces(placement_of(fen)).values())
+    home = [p for p, s in tagged if s == "reserve"]
+    assert home == [n for n in g.RESERVE_PIECES if n not in used] and len(home) == 19
+    assert tagged[len(home):] == paper and all(s != "reserve" for _, s in paper)

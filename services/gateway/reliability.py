@@ -164,7 +164,7 @@ class LinkStats:
     timeouts: int = 0
     """Commands that got no reply before their deadline."""
     probes: int = 0
-    """Paper dialect: `r` probes sent to flush duplicates of a resent command."""
+    """Paper dialect: `r` probes sent to flush the surplus replies of a command."""
 
 
 def _show(data: bytes) -> str:
@@ -249,24 +249,27 @@ class PaperLink:
 
     Every Table 3 command is absolute (a target point, a magnet state, a piece's place), so
     executing one twice in a row changes nothing: a lost command or reply is simply resent.
-    The danger is a *late* reply: without tags, a reply to an earlier copy could be taken for
-    the next command's, and a late copy of an earlier `a` could even run after a later
-    command. Three rules keep that from happening; the robot is assumed to execute datagrams
-    one at a time in arrival order (as the paper's robot and our inbound gateway do), and the
-    network to deliver or lose a datagram within `settle_s` (its reordering window; like
-    TCP's maximum segment lifetime, a bound the link must assume because it cannot see it).
+    The danger is a *late* reply: without tags, a surplus reply (to a resent copy, to a copy
+    the network duplicated, or a duplicated reply) could be taken for the next command's,
+    and then a lost next command would be skipped for good; a late copy of an earlier `a`
+    could even run after a later command. The robot is assumed to execute datagrams one at
+    a time in arrival order (as the paper's robot and our inbound gateway do), and the network
+    to deliver or lose a datagram within `settle_s` (its reordering window: like TCP's
+    maximum segment lifetime, a bound the link must assume because it cannot see it).
 
     1. Replies differ per kind (`ready`, image, `ok`): a reply of another kind than the
-       command's is a leftover and is dropped, so an `ok` can never pass for an image.
+       command's is a leftover and is dropped, so an `ok` never passes for an image.
     2. Drain: whatever waits in the socket before a send is a leftover, read and dropped.
-    3. Flush after a resend: once a command that went out more than once is answered, the
-       link waits `settle_s` after its last copy (every copy has reached the robot, or never
+    3. Flush after every command: once it is answered, the link waits until `settle_s` after
+       its last copy (every copy, resent or duplicated, has reached the robot or never
        will), then sends an `r` probe until `ready` comes back. The robot answers in order,
-       so every copy of the command has run and had its `ok` sent before that `ready`; the
-       link waits `settle_s` once more for replies overtaken by the `ready` (and surplus
-       `ready`s of a resent probe) and drops them; the next command's reply is its own.
-    A command sent once and answered needs no flush: no other copy of it exists. The probes'
-    own surplus `ready`s can only be taken for a later `r`, whose answer they are anyway.
+       so every copy has run and had its `ok` sent before that `ready`; the link waits
+       `settle_s` once more for replies the `ready` overtook (and surplus `ready`s) and
+       drops them. Only then does the next command go out, so its reply is its own, and no
+       copy of an earlier command can run after it.
+    The probes' own surplus `ready`s could only be taken for a later `r`, whose answer they
+    are anyway. The price is two `settle_s` and a round trip per command: `--settle-s` should
+    be the real network's window, no more (0.2 s by default; loopback needs ~0.05 s).
     """
 
     def __init__(self, send: Callable[[bytes], None],
@@ -284,10 +287,9 @@ class PaperLink:
                  resend_s: float | None = None) -> proto.Reply:
         """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
         self.stats.commands += 1
-        reply, copies, last_send = self._until(command, deadline_s,
-                                               self.resend_s if resend_s is None else resend_s)
-        if copies > 1:
-            self._flush(last_send, deadline_s)
+        reply, _, last_send = self._until(command, deadline_s,
+                                          self.resend_s if resend_s is None else resend_s)
+        self._flush(last_send, deadline_s)
         return reply
 
     def _drain(self) -> None:
