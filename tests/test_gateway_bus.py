@@ -55,9 +55,12 @@ class LossyProxy:
     datagrams both ways. Runs in a thread, stops itself after `max_s` or on close()."""
 
     def __init__(self, server: tuple[str, int], *, drop: float = 0.3, duplicate: float = 0.15,
-                 reorder: float = 0.15, seed: int = 1, max_s: float = 900.0):
+                 reorder: float = 0.15, seed: int = 1, max_s: float = 900.0,
+                 hold_s: float = 0.05):
         self.server = server
         self.rng = random.Random(seed)
+        self.hold_s = hold_s
+        """A reordered datagram waits for the next one, or this long at most."""
         self.drop, self.duplicate, self.reorder = drop, duplicate, reorder
         self.front = self._socket()
         self.back = self._socket()
@@ -98,7 +101,7 @@ class LossyProxy:
 
     def _run(self) -> None:
         while not self._stop.is_set() and time.monotonic() < self._deadline:
-            ready, _, _ = select.select([self.front, self.back], [], [], 0.05)
+            ready, _, _ = select.select([self.front, self.back], [], [], self.hold_s)
             if not ready:
                 held, self._held = self._held, []  # a held datagram is late, not lost
                 for s, d, t in held:

@@ -16,6 +16,7 @@ from pathlib import Path
 import chess
 import chess.pgn
 import pytest
+from rerun.chunk import RrdReader
 
 from schemas import keys
 from schemas.messages import Empty, GatewayStats, PiecePoses
@@ -25,8 +26,9 @@ from tests.conftest import ROOT, free_port
 from tests.test_gateway_bus import LossyProxy, free_udp_port
 
 PGN = ROOT / "tests" / "data" / "udp_whole_game.pgn"
-LINK_ARGS = "--resend-s 0.05 --move-resend-s 0.15 --settle-s 0.06 --command-deadline-s 30"
-"""Loopback timings: short resends (the proxy delays a datagram by at most ~50 ms)."""
+LINK_ARGS = "--resend-s 0.03 --move-resend-s 0.1 --settle-s 0.04 --command-deadline-s 30"
+"""Loopback timings: short resends, and a reordering window just above the proxy's 20 ms
+hold (every paper command costs two windows)."""
 
 
 def final_board() -> chess.Board:
@@ -45,6 +47,15 @@ def truth_squares(poses: PiecePoses) -> dict[str, tuple[str, str]]:
     return out
 
 
+def recorded_rows(path: Path) -> dict[str, int]:
+    """entity path -> rows logged, over a recording."""
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(str(path)).stream():
+        rows[chunk.entity_path] = (rows.get(chunk.entity_path, 0)
+                                   + chunk.to_record_batch().num_rows)
+    return rows
+
+
 @pytest.mark.parametrize("dialect", ["tagged", "paper"])
 def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
@@ -59,12 +70,12 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     try:
         with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as session:
             bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=180)
-            proxy = LossyProxy(("127.0.0.1", udp_port), seed=3)
+            proxy = LossyProxy(("127.0.0.1", udp_port), seed=3, hold_s=0.02, max_s=2400)
             game = subprocess.run(
                 ["bash", "deploy/run_all.sh", "--robot",
                  f"udp://{proxy.address[0]}:{proxy.address[1]}?dialect={dialect}",
                  "--bus", game_bus, "--out", str(tmp_path / "game"), "--pgn-in", str(PGN)],
-                cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
+                cwd=ROOT, env=env, capture_output=True, text=True, timeout=2400)
             assert game.returncode == 0, game.stdout[-3000:] + game.stderr[-3000:]
             report = json.loads((tmp_path / "game" / "report.json").read_text())
             plies = report["plies"]
@@ -76,6 +87,13 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
             log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
             assert f"({dialect} dialect)" in log
+            # The recording shows the robot's side: every image fetched, every command sent
+            # (text), the arm targets as 3D points.
+            rows = recorded_rows(tmp_path / "game" / "recording.rrd")
+            assert rows.get("/robot/image", 0) >= len(plies)
+            assert rows.get("/robot/udp/commands", 0) > 10 * len(plies)
+            target = "/robot/arm/w/plan" if dialect == "tagged" else "/robot/arm/w/target"
+            assert rows.get(target, 0) > 0 and rows.get(target.replace("/w/", "/b/"), 0) > 0
             stats = bus.request(session, keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
                                 Empty(), GatewayStats, timeout_s=30)
             truth = bus.request(session, keys.build(keys.Routes.SIM_TRUTH), Empty(),
