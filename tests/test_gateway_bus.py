@@ -69,6 +69,8 @@ class LossyProxy:
         self.seqs: set[int] = set()
         """Distinct tags the client sent."""
         self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
+        self.blackout = threading.Event()
+        """While set, every datagram is dropped (a robot that stopped answering)."""
         self._held: list[tuple[socket.socket, bytes, tuple[str, int]]] = []
         self._stop = threading.Event()
         self._deadline = time.monotonic() + max_s
@@ -86,7 +88,7 @@ class LossyProxy:
     def _forward(self, out: socket.socket, data: bytes, to: tuple[str, int]) -> None:
         self.counts["in"] += 1
         held, self._held = self._held, []
-        if self.rng.random() < self.drop:
+        if self.blackout.is_set() or self.rng.random() < self.drop:
             self.counts["dropped"] += 1
         elif self.rng.random() < self.reorder:
             self.counts["reordered"] += 1

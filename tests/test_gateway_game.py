@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import chess
@@ -56,6 +57,7 @@ def recorded_rows(path: Path) -> dict[str, int]:
     return rows
 
 
+@pytest.mark.timeout(2400)
 @pytest.mark.parametrize("dialect", ["tagged", "paper"])
 def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
@@ -67,16 +69,19 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
                              cwd=ROOT, env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True, start_new_session=True)
     proxy: LossyProxy | None = None
+    game: subprocess.Popen[str] | None = None
     try:
         with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as session:
             bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=180)
             proxy = LossyProxy(("127.0.0.1", udp_port), seed=3, hold_s=0.02, max_s=2400)
-            game = subprocess.run(
+            game = subprocess.Popen(
                 ["bash", "deploy/run_all.sh", "--robot",
                  f"udp://{proxy.address[0]}:{proxy.address[1]}?dialect={dialect}",
                  "--bus", game_bus, "--out", str(tmp_path / "game"), "--pgn-in", str(PGN)],
-                cwd=ROOT, env=env, capture_output=True, text=True, timeout=2400)
-            assert game.returncode == 0, game.stdout[-3000:] + game.stderr[-3000:]
+                cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                text=True, start_new_session=True)
+            output, _ = game.communicate(timeout=2300)
+            assert game.returncode == 0, output[-4000:]
             report = json.loads((tmp_path / "game" / "report.json").read_text())
             plies = report["plies"]
             assert report["termination"] == "pgn_end" and len(plies) == 60
@@ -119,10 +124,74 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             print(f"{dialect}: {len(plies)} plies, inbound {stats.to_json()!r}, "
                   f"proxy {proxy.counts}")
     finally:
+        if game is not None and game.poll() is None:
+            os.killpg(game.pid, signal.SIGTERM)
+            game.communicate(timeout=120)
         if proxy is not None:
             proxy.close()
         if serve.poll() is None:
             os.killpg(serve.pid, signal.SIGTERM)
         serve.communicate(timeout=60)
-    leftovers = subprocess.run(["pgrep", "-f", robot_bus], capture_output=True, text=True)
-    assert leftovers.stdout.strip() == ""
+    for endpoint in (robot_bus, game_bus):
+        leftovers = subprocess.run(["pgrep", "-f", endpoint], capture_output=True, text=True)
+        assert leftovers.stdout.strip() == ""
+
+
+def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> None:
+    robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    udp_port = free_udp_port()
+    env = {**os.environ, "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
+           "CHESSBOT_GATEWAY_LOCAL_PORT": "0",
+           "CHESSBOT_GATEWAY_ARGS": "--resend-s 0.05 --command-deadline-s 2 "
+                                    "--move-deadline-s 4"}
+    serve = subprocess.Popen(["bash", "deploy/run_all.sh", "--serve", "--bus", robot_bus,
+                              "--out", str(tmp_path / "robot")], cwd=ROOT, env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             start_new_session=True)
+    proxy: LossyProxy | None = None
+    out = tmp_path / "game"
+    game: subprocess.Popen[str] | None = None
+    try:
+        with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as session:
+            bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=180)
+            proxy = LossyProxy(("127.0.0.1", udp_port), drop=0.0, duplicate=0.0, reorder=0.0)
+            args = ["bash", "deploy/run_all.sh", "--robot",
+                    f"udp://{proxy.address[0]}:{proxy.address[1]}", "--bus", game_bus]
+            game = subprocess.Popen([*args, "--out", str(out), "--pgn-in", str(PGN),
+                                     "--max-plies", "3"], cwd=ROOT, env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True, start_new_session=True)
+            for _ in range(1200):  # bounded: until the first ply is persisted
+                report = out / "report.json"
+                if report.exists() and json.loads(report.read_text() or "{}").get("plies"):
+                    break
+                if game.poll() is not None:
+                    break
+                time.sleep(0.1)
+            proxy.blackout.set()  # the robot goes silent mid-game
+            output, _ = game.communicate(timeout=300)
+            assert game.returncode not in (0, None), output[-3000:]
+            lines = [ln for ln in output.splitlines() if "no reply to '" in ln]
+            assert lines, output[-3000:]  # one line naming the command the robot left open
+            assert json.loads((out / "state.json").read_text())
+            proxy.blackout.clear()  # the robot is back: the game goes on where it stopped
+            game = subprocess.Popen([*args, "--resume", str(out)], cwd=ROOT, env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True, start_new_session=True)
+            output, _ = game.communicate(timeout=600)
+            assert game.returncode == 0, output[-3000:]
+            final = json.loads((out / "report.json").read_text())
+            assert [p["move_uci"] for p in final["plies"]] == ["e2e4", "h7h5", "e4e5"]
+            assert final["termination"] == "max_plies"
+    finally:
+        if game is not None and game.poll() is None:
+            os.killpg(game.pid, signal.SIGTERM)
+            game.communicate(timeout=120)
+        if proxy is not None:
+            proxy.close()
+        if serve.poll() is None:
+            os.killpg(serve.pid, signal.SIGTERM)
+        serve.communicate(timeout=60)
+    for endpoint in (robot_bus, game_bus):
+        leftovers = subprocess.run(["pgrep", "-f", endpoint], capture_output=True, text=True)
+        assert leftovers.stdout.strip() == ""

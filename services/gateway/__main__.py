@@ -58,8 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hardware: path-following tolerance of the `a` stream")
     p.add_argument("--resend-s", type=float, default=0.2,
                    help="hardware: resend a command after this much silence")
-    p.add_argument("--move-deadline-s", type=float, default=120.0,
-                   help="hardware: give up on one `a` after this long")
+    p.add_argument("--move-deadline-s", type=float, default=20.0,
+                   help="hardware: give up on one `a` (a `g`: past its plan's end) after "
+                        "this long")
     p.add_argument("--command-deadline-s", type=float, default=10.0,
                    help="hardware: give up on r, i, p, m after this long")
     p.add_argument("--dialect", choices=("tagged", "paper"), default=None,

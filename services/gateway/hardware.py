@@ -66,8 +66,10 @@ RESEND_S = 0.2
 """Resend a command after this much silence."""
 COMMAND_DEADLINE_S = 10.0
 """Give up on r, i, p, m after this long without the tagged reply."""
-MOVE_DEADLINE_S = 120.0
-"""Give up on one `a` after this long (a real arm moves at its own pace)."""
+MOVE_DEADLINE_S = 20.0
+"""Give up on one `a` after this long, or on a `g` this long after its plan should have ended
+(a real arm moves at its own pace; shorter than the conductor's patience with a trajectory,
+30 s + 3 x its duration, so that the robot's silence is what the game reports)."""
 
 
 class UdpChannel:
