@@ -55,7 +55,7 @@ from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
-from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink
+from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink, short
 from services.gateway.reset import reset_teleports
 from services.gateway.subsample import TOLERANCE_M, MagnetStep, MoveStep, subsample
 from services.gateway.udp import open_udp
@@ -145,7 +145,7 @@ class UdpRobot:
         text = proto.format_command(command)
         if self.on_command is not None:
             self.on_command(command)
-        short = text if len(text) <= 48 else text[:45] + "..."
+        brief = short(text)
         try:
             reply = self.link.exchange(
                 text, deadline_s=deadline_s or (self.move_deadline_s if move
@@ -155,10 +155,10 @@ class UdpRobot:
             raise RobotRefused("robot_timeout", f"robot: {exc}") from None
         if reply.kind == "err":
             if reply.code == "tag_refused":
-                raise RobotRefused("tag_refused", f"robot refused {short!r} with "
+                raise RobotRefused("tag_refused", f"robot refused {brief!r} with "
                                    f"'err,{reply.code}': it speaks only the paper dialect; "
                                    "drive it with ?dialect=paper")
-            raise RobotRefused(reply.code or "robot_error", f"robot refused {short!r}: "
+            raise RobotRefused(reply.code or "robot_error", f"robot refused {brief!r}: "
                                f"'err,{reply.body.decode('ascii', 'replace')}'")
         return reply
 

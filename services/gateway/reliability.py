@@ -167,6 +167,11 @@ class LinkStats:
     """Paper dialect: `r` probes sent to flush the surplus replies of a command."""
 
 
+def short(command: str) -> str:
+    """A command for a one-line message: plan chunks can be 1400 bytes long."""
+    return command if len(command) <= 48 else command[:45] + "..."
+
+
 def _show(data: bytes) -> str:
     """A received datagram for a one-line error: its size, and its start when it is short."""
     if len(data) > 60:
@@ -235,7 +240,7 @@ class Link:
             if self._clock() >= end:
                 self.stats.timeouts += 1
                 got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
-                raise LinkTimeout(f"no reply to {command!r} (seq {seq}) within "
+                raise LinkTimeout(f"no reply to {short(command)!r} (seq {seq}) within "
                                   f"{deadline_s:.1f} s{got}")
             self.stats.resends += 1
 
@@ -330,7 +335,7 @@ class PaperLink:
             if self._clock() >= end:
                 self.stats.timeouts += 1
                 got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
-                raise LinkTimeout(f"no reply to {command!r} within {deadline_s:.1f} s{got}")
+                raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s{got}")
             self.stats.resends += 1
 
     def _flush(self, last_send: float, deadline_s: float) -> None:
