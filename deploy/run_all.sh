@@ -6,6 +6,11 @@
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
 #   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
 #   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+#       udp://H:P?dialect=paper (or --dialect paper): a robot that knows only Table 3; the
+#       default dialect is tagged (<seq># tags + timed plans, docs/PROTOCOL.md)
+#       --allow-remote: the robot may be off loopback; --local-host ADDR: the local address
+#       the gateway sends from (default 127.0.0.1; for a remote robot, this host's address)
+#   deploy/run_all.sh --serve --dialect paper   the UDP gateway answers Table 3 only
 #   deploy/run_all.sh --engine-white /usr/games/toga2 --engine-black stockfish
 # Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
 # A wrong option is one line and exit 2 before anything starts; an existing game directory is
@@ -38,6 +43,9 @@ engine_white=""
 engine_black=""
 serve=0
 robot=""
+dialect=""
+allow_remote=0
+local_host=127.0.0.1
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -56,6 +64,9 @@ while [ $# -gt 0 ]; do
         --pgn-in|--zenoh-config) conductor_args+=("$1" "$(from_caller "$2")"); shift 2 ;;
         --serve) serve=1; shift ;;
         --robot) robot="$2"; conductor_args+=(--robot-url "$2"); shift 2 ;;
+        --dialect) need_value "$@"; dialect="$2"; shift 2 ;;
+        --allow-remote) allow_remote=1; shift ;;
+        --local-host) need_value "$@"; local_host="$2"; shift 2 ;;
         -h|--help)
             # No set-up for help: the header, then the conductor's options when installed.
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
@@ -74,7 +85,7 @@ if [ -n "$robot" ] && [ "$serve" -eq 1 ]; then
 fi
 case "$robot" in
     ""|udp://*:*) ;;
-    *) echo "run_all: --robot $robot: want udp://HOST:PORT" >&2; exit 2 ;;
+    *) echo "run_all: --robot $robot: want udp://HOST:PORT[?dialect=paper|tagged]" >&2; exit 2 ;;
 esac
 if [ -n "$resume" ]; then
     [ -z "$out" ] || [ "$out" = "$resume" ] || die "--out and --resume name different directories"
@@ -86,6 +97,17 @@ fi
 bash deploy/setup.sh >&2
 # Every conductor option that can be checked, before any service starts (one line, exit 2).
 .venv/bin/python -m services.conductor --check --bus "$bus_endpoint" "${conductor_args[@]}" || exit 2
+case "$dialect" in
+    ""|paper|tagged) ;;
+    *) echo "run_all: --dialect $dialect: want paper or tagged" >&2; exit 2 ;;
+esac
+if [ -n "$robot" ]; then
+    # Checked here, before anything starts: the address, the dialect, loopback or --allow-remote.
+    remote_flag=""
+    if [ "$allow_remote" -eq 1 ]; then remote_flag="--allow-remote"; fi
+    .venv/bin/python -m services.gateway.check "$robot" --dialect "$dialect" \
+        --local-host "$local_host" $remote_flag || exit 2
+fi
 if [ -z "$out" ] && [ -z "$resume" ]; then
     # Date-time and this shell's pid: runs started in the same second get their own directory.
     out="$root/games/$(date +%Y%m%d-%H%M%S)-$$"
@@ -155,11 +177,12 @@ services=(
 )
 if [ -n "$robot" ]; then
     # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
-    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}"
+    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-host $(printf %q "$local_host") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}${dialect:+ --dialect $dialect}${CHESSBOT_GATEWAY_ARGS:+ $CHESSBOT_GATEWAY_ARGS}"
+    if [ "$allow_remote" -eq 1 ]; then services[1]+=" --allow-remote"; fi
 fi
 if [ "$serve" -eq 1 ]; then
     # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
-    services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}")
+    services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}${dialect:+ --dialect $dialect}")
 fi
 "$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
 import json, shlex, sys
