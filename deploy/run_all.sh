@@ -6,6 +6,7 @@
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
 #   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
 #   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+#   deploy/run_all.sh --clean-camera       sim images without sensor noise and lighting change
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -19,6 +20,7 @@ realtime=0
 engine=""
 serve=0
 robot=""
+sim_camera=""
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -29,6 +31,7 @@ while [ $# -gt 0 ]; do
         --realtime) realtime="$2"; conductor_args+=(--realtime "$2"); shift 2 ;;
         --engine) engine="$2"; conductor_args+=(--engine "$2"); shift 2 ;;
         --serve) serve=1; shift ;;
+        --clean-camera) sim_camera=" --noise-std 0 --lighting-jitter 0"; shift ;;
         --robot) robot="$2"; shift 2 ;;
         -h|--help)
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
@@ -106,7 +109,7 @@ trap 'exit 130' INT TERM
 # Every service runs under the supervisor, which restarts one that dies (issue 8).
 services=(
     "router|-m services.router --listen $bus_endpoint"
-    "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime"
+    "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime$sim_camera"
     "vision|-m services.vision --bus $bus_endpoint"
     "planner|-m services.planner --bus $bus_endpoint"
     "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}"

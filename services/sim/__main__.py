@@ -9,7 +9,7 @@ import os
 import sys
 
 from services.common import bus, recording
-from services.sim.model import CameraConfig
+from services.sim.model import DEFAULT_LIGHTING_JITTER, DEFAULT_NOISE_STD, CameraConfig
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
@@ -31,9 +31,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--camera-width", type=int, default=250)
     p.add_argument("--camera-height", type=int, default=250)
     p.add_argument("--rgb", action="store_true", help="rgb8 images instead of mono8")
-    p.add_argument("--noise-std", type=float, default=0.0, help="sensor noise, gray levels")
-    p.add_argument("--lighting-jitter", type=float, default=0.0,
-                   help="per-frame relative light change (0.1 = +-10%%)")
+    p.add_argument("--noise-std", type=float, default=DEFAULT_NOISE_STD,
+                   help="Gaussian sensor noise, gray levels (default %(default)s; 0 = off)")
+    p.add_argument("--lighting-jitter", type=float, default=DEFAULT_LIGHTING_JITTER,
+                   help="per-frame relative light change (0.1 = +-10%%; default %(default)s; "
+                        "0 = off)")
     p.add_argument("--camera-offset-mm", type=_triple, default=(0.0, 0.0, 0.0),
                    help="camera position error x,y,z in mm")
     p.add_argument("--camera-offset-deg", type=_triple, default=(0.0, 0.0, 0.0),
@@ -43,6 +45,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.realtime < 0 or not math.isfinite(args.realtime):
         p.error("--realtime must be >= 0")
+    for flag, value in (("--noise-std", args.noise_std),
+                        ("--lighting-jitter", args.lighting_jitter)):
+        if value < 0 or not math.isfinite(value):
+            p.error(f"{flag} must be a finite number >= 0, got {value}")
     return args
 
 

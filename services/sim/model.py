@@ -49,6 +49,12 @@ ARM_RGB = (0.85, 0.45, 0.15)
 MAGNET_RGB = (0.6, 0.1, 0.1)
 """Electromagnet disc under the quill."""
 
+DEFAULT_NOISE_STD = 2.0
+"""The sim service's sensor noise by default, gray levels (a cheap 8-bit camera; `--noise-std 0`
+turns it off). CameraConfig itself stays noise-free for unit tests that compare pixels."""
+DEFAULT_LIGHTING_JITTER = 0.08
+"""The sim service's frame-to-frame light change by default (+-8 %; `--lighting-jitter 0` off)."""
+
 RENDER_SLICES = 24
 """Cylinder/disc polygon sides; with 2 stacks a frame costs ~4 ms instead of ~12 ms here."""
 
