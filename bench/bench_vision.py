@@ -1,59 +1,203 @@
-"""Vision figures (not a test): ms per image and per move inference at 250x250, and accuracy
-over seeded random games with and without perturbations.
+"""Vision figures (not a test): move inference and full-board read times, misreads and the
+confidence per kind of move, on sim renders with the perturbed camera (4-5 mm and 1 degree off,
+noise 3 gray levels, +-12 % light per frame) and pieces up to 8 mm off centre at any turn.
 
-Run: MUJOCO_GL=egl python bench/bench_vision.py [--plies N]
+The plies: seeded random games, plus every promotion piece on every promotion square (pushes and
+captures, corners too), both castlings for both colours and en passant for both colours, each in
+random surroundings. Every ply is read from its two images alone; a misread is any ply whose read
+move is not the move played (a desync counts too).
+
+Same-run baseline: `--baseline REV` reads the first `--baseline-plies` plies (and the board
+reads) also with services/vision as it was at git revision REV (default: the last commit before
+the fast, exact vision), on the same images.
+
+Run: MUJOCO_GL=egl python bench/bench_vision.py [--random-plies N] [--per-kind N]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import random
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from vision_scenes import make_world, random_game_plies
+import chess
+from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
-from services.vision import calibration as calib
 from services.vision.core import VisionCore
+
+ROOT = Path(__file__).resolve().parent.parent
+BASELINE_REV = "97edf9f"
+"""The last commit before the fast, exact vision."""
+
+
+def baseline_core(rev: str) -> Any | None:
+    """A VisionCore of services/vision at git revision `rev`, imported from a temporary copy
+    under another package name; None (with a note) when the revision is not there."""
+    tmp = Path(tempfile.mkdtemp(prefix="vision_base_"))
+    pkg = tmp / "vision_base"
+    pkg.mkdir()
+    try:
+        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", rev,
+                                "services/vision/"], check=True, capture_output=True,
+                               text=True).stdout.split()
+        for name in names:
+            text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{name}"], check=True,
+                                  capture_output=True, text=True).stdout
+            (pkg / Path(name).name).write_text(text.replace("services.vision", "vision_base"))
+    except subprocess.CalledProcessError as exc:
+        print(f"baseline: revision {rev} not readable ({exc.stderr.strip()}); no baseline")
+        return None
+    sys.path.insert(0, str(tmp))
+    module: ModuleType = importlib.import_module("vision_base.core")
+    return module.VisionCore()
+
+
+def kind_of(board: chess.Board, move: chess.Move) -> str:
+    """quiet, capture, castling, en passant or promotion <piece>."""
+    if move.promotion:
+        return "promotion " + chess.piece_symbol(move.promotion)
+    if board.is_castling(move):
+        return "castling"
+    if board.is_en_passant(move):
+        return "en passant"
+    return "capture" if board.is_capture(move) else "quiet"
+
+
+def pct(values: list[float], q: float) -> float:
+    """The q-quantile (nearest rank) of a non-empty list."""
+    s = sorted(values)
+    return s[min(len(s) - 1, int(q * len(s)))]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--plies", type=int, default=300)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--random-plies", type=int, default=1000)
+    parser.add_argument("--per-kind", type=int, default=3,
+                        help="random surroundings per special move (promotions: x16 squares "
+                             "x4 pieces x push/captures)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
+    parser.add_argument("--baseline-plies", type=int, default=150)
+    parser.add_argument("--boards", type=int, default=10, help="full-board reads")
     args = parser.parse_args()
-    for perturbed in (False, True):
-        world = make_world(perturbed, seed=args.seed)
-        core = VisionCore()
-        per_image: list[float] = []
-        per_move: list[float] = []
-        cal_ms: list[float] = []
-        errors = desyncs = 0
-        for ply in random_game_plies(world, seed=args.seed, plies=args.plies,
-                                     max_offset_m=0.008 if perturbed else 0.0):
+
+    world = make_world(True, seed=args.seed)
+    rng = random.Random(args.seed)
+    plies: list[tuple[str, str, Any, Any]] = []  # (fen, uci, before, after)
+    for ply in random_game_plies(world, seed=args.seed, plies=args.random_plies,
+                                 max_offset_m=0.008):
+        plies.append((ply.fen_before, ply.move.uci(), ply.before, ply.after))
+    scene = Scene(world, rng, 0.008)
+    for _kind, fen, uci in special_cases(args.seed, args.per_kind):
+        scene.reset(fen)
+        before = world.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        plies.append((fen, uci, before, world.render()))
+    # Interleave so the baseline's subset has every kind.
+    rng.shuffle(plies)
+
+    core = VisionCore()
+    conf: dict[str, list[float]] = defaultdict(list)
+    misread: dict[str, int] = defaultdict(int)
+    examples: list[str] = []
+    ms: list[float] = []
+    for fen, uci, before, after in plies:
+        # Shuffled: no before-image is the last after-image, so none is reused as in a game.
+        t0 = time.perf_counter()
+        result = core.detect_move(fen, before, after)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        board = chess.Board(fen)
+        kind = kind_of(board, chess.Move.from_uci(uci))
+        if result.move_uci != uci:
+            misread[kind] += 1
+            if len(examples) < 8:
+                examples.append(f"{fen} {uci}: read {result.move_uci} ({result.reason})")
+        else:
+            conf[kind].append(result.confidence)
+
+    print(f"{len(plies)} plies ({args.random_plies} random-game plies + special moves), "
+          f"perturbed camera, pieces up to 8 mm off centre at any turn")
+    print(f"misread plies: {sum(misread.values())}")
+    for e in examples:
+        print("  " + e)
+    print(f"{'kind':14s} {'plies':>6s} {'misread':>8s} {'conf min':>9s} {'p5':>6s} {'p50':>6s}")
+    for kind in ("quiet", "capture", "castling", "en passant", "promotion q", "promotion r",
+                 "promotion b", "promotion n"):
+        c = conf.get(kind, [])
+        n = len(c) + misread.get(kind, 0)
+        if c:
+            print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d} {min(c):9.3f} "
+                  f"{pct(c, 0.05):6.3f} {statistics.median(c):6.3f}")
+        else:
+            print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d}")
+
+    base = baseline_core(args.baseline) if args.baseline else None
+    sub = plies[:args.baseline_plies]
+    new_ms: list[float] = []
+    base_ms: list[float] = []
+    base_wrong = 0
+    base_promo_conf: list[float] = []
+    fresh = VisionCore()
+    for fen, _uci, before, after in sub:
+        fresh.detect_move(fen, before, after)  # warm the template cache like a game does
+    for fen, uci, before, after in sub:
+        t0 = time.perf_counter()
+        fresh.detect_move(fen, before, after)
+        new_ms.append((time.perf_counter() - t0) * 1e3)
+        if base is not None:
             t0 = time.perf_counter()
-            core.board_image(ply.after)
-            per_image.append((time.perf_counter() - t0) * 1e3)
+            r = base.detect_move(fen, before, after)
+            base_ms.append((time.perf_counter() - t0) * 1e3)
+            base_wrong += r.move_uci != uci
+            if len(uci) == 5 and r.move_uci == uci:
+                base_promo_conf.append(r.confidence)
+    print(f"move inference, all {len(ms)} plies: p50 {statistics.median(ms):.1f} ms, "
+          f"p95 {pct(ms, 0.95):.1f} ms (first uses build templates)")
+    line = (f"move inference, {len(sub)} plies, warm: p50 {statistics.median(new_ms):.1f} ms, "
+            f"p95 {pct(new_ms, 0.95):.1f} ms")
+    if base_ms:
+        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_ms):.1f} ms, "
+                 f"p95 {pct(base_ms, 0.95):.1f} ms, {base_wrong} misread")
+        if base_promo_conf:
+            line += (f", promotion confidence {min(base_promo_conf):.2f}-"
+                     f"{max(base_promo_conf):.2f}")
+    print(line)
+
+    # Full-board reads: fresh positions from the random plies' after-boards.
+    reads: list[float] = []
+    base_reads: list[float] = []
+    wrong = base_bad = 0
+    for fen, uci, _before, after in plies[:args.boards]:
+        board = chess.Board(fen)
+        board.push_uci(uci)
+        want = board.board_fen()
+        t0 = time.perf_counter()
+        got = core.read_board(after)
+        reads.append((time.perf_counter() - t0) * 1e3)
+        wrong += got != want
+        if base is not None:
             t0 = time.perf_counter()
-            result = core.detect_move(ply.fen_before, ply.before, ply.after)
-            per_move.append((time.perf_counter() - t0) * 1e3)
-            if len(cal_ms) < 20:
-                t0 = time.perf_counter()
-                calib.calibrate(ply.after)
-                cal_ms.append((time.perf_counter() - t0) * 1e3)
-            if result.move_uci is None:
-                desyncs += 1
-            if result.move_uci != ply.move.uci():
-                errors += 1
-        label = "perturbed" if perturbed else "nominal  "
-        print(f"{label}: {args.plies} plies, {errors} errors ({desyncs} desyncs); "
-              f"calibrate {statistics.median(cal_ms):.1f} ms, image (check+warp+normalize) "
-              f"{statistics.median(per_image):.1f} ms, move inference (2 images) "
-              f"{statistics.median(per_move):.1f} ms median, "
-              f"{sorted(per_move)[int(0.95 * len(per_move))]:.1f} ms p95")
+            got_b = base.read_board(after)
+            base_reads.append((time.perf_counter() - t0) * 1e3)
+            base_bad += got_b != want
+    line = (f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms, "
+            f"{wrong} wrong")
+    if base_reads:
+        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms, "
+                 f"{base_bad} wrong")
+    print(line)
 
 
 if __name__ == "__main__":

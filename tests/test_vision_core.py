@@ -7,7 +7,7 @@ import random
 
 import chess
 import pytest
-from vision_scenes import Scene, make_world, random_game_plies
+from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 from services.sim import model as sim_model
 from services.vision import config as vconfig
@@ -84,6 +84,51 @@ def test_random_games_read_without_error(perturbed: bool) -> None:
             errors.append((ply.fen_before, ply.move.uci(), result.move_uci, result.reason))
     assert count == 210
     assert errors == []
+
+
+def special_subset() -> list[tuple[str, str, str]]:
+    """Every promotion piece on every promotion square as a push, captures onto the four
+    corners, both castlings for both colours, en passant for both colours."""
+    out: list[tuple[str, str, str]] = []
+    seen: set[tuple[str, str]] = set()
+    for kind, fen, uci in special_cases(seed=21, per_kind=1):
+        corner = uci[2:4] in ("a8", "h8", "a1", "h1")
+        push = uci[0] == uci[2]
+        key = (kind, uci)
+        if key in seen or (kind.startswith("promotion") and not (push or corner)):
+            continue
+        if kind == "en passant" and uci[0] not in "ah":
+            continue
+        seen.add(key)
+        out.append((kind, fen, uci))
+    return out
+
+
+def test_special_moves_read_with_a_margin_under_noise() -> None:
+    """Promotions (every piece, every square), castlings and en passant, with noise, lighting
+    change, a displaced camera and pieces off centre at any turn: every read right, and the
+    piece type of a promotion chosen by a clear margin over the next type."""
+    cases = special_subset()
+    kinds = {k for k, _, _ in cases}
+    assert kinds == {"promotion q", "promotion r", "promotion b", "promotion n", "castling",
+                     "en passant"}
+    assert sum(k == "castling" for k, _, _ in cases) == 4
+    world = make_world(True, seed=8)
+    scene = Scene(world, random.Random(6), OFFSET_M)
+    core = VisionCore()
+    wrong = []
+    weak = []
+    for kind, fen, uci in cases:
+        scene.reset(fen)
+        before = world.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        result = core.detect_move(fen, before, world.render())
+        if result.move_uci != uci:
+            wrong.append((fen, uci, result.move_uci, result.reason))
+        elif result.confidence < 0.1:
+            weak.append((fen, uci, round(result.confidence, 3), result.runner_up_uci))
+    assert wrong == []
+    assert weak == []
 
 
 def test_illegal_move_is_a_desync_naming_its_squares() -> None:

@@ -147,3 +147,83 @@ def random_game_plies(world: World, *, seed: int, plies: int, max_offset_m: floa
         yield Ply(fen, move, image, after)
         board.push(move)
         image = after
+
+
+PROMOTION_SQUARES: tuple[str, ...] = tuple(f + r for r in "81" for f in g.FILES)
+"""Every square a pawn promotes on, corners included."""
+_FILLERS = "NBRQnbrq"
+"""At most one extra piece of each kind, so the reserve always has the promotion's piece."""
+
+
+def _special_board(rng: random.Random, fixed: dict[str, str], turn: bool,
+                   fillers: int) -> chess.Board | None:
+    """`fixed` pieces (square -> symbol) plus both kings and a few random pieces away from
+    them; None when the position is not legal."""
+    board = chess.Board(None)
+    for sq, sym in fixed.items():
+        board.set_piece_at(chess.parse_square(sq), chess.Piece.from_symbol(sym))
+    free = [s for s in chess.SQUARES if board.piece_at(s) is None
+            and 1 <= chess.square_rank(s) <= 6]
+    rng.shuffle(free)
+    for sym in ("K", "k"):
+        if sym not in fixed.values():
+            board.set_piece_at(free.pop(), chess.Piece.from_symbol(sym))
+    for sym in rng.sample(_FILLERS, fillers):
+        board.set_piece_at(free.pop(), chess.Piece.from_symbol(sym))
+    board.turn = turn
+    return board if board.is_valid() else None
+
+
+def special_cases(seed: int, per_kind: int) -> list[tuple[str, str, str]]:
+    """(kind, fen, uci) cases: every promotion piece on every promotion square (pushes and,
+    where a piece stands diagonally in front, captures), both castlings for both colours, en
+    passant for both colours; `per_kind` random surroundings each."""
+    rng = random.Random(seed)
+    out: list[tuple[str, str, str]] = []
+    cases: list[tuple[str, dict[str, str], bool, str, str]] = []
+    for to in PROMOTION_SQUARES:
+        white = to[1] == "8"
+        fr = to[0] + ("7" if white else "2")
+        for letter in "qrbn":
+            cases.append((f"promotion {letter}", {fr: "P" if white else "p"}, white,
+                          fr + to + letter, ""))
+            f = g.FILES.index(to[0])
+            for df in (-1, 1):
+                if 0 <= f + df < 8:
+                    target = g.FILES[f + df] + to[1]
+                    cases.append((f"promotion {letter}", {fr: "P" if white else "p",
+                                                          target: "r" if white else "R"},
+                                  white, fr + target + letter, "capture"))
+    for white in (True, False):
+        rank = "1" if white else "8"
+        k, r = ("K", "R") if white else ("k", "r")
+        for rook_file, to_file in (("h", "g"), ("a", "c")):
+            cases.append(("castling", {"e" + rank: k, rook_file + rank: r}, white,
+                          "e" + rank + to_file + rank, "castle"))
+        for f in range(8):
+            for df in (-1, 1):
+                if 0 <= f + df < 8:
+                    a, b = g.FILES[f], g.FILES[f + df]
+                    if white:
+                        cases.append(("en passant", {a + "5": "P", b + "5": "p"}, True,
+                                      a + "5" + b + "6", b + "6"))
+                    else:
+                        cases.append(("en passant", {a + "4": "p", b + "4": "P"}, False,
+                                      a + "4" + b + "3", b + "3"))
+    for kind, fixed, white, uci, extra in cases:
+        reps = {"castling": 3 * per_kind, "en passant": max(1, per_kind // 2)}.get(kind, per_kind)
+        for _ in range(reps):
+            for _try in range(50):
+                board = _special_board(rng, fixed, white, rng.randint(0, 6))
+                if board is None:
+                    continue
+                if extra == "castle":
+                    rank = "1" if white else "8"
+                    board.castling_rights = chess.BB_SQUARES[chess.parse_square(
+                        ("h" if uci[2] == "g" else "a") + rank)]
+                elif len(extra) == 2 and extra[1] in "36":
+                    board.ep_square = chess.parse_square(extra)
+                if board.is_valid() and chess.Move.from_uci(uci) in board.legal_moves:
+                    out.append((kind, board.fen(), uci))
+                    break
+    return out

@@ -100,20 +100,19 @@ def _refine_side(gray: np.ndarray, p0: np.ndarray, p1: np.ndarray, level: float,
     mx = pts[..., 0].astype(np.float32)
     my = pts[..., 1].astype(np.float32)
     prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    found = []
-    for i in range(prof.shape[0]):
-        row = prof[i]
-        # inside (dark frame) -> outside (table): first rise through `level`
-        above = np.nonzero((row[:-1] < level) & (row[1:] >= level))[0]
-        if len(above) == 0:
-            continue
-        j = int(above[np.argmin(np.abs(offs[above]))])
-        frac = (level - row[j]) / max(row[j + 1] - row[j], 1e-6)
-        off = offs[j] + frac * (offs[1] - offs[0])
-        found.append(base[i] + off * normal)
-    if len(found) < 6:
+    # inside (dark frame) -> outside (table): per profile, the rise through `level` nearest
+    # the rough edge
+    rise = (prof[:, :-1] < level) & (prof[:, 1:] >= level)
+    dist = np.where(rise, np.abs(offs[:-1])[None, :], np.inf)
+    j = np.argmin(dist, axis=1)
+    rows = np.nonzero(np.isfinite(dist[np.arange(len(j)), j]))[0]
+    if len(rows) < 6:
         raise CalibrationError("the board's edge could not be traced on one side")
-    arr = np.array(found, dtype=np.float32)
+    j = j[rows]
+    lo, hi = prof[rows, j], prof[rows, j + 1]
+    frac = (level - lo) / np.maximum(hi - lo, 1e-6)
+    off = offs[j] + frac * (offs[1] - offs[0])
+    arr = (base[rows] + off[:, None] * normal[None, :]).astype(np.float32)
     vx, vy, x0, y0 = cv2.fitLine(arr, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     direction = np.array([vx, vy], dtype=np.float64)
     point = np.array([x0, y0], dtype=np.float64)

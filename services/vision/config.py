@@ -85,6 +85,9 @@ class VisionConfig:
     """Pieces are searched up to this far from their square centre (8 mm allowed off centre)."""
     loss_cap: float = 1.0
     """Robust per-pixel loss cap, normalized units (one light/dark contrast)."""
+    type_loss_cap: float = 0.2
+    """Per-pixel loss cap when a promotion's piece type is chosen: tight, so every pixel counts
+    as matched or not (a black top is 0.2 lighter than its walls; noise is about 0.05)."""
     side_weight: float = 0.5
     """Weight of the piece's side walls (their shade varies with the view angle)."""
     present_frac: float = 0.45

@@ -26,6 +26,9 @@ class VisionCore:
         """How many times an image forced a new calibration (for logs)."""
         self.last_after: BoardImage | None = None
         """The warped, normalized after-image of the last detect_move (for Rerun)."""
+        self._last_after_gray: np.ndarray | None = None
+        """The raw after-image of the last detect_move: a game's next before-image is the same
+        picture, so its board image (and the fits cached on it) are used again."""
 
     def calibrate(self, gray: np.ndarray) -> calib.Calibration:
         """Find the board in this image and rebuild the piece model; CalibrationError if not."""
@@ -52,8 +55,14 @@ class VisionCore:
     def detect_move(self, fen_before: str, before: np.ndarray,
                     after: np.ndarray) -> inference.MoveResult:
         """The legal move between two images, or a desync."""
-        before_img = self.board_image(before)
+        previous = self.last_after
+        if (previous is not None and self._last_after_gray is not None
+                and self.model is previous.model and np.array_equal(before, self._last_after_gray)):
+            before_img = previous
+        else:
+            before_img = self.board_image(before)
         self.last_after = self.board_image(after)
+        self._last_after_gray = after.copy()
         return inference.detect_move(fen_before, before_img, self.last_after)
 
     def square_heat(self, change_map: np.ndarray) -> np.ndarray:

@@ -1,12 +1,25 @@
 """Move inference and full-board reads on top of the per-square fits (squares.py).
 
-A legal move is scored by how much better its predicted after-board explains the after image than
-"nothing happened" does, summed over the squares the move changes (python-chess's piece maps
-before and after the move: two squares for a normal move or capture, three for en passant, four
-for castling; a promotion's new piece is scored with its own type's template). The best move is
-accepted only when it also explains everything that changed: every piece it puts down is seen,
-every piece it lifts is gone, and no change between the two images lies outside the squares it
-touches. Otherwise the reply is a desync naming the squares where the images changed.
+Only the legal moves whose from- and to-squares both changed between the images are scored (a
+square "changed" when enough pixels of the window a piece on it can cover differ; every legal
+move changes both squares visibly); when no legal move passes, all are scored. A move is scored
+by how much better its predicted after-board explains the after image than "nothing happened"
+does, summed over the squares the move changes (python-chess's piece maps before and after the
+move: two squares for a normal move or capture, three for en passant, four for castling). The
+best move is accepted only when it also explains everything that changed: every piece it puts
+down is seen, every piece it lifts is gone, and no change between the two images lies outside
+the squares it touches. Otherwise the reply is a desync naming the squares where the images
+changed.
+
+A promotion is two decisions: which pawn went where (scored as above, against the moves on other
+squares), and which piece now stands there. The four promotions of one pawn share most of their
+evidence (the pawn gone, a piece of that colour arrived), so their scores differ only by the
+type's share and that margin would always look small beside the whole move's score. The type is
+decided on its own: each candidate type explains the promotion square's whole window
+(squares.BoardImage.explain, walls in their shade range, neighbours' pixels discounted) with a
+tight per-pixel loss cap, so that a pixel counts as matched or not and a black piece's top,
+only a little lighter than its walls, outlines its shape as clearly as the silhouette does. The
+confidence of a promotion is the smaller of the two margins.
 """
 
 from __future__ import annotations
@@ -37,7 +50,7 @@ class MoveResult:
     desync_squares: tuple[str, ...]
     reason: str
     scores: dict[str, float]
-    """Score of every legal move (loss reduction, normalized gray squared x pixels)."""
+    """Score of every scored move (loss reduction, normalized gray squared x pixels)."""
     change_map: np.ndarray
     """Per-pixel absolute normalized difference after - before (canonical)."""
 
@@ -86,13 +99,49 @@ def blob_squares(img: BoardImage, blob: np.ndarray) -> list[str]:
     cx, cy, cz = cal.camera_m
     k = (cz - MID_HEIGHT_M) / cz
     x, y = cx + (x - cx) * k, cy + (y - cy) * k
-    names = [g.square_at(float(a), float(b)) for a, b in zip(x, y, strict=True)]
-    counts: dict[str, int] = {}
-    for s in names:
-        if s is not None:
-            counts[s] = counts.get(s, 0) + 1
-    total = max(len(names), 1)
-    return sorted(s for s, c in counts.items() if c >= 0.25 * total)
+    f = np.floor(x / g.SQUARE_M + 4.0).astype(np.int64)
+    r = np.floor(y / g.SQUARE_M + 4.0).astype(np.int64)
+    on = (f >= 0) & (f < 8) & (r >= 0) & (r < 8)
+    counts = np.bincount((r[on] * 8 + f[on]), minlength=64)
+    total = max(len(x), 1)
+    return sorted(g.FILES[i % 8] + g.RANKS[i // 8] for i in np.nonzero(counts >= 0.25 * total)[0])
+
+
+def touched_squares(before: BoardImage, after: BoardImage, change: np.ndarray) -> set[str]:
+    """Squares whose reach (the window a piece standing on them can cover) holds at least half
+    a minimum change area of changed pixels."""
+    config = before.model.config
+    diff = cv2.morphologyEx((change > config.change_threshold).astype(np.uint8), cv2.MORPH_OPEN,
+                            np.ones((2, 2), np.uint8))
+    integral = cv2.integral(diff)
+    need = 0.5 * config.min_change_area_frac * config.px_per_square ** 2
+    out = set()
+    for sq, (v0, v1, u0, u1) in before.model.reach.items():
+        count = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
+        if count >= need:
+            out.add(sq)
+    return out
+
+
+def promotion_types(after: BoardImage, board_after: chess.Board, square: str
+                    ) -> list[tuple[str, float]]:
+    """The promotion types ranked by how well each explains `square` in the after image, with
+    the pixels of the pieces around it (as the move leaves them) discounted."""
+    config = after.model.config
+    color = "white" if board_after.color_at(chess.parse_square(square)) else "black"
+    sq = chess.parse_square(square)
+    total = np.zeros(after.normalized.shape, np.float32)
+    for other, piece in board_after.piece_map().items():
+        if other != sq and chess.square_distance(other, sq) == 1:
+            h = _hyp(piece)
+            assert h is not None
+            name = chess.square_name(other)
+            total += after.coverage(name, h[1], after.fit(name, *h))
+    free = 1.0 - np.clip(total, 0.0, 1.0)
+    scores = {PIECE_TYPE_NAMES[p]: after.explain(square, color, PIECE_TYPE_NAMES[p], weight=free,
+                                                 cap=config.type_loss_cap)
+              for p in (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)}
+    return sorted(scores.items(), key=lambda kv: kv[1], reverse=True)
 
 
 def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveResult:
@@ -100,9 +149,13 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     config = before.model.config
     board = chess.Board(fen_before)
     change = np.abs(after.normalized - before.normalized)
+    touched = touched_squares(before, after, change)
+    legal = list(board.legal_moves)
+    candidates = [m for m in legal if chess.square_name(m.from_square) in touched
+                  and chess.square_name(m.to_square) in touched] or legal
     scores: dict[str, float] = {}
     anatomy: dict[str, dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]] = {}
-    for move in board.legal_moves:
+    for move in candidates:
         ch = changed_squares(board, move)
         anatomy[move.uci()] = ch
         scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
@@ -120,7 +173,25 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
     best = ranked[0]
     s1 = scores[best]
-    s2 = scores[ranked[1]] if len(ranked) > 1 else 0.0
+    # The runner-up moves other pieces or to other squares (a promotion's siblings are the
+    # type decision's, below).
+    others = [u for u in ranked[1:] if u[:4] != best[:4]]
+    s2 = scores[others[0]] if others else 0.0
+    runner = others[0] if others else None
+    type_margin: tuple[float, str] | None = None
+    if len(best) == 5:
+        board_after = board.copy(stack=False)
+        board_after.push_uci(best)
+        kinds = promotion_types(after, board_after, best[2:4])
+        letter: dict[str, str] = {PIECE_TYPE_NAMES[p]: chess.piece_symbol(p)
+                                  for p in PIECE_TYPE_NAMES}
+        best = best[:4] + letter[kinds[0][0]]
+        e1, e2 = kinds[0][1], kinds[1][1]
+        if e1 > 0:
+            type_margin = (float(np.clip((e1 - max(e2, 0.0)) / e1, 0.0, 1.0)),
+                           best[:4] + letter[kinds[1][0]])
+        else:
+            type_margin = (0.0, best[:4] + letter[kinds[1][0]])
     if s1 <= 0:
         return desync("nothing changed that a legal move explains" if changed
                       else "no change between the images", best)
@@ -149,9 +220,9 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
             what.append(f"changes at {', '.join(extra)} that {best} does not explain")
         return desync("; ".join(what), best)
     conf = float(np.clip((s1 - max(s2, 0.0)) / s1, 0.0, 1.0))
-    runner = ranked[1] if len(ranked) > 1 else None
-    return MoveResult(best, conf, runner, float(np.clip(max(s2, 0.0) / s1, 0.0, 1.0)), (),
-                      "", scores, change)
+    if type_margin is not None and type_margin[0] < conf:
+        conf, runner = type_margin
+    return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, change)
 
 
 def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:

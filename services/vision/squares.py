@@ -55,6 +55,8 @@ class Template:
     """Marker disc on the top (queen), zeros otherwise."""
     side: np.ndarray
     """Side walls: silhouette minus top."""
+    stack: np.ndarray
+    """top, marker, side as one 3-channel array (one matchTemplate call scores all three)."""
 
     @property
     def silhouette(self) -> np.ndarray:
@@ -108,6 +110,25 @@ class PieceModel:
         self.empty = _empty_board(cal, config)
         self.light_mask, self.dark_mask = self._square_masks()
         self._templates: dict[tuple[str, str, float], Template] = {}
+        self._ideals: dict[tuple[str, str, float, str], float] = {}
+        r = self.shift_px
+        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
+        self.shift_penalty = (1e-3 * (np.abs(du) + np.abs(dv))).astype(np.float32)
+        """Prefers the centred fit among equals: a tiny penalty per pixel of shift."""
+        self.reach = {sq: self._reach(sq) for sq in SQUARES}
+        """Square -> (v0, v1, u0, u1): canonical window any piece standing on it can touch."""
+
+    def _reach(self, square: str) -> tuple[int, int, int, int]:
+        """The square grown by the search shift, seen at the board and at the tallest top."""
+        cx, cy = g.square_center(square)
+        half = g.SQUARE_M / 2 + self.config.shift_m
+        xs = np.array([cx - half, cx + half, cx + half, cx - half] * 2)
+        ys = np.array([cy - half, cy - half, cy + half, cy + half] * 2)
+        zs = np.array([0.0] * 4 + [g.TALLEST_PIECE_M] * 4)
+        u, v = self.cal.board_to_canonical(xs, ys, zs)
+        n = self.cal.size_px
+        return (max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, n),
+                max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, n))
 
     def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixels well inside light / dark squares (for the gray-level normalization)."""
@@ -162,9 +183,10 @@ class PieceModel:
             ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
             mu, mv = self.cal.board_to_canonical(cx + r * np.cos(ang), cy + r * np.sin(ang), h)
             marker = np.minimum(_raster([np.stack([mu, mv], axis=1)], u0, v0, shape), top_cov)
-        t = Template(u0=u0, v0=v0, top=(top_cov - marker).astype(np.float32),
-                     marker=marker.astype(np.float32),
-                     side=np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32))
+        top = (top_cov - marker).astype(np.float32)
+        side = np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32)
+        t = Template(u0=u0, v0=v0, top=top, marker=marker.astype(np.float32), side=side,
+                     stack=np.ascontiguousarray(np.dstack([top, marker, side]), np.float32))
         self._templates[key] = t
         return t
 
@@ -182,6 +204,24 @@ class PieceModel:
         cos_max = reach / math.hypot(reach, drop)
         lit = look.ambient + (1.0 - look.ambient) * cos_max
         return look.normalized(albedo * look.ambient), look.normalized(albedo * lit)
+
+    def ideal(self, square: str, kind: str, angle_rad: float, color: str) -> float:
+        """What a `color` `kind`'s fit gain would be on a perfect image (cached: it depends on
+        the empty board and the template only)."""
+        key = (square, kind, round(angle_rad, 6), color)
+        hit = self._ideals.get(key)
+        if hit is not None:
+            return hit
+        t = self.template(square, kind, angle_rad)
+        th, tw = t.top.shape
+        e = self.empty[t.v0:t.v0 + th, t.u0:t.u0 + tw]
+        c2 = self.config.loss_cap ** 2
+        total = 0.0
+        for mask, v, w in zip((t.top, t.marker, t.side), self.values(color),
+                              (1.0, 1.0, self.config.side_weight), strict=True):
+            total += w * float(np.sum(mask * np.minimum((v - e) ** 2, c2)))
+        self._ideals[key] = total
+        return total
 
     def values(self, color: str) -> tuple[float, float, float]:
         """Predicted normalized gray of a piece's top, marker and side walls."""
@@ -222,8 +262,8 @@ class BoardImage:
     levels: tuple[float, float]
     """Measured (dark, light) square gray."""
     _gains: dict[float, np.ndarray] = field(default_factory=dict)
+    _stacks: dict[str, np.ndarray] = field(default_factory=dict)
     _fits: dict[tuple[str, str, str], Located] = field(default_factory=dict)
-    _ideal: dict[float, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_canonical(cls, model: PieceModel, canonical: np.ndarray) -> BoardImage:
@@ -245,32 +285,55 @@ class BoardImage:
             self._gains[key] = m
         return m
 
+    def seen(self, value: float) -> float:
+        """A predicted normalized gray as this image can show it: the sensor clips at 0 and 255
+        (a white top under a brighter light saturates)."""
+        dark, light = self.levels
+        return float(np.clip(value, -dark / (light - dark), (255.0 - dark) / (light - dark)))
+
+    def _gain_stack(self, color: str) -> np.ndarray:
+        """Gain maps of a `color` piece's top, marker and (weighted) walls as one 3-channel
+        image, the counterpart of Template.stack."""
+        m = self._stacks.get(color)
+        if m is None:
+            vt, vm, vs = (self.seen(v) for v in self.model.values(color))
+            m = np.ascontiguousarray(np.dstack([
+                self._gain_map(vt), self._gain_map(vm),
+                self.model.config.side_weight * self._gain_map(vs)]), np.float32)
+            self._stacks[color] = m
+        return m
+
     def explain(self, square: str, color: str, kind: str,
-                weight: np.ndarray | None = None) -> float:
+                weight: np.ndarray | None = None, cap: float | None = None) -> float:
         """How much better a `color` `kind` explains its whole window than the empty board does,
         every pixel counted once: top and marker at their albedo, walls anywhere in their
         possible shade range (wall_range), best over shifts and rotations. `weight` (canonical,
-        0..1) discounts pixels already explained by other pieces."""
+        0..1) discounts pixels already explained by other pieces; `cap` replaces the config's
+        per-pixel loss cap."""
         r = self.model.shift_px
-        vt, vm, _ = self.model.values(color)
-        lo, hi = self.model.wall_range(color, square, kind)
-        c2 = self.model.config.loss_cap ** 2
+        lo, hi = (self.seen(v) for v in self.model.wall_range(color, square, kind))
+        vt, vm, _ = (self.seen(v) for v in self.model.values(color))
+        c2 = (self.model.config.loss_cap if cap is None else cap) ** 2
+        # One window around every rotation of the template: gains computed once.
+        ts = [self.model.template(square, kind, a) for a in self.model.angles_rad(kind)]
+        v0 = min(t.v0 for t in ts) - r
+        u0 = min(t.u0 for t in ts) - r
+        v1 = max(t.v0 + t.top.shape[0] for t in ts) + r
+        u1 = max(t.u0 + t.top.shape[1] for t in ts) + r
+        sl = (slice(v0, v1), slice(u0, u1))
+        n, e = self.normalized[sl], self.model.empty[sl]
+        d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
+        empty_loss = np.minimum((n - e) ** 2, c2)
+        gains = np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
+                           empty_loss - np.minimum((n - vm) ** 2, c2),
+                           empty_loss - np.minimum(d ** 2, c2)]).astype(np.float32)
+        if weight is not None:
+            gains *= weight[sl][..., None]
         best = -np.inf
-        for angle in self.model.angles_rad(kind):
-            t = self.model.template(square, kind, angle)
+        for t in ts:
             th, tw = t.top.shape
-            sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
-            n, e = self.normalized[sl], self.model.empty[sl]
-            d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
-            walls = (np.minimum((n - e) ** 2, c2) - np.minimum(d ** 2, c2)).astype(np.float32)
-            score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
-            for mask, gains in ((t.top, self._gain_map(vt)[sl]), (t.marker, self._gain_map(vm)[sl]),
-                                (t.side, walls)):
-                if mask.any():
-                    if weight is not None:
-                        gains = gains * weight[sl]
-                    score += cv2.matchTemplate(gains, mask, cv2.TM_CCORR)
-            best = max(best, float(score.max()))
+            win = gains[t.v0 - r - v0:t.v0 + th + r - v0, t.u0 - r - u0:t.u0 + tw + r - u0]
+            best = max(best, float(cv2.matchTemplate(win, t.stack, cv2.TM_CCORR).max()))
         return best
 
     def coverage(self, square: str, kind: str, loc: Located) -> np.ndarray:
@@ -281,15 +344,6 @@ class BoardImage:
         v0, u0 = t.v0 + loc.shift_px[1], t.u0 + loc.shift_px[0]
         out[v0:v0 + th, u0:u0 + tw] = t.silhouette
         return out
-
-    def _ideal_map(self, v: float) -> np.ndarray:
-        key = round(v, 4)
-        m = self._ideal.get(key)
-        if m is None:
-            c2 = self.model.config.loss_cap ** 2
-            m = np.minimum((v - self.model.empty) ** 2, c2).astype(np.float32)
-            self._ideal[key] = m
-        return m
 
     def fit(self, square: str, color: str, kind: str) -> Located:
         """Best fit of a `color` `kind` on `square` over shifts and rotations (cached)."""
@@ -309,24 +363,14 @@ class BoardImage:
     def _fit_at(self, square: str, color: str, kind: str, angle_rad: float) -> Located:
         t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
-        vt, vm, vs = self.model.values(color)
-        w_side = self.model.config.side_weight
         th, tw = t.top.shape
-        sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
-        score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
-        ideal = 0.0
-        zero = (slice(t.v0, t.v0 + th), slice(t.u0, t.u0 + tw))
-        for mask, v, w in ((t.top, vt, 1.0), (t.marker, vm, 1.0), (t.side, vs, w_side)):
-            if not mask.any():
-                continue
-            patch = self._gain_map(v)[sl]
-            score += w * cv2.matchTemplate(patch, mask, cv2.TM_CCORR)
-            ideal += w * float(np.sum(mask * self._ideal_map(v)[zero]))
+        patch = self._gain_stack(color)[t.v0 - r:t.v0 + th + r, t.u0 - r:t.u0 + tw + r]
         # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
-        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
-        score = score - 1e-3 * (np.abs(du) + np.abs(dv) + angle_rad)
+        score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR) - self.model.shift_penalty
+                 - 1e-3 * angle_rad)
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
-        return Located(gain=float(score[iv, iu]), ideal=ideal,
+        return Located(gain=float(score[iv, iu]),
+                       ideal=self.model.ideal(square, kind, angle_rad, color),
                        shift_px=(int(iu) - r, int(iv) - r), angle_rad=angle_rad)
 
     def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
