@@ -151,7 +151,7 @@ def find_corners(gray: np.ndarray) -> tuple[np.ndarray, float]:
     if len(quad) != 4:
         raise CalibrationError(f"board outline has {len(quad)} corners, want 4")
     rough = _order_corners(quad.astype(np.float64))
-    inside = img[mask.astype(bool)]
+    inside = img[mask.astype(bool)][::8]
     frame = float(np.median(inside)) if inside.size else 0.0
     level = 0.5 * (table + frame)
     lines = []

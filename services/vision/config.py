@@ -92,6 +92,9 @@ class VisionConfig:
     """Weight of the piece's side walls (their shade varies with the view angle)."""
     present_frac: float = 0.45
     """A piece is there when it explains at least this share of its ideal gain."""
+    screen_px: int = 12
+    """A full-board read fits pieces only on squares with at least this many pixels brighter
+    than a light square or darker than a dark one (the smallest top covers about 110)."""
     change_threshold: float = 0.5
     """Before/after pixel difference (normalized) that counts as a change."""
     min_change_area_frac: float = 0.05

@@ -32,7 +32,7 @@ import numpy as np
 
 from services.common import geometry as g
 from services.common.chess_moves import PIECE_TYPE_NAMES
-from services.vision.squares import SQUARES, BoardImage
+from services.vision.squares import BoardImage
 
 MID_HEIGHT_M = 0.035
 """Height at which a change blob is traced back to its square (about half a piece)."""
@@ -228,11 +228,12 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
 def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
     """Square -> (colour, type) for every square where a piece explains the image.
 
-    First pass, per square: is a piece there and which colour (the best gain over the empty board,
+    First pass, per square the screen lets through (squares.BoardImage.candidate_colors): is a
+    piece there and which colour (the best gain over the empty board,
     squares.BoardImage.read_square)."""
     out: dict[str, tuple[str, str]] = {}
-    for sq in SQUARES:
-        h, _ = img.read_square(sq)
+    for sq, colors in img.candidate_colors().items():
+        h, _ = img.read_square(sq, colors)
         if h is not None:
             out[sq] = h
     # Second pass, the type: a hypothesis on one square must not get credit for a neighbour's

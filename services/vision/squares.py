@@ -25,7 +25,9 @@ out (a bigger footprint shifted toward a leaning neighbour would otherwise claim
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -39,6 +41,23 @@ SQUARES: tuple[str, ...] = tuple(f + r for r in g.RANKS for f in g.FILES)
 Hypothesis = tuple[str, str]
 """(colour, type) of a piece."""
 HYPOTHESES: tuple[Hypothesis, ...] = tuple((c, t) for c in g.COLORS for t in g.PIECE_TYPES)
+
+
+T = TypeVar("T")
+
+
+def coarse_to_fine(n: int, evaluate: Callable[[int], T], key: Callable[[T], float]) -> list[T]:
+    """Evaluate every other one of n rotations (a period's steps, cyclic), then the two beside
+    the best of those: a fit's score changes smoothly with the turn, so the best of all n is
+    found with about half the work."""
+    if n <= 3:
+        return [evaluate(i) for i in range(n)]
+    done = {i: evaluate(i) for i in range(0, n, 2)}
+    best = max(done, key=lambda i: key(done[i]))
+    for i in ((best - 1) % n, (best + 1) % n):
+        if i not in done:
+            done[i] = evaluate(i)
+    return list(done.values())
 
 
 @dataclass(frozen=True)
@@ -56,7 +75,8 @@ class Template:
     side: np.ndarray
     """Side walls: silhouette minus top."""
     stack: np.ndarray
-    """top, marker, side as one 3-channel array (one matchTemplate call scores all three)."""
+    """top, side (and marker, where there is one) as one multi-channel array: one
+    matchTemplate call scores them all."""
 
     @property
     def silhouette(self) -> np.ndarray:
@@ -109,14 +129,27 @@ class PieceModel:
         self.shift_px = int(np.ceil(config.shift_m / cal.m_per_px))
         self.empty = _empty_board(cal, config)
         self.light_mask, self.dark_mask = self._square_masks()
+        self.light_sample = np.flatnonzero(self.light_mask)[::4]
+        self.dark_sample = np.flatnonzero(self.dark_mask)[::4]
+        """Every 4th pixel of each mask: their medians are the gray levels (a quarter of the
+        work, the same levels to well under a gray level)."""
         self._templates: dict[tuple[str, str, float], Template] = {}
         self._ideals: dict[tuple[str, str, float, str], float] = {}
+        self._windows: dict[str, tuple[int, int, int, int]] = {}
         r = self.shift_px
         dv, du = np.mgrid[-r:r + 1, -r:r + 1]
         self.shift_penalty = (1e-3 * (np.abs(du) + np.abs(dv))).astype(np.float32)
         """Prefers the centred fit among equals: a tiny penalty per pixel of shift."""
+        self.square_px = {sq: self._square_px(sq) for sq in SQUARES}
+        """Square -> (v0, v1, u0, u1): its own area in the canonical image."""
         self.reach = {sq: self._reach(sq) for sq in SQUARES}
         """Square -> (v0, v1, u0, u1): canonical window any piece standing on it can touch."""
+
+    def _square_px(self, square: str) -> tuple[int, int, int, int]:
+        cx, cy = g.square_center(square)
+        h = g.SQUARE_M / 2
+        u, v = self.cal.board_to_canonical(np.array([cx - h, cx + h]), np.array([cy + h, cy - h]))
+        return (round(v[0].item()), round(v[1].item()), round(u[0].item()), round(u[1].item()))
 
     def _reach(self, square: str) -> tuple[int, int, int, int]:
         """The square grown by the search shift, seen at the board and at the tallest top."""
@@ -186,7 +219,8 @@ class PieceModel:
         top = (top_cov - marker).astype(np.float32)
         side = np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32)
         t = Template(u0=u0, v0=v0, top=top, marker=marker.astype(np.float32), side=side,
-                     stack=np.ascontiguousarray(np.dstack([top, marker, side]), np.float32))
+                     stack=np.ascontiguousarray(np.dstack([top, side, marker] if marker.any()
+                                                          else [top, side]), np.float32))
         self._templates[key] = t
         return t
 
@@ -204,6 +238,18 @@ class PieceModel:
         cos_max = reach / math.hypot(reach, drop)
         lit = look.ambient + (1.0 - look.ambient) * cos_max
         return look.normalized(albedo * look.ambient), look.normalized(albedo * lit)
+
+    def window(self, square: str) -> tuple[int, int, int, int]:
+        """(v0, v1, u0, u1): the canonical window every fit on `square` reads (all types, all
+        rotations, all shifts), so that its gains are computed once (cached)."""
+        hit = self._windows.get(square)
+        if hit is None:
+            r = self.shift_px
+            ts = [self.template(square, k, a) for k in g.PIECE_TYPES for a in self.angles_rad(k)]
+            hit = (min(t.v0 for t in ts) - r, max(t.v0 + t.top.shape[0] for t in ts) + r,
+                   min(t.u0 for t in ts) - r, max(t.u0 + t.top.shape[1] for t in ts) + r)
+            self._windows[square] = hit
+        return hit
 
     def ideal(self, square: str, kind: str, angle_rad: float, color: str) -> float:
         """What a `color` `kind`'s fit gain would be on a perfect image (cached: it depends on
@@ -261,29 +307,19 @@ class BoardImage:
     """Dark square = 0, light square = 1."""
     levels: tuple[float, float]
     """Measured (dark, light) square gray."""
-    _gains: dict[float, np.ndarray] = field(default_factory=dict)
-    _stacks: dict[str, np.ndarray] = field(default_factory=dict)
     _fits: dict[tuple[str, str, str], Located] = field(default_factory=dict)
+    _window_gains: dict[tuple[str, str, int], np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_canonical(cls, model: PieceModel, canonical: np.ndarray) -> BoardImage:
         """Normalize a warped image by its own light and dark squares."""
-        dark = float(np.median(canonical[model.dark_mask]))
-        light = float(np.median(canonical[model.light_mask]))
+        flat = canonical.ravel()
+        dark = float(np.median(flat[model.dark_sample]))
+        light = float(np.median(flat[model.light_sample]))
         if light - dark < 10.0:
             raise ValueError(f"no light/dark square contrast (dark {dark:.0f}, light {light:.0f})")
         norm = ((canonical - dark) / (light - dark)).astype(np.float32)
         return cls(model=model, canonical=canonical, normalized=norm, levels=(dark, light))
-
-    def _gain_map(self, v: float) -> np.ndarray:
-        key = round(v, 4)
-        m = self._gains.get(key)
-        if m is None:
-            c2 = self.model.config.loss_cap ** 2
-            n, e = self.normalized, self.model.empty
-            m = (np.minimum((n - e) ** 2, c2) - np.minimum((n - v) ** 2, c2)).astype(np.float32)
-            self._gains[key] = m
-        return m
 
     def seen(self, value: float) -> float:
         """A predicted normalized gray as this image can show it: the sensor clips at 0 and 255
@@ -291,17 +327,18 @@ class BoardImage:
         dark, light = self.levels
         return float(np.clip(value, -dark / (light - dark), (255.0 - dark) / (light - dark)))
 
-    def _gain_stack(self, color: str) -> np.ndarray:
-        """Gain maps of a `color` piece's top, marker and (weighted) walls as one 3-channel
-        image, the counterpart of Template.stack."""
-        m = self._stacks.get(color)
-        if m is None:
-            vt, vm, vs = (self.seen(v) for v in self.model.values(color))
-            m = np.ascontiguousarray(np.dstack([
-                self._gain_map(vt), self._gain_map(vm),
-                self.model.config.side_weight * self._gain_map(vs)]), np.float32)
-            self._stacks[color] = m
-        return m
+    def _gains(self, sl: tuple[slice, slice], color: str) -> np.ndarray:
+        """Per-pixel gains of a `color` piece's top, marker and (weighted) walls over the empty
+        board in a window, as one 3-channel image (top, walls, marker: Template.stack's
+        order)."""
+        c2 = self.model.config.loss_cap ** 2
+        n, e = self.normalized[sl], self.model.empty[sl]
+        vt, vm, vs = (self.seen(v) for v in self.model.values(color))
+        empty_loss = np.minimum((n - e) ** 2, c2)
+        w = self.model.config.side_weight
+        return np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
+                          w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
+                          empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
 
     def explain(self, square: str, color: str, kind: str,
                 weight: np.ndarray | None = None, cap: float | None = None) -> float:
@@ -325,16 +362,19 @@ class BoardImage:
         d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
         empty_loss = np.minimum((n - e) ** 2, c2)
         gains = np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
-                           empty_loss - np.minimum((n - vm) ** 2, c2),
-                           empty_loss - np.minimum(d ** 2, c2)]).astype(np.float32)
+                           empty_loss - np.minimum(d ** 2, c2),
+                           empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
         if weight is not None:
             gains *= weight[sl][..., None]
-        best = -np.inf
-        for t in ts:
+
+        def score(i: int) -> float:
+            t = ts[i]
             th, tw = t.top.shape
             win = gains[t.v0 - r - v0:t.v0 + th + r - v0, t.u0 - r - u0:t.u0 + tw + r - u0]
-            best = max(best, float(cv2.matchTemplate(win, t.stack, cv2.TM_CCORR).max()))
-        return best
+            return float(cv2.matchTemplate(win[..., :t.stack.shape[2]], t.stack,
+                                           cv2.TM_CCORR).max())
+
+        return max(coarse_to_fine(len(ts), score, float))
 
     def coverage(self, square: str, kind: str, loc: Located) -> np.ndarray:
         """Canonical-size coverage (0..1) of a piece's silhouette at its fitted shift and turn."""
@@ -351,12 +391,10 @@ class BoardImage:
         hit = self._fits.get(key)
         if hit is not None:
             return hit
-        best: Located | None = None
-        for angle in self.model.angles_rad(kind):
-            loc = self._fit_at(square, color, kind, angle)
-            if best is None or loc.gain > best.gain:
-                best = loc
-        assert best is not None
+        angles = self.model.angles_rad(kind)
+        fits = coarse_to_fine(len(angles), lambda i: self._fit_at(square, color, kind, angles[i]),
+                              lambda loc: loc.gain)
+        best = max(fits, key=lambda loc: loc.gain)
         self._fits[key] = best
         return best
 
@@ -364,7 +402,14 @@ class BoardImage:
         t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
         th, tw = t.top.shape
-        patch = self._gain_stack(color)[t.v0 - r:t.v0 + th + r, t.u0 - r:t.u0 + tw + r]
+        v0, v1, u0, u1 = self.model.window(square)
+        channels = t.stack.shape[2]
+        gains = self._window_gains.get((square, color, channels))
+        if gains is None:
+            gains = self._gains((slice(v0, v1), slice(u0, u1)), color)
+            gains = np.ascontiguousarray(gains[..., :channels])
+            self._window_gains[(square, color, channels)] = gains
+        patch = gains[t.v0 - r - v0:t.v0 + th + r - v0, t.u0 - r - u0:t.u0 + tw + r - u0]
         # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
         score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR) - self.model.shift_penalty
                  - 1e-3 * angle_rad)
@@ -387,10 +432,29 @@ class BoardImage:
             out = cv2.dilate(out, np.ones((k, k), np.uint8))
         return out.astype(bool)
 
-    def read_square(self, square: str) -> tuple[Hypothesis | None, Located | None]:
-        """The best-explaining piece on a square, or None when nothing explains enough."""
+    def candidate_colors(self) -> dict[str, tuple[str, ...]]:
+        """Square -> the colours a piece on it may have: white where enough pixels of the square
+        are brighter than a light square can be, black where enough are darker than a dark one
+        (a piece covers far more of its own square than the threshold, wherever it leans; a
+        neighbour's leaning top can add a square here, never take one away)."""
+        need = self.model.config.screen_px
+        n = self.normalized
+        bright = cv2.integral((n > 1.5).astype(np.uint8))
+        dark = cv2.integral((n < -0.5).astype(np.uint8))
+        out: dict[str, tuple[str, ...]] = {}
+        for sq, (v0, v1, u0, u1) in self.model.square_px.items():
+            colors = tuple(c for c, m in (("white", bright), ("black", dark))
+                           if m[v1, u1] - m[v0, u1] - m[v1, u0] + m[v0, u0] >= need)
+            if colors:
+                out[sq] = colors
+        return out
+
+    def read_square(self, square: str, colors: tuple[str, ...] = g.COLORS
+                    ) -> tuple[Hypothesis | None, Located | None]:
+        """The best-explaining piece of `colors` on a square, or None when nothing explains
+        enough."""
         best: tuple[Hypothesis, Located] | None = None
-        for h in HYPOTHESES:
+        for h in (h for h in HYPOTHESES if h[0] in colors):
             loc = self.fit(square, *h)
             if best is None or loc.gain > best[1].gain:
                 best = (h, loc)
