@@ -99,6 +99,7 @@ def main() -> None:
     for ply in random_game_plies(world, seed=args.seed, plies=args.random_plies,
                                  max_offset_m=0.008):
         plies.append((ply.fen_before, ply.move.uci(), ply.before, ply.after))
+    game = list(plies)
     scene = Scene(world, rng, 0.008)
     for _kind, fen, uci in special_cases(args.seed, args.per_kind):
         scene.reset(fen)
@@ -143,37 +144,49 @@ def main() -> None:
         else:
             print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d}")
 
+    print(f"move inference, all {len(ms)} plies shuffled (no image reused, first uses build "
+          f"templates): p50 {statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms")
+
+    # Per ply as the service works in a game: the plies of the random games in order (each
+    # before-image is the last after-image), detect_move plus the off-centre report.
     base = baseline_core(args.baseline) if args.baseline else None
-    sub = plies[:args.baseline_plies]
-    new_ms: list[float] = []
-    base_ms: list[float] = []
-    base_wrong = 0
-    base_promo_conf: list[float] = []
-    fresh = VisionCore()
-    for fen, _uci, before, after in sub:
-        fresh.detect_move(fen, before, after)  # warm the template cache like a game does
-    for fen, uci, before, after in sub:
-        t0 = time.perf_counter()
-        fresh.detect_move(fen, before, after)
-        new_ms.append((time.perf_counter() - t0) * 1e3)
-        if base is not None:
+    sub = game[:args.baseline_plies]
+    timed: dict[str, list[float]] = {"new": [], "baseline": []}
+    wrong_in: dict[str, int] = {"new": 0, "baseline": 0}
+    for label, reader in (("new", VisionCore()), ("baseline", base)):
+        if reader is None:
+            continue
+        for fen, uci, before, after in sub:
             t0 = time.perf_counter()
-            r = base.detect_move(fen, before, after)
-            base_ms.append((time.perf_counter() - t0) * 1e3)
-            base_wrong += r.move_uci != uci
-            if len(uci) == 5 and r.move_uci == uci:
-                base_promo_conf.append(r.confidence)
-    print(f"move inference, all {len(ms)} plies: p50 {statistics.median(ms):.1f} ms, "
-          f"p95 {pct(ms, 0.95):.1f} ms (first uses build templates)")
-    line = (f"move inference, {len(sub)} plies, warm: p50 {statistics.median(new_ms):.1f} ms, "
-            f"p95 {pct(new_ms, 0.95):.1f} ms")
-    if base_ms:
-        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_ms):.1f} ms, "
-                 f"p95 {pct(base_ms, 0.95):.1f} ms, {base_wrong} misread")
-        if base_promo_conf:
-            line += (f", promotion confidence {min(base_promo_conf):.2f}-"
-                     f"{max(base_promo_conf):.2f}")
+            r = reader.detect_move(fen, before, after)
+            if r.move_uci is not None:
+                b = chess.Board(fen)
+                b.push_uci(r.move_uci)
+                reader.off_centre_after(b.fen())
+            timed[label].append((time.perf_counter() - t0) * 1e3)
+            wrong_in[label] += r.move_uci != uci
+    line = (f"per ply in game order, {len(sub)} plies (detect_move + off-centre report): "
+            f"p50 {statistics.median(timed['new']):.1f} ms, p95 {pct(timed['new'], 0.95):.1f} "
+            f"ms, {wrong_in['new']} misread")
+    if timed["baseline"]:
+        line += (f"; baseline {args.baseline}: p50 {statistics.median(timed['baseline']):.1f} "
+                 f"ms, p95 {pct(timed['baseline'], 0.95):.1f} ms, {wrong_in['baseline']} "
+                 "misread")
     print(line)
+    if base is not None:
+        promo = [(f, u, bf, af) for f, u, bf, af in plies if len(u) == 5][:args.baseline_plies]
+        base_conf = []
+        base_bad = 0
+        for fen, uci, before, after in promo:
+            r = base.detect_move(fen, before, after)
+            if r.move_uci == uci:
+                base_conf.append(r.confidence)
+            else:
+                base_bad += 1
+        if base_conf:
+            print(f"baseline {args.baseline} on {len(promo)} of the promotions: {base_bad} "
+                  f"misread, confidence {min(base_conf):.3f}-{max(base_conf):.3f}, p50 "
+                  f"{statistics.median(base_conf):.3f}")
 
     # Full-board reads: fresh positions from the random plies' after-boards.
     reads: list[float] = []

@@ -45,3 +45,32 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
                         ReadBoardReply, timeout_s=20)
         assert board.placement == "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR"
         assert board.mismatched_squares == ("e2", "e4") and board.matches_expected is False
+
+
+def test_sim_service_renders_with_noise_and_lighting_by_default() -> None:
+    """The sim service's default camera adds sensor noise and lighting change, so --seed
+    changes its images; --noise-std 0 --lighting-jitter 0 gives clean, repeatable frames."""
+    from services.sim.__main__ import parse_args
+    from services.sim.model import CameraConfig
+    from services.sim.world import SimConfig, World
+
+    def frames(argv: list[str]) -> list[np.ndarray]:
+        args = parse_args(argv)
+        cam = CameraConfig(noise_std=args.noise_std, lighting_jitter=args.lighting_jitter)
+        world = World(SimConfig(camera=cam, seed=args.seed))
+        try:
+            world.reset(chess.STARTING_FEN)
+            return [world.render(), world.render()]
+        finally:
+            world.close()
+
+    one, two = frames(["--seed", "1"]), frames(["--seed", "2"])
+    assert not np.array_equal(one[0], two[0])
+    assert not np.array_equal(one[0], one[1])
+    assert np.array_equal(one[0], frames(["--seed", "1"])[0])
+    diff = one[0].astype(np.float64) - one[1].astype(np.float64)
+    assert 1.0 < float(np.std(diff - np.mean(diff))) < 10.0
+    clean = frames(["--seed", "1", "--noise-std", "0", "--lighting-jitter", "0"])
+    assert np.array_equal(clean[0], clean[1])
+    assert np.array_equal(clean[0], frames(["--seed", "2", "--noise-std", "0",
+                                            "--lighting-jitter", "0"])[0])

@@ -5,7 +5,9 @@ square "changed" when enough pixels of the window a piece on it can cover differ
 move changes both squares visibly); when no legal move passes, all are scored. A move is scored
 by how much better its predicted after-board explains the after image than "nothing happened"
 does, summed over the squares the move changes (python-chess's piece maps before and after the
-move: two squares for a normal move or capture, three for en passant, four for castling). The
+move: two squares for a normal move or capture, three for en passant, four for castling);
+squares where nothing changed keep the before-image's fits (an unchanged piece's off-centre
+offset is the one measured before). The
 best move is accepted only when it also explains everything that changed: every piece it puts
 down is seen, every piece it lifts is gone, and no change between the two images lies outside
 the squares it touches. Otherwise the reply is a desync naming the squares where the images
@@ -32,7 +34,7 @@ import numpy as np
 
 from services.common import geometry as g
 from services.common.chess_moves import PIECE_TYPE_NAMES
-from services.vision.squares import BoardImage
+from services.vision.squares import SQUARES, BoardImage
 
 MID_HEIGHT_M = 0.035
 """Height at which a change blob is traced back to its square (about half a piece)."""
@@ -150,6 +152,7 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     board = chess.Board(fen_before)
     change = np.abs(after.normalized - before.normalized)
     touched = touched_squares(before, after, change)
+    after.adopt_fits(before, set(SQUARES) - touched)
     legal = list(board.legal_moves)
     candidates = [m for m in legal if chess.square_name(m.from_square) in touched
                   and chess.square_name(m.to_square) in touched] or legal

@@ -340,6 +340,15 @@ class BoardImage:
                           w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
                           empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
 
+    def adopt_fits(self, earlier: BoardImage, squares: set[str]) -> None:
+        """Take over `earlier`'s fits on `squares`: where nothing changed between two images of
+        one calibration, the pieces stand where they stood."""
+        if earlier.model is not self.model:
+            return
+        for key, loc in earlier._fits.items():
+            if key[0] in squares:
+                self._fits.setdefault(key, loc)
+
     def explain(self, square: str, color: str, kind: str,
                 weight: np.ndarray | None = None, cap: float | None = None) -> float:
         """How much better a `color` `kind` explains its whole window than the empty board does,
