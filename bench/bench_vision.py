@@ -83,8 +83,8 @@ def pct(values: list[float], q: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--random-plies", type=int, default=1000)
-    parser.add_argument("--per-kind", type=int, default=3,
+    parser.add_argument("--random-plies", type=int, default=1200)
+    parser.add_argument("--per-kind", type=int, default=4,
                         help="random surroundings per special move (promotions: x16 squares "
                              "x4 pieces x push/captures)")
     parser.add_argument("--seed", type=int, default=1)

@@ -95,6 +95,9 @@ class VisionConfig:
     screen_px: int = 12
     """A full-board read fits pieces only on squares with at least this many pixels brighter
     than a light square or darker than a dark one (the smallest top covers about 110)."""
+    near_px: int = 4
+    """A full-board read compares the types within this many canonical pixels (6.5 mm) of where
+    the first pass's best fit found the piece: the piece is there, whatever its type."""
     change_threshold: float = 0.5
     """Before/after pixel difference (normalized) that counts as a change."""
     min_change_area_frac: float = 0.05

@@ -244,11 +244,13 @@ def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
     # toward it would claim that dark or bright blob as its own). Each square's candidates of the
     # seen colour are compared by how well they explain the window (squares.BoardImage.explain)
     # with the other pieces' fitted silhouettes discounted.
-    cover = {sq: img.coverage(sq, h[1], img.fit(sq, *h)) for sq, h in out.items()}
+    fits = {sq: img.fit(sq, *h) for sq, h in out.items()}
+    cover = {sq: img.coverage(sq, h[1], fits[sq]) for sq, h in out.items()}
     total = sum(cover.values(), np.zeros(img.normalized.shape, np.float32))
     for sq, (color, _) in out.items():
         free = 1.0 - np.clip(total - cover[sq], 0.0, 1.0)
-        scores = {kind: img.explain(sq, color, kind, weight=free) for kind in g.PIECE_TYPES}
+        scores = {kind: img.explain(sq, color, kind, weight=free, near=fits[sq].shift_px)
+                  for kind in g.PIECE_TYPES}
         out[sq] = (color, max(scores, key=lambda kind: scores[kind]))
     return out
 

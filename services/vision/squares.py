@@ -350,13 +350,21 @@ class BoardImage:
                 self._fits.setdefault(key, loc)
 
     def explain(self, square: str, color: str, kind: str,
-                weight: np.ndarray | None = None, cap: float | None = None) -> float:
+                weight: np.ndarray | None = None, cap: float | None = None,
+                near: tuple[int, int] | None = None) -> float:
         """How much better a `color` `kind` explains its whole window than the empty board does,
         every pixel counted once: top and marker at their albedo, walls anywhere in their
         possible shade range (wall_range), best over shifts and rotations. `weight` (canonical,
         0..1) discounts pixels already explained by other pieces; `cap` replaces the config's
-        per-pixel loss cap."""
+        per-pixel loss cap; `near` (du, dv) limits the shifts to config.near_px around it (where
+        another type's fit already found the piece)."""
         r = self.model.shift_px
+        lo_v = lo_u = -r
+        hi_v = hi_u = r
+        if near is not None:
+            k = self.model.config.near_px
+            lo_u, hi_u = max(-r, near[0] - k), min(r, near[0] + k)
+            lo_v, hi_v = max(-r, near[1] - k), min(r, near[1] + k)
         lo, hi = (self.seen(v) for v in self.model.wall_range(color, square, kind))
         vt, vm, _ = (self.seen(v) for v in self.model.values(color))
         c2 = (self.model.config.loss_cap if cap is None else cap) ** 2
@@ -379,7 +387,8 @@ class BoardImage:
         def score(i: int) -> float:
             t = ts[i]
             th, tw = t.top.shape
-            win = gains[t.v0 - r - v0:t.v0 + th + r - v0, t.u0 - r - u0:t.u0 + tw + r - u0]
+            win = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
+                        t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
             return float(cv2.matchTemplate(win[..., :t.stack.shape[2]], t.stack,
                                            cv2.TM_CCORR).max())
 
@@ -394,22 +403,46 @@ class BoardImage:
         out[v0:v0 + th, u0:u0 + tw] = t.silhouette
         return out
 
-    def fit(self, square: str, color: str, kind: str) -> Located:
-        """Best fit of a `color` `kind` on `square` over shifts and rotations (cached)."""
+    def fit(self, square: str, color: str, kind: str,
+            near: tuple[int, int] | None = None) -> Located:
+        """Best fit of a `color` `kind` on `square` over shifts and rotations (cached). `near`
+        (du, dv): search only config.near_px around it first (where another fit found the
+        piece), and everywhere when the best lies on that search's edge."""
         key = (square, color, kind)
         hit = self._fits.get(key)
         if hit is not None:
             return hit
-        angles = self.model.angles_rad(kind)
-        fits = coarse_to_fine(len(angles), lambda i: self._fit_at(square, color, kind, angles[i]),
-                              lambda loc: loc.gain)
-        best = max(fits, key=lambda loc: loc.gain)
+        r = self.model.shift_px
+        span = (-r, r, -r, r)
+        if near is not None:
+            k = self.model.config.near_px
+            span = (max(-r, near[0] - k), min(r, near[0] + k),
+                    max(-r, near[1] - k), min(r, near[1] + k))
+        best = self._best_turn(square, color, kind, span)
+        if near is not None:
+            lo_u, hi_u, lo_v, hi_v = span
+            du, dv = best.shift_px
+            edge = ((du == lo_u and lo_u > -r) or (du == hi_u and hi_u < r)
+                    or (dv == lo_v and lo_v > -r) or (dv == hi_v and hi_v < r))
+            if edge:
+                best = self._best_turn(square, color, kind, (-r, r, -r, r))
         self._fits[key] = best
         return best
 
-    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float) -> Located:
+    def _best_turn(self, square: str, color: str, kind: str,
+                   span: tuple[int, int, int, int]) -> Located:
+        angles = self.model.angles_rad(kind)
+        fits = coarse_to_fine(len(angles),
+                              lambda i: self._fit_at(square, color, kind, angles[i], span),
+                              lambda loc: loc.gain)
+        return max(fits, key=lambda loc: loc.gain)
+
+    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float,
+                span: tuple[int, int, int, int]) -> Located:
+        """The best shift within span = (du_min, du_max, dv_min, dv_max) at one rotation."""
         t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
+        lo_u, hi_u, lo_v, hi_v = span
         th, tw = t.top.shape
         v0, v1, u0, u1 = self.model.window(square)
         channels = t.stack.shape[2]
@@ -418,14 +451,16 @@ class BoardImage:
             gains = self._gains((slice(v0, v1), slice(u0, u1)), color)
             gains = np.ascontiguousarray(gains[..., :channels])
             self._window_gains[(square, color, channels)] = gains
-        patch = gains[t.v0 - r - v0:t.v0 + th + r - v0, t.u0 - r - u0:t.u0 + tw + r - u0]
+        patch = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
+                      t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
         # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
-        score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR) - self.model.shift_penalty
+        score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR)
+                 - self.model.shift_penalty[lo_v + r:hi_v + r + 1, lo_u + r:hi_u + r + 1]
                  - 1e-3 * angle_rad)
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
         return Located(gain=float(score[iv, iu]),
                        ideal=self.model.ideal(square, kind, angle_rad, color),
-                       shift_px=(int(iu) - r, int(iv) - r), angle_rad=angle_rad)
+                       shift_px=(int(iu) + lo_u, int(iv) + lo_v), angle_rad=angle_rad)
 
     def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
                         dilate_px: int = 2, angle_rad: float = 0.0) -> np.ndarray:
@@ -463,8 +498,11 @@ class BoardImage:
         """The best-explaining piece of `colors` on a square, or None when nothing explains
         enough."""
         best: tuple[Hypothesis, Located] | None = None
+        # The pawn's disc needs no turning: one full search finds the piece, and the other
+        # types are searched around it.
+        near = {c: self.fit(square, c, "pawn").shift_px for c in colors}
         for h in (h for h in HYPOTHESES if h[0] in colors):
-            loc = self.fit(square, *h)
+            loc = self.fit(square, *h, near=near[h[0]])
             if best is None or loc.gain > best[1].gain:
                 best = (h, loc)
         assert best is not None
