@@ -3,9 +3,12 @@ perturbations, desyncs, full-board reads."""
 
 from __future__ import annotations
 
+import math
 import random
+import re
 
 import chess
+import numpy as np
 import pytest
 from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
@@ -26,6 +29,56 @@ def test_look_matches_the_sim() -> None:
     assert look.black_piece == sim_model.BLACK_PIECE_GRAY
     assert look.marker == sim_model.WHITE_MARKER_GRAY == sim_model.BLACK_MARKER_GRAY
     assert look.ambient == sim_model.HEADLIGHT_AMBIENT
+    assert look.table == sim_model.TABLE_GRAY
+    assert sim_model.HEADLIGHT_AMBIENT + sim_model.HEADLIGHT_DIFFUSE == pytest.approx(1.0)
+
+
+def _geoms(kind: str) -> list[dict[str, str]]:
+    """The attributes of the sim's visual geoms of one piece type (its MJCF text)."""
+    return [dict(re.findall(r'(\w+)="([^"]*)"', geom))
+            for geom in sim_model.piece_visual_geoms(kind, "white")]
+
+
+def _nums(text: str) -> list[float]:
+    return [float(v) for v in text.split()]
+
+
+def test_footprints_heights_and_camera_match_the_sim() -> None:
+    """Every value vision assumes about the pieces' shapes and the camera, against the MJCF the
+    sim renders: footprint outlines, heights, the queen's marker, the focal length."""
+    look = vconfig.PieceSetLook()
+    fp = look.footprints
+    for kind in ("pawn", "queen"):
+        body = _geoms(kind)[0]
+        assert body["type"] == "cylinder"
+        radius, half = _nums(body["size"])
+        (disc,) = fp[kind]
+        assert [math.hypot(x, y) for x, y in disc] == pytest.approx([radius] * len(disc))
+        assert 2 * half == pytest.approx(look.heights_m[kind])
+    marker = _geoms("queen")[1]
+    assert marker["material"] == "marker_white"
+    assert _nums(marker["size"])[0] == pytest.approx(look.queen_marker_frac * _nums(
+        _geoms("queen")[0]["size"])[0])
+    for kind in ("rook", "knight", "king"):
+        boxes = _geoms(kind)
+        assert len(boxes) == len(fp[kind])
+        for box, part in zip(boxes, fp[kind], strict=True):
+            assert box["type"] == "box"
+            a, b, half = _nums(box["size"])
+            assert np.array(sorted(part)) == pytest.approx(
+                np.array(sorted([(-a, -b), (a, -b), (a, b), (-a, b)])))
+            assert 2 * half == pytest.approx(look.heights_m[kind])
+    (bishop,) = _geoms("bishop")
+    assert bishop["type"] == "mesh"
+    verts = np.array(_nums(dict(re.findall(r'(\w+)="([^"]*)"', sim_model.bishop_mesh()))[
+        "vertex"])).reshape(-1, 3)
+    base = verts[verts[:, 2] == 0][:, :2]
+    (triangle,) = fp["bishop"]
+    assert np.array(triangle) == pytest.approx(base, abs=1e-12)
+    assert verts[:, 2].max() == pytest.approx(look.heights_m["bishop"])
+    cam = sim_model.CameraConfig()
+    assert vconfig.VisionConfig().focal_px_per_image_px == pytest.approx(
+        cam.focal_px / cam.height_px)
 
 
 def test_calibration_finds_the_plate_corners() -> None:

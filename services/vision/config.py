@@ -1,8 +1,10 @@
 """What vision knows about the cell before it sees an image: the piece set's look and the camera's
 intrinsics. No pose, no positions: those come from the image.
 
-The values describe the same physical set as services/sim/model.py (a test checks they agree);
-vision keeps its own copy because a real camera and board would be described here, not by a sim.
+The values describe the same physical set as services/sim/model.py: tests/test_vision_core.py
+compares every one with the sim (grays, the headlight, footprint outlines and heights against the
+MJCF the sim renders, the queen's marker, the focal length). Vision keeps its own copy because a
+real camera and board would be described here, not by a sim.
 """
 
 from __future__ import annotations
