@@ -30,7 +30,7 @@ def test_look_matches_the_sim() -> None:
     assert look.marker == sim_model.WHITE_MARKER_GRAY == sim_model.BLACK_MARKER_GRAY
     assert look.ambient == sim_model.HEADLIGHT_AMBIENT
     assert look.table == sim_model.TABLE_GRAY
-    assert sim_model.HEADLIGHT_AMBIENT + sim_model.HEADLIGHT_DIFFUSE == pytest.approx(1.0)
+    assert math.isclose(sim_model.HEADLIGHT_AMBIENT + sim_model.HEADLIGHT_DIFFUSE, 1.0)
 
 
 def _geoms(kind: str) -> list[dict[str, str]]:
@@ -171,7 +171,7 @@ def test_special_moves_read_with_a_margin_under_noise() -> None:
     core = VisionCore()
     wrong = []
     weak = []
-    for kind, fen, uci in cases:
+    for _kind, fen, uci in cases:
         scene.reset(fen)
         before = world.render()
         scene.play(chess.Board(fen), chess.Move.from_uci(uci))
