@@ -32,6 +32,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chess
+import cv2
 from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 from services.vision.core import VisionCore
@@ -92,6 +93,7 @@ def main() -> None:
     parser.add_argument("--baseline-plies", type=int, default=150)
     parser.add_argument("--boards", type=int, default=10, help="full-board reads")
     args = parser.parse_args()
+    cv2.setNumThreads(1)  # as the vision service runs
 
     world = make_world(True, seed=args.seed)
     rng = random.Random(args.seed)
@@ -152,26 +154,33 @@ def main() -> None:
     base = baseline_core(args.baseline) if args.baseline else None
     sub = game[:args.baseline_plies]
     timed: dict[str, list[float]] = {"new": [], "baseline": []}
+    cpu: dict[str, list[float]] = {"new": [], "baseline": []}
     wrong_in: dict[str, int] = {"new": 0, "baseline": 0}
     for label, reader in (("new", VisionCore()), ("baseline", base)):
         if reader is None:
             continue
-        for fen, uci, before, after in sub:
-            t0 = time.perf_counter()
-            r = reader.detect_move(fen, before, after)
-            if r.move_uci is not None:
-                b = chess.Board(fen)
-                b.push_uci(r.move_uci)
-                reader.off_centre_after(b.fen())
-            timed[label].append((time.perf_counter() - t0) * 1e3)
-            wrong_in[label] += r.move_uci != uci
-    line = (f"per ply in game order, {len(sub)} plies (detect_move + off-centre report): "
-            f"p50 {statistics.median(timed['new']):.1f} ms, p95 {pct(timed['new'], 0.95):.1f} "
-            f"ms, {wrong_in['new']} misread")
+        for rep in range(2):  # the first pass builds the templates, as a game's first plies do
+            for fen, uci, before, after in sub:
+                t0, c0 = time.perf_counter(), time.process_time()
+                r = reader.detect_move(fen, before, after)
+                if r.move_uci is not None:
+                    b = chess.Board(fen)
+                    b.push_uci(r.move_uci)
+                    reader.off_centre_after(b.fen())
+                if rep == 1:
+                    timed[label].append((time.perf_counter() - t0) * 1e3)
+                    cpu[label].append((time.process_time() - c0) * 1e3)
+                    wrong_in[label] += r.move_uci != uci
+
+    def figures(label: str) -> str:
+        return (f"p50 {statistics.median(timed[label]):.1f} ms (CPU "
+                f"{statistics.median(cpu[label]):.1f} ms), p95 {pct(timed[label], 0.95):.1f} ms, "
+                f"{wrong_in[label]} misread")
+
+    line = (f"per ply in game order, {len(sub)} plies, templates built (detect_move + off-centre "
+            f"report): {figures('new')}")
     if timed["baseline"]:
-        line += (f"; baseline {args.baseline}: p50 {statistics.median(timed['baseline']):.1f} "
-                 f"ms, p95 {pct(timed['baseline'], 0.95):.1f} ms, {wrong_in['baseline']} "
-                 "misread")
+        line += f"; baseline {args.baseline}: {figures('baseline')}"
     print(line)
     if base is not None:
         promo = [(f, u, bf, af) for f, u, bf, af in plies if len(u) == 5][:args.baseline_plies]

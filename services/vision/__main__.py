@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+import cv2
+
 from services.common import bus
 from services.vision.adapter import run
 
@@ -14,6 +16,9 @@ def main() -> None:
     bus.add_bus_arguments(parser)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO)
+    # Vision's images are small: OpenCV's worker threads cost more to wake than they save
+    # (connected components took 2 ms instead of 0.3 ms on a busy 2-core machine).
+    cv2.setNumThreads(1)
     run(bus.options_from_args(args))
 
 
