@@ -6,8 +6,8 @@ move changes both squares visibly); when no legal move passes, all are scored. A
 by how much better its predicted after-board explains the after image than "nothing happened"
 does, summed over the squares the move changes (python-chess's piece maps before and after the
 move: two squares for a normal move or capture, three for en passant, four for castling);
-squares where nothing changed keep the before-image's fits (an unchanged piece's off-centre
-offset is the one measured before). The
+pieces around which nothing changed keep the before-image's fits (an unchanged piece's
+off-centre offset is the one measured before). The
 best move is accepted only when it also explains everything that changed: every piece it puts
 down is seen, every piece it lifts is gone, and no change between the two images lies outside
 the squares it touches. Otherwise the reply is a desync naming the squares where the images
@@ -34,7 +34,7 @@ import numpy as np
 
 from services.common import geometry as g
 from services.common.chess_moves import PIECE_TYPE_NAMES
-from services.vision.squares import SQUARES, BoardImage
+from services.vision.squares import BoardImage
 
 MID_HEIGHT_M = 0.035
 """Height at which a change blob is traced back to its square (about half a piece)."""
@@ -109,12 +109,18 @@ def blob_squares(img: BoardImage, blob: np.ndarray) -> list[str]:
     return sorted(g.FILES[i % 8] + g.RANKS[i // 8] for i in np.nonzero(counts >= 0.25 * total)[0])
 
 
-def touched_squares(before: BoardImage, after: BoardImage, change: np.ndarray) -> set[str]:
-    """Squares whose reach (the window a piece standing on them can cover) holds at least half
-    a minimum change area of changed pixels."""
+def changed_pixels(before: BoardImage, change: np.ndarray) -> np.ndarray:
+    """Where the two images differ by more than the config's threshold (specks opened away)."""
     config = before.model.config
-    diff = cv2.morphologyEx((change > config.change_threshold).astype(np.uint8), cv2.MORPH_OPEN,
-                            np.ones((2, 2), np.uint8))
+    out: np.ndarray = cv2.morphologyEx((change > config.change_threshold).astype(np.uint8),
+                                       cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    return out
+
+
+def touched_squares(before: BoardImage, diff: np.ndarray) -> set[str]:
+    """Squares whose reach (the window a piece standing on them can cover) holds at least half
+    a minimum change area of changed pixels (`diff`, from changed_pixels)."""
+    config = before.model.config
     integral = cv2.integral(diff)
     need = 0.5 * config.min_change_area_frac * config.px_per_square ** 2
     out = set()
@@ -151,8 +157,9 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     config = before.model.config
     board = chess.Board(fen_before)
     change = np.abs(after.normalized - before.normalized)
-    touched = touched_squares(before, after, change)
-    after.adopt_fits(before, set(SQUARES) - touched)
+    diff = changed_pixels(before, change)
+    touched = touched_squares(before, diff)
+    after.adopt_fits(before, diff.astype(bool))
     legal = list(board.legal_moves)
     candidates = [m for m in legal if chess.square_name(m.from_square) in touched
                   and chess.square_name(m.to_square) in touched] or legal
@@ -164,12 +171,15 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
         scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
                                  for s, (b, a) in ch.items())
     min_area = int(config.min_change_area_frac * config.px_per_square ** 2)
-    all_blobs = change_blobs(before, after, min_area, config.change_threshold)
-    changed = sorted({s for blob in all_blobs for s in blob_squares(after, blob)})
+
+    def changed() -> list[str]:
+        """Squares where the images changed (only a desync names them)."""
+        blobs = change_blobs(before, after, min_area, config.change_threshold)
+        return sorted({s for blob in blobs for s in blob_squares(after, blob)})
 
     def desync(reason: str, best: str | None = None, runner: str | None = None
                ) -> MoveResult:
-        return MoveResult(None, 0.0, best, 0.0, tuple(changed), reason, scores, change)
+        return MoveResult(None, 0.0, best, 0.0, tuple(changed()), reason, scores, change)
 
     if not scores:
         return desync("no legal move in the position")
@@ -181,6 +191,9 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     others = [u for u in ranked[1:] if u[:4] != best[:4]]
     s2 = scores[others[0]] if others else 0.0
     runner = others[0] if others else None
+    if s1 <= 0:
+        return desync("nothing changed that a legal move explains" if changed()
+                      else "no change between the images", best)
     type_margin: tuple[float, str] | None = None
     if len(best) == 5:
         board_after = board.copy(stack=False)
@@ -195,9 +208,6 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
                            best[:4] + letter[kinds[1][0]])
         else:
             type_margin = (0.0, best[:4] + letter[kinds[1][0]])
-    if s1 <= 0:
-        return desync("nothing changed that a legal move explains" if changed
-                      else "no change between the images", best)
     # Does the best move explain everything?
     bad: list[str] = []
     explained = np.zeros(change.shape, bool)

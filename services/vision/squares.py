@@ -340,14 +340,20 @@ class BoardImage:
                           w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
                           empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
 
-    def adopt_fits(self, earlier: BoardImage, squares: set[str]) -> None:
-        """Take over `earlier`'s fits on `squares`: where nothing changed between two images of
-        one calibration, the pieces stand where they stood."""
+    def adopt_fits(self, earlier: BoardImage, changed: np.ndarray) -> None:
+        """Take over `earlier`'s fits whose whole window (template at its fitted shift, grown by
+        2 px) holds no changed pixel: where nothing changed between two images of one
+        calibration, the pieces stand where they stood."""
         if earlier.model is not self.model:
             return
         for key, loc in earlier._fits.items():
-            if key[0] in squares:
-                self._fits.setdefault(key, loc)
+            if key in self._fits:
+                continue
+            t = self.model.template(key[0], key[2], loc.angle_rad)
+            th, tw = t.top.shape
+            v0, u0 = t.v0 + loc.shift_px[1] - 2, t.u0 + loc.shift_px[0] - 2
+            if not changed[max(v0, 0):v0 + th + 4, max(u0, 0):u0 + tw + 4].any():
+                self._fits[key] = loc
 
     def explain(self, square: str, color: str, kind: str,
                 weight: np.ndarray | None = None, cap: float | None = None,
