@@ -246,3 +246,30 @@ def test_full_board_read_is_exact(perturbed: bool) -> None:
         if placement != fen.split(" ")[0]:
             wrong.append((fen, placement))
     assert wrong == []
+
+
+@pytest.mark.parametrize("light", [0.8, 1.2])
+def test_reads_under_a_dim_and_a_bright_light(light: float) -> None:
+    """Board reads and a promotion read stay exact when the whole light is 20 % off: under a
+    bright light white tops saturate at 255, and vision predicts them as the sensor shows them.
+    (The World has no option for a steady light change: the headlight is set directly.)"""
+    world = make_world(False, seed=2)
+    headlight = world.model.vis.headlight
+    headlight.ambient[:] = sim_model.HEADLIGHT_AMBIENT * light
+    headlight.diffuse[:] = sim_model.HEADLIGHT_DIFFUSE * light
+    scene = Scene(world, random.Random(3), OFFSET_M)
+    core = VisionCore()
+    wrong = []
+    for fen in random_positions(3, seed=5):
+        scene.reset(fen)
+        placement = core.read_board(world.render())
+        if placement != fen.split(" ")[0]:
+            wrong.append((fen, placement))
+    assert wrong == []
+    fen = "8/1P4k1/8/8/8/8/6K1/8 w - - 0 1"
+    scene.reset(fen)
+    before = world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("b7b8n"))
+    result = core.detect_move(fen, before, world.render())
+    assert result.move_uci == "b7b8n", result.reason
+    assert result.confidence >= 0.1

@@ -20,6 +20,11 @@ That gain decides whether a piece is there and its colour. The type is chosen by
 allowed any shade the headlight can give them at that square (a black bishop's dark walls then
 count as much as a pawn's dark top would), and the pixels of the neighbours' fitted pieces left
 out (a bigger footprint shifted toward a leaning neighbour would otherwise claim its top).
+
+Cost: templates are built once per calibration and kept; a fit is one multi-channel
+matchTemplate per rotation on gains computed once per square window; rotations are searched
+coarse to fine; fits are cached per image and carried over to the next image where nothing
+changed around the piece.
 """
 
 from __future__ import annotations
@@ -134,7 +139,7 @@ class PieceModel:
         """Every 4th pixel of each mask: their medians are the gray levels (a quarter of the
         work, the same levels to well under a gray level)."""
         self._templates: dict[tuple[str, str, float], Template] = {}
-        self._ideals: dict[tuple[str, str, float, str], float] = {}
+        self._ideals: dict[tuple[str, str, float, float, float, float], float] = {}
         self._windows: dict[str, tuple[int, int, int, int]] = {}
         r = self.shift_px
         dv, du = np.mgrid[-r:r + 1, -r:r + 1]
@@ -251,10 +256,13 @@ class PieceModel:
             self._windows[square] = hit
         return hit
 
-    def ideal(self, square: str, kind: str, angle_rad: float, color: str) -> float:
-        """What a `color` `kind`'s fit gain would be on a perfect image (cached: it depends on
-        the empty board and the template only)."""
-        key = (square, kind, round(angle_rad, 6), color)
+    def ideal(self, square: str, kind: str, angle_rad: float,
+              values: tuple[float, float, float]) -> float:
+        """What the fit gain of a piece showing `values` (top, marker, walls: values(), as the
+        image can show them) would be on a perfect image (cached: it depends on the empty board
+        and the template only)."""
+        key = (square, kind, round(angle_rad, 6), round(values[0], 3), round(values[1], 3),
+               round(values[2], 3))
         hit = self._ideals.get(key)
         if hit is not None:
             return hit
@@ -263,7 +271,7 @@ class PieceModel:
         e = self.empty[t.v0:t.v0 + th, t.u0:t.u0 + tw]
         c2 = self.config.loss_cap ** 2
         total = 0.0
-        for mask, v, w in zip((t.top, t.marker, t.side), self.values(color),
+        for mask, v, w in zip((t.top, t.marker, t.side), values,
                               (1.0, 1.0, self.config.side_weight), strict=True):
             total += w * float(np.sum(mask * np.minimum((v - e) ** 2, c2)))
         self._ideals[key] = total
@@ -327,13 +335,18 @@ class BoardImage:
         dark, light = self.levels
         return float(np.clip(value, -dark / (light - dark), (255.0 - dark) / (light - dark)))
 
+    def seen_values(self, color: str) -> tuple[float, float, float]:
+        """PieceModel.values as this image can show them (seen)."""
+        vt, vm, vs = self.model.values(color)
+        return self.seen(vt), self.seen(vm), self.seen(vs)
+
     def _gains(self, sl: tuple[slice, slice], color: str) -> np.ndarray:
         """Per-pixel gains of a `color` piece's top, marker and (weighted) walls over the empty
         board in a window, as one 3-channel image (top, walls, marker: Template.stack's
         order)."""
         c2 = self.model.config.loss_cap ** 2
         n, e = self.normalized[sl], self.model.empty[sl]
-        vt, vm, vs = (self.seen(v) for v in self.model.values(color))
+        vt, vm, vs = self.seen_values(color)
         empty_loss = np.minimum((n - e) ** 2, c2)
         w = self.model.config.side_weight
         return np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
@@ -465,7 +478,7 @@ class BoardImage:
                  - 1e-3 * angle_rad)
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
         return Located(gain=float(score[iv, iu]),
-                       ideal=self.model.ideal(square, kind, angle_rad, color),
+                       ideal=self.model.ideal(square, kind, angle_rad, self.seen_values(color)),
                        shift_px=(int(iu) + lo_u, int(iv) + lo_v), angle_rad=angle_rad)
 
     def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
@@ -489,8 +502,12 @@ class BoardImage:
         neighbour's leaning top can add a square here, never take one away)."""
         need = self.model.config.screen_px
         n = self.normalized
-        bright = cv2.integral((n > 1.5).astype(np.uint8))
-        dark = cv2.integral((n < -0.5).astype(np.uint8))
+        white_top = self.seen(self.model.values("white")[0])
+        black_top = self.seen(self.model.values("black")[0])
+        # Halfway between a square and a piece's top (as the sensor shows it: a white top
+        # under a bright light saturates well below its albedo).
+        bright = cv2.integral((n > 0.5 * (1.0 + white_top)).astype(np.uint8))
+        dark = cv2.integral((n < 0.5 * black_top).astype(np.uint8))
         out: dict[str, tuple[str, ...]] = {}
         for sq, (v0, v1, u0, u1) in self.model.square_px.items():
             colors = tuple(c for c, m in (("white", bright), ("black", dark))
