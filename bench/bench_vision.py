@@ -200,25 +200,29 @@ def main() -> None:
     # Full-board reads: fresh positions from the random plies' after-boards.
     reads: list[float] = []
     base_reads: list[float] = []
+    reads_cpu: list[float] = []
+    base_cpu: list[float] = []
     wrong = base_bad = 0
     for fen, uci, _before, after in plies[:args.boards]:
         board = chess.Board(fen)
         board.push_uci(uci)
         want = board.board_fen()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         got = core.read_board(after)
         reads.append((time.perf_counter() - t0) * 1e3)
+        reads_cpu.append((time.process_time() - c0) * 1e3)
         wrong += got != want
         if base is not None:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             got_b = base.read_board(after)
             base_reads.append((time.perf_counter() - t0) * 1e3)
+            base_cpu.append((time.process_time() - c0) * 1e3)
             base_bad += got_b != want
-    line = (f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms, "
-            f"{wrong} wrong")
+    line = (f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms (CPU "
+            f"{statistics.median(reads_cpu):.0f} ms), {wrong} wrong")
     if base_reads:
-        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms, "
-                 f"{base_bad} wrong")
+        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms (CPU "
+                 f"{statistics.median(base_cpu):.0f} ms), {base_bad} wrong")
     print(line)
 
 
