@@ -11,6 +11,7 @@
 #       --allow-remote: the robot may be off loopback; --local-host ADDR: the local address
 #       the gateway sends from (default 127.0.0.1; for a remote robot, this host's address)
 #   deploy/run_all.sh --serve --dialect paper   the UDP gateway answers Table 3 only
+#   deploy/run_all.sh --clean-camera       sim images without sensor noise and lighting change
 #   deploy/run_all.sh --engine-white /usr/games/toga2 --engine-black stockfish
 # Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
 # A wrong option is one line and exit 2 before anything starts; an existing game directory is
@@ -46,10 +47,11 @@ robot=""
 dialect=""
 allow_remote=0
 local_host=127.0.0.1
+sim_camera=""
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
-        --bus|--out|--resume|--seed|--realtime|--engine|--engine-white|--engine-black|--robot|--pgn-in|--zenoh-config)
+        --bus|--out|--resume|--seed|--realtime|--engine|--engine-white|--engine-black|--robot|--pgn-in|--zenoh-config|--dialect|--local-host)
             need_value "$@" ;;
     esac
     case "$1" in
@@ -64,9 +66,10 @@ while [ $# -gt 0 ]; do
         --pgn-in|--zenoh-config) conductor_args+=("$1" "$(from_caller "$2")"); shift 2 ;;
         --serve) serve=1; shift ;;
         --robot) robot="$2"; conductor_args+=(--robot-url "$2"); shift 2 ;;
-        --dialect) need_value "$@"; dialect="$2"; shift 2 ;;
+        --dialect) dialect="$2"; shift 2 ;;
         --allow-remote) allow_remote=1; shift ;;
-        --local-host) need_value "$@"; local_host="$2"; shift 2 ;;
+        --local-host) local_host="$2"; shift 2 ;;
+        --clean-camera) sim_camera=" --noise-std 0 --lighting-jitter 0"; shift ;;
         -h|--help)
             # No set-up for help: the header, then the conductor's options when installed.
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
@@ -170,7 +173,7 @@ trap 'exit 130' INT TERM
 # Every service runs under the supervisor, which restarts one that dies (issue 8).
 services=(
     "router|-m services.router --listen $bus_endpoint"
-    "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime"
+    "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime$sim_camera"
     "vision|-m services.vision --bus $bus_endpoint"
     "planner|-m services.planner --bus $bus_endpoint"
     "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}${engine_white:+ --engine-white $(printf %q "$engine_white")}${engine_black:+ --engine-black $(printf %q "$engine_black")}"

@@ -3,11 +3,14 @@ perturbations, desyncs, full-board reads."""
 
 from __future__ import annotations
 
+import math
 import random
+import re
 
 import chess
+import numpy as np
 import pytest
-from vision_scenes import Scene, make_world, random_game_plies
+from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 from services.sim import model as sim_model
 from services.vision import config as vconfig
@@ -26,6 +29,56 @@ def test_look_matches_the_sim() -> None:
     assert look.black_piece == sim_model.BLACK_PIECE_GRAY
     assert look.marker == sim_model.WHITE_MARKER_GRAY == sim_model.BLACK_MARKER_GRAY
     assert look.ambient == sim_model.HEADLIGHT_AMBIENT
+    assert look.table == sim_model.TABLE_GRAY
+    assert math.isclose(sim_model.HEADLIGHT_AMBIENT + sim_model.HEADLIGHT_DIFFUSE, 1.0)
+
+
+def _geoms(kind: str) -> list[dict[str, str]]:
+    """The attributes of the sim's visual geoms of one piece type (its MJCF text)."""
+    return [dict(re.findall(r'(\w+)="([^"]*)"', geom))
+            for geom in sim_model.piece_visual_geoms(kind, "white")]
+
+
+def _nums(text: str) -> list[float]:
+    return [float(v) for v in text.split()]
+
+
+def test_footprints_heights_and_camera_match_the_sim() -> None:
+    """Every value vision assumes about the pieces' shapes and the camera, against the MJCF the
+    sim renders: footprint outlines, heights, the queen's marker, the focal length."""
+    look = vconfig.PieceSetLook()
+    fp = look.footprints
+    for kind in ("pawn", "queen"):
+        body = _geoms(kind)[0]
+        assert body["type"] == "cylinder"
+        radius, half = _nums(body["size"])
+        (disc,) = fp[kind]
+        assert [math.hypot(x, y) for x, y in disc] == pytest.approx([radius] * len(disc))
+        assert 2 * half == pytest.approx(look.heights_m[kind])
+    marker = _geoms("queen")[1]
+    assert marker["material"] == "marker_white"
+    assert _nums(marker["size"])[0] == pytest.approx(look.queen_marker_frac * _nums(
+        _geoms("queen")[0]["size"])[0])
+    for kind in ("rook", "knight", "king"):
+        boxes = _geoms(kind)
+        assert len(boxes) == len(fp[kind])
+        for box, part in zip(boxes, fp[kind], strict=True):
+            assert box["type"] == "box"
+            a, b, half = _nums(box["size"])
+            assert np.array(sorted(part)) == pytest.approx(
+                np.array(sorted([(-a, -b), (a, -b), (a, b), (-a, b)])))
+            assert 2 * half == pytest.approx(look.heights_m[kind])
+    (bishop,) = _geoms("bishop")
+    assert bishop["type"] == "mesh"
+    verts = np.array(_nums(dict(re.findall(r'(\w+)="([^"]*)"', sim_model.bishop_mesh()))[
+        "vertex"])).reshape(-1, 3)
+    base = verts[verts[:, 2] == 0][:, :2]
+    (triangle,) = fp["bishop"]
+    assert np.array(triangle) == pytest.approx(base, abs=1e-12)
+    assert verts[:, 2].max() == pytest.approx(look.heights_m["bishop"])
+    cam = sim_model.CameraConfig()
+    assert vconfig.VisionConfig().focal_px_per_image_px == pytest.approx(
+        cam.focal_px / cam.height_px)
 
 
 def test_calibration_finds_the_plate_corners() -> None:
@@ -84,6 +137,51 @@ def test_random_games_read_without_error(perturbed: bool) -> None:
             errors.append((ply.fen_before, ply.move.uci(), result.move_uci, result.reason))
     assert count == 210
     assert errors == []
+
+
+def special_subset() -> list[tuple[str, str, str]]:
+    """Every promotion piece on every promotion square as a push, captures onto the four
+    corners, both castlings for both colours, en passant for both colours."""
+    out: list[tuple[str, str, str]] = []
+    seen: set[tuple[str, str]] = set()
+    for kind, fen, uci in special_cases(seed=21, per_kind=1):
+        corner = uci[2:4] in ("a8", "h8", "a1", "h1")
+        push = uci[0] == uci[2]
+        key = (kind, uci)
+        if key in seen or (kind.startswith("promotion") and not (push or corner)):
+            continue
+        if kind == "en passant" and uci[0] not in "ah":
+            continue
+        seen.add(key)
+        out.append((kind, fen, uci))
+    return out
+
+
+def test_special_moves_read_with_a_margin_under_noise() -> None:
+    """Promotions (every piece, every square), castlings and en passant, with noise, lighting
+    change, a displaced camera and pieces off centre at any turn: every read right, and the
+    piece type of a promotion chosen by a clear margin over the next type."""
+    cases = special_subset()
+    kinds = {k for k, _, _ in cases}
+    assert kinds == {"promotion q", "promotion r", "promotion b", "promotion n", "castling",
+                     "en passant"}
+    assert sum(k == "castling" for k, _, _ in cases) == 4
+    world = make_world(True, seed=8)
+    scene = Scene(world, random.Random(6), OFFSET_M)
+    core = VisionCore()
+    wrong = []
+    weak = []
+    for _kind, fen, uci in cases:
+        scene.reset(fen)
+        before = world.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        result = core.detect_move(fen, before, world.render())
+        if result.move_uci != uci:
+            wrong.append((fen, uci, result.move_uci, result.reason))
+        elif result.confidence < 0.1:
+            weak.append((fen, uci, round(result.confidence, 3), result.runner_up_uci))
+    assert wrong == []
+    assert weak == []
 
 
 def test_illegal_move_is_a_desync_naming_its_squares() -> None:
@@ -148,3 +246,30 @@ def test_full_board_read_is_exact(perturbed: bool) -> None:
         if placement != fen.split(" ")[0]:
             wrong.append((fen, placement))
     assert wrong == []
+
+
+@pytest.mark.parametrize("light", [0.8, 1.2])
+def test_reads_under_a_dim_and_a_bright_light(light: float) -> None:
+    """Board reads and a promotion read stay exact when the whole light is 20 % off: under a
+    bright light white tops saturate at 255, and vision predicts them as the sensor shows them.
+    (The World has no option for a steady light change: the headlight is set directly.)"""
+    world = make_world(False, seed=2)
+    headlight = world.model.vis.headlight
+    headlight.ambient[:] = sim_model.HEADLIGHT_AMBIENT * light
+    headlight.diffuse[:] = sim_model.HEADLIGHT_DIFFUSE * light
+    scene = Scene(world, random.Random(3), OFFSET_M)
+    core = VisionCore()
+    wrong = []
+    for fen in random_positions(3, seed=5):
+        scene.reset(fen)
+        placement = core.read_board(world.render())
+        if placement != fen.split(" ")[0]:
+            wrong.append((fen, placement))
+    assert wrong == []
+    fen = "8/1P4k1/8/8/8/8/6K1/8 w - - 0 1"
+    scene.reset(fen)
+    before = world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("b7b8n"))
+    result = core.detect_move(fen, before, world.render())
+    assert result.move_uci == "b7b8n", result.reason
+    assert result.confidence >= 0.1

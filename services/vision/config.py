@@ -1,8 +1,10 @@
 """What vision knows about the cell before it sees an image: the piece set's look and the camera's
 intrinsics. No pose, no positions: those come from the image.
 
-The values describe the same physical set as services/sim/model.py (a test checks they agree);
-vision keeps its own copy because a real camera and board would be described here, not by a sim.
+The values describe the same physical set as services/sim/model.py: tests/test_vision_core.py
+compares every one with the sim (grays, the headlight, footprint outlines and heights against the
+MJCF the sim renders, the queen's marker, the focal length). Vision keeps its own copy because a
+real camera and board would be described here, not by a sim.
 """
 
 from __future__ import annotations
@@ -85,10 +87,19 @@ class VisionConfig:
     """Pieces are searched up to this far from their square centre (8 mm allowed off centre)."""
     loss_cap: float = 1.0
     """Robust per-pixel loss cap, normalized units (one light/dark contrast)."""
+    type_loss_cap: float = 0.2
+    """Per-pixel loss cap when a promotion's piece type is chosen: tight, so every pixel counts
+    as matched or not (a black top is 0.2 lighter than its walls; noise is about 0.05)."""
     side_weight: float = 0.5
     """Weight of the piece's side walls (their shade varies with the view angle)."""
     present_frac: float = 0.45
     """A piece is there when it explains at least this share of its ideal gain."""
+    screen_px: int = 12
+    """A full-board read fits pieces only on squares with at least this many pixels brighter
+    than a light square or darker than a dark one (the smallest top covers about 110)."""
+    near_px: int = 4
+    """A full-board read compares the types within this many canonical pixels (6.5 mm) of where
+    the first pass's best fit found the piece: the piece is there, whatever its type."""
     change_threshold: float = 0.5
     """Before/after pixel difference (normalized) that counts as a change."""
     min_change_area_frac: float = 0.05

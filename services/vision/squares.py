@@ -20,12 +20,19 @@ That gain decides whether a piece is there and its colour. The type is chosen by
 allowed any shade the headlight can give them at that square (a black bishop's dark walls then
 count as much as a pawn's dark top would), and the pixels of the neighbours' fitted pieces left
 out (a bigger footprint shifted toward a leaning neighbour would otherwise claim its top).
+
+Cost: templates are built once per calibration and kept; a fit is one multi-channel
+matchTemplate per rotation on gains computed once per square window; rotations are searched
+coarse to fine; fits are cached per image and carried over to the next image where nothing
+changed around the piece.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -39,6 +46,23 @@ SQUARES: tuple[str, ...] = tuple(f + r for r in g.RANKS for f in g.FILES)
 Hypothesis = tuple[str, str]
 """(colour, type) of a piece."""
 HYPOTHESES: tuple[Hypothesis, ...] = tuple((c, t) for c in g.COLORS for t in g.PIECE_TYPES)
+
+
+T = TypeVar("T")
+
+
+def coarse_to_fine(n: int, evaluate: Callable[[int], T], key: Callable[[T], float]) -> list[T]:
+    """Evaluate every other one of n rotations (a period's steps, cyclic), then the two beside
+    the best of those: a fit's score changes smoothly with the turn, so the best of all n is
+    found with about half the work."""
+    if n <= 3:
+        return [evaluate(i) for i in range(n)]
+    done = {i: evaluate(i) for i in range(0, n, 2)}
+    best = max(done, key=lambda i: key(done[i]))
+    for i in ((best - 1) % n, (best + 1) % n):
+        if i not in done:
+            done[i] = evaluate(i)
+    return list(done.values())
 
 
 @dataclass(frozen=True)
@@ -55,6 +79,9 @@ class Template:
     """Marker disc on the top (queen), zeros otherwise."""
     side: np.ndarray
     """Side walls: silhouette minus top."""
+    stack: np.ndarray
+    """top, side (and marker, where there is one) as one multi-channel array: one
+    matchTemplate call scores them all."""
 
     @property
     def silhouette(self) -> np.ndarray:
@@ -107,7 +134,39 @@ class PieceModel:
         self.shift_px = int(np.ceil(config.shift_m / cal.m_per_px))
         self.empty = _empty_board(cal, config)
         self.light_mask, self.dark_mask = self._square_masks()
+        self.light_sample = np.flatnonzero(self.light_mask)[::4]
+        self.dark_sample = np.flatnonzero(self.dark_mask)[::4]
+        """Every 4th pixel of each mask: their medians are the gray levels (a quarter of the
+        work, the same levels to well under a gray level)."""
         self._templates: dict[tuple[str, str, float], Template] = {}
+        self._ideals: dict[tuple[str, str, float, float, float, float], float] = {}
+        self._windows: dict[str, tuple[int, int, int, int]] = {}
+        r = self.shift_px
+        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
+        self.shift_penalty = (1e-3 * (np.abs(du) + np.abs(dv))).astype(np.float32)
+        """Prefers the centred fit among equals: a tiny penalty per pixel of shift."""
+        self.square_px = {sq: self._square_px(sq) for sq in SQUARES}
+        """Square -> (v0, v1, u0, u1): its own area in the canonical image."""
+        self.reach = {sq: self._reach(sq) for sq in SQUARES}
+        """Square -> (v0, v1, u0, u1): canonical window any piece standing on it can touch."""
+
+    def _square_px(self, square: str) -> tuple[int, int, int, int]:
+        cx, cy = g.square_center(square)
+        h = g.SQUARE_M / 2
+        u, v = self.cal.board_to_canonical(np.array([cx - h, cx + h]), np.array([cy + h, cy - h]))
+        return (round(v[0].item()), round(v[1].item()), round(u[0].item()), round(u[1].item()))
+
+    def _reach(self, square: str) -> tuple[int, int, int, int]:
+        """The square grown by the search shift, seen at the board and at the tallest top."""
+        cx, cy = g.square_center(square)
+        half = g.SQUARE_M / 2 + self.config.shift_m
+        xs = np.array([cx - half, cx + half, cx + half, cx - half] * 2)
+        ys = np.array([cy - half, cy - half, cy + half, cy + half] * 2)
+        zs = np.array([0.0] * 4 + [g.TALLEST_PIECE_M] * 4)
+        u, v = self.cal.board_to_canonical(xs, ys, zs)
+        n = self.cal.size_px
+        return (max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, n),
+                max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, n))
 
     def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixels well inside light / dark squares (for the gray-level normalization)."""
@@ -162,9 +221,11 @@ class PieceModel:
             ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
             mu, mv = self.cal.board_to_canonical(cx + r * np.cos(ang), cy + r * np.sin(ang), h)
             marker = np.minimum(_raster([np.stack([mu, mv], axis=1)], u0, v0, shape), top_cov)
-        t = Template(u0=u0, v0=v0, top=(top_cov - marker).astype(np.float32),
-                     marker=marker.astype(np.float32),
-                     side=np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32))
+        top = (top_cov - marker).astype(np.float32)
+        side = np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32)
+        t = Template(u0=u0, v0=v0, top=top, marker=marker.astype(np.float32), side=side,
+                     stack=np.ascontiguousarray(np.dstack([top, side, marker] if marker.any()
+                                                          else [top, side]), np.float32))
         self._templates[key] = t
         return t
 
@@ -182,6 +243,39 @@ class PieceModel:
         cos_max = reach / math.hypot(reach, drop)
         lit = look.ambient + (1.0 - look.ambient) * cos_max
         return look.normalized(albedo * look.ambient), look.normalized(albedo * lit)
+
+    def window(self, square: str) -> tuple[int, int, int, int]:
+        """(v0, v1, u0, u1): the canonical window every fit on `square` reads (all types, all
+        rotations, all shifts), so that its gains are computed once (cached)."""
+        hit = self._windows.get(square)
+        if hit is None:
+            r = self.shift_px
+            ts = [self.template(square, k, a) for k in g.PIECE_TYPES for a in self.angles_rad(k)]
+            hit = (min(t.v0 for t in ts) - r, max(t.v0 + t.top.shape[0] for t in ts) + r,
+                   min(t.u0 for t in ts) - r, max(t.u0 + t.top.shape[1] for t in ts) + r)
+            self._windows[square] = hit
+        return hit
+
+    def ideal(self, square: str, kind: str, angle_rad: float,
+              values: tuple[float, float, float]) -> float:
+        """What the fit gain of a piece showing `values` (top, marker, walls: values(), as the
+        image can show them) would be on a perfect image (cached: it depends on the empty board
+        and the template only)."""
+        key = (square, kind, round(angle_rad, 6), round(values[0], 3), round(values[1], 3),
+               round(values[2], 3))
+        hit = self._ideals.get(key)
+        if hit is not None:
+            return hit
+        t = self.template(square, kind, angle_rad)
+        th, tw = t.top.shape
+        e = self.empty[t.v0:t.v0 + th, t.u0:t.u0 + tw]
+        c2 = self.config.loss_cap ** 2
+        total = 0.0
+        for mask, v, w in zip((t.top, t.marker, t.side), values,
+                              (1.0, 1.0, self.config.side_weight), strict=True):
+            total += w * float(np.sum(mask * np.minimum((v - e) ** 2, c2)))
+        self._ideals[key] = total
+        return total
 
     def values(self, color: str) -> tuple[float, float, float]:
         """Predicted normalized gray of a piece's top, marker and side walls."""
@@ -221,57 +315,103 @@ class BoardImage:
     """Dark square = 0, light square = 1."""
     levels: tuple[float, float]
     """Measured (dark, light) square gray."""
-    _gains: dict[float, np.ndarray] = field(default_factory=dict)
     _fits: dict[tuple[str, str, str], Located] = field(default_factory=dict)
-    _ideal: dict[float, np.ndarray] = field(default_factory=dict)
+    _window_gains: dict[tuple[str, str, int], np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_canonical(cls, model: PieceModel, canonical: np.ndarray) -> BoardImage:
         """Normalize a warped image by its own light and dark squares."""
-        dark = float(np.median(canonical[model.dark_mask]))
-        light = float(np.median(canonical[model.light_mask]))
+        flat = canonical.ravel()
+        dark = float(np.median(flat[model.dark_sample]))
+        light = float(np.median(flat[model.light_sample]))
         if light - dark < 10.0:
             raise ValueError(f"no light/dark square contrast (dark {dark:.0f}, light {light:.0f})")
         norm = ((canonical - dark) / (light - dark)).astype(np.float32)
         return cls(model=model, canonical=canonical, normalized=norm, levels=(dark, light))
 
-    def _gain_map(self, v: float) -> np.ndarray:
-        key = round(v, 4)
-        m = self._gains.get(key)
-        if m is None:
-            c2 = self.model.config.loss_cap ** 2
-            n, e = self.normalized, self.model.empty
-            m = (np.minimum((n - e) ** 2, c2) - np.minimum((n - v) ** 2, c2)).astype(np.float32)
-            self._gains[key] = m
-        return m
+    def seen(self, value: float) -> float:
+        """A predicted normalized gray as this image can show it: the sensor clips at 0 and 255
+        (a white top under a brighter light saturates)."""
+        dark, light = self.levels
+        return float(np.clip(value, -dark / (light - dark), (255.0 - dark) / (light - dark)))
+
+    def seen_values(self, color: str) -> tuple[float, float, float]:
+        """PieceModel.values as this image can show them (seen)."""
+        vt, vm, vs = self.model.values(color)
+        return self.seen(vt), self.seen(vm), self.seen(vs)
+
+    def _gains(self, sl: tuple[slice, slice], color: str) -> np.ndarray:
+        """Per-pixel gains of a `color` piece's top, marker and (weighted) walls over the empty
+        board in a window, as one 3-channel image (top, walls, marker: Template.stack's
+        order)."""
+        c2 = self.model.config.loss_cap ** 2
+        n, e = self.normalized[sl], self.model.empty[sl]
+        vt, vm, vs = self.seen_values(color)
+        empty_loss = np.minimum((n - e) ** 2, c2)
+        w = self.model.config.side_weight
+        return np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
+                          w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
+                          empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
+
+    def adopt_fits(self, earlier: BoardImage, changed: np.ndarray) -> None:
+        """Take over `earlier`'s fits whose whole window (template at its fitted shift, grown by
+        2 px) holds no changed pixel: where nothing changed between two images of one
+        calibration, the pieces stand where they stood."""
+        if earlier.model is not self.model:
+            return
+        for key, loc in earlier._fits.items():
+            if key in self._fits:
+                continue
+            t = self.model.template(key[0], key[2], loc.angle_rad)
+            th, tw = t.top.shape
+            v0, u0 = t.v0 + loc.shift_px[1] - 2, t.u0 + loc.shift_px[0] - 2
+            if not changed[max(v0, 0):v0 + th + 4, max(u0, 0):u0 + tw + 4].any():
+                self._fits[key] = loc
 
     def explain(self, square: str, color: str, kind: str,
-                weight: np.ndarray | None = None) -> float:
+                weight: np.ndarray | None = None, cap: float | None = None,
+                near: tuple[int, int] | None = None) -> float:
         """How much better a `color` `kind` explains its whole window than the empty board does,
         every pixel counted once: top and marker at their albedo, walls anywhere in their
         possible shade range (wall_range), best over shifts and rotations. `weight` (canonical,
-        0..1) discounts pixels already explained by other pieces."""
+        0..1) discounts pixels already explained by other pieces; `cap` replaces the config's
+        per-pixel loss cap; `near` (du, dv) limits the shifts to config.near_px around it (where
+        another type's fit already found the piece)."""
         r = self.model.shift_px
-        vt, vm, _ = self.model.values(color)
-        lo, hi = self.model.wall_range(color, square, kind)
-        c2 = self.model.config.loss_cap ** 2
-        best = -np.inf
-        for angle in self.model.angles_rad(kind):
-            t = self.model.template(square, kind, angle)
+        lo_v = lo_u = -r
+        hi_v = hi_u = r
+        if near is not None:
+            k = self.model.config.near_px
+            lo_u, hi_u = max(-r, near[0] - k), min(r, near[0] + k)
+            lo_v, hi_v = max(-r, near[1] - k), min(r, near[1] + k)
+        lo, hi = (self.seen(v) for v in self.model.wall_range(color, square, kind))
+        vt, vm, _ = (self.seen(v) for v in self.model.values(color))
+        c2 = (self.model.config.loss_cap if cap is None else cap) ** 2
+        # One window around every rotation of the template: gains computed once.
+        ts = [self.model.template(square, kind, a) for a in self.model.angles_rad(kind)]
+        v0 = min(t.v0 for t in ts) - r
+        u0 = min(t.u0 for t in ts) - r
+        v1 = max(t.v0 + t.top.shape[0] for t in ts) + r
+        u1 = max(t.u0 + t.top.shape[1] for t in ts) + r
+        sl = (slice(v0, v1), slice(u0, u1))
+        n, e = self.normalized[sl], self.model.empty[sl]
+        d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
+        empty_loss = np.minimum((n - e) ** 2, c2)
+        gains = np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
+                           empty_loss - np.minimum(d ** 2, c2),
+                           empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
+        if weight is not None:
+            gains *= weight[sl][..., None]
+
+        def score(i: int) -> float:
+            t = ts[i]
             th, tw = t.top.shape
-            sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
-            n, e = self.normalized[sl], self.model.empty[sl]
-            d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
-            walls = (np.minimum((n - e) ** 2, c2) - np.minimum(d ** 2, c2)).astype(np.float32)
-            score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
-            for mask, gains in ((t.top, self._gain_map(vt)[sl]), (t.marker, self._gain_map(vm)[sl]),
-                                (t.side, walls)):
-                if mask.any():
-                    if weight is not None:
-                        gains = gains * weight[sl]
-                    score += cv2.matchTemplate(gains, mask, cv2.TM_CCORR)
-            best = max(best, float(score.max()))
-        return best
+            win = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
+                        t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
+            return float(cv2.matchTemplate(win[..., :t.stack.shape[2]], t.stack,
+                                           cv2.TM_CCORR).max())
+
+        return max(coarse_to_fine(len(ts), score, float))
 
     def coverage(self, square: str, kind: str, loc: Located) -> np.ndarray:
         """Canonical-size coverage (0..1) of a piece's silhouette at its fitted shift and turn."""
@@ -282,52 +422,64 @@ class BoardImage:
         out[v0:v0 + th, u0:u0 + tw] = t.silhouette
         return out
 
-    def _ideal_map(self, v: float) -> np.ndarray:
-        key = round(v, 4)
-        m = self._ideal.get(key)
-        if m is None:
-            c2 = self.model.config.loss_cap ** 2
-            m = np.minimum((v - self.model.empty) ** 2, c2).astype(np.float32)
-            self._ideal[key] = m
-        return m
-
-    def fit(self, square: str, color: str, kind: str) -> Located:
-        """Best fit of a `color` `kind` on `square` over shifts and rotations (cached)."""
+    def fit(self, square: str, color: str, kind: str,
+            near: tuple[int, int] | None = None) -> Located:
+        """Best fit of a `color` `kind` on `square` over shifts and rotations (cached). `near`
+        (du, dv): search only config.near_px around it first (where another fit found the
+        piece), and everywhere when the best lies on that search's edge."""
         key = (square, color, kind)
         hit = self._fits.get(key)
         if hit is not None:
             return hit
-        best: Located | None = None
-        for angle in self.model.angles_rad(kind):
-            loc = self._fit_at(square, color, kind, angle)
-            if best is None or loc.gain > best.gain:
-                best = loc
-        assert best is not None
+        r = self.model.shift_px
+        span = (-r, r, -r, r)
+        if near is not None:
+            k = self.model.config.near_px
+            span = (max(-r, near[0] - k), min(r, near[0] + k),
+                    max(-r, near[1] - k), min(r, near[1] + k))
+        best = self._best_turn(square, color, kind, span)
+        if near is not None:
+            lo_u, hi_u, lo_v, hi_v = span
+            du, dv = best.shift_px
+            edge = ((du == lo_u and lo_u > -r) or (du == hi_u and hi_u < r)
+                    or (dv == lo_v and lo_v > -r) or (dv == hi_v and hi_v < r))
+            if edge:
+                best = self._best_turn(square, color, kind, (-r, r, -r, r))
         self._fits[key] = best
         return best
 
-    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float) -> Located:
+    def _best_turn(self, square: str, color: str, kind: str,
+                   span: tuple[int, int, int, int]) -> Located:
+        angles = self.model.angles_rad(kind)
+        fits = coarse_to_fine(len(angles),
+                              lambda i: self._fit_at(square, color, kind, angles[i], span),
+                              lambda loc: loc.gain)
+        return max(fits, key=lambda loc: loc.gain)
+
+    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float,
+                span: tuple[int, int, int, int]) -> Located:
+        """The best shift within span = (du_min, du_max, dv_min, dv_max) at one rotation."""
         t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
-        vt, vm, vs = self.model.values(color)
-        w_side = self.model.config.side_weight
+        lo_u, hi_u, lo_v, hi_v = span
         th, tw = t.top.shape
-        sl = (slice(t.v0 - r, t.v0 + th + r), slice(t.u0 - r, t.u0 + tw + r))
-        score = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
-        ideal = 0.0
-        zero = (slice(t.v0, t.v0 + th), slice(t.u0, t.u0 + tw))
-        for mask, v, w in ((t.top, vt, 1.0), (t.marker, vm, 1.0), (t.side, vs, w_side)):
-            if not mask.any():
-                continue
-            patch = self._gain_map(v)[sl]
-            score += w * cv2.matchTemplate(patch, mask, cv2.TM_CCORR)
-            ideal += w * float(np.sum(mask * self._ideal_map(v)[zero]))
+        v0, v1, u0, u1 = self.model.window(square)
+        channels = t.stack.shape[2]
+        gains = self._window_gains.get((square, color, channels))
+        if gains is None:
+            gains = self._gains((slice(v0, v1), slice(u0, u1)), color)
+            gains = np.ascontiguousarray(gains[..., :channels])
+            self._window_gains[(square, color, channels)] = gains
+        patch = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
+                      t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
         # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
-        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
-        score = score - 1e-3 * (np.abs(du) + np.abs(dv) + angle_rad)
+        score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR)
+                 - self.model.shift_penalty[lo_v + r:hi_v + r + 1, lo_u + r:hi_u + r + 1]
+                 - 1e-3 * angle_rad)
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
-        return Located(gain=float(score[iv, iu]), ideal=ideal,
-                       shift_px=(int(iu) - r, int(iv) - r), angle_rad=angle_rad)
+        return Located(gain=float(score[iv, iu]),
+                       ideal=self.model.ideal(square, kind, angle_rad, self.seen_values(color)),
+                       shift_px=(int(iu) + lo_u, int(iv) + lo_v), angle_rad=angle_rad)
 
     def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
                         dilate_px: int = 2, angle_rad: float = 0.0) -> np.ndarray:
@@ -343,11 +495,37 @@ class BoardImage:
             out = cv2.dilate(out, np.ones((k, k), np.uint8))
         return out.astype(bool)
 
-    def read_square(self, square: str) -> tuple[Hypothesis | None, Located | None]:
-        """The best-explaining piece on a square, or None when nothing explains enough."""
+    def candidate_colors(self) -> dict[str, tuple[str, ...]]:
+        """Square -> the colours a piece on it may have: white where enough pixels of the square
+        are brighter than a light square can be, black where enough are darker than a dark one
+        (a piece covers far more of its own square than the threshold, wherever it leans; a
+        neighbour's leaning top can add a square here, never take one away)."""
+        need = self.model.config.screen_px
+        n = self.normalized
+        white_top = self.seen(self.model.values("white")[0])
+        black_top = self.seen(self.model.values("black")[0])
+        # Halfway between a square and a piece's top (as the sensor shows it: a white top
+        # under a bright light saturates well below its albedo).
+        bright = cv2.integral((n > 0.5 * (1.0 + white_top)).astype(np.uint8))
+        dark = cv2.integral((n < 0.5 * black_top).astype(np.uint8))
+        out: dict[str, tuple[str, ...]] = {}
+        for sq, (v0, v1, u0, u1) in self.model.square_px.items():
+            colors = tuple(c for c, m in (("white", bright), ("black", dark))
+                           if m[v1, u1] - m[v0, u1] - m[v1, u0] + m[v0, u0] >= need)
+            if colors:
+                out[sq] = colors
+        return out
+
+    def read_square(self, square: str, colors: tuple[str, ...] = g.COLORS
+                    ) -> tuple[Hypothesis | None, Located | None]:
+        """The best-explaining piece of `colors` on a square, or None when nothing explains
+        enough."""
         best: tuple[Hypothesis, Located] | None = None
-        for h in HYPOTHESES:
-            loc = self.fit(square, *h)
+        # The pawn's disc needs no turning: one full search finds the piece, and the other
+        # types are searched around it.
+        near = {c: self.fit(square, c, "pawn").shift_px for c in colors}
+        for h in (h for h in HYPOTHESES if h[0] in colors):
+            loc = self.fit(square, *h, near=near[h[0]])
             if best is None or loc.gain > best[1].gain:
                 best = (h, loc)
         assert best is not None
