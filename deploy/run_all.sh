@@ -6,6 +6,10 @@
 #   deploy/run_all.sh --white human        you play white (moves on standard input)
 #   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
 #   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+#   deploy/run_all.sh --viewer             watch live in Rerun's viewer (needs a display)
+#   deploy/run_all.sh --web [PORT]         watch live in a browser: Rerun's web viewer on
+#                                          127.0.0.1:PORT (default 9090); the URL is printed
+#   --record-motion-hz N, --record-camera-hz N   recording detail (docs/RECORDING.md)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -19,6 +23,8 @@ realtime=0
 engine=""
 serve=0
 robot=""
+viewer=0
+web_port=""
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -30,6 +36,11 @@ while [ $# -gt 0 ]; do
         --engine) engine="$2"; conductor_args+=(--engine "$2"); shift 2 ;;
         --serve) serve=1; shift ;;
         --robot) robot="$2"; shift 2 ;;
+        --viewer) viewer=1; shift ;;
+        --web)
+            if [[ "${2:-}" =~ ^[0-9]+$ ]]; then web_port="$2"; shift 2; else web_port=9090; shift; fi ;;
+        --record-motion-hz) export CHESSBOT_RECORD_MOTION_HZ="$2"; shift 2 ;;
+        --record-camera-hz) export CHESSBOT_RECORD_CAMERA_HZ="$2"; shift 2 ;;
         -h|--help)
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
             .venv/bin/python -m services.conductor --help
@@ -50,14 +61,17 @@ if [ -z "$out" ] && [ -z "$resume" ]; then
     conductor_args+=(--out "$out")
 fi
 game_dir="${resume:-$out}"
-mkdir -p "$game_dir/rrd"
+mkdir -p "$game_dir"
 game_dir="$(cd "$game_dir" && pwd)"
 logs="$game_dir/logs"
 mkdir -p "$logs"
 
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export RERUN_ANALYTICS=0
-export CHESSBOT_RERUN_DIR="$game_dir/rrd"
+# One recording sink per run, on a free loopback port: every service streams to it, it writes
+# recording.rrd as the game goes, and viewers (--viewer, --web) connect to it.
+sink_port="$(.venv/bin/python -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+export CHESSBOT_RERUN_URL="rerun+http://127.0.0.1:$sink_port/proxy"
 if [ -f "$game_dir/recording_id" ]; then
     CHESSBOT_RECORDING_ID="$(cat "$game_dir/recording_id")"
 else
@@ -68,6 +82,7 @@ export CHESSBOT_RECORDING_ID
 
 py=.venv/bin/python
 supervisor_pid=""
+viewer_pid=""
 cleanup() {
     local status=$?
     trap - EXIT INT TERM
@@ -88,15 +103,14 @@ with open(tmp, "w") as f:
 os.replace(tmp, report_path)
 PY
     fi
-    if ls "$game_dir"/rrd/*.rrd >/dev/null 2>&1; then
-        .venv/bin/rerun rrd merge "$game_dir"/rrd/*.rrd -o "$game_dir/recording.rrd" \
-            >"$logs/rrd-merge.log" 2>&1 || echo "run_all: merging the recording failed, see $logs/rrd-merge.log" >&2
-    fi
     echo
     echo "game directory: $game_dir"
     [ -f "$game_dir/game.pgn" ] && echo "  game.pgn       $game_dir/game.pgn"
     [ -f "$game_dir/report.json" ] && echo "  report.json    $game_dir/report.json"
-    [ -f "$game_dir/recording.rrd" ] && echo "  recording.rrd  $game_dir/recording.rrd   (replay: .venv/bin/rerun $game_dir/recording.rrd)"
+    for rrd in "$game_dir"/recording*.rrd; do
+        [ -f "$rrd" ] && echo "  $(basename "$rrd")  $rrd   (open: .venv/bin/rerun $rrd)"
+    done
+    [ -n "$viewer_pid" ] && echo "  the viewer stays open with the whole game until you close it"
     echo "  service logs   $logs/"
     exit "$status"
 }
@@ -105,6 +119,7 @@ trap 'exit 130' INT TERM
 
 # Every service runs under the supervisor, which restarts one that dies (issue 8).
 services=(
+    "recorder|-m services.recorder sink --port $sink_port --save $(printf %q "$game_dir/recording.rrd")"
     "router|-m services.router --listen $bus_endpoint"
     "sim|-m services.sim --bus $bus_endpoint --seed $seed --realtime $realtime"
     "vision|-m services.vision --bus $bus_endpoint"
@@ -113,7 +128,10 @@ services=(
 )
 if [ -n "$robot" ]; then
     # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
-    services[1]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}"
+    services[2]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}"
+fi
+if [ -n "$web_port" ]; then
+    services+=("recorder-web|-m services.recorder web --port $web_port --sink $sink_port")
 fi
 if [ "$serve" -eq 1 ]; then
     # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
@@ -125,11 +143,19 @@ logs, py, *entries = sys.argv[1:]
 services = []
 for entry in entries:
     name, args = entry.split("|", 1)
-    services.append({"name": name, "argv": [py, *shlex.split(args)], "log": f"{logs}/{name}.log"})
+    services.append({"name": name, "argv": [py, *shlex.split(args)], "log": f"{logs}/{name}.log",
+                     "stop_last": name == "recorder"})
 print(json.dumps({"services": services, "max_restarts": 5}, indent=1))
 PY
 "$py" -m services.supervisor --spec "$logs/supervisor.json" >"$logs/supervisor.log" 2>&1 &
 supervisor_pid=$!
+if [ -n "$web_port" ]; then
+    echo "run_all: watch live at http://127.0.0.1:$web_port/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A$sink_port%2Fproxy" >&2
+fi
+if [ "$viewer" -eq 1 ]; then
+    "$py" -m services.recorder viewer --sink "$sink_port" >"$logs/viewer.log" 2>&1 &
+    viewer_pid=$!
+fi
 
 if [ "$serve" -eq 1 ]; then
     echo "run_all: services up on $bus_endpoint; Ctrl-C stops them"

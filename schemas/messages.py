@@ -113,6 +113,8 @@ class BestMoveRequest(Message):
     seed: int | None = None
     """With skill_level < 20: draw the weakened move from this seed (reproducible) instead of
     Stockfish's clock-seeded Skill Level."""
+    stamp_s: float = 0.0
+    """Robot time of the position asked about (places the solver's log on the sim timeline)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -409,6 +411,8 @@ class PlanRequest(Message):
     `move_uci` empty the plan is only these (a repair: re-centre, re-place a dropped piece)."""
     arm: ArmId | None = None
     """Repositions only (empty move_uci): the arm that does them (None: the side to move's)."""
+    stamp_s: float = 0.0
+    """Robot time of the position planned in (places the planner's log on the sim timeline)."""
 
 
 @dataclass(frozen=True, kw_only=True)

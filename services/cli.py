@@ -1,11 +1,15 @@
-"""`chessbot <service> [options]`: the console-script form of `python -m services.<service>`."""
+"""`chessbot <service> [options]`: the console-script form of `python -m services.<service>`;
+`chessbot replay recording.rrd ...` plays a recording back (services/conductor/replay.py)."""
 
 from __future__ import annotations
 
 import runpy
 import sys
 
-SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor")
+SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
+            "recorder", "replay")
+MODULES = {"replay": "services.conductor.replay"}
+"""Commands whose module is not services.<name>."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -16,7 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     sys.argv = [f"chessbot {name}", *rest]
     try:
-        runpy.run_module(f"services.{name}", run_name="__main__", alter_sys=True)
+        runpy.run_module(MODULES.get(name, f"services.{name}"), run_name="__main__",
+                         alter_sys=True)
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     return 0

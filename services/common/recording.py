@@ -1,49 +1,90 @@
-"""Rerun for every service: one recording per game, shared by all processes.
+"""Rerun for every service: one live recording per run, streamed to one sink.
 
-`run_all.sh` sets CHESSBOT_RECORDING_ID (the game's recording id) and CHESSBOT_RERUN_DIR; each
-process then writes `<dir>/<service>-<pid>.rrd` and run_all.sh merges them into
-`recording.rrd` when the game ends (FACTS.md, option a). Files per process survive a crash of
-any one process. Without CHESSBOT_RERUN_DIR logging is disabled, so tests and tools pay nothing.
+`run_all.sh` starts the run's sink (`python -m services.recorder`, a headless Rerun gRPC server
+on 127.0.0.1 that writes `recording.rrd` as messages arrive) and gives every service
+CHESSBOT_RERUN_URL (the sink) and CHESSBOT_RECORDING_ID (the run's recording id). Each process
+streams to the sink with `rr.connect_grpc`, so viewers can watch while the game plays, nothing
+is merged afterwards, and a run killed outright leaves a file holding everything up to then.
+Without CHESSBOT_RERUN_URL logging is disabled, so tests and tools pay nothing.
 
-Time: every log call is placed on the `sim_time` timeline from the message stamp, never wall time.
-Services log through `log()` here, which is a no-op (and silent) when recording is off.
+Time: every log call sits on the `sim_time` timeline (message stamps, never wall time); the
+conductor adds the `ply` sequence. Entity paths and options: docs/RECORDING.md.
 """
 
 from __future__ import annotations
 
+import base64
 import os
-from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
+
+from schemas.messages import Image
 
 RECORDING_ID_ENV = "CHESSBOT_RECORDING_ID"
-RERUN_DIR_ENV = "CHESSBOT_RERUN_DIR"
+RERUN_URL_ENV = "CHESSBOT_RERUN_URL"
+MOTION_HZ_ENV = "CHESSBOT_RECORD_MOTION_HZ"
+CAMERA_HZ_ENV = "CHESSBOT_RECORD_CAMERA_HZ"
 APPLICATION_ID = "chessbot"
 SIM_TIMELINE = "sim_time"
+PLY_TIMELINE = "ply"
+DEFAULT_MOTION_HZ = 30.0
+"""Arm poses and moving pieces per second of sim time while an arm moves."""
+FLUSH_TICK_S = 1.0
+"""How often each process sends what it logged (RERUN_FLUSH_TICK_SECS overrides it)."""
 _enabled = False
 
 
-def init_recording(service: str) -> bool:
-    """Join the game's recording if one is configured; return True when logging is on."""
+def sink_url(port: int) -> str:
+    """The gRPC URL that services (and viewers) use to reach a sink on this port."""
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def init_recording(service: str, *, blueprint: bool = False) -> bool:
+    """Stream to the run's sink if one is configured; return True when logging is on.
+
+    `blueprint`: also send the default layout (one process per run does: the conductor)."""
     global _enabled
     os.environ.setdefault("RERUN_ANALYTICS", "0")
-    out_dir = os.environ.get(RERUN_DIR_ENV)
+    url = os.environ.get(RERUN_URL_ENV)
     recording_id = os.environ.get(RECORDING_ID_ENV)
-    if not out_dir or not recording_id:
+    if not url or not recording_id:
         _enabled = False
         return False
+    # Batches of about a second: each message costs ~1.5 kB of framing (the gRPC sink
+    # otherwise sends nearly every row alone), and a viewer lags the game by at most that.
+    os.environ.setdefault("RERUN_FLUSH_TICK_SECS", str(FLUSH_TICK_S))
     rr.init(APPLICATION_ID, recording_id=recording_id, spawn=False)
-    path = Path(out_dir) / f"{service}-{os.getpid()}.rrd"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rr.save(path)
+    rr.connect_grpc(url, default_blueprint=default_blueprint() if blueprint else None)
     _enabled = True
     return True
 
 
 def enabled() -> bool:
-    """True when this process writes to the game's recording (skip costly preparation if not)."""
+    """True when this process streams to the run's recording (skip costly preparation if not)."""
     return _enabled
+
+
+def _rate(env: str, default: float) -> float:
+    try:
+        value = float(os.environ.get(env, default))
+    except ValueError:
+        return default
+    return value if value >= 0 and np.isfinite(value) else default
+
+
+def motion_hz() -> float:
+    """Arm and moving-piece log rate, Hz of sim time (CHESSBOT_RECORD_MOTION_HZ; 0 = only at
+    the start and end of each motion)."""
+    return _rate(MOTION_HZ_ENV, DEFAULT_MOTION_HZ)
+
+
+def camera_hz() -> float:
+    """Extra camera frames per second of sim time while an arm moves (CHESSBOT_RECORD_CAMERA_HZ;
+    default 0: only the images vision gets are recorded)."""
+    return _rate(CAMERA_HZ_ENV, 0.0)
 
 
 def set_sim_time(stamp_s: float) -> None:
@@ -52,13 +93,107 @@ def set_sim_time(stamp_s: float) -> None:
         rr.set_time(SIM_TIMELINE, duration=stamp_s)
 
 
+def set_ply(ply: int) -> None:
+    """Put the following log calls on this ply of the `ply` sequence."""
+    if _enabled:
+        rr.set_time(PLY_TIMELINE, sequence=ply)
+
+
 def log(entity_path: str, *entities: Any, static: bool = False) -> None:
     """rr.log when recording is on; nothing otherwise."""
     if _enabled:
         rr.log(entity_path, *entities, static=static)
 
 
-def close_recording() -> None:
-    """Flush and close this process's file (call on clean shutdown)."""
+def note(service: str, text: str, *, level: str = "INFO") -> None:
+    """One line in the recording's text log (`log/<service>`): moves, refusals, faults."""
     if _enabled:
+        rr.log(f"log/{service}", rr.TextLog(text, level=level))
+
+
+def log_tip(arm: str, xyz: tuple[float, float, float], *, magnet_on: bool,
+            label: str | None = None) -> None:
+    """An arm's magnet tip in the scene (`scene/arm/<arm>/magnet`), red while it is on."""
+    if _enabled:
+        rr.log(f"scene/arm/{arm}/magnet", rr.Points3D(
+            [xyz], radii=0.01, colors=[(220, 30, 30) if magnet_on else (90, 90, 90)],
+            labels=[label or ("on" if magnet_on else "off")]))
+
+
+def send_series(entity_path: str, times_s: np.ndarray, values: np.ndarray) -> None:
+    """A whole curve at once, each value (or row of values) at its sim time (a plan)."""
+    if _enabled and len(times_s):
+        rr.send_columns(entity_path, indexes=[rr.TimeColumn(SIM_TIMELINE, duration=times_s)],
+                        columns=rr.Scalars.columns(scalars=values))
+
+
+def png(pixels: np.ndarray) -> rr.EncodedImage:
+    """A camera frame as a lossless PNG (a third of the raw size; replay needs exact pixels)."""
+    import cv2
+
+    pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR) if pixels.ndim == 3 else pixels
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(pixels))
+    if not ok:
+        raise ValueError("PNG encoding of a camera frame failed")
+    return rr.EncodedImage(contents=data.tobytes(), media_type="image/png")
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """The layout the viewer opens with: scene, camera + vision, board, motion plots, log."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="3D scene", origin="/", contents=["/scene/**"]),
+                rrb.TextLogView(name="moves, refusals, faults", origin="/log"),
+                row_shares=[3, 1]),
+            rrb.Vertical(
+                rrb.Horizontal(
+                    rrb.Spatial2DView(name="camera + vision", origin="/camera"),
+                    rrb.Spatial2DView(name="board", origin="/board")),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(name="tip speed (m/s)", origin="/motion",
+                                       contents=["/motion/*/tip_speed/**"]),
+                    rrb.TimeSeriesView(name="joints (rad, quill m)", origin="/motion",
+                                       contents=["/motion/*/joints/**"])),
+                row_shares=[3, 2]),
+            column_shares=[3, 2]),
+        rrb.TimePanel(timeline=SIM_TIMELINE),
+        collapse_panels=False)
+
+
+def close_recording() -> None:
+    """Flush what is buffered to the sink and close (call on clean shutdown)."""
+    if _enabled:
+        stream = rr.get_global_data_recording()
+        if stream is not None:
+            stream.flush(timeout_sec=5.0)
         rr.disconnect()
+
+
+def frame(msg: Image) -> np.ndarray:
+    """An Image message's pixels: (rows, cols) for mono8, (rows, cols, 3) for rgb8."""
+    channels = 3 if msg.encoding == "rgb8" else 1
+    raw = np.frombuffer(base64.b64decode(msg.data_b64), np.uint8)
+    if raw.size != msg.width_px * msg.height_px * channels:
+        raise ValueError(f"image has {raw.size} bytes, want "
+                         f"{msg.width_px}x{msg.height_px}x{channels}")
+    shape = (msg.height_px, msg.width_px) + ((3,) if channels == 3 else ())
+    return raw.reshape(shape)
+
+
+def image_message(pixels: np.ndarray, stamp_s: float) -> Image:
+    """The Image message of a frame (inverse of `frame`)."""
+    h, w = pixels.shape[:2]
+    return Image(width_px=w, height_px=h, encoding="rgb8" if pixels.ndim == 3 else "mono8",
+                 stamp_s=stamp_s,
+                 data_b64=base64.b64encode(np.ascontiguousarray(pixels).tobytes()).decode("ascii"))
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """The pixels of a frame that `png` encoded (RGB order for colour frames)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError("not a PNG image")
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if img.ndim == 3 else img)

@@ -19,7 +19,13 @@ import chess.pgn
 from services.common import bus, recording
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor import persistence
-from services.conductor.adapter import SERVICE_NAME, BusPorts, EngineSettings
+from services.conductor.adapter import (
+    SERVICE_NAME,
+    BusPorts,
+    EngineSettings,
+    log_board_squares,
+    log_ply_row,
+)
 from services.conductor.game import Game
 from services.conductor.loop import (
     Conductor,
@@ -153,6 +159,12 @@ def human_input(_board: chess.Board, prompt: str) -> str:
     return line
 
 
+def on_ply(row: dict[str, Any]) -> None:
+    """Each finished ply: its progress line, and its faults in the recording."""
+    print(progress_line(row), flush=True)
+    log_ply_row(row)
+
+
 def run(args: argparse.Namespace) -> int:
     out: Path = args.resume or args.out or Path("games") / datetime.datetime.now().strftime(
         "%Y%m%d-%H%M%S")
@@ -198,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         headers = headers_for(args, game)
         conductor = Conductor(game, ports, sides, human_input=human_input,
                               persist=lambda: persistence.save(out, game, headers),
-                              on_ply=lambda row: print(progress_line(row), flush=True),
+                              on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True))
         persistence.save(out, game, headers)
         recoveries = 0
@@ -241,11 +253,13 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    recording.init_recording(SERVICE_NAME)
+    if recording.init_recording(SERVICE_NAME, blueprint=True):
+        log_board_squares()
     try:
         return run(args)
     except GameFault as exc:
         print(f"conductor: {exc}", file=sys.stderr, flush=True)
+        recording.note(SERVICE_NAME, f"game stopped: {exc}", level="ERROR")
         return 1
     except ValueError as exc:
         print(f"conductor: {exc}", file=sys.stderr, flush=True)

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import chess
+import numpy as np
 import rerun as rr
 
 from schemas.keys import Routes
@@ -32,6 +35,10 @@ from services.common.bus import BusError, Service
 from services.conductor.loop import GameFault, ServiceLost
 
 SERVICE_NAME = "conductor"
+CAMERA_ENTITY = "camera/image"
+"""Every image the conductor sends to vision; the replay reads it back from here."""
+PLY_ENTITY = "game/ply_record"
+"""Each confirmed ply (number, UCI, SAN, FEN after, result so far), for the replay."""
 COMPUTE_TIMEOUT_S = 15.0
 """Vision and planner answer in well under a second; a query to one that was killed while it
 worked only ends by timing out, so this bounds what a crash costs before the retry."""
@@ -69,6 +76,8 @@ class BusPorts:
         """False behind a hardware robot: no ground truth exists, so none is asked for."""
         self.retries: list[str] = []
         """One line per retried request since the caller last cleared it (for the report)."""
+        self.stamp_s = 0.0
+        """Robot time of the last image: what the game's next requests are about."""
 
     def _ask(self, route: Routes, payload: object, *, timeout_s: float | None = None,
              arm: str | None = None, stateful: bool = False) -> object:
@@ -130,6 +139,7 @@ class BusPorts:
     def image(self) -> Image:
         reply = self._ask(Routes.ROBOT_IMAGE, Empty(), stateful=True)
         assert isinstance(reply, Image)
+        self.stamp_s = reply.stamp_s
         return reply
 
     def teleport(self, piece: str, space: str) -> None:
@@ -143,13 +153,15 @@ class BusPorts:
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
         reply = self._ask(Routes.SOLVER_BEST_MOVE,
                           BestMoveRequest(fen=fen, movetime_s=self.engine.movetime_s,
-                                          skill_level=skill, seed=self.engine.seed),
+                                          skill_level=skill, seed=self.engine.seed,
+                                          stamp_s=self.stamp_s),
                           timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
         assert isinstance(reply, BestMoveReply)
         return reply
 
     def plan(self, request: PlanRequest) -> PlanReply:
-        reply = self._ask(Routes.PLANNER_PLAN, request, timeout_s=COMPUTE_TIMEOUT_S)
+        reply = self._ask(Routes.PLANNER_PLAN, dataclasses.replace(request, stamp_s=self.stamp_s),
+                          timeout_s=COMPUTE_TIMEOUT_S)
         assert isinstance(reply, PlanReply)
         return reply
 
@@ -161,6 +173,8 @@ class BusPorts:
         return float(getattr(reply, "duration_s", duration))
 
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        log_vision_input(before, "before", fen)
+        log_vision_input(after, "after", fen)
         reply = self._ask(Routes.VISION_DETECT_MOVE,
                           DetectMoveRequest(fen_before=fen, image_before=before,
                                             image_after=after), timeout_s=COMPUTE_TIMEOUT_S)
@@ -168,6 +182,7 @@ class BusPorts:
         return reply
 
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        log_vision_input(image, "read", expected_fen or "")
         reply = self._ask(Routes.VISION_READ_BOARD,
                           ReadBoardRequest(image=image, expected_fen=expected_fen),
                           timeout_s=COMPUTE_TIMEOUT_S)
@@ -194,3 +209,52 @@ class BusPorts:
         recording.log("game/state", rr.TextLog(
             f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci}) -> {state.fen}"))
         recording.log("game/ply", rr.Scalars(float(state.ply)))
+        recording.log(PLY_ENTITY, rr.AnyValues(ply_number=state.ply, uci=state.last_move_uci,
+                                               san=state.last_move_san, fen_after=state.fen,
+                                               result=state.result or "*"))
+        recording.note(SERVICE_NAME, f"ply {state.ply}: {state.last_move_san} "
+                                     f"({state.last_move_uci})")
+        if recording.enabled():
+            log_board(state.fen)
+
+
+def log_vision_input(image: Image, role: str, fen: str) -> None:
+    """An image on its way to vision, at its sim time, tagged for replay: `role` before/after
+    (a ply's move detection) or read (a whole-board read); `fen` the position it is read
+    against."""
+    if not recording.enabled():
+        return
+    recording.set_sim_time(image.stamp_s)
+    recording.log(CAMERA_ENTITY, recording.png(recording.frame(image)),
+                  rr.AnyValues(role=role, fen=fen))
+
+
+def log_board(fen: str) -> None:
+    """The position as a diagram (`board`): squares, pieces as letters, white up the screen."""
+    board = chess.Board(fen)
+    centers, colors, labels = [], [], []
+    for square, piece in board.piece_map().items():
+        centers.append((chess.square_file(square) + 0.5, 7.5 - chess.square_rank(square)))
+        colors.append((250, 250, 250) if piece.color == chess.WHITE else (20, 20, 20))
+        labels.append(piece.unicode_symbol() + " " + piece.symbol())
+    recording.log("board/pieces", rr.Points2D(centers, radii=0.33, colors=colors,
+                                              labels=labels))
+
+
+def log_board_squares() -> None:
+    """The board diagram's 64 squares (an 8x8 image: one pixel a square) and their names."""
+    squares = np.zeros((8, 8, 3), np.uint8)
+    for f in range(8):
+        for r in range(8):
+            squares[7 - r, f] = (181, 136, 99) if (f + r) % 2 == 0 else (240, 217, 181)
+    recording.log("board/squares", rr.Image(squares), static=True)
+    recording.log("board/names", rr.Points2D(
+        [(f + 0.5, 8.3) for f in range(8)] + [(-0.3, 7.5 - r) for r in range(8)],
+        radii=0.01, labels=list("abcdefgh") + [str(r + 1) for r in range(8)]), static=True)
+
+
+def log_ply_row(row: dict[str, object]) -> None:
+    """A ply's faults and a detection that disagreed, in the text log."""
+    faults = row.get("faults") or []
+    for fault in faults if isinstance(faults, list) else []:
+        recording.note(SERVICE_NAME, f"ply {row.get('ply')}: {fault}", level="WARN")

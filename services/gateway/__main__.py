@@ -17,7 +17,7 @@ import logging
 import sys
 import time
 
-from services.common import bus
+from services.common import bus, recording
 
 DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
 DEFAULT_ROBOT = "udp://127.0.0.1:8555"
@@ -129,7 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level,
                         format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s")
-    return run_inbound(args) if args.role == "inbound" else run_hardware(args)
+    recording.init_recording(f"gateway-{args.role}")
+    try:
+        return run_inbound(args) if args.role == "inbound" else run_hardware(args)
+    finally:
+        recording.close_recording()
 
 
 if __name__ == "__main__":

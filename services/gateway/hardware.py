@@ -38,7 +38,7 @@ from schemas.messages import (
     TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus
+from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
@@ -204,12 +204,14 @@ class HardwareAdapter:
         """Gateway time since start: the hardware reports no clock of its own."""
         return self._clock() - self._t0
 
-    @staticmethod
-    def _guard(handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
+    def _guard(self, handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
         def handle(msg: Any) -> Message:
             try:
                 return handler(msg)
             except RobotRefused as exc:
+                recording.set_sim_time(self.stamp_s)
+                recording.note("gateway-hardware", f"robot refused: {exc.message} ({exc.code})",
+                               level="WARN")
                 raise bus.RequestRefused(exc.code, exc.message) from None
         return handle
 
@@ -325,6 +327,8 @@ class HardwareAdapter:
             y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
             elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on, holding=None,
             busy=False), arm=arm)
+        recording.set_sim_time(self.stamp_s)
+        recording.log_tip(arm, pose.xyz, magnet_on=pose.magnet_on)
 
     def publish_states(self) -> None:
         for arm in g.ARMS:

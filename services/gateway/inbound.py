@@ -33,7 +33,7 @@ from schemas.messages import (
     ReadyReply,
     TeleportCommand,
 )
-from services.common import bus
+from services.common import bus, recording
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Seen, SeqCache
 from services.gateway.udp import open_udp
@@ -216,10 +216,11 @@ class InboundGateway:
             assert isinstance(ok, OkReply)
             return proto.OK_REPLY
         if isinstance(command, proto.MoveArm):
-            s.request(keys.Routes.ARM_MOVE_TO,
+            done = s.request(keys.Routes.ARM_MOVE_TO,
                       MoveToPointCommand(arm=command.arm,  # type: ignore[arg-type]
                                          x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
                       arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
+            recording.set_sim_time(getattr(done, "stamp_s", 0.0))
             return proto.OK_REPLY
         s.request(keys.Routes.ARM_MAGNET,
                   MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
@@ -231,6 +232,8 @@ class InboundGateway:
     def _send_error(self, sender: Address, seq: int | None, code: str, detail: str) -> None:
         with self._lock:
             self._errors += 1
+        recording.note("gateway-inbound", f"err,{code} to {sender[0]}:{sender[1]}: {detail}",
+                       level="WARN")
         self._send(sender, proto.tag(seq, proto.error_reply(code, detail)))
 
     def _send(self, sender: Address, datagram: bytes) -> None:

@@ -1,9 +1,9 @@
 """The planner on the bus: PLANNER_PLAN -> PlanReply, refusals as ErrorReply; Rerun logs.
 
-Rerun: plans are not sim events, so the path (one line strip per action, carrying legs and
-free legs apart) and the x/y/z velocity, acceleration and jerk go on a `plan_time` duration
-timeline that starts at 0 for each plan, with a `plan` sequence number to tell plans apart.
-Entity paths mirror the route key: `planner/plan/<arm>/...`.
+Rerun: each plan's path goes into the 3D scene (`scene/plan/<arm>`, carrying legs orange, free
+legs blue) and each plan or refusal into the text log, at the request's sim time (`stamp_s`).
+The planned tip speed and joint curves are logged by the robot at the sim times the trajectory
+runs (`motion/<arm>/...`), beside the executed ones.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from services.common.bus import BusOptions, RequestRefused, Service
 from services.planner.config import PlannerConfig
 from services.planner.core import Plan, plan_move
 from services.planner.errors import PlanError
-from services.planner.trajectory import finite_differences
 
 SERVICE_NAME = "planner"
-PLAN_TIMELINE = "plan_time"
+PATH_STEP = 10
+"""Every 10th trajectory sample draws the path (20 ms at the planner's 2 ms period)."""
 log = logging.getLogger("chessbot.planner")
 
 
@@ -37,41 +37,34 @@ def plan_reply(request: PlanRequest, config: PlannerConfig) -> tuple[PlanReply, 
     return PlanReply(actions=plan.actions, trajectory=plan.trajectory, plan_ms=ms), plan
 
 
-def log_plan(plan: Plan, index: int) -> None:
-    """Path as line strips, derivatives as scalar columns on the plan_time timeline."""
+def log_plan(plan: Plan, request: PlanRequest) -> None:
+    """The path as line strips in the scene, at the request's sim time."""
     if not recording.enabled():
         return
-    arm = plan.trajectory.arm
-    base = f"planner/plan/{arm}"
+    recording.set_sim_time(request.stamp_s)
     samples = plan.samples
-    rr.set_time("plan", sequence=index)
     carrying = np.array([plan.segments[int(s)].leg.carrying is not None
                          for s in samples.segment])
     strips, colors = [], []
     start = 0
     for i in range(1, len(carrying) + 1):
         if i == len(carrying) or carrying[i] != carrying[start]:
-            strips.append(samples.xyz_m[start:i + 1])
+            strips.append(samples.xyz_m[start:i + 1:PATH_STEP])
             colors.append((230, 120, 30) if carrying[start] else (60, 140, 230))
             start = i
-    rr.log(f"{base}/path", rr.LineStrips3D(strips, colors=colors, radii=0.002))
-    v, a, j = finite_differences(samples.xyz_m, samples.period_s)
-    for name, values in (("velocity", v), ("acceleration", a), ("jerk", j)):
-        times = samples.t_s[1:1 + len(values)]
-        for axis, label in enumerate("xyz"):
-            rr.send_columns(f"{base}/{name}/{label}",
-                            indexes=[rr.TimeColumn(PLAN_TIMELINE, duration=times)],
-                            columns=rr.Scalars.columns(scalars=values[:, axis]))
+    rr.log(f"scene/plan/{plan.trajectory.arm}", rr.LineStrips3D(strips, colors=colors,
+                                                                 radii=0.002))
+    recording.note(SERVICE_NAME, f"{request.move_uci or 'repair'}: {len(plan.actions)} actions, "
+                                 f"{plan.motion_s:.2f} s motion")
 
 
 class PlannerService:
     """Binds the planner core to the bus."""
 
     def __init__(self, config: PlannerConfig, options: BusOptions,
-                 on_plan: Callable[[Plan, int], None] = log_plan):
+                 on_plan: Callable[[Plan, PlanRequest], None] = log_plan):
         self.config = config
         self._on_plan = on_plan
-        self._count = 0
         self.service = Service(SERVICE_NAME, options)
         self.service.serve_route(Routes.PLANNER_PLAN, self.handle_plan)
 
@@ -82,9 +75,11 @@ class PlannerService:
         except RequestRefused as exc:
             log.info("refused %s in %s: %s (%s)", request.move_uci, request.fen, exc.message,
                      exc.code)
+            recording.set_sim_time(request.stamp_s)
+            recording.note(SERVICE_NAME, f"refused {request.move_uci or 'repair'}: "
+                                         f"{exc.message} ({exc.code})", level="WARN")
             raise
-        self._count += 1
-        self._on_plan(plan, self._count)
+        self._on_plan(plan, request)
         log.info("%s: %d actions, %.2f s motion, %d samples, planned in %.0f ms",
                  request.move_uci, len(reply.actions), plan.motion_s,
                  len(reply.trajectory.points), reply.plan_ms)

@@ -4,12 +4,18 @@ Handlers run one at a time on the service thread (bus.Service), so a motion bloc
 routes until it is acknowledged: the robot does one thing at a time, like the paper's. While a
 motion runs, arm states are published at ARM_STATE_RATE_HZ of sim time and the loop is paced to
 `realtime` (0: as fast as possible, 1: wall clock).
+
+Rerun (docs/RECORDING.md): the scene under `scene/` (z up, metres); arms and every piece that
+moved at recording.motion_hz() of sim time while an arm moves, resting pieces only when they
+change; each trajectory's planned tip speed and joints under `motion/<arm>/` at the sim times
+it runs, beside the executed ones.
 """
 
 from __future__ import annotations
 
 import base64
 import logging
+import math
 import time
 import uuid
 from collections.abc import Callable
@@ -46,11 +52,16 @@ ARM_STATE_RATE_HZ = 20.0
 """Arm state publications (and arm logging) per second of sim time while moving."""
 STEPS_PER_CHUNK = 5
 """Physics steps between pacing checks (10 ms of sim time)."""
+PIECE_LOG_M = 0.0005
+"""A piece is logged again when it has moved this far (0.5 mm) since it was last logged."""
+PLANNED_LOG_HZ = 30.0
+"""Samples per second of sim time of the planned curves in the recording."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
 
 
 def _refuse(exc: SimError) -> bus.RequestRefused:
+    recording.note("sim", f"refused: {exc.message} ({exc.code})", level="WARN")
     return bus.RequestRefused(exc.code, exc.message)
 
 
@@ -71,6 +82,11 @@ class SimAdapter:
         self.boot_id = uuid.uuid4().hex
         """New at every start: a conductor that sees it change knows the board was lost."""
         self._arms_logged_s = -1.0
+        self._pieces_logged: dict[str, tuple[float, float, float]] = {}
+        self._next_log_s = 0.0
+        self._next_frame_s = 0.0
+        self._last_tip: dict[str, tuple[float, tuple[float, float, float],
+                                        tuple[float, ...]]] = {}
         s = service
         s.serve_route(keys.Routes.ROBOT_READY, self.on_ready)
         s.serve_route(keys.Routes.ROBOT_IMAGE, self.on_image)
@@ -108,9 +124,6 @@ class SimAdapter:
         """One camera frame at the current sim time."""
         img = self.world.render()
         stamp = self.world.time_s
-        if self.rerun_enabled:
-            recording.set_sim_time(stamp)
-            rr.log("robot/image", rr.Image(img))
         h, w = img.shape[:2]
         return Image(width_px=w, height_px=h, encoding="rgb8" if img.ndim == 3 else "mono8",
                      stamp_s=stamp, data_b64=base64.b64encode(np.ascontiguousarray(img).tobytes())
@@ -158,6 +171,8 @@ class SimAdapter:
         except SimError as exc:
             raise _refuse(exc) from None
         log.warning("fault injected: %s", detail)
+        recording.set_sim_time(w.time_s)
+        recording.note("sim", f"fault injected: {detail}", level="WARN")
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
 
@@ -167,6 +182,8 @@ class SimAdapter:
             self.world.start_trajectory(msg)
         except SimError as exc:
             raise _refuse(exc) from None
+        if self.rerun_enabled:
+            self._log_planned(msg)
         return self._run_motion(arm)
 
     def on_move_to(self, arm: str, msg: MoveToPointCommand) -> TrajectoryDone:
@@ -180,6 +197,8 @@ class SimAdapter:
             kin.inverse(spec, *target)
             traj = motion.move_to_point_trajectory(arm, self.world.tip_xyz(arm), target)
             self.world.start_trajectory(traj)
+            if self.rerun_enabled:
+                self._log_planned(traj)
         except kin.Unreachable as exc:
             raise bus.RequestRefused("unreachable", str(exc)) from None
         except SimError as exc:
@@ -199,6 +218,7 @@ class SimAdapter:
     def _run_motion(self, arm: str) -> TrajectoryDone:
         world = self.world
         sim0, wall0 = world.time_s, self._clock()
+        log_hz, frame_hz = recording.motion_hz(), recording.camera_hz()
         chunks = int(MAX_MOTION_S / (STEPS_PER_CHUNK * world.model.opt.timestep))
         for _ in range(chunks):
             if not world.busy(arm):
@@ -207,6 +227,13 @@ class SimAdapter:
             if world.time_s >= self._next_state_s:
                 self.publish_states()
                 self._next_state_s = world.time_s + 1.0 / ARM_STATE_RATE_HZ
+            if self.rerun_enabled and log_hz > 0 and world.time_s >= self._next_log_s:
+                self._log_arms()
+                self._log_pieces()
+                self._next_log_s = world.time_s + 1.0 / log_hz
+            if self.rerun_enabled and frame_hz > 0 and world.time_s >= self._next_frame_s:
+                recording.log("camera/stream", recording.png(world.render()))
+                self._next_frame_s = world.time_s + 1.0 / frame_hz
             if self.realtime > 0:
                 ahead = (world.time_s - sim0) / self.realtime - (self._clock() - wall0)
                 if ahead > 0:
@@ -215,6 +242,7 @@ class SimAdapter:
         if stall is not None:
             self.publish_states()
             self._after_command()
+            recording.note("sim", f"stalled: {stall}", level="WARN")
             raise bus.RequestRefused("stalled", stall)
         done = world.take_done(arm)
         if done is None:
@@ -229,8 +257,6 @@ class SimAdapter:
         """Publish both arms' states (and log them)."""
         for arm in g.ARMS:
             self.service.publish(keys.Routes.ARM_STATE, self.world.arm_state(arm), arm=arm)
-        if self.rerun_enabled and self.world.time_s != self._arms_logged_s:
-            self._log_arms()  # idle ticks repeat the same sim time: log once
 
     def tick(self) -> None:
         """Idle-time work: arm states at a steady wall rate even when nothing moves."""
@@ -241,11 +267,13 @@ class SimAdapter:
         self.service.publish(keys.Routes.SIM_TRUTH, poses)
         if self.rerun_enabled:
             self._log_pieces()
-            self._log_arms()
+            if self.world.time_s != self._arms_logged_s:
+                self._log_arms()
 
     # --- Rerun -----------------------------------------------------------------------------------
 
     def _log_static(self) -> None:
+        rr.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         half = 4 * g.SQUARE_M
         centers, sizes, colors = [], [], []
         for fi, f in enumerate(g.FILES):
@@ -256,38 +284,77 @@ class SimAdapter:
                 centers.append((x, y, -0.0005))
                 sizes.append((g.SQUARE_M / 2, g.SQUARE_M / 2, 0.0005))
                 colors.append((int(v * 255),) * 3)
-        rr.log("robot/board", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
+        rr.log("scene/board", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
                                          fill_mode="solid"), static=True)
-        rr.log("robot/board/frame", rr.LineStrips3D(
+        rr.log("scene/board/frame", rr.LineStrips3D(
             [[(-half, -half, 0), (half, -half, 0), (half, half, 0), (-half, half, 0),
               (-half, -half, 0)]]), static=True)
+        for arm in g.ARMS:
+            for kind in ("executed", "planned"):
+                rr.log(f"motion/{arm}/joints/{kind}", rr.SeriesLines(
+                    names=[f"shoulder {kind}", f"elbow {kind}", f"quill {kind}"]), static=True)
+                rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(names=f"tip {kind}"),
+                       static=True)
+        for name in g.ALL_PIECES:
+            color, kind = g.piece_color_type(name)
+            spec = g.PIECES[kind]
+            v = int(sim_model.piece_gray(color) * 255)
+            rr.log(f"scene/pieces/{name}", rr.Boxes3D(
+                centers=[(0.0, 0.0, spec.height_m / 2)],
+                half_sizes=[(spec.base_diameter_m / 2, spec.base_diameter_m / 2,
+                             spec.height_m / 2)],
+                colors=[(v, v, v)], labels=[name], fill_mode="solid"), static=True)
 
     def _log_pieces(self) -> None:
+        """Each piece's position, for the pieces that moved more than PIECE_LOG_M since they
+        were last logged (all of them the first time)."""
         recording.set_sim_time(self.world.time_s)
-        centers, sizes, colors, labels = [], [], [], []
         for p in self.world.piece_poses():
-            color, kind = g.piece_color_type(p.piece)
-            spec = g.PIECES[kind]
-            centers.append((p.x_m, p.y_m, p.z_m + spec.height_m / 2))
-            sizes.append((spec.base_diameter_m / 2, spec.base_diameter_m / 2, spec.height_m / 2))
-            v = int(sim_model.piece_gray(color) * 255)
-            colors.append((v, v, v))
-            labels.append(p.piece)
-        rr.log("sim/truth/pieces", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
-                                              labels=labels))
+            last = self._pieces_logged.get(p.piece)
+            now = (p.x_m, p.y_m, p.z_m)
+            if last is not None and max(abs(a - b) for a, b in zip(now, last,
+                                                                   strict=True)) < PIECE_LOG_M:
+                continue
+            self._pieces_logged[p.piece] = now
+            rr.log(f"scene/pieces/{p.piece}", rr.Transform3D(translation=now))
 
     def _log_arms(self) -> None:
-        self._arms_logged_s = self.world.time_s
-        recording.set_sim_time(self.world.time_s)
+        """Each arm whose pose or magnet changed since it was last logged: links, tip, joints
+        (shoulder, elbow rad; quill m) and the tip speed since the last log."""
+        t = self.world.time_s
+        self._arms_logged_s = t
+        recording.set_sim_time(t)
         for arm, spec in g.ARMS.items():
             j = self.world.joints(arm)
-            ex, ey = kin.elbow_xy(spec, j)
             x, y, z = self.world.tip_xyz(arm)
+            on = self.world.magnet_on(arm)
+            pose = (j.shoulder_rad, j.elbow_rad, j.quill_m, float(on))
+            last = self._last_tip.get(arm)
+            if last is not None and max(abs(a - b) for a, b in zip(pose, last[2],
+                                                                   strict=True)) < 1e-5:
+                continue
+            ex, ey = kin.elbow_xy(spec, j)
             zl = spec.link_height_m
             bx, by = spec.base_xy_m
             strip = [(bx, by, 0.0), (bx, by, zl), (ex, ey, zl), (x, y, zl), (x, y, z)]
-            rr.log(f"robot/arm/{arm}/links", rr.LineStrips3D([strip], radii=0.006))
-            on = self.world.magnet_on(arm)
-            rr.log(f"robot/arm/{arm}/magnet", rr.Points3D(
-                [(x, y, z)], radii=0.01, colors=[(220, 30, 30) if on else (90, 90, 90)],
-                labels=[self.world.holding(arm) or ("on" if on else "off")]))
+            rr.log(f"scene/arm/{arm}/links", rr.LineStrips3D([strip], radii=0.006))
+            recording.log_tip(arm, (x, y, z), magnet_on=on, label=self.world.holding(arm))
+            rr.log(f"motion/{arm}/joints/executed", rr.Scalars(pose[:3]))
+            if last is not None and t > last[0]:
+                speed = math.dist((x, y, z), last[1]) / (t - last[0])
+                rr.log(f"motion/{arm}/tip_speed/executed", rr.Scalars(speed))
+            self._last_tip[arm] = (t, (x, y, z), pose)
+
+    def _log_planned(self, traj: ArmTrajectory) -> None:
+        """The trajectory's tip speed and joint angles at the sim times it will run."""
+        step = max(1, round(1.0 / (PLANNED_LOG_HZ * max(traj.sample_period_s, 1e-6))))
+        pts = traj.points[::step]
+        if len(pts) < 2:
+            return
+        t = np.array([p.t_s for p in pts]) + self.world.time_s
+        xyz = np.array([(p.x_m, p.y_m, p.z_m) for p in pts])
+        speed = np.linalg.norm(np.diff(xyz, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
+        base = f"motion/{traj.arm}"
+        recording.send_series(f"{base}/tip_speed/planned", t[1:], speed)
+        recording.send_series(f"{base}/joints/planned", t, np.array(
+            [(p.shoulder_rad, p.elbow_rad, p.quill_m) for p in pts]))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import rerun as rr
-
 from schemas.keys import Routes
 from schemas.messages import BestMoveReply, BestMoveRequest
 from services.common import recording
@@ -23,13 +21,16 @@ class SolverService:
 
     def handle_best_move(self, request: BestMoveRequest) -> BestMoveReply:
         """One best-move request; errors become ErrorReply with the solver's code."""
+        recording.set_sim_time(request.stamp_s)
         try:
             reply = self.solver.best_move(request)
         except SolverError as exc:
+            recording.note(SERVICE_NAME, f"refused {request.fen}: {exc.message} ({exc.code})",
+                           level="WARN")
             raise RequestRefused(exc.code, exc.message) from None
-        recording.log("solver/best_move", rr.TextLog(
-            f"{request.fen} -> {reply.move.san} ({reply.move.uci}) "
-            f"cp={reply.score_cp} mate={reply.mate_in} {reply.engine_ms:.0f} ms"))
+        recording.note(SERVICE_NAME, f"{request.fen} -> {reply.move.san} ({reply.move.uci}) "
+                                     f"cp={reply.score_cp} mate={reply.mate_in} "
+                                     f"{reply.engine_ms:.0f} ms")
         return reply
 
     def run(self) -> None:

@@ -1,7 +1,8 @@
 """`python -m services.supervisor --spec FILE`: start services, restart the ones that die.
 
 The spec is JSON: {"services": [{"name": "sim", "argv": ["python", "-m", ...],
-"log": "logs/sim.log"}, ...], "max_restarts": 5}. A service that exits while the supervisor
+"log": "logs/sim.log"}, ...], "max_restarts": 5}; a service with "stop_last": true is
+stopped after all the others. A service that exits while the supervisor
 runs is restarted with exponential backoff (0.5 s doubling, at most 8 s) up to max_restarts
 times; each restart is printed as one line `supervisor: restarted <name> (exit <code>)` and
 appended to `restarts.jsonl` next to the spec. SIGINT/SIGTERM stop every child (TERM, then
@@ -33,6 +34,7 @@ class Child:
     restarts: int = 0
     next_start: float = 0.0
     backoff_s: float = 0.5
+    stop_last: bool = False
     log_file: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -48,11 +50,19 @@ def backoff(previous_s: float) -> float:
 
 def load_spec(path: Path) -> tuple[list[Child], int]:
     raw: dict[str, Any] = json.loads(path.read_text())
-    children = [Child(s["name"], list(s["argv"]), Path(s["log"])) for s in raw["services"]]
+    children = [Child(s["name"], list(s["argv"]), Path(s["log"]),
+                      stop_last=bool(s.get("stop_last", False))) for s in raw["services"]]
     return children, int(raw.get("max_restarts", 5))
 
 
 def stop_all(children: list[Child]) -> None:
+    """Stop every child: those marked `stop_last` (the recording sink) after the others have
+    exited, so it receives what they flush on their way out."""
+    _stop([c for c in children if not c.stop_last])
+    _stop([c for c in children if c.stop_last])
+
+
+def _stop(children: list[Child]) -> None:
     for c in children:
         if c.proc is not None and c.proc.poll() is None:
             c.proc.terminate()

@@ -19,10 +19,11 @@ from schemas.messages import (
     ReadBoardReply,
     ReadBoardRequest,
 )
+from services.common import geometry as g
 from services.common import recording
 from services.common.bus import BusOptions, RequestRefused, Service
 from services.vision import inference
-from services.vision.calibration import CalibrationError
+from services.vision.calibration import Calibration, CalibrationError
 from services.vision.core import VisionCore
 
 NAME = "vision"
@@ -103,21 +104,59 @@ class VisionService:
                               **off_centre_fields(offsets))
 
     def _log(self, result: inference.MoveResult) -> None:
+        """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
+        and the per-square change (`vision/square_heat`), at the after-image's sim time."""
         import rerun as rr
 
         model = self.core.model
         if model is None:
             return
-        recording.log("vision/heatmap", rr.Tensor(result.change_map))
-        recording.log("vision/square_heat", rr.Tensor(self.core.square_heat(result.change_map),
-                                                       dim_names=("rank", "file")))
-        if self.core.last_after is not None:
-            warped = np.clip(self.core.last_after.canonical, 0, 255).astype(np.uint8)
-            recording.log("vision/warped", rr.Image(warped))
+        heat = self.core.square_heat(result.change_map)
+        recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
+        outline = square_outlines_px(model.cal)
+        changed = changed_squares(heat, result)
+        recording.log("camera/image/changed", rr.LineStrips2D(
+            [outline[sq] for sq in changed], colors=(255, 200, 0), radii=0.6,
+            labels=list(changed)))
+        if result.move_uci:
+            a, b = result.move_uci[:2], result.move_uci[2:4]
+            ca, cb = outline[a][:4].mean(axis=0), outline[b][:4].mean(axis=0)
+            recording.log("camera/image/move", rr.Arrows2D(
+                origins=[ca], vectors=[cb - ca], colors=(40, 220, 40), radii=1.0,
+                labels=[f"{result.move_uci} ({result.confidence:.2f})"]))
+        else:
+            recording.log("camera/image/move", rr.Clear(recursive=False))
         text = (f"{result.move_uci} ({result.confidence:.2f}), runner-up "
                 f"{result.runner_up_uci}" if result.move_uci else
                 f"desync {', '.join(result.desync_squares)}: {result.reason}")
-        recording.log("vision/detect_move", rr.TextLog(text))
+        recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
+
+
+def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
+    """Each square's outline in camera pixels (Rerun's convention: pixel centres at +0.5)."""
+    inverse = np.linalg.inv(cal.homography)
+    out: dict[str, np.ndarray] = {}
+    for f, file in enumerate(g.FILES):
+        for r, rank in enumerate(g.RANKS):
+            x0, y0 = (f - 4) * g.SQUARE_M, (r - 4) * g.SQUARE_M
+            xs = np.array([x0, x0 + g.SQUARE_M, x0 + g.SQUARE_M, x0, x0])
+            ys = np.array([y0, y0, y0 + g.SQUARE_M, y0 + g.SQUARE_M, y0])
+            u, v = cal.board_to_canonical(xs, ys)
+            pts = np.stack([u, v, np.ones_like(u)])
+            img = inverse @ pts
+            out[file + rank] = (img[:2] / img[2]).T + 0.5
+    return out
+
+
+def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str, ...]:
+    """The squares vision saw change: the desync squares, or the move's squares and every
+    square with at least half the strongest change."""
+    if not result.move_uci:
+        return result.desync_squares
+    strong = heat >= 0.5 * float(heat.max())
+    names = {g.FILES[f] + g.RANKS[7 - r] for r, f in zip(*np.nonzero(strong), strict=True)}
+    names |= {result.move_uci[:2], result.move_uci[2:4]}
+    return tuple(sorted(names))
 
 
 def run(options: BusOptions) -> None:
