@@ -149,6 +149,7 @@ print(json.dumps({"services": services, "max_restarts": 5}, indent=1))
 PY
 "$py" -m services.supervisor --spec "$logs/supervisor.json" >"$logs/supervisor.log" 2>&1 &
 supervisor_pid=$!
+echo "run_all: recording to $game_dir/recording.rrd; live stream $CHESSBOT_RERUN_URL" >&2
 if [ -n "$web_port" ]; then
     echo "run_all: watch live at http://127.0.0.1:$web_port/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A$sink_port%2Fproxy" >&2
 fi

@@ -40,7 +40,8 @@ def test_two_runs_side_by_side_each_with_a_replayable_recording(tmp_path: Path) 
         assert len(moves) == 2
         recording = game_dir / "recording.rrd"
         assert moves_in_recording(recording) == moves
-        assert {"robot", "sim", "vision", "planner", "solver", "game"} <= entity_roots(recording)
+        assert {"scene", "camera", "motion", "board", "game", "log", "vision"} \
+            <= entity_roots(recording)
     for bus in buses:  # run_all.sh leaves no process behind
         leftovers = subprocess.run(["pgrep", "-f", bus], capture_output=True, text=True)
         assert leftovers.stdout.strip() == ""

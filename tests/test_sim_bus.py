@@ -5,6 +5,8 @@ from __future__ import annotations
 import base64
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -30,8 +32,10 @@ from schemas.messages import (
 from services.common import bus
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.conductor.replay import entity_roots
 from services.sim import model as sim_model
 from services.sim import motion
+from tests.conftest import ROOT, free_port
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 T = 30.0
@@ -154,15 +158,23 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
 
 def test_rerun_recording_and_clean_shutdown(start_service, bus_options, monkeypatch,  # type: ignore[no-untyped-def]
                                             tmp_path) -> None:
-    monkeypatch.setenv("CHESSBOT_RERUN_DIR", str(tmp_path))
+    port = free_port()
+    rrd = tmp_path / "recording.rrd"
+    sink = subprocess.Popen([sys.executable, "-m", "services.recorder", "sink", "--port",
+                             str(port), "--save", str(rrd)], cwd=ROOT)
+    monkeypatch.setenv("CHESSBOT_RERUN_URL", f"rerun+http://127.0.0.1:{port}/proxy")
     monkeypatch.setenv("CHESSBOT_RECORDING_ID", "test-sim")
-    proc = start_service("sim", "--realtime", "1")
-    with bus.client_session(bus_options) as session:
-        done = _req(session, keys.Routes.ARM_MOVE_TO,
-                    MoveToPointCommand(arm="b", x_m=-0.3, y_m=0.2, z_m=0.2), arm="b")
-        assert done.duration_s > 0
-        _req(session, keys.Routes.ROBOT_IMAGE, Empty())
-    proc.terminate()
-    assert proc.wait(timeout=20) == 0
-    files = list(tmp_path.glob("sim-*.rrd"))
-    assert len(files) == 1 and files[0].stat().st_size > 1000
+    try:
+        proc = start_service("sim", "--realtime", "1")
+        with bus.client_session(bus_options) as session:
+            done = _req(session, keys.Routes.ARM_MOVE_TO,
+                        MoveToPointCommand(arm="b", x_m=-0.3, y_m=0.2, z_m=0.2), arm="b")
+            assert done.duration_s > 0
+            _req(session, keys.Routes.ROBOT_IMAGE, Empty())
+        proc.terminate()
+        assert proc.wait(timeout=20) == 0
+    finally:
+        sink.terminate()
+        sink.wait(timeout=20)
+    roots = entity_roots(rrd)
+    assert {"scene", "motion"} <= roots

@@ -1,0 +1,206 @@
+"""The run's recording: streamed live to one sink, replayable into today's vision, and
+readable after a SIGKILL of the whole run (real run_all.sh games, real Rerun binaries)."""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import chess.pgn
+import cv2
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import Chunk, RrdReader
+
+from services.common import recording
+from services.conductor import replay
+from services.recorder.__main__ import rerun_binary
+from services.vision.adapter import square_outlines_px
+from services.vision.calibration import calibrate
+from tests.conftest import ROOT, free_port
+
+URL_RE = re.compile(r"live stream (rerun\+http://127\.0\.0\.1:\d+/proxy)")
+
+
+def _start_run_all(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(["bash", "deploy/run_all.sh", "--bus",
+                             f"tcp/127.0.0.1:{free_port()}", "--out", str(out),
+                             "--movetime", "0.05", *args],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+
+
+def _read_until(proc: subprocess.Popen[str], pattern: re.Pattern[str], timeout_s: float,
+                seen: list[str]) -> re.Match[str]:
+    """Lines of proc's output (appended to `seen`) until one matches; bounded by timeout_s."""
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not sel.select(timeout=max(0.0, deadline - time.monotonic())):
+            continue
+        line = proc.stdout.readline()
+        if not line:
+            break
+        seen.append(line)
+        match = pattern.search(line)
+        if match:
+            return match
+    raise AssertionError(f"no line matching {pattern.pattern!r} in:\n{''.join(seen)}")
+
+
+def _entities(path: Path) -> set[str]:
+    """Entity paths in a recording file; empty while the file holds no recording yet."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return {c.entity_path for c in RrdReader(str(path)).stream()}
+        except ValueError:
+            return set()
+
+
+@pytest.fixture(scope="module")
+def recorded_game(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3-ply game; while it plays, a second reader connects to the live sink and must see
+    camera images arrive (the sink serves viewers as well as writing the file)."""
+    out = tmp_path_factory.mktemp("game") / "g"
+    proc = _start_run_all(out, "--max-plies", "3")
+    seen: list[str] = []
+    try:
+        url = _read_until(proc, URL_RE, 300, seen).group(1)
+        port = int(url.rsplit(":", 1)[1].split("/")[0])
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # the sink starts under the supervisor
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        copy = out.parent / "live-copy.rrd"
+        reader = subprocess.Popen([rerun_binary(), "--bind", "127.0.0.1", "--port",
+                                   str(free_port()), "--connect", url, "--save", str(copy)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 240
+            while time.monotonic() < deadline and proc.poll() is None:
+                if copy.exists() and "/camera/image" in _entities(copy):
+                    break
+                time.sleep(0.5)
+            assert "/camera/image" in _entities(copy), "the live reader saw no camera image"
+        finally:
+            reader.terminate()
+            reader.wait(timeout=20)
+        output, _ = proc.communicate(timeout=400)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, "".join(seen) + output
+    assert not list(out.glob("rrd")), "no per-process files any more"
+    return out
+
+
+def _pgn_moves(text: str) -> list[str]:
+    game = chess.pgn.read_game(io.StringIO(text))
+    assert game is not None
+    return [m.uci() for m in game.mainline_moves()]
+
+
+def test_replay_vision_agrees_and_pgn_gives_the_games_moves(recorded_game: Path) -> None:
+    rrd = recorded_game / "recording.rrd"
+    moves = _pgn_moves((recorded_game / "game.pgn").read_text())
+    assert len(moves) == 3
+    pgn = recorded_game / "replayed.pgn"
+    done = subprocess.run([sys.executable, "-m", "services.cli", "replay", str(rrd), "--pgn",
+                           str(pgn), "--vision"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "3/3 plies agree" in done.stdout
+    assert _pgn_moves(pgn.read_text()) == moves
+    roots = {e.strip("/").split("/")[0] for e in _entities(rrd)}
+    assert {"scene", "camera", "motion", "board", "game", "log", "vision"} <= roots
+
+
+def _paint_out(after: np.ndarray, before: np.ndarray, square: str) -> np.ndarray:
+    """The after-image with `square` as the before-image shows it (the arrived piece gone)."""
+    outline = square_outlines_px(calibrate(before))[square]
+    mask = np.zeros(after.shape[:2], np.uint8)
+    cv2.fillPoly(mask, [np.round(outline[:4] - 0.5).astype(np.int32)], 1)
+    painted = after.copy()
+    painted[mask == 1] = before[mask == 1]
+    return painted
+
+
+def test_an_altered_after_image_is_a_disagreement_naming_its_ply(recorded_game: Path,
+                                                                  tmp_path: Path) -> None:
+    rrd = recorded_game / "recording.rrd"
+    plies = replay.ply_inputs(*replay.read_recording(rrd))
+    target = plies[1]
+    assert target.before is not None and target.after is not None
+    painted = _paint_out(recording.decode_png(target.after.png),
+                         recording.decode_png(target.before.png), target.record.uci[2:4])
+    new_png = list(cv2.imencode(".png", painted)[1].tobytes())
+    altered = tmp_path / "altered.rrd"
+    stream = rr.RecordingStream("chessbot", recording_id="altered")
+    stream.save(str(altered))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        chunks = list(RrdReader(str(rrd)).stream())
+    out = []
+    replaced = 0
+    for chunk in chunks:
+        if chunk.entity_path == "/camera/image":
+            batch = chunk.to_record_batch()
+            col = batch.schema.names.index("EncodedImage:blob")
+            blobs = batch.column(col).to_pylist()
+            stamps = batch.column("sim_time").cast(pa.int64()).to_pylist()
+            roles = batch.column("role").to_pylist()
+            hit = [i for i, (s, r) in enumerate(zip(stamps, roles, strict=True))
+                   if s == target.after.stamp_ns and r == ["after"]]
+            if hit:
+                for i in hit:
+                    blobs[i] = [new_png]
+                replaced += len(hit)
+                batch = batch.set_column(col, batch.schema.field(col),
+                                         pa.array(blobs, batch.column(col).type))
+                out.extend(Chunk.from_record_batch(batch))
+                continue
+        out.append(chunk)
+    assert replaced == 1
+    rr.send_chunks(out, recording=stream)
+    stream.flush()
+    rr.disconnect(recording=stream)
+    done = subprocess.run([sys.executable, "-m", "services.conductor.replay", str(altered),
+                           "--vision"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "2/3 plies agree; disagreement at ply 2" in done.stdout, done.stdout
+    row = next(line for line in done.stdout.splitlines() if line.strip().startswith("2 "))
+    assert row.rstrip().endswith("NO") and target.record.uci in row
+
+
+def test_a_run_killed_mid_game_leaves_a_recording_of_the_plies_before(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    proc = _start_run_all(out, "--max-plies", "8")
+    seen: list[str] = []
+    try:
+        _read_until(proc, re.compile(r"^ply\s+3 "), 400, seen)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    printed = [m.group(1) for m in (re.search(r"^ply\s+\d+ .*\((\w+)\)", s) for s in seen) if m]
+    assert len(printed) == 3
+    moves = replay.moves_in_recording(out / "recording.rrd")
+    assert moves[:2] == printed[:2], (moves, printed)
+    leftovers = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert leftovers.stdout.strip() == ""
