@@ -139,7 +139,8 @@ def png(pixels: np.ndarray) -> rr.EncodedImage:
 
 
 def default_blueprint() -> rrb.Blueprint:
-    """The layout the viewer opens with: scene, camera + vision, board, motion plots, log."""
+    """The layout the viewer opens with: scene, camera + vision, board, motion plots, log;
+    the time cursor follows the newest data (a live game)."""
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -157,8 +158,9 @@ def default_blueprint() -> rrb.Blueprint:
                                        contents=["/motion/*/joints/**"])),
                 row_shares=[3, 2]),
             column_shares=[3, 2]),
-        rrb.TimePanel(timeline=SIM_TIMELINE),
-        collapse_panels=False)
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=SIM_TIMELINE, play_state="following"))
 
 
 def close_recording() -> None:

@@ -23,6 +23,7 @@ from services.conductor.adapter import (
     SERVICE_NAME,
     BusPorts,
     EngineSettings,
+    log_board,
     log_board_squares,
     log_ply_row,
 )
@@ -203,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             game = Game.new(start_fen, options)
             ports.reset(start_fen)
             verify_board(ports, game, what="set-up")
+        recording.set_sim_time(ports.stamp_s)
+        log_board(game.fen)
         opts = game.record.options
         sides = Sides(white=opts.get("white", "robot"), black=opts.get("black", "robot"),
                       pgn_moves=pgn_moves)

@@ -303,7 +303,7 @@ class SimAdapter:
                 centers=[(0.0, 0.0, spec.height_m / 2)],
                 half_sizes=[(spec.base_diameter_m / 2, spec.base_diameter_m / 2,
                              spec.height_m / 2)],
-                colors=[(v, v, v)], labels=[name], fill_mode="solid"), static=True)
+                colors=[(v, v, v)], fill_mode="solid"), static=True)
 
     def _log_pieces(self) -> None:
         """Each piece's position, for the pieces that moved more than PIECE_LOG_M since they
