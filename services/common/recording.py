@@ -22,6 +22,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from schemas.messages import Image
+from services.common.geometry import ARMS
 
 RECORDING_ID_ENV = "CHESSBOT_RECORDING_ID"
 RERUN_URL_ENV = "CHESSBOT_RERUN_URL"
@@ -153,9 +154,9 @@ def default_blueprint() -> rrb.Blueprint:
                     rrb.Spatial2DView(name="board", origin="/board")),
                 rrb.Tabs(
                     rrb.TimeSeriesView(name="tip speed (m/s)", origin="/motion",
-                                       contents=["/motion/*/tip_speed/**"]),
+                                       contents=[f"/motion/{arm}/tip_speed/**" for arm in ARMS]),
                     rrb.TimeSeriesView(name="joints (rad, quill m)", origin="/motion",
-                                       contents=["/motion/*/joints/**"])),
+                                       contents=[f"/motion/{arm}/joints/**" for arm in ARMS])),
                 row_shares=[3, 2]),
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"),

@@ -236,9 +236,9 @@ def log_board(fen: str) -> None:
     for square, piece in board.piece_map().items():
         centers.append((chess.square_file(square) + 0.5, 7.5 - chess.square_rank(square)))
         colors.append((250, 250, 250) if piece.color == chess.WHITE else (20, 20, 20))
-        labels.append(piece.unicode_symbol() + " " + piece.symbol())
+        labels.append(piece.symbol())
     recording.log("board/pieces", rr.Points2D(centers, radii=0.33, colors=colors,
-                                              labels=labels))
+                                              labels=labels, show_labels=True))
 
 
 def log_board_squares() -> None:

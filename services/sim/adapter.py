@@ -291,10 +291,12 @@ class SimAdapter:
               (-half, -half, 0)]]), static=True)
         for arm in g.ARMS:
             for kind in ("executed", "planned"):
+                width = 1.0 if kind == "planned" else 2.5
                 rr.log(f"motion/{arm}/joints/{kind}", rr.SeriesLines(
-                    names=[f"shoulder {kind}", f"elbow {kind}", f"quill {kind}"]), static=True)
-                rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(names=f"tip {kind}"),
-                       static=True)
+                    names=[f"{arm} {j} {kind}" for j in ("shoulder", "elbow", "quill")],
+                    widths=width), static=True)
+                rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(
+                    names=f"{arm} tip {kind}", widths=width), static=True)
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
             spec = g.PIECES[kind]
