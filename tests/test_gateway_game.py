@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 from schemas import keys
@@ -47,6 +48,12 @@ def test_full_game_through_udp_with_the_hardware_gateway(tmp_path: Path) -> None
             log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
             assert "gateway hardware: robot udp://" in log
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
+            # The recording of a --robot game replays: its images came from the gateway.
+            replayed = subprocess.run([sys.executable, "-m", "services.conductor.replay",
+                                       str(tmp_path / "game" / "recording.rrd"), "--vision"],
+                                      cwd=ROOT, capture_output=True, text=True, timeout=300)
+            assert replayed.returncode == 0, replayed.stdout + replayed.stderr
+            assert "1/1 plies agree" in replayed.stdout
             stats = bus.request(session, keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
                                 Empty(), GatewayStats, timeout_s=30)
             # Every distinct command the hardware gateway sent ran exactly once on the sim.
