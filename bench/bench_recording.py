@@ -16,7 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 SETTINGS = {
     "default": [],
-    "light": ["--record-motion-hz", "10"],
+    "light": ["--record-motion-hz", "10", "--record-batch-s", "4"],
     "camera5": ["--record-camera-hz", "5"],
 }
 """run_all.sh options of each setting (docs/RECORDING.md)."""

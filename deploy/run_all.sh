@@ -9,7 +9,8 @@
 #   deploy/run_all.sh --viewer             watch live in Rerun's viewer (needs a display)
 #   deploy/run_all.sh --web [PORT]         watch live in a browser: Rerun's web viewer on
 #                                          127.0.0.1:PORT (default 9090); the URL is printed
-#   --record-motion-hz N, --record-camera-hz N   recording detail (docs/RECORDING.md)
+#   --record-motion-hz N, --record-camera-hz N, --record-batch-s S   recording detail and
+#                                          size (docs/RECORDING.md)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -41,6 +42,7 @@ while [ $# -gt 0 ]; do
             if [[ "${2:-}" =~ ^[0-9]+$ ]]; then web_port="$2"; shift 2; else web_port=9090; shift; fi ;;
         --record-motion-hz) export CHESSBOT_RECORD_MOTION_HZ="$2"; shift 2 ;;
         --record-camera-hz) export CHESSBOT_RECORD_CAMERA_HZ="$2"; shift 2 ;;
+        --record-batch-s) export RERUN_FLUSH_TICK_SECS="$2"; shift 2 ;;
         -h|--help)
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
             .venv/bin/python -m services.conductor --help

@@ -145,7 +145,7 @@ def default_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(name="3D scene", origin="/", contents=["/scene/**"]),
+                rrb.Spatial3DView(name="3D scene", origin="/scene"),
                 rrb.TextLogView(name="moves, refusals, faults", origin="/log"),
                 row_shares=[3, 1]),
             rrb.Vertical(

@@ -49,7 +49,7 @@ from services.sim.world import SimError, World
 log = logging.getLogger("chessbot.sim")
 
 ARM_STATE_RATE_HZ = 20.0
-"""Arm state publications (and arm logging) per second of sim time while moving."""
+"""Arm state publications per second of sim time while moving."""
 STEPS_PER_CHUNK = 5
 """Physics steps between pacing checks (10 ms of sim time)."""
 PIECE_LOG_M = 0.0005
@@ -254,7 +254,7 @@ class SimAdapter:
         return done
 
     def publish_states(self) -> None:
-        """Publish both arms' states (and log them)."""
+        """Publish both arms' states."""
         for arm in g.ARMS:
             self.service.publish(keys.Routes.ARM_STATE, self.world.arm_state(arm), arm=arm)
 
