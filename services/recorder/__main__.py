@@ -55,7 +55,8 @@ def command(args: argparse.Namespace) -> list[str]:
     if args.role == "web":
         return [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
                 sink_url(args.sink)]
-    return [exe, "--connect", sink_url(args.sink)]
+    # The native viewer also runs a server of its own: keep it on loopback too.
+    return [exe, "--bind", "127.0.0.1", "--connect", sink_url(args.sink)]
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
