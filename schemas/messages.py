@@ -121,6 +121,8 @@ class BestMoveRequest(Message):
     side_engine: Color | None = None
     """Use the engine the solver was given for this side (--engine-white/--engine-black);
     None, or a side without its own: the default engine."""
+    stamp_s: float = 0.0
+    """Robot time of the position asked about (places the solver's log on the sim timeline)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -423,6 +425,8 @@ class PlanRequest(Message):
     `move_uci` empty the plan is only these (a repair: re-centre, re-place a dropped piece)."""
     arm: ArmId | None = None
     """Repositions only (empty move_uci): the arm that does them (None: the side to move's)."""
+    stamp_s: float = 0.0
+    """Robot time of the position planned in (places the planner's log on the sim timeline)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from schemas import keys
 from schemas.messages import Empty, GatewayStats, PiecePoses
 from services.common import bus
 from services.common import geometry as g
+from services.gateway.hardware import COMMANDS_ENTITY
 from tests.conftest import ROOT, free_port
 from tests.test_gateway_bus import LossyProxy, free_udp_port
 
@@ -92,13 +94,21 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
             log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
             assert f"({dialect} dialect)" in log
-            # The recording shows the robot's side: every image fetched, every command sent
-            # (text), the arm targets as 3D points.
+            # The recording shows the robot's side: every image fetched (the conductor logs
+            # each image it gets, here from the gateway's `i`), every command sent (text), the
+            # arm targets (paper) or plan setpoints (tagged) as 3D points.
             rows = recorded_rows(tmp_path / "game" / "recording.rrd")
-            assert rows.get("/robot/image", 0) >= len(plies)
-            assert rows.get("/robot/udp/commands", 0) > 10 * len(plies)
-            target = "/robot/arm/w/plan" if dialect == "tagged" else "/robot/arm/w/target"
+            assert rows.get("/camera/image", 0) >= len(plies)
+            assert rows.get(f"/{COMMANDS_ENTITY}", 0) > 10 * len(plies)
+            target = ("/scene/arm/w/setpoints" if dialect == "tagged"
+                      else "/scene/arm/w/target")
             assert rows.get(target, 0) > 0 and rows.get(target.replace("/w/", "/b/"), 0) > 0
+            # The recording of a --robot game replays: its images came from the gateway.
+            replayed = subprocess.run([sys.executable, "-m", "services.conductor.replay",
+                                       str(tmp_path / "game" / "recording.rrd"), "--vision"],
+                                      cwd=ROOT, capture_output=True, text=True, timeout=300)
+            assert replayed.returncode == 0, replayed.stdout + replayed.stderr
+            assert f"{len(plies)}/{len(plies)} plies agree" in replayed.stdout
             stats = bus.request(session, keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
                                 Empty(), GatewayStats, timeout_s=30)
             truth = bus.request(session, keys.build(keys.Routes.SIM_TRUTH), Empty(),

@@ -25,7 +25,14 @@ import zenoh
 from services.common import bus, recording
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor import persistence
-from services.conductor.adapter import SERVICE_NAME, BusPorts, EngineSettings
+from services.conductor.adapter import (
+    SERVICE_NAME,
+    BusPorts,
+    EngineSettings,
+    log_board,
+    log_board_squares,
+    log_ply_row,
+)
 from services.conductor.game import Game, board_diagram
 from services.conductor.loop import (
     Conductor,
@@ -279,6 +286,12 @@ def human_input(_board: chess.Board, prompt: str) -> str:
     return line
 
 
+def on_ply(row: dict[str, Any]) -> None:
+    """Each finished ply: its progress line, and its faults in the recording."""
+    print(progress_line(row), flush=True)
+    log_ply_row(row)
+
+
 def end_text(game: Game, termination: str) -> str:
     """The PGN Termination of an ending by rule or by an option."""
     opts = game.record.options
@@ -336,6 +349,8 @@ def run(args: argparse.Namespace, source: SourceGame | None) -> int:
             game = Game.new(start_fen, options)
             ports.reset(start_fen)
             verify_board(ports, game, what="set-up")
+        recording.set_sim_time(ports.stamp_s)
+        log_board(game.fen)
         opts = game.record.options
         sides = Sides(white=opts.get("white", "robot"), black=opts.get("black", "robot"),
                       pgn_moves=pgn_moves)
@@ -345,7 +360,7 @@ def run(args: argparse.Namespace, source: SourceGame | None) -> int:
             persistence.save(out, game, headers_for(game))
 
         conductor = Conductor(game, ports, sides, human_input=human_input, persist=save,
-                              on_ply=lambda row: print(progress_line(row), flush=True),
+                              on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),
                               show=lambda text: print(text, flush=True))
         save()
@@ -409,11 +424,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if isinstance(sys.stdin, io.TextIOWrapper):
         sys.stdin.reconfigure(errors="replace")  # typed bytes that are not UTF-8: refused
-    recording.init_recording(SERVICE_NAME)
+    if recording.init_recording(SERVICE_NAME, blueprint=True):
+        log_board_squares()
     try:
         return run(args, source)
     except GameFault as exc:
         print(f"conductor: {exc}", file=sys.stderr, flush=True)
+        recording.note(SERVICE_NAME, f"game stopped: {exc}", level="ERROR")
         return 1
     except ValueError as exc:
         print(f"conductor: {exc}", file=sys.stderr, flush=True)

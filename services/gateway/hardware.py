@@ -30,7 +30,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rerun as rr
 
 from schemas import keys
@@ -70,6 +69,8 @@ MOVE_DEADLINE_S = 20.0
 """Give up on one `a` after this long, or on a `g` this long after its plan should have ended
 (a real arm moves at its own pace; shorter than the conductor's patience with a trajectory,
 30 s + 3 x its duration, so that the robot's silence is what the game reports)."""
+COMMANDS_ENTITY = "log/gateway-hardware/commands"
+"""Every command sent to the robot, as text, beside the gateway's own log lines."""
 
 
 class UdpChannel:
@@ -268,6 +269,9 @@ class HardwareAdapter:
                 return handler(msg)
             except RobotRefused as exc:
                 log.error("%s", exc.message)
+                recording.set_sim_time(self.stamp_s)
+                recording.note("gateway-hardware", f"robot refused: {exc.message} ({exc.code})",
+                               level="WARN")
                 raise bus.RequestRefused(exc.code, exc.message) from None
             except OSError as exc:
                 log.error("UDP link to the robot failed: %s; the gateway stops", exc)
@@ -278,18 +282,19 @@ class HardwareAdapter:
         return handle
 
     def _record_command(self, command: proto.Command) -> None:
-        """Each command into the recording: its text, and the arm targets as 3D points."""
+        """Each command into the recording: its text in the gateway's log, the arm targets
+        and plan setpoints as 3D points in the scene."""
         if not recording.enabled():
             return
         recording.set_sim_time(self.stamp_s)
         text = proto.format_command(command)
-        recording.log("robot/udp/commands", rr.TextLog(text if len(text) <= 120
-                                                      else text[:117] + "..."))
+        recording.log(COMMANDS_ENTITY, rr.TextLog(text if len(text) <= 120
+                                                  else text[:117] + "...", level="DEBUG"))
         if isinstance(command, proto.MoveArm):
-            recording.log(f"robot/arm/{command.arm}/target",
+            recording.log(f"scene/arm/{command.arm}/target",
                           rr.Points3D([(command.x_m, command.y_m, command.z_m)], radii=0.004))
         elif isinstance(command, proto.PlanChunk):
-            recording.log(f"robot/arm/{command.arm}/plan",
+            recording.log(f"scene/arm/{command.arm}/setpoints",
                           rr.Points3D([p[1:] for p in command.points], radii=0.002))
 
     @staticmethod
@@ -309,10 +314,6 @@ class HardwareAdapter:
 
     def on_image(self, _msg: object) -> Image:
         data = self.robot.image()
-        if recording.enabled():
-            recording.set_sim_time(self.stamp_s)
-            recording.log("robot/image", rr.Image(np.frombuffer(data, dtype=np.uint8).reshape(
-                proto.IMAGE_HEIGHT_PX, proto.IMAGE_WIDTH_PX)))
         return Image(width_px=proto.IMAGE_WIDTH_PX, height_px=proto.IMAGE_HEIGHT_PX,
                      encoding="mono8", stamp_s=self.stamp_s,
                      data_b64=base64.b64encode(data).decode("ascii"))
@@ -418,6 +419,8 @@ class HardwareAdapter:
             y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
             elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on, holding=None,
             busy=False), arm=arm)
+        recording.set_sim_time(self.stamp_s)
+        recording.log_tip(arm, pose.xyz, magnet_on=pose.magnet_on)
 
     def publish_states(self) -> None:
         for arm in g.ARMS:

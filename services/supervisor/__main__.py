@@ -1,9 +1,10 @@
 """`python -m services.supervisor --spec FILE`: start services, restart the ones that die.
 
 The spec is JSON: {"services": [{"name": "sim", "argv": ["python", "-m", ...],
-"log": "logs/sim.log"}, ...], "max_restarts": 5, "stable_s": 30}. A service that exits while
-the supervisor runs is restarted with exponential backoff (0.5 s doubling, at most 8 s; back to
-0.5 s after a run of stable_s) up to max_restarts times; each restart is printed as one line
+"log": "logs/sim.log"}, ...], "max_restarts": 5, "stable_s": 30}; a service with
+"stop_last": true is stopped after all the others. A service that exits while the supervisor
+runs is restarted with exponential backoff (0.5 s doubling, at most 8 s; back to 0.5 s after a
+run of stable_s) up to max_restarts times; each restart is printed as one line
 `supervisor: restarted <name> (exit <code>)` and appended to `restarts.jsonl` next to the spec.
 When a service has used up its restarts the supervisor stops everything and exits 1.
 SIGINT/SIGTERM stop every child (TERM, then KILL after 10 s) and the supervisor exits 0.
@@ -59,6 +60,7 @@ class Child:
     log_path: Path
     policy: RestartState
     proc: subprocess.Popen[bytes] | None = None
+    stop_last: bool = False
     log_file: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self, guard: IO[str] | None = None) -> None:
@@ -92,11 +94,19 @@ def load_spec(path: Path) -> list[Child]:
     max_restarts = int(raw.get("max_restarts", 5))
     stable_s = float(raw.get("stable_s", STABLE_S))
     return [Child(s["name"], list(s["argv"]), Path(s["log"]),
-                  RestartState(max_restarts=max_restarts, stable_s=stable_s))
+                  RestartState(max_restarts=max_restarts, stable_s=stable_s),
+                  stop_last=bool(s.get("stop_last", False)))
             for s in raw["services"]]
 
 
 def stop_all(children: list[Child]) -> None:
+    """Stop every child: those marked `stop_last` (the recording sink) after the others have
+    exited, so it receives what they flush on their way out."""
+    _stop([c for c in children if not c.stop_last])
+    _stop([c for c in children if c.stop_last])
+
+
+def _stop(children: list[Child]) -> None:
     """TERM every service's group, KILL what is left after STOP_GRACE_S, close the logs."""
     for c in children:
         if c.proc is not None and c.proc.poll() is None:
