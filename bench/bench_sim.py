@@ -1,6 +1,7 @@
-"""Sim speed figures (prints; not a test): physics steps/s and real-time factor with both arms
-and 32 pieces on the board (plus the 20 reserve pieces), idle and while both arms move; render
-cost at 250x250 gray and 640x480 RGB.
+"""Sim speed figures (prints; not a test): physics steps/s and real-time factor with all 32
+pieces on the board (plus the 20 reserve pieces), idle, while one arm makes a pick/place and
+while both do; each with MuJoCo's sleeping islands on (the default) and off (the old
+behaviour, the baseline), in the same run; render cost at 250x250 gray and 640x480 RGB.
 
     MUJOCO_GL=egl .venv/bin/python bench/bench_sim.py
 """
@@ -21,27 +22,38 @@ from services.sim.world import SimConfig, World
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
 
-def bench_physics() -> None:
-    world = World()
+def _pick_place(world: World, arm: str, src: str, dst: str) -> None:
+    h = g.PIECES["pawn"].height_m
+    world.start_trajectory(motion.pick_place_trajectory(
+        arm, world.tip_xyz(arm), g.square_center(src), h, g.square_center(dst)))
+
+
+def bench_physics(sleep: bool) -> None:
+    world = World(SimConfig(sleep=sleep))
     world.reset(START_FEN)
+    dt = world.model.opt.timestep
+    label = "sleeping on " if sleep else "sleeping off"
+    world.step(100)  # let the pieces settle (and, with sleeping on, fall asleep)
     n = 2000
     t0 = time.perf_counter()
     world.step(n)
     wall = time.perf_counter() - t0
-    dt = world.model.opt.timestep
-    print(f"idle:   {n / wall:8.0f} steps/s  real-time factor {n * dt / wall:6.1f}x")
-    for arm, src, dst in (("w", "e2", "e4"), ("b", "e7", "e5")):
-        h = g.PIECES["pawn"].height_m
-        world.start_trajectory(motion.pick_place_trajectory(
-            arm, world.tip_xyz(arm), g.square_center(src), h, g.square_center(dst)))
-    steps = 0
-    t0 = time.perf_counter()
-    while world.busy("w") or world.busy("b"):
-        world.step()
-        steps += 1
-    wall = time.perf_counter() - t0
-    print(f"moving: {steps / wall:8.0f} steps/s  real-time factor {steps * dt / wall:6.1f}x "
-          f"(both arms pick/place, {steps * dt:.2f} s sim)")
+    print(f"{label} idle:             {n / wall:6.0f} steps/s  real-time factor "
+          f"{n * dt / wall:6.1f}x")
+    for arms in (("w",), ("w", "b")):
+        moves = {"w": ("e2", "e4"), "b": ("e7", "e5")} if len(arms) == 2 else {
+            "w": ("d2", "d4")}
+        for arm in arms:
+            _pick_place(world, arm, *moves[arm])
+        steps = 0
+        t0 = time.perf_counter()
+        while world.busy("w") or world.busy("b"):
+            world.step()
+            steps += 1
+        wall = time.perf_counter() - t0
+        what = "one arm moving: " if len(arms) == 1 else "both arms moving:"
+        print(f"{label} {what} {steps / wall:6.0f} steps/s  real-time factor "
+              f"{steps * dt / wall:6.1f}x ({steps * dt:.2f} s sim, {wall:.2f} s wall)")
     world.close()
 
 
@@ -62,7 +74,9 @@ def bench_render(width: int, height: int, rgb: bool) -> None:
 
 
 if __name__ == "__main__":
-    bench_physics()
+    print(f"load average before: {os.getloadavg()[0]:.2f} (2 cores; other work slows this)")
+    bench_physics(sleep=False)
+    bench_physics(sleep=True)
     bench_render(250, 250, False)
     bench_render(640, 480, False)
     bench_render(640, 480, True)

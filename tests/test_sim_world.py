@@ -179,3 +179,38 @@ def test_camera_offset_moves_the_image_and_sizes_are_configurable() -> None:
     assert images[1].shape == images[0].shape
     assert np.abs(images[1].astype(int) - images[0]).mean() > 2
     assert images[2].shape == (240, 320, 3)
+
+
+def test_sleeping_world_moves_pieces_like_an_awake_one() -> None:
+    """Sleeping islands change speed, not outcome: a pick/place whose carried piece knocks a
+    sleeping one over ends with the same poses as with every body awake, the released piece
+    lands on the surface, and the resting pieces really sleep."""
+    fen = "rnbqkbnr/ppp1pppp/8/8/8/3p4/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
+    ends = []
+    for sleep in (True, False):
+        w = World(SimConfig(sleep=sleep))
+        w.reset(fen)
+        w.step(100)
+        asleep_before = w.sleeping_pieces()
+        h = g.PIECES["pawn"].height_m
+        # e2 -> c4 carried low, straight over the black pawn on d3.
+        w.run_trajectory(motion.pick_place_trajectory(
+            "w", w.tip_xyz("w"), g.square_center("e2"), h, g.square_center("c4"),
+            carry_z_m=h + 0.02))
+        w.step(300)
+        ends.append(({p.piece: p for p in w.piece_poses()}, asleep_before, w.sleeping_pieces()))
+        w.close()
+    (slept, asleep_a, asleep_b), (awake, none_a, none_b) = ends
+    assert asleep_a == len(g.ALL_PIECES) and asleep_b > len(g.ALL_PIECES) // 2
+    assert none_a == none_b == 0
+    for name, p in slept.items():
+        q = awake[name]
+        if name != "blackpawn4":
+            assert math.hypot(p.x_m - q.x_m, p.y_m - q.y_m) < 2e-4, name
+            assert abs(p.z_m - q.z_m) < 2e-4 and abs(p.tilt_rad - q.tilt_rad) < 0.01, name
+    # The knocked pawn tumbles (chaotic: where exactly it rolls differs), in both worlds.
+    d3 = g.square_center("d3")
+    for knocked in (slept["blackpawn4"], awake["blackpawn4"]):
+        assert math.hypot(knocked.x_m - d3[0], knocked.y_m - d3[1]) > 0.02
+        assert knocked.tilt_rad > 1.0
+    assert slept["whitepawn5"].square == "c4" and abs(slept["whitepawn5"].z_m) < 5e-4

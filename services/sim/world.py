@@ -72,6 +72,10 @@ class SimConfig:
     """Seeds sensor noise and lighting changes."""
     settle_s: float = SETTLE_S
     """Hold time after a trajectory's last point."""
+    sleep: bool = True
+    """MuJoCo sleeping islands: pieces at rest are not simulated until something touches,
+    grips, releases or moves them (about 15x faster steps during a move). False: every body
+    is stepped every step (the old behaviour, for benchmarks and comparisons)."""
 
 
 @dataclass
@@ -80,11 +84,16 @@ class _Executor:
 
     traj: ArmTrajectory
     start_s: float
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
+    setpoints: np.ndarray
+    """(k, 6) position and velocity setpoints at physics step k of the motion (linear
+    interpolation of the trajectory, the last point held with zero velocity after its end)."""
     events: list[tuple[float, bool]]
     end_s: float
+    timestep_s: float
+    ctrl: np.ndarray
+    """View of the arm's six controls in MjData (position setpoints, then velocities)."""
+    qpos: np.ndarray
+    """View of the arm's three joint positions in MjData."""
     gripped_at_s: float | None = None
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
@@ -180,8 +189,24 @@ class World:
         """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self._ctrl_slice: dict[str, slice] = {}
+        self._qpos_slice: dict[str, slice] = {}
+        for a in g.ARMS:
+            acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
+            qadr = self._arm_qadr[a]
+            if acts != list(range(acts[0], acts[0] + 6)) or qadr != list(
+                    range(qadr[0], qadr[0] + 3)):
+                raise RuntimeError(f"arm {a}: actuators or joints are not contiguous in the "
+                                   "model; the executor writes them as one slice")
+            self._ctrl_slice[a] = slice(acts[0], acts[0] + 6)
+            self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
+        self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
+        # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
+        # that pass fails (a contact frame between bodies not yet positioned).
+        if self.config.sleep:
+            m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -264,6 +289,32 @@ class World:
         self.data.qpos[qa + 3:qa + 7] = _yaw_quat(yaw)
         self.data.qvel[da:da + 6] = 0.0
 
+    def _wake(self, pieces: list[str] | None = None) -> None:
+        """Let pieces settle again before they may sleep (after mj_forward). MuJoCo wakes a
+        sleeping piece whose qpos was written, that is touched by a moving body or welded to
+        the awake arm; but a piece that stood still under the magnet has its sleep countdown
+        already run out and would freeze in mid-air the step it is released. Restarting the
+        countdown gives it mjMINAWAKE steps to start falling. None: every piece (a reset)."""
+        if not self.config.sleep:
+            return
+        asleep = self.data.tree_asleep
+        trees = [self._piece_tree[n] for n in (g.ALL_PIECES if pieces is None else pieces)]
+        if any(asleep[t] >= 0 for t in trees):
+            # Still asleep (should not happen after a qpos write): wake the whole world the
+            # only way the Python API offers, by stepping it once with sleeping off.
+            flags = self.model.opt.enableflags
+            self.model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+            mujoco.mj_forward(self.model, self.data)
+            self.model.opt.enableflags = flags
+            mujoco.mj_forward(self.model, self.data)
+        for t in trees:
+            asleep[t] = min(int(asleep[t]), -(1 + mujoco.mjMINAWAKE))
+
+    def sleeping_pieces(self) -> int:
+        """How many pieces MuJoCo does not simulate now (0 with sleeping off)."""
+        asleep = self.data.tree_asleep
+        return sum(1 for t in self._piece_tree.values() if asleep[t] >= 0)
+
     def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
         """Index of an arm's first free tray slot; SimError when the tray is full."""
         _check_arm(arm)
@@ -301,6 +352,7 @@ class World:
             raise SimError("unknown_space", f"unknown space {space!r}: want a1..h8 or off")
         self._place(name, x, y)
         mujoco.mj_forward(self.model, self.data)
+        self._wake([name])
         return where
 
     def reset(self, fen: str) -> dict[str, str]:
@@ -326,6 +378,7 @@ class World:
                 self._place(n, *g.reserve_slot_xy(n))
         self.reset_arms()
         mujoco.mj_forward(self.model, self.data)
+        self._wake()
         return assignment
 
     # --- faults (sim only) -------------------------------------------------------------------
@@ -343,6 +396,7 @@ class World:
         self.data.qpos[qa + 1] += dy_m
         self.data.qvel[da:da + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._wake([name])
         p = self.piece_pose(name)
         what = (f"{name} nudged by ({dx_m * 1e3:.1f}, {dy_m * 1e3:.1f}) mm to "
                 f"({p.x_m:.4f}, {p.y_m:.4f}) on {p.square}")
@@ -461,6 +515,7 @@ class World:
         piece = self._holding[arm]
         if piece is not None:
             self.data.eq_active[self._weld[(arm, piece)]] = 0
+            self._wake([piece])
         self._holding[arm] = None
         return piece
 
@@ -532,12 +587,21 @@ class World:
         if len(t) > 1:
             v[0] = 0.0
             v[-1] = 0.0
+        end_s = float(t[-1]) + self.config.settle_s
+        dt = float(self.model.opt.timestep)
+        tau = np.arange(math.ceil(end_s / dt) + 2) * dt
+        setpoints = np.empty((len(tau), 6))
+        for c in range(3):
+            setpoints[:, c] = np.interp(tau, t, q[:, c])
+            setpoints[:, 3 + c] = np.interp(tau, t, v[:, c])
+        setpoints[tau >= t[-1], 3:] = 0.0
         self._done[traj.arm] = None
         self._stalled[traj.arm] = None
         self._exec[traj.arm] = _Executor(
-            traj=traj, start_s=self.time_s, t=t, q=q, v=v,
-            events=[(e.t_s, e.on) for e in traj.magnet_events],
-            end_s=float(t[-1]) + self.config.settle_s)
+            traj=traj, start_s=self.time_s, setpoints=setpoints,
+            events=[(e.t_s, e.on) for e in traj.magnet_events], end_s=end_s, timestep_s=dt,
+            ctrl=self.data.ctrl[self._ctrl_slice[traj.arm]],
+            qpos=self.data.qpos[self._qpos_slice[traj.arm]])
 
     def take_done(self, arm: str) -> TrajectoryDone | None:
         """The finished-motion report of an arm, once (None while moving or never moved)."""
@@ -547,14 +611,13 @@ class World:
 
     def step(self, n: int = 1) -> None:
         """Advance physics n steps, feeding each running executor its setpoints."""
+        m, d, execs = self.model, self.data, self._exec
         for _ in range(n):
-            for a in g.ARMS:
-                ex = self._exec[a]
+            for a, ex in execs.items():
                 if ex is not None:
                     self._drive(a, ex)
-            mujoco.mj_step(self.model, self.data)
-            for a in g.ARMS:
-                ex = self._exec[a]
+            mujoco.mj_step(m, d)
+            for a, ex in execs.items():
                 if ex is not None:
                     self._watch(a, ex)
 
@@ -562,13 +625,15 @@ class World:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where
         it is (setpoint = measured pose, zero velocity). The magnet stays as it is: letting a
         stuck arm drop its piece would only add a second fault."""
-        q = self.data.qpos[self._arm_qadr[arm]]
-        target = self.data.ctrl[self._arm_pos_act[arm]]
-        err = np.abs(target - q)
-        bound = np.array([STALL_ERROR_RAD, STALL_ERROR_RAD, STALL_ERROR_M])
-        if not (err > bound).any():
+        s, e, u = ex.qpos.tolist()
+        ts, te, tu = ex.ctrl[:3].tolist()
+        if (abs(ts - s) <= STALL_ERROR_RAD and abs(te - e) <= STALL_ERROR_RAD
+                and abs(tu - u) <= STALL_ERROR_M):
             ex.lagging_since_s = None
             return
+        q = ex.qpos
+        err = np.abs(ex.ctrl[:3] - q)
+        bound = np.array([STALL_ERROR_RAD, STALL_ERROR_RAD, STALL_ERROR_M])
         if ex.lagging_since_s is None:
             ex.lagging_since_s = self.time_s
             return
@@ -587,7 +652,7 @@ class World:
         self.fault_log.append(self._stalled[arm] or "")
 
     def _drive(self, arm: str, ex: _Executor) -> None:
-        tau = self.time_s - ex.start_s
+        tau = self.data.time - ex.start_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
             if self.set_magnet(arm, on) and on:
@@ -607,15 +672,8 @@ class World:
                                              stamp_s=self.time_s, final_x_m=x, final_y_m=y,
                                              final_z_m=z)
             return
-        i = int(np.searchsorted(ex.t, tau, side="right")) - 1
-        if i >= len(ex.t) - 1:
-            self._set_ctrl(arm, ex.q[-1], (0.0, 0.0, 0.0))
-            return
-        i = max(i, 0)
-        w = (tau - ex.t[i]) / (ex.t[i + 1] - ex.t[i])
-        q = ex.q[i] + w * (ex.q[i + 1] - ex.q[i])
-        v = ex.v[i] + w * (ex.v[i + 1] - ex.v[i])
-        self._set_ctrl(arm, q, v)
+        k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
+        ex.ctrl[:] = ex.setpoints[k]
 
     def run_until_idle(self, arm: str, *, max_s: float = 120.0) -> TrajectoryDone:
         """Step until the arm's motion is done (bounded); return its report."""
