@@ -3,6 +3,13 @@
 Why not a schema library: the bus payloads must be readable by a non-Python robot, so the
 JSON Schema of each message is exported from the same type hints that Python checks. This module
 is the only place that knows how a dataclass becomes JSON and back.
+
+On the bus (`to_wire` / `from_wire`) a message that holds a tuple of all-number records (an
+arm trajectory's points) travels as a binary frame: the JSON of the message with that field
+replaced by a packed-columns reference, followed by the numbers as little-endian float64
+columns (docs/BUS_WIRE.md). Encoding and decoding thousands of points as JSON objects cost
+15-20 ms each way; the columns cost about 1 ms. Every other message is plain JSON, and
+`from_wire` accepts plain JSON for every message, packed fields included.
 """
 
 from __future__ import annotations
@@ -11,13 +18,21 @@ import dataclasses
 import functools
 import json
 import math
+import operator
+import struct
 import types
 import typing
 from collections.abc import Mapping
 from typing import Any, ClassVar, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
+import numpy as np
+
 SCHEMA_VERSION = 1
 """Version of every message in this package; a reader rejects any other."""
+WIRE_MAGIC = b"CBF1"
+"""First four bytes of a binary frame (a JSON payload starts with `{`)."""
+_FRAME_HEAD = struct.Struct("<4sI")
+"""Magic, then the byte length of the JSON header (padded with spaces to a multiple of 8)."""
 
 
 class MessageError(ValueError):
@@ -37,6 +52,23 @@ class Message:
         body.update(_encode(self))
         return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
 
+    def to_wire(self) -> bytes:
+        """Encode for the bus: a binary frame when the message has packed fields, else JSON."""
+        blobs: list[bytes] = []
+        body: dict[str, Any] = {"kind": self.KIND, "schema_version": SCHEMA_VERSION}
+        body.update(_encode(self, blobs))
+        header = json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+        if not blobs:
+            return header
+        header += b" " * (-len(header) % 8)
+        return b"".join([_FRAME_HEAD.pack(WIRE_MAGIC, len(header)), header, *blobs])
+
+    @classmethod
+    def from_wire(cls: type[M], payload: bytes) -> M:
+        """Decode a bus payload (binary frame or JSON) once; MessageError names what is wrong."""
+        raw, binary = parse_wire(payload, cls.KIND)
+        return cls.from_dict(raw, binary=binary)
+
     @classmethod
     def from_json(cls: type[M], payload: bytes | str) -> M:
         """Decode and validate a payload; raise MessageError naming the first wrong field."""
@@ -47,8 +79,8 @@ class Message:
         return cls.from_dict(raw)
 
     @classmethod
-    def from_dict(cls: type[M], raw: Any) -> M:
-        """Validate an already parsed JSON object."""
+    def from_dict(cls: type[M], raw: Any, *, binary: memoryview | None = None) -> M:
+        """Validate an already parsed JSON object (`binary`: the frame's column section)."""
         if not isinstance(raw, dict):
             raise MessageError(f"{cls.KIND}: payload is not a JSON object")
         kind = raw.get("kind")
@@ -60,19 +92,62 @@ class Message:
                 f"{cls.KIND}: schema_version {version!r} is not supported (want {SCHEMA_VERSION})"
             )
         fields = {k: v for k, v in raw.items() if k not in ("kind", "schema_version")}
-        return typing.cast(M, _decode_dataclass(cls, fields, cls.KIND))
+        return typing.cast(M, _decode_dataclass(cls, fields, cls.KIND, binary))
 
 
 M = TypeVar("M", bound=Message)
 
 
-def _encode(value: Any) -> Any:
+def parse_wire(payload: bytes, what: str = "message") -> tuple[Any, memoryview | None]:
+    """A bus payload's JSON (header) and, for a binary frame, its column section."""
+    binary: memoryview | None = None
+    try:
+        if payload[:4] == WIRE_MAGIC:
+            if len(payload) < _FRAME_HEAD.size:
+                raise MessageError(f"{what}: binary frame shorter than its header")
+            _, size = _FRAME_HEAD.unpack_from(payload)
+            end = _FRAME_HEAD.size + size
+            if size % 8 or end > len(payload):
+                raise MessageError(f"{what}: binary frame header length {size} is not a "
+                                   f"multiple of 8 within the {len(payload)}-byte payload")
+            binary = memoryview(payload)[end:]
+            return json.loads(payload[_FRAME_HEAD.size:end]), binary
+        return json.loads(payload), None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MessageError(f"{what}: payload is not JSON ({exc})") from None
+
+
+def _packable(item_tp: Any) -> tuple[str, ...] | None:
+    """Field names of a record type that packs into float64 columns (all fields float)."""
+    if not dataclasses.is_dataclass(item_tp):
+        return None
+    specs = _field_specs(typing.cast(type, item_tp))
+    if all(tp is float for _, tp, _ in specs):
+        return tuple(name for name, _, _ in specs)
+    return None
+
+
+def _pack(records: tuple[Any, ...], names: tuple[str, ...], blobs: list[bytes]) -> dict[str, Any]:
+    columns = np.array([operator.attrgetter(*names)(r) for r in records], dtype="<f8")
+    if not np.isfinite(columns).all():
+        raise MessageError("non-finite number cannot be encoded")
+    offset = sum(len(b) for b in blobs)
+    blobs.append(columns.T.tobytes())
+    return {"columns": list(names), "count": len(records), "offset": offset}
+
+
+def _encode(value: Any, blobs: list[bytes] | None = None) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _encode(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {f.name: _encode(getattr(value, f.name), blobs)
+                for f in dataclasses.fields(value)}
     if isinstance(value, tuple | list):
-        return [_encode(v) for v in value]
+        if blobs is not None and value and isinstance(value, tuple):
+            names = _packable(type(value[0]))
+            if names is not None and all(type(v) is type(value[0]) for v in value):
+                return _pack(value, names, blobs)
+        return [_encode(v, blobs) for v in value]
     if isinstance(value, dict):
-        return {k: _encode(v) for k, v in value.items()}
+        return {k: _encode(v, blobs) for k, v in value.items()}
     if isinstance(value, float) and not math.isfinite(value):
         raise MessageError(f"non-finite number {value!r} cannot be encoded")
     return value
@@ -87,14 +162,15 @@ def _field_specs(cls: type) -> tuple[tuple[str, Any, bool], ...]:
                   and f.default_factory is dataclasses.MISSING) for f in dataclasses.fields(cls))
 
 
-def _decode_dataclass(cls: type, raw: Mapping[str, Any], path: str) -> Any:
+def _decode_dataclass(cls: type, raw: Mapping[str, Any], path: str,
+                      binary: memoryview | None = None) -> Any:
     specs = _field_specs(cls)
     kwargs: dict[str, Any] = {}
     seen = 0
     for name, tp, required in specs:
         if name in raw:
             seen += 1
-            kwargs[name] = _decode(tp, raw[name], f"{path}.{name}")
+            kwargs[name] = _decode(tp, raw[name], f"{path}.{name}", binary)
         elif required:
             raise MessageError(f"{path}.{name}: missing")
     if seen != len(raw):
@@ -106,7 +182,45 @@ def _decode_dataclass(cls: type, raw: Mapping[str, Any], path: str) -> Any:
         raise MessageError(f"{path}: {exc}") from None
 
 
-def _decode(tp: Any, value: Any, path: str) -> Any:
+def _unpack(item_tp: type, names: tuple[str, ...], ref: Mapping[str, Any], path: str,
+            binary: memoryview | None) -> tuple[Any, ...]:
+    """Records from a packed-columns reference into the frame's column section."""
+    if binary is None:
+        raise MessageError(f"{path}: packed columns outside a binary frame")
+    if set(ref) != {"columns", "count", "offset"}:
+        raise MessageError(f"{path}: packed columns want exactly columns, count, offset")
+    columns, count, offset = ref["columns"], ref["count"], ref["offset"]
+    if not isinstance(columns, list) or sorted(columns) != sorted(names):
+        raise MessageError(f"{path}: columns {columns!r} are not the fields {list(names)}")
+    for key, v in (("count", count), ("offset", offset)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise MessageError(f"{path}.{key}: expected a non-negative integer, got {v!r}")
+    size = 8 * count * len(names)
+    if offset % 8 or offset + size > len(binary):
+        raise MessageError(f"{path}: {count} rows at offset {offset} do not fit the "
+                           f"{len(binary)}-byte column section")
+    block = np.frombuffer(binary, dtype="<f8", count=count * len(names),
+                          offset=offset).reshape(len(names), count)
+    finite = np.isfinite(block)
+    if not finite.all():
+        c, i = (int(x[0]) for x in np.nonzero(~finite))
+        raise MessageError(f"{path}[{i}].{columns[c]}: number must be finite")
+    cols = [block[columns.index(n)].tolist() for n in names]
+    if hasattr(item_tp, "__slots__") or hasattr(item_tp, "__post_init__"):
+        return tuple(item_tp(**dict(zip(names, row, strict=True)))
+                     for row in zip(*cols, strict=True))
+    # Plain frozen dataclasses of floats, already validated: fill __dict__ directly (about
+    # five times faster than __init__ for thousands of points).
+    new = object.__new__
+    out = []
+    for row in zip(*cols, strict=True):
+        record: Any = new(item_tp)
+        record.__dict__.update(zip(names, row, strict=True))
+        out.append(record)
+    return tuple(out)
+
+
+def _decode(tp: Any, value: Any, path: str, binary: memoryview | None = None) -> Any:
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
         options = get_args(tp)
@@ -117,7 +231,7 @@ def _decode(tp: Any, value: Any, path: str) -> Any:
             if option is type(None):
                 continue
             try:
-                return _decode(option, value, path)
+                return _decode(option, value, path, binary)
             except MessageError as exc:
                 errors.append(str(exc))
         raise MessageError(errors[0] if len(errors) == 1 else f"{path}: no variant matches")
@@ -128,18 +242,22 @@ def _decode(tp: Any, value: Any, path: str) -> Any:
         return value
     if origin is tuple:
         item_tp = get_args(tp)[0]
+        if isinstance(value, dict):
+            names = _packable(item_tp)
+            if names is not None:
+                return _unpack(item_tp, names, value, path, binary)
         if not isinstance(value, list):
             raise MessageError(f"{path}: expected a list")
-        return tuple(_decode(item_tp, v, f"{path}[{i}]") for i, v in enumerate(value))
+        return tuple(_decode(item_tp, v, f"{path}[{i}]", binary) for i, v in enumerate(value))
     if origin is dict:
         _, val_tp = get_args(tp)
         if not isinstance(value, dict):
             raise MessageError(f"{path}: expected an object")
-        return {k: _decode(val_tp, v, f"{path}.{k}") for k, v in value.items()}
+        return {k: _decode(val_tp, v, f"{path}.{k}", binary) for k, v in value.items()}
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise MessageError(f"{path}: expected an object")
-        return _decode_dataclass(typing.cast(type, tp), value, path)
+        return _decode_dataclass(typing.cast(type, tp), value, path, binary)
     if tp is bool:
         if not isinstance(value, bool):
             raise MessageError(f"{path}: expected true or false, got {value!r}")
@@ -159,6 +277,21 @@ def _decode(tp: Any, value: Any, path: str) -> Any:
             raise MessageError(f"{path}: expected a string, got {value!r}")
         return value
     raise MessageError(f"{path}: unsupported type {tp!r}")
+
+
+PACKED_COLUMNS_SCHEMA: dict[str, Any] = {
+    "description": "Only in a binary frame (docs/BUS_WIRE.md): the records are `count` rows of "
+                   "little-endian float64, stored column by column in the order of `columns` "
+                   "(the record's field names), starting `offset` bytes into the frame's "
+                   "column section.",
+    "type": "object",
+    "properties": {"columns": {"type": "array", "items": {"type": "string"}},
+                   "count": {"type": "integer", "minimum": 0},
+                   "offset": {"type": "integer", "minimum": 0, "multipleOf": 8}},
+    "required": ["columns", "count", "offset"],
+    "additionalProperties": False,
+}
+"""JSON Schema of a packed-columns reference (shared by every packed field)."""
 
 
 def json_schema(cls: type[Message]) -> dict[str, Any]:
@@ -202,7 +335,12 @@ def _type_schema(tp: Any, defs: dict[str, Any]) -> dict[str, Any]:
     if origin is Literal:
         return {"enum": list(get_args(tp))}
     if origin is tuple:
-        return {"type": "array", "items": _type_schema(get_args(tp)[0], defs)}
+        array = {"type": "array", "items": _type_schema(get_args(tp)[0], defs)}
+        names = _packable(get_args(tp)[0])
+        if names is None:
+            return array
+        defs.setdefault("PackedColumns", PACKED_COLUMNS_SCHEMA)
+        return {"anyOf": [array, {"$ref": "#/$defs/PackedColumns"}]}
     if origin is dict:
         return {"type": "object", "additionalProperties": _type_schema(get_args(tp)[1], defs)}
     if dataclasses.is_dataclass(tp):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import struct
 import types
 import typing
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
@@ -11,13 +13,16 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import pytest
 
 from schemas import export
-from schemas.codec import SCHEMA_VERSION, Message, MessageError
+from schemas.codec import SCHEMA_VERSION, WIRE_MAGIC, Message, MessageError
 from schemas.messages import (
     ALL_MESSAGES,
+    ArmTrajectory,
     BestMoveRequest,
     MagnetCommand,
+    MagnetEvent,
     MoveToPointCommand,
     TeleportCommand,
+    TrajectoryPoint,
 )
 
 
@@ -96,3 +101,67 @@ def test_non_finite_numbers_never_reach_the_wire() -> None:
     with pytest.raises(MessageError, match="finite"):
         MoveToPointCommand.from_json(
             b'{"kind":"move_to_point","schema_version":1,"arm":"w","x_m":1e999,"y_m":0,"z_m":0}')
+
+
+@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.KIND)
+def test_every_message_round_trips_on_the_wire(cls: type[Message]) -> None:
+    msg = example(cls)
+    assert cls.from_wire(msg.to_wire()) == msg
+    assert cls.from_wire(msg.to_json()) == msg  # plain JSON is always accepted
+
+
+def _trajectory(n: int) -> ArmTrajectory:
+    pts = tuple(TrajectoryPoint(t_s=i * 0.002, x_m=0.1 + i * 1e-4, y_m=-0.2, z_m=0.05,
+                                shoulder_rad=0.3 - i * 1e-5, elbow_rad=1.25, quill_m=0.05)
+                for i in range(n))
+    return ArmTrajectory(arm="b", sample_period_s=0.002, points=pts,
+                         magnet_events=(MagnetEvent(t_s=0.004, on=True),))
+
+
+def _frame(payload: bytes) -> tuple[dict[str, Any], bytes]:
+    size = int.from_bytes(payload[4:8], "little")
+    return json.loads(payload[8:8 + size]), payload[8 + size:]
+
+
+def test_trajectory_points_travel_as_float64_columns() -> None:
+    traj = _trajectory(5)
+    wire = traj.to_wire()
+    assert wire[:4] == WIRE_MAGIC
+    header, columns = _frame(wire)
+    ref = header["points"]
+    assert ref["count"] == 5 and ref["offset"] == 0 and len(columns) == 5 * 7 * 8
+    # Column-major little-endian float64, in the order the header names.
+    x = struct.unpack_from("<5d", columns, 8 * 5 * ref["columns"].index("x_m"))
+    assert x == tuple(p.x_m for p in traj.points)
+    assert header["magnet_events"] == [{"t_s": 0.004, "on": True}]
+    assert ArmTrajectory.from_wire(wire) == traj
+    big = _trajectory(2000)
+    assert len(big.to_wire()) < len(big.to_json()) / 2
+
+
+def test_bad_frames_are_rejected_naming_the_problem() -> None:
+    wire = _trajectory(3).to_wire()
+    header, columns = _frame(wire)
+
+    def framed(head: dict[str, Any], body: bytes) -> bytes:
+        text = json.dumps(head).encode()
+        text += b" " * (-len(text) % 8)
+        return WIRE_MAGIC + struct.pack("<I", len(text)) + text + body
+
+    nan = bytearray(columns)
+    at = 8 * 3 * header["points"]["columns"].index("z_m") + 8  # z_m of point 1
+    nan[at:at + 8] = struct.pack("<d", math.inf)
+    cases = [
+        (wire[:30], "binary frame header length"),
+        (framed(header, columns[:-8]), "do not fit"),
+        (framed(header, bytes(nan)), "points[1].z_m: number must be finite"),
+        (framed({**header, "points": {**header["points"], "columns": ["t_s"]}}, columns),
+         "are not the fields"),
+        (framed({**header, "points": {**header["points"], "count": -1}}, columns),
+         "points.count: expected a non-negative integer"),
+        (json.dumps(header).encode(), "packed columns outside a binary frame"),
+    ]
+    for payload, fragment in cases:
+        with pytest.raises(MessageError) as info:
+            ArmTrajectory.from_wire(payload)
+        assert fragment in str(info.value), (fragment, str(info.value))

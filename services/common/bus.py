@@ -25,7 +25,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from schemas import keys
-from schemas.codec import Message, MessageError
+from schemas.codec import Message, MessageError, parse_wire
 from schemas.messages import ErrorReply
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -142,7 +142,7 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             if time.monotonic() - started >= min(timeout_s, 5.0):
                 raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
             time.sleep(0.01)
-        replies = list(querier.get(payload=payload.to_json()))
+        replies = list(querier.get(payload=payload.to_wire()))
     finally:
         querier.undeclare()
     for reply in replies:
@@ -151,13 +151,14 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             err = reply.err
             text = err.payload.to_string() if err is not None else "unknown"
             raise BusError(f"{key}: the bus returned an error: {text}", code="bad_reply")
-        data = ok.payload.to_bytes()
-        if _kind_of(data) == ErrorReply.KIND:
-            error = ErrorReply.from_json(data)
-            raise BusError(f"{error.service or key}: {error.message}", code=error.code,
-                           reply=error)
         try:
-            return reply_type.from_json(data)
+            # Parsed once: the kind says whether it is an error, the same object is decoded.
+            raw, binary = parse_wire(ok.payload.to_bytes(), reply_type.KIND)
+            if isinstance(raw, dict) and raw.get("kind") == ErrorReply.KIND:
+                error = ErrorReply.from_dict(raw)
+                raise BusError(f"{error.service or key}: {error.message}", code=error.code,
+                               reply=error)
+            return reply_type.from_dict(raw, binary=binary)
         except MessageError as exc:
             raise BusError(f"{key}: malformed reply: {exc}", code="bad_reply") from None
     raise BusError(f"{key}: no reply within {timeout_s:.1f} s", code="timeout")
@@ -166,13 +167,6 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
 def _matching(querier: zenoh.Querier) -> bool:
     status: Any = querier.matching_status
     return bool(getattr(status, "matching", status))
-
-
-def _kind_of(data: bytes) -> Any:
-    try:
-        return json.loads(data).get("kind")
-    except (ValueError, AttributeError):
-        return None
 
 
 def wait_for_services(session: zenoh.Session, cell: str, names: list[str], *,
@@ -260,7 +254,7 @@ class Service:
         if pub is None:
             pub = self.session.declare_publisher(key)
             self._publishers[key] = pub
-        pub.put(message.to_json())
+        pub.put(message.to_wire())
 
     def request(self, route: keys.Routes, payload: Message, *, timeout_s: float,
                 arm: str | None = None) -> Any:
@@ -316,7 +310,7 @@ class Service:
         try:
             payload = pending.query.payload
             data = payload.to_bytes() if payload is not None else b""
-            request_msg = pending.request_type.from_json(data)
+            request_msg = pending.request_type.from_wire(data)
             reply = pending.handler(request_msg)
         except MessageError as exc:
             reply = ErrorReply(code="bad_request", message=str(exc), service=self.name)
@@ -327,7 +321,7 @@ class Service:
             reply = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}",
                                service=self.name)
         try:
-            pending.query.reply(pending.key, reply.to_json())
+            pending.query.reply(pending.key, reply.to_wire())
         except zenoh.ZError as exc:
             log.warning("%s: could not reply on %s: %s", self.name, pending.key, exc)
         finally:
