@@ -1,22 +1,27 @@
-"""A full robot-vs-robot game to game over, through deploy/run_all.sh; prints its figures.
+"""A robot-vs-robot game through deploy/run_all.sh; prints per-stage figures and its wall time.
 
-    .venv/bin/python bench/bench_game.py [--movetime 0.05] [--max-plies 300] [--out DIR]
+    .venv/bin/python bench/bench_game.py [--movetime 0.05] [--max-plies 100] [--out DIR]
+    .venv/bin/python bench/bench_game.py --report OLD/report.json   # figures of a past game
 
-Wall time, sim (motion) time, and the pipeline overhead per ply — everything but engine thinking
-and arm motion: wall_s - solver_ms - execute_wall_s (image, vision, planning, bus, persistence) —
-as p50 and p95.
+Per ply, p50 and p95 of every stage the report times: engine (solver_ms), plan round trip
+(plan_ms), arm execution wall time and its sim time (motion_s), vision (move inference), the
+whole ply, and the pipeline overhead: wall_s - solver_ms - execute_wall_s (images, vision,
+planning, bus, persistence). Also the real-time factor of execution (sim s per wall s) and the
+machine's load average before and after, since the two cores are shared.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,37 +31,63 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
+def summarize(report: dict[str, Any]) -> None:
+    """Print the per-stage p50/p95 table of a report.json."""
+    plies = report["plies"]
+    timing = [p["timing"] for p in plies]
+    stages: dict[str, list[float]] = {
+        "engine ms": [t["solver_ms"] for t in timing],
+        "plan round trip ms": [t["plan_ms"] for t in timing],
+        "execution wall ms": [t.get("execute_wall_s", 0.0) * 1000 for t in timing],
+        "motion (sim) s": [t["motion_s"] for t in timing],
+        "vision ms": [t["vision_ms"] for t in timing],
+        "overhead ms": [(t["wall_s"] - t["solver_ms"] / 1000 - t.get("execute_wall_s", 0.0))
+                        * 1000 for t in timing],
+        "ply wall ms": [t["wall_s"] * 1000 for t in timing],
+    }
+    print(f"game: {report['result']} ({report['termination']}) in {len(plies)} plies; "
+          f"detection ok {sum(p['detection_ok'] for p in plies)}/{len(plies)}")
+    print(f"{'stage':22} {'p50':>9} {'p95':>9} {'sum':>9}")
+    for name, values in stages.items():
+        print(f"{name:22} {statistics.median(values):9.1f} {percentile(values, 0.95):9.1f} "
+              f"{sum(values):9.1f}")
+    motion = sum(stages["motion (sim) s"])
+    execute = sum(stages["execution wall ms"]) / 1000
+    plies_s = sum(stages["ply wall ms"]) / 1000
+    print(f"execution: {motion:.1f} s of sim motion in {execute:.1f} s wall = "
+          f"{motion / max(execute, 1e-9):.1f}x real time; all plies {plies_s:.1f} s")
+
+
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--movetime", type=float, default=0.05)
-    parser.add_argument("--max-plies", type=int, default=300)
+    parser.add_argument("--max-plies", type=int, default=100)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--bus", default="tcp/127.0.0.1:7491",
+                        help="Zenoh endpoint for this run (default %(default)s)")
+    parser.add_argument("--report", type=Path, default=None,
+                        help="only print the figures of an existing report.json")
     args = parser.parse_args()
+    if args.report is not None:
+        summarize(json.loads(args.report.read_text()))
+        return 0
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-game-"))
+    load_before = os.getloadavg()
     started = time.perf_counter()
     run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--movetime",
                           str(args.movetime), "--max-plies", str(args.max_plies),
-                          "--bus", "tcp/127.0.0.1:7491"], cwd=ROOT)
+                          "--bus", args.bus], cwd=ROOT, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - started
+    load_after = os.getloadavg()
     if run.returncode != 0:
         print(f"bench_game: run_all.sh failed ({run.returncode})", file=sys.stderr)
         return 1
-    report = json.loads((out / "report.json").read_text())
-    plies = report["plies"]
-    sim_s = sum(p["timing"]["motion_s"] for p in plies)
-    overhead = [p["timing"]["wall_s"] - p["timing"]["solver_ms"] / 1000.0
-                - p["timing"].get("execute_wall_s", 0.0) for p in plies]
-    print(f"game: {report['result']} ({report['termination']}) in {len(plies)} plies")
-    print(f"wall time (run_all.sh, incl. start-up): {wall:.1f} s")
-    print(f"sim time of arm motion: {sim_s:.1f} s  (x{sim_s / max(wall, 1e-9):.2f} of wall)")
-    print(f"pipeline overhead per ply: p50 {statistics.median(overhead) * 1000:.0f} ms, "
-          f"p95 {percentile(overhead, 0.95) * 1000:.0f} ms")
-    vision = [p["timing"]["vision_ms"] for p in plies]
-    plan = [p["timing"]["plan_ms"] for p in plies]
-    print(f"vision ms per ply: p50 {statistics.median(vision):.0f}, p95 "
-          f"{percentile(vision, 0.95):.0f}; plan ms: p50 {statistics.median(plan):.0f}, "
-          f"p95 {percentile(plan, 0.95):.0f}")
-    print(f"detection ok: {sum(p['detection_ok'] for p in plies)}/{len(plies)}; outputs in {out}")
+    summarize(json.loads((out / "report.json").read_text()))
+    print(f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at --movetime "
+          f"{args.movetime}, stop): {wall:.1f} s")
+    print(f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f} "
+          f"(5 min {load_after[1]:.2f}) on {os.cpu_count()} cores; outputs in {out}")
     return 0
 
 

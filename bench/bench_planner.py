@@ -1,46 +1,111 @@
-"""Planner figures (not a test): planning wall time per move, and motion time per move type
-stopping at every point vs passing through vs a lower bound the limits allow.
+"""Planner figures (not a test): motion time and planning time of today's point-to-point path
+(pass-through, the baseline) and of the blended path (the default), with a lower bound, in the
+same run; per example move, and as p50 over the plies of a seeded random game.
 
-    .venv/bin/python bench/bench_planner.py [--repeat N]
+    .venv/bin/python bench/bench_planner.py [--repeat N] [--plies N] [--seed S]
 
-Lower bound: per stretch between full stops (rest, grip, release), the time-optimal single
-ruckig segment from its start to its end ignoring the waypoints between, plus the dwells.
+Columns: `stop` stops at every waypoint; `today` passes through the "above" points (the path
+before blending); `blend` is the default; `bound` is core.lower_bound_motion_s (per stretch
+between stops: x/y time-optimal rest-to-rest, and z up by at least the least lift and down
+again, with the dwells; jerk ignored on z, so it never exceeds a feasible time).
+Codec: the PlanReply on the bus (binary columns, to_wire/from_wire) vs plain JSON (the old
+wire form), encode + decode, in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import random
 import statistics
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from schemas.messages import PlanReply, PlanRequest
+from services.conductor.game import Game
 from services.planner.core import lower_bound_motion_s, plan_move
 from services.planner.examples import CASES, CONFIG
 
+TODAY = dataclasses.replace(CONFIG, blend_fractions=())
+STOP = dataclasses.replace(CONFIG, blend_fractions=(), pass_through=False)
+
+
+def _ms(fn: object, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()  # type: ignore[operator]
+        times.append((time.perf_counter() - t0) * 1000)
+    return statistics.median(times)
+
+
+def examples(repeat: int) -> None:
+    print(f"{'move':18} {'uci':6} {'today ms':>8} {'blend ms':>8} {'stop s':>7} {'today s':>7} "
+          f"{'blend s':>7} {'bound s':>7} {'JSON ms':>7} {'wire ms':>7} {'kB':>5}/{'kB':<5}")
+    for name, req in CASES.items():
+        today_ms = statistics.median(plan_move(req, TODAY)[1] for _ in range(repeat))
+        blend_ms = statistics.median(plan_move(req, CONFIG)[1] for _ in range(repeat))
+        plan, ms = plan_move(req, CONFIG)
+        today, _ = plan_move(req, TODAY)
+        stop, _ = plan_move(req, STOP)
+        bound = lower_bound_motion_s(plan.path, CONFIG)
+        reply = PlanReply(actions=plan.actions, trajectory=plan.trajectory, plan_ms=ms)
+        wire, text = reply.to_wire(), reply.to_json()
+        json_ms = _ms(lambda: PlanReply.from_json(reply.to_json()), repeat)  # noqa: B023
+        wire_ms = _ms(lambda: PlanReply.from_wire(reply.to_wire()), repeat)  # noqa: B023
+        print(f"{name:18} {req.move_uci:6} {today_ms:8.1f} {blend_ms:8.1f} {stop.motion_s:7.2f} "
+              f"{today.motion_s:7.2f} {plan.motion_s:7.2f} {bound:7.2f} {json_ms:7.1f} "
+              f"{wire_ms:7.1f} {len(text) / 1000:5.0f}/{len(wire) / 1000:<5.0f}")
+
+
+def game(plies: int, seed: int) -> None:
+    """Plan every ply of a seeded random robot game both ways; p50/p95 per kind of move."""
+    rng = random.Random(seed)
+    g = Game.new()
+    kinds: dict[str, list[tuple[float, float, float, float, float]]] = {}
+    for _ in range(plies):
+        board = g.board
+        if board.is_game_over():
+            break
+        move = rng.choice(sorted(board.legal_moves, key=lambda m: m.uci()))
+        slot, reserve = g.robot_plan_inputs(move)
+        req = PlanRequest(fen=board.fen(), move_uci=move.uci(), discard_slot=slot,
+                          reserve_piece=reserve)
+        kind = ("capture" if board.is_capture(move) else "castling" if board.is_castling(move)
+                else "promotion" if move.promotion else "quiet")
+        plan, ms = plan_move(req, CONFIG)
+        today, today_ms = plan_move(req, TODAY)
+        kinds.setdefault(kind, []).append((today.motion_s, plan.motion_s,
+                                           lower_bound_motion_s(plan.path, CONFIG), today_ms, ms))
+        g.advance(move, by_robot=True)
+    print(f"\nrandom game, seed {seed}, {sum(len(v) for v in kinds.values())} plies: "
+          "p50 (p95) per kind")
+    print(f"{'kind':10} {'n':>4} {'today s':>13} {'blend s':>13} {'bound s':>7} "
+          f"{'today ms':>13} {'blend ms':>13}")
+    for kind, rows in sorted(kinds.items()):
+        cols = list(zip(*rows, strict=True))
+
+        def p(values: tuple[float, ...], q: float) -> float:
+            ordered = sorted(values)
+            return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+        cells = [f"{p(c, 0.5):6.2f} ({p(c, 0.95):5.2f})" for c in cols]
+        print(f"{kind:10} {len(rows):4d} {cells[0]:>13} {cells[1]:>13} {p(cols[2], 0.5):7.2f} "
+              f"{cells[3]:>13} {cells[4]:>13}")
+
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeat", type=int, default=5)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--plies", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
-    stop_cfg = dataclasses.replace(CONFIG, pass_through=False)
-    print(f"{'move':18} {'uci':6} {'plan ms':>8} {'stop s':>7} {'pass s':>7} {'bound s':>8} "
-          f"{'samples':>7} {'JSON kB':>8} {'slowed':>6}")
-    for name, req in CASES.items():
-        times = []
-        plan = None
-        for _ in range(args.repeat):
-            plan, ms = plan_move(req, CONFIG)
-            times.append(ms)
-        assert plan is not None
-        slow, _ = plan_move(req, stop_cfg)
-        bound = lower_bound_motion_s(plan.path, CONFIG)
-        size_kb = len(plan.trajectory.to_json()) / 1000
-        print(f"{name:18} {req.move_uci:6} {statistics.median(times):8.1f} {slow.motion_s:7.2f} "
-              f"{plan.motion_s:7.2f} {bound:8.2f} {len(plan.trajectory.points):7d} "
-              f"{size_kb:8.0f} {len(plan.slowdowns):6d}")
+    examples(args.repeat)
+    game(args.plies, args.seed)
     return 0
 
 

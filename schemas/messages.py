@@ -438,7 +438,8 @@ class PickPlaceAction:
     grip_height_m: float
     """Tip height when touching the piece's top."""
     carry_height_m: float
-    """Tip height while carrying."""
+    """Tip height while carrying over the other pieces (the planner may carry lower where its
+    clearance check on every sample allows, never higher)."""
     pick_xy_m: tuple[float, ...] | None = None
     """Where to pick when the piece is not at pick_space's centre (x, y measured by vision);
     pick_space then names the space it belongs to."""

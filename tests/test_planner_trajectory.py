@@ -117,18 +117,26 @@ def test_unreachable_point_is_refused() -> None:
     board, _, facts = parse_position(req.fen, req.move_uci)
     acts = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=CONFIG)
     high = [dataclasses.replace(a, carry_height_m=0.3) for a in acts]
+    point_to_point = dataclasses.replace(CONFIG, blend_fractions=())
     with pytest.raises(PlanError) as info:
-        build_plan(high, "w", standing_pieces(board, "w", 0), CONFIG)
+        build_plan(high, "w", standing_pieces(board, "w", 0), point_to_point)
     assert info.value.code == "unreachable"
+    # Blending may carry lower than the carry height where nothing is crossed (e2e4 crosses
+    # nothing), never higher: so it stays in reach here.
+    plan = build_plan(high, "w", standing_pieces(board, "w", 0), CONFIG)
+    assert plan.samples.xyz_m[:, 2].max() < 0.26
 
 
-def test_passing_through_is_faster_than_stopping_and_above_the_bound() -> None:
-    stop_cfg = dataclasses.replace(CONFIG, pass_through=False)
+def test_blending_beats_passing_through_beats_stopping_and_all_respect_the_bound() -> None:
+    point_to_point = dataclasses.replace(CONFIG, blend_fractions=())
+    stop_cfg = dataclasses.replace(point_to_point, pass_through=False)
     for name in ("quiet", "capture"):
-        fast = planned(name)
+        blended = planned(name)
+        passing, _ = plan_move(CASES[name], point_to_point)
         slow, _ = plan_move(CASES[name], stop_cfg)
-        bound = lower_bound_motion_s(fast.path, CONFIG)
-        assert bound <= fast.motion_s < slow.motion_s
+        bound = lower_bound_motion_s(blended.path, CONFIG)
+        assert bound <= blended.motion_s < passing.motion_s < slow.motion_s
+        assert any(s.trajectory.__class__.__name__ == "_Window" for s in blended.segments)
 
 
 def test_via_point_keeps_the_line_away_from_the_base() -> None:

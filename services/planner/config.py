@@ -58,6 +58,13 @@ class PlannerConfig:
     """Speed at pass-through points as a fraction of the lower adjoining vertical limit."""
     pass_through: bool = True
     """False: stop at every waypoint (for comparison in the benchmark)."""
+    blend_fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75)
+    """Blended corners (trajectory.blend_stretch): the overlaps tried per stretch (0: xy
+    moves during the whole lift and lowering, 1: only at the top). () turns blending off
+    (today's point-to-point path, for comparison)."""
+    blend_lifts_m: tuple[float, ...] = (0.02, 0.05)
+    """Heights of the top above the higher end of a stretch tried besides the action's carry
+    height (a move that crosses no piece need not lift over the tallest one)."""
     min_base_distance_m: float = 0.16
     """A straight segment whose xy comes closer than this to the arm's shoulder axis between
     its ends gets a via point (IK fails inside 0.137 m where the elbow reaches its limit, and

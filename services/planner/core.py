@@ -13,9 +13,10 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import chess
+import numpy as np
 
 from schemas.messages import (
     ArmId,
@@ -45,6 +46,8 @@ from services.planner.trajectory import (
     Segment,
     Vec3,
     Waypoint,
+    blend_stretch,
+    positions,
     ruckig_segment,
     sample,
     time_segments,
@@ -166,6 +169,85 @@ def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[
                 obstacle_sets=tuple(sets))
 
 
+def _stretch_is_clear(segments: Sequence[Segment], path: Path, config: PlannerConfig) -> bool:
+    """The clearance check of the whole plan, on one stretch's samples only (no IK)."""
+    dt = config.sample_period_s
+    # The plan's own sample times (multiples of dt) inside the stretch, and both its ends.
+    t0 = segments[0].start_time_s
+    end = segments[-1].start_time_s + segments[-1].duration_s
+    grid = np.arange(math.ceil(t0 / dt - 1e-9), math.floor(end / dt + 1e-9) + 1) * dt
+    times = np.asarray(np.unique(np.concatenate(([t0], grid, [end]))), dtype=np.float64)
+    starts = np.array([s.start_time_s for s in segments])
+    index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(segments) - 1)
+    xyz = positions(segments, times, index)
+    probe = Samples(period_s=dt, t_s=times, xyz_m=xyz, joints=np.zeros_like(xyz),
+                    segment=index.astype(np.int64), magnet_events=())
+    gap_v, gap_h, i, _ = safety.clearance_m(probe, segments, path.obstacle_sets, config)
+    return i < 0 or gap_v >= config.clearance_m - 1e-6 or gap_h >= config.lateral_clearance_m - 1e-6
+
+
+def _end_s(segments: Sequence[Segment]) -> float:
+    return segments[-1].start_time_s + segments[-1].duration_s
+
+
+def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], start_s: float,
+                config: PlannerConfig) -> list[Segment] | None:
+    """The quickest blend of the stretch from stop i to stop j that keeps the clearance
+    margins on every sample, over the tops (config.blend_lifts_m above the higher end, and
+    the path's own) and config.blend_fractions; None when none does or the stretch cannot
+    blend.
+
+    Candidates are checked quickest first. A lower top and more overlap only bring the
+    xy motion closer to the pieces, so once (top, fraction) fails, every candidate with a
+    top and a fraction no higher is skipped unchecked: a few checks per stretch."""
+    wps = path.waypoints[i:j + 1]
+    lowest = MotionLimits(max_velocity_m_s=min(m.max_velocity_m_s for m in limits),
+                          max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in limits),
+                          max_jerk_m_s3=min(m.max_jerk_m_s3 for m in limits))
+    ends = max(wps[0].xyz_m[2], wps[-1].xyz_m[2])
+    highest = max(w.xyz_m[2] for w in wps)
+    tops: list[float | None] = [ends + dz for dz in sorted(config.blend_lifts_m)
+                                if ends + dz < highest]
+    tops.append(None)  # the path's own top: the highest
+    candidates: list[tuple[float, int, int, list[Segment]]] = []
+    for ti, top in enumerate(tops):
+        for fi, fraction in enumerate(sorted(config.blend_fractions)):
+            blended = blend_stretch(wps, path.legs[i:j], lowest, fraction, start_s=start_s,
+                                    first_leg=i, top_z_m=top)
+            if blended is None:
+                return None
+            candidates.append((_end_s(blended), ti, fi, blended))
+    candidates.sort(key=lambda c: c[0])
+    failed: list[tuple[int, int]] = []
+    for _, ti, fi, blended in candidates:
+        if any(ti <= tf and fi <= ff for tf, ff in failed):
+            continue
+        if _stretch_is_clear(blended, path, config):
+            return blended
+        failed.append((ti, fi))
+    return None
+
+
+def time_path(path: Path, limits: Sequence[MotionLimits], config: PlannerConfig) -> list[Segment]:
+    """Segments for the whole path: each stretch between full stops blended (_best_blend)
+    or, where it cannot be, point to point."""
+    wps = path.waypoints
+    segments: list[Segment] = []
+    t = 0.0
+    i = 0
+    while i < len(wps) - 1:
+        j = next(k for k in range(i + 1, len(wps)) if wps[k].stop or k == len(wps) - 1)
+        chosen = _best_blend(path, i, j, limits[i:j], t, config)
+        if chosen is None:
+            chosen = time_segments(wps[i:j + 1], path.legs[i:j], limits[i:j], config,
+                                   start_s=t, first_leg=i)
+        segments.extend(chosen)
+        last = chosen[-1]
+        t = last.start_time_s + last.duration_s + last.end.dwell_s
+        i = j
+    return segments
+
+
 def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
     points = tuple(
         TrajectoryPoint(t_s=float(t), x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
@@ -190,7 +272,7 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
     for attempt in range(config.velocity_retries + 1):
         limits = [lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors,
                                                                       strict=True)]
-        segments = time_segments(path.waypoints, path.legs, limits, config)
+        segments = time_path(path, limits, config)
         samples = sample(segments, spec, config)
         too_fast = safety.joint_velocity_violations(spec, samples)
         if not too_fast:
@@ -202,13 +284,20 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
                             f"{too_fast[worst]:.2f}x the joint speed limit after "
                             f"{attempt} slow-downs")
         for i, ratio in too_fast.items():
-            factors[i] *= min(config.velocity_retry_factor, 1.0 / ratio)
+            factors[segments[i].leg_index] *= min(config.velocity_retry_factor, 1.0 / ratio)
     safety.check_above_board(samples)
     safety.check_joint_limits(spec, samples)
     excess = safety.cartesian_limit_excess(samples, segments)
     if excess is not None:
         raise PlanError("trajectory", f"sampled trajectory exceeds a Cartesian limit: {excess}")
-    safety.check_clearance(samples, segments, path.obstacle_sets, config)
+    try:
+        safety.check_clearance(samples, segments, path.obstacle_sets, config)
+    except PlanError:
+        if not config.blend_fractions:
+            raise
+        # Blends were checked stretch by stretch; should the whole plan still come too
+        # close, today's point-to-point path is planned instead.
+        return build_plan(actions, arm, standing, replace(config, blend_fractions=()))
     safety.check_other_arm(spec, other, samples, config)
     gap_v, gap_h, _, _ = safety.clearance_m(samples, segments, path.obstacle_sets, config)
     other_d, _ = safety.other_arm_distance_m(spec, other, samples)
@@ -271,18 +360,38 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
     return board, arm, actions
 
 
+def _double_integrator_s(distance_m: float, limits: MotionLimits) -> float:
+    """Least time to cover a distance from rest to rest with only the speed and acceleration
+    limits (jerk ignored, so never more than the jerk-limited time)."""
+    d, v, a = abs(distance_m), limits.max_velocity_m_s, limits.max_acceleration_m_s2
+    return 2.0 * math.sqrt(d / a) if d <= v * v / a else d / v + v / a
+
+
 def lower_bound_motion_s(path: Path, config: PlannerConfig) -> float:
-    """A bound no plan through these stops can beat: per stretch between full stops, the
-    time-optimal single ruckig segment from its start to its end (ignoring the waypoints in
-    between), plus the dwells."""
+    """A time no plan through these stops can beat, at these limits: per stretch between full
+    stops, the largest of the x and y time-optimal rest-to-rest times (ruckig, jerk included)
+    and the z time to lift and lower again: up from the lower end to at least the higher end
+    plus the least lift the planner uses (min(config.blend_lifts_m), or the path's top when it
+    is lower) and down to the other end, each from rest to rest with the speed and
+    acceleration limits only. Plus the dwells. Each stretch with its lowest limits."""
     total = 0.0
     start = 0
-    for i in range(1, len(path.waypoints)):
-        if path.waypoints[i].stop:
-            traj = ruckig_segment(path.waypoints[start].xyz_m, path.waypoints[i].xyz_m,
-                                  path.limits[i - 1])
-            total += max(traj.independent_min_durations) + path.waypoints[i].dwell_s
-            start = i
+    wps = path.waypoints
+    lift = min(config.blend_lifts_m, default=0.0)
+    for i in range(1, len(wps)):
+        if not wps[i].stop:
+            continue
+        lims = path.limits[start:i]
+        lowest = MotionLimits(max_velocity_m_s=min(m.max_velocity_m_s for m in lims),
+                              max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in lims),
+                              max_jerk_m_s3=min(m.max_jerk_m_s3 for m in lims))
+        a, b = wps[start].xyz_m, wps[i].xyz_m
+        traj = ruckig_segment(a, b, lowest)
+        xy = max(traj.independent_min_durations[:2])
+        top = min(max(a[2], b[2]) + lift, max(w.xyz_m[2] for w in wps[start:i + 1]))
+        z = _double_integrator_s(top - a[2], lowest) + _double_integrator_s(top - b[2], lowest)
+        total += max(xy, z) + wps[i].dwell_s
+        start = i
     return total
 
 

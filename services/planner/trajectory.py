@@ -14,6 +14,14 @@ one as current_velocity:
 
 Its magnitude is `pass_through_fraction` of the lower adjoining limit, so no segment starts or
 ends above its own limits.
+
+Blending (`blend_stretch`): a stretch from one full stop to the next that is a plain
+lift - across - lower (up the pick column, straight across at the top, down the place column)
+is timed instead as three rest-to-rest profiles that overlap in time: z up to the top, then z
+down, and xy straight across while z is above `fraction` of its way up (at the start) and of
+its way down (at the end). Each axis keeps its own limits (x and y come from one profile, z
+from the others, which never run at once), so the corners round off without any axis going
+faster; the caller checks clearance on every sample and picks the largest overlap that passes.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -67,9 +76,19 @@ class Leg:
     """Index of the obstacle set (board state) that holds during the leg."""
 
 
+class Profile(Protocol):
+    """What sampling needs of a timed motion (ruckig.Trajectory has it)."""
+
+    @property
+    def duration(self) -> float: ...
+
+    def at_time(self, time: float) -> tuple[list[float], list[float], list[float]]: ...
+
+
 @dataclass
 class Segment:
-    """One ruckig state-to-state motion between two waypoints."""
+    """One ruckig state-to-state motion between two waypoints, or one time window of a
+    blended stretch."""
 
     start: Waypoint
     end: Waypoint
@@ -83,7 +102,10 @@ class Segment:
     """Time-optimal duration with these end states (ruckig's independent minimum)."""
     start_velocity: Vec3 = (0.0, 0.0, 0.0)
     end_velocity: Vec3 = (0.0, 0.0, 0.0)
-    trajectory: ruckig.Trajectory | None = field(default=None, repr=False)
+    trajectory: Profile | None = field(default=None, repr=False)
+    """Position etc. at a time local to this segment."""
+    leg_index: int = 0
+    """Which of the path's legs this segment (or window) runs on."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -151,8 +173,10 @@ def _same_xy(a: Waypoint, b: Waypoint) -> bool:
 
 
 def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
-                  limits: Sequence[MotionLimits], config: PlannerConfig) -> list[Segment]:
-    """Ruckig segments through the waypoints; legs[i] and limits[i] hold from point i to i+1."""
+                  limits: Sequence[MotionLimits], config: PlannerConfig, *, start_s: float = 0.0,
+                  first_leg: int = 0) -> list[Segment]:
+    """Ruckig segments through the waypoints; legs[i] and limits[i] hold from point i to i+1.
+    `start_s`, `first_leg`: where these waypoints start on the plan's timeline and legs."""
     n = len(waypoints)
     if len(legs) != n - 1 or len(limits) != n - 1:
         raise ValueError("need one leg and one limit per pair of consecutive waypoints")
@@ -163,7 +187,7 @@ def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
                                                        limits[i].max_velocity_m_s)
             velocities[i] = pass_velocity(waypoints[i - 1], waypoints[i], waypoints[i + 1], speed)
     segments: list[Segment] = []
-    t = 0.0
+    t = start_s
     for i in range(n - 1):
         a, b = waypoints[i], waypoints[i + 1]
         traj = ruckig_segment(a.xyz_m, b.xyz_m, limits[i], start_velocity=velocities[i],
@@ -172,9 +196,166 @@ def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
                       duration_s=traj.duration,
                       min_duration_s=max(traj.independent_min_durations),
                       start_velocity=velocities[i], end_velocity=velocities[i + 1],
-                      trajectory=traj)
+                      trajectory=traj, leg_index=first_leg + i)
         segments.append(seg)
         t += traj.duration + b.dwell_s
+    return segments
+
+
+def _rest_to_rest(start: Sequence[float], end: Sequence[float],
+                  limits: MotionLimits) -> ruckig.Trajectory:
+    """Time-optimal rest-to-rest profile in len(start) axes (phase-synchronized)."""
+    dofs = len(start)
+    inp = ruckig.InputParameter(dofs)
+    inp.current_position = list(start)
+    inp.target_position = list(end)
+    inp.max_velocity = [limits.max_velocity_m_s] * dofs
+    inp.max_acceleration = [limits.max_acceleration_m_s2] * dofs
+    inp.max_jerk = [limits.max_jerk_m_s3] * dofs
+    inp.synchronization = ruckig.Synchronization.Phase
+    traj = ruckig.Trajectory(dofs)
+    result = ruckig.Ruckig(dofs).calculate(inp, traj)
+    if result not in _OK:
+        raise PlanError("trajectory", f"ruckig could not time {start} -> {end}: {result}")
+    return traj
+
+
+def _time_at_fraction(profile: ruckig.Trajectory, start: float, end: float,
+                      fraction: float) -> float:
+    """First time a 1-D profile from start to end has covered `fraction` of the way."""
+    if abs(end - start) < 1e-9 or fraction <= 0.0:
+        return 0.0
+    if fraction >= 1.0:
+        return float(profile.duration)
+    found = profile.get_first_time_at_position(0, start + fraction * (end - start))
+    return float(profile.duration) if found is None else float(found)
+
+
+def profile_positions(traj: ruckig.Trajectory, times: FloatArray) -> FloatArray:
+    """Positions (n, dofs) of a rest-started ruckig trajectory at many times at once, from its
+    seven constant-jerk phases per axis (the same numbers at_time evaluates one by one)."""
+    out = np.empty((len(times), traj.degrees_of_freedom))
+    for dof, prof in enumerate(traj.profiles[0]):
+        if prof.brake.duration > 0.0:
+            raise ValueError("profile_positions needs a profile without a brake phase")
+        starts = np.concatenate(([0.0], np.cumsum(prof.t)))
+        k = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, 6)
+        dt = np.clip(times, 0.0, starts[-1]) - starts[k]
+        j, a, v, p = (np.asarray(x)[k] for x in (prof.j, prof.a[:7], prof.v[:7], prof.p[:7]))
+        out[:, dof] = p + dt * (v + dt * (a / 2 + dt * j / 6))
+    return out
+
+
+class Blend:
+    """A stretch as overlapped profiles: z up (0 .. up.duration), xy across (from
+    `across_start_s`), z down (from `down_start_s`); positions add up."""
+
+    def __init__(self, start: Vec3, end: Vec3, top_z_m: float, limits: MotionLimits, *,
+                 fraction: float, column_at_start: bool, column_at_end: bool):
+        self.start, self.end, self.top_z_m = start, end, top_z_m
+        self.up = _rest_to_rest([start[2]], [top_z_m], limits)
+        self.down = _rest_to_rest([top_z_m], [end[2]], limits)
+        self.across = _rest_to_rest(start[:2], end[:2], limits)
+        up_s, down_s, across_s = self.up.duration, self.down.duration, self.across.duration
+        self.across_start_s = (_time_at_fraction(self.up, start[2], top_z_m, fraction)
+                               if column_at_start else 0.0)
+        self.across_end_s = self.across_start_s + across_s
+        if column_at_end:
+            # The lowering may have done (1 - fraction) of its way when xy arrives.
+            early = _time_at_fraction(self.down, top_z_m, end[2], 1.0 - fraction)
+            self.down_start_s = max(up_s, self.across_end_s - early)
+        else:
+            self.down_start_s = max(up_s, self.across_end_s - down_s)
+        self.duration = max(self.across_end_s, self.down_start_s + down_s)
+
+    def positions(self, times: FloatArray) -> FloatArray:
+        """Positions (n, 3) at many times of the stretch at once."""
+        out = np.empty((len(times), 3))
+        out[:, :2] = profile_positions(self.across, times - self.across_start_s)
+        up = profile_positions(self.up, times)[:, 0]
+        down = profile_positions(self.down, times - self.down_start_s)[:, 0]
+        out[:, 2] = np.where(times >= self.down_start_s, down, up)
+        return out
+
+    def at_time(self, time: float) -> tuple[list[float], list[float], list[float]]:
+        """Position, velocity, acceleration at a time of the stretch."""
+        x, y = self.start[0], self.start[1]
+        vx = vy = ax = ay = 0.0
+        if time >= self.across_end_s:
+            x, y = self.end[0], self.end[1]
+        elif time > self.across_start_s:
+            (x, y), (vx, vy), (ax, ay) = self.across.at_time(time - self.across_start_s)
+        z, vz, az = self.start[2], 0.0, 0.0
+        if time >= self.down_start_s:
+            if time >= self.down_start_s + self.down.duration:
+                z = self.end[2]
+            else:
+                (z,), (vz,), (az,) = self.down.at_time(time - self.down_start_s)
+        elif time < self.up.duration:
+            (z,), (vz,), (az,) = self.up.at_time(time)
+        else:
+            z = self.top_z_m
+        return [x, y, z], [vx, vy, vz], [ax, ay, az]
+
+
+@dataclass(frozen=True)
+class _Window:
+    """A time window of a Blend, as a Profile of its own."""
+
+    blend: Blend
+    offset_s: float
+    length_s: float
+
+    @property
+    def duration(self) -> float:
+        return self.length_s
+
+    def at_time(self, time: float) -> tuple[list[float], list[float], list[float]]:
+        return self.blend.at_time(self.offset_s + time)
+
+    def positions(self, times: FloatArray) -> FloatArray:
+        return self.blend.positions(self.offset_s + np.minimum(times, self.length_s))
+
+
+def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: MotionLimits,
+                  fraction: float, *, start_s: float, first_leg: int,
+                  top_z_m: float | None = None) -> list[Segment] | None:
+    """A stop-to-stop stretch as one Blend cut into windows (lift, across, lower), each on
+    the leg the unblended path has there; None when the stretch is not a plain
+    lift - across - lower (via points, or no point at the top). `top_z_m`: the height of
+    the top instead of the path's (never below either end)."""
+    first, last = waypoints[0], waypoints[-1]
+    inner = waypoints[1:-1]
+    if not (first.stop and last.stop) or not inner or len(inner) > 2 or any(
+            w.stop or w.kind != "above" for w in inner):
+        return None
+    column_at_start = _same_xy(inner[0], first)
+    column_at_end = _same_xy(inner[-1], last)
+    if len(inner) == 2 and not (column_at_start and column_at_end):
+        return None
+    if len(inner) == 1 and column_at_start == column_at_end:
+        return None
+    top = max(w.xyz_m[2] for w in waypoints) if top_z_m is None else max(
+        top_z_m, first.xyz_m[2], last.xyz_m[2])
+    blend = Blend(first.xyz_m, last.xyz_m, top, limits, fraction=fraction,
+                  column_at_start=column_at_start, column_at_end=column_at_end)
+    cuts = [0.0]
+    if column_at_start:
+        cuts.append(blend.across_start_s)
+    if column_at_end:
+        cuts.append(blend.across_end_s)
+    cuts.append(blend.duration)
+    segments: list[Segment] = []
+    for k, leg in enumerate(legs):
+        a, b = cuts[k], cuts[k + 1]
+        pos, _, _ = blend.at_time(b)
+        end = last if k == len(legs) - 1 else Waypoint(
+            xyz_m=(pos[0], pos[1], pos[2]), stop=False, kind="above")
+        begin = first if k == 0 else segments[-1].end
+        segments.append(Segment(start=begin, end=end, leg=leg, limits=limits,
+                                start_time_s=start_s + a, duration_s=b - a,
+                                min_duration_s=b - a, trajectory=_Window(blend, a, b - a),
+                                leg_index=first_leg + k))
     return segments
 
 
@@ -182,6 +363,32 @@ def total_duration_s(segments: Sequence[Segment]) -> float:
     """Motion time including dwells."""
     last = segments[-1]
     return last.start_time_s + last.duration_s + last.end.dwell_s
+
+
+def positions(segments: Sequence[Segment], times: FloatArray,
+              seg_index: npt.NDArray[np.intp]) -> FloatArray:
+    """Tip positions (n, 3) at plan times, each in its segment (index given); a time at or
+    past a segment's end holds its end point (its dwell)."""
+    xyz = np.empty((len(times), 3))
+    for k, seg in enumerate(segments):
+        rows = np.nonzero(seg_index == k)[0]
+        if rows.size == 0:
+            continue
+        local = times[rows] - seg.start_time_s
+        past = local >= seg.duration_s
+        xyz[rows[past]] = seg.end.xyz_m
+        moving = rows[~past]
+        if moving.size == 0:
+            continue
+        traj = seg.trajectory
+        assert traj is not None
+        if isinstance(traj, _Window):
+            xyz[moving] = traj.positions(local[~past])
+        else:
+            for i, t in zip(moving, local[~past], strict=True):
+                pos, _, _ = traj.at_time(float(t))
+                xyz[i] = pos
+    return xyz
 
 
 def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) -> Samples:
@@ -193,16 +400,7 @@ def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) ->
     t_all = np.arange(count, dtype=np.float64) * dt
     starts = np.array([s.start_time_s for s in segments])
     seg_index = np.clip(np.searchsorted(starts, t_all, side="right") - 1, 0, len(segments) - 1)
-    xyz = np.empty((count, 3))
-    for i in range(count):
-        seg = segments[int(seg_index[i])]
-        local = t_all[i] - seg.start_time_s
-        if local >= seg.duration_s:
-            xyz[i] = seg.end.xyz_m
-        else:
-            assert seg.trajectory is not None
-            pos, _, _ = seg.trajectory.at_time(local)
-            xyz[i] = pos
+    xyz = positions(segments, t_all, seg_index)
     joints = np.empty((count, 3))
     for i in range(count):
         x, y, z = (float(c) for c in xyz[i])
