@@ -58,11 +58,15 @@ class PlannerConfig:
     """Speed at pass-through points as a fraction of the lower adjoining vertical limit."""
     pass_through: bool = True
     """False: stop at every waypoint (for comparison in the benchmark)."""
-    blend_fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75)
+    blend_fractions: tuple[float, ...] = (0.0, 0.1, 0.15, 0.25, 0.5, 0.75)
     """Blended corners (trajectory.blend_stretch): the overlaps tried per stretch (0: xy
     moves during the whole lift and lowering, 1: only at the top). () turns blending off
     (today's point-to-point path, for comparison)."""
-    blend_lifts_m: tuple[float, ...] = (0.02, 0.05)
+    blend_min_vertical_m: float = 0.005
+    """A blended stretch moves sideways only once the tip has risen this far from a grip or
+    release point, and stops moving sideways before it comes this close to one: a piece is
+    never slid along the board, and one dropped just after the grip falls onto its square."""
+    blend_lifts_m: tuple[float, ...] = (0.01, 0.02, 0.05)
     """Heights of the top above the higher end of a stretch tried besides the action's carry
     height (a move that crosses no piece need not lift over the tallest one)."""
     min_base_distance_m: float = 0.16

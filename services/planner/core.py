@@ -213,7 +213,8 @@ def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], star
     for ti, top in enumerate(tops):
         for fi, fraction in enumerate(sorted(config.blend_fractions)):
             blended = blend_stretch(wps, path.legs[i:j], lowest, fraction, start_s=start_s,
-                                    first_leg=i, top_z_m=top)
+                                    first_leg=i, top_z_m=top,
+                                    min_vertical_m=config.blend_min_vertical_m)
             if blended is None:
                 return None
             candidates.append((_end_s(blended), ti, fi, blended))

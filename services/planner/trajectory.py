@@ -202,13 +202,18 @@ def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
     return segments
 
 
-def _rest_to_rest(start: Sequence[float], end: Sequence[float],
-                  limits: MotionLimits) -> ruckig.Trajectory:
-    """Time-optimal rest-to-rest profile in len(start) axes (phase-synchronized)."""
+def _rest_to_rest(start: Sequence[float], end: Sequence[float], limits: MotionLimits, *,
+                  start_acceleration: float = 0.0,
+                  end_acceleration: float = 0.0) -> ruckig.Trajectory:
+    """Time-optimal profile in len(start) axes (phase-synchronized) from rest to rest, or
+    (one axis) from or to standstill with a given acceleration (the apex of a lift)."""
     dofs = len(start)
     inp = ruckig.InputParameter(dofs)
     inp.current_position = list(start)
     inp.target_position = list(end)
+    if dofs == 1:
+        inp.current_acceleration = [start_acceleration]
+        inp.target_acceleration = [end_acceleration]
     inp.max_velocity = [limits.max_velocity_m_s] * dofs
     inp.max_acceleration = [limits.max_acceleration_m_s2] * dofs
     inp.max_jerk = [limits.max_jerk_m_s3] * dofs
@@ -251,22 +256,51 @@ class Blend:
     `across_start_s`), z down (from `down_start_s`); positions add up."""
 
     def __init__(self, start: Vec3, end: Vec3, top_z_m: float, limits: MotionLimits, *,
-                 fraction: float, column_at_start: bool, column_at_end: bool):
+                 fraction: float, column_at_start: bool, column_at_end: bool,
+                 min_vertical_m: float = 0.0):
         self.start, self.end, self.top_z_m = start, end, top_z_m
+        # Lateral motion waits for `fraction` of the lift, and at least min_vertical_m of it
+        # (likewise before the lowering ends).
+        rise, drop = top_z_m - start[2], top_z_m - end[2]
+        f_up = max(fraction, min_vertical_m / rise) if rise > 1e-9 else fraction
+        f_down = max(fraction, min_vertical_m / drop) if drop > 1e-9 else fraction
         self.up = _rest_to_rest([start[2]], [top_z_m], limits)
         self.down = _rest_to_rest([top_z_m], [end[2]], limits)
         self.across = _rest_to_rest(start[:2], end[:2], limits)
         up_s, down_s, across_s = self.up.duration, self.down.duration, self.across.duration
-        self.across_start_s = (_time_at_fraction(self.up, start[2], top_z_m, fraction)
+        self.across_start_s = (_time_at_fraction(self.up, start[2], top_z_m, f_up)
                                if column_at_start else 0.0)
         self.across_end_s = self.across_start_s + across_s
         if column_at_end:
             # The lowering may have done (1 - fraction) of its way when xy arrives.
-            early = _time_at_fraction(self.down, top_z_m, end[2], 1.0 - fraction)
+            early = _time_at_fraction(self.down, top_z_m, end[2], 1.0 - f_down)
             self.down_start_s = max(up_s, self.across_end_s - early)
         else:
             self.down_start_s = max(up_s, self.across_end_s - down_s)
-        self.duration = max(self.across_end_s, self.down_start_s + down_s)
+        if column_at_start and column_at_end and self.down_start_s == up_s:
+            self._try_apex(limits, f_up, f_down)
+        self.duration = max(self.across_end_s, self.down_start_s + self.down.duration)
+
+    def _try_apex(self, limits: MotionLimits, f_up: float, f_down: float) -> None:
+        """When z goes straight from up to down (xy is done early enough), pass the top
+        turning at full deceleration instead of coming to rest there: continuous in
+        acceleration, and quicker. Kept only if xy still fits as before."""
+        start, end, top = self.start[2], self.end[2], self.top_z_m
+        if top - start < 1e-6 or top - end < 1e-6:
+            return
+        turn = -limits.max_acceleration_m_s2
+        try:
+            up = _rest_to_rest([start], [top], limits, end_acceleration=turn)
+            down = _rest_to_rest([top], [end], limits, start_acceleration=turn)
+        except PlanError:
+            return
+        across_start = _time_at_fraction(up, start, top, f_up)
+        across_end = across_start + self.across.duration
+        if across_end - _time_at_fraction(down, top, end, 1.0 - f_down) > up.duration:
+            return
+        self.up, self.down = up, down
+        self.across_start_s, self.across_end_s = across_start, across_end
+        self.down_start_s = up.duration
 
     def positions(self, times: FloatArray) -> FloatArray:
         """Positions (n, 3) at many times of the stretch at once."""
@@ -319,7 +353,8 @@ class _Window:
 
 def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: MotionLimits,
                   fraction: float, *, start_s: float, first_leg: int,
-                  top_z_m: float | None = None) -> list[Segment] | None:
+                  top_z_m: float | None = None,
+                  min_vertical_m: float = 0.0) -> list[Segment] | None:
     """A stop-to-stop stretch as one Blend cut into windows (lift, across, lower), each on
     the leg the unblended path has there; None when the stretch is not a plain
     lift - across - lower (via points, or no point at the top). `top_z_m`: the height of
@@ -338,7 +373,8 @@ def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: Mo
     top = max(w.xyz_m[2] for w in waypoints) if top_z_m is None else max(
         top_z_m, first.xyz_m[2], last.xyz_m[2])
     blend = Blend(first.xyz_m, last.xyz_m, top, limits, fraction=fraction,
-                  column_at_start=column_at_start, column_at_end=column_at_end)
+                  column_at_start=column_at_start, column_at_end=column_at_end,
+                  min_vertical_m=min_vertical_m)
     cuts = [0.0]
     if column_at_start:
         cuts.append(blend.across_start_s)

@@ -23,8 +23,9 @@ from services.common import kinematics as kin
 from services.common import pieces
 from services.sim import model as sim_model
 
-SETTLE_S = 0.25
-"""The last setpoint is held this long before a trajectory counts as done."""
+SETTLE_S = 0.1
+"""The last setpoint is held this long before a trajectory counts as done (the tip is then
+within 0.005 mm of it after a planned move; 0.25 s bought 0.0003 mm for 0.15 s a move)."""
 MAGNET_CAPTURE_RADIUS_M = 0.008
 """The magnet grips a piece whose axis passes within this of the tip ..."""
 MAGNET_CAPTURE_GAP_M = 0.004
