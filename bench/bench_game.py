@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -41,6 +42,9 @@ def summarize(report: dict[str, Any]) -> None:
         "execution wall ms": [t.get("execute_wall_s", 0.0) * 1000 for t in timing],
         "motion (sim) s": [t["motion_s"] for t in timing],
         "vision ms": [t["vision_ms"] for t in timing],
+        "images (2) ms": [t.get("image_ms", math.nan) for t in timing],
+        "truth ms": [t.get("truth_ms", math.nan) for t in timing],
+        "write-ahead ms": [t.get("persist_ms", math.nan) for t in timing],
         "overhead ms": [(t["wall_s"] - t["solver_ms"] / 1000 - t.get("execute_wall_s", 0.0))
                         * 1000 for t in timing],
         "ply wall ms": [t["wall_s"] * 1000 for t in timing],

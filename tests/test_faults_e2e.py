@@ -28,9 +28,10 @@ from services.common import geometry as g
 from tests.conftest import ROOT, ServiceStarter
 
 PGN = "1. e4 e5 2. Nf3 Nc6 *\n"
-DROP_ONTO_E3_S = 1.0
-"""The e2e4 carry: the pawn let go this long after the grip lands upright on e3, ~9 mm off."""
-DROP_BETWEEN_E3_E4_S = 1.09
+DROP_ONTO_E3_S = 0.575
+"""The e2e4 carry (blended path): the pawn let go this long after the grip lands upright on
+e3, ~9 mm off."""
+DROP_BETWEEN_E3_E4_S = 0.695
 """... and this long after, on the e3/e4 line (vision finds it on neither square)."""
 
 

@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         max_plies = opts.get("max_plies")
         headers = headers_for(args, game)
         conductor = Conductor(game, ports, sides, human_input=human_input,
-                              persist=lambda: persistence.save(out, game, headers),
+                              persist=lambda: persistence.save_state(out, game),
                               on_ply=lambda row: print(progress_line(row), flush=True),
                               on_prompt_error=lambda text: print(text, flush=True))
         persistence.save(out, game, headers)

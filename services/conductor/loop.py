@@ -151,7 +151,9 @@ class Conductor:
         board = game.board
         color = "white" if board.turn == chess.WHITE else "black"
         actor = self.sides.actor(board.turn)
+        t = time.perf_counter()
         before = ports.image()
+        image_ms = (time.perf_counter() - t) * 1000.0
         solver_ms = plan_ms = motion_s = execute_wall_s = 0.0
         if actor == "robot":
             move, solver_ms = self.choose_robot_move()
@@ -164,8 +166,10 @@ class Conductor:
             move = self.read_human_move()
         targets = ply_targets(game, move, by_robot=actor == "robot")
         game.record.pending_uci = move.uci()
+        t = time.perf_counter()
         if self.persist:
             self.persist()  # write-ahead: a crash from here on is resumed knowing the move
+        persist_ms = (time.perf_counter() - t) * 1000.0
         if actor == "robot":
             t = time.perf_counter()
             motion_s = ports.execute(plan.trajectory)
@@ -173,7 +177,9 @@ class Conductor:
         else:
             for tp in game.hand_teleports(move):
                 ports.teleport(tp.piece, tp.space)
+        t = time.perf_counter()
         after = ports.image()
+        image_ms += (time.perf_counter() - t) * 1000.0
         t = time.perf_counter()
         detection = ports.detect(board.fen(), before, after)
         vision_ms = (time.perf_counter() - t) * 1000.0
@@ -197,7 +203,9 @@ class Conductor:
                                                      detection, faults)
             offsets = reread.off_centre_xy_m
         after = self._recentre(move, expected, offsets, faults) or after
+        t = time.perf_counter()
         errors = placement_errors_mm(ports.truth(), targets)
+        truth_ms = (time.perf_counter() - t) * 1000.0
         game.advance(move, by_robot=actor == "robot")
         row: dict[str, Any] = {
             "ply": game.ply, "color": color, "actor": actor,
@@ -208,6 +216,8 @@ class Conductor:
             "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
                        "plan_ms": round(plan_ms, 2), "motion_s": round(motion_s, 3),
                        "execute_wall_s": round(execute_wall_s, 3),
+                       "image_ms": round(image_ms, 2), "truth_ms": round(truth_ms, 2),
+                       "persist_ms": round(persist_ms, 2),
                        "wall_s": round(time.perf_counter() - started, 3)},
             "placement_error_mm": errors,
             "faults": faults,

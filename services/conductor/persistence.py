@@ -44,9 +44,15 @@ def report(game: Game) -> dict[str, Any]:
 
 def save(out_dir: Path, game: Game, headers: dict[str, str]) -> None:
     """Persist everything after a ply (state first: it is what resume trusts)."""
-    write_atomic(out_dir / STATE_FILE, game.record.to_json())
+    save_state(out_dir, game)
     write_atomic(out_dir / PGN_FILE, game.pgn(headers))
     write_atomic(out_dir / REPORT_FILE, json.dumps(report(game), indent=1) + "\n")
+
+
+def save_state(out_dir: Path, game: Game) -> None:
+    """Persist only what resume trusts (the write-ahead inside a ply: the PGN and report
+    change only when the ply is done, and are written then)."""
+    write_atomic(out_dir / STATE_FILE, game.record.to_json())
 
 
 def load(out_dir: Path) -> Game:
