@@ -39,6 +39,9 @@ def summarize(report: dict[str, Any]) -> None:
     stages: dict[str, list[float]] = {
         "engine ms": [t["solver_ms"] for t in timing],
         "plan round trip ms": [t["plan_ms"] for t in timing],
+        "plan compute ms": [t.get("plan_compute_ms", math.nan) for t in timing],
+        "round trip-compute ms": [t["plan_ms"] - t.get("plan_compute_ms", math.nan)
+                                  for t in timing],
         "execution wall ms": [t.get("execute_wall_s", 0.0) * 1000 for t in timing],
         "motion (sim) s": [t["motion_s"] for t in timing],
         "vision ms": [t["vision_ms"] for t in timing],

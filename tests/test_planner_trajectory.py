@@ -146,3 +146,18 @@ def test_via_point_keeps_the_line_away_from_the_base() -> None:
     assert any(w.kind == "via" for w in plan.path.waypoints)
     base = np.array(geometry.ARMS["w"].base_xy_m)
     assert np.linalg.norm(plan.samples.xyz_m[:, :2] - base, axis=1).min() > 0.137
+
+
+def test_vectorized_ik_matches_the_scalar_one() -> None:
+    from services.common import kinematics as kin
+    spec = geometry.ARMS["b"]
+    rng = np.random.default_rng(3)
+    xyz = np.column_stack([rng.uniform(-0.2, 0.2, 500), rng.uniform(-0.2, 0.2, 500),
+                           rng.uniform(0.0, 0.2, 500)])
+    many = kin.inverse_many(spec, xyz)
+    one = [kin.inverse(spec, *map(float, p)) for p in xyz]
+    assert np.allclose(many, [(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in one],
+                       atol=1e-12)
+    xyz[7, 2] = 0.5
+    with pytest.raises(kin.Unreachable, match="above the quill's reach"):
+        kin.inverse_many(spec, xyz)

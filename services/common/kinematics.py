@@ -10,6 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from services.common.geometry import ArmSpec
 
 
@@ -79,6 +82,30 @@ def inverse(spec: ArmSpec, x_m: float, y_m: float, z_m: float) -> Joints:
     joints = Joints(q1, q2, z_m)
     check_limits(spec, joints)
     return joints
+
+
+def inverse_many(spec: ArmSpec, xyz_m: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """inverse() of every row of an (n, 3) array at once: (n, 3) shoulder, elbow, quill. The
+    first row inverse() would refuse raises the same Unreachable."""
+    bx, by = spec.base_xy_m
+    dx, dy = xyz_m[:, 0] - bx, xyz_m[:, 1] - by
+    l1, l2 = spec.upper_link_m, spec.fore_link_m
+    c2 = (dx * dx + dy * dy - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    with np.errstate(invalid="ignore"):
+        q2 = spec.elbow_sign * np.arccos(np.clip(c2, -1.0, 1.0))
+        q1 = (np.arctan2(dy, dx) - spec.base_yaw_rad
+              - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)) + math.pi) % (
+                  2 * math.pi) - math.pi
+    z = xyz_m[:, 2]
+    ok = np.isfinite(xyz_m).all(axis=1) & (np.abs(c2) <= 1 + 1e-12)
+    for values, (lo, hi) in ((q1, spec.shoulder_range_rad), (q2, spec.elbow_range_rad),
+                             (z, spec.quill_range_m)):
+        ok &= (values >= lo - 1e-9) & (values <= hi + 1e-9)
+    if not ok.all():
+        bad = int(np.argmin(ok))
+        inverse(spec, *(float(v) for v in xyz_m[bad]))  # raises, naming the bound
+    out: npt.NDArray[np.float64] = np.stack([q1, q2, z], axis=1)
+    return out
 
 
 def check_limits(spec: ArmSpec, joints: Joints) -> None:

@@ -154,7 +154,7 @@ class Conductor:
         t = time.perf_counter()
         before = ports.image()
         image_ms = (time.perf_counter() - t) * 1000.0
-        solver_ms = plan_ms = motion_s = execute_wall_s = 0.0
+        solver_ms = plan_ms = plan_compute_ms = motion_s = execute_wall_s = 0.0
         if actor == "robot":
             move, solver_ms = self.choose_robot_move()
             slot, reserve = game.robot_plan_inputs(move)
@@ -162,6 +162,7 @@ class Conductor:
             plan = ports.plan(PlanRequest(fen=board.fen(), move_uci=move.uci(),
                                           discard_slot=slot, reserve_piece=reserve))
             plan_ms = (time.perf_counter() - t) * 1000.0
+            plan_compute_ms = plan.plan_ms
         else:
             move = self.read_human_move()
         targets = ply_targets(game, move, by_robot=actor == "robot")
@@ -214,7 +215,9 @@ class Conductor:
             "detection_confidence": detection.confidence,
             "fen_after": game.fen,
             "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
-                       "plan_ms": round(plan_ms, 2), "motion_s": round(motion_s, 3),
+                       "plan_ms": round(plan_ms, 2),
+                       "plan_compute_ms": round(plan_compute_ms, 2),
+                       "motion_s": round(motion_s, 3),
                        "execute_wall_s": round(execute_wall_s, 3),
                        "image_ms": round(image_ms, 2), "truth_ms": round(truth_ms, 2),
                        "persist_ms": round(persist_ms, 2),

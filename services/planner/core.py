@@ -176,7 +176,7 @@ def _stretch_is_clear(segments: Sequence[Segment], path: Path, config: PlannerCo
     t0 = segments[0].start_time_s
     end = segments[-1].start_time_s + segments[-1].duration_s
     grid = np.arange(math.ceil(t0 / dt - 1e-9), math.floor(end / dt + 1e-9) + 1) * dt
-    times = np.asarray(np.unique(np.concatenate(([t0], grid, [end]))), dtype=np.float64)
+    times = np.asarray(np.concatenate(([t0], grid, [end])), dtype=np.float64)
     starts = np.array([s.start_time_s for s in segments])
     index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(segments) - 1)
     xyz = positions(segments, times, index)

@@ -36,7 +36,7 @@ import numpy.typing as npt
 import ruckig
 
 from services.common.geometry import ArmSpec
-from services.common.kinematics import Unreachable, inverse
+from services.common.kinematics import Unreachable, inverse_many, reachable
 from services.planner.config import MotionLimits, PlannerConfig
 from services.planner.errors import PlanError
 
@@ -244,8 +244,8 @@ def profile_positions(traj: ruckig.Trajectory, times: FloatArray) -> FloatArray:
         if prof.brake.duration > 0.0:
             raise ValueError("profile_positions needs a profile without a brake phase")
         starts = np.concatenate(([0.0], np.cumsum(prof.t)))
-        k = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, 6)
-        dt = np.clip(times, 0.0, starts[-1]) - starts[k]
+        k = np.minimum(np.maximum(np.searchsorted(starts, times, side="right") - 1, 0), 6)
+        dt = np.minimum(np.maximum(times, 0.0), starts[-1]) - starts[k]
         j, a, v, p = (np.asarray(x)[k] for x in (prof.j, prof.a[:7], prof.v[:7], prof.p[:7]))
         out[:, dof] = p + dt * (v + dt * (a / 2 + dt * j / 6))
     return out
@@ -437,14 +437,11 @@ def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) ->
     starts = np.array([s.start_time_s for s in segments])
     seg_index = np.clip(np.searchsorted(starts, t_all, side="right") - 1, 0, len(segments) - 1)
     xyz = positions(segments, t_all, seg_index)
-    joints = np.empty((count, 3))
-    for i in range(count):
-        x, y, z = (float(c) for c in xyz[i])
-        try:
-            j = inverse(spec, x, y, z)
-        except Unreachable as exc:
-            raise PlanError("unreachable", f"t={t_all[i]:.3f} s: {exc}") from None
-        joints[i] = (j.shoulder_rad, j.elbow_rad, j.quill_m)
+    try:
+        joints = inverse_many(spec, xyz)
+    except Unreachable as exc:
+        bad = next(i for i in range(count) if not reachable(spec, *(float(c) for c in xyz[i])))
+        raise PlanError("unreachable", f"t={t_all[bad]:.3f} s: {exc}") from None
     events: list[tuple[float, bool]] = []
     for seg in segments:
         if seg.end.magnet_on is not None:
