@@ -13,6 +13,7 @@ against it is planar: the moving arm's links and quill vs the resting arm's link
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -101,14 +102,10 @@ def clearance_m(samples: Samples, segments: Sequence[Segment],
     best_score = math.inf
     for index, seg in enumerate(segments):
         rows = np.nonzero(samples.segment == index)[0]
-        obstacles = [o for o in obstacle_sets[seg.leg.obstacle_set]
-                     if o.space != seg.leg.exclude_space]
+        obstacles, (ox, oy, oh, orad) = _obstacle_arrays(
+            tuple(obstacle_sets[seg.leg.obstacle_set]), seg.leg.exclude_space)
         if rows.size == 0 or not obstacles:
             continue
-        ox = np.array([o.x_m for o in obstacles])
-        oy = np.array([o.y_m for o in obstacles])
-        oh = np.array([o.height_m for o in obstacles])
-        orad = np.array([o.radius_m for o in obstacles])
         xyz = samples.xyz_m[rows]
         dist = np.hypot(xyz[:, :1] - ox, xyz[:, 1:2] - oy)
         bodies: list[tuple[str, float, float]] = [("magnet", 0.0, config.magnet_radius_m)]
@@ -126,6 +123,17 @@ def clearance_m(samples: Samples, segments: Sequence[Segment],
                 best = (float(gap_v[r, c]), float(gap_h[r, c]), int(rows[r]),
                         f"{body} vs {obstacles[c].piece} on {obstacles[c].space}")
     return best
+
+
+@functools.lru_cache(maxsize=256)
+def _obstacle_arrays(standing: tuple[Standing, ...], exclude: str | None
+                     ) -> tuple[tuple[Standing, ...], tuple[FloatArray, ...]]:
+    """The obstacles of a board state (less the excluded space) as x, y, height, radius
+    arrays; cached, since a plan's candidate blends check the same states many times."""
+    obstacles = tuple(o for o in standing if o.space != exclude)
+    arrays = tuple(np.array([getattr(o, name) for o in obstacles], dtype=np.float64)
+                   for name in ("x_m", "y_m", "height_m", "radius_m"))
+    return obstacles, arrays
 
 
 def check_clearance(samples: Samples, segments: Sequence[Segment],
