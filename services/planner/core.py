@@ -224,9 +224,37 @@ def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], star
         if any(ti <= tf and fi <= ff for tf, ff in failed):
             continue
         if _stretch_is_clear(blended, path, config):
-            return blended
+            return _tighten_one_end(blended, path, ti, fi, tops, lowest, start_s, i, j, config)
         failed.append((ti, fi))
     return None
+
+
+def _tighten_one_end(found: list[Segment], path: Path, ti: int, fi: int,
+                     tops: Sequence[float | None], limits: MotionLimits, start_s: float, i: int,
+                     j: int, config: PlannerConfig) -> list[Segment]:
+    """The chosen blend uses one fraction at both ends; often only one end needs it. Try
+    more overlap at the lowering end, then at the lifting end (bisection over the smaller
+    fractions: a few checks each)."""
+    fractions = sorted(config.blend_fractions)
+    start_f, end_f = fi, fi
+    for side in ("end", "start"):
+        lo, hi = 0, fi
+        while lo < hi:
+            mid = (lo + hi) // 2
+            s_f, e_f = (start_f, mid) if side == "end" else (mid, end_f)
+            trial = blend_stretch(path.waypoints[i:j + 1], path.legs[i:j], limits,
+                                  fractions[s_f], start_s=start_s, first_leg=i,
+                                  top_z_m=tops[ti], min_vertical_m=config.blend_min_vertical_m,
+                                  end_fraction=fractions[e_f])
+            if trial is not None and _stretch_is_clear(trial, path, config):
+                hi, found = mid, trial
+            else:
+                lo = mid + 1
+        if side == "end":
+            end_f = hi
+        else:
+            start_f = hi
+    return found
 
 
 def time_path(path: Path, limits: Sequence[MotionLimits], config: PlannerConfig) -> list[Segment]:

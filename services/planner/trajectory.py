@@ -257,13 +257,14 @@ class Blend:
 
     def __init__(self, start: Vec3, end: Vec3, top_z_m: float, limits: MotionLimits, *,
                  fraction: float, column_at_start: bool, column_at_end: bool,
-                 min_vertical_m: float = 0.0):
+                 min_vertical_m: float = 0.0, end_fraction: float | None = None):
         self.start, self.end, self.top_z_m = start, end, top_z_m
         # Lateral motion waits for `fraction` of the lift, and at least min_vertical_m of it
         # (likewise before the lowering ends).
         rise, drop = top_z_m - start[2], top_z_m - end[2]
         f_up = max(fraction, min_vertical_m / rise) if rise > 1e-9 else fraction
-        f_down = max(fraction, min_vertical_m / drop) if drop > 1e-9 else fraction
+        last = fraction if end_fraction is None else end_fraction
+        f_down = max(last, min_vertical_m / drop) if drop > 1e-9 else last
         self.up = _rest_to_rest([start[2]], [top_z_m], limits)
         self.down = _rest_to_rest([top_z_m], [end[2]], limits)
         self.across = _rest_to_rest(start[:2], end[:2], limits)
@@ -353,12 +354,13 @@ class _Window:
 
 def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: MotionLimits,
                   fraction: float, *, start_s: float, first_leg: int,
-                  top_z_m: float | None = None,
-                  min_vertical_m: float = 0.0) -> list[Segment] | None:
+                  top_z_m: float | None = None, min_vertical_m: float = 0.0,
+                  end_fraction: float | None = None) -> list[Segment] | None:
     """A stop-to-stop stretch as one Blend cut into windows (lift, across, lower), each on
     the leg the unblended path has there; None when the stretch is not a plain
     lift - across - lower (via points, or no point at the top). `top_z_m`: the height of
-    the top instead of the path's (never below either end)."""
+    the top instead of the path's (never below either end); `end_fraction`: the lowering's
+    own fraction (default: `fraction`)."""
     first, last = waypoints[0], waypoints[-1]
     inner = waypoints[1:-1]
     if not (first.stop and last.stop) or not inner or len(inner) > 2 or any(
@@ -374,7 +376,7 @@ def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: Mo
         top_z_m, first.xyz_m[2], last.xyz_m[2])
     blend = Blend(first.xyz_m, last.xyz_m, top, limits, fraction=fraction,
                   column_at_start=column_at_start, column_at_end=column_at_end,
-                  min_vertical_m=min_vertical_m)
+                  min_vertical_m=min_vertical_m, end_fraction=end_fraction)
     cuts = [0.0]
     if column_at_start:
         cuts.append(blend.across_start_s)
