@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import random
 import statistics
 import sys
@@ -24,10 +25,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import chess
+
 from schemas.messages import PlanReply, PlanRequest
 from services.conductor.game import Game
 from services.planner.core import lower_bound_motion_s, plan_move
 from services.planner.examples import CASES, CONFIG
+from services.sim.world import SETTLE_S
 
 TODAY = dataclasses.replace(CONFIG, blend_fractions=())
 STOP = dataclasses.replace(CONFIG, blend_fractions=(), pass_through=False)
@@ -61,16 +65,18 @@ def examples(repeat: int) -> None:
               f"{wire_ms:7.1f} {len(text) / 1000:5.0f}/{len(wire) / 1000:<5.0f}")
 
 
-def game(plies: int, seed: int) -> None:
-    """Plan every ply of a seeded random robot game both ways; p50/p95 per kind of move."""
+def game(plies: int, seed: int, moves: list[str] | None = None) -> None:
+    """Plan every ply of a seeded random robot game (or of the given moves) both ways; p50/p95
+    per kind of move."""
     rng = random.Random(seed)
     g = Game.new()
     kinds: dict[str, list[tuple[float, float, float, float, float]]] = {}
-    for _ in range(plies):
+    for ply in range(len(moves) if moves is not None else plies):
         board = g.board
         if board.is_game_over():
             break
-        move = rng.choice(sorted(board.legal_moves, key=lambda m: m.uci()))
+        move = (chess.Move.from_uci(moves[ply]) if moves is not None
+                else rng.choice(sorted(board.legal_moves, key=lambda m: m.uci())))
         slot, reserve = g.robot_plan_inputs(move)
         req = PlanRequest(fen=board.fen(), move_uci=move.uci(), discard_slot=slot,
                           reserve_piece=reserve)
@@ -81,8 +87,9 @@ def game(plies: int, seed: int) -> None:
         kinds.setdefault(kind, []).append((today.motion_s, plan.motion_s,
                                            lower_bound_motion_s(plan.path, CONFIG), today_ms, ms))
         g.advance(move, by_robot=True)
-    print(f"\nrandom game, seed {seed}, {sum(len(v) for v in kinds.values())} plies: "
-          "p50 (p95) per kind")
+    what = "the report's game" if moves is not None else f"random game, seed {seed}"
+    print(f"\n{what}, {sum(len(v) for v in kinds.values())} plies: p50 (p95) per kind "
+          f"(planned motion; the sim adds {SETTLE_S} s of settling)")
     print(f"{'kind':10} {'n':>4} {'today s':>13} {'blend s':>13} {'bound s':>7} "
           f"{'today ms':>13} {'blend ms':>13}")
     for kind, rows in sorted(kinds.items()):
@@ -103,9 +110,14 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--plies", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--report", type=Path, default=None,
+                        help="also plan the plies of this report.json's game (e.g. an engine game)")
     args = parser.parse_args()
     examples(args.repeat)
     game(args.plies, args.seed)
+    if args.report is not None:
+        plies = json.loads(args.report.read_text())["plies"]
+        game(0, args.seed, [p["move_uci"] for p in plies])
     return 0
 
 
