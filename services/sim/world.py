@@ -75,7 +75,7 @@ class SimConfig:
     """Hold time after a trajectory's last point."""
     sleep: bool = True
     """MuJoCo sleeping islands: pieces at rest are not simulated until something touches,
-    grips, releases or moves them (about 15x faster steps during a move). False: every body
+    grips, releases or moves them (about 10x faster steps during a move). False: every body
     is stepped every step (the old behaviour, for benchmarks and comparisons)."""
 
 
@@ -302,7 +302,7 @@ class World:
         trees = [self._piece_tree[n] for n in (g.ALL_PIECES if pieces is None else pieces)]
         if any(asleep[t] >= 0 for t in trees):
             # Still asleep (should not happen after a qpos write): wake the whole world the
-            # only way the Python API offers, by stepping it once with sleeping off.
+            # only way the Python API offers, one forward pass with sleeping off.
             flags = self.model.opt.enableflags
             self.model.opt.enableflags = flags & ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)
             mujoco.mj_forward(self.model, self.data)
