@@ -456,7 +456,8 @@ class PickPlaceAction:
     grip_height_m: float
     """Tip height when touching the piece's top."""
     carry_height_m: float
-    """Tip height while carrying."""
+    """Tip height while carrying over the other pieces (the planner may carry lower where its
+    clearance check on every sample allows, never higher)."""
     pick_xy_m: tuple[float, ...] | None = None
     """Where to pick when the piece is not at pick_space's centre (x, y measured by vision);
     pick_space then names the space it belongs to."""
@@ -582,6 +583,14 @@ class PlyTiming:
     """The whole ply."""
     execute_wall_s: float = 0.0
     """Wall time of the execution."""
+    plan_compute_ms: float = 0.0
+    """The planner's own compute inside plan_ms (the rest is the bus round trip)."""
+    image_ms: float = 0.0
+    """Fetching the before and after images."""
+    truth_ms: float = 0.0
+    """Reading the sim's ground truth for placement errors (0 behind a hardware robot)."""
+    persist_ms: float = 0.0
+    """The write-ahead of state.json inside the ply."""
 
 
 @dataclass(frozen=True, kw_only=True)

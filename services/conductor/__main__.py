@@ -359,7 +359,10 @@ def run(args: argparse.Namespace, source: SourceGame | None) -> int:
         def save() -> None:
             persistence.save(out, game, headers_for(game))
 
-        conductor = Conductor(game, ports, sides, human_input=human_input, persist=save,
+        # The write-ahead inside a ply saves only state.json (what resume trusts); the PGN
+        # and report are written after each ply.
+        conductor = Conductor(game, ports, sides, human_input=human_input,
+                              persist=lambda: persistence.save_state(out, game),
                               on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),
                               show=lambda text: print(text, flush=True))

@@ -223,8 +223,10 @@ class Conductor:
         board = game.board
         color = "white" if board.turn == chess.WHITE else "black"
         actor = self.sides.actor(board.turn)
+        t = time.perf_counter()
         before = ports.image()
-        solver_ms = plan_ms = motion_s = execute_wall_s = 0.0
+        image_ms = (time.perf_counter() - t) * 1000.0
+        solver_ms = plan_ms = plan_compute_ms = motion_s = execute_wall_s = 0.0
         if actor == "robot":
             move, solver_ms = self.choose_robot_move()
             slot, reserve = game.robot_plan_inputs(move)
@@ -232,12 +234,15 @@ class Conductor:
             plan = ports.plan(PlanRequest(fen=board.fen(), move_uci=move.uci(),
                                           discard_slot=slot, reserve_piece=reserve))
             plan_ms = (time.perf_counter() - t) * 1000.0
+            plan_compute_ms = plan.plan_ms
         else:
             move = self.read_human_move()
         targets = ply_targets(game, move, by_robot=actor == "robot")
         game.record.pending_uci = move.uci()
+        t = time.perf_counter()
         if self.persist:
             self.persist()  # write-ahead: a crash from here on is resumed knowing the move
+        persist_ms = (time.perf_counter() - t) * 1000.0
         if actor == "robot":
             t = time.perf_counter()
             motion_s = ports.execute(plan.trajectory)
@@ -245,7 +250,9 @@ class Conductor:
         else:
             for tp in game.hand_teleports(move):
                 ports.teleport(tp.piece, tp.space)
+        t = time.perf_counter()
         after = ports.image()
+        image_ms += (time.perf_counter() - t) * 1000.0
         t = time.perf_counter()
         detection = ports.detect(board.fen(), before, after)
         vision_ms = (time.perf_counter() - t) * 1000.0
@@ -269,7 +276,9 @@ class Conductor:
                                                      detection, faults)
             offsets = reread.off_centre_xy_m
         after = self._recentre(move, expected, offsets, faults) or after
+        t = time.perf_counter()
         errors = placement_errors_mm(ports.truth(), targets)
+        truth_ms = (time.perf_counter() - t) * 1000.0
         game.advance(move, by_robot=actor == "robot")
         row: dict[str, Any] = {
             "ply": game.ply, "color": color, "actor": actor,
@@ -279,8 +288,12 @@ class Conductor:
             "confirmed_by": "detection" if detection.move_uci == move.uci() else "board_read",
             "fen_after": game.fen,
             "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
-                       "plan_ms": round(plan_ms, 2), "motion_s": round(motion_s, 3),
+                       "plan_ms": round(plan_ms, 2),
+                       "plan_compute_ms": round(plan_compute_ms, 2),
+                       "motion_s": round(motion_s, 3),
                        "execute_wall_s": round(execute_wall_s, 3),
+                       "image_ms": round(image_ms, 2), "truth_ms": round(truth_ms, 2),
+                       "persist_ms": round(persist_ms, 2),
                        "wall_s": round(time.perf_counter() - started, 3)},
             "placement_error_mm": errors,
             "faults": faults,
