@@ -164,6 +164,14 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.TimePanel(timeline=SIM_TIMELINE, play_state="following"))
 
 
+def flush_soon() -> None:
+    """Start sending what is batched now, without waiting for it."""
+    if _enabled:
+        stream = rr.get_global_data_recording()
+        if stream is not None:
+            stream.flush(timeout_sec=0.0)
+
+
 def close_recording() -> None:
     """Flush what is buffered to the sink and close (call on clean shutdown)."""
     if _enabled:

@@ -222,6 +222,9 @@ class BusPorts:
                                      f"({state.last_move_uci})")
         if recording.enabled():
             log_board(state.fen)
+        # A ply is done: send it now, not at the next batch, so that a run killed right after
+        # still has it in recording.rrd (plies can be shorter than the batch interval).
+        recording.flush_soon()
 
 
 def log_vision_input(image: Image, role: str, fen: str) -> None:
