@@ -11,6 +11,7 @@
 #       --allow-remote: the robot may be off loopback; --local-host ADDR: the local address
 #       the gateway sends from (default 127.0.0.1; for a remote robot, this host's address)
 #   deploy/run_all.sh --serve --dialect paper   the UDP gateway answers Table 3 only
+#   (env CHESSBOT_GATEWAY_ARGS: extra hardware-gateway options, e.g. "--resend-s 0.05")
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -141,6 +142,7 @@ fi
 if [ "$serve" -eq 1 ]; then
     # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
     services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}${dialect:+ --dialect $dialect}")
+    if [ "$allow_remote" -eq 1 ]; then services[-1]+=" --allow-remote"; fi
 fi
 "$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
 import json, shlex, sys
