@@ -27,7 +27,7 @@ from tests.conftest import ROOT, free_port
 from tests.test_gateway_bus import LossyProxy, free_udp_port
 
 PGN = ROOT / "tests" / "data" / "udp_whole_game.pgn"
-LINK_ARGS = "--resend-s 0.03 --move-resend-s 0.1 --settle-s 0.04 --command-deadline-s 30"
+LINK_ARGS = "--resend-s 0.03 --move-resend-s 0.3 --settle-s 0.04 --command-deadline-s 30"
 """Loopback timings: short resends, and a reordering window just above the proxy's 20 ms
 hold (every paper command costs two windows)."""
 

@@ -508,3 +508,32 @@ def test_reset_sends_reserve_pieces_home_in_the_tagged_dialect() -> None:
     home = [p for p, s in tagged if s == "reserve"]
     assert home == [n for n in g.RESERVE_PIECES if n not in used] and len(home) == 19
     assert tagged[len(home):] == paper and all(s != "reserve" for _, s in paper)
+
+
+def test_links_resend_after_busy_instead_of_taking_it_as_the_answer() -> None:
+    from services.gateway.reliability import PaperLink
+
+    now = [0.0]
+    sent: list[bytes] = []
+    replies: list[bytes] = []
+
+    def send(d: bytes) -> None:
+        sent.append(d)
+        body = b"ready" if d.endswith(b"r") else (
+            b"err,busy: 64 commands are waiting" if len(sent) == 1 else b"ok")
+        seq = proto.parse_tag(d)
+        replies.append(proto.tag(seq, body))
+
+    def receive(t: float) -> bytes | None:
+        if replies:
+            return replies.pop(0)
+        now[0] += t
+        return None
+
+    paper = PaperLink(send, receive, lambda: now[0], resend_s=0.1, settle_s=0.05)
+    assert paper.exchange("m,w,1", deadline_s=5).kind == "ok"
+    assert sent[:2] == [b"m,w,1", b"m,w,1"]  # busy: sent again, not given up
+    sent.clear()
+    tagged = Link(send, receive, lambda: now[0], first_seq=7, resend_s=0.1)
+    assert tagged.exchange("m,w,0", deadline_s=5).kind == "ok"
+    assert sent == [b"7#m,w,0", b"7#m,w,0"]

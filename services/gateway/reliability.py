@@ -172,6 +172,12 @@ def short(command: str) -> str:
     return command if len(command) <= 48 else command[:45] + "..."
 
 
+def _busy(reply: proto.Reply) -> bool:
+    """`err,busy`: the robot's queue was full and the copy was not taken; the command is sent
+    again after the resend interval, like a lost one (it is absolute, so that is safe)."""
+    return reply.kind == "err" and reply.code == "busy"
+
+
 def _show(data: bytes) -> str:
     """A received datagram for a one-line error: its size, and its start when it is short."""
     if len(data) > 60:
@@ -231,7 +237,7 @@ class Link:
                     continue
                 if reply.seq is None and reply.kind == "err" and reply.code == "tag_refused":
                     return reply
-                if reply.seq != seq:
+                if reply.seq != seq or _busy(reply):
                     self.stats.stray_replies += 1
                     if reply.seq is None:
                         last_stray = data
@@ -329,7 +335,7 @@ class PaperLink:
                     self.stats.stray_replies += 1
                     last_stray = data
                     continue
-                if reply.seq is None and reply.kind in (want, "err"):
+                if reply.seq is None and reply.kind in (want, "err") and not _busy(reply):
                     return reply, copies, last_send
                 self.stats.stray_replies += 1
             if self._clock() >= end:
