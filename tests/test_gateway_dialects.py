@@ -196,7 +196,8 @@ class ScriptedRobot:
 @pytest.mark.parametrize(("dialect", "answer", "code", "shown"), [
     ("tagged", b"garbage!", "robot_timeout", "b'garbage!'"),
     ("paper", b"\x00\x01junk", "robot_timeout", "junk"),
-    ("paper", b"err,busy: the arm is in service", "busy", "'err,busy: the arm is in service'"),
+    ("paper", b"err,stalled: the arm is jammed", "stalled", "'err,stalled: the arm is jammed'"),
+    ("paper", b"err,busy: 64 commands are waiting", "robot_timeout", "err,busy"),
     ("tagged", b"err,tag_refused: Table 3 only", "tag_refused", "?dialect=paper"),
 ])
 def test_bad_robot_replies_name_the_command_and_the_reply(

@@ -239,7 +239,7 @@ class Link:
                     return reply
                 if reply.seq != seq or _busy(reply):
                     self.stats.stray_replies += 1
-                    if reply.seq is None:
+                    if reply.seq is None or _busy(reply):
                         last_stray = data
                     continue
                 return reply
@@ -338,6 +338,8 @@ class PaperLink:
                 if reply.seq is None and reply.kind in (want, "err") and not _busy(reply):
                     return reply, copies, last_send
                 self.stats.stray_replies += 1
+                if _busy(reply):
+                    last_stray = data
             if self._clock() >= end:
                 self.stats.timeouts += 1
                 got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
