@@ -11,16 +11,17 @@
 #       --allow-remote: the robot may be off loopback; --local-host ADDR: the local address
 #       the gateway sends from (default 127.0.0.1; for a remote robot, this host's address)
 #   deploy/run_all.sh --serve --dialect paper   the UDP gateway answers Table 3 only
+#   (env CHESSBOT_GATEWAY_ARGS: extra hardware-gateway options, e.g. "--resend-s 0.05")
 #   deploy/run_all.sh --clean-camera       sim images without sensor noise and lighting change
 #   deploy/run_all.sh --engine-white /usr/games/toga2 --engine-black stockfish
-# Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
-# A wrong option is one line and exit 2 before anything starts; an existing game directory is
-# refused unless continued with --resume.
 #   deploy/run_all.sh --viewer             watch live in Rerun's viewer (needs a display)
 #   deploy/run_all.sh --web [PORT]         watch live in a browser: Rerun's web viewer on
 #                                          127.0.0.1:PORT (default 9090); the URL is printed
 #   --record-motion-hz N, --record-camera-hz N, --record-batch-s S   recording detail and
 #                                          size (docs/RECORDING.md)
+# Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
+# A wrong option is one line and exit 2 before anything starts; an existing game directory is
+# refused unless continued with --resume.
 set -euo pipefail
 caller="$PWD"
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -207,6 +208,7 @@ fi
 if [ "$serve" -eq 1 ]; then
     # The sim's inbound UDP gateway, for a UDP controller (the paper's, or another run's --robot).
     services+=("gateway-inbound|-m services.gateway --bus $bus_endpoint inbound --udp-listen ${CHESSBOT_GATEWAY_LISTEN:-127.0.0.1:8555}${dialect:+ --dialect $dialect}")
+    if [ "$allow_remote" -eq 1 ]; then services[-1]+=" --allow-remote"; fi
 fi
 "$py" - "$logs" "$py" "${services[@]}" > "$logs/supervisor.json" <<'PY'
 import json, shlex, sys
