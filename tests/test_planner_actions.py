@@ -6,7 +6,8 @@ import pytest
 
 from schemas.messages import PlanRequest
 from services.common import geometry
-from services.planner.actions import carry_height_m, parse_position, plan_actions, space_xy
+from services.common.physical_moves import space_xy
+from services.planner.actions import carry_height_m, parse_position, plan_actions
 from services.planner.core import plan_move
 from services.planner.errors import PlanError
 from services.planner.examples import CASES, CONFIG

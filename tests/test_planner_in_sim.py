@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from services.common import geometry
-from services.planner.actions import space_xy
+from services.common.physical_moves import space_xy
 from services.planner.core import plan_move
 from services.planner.examples import CASES, CONFIG
 

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
+from services.common import geometry as g
 from services.sim import model as sim_model
 from services.vision import config as vconfig
-from services.vision.calibration import HALF_PLATE_M, calibrate
+from services.vision.calibration import calibrate
 from services.vision.core import VisionCore
 
 OFFSET_M = 0.008
@@ -85,7 +86,7 @@ def test_calibration_finds_the_plate_corners() -> None:
     world = make_world(False)
     world.reset(chess.STARTING_FEN)
     cal = calibrate(world.render())
-    h = HALF_PLATE_M
+    h = g.HALF_PLATE_M
     cam = world.camera
     for (x, y), got in zip([(-h, h), (h, h), (h, -h), (-h, -h)], cal.corners_px, strict=True):
         col, row = sim_model.board_to_pixel(cam, x, y)

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import chess
 
-from schemas.messages import MoveAnatomy, PieceType
+from schemas.messages import Color, MoveAnatomy, PieceType
 
 PIECE_TYPE_NAMES: dict[int, PieceType] = {
     chess.PAWN: "pawn", chess.KNIGHT: "knight", chess.BISHOP: "bishop",
     chess.ROOK: "rook", chess.QUEEN: "queen", chess.KING: "king",
 }
+"""python-chess piece type -> its name in messages and piece names."""
+
+
+def color_name(color: chess.Color) -> Color:
+    """`white` or `black` for a python-chess colour."""
+    return "white" if color == chess.WHITE else "black"
 
 
 def anatomy(board: chess.Board, move: chess.Move) -> MoveAnatomy:
@@ -38,7 +44,7 @@ def anatomy(board: chess.Board, move: chess.Move) -> MoveAnatomy:
     return MoveAnatomy(
         uci=move.uci(),
         san=board.san(move),
-        color="white" if piece.color == chess.WHITE else "black",
+        color=color_name(piece.color),
         piece=PIECE_TYPE_NAMES[piece.piece_type],
         from_square=chess.square_name(move.from_square),
         to_square=chess.square_name(move.to_square),

@@ -15,6 +15,10 @@ SQUARE_M = 0.052
 """Edge of one square (paper Table 2)."""
 BOARD_BORDER_M = 0.03
 """Frame around the 8x8 squares; the board plate is 8*SQUARE_M + 2*BORDER wide."""
+HALF_BOARD_M = 4 * SQUARE_M
+"""Board centre to the outer edge of the squares."""
+HALF_PLATE_M = HALF_BOARD_M + BOARD_BORDER_M
+"""Board centre to the edge of the board plate."""
 FILES = "abcdefgh"
 RANKS = "12345678"
 COLORS = ("white", "black")
@@ -194,9 +198,25 @@ def _arm(arm: str) -> ArmSpec:
 ARMS: dict[str, ArmSpec] = {"w": _arm("w"), "b": _arm("b")}
 ARM_OF_COLOR = {"white": "w", "black": "b"}
 
+
+def arm_of(color: str) -> str:
+    """The arm that plays a colour: `w` for white, `b` for black."""
+    return ARM_OF_COLOR[color]
+
+
+def captor_arm(color: str) -> str:
+    """The arm that captures pieces of a colour (its opponent's): whose tray they go to."""
+    return "b" if color == "white" else "w"
+
+
 TRAY_SLOTS = 23
 """Discard slots per arm: 15 captured pieces plus 8 promoted pawns."""
 SLOT_PITCH_M = 0.05
+"""Centre-to-centre distance of tray and reserve slots."""
+TRAY_ORIGIN_XY_M = (0.28, -0.04)
+"""White's tray slot 0 (right of the white arm); black's tray is this turned half a turn."""
+RESERVE_ORIGIN_XY_M = (-0.28, -0.04)
+"""White's first reserve slot (left of the white arm); black's is this turned half a turn."""
 
 
 def tray_slot_xy(arm: str, slot: int) -> tuple[float, float]:
@@ -206,8 +226,8 @@ def tray_slot_xy(arm: str, slot: int) -> tuple[float, float]:
     if not 0 <= slot < TRAY_SLOTS:
         raise ValueError(f"tray slot {slot} out of range 0..{TRAY_SLOTS - 1}")
     col, row = slot % 4, slot // 4
-    x = 0.28 + col * SLOT_PITCH_M
-    y = -0.04 - row * SLOT_PITCH_M
+    x = TRAY_ORIGIN_XY_M[0] + col * SLOT_PITCH_M
+    y = TRAY_ORIGIN_XY_M[1] - row * SLOT_PITCH_M
     return (x, y) if arm == "w" else (-x, -y)
 
 
@@ -219,6 +239,6 @@ def reserve_slot_xy(piece: str) -> tuple[float, float]:
     color, _ = RESERVE_PIECES[full]
     index = [n for n, (c, _) in RESERVE_PIECES.items() if c == color].index(full)
     col, row = index % 2, index // 2
-    x = -0.28 - col * SLOT_PITCH_M
-    y = -0.04 - row * SLOT_PITCH_M
+    x = RESERVE_ORIGIN_XY_M[0] - col * SLOT_PITCH_M
+    y = RESERVE_ORIGIN_XY_M[1] - row * SLOT_PITCH_M
     return (x, y) if color == "white" else (-x, -y)

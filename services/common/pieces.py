@@ -10,9 +10,7 @@ from __future__ import annotations
 import chess
 
 from services.common import geometry as g
-
-_TYPE_NAMES = {chess.PAWN: "pawn", chess.KNIGHT: "knight", chess.BISHOP: "bishop",
-               chess.ROOK: "rook", chess.QUEEN: "queen", chess.KING: "king"}
+from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
 
 
 class PieceSetError(ValueError):
@@ -23,8 +21,17 @@ def placement_of(fen: str) -> dict[str, tuple[str, str]]:
     """Square -> (colour, type) from a FEN or its placement field; ValueError when invalid."""
     board = chess.Board(None)
     board.set_board_fen(fen.strip().split(" ")[0])
-    return {chess.square_name(sq): ("white" if p.color else "black", _TYPE_NAMES[p.piece_type])
+    return {chess.square_name(sq): (color_name(p.color), PIECE_TYPE_NAMES[p.piece_type])
             for sq, p in board.piece_map().items()}
+
+
+def placement_fen(placement: dict[str, tuple[str, str]]) -> str:
+    """FEN placement field of a square -> (colour, type) map (the inverse of placement_of)."""
+    board = chess.Board(None)
+    types = {v: k for k, v in PIECE_TYPE_NAMES.items()}
+    for sq, (c, t) in placement.items():
+        board.set_piece_at(chess.parse_square(sq), chess.Piece(types[t], c == "white"))  # type: ignore[index]
+    return board.board_fen()
 
 
 def assign_pieces(placement: dict[str, tuple[str, str]]) -> dict[str, str]:
@@ -62,4 +69,15 @@ def tray_arm_for(piece: str) -> str:
     """The arm whose tray a removed piece goes to: the opponent of the piece's colour (its
     captor). This is where the UDP/bus `off` teleport puts it."""
     color, _ = g.piece_color_type(piece)
-    return "b" if color == "white" else "w"
+    return g.captor_arm(color)
+
+
+def start_trays(assignment: dict[str, str]) -> dict[str, list[str]]:
+    """Arm -> the start pieces a position lacks, in slot order of that arm's tray: each lies in
+    its captor's tray from slot 0 up (how a reset sets the trays)."""
+    used = set(assignment.values())
+    trays: dict[str, list[str]] = {"w": [], "b": []}
+    for name in g.START_PIECES:
+        if name not in used:
+            trays[tray_arm_for(name)].append(name)
+    return trays

@@ -18,7 +18,8 @@ from schemas.codec import SCHEMA_VERSION, MessageError
 from schemas.messages import GameRecordFile
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
-from services.common.pieces import assign_pieces, placement_of, tray_arm_for
+from services.common.physical_moves import Carry, apply_carries, carries, teleport_space
+from services.common.pieces import assign_pieces, placement_of, start_trays
 
 STATE_VERSION = 2
 
@@ -240,10 +241,7 @@ class Game:
             raise ValueError(f"start FEN {start_fen!r} is not a valid position: {problems}")
         pieces = assign_pieces(placement_of(start_fen))
         used = set(pieces.values())
-        tray = {"w": 0, "b": 0}
-        for name in g.START_PIECES:
-            if name not in used:
-                tray[tray_arm_for(name)] += 1
+        tray = {arm: len(lacking) for arm, lacking in start_trays(pieces).items()}
         record = GameRecord(start_fen=board.fen(), pieces=pieces, tray_used=tray,
                             reserve_used=[n for n in g.RESERVE_PIECES if n in used],
                             options=dict(options or {}))
@@ -270,46 +268,27 @@ class Game:
     def robot_plan_inputs(self, move: chess.Move) -> tuple[int, str | None]:
         """(discard slot, reserve piece) the planner needs for the mover's arm."""
         facts = anatomy(self.board, move)
-        arm = g.ARM_OF_COLOR[facts.color]
+        arm = g.arm_of(facts.color)
         reserve = self.next_reserve(facts.color, facts.promotion) if facts.promotion else None
         return self.record.tray_used[arm], reserve
 
+    def carries(self, move: chess.Move, *, by_robot: bool) -> list[Carry]:
+        """What the move physically moves from this position (services.common.physical_moves)."""
+        facts = anatomy(self.board, move)
+        reserve = self.next_reserve(facts.color, facts.promotion) if facts.promotion else None
+        return carries(facts, pieces=self.record.pieces, tray_used=self.record.tray_used,
+                       reserve_piece=reserve, by_robot=by_robot)
+
     def hand_teleports(self, move: chess.Move) -> list[Teleport]:
         """What a human hand does for a move, as sim teleports (captures to `off` first)."""
-        facts = anatomy(self.board, move)
-        pieces = self.record.pieces
-        out: list[Teleport] = []
-        if facts.captured_square:
-            out.append(Teleport(pieces[facts.captured_square], "off"))
-        mover = pieces[facts.from_square]
-        if facts.promotion:
-            out.append(Teleport(mover, "off"))
-            out.append(Teleport(self.next_reserve(facts.color, facts.promotion), facts.to_square))
-        else:
-            out.append(Teleport(mover, facts.to_square))
-        if facts.rook_from_square and facts.rook_to_square:
-            out.append(Teleport(pieces[facts.rook_from_square], facts.rook_to_square))
-        return out
+        return [Teleport(c.piece, teleport_space(c))
+                for c in self.carries(move, by_robot=False) if c.piece is not None]
 
     def advance(self, move: chess.Move, *, by_robot: bool) -> None:
         """Play a confirmed move: board, piece map, trays, reserve."""
-        facts = anatomy(self.board, move)
         rec = self.record
-        pieces = rec.pieces
-        mover_arm = g.ARM_OF_COLOR[facts.color]
-        if facts.captured_square:
-            victim = pieces.pop(facts.captured_square)
-            rec.tray_used[mover_arm if by_robot else tray_arm_for(victim)] += 1
-        mover = pieces.pop(facts.from_square)
-        if facts.promotion:
-            rec.tray_used[mover_arm if by_robot else tray_arm_for(mover)] += 1
-            new_piece = self.next_reserve(facts.color, facts.promotion)
-            rec.reserve_used.append(new_piece)
-            pieces[facts.to_square] = new_piece
-        else:
-            pieces[facts.to_square] = mover
-        if facts.rook_from_square and facts.rook_to_square:
-            pieces[facts.rook_to_square] = pieces.pop(facts.rook_from_square)
+        apply_carries(self.carries(move, by_robot=by_robot), pieces=rec.pieces,
+                      tray_used=rec.tray_used, reserve_used=rec.reserve_used)
         self.board.push(move)
         rec.moves_uci.append(move.uci())
         rec.pending_uci = None

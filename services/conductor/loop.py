@@ -38,8 +38,7 @@ from schemas.messages import (
     Reposition,
 )
 from services.common import geometry as g
-from services.common.chess_moves import anatomy
-from services.common.pieces import tray_arm_for
+from services.common.physical_moves import targets_xy
 from services.conductor.game import (
     Game,
     MoveInputError,
@@ -415,28 +414,7 @@ def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, s
 
 def ply_targets(game: Game, move: chess.Move, *, by_robot: bool) -> dict[str, tuple[float, float]]:
     """Where each piece a ply moves should end up (square centre or tray slot centre)."""
-    facts = anatomy(game.board, move)
-    pieces = game.record.pieces
-    tray = dict(game.record.tray_used)
-    mover_arm = g.ARM_OF_COLOR[facts.color]
-    out: dict[str, tuple[float, float]] = {}
-
-    def to_tray(piece: str) -> None:
-        arm = mover_arm if by_robot else tray_arm_for(piece)
-        out[piece] = g.tray_slot_xy(arm, tray[arm])
-        tray[arm] += 1
-
-    if facts.captured_square:
-        to_tray(pieces[facts.captured_square])
-    mover = pieces[facts.from_square]
-    if facts.promotion:
-        to_tray(mover)
-        out[game.next_reserve(facts.color, facts.promotion)] = g.square_center(facts.to_square)
-    else:
-        out[mover] = g.square_center(facts.to_square)
-    if facts.rook_from_square and facts.rook_to_square:
-        out[pieces[facts.rook_from_square]] = g.square_center(facts.rook_to_square)
-    return out
+    return targets_xy(game.carries(move, by_robot=by_robot))
 
 
 def placement_errors_mm(truth: PiecePoses | None,

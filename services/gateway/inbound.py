@@ -44,6 +44,7 @@ from schemas.messages import (
     TrajectoryDone,
 )
 from services.common import bus, recording
+from services.common.gray import luma
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Seen, SeqCache
@@ -76,7 +77,7 @@ def image_bytes(image: Image) -> bytes:
     raw = np.frombuffer(base64.b64decode(image.data_b64), dtype=np.uint8)
     if image.encoding == "rgb8":
         rgb = raw.reshape(image.height_px, image.width_px, 3).astype(np.float32)
-        gray = np.clip(np.rint(rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)), 0, 255)
+        gray = np.clip(np.rint(luma(rgb)), 0, 255)
         raw = gray.astype(np.uint8).ravel()
     if raw.size != proto.IMAGE_BYTES:
         raise ValueError(f"image has {raw.size} bytes, want {proto.IMAGE_BYTES}")

@@ -5,8 +5,8 @@ king, then the rook; en passant removes the pawn from its own square; promotion 
 to the tray and fetches the reserve piece to the promotion square (capture + promotion: victim
 and pawn go to two consecutive tray slots).
 
-Spaces: a square `e4`, `tray:<arm>:<slot>` or `reserve:<piece name>`; all of them lie on the
-board-surface plane z = 0.
+Which pieces a move carries where is services.common.physical_moves' rule (its spaces too);
+this module adds what the arm needs to carry them: grip and carry heights, the obstacles.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ from dataclasses import dataclass
 
 import chess
 
-from schemas.messages import Color, MoveAnatomy, PickPlaceAction, PieceType
+from schemas.messages import MoveAnatomy, PickPlaceAction, PieceType
 from services.common import geometry
 from services.common.chess_moves import PIECE_TYPE_NAMES, anatomy
+from services.common.physical_moves import carries, reserve_space, tray_space
+from services.common.physical_moves import space_xy as space_xy  # planner.core's import
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlanError
 
@@ -48,29 +50,6 @@ class Standing:
     def radius_m(self) -> float:
         """Footprint radius."""
         return geometry.PIECES[self.piece].base_diameter_m / 2
-
-
-def tray_space(arm: str, slot: int) -> str:
-    """Space name of a discard tray slot."""
-    return f"tray:{arm}:{slot}"
-
-
-def reserve_space(piece: str) -> str:
-    """Space name of a reserve piece's slot."""
-    return f"reserve:{geometry.canonical_piece(piece)}"
-
-
-def space_xy(space: str) -> tuple[float, float]:
-    """Centre (x, y) of a square, tray slot or reserve slot; ValueError for anything else."""
-    if geometry.is_square(space):
-        return geometry.square_center(space)
-    parts = space.split(":")
-    if len(parts) == 3 and parts[0] == "tray" and parts[2].isdigit():
-        return geometry.tray_slot_xy(parts[1], int(parts[2]))
-    if len(parts) == 2 and parts[0] == "reserve":
-        return geometry.reserve_slot_xy(parts[1])
-    raise ValueError(f"unknown space {space!r}: want a square, tray:<arm>:<slot> or "
-                     "reserve:<piece>")
 
 
 def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, MoveAnatomy]:
@@ -140,34 +119,15 @@ def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
 def plan_actions(board: chess.Board, facts: MoveAnatomy, *, discard_slot: int,
                  reserve_piece: str | None, config: PlannerConfig) -> list[PickPlaceAction]:
     """Ordered pick/place actions for the move described by `facts` in `board`."""
-    arm = geometry.ARM_OF_COLOR[facts.color]
-    mover: Color = facts.color
-    victim: Color = "black" if mover == "white" else "white"
     slots_needed = int(facts.captured_piece is not None) + int(facts.promotion is not None)
     if slots_needed and not 0 <= discard_slot <= geometry.TRAY_SLOTS - slots_needed:
         raise PlanError("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
                         f"{discard_slot}, the tray has 0..{geometry.TRAY_SLOTS - 1}")
     reserve = _check_reserve(facts, reserve_piece) if facts.promotion else None
-
-    def action(piece: PieceType, color: Color, pick: str, place: str) -> PickPlaceAction:
-        return PickPlaceAction(piece=piece, color=color, pick_space=pick, place_space=place,
-                               grip_height_m=geometry.PIECES[piece].height_m,
-                               carry_height_m=carry_height_m(board, piece, config))
-
-    actions: list[PickPlaceAction] = []
-    slot = discard_slot
-    if facts.captured_piece is not None:
-        assert facts.captured_square is not None
-        actions.append(action(facts.captured_piece, victim, facts.captured_square,
-                              tray_space(arm, slot)))
-        slot += 1
-    if facts.promotion is not None:
-        assert reserve is not None
-        actions.append(action(facts.piece, mover, facts.from_square, tray_space(arm, slot)))
-        actions.append(action(facts.promotion, mover, reserve_space(reserve), facts.to_square))
-    else:
-        actions.append(action(facts.piece, mover, facts.from_square, facts.to_square))
-    if facts.rook_from_square is not None:
-        assert facts.rook_to_square is not None
-        actions.append(action("rook", mover, facts.rook_from_square, facts.rook_to_square))
-    return actions
+    arm = geometry.arm_of(facts.color)
+    return [PickPlaceAction(piece=c.kind, color=c.color, pick_space=c.from_space,
+                            place_space=c.to_space,
+                            grip_height_m=geometry.PIECES[c.kind].height_m,
+                            carry_height_m=carry_height_m(board, c.kind, config))
+            for c in carries(facts, pieces=None, tray_used={arm: discard_slot},
+                             reserve_piece=reserve, by_robot=True)]

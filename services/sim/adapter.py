@@ -274,7 +274,7 @@ class SimAdapter:
 
     def _log_static(self) -> None:
         rr.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        half = 4 * g.SQUARE_M
+        half = g.HALF_BOARD_M
         centers, sizes, colors = [], [], []
         for fi, f in enumerate(g.FILES):
             for ri, r in enumerate(g.RANKS):

@@ -311,7 +311,7 @@ def _arm_actuators(spec: g.ArmSpec) -> str:
 
 def _static_scenery() -> str:
     parts: list[str] = []
-    half_board = 4 * g.SQUARE_M + g.BOARD_BORDER_M
+    half_board = g.HALF_PLATE_M
     parts.append('<geom name="table" class="visual" material="table" type="box" '
                  'size="1.0 1.0 0.01" pos="0 0 -0.013"/>')
     parts.append(f'<geom name="board_frame" class="visual" material="border" type="box" '

@@ -21,6 +21,8 @@ from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common import pieces
+from services.common.gray import luma
+from services.common.physical_moves import tray_space
 from services.sim import model as sim_model
 
 SETTLE_S = 0.25
@@ -283,11 +285,10 @@ class World:
         if holder is not None:
             raise SimError("piece_held", f"{name} is held by arm {holder}'s magnet")
         if space == "off":
-            color, _ = g.piece_color_type(name)
-            arm = "b" if color == "white" else "w"
+            arm = pieces.tray_arm_for(name)
             slot = self.free_tray_slot(arm, ignore=name)
             x, y = g.tray_slot_xy(arm, slot)
-            where = f"tray:{arm}:{slot}"
+            where = tray_space(arm, slot)
         elif space == "reserve":
             if name not in g.RESERVE_PIECES:
                 raise SimError("not_reserve", f"{name} is a start piece; only reserve pieces "
@@ -323,12 +324,9 @@ class World:
         used = set(assignment.values())
         for sq, n in assignment.items():
             self._place(n, *g.square_center(sq))
-        next_slot = {"w": 0, "b": 0}
-        for n in g.START_PIECES:
-            if n not in used:
-                arm = "b" if g.START_PIECES[n][0] == "white" else "w"
-                self._place(n, *g.tray_slot_xy(arm, next_slot[arm]))
-                next_slot[arm] += 1
+        for arm, lacking in pieces.start_trays(assignment).items():
+            for slot, n in enumerate(lacking):
+                self._place(n, *g.tray_slot_xy(arm, slot))
         for n in g.RESERVE_PIECES:
             if n not in used:
                 self._place(n, *g.reserve_slot_xy(n))
@@ -660,11 +658,7 @@ class World:
             hl.diffuse[:] = self._base_headlight[1] * k
         self._renderer.update_scene(self.data, "overhead")
         rgb: np.ndarray = self._renderer.render()
-        img: np.ndarray
-        if cam.rgb:
-            img = rgb.astype(np.float32)
-        else:
-            img = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        img: np.ndarray = rgb.astype(np.float32) if cam.rgb else luma(rgb)
         if cam.noise_std > 0:
             img = img + self._rng.normal(0.0, cam.noise_std, img.shape).astype(np.float32)
         out: np.ndarray = np.clip(np.rint(img), 0, 255).astype(np.uint8)

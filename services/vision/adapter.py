@@ -22,6 +22,7 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common import recording
 from services.common.bus import BusOptions, RequestRefused, Service
+from services.common.gray import luma
 from services.vision import inference
 from services.vision.calibration import Calibration, CalibrationError
 from services.vision.core import VisionCore
@@ -38,7 +39,7 @@ def decode_image(msg: Image) -> np.ndarray:
                              f"{msg.width_px}x{msg.height_px}x{channels}")
     img = raw.reshape(msg.height_px, msg.width_px, channels).astype(np.float32)
     if channels == 3:
-        img = img @ np.array([0.299, 0.587, 0.114], np.float32)
+        img = luma(img)
     return np.clip(np.rint(img.reshape(msg.height_px, msg.width_px)), 0, 255).astype(np.uint8)
 
 

@@ -21,9 +21,6 @@ import numpy as np
 from services.common import geometry as g
 from services.vision.config import VisionConfig
 
-HALF_PLATE_M = 4 * g.SQUARE_M + g.BOARD_BORDER_M
-"""Half the board plate's width: the dark frame's outer edge."""
-
 
 class CalibrationError(Exception):
     """No board could be found, or what was found is not a plausible board."""
@@ -172,10 +169,10 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     corners, rms = find_corners(gray)
     pps = config.px_per_square
     mpp = g.SQUARE_M / pps
-    origin = -(HALF_PLATE_M + config.margin_m)
+    origin = -(g.HALF_PLATE_M + config.margin_m)
     size = round(2 * -origin / mpp)
-    plate = np.array([[-HALF_PLATE_M, HALF_PLATE_M], [HALF_PLATE_M, HALF_PLATE_M],
-                      [HALF_PLATE_M, -HALF_PLATE_M], [-HALF_PLATE_M, -HALF_PLATE_M]])
+    plate = np.array([[-g.HALF_PLATE_M, g.HALF_PLATE_M], [g.HALF_PLATE_M, g.HALF_PLATE_M],
+                      [g.HALF_PLATE_M, -g.HALF_PLATE_M], [-g.HALF_PLATE_M, -g.HALF_PLATE_M]])
     canon = np.stack([(plate[:, 0] - origin) / mpp - 0.5, (-origin - plate[:, 1]) / mpp - 0.5],
                      axis=1)
     hom = cv2.getPerspectiveTransform(corners.astype(np.float32), canon.astype(np.float32))
@@ -187,7 +184,7 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     centre = cv2.perspectiveTransform(np.array([[[(cols - 1) / 2.0, (rows - 1) / 2.0]]],
                                                dtype=np.float32), hom)[0, 0]
     side_px = float(np.mean(np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)))
-    height = f * 2 * HALF_PLATE_M / side_px
+    height = f * 2 * g.HALF_PLATE_M / side_px
     cam = (origin + (float(centre[0]) + 0.5) * mpp, -origin - (float(centre[1]) + 0.5) * mpp,
            height)
     side = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)

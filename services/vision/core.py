@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.common import geometry as g
+from services.common import pieces
 from services.vision import calibration as calib
 from services.vision import inference
 from services.vision.config import VisionConfig
@@ -88,9 +89,9 @@ class VisionCore:
         """FEN placement field seen in one image, and the off-centre pieces' offsets."""
         img = self.board_image(gray)
         placement = inference.read_placement(img)
-        return inference.placement_fen(placement), inference.off_centre(img, placement)
+        return pieces.placement_fen(placement), inference.off_centre(img, placement)
 
     def off_centre_after(self, fen_after: str) -> dict[str, tuple[float, float]]:
         """Offsets of the off-centre pieces in the last after-image, read as `fen_after`."""
         assert self.last_after is not None
-        return inference.off_centre(self.last_after, inference.placement_of_fen(fen_after))
+        return inference.off_centre(self.last_after, pieces.placement_of(fen_after))

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from services.common import geometry as g
-from services.common.chess_moves import PIECE_TYPE_NAMES
+from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
 from services.vision.squares import BoardImage
 
 MID_HEIGHT_M = 0.035
@@ -60,7 +60,7 @@ class MoveResult:
 def _hyp(piece: chess.Piece | None) -> tuple[str, str] | None:
     if piece is None:
         return None
-    return ("white" if piece.color == chess.WHITE else "black"), PIECE_TYPE_NAMES[piece.piece_type]
+    return color_name(piece.color), PIECE_TYPE_NAMES[piece.piece_type]
 
 
 def _gain(img: BoardImage, square: str, h: tuple[str, str] | None) -> float:
@@ -265,15 +265,6 @@ def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
     return out
 
 
-def placement_fen(placement: dict[str, tuple[str, str]]) -> str:
-    """FEN placement field of a square -> (colour, type) map."""
-    board = chess.Board(None)
-    types = {v: k for k, v in PIECE_TYPE_NAMES.items()}
-    for sq, (c, t) in placement.items():
-        board.set_piece_at(chess.parse_square(sq), chess.Piece(types[t], c == "white"))  # type: ignore[index]
-    return board.board_fen()
-
-
 def mismatched_squares(placement_field: str, expected_fen: str) -> tuple[str, ...]:
     """Squares whose piece differs between a read placement and an expected FEN."""
     a = chess.Board(None)
@@ -281,14 +272,6 @@ def mismatched_squares(placement_field: str, expected_fen: str) -> tuple[str, ..
     b = chess.Board(None)
     b.set_board_fen(expected_fen.split(" ")[0])
     return tuple(chess.square_name(s) for s in chess.SQUARES if a.piece_at(s) != b.piece_at(s))
-
-
-def placement_of_fen(fen: str) -> dict[str, tuple[str, str]]:
-    """Square -> (colour, type) of a FEN's placement."""
-    board = chess.Board(None)
-    board.set_board_fen(fen.split(" ")[0])
-    return {chess.square_name(sq): h for sq, p in board.piece_map().items()
-            if (h := _hyp(p)) is not None}
 
 
 def piece_offset_m(img: BoardImage, square: str, hyp: tuple[str, str]) -> tuple[float, float]:

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from services.common import geometry as g
-from services.vision.calibration import HALF_PLATE_M, Calibration
+from services.vision.calibration import Calibration
 from services.vision.config import VisionConfig
 
 SUPERSAMPLE = 4
@@ -112,9 +112,9 @@ def _empty_board(cal: Calibration, config: VisionConfig) -> np.ndarray:
     _, y = cal.canonical_to_board(idx, idx)
     xx, yy = np.meshgrid(x, y)
     out = np.full(xx.shape, look.normalized(look.table), np.float32)
-    plate = (np.abs(xx) <= HALF_PLATE_M) & (np.abs(yy) <= HALF_PLATE_M)
+    plate = (np.abs(xx) <= g.HALF_PLATE_M) & (np.abs(yy) <= g.HALF_PLATE_M)
     out[plate] = look.normalized(look.border)
-    half = 4 * g.SQUARE_M
+    half = g.HALF_BOARD_M
     inside = (np.abs(xx) < half) & (np.abs(yy) < half)
     f = np.floor(xx / g.SQUARE_M + 4.0)
     r = np.floor(yy / g.SQUARE_M + 4.0)
@@ -174,7 +174,7 @@ class PieceModel:
         inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8),
                           np.ones((5, 5), np.uint8)).astype(bool)
         plate = np.zeros(inner.shape, bool)
-        lo = round(self.cal.board_to_canonical(np.array(-4 * g.SQUARE_M),
+        lo = round(self.cal.board_to_canonical(np.array(-g.HALF_BOARD_M),
                                                    np.array(0.0))[0].item())
         hi = self.cal.size_px - lo
         plate[lo:hi, lo:hi] = True
