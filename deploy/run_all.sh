@@ -187,7 +187,7 @@ PY
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-# Every service runs under the supervisor, which restarts one that dies (issue 8).
+# Every service runs under the supervisor, which restarts one that dies.
 services=(
     "recorder|-m services.recorder sink --port $sink_port --save $(printf %q "$game_dir/recording.rrd")"
     "router|-m services.router --listen $bus_endpoint"
@@ -197,7 +197,7 @@ services=(
     "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}${engine_white:+ --engine-white $(printf %q "$engine_white")}${engine_black:+ --engine-black $(printf %q "$engine_black")}"
 )
 if [ -n "$robot" ]; then
-    # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
+    # No sim: the hardware gateway takes its place on the bus and drives the UDP robot.
     services[2]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-host $(printf %q "$local_host") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}${dialect:+ --dialect $dialect}${CHESSBOT_GATEWAY_ARGS:+ $CHESSBOT_GATEWAY_ARGS}"
     if [ "$allow_remote" -eq 1 ]; then services[2]+=" --allow-remote"; fi
 fi

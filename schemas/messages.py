@@ -83,17 +83,6 @@ class MoveAnatomy:
 
 
 @dataclass(frozen=True, kw_only=True)
-class BoardState(Message):
-    """A position as FEN, as the game believes it."""
-
-    KIND = "board_state"
-    fen: str
-    """Full FEN (placement, side, castling, en passant, clocks)."""
-    stamp_s: float = 0.0
-    """Robot time of the image it was read from."""
-
-
-@dataclass(frozen=True, kw_only=True)
 class BestMoveRequest(Message):
     """Ask the solver for a move. Exactly one limit applies; the first set of time, depth, nodes."""
 
@@ -729,7 +718,7 @@ class GatewayStats(Message):
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    ErrorReply, OkReply, Empty, BoardState, BestMoveRequest, BestMoveReply, GameState,
+    ErrorReply, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,

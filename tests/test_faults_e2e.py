@@ -1,5 +1,5 @@
-"""Physical faults injected into the sim during short games with every real process (issue 8,
-part 2): a nudged piece is re-centred, a piece dropped mid-carry onto a square is re-placed, a
+"""Physical faults injected into the sim during short games with every real process: a
+nudged piece is re-centred, a piece dropped mid-carry onto a square is re-placed, a
 piece dropped between two squares stops the game cleanly (and --resume goes on once the board
 is fixed), and a human's piece left between two squares is reported until the human fixes it.
 

@@ -1,4 +1,4 @@
-"""Workspace safety (issue 8, part 3): the sim's watchdog stops a stalled arm, and commands
+"""Workspace safety: the sim's watchdog stops a stalled arm, and commands
 outside the workspace, below the board or past joint/velocity limits are refused everywhere with
 the reason.
 

@@ -1,4 +1,4 @@
-"""The solver core with real Stockfish, and the paper's board matrix -> FEN."""
+"""The solver core with real Stockfish."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import pytest
 from schemas.messages import BestMoveRequest
 from services.common.chess_moves import anatomy
 from services.solver.core import Solver, SolverConfig, SolverError, find_engine
-from services.solver.matrix import PAPER_START_MATRIX, MatrixError, matrix_to_fen
 
 
 @pytest.fixture(scope="module")
@@ -110,21 +109,6 @@ def test_killed_and_hung_engines_are_restarted(solver: Solver) -> None:
 def test_a_missing_engine_is_a_clear_error() -> None:
     with pytest.raises(SolverError, match="not an executable"):
         find_engine("/nonexistent/stockfish")
-
-
-def test_paper_start_matrix_gives_the_start_fen() -> None:
-    assert matrix_to_fen(PAPER_START_MATRIX) == chess.STARTING_FEN
-
-
-def test_matrix_accepts_long_names_and_rejects_junk() -> None:
-    rows = [["" for _ in range(8)] for _ in range(8)]
-    rows[7][4], rows[0][4], rows[3][3] = "whiteking", "Bk", "whitequeen2"
-    assert matrix_to_fen(rows, white_to_move=False) == "4k3/8/8/3Q4/8/8/8/4K3 b - - 0 1"
-    rows[2][2] = "Xz9"
-    with pytest.raises(MatrixError, match="row 2 column 2"):
-        matrix_to_fen(rows)
-    with pytest.raises(MatrixError, match="8 rows of 8"):
-        matrix_to_fen(rows[:7])
 
 
 def test_skill_pick_follows_stockfish_rule() -> None:

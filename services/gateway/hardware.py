@@ -61,8 +61,6 @@ from services.gateway.udp import open_udp
 
 log = logging.getLogger("chessbot.gateway.hardware")
 
-RESEND_S = 0.2
-"""Resend a command after this much silence."""
 COMMAND_DEADLINE_S = 10.0
 """Give up on r, i, p, m after this long without the tagged reply."""
 MOVE_DEADLINE_S = 20.0

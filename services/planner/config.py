@@ -1,4 +1,4 @@
-"""Planner limits and margins: one frozen config, defaults from issue 5, overridable by flags."""
+"""Planner limits and margins: one frozen config whose defaults the CLI flags override."""
 
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from services.common import geometry
 from services.common.geometry import ArmSpec
-from services.common.kinematics import Joints, elbow_xy, inverse
+from services.common.kinematics import elbow_xy, inverse
 from services.planner.actions import Standing
 from services.planner.config import MotionLimits, PlannerConfig
 from services.planner.errors import PlanError
@@ -206,8 +206,3 @@ def check_other_arm(spec: ArmSpec, other: ArmSpec, samples: Samples,
         raise PlanError("other_arm", f"t={samples.t_s[i]:.3f} s: arm {spec.arm} comes "
                         f"{d * 1000:.0f} mm from arm {other.arm} at rest "
                         f"(margin {config.other_arm_margin_m * 1000:.0f} mm)")
-
-
-def rest_joints(spec: ArmSpec) -> Joints:
-    """The arm's joints at rest."""
-    return inverse(spec, *spec.rest_xyz_m)

@@ -28,8 +28,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--realtime", type=float, default=0.0,
                    help="sim speed: 0 = as fast as possible (default), 1 = wall clock")
     p.add_argument("--seed", type=int, default=0, help="seeds camera noise and lighting")
-    p.add_argument("--camera-width", type=int, default=250)
-    p.add_argument("--camera-height", type=int, default=250)
+    p.add_argument("--camera-width", type=int, default=CameraConfig.width_px)
+    p.add_argument("--camera-height", type=int, default=CameraConfig.height_px)
     p.add_argument("--rgb", action="store_true", help="rgb8 images instead of mono8")
     p.add_argument("--noise-std", type=float, default=DEFAULT_NOISE_STD,
                    help="Gaussian sensor noise, gray levels (default %(default)s; 0 = off)")

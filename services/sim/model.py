@@ -146,13 +146,6 @@ def board_to_pixel(cam: CameraConfig, x_m: float, y_m: float,
     return (cam.width_px / 2.0 + x_m * s, cam.height_px / 2.0 - y_m * s)
 
 
-def pixel_to_board(cam: CameraConfig, col: float, row: float,
-                   z_m: float = 0.0) -> tuple[float, float]:
-    """Inverse of board_to_pixel on the plane at height z_m."""
-    s = cam.focal_px / (cam.height_m - z_m)
-    return ((col - cam.width_px / 2.0) / s, (cam.height_px / 2.0 - row) / s)
-
-
 def camera_pose(cam: CameraConfig) -> tuple[tuple[float, float, float],
                                              tuple[float, float, float, float]]:
     """Camera position and quaternion (w, x, y, z) in the world, offset included.

@@ -43,10 +43,6 @@ SLOT_RADIUS_M = 0.02
 """A tray slot is taken when a piece's base centre is this close to it."""
 ON_SURFACE_M = 0.01
 """A piece whose base is lower than this stands on the surface."""
-MOVE_MAX_VELOCITY_M_S = 0.4
-"""Move-to-point: Cartesian limits (halved until the joint limits hold)."""
-MOVE_MAX_ACCELERATION_M_S2 = 2.0
-MOVE_MAX_JERK_M_S3 = 20.0
 STALL_ERROR_RAD = 0.05
 """Watchdog: a revolute joint this far from its setpoint ..."""
 STALL_ERROR_M = 0.01

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import fields
 
 from services.common import bus
 from services.common.recording import close_recording, init_recording
@@ -22,9 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--engine", default=None, help="UCI engine binary (default: Stockfish)")
     parser.add_argument("--engine-white", default=None, help="UCI engine for white's moves")
     parser.add_argument("--engine-black", default=None, help="UCI engine for black's moves")
-    parser.add_argument("--threads", type=int, default=1, help="engine threads")
-    parser.add_argument("--hash-mb", type=int, default=16, help="engine hash table size")
-    parser.add_argument("--movetime", type=float, default=0.1,
+    d = {f.name: f.default for f in fields(SolverConfig)}
+    parser.add_argument("--threads", type=int, default=d["threads"], help="engine threads")
+    parser.add_argument("--hash-mb", type=int, default=d["hash_mb"],
+                        help="engine hash table size")
+    parser.add_argument("--movetime", type=float, default=d["default_movetime_s"],
                         help="seconds per move when a request sets no limit")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="solver: %(message)s")

@@ -16,7 +16,6 @@ import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 
 import chess
 import chess.engine
@@ -335,9 +334,3 @@ def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float
     return BestMoveReply(move=anatomy(board, result.move), score_cp=score_cp, mate_in=mate_in,
                          pv_uci=tuple(pv), engine_ms=engine_ms, engine_name=engine_name,
                          skill_emulated=skill_emulated)
-
-
-def engine_version(path: str | Path) -> str:
-    """The engine's `id name` (for logs)."""
-    with chess.engine.SimpleEngine.popen_uci(str(path)) as engine:
-        return str(engine.id.get("name", "unknown"))
