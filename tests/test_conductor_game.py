@@ -159,7 +159,7 @@ def test_human_input_is_asked_again_after_a_refusal() -> None:
 
 
 def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
-    from services.conductor.__main__ import finish, headers_for
+    from services.conductor.session import finish, headers_for
 
     game = Game.new(options={"white": "robot", "black": "human", "skill_white": 3,
                              "engine_white": "Toga II 3.0", "skill_emulated_white": True,

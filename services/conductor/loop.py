@@ -38,6 +38,7 @@ from schemas.messages import (
     Reposition,
 )
 from services.common import geometry as g
+from services.common.chess_moves import color_name
 from services.common.physical_moves import targets_xy
 from services.conductor.game import (
     Game,
@@ -152,7 +153,7 @@ class Conductor:
                 raise GameFault(f"PGN move {moves[self.game.ply]} is illegal at ply "
                                 f"{self.game.ply + 1}")
             return move, 0.0
-        color = "white" if board.turn == chess.WHITE else "black"
+        color = color_name(board.turn)
         reply = self.ports.best_move(board, color)
         options = self.game.record.options
         if reply.engine_name:
@@ -220,7 +221,7 @@ class Conductor:
         game, ports = self.game, self.ports
         started = time.perf_counter()
         board = game.board
-        color = "white" if board.turn == chess.WHITE else "black"
+        color = color_name(board.turn)
         actor = self.sides.actor(board.turn)
         before = ports.image()
         solver_ms = plan_ms = motion_s = execute_wall_s = 0.0
