@@ -135,6 +135,8 @@ mkdir -p "$game_dir"
 game_dir="$(cd "$game_dir" && pwd)"
 logs="$game_dir/logs"
 mkdir -p "$logs"
+# The supervisor's restarts are faults of the run: the conductor lists them in report.json.
+conductor_args+=(--restarts-log "$logs/restarts.jsonl")
 
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export RERUN_ANALYTICS=0
@@ -159,19 +161,6 @@ cleanup() {
     if [ -n "$supervisor_pid" ]; then
         kill -TERM "$supervisor_pid" 2>/dev/null || true
         wait "$supervisor_pid" 2>/dev/null || true
-    fi
-    if [ -f "$logs/restarts.jsonl" ] && [ -f "$game_dir/report.json" ]; then
-        # The supervisor's restarts are faults of the run: they go into the report too.
-        .venv/bin/python - "$game_dir/report.json" "$logs/restarts.jsonl" <<'PY' || true
-import json, os, sys
-report_path, restarts_path = sys.argv[1:]
-report = json.load(open(report_path))
-report["service_restarts"] = [json.loads(line) for line in open(restarts_path) if line.strip()]
-tmp = report_path + ".tmp"
-with open(tmp, "w") as f:
-    json.dump(report, f, indent=1)
-os.replace(tmp, report_path)
-PY
     fi
     echo
     echo "game directory: $game_dir"
@@ -251,5 +240,5 @@ for attempt in 1 2 3 4 5 6; do
         exit "$code"
     fi
     echo "run_all: the conductor died (exit $code); resuming from $game_dir" >&2
-    conductor_args=(--resume "$game_dir")
+    conductor_args=(--resume "$game_dir" --restarts-log "$logs/restarts.jsonl")
 done

@@ -49,6 +49,19 @@ def _set(raw: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
     return raw
 
 
+def test_the_report_carries_the_supervisors_restarts_as_they_stand(tmp_path: Path) -> None:
+    game = Game.new()
+    log = tmp_path / "restarts.jsonl"
+    persistence.save(tmp_path, game, {}, restarts_log=log)
+    report = json.loads((tmp_path / persistence.REPORT_FILE).read_text())
+    assert "service_restarts" not in report  # no log yet: no restarts key, as before
+    entry = {"service": "vision", "exit": -9, "backoff_s": 0.5, "wall_time": 1.7e9}
+    log.write_text(json.dumps(entry) + "\n" + '{"service": "plan')  # a line being written
+    persistence.save(tmp_path, game, {}, restarts_log=log)
+    report = json.loads((tmp_path / persistence.REPORT_FILE).read_text())
+    assert report["service_restarts"] == [entry] and report["plies"] == []
+
+
 @pytest.mark.parametrize("content, field", [
     ("", "is empty"),
     ("[]", "payload is not a JSON object"),

@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
     p.add_argument("--ready-timeout", type=float, default=120.0,
                    help="seconds to wait for the services")
+    p.add_argument("--restarts-log", type=Path, default=None,
+                   help="the supervisor's restarts.jsonl: report.json lists its entries as "
+                        "service_restarts (run_all.sh passes it)")
     p.add_argument("--check", action="store_true",
                    help="check the options (one line, exit 2, when one is wrong) and exit")
     return p
@@ -156,7 +159,8 @@ def settings(args: argparse.Namespace) -> Settings:
                     start_fen=args.start_fen, white=args.white, black=args.black,
                     movetime=args.movetime, skill_white=args.skill_white,
                     skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
-                    robot_url=args.robot_url, ready_timeout=args.ready_timeout)
+                    robot_url=args.robot_url, ready_timeout=args.ready_timeout,
+                    restarts_log=args.restarts_log)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,20 +35,43 @@ def write_atomic(path: Path, text: str) -> None:
         raise
 
 
-def report(game: Game) -> dict[str, Any]:
-    """report.json per docs/ARCHITECTURE.md."""
+def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
+    """The supervisor's restart log (one JSON object a line), None when there is none. A line
+    that is not a JSON object (one being written as we read) is left for the next read."""
+    if path is None or not path.is_file():
+        return None
+    out: list[dict[str, Any]] = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(entry, dict):
+            out.append(entry)
+    return out
+
+
+def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log."""
     rec = game.record
-    return {"schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
-            "termination": rec.termination, "termination_text": rec.termination_text,
-            "start_fen": rec.start_fen,
-            "final_fen": game.fen, "faults": rec.faults, "plies": rec.plies}
+    out: dict[str, Any] = {
+        "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
+        "termination": rec.termination, "termination_text": rec.termination_text,
+        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults}
+    if restarts is not None:
+        out["service_restarts"] = restarts
+    out["plies"] = rec.plies
+    return out
 
 
-def save(out_dir: Path, game: Game, headers: dict[str, str]) -> None:
-    """Persist everything after a ply (state first: it is what resume trusts)."""
+def save(out_dir: Path, game: Game, headers: dict[str, str],
+         restarts_log: Path | None = None) -> None:
+    """Persist everything after a ply (state first: it is what resume trusts); the report
+    takes the supervisor's restarts from `restarts_log` as they stand now."""
     write_atomic(out_dir / STATE_FILE, game.record.to_json())
     write_atomic(out_dir / PGN_FILE, game.pgn(headers))
-    write_atomic(out_dir / REPORT_FILE, json.dumps(report(game), indent=1) + "\n")
+    write_atomic(out_dir / REPORT_FILE,
+                 json.dumps(report(game, read_restarts(restarts_log)), indent=1) + "\n")
 
 
 def load(out_dir: Path) -> Game:

@@ -70,6 +70,8 @@ class Settings:
     max_plies: int | None
     robot_url: str | None
     ready_timeout: float
+    restarts_log: Path | None = None
+    """The supervisor's restarts.jsonl: report.json lists its entries as service_restarts."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -250,7 +252,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         max_plies = opts.get("max_plies")
 
         def save() -> None:
-            persistence.save(out, game, headers_for(game))
+            persistence.save(out, game, headers_for(game), args.restarts_log)
 
         conductor = Conductor(game, ports, sides, human_input=human_input, persist=save,
                               on_ply=on_ply,
