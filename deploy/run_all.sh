@@ -136,6 +136,8 @@ mkdir -p "$game_dir"
 game_dir="$(cd "$game_dir" && pwd)"
 logs="$game_dir/logs"
 mkdir -p "$logs"
+# The supervisor's restarts are faults of the run: the conductor lists them in report.json.
+conductor_args+=(--restarts-log "$logs/restarts.jsonl")
 
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export RERUN_ANALYTICS=0
@@ -161,19 +163,6 @@ cleanup() {
         kill -TERM "$supervisor_pid" 2>/dev/null || true
         wait "$supervisor_pid" 2>/dev/null || true
     fi
-    if [ -f "$logs/restarts.jsonl" ] && [ -f "$game_dir/report.json" ]; then
-        # The supervisor's restarts are faults of the run: they go into the report too.
-        .venv/bin/python - "$game_dir/report.json" "$logs/restarts.jsonl" <<'PY' || true
-import json, os, sys
-report_path, restarts_path = sys.argv[1:]
-report = json.load(open(report_path))
-report["service_restarts"] = [json.loads(line) for line in open(restarts_path) if line.strip()]
-tmp = report_path + ".tmp"
-with open(tmp, "w") as f:
-    json.dump(report, f, indent=1)
-os.replace(tmp, report_path)
-PY
-    fi
     echo
     echo "game directory: $game_dir"
     [ -f "$game_dir/game.pgn" ] && echo "  game.pgn       $game_dir/game.pgn"
@@ -188,7 +177,7 @@ PY
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-# Every service runs under the supervisor, which restarts one that dies (issue 8).
+# Every service runs under the supervisor, which restarts one that dies.
 services=(
     "recorder|-m services.recorder sink --port $sink_port --save $(printf %q "$game_dir/recording.rrd")"
     "router|-m services.router --listen $bus_endpoint"
@@ -198,7 +187,7 @@ services=(
     "solver|-m services.solver --bus $bus_endpoint${engine:+ --engine $(printf %q "$engine")}${engine_white:+ --engine-white $(printf %q "$engine_white")}${engine_black:+ --engine-black $(printf %q "$engine_black")}"
 )
 if [ -n "$robot" ]; then
-    # No sim: the hardware gateway takes its place on the bus and drives the UDP robot (issue 7).
+    # No sim: the hardware gateway takes its place on the bus and drives the UDP robot.
     services[2]="gateway-hardware|-m services.gateway --bus $bus_endpoint hardware --robot $(printf %q "$robot") --local-host $(printf %q "$local_host") --local-port ${CHESSBOT_GATEWAY_LOCAL_PORT:-8556}${dialect:+ --dialect $dialect}${CHESSBOT_GATEWAY_ARGS:+ $CHESSBOT_GATEWAY_ARGS}"
     if [ "$allow_remote" -eq 1 ]; then services[2]+=" --allow-remote"; fi
 fi
@@ -253,5 +242,5 @@ for attempt in 1 2 3 4 5 6; do
         exit "$code"
     fi
     echo "run_all: the conductor died (exit $code); resuming from $game_dir" >&2
-    conductor_args=(--resume "$game_dir")
+    conductor_args=(--resume "$game_dir" --restarts-log "$logs/restarts.jsonl")
 done
