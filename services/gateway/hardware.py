@@ -69,6 +69,8 @@ MOVE_DEADLINE_S = 20.0
 """Give up on one `a` after this long, or on a `g` this long after its plan should have ended
 (a real arm moves at its own pace; shorter than the conductor's patience with a trajectory,
 30 s + 3 x its duration, so that the robot's silence is what the game reports)."""
+SPLIT_EVERY = 100
+"""Log where the link's time went every this many commands."""
 COMMANDS_ENTITY = "log/gateway-hardware/commands"
 """Every command sent to the robot, as text, beside the gateway's own log lines."""
 
@@ -154,6 +156,8 @@ class UdpRobot:
                 resend_s=self.move_resend_s if move else None)
         except LinkTimeout as exc:
             raise RobotRefused("robot_timeout", f"robot: {exc}") from None
+        if self.link.stats.commands % SPLIT_EVERY == 0:
+            log.info("link: %s", self.link.stats.split())
         if reply.kind == "err":
             if reply.code == "tag_refused":
                 raise RobotRefused("tag_refused", f"robot refused {brief!r} with "

@@ -165,6 +165,22 @@ class LinkStats:
     """Commands that got no reply before their deadline."""
     probes: int = 0
     """Paper dialect: `r` probes sent to flush the surplus replies of a command."""
+    reply_wait_s: float = 0.0
+    """Seconds from a command's first copy to its reply: execution, round trips, loss."""
+    settle_wait_s: float = 0.0
+    """Paper dialect: seconds spent waiting out the reordering window (both waits)."""
+    probe_wait_s: float = 0.0
+    """Paper dialect: seconds from a probe's first copy to its `ready`."""
+    by_command: dict[str, int] = field(default_factory=dict)
+    """Distinct commands sent, by letter (probes not included)."""
+
+    def split(self) -> str:
+        """Where the link's time went, for a log line."""
+        kinds = " ".join(f"{k}={n}" for k, n in sorted(self.by_command.items()))
+        return (f"{self.commands} commands ({kinds}), {self.datagrams} datagrams, "
+                f"{self.resends} resends, {self.probes} probes; waited "
+                f"{self.reply_wait_s:.1f} s for replies, {self.settle_wait_s:.1f} s settling, "
+                f"{self.probe_wait_s:.1f} s for probes")
 
 
 def short(command: str) -> str:
@@ -208,6 +224,7 @@ class Link:
         self.next_seq += 1
         datagram = proto.tag(seq, command.encode("ascii"))
         self.stats.commands += 1
+        self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
         start = self._clock()
         end = start + deadline_s
         every = self.resend_s if resend_s is None else resend_s
@@ -236,6 +253,7 @@ class Link:
                     if reply.seq is None:
                         last_stray = data
                     continue
+                self.stats.reply_wait_s += self._clock() - start
                 return reply
             if self._clock() >= end:
                 self.stats.timeouts += 1
@@ -292,8 +310,11 @@ class PaperLink:
                  resend_s: float | None = None) -> proto.Reply:
         """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
         self.stats.commands += 1
+        self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
+        start = self._clock()
         reply, _, last_send = self._until(command, deadline_s,
                                           self.resend_s if resend_s is None else resend_s)
+        self.stats.reply_wait_s += self._clock() - start
         self._flush(last_send, deadline_s)
         return reply
 
@@ -343,11 +364,15 @@ class PaperLink:
         again (late `ok`s of the copies, surplus `ready`s of the probe), then drain."""
         self._quiet_until(last_send + self.settle_s)
         self.stats.probes += 1
+        start = self._clock()
         _, _, probe_sent = self._until("r", deadline_s, self.resend_s)
+        self.stats.probe_wait_s += self._clock() - start
         self._quiet_until(max(self._clock(), probe_sent) + self.settle_s)
         self._drain()
 
     def _quiet_until(self, until: float) -> None:
+        start = self._clock()
         while (left := until - self._clock()) > 0:
             if self._receive(left) is not None:
                 self.stats.stray_replies += 1
+        self.stats.settle_wait_s += max(0.0, self._clock() - start)
