@@ -14,8 +14,11 @@ A socket error in the receive thread is logged and handed to `on_fatal` (the pro
 exits non-zero and its supervisor restarts it) instead of ending the thread silently while
 the service's liveliness token stays up.
 
-Counting: `commands_executed` counts the commands handed to the sim (whatever the sim
-answered); a tagged seq is handed over at most once. It is served on
+Counting: `commands_executed` counts the commands the worker executed (whatever the sim
+answered); a tagged seq is handed over at most once. An `a` to the point where this gateway's
+last `a` left that arm (no plan ran since) is done at once, without the sim: a robot already
+at its target has nothing to move, and untagged resends repeat the same `a` (counted in
+`replies_replayed`). It is served on
 Routes.GATEWAY_INBOUND_STATS, so tests can check that no command was lost or run twice.
 """
 
@@ -108,6 +111,8 @@ class InboundGateway:
         self._errors = 0
         self._duplicates = 0
         self._replayed = 0
+        self._at: dict[str, proto.MoveArm] = {}
+        """arm -> the last `a` executed for it (worker thread only)."""
         self._threads = [threading.Thread(target=self._receive_loop, name="udp-receive",
                                           daemon=True),
                          threading.Thread(target=self._work_loop, name="udp-worker",
@@ -238,6 +243,7 @@ class InboundGateway:
         if isinstance(command, proto.RunPlan):
             points, magnet = self.plans.take(sender, command.arm, command.plan)
             traj = plans.to_trajectory(command.arm, points, magnet)
+            self._at.pop(command.arm, None)
             done = s.request(keys.Routes.ARM_TRAJECTORY, traj, arm=command.arm,
                              timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
             assert isinstance(done, TrajectoryDone)
@@ -258,11 +264,17 @@ class InboundGateway:
             assert isinstance(ok, OkReply)
             return proto.OK_REPLY
         if isinstance(command, proto.MoveArm):
+            if self._at.get(command.arm) == command:
+                with self._lock:
+                    self._replayed += 1
+                return proto.OK_REPLY
+            self._at.pop(command.arm, None)
             done = s.request(keys.Routes.ARM_MOVE_TO,
                       MoveToPointCommand(arm=command.arm,  # type: ignore[arg-type]
                                          x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
                       arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
             recording.set_sim_time(getattr(done, "stamp_s", 0.0))
+            self._at[command.arm] = command
             return proto.OK_REPLY
         s.request(keys.Routes.ARM_MAGNET,
                   MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
