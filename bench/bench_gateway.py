@@ -47,7 +47,7 @@ from schemas.messages import (  # noqa: E402
 from services.common import bus  # noqa: E402
 from services.common import geometry as g  # noqa: E402
 from services.gateway import protocol as proto  # noqa: E402
-from services.gateway.subsample import max_deviation_m, subsample  # noqa: E402
+from services.gateway.subsample import TOLERANCE_M, max_deviation_m, subsample  # noqa: E402
 from services.sim import motion  # noqa: E402
 
 
@@ -254,13 +254,16 @@ def main() -> None:
         g.square_center("e4"))}
     for name in ("quiet", "capture", "castle_w_king", "promotion"):
         trajectories[f"planner {name}"] = examples.planned(name).trajectory
-    print("trajectory -> `a`/`m` stream (2 mm tolerance)")
+    print(f"trajectory -> `a`/`m` stream ({TOLERANCE_M * 1e3:.0f} mm tolerance; baseline "
+          "2 mm)")
     for name, traj in trajectories.items():
         t0 = time.perf_counter()
         steps = subsample(traj)
         ms = (time.perf_counter() - t0) * 1e3
+        fine = subsample(traj, tolerance_m=0.002)
         print(f"  {name:22s} {len(traj.points):5d} samples -> {len(steps):3d} commands in "
-              f"{ms:5.1f} ms, max deviation {max_deviation_m(traj, steps) * 1e3:.2f} mm")
+              f"{ms:5.1f} ms, max deviation {max_deviation_m(traj, steps) * 1e3:.2f} mm "
+              f"(2 mm: {len(fine):3d} commands)")
 
 
 if __name__ == "__main__":

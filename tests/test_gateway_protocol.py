@@ -3,10 +3,12 @@ the reset sequence. No bus, no sockets."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from collections import deque
 
+import numpy as np
 import pytest
 
 from services.common import geometry as g
@@ -15,7 +17,16 @@ from services.common.pieces import assign_pieces, placement_of
 from services.gateway import protocol as proto
 from services.gateway.reliability import Link, LinkTimeout, Seen, SeqCache
 from services.gateway.reset import reset_teleports
-from services.gateway.subsample import MagnetStep, MoveStep, max_deviation_m, subsample
+from services.gateway.subsample import (
+    TOLERANCE_M,
+    MagnetStep,
+    MoveStep,
+    Step,
+    max_deviation_m,
+    subsample,
+)
+from services.planner.core import Plan
+from services.planner.trajectory import Samples
 from services.sim import motion
 
 
@@ -303,13 +314,68 @@ def test_subsample_planner_trajectories(case: str) -> None:
 
     traj = examples.planned(case).trajectory
     steps = subsample(traj)
-    assert max_deviation_m(traj, steps) <= 0.002
+    assert max_deviation_m(traj, steps) <= TOLERANCE_M
     assert [s.on for s in steps if isinstance(s, MagnetStep)] == [
         e.on for e in traj.magnet_events]
     end = traj.points[-1]
     last = [s for s in steps if isinstance(s, MoveStep)][-1]
     assert math.dist((last.x_m, last.y_m, last.z_m), (end.x_m, end.y_m, end.z_m)) < 1e-9
     assert len(steps) < len(traj.points) / 20
+
+
+def _chord_samples(plan: Plan, steps: list[Step], step_m: float = 0.001) -> Samples:
+    """The straight chords between the `a` targets, every `step_m`, as planner Samples: each
+    point in the planned segment (board state, excluded space, carried piece) of the planned
+    sample nearest to it between the chord's ends; joints by IK (raises if unreachable)."""
+    from services.planner.trajectory import Samples
+
+    xyz = plan.samples.xyz_m
+    kept: list[int] = []
+    for s in steps:
+        if isinstance(s, MoveStep):
+            start = kept[-1] if kept else 0
+            hits = np.nonzero(np.all(xyz[start:] == (s.x_m, s.y_m, s.z_m), axis=1))[0]
+            kept.append(start + int(hits[0]))
+    pts, seg = [xyz[kept[0]]], [int(plan.samples.segment[kept[0]])]
+    for a, b in itertools.pairwise(kept):
+        n = max(1, math.ceil(float(np.linalg.norm(xyz[b] - xyz[a])) / step_m))
+        for k in range(1, n + 1):
+            p = xyz[a] + (xyz[b] - xyz[a]) * k / n
+            near = a + int(np.argmin(np.linalg.norm(xyz[a:b + 1] - p, axis=1)))
+            pts.append(p)
+            seg.append(int(plan.samples.segment[near]))
+    spec = g.ARMS[plan.trajectory.arm]
+    joints = [kin.inverse(spec, *p) for p in pts]
+    return Samples(period_s=plan.samples.period_s,
+                   t_s=np.arange(len(pts), dtype=np.float64) * plan.samples.period_s,
+                   xyz_m=np.array(pts),
+                   joints=np.array([(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in joints]),
+                   segment=np.array(seg, dtype=np.int64), magnet_events=())
+
+
+def test_paper_chords_keep_the_planners_clearance() -> None:
+    """The `a` stream cuts the planned corners by up to TOLERANCE_M: the planner's own checks
+    (clearance above and beside every standing piece, the resting arm, the board) must still
+    pass on the straight chords the paper robot drives, for every kind of move."""
+    from services.planner import examples, safety
+    from services.planner.errors import PlanError
+
+    for name in examples.CASES:
+        plan = examples.planned(name)
+        steps = subsample(plan.trajectory)
+        chords = _chord_samples(plan, steps)
+        arm = plan.trajectory.arm
+        safety.check_above_board(chords)
+        safety.check_clearance(chords, plan.segments, plan.path.obstacle_sets, examples.CONFIG)
+        safety.check_other_arm(g.ARMS[arm], g.ARMS["b" if arm == "w" else "w"], chords,
+                               examples.CONFIG)
+    # The check bites: chords twice as loose cut a castling rook's path over its king.
+    castle = examples.planned("castle_w_king")
+    loose = _chord_samples(castle, subsample(castle.trajectory, tolerance_m=2 * TOLERANCE_M))
+    with pytest.raises(PlanError, match="carried rook vs king on g1") as err:
+        safety.check_clearance(loose, castle.segments, castle.path.obstacle_sets,
+                               examples.CONFIG)
+    assert err.value.code == "clearance"
 
 
 # --- dialects, plans, restarts, the paper link ------------------------------------------------

@@ -26,6 +26,7 @@ import time
 
 from services.common import bus, recording
 from services.gateway.check import is_loopback, robot_target
+from services.gateway.subsample import TOLERANCE_M
 
 DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
 DEFAULT_ROBOT = "udp://127.0.0.1:8555"
@@ -54,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hardware: local UDP port (default %(default)s; 0: any free port)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a non-loopback UDP address (off by default: loopback only)")
-    p.add_argument("--tolerance-mm", type=float, default=2.0,
-                   help="hardware: path-following tolerance of the `a` stream")
+    p.add_argument("--tolerance-mm", type=float, default=TOLERANCE_M * 1000,
+                   help="hardware: path-following tolerance of the `a` stream (the "
+                        "default keeps the planner's clearance, see subsample.TOLERANCE_M)")
     p.add_argument("--resend-s", type=float, default=0.2,
                    help="hardware: resend a command after this much silence")
     p.add_argument("--move-deadline-s", type=float, default=20.0,
