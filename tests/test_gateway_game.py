@@ -30,8 +30,11 @@ from tests.test_gateway_bus import LossyProxy, free_udp_port
 
 PGN = ROOT / "tests" / "data" / "udp_whole_game.pgn"
 LINK_ARGS = "--resend-s 0.03 --move-resend-s 0.1 --settle-s 0.04 --command-deadline-s 30"
-"""Loopback timings: short resends, and a reordering window just above the proxy's 20 ms
-hold (every paper command costs two windows)."""
+"""Loopback timings: short resends, and a paper reordering window (--settle-s, 40 ms) above
+the proxy's hold (hold_s, 20 ms: a reordered datagram goes out after the next one, or after
+that much silence, so none is later than the hold plus the proxy thread's scheduling delay).
+The window must stay above the hold with room for a loaded machine; every paper command
+but `i` costs two windows."""
 
 
 def final_board() -> chess.Board:

@@ -488,18 +488,23 @@ def test_seq_cache_is_bounded_in_bytes() -> None:
 
 class SequentialRobot:
     """A Table 3 robot that knows no tags, behind a wire that loses, duplicates and delays
-    datagrams (by up to `late_s`, so they overtake each other). It executes in arrival order;
-    every `i` answers a distinct frame counter, so a stale image would show."""
+    datagrams (by up to `late_s`, so they overtake each other). It executes one datagram at a
+    time in arrival order, and replies when done: an `a` to a new point takes up to `lag_s`
+    (a copy at the point it is at, nothing), an `r` up to `lag_s` / 2 (a busy robot).
+    Every `i` answers a distinct frame counter, so a stale image would show."""
 
-    def __init__(self, rng: random.Random, late_s: float = 0.05):
+    def __init__(self, rng: random.Random, late_s: float = 0.05, lag_s: float = 0.0):
         self.rng = rng
         self.late_s = late_s
+        self.lag_s = lag_s
         self.now = 0.0
         self.to_robot: list[tuple[float, bytes]] = []
         self.to_host: list[tuple[float, bytes]] = []
         self.state = {"w": "", "b": ""}
         self.frames = 0
         self.log: list[str] = []
+        self.job: tuple[float, bytes] | None = None
+        """(time it is done, datagram) of the command running."""
 
     def clock(self) -> float:
         return self.now
@@ -513,22 +518,35 @@ class SequentialRobot:
     def send(self, datagram: bytes) -> None:
         self._post(self.to_robot, datagram)
 
+    def _takes_s(self, text: str) -> float:
+        if text.startswith("a"):
+            return 0.0 if self.state[text[2]] == text else self.rng.uniform(0.0, self.lag_s)
+        return self.rng.uniform(0.0, self.lag_s / 2) if text.startswith("r") else 0.0
+
     def _run_robot(self) -> None:
-        self.to_robot.sort()
-        while self.to_robot and self.to_robot[0][0] <= self.now:
-            _, data = self.to_robot.pop(0)
-            cmd = proto.parse(data, "paper").command
-            text = data.decode()
-            self.log.append(text)
-            if isinstance(cmd, proto.GetImage):
-                self.frames += 1
-                reply = self.frames.to_bytes(4, "big") * (proto.IMAGE_BYTES // 4)
-            elif isinstance(cmd, proto.Ready):
-                reply = b"ready"
-            else:
-                self.state[text[2]] = text
-                reply = b"ok"
-            self._post(self.to_host, reply)
+        while True:
+            if self.job is not None:
+                if self.job[0] > self.now:
+                    return
+                data = self.job[1]
+                self.job = None
+                cmd = proto.parse(data, "paper").command
+                text = data.decode()
+                self.log.append(text)
+                if isinstance(cmd, proto.GetImage):
+                    self.frames += 1
+                    reply = self.frames.to_bytes(4, "big") * (proto.IMAGE_BYTES // 4)
+                elif isinstance(cmd, proto.Ready):
+                    reply = b"ready"
+                else:
+                    self.state[text[2]] = text
+                    reply = b"ok"
+                self._post(self.to_host, reply)
+            self.to_robot.sort()
+            if not (self.to_robot and self.to_robot[0][0] <= self.now):
+                return
+            data = self.to_robot.pop(0)[1]
+            self.job = (self.now + self._takes_s(data.decode()), data)
 
     def receive(self, timeout_s: float) -> bytes | None:
         end = self.now + timeout_s
@@ -542,16 +560,23 @@ class SequentialRobot:
             self.now = min(end, self.now + 0.005)
 
 
-def test_paper_link_never_takes_a_late_reply_for_the_next_command() -> None:
+@pytest.mark.parametrize("lag_s", [0.0, 0.2])
+def test_paper_link_never_takes_a_late_reply_for_the_next_command(lag_s: float) -> None:
     from services.gateway.reliability import PaperLink
 
-    robot = SequentialRobot(random.Random(4))
+    robot = SequentialRobot(random.Random(4), lag_s=lag_s)
     link = PaperLink(robot.send, robot.receive, robot.clock, resend_s=0.06, settle_s=0.06)
     frames = 0
     sent: list[str] = []
     for k in range(200):
-        if k % 5 == 0:
-            reply = link.exchange("i", deadline_s=30)
+        # Images every fifth command, sometimes two in a row or with an `r` between (an
+        # `i`'s flush waits for the next command, and runs only before another `i`).
+        queries = ("i",) * (k % 5 == 0) + ("i",) * (k % 15 == 0) + ("r", "i") * (k % 10 == 5)
+        for query in queries:
+            reply = link.exchange(query, deadline_s=30)
+            if query == "r":
+                assert reply.kind == "ready"
+                continue
             frame = int.from_bytes(reply.body[:4], "big")
             assert frame > frames  # a fresh image, never a leftover of an earlier `i`
             frames = frame
@@ -561,6 +586,8 @@ def test_paper_link_never_takes_a_late_reply_for_the_next_command() -> None:
         assert link.exchange(text, deadline_s=30).kind == "ok"
         assert robot.state[arm] == text  # done when acknowledged: no late `ok` passed for it
     assert link.stats.resends > 20 and link.stats.probes > 10
+    images = link.stats.by_command["i"]
+    assert images > 40 and link.stats.probes < link.stats.commands  # i's flushes put off
     # Copies ran (resends), but never one after a later command: the order held.
     order = [sent.index(c) for c in robot.log if c.startswith("a")]
     assert len(order) > len(sent) and order == sorted(order)

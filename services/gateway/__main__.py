@@ -153,6 +153,7 @@ def run_hardware(args: argparse.Namespace) -> int:
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
             service.run()
     finally:
+        logging.getLogger("chessbot.gateway").info("link: %s", link.stats.split())
         channel.close()
         if rerun_on:
             recording.close_recording()

@@ -290,6 +290,12 @@ class PaperLink:
        `settle_s` once more for replies the `ready` overtook (and surplus `ready`s) and
        drops them. Only then does the next command go out, so its reply is its own, and no
        copy of an earlier command can run after it.
+    4. Except after an `i`, whose flush waits for the next command: a copy of `i` changes
+       nothing when it runs late, and its surplus replies are images, which only a next `i`
+       could take for its own; so the flush runs before a next `i` and is skipped before any
+       other command (whose own flush, after its later copies, covers the `i`'s copies too).
+       The game fetches an image, then thinks and plans before it moves: that time is not
+       spent settling.
     The probes' own surplus `ready`s could only be taken for a later `r`, whose answer they
     are anyway. The price is two `settle_s` and a round trip per command: `--settle-s` should
     be the real network's window, no more (0.2 s by default; loopback needs ~0.05 s).
@@ -305,17 +311,24 @@ class PaperLink:
         self.settle_s = settle_s
         """The network's reordering window: a copy older than this is delivered or lost."""
         self.stats = LinkStats()
+        self._image_unflushed: float | None = None
+        """Time of the last copy of an `i` whose flush was put off (rule 4)."""
 
     def exchange(self, command: str, *, deadline_s: float,
                  resend_s: float | None = None) -> proto.Reply:
         """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
+        if command[0] == "i" and self._image_unflushed is not None:
+            self._flush(self._image_unflushed, deadline_s)
         self.stats.commands += 1
         self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
         start = self._clock()
         reply, _, last_send = self._until(command, deadline_s,
                                           self.resend_s if resend_s is None else resend_s)
         self.stats.reply_wait_s += self._clock() - start
-        self._flush(last_send, deadline_s)
+        if command[0] == "i":
+            self._image_unflushed = last_send
+        else:
+            self._flush(last_send, deadline_s)
         return reply
 
     def _drain(self) -> None:
@@ -362,6 +375,7 @@ class PaperLink:
     def _flush(self, last_send: float, deadline_s: float) -> None:
         """Rule 3: wait out the window, probe with `r` until `ready`, wait out the window
         again (late `ok`s of the copies, surplus `ready`s of the probe), then drain."""
+        self._image_unflushed = None
         self._quiet_until(last_send + self.settle_s)
         self.stats.probes += 1
         start = self._clock()
