@@ -6,11 +6,13 @@ gateway; a non-loopback robot is refused before anything starts."""
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -33,6 +35,7 @@ from tests.conftest import ROOT, ServiceStarter
 from tests.test_gateway_bus import (
     START_FEN,
     LossyProxy,
+    _arm_states,
     controller_bus,  # noqa: F401  (fixture)
     free_udp_port,
     req,
@@ -99,6 +102,33 @@ def test_strict_paper_robot_refuses_tags_and_extensions(paper_robot: tuple[str, 
             assert stats.errors_sent == len(refused)
     finally:
         sock.close()
+
+
+def test_paper_robot_runs_a_repeated_a_at_once(paper_robot: tuple[str, int],
+                                              bus_options: bus.BusOptions,
+                                              bus_endpoint: str) -> None:
+    """An untagged resend repeats the `a` the robot just did: it is done without a move of
+    nothing (the sim is not asked); after another `a`, the same text moves the arm again."""
+    e4, e3 = g.square_center("e4"), g.square_center("e3")
+    here, there = (f"a,w,{x * 5000:.1f},{-y * 5000:.1f},600".encode() for x, y in (e4, e3))
+    sub, states = _arm_states(bus_endpoint)
+    sock = udp_client()
+    try:
+        with bus.client_session(bus_options) as s:
+            for line in (here, here, there, here):
+                assert ask(sock, paper_robot, line) == b"ok"
+            stats = req(s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
+            assert stats.executed_by_command == {"a": 4} and stats.replies_replayed == 1
+            for _ in range(100):  # bounded: the sim publishes arm states at a fixed rate
+                st = states.get("w")
+                if st is not None and not st.busy:
+                    break
+                time.sleep(0.05)
+            assert st is not None
+            assert math.dist((st.x_m, st.y_m, st.z_m), (*e4, 0.12)) < 0.002  # back on e4
+    finally:
+        sock.close()
+        sub.close()
 
 
 def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
