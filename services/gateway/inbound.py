@@ -14,12 +14,15 @@ A socket error in the receive thread is logged and handed to `on_fatal` (the pro
 exits non-zero and its supervisor restarts it) instead of ending the thread silently while
 the service's liveliness token stays up.
 
+An `a` to the point where this gateway's last `a` left that arm (no plan ran since) is done
+at once, without the sim: a robot already at its target has nothing to move, and untagged
+resends repeat the same `a`. This assumes the gateway is the arms' only driver, as the
+robot's firmware would be (`run_all.sh --serve` starts nothing else that moves them).
+
 Counting: `commands_executed` counts the commands the worker executed (whatever the sim
-answered); a tagged seq is handed over at most once. An `a` to the point where this gateway's
-last `a` left that arm (no plan ran since) is done at once, without the sim: a robot already
-at its target has nothing to move, and untagged resends repeat the same `a` (counted in
-`replies_replayed`). It is served on
-Routes.GATEWAY_INBOUND_STATS, so tests can check that no command was lost or run twice.
+answered; a repeated `a` done at once also counts in `replies_replayed`); a tagged seq is
+handed over at most once. It is served on Routes.GATEWAY_INBOUND_STATS, so tests can check
+that no command was lost or run twice.
 """
 
 from __future__ import annotations
