@@ -285,11 +285,13 @@ class PaperLink:
     2. Drain: whatever waits in the socket before a send is a leftover, read and dropped.
     3. Flush after every command: once it is answered, the link waits until `settle_s` after
        its last copy (every copy, resent or duplicated, has reached the robot or never
-       will), then sends an `r` probe until `ready` comes back. The robot answers in order,
-       so every copy has run and had its `ok` sent before that `ready`; the link waits
-       `settle_s` once more for replies the `ready` overtook (and surplus `ready`s) and
-       drops them. Only then does the next command go out, so its reply is its own, and no
-       copy of an earlier command can run after it.
+       will) and after its reply (every reply the robot sent before that one has arrived,
+       even one it sent late because it was busy: so no surplus `ready` of an earlier probe
+       is left to pass for the next one's), then sends an `r` probe until `ready` comes
+       back. The robot answers in order, so every copy has run and had its `ok` sent before
+       that `ready`; the link waits `settle_s` once more for replies the `ready` overtook
+       (and surplus `ready`s) and drops them. Only then does the next command go out, so
+       its reply is its own, and no copy of an earlier command can run after it.
     4. Except after an `i`, whose flush waits for the next command: a copy of `i` changes
        nothing when it runs late, and its surplus replies are images, which only a next `i`
        could take for its own; so the flush runs before a next `i` and is skipped before any
@@ -312,7 +314,8 @@ class PaperLink:
         """The network's reordering window: a copy older than this is delivered or lost."""
         self.stats = LinkStats()
         self._image_unflushed: float | None = None
-        """Time of the last copy of an `i` whose flush was put off (rule 4)."""
+        """The later of the last copy and the reply of an `i` whose flush was put off (rule
+        4)."""
 
     def exchange(self, command: str, *, deadline_s: float,
                  resend_s: float | None = None) -> proto.Reply:
@@ -326,9 +329,9 @@ class PaperLink:
                                           self.resend_s if resend_s is None else resend_s)
         self.stats.reply_wait_s += self._clock() - start
         if command[0] == "i":
-            self._image_unflushed = last_send
+            self._image_unflushed = max(last_send, self._clock())
         else:
-            self._flush(last_send, deadline_s)
+            self._flush(max(last_send, self._clock()), deadline_s)
         return reply
 
     def _drain(self) -> None:
@@ -372,11 +375,12 @@ class PaperLink:
                 raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s{got}")
             self.stats.resends += 1
 
-    def _flush(self, last_send: float, deadline_s: float) -> None:
-        """Rule 3: wait out the window, probe with `r` until `ready`, wait out the window
-        again (late `ok`s of the copies, surplus `ready`s of the probe), then drain."""
+    def _flush(self, since: float, deadline_s: float) -> None:
+        """Rule 3: wait out the window after `since` (the later of the last copy and the
+        reply), probe with `r` until `ready`, wait out the window again (late `ok`s of the
+        copies, surplus `ready`s of the probe), then drain."""
         self._image_unflushed = None
-        self._quiet_until(last_send + self.settle_s)
+        self._quiet_until(since + self.settle_s)
         self.stats.probes += 1
         start = self._clock()
         _, _, probe_sent = self._until("r", deadline_s, self.resend_s)
