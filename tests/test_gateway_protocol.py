@@ -3,10 +3,12 @@ the reset sequence. No bus, no sockets."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from collections import deque
 
+import numpy as np
 import pytest
 
 from services.common import geometry as g
@@ -15,7 +17,16 @@ from services.common.pieces import assign_pieces, placement_of
 from services.gateway import protocol as proto
 from services.gateway.reliability import Link, LinkTimeout, Seen, SeqCache
 from services.gateway.reset import reset_teleports
-from services.gateway.subsample import MagnetStep, MoveStep, max_deviation_m, subsample
+from services.gateway.subsample import (
+    TOLERANCE_M,
+    MagnetStep,
+    MoveStep,
+    Step,
+    max_deviation_m,
+    subsample,
+)
+from services.planner.core import Plan
+from services.planner.trajectory import Samples
 from services.sim import motion
 
 
@@ -303,13 +314,68 @@ def test_subsample_planner_trajectories(case: str) -> None:
 
     traj = examples.planned(case).trajectory
     steps = subsample(traj)
-    assert max_deviation_m(traj, steps) <= 0.002
+    assert max_deviation_m(traj, steps) <= TOLERANCE_M
     assert [s.on for s in steps if isinstance(s, MagnetStep)] == [
         e.on for e in traj.magnet_events]
     end = traj.points[-1]
     last = [s for s in steps if isinstance(s, MoveStep)][-1]
     assert math.dist((last.x_m, last.y_m, last.z_m), (end.x_m, end.y_m, end.z_m)) < 1e-9
     assert len(steps) < len(traj.points) / 20
+
+
+def _chord_samples(plan: Plan, steps: list[Step], step_m: float = 0.001) -> Samples:
+    """The straight chords between the `a` targets, every `step_m`, as planner Samples: each
+    point in the planned segment (board state, excluded space, carried piece) of the planned
+    sample nearest to it between the chord's ends; joints by IK (raises if unreachable)."""
+    from services.planner.trajectory import Samples
+
+    xyz = plan.samples.xyz_m
+    kept: list[int] = []
+    for s in steps:
+        if isinstance(s, MoveStep):
+            start = kept[-1] if kept else 0
+            hits = np.nonzero(np.all(xyz[start:] == (s.x_m, s.y_m, s.z_m), axis=1))[0]
+            kept.append(start + int(hits[0]))
+    pts, seg = [xyz[kept[0]]], [int(plan.samples.segment[kept[0]])]
+    for a, b in itertools.pairwise(kept):
+        n = max(1, math.ceil(float(np.linalg.norm(xyz[b] - xyz[a])) / step_m))
+        for k in range(1, n + 1):
+            p = xyz[a] + (xyz[b] - xyz[a]) * k / n
+            near = a + int(np.argmin(np.linalg.norm(xyz[a:b + 1] - p, axis=1)))
+            pts.append(p)
+            seg.append(int(plan.samples.segment[near]))
+    spec = g.ARMS[plan.trajectory.arm]
+    joints = [kin.inverse(spec, *p) for p in pts]
+    return Samples(period_s=plan.samples.period_s,
+                   t_s=np.arange(len(pts), dtype=np.float64) * plan.samples.period_s,
+                   xyz_m=np.array(pts),
+                   joints=np.array([(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in joints]),
+                   segment=np.array(seg, dtype=np.int64), magnet_events=())
+
+
+def test_paper_chords_keep_the_planners_clearance() -> None:
+    """The `a` stream cuts the planned corners by up to TOLERANCE_M: the planner's own checks
+    (clearance above and beside every standing piece, the resting arm, the board) must still
+    pass on the straight chords the paper robot drives, for every kind of move."""
+    from services.planner import examples, safety
+    from services.planner.errors import PlanError
+
+    for name in examples.CASES:
+        plan = examples.planned(name)
+        steps = subsample(plan.trajectory)
+        chords = _chord_samples(plan, steps)
+        arm = plan.trajectory.arm
+        safety.check_above_board(chords)
+        safety.check_clearance(chords, plan.segments, plan.path.obstacle_sets, examples.CONFIG)
+        safety.check_other_arm(g.ARMS[arm], g.ARMS["b" if arm == "w" else "w"], chords,
+                               examples.CONFIG)
+    # The check bites: chords twice as loose cut a castling rook's path over its king.
+    castle = examples.planned("castle_w_king")
+    loose = _chord_samples(castle, subsample(castle.trajectory, tolerance_m=2 * TOLERANCE_M))
+    with pytest.raises(PlanError, match="carried rook vs king on g1") as err:
+        safety.check_clearance(loose, castle.segments, castle.path.obstacle_sets,
+                               examples.CONFIG)
+    assert err.value.code == "clearance"
 
 
 # --- dialects, plans, restarts, the paper link ------------------------------------------------
@@ -422,18 +488,23 @@ def test_seq_cache_is_bounded_in_bytes() -> None:
 
 class SequentialRobot:
     """A Table 3 robot that knows no tags, behind a wire that loses, duplicates and delays
-    datagrams (by up to `late_s`, so they overtake each other). It executes in arrival order;
-    every `i` answers a distinct frame counter, so a stale image would show."""
+    datagrams (by up to `late_s`, so they overtake each other). It executes one datagram at a
+    time in arrival order, and replies when done: an `a` to a new point takes up to `lag_s`
+    (a copy at the point it is at, nothing), an `r` up to `lag_s` / 2 (a busy robot).
+    Every `i` answers a distinct frame counter, so a stale image would show."""
 
-    def __init__(self, rng: random.Random, late_s: float = 0.05):
+    def __init__(self, rng: random.Random, late_s: float = 0.05, lag_s: float = 0.0):
         self.rng = rng
         self.late_s = late_s
+        self.lag_s = lag_s
         self.now = 0.0
         self.to_robot: list[tuple[float, bytes]] = []
         self.to_host: list[tuple[float, bytes]] = []
         self.state = {"w": "", "b": ""}
         self.frames = 0
         self.log: list[str] = []
+        self.job: tuple[float, bytes] | None = None
+        """(time it is done, datagram) of the command running."""
 
     def clock(self) -> float:
         return self.now
@@ -447,22 +518,35 @@ class SequentialRobot:
     def send(self, datagram: bytes) -> None:
         self._post(self.to_robot, datagram)
 
+    def _takes_s(self, text: str) -> float:
+        if text.startswith("a"):
+            return 0.0 if self.state[text[2]] == text else self.rng.uniform(0.0, self.lag_s)
+        return self.rng.uniform(0.0, self.lag_s / 2) if text.startswith("r") else 0.0
+
     def _run_robot(self) -> None:
-        self.to_robot.sort()
-        while self.to_robot and self.to_robot[0][0] <= self.now:
-            _, data = self.to_robot.pop(0)
-            cmd = proto.parse(data, "paper").command
-            text = data.decode()
-            self.log.append(text)
-            if isinstance(cmd, proto.GetImage):
-                self.frames += 1
-                reply = self.frames.to_bytes(4, "big") * (proto.IMAGE_BYTES // 4)
-            elif isinstance(cmd, proto.Ready):
-                reply = b"ready"
-            else:
-                self.state[text[2]] = text
-                reply = b"ok"
-            self._post(self.to_host, reply)
+        while True:
+            if self.job is not None:
+                if self.job[0] > self.now:
+                    return
+                data = self.job[1]
+                self.job = None
+                cmd = proto.parse(data, "paper").command
+                text = data.decode()
+                self.log.append(text)
+                if isinstance(cmd, proto.GetImage):
+                    self.frames += 1
+                    reply = self.frames.to_bytes(4, "big") * (proto.IMAGE_BYTES // 4)
+                elif isinstance(cmd, proto.Ready):
+                    reply = b"ready"
+                else:
+                    self.state[text[2]] = text
+                    reply = b"ok"
+                self._post(self.to_host, reply)
+            self.to_robot.sort()
+            if not (self.to_robot and self.to_robot[0][0] <= self.now):
+                return
+            data = self.to_robot.pop(0)[1]
+            self.job = (self.now + self._takes_s(data.decode()), data)
 
     def receive(self, timeout_s: float) -> bytes | None:
         end = self.now + timeout_s
@@ -476,16 +560,23 @@ class SequentialRobot:
             self.now = min(end, self.now + 0.005)
 
 
-def test_paper_link_never_takes_a_late_reply_for_the_next_command() -> None:
+@pytest.mark.parametrize("lag_s", [0.0, 0.2])
+def test_paper_link_never_takes_a_late_reply_for_the_next_command(lag_s: float) -> None:
     from services.gateway.reliability import PaperLink
 
-    robot = SequentialRobot(random.Random(4))
+    robot = SequentialRobot(random.Random(4), lag_s=lag_s)
     link = PaperLink(robot.send, robot.receive, robot.clock, resend_s=0.06, settle_s=0.06)
     frames = 0
     sent: list[str] = []
     for k in range(200):
-        if k % 5 == 0:
-            reply = link.exchange("i", deadline_s=30)
+        # Images every fifth command, sometimes two in a row or with an `r` between (an
+        # `i`'s flush waits for the next command, and runs only before another `i`).
+        queries = ("i",) * (k % 5 == 0) + ("i",) * (k % 15 == 0) + ("r", "i") * (k % 10 == 5)
+        for query in queries:
+            reply = link.exchange(query, deadline_s=30)
+            if query == "r":
+                assert reply.kind == "ready"
+                continue
             frame = int.from_bytes(reply.body[:4], "big")
             assert frame > frames  # a fresh image, never a leftover of an earlier `i`
             frames = frame
@@ -495,6 +586,8 @@ def test_paper_link_never_takes_a_late_reply_for_the_next_command() -> None:
         assert link.exchange(text, deadline_s=30).kind == "ok"
         assert robot.state[arm] == text  # done when acknowledged: no late `ok` passed for it
     assert link.stats.resends > 20 and link.stats.probes > 10
+    images = link.stats.by_command["i"]
+    assert images > 40 and link.stats.probes < link.stats.commands  # i's flushes put off
     # Copies ran (resends), but never one after a later command: the order held.
     order = [sent.index(c) for c in robot.log if c.startswith("a")]
     assert len(order) > len(sent) and order == sorted(order)

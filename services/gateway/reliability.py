@@ -165,6 +165,22 @@ class LinkStats:
     """Commands that got no reply before their deadline."""
     probes: int = 0
     """Paper dialect: `r` probes sent to flush the surplus replies of a command."""
+    reply_wait_s: float = 0.0
+    """Seconds from a command's first copy to its reply: execution, round trips, loss."""
+    settle_wait_s: float = 0.0
+    """Paper dialect: seconds spent waiting out the reordering window (both waits)."""
+    probe_wait_s: float = 0.0
+    """Paper dialect: seconds from a probe's first copy to its `ready`."""
+    by_command: dict[str, int] = field(default_factory=dict)
+    """Distinct commands sent, by letter (probes not included)."""
+
+    def split(self) -> str:
+        """Where the link's time went, for a log line."""
+        kinds = " ".join(f"{k}={n}" for k, n in sorted(self.by_command.items()))
+        return (f"{self.commands} commands ({kinds}), {self.datagrams} datagrams, "
+                f"{self.resends} resends, {self.probes} probes; waited "
+                f"{self.reply_wait_s:.1f} s for replies, {self.settle_wait_s:.1f} s settling, "
+                f"{self.probe_wait_s:.1f} s for probes")
 
 
 def short(command: str) -> str:
@@ -214,6 +230,7 @@ class Link:
         self.next_seq += 1
         datagram = proto.tag(seq, command.encode("ascii"))
         self.stats.commands += 1
+        self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
         start = self._clock()
         end = start + deadline_s
         every = self.resend_s if resend_s is None else resend_s
@@ -242,6 +259,7 @@ class Link:
                     if reply.seq is None or _busy(reply):
                         last_stray = data
                     continue
+                self.stats.reply_wait_s += self._clock() - start
                 return reply
             if self._clock() >= end:
                 self.stats.timeouts += 1
@@ -273,11 +291,19 @@ class PaperLink:
     2. Drain: whatever waits in the socket before a send is a leftover, read and dropped.
     3. Flush after every command: once it is answered, the link waits until `settle_s` after
        its last copy (every copy, resent or duplicated, has reached the robot or never
-       will), then sends an `r` probe until `ready` comes back. The robot answers in order,
-       so every copy has run and had its `ok` sent before that `ready`; the link waits
-       `settle_s` once more for replies the `ready` overtook (and surplus `ready`s) and
-       drops them. Only then does the next command go out, so its reply is its own, and no
-       copy of an earlier command can run after it.
+       will) and after its reply (every reply the robot sent before that one has arrived,
+       even one it sent late because it was busy: so no surplus `ready` of an earlier probe
+       is left to pass for the next one's), then sends an `r` probe until `ready` comes
+       back. The robot answers in order, so every copy has run and had its `ok` sent before
+       that `ready`; the link waits `settle_s` once more for replies the `ready` overtook
+       (and surplus `ready`s) and drops them. Only then does the next command go out, so
+       its reply is its own, and no copy of an earlier command can run after it.
+    4. Except after an `i`, whose flush waits for the next command: a copy of `i` changes
+       nothing when it runs late, and its surplus replies are images, which only a next `i`
+       could take for its own; so the flush runs before a next `i` and is skipped before any
+       other command (whose own flush, after its later copies, covers the `i`'s copies too).
+       The game fetches an image, then thinks and plans before it moves: that time is not
+       spent settling.
     The probes' own surplus `ready`s could only be taken for a later `r`, whose answer they
     are anyway. The price is two `settle_s` and a round trip per command: `--settle-s` should
     be the real network's window, no more (0.2 s by default; loopback needs ~0.05 s).
@@ -293,14 +319,25 @@ class PaperLink:
         self.settle_s = settle_s
         """The network's reordering window: a copy older than this is delivered or lost."""
         self.stats = LinkStats()
+        self._image_unflushed: float | None = None
+        """The later of the last copy and the reply of an `i` whose flush was put off (rule
+        4)."""
 
     def exchange(self, command: str, *, deadline_s: float,
                  resend_s: float | None = None) -> proto.Reply:
         """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
+        if command[0] == "i" and self._image_unflushed is not None:
+            self._flush(self._image_unflushed, deadline_s)
         self.stats.commands += 1
+        self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
+        start = self._clock()
         reply, _, last_send = self._until(command, deadline_s,
                                           self.resend_s if resend_s is None else resend_s)
-        self._flush(last_send, deadline_s)
+        self.stats.reply_wait_s += self._clock() - start
+        if command[0] == "i":
+            self._image_unflushed = max(last_send, self._clock())
+        else:
+            self._flush(max(last_send, self._clock()), deadline_s)
         return reply
 
     def _drain(self) -> None:
@@ -346,16 +383,22 @@ class PaperLink:
                 raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s{got}")
             self.stats.resends += 1
 
-    def _flush(self, last_send: float, deadline_s: float) -> None:
-        """Rule 3: wait out the window, probe with `r` until `ready`, wait out the window
-        again (late `ok`s of the copies, surplus `ready`s of the probe), then drain."""
-        self._quiet_until(last_send + self.settle_s)
+    def _flush(self, since: float, deadline_s: float) -> None:
+        """Rule 3: wait out the window after `since` (the later of the last copy and the
+        reply), probe with `r` until `ready`, wait out the window again (late `ok`s of the
+        copies, surplus `ready`s of the probe), then drain."""
+        self._image_unflushed = None
+        self._quiet_until(since + self.settle_s)
         self.stats.probes += 1
+        start = self._clock()
         _, _, probe_sent = self._until("r", deadline_s, self.resend_s)
+        self.stats.probe_wait_s += self._clock() - start
         self._quiet_until(max(self._clock(), probe_sent) + self.settle_s)
         self._drain()
 
     def _quiet_until(self, until: float) -> None:
+        start = self._clock()
         while (left := until - self._clock()) > 0:
             if self._receive(left) is not None:
                 self.stats.stray_replies += 1
+        self.stats.settle_wait_s += max(0.0, self._clock() - start)
