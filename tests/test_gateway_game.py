@@ -63,7 +63,13 @@ def recorded_rows(path: Path) -> dict[str, int]:
 
 
 @pytest.mark.timeout(2400)
-@pytest.mark.parametrize("dialect", ["tagged", "paper"])
+@pytest.mark.parametrize("dialect", [
+    "tagged",
+    # Two windows and a probe per command through 30 % loss: ~7 min, so in the slow tier
+    # (`deploy/test.sh -m slow`); the strict paper robot is driven in the default suite by
+    # tests/test_gateway_dialects.py.
+    pytest.param("paper", marks=pytest.mark.slow),
+])
 def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     udp_port = free_udp_port()

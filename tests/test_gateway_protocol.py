@@ -3,6 +3,7 @@ the reset sequence. No bus, no sockets."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import random
@@ -355,26 +356,27 @@ def _chord_samples(plan: Plan, steps: list[Step], step_m: float = 0.001) -> Samp
 
 def test_paper_chords_keep_the_planners_clearance() -> None:
     """The `a` stream cuts the planned corners by up to TOLERANCE_M: the planner's own checks
-    (clearance above and beside every standing piece, the resting arm, the board) must still
-    pass on the straight chords the paper robot drives, for every kind of move."""
+    (clearance above and beside every standing piece, the resting arm, the board), with its
+    margins less that tolerance, must still pass on the straight chords the paper robot
+    drives, for every kind of move."""
     from services.planner import examples, safety
     from services.planner.errors import PlanError
 
+    config = dataclasses.replace(
+        examples.CONFIG, clearance_m=examples.CONFIG.clearance_m - TOLERANCE_M,
+        lateral_clearance_m=examples.CONFIG.lateral_clearance_m - TOLERANCE_M)
     for name in examples.CASES:
         plan = examples.planned(name)
-        steps = subsample(plan.trajectory)
-        chords = _chord_samples(plan, steps)
+        chords = _chord_samples(plan, subsample(plan.trajectory))
         arm = plan.trajectory.arm
         safety.check_above_board(chords)
-        safety.check_clearance(chords, plan.segments, plan.path.obstacle_sets, examples.CONFIG)
-        safety.check_other_arm(g.ARMS[arm], g.ARMS["b" if arm == "w" else "w"], chords,
-                               examples.CONFIG)
-    # The check bites: chords twice as loose cut a castling rook's path over its king.
+        safety.check_clearance(chords, plan.segments, plan.path.obstacle_sets, config)
+        safety.check_other_arm(g.ARMS[arm], g.ARMS["b" if arm == "w" else "w"], chords, config)
+    # The check bites: chords ten times as loose pass a castling's magnet over its king.
     castle = examples.planned("castle_w_king")
-    loose = _chord_samples(castle, subsample(castle.trajectory, tolerance_m=2 * TOLERANCE_M))
-    with pytest.raises(PlanError, match="carried rook vs king on g1") as err:
-        safety.check_clearance(loose, castle.segments, castle.path.obstacle_sets,
-                               examples.CONFIG)
+    loose = _chord_samples(castle, subsample(castle.trajectory, tolerance_m=10 * TOLERANCE_M))
+    with pytest.raises(PlanError, match="vs king on g1") as err:
+        safety.check_clearance(loose, castle.segments, castle.path.obstacle_sets, config)
     assert err.value.code == "clearance"
 
 

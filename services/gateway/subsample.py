@@ -17,14 +17,12 @@ import numpy as np
 
 from schemas.messages import ArmTrajectory
 
-TOLERANCE_M = 0.010
-"""Largest distance of any planned sample from the chords sent (10 mm). A paper robot stops
-at every `a`, so each point kept costs a stop and a round trip; the chords may cut the
-planned corners by this much. The planner's margins are what must survive:
-tests/test_gateway_protocol.py runs the planner's own clearance and other-arm checks
-(services.planner.safety) on the chords of every kind of move, at margins 15 mm above and
-5 mm beside each standing piece; at 10 mm the tightest chord keeps 1.9x those margins (the
-planned curve 2.2x), 20 mm would not (a castling rook's chord passes 8 mm over its king)."""
+TOLERANCE_M = 0.002
+"""Largest distance of any planned sample from the chords sent (2 mm). The planner's blended
+paths pass at exactly its clearance margins, so any chord that cuts a corner eats into them:
+the chords keep at least the margins less this (tests/test_gateway_protocol.py runs the
+planner's own clearance, other-arm and board checks on them with the margins so reduced, for
+every kind of move; at 10 mm a castling king's chord went through its rook)."""
 REST_SPEED_M_S = 0.005
 """Below this planned tip speed a sample counts as a stop."""
 SAME_POINT_M = 1e-4
