@@ -10,6 +10,7 @@ import os
 import signal
 import sys
 import threading
+import time
 
 from services.common.bus import DEFAULT_ENDPOINT, BusOptions, open_session
 
@@ -22,9 +23,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="endpoint to listen on (default %(default)s)")
     parser.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file instead")
     args = parser.parse_args(argv)
-    stop = threading.Event()
+    # A plain flag: Event.set() in a handler can deadlock on the lock Event.wait() holds.
+    stop_signal: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _frame: stop_signal.append(signum))
     options = BusOptions(connect=(), listen=(args.listen,), mode="router",
                          config_file=args.zenoh_config)
     try:
@@ -33,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"router: cannot listen on {args.listen}: {exc}", file=sys.stderr)
         return 1
     print(f"router: listening on {args.listen}", flush=True)
-    stop.wait()
+    while not stop_signal:
+        time.sleep(0.2)
     # Closing waits for the links to wind down; a peer killed without goodbye can hold that
     # up, and a router asked to stop must stop: give it CLOSE_TIMEOUT_S, then leave anyway.
     closer = threading.Thread(target=session.close, daemon=True)

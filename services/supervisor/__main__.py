@@ -25,7 +25,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -130,10 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     children = load_spec(args.spec)
     restarts_log = args.spec.with_name("restarts.jsonl")
-    stopping = threading.Event()
+    # A plain flag, not a threading.Event: the handler runs in the main thread between two
+    # bytecodes, and Event.set() there can deadlock on the lock Event.wait() holds.
+    stop_signal: list[int] = []
     gave_up = False
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.set())
+        signal.signal(sig, lambda signum, _frame: stop_signal.append(signum))
     guard = subprocess.Popen([sys.executable, "-m", "services.supervisor.guard"],
                              stdin=subprocess.PIPE, text=True, process_group=0)
     assert guard.stdin is not None
@@ -141,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         c.start(guard.stdin)
         c.policy.started(time.monotonic())
     print(f"supervisor: started {', '.join(c.name for c in children)}", flush=True)
-    while not stopping.wait(0.1):
+    while not stop_signal and not gave_up:
+        time.sleep(0.1)
         now = time.monotonic()
         for c in children:
             assert c.proc is not None
@@ -152,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"supervisor: {c.name} exited ({code}) and used up "
                       f"{c.policy.max_restarts} restarts; stopping everything", flush=True)
                 gave_up = True
-                stopping.set()
                 break
             if c.policy.due(now):
                 waited = c.policy.restarting(now)
