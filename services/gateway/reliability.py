@@ -201,6 +201,70 @@ def _show(data: bytes) -> str:
     return repr(data)
 
 
+class Verdict(Enum):
+    """What a link makes of a reply while it waits for its command's."""
+
+    TAKE = "take"
+    """The command's reply."""
+    STRAY = "stray"
+    """A leftover (another tag, another kind): dropped."""
+    NAME = "name"
+    """Dropped too, but worth naming if the command times out (a robot that only says this)."""
+
+
+@dataclass
+class Attempt:
+    """How one command's resends went."""
+
+    reply: proto.Reply | None
+    """The reply taken, or None when the deadline passed."""
+    copies: int
+    """Datagrams sent."""
+    last_send_s: float
+    """Clock time of the last copy."""
+    last_stray: bytes | None
+    """The last unusable reply worth naming in an error."""
+
+    def timeout_detail(self) -> str:
+        return f"; the last unusable reply was {_show(self.last_stray)}" if self.last_stray else ""
+
+
+def send_until(send: Callable[[bytes], None], receive: Callable[[float], bytes | None],
+               clock: Callable[[], float], stats: LinkStats, datagram: bytes, *,
+               every_s: float, end_s: float,
+               judge: Callable[[proto.Reply], Verdict]) -> Attempt:
+    """Send `datagram`, and again after every `every_s` of silence, until `judge` takes a
+    reply or the clock passes `end_s` (the stop-and-wait loop both dialects share)."""
+    copies = 0
+    last_stray: bytes | None = None
+    while True:
+        send(datagram)
+        copies += 1
+        last_send = clock()
+        stats.datagrams += 1
+        resend_at = min(end_s, last_send + every_s)
+        while (wait := resend_at - clock()) > 0:
+            data = receive(wait)
+            if data is None:
+                continue
+            try:
+                reply = proto.parse_reply(data)
+            except proto.ParseError:
+                stats.stray_replies += 1
+                last_stray = data
+                continue
+            verdict = judge(reply)
+            if verdict is Verdict.TAKE:
+                return Attempt(reply, copies, last_send, last_stray)
+            stats.stray_replies += 1
+            if verdict is Verdict.NAME:
+                last_stray = data
+        if clock() >= end_s:
+            stats.timeouts += 1
+            return Attempt(None, copies, last_send, last_stray)
+        stats.resends += 1
+
+
 class Link:
     """Tagged stop-and-wait over an unreliable datagram channel.
 
@@ -232,41 +296,23 @@ class Link:
         self.stats.commands += 1
         self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
         start = self._clock()
-        end = start + deadline_s
-        every = self.resend_s if resend_s is None else resend_s
-        last_stray: bytes | None = None
-        while True:
-            self._send(datagram)
-            self.stats.datagrams += 1
-            resend_at = min(end, self._clock() + every)
-            while True:
-                wait = resend_at - self._clock()
-                if wait <= 0:
-                    break
-                data = self._receive(wait)
-                if data is None:
-                    continue
-                try:
-                    reply = proto.parse_reply(data)
-                except proto.ParseError:
-                    self.stats.stray_replies += 1
-                    last_stray = data
-                    continue
-                if reply.seq is None and reply.kind == "err" and reply.code == "tag_refused":
-                    return reply
-                if reply.seq != seq or _busy(reply):
-                    self.stats.stray_replies += 1
-                    if reply.seq is None or _busy(reply):
-                        last_stray = data
-                    continue
-                self.stats.reply_wait_s += self._clock() - start
-                return reply
-            if self._clock() >= end:
-                self.stats.timeouts += 1
-                got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
-                raise LinkTimeout(f"no reply to {short(command)!r} (seq {seq}) within "
-                                  f"{deadline_s:.1f} s{got}")
-            self.stats.resends += 1
+
+        def judge(reply: proto.Reply) -> Verdict:
+            if reply.seq is None and reply.kind == "err" and reply.code == "tag_refused":
+                return Verdict.TAKE
+            if reply.seq != seq or _busy(reply):
+                return Verdict.NAME if reply.seq is None or _busy(reply) else Verdict.STRAY
+            return Verdict.TAKE
+
+        attempt = send_until(self._send, self._receive, self._clock, self.stats, datagram,
+                             every_s=self.resend_s if resend_s is None else resend_s,
+                             end_s=start + deadline_s, judge=judge)
+        if attempt.reply is None:
+            raise LinkTimeout(f"no reply to {short(command)!r} (seq {seq}) within "
+                              f"{deadline_s:.1f} s{attempt.timeout_detail()}")
+        if attempt.reply.seq is not None:
+            self.stats.reply_wait_s += self._clock() - start
+        return attempt.reply
 
 
 EXPECTED_REPLY = {"r": "ready", "i": "image", "p": "ok", "a": "ok", "m": "ok"}
@@ -348,40 +394,22 @@ class PaperLink:
                every: float) -> tuple[proto.Reply, int, float]:
         """(reply, copies sent, time of the last copy)."""
         want = EXPECTED_REPLY[command[0]]
-        datagram = command.encode("ascii")
         self._drain()
-        end = self._clock() + deadline_s
-        copies = 0
-        last_stray: bytes | None = None
-        while True:
-            self._send(datagram)
-            copies += 1
-            last_send = self._clock()
-            self.stats.datagrams += 1
-            resend_at = min(end, last_send + every)
-            while True:
-                wait = resend_at - self._clock()
-                if wait <= 0:
-                    break
-                data = self._receive(wait)
-                if data is None:
-                    continue
-                try:
-                    reply = proto.parse_reply(data)
-                except proto.ParseError:
-                    self.stats.stray_replies += 1
-                    last_stray = data
-                    continue
-                if reply.seq is None and reply.kind in (want, "err") and not _busy(reply):
-                    return reply, copies, last_send
-                self.stats.stray_replies += 1
-                if _busy(reply):
-                    last_stray = data
-            if self._clock() >= end:
-                self.stats.timeouts += 1
-                got = f"; the last unusable reply was {_show(last_stray)}" if last_stray else ""
-                raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s{got}")
-            self.stats.resends += 1
+
+        def judge(reply: proto.Reply) -> Verdict:
+            if _busy(reply):
+                return Verdict.NAME
+            if reply.seq is None and reply.kind in (want, "err"):
+                return Verdict.TAKE
+            return Verdict.STRAY
+
+        attempt = send_until(self._send, self._receive, self._clock, self.stats,
+                             command.encode("ascii"), every_s=every,
+                             end_s=self._clock() + deadline_s, judge=judge)
+        if attempt.reply is None:
+            raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s"
+                              f"{attempt.timeout_detail()}")
+        return attempt.reply, attempt.copies, attempt.last_send_s
 
     def _flush(self, since: float, deadline_s: float) -> None:
         """Rule 3: wait out the window after `since` (the later of the last copy and the
