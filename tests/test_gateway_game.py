@@ -62,6 +62,26 @@ def recorded_rows(path: Path) -> dict[str, int]:
     return rows
 
 
+def stop_both_sides(serve: subprocess.Popen[str], game: subprocess.Popen[str] | None,
+                    proxy: LossyProxy | None) -> None:
+    """Stop the game's run_all.sh, the proxy and the robot side's run_all.sh, in that order."""
+    if game is not None and game.poll() is None:
+        os.killpg(game.pid, signal.SIGTERM)
+        game.communicate(timeout=120)
+    if proxy is not None:
+        proxy.close()
+    if serve.poll() is None:
+        os.killpg(serve.pid, signal.SIGTERM)
+    serve.communicate(timeout=60)
+
+
+def assert_nothing_left(*endpoints: str) -> None:
+    """No process of either run (each named by its bus endpoint) outlived it."""
+    for endpoint in endpoints:
+        leftovers = subprocess.run(["pgrep", "-f", endpoint], capture_output=True, text=True)
+        assert leftovers.stdout.strip() == ""
+
+
 @pytest.mark.timeout(2400)
 @pytest.mark.parametrize("dialect", [
     "tagged",
@@ -143,17 +163,8 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             print(f"{dialect}: {len(plies)} plies, inbound {stats.to_json()!r}, "
                   f"proxy {proxy.counts}")
     finally:
-        if game is not None and game.poll() is None:
-            os.killpg(game.pid, signal.SIGTERM)
-            game.communicate(timeout=120)
-        if proxy is not None:
-            proxy.close()
-        if serve.poll() is None:
-            os.killpg(serve.pid, signal.SIGTERM)
-        serve.communicate(timeout=60)
-    for endpoint in (robot_bus, game_bus):
-        leftovers = subprocess.run(["pgrep", "-f", endpoint], capture_output=True, text=True)
-        assert leftovers.stdout.strip() == ""
+        stop_both_sides(serve, game, proxy)
+    assert_nothing_left(robot_bus, game_bus)
 
 
 def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> None:
@@ -203,14 +214,5 @@ def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> 
             assert [p["move_uci"] for p in final["plies"]] == ["e2e4", "h7h5", "e4e5"]
             assert final["termination"] == "max_plies"
     finally:
-        if game is not None and game.poll() is None:
-            os.killpg(game.pid, signal.SIGTERM)
-            game.communicate(timeout=120)
-        if proxy is not None:
-            proxy.close()
-        if serve.poll() is None:
-            os.killpg(serve.pid, signal.SIGTERM)
-        serve.communicate(timeout=60)
-    for endpoint in (robot_bus, game_bus):
-        leftovers = subprocess.run(["pgrep", "-f", endpoint], capture_output=True, text=True)
-        assert leftovers.stdout.strip() == ""
+        stop_both_sides(serve, game, proxy)
+    assert_nothing_left(robot_bus, game_bus)
