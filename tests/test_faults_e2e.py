@@ -89,9 +89,16 @@ def off_centre_mm(bus_endpoint: str, piece: str, square: str) -> float:
     return float(((pose.x_m - x) ** 2 + (pose.y_m - y) ** 2) ** 0.5 * 1000)
 
 
-def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, pgn: Path,
+NUDGE_PGN = "1. e4 e5 2. Nf3 Nc6 3. Bc4 Bc5 4. c3 Nf6 5. d3 d6 6. O-O O-O *\n"
+"""Twelve plies: the nudge goes in after the first, while many are still to come (a ply takes
+well under a second now, and the four of PGN were over before a nudge could land)."""
+
+
+def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
                                    tmp_path: Path) -> None:
     out = tmp_path / "game"
+    pgn = tmp_path / "nudge_in.pgn"
+    pgn.write_text(NUDGE_PGN)
     proc = subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
                              "--pgn-in", str(pgn), "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -112,7 +119,8 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, pgn: Path,
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, stderr
-    assert legal_pgn(out) == ["e2e4", "e7e5", "g1f3", "b8c6"]
+    assert legal_pgn(out) == ["e2e4", "e7e5", "g1f3", "b8c6", "f1c4", "f8c5", "c2c3", "g8f6",
+                              "d2d3", "d7d6", "e1g1", "e8g8"]
     repaired = [f for f in faults_of(out) if f.startswith("repaired: whiterook1 on a1")]
     assert len(repaired) == 1 and "off centre; re-centred" in repaired[0], faults_of(out)
     assert off_centre_mm(bus_endpoint, "whiterook1", "a1") < 3.0
