@@ -92,7 +92,7 @@ def test_killed_conductor_resumes_without_losing_or_repeating_a_ply(
         if state.is_file() and len(json.loads(state.read_text())["moves_uci"]) >= 2:
             break
         time.sleep(0.05)
-    time.sleep(0.7)  # somewhere inside the next ply
+    time.sleep(0.2)  # inside the next ply (a ply takes well over 0.2 s, the game six plies)
     assert proc.poll() is None, "the conductor ended before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
