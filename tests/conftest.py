@@ -25,6 +25,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def _wait_port(port: int, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -83,3 +90,13 @@ def start_service(bus_endpoint: str) -> Iterator[ServiceStarter]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture()
+def robot_side(start_service: ServiceStarter) -> tuple[str, int]:
+    """The sim and its (tagged) inbound gateway on the fixture's bus; yields the UDP address."""
+    port = free_udp_port()
+    start_service("sim", "--seed", "1")
+    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
+                  alive_as="gateway-inbound")
+    return ("127.0.0.1", port)

@@ -34,16 +34,10 @@ from services.common import bus
 from services.common import geometry as g
 from services.gateway import protocol as proto
 from services.sim import motion
-from tests.conftest import ROOT, ServiceStarter, _wait_port, free_port
+from tests.conftest import ROOT, _wait_port, free_port
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 T = 60.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def req(session: zenoh.Session, route: keys.Routes, msg: Any, arm: str | None = None) -> Any:
@@ -148,16 +142,6 @@ def start_hardware(endpoint: str, robot: tuple[str, int], *args: str) -> subproc
     with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
         bus.wait_for_services(session, "cell0", ["gateway-hardware"], timeout_s=60)
     return proc
-
-
-@pytest.fixture()
-def robot_side(start_service: ServiceStarter) -> tuple[str, int]:
-    """The sim and its inbound gateway on the fixture's bus; yields the UDP address."""
-    port = free_udp_port()
-    start_service("sim", "--seed", "1")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
-                  alive_as="gateway-inbound")
-    return ("127.0.0.1", port)
 
 
 @pytest.fixture()

@@ -31,13 +31,12 @@ from services.common import bus
 from services.common import geometry as g
 from services.gateway.inbound import InboundGateway
 from services.sim import motion
-from tests.conftest import ROOT, ServiceStarter
+from tests.conftest import ROOT, ServiceStarter, free_udp_port
 from tests.test_gateway_bus import (
     START_FEN,
     LossyProxy,
     _arm_states,
     controller_bus,  # noqa: F401  (fixture)
-    free_udp_port,
     req,
     start_hardware,
 )
@@ -69,15 +68,6 @@ def paper_robot(start_service: ServiceStarter) -> tuple[str, int]:
     start_service("sim", "--seed", "1")
     start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", "--dialect",
                   "paper", alive_as="gateway-inbound")
-    return ("127.0.0.1", port)
-
-
-@pytest.fixture()
-def tagged_robot(start_service: ServiceStarter) -> tuple[str, int]:
-    port = free_udp_port()
-    start_service("sim", "--seed", "1")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
-                  alive_as="gateway-inbound")
     return ("127.0.0.1", port)
 
 
@@ -169,25 +159,25 @@ def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
         hw.wait(timeout=15)
 
 
-def test_restarted_controller_gets_its_commands_run(tagged_robot: tuple[str, int],
+def test_restarted_controller_gets_its_commands_run(robot_side: tuple[str, int],
                                                     bus_options: bus.BusOptions) -> None:
     first = udp_client()
     port = first.getsockname()[1]
     with bus.client_session(bus_options) as s:
         try:
-            assert ask(first, tagged_robot, b"1#p,whitepawn5,e4") == b"1#ok"
-            assert ask(first, tagged_robot, b"2#p,blackpawn5,e5") == b"2#ok"
-            assert ask(first, tagged_robot, b"2#p,blackpawn5,e5") == b"2#ok"  # replayed
+            assert ask(first, robot_side, b"1#p,whitepawn5,e4") == b"1#ok"
+            assert ask(first, robot_side, b"2#p,blackpawn5,e5") == b"2#ok"
+            assert ask(first, robot_side, b"2#p,blackpawn5,e5") == b"2#ok"  # replayed
         finally:
             first.close()
         second = udp_client(port)  # the same address, tags from 1 again
         try:
-            assert ask(second, tagged_robot, b"1#p,blackpawn5,e6") == b"1#ok"
+            assert ask(second, robot_side, b"1#p,blackpawn5,e6") == b"1#ok"
             assert squares(s)["blackpawn5"] == "e6"
             # The old run's seq 2 had this very text; it must run, not be answered from cache.
-            assert ask(second, tagged_robot, b"2#p,blackpawn5,e5") == b"2#ok"
+            assert ask(second, robot_side, b"2#p,blackpawn5,e5") == b"2#ok"
             assert squares(s)["blackpawn5"] == "e5"
-            assert ask(second, tagged_robot, b"2#p,blackpawn5,e5") == b"2#ok"
+            assert ask(second, robot_side, b"2#p,blackpawn5,e5") == b"2#ok"
         finally:
             second.close()
         stats = req(s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())

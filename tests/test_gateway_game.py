@@ -25,8 +25,8 @@ from schemas.messages import Empty, GatewayStats, PiecePoses
 from services.common import bus
 from services.common import geometry as g
 from services.gateway.hardware import COMMANDS_ENTITY
-from tests.conftest import ROOT, free_port
-from tests.test_gateway_bus import LossyProxy, free_udp_port
+from tests.conftest import ROOT, free_port, free_udp_port
+from tests.test_gateway_bus import LossyProxy
 
 PGN = ROOT / "tests" / "data" / "udp_whole_game.pgn"
 LINK_ARGS = "--resend-s 0.03 --move-resend-s 0.3 --settle-s 0.04 --command-deadline-s 30"

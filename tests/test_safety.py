@@ -47,8 +47,7 @@ from services.planner.core import build_plan, plan_move
 from services.planner.errors import PlanError
 from services.sim import motion
 from services.sim.world import SimError, World
-from tests.conftest import ServiceStarter
-from tests.test_gateway_bus import free_udp_port
+from tests.conftest import ServiceStarter, free_udp_port
 
 CONFIG = PlannerConfig()
 
