@@ -13,11 +13,34 @@ def test_every_route_round_trips(route: Routes) -> None:
     pattern = route.value.pattern
     arm = "b" if "{arm}" in pattern else None
     service = "vision" if "{service}" in pattern else None
-    key = keys.build(route, "cell-7", arm=arm, service=service)
-    assert key.startswith("chessbot/@v1/cell-7/")
+    replica = "r2" if "{replica}" in pattern else None
+    cell = keys.POOL_CELL if route is Routes.REPLICA_ALIVE else "cell-7"
+    key = keys.build(route, cell, arm=arm, service=service, replica=replica)
+    assert key.startswith(f"chessbot/@v1/{cell}/")
     parsed = keys.parse(key)
-    assert (parsed.cell, parsed.route, parsed.arm, parsed.service) == ("cell-7", route, arm,
-                                                                       service)
+    assert (parsed.cell, parsed.route, parsed.arm, parsed.service, parsed.replica) == (
+        cell, route, arm, service, replica)
+
+
+@pytest.mark.parametrize("route", [r for r in Routes if r.value.pool], ids=lambda r: r.name)
+def test_pooled_routes_address_one_replica_in_a_verbatim_chunk(route: Routes) -> None:
+    key = keys.build(route, "board2", replica="1")
+    assert key == f"chessbot/@v1/board2/{route.value.pattern}/@1"
+    assert keys.parse(key) == keys.ParsedKey("board2", route, replica="1")
+    assert keys.build(route, keys.ANY_CELL).startswith("chessbot/@v1/*/")
+
+
+def test_replicas_and_the_pool_cell_are_checked() -> None:
+    with pytest.raises(KeyGrammarError, match="not pooled"):
+        keys.build(Routes.ROBOT_READY, replica="1")
+    with pytest.raises(KeyGrammarError, match="replica id 'R!'"):
+        keys.build(Routes.PLANNER_PLAN, replica="R!")
+    with pytest.raises(KeyGrammarError, match="reserved"):
+        keys.check_cell(keys.POOL_CELL)
+    with pytest.raises(KeyGrammarError, match="cell id"):
+        keys.build(Routes.ROBOT_READY, keys.ANY_CELL)
+    with pytest.raises(KeyGrammarError, match="takes no replica"):
+        keys.parse("chessbot/@v1/cell0/robot/ready/@1")
 
 
 def test_wildcards_replace_placeholders() -> None:

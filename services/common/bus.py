@@ -6,6 +6,12 @@ loopback port, with multicast scouting off, so nothing leaves 127.0.0.1 unless a
 
 Queries are handed from Zenoh's callback threads to one queue that the service's own thread
 drains (`Service.serve`), so handlers never run concurrently and may take as long as a motion.
+
+Pools (schemas/keys.py): a vision, planner or solver started with `--replica ID` answers every
+cell, and a client's requests on pooled routes go round-robin over the replicas whose liveliness
+tokens it sees, the next one taking over when one is gone (`ReplicaPool`). Zenoh alone would
+give every query to the same replica (a complete queryable) or to all of them (an incomplete
+one), so the spreading is the client's.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ import queue
 import signal
 import threading
 import time
+import zlib
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -68,6 +76,8 @@ class BusOptions:
     """Which board / arm pair this process serves."""
     config_file: str | None = None
     """A Zenoh JSON5 config that replaces the defaults (multi-machine set-ups)."""
+    replica: str | None = None
+    """Pooled services: serve every cell as this replica (None: serve `cell` only)."""
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,14 +93,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        help="Zenoh JSON5 config file; replaces the loopback defaults")
 
 
+def add_replica_argument(parser: argparse.ArgumentParser) -> None:
+    """The flag of the pooled services (vision, planner, solver): serve every cell."""
+    parser.add_argument("--replica", default=None, metavar="ID",
+                        help="serve every cell's requests as this replica of a pool (1-8 "
+                             "characters of a-z, 0-9); without it, serve --cell only")
+
+
 def options_from_args(args: argparse.Namespace) -> BusOptions:
-    """BusOptions from the flags of add_bus_arguments."""
+    """BusOptions from the flags of add_bus_arguments (and add_replica_argument)."""
+    replica = getattr(args, "replica", None)
     return BusOptions(
         connect=(args.bus,) if args.bus else (),
         listen=tuple(args.listen) if args.listen else ("tcp/127.0.0.1:0",),
         mode=args.mode,
         cell=keys.check_cell(args.cell),
         config_file=args.zenoh_config,
+        replica=keys.check_replica(replica) if replica is not None else None,
     )
 
 
@@ -129,17 +148,18 @@ def open_session(options: BusOptions, *, connect_timeout_s: float = 10.0) -> zen
 
 
 def request(session: zenoh.Session, key: str, payload: Message, reply_type: type[R], *,
-            timeout_s: float) -> R:
+            timeout_s: float, match_wait_s: float = 5.0) -> R:
     """Send a query and return the first reply, decoded; raise BusError on anything else.
 
-    Waits (within timeout_s) until a queryable matches the key: a session that has just joined
-    may not have heard the router's declarations yet, and a query sent then finds nobody.
+    Waits (within timeout_s and match_wait_s) until a queryable matches the key: a session that
+    has just joined may not have heard the router's declarations yet, and a query sent then
+    finds nobody.
     """
     started = time.monotonic()
     querier = session.declare_querier(key, timeout=timeout_s)
     try:
         while not _matching(querier):
-            if time.monotonic() - started >= min(timeout_s, 5.0):
+            if time.monotonic() - started >= min(timeout_s, match_wait_s):
                 raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
             time.sleep(0.01)
         replies = list(querier.get(payload=payload.to_wire()))
@@ -161,6 +181,9 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             return reply_type.from_dict(raw, binary=binary)
         except MessageError as exc:
             raise BusError(f"{key}: malformed reply: {exc}", code="bad_reply") from None
+    if time.monotonic() - started < 0.9 * timeout_s:
+        # The query ended early without a reply: the replier left (killed, restarting).
+        raise BusError(f"{key}: the service went away before it replied", code="no_reply")
     raise BusError(f"{key}: no reply within {timeout_s:.1f} s", code="timeout")
 
 
@@ -185,25 +208,112 @@ def wait_for_services(session: zenoh.Session, cell: str, names: list[str], *,
 
 
 def alive_services(session: zenoh.Session, cell: str) -> set[str]:
-    """Names of the services whose liveliness token is on the bus now."""
+    """Names of the services that serve this cell now: the cell's own liveliness tokens, and
+    the pooled services with at least one replica."""
     names: set[str] = set()
-    for reply in session.liveliness().get(keys.wildcard(keys.Routes.ALIVE, cell), timeout=1.0):
-        if reply.ok is not None:
-            parsed = keys.parse(str(reply.ok.key_expr))
-            if parsed.service:
-                names.add(parsed.service)
+    for selector in (keys.wildcard(keys.Routes.ALIVE, cell),
+                     keys.wildcard(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL)):
+        for reply in session.liveliness().get(selector, timeout=1.0):
+            if reply.ok is not None:
+                parsed = keys.parse(str(reply.ok.key_expr))
+                if parsed.service:
+                    names.add(parsed.service)
     return names
+
+
+class ReplicaPool:
+    """The live replicas of one pooled service, as its liveliness tokens come and go, and
+    requests spread over them.
+
+    Each request goes to the next replica in turn (the first one chosen by the cell, so that
+    boards start spread). A replica that gives no reply (dead, or killed while it worked) is
+    passed over for the next, each live replica at most once; a reply that is an error is the
+    request's answer. With no replica on the bus, the request goes to the plain key (a
+    service started for one cell, without --replica).
+    """
+
+    MATCH_WAIT_S = 0.5
+    """A replica whose token is seen has declared its queryables before: no long wait."""
+
+    def __init__(self, session: zenoh.Session, service: str, cell: str):
+        self.session = session
+        self.service = service
+        self._lock = threading.Lock()
+        self._live: set[str] = set()
+        self._turn = zlib.crc32(cell.encode())
+        self.answered: Counter[str] = Counter()
+        """Replies per replica so far (the plain key counts as "")."""
+        self._subscriber = session.liveliness().declare_subscriber(
+            keys.replica_tokens(service), self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        replica = keys.parse(str(sample.key_expr)).replica
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live.add(str(replica))
+            else:
+                self._live.discard(str(replica))
+
+    def live(self) -> list[str]:
+        """The replicas seen alive now, in a fixed order."""
+        with self._lock:
+            return sorted(self._live)
+
+    def order(self) -> list[str]:
+        """The live replicas in the order this request tries them (advances the turn)."""
+        live = self.live()
+        if not live:
+            return []
+        with self._lock:
+            start = self._turn % len(live)
+            self._turn += 1
+        return live[start:] + live[:start]
+
+    def request(self, key: Callable[[str | None], str], payload: Message, reply_type: type[R],
+                *, timeout_s: float) -> R:
+        """Send to the replicas in turn until one replies; `key(replica)` is the request's key
+        for a replica (None: the plain key)."""
+        order = self.order()
+        if not order:
+            reply = request(self.session, key(None), payload, reply_type, timeout_s=timeout_s)
+            self.answered[""] += 1
+            return reply
+        lost: list[str] = []
+        for replica in order:
+            try:
+                reply = request(self.session, key(replica), payload, reply_type,
+                                timeout_s=timeout_s, match_wait_s=self.MATCH_WAIT_S)
+                self.answered[replica] += 1
+                return reply
+            except BusError as exc:
+                if exc.code not in ("no_reply", "timeout"):
+                    raise
+                log.warning("%s replica %s gave no reply (%s); trying the next", self.service,
+                            replica, exc)
+                lost.append(f"{replica}: {exc}")
+        raise BusError(f"{self.service}: no replica replied ({'; '.join(lost)})",
+                       code="no_reply")
+
+    def close(self) -> None:
+        """Stop following the tokens."""
+        self._subscriber.undeclare()
 
 
 Handler = Callable[[Any], Message]
 
 
+CellHandler = Callable[[Any, str], Message]
+
+
 @dataclass
 class _Pending:
     query: zenoh.Query
-    handler: Handler
+    handler: Callable[[Any, str], Message]
     request_type: type[Message]
     key: str
+    """The key the reply goes out on: the query's own key (a pool replica serves `*`)."""
+    cell: str
+    """The cell the request came from."""
     received: float = field(default_factory=time.monotonic)
 
 
@@ -211,14 +321,17 @@ class Service:
     """A named bus participant: liveliness token, typed queryables, one worker thread.
 
     Use as a context manager; `serve()` runs handlers until `stop()` (or SIGINT/SIGTERM when
-    `install_signal_handlers()` was called).
+    `install_signal_handlers()` was called). With `options.replica` it is a pool replica: its
+    pooled routes answer every cell, and its token says which replica it is.
     """
 
     def __init__(self, name: str, options: BusOptions):
         self.name = name
         self.options = options
         self.cell = options.cell
+        self.replica = options.replica
         self.session = open_session(options)
+        self._pools: dict[str, ReplicaPool] = {}
         self._stopping = threading.Event()
         self._queue: queue.Queue[_Pending] = queue.Queue()
         self._declared: list[Any] = []
@@ -237,15 +350,42 @@ class Service:
 
     def serve_route(self, route: keys.Routes, handler: Handler, *, arm: str | None = None) -> None:
         """Answer queries on a route; the handler gets the decoded request, returns the reply."""
+        self.serve_route_per_cell(route, lambda request, _cell: handler(request), arm=arm)
+
+    def serve_route_per_cell(self, route: keys.Routes, handler: CellHandler, *,
+                             arm: str | None = None) -> None:
+        """Like serve_route, and the handler also gets the cell the request came from (a pool
+        replica serves many: state kept per board, like vision's calibration, is per cell)."""
         request_type = route.value.request
         if request_type is None:
             raise ValueError(f"{route.name} is a publication, not a query route")
-        key = self.key(route, arm=arm)
+        if self.replica is None:
+            key = self.key(route, arm=arm)
+            cell = self.cell
 
-        def enqueue(query: zenoh.Query) -> None:
-            self._queue.put(_Pending(query, handler, request_type, key))
+            def enqueue(query: zenoh.Query) -> None:
+                self._queue.put(_Pending(query, handler, request_type, key, cell))
 
-        self._declared.append(self.session.declare_queryable(key, enqueue))
+            self._declared.append(self.session.declare_queryable(key, enqueue))
+            return
+        if route.value.pool is None:
+            raise ValueError(f"{route.name} is not a pooled route: a replica cannot serve it")
+
+        def enqueue_any(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
+            try:
+                cell = keys.parse(key).cell
+            except keys.KeyGrammarError as exc:
+                query.reply_err(ErrorReply(code="bad_request", message=str(exc),
+                                           service=self.name).to_wire())
+                query.drop()
+                return
+            self._queue.put(_Pending(query, handler, request_type, key, cell))
+
+        # Complete: a plain query goes to one replica, not to all of them.
+        for replica in (None, self.replica):
+            self._declared.append(self.session.declare_queryable(
+                keys.build(route, keys.ANY_CELL, replica=replica), enqueue_any, complete=True))
 
     def publish(self, route: keys.Routes, message: Message, *, arm: str | None = None) -> None:
         """Publish a message on a publication route."""
@@ -258,9 +398,22 @@ class Service:
 
     def request(self, route: keys.Routes, payload: Message, *, timeout_s: float,
                 arm: str | None = None) -> Any:
-        """Query another service on a route; returns its typed reply or raises BusError."""
-        return request(self.session, self.key(route, arm=arm), payload, route.value.reply,
-                       timeout_s=timeout_s)
+        """Query another service on a route; returns its typed reply or raises BusError.
+        Pooled routes go to the service's replicas in turn (ReplicaPool)."""
+        pool_name = route.value.pool
+        if pool_name is None:
+            return request(self.session, self.key(route, arm=arm), payload, route.value.reply,
+                           timeout_s=timeout_s)
+        return self.pool(pool_name).request(
+            lambda replica: keys.build(route, self.cell, replica=replica), payload,
+            route.value.reply, timeout_s=timeout_s)
+
+    def pool(self, service: str) -> ReplicaPool:
+        """The replicas of a pooled service as this process sees them (made on first use)."""
+        pool = self._pools.get(service)
+        if pool is None:
+            pool = self._pools[service] = ReplicaPool(self.session, service, self.cell)
+        return pool
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM stop serve() after the handler in progress."""
@@ -302,8 +455,11 @@ class Service:
     def announce(self) -> None:
         """Declare this service's liveliness token (idempotent)."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(
-                keys.build(keys.Routes.ALIVE, self.cell, service=self.name))
+            key = (keys.build(keys.Routes.ALIVE, self.cell, service=self.name)
+                   if self.replica is None else
+                   keys.build(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL, service=self.name,
+                              replica=self.replica))
+            self._token = self.session.liveliness().declare_token(key)
 
     def _answer(self, pending: _Pending) -> None:
         reply: Message
@@ -311,7 +467,7 @@ class Service:
             payload = pending.query.payload
             data = payload.to_bytes() if payload is not None else b""
             request_msg = pending.request_type.from_wire(data)
-            reply = pending.handler(request_msg)
+            reply = pending.handler(request_msg, pending.cell)
         except MessageError as exc:
             reply = ErrorReply(code="bad_request", message=str(exc), service=self.name)
         except RequestRefused as exc:
@@ -332,6 +488,8 @@ class Service:
         self._stopping.set()
         if self.session.is_closed():
             return
+        for pool in self._pools.values():
+            pool.close()
         for entity in self._declared:
             entity.undeclare()
         for pub in self._publishers.values():

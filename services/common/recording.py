@@ -7,6 +7,10 @@ streams to the sink with `rr.connect_grpc`, so viewers can watch while the game 
 is merged afterwards, and a run killed outright leaves a file holding everything up to then.
 Without CHESSBOT_RERUN_URL logging is disabled, so tests and tools pay nothing.
 
+A match (many boards) has one sink and recording per board. Pool replicas of vision, planner
+and solver serve every board, so they get CHESSBOT_CELL_RECORDINGS instead (JSON: cell ->
+{"url", "recording_id"}) and log each request into its board's recording (`for_cell`).
+
 Time: every log call sits on the `sim_time` timeline (message stamps, never wall time); the
 conductor adds the `ply` sequence. Entity paths and options: docs/RECORDING.md.
 """
@@ -14,8 +18,11 @@ conductor adds the `ply` sequence. Entity paths and options: docs/RECORDING.md.
 from __future__ import annotations
 
 import base64
+import json
 import os
-from typing import Any
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any, TypeVar
 
 import numpy as np
 import rerun as rr
@@ -26,6 +33,7 @@ from services.common.geometry import ARMS
 
 RECORDING_ID_ENV = "CHESSBOT_RECORDING_ID"
 RERUN_URL_ENV = "CHESSBOT_RERUN_URL"
+CELL_RECORDINGS_ENV = "CHESSBOT_CELL_RECORDINGS"
 MOTION_HZ_ENV = "CHESSBOT_RECORD_MOTION_HZ"
 CAMERA_HZ_ENV = "CHESSBOT_RECORD_CAMERA_HZ"
 APPLICATION_ID = "chessbot"
@@ -35,7 +43,11 @@ DEFAULT_MOTION_HZ = 30.0
 """Arm poses and moving pieces per second of sim time while an arm moves."""
 FLUSH_TICK_S = 1.0
 """How often each process sends what it logged (RERUN_FLUSH_TICK_SECS overrides it)."""
+T = TypeVar("T")
 _enabled = False
+_cell_targets: dict[str, tuple[str, str]] = {}
+"""cell -> (sink URL, recording id), for a pool replica."""
+_cell_streams: dict[str, rr.RecordingStream] = {}
 
 
 def sink_url(port: int) -> str:
@@ -49,18 +61,76 @@ def init_recording(service: str, *, blueprint: bool = False) -> bool:
     `blueprint`: also send the default layout (one process per run does: the conductor)."""
     global _enabled
     os.environ.setdefault("RERUN_ANALYTICS", "0")
+    # Batches of about a second: each message costs ~1.5 kB of framing (the gRPC sink
+    # otherwise sends nearly every row alone), and a viewer lags the game by at most that.
+    os.environ.setdefault("RERUN_FLUSH_TICK_SECS", str(FLUSH_TICK_S))
+    cells = os.environ.get(CELL_RECORDINGS_ENV)
+    if cells:
+        _cell_targets.update(cell_targets(cells))
+        _enabled = False
+        return bool(_cell_targets)
     url = os.environ.get(RERUN_URL_ENV)
     recording_id = os.environ.get(RECORDING_ID_ENV)
     if not url or not recording_id:
         _enabled = False
         return False
-    # Batches of about a second: each message costs ~1.5 kB of framing (the gRPC sink
-    # otherwise sends nearly every row alone), and a viewer lags the game by at most that.
-    os.environ.setdefault("RERUN_FLUSH_TICK_SECS", str(FLUSH_TICK_S))
     rr.init(APPLICATION_ID, recording_id=recording_id, spawn=False)
     rr.connect_grpc(url, default_blueprint=default_blueprint() if blueprint else None)
     _enabled = True
     return True
+
+
+def cell_targets(text: str) -> dict[str, tuple[str, str]]:
+    """CHESSBOT_CELL_RECORDINGS parsed: cell -> (sink URL, recording id); ValueError naming
+    what is wrong."""
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{CELL_RECORDINGS_ENV} is not JSON: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ValueError(f"{CELL_RECORDINGS_ENV} must be an object of cell -> "
+                         '{"url", "recording_id"}')
+    out: dict[str, tuple[str, str]] = {}
+    for cell, target in raw.items():
+        if not (isinstance(target, dict) and isinstance(target.get("url"), str)
+                and isinstance(target.get("recording_id"), str)):
+            raise ValueError(f"{CELL_RECORDINGS_ENV}: cell {cell!r} wants "
+                             '{"url": ..., "recording_id": ...}')
+        out[str(cell)] = (target["url"], target["recording_id"])
+    return out
+
+
+@contextmanager
+def for_cell(cell: str) -> Iterator[None]:
+    """Log what follows into this board's recording, when this process is a pool replica that
+    was given the match's recordings (else: no change). One stream per board, opened on the
+    board's first request."""
+    global _enabled
+    target = _cell_targets.get(cell)
+    if target is None:
+        yield
+        return
+    stream = _cell_streams.get(cell)
+    if stream is None:
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=target[1])
+        stream.connect_grpc(target[0])
+        _cell_streams[cell] = stream
+    was_enabled = _enabled
+    previous = rr.set_thread_local_data_recording(stream)
+    _enabled = True
+    try:
+        yield
+    finally:
+        _enabled = was_enabled
+        rr.set_thread_local_data_recording(previous)
+
+
+def per_cell(handler: Callable[[Any], T]) -> Callable[[Any, str], T]:
+    """A request handler that logs into the recording of the cell the request came from."""
+    def in_cell(request: Any, cell: str) -> T:
+        with for_cell(cell):
+            return handler(request)
+    return in_cell
 
 
 def enabled() -> bool:
@@ -167,13 +237,16 @@ def default_blueprint() -> rrb.Blueprint:
 def flush_soon() -> None:
     """Start sending what is batched now, without waiting for it."""
     if _enabled:
-        stream = rr.get_global_data_recording()
+        stream = rr.get_data_recording()
         if stream is not None:
             stream.flush(timeout_sec=0.0)
 
 
 def close_recording() -> None:
     """Flush what is buffered to the sink and close (call on clean shutdown)."""
+    for cell_stream in _cell_streams.values():
+        cell_stream.flush(timeout_sec=5.0)
+        cell_stream.disconnect()
     if _enabled:
         stream = rr.get_global_data_recording()
         if stream is not None:

@@ -47,6 +47,7 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.planner", description=__doc__)
     bus.add_bus_arguments(parser)
+    bus.add_replica_argument(parser)
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="planner: %(message)s")

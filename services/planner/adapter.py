@@ -66,7 +66,7 @@ class PlannerService:
         self.config = config
         self._on_plan = on_plan
         self.service = Service(SERVICE_NAME, options)
-        self.service.serve_route(Routes.PLANNER_PLAN, self.handle_plan)
+        self.service.serve_route_per_cell(Routes.PLANNER_PLAN, recording.per_cell(self.handle_plan))
 
     def handle_plan(self, request: PlanRequest) -> PlanReply:
         """One plan request."""

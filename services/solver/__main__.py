@@ -20,6 +20,7 @@ from services.solver.core import Solver, SolverConfig, SolverError, find_engine
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.solver", description=__doc__)
     bus.add_bus_arguments(parser)
+    bus.add_replica_argument(parser)
     parser.add_argument("--engine", default=None, help="UCI engine binary (default: Stockfish)")
     parser.add_argument("--engine-white", default=None, help="UCI engine for white's moves")
     parser.add_argument("--engine-black", default=None, help="UCI engine for black's moves")

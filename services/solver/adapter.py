@@ -20,7 +20,8 @@ class SolverService:
         self.solver = solver
         self.side_solvers = dict(side_solvers or {})
         self.service = Service(SERVICE_NAME, options)
-        self.service.serve_route(Routes.SOLVER_BEST_MOVE, self.handle_best_move)
+        self.service.serve_route_per_cell(Routes.SOLVER_BEST_MOVE,
+                                          recording.per_cell(self.handle_best_move))
 
     def handle_best_move(self, request: BestMoveRequest) -> BestMoveReply:
         """One best-move request; errors become ErrorReply with the solver's code."""

@@ -14,6 +14,7 @@ from services.vision.adapter import run
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m services.vision", description=__doc__)
     bus.add_bus_arguments(parser)
+    bus.add_replica_argument(parser)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO)
     # Vision's images are small: OpenCV's worker threads cost more to wake than they save

@@ -52,24 +52,33 @@ def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]
 
 
 class VisionService:
-    """Handlers around a VisionCore."""
+    """Handlers around one VisionCore per cell: a pool replica serves many boards, and each
+    board has its own camera, calibration and last image."""
 
-    def __init__(self, core: VisionCore | None = None):
-        self.core = core or VisionCore()
+    def __init__(self) -> None:
+        self.cores: dict[str, VisionCore] = {}
 
-    def calibrate(self, msg: Image) -> CalibrateReply:
+    def core(self, cell: str) -> VisionCore:
+        """The cell's core (calibrated from its first image)."""
+        core = self.cores.get(cell)
+        if core is None:
+            core = self.cores[cell] = VisionCore()
+        return core
+
+    def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
         try:
-            cal = self.core.calibrate(decode_image(msg))
+            cal = self.core(cell).calibrate(decode_image(msg))
         except CalibrationError as exc:
             return CalibrateReply(ok=False, detail=str(exc))
         return CalibrateReply(ok=True, corners_px=tuple(float(v) + 0.5
                                                         for v in cal.corners_px.ravel()),
                               reprojection_error_px=cal.edge_rms_px)
 
-    def detect_move(self, req: DetectMoveRequest) -> DetectMoveReply:
+    def detect_move(self, req: DetectMoveRequest, cell: str) -> DetectMoveReply:
         started = time.perf_counter()
+        core = self.core(cell)
         try:
-            result = self.core.detect_move(req.fen_before, decode_image(req.image_before),
+            result = core.detect_move(req.fen_before, decode_image(req.image_before),
                                            decode_image(req.image_after))
         except (CalibrationError, ValueError) as exc:
             raise RequestRefused("no_board", str(exc)) from None
@@ -77,21 +86,22 @@ class VisionService:
         if result.move_uci is not None:
             after = chess.Board(req.fen_before)
             after.push_uci(result.move_uci)
-            offsets = self.core.off_centre_after(after.fen())
+            offsets = core.off_centre_after(after.fen())
         ms = (time.perf_counter() - started) * 1e3
-        if recording.enabled():
-            recording.set_sim_time(req.image_after.stamp_s)
-            self._log(result)
+        with recording.for_cell(cell):
+            if recording.enabled():
+                recording.set_sim_time(req.image_after.stamp_s)
+                self._log(core, result)
         return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
                                runner_up_uci=result.runner_up_uci,
                                runner_up_confidence=result.runner_up_confidence,
                                desync_squares=result.desync_squares, reason=result.reason,
                                vision_ms=ms, **off_centre_fields(offsets))
 
-    def read_board(self, req: ReadBoardRequest) -> ReadBoardReply:
+    def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
         try:
-            placement, offsets = self.core.read_board_offsets(decode_image(req.image))
+            placement, offsets = self.core(cell).read_board_offsets(decode_image(req.image))
         except (CalibrationError, ValueError) as exc:
             raise RequestRefused("no_board", str(exc)) from None
         mismatched: tuple[str, ...] = ()
@@ -104,15 +114,16 @@ class VisionService:
                               vision_ms=(time.perf_counter() - started) * 1e3,
                               **off_centre_fields(offsets))
 
-    def _log(self, result: inference.MoveResult) -> None:
+    @staticmethod
+    def _log(core: VisionCore, result: inference.MoveResult) -> None:
         """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
         and the per-square change (`vision/square_heat`), at the after-image's sim time."""
         import rerun as rr
 
-        model = self.core.model
+        model = core.model
         if model is None:
             return
-        heat = self.core.square_heat(result.change_map)
+        heat = core.square_heat(result.change_map)
         recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
         outline = square_outlines_px(model.cal)
         changed = changed_squares(heat, result)
@@ -165,8 +176,8 @@ def run(options: BusOptions) -> None:
     recording.init_recording(NAME)
     handlers = VisionService()
     with Service(NAME, options) as service:
-        service.serve_route(Routes.VISION_DETECT_MOVE, handlers.detect_move)
-        service.serve_route(Routes.VISION_READ_BOARD, handlers.read_board)
-        service.serve_route(Routes.VISION_CALIBRATE, handlers.calibrate)
+        service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
+        service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
+        service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)
         service.run()
     recording.close_recording()
