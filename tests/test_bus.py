@@ -107,6 +107,6 @@ def test_two_clients_meet_only_through_the_router(bus_endpoint: str) -> None:
 
 def test_deploy_configs_parse() -> None:
     root = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
-    for name in ("router.json5", "service.json5"):
+    for name in ("router.json5", "service.json5", "host-router.json5"):
         conf = zenoh.Config.from_file(str(root / name))
         assert "192.0.2.10" in str(conf)

@@ -29,12 +29,13 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda signum, _frame: stop_signal.append(signum))
     options = BusOptions(connect=(), listen=(args.listen,), mode="router",
                          config_file=args.zenoh_config)
+    where = f"the endpoints of {args.zenoh_config}" if args.zenoh_config else args.listen
     try:
         session = open_session(options)
     except Exception as exc:
-        print(f"router: cannot listen on {args.listen}: {exc}", file=sys.stderr)
+        print(f"router: cannot listen on {where}: {exc}", file=sys.stderr)
         return 1
-    print(f"router: listening on {args.listen}", flush=True)
+    print(f"router: listening on {where}", flush=True)
     while not stop_signal:
         time.sleep(0.2)
     # Closing waits for the links to wind down; a peer killed without goodbye can hold that
