@@ -10,7 +10,8 @@ import pytest
 from schemas.messages import ArmTrajectory, PlanRequest
 from services.common import geometry
 from services.common.kinematics import Joints, forward
-from services.planner.actions import parse_position, plan_actions, space_xy, standing_pieces
+from services.common.physical_moves import space_xy
+from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.core import build_plan, lower_bound_motion_s, plan_move
 from services.planner.errors import PlanError
 from services.planner.examples import CASES, CONFIG, planned

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import Literal
 
 SQUARE_M = 0.052
 """Edge of one square (paper Table 2)."""
@@ -196,10 +197,10 @@ def _arm(arm: str) -> ArmSpec:
 
 
 ARMS: dict[str, ArmSpec] = {"w": _arm("w"), "b": _arm("b")}
-ARM_OF_COLOR = {"white": "w", "black": "b"}
+ARM_OF_COLOR: dict[str, Literal["w", "b"]] = {"white": "w", "black": "b"}
 
 
-def arm_of(color: str) -> str:
+def arm_of(color: str) -> Literal["w", "b"]:
     """The arm that plays a colour: `w` for white, `b` for black."""
     return ARM_OF_COLOR[color]
 

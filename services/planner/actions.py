@@ -19,7 +19,6 @@ from schemas.messages import MoveAnatomy, PickPlaceAction, PieceType
 from services.common import geometry
 from services.common.chess_moves import PIECE_TYPE_NAMES, anatomy
 from services.common.physical_moves import carries, reserve_space, tray_space
-from services.common.physical_moves import space_xy as space_xy  # planner.core's import
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlanError
 

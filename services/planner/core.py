@@ -21,21 +21,20 @@ import numpy as np
 from schemas.messages import (
     ArmId,
     ArmTrajectory,
-    Color,
     MagnetEvent,
     PickPlaceAction,
     PlanRequest,
     TrajectoryPoint,
 )
 from services.common import geometry
-from services.common.chess_moves import PIECE_TYPE_NAMES
+from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
+from services.common.physical_moves import space_xy
 from services.planner import safety
 from services.planner.actions import (
     Standing,
     carry_height_m,
     parse_position,
     plan_actions,
-    space_xy,
     standing_pieces,
 )
 from services.planner.config import MotionLimits, PlannerConfig
@@ -349,7 +348,7 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
         raise PlanError("bad_request", "repositions go in a request of their own (with an "
                         "empty move_uci)")
     board, _, facts = parse_position(request.fen, request.move_uci)
-    arm: ArmId = "w" if facts.color == "white" else "b"
+    arm: ArmId = geometry.arm_of(facts.color)
     actions = plan_actions(board, facts, discard_slot=request.discard_slot,
                            reserve_piece=request.reserve_piece, config=config)
     standing = standing_pieces(board, arm, request.discard_slot)
@@ -367,8 +366,8 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
         raise PlanError("invalid_fen", f"bad FEN {request.fen!r}: {exc}") from None
     if not request.repositions:
         raise PlanError("bad_request", "no move_uci and no repositions: nothing to plan")
-    arm: ArmId = request.arm or ("w" if board.turn == chess.WHITE else "b")
-    half = 4 * geometry.SQUARE_M
+    arm: ArmId = request.arm or geometry.arm_of(color_name(board.turn))
+    half = geometry.HALF_BOARD_M
     actions: list[PickPlaceAction] = []
     for r in request.repositions:
         if not geometry.is_square(r.square):
@@ -381,7 +380,7 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
             raise PlanError("outside_workspace", f"reposition of the piece of {r.square}: "
                             f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares")
         kind = PIECE_TYPE_NAMES[piece.piece_type]
-        color: Color = "white" if piece.color == chess.WHITE else "black"
+        color = color_name(piece.color)
         actions.append(PickPlaceAction(
             piece=kind, color=color, pick_space=r.square, place_space=r.square,
             grip_height_m=geometry.PIECES[kind].height_m,
@@ -423,9 +422,3 @@ def lower_bound_motion_s(path: Path, config: PlannerConfig) -> float:
         start = i
     return total
 
-
-def board_after(fen: str, move_uci: str) -> str:
-    """FEN after the move (for callers that chain plans)."""
-    board = chess.Board(fen)
-    board.push_uci(move_uci)
-    return board.fen()
