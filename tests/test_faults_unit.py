@@ -10,10 +10,11 @@ import pytest
 
 from schemas.messages import PlanRequest, ReadBoardReply
 from services.common import geometry as g
+from services.common.refusal import Refused
 from services.conductor.loop import misplaced_piece
 from services.planner.config import PlannerConfig
 from services.planner.core import plan_move
-from services.sim.world import SimError, World
+from services.sim.world import World
 from services.vision.core import VisionCore
 
 
@@ -29,7 +30,7 @@ def test_nudge_place_between_and_drop(vision: VisionCore) -> None:
     world.nudge("whiteknight1", 0.0, 0.007)
     pose = world.piece_pose("whiteknight1")
     assert (pose.x_m, pose.y_m) == pytest.approx((x, y + 0.007), abs=1e-4)
-    with pytest.raises(SimError) as info:
+    with pytest.raises(Refused) as info:
         world.nudge("whiteknight1", 0.2, 0.0)
     assert info.value.code == "bad_fault"
     # The hand's next teleport of the pawn puts it on the d3/d4 line instead of d4.

@@ -359,8 +359,8 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
     (clearance above and beside every standing piece, the resting arm, the board), with its
     margins less that tolerance, must still pass on the straight chords the paper robot
     drives, for every kind of move."""
+    from services.common.refusal import Refused
     from services.planner import examples, safety
-    from services.planner.errors import PlanError
 
     config = dataclasses.replace(
         examples.CONFIG, clearance_m=examples.CONFIG.clearance_m - TOLERANCE_M,
@@ -375,7 +375,7 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
     # The check bites: chords ten times as loose pass a castling's magnet over its king.
     castle = examples.planned("castle_w_king")
     loose = _chord_samples(castle, subsample(castle.trajectory, tolerance_m=10 * TOLERANCE_M))
-    with pytest.raises(PlanError, match="vs king on g1") as err:
+    with pytest.raises(Refused, match="vs king on g1") as err:
         safety.check_clearance(loose, castle.segments, castle.path.obstacle_sets, config)
     assert err.value.code == "clearance"
 

@@ -7,9 +7,9 @@ import pytest
 from schemas.messages import PlanRequest
 from services.common import geometry
 from services.common.physical_moves import space_xy
+from services.common.refusal import Refused
 from services.planner.actions import carry_height_m, parse_position, plan_actions
 from services.planner.core import plan_move
-from services.planner.errors import PlanError
 from services.planner.examples import CASES, CONFIG
 
 
@@ -78,6 +78,6 @@ def test_carry_height_follows_the_tallest_piece() -> None:
                  reserve_piece="whitequeen2"), "tray_full"),
 ])
 def test_refusals_carry_a_code(request_: PlanRequest, code: str) -> None:
-    with pytest.raises(PlanError) as info:
+    with pytest.raises(Refused) as info:
         plan_move(request_, CONFIG)
     assert info.value.code == code

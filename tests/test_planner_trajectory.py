@@ -11,9 +11,9 @@ from schemas.messages import ArmTrajectory, PlanRequest
 from services.common import geometry
 from services.common.kinematics import Joints, forward
 from services.common.physical_moves import space_xy
+from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.core import build_plan, lower_bound_motion_s, plan_move
-from services.planner.errors import PlanError
 from services.planner.examples import CASES, CONFIG, planned
 from services.planner.trajectory import finite_differences
 
@@ -98,7 +98,7 @@ def test_clearance_refuses_a_too_low_carry_height() -> None:
     standing = standing_pieces(board, "w", 0)
     build_plan(acts, "w", standing, CONFIG)  # as planned: fine
     low = [dataclasses.replace(a, carry_height_m=a.carry_height_m - 0.03) for a in acts]
-    with pytest.raises(PlanError) as info:
+    with pytest.raises(Refused) as info:
         build_plan(low, "w", standing, CONFIG)
     assert info.value.code == "clearance"
 
@@ -119,7 +119,7 @@ def test_unreachable_point_is_refused() -> None:
     acts = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=CONFIG)
     high = [dataclasses.replace(a, carry_height_m=0.3) for a in acts]
     point_to_point = dataclasses.replace(CONFIG, blend_fractions=())
-    with pytest.raises(PlanError) as info:
+    with pytest.raises(Refused) as info:
         build_plan(high, "w", standing_pieces(board, "w", 0), point_to_point)
     assert info.value.code == "unreachable"
     # Blending may carry lower than the carry height where nothing is crossed (e2e4 crosses

@@ -38,15 +38,15 @@ from schemas.messages import (
 )
 from services.common import bus
 from services.common import geometry as g
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
-from services.gateway.hardware import RobotRefused, UdpChannel, UdpRobot
+from services.gateway.hardware import UdpChannel, UdpRobot
 from services.gateway.reliability import Link
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import MotionLimits, PlannerConfig
 from services.planner.core import build_plan, plan_move
-from services.planner.errors import PlanError
 from services.sim import motion
-from services.sim.world import SimError, World
+from services.sim.world import World
 from tests.conftest import ServiceStarter, free_udp_port
 
 CONFIG = PlannerConfig()
@@ -61,12 +61,12 @@ def _e2e4_actions() -> tuple[list, list]:  # type: ignore[type-arg]
 def test_planner_refuses_below_board_and_too_fast_plans() -> None:
     acts, standing = _e2e4_actions()
     low = [dataclasses.replace(a, grip_height_m=-0.01) for a in acts]
-    with pytest.raises(PlanError) as info:
+    with pytest.raises(Refused) as info:
         build_plan(low, "w", standing, CONFIG)
     assert info.value.code == "unreachable" and "below the board" in info.value.message
     fast = dataclasses.replace(CONFIG, velocity_retries=0, free=MotionLimits(
         max_velocity_m_s=5.0, max_acceleration_m_s2=100.0, max_jerk_m_s3=5000.0))
-    with pytest.raises(PlanError) as info:
+    with pytest.raises(Refused) as info:
         build_plan(acts, "w", standing, fast)
     assert info.value.code == "joint_velocity" and "joint speed limit" in info.value.message
 
@@ -89,7 +89,7 @@ def test_planner_repositions_pick_where_measured_and_refuse_off_the_board() -> N
     bad = [(Reposition(square="e1", x_m=0.6, y_m=0.0), "outside_workspace"),
            (Reposition(square="e4", x_m=0.0, y_m=0.0), "bad_reposition")]
     for fix, code in bad:
-        with pytest.raises(PlanError) as info:
+        with pytest.raises(Refused) as info:
             plan_move(PlanRequest(fen=chess.STARTING_FEN, move_uci="", discard_slot=0,
                                   repositions=(fix,)), CONFIG)
         assert info.value.code == code
@@ -102,7 +102,7 @@ def test_watchdog_stops_a_jammed_arm_where_it_is() -> None:
     traj = motion.pick_place_trajectory("w", spec.rest_xyz_m, g.square_center("e2"),
                                         g.PIECES["pawn"].height_m, g.square_center("e4"))
     world.jam("w")
-    with pytest.raises(SimError) as info:
+    with pytest.raises(Refused) as info:
         world.run_trajectory(traj)
     assert info.value.code == "stalled" and "shoulder" in info.value.message
     assert not world.busy("w") and world.magnet_on("w") is False
@@ -165,7 +165,7 @@ def test_refusals_and_watchdog_on_the_bus_over_udp_and_behind_the_hardware_gatew
             channel = UdpChannel(address, ("127.0.0.1", 0))
             robot = UdpRobot(Link(channel.send, channel.receive, time.monotonic,
                                   first_seq=100), move_deadline_s=60.0)
-            with pytest.raises(RobotRefused) as refused:
+            with pytest.raises(Refused) as refused:
                 robot.move("w", (0.05, -0.05, 0.15))
             assert refused.value.code == "stalled"
             channel.close()
@@ -188,7 +188,7 @@ def test_hardware_gateway_reports_a_silent_robot_as_robot_timeout() -> None:
     try:
         robot = UdpRobot(Link(channel.send, channel.receive, time.monotonic, first_seq=1,
                               resend_s=0.1), move_deadline_s=0.5)
-        with pytest.raises(RobotRefused) as refused:
+        with pytest.raises(Refused) as refused:
             robot.move("w", (0.0, -0.1, 0.15))
         assert refused.value.code == "robot_timeout"
     finally:

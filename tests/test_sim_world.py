@@ -11,9 +11,10 @@ import pytest
 
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.refusal import Refused
 from services.sim import model as sim_model
 from services.sim import motion
-from services.sim.world import SimConfig, SimError, World
+from services.sim.world import SimConfig, World
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
@@ -147,7 +148,7 @@ def test_teleport_refusals_change_nothing(world: World) -> None:
     for piece, space, code in [("whitepawn9", "e4", "unknown_piece"),
                                ("whitepawn5", "i9", "unknown_space"),
                                ("whitepawn5", "e7", "occupied")]:
-        with pytest.raises(SimError) as err:
+        with pytest.raises(Refused) as err:
             world.teleport(piece, space)
         assert err.value.code == code
     assert np.array_equal(qpos, world.data.qpos)
@@ -158,10 +159,10 @@ def test_reset_uses_reserve_and_faults_when_exhausted(world: World) -> None:
     queens = sorted(placed[sq] for sq in ("a8", "b8", "c8", "d8"))
     assert queens == ["whitequeen1", "whitequeen2", "whitequeen3", "whitequeen4"]
     assert world.board()["h1"] == "whiteking1"
-    with pytest.raises(SimError) as err:
+    with pytest.raises(Refused) as err:
         world.reset("QQQQQQ2/8/8/8/8/8/8/k6K w - - 0 1")
     assert err.value.code == "reserve_exhausted" and "6 white queen" in err.value.message
-    with pytest.raises(SimError) as err:
+    with pytest.raises(Refused) as err:
         world.reset("8/8/8/8/8/8/8/PPPPPPPPP w - - 0 1")
     assert err.value.code == "invalid_fen"
 

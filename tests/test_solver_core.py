@@ -11,7 +11,8 @@ import pytest
 
 from schemas.messages import BestMoveRequest
 from services.common.chess_moves import anatomy
-from services.solver.core import Solver, SolverConfig, SolverError, find_engine
+from services.common.refusal import Refused
+from services.solver.core import Solver, SolverConfig, find_engine
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def test_engine_reply_carries_the_anatomy(solver: Solver) -> None:
     ("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1", "game_over"),           # checkmate
 ])
 def test_bad_positions_are_refused_by_name(solver: Solver, fen: str, code: str) -> None:
-    with pytest.raises(SolverError) as info:
+    with pytest.raises(Refused) as info:
         solver.best_move(BestMoveRequest(fen=fen, movetime_s=0.05))
     assert info.value.code == code
     assert fen in info.value.message
@@ -80,7 +81,7 @@ def test_bad_limits_and_strength_are_refused(solver: Solver) -> None:
                           (BestMoveRequest(fen=start, depth=0), "bad_limit"),
                           (BestMoveRequest(fen=start, skill_level=21), "bad_strength"),
                           (BestMoveRequest(fen=start, elo=100), "bad_strength")):
-        with pytest.raises(SolverError) as info:
+        with pytest.raises(Refused) as info:
             solver.best_move(request)
         assert info.value.code == code
 
@@ -107,7 +108,7 @@ def test_killed_and_hung_engines_are_restarted(solver: Solver) -> None:
 
 
 def test_a_missing_engine_is_a_clear_error() -> None:
-    with pytest.raises(SolverError, match="not an executable"):
+    with pytest.raises(Refused, match="not an executable"):
         find_engine("/nonexistent/stockfish")
 
 

@@ -13,7 +13,8 @@ from schemas.keys import Routes
 from schemas.messages import BestMoveReply, BestMoveRequest
 from services.common import bus
 from services.common.bus import BusOptions
-from services.solver.core import Solver, SolverConfig, SolverError, find_engine, strength_options
+from services.common.refusal import Refused
+from services.solver.core import Solver, SolverConfig, find_engine, strength_options
 from tests.conftest import ServiceStarter
 
 # Black can repeat the position a third time (Ng8) in a lost game: a draw, if the engine sees
@@ -47,13 +48,13 @@ def test_toga_skill_is_emulated_seeded_and_its_missing_options_are_never_set(
     assert len({r.move.uci for r in first}) > 1
     full = toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=4))
     assert not full.skill_emulated
-    with pytest.raises(SolverError, match=r"Toga II 3\.0 has no UCI_Elo option"):
+    with pytest.raises(Refused, match=r"Toga II 3\.0 has no UCI_Elo option"):
         toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=4, elo=1500))
 
 
 def test_an_engine_that_cannot_be_weakened_is_refused_in_one_line() -> None:
     request = BestMoveRequest(fen=chess.STARTING_FEN, skill_level=3)
-    with pytest.raises(SolverError, match="engine X has neither a Skill Level nor a MultiPV"):
+    with pytest.raises(Refused, match="engine X has neither a Skill Level nor a MultiPV"):
         strength_options(request, {"Hash": object()}, "X")
     assert strength_options(request, {"Skill Level": object()}, "X") == {"Skill Level": 3}
 
@@ -70,10 +71,10 @@ def test_the_engine_sees_the_repetition_in_the_game_history(engine: str) -> None
 
 
 def test_a_history_that_does_not_lead_to_the_fen_is_refused(toga: Solver) -> None:
-    with pytest.raises(SolverError, match=r"moves_uci\[1\] 'e2e4' is not legal"):
+    with pytest.raises(Refused, match=r"moves_uci\[1\] 'e2e4' is not legal"):
         toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN,
                                        moves_uci=("e2e4", "e2e4")))
-    with pytest.raises(SolverError, match="lead to"):
+    with pytest.raises(Refused, match="lead to"):
         toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN,
                                        moves_uci=("e2e4",)))
 

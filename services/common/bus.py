@@ -27,6 +27,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import Message, MessageError, parse_wire
 from schemas.messages import ErrorReply
+from services.common.refusal import Refused
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 log = logging.getLogger("chessbot.bus")
@@ -43,15 +44,6 @@ class BusError(RuntimeError):
         """`no_reply`, `timeout`, `bad_reply`, or the remote ErrorReply's code."""
         self.reply = reply
         """The remote ErrorReply, when there was one."""
-
-
-class RequestRefused(Exception):
-    """Raised by a handler to refuse a request; becomes an ErrorReply with this code and text."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 @dataclass(frozen=True)
@@ -314,7 +306,7 @@ class Service:
             reply = pending.handler(request_msg)
         except MessageError as exc:
             reply = ErrorReply(code="bad_request", message=str(exc), service=self.name)
-        except RequestRefused as exc:
+        except Refused as exc:
             reply = ErrorReply(code=exc.code, message=exc.message, service=self.name)
         except Exception as exc:
             log.exception("%s: handler for %s failed", self.name, pending.key)

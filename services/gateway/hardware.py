@@ -52,6 +52,7 @@ from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
+from services.common.refusal import Refused
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink, short
@@ -104,15 +105,6 @@ class UdpChannel:
         self.sock.close()
 
 
-class RobotRefused(Exception):
-    """The robot answered `err`, or did not answer; `code` as in the reply."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
-
-
 @dataclass
 class _ArmPose:
     xyz: tuple[float, float, float] | None = None
@@ -120,7 +112,7 @@ class _ArmPose:
 
 
 class UdpRobot:
-    """The robot behind a link, command by command; raises RobotRefused naming the command
+    """The robot behind a link, command by command; raises Refused naming the command
     and the reply."""
 
     def __init__(self, link: Link | PaperLink, *, move_deadline_s: float = MOVE_DEADLINE_S,
@@ -153,15 +145,15 @@ class UdpRobot:
                                                 else self.command_deadline_s),
                 resend_s=self.move_resend_s if move else None)
         except LinkTimeout as exc:
-            raise RobotRefused("robot_timeout", f"robot: {exc}") from None
+            raise Refused("robot_timeout", f"robot: {exc}") from None
         if self.link.stats.commands % SPLIT_EVERY == 0:
             log.info("link: %s", self.link.stats.split())
         if reply.kind == "err":
             if reply.code == "tag_refused":
-                raise RobotRefused("tag_refused", f"robot refused {brief!r} with "
+                raise Refused("tag_refused", f"robot refused {brief!r} with "
                                    f"'err,{reply.code}': it speaks only the paper dialect; "
                                    "drive it with ?dialect=paper")
-            raise RobotRefused(reply.code or "robot_error", f"robot refused {brief!r}: "
+            raise Refused(reply.code or "robot_error", f"robot refused {brief!r}: "
                                f"'err,{reply.body.decode('ascii', 'replace')}'")
         return reply
 
@@ -171,7 +163,7 @@ class UdpRobot:
     def image(self) -> bytes:
         reply = self._do(proto.GetImage())
         if reply.kind != "image":
-            raise RobotRefused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
+            raise Refused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
                                "image")
         return reply.body
 
@@ -195,7 +187,7 @@ class UdpRobot:
         for chunk in parts:
             try:
                 self._expect_ok(self._do(chunk), "s")
-            except RobotRefused as exc:
+            except Refused as exc:
                 if exc.code == "unknown_command" and chunk.index == 0:
                     log.warning("the robot does not know timed plans (%s); sending Table 3 "
                                 "moves from now on", exc.message)
@@ -213,19 +205,19 @@ class UdpRobot:
     @staticmethod
     def _expect_ok(reply: proto.Reply, what: str) -> None:
         if reply.kind != "ok":
-            raise RobotRefused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
+            raise Refused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
                                "not ok")
 
 
 def check_reachable(arm: str, xyz: tuple[float, float, float]) -> None:
-    """RequestRefused `below_board` / `unreachable`, the codes the sim uses."""
+    """Refused `below_board` / `unreachable`, the codes the sim uses."""
     if xyz[2] < 0:
-        raise bus.RequestRefused("below_board",
+        raise Refused("below_board",
                                  f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
     try:
         kin.inverse(g.ARMS[arm], *xyz)
     except kin.Unreachable as exc:
-        raise bus.RequestRefused("unreachable", str(exc)) from None
+        raise Refused("unreachable", str(exc)) from None
 
 
 class HardwareAdapter:
@@ -269,17 +261,17 @@ class HardwareAdapter:
         def handle(msg: Any) -> Message:
             try:
                 return handler(msg)
-            except RobotRefused as exc:
+            except Refused as exc:
                 log.error("%s", exc.message)
                 recording.set_sim_time(self.stamp_s)
                 recording.note("gateway-hardware", f"robot refused: {exc.message} ({exc.code})",
                                level="WARN")
-                raise bus.RequestRefused(exc.code, exc.message) from None
+                raise Refused(exc.code, exc.message) from None
             except OSError as exc:
                 log.error("UDP link to the robot failed: %s; the gateway stops", exc)
                 if self.on_fatal is not None:
                     self.on_fatal(exc)
-                raise bus.RequestRefused("link_failed", f"UDP link to the robot failed: "
+                raise Refused("link_failed", f"UDP link to the robot failed: "
                                          f"{exc}") from None
         return handle
 
@@ -303,7 +295,7 @@ class HardwareAdapter:
     def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
         def handle(msg: Any) -> Message:
             if getattr(msg, "arm", None) != arm:
-                raise bus.RequestRefused("arm_mismatch", f"message for arm "
+                raise Refused("arm_mismatch", f"message for arm "
                                          f"{getattr(msg, 'arm', None)!r} sent to arm {arm}'s key")
             return handler(arm, msg)
         return handle
@@ -325,10 +317,10 @@ class HardwareAdapter:
         try:
             piece = g.canonical_piece(msg.piece)
         except ValueError as exc:
-            raise bus.RequestRefused("unknown_piece", str(exc)) from None
+            raise Refused("unknown_piece", str(exc)) from None
         spaces = ("off",) if self.robot.dialect == "paper" else ("off", "reserve")
         if msg.space not in spaces and not g.is_square(msg.space):
-            raise bus.RequestRefused("unknown_space", f"unknown space {msg.space!r}: want "
+            raise Refused("unknown_space", f"unknown space {msg.space!r}: want "
                                      f"a1..h8 or {' or '.join(spaces)}")
         self.robot.teleport(piece, msg.space)
         return OkReply(detail=f"{piece} -> {msg.space}", stamp_s=self.stamp_s)
@@ -339,9 +331,9 @@ class HardwareAdapter:
         try:
             plan = reset_teleports(msg.fen, reserve_home=self.robot.dialect == "tagged")
         except PieceSetError as exc:
-            raise bus.RequestRefused("reserve_exhausted", str(exc)) from None
+            raise Refused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
-            raise bus.RequestRefused("invalid_fen", str(exc)) from None
+            raise Refused("invalid_fen", str(exc)) from None
         for arm, spec in g.ARMS.items():
             self.robot.magnet(arm, False)
             self.robot.move(arm, spec.rest_xyz_m)
@@ -357,7 +349,7 @@ class HardwareAdapter:
         send the `a`/`m` stream one by one."""
         assert isinstance(msg, ArmTrajectory)
         if not msg.points:
-            raise bus.RequestRefused("bad_trajectory", "trajectory has no points")
+            raise Refused("bad_trajectory", "trajectory has no points")
         if self.robot.plans_ok:
             for p in msg.points:
                 check_reachable(arm, (p.x_m, p.y_m, p.z_m))

@@ -19,8 +19,8 @@ from schemas.messages import MoveAnatomy, PickPlaceAction, PieceType
 from services.common import geometry
 from services.common.chess_moves import PIECE_TYPE_NAMES, anatomy
 from services.common.physical_moves import carries, reserve_space, tray_space
+from services.common.refusal import Refused
 from services.planner.config import PlannerConfig
-from services.planner.errors import PlanError
 
 UNKNOWN_TRAY_PIECE: PieceType = "queen"
 """Stand-in for a tray slot that is taken by a piece we cannot name: the tallest and widest
@@ -52,22 +52,22 @@ class Standing:
 
 
 def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, MoveAnatomy]:
-    """The board, the move and its anatomy; PlanError invalid_fen / illegal_move otherwise."""
+    """The board, the move and its anatomy; Refused invalid_fen / illegal_move otherwise."""
     try:
         board = chess.Board(fen)
     except ValueError as exc:
-        raise PlanError("invalid_fen", f"bad FEN {fen!r}: {exc}") from None
+        raise Refused("invalid_fen", f"bad FEN {fen!r}: {exc}") from None
     status = board.status()
     if status != chess.STATUS_VALID:
-        raise PlanError("invalid_fen", f"FEN {fen!r} is not a valid position ({status!r})")
+        raise Refused("invalid_fen", f"FEN {fen!r} is not a valid position ({status!r})")
     try:
         move = chess.Move.from_uci(move_uci)
     except ValueError:
-        raise PlanError("illegal_move", f"{move_uci!r} is not a UCI move") from None
+        raise Refused("illegal_move", f"{move_uci!r} is not a UCI move") from None
     try:
         facts = anatomy(board, move)
     except ValueError as exc:
-        raise PlanError("illegal_move", str(exc)) from None
+        raise Refused("illegal_move", str(exc)) from None
     return board, move, facts
 
 
@@ -100,17 +100,17 @@ def carry_height_m(board: chess.Board, carried: PieceType, config: PlannerConfig
 
 def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
     if reserve_piece is None:
-        raise PlanError("bad_reserve", f"{facts.uci} promotes: the request names no "
+        raise Refused("bad_reserve", f"{facts.uci} promotes: the request names no "
                         "reserve_piece to fetch")
     try:
         full = geometry.canonical_piece(reserve_piece)
     except ValueError as exc:
-        raise PlanError("bad_reserve", str(exc)) from None
+        raise Refused("bad_reserve", str(exc)) from None
     if full not in geometry.RESERVE_PIECES:
-        raise PlanError("bad_reserve", f"{reserve_piece!r} is not a reserve piece")
+        raise Refused("bad_reserve", f"{reserve_piece!r} is not a reserve piece")
     color, kind = geometry.RESERVE_PIECES[full]
     if color != facts.color or kind != facts.promotion:
-        raise PlanError("bad_reserve", f"{facts.uci} promotes to a {facts.color} "
+        raise Refused("bad_reserve", f"{facts.uci} promotes to a {facts.color} "
                         f"{facts.promotion}, but {full} is a {color} {kind}")
     return full
 
@@ -120,7 +120,7 @@ def plan_actions(board: chess.Board, facts: MoveAnatomy, *, discard_slot: int,
     """Ordered pick/place actions for the move described by `facts` in `board`."""
     slots_needed = int(facts.captured_piece is not None) + int(facts.promotion is not None)
     if slots_needed and not 0 <= discard_slot <= geometry.TRAY_SLOTS - slots_needed:
-        raise PlanError("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
+        raise Refused("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
                         f"{discard_slot}, the tray has 0..{geometry.TRAY_SLOTS - 1}")
     reserve = _check_reserve(facts, reserve_piece) if facts.promotion else None
     arm = geometry.arm_of(facts.color)

@@ -17,10 +17,10 @@ import rerun as rr
 from schemas.keys import Routes
 from schemas.messages import PlanReply, PlanRequest
 from services.common import recording
-from services.common.bus import BusOptions, RequestRefused, Service
+from services.common.bus import BusOptions, Service
+from services.common.refusal import Refused
 from services.planner.config import PlannerConfig
 from services.planner.core import Plan, plan_move
-from services.planner.errors import PlanError
 
 SERVICE_NAME = "planner"
 PATH_STEP = 10
@@ -29,11 +29,8 @@ log = logging.getLogger("chessbot.planner")
 
 
 def plan_reply(request: PlanRequest, config: PlannerConfig) -> tuple[PlanReply, Plan]:
-    """The core's answer as a message; PlanError becomes RequestRefused with its code."""
-    try:
-        plan, ms = plan_move(request, config)
-    except PlanError as exc:
-        raise RequestRefused(exc.code, exc.message) from None
+    """The core's answer as a message (the core's Refused reaches the bus as it is)."""
+    plan, ms = plan_move(request, config)
     return PlanReply(actions=plan.actions, trajectory=plan.trajectory, plan_ms=ms), plan
 
 
@@ -72,7 +69,7 @@ class PlannerService:
         """One plan request."""
         try:
             reply, plan = plan_reply(request, self.config)
-        except RequestRefused as exc:
+        except Refused as exc:
             log.info("refused %s in %s: %s (%s)", request.move_uci, request.fen, exc.message,
                      exc.code)
             recording.set_sim_time(request.stamp_s)

@@ -6,6 +6,10 @@ down to its top (stop, magnet on) -> up to carry height -> across -> down (stop,
 returns to rest. "Above" points are at the action's carry height. A straight line whose xy
 passes closer than `min_base_distance_m` to the shoulder axis (IK fails or the joints spin
 too fast there: the SCARA folds up) is bent through a via point at `via_base_distance_m`.
+
+Refusal codes (Refused): invalid_fen, illegal_move, bad_reserve, tray_full, unreachable,
+joint_velocity, clearance, other_arm, trajectory; repositions: bad_request, bad_reposition,
+outside_workspace.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from schemas.messages import (
 from services.common import geometry
 from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
 from services.common.physical_moves import space_xy
+from services.common.refusal import Refused
 from services.planner import safety
 from services.planner.actions import (
     Standing,
@@ -38,7 +43,6 @@ from services.planner.actions import (
     standing_pieces,
 )
 from services.planner.config import MotionLimits, PlannerConfig
-from services.planner.errors import PlanError
 from services.planner.trajectory import (
     Leg,
     Samples,
@@ -288,7 +292,7 @@ def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
 
 def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
                config: PlannerConfig) -> Plan:
-    """Time, sample and check the actions' path; PlanError names the first failed check.
+    """Time, sample and check the actions' path; Refused names the first failed check.
 
     Joint speeds above the ArmSpec limits re-time the offending segments with lower limits
     (config.velocity_retry_factor, at most config.velocity_retries times) before refusing.
@@ -307,7 +311,7 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
             break
         if attempt == config.velocity_retries:
             worst = max(too_fast, key=lambda i: too_fast[i])
-            raise PlanError("joint_velocity", f"segment {worst} ({segments[worst].start.kind} "
+            raise Refused("joint_velocity", f"segment {worst} ({segments[worst].start.kind} "
                             f"-> {segments[worst].end.kind}) still needs "
                             f"{too_fast[worst]:.2f}x the joint speed limit after "
                             f"{attempt} slow-downs")
@@ -317,10 +321,10 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
     safety.check_joint_limits(spec, samples)
     excess = safety.cartesian_limit_excess(samples, segments)
     if excess is not None:
-        raise PlanError("trajectory", f"sampled trajectory exceeds a Cartesian limit: {excess}")
+        raise Refused("trajectory", f"sampled trajectory exceeds a Cartesian limit: {excess}")
     try:
         safety.check_clearance(samples, segments, path.obstacle_sets, config)
-    except PlanError:
+    except Refused:
         if not config.blend_fractions:
             raise
         # Blends were checked stretch by stretch; should the whole plan still come too
@@ -345,7 +349,7 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
         plan = build_plan(fixes, by, standing_pieces(board, by, request.discard_slot), config)
         return plan, (clock() - started) * 1000.0
     if request.repositions:
-        raise PlanError("bad_request", "repositions go in a request of their own (with an "
+        raise Refused("bad_request", "repositions go in a request of their own (with an "
                         "empty move_uci)")
     board, _, facts = parse_position(request.fen, request.move_uci)
     arm: ArmId = geometry.arm_of(facts.color)
@@ -359,25 +363,25 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
 def reposition_actions(request: PlanRequest, config: PlannerConfig
                        ) -> tuple[chess.Board, ArmId, list[PickPlaceAction]]:
     """A repositions-only request as actions: each picks its piece where it was measured and
-    puts it on its square's centre. PlanError names a bad square or a point off the board."""
+    puts it on its square's centre. Refused names a bad square or a point off the board."""
     try:
         board = chess.Board(request.fen)
     except ValueError as exc:
-        raise PlanError("invalid_fen", f"bad FEN {request.fen!r}: {exc}") from None
+        raise Refused("invalid_fen", f"bad FEN {request.fen!r}: {exc}") from None
     if not request.repositions:
-        raise PlanError("bad_request", "no move_uci and no repositions: nothing to plan")
+        raise Refused("bad_request", "no move_uci and no repositions: nothing to plan")
     arm: ArmId = request.arm or geometry.arm_of(color_name(board.turn))
     half = geometry.HALF_BOARD_M
     actions: list[PickPlaceAction] = []
     for r in request.repositions:
         if not geometry.is_square(r.square):
-            raise PlanError("bad_reposition", f"reposition to {r.square!r}: not a square")
+            raise Refused("bad_reposition", f"reposition to {r.square!r}: not a square")
         piece = board.piece_at(chess.parse_square(r.square))
         if piece is None:
-            raise PlanError("bad_reposition", f"reposition to {r.square}: the position has "
+            raise Refused("bad_reposition", f"reposition to {r.square}: the position has "
                             "no piece there")
         if not (abs(r.x_m) < half and abs(r.y_m) < half):
-            raise PlanError("outside_workspace", f"reposition of the piece of {r.square}: "
+            raise Refused("outside_workspace", f"reposition of the piece of {r.square}: "
                             f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares")
         kind = PIECE_TYPE_NAMES[piece.piece_type]
         color = color_name(piece.color)

@@ -1,4 +1,4 @@
-"""Safety checks on a sampled plan, as pure functions that raise PlanError with the reason.
+"""Safety checks on a sampled plan, as pure functions that raise Refused with the reason.
 
 Obstacles are vertical cylinders: every piece standing still (board squares from the FEN, the
 moving arm's taken tray slots as queen-sized stand-ins, every reserve slot). The carried piece
@@ -22,9 +22,9 @@ import numpy as np
 from services.common import geometry
 from services.common.geometry import ArmSpec
 from services.common.kinematics import elbow_xy, inverse
+from services.common.refusal import Refused
 from services.planner.actions import Standing
 from services.planner.config import MotionLimits, PlannerConfig
-from services.planner.errors import PlanError
 from services.planner.trajectory import FloatArray, Samples, Segment, finite_differences
 
 _EPS = 1e-6
@@ -34,7 +34,7 @@ def check_above_board(samples: Samples) -> None:
     """Every sample at or above the board surface."""
     low = int(np.argmin(samples.xyz_m[:, 2]))
     if samples.xyz_m[low, 2] < -_EPS:
-        raise PlanError("unreachable", f"t={samples.t_s[low]:.3f} s: tip z "
+        raise Refused("unreachable", f"t={samples.t_s[low]:.3f} s: tip z "
                         f"{samples.xyz_m[low, 2]:.4f} m is below the board surface")
 
 
@@ -47,7 +47,7 @@ def check_joint_limits(spec: ArmSpec, samples: Samples) -> None:
         bad = np.nonzero((values < lo - _EPS) | (values > hi + _EPS))[0]
         if bad.size:
             i = int(bad[0])
-            raise PlanError("unreachable", f"t={samples.t_s[i]:.3f} s: {name} "
+            raise Refused("unreachable", f"t={samples.t_s[i]:.3f} s: {name} "
                             f"{values[i]:.4f} outside [{lo}, {hi}]")
 
 
@@ -142,7 +142,7 @@ def check_clearance(samples: Samples, segments: Sequence[Segment],
     a standing piece."""
     gap_v, gap_h, i, what = clearance_m(samples, segments, obstacle_sets, config)
     if i >= 0 and gap_v < config.clearance_m - _EPS and gap_h < config.lateral_clearance_m - _EPS:
-        raise PlanError("clearance", f"t={samples.t_s[i]:.3f} s: {what}: {gap_v * 1000:.1f} mm "
+        raise Refused("clearance", f"t={samples.t_s[i]:.3f} s: {what}: {gap_v * 1000:.1f} mm "
                         f"above its top (margin {config.clearance_m * 1000:.0f} mm) and "
                         f"{gap_h * 1000:.1f} mm beside it (margin "
                         f"{config.lateral_clearance_m * 1000:.0f} mm)")
@@ -211,6 +211,6 @@ def check_other_arm(spec: ArmSpec, other: ArmSpec, samples: Samples,
     """Refuse (`other_arm`) when the moving arm comes within the margin of the resting one."""
     d, i = other_arm_distance_m(spec, other, samples)
     if d < config.other_arm_margin_m:
-        raise PlanError("other_arm", f"t={samples.t_s[i]:.3f} s: arm {spec.arm} comes "
+        raise Refused("other_arm", f"t={samples.t_s[i]:.3f} s: arm {spec.arm} comes "
                         f"{d * 1000:.0f} mm from arm {other.arm} at rest "
                         f"(margin {config.other_arm_margin_m * 1000:.0f} mm)")

@@ -37,8 +37,8 @@ import ruckig
 
 from services.common.geometry import ArmSpec
 from services.common.kinematics import Unreachable, inverse_many, reachable
+from services.common.refusal import Refused
 from services.planner.config import MotionLimits, PlannerConfig
-from services.planner.errors import PlanError
 
 Vec3 = tuple[float, float, float]
 FloatArray = npt.NDArray[np.float64]
@@ -134,7 +134,7 @@ def _unit(v: Sequence[float]) -> Vec3:
 def ruckig_segment(start: Vec3, end: Vec3, limits: MotionLimits, *,
                    start_velocity: Vec3 = (0.0, 0.0, 0.0),
                    end_velocity: Vec3 = (0.0, 0.0, 0.0)) -> ruckig.Trajectory:
-    """One phase-synchronized Cartesian segment; PlanError `trajectory` if ruckig fails."""
+    """One phase-synchronized Cartesian segment; Refused `trajectory` if ruckig fails."""
     inp = ruckig.InputParameter(3)
     inp.current_position = list(start)
     inp.current_velocity = list(start_velocity)
@@ -149,7 +149,7 @@ def ruckig_segment(start: Vec3, end: Vec3, limits: MotionLimits, *,
     traj = ruckig.Trajectory(3)
     result = ruckig.Ruckig(3).calculate(inp, traj)
     if result not in _OK:
-        raise PlanError("trajectory", f"ruckig could not time {start} -> {end}: {result}")
+        raise Refused("trajectory", f"ruckig could not time {start} -> {end}: {result}")
     return traj
 
 
@@ -221,7 +221,7 @@ def _rest_to_rest(start: Sequence[float], end: Sequence[float], limits: MotionLi
     traj = ruckig.Trajectory(dofs)
     result = ruckig.Ruckig(dofs).calculate(inp, traj)
     if result not in _OK:
-        raise PlanError("trajectory", f"ruckig could not time {start} -> {end}: {result}")
+        raise Refused("trajectory", f"ruckig could not time {start} -> {end}: {result}")
     return traj
 
 
@@ -293,7 +293,7 @@ class Blend:
         try:
             up = _rest_to_rest([start], [top], limits, end_acceleration=turn)
             down = _rest_to_rest([top], [end], limits, start_acceleration=turn)
-        except PlanError:
+        except Refused:
             return
         across_start = _time_at_fraction(up, start, top, f_up)
         across_end = across_start + self.across.duration
@@ -431,7 +431,7 @@ def positions(segments: Sequence[Segment], times: FloatArray,
 
 def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) -> Samples:
     """Sample at config.sample_period_s from 0 to the end (the last sample holds the end
-    point) and run IK on every sample; PlanError `unreachable` names the first failure."""
+    point) and run IK on every sample; Refused `unreachable` names the first failure."""
     dt = config.sample_period_s
     total = total_duration_s(segments)
     count = math.ceil(total / dt - 1e-9) + 1
@@ -443,7 +443,7 @@ def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) ->
         joints = inverse_many(spec, xyz)
     except Unreachable as exc:
         bad = next(i for i in range(count) if not reachable(spec, *(float(c) for c in xyz[i])))
-        raise PlanError("unreachable", f"t={t_all[bad]:.3f} s: {exc}") from None
+        raise Refused("unreachable", f"t={t_all[bad]:.3f} s: {exc}") from None
     events: list[tuple[float, bool]] = []
     for seg in segments:
         if seg.end.magnet_on is not None:

@@ -57,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s sim %(levelname)s %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.common.refusal import Refused
     from services.sim.adapter import SimAdapter
-    from services.sim.world import SimConfig, SimError, World
+    from services.sim.world import SimConfig, World
 
     cam = CameraConfig(
         width_px=args.camera_width, height_px=args.camera_height, rgb=args.rgb,
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     world = World(SimConfig(camera=cam, seed=args.seed))
     try:
         world.reset(args.start_fen)
-    except SimError as exc:
+    except Refused as exc:
         print(f"sim: --start-fen: {exc.message}", file=sys.stderr)
         return 2
     rerun_on = recording.init_recording("sim")

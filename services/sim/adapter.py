@@ -42,9 +42,10 @@ from schemas.messages import (
 from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.refusal import Refused
 from services.sim import model as sim_model
 from services.sim import motion
-from services.sim.world import SimError, World
+from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
 
@@ -60,9 +61,9 @@ MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
 
 
-def _refuse(exc: SimError) -> bus.RequestRefused:
+def _refuse(exc: Refused) -> Refused:
     recording.note("sim", f"refused: {exc.message} ({exc.code})", level="WARN")
-    return bus.RequestRefused(exc.code, exc.message)
+    return Refused(exc.code, exc.message)
 
 
 class SimAdapter:
@@ -108,7 +109,7 @@ class SimAdapter:
     def _for_arm(arm: str, handler: Callable[[str, Any], Any]) -> Callable[[Any], Any]:
         def handle(msg: Any) -> Any:
             if msg.arm != arm:
-                raise bus.RequestRefused("arm_mismatch",
+                raise Refused("arm_mismatch",
                                          f"message for arm {msg.arm!r} sent to arm {arm}'s key")
             return handler(arm, msg)
         return handle
@@ -133,7 +134,7 @@ class SimAdapter:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
         try:
             where = self.world.teleport(msg.piece, msg.space)
-        except SimError as exc:
+        except Refused as exc:
             raise _refuse(exc) from None
         self._after_command()
         return OkReply(detail=f"{g.canonical_piece(msg.piece)} -> {where}",
@@ -143,7 +144,7 @@ class SimAdapter:
         """Set up a FEN position (start set, then reserve; the rest off the board)."""
         try:
             placed = self.world.reset(msg.fen)
-        except SimError as exc:
+        except Refused as exc:
             raise _refuse(exc) from None
         self._after_command()
         return OkReply(detail=f"{len(placed)} pieces placed", stamp_s=self.world.time_s)
@@ -164,11 +165,11 @@ class SimAdapter:
                 detail = w.place_between(msg.piece, msg.x_m, msg.y_m)
             elif msg.fault == "jam":
                 if msg.arm is None:
-                    raise SimError("bad_fault", "jam needs an arm")
+                    raise Refused("bad_fault", "jam needs an arm")
                 detail = w.jam(msg.arm)
             else:
                 detail = w.clear_faults()
-        except SimError as exc:
+        except Refused as exc:
             raise _refuse(exc) from None
         log.warning("fault injected: %s", detail)
         recording.set_sim_time(w.time_s)
@@ -180,7 +181,7 @@ class SimAdapter:
         """Follow a trajectory; reply when it is done and settled."""
         try:
             self.world.start_trajectory(msg)
-        except SimError as exc:
+        except Refused as exc:
             raise _refuse(exc) from None
         if self.rerun_enabled:
             self._log_planned(msg)
@@ -191,7 +192,7 @@ class SimAdapter:
         spec = g.ARMS[arm]
         target = (msg.x_m, msg.y_m, msg.z_m)
         if msg.z_m < 0:
-            raise bus.RequestRefused("below_board",
+            raise Refused("below_board",
                                      f"arm {arm}: z {msg.z_m:.4f} m is below the board surface")
         try:
             kin.inverse(spec, *target)
@@ -200,8 +201,8 @@ class SimAdapter:
             if self.rerun_enabled:
                 self._log_planned(traj)
         except kin.Unreachable as exc:
-            raise bus.RequestRefused("unreachable", str(exc)) from None
-        except SimError as exc:
+            raise Refused("unreachable", str(exc)) from None
+        except Refused as exc:
             raise _refuse(exc) from None
         return self._run_motion(arm)
 
@@ -243,11 +244,11 @@ class SimAdapter:
             self.publish_states()
             self._after_command()
             recording.note("sim", f"stalled: {stall}", level="WARN")
-            raise bus.RequestRefused("stalled", stall)
+            raise Refused("stalled", stall)
         done = world.take_done(arm)
         if done is None:
             world.reset_arms()
-            raise bus.RequestRefused("timeout", f"arm {arm}: motion did not finish within "
+            raise Refused("timeout", f"arm {arm}: motion did not finish within "
                                      f"{MAX_MOTION_S} s of sim time; arms reset to rest")
         self.publish_states()
         self._after_command()

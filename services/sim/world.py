@@ -1,6 +1,6 @@
 """The MuJoCo world: pieces, arms, magnets, camera. No bus, no Rerun; randomness seeded.
 
-Everything that changes the world validates first and raises SimError (code, message) without
+Everything that changes the world validates first and raises Refused (code, message) without
 changing anything when a command is wrong. Motions run in simulated time: `start_trajectory`
 loads a setpoint stream into an arm's executor, `step()` advances physics, and the caller (the
 adapter, or a test) paces and publishes.
@@ -23,6 +23,7 @@ from services.common import kinematics as kin
 from services.common import pieces
 from services.common.gray import luma
 from services.common.physical_moves import tray_space
+from services.common.refusal import Refused
 from services.sim import model as sim_model
 
 SETTLE_S = 0.1
@@ -50,15 +51,6 @@ STALL_ERROR_M = 0.01
 """... or the quill this far ..."""
 STALL_TIMEOUT_S = 0.3
 """... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
-
-
-class SimError(Exception):
-    """A refused command; `code` is machine-readable, the message names what was wrong."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 @dataclass(frozen=True)
@@ -107,7 +99,7 @@ def arm_joint_names(arm: str) -> tuple[str, str, str]:
 def _check_arm(arm: str) -> g.ArmSpec:
     spec = g.ARMS.get(arm)
     if spec is None:
-        raise SimError("unknown_arm", f"unknown arm {arm!r}: want w or b")
+        raise Refused("unknown_arm", f"unknown arm {arm!r}: want w or b")
     return spec
 
 
@@ -115,19 +107,19 @@ def _check_piece(name: str) -> str:
     try:
         return g.canonical_piece(name)
     except ValueError as exc:
-        raise SimError("unknown_piece", str(exc)) from None
+        raise Refused("unknown_piece", str(exc)) from None
 
 
 def board_assignment(fen: str) -> dict[str, str]:
-    """Square -> piece name for a FEN (services.common.pieces rule); SimError naming the fault."""
+    """Square -> piece name for a FEN (services.common.pieces rule); Refused naming the fault."""
     try:
         placement = pieces.placement_of(fen)
     except ValueError as exc:
-        raise SimError("invalid_fen", f"invalid FEN {fen!r}: {exc}") from None
+        raise Refused("invalid_fen", f"invalid FEN {fen!r}: {exc}") from None
     try:
         return pieces.assign_pieces(placement)
     except pieces.PieceSetError as exc:
-        raise SimError("reserve_exhausted", str(exc)) from None
+        raise Refused("reserve_exhausted", str(exc)) from None
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -315,14 +307,14 @@ class World:
         return sum(1 for t in self._piece_tree.values() if asleep[t] >= 0)
 
     def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
-        """Index of an arm's first free tray slot; SimError when the tray is full."""
+        """Index of an arm's first free tray slot; Refused when the tray is full."""
         _check_arm(arm)
         poses = [p for p in self.piece_poses() if p.piece != ignore]
         for s in range(g.TRAY_SLOTS):
             sx, sy = g.tray_slot_xy(arm, s)
             if not any(math.hypot(p.x_m - sx, p.y_m - sy) < SLOT_RADIUS_M for p in poses):
                 return s
-        raise SimError("tray_full", f"arm {arm}'s tray has no free slot (all {g.TRAY_SLOTS})")
+        raise Refused("tray_full", f"arm {arm}'s tray has no free slot (all {g.TRAY_SLOTS})")
 
     def teleport(self, piece: str, space: str) -> str:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
@@ -331,7 +323,7 @@ class World:
         name = _check_piece(piece)
         holder = self._held_by(name)
         if holder is not None:
-            raise SimError("piece_held", f"{name} is held by arm {holder}'s magnet")
+            raise Refused("piece_held", f"{name} is held by arm {holder}'s magnet")
         if space == "off":
             arm = pieces.tray_arm_for(name)
             slot = self.free_tray_slot(arm, ignore=name)
@@ -339,7 +331,7 @@ class World:
             where = tray_space(arm, slot)
         elif space == "reserve":
             if name not in g.RESERVE_PIECES:
-                raise SimError("not_reserve", f"{name} is a start piece; only reserve pieces "
+                raise Refused("not_reserve", f"{name} is a start piece; only reserve pieces "
                                "go to `reserve`")
             x, y = g.reserve_slot_xy(name)
             where = "reserve"
@@ -350,11 +342,11 @@ class World:
         elif g.is_square(space):
             other = self.piece_on(space)
             if other is not None and other != name:
-                raise SimError("occupied", f"square {space} is occupied by {other}")
+                raise Refused("occupied", f"square {space} is occupied by {other}")
             x, y = g.square_center(space)
             where = space
         else:
-            raise SimError("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
+            raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
                            "reserve")
         self._place(name, x, y)
         mujoco.mj_forward(self.model, self.data)
@@ -391,9 +383,9 @@ class World:
         name = _check_piece(piece)
         holder = self._held_by(name)
         if holder is not None:
-            raise SimError("piece_held", f"{name} is held by arm {holder}'s magnet")
+            raise Refused("piece_held", f"{name} is held by arm {holder}'s magnet")
         if not (math.isfinite(dx_m) and math.isfinite(dy_m)) or math.hypot(dx_m, dy_m) > 0.1:
-            raise SimError("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most 0.1 m")
+            raise Refused("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most 0.1 m")
         qa, da = self._piece_qadr[name], self._piece_dadr[name]
         self.data.qpos[qa] += dx_m
         self.data.qpos[qa + 1] += dy_m
@@ -412,7 +404,7 @@ class World:
         if arm is not None:
             _check_arm(arm)
         if not (math.isfinite(after_s) and after_s >= 0):
-            raise SimError("bad_fault", f"drop_after_s {after_s}: want >= 0")
+            raise Refused("bad_fault", f"drop_after_s {after_s}: want >= 0")
         self._drop_after_s[arm] = after_s
         return f"armed: arm {arm or 'w/b'} drops its next carry {after_s:.2f} s after the grip"
 
@@ -420,7 +412,7 @@ class World:
         """Arm a sloppy hand: the next teleport of `piece` puts it down at (x, y)."""
         name = _check_piece(piece)
         if not (abs(x_m) < 0.25 and abs(y_m) < 0.25):
-            raise SimError("bad_fault", f"place_between ({x_m}, {y_m}) is not on the board")
+            raise Refused("bad_fault", f"place_between ({x_m}, {y_m}) is not on the board")
         self._place_at[name] = (x_m, y_m)
         return f"armed: the next teleport of {name} puts it at ({x_m:.3f}, {y_m:.3f})"
 
@@ -525,16 +517,16 @@ class World:
     # --- motion ----------------------------------------------------------------------------------
 
     def check_trajectory(self, traj: ArmTrajectory) -> None:
-        """Raise SimError naming the first fault: arm, timing, joint or velocity limits, FK
+        """Raise Refused naming the first fault: arm, timing, joint or velocity limits, FK
         mismatch, a start away from the arm's pose, magnet events outside the motion."""
         spec = _check_arm(traj.arm)
         pts = traj.points
         if not pts:
-            raise SimError("bad_trajectory", "trajectory has no points")
+            raise Refused("bad_trajectory", "trajectory has no points")
         if not traj.sample_period_s > 0:
-            raise SimError("bad_trajectory", "sample_period_s must be positive")
+            raise Refused("bad_trajectory", "sample_period_s must be positive")
         if abs(pts[0].t_s) > 1e-9:
-            raise SimError("bad_trajectory", f"first point at t={pts[0].t_s} s, want 0")
+            raise Refused("bad_trajectory", f"first point at t={pts[0].t_s} s, want 0")
         limits = ((spec.shoulder_range_rad, spec.shoulder_max_velocity_rad_s, "shoulder"),
                   (spec.elbow_range_rad, spec.elbow_max_velocity_rad_s, "elbow"),
                   (spec.quill_range_m, spec.quill_max_velocity_m_s, "quill"))
@@ -543,24 +535,24 @@ class World:
             q = (p.shoulder_rad, p.elbow_rad, p.quill_m)
             for value, ((lo, hi), _, name) in zip(q, limits, strict=True):
                 if not lo - 1e-9 <= value <= hi + 1e-9:
-                    raise SimError("joint_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
+                    raise Refused("joint_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
                                    f"{value:.4f} outside its limits [{lo}, {hi}]")
             if p.z_m < -1e-9:
-                raise SimError("below_board", f"point {i}: z {p.z_m:.4f} m is below the board")
+                raise Refused("below_board", f"point {i}: z {p.z_m:.4f} m is below the board")
             fx, fy, fz = kin.forward(spec, kin.Joints(*q))
             err = math.dist((fx, fy, fz), (p.x_m, p.y_m, p.z_m))
             if err > FK_TOLERANCE_M:
-                raise SimError("bad_trajectory", f"point {i}: Cartesian setpoint is {err * 1e3:.1f}"
+                raise Refused("bad_trajectory", f"point {i}: Cartesian setpoint is {err * 1e3:.1f}"
                                " mm from the forward kinematics of its joints")
             if prev is not None:
                 dt = p.t_s - prev.t_s
                 if not dt > 0:
-                    raise SimError("bad_trajectory", f"point {i}: t_s does not increase")
+                    raise Refused("bad_trajectory", f"point {i}: t_s does not increase")
                 pq = (prev.shoulder_rad, prev.elbow_rad, prev.quill_m)
                 for value, before, (_, vmax, name) in zip(q, pq, limits, strict=True):
                     speed = abs(value - before) / dt
                     if speed > vmax * VELOCITY_TOLERANCE:
-                        raise SimError("velocity_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
+                        raise Refused("velocity_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
                                        f"speed {speed:.3f} exceeds its limit {vmax}")
             prev = p
         now = self.joints(spec.arm)
@@ -568,18 +560,18 @@ class World:
         if (abs(first.shoulder_rad - now.shoulder_rad) > START_TOLERANCE_RAD
                 or abs(first.elbow_rad - now.elbow_rad) > START_TOLERANCE_RAD
                 or abs(first.quill_m - now.quill_m) > START_TOLERANCE_M):
-            raise SimError("bad_start", f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
+            raise Refused("bad_start", f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
                            f"{first.elbow_rad:.3f}, {first.quill_m:.4f}), arm {spec.arm} is at "
                            f"({now.shoulder_rad:.3f}, {now.elbow_rad:.3f}, {now.quill_m:.4f})")
         last_t = pts[-1].t_s
         t_prev = -1.0
         for e in traj.magnet_events:
             if not 0 <= e.t_s <= last_t + 1e-9 or e.t_s < t_prev:
-                raise SimError("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
+                raise Refused("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
                                f"0..{last_t:.3f} s or out of order")
             t_prev = e.t_s
         if self.busy(spec.arm):
-            raise SimError("busy", f"arm {spec.arm} is already moving")
+            raise Refused("busy", f"arm {spec.arm} is already moving")
 
     def start_trajectory(self, traj: ArmTrajectory) -> None:
         """Validate, then let the arm follow the trajectory from now on (see step())."""
@@ -687,10 +679,10 @@ class World:
             self.step()
         stall = self.take_stall(arm)
         if stall is not None:
-            raise SimError("stalled", stall)
+            raise Refused("stalled", stall)
         done = self.take_done(arm)
         if done is None:
-            raise SimError("timeout", f"arm {arm} did not finish within {max_s} s")
+            raise Refused("timeout", f"arm {arm} did not finish within {max_s} s")
         return done
 
     def run_trajectory(self, traj: ArmTrajectory) -> TrajectoryDone:

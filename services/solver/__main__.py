@@ -13,8 +13,9 @@ from dataclasses import fields
 
 from services.common import bus
 from services.common.recording import close_recording, init_recording
+from services.common.refusal import Refused
 from services.solver.adapter import SERVICE_NAME, SolverService
-from services.solver.core import Solver, SolverConfig, SolverError, find_engine
+from services.solver.core import Solver, SolverConfig, find_engine
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         engine_path = find_engine(args.engine)
         sides = {side: find_engine(path) for side, path in
                  (("white", args.engine_white), ("black", args.engine_black)) if path}
-    except SolverError as exc:
+    except Refused as exc:
         print(f"solver: {exc.message}", file=sys.stderr)
         return 2
 

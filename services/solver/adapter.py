@@ -5,8 +5,9 @@ from __future__ import annotations
 from schemas.keys import Routes
 from schemas.messages import BestMoveReply, BestMoveRequest
 from services.common import recording
-from services.common.bus import BusOptions, RequestRefused, Service
-from services.solver.core import Solver, SolverError
+from services.common.bus import BusOptions, Service
+from services.common.refusal import Refused
+from services.solver.core import Solver
 
 SERVICE_NAME = "solver"
 
@@ -28,10 +29,10 @@ class SolverService:
         solver = self.side_solvers.get(request.side_engine or "", self.solver)
         try:
             reply = solver.best_move(request)
-        except SolverError as exc:
+        except Refused as exc:
             recording.note(SERVICE_NAME, f"refused {request.fen}: {exc.message} ({exc.code})",
                            level="WARN")
-            raise RequestRefused(exc.code, exc.message) from None
+            raise
         recording.note(SERVICE_NAME, f"{request.fen} -> {reply.move.san} ({reply.move.uci}) "
                                      f"cp={reply.score_cp} mate={reply.mate_in} "
                                      f"{reply.engine_ms:.0f} ms")

@@ -1,7 +1,7 @@
 """Best moves from any UCI engine (Stockfish by default), with the facts a physical board needs.
 
 No bus here: `Solver.best_move` takes a BestMoveRequest and returns a BestMoveReply or raises
-SolverError with a code the adapter turns into an ErrorReply. The engine process is owned by the
+Refused with a code the adapter turns into an ErrorReply. The engine process is owned by the
 Solver; a crashed or hung engine is restarted and the request retried once. Only options the
 engine declares are set: a skill level for an engine without `Skill Level` is emulated by
 Stockfish's own rule over a MultiPV search, or refused when it has no MultiPV either.
@@ -22,18 +22,10 @@ import chess.engine
 
 from schemas.messages import BestMoveReply, BestMoveRequest
 from services.common.chess_moves import anatomy
+from services.common.refusal import Refused
 
 log = logging.getLogger("chessbot.solver")
 DEBIAN_STOCKFISH = "/usr/games/stockfish"
-
-
-class SolverError(Exception):
-    """A request the solver cannot answer; `code` says which kind of problem."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 def find_engine(explicit: str | None = None) -> str:
@@ -44,14 +36,14 @@ def find_engine(explicit: str | None = None) -> str:
             found = shutil.which(explicit, path=f"{os.environ.get('PATH', '')}:/usr/games")
             explicit = found or explicit
         if not (os.path.isfile(explicit) and os.access(explicit, os.X_OK)):
-            raise SolverError("engine_missing", f"engine {explicit!r} is not an executable file")
+            raise Refused("engine_missing", f"engine {explicit!r} is not an executable file")
         return explicit
     on_path = shutil.which("stockfish")
     if on_path:
         return on_path
     if os.access(DEBIAN_STOCKFISH, os.X_OK):
         return DEBIAN_STOCKFISH
-    raise SolverError("engine_missing",
+    raise Refused("engine_missing",
                       "no Stockfish found: pass --engine, put stockfish on PATH, or install "
                       "Debian's stockfish package (/usr/games/stockfish)")
 
@@ -87,53 +79,53 @@ def history_board(request: BestMoveRequest) -> chess.Board:
     """The position to search, with the game's moves on its stack when the request has them."""
     if request.start_fen is None:
         if request.moves_uci:
-            raise SolverError("bad_history", "moves_uci given without start_fen")
+            raise Refused("bad_history", "moves_uci given without start_fen")
         try:
             return chess.Board(request.fen)
         except ValueError as exc:
-            raise SolverError("invalid_fen", f"invalid FEN {request.fen!r}: {exc}") from None
+            raise Refused("invalid_fen", f"invalid FEN {request.fen!r}: {exc}") from None
     try:
         board = chess.Board(request.start_fen)
     except ValueError as exc:
-        raise SolverError("invalid_fen",
+        raise Refused("invalid_fen",
                           f"invalid start_fen {request.start_fen!r}: {exc}") from None
     for i, uci in enumerate(request.moves_uci):
         try:
             board.push(board.parse_uci(uci))
         except ValueError:
-            raise SolverError("bad_history", f"moves_uci[{i}] {uci!r} is not legal after "
+            raise Refused("bad_history", f"moves_uci[{i}] {uci!r} is not legal after "
                               f"{' '.join(request.moves_uci[:i]) or 'the start'}") from None
     if board.fen() != request.fen:
-        raise SolverError("bad_history", f"start_fen + moves_uci lead to {board.fen()!r}, "
+        raise Refused("bad_history", f"start_fen + moves_uci lead to {board.fen()!r}, "
                           f"not fen {request.fen!r}")
     return board
 
 
 def validate_request(request: BestMoveRequest, config: SolverConfig) -> chess.Board:
-    """The position to search, or SolverError naming what is wrong with the request."""
+    """The position to search, or Refused naming what is wrong with the request."""
     board = history_board(request)
     status = board.status()
     if status != chess.STATUS_VALID:
         problems = [flag.name.lower().replace("_", " ") for flag in chess.Status
                     if flag and flag in status and flag.name]
-        raise SolverError("impossible_position",
+        raise Refused("impossible_position",
                           f"impossible position {request.fen!r}: {', '.join(problems)}")
     outcome = board.outcome(claim_draw=False)
     if outcome is not None:
-        raise SolverError("game_over",
+        raise Refused("game_over",
                           f"the game is already over ({outcome.termination.name.lower()}, "
                           f"{outcome.result()}) in {request.fen!r}")
     if request.movetime_s is not None and not 0 < request.movetime_s <= config.max_search_s:
-        raise SolverError("bad_limit",
+        raise Refused("bad_limit",
                           f"movetime_s {request.movetime_s} must be in (0, {config.max_search_s}]")
     if request.depth is not None and not 1 <= request.depth <= 100:
-        raise SolverError("bad_limit", f"depth {request.depth} must be in 1..100")
+        raise Refused("bad_limit", f"depth {request.depth} must be in 1..100")
     if request.nodes is not None and request.nodes < 1:
-        raise SolverError("bad_limit", f"nodes {request.nodes} must be positive")
+        raise Refused("bad_limit", f"nodes {request.nodes} must be positive")
     if request.skill_level is not None and not 0 <= request.skill_level <= 20:
-        raise SolverError("bad_strength", f"skill_level {request.skill_level} must be in 0..20")
+        raise Refused("bad_strength", f"skill_level {request.skill_level} must be in 0..20")
     if request.elo is not None and not 1350 <= request.elo <= 2850:
-        raise SolverError("bad_strength", f"elo {request.elo} must be in 1350..2850 (UCI_Elo)")
+        raise Refused("bad_strength", f"elo {request.elo} must be in 1350..2850 (UCI_Elo)")
     return board
 
 
@@ -150,15 +142,15 @@ def search_limit(request: BestMoveRequest, config: SolverConfig) -> chess.engine
 def strength_options(request: BestMoveRequest, available: Mapping[str, object], name: str
                      ) -> dict[str, str | int | bool]:
     """UCI options for the request's strength, only those the engine declares; full strength
-    when the request sets none. SolverError when the engine cannot give what is asked."""
+    when the request sets none. Refused when the engine cannot give what is asked."""
     if request.elo is not None:
         if "UCI_Elo" not in available or "UCI_LimitStrength" not in available:
-            raise SolverError("bad_strength", f"engine {name} has no UCI_Elo option: an Elo "
+            raise Refused("bad_strength", f"engine {name} has no UCI_Elo option: an Elo "
                               "limit cannot be set (use a skill level)")
         return _present({"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20},
                         available)
     if _weakened(request) and "Skill Level" not in available and "MultiPV" not in available:
-        raise SolverError("bad_strength", f"engine {name} has neither a Skill Level nor a "
+        raise Refused("bad_strength", f"engine {name} has neither a Skill Level nor a "
                           "MultiPV option: it cannot be weakened")
     if _emulate_skill(request, available):
         return _present({"UCI_LimitStrength": False, "Skill Level": 20}, available)
@@ -237,7 +229,7 @@ class Solver:
             try:
                 self._engine = self._factory(self.config)
             except (OSError, chess.engine.EngineError, TimeoutError) as exc:
-                raise SolverError("engine_failed",
+                raise Refused("engine_failed",
                                   f"cannot start engine {self.config.engine_path}: {exc}") from None
         return self._engine
 
@@ -267,10 +259,10 @@ class Solver:
                 continue
             engine_ms = (time.perf_counter() - started) * 1000.0
             if result.move is None:
-                raise SolverError("no_move", f"engine returned no move for {request.fen!r}")
+                raise Refused("no_move", f"engine returned no move for {request.fen!r}")
             return _reply(board, result, engine_ms, name,
                           emulated and "Skill Level" not in available)
-        raise SolverError("engine_failed",
+        raise Refused("engine_failed",
                           f"engine failed twice on {request.fen!r} (last: {last_error}); "
                           "it was restarted and will be used for the next request")
 

@@ -21,8 +21,9 @@ from schemas.messages import (
 )
 from services.common import geometry as g
 from services.common import recording
-from services.common.bus import BusOptions, RequestRefused, Service
+from services.common.bus import BusOptions, Service
 from services.common.gray import luma
+from services.common.refusal import Refused
 from services.vision import inference
 from services.vision.calibration import Calibration, CalibrationError
 from services.vision.core import VisionCore
@@ -35,7 +36,7 @@ def decode_image(msg: Image) -> np.ndarray:
     raw = np.frombuffer(base64.b64decode(msg.data_b64), np.uint8)
     channels = 3 if msg.encoding == "rgb8" else 1
     if raw.size != msg.width_px * msg.height_px * channels:
-        raise RequestRefused("bad_image", f"image has {raw.size} bytes, want "
+        raise Refused("bad_image", f"image has {raw.size} bytes, want "
                              f"{msg.width_px}x{msg.height_px}x{channels}")
     img = raw.reshape(msg.height_px, msg.width_px, channels).astype(np.float32)
     if channels == 3:
@@ -72,7 +73,7 @@ class VisionService:
             result = self.core.detect_move(req.fen_before, decode_image(req.image_before),
                                            decode_image(req.image_after))
         except (CalibrationError, ValueError) as exc:
-            raise RequestRefused("no_board", str(exc)) from None
+            raise Refused("no_board", str(exc)) from None
         offsets: dict[str, tuple[float, float]] = {}
         if result.move_uci is not None:
             after = chess.Board(req.fen_before)
@@ -93,7 +94,7 @@ class VisionService:
         try:
             placement, offsets = self.core.read_board_offsets(decode_image(req.image))
         except (CalibrationError, ValueError) as exc:
-            raise RequestRefused("no_board", str(exc)) from None
+            raise Refused("no_board", str(exc)) from None
         mismatched: tuple[str, ...] = ()
         matches = None
         if req.expected_fen:
