@@ -82,7 +82,7 @@ def run(endpoint: str, repeat: int) -> None:
     for _ in range(repeat):
         for req in CASES.values():
             t0 = time.perf_counter()
-            reply = client.request(keys.Routes.PLANNER_PLAN, req, timeout_s=30.0)
+            reply = client.request(keys.Routes.PLANNER_PLAN, req, PlanReply, timeout_s=30.0)
             rows["new"].append(((time.perf_counter() - t0) * 1000, reply.plan_ms))
             t0 = time.perf_counter()
             data = next(iter(client.session.get(OLD_KEY, payload=req.to_json(),

@@ -248,10 +248,14 @@ class Service:
             self._publishers[key] = pub
         pub.put(message.to_wire())
 
-    def request(self, route: keys.Routes, payload: Message, *, timeout_s: float,
-                arm: str | None = None) -> Any:
-        """Query another service on a route; returns its typed reply or raises BusError."""
-        return request(self.session, self.key(route, arm=arm), payload, route.value.reply,
+    def request(self, route: keys.Routes, payload: Message, reply_type: type[R], *,
+                timeout_s: float, arm: str | None = None) -> R:
+        """Query another service on a route; returns its reply, typed by `reply_type` (the
+        route's reply type: TypeError otherwise), or raises BusError."""
+        if reply_type is not route.value.reply:
+            raise TypeError(f"{route.name} replies {route.value.reply.__name__}, "
+                            f"not {reply_type.__name__}")
+        return request(self.session, self.key(route, arm=arm), payload, reply_type,
                        timeout_s=timeout_s)
 
     def install_signal_handlers(self) -> None:

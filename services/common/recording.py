@@ -13,7 +13,6 @@ conductor adds the `ply` sequence. Entity paths and options: docs/RECORDING.md.
 
 from __future__ import annotations
 
-import base64
 import os
 from typing import Any
 
@@ -21,7 +20,6 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from schemas.messages import Image
 from services.common.geometry import ARMS
 
 RECORDING_ID_ENV = "CHESSBOT_RECORDING_ID"
@@ -179,25 +177,6 @@ def close_recording() -> None:
         if stream is not None:
             stream.flush(timeout_sec=5.0)
         rr.disconnect()
-
-
-def frame(msg: Image) -> np.ndarray:
-    """An Image message's pixels: (rows, cols) for mono8, (rows, cols, 3) for rgb8."""
-    channels = 3 if msg.encoding == "rgb8" else 1
-    raw = np.frombuffer(base64.b64decode(msg.data_b64), np.uint8)
-    if raw.size != msg.width_px * msg.height_px * channels:
-        raise ValueError(f"image has {raw.size} bytes, want "
-                         f"{msg.width_px}x{msg.height_px}x{channels}")
-    shape = (msg.height_px, msg.width_px) + ((3,) if channels == 3 else ())
-    return raw.reshape(shape)
-
-
-def image_message(pixels: np.ndarray, stamp_s: float) -> Image:
-    """The Image message of a frame (inverse of `frame`)."""
-    h, w = pixels.shape[:2]
-    return Image(width_px=w, height_px=h, encoding="rgb8" if pixels.ndim == 3 else "mono8",
-                 stamp_s=stamp_s,
-                 data_b64=base64.b64encode(np.ascontiguousarray(pixels).tobytes()).decode("ascii"))
 
 
 def decode_png(data: bytes) -> np.ndarray:

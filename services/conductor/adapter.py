@@ -6,11 +6,13 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import chess
 import numpy as np
 import rerun as rr
 
+from schemas.codec import Message
 from schemas.keys import Routes
 from schemas.messages import (
     ArmTrajectory,
@@ -22,6 +24,7 @@ from schemas.messages import (
     Empty,
     GameState,
     Image,
+    OkReply,
     PiecePoses,
     PlanReply,
     PlanRequest,
@@ -30,10 +33,13 @@ from schemas.messages import (
     ReadyReply,
     ResetCommand,
     TeleportCommand,
+    TrajectoryDone,
 )
-from services.common import recording
+from services.common import image_codec, recording
 from services.common.bus import BusError, Service
 from services.conductor.loop import GameFault, ServiceLost
+
+R = TypeVar("R", bound=Message)
 
 SERVICE_NAME = "conductor"
 CAMERA_ENTITY = "camera/image"
@@ -80,8 +86,9 @@ class BusPorts:
         self.stamp_s = 0.0
         """Robot time of the last image: what the game's next requests are about."""
 
-    def _ask(self, route: Routes, payload: object, *, timeout_s: float | None = None,
-             arm: str | None = None, stateful: bool = False) -> object:
+    def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
+             timeout_s: float | None = None, arm: str | None = None,
+             stateful: bool = False) -> R:
         """One request. A service that does not answer (dead, restarting) is retried with
         bounded backoff — unless the request changes the robot (`stateful`): a restarted robot
         has lost its board, so the loop must re-synchronise instead (ServiceLost)."""
@@ -89,7 +96,7 @@ class BusPorts:
         delay = 0.5
         while True:
             try:
-                reply = self.service.request(route, payload,  # type: ignore[arg-type]
+                reply = self.service.request(route, payload, reply_type,
                                              timeout_s=timeout_s or self.timeout_s, arm=arm)
                 if stateful and route is not Routes.ROBOT_READY:
                     # A robot restarted by its supervisor answers at once, on a fresh board:
@@ -117,8 +124,9 @@ class BusPorts:
         last = "no answer"
         while time.monotonic() < deadline:
             try:
-                reply = self.service.request(Routes.ROBOT_READY, Empty(), timeout_s=5.0)
-                if isinstance(reply, ReadyReply) and reply.ready:
+                reply = self.service.request(Routes.ROBOT_READY, Empty(), ReadyReply,
+                                             timeout_s=5.0)
+                if reply.ready:
                     self.has_truth = reply.backend == "sim"
                     self.boot_id = reply.boot_id
                     return reply
@@ -131,24 +139,22 @@ class BusPorts:
     def check_robot(self) -> None:
         """ServiceLost when the robot restarted since the last synchronisation (its board, and
         any piece it held, are gone): the loop must re-synchronise before it acts."""
-        reply = self._ask(Routes.ROBOT_READY, Empty(), stateful=True)
-        assert isinstance(reply, ReadyReply)
+        reply = self._ask(Routes.ROBOT_READY, Empty(), ReadyReply, stateful=True)
         if self.boot_id is not None and reply.boot_id != self.boot_id:
             raise ServiceLost(f"the robot restarted (boot {self.boot_id[:8]} -> "
                               f"{reply.boot_id[:8]})")
 
     def image(self) -> Image:
-        reply = self._ask(Routes.ROBOT_IMAGE, Empty(), stateful=True)
-        assert isinstance(reply, Image)
+        reply = self._ask(Routes.ROBOT_IMAGE, Empty(), Image, stateful=True)
         self.stamp_s = reply.stamp_s
         return reply
 
     def teleport(self, piece: str, space: str) -> None:
-        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space),
+        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space), OkReply,
                   stateful=True)
 
     def reset(self, fen: str) -> None:
-        self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), stateful=True)
+        self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), OkReply, stateful=True)
 
     def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
         """The engine's move in `board`, given with the game's history (start + moves), by
@@ -160,50 +166,42 @@ class BusPorts:
                                   start_fen=board.root().fen(),
                                   moves_uci=tuple(m.uci() for m in board.move_stack),
                                   side_engine=side, stamp_s=self.stamp_s)
-        reply = self._ask(Routes.SOLVER_BEST_MOVE, request,
-                          timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
-        assert isinstance(reply, BestMoveReply)
-        return reply
+        return self._ask(Routes.SOLVER_BEST_MOVE, request, BestMoveReply,
+                         timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
 
     def plan(self, request: PlanRequest) -> PlanReply:
-        reply = self._ask(Routes.PLANNER_PLAN, dataclasses.replace(request, stamp_s=self.stamp_s),
-                          timeout_s=COMPUTE_TIMEOUT_S)
-        assert isinstance(reply, PlanReply)
-        return reply
+        return self._ask(Routes.PLANNER_PLAN, dataclasses.replace(request, stamp_s=self.stamp_s),
+                         PlanReply, timeout_s=COMPUTE_TIMEOUT_S)
 
     def execute(self, trajectory: ArmTrajectory) -> float:
         duration = trajectory.points[-1].t_s if trajectory.points else 0.0
         # Generous: a real-time robot takes the trajectory's duration plus settling.
-        reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, arm=trajectory.arm,
+        reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, TrajectoryDone, arm=trajectory.arm,
                           timeout_s=self.timeout_s + 3.0 * duration, stateful=True)
-        return float(getattr(reply, "duration_s", duration))
+        return reply.duration_s
 
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
         log_vision_input(before, "before", fen)
         log_vision_input(after, "after", fen)
-        reply = self._ask(Routes.VISION_DETECT_MOVE,
-                          DetectMoveRequest(fen_before=fen, image_before=before,
-                                            image_after=after), timeout_s=COMPUTE_TIMEOUT_S)
-        assert isinstance(reply, DetectMoveReply)
-        return reply
+        return self._ask(Routes.VISION_DETECT_MOVE,
+                         DetectMoveRequest(fen_before=fen, image_before=before,
+                                           image_after=after), DetectMoveReply,
+                         timeout_s=COMPUTE_TIMEOUT_S)
 
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
         log_vision_input(image, "read", expected_fen or "")
-        reply = self._ask(Routes.VISION_READ_BOARD,
-                          ReadBoardRequest(image=image, expected_fen=expected_fen),
-                          timeout_s=COMPUTE_TIMEOUT_S)
-        assert isinstance(reply, ReadBoardReply)
-        return reply
+        return self._ask(Routes.VISION_READ_BOARD,
+                         ReadBoardRequest(image=image, expected_fen=expected_fen),
+                         ReadBoardReply, timeout_s=COMPUTE_TIMEOUT_S)
 
     def truth(self) -> PiecePoses | None:
         """Ground truth for the report, when a sim provides it (never on hardware)."""
         if not self.has_truth:
             return None
         try:
-            reply = self.service.request(Routes.SIM_TRUTH, Empty(), timeout_s=5.0)
+            return self.service.request(Routes.SIM_TRUTH, Empty(), PiecePoses, timeout_s=5.0)
         except BusError:
             return None
-        return reply if isinstance(reply, PiecePoses) else None
 
     def publish(self, state: GameState, image: Image | None) -> None:
         self.service.publish(Routes.GAME_STATE, state)
@@ -234,7 +232,7 @@ def log_vision_input(image: Image, role: str, fen: str) -> None:
     if not recording.enabled():
         return
     recording.set_sim_time(image.stamp_s)
-    recording.log(CAMERA_ENTITY, recording.png(recording.frame(image)),
+    recording.log(CAMERA_ENTITY, recording.png(image_codec.decode(image)),
                   rr.AnyValues(role=role, fen=fen))
 
 

@@ -37,7 +37,7 @@ import pyarrow as pa
 
 from schemas import keys
 from schemas.messages import DetectMoveReply, DetectMoveRequest, Image
-from services.common import bus, recording
+from services.common import bus, image_codec, recording
 
 PLY_ENTITY = "/game/ply_record"
 CAMERA_ENTITY = "/camera/image"
@@ -70,7 +70,7 @@ class VisionInput:
 
     def message(self) -> Image:
         """The image as the Image message vision was sent."""
-        return recording.image_message(recording.decode_png(self.png), self.stamp_ns / 1e9)
+        return image_codec.encode(recording.decode_png(self.png), self.stamp_ns / 1e9)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ recording: each command's text, arm targets as 3D points, every image fetched.
 
 from __future__ import annotations
 
-import base64
 import logging
 import socket
 import time
@@ -30,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import rerun as rr
 
 from schemas import keys
@@ -48,7 +48,7 @@ from schemas.messages import (
     TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus, recording
+from services.common import bus, image_codec, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
@@ -307,10 +307,9 @@ class HardwareAdapter:
                           boot_id=self.boot_id)
 
     def on_image(self, _msg: object) -> Image:
-        data = self.robot.image()
-        return Image(width_px=proto.IMAGE_WIDTH_PX, height_px=proto.IMAGE_HEIGHT_PX,
-                     encoding="mono8", stamp_s=self.stamp_s,
-                     data_b64=base64.b64encode(data).decode("ascii"))
+        pixels = np.frombuffer(self.robot.image(), np.uint8).reshape(proto.IMAGE_HEIGHT_PX,
+                                                                     proto.IMAGE_WIDTH_PX)
+        return image_codec.encode(pixels, self.stamp_s)
 
     def on_teleport(self, msg: object) -> OkReply:
         assert isinstance(msg, TeleportCommand)

@@ -27,15 +27,12 @@ that no command was lost or run twice.
 
 from __future__ import annotations
 
-import base64
 import logging
 import queue
 import threading
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import numpy as np
 
 from schemas import keys
 from schemas.messages import (
@@ -49,8 +46,8 @@ from schemas.messages import (
     TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus, recording
-from services.common.gray import luma
+from services.common import bus, image_codec, recording
+from services.common.refusal import Refused
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Seen, SeqCache
@@ -80,14 +77,10 @@ def image_bytes(image: Image) -> bytes:
     if (image.width_px, image.height_px) != (proto.IMAGE_WIDTH_PX, proto.IMAGE_HEIGHT_PX):
         raise ValueError(f"the camera gives {image.width_px}x{image.height_px} px; the UDP "
                          f"image is {proto.IMAGE_WIDTH_PX}x{proto.IMAGE_HEIGHT_PX}")
-    raw = np.frombuffer(base64.b64decode(image.data_b64), dtype=np.uint8)
-    if image.encoding == "rgb8":
-        rgb = raw.reshape(image.height_px, image.width_px, 3).astype(np.float32)
-        gray = np.clip(np.rint(luma(rgb)), 0, 255)
-        raw = gray.astype(np.uint8).ravel()
-    if raw.size != proto.IMAGE_BYTES:
-        raise ValueError(f"image has {raw.size} bytes, want {proto.IMAGE_BYTES}")
-    return raw.tobytes()
+    try:
+        return image_codec.decode_gray(image).tobytes()
+    except Refused as exc:
+        raise ValueError(exc.message) from None
 
 
 class InboundGateway:
@@ -248,24 +241,22 @@ class InboundGateway:
             points, magnet = self.plans.take(sender, command.arm, command.plan)
             traj = plans.to_trajectory(command.arm, points, magnet)
             self._at.pop(command.arm, None)
-            done = s.request(keys.Routes.ARM_TRAJECTORY, traj, arm=command.arm,
-                             timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
-            assert isinstance(done, TrajectoryDone)
+            s.request(keys.Routes.ARM_TRAJECTORY, traj, TrajectoryDone, arm=command.arm,
+                      timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
             return proto.OK_REPLY
         if isinstance(command, proto.Ready):
-            ready = s.request(keys.Routes.ROBOT_READY, Empty(), timeout_s=REQUEST_TIMEOUT_S)
-            assert isinstance(ready, ReadyReply)
+            ready = s.request(keys.Routes.ROBOT_READY, Empty(), ReadyReply,
+                              timeout_s=REQUEST_TIMEOUT_S)
             return proto.READY_REPLY if ready.ready else proto.error_reply(
                 "not_ready", "the robot does not accept commands now")
         if isinstance(command, proto.GetImage):
-            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), timeout_s=REQUEST_TIMEOUT_S)
-            assert isinstance(image, Image)
+            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
+                              timeout_s=REQUEST_TIMEOUT_S)
             return image_bytes(image)
         if isinstance(command, proto.Teleport):
-            ok = s.request(keys.Routes.ROBOT_TELEPORT,
-                           TeleportCommand(piece=command.piece, space=command.space),
-                           timeout_s=REQUEST_TIMEOUT_S)
-            assert isinstance(ok, OkReply)
+            s.request(keys.Routes.ROBOT_TELEPORT,
+                      TeleportCommand(piece=command.piece, space=command.space), OkReply,
+                      timeout_s=REQUEST_TIMEOUT_S)
             return proto.OK_REPLY
         if isinstance(command, proto.MoveArm):
             if self._at.get(command.arm) == command:
@@ -276,13 +267,13 @@ class InboundGateway:
             done = s.request(keys.Routes.ARM_MOVE_TO,
                       MoveToPointCommand(arm=command.arm,  # type: ignore[arg-type]
                                          x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
-                      arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
-            recording.set_sim_time(getattr(done, "stamp_s", 0.0))
+                      TrajectoryDone, arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
+            recording.set_sim_time(done.stamp_s)
             self._at[command.arm] = command
             return proto.OK_REPLY
         s.request(keys.Routes.ARM_MAGNET,
                   MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
-                  arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
+                  OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
         return proto.OK_REPLY
 
     # --- sending ---------------------------------------------------------------------------------

@@ -13,7 +13,6 @@ it runs, beside the executed ones.
 
 from __future__ import annotations
 
-import base64
 import logging
 import math
 import time
@@ -39,7 +38,7 @@ from schemas.messages import (
     TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus, recording
+from services.common import bus, image_codec, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
@@ -123,12 +122,7 @@ class SimAdapter:
 
     def on_image(self, _msg: Empty) -> Image:
         """One camera frame at the current sim time."""
-        img = self.world.render()
-        stamp = self.world.time_s
-        h, w = img.shape[:2]
-        return Image(width_px=w, height_px=h, encoding="rgb8" if img.ndim == 3 else "mono8",
-                     stamp_s=stamp, data_b64=base64.b64encode(np.ascontiguousarray(img).tobytes())
-                     .decode("ascii"))
+        return image_codec.encode(self.world.render(), self.world.time_s)
 
     def on_teleport(self, msg: TeleportCommand) -> OkReply:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""

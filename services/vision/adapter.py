@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import math
 import time
 from typing import Any
@@ -20,28 +19,14 @@ from schemas.messages import (
     ReadBoardRequest,
 )
 from services.common import geometry as g
-from services.common import recording
+from services.common import image_codec, recording
 from services.common.bus import BusOptions, Service
-from services.common.gray import luma
 from services.common.refusal import Refused
 from services.vision import inference
 from services.vision.calibration import Calibration, CalibrationError
 from services.vision.core import VisionCore
 
 NAME = "vision"
-
-
-def decode_image(msg: Image) -> np.ndarray:
-    """An Image message as a gray uint8 array (rgb8 is converted)."""
-    raw = np.frombuffer(base64.b64decode(msg.data_b64), np.uint8)
-    channels = 3 if msg.encoding == "rgb8" else 1
-    if raw.size != msg.width_px * msg.height_px * channels:
-        raise Refused("bad_image", f"image has {raw.size} bytes, want "
-                             f"{msg.width_px}x{msg.height_px}x{channels}")
-    img = raw.reshape(msg.height_px, msg.width_px, channels).astype(np.float32)
-    if channels == 3:
-        img = luma(img)
-    return np.clip(np.rint(img.reshape(msg.height_px, msg.width_px)), 0, 255).astype(np.uint8)
 
 
 def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]:
@@ -60,7 +45,7 @@ class VisionService:
 
     def calibrate(self, msg: Image) -> CalibrateReply:
         try:
-            cal = self.core.calibrate(decode_image(msg))
+            cal = self.core.calibrate(image_codec.decode_gray(msg))
         except CalibrationError as exc:
             return CalibrateReply(ok=False, detail=str(exc))
         return CalibrateReply(ok=True, corners_px=tuple(float(v) + 0.5
@@ -70,8 +55,9 @@ class VisionService:
     def detect_move(self, req: DetectMoveRequest) -> DetectMoveReply:
         started = time.perf_counter()
         try:
-            result = self.core.detect_move(req.fen_before, decode_image(req.image_before),
-                                           decode_image(req.image_after))
+            result = self.core.detect_move(req.fen_before,
+                                           image_codec.decode_gray(req.image_before),
+                                           image_codec.decode_gray(req.image_after))
         except (CalibrationError, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
         offsets: dict[str, tuple[float, float]] = {}
@@ -92,7 +78,7 @@ class VisionService:
     def read_board(self, req: ReadBoardRequest) -> ReadBoardReply:
         started = time.perf_counter()
         try:
-            placement, offsets = self.core.read_board_offsets(decode_image(req.image))
+            placement, offsets = self.core.read_board_offsets(image_codec.decode_gray(req.image))
         except (CalibrationError, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
         mismatched: tuple[str, ...] = ()
