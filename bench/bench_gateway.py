@@ -45,10 +45,8 @@ from schemas.messages import (  # noqa: E402
     ResetCommand,
 )
 from services.common import bus  # noqa: E402
-from services.common import geometry as g  # noqa: E402
 from services.gateway import protocol as proto  # noqa: E402
 from services.gateway.subsample import TOLERANCE_M, max_deviation_m, subsample  # noqa: E402
-from services.sim import motion  # noqa: E402
 
 
 def _free(kind: int) -> int:
@@ -248,15 +246,12 @@ def main() -> None:
 
     from services.planner import examples
 
-    spec = g.ARMS["w"]
-    trajectories = {"sim pick/place": motion.pick_place_trajectory(
-        "w", spec.rest_xyz_m, g.square_center("e2"), g.PIECES["pawn"].height_m,
-        g.square_center("e4"))}
+    cases = {"point-to-point pick/place": examples.pick_place("w", "e2", "e4")}
     for name in ("quiet", "capture", "castle_w_king", "promotion"):
-        trajectories[f"planner {name}"] = examples.planned(name).trajectory
+        cases[f"planner {name}"] = examples.planned(name).trajectory
     print(f"trajectory -> `a`/`m` stream ({TOLERANCE_M * 1e3:.0f} mm tolerance; baseline "
           "2 mm)")
-    for name, traj in trajectories.items():
+    for name, traj in cases.items():
         t0 = time.perf_counter()
         steps = subsample(traj)
         ms = (time.perf_counter() - t0) * 1e3

@@ -14,18 +14,15 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from services.common import geometry as g
+from services.planner import examples
 from services.sim import model as sim_model
-from services.sim import motion
 from services.sim.world import SimConfig, World
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
 
 def _pick_place(world: World, arm: str, src: str, dst: str) -> None:
-    h = g.PIECES["pawn"].height_m
-    world.start_trajectory(motion.pick_place_trajectory(
-        arm, world.tip_xyz(arm), g.square_center(src), h, g.square_center(dst)))
+    world.start_trajectory(examples.pick_place(arm, src, dst))  # type: ignore[arg-type]
 
 
 def bench_physics(sleep: bool) -> None:

@@ -33,7 +33,7 @@ from schemas.messages import (
 from services.common import bus
 from services.common import geometry as g
 from services.gateway import protocol as proto
-from services.sim import motion
+from services.planner import examples
 from tests.conftest import ROOT, _wait_port, free_port
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
@@ -171,15 +171,9 @@ def test_scripted_pick_place_through_lossy_udp_runs_each_command_once(
             for name, (_, _, square) in g.START_PIECES.items():
                 assert squares[name] == square, name
 
-            spec = g.ARMS["w"]
-            traj = motion.pick_place_trajectory("w", spec.rest_xyz_m, g.square_center("e2"),
-                                                g.PIECES["pawn"].height_m,
-                                                g.square_center("e4"))
-            end = traj.points[-1]
-            back = motion.straight_path("w", [(end.x_m, end.y_m, end.z_m), spec.rest_xyz_m])
+            traj = examples.pick_place("w", "e2", "e4")
             done = req(hw_s, keys.Routes.ARM_TRAJECTORY, traj, arm="w")
             assert isinstance(done, TrajectoryDone)
-            req(hw_s, keys.Routes.ARM_TRAJECTORY, back, arm="w")
             image = req(hw_s, keys.Routes.ROBOT_IMAGE, Empty())
             assert isinstance(image, Image) and (image.width_px, image.encoding) == (250, "mono8")
             req(hw_s, keys.Routes.ARM_MOVE_TO,

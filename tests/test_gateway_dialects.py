@@ -30,7 +30,7 @@ from schemas.messages import (
 from services.common import bus
 from services.common import geometry as g
 from services.gateway.inbound import InboundGateway
-from services.sim import motion
+from services.planner import examples
 from tests.conftest import ROOT, ServiceStarter, free_udp_port
 from tests.test_gateway_bus import (
     START_FEN,
@@ -137,10 +137,7 @@ def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
                 req(hw_s, keys.Routes.ROBOT_TELEPORT,
                     TeleportCommand(piece="whitequeen2", space="reserve"))
             assert err.value.code == "unknown_space"
-            spec = g.ARMS["w"]
-            traj = motion.pick_place_trajectory("w", spec.rest_xyz_m, g.square_center("e2"),
-                                                g.PIECES["pawn"].height_m,
-                                                g.square_center("e4"))
+            traj = examples.pick_place("w", "e2", "e4")
             done = req(hw_s, keys.Routes.ARM_TRAJECTORY, traj, arm="w")
             assert isinstance(done, TrajectoryDone)
             where = squares(sim_s)

@@ -26,9 +26,9 @@ from services.gateway.subsample import (
     max_deviation_m,
     subsample,
 )
+from services.planner import examples
 from services.planner.core import Plan
 from services.planner.trajectory import Samples
-from services.sim import motion
 
 
 def answer(line: bytes) -> bytes:
@@ -241,14 +241,14 @@ def test_link_times_out() -> None:
 
 
 def test_subsample_pick_place_keeps_stops_magnet_and_path() -> None:
-    spec = g.ARMS["w"]
-    traj = motion.pick_place_trajectory("w", spec.rest_xyz_m, g.square_center("e2"),
-                                        g.PIECES["pawn"].height_m, g.square_center("e4"))
+    traj = examples.pick_place("w", "e2", "e4")
     steps = subsample(traj)
     moves = [s for s in steps if isinstance(s, MoveStep)]
     magnets = [s.on for s in steps if isinstance(s, MagnetStep)]
     assert magnets == [True, False]
-    assert len(moves) == 7  # straight segments stopping at each waypoint: just the waypoints
+    # Straight segments stopping at each waypoint: just the waypoints (rest, above, grip,
+    # above, above, release, above, rest).
+    assert len(moves) == 8
     assert max_deviation_m(traj, steps) <= 0.002
     grip = steps.index(MagnetStep(True))
     before = steps[grip - 1]

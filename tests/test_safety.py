@@ -42,10 +42,10 @@ from services.common.refusal import Refused
 from services.gateway import protocol as proto
 from services.gateway.hardware import UdpChannel, UdpRobot
 from services.gateway.reliability import Link
+from services.planner import examples
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import MotionLimits, PlannerConfig
 from services.planner.core import build_plan, plan_move
-from services.sim import motion
 from services.sim.world import World
 from tests.conftest import ServiceStarter, free_udp_port
 
@@ -99,8 +99,7 @@ def test_watchdog_stops_a_jammed_arm_where_it_is() -> None:
     world = World()
     world.reset(chess.STARTING_FEN)
     spec = g.ARMS["w"]
-    traj = motion.pick_place_trajectory("w", spec.rest_xyz_m, g.square_center("e2"),
-                                        g.PIECES["pawn"].height_m, g.square_center("e4"))
+    traj = examples.pick_place("w", "e2", "e4")
     world.jam("w")
     with pytest.raises(Refused) as info:
         world.run_trajectory(traj)
@@ -111,7 +110,7 @@ def test_watchdog_stops_a_jammed_arm_where_it_is() -> None:
     now = world.joints("w")
     assert abs(now.elbow_rad - held.elbow_rad) < 1e-3 and abs(now.quill_m - held.quill_m) < 1e-3
     world.clear_faults()
-    back = motion.move_to_point_trajectory("w", world.tip_xyz("w"), spec.rest_xyz_m)
+    back = examples.straight("w", world.tip_xyz("w"), spec.rest_xyz_m)
     done = world.run_trajectory(back)
     assert abs(done.final_z_m - spec.rest_xyz_m[2]) < 0.005
     world.reset(chess.STARTING_FEN)  # an unjammed arm tracks its trajectory: no stall

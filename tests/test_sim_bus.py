@@ -33,8 +33,8 @@ from services.common import bus
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.conductor.replay import entity_roots
+from services.planner import examples
 from services.sim import model as sim_model
-from services.sim import motion
 from tests.conftest import ROOT, free_port
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
@@ -130,7 +130,7 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     # Trajectories: joint limit, velocity limit, start away from the arm.
     spec = g.ARMS["w"]
     rest = spec.rest_xyz_m
-    good = motion.move_to_point_trajectory("w", rest, (0.0, 0.0, 0.15))
+    good = examples.straight("w", rest, (0.0, 0.0, 0.15))
     pts = list(good.points)
 
     def with_points(points: list[TrajectoryPoint]) -> ArmTrajectory:
@@ -149,7 +149,7 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     assert "speed" in _refused(sim, R.ARM_TRAJECTORY, with_points(jump), arm="w")
     assert _refused(sim, R.ARM_TRAJECTORY, with_points(pts[len(pts) // 2:]), arm="w") \
         .startswith("bad_trajectory")
-    away = motion.move_to_point_trajectory("w", (0.0, 0.0, 0.15), (0.05, 0.0, 0.15))
+    away = examples.straight("w", (0.0, 0.0, 0.15), (0.05, 0.0, 0.15))
     assert _refused(sim, R.ARM_TRAJECTORY, away, arm="w").startswith("bad_start")
     assert _truth(sim) == before
     done = _req(sim, R.ARM_TRAJECTORY, good, arm="w")

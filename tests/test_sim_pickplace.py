@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.common import geometry as g
-from services.sim import motion
+from services.planner import examples
 from services.sim.world import World
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
@@ -21,9 +21,7 @@ MOVES = [("w", "whitepawn5", "e2", "e4"), ("w", "whiteknight2", "g1", "f3"),
 def _carry(world: World, arm: str, piece: str, src: str, dst: str) -> float:
     """Pick piece on src, place it on dst, back to rest; return the worst carry slip (m)."""
     _, kind = g.piece_color_type(piece)
-    h = g.PIECES[kind].height_m
-    traj = motion.pick_place_trajectory(arm, world.tip_xyz(arm), g.square_center(src), h,
-                                        g.square_center(dst))
+    traj = examples.pick_place(arm, src, dst, kind)
     world.start_trajectory(traj)
     slip = 0.0
     offset = None
@@ -38,8 +36,6 @@ def _carry(world: World, arm: str, piece: str, src: str, dst: str) -> float:
             slip = max(slip, float(np.linalg.norm(rel - offset)))
     assert world.take_done(arm) is not None
     assert world.holding(arm) is None and not world.magnet_on(arm)
-    world.run_trajectory(motion.move_to_point_trajectory(arm, world.tip_xyz(arm),
-                                                         g.ARMS[arm].rest_xyz_m))
     return slip
 
 
@@ -74,7 +70,7 @@ def test_magnet_grips_only_the_piece_under_and_touching_it() -> None:
                            ((x, y, h + 0.01), None),    # 1 cm above the top
                            ((x, y + g.SQUARE_M / 2, h), None),  # between e2 and e3
                            ((x + 0.002, y, h + 0.001), "whitepawn5")]:
-        world.run_trajectory(motion.move_to_point_trajectory("w", world.tip_xyz("w"), target))
+        world.run_trajectory(examples.straight("w", world.tip_xyz("w"), target))
         assert world.set_magnet("w", True) == expect, target
         assert world.holding("w") == expect
         world.set_magnet("w", False)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 
@@ -12,8 +13,8 @@ import pytest
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
+from services.planner import examples
 from services.sim import model as sim_model
-from services.sim import motion
 from services.sim.world import SimConfig, World
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
@@ -44,8 +45,7 @@ def test_fixed_seed_gives_identical_runs() -> None:
     for _ in range(2):
         w = World(SimConfig(camera=cam, seed=7))
         w.reset(START_FEN)
-        traj = motion.pick_place_trajectory("w", w.tip_xyz("w"), g.square_center("e2"),
-                                            g.PIECES["pawn"].height_m, g.square_center("e4"))
+        traj = examples.pick_place("w", "e2", "e4")
         w.run_trajectory(traj)
         runs.append((w.data.qpos.copy(), w.render()))
         w.close()
@@ -182,6 +182,10 @@ def test_camera_offset_moves_the_image_and_sizes_are_configurable() -> None:
     assert images[2].shape == (240, 320, 3)
 
 
+KNOCKING = dataclasses.replace(examples.POINT_TO_POINT, carrying=examples.POINT_TO_POINT.free)
+"""A carry as fast as a free move (0.5 m/s): the knocked pawn tumbles."""
+
+
 def test_sleeping_world_moves_pieces_like_an_awake_one() -> None:
     """Sleeping islands change speed, not outcome: a pick/place whose carried piece knocks a
     sleeping one over ends with the same poses as with every body awake, the released piece
@@ -194,10 +198,9 @@ def test_sleeping_world_moves_pieces_like_an_awake_one() -> None:
         w.step(100)
         asleep_before = w.sleeping_pieces()
         h = g.PIECES["pawn"].height_m
-        # e2 -> c4 carried low, straight over the black pawn on d3.
-        w.run_trajectory(motion.pick_place_trajectory(
-            "w", w.tip_xyz("w"), g.square_center("e2"), h, g.square_center("c4"),
-            carry_z_m=h + 0.02))
+        # e2 -> c4 carried low and fast, straight over the black pawn on d3.
+        w.run_trajectory(examples.pick_place("w", "e2", "c4", carry_z_m=h + 0.02,
+                                             config=KNOCKING))
         w.step(300)
         ends.append(({p.piece: p for p in w.piece_poses()}, asleep_before, w.sleeping_pieces()))
         w.close()

@@ -113,7 +113,7 @@ def run_inbound(args: argparse.Namespace) -> int:
 
 
 def run_hardware(args: argparse.Namespace) -> int:
-    from services.gateway.hardware import HardwareAdapter, UdpChannel, UdpRobot
+    from services.gateway import hardware
     from services.gateway.reliability import Link, PaperLink
 
     try:
@@ -123,7 +123,7 @@ def run_hardware(args: argparse.Namespace) -> int:
         print(f"gateway: {exc}", file=sys.stderr)
         return 2
     try:
-        channel = UdpChannel(robot_addr, (args.local_host, args.local_port))
+        channel = hardware.UdpChannel(robot_addr, (args.local_host, args.local_port))
     except OSError as exc:
         print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}",
               file=sys.stderr)
@@ -137,8 +137,9 @@ def run_hardware(args: argparse.Namespace) -> int:
         link = Link(channel.send, channel.receive, time.monotonic,
                     first_seq=int(time.time() * 1000), resend_s=args.resend_s)
         move_resend = args.move_resend_s
-    robot = UdpRobot(link, move_deadline_s=args.move_deadline_s,
-                     command_deadline_s=args.command_deadline_s, move_resend_s=move_resend)
+    robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
+                              command_deadline_s=args.command_deadline_s,
+                              move_resend_s=move_resend)
     failed: list[BaseException] = []
     rerun_on = recording.init_recording("gateway-hardware")
     try:
@@ -147,8 +148,8 @@ def run_hardware(args: argparse.Namespace) -> int:
                 failed.append(exc)
                 service.stop()
 
-            HardwareAdapter(robot, service, channel=channel, tolerance_m=args.tolerance_mm / 1e3,
-                            on_fatal=fatal)
+            hardware.serve(robot, service, channel=channel,
+                           tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
             print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
             service.run()

@@ -24,35 +24,26 @@ from __future__ import annotations
 import logging
 import socket
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import rerun as rr
 
 from schemas import keys
-from schemas.codec import Message
 from schemas.messages import (
     ArmState,
     ArmTrajectory,
     Empty,
     GatewayStats,
-    Image,
-    MagnetCommand,
-    MoveToPointCommand,
-    OkReply,
-    ReadyReply,
-    ResetCommand,
-    TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus, image_codec, recording
+from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
 from services.common.refusal import Refused
+from services.common.robot import Backend, Progress, RobotAdapter, Xyz, check_reachable
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink, short
@@ -209,71 +200,39 @@ class UdpRobot:
                                "not ok")
 
 
-def check_reachable(arm: str, xyz: tuple[float, float, float]) -> None:
-    """Refused `below_board` / `unreachable`, the codes the sim uses."""
-    if xyz[2] < 0:
-        raise Refused("below_board",
-                                 f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
-    try:
-        kin.inverse(g.ARMS[arm], *xyz)
-    except kin.Unreachable as exc:
-        raise Refused("unreachable", str(exc)) from None
+def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
+          tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
+          on_fatal: Callable[[BaseException], None] | None = None) -> RobotAdapter:
+    """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
+    `on_fatal` is called with a socket error (the link is gone)."""
+    hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
+                             clock=clock)
+    adapter = RobotAdapter(hardware, service, on_fatal=on_fatal)
+    adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
+    return adapter
 
 
-class HardwareAdapter:
-    """Serves the robot routes on a bus.Service with a UdpRobot behind them."""
+class HardwareRobot:
+    """A UdpRobot as a Robot: requests checked here before anything is sent, trajectories as
+    timed plans or `a`/`m` streams, arm states from the commanded poses."""
 
-    def __init__(self, robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
-                 tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic,
-                 on_fatal: Callable[[BaseException], None] | None = None):
+    backend: Backend = "hardware"
+
+    def __init__(self, robot: UdpRobot, service: bus.Service, *,
+                 channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
+                 clock: Callable[[], float] = time.monotonic):
         self.robot = robot
         self.service = service
         self.channel = channel
         self.tolerance_m = tolerance_m
-        self.on_fatal = on_fatal
-        """Called with a socket error: the link is gone, the process should end non-zero."""
         self._clock = clock
         self._t0 = clock()
         robot.on_command = self._record_command
-        self.boot_id = uuid.uuid4().hex
-        """The UDP protocol cannot tell a robot restart; a gateway restart at least shows."""
-        s = service
-        s.serve_route(keys.Routes.ROBOT_READY, self._guard(self.on_ready))
-        s.serve_route(keys.Routes.ROBOT_IMAGE, self._guard(self.on_image))
-        s.serve_route(keys.Routes.ROBOT_TELEPORT, self._guard(self.on_teleport))
-        s.serve_route(keys.Routes.ROBOT_RESET, self._guard(self.on_reset))
-        s.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, self.on_stats)
-        for arm in g.ARMS:
-            s.serve_route(keys.Routes.ARM_TRAJECTORY,
-                          self._guard(self._for_arm(arm, self.on_trajectory)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MOVE_TO,
-                          self._guard(self._for_arm(arm, self.on_move_to)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MAGNET,
-                          self._guard(self._for_arm(arm, self.on_magnet)), arm=arm)
 
     @property
     def stamp_s(self) -> float:
         """Gateway time since start: the hardware reports no clock of its own."""
         return self._clock() - self._t0
-
-    def _guard(self, handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
-        def handle(msg: Any) -> Message:
-            try:
-                return handler(msg)
-            except Refused as exc:
-                log.error("%s", exc.message)
-                recording.set_sim_time(self.stamp_s)
-                recording.note("gateway-hardware", f"robot refused: {exc.message} ({exc.code})",
-                               level="WARN")
-                raise Refused(exc.code, exc.message) from None
-            except OSError as exc:
-                log.error("UDP link to the robot failed: %s; the gateway stops", exc)
-                if self.on_fatal is not None:
-                    self.on_fatal(exc)
-                raise Refused("link_failed", f"UDP link to the robot failed: "
-                                         f"{exc}") from None
-        return handle
 
     def _record_command(self, command: proto.Command) -> None:
         """Each command into the recording: its text in the gateway's log, the arm targets
@@ -291,44 +250,31 @@ class HardwareAdapter:
             recording.log(f"scene/arm/{command.arm}/setpoints",
                           rr.Points3D([p[1:] for p in command.points], radii=0.002))
 
-    @staticmethod
-    def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
-        def handle(msg: Any) -> Message:
-            if getattr(msg, "arm", None) != arm:
-                raise Refused("arm_mismatch", f"message for arm "
-                                         f"{getattr(msg, 'arm', None)!r} sent to arm {arm}'s key")
-            return handler(arm, msg)
-        return handle
+    # --- Robot -----------------------------------------------------------------------------------
 
-    # --- handlers --------------------------------------------------------------------------------
+    def ready(self) -> bool:
+        return self.robot.ready()
 
-    def on_ready(self, _msg: object) -> ReadyReply:
-        return ReadyReply(ready=self.robot.ready(), backend="hardware", stamp_s=self.stamp_s,
-                          boot_id=self.boot_id)
+    def image(self) -> np.ndarray:
+        return np.frombuffer(self.robot.image(), np.uint8).reshape(proto.IMAGE_HEIGHT_PX,
+                                                                   proto.IMAGE_WIDTH_PX)
 
-    def on_image(self, _msg: object) -> Image:
-        pixels = np.frombuffer(self.robot.image(), np.uint8).reshape(proto.IMAGE_HEIGHT_PX,
-                                                                     proto.IMAGE_WIDTH_PX)
-        return image_codec.encode(pixels, self.stamp_s)
-
-    def on_teleport(self, msg: object) -> OkReply:
-        assert isinstance(msg, TeleportCommand)
+    def teleport(self, piece: str, space: str) -> str:
         try:
-            piece = g.canonical_piece(msg.piece)
+            name = g.canonical_piece(piece)
         except ValueError as exc:
             raise Refused("unknown_piece", str(exc)) from None
         spaces = ("off",) if self.robot.dialect == "paper" else ("off", "reserve")
-        if msg.space not in spaces and not g.is_square(msg.space):
-            raise Refused("unknown_space", f"unknown space {msg.space!r}: want "
-                                     f"a1..h8 or {' or '.join(spaces)}")
-        self.robot.teleport(piece, msg.space)
-        return OkReply(detail=f"{piece} -> {msg.space}", stamp_s=self.stamp_s)
+        if space not in spaces and not g.is_square(space):
+            raise Refused("unknown_space", f"unknown space {space!r}: want "
+                          f"a1..h8 or {' or '.join(spaces)}")
+        self.robot.teleport(name, space)
+        return f"{name} -> {space}"
 
-    def on_reset(self, msg: object) -> OkReply:
+    def reset(self, fen: str) -> str:
         """Magnets off, arms to rest, then the teleport sequence of services.gateway.reset."""
-        assert isinstance(msg, ResetCommand)
         try:
-            plan = reset_teleports(msg.fen, reserve_home=self.robot.dialect == "tagged")
+            plan = reset_teleports(fen, reserve_home=self.robot.dialect == "tagged")
         except PieceSetError as exc:
             raise Refused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
@@ -336,27 +282,28 @@ class HardwareAdapter:
         for arm, spec in g.ARMS.items():
             self.robot.magnet(arm, False)
             self.robot.move(arm, spec.rest_xyz_m)
-        self.publish_states()
+        for arm in g.ARMS:
+            self._publish(arm)
         for piece, space in plan:
             self.robot.teleport(piece, space)
         placed = sum(1 for _, space in plan if space != "off")
-        return OkReply(detail=f"{placed} pieces placed with {len(plan)} teleports",
-                       stamp_s=self.stamp_s)
+        return f"{placed} pieces placed with {len(plan)} teleports"
 
-    def on_trajectory(self, arm: str, msg: object) -> TrajectoryDone:
+    def run_trajectory(self, traj: ArmTrajectory, progress: Progress) -> TrajectoryDone:
         """A timed plan where the robot knows them; else subsample, check every target, then
         send the `a`/`m` stream one by one."""
-        assert isinstance(msg, ArmTrajectory)
-        if not msg.points:
+        arm = traj.arm
+        if not traj.points:
             raise Refused("bad_trajectory", "trajectory has no points")
         if self.robot.plans_ok:
-            for p in msg.points:
+            for p in traj.points:
                 check_reachable(arm, (p.x_m, p.y_m, p.z_m))
             start = self._clock()
-            if self.robot.run_plan(arm, msg):
-                self.publish_state(arm)
+            if self.robot.run_plan(arm, traj):
+                self._log_tip(arm)
+                progress()
                 return self._done(arm, self._clock() - start)
-        steps = subsample(msg, tolerance_m=self.tolerance_m)
+        steps = subsample(traj, tolerance_m=self.tolerance_m)
         for step in steps:
             if isinstance(step, MoveStep):
                 check_reachable(arm, (step.x_m, step.y_m, step.z_m))
@@ -367,23 +314,27 @@ class HardwareAdapter:
             else:
                 assert isinstance(step, MagnetStep)
                 self.robot.magnet(arm, step.on)
-            self.publish_state(arm)
+            self._log_tip(arm)
+            progress()
         return self._done(arm, self._clock() - start)
 
-    def on_move_to(self, arm: str, msg: object) -> TrajectoryDone:
-        assert isinstance(msg, MoveToPointCommand)
-        xyz = (msg.x_m, msg.y_m, msg.z_m)
-        check_reachable(arm, xyz)
+    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         start = self._clock()
         self.robot.move(arm, xyz)
-        self.publish_state(arm)
+        self._log_tip(arm)
+        progress()
         return self._done(arm, self._clock() - start)
 
-    def on_magnet(self, arm: str, msg: object) -> OkReply:
-        assert isinstance(msg, MagnetCommand)
-        self.robot.magnet(arm, msg.on)
-        self.publish_state(arm)
-        return OkReply(detail=f"magnet {arm} {'on' if msg.on else 'off'}", stamp_s=self.stamp_s)
+    def magnet(self, arm: str, on: bool) -> str:
+        self.robot.magnet(arm, on)
+        self._publish(arm)
+        return f"magnet {arm} {'on' if on else 'off'}"
+
+    def arm_states(self) -> list[ArmState]:
+        """The commanded poses (hardware reports no joint feedback here)."""
+        return [st for st in (self._arm_state(arm) for arm in g.ARMS) if st is not None]
+
+    # --- the gateway's own route -----------------------------------------------------------------
 
     def on_stats(self, _msg: Empty) -> GatewayStats:
         st = self.robot.link.stats
@@ -401,20 +352,26 @@ class HardwareAdapter:
         return TrajectoryDone(arm=arm, duration_s=duration_s,  # type: ignore[arg-type]
                               stamp_s=self.stamp_s, final_x_m=x, final_y_m=y, final_z_m=z)
 
-    def publish_state(self, arm: str) -> None:
-        """The commanded pose as the arm's state (hardware reports no joint feedback here)."""
+    def _arm_state(self, arm: str) -> ArmState | None:
+        pose = self.robot.arms[arm]
+        if pose.xyz is None:
+            return None
+        j = kin.inverse(g.ARMS[arm], *pose.xyz)
+        return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
+                        y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
+                        elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on,
+                        holding=None, busy=False)
+
+    def _log_tip(self, arm: str) -> None:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return
-        j = kin.inverse(g.ARMS[arm], *pose.xyz)
-        self.service.publish(keys.Routes.ARM_STATE, ArmState(
-            arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
-            y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
-            elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on, holding=None,
-            busy=False), arm=arm)
         recording.set_sim_time(self.stamp_s)
         recording.log_tip(arm, pose.xyz, magnet_on=pose.magnet_on)
 
-    def publish_states(self) -> None:
-        for arm in g.ARMS:
-            self.publish_state(arm)
+    def _publish(self, arm: str) -> None:
+        """One arm's state at once (a command outside a motion: reset, magnet)."""
+        state = self._arm_state(arm)
+        if state is not None:
+            self.service.publish(keys.Routes.ARM_STATE, state, arm=arm)
+        self._log_tip(arm)

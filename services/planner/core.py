@@ -290,6 +290,27 @@ def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
                          magnet_events=events)
 
 
+def straight_move(arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits,
+                  config: PlannerConfig) -> ArmTrajectory:
+    """A straight rest-to-rest move of the tip (a robot's own point move, UDP `a`), re-timed
+    slower (config.velocity_retry_factor, config.velocity_retries times) while a joint would
+    be too fast; Refused `unreachable` (a sample out of reach) or `joint_velocity`."""
+    spec = geometry.ARMS[arm]
+    points = [Waypoint(xyz_m=start, stop=True, kind="rest"), Waypoint(xyz_m=end, stop=True)]
+    leg = Leg(carrying=None, action_index=-1, exclude_space=None, obstacle_set=0)
+    ratio = 1.0
+    for _ in range(config.velocity_retries + 1):
+        samples = sample(time_segments(points, [leg], [limits], config), spec, config)
+        too_fast = safety.joint_velocity_violations(spec, samples)
+        if not too_fast:
+            return _to_message(arm, samples)
+        ratio = max(too_fast.values())
+        limits = limits.scaled(min(config.velocity_retry_factor, 1.0 / ratio))
+    raise Refused("joint_velocity", f"arm {arm}: the straight line to {end} still needs "
+                  f"{ratio:.2f}x the joint speed limit after {config.velocity_retries} "
+                  "slow-downs (it passes too near the shoulder)")
+
+
 def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
                config: PlannerConfig) -> Plan:
     """Time, sample and check the actions' path; Refused names the first failed check.

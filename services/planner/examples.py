@@ -1,12 +1,25 @@
-"""Example requests, one per kind of move: for tests, the benchmark and trying the service."""
+"""Example requests, one per kind of move: for tests, the benchmark and trying the service;
+and single pick/place and straight trajectories for tests and benches that drive a robot
+directly (the planner is the one place that plans)."""
 
 from __future__ import annotations
 
 from functools import cache
 
-from schemas.messages import PlanRequest
+import chess
+
+from schemas.messages import (
+    ArmId,
+    ArmTrajectory,
+    Color,
+    PickPlaceAction,
+    PieceType,
+    PlanRequest,
+)
+from services.common import geometry as g
+from services.planner.actions import carry_height_m
 from services.planner.config import PlannerConfig
-from services.planner.core import Plan, plan_move
+from services.planner.core import Plan, build_plan, plan_move, straight_move
 
 START = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 CASTLE_W = "r3k2r/pppppppp/8/8/8/8/PPPPPPPP/R3K2R w KQkq - 0 1"
@@ -45,3 +58,25 @@ def planned(name: str) -> Plan:
     """The plan of a case with the default config (planned once per test session)."""
     plan, _ = plan_move(CASES[name], CONFIG)
     return plan
+
+
+POINT_TO_POINT = PlannerConfig(pass_through=False, blend_fractions=())
+"""Stops at every waypoint: straight legs, as a robot re-timing `a` moves would make them."""
+
+
+def pick_place(arm: ArmId, src: str, dst: str, kind: PieceType = "pawn", *,
+               carry_z_m: float | None = None,
+               config: PlannerConfig = POINT_TO_POINT) -> ArmTrajectory:
+    """Rest -> pick the `kind` on `src` -> place it on `dst` -> rest, nothing else in the way
+    (`carry_z_m`: the tip's carry height; default the planner's over a full board)."""
+    color: Color = "white" if arm == "w" else "black"
+    carry = carry_z_m if carry_z_m is not None else carry_height_m(chess.Board(), kind, config)
+    action = PickPlaceAction(piece=kind, color=color, pick_space=src, place_space=dst,
+                             grip_height_m=g.PIECES[kind].height_m, carry_height_m=carry)
+    return build_plan([action], arm, [], config).trajectory
+
+
+def straight(arm: ArmId, start: tuple[float, float, float],
+             end: tuple[float, float, float]) -> ArmTrajectory:
+    """The planner's straight rest-to-rest move with its free limits."""
+    return straight_move(arm, start, end, POINT_TO_POINT.free, POINT_TO_POINT)

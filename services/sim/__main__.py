@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s sim %(levelname)s %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.common.refusal import Refused
-    from services.sim.adapter import SimAdapter
+    from services.sim import adapter as sim_adapter
     from services.sim.world import SimConfig, World
 
     cam = CameraConfig(
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
-        adapter = SimAdapter(world, service, realtime=args.realtime, rerun_enabled=rerun_on)
+        adapter = sim_adapter.serve(world, service, realtime=args.realtime,
+                                    rerun_enabled=rerun_on)
         logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
         service.run(tick=adapter.tick, tick_period_s=0.1)
     world.close()

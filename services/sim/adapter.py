@@ -1,9 +1,11 @@
-"""The sim on the bus: robot routes -> World calls, arm state publication, Rerun logging.
+"""The sim on the bus: the MuJoCo World as a Robot (services.common.robot) behind the one
+RobotAdapter, plus the sim's own routes (ground truth, faults) and its Rerun logging.
 
 Handlers run one at a time on the service thread (bus.Service), so a motion blocks the other
 routes until it is acknowledged: the robot does one thing at a time, like the paper's. While a
 motion runs, arm states are published at ARM_STATE_RATE_HZ of sim time and the loop is paced to
-`realtime` (0: as fast as possible, 1: wall clock).
+`realtime` (0: as fast as possible, 1: wall clock). The sim executes trajectories; a point
+move (UDP `a`) is timed by the planner core's straight move.
 
 Rerun (docs/RECORDING.md): the scene under `scene/` (z up, metres); arms and every piece that
 moved at recording.motion_hz() of sim time while an arm moves, resting pieces only when they
@@ -16,34 +18,29 @@ from __future__ import annotations
 import logging
 import math
 import time
-import uuid
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import rerun as rr
 
 from schemas import keys
 from schemas.messages import (
+    ArmState,
     ArmTrajectory,
     Empty,
     FaultCommand,
-    Image,
-    MagnetCommand,
-    MoveToPointCommand,
     OkReply,
     PiecePoses,
-    ReadyReply,
-    ResetCommand,
-    TeleportCommand,
     TrajectoryDone,
 )
-from services.common import bus, image_codec, recording
+from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
+from services.common.robot import Backend, Progress, RobotAdapter, Xyz
+from services.planner.config import MotionLimits, PlannerConfig
+from services.planner.core import straight_move
 from services.sim import model as sim_model
-from services.sim import motion
 from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
@@ -58,15 +55,32 @@ PLANNED_LOG_HZ = 30.0
 """Samples per second of sim time of the planned curves in the recording."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
+MOVE_TO_LIMITS = MotionLimits(max_velocity_m_s=0.4, max_acceleration_m_s2=2.0,
+                              max_jerk_m_s3=20.0)
+"""Cartesian limits of a point move (the sim's own `a`, as a robot re-times it)."""
+MOVE_TO_TIMING = PlannerConfig(sample_period_s=0.002, velocity_retry_factor=0.5,
+                               velocity_retries=5)
+"""Sampled at the physics step; a line too near the shoulder is slowed, halving up to 5 times."""
 
 
-def _refuse(exc: Refused) -> Refused:
-    recording.note("sim", f"refused: {exc.message} ({exc.code})", level="WARN")
-    return Refused(exc.code, exc.message)
+def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
+          rerun_enabled: bool = False, sleep: Callable[[float], None] = time.sleep,
+          clock: Callable[[], float] = time.monotonic) -> RobotAdapter:
+    """The world's robot routes and the sim's own routes on `service`; the adapter's tick
+    publishes the arm states while idle."""
+    sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
+                   sleep=sleep, clock=clock)
+    adapter = RobotAdapter(sim, service)
+    adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
+    adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
+    return adapter
 
 
-class SimAdapter:
-    """Serves a World on a bus.Service; logs to Rerun when `rerun_enabled`."""
+class SimRobot:
+    """A World as a Robot: commands, the paced motion loop, ground truth publication after
+    each command, Rerun logging when `rerun_enabled`."""
+
+    backend: Backend = "sim"
 
     def __init__(self, world: World, service: bus.Service, *, realtime: float = 0.0,
                  rerun_enabled: bool = False,
@@ -79,69 +93,67 @@ class SimAdapter:
         self._sleep = sleep
         self._clock = clock
         self._next_state_s = 0.0
-        self.boot_id = uuid.uuid4().hex
-        """New at every start: a conductor that sees it change knows the board was lost."""
         self._arms_logged_s = -1.0
         self._pieces_logged: dict[str, tuple[float, float, float]] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
-        s = service
-        s.serve_route(keys.Routes.ROBOT_READY, self.on_ready)
-        s.serve_route(keys.Routes.ROBOT_IMAGE, self.on_image)
-        s.serve_route(keys.Routes.ROBOT_TELEPORT, self.on_teleport)
-        s.serve_route(keys.Routes.ROBOT_RESET, self.on_reset)
-        s.serve_route(keys.Routes.SIM_TRUTH, self.on_truth)
-        s.serve_route(keys.Routes.SIM_FAULT, self.on_fault)
-        for arm in g.ARMS:
-            s.serve_route(keys.Routes.ARM_TRAJECTORY, self._for_arm(arm, self.on_trajectory),
-                          arm=arm)
-            s.serve_route(keys.Routes.ARM_MOVE_TO, self._for_arm(arm, self.on_move_to), arm=arm)
-            s.serve_route(keys.Routes.ARM_MAGNET, self._for_arm(arm, self.on_magnet), arm=arm)
         if rerun_enabled:
             self._log_static()
             self._log_pieces()
             self._log_arms()
 
-    @staticmethod
-    def _for_arm(arm: str, handler: Callable[[str, Any], Any]) -> Callable[[Any], Any]:
-        def handle(msg: Any) -> Any:
-            if msg.arm != arm:
-                raise Refused("arm_mismatch",
-                                         f"message for arm {msg.arm!r} sent to arm {arm}'s key")
-            return handler(arm, msg)
-        return handle
+    # --- Robot -----------------------------------------------------------------------------------
 
-    # --- handlers --------------------------------------------------------------------------------
+    @property
+    def stamp_s(self) -> float:
+        return self.world.time_s
 
-    def on_ready(self, _msg: Empty) -> ReadyReply:
-        """`ready?`: always ready between commands (commands run one at a time)."""
-        return ReadyReply(ready=True, backend="sim", stamp_s=self.world.time_s,
-                          boot_id=self.boot_id)
+    def ready(self) -> bool:
+        """Always ready between commands (commands run one at a time)."""
+        return True
 
-    def on_image(self, _msg: Empty) -> Image:
+    def image(self) -> np.ndarray:
         """One camera frame at the current sim time."""
-        return image_codec.encode(self.world.render(), self.world.time_s)
+        return self.world.render()
 
-    def on_teleport(self, msg: TeleportCommand) -> OkReply:
+    def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
-        try:
-            where = self.world.teleport(msg.piece, msg.space)
-        except Refused as exc:
-            raise _refuse(exc) from None
+        where = self.world.teleport(piece, space)
         self._after_command()
-        return OkReply(detail=f"{g.canonical_piece(msg.piece)} -> {where}",
-                       stamp_s=self.world.time_s)
+        return f"{g.canonical_piece(piece)} -> {where}"
 
-    def on_reset(self, msg: ResetCommand) -> OkReply:
+    def reset(self, fen: str) -> str:
         """Set up a FEN position (start set, then reserve; the rest off the board)."""
-        try:
-            placed = self.world.reset(msg.fen)
-        except Refused as exc:
-            raise _refuse(exc) from None
+        placed = self.world.reset(fen)
         self._after_command()
-        return OkReply(detail=f"{len(placed)} pieces placed", stamp_s=self.world.time_s)
+        return f"{len(placed)} pieces placed"
+
+    def run_trajectory(self, traj: ArmTrajectory, progress: Progress) -> TrajectoryDone:
+        """Follow a trajectory; done when it has run and settled."""
+        self.world.start_trajectory(traj)
+        if self.rerun_enabled:
+            self._log_planned(traj)
+        return self._run_motion(traj.arm, progress)
+
+    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
+        """Straight jerk-limited move of the tip to a point."""
+        traj = straight_move(arm, self.world.tip_xyz(arm), xyz,  # type: ignore[arg-type]
+                             MOVE_TO_LIMITS, MOVE_TO_TIMING)
+        return self.run_trajectory(traj, progress)
+
+    def magnet(self, arm: str, on: bool) -> str:
+        """Switch a magnet; on grips the piece directly under the tip, if any."""
+        piece = self.world.set_magnet(arm, on)
+        self._after_command()
+        state = "on" if on else "off"
+        return f"magnet {arm} {state}" + (f": {piece}" if piece else "")
+
+    def arm_states(self) -> list[ArmState]:
+        return [self.world.arm_state(arm) for arm in g.ARMS]
+
+    # --- the sim's own routes --------------------------------------------------------------------
 
     def on_truth(self, _msg: Empty) -> PiecePoses:
         """Ground truth of every piece (reports and tests only)."""
@@ -150,67 +162,27 @@ class SimAdapter:
     def on_fault(self, msg: FaultCommand) -> OkReply:
         """Inject a physical fault (sim only; the hardware gateway has no such route)."""
         w = self.world
-        try:
-            if msg.fault == "nudge":
-                detail = w.nudge(msg.piece, msg.dx_m, msg.dy_m)
-            elif msg.fault == "drop_next_carry":
-                detail = w.drop_next_carry(msg.arm, msg.drop_after_s)
-            elif msg.fault == "place_between":
-                detail = w.place_between(msg.piece, msg.x_m, msg.y_m)
-            elif msg.fault == "jam":
-                if msg.arm is None:
-                    raise Refused("bad_fault", "jam needs an arm")
-                detail = w.jam(msg.arm)
-            else:
-                detail = w.clear_faults()
-        except Refused as exc:
-            raise _refuse(exc) from None
+        if msg.fault == "nudge":
+            detail = w.nudge(msg.piece, msg.dx_m, msg.dy_m)
+        elif msg.fault == "drop_next_carry":
+            detail = w.drop_next_carry(msg.arm, msg.drop_after_s)
+        elif msg.fault == "place_between":
+            detail = w.place_between(msg.piece, msg.x_m, msg.y_m)
+        elif msg.fault == "jam":
+            if msg.arm is None:
+                raise Refused("bad_fault", "jam needs an arm")
+            detail = w.jam(msg.arm)
+        else:
+            detail = w.clear_faults()
         log.warning("fault injected: %s", detail)
         recording.set_sim_time(w.time_s)
         recording.note("sim", f"fault injected: {detail}", level="WARN")
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
 
-    def on_trajectory(self, arm: str, msg: ArmTrajectory) -> TrajectoryDone:
-        """Follow a trajectory; reply when it is done and settled."""
-        try:
-            self.world.start_trajectory(msg)
-        except Refused as exc:
-            raise _refuse(exc) from None
-        if self.rerun_enabled:
-            self._log_planned(msg)
-        return self._run_motion(arm)
-
-    def on_move_to(self, arm: str, msg: MoveToPointCommand) -> TrajectoryDone:
-        """Straight jerk-limited move of the tip to a point."""
-        spec = g.ARMS[arm]
-        target = (msg.x_m, msg.y_m, msg.z_m)
-        if msg.z_m < 0:
-            raise Refused("below_board",
-                                     f"arm {arm}: z {msg.z_m:.4f} m is below the board surface")
-        try:
-            kin.inverse(spec, *target)
-            traj = motion.move_to_point_trajectory(arm, self.world.tip_xyz(arm), target)
-            self.world.start_trajectory(traj)
-            if self.rerun_enabled:
-                self._log_planned(traj)
-        except kin.Unreachable as exc:
-            raise Refused("unreachable", str(exc)) from None
-        except Refused as exc:
-            raise _refuse(exc) from None
-        return self._run_motion(arm)
-
-    def on_magnet(self, arm: str, msg: MagnetCommand) -> OkReply:
-        """Switch a magnet; on grips the piece directly under the tip, if any."""
-        piece = self.world.set_magnet(arm, msg.on)
-        self._after_command()
-        state = "on" if msg.on else "off"
-        return OkReply(detail=f"magnet {arm} {state}" + (f": {piece}" if piece else ""),
-                       stamp_s=self.world.time_s)
-
     # --- motion loop -----------------------------------------------------------------------------
 
-    def _run_motion(self, arm: str) -> TrajectoryDone:
+    def _run_motion(self, arm: str, progress: Progress) -> TrajectoryDone:
         world = self.world
         sim0, wall0 = world.time_s, self._clock()
         log_hz, frame_hz = recording.motion_hz(), recording.camera_hz()
@@ -220,7 +192,7 @@ class SimAdapter:
                 break
             world.step(STEPS_PER_CHUNK)
             if world.time_s >= self._next_state_s:
-                self.publish_states()
+                progress()
                 self._next_state_s = world.time_s + 1.0 / ARM_STATE_RATE_HZ
             if self.rerun_enabled and log_hz > 0 and world.time_s >= self._next_log_s:
                 self._log_arms()
@@ -235,27 +207,17 @@ class SimAdapter:
                     self._sleep(ahead)
         stall = world.take_stall(arm)
         if stall is not None:
-            self.publish_states()
+            progress()
             self._after_command()
-            recording.note("sim", f"stalled: {stall}", level="WARN")
             raise Refused("stalled", stall)
         done = world.take_done(arm)
         if done is None:
             world.reset_arms()
             raise Refused("timeout", f"arm {arm}: motion did not finish within "
-                                     f"{MAX_MOTION_S} s of sim time; arms reset to rest")
-        self.publish_states()
+                          f"{MAX_MOTION_S} s of sim time; arms reset to rest")
+        progress()
         self._after_command()
         return done
-
-    def publish_states(self) -> None:
-        """Publish both arms' states."""
-        for arm in g.ARMS:
-            self.service.publish(keys.Routes.ARM_STATE, self.world.arm_state(arm), arm=arm)
-
-    def tick(self) -> None:
-        """Idle-time work: arm states at a steady wall rate even when nothing moves."""
-        self.publish_states()
 
     def _after_command(self) -> None:
         poses = PiecePoses(stamp_s=self.world.time_s, poses=tuple(self.world.piece_poses()))
