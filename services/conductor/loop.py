@@ -117,6 +117,30 @@ class Sides:
         return self.white if color == chess.WHITE else self.black
 
 
+@dataclass
+class _PlyTimes:
+    """Where a ply's time went (the report row's `timing`)."""
+
+    image_ms: float = 0.0
+    solver_ms: float = 0.0
+    plan_ms: float = 0.0
+    plan_compute_ms: float = 0.0
+    motion_s: float = 0.0
+    execute_wall_s: float = 0.0
+    persist_ms: float = 0.0
+    vision_ms: float = 0.0
+    truth_ms: float = 0.0
+
+    def row(self, wall_s: float) -> dict[str, float]:
+        return {"vision_ms": round(self.vision_ms, 2), "solver_ms": round(self.solver_ms, 2),
+                "plan_ms": round(self.plan_ms, 2),
+                "plan_compute_ms": round(self.plan_compute_ms, 2),
+                "motion_s": round(self.motion_s, 3),
+                "execute_wall_s": round(self.execute_wall_s, 3),
+                "image_ms": round(self.image_ms, 2), "truth_ms": round(self.truth_ms, 2),
+                "persist_ms": round(self.persist_ms, 2), "wall_s": round(wall_s, 3)}
+
+
 class Conductor:
     """Plays plies of a Game through the ports, recording report rows."""
 
@@ -217,68 +241,27 @@ class Conductor:
         return parse_move(board, text)
 
     def play_ply(self) -> dict[str, Any]:
-        """One whole ply; returns its report row (also appended to the record)."""
+        """One whole ply: the robot's or the human's turn, verify (move detection), repair (a
+        full read, re-placing, re-centring); returns its report row (also appended to the
+        record)."""
         game, ports = self.game, self.ports
         started = time.perf_counter()
         board = game.board
         color = color_name(board.turn)
         actor = self.sides.actor(board.turn)
-        t = time.perf_counter()
-        before = ports.image()
-        image_ms = (time.perf_counter() - t) * 1000.0
-        solver_ms = plan_ms = plan_compute_ms = motion_s = execute_wall_s = 0.0
-        if actor == "robot":
-            move, solver_ms = self.choose_robot_move()
-            slot, reserve = game.robot_plan_inputs(move)
-            t = time.perf_counter()
-            plan = ports.plan(PlanRequest(fen=board.fen(), move_uci=move.uci(),
-                                          discard_slot=slot, reserve_piece=reserve))
-            plan_ms = (time.perf_counter() - t) * 1000.0
-            plan_compute_ms = plan.plan_ms
-        else:
-            move = self.read_human_move()
+        times = _PlyTimes()
+        before = self._image(times)
+        move = self.robot_turn(times) if actor == "robot" else self.human_turn(times)
         targets = ply_targets(game, move, by_robot=actor == "robot")
-        game.record.pending_uci = move.uci()
-        t = time.perf_counter()
-        if self.persist:
-            self.persist()  # write-ahead: a crash from here on is resumed knowing the move
-        persist_ms = (time.perf_counter() - t) * 1000.0
-        if actor == "robot":
-            t = time.perf_counter()
-            motion_s = ports.execute(plan.trajectory)
-            execute_wall_s = time.perf_counter() - t
-        else:
-            for tp in game.hand_teleports(move):
-                ports.teleport(tp.piece, tp.space)
-        t = time.perf_counter()
-        after = ports.image()
-        image_ms += (time.perf_counter() - t) * 1000.0
-        t = time.perf_counter()
-        detection = ports.detect(board.fen(), before, after)
-        vision_ms = (time.perf_counter() - t) * 1000.0
-        faults: list[str] = [*self.carried_faults, *ports.notes()]
-        self.carried_faults = []
+        after = self._image(times)
         san = board.san(move)
         expected = board.copy()
         expected.push(move)
-        offsets = detection.off_centre_xy_m
-        if detection.move_uci != move.uci():
-            seen = detection.move_uci or "no legal move"
-            squares = ", ".join(detection.desync_squares) or "none named"
-            faults.append(f"detection: vision read {seen} (confidence "
-                          f"{detection.confidence:.2f}; {detection.reason or 'no reason'}; "
-                          f"squares {squares}) but {move.uci()} was executed")
-            reread = ports.read_board(after, expected.fen())
-            if reread.matches_expected:
-                faults.append("resync: a full board read matches the executed move")
-            else:
-                reread, after = self._repair_or_stop(move, san, expected, reread, actor,
-                                                     detection, faults)
-            offsets = reread.off_centre_xy_m
-        after = self._recentre(move, expected, offsets, faults) or after
+        detection, reread, faults = self.verify(move, expected, before, after, times)
+        after = self.repair(move, san, expected, detection, reread, after, actor, faults)
         t = time.perf_counter()
         errors = placement_errors_mm(ports.truth(), targets)
-        truth_ms = (time.perf_counter() - t) * 1000.0
+        times.truth_ms = (time.perf_counter() - t) * 1000.0
         game.advance(move, by_robot=actor == "robot")
         row: dict[str, Any] = {
             "ply": game.ply, "color": color, "actor": actor,
@@ -287,14 +270,7 @@ class Conductor:
             "detection_confidence": detection.confidence,
             "confirmed_by": "detection" if detection.move_uci == move.uci() else "board_read",
             "fen_after": game.fen,
-            "timing": {"vision_ms": round(vision_ms, 2), "solver_ms": round(solver_ms, 2),
-                       "plan_ms": round(plan_ms, 2),
-                       "plan_compute_ms": round(plan_compute_ms, 2),
-                       "motion_s": round(motion_s, 3),
-                       "execute_wall_s": round(execute_wall_s, 3),
-                       "image_ms": round(image_ms, 2), "truth_ms": round(truth_ms, 2),
-                       "persist_ms": round(persist_ms, 2),
-                       "wall_s": round(time.perf_counter() - started, 3)},
+            "timing": times.row(time.perf_counter() - started),
             "placement_error_mm": errors,
             "faults": faults,
         }
@@ -306,6 +282,78 @@ class Conductor:
             self.on_ply(row)
         return row
 
+    def _image(self, times: _PlyTimes) -> Image:
+        t = time.perf_counter()
+        image = self.ports.image()
+        times.image_ms += (time.perf_counter() - t) * 1000.0
+        return image
+
+    def robot_turn(self, times: _PlyTimes) -> chess.Move:
+        """The robot's move: chosen (solver or PGN), planned, written ahead, executed."""
+        game, ports = self.game, self.ports
+        move, times.solver_ms = self.choose_robot_move()
+        slot, reserve = game.robot_plan_inputs(move)
+        t = time.perf_counter()
+        plan = ports.plan(PlanRequest(fen=game.board.fen(), move_uci=move.uci(),
+                                      discard_slot=slot, reserve_piece=reserve))
+        times.plan_ms = (time.perf_counter() - t) * 1000.0
+        times.plan_compute_ms = plan.plan_ms
+        self._write_ahead(move, times)
+        t = time.perf_counter()
+        times.motion_s = ports.execute(plan.trajectory)
+        times.execute_wall_s = time.perf_counter() - t
+        return move
+
+    def human_turn(self, times: _PlyTimes) -> chess.Move:
+        """The human's typed move, written ahead, then made by hand (the sim's teleports)."""
+        move = self.read_human_move()
+        self._write_ahead(move, times)
+        for tp in self.game.hand_teleports(move):
+            self.ports.teleport(tp.piece, tp.space)
+        return move
+
+    def _write_ahead(self, move: chess.Move, times: _PlyTimes) -> None:
+        self.game.record.pending_uci = move.uci()
+        t = time.perf_counter()
+        if self.persist:
+            self.persist()  # write-ahead: a crash from here on is resumed knowing the move
+        times.persist_ms = (time.perf_counter() - t) * 1000.0
+
+    def verify(self, move: chess.Move, expected: chess.Board, before: Image, after: Image,
+               times: _PlyTimes) -> tuple[DetectMoveReply, ReadBoardReply | None, list[str]]:
+        """Vision's reading of the move; where it disagrees with what was made, a fault and a
+        full board read against the expected position. Returns the detection, that read (None
+        when the detection agreed) and the ply's faults so far."""
+        ports = self.ports
+        t = time.perf_counter()
+        detection = ports.detect(self.game.board.fen(), before, after)
+        times.vision_ms = (time.perf_counter() - t) * 1000.0
+        faults: list[str] = [*self.carried_faults, *ports.notes()]
+        self.carried_faults = []
+        if detection.move_uci == move.uci():
+            return detection, None, faults
+        seen = detection.move_uci or "no legal move"
+        squares = ", ".join(detection.desync_squares) or "none named"
+        faults.append(f"detection: vision read {seen} (confidence "
+                      f"{detection.confidence:.2f}; {detection.reason or 'no reason'}; "
+                      f"squares {squares}) but {move.uci()} was executed")
+        return detection, ports.read_board(after, expected.fen()), faults
+
+    def repair(self, move: chess.Move, san: str, expected: chess.Board,
+               detection: DetectMoveReply, reread: ReadBoardReply | None, after: Image,
+               actor: str, faults: list[str]) -> Image:
+        """Put the board right after verify: a board that does not show the move is repaired
+        or stops the game (GameFault); pieces far off centre are re-centred. Returns the
+        latest image of the board."""
+        offsets = detection.off_centre_xy_m
+        if reread is not None:
+            if reread.matches_expected:
+                faults.append("resync: a full board read matches the executed move")
+            else:
+                reread, after = self._repair_or_stop(move, san, expected, reread, actor,
+                                                     detection, faults)
+            offsets = reread.off_centre_xy_m
+        return self._recentre(move, expected, offsets, faults) or after
 
     def _repair_or_stop(self, move: chess.Move, san: str, expected: chess.Board,
                         read: ReadBoardReply, actor: str, detection: DetectMoveReply,
