@@ -32,6 +32,7 @@ from schemas.messages import (
 )
 from services.common import bus
 from services.common import geometry as g
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
 from services.planner import examples
 from tests.conftest import ROOT, _wait_port, free_port
@@ -285,7 +286,7 @@ def test_ten_thousand_bad_datagrams_change_nothing(robot_side: tuple[str, int],
                     break
                 try:
                     cmd = proto.parse(data).command
-                except proto.ParseError:
+                except Refused:
                     cmd = None
                 if cmd is not None and not isinstance(cmd, proto.Ready):
                     skipped += 1  # a valid command that would change (or image) the sim

@@ -15,6 +15,7 @@ import pytest
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import assign_pieces, placement_of
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
 from services.gateway.reliability import Link, LinkTimeout, Seen, SeqCache
 from services.gateway.reset import reset_teleports
@@ -36,8 +37,8 @@ def answer(line: bytes) -> bytes:
     as a canonical echo (`ok:<command>`) or the error reply, tagged like the request."""
     try:
         req = proto.parse(line)
-    except proto.ParseError as exc:
-        return proto.tag(proto.parse_tag(line), proto.error_reply(exc.code, exc.detail))
+    except Refused as exc:
+        return proto.tag(proto.parse_tag(line), proto.error_reply(exc.code, exc.message))
     return proto.tag(req.seq, b"ok:" + proto.format_command(req.command).encode())
 
 
@@ -160,7 +161,7 @@ def test_reply_parsing() -> None:
     img = bytes(range(250)) * 250
     assert proto.parse_reply(img) == proto.Reply(None, "image", img)
     assert proto.parse_reply(b"12#" + img) == proto.Reply(12, "image", img)
-    with pytest.raises(proto.ParseError):
+    with pytest.raises(Refused):
         proto.parse_reply(b"what")
 
 
@@ -359,7 +360,6 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
     (clearance above and beside every standing piece, the resting arm, the board), with its
     margins less that tolerance, must still pass on the straight chords the paper robot
     drives, for every kind of move."""
-    from services.common.refusal import Refused
     from services.planner import examples, safety
 
     config = dataclasses.replace(
@@ -391,7 +391,7 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
     (b"p,whitequeen2,reserve", "unknown_space"),
 ])
 def test_paper_dialect_refuses_everything_beyond_table_3(line: bytes, reason: str) -> None:
-    with pytest.raises(proto.ParseError) as err:
+    with pytest.raises(Refused) as err:
         proto.parse(line, "paper")
     assert err.value.code == reason
     for plain in (b"r", b"i", b"p,whiteking,e4", b"m,w,1", b"a,w," + W_OK.encode()):
@@ -416,7 +416,7 @@ def test_plan_commands_parse_and_round_trip() -> None:
                         (b"s,w,1,0,1,0,0,1000", "field_count"),
                         (f"s,w,1,0,1,0,{x},{y},-5".encode(), "below_board"),
                         (b"g,w,-1", "bad_plan")]:
-        with pytest.raises(proto.ParseError) as err:
+        with pytest.raises(Refused) as err:
             proto.parse(bad)
         assert err.value.code == reason, bad
 
@@ -449,12 +449,12 @@ def test_plan_keeps_path_timing_and_magnet_through_the_wire(case: str) -> None:
                           (p.x_m, p.y_m, p.z_m)) for p in traj.points)
     assert worst <= plan.PLAN_TOLERANCE_M + 1e-5  # at the planned time, not just on the path
     assert len(wire) < len(subsample(traj)) / 4
-    with pytest.raises(plan.PlanError) as err:
+    with pytest.raises(Refused) as err:
         store.take("me", traj.arm, 9)  # run once, then gone
     assert err.value.code == "unknown_plan"
     store.add("me", proto.parse(wire[0]).command)  # type: ignore[arg-type]
     if len(wire) > 1:
-        with pytest.raises(plan.PlanError) as err:
+        with pytest.raises(Refused) as err:
             store.take("me", traj.arm, 9)
         assert err.value.code == "incomplete_plan"
 

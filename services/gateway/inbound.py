@@ -167,9 +167,9 @@ class InboundGateway:
             self._received += 1
         try:
             request = proto.parse(data, self.dialect)
-        except proto.ParseError as exc:
+        except Refused as exc:
             seq = proto.parse_tag(data) if self.dialect == "tagged" else None
-            self._send_error(sender, seq, exc.code, exc.detail)
+            self._send_error(sender, seq, exc.code, exc.message)
             return
         seq = request.seq
         if seq is not None:
@@ -214,8 +214,8 @@ class InboundGateway:
                 self._executed[letter] += 1
             try:
                 reply = self.execute(job.command, job.sender)
-            except plans.PlanError as exc:
-                reply = proto.error_reply(exc.code, exc.detail)
+            except Refused as exc:
+                reply = proto.error_reply(exc.code, exc.message)
             except bus.BusError as exc:
                 reply = proto.error_reply(exc.code, str(exc))
             except ValueError as exc:

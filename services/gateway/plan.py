@@ -20,6 +20,7 @@ import numpy as np
 from schemas.messages import ArmTrajectory, MagnetEvent, TrajectoryPoint
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
 
 PLAN_TOLERANCE_M = 0.0005
@@ -36,15 +37,6 @@ MAX_SENDERS = 16
 
 Setpoint = tuple[float, float, float, float]
 """(t_s, x_m, y_m, z_m), board frame."""
-
-
-class PlanError(ValueError):
-    """A plan that cannot run; `code` is the `err,<code>` token."""
-
-    def __init__(self, code: str, detail: str):
-        super().__init__(f"{code}: {detail}")
-        self.code = code
-        self.detail = detail
 
 
 def setpoints(traj: ArmTrajectory, *, tolerance_m: float = PLAN_TOLERANCE_M) -> list[Setpoint]:
@@ -104,7 +96,7 @@ def chunks(arm: str, plan: int, traj: ArmTrajectory, *,
         if not groups[i][0]:
             groups[i][0].append(groups[i - 1][0][-1])
     if len(groups) > proto.MAX_PLAN_CHUNKS:
-        raise PlanError("plan_too_long", f"{len(points)} setpoints need {len(groups)} chunks; "
+        raise Refused("plan_too_long", f"{len(points)} setpoints need {len(groups)} chunks; "
                         f"at most {proto.MAX_PLAN_CHUNKS}")
     return [proto.PlanChunk(arm=arm, plan=plan, index=i, count=len(groups), points=tuple(p),
                             magnet=tuple(m)) for i, (p, m) in enumerate(groups)]
@@ -118,7 +110,7 @@ class PlanStore:
                                                      dict[int, proto.PlanChunk]]] = OrderedDict()
 
     def add(self, sender: object, chunk: proto.PlanChunk) -> None:
-        """Store a chunk (a repeat replaces itself); PlanError when it contradicts the plan."""
+        """Store a chunk (a repeat replaces itself); Refused when it contradicts the plan."""
         plans = self._plans.setdefault(sender, OrderedDict())
         self._plans.move_to_end(sender)
         while len(self._plans) > MAX_SENDERS:
@@ -129,22 +121,22 @@ class PlanStore:
         while len(plans) > MAX_PLANS_PER_SENDER:
             plans.popitem(last=False)
         if parts and next(iter(parts.values())).count != chunk.count:
-            raise PlanError("bad_plan", f"plan {chunk.plan} chunk {chunk.index} says "
+            raise Refused("bad_plan", f"plan {chunk.plan} chunk {chunk.index} says "
                             f"{chunk.count} chunks, an earlier one "
                             f"{next(iter(parts.values())).count}")
         parts[chunk.index] = chunk
 
     def take(self, sender: object, arm: str, plan: int) -> tuple[list[Setpoint],
                                                                  list[tuple[float, bool]]]:
-        """The whole plan, removed from the store; PlanError `unknown_plan` or
+        """The whole plan, removed from the store; Refused `unknown_plan` or
         `incomplete_plan`."""
         parts = self._plans.get(sender, OrderedDict()).get((arm, plan))
         if not parts:
-            raise PlanError("unknown_plan", f"no chunks of plan {plan} for arm {arm}")
+            raise Refused("unknown_plan", f"no chunks of plan {plan} for arm {arm}")
         count = next(iter(parts.values())).count
         missing = [i for i in range(count) if i not in parts]
         if missing:
-            raise PlanError("incomplete_plan", f"plan {plan} lacks chunk(s) "
+            raise Refused("incomplete_plan", f"plan {plan} lacks chunk(s) "
                             f"{' '.join(map(str, missing[:8]))} of {count}")
         del self._plans[sender][(arm, plan)]
         points: list[Setpoint] = []
@@ -154,7 +146,7 @@ class PlanStore:
                 if points and p[0] <= points[-1][0]:
                     if p == points[-1]:
                         continue  # the setpoint a magnet-only chunk carried along
-                    raise PlanError("bad_plan", f"plan {plan} chunk {i}: setpoint time "
+                    raise Refused("bad_plan", f"plan {plan} chunk {i}: setpoint time "
                                     f"{p[0]:g} s does not increase")
                 points.append(p)
             magnet += parts[i].magnet
@@ -163,16 +155,16 @@ class PlanStore:
 
 def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bool]], *,
                   period_s: float = ROBOT_PERIOD_S) -> ArmTrajectory:
-    """Setpoints -> a fixed-rate trajectory interpolated linearly in time; PlanError when the
+    """Setpoints -> a fixed-rate trajectory interpolated linearly in time; Refused when the
     plan does not start at t = 0, or a magnet switch lies outside it."""
     if not points or points[0][0] != 0.0:
-        raise PlanError("bad_plan", "a plan's first setpoint is at t = 0")
+        raise Refused("bad_plan", "a plan's first setpoint is at t = 0")
     t = np.array([p[0] for p in points])
     xyz = np.array([p[1:] for p in points])
     end = float(t[-1])
     for ts, _ in magnet:
         if not 0.0 <= ts <= end + 1e-9:
-            raise PlanError("bad_plan", f"magnet switch at {ts:g} s is outside 0..{end:g} s")
+            raise Refused("bad_plan", f"magnet switch at {ts:g} s is outside 0..{end:g} s")
     steps = max(1, int(np.ceil(end / period_s - 1e-9)))
     times = np.arange(steps + 1) * period_s if end > 0 else np.zeros(1)
     times[-1] = end
@@ -183,7 +175,7 @@ def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bo
         try:
             j = kin.inverse(spec, float(x), float(y), float(z))
         except kin.Unreachable as exc:
-            raise PlanError("outside_workspace", f"plan at {ts:.3f} s: {exc}") from None
+            raise Refused("outside_workspace", f"plan at {ts:.3f} s: {exc}") from None
         out.append(TrajectoryPoint(t_s=float(ts), x_m=float(x), y_m=float(y), z_m=float(z),
                                    shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad,
                                    quill_m=j.quill_m))

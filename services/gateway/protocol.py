@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.refusal import Refused
 
 UU_PER_M = 5000.0
 """Unreal units per metre (50 uu per cm)."""
@@ -140,17 +141,6 @@ class RunPlan:
 Command = Ready | GetImage | Teleport | MoveArm | Magnet | PlanChunk | RunPlan
 
 
-class ParseError(ValueError):
-    """A datagram that is not a valid command; `code` is the reply's reason token."""
-
-    def __init__(self, code: str, detail: str):
-        super().__init__(f"{code}: {detail}")
-        self.code = code
-        """snake_case reason, e.g. `unknown_command`, `field_count`, `outside_workspace`."""
-        self.detail = detail
-        """Human-readable explanation."""
-
-
 @dataclass(frozen=True)
 class Request:
     """A parsed datagram: an optional sequence tag and the command."""
@@ -178,23 +168,23 @@ def m_to_uu(x_m: float, y_m: float, z_m: float) -> tuple[float, float, float]:
 
 
 def split_tag(datagram: bytes) -> tuple[int | None, str]:
-    """Check size and encoding, strip the `<seq>#` tag; (seq, command text) or ParseError.
+    """Check size and encoding, strip the `<seq>#` tag; (seq, command text) or Refused.
 
     The tag is split off first so that even an error reply can carry it back."""
     if len(datagram) > MAX_COMMAND_BYTES:
-        raise ParseError("oversize", f"{len(datagram)} bytes; commands are at most "
+        raise Refused("oversize", f"{len(datagram)} bytes; commands are at most "
                          f"{MAX_COMMAND_BYTES}")
     try:
         text = datagram.decode("ascii")
     except UnicodeDecodeError:
-        raise ParseError("non_ascii", "the datagram is not ASCII") from None
+        raise Refused("non_ascii", "the datagram is not ASCII") from None
     text = text.strip()
     seq: int | None = None
     if "#" in text:
         tag, _, text = text.partition("#")
         tag = tag.strip()
         if not _SEQ_RE.match(tag):
-            raise ParseError("bad_seq", f"sequence tag {_show(tag)} is not 1-{MAX_SEQ_DIGITS} "
+            raise Refused("bad_seq", f"sequence tag {_show(tag)} is not 1-{MAX_SEQ_DIGITS} "
                              "decimal digits")
         seq = int(tag)
     return seq, text.strip()
@@ -204,32 +194,32 @@ def parse_tag(datagram: bytes) -> int | None:
     """The datagram's sequence tag if it has a well-formed one, else None (for error replies)."""
     try:
         return split_tag(datagram)[0]
-    except ParseError:
+    except Refused:
         return None
 
 
 def parse(datagram: bytes, dialect: str = "tagged") -> Request:
-    """A datagram -> Request, or ParseError naming the first thing wrong. The `paper`
+    """A datagram -> Request, or Refused naming the first thing wrong. The `paper`
     dialect refuses tags (`tag_refused`) and everything beyond Table 3."""
     seq, text = split_tag(datagram)
     if seq is not None and dialect == "paper":
-        raise ParseError("tag_refused", "this robot speaks the paper dialect: Table 3 only; "
+        raise Refused("tag_refused", "this robot speaks the paper dialect: Table 3 only; "
                          "no <seq># tags")
     return Request(seq=seq, command=parse_command(text, dialect))
 
 
 def parse_command(text: str, dialect: str = "tagged") -> Command:
-    """One untagged command line -> Command, or ParseError."""
+    """One untagged command line -> Command, or Refused."""
     fields = [f.strip() for f in text.split(",")]
     name = fields[0]
     if not name:
-        raise ParseError("empty", "no command")
+        raise Refused("empty", "no command")
     want = _FIELDS.get(name) if name != "s" else len(fields)
     if want is None or (dialect == "paper" and name not in PAPER_COMMANDS):
         known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s or g"
-        raise ParseError("unknown_command", f"unknown command {_show(name)}; want {known}")
+        raise Refused("unknown_command", f"unknown command {_show(name)}; want {known}")
     if len(fields) != want:
-        raise ParseError("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
+        raise Refused("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
                          f"got {len(fields)}")
     if name == "r":
         return Ready()
@@ -244,7 +234,7 @@ def parse_command(text: str, dialect: str = "tagged") -> Command:
     if name == "m":
         arm = _arm(fields[1])
         if fields[2] not in ("0", "1"):
-            raise ParseError("bad_state", f"magnet state {_show(fields[2])}: want 0 or 1")
+            raise Refused("bad_state", f"magnet state {_show(fields[2])}: want 0 or 1")
         return Magnet(arm=arm, on=fields[2] == "1")
     arm = _arm(fields[1])
     x_uu, y_uu, z_uu = (_number(f, axis) for f, axis in zip(fields[2:], "xyz", strict=True))
@@ -254,18 +244,18 @@ def parse_command(text: str, dialect: str = "tagged") -> Command:
 
 
 def check_target(arm: str, x_m: float, y_m: float, z_m: float) -> None:
-    """ParseError unless the arm can reach the point: `below_board` or `outside_workspace`."""
+    """Refused unless the arm can reach the point: `below_board` or `outside_workspace`."""
     if z_m < 0:
-        raise ParseError("below_board", f"z {z_m * UU_PER_M:g} uu is below the board surface")
+        raise Refused("below_board", f"z {z_m * UU_PER_M:g} uu is below the board surface")
     try:
         kin.inverse(g.ARMS[arm], x_m, y_m, z_m)
     except kin.Unreachable as exc:
-        raise ParseError("outside_workspace", _clean(str(exc))) from None
+        raise Refused("outside_workspace", _clean(str(exc))) from None
 
 
 def _arm(text: str) -> str:
     if text not in g.ARMS:
-        raise ParseError("unknown_arm", f"arm {_show(text)}: want w or b")
+        raise Refused("unknown_arm", f"arm {_show(text)}: want w or b")
     return text
 
 
@@ -273,7 +263,7 @@ def _piece(text: str) -> str:
     try:
         return g.canonical_piece(text)
     except ValueError:
-        raise ParseError("unknown_piece", f"unknown piece {_show(text)}; want "
+        raise Refused("unknown_piece", f"unknown piece {_show(text)}; want "
                          "<white|black><type><n> e.g. whitepawn5") from None
 
 
@@ -281,25 +271,25 @@ def _space(text: str, dialect: str) -> str:
     if text == "off" or g.is_square(text) or (text == "reserve" and dialect != "paper"):
         return text
     known = "a1..h8 or off" if dialect == "paper" else "a1..h8, off or reserve"
-    raise ParseError("unknown_space", f"unknown space {_show(text)}; want {known}")
+    raise Refused("unknown_space", f"unknown space {_show(text)}; want {known}")
 
 
 def _integer(text: str, what: str, most: int) -> int:
     if not text.isdigit() or len(text) > 10 or int(text) > most:
-        raise ParseError("bad_plan", f"{what} {_show(text)}: want an integer 0..{most}")
+        raise Refused("bad_plan", f"{what} {_show(text)}: want an integer 0..{most}")
     return int(text)
 
 
 def _plan_chunk(fields: list[str]) -> PlanChunk:
     """`s,<arm>,<plan>,<chunk>,<chunks>,<records>` with at least one record."""
     if len(fields) < 9:
-        raise ParseError("field_count", f"s takes {_FORMS['s']}, got {len(fields)} field(s)")
+        raise Refused("field_count", f"s takes {_FORMS['s']}, got {len(fields)} field(s)")
     arm = _arm(fields[1])
     plan = _integer(fields[2], "plan", MAX_PLAN_ID)
     count = _integer(fields[4], "chunk count", MAX_PLAN_CHUNKS)
     index = _integer(fields[3], "chunk", MAX_PLAN_CHUNKS)
     if not 0 <= index < count:
-        raise ParseError("bad_plan", f"chunk {index} of {count}: want 0..count-1")
+        raise Refused("bad_plan", f"chunk {index} of {count}: want 0..count-1")
     points: list[tuple[float, float, float, float]] = []
     magnet: list[tuple[float, bool]] = []
     last_t = -math.inf
@@ -307,18 +297,18 @@ def _plan_chunk(fields: list[str]) -> PlanChunk:
     while i < len(fields):
         if fields[i] == "m":
             if i + 3 > len(fields) or fields[i + 2] not in ("0", "1"):
-                raise ParseError("bad_plan", f"field {i}: a magnet record is m,<t>,<0|1>")
+                raise Refused("bad_plan", f"field {i}: a magnet record is m,<t>,<0|1>")
             t = _number(fields[i + 1], "t")
             if t < 0:
-                raise ParseError("bad_plan", f"field {i + 1}: magnet time {t:g} s is negative")
+                raise Refused("bad_plan", f"field {i + 1}: magnet time {t:g} s is negative")
             magnet.append((t, fields[i + 2] == "1"))
             i += 3
             continue
         if i + 4 > len(fields):
-            raise ParseError("field_count", f"field {i}: a setpoint is <t>,<x>,<y>,<z>")
+            raise Refused("field_count", f"field {i}: a setpoint is <t>,<x>,<y>,<z>")
         t = _number(fields[i], "t")
         if not t > last_t or t < 0:
-            raise ParseError("bad_plan", f"field {i}: setpoint time {t:g} s does not increase")
+            raise Refused("bad_plan", f"field {i}: setpoint time {t:g} s does not increase")
         last_t = t
         x_m, y_m, z_m = uu_to_m(*(_number(f, a) for f, a in zip(fields[i + 1:i + 4], "xyz",
                                                                   strict=True)))
@@ -331,12 +321,12 @@ def _plan_chunk(fields: list[str]) -> PlanChunk:
 
 def _number(text: str, axis: str) -> float:
     if text.lower().lstrip("+-") in _NON_FINITE:
-        raise ParseError("non_finite", f"{axis} {_show(text)} is not a finite number")
+        raise Refused("non_finite", f"{axis} {_show(text)} is not a finite number")
     if not _NUMBER_RE.match(text):
-        raise ParseError("not_a_number", f"{axis} {_show(text)} is not a number")
+        raise Refused("not_a_number", f"{axis} {_show(text)} is not a number")
     value = float(text)
     if not math.isfinite(value):
-        raise ParseError("non_finite", f"{axis} {_show(text)} is not a finite number")
+        raise Refused("non_finite", f"{axis} {_show(text)} is not a finite number")
     return value
 
 
@@ -434,7 +424,7 @@ class Reply:
 
 
 def parse_reply(datagram: bytes) -> Reply:
-    """A reply datagram -> Reply; ParseError when it is none of ready, ok, err, image."""
+    """A reply datagram -> Reply; Refused when it is none of ready, ok, err, image."""
     seq: int | None = None
     body = datagram
     head = datagram[:MAX_SEQ_DIGITS + 1]
@@ -452,4 +442,4 @@ def parse_reply(datagram: bytes) -> Reply:
     if text.startswith(b"err"):
         _, _, reason = text.partition(b",")
         return Reply(seq, "err", reason.strip())
-    raise ParseError("bad_reply", f"unexpected reply of {len(body)} bytes")
+    raise Refused("bad_reply", f"unexpected reply of {len(body)} bytes")

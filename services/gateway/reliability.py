@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
 
 Address = tuple[str, int]
@@ -249,7 +250,7 @@ def send_until(send: Callable[[bytes], None], receive: Callable[[float], bytes |
                 continue
             try:
                 reply = proto.parse_reply(data)
-            except proto.ParseError:
+            except Refused:
                 stats.stray_replies += 1
                 last_stray = data
                 continue
