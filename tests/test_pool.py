@@ -32,14 +32,15 @@ def test_replicas_share_the_requests_of_every_cell_and_outlive_a_dead_one(
         for board in boards:
             wait_live(board.pool("planner"), ["1", "2"])
             for _ in range(4):
-                reply = board.request(Routes.PLANNER_PLAN, CASES["capture"], timeout_s=30.0)
-                assert isinstance(reply, PlanReply) and reply.actions
+                reply = board.request(Routes.PLANNER_PLAN, CASES["capture"], PlanReply,
+                                      timeout_s=30.0)
+                assert reply.actions
             assert board.pool("planner").answered == {"1": 2, "2": 2}
         # A refusal is the request's answer: it is not retried on the other replica.
         with pytest.raises(BusError) as info:
             boards[0].request(Routes.PLANNER_PLAN,
                               PlanRequest(fen=CASES["quiet"].fen, move_uci="e2e5",
-                                          discard_slot=0), timeout_s=30.0)
+                                          discard_slot=0), PlanReply, timeout_s=30.0)
         assert info.value.code == "illegal_move"
         # A client that knows nothing of pools asks the plain key: one replica answers.
         plain = request(boards[1].session, build(Routes.PLANNER_PLAN, "board9"),
@@ -49,7 +50,8 @@ def test_replicas_share_the_requests_of_every_cell_and_outlive_a_dead_one(
         procs["1"].wait()
         before = boards[0].pool("planner").answered["2"]
         for _ in range(3):
-            boards[0].request(Routes.PLANNER_PLAN, CASES["capture"], timeout_s=30.0)
+            boards[0].request(Routes.PLANNER_PLAN, CASES["capture"], PlanReply,
+                              timeout_s=30.0)
         assert boards[0].pool("planner").answered["2"] == before + 3
         wait_live(boards[0].pool("planner"), ["2"])
     finally:
@@ -65,17 +67,17 @@ def test_a_replica_killed_while_it_works_hands_the_request_to_another(
         pool = board.pool("solver")
         wait_live(pool, ["1", "2"])
         quick = BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05)
-        board.request(Routes.SOLVER_BEST_MOVE, quick, timeout_s=30.0)
+        board.request(Routes.SOLVER_BEST_MOVE, quick, BestMoveReply, timeout_s=30.0)
         (first,) = pool.answered
-        board.request(Routes.SOLVER_BEST_MOVE, quick, timeout_s=30.0)
+        board.request(Routes.SOLVER_BEST_MOVE, quick, BestMoveReply, timeout_s=30.0)
         # Round robin: the third request goes to the replica that answered the first.
         killer = threading.Timer(0.7, procs[first].kill)
         killer.start()
         try:
-            reply = board.request(Routes.SOLVER_BEST_MOVE, slow, timeout_s=30.0)
+            reply = board.request(Routes.SOLVER_BEST_MOVE, slow, BestMoveReply,
+                                  timeout_s=30.0)
         finally:
             killer.cancel()
-        assert isinstance(reply, BestMoveReply)
         assert chess.Move.from_uci(reply.move.uci) in chess.Board().legal_moves
         assert procs[first].poll() is not None, "the replica was not killed while it worked"
         other = "2" if first == "1" else "1"

@@ -35,6 +35,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import Message, MessageError, parse_wire
 from schemas.messages import ErrorReply
+from services.common.refusal import Refused
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 log = logging.getLogger("chessbot.bus")
@@ -51,15 +52,6 @@ class BusError(RuntimeError):
         """`no_reply`, `timeout`, `bad_reply`, or the remote ErrorReply's code."""
         self.reply = reply
         """The remote ErrorReply, when there was one."""
-
-
-class RequestRefused(Exception):
-    """Raised by a handler to refuse a request; becomes an ErrorReply with this code and text."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 @dataclass(frozen=True)
@@ -396,17 +388,21 @@ class Service:
             self._publishers[key] = pub
         pub.put(message.to_wire())
 
-    def request(self, route: keys.Routes, payload: Message, *, timeout_s: float,
-                arm: str | None = None) -> Any:
-        """Query another service on a route; returns its typed reply or raises BusError.
-        Pooled routes go to the service's replicas in turn (ReplicaPool)."""
+    def request(self, route: keys.Routes, payload: Message, reply_type: type[R], *,
+                timeout_s: float, arm: str | None = None) -> R:
+        """Query another service on a route; returns its reply, typed by `reply_type` (the
+        route's reply type: TypeError otherwise), or raises BusError. Pooled routes go to the
+        service's replicas in turn (ReplicaPool)."""
+        if reply_type is not route.value.reply:
+            raise TypeError(f"{route.name} replies {route.value.reply.__name__}, "
+                            f"not {reply_type.__name__}")
         pool_name = route.value.pool
         if pool_name is None:
-            return request(self.session, self.key(route, arm=arm), payload, route.value.reply,
+            return request(self.session, self.key(route, arm=arm), payload, reply_type,
                            timeout_s=timeout_s)
         return self.pool(pool_name).request(
             lambda replica: keys.build(route, self.cell, replica=replica), payload,
-            route.value.reply, timeout_s=timeout_s)
+            reply_type, timeout_s=timeout_s)
 
     def pool(self, service: str) -> ReplicaPool:
         """The replicas of a pooled service as this process sees them (made on first use)."""
@@ -470,7 +466,7 @@ class Service:
             reply = pending.handler(request_msg, pending.cell)
         except MessageError as exc:
             reply = ErrorReply(code="bad_request", message=str(exc), service=self.name)
-        except RequestRefused as exc:
+        except Refused as exc:
             reply = ErrorReply(code=exc.code, message=exc.message, service=self.name)
         except Exception as exc:
             log.exception("%s: handler for %s failed", self.name, pending.key)

@@ -21,37 +21,29 @@ recording: each command's text, arm targets as 3D points, every image fetched.
 
 from __future__ import annotations
 
-import base64
 import logging
 import socket
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
+import numpy as np
 import rerun as rr
 
 from schemas import keys
-from schemas.codec import Message
 from schemas.messages import (
     ArmState,
     ArmTrajectory,
     Empty,
     GatewayStats,
-    Image,
-    MagnetCommand,
-    MoveToPointCommand,
-    OkReply,
-    ReadyReply,
-    ResetCommand,
-    TeleportCommand,
     TrajectoryDone,
 )
 from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.pieces import PieceSetError
+from services.common.refusal import Refused
+from services.common.robot import Backend, Progress, RobotAdapter, Xyz, check_reachable
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
 from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink, short
@@ -104,15 +96,6 @@ class UdpChannel:
         self.sock.close()
 
 
-class RobotRefused(Exception):
-    """The robot answered `err`, or did not answer; `code` as in the reply."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
-
-
 @dataclass
 class _ArmPose:
     xyz: tuple[float, float, float] | None = None
@@ -120,7 +103,7 @@ class _ArmPose:
 
 
 class UdpRobot:
-    """The robot behind a link, command by command; raises RobotRefused naming the command
+    """The robot behind a link, command by command; raises Refused naming the command
     and the reply."""
 
     def __init__(self, link: Link | PaperLink, *, move_deadline_s: float = MOVE_DEADLINE_S,
@@ -153,15 +136,15 @@ class UdpRobot:
                                                 else self.command_deadline_s),
                 resend_s=self.move_resend_s if move else None)
         except LinkTimeout as exc:
-            raise RobotRefused("robot_timeout", f"robot: {exc}") from None
+            raise Refused("robot_timeout", f"robot: {exc}") from None
         if self.link.stats.commands % SPLIT_EVERY == 0:
             log.info("link: %s", self.link.stats.split())
         if reply.kind == "err":
             if reply.code == "tag_refused":
-                raise RobotRefused("tag_refused", f"robot refused {brief!r} with "
+                raise Refused("tag_refused", f"robot refused {brief!r} with "
                                    f"'err,{reply.code}': it speaks only the paper dialect; "
                                    "drive it with ?dialect=paper")
-            raise RobotRefused(reply.code or "robot_error", f"robot refused {brief!r}: "
+            raise Refused(reply.code or "robot_error", f"robot refused {brief!r}: "
                                f"'err,{reply.body.decode('ascii', 'replace')}'")
         return reply
 
@@ -171,7 +154,7 @@ class UdpRobot:
     def image(self) -> bytes:
         reply = self._do(proto.GetImage())
         if reply.kind != "image":
-            raise RobotRefused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
+            raise Refused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
                                "image")
         return reply.body
 
@@ -195,7 +178,7 @@ class UdpRobot:
         for chunk in parts:
             try:
                 self._expect_ok(self._do(chunk), "s")
-            except RobotRefused as exc:
+            except Refused as exc:
                 if exc.code == "unknown_command" and chunk.index == 0:
                     log.warning("the robot does not know timed plans (%s); sending Table 3 "
                                 "moves from now on", exc.message)
@@ -213,75 +196,43 @@ class UdpRobot:
     @staticmethod
     def _expect_ok(reply: proto.Reply, what: str) -> None:
         if reply.kind != "ok":
-            raise RobotRefused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
+            raise Refused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
                                "not ok")
 
 
-def check_reachable(arm: str, xyz: tuple[float, float, float]) -> None:
-    """RequestRefused `below_board` / `unreachable`, the codes the sim uses."""
-    if xyz[2] < 0:
-        raise bus.RequestRefused("below_board",
-                                 f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
-    try:
-        kin.inverse(g.ARMS[arm], *xyz)
-    except kin.Unreachable as exc:
-        raise bus.RequestRefused("unreachable", str(exc)) from None
+def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
+          tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
+          on_fatal: Callable[[BaseException], None] | None = None) -> RobotAdapter:
+    """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
+    `on_fatal` is called with a socket error (the link is gone)."""
+    hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
+                             clock=clock)
+    adapter = RobotAdapter(hardware, service, on_fatal=on_fatal)
+    adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
+    return adapter
 
 
-class HardwareAdapter:
-    """Serves the robot routes on a bus.Service with a UdpRobot behind them."""
+class HardwareRobot:
+    """A UdpRobot as a Robot: requests checked here before anything is sent, trajectories as
+    timed plans or `a`/`m` streams, arm states from the commanded poses."""
 
-    def __init__(self, robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
-                 tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic,
-                 on_fatal: Callable[[BaseException], None] | None = None):
+    backend: Backend = "hardware"
+
+    def __init__(self, robot: UdpRobot, service: bus.Service, *,
+                 channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
+                 clock: Callable[[], float] = time.monotonic):
         self.robot = robot
         self.service = service
         self.channel = channel
         self.tolerance_m = tolerance_m
-        self.on_fatal = on_fatal
-        """Called with a socket error: the link is gone, the process should end non-zero."""
         self._clock = clock
         self._t0 = clock()
         robot.on_command = self._record_command
-        self.boot_id = uuid.uuid4().hex
-        """The UDP protocol cannot tell a robot restart; a gateway restart at least shows."""
-        s = service
-        s.serve_route(keys.Routes.ROBOT_READY, self._guard(self.on_ready))
-        s.serve_route(keys.Routes.ROBOT_IMAGE, self._guard(self.on_image))
-        s.serve_route(keys.Routes.ROBOT_TELEPORT, self._guard(self.on_teleport))
-        s.serve_route(keys.Routes.ROBOT_RESET, self._guard(self.on_reset))
-        s.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, self.on_stats)
-        for arm in g.ARMS:
-            s.serve_route(keys.Routes.ARM_TRAJECTORY,
-                          self._guard(self._for_arm(arm, self.on_trajectory)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MOVE_TO,
-                          self._guard(self._for_arm(arm, self.on_move_to)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MAGNET,
-                          self._guard(self._for_arm(arm, self.on_magnet)), arm=arm)
 
     @property
     def stamp_s(self) -> float:
         """Gateway time since start: the hardware reports no clock of its own."""
         return self._clock() - self._t0
-
-    def _guard(self, handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
-        def handle(msg: Any) -> Message:
-            try:
-                return handler(msg)
-            except RobotRefused as exc:
-                log.error("%s", exc.message)
-                recording.set_sim_time(self.stamp_s)
-                recording.note("gateway-hardware", f"robot refused: {exc.message} ({exc.code})",
-                               level="WARN")
-                raise bus.RequestRefused(exc.code, exc.message) from None
-            except OSError as exc:
-                log.error("UDP link to the robot failed: %s; the gateway stops", exc)
-                if self.on_fatal is not None:
-                    self.on_fatal(exc)
-                raise bus.RequestRefused("link_failed", f"UDP link to the robot failed: "
-                                         f"{exc}") from None
-        return handle
 
     def _record_command(self, command: proto.Command) -> None:
         """Each command into the recording: its text in the gateway's log, the arm targets
@@ -299,73 +250,60 @@ class HardwareAdapter:
             recording.log(f"scene/arm/{command.arm}/setpoints",
                           rr.Points3D([p[1:] for p in command.points], radii=0.002))
 
-    @staticmethod
-    def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
-        def handle(msg: Any) -> Message:
-            if getattr(msg, "arm", None) != arm:
-                raise bus.RequestRefused("arm_mismatch", f"message for arm "
-                                         f"{getattr(msg, 'arm', None)!r} sent to arm {arm}'s key")
-            return handler(arm, msg)
-        return handle
+    # --- Robot -----------------------------------------------------------------------------------
 
-    # --- handlers --------------------------------------------------------------------------------
+    def ready(self) -> bool:
+        return self.robot.ready()
 
-    def on_ready(self, _msg: object) -> ReadyReply:
-        return ReadyReply(ready=self.robot.ready(), backend="hardware", stamp_s=self.stamp_s,
-                          boot_id=self.boot_id)
+    def image(self) -> np.ndarray:
+        return np.frombuffer(self.robot.image(), np.uint8).reshape(proto.IMAGE_HEIGHT_PX,
+                                                                   proto.IMAGE_WIDTH_PX)
 
-    def on_image(self, _msg: object) -> Image:
-        data = self.robot.image()
-        return Image(width_px=proto.IMAGE_WIDTH_PX, height_px=proto.IMAGE_HEIGHT_PX,
-                     encoding="mono8", stamp_s=self.stamp_s,
-                     data_b64=base64.b64encode(data).decode("ascii"))
-
-    def on_teleport(self, msg: object) -> OkReply:
-        assert isinstance(msg, TeleportCommand)
+    def teleport(self, piece: str, space: str) -> str:
         try:
-            piece = g.canonical_piece(msg.piece)
+            name = g.canonical_piece(piece)
         except ValueError as exc:
-            raise bus.RequestRefused("unknown_piece", str(exc)) from None
+            raise Refused("unknown_piece", str(exc)) from None
         spaces = ("off",) if self.robot.dialect == "paper" else ("off", "reserve")
-        if msg.space not in spaces and not g.is_square(msg.space):
-            raise bus.RequestRefused("unknown_space", f"unknown space {msg.space!r}: want "
-                                     f"a1..h8 or {' or '.join(spaces)}")
-        self.robot.teleport(piece, msg.space)
-        return OkReply(detail=f"{piece} -> {msg.space}", stamp_s=self.stamp_s)
+        if space not in spaces and not g.is_square(space):
+            raise Refused("unknown_space", f"unknown space {space!r}: want "
+                          f"a1..h8 or {' or '.join(spaces)}")
+        self.robot.teleport(name, space)
+        return f"{name} -> {space}"
 
-    def on_reset(self, msg: object) -> OkReply:
+    def reset(self, fen: str) -> str:
         """Magnets off, arms to rest, then the teleport sequence of services.gateway.reset."""
-        assert isinstance(msg, ResetCommand)
         try:
-            plan = reset_teleports(msg.fen, reserve_home=self.robot.dialect == "tagged")
+            plan = reset_teleports(fen, reserve_home=self.robot.dialect == "tagged")
         except PieceSetError as exc:
-            raise bus.RequestRefused("reserve_exhausted", str(exc)) from None
+            raise Refused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
-            raise bus.RequestRefused("invalid_fen", str(exc)) from None
+            raise Refused("invalid_fen", str(exc)) from None
         for arm, spec in g.ARMS.items():
             self.robot.magnet(arm, False)
             self.robot.move(arm, spec.rest_xyz_m)
-        self.publish_states()
+        for arm in g.ARMS:
+            self._publish(arm)
         for piece, space in plan:
             self.robot.teleport(piece, space)
         placed = sum(1 for _, space in plan if space != "off")
-        return OkReply(detail=f"{placed} pieces placed with {len(plan)} teleports",
-                       stamp_s=self.stamp_s)
+        return f"{placed} pieces placed with {len(plan)} teleports"
 
-    def on_trajectory(self, arm: str, msg: object) -> TrajectoryDone:
+    def run_trajectory(self, traj: ArmTrajectory, progress: Progress) -> TrajectoryDone:
         """A timed plan where the robot knows them; else subsample, check every target, then
         send the `a`/`m` stream one by one."""
-        assert isinstance(msg, ArmTrajectory)
-        if not msg.points:
-            raise bus.RequestRefused("bad_trajectory", "trajectory has no points")
+        arm = traj.arm
+        if not traj.points:
+            raise Refused("bad_trajectory", "trajectory has no points")
         if self.robot.plans_ok:
-            for p in msg.points:
+            for p in traj.points:
                 check_reachable(arm, (p.x_m, p.y_m, p.z_m))
             start = self._clock()
-            if self.robot.run_plan(arm, msg):
-                self.publish_state(arm)
+            if self.robot.run_plan(arm, traj):
+                self._log_tip(arm)
+                progress()
                 return self._done(arm, self._clock() - start)
-        steps = subsample(msg, tolerance_m=self.tolerance_m)
+        steps = subsample(traj, tolerance_m=self.tolerance_m)
         for step in steps:
             if isinstance(step, MoveStep):
                 check_reachable(arm, (step.x_m, step.y_m, step.z_m))
@@ -376,23 +314,27 @@ class HardwareAdapter:
             else:
                 assert isinstance(step, MagnetStep)
                 self.robot.magnet(arm, step.on)
-            self.publish_state(arm)
+            self._log_tip(arm)
+            progress()
         return self._done(arm, self._clock() - start)
 
-    def on_move_to(self, arm: str, msg: object) -> TrajectoryDone:
-        assert isinstance(msg, MoveToPointCommand)
-        xyz = (msg.x_m, msg.y_m, msg.z_m)
-        check_reachable(arm, xyz)
+    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         start = self._clock()
         self.robot.move(arm, xyz)
-        self.publish_state(arm)
+        self._log_tip(arm)
+        progress()
         return self._done(arm, self._clock() - start)
 
-    def on_magnet(self, arm: str, msg: object) -> OkReply:
-        assert isinstance(msg, MagnetCommand)
-        self.robot.magnet(arm, msg.on)
-        self.publish_state(arm)
-        return OkReply(detail=f"magnet {arm} {'on' if msg.on else 'off'}", stamp_s=self.stamp_s)
+    def magnet(self, arm: str, on: bool) -> str:
+        self.robot.magnet(arm, on)
+        self._publish(arm)
+        return f"magnet {arm} {'on' if on else 'off'}"
+
+    def arm_states(self) -> list[ArmState]:
+        """The commanded poses (hardware reports no joint feedback here)."""
+        return [st for st in (self._arm_state(arm) for arm in g.ARMS) if st is not None]
+
+    # --- the gateway's own route -----------------------------------------------------------------
 
     def on_stats(self, _msg: Empty) -> GatewayStats:
         st = self.robot.link.stats
@@ -410,20 +352,26 @@ class HardwareAdapter:
         return TrajectoryDone(arm=arm, duration_s=duration_s,  # type: ignore[arg-type]
                               stamp_s=self.stamp_s, final_x_m=x, final_y_m=y, final_z_m=z)
 
-    def publish_state(self, arm: str) -> None:
-        """The commanded pose as the arm's state (hardware reports no joint feedback here)."""
+    def _arm_state(self, arm: str) -> ArmState | None:
+        pose = self.robot.arms[arm]
+        if pose.xyz is None:
+            return None
+        j = kin.inverse(g.ARMS[arm], *pose.xyz)
+        return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
+                        y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
+                        elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on,
+                        holding=None, busy=False)
+
+    def _log_tip(self, arm: str) -> None:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return
-        j = kin.inverse(g.ARMS[arm], *pose.xyz)
-        self.service.publish(keys.Routes.ARM_STATE, ArmState(
-            arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
-            y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
-            elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on, holding=None,
-            busy=False), arm=arm)
         recording.set_sim_time(self.stamp_s)
         recording.log_tip(arm, pose.xyz, magnet_on=pose.magnet_on)
 
-    def publish_states(self) -> None:
-        for arm in g.ARMS:
-            self.publish_state(arm)
+    def _publish(self, arm: str) -> None:
+        """One arm's state at once (a command outside a motion: reset, magnet)."""
+        state = self._arm_state(arm)
+        if state is not None:
+            self.service.publish(keys.Routes.ARM_STATE, state, arm=arm)
+        self._log_tip(arm)

@@ -57,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s sim %(levelname)s %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from services.sim.adapter import SimAdapter
-    from services.sim.world import SimConfig, SimError, World
+    from services.common.refusal import Refused
+    from services.sim import adapter as sim_adapter
+    from services.sim.world import SimConfig, World
 
     cam = CameraConfig(
         width_px=args.camera_width, height_px=args.camera_height, rgb=args.rgb,
@@ -69,12 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     world = World(SimConfig(camera=cam, seed=args.seed))
     try:
         world.reset(args.start_fen)
-    except SimError as exc:
+    except Refused as exc:
         print(f"sim: --start-fen: {exc.message}", file=sys.stderr)
         return 2
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
-        adapter = SimAdapter(world, service, realtime=args.realtime, rerun_enabled=rerun_on)
+        adapter = sim_adapter.serve(world, service, realtime=args.realtime,
+                                    rerun_enabled=rerun_on)
         logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
         service.run(tick=adapter.tick, tick_period_s=0.1)
     world.close()
