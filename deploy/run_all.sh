@@ -19,6 +19,9 @@
 #                                          127.0.0.1:PORT (default 9090); the URL is printed
 #   --record-motion-hz N, --record-camera-hz N, --record-batch-s S   recording detail and
 #                                          size (docs/RECORDING.md)
+#   deploy/run_all.sh --boards 4 --replicas 2 --max-plies 40
+#                                          a match: 4 boards at once sharing 2 replicas of
+#                                          vision, planner and solver (services/match)
 # Paths are relative to the directory you run it from. Every option: docs/ARCHITECTURE.md.
 # A wrong option is one line and exit 2 before anything starts; an existing game directory is
 # refused unless continued with --resume.
@@ -56,10 +59,12 @@ local_host=127.0.0.1
 sim_camera=""
 viewer=0
 web_port=""
+boards=""
+replicas=""
 conductor_args=()
 while [ $# -gt 0 ]; do
     case "$1" in
-        --bus|--out|--resume|--seed|--realtime|--engine|--engine-white|--engine-black|--robot|--pgn-in|--zenoh-config|--dialect|--local-host|--record-motion-hz|--record-camera-hz|--record-batch-s)
+        --bus|--out|--resume|--seed|--realtime|--engine|--engine-white|--engine-black|--robot|--pgn-in|--zenoh-config|--dialect|--local-host|--record-motion-hz|--record-camera-hz|--record-batch-s|--boards|--replicas)
             need_value "$@" ;;
     esac
     case "$1" in
@@ -85,6 +90,8 @@ while [ $# -gt 0 ]; do
         --record-motion-hz) export CHESSBOT_RECORD_MOTION_HZ="$2"; shift 2 ;;
         --record-camera-hz) export CHESSBOT_RECORD_CAMERA_HZ="$2"; shift 2 ;;
         --record-batch-s) export RERUN_FLUSH_TICK_SECS="$2"; shift 2 ;;
+        --boards) boards="$2"; shift 2 ;;
+        --replicas) replicas="$2"; shift 2 ;;
         -h|--help)
             # No set-up for help: the header, then the conductor's options when installed.
             awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; echo
@@ -97,6 +104,17 @@ while [ $# -gt 0 ]; do
         *) conductor_args+=("$1"); shift ;;
     esac
 done
+# A match (--boards N > 1, or --replicas): services/match plays it; what it cannot do is refused.
+match=0
+if [ -n "$replicas" ] || { [ -n "$boards" ] && [ "$boards" != 1 ]; }; then
+    match=1
+    [ "$serve" -eq 0 ] || die "--serve plays nothing: it does not go with --boards or --replicas"
+    [ -z "$robot" ] || die "--robot drives one robot: a match's boards are sims"
+    [ -z "$resume" ] || die "--resume continues one game: resume a match's board with --resume <match dir>/board<i>, without --boards"
+    [ "$viewer" -eq 0 ] && [ -z "$web_port" ] || die "--viewer and --web watch one game: open a board's recording.rrd (or its live sink) instead"
+    [ -z "$dialect" ] && [ "$allow_remote" -eq 0 ] && [ "$local_host" = 127.0.0.1 ] \
+        || die "--dialect, --allow-remote and --local-host are for --robot, which a match does not take"
+fi
 if [ -n "$robot" ] && [ "$serve" -eq 1 ]; then
     echo "run_all: --robot and --serve exclude each other (--serve is the robot side)" >&2
     exit 2
@@ -130,6 +148,12 @@ if [ -z "$out" ] && [ -z "$resume" ]; then
     # Date-time and this shell's pid: runs started in the same second get their own directory.
     out="$root/games/$(date +%Y%m%d-%H%M%S)-$$"
     conductor_args+=(--out "$out")
+fi
+if [ "$match" -eq 1 ]; then
+    # The match directory is --out; services/match checks the rest (one line, exit 2) and plays.
+    export MUJOCO_GL="${MUJOCO_GL:-egl}" RERUN_ANALYTICS=0
+    exec .venv/bin/python -m services.match --boards "${boards:-1}" --replicas "${replicas:-1}" \
+        --bus "$bus_endpoint" ${sim_camera:+--clean-camera} -- "${conductor_args[@]}"
 fi
 game_dir="${resume:-$out}"
 mkdir -p "$game_dir"

@@ -726,11 +726,120 @@ class GatewayStats(Message):
     """Hardware, paper dialect: `r` probes sent to flush the copies of a resent command."""
 
 
+
+# --- a match (services.match): match.json -------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServiceRestart:
+    """One restart by a supervisor (a line of its restarts.jsonl)."""
+
+    service: str
+    """The supervised service's name (`sim`, `vision-r1`, ...)."""
+    exit: int
+    """Its exit status (negative: killed by that signal)."""
+    backoff_s: float
+    """Wall seconds the supervisor waited before starting it again."""
+    wall_time_s: float
+    """When it was started again (Unix time)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardSummary:
+    """One board's game in match.json, from its game directory's report.json and game.pgn."""
+
+    board: int
+    """1-based board number (the PGN `Board` tag)."""
+    cell: str
+    """Its cell id on the bus."""
+    game_dir: str
+    """Its game directory, relative to the match directory."""
+    seed: int
+    """Its seed: the match seed + board - 1."""
+    white: str
+    """PGN White."""
+    black: str
+    """PGN Black."""
+    result: str
+    """PGN result (`*`: unfinished, e.g. --max-plies)."""
+    termination: str | None
+    """report.json's termination token; None when the game did not end."""
+    termination_text: str
+    """The PGN Termination."""
+    plies: int
+    """Plies played."""
+    plies_read_right: int
+    """Plies whose move vision read from the images alone equal to the move executed."""
+    plies_misread: tuple[int, ...]
+    """Ply numbers where vision's reading differed from the executed move."""
+    plies_board_read: int
+    """Plies confirmed by a full-board read with no move detection (after a resume)."""
+    motion_s: float
+    """Sum of the plies' arm motion (sim seconds)."""
+    ply_wall_s: float
+    """Sum of the plies' wall seconds."""
+    wall_s: float
+    """Wall seconds from the board's first conductor start to its last exit."""
+    max_placement_error_mm: float
+    """Largest ground-truth distance of a moved piece from its target."""
+    conductor_exit: int
+    """The last conductor's exit status (0: the game ran to its end)."""
+    conductor_resumes: int
+    """Times the conductor died by a signal and was resumed from the game directory."""
+    service_restarts: tuple[ServiceRestart, ...]
+    """Restarts of the board's own services (its sim, its recording sink)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CrosstableRow:
+    """One player's line of the crosstable."""
+
+    player: str
+    """PGN name; `(as white)` / `(as black)` added when both sides of a game share a name."""
+    games: int
+    """Games played, unfinished ones included."""
+    score: float
+    """Points from finished games: 1 a win, 0.5 a draw."""
+    wins: int
+    draws: int
+    losses: int
+    unfinished: int
+    """Games with result `*`."""
+    against: dict[str, str]
+    """Opponent -> this player's results against them, board order (`1`, `=`, `0`, `*`)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MatchSummary(Message):
+    """match.json: a match's games, figures per board, crosstable and restarts."""
+
+    KIND = "match_summary"
+    boards: int
+    """Boards played at once."""
+    replicas: int
+    """Replicas of vision, planner and solver shared by every board."""
+    seed: int
+    """The match seed (board i used seed + i - 1)."""
+    wall_s: float
+    """Wall seconds from the first service's start to the last board's end."""
+    plies: int
+    """Plies of every board."""
+    plies_per_wall_s: float
+    """plies / wall_s: the match's throughput."""
+    complete: bool
+    """Every board's game ran to its end (its conductor exited 0)."""
+    games: tuple[BoardSummary, ...]
+    """One per board, board order."""
+    crosstable: tuple[CrosstableRow, ...]
+    """Players by score, best first."""
+    pool_restarts: tuple[ServiceRestart, ...]
+    """Restarts of the shared processes (router, vision, planner and solver replicas)."""
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ErrorReply, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
-    GatewayStats, GameRecordFile,
+    GatewayStats, GameRecordFile, MatchSummary,
 )
 """Every message type, for JSON Schema export."""

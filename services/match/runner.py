@@ -1,0 +1,225 @@
+"""Runs a planned match: one supervisor for the shared processes, one per board for its own,
+and every board's conductor at once, each resumed from its own game directory when a signal
+kills it; then writes the match outputs. The processes and their layout come from
+services.match.plan; the outputs from services.match.summary.
+
+Each supervisor is started with PR_SET_PDEATHSIG, so a runner killed outright takes them (and
+so every service) with it; conductors get the same.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from schemas.messages import MatchSummary
+from services.common import recording
+from services.match import summary as s
+from services.match.plan import (
+    MAX_RESUMES,
+    RESTARTS_FILE,
+    Board,
+    MatchPlan,
+    ServiceOptions,
+    ServiceSpec,
+    board_services,
+    conductor_argv,
+    pool_services,
+    supervisor_spec,
+)
+from services.supervisor.__main__ import die_with_parent
+
+CELL_RECORDINGS_ENV = "CHESSBOT_CELL_RECORDINGS"
+"""JSON {cell: {"url": ..., "recording_id": ...}}: where the shared replicas record each
+cell's part (each board has its own recording sink)."""
+STOP_WAIT_S = 60.0
+MATCH_JSON, MATCH_PGN, CROSSTABLE = "match.json", "match.pgn", "crosstable.txt"
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass
+class BoardRun:
+    """A board while it plays: its sink, its supervisor, its conductor's runs."""
+
+    board: Board
+    sink_port: int
+    recording_id: str
+    supervisor: subprocess.Popen[bytes] | None = None
+    conductor: subprocess.Popen[str] | None = None
+    exit_code: int = 1
+    resumes: int = 0
+    wall_s: float = 0.0
+    thread: threading.Thread | None = field(default=None, repr=False)
+
+    @property
+    def recording_env(self) -> dict[str, str]:
+        return {recording.RERUN_URL_ENV: recording.sink_url(self.sink_port),
+                recording.RECORDING_ID_ENV: self.recording_id}
+
+
+class MatchRunner:
+    """Start, watch and stop one match."""
+
+    def __init__(self, plan: MatchPlan, options: ServiceOptions, *, python: str = sys.executable):
+        self.plan = plan
+        self.options = options
+        self.python = python
+        self.stopping = threading.Event()
+        self._print_lock = threading.Lock()
+        self.pool: subprocess.Popen[bytes] | None = None
+        stamp = f"{int(time.time())}-{os.getpid()}"
+        self.runs = [BoardRun(board=b, sink_port=free_port(),
+                              recording_id=f"chessbot-{stamp}-{b.cell}") for b in plan.boards]
+
+    def say(self, prefix: str, line: str) -> None:
+        """One whole line of output, never interleaved with another board's."""
+        with self._print_lock:
+            print(f"{prefix:<8}| {line}", flush=True)
+
+    def _supervisor(self, spec_services: list[ServiceSpec], logs: Path,
+                    env: dict[str, str]) -> subprocess.Popen[bytes]:
+        logs.mkdir(parents=True, exist_ok=True)
+        spec = logs / "supervisor.json"
+        spec.write_text(json.dumps(supervisor_spec(spec_services), indent=1) + "\n")
+        with (logs / "supervisor.log").open("ab") as log:
+            return subprocess.Popen([self.python, "-m", "services.supervisor", "--spec", str(spec)],
+                                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env={**os.environ, **env},
+                                    preexec_fn=die_with_parent(os.getpid()))
+
+    def start(self) -> None:
+        """The shared processes, then every board's own."""
+        cells = {r.board.cell: {"url": recording.sink_url(r.sink_port),
+                                "recording_id": r.recording_id} for r in self.runs}
+        self.pool = self._supervisor(pool_services(self.plan, self.python, self.options),
+                                     self.plan.logs, {CELL_RECORDINGS_ENV: json.dumps(cells)})
+        for run in self.runs:
+            run.board.game_dir.mkdir(parents=True, exist_ok=True)
+            (run.board.game_dir / "recording_id").write_text(run.recording_id + "\n")
+            run.supervisor = self._supervisor(
+                board_services(self.plan, run.board, self.python, self.options,
+                               sink_port=run.sink_port),
+                run.board.logs, run.recording_env)
+
+    def _play(self, run: BoardRun) -> None:
+        """The board's conductor to the end of its game, resumed when a signal kills it."""
+        started = time.monotonic()
+        log_path = run.board.logs / "conductor.log"
+        resume = False
+        while not self.stopping.is_set():
+            argv = conductor_argv(self.plan, run.board, self.python, resume=resume)
+            with log_path.open("a") as log:
+                proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, text=True,
+                                        env={**os.environ, **run.recording_env},
+                                        preexec_fn=die_with_parent(os.getpid()))
+                run.conductor = proc
+                self._relay(run, proc.stdout, log)
+                run.exit_code = proc.wait()
+            killed = run.exit_code < 0 and run.exit_code != -signal.SIGINT
+            if (not killed or self.stopping.is_set() or run.resumes >= MAX_RESUMES
+                    or not (run.board.game_dir / "state.json").is_file()):
+                break
+            run.resumes += 1
+            resume = True
+            self.say(run.board.cell, f"the conductor died (signal {-run.exit_code}); resuming "
+                                     f"from {run.board.game_dir}")
+        run.wall_s = time.monotonic() - started
+
+    def _relay(self, run: BoardRun, stream: IO[str] | None, log: IO[str]) -> None:
+        if stream is None:
+            return
+        for line in stream:
+            log.write(line)
+            log.flush()
+            self.say(run.board.cell, line.rstrip("\n"))
+
+    def play(self) -> None:
+        """Every board at once; returns when every board's game is over (or stop() was
+        called)."""
+        for run in self.runs:
+            run.thread = threading.Thread(target=self._play, args=(run,), name=run.board.cell,
+                                          daemon=True)
+            run.thread.start()
+        for run in self.runs:
+            assert run.thread is not None
+            while run.thread.is_alive():
+                run.thread.join(timeout=0.5)
+
+    def stop(self) -> None:
+        """Ask every conductor to stop (SIGINT/SIGTERM of the match)."""
+        self.stopping.set()
+        for run in self.runs:
+            if run.conductor is not None and run.conductor.poll() is None:
+                run.conductor.terminate()
+
+    def shut_down(self) -> None:
+        """The shared replicas first (they flush into the boards' sinks), then each board's
+        supervisor, whose sink stops last."""
+        _stop(self.pool)
+        for run in self.runs:
+            _stop(run.supervisor)
+
+    def outcomes(self) -> list[s.BoardOutcome]:
+        out = []
+        for run in self.runs:
+            d = run.board.game_dir
+            report = _read_json(d / "report.json")
+            pgn = (d / "game.pgn").read_text() if (d / "game.pgn").is_file() else None
+            out.append(s.BoardOutcome(
+                board=run.board.number, cell=run.board.cell,
+                game_dir=os.path.relpath(d, self.plan.match_dir), seed=run.board.seed,
+                report=report, pgn=pgn, restarts=_read_jsonl(run.board.restarts_log),
+                wall_s=run.wall_s, conductor_exit=run.exit_code, conductor_resumes=run.resumes))
+        return out
+
+    def write_outputs(self, wall_s: float) -> MatchSummary:
+        outcomes = self.outcomes()
+        summary = s.summarize(outcomes, replicas=self.plan.replicas, seed=self.plan.seed,
+                              wall_s=wall_s,
+                              pool_restarts=_read_jsonl(self.plan.logs / RESTARTS_FILE))
+        d = self.plan.match_dir
+        (d / MATCH_JSON).write_text(json.dumps(json.loads(summary.to_json()), indent=1) + "\n")
+        (d / MATCH_PGN).write_text(s.match_pgn(outcomes))
+        (d / CROSSTABLE).write_text(s.crosstable_text(summary))
+        return summary
+
+
+def _stop(proc: subprocess.Popen[bytes] | None) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=STOP_WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return raw if isinstance(raw, dict) else None
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    try:
+        return s.read_jsonl(path.read_text(errors="replace"))
+    except OSError:
+        return []
