@@ -16,7 +16,7 @@ import chess.pgn
 import pytest
 
 from schemas.messages import MatchSummary
-from services.conductor.replay import moves_in_recording
+from services.conductor.replay import entity_roots, moves_in_recording
 from tests.conftest import ROOT, free_port
 
 BOARDS = 3
@@ -61,7 +61,9 @@ def test_every_board_plays_its_game_to_the_end_read_right_by_vision(match: Match
         assert pgn is not None
         moves = [m.uci() for m in pgn.mainline_moves()]
         assert moves == [p["move_uci"] for p in report["plies"]]
-        assert moves_in_recording(board / "recording.rrd") == moves
+        recording = board / "recording.rrd"
+        assert moves_in_recording(recording) == moves
+        assert {"scene", "camera", "game", "vision"} <= entity_roots(recording)  # replicas' too
         plies = re.findall(rf"^board{i} +\| ply +\d+ ", match.output, re.M)
         assert len(plies) == PLIES, match.output
 

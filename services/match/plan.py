@@ -15,6 +15,8 @@ MAX_REPLICAS = 8
 MAX_RESUMES = 5
 """A board's conductor killed by a signal is resumed this many times, then the board stops."""
 RESTARTS_FILE = "restarts.jsonl"
+POOLED = ("vision", "planner", "solver")
+"""The services a match shares between its boards (each started K times with --replica)."""
 
 BOARD_OWNED = ("--out", "--resume", "--seed", "--cell", "--bus", "--restarts-log",
                "--ready-timeout")
@@ -194,14 +196,24 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
         ServiceSpec(name="sim", log=board.logs / "sim.log",
                     argv=(python, "-m", "services.sim", "--bus", plan.bus, "--cell", board.cell,
                           "--seed", str(board.seed), *options.sim_args())),
-        *(ServiceSpec(name=name, log=board.logs / f"{name}.log",
-                      argv=(python, "-m", f"services.{name}", "--bus", plan.bus, "--cell",
-                            board.cell, *(options.solver_args() if name == "solver" else [])))
-          for name in ("vision", "planner", "solver")),
     ]
 
 
 def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list[ServiceSpec]:
-    """The shared processes: the bus's router."""
-    return [ServiceSpec(name="router", log=plan.logs / "router.log",
-                        argv=(python, "-m", "services.router", "--listen", plan.bus))]
+    """The shared processes: the bus's router, and K replicas each of vision, planner and
+    solver (`<service>-<replica>`, replica ids r1..rK), which answer every board."""
+    out = [ServiceSpec(name="router", log=plan.logs / "router.log",
+                       argv=(python, "-m", "services.router", "--listen", plan.bus))]
+    for replica in replica_ids(plan.replicas):
+        for service in POOLED:
+            extra = options.solver_args() if service == "solver" else []
+            out.append(ServiceSpec(
+                name=f"{service}-{replica}", log=plan.logs / f"{service}-{replica}.log",
+                argv=(python, "-m", f"services.{service}", "--bus", plan.bus, "--replica",
+                      replica, *extra)))
+    return out
+
+
+def replica_ids(count: int) -> list[str]:
+    """The pool's replica ids: r1, r2, ..."""
+    return [f"r{i}" for i in range(1, count + 1)]

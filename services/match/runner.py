@@ -38,9 +38,6 @@ from services.match.plan import (
 )
 from services.supervisor.__main__ import die_with_parent
 
-CELL_RECORDINGS_ENV = "CHESSBOT_CELL_RECORDINGS"
-"""JSON {cell: {"url": ..., "recording_id": ...}}: where the shared replicas record each
-cell's part (each board has its own recording sink)."""
 STOP_WAIT_S = 60.0
 MATCH_JSON, MATCH_PGN, CROSSTABLE = "match.json", "match.pgn", "crosstable.txt"
 
@@ -102,11 +99,13 @@ class MatchRunner:
                                     preexec_fn=die_with_parent(os.getpid()))
 
     def start(self) -> None:
-        """The shared processes, then every board's own."""
+        """The shared processes, then every board's own. The replicas record each board's
+        part into that board's sink (CHESSBOT_CELL_RECORDINGS)."""
         cells = {r.board.cell: {"url": recording.sink_url(r.sink_port),
                                 "recording_id": r.recording_id} for r in self.runs}
         self.pool = self._supervisor(pool_services(self.plan, self.python, self.options),
-                                     self.plan.logs, {CELL_RECORDINGS_ENV: json.dumps(cells)})
+                                     self.plan.logs,
+                                     {recording.CELL_RECORDINGS_ENV: json.dumps(cells)})
         for run in self.runs:
             run.board.game_dir.mkdir(parents=True, exist_ok=True)
             (run.board.game_dir / "recording_id").write_text(run.recording_id + "\n")
