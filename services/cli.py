@@ -7,7 +7,7 @@ import runpy
 import sys
 
 SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
-            "recorder", "replay")
+            "recorder", "replay", "match")
 MODULES = {"replay": "services.conductor.replay"}
 """Commands whose module is not services.<name>."""
 

@@ -98,12 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     plan.match_dir.mkdir(parents=True, exist_ok=True)
     print(f"match: {len(plan.boards)} boards, {plan.replicas} replicas on {plan.bus}; outputs "
           f"in {plan.match_dir}", file=sys.stderr, flush=True)
+    ended: float | None = None
     try:
         runner.start()
         runner.play()
+        ended = time.monotonic()
     finally:
         runner.shut_down()
-    summary = runner.write_outputs(time.monotonic() - started)
+    summary = runner.write_outputs((ended or time.monotonic()) - started)
     print()
     print(summary_table(summary), end="")
     print(f"match directory: {plan.match_dir}")
