@@ -12,7 +12,15 @@ import pytest
 
 from schemas.messages import MatchSummary
 from services.match import summary as s
-from services.match.plan import MatchError, check_count, conductor_argv, plan_match
+from services.match.plan import (
+    MatchError,
+    ServiceOptions,
+    board_services,
+    check_count,
+    conductor_argv,
+    plan_match,
+    pool_services,
+)
 
 
 def _plan(*args: str, boards: int = 3) -> Any:
@@ -38,6 +46,20 @@ def test_conductor_command_replaces_the_options_a_board_owns() -> None:
     resumed = conductor_argv(plan, plan.boards[1], "py", resume=True)
     assert resumed[resumed.index("--resume") + 1] == "/m/board2"
     assert "--out" not in resumed and "--movetime" not in resumed
+
+
+def test_the_pool_holds_k_replicas_and_each_board_its_sink_and_sim() -> None:
+    plan = _plan()
+    options = ServiceOptions(engine="/usr/games/toga2", clean_camera=True)
+    pool = {spec.name: spec.argv for spec in pool_services(plan, "py", options)}
+    assert sorted(pool) == ["planner-r1", "planner-r2", "router", "solver-r1", "solver-r2",
+                            "vision-r1", "vision-r2"]
+    assert pool["vision-r2"][2:] == ("services.vision", "--bus", plan.bus, "--replica", "r2")
+    assert pool["solver-r1"][-2:] == ("--engine", "/usr/games/toga2")
+    recorder, sim = board_services(plan, plan.boards[2], "py", options, sink_port=5)
+    assert recorder.stop_last and str(plan.boards[2].game_dir / "recording.rrd") in recorder.argv
+    assert sim.argv[2:8] == ("services.sim", "--bus", plan.bus, "--cell", "board3", "--seed")
+    assert sim.argv[8] == "12" and "--noise-std" in sim.argv
 
 
 @pytest.mark.parametrize(("args", "words"), [
