@@ -121,8 +121,8 @@ def test_each_restart_is_listed_where_it_belongs(fault_match: FaultMatch) -> Non
 
 def test_a_replica_death_costs_no_board_a_fault(fault_match: FaultMatch) -> None:
     """Board 1 lost only the shared replica: nothing of its own, and it carries no fault;
-    board 3's only faults are its own resume's."""
+    board 3 carries none but its own resume's (none at all when the kill fell between plies)."""
     board1, board3 = _report(fault_match, 1), _report(fault_match, 3)
     assert board1["faults"] == [] and all(not p["faults"] for p in board1["plies"])
     faults3 = [f for p in board3["plies"] for f in p["faults"]] + board3["faults"]
-    assert faults3 and all(f.startswith("resume") for f in faults3), faults3
+    assert all(f.startswith("resume") for f in faults3), faults3
