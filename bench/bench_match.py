@@ -42,7 +42,9 @@ def free_port() -> int:
 
 
 def kind_of(cmdline: list[str]) -> str:
-    """Which part of the match a process is, from its command line."""
+    """Which part of the match a process is, from its command line ("" while a zombie)."""
+    if not cmdline:
+        return "exited"
     text = " ".join(cmdline)
     for service in ("sim", "conductor", "vision", "planner", "solver", "recorder", "router"):
         if f"services.{service}" in text:
@@ -107,7 +109,9 @@ def run_point(boards: int | None, replicas: int | None, plies: int, seed: int,
         mine = descendants(proc.pid, procs)
         peak_rss = max(peak_rss, sum(procs[p][3] for p in mine))
         for pid in mine:
-            cpu[pid] = (kind_of(procs[pid][1]), procs[pid][2])
+            # Kind from the first sample: a zombie's command line is empty, its CPU time not.
+            kind = cpu[pid][0] if pid in cpu else kind_of(procs[pid][1])
+            cpu[pid] = (kind, procs[pid][2])
         time.sleep(1.0)
     if proc.poll() is None:
         proc.terminate()
