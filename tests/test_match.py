@@ -84,6 +84,9 @@ def test_match_outputs_hold_every_game_a_crosstable_and_the_figures(match: Match
         report = json.loads((match.out / f"board{i}" / "report.json").read_text())
         assert [m.uci() for m in game.mainline_moves()] == [p["move_uci"]
                                                             for p in report["plies"]]
+    for replica in ("r1", "r2"):  # the boards' plans were spread over both replicas
+        log = (match.out / "logs" / f"planner-{replica}.log").read_text()
+        assert "planned in" in log, replica
     crosstable = (match.out / "crosstable.txt").read_text()
     assert all(row.player in crosstable for row in summary.crosstable)
     assert sum(row.games for row in summary.crosstable) == 2 * BOARDS
