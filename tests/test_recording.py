@@ -202,5 +202,12 @@ def test_a_run_killed_mid_game_leaves_a_recording_of_the_plies_before(tmp_path: 
     assert len(printed) == 3
     moves = replay.moves_in_recording(out / "recording.rrd")
     assert moves[:2] == printed[:2], (moves, printed)
-    leftovers = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    # The services die of their parent's death (PDEATHSIG, then the guard): give them a
+    # bounded while to finish doing so on a loaded machine.
+    deadline = time.monotonic() + 30.0
+    while True:
+        leftovers = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+        if not leftovers.stdout.strip() or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert leftovers.stdout.strip() == ""
