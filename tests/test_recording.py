@@ -4,6 +4,7 @@ readable after a SIGKILL of the whole run (real run_all.sh games, real Rerun bin
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 import selectors
@@ -130,6 +131,50 @@ def test_replay_vision_agrees_and_pgn_gives_the_games_moves(recorded_game: Path)
     assert _pgn_moves(pgn.read_text()) == moves
     roots = {e.strip("/").split("/")[0] for e in _entities(rrd)}
     assert {"scene", "camera", "motion", "board", "game", "log", "vision"} <= roots
+
+
+def _rows(path: Path, entity: str, column: str) -> list[tuple[int, object]]:
+    """(sim time ns, value) of every row of one component of an entity, in time order."""
+    out: list[tuple[int, object]] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for chunk in RrdReader(str(path)).stream():
+            if chunk.entity_path != entity or chunk.is_static:
+                continue
+            batch = chunk.to_record_batch()
+            if column not in batch.schema.names:
+                continue
+            stamps = batch.column("sim_time").cast(pa.int64()).to_pylist()
+            out.extend((t, v) for t, v in zip(stamps, batch.column(column).to_pylist(),
+                                              strict=True) if v is not None)
+    return sorted(out, key=lambda row: row[0])
+
+
+def test_the_sims_arm_and_piece_motion_is_in_the_recording_sample_by_sample(
+        recorded_game: Path) -> None:
+    """The sim sends each motion's samples as one batch; the recording still holds one row a
+    sample at its own sim time: links, tip, joints and tip speed of each arm, and the carried
+    piece lifted off the board."""
+    rrd = recorded_game / "recording.rrd"
+    plies = json.loads((recorded_game / "report.json").read_text())["plies"]
+    for arm, color in (("w", "white"), ("b", "black")):
+        links = _rows(rrd, f"/scene/arm/{arm}/links", "LineStrips3D:strips")
+        joints = _rows(rrd, f"/motion/{arm}/joints/executed", "Scalars:scalars")
+        speeds = _rows(rrd, f"/motion/{arm}/tip_speed/executed", "Scalars:scalars")
+        labels = _rows(rrd, f"/scene/arm/{arm}/magnet", "Points3D:labels")
+        times = [t for t, _ in links]
+        assert times == sorted(set(times)) == [t for t, _ in joints] == [t for t, _ in labels]
+        assert [t for t, _ in speeds] == times[1:]
+        motion_s = sum(p["timing"]["motion_s"] for p in plies if p["color"] == color)
+        assert len(links) > 10 * motion_s, (arm, len(links), motion_s)
+        assert all(len(j) == 3 for _, j in joints)  # type: ignore[arg-type]
+        carried = {lab[0] for _, lab in labels} - {"on", "off"}  # type: ignore[index]
+        moved = {name for p in plies if p["color"] == color for name in p["placement_error_mm"]}
+        assert carried == moved, (arm, carried, moved)
+        for piece in moved:
+            heights = [xyz[0][2] for _, xyz in _rows(  # type: ignore[index]
+                rrd, f"/scene/pieces/{piece}", "Transform3D:translation")]
+            assert max(heights) > 0.01 and heights[-1] < max(heights) - 0.01, (piece, heights)
 
 
 def _paint_out(after: np.ndarray, before: np.ndarray, square: str) -> np.ndarray:

@@ -112,20 +112,48 @@ def note(service: str, text: str, *, level: str = "INFO") -> None:
         rr.log(f"log/{service}", rr.TextLog(text, level=level))
 
 
+MAGNET_ON_RGB = (220, 30, 30)
+MAGNET_OFF_RGB = (90, 90, 90)
+TIP_RADIUS_M = 0.01
+
+
+def _tip_label(magnet_on: bool, label: str | None) -> str:
+    return label or ("on" if magnet_on else "off")
+
+
 def log_tip(arm: str, xyz: tuple[float, float, float], *, magnet_on: bool,
             label: str | None = None) -> None:
     """An arm's magnet tip in the scene (`scene/arm/<arm>/magnet`), red while it is on."""
     if _enabled:
         rr.log(f"scene/arm/{arm}/magnet", rr.Points3D(
-            [xyz], radii=0.01, colors=[(220, 30, 30) if magnet_on else (90, 90, 90)],
-            labels=[label or ("on" if magnet_on else "off")]))
+            [xyz], radii=TIP_RADIUS_M, colors=[MAGNET_ON_RGB if magnet_on else MAGNET_OFF_RGB],
+            labels=[_tip_label(magnet_on, label)]))
+
+
+def send_tips(arm: str, times_s: list[float], xyz: list[tuple[float, float, float]],
+              magnet_on: list[bool], labels: list[str | None]) -> None:
+    """`log_tip` for many sim times at once (one row each, the same content)."""
+    if _enabled and times_s:
+        send_rows(f"scene/arm/{arm}/magnet", times_s, rr.Points3D.columns(
+            positions=xyz, radii=[TIP_RADIUS_M] * len(xyz),
+            colors=[MAGNET_ON_RGB if on else MAGNET_OFF_RGB for on in magnet_on],
+            labels=[_tip_label(on, lb) for on, lb in zip(magnet_on, labels, strict=True)]))
+
+
+def send_rows(entity_path: str, times_s: Any, columns: Any) -> None:
+    """Rows of an entity, row i at sim time times_s[i] (rr.send_columns): one call for a
+    whole motion instead of one rr.log a sample, which cost the sim more than its physics."""
+    if _enabled and len(times_s):
+        # Rounded to the nanosecond as set_time rounds (TimeColumn would truncate floats).
+        nanos = np.round(np.asarray(times_s, np.float64) * 1e9).astype("timedelta64[ns]")
+        rr.send_columns(entity_path, indexes=[rr.TimeColumn(SIM_TIMELINE, duration=nanos)],
+                        columns=columns)
 
 
 def send_series(entity_path: str, times_s: np.ndarray, values: np.ndarray) -> None:
     """A whole curve at once, each value (or row of values) at its sim time (a plan)."""
     if _enabled and len(times_s):
-        rr.send_columns(entity_path, indexes=[rr.TimeColumn(SIM_TIMELINE, duration=times_s)],
-                        columns=rr.Scalars.columns(scalars=values))
+        send_rows(entity_path, times_s, rr.Scalars.columns(scalars=values))
 
 
 def png(pixels: np.ndarray) -> rr.EncodedImage:

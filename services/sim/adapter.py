@@ -8,7 +8,10 @@ motion runs, arm states are published at ARM_STATE_RATE_HZ of sim time and the l
 Rerun (docs/RECORDING.md): the scene under `scene/` (z up, metres); arms and every piece that
 moved at recording.motion_hz() of sim time while an arm moves, resting pieces only when they
 change; each trajectory's planned tip speed and joints under `motion/<arm>/` at the sim times
-it runs, beside the executed ones.
+it runs, beside the executed ones. Samples are gathered while the sim steps and sent as one
+rr.send_columns an entity when the command ends (and about once a second of wall time during a
+slow motion): one row a sample at its own sim time, as one rr.log each would make, at a
+fraction of the cost.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import math
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -56,8 +60,24 @@ PIECE_LOG_M = 0.0005
 """A piece is logged again when it has moved this far (0.5 mm) since it was last logged."""
 PLANNED_LOG_HZ = 30.0
 """Samples per second of sim time of the planned curves in the recording."""
+ARM_LINK_RADIUS_M = 0.006
+"""Line radius of the arm links in the 3D scene."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
+
+
+@dataclass
+class _ArmSamples:
+    """An arm's recording rows gathered during a command, sent at its end (`_send_samples`)."""
+
+    times_s: list[float] = field(default_factory=list)
+    strips: list[list[tuple[float, float, float]]] = field(default_factory=list)
+    tips: list[tuple[float, float, float]] = field(default_factory=list)
+    magnet_on: list[bool] = field(default_factory=list)
+    labels: list[str | None] = field(default_factory=list)
+    joints: list[tuple[float, float, float]] = field(default_factory=list)
+    speed_times_s: list[float] = field(default_factory=list)
+    speeds: list[float] = field(default_factory=list)
 
 
 def _refuse(exc: SimError) -> bus.RequestRefused:
@@ -82,7 +102,10 @@ class SimAdapter:
         self.boot_id = uuid.uuid4().hex
         """New at every start: a conductor that sees it change knows the board was lost."""
         self._arms_logged_s = -1.0
-        self._pieces_logged: dict[str, tuple[float, float, float]] = {}
+        self._pieces_logged = np.full((len(g.ALL_PIECES), 3), np.nan)
+        """Where each piece (g.ALL_PIECES order) was when last sampled; NaN: never."""
+        self._piece_samples: dict[int, tuple[list[float], list[np.ndarray]]] = {}
+        self._arm_samples: dict[str, _ArmSamples] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
@@ -103,6 +126,7 @@ class SimAdapter:
             self._log_static()
             self._log_pieces()
             self._log_arms()
+            self._send_samples()
 
     @staticmethod
     def _for_arm(arm: str, handler: Callable[[str, Any], Any]) -> Callable[[Any], Any]:
@@ -219,6 +243,7 @@ class SimAdapter:
         world = self.world
         sim0, wall0 = world.time_s, self._clock()
         log_hz, frame_hz = recording.motion_hz(), recording.camera_hz()
+        next_send = wall0 + recording.FLUSH_TICK_S
         chunks = int(MAX_MOTION_S / (STEPS_PER_CHUNK * world.model.opt.timestep))
         for _ in range(chunks):
             if not world.busy(arm):
@@ -231,13 +256,19 @@ class SimAdapter:
                 self._log_arms()
                 self._log_pieces()
                 self._next_log_s = world.time_s + 1.0 / log_hz
+                if self._clock() >= next_send:  # a slow (real-time) motion: keep viewers live
+                    self._send_samples()
+                    next_send = self._clock() + recording.FLUSH_TICK_S
             if self.rerun_enabled and frame_hz > 0 and world.time_s >= self._next_frame_s:
+                recording.set_sim_time(world.time_s)
                 recording.log("camera/stream", recording.png(world.render()))
                 self._next_frame_s = world.time_s + 1.0 / frame_hz
             if self.realtime > 0:
                 ahead = (world.time_s - sim0) / self.realtime - (self._clock() - wall0)
                 if ahead > 0:
                     self._sleep(ahead)
+        if self.rerun_enabled:
+            self._send_samples()
         stall = world.take_stall(arm)
         if stall is not None:
             self.publish_states()
@@ -269,6 +300,8 @@ class SimAdapter:
             self._log_pieces()
             if self.world.time_s != self._arms_logged_s:
                 self._log_arms()
+            self._send_samples()
+            recording.set_sim_time(self.world.time_s)
 
     # --- Rerun -----------------------------------------------------------------------------------
 
@@ -308,24 +341,23 @@ class SimAdapter:
                 colors=[(v, v, v)], fill_mode="solid"), static=True)
 
     def _log_pieces(self) -> None:
-        """Each piece's position, for the pieces that moved more than PIECE_LOG_M since they
-        were last logged (all of them the first time)."""
-        recording.set_sim_time(self.world.time_s)
-        for p in self.world.piece_poses():
-            last = self._pieces_logged.get(p.piece)
-            now = (p.x_m, p.y_m, p.z_m)
-            if last is not None and max(abs(a - b) for a, b in zip(now, last,
-                                                                   strict=True)) < PIECE_LOG_M:
-                continue
-            self._pieces_logged[p.piece] = now
-            rr.log(f"scene/pieces/{p.piece}", rr.Transform3D(translation=now))
+        """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
+        them the first time), for the next `_send_samples`."""
+        t = self.world.time_s
+        now = self.world.piece_positions_m()
+        moved = ~(np.abs(now - self._pieces_logged).max(axis=1) < PIECE_LOG_M)
+        for i in np.flatnonzero(moved):
+            self._piece_samples.setdefault(int(i), ([], []))
+            times, xyz = self._piece_samples[int(i)]
+            times.append(t)
+            xyz.append(now[i])
+        self._pieces_logged[moved] = now[moved]
 
     def _log_arms(self) -> None:
-        """Each arm whose pose or magnet changed since it was last logged: links, tip, joints
-        (shoulder, elbow rad; quill m) and the tip speed since the last log."""
+        """Sample each arm whose pose or magnet changed since it was last sampled: links, tip,
+        joints (shoulder, elbow rad; quill m) and the tip speed since the last sample."""
         t = self.world.time_s
         self._arms_logged_s = t
-        recording.set_sim_time(t)
         for arm, spec in g.ARMS.items():
             j = self.world.joints(arm)
             x, y, z = self.world.tip_xyz(arm)
@@ -338,14 +370,36 @@ class SimAdapter:
             ex, ey = kin.elbow_xy(spec, j)
             zl = spec.link_height_m
             bx, by = spec.base_xy_m
-            strip = [(bx, by, 0.0), (bx, by, zl), (ex, ey, zl), (x, y, zl), (x, y, z)]
-            rr.log(f"scene/arm/{arm}/links", rr.LineStrips3D([strip], radii=0.006))
-            recording.log_tip(arm, (x, y, z), magnet_on=on, label=self.world.holding(arm))
-            rr.log(f"motion/{arm}/joints/executed", rr.Scalars(pose[:3]))
+            rows = self._arm_samples.setdefault(arm, _ArmSamples())
+            rows.times_s.append(t)
+            rows.strips.append([(bx, by, 0.0), (bx, by, zl), (ex, ey, zl), (x, y, zl),
+                                (x, y, z)])
+            rows.tips.append((x, y, z))
+            rows.magnet_on.append(on)
+            rows.labels.append(self.world.holding(arm))
+            rows.joints.append(pose[:3])
             if last is not None and t > last[0]:
-                speed = math.dist((x, y, z), last[1]) / (t - last[0])
-                rr.log(f"motion/{arm}/tip_speed/executed", rr.Scalars(speed))
+                rows.speed_times_s.append(t)
+                rows.speeds.append(math.dist((x, y, z), last[1]) / (t - last[0]))
             self._last_tip[arm] = (t, (x, y, z), pose)
+
+    def _send_samples(self) -> None:
+        """Send what `_log_arms` and `_log_pieces` sampled since the last send: one
+        rr.send_columns an entity, each row at its sim time (the rows one rr.log a sample
+        would make, at a fraction of the cost)."""
+        for arm, rows in self._arm_samples.items():
+            recording.send_rows(f"scene/arm/{arm}/links", rows.times_s, rr.LineStrips3D.columns(
+                strips=rows.strips, radii=[ARM_LINK_RADIUS_M] * len(rows.strips)))
+            recording.send_tips(arm, rows.times_s, rows.tips, rows.magnet_on, rows.labels)
+            recording.send_series(f"motion/{arm}/joints/executed", np.array(rows.times_s),
+                                  np.array(rows.joints))
+            recording.send_series(f"motion/{arm}/tip_speed/executed",
+                                  np.array(rows.speed_times_s), np.array(rows.speeds))
+        for i, (times, xyz) in self._piece_samples.items():
+            recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times,
+                                rr.Transform3D.columns(translation=np.array(xyz)))
+        self._arm_samples = {}
+        self._piece_samples = {}
 
     def _log_planned(self, traj: ArmTrajectory) -> None:
         """The trajectory's tip speed and joint angles at the sim times it will run."""

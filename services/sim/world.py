@@ -200,6 +200,7 @@ class World:
             self._ctrl_slice[a] = slice(acts[0], acts[0] + 6)
             self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
+        self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -259,6 +260,12 @@ class World:
     def piece_poses(self) -> list[PiecePose]:
         """Ground truth of every piece (start set and reserve)."""
         return [self.piece_pose(n) for n in g.ALL_PIECES]
+
+    def piece_positions_m(self) -> np.ndarray:
+        """Base centre of every piece, one row a piece in `g.ALL_PIECES` order (a copy): the
+        recording samples this many times a second, and one array read is cheaper than
+        `piece_poses`."""
+        return np.array(self.data.xpos[self._piece_ids])
 
     def piece_on(self, square: str) -> str | None:
         """The piece standing on a square (base on the surface, centre inside it)."""
