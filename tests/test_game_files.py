@@ -12,6 +12,7 @@ from typing import Any
 import chess
 import pytest
 
+from schemas.codec import MessageError
 from services.conductor import persistence
 from services.conductor.game import Game
 from tests.conftest import ROOT, ServiceStarter
@@ -38,6 +39,34 @@ def test_a_saved_state_is_a_typed_message_and_loads_back(tmp_path: Path) -> None
     game = persistence.load(tmp_path)
     assert game.record.moves_uci == ["e2e4"] and game.record.pending_uci == "e7e5"
     assert game.record.plies[0]["timing"]["execute_wall_s"] == 0.0  # defaults filled in
+
+
+def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken() -> None:
+    """state.json reuses each ply row's checked encoding: the text stays exactly the typed
+    message's, a row changed after it was saved is saved as it is now, and a row broken after
+    it was saved is still refused naming its index."""
+    game = Game.new()
+
+    def full() -> str:
+        return json.dumps(json.loads(game.record.to_message().to_json()), indent=1) + "\n"
+
+    assert game.record.to_json() == full()
+    for ply, uci in enumerate(("e2e4", "e7e5", "g1f3", "b8c6"), start=1):
+        game.record.plies.append({
+            "ply": ply, "color": "white" if ply % 2 else "black", "actor": "robot",
+            "move_uci": uci, "san": uci, "detected_uci": uci, "detection_ok": True,
+            "detection_confidence": 0.9, "confirmed_by": "detection", "fen_after": "",
+            "placement_error_mm": {"whitepawn5": 0.1 * ply},
+            "timing": {"vision_ms": 1.0, "solver_ms": 2.0, "plan_ms": 3.0, "motion_s": 4.0,
+                       "wall_s": 0.5}, "faults": []})
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+        assert game.record.to_json() == full()
+    game.record.plies[1]["faults"].append("repaired: something")
+    assert "repaired: something" in game.record.to_json()
+    assert game.record.to_json() == full()
+    game.record.plies[2]["timing"]["vision_ms"] = "fast"
+    with pytest.raises(MessageError, match=r"plies\[2\]\.timing\.vision_ms: expected a"):
+        game.record.to_json()
 
 
 def _set(raw: dict[str, Any], path: str, value: Any) -> dict[str, Any]:

@@ -8,7 +8,7 @@ piece names (for teleports and picks), `tray_used` counts filled discard slots p
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import chess
@@ -170,7 +170,36 @@ class GameRecord:
         return GameRecordFile.from_dict(raw)
 
     def to_json(self) -> str:
-        return json.dumps(json.loads(self.to_message().to_json()), indent=1) + "\n"
+        """state.json: `to_message()` as indented JSON. Each ply row is checked and encoded once
+        and reused while its content is unchanged: the game saves twice a ply, and checking
+        every row again made each save cost more as the game grew (12 ms at ply 100)."""
+        raw: dict[str, Any] = {"kind": GameRecordFile.KIND, "schema_version": SCHEMA_VERSION}
+        raw.update((f.name, getattr(self, f.name)) for f in fields(self) if f.name != "plies")
+        head = json.loads(GameRecordFile.from_dict({**raw, "plies": []}).to_json())
+        cache: dict[str, str] = self.__dict__.setdefault("_ply_json", {})
+        if len(cache) > 2 * len(self.plies) + 16:  # rows that changed since: drop the stale
+            cache.clear()
+        rows = []
+        for i, row in enumerate(self.plies):
+            try:
+                key: str | None = json.dumps(row, allow_nan=False)
+            except (TypeError, ValueError):
+                key = None  # not JSON as it stands: the check below names the field
+            text = cache.get(key) if key is not None else None
+            if text is None:
+                try:
+                    msg = GameRecordFile.from_dict({**raw, "plies": [row]})
+                except MessageError as exc:
+                    raise MessageError(str(exc).replace("plies[0]", f"plies[{i}]", 1)) from None
+                text = json.dumps(json.loads(msg.to_json())["plies"][0], indent=1)
+                if key is not None:
+                    cache[key] = text
+            rows.append(text)
+        out = json.dumps(head, indent=1)
+        empty = '\n "plies": []'
+        assert out.count(empty) == 1
+        plies = "[\n" + ",\n".join("  " + r.replace("\n", "\n  ") for r in rows) + "\n ]"
+        return out.replace(empty, '\n "plies": ' + (plies if rows else "[]"), 1) + "\n"
 
     @classmethod
     def from_json(cls, text: str) -> GameRecord:
