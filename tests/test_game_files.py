@@ -42,13 +42,16 @@ def test_a_saved_state_is_a_typed_message_and_loads_back(tmp_path: Path) -> None
 
 
 def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken() -> None:
-    """state.json reuses each ply row's checked encoding: the text stays exactly the typed
-    message's, a row changed after it was saved is saved as it is now, and a row broken after
-    it was saved is still refused naming its index."""
+    """state.json and report.json reuse each ply row's encoding: the texts stay exactly the
+    whole record's, a row changed after it was saved is saved as it is now, and a row broken
+    after it was saved is still refused naming its index."""
     game = Game.new()
 
     def full() -> str:
         return json.dumps(json.loads(game.record.to_message().to_json()), indent=1) + "\n"
+
+    def report() -> str:
+        return json.dumps(persistence.report(game), indent=1) + "\n"
 
     assert game.record.to_json() == full()
     for ply, uci in enumerate(("e2e4", "e7e5", "g1f3", "b8c6"), start=1):
@@ -61,9 +64,10 @@ def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken(
                        "wall_s": 0.5}, "faults": []})
         game.advance(chess.Move.from_uci(uci), by_robot=True)
         assert game.record.to_json() == full()
+        assert persistence.report_text(game) == report()
     game.record.plies[1]["faults"].append("repaired: something")
     assert "repaired: something" in game.record.to_json()
-    assert game.record.to_json() == full()
+    assert game.record.to_json() == full() and persistence.report_text(game) == report()
     game.record.plies[2]["timing"]["vision_ms"] = "fast"
     with pytest.raises(MessageError, match=r"plies\[2\]\.timing\.vision_ms: expected a"):
         game.record.to_json()

@@ -195,11 +195,7 @@ class GameRecord:
                 if key is not None:
                     cache[key] = text
             rows.append(text)
-        out = json.dumps(head, indent=1)
-        empty = '\n "plies": []'
-        assert out.count(empty) == 1
-        plies = "[\n" + ",\n".join("  " + r.replace("\n", "\n  ") for r in rows) + "\n ]"
-        return out.replace(empty, '\n "plies": ' + (plies if rows else "[]"), 1) + "\n"
+        return with_plies(head, rows)
 
     @classmethod
     def from_json(cls, text: str) -> GameRecord:
@@ -218,6 +214,18 @@ class GameRecord:
             termination_text=msg.termination_text)
         check_record(record)
         return record
+
+
+def with_plies(head: dict[str, Any], rows: list[str]) -> str:
+    """`json.dumps(head, indent=1)` + newline, with head's top-level `plies` (an empty list in
+    `head`) made of `rows`, each a row's own `json.dumps(row, indent=1)`: the same text as
+    dumping the whole, from row texts a caller can keep between saves."""
+    out = json.dumps(head, indent=1)
+    empty = '\n "plies": []'
+    if out.count(empty) != 1:
+        raise ValueError("with_plies: head needs exactly one top-level empty plies list")
+    plies = "[\n" + ",\n".join("  " + r.replace("\n", "\n  ") for r in rows) + "\n ]"
+    return out.replace(empty, '\n "plies": ' + (plies if rows else "[]"), 1) + "\n"
 
 
 def check_record(rec: GameRecord) -> None:

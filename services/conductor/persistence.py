@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.codec import MessageError
-from services.conductor.game import Game, GameRecord
+from services.conductor.game import Game, GameRecord, with_plies
 
 STATE_FILE = "state.json"
 PGN_FILE = "game.pgn"
@@ -70,8 +70,24 @@ def save(out_dir: Path, game: Game, headers: dict[str, str],
     takes the supervisor's restarts from `restarts_log` as they stand now."""
     save_state(out_dir, game)
     write_atomic(out_dir / PGN_FILE, game.pgn(headers))
-    write_atomic(out_dir / REPORT_FILE,
-                 json.dumps(report(game, read_restarts(restarts_log)), indent=1) + "\n")
+    write_atomic(out_dir / REPORT_FILE, report_text(game, read_restarts(restarts_log)))
+
+
+def report_text(game: Game, restarts: list[dict[str, Any]] | None = None) -> str:
+    """report.json's text (`report` indented); each ply row's text is kept while the row is
+    unchanged, so a save after each ply does not cost more as the game grows."""
+    head = report(game, restarts)
+    cache: dict[str, str] = game.record.__dict__.setdefault("_report_json", {})
+    if len(cache) > 2 * len(game.record.plies) + 16:
+        cache.clear()
+    rows = []
+    for row in head.pop("plies"):
+        key = json.dumps(row)
+        text = cache.get(key)
+        if text is None:
+            text = cache[key] = json.dumps(row, indent=1)
+        rows.append(text)
+    return with_plies({**head, "plies": []}, rows)
 
 
 def save_state(out_dir: Path, game: Game) -> None:
