@@ -96,6 +96,7 @@ class Message:
 
 
 M = TypeVar("M", bound=Message)
+T = TypeVar("T")
 
 
 def parse_wire(payload: bytes, what: str = "message") -> tuple[Any, memoryview | None]:
@@ -127,13 +128,73 @@ def _packable(item_tp: Any) -> tuple[str, ...] | None:
     return None
 
 
+_COLUMNS: dict[int, tuple[tuple[Any, ...], tuple[str, ...], bytes]] = {}
+"""The column bytes of the last few record tuples that were built from columns (decoded, or
+by `records_from_columns`), by the tuple's id; the entry holds the tuple, so the id stays its
+own. Encoding such a tuple again (the conductor forwards the planner's trajectory to the
+robot; the planner encodes the trajectory it sampled) reuses them instead of reading every
+record: the tuple and its frozen records cannot change."""
+_COLUMNS_KEPT = 4
+
+
+def _remember(records: tuple[Any, ...], names: tuple[str, ...], data: bytes) -> None:
+    while len(_COLUMNS) >= _COLUMNS_KEPT:
+        _COLUMNS.pop(next(iter(_COLUMNS)))
+    _COLUMNS[id(records)] = (records, names, data)
+
+
 def _pack(records: tuple[Any, ...], names: tuple[str, ...], blobs: list[bytes]) -> dict[str, Any]:
-    columns = np.array([operator.attrgetter(*names)(r) for r in records], dtype="<f8")
-    if not np.isfinite(columns).all():
-        raise MessageError("non-finite number cannot be encoded")
+    known = _COLUMNS.get(id(records))
+    if known is not None and known[0] is records and known[1] == names:
+        data = known[2]
+    else:
+        columns = np.array([operator.attrgetter(*names)(r) for r in records], dtype="<f8")
+        if not np.isfinite(columns).all():
+            raise MessageError("non-finite number cannot be encoded")
+        data = columns.T.tobytes()
     offset = sum(len(b) for b in blobs)
-    blobs.append(columns.T.tobytes())
+    blobs.append(data)
     return {"columns": list(names), "count": len(records), "offset": offset}
+
+
+def records_from_columns(item_tp: type[T], columns: Mapping[str, Any]) -> tuple[T, ...]:
+    """Records of a dataclass whose fields are all floats, one array per field (equal lengths,
+    finite): the decoder's fast construction, and the columns are kept for encoding the tuple
+    on the bus again. MessageError names a missing or non-finite column."""
+    names = _packable(item_tp)
+    if names is None:
+        raise MessageError(f"{item_tp.__name__} is not a record of floats")
+    missing = sorted(set(names) - set(columns))
+    if missing or len(columns) != len(names):
+        raise MessageError(f"{item_tp.__name__}: columns {sorted(columns)} are not the fields "
+                           f"{list(names)}")
+    block = np.array([np.asarray(columns[n], dtype="<f8") for n in names])
+    if block.ndim != 2:
+        raise MessageError(f"{item_tp.__name__}: columns of different lengths")
+    finite = np.isfinite(block)
+    if not finite.all():
+        c, i = (int(x[0]) for x in np.nonzero(~finite))
+        raise MessageError(f"{item_tp.__name__}[{i}].{names[c]}: number must be finite")
+    out = _records(item_tp, names, block)
+    _remember(out, names, block.tobytes())
+    return out
+
+
+def _records(item_tp: type, names: tuple[str, ...], block: np.ndarray) -> tuple[Any, ...]:
+    """Records from validated float64 columns (one row of `block` a field, in `names` order)."""
+    cols = [row.tolist() for row in block]
+    if hasattr(item_tp, "__slots__") or hasattr(item_tp, "__post_init__"):
+        return tuple(item_tp(**dict(zip(names, row, strict=True)))
+                     for row in zip(*cols, strict=True))
+    # Plain frozen dataclasses of floats, already validated: fill __dict__ directly (about
+    # five times faster than __init__ for thousands of points).
+    new = object.__new__
+    out = []
+    for row in zip(*cols, strict=True):
+        record: Any = new(item_tp)
+        record.__dict__.update(zip(names, row, strict=True))
+        out.append(record)
+    return tuple(out)
 
 
 def _encode(value: Any, blobs: list[bytes] | None = None) -> Any:
@@ -205,19 +266,11 @@ def _unpack(item_tp: type, names: tuple[str, ...], ref: Mapping[str, Any], path:
     if not finite.all():
         c, i = (int(x[0]) for x in np.nonzero(~finite))
         raise MessageError(f"{path}[{i}].{columns[c]}: number must be finite")
-    cols = [block[columns.index(n)].tolist() for n in names]
-    if hasattr(item_tp, "__slots__") or hasattr(item_tp, "__post_init__"):
-        return tuple(item_tp(**dict(zip(names, row, strict=True)))
-                     for row in zip(*cols, strict=True))
-    # Plain frozen dataclasses of floats, already validated: fill __dict__ directly (about
-    # five times faster than __init__ for thousands of points).
-    new = object.__new__
-    out = []
-    for row in zip(*cols, strict=True):
-        record: Any = new(item_tp)
-        record.__dict__.update(zip(names, row, strict=True))
-        out.append(record)
-    return tuple(out)
+    if list(names) != columns:
+        block = block[[columns.index(n) for n in names]]
+    out = _records(item_tp, names, block)
+    _remember(out, names, block.tobytes())
+    return out
 
 
 def _decode(tp: Any, value: Any, path: str, binary: memoryview | None = None) -> Any:

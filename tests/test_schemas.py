@@ -13,7 +13,13 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import pytest
 
 from schemas import export
-from schemas.codec import SCHEMA_VERSION, WIRE_MAGIC, Message, MessageError
+from schemas.codec import (
+    SCHEMA_VERSION,
+    WIRE_MAGIC,
+    Message,
+    MessageError,
+    records_from_columns,
+)
 from schemas.messages import (
     ALL_MESSAGES,
     ArmTrajectory,
@@ -137,6 +143,33 @@ def test_trajectory_points_travel_as_float64_columns() -> None:
     assert ArmTrajectory.from_wire(wire) == traj
     big = _trajectory(2000)
     assert len(big.to_wire()) < len(big.to_json()) / 2
+
+
+def test_records_built_from_columns_or_decoded_encode_as_if_built_one_by_one() -> None:
+    """A trajectory built from columns, or decoded from the wire, is encoded again from the
+    columns it came from: the same bytes as the same points built one by one."""
+    built = _trajectory(50)
+    cols = {name: [getattr(p, name) for p in built.points]
+            for name in ("quill_m", "t_s", "x_m", "y_m", "z_m", "shoulder_rad", "elbow_rad")}
+    fast = dataclasses.replace(built, points=records_from_columns(TrajectoryPoint, cols))
+    assert fast == built and fast.to_wire() == built.to_wire()
+    # A frame whose columns come in another order decodes to the same points, and re-encodes
+    # in the field order.
+    header, columns = _frame(built.to_wire())
+    order = header["points"]["columns"]
+    flipped = list(reversed(order))
+    header["points"]["columns"] = flipped
+    block = struct.unpack(f"<{50 * 7}d", columns)
+    by_name = {n: block[50 * order.index(n):50 * (order.index(n) + 1)] for n in order}
+    data = b"".join(struct.pack("<50d", *by_name[n]) for n in flipped)
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 8)
+    decoded = ArmTrajectory.from_wire(WIRE_MAGIC + len(text).to_bytes(4, "little") + text + data)
+    assert decoded == built and decoded.to_wire() == built.to_wire()
+    with pytest.raises(MessageError, match=r"TrajectoryPoint\[3\]\.x_m: number must be finite"):
+        records_from_columns(TrajectoryPoint, {**cols, "x_m": [0.0] * 3 + [math.inf] + [0.0] * 46})
+    with pytest.raises(MessageError, match="are not the fields"):
+        records_from_columns(TrajectoryPoint, {k: v for k, v in cols.items() if k != "t_s"})
 
 
 def test_bad_frames_are_rejected_naming_the_problem() -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import chess
 import numpy as np
 
+from schemas.codec import records_from_columns
 from schemas.messages import (
     ArmId,
     ArmTrajectory,
@@ -278,10 +279,12 @@ def time_path(path: Path, limits: Sequence[MotionLimits], config: PlannerConfig)
 
 
 def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
-    points = tuple(
-        TrajectoryPoint(t_s=float(t), x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
-                        shoulder_rad=float(j[0]), elbow_rad=float(j[1]), quill_m=float(j[2]))
-        for t, p, j in zip(samples.t_s, samples.xyz_m, samples.joints, strict=True))
+    # From the sample arrays directly (thousands of points: a constructor call each was a
+    # tenth of a quiet move's planning), and the reply is encoded from the same columns.
+    points = records_from_columns(TrajectoryPoint, {
+        "t_s": samples.t_s, "x_m": samples.xyz_m[:, 0], "y_m": samples.xyz_m[:, 1],
+        "z_m": samples.xyz_m[:, 2], "shoulder_rad": samples.joints[:, 0],
+        "elbow_rad": samples.joints[:, 1], "quill_m": samples.joints[:, 2]})
     events = tuple(MagnetEvent(t_s=t, on=on) for t, on in samples.magnet_events)
     return ArmTrajectory(arm=arm, sample_period_s=samples.period_s, points=points,
                          magnet_events=events)
