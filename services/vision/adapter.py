@@ -56,6 +56,8 @@ class VisionService:
 
     def __init__(self, core: VisionCore | None = None):
         self.core = core or VisionCore()
+        self._outlines: tuple[Calibration, dict[str, np.ndarray]] | None = None
+        """The calibration the recording's square outlines were last drawn for, and them."""
 
     def calibrate(self, msg: Image) -> CalibrateReply:
         try:
@@ -114,7 +116,9 @@ class VisionService:
             return
         heat = self.core.square_heat(result.change_map)
         recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
-        outline = square_outlines_px(model.cal)
+        if self._outlines is None or self._outlines[0] is not model.cal:
+            self._outlines = (model.cal, square_outlines_px(model.cal))
+        outline = self._outlines[1]
         changed = changed_squares(heat, result)
         recording.log("camera/image/changed", rr.LineStrips2D(
             [outline[sq] for sq in changed], colors=(255, 200, 0), radii=0.6,

@@ -30,6 +30,9 @@ class VisionCore:
         self._last_after_gray: np.ndarray | None = None
         """The raw after-image of the last detect_move: a game's next before-image is the same
         picture, so its board image (and the fits cached on it) are used again."""
+        self._heat_boxes: tuple[calib.Calibration,
+                                list[tuple[int, int, int, int, int, int]]] | None = None
+        """The calibration `square_heat` last ran with, and each square's pixel box in it."""
 
     def calibrate(self, gray: np.ndarray) -> calib.Calibration:
         """Find the board in this image and rebuild the piece model; CalibrationError if not."""
@@ -71,14 +74,21 @@ class VisionCore:
         discretised difference image, generalised."""
         assert self.model is not None
         cal = self.model.cal
+        if self._heat_boxes is None or self._heat_boxes[0] is not cal:
+            # The squares' pixel boxes depend on the calibration only: computed once for it.
+            boxes: list[tuple[int, int, int, int, int, int]] = []
+            for r in range(8):
+                for f in range(8):
+                    x0, y0 = (f - 4) * g.SQUARE_M, (3 - r) * g.SQUARE_M
+                    a = cal.board_to_canonical(np.array(x0), np.array(y0 + g.SQUARE_M))
+                    b = cal.board_to_canonical(np.array(x0 + g.SQUARE_M), np.array(y0))
+                    boxes.append((r, f, int(a[1].item()), int(b[1].item()), int(a[0].item()),
+                                  int(b[0].item())))
+            self._heat_boxes = (cal, boxes)
         heat = np.zeros((8, 8), np.float32)
-        for r in range(8):
-            for f in range(8):
-                x0, y0 = (f - 4) * g.SQUARE_M, (3 - r) * g.SQUARE_M
-                u0, v0 = cal.board_to_canonical(np.array(x0), np.array(y0 + g.SQUARE_M))
-                u1, v1 = cal.board_to_canonical(np.array(x0 + g.SQUARE_M), np.array(y0))
-                patch = change_map[int(v0.item()):int(v1.item()), int(u0.item()):int(u1.item())]
-                heat[r, f] = float(patch.mean()) if patch.size else 0.0
+        for r, f, top, bottom, left, right in self._heat_boxes[1]:
+            patch = change_map[top:bottom, left:right]
+            heat[r, f] = float(patch.mean()) if patch.size else 0.0
         return heat
 
     def read_board(self, gray: np.ndarray) -> str:
