@@ -2,6 +2,10 @@
 
     .venv/bin/python bench/bench_game.py [--movetime 0.05] [--max-plies 100] [--out DIR]
     .venv/bin/python bench/bench_game.py --report OLD/report.json   # figures of a past game
+    .venv/bin/python bench/bench_game.py --pgn-in OLD/game.pgn      # the same moves again
+
+`--pgn-in` replays a game's moves (no engine: engine ms is 0), so that two trees, or two
+settings, are compared on the very same plies and motions.
 
 Per ply, p50 and p95 of every stage the report times: engine (solver_ms), plan round trip
 (plan_ms), arm execution wall time and its sim time (motion_s), vision (move inference), the
@@ -75,6 +79,8 @@ def main() -> int:
                         help="Zenoh endpoint for this run (default %(default)s)")
     parser.add_argument("--report", type=Path, default=None,
                         help="only print the figures of an existing report.json")
+    parser.add_argument("--pgn-in", type=Path, default=None,
+                        help="play this PGN's moves instead of asking the engine")
     args = parser.parse_args()
     if args.report is not None:
         summarize(json.loads(args.report.read_text()))
@@ -82,17 +88,19 @@ def main() -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-game-"))
     load_before = os.getloadavg()
     started = time.perf_counter()
+    moves = ["--pgn-in", str(args.pgn_in.resolve())] if args.pgn_in else []
     run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--movetime",
                           str(args.movetime), "--max-plies", str(args.max_plies),
-                          "--bus", args.bus], cwd=ROOT, stdout=subprocess.DEVNULL)
+                          "--bus", args.bus, *moves], cwd=ROOT, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - started
     load_after = os.getloadavg()
     if run.returncode != 0:
         print(f"bench_game: run_all.sh failed ({run.returncode})", file=sys.stderr)
         return 1
     summarize(json.loads((out / "report.json").read_text()))
-    print(f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at --movetime "
-          f"{args.movetime}, stop): {wall:.1f} s")
+    what = f"the moves of {args.pgn_in}" if args.pgn_in else f"--movetime {args.movetime}"
+    print(f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at most, {what}, "
+          f"stop): {wall:.1f} s")
     print(f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f} "
           f"(5 min {load_after[1]:.2f}) on {os.cpu_count()} cores; outputs in {out}")
     return 0
