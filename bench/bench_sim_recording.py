@@ -1,6 +1,6 @@
 """What recording costs the sim while an arm moves (prints; not a test): the planner's capture
 example executed through the sim's bus adapter with Rerun off (the baseline: physics and arm
-state publication only), then with Rerun on, writing to a file, in the same run.
+state publication only), then with Rerun on, writing to a file, twice each, in the same run.
 
     MUJOCO_GL=egl .venv/bin/python bench/bench_sim_recording.py [--repeat N]
 
@@ -64,7 +64,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rr.init(recording.APPLICATION_ID, recording_id="bench-sim-recording", spawn=False)
         rr.save(str(Path(tmp) / "bench.rrd"))
-        for label, on in (("recording off (baseline)", False), ("recording on", True)):
+        run(False, 1)  # warm-up: the first motion of a process is slower either way
+        for label, on in (("recording off (baseline)", False), ("recording on", True)) * 2:
             sim_s, wall_s = run(on, args.repeat)
             print(f"{label:25} {sim_s:6.1f} s of sim in {wall_s:5.2f} s wall = "
                   f"{sim_s / wall_s:5.1f}x real time")
