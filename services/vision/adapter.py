@@ -43,6 +43,9 @@ class VisionService:
 
     def __init__(self) -> None:
         self.cores: dict[str, VisionCore] = {}
+        self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
+        """Per cell: the calibration the recording's square outlines were last drawn for, and
+        them."""
 
     def core(self, cell: str) -> VisionCore:
         """The cell's core (calibrated from its first image)."""
@@ -77,7 +80,7 @@ class VisionService:
         with recording.for_cell(cell):
             if recording.enabled():
                 recording.set_sim_time(req.image_after.stamp_s)
-                self._log(core, result)
+                self._log(cell, core, result)
         return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
                                runner_up_uci=result.runner_up_uci,
                                runner_up_confidence=result.runner_up_confidence,
@@ -101,8 +104,7 @@ class VisionService:
                               vision_ms=(time.perf_counter() - started) * 1e3,
                               **off_centre_fields(offsets))
 
-    @staticmethod
-    def _log(core: VisionCore, result: inference.MoveResult) -> None:
+    def _log(self, cell: str, core: VisionCore, result: inference.MoveResult) -> None:
         """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
         and the per-square change (`vision/square_heat`), at the after-image's sim time."""
         import rerun as rr
@@ -112,7 +114,10 @@ class VisionService:
             return
         heat = core.square_heat(result.change_map)
         recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
-        outline = square_outlines_px(model.cal)
+        drawn = self._outlines.get(cell)
+        if drawn is None or drawn[0] is not model.cal:
+            drawn = self._outlines[cell] = (model.cal, square_outlines_px(model.cal))
+        outline = drawn[1]
         changed = changed_squares(heat, result)
         recording.log("camera/image/changed", rr.LineStrips2D(
             [outline[sq] for sq in changed], colors=(255, 200, 0), radii=0.6,
