@@ -81,6 +81,11 @@ def start_service(bus_endpoint: str) -> Iterator[ServiceStarter]:
         return proc
 
     yield start
+    stop_all(procs)
+
+
+def stop_all(procs: list[subprocess.Popen[bytes]]) -> None:
+    """SIGTERM every process still running, then wait for each (SIGKILL after 15 s)."""
     for proc in procs:
         if proc.poll() is None:
             proc.terminate()

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import stop_all
+
 ROOT = Path(__file__).resolve().parent.parent
 DOC_ADDRESS = "192.0.2.10"
 BOARDS = ("board1", "board2")
@@ -99,15 +101,7 @@ def test_two_boards_play_through_two_routers_across_hosts(two_hosts: tuple[str, 
         listening = subprocess.run(["ip", "netns", "exec", cell_host, "ss", "-ltnH"],
                                    check=True, capture_output=True, text=True).stdout
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_all(procs)
 
     for board in BOARDS:
         report = json.loads((tmp_path / board / "report.json").read_text())

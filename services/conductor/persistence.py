@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.codec import MessageError
+from services.common import jsonl
 from services.conductor.game import Game, GameRecord, with_plies
 
 STATE_FILE = "state.json"
@@ -40,15 +41,7 @@ def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
     that is not a JSON object (one being written as we read) is left for the next read."""
     if path is None or not path.is_file():
         return None
-    out: list[dict[str, Any]] = []
-    for line in path.read_text(errors="replace").splitlines():
-        try:
-            entry = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(entry, dict):
-            out.append(entry)
-    return out
+    return jsonl.objects(path.read_text(errors="replace"))
 
 
 def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str, Any]:

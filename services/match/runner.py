@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from schemas.messages import MatchSummary
-from services.common import recording
+from services.common import jsonl, recording
 from services.match import summary as s
 from services.match.plan import (
     MAX_RESUMES,
@@ -219,6 +219,6 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     try:
-        return s.read_jsonl(path.read_text(errors="replace"))
+        return jsonl.objects(path.read_text(errors="replace"))
     except OSError:
         return []

@@ -6,7 +6,6 @@ end. Inputs are the texts and objects the runner read; nothing here touches a pr
 from __future__ import annotations
 
 import io
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -46,19 +45,6 @@ def restart_of(entry: dict[str, Any]) -> ServiceRestart:
     return ServiceRestart(service=str(entry.get("service", "?")), exit=int(entry.get("exit", 0)),
                           backoff_s=float(entry.get("backoff_s", 0.0)),
                           wall_time_s=float(entry.get("wall_time", 0.0)))
-
-
-def read_jsonl(text: str) -> list[dict[str, Any]]:
-    """The JSON objects of a JSON-lines text; a partial line (being written) is skipped."""
-    out = []
-    for line in text.splitlines():
-        try:
-            entry = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(entry, dict):
-            out.append(entry)
-    return out
 
 
 def _game(pgn: str | None) -> chess.pgn.Game | None:
