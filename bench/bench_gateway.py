@@ -139,13 +139,15 @@ def motion_fidelity(py: str) -> None:
     cases = {"quiet move": "quiet", "capture": "capture", "castling": "castle_w_king"}
     plans = {label: examples.planned(case) for label, case in cases.items()}
     try:
+        procs.append(_spawn(py, "services.planner", "--bus", robot_bus))  # times the `a` moves
         procs.append(_spawn(py, "services.sim", "--bus", robot_bus, "--realtime", "1"))
         for d, port in ports.items():
             procs.append(_spawn(py, "services.gateway", "--bus", robot_bus, "inbound",
                                 "--udp-listen", f"127.0.0.1:{port}", "--dialect", d))
         with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as rs, \
                 bus.client_session(bus.BusOptions(connect=(ctl_bus,))) as cs:
-            bus.wait_for_services(rs, "cell0", ["sim", "gateway-inbound"], timeout_s=60)
+            bus.wait_for_services(rs, "cell0", ["planner", "sim", "gateway-inbound"],
+                                  timeout_s=60)
             print("motion over UDP: sim at wall-clock speed; executed = wall time of the "
                   "trajectory request")
             for how in ("bus (baseline)", "tagged", "paper"):

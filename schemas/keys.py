@@ -75,6 +75,8 @@ class Routes(Enum):
     SOLVER_BEST_MOVE = Route("solver/best_move", m.BestMoveRequest, m.BestMoveReply,
                              "solver")
     PLANNER_PLAN = Route("planner/plan", m.PlanRequest, m.PlanReply, "planner")
+    PLANNER_STRAIGHT_MOVE = Route("planner/straight_move", m.StraightMoveRequest,
+                                  m.ArmTrajectory, "planner")
     VISION_DETECT_MOVE = Route("vision/detect_move", m.DetectMoveRequest, m.DetectMoveReply,
                                "vision")
     VISION_READ_BOARD = Route("vision/read_board", m.ReadBoardRequest, m.ReadBoardReply,

@@ -465,6 +465,28 @@ class PlanReply(Message):
     """Wall time spent planning."""
 
 
+@dataclass(frozen=True, kw_only=True)
+class StraightMoveRequest(Message):
+    """Time a straight rest-to-rest move of one arm's tip (a robot's own point move, UDP `a`)
+    with the planner's point-move limits; the reply is the ArmTrajectory to run."""
+
+    KIND = "straight_move_request"
+    arm: ArmId
+    """Which arm."""
+    start_x_m: float
+    """Tip x now, board frame."""
+    start_y_m: float
+    """Tip y now, board frame."""
+    start_z_m: float
+    """Tip z now, board frame."""
+    end_x_m: float
+    """Target x, board frame."""
+    end_y_m: float
+    """Target y, board frame."""
+    end_z_m: float
+    """Target z, board frame."""
+
+
 # --- vision ----------------------------------------------------------------------------------
 
 
@@ -840,6 +862,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
-    GatewayStats, GameRecordFile, MatchSummary,
+    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest,
 )
 """Every message type, for JSON Schema export."""

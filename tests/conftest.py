@@ -94,8 +94,10 @@ def start_service(bus_endpoint: str) -> Iterator[ServiceStarter]:
 
 @pytest.fixture()
 def robot_side(start_service: ServiceStarter) -> tuple[str, int]:
-    """The sim and its (tagged) inbound gateway on the fixture's bus; yields the UDP address."""
+    """The sim (with the planner that times its point moves) and its (tagged) inbound gateway
+    on the fixture's bus; yields the UDP address."""
     port = free_udp_port()
+    start_service("planner")
     start_service("sim", "--seed", "1")
     start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
                   alive_as="gateway-inbound")

@@ -63,8 +63,10 @@ def squares(session: object) -> dict[str, str | None]:
 
 @pytest.fixture()
 def paper_robot(start_service: ServiceStarter) -> tuple[str, int]:
-    """The sim behind a strict paper-dialect inbound gateway."""
+    """The sim (and the planner that times its `a` moves) behind a strict paper-dialect
+    inbound gateway."""
     port = free_udp_port()
+    start_service("planner")
     start_service("sim", "--seed", "1")
     start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", "--dialect",
                   "paper", alive_as="gateway-inbound")

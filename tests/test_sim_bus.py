@@ -60,6 +60,7 @@ def _truth(session) -> dict[str, tuple[float, float, float]]:  # type: ignore[no
 
 @pytest.fixture()
 def sim(start_service, bus_options):  # type: ignore[no-untyped-def]
+    start_service("planner")  # times the point moves (`a`)
     start_service("sim", "--seed", "1")
     with bus.client_session(bus_options) as session:
         yield session
@@ -102,6 +103,31 @@ def test_pick_and_place_with_move_to_and_magnet(sim) -> None:  # type: ignore[no
     assert math.dist(truth["whitepawn5"][:2], (fx, fy)) < 0.002
     sub.undeclare()
     assert states and states[-1].arm == "w"
+    # Both ends reachable, the line between them is not (it passes the shoulder): the
+    # planner's refusal reaches the caller, and nothing moves.
+    _req(sim, keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=-0.15, y_m=-0.25,
+                                                          z_m=0.1), arm="w")
+    across = MoveToPointCommand(arm="w", x_m=0.15, y_m=-0.25, z_m=0.1)
+    refusal = _refused(sim, keys.Routes.ARM_MOVE_TO, across, arm="w")
+    assert refusal.startswith("unreachable: t=") and "elbow" in refusal, refusal
+    assert _truth(sim) == truth
+
+
+def test_point_move_without_a_planner_is_refused(start_service, bus_options) -> None:  # type: ignore[no-untyped-def]
+    """The sim plans nothing itself: `a` with no planner on the bus is a refusal that names
+    the planner, and works once one is up."""
+    start_service("sim", "--seed", "1")
+    move = MoveToPointCommand(arm="w", x_m=0.0, y_m=0.0, z_m=0.15)
+    with bus.client_session(bus_options) as session:
+        before = _truth(session)
+        refusal = _refused(session, keys.Routes.ARM_MOVE_TO, move, arm="w")
+        assert refusal.startswith("no_planner: arm w: no planner") and "planner/straight_move" \
+            in refusal, refusal
+        assert _truth(session) == before
+        start_service("planner")
+        done = _req(session, keys.Routes.ARM_MOVE_TO, move, arm="w")
+        assert math.dist((done.final_x_m, done.final_y_m, done.final_z_m), (0.0, 0.0, 0.15)) \
+            < 1e-3
 
 
 def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: ignore[no-untyped-def]
@@ -158,6 +184,7 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
 
 def test_rerun_recording_and_clean_shutdown(start_service, bus_options, monkeypatch,  # type: ignore[no-untyped-def]
                                             tmp_path) -> None:
+    start_service("planner")
     port = free_port()
     rrd = tmp_path / "recording.rrd"
     sink = subprocess.Popen([sys.executable, "-m", "services.recorder", "sink", "--port",

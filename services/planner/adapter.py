@@ -1,4 +1,5 @@
-"""The planner on the bus: PLANNER_PLAN -> PlanReply, refusals as ErrorReply; Rerun logs.
+"""The planner on the bus: PLANNER_PLAN -> PlanReply, PLANNER_STRAIGHT_MOVE (a robot's own
+point move) -> ArmTrajectory, refusals as ErrorReply; Rerun logs.
 
 Rerun: each plan's path goes into the 3D scene (`scene/plan/<arm>`, carrying legs orange, free
 legs blue) and each plan or refusal into the text log, at the request's sim time (`stamp_s`).
@@ -10,17 +11,18 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import rerun as rr
 
 from schemas.keys import Routes
-from schemas.messages import PlanReply, PlanRequest
+from schemas.messages import ArmTrajectory, PlanReply, PlanRequest, StraightMoveRequest
 from services.common import recording
 from services.common.bus import BusOptions, Service
 from services.common.refusal import Refused
 from services.planner.config import PlannerConfig
-from services.planner.core import Plan, plan_move
+from services.planner.core import Plan, plan_move, straight_move
 
 SERVICE_NAME = "planner"
 PATH_STEP = 10
@@ -32,6 +34,17 @@ def plan_reply(request: PlanRequest, config: PlannerConfig) -> tuple[PlanReply, 
     """The core's answer as a message (the core's Refused reaches the bus as it is)."""
     plan, ms = plan_move(request, config)
     return PlanReply(actions=plan.actions, trajectory=plan.trajectory, plan_ms=ms), plan
+
+
+def straight_move_reply(request: StraightMoveRequest, config: PlannerConfig) -> ArmTrajectory:
+    """The point move's trajectory with config.point_move's limits, sampling and slow-downs."""
+    pm = config.point_move
+    timing = replace(config, sample_period_s=pm.sample_period_s,
+                     velocity_retry_factor=pm.velocity_retry_factor,
+                     velocity_retries=pm.velocity_retries)
+    start = (request.start_x_m, request.start_y_m, request.start_z_m)
+    end = (request.end_x_m, request.end_y_m, request.end_z_m)
+    return straight_move(request.arm, start, end, pm.limits, timing)
 
 
 def log_plan(plan: Plan, request: PlanRequest) -> None:
@@ -64,6 +77,8 @@ class PlannerService:
         self._on_plan = on_plan
         self.service = Service(SERVICE_NAME, options)
         self.service.serve_route_per_cell(Routes.PLANNER_PLAN, recording.per_cell(self.handle_plan))
+        self.service.serve_route_per_cell(Routes.PLANNER_STRAIGHT_MOVE,
+                                          recording.per_cell(self.handle_straight_move))
 
     def handle_plan(self, request: PlanRequest) -> PlanReply:
         """One plan request."""
@@ -81,6 +96,16 @@ class PlannerService:
                  request.move_uci, len(reply.actions), plan.motion_s,
                  len(reply.trajectory.points), reply.plan_ms)
         return reply
+
+    def handle_straight_move(self, request: StraightMoveRequest) -> ArmTrajectory:
+        """One point move; a refusal goes back to the robot, which reports it."""
+        try:
+            traj = straight_move_reply(request, self.config)
+        except Refused as exc:
+            log.info("refused point move of arm %s: %s (%s)", request.arm, exc.message, exc.code)
+            raise
+        log.debug("point move of arm %s: %d samples", request.arm, len(traj.points))
+        return traj
 
     def run(self) -> None:
         """Serve until SIGINT/SIGTERM, then leave the bus."""

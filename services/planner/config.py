@@ -31,6 +31,25 @@ def _carrying() -> MotionLimits:
     return MotionLimits(max_velocity_m_s=0.3, max_acceleration_m_s2=1.0, max_jerk_m_s3=10.0)
 
 
+def _point_move_limits() -> MotionLimits:
+    return MotionLimits(max_velocity_m_s=0.4, max_acceleration_m_s2=2.0, max_jerk_m_s3=20.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PointMoveConfig:
+    """A robot's own point move (UDP `a`, route PLANNER_STRAIGHT_MOVE): one straight line,
+    sampled finer and slowed harder near the shoulder than a pick/place."""
+
+    limits: MotionLimits = field(default_factory=_point_move_limits)
+    """Cartesian limits of the line."""
+    sample_period_s: float = 0.002
+    """Spacing of the samples (the sim's physics step)."""
+    velocity_retry_factor: float = 0.5
+    """When joint speeds exceed their limits, re-time with limits scaled by this ..."""
+    velocity_retries: int = 5
+    """... at most this many times, then refuse with `joint_velocity`."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
     """Everything the planner core needs besides geometry.py; all SI units."""
@@ -82,3 +101,5 @@ class PlannerConfig:
     """When joint speeds exceed their limits, re-time with limits scaled by this ..."""
     velocity_retries: int = 4
     """... at most this many times, then refuse with `joint_velocity`."""
+    point_move: PointMoveConfig = field(default_factory=PointMoveConfig)
+    """A robot's own point move (the sim's `a`; a real robot times its own)."""

@@ -4,8 +4,8 @@ RobotAdapter, plus the sim's own routes (ground truth, faults) and its Rerun log
 Handlers run one at a time on the service thread (bus.Service), so a motion blocks the other
 routes until it is acknowledged: the robot does one thing at a time, like the paper's. While a
 motion runs, arm states are published at ARM_STATE_RATE_HZ of sim time and the loop is paced to
-`realtime` (0: as fast as possible, 1: wall clock). The sim executes trajectories; a point
-move (UDP `a`) is timed by the planner core's straight move.
+`realtime` (0: as fast as possible, 1: wall clock). The sim executes trajectories and plans
+none: a point move (UDP `a`) is timed by the planner over the bus (PLANNER_STRAIGHT_MOVE).
 
 Rerun (docs/RECORDING.md): the scene under `scene/` (z up, metres); arms and every piece that
 moved at recording.motion_hz() of sim time while an arm moves, resting pieces only when they
@@ -23,18 +23,21 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import rerun as rr
 
 from schemas import keys
 from schemas.messages import (
+    ArmId,
     ArmState,
     ArmTrajectory,
     Empty,
     FaultCommand,
     OkReply,
     PiecePoses,
+    StraightMoveRequest,
     TrajectoryDone,
 )
 from services.common import bus, recording
@@ -42,8 +45,6 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
-from services.planner.config import MotionLimits, PlannerConfig
-from services.planner.core import straight_move
 from services.sim import model as sim_model
 from services.sim.world import World
 
@@ -61,12 +62,9 @@ ARM_LINK_RADIUS_M = 0.006
 """Line radius of the arm links in the 3D scene."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
-MOVE_TO_LIMITS = MotionLimits(max_velocity_m_s=0.4, max_acceleration_m_s2=2.0,
-                              max_jerk_m_s3=20.0)
-"""Cartesian limits of a point move (the sim's own `a`, as a robot re-times it)."""
-MOVE_TO_TIMING = PlannerConfig(sample_period_s=0.002, velocity_retry_factor=0.5,
-                               velocity_retries=5)
-"""Sampled at the physics step; a line too near the shoulder is slowed, halving up to 5 times."""
+PLANNER_TIMEOUT_S = 15.0
+"""Bus timeout of a point move's trajectory from the planner (it answers in milliseconds; a
+planner killed while it worked only ends by timing out)."""
 
 
 def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
@@ -162,9 +160,21 @@ class SimRobot:
         return self._run_motion(traj.arm, progress)
 
     def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
-        """Straight jerk-limited move of the tip to a point."""
-        traj = straight_move(arm, self.world.tip_xyz(arm), xyz,  # type: ignore[arg-type]
-                             MOVE_TO_LIMITS, MOVE_TO_TIMING)
+        """Straight jerk-limited move of the tip to a point, timed by the planner; its
+        refusals (`unreachable`, `joint_velocity`) come back as they are, no planner on the
+        bus is `no_planner`."""
+        x, y, z = self.world.tip_xyz(arm)
+        request = StraightMoveRequest(arm=cast(ArmId, arm), start_x_m=x, start_y_m=y,
+                                      start_z_m=z, end_x_m=xyz[0], end_y_m=xyz[1],
+                                      end_z_m=xyz[2])
+        try:
+            traj = self.service.request(keys.Routes.PLANNER_STRAIGHT_MOVE, request,
+                                        ArmTrajectory, timeout_s=PLANNER_TIMEOUT_S)
+        except bus.BusError as exc:
+            if exc.reply is not None:
+                raise Refused(exc.code, exc.reply.message) from None
+            raise Refused("no_planner", f"arm {arm}: no planner timed the point move "
+                          f"(the sim plans none; is the planner running?): {exc}") from None
         return self.run_trajectory(traj, progress)
 
     def magnet(self, arm: str, on: bool) -> str:
