@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from schemas import keys
@@ -71,3 +73,11 @@ def test_build_checks_its_parts() -> None:
         keys.build(Routes.ROBOT_READY, "a/b")
     with pytest.raises(KeyGrammarError, match="service name"):
         keys.build(Routes.ALIVE, service="Bad Name")
+
+
+def test_the_architecture_page_names_every_route() -> None:
+    """docs/ARCHITECTURE.md's route table is what a newcomer reads: no route missing from it."""
+    page = (Path(__file__).parent.parent / "docs" / "ARCHITECTURE.md").read_text()
+    missing = [route.name for route in Routes
+               if "`" + route.value.pattern.replace("{", "<").replace("}", ">") + "`" not in page]
+    assert not missing, missing
