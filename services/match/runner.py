@@ -23,6 +23,7 @@ from typing import IO, Any
 
 from schemas.messages import MatchSummary
 from services.common import recording
+from services.common.process import die_with_parent
 from services.match import summary as s
 from services.match.plan import (
     MAX_RESUMES,
@@ -36,7 +37,6 @@ from services.match.plan import (
     pool_services,
     supervisor_spec,
 )
-from services.supervisor.__main__ import die_with_parent
 
 STOP_WAIT_S = 60.0
 MATCH_JSON, MATCH_PGN, CROSSTABLE = "match.json", "match.pgn", "crosstable.txt"

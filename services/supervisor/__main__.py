@@ -19,35 +19,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from services.common.process import die_with_parent
 from services.supervisor.core import STABLE_S, RestartState
 
-PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 10.0
-
-
-def die_with_parent(parent_pid: int) -> Callable[[], None]:
-    """A preexec function: the child gets SIGTERM when its parent dies (and at once when the
-    parent is already gone by the time it runs)."""
-    libc = ctypes.CDLL(None, use_errno=True)
-
-    def preexec() -> None:
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-        if os.getppid() != parent_pid:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    return preexec
 
 
 @dataclass
