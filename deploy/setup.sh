@@ -11,6 +11,9 @@ need_apt=()
 # reader: the tests play against it and check game.pgn with a tool other than python-chess.
 [ -x /usr/games/toga2 ] || need_apt+=(toga2)
 [ -x /usr/games/pgn-extract ] || command -v pgn-extract >/dev/null 2>&1 || need_apt+=(pgn-extract)
+# The two-host test builds network namespaces (ip, ss); process tests look for leftovers (pgrep).
+{ command -v ip && command -v ss; } >/dev/null 2>&1 || need_apt+=(iproute2)
+command -v pgrep >/dev/null 2>&1 || need_apt+=(procps)
 for pkg in libegl1 libopengl0 libgl1-mesa-dri; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
