@@ -9,8 +9,11 @@ settings, are compared on the very same plies and motions.
 
 Per ply, p50 and p95 of every stage the report times: engine (solver_ms), plan round trip
 (plan_ms), arm execution wall time and its sim time (motion_s), vision (move inference), the
-whole ply, and the pipeline overhead: wall_s - solver_ms - execute_wall_s (images, vision,
-planning, bus, persistence). Also the real-time factor of execution (sim s per wall s) and the
+whole ply, and the pipeline overhead: wall_s - solver_wait_ms - execute_wall_s (images, vision,
+planning, bus, persistence). When the engine searched for a ply ahead, during the previous ply,
+only the part of the search the ply still waited for (solver_wait_ms) is taken out: the
+overhead is what the ply's wall spent outside the engine and the arm, never less. `done ahead`
+is the engine and planning time of a ply that ran before it began. Also the real-time factor of execution (sim s per wall s) and the
 machine's load average before and after, since the two cores are shared.
 """
 
@@ -52,8 +55,10 @@ def summarize(report: dict[str, Any]) -> None:
         "images (2) ms": [t.get("image_ms", math.nan) for t in timing],
         "truth ms": [t.get("truth_ms", math.nan) for t in timing],
         "write-ahead ms": [t.get("persist_ms", math.nan) for t in timing],
-        "overhead ms": [(t["wall_s"] - t["solver_ms"] / 1000 - t.get("execute_wall_s", 0.0))
-                        * 1000 for t in timing],
+        "engine waited ms": [t.get("solver_wait_ms", t["solver_ms"]) for t in timing],
+        "done ahead ms": [t.get("ahead_ms", 0.0) for t in timing],
+        "overhead ms": [(t["wall_s"] - t.get("solver_wait_ms", t["solver_ms"]) / 1000
+                         - t.get("execute_wall_s", 0.0)) * 1000 for t in timing],
         "ply wall ms": [t["wall_s"] * 1000 for t in timing],
     }
     print(f"game: {report['result']} ({report['termination']}) in {len(plies)} plies; "

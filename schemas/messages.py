@@ -580,6 +580,12 @@ class PlyTiming:
     """Reading the sim's ground truth for placement errors (0 behind a hardware robot)."""
     persist_ms: float = 0.0
     """The write-ahead of state.json inside the ply."""
+    solver_wait_ms: float = 0.0
+    """The part of solver_ms this ply waited for: all of it, unless the engine searched
+    ahead, during the previous ply."""
+    ahead_ms: float = 0.0
+    """Engine search and planning for this ply done before it began, overlapped with the
+    previous ply's execution and verification (0: none was)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -85,6 +86,8 @@ class BusPorts:
         """One line per retried request since the caller last cleared it (for the report)."""
         self.stamp_s = 0.0
         """Robot time of the last image: what the game's next requests are about."""
+        self._game_thread = threading.get_ident()
+        """The thread that plays the game (made these ports)."""
 
     def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
              timeout_s: float | None = None, arm: str | None = None,
@@ -107,7 +110,10 @@ class BusPorts:
                 lost = exc.code in LOST_CODES
                 if lost and stateful:
                     raise ServiceLost(f"{route.value.pattern}: {exc}") from None
-                if not lost or time.monotonic() + delay > deadline:
+                if (not lost or time.monotonic() + delay > deadline
+                        or threading.get_ident() != self._game_thread):
+                    # Off the game's thread (work prepared ahead) nothing is retried: the ply
+                    # redoes the request itself, with retries it reports.
                     raise GameFault(f"{route.value.pattern}: {exc}") from None
                 self.retries.append(f"retried {route.value.pattern} after: {exc}")
                 self._sleep(delay)
@@ -231,9 +237,15 @@ def log_vision_input(image: Image, role: str, fen: str) -> None:
     against."""
     if not recording.enabled():
         return
+    global _last_png
+    if _last_png is None or _last_png[0] is not image:
+        _last_png = (image, recording.png(image_codec.decode(image)))
     recording.set_sim_time(image.stamp_s)
-    recording.log(CAMERA_ENTITY, recording.png(image_codec.decode(image)),
-                  rr.AnyValues(role=role, fen=fen))
+    recording.log(CAMERA_ENTITY, _last_png[1], rr.AnyValues(role=role, fen=fen))
+
+
+_last_png: tuple[Image, rr.EncodedImage] | None = None
+"""The last image sent to vision and its PNG: a ply's after-image is the next one's before."""
 
 
 def log_board(fen: str) -> None:

@@ -12,15 +12,28 @@ another square (dropped mid-carry, upright) is re-placed where the move says it 
 checked. A human move whose board is wrong (a piece left between squares) asks the human to put
 it right. Anything else stops the game with one line naming the squares; the move stays pending
 in the persisted state, so `--resume` after a human fixed the board goes on from there.
+
+Two things overlap or are reused, each with a rule that falls back to doing the work afresh:
+- A ply's last image is the next ply's before-image, so consecutive images chain: a change to
+  the board between plies that nobody announced falls inside the next ply's before/after pair,
+  where move detection sees it as it sees a change during a ply. A recovery or resume (the
+  session calls `forget`), a ply that raised, or a ply that had any fault drops it, and the next
+  ply takes a fresh image.
+- Once a robot move is planned, the next ply's robot move (engine or PGN) and its plan are
+  prepared on a helper thread while this move executes and is verified, assuming the executed
+  move. The next ply uses them only when the game advanced exactly as assumed (same ply, same
+  position, same discard slot and reserve piece) and the ply had no fault; otherwise they are
+  dropped and redone.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import chess
@@ -42,6 +55,7 @@ from services.common.chess_moves import color_name
 from services.common.physical_moves import targets_xy
 from services.conductor.game import (
     Game,
+    GameRecord,
     MoveInputError,
     board_diagram,
     claimable_draw,
@@ -55,6 +69,9 @@ MAX_RECENTRES = 4
 """Re-centres per ply at most (each is a motion and a check): every loop bounded."""
 HUMAN_FIX_TRIES = 3
 """Times a human is asked to put the board right before the game stops."""
+AHEAD_WAIT_S = 60.0
+"""The longest a ply waits for its prepared move and plan (the helper's requests time out well
+before): past it the ply prepares them itself."""
 
 
 class GameFault(RuntimeError):
@@ -130,15 +147,63 @@ class _PlyTimes:
     persist_ms: float = 0.0
     vision_ms: float = 0.0
     truth_ms: float = 0.0
+    solver_wait_ms: float = 0.0
+    ahead_ms: float = 0.0
 
     def row(self, wall_s: float) -> dict[str, float]:
         return {"vision_ms": round(self.vision_ms, 2), "solver_ms": round(self.solver_ms, 2),
+                "solver_wait_ms": round(self.solver_wait_ms, 2),
+                "ahead_ms": round(self.ahead_ms, 2),
                 "plan_ms": round(self.plan_ms, 2),
                 "plan_compute_ms": round(self.plan_compute_ms, 2),
                 "motion_s": round(self.motion_s, 3),
                 "execute_wall_s": round(self.execute_wall_s, 3),
                 "image_ms": round(self.image_ms, 2), "truth_ms": round(self.truth_ms, 2),
                 "persist_ms": round(self.persist_ms, 2), "wall_s": round(wall_s, 3)}
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A robot ply's move and plan, made ahead on the helper thread."""
+
+    move: chess.Move
+    reply: BestMoveReply | None
+    """The engine's reply (None for a PGN move)."""
+    solver_ms: float
+    engine_done: float
+    """perf_counter when the move was known."""
+    inputs: tuple[int, str | None]
+    """The discard slot and reserve piece the plan was made for."""
+    plan: PlanReply
+    plan_ms: float
+    done: float
+    """perf_counter when the plan was back."""
+
+
+class _Ahead:
+    """The next ply's move and plan being prepared on a daemon thread for the position `fen`
+    at ply `ply`. Any failure there leaves no result: the ply then does the work itself, on the
+    game's thread, where retries and errors are handled and reported."""
+
+    def __init__(self, ply: int, fen: str, work: Callable[[], _Prepared]):
+        self.ply, self.fen = ply, fen
+        self.started = time.perf_counter()
+        self.result: _Prepared | None = None
+        self._done = threading.Event()
+        threading.Thread(target=self._run, args=(work,), name="conductor-ahead",
+                         daemon=True).start()
+
+    def _run(self, work: Callable[[], _Prepared]) -> None:
+        try:
+            self.result = work()
+        except Exception:  # the ply redoes the work and reports what fails
+            self.result = None
+        finally:
+            self._done.set()
+
+    def wait(self) -> _Prepared | None:
+        """The prepared work once finished, None if it failed or took too long."""
+        return self.result if self._done.wait(AHEAD_WAIT_S) else None
 
 
 class Conductor:
@@ -163,27 +228,51 @@ class Conductor:
         """A draw claimed with the move just played ("draw MOVE"): the game ends after it."""
         self.carried_faults: list[str] = []
         """Faults seen since the last ply (a recovery), reported with the next ply."""
+        self.look_ahead = True
+        """Prepare the next robot ply's move and plan while this one executes."""
+        self.last_ply: int | None = None
+        """The game stops after this ply (--max-plies): nothing is prepared beyond it."""
+        self._last_image: Image | None = None
+        """The latest image of a clean ply: the next ply's before-image."""
+        self._ahead: _Ahead | None = None
+
+    def forget(self) -> None:
+        """Something outside the loop changed the board or the robot (a recovery, a resume):
+        the next ply takes a fresh image and prepares its move itself."""
+        self._last_image, self._ahead = None, None
 
     def choose_robot_move(self) -> tuple[chess.Move, float]:
         """The robot's move and the solver's ms (0 for PGN moves)."""
-        board = self.game.board
+        move, reply = self._pick_move(self.game)
+        self._note_engine(reply)
+        return move, reply.engine_ms if reply else 0.0
+
+    def _pick_move(self, game: Game) -> tuple[chess.Move, BestMoveReply | None]:
+        """The robot's move in `game` and the engine's reply (None for a PGN move); changes
+        nothing, so the helper thread can ask it for a copy of the game."""
+        board = game.board
         moves = self.sides.pgn_moves
         if moves is not None:
-            if self.game.ply >= len(moves):
-                raise GameFault(f"the PGN has only {len(moves)} plies; ply {self.game.ply + 1} "
+            if game.ply >= len(moves):
+                raise GameFault(f"the PGN has only {len(moves)} plies; ply {game.ply + 1} "
                                 "has no move")
-            move = chess.Move.from_uci(moves[self.game.ply])
+            move = chess.Move.from_uci(moves[game.ply])
             if move not in board.legal_moves:
-                raise GameFault(f"PGN move {moves[self.game.ply]} is illegal at ply "
-                                f"{self.game.ply + 1}")
-            return move, 0.0
-        color = color_name(board.turn)
-        reply = self.ports.best_move(board, color)
+                raise GameFault(f"PGN move {moves[game.ply]} is illegal at ply "
+                                f"{game.ply + 1}")
+            return move, None
+        reply = self.ports.best_move(board, color_name(board.turn))
+        return chess.Move.from_uci(reply.move.uci), reply
+
+    def _note_engine(self, reply: BestMoveReply | None) -> None:
+        """Which engine played the side to move, for the PGN tags."""
+        if reply is None:
+            return
+        color = color_name(self.game.board.turn)
         options = self.game.record.options
         if reply.engine_name:
             options[f"engine_{color}"] = reply.engine_name
         options[f"skill_emulated_{color}"] = reply.skill_emulated
-        return chess.Move.from_uci(reply.move.uci), reply.engine_ms
 
     def read_human_move(self) -> chess.Move:
         """Show the board, then ask until the human types a legal move (SAN or UCI) or a
@@ -244,20 +333,31 @@ class Conductor:
         """One whole ply: the robot's or the human's turn, verify (move detection), repair (a
         full read, re-placing, re-centring); returns its report row (also appended to the
         record)."""
-        game, ports = self.game, self.ports
         started = time.perf_counter()
+        before, self._last_image = self._last_image, None
+        try:
+            return self._play(started, before)
+        except BaseException:
+            self._ahead = None
+            raise
+
+    def _play(self, started: float, before: Image | None) -> dict[str, Any]:
+        game, ports = self.game, self.ports
         board = game.board
         color = color_name(board.turn)
         actor = self.sides.actor(board.turn)
         times = _PlyTimes()
-        before = self._image(times)
-        move = self.robot_turn(times) if actor == "robot" else self.human_turn(times)
+        if before is None:
+            before = self._image(times)
+        move = self.robot_turn(times, started) if actor == "robot" else self.human_turn(times)
         targets = ply_targets(game, move, by_robot=actor == "robot")
         after = self._image(times)
         san = board.san(move)
         expected = board.copy()
         expected.push(move)
         detection, reread, faults = self.verify(move, expected, before, after, times)
+        if faults:
+            self._ahead = None  # when in doubt: the next ply starts afresh
         after = self.repair(move, san, expected, detection, reread, after, actor, faults)
         t = time.perf_counter()
         errors = placement_errors_mm(ports.truth(), targets)
@@ -278,6 +378,8 @@ class Conductor:
         ports.publish(GameState(fen=game.fen, ply=game.ply, last_move_uci=move.uci(),
                                 last_move_san=san, result=game.record.result,
                                 stamp_s=after.stamp_s), after)
+        if not faults:
+            self._last_image = after
         if self.on_ply:
             self.on_ply(row)
         return row
@@ -288,21 +390,82 @@ class Conductor:
         times.image_ms += (time.perf_counter() - t) * 1000.0
         return image
 
-    def robot_turn(self, times: _PlyTimes) -> chess.Move:
-        """The robot's move: chosen (solver or PGN), planned, written ahead, executed."""
+    def robot_turn(self, times: _PlyTimes, started: float | None = None) -> chess.Move:
+        """The robot's move: chosen (solver or PGN) and planned, or taken as prepared during
+        the last ply; then the next ply's preparation starts, and this move is written ahead
+        and executed. `started`: when the ply began (for the time it waited on the engine)."""
         game, ports = self.game, self.ports
-        move, times.solver_ms = self.choose_robot_move()
-        slot, reserve = game.robot_plan_inputs(move)
-        t = time.perf_counter()
-        plan = ports.plan(PlanRequest(fen=game.board.fen(), move_uci=move.uci(),
-                                      discard_slot=slot, reserve_piece=reserve))
-        times.plan_ms = (time.perf_counter() - t) * 1000.0
+        ready = self._take_prepared(started or time.perf_counter(), times)
+        if ready is not None:
+            move, plan = ready.move, ready.plan
+            self._note_engine(ready.reply)
+        else:
+            move, times.solver_ms = self.choose_robot_move()
+            times.solver_wait_ms = times.solver_ms
+            slot, reserve = game.robot_plan_inputs(move)
+            t = time.perf_counter()
+            plan = ports.plan(PlanRequest(fen=game.board.fen(), move_uci=move.uci(),
+                                          discard_slot=slot, reserve_piece=reserve))
+            times.plan_ms = (time.perf_counter() - t) * 1000.0
         times.plan_compute_ms = plan.plan_ms
+        self._prepare_next(move)
         self._write_ahead(move, times)
         t = time.perf_counter()
         times.motion_s = ports.execute(plan.trajectory)
         times.execute_wall_s = time.perf_counter() - t
         return move
+
+    def _take_prepared(self, started: float, times: _PlyTimes) -> _Prepared | None:
+        """The move and plan prepared for this ply, if the game is where they assumed (same
+        ply and position, same discard slot and reserve piece); None: do them now. Fills in
+        their times: solver_ms and plan_ms as measured on the helper, solver_wait_ms the part
+        of the engine search inside this ply, ahead_ms the engine and planning done before the
+        ply began."""
+        ahead, self._ahead = self._ahead, None
+        game = self.game
+        if ahead is None or ahead.ply != game.ply or ahead.fen != game.board.fen():
+            return None
+        ready = ahead.wait()
+        if ready is None or game.robot_plan_inputs(ready.move) != ready.inputs:
+            return None
+        times.solver_ms = ready.reply.engine_ms if ready.reply else 0.0
+        times.solver_wait_ms = min(times.solver_ms,
+                                   max(0.0, (ready.engine_done - started) * 1000.0))
+        times.plan_ms = ready.plan_ms
+        times.ahead_ms = (min(started, ready.done) - ahead.started) * 1000.0
+        return ready
+
+    def _prepare_next(self, move: chess.Move) -> None:
+        """Start preparing the next ply's robot move and plan, assuming `move` goes through;
+        nothing when the next side is a human, or the game ends with this move or this ply."""
+        game = self.game
+        if (not self.look_ahead or self.sides.actor(not game.board.turn) != "robot"
+                or (self.last_ply is not None and game.ply + 1 >= self.last_ply)
+                or (self.sides.pgn_moves is not None
+                    and game.ply + 1 >= len(self.sides.pgn_moves))):
+            return
+        record = record_copy(game)
+        after = game.board.copy(stack=False)
+        after.push(move)
+
+        def work() -> _Prepared:
+            trial = Game(record)
+            trial.advance(move, by_robot=True)
+            over = trial.over()
+            if over is not None:
+                raise GameEnd(*over, "the game ends with this move")
+            next_move, reply = self._pick_move(trial)
+            engine_done = time.perf_counter()
+            slot, reserve = trial.robot_plan_inputs(next_move)
+            plan = self.ports.plan(PlanRequest(fen=trial.board.fen(), move_uci=next_move.uci(),
+                                               discard_slot=slot, reserve_piece=reserve))
+            done = time.perf_counter()
+            return _Prepared(move=next_move, reply=reply,
+                             solver_ms=reply.engine_ms if reply else 0.0,
+                             engine_done=engine_done, inputs=(slot, reserve), plan=plan,
+                             plan_ms=(done - engine_done) * 1000.0, done=done)
+
+        self._ahead = _Ahead(game.ply + 1, after.fen(), work)
 
     def human_turn(self, times: _PlyTimes) -> chess.Move:
         """The human's typed move, written ahead, then made by hand (the sim's teleports)."""
@@ -446,6 +609,15 @@ class Conductor:
                           f"centre; re-centred" + (f" (still {now:.1f} mm off)"
                                                    if now > RECENTRE_MM else ""))
         return image
+
+
+def record_copy(game: Game) -> GameRecord:
+    """A private copy of the game's record without its ply rows (they only grow, and are not
+    needed to choose or plan a move), made on the game's thread for the helper."""
+    rec = game.record
+    return replace(rec, moves_uci=list(rec.moves_uci), pieces=dict(rec.pieces),
+                   tray_used=dict(rec.tray_used), reserve_used=list(rec.reserve_used),
+                   plies=[], options=copy.deepcopy(rec.options), faults=[])
 
 
 def game_after(game: Game, move: chess.Move, *, by_robot: bool = True) -> Game:

@@ -261,6 +261,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                               on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),
                               show=lambda text: print(text, flush=True))
+        conductor.last_ply = max_plies
         save()
         recoveries = 0
         while True:
@@ -294,6 +295,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                 print(f"fault: {note}", flush=True)
                 game.record.faults.append(note)
                 conductor.carried_faults.append(note)
+                conductor.forget()
                 ports.wait_ready(args.ready_timeout)
                 resume(ports, game)
             finally:
