@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import chess
 import pytest
 
@@ -145,6 +147,88 @@ def test_loop_resyncs_by_full_read_or_stops_without_advancing() -> None:
         Conductor(game, FakePorts(game, vision_lies=True, board_matches=False),
                   Sides()).play_ply()
     assert game.ply == 0 and game.record.pending_uci == "a2a3"
+
+
+class CallLog(FakePorts):
+    """FakePorts that log each call: images made, the positions asked and planned, the
+    images each detection compared."""
+
+    def __init__(self, game: Game, *, vision_lies: bool = False, ahead_plies: int = 99):
+        super().__init__(game, vision_lies=vision_lies, board_matches=True)
+        self.calls: list[tuple[str, object]] = []
+        self.images: list[Image] = []
+        self.ahead_plies = ahead_plies
+        """The first plies whose execution lasts until the next ply's plan was asked for (as
+        a real motion outlasts it), at most 5 s."""
+        self.executed = 0
+        self.planned_ahead = threading.Event()
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        self.executed += 1
+        if self.executed <= self.ahead_plies:
+            self.planned_ahead.wait(5.0)
+        self.planned_ahead.clear()
+        return super().execute(trajectory)
+
+    def image(self) -> Image:
+        self.images.append(super().image())
+        return self.images[-1]
+
+    def which(self, image: Image) -> int:
+        """The image's number (its identity: all fake images are equal)."""
+        return next(i for i, made in enumerate(self.images) if made is image)
+
+    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
+        self.calls.append(("engine", board.fen()))
+        return super().best_move(board, color)
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        self.calls.append(("plan", request.fen))
+        if request.fen != self.game.board.fen():
+            self.planned_ahead.set()
+        return super().plan(request)
+
+    def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        self.calls.append(("detect", (self.which(before), self.which(after))))
+        return super().detect(fen, before, after)
+
+
+def test_clean_plies_chain_their_images_and_use_the_move_and_plan_prepared_ahead() -> None:
+    game = Game.new()
+    ports = CallLog(game, ahead_plies=2)
+    conductor = Conductor(game, ports, Sides())
+    conductor.last_ply = 3
+    rows = [conductor.play_ply() for _ in range(3)]
+    assert [r["move_uci"] for r in rows] == ["a2a3", "a7a5", "a1a2"]
+    # Images 0 (before ply 1), 1, 2, 3: each ply's after-image is the next one's before.
+    assert [c[1] for c in ports.calls if c[0] == "detect"] == [(0, 1), (1, 2), (2, 3)]
+    assert len(ports.images) == 4
+    # One engine search and one plan per ply, the next ply's asked before this ply's detection.
+    after_1 = "rnbqkbnr/pppppppp/8/8/8/P7/1PPPPPPP/RNBQKBNR b KQkq - 0 1"
+    assert ports.calls.index(("plan", after_1)) < ports.calls.index(("detect", (0, 1)))
+    assert [c[0] for c in ports.calls].count("engine") == 3
+    assert [c[0] for c in ports.calls].count("plan") == 3
+    assert rows[0]["timing"]["ahead_ms"] == 0.0 and rows[1]["timing"]["ahead_ms"] > 0.0
+    assert game.ply == 3
+
+
+def test_a_ply_with_a_fault_or_a_recovery_drops_the_reused_image_and_the_prepared_work() -> None:
+    game = Game.new()
+    ports = CallLog(game, vision_lies=True)
+    conductor = Conductor(game, ports, Sides())
+    first = conductor.play_ply()
+    assert any("resync" in f for f in first["faults"])
+    ports.vision_lies = False
+    conductor.play_ply()
+    # Ply 2 took a fresh before-image (2) and asked the engine and planner again.
+    assert [c[1] for c in ports.calls if c[0] == "detect"] == [(0, 1), (2, 3)]
+    after_1 = game.record.plies[0]["fen_after"]
+    assert ports.calls.count(("engine", after_1)) == 2
+    conductor.forget()
+    conductor.play_ply()
+    assert [c[1] for c in ports.calls if c[0] == "detect"][-1] == (4, 5)
+    assert ports.calls.count(("engine", game.record.plies[1]["fen_after"])) == 2
+    assert [r["move_uci"] for r in game.record.plies] == ["a2a3", "a7a5", "a1a2"]
 
 
 def test_human_input_is_asked_again_after_a_refusal() -> None:
