@@ -128,7 +128,8 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             # arm targets (paper) or plan setpoints (tagged) as 3D points.
             rows = recorded_rows(tmp_path / "game" / "recording.rrd")
             assert rows.get("/camera/image", 0) >= len(plies)
-            assert rows.get(f"/{COMMANDS_ENTITY}", 0) > 10 * len(plies)
+            # (one image per ply: a clean ply's after-image is the next one's before-image)
+            assert rows.get(f"/{COMMANDS_ENTITY}", 0) > 5 * len(plies)
             target = ("/scene/arm/w/setpoints" if dialect == "tagged"
                       else "/scene/arm/w/target")
             assert rows.get(target, 0) > 0 and rows.get(target.replace("/w/", "/b/"), 0) > 0
