@@ -11,10 +11,11 @@ Per ply, p50 and p95 of every stage the report times: engine (solver_ms), plan r
 (plan_ms), arm execution wall time and its sim time (motion_s), vision (move inference), the
 whole ply, and the pipeline overhead: wall_s - solver_wait_ms - execute_wall_s (images, vision,
 planning, bus, persistence). When the engine searched for a ply ahead, during the previous ply,
-only the part of the search the ply still waited for (solver_wait_ms) is taken out: the
-overhead is what the ply's wall spent outside the engine and the arm, never less. `done ahead`
-is the engine and planning time of a ply that ran before it began. Also the real-time factor of execution (sim s per wall s) and the
-machine's load average before and after, since the two cores are shared.
+only the part of the search the ply still waited for (solver_wait_ms) is taken out, so the
+overhead is the time the ply's wall spent outside the engine and the arm. `done ahead` is the
+engine and planning time of a ply that ran before it began. Also the real-time factor of
+execution (sim s per wall s) and the machine's load average before and after, since the two
+cores are shared.
 """
 
 from __future__ import annotations

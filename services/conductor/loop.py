@@ -169,7 +169,6 @@ class _Prepared:
     move: chess.Move
     reply: BestMoveReply | None
     """The engine's reply (None for a PGN move)."""
-    solver_ms: float
     engine_done: float
     """perf_counter when the move was known."""
     inputs: tuple[int, str | None]
@@ -228,8 +227,6 @@ class Conductor:
         """A draw claimed with the move just played ("draw MOVE"): the game ends after it."""
         self.carried_faults: list[str] = []
         """Faults seen since the last ply (a recovery), reported with the next ply."""
-        self.look_ahead = True
-        """Prepare the next robot ply's move and plan while this one executes."""
         self.last_ply: int | None = None
         """The game stops after this ply (--max-plies): nothing is prepared beyond it."""
         self._last_image: Image | None = None
@@ -439,7 +436,7 @@ class Conductor:
         """Start preparing the next ply's robot move and plan, assuming `move` goes through;
         nothing when the next side is a human, or the game ends with this move or this ply."""
         game = self.game
-        if (not self.look_ahead or self.sides.actor(not game.board.turn) != "robot"
+        if (self.sides.actor(not game.board.turn) != "robot"
                 or (self.last_ply is not None and game.ply + 1 >= self.last_ply)
                 or (self.sides.pgn_moves is not None
                     and game.ply + 1 >= len(self.sides.pgn_moves))):
@@ -460,9 +457,8 @@ class Conductor:
             plan = self.ports.plan(PlanRequest(fen=trial.board.fen(), move_uci=next_move.uci(),
                                                discard_slot=slot, reserve_piece=reserve))
             done = time.perf_counter()
-            return _Prepared(move=next_move, reply=reply,
-                             solver_ms=reply.engine_ms if reply else 0.0,
-                             engine_done=engine_done, inputs=(slot, reserve), plan=plan,
+            return _Prepared(move=next_move, reply=reply, engine_done=engine_done,
+                             inputs=(slot, reserve), plan=plan,
                              plan_ms=(done - engine_done) * 1000.0, done=done)
 
         self._ahead = _Ahead(game.ply + 1, after.fen(), work)
