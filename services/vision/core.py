@@ -38,6 +38,7 @@ class VisionCore:
         """Find the board in this image and rebuild the piece model; CalibrationError if not."""
         cal = calib.calibrate(gray, self.config)
         self.model = PieceModel(cal, self.config)
+        self.model.prepare()
         return cal
 
     def board_image(self, gray: np.ndarray) -> BoardImage:

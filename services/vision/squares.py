@@ -150,6 +150,12 @@ class PieceModel:
         self.reach = {sq: self._reach(sq) for sq in SQUARES}
         """Square -> (v0, v1, u0, u1): canonical window any piece standing on it can touch."""
 
+    def prepare(self) -> None:
+        """Build every square's templates (all types and rotations) now: done once per
+        calibration, so no ply of a game pays for the squares it reads first."""
+        for sq in SQUARES:
+            self.window(sq)
+
     def _square_px(self, square: str) -> tuple[int, int, int, int]:
         cx, cy = g.square_center(square)
         h = g.SQUARE_M / 2
@@ -333,7 +339,8 @@ class BoardImage:
         """A predicted normalized gray as this image can show it: the sensor clips at 0 and 255
         (a white top under a brighter light saturates)."""
         dark, light = self.levels
-        return float(np.clip(value, -dark / (light - dark), (255.0 - dark) / (light - dark)))
+        # Python floats: np.clip on scalars costs more than the fits it feeds (same result).
+        return min(max(float(value), -dark / (light - dark)), (255.0 - dark) / (light - dark))
 
     def seen_values(self, color: str) -> tuple[float, float, float]:
         """PieceModel.values as this image can show them (seen)."""
