@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import chess
@@ -27,6 +29,7 @@ from services.vision.calibration import Calibration, CalibrationError
 from services.vision.core import VisionCore
 
 NAME = "vision"
+log = logging.getLogger(NAME)
 
 
 def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]:
@@ -46,6 +49,13 @@ class VisionService:
         self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
         """Per cell: the calibration the recording's square outlines were last drawn for, and
         them."""
+        self._recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision-record")
+        """Logs each detection's overlay after the reply has gone (it cost about 3 ms of the
+        round trip); one worker, so the overlays keep their order."""
+
+    def close(self) -> None:
+        """Wait until every queued overlay is logged (before the recording is closed)."""
+        self._recorder.shutdown(wait=True)
 
     def core(self, cell: str) -> VisionCore:
         """The cell's core (calibrated from its first image)."""
@@ -77,10 +87,9 @@ class VisionService:
             after.push_uci(result.move_uci)
             offsets = core.off_centre_after(after.fen())
         ms = (time.perf_counter() - started) * 1e3
-        with recording.for_cell(cell):
-            if recording.enabled():
-                recording.set_sim_time(req.image_after.stamp_s)
-                self._log(cell, core, result)
+        if core.model is not None:
+            self._recorder.submit(self._record, cell, core, core.model.cal, result,
+                                  req.image_after.stamp_s)
         return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
                                runner_up_uci=result.runner_up_uci,
                                runner_up_confidence=result.runner_up_confidence,
@@ -104,19 +113,29 @@ class VisionService:
                               vision_ms=(time.perf_counter() - started) * 1e3,
                               **off_centre_fields(offsets))
 
-    def _log(self, cell: str, core: VisionCore, result: inference.MoveResult) -> None:
+    def _record(self, cell: str, core: VisionCore, cal: Calibration,
+                result: inference.MoveResult, stamp_s: float) -> None:
+        """The recording thread's job: one detection's overlay into the cell's recording."""
+        try:
+            with recording.for_cell(cell):
+                if recording.enabled():
+                    recording.set_sim_time(stamp_s)
+                    self._log(cell, core, cal, result)
+        except Exception:  # a failed overlay must not stop the ones after it
+            log.exception("vision overlay of cell %s not recorded", cell)
+
+    def _log(self, cell: str, core: VisionCore, cal: Calibration,
+             result: inference.MoveResult) -> None:
         """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
-        and the per-square change (`vision/square_heat`), at the after-image's sim time."""
+        and the per-square change (`vision/square_heat`), drawn with the calibration the
+        detection used (`cal`), at the after-image's sim time."""
         import rerun as rr
 
-        model = core.model
-        if model is None:
-            return
-        heat = core.square_heat(result.change_map)
+        heat = core.square_heat(result.change_map, cal)
         recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
         drawn = self._outlines.get(cell)
-        if drawn is None or drawn[0] is not model.cal:
-            drawn = self._outlines[cell] = (model.cal, square_outlines_px(model.cal))
+        if drawn is None or drawn[0] is not cal:
+            drawn = self._outlines[cell] = (cal, square_outlines_px(cal))
         outline = drawn[1]
         changed = changed_squares(heat, result)
         recording.log("camera/image/changed", rr.LineStrips2D(
@@ -172,4 +191,5 @@ def run(options: BusOptions) -> None:
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)
         service.run()
+    handlers.close()
     recording.close_recording()

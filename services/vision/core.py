@@ -70,11 +70,14 @@ class VisionCore:
         self._last_after_gray = after.copy()
         return inference.detect_move(fen_before, before_img, self.last_after)
 
-    def square_heat(self, change_map: np.ndarray) -> np.ndarray:
+    def square_heat(self, change_map: np.ndarray,
+                    cal: calib.Calibration | None = None) -> np.ndarray:
         """8x8 mean change per square (row 0 = rank 8, column 0 = file a): the paper's
-        discretised difference image, generalised."""
-        assert self.model is not None
-        cal = self.model.cal
+        discretised difference image, generalised. `cal`: the calibration the change map was
+        warped with (default: the current one)."""
+        if cal is None:
+            assert self.model is not None
+            cal = self.model.cal
         if self._heat_boxes is None or self._heat_boxes[0] is not cal:
             # The squares' pixel boxes depend on the calibration only: computed once for it.
             boxes: list[tuple[int, int, int, int, int, int]] = []
