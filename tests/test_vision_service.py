@@ -32,6 +32,8 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
     before = world.render()
     world.teleport("whitepawn5", "e4")
     after = world.render()
+    world.teleport("blackknight2", "f6")
+    after_reply = world.render()
     with client_session(bus_options) as s:
         cal = request(s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply,
                       timeout_s=20)
@@ -40,6 +42,17 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
                       DetectMoveRequest(fen_before=chess.STARTING_FEN, image_before=_image(before),
                                         image_after=_image(after)), DetectMoveReply, timeout_s=20)
         assert rep.move_uci == "e2e4"
+        # The next ply's before-image is this after-image (a game's chain: vision knows the
+        # picture and does not decode it again); a before-image that is not the last
+        # after-image is read as sent.
+        fen_e4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
+        for fen, first, second, want in ((fen_e4, after, after_reply, "g8f6"),
+                                         (chess.STARTING_FEN, before, after, "e2e4")):
+            rep = request(s, build(Routes.VISION_DETECT_MOVE),
+                          DetectMoveRequest(fen_before=fen, image_before=_image(first),
+                                            image_after=_image(second)), DetectMoveReply,
+                          timeout_s=20)
+            assert rep.move_uci == want, rep.reason
         board = request(s, build(Routes.VISION_READ_BOARD),
                         ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
                         ReadBoardReply, timeout_s=20)

@@ -49,6 +49,9 @@ class VisionService:
         self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
         """Per cell: the calibration the recording's square outlines were last drawn for, and
         them."""
+        self._last_after: dict[str, tuple[tuple[int, int, str, str], np.ndarray]] = {}
+        """Per cell: the last detection's after-image, as sent and decoded. A game's next
+        before-image is the same picture: it is recognised by its bytes, not decoded again."""
         self._recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision-record")
         """Logs each detection's overlay after the reply has gone (it cost about 3 ms of the
         round trip); one worker, so the overlays keep their order."""
@@ -76,11 +79,15 @@ class VisionService:
     def detect_move(self, req: DetectMoveRequest, cell: str) -> DetectMoveReply:
         started = time.perf_counter()
         core = self.core(cell)
+        last = self._last_after.pop(cell, None)
+        before_px = (last[1] if last is not None and last[0] == _frame_key(req.image_before)
+                     else image_codec.decode_gray(req.image_before))
+        after_px = image_codec.decode_gray(req.image_after)
         try:
-            result = core.detect_move(req.fen_before, image_codec.decode_gray(req.image_before),
-                                      image_codec.decode_gray(req.image_after))
+            result = core.detect_move(req.fen_before, before_px, after_px)
         except (CalibrationError, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
+        self._last_after[cell] = (_frame_key(req.image_after), after_px)
         offsets: dict[str, tuple[float, float]] = {}
         if result.move_uci is not None:
             after = chess.Board(req.fen_before)
@@ -153,6 +160,11 @@ class VisionService:
                 f"{result.runner_up_uci}" if result.move_uci else
                 f"desync {', '.join(result.desync_squares)}: {result.reason}")
         recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
+
+
+def _frame_key(msg: Image) -> tuple[int, int, str, str]:
+    """What makes two Image messages the same picture (the stamp aside)."""
+    return msg.width_px, msg.height_px, msg.encoding, msg.data_b64
 
 
 def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
