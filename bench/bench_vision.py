@@ -43,7 +43,13 @@ BASELINE_REV = "97edf9f"
 
 
 def baseline_core(rev: str) -> Any | None:
-    """A VisionCore of services/vision at git revision `rev`, imported from a temporary copy
+    """A VisionCore of services/vision at git revision `rev`; None when it is not there."""
+    module = baseline_module(rev, "core")
+    return None if module is None else module.VisionCore()
+
+
+def baseline_module(rev: str, module: str) -> ModuleType | None:
+    """Module `module` of services/vision at git revision `rev`, imported from a temporary copy
     under another package name; None (with a note) when the revision is not there."""
     tmp = Path(tempfile.mkdtemp(prefix="vision_base_"))
     pkg = tmp / "vision_base"
@@ -60,8 +66,7 @@ def baseline_core(rev: str) -> Any | None:
         print(f"baseline: revision {rev} not readable ({exc.stderr.strip()}); no baseline")
         return None
     sys.path.insert(0, str(tmp))
-    module: ModuleType = importlib.import_module("vision_base.core")
-    return module.VisionCore()
+    return importlib.import_module(f"vision_base.{module}")
 
 
 def kind_of(board: chess.Board, move: chess.Move) -> str:
@@ -146,8 +151,8 @@ def main() -> None:
         else:
             print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d}")
 
-    print(f"move inference, all {len(ms)} plies shuffled (no image reused, first uses build "
-          f"templates): p50 {statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms")
+    print(f"move inference, all {len(ms)} plies shuffled (no image reused): p50 "
+          f"{statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms")
 
     # Per ply as the service works in a game: the plies of the random games in order (each
     # before-image is the last after-image), detect_move plus the off-centre report.

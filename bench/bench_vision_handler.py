@@ -13,18 +13,16 @@ with --overlay: it runs after the reply in this tree, inside the handler in the 
 from __future__ import annotations
 
 import argparse
-import importlib
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_vision
 import cv2
 from vision_scenes import make_world, random_game_plies
 
@@ -32,31 +30,8 @@ from schemas.messages import DetectMoveRequest
 from services.common import image_codec
 from services.vision import adapter
 
-ROOT = Path(__file__).resolve().parent.parent
 BASELINE_REV = "28a1287"
 """main before the fast handler."""
-
-
-def baseline_adapter(rev: str) -> ModuleType | None:
-    """services/vision's adapter at git revision `rev`, imported from a temporary copy under
-    another package name; None (with a note) when the revision is not there."""
-    tmp = Path(tempfile.mkdtemp(prefix="vision_handler_base_"))
-    pkg = tmp / "vision_handler_base"
-    pkg.mkdir()
-    try:
-        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", rev,
-                                "services/vision/"], check=True, capture_output=True,
-                               text=True).stdout.split()
-        for name in names:
-            text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{name}"], check=True,
-                                  capture_output=True, text=True).stdout
-            (pkg / Path(name).name).write_text(
-                text.replace("services.vision", "vision_handler_base"))
-    except subprocess.CalledProcessError as exc:
-        print(f"baseline: revision {rev} not readable ({exc.stderr.strip()}); no baseline")
-        return None
-    sys.path.insert(0, str(tmp))
-    return importlib.import_module("vision_handler_base.adapter")
 
 
 def pct(values: list[float], q: float) -> float:
@@ -108,7 +83,7 @@ def main() -> None:
             fen_before=ply.fen_before, image_before=image_codec.encode(ply.before, 1.0),
             image_after=image_codec.encode(ply.after, 2.0)), ply.move.uci()))
     world.close()
-    base = baseline_adapter(args.baseline) if args.baseline else None
+    base = bench_vision.baseline_module(args.baseline, "adapter") if args.baseline else None
     print(f"{len(requests)} plies of seeded random games, mono8 "
           f"{requests[0][0].image_after.width_px}x{requests[0][0].image_after.height_px}, "
           "perturbed camera, noise, changing light; recording off")
