@@ -237,6 +237,12 @@ class ReplicaPool:
         """Replies per replica so far (the plain key counts as "")."""
         self._subscriber = session.liveliness().declare_subscriber(
             keys.replica_tokens(service), self._on_token, history=True)
+        # The subscriber's history arrives in the background: the first request (a resumed
+        # conductor's) must not see an empty or partial pool, so ask for the tokens once now.
+        for reply in session.liveliness().get(keys.replica_tokens(service),
+                                              timeout=self.MATCH_WAIT_S):
+            if reply.ok is not None:
+                self._on_token(reply.ok)
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         replica = keys.parse(str(sample.key_expr)).replica
