@@ -25,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import zenoh
+from quantiles import percentile
 
 from schemas import keys
 from schemas.messages import DetectMoveRequest, Image, PlanReply, PlanRequest
@@ -39,11 +40,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _p(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def main() -> int:
@@ -99,9 +95,9 @@ def run(endpoint: str, repeat: int) -> None:
         trip = [r for r, _ in values]
         compute = [c for _, c in values]
         extra = [r - c for r, c in values]
-        print(f"{name:5} {statistics.median(trip):7.1f} ({_p(trip, 0.95):5.1f}) "
-              f"{statistics.median(compute):7.1f} ({_p(compute, 0.95):5.1f}) "
-              f"{statistics.median(extra):14.1f} ({_p(extra, 0.95):5.1f})")
+        print(f"{name:5} {statistics.median(trip):7.1f} ({percentile(trip, 0.95):5.1f}) "
+              f"{statistics.median(compute):7.1f} ({percentile(compute, 0.95):5.1f}) "
+              f"{statistics.median(extra):14.1f} ({percentile(extra, 0.95):5.1f})")
     old.undeclare()
     server.stop()
     worker.join(timeout=5)

@@ -32,12 +32,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from quantiles import percentile
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def summarize(report: dict[str, Any]) -> None:

@@ -26,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import chess
+from quantiles import percentile
 
 from schemas.messages import PlanReply, PlanRequest
 from services.conductor.game import Game
@@ -95,12 +96,9 @@ def game(plies: int, seed: int, moves: list[str] | None = None) -> None:
     for kind, rows in sorted(kinds.items()):
         cols = list(zip(*rows, strict=True))
 
-        def p(values: tuple[float, ...], q: float) -> float:
-            ordered = sorted(values)
-            return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
-
-        cells = [f"{p(c, 0.5):6.2f} ({p(c, 0.95):5.2f})" for c in cols]
-        print(f"{kind:10} {len(rows):4d} {cells[0]:>13} {cells[1]:>13} {p(cols[2], 0.5):7.2f} "
+        cells = [f"{percentile(c, 0.5):6.2f} ({percentile(c, 0.95):5.2f})" for c in cols]
+        print(f"{kind:10} {len(rows):4d} {cells[0]:>13} {cells[1]:>13} "
+              f"{percentile(cols[2], 0.5):7.2f} "
               f"{cells[3]:>13} {cells[4]:>13}")
 
 

@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_vision
 import cv2
+from quantiles import percentile
 from vision_scenes import make_world, random_game_plies
 
 from schemas.messages import DetectMoveRequest
@@ -32,12 +33,6 @@ from services.vision import adapter
 
 BASELINE_REV = "28a1287"
 """main before the fast handler."""
-
-
-def pct(values: list[float], q: float) -> float:
-    """The q-quantile (nearest rank) of a non-empty list."""
-    s = sorted(values)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def play(service: Any, requests: list[tuple[DetectMoveRequest, str]]) -> dict[str, Any]:
@@ -61,7 +56,7 @@ def line(label: str, r: dict[str, Any]) -> str:
     w, c = r["wall"][1:], r["cpu"][1:]
     return (f"{label:22s} first ply (calibrates) {r['wall'][0]:6.0f} ms; then p50 "
             f"{statistics.median(w):5.2f} ms (CPU {statistics.median(c):5.2f}), p95 "
-            f"{pct(w, 0.95):5.2f} ms, mean {statistics.mean(w):5.2f} ms; all plies "
+            f"{percentile(w, 0.95):5.2f} ms, mean {statistics.mean(w):5.2f} ms; all plies "
             f"{sum(r['wall']) / 1e3:5.2f} s; {r['wrong']} misread")
 
 
