@@ -43,6 +43,10 @@ log = logging.getLogger("chessbot.bus")
 R = TypeVar("R", bound=Message)
 
 
+LOST_CODES = ("no_reply", "timeout")
+"""BusError codes that mean the service is gone (not that it refused the request)."""
+
+
 class BusError(RuntimeError):
     """A request got no valid reply: nobody answered, it timed out, or the reply was an error."""
 
@@ -284,7 +288,7 @@ class ReplicaPool:
                 self.answered[replica] += 1
                 return reply
             except BusError as exc:
-                if exc.code not in ("no_reply", "timeout"):
+                if exc.code not in LOST_CODES:
                     raise
                 log.warning("%s replica %s gave no reply (%s); trying the next", self.service,
                             replica, exc)

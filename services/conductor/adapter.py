@@ -37,7 +37,7 @@ from schemas.messages import (
     TrajectoryDone,
 )
 from services.common import image_codec, recording
-from services.common.bus import BusError, Service
+from services.common.bus import LOST_CODES, BusError, Service
 from services.conductor.loop import GameFault, ServiceLost
 
 R = TypeVar("R", bound=Message)
@@ -52,8 +52,6 @@ COMPUTE_TIMEOUT_S = 15.0
 worked only ends by timing out, so this bounds what a crash costs before the retry."""
 SOLVER_TIMEOUT_S = 15.0
 """The solver's own hang detection restarts the engine after movetime + 5 s, then retries."""
-LOST_CODES = ("no_reply", "timeout")
-"""BusError codes that mean the service is gone (not that it refused the request)."""
 
 
 @dataclass(frozen=True)
