@@ -7,6 +7,7 @@ import signal
 from collections.abc import Iterator
 
 import chess
+import chess.engine
 import pytest
 
 from schemas.messages import BestMoveRequest
@@ -115,9 +116,10 @@ def test_a_missing_engine_is_a_clear_error() -> None:
 def test_skill_pick_follows_stockfish_rule() -> None:
     from services.solver.core import skill_pick
 
-    scores = [50, 40, -20, -300]
+    scores = [50, 40, -20, -300]  # Stockfish's internal units
     assert skill_pick(scores, 20, [0, 0, 0, 0]) == 0  # full strength: the best move
-    # Level 0: weakness 120, delta capped at 100; a big draw on a close second move wins.
+    # Level 0: weakness 120, delta capped at PawnValueMg (126); a big draw on a close second
+    # move wins.
     assert skill_pick(scores, 0, [0, 119, 0, 0]) == 1
     # Without a random push the best move wins: the deterministic push (weakness/128 of the
     # gap) never closes a gap.
@@ -126,6 +128,26 @@ def test_skill_pick_follows_stockfish_rule() -> None:
     assert skill_pick(scores, 0, [0, 0, 0, 119]) == 3
     assert skill_pick(scores, 19, [0, 0, 0, 81]) == 0
     assert skill_pick([10], 5, [7]) == 0
+
+
+def test_skill_searches_to_the_depth_stockfish_picks_at() -> None:
+    from services.solver.core import internal_value, skill_limit
+
+    limit = chess.engine.Limit(time=0.5)
+    assert (skill_limit(limit, 0).depth, skill_limit(limit, 0).time) == (1, 0.5)
+    assert skill_limit(limit, 19).depth == 20
+    assert skill_limit(chess.engine.Limit(depth=3, time=60), 10).depth == 3
+    # Reported centipawns back to Stockfish 15.1's internal scale (cp = v * 100 / 361).
+    assert internal_value(chess.engine.Cp(100)) == 361
+    assert internal_value(chess.engine.Mate(1)) == 31999
+    assert internal_value(chess.engine.Mate(-2)) == -31996
+
+
+def test_a_seeded_stockfish_skill_says_it_is_emulated(solver: Solver) -> None:
+    weak = solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6, skill_level=3,
+                                            seed=1))
+    assert weak.skill_emulated
+    assert not solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6)).skill_emulated
 
 
 def test_seeded_skill_is_reproducible(solver: Solver) -> None:

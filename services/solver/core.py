@@ -165,25 +165,53 @@ def _present(options: dict[str, str | int | bool], available: Mapping[str, objec
 
 SKILL_MULTIPV = 4
 """Candidate moves a weakened side chooses among (Stockfish uses at least 4 with Skill Level)."""
+NORMALIZE_TO_PAWN_VALUE = 361
+"""Stockfish 15.1 reports `cp = internal * 100 / 361` (uci.h); its Skill rule works on internal
+values, so the emulation converts the reported centipawns back."""
+PAWN_VALUE_MG = 126
+"""Stockfish 15.1's PawnValueMg (types.h): the cap on the spread of the candidates' scores."""
+VALUE_MATE = 32000
 
 
-def skill_pick(scores_cp: list[int], level: int, draws: list[int]) -> int:
-    """Index of the move a weakened engine plays, by Stockfish's Skill Level rule
+def skill_depth(level: int) -> int:
+    """The iteration whose scores Stockfish's Skill Level picks from: `1 + level`
+    (search.cpp, `Skill::time_to_pick`); a search that stops sooner picks from what it has."""
+    return 1 + level
+
+
+def internal_value(score: chess.engine.Score) -> int:
+    """A UCI score in Stockfish 15.1's internal units (mates as VALUE_MATE less the plies)."""
+    mate = score.mate()
+    if mate is not None:
+        plies = 2 * mate - 1 if mate > 0 else -2 * mate
+        return VALUE_MATE - plies if mate > 0 else -VALUE_MATE + plies
+    return (score.score() or 0) * NORMALIZE_TO_PAWN_VALUE // 100
+
+
+def skill_pick(values: list[int], level: int, draws: list[int]) -> int:
+    """Index of the move a weakened engine plays, by Stockfish 15.1's Skill Level rule
     (search.cpp, Skill::pick_best) with the random draws supplied: each candidate's score gets
     a deterministic push, bigger for weaker levels, and a random one; the highest total wins.
 
-    `scores_cp` are the candidates' scores, best first; `draws` one random integer per
-    candidate.
+    `values` are the candidates' scores in Stockfish's internal units (`internal_value`), best
+    first; `draws` one random integer per candidate.
     """
     weakness = 120 - 2 * level
-    top = scores_cp[0]
-    delta = min(top - scores_cp[-1], 100)
+    top = values[0]
+    delta = min(top - values[-1], PAWN_VALUE_MG)
     best, best_total = 0, None
-    for i, score in enumerate(scores_cp):
+    for i, score in enumerate(values):
         push = (weakness * (top - score) + delta * (draws[i] % weakness)) // 128
         if best_total is None or score + push >= best_total:
             best, best_total = i, score + push
     return best
+
+
+def skill_limit(limit: chess.engine.Limit, level: int) -> chess.engine.Limit:
+    """The request's limit, stopped at the depth Stockfish picks a `level` move from: deeper
+    iterations would only make the emulated side stronger than Stockfish at that level."""
+    depth = skill_depth(level) if limit.depth is None else min(limit.depth, skill_depth(level))
+    return chess.engine.Limit(time=limit.time, depth=depth, nodes=limit.nodes)
 
 
 EngineFactory = Callable[[SolverConfig], chess.engine.SimpleEngine]
@@ -260,8 +288,7 @@ class Solver:
             engine_ms = (time.perf_counter() - started) * 1000.0
             if result.move is None:
                 raise Refused("no_move", f"engine returned no move for {request.fen!r}")
-            return _reply(board, result, engine_ms, name,
-                          emulated and "Skill Level" not in available)
+            return _reply(board, result, engine_ms, name, emulated)
         raise Refused("engine_failed",
                           f"engine failed twice on {request.fen!r} (last: {last_error}); "
                           "it was restarted and will be used for the next request")
@@ -270,17 +297,18 @@ class Solver:
                            limit: chess.engine.Limit, request: BestMoveRequest,
                            options: dict[str, str | int | bool]) -> chess.engine.PlayResult:
         """A weakened move whose random part comes from the request's seed (0 without one):
-        full-strength MultiPV search, then skill_pick over the candidates."""
+        a MultiPV search to the depth Stockfish would pick at (`skill_limit`), then
+        skill_pick over the candidates."""
         # A new game object makes python-chess send ucinewgame (a clean hash): with a depth
         # or node limit and one thread, the same position then gives the same candidates.
-        infos = engine.analyse(board, limit, multipv=SKILL_MULTIPV, game=object(),
-                               options=options)
-        candidates = [i for i in infos if i.get("pv")]
-        scores = [i["score"].relative.score(mate_score=32000) or 0 for i in candidates]
+        assert request.skill_level is not None
+        infos = engine.analyse(board, skill_limit(limit, request.skill_level),
+                               multipv=SKILL_MULTIPV, game=object(), options=options)
+        candidates = [i for i in infos if i.get("pv") and i.get("score") is not None]
+        values = [internal_value(i["score"].relative) for i in candidates]
         rng = random.Random(f"{request.seed or 0}:{board.fen()}")
         draws = [rng.getrandbits(32) for _ in candidates]
-        assert request.skill_level is not None
-        chosen = candidates[skill_pick(scores, request.skill_level, draws)]
+        chosen = candidates[skill_pick(values, request.skill_level, draws)]
         return chess.engine.PlayResult(chosen["pv"][0], None, chosen)
 
     def _restart(self) -> None:
