@@ -632,11 +632,12 @@ class PlyRecord:
     san: str
     """The same in SAN."""
     detected_uci: str | None
-    """What vision read from the images alone; None when no detection confirmed the ply."""
-    detection_ok: bool
-    """The ply's move was confirmed."""
-    detection_confidence: float
-    """Vision's confidence in its reading."""
+    """What vision's move detection read from the images alone; None when it read no move, or
+    when no detection ran (a ply completed on --resume)."""
+    detection_ok: bool | None
+    """Vision's move detection read the executed move; None when no detection ran."""
+    detection_confidence: float | None
+    """Vision's confidence in its reading; None when no detection ran."""
     fen_after: str
     """Position after the ply."""
     timing: PlyTiming
@@ -646,7 +647,12 @@ class PlyRecord:
     faults: tuple[str, ...]
     """What went wrong and how it was repaired."""
     confirmed_by: Literal["detection", "board_read"] = "detection"
-    """How the ply was confirmed: vision's move detection, or a full-board read (--resume)."""
+    """How the ply was confirmed: vision's move detection, or a full-board read (--resume, or
+    a detection that did not read the executed move)."""
+    clock_s: float | None = None
+    """The mover's clock after the move, increment added (None: no time control)."""
+    clock_used_s: float | None = None
+    """What the ply took off the mover's clock (docs/ARCHITECTURE.md, *Clocks*)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -682,9 +688,15 @@ class GameOptions:
     engine_black: str = ""
     """Name of the engine that played black."""
     skill_emulated_white: bool = False
-    """White's skill was emulated by the solver (the engine has no Skill Level)."""
+    """White's skill was emulated by the solver (Stockfish's rule, drawn by the solver)."""
     skill_emulated_black: bool = False
     """Black's skill was emulated by the solver."""
+    draw_claims: bool = True
+    """Robots claim threefold repetition and fifty-move draws (False: --no-draw-claims)."""
+    time_control_white: str | None = None
+    """White's clock as `BASE+INC` seconds (None: no clock)."""
+    time_control_black: str | None = None
+    """Black's clock."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -715,9 +727,11 @@ class GameRecordFile(Message):
     termination: str | None
     """Why the game ended (report.json's token), None while it runs."""
     termination_text: str = ""
-    """The same for a reader (PGN Termination tag)."""
+    """The same for a reader (the comment on the PGN result)."""
     faults: tuple[str, ...] = ()
     """Faults outside any ply (resume, resync)."""
+    clocks_s: dict[str, float] = field(default_factory=dict)
+    """Colour -> what its clock holds between plies (the sides with a time control)."""
 
 
 # --- gateway ---------------------------------------------------------------------------------
@@ -808,7 +822,8 @@ class BoardSummary:
     plies_misread: tuple[int, ...]
     """Ply numbers where vision's reading differed from the executed move."""
     plies_board_read: int
-    """Plies confirmed by a full-board read with no move detection (after a resume)."""
+    """Plies no move detection ran for, confirmed by a full-board read (completed on
+    --resume)."""
     motion_s: float
     """Sum of the plies' arm motion (sim seconds)."""
     ply_wall_s: float
@@ -823,6 +838,9 @@ class BoardSummary:
     """Times the conductor died by a signal and was resumed from the game directory."""
     service_restarts: tuple[ServiceRestart, ...]
     """Restarts of the board's own services (its sim, its recording sink)."""
+    plies_unread: int = 0
+    """Plies whose images vision's move detection could not explain (it read no move); a
+    full-board read confirmed them."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -92,7 +92,8 @@ class FakePorts:
     def teleport(self, piece: str, space: str) -> None: ...
     def reset(self, fen: str) -> None: ...
 
-    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
+    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                  ) -> BestMoveReply:
         move = sorted(board.legal_moves, key=lambda m: m.uci())[0]
         return BestMoveReply(move=anatomy(board, move))
 
@@ -181,7 +182,8 @@ class CallLog(FakePorts):
         """The image's number (its identity: all fake images are equal)."""
         return next(i for i, made in enumerate(self.images) if made is image)
 
-    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
+    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                  ) -> BestMoveReply:
         self.calls.append(("engine", board.fen()))
         return super().best_move(board, color)
 
@@ -261,7 +263,23 @@ def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
     assert '[White "ChessBot robot (Toga II 3.0, skill 3 emulated)"]' in pgn
     assert '[Black "Human"]' in pgn and '[BlackType "human"]' in pgn
     assert '[Site "udp://192.0.2.7:8555"]' in pgn and '[PlyCount "4"]' in pgn
-    assert '[Termination "White checkmated"]' in pgn and pgn.rstrip().endswith("0-1")
+    # The standard's Termination value; the detail is a comment on the result.
+    assert '[Termination "normal"]' in pgn
+    assert pgn.rstrip().endswith("Qh4# { White checkmated } 0-1")
+
+
+def test_pgn_termination_takes_the_standard_values() -> None:
+    from services.conductor.game import pgn_termination
+
+    for token in ("checkmate", "stalemate", "threefold_repetition", "fifty_moves",
+                  "fivefold_repetition", "seventyfive_moves", "insufficient_material",
+                  "resignation"):
+        assert pgn_termination(token, "1/2-1/2") == "normal"
+    assert pgn_termination("time_forfeit", "1-0") == "time forfeit"
+    assert pgn_termination("timeout_vs_insufficient_material", "1/2-1/2") == "time forfeit"
+    assert pgn_termination("max_plies", "*") == pgn_termination(None, "*") == "unterminated"
+    assert pgn_termination("pgn_end", "1-0", "Adjudication") == "adjudication"
+    assert pgn_termination("pgn_end", "1-0", "mate on the board") == "normal"
 
 
 def test_null_moves_and_commands_at_the_prompt() -> None:
@@ -303,3 +321,159 @@ def test_draw_claims_follow_the_rules() -> None:
     assert conductor.claim_after.termination == "threefold_repetition"
     assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold "
                                           "repetition")
+
+
+def _repeated(times: int) -> Game:
+    """A game whose start position has occurred `times` times, white to move."""
+    game = Game.new()
+    for _ in range(times - 1):
+        for uci in ("g1f3", "g8f6", "f3g1", "f6g8"):
+            game.advance(chess.Move.from_uci(uci), by_robot=True)
+    return game
+
+
+def test_a_claim_at_a_twofold_repetition_is_refused_and_the_game_goes_on() -> None:
+    from services.conductor.game import claimable_draw
+
+    game = _repeated(2)
+    assert game.board.is_repetition(2) and claimable_draw(game.board) is None
+    typed = iter(["draw", "e4"])
+    refusals: list[str] = []
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(white="human"), human_input=lambda b, p: next(typed),
+                          on_prompt_error=refusals.append)
+    assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
+    assert refusals == ["refused: no draw to claim: this position has occurred 2 time(s), a "
+                        "claim needs 3; 2 of 50 moves without a capture or pawn move"]
+    # Robots are not entitled either: they play on.
+    row = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                    Sides()).play_ply()
+    assert row["ply"] == 5
+
+
+class ScoringPorts(FakePorts):
+    """FakePorts whose engine scores every position `score_cp` for the side to move, and
+    whose move is the knight shuffle that repeats the start position."""
+
+    def __init__(self, game: Game, score_cp: int):
+        super().__init__(game, vision_lies=False, board_matches=True)
+        self.score_cp = score_cp
+
+    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                  ) -> BestMoveReply:
+        shuffle = {chess.Move.from_uci(u) for u in ("g1f3", "f3g1", "g8f6", "f6g8")}
+        move = next(m for m in board.legal_moves if m in shuffle)
+        return BestMoveReply(move=anatomy(board, move), score_cp=self.score_cp)
+
+    def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        return DetectMoveReply(move_uci=self.game.record.pending_uci, confidence=0.99)
+
+
+def test_robots_claim_the_moment_they_are_entitled() -> None:
+    game = _repeated(3)  # white to move in a position seen three times
+    with pytest.raises(GameEnd) as ended:
+        Conductor(game, ScoringPorts(game, 0), Sides()).play_ply()
+    assert (ended.value.result, ended.value.termination) == ("1/2-1/2", "threefold_repetition")
+    assert ended.value.text == "draw claimed by White: threefold repetition"
+    # With its move: the robot's Ng1 repeats the position a third time and claims with it.
+    game = _repeated(2)
+    for uci in ("g1f3", "g8f6", "f3g1"):
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+    conductor = Conductor(game, ScoringPorts(game, 0), Sides())
+    conductor.play_ply()
+    assert conductor.claim_after is not None
+    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold "
+                                          "repetition")
+    # --no-draw-claims: plays on.
+    game = _repeated(3)
+    conductor = Conductor(game, ScoringPorts(game, 0), Sides(), draw_claims=False)
+    assert conductor.play_ply()["move_uci"] == "g1f3" and conductor.claim_after is None
+
+
+def test_a_robot_playing_a_human_claims_unless_its_engine_sees_more_than_half_a_pawn() -> None:
+    for score, claims in ((50, True), (-300, True), (51, False)):
+        game = _repeated(3)
+        ports = ScoringPorts(game, score)
+        conductor = Conductor(game, ports, Sides(black="human"))
+        if claims:
+            with pytest.raises(GameEnd, match="draw claimed by White: threefold"):
+                conductor.play_ply()
+        else:
+            assert conductor.play_ply()["move_uci"] == "g1f3"
+
+
+def test_clock_rules() -> None:
+    from services.conductor.clock import (
+        MIN_THINK_S,
+        TimeControl,
+        clock_text,
+        flag_result,
+        parse_time_control,
+        robot_charge_s,
+        think_time_s,
+    )
+
+    assert parse_time_control("300+3") == TimeControl(300, 3)
+    assert parse_time_control("60").pgn() == "60" and TimeControl(300, 3).pgn() == "300+3"
+    for bad, why in (("0+0", "more than 0"), ("-5+3", "no negative"), ("abc", r"not BASE\+INC"),
+                     ("+3", "increment but no base"), ("300+-1", "no negative")):
+        with pytest.raises(ValueError, match=why):
+            parse_time_control(bad)
+    assert clock_text(3725.9) == "1:02:05" and clock_text(-1) == "0:00:00"
+    # The motion counts in robot time, whatever wall time the sim took for it.
+    assert robot_charge_s(wall_s=2.0, execute_wall_s=0.5, motion_s=5.0) == 6.5
+    # Less time left: less thinking; no time beyond the expected motion: the least.
+    plenty = think_time_s(300, 0, 5, cap_s=10)
+    short = think_time_s(30, 0, 5, cap_s=10)
+    assert plenty > short > MIN_THINK_S == think_time_s(4, 2, 5, cap_s=10)
+    assert think_time_s(300, 0, 5, cap_s=0.1) == 0.1
+    # FIDE 6.9: lost on time, unless the opponent cannot mate.
+    assert flag_result(chess.Board("4k3/8/8/8/8/8/8/Q3K3 b - - 0 1"), chess.BLACK) == (
+        "1-0", "time_forfeit")
+    assert flag_result(chess.Board("4k3/8/8/8/8/8/8/Q3K3 w - - 0 1"), chess.WHITE) == (
+        "1/2-1/2", "timeout_vs_insufficient_material")
+
+
+def test_a_flag_that_falls_during_the_motion_ends_the_game_after_the_ply() -> None:
+    from services.conductor.clock import Clocks, TimeControl
+
+    for base, falls in ((2.0, True), (600.0, False)):
+        game = Game.new()
+        clocks = Clocks({"white": TimeControl(base), "black": TimeControl(base)}, {})
+        conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                              Sides(), clocks=clocks)
+        row = conductor.play_ply()  # the fake arm moves for 2.5 s of robot time
+        assert game.ply == 1 and row["detection_ok"]  # the board is true: the move stands
+        assert row["clock_used_s"] >= 2.5
+        if falls:
+            assert row["clock_s"] == 0.0 and conductor.flag_fell is not None
+            assert (conductor.flag_fell.result, conductor.flag_fell.termination) == (
+                "0-1", "time_forfeit")
+            assert conductor.flag_fell.text == "White lost on time (its flag fell during its " \
+                                               "move a3)"
+        else:
+            assert conductor.flag_fell is None
+            assert row["clock_s"] == pytest.approx(600 - row["clock_used_s"], abs=1e-3)
+        assert game.record.clocks_s["white"] == row["clock_s"]
+
+
+def test_the_human_prompt_shows_both_clocks_and_a_late_move_is_not_played() -> None:
+    from services.conductor.clock import Clocks, TimeControl
+
+    game = Game.new()
+    clocks = Clocks({"white": TimeControl(300, 3), "black": TimeControl(60)}, {})
+    prompts: list[str] = []
+
+    def typed(board: chess.Board, prompt: str) -> str:
+        prompts.append(prompt)
+        return "e4"
+
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(white="human"), human_input=typed, clocks=clocks)
+    assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
+    assert "[clocks: White 0:0" in prompts[0] and ", Black 0:01:00]" in prompts[0]
+    conductor._turn_started -= 301  # the human thought past the flag
+    with pytest.raises(GameEnd) as ended:
+        conductor.read_human_move()
+    assert (ended.value.result, ended.value.termination) == ("0-1", "time_forfeit")
+    assert game.ply == 0 and game.record.clocks_s["white"] == 0.0

@@ -78,8 +78,10 @@ def test_board_count_out_of_range_is_refused(value: str) -> None:
         check_count("--boards", value, 32)
 
 
-def _ply(n: int, move: str, detected: str | None, error_mm: float = 0.5) -> dict[str, Any]:
+def _ply(n: int, move: str, detected: str | None, error_mm: float = 0.5,
+         detection_ok: bool | None = None) -> dict[str, Any]:
     return {"ply": n, "move_uci": move, "detected_uci": detected,
+            "detection_ok": detected == move if detection_ok is None else detection_ok,
             "timing": {"motion_s": 2.0, "wall_s": 0.5}, "placement_error_mm": {"p": error_mm}}
 
 
@@ -99,12 +101,15 @@ def _outcome(board: int, result: str, white: str, black: str, plies: list[dict[s
 
 
 def test_detection_counts_compare_vision_with_the_executed_move() -> None:
-    plies = [_ply(1, "e2e4", "e2e4"), _ply(2, "e7e5", "e7e6", 1.5), _ply(3, "g1f3", None)]
+    # Ply 3 was completed on --resume (no detection ran); vision could not explain ply 4's
+    # images (no move read), a full read confirmed it: unread, not a board read after a resume.
+    plies = [_ply(1, "e2e4", "e2e4"), _ply(2, "e7e5", "e7e6", 1.5),
+             {**_ply(3, "g1f3", None), "detection_ok": None}, _ply(4, "b8c6", None)]
     board = s.board_summary(_outcome(1, "*", "A", "B", plies, resumes=1, restarts=[
         {"service": "sim", "exit": -9, "backoff_s": 0.5, "wall_time": 5.0}]))
-    assert (board.plies, board.plies_read_right, board.plies_misread, board.plies_board_read) \
-        == (3, 1, (2,), 1)
-    assert (board.motion_s, board.ply_wall_s, board.max_placement_error_mm) == (6.0, 1.5, 1.5)
+    assert (board.plies, board.plies_read_right, board.plies_misread, board.plies_board_read,
+            board.plies_unread) == (4, 1, (2,), 1, 1)
+    assert (board.motion_s, board.ply_wall_s, board.max_placement_error_mm) == (8.0, 2.0, 1.5)
     assert board.conductor_resumes == 1 and board.service_restarts[0].service == "sim"
     assert board.service_restarts[0].exit == -9
 

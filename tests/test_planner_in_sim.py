@@ -13,8 +13,7 @@ from services.common import geometry
 from services.common.physical_moves import space_xy
 from services.planner.core import plan_move
 from services.planner.examples import CASES, CONFIG
-
-world_mod = pytest.importorskip("services.sim.world")
+from services.sim import world as world_mod  # no MuJoCo: this fails, it never skips
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,7 @@ import zenoh
 from services.common import bus, recording
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
+from services.conductor.clock import parse_time_control
 from services.conductor.game import Game
 from services.conductor.loop import GameFault
 from services.conductor.session import Settings, SourceGame, run
@@ -58,6 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
     p.add_argument("--skill-white", type=int, default=None, help="Skill Level 0..20 for white")
     p.add_argument("--skill-black", type=int, default=None, help="Skill Level 0..20 for black")
+    p.add_argument("--time-control", default=None, metavar="BASE+INC",
+                   help="a clock for both sides: BASE seconds, INC added after each move")
+    p.add_argument("--time-control-white", default=None, metavar="BASE+INC",
+                   help="white's own clock (wins over --time-control)")
+    p.add_argument("--time-control-black", default=None, metavar="BASE+INC",
+                   help="black's own clock (wins over --time-control)")
+    p.add_argument("--no-draw-claims", action="store_true",
+                   help="robots never claim a draw: play on to fivefold repetition or the "
+                        "75-move rule")
     p.add_argument("--seed", type=int, default=0,
                    help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
     p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
@@ -137,6 +147,14 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
         skill = getattr(args, f"skill_{side}")
         if skill is not None and not 0 <= skill <= 20:
             raise UsageError(f"--skill-{side} {skill} must be in 0..20")
+    for option, text in (("--time-control", args.time_control),
+                         ("--time-control-white", args.time_control_white),
+                         ("--time-control-black", args.time_control_black)):
+        if text is not None:
+            try:
+                parse_time_control(text)
+            except ValueError as exc:
+                raise UsageError(f"{option} {exc}") from None
     if args.start_fen is not None:
         try:
             Game.new(args.start_fen)
@@ -160,7 +178,10 @@ def settings(args: argparse.Namespace) -> Settings:
                     movetime=args.movetime, skill_white=args.skill_white,
                     skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
                     robot_url=args.robot_url, ready_timeout=args.ready_timeout,
-                    restarts_log=args.restarts_log)
+                    restarts_log=args.restarts_log,
+                    time_control_white=args.time_control_white or args.time_control,
+                    time_control_black=args.time_control_black or args.time_control,
+                    draw_claims=not args.no_draw_claims)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -167,18 +167,21 @@ class BusPorts:
     def reset(self, fen: str) -> None:
         self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), OkReply, stateful=True)
 
-    def best_move(self, board: chess.Board, color: str) -> BestMoveReply:
+    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                  ) -> BestMoveReply:
         """The engine's move in `board`, given with the game's history (start + moves), by
-        the engine the solver has for `color` (or its default one)."""
+        the engine the solver has for `color` (or its default one), in `movetime_s` (a
+        clock's share) or the game's --movetime."""
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
         side: Color = "white" if color == "white" else "black"
-        request = BestMoveRequest(fen=board.fen(), movetime_s=self.engine.movetime_s,
+        movetime_s = self.engine.movetime_s if movetime_s is None else movetime_s
+        request = BestMoveRequest(fen=board.fen(), movetime_s=movetime_s,
                                   skill_level=skill, seed=self.engine.seed,
                                   start_fen=board.root().fen(),
                                   moves_uci=tuple(m.uci() for m in board.move_stack),
                                   side_engine=side, stamp_s=self.stamp_s)
         return self._ask(Routes.SOLVER_BEST_MOVE, request, BestMoveReply,
-                         timeout_s=SOLVER_TIMEOUT_S + 2 * self.engine.movetime_s)
+                         timeout_s=SOLVER_TIMEOUT_S + 2 * movetime_s)
 
     def plan(self, request: PlanRequest) -> PlanReply:
         return self._ask(Routes.PLANNER_PLAN, dataclasses.replace(request, stamp_s=self.stamp_s),

@@ -113,6 +113,26 @@ def board_diagram(board: chess.Board, pov: chess.Color) -> str:
     return "\n".join(lines)
 
 
+PGN_TERMINATIONS = ("abandoned", "adjudication", "death", "emergency", "normal",
+                    "rules infraction", "time forfeit", "unterminated")
+"""The PGN standard's Termination values (section 9.8.1)."""
+TIME_ENDINGS = ("time_forfeit", "timeout_vs_insufficient_material")
+
+
+def pgn_termination(termination: str | None, result: str, source: str = "") -> str:
+    """The PGN Termination tag for report.json's `termination` token: `time forfeit` for a
+    flag fall, `unterminated` for a game that did not end (--max-plies, a stop), the --pgn-in
+    game's own value where it is a standard one, else `normal` (the rules ended it: mate,
+    stalemate, a draw by rule or claim, resignation)."""
+    if termination in TIME_ENDINGS:
+        return "time forfeit"
+    if termination is None or termination == "max_plies" or result == "*":
+        return "unterminated"
+    if termination == "pgn_end":
+        return source.lower() if source.lower() in PGN_TERMINATIONS else "normal"
+    return "normal"
+
+
 def termination(board: chess.Board) -> tuple[str, str] | None:
     """(result, termination) when the game is over by rule, else None.
 
@@ -161,7 +181,9 @@ class GameRecord:
     faults: list[str] = field(default_factory=list)
     """Faults outside any ply (resume, resync)."""
     termination_text: str = ""
-    """Why the game ended, for a reader (PGN Termination)."""
+    """Why the game ended, for a reader (the comment on the PGN result)."""
+    clocks_s: dict[str, float] = field(default_factory=dict)
+    """Colour -> what its clock holds between plies (only the sides with a time control)."""
     state_version: int = STATE_VERSION
 
     def to_message(self) -> GameRecordFile:
@@ -211,7 +233,7 @@ class GameRecord:
             options={k: list(v) if isinstance(v, tuple) else v
                      for k, v in asdict(msg.options).items()},
             result=msg.result, termination=msg.termination, faults=list(msg.faults),
-            termination_text=msg.termination_text)
+            termination_text=msg.termination_text, clocks_s=dict(msg.clocks_s))
         check_record(record)
         return record
 
@@ -339,11 +361,18 @@ class Game:
             game.setup(start)
         for key, value in (headers or {}).items():
             game.headers[key] = value
+        clocks = {row.get("ply"): row.get("clock_s") for row in self.record.plies}
         node: chess.pgn.GameNode = game
-        for uci in self.record.moves_uci:
+        for ply, uci in enumerate(self.record.moves_uci, start=1):
             node = node.add_variation(chess.Move.from_uci(uci))
-        game.headers["Result"] = self.record.result
+            clock = clocks.get(ply)
+            if clock is not None:
+                node.set_clock(float(int(clock)))  # %clk is whole seconds (h:mm:ss)
+        rec = self.record
+        game.headers["Result"] = rec.result
         game.headers["PlyCount"] = str(self.ply)
-        if self.record.termination_text:
-            game.headers["Termination"] = self.record.termination_text
+        game.headers["Termination"] = pgn_termination(
+            rec.termination, rec.result, str(rec.options.get("pgn_termination") or ""))
+        if rec.termination_text:  # the detail, as a comment on the result
+            node.comments.append(rec.termination_text)
         return game.accept(chess.pgn.StringExporter(columns=80)) + "\n"

@@ -53,6 +53,14 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common.chess_moves import color_name
 from services.common.physical_moves import targets_xy
+from services.conductor.clock import (
+    MOTION_GUESS_S,
+    Clocks,
+    clock_text,
+    flag_result,
+    robot_charge_s,
+    think_time_s,
+)
 from services.conductor.game import (
     Game,
     GameRecord,
@@ -69,6 +77,9 @@ MAX_RECENTRES = 4
 """Re-centres per ply at most (each is a motion and a check): every loop bounded."""
 HUMAN_FIX_TRIES = 3
 """Times a human is asked to put the board right before the game stops."""
+CLAIM_MAX_SCORE_CP = 50
+"""A robot playing a human claims an available draw unless its engine scores the position above
+this (+0.5 pawns, from the robot's side)."""
 AHEAD_WAIT_S = 60.0
 """The longest a ply waits for its prepared move and plan (the helper's requests time out well
 before): past it the ply prepares them itself."""
@@ -83,7 +94,7 @@ class ServiceLost(GameFault):
 
 
 class GameEnd(Exception):
-    """A human ended the game (resigned, or claimed a draw the rules allow)."""
+    """A player ended the game: resigned, claimed a draw the rules allow, or lost on time."""
 
     def __init__(self, result: str, termination: str, text: str):
         super().__init__(text)
@@ -107,7 +118,8 @@ class Ports(Protocol):
     def image(self) -> Image: ...
     def teleport(self, piece: str, space: str) -> None: ...
     def reset(self, fen: str) -> None: ...
-    def best_move(self, board: chess.Board, color: str) -> BestMoveReply: ...
+    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                  ) -> BestMoveReply: ...
     def plan(self, request: PlanRequest) -> PlanReply: ...
     def execute(self, trajectory: ArmTrajectory) -> float: ...
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply: ...
@@ -214,7 +226,9 @@ class Conductor:
                  on_ply: Callable[[dict[str, Any]], None] | None = None,
                  on_prompt_error: Callable[[str], None] | None = None,
                  persist: Callable[[], None] | None = None,
-                 show: Callable[[str], None] | None = None):
+                 show: Callable[[str], None] | None = None,
+                 clocks: Clocks | None = None, draw_claims: bool = True,
+                 movetime_s: float = 0.1):
         self.game = game
         self.ports = ports
         self.sides = sides
@@ -225,7 +239,21 @@ class Conductor:
         self.show = show
         """Shows the human the board and help (None: nothing is shown)."""
         self.claim_after: GameEnd | None = None
-        """A draw claimed with the move just played ("draw MOVE"): the game ends after it."""
+        """A draw claimed with the move just played ("draw MOVE", or a robot's claim with its
+        move): the game ends after it."""
+        self.flag_fell: GameEnd | None = None
+        """The mover's clock ran out during the ply just played: the game ends after it (the
+        arm at rest, the board confirmed)."""
+        self.clocks = clocks
+        """The sides' clocks (None: no time control)."""
+        self.draw_claims = draw_claims
+        """Robots claim the draws they are entitled to (False: --no-draw-claims)."""
+        self.movetime_s = movetime_s
+        """The most an engine thinks per move (--movetime); a clock may give it less."""
+        self._motion_s: dict[str, float] = {}
+        """Colour -> its robot's last arm motion (sim s): the motion its next move expects."""
+        self._turn_started = time.perf_counter()
+        """When the side to move's clock started (the ply's start)."""
         self.carried_faults: list[str] = []
         """Faults seen since the last ply (a recovery), reported with the next ply."""
         self.last_ply: int | None = None
@@ -236,14 +264,16 @@ class Conductor:
 
     def forget(self) -> None:
         """Something outside the loop changed the board or the robot (a recovery, a resume):
-        the next ply takes a fresh image and prepares its move itself."""
+        the next ply takes a fresh image and prepares its move itself; a claim made with a
+        move that was not confirmed is void."""
         self._last_image, self._ahead = None, None
+        self.claim_after = self.flag_fell = None
 
-    def choose_robot_move(self) -> tuple[chess.Move, float]:
-        """The robot's move and the solver's ms (0 for PGN moves)."""
+    def choose_robot_move(self) -> tuple[chess.Move, BestMoveReply | None]:
+        """The robot's move and the engine's reply (None for PGN moves)."""
         move, reply = self._pick_move(self.game)
         self._note_engine(reply)
-        return move, reply.engine_ms if reply else 0.0
+        return move, reply
 
     def _pick_move(self, game: Game) -> tuple[chess.Move, BestMoveReply | None]:
         """The robot's move in `game` and the engine's reply (None for a PGN move); changes
@@ -259,7 +289,15 @@ class Conductor:
                 raise GameFault(f"PGN move {moves[game.ply]} is illegal at ply "
                                 f"{game.ply + 1}")
             return move, None
-        reply = self.ports.best_move(board, color_name(board.turn))
+        color = color_name(board.turn)
+        if self.clocks is not None and self.clocks.runs(color):
+            control = self.clocks.controls[color]
+            assert control is not None
+            think = think_time_s(self.clocks.left_s(color), control.increment_s,
+                                 self._motion_s.get(color, MOTION_GUESS_S), self.movetime_s)
+            reply = self.ports.best_move(board, color, movetime_s=think)
+        else:
+            reply = self.ports.best_move(board, color)
         return chess.Move.from_uci(reply.move.uci), reply
 
     def _note_engine(self, reply: BestMoveReply | None) -> None:
@@ -284,9 +322,11 @@ class Conductor:
             self.show(board_diagram(board, board.turn))
         for _ in range(1000):
             try:
-                text = self.human_input(board, f"{color} to move (SAN or UCI, or help): ")
+                text = self.human_input(board, f"{color} to move (SAN or UCI, or help)"
+                                               f"{self._clocks_shown()}: ")
             except EOFError:
                 raise GameFault("standard input ended while waiting for a human move") from None
+            self._flag_before_move()
             try:
                 move = self._human_command(board, color, text)
             except MoveInputError as exc:
@@ -296,6 +336,51 @@ class Conductor:
             if move is not None:
                 return move
         raise GameFault("no legal move after 1000 tries")
+
+    def _clocks_shown(self) -> str:
+        """Both clocks as they stand now, the side to move's running (for the prompt)."""
+        if self.clocks is None or not self.clocks.remaining_s:
+            return ""
+        mover = color_name(self.game.board.turn)
+        elapsed = time.perf_counter() - self._turn_started
+        shown = ", ".join(
+            f"{c.capitalize()} {clock_text(self.clocks.left_s(c, elapsed if c == mover else 0))}"
+            for c in self.clocks.remaining_s)
+        return f" [clocks: {shown}]"
+
+    def _flag_before_move(self) -> None:
+        """GameEnd when the side to move ran out of time before its move was made: nothing
+        moves (a robot's arm has not started; a human's move is not played)."""
+        board = self.game.board
+        color = color_name(board.turn)
+        if self.clocks is None or not self.clocks.runs(color):
+            return
+        if time.perf_counter() - self._turn_started < self.clocks.left_s(color):
+            return
+        self.clocks.remaining_s[color] = 0.0
+        self.game.record.clocks_s = dict(self.clocks.remaining_s)
+        raise GameEnd(*flag_result(board, board.turn), self._flag_text(board, board.turn))
+
+    @staticmethod
+    def _flag_text(board: chess.Board, flagged: chess.Color, san: str | None = None) -> str:
+        who = "White" if flagged == chess.WHITE else "Black"
+        when = f"during its move {san}" if san else "before it moved"
+        if board.has_insufficient_material(not flagged):
+            other = "Black" if flagged == chess.WHITE else "White"
+            return f"{who}'s flag fell {when}; {other} cannot mate: drawn"
+        return f"{who} lost on time (its flag fell {when})"
+
+    def _robot_claims(self, board: chess.Board, reply: BestMoveReply | None) -> bool:
+        """Whether the robot to move in `board` claims an available draw: always against a
+        robot (an arbiter's rule: the moment it is entitled); against a human unless its engine
+        scores the position above CLAIM_MAX_SCORE_CP for it."""
+        if not self.draw_claims or self.sides.pgn_moves is not None:
+            return False  # robots replaying --pgn-in play its moves to its own end
+        if self.sides.actor(not board.turn) == "robot" or reply is None:
+            return True
+        if reply.mate_in is not None:
+            return reply.mate_in < 0
+        return reply.score_cp is None or reply.score_cp <= CLAIM_MAX_SCORE_CP
 
     def _human_command(self, board: chess.Board, color: str, text: str) -> chess.Move | None:
         """A move to play, None after help; GameEnd, or MoveInputError saying why not."""
@@ -331,7 +416,7 @@ class Conductor:
         """One whole ply: the robot's or the human's turn, verify (move detection), repair (a
         full read, re-placing, re-centring); returns its report row (also appended to the
         record)."""
-        started = time.perf_counter()
+        started = self._turn_started = time.perf_counter()
         before, self._last_image = self._last_image, None
         try:
             return self._play(started, before)
@@ -357,6 +442,7 @@ class Conductor:
         if faults:
             self._ahead = None  # when in doubt: the next ply starts afresh
         after = self.repair(move, san, expected, detection, reread, after, actor, faults)
+        clock_s, used_s = self._charge_clock(color, actor, started, times, expected, san)
         t = time.perf_counter()
         errors = placement_errors_mm(ports.truth(), targets)
         times.truth_ms = (time.perf_counter() - t) * 1000.0
@@ -371,6 +457,7 @@ class Conductor:
             "timing": times.row(time.perf_counter() - started),
             "placement_error_mm": errors,
             "faults": faults,
+            "clock_s": clock_s, "clock_used_s": used_s,
         }
         game.record.plies.append(row)
         ports.publish(GameState(fen=game.fen, ply=game.ply, last_move_uci=move.uci(),
@@ -381,6 +468,26 @@ class Conductor:
         if self.on_ply:
             self.on_ply(row)
         return row
+
+    def _charge_clock(self, color: str, actor: str, started: float, times: _PlyTimes,
+                      after: chess.Board, san: str) -> tuple[float | None, float | None]:
+        """The mover's clock once its move is confirmed: (clock after the move, time used),
+        (None, None) without a clock. A robot is charged its motion in robot time
+        (clock.robot_charge_s), a human wall time. A flag that fell during the move ends the
+        game after this ply: the arm is at rest and the board confirmed (flag_fell)."""
+        if actor == "robot":
+            self._motion_s[color] = times.motion_s
+        if self.clocks is None or not self.clocks.runs(color):
+            return None, None
+        wall = time.perf_counter() - started
+        used = (robot_charge_s(wall, times.execute_wall_s, times.motion_s)
+                if actor == "robot" else wall)
+        flagged = not after.turn
+        if self.clocks.charge(color, used):
+            self.flag_fell = GameEnd(*flag_result(after, flagged),
+                                     self._flag_text(after, flagged, san))
+        self.game.record.clocks_s = dict(self.clocks.remaining_s)
+        return self.clocks.remaining_s[color], round(used, 3)
 
     def _image(self, times: _PlyTimes) -> Image:
         t = time.perf_counter()
@@ -393,12 +500,19 @@ class Conductor:
         the last ply; then the next ply's preparation starts, and this move is written ahead
         and executed. `started`: when the ply began (for the time it waited on the engine)."""
         game, ports = self.game, self.ports
+        board = game.board
+        rule = claimable_draw(board)
+        if rule is not None and self._robot_claims(board, None) \
+                and self.sides.actor(not board.turn) == "robot":
+            raise GameEnd("1/2-1/2", rule, f"draw claimed by {color_name(board.turn).capitalize()}"
+                                           f": {DRAW_RULES[rule]}")
         ready = self._take_prepared(started or time.perf_counter(), times)
         if ready is not None:
-            move, plan = ready.move, ready.plan
+            move, plan, reply = ready.move, ready.plan, ready.reply
             self._note_engine(ready.reply)
         else:
-            move, times.solver_ms = self.choose_robot_move()
+            move, reply = self.choose_robot_move()
+            times.solver_ms = reply.engine_ms if reply else 0.0
             times.solver_wait_ms = times.solver_ms
             slot, reserve = game.robot_plan_inputs(move)
             t = time.perf_counter()
@@ -406,12 +520,30 @@ class Conductor:
                                           discard_slot=slot, reserve_piece=reserve))
             times.plan_ms = (time.perf_counter() - t) * 1000.0
         times.plan_compute_ms = plan.plan_ms
+        self._robot_claim(board, move, reply)
+        self._flag_before_move()
         self._prepare_next(move)
         self._write_ahead(move, times)
         t = time.perf_counter()
         times.motion_s = ports.execute(plan.trajectory)
         times.execute_wall_s = time.perf_counter() - t
         return move
+
+    def _robot_claim(self, board: chess.Board, move: chess.Move,
+                     reply: BestMoveReply | None) -> None:
+        """The robot's draw claim once its move is known: GameEnd (no move) when the position
+        allows one now, else a claim made with `move` when the position after it allows one
+        (claim_after); nothing when it does not claim (`_robot_claims`)."""
+        color = color_name(board.turn).capitalize()
+        rule = claimable_draw(board)
+        if rule is not None and self._robot_claims(board, reply):
+            raise GameEnd("1/2-1/2", rule, f"draw claimed by {color}: {DRAW_RULES[rule]}")
+        after = board.copy()
+        after.push(move)
+        rule = claimable_draw(after)
+        if rule is not None and self._robot_claims(board, reply):
+            self.claim_after = GameEnd("1/2-1/2", rule, f"draw claimed by {color} with "
+                                       f"{board.san(move)}: {DRAW_RULES[rule]}")
 
     def _take_prepared(self, started: float, times: _PlyTimes) -> _Prepared | None:
         """The move and plan prepared for this ply, if the game is where they assumed (same
@@ -437,7 +569,7 @@ class Conductor:
         """Start preparing the next ply's robot move and plan, assuming `move` goes through;
         nothing when the next side is a human, or the game ends with this move or this ply."""
         game = self.game
-        if (self.sides.actor(not game.board.turn) != "robot"
+        if (self.sides.actor(not game.board.turn) != "robot" or self.claim_after is not None
                 or (self.last_ply is not None and game.ply + 1 >= self.last_ply)
                 or (self.sides.pgn_moves is not None
                     and game.ply + 1 >= len(self.sides.pgn_moves))):

@@ -10,7 +10,7 @@ from typing import Any
 
 from schemas.codec import MessageError
 from services.common import jsonl
-from services.conductor.game import Game, GameRecord, with_plies
+from services.conductor.game import Game, GameRecord, pgn_termination, with_plies
 
 STATE_FILE = "state.json"
 PGN_FILE = "game.pgn"
@@ -47,9 +47,16 @@ def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
 def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log."""
     rec = game.record
+    opts = rec.options
+    controls = {c: opts.get(f"time_control_{c}") for c in ("white", "black")}
     out: dict[str, Any] = {
         "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
         "termination": rec.termination, "termination_text": rec.termination_text,
+        "pgn_termination": pgn_termination(rec.termination, rec.result,
+                                           str(opts.get("pgn_termination") or "")),
+        "draw_claims": bool(opts.get("draw_claims", True)),
+        "time_control": controls if any(controls.values()) else None,
+        "clocks_s": dict(rec.clocks_s) if rec.clocks_s else None,
         "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults}
     if restarts is not None:
         out["service_restarts"] = restarts

@@ -26,6 +26,7 @@ from services.conductor.adapter import (
     log_board,
     log_ply_row,
 )
+from services.conductor.clock import Clocks, clock_text, parse_time_control
 from services.conductor.game import Game, board_diagram
 from services.conductor.loop import (
     Conductor,
@@ -72,6 +73,11 @@ class Settings:
     ready_timeout: float
     restarts_log: Path | None = None
     """The supervisor's restarts.jsonl: report.json lists its entries as service_restarts."""
+    time_control_white: str | None = None
+    """White's clock, `BASE+INC` seconds (checked); None: no clock."""
+    time_control_black: str | None = None
+    draw_claims: bool = True
+    """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -97,7 +103,25 @@ def headers_for(game: Game) -> dict[str, str]:
     for color in ("white", "black"):
         headers[f"{color.capitalize()}Type"] = ("human" if opts.get(color, "robot") == "human"
                                                 else "program")
+    white, black = opts.get("time_control_white"), opts.get("time_control_black")
+    if white or black:
+        # One TimeControl for both sides; a per-side clock of each is its own tag.
+        same = white == black
+        headers["TimeControl"] = parse_time_control(white).pgn() if same and white else "?"
+        if not same:
+            for color, text in (("White", white), ("Black", black)):
+                headers[f"{color}TimeControl"] = parse_time_control(text).pgn() if text else "-"
     return headers
+
+
+def clocks_of(game: Game) -> Clocks | None:
+    """The game's clocks from its options and what state.json holds; None without any."""
+    opts = game.record.options
+    controls = {color: parse_time_control(opts[f"time_control_{color}"])
+                if opts.get(f"time_control_{color}") else None for color in ("white", "black")}
+    if not any(controls.values()):
+        return None
+    return Clocks(controls, game.record.clocks_s)
 
 
 def verify_board(ports: BusPorts, game: Game, *, what: str) -> None:
@@ -147,13 +171,14 @@ def complete_pending(ports: BusPorts, game: Game) -> None:
     targets = ply_targets(game, move, by_robot=actor == "robot")
     errors = placement_errors_mm(ports.truth(), targets)
     game.advance(move, by_robot=actor == "robot")
+    clock = rec.clocks_s.get(color)  # the time it took before the crash is not known
     rec.plies.append({
         "ply": game.ply, "color": color, "actor": actor, "move_uci": move.uci(), "san": san,
-        "detected_uci": None, "detection_ok": True, "detection_confidence": 1.0,
+        "detected_uci": None, "detection_ok": None, "detection_confidence": None,
         "confirmed_by": "board_read", "fen_after": game.fen,
         "timing": {"vision_ms": 0.0, "solver_ms": 0.0, "plan_ms": 0.0, "motion_s": 0.0,
                    "wall_s": 0.0},
-        "placement_error_mm": errors,
+        "placement_error_mm": errors, "clock_s": clock, "clock_used_s": None,
         "faults": ["resume: executed before the crash; confirmed by a full board read"]})
     print(progress_line(rec.plies[-1]), flush=True)
 
@@ -162,12 +187,15 @@ def progress_line(row: dict[str, Any]) -> str:
     t = row["timing"]
     ok = "ok" if row["detection_ok"] else f"MISMATCH (read {row['detected_uci']})"
     if row.get("confirmed_by") == "board_read" and row["detected_uci"] is None:
-        ok = "ok (board read)"
-    err = max(row["placement_error_mm"].values(), default=0.0)
+        ok = "ok (board read)" if row["detection_ok"] is None else "unread (board read ok)"
+    errors = row["placement_error_mm"].values()
+    # No ground truth (a hardware robot, a failed truth request): say so, never "0.0 mm".
+    placement = (f"max placement error {max(errors):.1f} mm" if errors else "placement n/a")
+    clock = f"  clock {clock_text(row['clock_s'])}" if row.get("clock_s") is not None else ""
     return (f"ply {row['ply']:3d}  {row['color']:5s} {row['actor']:5s}  {row['san']:8s} "
             f"({row['move_uci']})  vision {ok}  solver {t['solver_ms']:.0f} ms  "
             f"plan {t['plan_ms']:.0f} ms  motion {t['motion_s']:.1f} s  "
-            f"wall {t['wall_s']:.1f} s  max placement error {err:.1f} mm")
+            f"wall {t['wall_s']:.1f} s  {placement}{clock}")
 
 
 def human_input(_board: chess.Board, prompt: str) -> str:
@@ -218,6 +246,9 @@ def run(args: Settings, source: SourceGame | None) -> int:
                "pgn_result": source.result if source else "*",
                "pgn_termination": source.termination if source else "",
                "site": args.robot_url or "",
+               "draw_claims": args.draw_claims,
+               "time_control_white": args.time_control_white,
+               "time_control_black": args.time_control_black,
                "date": datetime.date.today().strftime("%Y.%m.%d")}
     # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
     saved = persistence.load(args.resume) if args.resume else None
@@ -256,15 +287,24 @@ def run(args: Settings, source: SourceGame | None) -> int:
 
         # The write-ahead inside a ply saves only state.json (what resume trusts); the PGN
         # and report are written after each ply.
+        clocks = clocks_of(game)
+        if clocks is not None:
+            game.record.clocks_s = dict(clocks.remaining_s)
         conductor = Conductor(game, ports, sides, human_input=human_input,
                               persist=lambda: persistence.save_state(out, game),
                               on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),
-                              show=lambda text: print(text, flush=True))
+                              show=lambda text: print(text, flush=True), clocks=clocks,
+                              draw_claims=opts.get("draw_claims", True),
+                              movetime_s=opts.get("movetime", args.movetime))
         conductor.last_ply = max_plies
         save()
         recoveries = 0
         while True:
+            if conductor.flag_fell is not None:  # before any rule: the move came too late
+                end = conductor.flag_fell
+                finish(game, end.result, end.termination, end.text)
+                break
             over = game.over()
             if over is not None:
                 finish(game, *over)

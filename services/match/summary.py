@@ -67,7 +67,10 @@ def board_summary(outcome: BoardOutcome) -> BoardSummary:
         result=str(report.get("result", "*")), termination=report.get("termination"),
         termination_text=str(report.get("termination_text", "")), plies=len(plies),
         plies_read_right=len(read_right), plies_misread=tuple(misread),
-        plies_board_read=sum(1 for p in plies if p.get("detected_uci") is None),
+        plies_board_read=sum(1 for p in plies if p.get("detected_uci") is None
+                             and p.get("detection_ok") is not False),
+        plies_unread=sum(1 for p in plies if p.get("detected_uci") is None
+                         and p.get("detection_ok") is False),
         motion_s=round(sum(float(p["timing"]["motion_s"]) for p in plies), 3),
         ply_wall_s=round(sum(float(p["timing"]["wall_s"]) for p in plies), 3),
         wall_s=round(outcome.wall_s, 3), max_placement_error_mm=round(max(errors, default=0.0), 3),
