@@ -477,3 +477,27 @@ def test_the_human_prompt_shows_both_clocks_and_a_late_move_is_not_played() -> N
         conductor.read_human_move()
     assert (ended.value.result, ended.value.termination) == ("0-1", "time_forfeit")
     assert game.ply == 0 and game.record.clocks_s["white"] == 0.0
+
+
+def test_a_ply_completed_on_resume_says_no_detection_ran() -> None:
+    from typing import cast
+
+    from services.conductor.adapter import BusPorts
+    from services.conductor.session import complete_pending, progress_line
+
+    class NoTruth:
+        def truth(self) -> None:
+            return None  # a hardware robot, or a failed truth request
+
+    game = Game.new()
+    game.record.pending_uci = "e2e4"
+    complete_pending(cast(BusPorts, NoTruth()), game)
+    row = game.record.plies[-1]
+    assert (row["confirmed_by"], row["detected_uci"], row["detection_ok"],
+            row["detection_confidence"]) == ("board_read", None, None, None)
+    assert game.ply == 1 and game.record.pending_uci is None
+    line = progress_line(row)
+    assert "vision ok (board read)" in line and line.endswith("placement n/a")
+    assert "0.0 mm" not in line
+    again = Game(GameRecord.from_json(game.record.to_json()))  # state.json takes the nulls
+    assert again.record.plies[-1]["detection_confidence"] is None

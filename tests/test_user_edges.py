@@ -67,7 +67,8 @@ def test_human_black_sees_the_board_is_refused_and_claims_a_threefold_draw(
     game_dir = tmp_path / "game"  # relative to the caller's directory
     game = read_pgn(game_dir / "game.pgn")
     assert game.headers["Result"] == "1/2-1/2" and game.headers["PlyCount"] == "9"
-    assert game.headers["Termination"] == "draw claimed by Black: threefold repetition"
+    assert game.headers["Termination"] == "normal"  # the standard's value; the detail:
+    assert game.end().comments[-1] == "draw claimed by Black: threefold repetition"
     assert game.headers["Black"] == "Human" and game.headers["WhiteType"] == "program"
     assert game.headers["Site"] == "ChessBot MuJoCo sim"
     report = json.loads((game_dir / "report.json").read_text())
@@ -80,7 +81,8 @@ def test_human_resigns_and_a_drawn_pgn_in_game_keeps_its_result(tmp_path: Path) 
     resigned = run_all(tmp_path, "--white", "human", "--out", "resigned", stdin="resign\n")
     assert resigned.returncode == 0, resigned.stdout + resigned.stderr
     game = read_pgn(tmp_path / "resigned" / "game.pgn")
-    assert game.headers["Result"] == "0-1" and game.headers["Termination"] == "White resigned"
+    assert game.headers["Result"] == "0-1" and game.headers["Termination"] == "normal"
+    assert game.end().comments[-1] == "White resigned"
     assert game.headers["PlyCount"] == "0"
 
     (tmp_path / "drawn.pgn").write_text('[Result "1/2-1/2"]\n[Termination "agreed"]\n\n'
@@ -89,7 +91,8 @@ def test_human_resigns_and_a_drawn_pgn_in_game_keeps_its_result(tmp_path: Path) 
     assert replayed.returncode == 0, replayed.stdout + replayed.stderr
     game = read_pgn(tmp_path / "replayed" / "game.pgn")
     assert game.headers["Result"] == "1/2-1/2" and game.headers["PlyCount"] == "2"
-    assert game.headers["Termination"] == "the --pgn-in game ended here: agreed (1/2-1/2)"
+    assert game.headers["Termination"] == "normal"
+    assert game.end().comments[-1] == "the --pgn-in game ended here: agreed (1/2-1/2)"
     report = json.loads((tmp_path / "replayed" / "report.json").read_text())
     assert report["result"] == "1/2-1/2" and report["termination"] == "pgn_end"
 
@@ -102,9 +105,11 @@ def test_toga_against_stockfish_plays_a_whole_game(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stdout + run.stderr
     game = read_pgn(tmp_path / "match" / "game.pgn")
     assert game.headers["White"] == "ChessBot robot (Toga II 3.0, full strength)"
-    assert game.headers["Black"] == "ChessBot robot (Stockfish 15.1, skill 5)"
+    # Seeded: the solver draws Stockfish's own Skill rule itself, and says so.
+    assert game.headers["Black"] == "ChessBot robot (Stockfish 15.1, skill 5 emulated)"
     assert game.headers["Result"] == "1-0"
-    assert game.headers["Termination"] == "Black checkmated"
+    assert game.headers["Termination"] == "normal"
+    assert game.end().comments[-1] == "Black checkmated"
     assert game.headers["FEN"] == "5k2/8/5K2/8/8/8/8/1R6 b - - 0 1"
     assert game.end().board().is_checkmate()
 
@@ -117,7 +122,8 @@ def test_toga_plays_a_whole_game_against_itself_with_an_emulated_skill(tmp_path:
     game = read_pgn(tmp_path / "toga" / "game.pgn")
     assert game.headers["White"] == "ChessBot robot (Toga II 3.0, full strength)"
     assert game.headers["Black"] == "ChessBot robot (Toga II 3.0, skill 5 emulated)"
-    assert game.headers["Termination"] == "Black checkmated" and game.headers["Result"] == "1-0"
+    assert game.headers["Termination"] == "normal" and game.headers["Result"] == "1-0"
+    assert game.end().comments[-1] == "Black checkmated"
 
 
 @pytest.mark.parametrize("args, message", [
