@@ -112,8 +112,3 @@ class Clocks:
         assert control is not None
         self.remaining_s[color] = round(left + control.increment_s, 3)
         return False
-
-    def shown(self) -> str:
-        """Both clocks for the human's prompt."""
-        return ", ".join(f"{color.capitalize()} {clock_text(left)}"
-                         for color, left in self.remaining_s.items())
