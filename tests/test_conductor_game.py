@@ -501,3 +501,28 @@ def test_a_ply_completed_on_resume_says_no_detection_ran() -> None:
     assert "0.0 mm" not in line
     again = Game(GameRecord.from_json(game.record.to_json()))  # state.json takes the nulls
     assert again.record.plies[-1]["detection_confidence"] is None
+
+
+def test_a_robot_short_of_time_thinks_less() -> None:
+    from services.conductor.clock import MIN_THINK_S, Clocks, TimeControl
+
+    asked: list[float | None] = []
+
+    class Timed(FakePorts):
+        def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+                      ) -> BestMoveReply:
+            asked.append(movetime_s)
+            return super().best_move(board, color)
+
+    for base in (600.0, 30.0, 4.0):
+        game = Game.new()
+        clocks = Clocks({"white": TimeControl(base), "black": None}, {})
+        Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
+                  clocks=clocks, movetime_s=10.0).choose_robot_move()
+    plenty, short, none_left = asked
+    assert plenty is not None and short is not None
+    assert plenty > short > none_left == MIN_THINK_S  # 4 s is less than the motion it expects
+    game = Game.new()  # no clock: the game's --movetime (the ports' own)
+    Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
+              clocks=Clocks({"white": None, "black": TimeControl(60)}, {})).choose_robot_move()
+    assert asked[-1] is None

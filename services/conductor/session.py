@@ -345,7 +345,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
             print(board_diagram(game.board, chess.WHITE if opts.get("white") == "human"
                                 else chess.BLACK), flush=True)
         shown = ", ".join(f"{c.capitalize()} {clock_text(left)}"
-                           for c, left in game.record.clocks_s.items())
+                          for c, left in game.record.clocks_s.items())
         print(f"game over: {game.record.result} ({game.record.termination_text}) after "
               f"{game.ply} plies" + (f"; clocks {shown}" if shown else ""), flush=True)
         print(f"outputs: {out / persistence.PGN_FILE}, {out / persistence.REPORT_FILE}",
