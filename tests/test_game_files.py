@@ -155,3 +155,5 @@ def test_a_ply_executed_before_a_crash_is_confirmed_by_a_board_read(
         "move_uci"]
     assert rows[1]["move_uci"] == move_2
     assert rows[1]["confirmed_by"] == "board_read" and rows[1]["detected_uci"] is None
+    # No detection ran for it: nothing says one did (not a detection with confidence 1.0).
+    assert rows[1]["detection_ok"] is None and rows[1]["detection_confidence"] is None

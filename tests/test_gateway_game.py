@@ -120,6 +120,7 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             assert all(p["detection_ok"] and p["detected_uci"] == p["move_uci"]
                        for p in plies), [p["move_uci"] for p in plies if not p["detection_ok"]]
             assert all(p["placement_error_mm"] == {} for p in plies)  # no truth behind UDP
+            assert output.count("placement n/a") == len(plies) and " 0.0 mm" not in output
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
             log = (tmp_path / "game" / "logs" / "gateway-hardware.log").read_text()
             assert f"({dialect} dialect)" in log
