@@ -13,6 +13,12 @@ checked. A human move whose board is wrong (a piece left between squares) asks t
 it right. Anything else stops the game with one line naming the squares; the move stays pending
 in the persisted state, so `--resume` after a human fixed the board goes on from there.
 
+Robots claim threefold-repetition and fifty-move draws as an arbiter would (against a human only
+when their engine sees no more than +0.5 for them), at their turn or with the move that makes
+the claim good. With clocks (services.conductor.clock) each ply is charged to the mover once its
+move is confirmed; a flag that falls during an arm's motion ends the game after that ply, with
+the arm at rest and the board confirmed.
+
 Two things overlap or are reused, each with a rule that falls back to doing the work afresh:
 - A ply's last image is the next ply's before-image, so consecutive images chain: a change to
   the board between plies that nobody announced falls inside the next ply's before/after pair,
