@@ -19,8 +19,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from services.common import geometry as g
+
+if TYPE_CHECKING:
+    from services.sim.look import SceneLook
 
 # --- appearance (gray albedo 0..1; RGB = gray unless a name says otherwise) --------------------
 
@@ -226,11 +230,15 @@ def initial_piece_xy(name: str) -> tuple[float, float]:
     return g.reserve_slot_xy(name)
 
 
-def _piece_body(name: str) -> str:
+def _piece_body(name: str, look: SceneLook) -> str:
+    from services.sim import look as sim_look
+
     color, kind = g.piece_color_type(name)
     spec = g.PIECES[kind]
     x, y = initial_piece_xy(name)
-    geoms = "\n      ".join(piece_visual_geoms(kind, color))
+    visual = (sim_look.staunton_geoms(kind, color) if look.piece_set == "staunton"
+              else piece_visual_geoms(kind, color))
+    geoms = "\n      ".join(visual)
     return (f'<body name="piece_{name}" pos="{_f(x, y, 0.0)}">\n'
             f'      <freejoint name="{name}"/>\n'
             f'      <geom class="piece_collision" type="cylinder" '
@@ -302,7 +310,9 @@ def _arm_actuators(spec: g.ArmSpec) -> str:
               ctrlrange="{_f(-2 * qv, 2 * qv)}"/>"""
 
 
-def _static_scenery() -> str:
+def _static_scenery(look: SceneLook) -> str:
+    from services.sim import look as sim_look
+
     parts: list[str] = []
     half_board = g.HALF_PLATE_M
     parts.append('<geom name="table" class="visual" material="table" type="box" '
@@ -310,7 +320,9 @@ def _static_scenery() -> str:
     parts.append(f'<geom name="board_frame" class="visual" material="border" type="box" '
                  f'size="{_f(half_board, half_board, 0.01)}" pos="0 0 -0.011"/>')
     hs = g.SQUARE_M / 2
-    for fi, f in enumerate(g.FILES):
+    if look.texture != "flat":
+        parts.append(sim_look.board_xml(look))
+    for fi, f in enumerate(g.FILES if look.texture == "flat" else ""):
         for ri, r in enumerate(g.RANKS):
             x, y = g.square_center(f + r)
             mat = "dark" if (fi + ri) % 2 == 0 else "light"
@@ -341,11 +353,16 @@ def _plate(name: str, xy: list[tuple[float, float]]) -> str:
             f'size="{_f(hx, hy, 0.001)}" pos="{_f(cx, cy, -0.003)}"/>')
 
 
-def build_mjcf(cam: CameraConfig | None = None) -> str:
-    """The MJCF text of the cell: board, 52 pieces, trays, reserve, both arms, camera."""
+def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -> str:
+    """The MJCF text of the cell: board, 52 pieces, trays, reserve, both arms, camera, in a
+    look (services/sim/look.py; None: today's, the one vision reads). A textured look needs
+    `look.apply_textures` on the compiled model."""
+    from services.sim import look as sim_look
+
     cam = cam or CameraConfig()
+    look = look or sim_look.SceneLook()
     pos, quat = camera_pose(cam)
-    pieces = "\n    ".join(_piece_body(n) for n in g.ALL_PIECES)
+    pieces = "\n    ".join(_piece_body(n, look) for n in g.ALL_PIECES)
     arms = "".join(_arm_bodies(s) for s in g.ARMS.values())
     actuators = "".join(_arm_actuators(s) for s in g.ARMS.values())
     welds = "\n    ".join(
@@ -361,9 +378,9 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
         return mat(name, (v, v, v))
 
     materials = "\n    ".join([
-        gmat("light", LIGHT_SQUARE_GRAY), gmat("dark", DARK_SQUARE_GRAY),
-        gmat("border", BORDER_GRAY), gmat("table", TABLE_GRAY),
-        gmat("piece_white", WHITE_PIECE_GRAY), gmat("piece_black", BLACK_PIECE_GRAY),
+        mat("light", look.light_rgb), mat("dark", look.dark_rgb),
+        mat("border", look.border_rgb), gmat("table", TABLE_GRAY),
+        mat("piece_white", look.white_rgb), mat("piece_black", look.black_rgb),
         gmat("marker_white", WHITE_MARKER_GRAY), gmat("marker_black", BLACK_MARKER_GRAY),
         gmat("tray", TRAY_GRAY), gmat("slot", SLOT_MARK_GRAY),
         mat("arm", ARM_RGB), mat("magnet", MAGNET_RGB)])
@@ -373,10 +390,9 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
   <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"
             fovy="{cam.fovy_deg:.12g}"/>
-    <quality shadowsize="0" offsamples="0" numslices="{RENDER_SLICES}" numstacks="2"
-             numquads="1"/>
-    <headlight ambient="{_f(*(3 * [HEADLIGHT_AMBIENT]))}"
-               diffuse="{_f(*(3 * [HEADLIGHT_DIFFUSE]))}" specular="0 0 0"/>
+    <quality shadowsize="{look.shadow_size if look.shadows else 0}" offsamples="0"
+             numslices="{RENDER_SLICES}" numstacks="2" numquads="1"/>
+    {sim_look.visual_xml(look, HEADLIGHT_AMBIENT, HEADLIGHT_DIFFUSE)}
     <map znear="0.05" zfar="20"/>
   </visual>
   <default>
@@ -391,11 +407,14 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
   <asset>
     {materials}
     {bishop_mesh()}
+    {sim_look.staunton_assets_xml() if look.piece_set == "staunton" else ""}
+    {sim_look.board_assets_xml(look) if look.texture != "flat" else ""}
   </asset>
   <worldbody>
     <geom name="surface" type="plane" size="1 1 0.1" group="3" rgba="0 0 0 0"
           friction="0.6 0.01 0.001" condim="4"/>
-    {_static_scenery()}
+    {_static_scenery(look)}
+    {sim_look.lights_xml(look)}
     <camera name="overhead" pos="{_f(*pos)}" quat="{_f(*quat)}" fovy="{cam.fovy_deg:.12g}"/>
     {pieces}
     {arms}

@@ -25,6 +25,7 @@ from services.common import pieces
 from services.common.gray import luma
 from services.common.physical_moves import tray_space
 from services.common.refusal import Refused
+from services.sim import look as sim_look
 from services.sim import model as sim_model
 
 SETTLE_S = 0.02
@@ -70,6 +71,8 @@ class SimConfig:
     """MuJoCo sleeping islands: pieces at rest are not simulated until something touches,
     grips, releases or moves them (about 10x faster steps during a move). False: every body
     is stepped every step (the old behaviour, for benchmarks and comparisons)."""
+    look: sim_look.SceneLook = field(default_factory=sim_look.SceneLook)
+    """Pieces, board, lights (services/sim/look.py); the default is the one vision reads."""
 
 
 @dataclass
@@ -181,7 +184,9 @@ class World:
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
         self.camera = self.config.camera
-        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera))
+        self.model = mujoco.MjModel.from_xml_string(
+            sim_model.build_mjcf(self.camera, look=self.config.look))
+        sim_look.apply_textures(self.model, self.config.look)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
         m = self.model
@@ -229,6 +234,7 @@ class World:
         """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
         self._ctrl_slice: dict[str, slice] = {}
         self._qpos_slice: dict[str, slice] = {}
         for a in g.ARMS:
@@ -752,12 +758,15 @@ class World:
         cam = self.camera
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = (
+                self.config.look.shadows)
         hl = self.model.vis.headlight
         if cam.lighting_jitter > 0:
             k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
             hl.ambient[:] = self._base_headlight[0] * k
             hl.diffuse[:] = self._base_headlight[1] * k
+            self.model.light_ambient[:] = self._base_lights[0] * k
+            self.model.light_diffuse[:] = self._base_lights[1] * k
         self._renderer.update_scene(self.data, "overhead")
         rgb: np.ndarray = self._renderer.render()
         img: np.ndarray = rgb.astype(np.float32) if cam.rgb else luma(rgb)
