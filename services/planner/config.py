@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
+MAGNET_SLIP_ACCEL_M_S2 = 4.0
+"""The paper cell's magnet ([magnet] slip_accel_m_s2): a carried piece slides under it above
+this lateral acceleration. The planner's carrying and point-move limits stay inside it
+(`check_slip`)."""
+SLIP_MARGIN = 1.25
+"""Headroom between the planned lateral acceleration and the slip limit: the servos' tracking
+adds to the plan's (a planned 1.41 m/s^2 carry measures 1.46 in the sim)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,3 +123,22 @@ class PlannerConfig:
     """... at most this many times, then refuse with `joint_velocity`."""
     point_move: PointMoveConfig = field(default_factory=PointMoveConfig)
     """A robot's own point move (the sim's `a`; a real robot times its own)."""
+
+
+def lateral_acceleration_bound_m_s2(limits: MotionLimits) -> float:
+    """The most lateral (xy) acceleration a plan under these limits can ask of the tip: ruckig
+    bounds |ax| and |ay| separately, so both at the limit on a diagonal make sqrt(2) of it."""
+    return math.sqrt(2.0) * limits.max_acceleration_m_s2
+
+
+def check_slip(config: PlannerConfig, slip_accel_m_s2: float) -> None:
+    """Raise ValueError naming the limits whose lateral acceleration, with SLIP_MARGIN, reaches
+    the magnet's slip limit: the carrying limits, and the point move's (a robot's own `a`
+    moves may carry a piece under a magnet switched on with `m`)."""
+    for what, limits in (("carrying", config.carrying), ("point move", config.point_move.limits)):
+        bound = lateral_acceleration_bound_m_s2(limits)
+        if bound * SLIP_MARGIN > slip_accel_m_s2:
+            raise ValueError(
+                f"planner {what} acceleration {limits.max_acceleration_m_s2} m/s^2 per axis "
+                f"allows {bound:.2f} m/s^2 sideways; with margin {SLIP_MARGIN} that passes the "
+                f"magnet's slip limit {slip_accel_m_s2} m/s^2")

@@ -55,6 +55,8 @@ STALL_ERROR_M = 0.01
 """... or the quill this far ..."""
 STALL_TIMEOUT_S = 0.3
 """... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
+SCATTER_CLIP_SIGMAS = 3.0
+"""A release's scatter is clipped at this many sigmas (a piece never jumps into a neighbour)."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,12 @@ class SimConfig:
     is stepped every step (the old behaviour, for benchmarks and comparisons)."""
     look: sim_look.SceneLook = field(default_factory=sim_look.SceneLook)
     """Pieces, board, lights (services/sim/look.py); the default is the one vision reads."""
+    release_scatter_mm: float = 0.0
+    """A released piece lands this far off (Gaussian sigma per axis, mm; seeded from `seed`).
+    0: where the magnet let go (the magnet of old); the shipped cells say 1.5."""
+    slip_accel_m_s2: float = math.inf
+    """Lateral acceleration of the magnet above which a carried piece slides under it (the
+    magnet's grip over the piece's mass, as a friction limit); inf: it never slips."""
 
 
 @dataclass
@@ -95,6 +103,24 @@ class _Executor:
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
     """Sim time since which the tracking error has been above the watchdog's bound."""
+
+
+@dataclass
+class _Slip:
+    """A carried piece's slide under the magnet (World._slide)."""
+
+    eq: int
+    """The weld holding it."""
+    rel_pos: np.ndarray
+    """Its position in the quill's frame at the grip."""
+    history: list[tuple[float, float]] = field(default_factory=list)
+    """The tip's last xy positions (up to three: the acceleration's finite difference)."""
+    vel: tuple[float, float] = (0.0, 0.0)
+    """Its sliding velocity relative to the magnet, world xy (m/s); zero while it sticks."""
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """How far it has slid, in the quill's frame (m)."""
+    slipped: bool = False
+    """It has slid during this carry (logged once)."""
 
 
 def arm_joint_names(arm: str) -> tuple[str, str, str]:
@@ -189,6 +215,10 @@ class World:
         sim_look.apply_textures(self.model, self.config.look)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
+        self._magnet_rng = np.random.default_rng([self.config.seed, 1])
+        """Release scatter: its own stream, so the camera's noise stays what it was."""
+        self._slip: dict[str, _Slip] = {}
+        """Arms carrying a piece while slipping is on: the magnet's motion and the slide."""
         m = self.model
         self._piece_qadr: dict[str, int] = {}
         self._piece_dadr: dict[str, int] = {}
@@ -549,7 +579,7 @@ class World:
         spec = _check_arm(arm)
         a = spec.arm
         if not on:
-            released = self._release(a)
+            released = self._release(a, scatter=True)
             self._magnet_on[a] = False
             return released
         self._magnet_on[a] = True
@@ -573,15 +603,66 @@ class World:
         self.model.eq_data[eq, 6:10] = rel_quat
         self.data.eq_active[eq] = 1
         self._holding[a] = piece
+        if math.isfinite(self.config.slip_accel_m_s2):
+            self._slip[a] = _Slip(eq=eq, rel_pos=rel_pos.copy())
         return piece
 
-    def _release(self, arm: str) -> str | None:
+    def _release(self, arm: str, *, scatter: bool = False) -> str | None:
         piece = self._holding[arm]
+        self._slip.pop(arm, None)
         if piece is not None:
             self.data.eq_active[self._weld[(arm, piece)]] = 0
+            sigma = self.config.release_scatter_mm * 1e-3
+            if scatter and sigma > 0:
+                d = np.clip(self._magnet_rng.normal(0.0, sigma, 2),
+                            -SCATTER_CLIP_SIGMAS * sigma, SCATTER_CLIP_SIGMAS * sigma)
+                qa = self._piece_qadr[piece]
+                self.data.qpos[qa:qa + 2] += d
+                mujoco.mj_forward(self.model, self.data)
             self._wake([piece])
         self._holding[arm] = None
         return piece
+
+    def _slide(self, arm: str, slip: _Slip) -> None:
+        """The carried piece under a magnet that accelerates sideways: it sticks while the
+        magnet's grip (slip_accel_m_s2, as a friction limit) can pull it along, and slides
+        against that friction when it cannot; the weld's anchor follows the slide. Slid
+        farther than the magnet's capture radius, the piece is lost (it falls)."""
+        d = self.data
+        x, y = d.site_xpos[self._tip_site[arm], :2].tolist()
+        slip.history.append((x, y))
+        if len(slip.history) < 3:
+            return
+        (x0, y0), (x1, y1), _ = slip.history
+        del slip.history[0]
+        dt = float(self.model.opt.timestep)
+        ax, ay = (x - 2 * x1 + x0) / (dt * dt), (y - 2 * y1 + y0) / (dt * dt)
+        limit = self.config.slip_accel_m_s2
+        a = math.hypot(ax, ay)
+        vx, vy = slip.vel
+        v = math.hypot(vx, vy)
+        if v == 0.0:
+            if a <= limit:
+                return
+            rx, ry = -(a - limit) * ax / a, -(a - limit) * ay / a
+            if not slip.slipped:
+                slip.slipped = True
+                self.fault_log.append(f"arm {arm}: {self._holding[arm]} slipped under the "
+                                      f"magnet (lateral acceleration {a:.2f} m/s^2 > "
+                                      f"{limit:.2f})")
+        else:
+            rx, ry = -ax - limit * vx / v, -ay - limit * vy / v
+        nvx, nvy = vx + rx * dt, vy + ry * dt
+        if v > 0.0 and nvx * vx + nvy * vy <= 0.0:
+            nvx = nvy = 0.0        # friction stopped the slide: the piece sticks again
+        slip.vel = (nvx, nvy)
+        # The slide, from the world into the quill's frame (where the weld holds the piece).
+        r = d.xmat[self._quill_body[arm]].reshape(3, 3)
+        slip.offset += r[:2, :].T @ np.array([nvx * dt, nvy * dt])
+        self.model.eq_data[slip.eq, 3:6] = slip.rel_pos + slip.offset
+        if math.hypot(slip.offset[0], slip.offset[1]) > MAGNET_CAPTURE_RADIUS_M:
+            lost = self._release(arm)
+            self.fault_log.append(f"arm {arm}: {lost} slid off the magnet and fell")
 
     # --- motion ----------------------------------------------------------------------------------
 
@@ -676,6 +757,9 @@ class World:
             for a, ex in execs.items():
                 if ex is not None:
                     self._watch(a, ex)
+            if self._slip:
+                for a, slip in list(self._slip.items()):
+                    self._slide(a, slip)
 
     def _watch(self, arm: str, ex: _Executor) -> None:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where
