@@ -123,6 +123,7 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
                               "d2d3", "d7d6", "e1g1", "e8g8"]
     repaired = [f for f in faults_of(out) if f.startswith("repaired: whiterook1 on a1")]
     assert len(repaired) == 1 and "off centre; re-centred" in repaired[0], faults_of(out)
+    assert report(out)["recentrings"] == 1
     assert off_centre_mm(bus_endpoint, "whiterook1", "a1") < 3.0
 
 

@@ -65,9 +65,13 @@ def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken(
         game.advance(chess.Move.from_uci(uci), by_robot=True)
         assert game.record.to_json() == full()
         assert persistence.report_text(game) == report()
+    assert json.loads(persistence.report_text(game))["recentrings"] == 0
     game.record.plies[1]["faults"].append("repaired: something")
+    game.record.plies[2]["faults"].append(
+        "repaired: whitepawn5 on e4 was 4.6 mm off centre; re-centred")
     assert "repaired: something" in game.record.to_json()
     assert game.record.to_json() == full() and persistence.report_text(game) == report()
+    assert json.loads(persistence.report_text(game))["recentrings"] == 1
     game.record.plies[2]["timing"]["vision_ms"] = "fast"
     with pytest.raises(MessageError, match=r"plies\[2\]\.timing\.vision_ms: expected a"):
         game.record.to_json()

@@ -44,13 +44,23 @@ def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
     return jsonl.objects(path.read_text(errors="replace"))
 
 
+RECENTRED_MARK = "off centre; re-centred"
+"""In a ply's fault line, what the loop's re-centring repair writes (loop._recentre)."""
+
+
+def recentrings(plies: list[dict[str, Any]]) -> int:
+    """Pieces the re-centring repair put back on their square's centre in these plies."""
+    return sum(1 for p in plies for f in p.get("faults", ()) if RECENTRED_MARK in f)
+
+
 def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log."""
     rec = game.record
     out: dict[str, Any] = {
         "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
         "termination": rec.termination, "termination_text": rec.termination_text,
-        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults}
+        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
+        "recentrings": recentrings(rec.plies)}
     if restarts is not None:
         out["service_restarts"] = restarts
     out["plies"] = rec.plies
