@@ -260,9 +260,9 @@ def apply_textures(model: Any, look: SceneLook) -> None:
     img = board_texture(look, px=w)
     if img.shape[:2] != (h, w):
         raise ValueError(f"board texture is {img.shape[:2]}, the model's is {(h, w)}")
-    # MuJoCo's texture row 0 is the plane's -y edge (rank 1): flip the image's rows.
+    # MuJoCo maps the texture's row 0 to the plane's +y edge, as the image has it.
     adr = int(model.tex_adr[t])
-    model.tex_data[adr:adr + w * h * 3] = img[::-1].reshape(-1)
+    model.tex_data[adr:adr + w * h * 3] = img.reshape(-1)
 
 
 @dataclass(frozen=True)

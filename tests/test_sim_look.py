@@ -1,0 +1,185 @@
+"""The Staunton look: meshes that are closed and of the cell's size, a model that loads and
+steps without a warning, every piece seen where it stands, shadows away from the light, and
+today's look untouched when none is asked for (real MuJoCo, EGL renders)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from services.common import geometry as g
+from services.planner import examples
+from services.sim import look as sim_look
+from services.sim import model as sim_model
+from services.sim import staunton
+from services.sim.world import SimConfig, World
+
+START_FEN = examples.START
+
+
+@pytest.mark.parametrize("kind", g.PIECE_TYPES)
+@pytest.mark.parametrize("size", [(1.0, 1.0), (0.99, 1.0), (1.2, 1.1)],
+                         ids=["table1", "king95", "larger"])
+def test_meshes_are_closed_and_of_the_requested_size(kind: str,
+                                                     size: tuple[float, float]) -> None:
+    spec = g.PIECES[kind]
+    height, base = spec.height_m * size[0], spec.base_diameter_m * size[1]
+    for color in g.COLORS:
+        parts = staunton.piece_meshes(kind, color, height_m=height, base_m=base)
+        for mesh in parts:
+            assert staunton.is_closed(mesh), (kind, mesh.name)
+            assert staunton.signed_volume_m3(mesh) > 0, (kind, mesh.name)
+        v = np.concatenate([m.vertices for m in parts])
+        assert abs(v[:, 2].max() - height) <= 0.01 * height
+        assert abs(v[:, 2].min()) < 1e-12
+        assert abs(2 * np.hypot(v[:, 0], v[:, 1]).max() - base) <= 0.01 * base
+
+
+def test_a_mesh_with_a_hole_is_not_closed() -> None:
+    mesh = staunton.piece_meshes("pawn", "white", height_m=0.05, base_m=0.023)[0]
+    holed = staunton.Mesh("holed", mesh.vertices, mesh.faces[1:])
+    assert not staunton.is_closed(holed)
+    flipped = staunton.Mesh("flipped", mesh.vertices,
+                            np.vstack([mesh.faces[:1, ::-1], mesh.faces[1:]]))
+    assert not staunton.is_closed(flipped)
+
+
+def test_knights_face_the_opponent() -> None:
+    for color, sign in (("white", 1.0), ("black", -1.0)):
+        parts = staunton.piece_meshes("knight", color, height_m=0.059, base_m=0.027)
+        muzzle = next(m for m in parts if m.name == "head1")
+        assert sign * muzzle.vertices[:, 1].mean() > 0.003, color
+
+
+def test_bad_sizes_and_types_are_refused() -> None:
+    with pytest.raises(ValueError, match="must be positive"):
+        staunton.piece_meshes("pawn", "white", height_m=0.0, base_m=0.02)
+    with pytest.raises(ValueError, match="unknown piece type 'emperor'"):
+        staunton.piece_meshes("emperor", "white", height_m=0.05, base_m=0.02)
+
+
+def test_default_look_is_todays() -> None:
+    look = sim_look.SceneLook()
+    assert look.light_rgb == (sim_model.LIGHT_SQUARE_GRAY,) * 3
+    assert look.dark_rgb == (sim_model.DARK_SQUARE_GRAY,) * 3
+    assert look.border_rgb == (sim_model.BORDER_GRAY,) * 3
+    assert look.white_rgb == (sim_model.WHITE_PIECE_GRAY,) * 3
+    assert look.black_rgb == (sim_model.BLACK_PIECE_GRAY,) * 3
+    assert look.piece_set == "shapes" and look.headlight and not look.shadows
+    assert sim_model.build_mjcf() == sim_model.build_mjcf(look=look)
+    assert "staunton_" not in sim_model.build_mjcf() and "<light" not in sim_model.build_mjcf()
+
+
+def _no_warnings(world: World) -> bool:
+    return [int(w.number) for w in world.data.warning] == [0] * len(world.data.warning)
+
+
+def test_staunton_model_loads_steps_and_carries_without_a_warning() -> None:
+    world = World(SimConfig(look=sim_look.STAUNTON_LOOK))
+    m = world.model
+    assert m.nmesh > 20 and m.nlight == 2 and m.vis.headlight.diffuse.max() == 0
+    meshes = {m.mesh(i).name for i in range(m.nmesh)}
+    assert {"staunton_pawn_body", "staunton_rook_merlon5", "staunton_king_cross_bar",
+            "staunton_knight_black_head1"} <= meshes
+    world.reset(START_FEN)
+    world.step(200)
+    done = world.run_trajectory(examples.pick_place("w", "e2", "e4"))
+    assert done.duration_s > 0
+    p = world.piece_pose("whitepawn5")
+    assert p.square == "e4" and math.dist((p.x_m, p.y_m), g.square_center("e4")) < 0.002
+    assert _no_warnings(world)
+    world.render()
+    world.close()
+
+
+def _segmentation(world: World) -> np.ndarray:
+    """Body id of every pixel of the overhead camera (-1: nothing)."""
+    cam = world.camera
+    r = mujoco.Renderer(world.model, cam.height_px, cam.width_px)
+    r.enable_segmentation_rendering()
+    r.update_scene(world.data, "overhead")
+    seg = r.render()
+    r.close()
+    geom = seg[:, :, 0]
+    body = np.where(geom >= 0, world.model.geom_bodyid[np.maximum(geom, 0)], -1)
+    return np.where(seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM), body, -1)
+
+
+def test_every_piece_is_seen_where_it_stands() -> None:
+    world = World(SimConfig(look=sim_look.STAUNTON_LOOK))
+    placed = world.reset(START_FEN)
+    world.teleport("whitepawn5", "e4")
+    placed["e4"] = placed.pop("e2")
+    seg = _segmentation(world)
+    cam = world.camera
+    for square, name in placed.items():
+        body = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_BODY, f"piece_{name}")
+        rows, cols = np.nonzero(seg == body)
+        assert len(rows) >= 20, (name, len(rows))
+        _, kind = g.piece_color_type(name)
+        c, r = sim_model.board_to_pixel(cam, *g.square_center(square),
+                                        g.PIECES[kind].height_m / 2)
+        # Perspective leans tall pieces outward: their pixels still centre on their square.
+        px_per_square = cam.focal_px * g.SQUARE_M / cam.height_m
+        assert math.hypot(cols.mean() + 0.5 - c, rows.mean() + 0.5 - r) < 0.3 * px_per_square
+    world.close()
+
+
+def _shadow_direction(light_xyz: tuple[float, float, float]) -> np.ndarray:
+    """Unit image direction (col, row) from a lone king to the centroid of the pixels its
+    shadow darkens (render with shadows minus without)."""
+    look = dataclasses.replace(sim_look.STAUNTON_LOOK, lights=(
+        sim_look.Light(position_m=light_xyz, diffuse=0.7, shadows=True),))
+    world = World(SimConfig(look=look))
+    world.reset("8/8/8/8/4K3/8/8/k7 w - - 0 1")
+    lit = world.render().astype(float)
+    assert world._renderer is not None
+    world._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    flat = world.render().astype(float)
+    world.close()
+    c, r = sim_model.board_to_pixel(world.camera, *world_xy("e4"))
+    near = 1.5 * world.camera.focal_px * g.SQUARE_M / world.camera.height_m
+    rows, cols = np.nonzero(flat - lit > 20)
+    keep = np.hypot(cols + 0.5 - c, rows + 0.5 - r) < near  # the king's, not the other's
+    rows, cols = rows[keep], cols[keep]
+    assert len(rows) > 30
+    d = np.array([cols.mean() + 0.5 - c, rows.mean() + 0.5 - r])
+    return d / np.linalg.norm(d)
+
+
+def world_xy(square: str) -> tuple[float, float]:
+    return g.square_center(square)
+
+
+@pytest.mark.parametrize("light", [(-0.45, -0.55, 1.1), (0.6, 0.3, 1.0)])
+def test_shadows_fall_away_from_the_light(light: tuple[float, float, float]) -> None:
+    d = _shadow_direction(light)
+    lx, ly = world_xy("e4")
+    away = np.array([lx - light[0], -(ly - light[1])])  # image rows grow toward -y
+    away /= np.linalg.norm(away)
+    assert float(d @ away) > math.cos(math.radians(25)), (d, away)
+
+
+def test_board_texture_puts_a1_dark_and_its_neighbours_light() -> None:
+    world = World(SimConfig(look=dataclasses.replace(sim_look.STAUNTON_LOOK, lights=(),
+                                                     ambient=1.0)))
+    world.reset("8/8/8/8/8/8/8/8 w - - 0 1")
+    img = world.render()
+    cam = world.camera
+
+    def at(square: str) -> float:
+        c, r = sim_model.board_to_pixel(cam, *g.square_center(square))
+        return float(img[int(r) - 3:int(r) + 3, int(c) - 3:int(c) + 3].mean())
+
+    for dark, light in (("a1", "a2"), ("a1", "b1"), ("h8", "g8"), ("d4", "d5")):
+        assert at(dark) + 40 < at(light), (dark, light)
+    world.close()
+    tex = sim_look.board_texture(sim_look.STAUNTON_LOOK, px=256)
+    again = sim_look.board_texture(sim_look.STAUNTON_LOOK, px=256)
+    other = sim_look.board_texture(dataclasses.replace(sim_look.STAUNTON_LOOK,
+                                                       texture_seed=2), px=256)
+    assert np.array_equal(tex, again) and not np.array_equal(tex, other)
