@@ -81,10 +81,10 @@ def _no_warnings(world: World) -> bool:
 def test_staunton_model_loads_steps_and_carries_without_a_warning() -> None:
     world = World(SimConfig(look=sim_look.STAUNTON_LOOK))
     m = world.model
-    assert m.nmesh > 20 and m.nlight == 2 and m.vis.headlight.diffuse.max() == 0
+    assert m.nlight == 2 and m.vis.headlight.diffuse.max() == 0
     meshes = {m.mesh(i).name for i in range(m.nmesh)}
-    assert {"staunton_pawn_body", "staunton_rook_merlon5", "staunton_king_cross_bar",
-            "staunton_knight_black_head1"} <= meshes
+    assert {"staunton_pawn", "staunton_rook", "staunton_king", "staunton_knight_white",
+            "staunton_knight_black"} <= meshes
     world.reset(START_FEN)
     world.step(200)
     done = world.run_trajectory(examples.pick_place("w", "e2", "e4"))
@@ -129,18 +129,18 @@ def test_every_piece_is_seen_where_it_stands() -> None:
     world.close()
 
 
-def _shadow_direction(light_xyz: tuple[float, float, float]) -> np.ndarray:
+def _shadow_direction(light_xyz: tuple[float, float, float], mode: str) -> np.ndarray:
     """Unit image direction (col, row) from a lone king to the centroid of the pixels its
-    shadow darkens (render with shadows minus without)."""
-    look = dataclasses.replace(sim_look.STAUNTON_LOOK, lights=(
-        sim_look.Light(position_m=light_xyz, diffuse=0.7, shadows=True),))
-    world = World(SimConfig(look=look))
-    world.reset("8/8/8/8/4K3/8/8/k7 w - - 0 1")
-    lit = world.render().astype(float)
-    assert world._renderer is not None
-    world._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    flat = world.render().astype(float)
-    world.close()
+    shadow darkens (a render with the light casting shadows minus one without)."""
+    frames = []
+    for shadows in (True, False):
+        look = dataclasses.replace(sim_look.STAUNTON_LOOK, shadow_mode=mode, lights=(
+            sim_look.Light(position_m=light_xyz, diffuse=0.7, shadows=shadows),))
+        world = World(SimConfig(look=look))
+        world.reset("8/8/8/8/4K3/8/8/k7 w - - 0 1")
+        frames.append(world.render().astype(float))
+        world.close()
+    lit, flat = frames
     c, r = sim_model.board_to_pixel(world.camera, *world_xy("e4"))
     near = 1.5 * world.camera.focal_px * g.SQUARE_M / world.camera.height_m
     rows, cols = np.nonzero(flat - lit > 20)
@@ -155,9 +155,10 @@ def world_xy(square: str) -> tuple[float, float]:
     return g.square_center(square)
 
 
+@pytest.mark.parametrize("mode", ["baked", "map"])
 @pytest.mark.parametrize("light", [(-0.45, -0.55, 1.1), (0.6, 0.3, 1.0)])
-def test_shadows_fall_away_from_the_light(light: tuple[float, float, float]) -> None:
-    d = _shadow_direction(light)
+def test_shadows_fall_away_from_the_light(light: tuple[float, float, float], mode: str) -> None:
+    d = _shadow_direction(light, mode)
     lx, ly = world_xy("e4")
     away = np.array([lx - light[0], -(ly - light[1])])  # image rows grow toward -y
     away /= np.linalg.norm(away)
@@ -183,3 +184,22 @@ def test_board_texture_puts_a1_dark_and_its_neighbours_light() -> None:
     other = sim_look.board_texture(dataclasses.replace(sim_look.STAUNTON_LOOK,
                                                        texture_seed=2), px=256)
     assert np.array_equal(tex, again) and not np.array_equal(tex, other)
+
+
+def test_a_baked_shadow_follows_its_piece() -> None:
+    world = World(SimConfig(look=sim_look.STAUNTON_LOOK))
+    world.reset("8/8/8/8/4K3/8/8/k7 w - - 0 1")
+    cam = world.camera
+    # The key light stands off a1's corner: e4's king throws its shadow toward f5.
+    x, y = g.square_center("e4")
+    c, r = sim_model.board_to_pixel(cam, x + 0.3 * g.SQUARE_M, y + 0.4 * g.SQUARE_M)
+
+    def patch() -> float:
+        img = world.render()
+        return float(img[int(r) - 2:int(r) + 2, int(c) - 2:int(c) + 2].mean())
+
+    shaded = patch()
+    assert patch() == shaded  # nothing moved: the same bake
+    world.teleport("whiteking1", "b2")
+    assert patch() > shaded + 15
+    world.close()

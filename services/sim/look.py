@@ -17,15 +17,17 @@ from typing import Any, Literal
 import numpy as np
 
 from services.common import geometry as g
+from services.sim import shadows as sim_shadows
 from services.sim import staunton
 
 PieceSet = Literal["shapes", "staunton"]
 Texture = Literal["flat", "wood", "vinyl"]
+ShadowMode = Literal["baked", "map"]
 Rgb = tuple[float, float, float]
 
-BOARD_TEXTURE_PX = 1024
-"""Board texture edge: 0.46 mm a texel on the paper's 0.476 m plate, finer than a 640x480
-camera's pixel on the board."""
+BOARD_TEXTURE_PX = 512
+"""Board texture edge: 0.93 mm a texel on the paper's 0.476 m plate, about a 640x480 overhead
+camera's pixel on the board (and a quarter of 1024's bake and upload)."""
 BOARD_TEXTURE_NAME = "board_tex"
 """The MJCF texture the board plane shows (replaced after compiling)."""
 DEFAULT_SHADOW_SIZE = 1024
@@ -74,13 +76,27 @@ class SceneLook:
     """Ambient light level with the headlight off (0..1)."""
     headlight: bool = True
     """MuJoCo's headlight (from the camera: no shadows anywhere). Today's look."""
+    shadow_mode: ShadowMode = "baked"
+    """How lights cast shadows: `baked`, the pieces' shadows drawn into the board texture
+    when a piece moves (services/sim/shadows.py; the board only, at no cost per frame), or
+    `map`, MuJoCo's shadow maps (on everything, several times a frame's cost on a CPU)."""
     shadow_size: int = DEFAULT_SHADOW_SIZE
-    """Shadow map edge in texels, when a light casts shadows."""
+    """Shadow map edge in texels, for `map`."""
 
     @property
     def shadows(self) -> bool:
         """True when some light casts shadows."""
         return any(light.shadows for light in self.lights)
+
+    @property
+    def shadow_maps(self) -> bool:
+        """True when the renderer draws shadow maps."""
+        return self.shadows and self.shadow_mode == "map"
+
+    @property
+    def baked_shadows(self) -> bool:
+        """True when the pieces' shadows are baked into a board texture."""
+        return self.shadows and self.shadow_mode == "baked" and self.texture != "flat"
 
 
 STAUNTON_LOOK = SceneLook(
@@ -121,16 +137,17 @@ def lights_xml(look: SceneLook) -> str:
         amb = 0.0
         out.append(
             f'<light name="light{i}" type="spot" pos="{_f(px, py, pz)}" '
-            f'dir="{_f(-px / d, -py / d, -pz / d)}" castshadow="{str(light.shadows).lower()}" '
+            f'dir="{_f(-px / d, -py / d, -pz / d)}" '
+            f'castshadow="{str(light.shadows and look.shadow_maps).lower()}" '
             f'bulbradius="{light.bulb_radius_m:.6g}" cutoff="{light.cutoff_deg:.6g}" '
             f'exponent="0" diffuse="{_f(*(3 * [light.diffuse]))}" '
             f'ambient="{_f(*(3 * [amb]))}" specular="0.08 0.08 0.08"/>')
     return "\n    ".join(out)
 
 
-def mesh_name(kind: str, color: str, part: str) -> str:
-    """MJCF mesh asset of one Staunton part (only the knight's differ by colour: its facing)."""
-    return f"staunton_{kind}{'_' + color if kind == 'knight' else ''}_{part}"
+def mesh_name(kind: str, color: str) -> str:
+    """MJCF mesh asset of one Staunton piece (only the knight's differ by colour: its facing)."""
+    return f"staunton_{kind}{'_' + color if kind == 'knight' else ''}"
 
 
 def staunton_parts(kind: str, color: str) -> list[staunton.Mesh]:
@@ -141,22 +158,22 @@ def staunton_parts(kind: str, color: str) -> list[staunton.Mesh]:
 
 
 def staunton_assets_xml() -> str:
-    """Inline <mesh vertex face> assets of every Staunton part (each type once, the knight
-    once per colour)."""
+    """Inline <mesh vertex face> assets, one a piece type (the knight one a colour): its parts
+    merged into one mesh, so a piece is one draw (per-geom cost shows on a CPU renderer)."""
     out = []
     for kind in g.PIECE_TYPES:
         for color in (g.COLORS if kind == "knight" else g.COLORS[:1]):
-            for mesh in staunton_parts(kind, color):
-                out.append(f'<mesh name="{mesh_name(kind, color, mesh.name)}" '
-                           f'vertex="{_f(*mesh.vertices.ravel())}" '
-                           f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>')
+            mesh = merged_piece_mesh(SceneLook(), kind, color)
+            out.append(f'<mesh name="{mesh_name(kind, color)}" '
+                       f'vertex="{_f(*mesh.vertices.ravel())}" '
+                       f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>')
     return "\n    ".join(out)
 
 
 def staunton_geoms(kind: str, color: str) -> list[str]:
-    """Visual-only mesh geoms of one Staunton piece (collision stays the body's cylinder)."""
+    """The visual-only mesh geom of one Staunton piece (collision stays the body's cylinder)."""
     return [f'<geom class="visual" material="piece_{color}" type="mesh" '
-            f'mesh="{mesh_name(kind, color, m.name)}"/>' for m in staunton_parts(kind, color)]
+            f'mesh="{mesh_name(kind, color)}"/>']
 
 
 def board_xml(look: SceneLook) -> str:
@@ -286,3 +303,27 @@ def merged_piece_mesh(look: SceneLook, kind: str, color: str) -> PieceMeshes:
         base += len(m.vertices)
     return PieceMeshes(np.concatenate(verts), np.concatenate(faces),
                        look.white_rgb if color == "white" else look.black_rgb)
+
+
+def shadow_lights(look: SceneLook) -> list[sim_shadows.ShadowLight]:
+    """The look's shadow-casting lights for the bake: each takes its share of the light on
+    the board (diffuse at the board centre's incidence, over ambient plus every diffuse)."""
+    def at_centre(light: Light) -> float:
+        px, py, pz = light.position_m
+        return light.diffuse * pz / math.sqrt(px * px + py * py + pz * pz)
+
+    total = look.ambient + sum(at_centre(light) for light in look.lights)
+    return [sim_shadows.ShadowLight(position_m=light.position_m,
+                                    darkness=at_centre(light) / total,
+                                    bulb_radius_m=light.bulb_radius_m)
+            for light in look.lights if light.shadows and total > 0]
+
+
+def piece_discs(look: SceneLook, name: str) -> np.ndarray:
+    """A piece's outline as (z, cx, cy, r) discs in its body frame, for the shadow bake."""
+    color, kind = g.piece_color_type(name)
+    if look.piece_set == "staunton":
+        return sim_shadows.discs_of(merged_piece_mesh(look, kind, color).vertices)
+    spec = g.PIECES[kind]
+    return np.array([(z, 0.0, 0.0, spec.base_diameter_m / 2)
+                     for z in np.linspace(0.0, spec.height_m, 4)])

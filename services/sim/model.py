@@ -390,7 +390,7 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
   <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"
             fovy="{cam.fovy_deg:.12g}"/>
-    <quality shadowsize="{look.shadow_size if look.shadows else 0}" offsamples="0"
+    <quality shadowsize="{look.shadow_size if look.shadow_maps else 0}" offsamples="0"
              numslices="{RENDER_SLICES}" numstacks="2" numquads="1"/>
     {sim_look.visual_xml(look, HEADLIGHT_AMBIENT, HEADLIGHT_DIFFUSE)}
     <map znear="0.05" zfar="20"/>

@@ -27,6 +27,7 @@ from services.common.physical_moves import tray_space
 from services.common.refusal import Refused
 from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.bake import ShadowBake
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
@@ -278,6 +279,8 @@ class World:
             self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
+        self._bake = (ShadowBake(m, self.config.look, self._piece_ids)
+                      if self.config.look.baked_shadows else None)
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -843,7 +846,9 @@ class World:
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = (
-                self.config.look.shadows)
+                self.config.look.shadow_maps)
+        if self._bake is not None:
+            self._bake.update(self.model, self.data, self._renderer)
         hl = self.model.vis.headlight
         if cam.lighting_jitter > 0:
             k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
