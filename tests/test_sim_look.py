@@ -6,16 +6,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
 
 from services.common import geometry as g
+from services.common import recording
 from services.planner import examples
 from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim import staunton
+from services.sim.adapter import SimRobot
 from services.sim.world import SimConfig, World
 
 START_FEN = examples.START
@@ -203,3 +208,46 @@ def test_a_baked_shadow_follows_its_piece() -> None:
     world.teleport("whiteking1", "b2")
     assert patch() > shaded + 15
     world.close()
+
+
+class _Publisher:
+    """The one bus call SimRobot makes outside a route (ground truth after a command)."""
+
+    def publish(self, route: object, msg: object) -> None:
+        self.last = msg
+
+
+def test_recording_logs_each_mesh_once_its_poses_the_lights_and_the_camera(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    rrd = tmp_path / "look.rrd"
+    stream = rr.RecordingStream("chessbot", recording_id="look-test")
+    stream.save(str(rrd))
+    previous = rr.set_thread_local_data_recording(stream)
+    monkeypatch.setattr(recording, "_enabled", True)
+    try:
+        world = World(SimConfig(look=sim_look.STAUNTON_LOOK))
+        world.reset(START_FEN)
+        sim = SimRobot(world, _Publisher(), rerun_enabled=True)  # type: ignore[arg-type]
+        sim.run_trajectory(examples.pick_place("w", "g1", "f3", "knight"), lambda: None)
+        world.close()
+    finally:
+        rr.set_thread_local_data_recording(previous)
+        stream.flush()
+        stream.disconnect()
+    meshes: dict[str, int] = {}
+    poses: dict[str, list[str]] = {}
+    roots = set()
+    for chunk in RrdReader(str(rrd)).stream():
+        path = chunk.entity_path.strip("/")
+        roots.add("/".join(path.split("/")[:2]))
+        names = chunk.to_record_batch().schema.names
+        if path.startswith("scene/pieces/"):
+            if any("vertex_positions" in n for n in names):
+                assert chunk.is_static
+                meshes[path] = meshes.get(path, 0) + chunk.num_rows
+            if any("quaternion" in n for n in names):
+                poses.setdefault(path, []).extend(["row"] * chunk.num_rows)
+    assert len(meshes) == len(g.ALL_PIECES) and set(meshes.values()) == {1}
+    assert len(poses["scene/pieces/whiteknight2"]) > 5  # carried: posed along its way
+    assert len(poses["scene/pieces/blackking1"]) == 1   # at rest: posed once
+    assert {"scene/lights", "scene/camera"} <= roots

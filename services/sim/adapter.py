@@ -46,6 +46,7 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
+from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim.world import World
 
@@ -116,6 +117,10 @@ class SimRobot:
         self._pieces_logged = np.full((len(g.ALL_PIECES), 3), np.nan)
         """Where each piece (g.ALL_PIECES order) was when last sampled; NaN: never."""
         self._piece_samples: dict[int, tuple[list[float], list[np.ndarray]]] = {}
+        self._staunton = world.config.look.piece_set == "staunton"
+        """Log the pieces as their meshes, posed with their rotation (a SCARA turns a carried
+        knight); the shapes set keeps its boxes placed by translation."""
+        self._piece_quats: dict[int, list[np.ndarray]] = {}
         self._arm_samples: dict[str, _ArmSamples] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
@@ -299,6 +304,9 @@ class SimRobot:
                     widths=width), static=True)
                 rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(
                     names=f"{arm} tip {kind}", widths=width), static=True)
+        if self._staunton:
+            self._log_look_static()
+            return
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
             spec = g.PIECES[kind]
@@ -309,17 +317,44 @@ class SimRobot:
                              spec.height_m / 2)],
                 colors=[(v, v, v)], fill_mode="solid"), static=True)
 
+    def _log_look_static(self) -> None:
+        """The Staunton look: each piece's mesh once (placed by its Transform3D), the lights
+        as labelled points, the camera as a pinhole at its pose (MuJoCo's camera looks along
+        its -z with +y up: Rerun's RUB)."""
+        look = self.world.config.look
+        for name in g.ALL_PIECES:
+            color, kind = g.piece_color_type(name)
+            mesh = sim_look.merged_piece_mesh(look, kind, color)
+            rr.log(f"scene/pieces/{name}", rr.Mesh3D(
+                vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
+                albedo_factor=[int(c * 255) for c in mesh.rgb]), static=True)
+        for i, light in enumerate(look.lights):
+            rr.log(f"scene/lights/light{i}", rr.Points3D(
+                [light.position_m], radii=0.02, colors=[(255, 230, 150)],
+                labels=[f"light {light.diffuse:.2f}" + (" shadows" if light.shadows else "")]),
+                static=True)
+        cam = self.world.camera
+        pos, (qw, qx, qy, qz) = sim_model.camera_pose(cam)
+        rr.log("scene/camera", rr.Transform3D(
+            translation=pos, quaternion=rr.Quaternion(xyzw=[qx, qy, qz, qw])), static=True)
+        rr.log("scene/camera", rr.Pinhole(
+            focal_length=cam.focal_px, width=cam.width_px, height=cam.height_px,
+            camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.1), static=True)
+
     def _log_pieces(self) -> None:
         """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
         them the first time), for the next `_send_samples`."""
         t = self.world.time_s
         now = self.world.piece_positions_m()
         moved = ~(np.abs(now - self._pieces_logged).max(axis=1) < PIECE_LOG_M)
+        quats = self.world.piece_quaternions() if self._staunton else None
         for i in np.flatnonzero(moved):
             self._piece_samples.setdefault(int(i), ([], []))
             times, xyz = self._piece_samples[int(i)]
             times.append(t)
             xyz.append(now[i])
+            if quats is not None:
+                self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
     def _log_arms(self) -> None:
@@ -368,10 +403,14 @@ class SimRobot:
             recording.send_series(f"motion/{arm}/tip_speed/executed",
                                   np.array(rows.speed_times_s), np.array(rows.speeds))
         for i, (times, xyz) in self._piece_samples.items():
-            recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times,
-                                rr.Transform3D.columns(translation=np.array(xyz)))
+            wxyz = self._piece_quats.get(i)
+            pose = (rr.Transform3D.columns(translation=np.array(xyz),
+                                           quaternion=np.array(wxyz)[:, [1, 2, 3, 0]])
+                    if wxyz else rr.Transform3D.columns(translation=np.array(xyz)))
+            recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times, pose)
         self._arm_samples = {}
         self._piece_samples = {}
+        self._piece_quats = {}
 
     def _log_planned(self, traj: ArmTrajectory) -> None:
         """The trajectory's tip speed and joint angles at the sim times it will run."""

@@ -354,6 +354,10 @@ class World:
         `piece_poses`."""
         return np.array(self.data.xpos[self._piece_ids])
 
+    def piece_quaternions(self) -> np.ndarray:
+        """Orientation (w, x, y, z) of every piece, rows as `piece_positions_m` (a copy)."""
+        return np.array(self.data.xquat[self._piece_ids])
+
     def piece_on(self, square: str) -> str | None:
         """The piece standing on a square (base on the surface, centre inside it)."""
         for n in g.ALL_PIECES:
