@@ -100,8 +100,13 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=40)
     args = p.parse_args()
     print(f"load average before: {os.getloadavg()[0]:.2f} (2 cores; other work slows this)")
-    gray = frame_ms(LOOKS, 250, 250, False, args.frames)
-    rgb = frame_ms(LOOKS, 640, 480, True, args.frames)
+    # The shadow-map looks run on their own: interleaved with the others they slow them too.
+    main_looks = {k: v for k, v in LOOKS.items() if "map" not in k}
+    map_looks = {k: v for k, v in LOOKS.items() if "map" in k}
+    gray = frame_ms(main_looks, 250, 250, False, args.frames)
+    rgb = frame_ms(main_looks, 640, 480, True, args.frames)
+    gray.update(frame_ms(map_looks, 250, 250, False, args.frames // 2))
+    rgb.update(frame_ms(map_looks, 640, 480, True, args.frames // 2))
     for name in LOOKS:
         print(f"{name:26s} 250x250 gray: median {gray[name][0]:5.1f} ms p90 "
               f"{gray[name][1]:5.1f} ms   640x480 rgb: median {rgb[name][0]:5.1f} ms p90 "

@@ -12,6 +12,9 @@ from services.sim import shadows as sim_shadows
 
 MOVED_M = 2e-4
 """A piece that moved less than this (0.2 mm) since the last bake keeps its shadow."""
+MASK_STEP = 2
+"""The shadows are computed on every second texel and widened to the texture: a soft edge
+loses nothing, and the bake costs a quarter."""
 
 
 class ShadowBake:
@@ -39,9 +42,11 @@ class ShadowBake:
             return False
         self._baked_at = pos.copy()
         rot = data.xmat[self._bodies].reshape(-1, 3, 3)
-        factor = sim_shadows.shadow_factor(self._discs, pos, rot, self._lights,
-                                           half_plate_m=g.HALF_PLATE_M, px=self._px)
-        shaded = self._albedo * factor[:, :, None].astype(np.float32)
+        coarse = sim_shadows.shadow_factor(self._discs, pos, rot, self._lights,
+                                           half_plate_m=g.HALF_PLATE_M,
+                                           px=self._px // MASK_STEP).astype(np.float32)
+        factor = np.repeat(np.repeat(coarse, MASK_STEP, axis=0), MASK_STEP, axis=1)
+        shaded = self._albedo * factor[:, :, None]
         model.tex_data[self._span] = np.rint(shaded).astype(np.uint8).reshape(-1)
         # mujoco.Renderer keeps its GL and MuJoCo render contexts private; the texture upload
         # needs both (the context current, then mjr_uploadTexture).

@@ -67,24 +67,24 @@ def shadow_factor(discs: Sequence[np.ndarray], positions_m: np.ndarray,
         mask = np.zeros((px, px))
         for d, pos, rot in zip(discs, positions_m, rotations, strict=True):
             world = pos[None, :] + d[:, [1, 2, 0]] @ rot.T
-            for (wx, wy, wz), r in zip(world, d[:, 3], strict=True):
-                if wz >= lz - 1e-3:
-                    continue
-                k = lz / (lz - wz)
-                sx, sy, sr = lx + (wx - lx) * k, ly + (wy - ly) * k, r * k
-                soft = max(light.bulb_radius_m * wz / (lz - wz), texel)
-                reach = sr + soft
-                c0 = max(int((sx - reach + half_plate_m) / texel), 0)
-                c1 = min(math.ceil((sx + reach + half_plate_m) / texel), px)
-                r0 = max(int((half_plate_m - sy - reach) / texel), 0)
-                r1 = min(math.ceil((half_plate_m - sy + reach) / texel), px)
-                if c0 >= c1 or r0 >= r1:
-                    continue
-                xs = -half_plate_m + (np.arange(c0, c1) + 0.5) * texel - sx
-                ys = half_plate_m - (np.arange(r0, r1) + 0.5) * texel - sy
-                dist = np.hypot(ys[:, None], xs[None, :])
-                cover = np.clip((sr - dist) / soft + 0.5, 0.0, 1.0)
-                np.maximum(mask[r0:r1, c0:c1], cover, out=mask[r0:r1, c0:c1])
+            below = world[:, 2] < lz - 1e-3
+            world, r = world[below], d[below, 3]
+            k = lz / (lz - world[:, 2])
+            sx, sy, sr = lx + (world[:, 0] - lx) * k, ly + (world[:, 1] - ly) * k, r * k
+            soft = np.maximum(light.bulb_radius_m * world[:, 2] / (lz - world[:, 2]), texel)
+            reach = sr + soft
+            c0 = max(int((float((sx - reach).min()) + half_plate_m) / texel), 0)
+            c1 = min(math.ceil((float((sx + reach).max()) + half_plate_m) / texel), px)
+            r0 = max(int((half_plate_m - float((sy + reach).max())) / texel), 0)
+            r1 = min(math.ceil((half_plate_m - float((sy - reach).min())) / texel), px)
+            if c0 >= c1 or r0 >= r1:
+                continue   # a piece in a tray or the reserve: its shadow is off the board
+            xs = -half_plate_m + (np.arange(c0, c1) + 0.5) * texel
+            ys = half_plate_m - (np.arange(r0, r1) + 0.5) * texel
+            dist = np.hypot(ys[None, :, None] - sy[:, None, None],
+                            xs[None, None, :] - sx[:, None, None])
+            cover = np.clip((sr[:, None, None] - dist) / soft[:, None, None] + 0.5, 0.0, 1.0)
+            np.maximum(mask[r0:r1, c0:c1], cover.max(axis=0), out=mask[r0:r1, c0:c1])
         lit -= light.darkness * mask
     out: np.ndarray = np.clip(lit, 0.0, 1.0)
     return out
