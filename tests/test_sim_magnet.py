@@ -103,6 +103,17 @@ def test_planner_limits_are_checked_against_the_slip_limit() -> None:
         check_slip(PlannerConfig(), 2.5)
 
 
+def test_the_planner_refuses_to_start_with_carrying_limits_past_the_slip_limit(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from services.planner.__main__ import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--carry-amax", "4"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "carrying acceleration 4.0 m/s^2 per axis" in err and "slip limit 4.0" in err
+
+
 def test_a_carry_too_hard_for_the_magnet_slips() -> None:
     """Exceeded on purpose: the same pick/place (1.0 m/s^2 carry) with a 0.8 m/s^2 magnet
     slides the pawn under it and leaves it millimetres off; the cell's carries it exactly."""

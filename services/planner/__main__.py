@@ -10,7 +10,12 @@ import sys
 from services.common import bus
 from services.common.recording import close_recording, init_recording
 from services.planner.adapter import SERVICE_NAME, PlannerService
-from services.planner.config import MotionLimits, PlannerConfig
+from services.planner.config import (
+    MAGNET_SLIP_ACCEL_M_S2,
+    MotionLimits,
+    PlannerConfig,
+    check_slip,
+)
 
 
 def config_from_args(args: argparse.Namespace) -> PlannerConfig:
@@ -61,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="planner: %(message)s")
     config = config_from_args(args)
+    try:
+        check_slip(config, MAGNET_SLIP_ACCEL_M_S2)
+    except ValueError as exc:
+        parser.error(str(exc))
     init_recording(SERVICE_NAME)
     service = PlannerService(config, bus.options_from_args(args))
     logging.info("serving plans: %s", dataclasses.asdict(config))
