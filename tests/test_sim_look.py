@@ -56,7 +56,7 @@ def test_a_mesh_with_a_hole_is_not_closed() -> None:
 def test_knights_face_the_opponent() -> None:
     for color, sign in (("white", 1.0), ("black", -1.0)):
         parts = staunton.piece_meshes("knight", color, height_m=0.059, base_m=0.027)
-        muzzle = next(m for m in parts if m.name == "head1")
+        muzzle = next(m for m in parts if m.name == "head2")
         assert sign * muzzle.vertices[:, 1].mean() > 0.003, color
 
 

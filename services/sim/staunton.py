@@ -75,9 +75,11 @@ def lathe(name: str, profile: Profile, *, base_radius_m: float, height_m: float,
 
 
 def prism(name: str, polygon: Sequence[tuple[float, float]], lo: float, hi: float,
-          axis: str = "z") -> Mesh:
+          axis: str = "z", taper: Sequence[float] | None = None) -> Mesh:
     """A convex polygon (counter-clockwise, metres) extruded from lo to hi along an axis:
-    `z` takes the polygon in (x, y), `x` in (y, z)."""
+    `z` takes the polygon in (x, y), `x` in (y, z). `taper`: per corner, a factor on lo and hi
+    (a knight's muzzle narrower than its skull). Each face has its own vertices, so that it
+    renders flat (shared corners would smooth a box into a blob)."""
     poly = np.asarray(polygon, dtype=float)
     n = len(poly)
     if n < 3:
@@ -86,21 +88,26 @@ def prism(name: str, polygon: Sequence[tuple[float, float]], lo: float, hi: floa
                          * poly[:, 1]))
     if area2 <= 0:
         raise ValueError(f"{name}: the polygon must wind counter-clockwise")
-    w_lo, w_hi = np.full((n, 1), lo), np.full((n, 1), hi)
+    f = np.ones(n) if taper is None else np.asarray(taper, dtype=float)
+    w_lo, w_hi = (lo * f)[:, None], (hi * f)[:, None]
     if axis == "z":
-        verts = np.concatenate([np.hstack([poly, w_lo]), np.hstack([poly, w_hi])])
+        bottom, top = np.hstack([poly, w_lo]), np.hstack([poly, w_hi])
     elif axis == "x":
-        verts = np.concatenate([np.hstack([w_lo, poly]), np.hstack([w_hi, poly])])
+        bottom, top = np.hstack([w_lo, poly]), np.hstack([w_hi, poly])
     else:
         raise ValueError(f"{name}: axis {axis!r}, want z or x")
+    verts: list[np.ndarray] = [bottom, top]
     faces: list[tuple[int, int, int]] = []
     for k in range(1, n - 1):
         faces.append((0, k + 1, k))
         faces.append((n, n + k, n + k + 1))
+    base = 2 * n
     for k in range(n):
         k1 = (k + 1) % n
-        faces += [(k, k1, n + k1), (k, n + k1, n + k)]
-    return Mesh(name, verts, np.array(faces, dtype=np.int64))
+        verts.append(np.stack([bottom[k], bottom[k1], top[k1], top[k]]))
+        faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+        base += 4
+    return Mesh(name, np.concatenate(verts), np.array(faces, dtype=np.int64))
 
 
 def _arc(rc: float, zc: float, radius: float, deg0: float, deg1: float,
@@ -205,16 +212,19 @@ def _king(height_m: float, base_m: float) -> list[Mesh]:
 
 
 _KNIGHT_HEAD: tuple[tuple[tuple[float, float], ...], ...] = (
-    ((-0.62, 0.30), (0.42, 0.30), (0.30, 0.62), (-0.30, 0.80), (-0.66, 0.62)),
-    ((-0.30, 0.60), (0.40, 0.58), (0.86, 0.60), (0.90, 0.70), (0.50, 0.86), (-0.10, 0.90)),
-    ((-0.34, 0.82), (-0.05, 0.84), (-0.20, 1.00)),
-    ((-0.70, 0.34), (-0.55, 0.32), (-0.40, 0.86), (-0.52, 0.84)),
+    ((-0.62, 0.30), (0.46, 0.30), (0.34, 0.58), (-0.22, 0.76), (-0.64, 0.62)),
+    ((-0.36, 0.60), (0.24, 0.60), (0.42, 0.80), (0.12, 0.93), (-0.30, 0.90)),
+    ((0.10, 0.54), (0.62, 0.50), (0.95, 0.57), (0.95, 0.68), (0.55, 0.80), (0.10, 0.82)),
+    ((-0.32, 0.86), (-0.06, 0.88), (-0.22, 1.00)),
+    ((-0.72, 0.34), (-0.56, 0.32), (-0.34, 0.90), (-0.48, 0.90)),
 )
 """The knight's head seen from its right side, (forward, up) in base radii and heights: neck,
-muzzle and brow, ear, mane. Each polygon is convex; extruded across, they overlap into one
+skull, muzzle, ear, mane. Each polygon is convex; extruded across, they overlap into one
 head."""
-_KNIGHT_WIDTH = (0.36, 0.28, 0.12, 0.20)
-"""Half widths of those parts, in base radii."""
+_KNIGHT_WIDTH = (0.36, 0.32, 0.26, 0.10, 0.16)
+"""Half widths of those parts, in base radii ..."""
+_KNIGHT_TAPER = 0.6
+"""... the muzzle narrowing to this fraction of its width at the nose."""
 
 
 def _knight(height_m: float, base_m: float, facing: float) -> list[Mesh]:
@@ -223,9 +233,13 @@ def _knight(height_m: float, base_m: float, facing: float) -> list[Mesh]:
     parts = [lathe("body", profile, base_radius_m=r0, height_m=height_m)]
     for k, (poly, half) in enumerate(zip(_KNIGHT_HEAD, _KNIGHT_WIDTH, strict=True)):
         yz = [(facing * f * r0, u * height_m) for f, u in poly]
+        fwd = [f for f, _ in poly]
+        taper = ([1.0 - (1.0 - _KNIGHT_TAPER) * (f - min(fwd)) / (max(fwd) - min(fwd))
+                  for f in fwd] if k == 2 else None)
         if facing < 0:
             yz.reverse()
-        parts.append(prism(f"head{k}", yz, -half * r0, half * r0, axis="x"))
+            taper = taper[::-1] if taper else None
+        parts.append(prism(f"head{k}", yz, -half * r0, half * r0, axis="x", taper=taper))
     return parts
 
 
@@ -250,11 +264,14 @@ def piece_meshes(kind: str, color: str, *, height_m: float, base_m: float) -> li
 
 
 def is_closed(mesh: Mesh) -> bool:
-    """Watertight and consistently wound: every directed edge appears once, its reverse once."""
-    f = mesh.faces
+    """Watertight and consistently wound: with vertices at one place taken as one (a flat
+    face has its own copies of its corners), every directed edge appears once and its reverse
+    once."""
+    _, weld = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
+    f = weld.reshape(-1)[mesh.faces]
     edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     directed = {(int(a), int(b)) for a, b in edges}
-    if len(directed) != len(edges):
+    if len(directed) != len(edges) or any(a == b for a, b in directed):
         return False
     return all((b, a) in directed for a, b in directed)
 
