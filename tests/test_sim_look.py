@@ -251,3 +251,18 @@ def test_recording_logs_each_mesh_once_its_poses_the_lights_and_the_camera(
     assert len(poses["scene/pieces/whiteknight2"]) > 5  # carried: posed along its way
     assert len(poses["scene/pieces/blackking1"]) == 1   # at rest: posed once
     assert {"scene/lights", "scene/camera"} <= roots
+
+
+@pytest.mark.parametrize("texture", ["flat", "wood", "vinyl"])
+def test_every_board_texture_puts_dark_squares_where_they_belong(texture: str) -> None:
+    look = dataclasses.replace(sim_look.STAUNTON_LOOK, texture=texture)  # type: ignore[arg-type]
+    tex = sim_look.board_texture(look, px=256).astype(float).mean(axis=2)
+    plate = 8 * g.SQUARE_M + 2 * g.BOARD_BORDER_M
+
+    def at(square: str) -> float:
+        x, y = g.square_center(square)
+        c, r = int((x + plate / 2) / plate * 256), int((plate / 2 - y) / plate * 256)
+        return float(tex[r - 2:r + 2, c - 2:c + 2].mean())
+
+    assert at("a1") + 40 < at("b1") and at("h8") + 40 < at("h7")
+    assert abs(float(tex[2:6, 2:6].mean()) - 255 * float(np.mean(look.border_rgb))) < 20

@@ -267,7 +267,7 @@ def board_texture(look: SceneLook, *, square_m: float = g.SQUARE_M,
 def apply_textures(model: Any, look: SceneLook) -> None:
     """Write the board texture into a compiled MjModel (before a Renderer is made: the
     renderer uploads textures when it is created). A look without one changes nothing."""
-    if look.texture == "flat" and look.piece_set == "shapes":
+    if look.texture == "flat":
         return
     names = [model.texture(i).name for i in range(model.ntex)]
     if BOARD_TEXTURE_NAME not in names:
