@@ -25,7 +25,9 @@ from services.common import pieces
 from services.common.gray import luma
 from services.common.physical_moves import tray_space
 from services.common.refusal import Refused
+from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.bake import ShadowBake
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
@@ -54,6 +56,8 @@ STALL_ERROR_M = 0.01
 """... or the quill this far ..."""
 STALL_TIMEOUT_S = 0.3
 """... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
+SCATTER_CLIP_SIGMAS = 3.0
+"""A release's scatter is clipped at this many sigmas (a piece never jumps into a neighbour)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,14 @@ class SimConfig:
     """MuJoCo sleeping islands: pieces at rest are not simulated until something touches,
     grips, releases or moves them (about 10x faster steps during a move). False: every body
     is stepped every step (the old behaviour, for benchmarks and comparisons)."""
+    look: sim_look.SceneLook = field(default_factory=sim_look.SceneLook)
+    """Pieces, board, lights (services/sim/look.py); the default is the one vision reads."""
+    release_scatter_mm: float = 0.0
+    """A released piece lands this far off (Gaussian sigma per axis, mm; seeded from `seed`).
+    0: where the magnet let go (the magnet of old); the shipped cells say 1.5."""
+    slip_accel_m_s2: float = math.inf
+    """Lateral acceleration of the magnet above which a carried piece slides under it (the
+    magnet's grip over the piece's mass, as a friction limit); inf: it never slips."""
 
 
 @dataclass
@@ -92,6 +104,24 @@ class _Executor:
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
     """Sim time since which the tracking error has been above the watchdog's bound."""
+
+
+@dataclass
+class _Slip:
+    """A carried piece's slide under the magnet (World._slide)."""
+
+    eq: int
+    """The weld holding it."""
+    rel_pos: np.ndarray
+    """Its position in the quill's frame at the grip."""
+    history: list[tuple[float, float]] = field(default_factory=list)
+    """The tip's last xy positions (up to three: the acceleration's finite difference)."""
+    vel: tuple[float, float] = (0.0, 0.0)
+    """Its sliding velocity relative to the magnet, world xy (m/s); zero while it sticks."""
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """How far it has slid, in the quill's frame (m)."""
+    slipped: bool = False
+    """It has slid during this carry (logged once)."""
 
 
 def arm_joint_names(arm: str) -> tuple[str, str, str]:
@@ -181,9 +211,15 @@ class World:
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
         self.camera = self.config.camera
-        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera))
+        self.model = mujoco.MjModel.from_xml_string(
+            sim_model.build_mjcf(self.camera, look=self.config.look))
+        sim_look.apply_textures(self.model, self.config.look)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
+        self._magnet_rng = np.random.default_rng([self.config.seed, 1])
+        """Release scatter: its own stream, so the camera's noise stays what it was."""
+        self._slip: dict[str, _Slip] = {}
+        """Arms carrying a piece while slipping is on: the magnet's motion and the slide."""
         m = self.model
         self._piece_qadr: dict[str, int] = {}
         self._piece_dadr: dict[str, int] = {}
@@ -229,6 +265,7 @@ class World:
         """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
         self._ctrl_slice: dict[str, slice] = {}
         self._qpos_slice: dict[str, slice] = {}
         for a in g.ARMS:
@@ -242,6 +279,8 @@ class World:
             self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
+        self._bake = (ShadowBake(m, self.config.look, self._piece_ids)
+                      if self.config.look.baked_shadows else None)
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -314,6 +353,10 @@ class World:
         recording samples this many times a second, and one array read is cheaper than
         `piece_poses`."""
         return np.array(self.data.xpos[self._piece_ids])
+
+    def piece_quaternions(self) -> np.ndarray:
+        """Orientation (w, x, y, z) of every piece, rows as `piece_positions_m` (a copy)."""
+        return np.array(self.data.xquat[self._piece_ids])
 
     def piece_on(self, square: str) -> str | None:
         """The piece standing on a square (base on the surface, centre inside it)."""
@@ -543,7 +586,7 @@ class World:
         spec = _check_arm(arm)
         a = spec.arm
         if not on:
-            released = self._release(a)
+            released = self._release(a, scatter=True)
             self._magnet_on[a] = False
             return released
         self._magnet_on[a] = True
@@ -567,15 +610,66 @@ class World:
         self.model.eq_data[eq, 6:10] = rel_quat
         self.data.eq_active[eq] = 1
         self._holding[a] = piece
+        if math.isfinite(self.config.slip_accel_m_s2):
+            self._slip[a] = _Slip(eq=eq, rel_pos=rel_pos.copy())
         return piece
 
-    def _release(self, arm: str) -> str | None:
+    def _release(self, arm: str, *, scatter: bool = False) -> str | None:
         piece = self._holding[arm]
+        self._slip.pop(arm, None)
         if piece is not None:
             self.data.eq_active[self._weld[(arm, piece)]] = 0
+            sigma = self.config.release_scatter_mm * 1e-3
+            if scatter and sigma > 0:
+                d = np.clip(self._magnet_rng.normal(0.0, sigma, 2),
+                            -SCATTER_CLIP_SIGMAS * sigma, SCATTER_CLIP_SIGMAS * sigma)
+                qa = self._piece_qadr[piece]
+                self.data.qpos[qa:qa + 2] += d
+                mujoco.mj_forward(self.model, self.data)
             self._wake([piece])
         self._holding[arm] = None
         return piece
+
+    def _slide(self, arm: str, slip: _Slip) -> None:
+        """The carried piece under a magnet that accelerates sideways: it sticks while the
+        magnet's grip (slip_accel_m_s2, as a friction limit) can pull it along, and slides
+        against that friction when it cannot; the weld's anchor follows the slide. Slid
+        farther than the magnet's capture radius, the piece is lost (it falls)."""
+        d = self.data
+        x, y = d.site_xpos[self._tip_site[arm], :2].tolist()
+        slip.history.append((x, y))
+        if len(slip.history) < 3:
+            return
+        (x0, y0), (x1, y1), _ = slip.history
+        del slip.history[0]
+        dt = float(self.model.opt.timestep)
+        ax, ay = (x - 2 * x1 + x0) / (dt * dt), (y - 2 * y1 + y0) / (dt * dt)
+        limit = self.config.slip_accel_m_s2
+        a = math.hypot(ax, ay)
+        vx, vy = slip.vel
+        v = math.hypot(vx, vy)
+        if v == 0.0:
+            if a <= limit:
+                return
+            rx, ry = -(a - limit) * ax / a, -(a - limit) * ay / a
+            if not slip.slipped:
+                slip.slipped = True
+                self.fault_log.append(f"arm {arm}: {self._holding[arm]} slipped under the "
+                                      f"magnet (lateral acceleration {a:.2f} m/s^2 > "
+                                      f"{limit:.2f})")
+        else:
+            rx, ry = -ax - limit * vx / v, -ay - limit * vy / v
+        nvx, nvy = vx + rx * dt, vy + ry * dt
+        if v > 0.0 and nvx * vx + nvy * vy <= 0.0:
+            nvx = nvy = 0.0        # friction stopped the slide: the piece sticks again
+        slip.vel = (nvx, nvy)
+        # The slide, from the world into the quill's frame (where the weld holds the piece).
+        r = d.xmat[self._quill_body[arm]].reshape(3, 3)
+        slip.offset += r[:2, :].T @ np.array([nvx * dt, nvy * dt])
+        self.model.eq_data[slip.eq, 3:6] = slip.rel_pos + slip.offset
+        if math.hypot(slip.offset[0], slip.offset[1]) > MAGNET_CAPTURE_RADIUS_M:
+            lost = self._release(arm)
+            self.fault_log.append(f"arm {arm}: {lost} slid off the magnet and fell")
 
     # --- motion ----------------------------------------------------------------------------------
 
@@ -670,6 +764,9 @@ class World:
             for a, ex in execs.items():
                 if ex is not None:
                     self._watch(a, ex)
+            if self._slip:
+                for a, slip in list(self._slip.items()):
+                    self._slide(a, slip)
 
     def _watch(self, arm: str, ex: _Executor) -> None:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where
@@ -752,12 +849,17 @@ class World:
         cam = self.camera
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = (
+                self.config.look.shadow_maps)
+        if self._bake is not None:
+            self._bake.update(self.model, self.data, self._renderer)
         hl = self.model.vis.headlight
         if cam.lighting_jitter > 0:
             k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
             hl.ambient[:] = self._base_headlight[0] * k
             hl.diffuse[:] = self._base_headlight[1] * k
+            self.model.light_ambient[:] = self._base_lights[0] * k
+            self.model.light_diffuse[:] = self._base_lights[1] * k
         self._renderer.update_scene(self.data, "overhead")
         rgb: np.ndarray = self._renderer.render()
         img: np.ndarray = rgb.astype(np.float32) if cam.rgb else luma(rgb)
