@@ -439,7 +439,7 @@ def test_plan_keeps_path_timing_and_magnet_through_the_wire(case: str) -> None:
         assert isinstance(c, proto.PlanChunk)
         store.add("me", c)
     points, magnet = store.take("me", traj.arm, 9)
-    rebuilt = plan.to_trajectory(traj.arm, points, magnet)
+    rebuilt = plan.to_trajectory(traj.arm, points, magnet, geo=g.PAPER)
     assert rebuilt.points[-1].t_s == pytest.approx(traj.points[-1].t_s, abs=1e-4)
     assert [e.on for e in rebuilt.magnet_events] == [e.on for e in traj.magnet_events]
     for a, b in zip(rebuilt.magnet_events, traj.magnet_events, strict=True):

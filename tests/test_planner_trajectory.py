@@ -18,7 +18,12 @@ from services.common.refusal import Refused
 from services.conductor.game import Game
 from services.planner import safety
 from services.planner.__main__ import add_config_arguments, config_from_args
-from services.planner.actions import Standing, parse_position, plan_actions, standing_pieces
+from services.planner.actions import (
+    parse_position,
+    plan_actions,
+    standing_piece,
+    standing_pieces,
+)
 from services.planner.config import PlannerConfig
 from services.planner.core import _from_rest_s, build_plan, lower_bound_motion_s, plan_move
 from services.planner.examples import CASES, CONFIG, planned
@@ -199,8 +204,7 @@ def _hover(z_m: float, over: str, near: tuple[str, ...]) -> tuple[Samples, list[
 
 
 def test_near_piece_is_held_to_the_smaller_margin_and_others_are_not() -> None:
-    board = [Standing(space=s, x_m=space_xy(s)[0], y_m=space_xy(s)[1], piece="pawn")
-             for s in ("d2", "e2")]
+    board = [standing_piece(s, *space_xy(s), "pawn", geometry.PAPER) for s in ("d2", "e2")]
     top = geometry.PIECES["pawn"].height_m
     between = (CONFIG.near_clearance_m + CONFIG.clearance_m) / 2
     samples, segs = _hover(top + between, "e2", ("e2",))

@@ -63,14 +63,12 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
 def test_sim_service_renders_with_noise_and_lighting_by_default() -> None:
     """The sim service's default camera adds sensor noise and lighting change, so --seed
     changes its images; --noise-std 0 --lighting-jitter 0 gives clean, repeatable frames."""
-    from services.sim.__main__ import parse_args
-    from services.sim.model import CameraConfig
+    from services.sim.__main__ import camera_from_args, parse_args
     from services.sim.world import SimConfig, World
 
     def frames(argv: list[str]) -> list[np.ndarray]:
-        args = parse_args(argv)
-        cam = CameraConfig(noise_std=args.noise_std, lighting_jitter=args.lighting_jitter)
-        world = World(SimConfig(camera=cam, seed=args.seed))
+        args, cell = parse_args(argv)
+        world = World(SimConfig(cell=cell, camera=camera_from_args(args, cell), seed=args.seed))
         try:
             world.reset(chess.STARTING_FEN)
             return [world.render(), world.render()]

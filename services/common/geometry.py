@@ -1,15 +1,19 @@
-"""The one physical description of the cell: board, pieces, trays, reserve, arms.
+"""The physical description of a cell: board, pieces, trays, reserve, arms (`Geometry`).
 
-The sim builds its MuJoCo model from this, the planner plans against it, the gateway converts
-with it. Board frame per ARCHITECTURE.md: origin at the centre of the board surface, x toward
-the h-file, y toward rank 8, z up, metres.
+A cell file (services/common/cell.py) yields one Geometry; the sim builds its MuJoCo model from
+it, the planner plans against it, the gateway converts with it. `PAPER` is the paper's cell
+(Tables 1-2 and today's arms and trays); the module-level constants and helpers below are its
+values, for tests and pure helpers only: services take the Geometry their cell file gives.
+Board frame per ARCHITECTURE.md: origin at the centre of the board surface, x toward the
+h-file, y toward rank 8, z up, metres. Piece names and the start set are chess identities, the
+same in every cell.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 SQUARE_M = 0.052
@@ -36,7 +40,7 @@ class PieceSpec:
     """Widest footprint extent."""
 
 
-PIECES: dict[str, PieceSpec] = {
+_PAPER_PIECES: dict[str, PieceSpec] = {
     "king": PieceSpec(0.096, 0.041),
     "queen": PieceSpec(0.084, 0.038),
     "bishop": PieceSpec(0.070, 0.030),
@@ -44,6 +48,8 @@ PIECES: dict[str, PieceSpec] = {
     "rook": PieceSpec(0.055, 0.024),
     "pawn": PieceSpec(0.050, 0.023),
 }
+PIECES: dict[str, PieceSpec] = dict(_PAPER_PIECES)
+"""The paper cell's piece sizes (tests and pure helpers)."""
 TALLEST_PIECE_M = max(p.height_m for p in PIECES.values())
 
 _SQUARE_RE = re.compile(r"^[a-h][1-8]$")
@@ -56,21 +62,13 @@ def is_square(name: str) -> bool:
 
 
 def square_center(square: str) -> tuple[float, float]:
-    """Centre (x, y) of a square in the board frame; a1 = (-3.5 s, -3.5 s)."""
-    if not is_square(square):
-        raise ValueError(f"{square!r} is not a square a1..h8")
-    f = FILES.index(square[0])
-    r = RANKS.index(square[1])
-    return ((f - 3.5) * SQUARE_M, (r - 3.5) * SQUARE_M)
+    """Centre (x, y) of a square of the paper cell (Geometry.square_center for any cell)."""
+    return PAPER.square_center(square)
 
 
 def square_at(x_m: float, y_m: float) -> str | None:
-    """The square whose area holds (x, y), or None off the squares."""
-    f = math.floor(x_m / SQUARE_M + 4.0)
-    r = math.floor(y_m / SQUARE_M + 4.0)
-    if 0 <= f < 8 and 0 <= r < 8:
-        return FILES[f] + RANKS[r]
-    return None
+    """The paper cell's square whose area holds (x, y), or None off the squares."""
+    return PAPER.square_at(x_m, y_m)
 
 
 # --- piece identities ------------------------------------------------------------------------
@@ -173,9 +171,23 @@ class ArmSpec:
     """Quill speed limit."""
     rest_xyz_m: tuple[float, float, float]
     """Tip position at rest: off the board, out of the camera's view of the squares."""
+    max_speed_m_s: float = 0.5
+    """Cartesian tip limits with the magnet empty: speed per axis ..."""
+    max_accel_m_s2: float = 2.0
+    """... acceleration per axis ..."""
+    max_jerk_m_s3: float = 20.0
+    """... and jerk per axis."""
+    carry_max_speed_m_s: float = 0.3
+    """The same limits while a piece hangs under the magnet (lower, so it does not swing or
+    slip): speed ..."""
+    carry_max_accel_m_s2: float = 1.0
+    """... acceleration ..."""
+    carry_max_jerk_m_s3: float = 10.0
+    """... and jerk."""
 
 
-def _arm(arm: str) -> ArmSpec:
+def paper_arm(arm: str) -> ArmSpec:
+    """The paper cell's arm `w` or `b` (each side's defaults in a cell file)."""
     sign = -1.0 if arm == "w" else 1.0
     return ArmSpec(
         arm=arm,
@@ -196,7 +208,8 @@ def _arm(arm: str) -> ArmSpec:
     )
 
 
-ARMS: dict[str, ArmSpec] = {"w": _arm("w"), "b": _arm("b")}
+ARM_IDS: tuple[str, str] = ("w", "b")
+"""The two arms, in every cell."""
 ARM_OF_COLOR: dict[str, Literal["w", "b"]] = {"white": "w", "black": "b"}
 
 
@@ -210,36 +223,119 @@ def captor_arm(color: str) -> str:
     return "b" if color == "white" else "w"
 
 
-TRAY_SLOTS = 23
-"""Discard slots per arm: 15 captured pieces plus 8 promoted pawns."""
-SLOT_PITCH_M = 0.05
-"""Centre-to-centre distance of tray and reserve slots."""
-TRAY_ORIGIN_XY_M = (0.28, -0.04)
-"""White's tray slot 0 (right of the white arm); black's tray is this turned half a turn."""
-RESERVE_ORIGIN_XY_M = (-0.28, -0.04)
-"""White's first reserve slot (left of the white arm); black's is this turned half a turn."""
+@dataclass(frozen=True)
+class TrayLayout:
+    """Discard trays and reserve plates. White's are given; black's are them turned half a turn
+    about the board centre."""
+
+    slots: int = 23
+    """Discard slots per arm: 15 captured pieces plus 8 promoted pawns."""
+    columns: int = 4
+    """Tray slots per row (rows run away from the arm's side, toward -y for white)."""
+    pitch_m: float = 0.05
+    """Centre-to-centre distance of tray and reserve slots."""
+    origin_xy_m: tuple[float, float] = (0.28, -0.04)
+    """White's tray slot 0 (right of the white arm)."""
+    reserve_columns: int = 2
+    """Reserve slots per row (columns run toward -x for white)."""
+    reserve_origin_xy_m: tuple[float, float] = (-0.28, -0.04)
+    """White's first reserve slot (left of the white arm)."""
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Where everything of one cell is: board, piece sizes, arms, trays and reserve."""
+
+    square_m: float = 0.052
+    """Edge of one square (paper Table 2)."""
+    border_m: float = 0.03
+    """Frame around the 8x8 squares; the board plate is 8*square_m + 2*border_m wide."""
+    pieces: dict[str, PieceSpec] = field(default_factory=lambda: dict(_PAPER_PIECES))
+    """Size of each piece type."""
+    arms: dict[str, ArmSpec] = field(
+        default_factory=lambda: {a: paper_arm(a) for a in ARM_IDS})
+    """Arm `w` and arm `b`."""
+    trays: TrayLayout = field(default_factory=TrayLayout)
+    """Discard trays and reserve plates."""
+
+    @property
+    def half_board_m(self) -> float:
+        """Board centre to the outer edge of the squares."""
+        return 4 * self.square_m
+
+    @property
+    def half_plate_m(self) -> float:
+        """Board centre to the edge of the board plate."""
+        return self.half_board_m + self.border_m
+
+    @property
+    def tallest_piece_m(self) -> float:
+        """Height of the tallest piece type."""
+        return max(p.height_m for p in self.pieces.values())
+
+    def square_center(self, square: str) -> tuple[float, float]:
+        """Centre (x, y) of a square in the board frame; a1 = (-3.5 s, -3.5 s)."""
+        if not is_square(square):
+            raise ValueError(f"{square!r} is not a square a1..h8")
+        f = FILES.index(square[0])
+        r = RANKS.index(square[1])
+        return ((f - 3.5) * self.square_m, (r - 3.5) * self.square_m)
+
+    def square_at(self, x_m: float, y_m: float) -> str | None:
+        """The square whose area holds (x, y), or None off the squares."""
+        f = math.floor(x_m / self.square_m + 4.0)
+        r = math.floor(y_m / self.square_m + 4.0)
+        if 0 <= f < 8 and 0 <= r < 8:
+            return FILES[f] + RANKS[r]
+        return None
+
+    def tray_slot_xy(self, arm: str, slot: int) -> tuple[float, float]:
+        """Centre of a discard tray slot: the arm's right-hand side of the board."""
+        if arm not in ARM_IDS:
+            raise ValueError(f"unknown arm {arm!r}: want w or b")
+        t = self.trays
+        if not 0 <= slot < t.slots:
+            raise ValueError(f"tray slot {slot} out of range 0..{t.slots - 1}")
+        col, row = slot % t.columns, slot // t.columns
+        x = t.origin_xy_m[0] + col * t.pitch_m
+        y = t.origin_xy_m[1] - row * t.pitch_m
+        return (x, y) if arm == "w" else (-x, -y)
+
+    def reserve_slot_xy(self, piece: str) -> tuple[float, float]:
+        """Where a reserve piece waits: the arm's left-hand side of the board."""
+        full = canonical_piece(piece)
+        if full not in RESERVE_PIECES:
+            raise ValueError(f"{piece!r} is not a reserve piece")
+        color, _ = RESERVE_PIECES[full]
+        index = [n for n, (c, _) in RESERVE_PIECES.items() if c == color].index(full)
+        t = self.trays
+        col, row = index % t.reserve_columns, index // t.reserve_columns
+        x = t.reserve_origin_xy_m[0] - col * t.pitch_m
+        y = t.reserve_origin_xy_m[1] - row * t.pitch_m
+        return (x, y) if color == "white" else (-x, -y)
+
+    def initial_piece_xy(self, name: str) -> tuple[float, float]:
+        """Where a piece stands at the start: its start square, or its reserve slot."""
+        if name in START_PIECES:
+            return self.square_center(START_PIECES[name][2])
+        return self.reserve_slot_xy(name)
+
+
+PAPER = Geometry()
+"""The paper's cell (deploy/cells/paper.toml)."""
+ARMS: dict[str, ArmSpec] = PAPER.arms
+"""The paper cell's arms (tests and pure helpers)."""
+TRAY_SLOTS = PAPER.trays.slots
+SLOT_PITCH_M = PAPER.trays.pitch_m
+TRAY_ORIGIN_XY_M = PAPER.trays.origin_xy_m
+RESERVE_ORIGIN_XY_M = PAPER.trays.reserve_origin_xy_m
 
 
 def tray_slot_xy(arm: str, slot: int) -> tuple[float, float]:
-    """Centre of a discard tray slot: the arm's right-hand side of the board, 4 columns."""
-    if arm not in ARMS:
-        raise ValueError(f"unknown arm {arm!r}: want w or b")
-    if not 0 <= slot < TRAY_SLOTS:
-        raise ValueError(f"tray slot {slot} out of range 0..{TRAY_SLOTS - 1}")
-    col, row = slot % 4, slot // 4
-    x = TRAY_ORIGIN_XY_M[0] + col * SLOT_PITCH_M
-    y = TRAY_ORIGIN_XY_M[1] - row * SLOT_PITCH_M
-    return (x, y) if arm == "w" else (-x, -y)
+    """The paper cell's tray slot centre (Geometry.tray_slot_xy for any cell)."""
+    return PAPER.tray_slot_xy(arm, slot)
 
 
 def reserve_slot_xy(piece: str) -> tuple[float, float]:
-    """Where a reserve piece waits: the arm's left-hand side of the board, 2 columns."""
-    full = canonical_piece(piece)
-    if full not in RESERVE_PIECES:
-        raise ValueError(f"{piece!r} is not a reserve piece")
-    color, _ = RESERVE_PIECES[full]
-    index = [n for n, (c, _) in RESERVE_PIECES.items() if c == color].index(full)
-    col, row = index % 2, index // 2
-    x = RESERVE_ORIGIN_XY_M[0] - col * SLOT_PITCH_M
-    y = RESERVE_ORIGIN_XY_M[1] - row * SLOT_PITCH_M
-    return (x, y) if color == "white" else (-x, -y)
+    """The paper cell's reserve slot of a piece (Geometry.reserve_slot_xy for any cell)."""
+    return PAPER.reserve_slot_xy(piece)

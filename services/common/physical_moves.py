@@ -50,16 +50,17 @@ def parse_tray_space(space: str) -> tuple[str, int] | None:
     return None
 
 
-def space_xy(space: str) -> tuple[float, float]:
-    """Centre (x, y) of a square, tray slot or reserve slot; ValueError for anything else."""
+def space_xy(space: str, geo: g.Geometry = g.PAPER) -> tuple[float, float]:
+    """Centre (x, y) of a square, tray slot or reserve slot of a cell's geometry; ValueError
+    for anything else."""
     if g.is_square(space):
-        return g.square_center(space)
+        return geo.square_center(space)
     tray = parse_tray_space(space)
     if tray is not None:
-        return g.tray_slot_xy(*tray)
+        return geo.tray_slot_xy(*tray)
     parts = space.split(":")
     if len(parts) == 2 and parts[0] == "reserve":
-        return g.reserve_slot_xy(parts[1])
+        return geo.reserve_slot_xy(parts[1])
     raise ValueError(f"unknown space {space!r}: want a square, tray:<arm>:<slot> or "
                      "reserve:<piece>")
 
@@ -143,6 +144,6 @@ def teleport_space(c: Carry) -> str:
     return OFF if parse_tray_space(c.to_space) is not None else c.to_space
 
 
-def targets_xy(moves: list[Carry]) -> dict[str, tuple[float, float]]:
+def targets_xy(moves: list[Carry], geo: g.Geometry = g.PAPER) -> dict[str, tuple[float, float]]:
     """Piece name -> centre (x, y) of the space each carry should leave it on."""
-    return {c.piece: space_xy(c.to_space) for c in moves if c.piece is not None}
+    return {c.piece: space_xy(c.to_space, geo) for c in moves if c.piece is not None}

@@ -91,12 +91,12 @@ class Robot(Protocol):
         ...
 
 
-def check_reachable(arm: str, xyz: Xyz) -> None:
-    """Refused `below_board` or `unreachable` for a tip point the arm cannot take."""
+def check_reachable(geo: g.Geometry, arm: str, xyz: Xyz) -> None:
+    """Refused `below_board` or `unreachable` for a tip point the cell's arm cannot take."""
     if xyz[2] < 0:
         raise Refused("below_board", f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
     try:
-        kin.inverse(g.ARMS[arm], *xyz)
+        kin.inverse(geo.arms[arm], *xyz)
     except kin.Unreachable as exc:
         raise Refused("unreachable", str(exc)) from None
 
@@ -104,9 +104,11 @@ def check_reachable(arm: str, xyz: Xyz) -> None:
 class RobotAdapter:
     """Serves a Robot's routes on a bus.Service (handlers run one at a time)."""
 
-    def __init__(self, robot: Robot, service: bus.Service, *,
+    def __init__(self, robot: Robot, service: bus.Service, *, geo: g.Geometry,
                  on_fatal: Callable[[BaseException], None] | None = None):
         self.robot = robot
+        self.geo = geo
+        """The cell's geometry: move targets are checked against its arms."""
         self.service = service
         self.on_fatal = on_fatal
         """Set for a robot behind a link: called with a socket error (the link is gone, the
@@ -119,7 +121,7 @@ class RobotAdapter:
         s.serve_route(keys.Routes.ROBOT_IMAGE, self._guard(self.on_image))
         s.serve_route(keys.Routes.ROBOT_TELEPORT, self._guard(self.on_teleport))
         s.serve_route(keys.Routes.ROBOT_RESET, self._guard(self.on_reset))
-        for arm in g.ARMS:
+        for arm in g.ARM_IDS:
             s.serve_route(keys.Routes.ARM_TRAJECTORY,
                           self._guard(self._for_arm(arm, self.on_trajectory)), arm=arm)
             s.serve_route(keys.Routes.ARM_MOVE_TO,
@@ -184,7 +186,7 @@ class RobotAdapter:
 
     def on_move_to(self, arm: str, msg: MoveToPointCommand) -> TrajectoryDone:
         xyz = (msg.x_m, msg.y_m, msg.z_m)
-        check_reachable(arm, xyz)
+        check_reachable(self.geo, arm, xyz)
         return replace(self.robot.move_to(arm, xyz, self.publish_states), boot_id=self.boot_id)
 
     def on_magnet(self, arm: str, msg: MagnetCommand) -> OkReply:

@@ -21,6 +21,7 @@ import chess.pgn
 import zenoh
 
 from services.common import bus, recording
+from services.common.cell import CellError, add_cell_argument, load_cell
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
 from services.conductor.game import Game
@@ -68,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")
+    add_cell_argument(p)
     p.add_argument("--check", action="store_true",
                    help="check the options (one line, exit 2, when one is wrong) and exit")
     return p
@@ -129,6 +131,10 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
     check_endpoint(args.bus)
     if args.zenoh_config is not None:
         check_zenoh_config(args.zenoh_config)
+    try:
+        load_cell(args.cell_file)
+    except CellError as exc:
+        raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
     if not 0 < args.movetime <= 60:
@@ -160,7 +166,7 @@ def settings(args: argparse.Namespace) -> Settings:
                     movetime=args.movetime, skill_white=args.skill_white,
                     skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
                     robot_url=args.robot_url, ready_timeout=args.ready_timeout,
-                    restarts_log=args.restarts_log)
+                    restarts_log=args.restarts_log, cell=load_cell(args.cell_file))
 
 
 def main(argv: list[str] | None = None) -> int:

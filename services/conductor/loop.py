@@ -214,7 +214,10 @@ class Conductor:
                  on_ply: Callable[[dict[str, Any]], None] | None = None,
                  on_prompt_error: Callable[[str], None] | None = None,
                  persist: Callable[[], None] | None = None,
-                 show: Callable[[str], None] | None = None):
+                 show: Callable[[str], None] | None = None,
+                 geo: g.Geometry = g.PAPER):
+        self.geo = geo
+        """The cell's geometry: square centres for re-placing and placement errors."""
         self.game = game
         self.ports = ports
         self.sides = sides
@@ -348,7 +351,7 @@ class Conductor:
         if before is None:
             before = self._image(times)
         move = self.robot_turn(times, started) if actor == "robot" else self.human_turn(times)
-        targets = ply_targets(game, move, by_robot=actor == "robot")
+        targets = ply_targets(game, move, by_robot=actor == "robot", geo=self.geo)
         after = self._image(times)
         san = board.san(move)
         expected = board.copy()
@@ -533,7 +536,7 @@ class Conductor:
             if found is not None:
                 seen_on, belongs_on = found
                 dx, dy = read.off_centre_xy_m.get(seen_on, (0.0, 0.0))[:2]
-                cx, cy = g.square_center(seen_on)
+                cx, cy = self.geo.square_center(seen_on)
                 name = game_after(game, move).record.pieces.get(belongs_on, "the piece")
                 self._reposition(move, expected, Reposition(square=belongs_on, x_m=cx + dx,
                                                             y_m=cy + dy))
@@ -598,7 +601,7 @@ class Conductor:
         image: Image | None = None
         for sq in far[:MAX_RECENTRES]:
             dx, dy = offsets[sq][:2]
-            cx, cy = g.square_center(sq)
+            cx, cy = self.geo.square_center(sq)
             self._reposition(move, expected, Reposition(square=sq, x_m=cx + dx, y_m=cy + dy))
             image = self.ports.image()
             check = self.ports.read_board(image, expected.fen())
@@ -649,9 +652,10 @@ def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, s
     return None
 
 
-def ply_targets(game: Game, move: chess.Move, *, by_robot: bool) -> dict[str, tuple[float, float]]:
+def ply_targets(game: Game, move: chess.Move, *, by_robot: bool,
+                geo: g.Geometry = g.PAPER) -> dict[str, tuple[float, float]]:
     """Where each piece a ply moves should end up (square centre or tray slot centre)."""
-    return targets_xy(game.carries(move, by_robot=by_robot))
+    return targets_xy(game.carries(move, by_robot=by_robot), geo)
 
 
 def placement_errors_mm(truth: PiecePoses | None,

@@ -50,7 +50,8 @@ def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str
     out: dict[str, Any] = {
         "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
         "termination": rec.termination, "termination_text": rec.termination_text,
-        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults}
+        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
+        "cell": rec.options.get("cell") or {"name": "paper", "path": None}}
     if restarts is not None:
         out["service_restarts"] = restarts
     out["plies"] = rec.plies

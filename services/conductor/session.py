@@ -16,6 +16,7 @@ from typing import Any
 import chess
 
 from services.common import bus, recording
+from services.common.cell import PAPER_CELL, Cell
 from services.common.chess_moves import color_name
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor import persistence
@@ -72,6 +73,9 @@ class Settings:
     ready_timeout: float
     restarts_log: Path | None = None
     """The supervisor's restarts.jsonl: report.json lists its entries as service_restarts."""
+    cell: Cell = PAPER_CELL
+    """The cell file (--cell-file): its name and path go into report.json and the PGN, its
+    square centres into placement errors."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -89,7 +93,9 @@ def headers_for(game: Game) -> dict[str, str]:
     """The PGN tag pairs: the Seven Tag Roster, then the program's (Result, PlyCount and
     Termination come from the game itself)."""
     opts = game.record.options
-    headers = {"Event": "ChessBot game", "Site": opts.get("site") or "ChessBot MuJoCo sim",
+    cell = opts.get("cell") or {"name": "paper"}
+    site = opts.get("site") or "ChessBot MuJoCo sim"
+    headers = {"Event": "ChessBot game", "Site": f"{site}, cell {cell['name']}",
                "Date": opts.get("date", "????.??.??"), "Round": "-"}
     for color in ("white", "black"):
         actor = opts.get(color, "robot")
@@ -97,6 +103,7 @@ def headers_for(game: Game) -> dict[str, str]:
     for color in ("white", "black"):
         headers[f"{color.capitalize()}Type"] = ("human" if opts.get(color, "robot") == "human"
                                                 else "program")
+    headers["Cell"] = cell.get("path") or cell["name"]
     return headers
 
 
@@ -218,6 +225,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                "pgn_result": source.result if source else "*",
                "pgn_termination": source.termination if source else "",
                "site": args.robot_url or "",
+               "cell": {"name": args.cell.name, "path": args.cell.path},
                "date": datetime.date.today().strftime("%Y.%m.%d")}
     # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
     saved = persistence.load(args.resume) if args.resume else None
@@ -257,6 +265,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         # The write-ahead inside a ply saves only state.json (what resume trusts); the PGN
         # and report are written after each ply.
         conductor = Conductor(game, ports, sides, human_input=human_input,
+                              geo=args.cell.geometry,
                               persist=lambda: persistence.save_state(out, game),
                               on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),

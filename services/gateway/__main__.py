@@ -25,6 +25,7 @@ import sys
 import time
 
 from services.common import bus, recording
+from services.common.cell import Cell, add_cell_argument, cell_from_args
 from services.gateway.check import is_loopback, robot_target
 from services.gateway.subsample import TOLERANCE_M
 
@@ -74,10 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hardware, paper dialect: the network's reordering window; after a "
                         "resent command the link waits this long around an `r` probe")
     p.add_argument("--log-level", default="INFO")
+    add_cell_argument(p)
     return p
 
 
-def run_inbound(args: argparse.Namespace) -> int:
+def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway.inbound import InboundGateway
 
     if not is_loopback(args.udp_listen[0]) and not args.allow_remote:
@@ -91,11 +93,14 @@ def run_inbound(args: argparse.Namespace) -> int:
             service.stop()
 
         try:
-            gateway = InboundGateway(service, args.udp_listen,
+            gateway = InboundGateway(service, args.udp_listen, cell=cell,
                                      dialect=args.dialect or "tagged", on_fatal=fatal)
         except OSError as exc:
             print(f"gateway: cannot listen on {args.udp_listen}: {exc}", file=sys.stderr)
             return 1
+        except ValueError as exc:
+            print(f"gateway: --cell-file: {exc}", file=sys.stderr)
+            return 2
         service.install_signal_handlers()
         gateway.start()
         host, port = gateway.address
@@ -112,10 +117,16 @@ def run_inbound(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_hardware(args: argparse.Namespace) -> int:
+def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway import hardware
     from services.gateway.reliability import Link, PaperLink
 
+    cam = cell.camera
+    if (cam.width_px, cam.height_px, cam.color) != (250, 250, "gray"):
+        print(f"gateway: --cell-file: the hardware link reads 250x250 gray images (Table 3); "
+              f"the cell's camera is {cam.width_px}x{cam.height_px} {cam.color}",
+              file=sys.stderr)
+        return 2
     try:
         robot_addr, dialect = robot_target(args.robot, args.dialect, args.local_host,
                                            args.allow_remote)
@@ -148,7 +159,7 @@ def run_hardware(args: argparse.Namespace) -> int:
                 failed.append(exc)
                 service.stop()
 
-            hardware.serve(robot, service, channel=channel,
+            hardware.serve(robot, service, channel=channel, geo=cell.geometry,
                            tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
             print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
@@ -165,12 +176,14 @@ def run_hardware(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cell = cell_from_args(parser, args)
     logging.basicConfig(level=args.log_level,
                         format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s")
     recording.init_recording(f"gateway-{args.role}")
     try:
-        return run_inbound(args) if args.role == "inbound" else run_hardware(args)
+        return run_inbound(args, cell) if args.role == "inbound" else run_hardware(args, cell)
     finally:
         recording.close_recording()
 

@@ -121,7 +121,7 @@ class UdpRobot:
         """Send trajectories as timed plans (False: as Table 3 `a`/`m` streams)."""
         self.on_command = on_command
         """Called with each command before it goes out (for the recording)."""
-        self.arms = {a: _ArmPose() for a in g.ARMS}
+        self.arms = {a: _ArmPose() for a in g.ARM_IDS}
         self._next_plan = int(time.time() * 1000) % proto.MAX_PLAN_ID
 
     def _do(self, command: proto.Command, *, move: bool = False,
@@ -202,12 +202,14 @@ class UdpRobot:
 
 def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
           tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
+          geo: g.Geometry = g.PAPER,
           on_fatal: Callable[[BaseException], None] | None = None) -> RobotAdapter:
     """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
-    `on_fatal` is called with a socket error (the link is gone)."""
+    `geo` is the cell's geometry; `on_fatal` is called with a socket error (the link is
+    gone)."""
     hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
-                             clock=clock)
-    adapter = RobotAdapter(hardware, service, on_fatal=on_fatal)
+                             clock=clock, geo=geo)
+    adapter = RobotAdapter(hardware, service, geo=geo, on_fatal=on_fatal)
     adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
     return adapter
 
@@ -220,8 +222,10 @@ class HardwareRobot:
 
     def __init__(self, robot: UdpRobot, service: bus.Service, *,
                  channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, geo: g.Geometry = g.PAPER):
         self.robot = robot
+        self.geo = geo
+        """The cell's geometry: targets are checked against its arms."""
         self.service = service
         self.channel = channel
         self.tolerance_m = tolerance_m
@@ -279,10 +283,10 @@ class HardwareRobot:
             raise Refused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
             raise Refused("invalid_fen", str(exc)) from None
-        for arm, spec in g.ARMS.items():
+        for arm, spec in self.geo.arms.items():
             self.robot.magnet(arm, False)
             self.robot.move(arm, spec.rest_xyz_m)
-        for arm in g.ARMS:
+        for arm in g.ARM_IDS:
             self._publish(arm)
         for piece, space in plan:
             self.robot.teleport(piece, space)
@@ -297,7 +301,7 @@ class HardwareRobot:
             raise Refused("bad_trajectory", "trajectory has no points")
         if self.robot.plans_ok:
             for p in traj.points:
-                check_reachable(arm, (p.x_m, p.y_m, p.z_m))
+                check_reachable(self.geo, arm, (p.x_m, p.y_m, p.z_m))
             start = self._clock()
             if self.robot.run_plan(arm, traj):
                 self._log_tip(arm)
@@ -306,7 +310,7 @@ class HardwareRobot:
         steps = subsample(traj, tolerance_m=self.tolerance_m)
         for step in steps:
             if isinstance(step, MoveStep):
-                check_reachable(arm, (step.x_m, step.y_m, step.z_m))
+                check_reachable(self.geo, arm, (step.x_m, step.y_m, step.z_m))
         start = self._clock()
         for step in steps:
             if isinstance(step, MoveStep):
@@ -332,7 +336,7 @@ class HardwareRobot:
 
     def arm_states(self) -> list[ArmState]:
         """The commanded poses (hardware reports no joint feedback here)."""
-        return [st for st in (self._arm_state(arm) for arm in g.ARMS) if st is not None]
+        return [st for st in (self._arm_state(arm) for arm in g.ARM_IDS) if st is not None]
 
     # --- the gateway's own route -----------------------------------------------------------------
 
@@ -356,7 +360,7 @@ class HardwareRobot:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return None
-        j = kin.inverse(g.ARMS[arm], *pose.xyz)
+        j = kin.inverse(self.geo.arms[arm], *pose.xyz)
         return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
                         y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
                         elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on,

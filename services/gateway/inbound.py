@@ -27,6 +27,7 @@ that no command was lost or run twice.
 
 from __future__ import annotations
 
+import base64
 import logging
 import queue
 import threading
@@ -47,6 +48,7 @@ from schemas.messages import (
     TrajectoryDone,
 )
 from services.common import bus, image_codec, recording
+from services.common.cell import PAPER_CELL, CameraSpec, Cell
 from services.common.refusal import Refused
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
@@ -72,24 +74,48 @@ class _Job:
     command: proto.Command
 
 
-def image_bytes(image: Image) -> bytes:
-    """A bus Image -> the 62,500-byte gray datagram; ValueError when it cannot be one."""
-    if (image.width_px, image.height_px) != (proto.IMAGE_WIDTH_PX, proto.IMAGE_HEIGHT_PX):
-        raise ValueError(f"the camera gives {image.width_px}x{image.height_px} px; the UDP "
-                         f"image is {proto.IMAGE_WIDTH_PX}x{proto.IMAGE_HEIGHT_PX}")
+def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
+    """A bus Image -> the image datagram of the cell's camera (the paper's: 62,500 bytes of
+    gray), row-major, gray or RGB as the cell says; ValueError when it cannot be one."""
+    if (image.width_px, image.height_px) != (camera.width_px, camera.height_px):
+        raise ValueError(f"the camera gives {image.width_px}x{image.height_px} px; the cell's "
+                         f"UDP image is {camera.width_px}x{camera.height_px}")
     try:
+        if camera.color == "rgb":
+            if image.encoding != "rgb8":
+                raise ValueError(f"the camera gives {image.encoding}; the cell's UDP image is "
+                                 "rgb8")
+            return base64.b64decode(image.data_b64)
         return image_codec.decode_gray(image).tobytes()
     except Refused as exc:
         raise ValueError(exc.message) from None
+
+
+def udp_image_bytes(camera: CameraSpec) -> int:
+    """Bytes of the cell camera's image datagram; ValueError when it exceeds one datagram."""
+    n = camera.width_px * camera.height_px * (3 if camera.color == "rgb" else 1)
+    if n > MAX_DATAGRAM_BYTES:
+        raise ValueError(f"the cell's camera image ({camera.width_px}x{camera.height_px} "
+                         f"{camera.color}) is {n} bytes, more than one UDP datagram "
+                         f"({MAX_DATAGRAM_BYTES}): the UDP `i` reply cannot carry it")
+    return n
+
+
+MAX_DATAGRAM_BYTES = 65507
+"""The largest UDP payload over IPv4."""
 
 
 class InboundGateway:
     """UDP server on `listen` translating the protocol to the robot routes of `service`."""
 
     def __init__(self, service: bus.Service, listen: Address, *, dialect: str = "tagged",
+                 cell: Cell = PAPER_CELL,
                  on_fatal: Callable[[BaseException], None] | None = None):
         if dialect not in proto.DIALECTS:
             raise ValueError(f"dialect {dialect!r}: want {' or '.join(proto.DIALECTS)}")
+        udp_image_bytes(cell.camera)
+        self.cell = cell
+        """Targets are checked against its arms; `i` returns what its camera sees."""
         self.service = service
         self.dialect = dialect
         self.on_fatal = on_fatal
@@ -166,7 +192,7 @@ class InboundGateway:
         with self._lock:
             self._received += 1
         try:
-            request = proto.parse(data, self.dialect)
+            request = proto.parse(data, self.dialect, self.cell.geometry)
         except Refused as exc:
             seq = proto.parse_tag(data) if self.dialect == "tagged" else None
             self._send_error(sender, seq, exc.code, exc.message)
@@ -239,7 +265,7 @@ class InboundGateway:
             return proto.OK_REPLY
         if isinstance(command, proto.RunPlan):
             points, magnet = self.plans.take(sender, command.arm, command.plan)
-            traj = plans.to_trajectory(command.arm, points, magnet)
+            traj = plans.to_trajectory(command.arm, points, magnet, geo=self.cell.geometry)
             self._at.pop(command.arm, None)
             s.request(keys.Routes.ARM_TRAJECTORY, traj, TrajectoryDone, arm=command.arm,
                       timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
@@ -252,7 +278,7 @@ class InboundGateway:
         if isinstance(command, proto.GetImage):
             image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
                               timeout_s=REQUEST_TIMEOUT_S)
-            return image_bytes(image)
+            return image_bytes(image, self.cell.camera)
         if isinstance(command, proto.Teleport):
             s.request(keys.Routes.ROBOT_TELEPORT,
                       TeleportCommand(piece=command.piece, space=command.space), OkReply,

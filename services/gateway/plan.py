@@ -155,7 +155,7 @@ class PlanStore:
 
 
 def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bool]], *,
-                  period_s: float = ROBOT_PERIOD_S) -> ArmTrajectory:
+                  geo: g.Geometry, period_s: float = ROBOT_PERIOD_S) -> ArmTrajectory:
     """Setpoints -> a fixed-rate trajectory interpolated linearly in time; Refused when the
     plan does not start at t = 0, or a magnet switch lies outside it."""
     if not points or points[0][0] != 0.0:
@@ -170,7 +170,7 @@ def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bo
     times = np.arange(steps + 1) * period_s if end > 0 else np.zeros(1)
     times[-1] = end
     samples = np.stack([np.interp(times, t, xyz[:, k]) for k in range(3)], axis=1)
-    spec = g.ARMS[arm]
+    spec = geo.arms[arm]
     out = []
     for ts, (x, y, z) in zip(times, samples, strict=True):
         try:

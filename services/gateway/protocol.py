@@ -198,18 +198,19 @@ def parse_tag(datagram: bytes) -> int | None:
         return None
 
 
-def parse(datagram: bytes, dialect: str = "tagged") -> Request:
+def parse(datagram: bytes, dialect: str = "tagged", geo: g.Geometry = g.PAPER) -> Request:
     """A datagram -> Request, or Refused naming the first thing wrong. The `paper`
     dialect refuses tags (`tag_refused`) and everything beyond Table 3."""
     seq, text = split_tag(datagram)
     if seq is not None and dialect == "paper":
         raise Refused("tag_refused", "this robot speaks the paper dialect: Table 3 only; "
                          "no <seq># tags")
-    return Request(seq=seq, command=parse_command(text, dialect))
+    return Request(seq=seq, command=parse_command(text, dialect, geo))
 
 
-def parse_command(text: str, dialect: str = "tagged") -> Command:
-    """One untagged command line -> Command, or Refused."""
+def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER) -> Command:
+    """One untagged command line -> Command, or Refused (targets checked against the arms of
+    the cell's geometry)."""
     fields = [f.strip() for f in text.split(",")]
     name = fields[0]
     if not name:
@@ -228,7 +229,7 @@ def parse_command(text: str, dialect: str = "tagged") -> Command:
     if name == "p":
         return Teleport(piece=_piece(fields[1]), space=_space(fields[2], dialect))
     if name == "s":
-        return _plan_chunk(fields)
+        return _plan_chunk(fields, geo)
     if name == "g":
         return RunPlan(arm=_arm(fields[1]), plan=_integer(fields[2], "plan", MAX_PLAN_ID))
     if name == "m":
@@ -239,22 +240,22 @@ def parse_command(text: str, dialect: str = "tagged") -> Command:
     arm = _arm(fields[1])
     x_uu, y_uu, z_uu = (_number(f, axis) for f, axis in zip(fields[2:], "xyz", strict=True))
     x_m, y_m, z_m = uu_to_m(x_uu, y_uu, z_uu)
-    check_target(arm, x_m, y_m, z_m)
+    check_target(geo, arm, x_m, y_m, z_m)
     return MoveArm(arm=arm, x_m=x_m, y_m=y_m, z_m=z_m)
 
 
-def check_target(arm: str, x_m: float, y_m: float, z_m: float) -> None:
+def check_target(geo: g.Geometry, arm: str, x_m: float, y_m: float, z_m: float) -> None:
     """Refused unless the arm can reach the point: `below_board` or `outside_workspace`."""
     if z_m < 0:
         raise Refused("below_board", f"z {z_m * UU_PER_M:g} uu is below the board surface")
     try:
-        kin.inverse(g.ARMS[arm], x_m, y_m, z_m)
+        kin.inverse(geo.arms[arm], x_m, y_m, z_m)
     except kin.Unreachable as exc:
         raise Refused("outside_workspace", _clean(str(exc))) from None
 
 
 def _arm(text: str) -> str:
-    if text not in g.ARMS:
+    if text not in g.ARM_IDS:
         raise Refused("unknown_arm", f"arm {_show(text)}: want w or b")
     return text
 
@@ -280,7 +281,7 @@ def _integer(text: str, what: str, most: int) -> int:
     return int(text)
 
 
-def _plan_chunk(fields: list[str]) -> PlanChunk:
+def _plan_chunk(fields: list[str], geo: g.Geometry) -> PlanChunk:
     """`s,<arm>,<plan>,<chunk>,<chunks>,<records>` with at least one record."""
     if len(fields) < 9:
         raise Refused("field_count", f"s takes {_FORMS['s']}, got {len(fields)} field(s)")
@@ -312,7 +313,7 @@ def _plan_chunk(fields: list[str]) -> PlanChunk:
         last_t = t
         x_m, y_m, z_m = uu_to_m(*(_number(f, a) for f, a in zip(fields[i + 1:i + 4], "xyz",
                                                                   strict=True)))
-        check_target(arm, x_m, y_m, z_m)
+        check_target(geo, arm, x_m, y_m, z_m)
         points.append((t, x_m, y_m, z_m))
         i += 4
     return PlanChunk(arm=arm, plan=plan, index=index, count=count, points=tuple(points),
@@ -423,8 +424,9 @@ class Reply:
         return parts[1].strip() if len(parts) == 2 else ""
 
 
-def parse_reply(datagram: bytes) -> Reply:
-    """A reply datagram -> Reply; Refused when it is none of ready, ok, err, image."""
+def parse_reply(datagram: bytes, image_bytes: int = IMAGE_BYTES) -> Reply:
+    """A reply datagram -> Reply; Refused when it is none of ready, ok, err, image (an image
+    is `image_bytes` long: the cell camera's width x height x channels)."""
     seq: int | None = None
     body = datagram
     head = datagram[:MAX_SEQ_DIGITS + 1]
@@ -432,7 +434,7 @@ def parse_reply(datagram: bytes) -> Reply:
         t, _, rest = datagram.partition(b"#")
         if t.isdigit():
             seq, body = int(t), rest
-    if len(body) == IMAGE_BYTES:
+    if len(body) == image_bytes:
         return Reply(seq, "image", body)
     text = body.strip()
     if text == READY_REPLY:

@@ -38,17 +38,19 @@ class Standing:
     y_m: float
     """Base centre y."""
     piece: PieceType
-    """Its type (its size)."""
+    """Its type."""
+    height_m: float
+    """Top above the surface."""
+    radius_m: float
+    """Footprint radius."""
 
-    @property
-    def height_m(self) -> float:
-        """Top above the surface."""
-        return geometry.PIECES[self.piece].height_m
 
-    @property
-    def radius_m(self) -> float:
-        """Footprint radius."""
-        return geometry.PIECES[self.piece].base_diameter_m / 2
+def standing_piece(space: str, x_m: float, y_m: float, piece: PieceType,
+             geo: geometry.Geometry) -> Standing:
+    """A Standing of a piece type sized as the cell says."""
+    spec = geo.pieces[piece]
+    return Standing(space=space, x_m=x_m, y_m=y_m, piece=piece, height_m=spec.height_m,
+                    radius_m=spec.base_diameter_m / 2)
 
 
 def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, MoveAnatomy]:
@@ -71,31 +73,33 @@ def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, Mo
     return board, move, facts
 
 
-def standing_pieces(board: chess.Board, arm: str, discard_slot: int) -> list[Standing]:
+def standing_pieces(board: chess.Board, arm: str, discard_slot: int,
+                    geo: geometry.Geometry = geometry.PAPER) -> list[Standing]:
     """Every piece the arm may meet: the board's, the arm's taken tray slots (below
     discard_slot, as UNKNOWN_TRAY_PIECE) and every reserve slot of both colours."""
     out: list[Standing] = []
     for sq, piece in board.piece_map().items():
         name = chess.square_name(sq)
-        x, y = geometry.square_center(name)
-        out.append(Standing(space=name, x_m=x, y_m=y, piece=PIECE_TYPE_NAMES[piece.piece_type]))
-    for slot in range(min(discard_slot, geometry.TRAY_SLOTS)):
-        x, y = geometry.tray_slot_xy(arm, slot)
-        out.append(Standing(space=tray_space(arm, slot), x_m=x, y_m=y, piece=UNKNOWN_TRAY_PIECE))
+        x, y = geo.square_center(name)
+        out.append(standing_piece(name, x, y, PIECE_TYPE_NAMES[piece.piece_type], geo))
+    for slot in range(min(discard_slot, geo.trays.slots)):
+        x, y = geo.tray_slot_xy(arm, slot)
+        out.append(standing_piece(tray_space(arm, slot), x, y, UNKNOWN_TRAY_PIECE, geo))
     for name, (_, kind) in geometry.RESERVE_PIECES.items():
-        x, y = geometry.reserve_slot_xy(name)
-        out.append(Standing(space=reserve_space(name), x_m=x, y_m=y, piece=kind))  # type: ignore[arg-type]
+        x, y = geo.reserve_slot_xy(name)
+        out.append(standing_piece(reserve_space(name), x, y, kind, geo))  # type: ignore[arg-type]
     return out
 
 
 def carry_height_m(board: chess.Board, carried: PieceType, config: PlannerConfig) -> float:
     """Tip height while carrying: tallest piece on the board + the carried piece + clearance,
     so the carried piece's bottom clears every piece top by the clearance."""
-    tallest = max((geometry.PIECES[PIECE_TYPE_NAMES[p.piece_type]].height_m
+    sizes = config.geometry.pieces
+    tallest = max((sizes[PIECE_TYPE_NAMES[p.piece_type]].height_m
                    for p in board.piece_map().values()), default=0.0)
     # Tray and reserve pieces are never taller than a king, which is always on the board.
-    tallest = max(tallest, geometry.PIECES[UNKNOWN_TRAY_PIECE].height_m)
-    return tallest + geometry.PIECES[carried].height_m + config.clearance_m
+    tallest = max(tallest, sizes[UNKNOWN_TRAY_PIECE].height_m)
+    return tallest + sizes[carried].height_m + config.clearance_m
 
 
 def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
@@ -119,14 +123,15 @@ def plan_actions(board: chess.Board, facts: MoveAnatomy, *, discard_slot: int,
                  reserve_piece: str | None, config: PlannerConfig) -> list[PickPlaceAction]:
     """Ordered pick/place actions for the move described by `facts` in `board`."""
     slots_needed = int(facts.captured_piece is not None) + int(facts.promotion is not None)
-    if slots_needed and not 0 <= discard_slot <= geometry.TRAY_SLOTS - slots_needed:
+    slots = config.geometry.trays.slots
+    if slots_needed and not 0 <= discard_slot <= slots - slots_needed:
         raise Refused("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
-                        f"{discard_slot}, the tray has 0..{geometry.TRAY_SLOTS - 1}")
+                        f"{discard_slot}, the tray has 0..{slots - 1}")
     reserve = _check_reserve(facts, reserve_piece) if facts.promotion else None
     arm = geometry.arm_of(facts.color)
     return [PickPlaceAction(piece=c.kind, color=c.color, pick_space=c.from_space,
                             place_space=c.to_space,
-                            grip_height_m=geometry.PIECES[c.kind].height_m,
+                            grip_height_m=config.geometry.pieces[c.kind].height_m,
                             carry_height_m=carry_height_m(board, c.kind, config))
             for c in carries(facts, pieces=None, tray_used={arm: discard_slot},
                              reserve_piece=reserve, by_robot=True)]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from services.common import geometry as g
+
 
 @dataclass(frozen=True, kw_only=True)
 class MotionLimits:
@@ -52,7 +54,11 @@ class PointMoveConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
-    """Everything the planner core needs besides geometry.py; all SI units."""
+    """Everything the planner core needs; all SI units. The geometry and the arms' limits come
+    from the cell file (`PlannerConfig.for_cell`)."""
+
+    geometry: g.Geometry = g.PAPER
+    """Board, pieces, arms, trays and reserve of the cell."""
 
     free: MotionLimits = field(default_factory=_free)
     """Limits with the magnet off."""
@@ -114,3 +120,16 @@ class PlannerConfig:
     """... at most this many times, then refuse with `joint_velocity`."""
     point_move: PointMoveConfig = field(default_factory=PointMoveConfig)
     """A robot's own point move (the sim's `a`; a real robot times its own)."""
+
+
+def cell_limits(geo: g.Geometry) -> tuple[MotionLimits, MotionLimits]:
+    """The free and carrying tip limits of a cell: the lower of its two arms' (one planner
+    config serves both arms)."""
+    arms = list(geo.arms.values())
+    free = MotionLimits(max_velocity_m_s=min(a.max_speed_m_s for a in arms),
+                        max_acceleration_m_s2=min(a.max_accel_m_s2 for a in arms),
+                        max_jerk_m_s3=min(a.max_jerk_m_s3 for a in arms))
+    carrying = MotionLimits(max_velocity_m_s=min(a.carry_max_speed_m_s for a in arms),
+                            max_acceleration_m_s2=min(a.carry_max_accel_m_s2 for a in arms),
+                            max_jerk_m_s3=min(a.carry_max_jerk_m_s3 for a in arms))
+    return free, carrying

@@ -41,6 +41,7 @@ from services.planner.actions import (
     carry_height_m,
     parse_position,
     plan_actions,
+    standing_piece,
     standing_pieces,
 )
 from services.planner.config import MotionLimits, PlannerConfig
@@ -124,7 +125,8 @@ def _via_points(a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConf
 def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[Standing],
                config: PlannerConfig) -> Path:
     """The seven-point paths of the actions, chained, from rest to rest."""
-    spec = geometry.ARMS[arm]
+    geo = config.geometry
+    spec = geo.arms[arm]
     waypoints: list[Waypoint] = [Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest")]
     legs: list[Leg] = []
     limits: list[MotionLimits] = []
@@ -148,8 +150,8 @@ def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[
         sets.append(tuple(occupancy.values()))
         before = len(sets) - 1
         px, py = (act.pick_xy_m[0], act.pick_xy_m[1]) if act.pick_xy_m else (
-            space_xy(act.pick_space))
-        qx, qy = space_xy(act.place_space)
+            space_xy(act.pick_space, geo))
+        qx, qy = space_xy(act.place_space, geo)
         above_pick = Waypoint(xyz_m=(px, py, act.carry_height_m), stop=False, kind="above")
         above_place = Waypoint(xyz_m=(qx, qy, act.carry_height_m), stop=False, kind="above")
         empty = Leg(carrying=None, action_index=k, exclude_space=None, obstacle_set=before,
@@ -168,8 +170,7 @@ def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[
                     dwell_s=release_pre + post, magnet_on=False, switch_after_s=release_pre),
            held, config.carrying, straight=True)
         occupancy.pop(act.pick_space, None)
-        occupancy[act.place_space] = Standing(space=act.place_space, x_m=qx, y_m=qy,
-                                              piece=act.piece)
+        occupancy[act.place_space] = standing_piece(act.place_space, qx, qy, act.piece, geo)
         sets.append(tuple(occupancy.values()))
         go(above_place, Leg(carrying=None, action_index=k, exclude_space=act.place_space,
                             obstacle_set=len(sets) - 1), config.free, straight=True)
@@ -306,7 +307,7 @@ def straight_move(arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits,
     """A straight rest-to-rest move of the tip (a robot's own point move, UDP `a`), re-timed
     slower (config.velocity_retry_factor, config.velocity_retries times) while a joint would
     be too fast; Refused `unreachable` (a sample out of reach) or `joint_velocity`."""
-    spec = geometry.ARMS[arm]
+    spec = config.geometry.arms[arm]
     points = [Waypoint(xyz_m=start, stop=True, kind="rest"), Waypoint(xyz_m=end, stop=True)]
     leg = Leg(carrying=None, action_index=-1, exclude_space=None, obstacle_set=0)
     ratio = 1.0
@@ -329,8 +330,8 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
     Joint speeds above the ArmSpec limits re-time the offending segments with lower limits
     (config.velocity_retry_factor, at most config.velocity_retries times) before refusing.
     """
-    spec = geometry.ARMS[arm]
-    other = geometry.ARMS["b" if arm == "w" else "w"]
+    spec = config.geometry.arms[arm]
+    other = config.geometry.arms["b" if arm == "w" else "w"]
     path = build_path(actions, arm, standing, config)
     factors = [1.0] * len(path.legs)
     for attempt in range(config.velocity_retries + 1):
@@ -379,7 +380,8 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
     started = clock()
     if not request.move_uci:
         board, by, fixes = reposition_actions(request, config)
-        plan = build_plan(fixes, by, standing_pieces(board, by, request.discard_slot), config)
+        plan = build_plan(fixes, by, standing_pieces(board, by, request.discard_slot,
+                                                     config.geometry), config)
         return plan, (clock() - started) * 1000.0
     if request.repositions:
         raise Refused("bad_request", "repositions go in a request of their own (with an "
@@ -388,8 +390,8 @@ def plan_move(request: PlanRequest, config: PlannerConfig, *,
     arm: ArmId = geometry.arm_of(facts.color)
     actions = plan_actions(board, facts, discard_slot=request.discard_slot,
                            reserve_piece=request.reserve_piece, config=config)
-    standing = standing_pieces(board, arm, request.discard_slot)
-    plan = build_plan(actions, arm, standing, config)
+    others = standing_pieces(board, arm, request.discard_slot, config.geometry)
+    plan = build_plan(actions, arm, others, config)
     return plan, (clock() - started) * 1000.0
 
 
@@ -404,7 +406,7 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
     if not request.repositions:
         raise Refused("bad_request", "no move_uci and no repositions: nothing to plan")
     arm: ArmId = request.arm or geometry.arm_of(color_name(board.turn))
-    half = geometry.HALF_BOARD_M
+    half = config.geometry.half_board_m
     actions: list[PickPlaceAction] = []
     for r in request.repositions:
         if not geometry.is_square(r.square):
@@ -420,7 +422,7 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
         color = color_name(piece.color)
         actions.append(PickPlaceAction(
             piece=kind, color=color, pick_space=r.square, place_space=r.square,
-            grip_height_m=geometry.PIECES[kind].height_m,
+            grip_height_m=config.geometry.pieces[kind].height_m,
             carry_height_m=carry_height_m(board, kind, config), pick_xy_m=(r.x_m, r.y_m)))
     return board, arm, actions
 

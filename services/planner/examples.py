@@ -16,7 +16,6 @@ from schemas.messages import (
     PieceType,
     PlanRequest,
 )
-from services.common import geometry as g
 from services.planner.actions import carry_height_m
 from services.planner.config import PlannerConfig
 from services.planner.core import Plan, build_plan, plan_move, straight_move
@@ -72,7 +71,8 @@ def pick_place(arm: ArmId, src: str, dst: str, kind: PieceType = "pawn", *,
     color: Color = "white" if arm == "w" else "black"
     carry = carry_z_m if carry_z_m is not None else carry_height_m(chess.Board(), kind, config)
     action = PickPlaceAction(piece=kind, color=color, pick_space=src, place_space=dst,
-                             grip_height_m=g.PIECES[kind].height_m, carry_height_m=carry)
+                             grip_height_m=config.geometry.pieces[kind].height_m,
+                             carry_height_m=carry)
     return build_plan([action], arm, [], config).trajectory
 
 

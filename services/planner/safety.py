@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common import geometry
 from services.common.geometry import ArmSpec
 from services.common.kinematics import elbow_xy, inverse
 from services.common.refusal import Refused
@@ -138,7 +137,7 @@ def clearance_m(samples: Samples, segments: Sequence[Segment],
         dist = np.hypot(xyz[:, :1] - ox, xyz[:, 1:2] - oy)
         bodies: list[tuple[str, float, float]] = [("magnet", 0.0, config.magnet_radius_m)]
         if seg.leg.carrying is not None:
-            spec = geometry.PIECES[seg.leg.carrying]
+            spec = config.geometry.pieces[seg.leg.carrying]
             bodies.append((f"carried {seg.leg.carrying}", spec.height_m,
                            spec.base_diameter_m / 2))
         for body, hang_m, radius_m in bodies:

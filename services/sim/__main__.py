@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import os
 import sys
 
 from services.common import bus, recording
-from services.sim.model import DEFAULT_LIGHTING_JITTER, DEFAULT_NOISE_STD, CameraConfig
+from services.common.cell import Cell, add_cell_argument, cell_from_args
+from services.sim.model import CameraConfig
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
@@ -21,21 +23,25 @@ def _triple(text: str) -> tuple[float, float, float]:
     return (parts[0], parts[1], parts[2])
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """The CLI."""
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]:
+    """The CLI and the cell it names."""
     p = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__)
     bus.add_bus_arguments(p)
+    add_cell_argument(p)
     p.add_argument("--realtime", type=float, default=0.0,
                    help="sim speed: 0 = as fast as possible (default), 1 = wall clock")
     p.add_argument("--seed", type=int, default=0, help="seeds camera noise and lighting")
-    p.add_argument("--camera-width", type=int, default=CameraConfig.width_px)
-    p.add_argument("--camera-height", type=int, default=CameraConfig.height_px)
-    p.add_argument("--rgb", action="store_true", help="rgb8 images instead of mono8")
-    p.add_argument("--noise-std", type=float, default=DEFAULT_NOISE_STD,
-                   help="Gaussian sensor noise, gray levels (default %(default)s; 0 = off)")
-    p.add_argument("--lighting-jitter", type=float, default=DEFAULT_LIGHTING_JITTER,
-                   help="per-frame relative light change (0.1 = +-10%%; default %(default)s; "
-                        "0 = off)")
+    p.add_argument("--camera-width", type=int, default=None,
+                   help="image columns (default: the cell's camera.width_px)")
+    p.add_argument("--camera-height", type=int, default=None,
+                   help="image rows (default: the cell's camera.height_px)")
+    p.add_argument("--rgb", action="store_true", help="rgb8 images whatever the cell says")
+    p.add_argument("--noise-std", type=float, default=None,
+                   help="Gaussian sensor noise, gray levels (default: the cell's "
+                        "camera.noise_std; 0 = off)")
+    p.add_argument("--lighting-jitter", type=float, default=None,
+                   help="per-frame relative light change (0.1 = +-10%%; default: the cell's "
+                        "camera.light_jitter; 0 = off)")
     p.add_argument("--camera-offset-mm", type=_triple, default=(0.0, 0.0, 0.0),
                    help="camera position error x,y,z in mm")
     p.add_argument("--camera-offset-deg", type=_triple, default=(0.0, 0.0, 0.0),
@@ -47,27 +53,40 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--realtime must be >= 0")
     for flag, value in (("--noise-std", args.noise_std),
                         ("--lighting-jitter", args.lighting_jitter)):
-        if value < 0 or not math.isfinite(value):
+        if value is not None and (value < 0 or not math.isfinite(value)):
             p.error(f"{flag} must be a finite number >= 0, got {value}")
-    return args
+    return args, cell_from_args(p, args)
+
+
+def camera_from_args(args: argparse.Namespace, cell: Cell) -> CameraConfig:
+    """The cell's camera with the flags that override it."""
+    cam = CameraConfig.from_cell(cell.camera)
+    return dataclasses.replace(
+        cam,
+        width_px=cam.width_px if args.camera_width is None else args.camera_width,
+        height_px=cam.height_px if args.camera_height is None else args.camera_height,
+        rgb=cam.rgb or args.rgb,
+        noise_std=cam.noise_std if args.noise_std is None else args.noise_std,
+        lighting_jitter=(cam.lighting_jitter if args.lighting_jitter is None
+                         else args.lighting_jitter),
+        offset_xyz_m=_scaled(args.camera_offset_mm, 1e-3),
+        offset_rpy_rad=_scaled(args.camera_offset_deg, math.pi / 180))
+
+
+def _scaled(v: tuple[float, float, float], k: float) -> tuple[float, float, float]:
+    return (v[0] * k, v[1] * k, v[2] * k)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the sim service until SIGINT/SIGTERM."""
-    args = parse_args(argv)
+    args, cell = parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s sim %(levelname)s %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.common.refusal import Refused
     from services.sim import adapter as sim_adapter
     from services.sim.world import SimConfig, World
 
-    cam = CameraConfig(
-        width_px=args.camera_width, height_px=args.camera_height, rgb=args.rgb,
-        noise_std=args.noise_std, lighting_jitter=args.lighting_jitter,
-        offset_xyz_m=tuple(v / 1000 for v in args.camera_offset_mm),  # type: ignore[arg-type]
-        offset_rpy_rad=tuple(math.radians(v) for v in args.camera_offset_deg),  # type: ignore[arg-type]
-    )
-    world = World(SimConfig(camera=cam, seed=args.seed))
+    world = World(SimConfig(cell=cell, camera=camera_from_args(args, cell), seed=args.seed))
     try:
         world.reset(args.start_fen)
     except Refused as exc:
@@ -77,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     with bus.Service("sim", bus.options_from_args(args)) as service:
         adapter = sim_adapter.serve(world, service, realtime=args.realtime,
                                     rerun_enabled=rerun_on)
-        logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
+        logging.getLogger("chessbot.sim").info("sim ready on cell %s (cell file %s)",
+                                               service.cell, cell.path or "paper, built in")
         service.run(tick=adapter.tick, tick_period_s=0.1)
     world.close()
     if rerun_on:

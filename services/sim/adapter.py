@@ -51,6 +51,10 @@ from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
 
+
+def _rgb8(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
+    return (int(rgb[0] * 255), int(rgb[1] * 255), int(rgb[2] * 255))
+
 ARM_STATE_RATE_HZ = 20.0
 """Arm state publications per second of sim time while moving."""
 STEPS_PER_CHUNK = 5
@@ -75,7 +79,7 @@ def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
     publishes the arm states while idle."""
     sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
                    sleep=sleep, clock=clock)
-    adapter = RobotAdapter(sim, service)
+    adapter = RobotAdapter(sim, service, geo=world.geo)
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
     return adapter
@@ -186,7 +190,7 @@ class SimRobot:
         return f"magnet {arm} {state}" + (f": {piece}" if piece else "")
 
     def arm_states(self) -> list[ArmState]:
-        return [self.world.arm_state(arm) for arm in g.ARMS]
+        return [self.world.arm_state(arm) for arm in g.ARM_IDS]
 
     # --- the sim's own routes --------------------------------------------------------------------
 
@@ -276,22 +280,23 @@ class SimRobot:
 
     def _log_static(self) -> None:
         rr.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        half = g.HALF_BOARD_M
+        cell, geo = self.world.cell, self.world.geo
+        half = geo.half_board_m
         centers, sizes, colors = [], [], []
         for fi, f in enumerate(g.FILES):
             for ri, r in enumerate(g.RANKS):
-                x, y = g.square_center(f + r)
-                v = sim_model.DARK_SQUARE_GRAY if (fi + ri) % 2 == 0 else (
-                    sim_model.LIGHT_SQUARE_GRAY)
+                x, y = geo.square_center(f + r)
+                rgb = cell.board.dark_rgb if (fi + ri) % 2 == 0 else cell.board.light_rgb
                 centers.append((x, y, -0.0005))
-                sizes.append((g.SQUARE_M / 2, g.SQUARE_M / 2, 0.0005))
-                colors.append((int(v * 255),) * 3)
+                sizes.append((geo.square_m / 2, geo.square_m / 2, 0.0005))
+                colors.append(_rgb8(rgb))
         rr.log("scene/board", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
                                          fill_mode="solid"), static=True)
         rr.log("scene/board/frame", rr.LineStrips3D(
             [[(-half, -half, 0), (half, -half, 0), (half, half, 0), (-half, half, 0),
               (-half, -half, 0)]]), static=True)
-        for arm in g.ARMS:
+        self._log_camera()
+        for arm in g.ARM_IDS:
             for kind in ("executed", "planned"):
                 width = 1.0 if kind == "planned" else 2.5
                 rr.log(f"motion/{arm}/joints/{kind}", rr.SeriesLines(
@@ -301,13 +306,28 @@ class SimRobot:
                     names=f"{arm} tip {kind}", widths=width), static=True)
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
-            spec = g.PIECES[kind]
-            v = int(sim_model.piece_gray(color) * 255)
+            spec = geo.pieces[kind]
+            rgb = cell.pieces.white_rgb if color == "white" else cell.pieces.black_rgb
             rr.log(f"scene/pieces/{name}", rr.Boxes3D(
                 centers=[(0.0, 0.0, spec.height_m / 2)],
                 half_sizes=[(spec.base_diameter_m / 2, spec.base_diameter_m / 2,
                              spec.height_m / 2)],
-                colors=[(v, v, v)], fill_mode="solid"), static=True)
+                colors=[_rgb8(rgb)], fill_mode="solid"), static=True)
+
+    def _log_camera(self) -> None:
+        """The camera's frustum where the sim renders from (`scene/camera`: its pose, and a
+        pinhole of its image size and field of view; MuJoCo's camera frame, like OpenGL's,
+        has x right, y up and looks along -z)."""
+        cam = self.world.camera
+        pos, quat = sim_model.camera_pose(cam)
+        w, x, y, z = quat
+        rr.log("scene/camera", rr.Transform3D(translation=pos,
+                                              quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+               static=True)
+        rr.log("scene/camera", rr.Pinhole(focal_length=cam.focal_px,
+                                          width=cam.width_px, height=cam.height_px,
+                                          camera_xyz=rr.ViewCoordinates.RUB,
+                                          image_plane_distance=0.15), static=True)
 
     def _log_pieces(self) -> None:
         """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
@@ -327,7 +347,7 @@ class SimRobot:
         joints (shoulder, elbow rad; quill m) and the tip speed since the last sample."""
         t = self.world.time_s
         self._arms_logged_s = t
-        for arm, spec in g.ARMS.items():
+        for arm, spec in self.world.geo.arms.items():
             s, e, u, x, y, z = self.world.arm_pose(arm)
             on = self.world.magnet_on(arm)
             pose = (s, e, u, float(on))

@@ -1,4 +1,4 @@
-"""MJCF of the whole cell, generated from services/common/geometry.py (pure: no MuJoCo import).
+"""MJCF of the whole cell, generated from its Cell (services/common/cell.py; pure: no MuJoCo).
 
 Everything a camera sees is defined here, with named constants, so that the vision code and the
 renders agree on one appearance. Gray levels are albedos under a flat headlight: a surface facing
@@ -20,9 +20,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from services.common import cell as cellfile
 from services.common import geometry as g
 
 # --- appearance (gray albedo 0..1; RGB = gray unless a name says otherwise) --------------------
+# The board's and pieces' colours come from the cell file; the values named here are the paper
+# cell's (its defaults, which vision's look copies) and the parts no cell file describes.
 
 LIGHT_SQUARE_GRAY = 0.65
 """Light squares (a8, h1, ...)."""
@@ -49,19 +52,14 @@ ARM_RGB = (0.85, 0.45, 0.15)
 MAGNET_RGB = (0.6, 0.1, 0.1)
 """Electromagnet disc under the quill."""
 
-DEFAULT_NOISE_STD = 2.0
-"""The sim service's sensor noise by default, gray levels (a cheap 8-bit camera; `--noise-std 0`
-turns it off). CameraConfig itself stays noise-free for unit tests that compare pixels."""
-DEFAULT_LIGHTING_JITTER = 0.08
-"""The sim service's frame-to-frame light change by default (+-8 %; `--lighting-jitter 0` off)."""
-
 RENDER_SLICES = 24
 """Cylinder/disc polygon sides; with 2 stacks a frame costs ~4 ms instead of ~12 ms here."""
 
 HEADLIGHT_AMBIENT = 0.45
-"""Headlight ambient term: with diffuse 0.55 a face toward the camera shows its albedo."""
+"""The paper cell's headlight ambient term (its ambient.level): with diffuse 0.55 a face
+toward the camera shows its albedo."""
 HEADLIGHT_DIFFUSE = 0.55
-"""Headlight diffuse term."""
+"""The paper cell's headlight diffuse term (1 - ambient.level with no [[light]])."""
 
 # Piece footprints (top view), as fractions of geometry.PIECES[type].base_diameter_m:
 PAWN_DIAMETER_FRAC = 1.0
@@ -106,7 +104,9 @@ WELD_SOLREF = (0.005, 1.0)
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Overhead camera: pinhole looking straight down, rank 8 at the top, file a on the left."""
+    """The sim's camera: the cell's pinhole (pose, field of view, image) plus a mounting error
+    and sensor effects. The default is the paper's: straight above, rank 8 at the top, file a
+    on the left, noise-free (unit tests compare pixels)."""
 
     width_px: int = 250
     """Image columns."""
@@ -114,10 +114,14 @@ class CameraConfig:
     """Image rows."""
     rgb: bool = False
     """False: mono8 gray (the paper); True: rgb8."""
-    height_m: float = 1.2
-    """Optical centre above the board surface."""
-    view_half_height_m: float = 0.26
-    """Half the vertical extent seen at the board surface (board plate half-width is 0.238)."""
+    position_m: tuple[float, float, float] = (0.0, 0.0, 1.2)
+    """Optical centre in the board frame."""
+    look_at_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """A point on the optical axis."""
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """A direction shown as up in the image."""
+    fovy_deg: float = cellfile.PAPER_FOVY_DEG
+    """Vertical field of view."""
     offset_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Pose error of the mounted camera: translation (for vision robustness tests)."""
     offset_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -127,35 +131,62 @@ class CameraConfig:
     lighting_jitter: float = 0.0
     """Per-frame relative change of the light (0.1: +-10 %), seeded."""
 
+    @classmethod
+    def from_cell(cls, cam: cellfile.CameraSpec) -> CameraConfig:
+        """The camera a cell file describes, with its noise and light jitter."""
+        return cls(width_px=cam.width_px, height_px=cam.height_px, rgb=cam.color == "rgb",
+                   position_m=cam.position_m, look_at_m=cam.look_at_m, up=cam.up,
+                   fovy_deg=cam.fovy_deg, noise_std=cam.noise_std,
+                   lighting_jitter=cam.light_jitter)
+
     @property
-    def fovy_deg(self) -> float:
-        """Vertical field of view."""
-        return math.degrees(2.0 * math.atan(self.view_half_height_m / self.height_m))
+    def spec(self) -> cellfile.CameraSpec:
+        """The nominal pinhole (no mounting error)."""
+        return cellfile.CameraSpec(position_m=self.position_m, look_at_m=self.look_at_m,
+                                   up=self.up, fovy_deg=self.fovy_deg, width_px=self.width_px,
+                                   height_px=self.height_px,
+                                   color="rgb" if self.rgb else "gray")
+
+    @property
+    def height_m(self) -> float:
+        """Optical centre above the board surface."""
+        return self.position_m[2]
 
     @property
     def focal_px(self) -> float:
         """Focal length in pixels (square pixels)."""
-        return (self.height_px / 2.0) / math.tan(math.radians(self.fovy_deg) / 2.0)
+        return self.spec.focal_px
 
 
 def board_to_pixel(cam: CameraConfig, x_m: float, y_m: float,
                    z_m: float = 0.0) -> tuple[float, float]:
     """Nominal camera (no offset): board point -> (col, row), continuous; pixel (i, j) covers
     [i, i+1) x [j, j+1), so its centre is (i + 0.5, j + 0.5)."""
-    s = cam.focal_px / (cam.height_m - z_m)
-    return (cam.width_px / 2.0 + x_m * s, cam.height_px / 2.0 - y_m * s)
+    col, row, _ = cam.spec.project((x_m, y_m, z_m))
+    return (col, row)
 
 
 def camera_pose(cam: CameraConfig) -> tuple[tuple[float, float, float],
                                              tuple[float, float, float, float]]:
     """Camera position and quaternion (w, x, y, z) in the world, offset included.
 
-    At zero offset the camera frame equals the world frame shifted up: it looks along -z, image
-    right is +x (toward the h-file), image up is +y (toward rank 8).
+    The nominal orientation looks from position_m at look_at_m with `up` up (MuJoCo: the
+    camera looks along its -z, image right is its +x); the offset's roll, pitch and yaw turn
+    it about its own axes, and its translation moves it in the board frame.
     """
+    px, py, pz = cam.position_m
     ox, oy, oz = cam.offset_xyz_m
+    base = cellfile.camera_quat(cam.spec.axes())
     roll, pitch, yaw = cam.offset_rpy_rad
-    return (ox, oy, cam.height_m + oz), _quat_rpy(roll, pitch, yaw)
+    return (px + ox, py + oy, pz + oz), _quat_mul(base, _quat_rpy(roll, pitch, yaw))
+
+
+def _quat_mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+              ) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def _quat_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -175,9 +206,9 @@ def _f(*values: float) -> str:
     return " ".join(f"{v:.12g}" for v in values)
 
 
-def piece_visual_geoms(kind: str, color: str) -> list[str]:
-    """MJCF <geom> elements (visual only) for one piece, in its body frame (base centre)."""
-    spec = g.PIECES[kind]
+def piece_visual_geoms(kind: str, color: str, spec: g.PieceSpec) -> list[str]:
+    """MJCF <geom> elements (visual only) for one piece of this size, in its body frame (base
+    centre)."""
     d, h = spec.base_diameter_m, spec.height_m
     mat = f'material="piece_{color}"'
     marker = f'material="marker_{color}"'
@@ -207,9 +238,8 @@ def piece_visual_geoms(kind: str, color: str) -> list[str]:
     raise ValueError(f"unknown piece type {kind!r}")
 
 
-def bishop_mesh() -> str:
+def bishop_mesh(spec: g.PieceSpec) -> str:
     """MJCF <mesh> of the bishop's triangular prism (convex hull of its six corners)."""
-    spec = g.PIECES["bishop"]
     r = spec.base_diameter_m * BISHOP_TRIANGLE_FRAC / 2
     verts: list[float] = []
     for z in (0.0, spec.height_m):
@@ -219,18 +249,11 @@ def bishop_mesh() -> str:
     return f'<mesh name="bishop" vertex="{_f(*verts)}"/>'
 
 
-def initial_piece_xy(name: str) -> tuple[float, float]:
-    """Where a piece stands in the compiled model: start square, or its reserve slot."""
-    if name in g.START_PIECES:
-        return g.square_center(g.START_PIECES[name][2])
-    return g.reserve_slot_xy(name)
-
-
-def _piece_body(name: str) -> str:
+def _piece_body(name: str, geo: g.Geometry) -> str:
     color, kind = g.piece_color_type(name)
-    spec = g.PIECES[kind]
-    x, y = initial_piece_xy(name)
-    geoms = "\n      ".join(piece_visual_geoms(kind, color))
+    spec = geo.pieces[kind]
+    x, y = geo.initial_piece_xy(name)
+    geoms = "\n      ".join(piece_visual_geoms(kind, color, spec))
     return (f'<body name="piece_{name}" pos="{_f(x, y, 0.0)}">\n'
             f'      <freejoint name="{name}"/>\n'
             f'      <geom class="piece_collision" type="cylinder" '
@@ -302,56 +325,80 @@ def _arm_actuators(spec: g.ArmSpec) -> str:
               ctrlrange="{_f(-2 * qv, 2 * qv)}"/>"""
 
 
-def _static_scenery() -> str:
+def _static_scenery(geo: g.Geometry) -> str:
     parts: list[str] = []
-    half_board = g.HALF_PLATE_M
+    half_board = geo.half_plate_m
     parts.append('<geom name="table" class="visual" material="table" type="box" '
                  'size="1.0 1.0 0.01" pos="0 0 -0.013"/>')
     parts.append(f'<geom name="board_frame" class="visual" material="border" type="box" '
                  f'size="{_f(half_board, half_board, 0.01)}" pos="0 0 -0.011"/>')
-    hs = g.SQUARE_M / 2
+    hs = geo.square_m / 2
     for fi, f in enumerate(g.FILES):
         for ri, r in enumerate(g.RANKS):
-            x, y = g.square_center(f + r)
+            x, y = geo.square_center(f + r)
             mat = "dark" if (fi + ri) % 2 == 0 else "light"
             parts.append(f'<geom name="sq_{f}{r}" class="visual" material="{mat}" type="box" '
                          f'size="{_f(hs, hs, 0.0005)}" pos="{_f(x, y, -0.0005)}"/>')
-    for arm in g.ARMS:
-        xy = [g.tray_slot_xy(arm, s) for s in range(g.TRAY_SLOTS)]
-        parts.append(_plate(f"tray_{arm}", xy))
+    for arm in g.ARM_IDS:
+        xy = [geo.tray_slot_xy(arm, s) for s in range(geo.trays.slots)]
+        parts.append(_plate(f"tray_{arm}", xy, geo.trays.pitch_m))
         for s, (x, y) in enumerate(xy):
             parts.append(f'<geom name="tray_{arm}_slot{s:02d}" class="visual" material="slot" '
                          f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>')
     for color in g.COLORS:
         names = [n for n, (c, _) in g.RESERVE_PIECES.items() if c == color]
-        xy = [g.reserve_slot_xy(n) for n in names]
-        parts.append(_plate(f"reserve_{color}", xy))
+        xy = [geo.reserve_slot_xy(n) for n in names]
+        parts.append(_plate(f"reserve_{color}", xy, geo.trays.pitch_m))
         for n, (x, y) in zip(names, xy, strict=True):
             parts.append(f'<geom name="reserve_slot_{n}" class="visual" material="slot" '
                          f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>')
     return "\n    ".join(parts)
 
 
-def _plate(name: str, xy: list[tuple[float, float]]) -> str:
+def _plate(name: str, xy: list[tuple[float, float]], pitch_m: float) -> str:
     xs, ys = [p[0] for p in xy], [p[1] for p in xy]
-    m = g.SLOT_PITCH_M / 2
+    m = pitch_m / 2
     cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
     hx, hy = (max(xs) - min(xs)) / 2 + m, (max(ys) - min(ys)) / 2 + m
     return (f'<geom name="{name}" class="visual" material="tray" type="box" '
             f'size="{_f(hx, hy, 0.001)}" pos="{_f(cx, cy, -0.003)}"/>')
 
 
-def build_mjcf(cam: CameraConfig | None = None) -> str:
-    """The MJCF text of the cell: board, 52 pieces, trays, reserve, both arms, camera."""
-    cam = cam or CameraConfig()
+def _lights(cell: cellfile.Cell) -> tuple[str, float, float, int]:
+    """The cell's point lights as MJCF, the headlight's ambient and diffuse, the shadow map
+    size: no [[light]] keeps the paper's headlight (diffuse 1 - ambient), lights turn its
+    diffuse off."""
+    if not cell.lights:
+        return "", cell.ambient, 1.0 - cell.ambient, 0
+    lights = "\n    ".join(
+        f'<light name="light{i}" pos="{_f(*lt.position_m)}" '
+        f'dir="{_f(*(-v for v in lt.position_m))}" '
+        f'diffuse="{_f(*(3 * [lt.diffuse]))}" specular="0 0 0" '
+        f'castshadow="{"true" if lt.shadows else "false"}"/>'
+        for i, lt in enumerate(cell.lights))
+    shadows = SHADOW_MAP_PX if any(lt.shadows for lt in cell.lights) else 0
+    return lights, cell.ambient, 0.0, shadows
+
+
+SHADOW_MAP_PX = 1024
+"""Shadow map size when a light casts shadows."""
+
+
+def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = None) -> str:
+    """The MJCF text of a cell (default: the paper's): board, 52 pieces, trays, reserve, both
+    arms, lights, and the camera `cam` (default: the cell's own, noise-free)."""
+    cell = cell or cellfile.PAPER_CELL
+    cam = cam or CameraConfig.from_cell(cell.camera)
+    geo = cell.geometry
     pos, quat = camera_pose(cam)
-    pieces = "\n    ".join(_piece_body(n) for n in g.ALL_PIECES)
-    arms = "".join(_arm_bodies(s) for s in g.ARMS.values())
-    actuators = "".join(_arm_actuators(s) for s in g.ARMS.values())
+    pieces = "\n    ".join(_piece_body(n, geo) for n in g.ALL_PIECES)
+    arms = "".join(_arm_bodies(geo.arms[a]) for a in g.ARM_IDS)
+    actuators = "".join(_arm_actuators(geo.arms[a]) for a in g.ARM_IDS)
     welds = "\n    ".join(
         f'<weld name="weld_{a}_{n}" body1="arm_{a}_quill" body2="piece_{n}" active="false" '
         f'solref="{_f(*WELD_SOLREF)}"/>'
-        for a in g.ARMS for n in g.ALL_PIECES)
+        for a in g.ARM_IDS for n in g.ALL_PIECES)
+    lights, ambient, diffuse, shadow_px = _lights(cell)
 
     def mat(name: str, rgb: tuple[float, float, float]) -> str:
         return (f'<material name="{name}" rgba="{_f(*rgb, 1.0)}" specular="0" shininess="0" '
@@ -361,9 +408,9 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
         return mat(name, (v, v, v))
 
     materials = "\n    ".join([
-        gmat("light", LIGHT_SQUARE_GRAY), gmat("dark", DARK_SQUARE_GRAY),
-        gmat("border", BORDER_GRAY), gmat("table", TABLE_GRAY),
-        gmat("piece_white", WHITE_PIECE_GRAY), gmat("piece_black", BLACK_PIECE_GRAY),
+        mat("light", cell.board.light_rgb), mat("dark", cell.board.dark_rgb),
+        mat("border", cell.board.border_rgb), gmat("table", TABLE_GRAY),
+        mat("piece_white", cell.pieces.white_rgb), mat("piece_black", cell.pieces.black_rgb),
         gmat("marker_white", WHITE_MARKER_GRAY), gmat("marker_black", BLACK_MARKER_GRAY),
         gmat("tray", TRAY_GRAY), gmat("slot", SLOT_MARK_GRAY),
         mat("arm", ARM_RGB), mat("magnet", MAGNET_RGB)])
@@ -373,10 +420,10 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
   <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"
             fovy="{cam.fovy_deg:.12g}"/>
-    <quality shadowsize="0" offsamples="0" numslices="{RENDER_SLICES}" numstacks="2"
+    <quality shadowsize="{shadow_px}" offsamples="0" numslices="{RENDER_SLICES}" numstacks="2"
              numquads="1"/>
-    <headlight ambient="{_f(*(3 * [HEADLIGHT_AMBIENT]))}"
-               diffuse="{_f(*(3 * [HEADLIGHT_DIFFUSE]))}" specular="0 0 0"/>
+    <headlight ambient="{_f(*(3 * [ambient]))}"
+               diffuse="{_f(*(3 * [diffuse]))}" specular="0 0 0"/>
     <map znear="0.05" zfar="20"/>
   </visual>
   <default>
@@ -390,12 +437,13 @@ def build_mjcf(cam: CameraConfig | None = None) -> str:
   </default>
   <asset>
     {materials}
-    {bishop_mesh()}
+    {bishop_mesh(geo.pieces["bishop"])}
   </asset>
   <worldbody>
     <geom name="surface" type="plane" size="1 1 0.1" group="3" rgba="0 0 0 0"
           friction="0.6 0.01 0.001" condim="4"/>
-    {_static_scenery()}
+    {_static_scenery(geo)}
+    {lights}
     <camera name="overhead" pos="{_f(*pos)}" quat="{_f(*quat)}" fovy="{cam.fovy_deg:.12g}"/>
     {pieces}
     {arms}

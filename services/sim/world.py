@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before MuJoCo picks a GL backend
 
@@ -19,6 +19,7 @@ import numpy as np
 
 from schemas.codec import field_array
 from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone, TrajectoryPoint
+from services.common import cell as cellfile
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common import pieces
@@ -32,10 +33,9 @@ SETTLE_S = 0.02
 trajectory counts as done: the tip is then within 0.07 mm of it after a planned move (0.1 s
 bought 0.007 mm for 0.08 s a move; a start may be 0.03 rad off, and pieces were put down
 long before, so placement does not depend on it)."""
-MAGNET_CAPTURE_RADIUS_M = 0.008
-"""The magnet grips a piece whose axis passes within this of the tip ..."""
 MAGNET_CAPTURE_GAP_M = 0.004
-"""... and whose top is within this of the tip, above or below (touching)."""
+"""The magnet grips a piece whose axis passes within the cell's magnet.grip_radius_m of the
+tip and whose top is within this of the tip, above or below (touching)."""
 START_TOLERANCE_RAD = 0.03
 """A trajectory's first point may differ this much from the arm's joints (and 5 mm quill)."""
 START_TOLERANCE_M = 0.005
@@ -60,8 +60,10 @@ STALL_TIMEOUT_S = 0.3
 class SimConfig:
     """Everything that shapes one sim instance."""
 
-    camera: sim_model.CameraConfig = field(default_factory=sim_model.CameraConfig)
-    """Camera resolution, pose offset, noise."""
+    cell: cellfile.Cell = cellfile.PAPER_CELL
+    """What is where and how it looks (the cell file)."""
+    camera: sim_model.CameraConfig | None = None
+    """Camera resolution, pose, pose offset, noise; None: the cell's camera, noise-free."""
     seed: int = 0
     """Seeds sensor noise and lighting changes."""
     settle_s: float = SETTLE_S
@@ -99,8 +101,8 @@ def arm_joint_names(arm: str) -> tuple[str, str, str]:
     return (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")
 
 
-def _check_arm(arm: str) -> g.ArmSpec:
-    spec = g.ARMS.get(arm)
+def _check_arm(geo: g.Geometry, arm: str) -> g.ArmSpec:
+    spec = geo.arms.get(arm)
     if spec is None:
         raise Refused("unknown_arm", f"unknown arm {arm!r}: want w or b")
     return spec
@@ -180,8 +182,13 @@ class World:
 
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
-        self.camera = self.config.camera
-        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera))
+        self.cell = self.config.cell
+        self.geo = self.cell.geometry
+        self.camera = self.config.camera or replace(
+            sim_model.CameraConfig.from_cell(self.cell.camera), noise_std=0.0,
+            lighting_jitter=0.0)
+        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera,
+                                                                         self.cell))
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
         m = self.model
@@ -199,7 +206,7 @@ class World:
         self._arm_vel_act: dict[str, list[int]] = {}
         self._tip_site: dict[str, int] = {}
         self._quill_body: dict[str, int] = {}
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in arm_joint_names(a)]
             self._arm_qadr[a] = [int(m.jnt_qposadr[j]) for j in js]
             self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
@@ -214,12 +221,12 @@ class World:
                                                     f"arm_{a}_quill")
         self._weld: dict[tuple[str, str], int] = {
             (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
-            for a in g.ARMS for n in g.ALL_PIECES}
-        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARMS, False)
-        self._holding: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
-        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARMS, None)
-        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARMS, None)
-        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
+            for a in g.ARM_IDS for n in g.ALL_PIECES}
+        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
+        self._holding: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
         self._drop_after_s: dict[str | None, float] = {}
         """Armed drop faults: arm (None: any) -> seconds after the next grip."""
         self._place_at: dict[str, tuple[float, float]] = {}
@@ -229,9 +236,10 @@ class World:
         """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self._base_lights = m.light_diffuse.copy()
         self._ctrl_slice: dict[str, slice] = {}
         self._qpos_slice: dict[str, slice] = {}
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
             qadr = self._arm_qadr[a]
             if acts != list(range(acts[0], acts[0] + 6)) or qadr != list(
@@ -258,33 +266,33 @@ class World:
 
     def joints(self, arm: str) -> kin.Joints:
         """An arm's measured joint positions."""
-        q = self.data.qpos[self._arm_qadr[_check_arm(arm).arm]]
+        q = self.data.qpos[self._arm_qadr[_check_arm(self.geo, arm).arm]]
         return kin.Joints(float(q[0]), float(q[1]), float(q[2]))
 
     def arm_pose(self, arm: str) -> tuple[float, float, float, float, float, float]:
         """An arm's measured shoulder, elbow (rad), quill (m) and tip x, y, z (m) in one read:
         the motion loop asks for it dozens of times a second of sim time."""
-        a = _check_arm(arm).arm
+        a = _check_arm(self.geo, arm).arm
         s, e, u = self.data.qpos[self._qpos_slice[a]].tolist()
         x, y, z = self.data.site_xpos[self._tip_site[a]].tolist()
         return (s, e, u, x, y, z)
 
     def tip_xyz(self, arm: str) -> tuple[float, float, float]:
         """MuJoCo's magnet-tip site position (board frame)."""
-        p = self.data.site_xpos[self._tip_site[_check_arm(arm).arm]]
+        p = self.data.site_xpos[self._tip_site[_check_arm(self.geo, arm).arm]]
         return (float(p[0]), float(p[1]), float(p[2]))
 
     def holding(self, arm: str) -> str | None:
         """The piece welded to an arm's magnet."""
-        return self._holding[_check_arm(arm).arm]
+        return self._holding[_check_arm(self.geo, arm).arm]
 
     def magnet_on(self, arm: str) -> bool:
         """An arm's magnet state."""
-        return self._magnet_on[_check_arm(arm).arm]
+        return self._magnet_on[_check_arm(self.geo, arm).arm]
 
     def busy(self, arm: str) -> bool:
         """True while an arm runs a motion."""
-        return self._exec[_check_arm(arm).arm] is not None
+        return self._exec[_check_arm(self.geo, arm).arm] is not None
 
     def arm_state(self, arm: str) -> ArmState:
         """An arm's state message."""
@@ -301,7 +309,7 @@ class World:
         p = self.data.xpos[b]
         zz = float(self.data.xmat[b][8])
         tilt = math.acos(max(-1.0, min(1.0, zz)))
-        square = g.square_at(float(p[0]), float(p[1]))
+        square = self.geo.square_at(float(p[0]), float(p[1]))
         return PiecePose(piece=name, x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
                          tilt_rad=tilt, square=square)
 
@@ -371,13 +379,14 @@ class World:
 
     def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
         """Index of an arm's first free tray slot; Refused when the tray is full."""
-        _check_arm(arm)
+        _check_arm(self.geo, arm)
         poses = [p for p in self.piece_poses() if p.piece != ignore]
-        for s in range(g.TRAY_SLOTS):
-            sx, sy = g.tray_slot_xy(arm, s)
+        for s in range(self.geo.trays.slots):
+            sx, sy = self.geo.tray_slot_xy(arm, s)
             if not any(math.hypot(p.x_m - sx, p.y_m - sy) < SLOT_RADIUS_M for p in poses):
                 return s
-        raise Refused("tray_full", f"arm {arm}'s tray has no free slot (all {g.TRAY_SLOTS})")
+        raise Refused("tray_full",
+                      f"arm {arm}'s tray has no free slot (all {self.geo.trays.slots})")
 
     def teleport(self, piece: str, space: str) -> str:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
@@ -390,13 +399,13 @@ class World:
         if space == "off":
             arm = pieces.tray_arm_for(name)
             slot = self.free_tray_slot(arm, ignore=name)
-            x, y = g.tray_slot_xy(arm, slot)
+            x, y = self.geo.tray_slot_xy(arm, slot)
             where = tray_space(arm, slot)
         elif space == "reserve":
             if name not in g.RESERVE_PIECES:
                 raise Refused("not_reserve", f"{name} is a start piece; only reserve pieces "
                                "go to `reserve`")
-            x, y = g.reserve_slot_xy(name)
+            x, y = self.geo.reserve_slot_xy(name)
             where = "reserve"
         elif name in self._place_at:
             x, y = self._place_at.pop(name)
@@ -406,7 +415,7 @@ class World:
             other = self.piece_on(space)
             if other is not None and other != name:
                 raise Refused("occupied", f"square {space} is occupied by {other}")
-            x, y = g.square_center(space)
+            x, y = self.geo.square_center(space)
             where = space
         else:
             raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
@@ -421,19 +430,19 @@ class World:
         pieces, in the capturing arm's tray) or their reserve slots. Arms to rest, magnets off.
         Returns square -> piece name."""
         assignment = board_assignment(fen)
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             self._exec[a] = None
             self._release(a)
             self._magnet_on[a] = False
         used = set(assignment.values())
         for sq, n in assignment.items():
-            self._place(n, *g.square_center(sq))
+            self._place(n, *self.geo.square_center(sq))
         for arm, lacking in pieces.start_trays(assignment).items():
             for slot, n in enumerate(lacking):
-                self._place(n, *g.tray_slot_xy(arm, slot))
+                self._place(n, *self.geo.tray_slot_xy(arm, slot))
         for n in g.RESERVE_PIECES:
             if n not in used:
-                self._place(n, *g.reserve_slot_xy(n))
+                self._place(n, *self.geo.reserve_slot_xy(n))
         self.reset_arms()
         mujoco.mj_forward(self.model, self.data)
         self._wake()
@@ -465,7 +474,7 @@ class World:
         """Arm a drop: during the next trajectory of `arm` (None: either) the magnet lets go
         `after_s` after it gripped."""
         if arm is not None:
-            _check_arm(arm)
+            _check_arm(self.geo, arm)
         if not (math.isfinite(after_s) and after_s >= 0):
             raise Refused("bad_fault", f"drop_after_s {after_s}: want >= 0")
         self._drop_after_s[arm] = after_s
@@ -481,7 +490,7 @@ class World:
 
     def jam(self, arm: str) -> str:
         """Take the drive off an arm's shoulder (a blocked arm): its setpoints go unfollowed."""
-        a = _check_arm(arm).arm
+        a = _check_arm(self.geo, arm).arm
         for act in (self._arm_pos_act[a][0], self._arm_vel_act[a][0]):
             self.model.actuator_gainprm[act, :] = 0.0
             self.model.actuator_biasprm[act, :] = 0.0
@@ -504,7 +513,7 @@ class World:
 
     def reset_arms(self) -> None:
         """Both arms to their rest pose, at rest, magnets off, no motion."""
-        for a, spec in g.ARMS.items():
+        for a, spec in self.geo.arms.items():
             j = kin.inverse(spec, *spec.rest_xyz_m)
             q = (j.shoulder_rad, j.elbow_rad, j.quill_m)
             self.data.qpos[self._arm_qadr[a]] = q
@@ -529,10 +538,10 @@ class World:
             b = self._piece_body[n]
             _, kind = g.piece_color_type(n)
             axis = self.data.xmat[b].reshape(3, 3)[:, 2]
-            top = self.data.xpos[b] + axis * g.PIECES[kind].height_m
+            top = self.data.xpos[b] + axis * self.geo.pieces[kind].height_m
             horiz = math.hypot(tip[0] - top[0], tip[1] - top[1])
             gap = abs(tip[2] - top[2])
-            if horiz <= MAGNET_CAPTURE_RADIUS_M and gap <= MAGNET_CAPTURE_GAP_M and (
+            if horiz <= self.cell.magnet.grip_radius_m and gap <= MAGNET_CAPTURE_GAP_M and (
                     best is None or horiz < best[0]):
                 best = (horiz, n)
         return best[1] if best else None
@@ -540,7 +549,7 @@ class World:
     def set_magnet(self, arm: str, on: bool) -> str | None:
         """Switch a magnet. On: weld the piece under it (if any) at its current relative pose.
         Off: release. Returns the piece gripped (on) or released (off)."""
-        spec = _check_arm(arm)
+        spec = _check_arm(self.geo, arm)
         a = spec.arm
         if not on:
             released = self._release(a)
@@ -586,7 +595,7 @@ class World:
 
     def _check_trajectory(self, traj: ArmTrajectory, t: np.ndarray, q: np.ndarray,
                           xyz: np.ndarray) -> None:
-        spec = _check_arm(traj.arm)
+        spec = _check_arm(self.geo, traj.arm)
         pts = traj.points
         if not pts:
             raise Refused("bad_trajectory", "trajectory has no points")
@@ -752,12 +761,14 @@ class World:
         cam = self.camera
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = any(
+                lt.shadows for lt in self.cell.lights)
         hl = self.model.vis.headlight
         if cam.lighting_jitter > 0:
             k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
             hl.ambient[:] = self._base_headlight[0] * k
             hl.diffuse[:] = self._base_headlight[1] * k
+            self.model.light_diffuse[:] = self._base_lights * k
         self._renderer.update_scene(self.data, "overhead")
         rgb: np.ndarray = self._renderer.render()
         img: np.ndarray = rgb.astype(np.float32) if cam.rgb else luma(rgb)

@@ -26,6 +26,7 @@ from services.common.bus import BusOptions, Service
 from services.common.refusal import Refused
 from services.vision import inference
 from services.vision.calibration import Calibration, CalibrationError
+from services.vision.config import VisionConfig
 from services.vision.core import VisionCore
 
 NAME = "vision"
@@ -44,7 +45,10 @@ class VisionService:
     """Handlers around one VisionCore per cell: a pool replica serves many boards, and each
     board has its own camera, calibration and last image."""
 
-    def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None) -> None:
+    def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None,
+                 config: VisionConfig | None = None) -> None:
+        self.config = config or VisionConfig()
+        """What vision knows before it sees an image (the cell's camera intrinsics)."""
         self.cores: dict[str, VisionCore] = {}
         self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
         """Per cell: the calibration the recording's square outlines were last drawn for, and
@@ -60,7 +64,7 @@ class VisionService:
         """The cell's core (calibrated from its first image)."""
         core = self.cores.get(cell)
         if core is None:
-            core = self.cores[cell] = VisionCore()
+            core = self.cores[cell] = VisionCore(self.config)
         return core
 
     def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
@@ -190,11 +194,11 @@ def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str
     return tuple(sorted(names))
 
 
-def run(options: BusOptions) -> None:
+def run(options: BusOptions, config: VisionConfig | None = None) -> None:
     """Serve the vision routes until SIGINT/SIGTERM."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
-        handlers = VisionService(service.after_reply)
+        handlers = VisionService(service.after_reply, config)
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from services.common import geometry as g
+from services.common.cell import Cell
 
 Polygon = tuple[tuple[float, float], ...]
 """A convex polygon in a piece's frame (metres, x toward the h-file, y toward rank 8)."""
@@ -78,7 +79,8 @@ class VisionConfig:
 
     look: PieceSetLook = field(default_factory=PieceSetLook)
     focal_px_per_image_px: float = (1.0 / 2.0) / (0.26 / 1.2)
-    """Focal length / image height (the camera's intrinsics: 1.2 m up, 0.26 m half view)."""
+    """Focal length / image height (the camera's intrinsics: 1.2 m up, 0.26 m half view; a
+    cell file's camera.fovy_deg gives it, `for_cell`)."""
     px_per_square: int = 32
     """Canonical top-down board resolution (a 250 px image has ~25 px per square)."""
     margin_m: float = 0.012
@@ -116,3 +118,20 @@ class VisionConfig:
         "pawn": 360.0, "queen": 360.0, "rook": 90.0, "king": 90.0, "knight": 180.0,
         "bishop": 120.0})
     """Rotation after which a footprint looks the same again (discs: never turned)."""
+
+
+class CellNotReadable(ValueError):
+    """A cell whose board today's vision cannot read (it knows the paper's board only)."""
+
+
+def for_cell(cell: Cell) -> VisionConfig:
+    """VisionConfig from the only parts of a cell vision takes: the camera's intrinsics
+    (field of view; the resolution comes with each image) and the square size. Never the
+    colours, shapes, heights, pose or light. CellNotReadable for a square size other than the
+    paper's: today's vision models the paper's board (the next issue teaches it the board)."""
+    square = cell.geometry.square_m
+    if abs(square - g.SQUARE_M) > 1e-9:
+        raise CellNotReadable(f"board.square_m = {square:g} m: today's vision reads the paper's "
+                              f"{g.SQUARE_M:g} m squares only")
+    fovy = math.radians(cell.camera.fovy_deg)
+    return VisionConfig(focal_px_per_image_px=0.5 / math.tan(fovy / 2.0))
