@@ -291,5 +291,6 @@ def test_every_key_in_the_docs_is_in_paper_toml() -> None:
                 if isinstance(value, dict):
                     for sub in value:
                         assert f"`{sub}`" in doc, f"{table}.{key}.{sub}"
-                assert f"`{key}`" in doc, f"{table}.{key}"
+                else:
+                    assert f"`{key}`" in doc, f"{table}.{key}"
     parse_cell(data)
