@@ -37,7 +37,7 @@ def test_look_matches_the_sim() -> None:
 def _geoms(kind: str) -> list[dict[str, str]]:
     """The attributes of the sim's visual geoms of one piece type (its MJCF text)."""
     return [dict(re.findall(r'(\w+)="([^"]*)"', geom))
-            for geom in sim_model.piece_visual_geoms(kind, "white")]
+            for geom in sim_model.piece_visual_geoms(kind, "white", g.PIECES[kind])]
 
 
 def _nums(text: str) -> list[float]:
@@ -71,8 +71,8 @@ def test_footprints_heights_and_camera_match_the_sim() -> None:
             assert 2 * half == pytest.approx(look.heights_m[kind])
     (bishop,) = _geoms("bishop")
     assert bishop["type"] == "mesh"
-    verts = np.array(_nums(dict(re.findall(r'(\w+)="([^"]*)"', sim_model.bishop_mesh()))[
-        "vertex"])).reshape(-1, 3)
+    mesh = sim_model.bishop_mesh(g.PIECES["bishop"])
+    verts = np.array(_nums(dict(re.findall(r'(\w+)="([^"]*)"', mesh))["vertex"])).reshape(-1, 3)
     base = verts[verts[:, 2] == 0][:, :2]
     (triangle,) = fp["bishop"]
     assert np.array(triangle) == pytest.approx(base, abs=1e-12)

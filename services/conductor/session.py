@@ -94,8 +94,7 @@ def headers_for(game: Game) -> dict[str, str]:
     Termination come from the game itself)."""
     opts = game.record.options
     cell = opts.get("cell") or {"name": "paper"}
-    site = opts.get("site") or "ChessBot MuJoCo sim"
-    headers = {"Event": "ChessBot game", "Site": f"{site}, cell {cell['name']}",
+    headers = {"Event": "ChessBot game", "Site": opts.get("site") or "ChessBot MuJoCo sim",
                "Date": opts.get("date", "????.??.??"), "Round": "-"}
     for color in ("white", "black"):
         actor = opts.get(color, "robot")
@@ -103,7 +102,9 @@ def headers_for(game: Game) -> dict[str, str]:
     for color in ("white", "black"):
         headers[f"{color.capitalize()}Type"] = ("human" if opts.get(color, "robot") == "human"
                                                 else "program")
-    headers["Cell"] = cell.get("path") or cell["name"]
+    headers["Cell"] = cell["name"]
+    if cell.get("path"):
+        headers["CellFile"] = cell["path"]
     return headers
 
 
