@@ -10,7 +10,7 @@ import cv2
 from services.common import bus
 from services.common.cell import add_cell_argument, cell_from_args
 from services.vision.adapter import run
-from services.vision.config import CellNotReadable, for_cell
+from services.vision.config import for_cell
 
 
 def main() -> None:
@@ -19,10 +19,7 @@ def main() -> None:
     bus.add_replica_argument(parser)
     add_cell_argument(parser)
     args = parser.parse_args()
-    try:
-        config = for_cell(cell_from_args(parser, args))
-    except CellNotReadable as exc:
-        parser.exit(2, f"{parser.prog}: --cell-file: {exc}\n")
+    config = for_cell(cell_from_args(parser, args))
     logging.basicConfig(level=logging.INFO)
     # Vision's images are small: OpenCV's worker threads cost more to wake than they save
     # (connected components took 2 ms instead of 0.3 ms on a busy 2-core machine).

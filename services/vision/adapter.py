@@ -173,9 +173,10 @@ def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for f, file in enumerate(g.FILES):
         for r, rank in enumerate(g.RANKS):
-            x0, y0 = (f - 4) * g.SQUARE_M, (r - 4) * g.SQUARE_M
-            xs = np.array([x0, x0 + g.SQUARE_M, x0 + g.SQUARE_M, x0, x0])
-            ys = np.array([y0, y0, y0 + g.SQUARE_M, y0 + g.SQUARE_M, y0])
+            s = cal.grid.square_m
+            x0, y0 = (f - 4) * s, (r - 4) * s
+            xs = np.array([x0, x0 + s, x0 + s, x0, x0])
+            ys = np.array([y0, y0, y0 + s, y0 + s, y0])
             u, v = cal.board_to_canonical(xs, ys)
             pts = np.stack([u, v, np.ones_like(u)])
             img = inverse @ pts

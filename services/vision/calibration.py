@@ -47,11 +47,13 @@ class Calibration:
     """Canonical image is size_px x size_px."""
     origin_m: float
     """Board x of canonical column -0.5 (and y of row -0.5 is -origin_m)."""
+    grid: g.Geometry = g.PAPER
+    """The board's squares as vision knows them (VisionConfig.grid: the cell's square size)."""
 
     @property
     def m_per_px(self) -> float:
         """Canonical pixel size on the board surface."""
-        return g.SQUARE_M / self.px_per_square
+        return self.grid.square_m / self.px_per_square
 
     def board_to_canonical(self, x_m: np.ndarray, y_m: np.ndarray,
                            z_m: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -213,11 +215,13 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     config = config or VisionConfig()
     corners, rms = find_corners(gray)
     pps = config.px_per_square
-    mpp = g.SQUARE_M / pps
-    origin = -(g.HALF_PLATE_M + config.margin_m)
+    grid = config.grid
+    half_plate = grid.half_plate_m
+    mpp = grid.square_m / pps
+    origin = -(half_plate + config.margin_m)
     size = round(2 * -origin / mpp)
-    plate = np.array([[-g.HALF_PLATE_M, g.HALF_PLATE_M], [g.HALF_PLATE_M, g.HALF_PLATE_M],
-                      [g.HALF_PLATE_M, -g.HALF_PLATE_M], [-g.HALF_PLATE_M, -g.HALF_PLATE_M]])
+    plate = np.array([[-half_plate, half_plate], [half_plate, half_plate],
+                      [half_plate, -half_plate], [-half_plate, -half_plate]])
     canon = np.stack([(plate[:, 0] - origin) / mpp - 0.5, (-origin - plate[:, 1]) / mpp - 0.5],
                      axis=1)
     hom = cv2.getPerspectiveTransform(corners.astype(np.float32), canon.astype(np.float32))
@@ -229,7 +233,7 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     centre = cv2.perspectiveTransform(np.array([[[(cols - 1) / 2.0, (rows - 1) / 2.0]]],
                                                dtype=np.float32), hom)[0, 0]
     side_px = float(np.mean(np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)))
-    height = f * 2 * g.HALF_PLATE_M / side_px
+    height = f * 2 * half_plate / side_px
     cam = (origin + (float(centre[0]) + 0.5) * mpp, -origin - (float(centre[1]) + 0.5) * mpp,
            height)
     side = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
@@ -239,7 +243,7 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     return Calibration(corners_px=corners, homography=hom,
                        camera_m=cam,
                        edge_rms_px=rms, image_shape=(rows, cols), px_per_square=pps,
-                       size_px=size, origin_m=origin)
+                       size_px=size, origin_m=origin, grid=grid)
 
 
 def warp(gray: np.ndarray, cal: Calibration) -> np.ndarray:

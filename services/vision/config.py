@@ -81,6 +81,10 @@ class VisionConfig:
     focal_px_per_image_px: float = (1.0 / 2.0) / (0.26 / 1.2)
     """Focal length / image height (the camera's intrinsics: 1.2 m up, 0.26 m half view; a
     cell file's camera.fovy_deg gives it, `for_cell`)."""
+    square_m: float = g.SQUARE_M
+    """Edge of one square (the cell file's board.square_m)."""
+    border_m: float = g.BOARD_BORDER_M
+    """Width of the board's frame: part of the look vision assumes today (the paper's)."""
     px_per_square: int = 32
     """Canonical top-down board resolution (a 250 px image has ~25 px per square)."""
     margin_m: float = 0.012
@@ -119,19 +123,17 @@ class VisionConfig:
         "bishop": 120.0})
     """Rotation after which a footprint looks the same again (discs: never turned)."""
 
-
-class CellNotReadable(ValueError):
-    """A cell whose board today's vision cannot read (it knows the paper's board only)."""
+    @property
+    def grid(self) -> g.Geometry:
+        """The board's squares at this square size (only its board fields are vision's)."""
+        return g.Geometry(square_m=self.square_m, border_m=self.border_m)
 
 
 def for_cell(cell: Cell) -> VisionConfig:
     """VisionConfig from the only parts of a cell vision takes: the camera's intrinsics
     (field of view; the resolution comes with each image) and the square size. Never the
-    colours, shapes, heights, pose or light. CellNotReadable for a square size other than the
-    paper's: today's vision models the paper's board (the next issue teaches it the board)."""
-    square = cell.geometry.square_m
-    if abs(square - g.SQUARE_M) > 1e-9:
-        raise CellNotReadable(f"board.square_m = {square:g} m: today's vision reads the paper's "
-                              f"{g.SQUARE_M:g} m squares only")
+    colours, shapes, heights, pose or light (today's vision still assumes the paper's look,
+    PieceSetLook; the next issue teaches it the board)."""
     fovy = math.radians(cell.camera.fovy_deg)
-    return VisionConfig(focal_px_per_image_px=0.5 / math.tan(fovy / 2.0))
+    return VisionConfig(focal_px_per_image_px=0.5 / math.tan(fovy / 2.0),
+                        square_m=cell.geometry.square_m)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common import geometry as g
 from services.common import pieces
 from services.vision import calibration as calib
 from services.vision import inference
@@ -83,9 +82,10 @@ class VisionCore:
             boxes: list[tuple[int, int, int, int, int, int]] = []
             for r in range(8):
                 for f in range(8):
-                    x0, y0 = (f - 4) * g.SQUARE_M, (3 - r) * g.SQUARE_M
-                    a = cal.board_to_canonical(np.array(x0), np.array(y0 + g.SQUARE_M))
-                    b = cal.board_to_canonical(np.array(x0 + g.SQUARE_M), np.array(y0))
+                    s = cal.grid.square_m
+                    x0, y0 = (f - 4) * s, (3 - r) * s
+                    a = cal.board_to_canonical(np.array(x0), np.array(y0 + s))
+                    b = cal.board_to_canonical(np.array(x0 + s), np.array(y0))
                     boxes.append((r, f, int(a[1].item()), int(b[1].item()), int(a[0].item()),
                                   int(b[0].item())))
             self._heat_boxes = (cal, boxes)

@@ -101,8 +101,8 @@ def blob_squares(img: BoardImage, blob: np.ndarray) -> list[str]:
     cx, cy, cz = cal.camera_m
     k = (cz - MID_HEIGHT_M) / cz
     x, y = cx + (x - cx) * k, cy + (y - cy) * k
-    f = np.floor(x / g.SQUARE_M + 4.0).astype(np.int64)
-    r = np.floor(y / g.SQUARE_M + 4.0).astype(np.int64)
+    f = np.floor(x / cal.grid.square_m + 4.0).astype(np.int64)
+    r = np.floor(y / cal.grid.square_m + 4.0).astype(np.int64)
     on = (f >= 0) & (f < 8) & (r >= 0) & (r < 8)
     counts = np.bincount((r[on] * 8 + f[on]), minlength=64)
     total = max(len(x), 1)

@@ -112,12 +112,13 @@ def _empty_board(cal: Calibration, config: VisionConfig) -> np.ndarray:
     _, y = cal.canonical_to_board(idx, idx)
     xx, yy = np.meshgrid(x, y)
     out = np.full(xx.shape, look.normalized(look.table), np.float32)
-    plate = (np.abs(xx) <= g.HALF_PLATE_M) & (np.abs(yy) <= g.HALF_PLATE_M)
+    grid = cal.grid
+    plate = (np.abs(xx) <= grid.half_plate_m) & (np.abs(yy) <= grid.half_plate_m)
     out[plate] = look.normalized(look.border)
-    half = g.HALF_BOARD_M
+    half = grid.half_board_m
     inside = (np.abs(xx) < half) & (np.abs(yy) < half)
-    f = np.floor(xx / g.SQUARE_M + 4.0)
-    r = np.floor(yy / g.SQUARE_M + 4.0)
+    f = np.floor(xx / grid.square_m + 4.0)
+    r = np.floor(yy / grid.square_m + 4.0)
     light = ((f + r) % 2 == 1)
     out[inside & light] = 1.0
     out[inside & ~light] = 0.0
@@ -157,18 +158,18 @@ class PieceModel:
             self.window(sq)
 
     def _square_px(self, square: str) -> tuple[int, int, int, int]:
-        cx, cy = g.square_center(square)
-        h = g.SQUARE_M / 2
+        cx, cy = self.cal.grid.square_center(square)
+        h = self.cal.grid.square_m / 2
         u, v = self.cal.board_to_canonical(np.array([cx - h, cx + h]), np.array([cy + h, cy - h]))
         return (round(v[0].item()), round(v[1].item()), round(u[0].item()), round(u[1].item()))
 
     def _reach(self, square: str) -> tuple[int, int, int, int]:
         """The square grown by the search shift, seen at the board and at the tallest top."""
-        cx, cy = g.square_center(square)
-        half = g.SQUARE_M / 2 + self.config.shift_m
+        cx, cy = self.cal.grid.square_center(square)
+        half = self.cal.grid.square_m / 2 + self.config.shift_m
         xs = np.array([cx - half, cx + half, cx + half, cx - half] * 2)
         ys = np.array([cy - half, cy - half, cy + half, cy + half] * 2)
-        zs = np.array([0.0] * 4 + [g.TALLEST_PIECE_M] * 4)
+        zs = np.array([0.0] * 4 + [max(self.config.look.heights_m.values())] * 4)
         u, v = self.cal.board_to_canonical(xs, ys, zs)
         n = self.cal.size_px
         return (max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, n),
@@ -180,7 +181,7 @@ class PieceModel:
         inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8),
                           np.ones((5, 5), np.uint8)).astype(bool)
         plate = np.zeros(inner.shape, bool)
-        lo = round(self.cal.board_to_canonical(np.array(-g.HALF_BOARD_M),
+        lo = round(self.cal.board_to_canonical(np.array(-self.cal.grid.half_board_m),
                                                    np.array(0.0))[0].item())
         hi = self.cal.size_px - lo
         plate[lo:hi, lo:hi] = True
@@ -202,7 +203,7 @@ class PieceModel:
             return cached
         look = self.config.look
         h = look.heights_m[kind]
-        cx, cy = g.square_center(square)
+        cx, cy = self.cal.grid.square_center(square)
         tops: list[np.ndarray] = []
         hulls: list[np.ndarray] = []
         c, s_ = math.cos(angle_rad), math.sin(angle_rad)
@@ -243,8 +244,9 @@ class PieceModel:
         look = self.config.look
         albedo = look.white_piece if color == "white" else look.black_piece
         cx, cy, cz = self.cal.camera_m
-        x, y = g.square_center(square)
-        reach = float(np.hypot(x - cx, y - cy)) + g.SQUARE_M / math.sqrt(2) + self.config.shift_m
+        x, y = self.cal.grid.square_center(square)
+        reach = (float(np.hypot(x - cx, y - cy)) + self.cal.grid.square_m / math.sqrt(2)
+                 + self.config.shift_m)
         drop = max(cz - look.heights_m[kind], 1e-3)
         cos_max = reach / math.hypot(reach, drop)
         lit = look.ambient + (1.0 - look.ambient) * cos_max
