@@ -685,6 +685,11 @@ class GameOptions:
     """White's skill was emulated by the solver (the engine has no Skill Level)."""
     skill_emulated_black: bool = False
     """Black's skill was emulated by the solver."""
+    cell: str = "paper"
+    """Name of the cell file the game was played in (report.json `cell.name`, PGN `Cell`);
+    absent from files written before cell files: the paper cell."""
+    cell_file: str = ""
+    """Its absolute path ("": the built-in paper cell)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -51,7 +51,8 @@ def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str
         "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
         "termination": rec.termination, "termination_text": rec.termination_text,
         "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
-        "cell": rec.options.get("cell") or {"name": "paper", "path": None}}
+        "cell": {"name": rec.options.get("cell") or "paper",
+                 "path": rec.options.get("cell_file") or None}}
     if restarts is not None:
         out["service_restarts"] = restarts
     out["plies"] = rec.plies

@@ -93,7 +93,6 @@ def headers_for(game: Game) -> dict[str, str]:
     """The PGN tag pairs: the Seven Tag Roster, then the program's (Result, PlyCount and
     Termination come from the game itself)."""
     opts = game.record.options
-    cell = opts.get("cell") or {"name": "paper"}
     headers = {"Event": "ChessBot game", "Site": opts.get("site") or "ChessBot MuJoCo sim",
                "Date": opts.get("date", "????.??.??"), "Round": "-"}
     for color in ("white", "black"):
@@ -102,9 +101,9 @@ def headers_for(game: Game) -> dict[str, str]:
     for color in ("white", "black"):
         headers[f"{color.capitalize()}Type"] = ("human" if opts.get(color, "robot") == "human"
                                                 else "program")
-    headers["Cell"] = cell["name"]
-    if cell.get("path"):
-        headers["CellFile"] = cell["path"]
+    headers["Cell"] = opts.get("cell") or "paper"
+    if opts.get("cell_file"):
+        headers["CellFile"] = opts["cell_file"]
     return headers
 
 
@@ -226,7 +225,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                "pgn_result": source.result if source else "*",
                "pgn_termination": source.termination if source else "",
                "site": args.robot_url or "",
-               "cell": {"name": args.cell.name, "path": args.cell.path},
+               "cell": args.cell.name, "cell_file": args.cell.path or "",
                "date": datetime.date.today().strftime("%Y.%m.%d")}
     # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
     saved = persistence.load(args.resume) if args.resume else None
