@@ -16,6 +16,7 @@ from typing import Any
 import chess
 
 from services.common import bus, recording
+from services.common import geometry as g
 from services.common.cell import PAPER_CELL, Cell
 from services.common.chess_moves import color_name
 from services.common.pieces import assign_pieces, placement_of
@@ -115,7 +116,7 @@ def verify_board(ports: BusPorts, game: Game, *, what: str) -> None:
                         f"{', '.join(read.mismatched_squares)} differ")
 
 
-def resume(ports: BusPorts, game: Game) -> None:
+def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """Bring the robot's board and the persisted game together, or stop with a reason."""
     rec = game.record
     read = ports.read_board(ports.image(), game.fen)
@@ -130,7 +131,7 @@ def resume(ports: BusPorts, game: Game) -> None:
         after.push_uci(rec.pending_uci)
         read_after = ports.read_board(ports.image(), after.fen())
         if read_after.matches_expected:
-            complete_pending(ports, game)
+            complete_pending(ports, game, geo)
             return
     # A fresh robot (restarted sim): set the persisted position up and check it.
     ports.reset(game.fen)
@@ -143,7 +144,7 @@ def resume(ports: BusPorts, game: Game) -> None:
     verify_board(ports, game, what="resume")
 
 
-def complete_pending(ports: BusPorts, game: Game) -> None:
+def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """The crash came after the pending move was executed: confirm it from a full read."""
     rec = game.record
     move = chess.Move.from_uci(rec.pending_uci or "")
@@ -151,7 +152,7 @@ def complete_pending(ports: BusPorts, game: Game) -> None:
     color = color_name(board.turn)
     actor = rec.options.get(color, "robot")
     san = board.san(move)
-    targets = ply_targets(game, move, by_robot=actor == "robot")
+    targets = ply_targets(game, move, by_robot=actor == "robot", geo=geo)
     errors = placement_errors_mm(ports.truth(), targets)
     game.advance(move, by_robot=actor == "robot")
     rec.plies.append({
@@ -246,7 +247,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         ports.wait_ready(args.ready_timeout)
         if saved:
             game = saved
-            resume(ports, game)
+            resume(ports, game, args.cell.geometry)
             print(f"resuming {out} at ply {game.ply + 1}", flush=True)
         else:
             game = Game.new(start_fen, options)
@@ -306,7 +307,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                 conductor.carried_faults.append(note)
                 conductor.forget()
                 ports.wait_ready(args.ready_timeout)
-                resume(ports, game)
+                resume(ports, game, args.cell.geometry)
             finally:
                 save()
         save()
