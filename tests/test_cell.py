@@ -11,6 +11,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from services.common import cell as cellfile
@@ -294,3 +295,40 @@ def test_every_key_in_the_docs_is_in_paper_toml() -> None:
                 else:
                     assert f"`{key}`" in doc, f"{table}.{key}"
     parse_cell(data)
+
+
+def test_the_sim_renders_the_pose_the_file_gives() -> None:
+    """The oblique tournament camera looks along its look_at_m, and where CameraSpec.project
+    puts a pawn the image shows it: boxwood on white's side, ebony on black's."""
+    from services.sim.world import SimConfig, World
+
+    t = load_cell(ROOT / "deploy" / "cells" / "tournament.toml")
+    cam = t.camera
+    w = dataclasses.replace(sim_model.CameraConfig.from_cell(cam), noise_std=0.0,
+                            lighting_jitter=0.0)
+    position, (qw, qx, qy, qz) = sim_model.camera_pose(w)
+    assert position == cam.position_m
+    # The camera's -z axis, rotated by its quaternion, points from it at look_at_m.
+    view = (-2 * (qx * qz + qw * qy), -2 * (qy * qz - qw * qx), -(1 - 2 * (qx * qx + qy * qy)))
+    want = [a - b for a, b in zip(cam.look_at_m, cam.position_m, strict=True)]
+    norm = math.hypot(*want)
+    assert view == pytest.approx(tuple(v / norm for v in want), abs=1e-9)
+    world = World(SimConfig(cell=t, camera=w))
+    try:
+        world.reset("rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1")
+        img = world.render().astype(np.float64)
+    finally:
+        world.close()
+    pawn = t.geometry.pieces["pawn"].height_m
+
+    def seen(square: str) -> np.ndarray:
+        x, y = t.geometry.square_center(square)
+        col, row, _ = cam.project((x, y, pawn * 0.6))
+        return np.asarray(img[int(row), int(col)])
+
+    for file in "cdef":
+        white, black = seen(f"{file}2"), seen(f"{file}7")
+        assert white.mean() > 3 * black.mean(), (file, white, black)
+        hue = white / white.max()
+        assert hue == pytest.approx(np.array(t.pieces.white_rgb) / max(t.pieces.white_rgb),
+                                    abs=0.05), (file, white)

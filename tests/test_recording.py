@@ -256,3 +256,26 @@ def test_a_run_killed_mid_game_leaves_a_recording_of_the_plies_before(tmp_path: 
             break
         time.sleep(0.2)
     assert leftovers.stdout.strip() == ""
+
+
+def test_the_recording_shows_the_camera_frustum_at_the_cells_pose(recorded_game: Path) -> None:
+    """`scene/camera`: a Transform3D at the cell camera's position and a Pinhole of its image
+    size and focal length (the paper cell: 1.2 m above the board, 250x250)."""
+    from services.common.cell import PAPER_CELL
+
+    found: dict[str, np.ndarray] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for chunk in RrdReader(str(recorded_game / "recording.rrd")).stream():
+            if chunk.entity_path != "/scene/camera" or not chunk.is_static:
+                continue
+            batch = chunk.to_record_batch()
+            for name in ("Transform3D:translation", "Pinhole:resolution",
+                         "Pinhole:image_from_camera"):
+                if name in batch.schema.names:
+                    found[name] = np.array(batch.column(name).to_pylist()[-1],
+                                           dtype=np.float64).ravel()
+    cam = PAPER_CELL.camera
+    assert list(found["Transform3D:translation"]) == pytest.approx(list(cam.position_m))
+    assert list(found["Pinhole:resolution"]) == pytest.approx([cam.width_px, cam.height_px])
+    assert found["Pinhole:image_from_camera"][0] == pytest.approx(cam.focal_px, rel=1e-5)
