@@ -13,7 +13,8 @@ import pytest
 
 from schemas.messages import Image
 from services.common.cell import PAPER_CELL, CameraSpec
-from services.gateway.inbound import image_bytes, udp_image_bytes
+from services.gateway.inbound import image_bytes
+from services.gateway.protocol import udp_image_bytes
 from tests.conftest import ROOT
 
 SERVICES = [
@@ -55,3 +56,31 @@ def test_the_udp_image_is_what_the_cells_camera_sees() -> None:
         image_bytes(_image(250, 250, False)[0], small_rgb)
     with pytest.raises(ValueError, match="more than one UDP datagram"):
         udp_image_bytes(CameraSpec(width_px=640, height_px=480, color="rgb"))
+
+
+def test_the_hardware_link_takes_an_image_of_the_cells_size() -> None:
+    """A 200x150 gray camera: the link takes a 30,000-byte reply to `i` as the image; one of
+    the paper's 62,500 bytes is no reply it knows."""
+    from services.gateway.reliability import Link, LinkTimeout
+
+    sent: list[bytes] = []
+    replies: list[bytes] = []
+
+    def send(datagram: bytes) -> None:
+        sent.append(datagram)
+        seq = datagram.split(b"#")[0]
+        replies.append(seq + b"#" + pixels)
+
+    def receive(_timeout: float) -> bytes | None:
+        return replies.pop(0) if replies else None
+
+    clock = iter(range(10_000)).__next__
+    camera = CameraSpec(width_px=200, height_px=150)
+    pixels = bytes(200 * 150)
+    link = Link(send, receive, lambda: float(clock()) * 0.01, first_seq=1,
+                image_bytes=udp_image_bytes(camera))
+    reply = link.exchange("i", deadline_s=1.0)
+    assert (reply.kind, len(reply.body)) == ("image", 30_000)
+    pixels = bytes(250 * 250)
+    with pytest.raises(LinkTimeout, match="unusable reply"):
+        link.exchange("i", deadline_s=0.5)

@@ -26,6 +26,7 @@ import time
 
 from services.common import bus, recording
 from services.common.cell import Cell, add_cell_argument, cell_from_args
+from services.gateway import protocol as proto
 from services.gateway.check import is_loopback, robot_target
 from services.gateway.subsample import TOLERANCE_M
 
@@ -121,11 +122,10 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway import hardware
     from services.gateway.reliability import Link, PaperLink
 
-    cam = cell.camera
-    if (cam.width_px, cam.height_px, cam.color) != (250, 250, "gray"):
-        print(f"gateway: --cell-file: the hardware link reads 250x250 gray images (Table 3); "
-              f"the cell's camera is {cam.width_px}x{cam.height_px} {cam.color}",
-              file=sys.stderr)
+    try:
+        image_bytes = proto.udp_image_bytes(cell.camera)
+    except ValueError as exc:
+        print(f"gateway: --cell-file: {exc}", file=sys.stderr)
         return 2
     try:
         robot_addr, dialect = robot_target(args.robot, args.dialect, args.local_host,
@@ -142,11 +142,13 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     link: Link | PaperLink
     if dialect == "paper":
         link = PaperLink(channel.send, channel.receive, time.monotonic,
-                         resend_s=args.resend_s, settle_s=args.settle_s)
+                         resend_s=args.resend_s, settle_s=args.settle_s,
+                         image_bytes=image_bytes)
         move_resend = 2.0 if args.move_resend_s is None else args.move_resend_s
     else:
         link = Link(channel.send, channel.receive, time.monotonic,
-                    first_seq=int(time.time() * 1000), resend_s=args.resend_s)
+                    first_seq=int(time.time() * 1000), resend_s=args.resend_s,
+                    image_bytes=image_bytes)
         move_resend = args.move_resend_s
     robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
                               command_deadline_s=args.command_deadline_s,
@@ -160,6 +162,7 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
                 service.stop()
 
             hardware.serve(robot, service, channel=channel, geo=cell.geometry,
+                           camera=cell.camera,
                            tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
             print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)

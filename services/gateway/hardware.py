@@ -41,6 +41,7 @@ from schemas.messages import (
 from services.common import bus, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.cell import PAPER_CELL, CameraSpec
 from services.common.pieces import PieceSetError
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz, check_reachable
@@ -202,13 +203,14 @@ class UdpRobot:
 
 def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
           tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
-          geo: g.Geometry = g.PAPER,
+          geo: g.Geometry = g.PAPER, camera: CameraSpec = PAPER_CELL.camera,
           on_fatal: Callable[[BaseException], None] | None = None) -> RobotAdapter:
     """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
-    `geo` is the cell's geometry; `on_fatal` is called with a socket error (the link is
+    `geo` and `camera` are the cell's (targets are checked against its arms; images have its
+    camera's size and colour); `on_fatal` is called with a socket error (the link is
     gone)."""
     hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
-                             clock=clock, geo=geo)
+                             clock=clock, geo=geo, camera=camera)
     adapter = RobotAdapter(hardware, service, geo=geo, on_fatal=on_fatal)
     adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
     return adapter
@@ -222,8 +224,11 @@ class HardwareRobot:
 
     def __init__(self, robot: UdpRobot, service: bus.Service, *,
                  channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic, geo: g.Geometry = g.PAPER):
+                 clock: Callable[[], float] = time.monotonic, geo: g.Geometry = g.PAPER,
+                 camera: CameraSpec = PAPER_CELL.camera):
         self.robot = robot
+        self.camera = camera
+        """The cell's camera: the shape of the robot's images."""
         self.geo = geo
         """The cell's geometry: targets are checked against its arms."""
         self.service = service
@@ -260,8 +265,9 @@ class HardwareRobot:
         return self.robot.ready()
 
     def image(self) -> np.ndarray:
-        return np.frombuffer(self.robot.image(), np.uint8).reshape(proto.IMAGE_HEIGHT_PX,
-                                                                   proto.IMAGE_WIDTH_PX)
+        cam = self.camera
+        shape = (cam.height_px, cam.width_px) + ((3,) if cam.color == "rgb" else ())
+        return np.frombuffer(self.robot.image(), np.uint8).reshape(shape)
 
     def teleport(self, piece: str, space: str) -> str:
         try:

@@ -91,19 +91,6 @@ def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
         raise ValueError(exc.message) from None
 
 
-def udp_image_bytes(camera: CameraSpec) -> int:
-    """Bytes of the cell camera's image datagram; ValueError when it exceeds one datagram."""
-    n = camera.width_px * camera.height_px * (3 if camera.color == "rgb" else 1)
-    if n > MAX_DATAGRAM_BYTES:
-        raise ValueError(f"the cell's camera image ({camera.width_px}x{camera.height_px} "
-                         f"{camera.color}) is {n} bytes, more than one UDP datagram "
-                         f"({MAX_DATAGRAM_BYTES}): the UDP `i` reply cannot carry it")
-    return n
-
-
-MAX_DATAGRAM_BYTES = 65507
-"""The largest UDP payload over IPv4."""
-
 
 class InboundGateway:
     """UDP server on `listen` translating the protocol to the robot routes of `service`."""
@@ -113,7 +100,7 @@ class InboundGateway:
                  on_fatal: Callable[[BaseException], None] | None = None):
         if dialect not in proto.DIALECTS:
             raise ValueError(f"dialect {dialect!r}: want {' or '.join(proto.DIALECTS)}")
-        udp_image_bytes(cell.camera)
+        proto.udp_image_bytes(cell.camera)
         self.cell = cell
         """Targets are checked against its arms; `i` returns what its camera sees."""
         self.service = service

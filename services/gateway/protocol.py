@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.common.cell import CameraSpec
 from services.common.refusal import Refused
 
 UU_PER_M = 5000.0
@@ -39,6 +40,8 @@ IMAGE_WIDTH_PX = 250
 IMAGE_HEIGHT_PX = 250
 IMAGE_BYTES = IMAGE_WIDTH_PX * IMAGE_HEIGHT_PX
 """The image reply: 62,500 bytes of 8-bit gray, row-major, row 0 at the top."""
+MAX_DATAGRAM_BYTES = 65507
+"""The largest UDP payload over IPv4: the largest image reply."""
 MAX_SEQ_DIGITS = 18
 """A sequence tag has 1..18 decimal digits (fits in a signed 64-bit integer)."""
 
@@ -422,6 +425,17 @@ class Reply:
         """The error detail of an `err` reply."""
         parts = self.body.decode("ascii", "replace").split(":", 1)
         return parts[1].strip() if len(parts) == 2 else ""
+
+
+def udp_image_bytes(camera: CameraSpec) -> int:
+    """Bytes of the image reply of a cell's camera (width x height x channels); ValueError
+    when that exceeds one datagram (with a cell file the image is what its camera sees)."""
+    n = camera.width_px * camera.height_px * (3 if camera.color == "rgb" else 1)
+    if n > MAX_DATAGRAM_BYTES:
+        raise ValueError(f"the cell's camera image ({camera.width_px}x{camera.height_px} "
+                         f"{camera.color}) is {n} bytes, more than one UDP datagram "
+                         f"({MAX_DATAGRAM_BYTES}): the UDP `i` reply cannot carry it")
+    return n
 
 
 def parse_reply(datagram: bytes, image_bytes: int = IMAGE_BYTES) -> Reply:

@@ -233,9 +233,11 @@ class Attempt:
 def send_until(send: Callable[[bytes], None], receive: Callable[[float], bytes | None],
                clock: Callable[[], float], stats: LinkStats, datagram: bytes, *,
                every_s: float, end_s: float,
-               judge: Callable[[proto.Reply], Verdict]) -> Attempt:
+               judge: Callable[[proto.Reply], Verdict],
+               image_bytes: int = proto.IMAGE_BYTES) -> Attempt:
     """Send `datagram`, and again after every `every_s` of silence, until `judge` takes a
-    reply or the clock passes `end_s` (the stop-and-wait loop both dialects share)."""
+    reply or the clock passes `end_s` (the stop-and-wait loop both dialects share). An image
+    reply is `image_bytes` long (the cell camera's image)."""
     copies = 0
     last_stray: bytes | None = None
     while True:
@@ -249,7 +251,7 @@ def send_until(send: Callable[[bytes], None], receive: Callable[[float], bytes |
             if data is None:
                 continue
             try:
-                reply = proto.parse_reply(data)
+                reply = proto.parse_reply(data, image_bytes)
             except Refused:
                 stats.stray_replies += 1
                 last_stray = data
@@ -275,8 +277,10 @@ class Link:
 
     def __init__(self, send: Callable[[bytes], None],
                  receive: Callable[[float], bytes | None], clock: Callable[[], float], *,
-                 first_seq: int, resend_s: float = 0.2):
+                 first_seq: int, resend_s: float = 0.2, image_bytes: int = proto.IMAGE_BYTES):
         self._send = send
+        self.image_bytes = image_bytes
+        """Length of an image reply (the cell camera's width x height x channels)."""
         self._receive = receive
         self._clock = clock
         self.next_seq = first_seq
@@ -307,7 +311,7 @@ class Link:
 
         attempt = send_until(self._send, self._receive, self._clock, self.stats, datagram,
                              every_s=self.resend_s if resend_s is None else resend_s,
-                             end_s=start + deadline_s, judge=judge)
+                             end_s=start + deadline_s, judge=judge, image_bytes=self.image_bytes)
         if attempt.reply is None:
             raise LinkTimeout(f"no reply to {short(command)!r} (seq {seq}) within "
                               f"{deadline_s:.1f} s{attempt.timeout_detail()}")
@@ -358,8 +362,11 @@ class PaperLink:
 
     def __init__(self, send: Callable[[bytes], None],
                  receive: Callable[[float], bytes | None], clock: Callable[[], float], *,
-                 resend_s: float = 0.2, settle_s: float = 0.2):
+                 resend_s: float = 0.2, settle_s: float = 0.2,
+                 image_bytes: int = proto.IMAGE_BYTES):
         self._send = send
+        self.image_bytes = image_bytes
+        """Length of an image reply (the cell camera's width x height x channels)."""
         self._receive = receive
         self._clock = clock
         self.resend_s = resend_s
@@ -406,7 +413,8 @@ class PaperLink:
 
         attempt = send_until(self._send, self._receive, self._clock, self.stats,
                              command.encode("ascii"), every_s=every,
-                             end_s=self._clock() + deadline_s, judge=judge)
+                             end_s=self._clock() + deadline_s, judge=judge,
+                             image_bytes=self.image_bytes)
         if attempt.reply is None:
             raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s"
                               f"{attempt.timeout_detail()}")
