@@ -84,3 +84,22 @@ def test_the_hardware_link_takes_an_image_of_the_cells_size() -> None:
     pixels = bytes(250 * 250)
     with pytest.raises(LinkTimeout, match="unusable reply"):
         link.exchange("i", deadline_s=0.5)
+
+
+def test_a_game_resumes_only_in_a_cell_of_its_geometry(tmp_path: Path) -> None:
+    from services.conductor import persistence
+    from services.conductor.game import Game
+
+    tournament = ROOT / "deploy" / "cells" / "tournament.toml"
+    game = Game.new(options={"cell": "tournament", "cell_file": str(tournament)})
+    persistence.save_state(tmp_path, game)
+
+    def check(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "services.conductor", "--check",
+                               "--resume", str(tmp_path), *extra], cwd=ROOT,
+                              capture_output=True, text=True, timeout=120)
+
+    refused = check()
+    assert refused.returncode == 2
+    assert "was played in the cell" in refused.stderr and str(tournament) in refused.stderr
+    assert check("--cell-file", str(tournament)).returncode == 0

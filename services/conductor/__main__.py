@@ -132,7 +132,7 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
     if args.zenoh_config is not None:
         check_zenoh_config(args.zenoh_config)
     try:
-        load_cell(args.cell_file)
+        cell = load_cell(args.cell_file)
     except CellError as exc:
         raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
@@ -150,9 +150,18 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
             raise UsageError(f"--start-fen: {exc}") from None
     if args.resume is not None:
         try:
-            persistence.load(args.resume)
+            saved = persistence.load(args.resume)
         except ValueError as exc:
             raise UsageError(f"--resume: {exc}") from None
+        played_in = saved.record.options.get("cell_file") or None
+        try:
+            same = load_cell(played_in).geometry == cell.geometry
+        except CellError as exc:
+            raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
+        if not same:
+            raise UsageError(f"--resume {args.resume} was played in the cell "
+                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
+                             "--cell-file's: pass that --cell-file")
     elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
         raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
                          f"{args.out}, or choose another directory")
