@@ -25,10 +25,6 @@ from services.common import kinematics as kin
 Vec3 = tuple[float, float, float]
 Rgb = tuple[float, float, float]
 
-PAPER_CELL_FILE = Path(__file__).resolve().parents[2] / "deploy" / "cells" / "paper.toml"
-"""The shipped paper cell (what `--cell-file` defaults to)."""
-
-
 class CellError(ValueError):
     """A cell file that cannot be used; the text is one line naming the key or the fault."""
 
@@ -228,14 +224,13 @@ class _Table:
     def done(self) -> None:
         for name in self.data:
             hint = _unit_hint(name)
-            raise CellError(f"unknown key {self.key(name)}{hint} (docs/CELL.md lists the keys)")
+            raise CellError(f"unknown key {self.key(name)}{hint}")
 
 
 def _unit_hint(name: str) -> str:
-    if name.endswith(("_mm", "_cm", "_in", "_deg")) and name != "release_scatter_mm" and (
-            name != "fovy_deg"):
-        return " (wrong unit? keys carry their unit: lengths _m, angles _rad)"
-    return ""
+    if name.endswith(("_mm", "_cm", "_in", "_deg", "_m", "_rad")):
+        return " (wrong unit? each key has one unit, in its name: docs/CELL.md)"
+    return " (docs/CELL.md lists the keys)"
 
 
 def _kind(value: Any) -> str:
