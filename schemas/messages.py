@@ -697,6 +697,11 @@ class GameOptions:
     """White's clock as `BASE+INC` seconds (None: no clock)."""
     time_control_black: str | None = None
     """Black's clock."""
+    cell: str = "paper"
+    """Name of the cell file the game was played in (report.json `cell.name`, PGN `Cell`);
+    absent from files written before cell files: the paper cell."""
+    cell_file: str = ""
+    """Its absolute path ("": the built-in paper cell)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from services.common import geometry as g
+from services.common.cell import PAPER_CELL
 from services.planner import examples
 from services.planner.config import (
-    MAGNET_SLIP_ACCEL_M_S2,
     MotionLimits,
     PlannerConfig,
     check_slip,
@@ -85,7 +85,7 @@ def _carry_max_lateral_accel(world: World, arm: str, traj_arm: str, traj: object
 @pytest.mark.parametrize("case", ["quiet", "knight", "capture", "castle_w_king"])
 def test_planned_carries_stay_inside_the_planners_lateral_bound(case: str) -> None:
     plan = examples.planned(case)
-    world = World(SimConfig(slip_accel_m_s2=MAGNET_SLIP_ACCEL_M_S2))
+    world = World(SimConfig(slip_accel_m_s2=PAPER_CELL.magnet.slip_accel_m_s2))
     world.reset(examples.CASES[case].fen)
     worst = _carry_max_lateral_accel(world, plan.trajectory.arm, plan.trajectory.arm,
                                      plan.trajectory)
@@ -95,10 +95,10 @@ def test_planned_carries_stay_inside_the_planners_lateral_bound(case: str) -> No
 
 
 def test_planner_limits_are_checked_against_the_slip_limit() -> None:
-    check_slip(PlannerConfig(), MAGNET_SLIP_ACCEL_M_S2)
+    check_slip(PlannerConfig(), PAPER_CELL.magnet.slip_accel_m_s2)
     fast = MotionLimits(max_velocity_m_s=0.3, max_acceleration_m_s2=4.0, max_jerk_m_s3=80.0)
     with pytest.raises(ValueError, match="carrying"):
-        check_slip(PlannerConfig(carrying=fast), MAGNET_SLIP_ACCEL_M_S2)
+        check_slip(PlannerConfig(carrying=fast), PAPER_CELL.magnet.slip_accel_m_s2)
     with pytest.raises(ValueError, match="point move"):
         check_slip(PlannerConfig(), 2.5)
 
@@ -118,7 +118,7 @@ def test_a_carry_too_hard_for_the_magnet_slips() -> None:
     """Exceeded on purpose: the same pick/place (1.0 m/s^2 carry) with a 0.8 m/s^2 magnet
     slides the pawn under it and leaves it millimetres off; the cell's carries it exactly."""
     traj = examples.pick_place("w", "d2", "d4")
-    held = World(SimConfig(slip_accel_m_s2=MAGNET_SLIP_ACCEL_M_S2))
+    held = World(SimConfig(slip_accel_m_s2=PAPER_CELL.magnet.slip_accel_m_s2))
     held.reset(START_FEN)
     held.run_trajectory(traj)
     assert _dist_mm(held, "whitepawn4", "d4") < 0.1

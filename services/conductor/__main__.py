@@ -21,6 +21,7 @@ import chess.pgn
 import zenoh
 
 from services.common import bus, recording
+from services.common.cell import CellError, add_cell_argument, load_cell
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
 from services.conductor.clock import parse_time_control
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")
+    add_cell_argument(p)
     p.add_argument("--check", action="store_true",
                    help="check the options (one line, exit 2, when one is wrong) and exit")
     return p
@@ -139,6 +141,10 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
     check_endpoint(args.bus)
     if args.zenoh_config is not None:
         check_zenoh_config(args.zenoh_config)
+    try:
+        cell = load_cell(args.cell_file)
+    except CellError as exc:
+        raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
     if not 0 < args.movetime <= 60:
@@ -162,9 +168,18 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
             raise UsageError(f"--start-fen: {exc}") from None
     if args.resume is not None:
         try:
-            persistence.load(args.resume)
+            saved = persistence.load(args.resume)
         except ValueError as exc:
             raise UsageError(f"--resume: {exc}") from None
+        played_in = saved.record.options.get("cell_file") or None
+        try:
+            same = load_cell(played_in).geometry == cell.geometry
+        except CellError as exc:
+            raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
+        if not same:
+            raise UsageError(f"--resume {args.resume} was played in the cell "
+                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
+                             "--cell-file's: pass that --cell-file")
     elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
         raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
                          f"{args.out}, or choose another directory")
@@ -178,7 +193,7 @@ def settings(args: argparse.Namespace) -> Settings:
                     movetime=args.movetime, skill_white=args.skill_white,
                     skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
                     robot_url=args.robot_url, ready_timeout=args.ready_timeout,
-                    restarts_log=args.restarts_log,
+                    restarts_log=args.restarts_log, cell=load_cell(args.cell_file),
                     time_control_white=args.time_control_white or args.time_control,
                     time_control_black=args.time_control_black or args.time_control,
                     draw_claims=not args.no_draw_claims)

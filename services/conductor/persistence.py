@@ -67,7 +67,8 @@ def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str
         "time_control": controls if any(controls.values()) else None,
         "clocks_s": dict(rec.clocks_s) if rec.clocks_s else None,
         "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
-        "recentrings": recentrings(rec.plies)}
+        "recentrings": recentrings(rec.plies),
+        "cell": {"name": opts.get("cell") or "paper", "path": opts.get("cell_file") or None}}
     if restarts is not None:
         out["service_restarts"] = restarts
     out["plies"] = rec.plies

@@ -16,6 +16,8 @@ from typing import Any
 import chess
 
 from services.common import bus, recording
+from services.common import geometry as g
+from services.common.cell import PAPER_CELL, Cell
 from services.common.chess_moves import color_name
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor import persistence
@@ -78,6 +80,9 @@ class Settings:
     time_control_black: str | None = None
     draw_claims: bool = True
     """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
+    cell: Cell = PAPER_CELL
+    """The cell file (--cell-file): its name and path go into report.json and the PGN, its
+    square centres into placement errors."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -111,6 +116,9 @@ def headers_for(game: Game) -> dict[str, str]:
         if not same:
             for color, text in (("White", white), ("Black", black)):
                 headers[f"{color}TimeControl"] = parse_time_control(text).pgn() if text else "-"
+    headers["Cell"] = opts.get("cell") or "paper"
+    if opts.get("cell_file"):
+        headers["CellFile"] = opts["cell_file"]
     return headers
 
 
@@ -132,7 +140,7 @@ def verify_board(ports: BusPorts, game: Game, *, what: str) -> None:
                         f"{', '.join(read.mismatched_squares)} differ")
 
 
-def resume(ports: BusPorts, game: Game) -> None:
+def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """Bring the robot's board and the persisted game together, or stop with a reason."""
     rec = game.record
     read = ports.read_board(ports.image(), game.fen)
@@ -147,7 +155,7 @@ def resume(ports: BusPorts, game: Game) -> None:
         after.push_uci(rec.pending_uci)
         read_after = ports.read_board(ports.image(), after.fen())
         if read_after.matches_expected:
-            complete_pending(ports, game)
+            complete_pending(ports, game, geo)
             return
     # A fresh robot (restarted sim): set the persisted position up and check it.
     ports.reset(game.fen)
@@ -160,7 +168,7 @@ def resume(ports: BusPorts, game: Game) -> None:
     verify_board(ports, game, what="resume")
 
 
-def complete_pending(ports: BusPorts, game: Game) -> None:
+def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """The crash came after the pending move was executed: confirm it from a full read."""
     rec = game.record
     move = chess.Move.from_uci(rec.pending_uci or "")
@@ -168,7 +176,7 @@ def complete_pending(ports: BusPorts, game: Game) -> None:
     color = color_name(board.turn)
     actor = rec.options.get(color, "robot")
     san = board.san(move)
-    targets = ply_targets(game, move, by_robot=actor == "robot")
+    targets = ply_targets(game, move, by_robot=actor == "robot", geo=geo)
     errors = placement_errors_mm(ports.truth(), targets)
     game.advance(move, by_robot=actor == "robot")
     clock = rec.clocks_s.get(color)  # the time it took before the crash is not known
@@ -249,6 +257,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                "draw_claims": args.draw_claims,
                "time_control_white": args.time_control_white,
                "time_control_black": args.time_control_black,
+               "cell": args.cell.name, "cell_file": args.cell.path or "",
                "date": datetime.date.today().strftime("%Y.%m.%d")}
     # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
     saved = persistence.load(args.resume) if args.resume else None
@@ -269,7 +278,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         ports.wait_ready(args.ready_timeout)
         if saved:
             game = saved
-            resume(ports, game)
+            resume(ports, game, args.cell.geometry)
             print(f"resuming {out} at ply {game.ply + 1}", flush=True)
         else:
             game = Game.new(start_fen, options)
@@ -291,6 +300,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         if clocks is not None:
             game.record.clocks_s = dict(clocks.remaining_s)
         conductor = Conductor(game, ports, sides, human_input=human_input,
+                              geo=args.cell.geometry,
                               persist=lambda: persistence.save_state(out, game),
                               on_ply=on_ply,
                               on_prompt_error=lambda text: print(text, flush=True),
@@ -337,7 +347,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                 conductor.carried_faults.append(note)
                 conductor.forget()
                 ports.wait_ready(args.ready_timeout)
-                resume(ports, game)
+                resume(ports, game, args.cell.geometry)
             finally:
                 save()
         save()

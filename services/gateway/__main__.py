@@ -25,6 +25,8 @@ import sys
 import time
 
 from services.common import bus, recording
+from services.common.cell import Cell, add_cell_argument, cell_from_args
+from services.gateway import protocol as proto
 from services.gateway.check import is_loopback, robot_target
 from services.gateway.subsample import TOLERANCE_M
 
@@ -74,10 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hardware, paper dialect: the network's reordering window; after a "
                         "resent command the link waits this long around an `r` probe")
     p.add_argument("--log-level", default="INFO")
+    add_cell_argument(p)
     return p
 
 
-def run_inbound(args: argparse.Namespace) -> int:
+def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway.inbound import InboundGateway
 
     if not is_loopback(args.udp_listen[0]) and not args.allow_remote:
@@ -91,11 +94,14 @@ def run_inbound(args: argparse.Namespace) -> int:
             service.stop()
 
         try:
-            gateway = InboundGateway(service, args.udp_listen,
+            gateway = InboundGateway(service, args.udp_listen, cell=cell,
                                      dialect=args.dialect or "tagged", on_fatal=fatal)
         except OSError as exc:
             print(f"gateway: cannot listen on {args.udp_listen}: {exc}", file=sys.stderr)
             return 1
+        except ValueError as exc:
+            print(f"gateway: --cell-file: {exc}", file=sys.stderr)
+            return 2
         service.install_signal_handlers()
         gateway.start()
         host, port = gateway.address
@@ -112,10 +118,15 @@ def run_inbound(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_hardware(args: argparse.Namespace) -> int:
+def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway import hardware
     from services.gateway.reliability import Link, PaperLink
 
+    try:
+        image_bytes = proto.udp_image_bytes(cell.camera)
+    except ValueError as exc:
+        print(f"gateway: --cell-file: {exc}", file=sys.stderr)
+        return 2
     try:
         robot_addr, dialect = robot_target(args.robot, args.dialect, args.local_host,
                                            args.allow_remote)
@@ -131,11 +142,13 @@ def run_hardware(args: argparse.Namespace) -> int:
     link: Link | PaperLink
     if dialect == "paper":
         link = PaperLink(channel.send, channel.receive, time.monotonic,
-                         resend_s=args.resend_s, settle_s=args.settle_s)
+                         resend_s=args.resend_s, settle_s=args.settle_s,
+                         image_bytes=image_bytes)
         move_resend = 2.0 if args.move_resend_s is None else args.move_resend_s
     else:
         link = Link(channel.send, channel.receive, time.monotonic,
-                    first_seq=int(time.time() * 1000), resend_s=args.resend_s)
+                    first_seq=int(time.time() * 1000), resend_s=args.resend_s,
+                    image_bytes=image_bytes)
         move_resend = args.move_resend_s
     robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
                               command_deadline_s=args.command_deadline_s,
@@ -148,7 +161,8 @@ def run_hardware(args: argparse.Namespace) -> int:
                 failed.append(exc)
                 service.stop()
 
-            hardware.serve(robot, service, channel=channel,
+            hardware.serve(robot, service, channel=channel, geo=cell.geometry,
+                           camera=cell.camera,
                            tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
             print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
@@ -165,12 +179,14 @@ def run_hardware(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cell = cell_from_args(parser, args)
     logging.basicConfig(level=args.log_level,
                         format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s")
     recording.init_recording(f"gateway-{args.role}")
     try:
-        return run_inbound(args) if args.role == "inbound" else run_hardware(args)
+        return run_inbound(args, cell) if args.role == "inbound" else run_hardware(args, cell)
     finally:
         recording.close_recording()
 

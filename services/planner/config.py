@@ -5,10 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-MAGNET_SLIP_ACCEL_M_S2 = 4.0
-"""The paper cell's magnet ([magnet] slip_accel_m_s2): a carried piece slides under it above
-this lateral acceleration. The planner's carrying and point-move limits stay inside it
-(`check_slip`)."""
+from services.common import geometry as g
+
 SLIP_MARGIN = 1.25
 """Headroom between the planned lateral acceleration and the slip limit: the servos' tracking
 adds to the plan's (a planned 1.41 m/s^2 carry measures 1.46 in the sim)."""
@@ -61,7 +59,11 @@ class PointMoveConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
-    """Everything the planner core needs besides geometry.py; all SI units."""
+    """Everything the planner core needs; all SI units. The geometry and the arms' limits come
+    from the cell file (`PlannerConfig.for_cell`)."""
+
+    geometry: g.Geometry = g.PAPER
+    """Board, pieces, arms, trays and reserve of the cell."""
 
     free: MotionLimits = field(default_factory=_free)
     """Limits with the magnet off."""
@@ -142,3 +144,14 @@ def check_slip(config: PlannerConfig, slip_accel_m_s2: float) -> None:
                 f"planner {what} acceleration {limits.max_acceleration_m_s2} m/s^2 per axis "
                 f"allows {bound:.2f} m/s^2 sideways; with margin {SLIP_MARGIN} that passes the "
                 f"magnet's slip limit {slip_accel_m_s2} m/s^2")
+def cell_limits(geo: g.Geometry) -> tuple[MotionLimits, MotionLimits]:
+    """The free and carrying tip limits of a cell: the lower of its two arms' (one planner
+    config serves both arms)."""
+    arms = list(geo.arms.values())
+    free = MotionLimits(max_velocity_m_s=min(a.max_speed_m_s for a in arms),
+                        max_acceleration_m_s2=min(a.max_accel_m_s2 for a in arms),
+                        max_jerk_m_s3=min(a.max_jerk_m_s3 for a in arms))
+    carrying = MotionLimits(max_velocity_m_s=min(a.carry_max_speed_m_s for a in arms),
+                            max_acceleration_m_s2=min(a.carry_max_accel_m_s2 for a in arms),
+                            max_jerk_m_s3=min(a.carry_max_jerk_m_s3 for a in arms))
+    return free, carrying

@@ -32,6 +32,7 @@ class ShadowBake:
         self._bodies = piece_bodies
         self._discs = [sim_look.piece_discs(look, n) for n in g.ALL_PIECES]
         self._lights = sim_look.shadow_lights(look)
+        self._half_plate_m = look.geometry.half_plate_m
         self._baked_at: np.ndarray | None = None
 
     def update(self, model: mujoco.MjModel, data: mujoco.MjData,
@@ -43,7 +44,7 @@ class ShadowBake:
         self._baked_at = pos.copy()
         rot = data.xmat[self._bodies].reshape(-1, 3, 3)
         coarse = sim_shadows.shadow_factor(self._discs, pos, rot, self._lights,
-                                           half_plate_m=g.HALF_PLATE_M,
+                                           half_plate_m=self._half_plate_m,
                                            px=self._px // MASK_STEP).astype(np.float32)
         factor = np.repeat(np.repeat(coarse, MASK_STEP, axis=0), MASK_STEP, axis=1)
         shaded = self._albedo * factor[:, :, None]

@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from services.common import cell as cellfile
 from services.common import geometry as g
 from services.sim import shadows as sim_shadows
 from services.sim import staunton
@@ -72,8 +73,8 @@ class SceneLook:
     """Seeds the grain (each square its own cut of wood)."""
     lights: tuple[Light, ...] = ()
     """Spot lights; () with the headlight is today's flat light."""
-    ambient: float = 0.0
-    """Ambient light level with the headlight off (0..1)."""
+    ambient: float = 0.45
+    """Ambient light level (0..1); the headlight, when on, adds 1 - ambient of diffuse."""
     headlight: bool = True
     """MuJoCo's headlight (from the camera: no shadows anywhere). Today's look."""
     shadow_mode: ShadowMode = "baked"
@@ -82,6 +83,19 @@ class SceneLook:
     `map`, MuJoCo's shadow maps (on everything, several times a frame's cost on a CPU)."""
     shadow_size: int = DEFAULT_SHADOW_SIZE
     """Shadow map edge in texels, for `map`."""
+    geometry: g.Geometry = field(default_factory=g.Geometry)
+    """The sizes the look is drawn at: squares, border, each piece type's height and base."""
+
+    @classmethod
+    def from_cell(cls, cell: cellfile.Cell) -> SceneLook:
+        """The look a cell file describes: with no [[light]], the paper's headlight."""
+        return cls(piece_set=cell.pieces.set, white_rgb=cell.pieces.white_rgb,
+                   black_rgb=cell.pieces.black_rgb, light_rgb=cell.board.light_rgb,
+                   dark_rgb=cell.board.dark_rgb, border_rgb=cell.board.border_rgb,
+                   texture=cell.board.texture, texture_seed=cell.board.texture_seed,
+                   lights=tuple(Light(position_m=lt.position_m, diffuse=lt.diffuse,
+                                      shadows=lt.shadows) for lt in cell.lights),
+                   ambient=cell.ambient, headlight=not cell.lights, geometry=cell.geometry)
 
     @property
     def shadows(self) -> bool:
@@ -150,20 +164,20 @@ def mesh_name(kind: str, color: str) -> str:
     return f"staunton_{kind}{'_' + color if kind == 'knight' else ''}"
 
 
-def staunton_parts(kind: str, color: str) -> list[staunton.Mesh]:
+def staunton_parts(kind: str, color: str, geo: g.Geometry) -> list[staunton.Mesh]:
     """The meshes of one piece at the cell's size for its type."""
-    spec = g.PIECES[kind]
+    spec = geo.pieces[kind]
     return staunton.piece_meshes(kind, color, height_m=spec.height_m,
                                  base_m=spec.base_diameter_m)
 
 
-def staunton_assets_xml() -> str:
+def staunton_assets_xml(look: SceneLook) -> str:
     """Inline <mesh vertex face> assets, one a piece type (the knight one a colour): its parts
     merged into one mesh, so a piece is one draw (per-geom cost shows on a CPU renderer)."""
     out = []
     for kind in g.PIECE_TYPES:
         for color in (g.COLORS if kind == "knight" else g.COLORS[:1]):
-            mesh = merged_piece_mesh(SceneLook(), kind, color)
+            mesh = merged_piece_mesh(look, kind, color)
             out.append(f'<mesh name="{mesh_name(kind, color)}" '
                        f'vertex="{_f(*mesh.vertices.ravel())}" '
                        f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>')
@@ -178,7 +192,7 @@ def staunton_geoms(kind: str, color: str) -> list[str]:
 
 def board_xml(look: SceneLook) -> str:
     """Textured looks: one plane over the board plate showing squares and border."""
-    half = g.HALF_PLATE_M
+    half = look.geometry.half_plate_m
     return (f'<geom name="board_top" class="visual" material="board_top" type="plane" '
             f'size="{_f(half, half, 0.02)}" pos="0 0 -0.0001"/>')
 
@@ -230,12 +244,12 @@ def _vinyl(rng: np.random.Generator, n: int, rgb: Rgb) -> np.ndarray:
     return np.clip(np.asarray(rgb)[None, None, :] * shade[:, :, None], 0.0, 1.0)
 
 
-def board_texture(look: SceneLook, *, square_m: float = g.SQUARE_M,
-                  border_m: float = g.BOARD_BORDER_M, px: int = BOARD_TEXTURE_PX) -> np.ndarray:
+def board_texture(look: SceneLook, *, px: int = BOARD_TEXTURE_PX) -> np.ndarray:
     """(px, px, 3) uint8 image of the board plate seen from above: row 0 along rank 8's
     edge, column 0 along the a-file's. Each square is its own piece of wood (or vinyl) from
     `texture_seed`; `flat` gives the plain colours."""
     rng = np.random.default_rng(look.texture_seed)
+    square_m, border_m = look.geometry.square_m, look.geometry.border_m
     plate = 8 * square_m + 2 * border_m
     img = np.empty((px, px, 3))
     img[:] = look.border_rgb
@@ -297,7 +311,7 @@ class PieceMeshes:
 def merged_piece_mesh(look: SceneLook, kind: str, color: str) -> PieceMeshes:
     """All parts of one Staunton piece as one vertex/face list."""
     verts, faces, base = [], [], 0
-    for m in staunton_parts(kind, color):
+    for m in staunton_parts(kind, color, look.geometry):
         verts.append(m.vertices)
         faces.append(m.faces + base)
         base += len(m.vertices)
@@ -324,6 +338,6 @@ def piece_discs(look: SceneLook, name: str) -> np.ndarray:
     color, kind = g.piece_color_type(name)
     if look.piece_set == "staunton":
         return sim_shadows.discs_of(merged_piece_mesh(look, kind, color).vertices)
-    spec = g.PIECES[kind]
+    spec = look.geometry.pieces[kind]
     return np.array([(z, 0.0, 0.0, spec.base_diameter_m / 2)
                      for z in np.linspace(0.0, spec.height_m, 4)])
