@@ -1,4 +1,5 @@
 """`chessbot <service> [options]`: the console-script form of `python -m services.<service>`;
+`chessbot run [options]` is the orchestrator that deploy/run_all.sh execs (services/match);
 `chessbot replay recording.rrd ...` plays a recording back (services/conductor/replay.py)."""
 
 from __future__ import annotations
@@ -7,8 +8,8 @@ import runpy
 import sys
 
 SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
-            "recorder", "replay", "match")
-MODULES = {"replay": "services.conductor.replay"}
+            "recorder", "replay", "match", "run")
+MODULES = {"replay": "services.conductor.replay", "run": "services.match"}
 """Commands whose module is not services.<name>."""
 
 

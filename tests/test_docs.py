@@ -3,8 +3,11 @@ run_all.sh takes is in docs/ARCHITECTURE.md."""
 
 from __future__ import annotations
 
+import argparse
 import re
 
+from services.conductor.__main__ import build_parser as conductor_parser
+from services.match.options import build_parser as orchestrator_parser
 from tests.conftest import ROOT
 
 LINK = re.compile(r"\]\(([^)#\s]+)[^)]*\)")
@@ -21,13 +24,15 @@ def test_links_stay_inside_the_project() -> None:
             assert resolved.is_relative_to(ROOT), f"{doc.name} links outside: {target}"
 
 
+def _long_options(parser: argparse.ArgumentParser) -> set[str]:
+    return {o for action in parser._actions for o in action.option_strings if o.startswith("--")}
+
+
 def test_every_run_all_option_is_documented() -> None:
-    script = (ROOT / "deploy" / "run_all.sh").read_text()
-    conductor = (ROOT / "services" / "conductor" / "__main__.py").read_text()
-    options = set(re.findall(r"^\s+(?:-h\|)?((?:--[a-z-]+\|?)+)\)", script, re.M))
-    names = {o for group in options for o in group.split("|")}
-    names |= set(re.findall(r'add_argument\("(--[a-z-]+)"', conductor))
-    names -= {"--help", "--check", "--ready-timeout", "--robot-url"}  # internal to run_all
+    # run_all.sh execs the orchestrator, which passes what it does not know to the conductor.
+    names = _long_options(orchestrator_parser()) | _long_options(conductor_parser())
+    names -= {"--help", "--check", "--ready-timeout", "--robot-url", "--restarts-log",
+              "--listen", "--mode"}  # internal to run_all and the services
     doc = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
     missing = sorted(n for n in names if f"`{n}" not in doc)
     assert names and not missing, missing

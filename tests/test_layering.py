@@ -7,8 +7,9 @@ import ast
 from pathlib import Path
 
 SERVICES = Path(__file__).parent.parent / "services"
-ALLOWED = {("match", "conductor")}
-"""The match launches conductors and checks their options with the conductor's own parser."""
+ALLOWED: set[tuple[str, str]] = set()
+"""None: the orchestrator (services/match) starts conductors and reads the options it shares
+with them from services/common/run_options.py."""
 
 
 def _imported_packages(path: Path) -> set[str]:

@@ -37,9 +37,10 @@ import zenoh
 from schemas import keys
 from schemas.codec import Message, MessageError, parse_wire
 from schemas.messages import ErrorReply
+from services.common import run_options
 from services.common.refusal import Refused
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ENDPOINT = run_options.DEFAULT_ENDPOINT
 log = logging.getLogger("chessbot.bus")
 
 R = TypeVar("R", bound=Message)
@@ -81,14 +82,10 @@ class BusOptions:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every service takes to join the bus."""
     group = parser.add_argument_group("bus")
-    group.add_argument("--bus", default=DEFAULT_ENDPOINT,
-                       help="Zenoh endpoint of the rendezvous router (default %(default)s)")
+    run_options.add_bus_target_arguments(group, keys.DEFAULT_CELL)
     group.add_argument("--listen", action="append", default=None,
                        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
     group.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
-    group.add_argument("--cell", default=keys.DEFAULT_CELL, help="cell id (board + arm pair)")
-    group.add_argument("--zenoh-config", default=None,
-                       help="Zenoh JSON5 config file; replaces the loopback defaults")
 
 
 def add_replica_argument(parser: argparse.ArgumentParser) -> None:

@@ -20,7 +20,7 @@ from typing import NoReturn
 import chess.pgn
 import zenoh
 
-from services.common import bus, recording
+from services.common import bus, recording, run_options
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
 from services.conductor.game import Game
@@ -42,29 +42,14 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m services.conductor", description=__doc__)
     bus.add_bus_arguments(p)
-    p.add_argument("--white", choices=("robot", "human"), default="robot")
-    p.add_argument("--black", choices=("robot", "human"), default="robot")
+    run_options.add_game_arguments(p)
     p.add_argument("--max-plies", type=int, default=None, help="stop after N plies (result *)")
-    p.add_argument("--pgn-in", type=Path, default=None,
-                   help="robots play this PGN's mainline instead of asking the engine")
     p.add_argument("--start-fen", default=None, help="start from this position")
-    p.add_argument("--engine", default=None, help="(for the solver service; recorded here)")
-    p.add_argument("--engine-white", default=None,
-                   help="(for the solver service) white's own UCI engine")
-    p.add_argument("--engine-black", default=None,
-                   help="(for the solver service) black's own UCI engine")
     p.add_argument("--robot-url", default=None,
                    help="the robot's udp://HOST:PORT when no sim plays (PGN Site)")
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
     p.add_argument("--skill-white", type=int, default=None, help="Skill Level 0..20 for white")
     p.add_argument("--skill-black", type=int, default=None, help="Skill Level 0..20 for black")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
-    p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
-    p.add_argument("--out", type=Path, default=None, help="game directory")
-    p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
-    p.add_argument("--ready-timeout", type=float, default=120.0,
-                   help="seconds to wait for the services")
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")

@@ -1,91 +1,79 @@
-"""`python -m services.match --boards N --replicas K --bus ENDPOINT [--clean-camera] -- <conductor
-options>`: N boards play at once on one bus, sharing K replicas of vision, planner and solver.
+"""`chessbot run [options]` (deploy/run_all.sh execs it; also `python -m services.match`): the
+one orchestrator. It starts the bus and every service under supervisors, plays one game or a
+match of N boards (`--boards N`, `--replicas K`), resumes a conductor that a signal killed,
+stops everything and says where the outputs are. It starts processes and imports no service's
+package: the options it shares with the conductor are services/common/run_options.py's, and
+the options it does not know go to the conductor unchanged.
 
-`deploy/run_all.sh --boards N [--replicas K]` calls this after its own checks. Each board i
-(cell `board<i>`, seed = --seed + i - 1) has its own sim, recording sink and conductor, and its
-game directory `<--out>/board<i>/`; the match directory gets match.pgn, crosstable.txt and
-match.json. Prints each board's lines prefixed with its cell, and a table at the end. Exits 0
-when every game ran to its end, 1 when one did not, 2 with one line for a wrong option (before
-anything starts; --check checks and exits), 130 when interrupted.
+A single game is a match of one board (services/match/plan.py): its lines are the conductor's
+own, on the terminal; a match's are prefixed with each board's cell, with a table at the end.
+Exits 0 when every game ran to its end, 2 with one line for a wrong option (before anything
+starts; --check checks and exits), 130 when interrupted; otherwise a single game's conductor's
+exit status (128 + N when signal N killed it), a match's 1.
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime
+import json
 import os
 import signal
+import subprocess
 import sys
 import time
-from pathlib import Path
-from typing import NoReturn
 
-from services.conductor.__main__ import build_parser as conductor_parser
-from services.match.plan import (
-    MAX_BOARDS,
-    MAX_REPLICAS,
-    MatchError,
-    MatchPlan,
-    ServiceOptions,
-    check_count,
-    plan_match,
-)
+from services.common import recording
+from services.match.options import ROOT, RUN_FILE, RunRequest, build_parser, parse
+from services.match.plan import MatchError
 from services.match.runner import CROSSTABLE, MATCH_JSON, MATCH_PGN, MatchRunner
 from services.match.summary import summary_table
 
 
-class OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"match: {message}\n")
+def print_help() -> None:
+    """This command's options, then the conductor's (which it passes on); starts nothing but
+    the conductor's --help."""
+    build_parser().print_help()
+    print("\nEvery other option goes to the conductor:\n", flush=True)
+    subprocess.run([sys.executable, "-m", "services.conductor", "--help"], cwd=ROOT,
+                   check=False)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="python -m services.match", description=__doc__)
-    p.add_argument("--boards", default="1", help=f"boards at once, 1..{MAX_BOARDS}")
-    p.add_argument("--replicas", default="1",
-                   help=f"replicas of vision, planner and solver, 1..{MAX_REPLICAS}")
-    p.add_argument("--bus", default="tcp/127.0.0.1:7447", help="the router's endpoint")
-    p.add_argument("--clean-camera", action="store_true", help="sims without sensor noise")
-    p.add_argument("--check", action="store_true", help="check the options and exit")
-    p.add_argument("conductor_args", nargs=argparse.REMAINDER,
-                   help="after --: the conductor's options, as run_all.sh takes them")
-    return p
-
-
-def parse(argv: list[str] | None) -> tuple[MatchPlan, ServiceOptions, bool]:
-    """The plan, the services' options and --check; MatchError for a wrong option."""
-    args = build_parser().parse_args(argv)
-    rest = list(args.conductor_args)
-    if rest[:1] == ["--"]:
-        rest = rest[1:]
-    boards = check_count("--boards", args.boards, MAX_BOARDS)
-    replicas = check_count("--replicas", args.replicas, MAX_REPLICAS)
-    game = conductor_parser().parse_args([*rest, "--bus", args.bus])
-    match_dir = game.out or Path("games") / (
-        f"{datetime.datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}")
-    match_dir = match_dir.resolve()
-    if match_dir.exists() and any(match_dir.iterdir()):
-        raise MatchError(f"--out {match_dir} already exists and is not empty: choose another "
-                         "match directory")
-    plan = plan_match(match_dir=match_dir, bus=args.bus, boards=boards, replicas=replicas,
-                      seed=game.seed, conductor_args=rest)
-    options = ServiceOptions(realtime=game.realtime, clean_camera=args.clean_camera,
-                             engine=game.engine, engine_white=game.engine_white,
-                             engine_black=game.engine_black)
-    return plan, options, bool(args.check)
+def check_with_services(req: RunRequest) -> bool:
+    """The checks that the conductor and the gateway own (each prints its one line)."""
+    plan = req.plan
+    where: list[str] = []
+    if plan.single:
+        where = ["--resume" if plan.resume else "--out", str(plan.match_dir)]
+    conductor = [sys.executable, "-m", "services.conductor", "--check", "--bus", plan.bus,
+                 *req.conductor_args, *where]
+    if subprocess.run(conductor, cwd=ROOT, check=False).returncode != 0:
+        return False
+    if req.robot is None:
+        return True
+    gateway = [sys.executable, "-m", "services.gateway.check", req.robot,
+               "--dialect", req.dialect or "", "--local-host", req.local_host,
+               *(["--allow-remote"] if req.allow_remote else [])]
+    return subprocess.run(gateway, cwd=ROOT, check=False).returncode == 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        plan, options, check_only = parse(argv)
-    except MatchError as exc:
-        print(f"match: {exc}", file=sys.stderr, flush=True)
-        return 2
-    if check_only:
+    args = sys.argv[1:] if argv is None else argv
+    if "-h" in args or "--help" in args:
+        print_help()
         return 0
+    try:
+        req = parse(args)
+    except MatchError as exc:
+        print(f"run_all: {exc}", file=sys.stderr, flush=True)
+        return 2
+    if not check_with_services(req):
+        return 2
+    if req.check_only:
+        return 0
+    os.chdir(ROOT)
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ["RERUN_ANALYTICS"] = "0"
-    runner = MatchRunner(plan, options)
+    os.environ.update(req.env)
+    runner = MatchRunner(req.plan, req.options)
     interrupted: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -94,8 +82,59 @@ def main(argv: list[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
+    return play_game(req, runner, interrupted) if req.plan.single else play_match(
+        req, runner, interrupted)
+
+
+def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> int:
+    """One board: the conductor on the terminal (or, with --serve, nothing played)."""
+    run = runner.runs[0]
+    game_dir = run.board.game_dir
+    url = recording.sink_url(run.sink_port)
+    code = 1
+    viewer: subprocess.Popen[bytes] | None = None
+    try:
+        runner.start()
+        say(f"recording to {game_dir}/recording.rrd; live stream {url}")
+        if req.options.web_port is not None:
+            say(f"watch live at http://127.0.0.1:{req.options.web_port}/?url="
+                f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{run.sink_port}%2Fproxy")
+        if req.viewer:
+            with (run.board.logs / "viewer.log").open("ab") as log:
+                viewer = subprocess.Popen(
+                    [sys.executable, "-m", "services.recorder", "viewer", "--sink",
+                     str(run.sink_port)], stdout=log, stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL, start_new_session=True)
+        if req.serve:
+            print(f"run_all: services up on {req.plan.bus}; Ctrl-C stops them", flush=True)
+            code = runner.serve()
+        else:
+            say(f"playing; outputs in {game_dir}")
+            runner.play()
+            code = run.exit_code if run.exit_code >= 0 else 128 - run.exit_code
+    finally:
+        runner.shut_down()
+        print()
+        print(f"game directory: {game_dir}")
+        for name in ("game.pgn", "report.json"):
+            if (game_dir / name).is_file():
+                print(f"  {name:<15}{game_dir / name}")
+        for rrd in sorted(game_dir.glob("recording*.rrd")):
+            print(f"  {rrd.name}  {rrd}   (open: .venv/bin/rerun {rrd})")
+        if viewer is not None:
+            print("  the viewer stays open with the whole game until you close it")
+        print(f"  service logs   {run.board.logs}/", flush=True)
+    return 130 if interrupted else code
+
+
+def play_match(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> int:
+    """N boards at once; the match's outputs and table at the end."""
+    plan = req.plan
     started = time.monotonic()
     plan.match_dir.mkdir(parents=True, exist_ok=True)
+    if not plan.resume:
+        (plan.match_dir / RUN_FILE).write_text(json.dumps({"argv": list(req.argv)}, indent=1)
+                                               + "\n")
     print(f"match: {len(plan.boards)} boards, {plan.replicas} replicas on {plan.bus}; outputs "
           f"in {plan.match_dir}", file=sys.stderr, flush=True)
     ended: float | None = None
@@ -109,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(summary_table(summary), end="")
     print(f"match directory: {plan.match_dir}")
-    for name in (MATCH_PGN, CROSSTABLE, MATCH_JSON):
+    for name in (MATCH_PGN, CROSSTABLE, MATCH_JSON, RUN_FILE):
         print(f"  {name:<15}{plan.match_dir / name}")
     for board in plan.boards:
         print(f"  {board.cell + '/':<15}{board.game_dir}  (game.pgn, report.json, "
@@ -117,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     if interrupted:
         return 130
     return 0 if summary.complete else 1
+
+
+def say(line: str) -> None:
+    print(f"run_all: {line}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

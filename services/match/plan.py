@@ -1,6 +1,9 @@
-"""A match's layout, pure: which cells, seeds and directories the boards get, which processes
-each supervisor starts, and each conductor's command line. No processes are started here, so the
-layout is unit-tested on its own; `services.match.runner` starts what this describes.
+"""A run's layout, pure: which cells, seeds and directories the boards get, which processes
+each supervisor starts, and each conductor's command line. A single game is a match of one
+board whose game directory is the run's directory and whose vision, planner and solver serve its
+cell alone; it is laid out, supervised and resumed by the same code as N boards. No processes
+are started here, so the layout is unit-tested on its own; `services.match.runner` starts what
+this describes.
 """
 
 from __future__ import annotations
@@ -9,6 +12,9 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from schemas.keys import DEFAULT_CELL
+from services.common.run_options import DEFAULT_READY_TIMEOUT_S
 
 MAX_BOARDS = 32
 MAX_REPLICAS = 8
@@ -64,6 +70,11 @@ class MatchPlan:
     ready_timeout_s: float
     """How long a conductor waits for the services (the caller's --ready-timeout, or one
     that grows with the boards: every sim starts at once and they queue for the CPU)."""
+    single: bool = False
+    """One game: the board's directory is the run's, and the board's cell is served by one
+    vision, planner and solver (no --replica, no match outputs)."""
+    resume: bool = False
+    """Every board continues the game in its directory (one that holds none starts fresh)."""
 
     @property
     def logs(self) -> Path:
@@ -117,24 +128,37 @@ def check_conductor_args(args: Sequence[str]) -> None:
 
 
 def plan_match(*, match_dir: Path, bus: str, boards: int, replicas: int, seed: int,
-               conductor_args: Sequence[str]) -> MatchPlan:
+               conductor_args: Sequence[str], resume: bool = False) -> MatchPlan:
     """The match's layout; MatchError for a refused option."""
     check_conductor_args(conductor_args)
     timeouts = _option_value(conductor_args, "--ready-timeout")
     return MatchPlan(
-        match_dir=match_dir, bus=bus, replicas=replicas, seed=seed,
+        match_dir=match_dir, bus=bus, replicas=replicas, seed=seed, resume=resume,
         conductor_args=strip_board_owned(conductor_args),
         ready_timeout_s=float(timeouts[-1]) if timeouts else 120.0 + 30.0 * boards,
         boards=tuple(Board(number=i, cell=f"board{i}", seed=seed + i - 1,
                            game_dir=match_dir / f"board{i}") for i in range(1, boards + 1)))
 
 
-def conductor_argv(plan: MatchPlan, board: Board, python: str, *, resume: bool) -> list[str]:
+def plan_game(*, game_dir: Path, bus: str, seed: int, conductor_args: Sequence[str],
+              cell: str = DEFAULT_CELL, resume: bool = False) -> MatchPlan:
+    """A single game's layout: a match of one board in `game_dir`, on `cell`."""
+    timeouts = _option_value(conductor_args, "--ready-timeout")
+    return MatchPlan(
+        match_dir=game_dir, bus=bus, replicas=1, seed=seed, single=True, resume=resume,
+        conductor_args=strip_board_owned(conductor_args),
+        ready_timeout_s=float(timeouts[-1]) if timeouts else DEFAULT_READY_TIMEOUT_S,
+        boards=(Board(number=1, cell=cell, seed=seed, game_dir=game_dir),))
+
+
+def conductor_argv(plan: MatchPlan, board: Board, python: str, *, resume: bool,
+                   cell_file: Path | None = None) -> list[str]:
     """A board's conductor command: its cell, directory and seed; a resumed one keeps only
     what resume needs (the saved game keeps the options it was started with)."""
     head = [python, "-m", "services.conductor", "--bus", plan.bus, "--cell", board.cell,
             "--restarts-log", str(board.restarts_log),
-            "--ready-timeout", f"{plan.ready_timeout_s:g}"]
+            "--ready-timeout", f"{plan.ready_timeout_s:g}",
+            *(["--cell-file", str(cell_file)] if cell_file is not None else [])]
     if resume:
         configs = _option_value(plan.conductor_args, "--zenoh-config")
         return [*head, "--resume", str(board.game_dir),
@@ -158,14 +182,53 @@ class ServiceSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RobotLink:
+    """The hardware gateway's link to a UDP robot (--robot), in place of the sim."""
+
+    url: str
+    local_host: str = "127.0.0.1"
+    local_port: int = 8556
+    dialect: str | None = None
+    allow_remote: bool = False
+    extra: tuple[str, ...] = ()
+    """More hardware-gateway options (CHESSBOT_GATEWAY_ARGS)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class InboundLink:
+    """The sim's inbound UDP gateway (--serve): where it listens, what it speaks."""
+
+    listen: str = "127.0.0.1:8555"
+    dialect: str | None = None
+    allow_remote: bool = False
+
+
+@dataclass(frozen=True, kw_only=True)
 class ServiceOptions:
-    """What the sims and the solver are started with (from run_all's options)."""
+    """What the services are started with (from run_all's options)."""
 
     realtime: float = 0.0
     clean_camera: bool = False
     engine: str | None = None
     engine_white: str | None = None
     engine_black: str | None = None
+    zenoh_config: str | None = None
+    """Every bus service's Zenoh config (the router keeps --listen: a service's config
+    connects, a router's listens)."""
+    cell_file: Path | None = None
+    """The cell's file, passed to every service that reads it, only when given."""
+    robot: RobotLink | None = None
+    inbound: InboundLink | None = None
+    web_port: int | None = None
+    """Rerun's web viewer on this port (a single game)."""
+
+    def bus_args(self, bus: str) -> list[str]:
+        """How a service joins the run's bus."""
+        return ["--bus", bus, *(["--zenoh-config", self.zenoh_config]
+                                if self.zenoh_config else [])]
+
+    def cell_file_args(self) -> list[str]:
+        return ["--cell-file", str(self.cell_file)] if self.cell_file is not None else []
 
     def solver_args(self) -> list[str]:
         out = []
@@ -185,32 +248,80 @@ def supervisor_spec(services: Sequence[ServiceSpec], max_restarts: int = 5) -> d
     return {"services": [s.to_dict() for s in services], "max_restarts": max_restarts}
 
 
+def _py(python: str, module: str, *args: str) -> tuple[str, ...]:
+    return (python, "-m", module, *args)
+
+
 def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceOptions, *,
                    sink_port: int) -> list[ServiceSpec]:
     """A board's own processes: its recording sink (stopped last, so it receives what the
-    others flush on their way out) and its sim."""
-    return [
-        ServiceSpec(name="recorder", log=board.logs / "recorder.log", stop_last=True,
-                    argv=(python, "-m", "services.recorder", "sink", "--port", str(sink_port),
-                          "--save", str(board.game_dir / "recording.rrd"))),
-        ServiceSpec(name="sim", log=board.logs / "sim.log",
-                    argv=(python, "-m", "services.sim", "--bus", plan.bus, "--cell", board.cell,
-                          "--seed", str(board.seed), *options.sim_args())),
-    ]
+    others flush on their way out), its sim (or, with --robot, the hardware gateway in its
+    place), and in a single game the web viewer and the inbound UDP gateway when asked."""
+    bus = options.bus_args(plan.bus)
+    cell = ["--cell", board.cell]
+    out = [ServiceSpec(name="recorder", log=board.logs / "recorder.log", stop_last=True,
+                       argv=_py(python, "services.recorder", "sink", "--port", str(sink_port),
+                                "--save", str(board.game_dir / "recording.rrd")))]
+    robot = options.robot
+    if robot is None:
+        out.append(ServiceSpec(name="sim", log=board.logs / "sim.log", argv=_py(
+            python, "services.sim", "--bus", plan.bus, *cell, "--seed", str(board.seed),
+            *options.sim_args(), *bus[2:], *options.cell_file_args())))
+    else:
+        out.append(ServiceSpec(name="gateway-hardware", log=board.logs / "gateway-hardware.log",
+                               argv=_py(python, "services.gateway", *bus, *cell,
+                                        *options.cell_file_args(), "hardware",
+                                        "--robot", robot.url, "--local-host", robot.local_host,
+                                        "--local-port", str(robot.local_port),
+                                        *(["--dialect", robot.dialect] if robot.dialect else []),
+                                        *robot.extra,
+                                        *(["--allow-remote"] if robot.allow_remote else []))))
+    if options.web_port is not None:
+        out.append(ServiceSpec(name="recorder-web", log=board.logs / "recorder-web.log",
+                               argv=_py(python, "services.recorder", "web", "--port",
+                                        str(options.web_port), "--sink", str(sink_port))))
+    inbound = options.inbound
+    if inbound is not None:
+        out.append(ServiceSpec(name="gateway-inbound", log=board.logs / "gateway-inbound.log",
+                               argv=_py(python, "services.gateway", *bus, *cell,
+                                        *options.cell_file_args(), "inbound",
+                                        "--udp-listen", inbound.listen,
+                                        *(["--dialect", inbound.dialect]
+                                          if inbound.dialect else []),
+                                        *(["--allow-remote"] if inbound.allow_remote else []))))
+    return out
 
 
 def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list[ServiceSpec]:
     """The shared processes: the bus's router, and K replicas each of vision, planner and
-    solver (`<service>-<replica>`, replica ids r1..rK), which answer every board."""
+    solver (`<service>-<replica>`, replica ids r1..rK), which answer every board. In a single
+    game one of each serves the board's cell alone, named by its service."""
     out = [ServiceSpec(name="router", log=plan.logs / "router.log",
-                       argv=(python, "-m", "services.router", "--listen", plan.bus))]
-    for replica in replica_ids(plan.replicas):
+                       argv=_py(python, "services.router", "--listen", plan.bus))]
+    bus = options.bus_args(plan.bus)
+    for replica in ([None] if plan.single else replica_ids(plan.replicas)):
         for service in POOLED:
             extra = options.solver_args() if service == "solver" else []
+            files = options.cell_file_args() if service in ("vision", "planner") else []
+            name = service if replica is None else f"{service}-{replica}"
+            serves = (["--cell", plan.boards[0].cell] if replica is None
+                      else ["--replica", replica])
             out.append(ServiceSpec(
-                name=f"{service}-{replica}", log=plan.logs / f"{service}-{replica}.log",
-                argv=(python, "-m", f"services.{service}", "--bus", plan.bus, "--replica",
-                      replica, *extra)))
+                name=name, log=plan.logs / f"{name}.log",
+                argv=_py(python, f"services.{service}", "--bus", plan.bus, *serves, *extra,
+                         *bus[2:], *files)))
+    return out
+
+
+def supervised(plan: MatchPlan, python: str, options: ServiceOptions,
+               sink_ports: Sequence[int]) -> dict[Path, list[ServiceSpec]]:
+    """Every supervisor of the run, by the logs directory its spec and restarts.jsonl live in:
+    the shared processes in the run's logs/, each board's own in its game directory's logs/.
+    A single game's board directory is the run's, so it has one supervisor for everything."""
+    out: dict[Path, list[ServiceSpec]] = {plan.logs: pool_services(plan, python, options)}
+    for board, port in zip(plan.boards, sink_ports, strict=True):
+        out.setdefault(board.logs, []).extend(
+            board_services(plan, board, python, options, sink_port=port))
     return out
 
 

@@ -1,7 +1,9 @@
-"""Runs a planned match: one supervisor for the shared processes, one per board for its own,
-and every board's conductor at once, each resumed from its own game directory when a signal
-kills it; then writes the match outputs. The processes and their layout come from
-services.match.plan; the outputs from services.match.summary.
+"""Runs a planned game or match: one supervisor for the shared processes, one per board for its
+own (a single game's are one), and every board's conductor at once, each resumed from its own
+game directory when a signal kills it; then writes the match outputs. The processes and their
+layout come from services.match.plan; the outputs from services.match.summary. A single game's
+conductor has the terminal (a human types moves into it); a match's lines are prefixed with
+their board's cell.
 
 Each supervisor is started with PR_SET_PDEATHSIG, so a runner killed outright takes them (and
 so every service) with it; conductors get the same.
@@ -32,9 +34,8 @@ from services.match.plan import (
     MatchPlan,
     ServiceOptions,
     ServiceSpec,
-    board_services,
     conductor_argv,
-    pool_services,
+    supervised,
     supervisor_spec,
 )
 
@@ -55,7 +56,6 @@ class BoardRun:
     board: Board
     sink_port: int
     recording_id: str
-    supervisor: subprocess.Popen[bytes] | None = None
     conductor: subprocess.Popen[str] | None = None
     exit_code: int = 1
     resumes: int = 0
@@ -77,15 +77,25 @@ class MatchRunner:
         self.python = python
         self.stopping = threading.Event()
         self._print_lock = threading.Lock()
-        self.pool: subprocess.Popen[bytes] | None = None
+        self.supervisors: list[subprocess.Popen[bytes]] = []
         stamp = f"{int(time.time())}-{os.getpid()}"
         self.runs = [BoardRun(board=b, sink_port=free_port(),
-                              recording_id=f"chessbot-{stamp}-{b.cell}") for b in plan.boards]
+                              recording_id=_recording_id(b, f"chessbot-{stamp}-{b.cell}"))
+                     for b in plan.boards]
+
+    @property
+    def single(self) -> BoardRun | None:
+        """The board of a single game, None in a match."""
+        return self.runs[0] if self.plan.single else None
 
     def say(self, prefix: str, line: str) -> None:
-        """One whole line of output, never interleaved with another board's."""
+        """One whole line of output, never interleaved with another board's; a single game's
+        own notes go to standard error, as `run_all: ...`."""
         with self._print_lock:
-            print(f"{prefix:<8}| {line}", flush=True)
+            if self.plan.single:
+                print(f"run_all: {line}", file=sys.stderr, flush=True)
+            else:
+                print(f"{prefix:<8}| {line}", flush=True)
 
     def _supervisor(self, spec_services: list[ServiceSpec], logs: Path,
                     env: dict[str, str]) -> subprocess.Popen[bytes]:
@@ -99,36 +109,46 @@ class MatchRunner:
                                     preexec_fn=die_with_parent(os.getpid()))
 
     def start(self) -> None:
-        """The shared processes, then every board's own. The replicas record each board's
-        part into that board's sink (CHESSBOT_CELL_RECORDINGS)."""
+        """The shared processes, then every board's own. In a match the replicas record each
+        board's part into that board's sink (CHESSBOT_CELL_RECORDINGS); in a single game every
+        service records into the one sink."""
         cells = {r.board.cell: {"url": recording.sink_url(r.sink_port),
                                 "recording_id": r.recording_id} for r in self.runs}
-        self.pool = self._supervisor(pool_services(self.plan, self.python, self.options),
-                                     self.plan.logs,
-                                     {recording.CELL_RECORDINGS_ENV: json.dumps(cells)})
+        by_logs = {r.board.logs: r for r in self.runs}
         for run in self.runs:
             run.board.game_dir.mkdir(parents=True, exist_ok=True)
             (run.board.game_dir / "recording_id").write_text(run.recording_id + "\n")
-            run.supervisor = self._supervisor(
-                board_services(self.plan, run.board, self.python, self.options,
-                               sink_port=run.sink_port),
-                run.board.logs, run.recording_env)
+        groups = supervised(self.plan, self.python, self.options,
+                            [r.sink_port for r in self.runs])
+        for logs, specs in groups.items():
+            board = by_logs.get(logs)
+            env = (board.recording_env if board is not None else
+                   {recording.CELL_RECORDINGS_ENV: json.dumps(cells)})
+            self.supervisors.append(self._supervisor(specs, logs, env))
 
     def _play(self, run: BoardRun) -> None:
         """The board's conductor to the end of its game, resumed when a signal kills it."""
         started = time.monotonic()
         log_path = run.board.logs / "conductor.log"
-        resume = False
+        resume = self.plan.resume and (run.board.game_dir / "state.json").is_file()
         while not self.stopping.is_set():
-            argv = conductor_argv(self.plan, run.board, self.python, resume=resume)
-            with log_path.open("a") as log:
-                proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, text=True,
-                                        env={**os.environ, **run.recording_env},
+            argv = conductor_argv(self.plan, run.board, self.python, resume=resume,
+                                  cell_file=self.options.cell_file)
+            env = {**os.environ, **run.recording_env}
+            if self.plan.single:  # the terminal's: a human types moves into it
+                proc = subprocess.Popen(argv, text=True, env=env,
                                         preexec_fn=die_with_parent(os.getpid()))
                 run.conductor = proc
-                self._relay(run, proc.stdout, log)
                 run.exit_code = proc.wait()
+            else:
+                with log_path.open("a") as log:
+                    proc = subprocess.Popen(argv, stdout=subprocess.PIPE,
+                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            text=True, env=env,
+                                            preexec_fn=die_with_parent(os.getpid()))
+                    run.conductor = proc
+                    self._relay(run, proc.stdout, log)
+                    run.exit_code = proc.wait()
             killed = run.exit_code < 0 and run.exit_code != -signal.SIGINT
             if (not killed or self.stopping.is_set() or run.resumes >= MAX_RESUMES
                     or not (run.board.game_dir / "state.json").is_file()):
@@ -166,12 +186,22 @@ class MatchRunner:
             if run.conductor is not None and run.conductor.poll() is None:
                 run.conductor.terminate()
 
+    def serve(self) -> int:
+        """Wait for the supervisors (--serve: nothing is played); the first one's exit code,
+        non-zero when it gave up on a service."""
+        while not self.stopping.is_set():
+            for proc in self.supervisors:
+                code = proc.poll()
+                if code is not None:
+                    return code
+            self.stopping.wait(0.2)
+        return 0
+
     def shut_down(self) -> None:
         """The shared replicas first (they flush into the boards' sinks), then each board's
         supervisor, whose sink stops last."""
-        _stop(self.pool)
-        for run in self.runs:
-            _stop(run.supervisor)
+        for proc in self.supervisors:
+            _stop(proc)
 
     def outcomes(self) -> list[s.BoardOutcome]:
         out = []
@@ -196,6 +226,15 @@ class MatchRunner:
         (d / MATCH_PGN).write_text(s.match_pgn(outcomes))
         (d / CROSSTABLE).write_text(s.crosstable_text(summary))
         return summary
+
+
+def _recording_id(board: Board, fresh: str) -> str:
+    """The id the board's recording was started with (a resumed game appends to it), or a
+    fresh one."""
+    try:
+        return (board.game_dir / "recording_id").read_text().strip() or fresh
+    except OSError:
+        return fresh
 
 
 def _stop(proc: subprocess.Popen[bytes] | None) -> None:

@@ -1,0 +1,44 @@
+"""The options that the orchestrator (`chessbot run`, services/match) and the conductor both
+read, defined once: the orchestrator uses them to lay out the run (directories, seeds, engines,
+the bus), the conductor to play the game. Standard library only, so that the orchestrator's
+`--help` needs nothing else."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""The rendezvous router's endpoint when --bus is not given."""
+DEFAULT_READY_TIMEOUT_S = 120.0
+"""How long a conductor waits for the services it needs."""
+
+
+def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:
+    """Which bus and which cell on it: --bus, --cell, --zenoh-config."""
+    group.add_argument("--bus", default=DEFAULT_ENDPOINT,
+                       help="Zenoh endpoint of the rendezvous router (default %(default)s)")
+    group.add_argument("--cell", default=default_cell, help="cell id (board + arm pair)")
+    group.add_argument("--zenoh-config", default=None,
+                       help="Zenoh JSON5 config file; replaces the loopback defaults")
+
+
+def add_game_arguments(p: argparse._ActionsContainer) -> None:
+    """The game options the orchestrator also reads: sides, engines, seed, sim speed, the game
+    directory and resume, the PGN to replay, the services' ready timeout."""
+    p.add_argument("--white", choices=("robot", "human"), default="robot")
+    p.add_argument("--black", choices=("robot", "human"), default="robot")
+    p.add_argument("--pgn-in", type=Path, default=None,
+                   help="robots play this PGN's mainline instead of asking the engine")
+    p.add_argument("--engine", default=None, help="(for the solver service; recorded here)")
+    p.add_argument("--engine-white", default=None,
+                   help="(for the solver service) white's own UCI engine")
+    p.add_argument("--engine-black", default=None,
+                   help="(for the solver service) black's own UCI engine")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
+    p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
+    p.add_argument("--out", type=Path, default=None, help="game directory")
+    p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
+    p.add_argument("--ready-timeout", type=float, default=DEFAULT_READY_TIMEOUT_S,
+                   help="seconds to wait for the services")
