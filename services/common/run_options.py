@@ -16,29 +16,36 @@ DEFAULT_READY_TIMEOUT_S = 120.0
 
 def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:
     """Which bus and which cell on it: --bus, --cell, --zenoh-config."""
-    group.add_argument("--bus", default=DEFAULT_ENDPOINT,
+    group.add_argument("--bus", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                        help="Zenoh endpoint of the rendezvous router (default %(default)s)")
-    group.add_argument("--cell", default=default_cell, help="cell id (board + arm pair)")
-    group.add_argument("--zenoh-config", default=None,
+    group.add_argument("--cell", default=default_cell, metavar="ID",
+                       help="cell id on the bus (board + arm pair)")
+    group.add_argument("--zenoh-config", default=None, metavar="FILE",
                        help="Zenoh JSON5 config file; replaces the loopback defaults")
 
 
 def add_game_arguments(p: argparse._ActionsContainer) -> None:
     """The game options the orchestrator also reads: sides, engines, seed, sim speed, the game
     directory and resume, the PGN to replay, the services' ready timeout."""
-    p.add_argument("--white", choices=("robot", "human"), default="robot")
-    p.add_argument("--black", choices=("robot", "human"), default="robot")
-    p.add_argument("--pgn-in", type=Path, default=None,
+    p.add_argument("--white", choices=("robot", "human"), default="robot",
+                   help="who plays white (default robot)")
+    p.add_argument("--black", choices=("robot", "human"), default="robot",
+                   help="who plays black (default robot)")
+    p.add_argument("--pgn-in", type=Path, default=None, metavar="FILE",
                    help="robots play this PGN's mainline instead of asking the engine")
-    p.add_argument("--engine", default=None, help="(for the solver service; recorded here)")
-    p.add_argument("--engine-white", default=None,
-                   help="(for the solver service) white's own UCI engine")
-    p.add_argument("--engine-black", default=None,
-                   help="(for the solver service) black's own UCI engine")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
-    p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
-    p.add_argument("--out", type=Path, default=None, help="game directory")
-    p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
+    p.add_argument("--engine", default=None, metavar="PATH",
+                   help="the solver's UCI engine (default Stockfish; recorded in the PGN)")
+    p.add_argument("--engine-white", default=None, metavar="PATH",
+                   help="white's own UCI engine (the solver's)")
+    p.add_argument("--engine-black", default=None, metavar="PATH",
+                   help="black's own UCI engine (the solver's)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seeds the engine's skill draws and the sim's noise and lighting")
+    p.add_argument("--realtime", type=float, default=0.0, metavar="F",
+                   help="sim speed: 0 as fast as possible (default), 1 wall clock")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="game directory (a match's: the match directory)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the game (or the match) in DIR")
     p.add_argument("--ready-timeout", type=float, default=DEFAULT_READY_TIMEOUT_S,
-                   help="seconds to wait for the services")
+                   metavar="S", help="seconds a conductor waits for the services")

@@ -22,7 +22,14 @@ import sys
 import time
 
 from services.common import recording
-from services.match.options import ROOT, RUN_FILE, RunRequest, build_parser, parse
+from services.match.options import (
+    ROOT,
+    RUN_FILE,
+    RunRequest,
+    build_parser,
+    check_ports,
+    parse,
+)
 from services.match.plan import MatchError
 from services.match.runner import CROSSTABLE, MATCH_JSON, MATCH_PGN, MatchRunner
 from services.match.summary import summary_table
@@ -69,6 +76,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if req.check_only:
         return 0
+    try:
+        check_ports(req)
+    except MatchError as exc:
+        print(f"run_all: {exc}", file=sys.stderr, flush=True)
+        return 2
     os.chdir(ROOT)
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ["RERUN_ANALYTICS"] = "0"

@@ -56,6 +56,18 @@ RECORD_ENV = {"record_motion_hz": "CHESSBOT_RECORD_MOTION_HZ",
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[^/:\[\]]+):(\d+)$")
 
 
+DESCRIPTION = """\
+Set up on first use, start the bus and every service, play one game (or a match), stop
+everything, and say where the outputs are. Also `.venv/bin/chessbot run [options]`.
+  deploy/run_all.sh                      robot vs robot, default engine settings
+  deploy/run_all.sh --white human        you play white (moves on standard input)
+  deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
+  deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
+  deploy/run_all.sh --boards 4 --replicas 2 --max-plies 40    a match of 4 boards
+Paths are relative to the directory you run it from. A wrong option is one line and exit 2
+before anything starts. Every option: docs/ARCHITECTURE.md."""
+
+
 class RunError(MatchError):
     """An option that cannot work; the text is the one line that says why."""
 
@@ -68,9 +80,9 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The orchestrator's own options and those it shares with the conductor; the rest of the
     conductor's (python -m services.conductor --help) are passed on to it."""
-    p = OneLineParser(prog="deploy/run_all.sh (or chessbot run)", allow_abbrev=False,
-                      add_help=False, description="Set up, start the bus and every service, "
-                      "play one game (or a match), stop everything, say where the outputs are.")
+    p = OneLineParser(prog="deploy/run_all.sh", allow_abbrev=False, add_help=False,
+                      formatter_class=argparse.RawDescriptionHelpFormatter,
+                      description=DESCRIPTION)
     p.add_argument("-h", "--help", action="store_true", help="this help, then the conductor's")
     p.add_argument("--check", action="store_true",
                    help="check every option (one line, exit 2, when one is wrong) and exit")
@@ -80,23 +92,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the services and the sim's UDP gateway on 8555; play nothing")
     p.add_argument("--robot", default=None, metavar="udp://HOST:PORT",
                    help="no sim: the hardware gateway drives a UDP robot")
-    p.add_argument("--dialect", default=None, help="the UDP link's dialect: paper or tagged")
+    p.add_argument("--dialect", default=None, metavar="paper|tagged",
+                   help="the UDP link's dialect (default tagged; docs/PROTOCOL.md)")
     p.add_argument("--allow-remote", action="store_true", help="a --robot off loopback")
-    p.add_argument("--local-host", default="127.0.0.1",
-                   help="the address the hardware gateway sends from")
+    p.add_argument("--local-host", default="127.0.0.1", metavar="ADDR",
+                   help="the address the hardware gateway sends from (default %(default)s)")
     p.add_argument("--clean-camera", action="store_true",
                    help="sim images without sensor noise and lighting change")
     p.add_argument("--viewer", action="store_true", help="Rerun's viewer on the live game")
     p.add_argument("--web", type=int, default=None, metavar="PORT",
                    help=f"Rerun's web viewer on 127.0.0.1:PORT (default {WEB_PORT})")
-    p.add_argument("--record-motion-hz", default=None, help="arm updates per second")
-    p.add_argument("--record-camera-hz", default=None, help="camera frames per second")
-    p.add_argument("--record-batch-s", default=None, help="seconds between sends")
-    p.add_argument("--boards", default=None, help=f"a match of N boards, 1..{MAX_BOARDS}")
-    p.add_argument("--replicas", default=None,
-                   help=f"replicas of vision, planner and solver, 1..{MAX_REPLICAS}")
-    p.add_argument("--cell-file", type=Path, default=None,
-                   help="the cell's file, passed to every service that reads it")
+    p.add_argument("--record-motion-hz", default=None, metavar="N",
+                   help="arm and piece updates per second of sim time (docs/RECORDING.md)")
+    p.add_argument("--record-camera-hz", default=None, metavar="N",
+                   help="extra camera frames per second while an arm moves")
+    p.add_argument("--record-batch-s", default=None, metavar="S",
+                   help="seconds between each service's sends to the recording")
+    p.add_argument("--boards", default=None, metavar="N",
+                   help=f"a match of N boards at once, 1..{MAX_BOARDS} (docs/MATCH.md)")
+    p.add_argument("--replicas", default=None, metavar="K",
+                   help=f"a match's replicas of vision, planner and solver, 1..{MAX_REPLICAS}")
+    p.add_argument("--cell-file", type=Path, default=None, metavar="FILE",
+                   help="the cell's file, passed to the sim, vision, planner, gateway and "
+                        "conductor")
     return p
 
 
@@ -222,6 +240,16 @@ def check_bus_port(endpoint: str) -> None:
     check_port_free(kind, match.group(2), int(match.group(3)), f"--bus {endpoint}")
 
 
+def check_ports(req: RunRequest) -> None:
+    """RunError when a port the run would listen on is taken here: the router's (--bus) and,
+    with --serve, the inbound gateway's UDP port. Checked just before anything starts."""
+    check_bus_port(req.plan.bus)
+    if req.options.inbound is not None:
+        host, _, port = req.options.inbound.listen.rpartition(":")
+        if port.isdigit():
+            check_port_free(socket.SOCK_DGRAM, host, int(port), "--serve")
+
+
 def parse(argv: Sequence[str], caller: Path | None = None) -> RunRequest:
     """The run that `argv` asks for; RunError for the first option that cannot work."""
     caller = caller or caller_dir()
@@ -279,13 +307,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         raise RunError(f"--cell-file {args.cell_file}: no such file")
     if args.dialect is not None and args.dialect not in DIALECTS:
         raise RunError(f"--dialect {args.dialect}: want paper or tagged")
-    if not args.help and not args.check:
-        check_bus_port(args.bus)
     serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
-    if args.serve and not args.help and not args.check:
-        host, _, port = serve_at.rpartition(":")
-        if port.isdigit():
-            check_port_free(socket.SOCK_DGRAM, host, int(port), "--serve")
     conductor = _conductor_args(args, rest)
     run_dir = (resume or out or default_dir())
     if match:
