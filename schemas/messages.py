@@ -845,6 +845,18 @@ class CrosstableRow:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReplicaRequests:
+    """How many requests one replica of the pool answered."""
+
+    replica: str
+    """The supervised process's name (`vision-r1`, `planner-r2`, ...)."""
+    requests: int
+    """Requests it answered, across its restarts."""
+    by_cell: dict[str, int]
+    """The same, per board cell that asked."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MatchSummary(Message):
     """match.json: a match's games, figures per board, crosstable and restarts."""
 
@@ -869,6 +881,8 @@ class MatchSummary(Message):
     """Players by score, best first."""
     pool_restarts: tuple[ServiceRestart, ...]
     """Restarts of the shared processes (router, vision, planner and solver replicas)."""
+    replica_requests: tuple[ReplicaRequests, ...] = ()
+    """Each replica's answered requests, by name (empty in a match.json from before them)."""
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ErrorReply, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,

@@ -87,6 +87,15 @@ def test_match_outputs_hold_every_game_a_crosstable_and_the_figures(match: Match
     for replica in ("r1", "r2"):  # the boards' plans were spread over both replicas
         log = (match.out / "logs" / f"planner-{replica}.log").read_text()
         assert "planned in" in log, replica
+    requests = {r.replica: r for r in summary.replica_requests}
+    assert sorted(requests) == [f"{s}-{r}" for s in ("planner", "solver", "vision")
+                                for r in ("r1", "r2")]
+    cells = {f"board{i}" for i in range(1, BOARDS + 1)}
+    for service in ("planner", "solver", "vision"):  # each asked at least once a ply
+        counts = [requests[f"{service}-{r}"] for r in ("r1", "r2")]
+        assert sum(c.requests for c in counts) >= BOARDS * PLIES, counts
+        assert all(c.requests == sum(c.by_cell.values()) for c in counts)
+        assert set().union(*(c.by_cell for c in counts)) == cells
     crosstable = (match.out / "crosstable.txt").read_text()
     assert all(row.player in crosstable for row in summary.crosstable)
     assert sum(row.games for row in summary.crosstable) == 2 * BOARDS

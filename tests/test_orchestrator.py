@@ -15,9 +15,11 @@ from pathlib import Path
 
 import pytest
 
+from services.common.bus import RequestCount
 from services.conductor.__main__ import build_parser as conductor_parser
 from services.match.options import RunError, build_parser, parse
 from services.match.plan import ServiceSpec, conductor_argv, supervised
+from services.match.summary import replica_requests
 from tests.conftest import ROOT, free_port
 
 RUN_ALL = str(ROOT / "deploy" / "run_all.sh")
@@ -225,3 +227,20 @@ def test_a_killed_match_continues_with_resume(killed_match: tuple[Path, str]) ->
     assert any(f"{b}   | resuming" in done.stdout or f"{b}  | resuming" in done.stdout
                for b in unfinished), done.stdout
     assert _no_process_on(bus)
+
+
+def test_a_replica_counts_its_requests_per_cell_across_restarts(tmp_path: Path) -> None:
+    path = tmp_path / "vision-r1.requests.json"
+    first = RequestCount(path)
+    for cell in ("board1", "board2", "board1"):
+        first.add(cell)
+    assert json.loads(path.read_text()) == {"requests": 3,
+                                            "by_cell": {"board1": 2, "board2": 1}}
+    restarted = RequestCount(path)  # the supervisor's next run of the same replica
+    restarted.add("board2")
+    assert json.loads(path.read_text())["by_cell"] == {"board1": 2, "board2": 2}
+    (tmp_path / "junk.requests.json").write_text("[1, 2]")
+    assert RequestCount(tmp_path / "junk.requests.json").by_cell == {}
+    assert [(r.replica, r.requests) for r in replica_requests(
+        {"vision-r1": json.loads(path.read_text()), "junk": {"by_cell": [1]}})] == [
+        ("junk", 0), ("vision-r1", 4)]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import queue
 import signal
 import threading
@@ -30,6 +31,7 @@ from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
@@ -371,6 +373,32 @@ class _Pending:
     received: float = field(default_factory=time.monotonic)
 
 
+class RequestCount:
+    """A replica's answered requests, per cell, kept in `<dir>/<service>-<replica>.requests.json`
+    after each one: a replica restarted by its supervisor goes on from its predecessor's
+    count, and one killed loses only the request it was answering."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            raw = json.loads(path.read_text())
+            self.by_cell: Counter[str] = Counter(
+                {str(k): int(v) for k, v in dict(raw.get("by_cell", {})).items()})
+        except (OSError, ValueError, TypeError, AttributeError):
+            self.by_cell = Counter()
+
+    def add(self, cell: str) -> None:
+        self.by_cell[cell] += 1
+        body = {"requests": sum(self.by_cell.values()),
+                "by_cell": dict(sorted(self.by_cell.items()))}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(body) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            log.warning("request count %s: %s", self.path, exc)
+
+
 class Service:
     """A named bus participant: liveliness token, typed queryables, one worker thread.
 
@@ -394,6 +422,9 @@ class Service:
         self._token: zenoh.LivelinessToken | None = None
         self._after: list[Callable[[], None]] = []
         self._answering = False
+        counts = os.environ.get(run_options.REQUESTS_DIR_ENV)
+        self._requests = (RequestCount(Path(counts) / f"{name}-{self.replica}.requests.json")
+                          if counts and self.replica is not None else None)
 
     def __enter__(self) -> Service:
         return self
@@ -546,6 +577,8 @@ class Service:
             self._reply(pending)
         finally:
             self._answering = False
+            if self._requests is not None:
+                self._requests.add(pending.cell)
             self._run_after()
 
     def _reply(self, pending: _Pending) -> None:

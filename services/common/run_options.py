@@ -12,6 +12,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The rendezvous router's endpoint when --bus is not given."""
 DEFAULT_READY_TIMEOUT_S = 120.0
 """How long a conductor waits for the services it needs."""
+REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
+"""Where a pool replica keeps its count of answered requests (services.common.bus): the
+orchestrator sets it for a match's replicas and reads the counts into match.json."""
 
 
 def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:

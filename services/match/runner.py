@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from schemas.messages import MatchSummary
-from services.common import jsonl, recording
+from services.common import jsonl, recording, run_options
 from services.common.process import die_with_parent
 from services.match import summary as s
 from services.match.plan import (
@@ -41,6 +41,8 @@ from services.match.plan import (
 
 STOP_WAIT_S = 60.0
 MATCH_JSON, MATCH_PGN, CROSSTABLE = "match.json", "match.pgn", "crosstable.txt"
+REQUESTS_SUFFIX = ".requests.json"
+"""A replica's count of answered requests in the match's logs/ (services.common.bus)."""
 
 
 def free_port() -> int:
@@ -115,6 +117,8 @@ class MatchRunner:
         cells = {r.board.cell: {"url": recording.sink_url(r.sink_port),
                                 "recording_id": r.recording_id} for r in self.runs}
         by_logs = {r.board.logs: r for r in self.runs}
+        pool_env = {recording.CELL_RECORDINGS_ENV: json.dumps(cells),
+                    run_options.REQUESTS_DIR_ENV: str(self.plan.logs)}
         for run in self.runs:
             run.board.game_dir.mkdir(parents=True, exist_ok=True)
             (run.board.game_dir / "recording_id").write_text(run.recording_id + "\n")
@@ -122,8 +126,7 @@ class MatchRunner:
                             [r.sink_port for r in self.runs])
         for logs, specs in groups.items():
             board = by_logs.get(logs)
-            env = (board.recording_env if board is not None else
-                   {recording.CELL_RECORDINGS_ENV: json.dumps(cells)})
+            env = board.recording_env if board is not None else pool_env
             self.supervisors.append(self._supervisor(specs, logs, env))
 
     def _play(self, run: BoardRun) -> None:
@@ -218,9 +221,12 @@ class MatchRunner:
 
     def write_outputs(self, wall_s: float) -> MatchSummary:
         outcomes = self.outcomes()
+        counts = {p.name.removesuffix(REQUESTS_SUFFIX): _read_json(p) or {}
+                  for p in self.plan.logs.glob(f"*{REQUESTS_SUFFIX}")}
         summary = s.summarize(outcomes, replicas=self.plan.replicas, seed=self.plan.seed,
                               wall_s=wall_s,
-                              pool_restarts=_read_jsonl(self.plan.logs / RESTARTS_FILE))
+                              pool_restarts=_read_jsonl(self.plan.logs / RESTARTS_FILE),
+                              requests=counts)
         d = self.plan.match_dir
         (d / MATCH_JSON).write_text(json.dumps(json.loads(summary.to_json()), indent=1) + "\n")
         (d / MATCH_PGN).write_text(s.match_pgn(outcomes))

@@ -12,7 +12,13 @@ from typing import Any
 
 import chess.pgn
 
-from schemas.messages import BoardSummary, CrosstableRow, MatchSummary, ServiceRestart
+from schemas.messages import (
+    BoardSummary,
+    CrosstableRow,
+    MatchSummary,
+    ReplicaRequests,
+    ServiceRestart,
+)
 
 EVENT = "ChessBot match"
 ROUND = "1"
@@ -110,8 +116,22 @@ def crosstable(games: Sequence[BoardSummary]) -> tuple[CrosstableRow, ...]:
     return tuple(CrosstableRow(player=name, **r) for name, r in ordered)
 
 
+def replica_requests(counts: dict[str, dict[str, Any]]) -> tuple[ReplicaRequests, ...]:
+    """Each replica's count file (name -> its contents) as typed entries, name order; a
+    malformed count reads as none."""
+    out = []
+    for name, raw in sorted(counts.items()):
+        cells = raw.get("by_cell") if isinstance(raw, dict) else None
+        by_cell = ({str(k): int(v) for k, v in cells.items() if isinstance(v, int)}
+                   if isinstance(cells, dict) else {})
+        out.append(ReplicaRequests(replica=name, requests=sum(by_cell.values()),
+                                   by_cell=by_cell))
+    return tuple(out)
+
+
 def summarize(outcomes: Sequence[BoardOutcome], *, replicas: int, seed: int, wall_s: float,
-              pool_restarts: Sequence[dict[str, Any]]) -> MatchSummary:
+              pool_restarts: Sequence[dict[str, Any]],
+              requests: dict[str, dict[str, Any]] | None = None) -> MatchSummary:
     """match.json."""
     games = tuple(board_summary(o) for o in outcomes)
     plies = sum(g.plies for g in games)
@@ -119,7 +139,8 @@ def summarize(outcomes: Sequence[BoardOutcome], *, replicas: int, seed: int, wal
         boards=len(games), replicas=replicas, seed=seed, wall_s=round(wall_s, 3), plies=plies,
         plies_per_wall_s=round(plies / wall_s, 4) if wall_s > 0 else 0.0,
         complete=all(g.conductor_exit == 0 for g in games), games=games,
-        crosstable=crosstable(games), pool_restarts=tuple(restart_of(e) for e in pool_restarts))
+        crosstable=crosstable(games), pool_restarts=tuple(restart_of(e) for e in pool_restarts),
+        replica_requests=replica_requests(requests or {}))
 
 
 def match_pgn(outcomes: Sequence[BoardOutcome]) -> str:
