@@ -1,8 +1,9 @@
 """The Zenoh side of every service: config, liveliness, typed request/reply, clean shutdown.
 
-Topology (FACTS.md): `run_all.sh` starts one rendezvous router (`python -m services.router`) on
-the `--bus` endpoint; every service is a peer that connects to it and listens on an ephemeral
-loopback port, with multicast scouting off, so nothing leaves 127.0.0.1 unless a config says so.
+Topology (docs/ARCHITECTURE.md, *Processes*): the orchestrator starts one rendezvous router
+(`python -m services.router`) on the `--bus` endpoint; every service is a peer that connects
+to it and listens on an ephemeral loopback port, with multicast scouting off, so nothing
+leaves 127.0.0.1 unless a config says so.
 
 Queries are handed from Zenoh's callback threads to one queue that the service's own thread
 drains (`Service.serve`), so handlers never run concurrently and may take as long as a motion.

@@ -1,10 +1,10 @@
 """Waypoints -> chained ruckig state-to-state segments -> fixed-rate samples with IK (pure).
 
-Ruckig's open-source build has no offline intermediate waypoints (FACTS.md), so every leg of
-the seven-point path is its own segment, Phase-synchronized (a straight line when both ends
-are at rest or move along the line). Grip and release points are full stops; the other points
-are passed with a velocity that the segment ending there gets as target_velocity and the next
-one as current_velocity:
+Ruckig's open-source build has no offline intermediate waypoints (its Community Version
+computes them only through the cloud API), so every leg of the seven-point path is its own
+segment, Phase-synchronized (a straight line when both ends are at rest or move along the
+line). Grip and release points are full stops; the other points are passed with a velocity
+that the segment ending there gets as target_velocity and the next one as current_velocity:
 
 - at the top of a pick/place column the velocity is vertical (down when entering, up when
   leaving), so the column itself stays exactly vertical and any rounding of the corner goes

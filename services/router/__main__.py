@@ -1,6 +1,7 @@
 """`python -m services.router --listen tcp/127.0.0.1:7447`: a Zenoh router in a Python process.
 
-No zenohd binary is needed (FACTS.md): a session in router mode routes for the peers that connect.
+No zenohd binary is needed: a session of the eclipse-zenoh package in router mode routes for
+the peers that connect.
 """
 
 from __future__ import annotations
