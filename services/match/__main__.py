@@ -50,8 +50,9 @@ def check_with_services(req: RunRequest) -> bool:
     where: list[str] = []
     if plan.single:
         where = ["--resume" if plan.resume else "--out", str(plan.match_dir)]
+    cell_file = req.options.cell_file_args()
     conductor = [sys.executable, "-m", "services.conductor", "--check", "--bus", plan.bus,
-                 *req.conductor_args, *where]
+                 *req.conductor_args, *cell_file, *where]
     if subprocess.run(conductor, cwd=ROOT, check=False).returncode != 0:
         return False
     if req.robot is None:
