@@ -222,10 +222,8 @@ class ServiceOptions:
     web_port: int | None = None
     """Rerun's web viewer on this port (a single game)."""
 
-    def bus_args(self, bus: str) -> list[str]:
-        """How a service joins the run's bus."""
-        return ["--bus", bus, *(["--zenoh-config", self.zenoh_config]
-                                if self.zenoh_config else [])]
+    def zenoh_args(self) -> list[str]:
+        return ["--zenoh-config", self.zenoh_config] if self.zenoh_config else []
 
     def cell_file_args(self) -> list[str]:
         return ["--cell-file", str(self.cell_file)] if self.cell_file is not None else []
@@ -257,7 +255,7 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
     """A board's own processes: its recording sink (stopped last, so it receives what the
     others flush on their way out), its sim (or, with --robot, the hardware gateway in its
     place), and in a single game the web viewer and the inbound UDP gateway when asked."""
-    bus = options.bus_args(plan.bus)
+    bus = ["--bus", plan.bus, *options.zenoh_args()]
     cell = ["--cell", board.cell]
     out = [ServiceSpec(name="recorder", log=board.logs / "recorder.log", stop_last=True,
                        argv=_py(python, "services.recorder", "sink", "--port", str(sink_port),
@@ -266,7 +264,7 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
     if robot is None:
         out.append(ServiceSpec(name="sim", log=board.logs / "sim.log", argv=_py(
             python, "services.sim", "--bus", plan.bus, *cell, "--seed", str(board.seed),
-            *options.sim_args(), *bus[2:], *options.cell_file_args())))
+            *options.sim_args(), *options.zenoh_args(), *options.cell_file_args())))
     else:
         out.append(ServiceSpec(name="gateway-hardware", log=board.logs / "gateway-hardware.log",
                                argv=_py(python, "services.gateway", *bus, *cell,
@@ -298,7 +296,6 @@ def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list
     game one of each serves the board's cell alone, named by its service."""
     out = [ServiceSpec(name="router", log=plan.logs / "router.log",
                        argv=_py(python, "services.router", "--listen", plan.bus))]
-    bus = options.bus_args(plan.bus)
     for replica in ([None] if plan.single else replica_ids(plan.replicas)):
         for service in POOLED:
             extra = options.solver_args() if service == "solver" else []
@@ -309,7 +306,7 @@ def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list
             out.append(ServiceSpec(
                 name=name, log=plan.logs / f"{name}.log",
                 argv=_py(python, f"services.{service}", "--bus", plan.bus, *serves, *extra,
-                         *bus[2:], *files)))
+                         *options.zenoh_args(), *files)))
     return out
 
 

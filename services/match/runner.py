@@ -85,11 +85,6 @@ class MatchRunner:
                               recording_id=_recording_id(b, f"chessbot-{stamp}-{b.cell}"))
                      for b in plan.boards]
 
-    @property
-    def single(self) -> BoardRun | None:
-        """The board of a single game, None in a match."""
-        return self.runs[0] if self.plan.single else None
-
     def say(self, prefix: str, line: str) -> None:
         """One whole line of output, never interleaved with another board's; a single game's
         own notes go to standard error, as `run_all: ...`."""
