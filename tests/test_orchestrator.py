@@ -174,6 +174,10 @@ def test_a_match_resumed_with_other_boards_or_a_game_with_boards_is_refused(
     (tmp_path / "g" / "state.json").write_text("{}")
     with pytest.raises(RunError, match="holds one game, not a match"):
         parse(["--resume", "g", "--boards", "2"], tmp_path)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "run.json").write_text("[]")
+    with pytest.raises(RunError, match=r"run\.json there does not hold a match's options"):
+        parse(["--resume", "bad"], tmp_path)
     resumed = parse(["--resume", "m", "--bus", "tcp/127.0.0.1:7450"], tmp_path)
     assert resumed.plan.resume and len(resumed.plan.boards) == 2
     assert resumed.plan.bus == "tcp/127.0.0.1:7450"  # given now: replaces the saved one

@@ -255,7 +255,7 @@ def parse(argv: Sequence[str], caller: Path | None = None) -> RunRequest:
     caller = caller or caller_dir()
     given = normalise(argv, caller)
     args, rest = build_parser().parse_known_args(given)
-    if args.resume is not None and (args.resume / RUN_FILE).is_file() and not args.help:
+    if args.resume is not None and (args.resume / RUN_FILE).is_file():
         given = resumed_match_argv(args.resume, given)
         args, rest = build_parser().parse_known_args(given)
     return request(args, rest, given)
@@ -264,11 +264,12 @@ def parse(argv: Sequence[str], caller: Path | None = None) -> RunRequest:
 def resumed_match_argv(match_dir: Path, given: list[str]) -> list[str]:
     """A match continued: the options it was started with, then those given now."""
     try:
-        saved = json.loads((match_dir / RUN_FILE).read_text())["argv"]
-        assert isinstance(saved, list) and all(isinstance(a, str) for a in saved)
-    except (OSError, ValueError, KeyError, AssertionError):
-        raise RunError(f"--resume {match_dir}: {RUN_FILE} there is not a match's "
-                       "options") from None
+        saved = json.loads((match_dir / RUN_FILE).read_text()).get("argv")
+    except (OSError, ValueError, AttributeError):
+        saved = None
+    if not (isinstance(saved, list) and all(isinstance(a, str) for a in saved)):
+        raise RunError(f"--resume {match_dir}: {RUN_FILE} there does not hold a match's "
+                       "options")
     now = _without(given, ("--resume", "--out"))
     boards = [_option(saved, "--boards"), _option(now, "--boards")]
     if boards[1] is not None and boards[1] != boards[0]:
@@ -282,6 +283,7 @@ def _option(argv: Sequence[str], name: str) -> str | None:
 
 
 def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunRequest:
+    """The checked run: `args` parsed from `given`, `rest` the conductor's own options."""
     match = args.replicas is not None or (args.boards is not None and args.boards != "1")
     resume: Path | None = args.resume
     out: Path | None = args.out
