@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import socket
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +54,8 @@ ENGINES = ("--engine", "--engine-white", "--engine-black")
 RECORD_ENV = {"record_motion_hz": "CHESSBOT_RECORD_MOTION_HZ",
               "record_camera_hz": "CHESSBOT_RECORD_CAMERA_HZ",
               "record_batch_s": "RERUN_FLUSH_TICK_SECS"}
+PORT_PROBES, PORT_PROBE_GAP_S = 5, 0.2
+"""A port is taken when it is held at each of these probes, this far apart."""
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[^/:\[\]]+):(\d+)$")
 
 
@@ -218,17 +221,28 @@ def default_dir() -> Path:
     return ROOT / "games" / f"{datetime.datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}"
 
 
-def check_port_free(kind: int, host: str, port: int, what: str) -> None:
-    """RunError naming the port when something on this machine already holds it."""
+def _port_taken(kind: int, host: str, port: int) -> bool:
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, kind) as sock:
-        if kind == socket.SOCK_STREAM:
+        if kind == socket.SOCK_STREAM:  # a closed connection's TIME_WAIT does not count
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((host.strip("[]"), port))
         except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise RunError(f"{what}: port {port} on {host} is taken (another run, or "
-                               "another program, holds it)") from None
+            return exc.errno == errno.EADDRINUSE
+    return False
+
+
+def check_port_free(kind: int, host: str, port: int, what: str) -> None:
+    """RunError naming the port when something on this machine holds it: a listener, or a
+    socket that still holds it after PORT_PROBES probes (one that only probed it too, as a
+    free-port search does, lets go at once)."""
+    for probe in range(PORT_PROBES):
+        if not _port_taken(kind, host, port):
+            return
+        if probe + 1 < PORT_PROBES:
+            time.sleep(PORT_PROBE_GAP_S)
+    raise RunError(f"{what}: port {port} on {host} is taken (another run, or another "
+                   "program, holds it)")
 
 
 def check_bus_port(endpoint: str) -> None:
