@@ -13,6 +13,7 @@ import errno
 import json
 import os
 import re
+import shlex
 import shutil
 import socket
 import time
@@ -339,7 +340,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         robot = RobotLink(url=args.robot, local_host=args.local_host,
                           local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
                           dialect=args.dialect, allow_remote=args.allow_remote,
-                          extra=tuple(os.environ.get("CHESSBOT_GATEWAY_ARGS", "").split()))
+                          extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))))
     options = ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
         engine_white=args.engine_white, engine_black=args.engine_black,
