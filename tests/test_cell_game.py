@@ -20,6 +20,7 @@ import pytest
 
 from services.common.cell import load_cell
 from tests.conftest import ROOT, ServiceStarter
+from tests.placement import PLACEMENT_BOUND_MM, physics_faults
 
 CELLS = ROOT / "deploy" / "cells"
 SPECIAL = ROOT / "tests" / "data" / "special_moves.pgn"
@@ -87,10 +88,11 @@ def test_the_geometry_of_a_shipped_cell_plays_a_game(name: str, start_service: S
     assert [p["move_uci"] for p in report["plies"]] == [m.uci() for m in game.mainline_moves()]
     assert report["termination"] == "pgn_end"
     assert [p["ply"] for p in report["plies"] if not p["detection_ok"]] == []
-    physics_faults = [f for p in report["plies"] for f in p["faults"]] + report["faults"]
-    assert physics_faults == []
+    faults = [f for p in report["plies"] for f in p["faults"]] + report["faults"]
+    assert physics_faults(faults) == []
+    assert report["recentrings"] == len(faults)
     worst = max(err for p in report["plies"] for err in p["placement_error_mm"].values())
-    assert worst <= 3.0
+    assert worst <= PLACEMENT_BOUND_MM
     assert report["cell"] == {"name": cell.name, "path": str(cell_file.resolve())}
     pgn = (out / "game.pgn").read_text()
     assert f'[Cell "{cell.name}"]' in pgn

@@ -17,6 +17,7 @@ import chess.pgn
 import pytest
 
 from tests.conftest import ROOT, ServiceStarter
+from tests.placement import PLACEMENT_BOUND_MM
 
 PGN_EXTRACT = shutil.which("pgn-extract") or "/usr/games/pgn-extract"
 
@@ -48,7 +49,8 @@ def test_robot_vs_robot_plays_to_checkmate(services: None, bus_endpoint: str,
     report = json.loads((tmp_path / "report.json").read_text())
     assert (report["result"], report["termination"]) == ("1-0", "checkmate")
     assert all(p["detection_ok"] for p in report["plies"])
-    assert all(err <= 3.0 for p in report["plies"] for err in p["placement_error_mm"].values())
+    assert all(err <= PLACEMENT_BOUND_MM for p in report["plies"]
+               for err in p["placement_error_mm"].values())
     board = read_pgn(tmp_path / "game.pgn").end().board()
     assert board.is_checkmate()
     assert result.stdout.count("\nply ") + result.stdout.startswith("ply ") == len(report["plies"])
@@ -81,7 +83,7 @@ def test_pgn_with_every_special_move(services: None, bus_endpoint: str, tmp_path
     bad = [(p["ply"], p["detected_uci"]) for p in report["plies"] if not p["detection_ok"]]
     assert bad == []
     worst = max(err for p in report["plies"] for err in p["placement_error_mm"].values())
-    assert worst <= 3.0
+    assert worst <= PLACEMENT_BOUND_MM
     assert [m.uci() for m in read_pgn(tmp_path / "game.pgn").mainline_moves()] == expected
 
 

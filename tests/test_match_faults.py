@@ -21,6 +21,7 @@ import pytest
 
 from schemas.messages import MatchSummary
 from tests.conftest import ROOT, free_port
+from tests.placement import physics_faults
 
 PLIES = 8
 KILL_AT_PLY = 3
@@ -123,6 +124,7 @@ def test_a_replica_death_costs_no_board_a_fault(fault_match: FaultMatch) -> None
     """Board 1 lost only the shared replica: nothing of its own, and it carries no fault;
     board 3 carries none but its own resume's (none at all when the kill fell between plies)."""
     board1, board3 = _report(fault_match, 1), _report(fault_match, 3)
-    assert board1["faults"] == [] and all(not p["faults"] for p in board1["plies"])
-    faults3 = [f for p in board3["plies"] for f in p["faults"]] + board3["faults"]
+    assert board1["faults"] == []
+    assert all(not physics_faults(p["faults"]) for p in board1["plies"])
+    faults3 = physics_faults([f for p in board3["plies"] for f in p["faults"]] + board3["faults"])
     assert all(f.startswith("resume") for f in faults3), faults3

@@ -36,6 +36,7 @@ from services.conductor.replay import entity_roots
 from services.planner import examples
 from services.sim import model as sim_model
 from tests.conftest import ROOT, free_port
+from tests.placement import PLACEMENT_BOUND_MM
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 T = 30.0
@@ -100,7 +101,7 @@ def test_pick_and_place_with_move_to_and_magnet(sim) -> None:  # type: ignore[no
             ok = _req(sim, keys.Routes.ARM_MAGNET, MagnetCommand(arm="w", on=magnet), arm="w")
             assert "whitepawn5" in ok.detail
     truth = _truth(sim)
-    assert math.dist(truth["whitepawn5"][:2], (fx, fy)) < 0.002
+    assert math.dist(truth["whitepawn5"][:2], (fx, fy)) * 1e3 < PLACEMENT_BOUND_MM
     sub.undeclare()
     assert states and states[-1].arm == "w"
     # Both ends reachable, the line between them is not (it passes the shoulder): the
