@@ -35,6 +35,21 @@ class ErrorReply(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class Progress(Message):
+    """An interim reply: the request is under way. A replier sends it while it works on a long
+    request (a robot's reset, step after step); the requester waits for the reply, or for the
+    next progress, at least `next_reply_within_s` more (docs/BUS_WIRE.md, "Deadlines")."""
+
+    KIND = "progress"
+    next_reply_within_s: float
+    """The replier's bound on the time until its next reply (this kind or the answer), s."""
+    detail: str = ""
+    """What it is doing, for logs (the step it starts)."""
+    service: str = ""
+    """The service that is working on the request."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class OkReply(Message):
     """A command was carried out."""
 
@@ -871,7 +886,7 @@ class MatchSummary(Message):
     """Restarts of the shared processes (router, vision, planner and solver replicas)."""
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    ErrorReply, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,
+    ErrorReply, Progress, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,

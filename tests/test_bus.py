@@ -162,12 +162,64 @@ def test_a_session_keeps_one_querier_a_key(peer: subprocess.Popen[bytes],
         ready = keys.build(Routes.ROBOT_READY)
         replies = [bus.request(session, ready, Empty(), ReadyReply, timeout_s=5,
                                queriers=queriers) for _ in range(3)]
-        first = queriers.get(ready, 5)
-        assert queriers.get(ready, 5) is first and queriers.kept() == [ready]
+        first = queriers.get(ready)
+        assert queriers.get(ready) is first and queriers.kept() == [ready]
         for other in ("chessbot/@v1/cell0/robot/other1", "chessbot/@v1/cell0/robot/other2"):
-            queriers.get(other, 5)
+            queriers.get(other)
         assert queriers.kept() == ["chessbot/@v1/cell0/robot/other1",
                                   "chessbot/@v1/cell0/robot/other2"]
-        assert queriers.get(ready, 5) is not first  # declared again after it was dropped
+        assert queriers.get(ready) is not first  # declared again after it was dropped
         queriers.close()
     assert replies == [ReadyReply(ready=True, backend="sim", stamp_s=1.5)] * 3
+
+
+@pytest.fixture()
+def stepping_server(bus_options: BusOptions) -> Iterator[tuple[bus.Service, dict[str, float]]]:
+    """A service whose ready handler works in `steps` steps of `step_s` each, reporting
+    progress before each (`progress`: 1) or not (0), then stalls `stall_s` before replying
+    (a service that stopped making progress)."""
+    settings = {"steps": 8, "step_s": 0.2, "progress": 1, "stall_s": 0.0}
+    unstall = threading.Event()
+
+    def handle(_req: Empty) -> ReadyReply:
+        for step in range(int(settings["steps"])):
+            if settings["progress"]:
+                server.progress(settings["step_s"] + 0.1, f"step {step}")
+            time.sleep(settings["step_s"])
+        unstall.wait(timeout=settings["stall_s"])
+        return ReadyReply(ready=True, backend="sim", stamp_s=settings["steps"])
+
+    server = bus.Service("stepper", bus_options)
+    server.serve_route(Routes.ROBOT_READY, handle)
+    worker = threading.Thread(target=server.serve, daemon=True)
+    worker.start()
+    try:
+        yield server, settings
+    finally:
+        unstall.set()
+        server.stop()
+        worker.join(timeout=10)
+        server.close()
+
+
+def test_progress_moves_a_requests_deadline_with_the_work(
+        stepping_server: tuple[bus.Service, dict[str, float]], bus_options: BusOptions) -> None:
+    """Eight steps of 0.2 s through a 0.5 s timeout: answered while the handler reports each
+    step, a timeout when it does not (the old fixed deadline), and a timeout when it stops
+    reporting (its last promise is kept, not more)."""
+    server, settings = stepping_server
+    ready = keys.build(Routes.ROBOT_READY)
+    with bus.client_session(bus_options) as session:
+        reply = bus.request(session, ready, Empty(), ReadyReply, timeout_s=0.5)
+        assert reply.stamp_s == 8
+        sent = server.progress_sent
+        assert 1 <= sent <= 8  # at most one a step: steps shorter than a promise share one
+        settings["progress"] = 0
+        with pytest.raises(BusError) as fixed:
+            bus.request(session, ready, Empty(), ReadyReply, timeout_s=0.5)
+        assert fixed.value.code == "timeout" and "progress" not in str(fixed.value)
+        time.sleep(2.0)  # the abandoned request's handler finishes
+        settings.update(progress=1, steps=2, stall_s=10.0)
+        with pytest.raises(BusError) as stalled:
+            bus.request(session, ready, Empty(), ReadyReply, timeout_s=0.5)
+        assert stalled.value.code == "timeout" and "progress replies" in str(stalled.value)

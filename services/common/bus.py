@@ -9,6 +9,13 @@ drains (`Service.serve`), so handlers never run concurrently and may take as lon
 Work that the requester need not wait for (Rerun logging) is handed to `Service.after_reply`
 and runs on that same thread once the reply has gone.
 
+Deadlines (docs/BUS_WIRE.md): a request's `timeout_s` is the longest the requester waits for
+its reply *or for the next progress*: a handler that works long (a reset through a lossy link,
+command after command) calls `Service.progress(step_s)` as it starts each step, and the
+requester's deadline moves to at least `next_reply_within_s` after each `Progress` it gets. So
+the deadline follows the work that is really being done, and a service that stops working is
+still given up on after `timeout_s` of silence.
+
 Pools (schemas/keys.py): a vision, planner or solver started with `--replica ID` answers every
 cell, and a client's requests on pooled routes go round-robin over the replicas whose liveliness
 tokens it sees, the next one taking over when one is gone (`ReplicaPool`). Zenoh alone would
@@ -36,7 +43,7 @@ import zenoh
 
 from schemas import keys
 from schemas.codec import Message, MessageError, parse_wire
-from schemas.messages import ErrorReply
+from schemas.messages import ErrorReply, Progress
 from services.common.refusal import Refused
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -44,6 +51,14 @@ log = logging.getLogger("chessbot.bus")
 
 R = TypeVar("R", bound=Message)
 
+
+QUERY_LIFETIME_S = 3600.0
+"""The Zenoh-level timeout of every query: the most a request may last however often its
+replier reports progress. The deadline that counts is the requester's own (`request`)."""
+PROGRESS_MAX_BYTES = 4096
+"""A Progress is short; a longer reply is an answer."""
+PROGRESS_MARGIN_S = 1.0
+"""Added to a step's bound when it is promised: the handler's own work between steps."""
 
 LOST_CODES = ("no_reply", "timeout")
 """BusError codes that mean the service is gone (not that it refused the request)."""
@@ -146,7 +161,7 @@ def open_session(options: BusOptions, *, connect_timeout_s: float = 10.0) -> zen
 
 
 class Queriers:
-    """One querier per (key, timeout) for the life of a session, instead of one declared and
+    """One querier per key for the life of a session, instead of one declared and
     undeclared per request (a declaration each time: 0.4 ms idle, more under load). The
     least recently used are undeclared beyond MAX_KEPT (a pool's replica keys come and go)."""
 
@@ -155,15 +170,15 @@ class Queriers:
     def __init__(self, session: zenoh.Session):
         self.session = session
         self._lock = threading.Lock()
-        self._kept: OrderedDict[tuple[str, float], zenoh.Querier] = OrderedDict()
+        self._kept: OrderedDict[str, zenoh.Querier] = OrderedDict()
 
-    def get(self, key: str, timeout_s: float) -> zenoh.Querier:
+    def get(self, key: str) -> zenoh.Querier:
         """The querier of a key (made on first use)."""
         with self._lock:
-            querier = self._kept.pop((key, timeout_s), None)
+            querier = self._kept.pop(key, None)
             if querier is None:
-                querier = _declare_querier(self.session, key, timeout_s)
-            self._kept[(key, timeout_s)] = querier
+                querier = _declare_querier(self.session, key)
+            self._kept[key] = querier
             while len(self._kept) > self.MAX_KEPT:
                 self._kept.popitem(last=False)[1].undeclare()
             return querier
@@ -171,7 +186,7 @@ class Queriers:
     def kept(self) -> list[str]:
         """The keys with a querier now, least recently used first."""
         with self._lock:
-            return [key for key, _ in self._kept]
+            return list(self._kept)
 
     def close(self) -> None:
         """Undeclare them all (before the session closes)."""
@@ -181,40 +196,79 @@ class Queriers:
             self._kept.clear()
 
 
-def _declare_querier(session: zenoh.Session, key: str, timeout_s: float) -> zenoh.Querier:
+def _declare_querier(session: zenoh.Session, key: str) -> zenoh.Querier:
     # Express: a request and its reply are sent at once, never held back to fill a batch.
-    return session.declare_querier(key, timeout=timeout_s, express=True)
+    # No consolidation: each Progress reaches the requester as it is sent (Zenoh's default
+    # would hold every reply on the key back until the last).
+    return session.declare_querier(key, timeout=QUERY_LIFETIME_S, express=True,
+                                   consolidation=zenoh.ConsolidationMode.NONE)
 
 
 def request(session: zenoh.Session, key: str, payload: Message, reply_type: type[R], *,
             timeout_s: float, match_wait_s: float = 5.0, queriers: Queriers | None = None) -> R:
-    """Send a query and return the first reply, decoded; raise BusError on anything else.
+    """Send a query and return its reply, decoded; raise BusError on anything else.
 
-    Waits (within timeout_s and match_wait_s) until a queryable matches the key: a session that
-    has just joined may not have heard the router's declarations yet, and a query sent then
-    finds nobody. `queriers`: the session's kept queriers (else one is declared for this
-    request alone).
+    The deadline is `timeout_s` after the query went out, moved on by each Progress reply to
+    at least max(timeout_s, its next_reply_within_s) after it arrived (the module's
+    "Deadlines"). Waits (within timeout_s and match_wait_s) until a queryable matches the key:
+    a session that has just joined may not have heard the router's declarations yet, and a
+    query sent then finds nobody. `queriers`: the session's kept queriers (else one is
+    declared for this request alone).
     """
     started = time.monotonic()
-    querier = (queriers.get(key, timeout_s) if queriers is not None
-               else _declare_querier(session, key, timeout_s))
+    querier = queriers.get(key) if queriers is not None else _declare_querier(session, key)
+    progress = 0
     try:
         while not _matching(querier):
             if time.monotonic() - started >= min(timeout_s, match_wait_s):
                 raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
             time.sleep(0.01)
-        # The first reply is the answer (one queryable answers a key): taken as it arrives,
-        # not after the query's end has come too.
-        reply = next(iter(querier.get(payload=payload.to_wire())), None)
+        replies: queue.SimpleQueue[zenoh.Reply | None] = queue.SimpleQueue()
+        cancel = zenoh.CancellationToken()
+        # Straight from Zenoh's thread into the queue (no Python thread between): as fast as
+        # its channel, and unlike the channel it can be waited on with a deadline.
+        querier.get(zenoh.handlers.Callback(replies.put, lambda: replies.put(None),
+                                            indirect=False),
+                    payload=payload.to_wire(), cancellation_token=cancel)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                reply = replies.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                cancel.cancel()
+                waited = f" ({progress} progress replies)" if progress else ""
+                raise BusError(f"{key}: no reply within {timeout_s:.1f} s{waited}",
+                               code="timeout") from None
+            if reply is None:
+                # The query ended without an answer: the replier left (killed, restarting).
+                raise BusError(f"{key}: the service went away before it replied",
+                               code="no_reply")
+            step = _progress(reply)
+            if step is None:
+                return _decode_reply(key, reply, reply_type)
+            progress += 1
+            deadline = max(deadline, time.monotonic() + max(timeout_s, step.next_reply_within_s))
     finally:
         if queriers is None:
             querier.undeclare()
-    if reply is not None:
-        return _decode_reply(key, reply, reply_type)
-    if time.monotonic() - started < 0.9 * timeout_s:
-        # The query ended early without a reply: the replier left (killed, restarting).
-        raise BusError(f"{key}: the service went away before it replied", code="no_reply")
-    raise BusError(f"{key}: no reply within {timeout_s:.1f} s", code="timeout")
+
+
+def _progress(reply: zenoh.Reply) -> Progress | None:
+    """The Progress a reply is, or None (an answer, an error). Cheap for an answer: a short
+    scan of a short payload; only one that names the kind is parsed here."""
+    ok = reply.ok
+    if ok is None:
+        return None
+    data = ok.payload.to_bytes()
+    if len(data) > PROGRESS_MAX_BYTES or b'"progress"' not in data:
+        return None
+    try:
+        raw, _ = parse_wire(data, Progress.KIND)
+        if not (isinstance(raw, dict) and raw.get("kind") == Progress.KIND):
+            return None
+        return Progress.from_dict(raw)
+    except MessageError:
+        return None
 
 
 def _decode_reply(key: str, reply: zenoh.Reply, reply_type: type[R]) -> R:
@@ -372,6 +426,8 @@ class _Pending:
     cell: str
     """The cell the request came from."""
     received: float = field(default_factory=time.monotonic)
+    promised_until: float = float("-inf")
+    """Until when the last Progress sent told the requester to wait (monotonic s)."""
 
 
 class Service:
@@ -397,6 +453,10 @@ class Service:
         self._token: zenoh.LivelinessToken | None = None
         self._after: list[Callable[[], None]] = []
         self._answering = False
+        self._current: _Pending | None = None
+        """The request whose handler runs now (its Progress replies go to its query)."""
+        self.progress_sent = 0
+        """Progress replies sent so far (all requests)."""
 
     def __enter__(self) -> Service:
         return self
@@ -497,6 +557,27 @@ class Service:
             except Exception:
                 log.exception("%s: work after a reply failed", self.name)
 
+    def progress(self, step_s: float, detail: str = "") -> None:
+        """Tell the requester of the request being handled that a step starts now and ends
+        within `step_s`: a Progress goes out when the step could end after what the last one
+        promised, and promises twice the step (so about one per step_s, however short the
+        steps). Outside a handler, nothing."""
+        pending = self._current
+        now = time.monotonic()
+        if pending is None or now + step_s + PROGRESS_MARGIN_S <= pending.promised_until:
+            return
+        within_s = 2 * step_s + PROGRESS_MARGIN_S
+        try:
+            pending.query.reply(pending.key, Progress(next_reply_within_s=within_s,
+                                                      detail=detail,
+                                                      service=self.name).to_wire(),
+                                express=True)
+        except zenoh.ZError as exc:
+            log.warning("%s: could not send progress on %s: %s", self.name, pending.key, exc)
+            return
+        pending.promised_until = now + within_s
+        self.progress_sent += 1
+
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM stop serve() after the handler in progress."""
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -545,9 +626,11 @@ class Service:
 
     def _answer(self, pending: _Pending) -> None:
         self._answering = True
+        self._current = pending
         try:
             self._reply(pending)
         finally:
+            self._current = None
             self._answering = False
             self._run_after()
 

@@ -15,8 +15,13 @@ send_commands), in one of two dialects (docs/PROTOCOL.md):
   sequence of services.gateway.subsample, which the robot re-times with its own limits.
 
 Reset becomes the `p` sequence of services.gateway.reset (on real hardware: a person sets the
-board up, the robot acknowledges). What goes to the robot is logged into the game's Rerun
-recording: each command's text, arm targets as 3D points, every image fetched.
+board up, the robot acknowledges). A request that sends many commands (a reset: 69-89 of them)
+can take far longer than the requester's bus timeout through a lossy link, so before each
+command the gateway sends the requester a Progress bounding that command's exchange
+(bus.Service.progress): the request's deadline follows the commands still being sent.
+
+What goes to the robot is logged into the game's Rerun recording: each command's text, arm
+targets as 3D points, every image fetched.
 """
 
 from __future__ import annotations
@@ -109,7 +114,7 @@ class UdpRobot:
     def __init__(self, link: Link | PaperLink, *, move_deadline_s: float = MOVE_DEADLINE_S,
                  command_deadline_s: float = COMMAND_DEADLINE_S,
                  move_resend_s: float | None = None, plans_ok: bool | None = None,
-                 on_command: Callable[[proto.Command], None] | None = None):
+                 on_command: Callable[[proto.Command, float], None] | None = None):
         self.link = link
         self.dialect = "paper" if isinstance(link, PaperLink) else "tagged"
         self.move_deadline_s = move_deadline_s
@@ -120,21 +125,21 @@ class UdpRobot:
         self.plans_ok = self.dialect == "tagged" if plans_ok is None else plans_ok
         """Send trajectories as timed plans (False: as Table 3 `a`/`m` streams)."""
         self.on_command = on_command
-        """Called with each command before it goes out (for the recording)."""
+        """Called with each command before it goes out, and the longest its exchange may
+        take, s (for the recording, and the requester's Progress)."""
         self.arms = {a: _ArmPose() for a in g.ARMS}
         self._next_plan = int(time.time() * 1000) % proto.MAX_PLAN_ID
 
     def _do(self, command: proto.Command, *, move: bool = False,
             deadline_s: float | None = None) -> proto.Reply:
         text = proto.format_command(command)
+        deadline_s = deadline_s or (self.move_deadline_s if move else self.command_deadline_s)
         if self.on_command is not None:
-            self.on_command(command)
+            self.on_command(command, self.link.longest_exchange_s(text, deadline_s))
         brief = short(text)
         try:
-            reply = self.link.exchange(
-                text, deadline_s=deadline_s or (self.move_deadline_s if move
-                                                else self.command_deadline_s),
-                resend_s=self.move_resend_s if move else None)
+            reply = self.link.exchange(text, deadline_s=deadline_s,
+                                       resend_s=self.move_resend_s if move else None)
         except LinkTimeout as exc:
             raise Refused("robot_timeout", f"robot: {exc}") from None
         if self.link.stats.commands % SPLIT_EVERY == 0:
@@ -227,20 +232,27 @@ class HardwareRobot:
         self.tolerance_m = tolerance_m
         self._clock = clock
         self._t0 = clock()
-        robot.on_command = self._record_command
+        robot.on_command = self._on_command
 
     @property
     def stamp_s(self) -> float:
         """Gateway time since start: the hardware reports no clock of its own."""
         return self._clock() - self._t0
 
-    def _record_command(self, command: proto.Command) -> None:
+    def _on_command(self, command: proto.Command, longest_s: float) -> None:
+        """Before each command: the requester is told it may take `longest_s` (a reset's
+        sixty-odd commands through a lossy link outlast any fixed bus timeout), and the
+        command goes into the recording."""
+        text = proto.format_command(command)
+        self.service.progress(longest_s, short(text))
+        self._record_command(command, text)
+
+    def _record_command(self, command: proto.Command, text: str) -> None:
         """Each command into the recording: its text in the gateway's log, the arm targets
         and plan setpoints as 3D points in the scene."""
         if not recording.enabled():
             return
         recording.set_sim_time(self.stamp_s)
-        text = proto.format_command(command)
         recording.log(COMMANDS_ENTITY, rr.TextLog(text if len(text) <= 120
                                                   else text[:117] + "...", level="DEBUG"))
         if isinstance(command, proto.MoveArm):

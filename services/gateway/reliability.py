@@ -285,6 +285,11 @@ class Link:
         """Silence after which the same datagram is sent again."""
         self.stats = LinkStats()
 
+    @staticmethod
+    def longest_exchange_s(_command: str, deadline_s: float) -> float:
+        """The most an `exchange` with this deadline can take: the deadline."""
+        return deadline_s
+
     def exchange(self, command: str, *, deadline_s: float,
                  resend_s: float | None = None) -> proto.Reply:
         """Send one command and return its reply; LinkTimeout after deadline_s without one.
@@ -369,6 +374,12 @@ class PaperLink:
         self._image_unflushed: float | None = None
         """The later of the last copy and the reply of an `i` whose flush was put off (rule
         4)."""
+
+    def longest_exchange_s(self, _command: str, deadline_s: float) -> float:
+        """The most an `exchange` with this deadline can take: the command's wait and one
+        flush (an `i` flushes before, the others after), which waits two windows and for a
+        probe's reply, each wait within the deadline."""
+        return 2 * deadline_s + 2 * self.settle_s
 
     def exchange(self, command: str, *, deadline_s: float,
                  resend_s: float | None = None) -> proto.Reply:
