@@ -4,18 +4,27 @@
 streams to; it appends each message to FILE as it arrives (a SIGKILL loses nothing written so
 far) and replays the whole stream to every viewer that connects, late ones included. FILE that
 exists already (a resumed game, a restarted sink) is kept: the new part goes to FILE-1.rrd, ...
+On SIGTERM or SIGINT (the supervisor's stop at the end of a game) the server stops and FILE is
+finished: Rerun's server dies on a signal without writing the footer and manifest that let a
+reader index the file instead of scanning it all (`rerun rrd verify` fails without them), so
+`rerun rrd merge` rewrites it beside itself with them, and the copy replaces FILE (a fraction
+of a second for a whole game's 60 MB). A sink that ends any other way leaves FILE as it is.
 `web --port W --sink P`: Rerun's web viewer on http://127.0.0.1:W, showing the sink.
 `viewer --sink P`: the native viewer on the sink (needs a display).
 
-Each execs Rerun's binary in place, so the supervisor's signals reach it directly.
+The viewers exec Rerun's binary in place, so the supervisor's signals reach it directly; the
+sink runs it as a child (in its process group) so that it can finish the file once it ends.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
 import sys
 from pathlib import Path
+from types import FrameType
 
 from services.common.recording import sink_url
 
@@ -45,13 +54,11 @@ def free_name(path: Path) -> Path:
 
 
 def command(args: argparse.Namespace) -> list[str]:
-    """The Rerun command line for one role."""
+    """The Rerun command line for one role (a sink's: saving to args.save as it is)."""
     exe = rerun_binary()
     if args.role == "sink":
-        save = free_name(Path(args.save))
-        save.parent.mkdir(parents=True, exist_ok=True)
         return [exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(args.port),
-                "--server-memory-limit", SERVER_MEMORY_LIMIT, "--save", str(save)]
+                "--server-memory-limit", SERVER_MEMORY_LIMIT, "--save", str(args.save)]
     if args.role == "web":
         return [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
                 sink_url(args.sink)]
@@ -79,9 +86,57 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def finish(path: Path) -> str | None:
+    """Rewrite a recording that its server left without footer and manifest, in place (a
+    copy beside it replaces it only once complete); None when done, else what went wrong."""
+    if not path.exists() or path.stat().st_size == 0:
+        return None
+    copy = path.with_name(path.name + ".finishing")
+    merged = subprocess.run([rerun_binary(), "rrd", "merge", "--continue-on-error", str(path),
+                             "-o", str(copy)], capture_output=True, text=True)
+    if merged.returncode != 0 or not copy.exists():
+        copy.unlink(missing_ok=True)
+        lines = (merged.stderr or merged.stdout).strip().splitlines()
+        return lines[-1] if lines else f"rerun rrd merge exited {merged.returncode}"
+    os.replace(copy, path)
+    return None
+
+
+def run_sink(args: argparse.Namespace) -> int:
+    """The server as a child until it ends; a stop asked by signal finishes the file."""
+    save = free_name(Path(args.save))
+    save.parent.mkdir(parents=True, exist_ok=True)
+    args.save = str(save)
+    stopping: list[int] = []
+    servers: list[subprocess.Popen[bytes]] = []
+
+    def stop(signum: int, _frame: FrameType | None) -> None:
+        stopping.append(signum)
+        for server in servers:  # the signal may have been sent to this process alone
+            if server.poll() is None:
+                server.send_signal(signal.SIGTERM)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, stop)
+    servers.append(subprocess.Popen(command(args)))
+    if stopping:
+        servers[0].send_signal(signal.SIGTERM)
+    code = servers[0].wait()
+    if not stopping:
+        return code if code >= 0 else 128 - code
+    failed = finish(save)
+    if failed is not None:
+        print(f"recorder: {save} keeps no footer: {failed}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv_out = command(parse_args(argv))
+    args = parse_args(argv)
     os.environ.setdefault("RERUN_ANALYTICS", "0")
+    if args.role == "sink":
+        return run_sink(args)
+    argv_out = command(args)
     sys.stdout.flush()
     os.execv(argv_out[0], argv_out)
     return 0  # not reached: execv replaces this process
