@@ -14,6 +14,9 @@ need_apt=()
 # The two-host test builds network namespaces (ip, ss); process tests look for leftovers (pgrep).
 { command -v ip && command -v ss; } >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v pgrep >/dev/null 2>&1 || need_apt+=(procps)
+# tests/test_web_viewer.py opens the live web viewer in Debian's headless Chromium (Playwright's
+# own browser download is not reachable here); only the tests use it.
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 for pkg in libegl1 libopengl0 libgl1-mesa-dri; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done

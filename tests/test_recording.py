@@ -133,6 +133,45 @@ def test_replay_vision_agrees_and_pgn_gives_the_games_moves(recorded_game: Path)
     assert {"scene", "camera", "motion", "board", "game", "log", "vision"} <= roots
 
 
+def blueprint_view_names(path: Path) -> list[str]:
+    """The named views of every blueprint in a recording or blueprint file."""
+    reader = RrdReader(str(path))
+    names: list[str] = []
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            for column in batch.schema.names:
+                if column.endswith("ViewBlueprint:display_name"):
+                    names += [n for row in batch.column(column).to_pylist() for n in row or []]
+    return names
+
+
+def layout_view_names(tmp: Path) -> list[str]:
+    """The view names of recording.default_blueprint(), read back from a file the SDK wrote."""
+    path = tmp / "layout.rbl"
+    recording.default_blueprint().save(recording.APPLICATION_ID, str(path))
+    names = blueprint_view_names(path)
+    assert len(names) >= 6
+    return names
+
+
+def test_a_finished_games_recording_passes_rrd_verify_and_holds_its_layout(
+        recorded_game: Path) -> None:
+    """The sink was stopped by its supervisor at the game's end: the file still gets its
+    footer and manifest (`rerun rrd verify`, the check of every index a reader relies on),
+    keeps every message, and holds the layout, activated, for whoever opens it."""
+    rrd = recorded_game / "recording.rrd"
+    verify = subprocess.run([rerun_binary(), "rrd", "verify", str(rrd)], capture_output=True,
+                            text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    assert "verified without error" in verify.stdout + verify.stderr
+    assert not list(recorded_game.glob("*.finishing"))  # the rewrite's copy replaced it
+    assert sorted(blueprint_view_names(rrd)) == sorted(layout_view_names(recorded_game))
+    printed = subprocess.run([rerun_binary(), "rrd", "print", str(rrd)], capture_output=True,
+                             text=True, timeout=120)
+    assert "make_active: true" in printed.stdout, printed.stdout[-2000:]
+
+
 def _rows(path: Path, entity: str, column: str) -> list[tuple[int, object]]:
     """(sim time ns, value) of every row of one component of an entity, in time order."""
     out: list[tuple[int, object]] = []

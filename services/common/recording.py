@@ -56,7 +56,7 @@ def sink_url(port: int) -> str:
 def init_recording(service: str, *, blueprint: bool = False) -> bool:
     """Stream to the run's sink if one is configured; return True when logging is on.
 
-    `blueprint`: also send the default layout (one process per run does: the conductor)."""
+    `blueprint`: also send the layout (one process per run does: the conductor; send_layout)."""
     global _enabled
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     # Batches of about a second: each message costs ~1.5 kB of framing (the gRPC sink
@@ -73,7 +73,9 @@ def init_recording(service: str, *, blueprint: bool = False) -> bool:
         _enabled = False
         return False
     rr.init(APPLICATION_ID, recording_id=recording_id, spawn=False)
-    rr.connect_grpc(url, default_blueprint=default_blueprint() if blueprint else None)
+    rr.connect_grpc(url)
+    if blueprint:
+        send_layout()
     _enabled = True
     return True
 
@@ -258,6 +260,17 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline=SIM_TIMELINE, play_state="following"))
+
+
+def send_layout() -> None:
+    """Send default_blueprint() as the active and the default layout of the application.
+
+    Active, not only default: the sink replays its stream in arrival order to every viewer
+    that connects, late ones included, and by the time the conductor starts the sim has
+    logged already; a viewer that has data and no blueprint yet makes its own automatic one
+    (a grid of a dozen views), and a default arriving after that is not applied. An
+    activation is, whenever it arrives."""
+    rr.send_blueprint(default_blueprint(), make_active=True, make_default=True)
 
 
 def flush_soon() -> None:
