@@ -28,7 +28,14 @@ import zenoh
 from quantiles import percentile
 
 from schemas import keys
-from schemas.messages import DetectMoveRequest, Image, PlanReply, PlanRequest
+from schemas.messages import (
+    DetectMoveRequest,
+    Empty,
+    Image,
+    PlanReply,
+    PlanRequest,
+    ReadyReply,
+)
 from services.common import bus
 from services.planner.adapter import plan_reply
 from services.planner.examples import CASES, CONFIG
@@ -98,6 +105,7 @@ def run(endpoint: str, repeat: int) -> None:
         print(f"{name:5} {statistics.median(trip):7.1f} ({percentile(trip, 0.95):5.1f}) "
               f"{statistics.median(compute):7.1f} ({percentile(compute, 0.95):5.1f}) "
               f"{statistics.median(extra):14.1f} ({percentile(extra, 0.95):5.1f})")
+    small_round_trip(server, client)
     old.undeclare()
     server.stop()
     worker.join(timeout=5)
@@ -114,6 +122,31 @@ def run(endpoint: str, repeat: int) -> None:
             decode(encode())
         print(f"detect request (two 250x250 images), {name}: encode+decode "
               f"{(time.perf_counter() - t0) / 20 * 1000:.2f} ms, {len(encode()) / 1000:.0f} kB")
+
+
+def small_round_trip(server: bus.Service, client: bus.Service, n: int = 400) -> None:
+    """A tiny request (ready?) both ways, alternated: bus.request (no consolidation, replies
+    through a callback into a queue so that Progress can move its deadline) against a plain
+    querier's first reply with Zenoh's default consolidation and a fixed timeout (the path
+    before progress replies)."""
+    server.serve_route(keys.Routes.ROBOT_READY,
+                       lambda _req: ReadyReply(ready=True, backend="sim", stamp_s=0.0))
+    key = client.key(keys.Routes.ROBOT_READY)
+    plain = client.session.declare_querier(key, timeout=30.0, express=True)
+    time.sleep(0.3)
+    rows: dict[str, list[float]] = {"bus.request": [], "plain querier": []}
+    for _ in range(n):
+        t0 = time.perf_counter()
+        client.request(keys.Routes.ROBOT_READY, Empty(), ReadyReply, timeout_s=30.0)
+        rows["bus.request"].append((time.perf_counter() - t0) * 1e6)
+        t0 = time.perf_counter()
+        reply = next(iter(plain.get(payload=Empty().to_wire())))
+        ReadyReply.from_wire(reply.ok.payload.to_bytes())
+        rows["plain querier"].append((time.perf_counter() - t0) * 1e6)
+    plain.undeclare()
+    print(f"ready round trip over {n} requests each, alternated, us: p50 (p95)")
+    for name, values in rows.items():
+        print(f"  {name:14} {statistics.median(values):7.0f} ({percentile(values, 0.95):6.0f})")
 
 
 if __name__ == "__main__":
