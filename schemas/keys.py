@@ -82,7 +82,11 @@ class Routes(Enum):
     VISION_READ_BOARD = Route("vision/read_board", m.ReadBoardRequest, m.ReadBoardReply,
                               "vision")
     VISION_CALIBRATE = Route("vision/calibrate", m.Image, m.CalibrateReply, "vision")
+    VISION_OVERLAY = Route("vision/overlay", None, m.Image)
     GAME_STATE = Route("game/state", None, m.GameState)
+    GAME_VIEW = Route("game/view", None, m.GameView)
+    GAME_CAMERA = Route("game/camera", None, m.Image)
+    GAME_HUMAN_ACTION = Route("game/human_action", m.HumanAction, m.OkReply)
     GATEWAY_INBOUND_STATS = Route("gateway/inbound/stats", m.Empty, m.GatewayStats)
     GATEWAY_HARDWARE_STATS = Route("gateway/hardware/stats", m.Empty, m.GatewayStats)
 

@@ -158,6 +158,73 @@ class GameState(Message):
     """Robot time at the end of the ply."""
 
 
+Activity = Literal["starting", "thinking", "moving", "verifying", "waiting_for_you", "halted",
+                   "over"]
+"""What the robot side is doing: its engine thinks, an arm (or the hand) moves, vision checks
+the board, it waits for the human's move, it stopped on a fault, or the game is over."""
+HumanActionKind = Literal["move", "draw_claim", "draw_offer", "resign"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class GameView(Message):
+    """What a player's page shows, published by the conductor whenever it changes: only
+    positions vision has confirmed, never a move still being carried out."""
+
+    KIND = "game_view"
+    game_id: str
+    """This game (a resumed game keeps it); an action for another game is stale."""
+    seq: int
+    """Counts this game's views: a page keeps the newest."""
+    fen: str
+    """The confirmed position."""
+    ply: int
+    """Plies confirmed so far; an action names the ply it was made at."""
+    white: Literal["robot", "human"]
+    black: Literal["robot", "human"]
+    start_fen: str
+    """Where the game started (the SAN list is read from it)."""
+    san_moves: tuple[str, ...] = ()
+    """Every confirmed move in SAN."""
+    last_move_uci: str | None = None
+    check_square: str | None = None
+    """The king in check, when the side to move is in check."""
+    legal_moves_uci: tuple[str, ...] = ()
+    """The legal moves while a human is to move (empty otherwise)."""
+    activity: Activity = "starting"
+    detail: str = ""
+    """A line about the activity: the robot's move being made, a fault, why the game ended."""
+    engines: dict[str, str] = field(default_factory=dict)
+    """Robot colour -> its engine and strength, as the PGN names it."""
+    time_control: dict[str, str] = field(default_factory=dict)
+    """Colour -> `BASE+INC`, for the sides with a clock."""
+    clocks_s: dict[str, float] = field(default_factory=dict)
+    """Colour -> what its clock held when this view was made."""
+    clock_running: Color | None = None
+    """The colour whose clock runs from this view's `wall_time_s` on."""
+    draw_offer: str = ""
+    """A draw offer standing, or the robot's answer to the last one."""
+    result: str = "*"
+    termination_text: str = ""
+    wall_time_s: float = 0.0
+    """Unix wall time when the view was made (a page runs the clock from it)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class HumanAction(Message):
+    """A human's action from a page: the same as a typed line, checked by the conductor the
+    same way; refused (ErrorReply, with the reason) or accepted (OkReply)."""
+
+    KIND = "human_action"
+    game_id: str
+    """The game the page shows (GameView.game_id)."""
+    ply: int
+    """The ply the page showed (GameView.ply): the move is for the position after it."""
+    action: HumanActionKind
+    move: str = ""
+    """UCI (e7e8q) or SAN (e8=Q): the move; with draw_claim or draw_offer, the move it is
+    made with (empty: a claim in the position as it stands)."""
+
+
 # --- robot: sim or hardware ------------------------------------------------------------------
 
 
@@ -697,6 +764,8 @@ class GameOptions:
     """White's clock as `BASE+INC` seconds (None: no clock)."""
     time_control_black: str | None = None
     """Black's clock."""
+    game_id: str = ""
+    """The game's id on the bus (GameView.game_id): a resumed game keeps it."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -893,6 +962,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
-    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest,
+    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest, GameView, HumanAction,
 )
 """Every message type, for JSON Schema export."""

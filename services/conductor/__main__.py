@@ -78,6 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")
+    p.add_argument("--human-input", choices=("stdin", "bus"), default=None,
+                   help="where a human side's moves come from: typed on standard input "
+                        "(default), or from the bus (game/human_action: a page, services/webplay)")
+    p.add_argument("--play-web", type=int, nargs="?", const=8080, default=None, metavar="PORT",
+                   help="the human plays from a page (services/webplay on 127.0.0.1:PORT, "
+                        "default 8080, started beside it): implies --human-input bus")
     p.add_argument("--check", action="store_true",
                    help="check the options (one line, exit 2, when one is wrong) and exit")
     return p
@@ -155,6 +161,16 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
                 parse_time_control(text)
             except ValueError as exc:
                 raise UsageError(f"{option} {exc}") from None
+    if args.play_web is not None:
+        if args.human_input == "stdin":
+            raise UsageError("--play-web takes the human's moves from the page: it cannot go "
+                             "with --human-input stdin")
+        if not 1 <= args.play_web <= 65535:
+            raise UsageError(f"--play-web {args.play_web}: the port must be in 1..65535")
+    if (args.play_web is not None or args.human_input == "bus") and "human" not in (
+            args.white, args.black) and args.resume is None:
+        raise UsageError("--play-web and --human-input bus need a human side (--white human "
+                         "or --black human)")
     if args.start_fen is not None:
         try:
             Game.new(args.start_fen)
@@ -181,7 +197,9 @@ def settings(args: argparse.Namespace) -> Settings:
                     restarts_log=args.restarts_log,
                     time_control_white=args.time_control_white or args.time_control,
                     time_control_black=args.time_control_black or args.time_control,
-                    draw_claims=not args.no_draw_claims)
+                    draw_claims=not args.no_draw_claims,
+                    human_input="bus" if args.play_web is not None or args.human_input == "bus"
+                    else "stdin")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -86,6 +86,8 @@ class BusPorts:
         """Robot time of the last image: what the game's next requests are about."""
         self._game_thread = threading.get_ident()
         """The thread that plays the game (made these ports)."""
+        self.on_confirmed_image: Callable[[Image], None] | None = None
+        """Told each ply's last image, the one its board was confirmed with (for a page)."""
 
     def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
              timeout_s: float | None = None, arm: str | None = None,
@@ -221,6 +223,8 @@ class BusPorts:
 
     def publish(self, state: GameState, image: Image | None) -> None:
         self.service.publish(Routes.GAME_STATE, state)
+        if image is not None and self.on_confirmed_image is not None:
+            self.on_confirmed_image(image)
         recording.set_sim_time(state.stamp_s)
         if recording.enabled():
             rr.set_time("ply", sequence=state.ply)

@@ -115,7 +115,8 @@ HUMAN_HELP = """Type a move in SAN (Nf3, exd5, O-O, e8=Q) or UCI (g1f3, e7e8q), 
   resign        give up the game
   draw          claim a draw: granted when this position has occurred three times, or after
                 fifty moves without a capture or pawn move
-  draw MOVE     play MOVE and claim the draw that the position after it allows"""
+  draw MOVE     play MOVE and claim the draw that the position after it allows
+  offer MOVE    play MOVE and offer a draw: the robot answers before its reply move"""
 
 
 class Ports(Protocol):
@@ -138,6 +139,8 @@ class Ports(Protocol):
 
 HumanInput = Callable[[chess.Board, str], str]
 """(board, prompt) -> a line typed by the human (raises EOFError when input ends)."""
+Activity = Callable[[str, str], None]
+"""(activity, detail): what the robot side does now (GameView.activity), for a page."""
 
 
 @dataclass
@@ -234,7 +237,9 @@ class Conductor:
                  persist: Callable[[], None] | None = None,
                  show: Callable[[str], None] | None = None,
                  clocks: Clocks | None = None, draw_claims: bool = True,
-                 movetime_s: float = 0.1):
+                 movetime_s: float = 0.1,
+                 on_accepted: Callable[[str], None] | None = None,
+                 on_activity: Activity | None = None):
         self.game = game
         self.ports = ports
         self.sides = sides
@@ -267,6 +272,19 @@ class Conductor:
         self._last_image: Image | None = None
         """The latest image of a clean ply: the next ply's before-image."""
         self._ahead: _Ahead | None = None
+        self.on_accepted = on_accepted
+        """Told (in words) each human input that was taken: a move, a resignation, a claim."""
+        self.on_activity = on_activity
+        self.draw_offer: str | None = None
+        """The colour whose draw offer stands (made with its move); the robot answers it
+        before its reply move."""
+        self.offer_answer = ""
+        """The robot's answer to the last offer, in words (for a page)."""
+
+    def activity(self, what: str, detail: str = "") -> None:
+        """Say what the robot side does now (no-op without a listener)."""
+        if self.on_activity:
+            self.on_activity(what, detail)
 
     def forget(self) -> None:
         """Something outside the loop changed the board or the robot (a recovery, a resume):
@@ -274,6 +292,7 @@ class Conductor:
         move that was not confirmed is void."""
         self._last_image, self._ahead = None, None
         self.claim_after = self.flag_fell = None
+        self.draw_offer = None
 
     def choose_robot_move(self) -> tuple[chess.Move, BestMoveReply | None]:
         """The robot's move and the engine's reply (None for PGN moves)."""
@@ -326,6 +345,7 @@ class Conductor:
         color = "White" if board.turn == chess.WHITE else "Black"
         if self.show:
             self.show(board_diagram(board, board.turn))
+        self.activity("waiting_for_you", f"{color} to move")
         for _ in range(1000):
             try:
                 text = self.human_input(board, f"{color} to move (SAN or UCI, or help)"
@@ -339,7 +359,14 @@ class Conductor:
                 if self.on_prompt_error:
                     self.on_prompt_error(f"refused: {exc}")
                 continue
+            except GameEnd as end:
+                if self.on_accepted:
+                    self.on_accepted(end.text)
+                raise
             if move is not None:
+                if self.on_accepted:
+                    self.on_accepted(f"{board.san(move)}: the hand makes it, then the camera "
+                                     "confirms it")
                 return move
         raise GameFault("no legal move after 1000 tries")
 
@@ -353,6 +380,17 @@ class Conductor:
             f"{c.capitalize()} {clock_text(self.clocks.left_s(c, elapsed if c == mover else 0))}"
             for c in self.clocks.remaining_s)
         return f" [clocks: {shown}]"
+
+    def clock_elapsed_s(self) -> float:
+        """Wall seconds since the side to move's turn began (its clock runs from then)."""
+        return time.perf_counter() - self._turn_started
+
+    def out_of_time(self) -> bool:
+        """Whether the side to move's clock has run out (its flag falls at its next input)."""
+        color = color_name(self.game.board.turn)
+        if self.clocks is None or not self.clocks.runs(color):
+            return False
+        return self.clock_elapsed_s() >= self.clocks.left_s(color)
 
     def _flag_before_move(self) -> None:
         """GameEnd when the side to move ran out of time before its move was made: nothing
@@ -416,7 +454,29 @@ class Conductor:
             self.claim_after = GameEnd("1/2-1/2", rule, f"draw claimed by {color} with "
                                        f"{board.san(move)}: {DRAW_RULES[rule]}")
             return move
+        if command == "offer":
+            if len(words) == 1:
+                raise MoveInputError("offer a draw with your move: offer MOVE")
+            if self.sides.actor(not board.turn) != "robot":
+                raise MoveInputError("a draw offer goes to a robot; the other side is human")
+            move = parse_move(board, " ".join(words[1:]))
+            self.draw_offer = color.lower()
+            return move
         return parse_move(board, text)
+
+    def _answer_offer(self, board: chess.Board, reply: BestMoveReply | None) -> None:
+        """The robot to move answers a draw offer made with the last move: it accepts
+        (GameEnd) when it would claim a draw now (`_robot_claims`: its engine sees no more than
+        +0.5 for it), otherwise declines and plays on."""
+        offered, self.draw_offer = self.draw_offer, None
+        if offered is None:
+            return
+        robot = color_name(board.turn).capitalize()
+        if self.sides.pgn_moves is None and reply is not None and \
+                self._robot_claims(board, reply):
+            raise GameEnd("1/2-1/2", "draw_agreed",
+                          f"draw agreed: {offered.capitalize()} offered, {robot} accepted")
+        self.offer_answer = f"{robot} declined the draw offer"
 
     def play_ply(self) -> dict[str, Any]:
         """One whole ply: the robot's or the human's turn, verify (move detection), repair (a
@@ -442,6 +502,7 @@ class Conductor:
         targets = ply_targets(game, move, by_robot=actor == "robot")
         after = self._image(times)
         san = board.san(move)
+        self.activity("verifying", f"vision reads {san} from the camera")
         expected = board.copy()
         expected.push(move)
         detection, reread, faults = self.verify(move, expected, before, after, times)
@@ -512,6 +573,7 @@ class Conductor:
                 and self.sides.actor(not board.turn) == "robot":
             raise GameEnd("1/2-1/2", rule, f"draw claimed by {color_name(board.turn).capitalize()}"
                                            f": {DRAW_RULES[rule]}")
+        self.activity("thinking")
         ready = self._take_prepared(started or time.perf_counter(), times)
         if ready is not None:
             move, plan, reply = ready.move, ready.plan, ready.reply
@@ -526,10 +588,12 @@ class Conductor:
                                           discard_slot=slot, reserve_piece=reserve))
             times.plan_ms = (time.perf_counter() - t) * 1000.0
         times.plan_compute_ms = plan.plan_ms
+        self._answer_offer(board, reply)
         self._robot_claim(board, move, reply)
         self._flag_before_move()
         self._prepare_next(move)
         self._write_ahead(move, times)
+        self.activity("moving", f"the arm plays {board.san(move)}")
         t = time.perf_counter()
         times.motion_s = ports.execute(plan.trajectory)
         times.execute_wall_s = time.perf_counter() - t
@@ -606,6 +670,7 @@ class Conductor:
         """The human's typed move, written ahead, then made by hand (the sim's teleports)."""
         move = self.read_human_move()
         self._write_ahead(move, times)
+        self.activity("moving", f"the hand makes {self.game.board.san(move)}")
         for tp in self.game.hand_teleports(move):
             self.ports.teleport(tp.piece, tp.space)
         return move

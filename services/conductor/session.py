@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import datetime
 import sys
+import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,7 @@ from services.conductor.adapter import (
 )
 from services.conductor.clock import Clocks, clock_text, parse_time_control
 from services.conductor.game import Game, board_diagram
+from services.conductor.human_desk import BusHumanDesk
 from services.conductor.loop import (
     Conductor,
     GameEnd,
@@ -37,6 +40,7 @@ from services.conductor.loop import (
     placement_errors_mm,
     ply_targets,
 )
+from services.conductor.view import game_view
 
 MAX_RECOVERIES = 5
 """Re-synchronisations with a restarted robot before the game gives up."""
@@ -78,6 +82,8 @@ class Settings:
     time_control_black: str | None = None
     draw_claims: bool = True
     """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
+    human_input: str = "stdin"
+    """Where a human's moves come from: `stdin` (typed) or `bus` (a page, services/webplay)."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -234,6 +240,12 @@ def finish(game: Game, result: str, termination: str, text: str | None = None) -
     rec.termination_text = text or end_text(game, termination)
 
 
+def engines_of(game: Game) -> dict[str, str]:
+    """Each robot side's engine and strength, as the PGN names it."""
+    opts = game.record.options
+    return {c: robot_name(opts, c) for c in ("white", "black") if opts.get(c) != "human"}
+
+
 def run(args: Settings, source: SourceGame | None) -> int:
     """Play the game to its end; 0 when it ended, GameFault when it cannot go on."""
     out: Path = args.resume or args.out or Path("games") / datetime.datetime.now().strftime(
@@ -255,6 +267,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
     opts = saved.record.options if saved else options
     pgn_moves: list[str] | None = opts.get("pgn_moves")
     service = bus.Service(SERVICE_NAME, args.bus)
+    desk: BusHumanDesk | None = None
     try:
         service.announce()
         ports = BusPorts(service, EngineSettings(opts.get("movetime", args.movetime),
@@ -290,13 +303,38 @@ def run(args: Settings, source: SourceGame | None) -> int:
         clocks = clocks_of(game)
         if clocks is not None:
             game.record.clocks_s = dict(clocks.remaining_s)
-        conductor = Conductor(game, ports, sides, human_input=human_input,
+        game_id = str(opts.get("game_id") or uuid.uuid4().hex)
+        opts["game_id"] = game_id
+        if args.human_input == "bus":
+            desk = BusHumanDesk(service, game_id, view=lambda activity, detail, seq: game_view(
+                game, game_id=game_id, seq=seq, activity=activity, detail=detail,
+                engines=engines_of(game), clocks=clocks,
+                elapsed_s=conductor.clock_elapsed_s(),
+                draw_offer=(f"{conductor.draw_offer.capitalize()} offers a draw"
+                            if conductor.draw_offer else conductor.offer_answer),
+                wall_time_s=time.time()))
+            ports.on_confirmed_image = desk.camera
+
+        def printed(text: str) -> None:
+            print(text, flush=True)
+
+        def refused(text: str) -> None:
+            printed(text)
+            if desk is not None:
+                desk.refused(text)
+
+        conductor = Conductor(game, ports, sides,
+                              human_input=desk.human_input if desk else human_input,
                               persist=lambda: persistence.save_state(out, game),
-                              on_ply=on_ply,
-                              on_prompt_error=lambda text: print(text, flush=True),
-                              show=lambda text: print(text, flush=True), clocks=clocks,
+                              on_ply=on_ply, on_prompt_error=refused,
+                              show=printed, clocks=clocks,
                               draw_claims=opts.get("draw_claims", True),
-                              movetime_s=opts.get("movetime", args.movetime))
+                              movetime_s=opts.get("movetime", args.movetime),
+                              on_accepted=desk.accepted if desk else None,
+                              on_activity=desk.on_activity if desk else None)
+        if desk is not None:
+            desk.out_of_time = conductor.out_of_time
+            desk.show("starting", "the board is set up and confirmed by the camera")
         conductor.last_ply = max_plies
         save()
         recoveries = 0
@@ -341,6 +379,8 @@ def run(args: Settings, source: SourceGame | None) -> int:
             finally:
                 save()
         save()
+        if desk is not None:
+            desk.show("over", game.record.termination_text)
         if "human" in (opts.get("white"), opts.get("black")):
             print(board_diagram(game.board, chess.WHITE if opts.get("white") == "human"
                                 else chess.BLACK), flush=True)
@@ -351,5 +391,11 @@ def run(args: Settings, source: SourceGame | None) -> int:
         print(f"outputs: {out / persistence.PGN_FILE}, {out / persistence.REPORT_FILE}",
               flush=True)
         return 0
+    except GameFault as exc:
+        if desk is not None:
+            desk.show("halted", str(exc))
+        raise
     finally:
+        if desk is not None:
+            desk.close()
         service.close()

@@ -11,6 +11,7 @@ from typing import Any
 import chess
 import numpy as np
 
+from schemas import keys
 from schemas.keys import Routes
 from schemas.messages import (
     CalibrateReply,
@@ -44,7 +45,8 @@ class VisionService:
     """Handlers around one VisionCore per cell: a pool replica serves many boards, and each
     board has its own camera, calibration and last image."""
 
-    def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None) -> None:
+    def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None,
+                 overlay: OverlaySink | None = None) -> None:
         self.cores: dict[str, VisionCore] = {}
         self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
         """Per cell: the calibration the recording's square outlines were last drawn for, and
@@ -55,6 +57,8 @@ class VisionService:
         self._after_reply = after_reply or (lambda work: work())
         """Where a detection's overlay is logged: `Service.after_reply`, once the reply has
         gone (it cost about 3 ms of the round trip), in order; at once without a service."""
+        self._overlay = overlay
+        """Where the detection's overlay goes as an image (a player's page), if anywhere."""
 
     def core(self, cell: str) -> VisionCore:
         """The cell's core (calibrated from its first image)."""
@@ -93,6 +97,12 @@ class VisionService:
         if core.model is not None:
             cal, stamp_s = core.model.cal, req.image_after.stamp_s
             self._after_reply(lambda: self._record(cell, core, cal, result, stamp_s))
+            sink = self._overlay
+            if sink is not None and sink.wanted(cell):
+                self._after_reply(lambda: sink.put(cell, overlay_image(
+                    after_px, square_outlines_px(cal),
+                    changed_squares(core.square_heat(result.change_map, cal), result),
+                    result.move_uci, stamp_s)))
         return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
                                runner_up_uci=result.runner_up_uci,
                                runner_up_confidence=result.runner_up_confidence,
@@ -158,6 +168,46 @@ class VisionService:
         recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
 
 
+class OverlaySink:
+    """`vision/overlay` of each cell, published only while someone subscribes (a page)."""
+
+    def __init__(self, service: Service):
+        self.service = service
+        self._publishers: dict[str, Any] = {}
+
+    def _publisher(self, cell: str) -> Any:
+        pub = self._publishers.get(cell)
+        if pub is None:
+            pub = self._publishers[cell] = self.service.session.declare_publisher(
+                keys.build(Routes.VISION_OVERLAY, cell))
+        return pub
+
+    def wanted(self, cell: str) -> bool:
+        return bool(self._publisher(cell).matching_status.matching)
+
+    def put(self, cell: str, image: Image) -> None:
+        self._publisher(cell).put(image.to_wire())
+
+
+def overlay_image(after_px: np.ndarray, outline: dict[str, np.ndarray],
+                  changed: tuple[str, ...], move_uci: str | None, stamp_s: float) -> Image:
+    """The after-image in colour with what vision saw drawn on it: the squares that changed
+    (yellow) and the detected move (a green arrow), as the recording's overlay shows them."""
+    import cv2
+
+    rgb = np.ascontiguousarray(np.repeat(after_px[:, :, None], 3, axis=2)) \
+        if after_px.ndim == 2 else after_px.copy()
+    for sq in changed:
+        pts = np.round(outline[sq] - 0.5).astype(np.int32)
+        cv2.polylines(rgb, [pts], True, (255, 200, 0), 1, cv2.LINE_AA)
+    if move_uci:
+        a = outline[move_uci[:2]][:4].mean(axis=0) - 0.5
+        b = outline[move_uci[2:4]][:4].mean(axis=0) - 0.5
+        cv2.arrowedLine(rgb, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), (40, 220, 40), 2,
+                        cv2.LINE_AA, tipLength=0.25)
+    return image_codec.encode(rgb, stamp_s)
+
+
 def _frame_key(msg: Image) -> tuple[int, int, str, str]:
     """What makes two Image messages the same picture (the stamp aside)."""
     return msg.width_px, msg.height_px, msg.encoding, msg.data_b64
@@ -194,7 +244,7 @@ def run(options: BusOptions) -> None:
     """Serve the vision routes until SIGINT/SIGTERM."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
-        handlers = VisionService(service.after_reply)
+        handlers = VisionService(service.after_reply, OverlaySink(service))
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)

@@ -1,0 +1,62 @@
+"""The game as a player's page shows it (GameView), built from the confirmed game: pure.
+
+Only confirmed positions go in: a move being carried out shows as the activity (`moving`,
+`verifying`), never as a position, so a page cannot show what vision has not seen.
+"""
+
+from __future__ import annotations
+
+import chess
+
+from schemas.messages import Activity, Color, GameView
+from services.common.chess_moves import color_name
+from services.conductor.clock import Clocks
+from services.conductor.game import Game
+
+
+def san_moves(game: Game) -> tuple[str, ...]:
+    """The game's confirmed moves in SAN, from its start."""
+    board = chess.Board(game.record.start_fen)
+    out = []
+    for uci in game.record.moves_uci:
+        move = chess.Move.from_uci(uci)
+        out.append(board.san(move))
+        board.push(move)
+    return tuple(out)
+
+
+def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail: str,
+              engines: dict[str, str], clocks: Clocks | None, elapsed_s: float,
+              draw_offer: str, wall_time_s: float) -> GameView:
+    """The view of `game` now: `elapsed_s` into the side to move's turn (its clock runs
+    while the game is on); legal moves only while a human is to move and asked for one."""
+    board = game.board
+    opts = game.record.options
+    mover = color_name(board.turn)
+    sides = {c: "human" if opts.get(c) == "human" else "robot" for c in ("white", "black")}
+    king = board.king(board.turn)
+    check = chess.square_name(king) if board.is_check() and king is not None else None
+    legal = (tuple(m.uci() for m in board.legal_moves)
+             if activity == "waiting_for_you" and sides[mover] == "human" else ())
+    clocks_s: dict[str, float] = {}
+    running: Color | None = None
+    if clocks is not None:
+        on = activity not in ("over", "halted")
+        for color in clocks.remaining_s:
+            spent = elapsed_s if on and color == mover else 0.0
+            clocks_s[color] = round(max(0.0, clocks.left_s(color, spent)), 3)
+        if on and clocks.runs(mover):
+            running = "white" if mover == "white" else "black"
+    controls = {c: str(opts[f"time_control_{c}"]) for c in ("white", "black")
+                if opts.get(f"time_control_{c}")}
+    return GameView(game_id=game_id, seq=seq, fen=game.fen, ply=game.ply,
+                    white="human" if sides["white"] == "human" else "robot",
+                    black="human" if sides["black"] == "human" else "robot",
+                    start_fen=game.record.start_fen, san_moves=san_moves(game),
+                    last_move_uci=game.record.moves_uci[-1] if game.record.moves_uci else None,
+                    check_square=check, legal_moves_uci=legal, activity=activity,
+                    detail=detail, engines=engines, time_control=controls, clocks_s=clocks_s,
+                    clock_running=running, draw_offer=draw_offer,
+                    result=game.record.result or "*",
+                    termination_text=game.record.termination_text,
+                    wall_time_s=wall_time_s)
