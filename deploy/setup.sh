@@ -14,6 +14,9 @@ need_apt=()
 # The two-host test builds network namespaces (ip, ss); process tests look for leftovers (pgrep).
 { command -v ip && command -v ss; } >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v pgrep >/dev/null 2>&1 || need_apt+=(procps)
+# The browser test of the player's page (tests/test_webplay_browser.py) drives Debian's chromium
+# through Playwright (Playwright's own browser download is not used).
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 for pkg in libegl1 libopengl0 libgl1-mesa-dri; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done

@@ -526,3 +526,57 @@ def test_a_robot_short_of_time_thinks_less() -> None:
     Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
               clocks=Clocks({"white": None, "black": TimeControl(60)}, {})).choose_robot_move()
     assert asked[-1] is None
+
+
+def test_a_draw_offered_with_a_move_is_answered_by_the_robot_before_its_reply() -> None:
+    for score, accepts in ((0, True), (200, False)):
+        game = Game.new()
+        taken: list[str] = []
+        conductor = Conductor(game, ScoringPorts(game, score), Sides(white="human"),
+                              human_input=lambda b, p: "offer Nf3", on_accepted=taken.append)
+        conductor.play_ply()
+        assert conductor.draw_offer == "white" and taken[0].startswith("Nf3")
+        if accepts:
+            with pytest.raises(GameEnd) as ended:
+                conductor.play_ply()
+            assert (ended.value.result, ended.value.termination) == ("1/2-1/2", "draw_agreed")
+            assert ended.value.text == "draw agreed: White offered, Black accepted"
+        else:
+            assert conductor.play_ply()["move_uci"] == "g8f6"
+            assert conductor.offer_answer == "Black declined the draw offer"
+        assert conductor.draw_offer is None
+
+
+def test_an_offer_needs_a_move_and_a_robot_to_answer_it() -> None:
+    game = Game.new()
+    typed = iter(["offer", "offer e4", "e4"])
+    refusals: list[str] = []
+    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
+                          Sides(white="human", black="human"),
+                          human_input=lambda b, p: next(typed), on_prompt_error=refusals.append)
+    assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
+    assert refusals == ["refused: offer a draw with your move: offer MOVE",
+                        "refused: a draw offer goes to a robot; the other side is human"]
+
+
+def test_the_page_view_shows_only_the_confirmed_game() -> None:
+    from services.conductor.clock import Clocks, TimeControl
+    from services.conductor.view import game_view
+
+    game = Game.new(options={"white": "human", "black": "robot"})
+    for uci in ("f2f3", "e7e5", "g2g4", "d8h4"):
+        game.advance(chess.Move.from_uci(uci), by_robot=uci in ("e7e5", "d8h4"))
+    clocks = Clocks({"white": TimeControl(300, 2), "black": None}, {"white": 290.0})
+    args = {"game_id": "g", "seq": 3, "detail": "", "engines": {}, "clocks": clocks,
+            "elapsed_s": 10.0, "draw_offer": "", "wall_time_s": 0.0}
+    waiting = game_view(game, activity="waiting_for_you", **args)  # type: ignore[arg-type]
+    assert waiting.san_moves == ("f3", "e5", "g4", "Qh4#")
+    assert waiting.check_square == "e1" and waiting.last_move_uci == "d8h4"
+    assert waiting.legal_moves_uci == ()  # checkmated: nothing to move
+    assert waiting.clocks_s == {"white": 280.0} and waiting.clock_running == "white"
+    game = Game.new(options={"white": "human", "black": "robot"})
+    assert len(game_view(game, activity="waiting_for_you", **args).legal_moves_uci) == 20
+    moving = game_view(game, activity="moving", **args)  # type: ignore[arg-type]
+    assert moving.legal_moves_uci == () and moving.fen == chess.STARTING_FEN
+    over = game_view(game, activity="over", **args)  # type: ignore[arg-type]
+    assert over.clock_running is None and over.clocks_s == {"white": 290.0}

@@ -1,9 +1,10 @@
 """`python -m services.webplay`: the page a human plays the robot from (issue 26).
 
 Serves the page and its WebSocket on 127.0.0.1:PORT (default 8080) and prints the URL to
-open, with the token that lets that page move; the game itself is the conductor's (run with
-`--play-web` or `--human-input bus`). `--allow-remote --host ADDR` binds another address, and
-says so: anyone who can reach it and has the URL can move.
+open, with the token that lets that page move (fresh each start, or $CHESSBOT_WEBPLAY_TOKEN);
+the game itself is the conductor's (run with `--play-web` or `--human-input bus`).
+`--allow-remote --host ADDR` binds another address, and says so: anyone who can reach it and
+has the URL can move.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import argparse
 import asyncio
 import ipaddress
 import logging
+import os
 import signal
 import sys
 
@@ -22,6 +24,8 @@ from services.webplay import core
 from services.webplay.adapter import WebPlay
 
 NAME = "webplay"
+TOKEN_ENV = "CHESSBOT_WEBPLAY_TOKEN"
+"""The URL's token when the starter chose it (default: a fresh random one)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,8 +36,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="address to bind (anything but loopback needs --allow-remote)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow --host off loopback: other machines can reach the page")
-    p.add_argument("--token", default=None,
-                   help="the URL's token (default: a fresh random one, printed)")
     p.add_argument("--rerun-url", default="",
                    help="Rerun's web viewer URL, embedded beside the board (run_all.sh --web)")
     p.add_argument("--idle-release-s", type=float, default=core.IDLE_RELEASE_S,
@@ -81,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"webplay: {why}", file=sys.stderr, flush=True)
         return 2
     logging.basicConfig(level=logging.WARNING)
-    token = args.token or core.new_token()
+    # A token given by whoever starts us (run_all.sh prints the URL itself) comes in the
+    # environment, which other local users cannot read, unlike a command line.
+    token = os.environ.get(TOKEN_ENV) or core.new_token()
     with bus.Service(NAME, bus.options_from_args(args)) as service:
         play = WebPlay(service, token=token, host=args.host, port=args.port,
                        rerun_url=args.rerun_url, idle_release_s=args.idle_release_s)
