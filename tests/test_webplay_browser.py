@@ -136,6 +136,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
             # Promotion: b8, then pick a knight in the dialog.
             click_move(page, "b7b8")
             page.wait_for_selector('#board rect.promotion-dialog-button[data-piece="wn"]')
+            page.wait_for_timeout(500)  # the dialog fades in: only for the picture
             page.screenshot(path=str(IMAGES / "webplay-promotion.png"))
             page.click('#board rect.promotion-dialog-button[data-piece="wn"]')
             moves = wait_moves(page, 4)
@@ -199,6 +200,33 @@ def test_a_draw_claimed_from_the_page(services: None, bus_endpoint: str,
     assert code == 0, err
     report = json.loads((tmp_path / "game" / "report.json").read_text())
     assert (report["result"], report["termination"]) == ("1/2-1/2", "fifty_moves")
+
+
+def test_a_draw_offered_from_the_page_is_accepted_by_a_losing_robot(
+        services: None, bus_endpoint: str, webplay: tuple[str, int], tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    url, _ = webplay
+    conductor = start_conductor(bus_endpoint, tmp_path / "game", "--white", "human",
+                                "--start-fen", "4k3/8/8/8/8/8/3R4/4K3 w - - 0 80")
+    try:
+        with sync_playwright() as pw:
+            browser = launch(pw)
+            page = browser.new_page()
+            page.goto(url)
+            wait_activity(page, "waiting_for_you")
+            page.click("#offer")
+            click_move(page, "d2d7")
+            page.wait_for_function("document.getElementById('result').textContent"
+                                   ".includes('draw agreed: White offered, Black accepted')")
+            browser.close()
+        code, _, err = finish(conductor)
+    finally:
+        stop_all([conductor])  # type: ignore[list-item]
+    assert code == 0, err
+    report = json.loads((tmp_path / "game" / "report.json").read_text())
+    assert [p["move_uci"] for p in report["plies"]] == ["d2d7"]
+    assert (report["result"], report["termination"]) == ("1/2-1/2", "draw_agreed")
 
 
 async def _socket(port: int, origin: str | None, messages: list[Any]) -> list[dict[str, Any]]:

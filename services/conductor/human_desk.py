@@ -146,6 +146,12 @@ class BusHumanDesk:
                 continue
             return action_line(action)
 
+    def fix_board(self, _board: chess.Board, prompt: str) -> str:
+        """A board the human's move left wrong: the page has no pieces to put right, so the
+        game stops there (resumable with --resume once the board is right)."""
+        self.show("halted", prompt.split(": put the pieces right")[0])
+        return "stop"
+
     def refused(self, text: str) -> None:
         """The loop refused the current action (its text starts `refused: `)."""
         query, self._current = self._current, None

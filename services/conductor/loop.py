@@ -239,7 +239,8 @@ class Conductor:
                  clocks: Clocks | None = None, draw_claims: bool = True,
                  movetime_s: float = 0.1,
                  on_accepted: Callable[[str], None] | None = None,
-                 on_activity: Activity | None = None):
+                 on_activity: Activity | None = None,
+                 human_fix: HumanInput | None = None):
         self.game = game
         self.ports = ports
         self.sides = sides
@@ -275,6 +276,8 @@ class Conductor:
         self.on_accepted = on_accepted
         """Told (in words) each human input that was taken: a move, a resignation, a claim."""
         self.on_activity = on_activity
+        self.human_fix = human_fix
+        """Asks the human to put a wrong board right (None: the human input asks)."""
         self.draw_offer: str | None = None
         """The colour whose draw offer stands (made with its move); the robot answers it
         before its reply move."""
@@ -748,12 +751,13 @@ class Conductor:
                     return check, image
                 read = check
             raise GameFault(self._board_fault(what, read, detection))
-        if self.human_input is not None:
+        ask = self.human_fix or self.human_input
+        if ask is not None:
             for _ in range(HUMAN_FIX_TRIES):
                 prompt = (f"{self._board_fault(what, read, detection, stopped=False)}: put "
                           "the pieces right and press Enter (or type stop): ")
                 try:
-                    text = self.human_input(game.board, prompt)
+                    text = ask(game.board, prompt)
                 except EOFError:
                     break
                 if text.strip().lower() == "stop":

@@ -17,6 +17,7 @@ from typing import Any
 
 import chess
 
+from schemas.messages import Image
 from services.common import bus, recording
 from services.common.chess_moves import color_name
 from services.common.pieces import assign_pieces, placement_of
@@ -130,12 +131,15 @@ def clocks_of(game: Game) -> Clocks | None:
     return Clocks(controls, game.record.clocks_s)
 
 
-def verify_board(ports: BusPorts, game: Game, *, what: str) -> None:
-    """Vision reads the whole board; GameFault naming the squares unless it matches."""
-    read = ports.read_board(ports.image(), game.fen)
+def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
+    """Vision reads the whole board; GameFault naming the squares unless it matches. Returns
+    the image it read."""
+    image = ports.image()
+    read = ports.read_board(image, game.fen)
     if not read.matches_expected:
         raise GameFault(f"{what}: the camera does not show the expected position; squares "
                         f"{', '.join(read.mismatched_squares)} differ")
+    return image
 
 
 def resume(ports: BusPorts, game: Game) -> None:
@@ -280,6 +284,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         except bus.BusError as exc:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
+        confirmed: Image | None = None  # the set-up's image: a page shows it before ply 1
         if saved:
             game = saved
             resume(ports, game)
@@ -287,7 +292,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         else:
             game = Game.new(start_fen, options)
             ports.reset(start_fen)
-            verify_board(ports, game, what="set-up")
+            confirmed = verify_board(ports, game, what="set-up")
         recording.set_sim_time(ports.stamp_s)
         log_board(game.fen)
         opts = game.record.options
@@ -314,6 +319,8 @@ def run(args: Settings, source: SourceGame | None) -> int:
                             if conductor.draw_offer else conductor.offer_answer),
                 wall_time_s=time.time()))
             ports.on_confirmed_image = desk.camera
+            if confirmed is not None:
+                desk.camera(confirmed)
 
         def printed(text: str) -> None:
             print(text, flush=True)
@@ -331,7 +338,8 @@ def run(args: Settings, source: SourceGame | None) -> int:
                               draw_claims=opts.get("draw_claims", True),
                               movetime_s=opts.get("movetime", args.movetime),
                               on_accepted=desk.accepted if desk else None,
-                              on_activity=desk.on_activity if desk else None)
+                              on_activity=desk.on_activity if desk else None,
+                              human_fix=desk.fix_board if desk else None)
         if desk is not None:
             desk.out_of_time = conductor.out_of_time
             desk.show("starting", "the board is set up and confirmed by the camera")

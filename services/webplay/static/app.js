@@ -18,6 +18,9 @@ let role = "watcher"
 let offerArmed = false
 let ws = null
 let clockTimer = null
+const ACTIVITY = {starting: "setting up the board", thinking: "thinking", moving: "moving",
+    verifying: "checking the board with the camera", waiting_for_you: "waiting for you",
+    halted: "halted", over: "game over"}
 
 function humanColor(v) {
     if (v.white === "human" && v.black !== "human") return "white"
@@ -126,14 +129,16 @@ function showView(v) {
     const myTurn = v.activity === "waiting_for_you" && role === "player" && v.legal_moves_uci.length > 0
     if (myTurn) board.enableMoveInput(onMoveInput, v.fen.split(" ")[1] === "w" ? COLOR.white : COLOR.black)
     for (const id of ["claim", "offer", "resign"]) $(id).disabled = !myTurn
-    $("activity").textContent = v.activity.replaceAll("_", " ")
+    $("activity").textContent = ACTIVITY[v.activity] || v.activity
     $("activity").className = v.activity
-    $("detail").textContent = [v.detail, v.draw_offer].filter(Boolean).join(" · ")
+    $("detail").textContent = v.activity === "over" ? v.draw_offer
+        : [v.detail, v.draw_offer].filter(Boolean).join(" · ")
     $("engines").textContent = Object.entries(v.engines).map(([c, e]) => `${c}: ${e}`).join("; ")
     $("result").textContent = v.result !== "*" ? `${v.result}: ${v.termination_text}` : ""
     const startsBlack = v.start_fen.split(" ")[1] === "b"
     const moveNo = parseInt(v.start_fen.split(" ")[5] || "1", 10)
     $("moves").innerHTML = ""
+    if (startsBlack && v.san_moves.length) $("moves").appendChild(document.createElement("li"))
     v.san_moves.forEach((san, i) => {
         const li = document.createElement("li")
         const ply = i + (startsBlack ? 1 : 0)
