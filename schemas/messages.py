@@ -174,7 +174,7 @@ class GameView(Message):
     game_id: str
     """This game (a resumed game keeps it); an action for another game is stale."""
     seq: int
-    """Counts this game's views: a page keeps the newest."""
+    """Counts this game's views up, across a resumed conductor too: a page keeps the newest."""
     fen: str
     """The confirmed position."""
     ply: int

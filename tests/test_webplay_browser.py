@@ -176,6 +176,37 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
     assert (report["result"], report["termination"]) == ("0-1", "resignation")
 
 
+def test_black_plays_from_a_board_turned_to_black(services: None, bus_endpoint: str,
+                                                  webplay: tuple[str, int],
+                                                  tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    url, _ = webplay
+    conductor = start_conductor(bus_endpoint, tmp_path / "game", "--black", "human",
+                                "--max-plies", "2")
+    try:
+        with sync_playwright() as pw:
+            browser = launch(pw)
+            page = browser.new_page()
+            page.goto(url)
+            wait_activity(page, "waiting_for_you")  # after the robot's first move
+            rank = {sq: page.locator(f'#board rect[data-square="{sq}"]').bounding_box()
+                    for sq in ("a1", "a8")}
+            assert rank["a8"]["y"] > rank["a1"]["y"]  # rank 8 at the bottom: black's view
+            assert len(wait_moves(page, 1)) == 1
+            click_move(page, "g8f6")
+            wait_moves(page, 2)
+            page.wait_for_function("document.getElementById('activity').className === 'over'")
+            browser.close()
+        code, _, err = finish(conductor)
+    finally:
+        stop_all([conductor])  # type: ignore[list-item]
+    assert code == 0, err
+    report = json.loads((tmp_path / "game" / "report.json").read_text())
+    assert [p["actor"] for p in report["plies"]] == ["robot", "human"]
+    assert report["plies"][1]["move_uci"] == "g8f6"
+
+
 def test_a_draw_claimed_from_the_page(services: None, bus_endpoint: str,
                                       webplay: tuple[str, int], tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
@@ -285,11 +316,27 @@ def test_the_socket_refuses_what_is_not_a_move_by_this_page(
         stop_all([conductor])  # type: ignore[list-item]
 
 
-async def _first_view(port: int, origin: str) -> dict[str, Any]:
+async def _first_view(port: int, origin: str, activity: str = "waiting_for_you"
+                      ) -> dict[str, Any]:
     async with aiohttp.ClientSession() as http, http.ws_connect(
             f"http://127.0.0.1:{port}/ws", headers={"Origin": origin}) as ws:
         while True:
             msg = await ws.receive(timeout=120)
             data = json.loads(msg.data)
-            if data["type"] == "view" and data["view"]["activity"] == "waiting_for_you":
+            if data["type"] == "view" and data["view"]["activity"] == activity:
                 return dict(data["view"])
+
+
+def test_a_flag_falls_while_the_page_waits_for_the_move(
+        services: None, bus_endpoint: str, webplay: tuple[str, int], tmp_path: Path) -> None:
+    _, port = webplay
+    conductor = start_conductor(bus_endpoint, tmp_path / "game", "--white", "human",
+                                "--time-control", "2")
+    try:
+        view = asyncio.run(_first_view(port, f"http://127.0.0.1:{port}", activity="over"))
+        code, _, err = finish(conductor)
+    finally:
+        stop_all([conductor])  # type: ignore[list-item]
+    assert code == 0, err
+    assert view["result"] == "0-1" and view["clocks_s"] == {"white": 0.0, "black": 2.0}
+    assert view["termination_text"] == "White lost on time (its flag fell before it moved)"

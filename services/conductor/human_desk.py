@@ -62,7 +62,9 @@ class BusHumanDesk:
         self._actions: queue.Queue[tuple[HumanAction, zenoh.Query]] = queue.Queue()
         self._current: zenoh.Query | None = None
         """The query whose action the loop is checking now."""
-        self._seq = 0
+        self._seq = time.time_ns() // 1_000_000
+        """Views count up from the start's wall time in ms: a resumed conductor's views still
+        come after the ones before its restart."""
         self._activity: Activity = "starting"
         self._detail = ""
         self._key = service.key(Routes.GAME_HUMAN_ACTION)
