@@ -9,6 +9,7 @@ by vision before the page shows it. Screenshots go to docs/images/.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import re
 import shutil
@@ -45,9 +46,16 @@ def services(start_service: ServiceStarter) -> None:
 @pytest.fixture()
 def webplay(bus_endpoint: str) -> Iterator[tuple[str, int]]:
     """The webplay server on a free port; yields (the URL it printed, port)."""
+    with start_webplay(bus_endpoint) as started:
+        yield started
+
+
+@contextlib.contextmanager
+def start_webplay(bus_endpoint: str, *args: str) -> Iterator[tuple[str, int]]:
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "services.webplay", "--bus", bus_endpoint,
-                             "--port", str(port)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+                             "--port", str(port), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            text=True)
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
@@ -177,18 +185,21 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
 
 
 def test_black_plays_from_a_board_turned_to_black(services: None, bus_endpoint: str,
-                                                  webplay: tuple[str, int],
                                                   tmp_path: Path) -> None:
+    """With Rerun's web viewer named (run_all.sh --web), the page embeds it."""
     from playwright.sync_api import sync_playwright
 
-    url, _ = webplay
+    viewer = f"http://127.0.0.1:{free_port()}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A1%2Fproxy"
     conductor = start_conductor(bus_endpoint, tmp_path / "game", "--black", "human",
                                 "--max-plies", "2")
     try:
-        with sync_playwright() as pw:
+        with start_webplay(bus_endpoint, "--rerun-url", viewer) as (url, _), \
+                sync_playwright() as pw:
             browser = launch(pw)
             page = browser.new_page()
             page.goto(url)
+            page.wait_for_selector("#rerun-box:not([hidden])")
+            assert page.locator("#rerun").get_attribute("src") == viewer
             wait_activity(page, "waiting_for_you")  # after the robot's first move
             rank = {sq: page.locator(f'#board rect[data-square="{sq}"]').bounding_box()
                     for sq in ("a1", "a8")}
