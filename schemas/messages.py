@@ -766,6 +766,11 @@ class GameOptions:
     """Black's clock."""
     game_id: str = ""
     """The game's id on the bus (GameView.game_id): a resumed game keeps it."""
+    cell: str = "paper"
+    """Name of the cell file the game was played in (report.json `cell.name`, PGN `Cell`);
+    absent from files written before cell files: the paper cell."""
+    cell_file: str = ""
+    """Its absolute path ("": the built-in paper cell)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -932,6 +937,18 @@ class CrosstableRow:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReplicaRequests:
+    """How many requests one replica of the pool answered."""
+
+    replica: str
+    """The supervised process's name (`vision-r1`, `planner-r2`, ...)."""
+    requests: int
+    """Requests it answered, across its restarts."""
+    by_cell: dict[str, int]
+    """The same, per board cell that asked."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MatchSummary(Message):
     """match.json: a match's games, figures per board, crosstable and restarts."""
 
@@ -956,6 +973,8 @@ class MatchSummary(Message):
     """Players by score, best first."""
     pool_restarts: tuple[ServiceRestart, ...]
     """Restarts of the shared processes (router, vision, planner and solver replicas)."""
+    replica_requests: tuple[ReplicaRequests, ...] = ()
+    """Each replica's answered requests, by name (empty in a match.json from before them)."""
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ErrorReply, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,

@@ -1,8 +1,9 @@
 """The Zenoh side of every service: config, liveliness, typed request/reply, clean shutdown.
 
-Topology (FACTS.md): `run_all.sh` starts one rendezvous router (`python -m services.router`) on
-the `--bus` endpoint; every service is a peer that connects to it and listens on an ephemeral
-loopback port, with multicast scouting off, so nothing leaves 127.0.0.1 unless a config says so.
+Topology (docs/ARCHITECTURE.md, *Processes*): the orchestrator starts one rendezvous router
+(`python -m services.router`) on the `--bus` endpoint; every service is a peer that connects
+to it and listens on an ephemeral loopback port, with multicast scouting off, so nothing
+leaves 127.0.0.1 unless a config says so.
 
 Queries are handed from Zenoh's callback threads to one queue that the service's own thread
 drains (`Service.serve`), so handlers never run concurrently and may take as long as a motion.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import queue
 import signal
 import threading
@@ -30,6 +32,7 @@ from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
@@ -37,9 +40,10 @@ import zenoh
 from schemas import keys
 from schemas.codec import Message, MessageError, parse_wire
 from schemas.messages import ErrorReply
+from services.common import run_options
 from services.common.refusal import Refused
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ENDPOINT = run_options.DEFAULT_ENDPOINT
 log = logging.getLogger("chessbot.bus")
 
 R = TypeVar("R", bound=Message)
@@ -81,14 +85,10 @@ class BusOptions:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every service takes to join the bus."""
     group = parser.add_argument_group("bus")
-    group.add_argument("--bus", default=DEFAULT_ENDPOINT,
-                       help="Zenoh endpoint of the rendezvous router (default %(default)s)")
+    run_options.add_bus_target_arguments(group, keys.DEFAULT_CELL)
     group.add_argument("--listen", action="append", default=None,
                        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
     group.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
-    group.add_argument("--cell", default=keys.DEFAULT_CELL, help="cell id (board + arm pair)")
-    group.add_argument("--zenoh-config", default=None,
-                       help="Zenoh JSON5 config file; replaces the loopback defaults")
 
 
 def add_replica_argument(parser: argparse.ArgumentParser) -> None:
@@ -374,6 +374,32 @@ class _Pending:
     received: float = field(default_factory=time.monotonic)
 
 
+class RequestCount:
+    """A replica's answered requests, per cell, kept in `<dir>/<service>-<replica>.requests.json`
+    after each one: a replica restarted by its supervisor goes on from its predecessor's
+    count, and one killed loses only the request it was answering."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            raw = json.loads(path.read_text())
+            self.by_cell: Counter[str] = Counter(
+                {str(k): int(v) for k, v in dict(raw.get("by_cell", {})).items()})
+        except (OSError, ValueError, TypeError, AttributeError):
+            self.by_cell = Counter()
+
+    def add(self, cell: str) -> None:
+        self.by_cell[cell] += 1
+        body = {"requests": sum(self.by_cell.values()),
+                "by_cell": dict(sorted(self.by_cell.items()))}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(body) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            log.warning("request count %s: %s", self.path, exc)
+
+
 class Service:
     """A named bus participant: liveliness token, typed queryables, one worker thread.
 
@@ -397,6 +423,9 @@ class Service:
         self._token: zenoh.LivelinessToken | None = None
         self._after: list[Callable[[], None]] = []
         self._answering = False
+        counts = os.environ.get(run_options.REQUESTS_DIR_ENV)
+        self._requests = (RequestCount(Path(counts) / f"{name}-{self.replica}.requests.json")
+                          if counts and self.replica is not None else None)
 
     def __enter__(self) -> Service:
         return self
@@ -549,6 +578,8 @@ class Service:
             self._reply(pending)
         finally:
             self._answering = False
+            if self._requests is not None:
+                self._requests.add(pending.cell)
             self._run_after()
 
     def _reply(self, pending: _Pending) -> None:

@@ -20,7 +20,8 @@ from typing import NoReturn
 import chess.pgn
 import zenoh
 
-from services.common import bus, recording
+from services.common import bus, recording, run_options
+from services.common.cell import CellError, add_cell_argument, load_cell
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
 from services.conductor.clock import parse_time_control
@@ -43,17 +44,9 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m services.conductor", description=__doc__)
     bus.add_bus_arguments(p)
-    p.add_argument("--white", choices=("robot", "human"), default="robot")
-    p.add_argument("--black", choices=("robot", "human"), default="robot")
+    run_options.add_game_arguments(p)
     p.add_argument("--max-plies", type=int, default=None, help="stop after N plies (result *)")
-    p.add_argument("--pgn-in", type=Path, default=None,
-                   help="robots play this PGN's mainline instead of asking the engine")
     p.add_argument("--start-fen", default=None, help="start from this position")
-    p.add_argument("--engine", default=None, help="(for the solver service; recorded here)")
-    p.add_argument("--engine-white", default=None,
-                   help="(for the solver service) white's own UCI engine")
-    p.add_argument("--engine-black", default=None,
-                   help="(for the solver service) black's own UCI engine")
     p.add_argument("--robot-url", default=None,
                    help="the robot's udp://HOST:PORT when no sim plays (PGN Site)")
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
@@ -68,13 +61,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-draw-claims", action="store_true",
                    help="robots never claim a draw: play on to fivefold repetition or the "
                         "75-move rule")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
-    p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
-    p.add_argument("--out", type=Path, default=None, help="game directory")
-    p.add_argument("--resume", type=Path, default=None, help="continue the game in this dir")
-    p.add_argument("--ready-timeout", type=float, default=120.0,
-                   help="seconds to wait for the services")
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")
@@ -84,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--play-web", type=int, nargs="?", const=8080, default=None, metavar="PORT",
                    help="the human plays from a page (services/webplay on 127.0.0.1:PORT, "
                         "default 8080, started beside it): implies --human-input bus")
+    add_cell_argument(p)
     p.add_argument("--check", action="store_true",
                    help="check the options (one line, exit 2, when one is wrong) and exit")
     return p
@@ -145,6 +132,10 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
     check_endpoint(args.bus)
     if args.zenoh_config is not None:
         check_zenoh_config(args.zenoh_config)
+    try:
+        cell = load_cell(args.cell_file)
+    except CellError as exc:
+        raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
     if not 0 < args.movetime <= 60:
@@ -178,9 +169,18 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
             raise UsageError(f"--start-fen: {exc}") from None
     if args.resume is not None:
         try:
-            persistence.load(args.resume)
+            saved = persistence.load(args.resume)
         except ValueError as exc:
             raise UsageError(f"--resume: {exc}") from None
+        played_in = saved.record.options.get("cell_file") or None
+        try:
+            same = load_cell(played_in).geometry == cell.geometry
+        except CellError as exc:
+            raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
+        if not same:
+            raise UsageError(f"--resume {args.resume} was played in the cell "
+                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
+                             "--cell-file's: pass that --cell-file")
     elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
         raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
                          f"{args.out}, or choose another directory")
@@ -194,7 +194,7 @@ def settings(args: argparse.Namespace) -> Settings:
                     movetime=args.movetime, skill_white=args.skill_white,
                     skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
                     robot_url=args.robot_url, ready_timeout=args.ready_timeout,
-                    restarts_log=args.restarts_log,
+                    restarts_log=args.restarts_log, cell=load_cell(args.cell_file),
                     time_control_white=args.time_control_white or args.time_control,
                     time_control_black=args.time_control_black or args.time_control,
                     draw_claims=not args.no_draw_claims,

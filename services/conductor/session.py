@@ -19,6 +19,8 @@ import chess
 
 from schemas.messages import Image
 from services.common import bus, recording
+from services.common import geometry as g
+from services.common.cell import PAPER_CELL, Cell
 from services.common.chess_moves import color_name
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor import persistence
@@ -85,6 +87,9 @@ class Settings:
     """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
     human_input: str = "stdin"
     """Where a human's moves come from: `stdin` (typed) or `bus` (a page, services/webplay)."""
+    cell: Cell = PAPER_CELL
+    """The cell file (--cell-file): its name and path go into report.json and the PGN, its
+    square centres into placement errors."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -118,6 +123,9 @@ def headers_for(game: Game) -> dict[str, str]:
         if not same:
             for color, text in (("White", white), ("Black", black)):
                 headers[f"{color}TimeControl"] = parse_time_control(text).pgn() if text else "-"
+    headers["Cell"] = opts.get("cell") or "paper"
+    if opts.get("cell_file"):
+        headers["CellFile"] = opts["cell_file"]
     return headers
 
 
@@ -142,7 +150,7 @@ def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
     return image
 
 
-def resume(ports: BusPorts, game: Game) -> None:
+def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """Bring the robot's board and the persisted game together, or stop with a reason."""
     rec = game.record
     read = ports.read_board(ports.image(), game.fen)
@@ -157,7 +165,7 @@ def resume(ports: BusPorts, game: Game) -> None:
         after.push_uci(rec.pending_uci)
         read_after = ports.read_board(ports.image(), after.fen())
         if read_after.matches_expected:
-            complete_pending(ports, game)
+            complete_pending(ports, game, geo)
             return
     # A fresh robot (restarted sim): set the persisted position up and check it.
     ports.reset(game.fen)
@@ -170,7 +178,7 @@ def resume(ports: BusPorts, game: Game) -> None:
     verify_board(ports, game, what="resume")
 
 
-def complete_pending(ports: BusPorts, game: Game) -> None:
+def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     """The crash came after the pending move was executed: confirm it from a full read."""
     rec = game.record
     move = chess.Move.from_uci(rec.pending_uci or "")
@@ -178,7 +186,7 @@ def complete_pending(ports: BusPorts, game: Game) -> None:
     color = color_name(board.turn)
     actor = rec.options.get(color, "robot")
     san = board.san(move)
-    targets = ply_targets(game, move, by_robot=actor == "robot")
+    targets = ply_targets(game, move, by_robot=actor == "robot", geo=geo)
     errors = placement_errors_mm(ports.truth(), targets)
     game.advance(move, by_robot=actor == "robot")
     clock = rec.clocks_s.get(color)  # the time it took before the crash is not known
@@ -265,6 +273,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                "draw_claims": args.draw_claims,
                "time_control_white": args.time_control_white,
                "time_control_black": args.time_control_black,
+               "cell": args.cell.name, "cell_file": args.cell.path or "",
                "date": datetime.date.today().strftime("%Y.%m.%d")}
     # A resumed game keeps the options it was started with (sides, engine, PGN, max plies).
     saved = persistence.load(args.resume) if args.resume else None
@@ -287,7 +296,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         confirmed: Image | None = None  # the set-up's image: a page shows it before ply 1
         if saved:
             game = saved
-            resume(ports, game)
+            resume(ports, game, args.cell.geometry)
             print(f"resuming {out} at ply {game.ply + 1}", flush=True)
         else:
             game = Game.new(start_fen, options)
@@ -332,6 +341,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
 
         conductor = Conductor(game, ports, sides,
                               human_input=desk.human_input if desk else human_input,
+                              geo=args.cell.geometry,
                               persist=lambda: persistence.save_state(out, game),
                               on_ply=on_ply, on_prompt_error=refused,
                               show=printed, clocks=clocks,
@@ -383,7 +393,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                 conductor.carried_faults.append(note)
                 conductor.forget()
                 ports.wait_ready(args.ready_timeout)
-                resume(ports, game)
+                resume(ports, game, args.cell.geometry)
             finally:
                 save()
         save()

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
+from services.common import geometry as g
+
+SLIP_MARGIN = 1.25
+"""Headroom between the planned lateral acceleration and the slip limit: the servos' tracking
+adds to the plan's (a planned 1.41 m/s^2 carry measures 1.46 in the sim)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,7 +59,11 @@ class PointMoveConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
-    """Everything the planner core needs besides geometry.py; all SI units."""
+    """Everything the planner core needs; all SI units. The geometry and the arms' limits come
+    from the cell file (`PlannerConfig.for_cell`)."""
+
+    geometry: g.Geometry = g.PAPER
+    """Board, pieces, arms, trays and reserve of the cell."""
 
     free: MotionLimits = field(default_factory=_free)
     """Limits with the magnet off."""
@@ -114,3 +125,33 @@ class PlannerConfig:
     """... at most this many times, then refuse with `joint_velocity`."""
     point_move: PointMoveConfig = field(default_factory=PointMoveConfig)
     """A robot's own point move (the sim's `a`; a real robot times its own)."""
+
+
+def lateral_acceleration_bound_m_s2(limits: MotionLimits) -> float:
+    """The most lateral (xy) acceleration a plan under these limits can ask of the tip: ruckig
+    bounds |ax| and |ay| separately, so both at the limit on a diagonal make sqrt(2) of it."""
+    return math.sqrt(2.0) * limits.max_acceleration_m_s2
+
+
+def check_slip(config: PlannerConfig, slip_accel_m_s2: float) -> None:
+    """Raise ValueError naming the limits whose lateral acceleration, with SLIP_MARGIN, reaches
+    the magnet's slip limit: the carrying limits, and the point move's (a robot's own `a`
+    moves may carry a piece under a magnet switched on with `m`)."""
+    for what, limits in (("carrying", config.carrying), ("point move", config.point_move.limits)):
+        bound = lateral_acceleration_bound_m_s2(limits)
+        if bound * SLIP_MARGIN > slip_accel_m_s2:
+            raise ValueError(
+                f"planner {what} acceleration {limits.max_acceleration_m_s2} m/s^2 per axis "
+                f"allows {bound:.2f} m/s^2 sideways; with margin {SLIP_MARGIN} that passes the "
+                f"magnet's slip limit {slip_accel_m_s2} m/s^2")
+def cell_limits(geo: g.Geometry) -> tuple[MotionLimits, MotionLimits]:
+    """The free and carrying tip limits of a cell: the lower of its two arms' (one planner
+    config serves both arms)."""
+    arms = list(geo.arms.values())
+    free = MotionLimits(max_velocity_m_s=min(a.max_speed_m_s for a in arms),
+                        max_acceleration_m_s2=min(a.max_accel_m_s2 for a in arms),
+                        max_jerk_m_s3=min(a.max_jerk_m_s3 for a in arms))
+    carrying = MotionLimits(max_velocity_m_s=min(a.carry_max_speed_m_s for a in arms),
+                            max_acceleration_m_s2=min(a.carry_max_accel_m_s2 for a in arms),
+                            max_jerk_m_s3=min(a.carry_max_jerk_m_s3 for a in arms))
+    return free, carrying

@@ -46,10 +46,15 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
+from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
+
+
+def _rgb8(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
+    return (int(rgb[0] * 255), int(rgb[1] * 255), int(rgb[2] * 255))
 
 ARM_STATE_RATE_HZ = 20.0
 """Arm state publications per second of sim time while moving."""
@@ -75,7 +80,7 @@ def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
     publishes the arm states while idle."""
     sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
                    sleep=sleep, clock=clock)
-    adapter = RobotAdapter(sim, service)
+    adapter = RobotAdapter(sim, service, geo=world.geo)
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
     return adapter
@@ -116,6 +121,10 @@ class SimRobot:
         self._pieces_logged = np.full((len(g.ALL_PIECES), 3), np.nan)
         """Where each piece (g.ALL_PIECES order) was when last sampled; NaN: never."""
         self._piece_samples: dict[int, tuple[list[float], list[np.ndarray]]] = {}
+        self._staunton = world.look.piece_set == "staunton"
+        """Log the pieces as their meshes, posed with their rotation (a SCARA turns a carried
+        knight); the shapes set keeps its boxes placed by translation."""
+        self._piece_quats: dict[int, list[np.ndarray]] = {}
         self._arm_samples: dict[str, _ArmSamples] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
@@ -186,7 +195,7 @@ class SimRobot:
         return f"magnet {arm} {state}" + (f": {piece}" if piece else "")
 
     def arm_states(self) -> list[ArmState]:
-        return [self.world.arm_state(arm) for arm in g.ARMS]
+        return [self.world.arm_state(arm) for arm in g.ARM_IDS]
 
     # --- the sim's own routes --------------------------------------------------------------------
 
@@ -276,22 +285,23 @@ class SimRobot:
 
     def _log_static(self) -> None:
         rr.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        half = g.HALF_BOARD_M
+        cell, geo = self.world.cell, self.world.geo
+        half = geo.half_board_m
         centers, sizes, colors = [], [], []
         for fi, f in enumerate(g.FILES):
             for ri, r in enumerate(g.RANKS):
-                x, y = g.square_center(f + r)
-                v = sim_model.DARK_SQUARE_GRAY if (fi + ri) % 2 == 0 else (
-                    sim_model.LIGHT_SQUARE_GRAY)
+                x, y = geo.square_center(f + r)
+                rgb = cell.board.dark_rgb if (fi + ri) % 2 == 0 else cell.board.light_rgb
                 centers.append((x, y, -0.0005))
-                sizes.append((g.SQUARE_M / 2, g.SQUARE_M / 2, 0.0005))
-                colors.append((int(v * 255),) * 3)
+                sizes.append((geo.square_m / 2, geo.square_m / 2, 0.0005))
+                colors.append(_rgb8(rgb))
         rr.log("scene/board", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
                                          fill_mode="solid"), static=True)
         rr.log("scene/board/frame", rr.LineStrips3D(
             [[(-half, -half, 0), (half, -half, 0), (half, half, 0), (-half, half, 0),
               (-half, -half, 0)]]), static=True)
-        for arm in g.ARMS:
+        self._log_camera()
+        for arm in g.ARM_IDS:
             for kind in ("executed", "planned"):
                 width = 1.0 if kind == "planned" else 2.5
                 rr.log(f"motion/{arm}/joints/{kind}", rr.SeriesLines(
@@ -299,15 +309,57 @@ class SimRobot:
                     widths=width), static=True)
                 rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(
                     names=f"{arm} tip {kind}", widths=width), static=True)
+        if self._staunton:
+            self._log_look_static()
+            return
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
-            spec = g.PIECES[kind]
-            v = int(sim_model.piece_gray(color) * 255)
+            spec = geo.pieces[kind]
+            rgb = cell.pieces.white_rgb if color == "white" else cell.pieces.black_rgb
             rr.log(f"scene/pieces/{name}", rr.Boxes3D(
                 centers=[(0.0, 0.0, spec.height_m / 2)],
                 half_sizes=[(spec.base_diameter_m / 2, spec.base_diameter_m / 2,
                              spec.height_m / 2)],
-                colors=[(v, v, v)], fill_mode="solid"), static=True)
+                colors=[_rgb8(rgb)], fill_mode="solid"), static=True)
+
+    def _log_camera(self) -> None:
+        """The camera's frustum where the sim renders from (`scene/camera`: its pose, and a
+        pinhole of its image size and field of view; MuJoCo's camera frame, like OpenGL's,
+        has x right, y up and looks along -z)."""
+        cam = self.world.camera
+        pos, quat = sim_model.camera_pose(cam)
+        w, x, y, z = quat
+        rr.log("scene/camera", rr.Transform3D(translation=pos,
+                                              quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+               static=True)
+        rr.log("scene/camera", rr.Pinhole(focal_length=cam.focal_px,
+                                          width=cam.width_px, height=cam.height_px,
+                                          camera_xyz=rr.ViewCoordinates.RUB,
+                                          image_plane_distance=0.15), static=True)
+
+    def _log_look_static(self) -> None:
+        """The Staunton look: each piece's mesh once (placed by its Transform3D), the lights
+        as labelled points, the camera as a pinhole at its pose (MuJoCo's camera looks along
+        its -z with +y up: Rerun's RUB)."""
+        look = self.world.look
+        for name in g.ALL_PIECES:
+            color, kind = g.piece_color_type(name)
+            mesh = sim_look.merged_piece_mesh(look, kind, color)
+            rr.log(f"scene/pieces/{name}", rr.Mesh3D(
+                vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
+                albedo_factor=[int(c * 255) for c in mesh.rgb]), static=True)
+        for i, light in enumerate(look.lights):
+            rr.log(f"scene/lights/light{i}", rr.Points3D(
+                [light.position_m], radii=0.02, colors=[(255, 230, 150)],
+                labels=[f"light {light.diffuse:.2f}" + (" shadows" if light.shadows else "")]),
+                static=True)
+        cam = self.world.camera
+        pos, (qw, qx, qy, qz) = sim_model.camera_pose(cam)
+        rr.log("scene/camera", rr.Transform3D(
+            translation=pos, quaternion=rr.Quaternion(xyzw=[qx, qy, qz, qw])), static=True)
+        rr.log("scene/camera", rr.Pinhole(
+            focal_length=cam.focal_px, width=cam.width_px, height=cam.height_px,
+            camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.1), static=True)
 
     def _log_pieces(self) -> None:
         """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
@@ -315,11 +367,14 @@ class SimRobot:
         t = self.world.time_s
         now = self.world.piece_positions_m()
         moved = ~(np.abs(now - self._pieces_logged).max(axis=1) < PIECE_LOG_M)
+        quats = self.world.piece_quaternions() if self._staunton else None
         for i in np.flatnonzero(moved):
             self._piece_samples.setdefault(int(i), ([], []))
             times, xyz = self._piece_samples[int(i)]
             times.append(t)
             xyz.append(now[i])
+            if quats is not None:
+                self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
     def _log_arms(self) -> None:
@@ -327,7 +382,7 @@ class SimRobot:
         joints (shoulder, elbow rad; quill m) and the tip speed since the last sample."""
         t = self.world.time_s
         self._arms_logged_s = t
-        for arm, spec in g.ARMS.items():
+        for arm, spec in self.world.geo.arms.items():
             s, e, u, x, y, z = self.world.arm_pose(arm)
             on = self.world.magnet_on(arm)
             pose = (s, e, u, float(on))
@@ -368,10 +423,14 @@ class SimRobot:
             recording.send_series(f"motion/{arm}/tip_speed/executed",
                                   np.array(rows.speed_times_s), np.array(rows.speeds))
         for i, (times, xyz) in self._piece_samples.items():
-            recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times,
-                                rr.Transform3D.columns(translation=np.array(xyz)))
+            wxyz = self._piece_quats.get(i)
+            pose = (rr.Transform3D.columns(translation=np.array(xyz),
+                                           quaternion=np.array(wxyz)[:, [1, 2, 3, 0]])
+                    if wxyz else rr.Transform3D.columns(translation=np.array(xyz)))
+            recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times, pose)
         self._arm_samples = {}
         self._piece_samples = {}
+        self._piece_quats = {}
 
     def _log_planned(self, traj: ArmTrajectory) -> None:
         """The trajectory's tip speed and joint angles at the sim times it will run."""

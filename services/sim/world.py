@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before MuJoCo picks a GL backend
 
@@ -19,23 +19,25 @@ import numpy as np
 
 from schemas.codec import field_array
 from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone, TrajectoryPoint
+from services.common import cell as cellfile
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common import pieces
 from services.common.gray import luma
 from services.common.physical_moves import tray_space
 from services.common.refusal import Refused
+from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.bake import ShadowBake
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
 trajectory counts as done: the tip is then within 0.07 mm of it after a planned move (0.1 s
 bought 0.007 mm for 0.08 s a move; a start may be 0.03 rad off, and pieces were put down
 long before, so placement does not depend on it)."""
-MAGNET_CAPTURE_RADIUS_M = 0.008
-"""The magnet grips a piece whose axis passes within this of the tip ..."""
 MAGNET_CAPTURE_GAP_M = 0.004
-"""... and whose top is within this of the tip, above or below (touching)."""
+"""The magnet grips a piece whose axis passes within the cell's magnet.grip_radius_m of the
+tip and whose top is within this of the tip, above or below (touching)."""
 START_TOLERANCE_RAD = 0.03
 """A trajectory's first point may differ this much from the arm's joints (and 5 mm quill)."""
 START_TOLERANCE_M = 0.005
@@ -54,14 +56,18 @@ STALL_ERROR_M = 0.01
 """... or the quill this far ..."""
 STALL_TIMEOUT_S = 0.3
 """... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
+SCATTER_CLIP_SIGMAS = 3.0
+"""A release's scatter is clipped at this many sigmas (a piece never jumps into a neighbour)."""
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Everything that shapes one sim instance."""
 
-    camera: sim_model.CameraConfig = field(default_factory=sim_model.CameraConfig)
-    """Camera resolution, pose offset, noise."""
+    cell: cellfile.Cell = cellfile.PAPER_CELL
+    """What is where and how it looks (the cell file)."""
+    camera: sim_model.CameraConfig | None = None
+    """Camera resolution, pose, pose offset, noise; None: the cell's camera, noise-free."""
     seed: int = 0
     """Seeds sensor noise and lighting changes."""
     settle_s: float = SETTLE_S
@@ -70,6 +76,16 @@ class SimConfig:
     """MuJoCo sleeping islands: pieces at rest are not simulated until something touches,
     grips, releases or moves them (about 10x faster steps during a move). False: every body
     is stepped every step (the old behaviour, for benchmarks and comparisons)."""
+    look: sim_look.SceneLook | None = None
+    """Pieces, board, lights (services/sim/look.py); None: the cell's look."""
+    release_scatter_mm: float | None = 0.0
+    """A released piece lands this far off (Gaussian sigma per axis, mm; seeded from `seed`);
+    None: the cell's magnet.release_scatter_mm, as the sim service runs it. The default 0 puts
+    a piece down where the magnet let go, so an in-process World's placements are exact."""
+    slip_accel_m_s2: float | None = None
+    """Lateral acceleration of the magnet above which a carried piece slides under it (the
+    magnet's grip over the piece's mass, as a friction limit); None: the cell's
+    magnet.slip_accel_m_s2; inf: it never slips."""
 
 
 @dataclass
@@ -94,13 +110,31 @@ class _Executor:
     """Sim time since which the tracking error has been above the watchdog's bound."""
 
 
+@dataclass
+class _Slip:
+    """A carried piece's slide under the magnet (World._slide)."""
+
+    eq: int
+    """The weld holding it."""
+    rel_pos: np.ndarray
+    """Its position in the quill's frame at the grip."""
+    history: list[tuple[float, float]] = field(default_factory=list)
+    """The tip's last xy positions (up to three: the acceleration's finite difference)."""
+    vel: tuple[float, float] = (0.0, 0.0)
+    """Its sliding velocity relative to the magnet, world xy (m/s); zero while it sticks."""
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """How far it has slid, in the quill's frame (m)."""
+    slipped: bool = False
+    """It has slid during this carry (logged once)."""
+
+
 def arm_joint_names(arm: str) -> tuple[str, str, str]:
     """MuJoCo joint names of an arm: shoulder, elbow, quill."""
     return (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")
 
 
-def _check_arm(arm: str) -> g.ArmSpec:
-    spec = g.ARMS.get(arm)
+def _check_arm(geo: g.Geometry, arm: str) -> g.ArmSpec:
+    spec = geo.arms.get(arm)
     if spec is None:
         raise Refused("unknown_arm", f"unknown arm {arm!r}: want w or b")
     return spec
@@ -180,10 +214,28 @@ class World:
 
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
-        self.camera = self.config.camera
-        self.model = mujoco.MjModel.from_xml_string(sim_model.build_mjcf(self.camera))
+        self.cell = self.config.cell
+        self.geo = self.cell.geometry
+        self.look = self.config.look or sim_look.SceneLook.from_cell(self.cell)
+        magnet = self.cell.magnet
+        self.release_scatter_mm = (magnet.release_scatter_mm if self.config.release_scatter_mm
+                                   is None else self.config.release_scatter_mm)
+        """Sigma of a release's landing, per axis (mm)."""
+        self.slip_accel_m_s2 = (magnet.slip_accel_m_s2 if self.config.slip_accel_m_s2 is None
+                                else self.config.slip_accel_m_s2)
+        """Lateral magnet acceleration above which a carried piece slides."""
+        self.camera = self.config.camera or replace(
+            sim_model.CameraConfig.from_cell(self.cell.camera), noise_std=0.0,
+            lighting_jitter=0.0)
+        self.model = mujoco.MjModel.from_xml_string(
+            sim_model.build_mjcf(self.camera, self.cell, look=self.look))
+        sim_look.apply_textures(self.model, self.look)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
+        self._magnet_rng = np.random.default_rng([self.config.seed, 1])
+        """Release scatter: its own stream, so the camera's noise stays what it was."""
+        self._slip: dict[str, _Slip] = {}
+        """Arms carrying a piece while slipping is on: the magnet's motion and the slide."""
         m = self.model
         self._piece_qadr: dict[str, int] = {}
         self._piece_dadr: dict[str, int] = {}
@@ -199,7 +251,7 @@ class World:
         self._arm_vel_act: dict[str, list[int]] = {}
         self._tip_site: dict[str, int] = {}
         self._quill_body: dict[str, int] = {}
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in arm_joint_names(a)]
             self._arm_qadr[a] = [int(m.jnt_qposadr[j]) for j in js]
             self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
@@ -214,12 +266,12 @@ class World:
                                                     f"arm_{a}_quill")
         self._weld: dict[tuple[str, str], int] = {
             (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
-            for a in g.ARMS for n in g.ALL_PIECES}
-        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARMS, False)
-        self._holding: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
-        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARMS, None)
-        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARMS, None)
-        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARMS, None)
+            for a in g.ARM_IDS for n in g.ALL_PIECES}
+        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
+        self._holding: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
         self._drop_after_s: dict[str | None, float] = {}
         """Armed drop faults: arm (None: any) -> seconds after the next grip."""
         self._place_at: dict[str, tuple[float, float]] = {}
@@ -229,9 +281,10 @@ class World:
         """What the injected faults did, in order (tests and logs)."""
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
+        self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
         self._ctrl_slice: dict[str, slice] = {}
         self._qpos_slice: dict[str, slice] = {}
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
             qadr = self._arm_qadr[a]
             if acts != list(range(acts[0], acts[0] + 6)) or qadr != list(
@@ -242,6 +295,8 @@ class World:
             self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
+        self._bake = (ShadowBake(m, self.look, self._piece_ids)
+                      if self.look.baked_shadows else None)
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -258,33 +313,33 @@ class World:
 
     def joints(self, arm: str) -> kin.Joints:
         """An arm's measured joint positions."""
-        q = self.data.qpos[self._arm_qadr[_check_arm(arm).arm]]
+        q = self.data.qpos[self._arm_qadr[_check_arm(self.geo, arm).arm]]
         return kin.Joints(float(q[0]), float(q[1]), float(q[2]))
 
     def arm_pose(self, arm: str) -> tuple[float, float, float, float, float, float]:
         """An arm's measured shoulder, elbow (rad), quill (m) and tip x, y, z (m) in one read:
         the motion loop asks for it dozens of times a second of sim time."""
-        a = _check_arm(arm).arm
+        a = _check_arm(self.geo, arm).arm
         s, e, u = self.data.qpos[self._qpos_slice[a]].tolist()
         x, y, z = self.data.site_xpos[self._tip_site[a]].tolist()
         return (s, e, u, x, y, z)
 
     def tip_xyz(self, arm: str) -> tuple[float, float, float]:
         """MuJoCo's magnet-tip site position (board frame)."""
-        p = self.data.site_xpos[self._tip_site[_check_arm(arm).arm]]
+        p = self.data.site_xpos[self._tip_site[_check_arm(self.geo, arm).arm]]
         return (float(p[0]), float(p[1]), float(p[2]))
 
     def holding(self, arm: str) -> str | None:
         """The piece welded to an arm's magnet."""
-        return self._holding[_check_arm(arm).arm]
+        return self._holding[_check_arm(self.geo, arm).arm]
 
     def magnet_on(self, arm: str) -> bool:
         """An arm's magnet state."""
-        return self._magnet_on[_check_arm(arm).arm]
+        return self._magnet_on[_check_arm(self.geo, arm).arm]
 
     def busy(self, arm: str) -> bool:
         """True while an arm runs a motion."""
-        return self._exec[_check_arm(arm).arm] is not None
+        return self._exec[_check_arm(self.geo, arm).arm] is not None
 
     def arm_state(self, arm: str) -> ArmState:
         """An arm's state message."""
@@ -301,7 +356,7 @@ class World:
         p = self.data.xpos[b]
         zz = float(self.data.xmat[b][8])
         tilt = math.acos(max(-1.0, min(1.0, zz)))
-        square = g.square_at(float(p[0]), float(p[1]))
+        square = self.geo.square_at(float(p[0]), float(p[1]))
         return PiecePose(piece=name, x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
                          tilt_rad=tilt, square=square)
 
@@ -314,6 +369,10 @@ class World:
         recording samples this many times a second, and one array read is cheaper than
         `piece_poses`."""
         return np.array(self.data.xpos[self._piece_ids])
+
+    def piece_quaternions(self) -> np.ndarray:
+        """Orientation (w, x, y, z) of every piece, rows as `piece_positions_m` (a copy)."""
+        return np.array(self.data.xquat[self._piece_ids])
 
     def piece_on(self, square: str) -> str | None:
         """The piece standing on a square (base on the surface, centre inside it)."""
@@ -371,13 +430,14 @@ class World:
 
     def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
         """Index of an arm's first free tray slot; Refused when the tray is full."""
-        _check_arm(arm)
+        _check_arm(self.geo, arm)
         poses = [p for p in self.piece_poses() if p.piece != ignore]
-        for s in range(g.TRAY_SLOTS):
-            sx, sy = g.tray_slot_xy(arm, s)
+        for s in range(self.geo.trays.slots):
+            sx, sy = self.geo.tray_slot_xy(arm, s)
             if not any(math.hypot(p.x_m - sx, p.y_m - sy) < SLOT_RADIUS_M for p in poses):
                 return s
-        raise Refused("tray_full", f"arm {arm}'s tray has no free slot (all {g.TRAY_SLOTS})")
+        raise Refused("tray_full",
+                      f"arm {arm}'s tray has no free slot (all {self.geo.trays.slots})")
 
     def teleport(self, piece: str, space: str) -> str:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
@@ -390,13 +450,13 @@ class World:
         if space == "off":
             arm = pieces.tray_arm_for(name)
             slot = self.free_tray_slot(arm, ignore=name)
-            x, y = g.tray_slot_xy(arm, slot)
+            x, y = self.geo.tray_slot_xy(arm, slot)
             where = tray_space(arm, slot)
         elif space == "reserve":
             if name not in g.RESERVE_PIECES:
                 raise Refused("not_reserve", f"{name} is a start piece; only reserve pieces "
                                "go to `reserve`")
-            x, y = g.reserve_slot_xy(name)
+            x, y = self.geo.reserve_slot_xy(name)
             where = "reserve"
         elif name in self._place_at:
             x, y = self._place_at.pop(name)
@@ -406,7 +466,7 @@ class World:
             other = self.piece_on(space)
             if other is not None and other != name:
                 raise Refused("occupied", f"square {space} is occupied by {other}")
-            x, y = g.square_center(space)
+            x, y = self.geo.square_center(space)
             where = space
         else:
             raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
@@ -421,19 +481,19 @@ class World:
         pieces, in the capturing arm's tray) or their reserve slots. Arms to rest, magnets off.
         Returns square -> piece name."""
         assignment = board_assignment(fen)
-        for a in g.ARMS:
+        for a in g.ARM_IDS:
             self._exec[a] = None
             self._release(a)
             self._magnet_on[a] = False
         used = set(assignment.values())
         for sq, n in assignment.items():
-            self._place(n, *g.square_center(sq))
+            self._place(n, *self.geo.square_center(sq))
         for arm, lacking in pieces.start_trays(assignment).items():
             for slot, n in enumerate(lacking):
-                self._place(n, *g.tray_slot_xy(arm, slot))
+                self._place(n, *self.geo.tray_slot_xy(arm, slot))
         for n in g.RESERVE_PIECES:
             if n not in used:
-                self._place(n, *g.reserve_slot_xy(n))
+                self._place(n, *self.geo.reserve_slot_xy(n))
         self.reset_arms()
         mujoco.mj_forward(self.model, self.data)
         self._wake()
@@ -465,7 +525,7 @@ class World:
         """Arm a drop: during the next trajectory of `arm` (None: either) the magnet lets go
         `after_s` after it gripped."""
         if arm is not None:
-            _check_arm(arm)
+            _check_arm(self.geo, arm)
         if not (math.isfinite(after_s) and after_s >= 0):
             raise Refused("bad_fault", f"drop_after_s {after_s}: want >= 0")
         self._drop_after_s[arm] = after_s
@@ -481,7 +541,7 @@ class World:
 
     def jam(self, arm: str) -> str:
         """Take the drive off an arm's shoulder (a blocked arm): its setpoints go unfollowed."""
-        a = _check_arm(arm).arm
+        a = _check_arm(self.geo, arm).arm
         for act in (self._arm_pos_act[a][0], self._arm_vel_act[a][0]):
             self.model.actuator_gainprm[act, :] = 0.0
             self.model.actuator_biasprm[act, :] = 0.0
@@ -504,7 +564,7 @@ class World:
 
     def reset_arms(self) -> None:
         """Both arms to their rest pose, at rest, magnets off, no motion."""
-        for a, spec in g.ARMS.items():
+        for a, spec in self.geo.arms.items():
             j = kin.inverse(spec, *spec.rest_xyz_m)
             q = (j.shoulder_rad, j.elbow_rad, j.quill_m)
             self.data.qpos[self._arm_qadr[a]] = q
@@ -529,10 +589,10 @@ class World:
             b = self._piece_body[n]
             _, kind = g.piece_color_type(n)
             axis = self.data.xmat[b].reshape(3, 3)[:, 2]
-            top = self.data.xpos[b] + axis * g.PIECES[kind].height_m
+            top = self.data.xpos[b] + axis * self.geo.pieces[kind].height_m
             horiz = math.hypot(tip[0] - top[0], tip[1] - top[1])
             gap = abs(tip[2] - top[2])
-            if horiz <= MAGNET_CAPTURE_RADIUS_M and gap <= MAGNET_CAPTURE_GAP_M and (
+            if horiz <= self.cell.magnet.grip_radius_m and gap <= MAGNET_CAPTURE_GAP_M and (
                     best is None or horiz < best[0]):
                 best = (horiz, n)
         return best[1] if best else None
@@ -540,10 +600,10 @@ class World:
     def set_magnet(self, arm: str, on: bool) -> str | None:
         """Switch a magnet. On: weld the piece under it (if any) at its current relative pose.
         Off: release. Returns the piece gripped (on) or released (off)."""
-        spec = _check_arm(arm)
+        spec = _check_arm(self.geo, arm)
         a = spec.arm
         if not on:
-            released = self._release(a)
+            released = self._release(a, scatter=True)
             self._magnet_on[a] = False
             return released
         self._magnet_on[a] = True
@@ -567,15 +627,66 @@ class World:
         self.model.eq_data[eq, 6:10] = rel_quat
         self.data.eq_active[eq] = 1
         self._holding[a] = piece
+        if math.isfinite(self.slip_accel_m_s2):
+            self._slip[a] = _Slip(eq=eq, rel_pos=rel_pos.copy())
         return piece
 
-    def _release(self, arm: str) -> str | None:
+    def _release(self, arm: str, *, scatter: bool = False) -> str | None:
         piece = self._holding[arm]
+        self._slip.pop(arm, None)
         if piece is not None:
             self.data.eq_active[self._weld[(arm, piece)]] = 0
+            sigma = self.release_scatter_mm * 1e-3
+            if scatter and sigma > 0:
+                d = np.clip(self._magnet_rng.normal(0.0, sigma, 2),
+                            -SCATTER_CLIP_SIGMAS * sigma, SCATTER_CLIP_SIGMAS * sigma)
+                qa = self._piece_qadr[piece]
+                self.data.qpos[qa:qa + 2] += d
+                mujoco.mj_forward(self.model, self.data)
             self._wake([piece])
         self._holding[arm] = None
         return piece
+
+    def _slide(self, arm: str, slip: _Slip) -> None:
+        """The carried piece under a magnet that accelerates sideways: it sticks while the
+        magnet's grip (slip_accel_m_s2, as a friction limit) can pull it along, and slides
+        against that friction when it cannot; the weld's anchor follows the slide. Slid
+        farther than the magnet's capture radius, the piece is lost (it falls)."""
+        d = self.data
+        x, y = d.site_xpos[self._tip_site[arm], :2].tolist()
+        slip.history.append((x, y))
+        if len(slip.history) < 3:
+            return
+        (x0, y0), (x1, y1), _ = slip.history
+        del slip.history[0]
+        dt = float(self.model.opt.timestep)
+        ax, ay = (x - 2 * x1 + x0) / (dt * dt), (y - 2 * y1 + y0) / (dt * dt)
+        limit = self.slip_accel_m_s2
+        a = math.hypot(ax, ay)
+        vx, vy = slip.vel
+        v = math.hypot(vx, vy)
+        if v == 0.0:
+            if a <= limit:
+                return
+            rx, ry = -(a - limit) * ax / a, -(a - limit) * ay / a
+            if not slip.slipped:
+                slip.slipped = True
+                self.fault_log.append(f"arm {arm}: {self._holding[arm]} slipped under the "
+                                      f"magnet (lateral acceleration {a:.2f} m/s^2 > "
+                                      f"{limit:.2f})")
+        else:
+            rx, ry = -ax - limit * vx / v, -ay - limit * vy / v
+        nvx, nvy = vx + rx * dt, vy + ry * dt
+        if v > 0.0 and nvx * vx + nvy * vy <= 0.0:
+            nvx = nvy = 0.0        # friction stopped the slide: the piece sticks again
+        slip.vel = (nvx, nvy)
+        # The slide, from the world into the quill's frame (where the weld holds the piece).
+        r = d.xmat[self._quill_body[arm]].reshape(3, 3)
+        slip.offset += r[:2, :].T @ np.array([nvx * dt, nvy * dt])
+        self.model.eq_data[slip.eq, 3:6] = slip.rel_pos + slip.offset
+        if math.hypot(slip.offset[0], slip.offset[1]) > self.cell.magnet.grip_radius_m:
+            lost = self._release(arm)
+            self.fault_log.append(f"arm {arm}: {lost} slid off the magnet and fell")
 
     # --- motion ----------------------------------------------------------------------------------
 
@@ -586,7 +697,7 @@ class World:
 
     def _check_trajectory(self, traj: ArmTrajectory, t: np.ndarray, q: np.ndarray,
                           xyz: np.ndarray) -> None:
-        spec = _check_arm(traj.arm)
+        spec = _check_arm(self.geo, traj.arm)
         pts = traj.points
         if not pts:
             raise Refused("bad_trajectory", "trajectory has no points")
@@ -670,6 +781,9 @@ class World:
             for a, ex in execs.items():
                 if ex is not None:
                     self._watch(a, ex)
+            if self._slip:
+                for a, slip in list(self._slip.items()):
+                    self._slide(a, slip)
 
     def _watch(self, arm: str, ex: _Executor) -> None:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where
@@ -752,12 +866,17 @@ class World:
         cam = self.camera
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = (
+                self.look.shadow_maps)
+        if self._bake is not None:
+            self._bake.update(self.model, self.data, self._renderer)
         hl = self.model.vis.headlight
         if cam.lighting_jitter > 0:
             k = 1.0 + float(self._rng.uniform(-cam.lighting_jitter, cam.lighting_jitter))
             hl.ambient[:] = self._base_headlight[0] * k
             hl.diffuse[:] = self._base_headlight[1] * k
+            self.model.light_ambient[:] = self._base_lights[0] * k
+            self.model.light_diffuse[:] = self._base_lights[1] * k
         self._renderer.update_scene(self.data, "overhead")
         rgb: np.ndarray = self._renderer.render()
         img: np.ndarray = rgb.astype(np.float32) if cam.rgb else luma(rgb)

@@ -27,6 +27,7 @@ from services.common.bus import BusOptions, Service
 from services.common.refusal import Refused
 from services.vision import inference
 from services.vision.calibration import Calibration, CalibrationError
+from services.vision.config import VisionConfig
 from services.vision.core import VisionCore
 
 NAME = "vision"
@@ -46,7 +47,10 @@ class VisionService:
     board has its own camera, calibration and last image."""
 
     def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None,
+                 config: VisionConfig | None = None,
                  overlay: OverlaySink | None = None) -> None:
+        self.config = config or VisionConfig()
+        """What vision knows before it sees an image (the cell's camera intrinsics)."""
         self.cores: dict[str, VisionCore] = {}
         self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
         """Per cell: the calibration the recording's square outlines were last drawn for, and
@@ -64,7 +68,7 @@ class VisionService:
         """The cell's core (calibrated from its first image)."""
         core = self.cores.get(cell)
         if core is None:
-            core = self.cores[cell] = VisionCore()
+            core = self.cores[cell] = VisionCore(self.config)
         return core
 
     def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
@@ -219,9 +223,10 @@ def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for f, file in enumerate(g.FILES):
         for r, rank in enumerate(g.RANKS):
-            x0, y0 = (f - 4) * g.SQUARE_M, (r - 4) * g.SQUARE_M
-            xs = np.array([x0, x0 + g.SQUARE_M, x0 + g.SQUARE_M, x0, x0])
-            ys = np.array([y0, y0, y0 + g.SQUARE_M, y0 + g.SQUARE_M, y0])
+            s = cal.grid.square_m
+            x0, y0 = (f - 4) * s, (r - 4) * s
+            xs = np.array([x0, x0 + s, x0 + s, x0, x0])
+            ys = np.array([y0, y0, y0 + s, y0 + s, y0])
             u, v = cal.board_to_canonical(xs, ys)
             pts = np.stack([u, v, np.ones_like(u)])
             img = inverse @ pts
@@ -240,11 +245,11 @@ def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str
     return tuple(sorted(names))
 
 
-def run(options: BusOptions) -> None:
+def run(options: BusOptions, config: VisionConfig | None = None) -> None:
     """Serve the vision routes until SIGINT/SIGTERM."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
-        handlers = VisionService(service.after_reply, OverlaySink(service))
+        handlers = VisionService(service.after_reply, config, OverlaySink(service))
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)
