@@ -8,7 +8,7 @@ import runpy
 import sys
 
 SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
-            "recorder", "replay", "match", "run")
+            "recorder", "replay", "match", "run", "webplay")
 MODULES = {"replay": "services.conductor.replay", "run": "services.match"}
 """Commands whose module is not services.<name>."""
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -25,12 +26,13 @@ from services.common import recording
 from services.match.options import (
     ROOT,
     RUN_FILE,
+    TOKEN_ENV,
     RunRequest,
     build_parser,
     check_ports,
     parse,
 )
-from services.match.plan import MatchError
+from services.match.plan import MatchError, web_viewer_url
 from services.match.runner import CROSSTABLE, MATCH_JSON, MATCH_PGN, MatchRunner
 from services.match.summary import summary_table
 
@@ -99,6 +101,22 @@ def main(argv: list[str] | None = None) -> int:
         req, runner, interrupted)
 
 
+PAGE_WAIT_S = 60.0
+"""How long the player's page may take to listen before its URL is printed anyway."""
+
+
+def wait_listening(port: int, timeout_s: float) -> bool:
+    """Whether something listens on 127.0.0.1:`port` within `timeout_s` (the page's server:
+    its URL is printed once it can be opened)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.1)
+    return False
+
+
 def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> int:
     """One board: the conductor on the terminal (or, with --serve, nothing played)."""
     run = runner.runs[0]
@@ -110,8 +128,12 @@ def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> i
         runner.start()
         say(f"recording to {game_dir}/recording.rrd; live stream {url}")
         if req.options.web_port is not None:
-            say(f"watch live at http://127.0.0.1:{req.options.web_port}/?url="
-                f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{run.sink_port}%2Fproxy")
+            say(f"watch live at {web_viewer_url(req.options.web_port, run.sink_port)}")
+        if req.options.play_web_port is not None:
+            port = req.options.play_web_port
+            listening = wait_listening(port, PAGE_WAIT_S)
+            say(f"play at http://127.0.0.1:{port}/?token={req.env[TOKEN_ENV]}"
+                + ("" if listening else f" (not answering yet: see {run.board.logs}/webplay.log)"))
         if req.viewer:
             with (run.board.logs / "viewer.log").open("ab") as log:
                 viewer = subprocess.Popen(

@@ -13,6 +13,7 @@ import errno
 import json
 import os
 import re
+import secrets
 import shlex
 import shutil
 import socket
@@ -43,6 +44,10 @@ RUN_FILE = "run.json"
 """A match directory's record of the options it was started with (what --resume reads)."""
 DIALECTS = ("paper", "tagged")
 WEB_PORT = 9090
+PLAY_WEB_PORT = 8080
+TOKEN_ENV = "CHESSBOT_WEBPLAY_TOKEN"
+"""The player's page's token goes to services/webplay in the environment (a command line is
+visible to every user of the machine)."""
 ENGINE_DIRS = "/usr/games"
 """Debian installs its chess engines here, off the default PATH."""
 VALUED = ("--bus", "--out", "--resume", "--seed", "--realtime", "--engine", "--engine-white",
@@ -65,6 +70,7 @@ Set up on first use, start the bus and every service, play one game (or a match)
 everything, and say where the outputs are. Also `.venv/bin/chessbot run [options]`.
   deploy/run_all.sh                      robot vs robot, default engine settings
   deploy/run_all.sh --white human        you play white (moves on standard input)
+  deploy/run_all.sh --white human --play-web   you play white from a page (URL printed)
   deploy/run_all.sh --serve              services + the sim's UDP gateway on 8555, until Ctrl-C
   deploy/run_all.sh --robot udp://H:P    no sim: the hardware gateway drives a UDP robot
   deploy/run_all.sh --boards 4 --replicas 2 --max-plies 40    a match of 4 boards
@@ -106,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="Rerun's viewer on the live game")
     p.add_argument("--web", type=int, default=None, metavar="PORT",
                    help=f"Rerun's web viewer on 127.0.0.1:PORT (default {WEB_PORT})")
+    p.add_argument("--play-web", type=int, default=None, metavar="PORT",
+                   help=f"a human side plays from a page on 127.0.0.1:PORT (default "
+                        f"{PLAY_WEB_PORT}); the URL with its token is printed")
     p.add_argument("--record-motion-hz", default=None, metavar="N",
                    help="arm and piece updates per second of sim time (docs/RECORDING.md)")
     p.add_argument("--record-camera-hz", default=None, metavar="N",
@@ -133,6 +142,7 @@ class RunRequest:
     serve: bool
     viewer: bool
     env: dict[str, str]
+    """Set for the services (recording detail, the page's token)."""
     check_only: bool
     argv: tuple[str, ...]
     """The options with the caller's paths made absolute (a match saves them: RUN_FILE)."""
@@ -171,7 +181,7 @@ def engine_path(value: str, caller: Path) -> str:
 
 def normalise(argv: Sequence[str], caller: Path) -> list[str]:
     """`argv` with every value checked for presence, the caller's paths made absolute, engines
-    looked up, and `--web` given its port."""
+    looked up, and `--web` and `--play-web` given their ports."""
     out: list[str] = []
     args = list(argv)
     i = 0
@@ -186,10 +196,11 @@ def normalise(argv: Sequence[str], caller: Path) -> list[str]:
             if not inline:
                 raise RunError(f"{name} needs a value")
             value, i = inline, i + 1
-        elif arg == "--web":
+        elif arg in ("--web", "--play-web"):
             port = args[i + 1] if i + 1 < len(args) else ""
             has_port = re.fullmatch(r"[0-9]+", port) is not None
-            out.append(f"--web={port if has_port else WEB_PORT}")
+            default = WEB_PORT if arg == "--web" else PLAY_WEB_PORT
+            out.append(f"{arg}={port if has_port else default}")
             i += 2 if has_port else 1
             continue
         else:
@@ -256,9 +267,13 @@ def check_bus_port(endpoint: str) -> None:
 
 
 def check_ports(req: RunRequest) -> None:
-    """RunError when a port the run would listen on is taken here: the router's (--bus) and,
-    with --serve, the inbound gateway's UDP port. Checked just before anything starts."""
+    """RunError when a port the run would listen on is taken here: the router's (--bus), the
+    player's page's (--play-web) and, with --serve, the inbound gateway's UDP port. Checked
+    just before anything starts."""
     check_bus_port(req.plan.bus)
+    if req.options.play_web_port is not None:
+        check_port_free(socket.SOCK_STREAM, "127.0.0.1", req.options.play_web_port,
+                        "--play-web")
     if req.options.inbound is not None:
         host, _, port = req.options.inbound.listen.rpartition(":")
         if port.isdigit():
@@ -305,6 +320,11 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     match_resume = resume is not None and (resume / RUN_FILE).is_file()
     if match:
         _refuse_in_match(args, match_resume)
+    if args.play_web is not None and args.serve:
+        raise RunError("--play-web plays from a page, --serve plays nothing: they exclude "
+                       "each other")
+    if args.play_web is not None and not 1 <= args.play_web <= 65535:
+        raise RunError(f"--play-web {args.play_web}: the port must be in 1..65535")
     if args.robot is not None and args.serve:
         raise RunError("--robot and --serve exclude each other (--serve is the robot side)")
     if args.robot is not None and not re.fullmatch(r"udp://.*:.*", args.robot):
@@ -347,9 +367,11 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         zenoh_config=args.zenoh_config, cell_file=args.cell_file, robot=robot,
         inbound=(InboundLink(listen=serve_at, dialect=args.dialect,
                              allow_remote=args.allow_remote) if args.serve else None),
-        web_port=args.web)
+        web_port=args.web, play_web_port=args.play_web)
     env = {name: getattr(args, key) for key, name in RECORD_ENV.items()
            if getattr(args, key) is not None}
+    if args.play_web is not None:
+        env[TOKEN_ENV] = secrets.token_urlsafe(16)
     return RunRequest(plan=plan, options=options, conductor_args=tuple(conductor),
                       serve=args.serve, viewer=args.viewer, env=env, check_only=args.check,
                       argv=tuple(_without(given, ("--out", "--resume"))), robot=args.robot,
@@ -369,6 +391,9 @@ def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
     if args.viewer or args.web is not None:
         raise RunError("--viewer and --web watch one game: open a board's recording.rrd (or "
                        "its live sink) instead")
+    if args.play_web is not None:
+        raise RunError("--play-web plays one game from a page: it does not go with --boards "
+                       "or --replicas")
     if args.dialect is not None or args.allow_remote or args.local_host != "127.0.0.1":
         raise RunError("--dialect, --allow-remote and --local-host are for --robot, which a "
                        "match does not take")
@@ -386,6 +411,8 @@ def _conductor_args(args: argparse.Namespace, rest: list[str]) -> list[str]:
                         ("--robot-url", args.robot)):
         if value is not None:
             out += [flag, str(value)]
+    if args.play_web is not None:
+        out += ["--play-web", str(args.play_web)]
     if args.ready_timeout != run_options.DEFAULT_READY_TIMEOUT_S:
         out += ["--ready-timeout", f"{args.ready_timeout:g}"]
     return out

@@ -221,6 +221,8 @@ class ServiceOptions:
     inbound: InboundLink | None = None
     web_port: int | None = None
     """Rerun's web viewer on this port (a single game)."""
+    play_web_port: int | None = None
+    """The player's page (services/webplay) on this port (a single game)."""
 
     def zenoh_args(self) -> list[str]:
         return ["--zenoh-config", self.zenoh_config] if self.zenoh_config else []
@@ -278,6 +280,13 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
         out.append(ServiceSpec(name="recorder-web", log=board.logs / "recorder-web.log",
                                argv=_py(python, "services.recorder", "web", "--port",
                                         str(options.web_port), "--sink", str(sink_port))))
+    if options.play_web_port is not None:
+        # The page embeds Rerun's web viewer when it runs too; the token is in the environment.
+        viewer = ([] if options.web_port is None else ["--rerun-url", web_viewer_url(
+            options.web_port, sink_port)])
+        out.append(ServiceSpec(name="webplay", log=board.logs / "webplay.log",
+                               argv=_py(python, "services.webplay", *bus, *cell,
+                                        "--port", str(options.play_web_port), *viewer)))
     inbound = options.inbound
     if inbound is not None:
         out.append(ServiceSpec(name="gateway-inbound", log=board.logs / "gateway-inbound.log",
@@ -288,6 +297,12 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
                                           if inbound.dialect else []),
                                         *(["--allow-remote"] if inbound.allow_remote else []))))
     return out
+
+
+def web_viewer_url(web_port: int, sink_port: int) -> str:
+    """Rerun's web viewer showing the board's live sink."""
+    return (f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{sink_port}"
+            "%2Fproxy")
 
 
 def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list[ServiceSpec]:
