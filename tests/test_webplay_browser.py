@@ -15,7 +15,6 @@ import re
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -61,16 +60,7 @@ def start_webplay(bus_endpoint: str, *args: str) -> Iterator[tuple[str, int]]:
         line = proc.stdout.readline()
         match = re.search(r"(http://127\.0\.0\.1:\d+/\?token=\S+)", line)
         assert match, f"webplay printed no URL: {line!r}"
-        url = match.group(1)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                import urllib.request
-                urllib.request.urlopen(url.split("?")[0], timeout=2).close()
-                break
-            except OSError:
-                time.sleep(0.1)
-        yield url, port
+        yield match.group(1), port  # printed once it listens
     finally:
         stop_all([proc])  # type: ignore[list-item]
 

@@ -33,3 +33,20 @@ def test_an_address_off_loopback_needs_allow_remote_and_says_so(bus_endpoint: st
     finally:
         stop_all([remote])  # type: ignore[list-item]
     assert remote.returncode == 0
+
+
+def test_the_conductor_refuses_a_page_without_a_human_or_with_stdin(capsys: object) -> None:
+    from services.conductor.__main__ import main
+
+    cases = [
+        (["--play-web", "--check"], "--play-web and --human-input bus need a human side"),
+        (["--human-input", "bus", "--check"], "need a human side"),
+        (["--white", "human", "--play-web", "--human-input", "stdin", "--check"],
+         "cannot go with --human-input stdin"),
+        (["--white", "human", "--play-web", "0", "--check"], "the port must be in 1..65535"),
+    ]
+    for argv, why in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err  # type: ignore[attr-defined]
+        assert why in err and err.count("\n") == 1, err
+    assert main(["--white", "human", "--play-web", "--check"]) == 0

@@ -16,6 +16,7 @@ import logging
 import os
 import signal
 import sys
+from collections.abc import Callable
 
 from aiohttp import web
 
@@ -56,8 +57,8 @@ def check_host(host: str, allow_remote: bool) -> str | None:
     return None
 
 
-async def serve(play: WebPlay, host: str, port: int) -> None:
-    """Serve until SIGINT/SIGTERM."""
+async def serve(play: WebPlay, host: str, port: int, ready: Callable[[], None]) -> None:
+    """Serve until SIGINT/SIGTERM; `ready` once the page can be opened."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -68,6 +69,7 @@ async def serve(play: WebPlay, host: str, port: int) -> None:
     site = web.TCPSite(runner, host, port)
     await site.start()
     play.service.announce()
+    ready()
     await stop.wait()
     for ws in list(play.sockets.values()):
         await ws.close()
@@ -89,13 +91,17 @@ def main(argv: list[str] | None = None) -> int:
     with bus.Service(NAME, bus.options_from_args(args)) as service:
         play = WebPlay(service, token=token, host=args.host, port=args.port,
                        rerun_url=args.rerun_url, idle_release_s=args.idle_release_s)
-        if args.host not in ("127.0.0.1", "localhost", "::1"):
-            print(f"webplay: listening on {args.host}:{args.port}, reachable from other "
-                  "machines (--allow-remote); only the token keeps others from moving",
+
+        def ready() -> None:
+            if args.host not in ("127.0.0.1", "localhost", "::1"):
+                print(f"webplay: listening on {args.host}:{args.port}, reachable from other "
+                      "machines (--allow-remote); only the token keeps others from moving",
+                      flush=True)
+            print(f"webplay: play from http://{args.host}:{args.port}/?token={token}",
                   flush=True)
-        print(f"webplay: play from http://{args.host}:{args.port}/?token={token}", flush=True)
+
         try:
-            asyncio.run(serve(play, args.host, args.port))
+            asyncio.run(serve(play, args.host, args.port, ready))
         except OSError as exc:
             print(f"webplay: cannot listen on {args.host}:{args.port}: {exc.strerror}",
                   file=sys.stderr, flush=True)
