@@ -341,3 +341,37 @@ def test_a_flag_falls_while_the_page_waits_for_the_move(
     assert code == 0, err
     assert view["result"] == "0-1" and view["clocks_s"] == {"white": 0.0, "black": 2.0}
     assert view["termination_text"] == "White lost on time (its flag fell before it moved)"
+
+
+def test_a_board_the_hand_left_wrong_halts_the_game_on_the_page(
+        services: None, bus_endpoint: str, webplay: tuple[str, int], tmp_path: Path) -> None:
+    """The page cannot put a piece right: the game stops (resumable) and the page says
+    halted, naming the squares; the position shown stays the last one vision confirmed."""
+    from schemas import keys
+    from schemas.messages import FaultCommand
+    from services.common import bus
+    from services.common import geometry as g
+
+    url, port = webplay
+    token = url.split("token=")[1]
+    x, _ = g.square_center("e4")
+    with bus.client_session(bus.BusOptions(connect=(bus_endpoint,))) as session:
+        bus.request(session, keys.build(keys.Routes.SIM_FAULT),  # e2e4's pawn on the e4/e5 line
+                    FaultCommand(fault="place_between", piece="whitepawn5", x_m=x, y_m=0.0),
+                    keys.Routes.SIM_FAULT.value.reply, timeout_s=30.0)
+    conductor = start_conductor(bus_endpoint, tmp_path / "game", "--white", "human")
+    try:
+        origin = f"http://127.0.0.1:{port}"
+        view = asyncio.run(_first_view(port, origin))
+        answers = asyncio.run(_socket(port, origin, [
+            {"type": "hello", "token": token},
+            {"type": "action", "action": "move", "move": "e4", "token": token,
+             "game_id": view["game_id"], "ply": 0}]))
+        assert answers[1]["type"] == "accepted"
+        halted = asyncio.run(_first_view(port, origin, activity="halted"))
+        code, _, err = finish(conductor)
+    finally:
+        stop_all([conductor])  # type: ignore[list-item]
+    assert code == 1 and "the board does not show the move" in err
+    assert "the board does not show the move" in halted["detail"]
+    assert halted["fen"] == view["fen"] and halted["san_moves"] == []
