@@ -3,7 +3,7 @@ Playwright), with every real service on a real bus: sim, vision, planner, solver
 conductor taking the human's moves from the bus, and the webplay server.
 
 The page's moves are clicked on the board; each is carried out by the sim's hand and confirmed
-by vision before the page shows it. Screenshots go to docs/images/.
+by vision before the page shows it. Screenshots go to docs/images/ with CHESSBOT_DOCS_IMAGES=1.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -25,7 +26,9 @@ import pytest
 from tests.conftest import ROOT, ServiceStarter, free_port, stop_all
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-IMAGES = ROOT / "docs" / "images"
+IMAGES_ENV = "CHESSBOT_DOCS_IMAGES"
+"""Set (to anything) to write the screenshots into docs/images/, as the README shows them;
+otherwise they go to the test's own directory and the work tree stays as it is."""
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="no chromium (deploy/setup.sh)")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -65,6 +68,10 @@ def start_webplay(bus_endpoint: str, *args: str) -> Iterator[tuple[str, int]]:
         stop_all([proc])  # type: ignore[list-item]
 
 
+def images_dir(tmp_path: Path) -> Path:
+    return ROOT / "docs" / "images" if os.environ.get(IMAGES_ENV) else tmp_path
+
+
 def start_conductor(bus_endpoint: str, out: Path, *args: str) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
                              "--out", str(out), "--movetime", "0.05", "--play-web", *args],
@@ -102,6 +109,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
     from playwright.sync_api import sync_playwright
 
     url, _ = webplay
+    images = images_dir(tmp_path)
     conductor = start_conductor(bus_endpoint, tmp_path / "game", "--white", "human",
                                 "--start-fen", CASTLE_AND_PROMOTE)
     try:
@@ -119,7 +127,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
             # Legal-move hints for the picked king: castling both ways among them.
             page.click('#board rect[data-square="e1"]', force=True)
             page.wait_for_selector("#board .marker-dot")
-            page.screenshot(path=str(IMAGES / "webplay-hints.png"))
+            page.screenshot(path=str(images / "webplay-hints.png"))
             page.click('#board rect[data-square="g1"]', force=True)
             moves = wait_moves(page, 2)
             assert moves[0] == "1. O-O"
@@ -135,7 +143,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
             click_move(page, "b7b8")
             page.wait_for_selector('#board rect.promotion-dialog-button[data-piece="wn"]')
             page.wait_for_timeout(500)  # the dialog fades in: only for the picture
-            page.screenshot(path=str(IMAGES / "webplay-promotion.png"))
+            page.screenshot(path=str(images / "webplay-promotion.png"))
             page.click('#board rect.promotion-dialog-button[data-piece="wn"]')
             moves = wait_moves(page, 4)
             assert moves[2] == "2. b8=N" or moves[2].startswith("2. b8=N")
@@ -146,7 +154,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
             page.click("#claim")
             page.wait_for_function("document.getElementById('message').textContent"
                                    ".includes('no draw to claim')")
-            page.screenshot(path=str(IMAGES / "webplay-game.png"))
+            page.screenshot(path=str(images / "webplay-game.png"))
             # The watcher saw the same game.
             assert wait_moves(watcher, 4)[:4] == moves[:4]
             # Closing the watcher's page does not end the game; a reload shows the same game,
@@ -161,7 +169,7 @@ def test_a_game_clicked_in_the_browser(services: None, bus_endpoint: str,
             page.click("#resign")
             page.wait_for_function("document.getElementById('result').textContent"
                                    ".includes('White resigned')")
-            page.screenshot(path=str(IMAGES / "webplay-resigned.png"))
+            page.screenshot(path=str(images / "webplay-resigned.png"))
             browser.close()
         code, _, err = finish(conductor)
     finally:
