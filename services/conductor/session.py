@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import datetime
 import sys
+import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import chess
 
+from schemas.messages import Image
 from services.common import bus, recording
 from services.common import geometry as g
 from services.common.cell import PAPER_CELL, Cell
@@ -30,6 +33,7 @@ from services.conductor.adapter import (
 )
 from services.conductor.clock import Clocks, clock_text, parse_time_control
 from services.conductor.game import Game, board_diagram
+from services.conductor.human_desk import BusHumanDesk
 from services.conductor.loop import (
     Conductor,
     GameEnd,
@@ -39,6 +43,7 @@ from services.conductor.loop import (
     placement_errors_mm,
     ply_targets,
 )
+from services.conductor.view import game_view
 
 MAX_RECOVERIES = 5
 """Re-synchronisations with a restarted robot before the game gives up."""
@@ -80,6 +85,8 @@ class Settings:
     time_control_black: str | None = None
     draw_claims: bool = True
     """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
+    human_input: str = "stdin"
+    """Where a human's moves come from: `stdin` (typed) or `bus` (a page, services/webplay)."""
     cell: Cell = PAPER_CELL
     """The cell file (--cell-file): its name and path go into report.json and the PGN, its
     square centres into placement errors."""
@@ -132,12 +139,15 @@ def clocks_of(game: Game) -> Clocks | None:
     return Clocks(controls, game.record.clocks_s)
 
 
-def verify_board(ports: BusPorts, game: Game, *, what: str) -> None:
-    """Vision reads the whole board; GameFault naming the squares unless it matches."""
-    read = ports.read_board(ports.image(), game.fen)
+def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
+    """Vision reads the whole board; GameFault naming the squares unless it matches. Returns
+    the image it read."""
+    image = ports.image()
+    read = ports.read_board(image, game.fen)
     if not read.matches_expected:
         raise GameFault(f"{what}: the camera does not show the expected position; squares "
                         f"{', '.join(read.mismatched_squares)} differ")
+    return image
 
 
 def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
@@ -242,6 +252,12 @@ def finish(game: Game, result: str, termination: str, text: str | None = None) -
     rec.termination_text = text or end_text(game, termination)
 
 
+def engines_of(game: Game) -> dict[str, str]:
+    """Each robot side's engine and strength, as the PGN names it."""
+    opts = game.record.options
+    return {c: robot_name(opts, c) for c in ("white", "black") if opts.get(c) != "human"}
+
+
 def run(args: Settings, source: SourceGame | None) -> int:
     """Play the game to its end; 0 when it ended, GameFault when it cannot go on."""
     out: Path = args.resume or args.out or Path("games") / datetime.datetime.now().strftime(
@@ -264,6 +280,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
     opts = saved.record.options if saved else options
     pgn_moves: list[str] | None = opts.get("pgn_moves")
     service = bus.Service(SERVICE_NAME, args.bus)
+    desk: BusHumanDesk | None = None
     try:
         service.announce()
         ports = BusPorts(service, EngineSettings(opts.get("movetime", args.movetime),
@@ -276,6 +293,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         except bus.BusError as exc:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
+        confirmed: Image | None = None  # the set-up's image: a page shows it before ply 1
         if saved:
             game = saved
             resume(ports, game, args.cell.geometry)
@@ -283,7 +301,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
         else:
             game = Game.new(start_fen, options)
             ports.reset(start_fen)
-            verify_board(ports, game, what="set-up")
+            confirmed = verify_board(ports, game, what="set-up")
         recording.set_sim_time(ports.stamp_s)
         log_board(game.fen)
         opts = game.record.options
@@ -299,14 +317,42 @@ def run(args: Settings, source: SourceGame | None) -> int:
         clocks = clocks_of(game)
         if clocks is not None:
             game.record.clocks_s = dict(clocks.remaining_s)
-        conductor = Conductor(game, ports, sides, human_input=human_input,
+        game_id = str(opts.get("game_id") or uuid.uuid4().hex)
+        opts["game_id"] = game_id
+        if args.human_input == "bus":
+            desk = BusHumanDesk(service, game_id, view=lambda activity, detail, seq: game_view(
+                game, game_id=game_id, seq=seq, activity=activity, detail=detail,
+                engines=engines_of(game), clocks=clocks,
+                elapsed_s=conductor.clock_elapsed_s(),
+                draw_offer=(f"{conductor.draw_offer.capitalize()} offers a draw"
+                            if conductor.draw_offer else conductor.offer_answer),
+                wall_time_s=time.time()))
+            ports.on_confirmed_image = desk.camera
+            if confirmed is not None:
+                desk.camera(confirmed)
+
+        def printed(text: str) -> None:
+            print(text, flush=True)
+
+        def refused(text: str) -> None:
+            printed(text)
+            if desk is not None:
+                desk.refused(text)
+
+        conductor = Conductor(game, ports, sides,
+                              human_input=desk.human_input if desk else human_input,
                               geo=args.cell.geometry,
                               persist=lambda: persistence.save_state(out, game),
-                              on_ply=on_ply,
-                              on_prompt_error=lambda text: print(text, flush=True),
-                              show=lambda text: print(text, flush=True), clocks=clocks,
+                              on_ply=on_ply, on_prompt_error=refused,
+                              show=printed, clocks=clocks,
                               draw_claims=opts.get("draw_claims", True),
-                              movetime_s=opts.get("movetime", args.movetime))
+                              movetime_s=opts.get("movetime", args.movetime),
+                              on_accepted=desk.accepted if desk else None,
+                              on_activity=desk.on_activity if desk else None,
+                              human_fix=desk.fix_board if desk else None)
+        if desk is not None:
+            desk.out_of_time = conductor.out_of_time
+            desk.show("starting", "the board is set up and confirmed by the camera")
         conductor.last_ply = max_plies
         save()
         recoveries = 0
@@ -351,6 +397,8 @@ def run(args: Settings, source: SourceGame | None) -> int:
             finally:
                 save()
         save()
+        if desk is not None:
+            desk.show("over", game.record.termination_text)
         if "human" in (opts.get("white"), opts.get("black")):
             print(board_diagram(game.board, chess.WHITE if opts.get("white") == "human"
                                 else chess.BLACK), flush=True)
@@ -361,5 +409,11 @@ def run(args: Settings, source: SourceGame | None) -> int:
         print(f"outputs: {out / persistence.PGN_FILE}, {out / persistence.REPORT_FILE}",
               flush=True)
         return 0
+    except GameFault as exc:
+        if desk is not None:
+            desk.show("halted", str(exc))
+        raise
     finally:
+        if desk is not None:
+            desk.close()
         service.close()
