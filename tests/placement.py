@@ -7,6 +7,7 @@ import math
 from collections.abc import Iterable
 
 from services.common.cell import PAPER_CELL
+from services.conductor.persistence import RECENTRED_MARK
 from services.sim.world import SCATTER_CLIP_SIGMAS
 
 PIPELINE_PLACEMENT_MM = 1.0
@@ -19,5 +20,6 @@ axes, plus the pipeline's own error."""
 
 def physics_faults(faults: Iterable[str]) -> list[str]:
     """The faults other than a re-centring repair, which the scattering magnet makes happen in
-    ordinary games (a piece seen more than 4 mm off centre is put back on it)."""
-    return [f for f in faults if not (f.startswith("repaired: ") and f.endswith("re-centred"))]
+    ordinary games (a piece seen more than 4 mm off centre is put back on it; the re-placed piece
+    scatters too, so it may still be a little off)."""
+    return [f for f in faults if RECENTRED_MARK not in f]

@@ -25,6 +25,7 @@ from schemas import keys
 from schemas.messages import Empty, FaultCommand, OkReply, PiecePoses, TeleportCommand
 from services.common import bus
 from services.common import geometry as g
+from services.conductor.persistence import RECENTRED_MARK
 from tests.conftest import ROOT, ServiceStarter
 from tests.placement import PLACEMENT_BOUND_MM
 
@@ -124,7 +125,7 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
                               "d2d3", "d7d6", "e1g1", "e8g8"]
     repaired = [f for f in faults_of(out) if f.startswith("repaired: whiterook1 on a1")]
     assert len(repaired) == 1 and "off centre; re-centred" in repaired[0], faults_of(out)
-    assert report(out)["recentrings"] == sum(f.endswith("re-centred") for f in faults_of(out))
+    assert report(out)["recentrings"] == sum(RECENTRED_MARK in f for f in faults_of(out))
     assert off_centre_mm(bus_endpoint, "whiterook1", "a1") < PLACEMENT_BOUND_MM
 
 
