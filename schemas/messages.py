@@ -498,6 +498,33 @@ class StraightMoveRequest(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class CameraIntrinsics(Message):
+    """All vision is told about a cell: what a person measures on their own rig (the camera's
+    resolution and field of view, or its calibration matrix, and the board's square size). Not
+    colours, piece shapes or heights, the camera's pose or the light: vision learns those from
+    the images."""
+
+    KIND = "camera_intrinsics"
+    width_px: int
+    """Image columns."""
+    height_px: int
+    """Image rows."""
+    square_m: float
+    """Side of one board square."""
+    fovy_deg: float | None = None
+    """Vertical field of view (square pixels, principal point at the image centre); or give
+    fx_px..cy_px instead."""
+    fx_px: float | None = None
+    """Calibration matrix: focal length along x, pixels."""
+    fy_px: float | None = None
+    """Focal length along y, pixels."""
+    cx_px: float | None = None
+    """Principal point column (pixel (i, j) covers [i, i+1) x [j, j+1))."""
+    cy_px: float | None = None
+    """Principal point row."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class DetectMoveRequest(Message):
     """Which legal move explains the change between two images."""
 
@@ -875,6 +902,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
+    CameraIntrinsics,
     GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest,
 )
 """Every message type, for JSON Schema export."""
