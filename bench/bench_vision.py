@@ -12,6 +12,15 @@ reads) also with services/vision as it was at git revision REV (default: the las
 the fast, exact vision), on the same images.
 
 Run: MUJOCO_GL=egl python bench/bench_vision.py [--random-plies N] [--per-kind N]
+
+The vision that learns the board (services/vision/learned.py), told only the camera's
+intrinsics and the square size: `--cell overhead|oblique` (the sim's 250x250 gray overhead
+camera; a 640x480 RGB camera 40 degrees off vertical beside the h-file) or `--randomize N`
+(N cells drawn from --seed about those two cameras: +-10 deg and +-5 cm, any image rotation,
+board and piece colours, dark frames, the headlight dimmed or one low lamp with shadows).
+Each cell learns its look from the start position, then reads the random-game plies and the
+special moves; on the overhead cell the services/vision core of today reads the same images as
+the same-run baseline.
 """
 
 from __future__ import annotations
@@ -33,9 +42,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chess
 import cv2
-from vision_scenes import Scene, make_world, random_game_plies, special_cases
+from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
+from vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
 
 from services.vision.core import VisionCore
+from services.vision.learned import LearnedVision
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE_REV = "97edf9f"
@@ -97,8 +108,15 @@ def main() -> None:
     parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
     parser.add_argument("--baseline-plies", type=int, default=150)
     parser.add_argument("--boards", type=int, default=10, help="full-board reads")
+    parser.add_argument("--cell", choices=("overhead", "oblique"),
+                        help="learned vision on this cell")
+    parser.add_argument("--randomize", type=int, default=0, metavar="N",
+                        help="learned vision on N random cells")
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as the vision service runs
+    if args.cell or args.randomize:
+        learned_main(args)
+        return
 
     world = make_world(True, seed=args.seed)
     rng = random.Random(args.seed)
@@ -229,6 +247,135 @@ def main() -> None:
         line += (f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms (CPU "
                  f"{statistics.median(base_cpu):.0f} ms), {base_bad} wrong")
     print(line)
+
+
+def cell_plies(cw: CellWorld, rng: random.Random, n_random: int, per_kind: int, seed: int
+               ) -> list[tuple[str, str, Any, Any]]:
+    """(fen, uci, before, after): seeded random games (restarting at their end), then the
+    special moves in random surroundings."""
+    scene = Scene(cw.world, rng, 0.008)
+    out: list[tuple[str, str, Any, Any]] = []
+    board = chess.Board()
+    scene.reset(board.fen())
+    image = cw.render()
+    for _ in range(n_random):
+        moves = [m for m in board.legal_moves if reserve_ok(board, m)]
+        if board.is_game_over() or not moves or board.ply() > 160:
+            board = chess.Board()
+            scene.reset(board.fen())
+            image = cw.render()
+            moves = list(board.legal_moves)
+        special = [m for m in moves if board.is_capture(m) or board.is_castling(m) or m.promotion]
+        move = rng.choice(special) if special and rng.random() < 0.4 else rng.choice(moves)
+        fen = board.fen()
+        scene.play(board, move)
+        after = cw.render()
+        out.append((fen, move.uci(), image, after))
+        board.push(move)
+        image = after
+    for _kind, fen, uci in special_cases(seed, per_kind):
+        scene.reset(fen)
+        before = cw.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        out.append((fen, uci, before, cw.render()))
+    return out
+
+
+def learned_main(args: argparse.Namespace) -> None:
+    """Figures of the learned vision on fixed or random cells."""
+    rng = random.Random(args.seed)
+    cells: list[tuple[str, CellLook]] = []
+    if args.randomize:
+        for i in range(args.randomize):
+            base = OVERHEAD if i % 2 == 0 else OBLIQUE
+            cells.append((f"random {i} about {'overhead' if i % 2 == 0 else 'oblique'}",
+                          random_look(rng, base)))
+    else:
+        base = OVERHEAD if args.cell == "overhead" else OBLIQUE
+        cells.append((args.cell, CellLook(**{**base.__dict__, "noise_std": 3.0,
+                                             "lighting_jitter": 0.1})))
+    total_bad = total = 0
+    all_ms: dict[str, list[float]] = defaultdict(list)
+    for name, look in cells:
+        cw = CellWorld(look, seed=args.seed)
+        plies = cell_plies(cw, rng, args.random_plies, args.per_kind, args.seed)
+        vision = LearnedVision(cw.intrinsics())
+        scene = Scene(cw.world, rng, 0.008)
+        scene.reset(chess.STARTING_FEN)
+        t0 = time.perf_counter()
+        try:
+            vision.learn(cw.render(), chess.STARTING_FEN)
+        except Exception as exc:  # a figure, not a test: say why and go on
+            print(f"{name}: not learned: {exc}")
+            total_bad += len(plies)
+            total += len(plies)
+            cw.close()
+            continue
+        learn_ms = (time.perf_counter() - t0) * 1e3
+        conf: dict[str, list[float]] = defaultdict(list)
+        margin: dict[str, list[float]] = defaultdict(list)
+        misread: dict[str, int] = defaultdict(int)
+        refused = 0
+        examples: list[str] = []
+        ms: list[float] = []
+        size = f"{look.width_px}x{look.height_px} {'RGB' if look.rgb else 'gray'}"
+        for fen, uci, before, after in plies:
+            t0 = time.perf_counter()
+            r = vision.detect_move(fen, before, after)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            kind = kind_of(chess.Board(fen), chess.Move.from_uci(uci))
+            if r.move_uci != uci:
+                misread[kind] += 1
+                refused += r.move_uci is None
+                if len(examples) < 5:
+                    examples.append(f"{fen} {uci}: read {r.move_uci} ({r.reason})")
+            else:
+                conf[kind].append(r.confidence)
+                margin[kind].append(r.margin)
+        all_ms[size] += ms
+        reads, read_ms, squares_wrong = 0, [], 0
+        exact = 0
+        for fen, uci, _b, after in plies[:args.boards]:
+            board = chess.Board(fen)
+            board.push_uci(uci)
+            t0 = time.perf_counter()
+            seen = vision.read_board(after)
+            read_ms.append((time.perf_counter() - t0) * 1e3)
+            want = board.piece_map()
+            bad = sum(seen.get(s) != want.get(s) for s in chess.SQUARES)
+            squares_wrong += bad
+            exact += bad == 0
+            reads += 1
+        bad_n = sum(misread.values())
+        total_bad += bad_n
+        total += len(plies)
+        print(f"{name} ({size}, lamp {'yes' if look.lamp_m else 'no'}): {len(plies)} plies, "
+              f"{bad_n} misread ({refused} of them refused as desync, "
+              f"{bad_n - refused} wrong moves), learn {learn_ms:.0f} ms, move p50 "
+              f"{statistics.median(ms):.1f} ms; full-board {exact}/{reads} exact, "
+              f"{100 * (1 - squares_wrong / max(64 * reads, 1)):.2f} % squares, p50 "
+              f"{statistics.median(read_ms) if read_ms else 0:.0f} ms")
+        for e in examples:
+            print("    " + e)
+        for kind in sorted(set(conf) | set(misread)):
+            c, mg = conf.get(kind, []), margin.get(kind, [])
+            if c:
+                print(f"    {kind:12s} {len(c) + misread.get(kind, 0):5d} plies "
+                      f"{misread.get(kind, 0):3d} misread  conf p5 {pct(c, 0.05):.3f} p50 "
+                      f"{statistics.median(c):.3f}  margin p5 {pct(mg, 0.05):.3f} p50 "
+                      f"{statistics.median(mg):.3f}")
+        if args.cell == "overhead" and not args.randomize and look.width_px == 250:
+            old = VisionCore()
+            wrong, old_ms = 0, []
+            for fen, uci, before, after in plies:
+                t0 = time.perf_counter()
+                wrong += old.detect_move(fen, before, after).move_uci != uci
+                old_ms.append((time.perf_counter() - t0) * 1e3)
+            print(f"  same-run baseline (services/vision/core.py, the sim's look by heart): "
+                  f"{wrong} misread, move p50 {statistics.median(old_ms):.1f} ms")
+        cw.close()
+    print(f"all cells: {total_bad} misread of {total} plies; move p50 " + ", ".join(
+        f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items()))
 
 
 if __name__ == "__main__":

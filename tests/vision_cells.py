@@ -49,6 +49,8 @@ class CellLook:
     """A point lamp with shadows, or none."""
     lamp_strength: float = 0.6
     noise_std: float = 0.0
+    lighting_jitter: float = 0.0
+    """Per-frame relative change of the headlight and lamp (0.1: +-10 %)."""
 
 
 OVERHEAD = CellLook()
@@ -111,11 +113,20 @@ class CellWorld:
         m.vis.headlight.ambient[:] *= look.headlight
         m.vis.headlight.diffuse[:] *= look.headlight
         self._rng = np.random.default_rng(seed)
+        self._light0 = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy(),
+                        m.light_diffuse.copy())
         self._renderer = mujoco.Renderer(m, look.height_px, look.width_px)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = look.lamp_m is not None
 
     def render(self) -> np.ndarray:
-        """HxW uint8 gray or HxWx3 RGB, noise added when the look has it."""
+        """HxW uint8 gray or HxWx3 RGB, noise and light change added when the look has them."""
+        if self.look.lighting_jitter > 0:
+            k = 1.0 + float(self._rng.uniform(-self.look.lighting_jitter,
+                                              self.look.lighting_jitter))
+            m = self.world.model
+            m.vis.headlight.ambient[:] = self._light0[0] * k
+            m.vis.headlight.diffuse[:] = self._light0[1] * k
+            m.light_diffuse[:] = self._light0[2] * k
         self._renderer.update_scene(self.world.data, "overhead")
         rgb = self._renderer.render().astype(np.float32)
         img = rgb if self.look.rgb else (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1]
@@ -142,8 +153,9 @@ def _rgb(rng: random.Random, lo: float, hi: float, tint: float = 0.15) -> RGB:
 
 
 def random_look(rng: random.Random, base: CellLook) -> CellLook:
-    """A cell drawn about `base`'s camera: +-10 deg and +-5 cm, any image rotation, other board
-    and piece colours (dark frames among them), the headlight dimmed or a single low lamp."""
+    """A cell drawn about `base`'s camera: +-10 deg and +-5 cm, any image rotation (the overhead
+    camera's field of view widened so that the turned board stays in view), other board and
+    piece colours (dark frames among them), the headlight dimmed or a single low lamp."""
     ex, ey, ez = base.eye_m
     d = math.radians(10.0)
     # Turn the eye about the target by up to 10 degrees, then move it up to 5 cm.
@@ -169,8 +181,12 @@ def random_look(rng: random.Random, base: CellLook) -> CellLook:
         a = rng.uniform(0, 2 * math.pi)
         lamp = (0.6 * math.cos(a), 0.6 * math.sin(a), rng.uniform(0.35, 0.7))
         headlight = rng.uniform(0.35, 0.6)
-    return replace(base, eye_m=eye, target_m=target, roll_deg=rng.uniform(0, 360),
+    roll = rng.uniform(0, 360)
+    # The sim's overhead camera sees the board edge to edge: turned, its corners would leave
+    # the image, so a turned camera gets a lens that sees the diagonal.
+    fovy = base.fovy_deg * (1.5 if r < 1e-6 else 1.0)
+    return replace(base, eye_m=eye, target_m=target, roll_deg=roll, fovy_deg=fovy,
                    light_square=light_sq, dark_square=dark_sq, border=border,
                    white_piece=_rgb(rng, 0.85, 1.0, 0.05), black_piece=_rgb(rng, 0.03, 0.15),
                    headlight=headlight, lamp_m=lamp, lamp_strength=rng.uniform(0.4, 0.8),
-                   noise_std=rng.uniform(0.0, 3.0))
+                   noise_std=rng.uniform(0.0, 3.0), lighting_jitter=0.1)

@@ -14,9 +14,9 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
   the squares it empties look empty, the squares it fills show the mover's colour and no
   change lies outside the columns of the squares it touches (an arm, a hand, a knocked
   neighbour, a piece gone elsewhere: a desync naming the squares, never a move). A promotion's
-  piece is the type whose learned shape profile is closest.
+  piece is the type whose learned shape is closest (look.shape_of).
 - `read_board(image)`: every square, nearest the camera first (so a nearer piece's column is
-  known when a farther square is read), empty or a colour, and the type by profile.
+  known when a farther square is read), empty or a colour, and the type by shape.
 """
 
 from __future__ import annotations
@@ -48,12 +48,15 @@ CHANGE_FRAC = 0.08
 EXTRA_FRAC = 0.03
 """A change blob outside a move's columns larger than this share of a square's projected area
 is a desync."""
+REFINE_TYPE_CONF = 0.5
+"""A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
+one kept would draw the next promotions to it)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
 SEEN_FRAC = 0.4
 """A square is read only where nearer pieces leave at least this share of its samples seen."""
-PIECE_FRAC = 0.1
+PIECE_FRAC = 0.08
 """Share of a square's seen samples (base and axis) that show a piece's colour from which the
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
 
@@ -69,6 +72,9 @@ class MoveResult:
     desync_squares: tuple[str, ...]
     reason: str
     scores: dict[str, float]
+    margin: float = 0.0
+    """Best score less the runner-up's (changed-share units; for a promotion the type's
+    shape distance gap when smaller)."""
 
 
 def _names(squares: list[int] | set[int]) -> list[str]:
@@ -108,8 +114,25 @@ class LearnedVision:
     def learn(self, image: np.ndarray, fen: str) -> None:
         """Find the board and learn its look from an image of `fen`'s position; BoardNotFound,
         look.CannotLearn or PositionMismatch (naming the squares) otherwise."""
-        self._check_size(image)
         board = chess.Board(fen)
+        self.find_pose(image, board)
+        assert self.maps is not None
+        self.look = lk.learn(image, self.maps, board)
+        seen = self.read_board(image)
+        want = board.piece_map()
+        img = lk.channels(image)
+        wrong = [s for s in chess.SQUARES
+                 if self._votes(img, s, set(want)) is not None
+                 and ((seen.get(s) is None) != (want.get(s) is None)
+                      or (s in seen and s in want and seen[s].color != want[s].color))]
+        if wrong:
+            self.look = None
+            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
+        """The board and the camera pose in an image of `board`'s position (the placement of
+        the found corners that fits the position best); BoardNotFound otherwise."""
+        self._check_size(image)
         gray = board_pose.to_gray(image)
         grid = board_pose.find_grid(gray)
         best: tuple[float, BoardPose, SquareMaps] | None = None
@@ -124,17 +147,7 @@ class LearnedVision:
             raise BoardNotFound("no chequer board found: the corners found do not place a "
                                 "whole 8x8 board inside the image")
         self.pose, self.maps = best[1], best[2]
-        self.look = lk.learn(image, self.maps, board)
-        seen = self.read_board(image)
-        want = board.piece_map()
-        img = lk.channels(image)
-        wrong = [s for s in chess.SQUARES
-                 if self._votes(img, s, set(want)) is not None
-                 and ((seen.get(s) is None) != (want.get(s) is None)
-                      or (s in seen and s in want and seen[s].color != want[s].color))]
-        if wrong:
-            self.look = None
-            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+        return best[1]
 
     # --- per frame ---------------------------------------------------------------------------
 
@@ -255,21 +268,26 @@ class LearnedVision:
             return MoveResult(None, 0.0, best, 0.0, tuple(_names(set(bad) | extra)),
                               "; ".join(what), scores)
         conf = float(np.clip((s1 - max(s2, 0.0)) / max(s1, 1e-9), 0.0, 1.0))
+        margin = s1 - s2
         move = chess.Move.from_uci(best)
         if move.promotion:
-            feat, seen = lk.profile_of(look, maps, a_img, move.to_square, board.turn,
-                                       occupied_after)
-            types = lk.best_type(look, feat, seen, board.turn, (chess.QUEEN, chess.ROOK,
-                                                                chess.BISHOP, chess.KNIGHT))
+            feat = lk.shape_of(look, maps, a_img, move.to_square, board.turn)
+            types = lk.best_type(look, feat, board.turn, (chess.QUEEN, chess.ROOK,
+                                                          chess.BISHOP, chess.KNIGHT))
             t, d1 = types[0]
             d2 = types[1][1] if len(types) > 1 else 1.0
             best = best[:4] + chess.piece_symbol(t)
             type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
             if type_conf < conf:
-                conf = type_conf
+                conf, margin = type_conf, d2 - d1
                 runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
-        self._refine(a_img, after_board, chess.Move.from_uci(best))
-        return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores)
+        if not move.promotion or conf >= REFINE_TYPE_CONF:
+            # legality names the type of every moved piece but a promoted one
+            after_board = board.copy(stack=False)
+            after_board.push(chess.Move.from_uci(best))
+            self._refine(a_img, after_board, chess.Move.from_uci(best),
+                         [s for s, (_, a) in ch.items() if a is None])
+        return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
         """Pixels that changed between the images beyond noise and a global light change."""
@@ -358,16 +376,18 @@ class LearnedVision:
             self.last_extra.append(blob)
         return out
 
-    def _refine(self, img: np.ndarray, board_after: chess.Board, move: chess.Move) -> None:
-        """Fold what this image shows of the moved piece into its type's profile."""
+    def _refine(self, img: np.ndarray, board_after: chess.Board, move: chess.Move,
+                emptied: list[int]) -> None:
+        """Keep what this image shows of the moved piece's shape, and measure the light on
+        the squares the move emptied."""
         assert self.maps is not None and self.look is not None
+        occupied = set(board_after.piece_map())
+        for s in emptied:
+            lk.relevel(self.look, self.maps, img, s, occupied)
         piece = board_after.piece_at(move.to_square)
-        if piece is None:
-            return
-        feat, seen = lk.profile_of(self.look, self.maps, img, move.to_square, piece.color,
-                                   set(board_after.piece_map()))
-        if seen.all():
-            lk.add_profile(self.look, (piece.color, piece.piece_type), feat, weight=0.5)
+        if piece is not None:
+            lk.add_shape(self.look, (piece.color, piece.piece_type),
+                         lk.shape_of(self.look, self.maps, img, move.to_square, piece.color))
 
     # --- full-board read ---------------------------------------------------------------------
 
@@ -386,17 +406,23 @@ class LearnedVision:
             if votes is None or _foreign(votes, s) < PIECE_FRAC:
                 continue
             color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
-            feat, ok = lk.profile_of(look, maps, img, s, color, occ)
-            types = lk.best_type(look, feat, ok, color, (chess.PAWN, chess.KNIGHT, chess.BISHOP,
-                                                         chess.ROOK, chess.QUEEN, chess.KING))
+            types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,
+                                 (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK,
+                                  chess.QUEEN, chess.KING))
             out[s] = chess.Piece(types[0][0] if types else chess.PAWN, color)
         return out
 
 
+WALL_WEIGHT = 0.2
+"""Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
+empty square) beside one that shows a piece's colour."""
+
+
 def _foreign(votes: np.ndarray, square: int) -> float:
-    """Share of a square's samples not of its own colour (light or dark)."""
-    own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 == 1 else 1
-    return float(np.mean(votes != own))
+    """Share of a square's samples that show a piece: of a piece's colour, or (weighed less,
+    a shadow looks the same) of the other square colour."""
+    del square
+    return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
 
 
 def _changed_squares(board: chess.Board, move: chess.Move

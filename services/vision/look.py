@@ -10,9 +10,9 @@ colour and each type's shape profile. Nothing of the set or the light is known b
 - Colours: the normalized medians of light squares, dark squares, white pieces and black pieces
   (a piece's colour from samples on its square's vertical axis, inside any piece's body: where
   a nearer piece hides it, in a start position the nearer piece is of the same colour).
-- Shape profile of a type: which of a square's profile samples (sampling.PROFILE_*) show its
-  piece's colour, averaged over the squares that type stands on (rotation-free: the rings are
-  summarised by their mean and spread).
+- Shape of a type: the descriptors (shape_of: rings about the piece's centre, free of its
+  turn) of every piece of that type in the known position, compared nearest-first; each
+  confirmed move adds the moved piece's.
 """
 
 from __future__ import annotations
@@ -57,32 +57,26 @@ class Look:
     """Class -> normalized colour."""
     contrast: float
     """Light minus dark squares, gray levels."""
-    profiles: dict[tuple[bool, int], np.ndarray] = field(default_factory=dict)
-    """(colour, python-chess piece type) -> shape profile."""
-    profile_counts: dict[tuple[bool, int], int] = field(default_factory=dict)
+    dark_to_light: np.ndarray
+    """Light square / dark square colour under the same light (per channel)."""
+    shapes: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
+    """(colour, python-chess piece type) -> the shape descriptors seen of it."""
+    shape_scale: np.ndarray | None = None
+    """Per descriptor entry: its spread over every piece seen (distances are in it)."""
 
     def classify(self, square_of: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Class index (CLASSES) of each sample: values N x C seen at squares N.
 
-        A sample is its square's own colour (light or dark) when it is within half the
-        light-dark gap of it; else it is a piece: white or black when it is nearer that
-        colour's learned look than half its gap to the nearest square colour, 4 (a piece of
-        either colour) between. A piece's walls take any shade the light gives them, so a
-        white piece's wall may be as dark as a dark square: only its square's own colour is
-        ruled out, and the colour is told by the samples that show it."""
+        Nearest of the four learned colours: its square's own colour (light or dark), a white
+        or a black piece, or the other square colour, which on this square can only be a
+        piece (4: a piece's wall, whose shade the light sets; a white piece's wall in shade
+        may look like a dark square)."""
         n = values / np.maximum(self.level[square_of], 1.0)
         own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
         cents = np.stack([self.centroids[c] for c in CLASSES[:4]])
-        gap = float(np.linalg.norm(cents[0] - cents[1]))
-        d_own = np.linalg.norm(n - cents[own], axis=1)
-        d_w = np.linalg.norm(n - cents[2], axis=1)
-        d_b = np.linalg.norm(n - cents[3], axis=1)
-        gap_w = min(float(np.linalg.norm(cents[2] - cents[0])),
-                    float(np.linalg.norm(cents[2] - cents[1])))
-        gap_b = min(float(np.linalg.norm(cents[3] - cents[0])),
-                    float(np.linalg.norm(cents[3] - cents[1])))
-        piece = np.where(d_w < 0.5 * gap_w, 2, np.where(d_b < 0.5 * gap_b, 3, 4))
-        out: np.ndarray = np.where(d_own < 0.5 * gap, own, piece)
+        d = np.linalg.norm(n[:, None, :] - cents[None, :, :], axis=2)
+        near = np.argmin(d, axis=1)
+        out: np.ndarray = np.where(near >= 2, near, np.where(near == own, own, 4))
         return out
 
 
@@ -92,30 +86,86 @@ def channels(image: np.ndarray) -> np.ndarray:
     return img[..., None] if img.ndim == 2 else img
 
 
-def profile_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool,
-               occupied: set[int]) -> tuple[np.ndarray, np.ndarray]:
-    """A square's shape profile in this image for a piece of `color`, and which of its entries
-    are seen (not behind a nearer piece)."""
-    pts = maps.profile_px[square]
-    vals = sampling.sample(img, pts)
-    cls = look.classify(np.full(len(pts), square), vals)
-    own = (cls == (2 if color else 3)).astype(np.float64)
-    hidden = occluded(maps, occupied, square, pts)
-    nv = len(sampling.PROFILE_LATERAL) * len(sampling.PROFILE_Z)
-    nz = len(sampling.PROFILE_Z)
-    vert = own[:nv].reshape(len(sampling.PROFILE_LATERAL), nz)
-    vhid = hidden[:nv].reshape(len(sampling.PROFILE_LATERAL), nz)
-    # left and right lines folded together (a piece turned about its axis looks the same)
-    side = (vert[0] + vert[2]) / 2
-    side_seen = ~(vhid[0] | vhid[2])
-    rings = own[nv:].reshape(len(sampling.RING_R), sampling.RING_N)
-    rhid = hidden[nv:].reshape(len(sampling.RING_R), sampling.RING_N)
-    ring_mean = rings.mean(axis=1)
-    ring_spread = rings.std(axis=1)
-    ring_seen = ~rhid.any(axis=1)
-    feat = np.concatenate([vert[1], side, ring_mean, ring_spread])
-    seen = np.concatenate([~vhid[1], side_seen, ring_seen, ring_seen])
-    return feat, seen
+SHAPE_Z = 0.5
+"""Height (squares) of the plane a piece's outline is sampled in."""
+SHAPE_R = tuple(0.05 * k for k in range(1, 9))
+"""Ring radii (squares) about the piece's centre."""
+SHAPE_N = 24
+"""Samples per ring."""
+SHAPE_VERTICAL = tuple(0.1 + 0.2 * k for k in range(10))
+"""Heights (squares) of the samples up the piece's axis (an oblique camera sees its height)."""
+
+
+def _on_board(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
+    """Which board-frame points are seen against the board (their line of sight meets the
+    board plane inside the squares, not on the frame or the table)."""
+    cam = maps.pose.camera_m
+    t = cam[2] / np.maximum(cam[2] - pts[:, 2], 1e-6)
+    ground = cam[None, :2] + t[:, None] * (pts[:, :2] - cam[None, :2])
+    half = 4 * maps.pose.square_m
+    out: np.ndarray = (np.abs(ground) < half).all(axis=1)
+    return out
+
+
+def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
+             ) -> np.ndarray:
+    """A piece's shape descriptor in this image, free of its turn and of where on the square it
+    stands: rings about the centre of what shows the piece's colour, each summarised by how
+    much of it does and the strength of its 2-, 3- and 4-fold patterns (a disc has none, a bar
+    2, a triangle 3, a square or a cross 4), and the same up its axis. Only the piece's own
+    colour counts (a wall in shade may look like either square) and only against the board
+    (a dark frame looks like a black piece)."""
+    s = maps.pose.square_m
+    want = 2 if color else 3
+    x, y = sampling.square_xy(square, s)
+    g = np.linspace(-0.35, 0.35, 8) * s
+    grid = np.array([(x + u, y + v, SHAPE_Z * s) for u in g for v in g])
+    cls = look.classify(np.full(len(grid), square),
+                        sampling.sample(img, maps.pose.project(grid)))
+    fg = (cls == want) & _on_board(maps, grid)
+    cx, cy = (grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y]))
+    ang = 2 * np.pi * np.arange(SHAPE_N) / SHAPE_N
+    pts = [(cx + r * s * np.cos(a), cy + r * s * np.sin(a), SHAPE_Z * s)
+           for r in SHAPE_R for a in ang]
+    pts += [(cx, cy, z * s) for z in SHAPE_VERTICAL]
+    arr = np.array(pts)
+    cls = look.classify(np.full(len(arr), square), sampling.sample(img, maps.pose.project(arr)))
+    chan = ((cls == want) & _on_board(maps, arr)).astype(np.float64)
+    nr = len(SHAPE_R) * SHAPE_N
+    rings = chan[:nr].reshape(len(SHAPE_R), SHAPE_N)
+    spec = np.abs(np.fft.rfft(rings, axis=1)) / SHAPE_N
+    feat: np.ndarray = np.concatenate([rings.mean(axis=1), spec[:, 2], spec[:, 3], spec[:, 4],
+                                       chan[nr:]])
+    return feat
+
+
+def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]
+            ) -> None:
+    """Measure an empty square's light level again (where it stood under a piece at the
+    start, it was only interpolated), where no nearer piece hides its base."""
+    pts = maps.base_px[square]
+    hidden = occluded(maps, occupied, square, pts, tall=True)
+    if hidden.mean() > 0.5:
+        return
+    v = np.median(sampling.sample(img, pts)[~hidden], axis=0)
+    if (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+        v = v * look.dark_to_light
+    look.level[square] = v
+
+
+def _interpolate(known: dict[int, np.ndarray]) -> np.ndarray:
+    """64 x C: the known squares' values, inverse-distance interpolated to the others."""
+    xy = np.array([(chess.square_file(s), chess.square_rank(s)) for s in chess.SQUARES], float)
+    ks = np.array(list(known))
+    kv = np.array([known[s] for s in ks])
+    out = np.zeros((64, kv.shape[1]))
+    for s in chess.SQUARES:
+        if s in known:
+            out[s] = known[s]
+            continue
+        w = 1.0 / (np.sum((xy[ks] - xy[s]) ** 2, axis=1) ** 1.5)
+        out[s] = (w[:, None] * kv).sum(axis=0) / w.sum()
+    return out
 
 
 def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
@@ -137,19 +187,25 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         raise CannotLearn(f"light and dark squares look alike: contrast {contrast:.1f} gray "
                           f"levels, want at least {MIN_CONTRAST:.0f}")
     ratio = np.median(med[light], axis=0) / np.maximum(np.median(med[dark], axis=0), 1.0)
-    # light level measured on every empty square (dark ones scaled up), interpolated
+    # Light level measured on every empty square (dark ones scaled up) and interpolated to
+    # the occupied ones; there, where the rim of the base samples (around the piece) is seen
+    # and agrees within a factor 1.25, the rim's own (a lamp's gradient is not a plane: four
+    # empty ranks do not extrapolate it; a piece as wide as the rim does not agree).
     known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
-    xy = np.array([(chess.square_file(s), chess.square_rank(s)) for s in chess.SQUARES], float)
-    ks = np.array(list(known))
-    kv = np.array([known[s] for s in ks])
-    level = np.zeros_like(med)
-    for s in chess.SQUARES:
-        if s in known:
-            level[s] = known[s]
+    level = _interpolate(known)
+    side = round(float(np.sqrt(maps.base_px.shape[1])))
+    rim = np.ones((side, side), bool)
+    rim[1:-1, 1:-1] = False
+    rim_idx = np.nonzero(rim.ravel())[0]
+    for s in occupied:
+        hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
+        if hidden.mean() > 0.5:
             continue
-        d2 = np.sum((xy[ks] - xy[s]) ** 2, axis=1)
-        w = 1.0 / (d2 ** 1.5)
-        level[s] = (w[:, None] * kv).sum(axis=0) / w.sum()
+        v = np.median(base[s][rim_idx][~hidden], axis=0)
+        v = v if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 else v * ratio
+        k = float(np.mean(v) / max(float(np.mean(level[s])), 1.0))
+        if 1 / 1.25 < k < 1.25:
+            level[s] = v
     norm_base = base / np.maximum(level[:, None, :], 1.0)
     cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
              "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
@@ -159,34 +215,38 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         if not sqs:
             raise CannotLearn(f"no {name} piece in the known position to learn its colour")
         cents[name] = np.median(axis[sqs].reshape(-1, img.shape[2]), axis=0)
-    look = Look(level=level, centroids=cents, contrast=contrast)
+    look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio)
     for sq, piece in board.piece_map().items():
-        feat, _ = profile_of(look, maps, img, sq, piece.color, occupied)
-        add_profile(look, (piece.color, piece.piece_type), feat)
+        add_shape(look, (piece.color, piece.piece_type),
+                  shape_of(look, maps, img, sq, piece.color))
+    every = np.array([f for fs in look.shapes.values() for f in fs])
+    look.shape_scale = every.std(axis=0) + 0.02
     return look
 
 
-def add_profile(look: Look, key: tuple[bool, int], feat: np.ndarray, weight: float = 1.0
-                ) -> None:
-    """Fold one seen profile into a type's running mean."""
-    n = look.profile_counts.get(key, 0)
-    if key not in look.profiles:
-        look.profiles[key] = feat.copy()
-    else:
-        look.profiles[key] = (look.profiles[key] * n + feat * weight) / (n + weight)
-    look.profile_counts[key] = n + 1
+MAX_SHAPES = 24
+"""Descriptors kept per colour and type (the newest)."""
 
 
-def best_type(look: Look, feat: np.ndarray, seen: np.ndarray, color: bool,
-              types: tuple[int, ...]) -> list[tuple[int, float]]:
-    """Types ranked by how close their learned profile is to `feat` (seen entries only), with
-    their distance."""
+def add_shape(look: Look, key: tuple[bool, int], feat: np.ndarray) -> None:
+    """Keep one more seen descriptor of a colour and type."""
+    seen = look.shapes.setdefault(key, [])
+    seen.append(feat)
+    del seen[:-MAX_SHAPES]
+
+
+def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
+              ) -> list[tuple[int, float]]:
+    """Types ranked by the mean distance from `feat` to the two nearest descriptors seen of each
+    (of this colour; of the other colour where this one has none): a type seen often has more
+    chances of one close descriptor by luck."""
+    scale = look.shape_scale if look.shape_scale is not None else 1.0
     out = []
     for t in types:
-        prof = look.profiles.get((color, t))
-        if prof is None:
+        seen = look.shapes.get((color, t)) or look.shapes.get((not color, t))
+        if not seen:
             continue
-        w = seen.astype(np.float64)
-        d = float((np.abs(prof - feat) * w).sum() / max(w.sum(), 1.0))
+        ds = sorted(float(np.sqrt(np.mean(((f - feat) / scale) ** 2))) for f in seen)
+        d = float(np.mean(ds[:2]))
         out.append((t, d))
     return sorted(out, key=lambda kv: kv[1])

@@ -26,13 +26,6 @@ BASE_INSET = 0.15
 """The base samples keep this share of the side free (a neighbour's base may overhang)."""
 AXIS_Z = (0.15, 0.3, 0.45, 0.6, 0.75)
 """Heights (squares) of the samples on a square's vertical axis: inside any piece's body."""
-PROFILE_Z = tuple(0.1 + 0.2 * k for k in range(10))
-"""Heights of the shape profile's samples (squares)."""
-PROFILE_LATERAL = (-0.3, 0.0, 0.3)
-"""Sideways offsets of the profile's vertical lines, across the line of sight (squares)."""
-RING_R = (0.1, 0.2, 0.3, 0.4)
-"""Radii of the top-view rings of the shape profile (squares), at half a square high."""
-RING_N = 12
 
 
 BODY_HALF = 0.35
@@ -66,8 +59,6 @@ class SquareMaps:
     """64 x NB x 2 image points of each square's base samples."""
     axis_px: np.ndarray
     """64 x NA x 2: samples on each square's vertical axis."""
-    profile_px: np.ndarray
-    """64 x NP x 2: the shape profile's samples."""
     columns: list[Region]
     """Per square: (row0, col0, mask) of its column's image region."""
     reaches: list[Region]
@@ -95,7 +86,7 @@ class SquareMaps:
         g = np.linspace(-0.5 + BASE_INSET, 0.5 - BASE_INSET, 6)
         base_rel = np.array([(u, v, 0.0) for u in g for v in g])
         axis_rel = np.array([(0.0, 0.0, z) for z in AXIS_Z])
-        base, axis, prof, depth = [], [], [], []
+        base, axis, depth = [], [], []
         columns: list[Region] = []
         reaches: list[Region] = []
         bodies: list[Region] = []
@@ -105,16 +96,6 @@ class SquareMaps:
             c = np.array([x, y, 0.0])
             base.append(pose.project(c + base_rel * s))
             axis.append(pose.project(c + axis_rel * s))
-            view = np.array([x - cam[0], y - cam[1]])
-            n = float(np.hypot(*view))
-            side = np.array([-view[1], view[0]]) / n if n > 1e-6 else np.array([1.0, 0.0])
-            pts = [(c[0] + lat * s * side[0], c[1] + lat * s * side[1], z * s)
-                   for lat in PROFILE_LATERAL for z in PROFILE_Z]
-            for r in RING_R:
-                for k in range(RING_N):
-                    a = 2 * np.pi * k / RING_N
-                    pts.append((c[0] + r * s * np.cos(a), c[1] + r * s * np.sin(a), 0.5 * s))
-            prof.append(pose.project(np.array(pts)))
             columns.append(_prism(pose, x, y, 0.5 - COLUMN_INSET, shape))
             reaches.append(_prism(pose, x, y, 0.5 + REACH_OUTSET, shape))
             bodies.append(_prism(pose, x, y, BODY_HALF, shape, BODY_SQUARES))
@@ -124,7 +105,7 @@ class SquareMaps:
         cv2.fillConvexPoly(board, np.round(pose.outer_corners_px()).astype(np.int32), 1)
         base_px = np.array(base)
         return cls(pose=pose, shape=shape, base_px=base_px, axis_px=np.array(axis),
-                   profile_px=np.array(prof), columns=columns, reaches=reaches, feet=feet,
+                   columns=columns, reaches=reaches, feet=feet,
                    bodies=bodies, owns=_owns(columns, feet, depth, shape),
                    depth_m=np.array(depth), board_mask=board.astype(bool),
                    hides=_hides(columns, base_px, depth))
