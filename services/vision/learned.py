@@ -98,7 +98,6 @@ class LearnedVision:
         self.pose: BoardPose | None = None
         self.maps: SquareMaps | None = None
         self.look: lk.Look | None = None
-        self.noise = 2.0
         self.retracks = 0
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
@@ -297,7 +296,8 @@ class LearnedVision:
         step = max(1, len(a) // 20000)
         gain = np.median(a[::step] + 1.0, axis=0) / np.median(b[::step] + 1.0, axis=0)
         diff = np.abs(a_img - b_img * gain.reshape(1, 1, -1)).max(axis=2)
-        thr = max(0.25 * self.look.contrast, 4.0 * self.noise)
+        thr = max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
+                  4.0)
         out: np.ndarray = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
                                            np.ones((2, 2), np.uint8))
         return out
@@ -402,8 +402,12 @@ class LearnedVision:
         out: dict[int, chess.Piece] = {}
         for s in sorted(chess.SQUARES, key=lambda q: maps.depth_m[q]):
             occ = set(out)
+            # hidden for the most part by nearer pieces: what is seen of it is all there is
             votes = self._votes(img, s, occ)
-            if votes is None or _foreign(votes, s) < PIECE_FRAC:
+            if votes is None:
+                votes = self._votes(img, s, set())
+            assert votes is not None
+            if _foreign(votes, s) < PIECE_FRAC:
                 continue
             color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
             types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,

@@ -59,6 +59,12 @@ class Look:
     """Light minus dark squares, gray levels."""
     dark_to_light: np.ndarray
     """Light square / dark square colour under the same light (per channel)."""
+    noise: float = 2.0
+    """Sensor noise on an empty square, gray levels (robust sigma)."""
+    least_gap: float = 0.0
+    """The smallest difference between two of the four colours (light and dark squares, white
+    and black pieces), gray levels under the median light: a change of a quarter of it is a
+    change."""
     shapes: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """(colour, python-chess piece type) -> the shape descriptors seen of it."""
     shape_scale: np.ndarray | None = None
@@ -215,7 +221,13 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         if not sqs:
             raise CannotLearn(f"no {name} piece in the known position to learn its colour")
         cents[name] = np.median(axis[sqs].reshape(-1, img.shape[2]), axis=0)
-    look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio)
+    names = list(cents)
+    light_level = float(np.median(level.mean(axis=1)))
+    gaps = [float(np.linalg.norm(cents[a] - cents[b])) / np.sqrt(img.shape[2]) * light_level
+            for i, a in enumerate(names) for b in names[i + 1:]]
+    spread = np.median(np.abs(base[empty] - med[empty][:, None, :]), axis=1).mean(axis=1)
+    look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio,
+                noise=float(1.48 * np.median(spread)), least_gap=min(gaps))
     for sq, piece in board.piece_map().items():
         add_shape(look, (piece.color, piece.piece_type),
                   shape_of(look, maps, img, sq, piece.color))
