@@ -171,7 +171,9 @@ def random_look(rng: random.Random, base: CellLook) -> CellLook:
         eye = (dist * math.sin(tilt) + rng.uniform(-0.05, 0.05),
                dist * math.sin(yaw) + rng.uniform(-0.05, 0.05), ez + rng.uniform(-0.05, 0.05))
     target = (rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0)
-    light_sq = _rgb(rng, 0.55, 0.9)
+    # A set must stand out from its board: white pieces at least 1.15 times as bright as the
+    # light squares, black ones at most 0.6 times the dark squares (drawn below).
+    light_sq = _rgb(rng, 0.5, 0.8)
     dark_sq = _rgb(rng, 0.15, 0.45)
     dark_frame = rng.random() < 0.5
     border = _rgb(rng, 0.03, 0.12) if dark_frame else _rgb(rng, 0.2, 0.6)
@@ -187,6 +189,7 @@ def random_look(rng: random.Random, base: CellLook) -> CellLook:
     fovy = base.fovy_deg * (1.5 if r < 1e-6 else 1.0)
     return replace(base, eye_m=eye, target_m=target, roll_deg=roll, fovy_deg=fovy,
                    light_square=light_sq, dark_square=dark_sq, border=border,
-                   white_piece=_rgb(rng, 0.85, 1.0, 0.05), black_piece=_rgb(rng, 0.03, 0.15),
+                   white_piece=_rgb(rng, min(1.0, 1.15 * max(light_sq)), 1.0, 0.02),
+                   black_piece=_rgb(rng, 0.02, 0.6 * min(dark_sq)),
                    headlight=headlight, lamp_m=lamp, lamp_strength=rng.uniform(0.4, 0.8),
                    noise_std=rng.uniform(0.0, 3.0), lighting_jitter=0.1)

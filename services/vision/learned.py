@@ -21,6 +21,7 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import chess
@@ -48,12 +49,17 @@ CHANGE_FRAC = 0.08
 EXTRA_FRAC = 0.03
 """A change blob outside a move's columns larger than this share of a square's projected area
 is a desync."""
+AMBIGUOUS_CONF = 0.35
+"""Below this confidence the best move and the runner-up are both judged by the look of every
+square either changes: the one that fits is taken, neither or both is a refusal."""
 REFINE_TYPE_CONF = 0.5
 """A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
 one kept would draw the next promotions to it)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
+CHECK_SEEN = 0.8
+"""The first image is checked against its position on the squares seen at least this whole."""
 SEEN_FRAC = 0.4
 """A square is read only where nearer pieces leave at least this share of its samples seen."""
 PIECE_FRAC = 0.08
@@ -119,9 +125,10 @@ class LearnedVision:
         self.look = lk.learn(image, self.maps, board)
         seen = self.read_board(image)
         want = board.piece_map()
-        img = lk.channels(image)
+        # Only squares seen nearly whole are checked: a piece half hidden behind a nearer one
+        # may show only walls as pale as the square behind it.
         wrong = [s for s in chess.SQUARES
-                 if self._votes(img, s, set(want)) is not None
+                 if self._seen_share(s, set(want)) >= CHECK_SEEN
                  and ((seen.get(s) is None) != (want.get(s) is None)
                       or (s in seen and s in want and seen[s].color != want[s].color))]
         if wrong:
@@ -247,15 +254,7 @@ class LearnedVision:
             return MoveResult(None, 0.0, best, 0.0, tuple(_names(touched | set(missing))),
                               f"no legal move explains the changes at "
                               f"{', '.join(_names(touched))}", scores)
-        after_board = board.copy(stack=False)
-        after_board.push(chess.Move.from_uci(best))
-        occupied_after = set(after_board.piece_map())
-        bad = []
-        for s, (_, a) in ch.items():
-            if a is None and not self._looks_empty(a_img, s, occupied_after):
-                bad.append(s)
-            if a is not None and not self._shows_color(a_img, s, a.color, occupied_after):
-                bad.append(s)
+        bad = self._misfits(a_img, board, best, ch)
         extra = self._extra_changes(changed, maps, list(ch))
         if bad or extra:
             what = []
@@ -268,6 +267,21 @@ class LearnedVision:
                               "; ".join(what), scores)
         conf = float(np.clip((s1 - max(s2, 0.0)) / max(s1, 1e-9), 0.0, 1.0))
         margin = s1 - s2
+        if runner is not None and conf < AMBIGUOUS_CONF and s2 > 0:
+            # Close: each is judged on the squares either changes, as it would leave them
+            # (the one that moved a piece that still stands there does not fit).
+            both = set(ch) | set(anatomy[runner])
+            if not self._misfits(a_img, board, runner, both):
+                if self._misfits(a_img, board, best, both):
+                    best, runner, ch = runner, best, anatomy[runner]
+                    s1, s2 = s2, s1
+                    conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
+                    margin = s1 - s2
+                else:
+                    # nearer pieces hide what would tell them apart: ask again, never guess
+                    return MoveResult(None, conf, runner, 0.0, tuple(_names(both)),
+                                      f"{best} or {runner}: the images do not tell them "
+                                      f"apart (confidence {conf:.2f})", scores, margin)
         move = chess.Move.from_uci(best)
         if move.promotion:
             feat = lk.shape_of(look, maps, a_img, move.to_square, board.turn)
@@ -302,6 +316,21 @@ class LearnedVision:
                                            np.ones((2, 2), np.uint8))
         return out
 
+    def _misfits(self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
+                 ) -> list[int]:
+        """Of these squares, those that do not look as the move leaves them."""
+        after_board = board.copy(stack=False)
+        after_board.push(chess.Move.from_uci(uci))
+        occupied = set(after_board.piece_map())
+        bad = []
+        for s in squares:
+            a = after_board.piece_at(s)
+            if a is None and not self._looks_empty(img, s, occupied):
+                bad.append(s)
+            if a is not None and not self._shows_color(img, s, a.color, occupied):
+                bad.append(s)
+        return bad
+
     def _fits(self, img: np.ndarray, board: chess.Board,
               ch: dict[int, tuple[chess.Piece | None, chess.Piece | None]]) -> float:
         """+1 for each square a move changes that looks as the move leaves it, -1 for each
@@ -323,6 +352,12 @@ class LearnedVision:
                 if votes is not None:
                     total += 1.0 if self._shows_color(img, s, a.color, occupied) else -1.0
         return total
+
+    def _seen_share(self, square: int, occupied: set[int]) -> float:
+        """Share of a square's samples that no nearer piece hides."""
+        assert self.maps is not None
+        pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
+        return 1.0 - float(lk.occluded(self.maps, occupied, square, pts).mean())
 
     def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False
                ) -> np.ndarray | None:

@@ -194,27 +194,28 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
                           f"levels, want at least {MIN_CONTRAST:.0f}")
     ratio = np.median(med[light], axis=0) / np.maximum(np.median(med[dark], axis=0), 1.0)
     # Light level measured on every empty square (dark ones scaled up) and interpolated to
-    # the occupied ones; there, where the rim of the base samples (around the piece) is seen
-    # and agrees within a factor 1.25, the rim's own (a lamp's gradient is not a plane: four
-    # empty ranks do not extrapolate it; a piece as wide as the rim does not agree).
+    # the occupied ones; there, the rim of the base samples (around the piece) measures it
+    # again, where it is seen: only its samples that show the square's own colour under the
+    # interpolated light (a lamp's gradient is not a plane: four empty ranks do not
+    # extrapolate it; a piece's own samples would bias it).
     known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
     level = _interpolate(known)
+    norm_base = base / np.maximum(level[:, None, :], 1.0)
+    cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
+             "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
+    gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
     side = round(float(np.sqrt(maps.base_px.shape[1])))
     rim = np.ones((side, side), bool)
     rim[1:-1, 1:-1] = False
     rim_idx = np.nonzero(rim.ravel())[0]
     for s in occupied:
         hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
-        if hidden.mean() > 0.5:
-            continue
-        v = np.median(base[s][rim_idx][~hidden], axis=0)
-        v = v if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 else v * ratio
-        k = float(np.mean(v) / max(float(np.mean(level[s])), 1.0))
-        if 1 / 1.25 < k < 1.25:
-            level[s] = v
-    norm_base = base / np.maximum(level[:, None, :], 1.0)
-    cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
-             "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
+        own = cents["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 \
+            else cents["dark"]
+        vals = base[s][rim_idx][~hidden]
+        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
+        if ok.sum() >= 4:
+            level[s] = np.median(vals[ok], axis=0) / own
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
