@@ -291,3 +291,27 @@ def test_camera_matrix_from_fov_or_calibration() -> None:
     assert np.allclose(b, [[500, 0, 320.5], [0, 510, 239.5], [0, 0, 1]])
     with pytest.raises(ValueError, match="fovy_deg or fx_px"):
         board_pose.camera_matrix(CameraIntrinsics(width_px=640, height_px=480, square_m=0.05))
+
+
+def test_the_squares_a_move_changes_follow_the_rules() -> None:
+    """The changed squares are worked out from the move without playing it (every legal move
+    of every ply is scored): the same as playing it, over random games with every kind."""
+    from services.vision.learned import _changed_squares
+
+    rng = random.Random(0)
+    kinds: set[str] = set()
+    for _ in range(30):
+        board = chess.Board()
+        while not board.is_game_over() and board.ply() < 200:
+            for move in board.legal_moves:
+                played = board.copy(stack=False)
+                played.push(move)
+                before, after = board.piece_map(), played.piece_map()
+                want = {s: (before.get(s), after.get(s)) for s in set(before) | set(after)
+                        if before.get(s) != after.get(s)}
+                assert _changed_squares(board, move) == want
+                kinds |= {k for k, on in (("castling", board.is_castling(move)),
+                                          ("en passant", board.is_en_passant(move)),
+                                          ("promotion", bool(move.promotion))) if on}
+            board.push(rng.choice(list(board.legal_moves)))
+    assert kinds == {"castling", "en passant", "promotion"}

@@ -200,7 +200,7 @@ class LearnedVision:
         """The legal move between two images, or a desync."""
         self._check_size(after)
         pose0, _, look = self._ready()
-        gray_after = board_pose.to_gray(after)
+        gray_after = _gray_u8(after)
         b_img, a_img = lk.channels(before), lk.channels(after)
         if self._follow(gray_after):
             h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose0))  # type: ignore[arg-type]
@@ -303,17 +303,25 @@ class LearnedVision:
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
-        """Pixels that changed between the images beyond noise and a global light change."""
+        """Pixels that changed between the images beyond noise and a global light change
+        (computed where a square's reach is: nothing beside the board is a move)."""
         assert self.look is not None
-        b = b_img.reshape(-1, b_img.shape[2])
-        a = a_img.reshape(-1, a_img.shape[2])
-        step = max(1, len(a) // 20000)
-        gain = np.median(a[::step] + 1.0, axis=0) / np.median(b[::step] + 1.0, axis=0)
-        diff = np.abs(a_img - b_img * gain.reshape(1, 1, -1)).max(axis=2)
+        r0, r1, c0, c1 = maps.box
+        b = b_img[r0:r1, c0:c1].astype(np.float32)
+        a = a_img[r0:r1, c0:c1].astype(np.float32)
+        flat_a, flat_b = a.reshape(-1, a.shape[2]), b.reshape(-1, b.shape[2])
+        step = max(1, len(flat_a) // 20000)
+        # the light's change: the median ratio (most pixels did not change; a median of the
+        # values themselves would jump between the light and dark squares' levels)
+        gain = np.median((flat_a[::step] + 1.0) / (flat_b[::step] + 1.0), axis=0)
+        d = np.abs(a - b * gain.astype(np.float32).reshape(1, 1, -1))
+        diff = d[..., 0] if d.shape[2] == 1 else np.maximum(np.maximum(d[..., 0], d[..., 1]),
+                                                            d[..., 2])
         thr = max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
                   4.0)
-        out: np.ndarray = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
-                                           np.ones((2, 2), np.uint8))
+        out = np.zeros(maps.shape, np.uint8)
+        out[r0:r1, c0:c1] = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
+                                             np.ones((2, 2), np.uint8))
         return out
 
     def _misfits(self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
@@ -430,7 +438,7 @@ class LearnedVision:
         """Square -> piece seen in one image (pose followed first)."""
         self._check_size(image)
         _, _, look = self._ready()
-        self._follow(board_pose.to_gray(image))
+        self._follow(_gray_u8(image))
         maps = self.maps
         assert maps is not None
         img = lk.channels(image)
@@ -457,6 +465,12 @@ WALL_WEIGHT = 0.2
 empty square) beside one that shows a piece's colour."""
 
 
+def _gray_u8(image: np.ndarray) -> np.ndarray:
+    """uint8 gray of a gray or RGB frame (what following the corners needs)."""
+    out: np.ndarray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    return out
+
+
 def _foreign(votes: np.ndarray, square: int) -> float:
     """Share of a square's samples that show a piece: of a piece's colour, or (weighed less,
     a shadow looks the same) of the other square colour."""
@@ -466,13 +480,30 @@ def _foreign(votes: np.ndarray, square: int) -> float:
 
 def _changed_squares(board: chess.Board, move: chess.Move
                      ) -> dict[int, tuple[chess.Piece | None, chess.Piece | None]]:
-    """Square -> (piece before, piece after) for every square the move changes."""
-    before = board.piece_map()
-    b = board.copy(stack=False)
-    b.push(move)
-    after = b.piece_map()
-    return {s: (before.get(s), after.get(s)) for s in set(before) | set(after)
-            if before.get(s) != after.get(s)}
+    """Square -> (piece before, piece after) for every square the move changes (from the
+    move's own rules, without playing it: this runs for every legal move of every ply)."""
+    piece = board.piece_at(move.from_square)
+    assert piece is not None
+    arrives = chess.Piece(move.promotion, piece.color) if move.promotion else piece
+    out: dict[int, tuple[chess.Piece | None, chess.Piece | None]] = {
+        move.from_square: (piece, None)}
+    if board.is_castling(move):
+        rank = chess.square_rank(move.from_square)
+        king_side = chess.square_file(move.to_square) > chess.square_file(move.from_square)
+        rook_from = chess.square(7 if king_side else 0, rank)
+        rook_to = chess.square(5 if king_side else 3, rank)
+        king_to = chess.square(6 if king_side else 2, rank)
+        rook = board.piece_at(rook_from)
+        out.pop(move.from_square)
+        out.update({move.from_square: (piece, None), rook_from: (rook, None),
+                    king_to: (None, piece), rook_to: (None, rook)})
+        return out
+    out[move.to_square] = (board.piece_at(move.to_square), arrives)
+    if board.is_en_passant(move):
+        victim = chess.square(chess.square_file(move.to_square),
+                              chess.square_rank(move.from_square))
+        out[victim] = (board.piece_at(victim), None)
+    return out
 
 
 def _placement_score(gray: np.ndarray, maps: SquareMaps, board: chess.Board) -> float:

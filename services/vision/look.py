@@ -87,9 +87,8 @@ class Look:
 
 
 def channels(image: np.ndarray) -> np.ndarray:
-    """HxWxC float32 (C = 1 for gray)."""
-    img = image.astype(np.float32)
-    return img[..., None] if img.ndim == 2 else img
+    """HxWxC view of a frame (C = 1 for gray), its own dtype (sampling interpolates it)."""
+    return image[..., None] if image.ndim == 2 else image
 
 
 SHAPE_Z = 0.5

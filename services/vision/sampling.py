@@ -75,6 +75,10 @@ class SquareMaps:
     """64: distance from the camera to each square's centre (nearer occludes farther)."""
     board_mask: np.ndarray
     """The 8x8 squares' image region (what happens beside the board is no move)."""
+    box: tuple[int, int, int, int]
+    """(row0, row1, col0, col1): the bounding box of every square's reach."""
+    areas: dict[str, np.ndarray]
+    """Region kind -> 64 pixel counts (column_area, computed once)."""
     hides: list[frozenset[int]]
     """Per square: the farther squares whose foot a piece on it may partly hide (its whole
     column: a change on it may change their feet too)."""
@@ -108,7 +112,7 @@ class SquareMaps:
                    columns=columns, reaches=reaches, feet=feet,
                    bodies=bodies, owns=_owns(columns, feet, depth, shape),
                    depth_m=np.array(depth), board_mask=board.astype(bool),
-                   hides=_hides(columns, base_px, depth))
+                   box=_box(reaches, shape), areas={}, hides=_hides(columns, base_px, depth))
 
     def _regions(self, which: str) -> list[Region]:
         return {"column": self.columns, "foot": self.feet, "own": self.owns}[which]
@@ -123,7 +127,9 @@ class SquareMaps:
 
     def column_area(self, which: str = "column") -> np.ndarray:
         """64: pixels in each square's column region (or its foot, or own)."""
-        return np.array([float(m.sum()) for _, _, m in self._regions(which)])
+        if which not in self.areas:
+            self.areas[which] = np.array([float(m.sum()) for _, _, m in self._regions(which)])
+        return self.areas[which]
 
     def reach_mask(self, squares: list[int]) -> np.ndarray:
         """Full-image boolean mask of the union of these squares' reaches."""
@@ -140,6 +146,16 @@ class SquareMaps:
         rows, cols = self.shape
         return bool((p[:, 0] >= 0).all() and (p[:, 0] <= cols - 1).all()
                     and (p[:, 1] >= 0).all() and (p[:, 1] <= rows - 1).all())
+
+
+def _box(regions: list[Region], shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """Bounding box (row0, row1, col0, col1) of the regions, inside the image."""
+    rows = [r0 for r0, _, m in regions if m.size] + [r0 + m.shape[0] for r0, _, m in regions
+                                                      if m.size]
+    cols = [c0 for _, c0, m in regions if m.size] + [c0 + m.shape[1] for _, c0, m in regions
+                                                      if m.size]
+    return (max(0, min(rows)), min(shape[0], max(rows)), max(0, min(cols)),
+            min(shape[1], max(cols)))
 
 
 def hit(region: Region, pts: np.ndarray) -> np.ndarray:
