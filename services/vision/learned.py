@@ -445,12 +445,15 @@ class LearnedVision:
         out: dict[int, chess.Piece] = {}
         for s in sorted(chess.SQUARES, key=lambda q: maps.depth_m[q]):
             occ = set(out)
-            # hidden for the most part by nearer pieces: what is seen of it is all there is
+            # Empty or not from what no nearer piece's column may reach (a tall piece in
+            # front leans over it); where that is too little, from what their bodies leave
+            # seen; hidden for the most part: what is seen of it is all there is.
+            low = self._votes(img, s, occ, low=True)
             votes = self._votes(img, s, occ)
             if votes is None:
                 votes = self._votes(img, s, set())
             assert votes is not None
-            if _foreign(votes, s) < PIECE_FRAC:
+            if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
             types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,

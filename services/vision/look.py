@@ -26,6 +26,9 @@ from services.vision import sampling
 from services.vision.sampling import SquareMaps
 
 CLASSES = ("light", "dark", "white", "black", "piece")
+SHADE_HUE_RAD = 0.05
+"""How near its square's hue (radians, in RGB) a darker sample must be to be taken for the
+square in a shadow."""
 MIN_CONTRAST = 12.0
 """Gray levels between the light and dark squares below which the board cannot be learned."""
 
@@ -83,6 +86,21 @@ class Look:
         d = np.linalg.norm(n[:, None, :] - cents[None, :, :], axis=2)
         near = np.argmin(d, axis=1)
         out: np.ndarray = np.where(near >= 2, near, np.where(near == own, own, 4))
+        if n.shape[1] == 3:
+            # In colour, a shadow keeps its square's hue: a sample darker than its square but
+            # of its hue, more than the pieces' and the other square's, is the square in shade.
+            def hue_gap(ref: np.ndarray) -> np.ndarray:
+                cos = (n @ ref.T) / np.maximum(np.linalg.norm(n, axis=1)[:, None]
+                                               * np.linalg.norm(ref, axis=1)[None, :], 1e-9)
+                out_: np.ndarray = np.arccos(np.clip(cos, -1.0, 1.0))
+                return out_
+            gaps = hue_gap(cents)  # N x 4
+            own_gap = gaps[np.arange(len(n)), own]
+            others = np.where(np.arange(4)[None, :] == own[:, None], np.inf, gaps).min(axis=1)
+            ratio = np.linalg.norm(n, axis=1) / np.linalg.norm(cents[own], axis=1)
+            shade = (own_gap < SHADE_HUE_RAD) & (own_gap < 0.5 * others) & (ratio > 0.15) \
+                & (ratio < 1.0)
+            out = np.where(shade, own, out)
         return out
 
 
