@@ -314,7 +314,11 @@ class LearnedVision:
         # the light's change: the median ratio (most pixels did not change; a median of the
         # values themselves would jump between the light and dark squares' levels)
         gain = np.median((flat_a[::step] + 1.0) / (flat_b[::step] + 1.0), axis=0)
-        d = np.abs(a - b * gain.astype(np.float32).reshape(1, 1, -1))
+        g = gain.astype(np.float32).reshape(1, 1, -1)
+        d = np.abs(a - np.minimum(b * g, 255.0))
+        # A saturated pixel does not follow the light: allow it the light's whole change.
+        sat = (a >= 250.0) | (b >= 250.0)
+        d = np.where(sat, np.maximum(d - 255.0 * np.abs(1.0 - g), 0.0), d)
         diff = d[..., 0] if d.shape[2] == 1 else np.maximum(np.maximum(d[..., 0], d[..., 1]),
                                                             d[..., 2])
         thr = max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
