@@ -10,9 +10,9 @@ colour and each type's shape profile. Nothing of the set or the light is known b
 - Colours: the normalized medians of light squares, dark squares, white pieces and black pieces
   (a piece's colour from samples on its square's vertical axis, inside any piece's body: where
   a nearer piece hides it, in a start position the nearer piece is of the same colour).
-- Shape of a type: the descriptors (shape_of: rings about the piece's centre, free of its
-  turn) of every piece of that type in the known position, compared nearest-first; each
-  confirmed move adds the moved piece's.
+- Shape of a type: the descriptors (shape_of: rings about the piece's centre) of every piece
+  of that type in the known position, compared at every turn, nearest first; each confirmed
+  move adds the moved piece's.
 """
 
 from __future__ import annotations
@@ -70,8 +70,8 @@ class Look:
     change."""
     shapes: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """(colour, python-chess piece type) -> the shape descriptors seen of it."""
-    shape_scale: np.ndarray | None = None
-    """Per descriptor entry: its spread over every piece seen (distances are in it)."""
+    turned: dict[tuple[bool, int], np.ndarray] = field(default_factory=dict)
+    """The same, each at every turn (best_type's cache)."""
 
     def classify(self, square_of: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Class index (CLASSES) of each sample: values N x C seen at squares N.
@@ -132,12 +132,11 @@ def _on_board(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
 
 def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
              ) -> np.ndarray:
-    """A piece's shape descriptor in this image, free of its turn and of where on the square it
-    stands: rings about the centre of what shows the piece's colour, each summarised by how
-    much of it does and the strength of its 2-, 3- and 4-fold patterns (a disc has none, a bar
-    2, a triangle 3, a square or a cross 4), and the same up its axis. Only the piece's own
-    colour counts (a wall in shade may look like either square) and only against the board
-    (a dark frame looks like a black piece)."""
+    """A piece's shape descriptor in this image, free of where on the square it stands:
+    which samples show the piece's colour on rings about the centre of what does (its turn is
+    left to best_type, which compares rings at every turn), and up its axis. Only the piece's
+    own colour counts (a wall in shade may look like either square) and only against the
+    board (a dark frame looks like a black piece)."""
     s = maps.pose.square_m
     want = 2 if color else 3
     x, y = sampling.square_xy(square, s)
@@ -153,13 +152,8 @@ def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     pts += [(cx, cy, z * s) for z in SHAPE_VERTICAL]
     arr = np.array(pts)
     cls = look.classify(np.full(len(arr), square), sampling.sample(img, maps.pose.project(arr)))
-    chan = ((cls == want) & _on_board(maps, arr)).astype(np.float64)
-    nr = len(SHAPE_R) * SHAPE_N
-    rings = chan[:nr].reshape(len(SHAPE_R), SHAPE_N)
-    spec = np.abs(np.fft.rfft(rings, axis=1)) / SHAPE_N
-    feat: np.ndarray = np.concatenate([rings.mean(axis=1), spec[:, 2], spec[:, 3], spec[:, 4],
-                                       chan[nr:]])
-    return feat
+    chan: np.ndarray = ((cls == want) & _on_board(maps, arr)).astype(np.float64)
+    return chan
 
 
 def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]
@@ -249,8 +243,6 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     for sq, piece in board.piece_map().items():
         add_shape(look, (piece.color, piece.piece_type),
                   shape_of(look, maps, img, sq, piece.color))
-    every = np.array([f for fs in look.shapes.values() for f in fs])
-    look.shape_scale = every.std(axis=0) + 0.02
     return look
 
 
@@ -263,20 +255,35 @@ def add_shape(look: Look, key: tuple[bool, int], feat: np.ndarray) -> None:
     seen = look.shapes.setdefault(key, [])
     seen.append(feat)
     del seen[:-MAX_SHAPES]
+    look.turned.pop(key, None)
+
+
+def _turned(feat: np.ndarray) -> np.ndarray:
+    """A shape descriptor at every turn of its rings and their mirror image (2N x len)."""
+    nr = len(SHAPE_R) * SHAPE_N
+    rings = feat[:nr].reshape(len(SHAPE_R), SHAPE_N)
+    turns = [np.roll(rings, k, axis=1) for k in range(SHAPE_N)]
+    turns += [np.roll(rings[:, ::-1], k, axis=1) for k in range(SHAPE_N)]
+    return np.stack([np.concatenate([t.ravel(), feat[nr:]]) for t in turns])
 
 
 def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
               ) -> list[tuple[int, float]]:
-    """Types ranked by the mean distance from `feat` to the two nearest descriptors seen of each
-    (of this colour; of the other colour where this one has none): a type seen often has more
-    chances of one close descriptor by luck."""
-    scale = look.shape_scale if look.shape_scale is not None else 1.0
+    """Types ranked by how unlike `feat` their seen descriptors are (of this colour; of the
+    other colour where this one has none): the rings compared at every turn and its mirror
+    image, the best kept, plus the axis samples at half weight; the mean of the two nearest
+    descriptors (a type seen often has more chances of one close by luck)."""
+    nr = len(SHAPE_R) * SHAPE_N
+    w = np.concatenate([np.full(nr, 1.0 / nr), np.full(len(feat) - nr, 0.5 / (len(feat) - nr))])
     out = []
     for t in types:
-        seen = look.shapes.get((color, t)) or look.shapes.get((not color, t))
+        key = (color, t) if look.shapes.get((color, t)) else (not color, t)
+        seen = look.shapes.get(key)
         if not seen:
             continue
-        ds = sorted(float(np.sqrt(np.mean(((f - feat) / scale) ** 2))) for f in seen)
-        d = float(np.mean(ds[:2]))
-        out.append((t, d))
+        cached = look.turned.get(key)
+        if cached is None:
+            cached = look.turned[key] = np.stack([_turned(f) for f in seen])
+        d = (np.abs(cached - feat[None, None, :]) @ w).min(axis=1)
+        out.append((t, float(np.mean(np.sort(d)[:2]))))
     return sorted(out, key=lambda kv: kv[1])
