@@ -49,6 +49,9 @@ CHANGE_FRAC = 0.08
 EXTRA_FRAC = 0.03
 """A change blob outside a move's columns larger than this share of a square's projected area
 is a desync."""
+SHADOW_CHROMA = 0.012
+"""Chromaticity distance (r, g, b over their sum) within which an RGB pixel has a square's
+hue."""
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
@@ -255,7 +258,7 @@ class LearnedVision:
                               f"no legal move explains the changes at "
                               f"{', '.join(_names(touched))}", scores)
         bad = self._misfits(a_img, board, best, ch)
-        extra = self._extra_changes(changed, maps, list(ch))
+        extra = self._extra_changes(changed, maps, list(ch), b_img, a_img)
         if bad or extra:
             what = []
             if bad:
@@ -404,12 +407,15 @@ class LearnedVision:
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
         return bool(_foreign(votes, square) >= PIECE_FRAC and own >= other)
 
-    def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int]
-                       ) -> set[int]:
-        """Squares under change blobs that the columns of `squares` do not cover."""
+    def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int],
+                       b_img: np.ndarray, a_img: np.ndarray) -> set[int]:
+        """Squares under change blobs that the reaches of `squares` do not cover (in colour,
+        a change that shows a square's hue before and after is a shadow moving, left out)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
+        if a_img.shape[2] == 3 and left.any():
+            left[self._board_hued(b_img, left) & self._board_hued(a_img, left)] = 0
         n, labels, stats, _ = cv2.connectedComponentsWithStats(left, connectivity=8)
         area = float(np.median(maps.column_area())) / (1 + sampling.COLUMN_SQUARES)
         out: set[int] = set()
@@ -421,6 +427,21 @@ class LearnedVision:
             counts = maps.column_sum(blob.astype(np.uint8))
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
+        return out
+
+    def _board_hued(self, img: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """Which of the `where` pixels of an RGB frame have the hue of a light or a dark
+        square (the light's colour is the board's across it: the median square's)."""
+        assert self.look is not None
+        out = np.zeros(where.shape, bool)
+        vs, us = np.nonzero(where)
+        px = img[vs, us].astype(np.float64) + 1.0
+        chroma = px / px.sum(axis=1, keepdims=True)
+        light = np.median(self.look.level, axis=0)
+        refs = np.stack([light, light * self.look.centroids["dark"]]) + 1.0
+        refs = refs / refs.sum(axis=1, keepdims=True)
+        d = np.linalg.norm(chroma[:, None, :] - refs[None, :, :], axis=2).min(axis=1)
+        out[vs[d < SHADOW_CHROMA], us[d < SHADOW_CHROMA]] = True
         return out
 
     def _refine(self, img: np.ndarray, board_after: chess.Board, move: chess.Move,
