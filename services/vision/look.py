@@ -70,8 +70,8 @@ class Look:
     change."""
     shapes: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """(colour, python-chess piece type) -> the shape descriptors seen of it."""
-    turned: dict[tuple[bool, int], np.ndarray] = field(default_factory=dict)
-    """The same, each at every turn (best_type's cache)."""
+    turned: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
+    """The same, each at every turn (for best_type)."""
 
     def classify(self, square_of: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Class index (CLASSES) of each sample: values N x C seen at squares N.
@@ -255,16 +255,29 @@ def add_shape(look: Look, key: tuple[bool, int], feat: np.ndarray) -> None:
     seen = look.shapes.setdefault(key, [])
     seen.append(feat)
     del seen[:-MAX_SHAPES]
-    look.turned.pop(key, None)
+    turned = look.turned.setdefault(key, [])
+    turned.append(_turned(feat))
+    del turned[:-MAX_SHAPES]
+
+
+def _turn_index() -> np.ndarray:
+    """Index arrays that lay a descriptor's rings out at every turn and its mirror image."""
+    nr = len(SHAPE_R) * SHAPE_N
+    rings = np.arange(nr).reshape(len(SHAPE_R), SHAPE_N)
+    turns = [np.roll(rings, k, axis=1) for k in range(SHAPE_N)]
+    turns += [np.roll(rings[:, ::-1], k, axis=1) for k in range(SHAPE_N)]
+    return np.stack([t.ravel() for t in turns])
+
+
+TURNS = _turn_index()
 
 
 def _turned(feat: np.ndarray) -> np.ndarray:
     """A shape descriptor at every turn of its rings and their mirror image (2N x len)."""
     nr = len(SHAPE_R) * SHAPE_N
-    rings = feat[:nr].reshape(len(SHAPE_R), SHAPE_N)
-    turns = [np.roll(rings, k, axis=1) for k in range(SHAPE_N)]
-    turns += [np.roll(rings[:, ::-1], k, axis=1) for k in range(SHAPE_N)]
-    return np.stack([np.concatenate([t.ravel(), feat[nr:]]) for t in turns])
+    out: np.ndarray = np.concatenate(
+        [feat[TURNS], np.broadcast_to(feat[nr:], (len(TURNS), len(feat) - nr))], axis=1)
+    return out
 
 
 def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
@@ -281,9 +294,7 @@ def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
         seen = look.shapes.get(key)
         if not seen:
             continue
-        cached = look.turned.get(key)
-        if cached is None:
-            cached = look.turned[key] = np.stack([_turned(f) for f in seen])
+        cached = np.stack(look.turned[key])
         d = (np.abs(cached - feat[None, None, :]) @ w).min(axis=1)
         out.append((t, float(np.mean(np.sort(d)[:2]))))
     return sorted(out, key=lambda kv: kv[1])
