@@ -256,7 +256,7 @@ def add_shape(look: Look, key: tuple[bool, int], feat: np.ndarray) -> None:
     seen.append(feat)
     del seen[:-MAX_SHAPES]
     turned = look.turned.setdefault(key, [])
-    turned.append(_turned(feat))
+    turned.append(_turned(feat).astype(np.float32))
     del turned[:-MAX_SHAPES]
 
 
@@ -295,6 +295,7 @@ def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
         if not seen:
             continue
         cached = np.stack(look.turned[key])
-        d = (np.abs(cached - feat[None, None, :]) @ w).min(axis=1)
+        d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)
+             ).min(axis=1)
         out.append((t, float(np.mean(np.sort(d)[:2]))))
     return sorted(out, key=lambda kv: kv[1])
