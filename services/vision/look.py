@@ -1,0 +1,301 @@
+"""The board's and the pieces' look, learned from one image of a known position.
+
+A position known to stand on the board labels every square of the first image: the empty ones
+give the two square colours and the light across the board, the occupied ones each side's piece
+colour and each type's shape profile. Nothing of the set or the light is known beforehand.
+
+- Light: every square's light level `level[s]` (per channel), measured on the empty squares and
+  interpolated to the occupied ones (inverse distance); colours are compared divided by it, so
+  fall-off and a lamp's gradient cancel.
+- Colours: the normalized medians of light squares, dark squares, white pieces and black pieces
+  (a piece's colour from samples on its square's vertical axis, inside any piece's body: where
+  a nearer piece hides it, in a start position the nearer piece is of the same colour).
+- Shape of a type: the descriptors (shape_of: rings about the piece's centre) of every piece
+  of that type in the known position, compared at every turn, nearest first; each confirmed
+  move adds the moved piece's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import chess
+import numpy as np
+
+from services.vision import sampling
+from services.vision.sampling import SquareMaps
+
+CLASSES = ("light", "dark", "white", "black", "piece")
+SHADE_HUE_RAD = 0.05
+"""How near its square's hue (radians, in RGB) a darker sample must be to be taken for the
+square in a shadow."""
+MIN_CONTRAST = 12.0
+"""Gray levels between the light and dark squares below which the board cannot be learned."""
+
+
+class CannotLearn(Exception):
+    """The image does not let vision learn the board (the text names what and the measure)."""
+
+
+def occluded(maps: SquareMaps, occupied: set[int], square: int, pts: np.ndarray,
+             tall: bool = False) -> np.ndarray:
+    """Which of these image points of `square` a nearer occupied square's piece hides (its
+    body; `tall`: anything its column may hold, for a check that must see past every piece)."""
+    out = np.zeros(len(pts), bool)
+    d = maps.depth_m[square]
+    regions = maps.columns if tall else maps.bodies
+    for other in occupied:
+        if other != square and maps.depth_m[other] < d:
+            out |= sampling.hit(regions[other], pts)
+    return out
+
+
+@dataclass
+class Look:
+    """What vision learned of one cell."""
+
+    level: np.ndarray
+    """64 x C light level of each square (the light squares' colour there)."""
+    centroids: dict[str, np.ndarray]
+    """Class -> normalized colour."""
+    contrast: float
+    """Light minus dark squares, gray levels."""
+    dark_to_light: np.ndarray
+    """Light square / dark square colour under the same light (per channel)."""
+    noise: float = 2.0
+    """Sensor noise on an empty square, gray levels (robust sigma)."""
+    least_gap: float = 0.0
+    """The smallest difference between two of the four colours (light and dark squares, white
+    and black pieces), gray levels under the median light: a change of a quarter of it is a
+    change."""
+    shapes: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
+    """(colour, python-chess piece type) -> the shape descriptors seen of it."""
+    turned: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
+    """The same, each at every turn (for best_type)."""
+
+    def classify(self, square_of: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Class index (CLASSES) of each sample: values N x C seen at squares N.
+
+        Nearest of the four learned colours: its square's own colour (light or dark), a white
+        or a black piece, or the other square colour, which on this square can only be a
+        piece (4: a piece's wall, whose shade the light sets; a white piece's wall in shade
+        may look like a dark square)."""
+        n = values / np.maximum(self.level[square_of], 1.0)
+        own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
+        cents = np.stack([self.centroids[c] for c in CLASSES[:4]])
+        d = np.linalg.norm(n[:, None, :] - cents[None, :, :], axis=2)
+        near = np.argmin(d, axis=1)
+        out: np.ndarray = np.where(near >= 2, near, np.where(near == own, own, 4))
+        if n.shape[1] == 3:
+            # In colour, a shadow keeps its square's hue: a sample darker than its square but
+            # of its hue, more than the pieces' and the other square's, is the square in shade.
+            def hue_gap(ref: np.ndarray) -> np.ndarray:
+                cos = (n @ ref.T) / np.maximum(np.linalg.norm(n, axis=1)[:, None]
+                                               * np.linalg.norm(ref, axis=1)[None, :], 1e-9)
+                out_: np.ndarray = np.arccos(np.clip(cos, -1.0, 1.0))
+                return out_
+            gaps = hue_gap(cents)  # N x 4
+            own_gap = gaps[np.arange(len(n)), own]
+            others = np.where(np.arange(4)[None, :] == own[:, None], np.inf, gaps).min(axis=1)
+            ratio = np.linalg.norm(n, axis=1) / np.linalg.norm(cents[own], axis=1)
+            shade = (own_gap < SHADE_HUE_RAD) & (own_gap < 0.5 * others) & (ratio > 0.15) \
+                & (ratio < 1.0)
+            out = np.where(shade, own, out)
+        return out
+
+
+def channels(image: np.ndarray) -> np.ndarray:
+    """HxWxC view of a frame (C = 1 for gray), its own dtype (sampling interpolates it)."""
+    return image[..., None] if image.ndim == 2 else image
+
+
+SHAPE_Z = 0.5
+"""Height (squares) of the plane a piece's outline is sampled in."""
+SHAPE_R = tuple(0.05 * k for k in range(1, 9))
+"""Ring radii (squares) about the piece's centre."""
+SHAPE_N = 24
+"""Samples per ring."""
+SHAPE_VERTICAL = tuple(0.1 + 0.2 * k for k in range(10))
+"""Heights (squares) of the samples up the piece's axis (an oblique camera sees its height)."""
+
+
+def _on_board(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
+    """Which board-frame points are seen against the board (their line of sight meets the
+    board plane inside the squares, not on the frame or the table)."""
+    cam = maps.pose.camera_m
+    t = cam[2] / np.maximum(cam[2] - pts[:, 2], 1e-6)
+    ground = cam[None, :2] + t[:, None] * (pts[:, :2] - cam[None, :2])
+    half = 4 * maps.pose.square_m
+    out: np.ndarray = (np.abs(ground) < half).all(axis=1)
+    return out
+
+
+def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
+             ) -> np.ndarray:
+    """A piece's shape descriptor in this image, free of where on the square it stands:
+    which samples show the piece's colour on rings about the centre of what does (its turn is
+    left to best_type, which compares rings at every turn), and up its axis. Only the piece's
+    own colour counts (a wall in shade may look like either square) and only against the
+    board (a dark frame looks like a black piece)."""
+    s = maps.pose.square_m
+    want = 2 if color else 3
+    x, y = sampling.square_xy(square, s)
+    g = np.linspace(-0.35, 0.35, 8) * s
+    grid = np.array([(x + u, y + v, SHAPE_Z * s) for u in g for v in g])
+    cls = look.classify(np.full(len(grid), square),
+                        sampling.sample(img, maps.pose.project(grid)))
+    fg = (cls == want) & _on_board(maps, grid)
+    cx, cy = (grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y]))
+    ang = 2 * np.pi * np.arange(SHAPE_N) / SHAPE_N
+    pts = [(cx + r * s * np.cos(a), cy + r * s * np.sin(a), SHAPE_Z * s)
+           for r in SHAPE_R for a in ang]
+    pts += [(cx, cy, z * s) for z in SHAPE_VERTICAL]
+    arr = np.array(pts)
+    cls = look.classify(np.full(len(arr), square), sampling.sample(img, maps.pose.project(arr)))
+    chan: np.ndarray = ((cls == want) & _on_board(maps, arr)).astype(np.float64)
+    return chan
+
+
+def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]
+            ) -> None:
+    """Measure an empty square's light level again (where it stood under a piece at the
+    start, it was only interpolated), where no nearer piece hides its base."""
+    pts = maps.base_px[square]
+    hidden = occluded(maps, occupied, square, pts, tall=True)
+    if hidden.mean() > 0.5:
+        return
+    v = np.median(sampling.sample(img, pts)[~hidden], axis=0)
+    if (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+        v = v * look.dark_to_light
+    look.level[square] = v
+
+
+def _interpolate(known: dict[int, np.ndarray]) -> np.ndarray:
+    """64 x C: the known squares' values, inverse-distance interpolated to the others."""
+    xy = np.array([(chess.square_file(s), chess.square_rank(s)) for s in chess.SQUARES], float)
+    ks = np.array(list(known))
+    kv = np.array([known[s] for s in ks])
+    out = np.zeros((64, kv.shape[1]))
+    for s in chess.SQUARES:
+        if s in known:
+            out[s] = known[s]
+            continue
+        w = 1.0 / (np.sum((xy[ks] - xy[s]) ** 2, axis=1) ** 1.5)
+        out[s] = (w[:, None] * kv).sum(axis=0) / w.sum()
+    return out
+
+
+def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
+    """The look of the cell from an image of `board`'s position; CannotLearn if the squares'
+    colours cannot be told apart."""
+    img = channels(image)
+    occupied = set(board.piece_map())
+    base = sampling.sample(img, maps.base_px)  # 64 x NB x C
+    med = np.median(base, axis=1)  # 64 x C
+    empty = [s for s in chess.SQUARES if s not in occupied]
+    light = [s for s in empty if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1]
+    dark = [s for s in empty if (chess.square_file(s) + chess.square_rank(s)) % 2 == 0]
+    if len(light) < 2 or len(dark) < 2:
+        raise CannotLearn(f"too few empty squares to learn the board ({len(light)} light, "
+                          f"{len(dark)} dark)")
+    gray = med.mean(axis=1)
+    contrast = float(np.median(gray[light]) - np.median(gray[dark]))
+    if contrast < MIN_CONTRAST:
+        raise CannotLearn(f"light and dark squares look alike: contrast {contrast:.1f} gray "
+                          f"levels, want at least {MIN_CONTRAST:.0f}")
+    ratio = np.median(med[light], axis=0) / np.maximum(np.median(med[dark], axis=0), 1.0)
+    # Light level measured on every empty square (dark ones scaled up) and interpolated to
+    # the occupied ones; there, the rim of the base samples (around the piece) measures it
+    # again, where it is seen: only its samples that show the square's own colour under the
+    # interpolated light (a lamp's gradient is not a plane: four empty ranks do not
+    # extrapolate it; a piece's own samples would bias it).
+    known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
+    level = _interpolate(known)
+    norm_base = base / np.maximum(level[:, None, :], 1.0)
+    cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
+             "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
+    gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
+    side = round(float(np.sqrt(maps.base_px.shape[1])))
+    rim = np.ones((side, side), bool)
+    rim[1:-1, 1:-1] = False
+    rim_idx = np.nonzero(rim.ravel())[0]
+    for s in occupied:
+        hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
+        own = cents["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 \
+            else cents["dark"]
+        vals = base[s][rim_idx][~hidden]
+        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
+        if ok.sum() >= 4:
+            level[s] = np.median(vals[ok], axis=0) / own
+    axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
+    for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
+        sqs = [s for s, p in board.piece_map().items() if p.color == color]
+        if not sqs:
+            raise CannotLearn(f"no {name} piece in the known position to learn its colour")
+        cents[name] = np.median(axis[sqs].reshape(-1, img.shape[2]), axis=0)
+    names = list(cents)
+    light_level = float(np.median(level.mean(axis=1)))
+    gaps = [float(np.linalg.norm(cents[a] - cents[b])) / np.sqrt(img.shape[2]) * light_level
+            for i, a in enumerate(names) for b in names[i + 1:]]
+    spread = np.median(np.abs(base[empty] - med[empty][:, None, :]), axis=1).mean(axis=1)
+    look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio,
+                noise=float(1.48 * np.median(spread)), least_gap=min(gaps))
+    for sq, piece in board.piece_map().items():
+        add_shape(look, (piece.color, piece.piece_type),
+                  shape_of(look, maps, img, sq, piece.color))
+    return look
+
+
+MAX_SHAPES = 24
+"""Descriptors kept per colour and type (the newest)."""
+
+
+def add_shape(look: Look, key: tuple[bool, int], feat: np.ndarray) -> None:
+    """Keep one more seen descriptor of a colour and type."""
+    seen = look.shapes.setdefault(key, [])
+    seen.append(feat)
+    del seen[:-MAX_SHAPES]
+    turned = look.turned.setdefault(key, [])
+    turned.append(_turned(feat).astype(np.float32))
+    del turned[:-MAX_SHAPES]
+
+
+def _turn_index() -> np.ndarray:
+    """Index arrays that lay a descriptor's rings out at every turn and its mirror image."""
+    nr = len(SHAPE_R) * SHAPE_N
+    rings = np.arange(nr).reshape(len(SHAPE_R), SHAPE_N)
+    turns = [np.roll(rings, k, axis=1) for k in range(SHAPE_N)]
+    turns += [np.roll(rings[:, ::-1], k, axis=1) for k in range(SHAPE_N)]
+    return np.stack([t.ravel() for t in turns])
+
+
+TURNS = _turn_index()
+
+
+def _turned(feat: np.ndarray) -> np.ndarray:
+    """A shape descriptor at every turn of its rings and their mirror image (2N x len)."""
+    nr = len(SHAPE_R) * SHAPE_N
+    out: np.ndarray = np.concatenate(
+        [feat[TURNS], np.broadcast_to(feat[nr:], (len(TURNS), len(feat) - nr))], axis=1)
+    return out
+
+
+def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
+              ) -> list[tuple[int, float]]:
+    """Types ranked by how unlike `feat` their seen descriptors are (of this colour; of the
+    other colour where this one has none): the rings compared at every turn and its mirror
+    image, the best kept, plus the axis samples at half weight; the mean of the two nearest
+    descriptors (a type seen often has more chances of one close by luck)."""
+    nr = len(SHAPE_R) * SHAPE_N
+    w = np.concatenate([np.full(nr, 1.0 / nr), np.full(len(feat) - nr, 0.5 / (len(feat) - nr))])
+    out = []
+    for t in types:
+        key = (color, t) if look.shapes.get((color, t)) else (not color, t)
+        seen = look.shapes.get(key)
+        if not seen:
+            continue
+        cached = np.stack(look.turned[key])
+        d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)
+             ).min(axis=1)
+        out.append((t, float(np.mean(np.sort(d)[:2]))))
+    return sorted(out, key=lambda kv: kv[1])
