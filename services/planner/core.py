@@ -33,6 +33,7 @@ from schemas.messages import (
 )
 from services.common import geometry
 from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
+from services.common.kinematics import Joints
 from services.common.physical_moves import space_xy
 from services.common.refusal import Refused
 from services.planner import safety
@@ -323,8 +324,9 @@ def straight_move(arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits,
 
 
 def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
-               config: PlannerConfig) -> Plan:
+               config: PlannerConfig, *, other_joints: Joints | None = None) -> Plan:
     """Time, sample and check the actions' path; Refused names the first failed check.
+    `other_joints`: where the other arm stands still (None: at rest; else halted mid-board).
 
     Joint speeds above the ArmSpec limits re-time the offending segments with lower limits
     (config.velocity_retry_factor, at most config.velocity_retries times) before refusing.
@@ -361,10 +363,11 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
             raise
         # Blends were checked stretch by stretch; should the whole plan still come too
         # close, today's point-to-point path is planned instead.
-        return build_plan(actions, arm, standing, replace(config, blend_fractions=()))
-    safety.check_other_arm(spec, other, samples, config)
+        return build_plan(actions, arm, standing, replace(config, blend_fractions=()),
+                          other_joints=other_joints)
+    safety.check_other_arm(spec, other, samples, config, other_joints)
     tightest = safety.clearance_m(samples, segments, path.obstacle_sets, config)
-    other_d, _ = safety.other_arm_distance_m(spec, other, samples)
+    other_d, _ = safety.other_arm_distance_m(spec, other, samples, other_joints)
     return Plan(actions=tuple(actions), trajectory=_to_message(arm, samples), path=path,
                 segments=tuple(segments), samples=samples,
                 motion_s=total_duration_s(segments), clearance_vertical_m=tightest.vertical_m,

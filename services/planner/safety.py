@@ -25,7 +25,7 @@ import numpy as np
 
 from services.common import geometry
 from services.common.geometry import ArmSpec
-from services.common.kinematics import elbow_xy, inverse
+from services.common.kinematics import Joints, elbow_xy, forward, inverse
 from services.common.refusal import Refused
 from services.planner.actions import Standing
 from services.planner.config import MotionLimits, PlannerConfig
@@ -222,13 +222,15 @@ def arm_links_xy(spec: ArmSpec, joints: FloatArray) -> tuple[FloatArray, FloatAr
     return base, elbow, tip
 
 
-def other_arm_distance_m(spec: ArmSpec, other: ArmSpec, samples: Samples) -> tuple[float, int]:
-    """Least planar distance between the moving arm (links, quill) and the other arm resting
-    at its rest pose, and the sample where it occurs."""
-    rest = inverse(other, *other.rest_xyz_m)
+def other_arm_distance_m(spec: ArmSpec, other: ArmSpec, samples: Samples,
+                         other_joints: Joints | None = None) -> tuple[float, int]:
+    """Least planar distance between the moving arm (links, quill) and the other arm, standing
+    still at `other_joints` (None: its rest pose; else where it stopped, halted mid-board),
+    and the sample where it occurs."""
+    at = other_joints if other_joints is not None else inverse(other, *other.rest_xyz_m)
     ob = np.array(other.base_xy_m)
-    oe = np.array(elbow_xy(other, rest))
-    ot = np.array(other.rest_xyz_m[:2])
+    oe = np.array(elbow_xy(other, at))
+    ot = np.array(forward(other, at)[:2])
     base, elbow, tip = arm_links_xy(spec, samples.joints)
     n = len(base)
     worst = np.full(n, np.inf)
@@ -241,10 +243,12 @@ def other_arm_distance_m(spec: ArmSpec, other: ArmSpec, samples: Samples) -> tup
 
 
 def check_other_arm(spec: ArmSpec, other: ArmSpec, samples: Samples,
-                    config: PlannerConfig) -> None:
-    """Refuse (`other_arm`) when the moving arm comes within the margin of the resting one."""
-    d, i = other_arm_distance_m(spec, other, samples)
+                    config: PlannerConfig, other_joints: Joints | None = None) -> None:
+    """Refuse (`other_arm`) when the moving arm comes within the margin of the other one,
+    standing still at rest or at `other_joints`."""
+    d, i = other_arm_distance_m(spec, other, samples, other_joints)
     if d < config.other_arm_margin_m:
+        where = "at rest" if other_joints is None else "where it stands"
         raise Refused("other_arm", f"t={samples.t_s[i]:.3f} s: arm {spec.arm} comes "
-                        f"{d * 1000:.0f} mm from arm {other.arm} at rest "
+                        f"{d * 1000:.0f} mm from arm {other.arm} {where} "
                         f"(margin {config.other_arm_margin_m * 1000:.0f} mm)")
