@@ -72,6 +72,7 @@ class Routes(Enum):
     ARM_STATE = Route("robot/arm/{arm}/state", None, m.ArmState)
     SIM_TRUTH = Route("sim/truth/pieces", m.Empty, m.PiecePoses)
     SIM_FAULT = Route("sim/fault", m.FaultCommand, m.OkReply)
+    SIM_SAFETY = Route("sim/safety", m.SafetyQuery, m.SafetyReport)
     SOLVER_BEST_MOVE = Route("solver/best_move", m.BestMoveRequest, m.BestMoveReply,
                              "solver")
     PLANNER_PLAN = Route("planner/plan", m.PlanRequest, m.PlanReply, "planner")

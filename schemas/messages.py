@@ -368,7 +368,8 @@ class PiecePoses(Message):
     """Every piece, on or off the board."""
 
 
-FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear"]
+FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear", "intrusion",
+                    "camera_loss"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -379,6 +380,10 @@ class FaultCommand(Message):
     trajectory, release the magnet `drop_after_s` after it gripped. place_between: the next
     teleport of `piece` (a human hand) puts it down at (x_m, y_m) instead of its space.
     jam: `arm`'s shoulder loses its drive (a blocked arm). clear: every fault is undone.
+    intrusion: during the next trajectory, `delay_s` after it starts, a spectator's hand
+    reaches toward `square` and out again, moving nothing (`--intrusions`). camera_loss: the
+    workspace monitor's frames stop for `duration_s` of sim time, from `delay_s` into the next
+    trajectory.
     """
 
     KIND = "fault"
@@ -398,6 +403,64 @@ class FaultCommand(Message):
     """place_between: base centre y."""
     arm: ArmId | None = None
     """jam: the arm; drop_next_carry: the arm (None: whichever moves next)."""
+    square: str = ""
+    """intrusion: the square the hand reaches toward."""
+    delay_s: float = 0.0
+    """intrusion, camera_loss: sim seconds into the next trajectory."""
+    duration_s: float = 0.0
+    """camera_loss: how long no frame comes."""
+
+
+SafetyEventKind = Literal["intrusion", "halt", "stopped", "resume", "camera_loss", "timeout"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyEvent:
+    """One thing the workspace monitor saw or did (issue 23)."""
+
+    kind: SafetyEventKind
+    """intrusion: the first frame showing something in the workspace; camera_loss: frames
+    stopped coming; halt: every arm's controlled stop begins; stopped: the arms stand;
+    resume: clear for the clear time, the arms go on; timeout: the workspace stayed occupied
+    too long (the motion is refused)."""
+    t_s: float
+    """Sim time."""
+    latency_s: float | None = None
+    """halt, stopped: sim seconds since the intrusion's first frame."""
+    least_distance_m: float | None = None
+    """intrusion: least distance between the hand and any arm part while it lasted (sim
+    ground truth; None off the sim or with no hand)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyQuery(Message):
+    """Ask the sim for its safety figures since the last ask; optionally set the monitor."""
+
+    KIND = "safety_query"
+    monitor: Literal["keep", "on", "off"] = "keep"
+    """Switch the workspace monitor on or off for the motions from now on."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyReport(Message):
+    """The workspace monitor's events and the hand's ground truth since the last query."""
+
+    KIND = "safety_report"
+    stamp_s: float
+    """Sim time."""
+    monitor_on: bool
+    """Whether the monitor watches the motions now."""
+    events: tuple[SafetyEvent, ...]
+    """In order."""
+    hand_contacts: int
+    """Physics steps in which MuJoCo listed a contact between the hand and an arm part."""
+    least_distance_m: float | None
+    """Least distance between the hand and any arm part (None: no hand came)."""
+    monitor_frames: int
+    """Monitor frames read."""
+    reach_least_m: tuple[float, ...] = ()
+    """Per finished hand reach, in order: its least distance to any arm part (m, capped at
+    0.5; sim ground truth)."""
 
 
 # --- planner ---------------------------------------------------------------------------------
@@ -618,6 +681,24 @@ class PlyTiming:
 
 
 @dataclass(frozen=True, kw_only=True)
+class PlySafety:
+    """A ply's safety row in report.json (the SafetyReport the sim gave after the ply)."""
+
+    monitor_on: bool
+    """Whether the workspace monitor watched the ply's motions."""
+    events: tuple[SafetyEvent, ...]
+    """intrusion, halt, stopped, resume, camera_loss, timeout, each with its sim time."""
+    hand_contacts: int
+    """Physics steps with a hand-arm contact (MuJoCo's contact list)."""
+    least_distance_m: float | None
+    """Least hand-arm distance (None: no hand came)."""
+    reach_least_m: tuple[float, ...] = ()
+    """Each hand reach's least distance to the arms (capped at 0.5 m)."""
+    monitor_frames: int = 0
+    """Monitor frames read during the ply."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class PlyRecord:
     """One report.json ply row (schema in docs/ARCHITECTURE.md)."""
 
@@ -653,6 +734,9 @@ class PlyRecord:
     """The mover's clock after the move, increment added (None: no time control)."""
     clock_used_s: float | None = None
     """What the ply took off the mover's clock (docs/ARCHITECTURE.md, *Clocks*)."""
+    safety: PlySafety | None = None
+    """The workspace monitor's events and the hand's ground truth during the ply (sim only;
+    None: not asked, e.g. behind a hardware robot)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -893,6 +977,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
     MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
-    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest,
+    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest, SafetyQuery, SafetyReport,
 )
 """Every message type, for JSON Schema export."""

@@ -68,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-draw-claims", action="store_true",
                    help="robots never claim a draw: play on to fivefold repetition or the "
                         "75-move rule")
+    p.add_argument("--intrusions", type=float, default=0.0, metavar="P",
+                   help="a spectator's hand reaches into the workspace during a robot ply "
+                        "with probability P (seeded; sim only), moving nothing")
+    p.add_argument("--safety-monitor", choices=("auto", "on", "off"), default="auto",
+                   help="the sim's workspace monitor: on by default when a side is human or "
+                        "--intrusions is above 0; on/off forces it")
     p.add_argument("--seed", type=int, default=0,
                    help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
     p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
@@ -141,6 +147,8 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
         check_zenoh_config(args.zenoh_config)
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
+    if not 0 <= args.intrusions <= 1:
+        raise UsageError(f"--intrusions {args.intrusions} must be a probability in 0..1")
     if not 0 < args.movetime <= 60:
         raise UsageError(f"--movetime {args.movetime} must be in (0, 60] seconds")
     for side in ("white", "black"):
@@ -181,7 +189,8 @@ def settings(args: argparse.Namespace) -> Settings:
                     restarts_log=args.restarts_log,
                     time_control_white=args.time_control_white or args.time_control,
                     time_control_black=args.time_control_black or args.time_control,
-                    draw_claims=not args.no_draw_claims)
+                    draw_claims=not args.no_draw_claims, intrusions=args.intrusions,
+                    safety_monitor=args.safety_monitor)
 
 
 def main(argv: list[str] | None = None) -> int:

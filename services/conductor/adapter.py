@@ -39,6 +39,7 @@ from schemas.messages import (
 from services.common import image_codec, recording
 from services.common.bus import LOST_CODES, BusError, Service
 from services.conductor.loop import GameFault, ServiceLost
+from services.conductor.safety import SafetyDriver
 
 R = TypeVar("R", bound=Message)
 
@@ -86,6 +87,8 @@ class BusPorts:
         """Robot time of the last image: what the game's next requests are about."""
         self._game_thread = threading.get_ident()
         """The thread that plays the game (made these ports)."""
+        self.safety: SafetyDriver | None = None
+        """The sim's workspace monitor and spectator (set by the session on a sim)."""
 
     def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
              timeout_s: float | None = None, arm: str | None = None,
@@ -188,6 +191,8 @@ class BusPorts:
                          PlanReply, timeout_s=COMPUTE_TIMEOUT_S)
 
     def execute(self, trajectory: ArmTrajectory) -> float:
+        if self.safety is not None:
+            self.safety.before_motion(trajectory)
         duration = trajectory.points[-1].t_s if trajectory.points else 0.0
         # Generous: a real-time robot takes the trajectory's duration plus settling.
         reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, TrajectoryDone, arm=trajectory.arm,

@@ -11,6 +11,7 @@ from typing import Any
 from schemas.codec import MessageError
 from services.common import jsonl
 from services.conductor.game import Game, GameRecord, pgn_termination, with_plies
+from services.conductor.safety import summary as safety_summary
 
 STATE_FILE = "state.json"
 PGN_FILE = "game.pgn"
@@ -70,6 +71,9 @@ def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str
         "recentrings": recentrings(rec.plies)}
     if restarts is not None:
         out["service_restarts"] = restarts
+    figures = safety_summary(rec.plies)
+    if figures is not None:
+        out["safety"] = figures
     out["plies"] = rec.plies
     return out
 

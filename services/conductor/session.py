@@ -37,6 +37,9 @@ from services.conductor.loop import (
     placement_errors_mm,
     ply_targets,
 )
+from services.conductor.safety import MonitorMode, SafetyDriver, monitor_wanted
+from services.conductor.safety import summary as safety_summary
+from services.conductor.safety import summary_line as safety_line
 
 MAX_RECOVERIES = 5
 """Re-synchronisations with a restarted robot before the game gives up."""
@@ -78,6 +81,10 @@ class Settings:
     time_control_black: str | None = None
     draw_claims: bool = True
     """Robots claim the draws they are entitled to (--no-draw-claims: False)."""
+    intrusions: float = 0.0
+    """Probability of a spectator's hand in each robot ply (--intrusions; sim only)."""
+    safety_monitor: MonitorMode = "auto"
+    """The sim's workspace monitor: auto (on with a human side or intrusions), on, off."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -267,6 +274,22 @@ def run(args: Settings, source: SourceGame | None) -> int:
         except bus.BusError as exc:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
+        human = "human" in (opts.get("white", args.white), opts.get("black", args.black))
+        safety = SafetyDriver(service, intrusions=args.intrusions, seed=args.seed,
+                              monitor=monitor_wanted(args.safety_monitor, human=human,
+                                                     intrusions=args.intrusions))
+        if ports.has_truth:
+            safety.start()
+            ports.safety = safety
+        else:
+            safety.available = False
+
+        def on_ply_safety(row: dict[str, Any]) -> None:
+            found = safety.after_ply()
+            if found is not None:
+                row["safety"] = found
+            on_ply(row)
+
         if saved:
             game = saved
             resume(ports, game)
@@ -292,7 +315,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
             game.record.clocks_s = dict(clocks.remaining_s)
         conductor = Conductor(game, ports, sides, human_input=human_input,
                               persist=lambda: persistence.save_state(out, game),
-                              on_ply=on_ply,
+                              on_ply=on_ply_safety,
                               on_prompt_error=lambda text: print(text, flush=True),
                               show=lambda text: print(text, flush=True), clocks=clocks,
                               draw_claims=opts.get("draw_claims", True),
@@ -348,6 +371,9 @@ def run(args: Settings, source: SourceGame | None) -> int:
                           for c, left in game.record.clocks_s.items())
         print(f"game over: {game.record.result} ({game.record.termination_text}) after "
               f"{game.ply} plies" + (f"; clocks {shown}" if shown else ""), flush=True)
+        figures = safety_summary(game.record.plies)
+        if figures is not None:
+            print(safety_line(figures), flush=True)
         print(f"outputs: {out / persistence.PGN_FILE}, {out / persistence.REPORT_FILE}",
               flush=True)
         return 0

@@ -10,6 +10,7 @@ import sys
 
 from services.common import bus, recording
 from services.sim.model import DEFAULT_LIGHTING_JITTER, DEFAULT_NOISE_STD, CameraConfig
+from services.sim.monitor import MonitorConfig
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 
@@ -41,10 +42,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--camera-offset-deg", type=_triple, default=(0.0, 0.0, 0.0),
                    help="camera orientation error roll,pitch,yaw in degrees")
     p.add_argument("--start-fen", default=START_FEN, help="position set up at start")
+    p.add_argument("--safety-monitor", choices=("on", "off"), default="off",
+                   help="the workspace monitor at start (default off; a conductor switches it "
+                        "for its game over sim/safety: on when a side is human or intrusions "
+                        "are simulated)")
+    p.add_argument("--monitor-hz", type=float, default=MonitorConfig.frame_hz,
+                   help="monitor frames per second of sim time while an arm moves "
+                        "(default %(default)s)")
+    p.add_argument("--monitor-size", type=int, default=MonitorConfig.width_px,
+                   help="the monitor's depth stream, pixels a side (default %(default)s)")
+    p.add_argument("--hold-timeout", type=float, default=MonitorConfig.hold_timeout_s,
+                   help="sim seconds an intrusion may last before the motion is refused "
+                        "`workspace_occupied` (default %(default)s)")
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     if args.realtime < 0 or not math.isfinite(args.realtime):
         p.error("--realtime must be >= 0")
+    for flag, positive in (("--monitor-hz", args.monitor_hz),
+                           ("--monitor-size", args.monitor_size),
+                           ("--hold-timeout", args.hold_timeout)):
+        if not (positive > 0 and math.isfinite(positive)):
+            p.error(f"{flag} must be a finite number > 0, got {positive}")
     for flag, value in (("--noise-std", args.noise_std),
                         ("--lighting-jitter", args.lighting_jitter)):
         if value < 0 or not math.isfinite(value):
@@ -59,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.common.refusal import Refused
     from services.sim import adapter as sim_adapter
+    from services.sim.safety import WorkspaceSafety
     from services.sim.world import SimConfig, World
 
     cam = CameraConfig(
@@ -75,10 +94,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
+        monitor = MonitorConfig(frame_hz=args.monitor_hz, width_px=args.monitor_size,
+                                height_px=args.monitor_size, hold_timeout_s=args.hold_timeout)
+        safety = WorkspaceSafety(world, monitor, monitor_on=args.safety_monitor == "on",
+                                 seed=args.seed)
         adapter = sim_adapter.serve(world, service, realtime=args.realtime,
-                                    rerun_enabled=rerun_on)
+                                    rerun_enabled=rerun_on, safety=safety)
         logging.getLogger("chessbot.sim").info("sim ready on cell %s", service.cell)
         service.run(tick=adapter.tick, tick_period_s=0.1)
+    safety.close()
     world.close()
     if rerun_on:
         recording.close_recording()

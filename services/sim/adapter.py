@@ -38,6 +38,8 @@ from schemas.messages import (
     FaultCommand,
     OkReply,
     PiecePoses,
+    SafetyQuery,
+    SafetyReport,
     StraightMoveRequest,
     TrajectoryDone,
 )
@@ -48,6 +50,7 @@ from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
 from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
@@ -71,14 +74,17 @@ planner killed while it worked only ends by timing out)."""
 
 def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
           rerun_enabled: bool = False, sleep: Callable[[float], None] = time.sleep,
-          clock: Callable[[], float] = time.monotonic) -> RobotAdapter:
+          clock: Callable[[], float] = time.monotonic,
+          safety: WorkspaceSafety | None = None) -> RobotAdapter:
     """The world's robot routes and the sim's own routes on `service`; the adapter's tick
-    publishes the arm states while idle."""
+    publishes the arm states while idle. `safety`: the workspace monitor and the hand (a
+    monitor that is off by default when not given)."""
     sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
-                   sleep=sleep, clock=clock)
+                   sleep=sleep, clock=clock, safety=safety)
     adapter = RobotAdapter(sim, service)
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
+    adapter.serve_route(keys.Routes.SIM_SAFETY, sim.on_safety)
     return adapter
 
 
@@ -105,8 +111,11 @@ class SimRobot:
     def __init__(self, world: World, service: bus.Service, *, realtime: float = 0.0,
                  rerun_enabled: bool = False,
                  sleep: Callable[[float], None] = time.sleep,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 safety: WorkspaceSafety | None = None):
         self.world = world
+        self.safety = safety or WorkspaceSafety(world)
+        """The workspace monitor and the spectator's hand (services/sim/safety.py)."""
         self.service = service
         self.realtime = realtime
         self.rerun_enabled = rerun_enabled
@@ -124,6 +133,7 @@ class SimRobot:
         self._arm_samples: dict[str, _ArmSamples] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
+        self._safety_logged = 0
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
         if rerun_enabled:
@@ -163,7 +173,16 @@ class SimRobot:
         self.world.start_trajectory(traj)
         if self.rerun_enabled:
             self._log_planned(traj)
-        return self._run_motion(traj.arm, progress)
+        self.safety.begin_motion()
+        try:
+            return self._run_motion(traj.arm, progress)
+        except Refused as exc:
+            if exc.code == "workspace_occupied":
+                self.world.abort_motion(traj.arm)
+            raise
+        finally:
+            self.safety.end_motion()
+            self._log_safety()
 
     def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         """Straight jerk-limited move of the tip to a point, timed by the planner; its
@@ -212,13 +231,26 @@ class SimRobot:
             if msg.arm is None:
                 raise Refused("bad_fault", "jam needs an arm")
             detail = w.jam(msg.arm)
+        elif msg.fault == "intrusion":
+            detail = self.safety.arm_intrusion(msg.square, msg.delay_s)
+        elif msg.fault == "camera_loss":
+            detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:
+            self.safety.clear()
             detail = w.clear_faults()
         log.warning("fault injected: %s", detail)
         recording.set_sim_time(w.time_s)
         recording.note("sim", f"fault injected: {detail}", level="WARN")
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
+
+    def on_safety(self, msg: SafetyQuery) -> SafetyReport:
+        """The monitor's events and the hand's ground truth since the last ask; `monitor`
+        switches the monitor for the motions from now on."""
+        if msg.monitor != "keep":
+            self.safety.monitor_on = msg.monitor == "on"
+        self._safety_logged = 0
+        return self.safety.report()
 
     # --- motion loop -----------------------------------------------------------------------------
 
@@ -232,6 +264,7 @@ class SimRobot:
             if not world.busy(arm):
                 break
             world.step(STEPS_PER_CHUNK)
+            self.safety.tick()
             t = world.time_s
             if t >= self._next_state_s:
                 progress()
@@ -266,6 +299,26 @@ class SimRobot:
         progress()
         self._after_command()
         return done
+
+    def _log_safety(self) -> None:
+        """The monitor's new events in the log and the last monitor frame's mask (red where
+        something was in the way) over the camera image, at their sim times."""
+        if not self.rerun_enabled:
+            return
+        for e in self.safety.events[self._safety_logged:]:
+            recording.set_sim_time(e.t_s)
+            extra = ("" if e.latency_s is None
+                     else f" {e.latency_s * 1000:.0f} ms after the first frame")
+            if e.least_distance_m is not None:
+                extra += f", least hand-arm distance {e.least_distance_m * 1000:.0f} mm"
+            recording.note("sim", f"safety: {e.kind}{extra}", level="WARN")
+        self._safety_logged = len(self.safety.events)
+        verdict = self.safety.last_verdict
+        if verdict is not None and verdict.changed.any():
+            overlay = np.zeros((*verdict.changed.shape, 4), np.uint8)
+            overlay[verdict.changed] = (255, 0, 0, 160)
+            recording.log("camera/monitor_mask", rr.Image(overlay))
+        recording.set_sim_time(self.world.time_s)
 
     def _after_command(self) -> None:
         poses = PiecePoses(stamp_s=self.world.time_s, poses=tuple(self.world.piece_poses()))

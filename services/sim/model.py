@@ -266,19 +266,19 @@ def _arm_bodies(spec: g.ArmSpec) -> str:
       <body name="arm_{a}_upper" pos="0 0 {zl:.12g}" euler="0 0 {yaw:.12g}" gravcomp="1">
         <joint name="arm_{a}_shoulder" type="hinge" axis="0 0 1" range="{_f(slo, shi)}"
                armature="{SHOULDER_ARMATURE}"/>
-        <geom class="visual" {arm} type="box" size="{_f(l1 / 2, t / 2, t / 2)}"
+        <geom class="arm_part" {arm} type="box" size="{_f(l1 / 2, t / 2, t / 2)}"
               pos="{_f(l1 / 2, 0, t / 2)}" mass="{UPPER_LINK_KG}"/>
         <body name="arm_{a}_fore" pos="{_f(l1, 0, t)}" gravcomp="1">
           <joint name="arm_{a}_elbow" type="hinge" axis="0 0 1" range="{_f(elo, ehi)}"
                  armature="{ELBOW_ARMATURE}"/>
-          <geom class="visual" {arm} type="box" size="{_f(l2 / 2, t / 2 * 0.8, t / 2)}"
+          <geom class="arm_part" {arm} type="box" size="{_f(l2 / 2, t / 2 * 0.8, t / 2)}"
                 pos="{_f(l2 / 2, 0, t / 2)}" mass="{FORE_LINK_KG}"/>
           <body name="arm_{a}_quill" pos="{_f(l2, 0, -zl - t)}" gravcomp="1">
             <joint name="arm_{a}_quill" type="slide" axis="0 0 1" range="{_f(qlo, qhi)}"
                    armature="{QUILL_ARMATURE}"/>
-            <geom class="visual" {arm} type="cylinder" size="0.006 {quill_len / 2:.12g}"
+            <geom class="arm_part" {arm} type="cylinder" size="0.006 {quill_len / 2:.12g}"
                   pos="0 0 {quill_len / 2:.12g}" mass="{QUILL_KG}"/>
-            <geom class="visual" material="magnet" type="cylinder"
+            <geom class="arm_part" material="magnet" type="cylinder"
                   size="{_f(MAGNET_RADIUS_M, MAGNET_THICKNESS_M / 2)}"
                   pos="0 0 {MAGNET_THICKNESS_M / 2:.12g}" mass="0.01"/>
             <site name="arm_{a}_tip" pos="0 0 0" size="0.003"/>
@@ -358,6 +358,7 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
     look (services/sim/look.py; None: today's, the one vision reads). A textured look needs
     `look.apply_textures` on the compiled model."""
     from services.sim import look as sim_look
+    from services.sim.hand import CONTACT_SOLREF, HAND_BIT, hand_mjcf
 
     cam = cam or CameraConfig()
     look = look or sim_look.SceneLook()
@@ -399,6 +400,9 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
     <default class="visual">
       <geom contype="0" conaffinity="0" group="1" density="0"/>
     </default>
+    <default class="arm_part">
+      <geom contype="{HAND_BIT}" conaffinity="0" group="1" density="0" solref="{CONTACT_SOLREF}"/>
+    </default>
     <default class="piece_collision">
       <geom group="3" rgba="1 0 0 0" density="{PIECE_DENSITY_KG_M3}" friction="0.6 0.01 0.001"
             condim="4"/>
@@ -418,6 +422,7 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
     <camera name="overhead" pos="{_f(*pos)}" quat="{_f(*quat)}" fovy="{cam.fovy_deg:.12g}"/>
     {pieces}
     {arms}
+    {hand_mjcf()}
   </worldbody>
   <equality>
     {welds}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before MuJoCo picks a GL backend
@@ -28,6 +29,7 @@ from services.common.refusal import Refused
 from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim.bake import ShadowBake
+from services.sim.hand import HandBody
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
@@ -104,6 +106,9 @@ class _Executor:
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
     """Sim time since which the tracking error has been above the watchdog's bound."""
+    tau_s: float = 0.0
+    """The trajectory's own clock: sim time since the start while it runs at rate 1, held
+    still while the workspace monitor halts the arm (World.motion_rate)."""
 
 
 @dataclass
@@ -281,6 +286,11 @@ class World:
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
         self._bake = (ShadowBake(m, self.config.look, self._piece_ids)
                       if self.config.look.baked_shadows else None)
+        self.hand = HandBody(m)
+        """The spectator's hand (services/sim/hand.py): parked until given a reach."""
+        self.motion_rate: Callable[[float], float] | None = None
+        """Rate of every trajectory's clock at a sim time (the workspace monitor's controlled
+        stop and resume, services/sim/safety.py); None: 1, as fast as planned."""
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -747,6 +757,15 @@ class World:
             ctrl=self.data.ctrl[self._ctrl_slice[traj.arm]],
             qpos=self.data.qpos[self._qpos_slice[traj.arm]])
 
+    def abort_motion(self, arm: str) -> None:
+        """Stop an arm's motion where it stands (setpoint = measured pose, zero velocity),
+        magnet as it is: a motion refused in the middle (the workspace stayed occupied)."""
+        ex = self._exec[arm]
+        if ex is None:
+            return
+        self._exec[arm] = None
+        self._set_ctrl(arm, ex.qpos.copy(), (0.0, 0.0, 0.0))
+
     def take_done(self, arm: str) -> TrajectoryDone | None:
         """The finished-motion report of an arm, once (None while moving or never moved)."""
         done = self._done[arm]
@@ -756,13 +775,21 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance physics n steps, feeding each running executor its setpoints."""
         m, d, execs = self.model, self.data, self._exec
+        dt = float(m.opt.timestep)
         for _ in range(n):
+            rate = 1.0 if self.motion_rate is None else self.motion_rate(float(d.time))
             for a, ex in execs.items():
                 if ex is not None:
-                    self._drive(a, ex)
+                    self._drive(a, ex, rate)
+            hand = self.hand.reach is not None
+            if hand:
+                self.hand.place(d, float(d.time))
             mujoco.mj_step(m, d)
+            if hand:
+                self.hand.count_contacts(d)
             for a, ex in execs.items():
                 if ex is not None:
+                    ex.tau_s += dt * rate
                     self._watch(a, ex)
             if self._slip:
                 for a, slip in list(self._slip.items()):
@@ -798,8 +825,8 @@ class World:
             f"{'on' if self._magnet_on[arm] else 'off'}")
         self.fault_log.append(self._stalled[arm] or "")
 
-    def _drive(self, arm: str, ex: _Executor) -> None:
-        tau = self.data.time - ex.start_s
+    def _drive(self, arm: str, ex: _Executor, rate: float = 1.0) -> None:
+        tau = ex.tau_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
             if self.set_magnet(arm, on) and on:
@@ -815,12 +842,15 @@ class World:
         if tau >= ex.end_s:
             self._exec[arm] = None
             x, y, z = self.tip_xyz(arm)
-            self._done[arm] = TrajectoryDone(arm=arm, duration_s=tau,  # type: ignore[arg-type]
+            self._done[arm] = TrajectoryDone(arm=arm,  # type: ignore[arg-type]
+                                             duration_s=self.time_s - ex.start_s,
                                              stamp_s=self.time_s, final_x_m=x, final_y_m=y,
                                              final_z_m=z)
             return
         k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
         ex.ctrl[:] = ex.setpoints[k]
+        if rate != 1.0:
+            ex.ctrl[3:] *= rate  # velocity feed-forward along the slowed clock
 
     def run_until_idle(self, arm: str, *, max_s: float = 120.0) -> TrajectoryDone:
         """Step until the arm's motion is done (bounded); return its report."""

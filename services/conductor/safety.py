@@ -1,0 +1,146 @@
+"""The conductor's side of the workspace monitor (issue 23): switch the sim's monitor for this
+game, send a spectator's hand into a robot ply with probability `--intrusions P` (seeded),
+collect each ply's safety row for report.json and sum them up for the game.
+
+The monitor itself runs in the robot (services/sim/safety.py): it must stop the arms within
+a fraction of a second of sim time, which a request over the bus cannot promise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import random
+from typing import Any, Literal
+
+import numpy as np
+
+from schemas.codec import field_array
+from schemas.keys import Routes
+from schemas.messages import ArmTrajectory, FaultCommand, OkReply, SafetyQuery, SafetyReport
+from services.common import geometry as g
+from services.common.bus import BusError, Service
+
+log = logging.getLogger("chessbot.conductor")
+
+MonitorMode = Literal["auto", "on", "off"]
+SAFETY_TIMEOUT_S = 5.0
+
+
+def monitor_wanted(mode: MonitorMode, *, human: bool, intrusions: float) -> bool:
+    """On by default whenever a side is human or intrusions are simulated; forced by mode."""
+    if mode != "auto":
+        return mode == "on"
+    return human or intrusions > 0
+
+
+def destination_square(traj: ArmTrajectory) -> str:
+    """The square nearest where the trajectory first lets go of a piece (its move's target):
+    where a spectator's hand would reach."""
+    cols = field_array(traj.points, "t_s", "x_m", "y_m")
+    releases = [e.t_s for e in traj.magnet_events if not e.on]
+    t = releases[0] if releases else float(cols[-1, 0])
+    x = float(np.interp(t, cols[:, 0], cols[:, 1]))
+    y = float(np.interp(t, cols[:, 0], cols[:, 2]))
+    f = min(max(math.floor(x / g.SQUARE_M + 4), 0), 7)
+    r = min(max(math.floor(y / g.SQUARE_M + 4), 0), 7)
+    return g.FILES[f] + g.RANKS[r]
+
+
+class SafetyDriver:
+    """Talks to the sim's sim/safety and sim/fault routes for one game."""
+
+    def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int):
+        self.service = service
+        self.intrusions = intrusions
+        self.monitor = monitor
+        self._rng = random.Random(f"intrusions-{seed}")
+        self.available = True
+        """False when no sim serves sim/safety (a hardware robot): nothing more is asked."""
+
+    def start(self) -> None:
+        """Switch the sim's monitor for this game (and forget what came before)."""
+        try:
+            self.service.request(Routes.SIM_SAFETY,
+                                 SafetyQuery(monitor="on" if self.monitor else "off"),
+                                 SafetyReport, timeout_s=SAFETY_TIMEOUT_S)
+        except BusError as exc:
+            self.available = False
+            if self.monitor or self.intrusions > 0:
+                log.warning("no workspace monitor on this robot (sim/safety: %s)", exc)
+
+    def before_motion(self, traj: ArmTrajectory) -> None:
+        """With probability `intrusions`, a spectator's hand during this trajectory: toward
+        its destination square, at a moment drawn over the motion."""
+        if not self.available or self.intrusions <= 0 or not traj.points:
+            return
+        if self._rng.random() >= self.intrusions:
+            return
+        duration = traj.points[-1].t_s
+        delay = self._rng.uniform(0.0, max(duration - 0.3, 0.0))
+        try:
+            self.service.request(Routes.SIM_FAULT, FaultCommand(
+                fault="intrusion", square=destination_square(traj), delay_s=delay), OkReply,
+                timeout_s=SAFETY_TIMEOUT_S)
+        except BusError as exc:
+            log.warning("intrusion not sent: %s", exc)
+
+    def after_ply(self) -> dict[str, Any] | None:
+        """The ply's safety row (PlySafety as a dict), or None without a sim."""
+        if not self.available:
+            return None
+        try:
+            rep = self.service.request(Routes.SIM_SAFETY, SafetyQuery(), SafetyReport,
+                                       timeout_s=SAFETY_TIMEOUT_S)
+        except BusError as exc:
+            log.warning("no safety report for the ply: %s", exc)
+            return None
+        return {"monitor_on": rep.monitor_on,
+                "events": [dataclasses.asdict(e) for e in rep.events],
+                "hand_contacts": rep.hand_contacts,
+                "least_distance_m": rep.least_distance_m,
+                "reach_least_m": list(rep.reach_least_m),
+                "monitor_frames": rep.monitor_frames}
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+def summary(plies: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The game's safety figures from its ply rows (None when no ply has a safety row)."""
+    rows = [p["safety"] for p in plies if p.get("safety")]
+    if not rows:
+        return None
+    events = [e for r in rows for e in r["events"]]
+    stops = [e["latency_s"] for e in events if e["kind"] == "stopped"]
+    least = [d for r in rows for d in r["reach_least_m"]]
+    return {
+        "monitor_on": any(r["monitor_on"] for r in rows),
+        "intrusions": sum(e["kind"] == "intrusion" for e in events),
+        "hand_reaches": len(least),
+        "halts": sum(e["kind"] == "halt" for e in events),
+        "resumes": sum(e["kind"] == "resume" for e in events),
+        "camera_losses": sum(e["kind"] == "camera_loss" for e in events),
+        "hand_contacts": sum(r["hand_contacts"] for r in rows),
+        "least_distance_m": min(least) if least else None,
+        "least_distance_p5_m": _percentile(least, 5),
+        "halt_latency_p50_s": _percentile(stops, 50),
+        "halt_latency_p95_s": _percentile(stops, 95),
+    }
+
+
+def summary_line(s: dict[str, Any]) -> str:
+    """The one line run_all.sh prints at the end."""
+    def mm(v: float | None) -> str:
+        return "n/a" if v is None else f"{v * 1000:.0f} mm"
+
+    def ms(v: float | None) -> str:
+        return "n/a" if v is None else f"{v * 1000:.0f} ms"
+
+    return (f"safety: monitor {'on' if s['monitor_on'] else 'off'}, {s['hand_reaches']} hand "
+            f"reaches, {s['intrusions']} intrusions seen, {s['halts']} halts, "
+            f"{s['resumes']} resumes, {s['hand_contacts']} hand-arm contacts, least distance "
+            f"{mm(s['least_distance_m'])} (p5 {mm(s['least_distance_p5_m'])}), halt latency "
+            f"p50 {ms(s['halt_latency_p50_s'])} p95 {ms(s['halt_latency_p95_s'])}")

@@ -1,0 +1,178 @@
+"""A spectator's hand: a kinematic forearm, palm and fingers of capsules that reach over the
+board and out again, moving nothing (issue 23, `--intrusions`).
+
+The hand is a MuJoCo mocap body, so it follows the pose it is given whatever it meets. Its
+geoms collide only with the arms' parts (contype/conaffinity bit 2: never with pieces or the
+board), with a near-zero contact stiffness on both sides: a contact is listed in MuJoCo's
+contact list, where the safety bench counts it, and pushes nothing. The camera sees it.
+
+`Reach` is the pure part: where the hand is at a sim time (a minimum-jerk reach from outside
+the camera's view to a point short of the target square, a dwell, the same way back).
+`HandBody` writes that pose into the model and reads the contacts and distances between the
+hand and the arms (ground truth: for reports and the bench, never for the monitor).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from services.common import geometry as g
+
+HAND_BIT = 2
+"""contype/conaffinity bit shared by the hand and the arms' parts only."""
+CONTACT_SOLREF = "-0.0001 -0.0001"
+"""Direct stiffness and damping of a hand-arm contact: listed, but with no push."""
+SKIN_RGB = (0.80, 0.62, 0.52)
+PARK_XYZ_M = (0.0, -1.6, 0.4)
+"""Where the hand waits, far outside the camera's view."""
+HOVER_Z_M = 0.15
+"""The fingers' height over the board while reaching: above the tallest piece (king 9.6 cm)
+with room, at the height the quill passes through (so a hand meets a moving arm)."""
+STANDOFF_M = 0.05
+"""The fingertips stop this far short of the target square's centre (pointing at it)."""
+START_R_M = 0.45
+"""The reach starts this far from the board centre, outside the camera's view."""
+FOREARM_M = 0.26
+FINGER_M = 0.075
+
+
+def hand_mjcf() -> str:
+    """The hand's mocap body (fingertips at its origin, forearm along its -x) and its class
+    defaults, for the cell's worldbody."""
+    rgba = f"{SKIN_RGB[0]} {SKIN_RGB[1]} {SKIN_RGB[2]} 1"
+    common = (f'contype="0" conaffinity="{HAND_BIT}" group="1" rgba="{rgba}" '
+              f'solref="{CONTACT_SOLREF}"')
+    fingers = "\n      ".join(
+        f'<geom name="hand_finger{i}" type="capsule" size="0.009" {common} '
+        f'fromto="{-FINGER_M} {y:.4f} 0.005 -0.004 {y:.4f} 0"/>'
+        for i, y in enumerate((-0.027, -0.009, 0.009, 0.027)))
+    x0 = -FINGER_M - 0.075
+    px, py, pz = PARK_XYZ_M
+    return f"""<body name="hand" mocap="true" pos="{px} {py} {pz}">
+      <geom name="hand_palm" type="box" size="0.038 0.042 0.014"
+            pos="{-FINGER_M - 0.035} 0 0.01" {common}/>
+      <geom name="hand_thumb" type="capsule" size="0.011" {common}
+            fromto="{-FINGER_M - 0.04} -0.045 0.01 {-FINGER_M + 0.01} -0.055 0.0"/>
+      {fingers}
+      <geom name="hand_forearm" type="capsule" size="0.03" {common}
+            fromto="{x0} 0 0.015 {x0 - FOREARM_M} 0 0.06"/>
+    </body>"""
+
+
+def _smooth(u: float) -> float:
+    """Minimum-jerk progress 0..1."""
+    u = min(max(u, 0.0), 1.0)
+    return u * u * u * (10 - 15 * u + 6 * u * u)
+
+
+@dataclass(frozen=True)
+class Reach:
+    """One reach in and out: from `start` to `stop` (fingertips) in reach_s, dwell_s there,
+    back in reach_s; the hand points along the reach."""
+
+    start_s: float
+    """Sim time the reach begins."""
+    start_xyz_m: tuple[float, float, float]
+    stop_xyz_m: tuple[float, float, float]
+    reach_s: float
+    dwell_s: float
+
+    @property
+    def end_s(self) -> float:
+        """Sim time the hand is out again."""
+        return self.start_s + 2 * self.reach_s + self.dwell_s
+
+    @property
+    def yaw_rad(self) -> float:
+        """Heading of the fingers (from start toward stop)."""
+        return math.atan2(self.stop_xyz_m[1] - self.start_xyz_m[1],
+                          self.stop_xyz_m[0] - self.start_xyz_m[0])
+
+    def position_at(self, t_s: float) -> tuple[float, float, float] | None:
+        """Fingertips at sim time t; None before the reach and after it (parked)."""
+        tau = t_s - self.start_s
+        if tau < 0 or t_s > self.end_s:
+            return None
+        if tau <= self.reach_s:
+            u = _smooth(tau / self.reach_s)
+        elif tau <= self.reach_s + self.dwell_s:
+            u = 1.0
+        else:
+            u = _smooth((self.end_s - t_s) / self.reach_s)
+        a, b = self.start_xyz_m, self.stop_xyz_m
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]))
+
+
+def reach_for(square: str, start_s: float, rng: np.random.Generator) -> Reach:
+    """A spectator's reach toward a square, from the nearer side of the board across the
+    files (east of the e-file, west of the d-file), at human speed (0.5-0.9 s each way,
+    a dwell of 0.3-1.2 s), seeded by `rng`."""
+    x, y = g.square_center(square)
+    side = 1.0 if x > 0 else -1.0
+    start = (side * START_R_M, y + float(rng.uniform(-0.05, 0.05)), HOVER_Z_M + 0.03)
+    stop = (x + side * STANDOFF_M, y, HOVER_Z_M)
+    return Reach(start_s=start_s, start_xyz_m=start, stop_xyz_m=stop,
+                 reach_s=float(rng.uniform(0.5, 0.9)), dwell_s=float(rng.uniform(0.3, 1.2)))
+
+
+class HandBody:
+    """The hand in a compiled cell: its pose, and its contacts with and distance to the arms."""
+
+    def __init__(self, model: mujoco.MjModel):
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand")
+        self.mocap = int(model.body_mocapid[body])
+        self.geoms = np.flatnonzero(model.geom_bodyid == body)
+        arm_bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"arm_{a}_{p}")
+                      for a in g.ARMS for p in ("upper", "fore", "quill")]
+        self.arm_geoms = np.flatnonzero(np.isin(model.geom_bodyid, arm_bodies)
+                                        & (model.geom_contype & HAND_BIT != 0))
+        self.reach: Reach | None = None
+        self.contacts = 0
+        """Physics steps with a hand-arm contact in MuJoCo's contact list, since reset."""
+        self.least_m = math.inf
+        """Least distance between a hand geom and an arm geom seen, since reset."""
+
+    def active(self, t_s: float) -> bool:
+        """The hand is out of its parking place at t."""
+        return self.reach is not None and self.reach.position_at(t_s) is not None
+
+    def place(self, data: mujoco.MjData, t_s: float) -> None:
+        """Move the hand to where its reach has it at t (parked outside it); a finished reach
+        is forgotten."""
+        pos = self.reach.position_at(t_s) if self.reach is not None else None
+        if pos is None:
+            data.mocap_pos[self.mocap] = PARK_XYZ_M
+            if self.reach is not None and t_s > self.reach.end_s:
+                self.reach = None
+            return
+        assert self.reach is not None
+        yaw = self.reach.yaw_rad
+        data.mocap_pos[self.mocap] = pos
+        data.mocap_quat[self.mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+    def count_contacts(self, data: mujoco.MjData) -> int:
+        """Hand-arm contacts in the contact list now (added to `contacts` when any)."""
+        n = data.ncon
+        if n == 0:
+            return 0
+        pairs = data.contact.geom[:n]
+        hit = int(np.count_nonzero(np.isin(pairs, self.geoms).any(axis=1)
+                                   & np.isin(pairs, self.arm_geoms).any(axis=1)))
+        if hit:
+            self.contacts += 1
+        return hit
+
+    def distance_m(self, model: mujoco.MjModel, data: mujoco.MjData,
+                   within_m: float = 0.5) -> float:
+        """Least distance between the hand and any arm part now (within_m when farther);
+        folded into `least_m`."""
+        best = within_m
+        for h in self.geoms.tolist():
+            for a in self.arm_geoms.tolist():
+                best = min(best, float(mujoco.mj_geomDistance(model, data, h, a, best, None)))
+        self.least_m = min(self.least_m, best)
+        return best

@@ -1,0 +1,274 @@
+"""The workspace monitor's pure core: is anything in the workspace that is neither the
+expected scene nor the arms, and what the arms do about it (issue 23). No MuJoCo, no bus;
+time is passed in.
+
+`SceneWatch` compares each monitor frame (a small depth stream of the overhead camera, in
+metres from the camera) with the expected scene, the arms masked out from their known poses.
+The expected scene is the first frame of a motion; what changes under an arm (a piece lifted,
+put down) becomes expected once the arm has moved on, since only the arm was there. Anything
+that comes nearer the camera than the expected scene by `near_m` over `min_pixels` pixels is
+an intrusion.
+
+`Guard` turns the verdicts into the motion's clock rate: a controlled stop on the first frame
+that shows an intrusion (or when frames stop coming: a robot must not move blind), a hold
+while it lasts, a resume once the workspace has been clear for `clear_s`. The stop and the
+resume are ruckig profiles of the trajectory's clock rate, jerk- and acceleration-limited, so
+every arm slows along its planned (checked) path, keeps its piece on the magnet and comes
+back up to speed from where it stopped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+
+from schemas.messages import SafetyEvent
+
+Capsule = tuple[tuple[float, float], tuple[float, float], float]
+"""Two image points (col, row) and a radius, pixels."""
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """What the monitor reads and how it decides."""
+
+    frame_hz: float = 15.0
+    """Monitor frames per second of sim time while an arm moves."""
+    width_px: int = 64
+    """The monitor's stream: a small depth image of the overhead camera."""
+    height_px: int = 64
+    near_m: float = 0.02
+    """A pixel this much nearer the camera than expected has something in the way."""
+    min_pixels: int = 3
+    """An intrusion covers at least this many such pixels."""
+    arm_margin_px: float = 1.5
+    """Added around every projected arm part (the pose is known; its image is not exact)."""
+    clear_s: float = 0.5
+    """The workspace must be clear this long before the arms resume."""
+    hold_timeout_s: float = 60.0
+    """A hand in the workspace longer than this ends the motion (the game stops resumably)."""
+    stale_periods: float = 2.5
+    """No frame for this many frame periods while an arm moves: the camera is lost."""
+    stop_rate_accel: float = 20.0
+    """Clock-rate acceleration of a stop or resume (1/s^2): full speed to standstill in about
+    0.08 s with `stop_rate_jerk`."""
+    stop_rate_jerk: float = 600.0
+    """Clock-rate jerk of a stop or resume (1/s^3)."""
+
+    @property
+    def period_s(self) -> float:
+        """Sim seconds between monitor frames."""
+        return 1.0 / self.frame_hz
+
+
+def capsule_mask(shape: tuple[int, int], capsules: Sequence[Capsule]) -> np.ndarray:
+    """Pixels (rows, cols) whose centre lies within a capsule's radius of its segment."""
+    rows, cols = shape
+    cc, rr = np.meshgrid(np.arange(cols) + 0.5, np.arange(rows) + 0.5)
+    mask = np.zeros(shape, bool)
+    for (c0, r0), (c1, r1), radius in capsules:
+        dc, dr = c1 - c0, r1 - r0
+        length2 = dc * dc + dr * dr
+        u = np.zeros(shape) if length2 < 1e-12 else np.clip(
+            ((cc - c0) * dc + (rr - r0) * dr) / length2, 0.0, 1.0)
+        mask |= (cc - (c0 + u * dc)) ** 2 + (rr - (r0 + u * dr)) ** 2 <= radius * radius
+    return mask
+
+
+@dataclass
+class Verdict:
+    """One frame's reading."""
+
+    intrusion: bool
+    changed: np.ndarray
+    """Pixels with something nearer than expected, outside the arms (the monitor's mask)."""
+    pixels: int
+
+
+class SceneWatch:
+    """The expected scene and the intrusion decision, frame by frame."""
+
+    def __init__(self, config: MonitorConfig):
+        self.config = config
+        self.expected: np.ndarray | None = None
+        self._masked: np.ndarray | None = None
+        self._pending: np.ndarray | None = None
+        """Pixels the arm left while an intrusion was seen: ignored until the workspace is
+        clear, then taken as expected."""
+
+    def start(self, depth_m: np.ndarray, arm_mask: np.ndarray) -> None:
+        """A motion begins: this frame is the expected scene (under the arms: unknown)."""
+        self.expected = depth_m.astype(np.float32).copy()
+        self._masked = arm_mask.copy()
+        self._pending = np.zeros_like(arm_mask)
+
+    def check(self, depth_m: np.ndarray, arm_mask: np.ndarray) -> Verdict:
+        """Compare a frame with the expected scene, the arms masked out."""
+        if self.expected is None or self._masked is None or self._pending is None:
+            self.start(depth_m, arm_mask)
+        assert self.expected is not None and self._masked is not None
+        assert self._pending is not None
+        frame = depth_m.astype(np.float32)
+        changed = (self.expected - frame > self.config.near_m) & ~arm_mask & ~self._masked
+        changed &= ~self._pending
+        pixels = int(np.count_nonzero(changed))
+        intrusion = pixels >= self.config.min_pixels
+        left = self._masked & ~arm_mask
+        if intrusion:
+            self._pending |= left
+        else:
+            settle = left | self._pending
+            self.expected[settle] = frame[settle]
+            self._pending[:] = False
+        self._masked = arm_mask.copy()
+        return Verdict(intrusion=intrusion, changed=changed, pixels=pixels)
+
+
+def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig
+                  ) -> Trajectory:
+    """Ruckig: the clock rate from (rate, accel) to `target` at zero acceleration."""
+    inp = InputParameter(1)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position = [0.0]
+    inp.current_velocity = [rate]
+    inp.current_acceleration = [accel]
+    inp.target_velocity = [target]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [2.0]
+    inp.max_acceleration = [config.stop_rate_accel]
+    inp.max_jerk = [config.stop_rate_jerk]
+    traj = Trajectory(1)
+    result = Ruckig(1).calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise RuntimeError(f"ruckig could not time the clock rate: {result}")
+    return traj
+
+
+@dataclass
+class _Ramp:
+    start_s: float
+    traj: Trajectory
+    target: float
+
+
+@dataclass
+class Guard:
+    """Halt, hold and resume from the monitor's verdicts; `rate(t)` is every trajectory's
+    clock rate at sim time t. Events (intrusion, halt, resume, camera_loss, timeout) are
+    appended to `events` as they happen."""
+
+    config: MonitorConfig
+    events: list[SafetyEvent] = field(default_factory=list)
+    _ramp: _Ramp | None = None
+    _held_rate: float = 1.0
+    _seen_since_s: float | None = None
+    """First frame of the intrusion (or loss) now going on; None: the workspace is clear."""
+    _clear_since_s: float | None = None
+    _last_frame_s: float | None = None
+    _halted: bool = False
+    _stopped_logged: bool = True
+    timed_out: str | None = None
+    """Set when a hand stayed longer than hold_timeout_s: the one-line reason."""
+
+    def rate(self, t_s: float) -> float:
+        """The clock rate at t (1: as planned, 0: standing)."""
+        ramp = self._ramp
+        if ramp is None:
+            return self._held_rate
+        tau = t_s - ramp.start_s
+        if tau >= ramp.traj.duration:
+            self._held_rate = ramp.target
+            self._ramp = None
+            if ramp.target == 0.0 and not self._stopped_logged:
+                self._stopped_logged = True
+                first = self._seen_since_s if self._seen_since_s is not None else t_s
+                self.events.append(SafetyEvent(kind="stopped", t_s=t_s,
+                                               latency_s=t_s - first))
+            return ramp.target
+        _, v, _ = ramp.traj.at_time(tau)
+        return min(max(float(v[0]), 0.0), 1.0)
+
+    def _accel(self, t_s: float) -> float:
+        ramp = self._ramp
+        if ramp is None or t_s - ramp.start_s >= ramp.traj.duration:
+            return 0.0
+        _, _, a = ramp.traj.at_time(t_s - ramp.start_s)
+        return float(a[0])
+
+    def _ramp_to(self, t_s: float, target: float) -> None:
+        rate, accel = self.rate(t_s), self._accel(t_s)
+        if abs(rate - target) < 1e-9 and abs(accel) < 1e-9:
+            self._ramp, self._held_rate = None, target
+            return
+        self._ramp = _Ramp(t_s, _rate_profile(rate, accel, target, self.config), target)
+
+    def start(self, t_s: float) -> None:
+        """A motion begins: frames are due from now."""
+        self._last_frame_s = t_s
+
+    def frame(self, t_s: float, intrusion: bool, *, what: str = "intrusion") -> None:
+        """A monitor frame at t: something in the workspace, or clear."""
+        self._last_frame_s = t_s
+        if intrusion:
+            self._clear_since_s = None
+            if self._seen_since_s is None:
+                self._seen_since_s = t_s
+                self.events.append(SafetyEvent(kind=what, t_s=t_s))  # type: ignore[arg-type]
+            if not self._halted:
+                self._halt(t_s)
+            elif t_s - self._seen_since_s > self.config.hold_timeout_s and not self.timed_out:
+                self.timed_out = (f"the workspace stayed occupied for more than "
+                                  f"{self.config.hold_timeout_s:.0f} s of sim time "
+                                  f"(since t={self._seen_since_s:.2f} s)")
+                self.events.append(SafetyEvent(kind="timeout", t_s=t_s))
+            return
+        if self._clear_since_s is None:
+            self._clear_since_s = t_s
+        if self._halted and t_s - self._clear_since_s >= self.config.clear_s - 1e-9:
+            self._halted = False
+            self._seen_since_s = None
+            self.events.append(SafetyEvent(kind="resume", t_s=t_s))
+            self._ramp_to(t_s, 1.0)
+        elif not self._halted:
+            self._seen_since_s = None
+
+    def no_frame(self, t_s: float) -> None:
+        """The camera delivered nothing at t: after `stale_periods` frame periods without a
+        frame, the arms halt as for an intrusion."""
+        last = self._last_frame_s if self._last_frame_s is not None else t_s
+        if t_s - last >= self.config.stale_periods * self.config.period_s - 1e-9:
+            self._clear_since_s = None
+            if self._seen_since_s is None:
+                self._seen_since_s = t_s
+                self.events.append(SafetyEvent(kind="camera_loss", t_s=t_s))
+            if not self._halted:
+                self._halt(t_s)
+
+    def _halt(self, t_s: float) -> None:
+        self._halted = True
+        self._stopped_logged = False
+        first = self._seen_since_s if self._seen_since_s is not None else t_s
+        self.events.append(SafetyEvent(kind="halt", t_s=t_s, latency_s=t_s - first))
+        self._ramp_to(t_s, 0.0)
+
+    @property
+    def halted(self) -> bool:
+        """Stopping or standing because of an intrusion or a lost camera."""
+        return self._halted
+
+    @property
+    def moving_at_full_speed(self) -> bool:
+        """Nothing slowed: rate 1 and no ramp."""
+        return self._ramp is None and self._held_rate == 1.0 and not self._halted
+
+
+def stop_distance_bound(config: MonitorConfig) -> float:
+    """Clock seconds the trajectory runs on during a stop from full speed (how far along its
+    path an arm goes after the halt)."""
+    traj = _rate_profile(1.0, 0.0, 0.0, config)
+    p, _, _ = traj.at_time(traj.duration)
+    return float(p[0]) if math.isfinite(p[0]) else math.inf

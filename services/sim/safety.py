@@ -1,0 +1,234 @@
+"""The workspace monitor in the sim: the overhead camera's small depth stream read at
+`frame_hz` of sim time while an arm moves, the arms masked out from their measured poses,
+the verdicts turned into every trajectory's clock rate (services/sim/monitor.py); and the
+spectator's hand, its reaches and their ground truth (services/sim/hand.py).
+
+The monitor decides from the images and the arms' own joint readings only. The hand's
+contacts and distances are the sim's ground truth: they go into the SafetyReport for
+reports and the bench, never into a decision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from schemas.messages import SafetyEvent, SafetyReport
+from services.common import geometry as g
+from services.common import kinematics as kin
+from services.common.refusal import Refused
+from services.sim import model as sim_model
+from services.sim.hand import reach_for
+from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
+from services.sim.world import World
+
+
+def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float
+                 ) -> list[Capsule]:
+    """Every arm's parts as image capsules from its measured joints: both links at their
+    top face, the quill from the tip (or the carried piece's foot) up to its top."""
+    out: list[Capsule] = []
+    t = sim_model.LINK_THICKNESS_M
+
+    def px(x: float, y: float, z: float) -> tuple[float, float]:
+        return sim_model.board_to_pixel(cam, x, y, z)
+
+    def scale(z: float) -> float:
+        return cam.focal_px / (cam.height_m - z)
+
+    for arm, spec in g.ARMS.items():
+        s, e, u, x, y, z = world.arm_pose(arm)
+        zl = spec.link_height_m
+        bx, by = spec.base_xy_m
+        ex, ey = kin.elbow_xy(spec, kin.Joints(s, e, u))
+        top = zl + 2 * t
+        out.append((px(bx, by, zl + t), px(ex, ey, zl + t), t / 2 * scale(zl + t) + margin_px))
+        out.append((px(ex, ey, top), px(x, y, top), t / 2 * scale(top) + margin_px))
+        held = world.holding(arm)
+        foot, radius = z, max(sim_model.MAGNET_RADIUS_M, 0.006)
+        if held is not None:
+            kind = g.piece_color_type(held)[1]
+            foot = z - g.PIECES[kind].height_m
+            radius = max(radius, g.PIECES[kind].base_diameter_m / 2)
+        quill_top = z + zl + t + sim_model.QUILL_ABOVE_LINK_M
+        out.append((px(x, y, foot), px(x, y, quill_top), radius * scale(quill_top) + margin_px))
+    return out
+
+
+class WorkspaceSafety:
+    """The monitor, the hand and their figures for one World. The motion loop calls
+    `begin_motion`, then `tick` every few physics steps, then `end_motion`."""
+
+    def __init__(self, world: World, config: MonitorConfig | None = None, *,
+                 monitor_on: bool = False, seed: int = 0):
+        self.world = world
+        self.config = config or MonitorConfig()
+        self.monitor_on = monitor_on
+        self._rng = np.random.default_rng([seed, 23])
+        cam = world.camera
+        self.cam = dataclasses.replace(cam, width_px=self.config.width_px,
+                                       height_px=self.config.height_px)
+        """The monitor's stream: the same camera at a small resolution."""
+        self._renderer: mujoco.Renderer | None = None
+        self._intrusion: tuple[str, float] | None = None
+        self._camera_loss: tuple[float, float] | None = None
+        self._loss_window: tuple[float, float] | None = None
+        self.guard: Guard | None = None
+        self.watch: SceneWatch | None = None
+        self._next_frame_s = 0.0
+        self.events: list[SafetyEvent] = []
+        self.frames = 0
+        self._reach_least = math.inf
+        self._reach_open = False
+        self.reach_least_m: list[float] = []
+        """Each finished reach's least hand-arm distance (ground truth, capped at 0.5 m)."""
+        self.last_verdict: Verdict | None = None
+        """The last frame's reading (for the recording: the monitor's mask)."""
+        self.last_depth: np.ndarray | None = None
+
+    # --- commands --------------------------------------------------------------------------------
+
+    def arm_intrusion(self, square: str, delay_s: float) -> str:
+        """The next trajectory gets a spectator's reach toward `square`, `delay_s` in."""
+        if square not in {f + r for f in g.FILES for r in g.RANKS}:
+            raise Refused("bad_fault", f"intrusion: {square!r} is not a square (a1..h8)")
+        if not (delay_s >= 0 and math.isfinite(delay_s)):
+            raise Refused("bad_fault", f"intrusion: delay_s {delay_s} must be >= 0")
+        self._intrusion = (square, delay_s)
+        return f"a hand reaches toward {square} {delay_s:.2f} s into the next trajectory"
+
+    def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
+        """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
+        if not (delay_s >= 0 and duration_s > 0 and math.isfinite(delay_s + duration_s)):
+            raise Refused("bad_fault", f"camera_loss: delay_s {delay_s} must be >= 0 and "
+                          f"duration_s {duration_s} > 0")
+        self._camera_loss = (delay_s, duration_s)
+        return f"the camera stops {delay_s:.2f} s into the next trajectory for {duration_s} s"
+
+    def clear(self) -> None:
+        """Forget armed intrusions and camera losses."""
+        self._intrusion = None
+        self._camera_loss = None
+
+    # --- the motion loop -------------------------------------------------------------------------
+
+    def begin_motion(self) -> None:
+        """A trajectory starts now: schedule its armed reach, start watching."""
+        w = self.world
+        t0 = w.time_s
+        if self._intrusion is not None:
+            square, delay = self._intrusion
+            self._intrusion = None
+            w.hand.reach = reach_for(square, t0 + delay, self._rng)
+            self._reach_least = math.inf
+            self._reach_open = True
+        self._loss_window = None
+        if self._camera_loss is not None:
+            delay, duration = self._camera_loss
+            self._camera_loss = None
+            self._loss_window = (t0 + delay, t0 + delay + duration)
+        if not self.monitor_on:
+            w.motion_rate = None
+            self.guard = None
+            return
+        self.guard = Guard(self.config)
+        self.guard.start(t0)
+        self.watch = SceneWatch(self.config)
+        w.motion_rate = self.guard.rate
+        self._next_frame_s = t0
+        self.tick()
+
+    def tick(self) -> None:
+        """Between physics chunks: a monitor frame when one is due, the hand's distance."""
+        w = self.world
+        t = w.time_s
+        if w.hand.reach is not None and w.hand.active(t):
+            self._reach_least = min(self._reach_least, w.hand.distance_m(w.model, w.data))
+        elif self._reach_open and w.hand.reach is None:
+            self._attach_least()
+        guard = self.guard
+        if guard is None or t < self._next_frame_s - 1e-9:
+            return
+        # On the frame clock, not from the tick that read it: 15 frames a sim second on
+        # average whatever the physics chunk.
+        self._next_frame_s = max(self._next_frame_s + self.config.period_s,
+                                 t + 0.5 * self.config.period_s)
+        lost = self._loss_window is not None and self._loss_window[0] <= t < self._loss_window[1]
+        if lost:
+            guard.no_frame(t)
+            return
+        depth = self._depth()
+        self.frames += 1
+        mask = capsule_mask(depth.shape, arm_capsules(w, self.cam, self.config.arm_margin_px))
+        assert self.watch is not None
+        verdict = self.watch.check(depth, mask)
+        self.last_verdict, self.last_depth = verdict, depth
+        guard.frame(t, verdict.intrusion)
+        if guard.timed_out:
+            raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
+                          "they stopped: clear the workspace and resume the game (--resume)")
+
+    def end_motion(self) -> None:
+        """The trajectory is done (or refused): the hand finishes its reach while the arms
+        stand (time passes for the spectator too), the events are kept for the report."""
+        w = self.world
+        if self.guard is not None:
+            self.events.extend(self.guard.events)
+        w.motion_rate = None
+        self.guard = None
+        reach = w.hand.reach
+        if reach is not None:
+            if reach.start_s > w.time_s:
+                w.hand.reach = None       # the motion ended before the hand came
+                w.hand.place(w.data, w.time_s)
+                self._reach_open = False
+            else:
+                while w.hand.reach is not None:
+                    w.step(5)
+                    self.tick()
+        if self._reach_open:
+            self._attach_least()
+        mujoco.mj_forward(w.model, w.data)
+
+    def _attach_least(self) -> None:
+        self._reach_open = False
+        least = min(self._reach_least, 0.5)
+        self.reach_least_m.append(least)
+        for i in range(len(self.events) - 1, -1, -1):
+            if self.events[i].kind == "intrusion":
+                self.events[i] = dataclasses.replace(self.events[i], least_distance_m=least)
+                break
+
+    def _depth(self) -> np.ndarray:
+        """One frame of the monitor's stream: depth (m) from the overhead camera."""
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.world.model, self.cam.height_px,
+                                             self.cam.width_px)
+            self._renderer.enable_depth_rendering()
+        self._renderer.update_scene(self.world.data, "overhead")
+        depth: np.ndarray = self._renderer.render()
+        return depth
+
+    def report(self) -> SafetyReport:
+        """Events and ground truth since the last report (then forgotten)."""
+        w = self.world
+        least = w.hand.least_m if math.isfinite(w.hand.least_m) else None
+        out = SafetyReport(stamp_s=w.time_s, monitor_on=self.monitor_on,
+                           events=tuple(self.events), hand_contacts=w.hand.contacts,
+                           least_distance_m=least, monitor_frames=self.frames,
+                           reach_least_m=tuple(self.reach_least_m))
+        self.events = []
+        self.frames = 0
+        w.hand.contacts = 0
+        w.hand.least_m = math.inf
+        self.reach_least_m = []
+        return out
+
+    def close(self) -> None:
+        """Free the monitor's renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
