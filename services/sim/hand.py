@@ -6,10 +6,13 @@ geoms collide only with the arms' parts (contype/conaffinity bit 2: never with p
 board), with a near-zero contact stiffness on both sides: a contact is listed in MuJoCo's
 contact list, where the safety bench counts it, and pushes nothing. The camera sees it.
 
-`Reach` is the pure part: where the hand is at a sim time (a minimum-jerk reach from outside
-the camera's view to a point short of the target square, a dwell, the same way back).
-`HandBody` writes that pose into the model and reads the contacts and distances between the
-hand and the arms (ground truth: for reports and the bench, never for the monitor).
+`Reach` is the pure part: a minimum-jerk reach from outside the camera's view to a point
+short of the target square, a dwell, the same way back, advanced step by step. A person sees
+a robot that stands in the way and stops short of it (`KEEPOUT_M`), waiting out the dwell
+there; a robot that moves into the hand is not foreseen. That is the case the monitor is for:
+with it off, the arm runs into the hand. `HandBody` writes the pose into the model and reads
+the contacts and distances between the hand and the arms (ground truth: for reports, the
+bench and the person's own eyes, never for the monitor).
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ STANDOFF_M = 0.05
 """The fingertips stop this far short of the target square's centre (pointing at it)."""
 START_R_M = 0.45
 """The reach starts this far from the board centre, outside the camera's view."""
+KEEPOUT_M = 0.06
+"""A person's hand stops this far from a robot arm that stands still in its way."""
+ARM_STILL_RAD_S = 0.05
+"""An arm whose joints all move slower than this (rad/s, m/s) stands still."""
 FOREARM_M = 0.26
 FINGER_M = 0.075
 
@@ -69,10 +76,12 @@ def _smooth(u: float) -> float:
     return u * u * u * (10 - 15 * u + 6 * u * u)
 
 
-@dataclass(frozen=True)
+@dataclass
 class Reach:
     """One reach in and out: from `start` to `stop` (fingertips) in reach_s, dwell_s there,
-    back in reach_s; the hand points along the reach."""
+    back in reach_s; the hand points along the reach. `advance` moves it on by a time step;
+    a blocked hand (an arm standing in its way) holds where it is on the way in and, once it
+    has waited dwell_s, goes back from there."""
 
     start_s: float
     """Sim time the reach begins."""
@@ -80,11 +89,47 @@ class Reach:
     stop_xyz_m: tuple[float, float, float]
     reach_s: float
     dwell_s: float
+    phase: str = "wait"
+    """wait (before start_s), in, dwell, out, done."""
+    clock_s: float = 0.0
+    """Time spent in the phase (the way in: time actually moving)."""
+    waited_s: float = 0.0
+    """Time held at the keep-out, or dwelling."""
+    u: float = 0.0
+    """Progress along start -> stop (0..1)."""
+    u_out: float = 1.0
+    """Progress where the way out began."""
+
+    def advance(self, t_s: float, dt_s: float, *, blocked: bool = False) -> None:
+        """Move on to sim time t_s (dt_s after the last call)."""
+        if self.phase == "wait":
+            if t_s < self.start_s:
+                return
+            self.phase = "in"
+        if self.phase == "in":
+            if blocked:
+                self.waited_s += dt_s
+                if self.waited_s >= self.dwell_s:
+                    self.phase, self.clock_s, self.u_out = "out", 0.0, self.u
+                return
+            self.clock_s += dt_s
+            self.u = _smooth(self.clock_s / self.reach_s)
+            if self.clock_s >= self.reach_s:
+                self.phase, self.u = "dwell", 1.0
+        elif self.phase == "dwell":
+            self.waited_s += dt_s
+            if self.waited_s >= self.dwell_s:
+                self.phase, self.clock_s, self.u_out = "out", 0.0, 1.0
+        elif self.phase == "out":
+            self.clock_s += dt_s
+            self.u = self.u_out * (1.0 - _smooth(self.clock_s / self.reach_s))
+            if self.clock_s >= self.reach_s:
+                self.phase, self.u = "done", 0.0
 
     @property
-    def end_s(self) -> float:
-        """Sim time the hand is out again."""
-        return self.start_s + 2 * self.reach_s + self.dwell_s
+    def inward(self) -> bool:
+        """On the way in (where a standing arm blocks it)."""
+        return self.phase == "in"
 
     @property
     def yaw_rad(self) -> float:
@@ -92,18 +137,11 @@ class Reach:
         return math.atan2(self.stop_xyz_m[1] - self.start_xyz_m[1],
                           self.stop_xyz_m[0] - self.start_xyz_m[0])
 
-    def position_at(self, t_s: float) -> tuple[float, float, float] | None:
-        """Fingertips at sim time t; None before the reach and after it (parked)."""
-        tau = t_s - self.start_s
-        if tau < 0 or t_s > self.end_s:
+    def position(self) -> tuple[float, float, float] | None:
+        """Fingertips now; None before the reach and after it (parked)."""
+        if self.phase in ("wait", "done"):
             return None
-        if tau <= self.reach_s:
-            u = _smooth(tau / self.reach_s)
-        elif tau <= self.reach_s + self.dwell_s:
-            u = 1.0
-        else:
-            u = _smooth((self.end_s - t_s) / self.reach_s)
-        a, b = self.start_xyz_m, self.stop_xyz_m
+        a, b, u = self.start_xyz_m, self.stop_xyz_m, self.u
         return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]))
 
 
@@ -131,23 +169,28 @@ class HandBody:
         self.arm_geoms = np.flatnonzero(np.isin(model.geom_bodyid, arm_bodies)
                                         & (model.geom_contype & HAND_BIT != 0))
         self.reach: Reach | None = None
+        self.blocked = False
+        """An arm stands within KEEPOUT_M of the hand: a person's hand waits."""
         self.contacts = 0
         """Physics steps with a hand-arm contact in MuJoCo's contact list, since reset."""
         self.least_m = math.inf
         """Least distance between a hand geom and an arm geom seen, since reset."""
 
-    def active(self, t_s: float) -> bool:
-        """The hand is out of its parking place at t."""
-        return self.reach is not None and self.reach.position_at(t_s) is not None
+    def active(self) -> bool:
+        """The hand is out of its parking place."""
+        return self.reach is not None and self.reach.position() is not None
 
-    def place(self, data: mujoco.MjData, t_s: float) -> None:
-        """Move the hand to where its reach has it at t (parked outside it); a finished reach
-        is forgotten."""
-        pos = self.reach.position_at(t_s) if self.reach is not None else None
+    def place(self, data: mujoco.MjData, t_s: float, dt_s: float) -> None:
+        """Move the hand on by a time step (parked outside its reach); a finished reach is
+        forgotten."""
+        if self.reach is not None:
+            self.reach.advance(t_s, dt_s, blocked=self.blocked)
+        pos = self.reach.position() if self.reach is not None else None
         if pos is None:
             data.mocap_pos[self.mocap] = PARK_XYZ_M
-            if self.reach is not None and t_s > self.reach.end_s:
+            if self.reach is not None and self.reach.phase == "done":
                 self.reach = None
+                self.blocked = False
             return
         assert self.reach is not None
         yaw = self.reach.yaw_rad

@@ -21,7 +21,7 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.sim import model as sim_model
-from services.sim.hand import reach_for
+from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, reach_for
 from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
 from services.sim.world import World
 
@@ -145,8 +145,12 @@ class WorkspaceSafety:
         """Between physics chunks: a monitor frame when one is due, the hand's distance."""
         w = self.world
         t = w.time_s
-        if w.hand.reach is not None and w.hand.active(t):
-            self._reach_least = min(self._reach_least, w.hand.distance_m(w.model, w.data))
+        if w.hand.reach is not None and w.hand.active():
+            d = w.hand.distance_m(w.model, w.data)
+            self._reach_least = min(self._reach_least, d)
+            # The person's own eyes (not the monitor's): a hand stops short of an arm that
+            # stands in its way.
+            w.hand.blocked = d < KEEPOUT_M and self._arms_still()
         elif self._reach_open and w.hand.reach is None:
             self._attach_least()
         guard = self.guard
@@ -181,9 +185,9 @@ class WorkspaceSafety:
         self.guard = None
         reach = w.hand.reach
         if reach is not None:
-            if reach.start_s > w.time_s:
+            if reach.phase == "wait":
                 w.hand.reach = None       # the motion ended before the hand came
-                w.hand.place(w.data, w.time_s)
+                w.hand.place(w.data, w.time_s, 0.0)
                 self._reach_open = False
             else:
                 while w.hand.reach is not None:
@@ -201,6 +205,11 @@ class WorkspaceSafety:
             if self.events[i].kind == "intrusion":
                 self.events[i] = dataclasses.replace(self.events[i], least_distance_m=least)
                 break
+
+    def _arms_still(self) -> bool:
+        d = self.world.data
+        return all(float(np.abs(d.qvel[self.world.arm_dofs(a)]).max()) < ARM_STILL_RAD_S
+                   for a in g.ARMS)
 
     def _depth(self) -> np.ndarray:
         """One frame of the monitor's stream: depth (m) from the overhead camera."""

@@ -331,6 +331,10 @@ class World:
         """An arm's magnet state."""
         return self._magnet_on[_check_arm(arm).arm]
 
+    def arm_dofs(self, arm: str) -> list[int]:
+        """An arm's three dof addresses (shoulder, elbow, quill) in qvel."""
+        return self._arm_dadr[_check_arm(arm).arm]
+
     def busy(self, arm: str) -> bool:
         """True while an arm runs a motion."""
         return self._exec[_check_arm(arm).arm] is not None
@@ -783,7 +787,7 @@ class World:
                     self._drive(a, ex, rate)
             hand = self.hand.reach is not None
             if hand:
-                self.hand.place(d, float(d.time))
+                self.hand.place(d, float(d.time), dt)
             mujoco.mj_step(m, d)
             if hand:
                 self.hand.count_contacts(d)

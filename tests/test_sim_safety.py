@@ -1,0 +1,201 @@
+"""The workspace monitor (issue 23): its pure core on synthetic frames, and in the real MuJoCo
+cell with the planner's real e2e4 trajectory: a spectator's hand halts the arm with the pawn
+kept on the magnet and it resumes; a lost camera halts it; a hand that stays too long refuses
+the motion; and with the monitor off the same hand is touched by the arm (the contact test is
+live)."""
+
+from __future__ import annotations
+
+import itertools
+
+import chess
+import numpy as np
+import pytest
+
+from schemas.messages import ArmTrajectory, SafetyReport
+from services.common import geometry as g
+from services.common.refusal import Refused
+from services.planner.actions import parse_position, plan_actions, standing_pieces
+from services.planner.config import PlannerConfig
+from services.planner.core import build_plan
+from services.sim.hand import Reach
+from services.sim.monitor import Guard, MonitorConfig, SceneWatch, capsule_mask
+from services.sim.safety import WorkspaceSafety
+from services.sim.world import World
+
+CONFIG = MonitorConfig()
+CARRYING_DELAY_S = 1.2
+"""Into e2e4's trajectory (grip at 1.1 s, release at 2.4 s), a reach toward e4 seen while
+the arm carries its pawn."""
+MEETING_DELAY_S = 2.0
+"""A reach toward e4 that meets the arm there unless it halts."""
+
+
+# --- the pure core --------------------------------------------------------------------------------
+
+def test_scene_watch_sees_what_is_nearer_outside_the_arms_and_learns_what_the_arm_left() -> None:
+    watch = SceneWatch(CONFIG)
+    floor = np.full((64, 64), 1.2, np.float32)
+    arm = capsule_mask((64, 64), [((10.0, 10.0), (20.0, 10.0), 3.0)])
+    watch.start(floor, arm)
+    # The arm puts a piece down under itself: nothing to see while it is masked ...
+    placed = floor.copy()
+    placed[8:13, 12:17] = 1.15
+    assert not watch.check(placed, arm).intrusion
+    # ... and once it has moved on, the piece is part of the expected scene.
+    gone = np.zeros_like(arm)
+    assert not watch.check(placed, gone).intrusion
+    assert not watch.check(placed, gone).intrusion
+    # A hand at the other side of the board is an intrusion, and where it is is the mask.
+    hand = placed.copy()
+    hand[40:50, 40:60] = 1.05
+    verdict = watch.check(hand, gone)
+    assert verdict.intrusion and verdict.pixels == 200
+    assert verdict.changed[45, 50] and not verdict.changed[10, 14]
+    # Farther than expected (a piece lifted away) is no intrusion.
+    assert not watch.check(floor, gone).intrusion
+
+
+def test_guard_stops_with_ruckig_holds_and_resumes_after_half_a_second_clear() -> None:
+    guard = Guard(CONFIG)
+    guard.start(0.0)
+    guard.frame(0.0, False)
+    assert guard.rate(0.01) == 1.0
+    guard.frame(1.0, True)
+    assert guard.halted
+    rates = [guard.rate(1.0 + k * 0.002) for k in range(100)]
+    assert rates[0] == pytest.approx(1.0) and rates[-1] == 0.0
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(rates))
+    stopped = next(e for e in guard.events if e.kind == "stopped")
+    assert stopped.latency_s is not None and 0.05 < stopped.latency_s < 0.1
+    t = 1.0
+    for _ in range(10):            # the intrusion lasts 0.6 s more
+        t += 1 / 15
+        guard.frame(t, True)
+    for _ in range(8):             # clear since the first of 8 frames (0.47 s): holding
+        t += 1 / 15
+        guard.frame(t, False)
+        assert guard.halted and guard.rate(t) == 0.0
+    t += 1 / 15
+    guard.frame(t, False)
+    assert not guard.halted
+    assert guard.rate(t + 0.5) == 1.0
+    assert [e.kind for e in guard.events] == ["intrusion", "halt", "stopped", "resume"]
+
+
+def test_guard_halts_when_frames_stop_and_times_out_a_hand_that_stays() -> None:
+    guard = Guard(MonitorConfig(hold_timeout_s=2.0))
+    guard.start(0.0)
+    guard.frame(0.0, False)
+    guard.no_frame(0.1)
+    assert not guard.halted          # one late frame is not yet a lost camera
+    guard.no_frame(0.2)
+    assert guard.halted and guard.events[0].kind == "camera_loss"
+    other = Guard(MonitorConfig(hold_timeout_s=2.0))
+    other.start(0.0)
+    t = 0.0
+    while t < 2.5:
+        other.frame(t, True)
+        t += 1 / 15
+    assert other.timed_out is not None and "more than 2 s" in other.timed_out
+
+
+# --- in the MuJoCo cell ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def e2e4() -> ArmTrajectory:
+    planner = PlannerConfig()
+    board, _, facts = parse_position(chess.STARTING_FEN, "e2e4")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    return build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+
+
+def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = None,
+         camera_loss: tuple[float, float] | None = None, reach: Reach | None = None,
+         config: MonitorConfig = CONFIG) -> tuple[World, SafetyReport, dict[str, object]]:
+    """Run the trajectory as the sim's motion loop does; what the arm held when it stopped."""
+    world = World()
+    world.reset(chess.STARTING_FEN)
+    safety = WorkspaceSafety(world, config, monitor_on=monitor_on)
+    if intrusion is not None:
+        safety.arm_intrusion("e4", intrusion)
+    if camera_loss is not None:
+        safety.arm_camera_loss(*camera_loss)
+    seen: dict[str, object] = {}
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    if reach is not None:
+        world.hand.reach = reach
+    try:
+        while world.busy("w"):
+            world.step(5)
+            safety.tick()
+            stops = [e for e in (safety.guard.events if safety.guard else [])
+                     if e.kind == "stopped"]
+            if stops and "held_at_stop" not in seen:
+                seen["held_at_stop"] = world.holding("w")
+                seen["tip_at_stop"] = world.tip_xyz("w")
+            if seen.get("tip_at_stop") and safety.guard and safety.guard.halted:
+                seen["tip_while_held"] = world.tip_xyz("w")
+        done = world.take_done("w")
+        seen["duration_s"] = done.duration_s if done else None
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    return world, report, seen
+
+
+def _pawn_error_mm(world: World) -> float:
+    pose = next(p for p in world.piece_poses() if p.piece == "whitepawn5")
+    x, y = g.square_center("e4")
+    return float(np.hypot(pose.x_m - x, pose.y_m - y)) * 1000
+
+
+def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
+        e2e4: ArmTrajectory) -> None:
+    world, report, seen = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
+    kinds = [e.kind for e in report.events]
+    assert kinds == ["intrusion", "halt", "stopped", "resume"]
+    assert seen["held_at_stop"] == "whitepawn5"
+    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])  # type: ignore[arg-type]
+    assert float(np.linalg.norm(moved)) < 0.002      # standing while held
+    assert report.hand_contacts == 0
+    assert report.least_distance_m is not None and report.least_distance_m > 0.03
+    assert seen["duration_s"] > e2e4.points[-1].t_s + 0.5   # type: ignore[operator]
+    assert _pawn_error_mm(world) < 1.0
+    assert world.holding("w") is None
+
+
+def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(
+        e2e4: ArmTrajectory) -> None:
+    _, guarded, _ = _run(e2e4, monitor_on=True, intrusion=MEETING_DELAY_S)
+    assert [e.kind for e in guarded.events][:2] == ["intrusion", "halt"]
+    assert guarded.hand_contacts == 0
+    assert guarded.least_distance_m is not None and guarded.least_distance_m > 0.03
+    world, report, _ = _run(e2e4, monitor_on=False, intrusion=MEETING_DELAY_S)
+    assert report.events == ()
+    assert report.hand_contacts > 0
+    assert report.least_distance_m is not None and report.least_distance_m < 0
+    assert _pawn_error_mm(world) < 1.0          # the hand pushes nothing
+
+
+def test_a_lost_camera_halts_the_arm_until_frames_come_back(e2e4: ArmTrajectory) -> None:
+    _, report, seen = _run(e2e4, monitor_on=True, camera_loss=(1.0, 1.0))
+    kinds = [e.kind for e in report.events]
+    assert kinds == ["camera_loss", "halt", "stopped", "resume"]
+    loss, resume = report.events[0], report.events[-1]
+    assert 1.0 < loss.t_s < 1.3
+    assert resume.t_s - loss.t_s >= 1.0 + CONFIG.clear_s - 0.2
+    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])  # type: ignore[arg-type]
+    assert float(np.linalg.norm(moved)) < 0.002
+
+
+def test_a_hand_that_stays_refuses_the_motion_workspace_occupied(e2e4: ArmTrajectory) -> None:
+    x, y = g.square_center("e4")
+    stay = Reach(start_s=0.5, start_xyz_m=(0.45, y, 0.18), stop_xyz_m=(x + 0.05, y, 0.15),
+                 reach_s=0.6, dwell_s=30.0)
+    with pytest.raises(Refused) as exc:
+        _run(e2e4, monitor_on=True, reach=stay, config=MonitorConfig(hold_timeout_s=3.0))
+    assert exc.value.code == "workspace_occupied"
+    assert "more than 3 s" in exc.value.message and "--resume" in exc.value.message
