@@ -67,6 +67,8 @@ ARM_LINK_RADIUS_M = 0.006
 """Line radius of the arm links in the 3D scene."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
+HAND_LENGTH_M = 0.41
+"""Fingertips to the forearm's end, as the Rerun scene draws the hand."""
 PLANNER_TIMEOUT_S = 15.0
 """Bus timeout of a point move's trajectory from the planner (it answers in milliseconds; a
 planner killed while it worked only ends by timing out)."""
@@ -134,6 +136,7 @@ class SimRobot:
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
         self._safety_logged = 0
+        self._hand_shown = False
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
         if rerun_enabled:
@@ -305,6 +308,7 @@ class SimRobot:
         something was in the way) over the camera image, at their sim times."""
         if not self.rerun_enabled:
             return
+        self._log_hand(self.world.time_s)
         for e in self.safety.events[self._safety_logged:]:
             recording.set_sim_time(e.t_s)
             extra = ("" if e.latency_s is None
@@ -410,11 +414,33 @@ class SimRobot:
                 self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
+    def _log_hand(self, t: float) -> None:
+        """The spectator's hand as a thick line (forearm, palm, fingertips) while it is out,
+        cleared when it is parked again."""
+        hand = self.world.hand
+        pos = hand.reach.position() if hand.reach is not None else None
+        if pos is None:
+            if self._hand_shown:
+                recording.set_sim_time(t)
+                recording.log("scene/hand", rr.Clear(recursive=False))
+                self._hand_shown = False
+            return
+        assert hand.reach is not None
+        c, s = math.cos(hand.reach.yaw_rad), math.sin(hand.reach.yaw_rad)
+        back = HAND_LENGTH_M
+        strip = [(pos[0] - c * back, pos[1] - s * back, pos[2] + 0.06),
+                 (pos[0] - c * 0.11, pos[1] - s * 0.11, pos[2] + 0.01), pos]
+        recording.set_sim_time(t)
+        recording.log("scene/hand", rr.LineStrips3D([strip], radii=0.025,
+                                                    colors=[(205, 158, 133)]))
+        self._hand_shown = True
+
     def _log_arms(self) -> None:
         """Sample each arm whose pose or magnet changed since it was last sampled: links, tip,
         joints (shoulder, elbow rad; quill m) and the tip speed since the last sample."""
         t = self.world.time_s
         self._arms_logged_s = t
+        self._log_hand(t)
         for arm, spec in g.ARMS.items():
             s, e, u, x, y, z = self.world.arm_pose(arm)
             on = self.world.magnet_on(arm)

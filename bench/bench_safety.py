@@ -1,0 +1,137 @@
+"""Safety figures (issue 23, not a test): spectator intrusions during robot motion with the
+workspace monitor on, and the same with it off as the baseline, in one run; and what the
+monitor costs when nothing intrudes.
+
+    .venv/bin/python bench/bench_safety.py [--intrusions 200] [--bus tcp/127.0.0.1:7493]
+
+Each configuration is a robot-vs-robot game through deploy/run_all.sh with the same seed and
+a fixed engine depth-like budget: `--intrusions 1` sends a hand toward the destination
+square of every robot trajectory at a random moment of its motion, so N intrusions are N
+plies (a ply's capture adds a second trajectory only when the arm makes two; one reach a
+ply). From report.json:
+
+- contacts: physics steps in which MuJoCo's contact list holds a hand-arm contact;
+- least hand-arm distance per reach: minimum and p5 (MuJoCo's geom distance, capped 0.5 m);
+- halt latency: from the first monitor frame showing the hand to the arms standing, p50/p95;
+- pieces dropped: plies whose moved pieces ended more than 5 mm from their targets or that
+  logged a fault; plies read right: vision's move detection read the executed move;
+- sim speed: sim seconds of motion per wall second of execution (the monitor's cost), with
+  the monitor on and off in games without intrusions (monitor off: today's speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+
+from quantiles import percentile  # noqa: E402
+
+
+def play(out: Path, plies: int, bus: str, seed: int, extra: list[str]) -> tuple[dict[str, Any],
+                                                                                float]:
+    """One game; its report and its wall time."""
+    started = time.perf_counter()
+    run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--max-plies",
+                          str(plies), "--seed", str(seed), "--movetime", "0.05", "--bus", bus,
+                          *extra], cwd=ROOT, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - started
+    report = json.loads((out / "report.json").read_text())
+    if run.returncode != 0:
+        print(f"bench_safety: run_all.sh {' '.join(extra)} exited {run.returncode} after "
+              f"{len(report['plies'])} plies: {report.get('termination_text')}", file=sys.stderr)
+    return report, wall
+
+
+def figures(report: dict[str, Any]) -> dict[str, Any]:
+    """The bench's figures of one game."""
+    plies = report["plies"]
+    rows = [p["safety"] for p in plies if p.get("safety")]
+    least = [d for r in rows for d in r["reach_least_m"]]
+    stops = [e["latency_s"] for r in rows for e in r["events"] if e["kind"] == "stopped"]
+    dropped = sum(1 for p in plies if p["faults"] or any(
+        v > 5.0 for v in p["placement_error_mm"].values()))
+    motion = sum(p["timing"]["motion_s"] for p in plies)
+    execute = sum(p["timing"]["execute_wall_s"] for p in plies)
+    return {
+        "plies": len(plies), "reaches": len(least),
+        "intrusions_seen": sum(e["kind"] == "intrusion" for r in rows for e in r["events"]),
+        "halts": sum(e["kind"] == "halt" for r in rows for e in r["events"]),
+        "contacts": sum(r["hand_contacts"] for r in rows),
+        "reaches_touching": sum(1 for d in least if d <= 0.0),
+        "least_min_mm": min(least) * 1000 if least else None,
+        "least_p5_mm": percentile(least, 0.05) * 1000 if least else None,
+        "halt_p50_ms": percentile(stops, 0.5) * 1000 if stops else None,
+        "halt_p95_ms": percentile(stops, 0.95) * 1000 if stops else None,
+        "dropped": dropped,
+        "read_right": sum(1 for p in plies if p["detection_ok"]),
+        "sim_speed": motion / execute if execute else None,
+        "execute_wall_s": execute,
+        "frames": sum(r["monitor_frames"] for r in rows),
+    }
+
+
+def show(name: str, f: dict[str, Any], wall: float) -> None:
+    def num(v: float | None, unit: str) -> str:
+        return "n/a" if v is None else f"{v:.1f}{unit}"
+
+    print(f"{name:34s} plies {f['plies']:4d}  reaches {f['reaches']:4d}  seen "
+          f"{f['intrusions_seen']:4d}  halts {f['halts']:4d}  contacts {f['contacts']:5d} "
+          f"({f['reaches_touching']} reaches)  least min {num(f['least_min_mm'], ' mm')} "
+          f"p5 {num(f['least_p5_mm'], ' mm')}  halt p50 {num(f['halt_p50_ms'], ' ms')} "
+          f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  read right "
+          f"{f['read_right']}/{f['plies']}  sim speed {num(f['sim_speed'], 'x')}  "
+          f"frames {f['frames']}  wall {wall:.0f} s")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--intrusions", type=int, default=200,
+                        help="intrusions (robot plies) per configuration (default 200)")
+    parser.add_argument("--cost-plies", type=int, default=40,
+                        help="plies of each game without intrusions (the monitor's cost)")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--bus", default="tcp/127.0.0.1:7493")
+    args = parser.parse_args()
+    configs = [
+        ("intrusions, monitor on", args.intrusions, ["--intrusions", "1",
+                                                     "--safety-monitor", "on"]),
+        ("intrusions, monitor off (baseline)", args.intrusions,
+         ["--intrusions", "1", "--safety-monitor", "off"]),
+        ("no intrusions, monitor on", args.cost_plies, ["--safety-monitor", "on"]),
+        ("no intrusions, monitor off", args.cost_plies, ["--safety-monitor", "off"]),
+    ]
+    results: list[tuple[str, dict[str, Any], float]] = []
+    with tempfile.TemporaryDirectory(prefix="bench_safety_") as tmp:
+        for i, (name, plies, extra) in enumerate(configs):
+            report, wall = play(Path(tmp) / f"game{i}", plies, args.bus, args.seed, extra)
+            results.append((name, figures(report), wall))
+            show(name, results[-1][1], wall)
+    on, off = results[0][1], results[1][1]
+    print()
+    print(f"targets with the monitor on: contacts 0 (got {on['contacts']}), least distance >= "
+          f"30 mm (got {on['least_min_mm']:.1f} mm), 0 dropped (got {on['dropped']}), every "
+          f"ply read right ({on['read_right']}/{on['plies']})" if on["least_min_mm"] is not None
+          else "no reach came with the monitor on")
+    print(f"baseline live (monitor off has contacts > 0): {off['contacts'] > 0} "
+          f"({off['contacts']} contact steps in {off['reaches_touching']} reaches)")
+    cost_on, cost_off = results[2][1], results[3][1]
+    if cost_on["sim_speed"] and cost_off["sim_speed"]:
+        print(f"monitor cost: sim speed {cost_on['sim_speed']:.1f}x with it on, "
+              f"{cost_off['sim_speed']:.1f}x off "
+              f"({statistics.fmean([cost_on['frames'] / max(cost_on['plies'], 1)]):.0f} "
+              f"frames a ply)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
