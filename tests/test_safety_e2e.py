@@ -1,0 +1,43 @@
+"""The workspace monitor end to end (issue 23): run_all.sh with a spectator's hand in every
+robot ply; the conductor switches the sim's monitor on for it, every hand is seen and halts
+the arm, no hand is touched, vision reads every ply, and report.json holds each ply's events
+and the game's sum, which run_all.sh prints."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import ROOT, free_port
+
+
+def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
+    out = tmp_path / "game"
+    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
+                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
+                          "--movetime", "0.05", "--seed", "3", "--intrusions", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = json.loads((out / "report.json").read_text())
+    plies = report["plies"]
+    assert len(plies) == 3 and all(p["detection_ok"] for p in plies)
+    for p in plies:
+        safety = p["safety"]
+        assert safety["monitor_on"] and safety["monitor_frames"] > 0
+        assert safety["hand_contacts"] == 0
+        assert len(safety["reach_least_m"]) == 1
+    kinds = [e["kind"] for p in plies for e in p["safety"]["events"]]
+    assert kinds.count("halt") >= 1 and kinds.count("halt") == kinds.count("resume")
+    summary = report["safety"]
+    assert summary["hand_reaches"] == 3 and summary["hand_contacts"] == 0
+    assert summary["halts"] == kinds.count("halt")
+    assert "safety: monitor on, 3 hand reaches" in run.stdout
+
+
+def test_a_wrong_intrusion_probability_is_one_line_and_exit_2() -> None:
+    run = subprocess.run([sys.executable, "-m", "services.conductor", "--intrusions", "1.5",
+                          "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.strip() == ("conductor: --intrusions 1.5 must be a probability in 0..1")
