@@ -125,7 +125,7 @@ def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = Non
     world.start_trajectory(traj)
     safety.begin_motion()
     if reach is not None:
-        world.hand.reach = reach
+        world.hand.start(reach)
     try:
         while world.busy("w"):
             world.step(5)

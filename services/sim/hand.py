@@ -168,6 +168,13 @@ class HandBody:
                       for a in g.ARMS for p in ("upper", "fore", "quill")]
         self.arm_geoms = np.flatnonzero(np.isin(model.geom_bodyid, arm_bodies)
                                         & (model.geom_contype & HAND_BIT != 0))
+        self._model = model
+        self._bits = (model.geom_conaffinity[self.geoms].copy(),
+                      model.geom_contype[self.arm_geoms].copy(),
+                      model.body_conaffinity[body], model.body_contype.copy())
+        self._bodies = np.unique(model.geom_bodyid[self.arm_geoms])
+        self._hand_body = body
+        self._collide(False)
         self.reach: Reach | None = None
         self.blocked = False
         """An arm stands within KEEPOUT_M of the hand: a person's hand waits."""
@@ -175,6 +182,23 @@ class HandBody:
         """Physics steps with a hand-arm contact in MuJoCo's contact list, since reset."""
         self.least_m = math.inf
         """Least distance between a hand geom and an arm geom seen, since reset."""
+
+    def _collide(self, on: bool) -> None:
+        """The hand's and the arms' contact bits, on only while a reach is out: a geom that
+        could collide costs every physics step (MuJoCo's broadphase), about 15 % of a game's
+        sim speed."""
+        m = self._model
+        hand_aff, arm_type, body_aff, body_type = self._bits
+        m.geom_conaffinity[self.geoms] = hand_aff if on else 0
+        m.geom_contype[self.arm_geoms] = arm_type if on else 0
+        m.body_conaffinity[self._hand_body] = body_aff if on else 0
+        m.body_contype[self._bodies] = body_type[self._bodies] if on else 0
+
+    def start(self, reach: Reach) -> None:
+        """Send the hand on a reach (its contacts with the arms count from now)."""
+        self.reach = reach
+        self.blocked = False
+        self._collide(True)
 
     def active(self) -> bool:
         """The hand is out of its parking place."""
@@ -189,13 +213,18 @@ class HandBody:
         if pos is None:
             data.mocap_pos[self.mocap] = PARK_XYZ_M
             if self.reach is not None and self.reach.phase == "done":
-                self.reach = None
-                self.blocked = False
+                self.stop()
             return
         assert self.reach is not None
         yaw = self.reach.yaw_rad
         data.mocap_pos[self.mocap] = pos
         data.mocap_quat[self.mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+    def stop(self) -> None:
+        """Park the hand for good (its reach is over, or never came)."""
+        self.reach = None
+        self.blocked = False
+        self._collide(False)
 
     def count_contacts(self, data: mujoco.MjData) -> int:
         """Hand-arm contacts in the contact list now (added to `contacts` when any)."""

@@ -122,7 +122,7 @@ class WorkspaceSafety:
         if self._intrusion is not None:
             square, delay = self._intrusion
             self._intrusion = None
-            w.hand.reach = reach_for(square, t0 + delay, self._rng)
+            w.hand.start(reach_for(square, t0 + delay, self._rng))
             self._reach_least = math.inf
             self._reach_open = True
         self._loss_window = None
@@ -186,7 +186,7 @@ class WorkspaceSafety:
         reach = w.hand.reach
         if reach is not None:
             if reach.phase == "wait":
-                w.hand.reach = None       # the motion ended before the hand came
+                w.hand.stop()             # the motion ended before the hand came
                 w.hand.place(w.data, w.time_s, 0.0)
                 self._reach_open = False
             else:

@@ -106,9 +106,9 @@ class _Executor:
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
     """Sim time since which the tracking error has been above the watchdog's bound."""
-    tau_s: float = 0.0
-    """The trajectory's own clock: sim time since the start while it runs at rate 1, held
-    still while the workspace monitor halts the arm (World.motion_rate)."""
+    lag_s: float = 0.0
+    """How far the trajectory's own clock is behind sim time since its start: 0 at rate 1,
+    growing while the workspace monitor slows or halts the arm (World.motion_rate)."""
 
 
 @dataclass
@@ -779,6 +779,25 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance physics n steps, feeding each running executor its setpoints."""
         m, d, execs = self.model, self.data, self._exec
+        if self.motion_rate is not None or self.hand.reach is not None:
+            self._step_watched(n)
+            return
+        for _ in range(n):
+            for a, ex in execs.items():
+                if ex is not None:
+                    self._drive(a, ex)
+            mujoco.mj_step(m, d)
+            for a, ex in execs.items():
+                if ex is not None:
+                    self._watch(a, ex)
+            if self._slip:
+                for a, slip in list(self._slip.items()):
+                    self._slide(a, slip)
+
+    def _step_watched(self, n: int) -> None:
+        """`step` with the monitor's clock rate and the spectator's hand (kept apart so that
+        games without them step exactly as fast as before)."""
+        m, d, execs = self.model, self.data, self._exec
         dt = float(m.opt.timestep)
         for _ in range(n):
             rate = 1.0 if self.motion_rate is None else self.motion_rate(float(d.time))
@@ -793,7 +812,7 @@ class World:
                 self.hand.count_contacts(d)
             for a, ex in execs.items():
                 if ex is not None:
-                    ex.tau_s += dt * rate
+                    ex.lag_s += dt * (1.0 - rate)
                     self._watch(a, ex)
             if self._slip:
                 for a, slip in list(self._slip.items()):
@@ -830,7 +849,7 @@ class World:
         self.fault_log.append(self._stalled[arm] or "")
 
     def _drive(self, arm: str, ex: _Executor, rate: float = 1.0) -> None:
-        tau = ex.tau_s
+        tau = self.data.time - ex.start_s - ex.lag_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
             if self.set_magnet(arm, on) and on:
