@@ -408,7 +408,8 @@ class FaultCommand(Message):
     delay_s: float = 0.0
     """intrusion, camera_loss: sim seconds into the next trajectory."""
     duration_s: float = 0.0
-    """camera_loss: how long no frame comes."""
+    """camera_loss: how long no frame comes; intrusion: how long the hand dwells at the
+    square (0: 0.3-1.2 s, drawn)."""
 
 
 SafetyEventKind = Literal["intrusion", "halt", "stopped", "resume", "camera_loss", "timeout"]

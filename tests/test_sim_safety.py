@@ -199,3 +199,34 @@ def test_a_hand_that_stays_refuses_the_motion_workspace_occupied(e2e4: ArmTrajec
         _run(e2e4, monitor_on=True, reach=stay, config=MonitorConfig(hold_timeout_s=3.0))
     assert exc.value.code == "workspace_occupied"
     assert "more than 3 s" in exc.value.message and "--resume" in exc.value.message
+
+
+# --- over the bus ---------------------------------------------------------------------------------
+
+def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes_is_reported(
+        start_service, bus_options, e2e4: ArmTrajectory) -> None:  # type: ignore[no-untyped-def]
+    from schemas import keys
+    from schemas.messages import FaultCommand, OkReply, SafetyQuery, TrajectoryDone
+    from services.common import bus
+
+    start_service("sim", "--safety-monitor", "on", "--hold-timeout", "2")
+    with bus.client_session(bus_options) as session:
+        def ask(route, msg, reply, **kw):  # type: ignore[no-untyped-def]
+            return bus.request(session, keys.build(route, **kw), msg, reply, timeout_s=60.0)
+
+        ask(keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
+                                                delay_s=MEETING_DELAY_S), OkReply)
+        done = ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
+        assert done.duration_s > e2e4.points[-1].t_s + 0.5
+        report = ask(keys.Routes.SIM_SAFETY, SafetyQuery(monitor="keep"), SafetyReport)
+        assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+        assert report.hand_contacts == 0 and len(report.reach_least_m) == 1
+        # The arm is back at rest: the same motion again (its magnet finds no pawn on e2),
+        # now with a hand that stays 30 s.
+        ask(keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
+                                                delay_s=MEETING_DELAY_S, duration_s=30.0),
+            OkReply)
+        with pytest.raises(bus.BusError) as err:
+            ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
+        assert err.value.code == "workspace_occupied"
+        assert err.value.reply is not None and "--resume" in err.value.reply.message

@@ -235,7 +235,7 @@ class SimRobot:
                 raise Refused("bad_fault", "jam needs an arm")
             detail = w.jam(msg.arm)
         elif msg.fault == "intrusion":
-            detail = self.safety.arm_intrusion(msg.square, msg.delay_s)
+            detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s)
         elif msg.fault == "camera_loss":
             detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:

@@ -73,7 +73,7 @@ class WorkspaceSafety:
                                        height_px=self.config.height_px)
         """The monitor's stream: the same camera at a small resolution."""
         self._renderer: mujoco.Renderer | None = None
-        self._intrusion: tuple[str, float] | None = None
+        self._intrusion: tuple[str, float, float] | None = None
         self._camera_loss: tuple[float, float] | None = None
         self._loss_window: tuple[float, float] | None = None
         self.guard: Guard | None = None
@@ -91,13 +91,16 @@ class WorkspaceSafety:
 
     # --- commands --------------------------------------------------------------------------------
 
-    def arm_intrusion(self, square: str, delay_s: float) -> str:
-        """The next trajectory gets a spectator's reach toward `square`, `delay_s` in."""
+    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0) -> str:
+        """The next trajectory gets a spectator's reach toward `square`, `delay_s` in;
+        `dwell_s` > 0: the hand stays that long (0: drawn)."""
         if square not in {f + r for f in g.FILES for r in g.RANKS}:
             raise Refused("bad_fault", f"intrusion: {square!r} is not a square (a1..h8)")
         if not (delay_s >= 0 and math.isfinite(delay_s)):
             raise Refused("bad_fault", f"intrusion: delay_s {delay_s} must be >= 0")
-        self._intrusion = (square, delay_s)
+        if not (dwell_s >= 0 and math.isfinite(dwell_s)):
+            raise Refused("bad_fault", f"intrusion: duration_s {dwell_s} must be >= 0")
+        self._intrusion = (square, delay_s, dwell_s)
         return f"a hand reaches toward {square} {delay_s:.2f} s into the next trajectory"
 
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
@@ -120,9 +123,12 @@ class WorkspaceSafety:
         w = self.world
         t0 = w.time_s
         if self._intrusion is not None:
-            square, delay = self._intrusion
+            square, delay, dwell = self._intrusion
             self._intrusion = None
-            w.hand.start(reach_for(square, t0 + delay, self._rng))
+            reach = reach_for(square, t0 + delay, self._rng)
+            if dwell > 0:
+                reach.dwell_s = dwell
+            w.hand.start(reach)
             self._reach_least = math.inf
             self._reach_open = True
         self._loss_window = None
