@@ -27,7 +27,7 @@ CONFIG = MonitorConfig()
 CARRYING_DELAY_S = 1.2
 """Into e2e4's trajectory (grip at 1.1 s, release at 2.4 s), a reach toward e4 seen while
 the arm carries its pawn."""
-MEETING_DELAY_S = 2.0
+MEETING_DELAY_S = 1.4
 """A reach toward e4 that meets the arm there unless it halts."""
 
 
@@ -162,6 +162,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
     assert float(np.linalg.norm(moved)) < 0.002      # standing while held
     assert report.hand_contacts == 0
     assert report.least_distance_m is not None and report.least_distance_m > 0.03
+    assert report.events[0].least_distance_m == pytest.approx(report.reach_least_m[0])
     assert seen["duration_s"] > e2e4.points[-1].t_s + 0.5   # type: ignore[operator]
     assert _pawn_error_mm(world) < 1.0
     assert world.holding("w") is None

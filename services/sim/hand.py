@@ -28,15 +28,19 @@ from services.common import geometry as g
 HAND_BIT = 2
 """contype/conaffinity bit shared by the hand and the arms' parts only."""
 CONTACT_SOLREF = "-0.0001 -0.0001"
-"""Direct stiffness and damping of a hand-arm contact: listed, but with no push."""
+"""Direct stiffness and damping of a hand-arm contact (next to nothing) ..."""
+CONTACT_SOLIMP = "0.0001 0.0001 0.001 0.5 2"
+"""... and its impedance (next to nothing: with MuJoCo's default 0.9 a contact still cancels
+nine tenths of the arm's acceleration into the hand, tens of newtons). Listed, no push."""
 SKIN_RGB = (0.80, 0.62, 0.52)
 PARK_XYZ_M = (0.0, -1.6, 0.4)
 """Where the hand waits, far outside the camera's view."""
 HOVER_Z_M = 0.15
 """The fingers' height over the board while reaching: above the tallest piece (king 9.6 cm)
 with room, at the height the quill passes through (so a hand meets a moving arm)."""
-STANDOFF_M = 0.05
-"""The fingertips stop this far short of the target square's centre (pointing at it)."""
+STANDOFF_M = 0.0
+"""The fingertips stop this far short of the target square's centre: right over it, where the
+quill comes down."""
 START_R_M = 0.45
 """The reach starts this far from the board centre, outside the camera's view."""
 KEEPOUT_M = 0.06
@@ -52,7 +56,7 @@ def hand_mjcf() -> str:
     defaults, for the cell's worldbody."""
     rgba = f"{SKIN_RGB[0]} {SKIN_RGB[1]} {SKIN_RGB[2]} 1"
     common = (f'contype="0" conaffinity="{HAND_BIT}" group="1" rgba="{rgba}" '
-              f'solref="{CONTACT_SOLREF}"')
+              f'solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"')
     fingers = "\n      ".join(
         f'<geom name="hand_finger{i}" type="capsule" size="0.009" {common} '
         f'fromto="{-FINGER_M} {y:.4f} 0.005 -0.004 {y:.4f} 0"/>'
@@ -145,12 +149,14 @@ class Reach:
         return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]))
 
 
-def reach_for(square: str, start_s: float, rng: np.random.Generator) -> Reach:
-    """A spectator's reach toward a square, from the nearer side of the board across the
-    files (east of the e-file, west of the d-file), at human speed (0.5-0.9 s each way,
-    a dwell of 0.3-1.2 s), seeded by `rng`."""
+def reach_for(square: str, start_s: float, rng: np.random.Generator, arm: str) -> Reach:
+    """A spectator's reach toward a square across the files, at human speed (0.5-0.9 s each
+    way, a dwell of 0.3-1.2 s), seeded by `rng`. It comes from the side away from the moving
+    `arm`'s tray and rest pose (white's east, black's west): the trays lie outside the overhead
+    camera's view, where no monitor on this camera could see a hand (a cell that wants them
+    watched needs a camera that covers them)."""
     x, y = g.square_center(square)
-    side = 1.0 if x > 0 else -1.0
+    side = -1.0 if arm == "w" else 1.0
     start = (side * START_R_M, y + float(rng.uniform(-0.05, 0.05)), HOVER_Z_M + 0.03)
     stop = (x + side * STANDOFF_M, y, HOVER_Z_M)
     return Reach(start_s=start_s, start_xyz_m=start, stop_xyz_m=stop,

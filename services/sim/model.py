@@ -358,7 +358,7 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
     look (services/sim/look.py; None: today's, the one vision reads). A textured look needs
     `look.apply_textures` on the compiled model."""
     from services.sim import look as sim_look
-    from services.sim.hand import CONTACT_SOLREF, HAND_BIT, hand_mjcf
+    from services.sim.hand import CONTACT_SOLIMP, CONTACT_SOLREF, HAND_BIT, hand_mjcf
 
     cam = cam or CameraConfig()
     look = look or sim_look.SceneLook()
@@ -401,7 +401,8 @@ def build_mjcf(cam: CameraConfig | None = None, look: SceneLook | None = None) -
       <geom contype="0" conaffinity="0" group="1" density="0"/>
     </default>
     <default class="arm_part">
-      <geom contype="{HAND_BIT}" conaffinity="0" group="1" density="0" solref="{CONTACT_SOLREF}"/>
+      <geom contype="{HAND_BIT}" conaffinity="0" group="1" density="0" solref="{CONTACT_SOLREF}"
+            solimp="{CONTACT_SOLIMP}"/>
     </default>
     <default class="piece_collision">
       <geom group="3" rgba="1 0 0 0" density="{PIECE_DENSITY_KG_M3}" friction="0.6 0.01 0.001"

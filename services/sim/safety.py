@@ -125,7 +125,8 @@ class WorkspaceSafety:
         if self._intrusion is not None:
             square, delay, dwell = self._intrusion
             self._intrusion = None
-            reach = reach_for(square, t0 + delay, self._rng)
+            moving = next((a for a in g.ARMS if w.busy(a)), "w")
+            reach = reach_for(square, t0 + delay, self._rng, moving)
             if dwell > 0:
                 reach.dwell_s = dwell
             w.hand.start(reach)
@@ -207,10 +208,12 @@ class WorkspaceSafety:
         self._reach_open = False
         least = min(self._reach_least, 0.5)
         self.reach_least_m.append(least)
-        for i in range(len(self.events) - 1, -1, -1):
-            if self.events[i].kind == "intrusion":
-                self.events[i] = dataclasses.replace(self.events[i], least_distance_m=least)
-                break
+        # The reach's intrusion event: still the guard's while the motion runs, ours after.
+        for events in ([self.guard.events] if self.guard is not None else []) + [self.events]:
+            for i in range(len(events) - 1, -1, -1):
+                if events[i].kind == "intrusion":
+                    events[i] = dataclasses.replace(events[i], least_distance_m=least)
+                    return
 
     def _arms_still(self) -> bool:
         d = self.world.data
