@@ -440,6 +440,9 @@ class SafetyQuery(Message):
     KIND = "safety_query"
     monitor: Literal["keep", "on", "off"] = "keep"
     """Switch the workspace monitor on or off for the motions from now on."""
+    human_hand: Literal["keep", "on", "off"] = "keep"
+    """on: teleports are made by a person's hand the camera sees (from the side of the
+    piece's colour; a captured piece from the capturer's), at human speed; off: teleports."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -100,6 +100,21 @@ def test_guard_halts_when_frames_stop_and_times_out_a_hand_that_stays() -> None:
     assert other.timed_out is not None and "more than 2 s" in other.timed_out
 
 
+def test_an_intrusion_that_vanishes_under_an_arm_is_waited_for() -> None:
+    guard = Guard(CONFIG)
+    guard.start(0.0)
+    guard.frame(0.0, True, touches_arm=True)
+    t = 0.0
+    while t < CONFIG.hidden_s + CONFIG.clear_s - 0.1:    # unseen: maybe under the arm
+        t += 1 / 15
+        guard.frame(t, False)
+        assert guard.halted
+    while guard.halted and t < 10:
+        t += 1 / 15
+        guard.frame(t, False)
+    assert CONFIG.hidden_s + CONFIG.clear_s - 0.1 <= t <= CONFIG.hidden_s + CONFIG.clear_s + 0.2
+
+
 # --- in the MuJoCo cell ---------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

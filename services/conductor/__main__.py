@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--safety-monitor", choices=("auto", "on", "off"), default="auto",
                    help="the sim's workspace monitor: on by default when a side is human or "
                         "--intrusions is above 0; on/off forces it")
+    p.add_argument("--human-hand", choices=("sim", "teleport"), default="sim",
+                   help="a human side's moves on the board: sim (default) a person's hand, "
+                        "which the camera sees, at human speed; teleport: pieces jump there")
     p.add_argument("--seed", type=int, default=0,
                    help="seeds the engine's skill draws (and, in run_all.sh, the sim)")
     p.add_argument("--realtime", type=float, default=0.0, help="(for the sim; recorded here)")
@@ -190,7 +193,7 @@ def settings(args: argparse.Namespace) -> Settings:
                     time_control_white=args.time_control_white or args.time_control,
                     time_control_black=args.time_control_black or args.time_control,
                     draw_claims=not args.no_draw_claims, intrusions=args.intrusions,
-                    safety_monitor=args.safety_monitor)
+                    safety_monitor=args.safety_monitor, human_hand=args.human_hand)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -51,8 +51,11 @@ def destination_square(traj: ArmTrajectory) -> str:
 class SafetyDriver:
     """Talks to the sim's sim/safety and sim/fault routes for one game."""
 
-    def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int):
+    def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int,
+                 human_hand: bool = False):
         self.service = service
+        self.human_hand = human_hand
+        """A person's hand, which the camera sees, makes the human's moves (teleports)."""
         self.intrusions = intrusions
         self.monitor = monitor
         self._rng = random.Random(f"intrusions-{seed}")
@@ -63,7 +66,8 @@ class SafetyDriver:
         """Switch the sim's monitor for this game (and forget what came before)."""
         try:
             self.service.request(Routes.SIM_SAFETY,
-                                 SafetyQuery(monitor="on" if self.monitor else "off"),
+                                 SafetyQuery(monitor="on" if self.monitor else "off",
+                                             human_hand="on" if self.human_hand else "off"),
                                  SafetyReport, timeout_s=SAFETY_TIMEOUT_S)
         except BusError as exc:
             self.available = False

@@ -85,6 +85,8 @@ class Settings:
     """Probability of a spectator's hand in each robot ply (--intrusions; sim only)."""
     safety_monitor: MonitorMode = "auto"
     """The sim's workspace monitor: auto (on with a human side or intrusions), on, off."""
+    human_hand: str = "sim"
+    """sim: a person's hand the camera sees makes a human side's moves; teleport: teleports."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -277,7 +279,8 @@ def run(args: Settings, source: SourceGame | None) -> int:
         human = "human" in (opts.get("white", args.white), opts.get("black", args.black))
         safety = SafetyDriver(service, intrusions=args.intrusions, seed=args.seed,
                               monitor=monitor_wanted(args.safety_monitor, human=human,
-                                                     intrusions=args.intrusions))
+                                                     intrusions=args.intrusions),
+                              human_hand=human and args.human_hand == "sim")
         if ports.has_truth:
             safety.start()
             ports.safety = safety

@@ -161,7 +161,13 @@ class SimRobot:
 
     def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
-        where = self.world.teleport(piece, space)
+        if self.safety.human_hand:
+            white = g.piece_color_type(g.canonical_piece(piece))[0] == "white"
+            if space == "off":
+                white = not white       # a captured piece: taken off by the capturer
+            where = self.world.move_by_hand(piece, space, -1.0 if white else 1.0)
+        else:
+            where = self.world.teleport(piece, space)
         self._after_command()
         return f"{g.canonical_piece(piece)} -> {where}"
 
@@ -252,6 +258,8 @@ class SimRobot:
         switches the monitor for the motions from now on."""
         if msg.monitor != "keep":
             self.safety.monitor_on = msg.monitor == "on"
+        if msg.human_hand != "keep":
+            self.safety.human_hand = msg.human_hand == "on"
         self._safety_logged = 0
         return self.safety.report()
 

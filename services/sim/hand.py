@@ -17,6 +17,7 @@ bench and the person's own eyes, never for the monitor).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -181,9 +182,11 @@ class HandBody:
         self._bodies = np.unique(model.geom_bodyid[self.arm_geoms])
         self._hand_body = body
         self._collide(False)
-        self.reach: Reach | None = None
+        self.reach: Reach | Carry | None = None
         self.blocked = False
         """An arm stands within KEEPOUT_M of the hand: a person's hand waits."""
+        self.carried: str | None = None
+        """The piece a Carry moves (World writes its pose while the fingers hold it)."""
         self.contacts = 0
         """Physics steps with a hand-arm contact in MuJoCo's contact list, since reset."""
         self.least_m = math.inf
@@ -200,7 +203,7 @@ class HandBody:
         m.body_conaffinity[self._hand_body] = body_aff if on else 0
         m.body_contype[self._bodies] = body_type[self._bodies] if on else 0
 
-    def start(self, reach: Reach) -> None:
+    def start(self, reach: Reach | Carry) -> None:
         """Send the hand on a reach (its contacts with the arms count from now)."""
         self.reach = reach
         self.blocked = False
@@ -254,3 +257,101 @@ class HandBody:
                 best = min(best, float(mujoco.mj_geomDistance(model, data, h, a, best, None)))
         self.least_m = min(self.least_m, best)
         return best
+
+
+CARRY_CLEAR_M = 0.03
+"""A carried piece's foot passes this high above the tallest piece (the king)."""
+PUT_DOWN_M = 0.002
+"""The hand lets go of a piece with its foot this high above the surface."""
+HUMAN_SCATTER_M = 0.002
+"""Where a person puts a piece down: Gaussian, this sigma per axis (clipped at 3 sigma)."""
+
+
+@dataclass
+class Carry:
+    """A person's move of one piece: in from their side, down onto the piece, grip, up over
+    the others, across, down, let go, out again; minimum-jerk segments at human speed.
+    `advance` moves it on; `carrying` says whether the piece is in the fingers now."""
+
+    start_s: float
+    points: list[tuple[float, float, float]]
+    """Fingertip waypoints: start, above the piece, on it, above it, above the target, on the
+    target, above it, start."""
+    durations_s: list[float]
+    """One a segment between points."""
+    grip_after: int = 2
+    """The piece is gripped on reaching this point ..."""
+    release_after: int = 5
+    """... and let go on reaching this one."""
+    phase: str = "wait"
+    segment: int = 0
+    clock_s: float = 0.0
+    held: bool = False
+    """The fingers had the piece at the last step (World: let go once they open)."""
+
+    @property
+    def yaw_rad(self) -> float:
+        """Heading of the fingers: from the start toward the piece."""
+        (x0, y0, _), (x1, y1, _) = self.points[0], self.points[1]
+        return math.atan2(y1 - y0, x1 - x0)
+
+    @property
+    def carrying(self) -> bool:
+        """The piece is in the fingers."""
+        return self.phase == "moving" and self.grip_after <= self.segment < self.release_after
+
+    def advance(self, t_s: float, dt_s: float, *, blocked: bool = False) -> None:
+        """Move on to sim time t_s (a person's own move is never blocked)."""
+        del blocked
+        if self.phase == "wait":
+            if t_s < self.start_s:
+                return
+            self.phase = "moving"
+        if self.phase != "moving":
+            return
+        self.clock_s += dt_s
+        while self.phase == "moving" and self.clock_s >= self.durations_s[self.segment]:
+            self.clock_s -= self.durations_s[self.segment]
+            self.segment += 1
+            if self.segment == len(self.durations_s):
+                self.phase = "done"
+
+    @property
+    def inward(self) -> bool:
+        """Never blocked by an arm (the robot is not moving during a person's move)."""
+        return False
+
+    def position(self) -> tuple[float, float, float] | None:
+        """Fingertips now; None before the move and after it."""
+        if self.phase != "moving":
+            return None
+        a, b = self.points[self.segment], self.points[self.segment + 1]
+        u = _smooth(self.clock_s / self.durations_s[self.segment])
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]))
+
+    @property
+    def end_s(self) -> float:
+        """When the hand is out again (without waits)."""
+        return self.start_s + sum(self.durations_s)
+
+
+def carry_for(piece_xy: tuple[float, float], piece_height_m: float,
+              target_xy: tuple[float, float], start_s: float, human_side: float,
+              rng: np.random.Generator) -> Carry:
+    """A person's move of a piece from `piece_xy` to `target_xy` (already scattered), reached
+    from their side of the board (`human_side` -1: white's, y < 0; +1: black's): 1.5-4 s in
+    all with a hesitation before it, seeded by `rng`."""
+    tallest = max(p.height_m for p in g.PIECES.values())
+    carry_z = tallest + CARRY_CLEAR_M + piece_height_m
+    top = piece_height_m
+    (px, py), (tx, ty) = piece_xy, target_xy
+    start = (px + float(rng.uniform(-0.08, 0.08)), human_side * START_R_M, carry_z + 0.03)
+    points = [start, (px, py, carry_z), (px, py, top), (px, py, carry_z), (tx, ty, carry_z),
+              (tx, ty, top + PUT_DOWN_M), (tx, ty, carry_z), start]
+    lengths = [math.dist(a, b) for a, b in itertools.pairwise(points)]
+    total = float(rng.uniform(1.5, 4.0))
+    hesitation = float(rng.uniform(0.0, 0.3)) * total
+    moving = total - hesitation
+    weights = [0.08 + d for d in lengths]
+    durations = [moving * w / sum(weights) for w in weights]
+    return Carry(start_s=start_s + hesitation, points=points, durations_s=durations)

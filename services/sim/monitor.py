@@ -51,6 +51,10 @@ class MonitorConfig:
     """The workspace must be clear this long before the arms resume."""
     hold_timeout_s: float = 60.0
     """A hand in the workspace longer than this ends the motion (the game stops resumably)."""
+    hidden_s: float = 3.0
+    """An intrusion last seen touching an arm's image that stays unseen this long is taken to
+    have gone (then the clear time starts): a hand wholly under an arm's links cannot be
+    seen from above."""
     stale_periods: float = 2.5
     """No frame for this many frame periods while an arm moves: the camera is lost."""
     stop_rate_accel: float = 20.0
@@ -63,6 +67,24 @@ class MonitorConfig:
     def period_s(self) -> float:
         """Sim seconds between monitor frames."""
         return 1.0 / self.frame_hz
+
+
+TOUCH_PX = 8
+"""An intrusion this close to the arms' mask may reach under an arm's image by the next frame
+(a hand at 1 m/s travels about 9 pixels a frame)."""
+
+
+def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
+    """The mask grown by px pixels (a square neighbourhood)."""
+    out = mask.copy()
+    for _ in range(px):
+        grown = out.copy()
+        grown[1:, :] |= out[:-1, :]
+        grown[:-1, :] |= out[1:, :]
+        grown[:, 1:] |= out[:, :-1]
+        grown[:, :-1] |= out[:, 1:]
+        out = grown
+    return out
 
 
 def capsule_mask(shape: tuple[int, int], capsules: Sequence[Capsule]) -> np.ndarray:
@@ -87,6 +109,8 @@ class Verdict:
     changed: np.ndarray
     """Pixels with something nearer than expected, outside the arms (the monitor's mask)."""
     pixels: int
+    touches_arm: bool = False
+    """Some of them border the arms' mask: what is there may go on under an arm, unseen."""
 
 
 class SceneWatch:
@@ -117,6 +141,8 @@ class SceneWatch:
         changed &= ~self._pending
         pixels = int(np.count_nonzero(changed))
         intrusion = pixels >= self.config.min_pixels
+        near = _dilate(arm_mask, TOUCH_PX)
+        touches = intrusion and bool((changed & near).any())
         left = self._masked & ~arm_mask
         if intrusion:
             self._pending |= left
@@ -125,7 +151,8 @@ class SceneWatch:
             self.expected[settle] = frame[settle]
             self._pending[:] = False
         self._masked = arm_mask.copy()
-        return Verdict(intrusion=intrusion, changed=changed, pixels=pixels)
+        return Verdict(intrusion=intrusion, changed=changed, pixels=pixels,
+                       touches_arm=touches)
 
 
 def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig
@@ -170,6 +197,9 @@ class Guard:
     _clear_since_s: float | None = None
     _last_frame_s: float | None = None
     _halted: bool = False
+    _hidden: bool = False
+    """The intrusion's last sight touched an arm's image."""
+    _hidden_since_s: float | None = None
     _stopped_logged: bool = True
     timed_out: str | None = None
     """Set when a hand stayed longer than hold_timeout_s: the one-line reason."""
@@ -210,9 +240,22 @@ class Guard:
         """A motion begins: frames are due from now."""
         self._last_frame_s = t_s
 
-    def frame(self, t_s: float, intrusion: bool, *, what: str = "intrusion") -> None:
-        """A monitor frame at t: something in the workspace, or clear."""
+    def frame(self, t_s: float, intrusion: bool, *, what: str = "intrusion",
+              touches_arm: bool = False) -> None:
+        """A monitor frame at t: something in the workspace, or clear. An intrusion last
+        seen touching an arm's image and then gone may be under the arm: it must be seen
+        away from the arms (or leave the view from there) before the clear time starts."""
         self._last_frame_s = t_s
+        if intrusion:
+            self._hidden = touches_arm
+            self._hidden_since_s = None
+        elif self._hidden and self._halted:
+            if self._hidden_since_s is None:
+                self._hidden_since_s = t_s
+            if t_s - self._hidden_since_s < self.config.hidden_s:
+                self._clear_since_s = None
+                return
+            self._hidden = False
         if intrusion:
             self._clear_since_s = None
             if self._seen_since_s is None:

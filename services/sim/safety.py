@@ -67,6 +67,8 @@ class WorkspaceSafety:
         self.world = world
         self.config = config or MonitorConfig()
         self.monitor_on = monitor_on
+        self.human_hand = False
+        """Teleports are made by a person's hand (World.move_by_hand)."""
         self._rng = np.random.default_rng([seed, 23])
         cam = world.camera
         self.cam = dataclasses.replace(cam, width_px=self.config.width_px,
@@ -177,7 +179,7 @@ class WorkspaceSafety:
         assert self.watch is not None
         verdict = self.watch.check(depth, mask)
         self.last_verdict, self.last_depth = verdict, depth
-        guard.frame(t, verdict.intrusion)
+        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm)
         if guard.timed_out:
             raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
                           "they stopped: clear the workspace and resume the game (--resume)")

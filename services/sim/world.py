@@ -29,7 +29,7 @@ from services.common.refusal import Refused
 from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim.bake import ShadowBake
-from services.sim.hand import HandBody
+from services.sim.hand import HUMAN_SCATTER_M, Carry, HandBody, carry_for
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
@@ -440,6 +440,54 @@ class World:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
         the arm that captures it (the opponent's), or (`reserve`) a reserve piece back to its
         reserve slot. Returns where it went."""
+        name, x, y, where = self._destination(piece, space)
+        self._place(name, x, y)
+        mujoco.mj_forward(self.model, self.data)
+        self._wake([name])
+        return where
+
+    def move_by_hand(self, piece: str, space: str, human_side: float) -> str:
+        """A person's hand moves the piece where `teleport` would put it, from their side of
+        the board (-1: white's), with a person's scatter, and withdraws; sim time passes
+        (1.5-4 s). Returns where it went."""
+        name, x, y, where = self._destination(piece, space)
+        sigma = HUMAN_SCATTER_M
+        dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma)
+        kind = g.piece_color_type(name)[1]
+        qa = self._piece_qadr[name]
+        px, py = self.data.qpos[qa:qa + 2].tolist()
+        self.hand.start(carry_for((px, py), g.PIECES[kind].height_m,
+                                  (x + float(dx), y + float(dy)), self.time_s, human_side,
+                                  self._magnet_rng))
+        self.hand.carried = name
+        for _ in range(int(30.0 / self.model.opt.timestep)):
+            if self.hand.reach is None:
+                break
+            self.step()
+        self.hand.carried = None
+        mujoco.mj_forward(self.model, self.data)
+        return where
+
+    def _hold_in_hand(self, carry: Carry) -> None:
+        """The carried piece follows the fingertips (upright, its top in them) while held,
+        and stands still where the fingers let go of it."""
+        name = self.hand.carried
+        pos = carry.position()
+        if name is None or pos is None:
+            return
+        if carry.carrying:
+            kind = g.piece_color_type(name)[1]
+            qa, da = self._piece_qadr[name], self._piece_dadr[name]
+            self.data.qpos[qa:qa + 3] = (pos[0], pos[1], pos[2] - g.PIECES[kind].height_m)
+            self.data.qpos[qa + 3:qa + 7] = (1.0, 0.0, 0.0, 0.0)
+            self.data.qvel[da:da + 6] = 0.0
+            carry.held = True
+        elif carry.held:
+            carry.held = False
+            self._wake([name])
+
+    def _destination(self, piece: str, space: str) -> tuple[str, float, float, str]:
+        """Where `teleport` puts a piece: its name, base x, y and the space in words."""
         name = _check_piece(piece)
         holder = self._held_by(name)
         if holder is not None:
@@ -468,10 +516,7 @@ class World:
         else:
             raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
                            "reserve")
-        self._place(name, x, y)
-        mujoco.mj_forward(self.model, self.data)
-        self._wake([name])
-        return where
+        return name, x, y, where
 
     def reset(self, fen: str) -> dict[str, str]:
         """Set up a position: the start set first, then the reserve; others to the trays (start
@@ -807,6 +852,8 @@ class World:
             hand = self.hand.reach is not None
             if hand:
                 self.hand.place(d, float(d.time), dt)
+                if isinstance(self.hand.reach, Carry):
+                    self._hold_in_hand(self.hand.reach)
             mujoco.mj_step(m, d)
             if hand:
                 self.hand.count_contacts(d)
