@@ -41,3 +41,19 @@ def test_a_wrong_intrusion_probability_is_one_line_and_exit_2() -> None:
                           "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2
     assert run.stderr.strip() == ("conductor: --intrusions 1.5 must be a probability in 0..1")
+
+
+def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
+    out = tmp_path / "game"
+    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
+                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
+                          "--movetime", "0.05", "--seed", "3", "--white", "human"],
+                         cwd=ROOT, input="e4\nNf3\n", capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    plies = json.loads((out / "report.json").read_text())["plies"]
+    assert [p["actor"] for p in plies] == ["human", "robot", "human"]
+    assert all(p["detection_ok"] for p in plies)
+    # A person's scatter, not a teleport's exact centre; within what vision reads as placed.
+    human = [e for p in plies if p["actor"] == "human" for e in p["placement_error_mm"].values()]
+    assert human and all(e < 6.5 for e in human) and any(e > 0.05 for e in human)
