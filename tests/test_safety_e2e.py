@@ -57,3 +57,26 @@ def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
     # A person's scatter, not a teleport's exact centre; within what vision reads as placed.
     human = [e for p in plies if p["actor"] == "human" for e in p["placement_error_mm"].values()]
     assert human and all(e < 6.5 for e in human) and any(e > 0.05 for e in human)
+
+
+def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
+    import chess
+
+    from services.conductor.game import Game, GameRecord
+    from services.conductor.loop import _PlyTimes
+
+    game = Game.new(chess.STARTING_FEN)
+    game.advance(chess.Move.from_uci("e2e4"), by_robot=True)
+    game.record.plies.append({
+        "ply": 1, "color": "white", "actor": "robot", "move_uci": "e2e4", "san": "e4",
+        "detected_uci": "e2e4", "detection_ok": True, "detection_confidence": 0.9,
+        "fen_after": game.fen, "timing": _PlyTimes().row(1.0), "placement_error_mm": {},
+        "faults": [],
+        "safety": {"monitor_on": True, "hand_contacts": 0, "least_distance_m": 0.06,
+                   "reach_least_m": [0.06], "monitor_frames": 80,
+                   "events": [{"kind": "halt", "t_s": 1.0, "latency_s": 0.0,
+                               "least_distance_m": None}]}})
+    text = game.record.to_json()
+    again = GameRecord.from_json(text)
+    assert again.plies[0]["safety"]["events"][0]["kind"] == "halt"
+    assert again.to_json() == text

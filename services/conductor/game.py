@@ -15,7 +15,7 @@ import chess
 import chess.pgn
 
 from schemas.codec import SCHEMA_VERSION, MessageError
-from schemas.messages import GameRecordFile
+from schemas.messages import GameRecordFile, PlyRecord
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.physical_moves import Carry, apply_carries, carries, teleport_space
@@ -228,7 +228,7 @@ class GameRecord:
         record = cls(
             start_fen=msg.start_fen, moves_uci=list(msg.moves_uci), pieces=dict(msg.pieces),
             tray_used=dict(msg.tray_used), reserve_used=list(msg.reserve_used),
-            plies=[{**asdict(p), "faults": list(p.faults)} for p in msg.plies],
+            plies=[_ply_row(p) for p in msg.plies],
             pending_uci=msg.pending_uci,
             options={k: list(v) if isinstance(v, tuple) else v
                      for k, v in asdict(msg.options).items()},
@@ -236,6 +236,16 @@ class GameRecord:
             termination_text=msg.termination_text, clocks_s=dict(msg.clocks_s))
         check_record(record)
         return record
+
+
+def _ply_row(p: PlyRecord) -> dict[str, Any]:
+    """A ply row as the conductor keeps it (lists where the message has tuples)."""
+    row = {**asdict(p), "faults": list(p.faults)}
+    if row.get("safety") is not None:
+        safety = row["safety"]
+        row["safety"] = {**safety, "events": list(safety["events"]),
+                         "reach_least_m": list(safety["reach_least_m"])}
+    return row
 
 
 def with_plies(head: dict[str, Any], rows: list[str]) -> str:
