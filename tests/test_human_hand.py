@@ -38,9 +38,7 @@ def test_the_hand_makes_every_kind_of_move_and_vision_reads_it(name: str, fen: s
     t0 = world.time_s
     teleports = game.hand_teleports(move)
     for tp in teleports:
-        white = g.piece_color_type(g.canonical_piece(tp.piece))[0] == "white"
-        side = -1.0 if white != (tp.space == "off") else 1.0
-        world.move_by_hand(tp.piece, tp.space, side)
+        world.move_by_hand(tp.piece, tp.space)
     took = world.time_s - t0
     assert 1.5 * len(teleports) <= took <= 4.0 * len(teleports) + 0.1
     assert world.hand.reach is None and not world.hand.active()

@@ -162,10 +162,7 @@ class SimRobot:
     def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
         if self.safety.human_hand:
-            white = g.piece_color_type(g.canonical_piece(piece))[0] == "white"
-            if space == "off":
-                white = not white       # a captured piece: taken off by the capturer
-            where = self.world.move_by_hand(piece, space, -1.0 if white else 1.0)
+            where = self.world.move_by_hand(piece, space)
         else:
             where = self.world.teleport(piece, space)
         self._after_command()

@@ -446,11 +446,14 @@ class World:
         self._wake([name])
         return where
 
-    def move_by_hand(self, piece: str, space: str, human_side: float) -> str:
-        """A person's hand moves the piece where `teleport` would put it, from their side of
-        the board (-1: white's), with a person's scatter, and withdraws; sim time passes
-        (1.5-4 s). Returns where it went."""
+    def move_by_hand(self, piece: str, space: str) -> str:
+        """A person's hand moves the piece where `teleport` would put it, with a person's
+        scatter, and withdraws; sim time passes (1.5-4 s). The hand comes from the side of the
+        piece's colour, a captured piece's (`off`) from the capturer's. Returns where it
+        went."""
         name, x, y, where = self._destination(piece, space)
+        white = g.piece_color_type(name)[0] == "white"
+        human_side = -1.0 if white != (space == "off") else 1.0
         sigma = HUMAN_SCATTER_M
         dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma)
         kind = g.piece_color_type(name)[1]
