@@ -61,6 +61,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-draw-claims", action="store_true",
                    help="robots never claim a draw: play on to fivefold repetition or the "
                         "75-move rule")
+    p.add_argument("--intrusions", type=float, default=0.0, metavar="P",
+                   help="a spectator's hand reaches into the workspace during a robot ply "
+                        "with probability P (seeded; sim only), moving nothing")
+    p.add_argument("--safety-monitor", choices=("auto", "on", "off"), default="auto",
+                   help="the sim's workspace monitor: on by default when a side is human or "
+                        "--intrusions is above 0; on/off forces it")
+    p.add_argument("--human-hand", choices=("sim", "teleport"), default="sim",
+                   help="a human side's moves on the board: sim (default) a person's hand, "
+                        "which the camera sees, at human speed; teleport: pieces jump there")
     p.add_argument("--restarts-log", type=Path, default=None,
                    help="the supervisor's restarts.jsonl: report.json lists its entries as "
                         "service_restarts (run_all.sh passes it)")
@@ -138,6 +147,8 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
         raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
+    if not 0 <= args.intrusions <= 1:
+        raise UsageError(f"--intrusions {args.intrusions} must be a probability in 0..1")
     if not 0 < args.movetime <= 60:
         raise UsageError(f"--movetime {args.movetime} must be in (0, 60] seconds")
     for side in ("white", "black"):
@@ -199,7 +210,8 @@ def settings(args: argparse.Namespace) -> Settings:
                     time_control_black=args.time_control_black or args.time_control,
                     draw_claims=not args.no_draw_claims,
                     human_input="bus" if args.play_web is not None or args.human_input == "bus"
-                    else "stdin")
+                    else "stdin", intrusions=args.intrusions,
+                    safety_monitor=args.safety_monitor, human_hand=args.human_hand)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,6 +43,9 @@ from services.conductor.loop import (
     placement_errors_mm,
     ply_targets,
 )
+from services.conductor.safety import MonitorMode, SafetyDriver, monitor_wanted
+from services.conductor.safety import summary as safety_summary
+from services.conductor.safety import summary_line as safety_line
 from services.conductor.view import game_view
 
 MAX_RECOVERIES = 5
@@ -90,6 +93,12 @@ class Settings:
     cell: Cell = PAPER_CELL
     """The cell file (--cell-file): its name and path go into report.json and the PGN, its
     square centres into placement errors."""
+    intrusions: float = 0.0
+    """Probability of a spectator's hand in each robot ply (--intrusions; sim only)."""
+    safety_monitor: MonitorMode = "auto"
+    """The sim's workspace monitor: auto (on with a human side or intrusions), on, off."""
+    human_hand: str = "sim"
+    """sim: a person's hand the camera sees makes a human side's moves; teleport: teleports."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -294,6 +303,23 @@ def run(args: Settings, source: SourceGame | None) -> int:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
         confirmed: Image | None = None  # the set-up's image: a page shows it before ply 1
+        human = "human" in (opts.get("white", args.white), opts.get("black", args.black))
+        safety = SafetyDriver(service, intrusions=args.intrusions, seed=args.seed,
+                              monitor=monitor_wanted(args.safety_monitor, human=human,
+                                                     intrusions=args.intrusions),
+                              human_hand=human and args.human_hand == "sim")
+        if ports.has_truth:
+            safety.start()
+            ports.safety = safety
+        else:
+            safety.available = False
+
+        def on_ply_safety(row: dict[str, Any]) -> None:
+            found = safety.after_ply()
+            if found is not None:
+                row["safety"] = found
+            on_ply(row)
+
         if saved:
             game = saved
             resume(ports, game, args.cell.geometry)
@@ -343,7 +369,7 @@ def run(args: Settings, source: SourceGame | None) -> int:
                               human_input=desk.human_input if desk else human_input,
                               geo=args.cell.geometry,
                               persist=lambda: persistence.save_state(out, game),
-                              on_ply=on_ply, on_prompt_error=refused,
+                              on_ply=on_ply_safety, on_prompt_error=refused,
                               show=printed, clocks=clocks,
                               draw_claims=opts.get("draw_claims", True),
                               movetime_s=opts.get("movetime", args.movetime),
@@ -406,6 +432,9 @@ def run(args: Settings, source: SourceGame | None) -> int:
                           for c, left in game.record.clocks_s.items())
         print(f"game over: {game.record.result} ({game.record.termination_text}) after "
               f"{game.ply} plies" + (f"; clocks {shown}" if shown else ""), flush=True)
+        figures = safety_summary(game.record.plies)
+        if figures is not None:
+            print(safety_line(figures), flush=True)
         print(f"outputs: {out / persistence.PGN_FILE}, {out / persistence.REPORT_FILE}",
               flush=True)
         return 0

@@ -38,6 +38,8 @@ from schemas.messages import (
     FaultCommand,
     OkReply,
     PiecePoses,
+    SafetyQuery,
+    SafetyReport,
     StraightMoveRequest,
     TrajectoryDone,
 )
@@ -48,6 +50,7 @@ from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
 from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
 
 log = logging.getLogger("chessbot.sim")
@@ -68,6 +71,8 @@ ARM_LINK_RADIUS_M = 0.006
 """Line radius of the arm links in the 3D scene."""
 MAX_MOTION_S = 300.0
 """A motion that runs longer than this (sim time) is aborted: every loop is bounded."""
+HAND_LENGTH_M = 0.41
+"""Fingertips to the forearm's end, as the Rerun scene draws the hand."""
 PLANNER_TIMEOUT_S = 15.0
 """Bus timeout of a point move's trajectory from the planner (it answers in milliseconds; a
 planner killed while it worked only ends by timing out)."""
@@ -75,14 +80,17 @@ planner killed while it worked only ends by timing out)."""
 
 def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
           rerun_enabled: bool = False, sleep: Callable[[float], None] = time.sleep,
-          clock: Callable[[], float] = time.monotonic) -> RobotAdapter:
+          clock: Callable[[], float] = time.monotonic,
+          safety: WorkspaceSafety | None = None) -> RobotAdapter:
     """The world's robot routes and the sim's own routes on `service`; the adapter's tick
-    publishes the arm states while idle."""
+    publishes the arm states while idle. `safety`: the workspace monitor and the hand (a
+    monitor that is off by default when not given)."""
     sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
-                   sleep=sleep, clock=clock)
+                   sleep=sleep, clock=clock, safety=safety)
     adapter = RobotAdapter(sim, service, geo=world.geo)
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
+    adapter.serve_route(keys.Routes.SIM_SAFETY, sim.on_safety)
     return adapter
 
 
@@ -109,8 +117,11 @@ class SimRobot:
     def __init__(self, world: World, service: bus.Service, *, realtime: float = 0.0,
                  rerun_enabled: bool = False,
                  sleep: Callable[[float], None] = time.sleep,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 safety: WorkspaceSafety | None = None):
         self.world = world
+        self.safety = safety or WorkspaceSafety(world)
+        """The workspace monitor and the spectator's hand (services/sim/safety.py)."""
         self.service = service
         self.realtime = realtime
         self.rerun_enabled = rerun_enabled
@@ -128,6 +139,8 @@ class SimRobot:
         self._arm_samples: dict[str, _ArmSamples] = {}
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
+        self._safety_logged = 0
+        self._hand_shown = False
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
         if rerun_enabled:
@@ -152,7 +165,10 @@ class SimRobot:
 
     def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
-        where = self.world.teleport(piece, space)
+        if self.safety.human_hand:
+            where = self.world.move_by_hand(piece, space)
+        else:
+            where = self.world.teleport(piece, space)
         self._after_command()
         return f"{g.canonical_piece(piece)} -> {where}"
 
@@ -167,7 +183,16 @@ class SimRobot:
         self.world.start_trajectory(traj)
         if self.rerun_enabled:
             self._log_planned(traj)
-        return self._run_motion(traj.arm, progress)
+        self.safety.begin_motion()
+        try:
+            return self._run_motion(traj.arm, progress)
+        except Refused as exc:
+            if exc.code == "workspace_occupied":
+                self.world.abort_motion(traj.arm)
+            raise
+        finally:
+            self.safety.end_motion()
+            self._log_safety()
 
     def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         """Straight jerk-limited move of the tip to a point, timed by the planner; its
@@ -216,13 +241,28 @@ class SimRobot:
             if msg.arm is None:
                 raise Refused("bad_fault", "jam needs an arm")
             detail = w.jam(msg.arm)
+        elif msg.fault == "intrusion":
+            detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s)
+        elif msg.fault == "camera_loss":
+            detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:
+            self.safety.clear()
             detail = w.clear_faults()
         log.warning("fault injected: %s", detail)
         recording.set_sim_time(w.time_s)
         recording.note("sim", f"fault injected: {detail}", level="WARN")
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
+
+    def on_safety(self, msg: SafetyQuery) -> SafetyReport:
+        """The monitor's events and the hand's ground truth since the last ask; `monitor`
+        switches the monitor for the motions from now on."""
+        if msg.monitor != "keep":
+            self.safety.monitor_on = msg.monitor == "on"
+        if msg.human_hand != "keep":
+            self.safety.human_hand = msg.human_hand == "on"
+        self._safety_logged = 0
+        return self.safety.report()
 
     # --- motion loop -----------------------------------------------------------------------------
 
@@ -236,6 +276,7 @@ class SimRobot:
             if not world.busy(arm):
                 break
             world.step(STEPS_PER_CHUNK)
+            self.safety.tick()
             t = world.time_s
             if t >= self._next_state_s:
                 progress()
@@ -270,6 +311,27 @@ class SimRobot:
         progress()
         self._after_command()
         return done
+
+    def _log_safety(self) -> None:
+        """The monitor's new events in the log and the last monitor frame's mask (red where
+        something was in the way) over the camera image, at their sim times."""
+        if not self.rerun_enabled:
+            return
+        self._log_hand(self.world.time_s)
+        for e in self.safety.events[self._safety_logged:]:
+            recording.set_sim_time(e.t_s)
+            extra = ("" if e.latency_s is None
+                     else f" {e.latency_s * 1000:.0f} ms after the first frame")
+            if e.least_distance_m is not None:
+                extra += f", least hand-arm distance {e.least_distance_m * 1000:.0f} mm"
+            recording.note("sim", f"safety: {e.kind}{extra}", level="WARN")
+        self._safety_logged = len(self.safety.events)
+        verdict = self.safety.last_verdict
+        if verdict is not None and verdict.changed.any():
+            overlay = np.zeros((*verdict.changed.shape, 4), np.uint8)
+            overlay[verdict.changed] = (255, 0, 0, 160)
+            recording.log("camera/monitor_mask", rr.Image(overlay))
+        recording.set_sim_time(self.world.time_s)
 
     def _after_command(self) -> None:
         poses = PiecePoses(stamp_s=self.world.time_s, poses=tuple(self.world.piece_poses()))
@@ -377,11 +439,33 @@ class SimRobot:
                 self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
+    def _log_hand(self, t: float) -> None:
+        """The spectator's hand as a thick line (forearm, palm, fingertips) while it is out,
+        cleared when it is parked again."""
+        hand = self.world.hand
+        pos = hand.reach.position() if hand.reach is not None else None
+        if pos is None:
+            if self._hand_shown:
+                recording.set_sim_time(t)
+                recording.log("scene/hand", rr.Clear(recursive=False))
+                self._hand_shown = False
+            return
+        assert hand.reach is not None
+        c, s = math.cos(hand.reach.yaw_rad), math.sin(hand.reach.yaw_rad)
+        back = HAND_LENGTH_M
+        strip = [(pos[0] - c * back, pos[1] - s * back, pos[2] + 0.06),
+                 (pos[0] - c * 0.11, pos[1] - s * 0.11, pos[2] + 0.01), pos]
+        recording.set_sim_time(t)
+        recording.log("scene/hand", rr.LineStrips3D([strip], radii=0.025,
+                                                    colors=[(205, 158, 133)]))
+        self._hand_shown = True
+
     def _log_arms(self) -> None:
         """Sample each arm whose pose or magnet changed since it was last sampled: links, tip,
         joints (shoulder, elbow rad; quill m) and the tip speed since the last sample."""
         t = self.world.time_s
         self._arms_logged_s = t
+        self._log_hand(t)
         for arm, spec in self.world.geo.arms.items():
             s, e, u, x, y, z = self.world.arm_pose(arm)
             on = self.world.magnet_on(arm)

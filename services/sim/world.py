@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before MuJoCo picks a GL backend
@@ -29,6 +30,7 @@ from services.common.refusal import Refused
 from services.sim import look as sim_look
 from services.sim import model as sim_model
 from services.sim.bake import ShadowBake
+from services.sim.hand import HUMAN_SCATTER_M, Carry, HandBody, carry_for
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
@@ -108,6 +110,9 @@ class _Executor:
     """Trajectory time of the last grip (for the drop fault)."""
     lagging_since_s: float | None = None
     """Sim time since which the tracking error has been above the watchdog's bound."""
+    lag_s: float = 0.0
+    """How far the trajectory's own clock is behind sim time since its start: 0 at rate 1,
+    growing while the workspace monitor slows or halts the arm (World.motion_rate)."""
 
 
 @dataclass
@@ -297,6 +302,11 @@ class World:
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
         self._bake = (ShadowBake(m, self.look, self._piece_ids)
                       if self.look.baked_shadows else None)
+        self.hand = HandBody(m)
+        """The spectator's hand (services/sim/hand.py): parked until given a reach."""
+        self.motion_rate: Callable[[float], float] | None = None
+        """Rate of every trajectory's clock at a sim time (the workspace monitor's controlled
+        stop and resume, services/sim/safety.py); None: 1, as fast as planned."""
         self.reset_arms()
         mujoco.mj_forward(m, self.data)
         # Sleeping goes on only after the first forward pass: switched on in a fresh MjData
@@ -336,6 +346,10 @@ class World:
     def magnet_on(self, arm: str) -> bool:
         """An arm's magnet state."""
         return self._magnet_on[_check_arm(self.geo, arm).arm]
+
+    def arm_dofs(self, arm: str) -> list[int]:
+        """An arm's three dof addresses (shoulder, elbow, quill) in qvel."""
+        return self._arm_dadr[_check_arm(self.geo, arm).arm]
 
     def busy(self, arm: str) -> bool:
         """True while an arm runs a motion."""
@@ -443,6 +457,57 @@ class World:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
         the arm that captures it (the opponent's), or (`reserve`) a reserve piece back to its
         reserve slot. Returns where it went."""
+        name, x, y, where = self._destination(piece, space)
+        self._place(name, x, y)
+        mujoco.mj_forward(self.model, self.data)
+        self._wake([name])
+        return where
+
+    def move_by_hand(self, piece: str, space: str) -> str:
+        """A person's hand moves the piece where `teleport` would put it, with a person's
+        scatter, and withdraws; sim time passes (1.5-4 s). The hand comes from the side of the
+        piece's colour, a captured piece's (`off`) from the capturer's. Returns where it
+        went."""
+        name, x, y, where = self._destination(piece, space)
+        white = g.piece_color_type(name)[0] == "white"
+        human_side = -1.0 if white != (space == "off") else 1.0
+        sigma = HUMAN_SCATTER_M
+        dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma)
+        kind = g.piece_color_type(name)[1]
+        qa = self._piece_qadr[name]
+        px, py = self.data.qpos[qa:qa + 2].tolist()
+        self.hand.start(carry_for((px, py), self.geo.pieces[kind].height_m,
+                                  (x + float(dx), y + float(dy)), self.time_s, human_side,
+                                  self._magnet_rng))
+        self.hand.carried = name
+        for _ in range(int(30.0 / self.model.opt.timestep)):
+            if self.hand.reach is None:
+                break
+            self.step()
+        self.hand.carried = None
+        mujoco.mj_forward(self.model, self.data)
+        return where
+
+    def _hold_in_hand(self, carry: Carry) -> None:
+        """The carried piece follows the fingertips (upright, its top in them) while held,
+        and stands still where the fingers let go of it."""
+        name = self.hand.carried
+        pos = carry.position()
+        if name is None or pos is None:
+            return
+        if carry.carrying:
+            kind = g.piece_color_type(name)[1]
+            qa, da = self._piece_qadr[name], self._piece_dadr[name]
+            self.data.qpos[qa:qa + 3] = (pos[0], pos[1], pos[2] - self.geo.pieces[kind].height_m)
+            self.data.qpos[qa + 3:qa + 7] = (1.0, 0.0, 0.0, 0.0)
+            self.data.qvel[da:da + 6] = 0.0
+            carry.held = True
+        elif carry.held:
+            carry.held = False
+            self._wake([name])
+
+    def _destination(self, piece: str, space: str) -> tuple[str, float, float, str]:
+        """Where `teleport` puts a piece: its name, base x, y and the space in words."""
         name = _check_piece(piece)
         holder = self._held_by(name)
         if holder is not None:
@@ -471,10 +536,7 @@ class World:
         else:
             raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
                            "reserve")
-        self._place(name, x, y)
-        mujoco.mj_forward(self.model, self.data)
-        self._wake([name])
-        return where
+        return name, x, y, where
 
     def reset(self, fen: str) -> dict[str, str]:
         """Set up a position: the start set first, then the reserve; others to the trays (start
@@ -764,6 +826,15 @@ class World:
             ctrl=self.data.ctrl[self._ctrl_slice[traj.arm]],
             qpos=self.data.qpos[self._qpos_slice[traj.arm]])
 
+    def abort_motion(self, arm: str) -> None:
+        """Stop an arm's motion where it stands (setpoint = measured pose, zero velocity),
+        magnet as it is: a motion refused in the middle (the workspace stayed occupied)."""
+        ex = self._exec[arm]
+        if ex is None:
+            return
+        self._exec[arm] = None
+        self._set_ctrl(arm, ex.qpos.copy(), (0.0, 0.0, 0.0))
+
     def take_done(self, arm: str) -> TrajectoryDone | None:
         """The finished-motion report of an arm, once (None while moving or never moved)."""
         done = self._done[arm]
@@ -773,6 +844,9 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance physics n steps, feeding each running executor its setpoints."""
         m, d, execs = self.model, self.data, self._exec
+        if self.motion_rate is not None or self.hand.reach is not None:
+            self._step_watched(n)
+            return
         for _ in range(n):
             for a, ex in execs.items():
                 if ex is not None:
@@ -780,6 +854,32 @@ class World:
             mujoco.mj_step(m, d)
             for a, ex in execs.items():
                 if ex is not None:
+                    self._watch(a, ex)
+            if self._slip:
+                for a, slip in list(self._slip.items()):
+                    self._slide(a, slip)
+
+    def _step_watched(self, n: int) -> None:
+        """`step` with the monitor's clock rate and the spectator's hand (kept apart so that
+        games without them step exactly as fast as before)."""
+        m, d, execs = self.model, self.data, self._exec
+        dt = float(m.opt.timestep)
+        for _ in range(n):
+            rate = 1.0 if self.motion_rate is None else self.motion_rate(float(d.time))
+            for a, ex in execs.items():
+                if ex is not None:
+                    self._drive(a, ex, rate)
+            hand = self.hand.reach is not None
+            if hand:
+                self.hand.place(d, float(d.time), dt)
+                if isinstance(self.hand.reach, Carry):
+                    self._hold_in_hand(self.hand.reach)
+            mujoco.mj_step(m, d)
+            if hand:
+                self.hand.count_contacts(d)
+            for a, ex in execs.items():
+                if ex is not None:
+                    ex.lag_s += dt * (1.0 - rate)
                     self._watch(a, ex)
             if self._slip:
                 for a, slip in list(self._slip.items()):
@@ -815,8 +915,8 @@ class World:
             f"{'on' if self._magnet_on[arm] else 'off'}")
         self.fault_log.append(self._stalled[arm] or "")
 
-    def _drive(self, arm: str, ex: _Executor) -> None:
-        tau = self.data.time - ex.start_s
+    def _drive(self, arm: str, ex: _Executor, rate: float = 1.0) -> None:
+        tau = self.data.time - ex.start_s - ex.lag_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
             if self.set_magnet(arm, on) and on:
@@ -832,12 +932,15 @@ class World:
         if tau >= ex.end_s:
             self._exec[arm] = None
             x, y, z = self.tip_xyz(arm)
-            self._done[arm] = TrajectoryDone(arm=arm, duration_s=tau,  # type: ignore[arg-type]
+            self._done[arm] = TrajectoryDone(arm=arm,  # type: ignore[arg-type]
+                                             duration_s=self.time_s - ex.start_s,
                                              stamp_s=self.time_s, final_x_m=x, final_y_m=y,
                                              final_z_m=z)
             return
         k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
         ex.ctrl[:] = ex.setpoints[k]
+        if rate != 1.0:
+            ex.ctrl[3:] *= rate  # velocity feed-forward along the slowed clock
 
     def run_until_idle(self, arm: str, *, max_s: float = 120.0) -> TrajectoryDone:
         """Step until the arm's motion is done (bounded); return its report."""
