@@ -21,6 +21,7 @@ import numpy as np
 from schemas.messages import CameraIntrinsics
 from services.common import geometry as g
 from services.sim import model as sim_model
+from services.sim.look import SceneLook
 from services.sim.world import SimConfig, World
 
 RGB = tuple[float, float, float]
@@ -51,6 +52,9 @@ class CellLook:
     noise_std: float = 0.0
     lighting_jitter: float = 0.0
     """Per-frame relative change of the headlight and lamp (0.1: +-10 %)."""
+    scene: SceneLook | None = None
+    """The sim's piece set, board texture and lights (services/sim/look.py, e.g.
+    STAUNTON_LOOK); None: the cell file's."""
 
 
 OVERHEAD = CellLook()
@@ -101,8 +105,8 @@ class CellWorld:
         self.look = look
         original = sim_model.build_mjcf
         with mock.patch.object(sim_model, "build_mjcf",
-                               lambda cam=None: _edited_mjcf(look, original(cam))):
-            self.world = World(SimConfig(seed=seed))
+                               lambda *a, **k: _edited_mjcf(look, original(*a, **k))):
+            self.world = World(SimConfig(seed=seed, look=look.scene))
         m = self.world.model
         for name, rgb in (("light", look.light_square), ("dark", look.dark_square),
                           ("border", look.border), ("piece_white", look.white_piece),
@@ -127,6 +131,9 @@ class CellWorld:
             m.vis.headlight.ambient[:] = self._light0[0] * k
             m.vis.headlight.diffuse[:] = self._light0[1] * k
             m.light_diffuse[:] = self._light0[2] * k
+        bake = self.world._bake  # the Staunton look's shadows, drawn into the board texture
+        if bake is not None:
+            bake.update(self.world.model, self.world.data, self._renderer)
         self._renderer.update_scene(self.world.data, "overhead")
         rgb = self._renderer.render().astype(np.float32)
         img = rgb if self.look.rgb else (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1]
