@@ -40,6 +40,7 @@ class PositionMismatch(Exception):
 
     def __init__(self, squares: list[str], seen: str):
         self.squares = squares
+        self.seen = seen
         super().__init__(f"the image does not show the given position at "
                          f"{', '.join(squares)} (seen {seen})")
 
@@ -126,17 +127,24 @@ class LearnedVision:
         self.find_pose(image, board)
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
+        wrong, seen = self.check(image, board)
+        if wrong:
+            self.look = None
+            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def check(self, image: np.ndarray, board: chess.Board
+              ) -> tuple[list[int], dict[int, chess.Piece]]:
+        """The squares where this image contradicts `board`'s position (empty or occupied,
+        the piece's colour), and what was read. Only squares seen nearly whole are checked: a
+        piece half hidden behind a nearer one may show only walls as pale as the square
+        behind it."""
         seen = self.read_board(image)
         want = board.piece_map()
-        # Only squares seen nearly whole are checked: a piece half hidden behind a nearer one
-        # may show only walls as pale as the square behind it.
         wrong = [s for s in chess.SQUARES
                  if self._seen_share(s, set(want)) >= CHECK_SEEN
                  and ((seen.get(s) is None) != (want.get(s) is None)
                       or (s in seen and s in want and seen[s].color != want[s].color))]
-        if wrong:
-            self.look = None
-            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+        return wrong, seen
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
         """The board and the camera pose in an image of `board`'s position (the placement of
@@ -287,9 +295,9 @@ class LearnedVision:
                                       f"apart (confidence {conf:.2f})", scores, margin)
         move = chess.Move.from_uci(best)
         if move.promotion:
-            feat = lk.shape_of(look, maps, a_img, move.to_square, board.turn)
-            types = lk.best_type(look, feat, board.turn, (chess.QUEEN, chess.ROOK,
-                                                          chess.BISHOP, chess.KNIGHT))
+            patch = lk.patch_of(look, maps, a_img, move.to_square, board.turn)
+            types = lk.patch_type(look, patch, board.turn, (chess.QUEEN, chess.ROOK,
+                                                            chess.BISHOP, chess.KNIGHT))
             t, d1 = types[0]
             d2 = types[1][1] if len(types) > 1 else 1.0
             best = best[:4] + chess.piece_symbol(t)
@@ -456,6 +464,8 @@ class LearnedVision:
         if piece is not None:
             lk.add_shape(self.look, (piece.color, piece.piece_type),
                          lk.shape_of(self.look, self.maps, img, move.to_square, piece.color))
+            lk.add_patch(self.look, (piece.color, piece.piece_type),
+                         lk.patch_of(self.look, self.maps, img, move.to_square, piece.color))
 
     # --- full-board read ---------------------------------------------------------------------
 

@@ -72,6 +72,12 @@ class Look:
     """(colour, python-chess piece type) -> the shape descriptors seen of it."""
     turned: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """The same, each at every turn (for best_type)."""
+    frame_like: dict[bool, bool] = field(default_factory=lambda: {True: True, False: True})
+    """Piece colour -> whether what lies beside the board (the frame, the table) may look
+    like a piece of it (then a piece's outline is not sought there)."""
+    patches: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
+    """(colour, type) -> the polar patches seen of it (patch_of; for patch_type: a promoted
+    piece's type)."""
 
     def classify(self, square_of: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Class index (CLASSES) of each sample: values N x C seen at squares N.
@@ -154,6 +160,84 @@ def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     cls = look.classify(np.full(len(arr), square), sampling.sample(img, maps.pose.project(arr)))
     chan: np.ndarray = ((cls == want) & _on_board(maps, arr)).astype(np.float64)
     return chan
+
+
+PATCH_R = tuple(0.03 * k for k in range(16))
+"""Radii (squares) of a polar patch about a piece's centre."""
+PATCH_A = 48
+"""Angles per radius of a polar patch."""
+PATCH_Z = 0.8
+"""Height (squares) of the plane a polar patch is sampled in."""
+PATCH_GRAY_W = 4.0
+"""Weight of the patch's shade (what the piece's top shows: a ring's hole, a wall) against
+its outline."""
+
+
+def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
+             ) -> np.ndarray:
+    """A piece's polar patch (3 x radii x angles): on a plane PATCH_Z squares up, about the
+    centre of what shows the piece's colour, which samples do (its outline), their shade
+    relative to the learned piece colour (its detail), and which samples can tell (not those
+    seen beside the board where the frame may look like the piece). Finer than shape_of and
+    with the shade: what tells a promoted piece's type from the types learned of the known
+    position."""
+    s = maps.pose.square_m
+    want = 2 if color else 3
+    x, y = sampling.square_xy(square, s)
+    g = np.linspace(-0.45, 0.45, 19) * s
+    grid = np.array([(x + u, y + v, PATCH_Z * s) for u in g for v in g])
+    cls = look.classify(np.full(len(grid), square),
+                        sampling.sample(img, maps.pose.project(grid)))
+    fg = (cls == want) & (_on_board(maps, grid) if look.frame_like[color] else True)
+    cx, cy = (grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y]))
+    if look.frame_like[color] and fg.any():
+        # Beside the board the outline is unknown: its centre from the samples whose mirror
+        # image about the centre is seen too (a piece cut by the board's edge keeps its centre).
+        for _ in range(3):
+            mirror = grid[fg].copy()
+            mirror[:, :2] = 2 * np.array([cx, cy]) - mirror[:, :2]
+            both = _on_board(maps, mirror)
+            if both.any():
+                cx, cy = grid[fg][both, :2].mean(axis=0)
+    ang = 2 * np.pi * np.arange(PATCH_A) / PATCH_A
+    pts = np.array([(cx + r * s * np.cos(a), cy + r * s * np.sin(a), PATCH_Z * s)
+                    for r in PATCH_R for a in ang])
+    vals = sampling.sample(img, maps.pose.project(pts))
+    cls = look.classify(np.full(len(pts), square), vals)
+    seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)
+    outline = ((cls == want) & seen).astype(np.float32)
+    ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
+    shade = np.clip((vals / np.maximum(look.level[square], 1.0)).mean(axis=1) / ref, 0.0, 2.0)
+    out: np.ndarray = np.stack([outline, shade * outline, seen.astype(np.float32)])
+    return out.reshape(3, len(PATCH_R), PATCH_A).astype(np.float32)
+
+
+def add_patch(look: Look, key: tuple[bool, int], patch: np.ndarray) -> None:
+    """Keep one more seen patch of a colour and type (the newest MAX_SHAPES)."""
+    seen = look.patches.setdefault(key, [])
+    seen.append(patch)
+    del seen[:-MAX_SHAPES]
+
+
+def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...]
+               ) -> list[tuple[int, float]]:
+    """Types ranked by how unlike `patch` the nearest seen patch of each is (of this colour;
+    of the other where this one has none), `patch` at its best turn or mirror image."""
+    turns = np.stack([np.roll(patch, k, axis=2) for k in range(PATCH_A)]
+                     + [np.roll(patch[:, :, ::-1], k, axis=2) for k in range(PATCH_A)])
+    w = np.array([1.0, PATCH_GRAY_W], np.float32)[None, None, :, None, None]
+    out = []
+    for t in types:
+        key = (color, t) if look.patches.get((color, t)) else (not color, t)
+        seen = look.patches.get(key)
+        if not seen:
+            continue
+        ex = np.stack(seen)[:, None]
+        both = ex[:, :, 2] * turns[None, :, 2]  # samples that can tell in both
+        diff = (np.abs(ex[:, :, :2] - turns[None, :, :2]) * w).sum(axis=2)
+        d = (diff * both).sum(axis=(2, 3)) / np.maximum(both.sum(axis=(2, 3)), 1.0)
+        out.append((t, float(d.min()) * both[0, 0].size))
+    return sorted(out, key=lambda kv: kv[1])
 
 
 def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]
@@ -239,11 +323,38 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
             for i, a in enumerate(names) for b in names[i + 1:]]
     spread = np.median(np.abs(base[empty] - med[empty][:, None, :]), axis=1).mean(axis=1)
     look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio,
-                noise=float(1.48 * np.median(spread)), least_gap=min(gaps))
+                noise=float(1.48 * np.median(spread)), least_gap=min(gaps),
+                frame_like=_frame_like(img, maps, level, cents))
     for sq, piece in board.piece_map().items():
         add_shape(look, (piece.color, piece.piece_type),
                   shape_of(look, maps, img, sq, piece.color))
+        add_patch(look, (piece.color, piece.piece_type),
+                  patch_of(look, maps, img, sq, piece.color))
     return look
+
+
+def _frame_like(img: np.ndarray, maps: SquareMaps, level: np.ndarray,
+                cents: dict[str, np.ndarray]) -> dict[bool, bool]:
+    """Per piece colour, whether what shows just beside the board (a quarter square out,
+    along every edge, under the nearest edge square's light) is nearer that colour than both
+    square colours are: a dark frame is a black piece's look-alike, never a white one's."""
+    s = maps.pose.square_m
+    out = 4.25 * s
+    t = np.linspace(-3.5, 3.5, 8) * s
+    pts = np.array([(u, v, 0.0) for u in t for v in (-out, out)]
+                   + [(v, u, 0.0) for u in t for v in (-out, out)])
+    px = maps.pose.project(pts)
+    h, w = img.shape[:2]
+    inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    if not inside.any():
+        return {True: True, False: True}
+    edge = np.array([chess.square(int(np.clip(round(x / s + 3.5), 0, 7)),
+                                  int(np.clip(round(y / s + 3.5), 0, 7))) for x, y, _ in pts])
+    n = sampling.sample(img, px[inside]) / np.maximum(level[edge[inside]], 1.0)
+    frame = np.median(n, axis=0)
+    squares = min(float(np.linalg.norm(frame - cents[c])) for c in ("light", "dark"))
+    return {color: float(np.linalg.norm(frame - cents[name])) < squares
+            for color, name in ((True, "white"), (False, "black"))}
 
 
 MAX_SHAPES = 24
