@@ -11,6 +11,7 @@ from services.common import bus
 from services.common.cell import add_cell_argument, cell_from_args
 from services.vision.adapter import run
 from services.vision.config import for_cell
+from services.vision.learned_core import intrinsics_for_cell
 
 
 def main() -> None:
@@ -18,13 +19,20 @@ def main() -> None:
     bus.add_bus_arguments(parser)
     bus.add_replica_argument(parser)
     add_cell_argument(parser)
+    parser.add_argument("--pipeline", choices=("classic", "learned"), default="classic",
+                        help="classic: today's vision, which knows the sim's look; learned: "
+                             "the vision that learns the board from the first image of a "
+                             "known position, told only the cell's camera intrinsics and "
+                             "square size (docs/VISION.md)")
     args = parser.parse_args()
-    config = for_cell(cell_from_args(parser, args))
+    cell = cell_from_args(parser, args)
+    config = for_cell(cell)
     logging.basicConfig(level=logging.INFO)
     # Vision's images are small: OpenCV's worker threads cost more to wake than they save
     # (connected components took 2 ms instead of 0.3 ms on a busy 2-core machine).
     cv2.setNumThreads(1)
-    run(bus.options_from_args(args), config)
+    run(bus.options_from_args(args), config,
+        intrinsics_for_cell(cell) if args.pipeline == "learned" else None)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from schemas import keys
 from schemas.keys import Routes
 from schemas.messages import (
     CalibrateReply,
+    CameraIntrinsics,
     DetectMoveReply,
     DetectMoveRequest,
     Image,
@@ -26,9 +27,13 @@ from services.common import image_codec, recording
 from services.common.bus import BusOptions, Service
 from services.common.refusal import Refused
 from services.vision import inference
+from services.vision.board_pose import BoardNotFound
 from services.vision.calibration import Calibration, CalibrationError
 from services.vision.config import VisionConfig
 from services.vision.core import VisionCore
+from services.vision.learned import PositionMismatch
+from services.vision.learned_core import LearnedCore
+from services.vision.look import CannotLearn
 
 NAME = "vision"
 log = logging.getLogger(NAME)
@@ -172,6 +177,51 @@ class VisionService:
         recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
 
 
+class LearnedVisionService:
+    """Handlers around one LearnedCore per cell (`--pipeline learned`): the same messages as
+    VisionService, answered by the vision that learns each board from its first image of a
+    known position. No off-centre offsets yet (the re-centring repair is not asked for) and
+    no Rerun overlay."""
+
+    def __init__(self, intrinsics: CameraIntrinsics) -> None:
+        self.intrinsics = intrinsics
+        self.cores: dict[str, LearnedCore] = {}
+
+    def core(self, cell: str) -> LearnedCore:
+        core = self.cores.get(cell)
+        if core is None:
+            core = self.cores[cell] = LearnedCore(self.intrinsics)
+        return core
+
+    def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
+        ok, corners, detail = self.core(cell).calibrate(image_codec.decode(msg))
+        return CalibrateReply(ok=ok, corners_px=corners, detail=detail)
+
+    def detect_move(self, req: DetectMoveRequest, cell: str) -> DetectMoveReply:
+        started = time.perf_counter()
+        before = image_codec.decode(req.image_before)
+        after = image_codec.decode(req.image_after)
+        try:
+            result = self.core(cell).detect_move(req.fen_before, before, after)
+        except (BoardNotFound, CannotLearn, PositionMismatch, ValueError) as exc:
+            raise Refused("no_board", str(exc)) from None
+        return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
+                               runner_up_uci=result.runner_up_uci,
+                               runner_up_confidence=result.runner_up_confidence,
+                               desync_squares=result.desync_squares, reason=result.reason,
+                               vision_ms=(time.perf_counter() - started) * 1e3)
+
+    def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
+        started = time.perf_counter()
+        try:
+            read = self.core(cell).read_board(image_codec.decode(req.image), req.expected_fen)
+        except (BoardNotFound, CannotLearn, ValueError) as exc:
+            raise Refused("no_board", str(exc)) from None
+        return ReadBoardReply(placement=read.placement, mismatched_squares=read.mismatched,
+                              matches_expected=read.matches,
+                              vision_ms=(time.perf_counter() - started) * 1e3)
+
+
 class OverlaySink:
     """`vision/overlay` of each cell, published only while someone subscribes (a page)."""
 
@@ -245,11 +295,15 @@ def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str
     return tuple(sorted(names))
 
 
-def run(options: BusOptions, config: VisionConfig | None = None) -> None:
-    """Serve the vision routes until SIGINT/SIGTERM."""
+def run(options: BusOptions, config: VisionConfig | None = None,
+        learned: CameraIntrinsics | None = None) -> None:
+    """Serve the vision routes until SIGINT/SIGTERM: with today's pipeline, or with the
+    learned one when `learned` gives the camera's intrinsics."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
-        handlers = VisionService(service.after_reply, config, OverlaySink(service))
+        handlers: VisionService | LearnedVisionService = (
+            VisionService(service.after_reply, config, OverlaySink(service))
+            if learned is None else LearnedVisionService(learned))
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)

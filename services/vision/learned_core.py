@@ -1,0 +1,102 @@
+"""The vision service's core for the learned pipeline (`--pipeline learned`): one cell's
+LearnedVision, taught by the first image of a known position the conductor sends.
+
+The conductor's messages carry that position already: a read-board request with its
+`expected_fen` (the game's start check) or a detect-move request's `fen_before` with its
+before-image (the first ply). Whichever comes first teaches vision the board; every later one
+is read with what it learned. Told only the camera's intrinsics and the square size
+(`intrinsics_for_cell`), nothing of the set, the colours, the pose or the light.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import chess
+import numpy as np
+
+from schemas.messages import CameraIntrinsics
+from services.common.cell import Cell
+from services.vision import board_pose
+from services.vision.learned import LearnedVision, MoveResult, PositionMismatch
+
+
+def intrinsics_for_cell(cell: Cell) -> CameraIntrinsics:
+    """What the learned pipeline may take of a cell file: the camera's image size and
+    vertical field of view, and the square size."""
+    return CameraIntrinsics(width_px=cell.camera.width_px, height_px=cell.camera.height_px,
+                            fovy_deg=cell.camera.fovy_deg, square_m=cell.geometry.square_m)
+
+
+@dataclass(frozen=True)
+class BoardRead:
+    """A read board: the FEN placement field and the squares that differ from the expected
+    position (empty when none was given or it matches)."""
+
+    placement: str
+    mismatched: tuple[str, ...]
+    matches: bool | None
+
+
+class LearnedCore:
+    """Learns on the first image of a known position, then reads moves and boards."""
+
+    def __init__(self, intrinsics: CameraIntrinsics):
+        self.vision = LearnedVision(intrinsics)
+
+    @property
+    def learned(self) -> bool:
+        return self.vision.look is not None
+
+    def calibrate(self, image: np.ndarray) -> tuple[bool, tuple[float, ...], str]:
+        """(ok, outer corners a8, h8, h1, a1 as x0,y0,..., detail). Before a known position
+        only the chequer's corners can be found (which corner is a1 needs the position)."""
+        if self.learned:
+            assert self.vision.pose is not None
+            corners = self.vision.pose.outer_corners_px()
+            return True, tuple(float(v) + 0.5 for v in np.asarray(corners).ravel()), ""
+        try:
+            grid = board_pose.find_grid(board_pose.to_gray(image))
+        except board_pose.BoardNotFound as exc:
+            return False, (), str(exc)
+        return True, (), (f"{len(grid.px)} chequer corners found; the board's orientation "
+                          "is learned from the first image of a known position")
+
+    def detect_move(self, fen_before: str, before: np.ndarray, after: np.ndarray
+                    ) -> MoveResult:
+        """The move between two images; the before-image teaches vision the board when
+        nothing has yet (BoardNotFound, CannotLearn or PositionMismatch when it cannot)."""
+        if not self.learned:
+            self.vision.learn(before, fen_before)
+        return self.vision.detect_move(fen_before, before, after)
+
+    def read_board(self, image: np.ndarray, expected_fen: str | None) -> BoardRead:
+        """What the board shows. Against an expected position, each square is checked where
+        no nearer piece hides it: empty or occupied and the piece's colour (the type of a
+        piece that moved is the one of the move vision read); without one, every square is
+        read, the type by its learned shape."""
+        if not self.learned:
+            if expected_fen is None:
+                raise board_pose.BoardNotFound(
+                    "vision has not learned the board yet: send the first image with the "
+                    "position it shows (expected_fen)")
+            try:
+                self.vision.learn(image, expected_fen)
+            except PositionMismatch as exc:
+                return BoardRead(exc.seen, tuple(exc.squares), False)
+            return BoardRead(chess.Board(expected_fen).board_fen(), (), True)
+        if expected_fen is None:
+            return BoardRead(_placement(self.vision.read_board(image)), (), None)
+        wrong, seen = self.vision.check(image, chess.Board(expected_fen))
+        want = chess.Board(expected_fen).piece_map()
+        shown = {s: (want[s] if s in want and want[s].color == p.color else p)
+                 for s, p in seen.items()}
+        return BoardRead(_placement(shown), tuple(chess.square_name(s) for s in wrong),
+                         not wrong)
+
+
+def _placement(placement: dict[int, chess.Piece]) -> str:
+    board = chess.Board(None)
+    for s, p in placement.items():
+        board.set_piece_at(s, p)
+    return board.board_fen()
