@@ -109,6 +109,8 @@ class LearnedVision:
         self.maps: SquareMaps | None = None
         self.look: lk.Look | None = None
         self.retracks = 0
+        self._empty: list[int] = []
+        """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
 
@@ -138,6 +140,7 @@ class LearnedVision:
         the piece's colour), and what was read. Only squares seen nearly whole are checked: a
         piece half hidden behind a nearer one may show only walls as pale as the square
         behind it."""
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         seen = self.read_board(image)
         want = board.piece_map()
         wrong = [s for s in chess.SQUARES
@@ -220,6 +223,8 @@ class LearnedVision:
         maps = self.maps
         assert maps is not None
         board = chess.Board(fen_before)
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
+        lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps)
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
         col = maps.column_sum(changed, "own") / np.maximum(maps.column_area("own"), 1.0)
@@ -311,6 +316,7 @@ class LearnedVision:
             after_board.push(chess.Move.from_uci(best))
             self._refine(a_img, after_board, chess.Move.from_uci(best),
                          [s for s, (_, a) in ch.items() if a is None])
+            self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
@@ -399,6 +405,25 @@ class LearnedVision:
         out: np.ndarray = cls[~hidden]
         return out
 
+    def _axis_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool | None:
+        """The colour most of the square's axis samples that no nearer piece hides show (the
+        piece's own body: a shadow it casts on its square falls on the base samples), a
+        sample paler than both the light squares and the learned white counted white (a lit
+        boxwood top may be paler than the learned white, a median over shaded bodies); None
+        when none shows either."""
+        assert self.maps is not None and self.look is not None
+        pts = self.maps.axis_px[square]
+        seen = ~lk.occluded(self.maps, occupied, square, pts)
+        vals = sampling.sample(img, pts)[seen]
+        cls = self.look.classify(np.full(len(vals), square), vals)
+        n = vals / np.maximum(self.look.level[square] * self.look.gain, 1.0)
+        cents = self.look.centroids
+        pale = np.linalg.norm(n, axis=1) > PALE * max(float(np.linalg.norm(cents["light"])),
+                                                       float(np.linalg.norm(cents["white"])))
+        white = int(np.sum((cls == 2) | ((cls == 4) & pale)))
+        black = int(np.sum(cls == 3))
+        return None if white == black == 0 else white >= black
+
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
@@ -477,6 +502,7 @@ class LearnedVision:
         maps = self.maps
         assert maps is not None
         img = lk.channels(image)
+        lk.set_gain(look, maps, img, self._empty)
         out: dict[int, chess.Piece] = {}
         for s in sorted(chess.SQUARES, key=lambda q: maps.depth_m[q]):
             occ = set(out)
@@ -490,7 +516,9 @@ class LearnedVision:
             assert votes is not None
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
-            color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
+            color = self._axis_color(img, s, occ)
+            if color is None:
+                color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
             types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,
                                  (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK,
                                   chess.QUEEN, chess.KING))
@@ -498,6 +526,9 @@ class LearnedVision:
         return out
 
 
+PALE = 1.05
+"""An axis sample this much paler than the light squares and the learned white is a white
+piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""

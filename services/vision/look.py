@@ -72,6 +72,9 @@ class Look:
     """(colour, python-chess piece type) -> the shape descriptors seen of it."""
     turned: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """The same, each at every turn (for best_type)."""
+    gain: float = 1.0
+    """The light of the frame being read against the learned image's (a lamp or the sun
+    brightening or dimming every square alike; set_gain measures it per frame)."""
     frame_like: dict[bool, bool] = field(default_factory=lambda: {True: True, False: True})
     """Piece colour -> whether what lies beside the board (the frame, the table) may look
     like a piece of it (then a piece's outline is not sought there)."""
@@ -86,7 +89,7 @@ class Look:
         or a black piece, or the other square colour, which on this square can only be a
         piece (4: a piece's wall, whose shade the light sets; a white piece's wall in shade
         may look like a dark square)."""
-        n = values / np.maximum(self.level[square_of], 1.0)
+        n = values / np.maximum(self.level[square_of] * self.gain, 1.0)
         own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
         cents = np.stack([self.centroids[c] for c in CLASSES[:4]])
         d = np.linalg.norm(n[:, None, :] - cents[None, :, :], axis=2)
@@ -207,7 +210,8 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)
     outline = ((cls == want) & seen).astype(np.float32)
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
-    shade = np.clip((vals / np.maximum(look.level[square], 1.0)).mean(axis=1) / ref, 0.0, 2.0)
+    shade = np.clip((vals / np.maximum(look.level[square] * look.gain, 1.0)).mean(axis=1) / ref,
+                    0.0, 2.0)
     out: np.ndarray = np.stack([outline, shade * outline, seen.astype(np.float32)])
     return out.reshape(3, len(PATCH_R), PATCH_A).astype(np.float32)
 
@@ -251,7 +255,19 @@ def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied
     v = np.median(sampling.sample(img, pts)[~hidden], axis=0)
     if (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
         v = v * look.dark_to_light
-    look.level[square] = v
+    look.level[square] = v / look.gain
+
+
+def set_gain(look: Look, maps: SquareMaps, img: np.ndarray, empty: list[int]) -> None:
+    """Measure this frame's light against the learned one on squares known to be empty (the
+    median over them of their base's median over what the look expects there)."""
+    if not empty:
+        return
+    med = np.median(sampling.sample(img, maps.base_px[empty]), axis=1)  # n x C
+    own = np.stack([look.centroids["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2
+                    else look.centroids["dark"] for s in empty])
+    ratio = (med / np.maximum(look.level[empty] * own, 1e-3)).mean(axis=1)
+    look.gain = float(np.clip(np.median(ratio), 0.5, 2.0))
 
 
 def _interpolate(known: dict[int, np.ndarray]) -> np.ndarray:
