@@ -45,6 +45,7 @@ import cv2
 from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
 from vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
 
+from services.sim.look import STAUNTON_LOOK
 from services.vision.core import VisionCore
 from services.vision.learned import LearnedVision
 
@@ -110,6 +111,9 @@ def main() -> None:
     parser.add_argument("--boards", type=int, default=10, help="full-board reads")
     parser.add_argument("--cell", choices=("overhead", "oblique"),
                         help="learned vision on this cell")
+    parser.add_argument("--look", choices=("shapes", "staunton"), default="shapes",
+                        help="with --cell: the sim's piece set and board (staunton: "
+                             "services/sim/look.py STAUNTON_LOOK, wood board, baked shadows)")
     parser.add_argument("--randomize", type=int, default=0, metavar="N",
                         help="learned vision on N random cells")
     args = parser.parse_args()
@@ -292,8 +296,10 @@ def learned_main(args: argparse.Namespace) -> None:
                           random_look(rng, base)))
     else:
         base = OVERHEAD if args.cell == "overhead" else OBLIQUE
-        cells.append((args.cell, CellLook(**{**base.__dict__, "noise_std": 3.0,
-                                             "lighting_jitter": 0.1})))
+        scene = STAUNTON_LOOK if args.look == "staunton" else None
+        cells.append((args.cell + (" staunton" if scene else ""),
+                      CellLook(**{**base.__dict__, "noise_std": 3.0, "lighting_jitter": 0.1,
+                                  "scene": scene})))
     total_bad = total = 0
     all_ms: dict[str, list[float]] = defaultdict(list)
     for name, look in cells:
@@ -364,7 +370,7 @@ def learned_main(args: argparse.Namespace) -> None:
                       f"{misread.get(kind, 0):3d} misread  conf p5 {pct(c, 0.05):.3f} p50 "
                       f"{statistics.median(c):.3f}  margin p5 {pct(mg, 0.05):.3f} p50 "
                       f"{statistics.median(mg):.3f}")
-        if args.cell == "overhead" and not args.randomize and look.width_px == 250:
+        if args.cell == "overhead" and not args.randomize and look.scene is None:
             old = VisionCore()
             wrong, old_ms = 0, []
             for fen, uci, before, after in plies:

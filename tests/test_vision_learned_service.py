@@ -49,19 +49,18 @@ def _play(start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path,
     return report
 
 
-@pytest.mark.parametrize("cell", ["paper"])
 def test_learned_vision_reads_every_ply_of_the_special_moves_game(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path, cell: str) -> None:
-    """On the paper cell and on its camera over the Staunton look (wood board, baked
-    shadows), told the same intrinsics."""
-    args = () if cell == "paper" else ("--cell-file", str(ROOT / "tests" / "data" / f"{cell}.toml"))
-    report = _play(start_service, bus_endpoint, tmp_path, *args)
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    """On the paper cell (tests/data/staunton_overhead.toml, its camera over the Staunton
+    look, is not read exactly yet: docs/VISION.md)."""
+    report = _play(start_service, bus_endpoint, tmp_path)
     game = chess.pgn.read_game(PGN.open())
     assert game is not None
     expected = [m.uci() for m in game.mainline_moves()]
     assert [p["move_uci"] for p in report["plies"]] == expected
-    assert [(p["ply"], p["detected_uci"]) for p in report["plies"]
-            if not p["detection_ok"]] == []
+    misread = [(p["ply"], p["move_uci"], p["detected_uci"]) for p in report["plies"]
+               if not p["detection_ok"]]
+    assert misread == [], misread
 
 
 def _image(a: np.ndarray) -> Image:

@@ -118,7 +118,7 @@ class CellWorld:
         m.vis.headlight.diffuse[:] *= look.headlight
         self._rng = np.random.default_rng(seed)
         self._light0 = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy(),
-                        m.light_diffuse.copy())
+                        m.light_diffuse.copy(), m.light_ambient.copy())
         self._renderer = mujoco.Renderer(m, look.height_px, look.width_px)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = look.lamp_m is not None
 
@@ -131,6 +131,7 @@ class CellWorld:
             m.vis.headlight.ambient[:] = self._light0[0] * k
             m.vis.headlight.diffuse[:] = self._light0[1] * k
             m.light_diffuse[:] = self._light0[2] * k
+            m.light_ambient[:] = self._light0[3] * k  # every light alike, as World.render
         bake = self.world._bake  # the Staunton look's shadows, drawn into the board texture
         if bake is not None:
             bake.update(self.world.model, self.world.data, self._renderer)
