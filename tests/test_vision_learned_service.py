@@ -29,6 +29,8 @@ from schemas.messages import (
 )
 from services.common.bus import BusError, BusOptions, client_session, request
 from services.common.cell import PAPER_CELL, load_cell
+from services.sim.world import SimConfig, World
+from services.vision.learned import PositionMismatch
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 from tests.conftest import ROOT, ServiceStarter
 
@@ -131,3 +133,37 @@ def test_the_learned_service_takes_only_the_cameras_intrinsics_from_a_cell() -> 
     assert (i.width_px, i.height_px, i.fovy_deg, i.square_m) == (
         PAPER_CELL.camera.width_px, PAPER_CELL.camera.height_px, PAPER_CELL.camera.fovy_deg,
         PAPER_CELL.geometry.square_m)
+
+
+def test_a_first_detection_of_another_position_and_an_image_without_a_board_are_refused(
+) -> None:
+    cw = CellWorld(OVERHEAD)
+    try:
+        Scene(cw.world, random.Random(0)).reset(chess.STARTING_FEN)
+        start = cw.render()
+    finally:
+        cw.close()
+    core = LearnedCore(intrinsics_for_cell(PAPER_CELL))
+    blank = np.full_like(start, 128)
+    ok, corners, detail = core.calibrate(blank)
+    assert not ok and corners == () and "corner" in detail
+    moved = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
+    with pytest.raises(PositionMismatch) as exc:
+        core.detect_move(moved, start, start)
+    assert exc.value.squares == ["e2", "e4"] and not core.learned
+
+
+def test_the_staunton_look_in_gray_is_learned_and_its_start_read_exactly() -> None:
+    """Boxwood on maple in gray, each piece's baked shadow on its own square and the next: a
+    white rook in its shadow on a1 is white, read from its axis."""
+    cell = load_cell(ROOT / "tests" / "data" / "staunton_overhead.toml")
+    world = World(SimConfig(cell=cell))
+    try:
+        world.reset(chess.STARTING_FEN)
+        image = world.render()
+    finally:
+        world.close()
+    assert image.ndim == 2
+    core = LearnedCore(intrinsics_for_cell(cell))
+    assert core.read_board(image, chess.STARTING_FEN).matches is True
+    assert core.vision.read_board(image) == chess.Board().piece_map()
