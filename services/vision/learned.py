@@ -40,6 +40,7 @@ class PositionMismatch(Exception):
 
     def __init__(self, squares: list[str], seen: str):
         self.squares = squares
+        self.seen = seen
         super().__init__(f"the image does not show the given position at "
                          f"{', '.join(squares)} (seen {seen})")
 
@@ -108,6 +109,8 @@ class LearnedVision:
         self.maps: SquareMaps | None = None
         self.look: lk.Look | None = None
         self.retracks = 0
+        self._empty: list[int] = []
+        """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
 
@@ -126,17 +129,25 @@ class LearnedVision:
         self.find_pose(image, board)
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
+        wrong, seen = self.check(image, board)
+        if wrong:
+            self.look = None
+            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def check(self, image: np.ndarray, board: chess.Board
+              ) -> tuple[list[int], dict[int, chess.Piece]]:
+        """The squares where this image contradicts `board`'s position (empty or occupied,
+        the piece's colour), and what was read. Only squares seen nearly whole are checked: a
+        piece half hidden behind a nearer one may show only walls as pale as the square
+        behind it."""
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         seen = self.read_board(image)
         want = board.piece_map()
-        # Only squares seen nearly whole are checked: a piece half hidden behind a nearer one
-        # may show only walls as pale as the square behind it.
         wrong = [s for s in chess.SQUARES
                  if self._seen_share(s, set(want)) >= CHECK_SEEN
                  and ((seen.get(s) is None) != (want.get(s) is None)
                       or (s in seen and s in want and seen[s].color != want[s].color))]
-        if wrong:
-            self.look = None
-            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+        return wrong, seen
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
         """The board and the camera pose in an image of `board`'s position (the placement of
@@ -212,6 +223,8 @@ class LearnedVision:
         maps = self.maps
         assert maps is not None
         board = chess.Board(fen_before)
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
+        lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps)
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
         col = maps.column_sum(changed, "own") / np.maximum(maps.column_area("own"), 1.0)
@@ -287,9 +300,9 @@ class LearnedVision:
                                       f"apart (confidence {conf:.2f})", scores, margin)
         move = chess.Move.from_uci(best)
         if move.promotion:
-            feat = lk.shape_of(look, maps, a_img, move.to_square, board.turn)
-            types = lk.best_type(look, feat, board.turn, (chess.QUEEN, chess.ROOK,
-                                                          chess.BISHOP, chess.KNIGHT))
+            patch = lk.patch_of(look, maps, a_img, move.to_square, board.turn)
+            types = lk.patch_type(look, patch, board.turn, (chess.QUEEN, chess.ROOK,
+                                                            chess.BISHOP, chess.KNIGHT))
             t, d1 = types[0]
             d2 = types[1][1] if len(types) > 1 else 1.0
             best = best[:4] + chess.piece_symbol(t)
@@ -303,6 +316,7 @@ class LearnedVision:
             after_board.push(chess.Move.from_uci(best))
             self._refine(a_img, after_board, chess.Move.from_uci(best),
                          [s for s, (_, a) in ch.items() if a is None])
+            self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
@@ -391,6 +405,25 @@ class LearnedVision:
         out: np.ndarray = cls[~hidden]
         return out
 
+    def _axis_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool | None:
+        """The colour most of the square's axis samples that no nearer piece hides show (the
+        piece's own body: a shadow it casts on its square falls on the base samples), a
+        sample paler than both the light squares and the learned white counted white (a lit
+        boxwood top may be paler than the learned white, a median over shaded bodies); None
+        when none shows either."""
+        assert self.maps is not None and self.look is not None
+        pts = self.maps.axis_px[square]
+        seen = ~lk.occluded(self.maps, occupied, square, pts)
+        vals = sampling.sample(img, pts)[seen]
+        cls = self.look.classify(np.full(len(vals), square), vals)
+        n = vals / np.maximum(self.look.level[square] * self.look.gain, 1.0)
+        cents = self.look.centroids
+        pale = np.linalg.norm(n, axis=1) > PALE * max(float(np.linalg.norm(cents["light"])),
+                                                       float(np.linalg.norm(cents["white"])))
+        white = int(np.sum((cls == 2) | ((cls == 4) & pale)))
+        black = int(np.sum(cls == 3))
+        return None if white == black == 0 else white >= black
+
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
@@ -456,6 +489,8 @@ class LearnedVision:
         if piece is not None:
             lk.add_shape(self.look, (piece.color, piece.piece_type),
                          lk.shape_of(self.look, self.maps, img, move.to_square, piece.color))
+            lk.add_patch(self.look, (piece.color, piece.piece_type),
+                         lk.patch_of(self.look, self.maps, img, move.to_square, piece.color))
 
     # --- full-board read ---------------------------------------------------------------------
 
@@ -467,6 +502,7 @@ class LearnedVision:
         maps = self.maps
         assert maps is not None
         img = lk.channels(image)
+        lk.set_gain(look, maps, img, self._empty)
         out: dict[int, chess.Piece] = {}
         for s in sorted(chess.SQUARES, key=lambda q: maps.depth_m[q]):
             occ = set(out)
@@ -480,7 +516,9 @@ class LearnedVision:
             assert votes is not None
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
-            color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
+            color = self._axis_color(img, s, occ)
+            if color is None:
+                color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
             types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,
                                  (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK,
                                   chess.QUEEN, chess.KING))
@@ -488,6 +526,9 @@ class LearnedVision:
         return out
 
 
+PALE = 1.05
+"""An axis sample this much paler than the light squares and the learned white is a white
+piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""
