@@ -80,16 +80,16 @@ def chunks(arm: str, plan: int, traj: ArmTrajectory, *,
     used = 0
     for _, rec in records:
         pts, mags = groups[-1]
-        one = (proto.chunk_records((rec,), ()) if len(rec) == 4 else  # type: ignore[arg-type]
-               proto.chunk_records((), (rec,)))[0]  # type: ignore[arg-type]
+        one = (proto.chunk_records((rec,), ()) if len(rec) == 4 else
+               proto.chunk_records((), (rec,)))[0]
         if used + len(one) + 1 > room and (pts or mags):
             groups.append(([], []))
             pts, mags = groups[-1]
             used = 0
         if len(rec) == 4:
-            pts.append(rec)  # type: ignore[arg-type]
+            pts.append(rec)
         else:
-            mags.append(rec)  # type: ignore[arg-type]
+            mags.append(rec)
         used += len(one) + 1
     # Each chunk must hold a setpoint (the grammar wants one): a trailing magnet-only chunk
     # takes the last setpoint of its predecessor along.
