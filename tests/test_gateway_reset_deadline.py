@@ -104,7 +104,8 @@ def test_reset_through_a_lossy_link_outlasts_a_fixed_timeout_and_succeeds(
                     assert truth_squares(truth) == start_placement(), seed
                     # The same reset with the fixed deadline of before: a timeout.
                     replies = fixed_deadline_reset(hw_s, reset_key)
-                    first = replies[0].err
+                    answers = [r for r in replies if r.ok is None or bus.progress_of(r) is None]
+                    first = answers[0].err if answers else None
                     assert first is not None and first.payload.to_string() == "Timeout", seed
                     assert not any(r.ok is not None and b'"kind":"ok"' in r.ok.payload.to_bytes()
                                    for r in replies), seed  # (held Progress replies follow)

@@ -243,7 +243,7 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
                 # The query ended without an answer: the replier left (killed, restarting).
                 raise BusError(f"{key}: the service went away before it replied",
                                code="no_reply")
-            step = _progress(reply)
+            step = progress_of(reply)
             if step is None:
                 return _decode_reply(key, reply, reply_type)
             progress += 1
@@ -253,7 +253,7 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             querier.undeclare()
 
 
-def _progress(reply: zenoh.Reply) -> Progress | None:
+def progress_of(reply: zenoh.Reply) -> Progress | None:
     """The Progress a reply is, or None (an answer, an error). Cheap for an answer: a short
     scan of a short payload; only one that names the kind is parsed here."""
     ok = reply.ok
