@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import chess
 import cv2
 from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
-from vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
+from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 from services.sim.look import STAUNTON_LOOK
 from services.vision.core import VisionCore
@@ -257,26 +257,11 @@ def cell_plies(cw: CellWorld, rng: random.Random, n_random: int, per_kind: int, 
                ) -> list[tuple[str, str, Any, Any]]:
     """(fen, uci, before, after): seeded random games (restarting at their end), then the
     special moves in random surroundings."""
+    out: list[tuple[str, str, Any, Any]] = [
+        (p.fen_before, p.move.uci(), p.before, p.after)
+        for p in random_game_plies(cw.world, seed=seed, plies=n_random, max_offset_m=0.008,
+                                   rng=rng, render=cw.render)]
     scene = Scene(cw.world, rng, 0.008)
-    out: list[tuple[str, str, Any, Any]] = []
-    board = chess.Board()
-    scene.reset(board.fen())
-    image = cw.render()
-    for _ in range(n_random):
-        moves = [m for m in board.legal_moves if reserve_ok(board, m)]
-        if board.is_game_over() or not moves or board.ply() > 160:
-            board = chess.Board()
-            scene.reset(board.fen())
-            image = cw.render()
-            moves = list(board.legal_moves)
-        special = [m for m in moves if board.is_capture(m) or board.is_castling(m) or m.promotion]
-        move = rng.choice(special) if special and rng.random() < 0.4 else rng.choice(moves)
-        fen = board.fen()
-        scene.play(board, move)
-        after = cw.render()
-        out.append((fen, move.uci(), image, after))
-        board.push(move)
-        image = after
     for _kind, fen, uci in special_cases(seed, per_kind):
         scene.reset(fen)
         before = cw.render()

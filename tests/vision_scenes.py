@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import chess
@@ -124,26 +124,30 @@ def reserve_ok(board: chess.Board, move: chess.Move) -> bool:
 
 
 def random_game_plies(world: World, *, seed: int, plies: int, max_offset_m: float = 0.0,
-                      ) -> Iterator[Ply]:
-    """Seeded random legal plies (restarting when a game ends), with before/after renders."""
-    rng = random.Random(seed)
+                      rng: random.Random | None = None,
+                      render: Callable[[], np.ndarray] | None = None) -> Iterator[Ply]:
+    """Seeded random legal plies (restarting when a game ends), with before/after renders;
+    `rng` (instead of one seeded with `seed`) and `render` (instead of world.render, e.g. a
+    camera of a cell of tests/vision_cells.py) when the caller has its own."""
+    rng = rng or random.Random(seed)
+    render = render or world.render
     scene = Scene(world, rng, max_offset_m)
     board = chess.Board()
     scene.reset(board.fen())
-    image = world.render()
+    image = render()
     for _ in range(plies):
         moves = [m for m in board.legal_moves if reserve_ok(board, m)]
         if board.is_game_over() or not moves or board.ply() > 160:
             board = chess.Board()
             scene.reset(board.fen())
-            image = world.render()
+            image = render()
             moves = list(board.legal_moves)
         # Prefer the interesting moves now and then so every kind shows up.
         special = [m for m in moves if board.is_capture(m) or board.is_castling(m) or m.promotion]
         move = rng.choice(special) if special and rng.random() < 0.4 else rng.choice(moves)
         fen = board.fen()
         scene.play(board, move)
-        after = world.render()
+        after = render()
         yield Ply(fen, move, image, after)
         board.push(move)
         image = after
