@@ -45,7 +45,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from schemas import keys
-from schemas.codec import Message, MessageError, parse_wire
+from schemas.codec import Message, MessageError, kind_of
 from schemas.messages import ErrorReply, Progress
 from services.common import run_options
 from services.common.refusal import Refused
@@ -263,10 +263,9 @@ def progress_of(reply: zenoh.Reply) -> Progress | None:
     if len(data) > PROGRESS_MAX_BYTES or b'"progress"' not in data:
         return None
     try:
-        raw, _ = parse_wire(data, Progress.KIND)
-        if not (isinstance(raw, dict) and raw.get("kind") == Progress.KIND):
+        if kind_of(data) != Progress.KIND:
             return None
-        return Progress.from_dict(raw)
+        return Progress.from_wire(data)
     except MessageError:
         return None
 
@@ -278,13 +277,12 @@ def _decode_reply(key: str, reply: zenoh.Reply, reply_type: type[R]) -> R:
         text = err.payload.to_string() if err is not None else "unknown"
         raise BusError(f"{key}: the bus returned an error: {text}", code="bad_reply")
     try:
-        # Parsed once: the kind says whether it is an error, the same object is decoded.
-        raw, binary = parse_wire(ok.payload.to_bytes(), reply_type.KIND)
-        if isinstance(raw, dict) and raw.get("kind") == ErrorReply.KIND:
-            error = ErrorReply.from_dict(raw)
+        data = ok.payload.to_bytes()
+        if reply_type is not ErrorReply and kind_of(data) == ErrorReply.KIND:
+            error = ErrorReply.from_wire(data)
             raise BusError(f"{error.service or key}: {error.message}", code=error.code,
                            reply=error)
-        return reply_type.from_dict(raw, binary=binary)
+        return reply_type.from_wire(data)
     except MessageError as exc:
         raise BusError(f"{key}: malformed reply: {exc}", code="bad_reply") from None
 
