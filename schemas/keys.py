@@ -20,6 +20,7 @@ reserved for these tokens and is no board's cell id.
 from __future__ import annotations
 
 import re
+import typing
 from dataclasses import dataclass
 from enum import Enum
 
@@ -36,7 +37,7 @@ ANY_CELL = "*"
 _REPLICA_RE = re.compile(r"^[a-z0-9]{1,8}$")
 _CELL_RE = re.compile(r"^[a-z0-9_-]{1,32}$")
 _SERVICE_RE = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
-ARMS = ("w", "b")
+ARMS = typing.get_args(m.ArmId)
 
 
 class KeyGrammarError(ValueError):
@@ -135,7 +136,7 @@ def build(route: Routes, cell: str = DEFAULT_CELL, *, arm: str | None = None,
     pattern = route.value.pattern
     _check_cell_part(route, cell)
     if "{arm}" in pattern:
-        if arm not in ARMS:
+        if arm is None or arm not in ARMS:
             raise KeyGrammarError(f"arm {arm!r} is not one of {', '.join(ARMS)}")
         pattern = pattern.replace("{arm}", arm)
     elif arm is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from schemas.codec import Message
 
@@ -941,6 +941,13 @@ class GameRecordFile(Message):
 # --- gateway ---------------------------------------------------------------------------------
 
 
+Dialect = Literal["tagged", "paper"]
+"""The UDP robot protocol's dialects (docs/PROTOCOL.md): `tagged` (the default) is Table 3 +
+`<seq>#` tags + timed plans + the `reserve` space; `paper` is Table 3 only."""
+DIALECTS: tuple[Dialect, ...] = get_args(Dialect)
+"""Every dialect, the default first."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class GatewayStats(Message):
     """Counters of a UDP gateway since it started (inbound: what it executed; hardware: what
@@ -971,8 +978,8 @@ class GatewayStats(Message):
     """Hardware: replies dropped (another seq, unparsable)."""
     timeouts: int = 0
     """Hardware: commands that got no reply before their deadline."""
-    dialect: str = "tagged"
-    """`tagged` or `paper` (docs/PROTOCOL.md)."""
+    dialect: Dialect = "tagged"
+    """Which dialect the link speaks (docs/PROTOCOL.md)."""
     controller_restarts: int = 0
     """Inbound: controllers recognised as restarted (their tags counted from the start)."""
     probes: int = 0

@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
+
+from schemas.messages import ArmId
 
 SQUARE_M = 0.052
 """Edge of one square (paper Table 2)."""
@@ -141,8 +143,8 @@ class ArmSpec:
     board surface.
     """
 
-    arm: str
-    """`w` or `b`."""
+    arm: ArmId
+    """Which arm."""
     color: str
     """The side it plays."""
     base_xy_m: tuple[float, float]
@@ -186,7 +188,7 @@ class ArmSpec:
     """... and jerk."""
 
 
-def paper_arm(arm: str) -> ArmSpec:
+def paper_arm(arm: ArmId) -> ArmSpec:
     """The paper cell's arm `w` or `b` (each side's defaults in a cell file)."""
     sign = -1.0 if arm == "w" else 1.0
     return ArmSpec(
@@ -208,9 +210,9 @@ def paper_arm(arm: str) -> ArmSpec:
     )
 
 
-ARM_IDS: tuple[str, str] = ("w", "b")
+ARM_IDS: tuple[ArmId, ...] = get_args(ArmId)
 """The two arms, in every cell."""
-ARM_OF_COLOR: dict[str, Literal["w", "b"]] = {"white": "w", "black": "b"}
+ARM_OF_COLOR: dict[str, ArmId] = {"white": "w", "black": "b"}
 
 
 def arm_of(color: str) -> Literal["w", "b"]:
@@ -218,7 +220,7 @@ def arm_of(color: str) -> Literal["w", "b"]:
     return ARM_OF_COLOR[color]
 
 
-def captor_arm(color: str) -> str:
+def captor_arm(color: str) -> ArmId:
     """The arm that captures pieces of a colour (its opponent's): whose tray they go to."""
     return "b" if color == "white" else "w"
 
@@ -252,7 +254,7 @@ class Geometry:
     """Frame around the 8x8 squares; the board plate is 8*square_m + 2*border_m wide."""
     pieces: dict[str, PieceSpec] = field(default_factory=lambda: dict(_PAPER_PIECES))
     """Size of each piece type."""
-    arms: dict[str, ArmSpec] = field(
+    arms: dict[ArmId, ArmSpec] = field(
         default_factory=lambda: {a: paper_arm(a) for a in ARM_IDS})
     """Arm `w` and arm `b`."""
     trays: TrayLayout = field(default_factory=TrayLayout)
@@ -323,7 +325,7 @@ class Geometry:
 
 PAPER = Geometry()
 """The paper's cell (deploy/cells/paper.toml)."""
-ARMS: dict[str, ArmSpec] = PAPER.arms
+ARMS: dict[ArmId, ArmSpec] = PAPER.arms
 """The paper cell's arms (tests and pure helpers)."""
 TRAY_SLOTS = PAPER.trays.slots
 SLOT_PITCH_M = PAPER.trays.pitch_m

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import chess
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
 
@@ -65,7 +66,7 @@ def assign_pieces(placement: dict[str, tuple[str, str]]) -> dict[str, str]:
     return out
 
 
-def tray_arm_for(piece: str) -> str:
+def tray_arm_for(piece: str) -> ArmId:
     """The arm whose tray a removed piece goes to: the opponent of the piece's colour (its
     captor). This is where the UDP/bus `off` teleport puts it."""
     color, _ = g.piece_color_type(piece)

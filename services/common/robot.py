@@ -21,6 +21,7 @@ import numpy as np
 from schemas import keys
 from schemas.codec import Message
 from schemas.messages import (
+    ArmId,
     ArmState,
     ArmTrajectory,
     Empty,
@@ -78,11 +79,11 @@ class Robot(Protocol):
         """Follow a trajectory of `traj.arm` to its end."""
         ...
 
-    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
+    def move_to(self, arm: ArmId, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         """Straight move of the tip to a point the adapter checked is reachable."""
         ...
 
-    def magnet(self, arm: str, on: bool) -> str:
+    def magnet(self, arm: ArmId, on: bool) -> str:
         """Switch a magnet; what happened, in words."""
         ...
 
@@ -91,7 +92,7 @@ class Robot(Protocol):
         ...
 
 
-def check_reachable(geo: g.Geometry, arm: str, xyz: Xyz) -> None:
+def check_reachable(geo: g.Geometry, arm: ArmId, xyz: Xyz) -> None:
     """Refused `below_board` or `unreachable` for a tip point the cell's arm cannot take."""
     if xyz[2] < 0:
         raise Refused("below_board", f"arm {arm}: z {xyz[2]:.4f} m is below the board surface")
@@ -154,7 +155,7 @@ class RobotAdapter:
         return handle
 
     @staticmethod
-    def _for_arm(arm: str, handler: Callable[[str, Any], Message]) -> Callable[[Any], Message]:
+    def _for_arm(arm: ArmId, handler: Callable[[ArmId, Any], Message]) -> Callable[[Any], Message]:
         def handle(msg: Any) -> Message:
             if msg.arm != arm:
                 raise Refused("arm_mismatch", f"message for arm {msg.arm!r} sent to arm "
@@ -184,12 +185,12 @@ class RobotAdapter:
         done = self.robot.run_trajectory(msg, self.publish_states)
         return replace(done, boot_id=self.boot_id)
 
-    def on_move_to(self, arm: str, msg: MoveToPointCommand) -> TrajectoryDone:
+    def on_move_to(self, arm: ArmId, msg: MoveToPointCommand) -> TrajectoryDone:
         xyz = (msg.x_m, msg.y_m, msg.z_m)
         check_reachable(self.geo, arm, xyz)
         return replace(self.robot.move_to(arm, xyz, self.publish_states), boot_id=self.boot_id)
 
-    def on_magnet(self, arm: str, msg: MagnetCommand) -> OkReply:
+    def on_magnet(self, arm: ArmId, msg: MagnetCommand) -> OkReply:
         detail = self.robot.magnet(arm, msg.on)
         return OkReply(detail=detail, stamp_s=self.robot.stamp_s)
 

@@ -24,6 +24,7 @@ import logging
 import sys
 import time
 
+from schemas.messages import DIALECTS
 from services.common import bus, recording
 from services.common.cell import Cell, add_cell_argument, cell_from_args
 from services.gateway import protocol as proto
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "this long")
     p.add_argument("--command-deadline-s", type=float, default=10.0,
                    help="hardware: give up on r, i, p, m after this long")
-    p.add_argument("--dialect", choices=("tagged", "paper"), default=None,
+    p.add_argument("--dialect", choices=DIALECTS, default=None,
                    help="protocol dialect (default tagged; hardware: or ?dialect= in --robot)")
     p.add_argument("--move-resend-s", type=float, default=None,
                    help="hardware: resend an `a` or `g` after this long (default: --resend-s "

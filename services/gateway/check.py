@@ -9,9 +9,12 @@ import ipaddress
 import sys
 from urllib.parse import urlsplit
 
-DIALECTS = ("tagged", "paper")
-DEFAULT_DIALECT = "tagged"
+from schemas.messages import DIALECTS, Dialect
+
+DEFAULT_DIALECT: Dialect = DIALECTS[0]
 """The dialect when neither the URL nor --dialect names one."""
+WANT = " or ".join(sorted(DIALECTS))
+"""The dialects, as a refusal names them."""
 
 
 def is_loopback(host: str) -> bool:
@@ -22,10 +25,10 @@ def is_loopback(host: str) -> bool:
         return host == "localhost"
 
 
-def parse_robot_url(url: str) -> tuple[tuple[str, int], str | None]:
+def parse_robot_url(url: str) -> tuple[tuple[str, int], Dialect | None]:
     """`udp://HOST:PORT[?dialect=paper|tagged]` -> ((host, port), dialect or None);
     ValueError naming what is wrong."""
-    want = "want udp://HOST:PORT or udp://HOST:PORT?dialect=paper|tagged"
+    want = f"want udp://HOST:PORT or udp://HOST:PORT?dialect={'|'.join(sorted(DIALECTS))}"
     parts = urlsplit(url)
     try:
         port = parts.port
@@ -34,19 +37,19 @@ def parse_robot_url(url: str) -> tuple[tuple[str, int], str | None]:
     if (parts.scheme != "udp" or not parts.hostname or port is None
             or parts.path not in ("", "/") or parts.fragment):
         raise ValueError(f"robot address {url!r}: {want}")
-    dialect: str | None = None
+    dialect: Dialect | None = None
     if parts.query:
-        key, sep, dialect = parts.query.partition("=")
+        key, sep, value = parts.query.partition("=")
         if key != "dialect" or not sep:
             raise ValueError(f"robot address {url!r}: unknown option {parts.query!r}; {want}")
-        if dialect not in DIALECTS:
-            raise ValueError(f"robot address {url!r}: dialect {dialect!r}: want paper or "
-                             "tagged")
+        if value not in DIALECTS:
+            raise ValueError(f"robot address {url!r}: dialect {value!r}: want {WANT}")
+        dialect = value
     return (parts.hostname, port), dialect
 
 
-def robot_target(url: str, dialect: str | None, local_host: str,
-                 allow_remote: bool) -> tuple[tuple[str, int], str]:
+def robot_target(url: str, dialect: Dialect | None, local_host: str,
+                 allow_remote: bool) -> tuple[tuple[str, int], Dialect]:
     """((host, port), dialect) the gateway drives; ValueError (one line) when the URL is bad,
     it contradicts --dialect, or an address is off loopback without allow_remote."""
     addr, url_dialect = parse_robot_url(url)
@@ -69,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         if args.dialect and args.dialect not in DIALECTS:
-            raise ValueError(f"--dialect {args.dialect}: want paper or tagged")
+            raise ValueError(f"--dialect {args.dialect}: want {WANT}")
         robot_target(args.robot, args.dialect or None, args.local_host, args.allow_remote)
     except ValueError as exc:
         print(f"run_all: {exc}", file=sys.stderr)

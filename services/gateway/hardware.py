@@ -37,8 +37,10 @@ import rerun as rr
 
 from schemas import keys
 from schemas.messages import (
+    ArmId,
     ArmState,
     ArmTrajectory,
+    Dialect,
     Empty,
     GatewayStats,
     TrajectoryDone,
@@ -117,7 +119,7 @@ class UdpRobot:
                  move_resend_s: float | None = None, plans_ok: bool | None = None,
                  on_command: Callable[[proto.Command, float], None] | None = None):
         self.link = link
-        self.dialect = "paper" if isinstance(link, PaperLink) else "tagged"
+        self.dialect: Dialect = "paper" if isinstance(link, PaperLink) else "tagged"
         self.move_deadline_s = move_deadline_s
         self.command_deadline_s = command_deadline_s
         self.move_resend_s = move_resend_s
@@ -167,15 +169,15 @@ class UdpRobot:
     def teleport(self, piece: str, space: str) -> None:
         self._expect_ok(self._do(proto.Teleport(piece=piece, space=space)), "p")
 
-    def move(self, arm: str, xyz: tuple[float, float, float]) -> None:
+    def move(self, arm: ArmId, xyz: tuple[float, float, float]) -> None:
         self._expect_ok(self._do(proto.MoveArm(arm, *xyz), move=True), "a")
         self.arms[arm].xyz = xyz
 
-    def magnet(self, arm: str, on: bool) -> None:
+    def magnet(self, arm: ArmId, on: bool) -> None:
         self._expect_ok(self._do(proto.Magnet(arm, on)), "m")
         self.arms[arm].magnet_on = on
 
-    def run_plan(self, arm: str, traj: ArmTrajectory) -> bool:
+    def run_plan(self, arm: ArmId, traj: ArmTrajectory) -> bool:
         """Upload and run a trajectory as a timed plan; False (nothing moved) when the robot
         does not know `s`, which turns plans off for good."""
         plan = self._next_plan
@@ -301,9 +303,9 @@ class HardwareRobot:
             raise Refused("reserve_exhausted", str(exc)) from None
         except ValueError as exc:
             raise Refused("invalid_fen", str(exc)) from None
-        for arm, spec in self.geo.arms.items():
+        for arm in g.ARM_IDS:
             self.robot.magnet(arm, False)
-            self.robot.move(arm, spec.rest_xyz_m)
+            self.robot.move(arm, self.geo.arms[arm].rest_xyz_m)
         for arm in g.ARM_IDS:
             self._publish(arm)
         for piece, space in plan:
@@ -340,14 +342,14 @@ class HardwareRobot:
             progress()
         return self._done(arm, self._clock() - start)
 
-    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
+    def move_to(self, arm: ArmId, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         start = self._clock()
         self.robot.move(arm, xyz)
         self._log_tip(arm)
         progress()
         return self._done(arm, self._clock() - start)
 
-    def magnet(self, arm: str, on: bool) -> str:
+    def magnet(self, arm: ArmId, on: bool) -> str:
         self.robot.magnet(arm, on)
         self._publish(arm)
         return f"magnet {arm} {'on' if on else 'off'}"
@@ -369,29 +371,29 @@ class HardwareRobot:
 
     # --- arm states ------------------------------------------------------------------------------
 
-    def _done(self, arm: str, duration_s: float) -> TrajectoryDone:
+    def _done(self, arm: ArmId, duration_s: float) -> TrajectoryDone:
         x, y, z = self.robot.arms[arm].xyz or (0.0, 0.0, 0.0)
-        return TrajectoryDone(arm=arm, duration_s=duration_s,  # type: ignore[arg-type]
+        return TrajectoryDone(arm=arm, duration_s=duration_s,
                               stamp_s=self.stamp_s, final_x_m=x, final_y_m=y, final_z_m=z)
 
-    def _arm_state(self, arm: str) -> ArmState | None:
+    def _arm_state(self, arm: ArmId) -> ArmState | None:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return None
         j = kin.inverse(self.geo.arms[arm], *pose.xyz)
-        return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],  # type: ignore[arg-type]
+        return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],
                         y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
                         elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on,
                         holding=None, busy=False)
 
-    def _log_tip(self, arm: str) -> None:
+    def _log_tip(self, arm: ArmId) -> None:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return
         recording.set_sim_time(self.stamp_s)
         recording.log_tip(arm, pose.xyz, magnet_on=pose.magnet_on)
 
-    def _publish(self, arm: str) -> None:
+    def _publish(self, arm: ArmId) -> None:
         """One arm's state at once (a command outside a motion: reset, magnet)."""
         state = self._arm_state(arm)
         if state is not None:

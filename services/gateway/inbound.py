@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 from schemas import keys
 from schemas.messages import (
+    DIALECTS,
+    Dialect,
     Empty,
     GatewayStats,
     Image,
@@ -95,11 +97,11 @@ def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
 class InboundGateway:
     """UDP server on `listen` translating the protocol to the robot routes of `service`."""
 
-    def __init__(self, service: bus.Service, listen: Address, *, dialect: str = "tagged",
+    def __init__(self, service: bus.Service, listen: Address, *, dialect: Dialect = "tagged",
                  cell: Cell = PAPER_CELL,
                  on_fatal: Callable[[BaseException], None] | None = None):
-        if dialect not in proto.DIALECTS:
-            raise ValueError(f"dialect {dialect!r}: want {' or '.join(proto.DIALECTS)}")
+        if dialect not in DIALECTS:
+            raise ValueError(f"dialect {dialect!r}: want {' or '.join(DIALECTS)}")
         proto.udp_image_bytes(cell.camera)
         self.cell = cell
         """Targets are checked against its arms; `i` returns what its camera sees."""
@@ -278,14 +280,14 @@ class InboundGateway:
                 return proto.OK_REPLY
             self._at.pop(command.arm, None)
             done = s.request(keys.Routes.ARM_MOVE_TO,
-                      MoveToPointCommand(arm=command.arm,  # type: ignore[arg-type]
+                      MoveToPointCommand(arm=command.arm,
                                          x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
                       TrajectoryDone, arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
             recording.set_sim_time(done.stamp_s)
             self._at[command.arm] = command
             return proto.OK_REPLY
         s.request(keys.Routes.ARM_MAGNET,
-                  MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
+                  MagnetCommand(arm=command.arm, on=command.on),
                   OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
         return proto.OK_REPLY
 

@@ -18,7 +18,7 @@ from collections import OrderedDict
 import numpy as np
 
 from schemas.codec import field_array
-from schemas.messages import ArmTrajectory, MagnetEvent, TrajectoryPoint
+from schemas.messages import ArmId, ArmTrajectory, MagnetEvent, TrajectoryPoint
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
@@ -66,7 +66,7 @@ def setpoints(traj: ArmTrajectory, *, tolerance_m: float = PLAN_TOLERANCE_M) -> 
             for i in sorted(keep)]
 
 
-def chunks(arm: str, plan: int, traj: ArmTrajectory, *,
+def chunks(arm: ArmId, plan: int, traj: ArmTrajectory, *,
            tolerance_m: float = PLAN_TOLERANCE_M) -> list[proto.PlanChunk]:
     """A trajectory as the `s` chunks of plan `plan`, each datagram within the size limit."""
     points = setpoints(traj, tolerance_m=tolerance_m)
@@ -127,7 +127,7 @@ class PlanStore:
                             f"{next(iter(parts.values())).count}")
         parts[chunk.index] = chunk
 
-    def take(self, sender: object, arm: str, plan: int) -> tuple[list[Setpoint],
+    def take(self, sender: object, arm: ArmId, plan: int) -> tuple[list[Setpoint],
                                                                  list[tuple[float, bool]]]:
         """The whole plan, removed from the store; Refused `unknown_plan` or
         `incomplete_plan`."""
@@ -154,7 +154,7 @@ class PlanStore:
         return points, magnet
 
 
-def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bool]], *,
+def to_trajectory(arm: ArmId, points: list[Setpoint], magnet: list[tuple[float, bool]], *,
                   geo: g.Geometry, period_s: float = ROBOT_PERIOD_S) -> ArmTrajectory:
     """Setpoints -> a fixed-rate trajectory interpolated linearly in time; Refused when the
     plan does not start at t = 0, or a magnet switch lies outside it."""
@@ -180,7 +180,7 @@ def to_trajectory(arm: str, points: list[Setpoint], magnet: list[tuple[float, bo
         out.append(TrajectoryPoint(t_s=float(ts), x_m=float(x), y_m=float(y), z_m=float(z),
                                    shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad,
                                    quill_m=j.quill_m))
-    return ArmTrajectory(arm=arm, sample_period_s=period_s,  # type: ignore[arg-type]
+    return ArmTrajectory(arm=arm, sample_period_s=period_s,
                          points=tuple(out),
                          magnet_events=tuple(MagnetEvent(t_s=min(ts, end), on=on)
                                              for ts, on in sorted(magnet, key=lambda m: m[0])))

@@ -26,6 +26,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from schemas.messages import ArmId, Dialect
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.cell import CameraSpec
@@ -54,8 +55,6 @@ _FORMS = {"r": "r", "i": "i", "p": "p,<piece>,<space>", "a": "a,<arm>,<x>,<y>,<z
           "s": "s,<arm>,<plan>,<chunk>,<chunks>,<t>,<x>,<y>,<z>|m,<t>,<0|1>..."}
 PAPER_COMMANDS = frozenset("ripam")
 """Table 3: all that the `paper` dialect knows."""
-DIALECTS = ("tagged", "paper")
-"""`tagged`: Table 3 + `<seq>#` + plans + `reserve`; `paper`: Table 3 only."""
 MAX_PLAN_ID = 10**9
 """Plan ids are 0..10^9."""
 MAX_PLAN_CHUNKS = 256
@@ -89,7 +88,7 @@ class Teleport:
 class MoveArm:
     """`a,<arm>,<x>,<y>,<z>`: straight move of the magnet tip, board frame, metres."""
 
-    arm: str
+    arm: ArmId
     """`w` or `b`."""
     x_m: float
     """Target x, board frame."""
@@ -103,7 +102,7 @@ class MoveArm:
 class Magnet:
     """`m,<arm>,<state>`: switch an electromagnet."""
 
-    arm: str
+    arm: ArmId
     """`w` or `b`."""
     on: bool
     """True for `1`."""
@@ -116,7 +115,7 @@ class PlanChunk:
     Records are setpoints `<t>,<x>,<y>,<z>` (t: seconds from the plan's start; x, y, z: uu,
     paper frame) and magnet switches `m,<t>,<0|1>`, in time order."""
 
-    arm: str
+    arm: ArmId
     """`w` or `b`."""
     plan: int
     """The plan's id, chosen by the controller."""
@@ -135,7 +134,7 @@ class RunPlan:
     """`g,<arm>,<plan>`: follow an uploaded plan, setpoints interpolated in time; `ok` when
     done."""
 
-    arm: str
+    arm: ArmId
     """`w` or `b`."""
     plan: int
     """The plan's id."""
@@ -201,7 +200,7 @@ def parse_tag(datagram: bytes) -> int | None:
         return None
 
 
-def parse(datagram: bytes, dialect: str = "tagged", geo: g.Geometry = g.PAPER) -> Request:
+def parse(datagram: bytes, dialect: Dialect = "tagged", geo: g.Geometry = g.PAPER) -> Request:
     """A datagram -> Request, or Refused naming the first thing wrong. The `paper`
     dialect refuses tags (`tag_refused`) and everything beyond Table 3."""
     seq, text = split_tag(datagram)
@@ -247,7 +246,7 @@ def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER)
     return MoveArm(arm=arm, x_m=x_m, y_m=y_m, z_m=z_m)
 
 
-def check_target(geo: g.Geometry, arm: str, x_m: float, y_m: float, z_m: float) -> None:
+def check_target(geo: g.Geometry, arm: ArmId, x_m: float, y_m: float, z_m: float) -> None:
     """Refused unless the arm can reach the point: `below_board` or `outside_workspace`."""
     if z_m < 0:
         raise Refused("below_board", f"z {z_m * UU_PER_M:g} uu is below the board surface")
@@ -257,10 +256,11 @@ def check_target(geo: g.Geometry, arm: str, x_m: float, y_m: float, z_m: float) 
         raise Refused("outside_workspace", _clean(str(exc))) from None
 
 
-def _arm(text: str) -> str:
-    if text not in g.ARM_IDS:
-        raise Refused("unknown_arm", f"arm {_show(text)}: want w or b")
-    return text
+def _arm(text: str) -> ArmId:
+    for arm in g.ARM_IDS:
+        if text == arm:
+            return arm
+    raise Refused("unknown_arm", f"arm {_show(text)}: want {' or '.join(g.ARM_IDS)}")
 
 
 def _piece(text: str) -> str:

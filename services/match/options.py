@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from schemas.keys import DEFAULT_CELL
+from schemas.messages import DIALECTS
 from services.common import run_options
 from services.match.plan import (
     MAX_BOARDS,
@@ -42,7 +43,6 @@ ROOT = Path(__file__).resolve().parents[2]
 """The project: default game directories go to its games/."""
 RUN_FILE = "run.json"
 """A match directory's record of the options it was started with (what --resume reads)."""
-DIALECTS = ("paper", "tagged")
 WEB_PORT = 9090
 PLAY_WEB_PORT = 8080
 TOKEN_ENV = "CHESSBOT_WEBPLAY_TOKEN"
@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the services and the sim's UDP gateway on 8555; play nothing")
     p.add_argument("--robot", default=None, metavar="udp://HOST:PORT",
                    help="no sim: the hardware gateway drives a UDP robot")
-    p.add_argument("--dialect", default=None, metavar="paper|tagged",
+    p.add_argument("--dialect", default=None, metavar="|".join(sorted(DIALECTS)),
                    help="the UDP link's dialect (default tagged; docs/PROTOCOL.md)")
     p.add_argument("--allow-remote", action="store_true", help="a --robot off loopback")
     p.add_argument("--local-host", default="127.0.0.1", metavar="ADDR",
@@ -328,7 +328,8 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     if args.robot is not None and args.serve:
         raise RunError("--robot and --serve exclude each other (--serve is the robot side)")
     if args.robot is not None and not re.fullmatch(r"udp://.*:.*", args.robot):
-        raise RunError(f"--robot {args.robot}: want udp://HOST:PORT[?dialect=paper|tagged]")
+        raise RunError(f"--robot {args.robot}: want udp://HOST:PORT"
+                       f"[?dialect={'|'.join(sorted(DIALECTS))}]")
     if resume is not None:
         if out is not None and out != resume:
             raise RunError("--out and --resume name different directories")
@@ -343,7 +344,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     if args.cell_file is not None and not args.cell_file.is_file():
         raise RunError(f"--cell-file {args.cell_file}: no such file")
     if args.dialect is not None and args.dialect not in DIALECTS:
-        raise RunError(f"--dialect {args.dialect}: want paper or tagged")
+        raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
     serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
     conductor = _conductor_args(args, rest)
     run_dir = (resume or out or default_dir())

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from schemas.keys import DEFAULT_CELL
+from schemas.messages import Dialect
 from services.common.run_options import DEFAULT_READY_TIMEOUT_S
 
 MAX_BOARDS = 32
@@ -188,7 +189,7 @@ class RobotLink:
     url: str
     local_host: str = "127.0.0.1"
     local_port: int = 8556
-    dialect: str | None = None
+    dialect: Dialect | None = None
     allow_remote: bool = False
     extra: tuple[str, ...] = ()
     """More hardware-gateway options (CHESSBOT_GATEWAY_ARGS)."""
@@ -199,7 +200,7 @@ class InboundLink:
     """The sim's inbound UDP gateway (--serve): where it listens, what it speaks."""
 
     listen: str = "127.0.0.1:8555"
-    dialect: str | None = None
+    dialect: Dialect | None = None
     allow_remote: bool = False
 
 

@@ -123,7 +123,7 @@ def _via_points(a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConf
             *_via_points(via, b, base, config, depth + 1)]
 
 
-def build_path(actions: Sequence[PickPlaceAction], arm: str, standing: Sequence[Standing],
+def build_path(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
                config: PlannerConfig) -> Path:
     """The seven-point paths of the actions, chained, from rest to rest."""
     geo = config.geometry

@@ -23,7 +23,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 import rerun as rr
@@ -194,12 +193,12 @@ class SimRobot:
             self.safety.end_motion()
             self._log_safety()
 
-    def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
+    def move_to(self, arm: ArmId, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         """Straight jerk-limited move of the tip to a point, timed by the planner; its
         refusals (`unreachable`, `joint_velocity`) come back as they are, no planner on the
         bus is `no_planner`."""
         x, y, z = self.world.tip_xyz(arm)
-        request = StraightMoveRequest(arm=cast(ArmId, arm), start_x_m=x, start_y_m=y,
+        request = StraightMoveRequest(arm=arm, start_x_m=x, start_y_m=y,
                                       start_z_m=z, end_x_m=xyz[0], end_y_m=xyz[1],
                                       end_z_m=xyz[2])
         try:
@@ -212,7 +211,7 @@ class SimRobot:
                           f"(the sim plans none; is the planner running?): {exc}") from None
         return self.run_trajectory(traj, progress)
 
-    def magnet(self, arm: str, on: bool) -> str:
+    def magnet(self, arm: ArmId, on: bool) -> str:
         """Switch a magnet; on grips the piece directly under the tip, if any."""
         piece = self.world.set_magnet(arm, on)
         self._after_command()
@@ -266,7 +265,7 @@ class SimRobot:
 
     # --- motion loop -----------------------------------------------------------------------------
 
-    def _run_motion(self, arm: str, progress: Progress) -> TrajectoryDone:
+    def _run_motion(self, arm: ArmId, progress: Progress) -> TrajectoryDone:
         world = self.world
         sim0, wall0 = world.time_s, self._clock()
         log_hz, frame_hz = recording.motion_hz(), recording.camera_hz()

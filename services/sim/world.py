@@ -19,7 +19,14 @@ import mujoco
 import numpy as np
 
 from schemas.codec import field_array
-from schemas.messages import ArmState, ArmTrajectory, PiecePose, TrajectoryDone, TrajectoryPoint
+from schemas.messages import (
+    ArmId,
+    ArmState,
+    ArmTrajectory,
+    PiecePose,
+    TrajectoryDone,
+    TrajectoryPoint,
+)
 from services.common import cell as cellfile
 from services.common import geometry as g
 from services.common import kinematics as kin
@@ -133,12 +140,12 @@ class _Slip:
     """It has slid during this carry (logged once)."""
 
 
-def arm_joint_names(arm: str) -> tuple[str, str, str]:
+def arm_joint_names(arm: ArmId) -> tuple[str, str, str]:
     """MuJoCo joint names of an arm: shoulder, elbow, quill."""
     return (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")
 
 
-def _check_arm(geo: g.Geometry, arm: str) -> g.ArmSpec:
+def _check_arm(geo: g.Geometry, arm: ArmId) -> g.ArmSpec:
     spec = geo.arms.get(arm)
     if spec is None:
         raise Refused("unknown_arm", f"unknown arm {arm!r}: want w or b")
@@ -239,7 +246,7 @@ class World:
         self._rng = np.random.default_rng(self.config.seed)
         self._magnet_rng = np.random.default_rng([self.config.seed, 1])
         """Release scatter: its own stream, so the camera's noise stays what it was."""
-        self._slip: dict[str, _Slip] = {}
+        self._slip: dict[ArmId, _Slip] = {}
         """Arms carrying a piece while slipping is on: the magnet's motion and the slide."""
         m = self.model
         self._piece_qadr: dict[str, int] = {}
@@ -273,8 +280,8 @@ class World:
             (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
             for a in g.ARM_IDS for n in g.ALL_PIECES}
         self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
-        self._holding: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
-        self._exec: dict[str, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._holding: dict[ArmId, str | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._exec: dict[ArmId, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
         self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARM_IDS, None)
         self._stalled: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
         self._drop_after_s: dict[str | None, float] = {}
@@ -321,12 +328,12 @@ class World:
         """Simulated time."""
         return float(self.data.time)
 
-    def joints(self, arm: str) -> kin.Joints:
+    def joints(self, arm: ArmId) -> kin.Joints:
         """An arm's measured joint positions."""
         q = self.data.qpos[self._arm_qadr[_check_arm(self.geo, arm).arm]]
         return kin.Joints(float(q[0]), float(q[1]), float(q[2]))
 
-    def arm_pose(self, arm: str) -> tuple[float, float, float, float, float, float]:
+    def arm_pose(self, arm: ArmId) -> tuple[float, float, float, float, float, float]:
         """An arm's measured shoulder, elbow (rad), quill (m) and tip x, y, z (m) in one read:
         the motion loop asks for it dozens of times a second of sim time."""
         a = _check_arm(self.geo, arm).arm
@@ -334,31 +341,31 @@ class World:
         x, y, z = self.data.site_xpos[self._tip_site[a]].tolist()
         return (s, e, u, x, y, z)
 
-    def tip_xyz(self, arm: str) -> tuple[float, float, float]:
+    def tip_xyz(self, arm: ArmId) -> tuple[float, float, float]:
         """MuJoCo's magnet-tip site position (board frame)."""
         p = self.data.site_xpos[self._tip_site[_check_arm(self.geo, arm).arm]]
         return (float(p[0]), float(p[1]), float(p[2]))
 
-    def holding(self, arm: str) -> str | None:
+    def holding(self, arm: ArmId) -> str | None:
         """The piece welded to an arm's magnet."""
         return self._holding[_check_arm(self.geo, arm).arm]
 
-    def magnet_on(self, arm: str) -> bool:
+    def magnet_on(self, arm: ArmId) -> bool:
         """An arm's magnet state."""
         return self._magnet_on[_check_arm(self.geo, arm).arm]
 
-    def arm_dofs(self, arm: str) -> list[int]:
+    def arm_dofs(self, arm: ArmId) -> list[int]:
         """An arm's three dof addresses (shoulder, elbow, quill) in qvel."""
         return self._arm_dadr[_check_arm(self.geo, arm).arm]
 
-    def busy(self, arm: str) -> bool:
+    def busy(self, arm: ArmId) -> bool:
         """True while an arm runs a motion."""
         return self._exec[_check_arm(self.geo, arm).arm] is not None
 
-    def arm_state(self, arm: str) -> ArmState:
+    def arm_state(self, arm: ArmId) -> ArmState:
         """An arm's state message."""
         s, e, u, x, y, z = self.arm_pose(arm)
-        return ArmState(arm=arm, stamp_s=self.time_s, x_m=x, y_m=y, z_m=z,  # type: ignore[arg-type]
+        return ArmState(arm=arm, stamp_s=self.time_s, x_m=x, y_m=y, z_m=z,
                         shoulder_rad=s, elbow_rad=e, quill_m=u,
                         magnet_on=self._magnet_on[arm], holding=self._holding[arm],
                         busy=self._exec[arm] is not None)
@@ -442,7 +449,7 @@ class World:
         asleep = self.data.tree_asleep
         return sum(1 for t in self._piece_tree.values() if asleep[t] >= 0)
 
-    def free_tray_slot(self, arm: str, *, ignore: str | None = None) -> int:
+    def free_tray_slot(self, arm: ArmId, *, ignore: str | None = None) -> int:
         """Index of an arm's first free tray slot; Refused when the tray is full."""
         _check_arm(self.geo, arm)
         poses = [p for p in self.piece_poses() if p.piece != ignore]
@@ -583,7 +590,7 @@ class World:
         self.fault_log.append(what)
         return what
 
-    def drop_next_carry(self, arm: str | None, after_s: float) -> str:
+    def drop_next_carry(self, arm: ArmId | None, after_s: float) -> str:
         """Arm a drop: during the next trajectory of `arm` (None: either) the magnet lets go
         `after_s` after it gripped."""
         if arm is not None:
@@ -601,7 +608,7 @@ class World:
         self._place_at[name] = (x_m, y_m)
         return f"armed: the next teleport of {name} puts it at ({x_m:.3f}, {y_m:.3f})"
 
-    def jam(self, arm: str) -> str:
+    def jam(self, arm: ArmId) -> str:
         """Take the drive off an arm's shoulder (a blocked arm): its setpoints go unfollowed."""
         a = _check_arm(self.geo, arm).arm
         for act in (self._arm_pos_act[a][0], self._arm_vel_act[a][0]):
@@ -618,7 +625,7 @@ class World:
         self._place_at.clear()
         return "faults cleared"
 
-    def take_stall(self, arm: str) -> str | None:
+    def take_stall(self, arm: ArmId) -> str | None:
         """The watchdog's report when it stopped an arm's motion (once)."""
         msg = self._stalled[arm]
         self._stalled[arm] = None
@@ -634,14 +641,14 @@ class World:
             self._set_ctrl(a, q, (0.0, 0.0, 0.0))
             self._exec[a] = None
 
-    def _set_ctrl(self, arm: str, q: tuple[float, float, float] | np.ndarray,
+    def _set_ctrl(self, arm: ArmId, q: tuple[float, float, float] | np.ndarray,
                   v: tuple[float, float, float] | np.ndarray) -> None:
         self.data.ctrl[self._arm_pos_act[arm]] = q
         self.data.ctrl[self._arm_vel_act[arm]] = v
 
     # --- magnet ----------------------------------------------------------------------------------
 
-    def piece_under_magnet(self, arm: str) -> str | None:
+    def piece_under_magnet(self, arm: ArmId) -> str | None:
         """The piece directly under the tip and touching it (within a few mm), if any."""
         tip = np.array(self.tip_xyz(arm))
         best: tuple[float, str] | None = None
@@ -659,7 +666,7 @@ class World:
                 best = (horiz, n)
         return best[1] if best else None
 
-    def set_magnet(self, arm: str, on: bool) -> str | None:
+    def set_magnet(self, arm: ArmId, on: bool) -> str | None:
         """Switch a magnet. On: weld the piece under it (if any) at its current relative pose.
         Off: release. Returns the piece gripped (on) or released (off)."""
         spec = _check_arm(self.geo, arm)
@@ -693,7 +700,7 @@ class World:
             self._slip[a] = _Slip(eq=eq, rel_pos=rel_pos.copy())
         return piece
 
-    def _release(self, arm: str, *, scatter: bool = False) -> str | None:
+    def _release(self, arm: ArmId, *, scatter: bool = False) -> str | None:
         piece = self._holding[arm]
         self._slip.pop(arm, None)
         if piece is not None:
@@ -709,7 +716,7 @@ class World:
         self._holding[arm] = None
         return piece
 
-    def _slide(self, arm: str, slip: _Slip) -> None:
+    def _slide(self, arm: ArmId, slip: _Slip) -> None:
         """The carried piece under a magnet that accelerates sideways: it sticks while the
         magnet's grip (slip_accel_m_s2, as a friction limit) can pull it along, and slides
         against that friction when it cannot; the weld's anchor follows the slide. Slid
@@ -826,7 +833,7 @@ class World:
             ctrl=self.data.ctrl[self._ctrl_slice[traj.arm]],
             qpos=self.data.qpos[self._qpos_slice[traj.arm]])
 
-    def abort_motion(self, arm: str) -> None:
+    def abort_motion(self, arm: ArmId) -> None:
         """Stop an arm's motion where it stands (setpoint = measured pose, zero velocity),
         magnet as it is: a motion refused in the middle (the workspace stayed occupied)."""
         ex = self._exec[arm]
@@ -835,7 +842,7 @@ class World:
         self._exec[arm] = None
         self._set_ctrl(arm, ex.qpos.copy(), (0.0, 0.0, 0.0))
 
-    def take_done(self, arm: str) -> TrajectoryDone | None:
+    def take_done(self, arm: ArmId) -> TrajectoryDone | None:
         """The finished-motion report of an arm, once (None while moving or never moved)."""
         done = self._done[arm]
         self._done[arm] = None
@@ -885,7 +892,7 @@ class World:
                 for a, slip in list(self._slip.items()):
                     self._slide(a, slip)
 
-    def _watch(self, arm: str, ex: _Executor) -> None:
+    def _watch(self, arm: ArmId, ex: _Executor) -> None:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where
         it is (setpoint = measured pose, zero velocity). The magnet stays as it is: letting a
         stuck arm drop its piece would only add a second fault."""
@@ -915,7 +922,7 @@ class World:
             f"{'on' if self._magnet_on[arm] else 'off'}")
         self.fault_log.append(self._stalled[arm] or "")
 
-    def _drive(self, arm: str, ex: _Executor, rate: float = 1.0) -> None:
+    def _drive(self, arm: ArmId, ex: _Executor, rate: float = 1.0) -> None:
         tau = self.data.time - ex.start_s - ex.lag_s
         while ex.events and ex.events[0][0] <= tau + 1e-9:
             _, on = ex.events.pop(0)
@@ -932,7 +939,7 @@ class World:
         if tau >= ex.end_s:
             self._exec[arm] = None
             x, y, z = self.tip_xyz(arm)
-            self._done[arm] = TrajectoryDone(arm=arm,  # type: ignore[arg-type]
+            self._done[arm] = TrajectoryDone(arm=arm,
                                              duration_s=self.time_s - ex.start_s,
                                              stamp_s=self.time_s, final_x_m=x, final_y_m=y,
                                              final_z_m=z)
@@ -942,7 +949,7 @@ class World:
         if rate != 1.0:
             ex.ctrl[3:] *= rate  # velocity feed-forward along the slowed clock
 
-    def run_until_idle(self, arm: str, *, max_s: float = 120.0) -> TrajectoryDone:
+    def run_until_idle(self, arm: ArmId, *, max_s: float = 120.0) -> TrajectoryDone:
         """Step until the arm's motion is done (bounded); return its report."""
         steps = int(max_s / self.model.opt.timestep)
         for _ in range(steps):
