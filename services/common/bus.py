@@ -66,6 +66,14 @@ PROGRESS_MARGIN_S = 1.0
 
 LOST_CODES = ("no_reply", "timeout")
 """BusError codes that mean the service is gone (not that it refused the request)."""
+POLL_S = 0.01
+"""How often a wait for the router's connection, or for a service to match a query, looks."""
+ALIVE_POLL_S = 0.1
+"""How often `wait_for_services` asks again who is alive."""
+LIVELINESS_TIMEOUT_S = 1.0
+"""How long one liveliness query collects tokens."""
+STOP_CHECK_S = 0.2
+"""The longest a serving loop waits for work before it looks whether stop() was called."""
 
 
 class BusError(RuntimeError):
@@ -156,13 +164,13 @@ def open_session(options: BusOptions, *, connect_timeout_s: float = 10.0) -> zen
             info = session.info
             if list(info.routers_zid()) or list(info.peers_zid()):
                 break
-            time.sleep(0.01)
+            time.sleep(POLL_S)
     return session
 
 
 class Queriers:
     """One querier per key for the life of a session, instead of one declared and
-    undeclared per request (a declaration each time: 0.4 ms idle, more under load). The
+    undeclared per request (a declaration is a round of messages, slower under load). The
     least recently used are undeclared beyond MAX_KEPT (a pool's replica keys come and go)."""
 
     MAX_KEPT = 64
@@ -222,7 +230,7 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
         while not _matching(querier):
             if time.monotonic() - started >= min(timeout_s, match_wait_s):
                 raise BusError(f"{key}: no service answers (is it running?)", code="no_reply")
-            time.sleep(0.01)
+            time.sleep(POLL_S)
         replies: queue.SimpleQueue[zenoh.Reply | None] = queue.SimpleQueue()
         cancel = zenoh.CancellationToken()
         # Straight from Zenoh's thread into the queue (no Python thread between): as fast as
@@ -301,7 +309,7 @@ def wait_for_services(session: zenoh.Session, cell: str, names: list[str], *,
         missing = set(names) - alive_services(session, cell)
         if not missing or time.monotonic() >= deadline:
             break
-        time.sleep(0.1)
+        time.sleep(ALIVE_POLL_S)
     if missing:
         raise BusError(f"services not alive after {timeout_s:.0f} s: {', '.join(sorted(missing))}",
                        code="timeout")
@@ -313,7 +321,7 @@ def alive_services(session: zenoh.Session, cell: str) -> set[str]:
     names: set[str] = set()
     for selector in (keys.wildcard(keys.Routes.ALIVE, cell),
                      keys.wildcard(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL)):
-        for reply in session.liveliness().get(selector, timeout=1.0):
+        for reply in session.liveliness().get(selector, timeout=LIVELINESS_TIMEOUT_S):
             if reply.ok is not None:
                 parsed = keys.parse(str(reply.ok.key_expr))
                 if parsed.service:
@@ -631,9 +639,9 @@ class Service:
         self.announce()
         next_tick = time.monotonic()
         while not self._stopping.is_set():
-            timeout = max(0.0, next_tick - time.monotonic()) if tick else 0.2
+            timeout = max(0.0, next_tick - time.monotonic()) if tick else STOP_CHECK_S
             try:
-                pending = self._queue.get(timeout=min(timeout, 0.2))
+                pending = self._queue.get(timeout=min(timeout, STOP_CHECK_S))
             except queue.Empty:
                 pending = None
             if pending is not None:

@@ -320,6 +320,36 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     match_resume = resume is not None and (resume / RUN_FILE).is_file()
     if match:
         _refuse_in_match(args, match_resume)
+    _refuse_front_ends(args)
+    _check_directories(resume, out, match=match, match_resume=match_resume)
+    if args.cell_file is not None and not args.cell_file.is_file():
+        raise RunError(f"--cell-file {args.cell_file}: no such file")
+    if args.dialect is not None and args.dialect not in DIALECTS:
+        raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
+    conductor = _conductor_args(args, rest)
+    run_dir = (resume or out or default_dir())
+    if match:
+        boards = check_count("--boards", args.boards or "1", MAX_BOARDS)
+        replicas = check_count("--replicas", args.replicas or "1", MAX_REPLICAS)
+        plan = plan_match(match_dir=run_dir, bus=args.bus, boards=boards, replicas=replicas,
+                          seed=args.seed, conductor_args=conductor, resume=match_resume)
+    else:
+        plan = plan_game(game_dir=run_dir, bus=args.bus, seed=args.seed,
+                         conductor_args=conductor, cell=args.cell, resume=resume is not None)
+    options = _service_options(args)
+    env = {name: getattr(args, key) for key, name in RECORD_ENV.items()
+           if getattr(args, key) is not None}
+    if args.play_web is not None:
+        env[TOKEN_ENV] = secrets.token_urlsafe(16)
+    return RunRequest(plan=plan, options=options, conductor_args=tuple(conductor),
+                      serve=args.serve, viewer=args.viewer, env=env, check_only=args.check,
+                      argv=tuple(_without(given, ("--out", "--resume"))), robot=args.robot,
+                      dialect=args.dialect, local_host=args.local_host,
+                      allow_remote=args.allow_remote)
+
+
+def _refuse_front_ends(args: argparse.Namespace) -> None:
+    """What --play-web, --serve and --robot cannot be, alone or together."""
     if args.play_web is not None and args.serve:
         raise RunError("--play-web plays from a page, --serve plays nothing: they exclude "
                        "each other")
@@ -330,6 +360,11 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     if args.robot is not None and not re.fullmatch(r"udp://.*:.*", args.robot):
         raise RunError(f"--robot {args.robot}: want udp://HOST:PORT"
                        f"[?dialect={'|'.join(sorted(DIALECTS))}]")
+
+
+def _check_directories(resume: Path | None, out: Path | None, *, match: bool,
+                       match_resume: bool) -> None:
+    """--resume names a game (or match) to continue; --out, when new, names an empty place."""
     if resume is not None:
         if out is not None and out != resume:
             raise RunError("--out and --resume name different directories")
@@ -341,43 +376,24 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         what = "match" if match else "game"
         raise RunError(f"--out {out} already exists: continue that {what} with --resume "
                        f"{out}, or choose another directory")
-    if args.cell_file is not None and not args.cell_file.is_file():
-        raise RunError(f"--cell-file {args.cell_file}: no such file")
-    if args.dialect is not None and args.dialect not in DIALECTS:
-        raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
-    serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
-    conductor = _conductor_args(args, rest)
-    run_dir = (resume or out or default_dir())
-    if match:
-        boards = check_count("--boards", args.boards or "1", MAX_BOARDS)
-        replicas = check_count("--replicas", args.replicas or "1", MAX_REPLICAS)
-        plan = plan_match(match_dir=run_dir, bus=args.bus, boards=boards, replicas=replicas,
-                          seed=args.seed, conductor_args=conductor, resume=match_resume)
-    else:
-        plan = plan_game(game_dir=run_dir, bus=args.bus, seed=args.seed,
-                         conductor_args=conductor, cell=args.cell, resume=resume is not None)
+
+
+def _service_options(args: argparse.Namespace) -> ServiceOptions:
+    """How the services are started: the sim's or a robot's link, engines, web front ends."""
     robot = None
     if args.robot is not None:
         robot = RobotLink(url=args.robot, local_host=args.local_host,
                           local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
                           dialect=args.dialect, allow_remote=args.allow_remote,
                           extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))))
-    options = ServiceOptions(
+    serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
+    return ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
         engine_white=args.engine_white, engine_black=args.engine_black,
         zenoh_config=args.zenoh_config, cell_file=args.cell_file, robot=robot,
         inbound=(InboundLink(listen=serve_at, dialect=args.dialect,
                              allow_remote=args.allow_remote) if args.serve else None),
         web_port=args.web, play_web_port=args.play_web)
-    env = {name: getattr(args, key) for key, name in RECORD_ENV.items()
-           if getattr(args, key) is not None}
-    if args.play_web is not None:
-        env[TOKEN_ENV] = secrets.token_urlsafe(16)
-    return RunRequest(plan=plan, options=options, conductor_args=tuple(conductor),
-                      serve=args.serve, viewer=args.viewer, env=env, check_only=args.check,
-                      argv=tuple(_without(given, ("--out", "--resume"))), robot=args.robot,
-                      dialect=args.dialect, local_host=args.local_host,
-                      allow_remote=args.allow_remote)
 
 
 def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:

@@ -82,7 +82,7 @@ class PlannerService:
 
     def handle_plan(self, request: PlanRequest, cell: str) -> PlanReply:
         """One plan request from a cell; the path is drawn into that cell's recording after
-        the reply has gone (it took 1-4 ms of the round trip)."""
+        the reply has gone, so that drawing it is no part of the round trip."""
         try:
             reply, plan = plan_reply(request, self.config)
         except Refused as exc:

@@ -75,8 +75,7 @@ class PlannerConfig:
     near_clearance_m: float = 0.005
     """Vertical margin above the piece the empty magnet goes down onto or has just let go
     (Leg.near_spaces) instead of clearance_m: the magnet has to come down to that piece, and
-    need only never move sideways lower than this above its top (as blend_min_vertical_m).
-    clearance_m here is the old path (for comparison in the benchmark)."""
+    need only never move sideways lower than this above its top (as blend_min_vertical_m)."""
     lateral_clearance_m: float = 0.005
     """Horizontal margin between footprints where the vertical margin is not met (a piece
     lowered onto its square next to a neighbour)."""

@@ -291,7 +291,7 @@ class Blend:
     def _try_apex(self, limits: MotionLimits, f_up: float, f_down: float) -> None:
         """When z goes straight from up to down (xy is done early enough), pass the top
         turning at full deceleration instead of coming to rest there: continuous in
-        acceleration, and quicker. Kept only if xy still fits as before."""
+        acceleration, and quicker. Kept only if xy still fits within the z motion."""
         start, end, top = self.start[2], self.end[2], self.top_z_m
         if top - start < 1e-6 or top - end < 1e-6:
             return

@@ -57,7 +57,7 @@ MAGNET_RGB = (0.6, 0.1, 0.1)
 """Electromagnet disc under the quill."""
 
 RENDER_SLICES = 24
-"""Cylinder/disc polygon sides; with 2 stacks a frame costs ~4 ms instead of ~12 ms here."""
+"""Cylinder/disc polygon sides, rendered with 2 stacks: a frame's cost grows with both."""
 
 HEADLIGHT_AMBIENT = 0.45
 """The paper cell's headlight ambient term (its ambient.level): with diffuse 0.55 a face
@@ -377,46 +377,12 @@ def _plate(name: str, xy: list[tuple[float, float]], pitch_m: float) -> str:
             f'size="{_f(hx, hy, 0.001)}" pos="{_f(cx, cy, -0.003)}"/>')
 
 
-def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = None, *,
-               look: SceneLook | None = None) -> str:
-    """The MJCF text of a cell (default: the paper's): board, 52 pieces, trays, reserve, both
-    arms, lights, and the camera `cam` (default: the cell's own, noise-free), in `look`
-    (services/sim/look.py; None: the cell's). A textured look needs `look.apply_textures` on
-    the compiled model."""
+def _visual_and_defaults(cam: CameraConfig, look: SceneLook) -> str:
+    """The MJCF's <visual> (offscreen size, shadows, light) and its geom classes."""
     from services.sim import look as sim_look
-    from services.sim.hand import CONTACT_SOLIMP, CONTACT_SOLREF, HAND_BIT, hand_mjcf
+    from services.sim.hand import CONTACT_SOLIMP, CONTACT_SOLREF, HAND_BIT
 
-    cell = cell or cellfile.PAPER_CELL
-    cam = cam or CameraConfig.from_cell(cell.camera)
-    geo = cell.geometry
-    look = look or sim_look.SceneLook.from_cell(cell)
-    pos, quat = camera_pose(cam)
-    pieces = "\n    ".join(_piece_body(n, look) for n in g.ALL_PIECES)
-    arms = "".join(_arm_bodies(geo.arms[a]) for a in g.ARM_IDS)
-    actuators = "".join(_arm_actuators(geo.arms[a]) for a in g.ARM_IDS)
-    welds = "\n    ".join(
-        f'<weld name="weld_{a}_{n}" body1="arm_{a}_quill" body2="piece_{n}" active="false" '
-        f'solref="{_f(*WELD_SOLREF)}"/>'
-        for a in g.ARM_IDS for n in g.ALL_PIECES)
-
-    def mat(name: str, rgb: tuple[float, float, float]) -> str:
-        return (f'<material name="{name}" rgba="{_f(*rgb, 1.0)}" specular="0" shininess="0" '
-                f'reflectance="0"/>')
-
-    def gmat(name: str, v: float) -> str:
-        return mat(name, (v, v, v))
-
-    materials = "\n    ".join([
-        mat("light", look.light_rgb), mat("dark", look.dark_rgb),
-        mat("border", look.border_rgb), gmat("table", TABLE_GRAY),
-        mat("piece_white", look.white_rgb), mat("piece_black", look.black_rgb),
-        gmat("marker_white", WHITE_MARKER_GRAY), gmat("marker_black", BLACK_MARKER_GRAY),
-        gmat("tray", TRAY_GRAY), gmat("slot", SLOT_MARK_GRAY),
-        mat("arm", ARM_RGB), mat("magnet", MAGNET_RGB)])
-    return f"""<mujoco model="chessbot_cell">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic"/>
-  <visual>
+    return f"""  <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"
             fovy="{cam.fovy_deg:.12g}"/>
     <quality shadowsize="{look.shadow_size if look.shadow_maps else 0}" offsamples="0"
@@ -436,9 +402,54 @@ def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = Non
       <geom group="3" rgba="1 0 0 0" density="{PIECE_DENSITY_KG_M3}" friction="0.6 0.01 0.001"
             condim="4"/>
     </default>
-  </default>
+  </default>"""
+
+
+def _materials(look: SceneLook) -> str:
+    """The MJCF materials: squares, border, table, pieces and their markers, trays, arms."""
+    def mat(name: str, rgb: tuple[float, float, float]) -> str:
+        return (f'<material name="{name}" rgba="{_f(*rgb, 1.0)}" specular="0" shininess="0" '
+                f'reflectance="0"/>')
+
+    def gmat(name: str, v: float) -> str:
+        return mat(name, (v, v, v))
+
+    return "\n    ".join([
+        mat("light", look.light_rgb), mat("dark", look.dark_rgb),
+        mat("border", look.border_rgb), gmat("table", TABLE_GRAY),
+        mat("piece_white", look.white_rgb), mat("piece_black", look.black_rgb),
+        gmat("marker_white", WHITE_MARKER_GRAY), gmat("marker_black", BLACK_MARKER_GRAY),
+        gmat("tray", TRAY_GRAY), gmat("slot", SLOT_MARK_GRAY),
+        mat("arm", ARM_RGB), mat("magnet", MAGNET_RGB)])
+
+
+def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = None, *,
+               look: SceneLook | None = None) -> str:
+    """The MJCF text of a cell (default: the paper's): board, 52 pieces, trays, reserve, both
+    arms, lights, and the camera `cam` (default: the cell's own, noise-free), in `look`
+    (services/sim/look.py; None: the cell's). A textured look needs `look.apply_textures` on
+    the compiled model."""
+    from services.sim import look as sim_look
+    from services.sim.hand import hand_mjcf
+
+    cell = cell or cellfile.PAPER_CELL
+    cam = cam or CameraConfig.from_cell(cell.camera)
+    geo = cell.geometry
+    look = look or sim_look.SceneLook.from_cell(cell)
+    pos, quat = camera_pose(cam)
+    pieces = "\n    ".join(_piece_body(n, look) for n in g.ALL_PIECES)
+    arms = "".join(_arm_bodies(geo.arms[a]) for a in g.ARM_IDS)
+    actuators = "".join(_arm_actuators(geo.arms[a]) for a in g.ARM_IDS)
+    welds = "\n    ".join(
+        f'<weld name="weld_{a}_{n}" body1="arm_{a}_quill" body2="piece_{n}" active="false" '
+        f'solref="{_f(*WELD_SOLREF)}"/>'
+        for a in g.ARM_IDS for n in g.ALL_PIECES)
+    return f"""<mujoco model="chessbot_cell">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic"/>
+{_visual_and_defaults(cam, look)}
   <asset>
-    {materials}
+    {_materials(look)}
     {bishop_mesh(geo.pieces["bishop"])}
     {sim_look.staunton_assets_xml(look) if look.piece_set == "staunton" else ""}
     {sim_look.board_assets_xml(look) if look.texture != "flat" else ""}

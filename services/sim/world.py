@@ -41,9 +41,9 @@ from services.sim.hand import HUMAN_SCATTER_M, Carry, HandBody, carry_for
 
 SETTLE_S = 0.02
 """The last setpoint (the arm's rest pose, off the board) is held this long before a
-trajectory counts as done: the tip is then within 0.07 mm of it after a planned move (0.1 s
-bought 0.007 mm for 0.08 s a move; a start may be 0.03 rad off, and pieces were put down
-long before, so placement does not depend on it)."""
+trajectory counts as done: the tip is then within 0.07 mm of it after a planned move (the
+next trajectory's start may be START_TOLERANCE_RAD off, and pieces were put down long before,
+so placement does not depend on it)."""
 MAGNET_CAPTURE_GAP_M = 0.004
 """The magnet grips a piece whose axis passes within the cell's magnet.grip_radius_m of the
 tip and whose top is within this of the tip, above or below (touching)."""
@@ -66,7 +66,23 @@ STALL_ERROR_M = 0.01
 STALL_TIMEOUT_S = 0.3
 """... for this long (sim time) stops the arm: its motion is refused as `stalled`."""
 SCATTER_CLIP_SIGMAS = 3.0
-"""A release's scatter is clipped at this many sigmas (a piece never jumps into a neighbour)."""
+"""A release's (or a person's) scatter is clipped at this many sigmas (a piece never jumps
+into a neighbour)."""
+ROUNDOFF = 1e-9
+"""Slack for float round-off when a time or a joint value is compared with its bound."""
+MARGIN_FACTOR = 1 - 1e-6
+"""The all-points-at-once pass applies FK and speed tolerances this much tighter, so that a
+point on the edge is also checked one by one (and refused in the same words)."""
+HAND_MAX_S = 30.0
+"""The longest a person's hand may take to move a piece (its reach takes 1.5-4 s)."""
+NUDGE_MAX_M = 0.1
+"""A nudge fault moves a piece at most this far."""
+BOARD_REACH_M = 0.25
+"""place_between's target must lie within this of the board centre in x and in y."""
+RUN_MARGIN_S = 10.0
+"""`run_trajectory` waits this long past a trajectory's last point before `timeout`."""
+RUN_MAX_S = 120.0
+"""`run_until_idle`'s default bound."""
 
 
 @dataclass(frozen=True)
@@ -195,10 +211,10 @@ def check_point(spec: g.ArmSpec, limits: Limits, i: int, p: TrajectoryPoint,
     since the point before (Refused naming the first that fails)."""
     q = (p.shoulder_rad, p.elbow_rad, p.quill_m)
     for value, ((lo, hi), _, name) in zip(q, limits, strict=True):
-        if not lo - 1e-9 <= value <= hi + 1e-9:
+        if not lo - ROUNDOFF <= value <= hi + ROUNDOFF:
             raise Refused("joint_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
                            f"{value:.4f} outside its limits [{lo}, {hi}]")
-    if p.z_m < -1e-9:
+    if p.z_m < -ROUNDOFF:
         raise Refused("below_board", f"point {i}: z {p.z_m:.4f} m is below the board")
     fx, fy, fz = kin.forward(spec, kin.Joints(*q))
     err = math.dist((fx, fy, fz), (p.x_m, p.y_m, p.z_m))
@@ -249,36 +265,8 @@ class World:
         self._slip: dict[ArmId, _Slip] = {}
         """Arms carrying a piece while slipping is on: the magnet's motion and the slide."""
         m = self.model
-        self._piece_qadr: dict[str, int] = {}
-        self._piece_dadr: dict[str, int] = {}
-        self._piece_body: dict[str, int] = {}
-        for n in g.ALL_PIECES:
-            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
-            self._piece_qadr[n] = int(m.jnt_qposadr[j])
-            self._piece_dadr[n] = int(m.jnt_dofadr[j])
-            self._piece_body[n] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"piece_{n}")
-        self._arm_qadr: dict[str, list[int]] = {}
-        self._arm_dadr: dict[str, list[int]] = {}
-        self._arm_pos_act: dict[str, list[int]] = {}
-        self._arm_vel_act: dict[str, list[int]] = {}
-        self._tip_site: dict[str, int] = {}
-        self._quill_body: dict[str, int] = {}
-        for a in g.ARM_IDS:
-            js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in arm_joint_names(a)]
-            self._arm_qadr[a] = [int(m.jnt_qposadr[j]) for j in js]
-            self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
-            self._arm_pos_act[a] = [
-                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_pos")
-                for n in arm_joint_names(a)]
-            self._arm_vel_act[a] = [
-                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_vel")
-                for n in arm_joint_names(a)]
-            self._tip_site[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"arm_{a}_tip")
-            self._quill_body[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
-                                                    f"arm_{a}_quill")
-        self._weld: dict[tuple[str, str], int] = {
-            (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
-            for a in g.ARM_IDS for n in g.ALL_PIECES}
+        self._index_pieces()
+        self._index_arms()
         self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
         self._holding: dict[ArmId, str | None] = dict.fromkeys(g.ARM_IDS, None)
         self._exec: dict[ArmId, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
@@ -294,17 +282,6 @@ class World:
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
         self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
-        self._ctrl_slice: dict[str, slice] = {}
-        self._qpos_slice: dict[str, slice] = {}
-        for a in g.ARM_IDS:
-            acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
-            qadr = self._arm_qadr[a]
-            if acts != list(range(acts[0], acts[0] + 6)) or qadr != list(
-                    range(qadr[0], qadr[0] + 3)):
-                raise RuntimeError(f"arm {a}: actuators or joints are not contiguous in the "
-                                   "model; the executor writes them as one slice")
-            self._ctrl_slice[a] = slice(acts[0], acts[0] + 6)
-            self._qpos_slice[a] = slice(qadr[0], qadr[0] + 3)
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
         self._bake = (ShadowBake(m, self.look, self._piece_ids)
@@ -320,6 +297,54 @@ class World:
         # that pass fails (a contact frame between bodies not yet positioned).
         if self.config.sleep:
             m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+
+    def _index_pieces(self) -> None:
+        """Each piece's joint addresses (position, velocity) and body in the model."""
+        m = self.model
+        self._piece_qadr: dict[str, int] = {}
+        self._piece_dadr: dict[str, int] = {}
+        self._piece_body: dict[str, int] = {}
+        for n in g.ALL_PIECES:
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
+            self._piece_qadr[n] = int(m.jnt_qposadr[j])
+            self._piece_dadr[n] = int(m.jnt_dofadr[j])
+            self._piece_body[n] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"piece_{n}")
+
+    def _index_arms(self) -> None:
+        """Each arm's joints, actuators, tip site, quill body and magnet welds in the model;
+        RuntimeError unless its actuators and joints are contiguous (the executor writes them
+        as one slice each)."""
+        m = self.model
+        self._arm_qadr: dict[str, list[int]] = {}
+        self._arm_dadr: dict[str, list[int]] = {}
+        self._arm_pos_act: dict[str, list[int]] = {}
+        self._arm_vel_act: dict[str, list[int]] = {}
+        self._tip_site: dict[str, int] = {}
+        self._quill_body: dict[str, int] = {}
+        self._ctrl_slice: dict[str, slice] = {}
+        self._qpos_slice: dict[str, slice] = {}
+        for a in g.ARM_IDS:
+            names = arm_joint_names(a)
+            js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
+            self._arm_qadr[a] = qadr = [int(m.jnt_qposadr[j]) for j in js]
+            self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
+            self._arm_pos_act[a] = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR,
+                                                      f"{n}_pos") for n in names]
+            self._arm_vel_act[a] = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR,
+                                                      f"{n}_vel") for n in names]
+            self._tip_site[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"arm_{a}_tip")
+            self._quill_body[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                    f"arm_{a}_quill")
+            acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
+            if acts != list(range(acts[0], acts[0] + 2 * len(names))) or qadr != list(
+                    range(qadr[0], qadr[0] + len(names))):
+                raise RuntimeError(f"arm {a}: actuators or joints are not contiguous in the "
+                                   "model; the executor writes them as one slice")
+            self._ctrl_slice[a] = slice(acts[0], acts[0] + 2 * len(names))
+            self._qpos_slice[a] = slice(qadr[0], qadr[0] + len(names))
+        self._weld: dict[tuple[str, str], int] = {
+            (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
+            for a in g.ARM_IDS for n in g.ALL_PIECES}
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -479,7 +504,8 @@ class World:
         white = g.piece_color_type(name)[0] == "white"
         human_side = -1.0 if white != (space == "off") else 1.0
         sigma = HUMAN_SCATTER_M
-        dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma)
+        clip = SCATTER_CLIP_SIGMAS * sigma
+        dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -clip, clip)
         kind = g.piece_color_type(name)[1]
         qa = self._piece_qadr[name]
         px, py = self.data.qpos[qa:qa + 2].tolist()
@@ -487,7 +513,7 @@ class World:
                                   (x + float(dx), y + float(dy)), self.time_s, human_side,
                                   self._magnet_rng))
         self.hand.carried = name
-        for _ in range(int(30.0 / self.model.opt.timestep)):
+        for _ in range(int(HAND_MAX_S / self.model.opt.timestep)):
             if self.hand.reach is None:
                 break
             self.step()
@@ -576,8 +602,10 @@ class World:
         holder = self._held_by(name)
         if holder is not None:
             raise Refused("piece_held", f"{name} is held by arm {holder}'s magnet")
-        if not (math.isfinite(dx_m) and math.isfinite(dy_m)) or math.hypot(dx_m, dy_m) > 0.1:
-            raise Refused("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most 0.1 m")
+        finite = math.isfinite(dx_m) and math.isfinite(dy_m)
+        if not finite or math.hypot(dx_m, dy_m) > NUDGE_MAX_M:
+            raise Refused("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most "
+                          f"{NUDGE_MAX_M:g} m")
         qa, da = self._piece_qadr[name], self._piece_dadr[name]
         self.data.qpos[qa] += dx_m
         self.data.qpos[qa + 1] += dy_m
@@ -603,7 +631,7 @@ class World:
     def place_between(self, piece: str, x_m: float, y_m: float) -> str:
         """Arm a sloppy hand: the next teleport of `piece` puts it down at (x, y)."""
         name = _check_piece(piece)
-        if not (abs(x_m) < 0.25 and abs(y_m) < 0.25):
+        if not (abs(x_m) < BOARD_REACH_M and abs(y_m) < BOARD_REACH_M):
             raise Refused("bad_fault", f"place_between ({x_m}, {y_m}) is not on the board")
         self._place_at[name] = (x_m, y_m)
         return f"armed: the next teleport of {name} puts it at ({x_m:.3f}, {y_m:.3f})"
@@ -772,22 +800,22 @@ class World:
             raise Refused("bad_trajectory", "trajectory has no points")
         if not traj.sample_period_s > 0:
             raise Refused("bad_trajectory", "sample_period_s must be positive")
-        if abs(pts[0].t_s) > 1e-9:
+        if abs(pts[0].t_s) > ROUNDOFF:
             raise Refused("bad_trajectory", f"first point at t={pts[0].t_s} s, want 0")
         limits = joint_limits(spec)
         # Every point at once first, with a margin, then the points that may fail one by one
         # in order: the first fault, and its message, are those of a check point by point.
         suspect = ~np.isfinite(q).all(axis=1) | ~np.isfinite(xyz).all(axis=1) | (
-            xyz[:, 2] < -1e-9)
+            xyz[:, 2] < -ROUNDOFF)
         for c, ((lo, hi), _, _) in enumerate(limits):
-            suspect |= ~((q[:, c] >= lo - 1e-9) & (q[:, c] <= hi + 1e-9))
+            suspect |= ~((q[:, c] >= lo - ROUNDOFF) & (q[:, c] <= hi + ROUNDOFF))
         fk_err = np.linalg.norm(kin.forward_many(spec, q) - xyz, axis=1)
-        suspect |= ~(fk_err < FK_TOLERANCE_M * (1 - 1e-6))
+        suspect |= ~(fk_err < FK_TOLERANCE_M * MARGIN_FACTOR)
         if len(t) > 1:
             dt = np.diff(t)
             with np.errstate(divide="ignore", invalid="ignore"):
                 speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
-            vmax = np.array([v for _, v, _ in limits]) * VELOCITY_TOLERANCE * (1 - 1e-6)
+            vmax = np.array([v for _, v, _ in limits]) * VELOCITY_TOLERANCE * MARGIN_FACTOR
             suspect[1:] |= ~(dt > 0) | ~(speed < vmax).all(axis=1)
         for i in np.flatnonzero(suspect).tolist():
             check_point(spec, limits, i, pts[i], pts[i - 1] if i > 0 else None)
@@ -802,7 +830,7 @@ class World:
         last_t = pts[-1].t_s
         t_prev = -1.0
         for e in traj.magnet_events:
-            if not 0 <= e.t_s <= last_t + 1e-9 or e.t_s < t_prev:
+            if not 0 <= e.t_s <= last_t + ROUNDOFF or e.t_s < t_prev:
                 raise Refused("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
                                f"0..{last_t:.3f} s or out of order")
             t_prev = e.t_s
@@ -868,7 +896,7 @@ class World:
 
     def _step_watched(self, n: int) -> None:
         """`step` with the monitor's clock rate and the spectator's hand (kept apart so that
-        games without them step exactly as fast as before)."""
+        games without them pay nothing for either)."""
         m, d, execs = self.model, self.data, self._exec
         dt = float(m.opt.timestep)
         for _ in range(n):
@@ -924,7 +952,7 @@ class World:
 
     def _drive(self, arm: ArmId, ex: _Executor, rate: float = 1.0) -> None:
         tau = self.data.time - ex.start_s - ex.lag_s
-        while ex.events and ex.events[0][0] <= tau + 1e-9:
+        while ex.events and ex.events[0][0] <= tau + ROUNDOFF:
             _, on = ex.events.pop(0)
             if self.set_magnet(arm, on) and on:
                 ex.gripped_at_s = tau
@@ -949,7 +977,7 @@ class World:
         if rate != 1.0:
             ex.ctrl[3:] *= rate  # velocity feed-forward along the slowed clock
 
-    def run_until_idle(self, arm: ArmId, *, max_s: float = 120.0) -> TrajectoryDone:
+    def run_until_idle(self, arm: ArmId, *, max_s: float = RUN_MAX_S) -> TrajectoryDone:
         """Step until the arm's motion is done (bounded); return its report."""
         steps = int(max_s / self.model.opt.timestep)
         for _ in range(steps):
@@ -967,7 +995,7 @@ class World:
     def run_trajectory(self, traj: ArmTrajectory) -> TrajectoryDone:
         """Start a trajectory and step until it is done."""
         self.start_trajectory(traj)
-        return self.run_until_idle(traj.arm, max_s=traj.points[-1].t_s + 10.0)
+        return self.run_until_idle(traj.arm, max_s=traj.points[-1].t_s + RUN_MARGIN_S)
 
     # --- camera ----------------------------------------------------------------------------------
 
