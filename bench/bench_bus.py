@@ -196,6 +196,7 @@ def small_round_trip(server: bus.Service, client: bus.Service, n: int = 400) -> 
         rows["bus.request"].append((time.perf_counter() - t0) * 1e6)
         t0 = time.perf_counter()
         reply = next(iter(plain.get(payload=Empty().to_wire())))
+        assert reply.ok is not None
         ReadyReply.from_wire(reply.ok.payload.to_bytes())
         rows["plain querier"].append((time.perf_counter() - t0) * 1e6)
     plain.undeclare()

@@ -9,6 +9,7 @@ process through a real router, in the same run.
 from __future__ import annotations
 
 import argparse
+import functools
 import socket
 import statistics
 import subprocess
@@ -72,10 +73,11 @@ def main() -> int:
             config = PlannerConfig()
             print(f"point move timing, {args.n} requests each, ms (median / p90); one run")
             for name, request in _cases().items():
-                local, points = _ms(lambda r=request: straight_move_reply(r, config), args.n)
-                remote, _ = _ms(lambda r=request: client.request(
-                    keys.Routes.PLANNER_STRAIGHT_MOVE, r, ArmTrajectory, timeout_s=30.0),
-                    args.n)
+                local, points = _ms(functools.partial(straight_move_reply, request, config),
+                                    args.n)
+                remote, _ = _ms(functools.partial(
+                    client.request, keys.Routes.PLANNER_STRAIGHT_MOVE, request, ArmTrajectory,
+                    timeout_s=30.0), args.n)
                 print(f"  {name:20s} {points:4d} samples   in process (baseline) "
                       f"{statistics.median(local):6.2f} / {sorted(local)[int(0.9 * args.n)]:6.2f}"
                       f"   over the bus {statistics.median(remote):6.2f} / "

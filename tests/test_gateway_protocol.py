@@ -142,7 +142,7 @@ def test_units_and_frame_exact() -> None:
     assert cmd.y_m < 0  # e4 is on white's side: y < 0 in the board frame, > 0 on the wire
     rng = random.Random(3)
     for _ in range(200):
-        arm = rng.choice("wb")
+        arm = rng.choice(g.ARM_IDS)
         spec = g.ARMS[arm]
         x, y, z = (rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(0.0, 0.25))
         if not kin.reachable(spec, x, y, z):

@@ -86,7 +86,7 @@ def test_reset_through_a_lossy_link_outlasts_a_fixed_timeout_and_succeeds(
             bus.request(sim_s, keys.build(keys.Routes.ROBOT_TELEPORT),
                         TeleportCommand(piece="whitepawn5", space="e4"), OkReply, timeout_s=30)
             router = Router()
-            proxy = LossyProxy(address, seed=seed, **proxy_args)  # type: ignore[arg-type]
+            proxy = LossyProxy(address, seed=seed, **proxy_args)
             hw: subprocess.Popen[bytes] | None = None
             try:
                 hw = start_hardware(router.endpoint, proxy.address, *gateway_args)

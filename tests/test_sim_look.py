@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Literal
 
 import mujoco
 import numpy as np
@@ -134,7 +135,8 @@ def test_every_piece_is_seen_where_it_stands() -> None:
     world.close()
 
 
-def _shadow_direction(light_xyz: tuple[float, float, float], mode: str) -> np.ndarray:
+def _shadow_direction(light_xyz: tuple[float, float, float],
+                      mode: Literal["baked", "map"]) -> np.ndarray:
     """Unit image direction (col, row) from a lone king to the centroid of the pixels its
     shadow darkens (a render with the light casting shadows minus one without)."""
     frames = []
@@ -153,7 +155,8 @@ def _shadow_direction(light_xyz: tuple[float, float, float], mode: str) -> np.nd
     rows, cols = rows[keep], cols[keep]
     assert len(rows) > 30
     d = np.array([cols.mean() + 0.5 - c, rows.mean() + 0.5 - r])
-    return d / np.linalg.norm(d)
+    unit: np.ndarray = d / np.linalg.norm(d)
+    return unit
 
 
 def world_xy(square: str) -> tuple[float, float]:
@@ -162,7 +165,8 @@ def world_xy(square: str) -> tuple[float, float]:
 
 @pytest.mark.parametrize("mode", ["baked", "map"])
 @pytest.mark.parametrize("light", [(-0.45, -0.55, 1.1), (0.6, 0.3, 1.0)])
-def test_shadows_fall_away_from_the_light(light: tuple[float, float, float], mode: str) -> None:
+def test_shadows_fall_away_from_the_light(light: tuple[float, float, float],
+                                          mode: Literal["baked", "map"]) -> None:
     d = _shadow_direction(light, mode)
     lx, ly = world_xy("e4")
     away = np.array([lx - light[0], -(ly - light[1])])  # image rows grow toward -y

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from schemas.messages import ArmId, ArmTrajectory
 from services.common import geometry as g
 from services.common.cell import PAPER_CELL
 from services.planner import examples
@@ -63,10 +64,11 @@ def test_no_scatter_by_default() -> None:
     assert _dist_mm(world, "whitepawn5", "e4") < 0.1
 
 
-def _carry_max_lateral_accel(world: World, arm: str, traj_arm: str, traj: object) -> float:
+def _carry_max_lateral_accel(world: World, arm: ArmId, traj_arm: ArmId,
+                             traj: ArmTrajectory) -> float:
     """Run a trajectory; the largest lateral acceleration of the tip while it holds a piece
     (second difference of the tip's xy at the physics step)."""
-    world.start_trajectory(traj)  # type: ignore[arg-type]
+    world.start_trajectory(traj)
     dt = world.model.opt.timestep
     xy: list[tuple[float, float]] = []
     worst = 0.0

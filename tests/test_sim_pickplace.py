@@ -3,25 +3,28 @@
 from __future__ import annotations
 
 import math
+import typing
 
 import numpy as np
 import pytest
 
+from schemas.messages import ArmId, PieceType
 from services.common import geometry as g
 from services.planner import examples
 from services.sim.world import World
 
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 # One piece of every type, white and black arms, to free squares.
-MOVES = [("w", "whitepawn5", "e2", "e4"), ("w", "whiteknight2", "g1", "f3"),
-         ("b", "blackbishop1", "c8", "c5"), ("b", "blackrook1", "a8", "a5"),
-         ("w", "whitequeen1", "d1", "d3"), ("b", "blackking1", "e8", "e6")]
+MOVES: list[tuple[ArmId, str, str, str]] = [
+    ("w", "whitepawn5", "e2", "e4"), ("w", "whiteknight2", "g1", "f3"),
+    ("b", "blackbishop1", "c8", "c5"), ("b", "blackrook1", "a8", "a5"),
+    ("w", "whitequeen1", "d1", "d3"), ("b", "blackking1", "e8", "e6")]
 
 
-def _carry(world: World, arm: str, piece: str, src: str, dst: str) -> float:
+def _carry(world: World, arm: ArmId, piece: str, src: str, dst: str) -> float:
     """Pick piece on src, place it on dst, back to rest; return the worst carry slip (m)."""
     _, kind = g.piece_color_type(piece)
-    traj = examples.pick_place(arm, src, dst, kind)
+    traj = examples.pick_place(arm, src, dst, typing.cast(PieceType, kind))
     world.start_trajectory(traj)
     slip = 0.0
     offset = None
@@ -40,7 +43,7 @@ def _carry(world: World, arm: str, piece: str, src: str, dst: str) -> float:
 
 
 @pytest.mark.parametrize("move", MOVES, ids=[m[1] for m in MOVES])
-def test_pick_carry_place_each_type(move: tuple[str, str, str, str]) -> None:
+def test_pick_carry_place_each_type(move: tuple[ArmId, str, str, str]) -> None:
     arm, piece, src, dst = move
     world = World()
     world.reset(START_FEN)

@@ -7,6 +7,7 @@ live)."""
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import chess
 import numpy as np
@@ -14,6 +15,7 @@ import pytest
 
 from schemas.messages import ArmTrajectory, SafetyReport
 from services.common import geometry as g
+from services.common.bus import BusOptions
 from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import PlannerConfig
@@ -22,6 +24,7 @@ from services.sim.hand import Reach
 from services.sim.monitor import Guard, MonitorConfig, SceneWatch, capsule_mask
 from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
+from tests.conftest import ServiceStarter
 
 CONFIG = MonitorConfig()
 CARRYING_DELAY_S = 1.2
@@ -127,7 +130,7 @@ def e2e4() -> ArmTrajectory:
 
 def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = None,
          camera_loss: tuple[float, float] | None = None, reach: Reach | None = None,
-         config: MonitorConfig = CONFIG) -> tuple[World, SafetyReport, dict[str, object]]:
+         config: MonitorConfig = CONFIG) -> tuple[World, SafetyReport, dict[str, Any]]:
     """Run the trajectory as the sim's motion loop does; what the arm held when it stopped."""
     world = World()
     world.reset(chess.STARTING_FEN)
@@ -136,7 +139,7 @@ def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = Non
         safety.arm_intrusion("e4", intrusion)
     if camera_loss is not None:
         safety.arm_camera_loss(*camera_loss)
-    seen: dict[str, object] = {}
+    seen: dict[str, Any] = {}
     world.start_trajectory(traj)
     safety.begin_motion()
     if reach is not None:
@@ -173,12 +176,12 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
     kinds = [e.kind for e in report.events]
     assert kinds == ["intrusion", "halt", "stopped", "resume"]
     assert seen["held_at_stop"] == "whitepawn5"
-    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])  # type: ignore[arg-type]
+    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])
     assert float(np.linalg.norm(moved)) < 0.002      # standing while held
     assert report.hand_contacts == 0
     assert report.least_distance_m is not None and report.least_distance_m > 0.03
     assert report.events[0].least_distance_m == pytest.approx(report.reach_least_m[0])
-    assert seen["duration_s"] > e2e4.points[-1].t_s + 0.5   # type: ignore[operator]
+    assert seen["duration_s"] > e2e4.points[-1].t_s + 0.5
     assert _pawn_error_mm(world) < 1.0
     assert world.holding("w") is None
 
@@ -203,7 +206,7 @@ def test_a_lost_camera_halts_the_arm_until_frames_come_back(e2e4: ArmTrajectory)
     loss, resume = report.events[0], report.events[-1]
     assert 1.0 < loss.t_s < 1.3
     assert resume.t_s - loss.t_s >= 1.0 + CONFIG.clear_s - 0.2
-    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])  # type: ignore[arg-type]
+    moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])
     assert float(np.linalg.norm(moved)) < 0.002
 
 
@@ -220,7 +223,7 @@ def test_a_hand_that_stays_refuses_the_motion_workspace_occupied(e2e4: ArmTrajec
 # --- over the bus ---------------------------------------------------------------------------------
 
 def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes_is_reported(
-        start_service, bus_options, e2e4: ArmTrajectory) -> None:  # type: ignore[no-untyped-def]
+        start_service: ServiceStarter, bus_options: BusOptions, e2e4: ArmTrajectory) -> None:
     from schemas import keys
     from schemas.messages import FaultCommand, OkReply, SafetyQuery, TrajectoryDone
     from services.common import bus

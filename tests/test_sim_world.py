@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
@@ -54,7 +55,7 @@ def test_fixed_seed_gives_identical_runs() -> None:
     assert np.array_equal(runs[0][1], runs[1][1])
 
 
-def _targets(arm: str) -> list[tuple[str, tuple[float, float]]]:
+def _targets(arm: ArmId) -> list[tuple[str, tuple[float, float]]]:
     color = g.ARMS[arm].color
     out = [(sq, g.square_center(sq)) for sq in (f + r for f in g.FILES for r in g.RANKS)]
     out += [(f"tray{s}", g.tray_slot_xy(arm, s)) for s in range(g.TRAY_SLOTS)]
@@ -63,7 +64,7 @@ def _targets(arm: str) -> list[tuple[str, tuple[float, float]]]:
 
 
 @pytest.mark.parametrize("arm", ["w", "b"])
-def test_ik_fk_round_trip_matches_mujoco_tip_site(world: World, arm: str) -> None:
+def test_ik_fk_round_trip_matches_mujoco_tip_site(world: World, arm: ArmId) -> None:
     spec = g.ARMS[arm]
     qadr = [world.model.jnt_qposadr[world.model.joint(n).id]
             for n in (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -66,6 +67,6 @@ def test_missing_engine_exits_with_a_reason(bus_endpoint: str) -> None:
     result = subprocess.run(
         ["python", "-m", "services.solver", "--bus", bus_endpoint, "--engine", "/nope/sf"],
         capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent,
-        env={**os.environ, "PATH": str(Path(os.sys.executable).parent) + ":" + os.environ["PATH"]})
+        env={**os.environ, "PATH": str(Path(sys.executable).parent) + ":" + os.environ["PATH"]})
     assert result.returncode == 2
     assert "/nope/sf" in result.stderr

@@ -24,6 +24,7 @@ import sys
 import time
 import urllib.parse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
@@ -32,6 +33,9 @@ from tests.conftest import ROOT, free_port, stop_all
 from tests.test_recording import _read_until, blueprint_view_names, layout_view_names
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="deploy/setup.sh installs it")
+if TYPE_CHECKING:
+    from playwright.sync_api import BrowserContext, Playwright
+    from playwright.sync_api import Page as PlaywrightPage
 CHROMIUM = shutil.which("chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -54,7 +58,7 @@ def wait_port(url: str, timeout_s: float) -> None:
     raise AssertionError(f"nothing listens on {port} after {timeout_s:.0f} s")
 
 
-def active_view_names(page: playwright_api.Page, tmp: Path) -> list[str] | None:
+def active_view_names(page: PlaywrightPage, tmp: Path) -> list[str] | None:
     """The named views of the viewer's active blueprint (None before it has one)."""
     data = page.evaluate(SAVE_BLUEPRINT_JS)
     if not data:
@@ -64,7 +68,7 @@ def active_view_names(page: playwright_api.Page, tmp: Path) -> list[str] | None:
     return sorted(blueprint_view_names(active))
 
 
-def wait_view_names(page: playwright_api.Page, tmp: Path, want: list[str] | None,
+def wait_view_names(page: PlaywrightPage, tmp: Path, want: list[str] | None,
                     timeout_s: float) -> list[str] | None:
     """Poll (bounded) until the active blueprint's named views are `want` (None: until there
     is an active blueprint at all); returns the last seen."""
@@ -78,7 +82,7 @@ def wait_view_names(page: playwright_api.Page, tmp: Path, want: list[str] | None
     return shown
 
 
-def open_browser(pw: playwright_api.Playwright, tmp: Path) -> playwright_api.BrowserContext:
+def open_browser(pw: Playwright, tmp: Path) -> BrowserContext:
     """Headless Chromium with a fresh profile, offline."""
     return pw.chromium.launch_persistent_context(
         str(tmp / "chromium-profile"), executable_path=CHROMIUM, args=CHROMIUM_ARGS,
