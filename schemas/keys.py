@@ -188,24 +188,38 @@ def parse(key: str) -> ParsedKey:
         addressed = check_replica(rest[-1][1:])
         rest = rest[:-1]
     for route in Routes:
-        chunks = route.value.pattern.split("/")
-        if len(chunks) != len(rest) or (cell == POOL_CELL) != (route is Routes.REPLICA_ALIVE):
+        if (cell == POOL_CELL) != (route is Routes.REPLICA_ALIVE):
             continue
-        found: dict[str, str] = {}
-        for chunk, part in zip(chunks, rest, strict=True):
-            if chunk in ("{arm}", "{service}", "{replica}"):
-                found[chunk[1:-1]] = part
-            elif chunk != part:
-                break
-        else:
-            if "arm" in found and found["arm"] not in ARMS:
-                raise KeyGrammarError(f"key {key!r}: arm {found['arm']!r} is not one of w, b")
-            if "service" in found and not _SERVICE_RE.match(found["service"]):
-                raise KeyGrammarError(f"key {key!r}: bad service name {found['service']!r}")
-            if "replica" in found:
-                check_replica(found["replica"])
-            if addressed is not None and route.value.pool is None:
-                raise KeyGrammarError(f"key {key!r}: route {route.name} takes no replica")
-            return ParsedKey(cell, route, found.get("arm"), found.get("service"),
-                             found.get("replica", addressed))
+        found = _placeholders(route, rest)
+        if found is None:
+            continue
+        _check_placeholders(key, found)
+        if addressed is not None and route.value.pool is None:
+            raise KeyGrammarError(f"key {key!r}: route {route.name} takes no replica")
+        return ParsedKey(cell, route, found.get("arm"), found.get("service"),
+                         found.get("replica", addressed))
     raise KeyGrammarError(f"key {key!r}: no route {'/'.join(rest)!r}")
+
+
+def _placeholders(route: Routes, rest: list[str]) -> dict[str, str] | None:
+    """The placeholder values of a key's route part if it is `route`'s, else None."""
+    chunks = route.value.pattern.split("/")
+    if len(chunks) != len(rest):
+        return None
+    found: dict[str, str] = {}
+    for chunk, part in zip(chunks, rest, strict=True):
+        if chunk in ("{arm}", "{service}", "{replica}"):
+            found[chunk[1:-1]] = part
+        elif chunk != part:
+            return None
+    return found
+
+
+def _check_placeholders(key: str, found: dict[str, str]) -> None:
+    if "arm" in found and found["arm"] not in ARMS:
+        raise KeyGrammarError(f"key {key!r}: arm {found['arm']!r} is not one of "
+                              f"{', '.join(ARMS)}")
+    if "service" in found and not _SERVICE_RE.match(found["service"]):
+        raise KeyGrammarError(f"key {key!r}: bad service name {found['service']!r}")
+    if "replica" in found:
+        check_replica(found["replica"])

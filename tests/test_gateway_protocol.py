@@ -283,11 +283,14 @@ def test_reset_sequence_sets_up_position_with_packed_trays() -> None:
     board: dict[str, str] = {}
     trays: dict[str, dict[int, str]] = {"w": {}, "b": {}}
 
-    def off(piece: str) -> None:
+    def lift(piece: str) -> None:
         for tray in trays.values():
             for s, p in list(tray.items()):
                 if p == piece:
                     del tray[s]
+
+    def off(piece: str) -> None:
+        lift(piece)
         board.pop(next((sq for sq, p in board.items() if p == piece), ""), None)
         tray = trays["b" if piece.startswith("white") else "w"]
         slot = next(s for s in range(g.TRAY_SLOTS) if s not in tray)
@@ -298,10 +301,7 @@ def test_reset_sequence_sets_up_position_with_packed_trays() -> None:
             off(piece)
         else:
             assert space not in board
-            for tray in trays.values():
-                for s, p in list(tray.items()):
-                    if p == piece:
-                        del tray[s]
+            lift(piece)
             board[space] = piece
     assert board == assignment
     for tray in trays.values():

@@ -210,20 +210,11 @@ def parse(datagram: bytes, dialect: Dialect = "tagged", geo: g.Geometry = g.PAPE
     return Request(seq=seq, command=parse_command(text, dialect, geo))
 
 
-def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER) -> Command:
+def parse_command(text: str, dialect: Dialect = "tagged", geo: g.Geometry = g.PAPER) -> Command:
     """One untagged command line -> Command, or Refused (targets checked against the arms of
     the cell's geometry)."""
     fields = [f.strip() for f in text.split(",")]
-    name = fields[0]
-    if not name:
-        raise Refused("empty", "no command")
-    want = _FIELDS.get(name) if name != "s" else len(fields)
-    if want is None or (dialect == "paper" and name not in PAPER_COMMANDS):
-        known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s or g"
-        raise Refused("unknown_command", f"unknown command {_show(name)}; want {known}")
-    if len(fields) != want:
-        raise Refused("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
-                         f"got {len(fields)}")
+    name = _command_name(fields, dialect)
     if name == "r":
         return Ready()
     if name == "i":
@@ -244,6 +235,21 @@ def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER)
     x_m, y_m, z_m = uu_to_m(x_uu, y_uu, z_uu)
     check_target(geo, arm, x_m, y_m, z_m)
     return MoveArm(arm=arm, x_m=x_m, y_m=y_m, z_m=z_m)
+
+
+def _command_name(fields: list[str], dialect: Dialect) -> str:
+    """The command's name, once the dialect knows it and its field count is right."""
+    name = fields[0]
+    if not name:
+        raise Refused("empty", "no command")
+    want = _FIELDS.get(name) if name != "s" else len(fields)
+    if want is None or (dialect == "paper" and name not in PAPER_COMMANDS):
+        known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s or g"
+        raise Refused("unknown_command", f"unknown command {_show(name)}; want {known}")
+    if len(fields) != want:
+        raise Refused("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
+                         f"got {len(fields)}")
+    return name
 
 
 def check_target(geo: g.Geometry, arm: ArmId, x_m: float, y_m: float, z_m: float) -> None:
@@ -271,7 +277,7 @@ def _piece(text: str) -> str:
                          "<white|black><type><n> e.g. whitepawn5") from None
 
 
-def _space(text: str, dialect: str) -> str:
+def _space(text: str, dialect: Dialect) -> str:
     if text == "off" or g.is_square(text) or (text == "reserve" and dialect != "paper"):
         return text
     known = "a1..h8 or off" if dialect == "paper" else "a1..h8, off or reserve"

@@ -280,17 +280,8 @@ class SimRobot:
             if t >= self._next_state_s:
                 progress()
                 self._next_state_s = t + 1.0 / ARM_STATE_RATE_HZ
-            if self.rerun_enabled and log_hz > 0 and t >= self._next_log_s:
-                self._log_arms()
-                self._log_pieces()
-                self._next_log_s = t + 1.0 / log_hz
-                if self._clock() >= next_send:  # a slow (real-time) motion: keep viewers live
-                    self._send_samples()
-                    next_send = self._clock() + recording.FLUSH_TICK_S
-            if self.rerun_enabled and frame_hz > 0 and t >= self._next_frame_s:
-                recording.set_sim_time(t)
-                recording.log("camera/stream", recording.png(world.render()))
-                self._next_frame_s = t + 1.0 / frame_hz
+            if self.rerun_enabled:
+                next_send = self._record_motion(t, log_hz, frame_hz, next_send)
             if self.realtime > 0:
                 ahead = (t - sim0) / self.realtime - (self._clock() - wall0)
                 if ahead > 0:
@@ -310,6 +301,22 @@ class SimRobot:
         progress()
         self._after_command()
         return done
+
+    def _record_motion(self, t: float, log_hz: float, frame_hz: float, next_send: float) -> float:
+        """The arms and pieces at `log_hz`, camera frames at `frame_hz` (sim time), sent on
+        during a slow (real-time) motion so that viewers stay live; the next send's wall time."""
+        if log_hz > 0 and t >= self._next_log_s:
+            self._log_arms()
+            self._log_pieces()
+            self._next_log_s = t + 1.0 / log_hz
+            if self._clock() >= next_send:
+                self._send_samples()
+                next_send = self._clock() + recording.FLUSH_TICK_S
+        if frame_hz > 0 and t >= self._next_frame_s:
+            recording.set_sim_time(t)
+            recording.log("camera/stream", recording.png(self.world.render()))
+            self._next_frame_s = t + 1.0 / frame_hz
+        return next_send
 
     def _log_safety(self) -> None:
         """The monitor's new events in the log and the last monitor frame's mask (red where

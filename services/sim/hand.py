@@ -112,15 +112,7 @@ class Reach:
                 return
             self.phase = "in"
         if self.phase == "in":
-            if blocked:
-                self.waited_s += dt_s
-                if self.waited_s >= self.dwell_s:
-                    self.phase, self.clock_s, self.u_out = "out", 0.0, self.u
-                return
-            self.clock_s += dt_s
-            self.u = _smooth(self.clock_s / self.reach_s)
-            if self.clock_s >= self.reach_s:
-                self.phase, self.u = "dwell", 1.0
+            self._go_in(dt_s, blocked)
         elif self.phase == "dwell":
             self.waited_s += dt_s
             if self.waited_s >= self.dwell_s:
@@ -130,6 +122,18 @@ class Reach:
             self.u = self.u_out * (1.0 - _smooth(self.clock_s / self.reach_s))
             if self.clock_s >= self.reach_s:
                 self.phase, self.u = "done", 0.0
+
+    def _go_in(self, dt_s: float, blocked: bool) -> None:
+        """The way in; held at the keep-out while blocked, given up after the dwell time."""
+        if blocked:
+            self.waited_s += dt_s
+            if self.waited_s >= self.dwell_s:
+                self.phase, self.clock_s, self.u_out = "out", 0.0, self.u
+            return
+        self.clock_s += dt_s
+        self.u = _smooth(self.clock_s / self.reach_s)
+        if self.clock_s >= self.reach_s:
+            self.phase, self.u = "dwell", 1.0
 
     @property
     def inward(self) -> bool:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
-from schemas.messages import SafetyEvent
+from schemas.messages import SafetyEvent, SafetyEventKind
 
 Capsule = tuple[tuple[float, float], tuple[float, float], float]
 """Two image points (col, row) and a radius, pixels."""
@@ -240,7 +240,7 @@ class Guard:
         """A motion begins: frames are due from now."""
         self._last_frame_s = t_s
 
-    def frame(self, t_s: float, intrusion: bool, *, what: str = "intrusion",
+    def frame(self, t_s: float, intrusion: bool, *, what: SafetyEventKind = "intrusion",
               touches_arm: bool = False) -> None:
         """A monitor frame at t: something in the workspace, or clear. An intrusion last
         seen touching an arm's image and then gone may be under the arm: it must be seen
@@ -257,18 +257,26 @@ class Guard:
                 return
             self._hidden = False
         if intrusion:
-            self._clear_since_s = None
-            if self._seen_since_s is None:
-                self._seen_since_s = t_s
-                self.events.append(SafetyEvent(kind=what, t_s=t_s))  # type: ignore[arg-type]
-            if not self._halted:
-                self._halt(t_s)
-            elif t_s - self._seen_since_s > self.config.hold_timeout_s and not self.timed_out:
-                self.timed_out = (f"the workspace stayed occupied for more than "
-                                  f"{self.config.hold_timeout_s:.0f} s of sim time "
-                                  f"(since t={self._seen_since_s:.2f} s)")
-                self.events.append(SafetyEvent(kind="timeout", t_s=t_s))
-            return
+            self._seen(t_s, what)
+        else:
+            self._clear(t_s)
+
+    def _seen(self, t_s: float, what: SafetyEventKind) -> None:
+        """Something in the workspace: halt, and give up once it has stayed too long."""
+        self._clear_since_s = None
+        if self._seen_since_s is None:
+            self._seen_since_s = t_s
+            self.events.append(SafetyEvent(kind=what, t_s=t_s))
+        if not self._halted:
+            self._halt(t_s)
+        elif t_s - self._seen_since_s > self.config.hold_timeout_s and not self.timed_out:
+            self.timed_out = (f"the workspace stayed occupied for more than "
+                              f"{self.config.hold_timeout_s:.0f} s of sim time "
+                              f"(since t={self._seen_since_s:.2f} s)")
+            self.events.append(SafetyEvent(kind="timeout", t_s=t_s))
+
+    def _clear(self, t_s: float) -> None:
+        """Nothing seen: resume once it has been clear for the clear time."""
         if self._clear_since_s is None:
             self._clear_since_s = t_s
         if self._halted and t_s - self._clear_since_s >= self.config.clear_s - 1e-9:

@@ -205,6 +205,36 @@ def joint_limits(spec: g.ArmSpec) -> Limits:
             (spec.quill_range_m, spec.quill_max_velocity_m_s, "quill"))
 
 
+def _suspect_points(spec: g.ArmSpec, limits: Limits, t: np.ndarray, q: np.ndarray,
+                    xyz: np.ndarray) -> np.ndarray:
+    """Which points may fail a check (with a margin): every point's checks at once."""
+    suspect = ~np.isfinite(q).all(axis=1) | ~np.isfinite(xyz).all(axis=1) | (
+        xyz[:, 2] < -ROUNDOFF)
+    for c, ((lo, hi), _, _) in enumerate(limits):
+        suspect |= ~((q[:, c] >= lo - ROUNDOFF) & (q[:, c] <= hi + ROUNDOFF))
+    fk_err = np.linalg.norm(kin.forward_many(spec, q) - xyz, axis=1)
+    suspect |= ~(fk_err < FK_TOLERANCE_M * MARGIN_FACTOR)
+    if len(t) > 1:
+        dt = np.diff(t)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
+        vmax = np.array([v for _, v, _ in limits]) * VELOCITY_TOLERANCE * MARGIN_FACTOR
+        suspect[1:] |= ~(dt > 0) | ~(speed < vmax).all(axis=1)
+    out: np.ndarray = suspect
+    return out
+
+
+def _check_magnet_events(traj: ArmTrajectory) -> None:
+    """Refused unless the magnet events are in order and within the motion."""
+    last_t = traj.points[-1].t_s
+    t_prev = -1.0
+    for e in traj.magnet_events:
+        if not 0 <= e.t_s <= last_t + ROUNDOFF or e.t_s < t_prev:
+            raise Refused("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
+                           f"0..{last_t:.3f} s or out of order")
+        t_prev = e.t_s
+
+
 def check_point(spec: g.ArmSpec, limits: Limits, i: int, p: TrajectoryPoint,
                 prev: TrajectoryPoint | None) -> None:
     """One trajectory point's checks, in order: joint limits, below the board, FK, speed
@@ -805,19 +835,7 @@ class World:
         limits = joint_limits(spec)
         # Every point at once first, with a margin, then the points that may fail one by one
         # in order: the first fault, and its message, are those of a check point by point.
-        suspect = ~np.isfinite(q).all(axis=1) | ~np.isfinite(xyz).all(axis=1) | (
-            xyz[:, 2] < -ROUNDOFF)
-        for c, ((lo, hi), _, _) in enumerate(limits):
-            suspect |= ~((q[:, c] >= lo - ROUNDOFF) & (q[:, c] <= hi + ROUNDOFF))
-        fk_err = np.linalg.norm(kin.forward_many(spec, q) - xyz, axis=1)
-        suspect |= ~(fk_err < FK_TOLERANCE_M * MARGIN_FACTOR)
-        if len(t) > 1:
-            dt = np.diff(t)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
-            vmax = np.array([v for _, v, _ in limits]) * VELOCITY_TOLERANCE * MARGIN_FACTOR
-            suspect[1:] |= ~(dt > 0) | ~(speed < vmax).all(axis=1)
-        for i in np.flatnonzero(suspect).tolist():
+        for i in np.flatnonzero(_suspect_points(spec, limits, t, q, xyz)).tolist():
             check_point(spec, limits, i, pts[i], pts[i - 1] if i > 0 else None)
         now = self.joints(spec.arm)
         first = pts[0]
@@ -827,13 +845,7 @@ class World:
             raise Refused("bad_start", f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
                            f"{first.elbow_rad:.3f}, {first.quill_m:.4f}), arm {spec.arm} is at "
                            f"({now.shoulder_rad:.3f}, {now.elbow_rad:.3f}, {now.quill_m:.4f})")
-        last_t = pts[-1].t_s
-        t_prev = -1.0
-        for e in traj.magnet_events:
-            if not 0 <= e.t_s <= last_t + ROUNDOFF or e.t_s < t_prev:
-                raise Refused("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
-                               f"0..{last_t:.3f} s or out of order")
-            t_prev = e.t_s
+        _check_magnet_events(traj)
         if self.busy(spec.arm):
             raise Refused("busy", f"arm {spec.arm} is already moving")
 
@@ -912,13 +924,17 @@ class World:
             mujoco.mj_step(m, d)
             if hand:
                 self.hand.count_contacts(d)
-            for a, ex in execs.items():
-                if ex is not None:
-                    ex.lag_s += dt * (1.0 - rate)
-                    self._watch(a, ex)
-            if self._slip:
-                for a, slip in list(self._slip.items()):
-                    self._slide(a, slip)
+            self._after_watched_step(rate, dt)
+
+    def _after_watched_step(self, rate: float, dt: float) -> None:
+        """The executors fall behind their setpoints by the slowed clock; watchdog; slips."""
+        for a, ex in self._exec.items():
+            if ex is not None:
+                ex.lag_s += dt * (1.0 - rate)
+                self._watch(a, ex)
+        if self._slip:
+            for a, slip in list(self._slip.items()):
+                self._slide(a, slip)
 
     def _watch(self, arm: ArmId, ex: _Executor) -> None:
         """The watchdog: an arm that lags its setpoints too far for too long is stopped where

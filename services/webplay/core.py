@@ -87,6 +87,11 @@ def parse_message(text: str | bytes) -> ClientMessage:
         return ClientMessage("hello", token=raw.get("token"))
     if kind != "action":
         raise Refused("bad_message", f"type {kind!r} is not hello or action")
+    return _action(raw)
+
+
+def _action(raw: dict[str, Any]) -> ClientMessage:
+    """An `action` message's fields, checked."""
     action, game_id, ply, move = (raw.get("action"), raw.get("game_id"), raw.get("ply"),
                                   raw.get("move", ""))
     if action not in ACTIONS:
