@@ -27,6 +27,7 @@ from schemas.messages import (
     ALL_MESSAGES,
     ArmTrajectory,
     BestMoveRequest,
+    ErrorReply,
     MagnetCommand,
     MagnetEvent,
     MoveToPointCommand,
@@ -226,3 +227,16 @@ def test_bad_frames_are_rejected_naming_the_problem() -> None:
         with pytest.raises(MessageError) as info:
             ArmTrajectory.from_wire(payload)
         assert fragment in str(info.value), (fragment, str(info.value))
+
+
+def test_python_json_spelling_decodes_as_msgspec_spelling() -> None:
+    """The codec writes numbers in msgspec's shortest spelling and text as UTF-8; a sender that
+    spells them as Python's json does (`1e-05`, `1e+22`, `\\u00e9`) sends the same message."""
+    msg = ErrorReply(code="bad_request", message="é 1e-5", service="x")
+    spelled = json.dumps(json.loads(msg.to_json())).encode()
+    assert b"\\u00e9" in spelled and ErrorReply.from_json(spelled) == msg
+    point = MoveToPointCommand(arm="w", x_m=1e-5, y_m=1e22, z_m=-2.5e-7)
+    spelled = json.dumps(json.loads(point.to_json())).encode()
+    assert b"1e-05" in spelled and b"1e+22" in spelled
+    assert MoveToPointCommand.from_json(spelled) == point == MoveToPointCommand.from_json(
+        point.to_json())
