@@ -56,7 +56,7 @@ class Message:
 
     def to_json(self) -> bytes:
         """Encode as compact UTF-8 JSON with `kind` and `schema_version` first."""
-        return _with_head(self.KIND, _encode(self))
+        return _with_head(self.KIND, _fields_json(self))
 
     def to_wire(self) -> bytes:
         """Encode for the bus: a binary frame when the message has packed fields, else JSON."""
@@ -64,7 +64,7 @@ class Message:
         if not plan:
             return self.to_json()
         blobs: list[bytes] = []
-        header = _with_head(self.KIND, _encode(_substitute(self, plan, blobs)))
+        header = _with_head(self.KIND, _fields_json(_substitute(self, plan, blobs)))
         if not blobs:
             return header
         header += b" " * (-len(header) % _FRAME_ALIGN)
@@ -302,7 +302,8 @@ _NON_FINITE_SIGN = b"null"
 """msgspec writes a NaN or an infinity as null: only a body holding null is searched for one."""
 
 
-def _encode(value: Any) -> bytes:
+def _fields_json(value: Any) -> bytes:
+    """A dataclass's fields as a JSON object; MessageError for a non-finite number."""
     body = _ENCODER.encode(value)
     if _NON_FINITE_SIGN in body:
         _check_finite(value)
