@@ -70,6 +70,8 @@ class Routes(Enum):
     ARM_MOVE_TO = Route("robot/arm/{arm}/move_to", m.MoveToPointCommand, m.TrajectoryDone)
     ARM_MAGNET = Route("robot/arm/{arm}/magnet", m.MagnetCommand, m.OkReply)
     ARM_STATE = Route("robot/arm/{arm}/state", None, m.ArmState)
+    ROBOT_HALT = Route("robot/halt", m.HaltCommand, m.OkReply)
+    ROBOT_LIVE_IMAGE = Route("robot/live_image", m.Empty, m.Image)
     SIM_TRUTH = Route("sim/truth/pieces", m.Empty, m.PiecePoses)
     SIM_FAULT = Route("sim/fault", m.FaultCommand, m.OkReply)
     SIM_SAFETY = Route("sim/safety", m.SafetyQuery, m.SafetyReport)

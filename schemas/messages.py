@@ -393,6 +393,19 @@ class MagnetCommand(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class HaltCommand(Message):
+    """Halt every arm, or let them go on (UDP `h`, tagged dialect). Served at once, even while
+    a motion runs: a halt that waited for the motion to end would be none."""
+
+    KIND = "halt"
+    halt: bool
+    """True: every arm makes a controlled stop along its path and stands, magnets as they are;
+    False: the arms go on from where they stopped."""
+    reason: str = ""
+    """Why, for logs (e.g. the monitor that saw an intrusion)."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class ArmState(Message):
     """Published by the robot at a fixed rate, and returned by state queries."""
 
@@ -1113,6 +1126,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
     CameraIntrinsics,
     GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest, GameView, HumanAction,
-    SafetyQuery, SafetyReport,
+    SafetyQuery, SafetyReport, HaltCommand,
 )
 """Every message type, for JSON Schema export."""

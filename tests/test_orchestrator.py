@@ -248,3 +248,22 @@ def test_a_replica_counts_its_requests_per_cell_across_restarts(tmp_path: Path) 
     assert [(r.replica, r.requests) for r in replica_requests(
         {"vision-r1": json.loads(path.read_text()), "junk": {"by_cell": [1]}})] == [
         ("junk", 0), ("vision-r1", 4)]
+
+
+def test_a_hardware_robot_gets_the_workspace_monitor_and_a_paper_one_says_so_once(
+        tmp_path: Path) -> None:
+    from services.gateway.monitor import PAPER_LINE
+    from services.match.__main__ import start_notes
+
+    robot = ["--robot", "udp://127.0.0.1:9"]
+    for extra, on in (([], False), (["--white", "human"], True),
+                      (["--white", "human", "--safety-monitor", "off"], False),
+                      (["--safety-monitor", "on"], True)):
+        argv = _argvs([*robot, *extra], tmp_path)["gateway-hardware"]
+        assert ("--safety-monitor" in argv) == on, extra
+    tagged = parse([*robot, "--white", "human", "--out", str(tmp_path / "t")], tmp_path)
+    assert start_notes(tagged) == []
+    for paper in (["--robot", "udp://127.0.0.1:9?dialect=paper"],
+                  [*robot, "--dialect", "paper"]):
+        req = parse([*paper, "--white", "human", "--out", str(tmp_path / "p")], tmp_path)
+        assert start_notes(req) == [PAPER_LINE]

@@ -536,6 +536,20 @@ class Service:
             self._declared.append(self.session.declare_queryable(
                 keys.build(route, keys.ANY_CELL, replica=replica), enqueue_any, complete=True))
 
+    def serve_route_at_once(self, route: keys.Routes, handler: Handler) -> None:
+        """Answer a route on Zenoh's own thread, at once, even while this service's thread runs
+        a long handler (a halt during a motion). The handler must be thread-safe and quick."""
+        request_type = route.value.request
+        if request_type is None:
+            raise ValueError(f"{route.name} is a publication, not a query route")
+        key = self.key(route)
+
+        def answer(query: zenoh.Query) -> None:
+            self._reply(_Pending(query, lambda request, _cell: handler(request), request_type,
+                                 key, self.cell))
+
+        self._declared.append(self.session.declare_queryable(key, answer))
+
     def publish(self, route: keys.Routes, message: Message, *, arm: str | None = None) -> None:
         """Publish a message on a publication route."""
         key = self.key(route, arm=arm)

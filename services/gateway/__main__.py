@@ -23,12 +23,17 @@ import argparse
 import logging
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from services.common import bus, recording
 from services.common.cell import Cell, add_cell_argument, cell_from_args
 from services.gateway import protocol as proto
 from services.gateway.check import is_loopback, robot_target
 from services.gateway.subsample import TOLERANCE_M
+
+if TYPE_CHECKING:
+    from services.gateway.hardware import UdpRobot
+    from services.gateway.monitor import LinkMonitor
 
 DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
 DEFAULT_ROBOT = "udp://127.0.0.1:8555"
@@ -75,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settle-s", type=float, default=0.2,
                    help="hardware, paper dialect: the network's reordering window; after a "
                         "resent command the link waits this long around an `r` probe")
+    p.add_argument("--safety-monitor", choices=("on", "off"), default="off",
+                   help="hardware: watch the robot's camera while an arm moves and halt it "
+                        "for an intrusion (tagged: `i` on a second socket during a plan, `h` "
+                        "to halt; paper: an `i` between commands, which wait while something "
+                        "is in the view)")
     p.add_argument("--log-level", default="INFO")
     add_cell_argument(p)
     return p
@@ -153,6 +163,9 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
                               command_deadline_s=args.command_deadline_s,
                               move_resend_s=move_resend)
+    monitor = None
+    if args.safety_monitor == "on":
+        monitor = _monitor(args, cell, robot, robot_addr, dialect, image_bytes)
     failed: list[BaseException] = []
     rerun_on = recording.init_recording("gateway-hardware")
     try:
@@ -162,7 +175,7 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
                 service.stop()
 
             hardware.serve(robot, service, channel=channel, geo=cell.geometry,
-                           camera=cell.camera,
+                           camera=cell.camera, monitor=monitor,
                            tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
             print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
                   f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
@@ -176,6 +189,29 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
         print(f"gateway: UDP link failed: {failed[0]}", file=sys.stderr)
         return 1
     return 0
+
+
+def _monitor(args: argparse.Namespace, cell: Cell, robot: UdpRobot,
+             robot_addr: tuple[str, int], dialect: str, image_bytes: int) -> LinkMonitor:
+    """The workspace monitor: in the tagged dialect on a link of its own (a second socket,
+    its own seqs: the main link waits for the `g`), in the paper dialect on the main link,
+    between commands (said once, here, at start)."""
+    from services.gateway import hardware
+    from services.gateway.monitor import PAPER_LINE, LinkMonitor
+    from services.gateway.reliability import Link
+
+    camera = cell.camera
+    if dialect == "paper":
+        print(f"gateway hardware: {PAPER_LINE}", flush=True)
+        return LinkMonitor(lambda: hardware.pixels(camera, robot.image()), None,
+                           camera=camera, geo=cell.geometry)
+    channel = hardware.UdpChannel(robot_addr, (args.local_host, 0))
+    link = Link(channel.send, channel.receive, time.monotonic,
+                first_seq=int(time.time() * 1000), resend_s=args.resend_s,
+                image_bytes=image_bytes)
+    eyes = hardware.UdpRobot(link, command_deadline_s=args.command_deadline_s)
+    return LinkMonitor(lambda: hardware.pixels(camera, eyes.image()), eyes.halt,
+                       camera=camera, geo=cell.geometry)
 
 
 def main(argv: list[str] | None = None) -> int:

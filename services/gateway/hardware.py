@@ -52,6 +52,7 @@ from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz, check_reachable
 from services.gateway import plan as plans
 from services.gateway import protocol as proto
+from services.gateway.monitor import LinkMonitor
 from services.gateway.reliability import Address, Link, LinkTimeout, PaperLink, short
 from services.gateway.reset import reset_teleports
 from services.gateway.subsample import TOLERANCE_M, MagnetStep, MoveStep, subsample
@@ -129,6 +130,9 @@ class UdpRobot:
         """Called with each command before it goes out, and the longest its exchange may
         take, s (for the recording, and the requester's Progress)."""
         self.arms = {a: _ArmPose() for a in g.ARM_IDS}
+        self.hold_s = 0.0
+        """Added to a `g`'s deadline: how long a halt may hold the plan (the monitor's hold
+        timeout when it is on)."""
         self._next_plan = int(time.time() * 1000) % proto.MAX_PLAN_ID
 
     def _do(self, command: proto.Command, *, move: bool = False,
@@ -175,6 +179,10 @@ class UdpRobot:
         self._expect_ok(self._do(proto.Magnet(arm, on)), "m")
         self.arms[arm].magnet_on = on
 
+    def halt(self, on: bool) -> None:
+        """`h,1` every arm stops where it is on its path; `h,0` they go on (tagged only)."""
+        self._expect_ok(self._do(proto.Halt(on)), "h")
+
     def run_plan(self, arm: str, traj: ArmTrajectory) -> bool:
         """Upload and run a trajectory as a timed plan; False (nothing moved) when the robot
         does not know `s`, which turns plans off for good."""
@@ -192,7 +200,8 @@ class UdpRobot:
                     return False
                 raise
         self._expect_ok(self._do(proto.RunPlan(arm, plan), move=True,
-                                 deadline_s=self.move_deadline_s + traj.points[-1].t_s), "g")
+                                 deadline_s=self.move_deadline_s + self.hold_s
+                                 + traj.points[-1].t_s), "g")
         end = traj.points[-1]
         self.arms[arm].xyz = (end.x_m, end.y_m, end.z_m)
         if traj.magnet_events:
@@ -206,16 +215,23 @@ class UdpRobot:
                                "not ok")
 
 
+def pixels(camera: CameraSpec, data: bytes) -> np.ndarray:
+    """An image reply as an array of the camera's shape (rows, cols[, 3])."""
+    shape = (camera.height_px, camera.width_px) + ((3,) if camera.color == "rgb" else ())
+    return np.frombuffer(data, np.uint8).reshape(shape)
+
+
 def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
           tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
           geo: g.Geometry = g.PAPER, camera: CameraSpec = PAPER_CELL.camera,
-          on_fatal: Callable[[BaseException], None] | None = None) -> RobotAdapter:
+          on_fatal: Callable[[BaseException], None] | None = None,
+          monitor: LinkMonitor | None = None) -> RobotAdapter:
     """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
     `geo` and `camera` are the cell's (targets are checked against its arms; images have its
     camera's size and colour); `on_fatal` is called with a socket error (the link is
     gone)."""
     hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
-                             clock=clock, geo=geo, camera=camera)
+                             clock=clock, geo=geo, camera=camera, monitor=monitor)
     adapter = RobotAdapter(hardware, service, geo=geo, on_fatal=on_fatal)
     adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
     return adapter
@@ -230,8 +246,12 @@ class HardwareRobot:
     def __init__(self, robot: UdpRobot, service: bus.Service, *,
                  channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
                  clock: Callable[[], float] = time.monotonic, geo: g.Geometry = g.PAPER,
-                 camera: CameraSpec = PAPER_CELL.camera):
+                 camera: CameraSpec = PAPER_CELL.camera, monitor: LinkMonitor | None = None):
         self.robot = robot
+        self.monitor = monitor
+        """The workspace monitor (services/gateway/monitor.py), or None when it is off."""
+        if monitor is not None:
+            robot.hold_s = monitor.config.hold_timeout_s
         self.camera = camera
         """The cell's camera: the shape of the robot's images."""
         self.geo = geo
@@ -277,9 +297,7 @@ class HardwareRobot:
         return self.robot.ready()
 
     def image(self) -> np.ndarray:
-        cam = self.camera
-        shape = (cam.height_px, cam.width_px) + ((3,) if cam.color == "rgb" else ())
-        return np.frombuffer(self.robot.image(), np.uint8).reshape(shape)
+        return pixels(self.camera, self.robot.image())
 
     def teleport(self, piece: str, space: str) -> str:
         try:
@@ -321,7 +339,7 @@ class HardwareRobot:
             for p in traj.points:
                 check_reachable(self.geo, arm, (p.x_m, p.y_m, p.z_m))
             start = self._clock()
-            if self.robot.run_plan(arm, traj):
+            if self._watched_plan(arm, traj):
                 self._log_tip(arm)
                 progress()
                 return self._done(arm, self._clock() - start)
@@ -330,7 +348,11 @@ class HardwareRobot:
             if isinstance(step, MoveStep):
                 check_reachable(self.geo, arm, (step.x_m, step.y_m, step.z_m))
         start = self._clock()
+        between = (None if self.monitor is None
+                   else self.monitor.between(self._sweep(arm, traj)))
         for step in steps:
+            if between is not None:
+                between()
             if isinstance(step, MoveStep):
                 self.robot.move(arm, (step.x_m, step.y_m, step.z_m))
             else:
@@ -339,6 +361,28 @@ class HardwareRobot:
             self._log_tip(arm)
             progress()
         return self._done(arm, self._clock() - start)
+
+    def _sweep(self, arm: str, traj: ArmTrajectory) -> dict[str, list[Xyz]]:
+        """Where the arms go: the moving one along its points, the other where it was last
+        sent (its rest pose before any command)."""
+        other = next(a for a in self.geo.arms if a != arm)
+        return {arm: [(p.x_m, p.y_m, p.z_m) for p in traj.points],
+                other: [self.robot.arms[other].xyz or self.geo.arms[other].rest_xyz_m]}
+
+    def _watched_plan(self, arm: str, traj: ArmTrajectory) -> bool:
+        """run_plan with the monitor watching (when it is on); a hold past its timeout is
+        the monitor's one line, not the link's."""
+        if self.monitor is None:
+            return self.robot.run_plan(arm, traj)
+        try:
+            with self.monitor.watching(self._sweep(arm, traj)):
+                return self.robot.run_plan(arm, traj)
+        except Refused as exc:
+            if self.monitor.timed_out is not None:
+                raise Refused("workspace_occupied", f"{self.monitor.timed_out}; the arms "
+                              "stand where they stopped: clear the workspace and resume the "
+                              "game (--resume)") from exc
+            raise
 
     def move_to(self, arm: str, xyz: Xyz, progress: Progress) -> TrajectoryDone:
         start = self._clock()

@@ -6,6 +6,11 @@ commands in arrival order through the sim's bus routes and sends their replies. 
 service thread (main) answers the stats route. So a long `a` move never stops the gateway
 from answering, and the robot still does one command at a time, like the paper's.
 
+Tagged dialect only, a second worker takes what must not wait for a motion: the halt `h`
+(robot/halt, which the sim answers mid-motion) and every `i` (robot/live_image: the next frame
+the sim renders, of the moving scene too, for a workspace monitor on the controller's side;
+a stop-and-wait controller never has an `i` behind its own `g`, so no order is lost).
+
 Dialects: `tagged` (the default) answers Table 3 with or without `<seq>#` tags and the plan
 extension; `paper` is a robot that knows nothing else: a tag or an extension gets an untagged
 `err` and nothing runs (docs/PROTOCOL.md).
@@ -39,6 +44,7 @@ from schemas import keys
 from schemas.messages import (
     Empty,
     GatewayStats,
+    HaltCommand,
     Image,
     MagnetCommand,
     MoveToPointCommand,
@@ -114,6 +120,8 @@ class InboundGateway:
         """Where it listens (the real port when 0 was asked for)."""
         self.cache = SeqCache()
         self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
+        self._urgent: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
+        """Halts and images (tagged): the second worker, which a motion does not hold up."""
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._received = 0
@@ -125,8 +133,10 @@ class InboundGateway:
         """arm -> the last `a` executed for it (worker thread only)."""
         self._threads = [threading.Thread(target=self._receive_loop, name="udp-receive",
                                           daemon=True),
-                         threading.Thread(target=self._work_loop, name="udp-worker",
-                                          daemon=True)]
+                         threading.Thread(target=self._work_loop, args=(self._jobs,),
+                                          name="udp-worker", daemon=True),
+                         threading.Thread(target=self._work_loop, args=(self._urgent,),
+                                          name="udp-urgent", daemon=True)]
         service.serve_route(keys.Routes.GATEWAY_INBOUND_STATS, self.on_stats)
 
     def start(self) -> None:
@@ -206,8 +216,11 @@ class InboundGateway:
                 self._send_error(sender, seq, "stale_seq", f"seq {seq} was seen but is "
                                  "forgotten; not executed")
                 return
+        command = request.command
+        urgent = isinstance(command, proto.Halt) or (
+            isinstance(command, proto.GetImage) and self.dialect == "tagged")
         try:
-            self._jobs.put_nowait(_Job(sender, seq, request.command))
+            (self._urgent if urgent else self._jobs).put_nowait(_Job(sender, seq, command))
         except queue.Full:
             if seq is not None:
                 with self._lock:
@@ -216,10 +229,10 @@ class InboundGateway:
 
     # --- worker thread ---------------------------------------------------------------------------
 
-    def _work_loop(self) -> None:
+    def _work_loop(self, jobs: queue.Queue[_Job]) -> None:
         while not self._stop.is_set():
             try:
-                job = self._jobs.get(timeout=0.2)
+                job = jobs.get(timeout=0.2)
             except queue.Empty:
                 continue
             letter = proto.format_command(job.command)[0]
@@ -257,15 +270,18 @@ class InboundGateway:
             s.request(keys.Routes.ARM_TRAJECTORY, traj, TrajectoryDone, arm=command.arm,
                       timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
             return proto.OK_REPLY
+        if isinstance(command, proto.Halt):
+            s.request(keys.Routes.ROBOT_HALT, HaltCommand(
+                halt=command.on, reason=f"UDP h from {sender[0]}:{sender[1]}"), OkReply,
+                timeout_s=REQUEST_TIMEOUT_S)
+            return proto.OK_REPLY
         if isinstance(command, proto.Ready):
             ready = s.request(keys.Routes.ROBOT_READY, Empty(), ReadyReply,
                               timeout_s=REQUEST_TIMEOUT_S)
             return proto.READY_REPLY if ready.ready else proto.error_reply(
                 "not_ready", "the robot does not accept commands now")
         if isinstance(command, proto.GetImage):
-            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
-                              timeout_s=REQUEST_TIMEOUT_S)
-            return image_bytes(image, self.cell.camera)
+            return image_bytes(self._image(), self.cell.camera)
         if isinstance(command, proto.Teleport):
             s.request(keys.Routes.ROBOT_TELEPORT,
                       TeleportCommand(piece=command.piece, space=command.space), OkReply,
@@ -288,6 +304,20 @@ class InboundGateway:
                   MagnetCommand(arm=command.arm, on=command.on),  # type: ignore[arg-type]
                   OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
         return proto.OK_REPLY
+
+    def _image(self) -> Image:
+        """A camera frame: tagged, robot/live_image (mid-motion too), falling back to
+        robot/image when the sim rendered none in time (`no_frame`) or serves no such route (an
+        older sim: `no_reply`); paper, robot/image in the queue's order."""
+        if self.dialect == "tagged":
+            try:
+                return self.service.request(keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image,
+                                            timeout_s=REQUEST_TIMEOUT_S)
+            except bus.BusError as exc:
+                if exc.code not in ("no_frame", "no_reply"):
+                    raise
+        return self.service.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
+                                    timeout_s=REQUEST_TIMEOUT_S)
 
     # --- sending ---------------------------------------------------------------------------------
 

@@ -3,7 +3,8 @@
 docs/PROTOCOL.md is the reference of what is on the wire. Two dialects:
 `paper` is Table 3 only (untagged `r`, `i`, `p`, `a`, `m`; spaces a1..h8 and `off`);
 `tagged` (the default) adds the `<seq>#` tag, the timed-plan commands `s` (upload a chunk of
-setpoints) and `g` (run an uploaded plan), and the space `reserve`.
+setpoints) and `g` (run an uploaded plan), the halt `h` (every arm stops, or goes on), and the
+space `reserve`.
 
 Every function here is a function of its arguments (no sockets, no bus, no clock), so the
 transcript tests can drive request line -> reply line directly. Parsing validates everything a
@@ -48,14 +49,14 @@ MAX_SEQ_DIGITS = 18
 _NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = {"nan", "inf", "infinity"}
 _SEQ_RE = re.compile(r"^\d{1,18}$")
-_FIELDS = {"r": 1, "i": 1, "p": 3, "a": 5, "m": 3, "g": 3}
+_FIELDS = {"r": 1, "i": 1, "p": 3, "a": 5, "m": 3, "g": 3, "h": 2}
 _FORMS = {"r": "r", "i": "i", "p": "p,<piece>,<space>", "a": "a,<arm>,<x>,<y>,<z>",
-          "m": "m,<arm>,<0|1>", "g": "g,<arm>,<plan>",
+          "m": "m,<arm>,<0|1>", "g": "g,<arm>,<plan>", "h": "h,<0|1>",
           "s": "s,<arm>,<plan>,<chunk>,<chunks>,<t>,<x>,<y>,<z>|m,<t>,<0|1>..."}
 PAPER_COMMANDS = frozenset("ripam")
 """Table 3: all that the `paper` dialect knows."""
 DIALECTS = ("tagged", "paper")
-"""`tagged`: Table 3 + `<seq>#` + plans + `reserve`; `paper`: Table 3 only."""
+"""`tagged`: Table 3 + `<seq>#` + plans + halt + `reserve`; `paper`: Table 3 only."""
 MAX_PLAN_ID = 10**9
 """Plan ids are 0..10^9."""
 MAX_PLAN_CHUNKS = 256
@@ -141,7 +142,18 @@ class RunPlan:
     """The plan's id."""
 
 
-Command = Ready | GetImage | Teleport | MoveArm | Magnet | PlanChunk | RunPlan
+@dataclass(frozen=True)
+class Halt:
+    """`h,<0|1>` (tagged dialect): 1 every arm makes a controlled stop along its path and
+    stands, the magnets as they are, until `h,0` lets them go on from where they stopped.
+    The robot answers it at once, even while a `g` or `a` runs (a halt that waited for the
+    motion would be no halt)."""
+
+    on: bool
+    """True for `1` (halt), False for `0` (go on)."""
+
+
+Command = Ready | GetImage | Teleport | MoveArm | Magnet | PlanChunk | RunPlan | Halt
 
 
 @dataclass(frozen=True)
@@ -220,7 +232,7 @@ def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER)
         raise Refused("empty", "no command")
     want = _FIELDS.get(name) if name != "s" else len(fields)
     if want is None or (dialect == "paper" and name not in PAPER_COMMANDS):
-        known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s or g"
+        known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s, g or h"
         raise Refused("unknown_command", f"unknown command {_show(name)}; want {known}")
     if len(fields) != want:
         raise Refused("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
@@ -235,6 +247,10 @@ def parse_command(text: str, dialect: str = "tagged", geo: g.Geometry = g.PAPER)
         return _plan_chunk(fields, geo)
     if name == "g":
         return RunPlan(arm=_arm(fields[1]), plan=_integer(fields[2], "plan", MAX_PLAN_ID))
+    if name == "h":
+        if fields[1] not in ("0", "1"):
+            raise Refused("bad_state", f"halt state {_show(fields[1])}: want 0 or 1")
+        return Halt(on=fields[1] == "1")
     if name == "m":
         arm = _arm(fields[1])
         if fields[2] not in ("0", "1"):
@@ -359,6 +375,8 @@ def format_command(command: Command) -> str:
         return f"m,{command.arm},{1 if command.on else 0}"
     if isinstance(command, RunPlan):
         return f"g,{command.arm},{command.plan}"
+    if isinstance(command, Halt):
+        return f"h,{1 if command.on else 0}"
     if isinstance(command, PlanChunk):
         return ",".join([f"s,{command.arm},{command.plan},{command.index},{command.count}",
                          *chunk_records(command.points, command.magnet)])

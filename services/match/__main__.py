@@ -117,6 +117,17 @@ def wait_listening(port: int, timeout_s: float) -> bool:
     return False
 
 
+def start_notes(req: RunRequest) -> list[str]:
+    """What a run says once, at start, about how it runs: a paper-dialect robot's workspace
+    monitor can act only between commands."""
+    robot = req.options.robot
+    if robot is None or not robot.monitor or not robot.paper():
+        return []
+    from services.gateway.monitor import PAPER_LINE
+
+    return [PAPER_LINE]
+
+
 def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> int:
     """One board: the conductor on the terminal (or, with --serve, nothing played)."""
     run = runner.runs[0]
@@ -126,6 +137,8 @@ def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> i
     viewer: subprocess.Popen[bytes] | None = None
     try:
         runner.start()
+        for line in start_notes(req):
+            say(line)
         say(f"recording to {game_dir}/recording.rrd; live stream {url}")
         if req.options.web_port is not None:
             say(f"watch live at {web_viewer_url(req.options.web_port, run.sink_port)}")

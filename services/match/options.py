@@ -360,7 +360,8 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         robot = RobotLink(url=args.robot, local_host=args.local_host,
                           local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
                           dialect=args.dialect, allow_remote=args.allow_remote,
-                          extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))))
+                          extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
+                          monitor=_monitor_wanted(args, rest))
     options = ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
         engine_white=args.engine_white, engine_black=args.engine_black,
@@ -397,6 +398,21 @@ def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
     if args.dialect is not None or args.allow_remote or args.local_host != "127.0.0.1":
         raise RunError("--dialect, --allow-remote and --local-host are for --robot, which a "
                        "match does not take")
+
+
+def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
+    """The workspace monitor, as the conductor decides it (services/conductor/safety.py
+    monitor_wanted): `--safety-monitor on|off` among its options, else on with a human side
+    (a hardware robot has no simulated intrusions)."""
+    mode = "auto"
+    for i, arg in enumerate(rest):
+        if arg == "--safety-monitor" and i + 1 < len(rest):
+            mode = rest[i + 1]
+        elif arg.startswith("--safety-monitor="):
+            mode = arg.partition("=")[2]
+    if mode in ("on", "off"):
+        return mode == "on"
+    return "human" in (args.white, args.black)
 
 
 def _conductor_args(args: argparse.Namespace, rest: list[str]) -> list[str]:

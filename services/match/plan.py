@@ -192,6 +192,13 @@ class RobotLink:
     allow_remote: bool = False
     extra: tuple[str, ...] = ()
     """More hardware-gateway options (CHESSBOT_GATEWAY_ARGS)."""
+    monitor: bool = False
+    """The gateway's workspace monitor (on when a side is human, or --safety-monitor on)."""
+
+    def paper(self) -> bool:
+        """Whether the robot speaks the paper dialect (--dialect or ?dialect= in the URL)."""
+        query = self.url.partition("?")[2]
+        return self.dialect == "paper" or "dialect=paper" in query.split("&")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -274,6 +281,7 @@ def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceO
                                         "--robot", robot.url, "--local-host", robot.local_host,
                                         "--local-port", str(robot.local_port),
                                         *(["--dialect", robot.dialect] if robot.dialect else []),
+                                        *(["--safety-monitor", "on"] if robot.monitor else []),
                                         *robot.extra,
                                         *(["--allow-remote"] if robot.allow_remote else []))))
     if options.web_port is not None:

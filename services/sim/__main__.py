@@ -8,6 +8,7 @@ import logging
 import math
 import os
 import sys
+from typing import cast
 
 from services.common import bus, recording
 from services.common.cell import Cell, add_cell_argument, cell_from_args
@@ -122,7 +123,13 @@ def main(argv: list[str] | None = None) -> int:
                                     rerun_enabled=rerun_on, safety=safety)
         logging.getLogger("chessbot.sim").info("sim ready on cell %s (cell file %s)",
                                                service.cell, cell.path or "paper, built in")
-        service.run(tick=adapter.tick, tick_period_s=0.1)
+        sim = cast(sim_adapter.SimRobot, adapter.robot)
+
+        def tick() -> None:
+            adapter.tick()
+            sim.idle()
+
+        service.run(tick=tick, tick_period_s=0.1)
     safety.close()
     world.close()
     if rerun_on:

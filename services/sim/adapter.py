@@ -36,6 +36,8 @@ from schemas.messages import (
     ArmTrajectory,
     Empty,
     FaultCommand,
+    HaltCommand,
+    Image,
     OkReply,
     PiecePoses,
     SafetyQuery,
@@ -43,13 +45,14 @@ from schemas.messages import (
     StraightMoveRequest,
     TrajectoryDone,
 )
-from services.common import bus, recording
+from services.common import bus, image_codec, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
 from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.live import LiveFrames
 from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
 
@@ -91,6 +94,8 @@ def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
     adapter.serve_route(keys.Routes.SIM_SAFETY, sim.on_safety)
+    service.serve_route_at_once(keys.Routes.ROBOT_HALT, sim.on_halt)
+    service.serve_route_at_once(keys.Routes.ROBOT_LIVE_IMAGE, sim.on_live_image)
     return adapter
 
 
@@ -140,6 +145,8 @@ class SimRobot:
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
         self._safety_logged = 0
+        self.live = LiveFrames()
+        """Camera frames for robot/live_image, mid-motion too."""
         self._hand_shown = False
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
@@ -254,6 +261,22 @@ class SimRobot:
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
 
+    def on_halt(self, msg: HaltCommand) -> OkReply:
+        """robot/halt, answered at once on Zenoh's thread (even mid-motion): the motion loop
+        applies it between physics chunks."""
+        detail = self.safety.command_halt(msg.halt)
+        log.warning("%s%s", detail, f" ({msg.reason})" if msg.reason else "")
+        return OkReply(detail=detail, stamp_s=self.world.time_s)
+
+    def on_live_image(self, _msg: Empty) -> Image:
+        """robot/live_image (Zenoh's thread): the next frame the sim's thread renders, mid-motion
+        or at an idle tick (services/sim/live.py)."""
+        return image_codec.encode(self.live.ask(), self.world.time_s)
+
+    def idle(self) -> None:
+        """The service thread's idle tick: frames for robot/live_image asks."""
+        self.live.serve(self.world.render)
+
     def on_safety(self, msg: SafetyQuery) -> SafetyReport:
         """The monitor's events and the hand's ground truth since the last ask; `monitor`
         switches the monitor for the motions from now on."""
@@ -277,6 +300,7 @@ class SimRobot:
                 break
             world.step(STEPS_PER_CHUNK)
             self.safety.tick()
+            self.live.serve(world.render)
             t = world.time_s
             if t >= self._next_state_s:
                 progress()

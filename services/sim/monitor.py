@@ -203,6 +203,9 @@ class Guard:
     _stopped_logged: bool = True
     timed_out: str | None = None
     """Set when a hand stayed longer than hold_timeout_s: the one-line reason."""
+    commanded: bool = False
+    """Halted by a halt command from outside (UDP `h,1`: the hardware gateway's monitor)
+    until it is lifted; the monitor's own clear frames do not resume the arms meanwhile."""
 
     def rate(self, t_s: float) -> float:
         """The clock rate at t (1: as planned, 0: standing)."""
@@ -215,7 +218,7 @@ class Guard:
             self._ramp = None
             if ramp.target == 0.0 and not self._stopped_logged:
                 self._stopped_logged = True
-                first = self._seen_since_s if self._seen_since_s is not None else t_s
+                first = self._seen_since_s if self._seen_since_s is not None else ramp.start_s
                 self.events.append(SafetyEvent(kind="stopped", t_s=t_s,
                                                latency_s=t_s - first))
             return ramp.target
@@ -271,13 +274,30 @@ class Guard:
             return
         if self._clear_since_s is None:
             self._clear_since_s = t_s
-        if self._halted and t_s - self._clear_since_s >= self.config.clear_s - 1e-9:
+        if (self._halted and not self.commanded
+                and t_s - self._clear_since_s >= self.config.clear_s - 1e-9):
             self._halted = False
             self._seen_since_s = None
             self.events.append(SafetyEvent(kind="resume", t_s=t_s))
             self._ramp_to(t_s, 1.0)
         elif not self._halted:
             self._seen_since_s = None
+
+    def command(self, t_s: float, halt: bool, *, standing: bool = False) -> None:
+        """A halt command at t (True) or its lifting (False). Lifted, the arms go on unless
+        the monitor's own intrusion still holds them. `standing`: the motion begins under the
+        halt, so the arms stand from its start rather than braking."""
+        if halt == self.commanded:
+            return
+        self.commanded = halt
+        if halt and not self._halted:
+            self._halt(t_s)
+            if standing:
+                self._ramp, self._held_rate = None, 0.0
+        elif not halt and self._halted and self._seen_since_s is None:
+            self._halted = False
+            self.events.append(SafetyEvent(kind="resume", t_s=t_s))
+            self._ramp_to(t_s, 1.0)
 
     def no_frame(self, t_s: float) -> None:
         """The camera delivered nothing at t: after `stale_periods` frame periods without a

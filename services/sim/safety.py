@@ -87,6 +87,9 @@ class WorkspaceSafety:
         self._reach_open = False
         self.reach_least_m: list[float] = []
         """Each finished reach's least hand-arm distance (ground truth, capped at 0.5 m)."""
+        self._halt_wanted = False
+        """A halt command holds the arms (set from the halt route's thread: a plain bool,
+        read by the motion loop between physics chunks)."""
         self.last_verdict: Verdict | None = None
         """The last frame's reading (for the recording: the monitor's mask)."""
         self.last_depth: np.ndarray | None = None
@@ -112,6 +115,12 @@ class WorkspaceSafety:
                           f"duration_s {duration_s} > 0")
         self._camera_loss = (delay_s, duration_s)
         return f"the camera stops {delay_s:.2f} s into the next trajectory for {duration_s} s"
+
+    def command_halt(self, halt: bool) -> str:
+        """A halt command (UDP `h`; any thread): the arms stop at the next physics chunk and
+        stand, a motion begun meanwhile included, until it is lifted."""
+        self._halt_wanted = halt
+        return "halt: every arm stops and stands" if halt else "halt lifted: the arms go on"
 
     def clear(self) -> None:
         """Forget armed intrusions and camera losses."""
@@ -142,11 +151,13 @@ class WorkspaceSafety:
         if not self.monitor_on:
             w.motion_rate = None
             self.guard = None
+            self._apply_halt(t0, standing=True)
             return
         self.guard = Guard(self.config)
         self.guard.start(t0)
         self.watch = SceneWatch(self.config)
         w.motion_rate = self.guard.rate
+        self._apply_halt(t0, standing=True)
         self._next_frame_s = t0
         self.tick()
 
@@ -162,8 +173,9 @@ class WorkspaceSafety:
             w.hand.blocked = d < KEEPOUT_M and self._arms_still()
         elif self._reach_open and w.hand.reach is None:
             self._attach_least()
+        self._apply_halt(t)
         guard = self.guard
-        if guard is None or t < self._next_frame_s - 1e-9:
+        if guard is None or not self.monitor_on or t < self._next_frame_s - 1e-9:
             return
         # On the frame clock, not from the tick that read it: 15 frames a sim second on
         # average whatever the physics chunk.
@@ -183,6 +195,18 @@ class WorkspaceSafety:
         if guard.timed_out:
             raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
                           "they stopped: clear the workspace and resume the game (--resume)")
+
+    def _apply_halt(self, t_s: float, *, standing: bool = False) -> None:
+        """The halt command's state into the guard (one is made for it when the monitor is
+        off: the same controlled stop, no frames read)."""
+        guard = self.guard
+        if guard is None:
+            if not self._halt_wanted:
+                return
+            guard = self.guard = Guard(self.config)
+            guard.start(t_s)
+            self.world.motion_rate = guard.rate
+        guard.command(t_s, self._halt_wanted, standing=standing)
 
     def end_motion(self) -> None:
         """The trajectory is done (or refused): the hand finishes its reach while the arms

@@ -1,0 +1,140 @@
+"""The hardware gateway's workspace monitor on the robot's link (issue 23; the core is
+services/gateway/watch.py).
+
+Tagged dialect: while a plan runs, a thread reads `i` as fast as its own link allows (a second
+UDP socket with its own seqs, since the main link waits for the `g`), and sends `h,1` on the
+first frame that shows an intrusion and `h,0` once the view has been clear for the clear time;
+the robot brakes along its path and goes on from where it stopped. Paper dialect: Table 3 has
+no halt and one command at a time, so the monitor can act only between commands: before each
+`a` or `m` of a stream it reads one `i`, and waits while something is in the view.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.common import geometry as g
+from services.common.cell import CameraSpec
+from services.common.refusal import Refused
+from services.gateway.watch import HaltPolicy, ImageWatch, WatchConfig, Xyz, sweep_mask
+
+log = logging.getLogger("chessbot.gateway.monitor")
+
+PAPER_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, so the workspace "
+              "monitor can act only between commands (an arm in a move is not stopped)")
+"""What a run with the monitor on says once, at start, when the robot speaks paper."""
+
+
+@dataclass
+class MonitorStats:
+    """What the monitor did since start."""
+
+    frames: int = 0
+    halts: int = 0
+    resumes: int = 0
+    waits: int = 0
+    """Paper dialect: commands held back while something was in the view."""
+    events: list[str] = field(default_factory=list)
+
+
+class LinkMonitor:
+    """Watches the view while an arm moves, through `image` (an `i` on a link of its own in
+    the tagged dialect) and `halt` (an `h` on that link; None in the paper dialect)."""
+
+    def __init__(self, image: Callable[[], np.ndarray], halt: Callable[[bool], None] | None, *,
+                 camera: CameraSpec, geo: g.Geometry, config: WatchConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.image = image
+        self.halt = halt
+        self.camera = camera
+        self.geo = geo
+        self.config = config or WatchConfig()
+        self.clock = clock
+        self.stats = MonitorStats()
+        self.timed_out: str | None = None
+
+    def _watch(self, paths: Mapping[str, Sequence[Xyz]]) -> ImageWatch:
+        mask = sweep_mask(self.camera, self.geo, paths, self.config)
+        self.stats.frames += 1
+        return ImageWatch(self.config, self.image(), mask)
+
+    @contextmanager
+    def watching(self, paths: Mapping[str, Sequence[Xyz]]) -> Iterator[None]:
+        """Tagged dialect: watch in a thread while the body runs the motion; a halt still on
+        when it ends is lifted once the view is clear (bounded by the hold timeout)."""
+        assert self.halt is not None
+        watch, policy = self._watch(paths), HaltPolicy(self.config)
+        stop = threading.Event()
+        thread = threading.Thread(target=self._loop, args=(watch, policy, stop),
+                                  name="workspace-monitor", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(timeout=30.0)
+            while policy.halted and policy.timed_out is None:
+                self._step(watch, policy)
+            if policy.halted:
+                self.halt(False)
+
+    def _loop(self, watch: ImageWatch, policy: HaltPolicy, stop: threading.Event) -> None:
+        try:
+            while not stop.is_set():
+                self._step(watch, policy)
+                if policy.timed_out is not None:
+                    self.timed_out = policy.timed_out
+                    return
+        except Refused as exc:
+            # A monitor that cannot see must not let the arm move blind: halt it.
+            log.error("workspace monitor: %s; the robot is halted", exc.message)
+            self.timed_out = f"the workspace monitor lost the camera: {exc.message}"
+            if not policy.halted and self.halt is not None:
+                self.halt(True)
+                policy.halted = True
+
+    def _step(self, watch: ImageWatch, policy: HaltPolicy) -> None:
+        sight = watch.check(self.image())
+        self.stats.frames += 1
+        action = policy.see(self.clock(), sight.intrusion)
+        if action is None:
+            return
+        assert self.halt is not None
+        self.halt(action == "halt")
+        if action == "halt":
+            self.stats.halts += 1
+            log.warning("workspace monitor: intrusion (%d blocks): halt sent", sight.blocks)
+        else:
+            self.stats.resumes += 1
+            log.warning("workspace monitor: clear for %.1f s: halt lifted",
+                        self.config.clear_s)
+
+    def between(self, paths: Mapping[str, Sequence[Xyz]]) -> Callable[[], None]:
+        """Paper dialect: a check to call before each command of a stream; it returns once
+        the view is clear (at once when it is), and refuses `workspace_occupied` after the
+        hold timeout."""
+        watch, policy = self._watch(paths), HaltPolicy(self.config)
+
+        def check() -> None:
+            waited = False
+            while True:
+                sight = watch.check(self.image())
+                self.stats.frames += 1
+                policy.see(self.clock(), sight.intrusion)
+                if not policy.halted:
+                    return
+                if not waited:
+                    waited = True
+                    self.stats.waits += 1
+                    log.warning("workspace monitor: intrusion; the next command waits")
+                if policy.timed_out is not None:
+                    raise Refused("workspace_occupied", f"{policy.timed_out}; clear the "
+                                  "workspace and resume the game (--resume)")
+        return check

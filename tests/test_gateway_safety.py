@@ -1,0 +1,138 @@
+"""The workspace monitor behind the hardware gateway (issue 23), with real processes and real
+UDP on 127.0.0.1: the sim (its own monitor off) served by the tagged inbound gateway on one
+bus, the hardware gateway with --safety-monitor on another. A spectator's hand during a plan is
+seen in the `i` frames the gateway reads while the arm moves, and the `h` halt command stops
+the served sim; in the paper dialect the gateway says once, at start, that it can act only
+between commands, and holds its next command back while the hand is there."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from schemas import keys
+from schemas.messages import (
+    Empty,
+    FaultCommand,
+    GatewayStats,
+    PiecePoses,
+    ResetCommand,
+    SafetyQuery,
+    SafetyReport,
+    TrajectoryDone,
+)
+from services.common import bus
+from services.gateway import protocol as proto
+from services.gateway.monitor import PAPER_LINE
+from services.planner import examples
+from tests.conftest import ROOT, ServiceStarter, free_udp_port
+from tests.test_gateway_bus import START_FEN, Router, req
+
+T = 120.0
+
+
+@pytest.fixture()
+def realtime_robot(start_service: ServiceStarter) -> tuple[str, int]:
+    """The sim at wall-clock speed (a robot's own pace), its planner and its tagged inbound
+    gateway; the sim's own monitor is off."""
+    port = free_udp_port()
+    start_service("planner")
+    start_service("sim", "--seed", "1", "--realtime", "1")
+    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
+                  alive_as="gateway-inbound")
+    return ("127.0.0.1", port)
+
+
+@pytest.fixture()
+def controller_bus() -> Iterator[str]:
+    router = Router()
+    yield router.endpoint
+    router.close()
+
+
+def _hardware(endpoint: str, robot: tuple[str, int], *args: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([sys.executable, "-m", "services.gateway", "--bus", endpoint,
+                             "hardware", "--robot", f"udp://{robot[0]}:{robot[1]}",
+                             "--local-port", "0", "--safety-monitor", "on", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
+        bus.wait_for_services(session, "cell0", ["gateway-hardware"], timeout_s=60)
+    return proc
+
+
+def _pick_place_with_a_hand(sim_s: Any, hw_s: Any) -> SafetyReport:
+    """Reset, a hand toward e4 1 s into the e2e4 pick-and-place (staying 1.5 s), the motion
+    through the hardware gateway; the sim's safety report of it."""
+    req(hw_s, keys.Routes.ROBOT_RESET, ResetCommand(fen=START_FEN))
+    req(sim_s, keys.Routes.SIM_SAFETY, SafetyQuery())
+    req(sim_s, keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
+                                                   delay_s=1.0, duration_s=1.5))
+    done = bus.request(hw_s, keys.build(keys.Routes.ARM_TRAJECTORY, arm="w"),
+                       examples.pick_place("w", "e2", "e4"), TrajectoryDone, timeout_s=T)
+    assert isinstance(done, TrajectoryDone)
+    report = req(sim_s, keys.Routes.SIM_SAFETY, SafetyQuery())
+    assert isinstance(report, SafetyReport)
+    truth = req(sim_s, keys.Routes.SIM_TRUTH, Empty())
+    assert isinstance(truth, PiecePoses)
+    pawn = next(p for p in truth.poses if p.piece == "whitepawn5")
+    assert pawn.square == "e4"             # the move finished, the pawn kept on the magnet
+    return report
+
+
+def test_an_intrusion_over_the_tagged_gateway_halts_the_served_sim(
+        realtime_robot: tuple[str, int], bus_options: bus.BusOptions,
+        controller_bus: str) -> None:
+    hw = _hardware(controller_bus, realtime_robot)
+    try:
+        with bus.client_session(bus_options) as sim_s, \
+                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+            report = _pick_place_with_a_hand(sim_s, hw_s)
+            inbound = req(sim_s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
+        assert isinstance(inbound, GatewayStats)
+        # The sim's own monitor was off: the halt and the resume are the `h` commands.
+        assert not report.monitor_on and report.monitor_frames == 0
+        kinds = [e.kind for e in report.events]
+        assert kinds.count("halt") >= 1 and kinds.count("halt") == kinds.count("resume")
+        stopped = next(e for e in report.events if e.kind == "stopped")
+        assert stopped.latency_s is not None and stopped.latency_s > 0   # braked, not jumped
+        executed = inbound.executed_by_command
+        assert executed.get("h", 0) == 2 * kinds.count("halt")
+        assert executed.get("i", 0) > 10     # frames read while the arm moved
+    finally:
+        hw.terminate()
+        hw.communicate(timeout=30)
+
+
+def test_the_paper_dialect_says_once_that_the_monitor_acts_between_commands(
+        realtime_robot: tuple[str, int], bus_options: bus.BusOptions,
+        controller_bus: str) -> None:
+    hw = _hardware(controller_bus, realtime_robot, "--dialect", "paper", "--settle-s", "0.05")
+    try:
+        with bus.client_session(bus_options) as sim_s, \
+                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+            report = _pick_place_with_a_hand(sim_s, hw_s)
+            inbound = req(sim_s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
+    finally:
+        hw.terminate()
+        out, _ = hw.communicate(timeout=30)
+    assert out.count(PAPER_LINE) == 1, out
+    # No halt went over the wire (Table 3 has none); an `i` before every command instead.
+    assert isinstance(inbound, GatewayStats)
+    assert "h" not in inbound.executed_by_command
+    assert inbound.executed_by_command["i"] > inbound.executed_by_command["a"]
+    assert [e.kind for e in report.events] == []
+
+
+def test_the_halt_command_is_tagged_dialect_only() -> None:
+    assert proto.parse(b"7#h,1").command == proto.Halt(on=True)
+    assert proto.format_command(proto.Halt(on=False)) == "h,0"
+    with pytest.raises(proto.Refused) as err:
+        proto.parse(b"h,1", "paper")
+    assert err.value.code == "unknown_command"
+    with pytest.raises(proto.Refused) as err:
+        proto.parse(b"h,2")
+    assert err.value.code == "bad_state"
