@@ -163,9 +163,8 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
                               command_deadline_s=args.command_deadline_s,
                               move_resend_s=move_resend)
-    monitor = None
-    if args.safety_monitor == "on":
-        monitor = _monitor(args, cell, robot, robot_addr, dialect, image_bytes)
+    monitor = (_monitor(args, cell, robot, robot_addr, dialect, image_bytes)
+               if args.safety_monitor == "on" else None)
     failed: list[BaseException] = []
     rerun_on = recording.init_recording("gateway-hardware")
     try:

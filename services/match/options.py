@@ -355,13 +355,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     else:
         plan = plan_game(game_dir=run_dir, bus=args.bus, seed=args.seed,
                          conductor_args=conductor, cell=args.cell, resume=resume is not None)
-    robot = None
-    if args.robot is not None:
-        robot = RobotLink(url=args.robot, local_host=args.local_host,
-                          local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
-                          dialect=args.dialect, allow_remote=args.allow_remote,
-                          extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
-                          monitor=_monitor_wanted(args, rest))
+    robot = None if args.robot is None else _robot_link(args, rest)
     options = ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
         engine_white=args.engine_white, engine_black=args.engine_black,
@@ -398,6 +392,15 @@ def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
     if args.dialect is not None or args.allow_remote or args.local_host != "127.0.0.1":
         raise RunError("--dialect, --allow-remote and --local-host are for --robot, which a "
                        "match does not take")
+
+
+def _robot_link(args: argparse.Namespace, rest: list[str]) -> RobotLink:
+    """The hardware gateway's link to --robot."""
+    return RobotLink(url=args.robot, local_host=args.local_host,
+                     local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
+                     dialect=args.dialect, allow_remote=args.allow_remote,
+                     extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
+                     monitor=_monitor_wanted(args, rest))
 
 
 def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
