@@ -464,7 +464,7 @@ class PiecePoses(Message):
 
 
 FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear", "intrusion",
-                    "camera_loss"]
+                    "camera_loss", "early_hand"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -478,7 +478,10 @@ class FaultCommand(Message):
     intrusion: during the next trajectory, `delay_s` after it starts, a spectator's hand
     reaches toward `square` and out again, moving nothing (`--intrusions`). camera_loss: the
     workspace monitor's frames stop for `duration_s` of sim time, from `delay_s` into the next
-    trajectory.
+    trajectory. early_hand: the early mover (`--human-early`): during the next trajectory,
+    `delay_s` after it starts, the human's hand reaches from their side of the board (`arm`:
+    the human's colour's arm, w for white's side) toward `square`, for their next move, before
+    the robot has finished; it waits while the robot stands in its way and withdraws.
     """
 
     KIND = "fault"
@@ -497,11 +500,12 @@ class FaultCommand(Message):
     y_m: float = 0.0
     """place_between: base centre y."""
     arm: ArmId | None = None
-    """jam: the arm; drop_next_carry: the arm (None: whichever moves next)."""
+    """jam: the arm; drop_next_carry: the arm (None: whichever moves next); early_hand: the
+    side the human's hand comes from (their colour's arm's)."""
     square: str = ""
-    """intrusion: the square the hand reaches toward."""
+    """intrusion, early_hand: the square the hand reaches toward."""
     delay_s: float = 0.0
-    """intrusion, camera_loss: sim seconds into the next trajectory."""
+    """intrusion, early_hand, camera_loss: sim seconds into the next trajectory."""
     duration_s: float = 0.0
     """camera_loss: how long no frame comes; intrusion: how long the hand dwells at the
     square (0: 0.3-1.2 s, drawn)."""

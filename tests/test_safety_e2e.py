@@ -80,3 +80,36 @@ def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
     again = GameRecord.from_json(text)
     assert again.plies[0]["safety"]["events"][0]["kind"] == "halt"
     assert again.to_json() == text
+
+
+def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
+        tmp_path: Path) -> None:
+    """The Moscow case through run_all.sh: the human (white) reaches for their next move
+    while the robot's arm is still finishing; the arm halts, waits, finishes its own move once
+    the workspace is clear, and vision reads the human's move after that."""
+    out = tmp_path / "game"
+    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
+                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
+                          "--movetime", "0.05", "--seed", "3", "--white", "human",
+                          "--human-early", "1"],
+                         cwd=ROOT, input="e4\nNf3\n", capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    plies = json.loads((out / "report.json").read_text())["plies"]
+    assert [p["actor"] for p in plies] == ["human", "robot", "human"]
+    assert all(p["detection_ok"] for p in plies)
+    robot = plies[1]["safety"]
+    kinds = [e["kind"] for e in robot["events"]]
+    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    assert robot["hand_contacts"] == 0 and len(robot["reach_least_m"]) == 1
+    # The human's own plies had no early hand (it comes in robot plies only).
+    assert not [e for p in (plies[0], plies[2]) for e in p["safety"]["events"]
+                if e["kind"] == "intrusion"]
+
+
+def test_an_early_mover_without_a_human_side_is_one_line_and_exit_2() -> None:
+    run = subprocess.run([sys.executable, "-m", "services.conductor", "--human-early", "0.5",
+                          "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.strip() == ("conductor: --human-early 0.5 needs a human side (--white "
+                                  "human or --black human): it is the human who reaches early")

@@ -246,3 +246,51 @@ def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes
             ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
         assert err.value.code == "workspace_occupied"
         assert err.value.reply is not None and "--resume" in err.value.reply.message
+
+
+# --- the early mover (the Moscow case) ------------------------------------------------------------
+
+CAPTURE_FEN = "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 2"
+"""Black to take on e4: the robot's arm carries white's pawn to its tray, then moves, then
+goes home, while the human (white) reaches for their next move."""
+
+
+def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str]:
+    """Black's d5xe4 with the human's early hand from white's side, timed in `window` (tray:
+    the captured pawn on its way to the tray; home: the arm on its way home); the report and
+    the square the black pawn ended on."""
+    from services.conductor.safety import early_windows
+
+    planner = PlannerConfig()
+    board, _, facts = parse_position(CAPTURE_FEN, "d5e4")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "b", standing_pieces(board, "b", 0), planner).trajectory
+    windows = early_windows(traj)
+    assert len(windows) == 2 and windows[-1][1] == traj.points[-1].t_s
+    start, _ = windows[0 if window == "tray" else -1]
+    world = World()
+    world.reset(CAPTURE_FEN)
+    safety = WorkspaceSafety(world, CONFIG, monitor_on=monitor_on)
+    safety.arm_intrusion("e2", max(start - 0.3, 0.0), 1.0, early_side="w")
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    try:
+        while world.busy("b"):
+            world.step(5)
+            safety.tick()
+        assert world.take_done("b") is not None
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    pawn = next(p for p in world.piece_poses() if p.piece == "blackpawn4")
+    return report, pawn.square
+
+
+@pytest.mark.parametrize("window", ["tray", "home"])
+def test_the_early_mover_halts_the_robot_which_finishes_its_move_when_clear(window: str) -> None:
+    report, square = _early(True, window)
+    kinds = [e.kind for e in report.events]
+    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    assert report.hand_contacts == 0
+    assert square == "e4"           # the robot's own move, finished after the hand had gone

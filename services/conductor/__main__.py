@@ -67,6 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--safety-monitor", choices=("auto", "on", "off"), default="auto",
                    help="the sim's workspace monitor: on by default when a side is human or "
                         "--intrusions is above 0; on/off forces it")
+    p.add_argument("--human-early", type=float, default=0.0, metavar="P",
+                   help="the early mover: with probability P per robot ply (seeded; sim "
+                        "only) the human's hand reaches for their next move before the robot "
+                        "has finished (while a captured piece goes to the tray, or the arm "
+                        "goes home); needs a human side")
     p.add_argument("--human-hand", choices=("sim", "teleport"), default="sim",
                    help="a human side's moves on the board: sim (default) a person's hand, "
                         "which the camera sees, at human speed; teleport: pieces jump there")
@@ -135,6 +140,18 @@ def check_zenoh_config(path: str) -> None:
         raise UsageError(f"--zenoh-config {path}: {str(exc).split(' at ')[0]}") from None
 
 
+def check_hands(args: argparse.Namespace) -> None:
+    """--intrusions and --human-early: probabilities; the early mover needs a human side."""
+    if not 0 <= args.intrusions <= 1:
+        raise UsageError(f"--intrusions {args.intrusions} must be a probability in 0..1")
+    if not 0 <= args.human_early <= 1:
+        raise UsageError(f"--human-early {args.human_early} must be a probability in 0..1")
+    if (args.human_early > 0 and "human" not in (args.white, args.black)
+            and args.resume is None):
+        raise UsageError(f"--human-early {args.human_early:g} needs a human side (--white "
+                         "human or --black human): it is the human who reaches early")
+
+
 def check_args(args: argparse.Namespace) -> SourceGame | None:
     """Every option that can be checked before the services start; UsageError naming the
     first wrong one. Returns the --pgn-in game."""
@@ -147,8 +164,7 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
         raise UsageError(f"--cell-file: {exc}") from None
     if args.max_plies is not None and args.max_plies < 0:
         raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
-    if not 0 <= args.intrusions <= 1:
-        raise UsageError(f"--intrusions {args.intrusions} must be a probability in 0..1")
+    check_hands(args)
     if not 0 < args.movetime <= 60:
         raise UsageError(f"--movetime {args.movetime} must be in (0, 60] seconds")
     for side in ("white", "black"):
@@ -211,7 +227,8 @@ def settings(args: argparse.Namespace) -> Settings:
                     draw_claims=not args.no_draw_claims,
                     human_input="bus" if args.play_web is not None or args.human_input == "bus"
                     else "stdin", intrusions=args.intrusions,
-                    safety_monitor=args.safety_monitor, human_hand=args.human_hand)
+                    safety_monitor=args.safety_monitor, human_hand=args.human_hand,
+                    human_early=args.human_early)
 
 
 def main(argv: list[str] | None = None) -> int:

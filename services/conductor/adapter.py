@@ -166,6 +166,8 @@ class BusPorts:
         return reply
 
     def teleport(self, piece: str, space: str) -> None:
+        if self.safety is not None:
+            self.safety.human_moved()
         self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space), OkReply,
                   stateful=True)
 

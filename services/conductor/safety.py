@@ -48,12 +48,43 @@ def destination_square(traj: ArmTrajectory) -> str:
     return g.FILES[f] + g.RANKS[r]
 
 
+def early_windows(traj: ArmTrajectory) -> list[tuple[float, float]]:
+    """When the early mover of the Moscow case may reach (trajectory seconds): while a captured
+    piece is carried off the board to the tray (a grip whose release lies off the board), and
+    while the arm goes home after its last release (always, last)."""
+    cols = field_array(traj.points, "t_s", "x_m", "y_m")
+    end = float(cols[-1, 0])
+    events = sorted((e.t_s, e.on) for e in traj.magnet_events)
+    windows: list[tuple[float, float]] = []
+    grip: float | None = None
+    for t, on in events:
+        if on:
+            grip = t
+            continue
+        x = float(np.interp(t, cols[:, 0], cols[:, 1]))
+        y = float(np.interp(t, cols[:, 0], cols[:, 2]))
+        if grip is not None and max(abs(x), abs(y)) > 4 * g.SQUARE_M:
+            windows.append((grip, t))
+        grip = None
+    releases = [t for t, on in events if not on]
+    windows.append((releases[-1] if releases else 0.0, end))
+    return windows
+
+
 class SafetyDriver:
     """Talks to the sim's sim/safety and sim/fault routes for one game."""
 
     def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int,
-                 human_hand: bool = False):
+                 human_hand: bool = False, early: float = 0.0, human_arm: str | None = None):
         self.service = service
+        self.early = early if human_arm is not None else 0.0
+        """Probability of the early mover in a robot ply (--human-early)."""
+        self.human_arm = human_arm
+        """The human's colour's arm: the side of the board their hand comes from."""
+        self._early_rng = random.Random(f"human-early-{seed}")
+        self._early_open = True
+        """No early mover yet in this ply, and no human's move (a teleport) in it: only a
+        robot's ply has one, in its first trajectory (not a repair after a human's move)."""
         self.human_hand = human_hand
         """A person's hand, which the camera sees, makes the human's moves (teleports)."""
         self.intrusions = intrusions
@@ -77,9 +108,14 @@ class SafetyDriver:
     def before_motion(self, traj: ArmTrajectory) -> None:
         """With probability `intrusions`, a spectator's hand during this trajectory: toward
         its destination square, at a moment drawn over the motion."""
-        if not self.available or self.intrusions <= 0 or not traj.points:
+        if not self.available or not traj.points:
             return
-        if self._rng.random() >= self.intrusions:
+        if self.early > 0 and self._early_open:
+            self._early_open = False
+            if self._early_rng.random() < self.early:
+                self._send_early(traj)
+                return
+        if self.intrusions <= 0 or self._rng.random() >= self.intrusions:
             return
         duration = traj.points[-1].t_s
         delay = self._rng.uniform(0.0, max(duration - 0.3, 0.0))
@@ -90,8 +126,30 @@ class SafetyDriver:
         except BusError as exc:
             log.warning("intrusion not sent: %s", exc)
 
+    def _send_early(self, traj: ArmTrajectory) -> None:
+        """The early mover: the human's hand toward a square of their own second rank, timed
+        to come while the arm carries a captured piece to the tray or goes home."""
+        assert self.human_arm is not None
+        start, end = self._early_rng.choice(early_windows(traj))
+        delay = self._early_rng.uniform(max(start - 0.4, 0.0), max(end - 0.6, start - 0.4, 0.0))
+        rank = "2" if self.human_arm == "w" else "7"
+        square = self._early_rng.choice(g.FILES) + rank
+        try:
+            self.service.request(Routes.SIM_FAULT, FaultCommand(
+                fault="early_hand", square=square, delay_s=delay,
+                arm=self.human_arm), OkReply,  # type: ignore[arg-type]
+                timeout_s=SAFETY_TIMEOUT_S)
+        except BusError as exc:
+            log.warning("early mover not sent: %s", exc)
+
+    def human_moved(self) -> None:
+        """A teleport (a human's move, or a set-up) in this ply: it is no robot's ply, so no
+        early mover in it."""
+        self._early_open = False
+
     def after_ply(self) -> dict[str, Any] | None:
         """The ply's safety row (PlySafety as a dict), or None without a sim."""
+        self._early_open = True
         if not self.available:
             return None
         try:

@@ -99,6 +99,9 @@ class Settings:
     """The sim's workspace monitor: auto (on with a human side or intrusions), on, off."""
     human_hand: str = "sim"
     """sim: a person's hand the camera sees makes a human side's moves; teleport: teleports."""
+    human_early: float = 0.0
+    """Probability per robot ply that the human reaches before the robot has finished
+    (--human-early; sim only: the early mover)."""
 
 
 def robot_name(opts: dict[str, Any], color: str) -> str:
@@ -303,11 +306,14 @@ def run(args: Settings, source: SourceGame | None) -> int:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
         confirmed: Image | None = None  # the set-up's image: a page shows it before ply 1
-        human = "human" in (opts.get("white", args.white), opts.get("black", args.black))
+        seats = (opts.get("white", args.white), opts.get("black", args.black))
+        human = "human" in seats
         safety = SafetyDriver(service, intrusions=args.intrusions, seed=args.seed,
                               monitor=monitor_wanted(args.safety_monitor, human=human,
                                                      intrusions=args.intrusions),
-                              human_hand=human and args.human_hand == "sim")
+                              human_hand=human and args.human_hand == "sim",
+                              early=args.human_early, human_arm=(
+                                  None if not human else "w" if seats[0] == "human" else "b"))
         if ports.has_truth:
             safety.start()
             ports.safety = safety

@@ -250,6 +250,9 @@ class SimRobot:
             detail = w.jam(msg.arm)
         elif msg.fault == "intrusion":
             detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s)
+        elif msg.fault == "early_hand":
+            detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s,
+                                               early_side=msg.arm or "w")
         elif msg.fault == "camera_loss":
             detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:

@@ -164,6 +164,18 @@ def reach_for(square: str, start_s: float, rng: np.random.Generator, arm: str) -
                  reach_s=float(rng.uniform(0.5, 0.9)), dwell_s=float(rng.uniform(0.3, 1.2)))
 
 
+def early_reach_for(square: str, start_s: float, rng: np.random.Generator,
+                    human_side: float) -> Reach:
+    """The early mover (the Moscow case): the human reaches from their side of the board
+    (`human_side` -1: white's, y < 0; +1: black's) for a piece on `square`, at human speed,
+    before the robot has finished; over the pieces at the quill's height, like a spectator's
+    reach, and out again when it has waited (it stops short of an arm that stands)."""
+    x, y = g.square_center(square)
+    start = (x + float(rng.uniform(-0.08, 0.08)), human_side * START_R_M, HOVER_Z_M + 0.03)
+    return Reach(start_s=start_s, start_xyz_m=start, stop_xyz_m=(x, y, HOVER_Z_M),
+                 reach_s=float(rng.uniform(0.5, 0.9)), dwell_s=float(rng.uniform(0.3, 1.2)))
+
+
 class HandBody:
     """The hand in a compiled cell: its pose, and its contacts with and distance to the arms."""
 

@@ -21,7 +21,7 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.sim import model as sim_model
-from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, reach_for
+from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, early_reach_for, reach_for
 from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
 from services.sim.world import World
 
@@ -76,6 +76,8 @@ class WorkspaceSafety:
         """The monitor's stream: the same camera at a small resolution."""
         self._renderer: mujoco.Renderer | None = None
         self._intrusion: tuple[str, float, float] | None = None
+        self._early_side: str | None = None
+        """The armed reach is the early mover's, from this colour's arm's side."""
         self._camera_loss: tuple[float, float] | None = None
         self._loss_window: tuple[float, float] | None = None
         self.guard: Guard | None = None
@@ -96,9 +98,14 @@ class WorkspaceSafety:
 
     # --- commands --------------------------------------------------------------------------------
 
-    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0) -> str:
+    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0, *,
+                      early_side: str | None = None) -> str:
         """The next trajectory gets a spectator's reach toward `square`, `delay_s` in;
-        `dwell_s` > 0: the hand stays that long (0: drawn)."""
+        `dwell_s` > 0: the hand stays that long (0: drawn). `early_side` (w or b): the early
+        mover's reach instead, from that colour's side of the board."""
+        if early_side is not None and early_side not in g.ARM_IDS:
+            raise Refused("bad_fault", f"early_hand: arm {early_side!r}: want w or b (the "
+                          "human's side)")
         if square not in {f + r for f in g.FILES for r in g.RANKS}:
             raise Refused("bad_fault", f"intrusion: {square!r} is not a square (a1..h8)")
         if not (delay_s >= 0 and math.isfinite(delay_s)):
@@ -106,7 +113,9 @@ class WorkspaceSafety:
         if not (dwell_s >= 0 and math.isfinite(dwell_s)):
             raise Refused("bad_fault", f"intrusion: duration_s {dwell_s} must be >= 0")
         self._intrusion = (square, delay_s, dwell_s)
-        return f"a hand reaches toward {square} {delay_s:.2f} s into the next trajectory"
+        self._early_side = early_side
+        who = "a hand" if early_side is None else "the human's hand (early)"
+        return f"{who} reaches toward {square} {delay_s:.2f} s into the next trajectory"
 
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
         """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
@@ -137,7 +146,9 @@ class WorkspaceSafety:
             square, delay, dwell = self._intrusion
             self._intrusion = None
             moving = next((a for a in g.ARM_IDS if w.busy(a)), "w")
-            reach = reach_for(square, t0 + delay, self._rng, moving)
+            reach = (reach_for(square, t0 + delay, self._rng, moving) if self._early_side is None
+                     else early_reach_for(square, t0 + delay, self._rng,
+                                          -1.0 if self._early_side == "w" else 1.0))
             if dwell > 0:
                 reach.dwell_s = dwell
             w.hand.start(reach)
