@@ -10,7 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import ROOT, free_port
+from schemas import keys
+from schemas.messages import FaultCommand
+from tests.conftest import ROOT, ServiceStarter, free_port
+from tests.test_faults_e2e import PGN, conductor, legal_pgn, send
 
 
 def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
@@ -113,3 +116,27 @@ def test_an_early_mover_without_a_human_side_is_one_line_and_exit_2() -> None:
     assert run.returncode == 2
     assert run.stderr.strip() == ("conductor: --human-early 0.5 needs a human side (--white "
                                   "human or --black human): it is the human who reaches early")
+
+
+def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    """Issue 23's hold timeout end to end: a hand that stays past the sim's --hold-timeout
+    refuses the robot's motion; the conductor ends the game with that one line, resumably, and
+    --resume (the hand gone) sets the position up again and plays on."""
+    start_service("sim", "--safety-monitor", "on", "--hold-timeout", "2")
+    for name in ("vision", "planner"):
+        start_service(name)
+    pgn = tmp_path / "game_in.pgn"
+    pgn.write_text(PGN)
+    send(bus_endpoint, keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
+                                                           delay_s=1.4, duration_s=30.0))
+    out = tmp_path / "game"
+    ended = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies",
+                      "2", "--safety-monitor", "on")
+    assert ended.returncode == 1, ended.stdout + ended.stderr
+    line = ended.stderr.strip().splitlines()[-1]
+    assert "the workspace stayed occupied for more than 2 s" in line, ended.stderr
+    assert "--resume" in line and legal_pgn(out) == []
+    resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5"]
