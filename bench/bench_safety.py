@@ -1,8 +1,15 @@
 """Safety figures (issue 23, not a test): spectator intrusions during robot motion with the
-workspace monitor on, and the same with it off as the baseline, in one run; and what the
+workspace monitor on, and the same with it off as the baseline, in one run; the early mover
+(the human reaches for their move while the robot finishes its own), on and off; and what the
 monitor costs when nothing intrudes.
 
-    .venv/bin/python bench/bench_safety.py [--intrusions 200] [--bus tcp/127.0.0.1:7493]
+    .venv/bin/python bench/bench_safety.py [--intrusions 200] [--early-plies 40]
+        [--bus tcp/127.0.0.1:7493]
+
+The early-mover games: the human (white, its moves typed) and the robot (black) play a seeded
+random game that takes what it can half the time (so that captured pieces go to the tray),
+`--human-early 1`: in every robot ply the human's hand reaches toward the robot's destination
+square while the arm carries a captured piece to the tray or goes home.
 
 Each configuration is a robot-vs-robot game through deploy/run_all.sh with the same seed and
 a fixed engine depth-like budget: `--intrusions 1` sends a hand toward the destination
@@ -10,7 +17,8 @@ square of every robot trajectory at a random moment of its motion, so N intrusio
 plies (a ply's capture adds a second trajectory only when the arm makes two; one reach a
 ply). From report.json:
 
-- contacts: physics steps in which MuJoCo's contact list holds a hand-arm contact;
+- contacts: physics steps of robot plies in which MuJoCo's contact list holds a hand-arm
+  contact (a human's own moves are counted apart: their hand meets an arm at rest);
 - least hand-arm distance per reach: minimum and p5 (MuJoCo's geom distance, capped 0.5 m);
 - halt latency: from the first monitor frame showing the hand to the arms standing, p50/p95;
 - pieces dropped: plies whose moved pieces ended more than 5 mm from their targets or that
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import statistics
 import subprocess
 import sys
@@ -37,13 +46,37 @@ sys.path.insert(0, str(ROOT / "bench"))
 from quantiles import percentile  # noqa: E402
 
 
-def play(out: Path, plies: int, bus: str, seed: int, extra: list[str]) -> tuple[dict[str, Any],
-                                                                                float]:
-    """One game; its report and its wall time."""
+def random_game(plies: int, seed: int) -> tuple[str, str]:
+    """A seeded random game that captures half the time it can: its PGN (the robot's moves)
+    and white's moves typed, one a line (the human's)."""
+    import chess
+
+    rng = random.Random(seed)
+    board = chess.Board()
+    sans: list[str] = []
+    while len(sans) < plies:
+        moves = list(board.legal_moves)
+        captures = [m for m in moves if board.is_capture(m)]
+        move = rng.choice(captures if captures and rng.random() < 0.5 else moves)
+        after = board.copy()
+        after.push(move)
+        if after.is_game_over():
+            continue
+        sans.append(board.san(move))
+        board.push(move)
+    pgn = " ".join(f"{i // 2 + 1}. {s}" if i % 2 == 0 else s for i, s in enumerate(sans))
+    return pgn + " *\n", "".join(f"{s}\n" for s in sans[0::2])
+
+
+def play(out: Path, plies: int, bus: str, seed: int, extra: list[str],
+         typed: str | None = None) -> tuple[dict[str, Any], float]:
+    """One game (`typed`: a human side's moves on its standard input); its report and its
+    wall time."""
     started = time.perf_counter()
     run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--max-plies",
                           str(plies), "--seed", str(seed), "--movetime", "0.05", "--bus", bus,
-                          *extra], cwd=ROOT, stdout=subprocess.DEVNULL)
+                          *extra], cwd=ROOT, stdout=subprocess.DEVNULL, input=typed,
+                         text=True)
     wall = time.perf_counter() - started
     report = json.loads((out / "report.json").read_text())
     if run.returncode != 0:
@@ -66,7 +99,10 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
         "plies": len(plies), "reaches": len(least),
         "intrusions_seen": sum(e["kind"] == "intrusion" for r in rows for e in r["events"]),
         "halts": sum(e["kind"] == "halt" for r in rows for e in r["events"]),
-        "contacts": sum(r["hand_contacts"] for r in rows),
+        "contacts": sum(p["safety"]["hand_contacts"] for p in plies
+                        if p.get("safety") and p["actor"] == "robot"),
+        "human_ply_contacts": sum(p["safety"]["hand_contacts"] for p in plies
+                                  if p.get("safety") and p["actor"] == "human"),
         "reaches_touching": sum(1 for d in least if d <= 0.0),
         "least_min_mm": min(least) * 1000 if least else None,
         "least_p5_mm": percentile(least, 0.05) * 1000 if least else None,
@@ -99,6 +135,8 @@ def main() -> int:
                         help="intrusions (robot plies) per configuration (default 200)")
     parser.add_argument("--cost-plies", type=int, default=40,
                         help="plies of each game without intrusions (the monitor's cost)")
+    parser.add_argument("--early-plies", type=int, default=40,
+                        help="plies of each early-mover game (half of them the robot's)")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--bus", default="tcp/127.0.0.1:7493")
     args = parser.parse_args()
@@ -110,10 +148,19 @@ def main() -> int:
         ("no intrusions, monitor on", args.cost_plies, ["--safety-monitor", "on"]),
         ("no intrusions, monitor off", args.cost_plies, ["--safety-monitor", "off"]),
     ]
+    pgn, typed = random_game(args.early_plies, args.seed)
+    early = ["--white", "human", "--human-early", "1"]
     results: list[tuple[str, dict[str, Any], float]] = []
     with tempfile.TemporaryDirectory(prefix="bench_safety_") as tmp:
+        (Path(tmp) / "early.pgn").write_text(pgn)
+        early += ["--pgn-in", str(Path(tmp) / "early.pgn")]
+        configs += [("early mover, monitor on", args.early_plies,
+                     [*early, "--safety-monitor", "on"]),
+                    ("early mover, monitor off (baseline)", args.early_plies,
+                     [*early, "--safety-monitor", "off"])]
         for i, (name, plies, extra) in enumerate(configs):
-            report, wall = play(Path(tmp) / f"game{i}", plies, args.bus, args.seed, extra)
+            report, wall = play(Path(tmp) / f"game{i}", plies, args.bus, args.seed, extra,
+                                typed if "--human-early" in extra else None)
             results.append((name, figures(report), wall))
             show(name, results[-1][1], wall)
     on, off = results[0][1], results[1][1]
@@ -124,6 +171,13 @@ def main() -> int:
           else "no reach came with the monitor on")
     print(f"baseline live (monitor off has contacts > 0): {off['contacts'] > 0} "
           f"({off['contacts']} contact steps in {off['reaches_touching']} reaches)")
+    early_on, early_off = results[4][1], results[5][1]
+    print(f"early mover: monitor on {early_on['contacts']} contact steps in robot plies "
+          f"({early_on['human_ply_contacts']} in the human's own moves), least "
+          f"{early_on['least_min_mm']} mm, {early_on['halts']} halts in {early_on['reaches']} "
+          f"reaches; off {early_off['contacts']} contact steps, least "
+          f"{early_off['least_min_mm']} mm; plies read right {early_on['read_right']}/"
+          f"{early_on['plies']} on, {early_off['read_right']}/{early_off['plies']} off")
     cost_on, cost_off = results[2][1], results[3][1]
     if cost_on["sim_speed"] and cost_off["sim_speed"]:
         print(f"monitor cost: sim speed {cost_on['sim_speed']:.1f}x with it on, "

@@ -127,13 +127,13 @@ class SafetyDriver:
             log.warning("intrusion not sent: %s", exc)
 
     def _send_early(self, traj: ArmTrajectory) -> None:
-        """The early mover: the human's hand toward a square of their own second rank, timed
-        to come while the arm carries a captured piece to the tray or goes home."""
+        """The early mover: the human's hand toward the square the robot's move goes to (a
+        recapture, as in Moscow), timed to come while the arm carries a captured piece to the
+        tray or goes home."""
         assert self.human_arm is not None
         start, end = self._early_rng.choice(early_windows(traj))
         delay = self._early_rng.uniform(max(start - 0.4, 0.0), max(end - 0.6, start - 0.4, 0.0))
-        rank = "2" if self.human_arm == "w" else "7"
-        square = self._early_rng.choice(g.FILES) + rank
+        square = destination_square(traj)
         try:
             self.service.request(Routes.SIM_FAULT, FaultCommand(
                 fault="early_hand", square=square, delay_s=delay,
