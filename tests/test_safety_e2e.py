@@ -60,6 +60,12 @@ def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
     # A person's scatter, not a teleport's exact centre; within what vision reads as placed.
     human = [e for p in plies if p["actor"] == "human" for e in p["placement_error_mm"].values()]
     assert human and all(e < 6.5 for e in human) and any(e > 0.05 for e in human)
+    # The recording draws the hand while it makes the human's moves (sample by sample at the
+    # recording's motion rate; without a reach out no robot motion draws it).
+    from tests.test_recording import _rows
+
+    strips = _rows(out / "recording.rrd", "/scene/hand", "LineStrips3D:strips")
+    assert len(strips) > 20, len(strips)
 
 
 def test_a_ply_safety_row_survives_state_json_for_resume() -> None:

@@ -173,7 +173,11 @@ class SimRobot:
     def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
         if self.safety.human_hand:
-            where = self.world.move_by_hand(piece, space)
+            where = self.world.move_by_hand(
+                piece, space, on_step=self._log_human_step if self.rerun_enabled else None)
+            if self.rerun_enabled:
+                self._log_hand(self.world.time_s)
+                self._send_samples()
         else:
             where = self.world.teleport(piece, space)
         self._after_command()
@@ -466,9 +470,21 @@ class SimRobot:
                 self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
+    def _log_human_step(self) -> None:
+        """During a human's move by hand: the hand and the pieces at the recording's motion
+        rate of sim time (the piece in the fingers moves with them)."""
+        t = self.world.time_s
+        hz = recording.motion_hz()
+        if hz <= 0 or t < self._next_log_s:
+            return
+        self._log_hand(t)
+        self._log_pieces()
+        self._next_log_s = t + 1.0 / hz
+
     def _log_hand(self, t: float) -> None:
-        """The spectator's hand as a thick line (forearm, palm, fingertips) while it is out,
-        cleared when it is parked again."""
+        """The hand (a spectator's, the early mover's or a human's making their move) as a
+        thick line (forearm, palm, fingertips) while it is out, cleared when it is parked
+        again."""
         hand = self.world.hand
         pos = hand.reach.position() if hand.reach is not None else None
         if pos is None:

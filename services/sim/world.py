@@ -463,11 +463,12 @@ class World:
         self._wake([name])
         return where
 
-    def move_by_hand(self, piece: str, space: str) -> str:
+    def move_by_hand(self, piece: str, space: str,
+                     on_step: Callable[[], None] | None = None) -> str:
         """A person's hand moves the piece where `teleport` would put it, with a person's
         scatter, and withdraws; sim time passes (1.5-4 s). The hand comes from the side of the
-        piece's colour, a captured piece's (`off`) from the capturer's. Returns where it
-        went."""
+        piece's colour, a captured piece's (`off`) from the capturer's. `on_step` is called
+        after every physics step (the recording). Returns where it went."""
         name, x, y, where = self._destination(piece, space)
         white = g.piece_color_type(name)[0] == "white"
         human_side = -1.0 if white != (space == "off") else 1.0
@@ -484,6 +485,8 @@ class World:
             if self.hand.reach is None:
                 break
             self.step()
+            if on_step is not None:
+                on_step()
         self.hand.carried = None
         mujoco.mj_forward(self.model, self.data)
         return where
