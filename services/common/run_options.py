@@ -12,6 +12,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The rendezvous router's endpoint when --bus is not given."""
 DEFAULT_READY_TIMEOUT_S = 120.0
 """How long a conductor waits for the services it needs."""
+PAPER_MONITOR_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, so the "
+                      "workspace monitor can act only between commands (an arm in a move is "
+                      "not stopped)")
+"""What a run whose hardware gateway watches the workspace says once, at start, when the robot
+speaks the paper dialect (the orchestrator prints it, the gateway logs it)."""
 REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
 """Where a pool replica keeps its count of answered requests (services.common.bus): the
 orchestrator sets it for a match's replicas and reads the counts into match.json."""

@@ -21,14 +21,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common import geometry as g
+from services.common import run_options
 from services.common.cell import CameraSpec
 from services.common.refusal import Refused
 from services.gateway.watch import HaltPolicy, ImageWatch, WatchConfig, Xyz, sweep_mask
 
 log = logging.getLogger("chessbot.gateway.monitor")
 
-PAPER_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, so the workspace "
-              "monitor can act only between commands (an arm in a move is not stopped)")
+PAPER_LINE = run_options.PAPER_MONITOR_LINE
 """What a run with the monitor on says once, at start, when the robot speaks paper."""
 
 

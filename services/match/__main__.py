@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 
-from services.common import recording
+from services.common import recording, run_options
 from services.match.options import (
     ROOT,
     RUN_FILE,
@@ -123,9 +123,7 @@ def start_notes(req: RunRequest) -> list[str]:
     robot = req.options.robot
     if robot is None or not robot.monitor or not robot.paper():
         return []
-    from services.gateway.monitor import PAPER_LINE
-
-    return [PAPER_LINE]
+    return [run_options.PAPER_MONITOR_LINE]
 
 
 def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> int:
