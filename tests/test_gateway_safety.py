@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -136,3 +137,65 @@ def test_the_halt_command_is_tagged_dialect_only() -> None:
     with pytest.raises(proto.Refused) as err:
         proto.parse(b"h,2")
     assert err.value.code == "bad_state"
+
+
+# --- the gateway's monitor on its own (fake image and halt callables, a pure core behind) ----
+
+def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Event]:
+    """A LinkMonitor whose camera shows `script` frame by frame (clear / hand / lost; the last
+    one repeats) at 20 ms of clock a frame; its halt commands are collected."""
+    import numpy as np
+
+    from services.common import geometry as g
+    from services.common.cell import PAPER_CELL
+    from services.common.refusal import Refused
+    from services.gateway.monitor import LinkMonitor
+
+    camera = PAPER_CELL.camera
+    clear = np.full((camera.height_px, camera.width_px), 100, np.uint8)
+    hand = clear.copy()
+    hand[110:140, 110:140] = 190                     # over the board's centre
+    frames = iter(script)
+    state = {"t": 0.0, "last": "clear"}
+    halts: list[bool] = []
+    done = threading.Event()
+
+    def image() -> np.ndarray:
+        state["t"] += 0.02
+        state["last"] = next(frames, state["last"])
+        if state["last"] == "lost":
+            done.set()
+            raise Refused("robot_timeout", "robot: no reply to 'i'")
+        return hand if state["last"] == "hand" else clear
+
+    def halt(on: bool) -> None:
+        halts.append(on)
+        if not on:
+            done.set()
+
+    monitor = LinkMonitor(image, halt, camera=camera, geo=g.PAPER,
+                          clock=lambda: float(state["t"]))
+    return monitor, halts, done
+
+
+REST = {"w": [(-0.3, -0.25, 0.2)], "b": [(0.3, 0.25, 0.2)]}
+
+
+def test_the_gateway_monitor_halts_for_a_hand_and_lifts_the_halt_half_a_second_after() -> None:
+    monitor, halts, done = _scripted_monitor(["clear"] * 5 + ["hand"] * 10 + ["clear"])
+    with monitor.watching(REST):
+        assert done.wait(30.0)
+    assert halts == [True, False]
+    assert monitor.stats.halts == 1 and monitor.stats.resumes == 1 and monitor.timed_out is None
+
+
+def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> None:
+    monitor, halts, done = _scripted_monitor(["clear"] * 5 + ["lost"])
+    with monitor.watching(REST):
+        assert done.wait(30.0)
+    assert halts == [True]                           # not lifted blind
+    assert monitor.timed_out is not None and "lost the camera" in monitor.timed_out
+    monitor.image = lambda: _scripted_monitor(["clear"])[0].image()
+    with monitor.watching(REST):
+        pass
+    assert halts == [True, False]                    # a resumed game's next motion lifts it

@@ -59,6 +59,9 @@ class LinkMonitor:
         self.clock = clock
         self.stats = MonitorStats()
         self.timed_out: str | None = None
+        """Why the last motion's watch gave up (a hand that stayed, a lost camera)."""
+        self._left_halted = False
+        """The last motion ended with the robot halted (the camera was lost)."""
 
     def _watch(self, paths: Mapping[str, Sequence[Xyz]]) -> ImageWatch:
         mask = sweep_mask(self.camera, self.geo, paths, self.config)
@@ -68,8 +71,14 @@ class LinkMonitor:
     @contextmanager
     def watching(self, paths: Mapping[str, Sequence[Xyz]]) -> Iterator[None]:
         """Tagged dialect: watch in a thread while the body runs the motion; a halt still on
-        when it ends is lifted once the view is clear (bounded by the hold timeout)."""
+        when it ends is lifted once the view is clear (bounded by the hold timeout), but not
+        after the camera was lost: the robot stays halted, and the next motion, which a
+        person resumed on purpose, lifts it first."""
         assert self.halt is not None
+        if self._left_halted:
+            self.halt(False)
+            self._left_halted = False
+        self.timed_out = None
         watch, policy = self._watch(paths), HaltPolicy(self.config)
         stop = threading.Event()
         thread = threading.Thread(target=self._loop, args=(watch, policy, stop),
@@ -80,10 +89,11 @@ class LinkMonitor:
         finally:
             stop.set()
             thread.join(timeout=30.0)
-            while policy.halted and policy.timed_out is None:
+            while policy.halted and self.timed_out is None and policy.timed_out is None:
                 self._step(watch, policy)
-            if policy.halted:
+            if policy.halted and self.timed_out is None:
                 self.halt(False)
+            self._left_halted = policy.halted and self.timed_out is not None
 
     def _loop(self, watch: ImageWatch, policy: HaltPolicy, stop: threading.Event) -> None:
         try:
@@ -95,10 +105,14 @@ class LinkMonitor:
         except Refused as exc:
             # A monitor that cannot see must not let the arm move blind: halt it.
             log.error("workspace monitor: %s; the robot is halted", exc.message)
-            self.timed_out = f"the workspace monitor lost the camera: {exc.message}"
+            self.timed_out = f"the workspace monitor lost the camera ({exc.message})"
             if not policy.halted and self.halt is not None:
-                self.halt(True)
                 policy.halted = True
+                try:
+                    self.halt(True)
+                    self.stats.halts += 1
+                except Refused as halt_exc:
+                    log.error("workspace monitor: the halt failed too: %s", halt_exc.message)
 
     def _step(self, watch: ImageWatch, policy: HaltPolicy) -> None:
         sight = watch.check(self.image())
