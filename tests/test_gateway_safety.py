@@ -3,7 +3,9 @@ UDP on 127.0.0.1: the sim (its own monitor off) served by the tagged inbound gat
 bus, the hardware gateway with --safety-monitor on another. A spectator's hand during a plan is
 seen in the `i` frames the gateway reads while the arm moves, and the `h` halt command stops
 the served sim; in the paper dialect the gateway says once, at start, that it can act only
-between commands, and holds its next command back while the hand is there."""
+between commands, and reads an `i` before each. (The sim lets a spectator's reach finish
+before it answers a motion, so between two paper commands its view is always clear: the hold-
+back of a command while a hand is in view is tested with a scripted camera.)"""
 
 from __future__ import annotations
 
@@ -199,3 +201,14 @@ def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> No
     with monitor.watching(REST):
         pass
     assert halts == [True, False]                    # a resumed game's next motion lifts it
+
+
+def test_in_the_paper_dialect_the_next_command_waits_while_a_hand_is_in_view() -> None:
+    monitor, _, _ = _scripted_monitor(["clear"] * 2 + ["hand"] * 6 + ["clear"])
+    monitor.halt = None
+    check = monitor.between(REST)
+    check()                                          # clear: at once
+    assert monitor.stats.waits == 0
+    check()                                          # a hand: back only once clear for 0.5 s
+    assert monitor.stats.waits == 1
+    assert monitor.stats.frames >= 1 + 1 + 6 + round(monitor.config.clear_s / 0.02)
