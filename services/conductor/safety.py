@@ -102,8 +102,10 @@ class SafetyDriver:
                                  SafetyReport, timeout_s=SAFETY_TIMEOUT_S)
         except BusError as exc:
             self.available = False
-            if self.monitor or self.intrusions > 0:
-                log.warning("no workspace monitor on this robot (sim/safety: %s)", exc)
+            if self.monitor or self.intrusions > 0 or self.early > 0:
+                log.warning("no sim/safety on this robot (%s): no simulated hands and no "
+                            "safety rows in report.json; a hardware gateway's own monitor "
+                            "logs its halts", exc)
 
     def before_motion(self, traj: ArmTrajectory) -> None:
         """With probability `intrusions`, a spectator's hand during this trajectory: toward
