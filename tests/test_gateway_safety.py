@@ -196,7 +196,7 @@ def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> No
     with monitor.watching(REST):
         assert done.wait(30.0)
     assert halts == [True]                           # not lifted blind
-    assert monitor.timed_out is not None and "lost the camera" in monitor.timed_out
+    assert monitor.timed_out is not None and "stopped watching" in monitor.timed_out
     monitor.image = lambda: _scripted_monitor(["clear"])[0].image()
     with monitor.watching(REST):
         pass

@@ -7,9 +7,11 @@ service thread (main) answers the stats route. So a long `a` move never stops th
 from answering, and the robot still does one command at a time, like the paper's.
 
 Tagged dialect only, a second worker takes what must not wait for a motion: the halt `h`
-(robot/halt, which the sim answers mid-motion) and every `i` (robot/live_image: the next frame
-the sim renders, of the moving scene too, for a workspace monitor on the controller's side;
-a stop-and-wait controller never has an `i` behind its own `g`, so no order is lost).
+(robot/halt, which the sim answers mid-motion) and an `i` received while a `g` or `a` is
+queued or running (robot/live_image: a frame of the moving scene, for a workspace monitor on
+the controller's side, which asks from a socket of its own). An `i` received with no motion
+pending keeps its place in the queue, ahead of any motion received after it (so robot/image
+answers it at once, never behind a motion).
 
 Dialects: `tagged` (the default) answers Table 3 with or without `<seq>#` tags and the plan
 extension; `paper` is a robot that knows nothing else: a tag or an extension gets an untagged
@@ -78,6 +80,8 @@ class _Job:
     sender: Address
     seq: int | None
     command: proto.Command
+    live: bool = False
+    """An `i` asked while a motion is pending: answered from robot/live_image."""
 
 
 def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
@@ -121,7 +125,10 @@ class InboundGateway:
         self.cache = SeqCache()
         self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
         self._urgent: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
-        """Halts and images (tagged): the second worker, which a motion does not hold up."""
+        """Halts, and images asked while a motion is pending (tagged): the second worker,
+        which a motion does not hold up."""
+        self._motions = 0
+        """`g` and `a` jobs queued or running (counted by the receive thread when queued)."""
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._received = 0
@@ -217,11 +224,18 @@ class InboundGateway:
                                  "forgotten; not executed")
                 return
         command = request.command
-        urgent = isinstance(command, proto.Halt) or (
-            isinstance(command, proto.GetImage) and self.dialect == "tagged")
+        motion = isinstance(command, proto.RunPlan | proto.MoveArm)
+        with self._lock:
+            live = (isinstance(command, proto.GetImage) and self.dialect == "tagged"
+                    and self._motions > 0)
+            self._motions += motion
+        urgent = live or isinstance(command, proto.Halt)
         try:
-            (self._urgent if urgent else self._jobs).put_nowait(_Job(sender, seq, command))
+            (self._urgent if urgent else self._jobs).put_nowait(
+                _Job(sender, seq, command, live=live))
         except queue.Full:
+            with self._lock:
+                self._motions -= motion
             if seq is not None:
                 with self._lock:
                     self.cache.forget(sender, seq)
@@ -239,7 +253,7 @@ class InboundGateway:
             with self._lock:
                 self._executed[letter] += 1
             try:
-                reply = self.execute(job.command, job.sender)
+                reply = self._execute_job(job)
             except Refused as exc:
                 reply = proto.error_reply(exc.code, exc.message)
             except bus.BusError as exc:
@@ -256,6 +270,17 @@ class InboundGateway:
                 with self._lock:
                     self.cache.done(job.sender, job.seq, reply)
             self._send(job.sender, proto.tag(job.seq, reply))
+
+    def _execute_job(self, job: _Job) -> bytes:
+        """One job: a live image, or the command (a motion leaves the pending count)."""
+        if job.live:
+            return image_bytes(self._live_image(), self.cell.camera)
+        try:
+            return self.execute(job.command, job.sender)
+        finally:
+            if isinstance(job.command, proto.RunPlan | proto.MoveArm):
+                with self._lock:
+                    self._motions -= 1
 
     def execute(self, command: proto.Command, sender: Address = ("", 0)) -> bytes:
         """Run one parsed command through the robot's bus routes; the reply datagram body."""
@@ -281,7 +306,9 @@ class InboundGateway:
             return proto.READY_REPLY if ready.ready else proto.error_reply(
                 "not_ready", "the robot does not accept commands now")
         if isinstance(command, proto.GetImage):
-            return image_bytes(self._image(), self.cell.camera)
+            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
+                              timeout_s=REQUEST_TIMEOUT_S)
+            return image_bytes(image, self.cell.camera)
         if isinstance(command, proto.Teleport):
             s.request(keys.Routes.ROBOT_TELEPORT,
                       TeleportCommand(piece=command.piece, space=command.space), OkReply,
@@ -305,17 +332,15 @@ class InboundGateway:
                   OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
         return proto.OK_REPLY
 
-    def _image(self) -> Image:
-        """A camera frame: tagged, robot/live_image (mid-motion too), falling back to
-        robot/image when the sim rendered none in time (`no_frame`) or serves no such route (an
-        older sim: `no_reply`); paper, robot/image in the queue's order."""
-        if self.dialect == "tagged":
-            try:
-                return self.service.request(keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image,
-                                            timeout_s=REQUEST_TIMEOUT_S)
-            except bus.BusError as exc:
-                if exc.code not in ("no_frame", "no_reply"):
-                    raise
+    def _live_image(self) -> Image:
+        """A frame of the moving scene (robot/live_image), or robot/image when the sim
+        rendered none in time (`no_frame`) or serves no such route (an older sim)."""
+        try:
+            return self.service.request(keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image,
+                                        timeout_s=REQUEST_TIMEOUT_S)
+        except bus.BusError as exc:
+            if exc.code not in ("no_frame", "no_reply", "timeout"):
+                raise
         return self.service.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
                                     timeout_s=REQUEST_TIMEOUT_S)
 

@@ -103,9 +103,9 @@ class LinkMonitor:
                     self.timed_out = policy.timed_out
                     return
         except Refused as exc:
-            # A monitor that cannot see must not let the arm move blind: halt it.
+            # A monitor that cannot see (or halt) must not let the arm move blind: halt it.
             log.error("workspace monitor: %s; the robot is halted", exc.message)
-            self.timed_out = f"the workspace monitor lost the camera ({exc.message})"
+            self.timed_out = f"the workspace monitor stopped watching ({exc.message})"
             if not policy.halted and self.halt is not None:
                 policy.halted = True
                 try:
