@@ -10,7 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import ROOT, free_port
+from schemas import keys
+from schemas.messages import FaultCommand
+from tests.conftest import ROOT, ServiceStarter, free_port
+from tests.test_faults_e2e import PGN, conductor, legal_pgn, send
 
 
 def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
@@ -57,6 +60,12 @@ def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
     # A person's scatter, not a teleport's exact centre; within what vision reads as placed.
     human = [e for p in plies if p["actor"] == "human" for e in p["placement_error_mm"].values()]
     assert human and all(e < 6.5 for e in human) and any(e > 0.05 for e in human)
+    # The recording draws the hand while it makes the human's moves (sample by sample at the
+    # recording's motion rate; without a reach out no robot motion draws it).
+    from tests.test_recording import _rows
+
+    strips = _rows(out / "recording.rrd", "/scene/hand", "LineStrips3D:strips")
+    assert len(strips) > 20, len(strips)
 
 
 def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
@@ -80,3 +89,60 @@ def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
     again = GameRecord.from_json(text)
     assert again.plies[0]["safety"]["events"][0]["kind"] == "halt"
     assert again.to_json() == text
+
+
+def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
+        tmp_path: Path) -> None:
+    """The Moscow case through run_all.sh: the human (white) reaches for their next move
+    while the robot's arm is still finishing; the arm halts, waits, finishes its own move once
+    the workspace is clear, and vision reads the human's move after that."""
+    out = tmp_path / "game"
+    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
+                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
+                          "--movetime", "0.05", "--seed", "3", "--white", "human",
+                          "--human-early", "1"],
+                         cwd=ROOT, input="e4\nNf3\n", capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    plies = json.loads((out / "report.json").read_text())["plies"]
+    assert [p["actor"] for p in plies] == ["human", "robot", "human"]
+    assert all(p["detection_ok"] for p in plies)
+    robot = plies[1]["safety"]
+    kinds = [e["kind"] for e in robot["events"]]
+    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    assert robot["hand_contacts"] == 0 and len(robot["reach_least_m"]) == 1
+    # The human's own plies had no early hand (it comes in robot plies only).
+    assert not [e for p in (plies[0], plies[2]) for e in p["safety"]["events"]
+                if e["kind"] == "intrusion"]
+
+
+def test_an_early_mover_without_a_human_side_is_one_line_and_exit_2() -> None:
+    run = subprocess.run([sys.executable, "-m", "services.conductor", "--human-early", "0.5",
+                          "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.strip() == ("conductor: --human-early 0.5 needs a human side (--white "
+                                  "human or --black human): it is the human who reaches early")
+
+
+def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    """Issue 23's hold timeout end to end: a hand that stays past the sim's --hold-timeout
+    refuses the robot's motion; the conductor ends the game with that one line, resumably, and
+    --resume (the hand gone) sets the position up again and plays on."""
+    start_service("sim", "--safety-monitor", "on", "--hold-timeout", "2")
+    for name in ("vision", "planner"):
+        start_service(name)
+    pgn = tmp_path / "game_in.pgn"
+    pgn.write_text(PGN)
+    send(bus_endpoint, keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
+                                                           delay_s=1.4, duration_s=30.0))
+    out = tmp_path / "game"
+    ended = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies",
+                      "2", "--safety-monitor", "on")
+    assert ended.returncode == 1, ended.stdout + ended.stderr
+    line = ended.stderr.strip().splitlines()[-1]
+    assert "the workspace stayed occupied for more than 2 s" in line, ended.stderr
+    assert "--resume" in line and legal_pgn(out) == []
+    resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5"]

@@ -6,6 +6,13 @@ commands in arrival order through the sim's bus routes and sends their replies. 
 service thread (main) answers the stats route. So a long `a` move never stops the gateway
 from answering, and the robot still does one command at a time, like the paper's.
 
+Tagged dialect only, a second worker takes what must not wait for a motion: the halt `h`
+(robot/halt, which the sim answers mid-motion) and an `i` received while a `g` or `a` is
+queued or running (robot/live_image: a frame of the moving scene, for a workspace monitor on
+the controller's side, which asks from a socket of its own). An `i` received with no motion
+pending keeps its place in the queue, ahead of any motion received after it (so robot/image
+answers it at once, never behind a motion).
+
 Dialects: `tagged` (the default) answers Table 3 with or without `<seq>#` tags and the plan
 extension; `paper` is a robot that knows nothing else: a tag or an extension gets an untagged
 `err` and nothing runs (docs/PROTOCOL.md).
@@ -41,6 +48,7 @@ from schemas.messages import (
     Dialect,
     Empty,
     GatewayStats,
+    HaltCommand,
     Image,
     MagnetCommand,
     MoveToPointCommand,
@@ -74,6 +82,8 @@ class _Job:
     sender: Address
     seq: int | None
     command: proto.Command
+    live: bool = False
+    """An `i` asked while a motion is pending: answered from robot/live_image."""
 
 
 def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
@@ -116,6 +126,11 @@ class InboundGateway:
         """Where it listens (the real port when 0 was asked for)."""
         self.cache = SeqCache()
         self._jobs: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
+        self._urgent: queue.Queue[_Job] = queue.Queue(maxsize=QUEUE_LIMIT)
+        """Halts, and images asked while a motion is pending (tagged): the second worker,
+        which a motion does not hold up."""
+        self._motions = 0
+        """`g` and `a` jobs queued or running (counted by the receive thread when queued)."""
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._received = 0
@@ -127,8 +142,10 @@ class InboundGateway:
         """arm -> the last `a` executed for it (worker thread only)."""
         self._threads = [threading.Thread(target=self._receive_loop, name="udp-receive",
                                           daemon=True),
-                         threading.Thread(target=self._work_loop, name="udp-worker",
-                                          daemon=True)]
+                         threading.Thread(target=self._work_loop, args=(self._jobs,),
+                                          name="udp-worker", daemon=True),
+                         threading.Thread(target=self._work_loop, args=(self._urgent,),
+                                          name="udp-urgent", daemon=True)]
         service.serve_route(keys.Routes.GATEWAY_INBOUND_STATS, self.on_stats)
 
     def start(self) -> None:
@@ -208,9 +225,19 @@ class InboundGateway:
                 self._send_error(sender, seq, "stale_seq", f"seq {seq} was seen but is "
                                  "forgotten; not executed")
                 return
+        command = request.command
+        motion = isinstance(command, proto.RunPlan | proto.MoveArm)
+        with self._lock:
+            live = (isinstance(command, proto.GetImage) and self.dialect == "tagged"
+                    and self._motions > 0)
+            self._motions += motion
+        urgent = live or isinstance(command, proto.Halt)
         try:
-            self._jobs.put_nowait(_Job(sender, seq, request.command))
+            (self._urgent if urgent else self._jobs).put_nowait(
+                _Job(sender, seq, command, live=live))
         except queue.Full:
+            with self._lock:
+                self._motions -= motion
             if seq is not None:
                 with self._lock:
                     self.cache.forget(sender, seq)
@@ -218,17 +245,17 @@ class InboundGateway:
 
     # --- worker thread ---------------------------------------------------------------------------
 
-    def _work_loop(self) -> None:
+    def _work_loop(self, jobs: queue.Queue[_Job]) -> None:
         while not self._stop.is_set():
             try:
-                job = self._jobs.get(timeout=0.2)
+                job = jobs.get(timeout=0.2)
             except queue.Empty:
                 continue
             letter = proto.format_command(job.command)[0]
             with self._lock:
                 self._executed[letter] += 1
             try:
-                reply = self.execute(job.command, job.sender)
+                reply = self._execute_job(job)
             except Refused as exc:
                 reply = proto.error_reply(exc.code, exc.message)
             except bus.BusError as exc:
@@ -246,6 +273,17 @@ class InboundGateway:
                     self.cache.done(job.sender, job.seq, reply)
             self._send(job.sender, proto.tag(job.seq, reply))
 
+    def _execute_job(self, job: _Job) -> bytes:
+        """One job: a live image, or the command (a motion leaves the pending count)."""
+        if job.live:
+            return image_bytes(self._live_image(), self.cell.camera)
+        try:
+            return self.execute(job.command, job.sender)
+        finally:
+            if isinstance(job.command, proto.RunPlan | proto.MoveArm):
+                with self._lock:
+                    self._motions -= 1
+
     def execute(self, command: proto.Command, sender: Address = ("", 0)) -> bytes:
         """Run one parsed command through the robot's bus routes; the reply datagram body."""
         s = self.service
@@ -258,6 +296,11 @@ class InboundGateway:
             self._at.pop(command.arm, None)
             s.request(keys.Routes.ARM_TRAJECTORY, traj, TrajectoryDone, arm=command.arm,
                       timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
+            return proto.OK_REPLY
+        if isinstance(command, proto.Halt):
+            s.request(keys.Routes.ROBOT_HALT, HaltCommand(
+                halt=command.on, reason=f"UDP h from {sender[0]}:{sender[1]}"), OkReply,
+                timeout_s=REQUEST_TIMEOUT_S)
             return proto.OK_REPLY
         if isinstance(command, proto.Ready):
             ready = s.request(keys.Routes.ROBOT_READY, Empty(), ReadyReply,
@@ -290,6 +333,18 @@ class InboundGateway:
                   MagnetCommand(arm=command.arm, on=command.on),
                   OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
         return proto.OK_REPLY
+
+    def _live_image(self) -> Image:
+        """A frame of the moving scene (robot/live_image), or robot/image when the sim
+        rendered none in time (`no_frame`) or serves no such route (an older sim)."""
+        try:
+            return self.service.request(keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image,
+                                        timeout_s=REQUEST_TIMEOUT_S)
+        except bus.BusError as exc:
+            if exc.code not in ("no_frame", "no_reply", "timeout"):
+                raise
+        return self.service.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
+                                    timeout_s=REQUEST_TIMEOUT_S)
 
     # --- sending ---------------------------------------------------------------------------------
 

@@ -336,7 +336,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     else:
         plan = plan_game(game_dir=run_dir, bus=args.bus, seed=args.seed,
                          conductor_args=conductor, cell=args.cell, resume=resume is not None)
-    options = _service_options(args)
+    options = _service_options(args, rest)
     env = {name: getattr(args, key) for key, name in RECORD_ENV.items()
            if getattr(args, key) is not None}
     if args.play_web is not None:
@@ -378,14 +378,9 @@ def _check_directories(resume: Path | None, out: Path | None, *, match: bool,
                        f"{out}, or choose another directory")
 
 
-def _service_options(args: argparse.Namespace) -> ServiceOptions:
+def _service_options(args: argparse.Namespace, rest: list[str]) -> ServiceOptions:
     """How the services are started: the sim's or a robot's link, engines, web front ends."""
-    robot = None
-    if args.robot is not None:
-        robot = RobotLink(url=args.robot, local_host=args.local_host,
-                          local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
-                          dialect=args.dialect, allow_remote=args.allow_remote,
-                          extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))))
+    robot = None if args.robot is None else _robot_link(args, rest)
     serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
     return ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
@@ -414,6 +409,30 @@ def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
     if args.dialect is not None or args.allow_remote or args.local_host != "127.0.0.1":
         raise RunError("--dialect, --allow-remote and --local-host are for --robot, which a "
                        "match does not take")
+
+
+def _robot_link(args: argparse.Namespace, rest: list[str]) -> RobotLink:
+    """The hardware gateway's link to --robot."""
+    return RobotLink(url=args.robot, local_host=args.local_host,
+                     local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
+                     dialect=args.dialect, allow_remote=args.allow_remote,
+                     extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
+                     monitor=_monitor_wanted(args, rest))
+
+
+def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
+    """The workspace monitor, as the conductor decides it (services/conductor/safety.py
+    monitor_wanted): `--safety-monitor on|off` among its options, else on with a human side
+    (a hardware robot has no simulated intrusions)."""
+    mode = "auto"
+    for i, arg in enumerate(rest):
+        if arg == "--safety-monitor" and i + 1 < len(rest):
+            mode = rest[i + 1]
+        elif arg.startswith("--safety-monitor="):
+            mode = arg.partition("=")[2]
+    if mode in ("on", "off"):
+        return mode == "on"
+    return "human" in (args.white, args.black)
 
 
 def _conductor_args(args: argparse.Namespace, rest: list[str]) -> list[str]:

@@ -35,6 +35,8 @@ from schemas.messages import (
     ArmTrajectory,
     Empty,
     FaultCommand,
+    HaltCommand,
+    Image,
     OkReply,
     PiecePoses,
     SafetyQuery,
@@ -42,13 +44,14 @@ from schemas.messages import (
     StraightMoveRequest,
     TrajectoryDone,
 )
-from services.common import bus, recording
+from services.common import bus, image_codec, recording
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.common.robot import Backend, Progress, RobotAdapter, Xyz
 from services.sim import look as sim_look
 from services.sim import model as sim_model
+from services.sim.live import LiveFrames
 from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
 
@@ -90,6 +93,8 @@ def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
     adapter.serve_route(keys.Routes.SIM_SAFETY, sim.on_safety)
+    service.serve_route_at_once(keys.Routes.ROBOT_HALT, sim.on_halt)
+    service.serve_route_at_once(keys.Routes.ROBOT_LIVE_IMAGE, sim.on_live_image)
     return adapter
 
 
@@ -139,6 +144,8 @@ class SimRobot:
         self._next_log_s = 0.0
         self._next_frame_s = 0.0
         self._safety_logged = 0
+        self.live = LiveFrames()
+        """Camera frames for robot/live_image, mid-motion too."""
         self._hand_shown = False
         self._last_tip: dict[str, tuple[float, tuple[float, float, float],
                                         tuple[float, ...]]] = {}
@@ -165,7 +172,11 @@ class SimRobot:
     def teleport(self, piece: str, space: str) -> str:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
         if self.safety.human_hand:
-            where = self.world.move_by_hand(piece, space)
+            where = self.world.move_by_hand(
+                piece, space, on_step=self._log_human_step if self.rerun_enabled else None)
+            if self.rerun_enabled:
+                self._log_hand(self.world.time_s)
+                self._send_samples()
         else:
             where = self.world.teleport(piece, space)
         self._after_command()
@@ -242,6 +253,9 @@ class SimRobot:
             detail = w.jam(msg.arm)
         elif msg.fault == "intrusion":
             detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s)
+        elif msg.fault == "early_hand":
+            detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s,
+                                               early_side=msg.arm or "w")
         elif msg.fault == "camera_loss":
             detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:
@@ -252,6 +266,22 @@ class SimRobot:
         recording.note("sim", f"fault injected: {detail}", level="WARN")
         self._after_command()
         return OkReply(detail=detail, stamp_s=w.time_s)
+
+    def on_halt(self, msg: HaltCommand) -> OkReply:
+        """robot/halt, answered at once on Zenoh's thread (even mid-motion): the motion loop
+        applies it between physics chunks."""
+        detail = self.safety.command_halt(msg.halt)
+        log.warning("%s%s", detail, f" ({msg.reason})" if msg.reason else "")
+        return OkReply(detail=detail, stamp_s=self.world.time_s)
+
+    def on_live_image(self, _msg: Empty) -> Image:
+        """robot/live_image (Zenoh's thread): the next frame the sim's thread renders, mid-motion
+        or at an idle tick (services/sim/live.py)."""
+        return image_codec.encode(self.live.ask(), self.world.time_s)
+
+    def idle(self) -> None:
+        """The service thread's idle tick: frames for robot/live_image asks."""
+        self.live.serve(self.world.render)
 
     def on_safety(self, msg: SafetyQuery) -> SafetyReport:
         """The monitor's events and the hand's ground truth since the last ask; `monitor`
@@ -276,6 +306,7 @@ class SimRobot:
                 break
             world.step(STEPS_PER_CHUNK)
             self.safety.tick()
+            self.live.serve(world.render)
             t = world.time_s
             if t >= self._next_state_s:
                 progress()
@@ -445,9 +476,21 @@ class SimRobot:
                 self._piece_quats.setdefault(int(i), []).append(quats[i])
         self._pieces_logged[moved] = now[moved]
 
+    def _log_human_step(self) -> None:
+        """During a human's move by hand: the hand and the pieces at the recording's motion
+        rate of sim time (the piece in the fingers moves with them)."""
+        t = self.world.time_s
+        hz = recording.motion_hz()
+        if hz <= 0 or t < self._next_log_s:
+            return
+        self._log_hand(t)
+        self._log_pieces()
+        self._next_log_s = t + 1.0 / hz
+
     def _log_hand(self, t: float) -> None:
-        """The spectator's hand as a thick line (forearm, palm, fingertips) while it is out,
-        cleared when it is parked again."""
+        """The hand (a spectator's, the early mover's or a human's making their move) as a
+        thick line (forearm, palm, fingertips) while it is out, cleared when it is parked
+        again."""
         hand = self.world.hand
         pos = hand.reach.position() if hand.reach is not None else None
         if pos is None:

@@ -21,7 +21,7 @@ from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.sim import model as sim_model
-from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, reach_for
+from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, early_reach_for, reach_for
 from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
 from services.sim.world import World
 
@@ -76,6 +76,8 @@ class WorkspaceSafety:
         """The monitor's stream: the same camera at a small resolution."""
         self._renderer: mujoco.Renderer | None = None
         self._intrusion: tuple[str, float, float] | None = None
+        self._early_side: str | None = None
+        """The armed reach is the early mover's, from this colour's arm's side."""
         self._camera_loss: tuple[float, float] | None = None
         self._loss_window: tuple[float, float] | None = None
         self.guard: Guard | None = None
@@ -87,15 +89,23 @@ class WorkspaceSafety:
         self._reach_open = False
         self.reach_least_m: list[float] = []
         """Each finished reach's least hand-arm distance (ground truth, capped at 0.5 m)."""
+        self._halt_wanted = False
+        """A halt command holds the arms (set from the halt route's thread: a plain bool,
+        read by the motion loop between physics chunks)."""
         self.last_verdict: Verdict | None = None
         """The last frame's reading (for the recording: the monitor's mask)."""
         self.last_depth: np.ndarray | None = None
 
     # --- commands --------------------------------------------------------------------------------
 
-    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0) -> str:
+    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0, *,
+                      early_side: str | None = None) -> str:
         """The next trajectory gets a spectator's reach toward `square`, `delay_s` in;
-        `dwell_s` > 0: the hand stays that long (0: drawn)."""
+        `dwell_s` > 0: the hand stays that long (0: drawn). `early_side` (w or b): the early
+        mover's reach instead, from that colour's side of the board."""
+        if early_side is not None and early_side not in g.ARM_IDS:
+            raise Refused("bad_fault", f"early_hand: arm {early_side!r}: want w or b (the "
+                          "human's side)")
         if square not in {f + r for f in g.FILES for r in g.RANKS}:
             raise Refused("bad_fault", f"intrusion: {square!r} is not a square (a1..h8)")
         if not (delay_s >= 0 and math.isfinite(delay_s)):
@@ -103,7 +113,9 @@ class WorkspaceSafety:
         if not (dwell_s >= 0 and math.isfinite(dwell_s)):
             raise Refused("bad_fault", f"intrusion: duration_s {dwell_s} must be >= 0")
         self._intrusion = (square, delay_s, dwell_s)
-        return f"a hand reaches toward {square} {delay_s:.2f} s into the next trajectory"
+        self._early_side = early_side
+        who = "a hand" if early_side is None else "the human's hand (early)"
+        return f"{who} reaches toward {square} {delay_s:.2f} s into the next trajectory"
 
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
         """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
@@ -112,6 +124,12 @@ class WorkspaceSafety:
                           f"duration_s {duration_s} > 0")
         self._camera_loss = (delay_s, duration_s)
         return f"the camera stops {delay_s:.2f} s into the next trajectory for {duration_s} s"
+
+    def command_halt(self, halt: bool) -> str:
+        """A halt command (UDP `h`; any thread): the arms stop at the next physics chunk and
+        stand, a motion begun meanwhile included, until it is lifted."""
+        self._halt_wanted = halt
+        return "halt: every arm stops and stands" if halt else "halt lifted: the arms go on"
 
     def clear(self) -> None:
         """Forget armed intrusions and camera losses."""
@@ -128,7 +146,9 @@ class WorkspaceSafety:
             square, delay, dwell = self._intrusion
             self._intrusion = None
             moving = next((a for a in g.ARM_IDS if w.busy(a)), "w")
-            reach = reach_for(square, t0 + delay, self._rng, moving)
+            reach = (reach_for(square, t0 + delay, self._rng, moving) if self._early_side is None
+                     else early_reach_for(square, t0 + delay, self._rng,
+                                          -1.0 if self._early_side == "w" else 1.0))
             if dwell > 0:
                 reach.dwell_s = dwell
             w.hand.start(reach)
@@ -142,11 +162,13 @@ class WorkspaceSafety:
         if not self.monitor_on:
             w.motion_rate = None
             self.guard = None
+            self._apply_halt(t0, standing=True)
             return
         self.guard = Guard(self.config)
         self.guard.start(t0)
         self.watch = SceneWatch(self.config)
         w.motion_rate = self.guard.rate
+        self._apply_halt(t0, standing=True)
         self._next_frame_s = t0
         self.tick()
 
@@ -162,8 +184,9 @@ class WorkspaceSafety:
             w.hand.blocked = d < KEEPOUT_M and self._arms_still()
         elif self._reach_open and w.hand.reach is None:
             self._attach_least()
+        self._apply_halt(t)
         guard = self.guard
-        if guard is None or t < self._next_frame_s - 1e-9:
+        if guard is None or not self.monitor_on or t < self._next_frame_s - 1e-9:
             return
         # On the frame clock, not from the tick that read it: 15 frames a sim second on
         # average whatever the physics chunk.
@@ -183,6 +206,18 @@ class WorkspaceSafety:
         if guard.timed_out:
             raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
                           "they stopped: clear the workspace and resume the game (--resume)")
+
+    def _apply_halt(self, t_s: float, *, standing: bool = False) -> None:
+        """The halt command's state into the guard (one is made for it when the monitor is
+        off: the same controlled stop, no frames read)."""
+        guard = self.guard
+        if guard is None:
+            if not self._halt_wanted:
+                return
+            guard = self.guard = Guard(self.config)
+            guard.start(t_s)
+            self.world.motion_rate = guard.rate
+        guard.command(t_s, self._halt_wanted, standing=standing)
 
     def end_motion(self) -> None:
         """The trajectory is done (or refused): the hand finishes its reach while the arms
