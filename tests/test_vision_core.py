@@ -212,6 +212,38 @@ def test_piece_left_between_squares_is_a_desync() -> None:
     assert "g1" in result.desync_squares
 
 
+def _move_plus(change: str) -> str | None:
+    """The classic core's reply to e2e4 made together with one unrelated change."""
+    import mujoco
+    world = make_world(False)
+    scene = Scene(world, random.Random(0))
+    scene.reset(chess.STARTING_FEN)
+    before = world.render()
+    scene.play(chess.Board(), chess.Move.from_uci("e2e4"))
+    if change == "knocked":  # the d1 queen knocked 10 mm toward the h-file
+        j = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, scene.names["d1"])
+        world.data.qpos[int(world.model.jnt_qposadr[j])] += 0.010
+    elif change == "gone":
+        world.teleport(scene.names["b8"], "off")
+    mujoco.mj_forward(world.model, world.data)
+    result = VisionCore().detect_move(chess.STARTING_FEN, before, world.render())
+    if result.move_uci is None:
+        assert result.desync_squares and result.reason
+    return result.move_uci
+
+
+@pytest.mark.parametrize("change", ["knocked", "gone"])
+def test_a_legal_move_plus_an_unrelated_change_is_a_desync(change: str) -> None:
+    """e2e4 with the d1 queen knocked 10 mm or the b8 knight gone: never a confirmed move
+    (the check that no change blob lies outside what the best move explains)."""
+    assert _move_plus(change) is None
+
+
+def test_the_move_without_the_unrelated_change_is_read() -> None:
+    """The cases above refuse because of the unrelated change, not the move."""
+    assert _move_plus("none") == "e2e4"
+
+
 def test_no_change_is_a_desync() -> None:
     world = make_world(False)
     world.reset(chess.STARTING_FEN)

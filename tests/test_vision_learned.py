@@ -233,14 +233,22 @@ def test_a_first_image_not_of_the_given_position_names_the_squares() -> None:
         cw.close()
 
 
-def test_a_board_whose_squares_look_alike_is_refused_with_its_contrast() -> None:
-    look = replace(OVERHEAD, light_square=(0.42, 0.42, 0.42), dark_square=(0.40, 0.40, 0.40))
+@pytest.mark.parametrize(("light", "refusal", "says"), [
+    (0.44, CannotLearn, r"look alike: contrast 1?\d\.\d gray levels, want at least 12"),
+    (0.42, BoardNotFound, r"no chequer board found: .* 0 corners")])
+def test_a_board_whose_squares_look_alike_is_refused_with_its_contrast(
+        light: float, refusal: type[Exception], says: str) -> None:
+    """Light squares 0.44 over dark 0.40: the chequer is found but is too faint to learn, and
+    the refusal gives the measured contrast; at 0.42 not even its corners are found."""
+    look = replace(OVERHEAD, light_square=(light,) * 3, dark_square=(0.40, 0.40, 0.40),
+                   noise_std=2.0)
     cw = CellWorld(look)
     try:
         cw.world.reset(chess.STARTING_FEN)
         vision = LearnedVision(cw.intrinsics())
-        with pytest.raises((CannotLearn, BoardNotFound), match=r"contrast|chequer"):
+        with pytest.raises(refusal, match=says) as exc:
             vision.learn(cw.render(), chess.STARTING_FEN)
+        assert "\n" not in str(exc.value) and vision.look is None
     finally:
         cw.close()
 
