@@ -34,6 +34,8 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -42,12 +44,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chess
 import cv2
+import numpy as np
+from vision_cellfiles import SHIPPED, cell_world, random_cells
 from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
-from vision_scenes import Scene, make_world, random_game_plies, special_cases
+from vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
 
+from services.common import cell as cellfile
 from services.sim.look import STAUNTON_LOOK
+from services.sim.world import World
 from services.vision.core import VisionCore
 from services.vision.learned import LearnedVision
+from services.vision.learned_core import intrinsics_for_cell
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE_REV = "97edf9f"
@@ -101,7 +108,8 @@ def pct(values: list[float], q: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--random-plies", type=int, default=1200)
+    parser.add_argument("--random-plies", type=int, default=None,
+                        help="random-game plies (default 1200; --cell-file: see --plies)")
     parser.add_argument("--per-kind", type=int, default=4,
                         help="random surroundings per special move (promotions: x16 squares "
                              "x4 pieces x push/captures)")
@@ -115,9 +123,30 @@ def main() -> None:
                         help="with --cell: the sim's piece set and board (staunton: "
                              "services/sim/look.py STAUNTON_LOOK, wood board, baked shadows)")
     parser.add_argument("--randomize", type=int, default=0, metavar="N",
-                        help="learned vision on N random cells")
+                        help="learned vision on N random cells (with --cell-file: N variations "
+                             "of that cell file; alone: of the tests' run-time cells)")
+    parser.add_argument("--cell-file", metavar="FILE", action="append",
+                        help="learned vision on the sim's World built from this cell file "
+                             "(repeat for several; 'shipped': deploy/cells/paper.toml and "
+                             "tournament.toml)")
+    parser.add_argument("--plies", type=int, default=2000,
+                        help="with --cell-file: plies a cell, the special moves first, random-"
+                             "game plies for the rest (--random-plies overrides the rest)")
+    parser.add_argument("--noise-std", type=float, default=None,
+                        help="with --cell-file: sensor noise (default: the cell file's)")
+    parser.add_argument("--lighting-jitter", type=float, default=None,
+                        help="with --cell-file: light change a frame (default: the cell "
+                             "file's)")
+    parser.add_argument("--learned-baseline", default="", metavar="REV",
+                        help="with --cell-file: also read the full boards (and the first "
+                             "--baseline-plies plies) with services/vision as at REV")
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as the vision service runs
+    if args.cell_file:
+        cellfile_main(args)
+        return
+    if args.random_plies is None:
+        args.random_plies = 1200
     if args.cell or args.randomize:
         learned_main(args)
         return
@@ -253,20 +282,20 @@ def main() -> None:
     print(line)
 
 
-def cell_plies(cw: CellWorld, rng: random.Random, n_random: int, per_kind: int, seed: int
-               ) -> list[tuple[str, str, Any, Any]]:
+def cell_plies(world: World, render: Callable[[], np.ndarray], rng: random.Random,
+               n_random: int, per_kind: int, seed: int) -> list[tuple[str, str, Any, Any]]:
     """(fen, uci, before, after): seeded random games (restarting at their end), then the
     special moves in random surroundings."""
     out: list[tuple[str, str, Any, Any]] = [
         (p.fen_before, p.move.uci(), p.before, p.after)
-        for p in random_game_plies(cw.world, seed=seed, plies=n_random, max_offset_m=0.008,
-                                   rng=rng, render=cw.render)]
-    scene = Scene(cw.world, rng, 0.008)
+        for p in random_game_plies(world, seed=seed, plies=n_random, max_offset_m=0.008,
+                                   rng=rng, render=render)]
+    scene = Scene(world, rng, 0.008)
     for _kind, fen, uci in special_cases(seed, per_kind):
         scene.reset(fen)
-        before = cw.render()
+        before = render()
         scene.play(chess.Board(fen), chess.Move.from_uci(uci))
-        out.append((fen, uci, before, cw.render()))
+        out.append((fen, uci, before, render()))
     return out
 
 
@@ -289,7 +318,8 @@ def learned_main(args: argparse.Namespace) -> None:
     all_ms: dict[str, list[float]] = defaultdict(list)
     for name, look in cells:
         cw = CellWorld(look, seed=args.seed)
-        plies = cell_plies(cw, rng, args.random_plies, args.per_kind, args.seed)
+        plies = cell_plies(cw.world, cw.render, rng, args.random_plies, args.per_kind,
+                           args.seed)
         vision = LearnedVision(cw.intrinsics())
         scene = Scene(cw.world, rng, 0.008)
         scene.reset(chess.STARTING_FEN)
@@ -367,6 +397,194 @@ def learned_main(args: argparse.Namespace) -> None:
         cw.close()
     print(f"all cells: {total_bad} misread of {total} plies; move p50 " + ", ".join(
         f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items()))
+
+
+# --- cell files: the sim's real World ----------------------------------------------------------
+
+@dataclass
+class Reads:
+    """One reader's figures on one cell's plies."""
+
+    conf: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    margin: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    misread: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    refused: int = 0
+    examples: list[str] = field(default_factory=list)
+    ms: list[float] = field(default_factory=list)
+
+    @property
+    def bad(self) -> int:
+        return sum(self.misread.values())
+
+
+def read_plies(reader: Any, plies: list[tuple[str, str, Any, Any]]) -> Reads:
+    """Every ply read from its two images by `reader` (detect_move(fen, before, after))."""
+    out = Reads()
+    for fen, uci, before, after in plies:
+        t0 = time.perf_counter()
+        r = reader.detect_move(fen, before, after)
+        out.ms.append((time.perf_counter() - t0) * 1e3)
+        kind = kind_of(chess.Board(fen), chess.Move.from_uci(uci))
+        if r.move_uci != uci:
+            out.misread[kind] += 1
+            out.refused += r.move_uci is None
+            if len(out.examples) < 5:
+                out.examples.append(f"{fen} {uci}: read {r.move_uci} ({r.reason})")
+        else:
+            out.conf[kind].append(r.confidence)
+            out.margin[kind].append(getattr(r, "margin", 1.0 - r.confidence))
+    return out
+
+
+def print_reads(label: str, r: Reads) -> None:
+    print(f"  {label}: {r.bad} misread of {len(r.ms)} ({r.refused} refused as desync, "
+          f"{r.bad - r.refused} wrong moves), move p50 {statistics.median(r.ms):.1f} ms, "
+          f"p95 {pct(r.ms, 0.95):.1f} ms")
+    for e in r.examples:
+        print("      " + e)
+    for kind in sorted(set(r.conf) | set(r.misread)):
+        c, mg = r.conf.get(kind, []), r.margin.get(kind, [])
+        line = f"    {kind:12s} {len(c) + r.misread.get(kind, 0):5d} plies " \
+               f"{r.misread.get(kind, 0):4d} misread"
+        if c:
+            line += (f"  conf p5 {pct(c, 0.05):.3f} p50 {statistics.median(c):.3f}  margin p5 "
+                     f"{pct(mg, 0.05):.3f} p50 {statistics.median(mg):.3f}")
+        print(line)
+
+
+def random_positions(n: int, seed: int) -> list[str]:
+    """Positions of seeded random games, 6 to 120 plies in (promotions and all)."""
+    rng = random.Random(seed)
+    out: list[str] = []
+    while len(out) < n:
+        board = chess.Board()
+        for _ in range(rng.randint(6, 120)):
+            moves = [m for m in board.legal_moves if reserve_ok(board, m)]
+            if not moves:
+                break
+            board.push(rng.choice(moves))
+        out.append(board.fen())
+    return out
+
+
+def read_boards(readers: dict[str, Any], world: World, render: Callable[[], np.ndarray],
+                fens: list[str], seed: int) -> None:
+    """Full-board reads of random positions (pieces off centre, turned), every reader on the
+    same images: squares right, boards exact, time."""
+    scene = Scene(world, random.Random(seed), 0.008)
+    wrong = {k: 0 for k in readers}
+    exact = {k: 0 for k in readers}
+    ms: dict[str, list[float]] = {k: [] for k in readers}
+    examples: dict[str, list[str]] = {k: [] for k in readers}
+    for fen in fens:
+        scene.reset(fen)
+        image = render()
+        want = chess.Board(fen).piece_map()
+        for label, reader in readers.items():
+            t0 = time.perf_counter()
+            seen = reader.read_board(image)
+            ms[label].append((time.perf_counter() - t0) * 1e3)
+            if isinstance(seen, str):  # the classic core answers a placement
+                seen = chess.Board(seen + " w - - 0 1").piece_map()
+            bad = [s for s in chess.SQUARES if seen.get(s) != want.get(s)]
+            wrong[label] += len(bad)
+            exact[label] += not bad
+            if bad and len(examples[label]) < 3:
+                examples[label].append(", ".join(
+                    f"{chess.square_name(s)} {want.get(s) or '-'}->{seen.get(s) or '-'}"
+                    for s in bad[:4]))
+    for label in readers:
+        n = len(fens)
+        print(f"  full-board read, {label}: {100 * (1 - wrong[label] / (64 * n)):.2f} % of "
+              f"squares, {exact[label]}/{n} boards exact, p50 "
+              f"{statistics.median(ms[label]):.0f} ms, p95 {pct(ms[label], 0.95):.0f} ms")
+        for e in examples[label]:
+            print("      " + e)
+
+
+def _reads_like_the_paper(cell: cellfile.Cell) -> bool:
+    """True where the classic core (the sim's look by heart) can read the cell: the paper's
+    look, lights and camera pose."""
+    p = cellfile.PAPER_CELL
+    pose = ("position_m", "look_at_m", "up", "fovy_deg", "width_px", "height_px", "color")
+    return (cell.board == p.board and cell.pieces == p.pieces and cell.lights == p.lights
+            and cell.ambient == p.ambient and cell.geometry == p.geometry
+            and all(getattr(cell.camera, k) == getattr(p.camera, k) for k in pose))
+
+
+def run_cell(args: argparse.Namespace, cell: cellfile.Cell, base_learned: ModuleType | None
+             ) -> tuple[int, int, str, list[float]]:
+    """One cell's figures; (misread, plies, image kind, move times)."""
+    world = cell_world(cell, args.seed, noise_std=args.noise_std,
+                       light_jitter=args.lighting_jitter)
+    cam = world.camera
+    size = f"{cam.width_px}x{cam.height_px} {'RGB' if cam.rgb else 'gray'}"
+    lights = (", ".join(f"lamp at {tuple(round(v, 2) for v in lt.position_m)} "
+                        f"{lt.diffuse:.2f}" for lt in cell.lights) or "headlight")
+    print(f"{cell.name} ({size}, {cell.pieces.set}, {cell.board.texture} "
+          f"{cell.board.texture_seed}, {lights}, ambient {cell.ambient:.2f}, noise "
+          f"{cam.noise_std:g}, light change {cam.lighting_jitter:g}, camera at "
+          f"{tuple(round(v, 3) for v in cell.camera.position_m)} fovy "
+          f"{cell.camera.fovy_deg:.1f})")
+    rng = random.Random(args.seed)
+    n_special = len(special_cases(args.seed, args.per_kind))
+    n_random = (args.random_plies if args.random_plies is not None
+                else max(0, args.plies - n_special))
+    plies = cell_plies(world, world.render, rng, n_random, args.per_kind, args.seed)
+    readers: dict[str, Any] = {}
+    for label, cls in (("learned", LearnedVision),
+                       (f"learned at {args.learned_baseline}",
+                        base_learned.LearnedVision if base_learned else None)):
+        if cls is None:
+            continue
+        scene = Scene(world, rng, 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = cls(intrinsics_for_cell(cell))
+        t0 = time.perf_counter()
+        try:
+            vision.learn(world.render(), chess.STARTING_FEN)
+        except Exception as exc:  # a figure, not a test: say why and go on
+            print(f"  {label}: not learned: {exc}")
+            continue
+        print(f"  {label}: learned in {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        readers[label] = vision
+    if _reads_like_the_paper(cell):
+        readers["classic core (same-run baseline)"] = VisionCore()
+    if "learned" not in readers:
+        world.close()
+        return len(plies), len(plies), size, []
+    results = {}
+    for label, reader in readers.items():
+        sub = plies if label in ("learned", "classic core (same-run baseline)") else \
+            plies[:args.baseline_plies]
+        results[label] = read_plies(reader, sub)
+        print_reads(label + (f" (first {len(sub)} plies)" if sub is not plies else ""),
+                    results[label])
+    read_boards(readers, world, world.render, random_positions(args.boards, args.seed + 1),
+                args.seed)
+    world.close()
+    return results["learned"].bad, len(plies), size, results["learned"].ms
+
+
+def cellfile_main(args: argparse.Namespace) -> None:
+    """Learned vision on cell files rendered by the sim's World, or on variations of them."""
+    files = [str(p) for f in args.cell_file for p in (SHIPPED if f == "shipped" else (f,))]
+    try:
+        bases = tuple(cellfile.load_cell(f) for f in files)
+    except cellfile.CellError as exc:
+        sys.exit(f"bench_vision: --cell-file: {exc}")
+    cells = (random_cells(args.randomize, args.seed, bases) if args.randomize
+             else list(bases))
+    base_learned = (baseline_module(args.learned_baseline, "learned")
+                    if args.learned_baseline else None)
+    bad = total = 0
+    all_ms: dict[str, list[float]] = defaultdict(list)
+    for cell in cells:
+        b, n, size, ms = run_cell(args, cell, base_learned)
+        bad, total = bad + b, total + n
+        all_ms[size] += ms
+    print(f"all {len(cells)} cells: {bad} misread of {total} plies; move p50 " + ", ".join(
+        f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items() if v))
 
 
 if __name__ == "__main__":

@@ -73,7 +73,7 @@ class Scene:
             return
         r = self.max_offset_m * math.sqrt(self.rng.random())
         a = self.rng.uniform(0, 2 * math.pi)
-        x, y = g.square_center(square)
+        x, y = self.world.geo.square_center(square)  # the cell's squares, not the paper's
         j = mujoco.mj_name2id(self.world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
         adr = int(self.world.model.jnt_qposadr[j])
         self.world.data.qpos[adr:adr + 2] = (x + r * math.cos(a), y + r * math.sin(a))

@@ -1,0 +1,66 @@
+"""The learned vision on cells made of cell files and rendered by the sim's real World: the
+shipped cells and seeded variations of them (tests/vision_cellfiles.py), told only what
+services/vision/learned_core.py takes of a cell file."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import chess
+import numpy as np
+import pytest
+from vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
+from vision_scenes import Scene
+
+from services.common import cell as cellfile
+from services.vision.learned import LearnedVision
+
+SEED = 11
+CELLS = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
+"""Eight poses about the two shipped cameras (+-10 deg, +-5 cm, the image turned by any angle),
+with their colours, textures and lights; the first a dark board in a dark frame, the second a
+single low lamp."""
+
+
+def _truth(cell: cellfile.Cell, xyz: list[tuple[float, float, float]]) -> np.ndarray:
+    """Where the cell's camera shows board points (OpenCV's convention: pixel centres)."""
+    return np.array([cell.camera.project(p)[:2] for p in xyz]) - 0.5
+
+
+@pytest.mark.parametrize("cell", CELLS, ids=lambda c: c.name)
+def test_pose_and_orientation_are_recovered_at_random_poses(cell: cellfile.Cell) -> None:
+    """From the start position's image alone: every square centre within 1.5 px of where the
+    cell's camera shows it, so a1 is where a1 is whatever the image's turn, and an oblique
+    camera's centre within 2 cm of the cell file's (from nearly straight above a small tilt
+    and a shift look alike: there the projection is what is held)."""
+    world = cell_world(cell, SEED)
+    try:
+        Scene(world, random.Random(SEED), 0.008).reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.find_pose(world.render(), chess.Board())
+        assert vision.pose is not None
+        geo = cell.geometry
+        centres = [(*geo.square_center(chess.square_name(s)), 0.0) for s in chess.SQUARES]
+        err = np.linalg.norm(vision.pose.project(np.array(centres)) - _truth(cell, centres),
+                             axis=1)
+        assert err.max() < 1.5, f"worst square {chess.square_name(int(err.argmax()))}"
+        eye, target = np.asarray(cell.camera.position_m), np.asarray(cell.camera.look_at_m)
+        off_vertical = math.degrees(math.acos((eye - target)[2] / np.linalg.norm(eye - target)))
+        if off_vertical > 20:
+            assert np.linalg.norm(vision.pose.camera_m - eye) < 0.02
+    finally:
+        world.close()
+
+
+def test_the_random_cells_vary_what_the_issue_asks() -> None:
+    """The seeded cells differ in what --randomize draws: a dark board in a dark frame, a single
+    low lamp, cameras turned by different angles, textures with their seeds."""
+    dark = CELLS[0].board
+    assert max(dark.border_rgb) < 0.08 and max(dark.dark_rgb) < 0.25
+    lamp = CELLS[1].lights
+    assert len(lamp) == 1 and lamp[0].position_m[2] < 0.6 and lamp[0].shadows
+    assert len({c.board.texture_seed for c in CELLS}) == len(CELLS)
+    assert len({round(c.camera.up[0], 3) for c in CELLS}) == len(CELLS)
+    again = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
+    assert again == CELLS
