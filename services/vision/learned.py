@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, sampling
+from services.vision import board_pose, board_read, sampling
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.sampling import SquareMaps
@@ -113,6 +113,8 @@ class LearnedVision:
         """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
+        self._bank: board_read.PatchBank | None = None
+        """The learned patches as read_board compares them (rebuilt as the look learns)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -495,17 +497,19 @@ class LearnedVision:
     # --- full-board read ---------------------------------------------------------------------
 
     def read_board(self, image: np.ndarray) -> dict[int, chess.Piece]:
-        """Square -> piece seen in one image (pose followed first)."""
+        """Square -> piece seen in one image (pose followed first): occupancy and colour
+        square by square, nearest the camera first, then the types together
+        (board_read.plausible)."""
         self._check_size(image)
         _, _, look = self._ready()
         self._follow(_gray_u8(image))
         maps = self.maps
         assert maps is not None
         img = lk.channels(image)
-        lk.set_gain(look, maps, img, self._empty)
-        out: dict[int, chess.Piece] = {}
+        look.gain = board_read.frame_gain(look, maps, img)
+        colors: dict[int, bool] = {}
         for s in sorted(chess.SQUARES, key=lambda q: maps.depth_m[q]):
-            occ = set(out)
+            occ = set(colors)
             # Empty or not from what no nearer piece's column may reach (a tall piece in
             # front leans over it); where that is too little, from what their bodies leave
             # seen; hidden for the most part: what is seen of it is all there is.
@@ -517,13 +521,18 @@ class LearnedVision:
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = self._axis_color(img, s, occ)
-            if color is None:
-                color = bool(np.sum(votes == 2) >= np.sum(votes == 3))
-            types = lk.best_type(look, lk.shape_of(look, maps, img, s, color), color,
-                                 (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK,
-                                  chess.QUEEN, chess.KING))
-            out[s] = chess.Piece(types[0][0] if types else chess.PAWN, color)
-        return out
+            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None \
+                else color
+        return board_read.plausible(self._type_costs(img, colors))
+
+    def _type_costs(self, img: np.ndarray, colors: dict[int, bool]
+                    ) -> dict[int, tuple[bool, dict[int, float]]]:
+        """Square -> (colour, type -> unlikeness of its patch to the type's learned ones)."""
+        assert self.maps is not None and self.look is not None
+        if self._bank is None or self._bank.stamp != board_read.PatchBank.stamp_of(self.look):
+            self._bank = board_read.PatchBank.build(self.look)
+        return {s: (c, self._bank.costs(lk.patch_of(self.look, self.maps, img, s, c), c))
+                for s, c in colors.items()}
 
 
 PALE = 1.05

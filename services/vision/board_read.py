@@ -1,0 +1,173 @@
+"""Reading a whole board from one image (for --resume and repairs): the frame's light, each
+occupied square's piece type, and a position that can stand on a board.
+
+- `frame_gain`: the frame's light against the learned image's, from every square: the empty
+  ones agree on it and pieces scatter, so the largest group of squares that agree within a few
+  per cent gives it (the squares last known empty may be anything after a repair).
+- `PatchBank`: every polar patch learned of each colour and type (look.patch_of), turned
+  and mirrored, as spectra over the patch's angles, so that a piece's patch is compared with
+  all of them at every turn at once (a circular correlation by FFT), on the samples both can
+  tell.
+- `plausible`: the nearest type of each piece, then the position made one a board can hold
+  (one king a side, no pawn on its first or last rank, no more pieces of a type than the start
+  set and the promotions its missing pawns allow), changing the pieces that cost least.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import chess
+import numpy as np
+
+from services.vision import look as lk
+from services.vision import sampling
+from services.vision.sampling import SquareMaps
+
+GAIN_BAND = 0.05
+"""Squares whose light ratio is within this share of each other count as one group."""
+START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
+               chess.KING: 1}
+TYPES = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
+
+
+def frame_gain(look: lk.Look, maps: SquareMaps, img: np.ndarray) -> float:
+    """This frame's light over the learned one's, from the squares' bases: the median of the
+    largest group of squares whose ratios agree within GAIN_BAND (the empty squares)."""
+    med = np.median(sampling.sample(img, maps.base_px), axis=1)  # 64 x C
+    light = np.array([(chess.square_file(s) + chess.square_rank(s)) % 2 == 1
+                      for s in chess.SQUARES])
+    own = np.where(light[:, None], look.centroids["light"][None, :],
+                   look.centroids["dark"][None, :])
+    ratio = (med / np.maximum(look.level * own, 1e-3)).mean(axis=1)
+    near = np.abs(ratio[:, None] - ratio[None, :]) <= GAIN_BAND * ratio[None, :]
+    best = int(np.argmax(near.sum(axis=0)))
+    return float(np.clip(np.median(ratio[near[:, best]]), 0.5, 2.0))
+
+
+@dataclass
+class PatchBank:
+    """The learned patches of one look as spectra (rebuilt when the look learns more)."""
+
+    spectra: dict[bool, np.ndarray]
+    """Colour -> E x 5 x radii x freqs: the terms of the masked squared difference."""
+    types: dict[bool, np.ndarray]
+    """Colour -> the type of each of the E patches."""
+    stamp: tuple[int, ...]
+
+    @staticmethod
+    def stamp_of(look: lk.Look) -> tuple[int, ...]:
+        """What the bank was built from: the look and its newest patch of each kind."""
+        return (id(look), *(id(look.patches[k][-1]) if look.patches.get(k) else 0
+                            for k in sorted(look.patches)))
+
+    @classmethod
+    def build(cls, look: lk.Look) -> PatchBank:
+        spectra: dict[bool, np.ndarray] = {}
+        types: dict[bool, np.ndarray] = {}
+        for color in (True, False):
+            rows, kinds = [], []
+            for t in TYPES:
+                # Of the other colour where this one has none (as look.patch_type does).
+                seen = look.patches.get((color, t)) or look.patches.get((not color, t), [])
+                for p in seen:
+                    for q in (p, p[:, :, ::-1]):
+                        rows.append(_exemplar_terms(q))
+                        kinds.append(t)
+            spectra[color] = (np.fft.rfft(np.stack(rows), axis=-1) if rows
+                              else np.zeros((0, 5, len(lk.PATCH_R), lk.PATCH_A // 2 + 1)))
+            types[color] = np.array(kinds, int)
+        return cls(spectra, types, cls.stamp_of(look))
+
+    def costs(self, patch: np.ndarray, color: bool) -> dict[int, float]:
+        """Type -> the least mean squared difference (outline, and the shade at
+        look.PATCH_GRAY_W) over the samples both can tell, between `patch` and a learned patch
+        of the type at its best turn."""
+        spec = self.spectra[color]
+        if not len(spec):
+            return {}
+        fb = np.fft.rfft(_piece_terms(patch), axis=-1)  # 5 x R x F
+        # c[k] = sum over radii and angles a of A(a + k) B(a), for each term.
+        corr = np.fft.irfft(np.einsum("ejrf,jrf->ejf", spec, np.conj(fb)), n=lk.PATCH_A,
+                            axis=-1)  # E x 5 x turns
+        num = corr[:, 0] + corr[:, 1] - 2.0 * corr[:, 2] - 2.0 * lk.PATCH_GRAY_W * corr[:, 3]
+        d = (num / np.maximum(corr[:, 4], 1.0)).min(axis=1)
+        out: dict[int, float] = {}
+        for t in TYPES:
+            sel = self.types[color] == t
+            if sel.any():
+                out[t] = float(d[sel].min())
+        return out
+
+
+def _exemplar_terms(p: np.ndarray) -> np.ndarray:
+    """5 x R x A: a learned patch's side of the masked squared difference's terms."""
+    o, s, m = p[0], p[1], p[2]
+    return np.stack([m * (o * o + lk.PATCH_GRAY_W * s * s), m, m * o, m * s, m])
+
+
+def _piece_terms(p: np.ndarray) -> np.ndarray:
+    """5 x R x A: the piece's side, term by term with _exemplar_terms (the last pair: the
+    samples both can tell)."""
+    o, s, m = p[0], p[1], p[2]
+    return np.stack([m, m * (o * o + lk.PATCH_GRAY_W * s * s), m * o, m * s, m])
+
+
+def plausible(costs: dict[int, tuple[bool, dict[int, float]]]) -> dict[int, chess.Piece]:
+    """Square -> piece: each square's cheapest type, then changed where the position cannot
+    stand, at the least added cost each time: a pawn on its first or last rank, no king or
+    two of a side, more pieces of a type than the start set and its side's promotions allow
+    (one per missing pawn)."""
+    pick = {s: min(c, key=lambda t: c[t]) for s, (_, c) in costs.items() if c}
+    for _ in range(4 * len(pick) + 4):
+        fix = _first_fault(pick, costs)
+        if fix is None:
+            break
+        squares, allowed = fix
+        best: tuple[float, int, int] | None = None
+        for s in squares:
+            c = costs[s][1]
+            for t in allowed(s):
+                if t != pick[s] and t in c:
+                    extra = c[t] - c[pick[s]]
+                    if best is None or extra < best[0]:
+                        best = (extra, s, t)
+        if best is None:
+            break
+        pick[best[1]] = best[2]
+    return {s: chess.Piece(t, costs[s][0]) for s, t in pick.items()}
+
+
+def _first_fault(pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, float]]]
+                 ) -> tuple[list[int], Callable[[int], tuple[int, ...]]] | None:
+    """(the squares one of which must change, the types each may take) for the first way the
+    position cannot stand; None when it can."""
+    for s, t in pick.items():
+        if t == chess.PAWN and chess.square_rank(s) in (0, 7):
+            return [s], lambda _s: TYPES[1:5]
+    for color in (True, False):
+        side = [s for s in pick if costs[s][0] == color]
+        kings = [s for s in side if pick[s] == chess.KING]
+        if side and not kings:
+            return side, lambda _s: (chess.KING,)
+        if len(kings) > 1:
+            return kings, lambda s: tuple(t for t in TYPES[:5]
+                                          if t != chess.PAWN or chess.square_rank(s) not in (0, 7))
+        pawns = sum(pick[s] == chess.PAWN for s in side)
+        count = {t: sum(pick[s] == t for s in side) for t in TYPES[1:5]}
+        over = [t for t in TYPES[1:5] if count[t] > START_COUNT[t]]
+        if pawns > 8:
+            return ([s for s in side if pick[s] == chess.PAWN],
+                    lambda _s: tuple(TYPES[1:5]))
+        if sum(count[t] - START_COUNT[t] for t in over) > 8 - pawns:
+            # A piece of a type over its start count becomes one under it (a pawn would
+            # leave the promotions as many over as before).
+            return ([s for s in side if pick[s] in over],
+                    _always(tuple(t for t in TYPES[1:5] if t not in over)))
+    return None
+
+
+def _always(types: tuple[int, ...]) -> Callable[[int], tuple[int, ...]]:
+    """The same types for every square."""
+    return lambda _s: types
