@@ -138,8 +138,8 @@ def main() -> None:
                         help="with --cell-file: light change a frame (default: the cell "
                              "file's)")
     parser.add_argument("--learned-baseline", default="", metavar="REV",
-                        help="with --cell-file: also read the full boards (and the first "
-                             "--baseline-plies plies) with services/vision as at REV")
+                        help="with --cell-file: also read the plies and the full boards "
+                             "with services/vision as at REV, on the same images")
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as the vision service runs
     if args.cell_file:
@@ -437,6 +437,8 @@ def read_plies(reader: Any, plies: list[tuple[str, str, Any, Any]]) -> Reads:
 
 
 def print_reads(label: str, r: Reads) -> None:
+    if not r.ms:
+        return
     print(f"  {label}: {r.bad} misread of {len(r.ms)} ({r.refused} refused as desync, "
           f"{r.bad - r.refused} wrong moves), move p50 {statistics.median(r.ms):.1f} ms, "
           f"p95 {pct(r.ms, 0.95):.1f} ms")
@@ -554,12 +556,9 @@ def run_cell(args: argparse.Namespace, cell: cellfile.Cell, base_learned: Module
         world.close()
         return len(plies), len(plies), size, []
     results = {}
-    for label, reader in readers.items():
-        sub = plies if label in ("learned", "classic core (same-run baseline)") else \
-            plies[:args.baseline_plies]
-        results[label] = read_plies(reader, sub)
-        print_reads(label + (f" (first {len(sub)} plies)" if sub is not plies else ""),
-                    results[label])
+    for label, reader in readers.items():  # every reader the same plies: each learns from them
+        results[label] = read_plies(reader, plies)
+        print_reads(label, results[label])
     read_boards(readers, world, world.render, random_positions(args.boards, args.seed + 1),
                 args.seed)
     world.close()

@@ -25,6 +25,11 @@ from services.vision import look as lk
 from services.vision import sampling
 from services.vision.sampling import SquareMaps
 
+BANK_NEWEST = 12
+"""Patches kept a colour and type (the newest: a game's confirmed moves add them)."""
+FREQS = 13
+"""Angular frequencies kept of a patch's 48 angles (the correlation of its low-passed rings:
+a fifteen-degree detail and up)."""
 GAIN_BAND = 0.05
 """Squares whose light ratio is within this share of each other count as one group."""
 START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
@@ -51,7 +56,8 @@ class PatchBank:
     """The learned patches of one look as spectra (rebuilt when the look learns more)."""
 
     spectra: dict[bool, np.ndarray]
-    """Colour -> E x 5 x radii x freqs: the terms of the masked squared difference."""
+    """Colour -> 5 x freqs x radii x E: the spectra of the E learned patches' terms of the
+    masked squared difference."""
     types: dict[bool, np.ndarray]
     """Colour -> the type of each of the E patches."""
     stamp: tuple[int, ...]
@@ -71,34 +77,36 @@ class PatchBank:
             for t in TYPES:
                 # Of the other colour where this one has none (as look.patch_type does).
                 seen = look.patches.get((color, t)) or look.patches.get((not color, t), [])
-                for p in seen:
+                for p in seen[-BANK_NEWEST:]:
                     for q in (p, p[:, :, ::-1]):
                         rows.append(_exemplar_terms(q))
                         kinds.append(t)
-            spectra[color] = (np.fft.rfft(np.stack(rows), axis=-1) if rows
-                              else np.zeros((0, 5, len(lk.PATCH_R), lk.PATCH_A // 2 + 1)))
+            spectra[color] = (np.ascontiguousarray(np.fft.rfft(
+                np.stack(rows), axis=-1)[..., :FREQS].transpose(1, 3, 2, 0)).astype(
+                np.complex64) if rows else np.zeros((5, FREQS, len(lk.PATCH_R), 0),
+                                                    np.complex64))
             types[color] = np.array(kinds, int)
         return cls(spectra, types, cls.stamp_of(look))
 
-    def costs(self, patch: np.ndarray, color: bool) -> dict[int, float]:
-        """Type -> the least mean squared difference (outline, and the shade at
-        look.PATCH_GRAY_W) over the samples both can tell, between `patch` and a learned patch
-        of the type at its best turn."""
-        spec = self.spectra[color]
-        if not len(spec):
-            return {}
-        fb = np.fft.rfft(_piece_terms(patch), axis=-1)  # 5 x R x F
-        # c[k] = sum over radii and angles a of A(a + k) B(a), for each term.
-        corr = np.fft.irfft(np.einsum("ejrf,jrf->ejf", spec, np.conj(fb)), n=lk.PATCH_A,
-                            axis=-1)  # E x 5 x turns
-        num = corr[:, 0] + corr[:, 1] - 2.0 * corr[:, 2] - 2.0 * lk.PATCH_GRAY_W * corr[:, 3]
-        d = (num / np.maximum(corr[:, 4], 1.0)).min(axis=1)
-        out: dict[int, float] = {}
-        for t in TYPES:
-            sel = self.types[color] == t
-            if sel.any():
-                out[t] = float(d[sel].min())
-        return out
+    def costs(self, patches: list[np.ndarray], color: bool) -> list[dict[int, float]]:
+        """For each patch, type -> the least mean squared difference (outline, and the shade
+        at look.PATCH_GRAY_W) over the samples both can tell between it and a learned patch
+        of the type, at its best turn."""
+        spec = self.spectra[color]  # (terms, freqs, radii, E)
+        if not patches or not spec.shape[-1]:
+            return [{} for _ in patches]
+        fb = np.conj(np.fft.rfft(np.stack([_piece_terms(p) for p in patches]),
+                                 axis=-1)[..., :FREQS]).astype(np.complex64)  # N x 5 x R x F
+        # c[k] = sum over radii and angles a of A(a + k) B(a), for each term: a product of
+        # (pieces x radii) and (radii x exemplars) per term and frequency.
+        prod = np.ascontiguousarray(fb.transpose(1, 3, 0, 2)) @ spec  # 5 x F x N x E
+        corr = np.fft.irfft(prod.transpose(2, 3, 0, 1), n=lk.PATCH_A, axis=-1)  # N E 5 turns
+        num = (corr[:, :, 0] + corr[:, :, 1] - 2.0 * corr[:, :, 2]
+               - 2.0 * lk.PATCH_GRAY_W * corr[:, :, 3])
+        d = (num / np.maximum(corr[:, :, 4], 1.0)).min(axis=2)  # N x E
+        kinds = self.types[color]
+        return [{t: float(row[kinds == t].min()) for t in TYPES if (kinds == t).any()}
+                for row in d]
 
 
 def _exemplar_terms(p: np.ndarray) -> np.ndarray:

@@ -531,8 +531,13 @@ class LearnedVision:
         assert self.maps is not None and self.look is not None
         if self._bank is None or self._bank.stamp != board_read.PatchBank.stamp_of(self.look):
             self._bank = board_read.PatchBank.build(self.look)
-        return {s: (c, self._bank.costs(lk.patch_of(self.look, self.maps, img, s, c), c))
-                for s, c in colors.items()}
+        out: dict[int, tuple[bool, dict[int, float]]] = {}
+        for color in (True, False):
+            squares = [s for s, c in colors.items() if c == color]
+            patches = [lk.patch_of(self.look, self.maps, img, s, color) for s in squares]
+            out.update(zip(squares, ((color, c) for c in self._bank.costs(patches, color)),
+                           strict=True))
+        return out
 
 
 PALE = 1.05

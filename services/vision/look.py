@@ -176,6 +176,13 @@ PATCH_GRAY_W = 4.0
 its outline."""
 
 
+_PATCH_DX = np.array([r * np.cos(a) for r in PATCH_R
+                      for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+_PATCH_DY = np.array([r * np.sin(a) for r in PATCH_R
+                      for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+"""A polar patch's sample offsets (squares), radius by radius, angle by angle."""
+
+
 def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
              ) -> np.ndarray:
     """A piece's polar patch (3 x radii x angles): on a plane PATCH_Z squares up, about the
@@ -202,9 +209,8 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
             both = _on_board(maps, mirror)
             if both.any():
                 cx, cy = grid[fg][both, :2].mean(axis=0)
-    ang = 2 * np.pi * np.arange(PATCH_A) / PATCH_A
-    pts = np.array([(cx + r * s * np.cos(a), cy + r * s * np.sin(a), PATCH_Z * s)
-                    for r in PATCH_R for a in ang])
+    pts = np.column_stack([cx + s * _PATCH_DX, cy + s * _PATCH_DY,
+                           np.full(_PATCH_DX.size, PATCH_Z * s)])
     vals = sampling.sample(img, maps.pose.project(pts))
     cls = look.classify(np.full(len(pts), square), vals)
     seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)
