@@ -64,3 +64,43 @@ def test_the_random_cells_vary_what_the_issue_asks() -> None:
     assert len({round(c.camera.up[0], 3) for c in CELLS}) == len(CELLS)
     again = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
     assert again == CELLS
+
+
+def _random_fens(n: int, seed: int) -> list[str]:
+    rng = random.Random(seed)
+    out = []
+    while len(out) < n:
+        board = chess.Board()
+        for _ in range(rng.randint(10, 80)):
+            moves = list(board.legal_moves)
+            if not moves:
+                break
+            board.push(rng.choice(moves))
+        if not any(m.promotion for m in board.move_stack):
+            out.append(board.fen())
+    return out
+
+
+def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
+    """--resume and repairs: learned from the start position only, then six random positions
+    (pieces up to 8 mm off centre at any turn, noise and light change on): every square's
+    occupancy and colour right, every white piece's type right (black pieces' walls show in
+    their colour and smear with the view: bench_vision counts those), one king a side."""
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        for fen in _random_fens(6, SEED):
+            scene.reset(fen)
+            seen = vision.read_board(world.render())
+            want = chess.Board(fen).piece_map()
+            assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
+            assert {s: p for s, p in seen.items() if p.color} == {
+                s: p for s, p in want.items() if p.color}, fen
+            kings = [p for p in seen.values() if p.piece_type == chess.KING]
+            assert sorted(p.color for p in kings) == [False, True]
+    finally:
+        world.close()
