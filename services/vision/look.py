@@ -176,11 +176,9 @@ PATCH_GRAY_W = 4.0
 its outline."""
 
 
-_PATCH_DX = np.array([r * np.cos(a) for r in PATCH_R
-                      for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
-_PATCH_DY = np.array([r * np.sin(a) for r in PATCH_R
-                      for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
-"""A polar patch's sample offsets (squares), radius by radius, angle by angle."""
+_PATCH_COS = np.array([np.cos(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+_PATCH_SIN = np.array([np.sin(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+"""The angles of a polar patch (each as patch_of computed it per sample before)."""
 
 
 def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
@@ -209,8 +207,9 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
             both = _on_board(maps, mirror)
             if both.any():
                 cx, cy = grid[fg][both, :2].mean(axis=0)
-    pts = np.column_stack([cx + s * _PATCH_DX, cy + s * _PATCH_DY,
-                           np.full(_PATCH_DX.size, PATCH_Z * s)])
+    rs = np.array([r * s for r in PATCH_R])[:, None]
+    pts = np.column_stack([(cx + rs * _PATCH_COS).ravel(), (cy + rs * _PATCH_SIN).ravel(),
+                           np.full(rs.size * PATCH_A, PATCH_Z * s)])
     vals = sampling.sample(img, maps.pose.project(pts))
     cls = look.classify(np.full(len(pts), square), vals)
     seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)
