@@ -534,17 +534,17 @@ def run_cell(args: argparse.Namespace, cell: cellfile.Cell, base_learned: Module
                 else max(0, args.plies - n_special))
     plies = cell_plies(world, world.render, rng, n_random, args.per_kind, args.seed)
     readers: dict[str, Any] = {}
+    Scene(world, rng, 0.008).reset(chess.STARTING_FEN)
+    first = world.render()  # every reader learns from the same image
     for label, cls in (("learned", LearnedVision),
                        (f"learned at {args.learned_baseline}",
                         base_learned.LearnedVision if base_learned else None)):
         if cls is None:
             continue
-        scene = Scene(world, rng, 0.008)
-        scene.reset(chess.STARTING_FEN)
         vision = cls(intrinsics_for_cell(cell))
         t0 = time.perf_counter()
         try:
-            vision.learn(world.render(), chess.STARTING_FEN)
+            vision.learn(first, chess.STARTING_FEN)
         except Exception as exc:  # a figure, not a test: say why and go on
             print(f"  {label}: not learned: {exc}")
             continue

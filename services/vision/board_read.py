@@ -61,12 +61,18 @@ class PatchBank:
     types: dict[bool, np.ndarray]
     """Colour -> the type of each of the E patches."""
     stamp: tuple[int, ...]
+    by_shape: bool = False
+    """Tell the types by look.shape_of's descriptors instead: they tell the learned pieces
+    apart better (left out one at a time) than the patches do (a Staunton set from above in
+    gray: turned profiles more than outlines)."""
 
     @staticmethod
     def stamp_of(look: lk.Look) -> tuple[int, ...]:
         """What the bank was built from: the look and its newest patch of each kind."""
         return (id(look), *(id(look.patches[k][-1]) if look.patches.get(k) else 0
-                            for k in sorted(look.patches)))
+                            for k in sorted(look.patches)),
+                *(id(look.shapes[k][-1]) if look.shapes.get(k) else 0
+                  for k in sorted(look.shapes)))
 
     @classmethod
     def build(cls, look: lk.Look) -> PatchBank:
@@ -86,15 +92,15 @@ class PatchBank:
                 np.complex64) if rows else np.zeros((5, FREQS, len(lk.PATCH_R), 0),
                                                     np.complex64))
             types[color] = np.array(kinds, int)
-        return cls(spectra, types, cls.stamp_of(look))
+        bank = cls(spectra, types, cls.stamp_of(look))
+        bank.by_shape = shape_misses(look) < bank.misses(look)
+        return bank
 
-    def costs(self, patches: list[np.ndarray], color: bool) -> list[dict[int, float]]:
-        """For each patch, type -> the least mean squared difference (outline, and the shade
-        at look.PATCH_GRAY_W) over the samples both can tell between it and a learned patch
-        of the type, at its best turn."""
+    def distances(self, patches: list[np.ndarray], color: bool) -> np.ndarray:
+        """N x E: the least mean squared difference (outline, and the shade at
+        look.PATCH_GRAY_W) over the samples both can tell between each patch and each learned
+        one, at its best turn."""
         spec = self.spectra[color]  # (terms, freqs, radii, E)
-        if not patches or not spec.shape[-1]:
-            return [{} for _ in patches]
         fb = np.conj(np.fft.rfft(np.stack([_piece_terms(p) for p in patches]),
                                  axis=-1)[..., :FREQS]).astype(np.complex64)  # N x 5 x R x F
         # c[k] = sum over radii and angles a of A(a + k) B(a), for each term: a product of
@@ -103,10 +109,59 @@ class PatchBank:
         corr = np.fft.irfft(prod.transpose(2, 3, 0, 1), n=lk.PATCH_A, axis=-1)  # N E 5 turns
         num = (corr[:, :, 0] + corr[:, :, 1] - 2.0 * corr[:, :, 2]
                - 2.0 * lk.PATCH_GRAY_W * corr[:, :, 3])
-        d = (num / np.maximum(corr[:, :, 4], 1.0)).min(axis=2)  # N x E
+        out: np.ndarray = (num / np.maximum(corr[:, :, 4], 1.0)).min(axis=2)
+        return out
+
+    def costs(self, patches: list[np.ndarray], color: bool) -> list[dict[int, float]]:
+        """For each patch, type -> its distance to the nearest learned patch of the type."""
+        if not patches or not self.spectra[color].shape[-1]:
+            return [{} for _ in patches]
         kinds = self.types[color]
         return [{t: float(row[kinds == t].min()) for t in TYPES if (kinds == t).any()}
-                for row in d]
+                for row in self.distances(patches, color)]
+
+    def misses(self, look: lk.Look) -> int:
+        """Learned patches taken for another type when compared with all the others (each
+        patch and its mirror image left out)."""
+        miss = 0
+        for color in (True, False):
+            own = [(t, p) for t in TYPES for p in look.patches.get((color, t), [])[-BANK_NEWEST:]]
+            if not own or len(own) * 2 != len(self.types[color]):
+                continue  # some type borrowed from the other colour: rows do not line up
+            d = self.distances([p for _, p in own], color)
+            kinds = self.types[color]
+            for i, (t, _) in enumerate(own):
+                d[i, 2 * i:2 * i + 2] = np.inf
+                near = {k: float(d[i][kinds == k].min()) for k in TYPES}
+                miss += min(near, key=near.__getitem__) != t
+        return miss
+
+
+def shape_misses(look: lk.Look) -> int:
+    """Learned shape descriptors (look.shape_of) taken for another type by look.best_type's
+    rule when compared with all the others (each left out)."""
+    miss = 0
+    for (color, t), feats in look.shapes.items():
+        for i, feat in enumerate(feats):
+            near = {}
+            for k in TYPES:
+                cached = look.turned.get((color, k))
+                if not cached:
+                    continue
+                rows = [c for j, c in enumerate(cached) if not (k == t and j == i)]
+                if rows:
+                    near[k] = _shape_distance(feat, np.stack(rows))
+            miss += bool(near) and min(near, key=lambda k: near[k]) != t
+    return miss
+
+
+def _shape_distance(feat: np.ndarray, cached: np.ndarray) -> float:
+    """look.best_type's distance of a descriptor to the turned descriptors of one type."""
+    nr = len(lk.SHAPE_R) * lk.SHAPE_N
+    w = np.concatenate([np.full(nr, 1.0 / nr), np.full(len(feat) - nr, 0.5 / (len(feat) - nr))])
+    d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)
+         ).min(axis=1)
+    return float(np.mean(np.sort(d)[:2]))
 
 
 def _exemplar_terms(p: np.ndarray) -> np.ndarray:

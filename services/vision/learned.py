@@ -531,6 +531,10 @@ class LearnedVision:
         assert self.maps is not None and self.look is not None
         if self._bank is None or self._bank.stamp != board_read.PatchBank.stamp_of(self.look):
             self._bank = board_read.PatchBank.build(self.look)
+        if self._bank.by_shape:
+            return {s: (c, dict(lk.best_type(self.look, lk.shape_of(
+                self.look, self.maps, img, s, c), c, board_read.TYPES)))
+                for s, c in colors.items()}
         out: dict[int, tuple[bool, dict[int, float]]] = {}
         for color in (True, False):
             squares = [s for s, c in colors.items() if c == color]
