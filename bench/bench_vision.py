@@ -21,6 +21,15 @@ board and piece colours, dark frames, the headlight dimmed or one low lamp with 
 Each cell learns its look from the start position, then reads the random-game plies and the
 special moves; on the overhead cell the services/vision core of today reads the same images as
 the same-run baseline.
+
+Cell files (issue 22 item 5): `--cell-file FILE [--randomize N --seed S]` renders through the
+sim's real World built from the cell file (tests/vision_cellfiles.py; `shipped`: paper.toml and
+tournament.toml), or through N seeded variations of it (colours, texture and its seed, lights
+with a single low lamp and dark boards in dark frames among them, the camera turned 10 degrees,
+moved 5 cm, the image turned any angle). `--plies` (2,000) plies a cell: the special moves
+(`--per-kind` surroundings each), random-game plies for the rest; then `--boards` full-board
+reads of random positions. Same-run baselines: the classic core on the paper's look, and
+`--learned-baseline REV` (the learned vision at git revision REV on the same images).
 """
 
 from __future__ import annotations

@@ -75,15 +75,19 @@ class PatchBank:
                   for k in sorted(look.shapes)))
 
     @classmethod
-    def build(cls, look: lk.Look) -> PatchBank:
+    def build(cls, look: lk.Look, first: Patches | None = None) -> PatchBank:
+        """The bank of the look's patches: those of the known position it learned from
+        (`first`: they cover the back ranks, where a game's later patches seldom come from)
+        and the newest BANK_NEWEST of each kind."""
         spectra: dict[bool, np.ndarray] = {}
         types: dict[bool, np.ndarray] = {}
         for color in (True, False):
             rows, kinds = [], []
             for t in TYPES:
                 # Of the other colour where this one has none (as look.patch_type does).
-                seen = look.patches.get((color, t)) or look.patches.get((not color, t), [])
-                for p in seen[-BANK_NEWEST:]:
+                seen = (kept(look, first, (color, t))
+                        or kept(look, first, (not color, t)))
+                for p in seen:
                     for q in (p, p[:, :, ::-1]):
                         rows.append(_exemplar_terms(q))
                         kinds.append(t)
@@ -93,7 +97,7 @@ class PatchBank:
                                                     np.complex64))
             types[color] = np.array(kinds, int)
         bank = cls(spectra, types, cls.stamp_of(look))
-        bank.by_shape = shape_misses(look) < bank.misses(look)
+        bank.by_shape = shape_misses(look) < bank.misses(look, first)
         return bank
 
     def distances(self, patches: list[np.ndarray], color: bool) -> np.ndarray:
@@ -120,12 +124,12 @@ class PatchBank:
         return [{t: float(row[kinds == t].min()) for t in TYPES if (kinds == t).any()}
                 for row in self.distances(patches, color)]
 
-    def misses(self, look: lk.Look) -> int:
+    def misses(self, look: lk.Look, first: Patches | None = None) -> int:
         """Learned patches taken for another type when compared with all the others (each
         patch and its mirror image left out)."""
         miss = 0
         for color in (True, False):
-            own = [(t, p) for t in TYPES for p in look.patches.get((color, t), [])[-BANK_NEWEST:]]
+            own = [(t, p) for t in TYPES for p in kept(look, first, (color, t))]
             if not own or len(own) * 2 != len(self.types[color]):
                 continue  # some type borrowed from the other colour: rows do not line up
             d = self.distances([p for _, p in own], color)
@@ -135,6 +139,17 @@ class PatchBank:
                 near = {k: float(d[i][kinds == k].min()) for k in TYPES}
                 miss += min(near, key=near.__getitem__) != t
         return miss
+
+
+Patches = dict[tuple[bool, int], list[np.ndarray]]
+"""(colour, type) -> polar patches, as look.Look.patches."""
+
+
+def kept(look: lk.Look, first: Patches | None, key: tuple[bool, int]) -> list[np.ndarray]:
+    """The patches the bank keeps of a kind: the known position's, then the newest others."""
+    base = (first or {}).get(key, [])
+    newer = [p for p in look.patches.get(key, []) if not any(p is q for q in base)]
+    return [*base, *newer[-BANK_NEWEST:]]
 
 
 def shape_misses(look: lk.Look) -> int:

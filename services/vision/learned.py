@@ -114,6 +114,8 @@ class LearnedVision:
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
         self._bank: board_read.PatchBank | None = None
+        self._first_patches: board_read.Patches = {}
+        """The patches learned from the known position (the bank keeps them all game)."""
         """The learned patches as read_board compares them (rebuilt as the look learns)."""
 
     # --- learning ---------------------------------------------------------------------------
@@ -131,6 +133,7 @@ class LearnedVision:
         self.find_pose(image, board)
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
+        self._first_patches = {k: list(v) for k, v in self.look.patches.items()}
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -530,7 +533,7 @@ class LearnedVision:
         """Square -> (colour, type -> unlikeness of its patch to the type's learned ones)."""
         assert self.maps is not None and self.look is not None
         if self._bank is None or self._bank.stamp != board_read.PatchBank.stamp_of(self.look):
-            self._bank = board_read.PatchBank.build(self.look)
+            self._bank = board_read.PatchBank.build(self.look, self._first_patches)
         if self._bank.by_shape:
             return {s: (c, dict(lk.best_type(self.look, lk.shape_of(
                 self.look, self.maps, img, s, c), c, board_read.TYPES)))
