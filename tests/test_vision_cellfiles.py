@@ -104,3 +104,31 @@ def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
             assert sorted(p.color for p in kings) == [False, True]
     finally:
         world.close()
+
+
+def test_a_frames_light_is_measured_whatever_stands_where() -> None:
+    """A repair's read cannot trust the squares last known empty: the frame's light comes from
+    the squares that agree. White's pieces moved onto ranks 3-4 and black's pawns onto rank 5
+    (of the start's empty squares only rank 6 stays empty) under a light dimmed to 80 %: the
+    measured gain is 0.8 within 3 %."""
+    from services.vision import board_read
+    from services.vision import look as lk
+
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, SEED, noise_std=2.0, light_jitter=0.0)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        scene.reset("rnbqkbnr/8/8/pppppppp/PPPPPPPP/RNBQKBNR/8/8 w - - 0 1")
+        hl = world.model.vis.headlight
+        hl.ambient[:] *= 0.8
+        hl.diffuse[:] *= 0.8
+        img = lk.channels(world.render())
+        look, maps = vision.look, vision.maps
+        assert look is not None and maps is not None
+        gain = board_read.frame_gain(look, maps, img)
+        assert abs(gain - 0.8) < 0.03
+    finally:
+        world.close()
