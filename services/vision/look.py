@@ -176,6 +176,11 @@ PATCH_GRAY_W = 4.0
 its outline."""
 
 
+_PATCH_COS = np.array([np.cos(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+_PATCH_SIN = np.array([np.sin(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH_A])
+"""The angles of a polar patch (each as patch_of computed it per sample before)."""
+
+
 def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
              ) -> np.ndarray:
     """A piece's polar patch (3 x radii x angles): on a plane PATCH_Z squares up, about the
@@ -202,9 +207,9 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
             both = _on_board(maps, mirror)
             if both.any():
                 cx, cy = grid[fg][both, :2].mean(axis=0)
-    ang = 2 * np.pi * np.arange(PATCH_A) / PATCH_A
-    pts = np.array([(cx + r * s * np.cos(a), cy + r * s * np.sin(a), PATCH_Z * s)
-                    for r in PATCH_R for a in ang])
+    rs = np.array([r * s for r in PATCH_R])[:, None]
+    pts = np.column_stack([(cx + rs * _PATCH_COS).ravel(), (cy + rs * _PATCH_SIN).ravel(),
+                           np.full(rs.size * PATCH_A, PATCH_Z * s)])
     vals = sampling.sample(img, maps.pose.project(pts))
     cls = look.classify(np.full(len(pts), square), vals)
     seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)

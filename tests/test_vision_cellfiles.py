@@ -1,0 +1,134 @@
+"""The learned vision on cells made of cell files and rendered by the sim's real World: the
+shipped cells and seeded variations of them (tests/vision_cellfiles.py), told only what
+services/vision/learned_core.py takes of a cell file."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import chess
+import numpy as np
+import pytest
+from vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
+from vision_scenes import Scene
+
+from services.common import cell as cellfile
+from services.vision.learned import LearnedVision
+
+SEED = 11
+CELLS = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
+"""Eight poses about the two shipped cameras (+-10 deg, +-5 cm, the image turned by any angle),
+with their colours, textures and lights; the first a dark board in a dark frame, the second a
+single low lamp."""
+
+
+def _truth(cell: cellfile.Cell, xyz: list[tuple[float, float, float]]) -> np.ndarray:
+    """Where the cell's camera shows board points (OpenCV's convention: pixel centres)."""
+    return np.array([cell.camera.project(p)[:2] for p in xyz]) - 0.5
+
+
+@pytest.mark.parametrize("cell", CELLS, ids=lambda c: c.name)
+def test_pose_and_orientation_are_recovered_at_random_poses(cell: cellfile.Cell) -> None:
+    """From the start position's image alone: every square centre within 1.5 px of where the
+    cell's camera shows it, so a1 is where a1 is whatever the image's turn, and an oblique
+    camera's centre within 2 cm of the cell file's (from nearly straight above a small tilt
+    and a shift look alike: there the projection is what is held)."""
+    world = cell_world(cell, SEED)
+    try:
+        Scene(world, random.Random(SEED), 0.008).reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.find_pose(world.render(), chess.Board())
+        assert vision.pose is not None
+        geo = cell.geometry
+        centres = [(*geo.square_center(chess.square_name(s)), 0.0) for s in chess.SQUARES]
+        err = np.linalg.norm(vision.pose.project(np.array(centres)) - _truth(cell, centres),
+                             axis=1)
+        assert err.max() < 1.5, f"worst square {chess.square_name(int(err.argmax()))}"
+        eye, target = np.asarray(cell.camera.position_m), np.asarray(cell.camera.look_at_m)
+        off_vertical = math.degrees(math.acos((eye - target)[2] / np.linalg.norm(eye - target)))
+        if off_vertical > 20:
+            assert np.linalg.norm(vision.pose.camera_m - eye) < 0.02
+    finally:
+        world.close()
+
+
+def test_the_random_cells_vary_what_the_issue_asks() -> None:
+    """The seeded cells differ in what --randomize draws: a dark board in a dark frame, a single
+    low lamp, cameras turned by different angles, textures with their seeds."""
+    dark = CELLS[0].board
+    assert max(dark.border_rgb) < 0.08 and max(dark.dark_rgb) < 0.25
+    lamp = CELLS[1].lights
+    assert len(lamp) == 1 and lamp[0].position_m[2] < 0.6 and lamp[0].shadows
+    assert len({c.board.texture_seed for c in CELLS}) == len(CELLS)
+    assert len({round(c.camera.up[0], 3) for c in CELLS}) == len(CELLS)
+    again = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
+    assert again == CELLS
+
+
+def _random_fens(n: int, seed: int) -> list[str]:
+    rng = random.Random(seed)
+    out = []
+    while len(out) < n:
+        board = chess.Board()
+        for _ in range(rng.randint(10, 80)):
+            moves = list(board.legal_moves)
+            if not moves:
+                break
+            board.push(rng.choice(moves))
+        if not any(m.promotion for m in board.move_stack):
+            out.append(board.fen())
+    return out
+
+
+def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
+    """--resume and repairs: learned from the start position only, then six random positions
+    (pieces up to 8 mm off centre at any turn, noise and light change on): every square's
+    occupancy and colour right, every white piece's type right (black pieces' walls show in
+    their colour and smear with the view: bench_vision counts those), one king a side."""
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        for fen in _random_fens(6, SEED):
+            scene.reset(fen)
+            seen = vision.read_board(world.render())
+            want = chess.Board(fen).piece_map()
+            assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
+            assert {s: p for s, p in seen.items() if p.color} == {
+                s: p for s, p in want.items() if p.color}, fen
+            kings = [p for p in seen.values() if p.piece_type == chess.KING]
+            assert sorted(p.color for p in kings) == [False, True]
+    finally:
+        world.close()
+
+
+def test_a_frames_light_is_measured_whatever_stands_where() -> None:
+    """A repair's read cannot trust the squares last known empty: the frame's light comes from
+    the squares that agree. White's pieces moved onto ranks 3-4 and black's pawns onto rank 5
+    (of the start's empty squares only rank 6 stays empty) under a light dimmed to 80 %: the
+    measured gain is 0.8 within 3 %."""
+    from services.vision import board_read
+    from services.vision import look as lk
+
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, SEED, noise_std=2.0, light_jitter=0.0)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        scene.reset("rnbqkbnr/8/8/pppppppp/PPPPPPPP/RNBQKBNR/8/8 w - - 0 1")
+        hl = world.model.vis.headlight
+        hl.ambient[:] *= 0.8
+        hl.diffuse[:] *= 0.8
+        img = lk.channels(world.render())
+        look, maps = vision.look, vision.maps
+        assert look is not None and maps is not None
+        gain = board_read.frame_gain(look, maps, img)
+        assert abs(gain - 0.8) < 0.03
+    finally:
+        world.close()
