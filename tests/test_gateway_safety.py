@@ -29,6 +29,7 @@ from schemas.messages import (
     TrajectoryDone,
 )
 from services.common import bus
+from services.common.refusal import Refused
 from services.gateway import protocol as proto
 from services.gateway.monitor import PAPER_LINE
 from services.planner import examples
@@ -133,10 +134,10 @@ def test_the_paper_dialect_says_once_that_the_monitor_acts_between_commands(
 def test_the_halt_command_is_tagged_dialect_only() -> None:
     assert proto.parse(b"7#h,1").command == proto.Halt(on=True)
     assert proto.format_command(proto.Halt(on=False)) == "h,0"
-    with pytest.raises(proto.Refused) as err:
+    with pytest.raises(Refused) as err:
         proto.parse(b"h,1", "paper")
     assert err.value.code == "unknown_command"
-    with pytest.raises(proto.Refused) as err:
+    with pytest.raises(Refused) as err:
         proto.parse(b"h,2")
     assert err.value.code == "bad_state"
 
@@ -150,7 +151,6 @@ def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Eve
 
     from services.common import geometry as g
     from services.common.cell import PAPER_CELL
-    from services.common.refusal import Refused
     from services.gateway.monitor import LinkMonitor
 
     camera = PAPER_CELL.camera
@@ -158,12 +158,13 @@ def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Eve
     hand = clear.copy()
     hand[110:140, 110:140] = 190                     # over the board's centre
     frames = iter(script)
-    state = {"t": 0.0, "last": "clear"}
+    clock = {"t": 0.0}
+    state = {"last": "clear"}
     halts: list[bool] = []
     done = threading.Event()
 
     def image() -> np.ndarray:
-        state["t"] += 0.02
+        clock["t"] += 0.02
         state["last"] = next(frames, state["last"])
         if state["last"] == "lost":
             done.set()
@@ -176,7 +177,7 @@ def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Eve
             done.set()
 
     monitor = LinkMonitor(image, halt, camera=camera, geo=g.PAPER,
-                          clock=lambda: float(state["t"]))
+                          clock=lambda: clock["t"])
     return monitor, halts, done
 
 

@@ -258,7 +258,7 @@ CAPTURE_FEN = "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 2"
 goes home, while the human (white) reaches for their next move."""
 
 
-def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str]:
+def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str | None]:
     """Black's d5xe4 with the human's early hand from white's side, timed in `window` (tray:
     the captured pawn on its way to the tray; home: the arm on its way home); the report and
     the square the black pawn ended on."""

@@ -364,7 +364,7 @@ class HardwareRobot:
             progress()
         return self._done(arm, self._clock() - start)
 
-    def _sweep(self, arm: ArmId, traj: ArmTrajectory) -> dict[str, list[Xyz]]:
+    def _sweep(self, arm: ArmId, traj: ArmTrajectory) -> dict[ArmId, list[Xyz]]:
         """Where the arms go: the moving one along its points, the other where it was last
         sent (its rest pose before any command)."""
         other = next(a for a in self.geo.arms if a != arm)

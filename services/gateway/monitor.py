@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 from services.common import run_options
 from services.common.cell import CameraSpec
@@ -63,13 +64,13 @@ class LinkMonitor:
         self._left_halted = False
         """The last motion ended with the robot halted (the camera was lost)."""
 
-    def _watch(self, paths: Mapping[str, Sequence[Xyz]]) -> ImageWatch:
+    def _watch(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> ImageWatch:
         mask = sweep_mask(self.camera, self.geo, paths, self.config)
         self.stats.frames += 1
         return ImageWatch(self.config, self.image(), mask)
 
     @contextmanager
-    def watching(self, paths: Mapping[str, Sequence[Xyz]]) -> Iterator[None]:
+    def watching(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> Iterator[None]:
         """Tagged dialect: watch in a thread while the body runs the motion; a halt still on
         when it ends is lifted once the view is clear (bounded by the hold timeout), but not
         after the camera was lost: the robot stays halted, and the next motion, which a
@@ -130,7 +131,7 @@ class LinkMonitor:
             log.warning("workspace monitor: clear for %.1f s: halt lifted",
                         self.config.clear_s)
 
-    def between(self, paths: Mapping[str, Sequence[Xyz]]) -> Callable[[], None]:
+    def between(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> Callable[[], None]:
         """Paper dialect: a check to call before each command of a stream; it returns once
         the view is clear (at once when it is), and refuses `workspace_occupied` after the
         hold timeout."""

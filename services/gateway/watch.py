@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.cell import CameraSpec
@@ -65,7 +66,7 @@ def _segment_mask(shape: tuple[int, int], segments: Sequence[tuple[np.ndarray, n
     return mask
 
 
-def _arm_segments(geo: g.Geometry, arm: str, xyz: Xyz) -> list[tuple[Xyz, Xyz]]:
+def _arm_segments(geo: g.Geometry, arm: ArmId, xyz: Xyz) -> list[tuple[Xyz, Xyz]]:
     """The arm's parts at a tip pose, board frame: both links at their height, the quill
     from the tip (a carried piece's foot lies below it, within the radius) up past the
     links."""
@@ -79,7 +80,7 @@ def _arm_segments(geo: g.Geometry, arm: str, xyz: Xyz) -> list[tuple[Xyz, Xyz]]:
             ((x, y, max(z - 0.05, 0.0)), (x, y, zl + 0.1))]
 
 
-def sweep_mask(camera: CameraSpec, geo: g.Geometry, paths: Mapping[str, Sequence[Xyz]],
+def sweep_mask(camera: CameraSpec, geo: g.Geometry, paths: Mapping[ArmId, Sequence[Xyz]],
                config: WatchConfig) -> np.ndarray:
     """Blocks any arm covers at any of its poses (arm -> tip positions; an arm that does not
     move gives one). Parts are projected with the camera's pinhole."""
