@@ -1,6 +1,6 @@
 """`chessbot <service> [options]`: the console-script form of `python -m services.<service>`;
 `chessbot run [options]` is the orchestrator that deploy/run_all.sh execs (services/match);
-`chessbot replay recording.rrd ...` plays a recording back (services/conductor/replay.py)."""
+`chessbot replay recording.rrd ...` plays a recording back (services/replay/)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
             "recorder", "replay", "match", "run", "webplay")
-MODULES = {"replay": "services.conductor.replay", "run": "services.match"}
+MODULES = {"replay": "services.replay", "run": "services.match"}
 """Commands whose module is not services.<name>."""
 
 

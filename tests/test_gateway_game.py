@@ -135,7 +135,7 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
                       else "/scene/arm/w/target")
             assert rows.get(target, 0) > 0 and rows.get(target.replace("/w/", "/b/"), 0) > 0
             # The recording of a --robot game replays: its images came from the gateway.
-            replayed = subprocess.run([sys.executable, "-m", "services.conductor.replay",
+            replayed = subprocess.run([sys.executable, "-m", "services.replay",
                                        str(tmp_path / "game" / "recording.rrd"), "--vision"],
                                       cwd=ROOT, capture_output=True, text=True, timeout=300)
             assert replayed.returncode == 0, replayed.stdout + replayed.stderr

@@ -16,7 +16,7 @@ import chess.pgn
 import pytest
 
 from schemas.messages import MatchSummary
-from services.conductor.replay import entity_roots, moves_in_recording
+from services.replay.recording_file import entity_roots, moves_in_recording
 from tests.conftest import ROOT, free_port
 
 BOARDS = 3

@@ -25,8 +25,8 @@ import rerun as rr
 from rerun.chunk import Chunk, RrdReader
 
 from services.common import recording
-from services.conductor import replay
 from services.recorder.__main__ import rerun_binary
+from services.replay import recording_file as replay
 from services.vision.adapter import square_outlines_px
 from services.vision.calibration import calibrate
 from tests.conftest import ROOT, free_port
@@ -265,7 +265,7 @@ def test_an_altered_after_image_is_a_disagreement_naming_its_ply(recorded_game: 
     rr.send_chunks(out, recording=stream)
     stream.flush()
     rr.disconnect(recording=stream)
-    done = subprocess.run([sys.executable, "-m", "services.conductor.replay", str(altered),
+    done = subprocess.run([sys.executable, "-m", "services.replay", str(altered),
                            "--vision"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 1, done.stdout + done.stderr
     assert "2/3 plies agree; disagreement at ply 2" in done.stdout, done.stdout

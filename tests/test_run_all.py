@@ -9,7 +9,7 @@ from pathlib import Path
 
 import chess.pgn
 
-from services.conductor.replay import entity_roots, moves_in_recording
+from services.replay.recording_file import entity_roots, moves_in_recording
 from tests.conftest import ROOT, free_port
 
 

@@ -32,8 +32,8 @@ from schemas.messages import (
 from services.common import bus
 from services.common import geometry as g
 from services.common import kinematics as kin
-from services.conductor.replay import entity_roots
 from services.planner import examples
+from services.replay.recording_file import entity_roots
 from services.sim import model as sim_model
 from tests.conftest import ROOT, free_port
 from tests.placement import PLACEMENT_BOUND_MM
