@@ -177,8 +177,7 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
         blobs = change_blobs(before, after, min_area, config.change_threshold)
         return sorted({s for blob in blobs for s in blob_squares(after, blob)})
 
-    def desync(reason: str, best: str | None = None, runner: str | None = None
-               ) -> MoveResult:
+    def desync(reason: str, best: str | None = None) -> MoveResult:
         return MoveResult(None, 0.0, best, 0.0, tuple(changed()), reason, scores, change)
 
     if not scores:
