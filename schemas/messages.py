@@ -8,12 +8,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from schemas.codec import Message
 
 Color = Literal["white", "black"]
 ArmId = Literal["w", "b"]
+Actor = Literal["robot", "human"]
+"""What moves for a side: the robot's arm (engine or PGN moves), or a person."""
+COLORS: tuple[Color, ...] = get_args(Color)
+ARMS: tuple[ArmId, ...] = get_args(ArmId)
 PieceType = Literal["pawn", "knight", "bishop", "rook", "queen", "king"]
 ImageEncoding = Literal["mono8", "rgb8"]
 
@@ -194,8 +198,8 @@ class GameView(Message):
     """The confirmed position."""
     ply: int
     """Plies confirmed so far; an action names the ply it was made at."""
-    white: Literal["robot", "human"]
-    black: Literal["robot", "human"]
+    white: Actor
+    black: Actor
     start_fen: str
     """Where the game started (the SAN list is read from it)."""
     san_moves: tuple[str, ...] = ()
@@ -819,7 +823,7 @@ class PlyRecord:
     """1-based ply number."""
     color: Color
     """Who moved."""
-    actor: Literal["robot", "human"]
+    actor: Actor
     """What moved for that side."""
     move_uci: str
     """The move executed (engine, PGN or typed)."""
@@ -856,9 +860,9 @@ class PlyRecord:
 class GameOptions:
     """The options a game was started with (a resumed game keeps them)."""
 
-    white: Literal["robot", "human"] = "robot"
+    white: Actor = "robot"
     """Who plays white."""
-    black: Literal["robot", "human"] = "robot"
+    black: Actor = "robot"
     """Who plays black."""
     movetime: float = 0.1
     """Engine seconds per move."""

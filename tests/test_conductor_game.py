@@ -11,6 +11,7 @@ from schemas.messages import (
     ArmTrajectory,
     BestMoveReply,
     DetectMoveReply,
+    GameOptions,
     GameState,
     Image,
     PiecePose,
@@ -22,7 +23,8 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.conductor.game import Game, GameRecord, MoveInputError, parse_move, termination
-from services.conductor.loop import Conductor, GameEnd, GameFault, Sides
+from services.conductor.loop import Conductor, Hooks, Sides
+from services.conductor.ports import GameEnd, GameFault
 
 
 def test_parse_move_accepts_san_and_uci_and_refuses_with_reasons() -> None:
@@ -134,8 +136,8 @@ def test_loop_advances_on_a_confirmed_move_and_reports_it() -> None:
     game = Game.new()
     ports = FakePorts(game, vision_lies=False, board_matches=True)
     row = Conductor(game, ports, Sides()).play_ply()
-    assert row["move_uci"] == "a2a3" and row["detection_ok"] and row["faults"] == []
-    assert row["placement_error_mm"] == {"whitepawn1": pytest.approx(1.0)}
+    assert row.move_uci == "a2a3" and row.detection_ok and row.faults == ()
+    assert row.placement_error_mm == {"whitepawn1": pytest.approx(1.0)}
     assert game.ply == 1 and ports.published[0].last_move_uci == "a2a3"
 
 
@@ -143,8 +145,8 @@ def test_loop_resyncs_by_full_read_or_stops_without_advancing() -> None:
     game = Game.new()
     row = Conductor(game, FakePorts(game, vision_lies=True, board_matches=True),
                     Sides()).play_ply()
-    assert not row["detection_ok"] and game.ply == 1
-    assert any("resync" in f for f in row["faults"])
+    assert not row.detection_ok and game.ply == 1
+    assert any("resync" in f for f in row.faults)
 
     game = Game.new()
     with pytest.raises(GameFault, match="squares e4, e2 differ"):
@@ -204,7 +206,7 @@ def test_clean_plies_chain_their_images_and_use_the_move_and_plan_prepared_ahead
     conductor = Conductor(game, ports, Sides())
     conductor.last_ply = 3
     rows = [conductor.play_ply() for _ in range(3)]
-    assert [r["move_uci"] for r in rows] == ["a2a3", "a7a5", "a1a2"]
+    assert [r.move_uci for r in rows] == ["a2a3", "a7a5", "a1a2"]
     # Images 0 (before ply 1), 1, 2, 3: each ply's after-image is the next one's before.
     assert [c[1] for c in ports.calls if c[0] == "detect"] == [(0, 1), (1, 2), (2, 3)]
     assert len(ports.images) == 4
@@ -213,7 +215,7 @@ def test_clean_plies_chain_their_images_and_use_the_move_and_plan_prepared_ahead
     assert ports.calls.index(("plan", after_1)) < ports.calls.index(("detect", (0, 1)))
     assert [c[0] for c in ports.calls].count("engine") == 3
     assert [c[0] for c in ports.calls].count("plan") == 3
-    assert rows[0]["timing"]["ahead_ms"] == 0.0 and rows[1]["timing"]["ahead_ms"] > 0.0
+    assert rows[0].timing.ahead_ms == 0.0 and rows[1].timing.ahead_ms > 0.0
     assert game.ply == 3
 
 
@@ -222,18 +224,18 @@ def test_a_ply_with_a_fault_or_a_recovery_drops_the_reused_image_and_the_prepare
     ports = CallLog(game, vision_lies=True)
     conductor = Conductor(game, ports, Sides())
     first = conductor.play_ply()
-    assert any("resync" in f for f in first["faults"])
+    assert any("resync" in f for f in first.faults)
     ports.vision_lies = False
     conductor.play_ply()
     # Ply 2 took a fresh before-image (2) and asked the engine and planner again.
     assert [c[1] for c in ports.calls if c[0] == "detect"] == [(0, 1), (2, 3)]
-    after_1 = game.record.plies[0]["fen_after"]
+    after_1 = game.record.plies[0].fen_after
     assert ports.calls.count(("engine", after_1)) == 2
     conductor.forget()
     conductor.play_ply()
     assert [c[1] for c in ports.calls if c[0] == "detect"][-1] == (4, 5)
-    assert ports.calls.count(("engine", game.record.plies[1]["fen_after"])) == 2
-    assert [r["move_uci"] for r in game.record.plies] == ["a2a3", "a7a5", "a1a2"]
+    assert ports.calls.count(("engine", game.record.plies[1].fen_after)) == 2
+    assert [r.move_uci for r in game.record.plies] == ["a2a3", "a7a5", "a1a2"]
 
 
 def test_human_input_is_asked_again_after_a_refusal() -> None:
@@ -241,18 +243,18 @@ def test_human_input_is_asked_again_after_a_refusal() -> None:
     typed = iter(["e2e5", "Qh5", "e4"])
     refusals: list[str] = []
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), human_input=lambda b, p: next(typed),
-                          on_prompt_error=refusals.append)
+                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
+                                      on_prompt_error=refusals.append))
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert len(refusals) == 2 and "not legal" in refusals[0]
 
 
 def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
-    from services.conductor.session import finish, headers_for
+    from services.conductor.pgn_tags import finish, headers_for
 
-    game = Game.new(options={"white": "robot", "black": "human", "skill_white": 3,
-                             "engine_white": "Toga II 3.0", "skill_emulated_white": True,
-                             "site": "udp://192.0.2.7:8555"})
+    game = Game.new(options=GameOptions(white="robot", black="human", skill_white=3,
+                                        engine_white="Toga II 3.0", skill_emulated_white=True,
+                                        site="udp://192.0.2.7:8555"))
     game.advance(chess.Move.from_uci("f2f3"), by_robot=True)
     for uci in ("e7e5", "g2g4", "d8h4"):
         game.advance(chess.Move.from_uci(uci), by_robot=False)
@@ -291,8 +293,8 @@ def test_null_moves_and_commands_at_the_prompt() -> None:
     typed = iter(["draw", "help", "resign"])
     refusals: list[str] = []
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), human_input=lambda b, p: next(typed),
-                          on_prompt_error=refusals.append, show=shown.append)
+                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
+                                      on_prompt_error=refusals.append, show=shown.append))
     with pytest.raises(GameEnd) as ended:
         conductor.read_human_move()
     assert (ended.value.result, ended.value.termination) == ("0-1", "resignation")
@@ -313,8 +315,8 @@ def test_draw_claims_follow_the_rules() -> None:
     typed = iter(["draw Nf6", "draw Ng8"])
     refusals: list[str] = []
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(black="human"), human_input=lambda b, p: next(typed),
-                          on_prompt_error=refusals.append)
+                          Sides(black="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
+                                      on_prompt_error=refusals.append))
     assert conductor.read_human_move() == chess.Move.from_uci("f6g8")
     assert "Nf6 is not legal here" in refusals[0]
     assert conductor.claim_after is not None
@@ -340,15 +342,15 @@ def test_a_claim_at_a_twofold_repetition_is_refused_and_the_game_goes_on() -> No
     typed = iter(["draw", "e4"])
     refusals: list[str] = []
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), human_input=lambda b, p: next(typed),
-                          on_prompt_error=refusals.append)
+                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
+                                      on_prompt_error=refusals.append))
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert refusals == ["refused: no draw to claim: this position has occurred 2 time(s), a "
                         "claim needs 3; 2 of 50 moves without a capture or pawn move"]
     # Robots are not entitled either: they play on.
     row = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
                     Sides()).play_ply()
-    assert row["ply"] == 5
+    assert row.ply == 5
 
 
 class ScoringPorts(FakePorts):
@@ -387,7 +389,7 @@ def test_robots_claim_the_moment_they_are_entitled() -> None:
     # --no-draw-claims: plays on.
     game = _repeated(3)
     conductor = Conductor(game, ScoringPorts(game, 0), Sides(), draw_claims=False)
-    assert conductor.play_ply()["move_uci"] == "g1f3" and conductor.claim_after is None
+    assert conductor.play_ply().move_uci == "g1f3" and conductor.claim_after is None
 
 
 def test_a_robot_playing_a_human_claims_unless_its_engine_sees_more_than_half_a_pawn() -> None:
@@ -399,7 +401,7 @@ def test_a_robot_playing_a_human_claims_unless_its_engine_sees_more_than_half_a_
             with pytest.raises(GameEnd, match="draw claimed by White: threefold"):
                 conductor.play_ply()
         else:
-            assert conductor.play_ply()["move_uci"] == "g1f3"
+            assert conductor.play_ply().move_uci == "g1f3"
 
 
 def test_clock_rules() -> None:
@@ -443,18 +445,18 @@ def test_a_flag_that_falls_during_the_motion_ends_the_game_after_the_ply() -> No
         conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
                               Sides(), clocks=clocks)
         row = conductor.play_ply()  # the fake arm moves for 2.5 s of robot time
-        assert game.ply == 1 and row["detection_ok"]  # the board is true: the move stands
-        assert row["clock_used_s"] >= 2.5
+        assert game.ply == 1 and row.detection_ok  # the board is true: the move stands
+        assert row.clock_used_s >= 2.5
         if falls:
-            assert row["clock_s"] == 0.0 and conductor.flag_fell is not None
+            assert row.clock_s == 0.0 and conductor.flag_fell is not None
             assert (conductor.flag_fell.result, conductor.flag_fell.termination) == (
                 "0-1", "time_forfeit")
             assert conductor.flag_fell.text == "White lost on time (its flag fell during its " \
                                                "move a3)"
         else:
             assert conductor.flag_fell is None
-            assert row["clock_s"] == pytest.approx(600 - row["clock_used_s"], abs=1e-3)
-        assert game.record.clocks_s["white"] == row["clock_s"]
+            assert row.clock_s == pytest.approx(600 - row.clock_used_s, abs=1e-3)
+        assert game.record.clocks_s["white"] == row.clock_s
 
 
 def test_the_human_prompt_shows_both_clocks_and_a_late_move_is_not_played() -> None:
@@ -469,7 +471,7 @@ def test_the_human_prompt_shows_both_clocks_and_a_late_move_is_not_played() -> N
         return "e4"
 
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), human_input=typed, clocks=clocks)
+                          Sides(white="human"), hooks=Hooks(human_input=typed), clocks=clocks)
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert "[clocks: White 0:0" in prompts[0] and ", Black 0:01:00]" in prompts[0]
     conductor._turn_started -= 301  # the human thought past the flag
@@ -483,7 +485,8 @@ def test_a_ply_completed_on_resume_says_no_detection_ran() -> None:
     from typing import cast
 
     from services.conductor.adapter import BusPorts
-    from services.conductor.session import complete_pending, progress_line
+    from services.conductor.console import progress_line
+    from services.conductor.recovery import complete_pending
 
     class NoTruth:
         def truth(self) -> None:
@@ -493,14 +496,14 @@ def test_a_ply_completed_on_resume_says_no_detection_ran() -> None:
     game.record.pending_uci = "e2e4"
     complete_pending(cast(BusPorts, NoTruth()), game)
     row = game.record.plies[-1]
-    assert (row["confirmed_by"], row["detected_uci"], row["detection_ok"],
-            row["detection_confidence"]) == ("board_read", None, None, None)
+    assert (row.confirmed_by, row.detected_uci, row.detection_ok,
+            row.detection_confidence) == ("board_read", None, None, None)
     assert game.ply == 1 and game.record.pending_uci is None
     line = progress_line(row)
     assert "vision ok (board read)" in line and line.endswith("placement n/a")
     assert "0.0 mm" not in line
     again = Game(GameRecord.from_json(game.record.to_json()))  # state.json takes the nulls
-    assert again.record.plies[-1]["detection_confidence"] is None
+    assert again.record.plies[-1].detection_confidence is None
 
 
 def test_a_robot_short_of_time_thinks_less() -> None:
@@ -533,7 +536,8 @@ def test_a_draw_offered_with_a_move_is_answered_by_the_robot_before_its_reply() 
         game = Game.new()
         taken: list[str] = []
         conductor = Conductor(game, ScoringPorts(game, score), Sides(white="human"),
-                              human_input=lambda b, p: "offer Nf3", on_accepted=taken.append)
+                              hooks=Hooks(human_input=lambda b, p: "offer Nf3",
+                                          on_accepted=taken.append))
         conductor.play_ply()
         assert conductor.draw_offer == "white" and taken[0].startswith("Nf3")
         if accepts:
@@ -542,7 +546,7 @@ def test_a_draw_offered_with_a_move_is_answered_by_the_robot_before_its_reply() 
             assert (ended.value.result, ended.value.termination) == ("1/2-1/2", "draw_agreed")
             assert ended.value.text == "draw agreed: White offered, Black accepted"
         else:
-            assert conductor.play_ply()["move_uci"] == "g8f6"
+            assert conductor.play_ply().move_uci == "g8f6"
             assert conductor.offer_answer == "Black declined the draw offer"
         assert conductor.draw_offer is None
 
@@ -553,7 +557,8 @@ def test_an_offer_needs_a_move_and_a_robot_to_answer_it() -> None:
     refusals: list[str] = []
     conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
                           Sides(white="human", black="human"),
-                          human_input=lambda b, p: next(typed), on_prompt_error=refusals.append)
+                          hooks=Hooks(human_input=lambda b, p: next(typed),
+                                      on_prompt_error=refusals.append))
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert refusals == ["refused: offer a draw with your move: offer MOVE",
                         "refused: a draw offer goes to a robot; the other side is human"]
@@ -563,7 +568,7 @@ def test_the_page_view_shows_only_the_confirmed_game() -> None:
     from services.conductor.clock import Clocks, TimeControl
     from services.conductor.view import game_view
 
-    game = Game.new(options={"white": "human", "black": "robot"})
+    game = Game.new(options=GameOptions(white="human", black="robot"))
     for uci in ("f2f3", "e7e5", "g2g4", "d8h4"):
         game.advance(chess.Move.from_uci(uci), by_robot=uci in ("e7e5", "d8h4"))
     clocks = Clocks({"white": TimeControl(300, 2), "black": None}, {"white": 290.0})
@@ -574,7 +579,7 @@ def test_the_page_view_shows_only_the_confirmed_game() -> None:
     assert waiting.check_square == "e1" and waiting.last_move_uci == "d8h4"
     assert waiting.legal_moves_uci == ()  # checkmated: nothing to move
     assert waiting.clocks_s == {"white": 280.0} and waiting.clock_running == "white"
-    game = Game.new(options={"white": "human", "black": "robot"})
+    game = Game.new(options=GameOptions(white="human", black="robot"))
     assert len(game_view(game, activity="waiting_for_you", **args).legal_moves_uci) == 20
     moving = game_view(game, activity="moving", **args)  # type: ignore[arg-type]
     assert moving.legal_moves_uci == () and moving.fen == chess.STARTING_FEN

@@ -20,7 +20,7 @@ from schemas.messages import (
 )
 from services.common.bus import BusOptions, Service
 from services.conductor.adapter import BusPorts, EngineSettings
-from services.conductor.loop import GameFault, ServiceLost
+from services.conductor.ports import GameFault, ServiceLost
 
 
 def test_a_request_off_the_game_thread_is_not_retried(bus_endpoint: str) -> None:

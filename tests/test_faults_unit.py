@@ -11,7 +11,7 @@ import pytest
 from schemas.messages import PlanRequest, ReadBoardReply
 from services.common import geometry as g
 from services.common.refusal import Refused
-from services.conductor.loop import misplaced_piece
+from services.conductor.repair import misplaced_piece
 from services.planner.config import PlannerConfig
 from services.planner.core import plan_move
 from services.sim.world import World

@@ -6,26 +6,31 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 import chess
 import pytest
 
-from schemas.codec import MessageError
+from schemas.messages import Actor, GameOptions, PlyRecord, PlyTiming
 from services.conductor import persistence
 from services.conductor.game import Game
 from tests.conftest import ROOT, ServiceStarter
 
 
+def _row(ply: int, uci: str, *, actor: Actor = "robot", vision_ms: float = 1.0) -> PlyRecord:
+    return PlyRecord(
+        ply=ply, color="white" if ply % 2 else "black", actor=actor, move_uci=uci, san=uci,
+        detected_uci=uci, detection_ok=True, detection_confidence=0.9, fen_after="",
+        placement_error_mm={"whitepawn5": 0.1 * ply}, faults=(),
+        timing=PlyTiming(vision_ms=vision_ms, solver_ms=2.0, plan_ms=3.0, motion_s=4.0,
+                         wall_s=0.5))
+
+
 def _saved(tmp_path: Path) -> dict[str, Any]:
-    game = Game.new(options={"white": "human", "black": "robot"})
-    game.record.plies.append({
-        "ply": 1, "color": "white", "actor": "human", "move_uci": "e2e4", "san": "e4",
-        "detected_uci": "e2e4", "detection_ok": True, "detection_confidence": 0.9,
-        "confirmed_by": "detection", "fen_after": "", "placement_error_mm": {"whitepawn5": 0.4},
-        "timing": {"vision_ms": 1.0, "solver_ms": 0.0, "plan_ms": 0.0, "motion_s": 0.0,
-                   "wall_s": 0.1}, "faults": []})
+    game = Game.new(options=GameOptions(white="human", black="robot"))
+    game.record.plies.append(_row(1, "e2e4", actor="human"))
     game.advance(chess.Move.from_uci("e2e4"), by_robot=False)
     game.record.pending_uci = "e7e5"
     persistence.save(tmp_path, game, {})
@@ -38,13 +43,12 @@ def test_a_saved_state_is_a_typed_message_and_loads_back(tmp_path: Path) -> None
     assert raw["kind"] == "game_record" and raw["options"]["white"] == "human"
     game = persistence.load(tmp_path)
     assert game.record.moves_uci == ["e2e4"] and game.record.pending_uci == "e7e5"
-    assert game.record.plies[0]["timing"]["execute_wall_s"] == 0.0  # defaults filled in
+    assert game.record.plies[0].timing.execute_wall_s == 0.0  # defaults filled in
 
 
-def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken() -> None:
+def test_state_text_is_the_full_encoding_while_rows_are_added_or_replaced() -> None:
     """state.json and report.json reuse each ply row's encoding: the texts stay exactly the
-    whole record's, a row changed after it was saved is saved as it is now, and a row broken
-    after it was saved is still refused naming its index."""
+    whole record's, and a row replaced after it was saved is saved as it is now."""
     game = Game.new()
 
     def full() -> str:
@@ -53,28 +57,33 @@ def test_state_text_is_the_full_encoding_while_rows_are_added_changed_or_broken(
     def report() -> str:
         return json.dumps(persistence.report(game), indent=1) + "\n"
 
-    assert game.record.to_json() == full()
+    texts = persistence.ReportTexts()
+    assert game.record.to_json() == full() and texts.text(game) == report()
     for ply, uci in enumerate(("e2e4", "e7e5", "g1f3", "b8c6"), start=1):
-        game.record.plies.append({
-            "ply": ply, "color": "white" if ply % 2 else "black", "actor": "robot",
-            "move_uci": uci, "san": uci, "detected_uci": uci, "detection_ok": True,
-            "detection_confidence": 0.9, "confirmed_by": "detection", "fen_after": "",
-            "placement_error_mm": {"whitepawn5": 0.1 * ply},
-            "timing": {"vision_ms": 1.0, "solver_ms": 2.0, "plan_ms": 3.0, "motion_s": 4.0,
-                       "wall_s": 0.5}, "faults": []})
+        game.record.plies.append(_row(ply, uci))
         game.advance(chess.Move.from_uci(uci), by_robot=True)
         assert game.record.to_json() == full()
-        assert persistence.report_text(game) == report()
-    assert json.loads(persistence.report_text(game))["recentrings"] == 0
-    game.record.plies[1]["faults"].append("repaired: something")
-    game.record.plies[2]["faults"].append(
-        "repaired: whitepawn5 on e4 was 4.6 mm off centre; re-centred")
+        assert texts.text(game) == report() == persistence.report_text(game)
+    assert json.loads(texts.text(game))["recentrings"] == 0
+    plies = game.record.plies
+    plies[1] = replace(plies[1], faults=("repaired: something",))
+    plies[2] = replace(plies[2], faults=(
+        "repaired: whitepawn5 on e4 was 4.6 mm off centre; re-centred",))
     assert "repaired: something" in game.record.to_json()
-    assert game.record.to_json() == full() and persistence.report_text(game) == report()
-    assert json.loads(persistence.report_text(game))["recentrings"] == 1
-    game.record.plies[2]["timing"]["vision_ms"] = "fast"
-    with pytest.raises(MessageError, match=r"plies\[2\]\.timing\.vision_ms: expected a"):
-        game.record.to_json()
+    assert game.record.to_json() == full() and texts.text(game) == report()
+    assert json.loads(texts.text(game))["recentrings"] == 1
+    plies[3] = replace(plies[3], timing=replace(plies[3].timing, vision_ms=7.25))
+    assert '"vision_ms": 7.25' in game.record.to_json() and '"vision_ms": 7.25' in texts.text(game)
+    del plies[3]
+    assert game.record.to_json() == full() and texts.text(game) == report()
+
+
+def test_a_report_row_keeps_the_documented_key_order() -> None:
+    row = persistence.report_row(_row(1, "e2e4"))
+    assert list(row) == list(persistence.ROW_KEYS) and "safety" not in row
+    assert list(row["timing"]) == list(persistence.TIMING_KEYS)
+    assert set(persistence.TIMING_KEYS) == {f.name for f in fields(PlyTiming)}
+    assert set(persistence.ROW_KEYS) | {"safety"} == {f.name for f in fields(PlyRecord)}
 
 
 def _set(raw: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
@@ -161,3 +170,33 @@ def test_a_ply_executed_before_a_crash_is_confirmed_by_a_board_read(
     assert rows[1]["confirmed_by"] == "board_read" and rows[1]["detected_uci"] is None
     # No detection ran for it: nothing says one did (not a detection with confidence 1.0).
     assert rows[1]["detection_ok"] is None and rows[1]["detection_confidence"] is None
+    _assert_round_trips(tmp_path)
+
+
+def _assert_round_trips(game_dir: Path, restarts_log: Path | None = None) -> None:
+    """The typed model reproduces a recorded game's files byte for byte: state.json loaded
+    into the typed record and dumped again, and report.json made from that record."""
+    state = (game_dir / persistence.STATE_FILE).read_text()
+    report = (game_dir / persistence.REPORT_FILE).read_text()
+    game = persistence.load(game_dir)
+    assert all(isinstance(p, PlyRecord) for p in game.record.plies) and game.record.plies
+    assert isinstance(game.record.options, GameOptions)
+    assert game.record.to_json() == state
+    assert persistence.report_text(game, persistence.read_restarts(restarts_log)) == report
+
+
+def test_the_typed_model_round_trips_a_recorded_games_files_byte_for_byte(
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    for name in ("sim", "vision", "planner", "solver"):
+        start_service(name)
+    log = tmp_path / "restarts.jsonl"
+    log.write_text(json.dumps({"service": "vision", "exit": -9, "backoff_s": 0.5,
+                               "wall_time": 1.7e9}) + "\n")
+    out = tmp_path / "game"
+    done = _conductor(bus_endpoint, "--out", str(out), "--max-plies", "3",
+                      "--time-control", "300+2", "--restarts-log", str(log))
+    assert done.returncode == 0, done.stderr
+    report = json.loads((out / persistence.REPORT_FILE).read_text())
+    assert len(report["plies"]) == 3 and report["service_restarts"][0]["service"] == "vision"
+    assert all(p["clock_s"] is not None for p in report["plies"])
+    _assert_round_trips(out, log)

@@ -15,7 +15,7 @@ from services.common.physical_moves import (
     teleport_space,
 )
 from services.conductor.game import Game
-from services.conductor.loop import ply_targets
+from services.conductor.repair import ply_targets
 from services.planner.actions import plan_actions
 from services.planner.config import PlannerConfig
 

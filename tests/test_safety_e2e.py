@@ -62,21 +62,22 @@ def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
 def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
     import chess
 
+    from schemas.messages import PlyRecord
     from services.conductor.game import Game, GameRecord
-    from services.conductor.loop import _PlyTimes
+    from services.conductor.loop import NO_TIME
+    from services.conductor.session import ply_safety
 
     game = Game.new(chess.STARTING_FEN)
     game.advance(chess.Move.from_uci("e2e4"), by_robot=True)
-    game.record.plies.append({
-        "ply": 1, "color": "white", "actor": "robot", "move_uci": "e2e4", "san": "e4",
-        "detected_uci": "e2e4", "detection_ok": True, "detection_confidence": 0.9,
-        "fen_after": game.fen, "timing": _PlyTimes().row(1.0), "placement_error_mm": {},
-        "faults": [],
-        "safety": {"monitor_on": True, "hand_contacts": 0, "least_distance_m": 0.06,
-                   "reach_least_m": [0.06], "monitor_frames": 80,
-                   "events": [{"kind": "halt", "t_s": 1.0, "latency_s": 0.0,
-                               "least_distance_m": None}]}})
+    safety = ply_safety({"monitor_on": True, "hand_contacts": 0, "least_distance_m": 0.06,
+                         "reach_least_m": [0.06], "monitor_frames": 80,
+                         "events": [{"kind": "halt", "t_s": 1.0, "latency_s": 0.0,
+                                     "least_distance_m": None}]})
+    game.record.plies.append(PlyRecord(
+        ply=1, color="white", actor="robot", move_uci="e2e4", san="e4", detected_uci="e2e4",
+        detection_ok=True, detection_confidence=0.9, fen_after=game.fen, timing=NO_TIME,
+        placement_error_mm={}, faults=(), safety=safety))
     text = game.record.to_json()
     again = GameRecord.from_json(text)
-    assert again.plies[0]["safety"]["events"][0]["kind"] == "halt"
+    assert again.plies[0].safety is not None and again.plies[0].safety.events[0].kind == "halt"
     assert again.to_json() == text

@@ -164,6 +164,12 @@ def set_sim_time(stamp_s: float) -> None:
         rr.set_time(SIM_TIMELINE, duration=stamp_s)
 
 
+def set_ply(ply: int) -> None:
+    """Put the following log calls at this ply (the `ply` timeline: confirmed plies)."""
+    if _enabled:
+        rr.set_time(PLY_TIMELINE, sequence=ply)
+
+
 def log(entity_path: str, *entities: Any, static: bool = False) -> None:
     """rr.log when recording is on; nothing otherwise."""
     if _enabled:

@@ -6,15 +6,25 @@ the bus), the conductor to play the game. Standard library only, so that the orc
 from __future__ import annotations
 
 import argparse
+import datetime
+import os
 from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The rendezvous router's endpoint when --bus is not given."""
 DEFAULT_READY_TIMEOUT_S = 120.0
 """How long a conductor waits for the services it needs."""
+GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
+"""Where runs go without --out."""
 REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
 """Where a pool replica keeps its count of answered requests (services.common.bus): the
 orchestrator sets it for a match's replicas and reads the counts into match.json."""
+
+
+def default_game_dir() -> Path:
+    """A new run's directory without --out: date-time and pid, so runs started in the same
+    second differ."""
+    return GAMES_DIR / f"{datetime.datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}"
 
 
 def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:

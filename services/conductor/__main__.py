@@ -21,12 +21,12 @@ import chess.pgn
 import zenoh
 
 from services.common import bus, recording, run_options
-from services.common.cell import CellError, add_cell_argument, load_cell
+from services.common.cell import Cell, CellError, add_cell_argument, load_cell
 from services.conductor import persistence
 from services.conductor.adapter import SERVICE_NAME, log_board_squares
 from services.conductor.clock import parse_time_control
 from services.conductor.game import Game
-from services.conductor.loop import GameFault
+from services.conductor.ports import GameFault
 from services.conductor.session import Settings, SourceGame, run
 
 
@@ -135,6 +135,28 @@ def check_zenoh_config(path: str) -> None:
         raise UsageError(f"--zenoh-config {path}: {str(exc).split(' at ')[0]}") from None
 
 
+def check_game_dir(args: argparse.Namespace, cell: Cell) -> None:
+    """UsageError unless --resume names a saved game played in `cell`'s geometry, or --out a
+    directory that holds no game yet."""
+    if args.resume is not None:
+        try:
+            saved = persistence.load(args.resume)
+        except ValueError as exc:
+            raise UsageError(f"--resume: {exc}") from None
+        played_in = saved.record.options.cell_file or None
+        try:
+            same = load_cell(played_in).geometry == cell.geometry
+        except CellError as exc:
+            raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
+        if not same:
+            raise UsageError(f"--resume {args.resume} was played in the cell "
+                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
+                             "--cell-file's: pass that --cell-file")
+    elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
+        raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
+                         f"{args.out}, or choose another directory")
+
+
 def check_args(args: argparse.Namespace) -> SourceGame | None:
     """Every option that can be checked before the services start; UsageError naming the
     first wrong one. Returns the --pgn-in game."""
@@ -178,23 +200,7 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
             Game.new(args.start_fen)
         except ValueError as exc:
             raise UsageError(f"--start-fen: {exc}") from None
-    if args.resume is not None:
-        try:
-            saved = persistence.load(args.resume)
-        except ValueError as exc:
-            raise UsageError(f"--resume: {exc}") from None
-        played_in = saved.record.options.get("cell_file") or None
-        try:
-            same = load_cell(played_in).geometry == cell.geometry
-        except CellError as exc:
-            raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
-        if not same:
-            raise UsageError(f"--resume {args.resume} was played in the cell "
-                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
-                             "--cell-file's: pass that --cell-file")
-    elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
-        raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
-                         f"{args.out}, or choose another directory")
+    check_game_dir(args, cell)
     return pgn_mainline(args.pgn_in) if args.pgn_in is not None else None
 
 

@@ -16,6 +16,7 @@ import rerun as rr
 from schemas.codec import Message
 from schemas.keys import Routes
 from schemas.messages import (
+    ArmId,
     ArmTrajectory,
     BestMoveReply,
     BestMoveRequest,
@@ -29,6 +30,7 @@ from schemas.messages import (
     PiecePoses,
     PlanReply,
     PlanRequest,
+    PlyRecord,
     ReadBoardReply,
     ReadBoardRequest,
     ReadyReply,
@@ -38,7 +40,7 @@ from schemas.messages import (
 )
 from services.common import image_codec, recording
 from services.common.bus import LOST_CODES, BusError, Service
-from services.conductor.loop import GameFault, ServiceLost
+from services.conductor.ports import GameFault, ServiceLost
 from services.conductor.safety import SafetyDriver
 
 R = TypeVar("R", bound=Message)
@@ -93,7 +95,7 @@ class BusPorts:
         """The sim's workspace monitor and spectator (set by the session on a sim)."""
 
     def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
-             timeout_s: float | None = None, arm: str | None = None,
+             timeout_s: float | None = None, arm: ArmId | None = None,
              stateful: bool = False) -> R:
         """One request. A service that does not answer (dead, restarting) is retried with
         bounded backoff — unless the request changes the robot (`stateful`): a restarted robot
@@ -172,19 +174,18 @@ class BusPorts:
     def reset(self, fen: str) -> None:
         self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), OkReply, stateful=True)
 
-    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
+    def best_move(self, board: chess.Board, color: Color, movetime_s: float | None = None
                   ) -> BestMoveReply:
         """The engine's move in `board`, given with the game's history (start + moves), by
         the engine the solver has for `color` (or its default one), in `movetime_s` (a
         clock's share) or the game's --movetime."""
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
-        side: Color = "white" if color == "white" else "black"
         movetime_s = self.engine.movetime_s if movetime_s is None else movetime_s
         request = BestMoveRequest(fen=board.fen(), movetime_s=movetime_s,
                                   skill_level=skill, seed=self.engine.seed,
                                   start_fen=board.root().fen(),
                                   moves_uci=tuple(m.uci() for m in board.move_stack),
-                                  side_engine=side, stamp_s=self.stamp_s)
+                                  side_engine=color, stamp_s=self.stamp_s)
         return self._ask(Routes.SOLVER_BEST_MOVE, request, BestMoveReply,
                          timeout_s=SOLVER_TIMEOUT_S + 2 * movetime_s)
 
@@ -231,8 +232,7 @@ class BusPorts:
         if image is not None and self.on_confirmed_image is not None:
             self.on_confirmed_image(image)
         recording.set_sim_time(state.stamp_s)
-        if recording.enabled():
-            rr.set_time("ply", sequence=state.ply)
+        recording.set_ply(state.ply)
         recording.log("game/move", rr.TextLog(f"{state.ply} {state.last_move_uci} "
                                               f"{state.last_move_san}"))
         recording.log("game/state", rr.TextLog(
@@ -291,8 +291,7 @@ def log_board_squares() -> None:
         radii=0.01, labels=list("abcdefgh") + [str(r + 1) for r in range(8)]), static=True)
 
 
-def log_ply_row(row: dict[str, object]) -> None:
+def log_ply_row(row: PlyRecord) -> None:
     """A ply's faults and a detection that disagreed, in the text log."""
-    faults = row.get("faults") or []
-    for fault in faults if isinstance(faults, list) else []:
-        recording.note(SERVICE_NAME, f"ply {row.get('ply')}: {fault}", level="WARN")
+    for fault in row.faults:
+        recording.note(SERVICE_NAME, f"ply {row.ply}: {fault}", level="WARN")

@@ -85,6 +85,16 @@ def flag_result(board: chess.Board, flagged: chess.Color) -> tuple[str, str]:
     return ("0-1" if flagged == chess.WHITE else "1-0"), "time_forfeit"
 
 
+def flag_text(board: chess.Board, flagged: chess.Color, san: str | None = None) -> str:
+    """A flag fall in words: before the side moved, or during its move `san`."""
+    who = "White" if flagged == chess.WHITE else "Black"
+    when = f"during its move {san}" if san else "before it moved"
+    if board.has_insufficient_material(not flagged):
+        other = "Black" if flagged == chess.WHITE else "White"
+        return f"{who}'s flag fell {when}; {other} cannot mate: drawn"
+    return f"{who} lost on time (its flag fell {when})"
+
+
 class Clocks:
     """Both sides' clocks (a side without a time control has none); `remaining_s` is what
     each holds between plies (state.json keeps it for --resume)."""

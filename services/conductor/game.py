@@ -8,14 +8,15 @@ piece names (for teleports and picks), `tray_used` counts filled discard slots p
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import chess
 import chess.pgn
 
-from schemas.codec import SCHEMA_VERSION, MessageError
-from schemas.messages import GameRecordFile, PlyRecord
+from schemas.codec import MessageError
+from schemas.messages import Color, GameOptions, GameRecordFile, PieceType, PlyRecord
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.physical_moves import Carry, apply_carries, carries, teleport_space
@@ -160,6 +161,30 @@ class Teleport:
     space: str
 
 
+class RowTexts:
+    """Each ply row's indented JSON text, kept while the row is the same object: rows are
+    frozen, so the game's saves (twice a ply) encode only the rows that are new or replaced."""
+
+    def __init__(self) -> None:
+        self._texts: list[tuple[PlyRecord, str]] = []
+
+    def missing(self, plies: Sequence[PlyRecord]) -> list[int]:
+        """Indices of the rows without a kept text."""
+        kept = self._texts
+        return [i for i, p in enumerate(plies) if i >= len(kept) or kept[i][0] is not p]
+
+    def texts(self, plies: Sequence[PlyRecord], new: dict[int, str]) -> list[str]:
+        """The texts of all rows, `new` filling those `missing` named (and kept from now)."""
+        kept = self._texts[:len(plies)]
+        for i, text in sorted(new.items()):
+            if i < len(kept):
+                kept[i] = (plies[i], text)
+            else:
+                kept.append((plies[i], text))
+        self._texts = kept
+        return [text for _, text in kept]
+
+
 @dataclass
 class GameRecord:
     """Everything needed to continue a game after a crash (saved as state.json)."""
@@ -171,11 +196,11 @@ class GameRecord:
     tray_used: dict[str, int] = field(default_factory=lambda: {"w": 0, "b": 0})
     """Arm -> filled discard slots."""
     reserve_used: list[str] = field(default_factory=list)
-    plies: list[dict[str, Any]] = field(default_factory=list)
+    plies: list[PlyRecord] = field(default_factory=list)
     """report.json ply records, one per played ply."""
     pending_uci: str | None = None
     """A move being executed when the state was written (write-ahead for resume)."""
-    options: dict[str, Any] = field(default_factory=dict)
+    options: GameOptions = field(default_factory=GameOptions)
     result: str = "*"
     termination: str | None = None
     faults: list[str] = field(default_factory=list)
@@ -185,39 +210,27 @@ class GameRecord:
     clocks_s: dict[str, float] = field(default_factory=dict)
     """Colour -> what its clock holds between plies (only the sides with a time control)."""
     state_version: int = STATE_VERSION
+    state_rows: RowTexts = field(default_factory=RowTexts, compare=False, repr=False)
+    """The ply rows' state.json texts (`to_json`); not part of the state."""
 
-    def to_message(self) -> GameRecordFile:
-        """The typed state.json message; MessageError naming the field a bug filled wrongly."""
-        raw = {"kind": GameRecordFile.KIND, "schema_version": SCHEMA_VERSION, **asdict(self)}
-        return GameRecordFile.from_dict(raw)
+    def to_message(self, plies: Sequence[PlyRecord] | None = None) -> GameRecordFile:
+        """The typed state.json message (with `plies` instead of the record's, if given)."""
+        return GameRecordFile(
+            state_version=self.state_version, start_fen=self.start_fen,
+            moves_uci=tuple(self.moves_uci), pieces=dict(self.pieces),
+            tray_used=dict(self.tray_used), reserve_used=tuple(self.reserve_used),
+            plies=tuple(self.plies if plies is None else plies), pending_uci=self.pending_uci,
+            options=self.options, result=self.result, termination=self.termination,
+            termination_text=self.termination_text, faults=tuple(self.faults),
+            clocks_s=dict(self.clocks_s))
 
     def to_json(self) -> str:
-        """state.json: `to_message()` as indented JSON. Each ply row is checked and encoded once
-        and reused while its content is unchanged: the game saves twice a ply, and checking
-        every row again made each save cost more as the game grew (12 ms at ply 100)."""
-        raw: dict[str, Any] = {"kind": GameRecordFile.KIND, "schema_version": SCHEMA_VERSION}
-        raw.update((f.name, getattr(self, f.name)) for f in fields(self) if f.name != "plies")
-        head = json.loads(GameRecordFile.from_dict({**raw, "plies": []}).to_json())
-        cache: dict[str, str] = self.__dict__.setdefault("_ply_json", {})
-        if len(cache) > 2 * len(self.plies) + 16:  # rows that changed since: drop the stale
-            cache.clear()
-        rows = []
-        for i, row in enumerate(self.plies):
-            try:
-                key: str | None = json.dumps(row, allow_nan=False)
-            except (TypeError, ValueError):
-                key = None  # not JSON as it stands: the check below names the field
-            text = cache.get(key) if key is not None else None
-            if text is None:
-                try:
-                    msg = GameRecordFile.from_dict({**raw, "plies": [row]})
-                except MessageError as exc:
-                    raise MessageError(str(exc).replace("plies[0]", f"plies[{i}]", 1)) from None
-                text = json.dumps(json.loads(msg.to_json())["plies"][0], indent=1)
-                if key is not None:
-                    cache[key] = text
-            rows.append(text)
-        return with_plies(head, rows)
+        """state.json: `to_message()` as indented JSON. Each ply row's text is kept while the
+        row is unchanged (`state_rows`), so a save does not cost more as the game grows."""
+        missing = self.state_rows.missing(self.plies)
+        raw = json.loads(self.to_message([self.plies[i] for i in missing]).to_json())
+        new = {i: json.dumps(row, indent=1) for i, row in zip(missing, raw["plies"], strict=True)}
+        return with_plies({**raw, "plies": []}, self.state_rows.texts(self.plies, new))
 
     @classmethod
     def from_json(cls, text: str) -> GameRecord:
@@ -228,24 +241,13 @@ class GameRecord:
         record = cls(
             start_fen=msg.start_fen, moves_uci=list(msg.moves_uci), pieces=dict(msg.pieces),
             tray_used=dict(msg.tray_used), reserve_used=list(msg.reserve_used),
-            plies=[_ply_row(p) for p in msg.plies],
-            pending_uci=msg.pending_uci,
-            options={k: list(v) if isinstance(v, tuple) else v
-                     for k, v in asdict(msg.options).items()},
-            result=msg.result, termination=msg.termination, faults=list(msg.faults),
-            termination_text=msg.termination_text, clocks_s=dict(msg.clocks_s))
+            plies=list(msg.plies),
+            pending_uci=msg.pending_uci, options=msg.options, result=msg.result,
+            termination=msg.termination, faults=list(msg.faults),
+            termination_text=msg.termination_text,
+            clocks_s=dict(msg.clocks_s))
         check_record(record)
         return record
-
-
-def _ply_row(p: PlyRecord) -> dict[str, Any]:
-    """A ply row as the conductor keeps it (lists where the message has tuples)."""
-    row = {**asdict(p), "faults": list(p.faults)}
-    if row.get("safety") is not None:
-        safety = row["safety"]
-        row["safety"] = {**safety, "events": list(safety["events"]),
-                         "reach_least_m": list(safety["reach_least_m"])}
-    return row
 
 
 def with_plies(head: dict[str, Any], rows: list[str]) -> str:
@@ -299,7 +301,7 @@ class Game:
             self.board.push_uci(uci)
 
     @classmethod
-    def new(cls, start_fen: str = chess.STARTING_FEN, options: dict[str, Any] | None = None
+    def new(cls, start_fen: str = chess.STARTING_FEN, options: GameOptions | None = None
             ) -> Game:
         """A fresh game from a position whose pieces were placed by the sim's reset rule."""
         board = chess.Board(start_fen)
@@ -313,7 +315,7 @@ class Game:
         tray = {arm: len(lacking) for arm, lacking in start_trays(pieces).items()}
         record = GameRecord(start_fen=board.fen(), pieces=pieces, tray_used=tray,
                             reserve_used=[n for n in g.RESERVE_PIECES if n in used],
-                            options=dict(options or {}))
+                            options=options or GameOptions())
         return cls(record)
 
     @property
@@ -327,7 +329,7 @@ class Game:
     def over(self) -> tuple[str, str] | None:
         return termination(self.board)
 
-    def next_reserve(self, color: str, piece_type: str) -> str:
+    def next_reserve(self, color: Color, piece_type: PieceType) -> str:
         """The next unused reserve piece of a type; ValueError when the reserve is exhausted."""
         for name, (c, k) in g.RESERVE_PIECES.items():
             if (c, k) == (color, piece_type) and name not in self.record.reserve_used:
@@ -371,7 +373,7 @@ class Game:
             game.setup(start)
         for key, value in (headers or {}).items():
             game.headers[key] = value
-        clocks = {row.get("ply"): row.get("clock_s") for row in self.record.plies}
+        clocks = {row.ply: row.clock_s for row in self.record.plies}
         node: chess.pgn.GameNode = game
         for ply, uci in enumerate(self.record.moves_uci, start=1):
             node = node.add_variation(chess.Move.from_uci(uci))
@@ -382,7 +384,7 @@ class Game:
         game.headers["Result"] = rec.result
         game.headers["PlyCount"] = str(self.ply)
         game.headers["Termination"] = pgn_termination(
-            rec.termination, rec.result, str(rec.options.get("pgn_termination") or ""))
+            rec.termination, rec.result, rec.options.pgn_termination)
         if rec.termination_text:  # the detail, as a comment on the result
             node.comments.append(rec.termination_text)
         return game.accept(chess.pgn.StringExporter(columns=80)) + "\n"

@@ -83,11 +83,9 @@ class BusHumanDesk:
             view = self._view(self._activity, self._detail, self._seq)
         self.service.publish(Routes.GAME_VIEW, view)
 
-    def on_activity(self, activity: str, detail: str) -> None:
+    def on_activity(self, activity: Activity, detail: str) -> None:
         """The loop's activity hook."""
-        if activity in ("starting", "thinking", "moving", "verifying", "waiting_for_you",
-                        "halted", "over"):
-            self.show(activity, detail)  # type: ignore[arg-type]
+        self.show(activity, detail)
 
     def camera(self, image: Image) -> None:
         """The image the last ply was confirmed with."""

@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from schemas.codec import MessageError
+from schemas.messages import PlyRecord
 from services.common import jsonl
-from services.conductor.game import Game, GameRecord, pgn_termination, with_plies
+from services.conductor.game import Game, GameRecord, RowTexts, pgn_termination, with_plies
 from services.conductor.safety import summary as safety_summary
 
 STATE_FILE = "state.json"
@@ -46,63 +49,91 @@ def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
 
 
 RECENTRED_MARK = "off centre; re-centred"
-"""In a ply's fault line, what the loop's re-centring repair writes (loop._recentre)."""
+"""In a ply's fault line, what the re-centring repair writes (repair.BoardCheck._recentre)."""
+ROW_KEYS = ("ply", "color", "actor", "move_uci", "san", "detected_uci", "detection_ok",
+            "detection_confidence", "confirmed_by", "fen_after", "timing",
+            "placement_error_mm", "faults", "clock_s", "clock_used_s")
+"""A report.json row's keys in their order (docs/ARCHITECTURE.md); `safety` follows when the
+ply has one."""
+TIMING_KEYS = ("vision_ms", "solver_ms", "solver_wait_ms", "ahead_ms", "plan_ms",
+               "plan_compute_ms", "motion_s", "execute_wall_s", "image_ms", "truth_ms",
+               "persist_ms", "wall_s")
+"""A row's `timing` keys in their order."""
 
 
-def recentrings(plies: list[dict[str, Any]]) -> int:
+def recentrings(plies: Sequence[PlyRecord]) -> int:
     """Pieces the re-centring repair put back on their square's centre in these plies."""
-    return sum(1 for p in plies for f in p.get("faults", ()) if RECENTRED_MARK in f)
+    return sum(1 for p in plies for f in p.faults if RECENTRED_MARK in f)
 
 
-def report(game: Game, restarts: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log."""
+def report_row(ply: PlyRecord) -> dict[str, Any]:
+    """A ply's report.json row: the PlyRecord's fields in the report's order, `safety` only
+    when the ply has one."""
+    raw = asdict(ply)
+    row = {key: raw[key] for key in ROW_KEYS}
+    row["timing"] = {key: raw["timing"][key] for key in TIMING_KEYS}
+    if ply.safety is not None:
+        row["safety"] = raw["safety"]
+    return row
+
+
+def report(game: Game, restarts: list[dict[str, Any]] | None = None,
+           rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log;
+    `rows`: what goes under `plies` (None: each ply's report_row)."""
     rec = game.record
     opts = rec.options
-    controls = {c: opts.get(f"time_control_{c}") for c in ("white", "black")}
+    controls = {"white": opts.time_control_white, "black": opts.time_control_black}
+    if rows is None:
+        rows = [report_row(p) for p in rec.plies]
     out: dict[str, Any] = {
         "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
         "termination": rec.termination, "termination_text": rec.termination_text,
-        "pgn_termination": pgn_termination(rec.termination, rec.result,
-                                           str(opts.get("pgn_termination") or "")),
-        "draw_claims": bool(opts.get("draw_claims", True)),
+        "pgn_termination": pgn_termination(rec.termination, rec.result, opts.pgn_termination),
+        "draw_claims": opts.draw_claims,
         "time_control": controls if any(controls.values()) else None,
         "clocks_s": dict(rec.clocks_s) if rec.clocks_s else None,
         "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
         "recentrings": recentrings(rec.plies),
-        "cell": {"name": opts.get("cell") or "paper", "path": opts.get("cell_file") or None}}
+        "cell": {"name": opts.cell or "paper", "path": opts.cell_file or None}}
     if restarts is not None:
         out["service_restarts"] = restarts
-    figures = safety_summary(rec.plies)
+    figures = safety_summary([{"safety": asdict(p.safety)} for p in rec.plies
+                              if p.safety is not None])
     if figures is not None:
         out["safety"] = figures
-    out["plies"] = rec.plies
+    out["plies"] = rows
     return out
 
 
+class ReportTexts:
+    """report.json's text for a game, each ply row's text kept while the row is unchanged, so
+    a save after each ply does not cost more as the game grows."""
+
+    def __init__(self) -> None:
+        self._rows = RowTexts()
+
+    def text(self, game: Game, restarts: list[dict[str, Any]] | None = None) -> str:
+        """report.json's text (`report` indented)."""
+        plies = game.record.plies
+        missing = self._rows.missing(plies)
+        new = {i: json.dumps(report_row(plies[i]), indent=1) for i in missing}
+        return with_plies(report(game, restarts, rows=[]), self._rows.texts(plies, new))
+
+
+def report_text(game: Game, restarts: list[dict[str, Any]] | None = None) -> str:
+    """report.json's text, made afresh (a saving session keeps a ReportTexts)."""
+    return ReportTexts().text(game, restarts)
+
+
 def save(out_dir: Path, game: Game, headers: dict[str, str],
-         restarts_log: Path | None = None) -> None:
+         restarts_log: Path | None = None, texts: ReportTexts | None = None) -> None:
     """Persist everything after a ply (state first: it is what resume trusts); the report
     takes the supervisor's restarts from `restarts_log` as they stand now."""
     save_state(out_dir, game)
     write_atomic(out_dir / PGN_FILE, game.pgn(headers))
-    write_atomic(out_dir / REPORT_FILE, report_text(game, read_restarts(restarts_log)))
-
-
-def report_text(game: Game, restarts: list[dict[str, Any]] | None = None) -> str:
-    """report.json's text (`report` indented); each ply row's text is kept while the row is
-    unchanged, so a save after each ply does not cost more as the game grows."""
-    head = report(game, restarts)
-    cache: dict[str, str] = game.record.__dict__.setdefault("_report_json", {})
-    if len(cache) > 2 * len(game.record.plies) + 16:
-        cache.clear()
-    rows = []
-    for row in head.pop("plies"):
-        key = json.dumps(row)
-        text = cache.get(key)
-        if text is None:
-            text = cache[key] = json.dumps(row, indent=1)
-        rows.append(text)
-    return with_plies({**head, "plies": []}, rows)
+    report = (texts or ReportTexts()).text(game, read_restarts(restarts_log))
+    write_atomic(out_dir / REPORT_FILE, report)
 
 
 def save_state(out_dir: Path, game: Game) -> None:

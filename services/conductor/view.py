@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import chess
 
-from schemas.messages import Activity, Color, GameView
+from schemas.messages import COLORS, Activity, Color, GameView
 from services.common.chess_moves import color_name
 from services.conductor.clock import Clocks
 from services.conductor.game import Game
+from services.conductor.options import actor_of, time_control_of
 
 
 def san_moves(game: Game) -> tuple[str, ...]:
@@ -33,7 +34,7 @@ def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail:
     board = game.board
     opts = game.record.options
     mover = color_name(board.turn)
-    sides = {c: "human" if opts.get(c) == "human" else "robot" for c in ("white", "black")}
+    sides = {c: actor_of(opts, c) for c in COLORS}
     king = board.king(board.turn)
     check = chess.square_name(king) if board.is_check() and king is not None else None
     legal = (tuple(m.uci() for m in board.legal_moves)
@@ -46,12 +47,11 @@ def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail:
             spent = elapsed_s if on and color == mover else 0.0
             clocks_s[color] = round(max(0.0, clocks.left_s(color, spent)), 3)
         if on and clocks.runs(mover):
-            running = "white" if mover == "white" else "black"
-    controls = {c: str(opts[f"time_control_{c}"]) for c in ("white", "black")
-                if opts.get(f"time_control_{c}")}
+            running = mover
+    controls: dict[str, str] = {c: str(time_control_of(opts, c)) for c in COLORS
+                                if time_control_of(opts, c)}
     return GameView(game_id=game_id, seq=seq, fen=game.fen, ply=game.ply,
-                    white="human" if sides["white"] == "human" else "robot",
-                    black="human" if sides["black"] == "human" else "robot",
+                    white=sides["white"], black=sides["black"],
                     start_fen=game.record.start_fen, san_moves=san_moves(game),
                     last_move_uci=game.record.moves_uci[-1] if game.record.moves_uci else None,
                     check_square=check, legal_moves_uci=legal, activity=activity,

@@ -8,7 +8,6 @@ option needs nothing here.
 from __future__ import annotations
 
 import argparse
-import datetime
 import errno
 import json
 import os
@@ -39,7 +38,7 @@ from services.match.plan import (
 )
 
 ROOT = Path(__file__).resolve().parents[2]
-"""The project: default game directories go to its games/."""
+"""The project: the processes of a run start there."""
 RUN_FILE = "run.json"
 """A match directory's record of the options it was started with (what --resume reads)."""
 DIALECTS = ("paper", "tagged")
@@ -228,11 +227,6 @@ def _without(argv: Sequence[str], names: Sequence[str]) -> list[str]:
     return out
 
 
-def default_dir() -> Path:
-    """A new run's directory: date-time and pid, so runs started in the same second differ."""
-    return ROOT / "games" / f"{datetime.datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}"
-
-
 def _port_taken(kind: int, host: str, port: int) -> bool:
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, kind) as sock:
         if kind == socket.SOCK_STREAM:  # a closed connection's TIME_WAIT does not count
@@ -346,7 +340,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         raise RunError(f"--dialect {args.dialect}: want paper or tagged")
     serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
     conductor = _conductor_args(args, rest)
-    run_dir = (resume or out or default_dir())
+    run_dir = (resume or out or run_options.default_game_dir())
     if match:
         boards = check_count("--boards", args.boards or "1", MAX_BOARDS)
         replicas = check_count("--replicas", args.replicas or "1", MAX_REPLICAS)

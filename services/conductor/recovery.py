@@ -1,0 +1,78 @@
+"""Bringing the robot's board and the persisted game together: at set-up, on --resume and
+after a restarted robot, each checked by a full board read before the game goes on."""
+
+from __future__ import annotations
+
+import chess
+
+from schemas.messages import Image, PlyRecord
+from services.common import geometry as g
+from services.common.chess_moves import color_name
+from services.common.pieces import assign_pieces, placement_of
+from services.conductor.adapter import BusPorts
+from services.conductor.console import printed, progress_line
+from services.conductor.game import Game
+from services.conductor.loop import NO_TIME
+from services.conductor.options import actor_of
+from services.conductor.ports import GameFault
+from services.conductor.repair import placement_errors_mm, ply_targets
+
+
+def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
+    """Vision reads the whole board; GameFault naming the squares unless it matches. Returns
+    the image it read."""
+    image = ports.image()
+    read = ports.read_board(image, game.fen)
+    if not read.matches_expected:
+        raise GameFault(f"{what}: the camera does not show the expected position; squares "
+                        f"{', '.join(read.mismatched_squares)} differ")
+    return image
+
+
+def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
+    """Bring the robot's board and the persisted game together, or stop with a reason."""
+    rec = game.record
+    read = ports.read_board(ports.image(), game.fen)
+    if read.matches_expected:
+        if rec.pending_uci:
+            rec.faults.append(f"resume: pending move {rec.pending_uci} was not executed; "
+                              "it is played again")
+        rec.pending_uci = None
+        return
+    if rec.pending_uci:
+        after = game.board.copy()
+        after.push_uci(rec.pending_uci)
+        read_after = ports.read_board(ports.image(), after.fen())
+        if read_after.matches_expected:
+            complete_pending(ports, game, geo)
+            return
+    # A fresh robot (restarted sim): set the persisted position up and check it.
+    ports.reset(game.fen)
+    rec.pieces = assign_pieces(placement_of(game.fen))
+    fresh = Game.new(game.fen)
+    rec.tray_used, rec.reserve_used = fresh.record.tray_used, fresh.record.reserve_used
+    rec.pending_uci = None
+    rec.faults.append(f"resume: the robot's board did not match (squares "
+                      f"{', '.join(read.mismatched_squares)}); set up the persisted position")
+    verify_board(ports, game, what="resume")
+
+
+def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
+    """The crash came after the pending move was executed: confirm it from a full read."""
+    rec = game.record
+    move = chess.Move.from_uci(rec.pending_uci or "")
+    board = game.board
+    color = color_name(board.turn)
+    actor = actor_of(rec.options, color)
+    san = board.san(move)
+    targets = ply_targets(game, move, by_robot=actor == "robot", geo=geo)
+    errors = placement_errors_mm(ports.truth(), targets)
+    game.advance(move, by_robot=actor == "robot")
+    rec.plies.append(PlyRecord(
+        ply=game.ply, color=color, actor=actor, move_uci=move.uci(), san=san,
+        detected_uci=None, detection_ok=None, detection_confidence=None,
+        confirmed_by="board_read", fen_after=game.fen, timing=NO_TIME,
+        placement_error_mm=errors,
+        clock_s=rec.clocks_s.get(color),  # the time it took before the crash is not known
+        faults=("resume: executed before the crash; confirmed by a full board read",)))
+    printed(progress_line(rec.plies[-1]))
