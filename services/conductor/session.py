@@ -218,6 +218,9 @@ class Session:
         if args.human_input == "bus":
             self.desk = self._open_desk(rec.options.game_id, confirmed)
         self.conductor = self._conductor()
+        if self.desk is not None:  # its view reads the conductor's clock and draw offer
+            self.desk.out_of_time = self.conductor.out_of_time
+            self.desk.show("starting", "the board is set up and confirmed by the camera")
         self.save()
 
     def _start_safety(self) -> None:
@@ -275,9 +278,6 @@ class Session:
                               geo=self.args.cell.geometry, draw_claims=opts.draw_claims,
                               movetime_s=opts.movetime)
         conductor.last_ply = opts.max_plies
-        if desk is not None:
-            desk.out_of_time = conductor.out_of_time
-            desk.show("starting", "the board is set up and confirmed by the camera")
         return conductor
 
     def _on_ply(self, row: PlyRecord) -> None:
