@@ -125,6 +125,7 @@ def test_the_report_carries_the_supervisors_restarts_as_they_stand(tmp_path: Pat
     (("start_fen", "nonsense"), "start_fen 'nonsense'"),
     (("state_version", 1), "state_version 1 is not 2"),
     (("surprise", 1), "unknown field(s) surprise"),
+    (("clocks_s", {"red": 3.0}), "clocks_s: red is not a colour (white, black)"),
 ])
 def test_anything_but_a_valid_state_is_refused_naming_the_field(
         tmp_path: Path, content: str | tuple[str, Any], field: str) -> None:

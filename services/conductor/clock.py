@@ -9,9 +9,12 @@ is charged the same; a human's ply is wall time.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import chess
+
+from schemas.messages import Color
 
 TIME_CONTROL = re.compile(r"^(\d+(?:\.\d+)?)(?:\+(\d+(?:\.\d+)?))?$")
 MOVES_TO_GO = 20
@@ -99,19 +102,21 @@ class Clocks:
     """Both sides' clocks (a side without a time control has none); `remaining_s` is what
     each holds between plies (state.json keeps it for --resume)."""
 
-    def __init__(self, controls: dict[str, TimeControl | None], remaining_s: dict[str, float]):
-        self.controls = controls
-        self.remaining_s = {color: remaining_s.get(color, tc.base_s)
-                            for color, tc in controls.items() if tc is not None}
+    def __init__(self, controls: Mapping[Color, TimeControl | None],
+                 remaining_s: Mapping[Color, float]):
+        self.controls = dict(controls)
+        self.remaining_s: dict[Color, float] = {
+            color: remaining_s.get(color, tc.base_s) for color, tc in controls.items()
+            if tc is not None}
 
-    def runs(self, color: str) -> bool:
+    def runs(self, color: Color) -> bool:
         return color in self.remaining_s
 
-    def left_s(self, color: str, elapsed_s: float = 0.0) -> float:
+    def left_s(self, color: Color, elapsed_s: float = 0.0) -> float:
         """What `color`'s clock shows `elapsed_s` into its turn."""
         return self.remaining_s[color] - elapsed_s
 
-    def charge(self, color: str, used_s: float) -> bool:
+    def charge(self, color: Color, used_s: float) -> bool:
         """Take a finished move's time off `color`'s clock; True when its flag fell (the clock
         stays at 0), else the increment is added."""
         left = self.remaining_s[color] - used_s

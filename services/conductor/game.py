@@ -16,7 +16,7 @@ import chess
 import chess.pgn
 
 from schemas.codec import MessageError
-from schemas.messages import Color, GameOptions, GameRecordFile, PieceType, PlyRecord
+from schemas.messages import COLORS, Color, GameOptions, GameRecordFile, PieceType, PlyRecord
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.physical_moves import Carry, apply_carries, carries, teleport_space
@@ -207,7 +207,7 @@ class GameRecord:
     """Faults outside any ply (resume, resync)."""
     termination_text: str = ""
     """Why the game ended, for a reader (the comment on the PGN result)."""
-    clocks_s: dict[str, float] = field(default_factory=dict)
+    clocks_s: dict[Color, float] = field(default_factory=dict)
     """Colour -> what its clock holds between plies (only the sides with a time control)."""
     state_version: int = STATE_VERSION
     state_rows: RowTexts = field(default_factory=RowTexts, compare=False, repr=False)
@@ -222,7 +222,7 @@ class GameRecord:
             plies=tuple(self.plies if plies is None else plies), pending_uci=self.pending_uci,
             options=self.options, result=self.result, termination=self.termination,
             termination_text=self.termination_text, faults=tuple(self.faults),
-            clocks_s=dict(self.clocks_s))
+            clocks_s={color: left for color, left in self.clocks_s.items()})
 
     def to_json(self) -> str:
         """state.json: `to_message()` as indented JSON. Each ply row's text is kept while the
@@ -245,7 +245,10 @@ class GameRecord:
             pending_uci=msg.pending_uci, options=msg.options, result=msg.result,
             termination=msg.termination, faults=list(msg.faults),
             termination_text=msg.termination_text,
-            clocks_s=dict(msg.clocks_s))
+            clocks_s={color: msg.clocks_s[color] for color in COLORS if color in msg.clocks_s})
+        if set(msg.clocks_s) - set(COLORS):
+            raise MessageError(f"clocks_s: {', '.join(sorted(set(msg.clocks_s) - set(COLORS)))} "
+                               "is not a colour (white, black)")
         check_record(record)
         return record
 

@@ -20,6 +20,7 @@ from schemas.messages import (
     COLORS,
     Activity,
     Actor,
+    Color,
     GameOptions,
     GameView,
     Image,
@@ -120,7 +121,7 @@ def new_options(args: Settings, source: SourceGame | None) -> GameOptions:
 def clocks_of(game: Game) -> Clocks | None:
     """The game's clocks from its options and what state.json holds; None without any."""
     opts = game.record.options
-    controls: dict[str, TimeControl | None] = {}
+    controls: dict[Color, TimeControl | None] = {}
     for color in COLORS:
         text = time_control_of(opts, color)
         controls[color] = parse_time_control(text) if text else None
