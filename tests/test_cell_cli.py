@@ -87,11 +87,12 @@ def test_the_hardware_link_takes_an_image_of_the_cells_size() -> None:
 
 
 def test_a_game_resumes_only_in_a_cell_of_its_geometry(tmp_path: Path) -> None:
+    from schemas.messages import GameOptions
     from services.conductor import persistence
     from services.conductor.game import Game
 
     tournament = ROOT / "deploy" / "cells" / "tournament.toml"
-    game = Game.new(options={"cell": "tournament", "cell_file": str(tournament)})
+    game = Game.new(options=GameOptions(cell="tournament", cell_file=str(tournament)))
     persistence.save_state(tmp_path, game)
 
     def check(*extra: str) -> subprocess.CompletedProcess[str]:

@@ -6,6 +6,8 @@ the bus), the conductor to play the game. Standard library only, so that the orc
 from __future__ import annotations
 
 import argparse
+import datetime
+import os
 from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -17,9 +19,17 @@ PAPER_MONITOR_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, 
                       "not stopped)")
 """What a run whose hardware gateway watches the workspace says once, at start, when the robot
 speaks the paper dialect (the orchestrator prints it, the gateway logs it)."""
+GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
+"""Where runs go without --out."""
 REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
 """Where a pool replica keeps its count of answered requests (services.common.bus): the
 orchestrator sets it for a match's replicas and reads the counts into match.json."""
+
+
+def default_game_dir() -> Path:
+    """A new run's directory without --out: date-time and pid, so runs started in the same
+    second differ."""
+    return GAMES_DIR / f"{datetime.datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}"
 
 
 def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:

@@ -18,7 +18,14 @@ import numpy as np
 
 from schemas.codec import field_array
 from schemas.keys import Routes
-from schemas.messages import ArmTrajectory, FaultCommand, OkReply, SafetyQuery, SafetyReport
+from schemas.messages import (
+    ArmId,
+    ArmTrajectory,
+    FaultCommand,
+    OkReply,
+    SafetyQuery,
+    SafetyReport,
+)
 from services.common import geometry as g
 from services.common.bus import BusError, Service
 
@@ -75,7 +82,7 @@ class SafetyDriver:
     """Talks to the sim's sim/safety and sim/fault routes for one game."""
 
     def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int,
-                 human_hand: bool = False, early: float = 0.0, human_arm: str | None = None):
+                 human_hand: bool = False, early: float = 0.0, human_arm: ArmId | None = None):
         self.service = service
         self.early = early if human_arm is not None else 0.0
         """Probability of the early mover in a robot ply (--human-early)."""
@@ -139,7 +146,7 @@ class SafetyDriver:
         try:
             self.service.request(Routes.SIM_FAULT, FaultCommand(
                 fault="early_hand", square=square, delay_s=delay,
-                arm=self.human_arm), OkReply,  # type: ignore[arg-type]
+                arm=self.human_arm), OkReply,
                 timeout_s=SAFETY_TIMEOUT_S)
         except BusError as exc:
             log.warning("early mover not sent: %s", exc)
