@@ -195,33 +195,9 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
                       else "no change between the images", best)
     type_margin: tuple[float, str] | None = None
     if len(best) == 5:
-        board_after = board.copy(stack=False)
-        board_after.push_uci(best)
-        kinds = promotion_types(after, board_after, best[2:4])
-        letter: dict[str, str] = {PIECE_TYPE_NAMES[p]: chess.piece_symbol(p)
-                                  for p in PIECE_TYPE_NAMES}
-        best = best[:4] + letter[kinds[0][0]]
-        e1, e2 = kinds[0][1], kinds[1][1]
-        if e1 > 0:
-            type_margin = (float(np.clip((e1 - max(e2, 0.0)) / e1, 0.0, 1.0)),
-                           best[:4] + letter[kinds[1][0]])
-        else:
-            type_margin = (0.0, best[:4] + letter[kinds[1][0]])
+        best, type_margin = _promotion_choice(board, best, after)
     # Does the best move explain everything?
-    bad: list[str] = []
-    explained = np.zeros(change.shape, bool)
-    for s, (b, a) in anatomy[best].items():
-        if a is not None:
-            loc = after.fit(s, *a)
-            if loc.ratio < config.present_frac:
-                bad.append(s)
-            explained |= after.silhouette_mask(s, a[1], loc.shift_px, angle_rad=loc.angle_rad)
-        if b is not None:
-            loc_b = before.fit(s, *b)
-            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px,
-                                                angle_rad=loc_b.angle_rad)
-            if a is None and after.fit(s, *b).ratio >= config.present_frac:
-                bad.append(s)
+    bad, explained = _misfits(anatomy[best], before, after)
     left = change_blobs(before, after, min_area, config.change_threshold, ignore=explained)
     extra = sorted({s for blob in left for s in blob_squares(after, blob)})
     if bad or extra:
@@ -235,6 +211,45 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     if type_margin is not None and type_margin[0] < conf:
         conf, runner = type_margin
     return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, change)
+
+
+def _promotion_choice(board: chess.Board, uci: str, after: BoardImage
+                      ) -> tuple[str, tuple[float, str]]:
+    """A promotion's piece type as the after image shows it, and the type's (confidence,
+    runner-up move)."""
+    board_after = board.copy(stack=False)
+    board_after.push_uci(uci)
+    kinds = promotion_types(after, board_after, uci[2:4])
+    letter: dict[str, str] = {PIECE_TYPE_NAMES[p]: chess.piece_symbol(p)
+                              for p in PIECE_TYPE_NAMES}
+    best = uci[:4] + letter[kinds[0][0]]
+    runner = uci[:4] + letter[kinds[1][0]]
+    e1, e2 = kinds[0][1], kinds[1][1]
+    if e1 > 0:
+        return best, (float(np.clip((e1 - max(e2, 0.0)) / e1, 0.0, 1.0)), runner)
+    return best, (0.0, runner)
+
+
+def _misfits(anatomy: dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]],
+             before: BoardImage, after: BoardImage) -> tuple[list[str], np.ndarray]:
+    """The squares a move changes whose after image does not show what it leaves there, and
+    the pixels its pieces cover before and after (the change it explains)."""
+    config = before.model.config
+    bad: list[str] = []
+    explained = np.zeros(after.normalized.shape, bool)
+    for s, (b, a) in anatomy.items():
+        if a is not None:
+            loc = after.fit(s, *a)
+            if loc.ratio < config.present_frac:
+                bad.append(s)
+            explained |= after.silhouette_mask(s, a[1], loc.shift_px, angle_rad=loc.angle_rad)
+        if b is not None:
+            loc_b = before.fit(s, *b)
+            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px,
+                                                angle_rad=loc_b.angle_rad)
+            if a is None and after.fit(s, *b).ratio >= config.present_frac:
+                bad.append(s)
+    return bad, explained
 
 
 def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
