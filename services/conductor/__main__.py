@@ -172,19 +172,8 @@ def check_game_dir(args: argparse.Namespace, cell: Cell) -> None:
                          f"{args.out}, or choose another directory")
 
 
-def check_args(args: argparse.Namespace) -> SourceGame | None:
-    """Every option that can be checked before the services start; UsageError naming the
-    first wrong one. Returns the --pgn-in game."""
-    check_endpoint(args.bus)
-    if args.zenoh_config is not None:
-        check_zenoh_config(args.zenoh_config)
-    try:
-        cell = load_cell(args.cell_file)
-    except CellError as exc:
-        raise UsageError(f"--cell-file: {exc}") from None
-    if args.max_plies is not None and args.max_plies < 0:
-        raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
-    check_hands(args)
+def check_engine_options(args: argparse.Namespace) -> None:
+    """--movetime, the skills and the time controls."""
     if not 0 < args.movetime <= 60:
         raise UsageError(f"--movetime {args.movetime} must be in (0, 60] seconds")
     for side in ("white", "black"):
@@ -199,6 +188,10 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
                 parse_time_control(text)
             except ValueError as exc:
                 raise UsageError(f"{option} {exc}") from None
+
+
+def check_human_input(args: argparse.Namespace) -> None:
+    """--play-web and --human-input: where a human side's moves come from."""
     if args.play_web is not None:
         if args.human_input == "stdin":
             raise UsageError("--play-web takes the human's moves from the page: it cannot go "
@@ -209,6 +202,23 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
             args.white, args.black) and args.resume is None:
         raise UsageError("--play-web and --human-input bus need a human side (--white human "
                          "or --black human)")
+
+
+def check_args(args: argparse.Namespace) -> SourceGame | None:
+    """Every option that can be checked before the services start; UsageError naming the
+    first wrong one. Returns the --pgn-in game."""
+    check_endpoint(args.bus)
+    if args.zenoh_config is not None:
+        check_zenoh_config(args.zenoh_config)
+    try:
+        cell = load_cell(args.cell_file)
+    except CellError as exc:
+        raise UsageError(f"--cell-file: {exc}") from None
+    if args.max_plies is not None and args.max_plies < 0:
+        raise UsageError(f"--max-plies {args.max_plies} must be 0 or more")
+    check_hands(args)
+    check_engine_options(args)
+    check_human_input(args)
     if args.start_fen is not None:
         try:
             Game.new(args.start_fen)
