@@ -118,6 +118,22 @@ def test_cell_file_goes_to_the_services_that_read_it_only_when_given(tmp_path: P
         assert not any("--cell-file" in argv for argv in _argvs(mode, tmp_path).values())
 
 
+def test_vision_pipeline_goes_to_every_vision_only_when_given(tmp_path: Path) -> None:
+    for mode in ([], ["--boards", "2", "--replicas", "2"]):
+        given = _argvs([*mode, "--vision-pipeline", "learned"], tmp_path)
+        visions = [argv for name, argv in given.items() if name.startswith("vision")]
+        assert visions and all(argv[argv.index("--pipeline") + 1] == "learned"
+                               for argv in visions), mode
+        assert not any("--pipeline" in argv for name, argv in given.items()
+                       if not name.startswith("vision"))
+        assert not any("--pipeline" in argv for argv in _argvs(mode, tmp_path).values())
+
+
+def test_an_unknown_vision_pipeline_is_refused(tmp_path: Path) -> None:
+    line = _refused(tmp_path, "--vision-pipeline", "magic", "--out", "g")
+    assert line == "run_all: --vision-pipeline magic: want classic or learned"
+
+
 def test_zenoh_config_and_cell_reach_every_bus_service(tmp_path: Path) -> None:
     for mode in ([], ["--robot", "udp://127.0.0.1:9"], ["--serve"]):
         argvs = _argvs([*mode, "--zenoh-config", "z.json5", "--cell", "c7"], tmp_path)

@@ -21,6 +21,9 @@ PAPER_MONITOR_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, 
 speaks the paper dialect (the orchestrator prints it, the gateway logs it)."""
 GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
 """Where runs go without --out."""
+VISION_PIPELINES = ("classic", "learned")
+"""Vision's pipelines (docs/VISION.md), the default first: classic knows the sim's look; learned
+learns the board from the first image of a known position."""
 REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
 """Where a pool replica keeps its count of answered requests (services.common.bus): the
 orchestrator sets it for a match's replicas and reads the counts into match.json."""

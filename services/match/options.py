@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the address the hardware gateway sends from (default %(default)s)")
     p.add_argument("--clean-camera", action="store_true",
                    help="sim images without sensor noise and lighting change")
+    p.add_argument("--vision-pipeline", default=None,
+                   metavar="|".join(run_options.VISION_PIPELINES),
+                   help=f"vision's pipeline (default {run_options.VISION_PIPELINES[0]}; "
+                        "docs/VISION.md)")
     p.add_argument("--viewer", action="store_true", help="Rerun's viewer on the live game")
     p.add_argument("--web", type=int, default=None, metavar="PORT",
                    help=f"Rerun's web viewer on 127.0.0.1:PORT (default {WEB_PORT})")
@@ -318,6 +322,10 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     _check_directories(resume, out, match=match, match_resume=match_resume)
     if args.cell_file is not None and not args.cell_file.is_file():
         raise RunError(f"--cell-file {args.cell_file}: no such file")
+    if (args.vision_pipeline is not None
+            and args.vision_pipeline not in run_options.VISION_PIPELINES):
+        raise RunError(f"--vision-pipeline {args.vision_pipeline}: want "
+                       f"{' or '.join(run_options.VISION_PIPELINES)}")
     if args.dialect is not None and args.dialect not in DIALECTS:
         raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
     conductor = _conductor_args(args, rest)
@@ -379,7 +387,8 @@ def _service_options(args: argparse.Namespace, rest: list[str]) -> ServiceOption
     return ServiceOptions(
         realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
         engine_white=args.engine_white, engine_black=args.engine_black,
-        zenoh_config=args.zenoh_config, cell_file=args.cell_file, robot=robot,
+        zenoh_config=args.zenoh_config, cell_file=args.cell_file,
+        vision_pipeline=args.vision_pipeline, robot=robot,
         inbound=(InboundLink(listen=serve_at, dialect=args.dialect,
                              allow_remote=args.allow_remote) if args.serve else None),
         web_port=args.web, play_web_port=args.play_web)

@@ -225,6 +225,8 @@ class ServiceOptions:
     connects, a router's listens)."""
     cell_file: Path | None = None
     """The cell's file, passed to every service that reads it, only when given."""
+    vision_pipeline: str | None = None
+    """Vision's --pipeline, passed only when given."""
     robot: RobotLink | None = None
     inbound: InboundLink | None = None
     web_port: int | None = None
@@ -324,6 +326,8 @@ def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list
         for service in POOLED:
             extra = options.solver_args() if service == "solver" else []
             files = options.cell_file_args() if service in ("vision", "planner") else []
+            if service == "vision" and options.vision_pipeline is not None:
+                extra = ["--pipeline", options.vision_pipeline]
             name = service if replica is None else f"{service}-{replica}"
             serves = (["--cell", plan.boards[0].cell] if replica is None
                       else ["--replica", replica])

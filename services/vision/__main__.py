@@ -7,7 +7,7 @@ import logging
 
 import cv2
 
-from services.common import bus
+from services.common import bus, run_options
 from services.common.cell import add_cell_argument, cell_from_args
 from services.vision.adapter import run
 from services.vision.config import for_cell
@@ -19,7 +19,8 @@ def main() -> None:
     bus.add_bus_arguments(parser)
     bus.add_replica_argument(parser)
     add_cell_argument(parser)
-    parser.add_argument("--pipeline", choices=("classic", "learned"), default="classic",
+    parser.add_argument("--pipeline", choices=run_options.VISION_PIPELINES,
+                        default=run_options.VISION_PIPELINES[0],
                         help="classic: today's vision, which knows the sim's look; learned: "
                              "the vision that learns the board from the first image of a "
                              "known position, told only the cell's camera intrinsics and "
