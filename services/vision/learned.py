@@ -53,6 +53,13 @@ is a desync."""
 SHADOW_CHROMA = 0.012
 """Chromaticity distance (r, g, b over their sum) within which an RGB pixel has a square's
 hue."""
+SHADOW_REACH = 2
+"""Squares (king steps) from a moved piece's squares within which its shadow may fall (a
+tall piece under a lamp 40 degrees up casts one about two squares long)."""
+SHADOW_ONE_WAY = 0.85
+"""Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
+SHADOW_RATIO = 0.35
+"""The most a shadow darkens (after / before): what the ambient and other lamps leave."""
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
@@ -112,6 +119,10 @@ class LearnedVision:
         self._empty: list[int] = []
         """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
+        self._gains: tuple[np.ndarray, np.ndarray] = (np.ones((1, 1, 1)), np.ones((1, 1, 1)))
+        """The last frame's light change (the least and the most factor, _changed)."""
+        self._gain_exp: dict[bool, list[np.ndarray]] = {}
+        """Per side, the recent exponents of its pieces' light change to the board's."""
         """The change blobs the last detection found unexplained (for debugging views)."""
 
     # --- learning ---------------------------------------------------------------------------
@@ -225,7 +236,7 @@ class LearnedVision:
         board = chess.Board(fen_before)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
-        changed = self._changed(b_img, a_img, maps)
+        changed = self._changed(b_img, a_img, maps, board)
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
         col = maps.column_sum(changed, "own") / np.maximum(maps.column_area("own"), 1.0)
         # A square's foot tells whether it changed, unless nearer pieces (standing before and
@@ -271,7 +282,7 @@ class LearnedVision:
                               f"no legal move explains the changes at "
                               f"{', '.join(_names(touched))}", scores)
         bad = self._misfits(a_img, board, best, ch)
-        extra = self._extra_changes(changed, maps, list(ch), b_img, a_img)
+        extra = self._extra_changes(changed, maps, list(ch), b_img, a_img, board, best)
         if bad or extra:
             what = []
             if bad:
@@ -319,9 +330,13 @@ class LearnedVision:
             self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
-    def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
-        """Pixels that changed between the images beyond noise and a global light change
-        (computed where a square's reach is: nothing beside the board is a move)."""
+    def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps,
+                 board: chess.Board) -> np.ndarray:
+        """Pixels that changed between the images beyond noise and the frame's light change
+        (computed where a square's reach is: nothing beside the board is a move). The light's
+        change is not one factor: it is measured apart on the board and on each side's
+        pieces (a board's wood may carry light baked into it that a lamp's flicker leaves,
+        a lit top follows the lamp), and a pixel follows any factor between them."""
         assert self.look is not None
         r0, r1, c0, c1 = maps.box
         b = b_img[r0:r1, c0:c1].astype(np.float32)
@@ -331,19 +346,49 @@ class LearnedVision:
         # the light's change: the median ratio (most pixels did not change; a median of the
         # values themselves would jump between the light and dark squares' levels)
         gain = np.median((flat_a[::step] + 1.0) / (flat_b[::step] + 1.0), axis=0)
+        gains = [gain, *self._side_gains(gain, maps, b_img, a_img, board)]
+        g_lo = np.min(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
+        g_hi = np.max(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
         g = gain.astype(np.float32).reshape(1, 1, -1)
-        d = np.abs(a - np.minimum(b * g, 255.0))
+        self._gains = (g_lo, g_hi)
+        d = np.maximum(np.maximum(a - np.minimum(b * g_hi, 255.0),
+                                  np.minimum(b * g_lo, 255.0) - a), 0.0)
         # A saturated pixel does not follow the light: allow it the light's whole change.
         sat = (a >= 250.0) | (b >= 250.0)
         d = np.where(sat, np.maximum(d - 255.0 * np.abs(1.0 - g), 0.0), d)
         diff = d[..., 0] if d.shape[2] == 1 else np.maximum(np.maximum(d[..., 0], d[..., 1]),
                                                             d[..., 2])
-        thr = max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
-                  4.0)
+        thr = self._change_thr()
         out = np.zeros(maps.shape, np.uint8)
         out[r0:r1, c0:c1] = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
                                              np.ones((2, 2), np.uint8))
         return out
+
+    def _side_gains(self, gain: np.ndarray, maps: SquareMaps, b_img: np.ndarray,
+                    a_img: np.ndarray, board: chess.Board) -> list[np.ndarray]:
+        """Each side's pieces' light change: measured where it has enough pieces (and the
+        exponent of it to the board's kept: piece = board ** exponent), from the kept
+        exponent where it has not."""
+        measured = _piece_gains(maps, b_img, a_img, board)
+        out = []
+        log_board = np.log(np.maximum(gain, 1e-3))
+        for color in (chess.WHITE, chess.BLACK):
+            if color in measured:
+                out.append(measured[color])
+                if np.all(np.abs(log_board) > 0.02):
+                    exp = np.log(np.maximum(measured[color], 1e-3)) / log_board
+                    seen = self._gain_exp.setdefault(color, [])
+                    seen.append(np.clip(exp, 0.0, 3.0))
+                    del seen[:-15]
+            elif self._gain_exp.get(color):
+                out.append(np.exp(log_board * np.median(self._gain_exp[color], axis=0)))
+        return out
+
+    def _change_thr(self) -> float:
+        """Gray levels beyond the light's change from which a pixel changed."""
+        assert self.look is not None
+        return max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
+                   4.0)
 
     def _misfits(self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
                  ) -> list[int]:
@@ -373,7 +418,7 @@ class LearnedVision:
         total = 0.0
         for s, (_, a) in ch.items():
             if a is None:
-                votes = self._votes(img, s, occupied, low=True)
+                votes = self._votes(img, s, occupied, low=True, shaded=True)
                 if votes is not None:
                     total += 1.0 if _foreign(votes, s) < PIECE_FRAC else -1.0
             else:
@@ -388,20 +433,28 @@ class LearnedVision:
         pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
         return 1.0 - float(lk.occluded(self.maps, occupied, square, pts).mean())
 
-    def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False
-               ) -> np.ndarray | None:
+    def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False,
+               shaded: bool = False) -> np.ndarray | None:
         """Classes (look.CLASSES) of the square's base and axis samples that no nearer
         piece hides; None when too few are seen to tell (a piece's walls may look like the
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
         of sight ends on the square itself when it is empty (higher ones then show what
-        stands behind), and hidden wherever a nearer piece's column may reach."""
+        stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
+        gray, a sample of the square's own colour darkened by no more than a shadow does
+        (SHADOW_RATIO) counts as the square (a neighbour's shadow on a square a piece left)."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
         hidden = lk.occluded(self.maps, occupied, square, pts, tall=low)
         if hidden.mean() > 1.0 - SEEN_FRAC:
             return None
-        cls = self.look.classify(np.full(len(pts), square), sampling.sample(img, pts))
+        vals = sampling.sample(img, pts)
+        cls = self.look.classify(np.full(len(pts), square), vals)
+        if shaded and img.shape[2] == 1:
+            own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
+            ref = float(self.look.centroids[lk.CLASSES[own]][0])
+            n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
+            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -427,7 +480,7 @@ class LearnedVision:
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
-        votes = self._votes(img, square, occupied, low=True)
+        votes = self._votes(img, square, occupied, low=True, shaded=True)
         return votes is None or _foreign(votes, square) < PIECE_FRAC
 
     def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int]
@@ -438,12 +491,19 @@ class LearnedVision:
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
+        if color == chess.WHITE and (chess.square_file(square) + chess.square_rank(square)) % 2 \
+                == 0:
+            # on a dark square a sample paler than the square is a white piece (its walls in
+            # a lamp's shade may look black in gray; nothing of a black piece is pale)
+            own += np.sum(votes == 4)
         return bool(_foreign(votes, square) >= PIECE_FRAC and own >= other)
 
     def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int],
-                       b_img: np.ndarray, a_img: np.ndarray) -> set[int]:
-        """Squares under change blobs that the reaches of `squares` do not cover (in colour,
-        a change that shows a square's hue before and after is a shadow moving, left out)."""
+                       b_img: np.ndarray, a_img: np.ndarray, board: chess.Board, uci: str
+                       ) -> set[int]:
+        """Squares under change blobs that the reaches of `squares` do not cover, but for a
+        moved piece's shadow (in colour, a change that shows a square's hue before and after;
+        in any image, _shadow_like)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -453,14 +513,54 @@ class LearnedVision:
         area = float(np.median(maps.column_area())) / (1 + sampling.COLUMN_SQUARES)
         out: set[int] = set()
         self.last_extra = []
+        after_board: chess.Board | None = None
         for i in range(1, n):
             if stats[i, cv2.CC_STAT_AREA] < EXTRA_FRAC * area:
                 continue
             blob = labels == i
             counts = maps.column_sum(blob.astype(np.uint8))
+            if after_board is None:
+                after_board = board.copy(stack=False)
+                after_board.push(chess.Move.from_uci(uci))
+            if self._shadow_like(blob, counts, b_img, a_img, squares, after_board):
+                continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
         return out
+
+    def _shadow_like(self, blob: np.ndarray, counts: np.ndarray, b_img: np.ndarray,
+                     a_img: np.ndarray, squares: list[int], after_board: chess.Board) -> bool:
+        """Whether a change blob is a moved piece's shadow coming or going: near the move's
+        squares (SHADOW_REACH), one way (darker, or lighter, nearly everywhere: a knocked
+        piece's outline leaves one side and covers the other), by no more than a shadow's
+        factor (SHADOW_RATIO: a piece gone or come shows a board square where a black piece
+        stood), and every piece under it still shows its colour (a white piece gone from a
+        dark square darkens by a shadow's factor too)."""
+        g_lo, g_hi = (g.reshape(-1) for g in self._gains)
+        under = [int(q) for q in np.nonzero(counts)[0]]
+        if any(min(chess.square_distance(q, m) for m in squares) > SHADOW_REACH
+               for q in under if counts[q] >= 0.25 * counts.max()):
+            return False
+        b = b_img[blob].astype(np.float64).mean(axis=1) + 1.0
+        a = a_img[blob].astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        darker = a < b * float(g_lo.mean()) - thr
+        lighter = a > b * float(g_hi.mean()) + thr
+        n = max(int(darker.sum() + lighter.sum()), 1)
+        if max(darker.sum(), lighter.sum()) < SHADOW_ONE_WAY * n:
+            return False
+        ratio = np.median(a[darker] / (b[darker] * float(g_lo.mean()))) \
+            if darker.sum() > lighter.sum() else np.median(b[lighter] * float(g_hi.mean())
+                                                           / a[lighter])
+        if ratio < SHADOW_RATIO:
+            return False
+        occupied = set(after_board.piece_map())
+        for q in under:
+            piece = after_board.piece_at(q)
+            if piece is not None and counts[q] >= 0.25 * counts.max() \
+                    and not self._shows_color(a_img, q, piece.color, occupied):
+                return False
+        return True
 
     def _board_hued(self, img: np.ndarray, where: np.ndarray) -> np.ndarray:
         """Which of the `where` pixels of an RGB frame have the hue of a light or a dark
@@ -538,6 +638,26 @@ def _gray_u8(image: np.ndarray) -> np.ndarray:
     """uint8 gray of a gray or RGB frame (what following the corners needs)."""
     out: np.ndarray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
     return out
+
+
+def _piece_gains(maps: SquareMaps, b_img: np.ndarray, a_img: np.ndarray, board: chess.Board
+                 ) -> dict[bool, np.ndarray]:
+    """Per side with PIECE_GAIN_SQUARES pieces or more, the median over its pieces of the
+    median after / before ratio up their axes (per channel; most pieces did not move)."""
+    out = {}
+    for color in (chess.WHITE, chess.BLACK):
+        sqs = [s for s, p in board.piece_map().items() if p.color == color]
+        if len(sqs) < PIECE_GAIN_SQUARES:
+            continue
+        bv = sampling.sample(b_img, maps.axis_px[sqs]).astype(np.float64)
+        av = sampling.sample(a_img, maps.axis_px[sqs]).astype(np.float64)
+        out[color] = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
+    return out
+
+
+PIECE_GAIN_SQUARES = 4
+"""Pieces of a side from which its light change is measured on them (fewer: one moved piece
+would sway the median; the exponent learned on earlier frames is used)."""
 
 
 def _foreign(votes: np.ndarray, square: int) -> float:
