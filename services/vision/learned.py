@@ -94,6 +94,10 @@ class MoveResult:
     shape distance gap when smaller)."""
 
 
+Anatomy = dict[int, tuple[chess.Piece | None, chess.Piece | None]]
+"""Square -> (piece before, piece after) of every square a move changes."""
+
+
 def _names(squares: list[int] | set[int]) -> list[str]:
     return sorted(chess.square_name(s) for s in squares)
 
@@ -225,9 +229,8 @@ class LearnedVision:
         """The legal move between two images, or a desync."""
         self._check_size(after)
         pose0, _, look = self._ready()
-        gray_after = _gray_u8(after)
         b_img, a_img = lk.channels(before), lk.channels(after)
-        if self._follow(gray_after):
+        if self._follow(_gray_u8(after)):
             h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose0))  # type: ignore[arg-type]
             b_img = lk.channels(cv2.warpPerspective(before, h, before.shape[1::-1],
                                                     borderMode=cv2.BORDER_REPLICATE))
@@ -237,91 +240,124 @@ class LearnedVision:
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps, board)
+        frac = self._square_changes(changed, maps, board)
+        touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
+        scores, anatomy = self._score_moves(board, frac, touched, a_img)
+        if not scores:
+            return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
+                              "no legal move in the position", scores)
+        if not touched:
+            return MoveResult(None, 0.0, None, 0.0, (), "nothing changed", scores)
+        ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
+        best = ranked[0]
+        others = [u for u in ranked[1:] if u[:4] != best[:4]]
+        runner = others[0] if others else None
+        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img,
+                                a_img)
+        if refusal is not None and runner is not None and scores[runner] > 0 \
+                and self._refusal(runner, board, frac, touched, anatomy[runner], changed,
+                                  b_img, a_img) is None:
+            # the best fails what the runner-up passes (a shadow leaving a square made that
+            # square's change count for the best): the runner-up is the move, judged against
+            # the next
+            nxt = [u for u in others[1:] if u[:4] != runner[:4]]
+            return self._confirm(runner, nxt[0] if nxt else None, scores, anatomy, board,
+                                 a_img)
+        if refusal is not None:
+            return refusal
+        return self._confirm(best, runner, scores, anatomy, board, a_img)
+
+    def _square_changes(self, changed: np.ndarray, maps: SquareMaps, board: chess.Board
+                        ) -> np.ndarray:
+        """Per square, the changed share of its foot (of its own part of the column where
+        nearer pieces, standing before and after, hide nearly all of its foot)."""
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
         col = maps.column_sum(changed, "own") / np.maximum(maps.column_area("own"), 1.0)
-        # A square's foot tells whether it changed, unless nearer pieces (standing before and
-        # after) hide nearly all of it: then its own part of the column does.
         occupied_before = set(board.piece_map())
-        frac = foot.copy()
+        frac: np.ndarray = foot.copy()
         for s in chess.SQUARES:
             if col[s] >= CHANGE_FRAC and foot[s] < CHANGE_FRAC:
                 hidden = lk.occluded(maps, occupied_before - {s}, s, maps.base_px[s])
                 if hidden.mean() > 0.85:
                     frac[s] = col[s]
-        touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
+        return frac
+
+    def _score_moves(self, board: chess.Board, frac: np.ndarray, touched: set[int],
+                     a_img: np.ndarray) -> tuple[dict[str, float], dict[str, Anatomy]]:
+        """Every legal move's score: the changed share of the squares it changes, less what
+        changed that it does not explain (the squares behind the ones it changes may change
+        with them: a piece hides their feet); the best few also by the look of the squares
+        they change."""
+        assert self.maps is not None
         scores: dict[str, float] = {}
-        anatomy: dict[str, dict[int, tuple[chess.Piece | None, chess.Piece | None]]] = {}
+        anatomy: dict[str, Anatomy] = {}
         for move in board.legal_moves:
             ch = _changed_squares(board, move)
             anatomy[move.uci()] = ch
-            # What the move changes, less what changed that it does not explain (the squares
-            # behind the ones it changes may change with them: a piece hides their feet).
-            explained = set(ch).union(*(maps.hides[s] for s in ch))
+            explained = set(ch).union(*(self.maps.hides[s] for s in ch))
             scores[move.uci()] = float(sum(frac[s] - CHANGE_FRAC for s in ch)
                                        - sum(frac[s] for s in touched - explained))
-        # The moves that explain the changes best are told apart by the look of the squares
-        # they change (a square whose foot a nearer piece hides changes with its neighbour).
-        top = sorted(scores, key=lambda u: scores[u], reverse=True)[:6]
-        for u in top:
+        for u in sorted(scores, key=lambda u: scores[u], reverse=True)[:6]:
             if scores[u] > 0:
                 scores[u] += APPEARANCE_WEIGHT * self._fits(a_img, board, anatomy[u])
-        if not scores:
-            return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
-                              "no legal move in the position", scores)
-        ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
-        best = ranked[0]
-        others = [u for u in ranked[1:] if u[:4] != best[:4]]
-        runner = others[0] if others else None
-        s1, s2 = scores[best], (scores[runner] if runner else 0.0)
-        if not touched:
-            return MoveResult(None, 0.0, None, 0.0, (), "nothing changed", scores)
-        ch = anatomy[best]
+        return scores, anatomy
+
+    def _refusal(self, uci: str, board: chess.Board, frac: np.ndarray, touched: set[int],
+                 ch: Anatomy, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray
+                 ) -> MoveResult | None:
+        """The desync reply when `uci` cannot be confirmed (a square it changes did not
+        change or does not look as it leaves it, or a change it does not explain), else
+        None."""
+        assert self.maps is not None
         missing = [s for s in ch if frac[s] < CHANGE_FRAC]
         if missing:
-            return MoveResult(None, 0.0, best, 0.0, tuple(_names(touched | set(missing))),
+            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(touched | set(missing))),
                               f"no legal move explains the changes at "
-                              f"{', '.join(_names(touched))}", scores)
-        bad = self._misfits(a_img, board, best, ch)
-        extra = self._extra_changes(changed, maps, list(ch), b_img, a_img, board, best)
+                              f"{', '.join(_names(touched))}", {})
+        bad = self._misfits(a_img, board, uci, ch)
+        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci)
         if bad or extra:
             what = []
             if bad:
-                what.append(f"{best} does not fit {', '.join(_names(bad))}")
+                what.append(f"{uci} does not fit {', '.join(_names(bad))}")
             if extra:
-                what.append(f"changes at {', '.join(_names(extra))} that {best} does not "
+                what.append(f"changes at {', '.join(_names(extra))} that {uci} does not "
                             "explain")
-            return MoveResult(None, 0.0, best, 0.0, tuple(_names(set(bad) | extra)),
-                              "; ".join(what), scores)
-        conf = float(np.clip((s1 - max(s2, 0.0)) / max(s1, 1e-9), 0.0, 1.0))
+            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(set(bad) | extra)),
+                              "; ".join(what), {})
+        return None
+
+    def _confirm(self, best: str, runner: str | None, scores: dict[str, float],
+                 anatomy: dict[str, Anatomy], board: chess.Board, a_img: np.ndarray
+                 ) -> MoveResult:
+        """The reply for a move that passed its checks: its confidence and margin, a close
+        runner-up judged against it, a promotion's type; what it shows is kept."""
+        assert self.maps is not None and self.look is not None
+        ch = anatomy[best]
+        s1, s2 = scores[best], (scores[runner] if runner else 0.0)
+        conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
         margin = s1 - s2
         if runner is not None and conf < AMBIGUOUS_CONF and s2 > 0:
             # Close: each is judged on the squares either changes, as it would leave them
             # (the one that moved a piece that still stands there does not fit).
             both = set(ch) | set(anatomy[runner])
             if not self._misfits(a_img, board, runner, both):
-                if self._misfits(a_img, board, best, both):
-                    best, runner, ch = runner, best, anatomy[runner]
-                    s1, s2 = s2, s1
-                    conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
-                    margin = s1 - s2
-                else:
+                unfit = self._misfits(a_img, board, best, both)
+                if not unfit:
                     # nearer pieces hide what would tell them apart: ask again, never guess
                     return MoveResult(None, conf, runner, 0.0, tuple(_names(both)),
                                       f"{best} or {runner}: the images do not tell them "
                                       f"apart (confidence {conf:.2f})", scores, margin)
-        move = chess.Move.from_uci(best)
-        if move.promotion:
-            patch = lk.patch_of(look, maps, a_img, move.to_square, board.turn)
-            types = lk.patch_type(look, patch, board.turn, (chess.QUEEN, chess.ROOK,
-                                                            chess.BISHOP, chess.KNIGHT))
-            t, d1 = types[0]
-            d2 = types[1][1] if len(types) > 1 else 1.0
-            best = best[:4] + chess.piece_symbol(t)
-            type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
-            if type_conf < conf:
-                conf, margin = type_conf, d2 - d1
-                runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
-        if not move.promotion or conf >= REFINE_TYPE_CONF:
+                best, runner, ch = runner, best, anatomy[runner]
+                s1, s2 = s2, s1
+                conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
+                # told apart by their look: the margin is the look's (APPEARANCE_WEIGHT per
+                # square the other does not fit), the scores ranked them the other way
+                margin = APPEARANCE_WEIGHT * len(unfit)
+        if chess.Move.from_uci(best).promotion:
+            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin,
+                                                         runner)
+        if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
             # legality names the type of every moved piece but a promoted one
             after_board = board.copy(stack=False)
             after_board.push(chess.Move.from_uci(best))
@@ -329,6 +365,24 @@ class LearnedVision:
                          [s for s, (_, a) in ch.items() if a is None])
             self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
+
+    def _promotion(self, best: str, board: chess.Board, a_img: np.ndarray, conf: float,
+                   margin: float, runner: str | None) -> tuple[str, float, float, str | None]:
+        """A promotion with the type whose learned patch is nearest; the type's confidence
+        and margin bound the move's."""
+        assert self.maps is not None and self.look is not None
+        move = chess.Move.from_uci(best)
+        patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
+        types = lk.patch_type(self.look, patch, board.turn, (chess.QUEEN, chess.ROOK,
+                                                             chess.BISHOP, chess.KNIGHT))
+        t, d1 = types[0]
+        d2 = types[1][1] if len(types) > 1 else 1.0
+        best = best[:4] + chess.piece_symbol(t)
+        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
+        if type_conf < conf:
+            conf, margin = type_conf, d2 - d1
+            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
+        return best, conf, margin, runner
 
     def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps,
                  board: chess.Board) -> np.ndarray:
@@ -360,8 +414,11 @@ class LearnedVision:
                                                             d[..., 2])
         thr = self._change_thr()
         out = np.zeros(maps.shape, np.uint8)
-        out[r0:r1, c0:c1] = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
-                                             np.ones((2, 2), np.uint8))
+        # an opening by a 2 x 2 square (OpenCV's MORPH_OPEN with an even kernel dilates with
+        # the kernel unreflected: it would shift the mask a pixel)
+        k = np.ones((2, 2), np.uint8)
+        out[r0:r1, c0:c1] = cv2.dilate(cv2.erode((diff > thr).astype(np.uint8), k,
+                                                 anchor=(0, 0)), k, anchor=(1, 1))
         return out
 
     def _side_gains(self, gain: np.ndarray, maps: SquareMaps, b_img: np.ndarray,
@@ -496,7 +553,7 @@ class LearnedVision:
             # on a dark square a sample paler than the square is a white piece (its walls in
             # a lamp's shade may look black in gray; nothing of a black piece is pale)
             own += np.sum(votes == 4)
-        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= other)
+        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
 
     def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int],
                        b_img: np.ndarray, a_img: np.ndarray, board: chess.Board, uci: str
