@@ -60,6 +60,9 @@ SHADOW_ONE_WAY = 0.85
 """Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
 SHADOW_RATIO = 0.35
 """The most a shadow darkens (after / before): what the ambient and other lamps leave."""
+SHADE_TOP = 0.75
+"""A sample taken for its square in a shadow is at most this share of the square's colour
+(paler ones may be a white piece, within 15 % of maple in gray)."""
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
@@ -242,7 +245,8 @@ class LearnedVision:
         changed = self._changed(b_img, a_img, maps, board)
         frac = self._square_changes(changed, maps, board)
         touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
-        scores, anatomy = self._score_moves(board, frac, touched, a_img)
+        scores, anatomy = self._score_moves(board, frac, touched, a_img,
+                                            self._shadowy(changed, b_img, a_img, touched))
         if not scores:
             return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
                               "no legal move in the position", scores)
@@ -283,10 +287,12 @@ class LearnedVision:
         return frac
 
     def _score_moves(self, board: chess.Board, frac: np.ndarray, touched: set[int],
-                     a_img: np.ndarray) -> tuple[dict[str, float], dict[str, Anatomy]]:
+                     a_img: np.ndarray, shadowy: set[int]
+                     ) -> tuple[dict[str, float], dict[str, Anatomy]]:
         """Every legal move's score: the changed share of the squares it changes, less what
         changed that it does not explain (the squares behind the ones it changes may change
-        with them: a piece hides their feet); the best few also by the look of the squares
+        with them: a piece hides their feet; an empty square near them that changed as a
+        shadow does is its piece's shadow); the best few also by the look of the squares
         they change."""
         assert self.maps is not None
         scores: dict[str, float] = {}
@@ -295,6 +301,8 @@ class LearnedVision:
             ch = _changed_squares(board, move)
             anatomy[move.uci()] = ch
             explained = set(ch).union(*(self.maps.hides[s] for s in ch))
+            explained |= {q for q in shadowy - explained if board.piece_at(q) is None
+                          and min(chess.square_distance(q, m) for m in ch) <= SHADOW_REACH}
             scores[move.uci()] = float(sum(frac[s] - CHANGE_FRAC for s in ch)
                                        - sum(frac[s] for s in touched - explained))
         for u in sorted(scores, key=lambda u: scores[u], reverse=True)[:6]:
@@ -497,8 +505,9 @@ class LearnedVision:
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
         of sight ends on the square itself when it is empty (higher ones then show what
         stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
-        gray, a sample of the square's own colour darkened by no more than a shadow does
-        (SHADOW_RATIO) counts as the square (a neighbour's shadow on a square a piece left)."""
+        gray, a sample of the square's own colour darkened as a shadow does (SHADOW_RATIO to
+        SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
+        left, or on a piece's square)."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
@@ -511,7 +520,7 @@ class LearnedVision:
             own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
             ref = float(self.look.centroids[lk.CLASSES[own]][0])
             n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
-            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= ref), own, cls)
+            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= SHADE_TOP * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -540,18 +549,19 @@ class LearnedVision:
         votes = self._votes(img, square, occupied, low=True, shaded=True)
         return votes is None or _foreign(votes, square) < PIECE_FRAC
 
-    def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int]
-                     ) -> bool:
+    def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int],
+                     shaded: bool = False) -> bool:
         """Enough samples show a piece, and no fewer of them the mover's colour than the
-        other (a white piece's walls may show neither)."""
-        votes = self._votes(img, square, occupied)
+        other (a white piece's walls may show neither). `shaded`: the square may lie in a
+        shadow (_votes)."""
+        votes = self._votes(img, square, occupied, shaded=shaded)
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
-        if color == chess.WHITE and (chess.square_file(square) + chess.square_rank(square)) % 2 \
-                == 0:
-            # on a dark square a sample paler than the square is a white piece (its walls in
-            # a lamp's shade may look black in gray; nothing of a black piece is pale)
+        if color == chess.WHITE and img.shape[2] == 1 \
+                and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+            # in gray, on a dark square a sample paler than the square is a white piece (its
+            # walls in a lamp's shade may look black; nothing of a black piece is pale)
             own += np.sum(votes == 4)
         return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
 
@@ -585,37 +595,62 @@ class LearnedVision:
             self.last_extra.append(blob)
         return out
 
+    def _shade_change(self, before: np.ndarray, after: np.ndarray) -> bool:
+        """Whether these pixels (N x C, before and after) changed as a shadow coming or
+        going changes them: one way (darker, or lighter, nearly everywhere: a knocked
+        piece's outline leaves one side and covers the other) by no more than a shadow's
+        factor (SHADOW_RATIO: a piece gone or come shows a board square where a black
+        piece stood)."""
+        g_lo, g_hi = (float(g.mean()) for g in self._gains)
+        b = before.astype(np.float64).mean(axis=1) + 1.0
+        a = after.astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        darker = a < b * g_lo - thr
+        lighter = a > b * g_hi + thr
+        n = int(darker.sum() + lighter.sum())
+        if n == 0 or max(darker.sum(), lighter.sum()) < SHADOW_ONE_WAY * n:
+            return False
+        ratio = np.median(a[darker] / (b[darker] * g_lo)) if darker.sum() > lighter.sum() \
+            else np.median(b[lighter] * g_hi / a[lighter])
+        return bool(ratio >= SHADOW_RATIO)
+
+    def _shadowy(self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray,
+                 squares: set[int]) -> set[int]:
+        """Of these squares, those whose foot changed as a shadow changes it, in gray
+        (_shade_change; none in colour, where a white piece's shade may keep the board's
+        hue and a nearer piece hides most of a foot: a shadow is left to _extra_changes)."""
+        assert self.maps is not None
+        out: set[int] = set()
+        if a_img.shape[2] != 1:
+            return out
+        for q in squares:
+            r0, c0, m = self.maps.feet[q]
+            if not m.size:
+                continue
+            h, w = m.shape
+            sel = m & (changed[r0:r0 + h, c0:c0 + w] > 0)
+            if sel.any() and self._shade_change(b_img[r0:r0 + h, c0:c0 + w][sel],
+                                                a_img[r0:r0 + h, c0:c0 + w][sel]):
+                out.add(q)
+        return out
+
     def _shadow_like(self, blob: np.ndarray, counts: np.ndarray, b_img: np.ndarray,
                      a_img: np.ndarray, squares: list[int], after_board: chess.Board) -> bool:
         """Whether a change blob is a moved piece's shadow coming or going: near the move's
-        squares (SHADOW_REACH), one way (darker, or lighter, nearly everywhere: a knocked
-        piece's outline leaves one side and covers the other), by no more than a shadow's
-        factor (SHADOW_RATIO: a piece gone or come shows a board square where a black piece
-        stood), and every piece under it still shows its colour (a white piece gone from a
-        dark square darkens by a shadow's factor too)."""
-        g_lo, g_hi = (g.reshape(-1) for g in self._gains)
+        squares (SHADOW_REACH), changed as a shadow changes pixels (_shade_change), and
+        every piece under it still shows its colour (a white piece gone from a dark square
+        darkens by a shadow's factor too)."""
         under = [int(q) for q in np.nonzero(counts)[0]]
         if any(min(chess.square_distance(q, m) for m in squares) > SHADOW_REACH
                for q in under if counts[q] >= 0.25 * counts.max()):
             return False
-        b = b_img[blob].astype(np.float64).mean(axis=1) + 1.0
-        a = a_img[blob].astype(np.float64).mean(axis=1) + 1.0
-        thr = self._change_thr()
-        darker = a < b * float(g_lo.mean()) - thr
-        lighter = a > b * float(g_hi.mean()) + thr
-        n = max(int(darker.sum() + lighter.sum()), 1)
-        if max(darker.sum(), lighter.sum()) < SHADOW_ONE_WAY * n:
-            return False
-        ratio = np.median(a[darker] / (b[darker] * float(g_lo.mean()))) \
-            if darker.sum() > lighter.sum() else np.median(b[lighter] * float(g_hi.mean())
-                                                           / a[lighter])
-        if ratio < SHADOW_RATIO:
+        if not self._shade_change(b_img[blob], a_img[blob]):
             return False
         occupied = set(after_board.piece_map())
         for q in under:
             piece = after_board.piece_at(q)
             if piece is not None and counts[q] >= 0.25 * counts.max() \
-                    and not self._shows_color(a_img, q, piece.color, occupied):
+                    and not self._shows_color(a_img, q, piece.color, occupied, shaded=True):
                 return False
         return True
 
