@@ -19,6 +19,7 @@ from vision_scenes import Scene, reserve_ok
 
 from services.common import geometry as g
 from services.common import kinematics as kin
+from services.sim.look import STAUNTON_LOOK
 from services.vision import board_pose
 from services.vision.board_pose import BoardNotFound
 from services.vision.learned import LearnedVision, PositionMismatch
@@ -155,17 +156,24 @@ def test_learns_from_a_given_position_and_a_knocked_camera_is_followed() -> None
         cw.close()
 
 
-def _desync_case(change: str) -> str | None:
+STAUNTON = replace(OVERHEAD, scene=STAUNTON_LOOK)
+"""The paper's camera over the sim's Staunton look (wood board, a key light whose shadows are
+baked into the board)."""
+
+
+def _desync_case(change: str, look: CellLook = OVERHEAD) -> str | None:
     """The reply's move for a legal move (e2e4) made together with one unrelated change."""
-    cw, scene, vision = _learned(OVERHEAD)
+    cw, scene, vision = _learned(look)
     try:
         before = cw.render()
         scene.play(chess.Board(), chess.Move.from_uci("e2e4"))
-        if change == "knocked":
-            name = scene.names["d1"]
+        if change in ("knocked", "knocked into the shadow"):
+            # the d1 queen 10 mm toward the h-file, or the f2 pawn (where the Staunton key
+            # light throws e2's shadow) 10 mm toward the h-file
+            name = scene.names["d1" if change == "knocked" else "f2"]
             j = mujoco.mj_name2id(cw.world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
             adr = int(cw.world.model.jnt_qposadr[j])
-            cw.world.data.qpos[adr] += 0.010  # the queen knocked 10 mm toward the h-file
+            cw.world.data.qpos[adr] += 0.010
         elif change == "gone":
             cw.world.teleport(scene.names["b8"], "off")
         elif change == "arm":
@@ -198,6 +206,32 @@ def test_a_legal_move_plus_an_unrelated_change_is_a_desync(change: str) -> None:
 def test_the_same_move_alone_is_read() -> None:
     """The desync cases above refuse because of the unrelated change, not the move."""
     assert _desync_case("none") == "e2e4"
+
+
+@pytest.mark.parametrize("change", ["knocked", "knocked into the shadow", "gone", "arm"])
+def test_on_the_staunton_cell_a_legal_move_plus_an_unrelated_change_is_a_desync(
+        change: str) -> None:
+    """In gray a moved piece's shadow is a change no square of the move holds; vision takes
+    a one-way, shadow-deep change near the move for it, never a knocked neighbour (one on the
+    side the shadow falls to as well), a piece gone or an arm."""
+    assert _desync_case(change, STAUNTON) is None
+
+
+def test_on_the_staunton_cell_the_same_move_alone_is_read() -> None:
+    """The Staunton desync cases refuse because of the unrelated change, not the move or its
+    shadow."""
+    assert _desync_case("none", STAUNTON) == "e2e4"
+
+
+def test_a_game_on_the_staunton_overhead_camera_is_read_exactly() -> None:
+    """The paper's gray camera over the Staunton look, noise and light change on, pieces up
+    to 8 mm off centre: every ply is read right although the pieces' shadows move with them
+    (and the baked board follows the light's change less than the pieces do)."""
+    cw, scene, vision = _learned(replace(STAUNTON, noise_std=3.0, lighting_jitter=0.1), seed=1)
+    try:
+        assert _play(cw, scene, vision, 60, seed=3) == (0, 0)
+    finally:
+        cw.close()
 
 
 def test_an_image_without_a_board_is_refused_in_one_line() -> None:
