@@ -22,7 +22,7 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import chess
 import cv2
@@ -258,17 +258,8 @@ class LearnedVision:
         runner = others[0] if others else None
         refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img,
                                 a_img)
-        if refusal is not None and runner is not None and scores[runner] > 0 \
-                and self._refusal(runner, board, frac, touched, anatomy[runner], changed,
-                                  b_img, a_img) is None:
-            # the best fails what the runner-up passes (a shadow leaving a square made that
-            # square's change count for the best): the runner-up is the move, judged against
-            # the next
-            nxt = [u for u in others[1:] if u[:4] != runner[:4]]
-            return self._confirm(runner, nxt[0] if nxt else None, scores, anatomy, board,
-                                 a_img)
         if refusal is not None:
-            return refusal
+            return replace(refusal, scores=scores)
         return self._confirm(best, runner, scores, anatomy, board, a_img)
 
     def _square_changes(self, changed: np.ndarray, maps: SquareMaps, board: chess.Board

@@ -174,13 +174,17 @@ PATCH_Z = 0.8
 PATCH_GRAY_W = 4.0
 """Weight of the patch's shade (what the piece's top shows: a ring's hole, a wall) against
 its outline."""
+PATCH_WHITE_GRAY = 4.0
+"""A white piece's shade counts this much more (it is all of the patch where it is seen:
+a boxwood top on maple is within 15 % of it in gray, its outline is unsure)."""
 
 
 def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
              ) -> np.ndarray:
     """A piece's polar patch (3 x radii x angles): on a plane PATCH_Z squares up, about the
-    centre of what shows the piece's colour, which samples do (its outline), their shade
-    relative to the learned piece colour (its detail), and which samples can tell (not those
+    centre of what shows the piece's colour, which samples do (its outline), the shade
+    relative to the learned piece colour (its detail: of the outline's samples for a black
+    piece, of every seen one for a white piece), and which samples can tell (not those
     seen beside the board where the frame may look like the piece). Finer than shape_of and
     with the shade: what tells a promoted piece's type from the types learned of the known
     position."""
@@ -212,7 +216,11 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
     shade = np.clip((vals / np.maximum(look.level[square] * look.gain, 1.0)).mean(axis=1) / ref,
                     0.0, 2.0)
-    out: np.ndarray = np.stack([outline, shade * outline, seen.astype(np.float32)])
+    # A white piece's detail is its lit top's shade, beside the board's (a crown's points,
+    # crenels, a mitre's slit are paler or darker than a light square, not another class);
+    # a black piece's is its outline, its shade is the noise of a dark surface.
+    detail = shade * (seen.astype(np.float32) if color else outline)
+    out: np.ndarray = np.stack([outline, detail, seen.astype(np.float32)])
     return out.reshape(3, len(PATCH_R), PATCH_A).astype(np.float32)
 
 
@@ -229,7 +237,8 @@ def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...
     of the other where this one has none), `patch` at its best turn or mirror image."""
     turns = np.stack([np.roll(patch, k, axis=2) for k in range(PATCH_A)]
                      + [np.roll(patch[:, :, ::-1], k, axis=2) for k in range(PATCH_A)])
-    w = np.array([1.0, PATCH_GRAY_W], np.float32)[None, None, :, None, None]
+    w = np.array([1.0, PATCH_GRAY_W * (PATCH_WHITE_GRAY if color else 1.0)],
+                 np.float32)[None, None, :, None, None]
     out = []
     for t in types:
         key = (color, t) if look.patches.get((color, t)) else (not color, t)
