@@ -561,7 +561,7 @@ class LearnedVision:
                        ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
-        in any image, _shadow_like)."""
+        in gray, _shadow_like)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -580,7 +580,8 @@ class LearnedVision:
             if after_board is None:
                 after_board = board.copy(stack=False)
                 after_board.push(chess.Move.from_uci(uci))
-            if self._shadow_like(blob, counts, b_img, a_img, squares, after_board):
+            if a_img.shape[2] == 1 and self._shadow_like(blob, counts, b_img, a_img, squares,
+                                                         after_board):
                 continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
