@@ -22,7 +22,7 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import chess
 import cv2
@@ -53,6 +53,16 @@ is a desync."""
 SHADOW_CHROMA = 0.012
 """Chromaticity distance (r, g, b over their sum) within which an RGB pixel has a square's
 hue."""
+SHADOW_REACH = 2
+"""Squares (king steps) from a moved piece's squares within which its shadow may fall (a
+tall piece under a lamp 40 degrees up casts one about two squares long)."""
+SHADOW_ONE_WAY = 0.85
+"""Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
+SHADOW_RATIO = 0.35
+"""The most a shadow darkens (after / before): what the ambient and other lamps leave."""
+SHADE_TOP = 0.75
+"""A sample taken for its square in a shadow is at most this share of the square's colour
+(paler ones may be a white piece, within 15 % of maple in gray)."""
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
@@ -87,6 +97,10 @@ class MoveResult:
     shape distance gap when smaller)."""
 
 
+Anatomy = dict[int, tuple[chess.Piece | None, chess.Piece | None]]
+"""Square -> (piece before, piece after) of every square a move changes."""
+
+
 def _names(squares: list[int] | set[int]) -> list[str]:
     return sorted(chess.square_name(s) for s in squares)
 
@@ -112,6 +126,10 @@ class LearnedVision:
         self._empty: list[int] = []
         """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
+        self._gains: tuple[np.ndarray, np.ndarray] = (np.ones((1, 1, 1)), np.ones((1, 1, 1)))
+        """The last frame's light change (the least and the most factor, _changed)."""
+        self._gain_exp: dict[bool, list[np.ndarray]] = {}
+        """Per side, the recent exponents of its pieces' light change to the board's."""
         """The change blobs the last detection found unexplained (for debugging views)."""
         self._bank: board_read.PatchBank | None = None
         self._first_patches: board_read.Patches = {}
@@ -219,9 +237,8 @@ class LearnedVision:
         """The legal move between two images, or a desync."""
         self._check_size(after)
         pose0, _, look = self._ready()
-        gray_after = _gray_u8(after)
         b_img, a_img = lk.channels(before), lk.channels(after)
-        if self._follow(gray_after):
+        if self._follow(_gray_u8(after)):
             h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose0))  # type: ignore[arg-type]
             b_img = lk.channels(cv2.warpPerspective(before, h, before.shape[1::-1],
                                                     borderMode=cv2.BORDER_REPLICATE))
@@ -230,92 +247,121 @@ class LearnedVision:
         board = chess.Board(fen_before)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
-        changed = self._changed(b_img, a_img, maps)
+        changed = self._changed(b_img, a_img, maps, board)
+        frac = self._square_changes(changed, maps, board)
+        touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
+        scores, anatomy = self._score_moves(board, frac, touched, a_img,
+                                            self._shadowy(changed, b_img, a_img, touched))
+        if not scores:
+            return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
+                              "no legal move in the position", scores)
+        if not touched:
+            return MoveResult(None, 0.0, None, 0.0, (), "nothing changed", scores)
+        ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
+        best = ranked[0]
+        others = [u for u in ranked[1:] if u[:4] != best[:4]]
+        runner = others[0] if others else None
+        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img,
+                                a_img)
+        if refusal is not None:
+            return replace(refusal, scores=scores)
+        return self._confirm(best, runner, scores, anatomy, board, a_img)
+
+    def _square_changes(self, changed: np.ndarray, maps: SquareMaps, board: chess.Board
+                        ) -> np.ndarray:
+        """Per square, the changed share of its foot (of its own part of the column where
+        nearer pieces, standing before and after, hide nearly all of its foot)."""
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
         col = maps.column_sum(changed, "own") / np.maximum(maps.column_area("own"), 1.0)
-        # A square's foot tells whether it changed, unless nearer pieces (standing before and
-        # after) hide nearly all of it: then its own part of the column does.
         occupied_before = set(board.piece_map())
-        frac = foot.copy()
+        frac: np.ndarray = foot.copy()
         for s in chess.SQUARES:
             if col[s] >= CHANGE_FRAC and foot[s] < CHANGE_FRAC:
                 hidden = lk.occluded(maps, occupied_before - {s}, s, maps.base_px[s])
                 if hidden.mean() > 0.85:
                     frac[s] = col[s]
-        touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
+        return frac
+
+    def _score_moves(self, board: chess.Board, frac: np.ndarray, touched: set[int],
+                     a_img: np.ndarray, shadowy: set[int]
+                     ) -> tuple[dict[str, float], dict[str, Anatomy]]:
+        """Every legal move's score: the changed share of the squares it changes, less what
+        changed that it does not explain (the squares behind the ones it changes may change
+        with them: a piece hides their feet; an empty square near them that changed as a
+        shadow does is its piece's shadow); the best few also by the look of the squares
+        they change."""
+        assert self.maps is not None
         scores: dict[str, float] = {}
-        anatomy: dict[str, dict[int, tuple[chess.Piece | None, chess.Piece | None]]] = {}
+        anatomy: dict[str, Anatomy] = {}
         for move in board.legal_moves:
             ch = _changed_squares(board, move)
             anatomy[move.uci()] = ch
-            # What the move changes, less what changed that it does not explain (the squares
-            # behind the ones it changes may change with them: a piece hides their feet).
-            explained = set(ch).union(*(maps.hides[s] for s in ch))
+            explained = set(ch).union(*(self.maps.hides[s] for s in ch))
+            explained |= {q for q in shadowy - explained if board.piece_at(q) is None
+                          and min(chess.square_distance(q, m) for m in ch) <= SHADOW_REACH}
             scores[move.uci()] = float(sum(frac[s] - CHANGE_FRAC for s in ch)
                                        - sum(frac[s] for s in touched - explained))
-        # The moves that explain the changes best are told apart by the look of the squares
-        # they change (a square whose foot a nearer piece hides changes with its neighbour).
-        top = sorted(scores, key=lambda u: scores[u], reverse=True)[:6]
-        for u in top:
+        for u in sorted(scores, key=lambda u: scores[u], reverse=True)[:6]:
             if scores[u] > 0:
                 scores[u] += APPEARANCE_WEIGHT * self._fits(a_img, board, anatomy[u])
-        if not scores:
-            return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
-                              "no legal move in the position", scores)
-        ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
-        best = ranked[0]
-        others = [u for u in ranked[1:] if u[:4] != best[:4]]
-        runner = others[0] if others else None
-        s1, s2 = scores[best], (scores[runner] if runner else 0.0)
-        if not touched:
-            return MoveResult(None, 0.0, None, 0.0, (), "nothing changed", scores)
-        ch = anatomy[best]
+        return scores, anatomy
+
+    def _refusal(self, uci: str, board: chess.Board, frac: np.ndarray, touched: set[int],
+                 ch: Anatomy, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray
+                 ) -> MoveResult | None:
+        """The desync reply when `uci` cannot be confirmed (a square it changes did not
+        change or does not look as it leaves it, or a change it does not explain), else
+        None."""
+        assert self.maps is not None
         missing = [s for s in ch if frac[s] < CHANGE_FRAC]
         if missing:
-            return MoveResult(None, 0.0, best, 0.0, tuple(_names(touched | set(missing))),
+            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(touched | set(missing))),
                               f"no legal move explains the changes at "
-                              f"{', '.join(_names(touched))}", scores)
-        bad = self._misfits(a_img, board, best, ch)
-        extra = self._extra_changes(changed, maps, list(ch), b_img, a_img)
+                              f"{', '.join(_names(touched))}", {})
+        bad = self._misfits(a_img, board, uci, ch)
+        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci)
         if bad or extra:
             what = []
             if bad:
-                what.append(f"{best} does not fit {', '.join(_names(bad))}")
+                what.append(f"{uci} does not fit {', '.join(_names(bad))}")
             if extra:
-                what.append(f"changes at {', '.join(_names(extra))} that {best} does not "
+                what.append(f"changes at {', '.join(_names(extra))} that {uci} does not "
                             "explain")
-            return MoveResult(None, 0.0, best, 0.0, tuple(_names(set(bad) | extra)),
-                              "; ".join(what), scores)
-        conf = float(np.clip((s1 - max(s2, 0.0)) / max(s1, 1e-9), 0.0, 1.0))
+            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(set(bad) | extra)),
+                              "; ".join(what), {})
+        return None
+
+    def _confirm(self, best: str, runner: str | None, scores: dict[str, float],
+                 anatomy: dict[str, Anatomy], board: chess.Board, a_img: np.ndarray
+                 ) -> MoveResult:
+        """The reply for a move that passed its checks: its confidence and margin, a close
+        runner-up judged against it, a promotion's type; what it shows is kept."""
+        assert self.maps is not None and self.look is not None
+        ch = anatomy[best]
+        s1, s2 = scores[best], (scores[runner] if runner else 0.0)
+        conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
         margin = s1 - s2
         if runner is not None and conf < AMBIGUOUS_CONF and s2 > 0:
             # Close: each is judged on the squares either changes, as it would leave them
             # (the one that moved a piece that still stands there does not fit).
             both = set(ch) | set(anatomy[runner])
             if not self._misfits(a_img, board, runner, both):
-                if self._misfits(a_img, board, best, both):
-                    best, runner, ch = runner, best, anatomy[runner]
-                    s1, s2 = s2, s1
-                    conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
-                    margin = s1 - s2
-                else:
+                unfit = self._misfits(a_img, board, best, both)
+                if not unfit:
                     # nearer pieces hide what would tell them apart: ask again, never guess
                     return MoveResult(None, conf, runner, 0.0, tuple(_names(both)),
                                       f"{best} or {runner}: the images do not tell them "
                                       f"apart (confidence {conf:.2f})", scores, margin)
-        move = chess.Move.from_uci(best)
-        if move.promotion:
-            patch = lk.patch_of(look, maps, a_img, move.to_square, board.turn)
-            types = lk.patch_type(look, patch, board.turn, (chess.QUEEN, chess.ROOK,
-                                                            chess.BISHOP, chess.KNIGHT))
-            t, d1 = types[0]
-            d2 = types[1][1] if len(types) > 1 else 1.0
-            best = best[:4] + chess.piece_symbol(t)
-            type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
-            if type_conf < conf:
-                conf, margin = type_conf, d2 - d1
-                runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
-        if not move.promotion or conf >= REFINE_TYPE_CONF:
+                best, runner, ch = runner, best, anatomy[runner]
+                s1, s2 = s2, s1
+                conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
+                # told apart by their look: the margin is the look's (APPEARANCE_WEIGHT per
+                # square the other does not fit), the scores ranked them the other way
+                margin = APPEARANCE_WEIGHT * len(unfit)
+        if chess.Move.from_uci(best).promotion:
+            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin,
+                                                         runner)
+        if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
             # legality names the type of every moved piece but a promoted one
             after_board = board.copy(stack=False)
             after_board.push(chess.Move.from_uci(best))
@@ -324,9 +370,31 @@ class LearnedVision:
             self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
-    def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps) -> np.ndarray:
-        """Pixels that changed between the images beyond noise and a global light change
-        (computed where a square's reach is: nothing beside the board is a move)."""
+    def _promotion(self, best: str, board: chess.Board, a_img: np.ndarray, conf: float,
+                   margin: float, runner: str | None) -> tuple[str, float, float, str | None]:
+        """A promotion with the type whose learned patch is nearest; the type's confidence
+        and margin bound the move's."""
+        assert self.maps is not None and self.look is not None
+        move = chess.Move.from_uci(best)
+        patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
+        types = lk.patch_type(self.look, patch, board.turn, (chess.QUEEN, chess.ROOK,
+                                                             chess.BISHOP, chess.KNIGHT))
+        t, d1 = types[0]
+        d2 = types[1][1] if len(types) > 1 else 1.0
+        best = best[:4] + chess.piece_symbol(t)
+        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
+        if type_conf < conf:
+            conf, margin = type_conf, d2 - d1
+            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
+        return best, conf, margin, runner
+
+    def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps,
+                 board: chess.Board) -> np.ndarray:
+        """Pixels that changed between the images beyond noise and the frame's light change
+        (computed where a square's reach is: nothing beside the board is a move). The light's
+        change is not one factor: it is measured apart on the board and on each side's
+        pieces (a board's wood may carry light baked into it that a lamp's flicker leaves,
+        a lit top follows the lamp), and a pixel follows any factor between them."""
         assert self.look is not None
         r0, r1, c0, c1 = maps.box
         b = b_img[r0:r1, c0:c1].astype(np.float32)
@@ -336,19 +404,52 @@ class LearnedVision:
         # the light's change: the median ratio (most pixels did not change; a median of the
         # values themselves would jump between the light and dark squares' levels)
         gain = np.median((flat_a[::step] + 1.0) / (flat_b[::step] + 1.0), axis=0)
+        gains = [gain, *self._side_gains(gain, maps, b_img, a_img, board)]
+        g_lo = np.min(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
+        g_hi = np.max(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
         g = gain.astype(np.float32).reshape(1, 1, -1)
-        d = np.abs(a - np.minimum(b * g, 255.0))
+        self._gains = (g_lo, g_hi)
+        d = np.maximum(np.maximum(a - np.minimum(b * g_hi, 255.0),
+                                  np.minimum(b * g_lo, 255.0) - a), 0.0)
         # A saturated pixel does not follow the light: allow it the light's whole change.
         sat = (a >= 250.0) | (b >= 250.0)
         d = np.where(sat, np.maximum(d - 255.0 * np.abs(1.0 - g), 0.0), d)
         diff = d[..., 0] if d.shape[2] == 1 else np.maximum(np.maximum(d[..., 0], d[..., 1]),
                                                             d[..., 2])
-        thr = max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
-                  4.0)
+        thr = self._change_thr()
         out = np.zeros(maps.shape, np.uint8)
-        out[r0:r1, c0:c1] = cv2.morphologyEx((diff > thr).astype(np.uint8), cv2.MORPH_OPEN,
-                                             np.ones((2, 2), np.uint8))
+        # an opening by a 2 x 2 square (OpenCV's MORPH_OPEN with an even kernel dilates with
+        # the kernel unreflected: it would shift the mask a pixel)
+        k = np.ones((2, 2), np.uint8)
+        out[r0:r1, c0:c1] = cv2.dilate(cv2.erode((diff > thr).astype(np.uint8), k,
+                                                 anchor=(0, 0)), k, anchor=(1, 1))
         return out
+
+    def _side_gains(self, gain: np.ndarray, maps: SquareMaps, b_img: np.ndarray,
+                    a_img: np.ndarray, board: chess.Board) -> list[np.ndarray]:
+        """Each side's pieces' light change: measured where it has enough pieces (and the
+        exponent of it to the board's kept: piece = board ** exponent), from the kept
+        exponent where it has not."""
+        measured = _piece_gains(maps, b_img, a_img, board)
+        out = []
+        log_board = np.log(np.maximum(gain, 1e-3))
+        for color in (chess.WHITE, chess.BLACK):
+            if color in measured:
+                out.append(measured[color])
+                if np.all(np.abs(log_board) > 0.02):
+                    exp = np.log(np.maximum(measured[color], 1e-3)) / log_board
+                    seen = self._gain_exp.setdefault(color, [])
+                    seen.append(np.clip(exp, 0.0, 3.0))
+                    del seen[:-15]
+            elif self._gain_exp.get(color):
+                out.append(np.exp(log_board * np.median(self._gain_exp[color], axis=0)))
+        return out
+
+    def _change_thr(self) -> float:
+        """Gray levels beyond the light's change from which a pixel changed."""
+        assert self.look is not None
+        return max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
+                   4.0)
 
     def _misfits(self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
                  ) -> list[int]:
@@ -378,7 +479,7 @@ class LearnedVision:
         total = 0.0
         for s, (_, a) in ch.items():
             if a is None:
-                votes = self._votes(img, s, occupied, low=True)
+                votes = self._votes(img, s, occupied, low=True, shaded=True)
                 if votes is not None:
                     total += 1.0 if _foreign(votes, s) < PIECE_FRAC else -1.0
             else:
@@ -393,20 +494,29 @@ class LearnedVision:
         pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
         return 1.0 - float(lk.occluded(self.maps, occupied, square, pts).mean())
 
-    def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False
-               ) -> np.ndarray | None:
+    def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False,
+               shaded: bool = False) -> np.ndarray | None:
         """Classes (look.CLASSES) of the square's base and axis samples that no nearer
         piece hides; None when too few are seen to tell (a piece's walls may look like the
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
         of sight ends on the square itself when it is empty (higher ones then show what
-        stands behind), and hidden wherever a nearer piece's column may reach."""
+        stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
+        gray, a sample of the square's own colour darkened as a shadow does (SHADOW_RATIO to
+        SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
+        left, or on a piece's square)."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
         hidden = lk.occluded(self.maps, occupied, square, pts, tall=low)
         if hidden.mean() > 1.0 - SEEN_FRAC:
             return None
-        cls = self.look.classify(np.full(len(pts), square), sampling.sample(img, pts))
+        vals = sampling.sample(img, pts)
+        cls = self.look.classify(np.full(len(pts), square), vals)
+        if shaded and img.shape[2] == 1:
+            own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
+            ref = float(self.look.centroids[lk.CLASSES[own]][0])
+            n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
+            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= SHADE_TOP * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -432,23 +542,31 @@ class LearnedVision:
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
-        votes = self._votes(img, square, occupied, low=True)
+        votes = self._votes(img, square, occupied, low=True, shaded=True)
         return votes is None or _foreign(votes, square) < PIECE_FRAC
 
-    def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int]
-                     ) -> bool:
+    def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int],
+                     shaded: bool = False) -> bool:
         """Enough samples show a piece, and no fewer of them the mover's colour than the
-        other (a white piece's walls may show neither)."""
-        votes = self._votes(img, square, occupied)
+        other (a white piece's walls may show neither). `shaded`: the square may lie in a
+        shadow (_votes)."""
+        votes = self._votes(img, square, occupied, shaded=shaded)
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
-        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= other)
+        if color == chess.WHITE and img.shape[2] == 1 \
+                and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+            # in gray, on a dark square a sample paler than the square is a white piece (its
+            # walls in a lamp's shade may look black; nothing of a black piece is pale)
+            own += np.sum(votes == 4)
+        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
 
     def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int],
-                       b_img: np.ndarray, a_img: np.ndarray) -> set[int]:
-        """Squares under change blobs that the reaches of `squares` do not cover (in colour,
-        a change that shows a square's hue before and after is a shadow moving, left out)."""
+                       b_img: np.ndarray, a_img: np.ndarray, board: chess.Board, uci: str
+                       ) -> set[int]:
+        """Squares under change blobs that the reaches of `squares` do not cover, but for a
+        moved piece's shadow (in colour, a change that shows a square's hue before and after;
+        in gray, _shadow_like)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -458,14 +576,80 @@ class LearnedVision:
         area = float(np.median(maps.column_area())) / (1 + sampling.COLUMN_SQUARES)
         out: set[int] = set()
         self.last_extra = []
+        after_board: chess.Board | None = None
         for i in range(1, n):
             if stats[i, cv2.CC_STAT_AREA] < EXTRA_FRAC * area:
                 continue
             blob = labels == i
             counts = maps.column_sum(blob.astype(np.uint8))
+            if after_board is None:
+                after_board = board.copy(stack=False)
+                after_board.push(chess.Move.from_uci(uci))
+            if a_img.shape[2] == 1 and self._shadow_like(blob, counts, b_img, a_img, squares,
+                                                         after_board):
+                continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
         return out
+
+    def _shade_change(self, before: np.ndarray, after: np.ndarray) -> bool:
+        """Whether these pixels (N x C, before and after) changed as a shadow coming or
+        going changes them: one way (darker, or lighter, nearly everywhere: a knocked
+        piece's outline leaves one side and covers the other) by no more than a shadow's
+        factor (SHADOW_RATIO: a piece gone or come shows a board square where a black
+        piece stood)."""
+        g_lo, g_hi = (float(g.mean()) for g in self._gains)
+        b = before.astype(np.float64).mean(axis=1) + 1.0
+        a = after.astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        darker = a < b * g_lo - thr
+        lighter = a > b * g_hi + thr
+        n = int(darker.sum() + lighter.sum())
+        if n == 0 or max(darker.sum(), lighter.sum()) < SHADOW_ONE_WAY * n:
+            return False
+        ratio = np.median(a[darker] / (b[darker] * g_lo)) if darker.sum() > lighter.sum() \
+            else np.median(b[lighter] * g_hi / a[lighter])
+        return bool(ratio >= SHADOW_RATIO)
+
+    def _shadowy(self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray,
+                 squares: set[int]) -> set[int]:
+        """Of these squares, those whose foot changed as a shadow changes it, in gray
+        (_shade_change; none in colour, where a white piece's shade may keep the board's
+        hue and a nearer piece hides most of a foot: a shadow is left to _extra_changes)."""
+        assert self.maps is not None
+        out: set[int] = set()
+        if a_img.shape[2] != 1:
+            return out
+        for q in squares:
+            r0, c0, m = self.maps.feet[q]
+            if not m.size:
+                continue
+            h, w = m.shape
+            sel = m & (changed[r0:r0 + h, c0:c0 + w] > 0)
+            if sel.any() and self._shade_change(b_img[r0:r0 + h, c0:c0 + w][sel],
+                                                a_img[r0:r0 + h, c0:c0 + w][sel]):
+                out.add(q)
+        return out
+
+    def _shadow_like(self, blob: np.ndarray, counts: np.ndarray, b_img: np.ndarray,
+                     a_img: np.ndarray, squares: list[int], after_board: chess.Board) -> bool:
+        """Whether a change blob is a moved piece's shadow coming or going: near the move's
+        squares (SHADOW_REACH), changed as a shadow changes pixels (_shade_change), and
+        every piece under it still shows its colour (a white piece gone from a dark square
+        darkens by a shadow's factor too)."""
+        under = [int(q) for q in np.nonzero(counts)[0]]
+        if any(min(chess.square_distance(q, m) for m in squares) > SHADOW_REACH
+               for q in under if counts[q] >= 0.25 * counts.max()):
+            return False
+        if not self._shade_change(b_img[blob], a_img[blob]):
+            return False
+        occupied = set(after_board.piece_map())
+        for q in under:
+            piece = after_board.piece_at(q)
+            if piece is not None and counts[q] >= 0.25 * counts.max() \
+                    and not self._shows_color(a_img, q, piece.color, occupied, shaded=True):
+                return False
+        return True
 
     def _board_hued(self, img: np.ndarray, where: np.ndarray) -> np.ndarray:
         """Which of the `where` pixels of an RGB frame have the hue of a light or a dark
@@ -559,6 +743,26 @@ def _gray_u8(image: np.ndarray) -> np.ndarray:
     """uint8 gray of a gray or RGB frame (what following the corners needs)."""
     out: np.ndarray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
     return out
+
+
+def _piece_gains(maps: SquareMaps, b_img: np.ndarray, a_img: np.ndarray, board: chess.Board
+                 ) -> dict[bool, np.ndarray]:
+    """Per side with PIECE_GAIN_SQUARES pieces or more, the median over its pieces of the
+    median after / before ratio up their axes (per channel; most pieces did not move)."""
+    out = {}
+    for color in (chess.WHITE, chess.BLACK):
+        sqs = [s for s, p in board.piece_map().items() if p.color == color]
+        if len(sqs) < PIECE_GAIN_SQUARES:
+            continue
+        bv = sampling.sample(b_img, maps.axis_px[sqs]).astype(np.float64)
+        av = sampling.sample(a_img, maps.axis_px[sqs]).astype(np.float64)
+        out[color] = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
+    return out
+
+
+PIECE_GAIN_SQUARES = 4
+"""Pieces of a side from which its light change is measured on them (fewer: one moved piece
+would sway the median; the exponent learned on earlier frames is used)."""
 
 
 def _foreign(votes: np.ndarray, square: int) -> float:
