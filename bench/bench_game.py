@@ -3,9 +3,13 @@
     .venv/bin/python bench/bench_game.py [--movetime 0.05] [--max-plies 100] [--out DIR]
     .venv/bin/python bench/bench_game.py --report OLD/report.json   # figures of a past game
     .venv/bin/python bench/bench_game.py --pgn-in OLD/game.pgn      # the same moves again
+    .venv/bin/python bench/bench_game.py --cell-file deploy/cells/paper.toml \
+        --cell-file tests/data/staunton_overhead.toml --vision-pipeline learned
 
 `--pgn-in` replays a game's moves (no engine: engine ms is 0), so that two trees, or two
-settings, are compared on the very same plies and motions.
+settings, are compared on the very same plies and motions. Several `--cell-file`s: an engine
+game on the first gives the moves, then each cell replays them (the same plies on every look),
+so that a look's cost is read against the first's in the same run.
 
 Per ply, p50 and p95 of every stage the report times: engine (solver_ms), plan round trip
 (plan_ms), arm execution wall time and its sim time (motion_s), vision (move inference), the
@@ -84,30 +88,60 @@ def main() -> int:
                         help="only print the figures of an existing report.json")
     parser.add_argument("--pgn-in", type=Path, default=None,
                         help="play this PGN's moves instead of asking the engine")
+    parser.add_argument("--cell-file", type=Path, action="append", default=None,
+                        help="the cell file of a game (repeat: one game each, the same moves)")
+    parser.add_argument("--vision-pipeline", default=None, help="run_all's --vision-pipeline")
     args = parser.parse_args()
     if args.report is not None:
         summarize(json.loads(args.report.read_text()))
         return 0
-    out = args.out or Path(tempfile.mkdtemp(prefix="bench-game-"))
+    root = args.out or Path(tempfile.mkdtemp(prefix="bench-game-"))
+    pgn_in: Path | None = args.pgn_in
+    if args.cell_file is not None and len(args.cell_file) > 1 and pgn_in is None:
+        print(f"== the moves: an engine game on {args.cell_file[0]}")
+        if _game(args, root / "moves", args.cell_file[0], None) is None:
+            return 1
+        pgn_in = (root / "moves" / "game.pgn").resolve()
+    walls = []
+    for i, cell in enumerate(args.cell_file or [None]):
+        out = root if args.cell_file is None else root / f"game-{i}"
+        print(f"== {cell or 'the default cell'}")
+        wall = _game(args, out, cell, pgn_in)
+        if wall is None:
+            return 1
+        walls.append((cell, wall))
+    if len(walls) > 1:
+        first = walls[0][1]
+        for cell, wall in walls:
+            print(f"{cell}: {wall:.1f} s wall, {wall / first:.2f}x the first's")
+    return 0
+
+
+def _game(args: argparse.Namespace, out: Path, cell: Path | None, pgn_in: Path | None
+          ) -> float | None:
+    """One game through run_all.sh; its figures printed, its wall time (None: it failed)."""
     load_before = os.getloadavg()
     started = time.perf_counter()
-    moves = ["--pgn-in", str(args.pgn_in.resolve())] if args.pgn_in else []
+    extra = ["--pgn-in", str(pgn_in.resolve())] if pgn_in else []
+    if cell is not None:
+        extra += ["--cell-file", str(cell.resolve())]
+    if args.vision_pipeline is not None:
+        extra += ["--vision-pipeline", args.vision_pipeline]
     run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--movetime",
                           str(args.movetime), "--max-plies", str(args.max_plies),
-                          "--bus", args.bus, *moves], cwd=ROOT, stdout=subprocess.DEVNULL)
+                          "--bus", args.bus, *extra], cwd=ROOT, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - started
     load_after = os.getloadavg()
     if run.returncode != 0:
         print(f"bench_game: run_all.sh failed ({run.returncode})", file=sys.stderr)
-        return 1
+        return None
     summarize(json.loads((out / "report.json").read_text()))
-    what = f"the moves of {args.pgn_in}" if args.pgn_in else f"--movetime {args.movetime}"
+    what = f"the moves of {pgn_in}" if pgn_in else f"--movetime {args.movetime}"
     print(f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at most, {what}, "
           f"stop): {wall:.1f} s")
     print(f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f} "
           f"(5 min {load_after[1]:.2f}) on {os.cpu_count()} cores; outputs in {out}")
-    return 0
-
+    return wall
 
 if __name__ == "__main__":
     sys.exit(main())
