@@ -1,5 +1,5 @@
-"""No function in the checked packages is longer than MAX_LINES (issue 24): a function that
-does one thing fits on a screen. Widen CHECKED as packages are brought under the limit."""
+"""No function in services/ or schemas/ is longer than MAX_LINES (issue 24): a function that
+does one thing fits on a screen."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 ROOT = Path(__file__).parent.parent
 MAX_LINES = 60
 """Lines from a function's `def` (or its first decorator) to its last line, docstring included."""
-CHECKED = ["services/conductor", "services/replay"]
-"""Folders under the limit now; the rule covers services/ and schemas/ as they get there."""
+CHECKED = ["services", "schemas"]
+"""Every folder the rule covers."""
 
 
 def long_functions(folder: Path, max_lines: int = MAX_LINES) -> list[str]:

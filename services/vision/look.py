@@ -329,18 +329,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
              "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
-    side = round(float(np.sqrt(maps.base_px.shape[1])))
-    rim = np.ones((side, side), bool)
-    rim[1:-1, 1:-1] = False
-    rim_idx = np.nonzero(rim.ravel())[0]
-    for s in occupied:
-        hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
-        own = cents["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 \
-            else cents["dark"]
-        vals = base[s][rim_idx][~hidden]
-        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
-        if ok.sum() >= 4:
-            level[s] = np.median(vals[ok], axis=0) / own
+    _rim_levels(level, base, maps, occupied, cents, gap)
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
@@ -361,6 +350,24 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         add_patch(look, (piece.color, piece.piece_type),
                   patch_of(look, maps, img, sq, piece.color))
     return look
+
+
+def _rim_levels(level: np.ndarray, base: np.ndarray, maps: SquareMaps, occupied: set[int],
+                cents: dict[str, np.ndarray], gap: float) -> None:
+    """An occupied square's light level (in place) from the rim of its base samples, where
+    they show the square's own colour and no nearer piece hides them."""
+    side = round(float(np.sqrt(maps.base_px.shape[1])))
+    rim = np.ones((side, side), bool)
+    rim[1:-1, 1:-1] = False
+    rim_idx = np.nonzero(rim.ravel())[0]
+    for s in occupied:
+        hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
+        own = cents["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 \
+            else cents["dark"]
+        vals = base[s][rim_idx][~hidden]
+        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
+        if ok.sum() >= 4:
+            level[s] = np.median(vals[ok], axis=0) / own
 
 
 def _frame_like(img: np.ndarray, maps: SquareMaps, level: np.ndarray,
