@@ -511,7 +511,8 @@ class FaultCommand(Message):
     square (0: 0.3-1.2 s, drawn)."""
 
 
-SafetyEventKind = Literal["intrusion", "halt", "stopped", "resume", "camera_loss", "timeout"]
+SafetyEventKind = Literal["intrusion", "halt", "stopped", "resume", "camera_loss", "timeout",
+                          "slow", "full_speed"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -522,7 +523,9 @@ class SafetyEvent:
     """intrusion: the first frame showing something in the workspace; camera_loss: frames
     stopped coming; halt: every arm's controlled stop begins; stopped: the arms stand;
     resume: clear for the clear time, the arms go on; timeout: the workspace stayed occupied
-    too long (the motion is refused)."""
+    too long (the motion is refused); slow: an intrusion farther from the moving arms' path
+    than the protective separation slows them (speed and separation monitoring);
+    full_speed: clear for the clear time after a slow-down, the arms back at full speed."""
     t_s: float
     """Sim time."""
     latency_s: float | None = None
@@ -530,6 +533,11 @@ class SafetyEvent:
     least_distance_m: float | None = None
     """intrusion: least distance between the hand and any arm part while it lasted (sim
     ground truth; None off the sim or with no hand)."""
+    speed_factor: float | None = None
+    """slow: the lowest speed (clock rate, 1: as planned) the arms were slowed to."""
+    separation_m: float | None = None
+    """slow, halt: the separation the monitor measured between the intrusion and the moving
+    arms' path ahead (horizontal, from the frame; None: a halt for another reason)."""
 
 
 @dataclass(frozen=True, kw_only=True)

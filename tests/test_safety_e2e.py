@@ -94,8 +94,9 @@ def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
 def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
         tmp_path: Path) -> None:
     """The Moscow case through run_all.sh: the human (white) reaches for their next move
-    while the robot's arm is still finishing; the arm halts, waits, finishes its own move once
-    the workspace is clear, and vision reads the human's move after that."""
+    while the robot's arm is still finishing; the arm slows or halts for the hand (halted, it
+    waits and finishes its own move once the workspace is clear), and vision reads the
+    human's move after that."""
     out = tmp_path / "game"
     run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
                           f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
@@ -109,7 +110,10 @@ def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
     assert all(p["detection_ok"] for p in plies)
     robot = plies[1]["safety"]
     kinds = [e["kind"] for e in robot["events"]]
-    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    # Seen, and slowed for (speed and separation monitoring: the hand stayed beyond the
+    # protective separation of the arm's way home) or halted for; never touched.
+    assert kinds[0] == "intrusion" and ("halt" in kinds or "slow" in kinds)
+    assert kinds.count("halt") == kinds.count("resume")
     assert robot["hand_contacts"] == 0 and len(robot["reach_least_m"]) == 1
     # The human's own plies had no early hand (it comes in robot plies only).
     assert not [e for p in (plies[0], plies[2]) for e in p["safety"]["events"]

@@ -16,12 +16,24 @@ import pytest
 from schemas.messages import ArmTrajectory, SafetyReport
 from services.common import geometry as g
 from services.common.bus import BusOptions
+from services.common.cell import CameraSpec
 from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import PlannerConfig
 from services.planner.core import build_plan
 from services.sim.hand import Reach
-from services.sim.monitor import Guard, MonitorConfig, SceneWatch, capsule_mask
+from services.sim.monitor import (
+    Guard,
+    MonitorConfig,
+    SceneWatch,
+    capsule_mask,
+    least_separation_m,
+    pixels_to_board,
+    protective_separation_m,
+    slow_rate_accel_limit,
+    speed_factor,
+    stop_time_s,
+)
 from services.sim.safety import WorkspaceSafety
 from services.sim.world import World
 from tests.conftest import ServiceStarter
@@ -118,6 +130,92 @@ def test_an_intrusion_that_vanishes_under_an_arm_is_waited_for() -> None:
     assert CONFIG.hidden_s + CONFIG.clear_s - 0.1 <= t <= CONFIG.hidden_s + CONFIG.clear_s + 0.2
 
 
+# --- speed and separation monitoring: the pure core ---------------------------------------------
+
+def test_the_protective_separation_is_the_hand_s_travel_while_seen_late_and_stopping() -> None:
+    full = protective_separation_m(CONFIG, 1.0)
+    stop = stop_time_s(1.0, CONFIG)
+    assert full == pytest.approx(1.6 * (1 / 15 + stop) + CONFIG.separation_margin_m)
+    # A slowed arm stops sooner, so the hand may come nearer before it must halt.
+    assert protective_separation_m(CONFIG, 0.25) < full
+    assert stop_time_s(0.0, CONFIG) == 0.0
+
+
+def test_speed_factor_halts_within_the_protective_separation_and_slows_beyond_it() -> None:
+    p = 0.27
+    assert speed_factor(0.10, p, CONFIG) == 0.0
+    assert speed_factor(p, p, CONFIG) == 0.0
+    assert speed_factor(p + 1e-6, p, CONFIG) == pytest.approx(CONFIG.min_speed, abs=1e-4)
+    half = speed_factor(p + CONFIG.slow_band_m / 2, p, CONFIG)
+    assert half == pytest.approx((1 + CONFIG.min_speed) / 2)
+    assert speed_factor(p + CONFIG.slow_band_m, p, CONFIG) == 1.0
+    assert speed_factor(float("inf"), p, CONFIG) == 1.0
+    assert speed_factor(float("nan"), p, CONFIG) == 0.0          # unmeasured: halt
+
+
+def test_separation_is_the_least_horizontal_distance_to_the_path_s_capsules() -> None:
+    segments = np.array([[[0.0, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.0, 2.0]]])
+    radii = np.array([0.02, 0.02])
+    points = np.array([[0.5, 0.3], [2.0, 0.0]])
+    assert least_separation_m(points, segments, radii) == pytest.approx(0.28)
+    assert least_separation_m(np.array([[0.5, 0.01]]), segments, radii) == 0.0
+    assert least_separation_m(np.zeros((0, 2)), segments, radii) == float("inf")
+    assert least_separation_m(points, np.zeros((0, 2, 2)), np.zeros(0)) == float("inf")
+
+
+def test_pixels_to_board_undoes_the_camera_s_projection() -> None:
+    spec = CameraSpec(width_px=64, height_px=64)
+    truth = np.array([[-0.2, 0.1, 0.15], [0.05, -0.18, 0.0]])
+    pix, depth = [], []
+    for p in truth:
+        col, row, d = spec.project(tuple(p))
+        pix.append((row - 0.5, col - 0.5))
+        depth.append(d)
+    back = pixels_to_board(spec.position_m, spec.axes(), spec.focal_px, (64, 64),
+                           np.array(pix), np.array(depth))
+    assert np.allclose(back, truth, atol=1e-9)
+
+
+def test_the_slow_down_s_ramp_is_limited_by_the_magnet_s_slip() -> None:
+    assert slow_rate_accel_limit(float("inf"), 1.4, 0.4, CONFIG) == CONFIG.slow_rate_accel
+    assert slow_rate_accel_limit(4.0, 1.41, 0.42, CONFIG) == CONFIG.slow_rate_accel
+    weak = slow_rate_accel_limit(2.0, 1.2, 0.4, CONFIG)     # (2 / 1.25 - 1.2) / 0.4
+    assert weak == pytest.approx(1.0)
+    # The plan's own sideways acceleration plus the ramp's, with the margin, stays under.
+    assert (1.2 + weak * 0.4) * 1.25 <= 2.0 + 1e-9
+
+
+def test_guard_slows_for_a_far_hand_speeds_up_once_clear_and_halts_when_it_comes_near() -> None:
+    guard = Guard(CONFIG)
+    guard.start(0.0)
+    t = 0.0
+    guard.frame(t, True, speed=0.5, separation_m=0.345)
+    assert guard.slowed and not guard.halted
+    for _ in range(15):
+        t += 1 / 15
+        guard.frame(t, True, speed=0.5, separation_m=0.35)
+    assert guard.rate(t) == pytest.approx(0.5)
+    rates = [guard.rate(k * 0.01) for k in range(int(t * 100))]
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(rates))      # a smooth ramp down
+    for _ in range(9):                               # clear for the clear time: full speed
+        t += 1 / 15
+        guard.frame(t, False)
+    assert not guard.slowed and guard.rate(t + 2.0) == 1.0
+    assert [e.kind for e in guard.events] == ["intrusion", "slow", "full_speed"]
+    slow = guard.events[1]
+    assert slow.speed_factor == 0.5 and slow.separation_m == pytest.approx(0.345)
+    # A hand seen far, then near: slowed, then halted; the latency counts from the near frame.
+    guard.frame(t + 1.0, True, speed=0.4, separation_m=0.3)
+    guard.frame(t + 1.0 + 1 / 15, True, speed=0.0, separation_m=0.2)
+    assert guard.halted and not guard.slowed
+    halt = guard.events[-1]
+    assert halt.kind == "halt" and halt.latency_s == 0.0 and halt.separation_m == 0.2
+    t += 1.0 + 1 / 15
+    assert [guard.rate(t + k * 0.002) for k in range(100)][-1] == 0.0
+    stopped = next(e for e in guard.events if e.kind == "stopped")
+    assert stopped.latency_s is not None and stopped.latency_s < 0.1
+
+
 # --- in the MuJoCo cell ---------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -197,6 +295,39 @@ def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(
     assert report.hand_contacts > 0
     assert report.least_distance_m is not None and report.least_distance_m < 0
     assert _pawn_error_mm(world) < 1.0          # the hand pushes nothing
+
+
+def _far_reach() -> Reach:
+    """A spectator leaning in at the a8 corner during e2e4: about 30 cm from the white arm's
+    path at its nearest, beyond the protective separation (27 cm at full speed)."""
+    return Reach(start_s=0.3, start_xyz_m=(-0.45, 0.25, 0.18), stop_xyz_m=(-0.22, 0.20, 0.15),
+                 reach_s=0.7, dwell_s=1.5)
+
+
+def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
+        e2e4: ArmTrajectory) -> None:
+    _, alone, plain = _run(e2e4, monitor_on=True)
+    assert alone.events == ()
+    world, report, seen = _run(e2e4, monitor_on=True, reach=_far_reach())
+    kinds = [e.kind for e in report.events]
+    assert kinds == ["intrusion", "slow", "full_speed"]          # slowed, never halted
+    slow = report.events[1]
+    assert slow.speed_factor is not None and CONFIG.min_speed <= slow.speed_factor < 1.0
+    assert slow.separation_m is not None
+    assert slow.separation_m > protective_separation_m(CONFIG, 1.0) * 0.9
+    assert seen["duration_s"] > plain["duration_s"] + 0.2        # a longer motion
+    assert report.hand_contacts == 0
+    assert _pawn_error_mm(world) < 1.0 and world.holding("w") is None
+    # The same hand reaching onto the path (toward e4, as the arm carries the pawn) halts it.
+    _, on_path, _ = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
+    halt = next(e for e in on_path.events if e.kind == "halt")
+    assert "slow" not in [e.kind for e in on_path.events]
+    assert halt.separation_m is not None
+    assert halt.separation_m <= protective_separation_m(CONFIG, 1.0)
+    # With speed and separation monitoring off, the far hand halts the arm as any sighting.
+    _, halted, _ = _run(e2e4, monitor_on=True, reach=_far_reach(),
+                        config=MonitorConfig(separation=False))
+    assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
 
 
 def test_a_lost_camera_halts_the_arm_until_frames_come_back(e2e4: ArmTrajectory) -> None:

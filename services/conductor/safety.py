@@ -186,6 +186,7 @@ def summary(plies: list[dict[str, Any]]) -> dict[str, Any] | None:
         "hand_reaches": len(least),
         "halts": sum(e["kind"] == "halt" for e in events),
         "resumes": sum(e["kind"] == "resume" for e in events),
+        "slows": sum(e["kind"] == "slow" for e in events),
         "camera_losses": sum(e["kind"] == "camera_loss" for e in events),
         "hand_contacts": sum(r["hand_contacts"] for r in rows),
         "least_distance_m": min(least) if least else None,
@@ -205,6 +206,7 @@ def summary_line(s: dict[str, Any]) -> str:
 
     return (f"safety: monitor {'on' if s['monitor_on'] else 'off'}, {s['hand_reaches']} hand "
             f"reaches, {s['intrusions']} intrusions seen, {s['halts']} halts, "
-            f"{s['resumes']} resumes, {s['hand_contacts']} hand-arm contacts, least distance "
+            f"{s['resumes']} resumes, {s.get('slows', 0)} slow-downs, {s['hand_contacts']} "
+            f"hand-arm contacts, least distance "
             f"{mm(s['least_distance_m'])} (p5 {mm(s['least_distance_p5_m'])}), halt latency "
             f"p50 {ms(s['halt_latency_p50_s'])} p95 {ms(s['halt_latency_p95_s'])}")

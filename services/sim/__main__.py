@@ -61,6 +61,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
     p.add_argument("--hold-timeout", type=float, default=MonitorConfig.hold_timeout_s,
                    help="sim seconds an intrusion may last before the motion is refused "
                         "`workspace_occupied` (default %(default)s)")
+    p.add_argument("--separation", choices=("on", "off"), default="on",
+                   help="speed and separation monitoring: a hand seen beyond the protective "
+                        "separation of the moving arms' path slows them instead of halting "
+                        "them (default on; off: every sighting halts)")
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     if args.realtime < 0 or not math.isfinite(args.realtime):
@@ -116,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
         monitor = MonitorConfig(frame_hz=args.monitor_hz, width_px=args.monitor_size,
-                                height_px=args.monitor_size, hold_timeout_s=args.hold_timeout)
+                                height_px=args.monitor_size, hold_timeout_s=args.hold_timeout,
+                                separation=args.separation == "on")
         safety = WorkspaceSafety(world, monitor, monitor_on=args.safety_monitor == "on",
                                  seed=args.seed)
         adapter = sim_adapter.serve(world, service, realtime=args.realtime,

@@ -10,8 +10,11 @@ that comes nearer the camera than the expected scene by `near_m` over `min_pixel
 an intrusion.
 
 `Guard` turns the verdicts into the motion's clock rate: a controlled stop on the first frame
-that shows an intrusion (or when frames stop coming: a robot must not move blind), a hold
-while it lasts, a resume once the workspace has been clear for `clear_s`. The stop and the
+that shows an intrusion within the protective separation of the moving arms' path (or when
+frames stop coming: a robot must not move blind), a hold while it lasts, a resume once the
+workspace has been clear for `clear_s`. Farther from the path than that, the arms slow down
+instead (speed and separation monitoring, ISO/TS 15066: `protective_separation_m`,
+`speed_factor`), on gentler ramps that keep a carried piece on the magnet. The stop and the
 resume are ruckig profiles of the trajectory's clock rate, jerk- and acceleration-limited, so
 every arm slows along its planned (checked) path, keeps its piece on the magnet and comes
 back up to speed from where it stopped.
@@ -62,6 +65,27 @@ class MonitorConfig:
     0.08 s with `stop_rate_jerk`."""
     stop_rate_jerk: float = 600.0
     """Clock-rate jerk of a stop or resume (1/s^3)."""
+    separation: bool = True
+    """Speed and separation monitoring: an intrusion farther from the moving arms' path than
+    the protective separation slows them (`speed_factor`) rather than halting them."""
+    hand_speed_m_s: float = 1.6
+    """The hand's approach speed in the protective separation (ISO 13855's 1.6 m/s for a hand
+    or arm: the camera cannot tell how fast the next frame's hand will come)."""
+    separation_margin_m: float = 0.03
+    """Added to the protective separation: how far a hand reaches beyond what the frame shows
+    of it (about two pixels at the board) plus the arm's width beyond its centre line."""
+    slow_band_m: float = 0.15
+    """Beyond the protective separation the speed rises linearly to full over this distance."""
+    min_speed: float = 0.25
+    """The slowest speed short of a halt (clock rate), at the protective separation."""
+    path_horizon_s: float = 1.0
+    """How far ahead along the trajectory (its own clock) the moving arms' path counts."""
+    slow_rate_accel: float = 2.0
+    """Clock-rate acceleration of a slow-down or speed-up (1/s^2): at most 0.84 m/s^2 more
+    sideways at the carrying speed limit (0.42 m/s), well inside the magnet's slip limit
+    with the plan's own 1.41 (`slow_rate_accel_limit` lowers it for a weaker magnet)."""
+    slow_rate_jerk: float = 20.0
+    """Clock-rate jerk of a slow-down or speed-up (1/s^3)."""
 
     @property
     def period_s(self) -> float:
@@ -155,9 +179,10 @@ class SceneWatch:
                        touches_arm=touches)
 
 
-def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig
-                  ) -> Trajectory:
-    """Ruckig: the clock rate from (rate, accel) to `target` at zero acceleration."""
+def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig, *,
+                  gentle: bool = False) -> Trajectory:
+    """Ruckig: the clock rate from (rate, accel) to `target` at zero acceleration; `gentle`:
+    a slow-down's limits, not a stop's."""
     inp = InputParameter(1)
     inp.control_interface = ControlInterface.Velocity
     inp.current_position = [0.0]
@@ -166,8 +191,8 @@ def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfi
     inp.target_velocity = [target]
     inp.target_acceleration = [0.0]
     inp.max_velocity = [2.0]
-    inp.max_acceleration = [config.stop_rate_accel]
-    inp.max_jerk = [config.stop_rate_jerk]
+    inp.max_acceleration = [config.slow_rate_accel if gentle else config.stop_rate_accel]
+    inp.max_jerk = [config.slow_rate_jerk if gentle else config.stop_rate_jerk]
     traj = Trajectory(1)
     result = Ruckig(1).calculate(inp, traj)
     if result not in (Result.Working, Result.Finished):
@@ -206,6 +231,12 @@ class Guard:
     commanded: bool = False
     """Halted by a halt command from outside (UDP `h,1`: the hardware gateway's monitor)
     until it is lifted; the monitor's own clear frames do not resume the arms meanwhile."""
+    _slowed: bool = False
+    """Slowed for an intrusion beyond the protective separation (not halted)."""
+    _target: float = 1.0
+    """The speed the arms are ramped to while slowed."""
+    _halt_from_s: float | None = None
+    """The frame that called for the halt now going on (the latency's start)."""
 
     def rate(self, t_s: float) -> float:
         """The clock rate at t (1: as planned, 0: standing)."""
@@ -218,7 +249,7 @@ class Guard:
             self._ramp = None
             if ramp.target == 0.0 and not self._stopped_logged:
                 self._stopped_logged = True
-                first = self._seen_since_s if self._seen_since_s is not None else ramp.start_s
+                first = self._halt_from_s if self._halt_from_s is not None else ramp.start_s
                 self.events.append(SafetyEvent(kind="stopped", t_s=t_s,
                                                latency_s=t_s - first))
             return ramp.target
@@ -232,22 +263,27 @@ class Guard:
         _, _, a = ramp.traj.at_time(t_s - ramp.start_s)
         return float(a[0])
 
-    def _ramp_to(self, t_s: float, target: float) -> None:
+    def _ramp_to(self, t_s: float, target: float, *, gentle: bool = False) -> None:
         rate, accel = self.rate(t_s), self._accel(t_s)
         if abs(rate - target) < 1e-9 and abs(accel) < 1e-9:
             self._ramp, self._held_rate = None, target
             return
-        self._ramp = _Ramp(t_s, _rate_profile(rate, accel, target, self.config), target)
+        self._ramp = _Ramp(t_s, _rate_profile(rate, accel, target, self.config, gentle=gentle),
+                           target)
 
     def start(self, t_s: float) -> None:
         """A motion begins: frames are due from now."""
         self._last_frame_s = t_s
 
     def frame(self, t_s: float, intrusion: bool, *, what: SafetyEventKind = "intrusion",
-              touches_arm: bool = False) -> None:
+              touches_arm: bool = False, speed: float | None = None,
+              separation_m: float | None = None) -> None:
         """A monitor frame at t: something in the workspace, or clear. An intrusion last
         seen touching an arm's image and then gone may be under the arm: it must be seen
-        away from the arms (or leave the view from there) before the clear time starts."""
+        away from the arms (or leave the view from there) before the clear time starts.
+        `speed` (speed and separation monitoring): the speed factor for the intrusion,
+        `separation_m` from the moving arms' path; above 0 it slows the arms instead of
+        halting them (None or 0: halt)."""
         self._last_frame_s = t_s
         if intrusion:
             self._hidden = touches_arm
@@ -260,18 +296,23 @@ class Guard:
                 return
             self._hidden = False
         if intrusion:
-            self._seen(t_s, what)
+            self._seen(t_s, what, speed, separation_m)
         else:
             self._clear(t_s)
 
-    def _seen(self, t_s: float, what: SafetyEventKind) -> None:
-        """Something in the workspace: halt, and give up once it has stayed too long."""
+    def _seen(self, t_s: float, what: SafetyEventKind, speed: float | None = None,
+              separation_m: float | None = None) -> None:
+        """Something in the workspace: slow down for it while it is far enough from the
+        path, else halt; give up once it has stayed too long."""
         self._clear_since_s = None
         if self._seen_since_s is None:
             self._seen_since_s = t_s
             self.events.append(SafetyEvent(kind=what, t_s=t_s))
-        if not self._halted:
-            self._halt(t_s)
+        if not self._halted and speed is not None and speed > 0.0:
+            if self._slowed or speed < 1.0:
+                self._slow(t_s, min(speed, 1.0), separation_m)
+        elif not self._halted:
+            self._halt(t_s, separation_m)
         elif t_s - self._seen_since_s > self.config.hold_timeout_s and not self.timed_out:
             self.timed_out = (f"the workspace stayed occupied for more than "
                               f"{self.config.hold_timeout_s:.0f} s of sim time "
@@ -288,8 +329,30 @@ class Guard:
             self._seen_since_s = None
             self.events.append(SafetyEvent(kind="resume", t_s=t_s))
             self._ramp_to(t_s, 1.0)
-        elif not self._halted:
+        elif self._slowed and t_s - self._clear_since_s >= self.config.clear_s - 1e-9:
+            self._slowed, self._target, self._seen_since_s = False, 1.0, None
+            self.events.append(SafetyEvent(kind="full_speed", t_s=t_s))
+            self._ramp_to(t_s, 1.0, gentle=True)
+        elif not self._halted and not self._slowed:
             self._seen_since_s = None
+
+    def _slow(self, t_s: float, speed: float, separation_m: float | None) -> None:
+        """Slow the arms to `speed` (or speed them up toward it) on the gentle ramps; the
+        episode's slow event keeps the lowest speed and the least separation."""
+        if not self._slowed:
+            self._slowed = True
+            self.events.append(SafetyEvent(kind="slow", t_s=t_s, speed_factor=speed,
+                                           separation_m=separation_m))
+        else:
+            i = max(k for k, e in enumerate(self.events) if e.kind == "slow")
+            old = self.events[i]
+            least = (separation_m if old.separation_m is None or separation_m is None
+                     else min(old.separation_m, separation_m))
+            self.events[i] = SafetyEvent(kind="slow", t_s=old.t_s, separation_m=least,
+                                         speed_factor=min(old.speed_factor or 1.0, speed))
+        if abs(speed - self._target) > 0.02:
+            self._target = speed
+            self._ramp_to(t_s, speed, gentle=True)
 
     def command(self, t_s: float, halt: bool, *, standing: bool = False) -> None:
         """A halt command at t (True) or its lifting (False). Lifted, the arms go on unless
@@ -319,12 +382,23 @@ class Guard:
             if not self._halted:
                 self._halt(t_s)
 
-    def _halt(self, t_s: float) -> None:
+    def _halt(self, t_s: float, separation_m: float | None = None) -> None:
+        """A controlled stop from whatever speed now; the latency counts from the first frame
+        of the intrusion, or from this one when the arms were slowed for it before."""
         self._halted = True
         self._stopped_logged = False
         first = self._seen_since_s if self._seen_since_s is not None else t_s
-        self.events.append(SafetyEvent(kind="halt", t_s=t_s, latency_s=t_s - first))
+        if self._slowed:
+            first = t_s
+        self._slowed, self._target, self._halt_from_s = False, 1.0, first
+        self.events.append(SafetyEvent(kind="halt", t_s=t_s, latency_s=t_s - first,
+                                       separation_m=separation_m))
         self._ramp_to(t_s, 0.0)
+
+    @property
+    def slowed(self) -> bool:
+        """Slowed for an intrusion beyond the protective separation (not halted)."""
+        return self._slowed
 
     @property
     def halted(self) -> bool:
@@ -343,3 +417,77 @@ def stop_distance_bound(config: MonitorConfig) -> float:
     traj = _rate_profile(1.0, 0.0, 0.0, config)
     p, _, _ = traj.at_time(traj.duration)
     return float(p[0]) if math.isfinite(p[0]) else math.inf
+
+
+# --- speed and separation monitoring (ISO/TS 15066) -----------------------------------------------
+
+def stop_time_s(rate: float, config: MonitorConfig) -> float:
+    """Sim seconds a controlled stop from clock rate `rate` takes."""
+    if rate <= 0.0:
+        return 0.0
+    return float(_rate_profile(rate, 0.0, 0.0, config).duration)
+
+
+def protective_separation_m(config: MonitorConfig, rate: float) -> float:
+    """ISO/TS 15066's protective separation for a hand, S_p = v_h (T_r + T_s) + C: the hand's
+    approach speed over the reaction time (up to one frame period unseen) and the stop from
+    the arms' present speed, plus the intrusion margin. The arms' own travel meanwhile is in
+    the path the separation is measured to (`path_horizon_s` of it ahead)."""
+    t_r = config.period_s
+    return config.hand_speed_m_s * (t_r + stop_time_s(rate, config)) + config.separation_margin_m
+
+
+def speed_factor(separation_m: float, protective_m: float, config: MonitorConfig) -> float:
+    """The arms' speed (clock rate) for an intrusion `separation_m` from their path: 0 (halt)
+    within the protective separation, `min_speed` at it, rising linearly to 1 at
+    `slow_band_m` beyond it."""
+    if not separation_m > protective_m:
+        return 0.0
+    u = (separation_m - protective_m) / config.slow_band_m
+    if u >= 1.0:
+        return 1.0
+    return config.min_speed + (1.0 - config.min_speed) * u
+
+
+def slow_rate_accel_limit(slip_accel_m_s2: float, plan_accel_m_s2: float, plan_speed_m_s: float,
+                          config: MonitorConfig, margin: float = 1.25) -> float:
+    """The slow-down's clock-rate acceleration that keeps a carried piece on the magnet: time
+    scaling adds rate' x the plan's speed to its own acceleration (at a rate <= 1, which only
+    lowers the plan's part), and the sum with `margin` stays under the slip limit. The
+    configured limit, or lower."""
+    if not math.isfinite(slip_accel_m_s2) or plan_speed_m_s <= 0.0:
+        return config.slow_rate_accel
+    room = slip_accel_m_s2 / margin - plan_accel_m_s2
+    return max(min(config.slow_rate_accel, room / plan_speed_m_s), 0.1)
+
+
+def least_separation_m(points_xy: np.ndarray, segments_xy: np.ndarray,
+                       radii_m: np.ndarray) -> float:
+    """Least horizontal distance between points (n, 2) and capsules: segments (k, 2, 2) with
+    radii (k,); inf with no points or no segments (nothing moves)."""
+    if len(points_xy) == 0 or len(segments_xy) == 0:
+        return math.inf
+    a, b = segments_xy[:, 0, :], segments_xy[:, 1, :]
+    ab = b - a
+    length2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+    rel = points_xy[:, None, :] - a[None, :, :]
+    u = np.clip((rel * ab[None]).sum(axis=2) / length2[None], 0.0, 1.0)
+    nearest = a[None] + u[..., None] * ab[None]
+    dist = np.linalg.norm(points_xy[:, None, :] - nearest, axis=2) - radii_m[None]
+    return float(max(dist.min(), 0.0))
+
+
+def pixels_to_board(position_m: tuple[float, float, float],
+                    axes: tuple[tuple[float, float, float], ...], focal_px: float,
+                    size_px: tuple[int, int], pixels: np.ndarray, depth_m: np.ndarray
+                    ) -> np.ndarray:
+    """Board-frame points (n, 3) of pixels (n, 2: row, col) at their depth (m along the
+    optical axis, as MuJoCo's depth stream gives it): the pinhole's projection undone."""
+    right, up, back = (np.asarray(v, float) for v in axes)
+    rows, cols = size_px
+    c = (pixels[:, 1] + 0.5 - cols / 2.0) / focal_px
+    r = (rows / 2.0 - (pixels[:, 0] + 0.5)) / focal_px
+    d = depth_m[:, None]
+    out: np.ndarray = (np.asarray(position_m, float)[None]
+                       + d * (c[:, None] * right[None] + r[:, None] * up[None] - back[None]))
+    return out

@@ -16,14 +16,31 @@ import math
 import mujoco
 import numpy as np
 
-from schemas.messages import SafetyEvent, SafetyReport
+from schemas.codec import field_array
+from schemas.messages import ArmTrajectory, SafetyEvent, SafetyReport
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.sim import model as sim_model
 from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, early_reach_for, reach_for
-from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
+from services.sim.monitor import (
+    Capsule,
+    Guard,
+    MonitorConfig,
+    SceneWatch,
+    Verdict,
+    capsule_mask,
+    least_separation_m,
+    pixels_to_board,
+    protective_separation_m,
+    slow_rate_accel_limit,
+    speed_factor,
+)
 from services.sim.world import World
+
+ARM_HALF_WIDTH_M = 0.02
+"""Half the width of an arm part seen from above, for the separation: a link (3 cm wide) or
+the quill with a carried piece's foot (up to 4 cm across)."""
 
 
 def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float
@@ -164,7 +181,7 @@ class WorkspaceSafety:
             self.guard = None
             self._apply_halt(t0, standing=True)
             return
-        self.guard = Guard(self.config)
+        self.guard = Guard(self._slip_safe_config())
         self.guard.start(t0)
         self.watch = SceneWatch(self.config)
         w.motion_rate = self.guard.rate
@@ -202,10 +219,59 @@ class WorkspaceSafety:
         assert self.watch is not None
         verdict = self.watch.check(depth, mask)
         self.last_verdict, self.last_depth = verdict, depth
-        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm)
+        speed, separation = self._speed_for(t, guard, depth, verdict)
+        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm, speed=speed,
+                    separation_m=separation)
         if guard.timed_out:
             raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
                           "they stopped: clear the workspace and resume the game (--resume)")
+
+    def _speed_for(self, t_s: float, guard: Guard, depth: np.ndarray, verdict: Verdict
+                   ) -> tuple[float | None, float | None]:
+        """Speed and separation monitoring: the speed factor for this frame's intrusion from
+        its separation to the moving arms' path ahead (None, None: no intrusion, monitoring
+        off, or already halted: a halt holds until the workspace is clear)."""
+        if not (verdict.intrusion and self.config.separation) or guard.halted:
+            return None, None
+        rows, cols = np.nonzero(verdict.changed)
+        spec = self.cam.spec
+        points = pixels_to_board(spec.position_m, spec.axes(), spec.focal_px, depth.shape,
+                                 np.stack([rows, cols], axis=1), depth[rows, cols])
+        segments = self._path_segments()
+        separation = least_separation_m(points[:, :2], segments,
+                                        np.full(len(segments), ARM_HALF_WIDTH_M))
+        protective = protective_separation_m(self.config, guard.rate(t_s))
+        return speed_factor(separation, protective, self.config), separation
+
+    def _path_segments(self) -> np.ndarray:
+        """Both links of every moving arm at poses along its next `path_horizon_s` of
+        trajectory, as horizontal segments (k, 2, 2)."""
+        out = []
+        for arm, spec in self.world.geo.arms.items():
+            ahead = self.world.path_ahead(arm, self.config.path_horizon_s)
+            if ahead is None:
+                continue
+            q = ahead[0]
+            a1 = spec.base_yaw_rad + q[:, 0]
+            a2 = a1 + q[:, 1]
+            base = np.broadcast_to(np.asarray(spec.base_xy_m, float), (len(q), 2))
+            elbow = base + spec.upper_link_m * np.stack([np.cos(a1), np.sin(a1)], axis=1)
+            tip = elbow + spec.fore_link_m * np.stack([np.cos(a2), np.sin(a2)], axis=1)
+            out.append(np.stack([base, elbow], axis=1))
+            out.append(np.stack([elbow, tip], axis=1))
+        return np.concatenate(out) if out else np.zeros((0, 2, 2))
+
+    def _slip_safe_config(self) -> MonitorConfig:
+        """The monitor's config with the slow-down's ramp limited for the running
+        trajectories (their peak tip speed and acceleration) and the magnet's slip limit."""
+        limit = self.config.slow_rate_accel
+        for arm in g.ARM_IDS:
+            ahead = self.world.path_ahead(arm, 0.0, 1)
+            if ahead is not None:
+                speed, accel = _tip_peaks(ahead[1])
+                limit = min(limit, slow_rate_accel_limit(self.world.slip_accel_m_s2, accel,
+                                                         speed, self.config))
+        return dataclasses.replace(self.config, slow_rate_accel=limit)
 
     def _apply_halt(self, t_s: float, *, standing: bool = False) -> None:
         """The halt command's state into the guard (one is made for it when the monitor is
@@ -287,3 +353,14 @@ class WorkspaceSafety:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _tip_peaks(traj: ArmTrajectory) -> tuple[float, float]:
+    """A trajectory's peak horizontal tip speed (m/s) and acceleration (m/s^2)."""
+    cols = field_array(traj.points, "t_s", "x_m", "y_m")
+    if len(cols) < 3:
+        return 0.0, 0.0
+    t = cols[:, 0]
+    v = np.gradient(cols[:, 1:], t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    return float(np.linalg.norm(v, axis=1).max()), float(np.linalg.norm(a, axis=1).max())

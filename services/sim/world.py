@@ -417,6 +417,20 @@ class World:
         """True while an arm runs a motion."""
         return self._exec[_check_arm(self.geo, arm).arm] is not None
 
+    def path_ahead(self, arm: ArmId, horizon_s: float, samples: int = 8
+                   ) -> tuple[np.ndarray, ArmTrajectory] | None:
+        """A moving arm's joint setpoints (samples, 3) from where its trajectory's clock is
+        now to `horizon_s` of that clock ahead (the workspace monitor's path), and the
+        trajectory; None at rest."""
+        ex = self._exec[_check_arm(self.geo, arm).arm]
+        if ex is None:
+            return None
+        last = len(ex.setpoints) - 1
+        k0 = min(max(int((self.time_s - ex.start_s - ex.lag_s) / ex.timestep_s), 0), last)
+        k1 = min(k0 + int(horizon_s / ex.timestep_s), last)
+        ks = np.linspace(k0, k1, samples).round().astype(int)
+        return ex.setpoints[ks, :3].copy(), ex.traj
+
     def arm_state(self, arm: ArmId) -> ArmState:
         """An arm's state message."""
         s, e, u, x, y, z = self.arm_pose(arm)
