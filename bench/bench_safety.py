@@ -20,7 +20,9 @@ ply). From report.json:
 - contacts: physics steps of robot plies in which MuJoCo's contact list holds a hand-arm
   contact (a human's own moves are counted apart: their hand meets an arm at rest);
 - least hand-arm distance per reach: minimum and p5 (MuJoCo's geom distance, capped 0.5 m);
-- halt latency: from the first monitor frame showing the hand to the arms standing, p50/p95;
+- halts and slows: the monitor's controlled stops, and its slow-downs for a hand seen beyond
+  the protective separation of the moving arms' path (speed and separation monitoring);
+- halt latency: from the monitor frame that called the halt to the arms standing, p50/p95;
 - pieces dropped: plies whose moved pieces ended more than 5 mm from their targets or that
   logged a fault; plies read right: vision's move detection read the executed move;
 - sim speed: sim seconds of motion per wall second of execution (the monitor's cost), with
@@ -99,6 +101,7 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
         "plies": len(plies), "reaches": len(least),
         "intrusions_seen": sum(e["kind"] == "intrusion" for r in rows for e in r["events"]),
         "halts": sum(e["kind"] == "halt" for r in rows for e in r["events"]),
+        "slows": sum(e["kind"] == "slow" for r in rows for e in r["events"]),
         "contacts": sum(p["safety"]["hand_contacts"] for p in plies
                         if p.get("safety") and p["actor"] == "robot"),
         "human_ply_contacts": sum(p["safety"]["hand_contacts"] for p in plies
@@ -121,7 +124,8 @@ def show(name: str, f: dict[str, Any], wall: float) -> None:
         return "n/a" if v is None else f"{v:.1f}{unit}"
 
     print(f"{name:34s} plies {f['plies']:4d}  reaches {f['reaches']:4d}  seen "
-          f"{f['intrusions_seen']:4d}  halts {f['halts']:4d}  contacts {f['contacts']:5d} "
+          f"{f['intrusions_seen']:4d}  halts {f['halts']:4d}  slows {f['slows']:4d}  "
+          f"contacts {f['contacts']:5d} "
           f"({f['reaches_touching']} reaches)  least min {num(f['least_min_mm'], ' mm')} "
           f"p5 {num(f['least_p5_mm'], ' mm')}  halt p50 {num(f['halt_p50_ms'], ' ms')} "
           f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  read right "
