@@ -93,6 +93,7 @@ class Routes(Enum):
     GAME_HUMAN_ACTION = Route("game/human_action", m.HumanAction, m.OkReply)
     GATEWAY_INBOUND_STATS = Route("gateway/inbound/stats", m.Empty, m.GatewayStats)
     GATEWAY_HARDWARE_STATS = Route("gateway/hardware/stats", m.Empty, m.GatewayStats)
+    GATEWAY_HARDWARE_SAFETY = Route("gateway/hardware/safety", m.SafetyQuery, m.SafetyReport)
 
 
 @dataclass(frozen=True)

@@ -464,7 +464,7 @@ class PiecePoses(Message):
 
 
 FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear", "intrusion",
-                    "camera_loss", "early_hand"]
+                    "camera_loss", "early_hand", "early_move"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -482,13 +482,15 @@ class FaultCommand(Message):
     `delay_s` after it starts, the human's hand reaches from their side of the board (`arm`:
     the human's colour's arm, w for white's side) toward `square`, for their next move, before
     the robot has finished; it waits while the robot stands in its way and withdraws.
+    early_move: the early mover who moves a piece: during the next trajectory, `delay_s` in,
+    a person's hand carries `piece` to `square` before the robot has finished.
     """
 
     KIND = "fault"
     fault: FaultKind
     """Which fault (not `kind`: that key names the message type on the wire)."""
     piece: str = ""
-    """nudge, place_between: the piece."""
+    """nudge, place_between, early_move: the piece."""
     dx_m: float = 0.0
     """nudge: shift x."""
     dy_m: float = 0.0
@@ -503,9 +505,10 @@ class FaultCommand(Message):
     """jam: the arm; drop_next_carry: the arm (None: whichever moves next); early_hand: the
     side the human's hand comes from (their colour's arm's)."""
     square: str = ""
-    """intrusion, early_hand: the square the hand reaches toward."""
+    """intrusion, early_hand: the square the hand reaches toward; early_move: where the hand
+    puts the piece."""
     delay_s: float = 0.0
-    """intrusion, early_hand, camera_loss: sim seconds into the next trajectory."""
+    """intrusion, early_hand, early_move, camera_loss: sim seconds into the next trajectory."""
     duration_s: float = 0.0
     """camera_loss: how long no frame comes; intrusion: how long the hand dwells at the
     square (0: 0.3-1.2 s, drawn)."""
@@ -572,6 +575,10 @@ class SafetyReport(Message):
     reach_least_m: tuple[float, ...] = ()
     """Per finished hand reach, in order: its least distance to any arm part (m, capped at
     0.5; sim ground truth)."""
+    clock: Literal["sim", "wall"] = "sim"
+    """What the events' times count: sim seconds (the sim's own monitor), or wall seconds
+    since the hardware gateway started (its monitor, which sees no sim time and no ground
+    truth: no contacts, no distances)."""
 
 
 # --- planner ---------------------------------------------------------------------------------
@@ -825,15 +832,19 @@ class PlySafety:
     monitor_on: bool
     """Whether the workspace monitor watched the ply's motions."""
     events: tuple[SafetyEvent, ...]
-    """intrusion, halt, stopped, resume, camera_loss, timeout, each with its sim time."""
-    hand_contacts: int
-    """Physics steps with a hand-arm contact (MuJoCo's contact list)."""
+    """intrusion, halt, stopped, resume, camera_loss, timeout, slow, full_speed, each with its
+    time (`clock`)."""
+    hand_contacts: int | None
+    """Physics steps with a hand-arm contact (MuJoCo's contact list; None behind a hardware
+    gateway, which has no ground truth)."""
     least_distance_m: float | None
-    """Least hand-arm distance (None: no hand came)."""
+    """Least hand-arm distance (None: no hand came, or no ground truth)."""
     reach_least_m: tuple[float, ...] = ()
     """Each hand reach's least distance to the arms (capped at 0.5 m)."""
     monitor_frames: int = 0
     """Monitor frames read during the ply."""
+    clock: Literal["sim", "wall"] = "sim"
+    """The events' times: sim seconds, or wall seconds since the hardware gateway started."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -90,13 +90,30 @@ def _pick_place_with_a_hand(sim_s: Any, hw_s: Any) -> SafetyReport:
 def test_an_intrusion_over_the_tagged_gateway_halts_the_served_sim(
         realtime_robot: tuple[str, int], bus_options: bus.BusOptions,
         controller_bus: str) -> None:
+    from services.conductor.safety import SafetyDriver
+
     hw = _hardware(controller_bus, realtime_robot)
     try:
         with bus.client_session(bus_options) as sim_s, \
-                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s, \
+                bus.Service("conductor", bus.BusOptions(connect=(controller_bus,))) as svc:
+            # The conductor's safety rows on a hardware robot: no sim/safety on its bus, so
+            # they come from the gateway's monitor.
+            driver = SafetyDriver(svc, intrusions=0.0, monitor=True, seed=0)
+            driver.start()
+            assert driver.available and driver.route == keys.Routes.GATEWAY_HARDWARE_SAFETY
             report = _pick_place_with_a_hand(sim_s, hw_s)
             inbound = req(sim_s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
+            row = driver.after_ply()
         assert isinstance(inbound, GatewayStats)
+        assert row is not None and row["clock"] == "wall" and row["hand_contacts"] is None
+        gateway_kinds = [e["kind"] for e in row["events"]]
+        assert gateway_kinds[:2] == ["intrusion", "halt"]
+        assert gateway_kinds.count("halt") == gateway_kinds.count("resume") >= 1
+        halt = next(e for e in row["events"] if e["kind"] == "halt")
+        assert halt["latency_s"] is not None and halt["latency_s"] >= 0
+        times = [e["t_s"] for e in row["events"]]
+        assert times == sorted(times) and row["monitor_frames"] > 10
         # The sim's own monitor was off: the halt and the resume are the `h` commands.
         assert not report.monitor_on and report.monitor_frames == 0
         kinds = [e.kind for e in report.events]
@@ -105,6 +122,7 @@ def test_an_intrusion_over_the_tagged_gateway_halts_the_served_sim(
         assert stopped.latency_s is not None and stopped.latency_s > 0   # braked, not jumped
         executed = inbound.executed_by_command
         assert executed.get("h", 0) == 2 * kinds.count("halt")
+        assert kinds.count("halt") == gateway_kinds.count("halt")    # the same halts
         assert executed.get("i", 0) > 10     # frames read while the arm moved
     finally:
         hw.terminate()
@@ -190,6 +208,14 @@ def test_the_gateway_monitor_halts_for_a_hand_and_lifts_the_halt_half_a_second_a
         assert done.wait(30.0)
     assert halts == [True, False]
     assert monitor.stats.halts == 1 and monitor.stats.resumes == 1 and monitor.timed_out is None
+    # Its events for the conductor's safety rows, on the gateway's clock, once.
+    report = monitor.report()
+    assert report.clock == "wall" and report.monitor_frames > 15
+    assert [e.kind for e in report.events] == ["intrusion", "halt", "resume"]
+    intrusion, halt, resume = report.events
+    assert intrusion.t_s <= halt.t_s < resume.t_s
+    assert resume.t_s - intrusion.t_s >= monitor.config.clear_s
+    assert monitor.report().events == ()
 
 
 def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> None:
@@ -198,6 +224,7 @@ def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> No
         assert done.wait(30.0)
     assert halts == [True]                           # not lifted blind
     assert monitor.timed_out is not None and "stopped watching" in monitor.timed_out
+    assert [e.kind for e in monitor.report().events] == ["camera_loss", "halt"]
     monitor.image = lambda: _scripted_monitor(["clear"])[0].image()
     with monitor.watching(REST):
         pass

@@ -150,3 +150,60 @@ def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
     resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert legal_pgn(out) == ["e2e4", "e7e5"]
+
+
+# --- the early mover who moves a piece before the robot has finished ------------------------------
+
+def test_a_piece_of_the_other_side_off_its_square_after_the_robot_s_ply_is_named_to_put_back(
+        ) -> None:
+    import chess
+
+    from services.conductor.safety import moved_before_finished
+
+    expected = chess.Board()
+    expected.push_uci("e2e4")                   # the robot's (white's) ply
+    early = expected.copy()
+    early.push_uci("g8f6")                      # black's knight moved meanwhile
+    line = moved_before_finished(early.board_fen(), expected, chess.WHITE)
+    assert line is not None and "\n" not in line
+    assert line.startswith("the black knight left g8 (seen on f6): put it back on g8")
+    assert "--resume" in line
+    # Their piece taken away (not seen anywhere) is named too.
+    gone = expected.copy()
+    gone.remove_piece_at(chess.G8)
+    assert "left g8 (gone)" in (moved_before_finished(gone.board_fen(), expected, chess.WHITE)
+                                or "")
+    # The robot's own pieces wrong (its drop, its repair) are not the other side's move ...
+    dropped = expected.copy()
+    dropped.remove_piece_at(chess.E4)
+    dropped.set_piece_at(chess.E3, chess.Piece(chess.PAWN, chess.WHITE))
+    assert moved_before_finished(dropped.board_fen(), expected, chess.WHITE) is None
+    # ... nor is a board that shows what it should, or one that cannot be read.
+    assert moved_before_finished(expected.board_fen(), expected, chess.WHITE) is None
+    assert moved_before_finished("not a board", expected, chess.WHITE) is None
+
+
+def test_a_piece_moved_by_hand_while_the_robot_moves_stops_the_game_to_put_it_back(
+        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    """The early mover who does not wait: during the robot's e2e4 a person's hand carries
+    black's g8 knight to f6. The monitor halts the arm; the knight, put down and still, becomes
+    part of the scene, so the arm finishes; vision's check of e2e4 sees the extra change and
+    the game stops in one line that names g8 and asks for the knight back, rather than taking
+    the move or repairing it as the robot's drop. --resume sets the board up and goes on."""
+    start_service("sim")
+    for name in ("vision", "planner"):
+        start_service(name)
+    pgn = tmp_path / "game_in.pgn"
+    pgn.write_text(PGN)
+    send(bus_endpoint, keys.Routes.SIM_FAULT, FaultCommand(
+        fault="early_move", piece="blackknight2", square="f6", delay_s=0.5))
+    out = tmp_path / "game"
+    ended = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies",
+                      "2", "--safety-monitor", "on")
+    assert ended.returncode == 1, ended.stdout + ended.stderr
+    line = ended.stderr.strip().splitlines()[-1]
+    assert "the black knight left g8 (seen on f6): put it back on g8" in line, ended.stderr
+    assert "--resume" in line and legal_pgn(out) == []
+    resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5"]

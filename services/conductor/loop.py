@@ -76,6 +76,7 @@ from services.conductor.game import (
     parse_move,
     why_no_draw,
 )
+from services.conductor.safety import moved_before_finished
 
 RECENTRE_MM = 4.0
 """A piece farther than this from its square's centre is re-centred by an arm after the ply."""
@@ -737,6 +738,9 @@ class Conductor:
         ports, game = self.ports, self.game
         what = f"ply {game.ply + 1} ({san})"
         if actor == "robot":
+            early = moved_before_finished(read.placement, expected, game.board.turn)
+            if early is not None:
+                raise GameFault(f"{what}: {early}")
             found = misplaced_piece(read, expected)
             if found is not None:
                 seen_on, belongs_on = found

@@ -14,6 +14,7 @@ import math
 import random
 from typing import Any, Literal
 
+import chess
 import numpy as np
 
 from schemas.codec import field_array
@@ -91,21 +92,35 @@ class SafetyDriver:
         self.monitor = monitor
         self._rng = random.Random(f"intrusions-{seed}")
         self.available = True
-        """False when no sim serves sim/safety (a hardware robot): nothing more is asked."""
+        """False when neither a sim nor a hardware gateway's monitor answers: nothing more is
+        asked."""
+        self.route = Routes.SIM_SAFETY
+        """Where the ply's safety rows come from: the sim, or the hardware gateway's
+        monitor (gateway/hardware/safety: its events on its own clock, no hands to send)."""
 
     def start(self) -> None:
-        """Switch the sim's monitor for this game (and forget what came before)."""
+        """Switch the sim's monitor for this game (and forget what came before); on a
+        hardware robot, take the gateway's monitor's events instead."""
         try:
             self.service.request(Routes.SIM_SAFETY,
                                  SafetyQuery(monitor="on" if self.monitor else "off",
                                              human_hand="on" if self.human_hand else "off"),
                                  SafetyReport, timeout_s=SAFETY_TIMEOUT_S)
+            return
         except BusError as exc:
+            missing = exc
+        try:
+            self.service.request(Routes.GATEWAY_HARDWARE_SAFETY, SafetyQuery(), SafetyReport,
+                                 timeout_s=SAFETY_TIMEOUT_S)
+            self.route = Routes.GATEWAY_HARDWARE_SAFETY
+            self.intrusions, self.early, self.human_hand = 0.0, 0.0, False
+            return
+        except BusError:
             self.available = False
-            if self.monitor or self.intrusions > 0 or self.early > 0:
-                log.warning("no sim/safety on this robot (%s): no simulated hands and no "
-                            "safety rows in report.json; a hardware gateway's own monitor "
-                            "logs its halts", exc)
+        if self.monitor or self.intrusions > 0 or self.early > 0:
+            log.warning("no sim/safety on this robot (%s), and no hardware gateway monitor "
+                        "(gateway/hardware/safety): no simulated hands and no safety rows in "
+                        "report.json", missing)
 
     def before_motion(self, traj: ArmTrajectory) -> None:
         """With probability `intrusions`, a spectator's hand during this trajectory: toward
@@ -155,17 +170,23 @@ class SafetyDriver:
         if not self.available:
             return None
         try:
-            rep = self.service.request(Routes.SIM_SAFETY, SafetyQuery(), SafetyReport,
+            rep = self.service.request(self.route, SafetyQuery(), SafetyReport,
                                        timeout_s=SAFETY_TIMEOUT_S)
         except BusError as exc:
             log.warning("no safety report for the ply: %s", exc)
             return None
         return {"monitor_on": rep.monitor_on,
                 "events": [dataclasses.asdict(e) for e in rep.events],
-                "hand_contacts": rep.hand_contacts,
+                "hand_contacts": rep.hand_contacts if rep.clock == "sim" else None,
                 "least_distance_m": rep.least_distance_m,
                 "reach_least_m": list(rep.reach_least_m),
-                "monitor_frames": rep.monitor_frames}
+                "monitor_frames": rep.monitor_frames, "clock": rep.clock}
+
+
+def _sum_known(values: list[int | None]) -> int | None:
+    """The sum of the counts known (None where none is: a hardware gateway's rows)."""
+    known = [v for v in values if v is not None]
+    return sum(known) if known else None
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -188,7 +209,7 @@ def summary(plies: list[dict[str, Any]]) -> dict[str, Any] | None:
         "resumes": sum(e["kind"] == "resume" for e in events),
         "slows": sum(e["kind"] == "slow" for e in events),
         "camera_losses": sum(e["kind"] == "camera_loss" for e in events),
-        "hand_contacts": sum(r["hand_contacts"] for r in rows),
+        "hand_contacts": _sum_known([r["hand_contacts"] for r in rows]),
         "least_distance_m": min(least) if least else None,
         "least_distance_p5_m": _percentile(least, 5),
         "halt_latency_p50_s": _percentile(stops, 50),
@@ -206,7 +227,50 @@ def summary_line(s: dict[str, Any]) -> str:
 
     return (f"safety: monitor {'on' if s['monitor_on'] else 'off'}, {s['hand_reaches']} hand "
             f"reaches, {s['intrusions']} intrusions seen, {s['halts']} halts, "
-            f"{s['resumes']} resumes, {s.get('slows', 0)} slow-downs, {s['hand_contacts']} "
+            f"{s['resumes']} resumes, {s.get('slows', 0)} slow-downs, "
+            f"{'n/a' if s['hand_contacts'] is None else s['hand_contacts']} "
             f"hand-arm contacts, least distance "
             f"{mm(s['least_distance_m'])} (p5 {mm(s['least_distance_p5_m'])}), halt latency "
             f"p50 {ms(s['halt_latency_p50_s'])} p95 {ms(s['halt_latency_p95_s'])}")
+
+
+def moved_before_finished(placement: str, expected: chess.Board, mover: chess.Color
+                          ) -> str | None:
+    """The early mover who actually moved a piece: where a full board read (`placement`, a
+    board FEN) after the `mover`'s ply differs from the position it should show only by the
+    other side's pieces (one left its square; it stands elsewhere or is gone, perhaps on a
+    mover's piece it took), that side moved before the robot had finished. Their move is not
+    taken (a move is made on one's own turn, and the robot's ply could not be confirmed under
+    it): the one line that asks for the piece back, or None when the difference is anything
+    else (the robot's own pieces are the robot's repair)."""
+    seen = chess.Board(None)
+    try:
+        seen.set_board_fen(placement)
+    except ValueError:
+        return None
+    left: list[tuple[chess.Square, chess.Piece]] = []
+    arrived: dict[chess.Piece, list[chess.Square]] = {}
+    for sq in chess.SQUARES:
+        want, got = expected.piece_at(sq), seen.piece_at(sq)
+        if want == got:
+            continue
+        if want is not None and want.color == mover and (got is None or got.color == mover):
+            return None                      # a robot's piece missing or changed: not theirs
+        if got is not None and got.color == mover:
+            return None
+        if want is not None:
+            left.append((sq, want))
+        if got is not None:
+            arrived.setdefault(got, []).append(sq)
+    if not left:
+        return None
+    parts = []
+    for sq, piece in left:
+        name = f"{chess.COLOR_NAMES[piece.color]} {chess.piece_name(piece.piece_type)}"
+        now = arrived.get(piece, [])
+        where = f"seen on {', '.join(chess.square_name(s) for s in now)}" if now else "gone"
+        parts.append(f"the {name} left {chess.square_name(sq)} ({where}): put it back on "
+                     f"{chess.square_name(sq)}")
+    return ("; ".join(parts) + ", then --resume: a piece moved before the robot had finished "
+            "its move is not taken (the robot's move comes first, and vision confirms it "
+            "before the other side moves)")

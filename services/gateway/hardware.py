@@ -236,6 +236,9 @@ def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None =
                              clock=clock, geo=geo, camera=camera, monitor=monitor)
     adapter = RobotAdapter(hardware, service, geo=geo, on_fatal=on_fatal)
     adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
+    if monitor is not None:
+        adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_SAFETY,
+                            lambda _q: monitor.report())
     return adapter
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.messages import ArmId
+from schemas.messages import ArmId, SafetyEvent, SafetyEventKind, SafetyReport
 from services.common import geometry as g
 from services.common import run_options
 from services.common.cell import CameraSpec
@@ -63,6 +63,27 @@ class LinkMonitor:
         """Why the last motion's watch gave up (a hand that stayed, a lost camera)."""
         self._left_halted = False
         """The last motion ended with the robot halted (the camera was lost)."""
+        self._t0 = clock()
+        self._lock = threading.Lock()
+        self._events: list[SafetyEvent] = []
+        """Since the last report (the watching thread appends, the bus route takes)."""
+        self._reported_frames = 0
+
+    def _event(self, kind: SafetyEventKind, t_s: float, latency_s: float | None = None) -> None:
+        """One event at the gateway's clock time t_s (seconds since it started)."""
+        with self._lock:
+            self._events.append(SafetyEvent(kind=kind, t_s=t_s - self._t0, latency_s=latency_s))
+
+    def report(self) -> SafetyReport:
+        """The events and frames since the last report (then forgotten), on the gateway's
+        clock: no sim time here, and no ground truth (contacts, distances) to give."""
+        with self._lock:
+            events, self._events = tuple(self._events), []
+            frames = self.stats.frames - self._reported_frames
+            self._reported_frames = self.stats.frames
+        return SafetyReport(stamp_s=self.clock() - self._t0, monitor_on=True, events=events,
+                            hand_contacts=0, least_distance_m=None, monitor_frames=frames,
+                            clock="wall")
 
     def _watch(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> ImageWatch:
         mask = sweep_mask(self.camera, self.geo, paths, self.config)
@@ -109,8 +130,11 @@ class LinkMonitor:
             self.timed_out = f"the workspace monitor stopped watching ({exc.message})"
             if not policy.halted and self.halt is not None:
                 policy.halted = True
+                t = self.clock()
+                self._event("camera_loss", t)
                 try:
                     self.halt(True)
+                    self._event("halt", self.clock(), self.clock() - t)
                     self.stats.halts += 1
                 except Refused as halt_exc:
                     log.error("workspace monitor: the halt failed too: %s", halt_exc.message)
@@ -118,11 +142,19 @@ class LinkMonitor:
     def _step(self, watch: ImageWatch, policy: HaltPolicy) -> None:
         sight = watch.check(self.image())
         self.stats.frames += 1
-        action = policy.see(self.clock(), sight.intrusion)
+        t = self.clock()
+        action = policy.see(t, sight.intrusion)
+        if policy.timed_out is not None and self.timed_out is None:
+            self._event("timeout", t)
         if action is None:
             return
         assert self.halt is not None
+        if action == "halt":
+            self._event("intrusion", t)
         self.halt(action == "halt")
+        # The halt's latency: from the frame that showed the hand to the robot's `h` reply.
+        self._event("halt" if action == "halt" else "resume", self.clock(),
+                    self.clock() - t if action == "halt" else None)
         if action == "halt":
             self.stats.halts += 1
             log.warning("workspace monitor: intrusion (%d blocks): halt sent", sight.blocks)
@@ -147,9 +179,11 @@ class LinkMonitor:
                     return
                 if not waited:
                     waited = True
+                    self._event("intrusion", self.clock())
                     self.stats.waits += 1
                     log.warning("workspace monitor: intrusion; the next command waits")
                 if policy.timed_out is not None:
+                    self._event("timeout", self.clock())
                     raise Refused("workspace_occupied", f"{policy.timed_out}; clear the "
                                   "workspace and resume the game (--resume)")
         return check

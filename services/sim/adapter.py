@@ -256,6 +256,8 @@ class SimRobot:
         elif msg.fault == "early_hand":
             detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s,
                                                early_side=msg.arm or "w")
+        elif msg.fault == "early_move":
+            detail = self.safety.arm_early_move(msg.piece, msg.square, msg.delay_s)
         elif msg.fault == "camera_loss":
             detail = self.safety.arm_camera_loss(msg.delay_s, msg.duration_s)
         else:

@@ -58,6 +58,13 @@ class MonitorConfig:
     """An intrusion last seen touching an arm's image that stays unseen this long is taken to
     have gone (then the clear time starts): a hand wholly under an arm's links cannot be
     seen from above."""
+    settle_s: float = 1.0
+    """A change wholly inside the view (touching none of its edges: a person's hand comes on
+    an arm that crosses them) that stays still this long is a thing put down (a piece moved
+    by hand), not a person: it becomes part of the expected scene. Only a thing no higher
+    than `settle_height_m` over the board settles (a hand hovering over it never does)."""
+    settle_height_m: float = 0.11
+    """The tallest thing put down that may settle: a king (9.6 cm) with room."""
     stale_periods: float = 2.5
     """No frame for this many frame periods while an arm moves: the camera is lost."""
     stop_rate_accel: float = 20.0
@@ -135,18 +142,24 @@ class Verdict:
     pixels: int
     touches_arm: bool = False
     """Some of them border the arms' mask: what is there may go on under an arm, unseen."""
+    settled: int = 0
+    """Pixels of a still thing put down that became expected with this frame."""
 
 
 class SceneWatch:
     """The expected scene and the intrusion decision, frame by frame."""
 
-    def __init__(self, config: MonitorConfig):
+    def __init__(self, config: MonitorConfig, camera_height_m: float | None = None):
         self.config = config
+        self.camera_height_m = camera_height_m
+        """The camera's height over the board (depth -> height); None: nothing settles."""
         self.expected: np.ndarray | None = None
         self._masked: np.ndarray | None = None
         self._pending: np.ndarray | None = None
         """Pixels the arm left while an intrusion was seen: ignored until the workspace is
         clear, then taken as expected."""
+        self._still: tuple[np.ndarray, np.ndarray, int] | None = None
+        """A change inside the view: its pixels, their depth, frames it has stood still."""
 
     def start(self, depth_m: np.ndarray, arm_mask: np.ndarray) -> None:
         """A motion begins: this frame is the expected scene (under the arms: unknown)."""
@@ -165,6 +178,11 @@ class SceneWatch:
         changed &= ~self._pending
         pixels = int(np.count_nonzero(changed))
         intrusion = pixels >= self.config.min_pixels
+        settled = 0
+        if intrusion and self._settles(changed, frame):
+            self.expected[changed] = frame[changed]
+            settled, intrusion, pixels = pixels, False, 0
+            changed = np.zeros_like(changed)
         near = _dilate(arm_mask, TOUCH_PX)
         touches = intrusion and bool((changed & near).any())
         left = self._masked & ~arm_mask
@@ -176,7 +194,27 @@ class SceneWatch:
             self._pending[:] = False
         self._masked = arm_mask.copy()
         return Verdict(intrusion=intrusion, changed=changed, pixels=pixels,
-                       touches_arm=touches)
+                       touches_arm=touches, settled=settled)
+
+    def _settles(self, changed: np.ndarray, frame: np.ndarray) -> bool:
+        """A change that touches no edge of the view and has stood still (the same pixels,
+        their depth within 5 mm) for `settle_s` of frames: a thing put down."""
+        edge = changed[0].any() or changed[-1].any() or changed[:, 0].any() or changed[:, -1].any()
+        depth = frame[changed]
+        if (edge or self.camera_height_m is None
+                or self.camera_height_m - float(depth.min()) > self.config.settle_height_m):
+            self._still = None
+            return False
+        still = self._still
+        if (still is not None and np.array_equal(still[0], changed)
+                and bool((np.abs(still[1] - depth) < 0.005).all())):
+            self._still = (changed, depth, still[2] + 1)
+        else:
+            self._still = (changed.copy(), depth, 1)
+        if self._still[2] >= math.ceil(self.config.settle_s * self.config.frame_hz):
+            self._still = None
+            return True
+        return False
 
 
 def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig, *,

@@ -96,6 +96,8 @@ class WorkspaceSafety:
         self._early_side: str | None = None
         """The armed reach is the early mover's, from this colour's arm's side."""
         self._camera_loss: tuple[float, float] | None = None
+        self._early_move: tuple[str, str, float] | None = None
+        """The next trajectory's early mover who moves a piece: piece, square, delay."""
         self._loss_window: tuple[float, float] | None = None
         self.guard: Guard | None = None
         self.watch: SceneWatch | None = None
@@ -134,6 +136,19 @@ class WorkspaceSafety:
         who = "a hand" if early_side is None else "the human's hand (early)"
         return f"{who} reaches toward {square} {delay_s:.2f} s into the next trajectory"
 
+    def arm_early_move(self, piece: str, square: str, delay_s: float) -> str:
+        """The next trajectory gets the early mover who moves a piece: `delay_s` in, a
+        person's hand carries `piece` to `square`, before the robot has finished."""
+        if square not in {f + r for f in g.FILES for r in g.RANKS}:
+            raise Refused("bad_fault", f"early_move: {square!r} is not a square (a1..h8)")
+        if not (delay_s >= 0 and math.isfinite(delay_s)):
+            raise Refused("bad_fault", f"early_move: delay_s {delay_s} must be >= 0")
+        if piece not in g.ALL_PIECES:
+            raise Refused("bad_fault", f"early_move: {piece!r} is not a piece name")
+        self._early_move = (piece, square, delay_s)
+        return (f"the human's hand moves {piece} to {square} {delay_s:.2f} s into the next "
+                "trajectory, before the robot has finished")
+
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
         """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
         if not (delay_s >= 0 and duration_s > 0 and math.isfinite(delay_s + duration_s)):
@@ -152,6 +167,7 @@ class WorkspaceSafety:
         """Forget armed intrusions and camera losses."""
         self._intrusion = None
         self._camera_loss = None
+        self._early_move = None
 
     # --- the motion loop -------------------------------------------------------------------------
 
@@ -171,6 +187,12 @@ class WorkspaceSafety:
             w.hand.start(reach)
             self._reach_least = math.inf
             self._reach_open = True
+        if self._early_move is not None:
+            piece, square, delay = self._early_move
+            self._early_move = None
+            w.start_carry(piece, square, t0 + delay)
+            self._reach_least = math.inf
+            self._reach_open = True
         self._loss_window = None
         if self._camera_loss is not None:
             delay, duration = self._camera_loss
@@ -183,7 +205,7 @@ class WorkspaceSafety:
             return
         self.guard = Guard(self._slip_safe_config())
         self.guard.start(t0)
-        self.watch = SceneWatch(self.config)
+        self.watch = SceneWatch(self.config, camera_height_m=self.cam.height_m)
         w.motion_rate = self.guard.rate
         self._apply_halt(t0, standing=True)
         self._next_frame_s = t0
@@ -297,12 +319,14 @@ class WorkspaceSafety:
         if reach is not None:
             if reach.phase == "wait":
                 w.hand.stop()             # the motion ended before the hand came
+                w.hand.carried = None
                 w.hand.place(w.data, w.time_s, 0.0)
                 self._reach_open = False
             else:
                 while w.hand.reach is not None:
                     w.step(5)
                     self.tick()
+                w.hand.carried = None
         if self._reach_open:
             self._attach_least()
         mujoco.mj_forward(w.model, w.data)

@@ -545,6 +545,22 @@ class World:
         scatter, and withdraws; sim time passes (1.5-4 s). The hand comes from the side of the
         piece's colour, a captured piece's (`off`) from the capturer's. `on_step` is called
         after every physics step (the recording). Returns where it went."""
+        where = self.start_carry(piece, space, self.time_s)
+        for _ in range(int(HAND_MAX_S / self.model.opt.timestep)):
+            if self.hand.reach is None:
+                break
+            self.step()
+            if on_step is not None:
+                on_step()
+        self.hand.carried = None
+        mujoco.mj_forward(self.model, self.data)
+        return where
+
+    def start_carry(self, piece: str, space: str, start_s: float) -> str:
+        """Start a person's hand moving the piece where `teleport` would put it (with their
+        scatter) from sim time `start_s`; the steps that follow move it (`move_by_hand`, or a
+        trajectory's: the early mover who moves a piece before the robot has finished).
+        Returns where it goes."""
         name, x, y, where = self._destination(piece, space)
         white = g.piece_color_type(name)[0] == "white"
         human_side = -1.0 if white != (space == "off") else 1.0
@@ -555,17 +571,9 @@ class World:
         qa = self._piece_qadr[name]
         px, py = self.data.qpos[qa:qa + 2].tolist()
         self.hand.start(carry_for((px, py), self.geo.pieces[kind].height_m,
-                                  (x + float(dx), y + float(dy)), self.time_s, human_side,
+                                  (x + float(dx), y + float(dy)), start_s, human_side,
                                   self._magnet_rng))
         self.hand.carried = name
-        for _ in range(int(HAND_MAX_S / self.model.opt.timestep)):
-            if self.hand.reach is None:
-                break
-            self.step()
-            if on_step is not None:
-                on_step()
-        self.hand.carried = None
-        mujoco.mj_forward(self.model, self.data)
         return where
 
     def _hold_in_hand(self, carry: Carry) -> None:
