@@ -71,6 +71,32 @@ def test_scene_watch_sees_what_is_nearer_outside_the_arms_and_learns_what_the_ar
     assert not watch.check(floor, gone).intrusion
 
 
+def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_does() -> None:
+    height = 1.2
+    settle = int(np.ceil(CONFIG.settle_s * CONFIG.frame_hz))
+    floor = np.full((64, 64), height, np.float32)
+    none = np.zeros((64, 64), bool)
+
+    def frames(scene: np.ndarray, n: int) -> list[bool]:
+        watch = SceneWatch(CONFIG, camera_height_m=height)
+        watch.start(floor, none)
+        return [watch.check(scene, none).intrusion for _ in range(n)]
+
+    piece = floor.copy()
+    piece[30:34, 30:34] = height - 0.06           # a knight put down on an empty square
+    seen = frames(piece, settle + 3)
+    assert all(seen[:settle - 1]) and not any(seen[settle - 1:])
+    hovering = floor.copy()
+    hovering[30:34, 30:34] = height - 0.15        # a hand held still over the board
+    assert all(frames(hovering, settle + 3))
+    from_edge = floor.copy()
+    from_edge[30:34, 0:34] = height - 0.06        # low and still, but it comes from outside
+    assert all(frames(from_edge, settle + 3))
+    unknown = SceneWatch(CONFIG)                  # no camera height: nothing settles
+    unknown.start(floor, none)
+    assert all(unknown.check(piece, none).intrusion for _ in range(settle + 3))
+
+
 def test_guard_stops_with_ruckig_holds_and_resumes_after_half_a_second_clear() -> None:
     guard = Guard(CONFIG)
     guard.start(0.0)
@@ -328,6 +354,16 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
     _, halted, _ = _run(e2e4, monitor_on=True, reach=_far_reach(),
                         config=MonitorConfig(separation=False))
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
+
+
+def test_an_early_move_with_a_bad_square_or_piece_is_refused_bad_fault() -> None:
+    safety = WorkspaceSafety(World())
+    for piece, square, delay in (("whiteknight2", "i9", 0.5), ("knight", "f3", 0.5),
+                                 ("whiteknight2", "f3", -1.0)):
+        with pytest.raises(Refused) as exc:
+            safety.arm_early_move(piece, square, delay)
+        assert exc.value.code == "bad_fault" and "early_move" in exc.value.message
+    safety.close()
 
 
 def test_a_lost_camera_halts_the_arm_until_frames_come_back(e2e4: ArmTrajectory) -> None:
