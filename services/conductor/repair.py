@@ -33,6 +33,7 @@ from services.common import geometry as g
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
 from services.conductor.ports import GameFault, HumanInput, Ports
+from services.conductor.safety import moved_before_finished
 
 RECENTRE_MM = 4.0
 """A piece farther than this from its square's centre is re-centred by an arm after the ply."""
@@ -102,7 +103,11 @@ class BoardCheck:
                          read: ReadBoardReply, what: str, detection: DetectMoveReply,
                          faults: list[str]) -> tuple[ReadBoardReply, Image]:
         """The board does not show the robot's move: re-place its dropped piece; GameFault
-        naming the squares when that is not what happened or does not work."""
+        naming the squares when that is not what happened or does not work (or when a person
+        moved one of their pieces before the robot finished: they put it back)."""
+        early = moved_before_finished(read.placement, expected, game.board.turn)
+        if early is not None:
+            raise GameFault(f"{what}: {early}")
         found = misplaced_piece(read, expected)
         if found is not None:
             seen_on, belongs_on = found

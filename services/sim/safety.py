@@ -16,14 +16,31 @@ import math
 import mujoco
 import numpy as np
 
-from schemas.messages import SafetyEvent, SafetyReport
+from schemas.codec import field_array
+from schemas.messages import ArmTrajectory, SafetyEvent, SafetyReport
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
 from services.sim import model as sim_model
 from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, early_reach_for, reach_for
-from services.sim.monitor import Capsule, Guard, MonitorConfig, SceneWatch, Verdict, capsule_mask
+from services.sim.monitor import (
+    Capsule,
+    Guard,
+    MonitorConfig,
+    SceneWatch,
+    Verdict,
+    capsule_mask,
+    least_separation_m,
+    pixels_to_board,
+    protective_separation_m,
+    slow_rate_accel_limit,
+    speed_factor,
+)
 from services.sim.world import World
+
+ARM_HALF_WIDTH_M = 0.02
+"""Half the width of an arm part seen from above, for the separation: a link (3 cm wide) or
+the quill with a carried piece's foot (up to 4 cm across)."""
 
 
 def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float
@@ -79,6 +96,8 @@ class WorkspaceSafety:
         self._early_side: str | None = None
         """The armed reach is the early mover's, from this colour's arm's side."""
         self._camera_loss: tuple[float, float] | None = None
+        self._early_move: tuple[str, str, float] | None = None
+        """The next trajectory's early mover who moves a piece: piece, square, delay."""
         self._loss_window: tuple[float, float] | None = None
         self.guard: Guard | None = None
         self.watch: SceneWatch | None = None
@@ -117,6 +136,19 @@ class WorkspaceSafety:
         who = "a hand" if early_side is None else "the human's hand (early)"
         return f"{who} reaches toward {square} {delay_s:.2f} s into the next trajectory"
 
+    def arm_early_move(self, piece: str, square: str, delay_s: float) -> str:
+        """The next trajectory gets the early mover who moves a piece: `delay_s` in, a
+        person's hand carries `piece` to `square`, before the robot has finished."""
+        if square not in {f + r for f in g.FILES for r in g.RANKS}:
+            raise Refused("bad_fault", f"early_move: {square!r} is not a square (a1..h8)")
+        if not (delay_s >= 0 and math.isfinite(delay_s)):
+            raise Refused("bad_fault", f"early_move: delay_s {delay_s} must be >= 0")
+        if piece not in g.ALL_PIECES:
+            raise Refused("bad_fault", f"early_move: {piece!r} is not a piece name")
+        self._early_move = (piece, square, delay_s)
+        return (f"the human's hand moves {piece} to {square} {delay_s:.2f} s into the next "
+                "trajectory, before the robot has finished")
+
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
         """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
         if not (delay_s >= 0 and duration_s > 0 and math.isfinite(delay_s + duration_s)):
@@ -135,6 +167,7 @@ class WorkspaceSafety:
         """Forget armed intrusions and camera losses."""
         self._intrusion = None
         self._camera_loss = None
+        self._early_move = None
 
     # --- the motion loop -------------------------------------------------------------------------
 
@@ -154,6 +187,12 @@ class WorkspaceSafety:
             w.hand.start(reach)
             self._reach_least = math.inf
             self._reach_open = True
+        if self._early_move is not None:
+            piece, square, delay = self._early_move
+            self._early_move = None
+            w.start_carry(piece, square, t0 + delay)
+            self._reach_least = math.inf
+            self._reach_open = True
         self._loss_window = None
         if self._camera_loss is not None:
             delay, duration = self._camera_loss
@@ -164,9 +203,9 @@ class WorkspaceSafety:
             self.guard = None
             self._apply_halt(t0, standing=True)
             return
-        self.guard = Guard(self.config)
+        self.guard = Guard(self._slip_safe_config())
         self.guard.start(t0)
-        self.watch = SceneWatch(self.config)
+        self.watch = SceneWatch(self.config, camera_height_m=self.cam.height_m)
         w.motion_rate = self.guard.rate
         self._apply_halt(t0, standing=True)
         self._next_frame_s = t0
@@ -202,10 +241,59 @@ class WorkspaceSafety:
         assert self.watch is not None
         verdict = self.watch.check(depth, mask)
         self.last_verdict, self.last_depth = verdict, depth
-        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm)
+        speed, separation = self._speed_for(t, guard, depth, verdict)
+        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm, speed=speed,
+                    separation_m=separation)
         if guard.timed_out:
             raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
                           "they stopped: clear the workspace and resume the game (--resume)")
+
+    def _speed_for(self, t_s: float, guard: Guard, depth: np.ndarray, verdict: Verdict
+                   ) -> tuple[float | None, float | None]:
+        """Speed and separation monitoring: the speed factor for this frame's intrusion from
+        its separation to the moving arms' path ahead (None, None: no intrusion, monitoring
+        off, or already halted: a halt holds until the workspace is clear)."""
+        if not (verdict.intrusion and self.config.separation) or guard.halted:
+            return None, None
+        rows, cols = np.nonzero(verdict.changed)
+        spec = self.cam.spec
+        points = pixels_to_board(spec.position_m, spec.axes(), spec.focal_px, depth.shape,
+                                 np.stack([rows, cols], axis=1), depth[rows, cols])
+        segments = self._path_segments()
+        separation = least_separation_m(points[:, :2], segments,
+                                        np.full(len(segments), ARM_HALF_WIDTH_M))
+        protective = protective_separation_m(self.config, guard.rate(t_s))
+        return speed_factor(separation, protective, self.config), separation
+
+    def _path_segments(self) -> np.ndarray:
+        """Both links of every moving arm at poses along its next `path_horizon_s` of
+        trajectory, as horizontal segments (k, 2, 2)."""
+        out = []
+        for arm, spec in self.world.geo.arms.items():
+            ahead = self.world.path_ahead(arm, self.config.path_horizon_s)
+            if ahead is None:
+                continue
+            q = ahead[0]
+            a1 = spec.base_yaw_rad + q[:, 0]
+            a2 = a1 + q[:, 1]
+            base = np.broadcast_to(np.asarray(spec.base_xy_m, float), (len(q), 2))
+            elbow = base + spec.upper_link_m * np.stack([np.cos(a1), np.sin(a1)], axis=1)
+            tip = elbow + spec.fore_link_m * np.stack([np.cos(a2), np.sin(a2)], axis=1)
+            out.append(np.stack([base, elbow], axis=1))
+            out.append(np.stack([elbow, tip], axis=1))
+        return np.concatenate(out) if out else np.zeros((0, 2, 2))
+
+    def _slip_safe_config(self) -> MonitorConfig:
+        """The monitor's config with the slow-down's ramp limited for the running
+        trajectories (their peak tip speed and acceleration) and the magnet's slip limit."""
+        limit = self.config.slow_rate_accel
+        for arm in g.ARM_IDS:
+            ahead = self.world.path_ahead(arm, 0.0, 1)
+            if ahead is not None:
+                speed, accel = _tip_peaks(ahead[1])
+                limit = min(limit, slow_rate_accel_limit(self.world.slip_accel_m_s2, accel,
+                                                         speed, self.config))
+        return dataclasses.replace(self.config, slow_rate_accel=limit)
 
     def _apply_halt(self, t_s: float, *, standing: bool = False) -> None:
         """The halt command's state into the guard (one is made for it when the monitor is
@@ -231,12 +319,14 @@ class WorkspaceSafety:
         if reach is not None:
             if reach.phase == "wait":
                 w.hand.stop()             # the motion ended before the hand came
+                w.hand.carried = None
                 w.hand.place(w.data, w.time_s, 0.0)
                 self._reach_open = False
             else:
                 while w.hand.reach is not None:
                     w.step(5)
                     self.tick()
+                w.hand.carried = None
         if self._reach_open:
             self._attach_least()
         mujoco.mj_forward(w.model, w.data)
@@ -287,3 +377,14 @@ class WorkspaceSafety:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _tip_peaks(traj: ArmTrajectory) -> tuple[float, float]:
+    """A trajectory's peak horizontal tip speed (m/s) and acceleration (m/s^2)."""
+    cols = field_array(traj.points, "t_s", "x_m", "y_m")
+    if len(cols) < 3:
+        return 0.0, 0.0
+    t = cols[:, 0]
+    v = np.gradient(cols[:, 1:], t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    return float(np.linalg.norm(v, axis=1).max()), float(np.linalg.norm(a, axis=1).max())
