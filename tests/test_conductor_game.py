@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import chess
 import pytest
@@ -446,7 +447,7 @@ def test_a_flag_that_falls_during_the_motion_ends_the_game_after_the_ply() -> No
                               Sides(), clocks=clocks)
         row = conductor.play_ply()  # the fake arm moves for 2.5 s of robot time
         assert game.ply == 1 and row.detection_ok  # the board is true: the move stands
-        assert row.clock_used_s >= 2.5
+        assert row.clock_used_s is not None and row.clock_used_s >= 2.5
         if falls:
             assert row.clock_s == 0.0 and conductor.flag_fell is not None
             assert (conductor.flag_fell.result, conductor.flag_fell.termination) == (
@@ -523,7 +524,7 @@ def test_a_robot_short_of_time_thinks_less() -> None:
         Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
                   clocks=clocks, movetime_s=10.0).choose_robot_move()
     plenty, short, none_left = asked
-    assert plenty is not None and short is not None
+    assert plenty is not None and short is not None and none_left is not None
     assert plenty > short > none_left == MIN_THINK_S  # 4 s is less than the motion it expects
     game = Game.new()  # no clock: the game's --movetime (the ports' own)
     Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
@@ -572,16 +573,17 @@ def test_the_page_view_shows_only_the_confirmed_game() -> None:
     for uci in ("f2f3", "e7e5", "g2g4", "d8h4"):
         game.advance(chess.Move.from_uci(uci), by_robot=uci in ("e7e5", "d8h4"))
     clocks = Clocks({"white": TimeControl(300, 2), "black": None}, {"white": 290.0})
-    args = {"game_id": "g", "seq": 3, "detail": "", "engines": {}, "clocks": clocks,
-            "elapsed_s": 10.0, "draw_offer": "", "wall_time_s": 0.0}
-    waiting = game_view(game, activity="waiting_for_you", **args)  # type: ignore[arg-type]
+    args: dict[str, Any] = {"game_id": "g", "seq": 3, "detail": "", "engines": {},
+                            "clocks": clocks, "elapsed_s": 10.0, "draw_offer": "",
+                            "wall_time_s": 0.0}
+    waiting = game_view(game, activity="waiting_for_you", **args)
     assert waiting.san_moves == ("f3", "e5", "g4", "Qh4#")
     assert waiting.check_square == "e1" and waiting.last_move_uci == "d8h4"
     assert waiting.legal_moves_uci == ()  # checkmated: nothing to move
     assert waiting.clocks_s == {"white": 280.0} and waiting.clock_running == "white"
     game = Game.new(options=GameOptions(white="human", black="robot"))
     assert len(game_view(game, activity="waiting_for_you", **args).legal_moves_uci) == 20
-    moving = game_view(game, activity="moving", **args)  # type: ignore[arg-type]
+    moving = game_view(game, activity="moving", **args)
     assert moving.legal_moves_uci == () and moving.fen == chess.STARTING_FEN
-    over = game_view(game, activity="over", **args)  # type: ignore[arg-type]
+    over = game_view(game, activity="over", **args)
     assert over.clock_running is None and over.clocks_s == {"white": 290.0}
