@@ -186,13 +186,13 @@ _PATCH_SIN = np.array([np.sin(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH
 
 def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
              ) -> np.ndarray:
-    """A piece's polar patch (3 x radii x angles): on a plane PATCH_Z squares up, about the
+    """A piece's polar patch (4 x radii x angles): on a plane PATCH_Z squares up, about the
     centre of what shows the piece's colour, which samples do (its outline), the shade
-    relative to the learned piece colour (its detail: of the outline's samples for a black
-    piece, of every seen one for a white piece), and which samples can tell (not those
-    seen beside the board where the frame may look like the piece). Finer than shape_of and
+    relative to the learned piece colour on the outline's samples, which samples can tell
+    (not those seen beside the board where the frame may look like the piece), and the shade
+    on every one of them (what patch_type compares of a white piece). Finer than shape_of and
     with the shade: what tells a promoted piece's type from the types learned of the known
-    position."""
+    position. The first three channels are what board_read's full-board read compares."""
     s = maps.pose.square_m
     want = 2 if color else 3
     x, y = sampling.square_xy(square, s)
@@ -221,12 +221,9 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
     shade = np.clip((vals / np.maximum(look.level[square] * look.gain, 1.0)).mean(axis=1) / ref,
                     0.0, 2.0)
-    # A white piece's detail is its lit top's shade, beside the board's (a crown's points,
-    # crenels, a mitre's slit are paler or darker than a light square, not another class);
-    # a black piece's is its outline, its shade is the noise of a dark surface.
-    detail = shade * (seen.astype(np.float32) if color else outline)
-    out: np.ndarray = np.stack([outline, detail, seen.astype(np.float32)])
-    return out.reshape(3, len(PATCH_R), PATCH_A).astype(np.float32)
+    seen_f = seen.astype(np.float32)
+    out: np.ndarray = np.stack([outline, shade * outline, seen_f, shade * seen_f])
+    return out.reshape(4, len(PATCH_R), PATCH_A).astype(np.float32)
 
 
 def add_patch(look: Look, key: tuple[bool, int], patch: np.ndarray) -> None:
@@ -240,8 +237,13 @@ def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...
                ) -> list[tuple[int, float]]:
     """Types ranked by how unlike `patch` the nearest seen patch of each is (of this colour;
     of the other where this one has none), `patch` at its best turn or mirror image."""
-    turns = np.stack([np.roll(patch, k, axis=2) for k in range(PATCH_A)]
-                     + [np.roll(patch[:, :, ::-1], k, axis=2) for k in range(PATCH_A)])
+    # A white piece's detail is its lit top's shade, beside the board's (a crown's points,
+    # crenels, a mitre's slit are paler or darker than a light square, not another class);
+    # a black piece's is its outline's, its shade is the noise of a dark surface.
+    pick = [0, 3 if color else 1, 2]
+    p = patch[pick]
+    turns = np.stack([np.roll(p, k, axis=2) for k in range(PATCH_A)]
+                     + [np.roll(p[:, :, ::-1], k, axis=2) for k in range(PATCH_A)])
     w = np.array([1.0, PATCH_GRAY_W * (PATCH_WHITE_GRAY if color else 1.0)],
                  np.float32)[None, None, :, None, None]
     out = []
@@ -250,7 +252,7 @@ def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...
         seen = look.patches.get(key)
         if not seen:
             continue
-        ex = np.stack(seen)[:, None]
+        ex = np.stack([q[pick] for q in seen])[:, None]
         both = ex[:, :, 2] * turns[None, :, 2]  # samples that can tell in both
         diff = (np.abs(ex[:, :, :2] - turns[None, :, :2]) * w).sum(axis=2)
         d = (diff * both).sum(axis=(2, 3)) / np.maximum(both.sum(axis=(2, 3)), 1.0)
