@@ -49,8 +49,9 @@ def summarize(report: dict[str, Any]) -> None:
         "engine ms": [t["solver_ms"] for t in timing],
         "plan round trip ms": [t["plan_ms"] for t in timing],
         "plan compute ms": [t.get("plan_compute_ms", math.nan) for t in timing],
-        "round trip-compute ms": [t["plan_ms"] - t.get("plan_compute_ms", math.nan)
-                                  for t in timing],
+        "round trip-compute ms": [
+            t["plan_ms"] - t.get("plan_compute_ms", math.nan) for t in timing
+        ],
         "execution wall ms": [t.get("execute_wall_s", 0.0) * 1000 for t in timing],
         "motion (sim) s": [t["motion_s"] for t in timing],
         "vision ms": [t["vision_ms"] for t in timing],
@@ -59,37 +60,67 @@ def summarize(report: dict[str, Any]) -> None:
         "write-ahead ms": [t.get("persist_ms", math.nan) for t in timing],
         "engine waited ms": [t.get("solver_wait_ms", t["solver_ms"]) for t in timing],
         "done ahead ms": [t.get("ahead_ms", 0.0) for t in timing],
-        "overhead ms": [(t["wall_s"] - t.get("solver_wait_ms", t["solver_ms"]) / 1000
-                         - t.get("execute_wall_s", 0.0)) * 1000 for t in timing],
+        "overhead ms": [
+            (
+                t["wall_s"]
+                - t.get("solver_wait_ms", t["solver_ms"]) / 1000
+                - t.get("execute_wall_s", 0.0)
+            )
+            * 1000
+            for t in timing
+        ],
         "ply wall ms": [t["wall_s"] * 1000 for t in timing],
     }
-    print(f"game: {report['result']} ({report['termination']}) in {len(plies)} plies; "
-          f"detection ok {sum(p['detection_ok'] for p in plies)}/{len(plies)}")
+    print(
+        f"game: {report['result']} ({report['termination']}) in {len(plies)} plies; "
+        f"detection ok {sum(p['detection_ok'] for p in plies)}/{len(plies)}"
+    )
     print(f"{'stage':22} {'p50':>9} {'p95':>9} {'sum':>9}")
     for name, values in stages.items():
-        print(f"{name:22} {statistics.median(values):9.1f} {percentile(values, 0.95):9.1f} "
-              f"{sum(values):9.1f}")
+        print(
+            f"{name:22} {statistics.median(values):9.1f} {percentile(values, 0.95):9.1f} "
+            f"{sum(values):9.1f}"
+        )
     motion = sum(stages["motion (sim) s"])
     execute = sum(stages["execution wall ms"]) / 1000
     plies_s = sum(stages["ply wall ms"]) / 1000
-    print(f"execution: {motion:.1f} s of sim motion in {execute:.1f} s wall = "
-          f"{motion / max(execute, 1e-9):.1f}x real time; all plies {plies_s:.1f} s")
+    print(
+        f"execution: {motion:.1f} s of sim motion in {execute:.1f} s wall = "
+        f"{motion / max(execute, 1e-9):.1f}x real time; all plies {plies_s:.1f} s"
+    )
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--movetime", type=float, default=0.05)
     parser.add_argument("--max-plies", type=int, default=100)
     parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--bus", default="tcp/127.0.0.1:7491",
-                        help="Zenoh endpoint for this run (default %(default)s)")
-    parser.add_argument("--report", type=Path, default=None,
-                        help="only print the figures of an existing report.json")
-    parser.add_argument("--pgn-in", type=Path, default=None,
-                        help="play this PGN's moves instead of asking the engine")
-    parser.add_argument("--cell-file", type=Path, action="append", default=None,
-                        help="the cell file of a game (repeat: one game each, the same moves)")
+    parser.add_argument(
+        "--bus",
+        default="tcp/127.0.0.1:7491",
+        help="Zenoh endpoint for this run (default %(default)s)",
+    )
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="only print the figures of an existing report.json",
+    )
+    parser.add_argument(
+        "--pgn-in",
+        type=Path,
+        default=None,
+        help="play this PGN's moves instead of asking the engine",
+    )
+    parser.add_argument(
+        "--cell-file",
+        type=Path,
+        action="append",
+        default=None,
+        help="the cell file of a game (repeat: one game each, the same moves)",
+    )
     parser.add_argument("--vision-pipeline", default=None, help="run_all's --vision-pipeline")
     args = parser.parse_args()
     if args.report is not None:
@@ -117,8 +148,9 @@ def main() -> int:
     return 0
 
 
-def _game(args: argparse.Namespace, out: Path, cell: Path | None, pgn_in: Path | None
-          ) -> float | None:
+def _game(
+    args: argparse.Namespace, out: Path, cell: Path | None, pgn_in: Path | None
+) -> float | None:
     """One game through run_all.sh; its figures printed, its wall time (None: it failed)."""
     load_before = os.getloadavg()
     started = time.perf_counter()
@@ -127,9 +159,23 @@ def _game(args: argparse.Namespace, out: Path, cell: Path | None, pgn_in: Path |
         extra += ["--cell-file", str(cell.resolve())]
     if args.vision_pipeline is not None:
         extra += ["--vision-pipeline", args.vision_pipeline]
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--movetime",
-                          str(args.movetime), "--max-plies", str(args.max_plies),
-                          "--bus", args.bus, *extra], cwd=ROOT, stdout=subprocess.DEVNULL)
+    run = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--out",
+            str(out),
+            "--movetime",
+            str(args.movetime),
+            "--max-plies",
+            str(args.max_plies),
+            "--bus",
+            args.bus,
+            *extra,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+    )
     wall = time.perf_counter() - started
     load_after = os.getloadavg()
     if run.returncode != 0:
@@ -137,11 +183,16 @@ def _game(args: argparse.Namespace, out: Path, cell: Path | None, pgn_in: Path |
         return None
     summarize(json.loads((out / "report.json").read_text()))
     what = f"the moves of {pgn_in}" if pgn_in else f"--movetime {args.movetime}"
-    print(f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at most, {what}, "
-          f"stop): {wall:.1f} s")
-    print(f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f} "
-          f"(5 min {load_after[1]:.2f}) on {os.cpu_count()} cores; outputs in {out}")
+    print(
+        f"wall time of run_all.sh (set-up, start, {args.max_plies} plies at most, {what}, "
+        f"stop): {wall:.1f} s"
+    )
+    print(
+        f"load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f} "
+        f"(5 min {load_after[1]:.2f}) on {os.cpu_count()} cores; outputs in {out}"
+    )
     return wall
+
 
 if __name__ == "__main__":
     sys.exit(main())

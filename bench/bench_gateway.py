@@ -58,8 +58,7 @@ def _free(kind: int) -> int:
 def _figures(name: str, samples: list[float]) -> None:
     ms = sorted(s * 1e3 for s in samples)
     p99 = ms[min(len(ms) - 1, round(0.99 * (len(ms) - 1)))]
-    print(f"  {name:22s} p50 {statistics.median(ms):7.2f} ms   p99 {p99:7.2f} ms   "
-          f"(n={len(ms)})")
+    print(f"  {name:22s} p50 {statistics.median(ms):7.2f} ms   p99 {p99:7.2f} ms   (n={len(ms)})")
 
 
 def _time(fn: Callable[[], object], n: int) -> list[float]:
@@ -93,8 +92,7 @@ class _States:
         self.arm = arm
         self.rows: list[tuple[float, float, float, float, bool]] = []
         self.lock = threading.Lock()
-        self.sub = session.declare_subscriber(keys.build(keys.Routes.ARM_STATE, arm=arm),
-                                              self._on)
+        self.sub = session.declare_subscriber(keys.build(keys.Routes.ARM_STATE, arm=arm), self._on)
 
     def _on(self, sample: Any) -> None:
         st = ArmState.from_json(sample.payload.to_bytes())
@@ -112,20 +110,32 @@ def _motion_row(name: str, plan: ArmTrajectory, wall_s: float, rows: np.ndarray)
     dev = _path_deviation_m(plan, moving[:, 1:4]) if len(moving) else float("nan")
     planned = plan.points[-1].t_s
     t0 = moving[0, 0] if len(moving) else 0.0
-    switches = [f"{moving[i, 0] - t0:.2f}" for i in range(1, len(moving))
-                if moving[i, 4] != moving[i - 1, 4]]
+    switches = [
+        f"{moving[i, 0] - t0:.2f}"
+        for i in range(1, len(moving))
+        if moving[i, 4] != moving[i - 1, 4]
+    ]
     carry = moving[:-1, 4] > 0.5
-    v = (np.linalg.norm(np.diff(moving[:, 1:4], axis=0), axis=1)
-         / np.maximum(np.diff(moving[:, 0]), 1e-9)) if len(moving) > 1 else np.zeros(0)
+    v = (
+        (
+            np.linalg.norm(np.diff(moving[:, 1:4], axis=0), axis=1)
+            / np.maximum(np.diff(moving[:, 0]), 1e-9)
+        )
+        if len(moving) > 1
+        else np.zeros(0)
+    )
     vmax = float(np.max(v[carry])) if carry.any() else 0.0
-    print(f"  {name:18s} planned {planned:6.2f} s  executed {wall_s:6.2f} s "
-          f"({(wall_s / planned - 1) * 100:+5.1f} %)  path dev {dev * 1e3:5.2f} mm  "
-          f"magnet at {' '.join(switches) or '-'} s  carry v_max {vmax:.3f} m/s")
+    print(
+        f"  {name:18s} planned {planned:6.2f} s  executed {wall_s:6.2f} s "
+        f"({(wall_s / planned - 1) * 100:+5.1f} %)  path dev {dev * 1e3:5.2f} mm  "
+        f"magnet at {' '.join(switches) or '-'} s  carry v_max {vmax:.3f} m/s"
+    )
 
 
 def _spawn(py: str, module: str, *args: str) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([py, "-m", module, *args], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [py, "-m", module, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
 
 
 def motion_fidelity(py: str) -> None:
@@ -142,42 +152,79 @@ def motion_fidelity(py: str) -> None:
         procs.append(_spawn(py, "services.planner", "--bus", robot_bus))  # times the `a` moves
         procs.append(_spawn(py, "services.sim", "--bus", robot_bus, "--realtime", "1"))
         for d, port in ports.items():
-            procs.append(_spawn(py, "services.gateway", "--bus", robot_bus, "inbound",
-                                "--udp-listen", f"127.0.0.1:{port}", "--dialect", d))
-        with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as rs, \
-                bus.client_session(bus.BusOptions(connect=(ctl_bus,))) as cs:
-            bus.wait_for_services(rs, "cell0", ["planner", "sim", "gateway-inbound"],
-                                  timeout_s=60)
-            print("motion over UDP: sim at wall-clock speed; executed = wall time of the "
-                  "trajectory request")
+            procs.append(
+                _spawn(
+                    py,
+                    "services.gateway",
+                    "--bus",
+                    robot_bus,
+                    "inbound",
+                    "--udp-listen",
+                    f"127.0.0.1:{port}",
+                    "--dialect",
+                    d,
+                )
+            )
+        with (
+            bus.client_session(bus.BusOptions(connect=(robot_bus,))) as rs,
+            bus.client_session(bus.BusOptions(connect=(ctl_bus,))) as cs,
+        ):
+            bus.wait_for_services(rs, "cell0", ["planner", "sim", "gateway-inbound"], timeout_s=60)
+            print(
+                "motion over UDP: sim at wall-clock speed; executed = wall time of the "
+                "trajectory request"
+            )
             for how in ("bus (baseline)", "tagged", "paper"):
                 hw = None
                 session = rs
                 if how != "bus (baseline)":
-                    hw = _spawn(py, "services.gateway", "--bus", ctl_bus, "hardware",
-                                "--robot", f"udp://127.0.0.1:{ports[how]}?dialect={how}",
-                                "--local-port", "0", "--settle-s", "0.02")
+                    hw = _spawn(
+                        py,
+                        "services.gateway",
+                        "--bus",
+                        ctl_bus,
+                        "hardware",
+                        "--robot",
+                        f"udp://127.0.0.1:{ports[how]}?dialect={how}",
+                        "--local-port",
+                        "0",
+                        "--settle-s",
+                        "0.02",
+                    )
                     bus.wait_for_services(cs, "cell0", ["gateway-hardware"], timeout_s=60)
                     session = cs
                 print(f" {how}")
                 try:
                     for label, plan in plans.items():
-                        bus.request(rs, keys.build(keys.Routes.ROBOT_RESET),
-                                    ResetCommand(fen=examples.CASES[cases[label]].fen),
-                                    keys.Routes.ROBOT_RESET.value.reply, timeout_s=60)
+                        bus.request(
+                            rs,
+                            keys.build(keys.Routes.ROBOT_RESET),
+                            ResetCommand(fen=examples.CASES[cases[label]].fen),
+                            keys.Routes.ROBOT_RESET.value.reply,
+                            timeout_s=60,
+                        )
                         traj = plan.trajectory
                         first = traj.points[0]
-                        bus.request(session, keys.build(keys.Routes.ARM_MOVE_TO, arm=traj.arm),
-                                    MoveToPointCommand(arm=traj.arm, x_m=first.x_m,
-                                                       y_m=first.y_m, z_m=first.z_m),
-                                    keys.Routes.ARM_MOVE_TO.value.reply, timeout_s=60)
+                        bus.request(
+                            session,
+                            keys.build(keys.Routes.ARM_MOVE_TO, arm=traj.arm),
+                            MoveToPointCommand(
+                                arm=traj.arm, x_m=first.x_m, y_m=first.y_m, z_m=first.z_m
+                            ),
+                            keys.Routes.ARM_MOVE_TO.value.reply,
+                            timeout_s=60,
+                        )
                         states = _States(rs, traj.arm)
                         time.sleep(0.2)
                         states.take()
                         t0 = time.perf_counter()
-                        bus.request(session, keys.build(keys.Routes.ARM_TRAJECTORY,
-                                                        arm=traj.arm), traj,
-                                    keys.Routes.ARM_TRAJECTORY.value.reply, timeout_s=120)
+                        bus.request(
+                            session,
+                            keys.build(keys.Routes.ARM_TRAJECTORY, arm=traj.arm),
+                            traj,
+                            keys.Routes.ARM_TRAJECTORY.value.reply,
+                            timeout_s=120,
+                        )
                         wall = time.perf_counter() - t0
                         time.sleep(0.1)
                         states.sub.undeclare()
@@ -203,15 +250,37 @@ def main() -> None:
     py = sys.executable
     if not args.skip_motion:
         motion_fidelity(py)
-    procs = [subprocess.Popen([py, "-m", "services.router", "--listen", endpoint], cwd=ROOT,
-                              stdout=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [py, "-m", "services.router", "--listen", endpoint], cwd=ROOT, stdout=subprocess.DEVNULL
+        )
+    ]
     try:
-        procs.append(subprocess.Popen([py, "-m", "services.sim", "--bus", endpoint], cwd=ROOT,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        procs.append(subprocess.Popen([py, "-m", "services.gateway", "--bus", endpoint,
-                                       "inbound", "--udp-listen", f"127.0.0.1:{udp_port}"],
-                                      cwd=ROOT, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [py, "-m", "services.sim", "--bus", endpoint],
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        procs.append(
+            subprocess.Popen(
+                [
+                    py,
+                    "-m",
+                    "services.gateway",
+                    "--bus",
+                    endpoint,
+                    "inbound",
+                    "--udp-listen",
+                    f"127.0.0.1:{udp_port}",
+                ],
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
             bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=60)
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -226,12 +295,12 @@ def main() -> None:
                     data = sock.recvfrom(70000)[0]
                     assert size is None or len(data) == size, data[:80]
                     return data
+
                 return run
 
             def zenoh_get(route: keys.Routes) -> Callable[[], object]:
                 key = keys.build(route)
-                return lambda: bus.request(session, key, Empty(), route.value.reply,
-                                           timeout_s=5.0)
+                return lambda: bus.request(session, key, Empty(), route.value.reply, timeout_s=5.0)
 
             print(f"gateway round trips, loopback, one run, sim + gateway on {endpoint}")
             _figures("r  over UDP", _time(udp(b"r", 5), args.n))
@@ -251,16 +320,17 @@ def main() -> None:
     cases = {"point-to-point pick/place": examples.pick_place("w", "e2", "e4")}
     for name in ("quiet", "capture", "castle_w_king", "promotion"):
         cases[f"planner {name}"] = examples.planned(name).trajectory
-    print(f"trajectory -> `a`/`m` stream ({TOLERANCE_M * 1e3:.0f} mm tolerance; baseline "
-          "2 mm)")
+    print(f"trajectory -> `a`/`m` stream ({TOLERANCE_M * 1e3:.0f} mm tolerance; baseline 2 mm)")
     for name, traj in cases.items():
         t0 = time.perf_counter()
         steps = subsample(traj)
         ms = (time.perf_counter() - t0) * 1e3
         fine = subsample(traj, tolerance_m=0.002)
-        print(f"  {name:22s} {len(traj.points):5d} samples -> {len(steps):3d} commands in "
-              f"{ms:5.1f} ms, max deviation {max_deviation_m(traj, steps) * 1e3:.2f} mm "
-              f"(2 mm: {len(fine):3d} commands)")
+        print(
+            f"  {name:22s} {len(traj.points):5d} samples -> {len(steps):3d} commands in "
+            f"{ms:5.1f} ms, max deviation {max_deviation_m(traj, steps) * 1e3:.2f} mm "
+            f"(2 mm: {len(fine):3d} commands)"
+        )
 
 
 if __name__ == "__main__":

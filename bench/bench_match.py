@@ -31,8 +31,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TICKS = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
-KINDS = ("sim", "conductor", "vision", "planner", "solver", "engine", "recorder", "router",
-         "supervision")
+KINDS = (
+    "sim",
+    "conductor",
+    "vision",
+    "planner",
+    "solver",
+    "engine",
+    "recorder",
+    "router",
+    "supervision",
+)
 
 
 def free_port() -> int:
@@ -69,10 +78,9 @@ def snapshot() -> dict[int, tuple[int, list[str], float, int]]:
             rss = int(Path(f"/proc/{entry}/statm").read_text().split()[1]) * PAGE
         except (OSError, ValueError, IndexError):
             continue
-        fields = stat[stat.rindex(")") + 2:].split()
+        fields = stat[stat.rindex(")") + 2 :].split()
         cpu = (int(fields[11]) + int(fields[12])) / TICKS
-        out[int(entry)] = (int(fields[1]), [c.decode(errors="replace") for c in cmd if c], cpu,
-                           rss)
+        out[int(entry)] = (int(fields[1]), [c.decode(errors="replace") for c in cmd if c], cpu, rss)
     return out
 
 
@@ -90,18 +98,35 @@ def descendants(root: int, procs: dict[int, tuple[int, list[str], float, int]]) 
     return found
 
 
-def run_point(boards: int | None, replicas: int | None, plies: int, seed: int,
-              timeout_s: float) -> dict[str, object]:
+def run_point(
+    boards: int | None, replicas: int | None, plies: int, seed: int, timeout_s: float
+) -> dict[str, object]:
     """One run_all.sh run, sampled; its plies, wall and CPU per kind."""
     work = Path(tempfile.mkdtemp(prefix="bench_match_"))
-    args = ["bash", "deploy/run_all.sh", "--bus", f"tcp/127.0.0.1:{free_port()}",
-            "--out", str(work / "out"), "--max-plies", str(plies), "--movetime", "0.05",
-            "--skill-white", "3", "--skill-black", "3", "--seed", str(seed)]
+    args = [
+        "bash",
+        "deploy/run_all.sh",
+        "--bus",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--out",
+        str(work / "out"),
+        "--max-plies",
+        str(plies),
+        "--movetime",
+        "0.05",
+        "--skill-white",
+        "3",
+        "--skill-black",
+        "3",
+        "--seed",
+        str(seed),
+    ]
     if boards is not None:
         args += ["--boards", str(boards), "--replicas", str(replicas)]
     started = time.monotonic()
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     cpu: dict[int, tuple[str, float]] = {}
     peak_rss = 0
     while proc.poll() is None and time.monotonic() - started < timeout_s:
@@ -125,9 +150,14 @@ def run_point(boards: int | None, replicas: int | None, plies: int, seed: int,
     by_kind: dict[str, float] = defaultdict(float)
     for kind, seconds in cpu.values():
         by_kind[kind] += seconds
-    return {"plies": played, "wall_s": wall, "cpu": dict(by_kind), "rss_mb": peak_rss / 2**20,
-            "exit": proc.returncode, "err": err.strip().splitlines()[-1:] if proc.returncode
-            else []}
+    return {
+        "plies": played,
+        "wall_s": wall,
+        "cpu": dict(by_kind),
+        "rss_mb": peak_rss / 2**20,
+        "exit": proc.returncode,
+        "err": err.strip().splitlines()[-1:] if proc.returncode else [],
+    }
 
 
 def main() -> int:
@@ -141,11 +171,15 @@ def main() -> int:
     cores = os.cpu_count() or 1
     bench_started = time.monotonic()
     points: list[tuple[int | None, int | None]] = [(None, None)]
-    points += [(n, k) for k in map(int, args.replicas.split(","))
-               for n in map(int, args.boards.split(","))]
+    points += [
+        (n, k) for k in map(int, args.replicas.split(",")) for n in map(int, args.boards.split(","))
+    ]
     print(f"{cores} cores; {args.plies} plies per game, skill 3, movetime 0.05 s", flush=True)
-    print(f"{'run':<18} {'load':>5} {'plies':>5} {'wall s':>7} {'plies/s':>8} {'cpu %':>6} "
-          f"{'RSS MB':>7}  CPU seconds by kind (largest first)", flush=True)
+    print(
+        f"{'run':<18} {'load':>5} {'plies':>5} {'wall s':>7} {'plies/s':>8} {'cpu %':>6} "
+        f"{'RSS MB':>7}  CPU seconds by kind (largest first)",
+        flush=True,
+    )
     results = []
     for boards, replicas in points:
         name = "single game" if boards is None else f"N={boards} K={replicas}"
@@ -159,18 +193,26 @@ def main() -> int:
         wall = float(r["wall_s"])  # type: ignore[arg-type]
         total = sum(cpu.values())
         rate = int(r["plies"]) / wall  # type: ignore[call-overload]
-        kinds = "  ".join(f"{k} {v:.0f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])
-                          if v >= 0.5)
+        kinds = "  ".join(
+            f"{k} {v:.0f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]) if v >= 0.5
+        )
         results.append((name, boards, replicas, rate, total / (wall * cores), cpu))
         status = "" if r["exit"] == 0 else f"  EXIT {r['exit']} {r['err']}"
-        print(f"{name:<18} {load:>5.2f} {r['plies']:>5} {wall:>7.1f} {rate:>8.2f} "
-              f"{100 * total / (wall * cores):>5.0f}% {r['rss_mb']:>7.0f}  {kinds}{status}",
-              flush=True)
+        print(
+            f"{name:<18} {load:>5.2f} {r['plies']:>5} {wall:>7.1f} {rate:>8.2f} "
+            f"{100 * total / (wall * cores):>5.0f}% {r['rss_mb']:>7.0f}  {kinds}{status}",
+            flush=True,
+        )
     if len(results) > 1:
         best = max(results, key=lambda r: r[3])
         base = results[0][3]
-        print(f"\nbaseline (single game): {base:.2f} plies/s; best: {best[0]} at {best[3]:.2f} "
-              f"plies/s ({best[3] / base:.1f}x)" if base else "", flush=True)
+        print(
+            f"\nbaseline (single game): {base:.2f} plies/s; best: {best[0]} at {best[3]:.2f} "
+            f"plies/s ({best[3] / base:.1f}x)"
+            if base
+            else "",
+            flush=True,
+        )
         for k in sorted({r[2] for r in results if r[2] is not None}):
             row = [r for r in results if r[2] == k]
             gains = [f"N={r[1]} {r[3]:.2f}" for r in row]
@@ -178,10 +220,12 @@ def main() -> int:
             for prev, cur in itertools.pairwise(row):
                 if cur[3] < prev[3] * 1.15:
                     top = max(cur[5].items(), key=lambda kv: kv[1])
-                    print(f"  saturates at N={prev[1]}: N={cur[1]} gains under 15 % with the "
-                          f"cores {100 * cur[4]:.0f}% busy; the largest CPU user is {top[0]} "
-                          f"({100 * top[1] / sum(cur[5].values()):.0f}% of the match's CPU)",
-                          flush=True)
+                    print(
+                        f"  saturates at N={prev[1]}: N={cur[1]} gains under 15 % with the "
+                        f"cores {100 * cur[4]:.0f}% busy; the largest CPU user is {top[0]} "
+                        f"({100 * top[1] / sum(cur[5].values()):.0f}% of the match's CPU)",
+                        flush=True,
+                    )
                     break
     print(f"bench wall {time.monotonic() - bench_started:.0f} s", flush=True)
     return 0

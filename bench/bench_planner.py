@@ -64,8 +64,10 @@ def _ms(fn: object, repeat: int) -> float:
 
 
 def examples(repeat: int) -> None:
-    print(f"{'move':18} {'uci':6} {'today ms':>8} {'blend ms':>8} {'stop s':>7} {'today s':>7} "
-          f"{'blend s':>7} {'bound s':>7} {'JSON ms':>7} {'wire ms':>7} {'kB':>5}/{'kB':<5}")
+    print(
+        f"{'move':18} {'uci':6} {'today ms':>8} {'blend ms':>8} {'stop s':>7} {'today s':>7} "
+        f"{'blend s':>7} {'bound s':>7} {'JSON ms':>7} {'wire ms':>7} {'kB':>5}/{'kB':<5}"
+    )
     for name, req in CASES.items():
         today_ms = statistics.median(plan_move(req, TODAY)[1] for _ in range(repeat))
         blend_ms = statistics.median(plan_move(req, CONFIG)[1] for _ in range(repeat))
@@ -77,9 +79,11 @@ def examples(repeat: int) -> None:
         wire, text = reply.to_wire(), reply.to_json()
         json_ms = _ms(lambda: PlanReply.from_json(reply.to_json()), repeat)  # noqa: B023
         wire_ms = _ms(lambda: PlanReply.from_wire(reply.to_wire()), repeat)  # noqa: B023
-        print(f"{name:18} {req.move_uci:6} {today_ms:8.1f} {blend_ms:8.1f} {stop.motion_s:7.2f} "
-              f"{today.motion_s:7.2f} {plan.motion_s:7.2f} {bound:7.2f} {json_ms:7.1f} "
-              f"{wire_ms:7.1f} {len(text) / 1000:5.0f}/{len(wire) / 1000:<5.0f}")
+        print(
+            f"{name:18} {req.move_uci:6} {today_ms:8.1f} {blend_ms:8.1f} {stop.motion_s:7.2f} "
+            f"{today.motion_s:7.2f} {plan.motion_s:7.2f} {bound:7.2f} {json_ms:7.1f} "
+            f"{wire_ms:7.1f} {len(text) / 1000:5.0f}/{len(wire) / 1000:<5.0f}"
+        )
 
 
 def _execute(world: World, plan: Plan) -> tuple[float, list[float], int]:
@@ -88,15 +92,21 @@ def _execute(world: World, plan: Plan) -> tuple[float, list[float], int]:
     names = world.board()
     targets = {}
     for a in plan.actions:
-        piece = (a.pick_space.split(":", 1)[1] if a.pick_space.startswith("reserve:")
-                 else names[a.pick_space])
+        piece = (
+            a.pick_space.split(":", 1)[1]
+            if a.pick_space.startswith("reserve:")
+            else names[a.pick_space]
+        )
         targets[piece] = space_xy(a.place_space)
     done = world.run_trajectory(plan.trajectory)
     poses = {p.piece: p for p in world.piece_poses()}
-    errors = [math.hypot(poses[n].x_m - x, poses[n].y_m - y) * 1000 for n, (x, y) in
-              targets.items()]
-    missed = sum(e > 2.0 or poses[n].tilt_rad > 0.05 or poses[n].z_m > 0.002
-                 for e, n in zip(errors, targets, strict=True))
+    errors = [
+        math.hypot(poses[n].x_m - x, poses[n].y_m - y) * 1000 for n, (x, y) in targets.items()
+    ]
+    missed = sum(
+        e > 2.0 or poses[n].tilt_rad > 0.05 or poses[n].z_m > 0.002
+        for e, n in zip(errors, targets, strict=True)
+    )
     return done.duration_s, errors, missed
 
 
@@ -115,13 +125,24 @@ def game(plies: int, seed: int, moves: list[str] | None = None) -> None:
         board = g.board
         if board.is_game_over():
             break
-        move = (chess.Move.from_uci(moves[ply]) if moves is not None
-                else rng.choice(sorted(board.legal_moves, key=lambda m: m.uci())))
+        move = (
+            chess.Move.from_uci(moves[ply])
+            if moves is not None
+            else rng.choice(sorted(board.legal_moves, key=lambda m: m.uci()))
+        )
         slot, reserve = g.robot_plan_inputs(move)
-        req = PlanRequest(fen=board.fen(), move_uci=move.uci(), discard_slot=slot,
-                          reserve_piece=reserve)
-        kind = ("capture" if board.is_capture(move) else "castling" if board.is_castling(move)
-                else "promotion" if move.promotion else "quiet")
+        req = PlanRequest(
+            fen=board.fen(), move_uci=move.uci(), discard_slot=slot, reserve_piece=reserve
+        )
+        kind = (
+            "capture"
+            if board.is_capture(move)
+            else "castling"
+            if board.is_castling(move)
+            else "promotion"
+            if move.promotion
+            else "quiet"
+        )
         plan, ms = plan_move(req, CONFIG)
         main, main_ms = plan_move(req, MAIN)
         row = [main.motion_s, plan.motion_s, lower_bound_motion_s(plan.path, CONFIG)]
@@ -135,31 +156,43 @@ def game(plies: int, seed: int, moves: list[str] | None = None) -> None:
     for w in worlds:
         w.close()
     what = "the report's game" if moves is not None else f"random game, seed {seed}"
-    print(f"\n{what}, {sum(len(v) for v in kinds.values())} plies: p50 (p95) per kind; "
-          f"planned, and executed in the sim (main settles {MAIN_SETTLE_S} s, this "
-          f"{SETTLE_S} s)")
-    print(f"{'kind':10} {'n':>4} {'main s':>13} {'this s':>13} {'bound s':>7} "
-          f"{'main exec s':>13} {'this exec s':>13} {'main ms':>13} {'this ms':>13}")
+    print(
+        f"\n{what}, {sum(len(v) for v in kinds.values())} plies: p50 (p95) per kind; "
+        f"planned, and executed in the sim (main settles {MAIN_SETTLE_S} s, this "
+        f"{SETTLE_S} s)"
+    )
+    print(
+        f"{'kind':10} {'n':>4} {'main s':>13} {'this s':>13} {'bound s':>7} "
+        f"{'main exec s':>13} {'this exec s':>13} {'main ms':>13} {'this ms':>13}"
+    )
     for kind, rows in sorted(kinds.items()):
         cols = list(zip(*rows, strict=True))
         cells = [f"{percentile(c, 0.5):6.2f} ({percentile(c, 0.95):5.2f})" for c in cols]
-        print(f"{kind:10} {len(rows):4d} {cells[0]:>13} {cells[1]:>13} "
-              f"{percentile(cols[2], 0.5):7.2f} {cells[3]:>13} {cells[4]:>13} "
-              f"{cells[5]:>13} {cells[6]:>13}")
-    for name, errors, off in (("main", placement[0], missed[0]),
-                              ("this", placement[1], missed[1])):
-        print(f"placement error ({name}): p50 {percentile(errors, 0.5):.3f} mm, max "
-              f"{max(errors):.3f} mm over {len(errors)} pieces moved; missed {off}")
+        print(
+            f"{kind:10} {len(rows):4d} {cells[0]:>13} {cells[1]:>13} "
+            f"{percentile(cols[2], 0.5):7.2f} {cells[3]:>13} {cells[4]:>13} "
+            f"{cells[5]:>13} {cells[6]:>13}"
+        )
+    for name, errors, off in (("main", placement[0], missed[0]), ("this", placement[1], missed[1])):
+        print(
+            f"placement error ({name}): p50 {percentile(errors, 0.5):.3f} mm, max "
+            f"{max(errors):.3f} mm over {len(errors)} pieces moved; missed {off}"
+        )
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--plies", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--report", type=Path, default=None,
-                        help="also plan the plies of this report.json's game (e.g. an engine game)")
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="also plan the plies of this report.json's game (e.g. an engine game)",
+    )
     args = parser.parse_args()
     examples(args.repeat)
     game(args.plies, args.seed)

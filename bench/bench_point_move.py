@@ -39,12 +39,21 @@ def _cases() -> dict[str, StraightMoveRequest]:
     e2, e4 = g.square_center("e2"), g.square_center("e4")
 
     def line(a: tuple[float, float, float], b: tuple[float, float, float]) -> StraightMoveRequest:
-        return StraightMoveRequest(arm="w", start_x_m=a[0], start_y_m=a[1], start_z_m=a[2],
-                                   end_x_m=b[0], end_y_m=b[1], end_z_m=b[2])
+        return StraightMoveRequest(
+            arm="w",
+            start_x_m=a[0],
+            start_y_m=a[1],
+            start_z_m=a[2],
+            end_x_m=b[0],
+            end_y_m=b[1],
+            end_z_m=b[2],
+        )
 
-    return {"lift 10 cm": line((*e2, 0.05), (*e2, 0.15)),
-            "e2 -> e4 at 15 cm": line((*e2, 0.15), (*e4, 0.15)),
-            "rest -> h8 corner": line((rx, ry, rz), (0.18, 0.18, 0.15))}
+    return {
+        "lift 10 cm": line((*e2, 0.05), (*e2, 0.15)),
+        "e2 -> e4 at 15 cm": line((*e2, 0.15), (*e4, 0.15)),
+        "rest -> h8 corner": line((rx, ry, rz), (0.18, 0.18, 0.15)),
+    }
 
 
 def _ms(call: Callable[[], ArmTrajectory], n: int) -> tuple[list[float], int]:
@@ -57,31 +66,48 @@ def _ms(call: Callable[[], ArmTrajectory], n: int) -> tuple[list[float], int]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--n", type=int, default=50, help="requests per figure")
     args = parser.parse_args()
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
-                              stdout=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "services.router", "--listen", endpoint],
+            stdout=subprocess.DEVNULL,
+        )
+    ]
     try:
-        procs.append(subprocess.Popen([sys.executable, "-m", "services.planner", "--bus",
-                                       endpoint], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "services.planner", "--bus", endpoint],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         with bus.Service("bench_point_move", bus.BusOptions(connect=(endpoint,))) as client:
             bus.wait_for_services(client.session, client.cell, ["planner"], timeout_s=60)
             config = PlannerConfig()
             print(f"point move timing, {args.n} requests each, ms (median / p90); one run")
             for name, request in _cases().items():
-                local, points = _ms(functools.partial(straight_move_reply, request, config),
-                                    args.n)
-                remote, _ = _ms(functools.partial(
-                    client.request, keys.Routes.PLANNER_STRAIGHT_MOVE, request, ArmTrajectory,
-                    timeout_s=30.0), args.n)
-                print(f"  {name:20s} {points:4d} samples   in process (baseline) "
-                      f"{statistics.median(local):6.2f} / {sorted(local)[int(0.9 * args.n)]:6.2f}"
-                      f"   over the bus {statistics.median(remote):6.2f} / "
-                      f"{sorted(remote)[int(0.9 * args.n)]:6.2f}")
+                local, points = _ms(functools.partial(straight_move_reply, request, config), args.n)
+                remote, _ = _ms(
+                    functools.partial(
+                        client.request,
+                        keys.Routes.PLANNER_STRAIGHT_MOVE,
+                        request,
+                        ArmTrajectory,
+                        timeout_s=30.0,
+                    ),
+                    args.n,
+                )
+                print(
+                    f"  {name:20s} {points:4d} samples   in process (baseline) "
+                    f"{statistics.median(local):6.2f} / {sorted(local)[int(0.9 * args.n)]:6.2f}"
+                    f"   over the bus {statistics.median(remote):6.2f} / "
+                    f"{sorted(remote)[int(0.9 * args.n)]:6.2f}"
+                )
     finally:
         for p in reversed(procs):
             p.terminate()

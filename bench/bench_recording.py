@@ -31,10 +31,27 @@ def free_port() -> int:
 def one_game(out: Path, plies: int, extra: list[str]) -> tuple[int, float]:
     """Recording bytes and wall seconds of one game of `plies` plies."""
     started = time.monotonic()
-    done = subprocess.run(["bash", "deploy/run_all.sh", "--bus", f"tcp/127.0.0.1:{free_port()}",
-                           "--out", str(out), "--max-plies", str(plies), "--movetime", "0.05",
-                           "--seed", "1", *extra], cwd=ROOT, capture_output=True, text=True,
-                          timeout=3600)
+    done = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--max-plies",
+            str(plies),
+            "--movetime",
+            "0.05",
+            "--seed",
+            "1",
+            *extra,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=3600,
+    )
     if done.returncode != 0:
         raise SystemExit(f"run_all failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
     played = sum(1 for line in done.stdout.splitlines() if line.startswith("ply "))
@@ -57,8 +74,11 @@ def main() -> None:
         for name in names:
             size, wall = one_game(Path(tmp) / name, args.plies, SETTINGS[name])
             per_ply = size / args.plies
-            print(f"{name:<9} {args.plies:>5} {size / 1e6:>7.2f} {per_ply / 1e3:>7.1f} "
-                  f"{per_ply * 100 / 1e6:>13.1f} {wall:>7.1f}", flush=True)
+            print(
+                f"{name:<9} {args.plies:>5} {size / 1e6:>7.2f} {per_ply / 1e3:>7.1f} "
+                f"{per_ply * 100 / 1e6:>13.1f} {wall:>7.1f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

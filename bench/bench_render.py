@@ -27,8 +27,11 @@ _MAP = dataclasses.replace(sim_look.STAUNTON_LOOK, shadow_mode="map")
 LOOKS: dict[str, sim_look.SceneLook] = {
     "shapes (today)": sim_look.SceneLook(),
     "staunton, no shadows": dataclasses.replace(
-        sim_look.STAUNTON_LOOK, lights=tuple(dataclasses.replace(light, shadows=False)
-                                             for light in sim_look.STAUNTON_LOOK.lights)),
+        sim_look.STAUNTON_LOOK,
+        lights=tuple(
+            dataclasses.replace(light, shadows=False) for light in sim_look.STAUNTON_LOOK.lights
+        ),
+    ),
     "staunton, baked shadows": sim_look.STAUNTON_LOOK,
     "staunton, shadow map 512": dataclasses.replace(_MAP, shadow_size=512),
     "staunton, shadow map 1024": _MAP,
@@ -52,8 +55,9 @@ def bake_ms(frames: int) -> float:
     return statistics.median(times)
 
 
-def frame_ms(looks: dict[str, sim_look.SceneLook], width: int, height: int, rgb: bool,
-             frames: int) -> dict[str, tuple[float, float]]:
+def frame_ms(
+    looks: dict[str, sim_look.SceneLook], width: int, height: int, rgb: bool, frames: int
+) -> dict[str, tuple[float, float]]:
     """Median and p90 of World.render() of the start position per look, the looks' frames
     interleaved (one of each in turn) so that other work on the machine slows them alike."""
     cam = sim_model.CameraConfig(width_px=width, height_px=height, rgb=rgb)
@@ -108,16 +112,22 @@ def main() -> None:
     gray.update(frame_ms(map_looks, 250, 250, False, args.frames // 2))
     rgb.update(frame_ms(map_looks, 640, 480, True, args.frames // 2))
     for name in LOOKS:
-        print(f"{name:26s} 250x250 gray: median {gray[name][0]:5.1f} ms p90 "
-              f"{gray[name][1]:5.1f} ms   640x480 rgb: median {rgb[name][0]:5.1f} ms p90 "
-              f"{rgb[name][1]:5.1f} ms")
-    print(f"staunton, baked: a frame after a piece moved (bake + upload): "
-          f"{bake_ms(args.frames // 2):5.1f} ms")
+        print(
+            f"{name:26s} 250x250 gray: median {gray[name][0]:5.1f} ms p90 "
+            f"{gray[name][1]:5.1f} ms   640x480 rgb: median {rgb[name][0]:5.1f} ms p90 "
+            f"{rgb[name][1]:5.1f} ms"
+        )
+    print(
+        f"staunton, baked: a frame after a piece moved (bake + upload): "
+        f"{bake_ms(args.frames // 2):5.1f} ms"
+    )
     dt = sim_model.TIMESTEP_S
     for name in ("shapes (today)", "staunton, baked shadows"):
         idle, moving = steps_per_s(LOOKS[name])
-        print(f"{name:26s} steps/s idle {idle:7.0f} ({idle * dt:5.1f}x real time), during a "
-              f"pick/place {moving:6.0f} ({moving * dt:5.1f}x)")
+        print(
+            f"{name:26s} steps/s idle {idle:7.0f} ({idle * dt:5.1f}x real time), during a "
+            f"pick/place {moving:6.0f} ({moving * dt:5.1f}x)"
+        )
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

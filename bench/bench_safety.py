@@ -70,20 +70,41 @@ def random_game(plies: int, seed: int) -> tuple[str, str]:
     return pgn + " *\n", "".join(f"{s}\n" for s in sans[0::2])
 
 
-def play(out: Path, plies: int, bus: str, seed: int, extra: list[str],
-         typed: str | None = None) -> tuple[dict[str, Any], float]:
+def play(
+    out: Path, plies: int, bus: str, seed: int, extra: list[str], typed: str | None = None
+) -> tuple[dict[str, Any], float]:
     """One game (`typed`: a human side's moves on its standard input); its report and its
     wall time."""
     started = time.perf_counter()
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--out", str(out), "--max-plies",
-                          str(plies), "--seed", str(seed), "--movetime", "0.05", "--bus", bus,
-                          *extra], cwd=ROOT, stdout=subprocess.DEVNULL, input=typed,
-                         text=True)
+    run = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--out",
+            str(out),
+            "--max-plies",
+            str(plies),
+            "--seed",
+            str(seed),
+            "--movetime",
+            "0.05",
+            "--bus",
+            bus,
+            *extra,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        input=typed,
+        text=True,
+    )
     wall = time.perf_counter() - started
     report = json.loads((out / "report.json").read_text())
     if run.returncode != 0:
-        print(f"bench_safety: run_all.sh {' '.join(extra)} exited {run.returncode} after "
-              f"{len(report['plies'])} plies: {report.get('termination_text')}", file=sys.stderr)
+        print(
+            f"bench_safety: run_all.sh {' '.join(extra)} exited {run.returncode} after "
+            f"{len(report['plies'])} plies: {report.get('termination_text')}",
+            file=sys.stderr,
+        )
     return report, wall
 
 
@@ -93,19 +114,23 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
     rows = [p["safety"] for p in plies if p.get("safety")]
     least = [d for r in rows for d in r["reach_least_m"]]
     stops = [e["latency_s"] for r in rows for e in r["events"] if e["kind"] == "stopped"]
-    dropped = sum(1 for p in plies if p["faults"] or any(
-        v > 5.0 for v in p["placement_error_mm"].values()))
+    dropped = sum(
+        1 for p in plies if p["faults"] or any(v > 5.0 for v in p["placement_error_mm"].values())
+    )
     motion = sum(p["timing"]["motion_s"] for p in plies)
     execute = sum(p["timing"]["execute_wall_s"] for p in plies)
     return {
-        "plies": len(plies), "reaches": len(least),
+        "plies": len(plies),
+        "reaches": len(least),
         "intrusions_seen": sum(e["kind"] == "intrusion" for r in rows for e in r["events"]),
         "halts": sum(e["kind"] == "halt" for r in rows for e in r["events"]),
         "slows": sum(e["kind"] == "slow" for r in rows for e in r["events"]),
-        "contacts": sum(p["safety"]["hand_contacts"] for p in plies
-                        if p.get("safety") and p["actor"] == "robot"),
-        "human_ply_contacts": sum(p["safety"]["hand_contacts"] for p in plies
-                                  if p.get("safety") and p["actor"] == "human"),
+        "contacts": sum(
+            p["safety"]["hand_contacts"] for p in plies if p.get("safety") and p["actor"] == "robot"
+        ),
+        "human_ply_contacts": sum(
+            p["safety"]["hand_contacts"] for p in plies if p.get("safety") and p["actor"] == "human"
+        ),
         "reaches_touching": sum(1 for d in least if d <= 0.0),
         "least_min_mm": min(least) * 1000 if least else None,
         "least_p5_mm": percentile(least, 0.05) * 1000 if least else None,
@@ -123,32 +148,52 @@ def show(name: str, f: dict[str, Any], wall: float) -> None:
     def num(v: float | None, unit: str) -> str:
         return "n/a" if v is None else f"{v:.1f}{unit}"
 
-    print(f"{name:34s} plies {f['plies']:4d}  reaches {f['reaches']:4d}  seen "
-          f"{f['intrusions_seen']:4d}  halts {f['halts']:4d}  slows {f['slows']:4d}  "
-          f"contacts {f['contacts']:5d} "
-          f"({f['reaches_touching']} reaches)  least min {num(f['least_min_mm'], ' mm')} "
-          f"p5 {num(f['least_p5_mm'], ' mm')}  halt p50 {num(f['halt_p50_ms'], ' ms')} "
-          f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  read right "
-          f"{f['read_right']}/{f['plies']}  sim speed {num(f['sim_speed'], 'x')}  "
-          f"frames {f['frames']}  wall {wall:.0f} s")
+    print(
+        f"{name:34s} plies {f['plies']:4d}  reaches {f['reaches']:4d}  seen "
+        f"{f['intrusions_seen']:4d}  halts {f['halts']:4d}  slows {f['slows']:4d}  "
+        f"contacts {f['contacts']:5d} "
+        f"({f['reaches_touching']} reaches)  least min {num(f['least_min_mm'], ' mm')} "
+        f"p5 {num(f['least_p5_mm'], ' mm')}  halt p50 {num(f['halt_p50_ms'], ' ms')} "
+        f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  read right "
+        f"{f['read_right']}/{f['plies']}  sim speed {num(f['sim_speed'], 'x')}  "
+        f"frames {f['frames']}  wall {wall:.0f} s"
+    )
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--intrusions", type=int, default=200,
-                        help="intrusions (robot plies) per configuration (default 200)")
-    parser.add_argument("--cost-plies", type=int, default=40,
-                        help="plies of each game without intrusions (the monitor's cost)")
-    parser.add_argument("--early-plies", type=int, default=40,
-                        help="plies of each early-mover game (half of them the robot's)")
+    parser.add_argument(
+        "--intrusions",
+        type=int,
+        default=200,
+        help="intrusions (robot plies) per configuration (default 200)",
+    )
+    parser.add_argument(
+        "--cost-plies",
+        type=int,
+        default=40,
+        help="plies of each game without intrusions (the monitor's cost)",
+    )
+    parser.add_argument(
+        "--early-plies",
+        type=int,
+        default=40,
+        help="plies of each early-mover game (half of them the robot's)",
+    )
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--bus", default="tcp/127.0.0.1:7493")
     args = parser.parse_args()
     configs = [
-        ("intrusions, monitor on", args.intrusions, ["--intrusions", "1",
-                                                     "--safety-monitor", "on"]),
-        ("intrusions, monitor off (baseline)", args.intrusions,
-         ["--intrusions", "1", "--safety-monitor", "off"]),
+        (
+            "intrusions, monitor on",
+            args.intrusions,
+            ["--intrusions", "1", "--safety-monitor", "on"],
+        ),
+        (
+            "intrusions, monitor off (baseline)",
+            args.intrusions,
+            ["--intrusions", "1", "--safety-monitor", "off"],
+        ),
         ("no intrusions, monitor on", args.cost_plies, ["--safety-monitor", "on"]),
         ("no intrusions, monitor off", args.cost_plies, ["--safety-monitor", "off"]),
     ]
@@ -158,36 +203,55 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_safety_") as tmp:
         (Path(tmp) / "early.pgn").write_text(pgn)
         early += ["--pgn-in", str(Path(tmp) / "early.pgn")]
-        configs += [("early mover, monitor on", args.early_plies,
-                     [*early, "--safety-monitor", "on"]),
-                    ("early mover, monitor off (baseline)", args.early_plies,
-                     [*early, "--safety-monitor", "off"])]
+        configs += [
+            ("early mover, monitor on", args.early_plies, [*early, "--safety-monitor", "on"]),
+            (
+                "early mover, monitor off (baseline)",
+                args.early_plies,
+                [*early, "--safety-monitor", "off"],
+            ),
+        ]
         for i, (name, plies, extra) in enumerate(configs):
-            report, wall = play(Path(tmp) / f"game{i}", plies, args.bus, args.seed, extra,
-                                typed if "--human-early" in extra else None)
+            report, wall = play(
+                Path(tmp) / f"game{i}",
+                plies,
+                args.bus,
+                args.seed,
+                extra,
+                typed if "--human-early" in extra else None,
+            )
             results.append((name, figures(report), wall))
             show(name, results[-1][1], wall)
     on, off = results[0][1], results[1][1]
     print()
-    print(f"targets with the monitor on: contacts 0 (got {on['contacts']}), least distance >= "
-          f"30 mm (got {on['least_min_mm']:.1f} mm), 0 dropped (got {on['dropped']}), every "
-          f"ply read right ({on['read_right']}/{on['plies']})" if on["least_min_mm"] is not None
-          else "no reach came with the monitor on")
-    print(f"baseline live (monitor off has contacts > 0): {off['contacts'] > 0} "
-          f"({off['contacts']} contact steps in {off['reaches_touching']} reaches)")
+    print(
+        f"targets with the monitor on: contacts 0 (got {on['contacts']}), least distance >= "
+        f"30 mm (got {on['least_min_mm']:.1f} mm), 0 dropped (got {on['dropped']}), every "
+        f"ply read right ({on['read_right']}/{on['plies']})"
+        if on["least_min_mm"] is not None
+        else "no reach came with the monitor on"
+    )
+    print(
+        f"baseline live (monitor off has contacts > 0): {off['contacts'] > 0} "
+        f"({off['contacts']} contact steps in {off['reaches_touching']} reaches)"
+    )
     early_on, early_off = results[4][1], results[5][1]
-    print(f"early mover: monitor on {early_on['contacts']} contact steps in robot plies "
-          f"({early_on['human_ply_contacts']} in the human's own moves), least "
-          f"{early_on['least_min_mm']} mm, {early_on['halts']} halts in {early_on['reaches']} "
-          f"reaches; off {early_off['contacts']} contact steps, least "
-          f"{early_off['least_min_mm']} mm; plies read right {early_on['read_right']}/"
-          f"{early_on['plies']} on, {early_off['read_right']}/{early_off['plies']} off")
+    print(
+        f"early mover: monitor on {early_on['contacts']} contact steps in robot plies "
+        f"({early_on['human_ply_contacts']} in the human's own moves), least "
+        f"{early_on['least_min_mm']} mm, {early_on['halts']} halts in {early_on['reaches']} "
+        f"reaches; off {early_off['contacts']} contact steps, least "
+        f"{early_off['least_min_mm']} mm; plies read right {early_on['read_right']}/"
+        f"{early_on['plies']} on, {early_off['read_right']}/{early_off['plies']} off"
+    )
     cost_on, cost_off = results[2][1], results[3][1]
     if cost_on["sim_speed"] and cost_off["sim_speed"]:
-        print(f"monitor cost: sim speed {cost_on['sim_speed']:.1f}x with it on, "
-              f"{cost_off['sim_speed']:.1f}x off "
-              f"({statistics.fmean([cost_on['frames'] / max(cost_on['plies'], 1)]):.0f} "
-              f"frames a ply)")
+        print(
+            f"monitor cost: sim speed {cost_on['sim_speed']:.1f}x with it on, "
+            f"{cost_off['sim_speed']:.1f}x off "
+            f"({statistics.fmean([cost_on['frames'] / max(cost_on['plies'], 1)]):.0f} "
+            f"frames a ply)"
+        )
     return 0
 
 

@@ -35,11 +35,11 @@ def bench_physics(sleep: bool) -> None:
     t0 = time.perf_counter()
     world.step(n)
     wall = time.perf_counter() - t0
-    print(f"{label} idle:             {n / wall:6.0f} steps/s  real-time factor "
-          f"{n * dt / wall:6.1f}x")
+    print(
+        f"{label} idle:             {n / wall:6.0f} steps/s  real-time factor {n * dt / wall:6.1f}x"
+    )
     for arms in (("w",), ("w", "b")):
-        moves = {"w": ("e2", "e4"), "b": ("e7", "e5")} if len(arms) == 2 else {
-            "w": ("d2", "d4")}
+        moves = {"w": ("e2", "e4"), "b": ("e7", "e5")} if len(arms) == 2 else {"w": ("d2", "d4")}
         for arm in arms:
             _pick_place(world, arm, *moves[arm])
         steps = 0
@@ -49,8 +49,10 @@ def bench_physics(sleep: bool) -> None:
             steps += 1
         wall = time.perf_counter() - t0
         what = "one arm moving: " if len(arms) == 1 else "both arms moving:"
-        print(f"{label} {what} {steps / wall:6.0f} steps/s  real-time factor "
-              f"{steps * dt / wall:6.1f}x ({steps * dt:.2f} s sim, {wall:.2f} s wall)")
+        print(
+            f"{label} {what} {steps / wall:6.0f} steps/s  real-time factor "
+            f"{steps * dt / wall:6.1f}x ({steps * dt:.2f} s sim, {wall:.2f} s wall)"
+        )
     world.close()
 
 
@@ -65,8 +67,10 @@ def bench_render(width: int, height: int, rgb: bool) -> None:
         world.render()
         times.append((time.perf_counter() - t0) * 1e3)
     kind = "rgb" if rgb else "gray"
-    print(f"render {width}x{height} {kind}: median {statistics.median(times):5.1f} ms, "
-          f"p90 {sorted(times)[44]:5.1f} ms")
+    print(
+        f"render {width}x{height} {kind}: median {statistics.median(times):5.1f} ms, "
+        f"p90 {sorted(times)[44]:5.1f} ms"
+    )
     world.close()
 
 

@@ -56,12 +56,12 @@ def child(rerun_on: bool, repeat: int, plies: int, rrd: Path) -> dict[str, float
 
     def execute(fen: str, move: str) -> tuple[float, float, float]:
         arm = geometry.ARM_OF_COLOR["white" if " w " in fen else "black"]
-        plan, _ = plan_move(PlanRequest(fen=fen, move_uci=move,
-                                        discard_slot=world.free_tray_slot(arm)), CONFIG)
+        plan, _ = plan_move(
+            PlanRequest(fen=fen, move_uci=move, discard_slot=world.free_tray_slot(arm)), CONFIG
+        )
         sim0, wall0, cpu0 = world.time_s, time.perf_counter(), time.process_time()
         adapter.on_trajectory(arm, plan.trajectory)
-        return (world.time_s - sim0, time.perf_counter() - wall0,
-                time.process_time() - cpu0)
+        return (world.time_s - sim0, time.perf_counter() - wall0, time.process_time() - cpu0)
 
     out: dict[str, float] = {}
     try:
@@ -96,17 +96,28 @@ def child(rerun_on: bool, repeat: int, plies: int, rrd: Path) -> dict[str, float
 
 
 def run_child(code: Path, rerun_on: bool, args: argparse.Namespace, tmp: Path) -> dict[str, float]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(code),
-           "--repeat", str(args.repeat), "--plies", str(args.plies),
-           *(["--rerun"] if rerun_on else []), "--rrd", str(tmp / "bench.rrd")]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child",
+        str(code),
+        "--repeat",
+        str(args.repeat),
+        "--plies",
+        str(args.plies),
+        *(["--rerun"] if rerun_on else []),
+        "--rrd",
+        str(tmp / "bench.rrd"),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, check=True)
     figures: dict[str, float] = json.loads(done.stdout.strip().splitlines()[-1])
     return figures
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--repeat", type=int, default=4)
     parser.add_argument("--plies", type=int, default=30)
     parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
@@ -124,13 +135,16 @@ def main() -> int:
         if args.baseline:
             base = tmp / "baseline"
             base.mkdir()
-            archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline],
-                                     capture_output=True, check=True).stdout
+            archive = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", args.baseline], capture_output=True, check=True
+            ).stdout
             subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
             trees.insert(0, (f"baseline {args.baseline}", base))
-        print(f"load average (1 min) {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
-              f"capture: the planner's capture example x{args.repeat}; game: {args.plies} "
-              "plies of a seeded random game")
+        print(
+            f"load average (1 min) {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+            f"capture: the planner's capture example x{args.repeat}; game: {args.plies} "
+            "plies of a seeded random game"
+        )
         for _ in range(2):
             for label, code in trees:
                 for rerun_on in (False, True):
@@ -139,10 +153,13 @@ def main() -> int:
                     figures = "   ".join(
                         f"{name} {f[name + '_sim_s'] / f[name + '_wall_s']:5.1f}x "
                         f"({f[name + '_sim_s'] / f[name + '_cpu_s']:5.1f}x of CPU)"
-                        for name in ("capture", "game"))
+                        for name in ("capture", "game")
+                    )
                     print(f"{label:17} {what}  {figures}   (load {os.getloadavg()[0]:.2f})")
-        print("x: sim seconds per wall second; of CPU: per second of the process's CPU time "
-              "(less sensitive to other work on the machine)")
+        print(
+            "x: sim seconds per wall second; of CPU: per second of the process's CPU time "
+            "(less sensitive to other work on the machine)"
+        )
     return 0
 
 

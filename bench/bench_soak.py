@@ -65,24 +65,27 @@ def pgn_length(path: Path) -> int:
 def inject(kind: str, endpoint: str, pieces: dict[str, str], rng: random.Random) -> str:
     """Carry out one fault; returns a line describing it."""
     if kind in SERVICES:
-        pids = subprocess.run(["pgrep", "-f", f"services.{kind} --bus {endpoint}"],
-                              capture_output=True, text=True).stdout.split()
+        pids = subprocess.run(
+            ["pgrep", "-f", f"services.{kind} --bus {endpoint}"], capture_output=True, text=True
+        ).stdout.split()
         for pid in pids:
             os.kill(int(pid), signal.SIGKILL)
         return f"kill -9 {kind} ({len(pids)} process)"
     if kind == "nudge" and pieces:
         square, piece = rng.choice(sorted(pieces.items()))
         angle = rng.uniform(0, 6.283)
-        msg = FaultCommand(fault="nudge", piece=piece, dx_m=0.006 * math.cos(angle),
-                           dy_m=0.006 * math.sin(angle))
+        msg = FaultCommand(
+            fault="nudge", piece=piece, dx_m=0.006 * math.cos(angle), dy_m=0.006 * math.sin(angle)
+        )
         desc = f"nudge {piece} on {square} by 6 mm"
     else:
         msg = FaultCommand(fault="drop_next_carry", drop_after_s=rng.uniform(0.6, 1.4))
         desc = f"drop the next carry after {msg.drop_after_s:.2f} s"
     with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
         try:
-            reply = bus.request(session, keys.build(keys.Routes.SIM_FAULT), msg, OkReply,
-                                timeout_s=30.0)
+            reply = bus.request(
+                session, keys.build(keys.Routes.SIM_FAULT), msg, OkReply, timeout_s=30.0
+            )
             return f"{desc}: {reply.detail}"
         except bus.BusError as exc:
             return f"{desc}: not injected ({exc})"
@@ -92,14 +95,34 @@ def play(index: int, args: argparse.Namespace, rng: random.Random, root: Path) -
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = root / f"game{index}"
     kinds = [*SERVICES, "nudge", "drop"]
-    plan = sorted(zip(rng.sample(range(1, args.plies - 1), args.faults),
-                      (rng.choice(kinds) for _ in range(args.faults)), strict=True))
+    plan = sorted(
+        zip(
+            rng.sample(range(1, args.plies - 1), args.faults),
+            (rng.choice(kinds) for _ in range(args.faults)),
+            strict=True,
+        )
+    )
     out.mkdir(parents=True)
     console = (out / "run_all.out").open("w")
-    run = subprocess.Popen(["bash", "deploy/run_all.sh", "--bus", endpoint, "--out", str(out),
-                            "--max-plies", str(args.plies), "--movetime", "0.05",
-                            "--seed", str(args.seed + index)], cwd=ROOT,
-                           stdout=console, stderr=subprocess.STDOUT)
+    run = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            endpoint,
+            "--out",
+            str(out),
+            "--max-plies",
+            str(args.plies),
+            "--movetime",
+            "0.05",
+            "--seed",
+            str(args.seed + index),
+        ],
+        cwd=ROOT,
+        stdout=console,
+        stderr=subprocess.STDOUT,
+    )
     injected = 0
     deadline = time.monotonic() + args.game_timeout
     pending = list(plan)
@@ -122,15 +145,21 @@ def play(index: int, args: argparse.Namespace, rng: random.Random, root: Path) -
     state_moves, _ = plies_done(out / "state.json")
     pgn_moves = pgn_length(out / "game.pgn")
     completed = int(run.returncode == 0 and confirmed == args.plies)
-    stops = [line for line in (out / "run_all.out").read_text().splitlines()
-             if line.startswith("conductor:")]
+    stops = [
+        line
+        for line in (out / "run_all.out").read_text().splitlines()
+        if line.startswith("conductor:")
+    ]
     if not completed:
         print(f"  game {index} stopped: {stops[-1] if stops else 'see ' + str(out)}", flush=True)
-    return {"completed": completed, "injected": injected,
-            "recovered": injected if completed else 0,
-            "stopped_cleanly": int(not completed and bool(stops)),
-            "plies_not_played": args.plies - confirmed,
-            "plies_lost": max(state_moves, confirmed) - min(state_moves, confirmed, pgn_moves)}
+    return {
+        "completed": completed,
+        "injected": injected,
+        "recovered": injected if completed else 0,
+        "stopped_cleanly": int(not completed and bool(stops)),
+        "plies_not_played": args.plies - confirmed,
+        "plies_lost": max(state_moves, confirmed) - min(state_moves, confirmed, pgn_moves),
+    }
 
 
 def main() -> int:
@@ -143,8 +172,14 @@ def main() -> int:
     args = parser.parse_args()
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="bench-soak-"))
-    totals = {"completed": 0, "injected": 0, "recovered": 0, "stopped_cleanly": 0,
-              "plies_not_played": 0, "plies_lost": 0}
+    totals = {
+        "completed": 0,
+        "injected": 0,
+        "recovered": 0,
+        "stopped_cleanly": 0,
+        "plies_not_played": 0,
+        "plies_lost": 0,
+    }
     started = time.perf_counter()
     for i in range(args.games):
         result = play(i, args, rng, root)
@@ -152,10 +187,12 @@ def main() -> int:
         for k, v in result.items():
             totals[k] += v
     print(f"soak: {args.games} games x {args.plies} plies, {time.perf_counter() - started:.0f} s")
-    print(f"games completed {totals['completed']}/{args.games}, stopped cleanly with a desync "
-          f"{totals['stopped_cleanly']}; faults injected {totals['injected']}, recovered "
-          f"{totals['recovered']}; plies not played {totals['plies_not_played']}; plies lost "
-          f"(confirmed, then missing from report or PGN) {totals['plies_lost']}")
+    print(
+        f"games completed {totals['completed']}/{args.games}, stopped cleanly with a desync "
+        f"{totals['stopped_cleanly']}; faults injected {totals['injected']}, recovered "
+        f"{totals['recovered']}; plies not played {totals['plies_not_played']}; plies lost "
+        f"(confirmed, then missing from report or PGN) {totals['plies_lost']}"
+    )
     print(f"game directories in {root}")
     return 0
 

@@ -98,8 +98,9 @@ _per_type = typing.cast(Callable[[F], F], functools.cache)
 """functools.cache for the functions of a type (typed so that a message class may be passed)."""
 
 
-def split_frame(payload: bytes, what: str = "message") -> tuple[bytes | memoryview,
-                                                                memoryview | None]:
+def split_frame(
+    payload: bytes, what: str = "message"
+) -> tuple[bytes | memoryview, memoryview | None]:
     """A bus payload's JSON (the header of a binary frame) and the frame's column section."""
     if payload[:4] != WIRE_MAGIC:
         return payload, None
@@ -108,10 +109,12 @@ def split_frame(payload: bytes, what: str = "message") -> tuple[bytes | memoryvi
     _, size = _FRAME_HEAD.unpack_from(payload)
     end = _FRAME_HEAD.size + size
     if size % _FRAME_ALIGN or end > len(payload):
-        raise MessageError(f"{what}: binary frame header length {size} is not a "
-                           f"multiple of {_FRAME_ALIGN} within the {len(payload)}-byte payload")
+        raise MessageError(
+            f"{what}: binary frame header length {size} is not a "
+            f"multiple of {_FRAME_ALIGN} within the {len(payload)}-byte payload"
+        )
     view = memoryview(payload)
-    return view[_FRAME_HEAD.size:end], view[end:]
+    return view[_FRAME_HEAD.size : end], view[end:]
 
 
 class _Kind(msgspec.Struct):
@@ -215,8 +218,11 @@ class Records(Sequence[T]):
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, Records):
-            return (self._type is other._type and self._names == other._names
-                    and bool(np.array_equal(self._block, other._block)))
+            return (
+                self._type is other._type
+                and self._names == other._names
+                and bool(np.array_equal(self._block, other._block))
+            )
         if isinstance(other, tuple):
             return self._all() == other
         return NotImplemented
@@ -233,8 +239,9 @@ def field_array(records: Sequence[Any], *names: str) -> np.ndarray:
     the columns of Records, else read record by record (a plain tuple)."""
     if isinstance(records, Records):
         return records.columns(*names)
-    return np.array([[getattr(r, n) for n in names] for r in records],
-                    dtype=float).reshape(len(records), len(names))
+    return np.array([[getattr(r, n) for n in names] for r in records], dtype=float).reshape(
+        len(records), len(names)
+    )
 
 
 def _pack(records: Sequence[Any], names: tuple[str, ...], blobs: list[bytes]) -> dict[str, Any]:
@@ -259,8 +266,9 @@ def records_from_columns(item_tp: type[T], columns: Mapping[str, Any]) -> Record
         raise MessageError(f"{item_tp.__name__} is not a record of floats")
     missing = sorted(set(names) - set(columns))
     if missing or len(columns) != len(names):
-        raise MessageError(f"{item_tp.__name__}: columns {sorted(columns)} are not the fields "
-                           f"{list(names)}")
+        raise MessageError(
+            f"{item_tp.__name__}: columns {sorted(columns)} are not the fields {list(names)}"
+        )
     block = np.array([np.asarray(columns[n], dtype="<f8") for n in names])
     if block.ndim != 2:
         raise MessageError(f"{item_tp.__name__}: columns of different lengths")
@@ -275,8 +283,9 @@ def _records(item_tp: type, names: tuple[str, ...], block: np.ndarray) -> tuple[
     """Records from validated float64 columns (one row of `block` a field, in `names` order)."""
     cols = [row.tolist() for row in block]
     if hasattr(item_tp, "__slots__") or hasattr(item_tp, "__post_init__"):
-        return tuple(item_tp(**dict(zip(names, row, strict=True)))
-                     for row in zip(*cols, strict=True))
+        return tuple(
+            item_tp(**dict(zip(names, row, strict=True))) for row in zip(*cols, strict=True)
+        )
     # Plain frozen dataclasses of floats, already validated: fill __dict__ directly, since
     # __init__ sets each field through object.__setattr__ (thousands of points).
     new = object.__new__
@@ -364,8 +373,12 @@ def _substitute(value: Any, plan: _Plan, blobs: list[bytes]) -> Any:
         v = getattr(value, name)
         if how and isinstance(how[0], str):
             names = how
-            if isinstance(v, Records) or (isinstance(v, tuple) and v and all(
-                    type(r) is type(v[0]) for r in v) and _packable(type(v[0])) == names):
+            if isinstance(v, Records) or (
+                isinstance(v, tuple)
+                and v
+                and all(type(r) is type(v[0]) for r in v)
+                and _packable(type(v[0])) == names
+            ):
                 copy.__dict__[name] = _pack(v, names, blobs)
         elif dataclasses.is_dataclass(v):
             copy.__dict__[name] = _substitute(v, typing.cast(_Plan, how), blobs)
@@ -453,8 +466,7 @@ _Convert = Callable[[Any, "memoryview | None", str], Any]
 def _builder(cls: Any) -> _Convert:
     """Mirror Struct -> frozen dataclass, with each field's value converted as its type says."""
     names = tuple(_hints(cls))
-    convert = [(name, c) for name, tp in _hints(cls).items()
-               if (c := _converter(tp)) is not None]
+    convert = [(name, c) for name, tp in _hints(cls).items() if (c := _converter(tp)) is not None]
     direct = not hasattr(cls, "__post_init__")
 
     def build(obj: Any, binary: memoryview | None, path: str) -> Any:
@@ -481,32 +493,35 @@ def _converter(tp: Any) -> _Convert | None:
         if not found:
             return None
         inner = found[0]  # msgspec allows one object-like and one array-like type a union
-        return lambda v, binary, path: v if v is None or isinstance(v, str | int | float) \
-            else inner(v, binary, path)
+        return lambda v, binary, path: (
+            v if v is None or isinstance(v, str | int | float) else inner(v, binary, path)
+        )
     if origin in (tuple, Sequence):
         item = get_args(tp)[0]
         names = _packable(item)
         if names is not None:
-            return lambda v, binary, path: _unpack(item, names, v, path, binary) \
-                if isinstance(v, PackedColumns) else _records_of(item, names, v)
+            return lambda v, binary, path: (
+                _unpack(item, names, v, path, binary)
+                if isinstance(v, PackedColumns)
+                else _records_of(item, names, v)
+            )
         item_of = _converter(item)
         if item_of is None:
             return None
-        return lambda v, binary, path: tuple(item_of(x, binary, f"{path}[{i}]")
-                                             for i, x in enumerate(v))
+        return lambda v, binary, path: tuple(
+            item_of(x, binary, f"{path}[{i}]") for i, x in enumerate(v)
+        )
     if origin is dict:
         value_of = _converter(get_args(tp)[1])
         if value_of is None:
             return None
-        return lambda v, binary, path: {k: value_of(x, binary, f"{path}.{k}")
-                                        for k, x in v.items()}
+        return lambda v, binary, path: {k: value_of(x, binary, f"{path}.{k}") for k, x in v.items()}
     if dataclasses.is_dataclass(tp):
         return _builder(typing.cast(type, tp))
     return None
 
 
-def _records_of(item_tp: type, names: tuple[str, ...], mirrored: Sequence[Any]) -> tuple[Any,
-                                                                                          ...]:
+def _records_of(item_tp: type, names: tuple[str, ...], mirrored: Sequence[Any]) -> tuple[Any, ...]:
     """Records given as JSON objects (checked by their mirror) as a tuple of records."""
     if not mirrored:
         return ()
@@ -515,8 +530,9 @@ def _records_of(item_tp: type, names: tuple[str, ...], mirrored: Sequence[Any]) 
     return _records(item_tp, names, np.array(rows, dtype="<f8").T)
 
 
-def _unpack(item_tp: type, names: tuple[str, ...], ref: PackedColumns, path: str,
-            binary: memoryview | None) -> Records[Any]:
+def _unpack(
+    item_tp: type, names: tuple[str, ...], ref: PackedColumns, path: str, binary: memoryview | None
+) -> Records[Any]:
     """Records from a packed-columns reference into the frame's column section."""
     if binary is None:
         raise MessageError(f"{path}: packed columns outside a binary frame")
@@ -525,10 +541,13 @@ def _unpack(item_tp: type, names: tuple[str, ...], ref: PackedColumns, path: str
         raise MessageError(f"{path}: columns {columns!r} are not the fields {list(names)}")
     size = 8 * count * len(names)
     if offset + size > len(binary):
-        raise MessageError(f"{path}: {count} rows at offset {offset} do not fit the "
-                           f"{len(binary)}-byte column section")
-    block = np.frombuffer(binary, dtype="<f8", count=count * len(names),
-                          offset=offset).reshape(len(names), count)
+        raise MessageError(
+            f"{path}: {count} rows at offset {offset} do not fit the "
+            f"{len(binary)}-byte column section"
+        )
+    block = np.frombuffer(binary, dtype="<f8", count=count * len(names), offset=offset).reshape(
+        len(names), count
+    )
     finite = np.isfinite(block)
     if not finite.all():
         c, i = (int(x[0]) for x in np.nonzero(~finite))
@@ -542,13 +561,26 @@ def _unpack(item_tp: type, names: tuple[str, ...], ref: PackedColumns, path: str
 
 _Step = str | int | None
 """One step of a path into a payload: a field name, a list index, a dict key not yet known."""
-_TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number",
-               "bool": "true or false", "object": "an object", "array": "a list", "null": "null"}
+_TYPE_WORDS = {
+    "str": "a string",
+    "int": "an integer",
+    "float": "a number",
+    "bool": "true or false",
+    "object": "an object",
+    "array": "a list",
+    "null": "null",
+}
 _RULES: tuple[tuple[re.Pattern[str], Callable[[re.Match[str]], str]], ...] = (
     (re.compile(r"Object missing required field `(.+)`"), lambda m: f".{m[1]}: missing"),
     (re.compile(r"Object contains unknown field `(.+)`"), lambda m: f": unknown field(s) {m[1]}"),
-    (re.compile(r"Expected `(.+?)`, got `(.+)`"), lambda m: ": expected " + " or ".join(
-        _TYPE_WORDS.get(w, w) for w in m[1].split(" | ")) + f", got {m[2]}"),
+    (
+        re.compile(r"Expected `(.+?)`, got `(.+)`"),
+        lambda m: (
+            ": expected "
+            + " or ".join(_TYPE_WORDS.get(w, w) for w in m[1].split(" | "))
+            + f", got {m[2]}"
+        ),
+    ),
     (re.compile(r"Expected `int` >= 0"), lambda m: ": expected a non-negative integer"),
     (re.compile(r"Number out of range"), lambda m: ": number out of range (must be finite)"),
 )
@@ -565,15 +597,18 @@ def _explain(cls: type[Message], text: str, raw: Callable[[], Any]) -> MessageEr
         got = what.removeprefix("Invalid enum value ") if steps else "None"
         return MessageError(f"expected a {cls.KIND!r} message, got kind {got}")
     if steps == ["schema_version"] and what.startswith("Invalid enum value"):
-        return MessageError(f"{cls.KIND}: schema_version {what.split()[-1]} is not supported "
-                            f"(want {SCHEMA_VERSION})")
+        return MessageError(
+            f"{cls.KIND}: schema_version {what.split()[-1]} is not supported "
+            f"(want {SCHEMA_VERSION})"
+        )
     if not steps and what.startswith("Expected `object`"):
         return MessageError(f"{cls.KIND}: payload is not a JSON object")
     path = cls.KIND + "".join(f"[{s}]" if isinstance(s, int) else f".{s}" for s in steps)
     if what.startswith("Invalid enum value "):
         allowed = ", ".join(repr(a) for a in _literals(_type_at(cls, steps)))
-        return MessageError(f"{path}: {what.removeprefix('Invalid enum value ')} is not one of "
-                            f"{allowed}")
+        return MessageError(
+            f"{path}: {what.removeprefix('Invalid enum value ')} is not one of {allowed}"
+        )
     for pattern, word in _RULES:
         if (m := pattern.fullmatch(what)) is not None:
             return MessageError(path + word(m))
@@ -637,8 +672,9 @@ def _find_keys(cls: type, steps: list[_Step], raw: Any) -> list[_Step]:
 
 def json_schema(cls: type[Message]) -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of one message type, derived from its type hints."""
-    _, defs = msgspec.json.schema_components([_mirror(cls, top=True)],
-                                             ref_template="#/$defs/{name}")
+    _, defs = msgspec.json.schema_components(
+        [_mirror(cls, top=True)], ref_template="#/$defs/{name}"
+    )
     body = defs.pop(cls.__name__)
     body["properties"]["kind"] = {"const": cls.KIND}
     body["properties"]["schema_version"] = {"const": SCHEMA_VERSION}

@@ -18,8 +18,10 @@ JSON_DIR = Path(__file__).resolve().parent / "json"
 
 def rendered() -> dict[str, str]:
     """File name -> schema text for every message type."""
-    return {f"{cls.KIND}.schema.json": json.dumps(json_schema(cls), indent=2) + "\n"
-            for cls in ALL_MESSAGES}
+    return {
+        f"{cls.KIND}.schema.json": json.dumps(json_schema(cls), indent=2) + "\n"
+        for cls in ALL_MESSAGES
+    }
 
 
 def main(argv: list[str]) -> int:

@@ -76,15 +76,15 @@ class Routes(Enum):
     SIM_TRUTH = Route("sim/truth/pieces", m.Empty, m.PiecePoses)
     SIM_FAULT = Route("sim/fault", m.FaultCommand, m.OkReply)
     SIM_SAFETY = Route("sim/safety", m.SafetyQuery, m.SafetyReport)
-    SOLVER_BEST_MOVE = Route("solver/best_move", m.BestMoveRequest, m.BestMoveReply,
-                             "solver")
+    SOLVER_BEST_MOVE = Route("solver/best_move", m.BestMoveRequest, m.BestMoveReply, "solver")
     PLANNER_PLAN = Route("planner/plan", m.PlanRequest, m.PlanReply, "planner")
-    PLANNER_STRAIGHT_MOVE = Route("planner/straight_move", m.StraightMoveRequest,
-                                  m.ArmTrajectory, "planner")
-    VISION_DETECT_MOVE = Route("vision/detect_move", m.DetectMoveRequest, m.DetectMoveReply,
-                               "vision")
-    VISION_READ_BOARD = Route("vision/read_board", m.ReadBoardRequest, m.ReadBoardReply,
-                              "vision")
+    PLANNER_STRAIGHT_MOVE = Route(
+        "planner/straight_move", m.StraightMoveRequest, m.ArmTrajectory, "planner"
+    )
+    VISION_DETECT_MOVE = Route(
+        "vision/detect_move", m.DetectMoveRequest, m.DetectMoveReply, "vision"
+    )
+    VISION_READ_BOARD = Route("vision/read_board", m.ReadBoardRequest, m.ReadBoardReply, "vision")
     VISION_CALIBRATE = Route("vision/calibrate", m.Image, m.CalibrateReply, "vision")
     VISION_OVERLAY = Route("vision/overlay", None, m.Image)
     GAME_STATE = Route("game/state", None, m.GameState)
@@ -131,8 +131,14 @@ def _check_cell_part(route: Routes, cell: str) -> None:
         check_cell(cell)
 
 
-def build(route: Routes, cell: str = DEFAULT_CELL, *, arm: str | None = None,
-          service: str | None = None, replica: str | None = None) -> str:
+def build(
+    route: Routes,
+    cell: str = DEFAULT_CELL,
+    *,
+    arm: str | None = None,
+    service: str | None = None,
+    replica: str | None = None,
+) -> str:
     """The key expression of a route in a cell (ANY_CELL: every cell, for a pool replica's
     queryables); `replica` addresses one replica of a pooled route, or names the replica of a
     REPLICA_ALIVE token."""
@@ -199,8 +205,9 @@ def parse(key: str) -> ParsedKey:
         _check_placeholders(key, found)
         if addressed is not None and route.value.pool is None:
             raise KeyGrammarError(f"key {key!r}: route {route.name} takes no replica")
-        return ParsedKey(cell, route, found.get("arm"), found.get("service"),
-                         found.get("replica", addressed))
+        return ParsedKey(
+            cell, route, found.get("arm"), found.get("service"), found.get("replica", addressed)
+        )
     raise KeyGrammarError(f"key {key!r}: no route {'/'.join(rest)!r}")
 
 
@@ -220,8 +227,7 @@ def _placeholders(route: Routes, rest: list[str]) -> dict[str, str] | None:
 
 def _check_placeholders(key: str, found: dict[str, str]) -> None:
     if "arm" in found and found["arm"] not in ARMS:
-        raise KeyGrammarError(f"key {key!r}: arm {found['arm']!r} is not one of "
-                              f"{', '.join(ARMS)}")
+        raise KeyGrammarError(f"key {key!r}: arm {found['arm']!r} is not one of {', '.join(ARMS)}")
     if "service" in found and not _SERVICE_RE.match(found["service"]):
         raise KeyGrammarError(f"key {key!r}: bad service name {found['service']!r}")
     if "replica" in found:

@@ -177,8 +177,9 @@ class GameState(Message):
     """Robot time at the end of the ply."""
 
 
-Activity = Literal["starting", "thinking", "moving", "verifying", "waiting_for_you", "halted",
-                   "over"]
+Activity = Literal[
+    "starting", "thinking", "moving", "verifying", "waiting_for_you", "halted", "over"
+]
 """What the robot side is doing: its engine thinks, an arm (or the hand) moves, vision checks
 the board, it waits for the human's move, it stopped on a fault, or the game is over."""
 HumanActionKind = Literal["move", "draw_claim", "draw_offer", "resign"]
@@ -467,8 +468,17 @@ class PiecePoses(Message):
     """Every piece, on or off the board."""
 
 
-FaultKind = Literal["nudge", "drop_next_carry", "place_between", "jam", "clear", "intrusion",
-                    "camera_loss", "early_hand", "early_move"]
+FaultKind = Literal[
+    "nudge",
+    "drop_next_carry",
+    "place_between",
+    "jam",
+    "clear",
+    "intrusion",
+    "camera_loss",
+    "early_hand",
+    "early_move",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -518,8 +528,9 @@ class FaultCommand(Message):
     square (0: 0.3-1.2 s, drawn)."""
 
 
-SafetyEventKind = Literal["intrusion", "halt", "stopped", "resume", "camera_loss", "timeout",
-                          "slow", "full_speed"]
+SafetyEventKind = Literal[
+    "intrusion", "halt", "stopped", "resume", "camera_loss", "timeout", "slow", "full_speed"
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -1026,7 +1037,6 @@ class GatewayStats(Message):
     """Hardware, paper dialect: `r` probes sent to flush the copies of a resent command."""
 
 
-
 # --- a match (services.match): match.json -------------------------------------------------
 
 
@@ -1153,13 +1163,42 @@ class MatchSummary(Message):
     replica_requests: tuple[ReplicaRequests, ...] = ()
     """Each replica's answered requests, by name (empty in a match.json from before them)."""
 
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    ErrorReply, Progress, OkReply, Empty, BestMoveRequest, BestMoveReply, GameState,
-    ReadyReply, Image, TeleportCommand, ResetCommand, ArmTrajectory, TrajectoryDone,
-    MoveToPointCommand, MagnetCommand, ArmState, PiecePoses, FaultCommand, PlanRequest, PlanReply,
-    DetectMoveRequest, DetectMoveReply, ReadBoardRequest, ReadBoardReply, CalibrateReply,
+    ErrorReply,
+    Progress,
+    OkReply,
+    Empty,
+    BestMoveRequest,
+    BestMoveReply,
+    GameState,
+    ReadyReply,
+    Image,
+    TeleportCommand,
+    ResetCommand,
+    ArmTrajectory,
+    TrajectoryDone,
+    MoveToPointCommand,
+    MagnetCommand,
+    ArmState,
+    PiecePoses,
+    FaultCommand,
+    PlanRequest,
+    PlanReply,
+    DetectMoveRequest,
+    DetectMoveReply,
+    ReadBoardRequest,
+    ReadBoardReply,
+    CalibrateReply,
     CameraIntrinsics,
-    GatewayStats, GameRecordFile, MatchSummary, StraightMoveRequest, GameView, HumanAction,
-    SafetyQuery, SafetyReport, HaltCommand,
+    GatewayStats,
+    GameRecordFile,
+    MatchSummary,
+    StraightMoveRequest,
+    GameView,
+    HumanAction,
+    SafetyQuery,
+    SafetyReport,
+    HaltCommand,
 )
 """Every message type, for JSON Schema export."""

@@ -7,8 +7,21 @@ from __future__ import annotations
 import runpy
 import sys
 
-SERVICES = ("sim", "vision", "solver", "planner", "conductor", "gateway", "router", "supervisor",
-            "recorder", "replay", "match", "run", "webplay")
+SERVICES = (
+    "sim",
+    "vision",
+    "solver",
+    "planner",
+    "conductor",
+    "gateway",
+    "router",
+    "supervisor",
+    "recorder",
+    "replay",
+    "match",
+    "run",
+    "webplay",
+)
 MODULES = {"replay": "services.replay", "run": "services.match"}
 """Commands whose module is not services.<name>."""
 
@@ -21,8 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     sys.argv = [f"chessbot {name}", *rest]
     try:
-        runpy.run_module(MODULES.get(name, f"services.{name}"), run_name="__main__",
-                         alter_sys=True)
+        runpy.run_module(MODULES.get(name, f"services.{name}"), run_name="__main__", alter_sys=True)
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     return 0

@@ -29,8 +29,9 @@ def main() -> int:
             return ReadyReply(ready=True, backend="sim", stamp_s=1.5)
 
         def tick() -> None:
-            service.publish(Routes.GAME_STATE, GameState(fen="8/8/8/8/8/8/8/8 w - - 0 1",
-                                                         ply=next(counter)))
+            service.publish(
+                Routes.GAME_STATE, GameState(fen="8/8/8/8/8/8/8/8 w - - 0 1", ply=next(counter))
+            )
 
         service.serve_route(Routes.ROBOT_READY, ready)
         service.serve(tick=tick, tick_period_s=0.05)

@@ -47,8 +47,9 @@ def bus_endpoint() -> Iterator[str]:
     """A real Zenoh router process on a free loopback port; yields its endpoint."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
-                            cwd=ROOT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.router", "--listen", endpoint], cwd=ROOT
+    )
     try:
         _wait_port(port, 20.0)
         yield endpoint
@@ -71,10 +72,12 @@ def start_service(bus_endpoint: str) -> Iterator[ServiceStarter]:
     """Start `python -m services.<name> --bus <router> [args]` and wait for its liveliness."""
     procs: list[subprocess.Popen[bytes]] = []
 
-    def start(name: str, *args: str, alive_as: str | None = None,
-              timeout_s: float = 60.0) -> subprocess.Popen[bytes]:
-        proc = subprocess.Popen([sys.executable, "-m", f"services.{name}", "--bus", bus_endpoint,
-                                 *args], cwd=ROOT)
+    def start(
+        name: str, *args: str, alive_as: str | None = None, timeout_s: float = 60.0
+    ) -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", f"services.{name}", "--bus", bus_endpoint, *args], cwd=ROOT
+        )
         procs.append(proc)
         with client_session(BusOptions(connect=(bus_endpoint,))) as session:
             wait_for_services(session, "cell0", [alive_as or name], timeout_s=timeout_s)
@@ -104,6 +107,7 @@ def robot_side(start_service: ServiceStarter) -> tuple[str, int]:
     port = free_udp_port()
     start_service("planner")
     start_service("sim", "--seed", "1")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
-                  alive_as="gateway-inbound")
+    start_service(
+        "gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", alive_as="gateway-inbound"
+    )
     return ("127.0.0.1", port)

@@ -12,8 +12,10 @@ from services.sim.world import SCATTER_CLIP_SIGMAS
 
 PIPELINE_PLACEMENT_MM = 1.0
 """The plan and the sim's tracking put a piece within this of where it was meant to go."""
-PLACEMENT_BOUND_MM = (SCATTER_CLIP_SIGMAS * math.sqrt(2.0) * PAPER_CELL.magnet.release_scatter_mm
-                      + PIPELINE_PLACEMENT_MM)
+PLACEMENT_BOUND_MM = (
+    SCATTER_CLIP_SIGMAS * math.sqrt(2.0) * PAPER_CELL.magnet.release_scatter_mm
+    + PIPELINE_PLACEMENT_MM
+)
 """The farthest a moved piece may stand from its square's centre: the scatter's clip on both
 axes, plus the pipeline's own error."""
 

@@ -33,31 +33,39 @@ def peer(bus_endpoint: str, bus_options: BusOptions) -> Iterator[subprocess.Pope
         proc.wait()
 
 
-def test_request_reply_between_processes(peer: subprocess.Popen[bytes],
-                                         bus_options: BusOptions) -> None:
+def test_request_reply_between_processes(
+    peer: subprocess.Popen[bytes], bus_options: BusOptions
+) -> None:
     with bus.client_session(bus_options) as session:
-        reply = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
-                            timeout_s=5)
+        reply = bus.request(
+            session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply, timeout_s=5
+        )
     assert reply == ReadyReply(ready=True, backend="sim", stamp_s=1.5)
 
 
-def test_pub_sub_between_processes(peer: subprocess.Popen[bytes],
-                                   bus_options: BusOptions) -> None:
+def test_pub_sub_between_processes(peer: subprocess.Popen[bytes], bus_options: BusOptions) -> None:
     received: queue.Queue[GameState] = queue.Queue()
     with bus.client_session(bus_options) as session:
         sub = session.declare_subscriber(
             keys.build(Routes.GAME_STATE),
-            lambda sample: received.put(GameState.from_json(sample.payload.to_bytes())))
+            lambda sample: received.put(GameState.from_json(sample.payload.to_bytes())),
+        )
         plies = [received.get(timeout=10).ply for _ in range(3)]
         sub.undeclare()
     assert plies == sorted(plies) and len(set(plies)) == 3
 
 
-def test_wrong_request_type_gets_an_error_reply(peer: subprocess.Popen[bytes],
-                                                bus_options: BusOptions) -> None:
+def test_wrong_request_type_gets_an_error_reply(
+    peer: subprocess.Popen[bytes], bus_options: BusOptions
+) -> None:
     with bus.client_session(bus_options) as session, pytest.raises(BusError) as info:
-        bus.request(session, keys.build(Routes.ROBOT_READY),
-                    TeleportCommand(piece="whiteking", space="e4"), ReadyReply, timeout_s=5)
+        bus.request(
+            session,
+            keys.build(Routes.ROBOT_READY),
+            TeleportCommand(piece="whiteking", space="e4"),
+            ReadyReply,
+            timeout_s=5,
+        )
     assert info.value.code == "bad_request"
     assert "expected a 'empty' message" in str(info.value)
 
@@ -69,8 +77,9 @@ def test_nobody_serving_is_a_clear_error(bus_options: BusOptions) -> None:
     assert "robot/image" in str(info.value)
 
 
-def test_sigterm_leaves_the_bus_cleanly(peer: subprocess.Popen[bytes],
-                                        bus_options: BusOptions) -> None:
+def test_sigterm_leaves_the_bus_cleanly(
+    peer: subprocess.Popen[bytes], bus_options: BusOptions
+) -> None:
     with bus.client_session(bus_options) as session:
         bus.wait_for_services(session, "cell0", ["peer"], timeout_s=10)
         peer.terminate()
@@ -90,14 +99,14 @@ def test_loopback_config_has_no_multicast() -> None:
 
 def test_two_clients_meet_only_through_the_router(bus_endpoint: str) -> None:
     """Client-mode sessions never link directly: every message passes the router process."""
-    proc = subprocess.Popen([sys.executable, str(PEER), "--bus", bus_endpoint, "--mode",
-                             "client"])
+    proc = subprocess.Popen([sys.executable, str(PEER), "--bus", bus_endpoint, "--mode", "client"])
     options = BusOptions(connect=(bus_endpoint,), listen=(), mode="client")
     try:
         with bus.client_session(options) as session:
             bus.wait_for_services(session, "cell0", ["peer"], timeout_s=30)
-            reply = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
-                                timeout_s=5)
+            reply = bus.request(
+                session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply, timeout_s=5
+            )
             assert reply.ready
             assert list(session.info.peers_zid()) == []  # no direct link to the peer
             assert len(list(session.info.routers_zid())) == 1
@@ -139,11 +148,13 @@ def test_work_after_a_reply_runs_once_the_reply_has_gone(bus_options: BusOptions
     worker.start()
     try:
         with bus.client_session(bus_options) as session:
-            first = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
-                                timeout_s=5)
+            first = bus.request(
+                session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply, timeout_s=5
+            )
             replied.set()
-            second = bus.request(session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply,
-                                 timeout_s=5)
+            second = bus.request(
+                session, keys.build(Routes.ROBOT_READY), Empty(), ReadyReply, timeout_s=5
+            )
     finally:
         server.stop()
         worker.join(timeout=10)
@@ -153,21 +164,26 @@ def test_work_after_a_reply_runs_once_the_reply_has_gone(bus_options: BusOptions
     assert done == ["waited", "second"]
 
 
-def test_a_session_keeps_one_querier_a_key(peer: subprocess.Popen[bytes],
-                                           bus_options: BusOptions) -> None:
+def test_a_session_keeps_one_querier_a_key(
+    peer: subprocess.Popen[bytes], bus_options: BusOptions
+) -> None:
     """Requests reuse the key's querier; beyond MAX_KEPT keys the least recently used goes."""
     with bus.client_session(bus_options) as session:
         queriers = bus.Queriers(session)
         queriers.MAX_KEPT = 2
         ready = keys.build(Routes.ROBOT_READY)
-        replies = [bus.request(session, ready, Empty(), ReadyReply, timeout_s=5,
-                               queriers=queriers) for _ in range(3)]
+        replies = [
+            bus.request(session, ready, Empty(), ReadyReply, timeout_s=5, queriers=queriers)
+            for _ in range(3)
+        ]
         first = queriers.get(ready)
         assert queriers.get(ready) is first and queriers.kept() == [ready]
         for other in ("chessbot/@v1/cell0/robot/other1", "chessbot/@v1/cell0/robot/other2"):
             queriers.get(other)
-        assert queriers.kept() == ["chessbot/@v1/cell0/robot/other1",
-                                  "chessbot/@v1/cell0/robot/other2"]
+        assert queriers.kept() == [
+            "chessbot/@v1/cell0/robot/other1",
+            "chessbot/@v1/cell0/robot/other2",
+        ]
         assert queriers.get(ready) is not first  # declared again after it was dropped
         queriers.close()
     assert replies == [ReadyReply(ready=True, backend="sim", stamp_s=1.5)] * 3
@@ -203,7 +219,8 @@ def stepping_server(bus_options: BusOptions) -> Iterator[tuple[bus.Service, dict
 
 
 def test_progress_moves_a_requests_deadline_with_the_work(
-        stepping_server: tuple[bus.Service, dict[str, float]], bus_options: BusOptions) -> None:
+    stepping_server: tuple[bus.Service, dict[str, float]], bus_options: BusOptions
+) -> None:
     """Eight steps of 0.2 s through a 0.5 s timeout: answered while the handler reports each
     step, a timeout when it does not (the old fixed deadline), and a timeout when it stops
     reporting (its last promise is kept, not more)."""

@@ -74,7 +74,8 @@ def test_the_default_cell_renders_todays_mjcf() -> None:
 
 
 def test_every_key_is_read(tmp_path: Path) -> None:
-    c = _cell("""
+    c = _cell(
+        """
 name = "mine"
 [board]
 square_m = 0.055
@@ -138,58 +139,86 @@ reserve_origin_m = [-0.29, -0.03]
 grip_radius_m = 0.007
 release_scatter_mm = 1.5
 slip_accel_m_s2 = 4.0
-""", tmp_path)
+""",
+        tmp_path,
+    )
     assert c.name == "mine"
     assert (c.geometry.square_m, c.geometry.border_m) == (0.055, 0.02)
-    assert c.board == cellfile.BoardLook((0.9, 0.8, 0.7), (0.3, 0.2, 0.1), (0.1, 0.1, 0.1),
-                                         "wood", 5)
+    assert c.board == cellfile.BoardLook(
+        (0.9, 0.8, 0.7), (0.3, 0.2, 0.1), (0.1, 0.1, 0.1), "wood", 5
+    )
     assert c.pieces == cellfile.PiecesLook("staunton", (0.9, 0.85, 0.7), (0.1, 0.05, 0.05))
     assert c.geometry.pieces["king"] == g.PieceSpec(0.095, 0.040)
     assert c.geometry.pieces["pawn"] == g.PIECES["pawn"]
-    assert c.camera == cellfile.CameraSpec((0.0, -0.1, 1.3), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0),
-                                           30.0, 320, 240, "rgb", 1.0, 0.02)
+    assert c.camera == cellfile.CameraSpec(
+        (0.0, -0.1, 1.3), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 30.0, 320, 240, "rgb", 1.0, 0.02
+    )
     assert c.lights == (cellfile.Light((0.3, 0.3, 1.5), 0.6, False),)
     assert c.ambient == 0.3
     w = c.geometry.arms["w"]
     assert (w.base_xy_m, w.base_yaw_rad, w.upper_link_m, w.fore_link_m, w.link_height_m) == (
-        (0.0, -0.37), 1.5, 0.33, 0.31, 0.31)
+        (0.0, -0.37),
+        1.5,
+        0.33,
+        0.31,
+        0.31,
+    )
     assert (w.shoulder_range_rad, w.elbow_range_rad, w.quill_range_m) == (
-        (-2.59, 2.59), (-2.6, 2.6), (0.0, 0.27))
-    assert (w.shoulder_max_velocity_rad_s, w.elbow_max_velocity_rad_s,
-            w.quill_max_velocity_m_s, w.rest_xyz_m) == (2.5, 3.5, 0.5, (0.33, -0.28, 0.21))
-    assert (w.max_speed_m_s, w.max_accel_m_s2, w.max_jerk_m_s3, w.carry_max_speed_m_s,
-            w.carry_max_accel_m_s2, w.carry_max_jerk_m_s3) == (0.4, 1.5, 15.0, 0.25, 0.8, 8.0)
+        (-2.59, 2.59),
+        (-2.6, 2.6),
+        (0.0, 0.27),
+    )
+    assert (
+        w.shoulder_max_velocity_rad_s,
+        w.elbow_max_velocity_rad_s,
+        w.quill_max_velocity_m_s,
+        w.rest_xyz_m,
+    ) == (2.5, 3.5, 0.5, (0.33, -0.28, 0.21))
+    assert (
+        w.max_speed_m_s,
+        w.max_accel_m_s2,
+        w.max_jerk_m_s3,
+        w.carry_max_speed_m_s,
+        w.carry_max_accel_m_s2,
+        w.carry_max_jerk_m_s3,
+    ) == (0.4, 1.5, 15.0, 0.25, 0.8, 8.0)
     assert c.geometry.arms["b"] == g.ARMS["b"]
     assert c.geometry.trays == g.TrayLayout(24, 4, 0.052, (0.29, -0.03), 3, (-0.29, -0.03))
     assert c.magnet == cellfile.MagnetSpec(0.007, 1.5, 4.0)
     assert cell_limits(c.geometry)[1].max_acceleration_m_s2 == 0.8
 
 
-@pytest.mark.parametrize(("text", "names"), [
-    ("[board\nsquare_m = 1", "malformed TOML"),
-    ("[board]\nsquare_mm = 52", "unknown key board.square_mm"),
-    ("[board]\nsqaure_m = 0.05", "unknown key board.sqaure_m"),
-    ("[boards]\nsquare_m = 0.05", "unknown key boards"),
-    ("[pieces.height_m]\nemperor = 0.1", "unknown key pieces.height_m.emperor"),
-    ("[arms.c]\nbase_m = [0, 0]", "unknown key arms.c"),
-    ("[[light]]\ncolour = 1", "unknown key light[0].colour"),
-    ("[board]\nsquare_m = 52", "board.square_m = 52: want 0.02..0.12 m"),
-    ("[board]\nsquare_m = \"52 mm\"", "board.square_m: want a number"),
-    ("[board]\nlight_rgb = [200, 200, 200]", "board.light_rgb[0] = 200"),
-    ("[board]\nlight_rgb = [0.5, 0.5]", "board.light_rgb: want a list of 3 numbers"),
-    ("[board]\ntexture = \"marble\"", "board.texture = 'marble': want one of flat | wood | vinyl"),
-    ("[pieces]\nset = \"lego\"", "pieces.set"),
-    ("[camera]\ncolor = \"bgr\"", "camera.color"),
-    ("[camera]\nwidth_px = 250.5", "camera.width_px: want an integer"),
-    ("[camera]\nfovy_deg = 0.3", "camera.fovy_deg = 0.3"),
-    ("[[light]]\nshadows = 1", "light[0].shadows: want true or false"),
-    ("[ambient]\nlevel = 1.5", "ambient.level = 1.5"),
-    ("[arms.w]\nelbow_range_rad = [2.0, -2.0]", "arms.w.elbow_range_rad"),
-    ("[arms.w]\nshoulder_range_deg = [-150, 150]", "unknown key arms.w.shoulder_range_deg"),
-    ("[trays]\nslots = 10", "trays.slots = 10: want 15..64"),
-    ("[magnet]\nrelease_scatter_mm = -1", "magnet.release_scatter_mm"),
-    ("name = 3", "name: want a one-line name"),
-])
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        ("[board\nsquare_m = 1", "malformed TOML"),
+        ("[board]\nsquare_mm = 52", "unknown key board.square_mm"),
+        ("[board]\nsqaure_m = 0.05", "unknown key board.sqaure_m"),
+        ("[boards]\nsquare_m = 0.05", "unknown key boards"),
+        ("[pieces.height_m]\nemperor = 0.1", "unknown key pieces.height_m.emperor"),
+        ("[arms.c]\nbase_m = [0, 0]", "unknown key arms.c"),
+        ("[[light]]\ncolour = 1", "unknown key light[0].colour"),
+        ("[board]\nsquare_m = 52", "board.square_m = 52: want 0.02..0.12 m"),
+        ('[board]\nsquare_m = "52 mm"', "board.square_m: want a number"),
+        ("[board]\nlight_rgb = [200, 200, 200]", "board.light_rgb[0] = 200"),
+        ("[board]\nlight_rgb = [0.5, 0.5]", "board.light_rgb: want a list of 3 numbers"),
+        (
+            '[board]\ntexture = "marble"',
+            "board.texture = 'marble': want one of flat | wood | vinyl",
+        ),
+        ('[pieces]\nset = "lego"', "pieces.set"),
+        ('[camera]\ncolor = "bgr"', "camera.color"),
+        ("[camera]\nwidth_px = 250.5", "camera.width_px: want an integer"),
+        ("[camera]\nfovy_deg = 0.3", "camera.fovy_deg = 0.3"),
+        ("[[light]]\nshadows = 1", "light[0].shadows: want true or false"),
+        ("[ambient]\nlevel = 1.5", "ambient.level = 1.5"),
+        ("[arms.w]\nelbow_range_rad = [2.0, -2.0]", "arms.w.elbow_range_rad"),
+        ("[arms.w]\nshoulder_range_deg = [-150, 150]", "unknown key arms.w.shoulder_range_deg"),
+        ("[trays]\nslots = 10", "trays.slots = 10: want 15..64"),
+        ("[magnet]\nrelease_scatter_mm = -1", "magnet.release_scatter_mm"),
+        ("name = 3", "name: want a one-line name"),
+    ],
+)
 def test_a_bad_key_is_refused_naming_it(text: str, names: str, tmp_path: Path) -> None:
     assert names in _refused(text, tmp_path)
 
@@ -220,25 +249,31 @@ def test_a_tray_on_the_board_is_refused(tmp_path: Path) -> None:
 
 
 def test_a_quill_too_short_to_carry_is_refused(tmp_path: Path) -> None:
-    assert "below the carry height" in _refused("[arms.b]\nquill_range_m = [0.0, 0.15]",
-                                                tmp_path)
+    assert "below the carry height" in _refused("[arms.b]\nquill_range_m = [0.0, 0.15]", tmp_path)
 
 
 def test_a_piece_wider_than_a_square_is_refused(tmp_path: Path) -> None:
     message = _refused("[pieces.base_m]\nking = 0.06", tmp_path)
     assert "pieces.base_m.king = 0.06 m is wider than a square (board.square_m = 0.052 m)" in (
-        message)
+        message
+    )
 
 
-@pytest.mark.parametrize(("camera", "why"), [
-    ("fovy_deg = 15.0", "falls at pixel"),
-    ("position_m = [0.3, 0.0, 1.2]\nlook_at_m = [0.3, 0.0, 0.0]", "falls at pixel"),
-    ("position_m = [0.0, 0.0, -1.0]\nup = [0.0, 1.0, 0.0]\nlook_at_m = [0.0, 0.0, -2.0]",
-     "behind it"),
-    ("up = [0.0, 0.0, 1.0]", "camera.up"),
-])
+@pytest.mark.parametrize(
+    ("camera", "why"),
+    [
+        ("fovy_deg = 15.0", "falls at pixel"),
+        ("position_m = [0.3, 0.0, 1.2]\nlook_at_m = [0.3, 0.0, 0.0]", "falls at pixel"),
+        (
+            "position_m = [0.0, 0.0, -1.0]\nup = [0.0, 1.0, 0.0]\nlook_at_m = [0.0, 0.0, -2.0]",
+            "behind it",
+        ),
+        ("up = [0.0, 0.0, 1.0]", "camera.up"),
+    ],
+)
 def test_a_camera_that_does_not_see_the_whole_board_is_refused(
-        camera: str, why: str, tmp_path: Path) -> None:
+    camera: str, why: str, tmp_path: Path
+) -> None:
     message = _refused(f"[camera]\n{camera}", tmp_path)
     assert why in message
 
@@ -274,8 +309,9 @@ print(img.shape, bad)
 sys.exit(1 if bad else 0)
 """
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
-                         text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     cam = load_cell(path).camera
     channels = ", 3" if cam.color == "rgb" else ""
@@ -304,8 +340,9 @@ def test_the_sim_renders_the_pose_the_file_gives() -> None:
 
     t = load_cell(ROOT / "deploy" / "cells" / "tournament.toml")
     cam = t.camera
-    w = dataclasses.replace(sim_model.CameraConfig.from_cell(cam), noise_std=0.0,
-                            lighting_jitter=0.0)
+    w = dataclasses.replace(
+        sim_model.CameraConfig.from_cell(cam), noise_std=0.0, lighting_jitter=0.0
+    )
     position, (qw, qx, qy, qz) = sim_model.camera_pose(w)
     assert position == cam.position_m
     # The camera's -z axis, rotated by its quaternion, points from it at look_at_m.
@@ -330,5 +367,6 @@ def test_the_sim_renders_the_pose_the_file_gives() -> None:
         white, black = seen(f"{file}2"), seen(f"{file}7")
         assert white.mean() > 3 * black.mean(), (file, white, black)
         hue = white / white.max()
-        assert hue == pytest.approx(np.array(t.pieces.white_rgb) / max(t.pieces.white_rgb),
-                                    abs=0.05), (file, white)
+        assert hue == pytest.approx(
+            np.array(t.pieces.white_rgb) / max(t.pieces.white_rgb), abs=0.05
+        ), (file, white)

@@ -18,20 +18,26 @@ from services.gateway.protocol import udp_image_bytes
 from tests.conftest import ROOT
 
 SERVICES = [
-    ["services.sim"], ["services.planner"], ["services.vision"],
-    ["services.gateway", "inbound"], ["services.gateway", "hardware"],
+    ["services.sim"],
+    ["services.planner"],
+    ["services.vision"],
+    ["services.gateway", "inbound"],
+    ["services.gateway", "hardware"],
     ["services.conductor", "--check"],
 ]
 
 
 @pytest.mark.parametrize("argv", SERVICES, ids=[" ".join(a) for a in SERVICES])
-def test_a_bad_cell_file_stops_every_service_with_one_line(argv: list[str],
-                                                           tmp_path: Path) -> None:
+def test_a_bad_cell_file_stops_every_service_with_one_line(argv: list[str], tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[board]\nsquare_mm = 52\n")
-    out = subprocess.run([sys.executable, "-m", *argv, "--bus", "tcp/127.0.0.1:9",
-                          "--cell-file", str(bad)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", *argv, "--bus", "tcp/127.0.0.1:9", "--cell-file", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "unknown key board.square_mm" in lines[0], out.stderr
@@ -40,8 +46,13 @@ def test_a_bad_cell_file_stops_every_service_with_one_line(argv: list[str],
 def _image(width: int, height: int, rgb: bool) -> tuple[Image, np.ndarray]:
     shape = (height, width, 3) if rgb else (height, width)
     pixels = np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8)
-    return Image(width_px=width, height_px=height, encoding="rgb8" if rgb else "mono8",
-                 stamp_s=0.0, data_b64=base64.b64encode(pixels.tobytes()).decode()), pixels
+    return Image(
+        width_px=width,
+        height_px=height,
+        encoding="rgb8" if rgb else "mono8",
+        stamp_s=0.0,
+        data_b64=base64.b64encode(pixels.tobytes()).decode(),
+    ), pixels
 
 
 def test_the_udp_image_is_what_the_cells_camera_sees() -> None:
@@ -77,8 +88,13 @@ def test_the_hardware_link_takes_an_image_of_the_cells_size() -> None:
     clock = iter(range(10_000)).__next__
     camera = CameraSpec(width_px=200, height_px=150)
     pixels = bytes(200 * 150)
-    link = Link(send, receive, lambda: float(clock()) * 0.01, first_seq=1,
-                image_bytes=udp_image_bytes(camera))
+    link = Link(
+        send,
+        receive,
+        lambda: float(clock()) * 0.01,
+        first_seq=1,
+        image_bytes=udp_image_bytes(camera),
+    )
     reply = link.exchange("i", deadline_s=1.0)
     assert (reply.kind, len(reply.body)) == ("image", 30_000)
     pixels = bytes(250 * 250)
@@ -96,9 +112,21 @@ def test_a_game_resumes_only_in_a_cell_of_its_geometry(tmp_path: Path) -> None:
     persistence.save_state(tmp_path, game)
 
     def check(*extra: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "services.conductor", "--check",
-                               "--resume", str(tmp_path), *extra], cwd=ROOT,
-                              capture_output=True, text=True, timeout=120)
+        return subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "services.conductor",
+                "--check",
+                "--resume",
+                str(tmp_path),
+                *extra,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
 
     refused = check()
     assert refused.returncode == 2

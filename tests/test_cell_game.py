@@ -56,19 +56,32 @@ def geometry_cell(source: Path, out: Path) -> Path:
     keep: dict[str, Any] = {
         "name": f"{source.stem}-geometry",
         "board": {k: data["board"][k] for k in ("square_m", "border_m")},
-        "pieces": {"set": "shapes", "height_m": data["pieces"]["height_m"],
-                   "base_m": data["pieces"]["base_m"]},
+        "pieces": {
+            "set": "shapes",
+            "height_m": data["pieces"]["height_m"],
+            "base_m": data["pieces"]["base_m"],
+        },
         # The paper's camera, raised so that the board fills the same share of the image.
-        "camera": {"position_m": [0.0, 0.0, 1.2 * half_plate / 0.238], "look_at_m": [0, 0, 0],
-                   "up": [0, 1, 0], "width_px": 250, "height_px": 250, "color": "gray"},
-        "arms": data["arms"], "trays": data["trays"], "magnet": data["magnet"]}
+        "camera": {
+            "position_m": [0.0, 0.0, 1.2 * half_plate / 0.238],
+            "look_at_m": [0, 0, 0],
+            "up": [0, 1, 0],
+            "width_px": 250,
+            "height_px": 250,
+            "color": "gray",
+        },
+        "arms": data["arms"],
+        "trays": data["trays"],
+        "magnet": data["magnet"],
+    }
     out.write_text("\n".join(_tables(keep)) + "\n")
     return out
 
 
 @pytest.mark.parametrize("name", ["paper", "tournament"])
-def test_the_geometry_of_a_shipped_cell_plays_a_game(name: str, start_service: ServiceStarter,
-                                                     bus_endpoint: str, tmp_path: Path) -> None:
+def test_the_geometry_of_a_shipped_cell_plays_a_game(
+    name: str, start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     source = CELLS / f"{name}.toml"
     cell_file = source if name == "paper" else geometry_cell(source, tmp_path / "cell.toml")
     cell = load_cell(cell_file)
@@ -78,9 +91,24 @@ def test_the_geometry_of_a_shipped_cell_plays_a_game(name: str, start_service: S
     start_service("solver")
     out = tmp_path / "game"
     result = subprocess.run(
-        [sys.executable, "-m", "services.conductor", "--bus", bus_endpoint, "--pgn-in",
-         str(SPECIAL), "--out", str(out), "--cell-file", str(cell_file)],
-        cwd=ROOT, capture_output=True, text=True, timeout=900)
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--pgn-in",
+            str(SPECIAL),
+            "--out",
+            str(out),
+            "--cell-file",
+            str(cell_file),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
     game = chess.pgn.read_game(SPECIAL.open())

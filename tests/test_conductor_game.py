@@ -46,9 +46,13 @@ def test_termination_covers_automatic_endings() -> None:
     assert termination(chess.Board("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1")) == ("1-0", "checkmate")
     assert termination(chess.Board("7k/5Q2/6K1/8/8/8/8/8 b - - 0 1")) == ("1/2-1/2", "stalemate")
     assert termination(chess.Board("8/8/4k3/8/8/4K3/8/8 w - - 0 1")) == (
-        "1/2-1/2", "insufficient_material")
+        "1/2-1/2",
+        "insufficient_material",
+    )
     assert termination(chess.Board("8/8/4k3/8/8/4K3/8/R7 w - - 150 100")) == (
-        "1/2-1/2", "seventyfive_moves")
+        "1/2-1/2",
+        "seventyfive_moves",
+    )
     assert termination(chess.Board()) is None
 
 
@@ -56,7 +60,9 @@ def test_hand_teleports_and_bookkeeping_for_special_moves() -> None:
     game = Game.new("r3k2r/6P1/8/3pP3/8/8/8/R3K2R w KQkq d6 0 1")
     ep = chess.Move.from_uci("e5d6")
     assert [(t.piece, t.space) for t in game.hand_teleports(ep)] == [
-        (game.record.pieces["d5"], "off"), (game.record.pieces["e5"], "d6")]
+        (game.record.pieces["d5"], "off"),
+        (game.record.pieces["e5"], "d6"),
+    ]
     tray_w = game.record.tray_used["w"]
     game.advance(ep, by_robot=False)
     assert game.record.tray_used["w"] == tray_w + 1  # black pawn -> the captor's (w) tray
@@ -95,22 +101,28 @@ class FakePorts:
     def teleport(self, piece: str, space: str) -> None: ...
     def reset(self, fen: str) -> None: ...
 
-    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
-                  ) -> BestMoveReply:
+    def best_move(
+        self, board: chess.Board, color: str, movetime_s: float | None = None
+    ) -> BestMoveReply:
         move = sorted(board.legal_moves, key=lambda m: m.uci())[0]
         return BestMoveReply(move=anatomy(board, move))
 
     def plan(self, request: PlanRequest) -> PlanReply:
-        return PlanReply(actions=(), trajectory=ArmTrajectory(arm="w", sample_period_s=0.01,
-                                                              points=()))
+        return PlanReply(
+            actions=(), trajectory=ArmTrajectory(arm="w", sample_period_s=0.01, points=())
+        )
 
     def execute(self, trajectory: ArmTrajectory) -> float:
         return 2.5
 
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
         if self.vision_lies:
-            return DetectMoveReply(move_uci=None, confidence=0.0, desync_squares=("e4",),
-                                   reason="no legal move explains it")
+            return DetectMoveReply(
+                move_uci=None,
+                confidence=0.0,
+                desync_squares=("e4",),
+                reason="no legal move explains it",
+            )
         move = sorted(chess.Board(fen).legal_moves, key=lambda m: m.uci())[0]
         return DetectMoveReply(move_uci=move.uci(), confidence=0.99)
 
@@ -118,13 +130,18 @@ class FakePorts:
         pass
 
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
-        return ReadBoardReply(placement="", matches_expected=self.board_matches,
-                              mismatched_squares=() if self.board_matches else ("e4", "e2"))
+        return ReadBoardReply(
+            placement="",
+            matches_expected=self.board_matches,
+            mismatched_squares=() if self.board_matches else ("e4", "e2"),
+        )
 
     def truth(self) -> PiecePoses | None:
         x, y = g.square_center("a3")
-        return PiecePoses(stamp_s=1.0, poses=(PiecePose(piece="whitepawn1", x_m=x + 0.001,
-                                                        y_m=y, z_m=0.0, tilt_rad=0.0),))
+        return PiecePoses(
+            stamp_s=1.0,
+            poses=(PiecePose(piece="whitepawn1", x_m=x + 0.001, y_m=y, z_m=0.0, tilt_rad=0.0),),
+        )
 
     def publish(self, state: GameState, image: Image | None) -> None:
         self.published.append(state)
@@ -144,15 +161,13 @@ def test_loop_advances_on_a_confirmed_move_and_reports_it() -> None:
 
 def test_loop_resyncs_by_full_read_or_stops_without_advancing() -> None:
     game = Game.new()
-    row = Conductor(game, FakePorts(game, vision_lies=True, board_matches=True),
-                    Sides()).play_ply()
+    row = Conductor(game, FakePorts(game, vision_lies=True, board_matches=True), Sides()).play_ply()
     assert not row.detection_ok and game.ply == 1
     assert any("resync" in f for f in row.faults)
 
     game = Game.new()
     with pytest.raises(GameFault, match="squares e4, e2 differ"):
-        Conductor(game, FakePorts(game, vision_lies=True, board_matches=False),
-                  Sides()).play_ply()
+        Conductor(game, FakePorts(game, vision_lies=True, board_matches=False), Sides()).play_ply()
     assert game.ply == 0 and game.record.pending_uci == "a2a3"
 
 
@@ -185,8 +200,9 @@ class CallLog(FakePorts):
         """The image's number (its identity: all fake images are equal)."""
         return next(i for i, made in enumerate(self.images) if made is image)
 
-    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
-                  ) -> BestMoveReply:
+    def best_move(
+        self, board: chess.Board, color: str, movetime_s: float | None = None
+    ) -> BestMoveReply:
         self.calls.append(("engine", board.fen()))
         return super().best_move(board, color)
 
@@ -243,9 +259,12 @@ def test_human_input_is_asked_again_after_a_refusal() -> None:
     game = Game.new()
     typed = iter(["e2e5", "Qh5", "e4"])
     refusals: list[str] = []
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
-                                      on_prompt_error=refusals.append))
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(white="human"),
+        hooks=Hooks(human_input=lambda b, p: next(typed), on_prompt_error=refusals.append),
+    )
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert len(refusals) == 2 and "not legal" in refusals[0]
 
@@ -253,9 +272,16 @@ def test_human_input_is_asked_again_after_a_refusal() -> None:
 def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
     from services.conductor.pgn_tags import finish, headers_for
 
-    game = Game.new(options=GameOptions(white="robot", black="human", skill_white=3,
-                                        engine_white="Toga II 3.0", skill_emulated_white=True,
-                                        site="udp://192.0.2.7:8555"))
+    game = Game.new(
+        options=GameOptions(
+            white="robot",
+            black="human",
+            skill_white=3,
+            engine_white="Toga II 3.0",
+            skill_emulated_white=True,
+            site="udp://192.0.2.7:8555",
+        )
+    )
     game.advance(chess.Move.from_uci("f2f3"), by_robot=True)
     for uci in ("e7e5", "g2g4", "d8h4"):
         game.advance(chess.Move.from_uci(uci), by_robot=False)
@@ -274,9 +300,16 @@ def test_pgn_tags_name_the_engines_the_site_and_why_the_game_ended() -> None:
 def test_pgn_termination_takes_the_standard_values() -> None:
     from services.conductor.game import pgn_termination
 
-    for token in ("checkmate", "stalemate", "threefold_repetition", "fifty_moves",
-                  "fivefold_repetition", "seventyfive_moves", "insufficient_material",
-                  "resignation"):
+    for token in (
+        "checkmate",
+        "stalemate",
+        "threefold_repetition",
+        "fifty_moves",
+        "fivefold_repetition",
+        "seventyfive_moves",
+        "insufficient_material",
+        "resignation",
+    ):
         assert pgn_termination(token, "1/2-1/2") == "normal"
     assert pgn_termination("time_forfeit", "1-0") == "time forfeit"
     assert pgn_termination("timeout_vs_insufficient_material", "1/2-1/2") == "time forfeit"
@@ -293,9 +326,14 @@ def test_null_moves_and_commands_at_the_prompt() -> None:
     shown: list[str] = []
     typed = iter(["draw", "help", "resign"])
     refusals: list[str] = []
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
-                                      on_prompt_error=refusals.append, show=shown.append))
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(white="human"),
+        hooks=Hooks(
+            human_input=lambda b, p: next(typed), on_prompt_error=refusals.append, show=shown.append
+        ),
+    )
     with pytest.raises(GameEnd) as ended:
         conductor.read_human_move()
     assert (ended.value.result, ended.value.termination) == ("0-1", "resignation")
@@ -315,15 +353,17 @@ def test_draw_claims_follow_the_rules() -> None:
         game.advance(chess.Move.from_uci(uci), by_robot=True)
     typed = iter(["draw Nf6", "draw Ng8"])
     refusals: list[str] = []
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(black="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
-                                      on_prompt_error=refusals.append))
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(black="human"),
+        hooks=Hooks(human_input=lambda b, p: next(typed), on_prompt_error=refusals.append),
+    )
     assert conductor.read_human_move() == chess.Move.from_uci("f6g8")
     assert "Nf6 is not legal here" in refusals[0]
     assert conductor.claim_after is not None
     assert conductor.claim_after.termination == "threefold_repetition"
-    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold "
-                                          "repetition")
+    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold repetition")
 
 
 def _repeated(times: int) -> Game:
@@ -342,15 +382,21 @@ def test_a_claim_at_a_twofold_repetition_is_refused_and_the_game_goes_on() -> No
     assert game.board.is_repetition(2) and claimable_draw(game.board) is None
     typed = iter(["draw", "e4"])
     refusals: list[str] = []
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), hooks=Hooks(human_input=lambda b, p: next(typed),
-                                      on_prompt_error=refusals.append))
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(white="human"),
+        hooks=Hooks(human_input=lambda b, p: next(typed), on_prompt_error=refusals.append),
+    )
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
-    assert refusals == ["refused: no draw to claim: this position has occurred 2 time(s), a "
-                        "claim needs 3; 2 of 50 moves without a capture or pawn move"]
+    assert refusals == [
+        "refused: no draw to claim: this position has occurred 2 time(s), a "
+        "claim needs 3; 2 of 50 moves without a capture or pawn move"
+    ]
     # Robots are not entitled either: they play on.
-    row = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                    Sides()).play_ply()
+    row = Conductor(
+        game, FakePorts(game, vision_lies=False, board_matches=True), Sides()
+    ).play_ply()
     assert row.ply == 5
 
 
@@ -362,8 +408,9 @@ class ScoringPorts(FakePorts):
         super().__init__(game, vision_lies=False, board_matches=True)
         self.score_cp = score_cp
 
-    def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
-                  ) -> BestMoveReply:
+    def best_move(
+        self, board: chess.Board, color: str, movetime_s: float | None = None
+    ) -> BestMoveReply:
         shuffle = {chess.Move.from_uci(u) for u in ("g1f3", "f3g1", "g8f6", "f6g8")}
         move = next(m for m in board.legal_moves if m in shuffle)
         return BestMoveReply(move=anatomy(board, move), score_cp=self.score_cp)
@@ -385,8 +432,7 @@ def test_robots_claim_the_moment_they_are_entitled() -> None:
     conductor = Conductor(game, ScoringPorts(game, 0), Sides())
     conductor.play_ply()
     assert conductor.claim_after is not None
-    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold "
-                                          "repetition")
+    assert conductor.claim_after.text == ("draw claimed by Black with Ng8: threefold repetition")
     # --no-draw-claims: plays on.
     game = _repeated(3)
     conductor = Conductor(game, ScoringPorts(game, 0), Sides(), draw_claims=False)
@@ -418,8 +464,13 @@ def test_clock_rules() -> None:
 
     assert parse_time_control("300+3") == TimeControl(300, 3)
     assert parse_time_control("60").pgn() == "60" and TimeControl(300, 3).pgn() == "300+3"
-    for bad, why in (("0+0", "more than 0"), ("-5+3", "no negative"), ("abc", r"not BASE\+INC"),
-                     ("+3", "increment but no base"), ("300+-1", "no negative")):
+    for bad, why in (
+        ("0+0", "more than 0"),
+        ("-5+3", "no negative"),
+        ("abc", r"not BASE\+INC"),
+        ("+3", "increment but no base"),
+        ("300+-1", "no negative"),
+    ):
         with pytest.raises(ValueError, match=why):
             parse_time_control(bad)
     assert clock_text(3725.9) == "1:02:05" and clock_text(-1) == "0:00:00"
@@ -432,9 +483,13 @@ def test_clock_rules() -> None:
     assert think_time_s(300, 0, 5, cap_s=0.1) == 0.1
     # FIDE 6.9: lost on time, unless the opponent cannot mate.
     assert flag_result(chess.Board("4k3/8/8/8/8/8/8/Q3K3 b - - 0 1"), chess.BLACK) == (
-        "1-0", "time_forfeit")
+        "1-0",
+        "time_forfeit",
+    )
     assert flag_result(chess.Board("4k3/8/8/8/8/8/8/Q3K3 w - - 0 1"), chess.WHITE) == (
-        "1/2-1/2", "timeout_vs_insufficient_material")
+        "1/2-1/2",
+        "timeout_vs_insufficient_material",
+    )
 
 
 def test_a_flag_that_falls_during_the_motion_ends_the_game_after_the_ply() -> None:
@@ -443,17 +498,21 @@ def test_a_flag_that_falls_during_the_motion_ends_the_game_after_the_ply() -> No
     for base, falls in ((2.0, True), (600.0, False)):
         game = Game.new()
         clocks = Clocks({"white": TimeControl(base), "black": TimeControl(base)}, {})
-        conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                              Sides(), clocks=clocks)
+        conductor = Conductor(
+            game, FakePorts(game, vision_lies=False, board_matches=True), Sides(), clocks=clocks
+        )
         row = conductor.play_ply()  # the fake arm moves for 2.5 s of robot time
         assert game.ply == 1 and row.detection_ok  # the board is true: the move stands
         assert row.clock_used_s is not None and row.clock_used_s >= 2.5
         if falls:
             assert row.clock_s == 0.0 and conductor.flag_fell is not None
             assert (conductor.flag_fell.result, conductor.flag_fell.termination) == (
-                "0-1", "time_forfeit")
-            assert conductor.flag_fell.text == "White lost on time (its flag fell during its " \
-                                               "move a3)"
+                "0-1",
+                "time_forfeit",
+            )
+            assert (
+                conductor.flag_fell.text == "White lost on time (its flag fell during its move a3)"
+            )
         else:
             assert conductor.flag_fell is None
             assert row.clock_s == pytest.approx(600 - row.clock_used_s, abs=1e-3)
@@ -471,8 +530,13 @@ def test_the_human_prompt_shows_both_clocks_and_a_late_move_is_not_played() -> N
         prompts.append(prompt)
         return "e4"
 
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human"), hooks=Hooks(human_input=typed), clocks=clocks)
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(white="human"),
+        hooks=Hooks(human_input=typed),
+        clocks=clocks,
+    )
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
     assert "[clocks: White 0:0" in prompts[0] and ", Black 0:01:00]" in prompts[0]
     conductor._turn_started -= 301  # the human thought past the flag
@@ -497,8 +561,12 @@ def test_a_ply_completed_on_resume_says_no_detection_ran() -> None:
     game.record.pending_uci = "e2e4"
     complete_pending(cast(BusPorts, NoTruth()), game)
     row = game.record.plies[-1]
-    assert (row.confirmed_by, row.detected_uci, row.detection_ok,
-            row.detection_confidence) == ("board_read", None, None, None)
+    assert (row.confirmed_by, row.detected_uci, row.detection_ok, row.detection_confidence) == (
+        "board_read",
+        None,
+        None,
+        None,
+    )
     assert game.ply == 1 and game.record.pending_uci is None
     line = progress_line(row)
     assert "vision ok (board read)" in line and line.endswith("placement n/a")
@@ -513,22 +581,32 @@ def test_a_robot_short_of_time_thinks_less() -> None:
     asked: list[float | None] = []
 
     class Timed(FakePorts):
-        def best_move(self, board: chess.Board, color: str, movetime_s: float | None = None
-                      ) -> BestMoveReply:
+        def best_move(
+            self, board: chess.Board, color: str, movetime_s: float | None = None
+        ) -> BestMoveReply:
             asked.append(movetime_s)
             return super().best_move(board, color)
 
     for base in (600.0, 30.0, 4.0):
         game = Game.new()
         clocks = Clocks({"white": TimeControl(base), "black": None}, {})
-        Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
-                  clocks=clocks, movetime_s=10.0).choose_robot_move()
+        Conductor(
+            game,
+            Timed(game, vision_lies=False, board_matches=True),
+            Sides(),
+            clocks=clocks,
+            movetime_s=10.0,
+        ).choose_robot_move()
     plenty, short, none_left = asked
     assert plenty is not None and short is not None and none_left is not None
     assert plenty > short > none_left == MIN_THINK_S  # 4 s is less than the motion it expects
     game = Game.new()  # no clock: the game's --movetime (the ports' own)
-    Conductor(game, Timed(game, vision_lies=False, board_matches=True), Sides(),
-              clocks=Clocks({"white": None, "black": TimeControl(60)}, {})).choose_robot_move()
+    Conductor(
+        game,
+        Timed(game, vision_lies=False, board_matches=True),
+        Sides(),
+        clocks=Clocks({"white": None, "black": TimeControl(60)}, {}),
+    ).choose_robot_move()
     assert asked[-1] is None
 
 
@@ -536,9 +614,12 @@ def test_a_draw_offered_with_a_move_is_answered_by_the_robot_before_its_reply() 
     for score, accepts in ((0, True), (200, False)):
         game = Game.new()
         taken: list[str] = []
-        conductor = Conductor(game, ScoringPorts(game, score), Sides(white="human"),
-                              hooks=Hooks(human_input=lambda b, p: "offer Nf3",
-                                          on_accepted=taken.append))
+        conductor = Conductor(
+            game,
+            ScoringPorts(game, score),
+            Sides(white="human"),
+            hooks=Hooks(human_input=lambda b, p: "offer Nf3", on_accepted=taken.append),
+        )
         conductor.play_ply()
         assert conductor.draw_offer == "white" and taken[0].startswith("Nf3")
         if accepts:
@@ -556,13 +637,17 @@ def test_an_offer_needs_a_move_and_a_robot_to_answer_it() -> None:
     game = Game.new()
     typed = iter(["offer", "offer e4", "e4"])
     refusals: list[str] = []
-    conductor = Conductor(game, FakePorts(game, vision_lies=False, board_matches=True),
-                          Sides(white="human", black="human"),
-                          hooks=Hooks(human_input=lambda b, p: next(typed),
-                                      on_prompt_error=refusals.append))
+    conductor = Conductor(
+        game,
+        FakePorts(game, vision_lies=False, board_matches=True),
+        Sides(white="human", black="human"),
+        hooks=Hooks(human_input=lambda b, p: next(typed), on_prompt_error=refusals.append),
+    )
     assert conductor.read_human_move() == chess.Move.from_uci("e2e4")
-    assert refusals == ["refused: offer a draw with your move: offer MOVE",
-                        "refused: a draw offer goes to a robot; the other side is human"]
+    assert refusals == [
+        "refused: offer a draw with your move: offer MOVE",
+        "refused: a draw offer goes to a robot; the other side is human",
+    ]
 
 
 def test_the_page_view_shows_only_the_confirmed_game() -> None:
@@ -573,9 +658,16 @@ def test_the_page_view_shows_only_the_confirmed_game() -> None:
     for uci in ("f2f3", "e7e5", "g2g4", "d8h4"):
         game.advance(chess.Move.from_uci(uci), by_robot=uci in ("e7e5", "d8h4"))
     clocks = Clocks({"white": TimeControl(300, 2), "black": None}, {"white": 290.0})
-    args: dict[str, Any] = {"game_id": "g", "seq": 3, "detail": "", "engines": {},
-                            "clocks": clocks, "elapsed_s": 10.0, "draw_offer": "",
-                            "wall_time_s": 0.0}
+    args: dict[str, Any] = {
+        "game_id": "g",
+        "seq": 3,
+        "detail": "",
+        "engines": {},
+        "clocks": clocks,
+        "elapsed_s": 10.0,
+        "draw_offer": "",
+        "wall_time_s": 0.0,
+    }
     waiting = game_view(game, activity="waiting_for_you", **args)
     assert waiting.san_moves == ("f3", "e5", "g4", "Qh4#")
     assert waiting.check_square == "e1" and waiting.last_move_uci == "d8h4"

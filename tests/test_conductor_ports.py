@@ -58,8 +58,15 @@ def test_a_motion_reply_names_the_robot_that_moved(bus_endpoint: str) -> None:
         return ReadyReply(ready=True, backend="sim", stamp_s=0.0, boot_id="boot-1")
 
     def trajectory(msg: ArmTrajectory) -> TrajectoryDone:
-        return TrajectoryDone(arm=msg.arm, duration_s=0.1, stamp_s=0.1, final_x_m=0.0,
-                              final_y_m=0.0, final_z_m=0.1, boot_id=next(boots))
+        return TrajectoryDone(
+            arm=msg.arm,
+            duration_s=0.1,
+            stamp_s=0.1,
+            final_x_m=0.0,
+            final_y_m=0.0,
+            final_z_m=0.1,
+            boot_id=next(boots),
+        )
 
     with Service("robot", options) as robot, Service("conductor", options) as service:
         robot.serve_route(Routes.ROBOT_READY, ready)
@@ -68,8 +75,15 @@ def test_a_motion_reply_names_the_robot_that_moved(bus_endpoint: str) -> None:
         worker.start()
         ports = BusPorts(service, EngineSettings(), retry_window_s=5.0)
         ports.wait_ready(10.0)
-        traj = ArmTrajectory(arm="w", sample_period_s=0.1, points=(TrajectoryPoint(
-            t_s=0.0, x_m=0.2, y_m=0.0, z_m=0.1, shoulder_rad=0.0, elbow_rad=0.0, quill_m=0.1),))
+        traj = ArmTrajectory(
+            arm="w",
+            sample_period_s=0.1,
+            points=(
+                TrajectoryPoint(
+                    t_s=0.0, x_m=0.2, y_m=0.0, z_m=0.1, shoulder_rad=0.0, elbow_rad=0.0, quill_m=0.1
+                ),
+            ),
+        )
         asked.clear()
         assert ports.execute(traj) == 0.1 and asked == []
         with pytest.raises(ServiceLost, match="boot-1 -> boot-2"):

@@ -31,8 +31,15 @@ def _long_options(parser: argparse.ArgumentParser) -> set[str]:
 def test_every_run_all_option_is_documented() -> None:
     # run_all.sh execs the orchestrator, which passes what it does not know to the conductor.
     names = _long_options(orchestrator_parser()) | _long_options(conductor_parser())
-    names -= {"--help", "--check", "--ready-timeout", "--robot-url", "--restarts-log",
-              "--listen", "--mode"}  # internal to run_all and the services
+    names -= {
+        "--help",
+        "--check",
+        "--ready-timeout",
+        "--robot-url",
+        "--restarts-log",
+        "--listen",
+        "--mode",
+    }  # internal to run_all and the services
     doc = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
     missing = sorted(n for n in names if f"`{n}" not in doc)
     assert names and not missing, missing

@@ -53,14 +53,25 @@ def pgn(tmp_path: Path) -> Path:
 def send(bus_endpoint: str, route: keys.Routes, msg: object) -> object:
     with bus.client_session(bus.BusOptions(connect=(bus_endpoint,))) as session:
         reply_type = route.value.reply
-        return bus.request(session, keys.build(route), msg, reply_type,  # type: ignore[arg-type]
-                           timeout_s=30.0)
+        return bus.request(
+            session,
+            keys.build(route),
+            msg,
+            reply_type,  # type: ignore[arg-type]
+            timeout_s=30.0,
+        )
 
 
-def conductor(bus_endpoint: str, *args: str, timeout_s: float = 300
-              ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                           *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+def conductor(
+    bus_endpoint: str, *args: str, timeout_s: float = 300
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.conductor", "--bus", bus_endpoint, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 def report(out: Path) -> dict:  # type: ignore[type-arg]
@@ -96,14 +107,27 @@ NUDGE_PGN = "1. e4 e5 2. Nf3 Nc6 3. Bc4 Bc5 4. c3 Nf6 5. d3 d6 6. O-O O-O *\n"
 well under a second now, and the four of PGN were over before a nudge could land)."""
 
 
-def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
-                                   tmp_path: Path) -> None:
+def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, tmp_path: Path) -> None:
     out = tmp_path / "game"
     pgn = tmp_path / "nudge_in.pgn"
     pgn.write_text(NUDGE_PGN)
-    proc = subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                             "--pgn-in", str(pgn), "--out", str(out)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--pgn-in",
+            str(pgn),
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         state = out / "state.json"
         deadline = time.monotonic() + 120
@@ -112,8 +136,11 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
                 break
             time.sleep(0.05)
         # Between plies (or inside ply 2: the sim runs one command at a time either way).
-        ok = send(bus_endpoint, keys.Routes.SIM_FAULT,
-                  FaultCommand(fault="nudge", piece="whiterook1", dx_m=0.007, dy_m=0.0))
+        ok = send(
+            bus_endpoint,
+            keys.Routes.SIM_FAULT,
+            FaultCommand(fault="nudge", piece="whiterook1", dx_m=0.007, dy_m=0.0),
+        )
         assert isinstance(ok, OkReply) and "on a1" in ok.detail
         _stdout, stderr = proc.communicate(timeout=300)
     finally:
@@ -121,33 +148,55 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str,
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, stderr
-    assert legal_pgn(out) == ["e2e4", "e7e5", "g1f3", "b8c6", "f1c4", "f8c5", "c2c3", "g8f6",
-                              "d2d3", "d7d6", "e1g1", "e8g8"]
+    assert legal_pgn(out) == [
+        "e2e4",
+        "e7e5",
+        "g1f3",
+        "b8c6",
+        "f1c4",
+        "f8c5",
+        "c2c3",
+        "g8f6",
+        "d2d3",
+        "d7d6",
+        "e1g1",
+        "e8g8",
+    ]
     repaired = [f for f in faults_of(out) if f.startswith("repaired: whiterook1 on a1")]
     assert len(repaired) == 1 and "off centre; re-centred" in repaired[0], faults_of(out)
     assert report(out)["recentrings"] == sum(RECENTRED_MARK in f for f in faults_of(out))
     assert off_centre_mm(bus_endpoint, "whiterook1", "a1") < PLACEMENT_BOUND_MM
 
 
-def test_piece_dropped_onto_a_square_is_replaced(services: None, bus_endpoint: str, pgn: Path,
-                                                 tmp_path: Path) -> None:
-    send(bus_endpoint, keys.Routes.SIM_FAULT,
-         FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_ONTO_E3_S))
+def test_piece_dropped_onto_a_square_is_replaced(
+    services: None, bus_endpoint: str, pgn: Path, tmp_path: Path
+) -> None:
+    send(
+        bus_endpoint,
+        keys.Routes.SIM_FAULT,
+        FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_ONTO_E3_S),
+    )
     out = tmp_path / "game"
     result = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies", "2")
     assert result.returncode == 0, result.stderr
     assert legal_pgn(out) == ["e2e4", "e7e5"]
     first = report(out)["plies"][0]
     assert not first["detection_ok"]
-    assert any(f.startswith("repaired: whitepawn5 of e2e4 lay on e3 instead of e4")
-               for f in first["faults"]), first["faults"]
+    assert any(
+        f.startswith("repaired: whitepawn5 of e2e4 lay on e3 instead of e4")
+        for f in first["faults"]
+    ), first["faults"]
     assert first["placement_error_mm"]["whitepawn5"] < 3.0
 
 
 def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
-        services: None, bus_endpoint: str, pgn: Path, tmp_path: Path) -> None:
-    send(bus_endpoint, keys.Routes.SIM_FAULT,
-         FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_BETWEEN_E3_E4_S))
+    services: None, bus_endpoint: str, pgn: Path, tmp_path: Path
+) -> None:
+    send(
+        bus_endpoint,
+        keys.Routes.SIM_FAULT,
+        FaultCommand(fault="drop_next_carry", arm="w", drop_after_s=DROP_BETWEEN_E3_E4_S),
+    )
     out = tmp_path / "game"
     result = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies", "2")
     assert result.returncode == 1
@@ -158,8 +207,7 @@ def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
     assert state["moves_uci"] == [] and state["pending_uci"] == "e2e4"
     assert report(out)["plies"] == [] and legal_pgn(out) == []
     # A human puts the pawn on e4; the resumed game confirms the pending move and goes on.
-    send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5",
-                                                                   space="e4"))
+    send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="e4"))
     # (--pgn-in again: a resume waits for the solver unless the command line says PGN.)
     resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
     assert resumed.returncode == 0, resumed.stderr
@@ -168,19 +216,43 @@ def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
 
 
 def test_human_piece_between_squares_is_reported_until_fixed(
-        services: None, bus_endpoint: str, pgn: Path, tmp_path: Path) -> None:
+    services: None, bus_endpoint: str, pgn: Path, tmp_path: Path
+) -> None:
     x, _ = g.square_center("e4")
-    send(bus_endpoint, keys.Routes.SIM_FAULT,  # the hand leaves e2e4's pawn on the e4/e5 line
-         FaultCommand(fault="place_between", piece="whitepawn5", x_m=x, y_m=0.0))
+    send(
+        bus_endpoint,
+        keys.Routes.SIM_FAULT,  # the hand leaves e2e4's pawn on the e4/e5 line
+        FaultCommand(fault="place_between", piece="whitepawn5", x_m=x, y_m=0.0),
+    )
     out = tmp_path / "game"
-    proc = subprocess.Popen([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                             "--white", "human", "--pgn-in", str(pgn), "--max-plies", "2",
-                             "--out", str(out)], cwd=ROOT, stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--white",
+            "human",
+            "--pgn-in",
+            str(pgn),
+            "--max-plies",
+            "2",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdin is not None and proc.stdout is not None
     seen: list[str] = []
-    reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stdout.read(1), "")),  # type: ignore[union-attr]
-                              daemon=True)
+    reader = threading.Thread(
+        target=lambda: seen.extend(iter(lambda: proc.stdout.read(1), "")),  # type: ignore[union-attr]
+        daemon=True,
+    )
     reader.start()
     try:
         proc.stdin.write("e4\n")
@@ -195,8 +267,11 @@ def test_human_piece_between_squares_is_reported_until_fixed(
         assert "e4" in prompt.split("squares", 1)[1]
         state = json.loads((out / "state.json").read_text())
         assert state["moves_uci"] == [] and state["pending_uci"] == "e2e4"
-        send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5",
-                                                                       space="e4"))
+        send(
+            bus_endpoint,
+            keys.Routes.ROBOT_TELEPORT,
+            TeleportCommand(piece="whitepawn5", space="e4"),
+        )
         proc.stdin.write("\n")
         proc.stdin.close()
         proc.wait(timeout=300)

@@ -40,8 +40,9 @@ def test_nudge_place_between_and_drop(vision: VisionCore) -> None:
     assert world.piece_pose("whitepawn4").y_m == pytest.approx(-0.052, abs=1e-4)
     assert world.teleport("whitepawn4", "d4") == "d4"  # once only
     # A drop right after the grip: the pawn falls back onto its own square.
-    plan, _ = plan_move(PlanRequest(fen=chess.STARTING_FEN, move_uci="e2e4", discard_slot=0),
-                        PlannerConfig())
+    plan, _ = plan_move(
+        PlanRequest(fen=chess.STARTING_FEN, move_uci="e2e4", discard_slot=0), PlannerConfig()
+    )
     world.reset(chess.STARTING_FEN)
     world.drop_next_carry("w", 0.3)
     world.run_trajectory(plan.trajectory)
@@ -56,8 +57,11 @@ def test_vision_measures_off_centre_pieces(vision: VisionCore) -> None:
     world.reset(chess.STARTING_FEN)
     placement, offsets = vision.read_board_offsets(world.render())
     assert placement == chess.Board().board_fen() and offsets == {}
-    pushes = {"whiteknight2": (0.007, 0.0), "blackking": (0.0, -0.007),
-              "whitepawn5": (0.005, 0.005)}
+    pushes = {
+        "whiteknight2": (0.007, 0.0),
+        "blackking": (0.0, -0.007),
+        "whitepawn5": (0.005, 0.005),
+    }
     for piece, (dx, dy) in pushes.items():
         world.nudge(piece, dx, dy)
     placement, offsets = vision.read_board_offsets(world.render())
@@ -75,13 +79,17 @@ def test_misplaced_piece_is_one_piece_on_the_wrong_square() -> None:
     on_e3 = chess.Board()
     on_e3.remove_piece_at(chess.E2)
     on_e3.set_piece_at(chess.E3, chess.Piece(chess.PAWN, chess.WHITE))
-    read = ReadBoardReply(placement=on_e3.board_fen(), mismatched_squares=("e3", "e4"),
-                          matches_expected=False)
+    read = ReadBoardReply(
+        placement=on_e3.board_fen(), mismatched_squares=("e3", "e4"), matches_expected=False
+    )
     assert misplaced_piece(read, expected) == ("e3", "e4")
     missing = chess.Board()
     missing.remove_piece_at(chess.E2)
-    read = ReadBoardReply(placement=missing.board_fen(), mismatched_squares=("e4",),
-                          matches_expected=False)
+    read = ReadBoardReply(
+        placement=missing.board_fen(), mismatched_squares=("e4",), matches_expected=False
+    )
     assert misplaced_piece(read, expected) is None
-    assert misplaced_piece(ReadBoardReply(placement="", mismatched_squares=("e4", "e2")),
-                           expected) is None
+    assert (
+        misplaced_piece(ReadBoardReply(placement="", mismatched_squares=("e4", "e2")), expected)
+        is None
+    )

@@ -24,8 +24,10 @@ def long_functions(folder: Path, max_lines: int = MAX_LINES) -> list[str]:
                 first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
                 length = (node.end_lineno or node.lineno) - first + 1
                 if length > max_lines:
-                    found.append(f"{path.relative_to(folder.parent)}:{node.lineno} {node.name} "
-                                 f"({length} lines)")
+                    found.append(
+                        f"{path.relative_to(folder.parent)}:{node.lineno} {node.name} "
+                        f"({length} lines)"
+                    )
     return found
 
 

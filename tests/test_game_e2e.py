@@ -28,11 +28,17 @@ def services(start_service: ServiceStarter) -> None:
         start_service(name)
 
 
-def conductor(bus_endpoint: str, *args: str, stdin: str | None = None,
-              timeout_s: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                           *args], cwd=ROOT, input=stdin, capture_output=True, text=True,
-                          timeout=timeout_s)
+def conductor(
+    bus_endpoint: str, *args: str, stdin: str | None = None, timeout_s: float = 600
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.conductor", "--bus", bus_endpoint, *args],
+        cwd=ROOT,
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 def read_pgn(path: Path) -> chess.pgn.Game:
@@ -41,27 +47,51 @@ def read_pgn(path: Path) -> chess.pgn.Game:
     return game
 
 
-def test_robot_vs_robot_plays_to_checkmate(services: None, bus_endpoint: str,
-                                           tmp_path: Path) -> None:
-    result = conductor(bus_endpoint, "--start-fen", "7k/8/6K1/8/8/8/Q7/8 w - - 0 1",
-                       "--movetime", "0.2", "--out", str(tmp_path), "--max-plies", "20")
+def test_robot_vs_robot_plays_to_checkmate(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
+    result = conductor(
+        bus_endpoint,
+        "--start-fen",
+        "7k/8/6K1/8/8/8/Q7/8 w - - 0 1",
+        "--movetime",
+        "0.2",
+        "--out",
+        str(tmp_path),
+        "--max-plies",
+        "20",
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "report.json").read_text())
     assert (report["result"], report["termination"]) == ("1-0", "checkmate")
     assert all(p["detection_ok"] for p in report["plies"])
-    assert all(err <= PLACEMENT_BOUND_MM for p in report["plies"]
-               for err in p["placement_error_mm"].values())
+    assert all(
+        err <= PLACEMENT_BOUND_MM
+        for p in report["plies"]
+        for err in p["placement_error_mm"].values()
+    )
     board = read_pgn(tmp_path / "game.pgn").end().board()
     assert board.is_checkmate()
     assert result.stdout.count("\nply ") + result.stdout.startswith("ply ") == len(report["plies"])
 
 
-def test_human_vs_robot_through_standard_input(services: None, bus_endpoint: str,
-                                               tmp_path: Path) -> None:
+def test_human_vs_robot_through_standard_input(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
     # White is human: an illegal move first (refused), then legal moves; black is the robot.
     typed = "e2e5\ne4\nNf3\n"
-    result = conductor(bus_endpoint, "--white", "human", "--max-plies", "4", "--movetime",
-                       "0.05", "--out", str(tmp_path), stdin=typed)
+    result = conductor(
+        bus_endpoint,
+        "--white",
+        "human",
+        "--max-plies",
+        "4",
+        "--movetime",
+        "0.05",
+        "--out",
+        str(tmp_path),
+        stdin=typed,
+    )
     assert result.returncode == 0, result.stderr
     assert "refused: e2e5 is not legal here" in result.stdout
     report = json.loads((tmp_path / "report.json").read_text())
@@ -88,9 +118,21 @@ def test_pgn_with_every_special_move(services: None, bus_endpoint: str, tmp_path
 
 
 def test_killed_conductor_resumes_without_losing_or_repeating_a_ply(
-        services: None, bus_endpoint: str, tmp_path: Path) -> None:
-    args = [sys.executable, "-m", "services.conductor", "--bus", bus_endpoint, "--out",
-            str(tmp_path), "--max-plies", "6", "--movetime", "0.05"]
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
+    args = [
+        sys.executable,
+        "-m",
+        "services.conductor",
+        "--bus",
+        bus_endpoint,
+        "--out",
+        str(tmp_path),
+        "--max-plies",
+        "6",
+        "--movetime",
+        "0.05",
+    ]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     state = tmp_path / "state.json"
     deadline = time.monotonic() + 300
@@ -116,12 +158,22 @@ def test_killed_conductor_resumes_without_losing_or_repeating_a_ply(
     assert report["termination"] == "max_plies"
 
 
-def test_bare_knights_end_by_a_draw_claim_long_before_move_75(services: None, bus_endpoint: str,
-                                                               tmp_path: Path) -> None:
+def test_bare_knights_end_by_a_draw_claim_long_before_move_75(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
     """King and knight each: robots claim the threefold repetition or the fifty moves as an
     arbiter would, instead of shuffling on to the automatic fivefold or 75-move endings."""
-    result = conductor(bus_endpoint, "--start-fen", "4k3/8/8/2n5/8/5N2/8/4K3 w - - 0 1",
-                       "--movetime", "0.05", "--out", str(tmp_path), "--max-plies", "140")
+    result = conductor(
+        bus_endpoint,
+        "--start-fen",
+        "4k3/8/8/2n5/8/5N2/8/4K3 w - - 0 1",
+        "--movetime",
+        "0.05",
+        "--out",
+        str(tmp_path),
+        "--max-plies",
+        "140",
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["result"] == "1/2-1/2"
@@ -136,14 +188,22 @@ def test_bare_knights_end_by_a_draw_claim_long_before_move_75(services: None, bu
     assert board.can_claim_draw() and not board.is_fivefold_repetition()
 
 
-def test_the_arm_motion_counts_on_the_robot_clock(services: None, bus_endpoint: str,
-                                                  tmp_path: Path) -> None:
+def test_the_arm_motion_counts_on_the_robot_clock(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
     """Three seconds is less than one move's arm motion: white loses on time, once the arm is at
     rest and the move confirmed. With ten minutes the same game is played in time."""
     moves = tmp_path / "moves.pgn"
     moves.write_text("1. e4 e5 2. Nf3 *\n")
-    short = conductor(bus_endpoint, "--pgn-in", str(moves), "--time-control", "3+0",
-                      "--out", str(tmp_path / "short"))
+    short = conductor(
+        bus_endpoint,
+        "--pgn-in",
+        str(moves),
+        "--time-control",
+        "3+0",
+        "--out",
+        str(tmp_path / "short"),
+    )
     assert short.returncode == 0, short.stderr
     report = json.loads((tmp_path / "short" / "report.json").read_text())
     assert (report["result"], report["termination"]) == ("0-1", "time_forfeit")
@@ -158,8 +218,15 @@ def test_the_arm_motion_counts_on_the_robot_clock(services: None, bus_endpoint: 
     assert pgn.end().comments[-1] == report["termination_text"]
     assert report["termination_text"] == "White lost on time (its flag fell during its move e4)"
 
-    long = conductor(bus_endpoint, "--pgn-in", str(moves), "--time-control", "600+0",
-                     "--out", str(tmp_path / "long"))
+    long = conductor(
+        bus_endpoint,
+        "--pgn-in",
+        str(moves),
+        "--time-control",
+        "600+0",
+        "--out",
+        str(tmp_path / "long"),
+    )
     assert long.returncode == 0, long.stderr
     report = json.loads((tmp_path / "long" / "report.json").read_text())
     assert (report["result"], report["termination"]) == ("*", "pgn_end")
@@ -167,14 +234,25 @@ def test_the_arm_motion_counts_on_the_robot_clock(services: None, bus_endpoint: 
     assert all(0 < p["clock_s"] < 600 for p in report["plies"])
 
 
-def test_a_human_game_on_the_clock_writes_time_control_and_clk(services: None,
-                                                               bus_endpoint: str,
-                                                               tmp_path: Path) -> None:
+def test_a_human_game_on_the_clock_writes_time_control_and_clk(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
     """A human against the robot at 300+3: the prompt shows both clocks; the PGN's TimeControl
     and every move's [%clk] read back the same in python-chess and pgn-extract."""
-    result = conductor(bus_endpoint, "--white", "human", "--time-control", "300+3",
-                       "--max-plies", "4", "--movetime", "0.05", "--out", str(tmp_path),
-                       stdin="e4\nNf3\n")
+    result = conductor(
+        bus_endpoint,
+        "--white",
+        "human",
+        "--time-control",
+        "300+3",
+        "--max-plies",
+        "4",
+        "--movetime",
+        "0.05",
+        "--out",
+        str(tmp_path),
+        stdin="e4\nNf3\n",
+    )
     assert result.returncode == 0, result.stderr
     assert "[clocks: White 0:0" in result.stdout and ", Black 0:05:00]: " in result.stdout
     report = json.loads((tmp_path / "report.json").read_text())
@@ -185,9 +263,14 @@ def test_a_human_game_on_the_clock_writes_time_control_and_clk(services: None,
     assert game.headers["TimeControl"] == "300+3"
     read_back = [node.clock() for node in game.mainline()]
     assert read_back == [float(int(c)) for c in clocks]
+
     def extract(*args: str) -> str:
-        done = subprocess.run([PGN_EXTRACT, *args, str(tmp_path / "game.pgn")],
-                              capture_output=True, text=True, timeout=30)
+        done = subprocess.run(
+            [PGN_EXTRACT, *args, str(tmp_path / "game.pgn")],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert done.returncode == 0 and "1 game matched out of 1" in done.stderr, done
         return done.stdout
 

@@ -21,11 +21,19 @@ from tests.conftest import ROOT, ServiceStarter
 
 def _row(ply: int, uci: str, *, actor: Actor = "robot", vision_ms: float = 1.0) -> PlyRecord:
     return PlyRecord(
-        ply=ply, color="white" if ply % 2 else "black", actor=actor, move_uci=uci, san=uci,
-        detected_uci=uci, detection_ok=True, detection_confidence=0.9, fen_after="",
-        placement_error_mm={"whitepawn5": 0.1 * ply}, faults=(),
-        timing=PlyTiming(vision_ms=vision_ms, solver_ms=2.0, plan_ms=3.0, motion_s=4.0,
-                         wall_s=0.5))
+        ply=ply,
+        color="white" if ply % 2 else "black",
+        actor=actor,
+        move_uci=uci,
+        san=uci,
+        detected_uci=uci,
+        detection_ok=True,
+        detection_confidence=0.9,
+        fen_after="",
+        placement_error_mm={"whitepawn5": 0.1 * ply},
+        faults=(),
+        timing=PlyTiming(vision_ms=vision_ms, solver_ms=2.0, plan_ms=3.0, motion_s=4.0, wall_s=0.5),
+    )
 
 
 def _saved(tmp_path: Path) -> dict[str, Any]:
@@ -67,8 +75,9 @@ def test_state_text_is_the_full_encoding_while_rows_are_added_or_replaced() -> N
     assert json.loads(texts.text(game))["recentrings"] == 0
     plies = game.record.plies
     plies[1] = replace(plies[1], faults=("repaired: something",))
-    plies[2] = replace(plies[2], faults=(
-        "repaired: whitepawn5 on e4 was 4.6 mm off centre; re-centred",))
+    plies[2] = replace(
+        plies[2], faults=("repaired: whitepawn5 on e4 was 4.6 mm off centre; re-centred",)
+    )
     assert "repaired: something" in game.record.to_json()
     assert game.record.to_json() == full() and texts.text(game) == report()
     assert json.loads(texts.text(game))["recentrings"] == 1
@@ -108,27 +117,31 @@ def test_the_report_carries_the_supervisors_restarts_as_they_stand(tmp_path: Pat
     assert report["service_restarts"] == [entry] and report["plies"] == []
 
 
-@pytest.mark.parametrize("content, field", [
-    ("", "is empty"),
-    ("[]", "payload is not a JSON object"),
-    ("null", "payload is not a JSON object"),
-    ("{", "payload is not JSON"),
-    ('{"moves_uci": []}', "expected a 'game_record' message, got kind None"),
-    (("moves_uci", 5), "game_record.moves_uci: expected a list"),
-    (("options.white", "alien"), "game_record.options.white: 'alien' is not one of"),
-    (("plies.0.timing.vision_ms", "fast"), "game_record.plies[0].timing.vision_ms: expected a"),
-    (("plies.0.confirmed_by", "guess"), "game_record.plies[0].confirmed_by"),
-    (("tray_used.w", 1.5), "game_record.tray_used.w: expected an integer"),
-    (("pending_uci", "e7e4"), "pending_uci 'e7e4' is not a legal move in the saved position"),
-    (("moves_uci", ["e2e5"]), "moves_uci[0] 'e2e5' is not a legal move"),
-    (("pieces.e4", None), "game_record.pieces.e4: expected a string"),
-    (("start_fen", "nonsense"), "start_fen 'nonsense'"),
-    (("state_version", 1), "state_version 1 is not 2"),
-    (("surprise", 1), "unknown field(s) surprise"),
-    (("clocks_s", {"red": 3.0}), "clocks_s: red is not a colour (white, black)"),
-])
+@pytest.mark.parametrize(
+    "content, field",
+    [
+        ("", "is empty"),
+        ("[]", "payload is not a JSON object"),
+        ("null", "payload is not a JSON object"),
+        ("{", "payload is not JSON"),
+        ('{"moves_uci": []}', "expected a 'game_record' message, got kind None"),
+        (("moves_uci", 5), "game_record.moves_uci: expected a list"),
+        (("options.white", "alien"), "game_record.options.white: 'alien' is not one of"),
+        (("plies.0.timing.vision_ms", "fast"), "game_record.plies[0].timing.vision_ms: expected a"),
+        (("plies.0.confirmed_by", "guess"), "game_record.plies[0].confirmed_by"),
+        (("tray_used.w", 1.5), "game_record.tray_used.w: expected an integer"),
+        (("pending_uci", "e7e4"), "pending_uci 'e7e4' is not a legal move in the saved position"),
+        (("moves_uci", ["e2e5"]), "moves_uci[0] 'e2e5' is not a legal move"),
+        (("pieces.e4", None), "game_record.pieces.e4: expected a string"),
+        (("start_fen", "nonsense"), "start_fen 'nonsense'"),
+        (("state_version", 1), "state_version 1 is not 2"),
+        (("surprise", 1), "unknown field(s) surprise"),
+        (("clocks_s", {"red": 3.0}), "clocks_s: red is not a colour (white, black)"),
+    ],
+)
 def test_anything_but_a_valid_state_is_refused_naming_the_field(
-        tmp_path: Path, content: str | tuple[str, Any], field: str) -> None:
+    tmp_path: Path, content: str | tuple[str, Any], field: str
+) -> None:
     raw = _saved(tmp_path)
     text = content if isinstance(content, str) else json.dumps(_set(raw, *content))
     (tmp_path / persistence.STATE_FILE).write_text(text)
@@ -140,13 +153,27 @@ def test_anything_but_a_valid_state_is_refused_naming_the_field(
 
 
 def _conductor(bus_endpoint: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                           "--movetime", "0.05", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--movetime",
+            "0.05",
+            *args,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_a_ply_executed_before_a_crash_is_confirmed_by_a_board_read(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     for name in ("sim", "vision", "planner", "solver"):
         start_service(name)
     first = _conductor(bus_endpoint, "--out", str(tmp_path), "--max-plies", "1")
@@ -165,8 +192,7 @@ def test_a_ply_executed_before_a_crash_is_confirmed_by_a_board_read(
     assert "ok (board read)" in third.stdout
     rows = json.loads((tmp_path / persistence.REPORT_FILE).read_text())["plies"]
     assert [r["move_uci"] for r in rows] == json.loads(state.read_text())["moves_uci"]
-    assert rows[0]["confirmed_by"] == "detection" and rows[0]["detected_uci"] == rows[0][
-        "move_uci"]
+    assert rows[0]["confirmed_by"] == "detection" and rows[0]["detected_uci"] == rows[0]["move_uci"]
     assert rows[1]["move_uci"] == move_2
     assert rows[1]["confirmed_by"] == "board_read" and rows[1]["detected_uci"] is None
     # No detection ran for it: nothing says one did (not a detection with confidence 1.0).
@@ -187,15 +213,26 @@ def _assert_round_trips(game_dir: Path, restarts_log: Path | None = None) -> Non
 
 
 def test_the_typed_model_round_trips_a_recorded_games_files_byte_for_byte(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     for name in ("sim", "vision", "planner", "solver"):
         start_service(name)
     log = tmp_path / "restarts.jsonl"
-    log.write_text(json.dumps({"service": "vision", "exit": -9, "backoff_s": 0.5,
-                               "wall_time": 1.7e9}) + "\n")
+    log.write_text(
+        json.dumps({"service": "vision", "exit": -9, "backoff_s": 0.5, "wall_time": 1.7e9}) + "\n"
+    )
     out = tmp_path / "game"
-    done = _conductor(bus_endpoint, "--out", str(out), "--max-plies", "3",
-                      "--time-control", "300+2", "--restarts-log", str(log))
+    done = _conductor(
+        bus_endpoint,
+        "--out",
+        str(out),
+        "--max-plies",
+        "3",
+        "--time-control",
+        "300+2",
+        "--restarts-log",
+        str(log),
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads((out / persistence.REPORT_FILE).read_text())
     assert len(report["plies"]) == 3 and report["service_restarts"][0]["service"] == "vision"

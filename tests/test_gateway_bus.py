@@ -49,9 +49,17 @@ class LossyProxy:
     """UDP between one client and one server on loopback that drops, duplicates and reorders
     datagrams both ways. Runs in a thread, stops itself after `max_s` or on close()."""
 
-    def __init__(self, server: tuple[str, int], *, drop: float = 0.3, duplicate: float = 0.15,
-                 reorder: float = 0.15, seed: int = 1, max_s: float = 900.0,
-                 hold_s: float = 0.05):
+    def __init__(
+        self,
+        server: tuple[str, int],
+        *,
+        drop: float = 0.3,
+        duplicate: float = 0.15,
+        reorder: float = 0.15,
+        seed: int = 1,
+        max_s: float = 900.0,
+        hold_s: float = 0.05,
+    ):
         self.server = server
         self.rng = random.Random(seed)
         self.hold_s = hold_s
@@ -127,8 +135,9 @@ class Router:
     def __init__(self) -> None:
         port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.proc = subprocess.Popen([sys.executable, "-m", "services.router", "--listen",
-                                      self.endpoint], cwd=ROOT)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.router", "--listen", self.endpoint], cwd=ROOT
+        )
         _wait_port(port, 20.0)
 
     def close(self) -> None:
@@ -137,9 +146,22 @@ class Router:
 
 
 def start_hardware(endpoint: str, robot: tuple[str, int], *args: str) -> subprocess.Popen[bytes]:
-    proc = subprocess.Popen([sys.executable, "-m", "services.gateway", "--bus", endpoint,
-                             "hardware", "--robot", f"udp://{robot[0]}:{robot[1]}",
-                             "--local-port", "0", *args], cwd=ROOT)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.gateway",
+            "--bus",
+            endpoint,
+            "hardware",
+            "--robot",
+            f"udp://{robot[0]}:{robot[1]}",
+            "--local-port",
+            "0",
+            *args,
+        ],
+        cwd=ROOT,
+    )
     with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
         bus.wait_for_services(session, "cell0", ["gateway-hardware"], timeout_s=60)
     return proc
@@ -153,18 +175,22 @@ def controller_bus() -> Iterator[str]:
 
 
 def test_scripted_pick_place_through_lossy_udp_runs_each_command_once(
-        robot_side: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str) -> None:
+    robot_side: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str
+) -> None:
     proxy = LossyProxy(robot_side, seed=5)
     hw = start_hardware(controller_bus, proxy.address, "--resend-s", "0.1")
     try:
-        with bus.client_session(bus_options) as sim_s, \
-                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+        with (
+            bus.client_session(bus_options) as sim_s,
+            bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s,
+        ):
             ready = req(hw_s, keys.Routes.ROBOT_READY, Empty())
             assert isinstance(ready, ReadyReply) and ready.ready and ready.backend == "hardware"
             # Move a few pieces by hand first, so that reset has something to undo.
             req(hw_s, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn4", space="d5"))
-            req(hw_s, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="blackknight2",
-                                                                  space="off"))
+            req(
+                hw_s, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="blackknight2", space="off")
+            )
             req(hw_s, keys.Routes.ROBOT_RESET, ResetCommand(fen=START_FEN))
             truth = req(sim_s, keys.Routes.SIM_TRUTH, Empty())
             assert isinstance(truth, PiecePoses)
@@ -177,25 +203,37 @@ def test_scripted_pick_place_through_lossy_udp_runs_each_command_once(
             assert isinstance(done, TrajectoryDone)
             image = req(hw_s, keys.Routes.ROBOT_IMAGE, Empty())
             assert isinstance(image, Image) and (image.width_px, image.encoding) == (250, "mono8")
-            req(hw_s, keys.Routes.ARM_MOVE_TO,
-                MoveToPointCommand(arm="b", x_m=0.0, y_m=0.1, z_m=0.15), arm="b")
+            req(
+                hw_s,
+                keys.Routes.ARM_MOVE_TO,
+                MoveToPointCommand(arm="b", x_m=0.0, y_m=0.1, z_m=0.15),
+                arm="b",
+            )
             req(hw_s, keys.Routes.ARM_MAGNET, MagnetCommand(arm="b", on=True), arm="b")
             req(hw_s, keys.Routes.ARM_MAGNET, MagnetCommand(arm="b", on=False), arm="b")
             with pytest.raises(bus.BusError) as err:  # refused before anything is sent
-                req(hw_s, keys.Routes.ARM_MOVE_TO,
-                    MoveToPointCommand(arm="b", x_m=0.0, y_m=0.1, z_m=-0.01), arm="b")
+                req(
+                    hw_s,
+                    keys.Routes.ARM_MOVE_TO,
+                    MoveToPointCommand(arm="b", x_m=0.0, y_m=0.1, z_m=-0.01),
+                    arm="b",
+                )
             assert err.value.code == "below_board"
             with pytest.raises(bus.BusError) as err:  # the remote's refusal comes through
-                req(hw_s, keys.Routes.ROBOT_TELEPORT,
-                    TeleportCommand(piece="whitepawn1", space="e4"))
+                req(
+                    hw_s,
+                    keys.Routes.ROBOT_TELEPORT,
+                    TeleportCommand(piece="whitepawn1", space="e4"),
+                )
             assert err.value.code == "occupied"
 
             truth = req(sim_s, keys.Routes.SIM_TRUTH, Empty())
             pawn = next(p for p in truth.poses if p.piece == "whitepawn5")
             assert pawn.square == "e4" and pawn.z_m < 0.002
             with pytest.raises(bus.BusError):  # no ground truth behind the hardware gateway
-                bus.request(hw_s, keys.build(keys.Routes.SIM_TRUTH), Empty(), PiecePoses,
-                            timeout_s=1.0)
+                bus.request(
+                    hw_s, keys.build(keys.Routes.SIM_TRUTH), Empty(), PiecePoses, timeout_s=1.0
+                )
             inbound = req(sim_s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
             hardware = req(hw_s, keys.Routes.GATEWAY_HARDWARE_STATS, Empty())
             assert isinstance(inbound, GatewayStats) and isinstance(hardware, GatewayStats)
@@ -213,18 +251,44 @@ def test_scripted_pick_place_through_lossy_udp_runs_each_command_once(
 
 def _mutations(rng: random.Random) -> Iterator[bytes]:
     e4 = g.square_center("e4")
-    valid = [b"r", b"i", b"p,whitepawn5,e4", b"p,blackking,off", b"m,w,1", b"m,b,0",
-             f"a,w,{e4[0] * 5000:.1f},{-e4[1] * 5000:.1f},600".encode(), b"a,b,0,-500,750",
-             b"12#r", b"99#a,w,0,1000,500"]
-    junk = [b"nan", b"inf", b"-inf", b"1e999", b"", b" ", b",", b"#", b"\x00", b"\xff",
-            b"9" * 40, b"-0", b"whiteking9", b"z9", b"w,w", "é".encode()]
+    valid = [
+        b"r",
+        b"i",
+        b"p,whitepawn5,e4",
+        b"p,blackking,off",
+        b"m,w,1",
+        b"m,b,0",
+        f"a,w,{e4[0] * 5000:.1f},{-e4[1] * 5000:.1f},600".encode(),
+        b"a,b,0,-500,750",
+        b"12#r",
+        b"99#a,w,0,1000,500",
+    ]
+    junk = [
+        b"nan",
+        b"inf",
+        b"-inf",
+        b"1e999",
+        b"",
+        b" ",
+        b",",
+        b"#",
+        b"\x00",
+        b"\xff",
+        b"9" * 40,
+        b"-0",
+        b"whiteking9",
+        b"z9",
+        b"w,w",
+        "é".encode(),
+    ]
     while True:
         kind = rng.random()
         if kind < 0.2:
             yield bytes(rng.randrange(256) for _ in range(rng.randrange(0, 80)))
         elif kind < 0.25:
-            yield bytes(rng.choice(b"rimpaw,#0123456789.-e ") for _ in range(
-                rng.choice((600, 1500, 9000))))
+            yield bytes(
+                rng.choice(b"rimpaw,#0123456789.-e ") for _ in range(rng.choice((600, 1500, 9000)))
+            )
         else:
             data = bytearray(rng.choice(valid))
             for _ in range(rng.randint(1, 4)):
@@ -235,7 +299,7 @@ def _mutations(rng: random.Random) -> Iterator[bytes]:
                 elif op < 0.5:
                     data[pos:pos] = rng.choice(junk)
                 elif op < 0.7 and data:
-                    del data[pos:pos + rng.randint(1, 4)]
+                    del data[pos : pos + rng.randint(1, 4)]
                 else:
                     fields = bytes(data).split(b",")
                     fields[rng.randrange(len(fields))] = rng.choice(junk)
@@ -256,13 +320,21 @@ def _arm_states(endpoint: str) -> tuple[zenoh.Session, dict[str, ArmState]]:
 
 
 def _pose(st: ArmState) -> tuple[Any, ...]:
-    return (round(st.x_m, 6), round(st.y_m, 6), round(st.z_m, 6), round(st.shoulder_rad, 6),
-            round(st.elbow_rad, 6), st.magnet_on, st.holding, st.busy)
+    return (
+        round(st.x_m, 6),
+        round(st.y_m, 6),
+        round(st.z_m, 6),
+        round(st.shoulder_rad, 6),
+        round(st.elbow_rad, 6),
+        st.magnet_on,
+        st.holding,
+        st.busy,
+    )
 
 
-def test_ten_thousand_bad_datagrams_change_nothing(robot_side: tuple[str, int],
-                                                   bus_options: bus.BusOptions,
-                                                   bus_endpoint: str) -> None:
+def test_ten_thousand_bad_datagrams_change_nothing(
+    robot_side: tuple[str, int], bus_options: bus.BusOptions, bus_endpoint: str
+) -> None:
     sub, states = _arm_states(bus_endpoint)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -306,9 +378,18 @@ def test_ten_thousand_bad_datagrams_change_nothing(robot_side: tuple[str, int],
                         ready_seqs.add(seq)
             sock.sendto(b"r", robot_side)
             assert sock.recvfrom(100)[0] == b"ready"
-            for code in ("unknown_command", "field_count", "not_a_number", "non_finite",
-                         "unknown_arm", "unknown_piece", "unknown_space", "oversize",
-                         "non_ascii", "bad_seq"):
+            for code in (
+                "unknown_command",
+                "field_count",
+                "not_a_number",
+                "non_finite",
+                "unknown_arm",
+                "unknown_piece",
+                "unknown_space",
+                "oversize",
+                "non_ascii",
+                "bad_seq",
+            ):
                 assert reasons.get(code, 0) > 0, (code, reasons)
             stats = req(s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
             executed = stats.commands_executed - stats0.commands_executed

@@ -68,19 +68,30 @@ def paper_robot(start_service: ServiceStarter) -> tuple[str, int]:
     port = free_udp_port()
     start_service("planner")
     start_service("sim", "--seed", "1")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", "--dialect",
-                  "paper", alive_as="gateway-inbound")
+    start_service(
+        "gateway",
+        "inbound",
+        "--udp-listen",
+        f"127.0.0.1:{port}",
+        "--dialect",
+        "paper",
+        alive_as="gateway-inbound",
+    )
     return ("127.0.0.1", port)
 
 
-def test_strict_paper_robot_refuses_tags_and_extensions(paper_robot: tuple[str, int],
-                                                        bus_options: bus.BusOptions) -> None:
+def test_strict_paper_robot_refuses_tags_and_extensions(
+    paper_robot: tuple[str, int], bus_options: bus.BusOptions
+) -> None:
     sock = udp_client()
     try:
-        refused = {b"5#r": b"err,tag_refused", b"9#p,whitepawn5,e4": b"err,tag_refused",
-                   b"s,w,1,0,1,0,0,1000,500": b"err,unknown_command",
-                   b"g,w,1": b"err,unknown_command",
-                   b"p,whitequeen2,reserve": b"err,unknown_space"}
+        refused = {
+            b"5#r": b"err,tag_refused",
+            b"9#p,whitepawn5,e4": b"err,tag_refused",
+            b"s,w,1,0,1,0,0,1000,500": b"err,unknown_command",
+            b"g,w,1": b"err,unknown_command",
+            b"p,whitequeen2,reserve": b"err,unknown_space",
+        }
         for line, start in refused.items():
             reply = ask(sock, paper_robot, line)
             assert reply.startswith(start), (line, reply)  # untagged: Table 3 knows no tags
@@ -96,9 +107,9 @@ def test_strict_paper_robot_refuses_tags_and_extensions(paper_robot: tuple[str, 
         sock.close()
 
 
-def test_paper_robot_runs_a_repeated_a_at_once(paper_robot: tuple[str, int],
-                                              bus_options: bus.BusOptions,
-                                              bus_endpoint: str) -> None:
+def test_paper_robot_runs_a_repeated_a_at_once(
+    paper_robot: tuple[str, int], bus_options: bus.BusOptions, bus_endpoint: str
+) -> None:
     """An untagged resend repeats the `a` the robot just did: it is done without a move of
     nothing (the sim is not asked); after another `a`, the same text moves the arm again."""
     e4, e3 = g.square_center("e4"), g.square_center("e3")
@@ -124,20 +135,36 @@ def test_paper_robot_runs_a_repeated_a_at_once(paper_robot: tuple[str, int],
 
 
 def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
-        paper_robot: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str) -> None:  # noqa: F811
+    paper_robot: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str
+) -> None:  # noqa: F811
     proxy = LossyProxy(paper_robot, seed=8)
-    hw = start_hardware(controller_bus, proxy.address, "--dialect", "paper", "--resend-s",
-                        "0.05", "--move-resend-s", "0.15", "--settle-s", "0.06")
+    hw = start_hardware(
+        controller_bus,
+        proxy.address,
+        "--dialect",
+        "paper",
+        "--resend-s",
+        "0.05",
+        "--move-resend-s",
+        "0.15",
+        "--settle-s",
+        "0.06",
+    )
     try:
-        with bus.client_session(bus_options) as sim_s, \
-                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+        with (
+            bus.client_session(bus_options) as sim_s,
+            bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s,
+        ):
             ready = req(hw_s, keys.Routes.ROBOT_READY, Empty())
             assert isinstance(ready, ReadyReply) and ready.ready
             req(hw_s, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn4", space="d5"))
             req(hw_s, keys.Routes.ROBOT_RESET, ResetCommand(fen=START_FEN))
             with pytest.raises(bus.BusError) as err:  # checked before anything is sent
-                req(hw_s, keys.Routes.ROBOT_TELEPORT,
-                    TeleportCommand(piece="whitequeen2", space="reserve"))
+                req(
+                    hw_s,
+                    keys.Routes.ROBOT_TELEPORT,
+                    TeleportCommand(piece="whitequeen2", space="reserve"),
+                )
             assert err.value.code == "unknown_space"
             traj = examples.pick_place("w", "e2", "e4")
             done = req(hw_s, keys.Routes.ARM_TRAJECTORY, traj, arm="w")
@@ -158,8 +185,9 @@ def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
         hw.wait(timeout=15)
 
 
-def test_restarted_controller_gets_its_commands_run(robot_side: tuple[str, int],
-                                                    bus_options: bus.BusOptions) -> None:
+def test_restarted_controller_gets_its_commands_run(
+    robot_side: tuple[str, int], bus_options: bus.BusOptions
+) -> None:
     first = udp_client()
     port = first.getsockname()[1]
     with bus.client_session(bus_options) as s:
@@ -212,23 +240,38 @@ class ScriptedRobot:
         self.sock.close()
 
 
-@pytest.mark.parametrize(("dialect", "answer", "code", "shown"), [
-    ("tagged", b"garbage!", "robot_timeout", "b'garbage!'"),
-    ("paper", b"\x00\x01junk", "robot_timeout", "junk"),
-    ("paper", b"err,stalled: the arm is jammed", "stalled", "'err,stalled: the arm is jammed'"),
-    ("paper", b"err,busy: 64 commands are waiting", "robot_timeout", "err,busy"),
-    ("tagged", b"err,tag_refused: Table 3 only", "tag_refused", "?dialect=paper"),
-])
+@pytest.mark.parametrize(
+    ("dialect", "answer", "code", "shown"),
+    [
+        ("tagged", b"garbage!", "robot_timeout", "b'garbage!'"),
+        ("paper", b"\x00\x01junk", "robot_timeout", "junk"),
+        ("paper", b"err,stalled: the arm is jammed", "stalled", "'err,stalled: the arm is jammed'"),
+        ("paper", b"err,busy: 64 commands are waiting", "robot_timeout", "err,busy"),
+        ("tagged", b"err,tag_refused: Table 3 only", "tag_refused", "?dialect=paper"),
+    ],
+)
 def test_bad_robot_replies_name_the_command_and_the_reply(
-        controller_bus: str, dialect: str, answer: bytes, code: str, shown: str) -> None:  # noqa: F811
+    controller_bus: str, dialect: str, answer: bytes, code: str, shown: str
+) -> None:  # noqa: F811
     robot = ScriptedRobot(answer)
-    hw = start_hardware(controller_bus, robot.address, "--dialect", dialect,
-                        "--command-deadline-s", "1", "--resend-s", "0.2")
+    hw = start_hardware(
+        controller_bus,
+        robot.address,
+        "--dialect",
+        dialect,
+        "--command-deadline-s",
+        "1",
+        "--resend-s",
+        "0.2",
+    )
     try:
         with bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
             with pytest.raises(bus.BusError) as err:
-                req(hw_s, keys.Routes.ROBOT_TELEPORT,
-                    TeleportCommand(piece="whitepawn5", space="e4"))
+                req(
+                    hw_s,
+                    keys.Routes.ROBOT_TELEPORT,
+                    TeleportCommand(piece="whitepawn5", space="e4"),
+                )
             assert err.value.code == code
             message = str(err.value)
             assert "p,whitepawn5,e4" in message and shown in message, message
@@ -261,19 +304,31 @@ def test_socket_error_in_the_receive_loop_ends_the_gateway(bus_options: bus.BusO
 
 def test_non_loopback_robot_refused_before_anything_starts(tmp_path: Path) -> None:
     out = tmp_path / "game"
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--robot", "udp://192.0.2.7:8555",
-                          "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=300)
+    run = subprocess.run(
+        ["bash", "deploy/run_all.sh", "--robot", "udp://192.0.2.7:8555", "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 2
     last = run.stderr.strip().splitlines()[-1]
     assert "192.0.2.7 is not loopback" in last and "--allow-remote" in last
     assert not out.exists()  # nothing started, nothing written
     check = [sys.executable, "-m", "services.gateway.check", "udp://192.0.2.7:8555"]
     assert subprocess.run([*check, "--allow-remote"], cwd=ROOT).returncode == 0
-    bad_local = subprocess.run([*check[:-1], "udp://127.0.0.1:8555", "--local-host",
-                                "10.0.0.1"], cwd=ROOT, capture_output=True, text=True)
+    bad_local = subprocess.run(
+        [*check[:-1], "udp://127.0.0.1:8555", "--local-host", "10.0.0.1"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert bad_local.returncode == 2 and "local address 10.0.0.1" in bad_local.stderr
-    gateway = subprocess.run([sys.executable, "-m", "services.gateway", "hardware", "--robot",
-                              "udp://192.0.2.7:8555"], cwd=ROOT, capture_output=True,
-                             text=True, timeout=60)
+    gateway = subprocess.run(
+        [sys.executable, "-m", "services.gateway", "hardware", "--robot", "udp://192.0.2.7:8555"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert gateway.returncode == 2 and "--allow-remote" in gateway.stderr

@@ -57,13 +57,13 @@ def recorded_rows(path: Path) -> dict[str, int]:
     """entity path -> rows logged, over a recording."""
     rows: dict[str, int] = {}
     for chunk in RrdReader(str(path)).stream():
-        rows[chunk.entity_path] = (rows.get(chunk.entity_path, 0)
-                                   + chunk.to_record_batch().num_rows)
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.to_record_batch().num_rows
     return rows
 
 
-def stop_both_sides(serve: subprocess.Popen[str], game: subprocess.Popen[str] | None,
-                    proxy: LossyProxy | None) -> None:
+def stop_both_sides(
+    serve: subprocess.Popen[str], game: subprocess.Popen[str] | None, proxy: LossyProxy | None
+) -> None:
     """Stop the game's run_all.sh, the proxy and the robot side's run_all.sh, in that order."""
     if game is not None and game.poll() is None:
         os.killpg(game.pid, signal.SIGTERM)
@@ -83,22 +83,44 @@ def assert_nothing_left(*endpoints: str) -> None:
 
 
 @pytest.mark.timeout(2400)
-@pytest.mark.parametrize("dialect", [
-    "tagged",
-    # Two windows and a probe per command through 30 % loss: ~7 min, so in the slow tier
-    # (`deploy/test.sh -m slow`); the strict paper robot is driven in the default suite by
-    # tests/test_gateway_dialects.py.
-    pytest.param("paper", marks=pytest.mark.slow),
-])
+@pytest.mark.parametrize(
+    "dialect",
+    [
+        "tagged",
+        # Two windows and a probe per command through 30 % loss: ~7 min, so in the slow tier
+        # (`deploy/test.sh -m slow`); the strict paper robot is driven in the default suite by
+        # tests/test_gateway_dialects.py.
+        pytest.param("paper", marks=pytest.mark.slow),
+    ],
+)
 def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     udp_port = free_udp_port()
-    env = {**os.environ, "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
-           "CHESSBOT_GATEWAY_LOCAL_PORT": "0", "CHESSBOT_GATEWAY_ARGS": LINK_ARGS}
-    serve = subprocess.Popen(["bash", "deploy/run_all.sh", "--serve", "--bus", robot_bus,
-                              "--dialect", dialect, "--out", str(tmp_path / "robot")],
-                             cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    env = {
+        **os.environ,
+        "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
+        "CHESSBOT_GATEWAY_LOCAL_PORT": "0",
+        "CHESSBOT_GATEWAY_ARGS": LINK_ARGS,
+    }
+    serve = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--serve",
+            "--bus",
+            robot_bus,
+            "--dialect",
+            dialect,
+            "--out",
+            str(tmp_path / "robot"),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     proxy: LossyProxy | None = None
     game: subprocess.Popen[str] | None = None
     try:
@@ -106,19 +128,34 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=180)
             proxy = LossyProxy(("127.0.0.1", udp_port), seed=3, hold_s=0.02, max_s=2400)
             game = subprocess.Popen(
-                ["bash", "deploy/run_all.sh", "--robot",
-                 f"udp://{proxy.address[0]}:{proxy.address[1]}?dialect={dialect}",
-                 "--bus", game_bus, "--out", str(tmp_path / "game"), "--pgn-in", str(PGN)],
-                cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                text=True, start_new_session=True)
+                [
+                    "bash",
+                    "deploy/run_all.sh",
+                    "--robot",
+                    f"udp://{proxy.address[0]}:{proxy.address[1]}?dialect={dialect}",
+                    "--bus",
+                    game_bus,
+                    "--out",
+                    str(tmp_path / "game"),
+                    "--pgn-in",
+                    str(PGN),
+                ],
+                cwd=ROOT,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
+            )
             output, _ = game.communicate(timeout=2300)
             assert game.returncode == 0, output[-4000:]
             report = json.loads((tmp_path / "game" / "report.json").read_text())
             plies = report["plies"]
             assert report["termination"] == "pgn_end" and len(plies) == 60
             # Vision read every ply right, from the images fetched over UDP alone.
-            assert all(p["detection_ok"] and p["detected_uci"] == p["move_uci"]
-                       for p in plies), [p["move_uci"] for p in plies if not p["detection_ok"]]
+            assert all(p["detection_ok"] and p["detected_uci"] == p["move_uci"] for p in plies), [
+                p["move_uci"] for p in plies if not p["detection_ok"]
+            ]
             assert all(p["placement_error_mm"] == {} for p in plies)  # no truth behind UDP
             assert output.count("placement n/a") == len(plies) and " 0.0 mm" not in output
             assert not (tmp_path / "game" / "logs" / "sim.log").exists()
@@ -131,23 +168,42 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
             assert rows.get("/camera/image", 0) >= len(plies)
             # (one image per ply: a clean ply's after-image is the next one's before-image)
             assert rows.get(f"/{COMMANDS_ENTITY}", 0) > 5 * len(plies)
-            target = ("/scene/arm/w/setpoints" if dialect == "tagged"
-                      else "/scene/arm/w/target")
+            target = "/scene/arm/w/setpoints" if dialect == "tagged" else "/scene/arm/w/target"
             assert rows.get(target, 0) > 0 and rows.get(target.replace("/w/", "/b/"), 0) > 0
             # The recording of a --robot game replays: its images came from the gateway.
-            replayed = subprocess.run([sys.executable, "-m", "services.replay",
-                                       str(tmp_path / "game" / "recording.rrd"), "--vision"],
-                                      cwd=ROOT, capture_output=True, text=True, timeout=300)
+            replayed = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "services.replay",
+                    str(tmp_path / "game" / "recording.rrd"),
+                    "--vision",
+                ],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
             assert replayed.returncode == 0, replayed.stdout + replayed.stderr
             assert f"{len(plies)}/{len(plies)} plies agree" in replayed.stdout
-            stats = bus.request(session, keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
-                                Empty(), GatewayStats, timeout_s=30)
-            truth = bus.request(session, keys.build(keys.Routes.SIM_TRUTH), Empty(),
-                                PiecePoses, timeout_s=30)
+            stats = bus.request(
+                session,
+                keys.build(keys.Routes.GATEWAY_INBOUND_STATS),
+                Empty(),
+                GatewayStats,
+                timeout_s=30,
+            )
+            truth = bus.request(
+                session, keys.build(keys.Routes.SIM_TRUTH), Empty(), PiecePoses, timeout_s=30
+            )
             board = final_board()
-            want = {chess.square_name(sq): ("white" if pc.color else "black",
-                                            chess.piece_name(pc.piece_type))
-                    for sq, pc in board.piece_map().items()}
+            want = {
+                chess.square_name(sq): (
+                    "white" if pc.color else "black",
+                    chess.piece_name(pc.piece_type),
+                )
+                for sq, pc in board.piece_map().items()
+            }
             assert truth_squares(truth) == want
             assert stats.dialect == dialect
             assert proxy.counts["dropped"] > 0 and proxy.counts["duplicated"] > 0
@@ -162,8 +218,9 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
                 assert proxy.seqs == set()  # nothing tagged went out
                 assert set(stats.executed_by_command) <= set("ripam")
                 assert stats.errors_sent == 0  # nothing the strict robot had to refuse
-            print(f"{dialect}: {len(plies)} plies, inbound {stats.to_json()!r}, "
-                  f"proxy {proxy.counts}")
+            print(
+                f"{dialect}: {len(plies)} plies, inbound {stats.to_json()!r}, proxy {proxy.counts}"
+            )
     finally:
         stop_both_sides(serve, game, proxy)
     assert_nothing_left(robot_bus, game_bus)
@@ -172,14 +229,29 @@ def test_whole_game_through_lossy_udp(tmp_path: Path, dialect: str) -> None:
 def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> None:
     robot_bus, game_bus = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     udp_port = free_udp_port()
-    env = {**os.environ, "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
-           "CHESSBOT_GATEWAY_LOCAL_PORT": "0",
-           "CHESSBOT_GATEWAY_ARGS": "--resend-s 0.05 --command-deadline-s 2 "
-                                    "--move-deadline-s 4"}
-    serve = subprocess.Popen(["bash", "deploy/run_all.sh", "--serve", "--bus", robot_bus,
-                              "--out", str(tmp_path / "robot")], cwd=ROOT, env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                             start_new_session=True)
+    env = {
+        **os.environ,
+        "CHESSBOT_GATEWAY_LISTEN": f"127.0.0.1:{udp_port}",
+        "CHESSBOT_GATEWAY_LOCAL_PORT": "0",
+        "CHESSBOT_GATEWAY_ARGS": "--resend-s 0.05 --command-deadline-s 2 --move-deadline-s 4",
+    }
+    serve = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--serve",
+            "--bus",
+            robot_bus,
+            "--out",
+            str(tmp_path / "robot"),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     proxy: LossyProxy | None = None
     out = tmp_path / "game"
     game: subprocess.Popen[str] | None = None
@@ -187,12 +259,23 @@ def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> 
         with bus.client_session(bus.BusOptions(connect=(robot_bus,))) as session:
             bus.wait_for_services(session, "cell0", ["sim", "gateway-inbound"], timeout_s=180)
             proxy = LossyProxy(("127.0.0.1", udp_port), drop=0.0, duplicate=0.0, reorder=0.0)
-            args = ["bash", "deploy/run_all.sh", "--robot",
-                    f"udp://{proxy.address[0]}:{proxy.address[1]}", "--bus", game_bus]
-            game = subprocess.Popen([*args, "--out", str(out), "--pgn-in", str(PGN),
-                                     "--max-plies", "3"], cwd=ROOT, env=env,
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    text=True, start_new_session=True)
+            args = [
+                "bash",
+                "deploy/run_all.sh",
+                "--robot",
+                f"udp://{proxy.address[0]}:{proxy.address[1]}",
+                "--bus",
+                game_bus,
+            ]
+            game = subprocess.Popen(
+                [*args, "--out", str(out), "--pgn-in", str(PGN), "--max-plies", "3"],
+                cwd=ROOT,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
+            )
             for _ in range(1200):  # bounded: until the first ply is persisted
                 report = out / "report.json"
                 if report.exists() and json.loads(report.read_text() or "{}").get("plies"):
@@ -207,9 +290,15 @@ def test_robot_that_stops_answering_stops_the_game_resumably(tmp_path: Path) -> 
             assert lines, output[-3000:]  # one line naming the command the robot left open
             assert json.loads((out / "state.json").read_text())
             proxy.blackout.clear()  # the robot is back: the game goes on where it stopped
-            game = subprocess.Popen([*args, "--resume", str(out)], cwd=ROOT, env=env,
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    text=True, start_new_session=True)
+            game = subprocess.Popen(
+                [*args, "--resume", str(out)],
+                cwd=ROOT,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
+            )
             output, _ = game.communicate(timeout=600)
             assert game.returncode == 0, output[-3000:]
             final = json.loads((out / "report.json").read_text())

@@ -128,7 +128,7 @@ def test_transcript_errors(line: bytes, reason: str) -> None:
 def test_tagged_errors_keep_their_tag() -> None:
     assert answer(b"7#a,w,nan,0,0").startswith(b"7#err,non_finite")
     assert answer(b"8#bogus").startswith(b"8#err,unknown_command")
-    assert answer(b"9#a,w,0,0,-5") .startswith(b"9#err,below_board")
+    assert answer(b"9#a,w,0,0,-5").startswith(b"9#err,below_board")
 
 
 def test_units_and_frame_exact() -> None:
@@ -156,8 +156,12 @@ def test_reply_parsing() -> None:
     assert proto.parse_reply(b"ready") == proto.Reply(None, "ready")
     assert proto.parse_reply(b"5#ok") == proto.Reply(5, "ok")
     err = proto.parse_reply(b"6#err,occupied: square e4 is occupied")
-    assert (err.seq, err.kind, err.code, err.detail) == (6, "err", "occupied",
-                                                         "square e4 is occupied")
+    assert (err.seq, err.kind, err.code, err.detail) == (
+        6,
+        "err",
+        "occupied",
+        "square e4 is occupied",
+    )
     img = bytes(range(250)) * 250
     assert proto.parse_reply(img) == proto.Reply(None, "image", img)
     assert proto.parse_reply(b"12#" + img) == proto.Reply(12, "image", img)
@@ -266,9 +270,17 @@ def test_subsample_curved_path_within_tolerance() -> None:
         a = math.pi / 2 * k / 1000
         x, y, z = 0.1 * math.cos(a), 0.1 * math.sin(a), 0.15
         j = kin.inverse(spec, x, y, z)
-        pts.append(TrajectoryPoint(t_s=k * 0.002, x_m=x, y_m=y, z_m=z,
-                                   shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad,
-                                   quill_m=j.quill_m))
+        pts.append(
+            TrajectoryPoint(
+                t_s=k * 0.002,
+                x_m=x,
+                y_m=y,
+                z_m=z,
+                shoulder_rad=j.shoulder_rad,
+                elbow_rad=j.elbow_rad,
+                quill_m=j.quill_m,
+            )
+        )
     traj = ArmTrajectory(arm="b", sample_period_s=0.002, points=tuple(pts))
     for tol in (0.004, 0.002, 0.0005):
         steps = subsample(traj, tolerance_m=tol)
@@ -317,8 +329,7 @@ def test_subsample_planner_trajectories(case: str) -> None:
     traj = examples.planned(case).trajectory
     steps = subsample(traj)
     assert max_deviation_m(traj, steps) <= TOLERANCE_M
-    assert [s.on for s in steps if isinstance(s, MagnetStep)] == [
-        e.on for e in traj.magnet_events]
+    assert [s.on for s in steps if isinstance(s, MagnetStep)] == [e.on for e in traj.magnet_events]
     end = traj.points[-1]
     last = [s for s in steps if isinstance(s, MoveStep)][-1]
     assert math.dist((last.x_m, last.y_m, last.z_m), (end.x_m, end.y_m, end.z_m)) < 1e-9
@@ -343,16 +354,19 @@ def _chord_samples(plan: Plan, steps: list[Step], step_m: float = 0.001) -> Samp
         n = max(1, math.ceil(float(np.linalg.norm(xyz[b] - xyz[a])) / step_m))
         for k in range(1, n + 1):
             p = xyz[a] + (xyz[b] - xyz[a]) * k / n
-            near = a + int(np.argmin(np.linalg.norm(xyz[a:b + 1] - p, axis=1)))
+            near = a + int(np.argmin(np.linalg.norm(xyz[a : b + 1] - p, axis=1)))
             pts.append(p)
             seg.append(int(plan.samples.segment[near]))
     spec = g.ARMS[plan.trajectory.arm]
     joints = [kin.inverse(spec, *p) for p in pts]
-    return Samples(period_s=plan.samples.period_s,
-                   t_s=np.arange(len(pts), dtype=np.float64) * plan.samples.period_s,
-                   xyz_m=np.array(pts),
-                   joints=np.array([(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in joints]),
-                   segment=np.array(seg, dtype=np.int64), magnet_events=())
+    return Samples(
+        period_s=plan.samples.period_s,
+        t_s=np.arange(len(pts), dtype=np.float64) * plan.samples.period_s,
+        xyz_m=np.array(pts),
+        joints=np.array([(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in joints]),
+        segment=np.array(seg, dtype=np.int64),
+        magnet_events=(),
+    )
 
 
 def test_paper_chords_keep_the_planners_clearance() -> None:
@@ -363,9 +377,11 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
     from services.planner import examples, safety
 
     config = dataclasses.replace(
-        examples.CONFIG, clearance_m=examples.CONFIG.clearance_m - TOLERANCE_M,
+        examples.CONFIG,
+        clearance_m=examples.CONFIG.clearance_m - TOLERANCE_M,
         near_clearance_m=examples.CONFIG.near_clearance_m - TOLERANCE_M,
-        lateral_clearance_m=examples.CONFIG.lateral_clearance_m - TOLERANCE_M)
+        lateral_clearance_m=examples.CONFIG.lateral_clearance_m - TOLERANCE_M,
+    )
     for name in examples.CASES:
         plan = examples.planned(name)
         chords = _chord_samples(plan, subsample(plan.trajectory))
@@ -384,13 +400,16 @@ def test_paper_chords_keep_the_planners_clearance() -> None:
 # --- dialects, plans, restarts, the paper link ------------------------------------------------
 
 
-@pytest.mark.parametrize(("line", "reason"), [
-    (b"17#r", "tag_refused"),
-    (b"0#m,w,1", "tag_refused"),
-    (b"s,w,1,0,1,0,0,1000,500", "unknown_command"),
-    (b"g,w,1", "unknown_command"),
-    (b"p,whitequeen2,reserve", "unknown_space"),
-])
+@pytest.mark.parametrize(
+    ("line", "reason"),
+    [
+        (b"17#r", "tag_refused"),
+        (b"0#m,w,1", "tag_refused"),
+        (b"s,w,1,0,1,0,0,1000,500", "unknown_command"),
+        (b"g,w,1", "unknown_command"),
+        (b"p,whitequeen2,reserve", "unknown_space"),
+    ],
+)
 def test_paper_dialect_refuses_everything_beyond_table_3(line: bytes, reason: str) -> None:
     with pytest.raises(Refused) as err:
         proto.parse(line, "paper")
@@ -410,13 +429,14 @@ def test_plan_commands_parse_and_round_trip() -> None:
     assert chunk.points[1][3] == pytest.approx(0.102)
     assert proto.parse(proto.format_command(chunk).encode()).command == chunk
     assert proto.parse(b"g,b,7").command == proto.RunPlan("b", 7)
-    assert proto.parse(b"p,whitequeen2,reserve").command == proto.Teleport("whitequeen2",
-                                                                           "reserve")
-    for bad, reason in [(b"s,w,1,3,3,0,0,1000,500", "bad_plan"),  # chunk >= count
-                        (f"s,w,1,0,1,1,{x},{y},{z},0.5,{x},{y},{z}".encode(), "bad_plan"),
-                        (b"s,w,1,0,1,0,0,1000", "field_count"),
-                        (f"s,w,1,0,1,0,{x},{y},-5".encode(), "below_board"),
-                        (b"g,w,-1", "bad_plan")]:
+    assert proto.parse(b"p,whitequeen2,reserve").command == proto.Teleport("whitequeen2", "reserve")
+    for bad, reason in [
+        (b"s,w,1,3,3,0,0,1000,500", "bad_plan"),  # chunk >= count
+        (f"s,w,1,0,1,1,{x},{y},{z},0.5,{x},{y},{z}".encode(), "bad_plan"),
+        (b"s,w,1,0,1,0,0,1000", "field_count"),
+        (f"s,w,1,0,1,0,{x},{y},-5".encode(), "below_board"),
+        (b"g,w,-1", "bad_plan"),
+    ]:
         with pytest.raises(Refused) as err:
             proto.parse(bad)
         assert err.value.code == reason, bad
@@ -446,8 +466,10 @@ def test_plan_keeps_path_timing_and_magnet_through_the_wire(case: str) -> None:
         assert a.t_s == pytest.approx(b.t_s, abs=1e-4)  # the dwell is kept
     t = np.array([p.t_s for p in rebuilt.points])
     xyz = np.array([(p.x_m, p.y_m, p.z_m) for p in rebuilt.points])
-    worst = max(math.dist([float(np.interp(p.t_s, t, xyz[:, k])) for k in range(3)],
-                          (p.x_m, p.y_m, p.z_m)) for p in traj.points)
+    worst = max(
+        math.dist([float(np.interp(p.t_s, t, xyz[:, k])) for k in range(3)], (p.x_m, p.y_m, p.z_m))
+        for p in traj.points
+    )
     assert worst <= plan.PLAN_TOLERANCE_M + 1e-5  # at the planned time, not just on the path
     assert len(wire) < len(subsample(traj)) / 4
     with pytest.raises(Refused) as err:
@@ -603,7 +625,7 @@ def test_reset_sends_reserve_pieces_home_in_the_tagged_dialect() -> None:
     used = set(assign_pieces(placement_of(fen)).values())
     home = [p for p, s in tagged if s == "reserve"]
     assert home == [n for n in g.RESERVE_PIECES if n not in used] and len(home) == 19
-    assert tagged[len(home):] == paper and all(s != "reserve" for _, s in paper)
+    assert tagged[len(home) :] == paper and all(s != "reserve" for _, s in paper)
 
 
 def test_links_resend_after_busy_instead_of_taking_it_as_the_answer() -> None:
@@ -615,8 +637,11 @@ def test_links_resend_after_busy_instead_of_taking_it_as_the_answer() -> None:
 
     def send(d: bytes) -> None:
         sent.append(d)
-        body = b"ready" if d.endswith(b"r") else (
-            b"err,busy: 64 commands are waiting" if len(sent) == 1 else b"ok")
+        body = (
+            b"ready"
+            if d.endswith(b"r")
+            else (b"err,busy: 64 commands are waiting" if len(sent) == 1 else b"ok")
+        )
         seq = proto.parse_tag(d)
         replies.append(proto.tag(seq, body))
 

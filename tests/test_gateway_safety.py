@@ -46,8 +46,9 @@ def realtime_robot(start_service: ServiceStarter) -> tuple[str, int]:
     port = free_udp_port()
     start_service("planner")
     start_service("sim", "--seed", "1", "--realtime", "1")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
-                  alive_as="gateway-inbound")
+    start_service(
+        "gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", alive_as="gateway-inbound"
+    )
     return ("127.0.0.1", port)
 
 
@@ -59,10 +60,26 @@ def controller_bus() -> Iterator[str]:
 
 
 def _hardware(endpoint: str, robot: tuple[str, int], *args: str) -> subprocess.Popen[str]:
-    proc = subprocess.Popen([sys.executable, "-m", "services.gateway", "--bus", endpoint,
-                             "hardware", "--robot", f"udp://{robot[0]}:{robot[1]}",
-                             "--local-port", "0", "--safety-monitor", "on", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.gateway",
+            "--bus",
+            endpoint,
+            "hardware",
+            "--robot",
+            f"udp://{robot[0]}:{robot[1]}",
+            "--local-port",
+            "0",
+            "--safety-monitor",
+            "on",
+            *args,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
         bus.wait_for_services(session, "cell0", ["gateway-hardware"], timeout_s=60)
     return proc
@@ -73,30 +90,40 @@ def _pick_place_with_a_hand(sim_s: Any, hw_s: Any) -> SafetyReport:
     through the hardware gateway; the sim's safety report of it."""
     req(hw_s, keys.Routes.ROBOT_RESET, ResetCommand(fen=START_FEN))
     req(sim_s, keys.Routes.SIM_SAFETY, SafetyQuery())
-    req(sim_s, keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
-                                                   delay_s=1.0, duration_s=1.5))
-    done = bus.request(hw_s, keys.build(keys.Routes.ARM_TRAJECTORY, arm="w"),
-                       examples.pick_place("w", "e2", "e4"), TrajectoryDone, timeout_s=T)
+    req(
+        sim_s,
+        keys.Routes.SIM_FAULT,
+        FaultCommand(fault="intrusion", square="e4", delay_s=1.0, duration_s=1.5),
+    )
+    done = bus.request(
+        hw_s,
+        keys.build(keys.Routes.ARM_TRAJECTORY, arm="w"),
+        examples.pick_place("w", "e2", "e4"),
+        TrajectoryDone,
+        timeout_s=T,
+    )
     assert isinstance(done, TrajectoryDone)
     report = req(sim_s, keys.Routes.SIM_SAFETY, SafetyQuery())
     assert isinstance(report, SafetyReport)
     truth = req(sim_s, keys.Routes.SIM_TRUTH, Empty())
     assert isinstance(truth, PiecePoses)
     pawn = next(p for p in truth.poses if p.piece == "whitepawn5")
-    assert pawn.square == "e4"             # the move finished, the pawn kept on the magnet
+    assert pawn.square == "e4"  # the move finished, the pawn kept on the magnet
     return report
 
 
 def test_an_intrusion_over_the_tagged_gateway_halts_the_served_sim(
-        realtime_robot: tuple[str, int], bus_options: bus.BusOptions,
-        controller_bus: str) -> None:
+    realtime_robot: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str
+) -> None:
     from services.conductor.safety import SafetyDriver
 
     hw = _hardware(controller_bus, realtime_robot)
     try:
-        with bus.client_session(bus_options) as sim_s, \
-                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s, \
-                bus.Service("conductor", bus.BusOptions(connect=(controller_bus,))) as svc:
+        with (
+            bus.client_session(bus_options) as sim_s,
+            bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s,
+            bus.Service("conductor", bus.BusOptions(connect=(controller_bus,))) as svc,
+        ):
             # The conductor's safety rows on a hardware robot: no sim/safety on its bus, so
             # they come from the gateway's monitor.
             driver = SafetyDriver(svc, intrusions=0.0, monitor=True, seed=0)
@@ -119,23 +146,25 @@ def test_an_intrusion_over_the_tagged_gateway_halts_the_served_sim(
         kinds = [e.kind for e in report.events]
         assert kinds.count("halt") >= 1 and kinds.count("halt") == kinds.count("resume")
         stopped = next(e for e in report.events if e.kind == "stopped")
-        assert stopped.latency_s is not None and stopped.latency_s > 0   # braked, not jumped
+        assert stopped.latency_s is not None and stopped.latency_s > 0  # braked, not jumped
         executed = inbound.executed_by_command
         assert executed.get("h", 0) == 2 * kinds.count("halt")
-        assert kinds.count("halt") == gateway_kinds.count("halt")    # the same halts
-        assert executed.get("i", 0) > 10     # frames read while the arm moved
+        assert kinds.count("halt") == gateway_kinds.count("halt")  # the same halts
+        assert executed.get("i", 0) > 10  # frames read while the arm moved
     finally:
         hw.terminate()
         hw.communicate(timeout=30)
 
 
 def test_the_paper_dialect_says_once_that_the_monitor_acts_between_commands(
-        realtime_robot: tuple[str, int], bus_options: bus.BusOptions,
-        controller_bus: str) -> None:
+    realtime_robot: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str
+) -> None:
     hw = _hardware(controller_bus, realtime_robot, "--dialect", "paper", "--settle-s", "0.05")
     try:
-        with bus.client_session(bus_options) as sim_s, \
-                bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s:
+        with (
+            bus.client_session(bus_options) as sim_s,
+            bus.client_session(bus.BusOptions(connect=(controller_bus,))) as hw_s,
+        ):
             report = _pick_place_with_a_hand(sim_s, hw_s)
             inbound = req(sim_s, keys.Routes.GATEWAY_INBOUND_STATS, Empty())
     finally:
@@ -162,6 +191,7 @@ def test_the_halt_command_is_tagged_dialect_only() -> None:
 
 # --- the gateway's monitor on its own (fake image and halt callables, a pure core behind) ----
 
+
 def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Event]:
     """A LinkMonitor whose camera shows `script` frame by frame (clear / hand / lost; the last
     one repeats) at 20 ms of clock a frame; its halt commands are collected."""
@@ -174,7 +204,7 @@ def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Eve
     camera = PAPER_CELL.camera
     clear = np.full((camera.height_px, camera.width_px), 100, np.uint8)
     hand = clear.copy()
-    hand[110:140, 110:140] = 190                     # over the board's centre
+    hand[110:140, 110:140] = 190  # over the board's centre
     frames = iter(script)
     clock = {"t": 0.0}
     state = {"last": "clear"}
@@ -194,8 +224,7 @@ def _scripted_monitor(script: list[str]) -> tuple[Any, list[bool], threading.Eve
         if not on:
             done.set()
 
-    monitor = LinkMonitor(image, halt, camera=camera, geo=g.PAPER,
-                          clock=lambda: clock["t"])
+    monitor = LinkMonitor(image, halt, camera=camera, geo=g.PAPER, clock=lambda: clock["t"])
     return monitor, halts, done
 
 
@@ -222,21 +251,21 @@ def test_a_lost_camera_halts_the_robot_and_only_the_next_motion_lifts_it() -> No
     monitor, halts, done = _scripted_monitor(["clear"] * 5 + ["lost"])
     with monitor.watching(REST):
         assert done.wait(30.0)
-    assert halts == [True]                           # not lifted blind
+    assert halts == [True]  # not lifted blind
     assert monitor.timed_out is not None and "stopped watching" in monitor.timed_out
     assert [e.kind for e in monitor.report().events] == ["camera_loss", "halt"]
     monitor.image = lambda: _scripted_monitor(["clear"])[0].image()
     with monitor.watching(REST):
         pass
-    assert halts == [True, False]                    # a resumed game's next motion lifts it
+    assert halts == [True, False]  # a resumed game's next motion lifts it
 
 
 def test_in_the_paper_dialect_the_next_command_waits_while_a_hand_is_in_view() -> None:
     monitor, _, _ = _scripted_monitor(["clear"] * 2 + ["hand"] * 6 + ["clear"])
     monitor.halt = None
     check = monitor.between(REST)
-    check()                                          # clear: at once
+    check()  # clear: at once
     assert monitor.stats.waits == 0
-    check()                                          # a hand: back only once clear for 0.5 s
+    check()  # a hand: back only once clear for 0.5 s
     assert monitor.stats.waits == 1
     assert monitor.stats.frames >= 1 + 1 + 6 + round(monitor.config.clear_s / 0.02)

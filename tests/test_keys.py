@@ -21,7 +21,12 @@ def test_every_route_round_trips(route: Routes) -> None:
     assert key.startswith(f"chessbot/@v1/{cell}/")
     parsed = keys.parse(key)
     assert (parsed.cell, parsed.route, parsed.arm, parsed.service, parsed.replica) == (
-        cell, route, arm, service, replica)
+        cell,
+        route,
+        arm,
+        service,
+        replica,
+    )
 
 
 @pytest.mark.parametrize("route", [r for r in Routes if r.value.pool], ids=lambda r: r.name)
@@ -50,14 +55,17 @@ def test_wildcards_replace_placeholders() -> None:
     assert keys.wildcard(Routes.ALIVE, "c1") == "chessbot/@v1/c1/alive/*"
 
 
-@pytest.mark.parametrize(("key", "fragment"), [
-    ("other/@v1/cell0/robot/ready", "does not start with"),
-    ("chessbot/@v2/cell0/robot/ready", "version '@v2'"),
-    ("chessbot/@v1/Cell!/robot/ready", "cell id"),
-    ("chessbot/@v1/cell0/robot/arm/x/state", "arm 'x'"),
-    ("chessbot/@v1/cell0/robot/fly", "no route 'robot/fly'"),
-    ("chessbot/@v1/cell0", "does not start with"),
-])
+@pytest.mark.parametrize(
+    ("key", "fragment"),
+    [
+        ("other/@v1/cell0/robot/ready", "does not start with"),
+        ("chessbot/@v2/cell0/robot/ready", "version '@v2'"),
+        ("chessbot/@v1/Cell!/robot/ready", "cell id"),
+        ("chessbot/@v1/cell0/robot/arm/x/state", "arm 'x'"),
+        ("chessbot/@v1/cell0/robot/fly", "no route 'robot/fly'"),
+        ("chessbot/@v1/cell0", "does not start with"),
+    ],
+)
 def test_malformed_keys_are_refused(key: str, fragment: str) -> None:
     with pytest.raises(KeyGrammarError) as info:
         keys.parse(key)
@@ -78,6 +86,9 @@ def test_build_checks_its_parts() -> None:
 def test_the_architecture_page_names_every_route() -> None:
     """docs/ARCHITECTURE.md's route table is what a newcomer reads: no route missing from it."""
     page = (Path(__file__).parent.parent / "docs" / "ARCHITECTURE.md").read_text()
-    missing = [route.name for route in Routes
-               if "`" + route.value.pattern.replace("{", "<").replace("}", ">") + "`" not in page]
+    missing = [
+        route.name
+        for route in Routes
+        if "`" + route.value.pattern.replace("{", "<").replace("}", ">") + "`" not in page
+    ]
     assert not missing, missing

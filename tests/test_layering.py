@@ -16,9 +16,13 @@ def _imported_packages(path: Path) -> set[str]:
     """The `services.<package>` names a module imports, anywhere in it."""
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        names = ([alias.name for alias in node.names] if isinstance(node, ast.Import) else
-                 [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else
-                 [])
+        names = (
+            [alias.name for alias in node.names]
+            if isinstance(node, ast.Import)
+            else [node.module or ""]
+            if isinstance(node, ast.ImportFrom) and not node.level
+            else []
+        )
         for name in names:
             parts = name.split(".")
             if parts[0] == "services" and len(parts) > 1:
@@ -33,11 +37,16 @@ def test_no_service_imports_another() -> None:
     assert {"common", "sim", "planner"} <= {p.name for p in packages}
     crossing = sorted(
         f"{path.relative_to(SERVICES.parent)} imports services.{other}"
-        for package in packages if package.name != "common"
+        for package in packages
+        if package.name != "common"
         for path in package.rglob("*.py")
         for other in _imported_packages(path)
-        if other not in (package.name, "common") and (package.name, other) not in ALLOWED)
+        if other not in (package.name, "common") and (package.name, other) not in ALLOWED
+    )
     assert not crossing, crossing
-    common = sorted(str(path) for path in (SERVICES / "common").rglob("*.py")
-                    if _imported_packages(path) - {"common"})
+    common = sorted(
+        str(path)
+        for path in (SERVICES / "common").rglob("*.py")
+        if _imported_packages(path) - {"common"}
+    )
     assert not common, common

@@ -33,17 +33,39 @@ class Match:
 
 
 def run_all(*args: str, timeout_s: float = 900) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["bash", "deploy/run_all.sh", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout_s)
+    return subprocess.run(
+        ["bash", "deploy/run_all.sh", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 @pytest.fixture(scope="module")
 def match(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Match]:
     out = tmp_path_factory.mktemp("match") / "m"
     bus = f"tcp/127.0.0.1:{free_port()}"
-    done = run_all("--boards", str(BOARDS), "--replicas", "2", "--bus", bus, "--out", str(out),
-                   "--max-plies", str(PLIES), "--movetime", "0.05", "--seed", str(SEED),
-                   "--skill-white", "3", "--skill-black", "3")
+    done = run_all(
+        "--boards",
+        str(BOARDS),
+        "--replicas",
+        "2",
+        "--bus",
+        bus,
+        "--out",
+        str(out),
+        "--max-plies",
+        str(PLIES),
+        "--movetime",
+        "0.05",
+        "--seed",
+        str(SEED),
+        "--skill-white",
+        "3",
+        "--skill-black",
+        "3",
+    )
     yield Match(out, bus, done.returncode, done.stdout + done.stderr)
 
 
@@ -82,14 +104,14 @@ def test_match_outputs_hold_every_game_a_crosstable_and_the_figures(match: Match
         assert game is not None and game.headers["Board"] == str(i)
         assert game.headers["Round"] == "1"
         report = json.loads((match.out / f"board{i}" / "report.json").read_text())
-        assert [m.uci() for m in game.mainline_moves()] == [p["move_uci"]
-                                                            for p in report["plies"]]
+        assert [m.uci() for m in game.mainline_moves()] == [p["move_uci"] for p in report["plies"]]
     for replica in ("r1", "r2"):  # the boards' plans were spread over both replicas
         log = (match.out / "logs" / f"planner-{replica}.log").read_text()
         assert "planned in" in log, replica
     requests = {r.replica: r for r in summary.replica_requests}
-    assert sorted(requests) == [f"{s}-{r}" for s in ("planner", "solver", "vision")
-                                for r in ("r1", "r2")]
+    assert sorted(requests) == [
+        f"{s}-{r}" for s in ("planner", "solver", "vision") for r in ("r1", "r2")
+    ]
     cells = {f"board{i}" for i in range(1, BOARDS + 1)}
     for service in ("planner", "solver", "vision"):  # each asked at least once a ply
         counts = [requests[f"{service}-{r}"] for r in ("r1", "r2")]
@@ -103,9 +125,13 @@ def test_match_outputs_hold_every_game_a_crosstable_and_the_figures(match: Match
 
 
 def test_the_boards_play_different_games_from_their_seeds(match: Match) -> None:
-    games = {tuple(p["move_uci"] for p in json.loads(
-        (match.out / f"board{i}" / "report.json").read_text())["plies"])
-        for i in range(1, BOARDS + 1)}
+    games = {
+        tuple(
+            p["move_uci"]
+            for p in json.loads((match.out / f"board{i}" / "report.json").read_text())["plies"]
+        )
+        for i in range(1, BOARDS + 1)
+    }
     assert len(games) > 1, games
 
 
@@ -115,16 +141,20 @@ def test_the_match_leaves_no_process_behind(match: Match) -> None:
     assert leftovers.stdout.strip() == ""
 
 
-@pytest.mark.parametrize(("args", "words"), [
-    (("--boards", "2", "--white", "human"), "--white human"),
-    (("--boards", "2", "--serve"), "--serve"),
-    (("--boards", "3", "--robot", "udp://127.0.0.1:9"), "--robot"),
-    (("--replicas", "2", "--viewer"), "--viewer"),
-    (("--boards", "0"), "--boards '0'"),
-    (("--boards", "2", "--replicas", "9"), "--replicas '9'"),
-])
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("--boards", "2", "--white", "human"), "--white human"),
+        (("--boards", "2", "--serve"), "--serve"),
+        (("--boards", "3", "--robot", "udp://127.0.0.1:9"), "--robot"),
+        (("--replicas", "2", "--viewer"), "--viewer"),
+        (("--boards", "0"), "--boards '0'"),
+        (("--boards", "2", "--replicas", "9"), "--replicas '9'"),
+    ],
+)
 def test_what_a_match_cannot_do_is_refused_before_anything_starts(
-        tmp_path: Path, args: tuple[str, ...], words: str) -> None:
+    tmp_path: Path, args: tuple[str, ...], words: str
+) -> None:
     out = tmp_path / "m"
     done = run_all(*args, "--out", str(out), timeout_s=120)
     assert done.returncode == 2, done.stdout + done.stderr

@@ -40,9 +40,11 @@ class FaultMatch:
 
 def victims(bus: str) -> dict[str, tuple[str, str]]:
     """victim -> (the board whose plies time its kill, the pgrep pattern of its process)."""
-    return {"vision-r1": ("board1", f"services.vision --bus {bus} --replica r1"),
-            "sim of board2": ("board2", f"services.sim --bus {bus} --cell board2 "),
-            "conductor of board3": ("board3", f"services.conductor --bus {bus} --cell board3 ")}
+    return {
+        "vision-r1": ("board1", f"services.vision --bus {bus} --replica r1"),
+        "sim of board2": ("board2", f"services.sim --bus {bus} --cell board2 "),
+        "conductor of board3": ("board3", f"services.conductor --bus {bus} --cell board3 "),
+    }
 
 
 def pid_of(pattern: str) -> int | None:
@@ -56,10 +58,31 @@ def fault_match(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultMatch
     out = tmp_path_factory.mktemp("faults") / "m"
     bus = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
-        ["bash", "deploy/run_all.sh", "--boards", "3", "--replicas", "2", "--bus", bus,
-         "--out", str(out), "--max-plies", str(PLIES), "--movetime", "0.05",
-         "--skill-white", "3", "--skill-black", "3"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--boards",
+            "3",
+            "--replicas",
+            "2",
+            "--bus",
+            bus,
+            "--out",
+            str(out),
+            "--max-plies",
+            str(PLIES),
+            "--movetime",
+            "0.05",
+            "--skill-white",
+            "3",
+            "--skill-black",
+            "3",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     assert proc.stdout is not None
     lines: list[str] = []
     plies: Counter[str] = Counter()

@@ -27,12 +27,17 @@ def test_robot_and_human_send_removed_pieces_to_different_trays() -> None:
     move = chess.Move.from_uci("a7b8q")
     tw, tb = game.record.tray_used["w"], game.record.tray_used["b"]
     robot = [(c.piece, c.from_space, c.to_space) for c in game.carries(move, by_robot=True)]
-    assert robot == [("blackknight1", "b8", f"tray:w:{tw}"),
-                     ("whitepawn1", "a7", f"tray:w:{tw + 1}"),
-                     ("whitequeen2", "reserve:whitequeen2", "b8")]
+    assert robot == [
+        ("blackknight1", "b8", f"tray:w:{tw}"),
+        ("whitepawn1", "a7", f"tray:w:{tw + 1}"),
+        ("whitequeen2", "reserve:whitequeen2", "b8"),
+    ]
     human = [(c.piece, c.to_space) for c in game.carries(move, by_robot=False)]
-    assert human == [("blackknight1", f"tray:w:{tw}"), ("whitepawn1", f"tray:b:{tb}"),
-                     ("whitequeen2", "b8")]
+    assert human == [
+        ("blackknight1", f"tray:w:{tw}"),
+        ("whitepawn1", f"tray:b:{tb}"),
+        ("whitequeen2", "b8"),
+    ]
     assert [teleport_space(c) for c in game.carries(move, by_robot=False)] == ["off", "off", "b8"]
 
 
@@ -41,14 +46,22 @@ def test_planner_teleports_targets_and_bookkeeping_follow_the_same_carries() -> 
     move = chess.Move.from_uci("a7b8q")
     steps = game.carries(move, by_robot=True)
     slot, reserve = game.robot_plan_inputs(move)
-    actions = plan_actions(game.board, anatomy(game.board, move), discard_slot=slot,
-                           reserve_piece=reserve, config=PlannerConfig())
+    actions = plan_actions(
+        game.board,
+        anatomy(game.board, move),
+        discard_slot=slot,
+        reserve_piece=reserve,
+        config=PlannerConfig(),
+    )
     assert [(a.pick_space, a.place_space, a.piece) for a in actions] == [
-        (c.from_space, c.to_space, c.kind) for c in steps]
-    assert ply_targets(game, move, by_robot=True) == {
-        c.piece: space_xy(c.to_space) for c in steps}
+        (c.from_space, c.to_space, c.kind) for c in steps
+    ]
+    assert ply_targets(game, move, by_robot=True) == {c.piece: space_xy(c.to_space) for c in steps}
     assert [(t.piece, t.space) for t in game.hand_teleports(move)] == [
-        ("blackknight1", "off"), ("whitepawn1", "off"), ("whitequeen2", "b8")]
+        ("blackknight1", "off"),
+        ("whitepawn1", "off"),
+        ("whitequeen2", "b8"),
+    ]
     before = dict(game.record.tray_used)
     game.advance(move, by_robot=True)
     assert game.record.tray_used == {"w": before["w"] + 2, "b": before["b"]}
@@ -58,20 +71,38 @@ def test_planner_teleports_targets_and_bookkeeping_follow_the_same_carries() -> 
 
 def test_apply_carries_books_castling_and_en_passant() -> None:
     board = chess.Board("4k3/8/8/3pP3/8/8/8/R3K2R w KQ d6 0 1")
-    pieces = {"d5": "blackpawn4", "e5": "whitepawn5", "a1": "whiterook1", "e1": "whiteking1",
-              "h1": "whiterook2", "e8": "blackking1"}
+    pieces = {
+        "d5": "blackpawn4",
+        "e5": "whitepawn5",
+        "a1": "whiterook1",
+        "e1": "whiteking1",
+        "h1": "whiterook2",
+        "e8": "blackking1",
+    }
     tray = {"w": 3, "b": 0}
     used: list[str] = []
-    ep = carries(anatomy(board, chess.Move.from_uci("e5d6")), pieces=pieces, tray_used=tray,
-                 reserve_piece=None, by_robot=False)
+    ep = carries(
+        anatomy(board, chess.Move.from_uci("e5d6")),
+        pieces=pieces,
+        tray_used=tray,
+        reserve_piece=None,
+        by_robot=False,
+    )
     assert [(c.piece, c.from_space, c.to_space) for c in ep] == [
-        ("blackpawn4", "d5", "tray:w:3"), ("whitepawn5", "e5", "d6")]
+        ("blackpawn4", "d5", "tray:w:3"),
+        ("whitepawn5", "e5", "d6"),
+    ]
     apply_carries(ep, pieces=pieces, tray_used=tray, reserve_used=used)
     assert tray == {"w": 4, "b": 0} and pieces["d6"] == "whitepawn5" and "d5" not in pieces
     board.push_uci("e5d6")
     board.push_uci("e8d8")
-    castle = carries(anatomy(board, chess.Move.from_uci("e1g1")), pieces=pieces, tray_used=tray,
-                     reserve_piece=None, by_robot=True)
+    castle = carries(
+        anatomy(board, chess.Move.from_uci("e1g1")),
+        pieces=pieces,
+        tray_used=tray,
+        reserve_piece=None,
+        by_robot=True,
+    )
     apply_carries(castle, pieces=pieces, tray_used=tray, reserve_used=used)
     assert pieces["g1"] == "whiteking1" and pieces["f1"] == "whiterook2" and used == []
 
@@ -85,5 +116,10 @@ def test_space_grammar_and_a_promotion_without_its_reserve_piece() -> None:
         space_xy("off")
     board = chess.Board(CAPTURE_PROMOTION)
     with pytest.raises(ValueError, match="a7b8q promotes"):
-        carries(anatomy(board, chess.Move.from_uci("a7b8q")), pieces=None,
-                tray_used={"w": 0, "b": 0}, reserve_piece=None, by_robot=True)
+        carries(
+            anatomy(board, chess.Move.from_uci("a7b8q")),
+            pieces=None,
+            tray_used={"w": 0, "b": 0},
+            reserve_piece=None,
+            by_robot=True,
+        )

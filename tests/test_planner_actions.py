@@ -16,13 +16,15 @@ from services.planner.examples import CASES, CONFIG
 def actions_of(name: str) -> list[tuple[str, str, str, str]]:
     req = CASES[name]
     board, _, facts = parse_position(req.fen, req.move_uci)
-    acts = plan_actions(board, facts, discard_slot=req.discard_slot,
-                        reserve_piece=req.reserve_piece, config=CONFIG)
+    acts = plan_actions(
+        board, facts, discard_slot=req.discard_slot, reserve_piece=req.reserve_piece, config=CONFIG
+    )
     for a in acts:
         assert a.grip_height_m == geometry.PIECES[a.piece].height_m
         tallest = max(geometry.PIECES[t].height_m for t in ("king",))  # kings always stand
         assert a.carry_height_m == pytest.approx(
-            tallest + geometry.PIECES[a.piece].height_m + CONFIG.clearance_m)
+            tallest + geometry.PIECES[a.piece].height_m + CONFIG.clearance_m
+        )
         assert a.carry_height_m <= geometry.ARMS["w"].quill_range_m[1]
     return [(a.color, a.piece, a.pick_space, a.place_space) for a in acts]
 
@@ -37,13 +39,19 @@ EXPECTED = {
     "castle_b_king": [("black", "king", "e8", "g8"), ("black", "rook", "h8", "f8")],
     "castle_b_queen": [("black", "king", "e8", "c8"), ("black", "rook", "a8", "d8")],
     "en_passant": [("black", "pawn", "f5", "tray:w:0"), ("white", "pawn", "e5", "f6")],
-    "promotion": [("white", "pawn", "a7", "tray:w:5"),
-                  ("white", "queen", "reserve:whitequeen2", "a8")],
-    "underpromotion": [("black", "pawn", "g2", "tray:b:0"),
-                       ("black", "knight", "reserve:blackknight3", "g1")],
-    "capture_promotion": [("black", "knight", "b8", "tray:w:21"),
-                          ("white", "pawn", "a7", "tray:w:22"),
-                          ("white", "queen", "reserve:whitequeen2", "b8")],
+    "promotion": [
+        ("white", "pawn", "a7", "tray:w:5"),
+        ("white", "queen", "reserve:whitequeen2", "a8"),
+    ],
+    "underpromotion": [
+        ("black", "pawn", "g2", "tray:b:0"),
+        ("black", "knight", "reserve:blackknight3", "g1"),
+    ],
+    "capture_promotion": [
+        ("black", "knight", "b8", "tray:w:21"),
+        ("white", "pawn", "a7", "tray:w:22"),
+        ("white", "queen", "reserve:whitequeen2", "b8"),
+    ],
 }
 
 
@@ -65,18 +73,42 @@ def test_carry_height_follows_the_tallest_piece() -> None:
     assert carry_height_m(board, "pawn", CONFIG) == pytest.approx(0.096 + 0.050 + 0.015)
 
 
-@pytest.mark.parametrize(("request_", "code"), [
-    (PlanRequest(fen="not a fen", move_uci="e2e4", discard_slot=0), "invalid_fen"),
-    (PlanRequest(fen=CASES["quiet"].fen, move_uci="e2e5", discard_slot=0), "illegal_move"),
-    (PlanRequest(fen=CASES["quiet"].fen, move_uci="zz", discard_slot=0), "illegal_move"),
-    (PlanRequest(fen=CASES["promotion"].fen, move_uci="a7a8q", discard_slot=0), "bad_reserve"),
-    (PlanRequest(fen=CASES["promotion"].fen, move_uci="a7a8q", discard_slot=0,
-                 reserve_piece="whiterook3"), "bad_reserve"),
-    (PlanRequest(fen=CASES["promotion"].fen, move_uci="a7a8q", discard_slot=0,
-                 reserve_piece="blackqueen2"), "bad_reserve"),
-    (PlanRequest(fen=CASES["capture_promotion"].fen, move_uci="a7b8q", discard_slot=22,
-                 reserve_piece="whitequeen2"), "tray_full"),
-])
+@pytest.mark.parametrize(
+    ("request_", "code"),
+    [
+        (PlanRequest(fen="not a fen", move_uci="e2e4", discard_slot=0), "invalid_fen"),
+        (PlanRequest(fen=CASES["quiet"].fen, move_uci="e2e5", discard_slot=0), "illegal_move"),
+        (PlanRequest(fen=CASES["quiet"].fen, move_uci="zz", discard_slot=0), "illegal_move"),
+        (PlanRequest(fen=CASES["promotion"].fen, move_uci="a7a8q", discard_slot=0), "bad_reserve"),
+        (
+            PlanRequest(
+                fen=CASES["promotion"].fen,
+                move_uci="a7a8q",
+                discard_slot=0,
+                reserve_piece="whiterook3",
+            ),
+            "bad_reserve",
+        ),
+        (
+            PlanRequest(
+                fen=CASES["promotion"].fen,
+                move_uci="a7a8q",
+                discard_slot=0,
+                reserve_piece="blackqueen2",
+            ),
+            "bad_reserve",
+        ),
+        (
+            PlanRequest(
+                fen=CASES["capture_promotion"].fen,
+                move_uci="a7b8q",
+                discard_slot=22,
+                reserve_piece="whitequeen2",
+            ),
+            "tray_full",
+        ),
+    ],
+)
 def test_refusals_carry_a_code(request_: PlanRequest, code: str) -> None:
     with pytest.raises(Refused) as info:
         plan_move(request_, CONFIG)

@@ -23,8 +23,9 @@ def world() -> Iterator[Any]:
     w.close()
 
 
-@pytest.mark.parametrize("name", ["capture", "castle_w_king", "castle_b_queen", "en_passant",
-                                  "promotion"])
+@pytest.mark.parametrize(
+    "name", ["capture", "castle_w_king", "castle_b_queen", "en_passant", "promotion"]
+)
 def test_plan_executes_in_sim(world: Any, name: str) -> None:
     w = world
     req = CASES[name]
@@ -51,6 +52,7 @@ def test_plan_executes_in_sim(world: Any, name: str) -> None:
     for piece, pose in before.items():
         if piece in targets:
             continue
-        moved = math.dist((pose.x_m, pose.y_m, pose.z_m),
-                          (after[piece].x_m, after[piece].y_m, after[piece].z_m))
+        moved = math.dist(
+            (pose.x_m, pose.y_m, pose.z_m), (after[piece].x_m, after[piece].y_m, after[piece].z_m)
+        )
         assert moved < 0.001, f"{name}: {piece} was displaced {moved * 1000:.1f} mm"

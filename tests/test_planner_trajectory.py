@@ -39,7 +39,6 @@ from services.planner.trajectory import (
 TOL = 0.02  # relative slack on finite-difference estimates
 
 
-
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_no_sample_exceeds_a_limit(name: str) -> None:
     plan = planned(name)
@@ -55,8 +54,9 @@ def test_no_sample_exceeds_a_limit(name: str) -> None:
     assert np.abs(j).max() <= free.max_jerk_m_s3 * (1 + TOL) + 1e-6
     # ... and while carrying, against the carrying limits (samples strictly inside legs
     # with the magnet on).
-    carrying = np.array([plan.segments[int(s)].leg.carrying is not None
-                         for s in plan.samples.segment])
+    carrying = np.array(
+        [plan.segments[int(s)].leg.carrying is not None for s in plan.samples.segment]
+    )
     inside = carrying[:-3] & carrying[1:-2] & carrying[2:-1] & carrying[3:]
     c = CONFIG.carrying
     assert np.abs(v[:-2][inside]).max() <= c.max_velocity_m_s * (1 + TOL)
@@ -64,8 +64,9 @@ def test_no_sample_exceeds_a_limit(name: str) -> None:
     assert np.abs(j[inside]).max() <= c.max_jerk_m_s3 * (1 + TOL) + 1e-6
     # Joint ranges and speeds.
     spec = geometry.ARMS[traj.arm]
-    for col, (lo, hi) in enumerate((spec.shoulder_range_rad, spec.elbow_range_rad,
-                                    spec.quill_range_m)):
+    for col, (lo, hi) in enumerate(
+        (spec.shoulder_range_rad, spec.elbow_range_rad, spec.quill_range_m)
+    ):
         assert lo - 1e-9 <= joints[:, col].min() and joints[:, col].max() <= hi + 1e-9
     speeds = np.abs(np.diff(joints, axis=0)) / dt
     assert speeds[:, 0].max() <= spec.shoulder_max_velocity_rad_s * (1 + TOL)
@@ -92,8 +93,10 @@ def test_rest_to_rest_with_magnet_at_standstill(name: str) -> None:
     events = traj.magnet_events
     assert [e.on for e in events] == [True, False] * len(plan.actions)
     for k, action in enumerate(plan.actions):
-        for event, space in ((events[2 * k], action.pick_space),
-                             (events[2 * k + 1], action.place_space)):
+        for event, space in (
+            (events[2 * k], action.pick_space),
+            (events[2 * k + 1], action.place_space),
+        ):
             x, y = space_xy(space)
             # Tip on the piece's top, and stopped for the dwell around the switch: from the
             # pre-switch standstill (none before a grip) to the end of the post-switch one.
@@ -102,7 +105,7 @@ def test_rest_to_rest_with_magnet_at_standstill(name: str) -> None:
             lo = math.ceil((event.t_s - pre) / dt - 1e-9)
             hi = math.floor((event.t_s + CONFIG.post_switch_dwell_s) / dt + 1e-9)
             assert hi - lo >= math.floor(CONFIG.post_switch_dwell_s / dt) - 1
-            window = xyz[lo: hi + 1]
+            window = xyz[lo : hi + 1]
             assert np.allclose(window, (x, y, action.grip_height_m), atol=1e-6)
     # Chained actions never pass the rest pose in between.
     rest = np.array(spec.rest_xyz_m)
@@ -131,8 +134,10 @@ def test_clearance_margin_holds_in_every_plan() -> None:
     for name in CASES:
         plan = planned(name)
         assert plan.clearance_margin_m in (CONFIG.clearance_m, CONFIG.near_clearance_m)
-        assert (plan.clearance_vertical_m >= plan.clearance_margin_m - 1e-6
-                or plan.clearance_lateral_m >= CONFIG.lateral_clearance_m - 1e-6), name
+        assert (
+            plan.clearance_vertical_m >= plan.clearance_margin_m - 1e-6
+            or plan.clearance_lateral_m >= CONFIG.lateral_clearance_m - 1e-6
+        ), name
         assert plan.other_arm_distance_m >= CONFIG.other_arm_margin_m, name
 
 
@@ -176,14 +181,15 @@ def test_via_point_keeps_the_line_away_from_the_base() -> None:
 
 def test_vectorized_ik_matches_the_scalar_one() -> None:
     from services.common import kinematics as kin
+
     spec = geometry.ARMS["b"]
     rng = np.random.default_rng(3)
-    xyz = np.column_stack([rng.uniform(-0.2, 0.2, 500), rng.uniform(-0.2, 0.2, 500),
-                           rng.uniform(0.0, 0.2, 500)])
+    xyz = np.column_stack(
+        [rng.uniform(-0.2, 0.2, 500), rng.uniform(-0.2, 0.2, 500), rng.uniform(0.0, 0.2, 500)]
+    )
     many = kin.inverse_many(spec, xyz)
     one = [kin.inverse(spec, *map(float, p)) for p in xyz]
-    assert np.allclose(many, [(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in one],
-                       atol=1e-12)
+    assert np.allclose(many, [(j.shoulder_rad, j.elbow_rad, j.quill_m) for j in one], atol=1e-12)
     xyz[7, 2] = 0.5
     with pytest.raises(kin.Unreachable, match="above the quill's reach"):
         kin.inverse_many(spec, xyz)
@@ -193,14 +199,18 @@ def _hover(z_m: float, over: str, near: tuple[str, ...]) -> tuple[Samples, list[
     """One sample of the empty magnet at z_m above the centre of `over`, on a leg whose
     near_spaces are `near`."""
     x, y = space_xy(over)
-    leg = Leg(carrying=None, action_index=0, exclude_space=None, obstacle_set=0,
-              near_spaces=near)
+    leg = Leg(carrying=None, action_index=0, exclude_space=None, obstacle_set=0, near_spaces=near)
     point = Waypoint(xyz_m=(x, y, z_m), stop=True)
     seg = Segment(start=point, end=point, leg=leg, limits=CONFIG.free)
     xyz = np.array([[x, y, z_m]])
-    return Samples(period_s=CONFIG.sample_period_s, t_s=np.zeros(1), xyz_m=xyz,
-                   joints=np.zeros((1, 3)), segment=np.zeros(1, dtype=np.int64),
-                   magnet_events=()), [seg]
+    return Samples(
+        period_s=CONFIG.sample_period_s,
+        t_s=np.zeros(1),
+        xyz_m=xyz,
+        joints=np.zeros((1, 3)),
+        segment=np.zeros(1, dtype=np.int64),
+        magnet_events=(),
+    ), [seg]
 
 
 def test_near_piece_is_held_to_the_smaller_margin_and_others_are_not() -> None:
@@ -223,6 +233,7 @@ def test_sideways_motion_near_the_grip_keeps_the_near_margin() -> None:
     """The empty magnet ends its sideways approach lower above the piece it grips than the
     full clearance (the quicker path), never lower than near_clearance_m; with the full
     clearance for it too (the old path) it ends higher and the move takes longer."""
+
     def lowest_sideways(config: PlannerConfig) -> tuple[float, float]:
         plan, _ = plan_move(CASES["quiet"], config)
         xyz = plan.samples.xyz_m
@@ -235,8 +246,9 @@ def test_sideways_motion_near_the_grip_keeps_the_near_margin() -> None:
         return float(np.min(xyz[:grip, 2][moving & near]) - top), plan.motion_s
 
     low, quick = lowest_sideways(CONFIG)
-    old_low, slow = lowest_sideways(dataclasses.replace(CONFIG,
-                                                        near_clearance_m=CONFIG.clearance_m))
+    old_low, slow = lowest_sideways(
+        dataclasses.replace(CONFIG, near_clearance_m=CONFIG.clearance_m)
+    )
     assert CONFIG.near_clearance_m - 1e-6 <= low < CONFIG.clearance_m - 1e-3
     assert old_low >= CONFIG.clearance_m - 1e-6
     assert quick < slow
@@ -245,8 +257,9 @@ def test_sideways_motion_near_the_grip_keeps_the_near_margin() -> None:
 def test_dwell_flags_reach_the_plan() -> None:
     parser = argparse.ArgumentParser()
     add_config_arguments(parser)
-    config = config_from_args(parser.parse_args(["--post-switch-dwell", "0.25",
-                                                 "--pre-grip-dwell", "0.0"]))
+    config = config_from_args(
+        parser.parse_args(["--post-switch-dwell", "0.25", "--pre-grip-dwell", "0.0"])
+    )
     assert (config.post_switch_dwell_s, config.pre_grip_dwell_s) == (0.25, 0.0)
     plan, _ = plan_move(CASES["quiet"], config)
     base, _ = plan_move(CASES["quiet"], CONFIG)
@@ -264,7 +277,8 @@ def test_from_rest_time_never_exceeds_a_real_profile(distance_m: float) -> None:
         assert _from_rest_s(distance_m, limits) <= full.duration / 2 + 1e-9
     tiny = 1e-4  # all in the first jerk phase: exact
     assert _from_rest_s(tiny, CONFIG.free) == pytest.approx(
-        (6 * tiny / CONFIG.free.max_jerk_m_s3) ** (1 / 3))
+        (6 * tiny / CONFIG.free.max_jerk_m_s3) ** (1 / 3)
+    )
 
 
 def test_bound_never_exceeds_a_plan_over_a_random_game() -> None:
@@ -273,8 +287,9 @@ def test_bound_never_exceeds_a_plan_over_a_random_game() -> None:
     for _ in range(30):
         move = rng.choice(sorted(game.board.legal_moves, key=lambda m: m.uci()))
         slot, reserve = game.robot_plan_inputs(move)
-        req = PlanRequest(fen=game.board.fen(), move_uci=move.uci(), discard_slot=slot,
-                          reserve_piece=reserve)
+        req = PlanRequest(
+            fen=game.board.fen(), move_uci=move.uci(), discard_slot=slot, reserve_piece=reserve
+        )
         for config in (CONFIG, dataclasses.replace(CONFIG, blend_fractions=())):
             plan, _ = plan_move(req, config)
             assert lower_bound_motion_s(plan.path, CONFIG) <= plan.motion_s + 1e-9, move

@@ -75,8 +75,14 @@ def _neighbour_of_e4(gap_m: float) -> Standing:
     x, y = g.square_center("e4")
     pawn_r = g.PIECES["pawn"].base_diameter_m / 2
     queen_r = g.PIECES["queen"].base_diameter_m / 2
-    return Standing(space="f4", x_m=x + pawn_r + queen_r + gap_m, y_m=y, piece="queen",
-                    height_m=g.PIECES["queen"].height_m, radius_m=queen_r)
+    return Standing(
+        space="f4",
+        x_m=x + pawn_r + queen_r + gap_m,
+        y_m=y,
+        piece="queen",
+        height_m=g.PIECES["queen"].height_m,
+        radius_m=queen_r,
+    )
 
 
 def test_a_4_mm_sideways_near_miss_is_refused_and_7_mm_is_planned() -> None:

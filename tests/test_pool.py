@@ -24,34 +24,44 @@ def wait_live(pool: ReplicaPool, want: list[str], timeout_s: float = 30.0) -> No
 
 
 def test_replicas_share_the_requests_of_every_cell_and_outlive_a_dead_one(
-        start_service: ServiceStarter, bus_endpoint: str) -> None:
+    start_service: ServiceStarter, bus_endpoint: str
+) -> None:
     procs = {r: start_service("planner", "--replica", r) for r in ("1", "2")}
-    boards = [Service("probe", BusOptions(connect=(bus_endpoint,), cell=c))
-              for c in ("board1", "board2")]
+    boards = [
+        Service("probe", BusOptions(connect=(bus_endpoint,), cell=c)) for c in ("board1", "board2")
+    ]
     try:
         for board in boards:
             wait_live(board.pool("planner"), ["1", "2"])
             for _ in range(4):
-                reply = board.request(Routes.PLANNER_PLAN, CASES["capture"], PlanReply,
-                                      timeout_s=30.0)
+                reply = board.request(
+                    Routes.PLANNER_PLAN, CASES["capture"], PlanReply, timeout_s=30.0
+                )
                 assert reply.actions
             assert board.pool("planner").answered == {"1": 2, "2": 2}
         # A refusal is the request's answer: it is not retried on the other replica.
         with pytest.raises(BusError) as info:
-            boards[0].request(Routes.PLANNER_PLAN,
-                              PlanRequest(fen=CASES["quiet"].fen, move_uci="e2e5",
-                                          discard_slot=0), PlanReply, timeout_s=30.0)
+            boards[0].request(
+                Routes.PLANNER_PLAN,
+                PlanRequest(fen=CASES["quiet"].fen, move_uci="e2e5", discard_slot=0),
+                PlanReply,
+                timeout_s=30.0,
+            )
         assert info.value.code == "illegal_move"
         # A client that knows nothing of pools asks the plain key: one replica answers.
-        plain = request(boards[1].session, build(Routes.PLANNER_PLAN, "board9"),
-                        CASES["quiet"], PlanReply, timeout_s=30.0)
+        plain = request(
+            boards[1].session,
+            build(Routes.PLANNER_PLAN, "board9"),
+            CASES["quiet"],
+            PlanReply,
+            timeout_s=30.0,
+        )
         assert plain.actions
         procs["1"].kill()
         procs["1"].wait()
         before = boards[0].pool("planner").answered["2"]
         for _ in range(3):
-            boards[0].request(Routes.PLANNER_PLAN, CASES["capture"], PlanReply,
-                              timeout_s=30.0)
+            boards[0].request(Routes.PLANNER_PLAN, CASES["capture"], PlanReply, timeout_s=30.0)
         assert boards[0].pool("planner").answered["2"] == before + 3
         wait_live(boards[0].pool("planner"), ["2"])
     finally:
@@ -60,7 +70,8 @@ def test_replicas_share_the_requests_of_every_cell_and_outlive_a_dead_one(
 
 
 def test_a_replica_killed_while_it_works_hands_the_request_to_another(
-        start_service: ServiceStarter, bus_endpoint: str) -> None:
+    start_service: ServiceStarter, bus_endpoint: str
+) -> None:
     procs = {r: start_service("solver", "--replica", r) for r in ("1", "2")}
     slow = BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=2.0)
     with Service("probe", BusOptions(connect=(bus_endpoint,), cell="board1")) as board:
@@ -74,8 +85,7 @@ def test_a_replica_killed_while_it_works_hands_the_request_to_another(
         killer = threading.Timer(0.7, procs[first].kill)
         killer.start()
         try:
-            reply = board.request(Routes.SOLVER_BEST_MOVE, slow, BestMoveReply,
-                                  timeout_s=30.0)
+            reply = board.request(Routes.SOLVER_BEST_MOVE, slow, BestMoveReply, timeout_s=30.0)
         finally:
             killer.cancel()
         assert chess.Move.from_uci(reply.move.uci) in chess.Board().legal_moves
@@ -89,8 +99,12 @@ def test_the_match_recordings_a_replica_is_given_are_checked() -> None:
 
     url = "rerun+http://127.0.0.1:9/proxy"
     assert cell_targets(f'{{"board1": {{"url": "{url}", "recording_id": "m-1"}}}}') == {
-        "board1": (url, "m-1")}
-    for text, fragment in [("{", "not JSON"), ("[]", "must be an object"),
-                           ('{"board1": {"url": 3}}', "cell 'board1' wants")]:
+        "board1": (url, "m-1")
+    }
+    for text, fragment in [
+        ("{", "not JSON"),
+        ("[]", "must be an object"),
+        ('{"board1": {"url": 3}}', "cell 'board1' wants"),
+    ]:
         with pytest.raises(ValueError, match=fragment):
             cell_targets(text)

@@ -35,15 +35,29 @@ URL_RE = re.compile(r"live stream (rerun\+http://127\.0\.0\.1:\d+/proxy)")
 
 
 def _start_run_all(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(["bash", "deploy/run_all.sh", "--bus",
-                             f"tcp/127.0.0.1:{free_port()}", "--out", str(out),
-                             "--movetime", "0.05", *args],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
+    return subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--movetime",
+            "0.05",
+            *args,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
-def _read_until(proc: subprocess.Popen[str], pattern: re.Pattern[str], timeout_s: float,
-                seen: list[str]) -> re.Match[str]:
+def _read_until(
+    proc: subprocess.Popen[str], pattern: re.Pattern[str], timeout_s: float, seen: list[str]
+) -> re.Match[str]:
     """Lines of proc's output (appended to `seen`) until one matches; bounded by timeout_s."""
     assert proc.stdout is not None
     sel = selectors.DefaultSelector()
@@ -89,9 +103,21 @@ def recorded_game(tmp_path_factory: pytest.TempPathFactory) -> Path:
                     break
             time.sleep(0.1)
         copy = out.parent / "live-copy.rrd"
-        reader = subprocess.Popen([rerun_binary(), "--bind", "127.0.0.1", "--port",
-                                   str(free_port()), "--connect", url, "--save", str(copy)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        reader = subprocess.Popen(
+            [
+                rerun_binary(),
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(free_port()),
+                "--connect",
+                url,
+                "--save",
+                str(copy),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             deadline = time.monotonic() + 240
             while time.monotonic() < deadline and proc.poll() is None:
@@ -123,9 +149,13 @@ def test_replay_vision_agrees_and_pgn_gives_the_games_moves(recorded_game: Path)
     moves = _pgn_moves((recorded_game / "game.pgn").read_text())
     assert len(moves) == 3
     pgn = recorded_game / "replayed.pgn"
-    done = subprocess.run([sys.executable, "-m", "services.cli", "replay", str(rrd), "--pgn",
-                           str(pgn), "--vision"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "services.cli", "replay", str(rrd), "--pgn", str(pgn), "--vision"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "3/3 plies agree" in done.stdout
     assert _pgn_moves(pgn.read_text()) == moves
@@ -156,19 +186,22 @@ def layout_view_names(tmp: Path) -> list[str]:
 
 
 def test_a_finished_games_recording_passes_rrd_verify_and_holds_its_layout(
-        recorded_game: Path) -> None:
+    recorded_game: Path,
+) -> None:
     """The sink was stopped by its supervisor at the game's end: the file still gets its
     footer and manifest (`rerun rrd verify`, the check of every index a reader relies on),
     keeps every message, and holds the layout, activated, for whoever opens it."""
     rrd = recorded_game / "recording.rrd"
-    verify = subprocess.run([rerun_binary(), "rrd", "verify", str(rrd)], capture_output=True,
-                            text=True, timeout=120)
+    verify = subprocess.run(
+        [rerun_binary(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120
+    )
     assert verify.returncode == 0, verify.stdout + verify.stderr
     assert "verified without error" in verify.stdout + verify.stderr
     assert not list(recorded_game.glob("*.finishing"))  # the rewrite's copy replaced it
     assert sorted(blueprint_view_names(rrd)) == sorted(layout_view_names(recorded_game))
-    printed = subprocess.run([rerun_binary(), "rrd", "print", str(rrd)], capture_output=True,
-                             text=True, timeout=120)
+    printed = subprocess.run(
+        [rerun_binary(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120
+    )
     assert "make_active: true" in printed.stdout, printed.stdout[-2000:]
 
 
@@ -184,13 +217,17 @@ def _rows(path: Path, entity: str, column: str) -> list[tuple[int, object]]:
             if column not in batch.schema.names:
                 continue
             stamps = batch.column("sim_time").cast(pa.int64()).to_pylist()
-            out.extend((t, v) for t, v in zip(stamps, batch.column(column).to_pylist(),
-                                              strict=True) if v is not None)
+            out.extend(
+                (t, v)
+                for t, v in zip(stamps, batch.column(column).to_pylist(), strict=True)
+                if v is not None
+            )
     return sorted(out, key=lambda row: row[0])
 
 
 def test_the_sims_arm_and_piece_motion_is_in_the_recording_sample_by_sample(
-        recorded_game: Path) -> None:
+    recorded_game: Path,
+) -> None:
     """The sim sends each motion's samples as one batch; the recording still holds one row a
     sample at its own sim time: links, tip, joints and tip speed of each arm, and the carried
     piece lifted off the board."""
@@ -211,8 +248,12 @@ def test_the_sims_arm_and_piece_motion_is_in_the_recording_sample_by_sample(
         moved = {name for p in plies if p["color"] == color for name in p["placement_error_mm"]}
         assert carried == moved, (arm, carried, moved)
         for piece in moved:
-            heights = [xyz[0][2] for _, xyz in _rows(  # type: ignore[index]
-                rrd, f"/scene/pieces/{piece}", "Transform3D:translation")]
+            heights = [
+                xyz[0][2]
+                for _, xyz in _rows(  # type: ignore[index]
+                    rrd, f"/scene/pieces/{piece}", "Transform3D:translation"
+                )
+            ]
             assert max(heights) > 0.01 and heights[-1] < max(heights) - 0.01, (piece, heights)
 
 
@@ -226,14 +267,18 @@ def _paint_out(after: np.ndarray, before: np.ndarray, square: str) -> np.ndarray
     return painted
 
 
-def test_an_altered_after_image_is_a_disagreement_naming_its_ply(recorded_game: Path,
-                                                                  tmp_path: Path) -> None:
+def test_an_altered_after_image_is_a_disagreement_naming_its_ply(
+    recorded_game: Path, tmp_path: Path
+) -> None:
     rrd = recorded_game / "recording.rrd"
     plies = replay.ply_inputs(*replay.read_recording(rrd))
     target = plies[1]
     assert target.before is not None and target.after is not None
-    painted = _paint_out(recording.decode_png(target.after.png),
-                         recording.decode_png(target.before.png), target.record.uci[2:4])
+    painted = _paint_out(
+        recording.decode_png(target.after.png),
+        recording.decode_png(target.before.png),
+        target.record.uci[2:4],
+    )
     new_png = list(cv2.imencode(".png", painted)[1].tobytes())
     altered = tmp_path / "altered.rrd"
     stream = rr.RecordingStream("chessbot", recording_id="altered")
@@ -250,14 +295,18 @@ def test_an_altered_after_image_is_a_disagreement_naming_its_ply(recorded_game: 
             blobs = batch.column(col).to_pylist()
             stamps = batch.column("sim_time").cast(pa.int64()).to_pylist()
             roles = batch.column("role").to_pylist()
-            hit = [i for i, (s, r) in enumerate(zip(stamps, roles, strict=True))
-                   if s == target.after.stamp_ns and r == ["after"]]
+            hit = [
+                i
+                for i, (s, r) in enumerate(zip(stamps, roles, strict=True))
+                if s == target.after.stamp_ns and r == ["after"]
+            ]
             if hit:
                 for i in hit:
                     blobs[i] = [new_png]
                 replaced += len(hit)
-                batch = batch.set_column(col, batch.schema.field(col),
-                                         pa.array(blobs, batch.column(col).type))
+                batch = batch.set_column(
+                    col, batch.schema.field(col), pa.array(blobs, batch.column(col).type)
+                )
                 out.extend(Chunk.from_record_batch(batch))
                 continue
         out.append(chunk)
@@ -265,8 +314,13 @@ def test_an_altered_after_image_is_a_disagreement_naming_its_ply(recorded_game: 
     rr.send_chunks(out, recording=stream)
     stream.flush()
     rr.disconnect(recording=stream)
-    done = subprocess.run([sys.executable, "-m", "services.replay", str(altered),
-                           "--vision"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "services.replay", str(altered), "--vision"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 1, done.stdout + done.stderr
     assert "2/3 plies agree; disagreement at ply 2" in done.stdout, done.stdout
     row = next(line for line in done.stdout.splitlines() if line.strip().startswith("2 "))
@@ -309,11 +363,15 @@ def test_the_recording_shows_the_camera_frustum_at_the_cells_pose(recorded_game:
             if chunk.entity_path != "/scene/camera" or not chunk.is_static:
                 continue
             batch = chunk.to_record_batch()
-            for name in ("Transform3D:translation", "Pinhole:resolution",
-                         "Pinhole:image_from_camera"):
+            for name in (
+                "Transform3D:translation",
+                "Pinhole:resolution",
+                "Pinhole:image_from_camera",
+            ):
                 if name in batch.schema.names:
-                    found[name] = np.array(batch.column(name).to_pylist()[-1],
-                                           dtype=np.float64).ravel()
+                    found[name] = np.array(
+                        batch.column(name).to_pylist()[-1], dtype=np.float64
+                    ).ravel()
     cam = PAPER_CELL.camera
     assert list(found["Transform3D:translation"]) == pytest.approx(list(cam.position_m))
     assert list(found["Pinhole:resolution"]) == pytest.approx([cam.width_px, cam.height_px])

@@ -14,18 +14,31 @@ from tests.conftest import ROOT, free_port
 
 
 def _run_all(out: Path, bus: str, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(["bash", "deploy/run_all.sh", "--bus", bus, "--out", str(out),
-                             *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    return subprocess.Popen(
+        ["bash", "deploy/run_all.sh", "--bus", bus, "--out", str(out), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def test_two_runs_side_by_side_each_with_a_replayable_recording(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
     buses = [f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"]
-    runs = [_run_all(a, buses[0], "--max-plies", "2", "--movetime", "0.05"),
-            _run_all(b, buses[1], "--max-plies", "2", "--start-fen",
-                     "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1",
-                     "--movetime", "0.05")]
+    runs = [
+        _run_all(a, buses[0], "--max-plies", "2", "--movetime", "0.05"),
+        _run_all(
+            b,
+            buses[1],
+            "--max-plies",
+            "2",
+            "--start-fen",
+            "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1",
+            "--movetime",
+            "0.05",
+        ),
+    ]
     outputs = [run.communicate(timeout=600)[0] for run in runs]
     for run, output in zip(runs, outputs, strict=True):
         assert run.returncode == 0, output
@@ -40,8 +53,9 @@ def test_two_runs_side_by_side_each_with_a_replayable_recording(tmp_path: Path) 
         assert len(moves) == 2
         recording = game_dir / "recording.rrd"
         assert moves_in_recording(recording) == moves
-        assert {"scene", "camera", "motion", "board", "game", "log", "vision"} \
-            <= entity_roots(recording)
+        assert {"scene", "camera", "motion", "board", "game", "log", "vision"} <= entity_roots(
+            recording
+        )
     for bus in buses:  # run_all.sh leaves no process behind
         leftovers = subprocess.run(["pgrep", "-f", bus], capture_output=True, text=True)
         assert leftovers.stdout.strip() == ""

@@ -21,8 +21,12 @@ async def claim_draw(url: str, port: int) -> list[dict[str, Any]]:
     """Open the printed page's socket, take the move, claim the draw; every message seen."""
     token = url.split("token=")[1]
     seen: list[dict[str, Any]] = []
-    async with aiohttp.ClientSession() as http, http.ws_connect(
-            f"http://127.0.0.1:{port}/ws", headers={"Origin": f"http://127.0.0.1:{port}"}) as ws:
+    async with (
+        aiohttp.ClientSession() as http,
+        http.ws_connect(
+            f"http://127.0.0.1:{port}/ws", headers={"Origin": f"http://127.0.0.1:{port}"}
+        ) as ws,
+    ):
         await ws.send_str(json.dumps({"type": "hello", "token": token}))
         claimed = False
         while True:
@@ -34,9 +38,17 @@ async def claim_draw(url: str, port: int) -> list[dict[str, Any]]:
             view = data.get("view", {})
             if view.get("activity") == "waiting_for_you" and not claimed:
                 claimed = True
-                await ws.send_str(json.dumps({"type": "action", "action": "draw_claim",
-                                              "token": token, "game_id": view["game_id"],
-                                              "ply": view["ply"]}))
+                await ws.send_str(
+                    json.dumps(
+                        {
+                            "type": "action",
+                            "action": "draw_claim",
+                            "token": token,
+                            "game_id": view["game_id"],
+                            "ply": view["ply"],
+                        }
+                    )
+                )
             if view.get("activity") == "over":
                 break
     return seen
@@ -44,11 +56,29 @@ async def claim_draw(url: str, port: int) -> list[dict[str, Any]]:
 
 def test_run_all_serves_the_page_and_prints_its_url(tmp_path: Path) -> None:
     port, web, bus = free_port(), free_port(), f"tcp/127.0.0.1:{free_port()}"
-    run = subprocess.Popen(["bash", "deploy/run_all.sh", "--bus", bus, "--out",
-                            str(tmp_path / "game"), "--white", "human", "--start-fen",
-                            FIFTY_MOVES, "--play-web", str(port), "--web", str(web)],
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           stdin=subprocess.DEVNULL)
+    run = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            bus,
+            "--out",
+            str(tmp_path / "game"),
+            "--white",
+            "human",
+            "--start-fen",
+            FIFTY_MOVES,
+            "--play-web",
+            str(port),
+            "--web",
+            str(web),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     try:
         assert run.stderr is not None
         url = None

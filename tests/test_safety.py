@@ -64,8 +64,11 @@ def test_planner_refuses_below_board_and_too_fast_plans() -> None:
     with pytest.raises(Refused) as info:
         build_plan(low, "w", standing, CONFIG)
     assert info.value.code == "unreachable" and "below the board" in info.value.message
-    fast = dataclasses.replace(CONFIG, velocity_retries=0, free=MotionLimits(
-        max_velocity_m_s=5.0, max_acceleration_m_s2=100.0, max_jerk_m_s3=5000.0))
+    fast = dataclasses.replace(
+        CONFIG,
+        velocity_retries=0,
+        free=MotionLimits(max_velocity_m_s=5.0, max_acceleration_m_s2=100.0, max_jerk_m_s3=5000.0),
+    )
     with pytest.raises(Refused) as info:
         build_plan(acts, "w", standing, fast)
     assert info.value.code == "joint_velocity" and "joint speed limit" in info.value.message
@@ -73,9 +76,15 @@ def test_planner_refuses_below_board_and_too_fast_plans() -> None:
 
 def test_planner_repositions_pick_where_measured_and_refuse_off_the_board() -> None:
     x, y = g.square_center("g1")
-    plan, _ = plan_move(PlanRequest(fen=chess.STARTING_FEN, move_uci="", discard_slot=0,
-                                    repositions=(Reposition(square="g1", x_m=x + 0.006,
-                                                            y_m=y),)), CONFIG)
+    plan, _ = plan_move(
+        PlanRequest(
+            fen=chess.STARTING_FEN,
+            move_uci="",
+            discard_slot=0,
+            repositions=(Reposition(square="g1", x_m=x + 0.006, y_m=y),),
+        ),
+        CONFIG,
+    )
     (act,) = plan.actions
     assert (act.pick_space, act.place_space, act.pick_xy_m) == ("g1", "g1", (x + 0.006, y))
     grips = [w.xyz_m for w in plan.path.waypoints if w.kind == "grip"]
@@ -86,12 +95,18 @@ def test_planner_repositions_pick_where_measured_and_refuse_off_the_board() -> N
     world.run_trajectory(plan.trajectory)
     pose = world.piece_pose("whiteknight2")
     assert pose.square == "g1" and abs(pose.x_m - x) < 0.002 and abs(pose.y_m - y) < 0.002
-    bad = [(Reposition(square="e1", x_m=0.6, y_m=0.0), "outside_workspace"),
-           (Reposition(square="e4", x_m=0.0, y_m=0.0), "bad_reposition")]
+    bad = [
+        (Reposition(square="e1", x_m=0.6, y_m=0.0), "outside_workspace"),
+        (Reposition(square="e4", x_m=0.0, y_m=0.0), "bad_reposition"),
+    ]
     for fix, code in bad:
         with pytest.raises(Refused) as info:
-            plan_move(PlanRequest(fen=chess.STARTING_FEN, move_uci="", discard_slot=0,
-                                  repositions=(fix,)), CONFIG)
+            plan_move(
+                PlanRequest(
+                    fen=chess.STARTING_FEN, move_uci="", discard_slot=0, repositions=(fix,)
+                ),
+                CONFIG,
+            )
         assert info.value.code == code
 
 
@@ -124,54 +139,75 @@ def _udp(sock: socket.socket, address: tuple[str, int], line: bytes) -> bytes:
 
 
 def test_refusals_and_watchdog_on_the_bus_over_udp_and_behind_the_hardware_gateway(
-        start_service: ServiceStarter, bus_options: bus.BusOptions) -> None:
+    start_service: ServiceStarter, bus_options: bus.BusOptions
+) -> None:
     port = free_udp_port()
     start_service("sim")
     start_service("planner")
-    start_service("gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}",
-                  alive_as="gateway-inbound")
+    start_service(
+        "gateway", "inbound", "--udp-listen", f"127.0.0.1:{port}", alive_as="gateway-inbound"
+    )
     address = ("127.0.0.1", port)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(60.0)
     try:
         with bus.client_session(bus_options) as s:
+
             def ask(route: keys.Routes, msg: object, **kw: str) -> object:
-                return bus.request(s, keys.build(route, **kw), msg,  # type: ignore[arg-type]
-                                   route.value.reply, timeout_s=60.0)
+                return bus.request(
+                    s,
+                    keys.build(route, **kw),
+                    msg,  # type: ignore[arg-type]
+                    route.value.reply,
+                    timeout_s=60.0,
+                )
 
             # Planner: a reposition off the board, over the bus.
             with pytest.raises(bus.BusError) as err:
-                ask(keys.Routes.PLANNER_PLAN, PlanRequest(
-                    fen=chess.STARTING_FEN, move_uci="", discard_slot=0,
-                    repositions=(Reposition(square="e1", x_m=0.0, y_m=-0.5),)))
+                ask(
+                    keys.Routes.PLANNER_PLAN,
+                    PlanRequest(
+                        fen=chess.STARTING_FEN,
+                        move_uci="",
+                        discard_slot=0,
+                        repositions=(Reposition(square="e1", x_m=0.0, y_m=-0.5),),
+                    ),
+                )
             assert err.value.code == "outside_workspace" and "off the board" in str(err.value)
             # UDP datagrams: below the board, outside the workspace (sim frame: uu).
             assert _udp(sock, address, b"1#a,w,0,0,-10").startswith(b"1#err,below_board")
-            assert _udp(sock, address, b"2#a,w,0,-99999,500") \
-                .startswith(b"2#err,outside_workspace")
+            assert _udp(sock, address, b"2#a,w,0,-99999,500").startswith(b"2#err,outside_workspace")
             # Watchdog: a jammed shoulder stalls the next motion, on the bus and over UDP.
             ok = ask(keys.Routes.SIM_FAULT, FaultCommand(fault="jam", arm="w"))
             assert isinstance(ok, OkReply) and "jammed" in ok.detail
             with pytest.raises(bus.BusError) as err:
-                ask(keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0, y_m=0.0,
-                                                                z_m=0.15), arm="w")
+                ask(
+                    keys.Routes.ARM_MOVE_TO,
+                    MoveToPointCommand(arm="w", x_m=0.0, y_m=0.0, z_m=0.15),
+                    arm="w",
+                )
             assert err.value.code == "stalled" and "stopped where it is" in str(err.value)
             x_uu, y_uu = round(5000 * 0.1), round(-5000 * -0.1)
-            assert _udp(sock, address, f"3#a,w,{x_uu},{y_uu},750".encode()) \
-                .startswith(b"3#err,stalled")
+            assert _udp(sock, address, f"3#a,w,{x_uu},{y_uu},750".encode()).startswith(
+                b"3#err,stalled"
+            )
             # Behind the hardware gateway the robot's refusal comes through with its code.
             channel = UdpChannel(address, ("127.0.0.1", 0))
-            robot = UdpRobot(Link(channel.send, channel.receive, time.monotonic,
-                                  first_seq=100), move_deadline_s=60.0)
+            robot = UdpRobot(
+                Link(channel.send, channel.receive, time.monotonic, first_seq=100),
+                move_deadline_s=60.0,
+            )
             with pytest.raises(Refused) as refused:
                 robot.move("w", (0.05, -0.05, 0.15))
             assert refused.value.code == "stalled"
             channel.close()
             ask(keys.Routes.SIM_FAULT, FaultCommand(fault="clear"))
-            done = ask(keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0,
-                                                                   y_m=-0.1, z_m=0.15),
-                       arm="w")
+            done = ask(
+                keys.Routes.ARM_MOVE_TO,
+                MoveToPointCommand(arm="w", x_m=0.0, y_m=-0.1, z_m=0.15),
+                arm="w",
+            )
             assert isinstance(done, TrajectoryDone)
             assert proto.parse_reply(_udp(sock, address, b"4#r")).kind == "ready"
     finally:
@@ -185,8 +221,10 @@ def test_hardware_gateway_reports_a_silent_robot_as_robot_timeout() -> None:
     silent.bind(("127.0.0.1", 0))  # receives, never answers
     channel = UdpChannel(silent.getsockname(), ("127.0.0.1", 0))
     try:
-        robot = UdpRobot(Link(channel.send, channel.receive, time.monotonic, first_seq=1,
-                              resend_s=0.1), move_deadline_s=0.5)
+        robot = UdpRobot(
+            Link(channel.send, channel.receive, time.monotonic, first_seq=1, resend_s=0.1),
+            move_deadline_s=0.5,
+        )
         with pytest.raises(Refused) as refused:
             robot.move("w", (0.0, -0.1, 0.15))
         assert refused.value.code == "robot_timeout"

@@ -18,10 +18,28 @@ from tests.test_faults_e2e import PGN, conductor, legal_pgn, send
 
 def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
     out = tmp_path / "game"
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
-                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
-                          "--movetime", "0.05", "--seed", "3", "--intrusions", "1"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--max-plies",
+            "3",
+            "--movetime",
+            "0.05",
+            "--seed",
+            "3",
+            "--intrusions",
+            "1",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     report = json.loads((out / "report.json").read_text())
     plies = report["plies"]
@@ -40,19 +58,42 @@ def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
 
 
 def test_a_wrong_intrusion_probability_is_one_line_and_exit_2() -> None:
-    run = subprocess.run([sys.executable, "-m", "services.conductor", "--intrusions", "1.5",
-                          "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    run = subprocess.run(
+        [sys.executable, "-m", "services.conductor", "--intrusions", "1.5", "--check"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert run.returncode == 2
     assert run.stderr.strip() == ("conductor: --intrusions 1.5 must be a probability in 0..1")
 
 
 def test_a_human_side_moves_by_hand_and_vision_reads_it(tmp_path: Path) -> None:
     out = tmp_path / "game"
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
-                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
-                          "--movetime", "0.05", "--seed", "3", "--white", "human"],
-                         cwd=ROOT, input="e4\nNf3\n", capture_output=True, text=True,
-                         timeout=600)
+    run = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--max-plies",
+            "3",
+            "--movetime",
+            "0.05",
+            "--seed",
+            "3",
+            "--white",
+            "human",
+        ],
+        cwd=ROOT,
+        input="e4\nNf3\n",
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     plies = json.loads((out / "report.json").read_text())["plies"]
     assert [p["actor"] for p in plies] == ["human", "robot", "human"]
@@ -78,14 +119,33 @@ def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
 
     game = Game.new(chess.STARTING_FEN)
     game.advance(chess.Move.from_uci("e2e4"), by_robot=True)
-    safety = ply_safety({"monitor_on": True, "hand_contacts": 0, "least_distance_m": 0.06,
-                         "reach_least_m": [0.06], "monitor_frames": 80,
-                         "events": [{"kind": "halt", "t_s": 1.0, "latency_s": 0.0,
-                                     "least_distance_m": None}]})
-    game.record.plies.append(PlyRecord(
-        ply=1, color="white", actor="robot", move_uci="e2e4", san="e4", detected_uci="e2e4",
-        detection_ok=True, detection_confidence=0.9, fen_after=game.fen, timing=NO_TIME,
-        placement_error_mm={}, faults=(), safety=safety))
+    safety = ply_safety(
+        {
+            "monitor_on": True,
+            "hand_contacts": 0,
+            "least_distance_m": 0.06,
+            "reach_least_m": [0.06],
+            "monitor_frames": 80,
+            "events": [{"kind": "halt", "t_s": 1.0, "latency_s": 0.0, "least_distance_m": None}],
+        }
+    )
+    game.record.plies.append(
+        PlyRecord(
+            ply=1,
+            color="white",
+            actor="robot",
+            move_uci="e2e4",
+            san="e4",
+            detected_uci="e2e4",
+            detection_ok=True,
+            detection_confidence=0.9,
+            fen_after=game.fen,
+            timing=NO_TIME,
+            placement_error_mm={},
+            faults=(),
+            safety=safety,
+        )
+    )
     text = game.record.to_json()
     again = GameRecord.from_json(text)
     assert again.plies[0].safety is not None and again.plies[0].safety.events[0].kind == "halt"
@@ -93,18 +153,38 @@ def test_a_ply_safety_row_survives_state_json_for_resume() -> None:
 
 
 def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     """The Moscow case through run_all.sh: the human (white) reaches for their next move
     while the robot's arm is still finishing; the arm slows or halts for the hand (halted, it
     waits and finishes its own move once the workspace is clear), and vision reads the
     human's move after that."""
     out = tmp_path / "game"
-    run = subprocess.run(["bash", "deploy/run_all.sh", "--bus",
-                          f"tcp/127.0.0.1:{free_port()}", "--out", str(out), "--max-plies", "3",
-                          "--movetime", "0.05", "--seed", "3", "--white", "human",
-                          "--human-early", "1"],
-                         cwd=ROOT, input="e4\nNf3\n", capture_output=True, text=True,
-                         timeout=600)
+    run = subprocess.run(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--max-plies",
+            "3",
+            "--movetime",
+            "0.05",
+            "--seed",
+            "3",
+            "--white",
+            "human",
+            "--human-early",
+            "1",
+        ],
+        cwd=ROOT,
+        input="e4\nNf3\n",
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     plies = json.loads((out / "report.json").read_text())["plies"]
     assert [p["actor"] for p in plies] == ["human", "robot", "human"]
@@ -117,20 +197,29 @@ def test_the_early_mover_halts_the_robot_which_finishes_before_the_human_moves(
     assert kinds.count("halt") == kinds.count("resume")
     assert robot["hand_contacts"] == 0 and len(robot["reach_least_m"]) == 1
     # The human's own plies had no early hand (it comes in robot plies only).
-    assert not [e for p in (plies[0], plies[2]) for e in p["safety"]["events"]
-                if e["kind"] == "intrusion"]
+    assert not [
+        e for p in (plies[0], plies[2]) for e in p["safety"]["events"] if e["kind"] == "intrusion"
+    ]
 
 
 def test_an_early_mover_without_a_human_side_is_one_line_and_exit_2() -> None:
-    run = subprocess.run([sys.executable, "-m", "services.conductor", "--human-early", "0.5",
-                          "--check"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    run = subprocess.run(
+        [sys.executable, "-m", "services.conductor", "--human-early", "0.5", "--check"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert run.returncode == 2
-    assert run.stderr.strip() == ("conductor: --human-early 0.5 needs a human side (--white "
-                                  "human or --black human): it is the human who reaches early")
+    assert run.stderr.strip() == (
+        "conductor: --human-early 0.5 needs a human side (--white "
+        "human or --black human): it is the human who reaches early"
+    )
 
 
 def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     """Issue 23's hold timeout end to end: a hand that stays past the sim's --hold-timeout
     refuses the robot's motion; the conductor ends the game with that one line, resumably, and
     --resume (the hand gone) sets the position up again and plays on."""
@@ -139,11 +228,23 @@ def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
         start_service(name)
     pgn = tmp_path / "game_in.pgn"
     pgn.write_text(PGN)
-    send(bus_endpoint, keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
-                                                           delay_s=1.4, duration_s=30.0))
+    send(
+        bus_endpoint,
+        keys.Routes.SIM_FAULT,
+        FaultCommand(fault="intrusion", square="e4", delay_s=1.4, duration_s=30.0),
+    )
     out = tmp_path / "game"
-    ended = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies",
-                      "2", "--safety-monitor", "on")
+    ended = conductor(
+        bus_endpoint,
+        "--pgn-in",
+        str(pgn),
+        "--out",
+        str(out),
+        "--max-plies",
+        "2",
+        "--safety-monitor",
+        "on",
+    )
     assert ended.returncode == 1, ended.stdout + ended.stderr
     line = ended.stderr.strip().splitlines()[-1]
     assert "the workspace stayed occupied for more than 2 s" in line, ended.stderr
@@ -155,16 +256,18 @@ def test_a_hand_that_stays_ends_the_game_in_one_line_and_resume_goes_on(
 
 # --- the early mover who moves a piece before the robot has finished ------------------------------
 
-def test_a_piece_of_the_other_side_off_its_square_after_the_robot_s_ply_is_named_to_put_back(
-        ) -> None:
+
+def test_a_piece_of_the_other_side_off_its_square_after_the_robot_s_ply_is_named_to_put_back() -> (
+    None
+):
     import chess
 
     from services.conductor.safety import moved_before_finished
 
     expected = chess.Board()
-    expected.push_uci("e2e4")                   # the robot's (white's) ply
+    expected.push_uci("e2e4")  # the robot's (white's) ply
     early = expected.copy()
-    early.push_uci("g8f6")                      # black's knight moved meanwhile
+    early.push_uci("g8f6")  # black's knight moved meanwhile
     line = moved_before_finished(early.board_fen(), expected, chess.WHITE)
     assert line is not None and "\n" not in line
     assert line.startswith("the black knight left g8 (seen on f6): put it back on g8")
@@ -172,8 +275,9 @@ def test_a_piece_of_the_other_side_off_its_square_after_the_robot_s_ply_is_named
     # Their piece taken away (not seen anywhere) is named too.
     gone = expected.copy()
     gone.remove_piece_at(chess.G8)
-    assert "left g8 (gone)" in (moved_before_finished(gone.board_fen(), expected, chess.WHITE)
-                                or "")
+    assert "left g8 (gone)" in (
+        moved_before_finished(gone.board_fen(), expected, chess.WHITE) or ""
+    )
     # The robot's own pieces wrong (its drop, its repair) are not the other side's move ...
     dropped = expected.copy()
     dropped.remove_piece_at(chess.E4)
@@ -185,7 +289,8 @@ def test_a_piece_of_the_other_side_off_its_square_after_the_robot_s_ply_is_named
 
 
 def test_a_piece_moved_by_hand_while_the_robot_moves_stops_the_game_to_put_it_back(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     """The early mover who does not wait: during the robot's e2e4 a person's hand carries
     black's g8 knight to f6. The monitor halts the arm; the knight, put down and still, becomes
     part of the scene, so the arm finishes; vision's check of e2e4 sees the extra change and
@@ -196,11 +301,23 @@ def test_a_piece_moved_by_hand_while_the_robot_moves_stops_the_game_to_put_it_ba
         start_service(name)
     pgn = tmp_path / "game_in.pgn"
     pgn.write_text(PGN)
-    send(bus_endpoint, keys.Routes.SIM_FAULT, FaultCommand(
-        fault="early_move", piece="blackknight2", square="f6", delay_s=0.5))
+    send(
+        bus_endpoint,
+        keys.Routes.SIM_FAULT,
+        FaultCommand(fault="early_move", piece="blackknight2", square="f6", delay_s=0.5),
+    )
     out = tmp_path / "game"
-    ended = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies",
-                      "2", "--safety-monitor", "on")
+    ended = conductor(
+        bus_endpoint,
+        "--pgn-in",
+        str(pgn),
+        "--out",
+        str(out),
+        "--max-plies",
+        "2",
+        "--safety-monitor",
+        "on",
+    )
     assert ended.returncode == 1, ended.stdout + ended.stderr
     line = ended.stderr.strip().splitlines()[-1]
     assert "the black knight left g8 (seen on f6): put it back on g8" in line, ended.stderr

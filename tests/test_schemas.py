@@ -50,8 +50,7 @@ def example(tp: Any, depth: int = 0) -> Any:
     if dataclasses.is_dataclass(tp):
         cls = typing.cast(type, tp)
         hints = get_type_hints(cls)
-        return cls(**{f.name: example(hints[f.name], depth + 1)
-                      for f in dataclasses.fields(cls)})
+        return cls(**{f.name: example(hints[f.name], depth + 1) for f in dataclasses.fields(cls)})
     return {bool: True, int: 7, float: 0.25, str: "e2e4"}[tp]
 
 
@@ -75,17 +74,33 @@ def test_json_schema_files_match_the_code() -> None:
     assert on_disk == expected, "schemas/json is stale: run `python -m schemas.export`"
 
 
-@pytest.mark.parametrize(("payload", "fragment"), [
-    (b"not json", "not JSON"),
-    (b"[1, 2]", "not a JSON object"),
-    (b'{"kind": "magnet", "schema_version": 1, "arm": "w", "on": true}', "expected a 'teleport'"),
-    (b'{"kind": "teleport", "schema_version": 2, "piece": "a", "space": "e4"}', "schema_version"),
-    (b'{"kind": "teleport", "schema_version": 1, "piece": "whiteking"}', "teleport.space: missing"),
-    (b'{"kind": "teleport", "schema_version": 1, "piece": "k", "space": "e4", "x": 1}',
-     "unknown field(s) x"),
-    (b'{"kind": "teleport", "schema_version": 1, "piece": 3, "space": "e4"}',
-     "teleport.piece: expected a string"),
-])
+@pytest.mark.parametrize(
+    ("payload", "fragment"),
+    [
+        (b"not json", "not JSON"),
+        (b"[1, 2]", "not a JSON object"),
+        (
+            b'{"kind": "magnet", "schema_version": 1, "arm": "w", "on": true}',
+            "expected a 'teleport'",
+        ),
+        (
+            b'{"kind": "teleport", "schema_version": 2, "piece": "a", "space": "e4"}',
+            "schema_version",
+        ),
+        (
+            b'{"kind": "teleport", "schema_version": 1, "piece": "whiteking"}',
+            "teleport.space: missing",
+        ),
+        (
+            b'{"kind": "teleport", "schema_version": 1, "piece": "k", "space": "e4", "x": 1}',
+            "unknown field(s) x",
+        ),
+        (
+            b'{"kind": "teleport", "schema_version": 1, "piece": 3, "space": "e4"}',
+            "teleport.piece: expected a string",
+        ),
+    ],
+)
 def test_bad_payloads_are_rejected_naming_the_problem(payload: bytes, fragment: str) -> None:
     with pytest.raises(MessageError, match=None) as info:
         TeleportCommand.from_json(payload)
@@ -99,10 +114,12 @@ def test_literal_numbers_and_booleans_are_checked() -> None:
         MagnetCommand.from_json(b'{"kind":"magnet","schema_version":1,"arm":"w","on":1}')
     with pytest.raises(MessageError, match="x_m: expected a number"):
         MoveToPointCommand.from_json(
-            b'{"kind":"move_to_point","schema_version":1,"arm":"w","x_m":"1","y_m":0,"z_m":0}')
+            b'{"kind":"move_to_point","schema_version":1,"arm":"w","x_m":"1","y_m":0,"z_m":0}'
+        )
     with pytest.raises(MessageError, match="depth: expected an integer"):
-        BestMoveRequest.from_json(b'{"kind":"best_move_request","schema_version":1,'
-                                  b'"fen":"x","depth":1.5}')
+        BestMoveRequest.from_json(
+            b'{"kind":"best_move_request","schema_version":1,"fen":"x","depth":1.5}'
+        )
 
 
 def test_non_finite_numbers_never_reach_the_wire() -> None:
@@ -110,7 +127,8 @@ def test_non_finite_numbers_never_reach_the_wire() -> None:
         MoveToPointCommand(arm="w", x_m=float("nan"), y_m=0.0, z_m=0.0).to_json()
     with pytest.raises(MessageError, match="finite"):
         MoveToPointCommand.from_json(
-            b'{"kind":"move_to_point","schema_version":1,"arm":"w","x_m":1e999,"y_m":0,"z_m":0}')
+            b'{"kind":"move_to_point","schema_version":1,"arm":"w","x_m":1e999,"y_m":0,"z_m":0}'
+        )
 
 
 @pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.KIND)
@@ -121,16 +139,26 @@ def test_every_message_round_trips_on_the_wire(cls: type[Message]) -> None:
 
 
 def _trajectory(n: int) -> ArmTrajectory:
-    pts = tuple(TrajectoryPoint(t_s=i * 0.002, x_m=0.1 + i * 1e-4, y_m=-0.2, z_m=0.05,
-                                shoulder_rad=0.3 - i * 1e-5, elbow_rad=1.25, quill_m=0.05)
-                for i in range(n))
-    return ArmTrajectory(arm="b", sample_period_s=0.002, points=pts,
-                         magnet_events=(MagnetEvent(t_s=0.004, on=True),))
+    pts = tuple(
+        TrajectoryPoint(
+            t_s=i * 0.002,
+            x_m=0.1 + i * 1e-4,
+            y_m=-0.2,
+            z_m=0.05,
+            shoulder_rad=0.3 - i * 1e-5,
+            elbow_rad=1.25,
+            quill_m=0.05,
+        )
+        for i in range(n)
+    )
+    return ArmTrajectory(
+        arm="b", sample_period_s=0.002, points=pts, magnet_events=(MagnetEvent(t_s=0.004, on=True),)
+    )
 
 
 def _frame(payload: bytes) -> tuple[dict[str, Any], bytes]:
     size = int.from_bytes(payload[4:8], "little")
-    return json.loads(payload[8:8 + size]), payload[8 + size:]
+    return json.loads(payload[8 : 8 + size]), payload[8 + size :]
 
 
 def test_trajectory_points_travel_as_float64_columns() -> None:
@@ -153,8 +181,10 @@ def test_records_built_from_columns_or_decoded_encode_as_if_built_one_by_one() -
     """A trajectory built from columns, or decoded from the wire, is encoded again from the
     columns it came from: the same bytes as the same points built one by one."""
     built = _trajectory(50)
-    cols = {name: [getattr(p, name) for p in built.points]
-            for name in ("quill_m", "t_s", "x_m", "y_m", "z_m", "shoulder_rad", "elbow_rad")}
+    cols = {
+        name: [getattr(p, name) for p in built.points]
+        for name in ("quill_m", "t_s", "x_m", "y_m", "z_m", "shoulder_rad", "elbow_rad")
+    }
     fast = dataclasses.replace(built, points=records_from_columns(TrajectoryPoint, cols))
     assert fast == built and fast.to_wire() == built.to_wire()
     # A frame whose columns come in another order decodes to the same points, and re-encodes
@@ -164,7 +194,7 @@ def test_records_built_from_columns_or_decoded_encode_as_if_built_one_by_one() -
     flipped = list(reversed(order))
     header["points"]["columns"] = flipped
     block = struct.unpack(f"<{50 * 7}d", columns)
-    by_name = {n: block[50 * order.index(n):50 * (order.index(n) + 1)] for n in order}
+    by_name = {n: block[50 * order.index(n) : 50 * (order.index(n) + 1)] for n in order}
     data = b"".join(struct.pack("<50d", *by_name[n]) for n in flipped)
     text = json.dumps(header).encode()
     text += b" " * (-len(text) % 8)
@@ -188,8 +218,11 @@ def test_decoded_points_read_like_the_tuple_they_were_built_from() -> None:
     assert len(points) == 40 and points[-1] == built.points[-1] and points[0] == built.points[0]
     assert points[3:9] == built.points[3:9] and list(points) == list(built.points)
     assert hash(decoded) == hash(built)
-    assert field_array(points, "x_m", "t_s").tolist() == field_array(
-        built.points, "x_m", "t_s").tolist() == [[p.x_m, p.t_s] for p in built.points]
+    assert (
+        field_array(points, "x_m", "t_s").tolist()
+        == field_array(built.points, "x_m", "t_s").tolist()
+        == [[p.x_m, p.t_s] for p in built.points]
+    )
     assert points.column("quill_m").tolist() == [p.quill_m for p in built.points]
     with pytest.raises(IndexError):
         ArmTrajectory.from_wire(built.to_wire()).points[40]
@@ -212,15 +245,19 @@ def test_bad_frames_are_rejected_naming_the_problem() -> None:
 
     nan = bytearray(columns)
     at = 8 * 3 * header["points"]["columns"].index("z_m") + 8  # z_m of point 1
-    nan[at:at + 8] = struct.pack("<d", math.inf)
+    nan[at : at + 8] = struct.pack("<d", math.inf)
     cases = [
         (wire[:30], "binary frame header length"),
         (framed(header, columns[:-8]), "do not fit"),
         (framed(header, bytes(nan)), "points[1].z_m: number must be finite"),
-        (framed({**header, "points": {**header["points"], "columns": ["t_s"]}}, columns),
-         "are not the fields"),
-        (framed({**header, "points": {**header["points"], "count": -1}}, columns),
-         "points.count: expected a non-negative integer"),
+        (
+            framed({**header, "points": {**header["points"], "columns": ["t_s"]}}, columns),
+            "are not the fields",
+        ),
+        (
+            framed({**header, "points": {**header["points"], "count": -1}}, columns),
+            "points.count: expected a non-negative integer",
+        ),
         (json.dumps(header).encode(), "packed columns outside a binary frame"),
     ]
     for payload, fragment in cases:
@@ -238,5 +275,8 @@ def test_python_json_spelling_decodes_as_msgspec_spelling() -> None:
     point = MoveToPointCommand(arm="w", x_m=1e-5, y_m=1e22, z_m=-2.5e-7)
     spelled = json.dumps(json.loads(point.to_json())).encode()
     assert b"1e-05" in spelled and b"1e+22" in spelled
-    assert MoveToPointCommand.from_json(spelled) == point == MoveToPointCommand.from_json(
-        point.to_json())
+    assert (
+        MoveToPointCommand.from_json(spelled)
+        == point
+        == MoveToPointCommand.from_json(point.to_json())
+    )

@@ -86,15 +86,23 @@ def test_ready_image_teleport_truth(sim) -> None:  # type: ignore[no-untyped-def
 def test_pick_and_place_with_move_to_and_magnet(sim) -> None:  # type: ignore[no-untyped-def]
     """The UDP path: `a` moves and `m` switches, one command at a time."""
     states: list[ArmState] = []
-    sub = sim.declare_subscriber(keys.build(keys.Routes.ARM_STATE, arm="w"),
-                                 lambda s: states.append(ArmState.from_json(s.payload.to_bytes())))
+    sub = sim.declare_subscriber(
+        keys.build(keys.Routes.ARM_STATE, arm="w"),
+        lambda s: states.append(ArmState.from_json(s.payload.to_bytes())),
+    )
     h = g.PIECES["pawn"].height_m
     (ex, ey), (fx, fy) = g.square_center("e2"), g.square_center("e4")
-    for x, y, z, magnet in [(ex, ey, 0.15, None), (ex, ey, h, True), (ex, ey, 0.15, None),
-                            (fx, fy, 0.15, None), (fx, fy, h + 0.0005, False),
-                            (fx, fy, 0.15, None)]:
-        done = _req(sim, keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=x, y_m=y,
-                                                                     z_m=z), arm="w")
+    for x, y, z, magnet in [
+        (ex, ey, 0.15, None),
+        (ex, ey, h, True),
+        (ex, ey, 0.15, None),
+        (fx, fy, 0.15, None),
+        (fx, fy, h + 0.0005, False),
+        (fx, fy, 0.15, None),
+    ]:
+        done = _req(
+            sim, keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=x, y_m=y, z_m=z), arm="w"
+        )
         assert isinstance(done, TrajectoryDone)
         assert math.dist((done.final_x_m, done.final_y_m, done.final_z_m), (x, y, z)) < 1e-3
         if magnet is not None:
@@ -106,8 +114,12 @@ def test_pick_and_place_with_move_to_and_magnet(sim) -> None:  # type: ignore[no
     assert states and states[-1].arm == "w"
     # Both ends reachable, the line between them is not (it passes the shoulder): the
     # planner's refusal reaches the caller, and nothing moves.
-    _req(sim, keys.Routes.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=-0.15, y_m=-0.25,
-                                                          z_m=0.1), arm="w")
+    _req(
+        sim,
+        keys.Routes.ARM_MOVE_TO,
+        MoveToPointCommand(arm="w", x_m=-0.15, y_m=-0.25, z_m=0.1),
+        arm="w",
+    )
     across = MoveToPointCommand(arm="w", x_m=0.15, y_m=-0.25, z_m=0.1)
     refusal = _refused(sim, keys.Routes.ARM_MOVE_TO, across, arm="w")
     assert refusal.startswith("unreachable: t=") and "elbow" in refusal, refusal
@@ -122,38 +134,46 @@ def test_point_move_without_a_planner_is_refused(start_service, bus_options) -> 
     with bus.client_session(bus_options) as session:
         before = _truth(session)
         refusal = _refused(session, keys.Routes.ARM_MOVE_TO, move, arm="w")
-        assert refusal.startswith("no_planner: arm w: no planner") and "planner/straight_move" \
-            in refusal, refusal
+        assert (
+            refusal.startswith("no_planner: arm w: no planner")
+            and "planner/straight_move" in refusal
+        ), refusal
         assert _truth(session) == before
         start_service("planner")
         done = _req(session, keys.Routes.ARM_MOVE_TO, move, arm="w")
-        assert math.dist((done.final_x_m, done.final_y_m, done.final_z_m), (0.0, 0.0, 0.15)) \
-            < 1e-3
+        assert math.dist((done.final_x_m, done.final_y_m, done.final_z_m), (0.0, 0.0, 0.15)) < 1e-3
 
 
 def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: ignore[no-untyped-def]
     before = _truth(sim)
     R = keys.Routes
-    assert _refused(sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn9", space="e4")) \
-        .startswith("unknown_piece: unknown piece 'whitepawn9'")
-    assert _refused(sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="e9")) \
-        .startswith("unknown_space: unknown space 'e9'")
+    assert _refused(
+        sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn9", space="e4")
+    ).startswith("unknown_piece: unknown piece 'whitepawn9'")
+    assert _refused(
+        sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="e9")
+    ).startswith("unknown_space: unknown space 'e9'")
     assert "occupied by whitepawn4" in _refused(
-        sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="d2"))
-    assert _refused(sim, R.ROBOT_RESET, ResetCommand(fen="QQQQQQ2/8/8/8/8/8/8/k6K w - - 0 1")) \
-        .startswith("reserve_exhausted")
+        sim, R.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="d2")
+    )
+    assert _refused(
+        sim, R.ROBOT_RESET, ResetCommand(fen="QQQQQQ2/8/8/8/8/8/8/k6K w - - 0 1")
+    ).startswith("reserve_exhausted")
     assert _refused(sim, R.ROBOT_RESET, ResetCommand(fen="banana")).startswith("invalid_fen")
     # Unknown arm: the payload names arm "x" (the key grammar has no key for it).
     raw = json.dumps({"kind": "magnet", "schema_version": SCHEMA_VERSION, "arm": "x", "on": True})
     replies = list(sim.get(keys.build(R.ARM_MAGNET, arm="w"), payload=raw, timeout=T))
     err = ErrorReply.from_json(replies[0].ok.payload.to_bytes())
     assert err.code == "bad_request" and "'x'" in err.message and "arm" in err.message
-    assert _refused(sim, R.ARM_MAGNET, MagnetCommand(arm="b", on=True), arm="w") \
-        .startswith("arm_mismatch")
-    assert _refused(sim, R.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0, y_m=0.0, z_m=-0.01),
-                    arm="w").startswith("below_board")
+    assert _refused(sim, R.ARM_MAGNET, MagnetCommand(arm="b", on=True), arm="w").startswith(
+        "arm_mismatch"
+    )
+    assert _refused(
+        sim, R.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0, y_m=0.0, z_m=-0.01), arm="w"
+    ).startswith("below_board")
     assert "outside the reach" in _refused(
-        sim, R.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0, y_m=0.5, z_m=0.1), arm="w")
+        sim, R.ARM_MOVE_TO, MoveToPointCommand(arm="w", x_m=0.0, y_m=0.5, z_m=0.1), arm="w"
+    )
     # Trajectories: joint limit, velocity limit, start away from the arm.
     spec = g.ARMS["w"]
     rest = spec.rest_xyz_m
@@ -163,19 +183,39 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     def with_points(points: list[TrajectoryPoint]) -> ArmTrajectory:
         return ArmTrajectory(arm="w", sample_period_s=good.sample_period_s, points=tuple(points))
 
-    bad_quill = [*pts, TrajectoryPoint(t_s=pts[-1].t_s + 1.0, x_m=0.0, y_m=0.0, z_m=0.3,
-                                       shoulder_rad=pts[-1].shoulder_rad,
-                                       elbow_rad=pts[-1].elbow_rad, quill_m=0.3)]
-    assert _refused(sim, R.ARM_TRAJECTORY, with_points(bad_quill), arm="w") \
-        .startswith("joint_limit")
+    bad_quill = [
+        *pts,
+        TrajectoryPoint(
+            t_s=pts[-1].t_s + 1.0,
+            x_m=0.0,
+            y_m=0.0,
+            z_m=0.3,
+            shoulder_rad=pts[-1].shoulder_rad,
+            elbow_rad=pts[-1].elbow_rad,
+            quill_m=0.3,
+        ),
+    ]
+    assert _refused(sim, R.ARM_TRAJECTORY, with_points(bad_quill), arm="w").startswith(
+        "joint_limit"
+    )
     j = kin.inverse(spec, 0.15, 0.0, 0.15)
     x, y, z = kin.forward(spec, j)
-    jump = [*pts, TrajectoryPoint(t_s=pts[-1].t_s + 0.002, x_m=x, y_m=y, z_m=z,
-                                  shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad,
-                                  quill_m=j.quill_m)]
+    jump = [
+        *pts,
+        TrajectoryPoint(
+            t_s=pts[-1].t_s + 0.002,
+            x_m=x,
+            y_m=y,
+            z_m=z,
+            shoulder_rad=j.shoulder_rad,
+            elbow_rad=j.elbow_rad,
+            quill_m=j.quill_m,
+        ),
+    ]
     assert "speed" in _refused(sim, R.ARM_TRAJECTORY, with_points(jump), arm="w")
-    assert _refused(sim, R.ARM_TRAJECTORY, with_points(pts[len(pts) // 2:]), arm="w") \
-        .startswith("bad_trajectory")
+    assert _refused(sim, R.ARM_TRAJECTORY, with_points(pts[len(pts) // 2 :]), arm="w").startswith(
+        "bad_trajectory"
+    )
     away = examples.straight("w", (0.0, 0.0, 0.15), (0.05, 0.0, 0.15))
     assert _refused(sim, R.ARM_TRAJECTORY, away, arm="w").startswith("bad_start")
     assert _truth(sim) == before
@@ -183,20 +223,39 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     assert isinstance(done, TrajectoryDone) and done.duration_s >= good.points[-1].t_s
 
 
-def test_rerun_recording_and_clean_shutdown(start_service, bus_options, monkeypatch,  # type: ignore[no-untyped-def]
-                                            tmp_path) -> None:
+def test_rerun_recording_and_clean_shutdown(
+    start_service,
+    bus_options,
+    monkeypatch,  # type: ignore[no-untyped-def]
+    tmp_path,
+) -> None:
     start_service("planner")
     port = free_port()
     rrd = tmp_path / "recording.rrd"
-    sink = subprocess.Popen([sys.executable, "-m", "services.recorder", "sink", "--port",
-                             str(port), "--save", str(rrd)], cwd=ROOT)
+    sink = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.recorder",
+            "sink",
+            "--port",
+            str(port),
+            "--save",
+            str(rrd),
+        ],
+        cwd=ROOT,
+    )
     monkeypatch.setenv("CHESSBOT_RERUN_URL", f"rerun+http://127.0.0.1:{port}/proxy")
     monkeypatch.setenv("CHESSBOT_RECORDING_ID", "test-sim")
     try:
         proc = start_service("sim", "--realtime", "1")
         with bus.client_session(bus_options) as session:
-            done = _req(session, keys.Routes.ARM_MOVE_TO,
-                        MoveToPointCommand(arm="b", x_m=-0.3, y_m=0.2, z_m=0.2), arm="b")
+            done = _req(
+                session,
+                keys.Routes.ARM_MOVE_TO,
+                MoveToPointCommand(arm="b", x_m=-0.3, y_m=0.2, z_m=0.2),
+                arm="b",
+            )
             assert done.duration_s > 0
             _req(session, keys.Routes.ROBOT_IMAGE, Empty())
         proc.terminate()

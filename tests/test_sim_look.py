@@ -28,10 +28,10 @@ START_FEN = examples.START
 
 
 @pytest.mark.parametrize("kind", g.PIECE_TYPES)
-@pytest.mark.parametrize("size", [(1.0, 1.0), (0.99, 1.0), (1.2, 1.1)],
-                         ids=["table1", "king95", "larger"])
-def test_meshes_are_closed_and_of_the_requested_size(kind: str,
-                                                     size: tuple[float, float]) -> None:
+@pytest.mark.parametrize(
+    "size", [(1.0, 1.0), (0.99, 1.0), (1.2, 1.1)], ids=["table1", "king95", "larger"]
+)
+def test_meshes_are_closed_and_of_the_requested_size(kind: str, size: tuple[float, float]) -> None:
     spec = g.PIECES[kind]
     height, base = spec.height_m * size[0], spec.base_diameter_m * size[1]
     for color in g.COLORS:
@@ -49,8 +49,9 @@ def test_a_mesh_with_a_hole_is_not_closed() -> None:
     mesh = staunton.piece_meshes("pawn", "white", height_m=0.05, base_m=0.023)[0]
     holed = staunton.Mesh("holed", mesh.vertices, mesh.faces[1:])
     assert not staunton.is_closed(holed)
-    flipped = staunton.Mesh("flipped", mesh.vertices,
-                            np.vstack([mesh.faces[:1, ::-1], mesh.faces[1:]]))
+    flipped = staunton.Mesh(
+        "flipped", mesh.vertices, np.vstack([mesh.faces[:1, ::-1], mesh.faces[1:]])
+    )
     assert not staunton.is_closed(flipped)
 
 
@@ -89,8 +90,13 @@ def test_staunton_model_loads_steps_and_carries_without_a_warning() -> None:
     m = world.model
     assert m.nlight == 2 and m.vis.headlight.diffuse.max() == 0
     meshes = {m.mesh(i).name for i in range(m.nmesh)}
-    assert {"staunton_pawn", "staunton_rook", "staunton_king", "staunton_knight_white",
-            "staunton_knight_black"} <= meshes
+    assert {
+        "staunton_pawn",
+        "staunton_rook",
+        "staunton_king",
+        "staunton_knight_white",
+        "staunton_knight_black",
+    } <= meshes
     world.reset(START_FEN)
     world.step(200)
     done = world.run_trajectory(examples.pick_place("w", "e2", "e4"))
@@ -127,22 +133,25 @@ def test_every_piece_is_seen_where_it_stands() -> None:
         rows, cols = np.nonzero(seg == body)
         assert len(rows) >= 20, (name, len(rows))
         _, kind = g.piece_color_type(name)
-        c, r = sim_model.board_to_pixel(cam, *g.square_center(square),
-                                        g.PIECES[kind].height_m / 2)
+        c, r = sim_model.board_to_pixel(cam, *g.square_center(square), g.PIECES[kind].height_m / 2)
         # Perspective leans tall pieces outward: their pixels still centre on their square.
         px_per_square = cam.focal_px * g.SQUARE_M / cam.height_m
         assert math.hypot(cols.mean() + 0.5 - c, rows.mean() + 0.5 - r) < 0.3 * px_per_square
     world.close()
 
 
-def _shadow_direction(light_xyz: tuple[float, float, float],
-                      mode: Literal["baked", "map"]) -> np.ndarray:
+def _shadow_direction(
+    light_xyz: tuple[float, float, float], mode: Literal["baked", "map"]
+) -> np.ndarray:
     """Unit image direction (col, row) from a lone king to the centroid of the pixels its
     shadow darkens (a render with the light casting shadows minus one without)."""
     frames = []
     for shadows in (True, False):
-        look = dataclasses.replace(sim_look.STAUNTON_LOOK, shadow_mode=mode, lights=(
-            sim_look.Light(position_m=light_xyz, diffuse=0.7, shadows=shadows),))
+        look = dataclasses.replace(
+            sim_look.STAUNTON_LOOK,
+            shadow_mode=mode,
+            lights=(sim_look.Light(position_m=light_xyz, diffuse=0.7, shadows=shadows),),
+        )
         world = World(SimConfig(look=look))
         world.reset("8/8/8/8/4K3/8/8/k7 w - - 0 1")
         frames.append(world.render().astype(float))
@@ -165,8 +174,9 @@ def world_xy(square: str) -> tuple[float, float]:
 
 @pytest.mark.parametrize("mode", ["baked", "map"])
 @pytest.mark.parametrize("light", [(-0.45, -0.55, 1.1), (0.6, 0.3, 1.0)])
-def test_shadows_fall_away_from_the_light(light: tuple[float, float, float],
-                                          mode: Literal["baked", "map"]) -> None:
+def test_shadows_fall_away_from_the_light(
+    light: tuple[float, float, float], mode: Literal["baked", "map"]
+) -> None:
     d = _shadow_direction(light, mode)
     lx, ly = world_xy("e4")
     away = np.array([lx - light[0], -(ly - light[1])])  # image rows grow toward -y
@@ -175,23 +185,25 @@ def test_shadows_fall_away_from_the_light(light: tuple[float, float, float],
 
 
 def test_board_texture_puts_a1_dark_and_its_neighbours_light() -> None:
-    world = World(SimConfig(look=dataclasses.replace(sim_look.STAUNTON_LOOK, lights=(),
-                                                     ambient=1.0)))
+    world = World(
+        SimConfig(look=dataclasses.replace(sim_look.STAUNTON_LOOK, lights=(), ambient=1.0))
+    )
     world.reset("8/8/8/8/8/8/8/8 w - - 0 1")
     img = world.render()
     cam = world.camera
 
     def at(square: str) -> float:
         c, r = sim_model.board_to_pixel(cam, *g.square_center(square))
-        return float(img[int(r) - 3:int(r) + 3, int(c) - 3:int(c) + 3].mean())
+        return float(img[int(r) - 3 : int(r) + 3, int(c) - 3 : int(c) + 3].mean())
 
     for dark, light in (("a1", "a2"), ("a1", "b1"), ("h8", "g8"), ("d4", "d5")):
         assert at(dark) + 40 < at(light), (dark, light)
     world.close()
     tex = sim_look.board_texture(sim_look.STAUNTON_LOOK, px=256)
     again = sim_look.board_texture(sim_look.STAUNTON_LOOK, px=256)
-    other = sim_look.board_texture(dataclasses.replace(sim_look.STAUNTON_LOOK,
-                                                       texture_seed=2), px=256)
+    other = sim_look.board_texture(
+        dataclasses.replace(sim_look.STAUNTON_LOOK, texture_seed=2), px=256
+    )
     assert np.array_equal(tex, again) and not np.array_equal(tex, other)
 
 
@@ -205,7 +217,7 @@ def test_a_baked_shadow_follows_its_piece() -> None:
 
     def patch() -> float:
         img = world.render()
-        return float(img[int(r) - 2:int(r) + 2, int(c) - 2:int(c) + 2].mean())
+        return float(img[int(r) - 2 : int(r) + 2, int(c) - 2 : int(c) + 2].mean())
 
     shaded = patch()
     assert patch() == shaded  # nothing moved: the same bake
@@ -222,7 +234,8 @@ class _Publisher:
 
 
 def test_recording_logs_each_mesh_once_its_poses_the_lights_and_the_camera(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     rrd = tmp_path / "look.rrd"
     stream = rr.RecordingStream("chessbot", recording_id="look-test")
     stream.save(str(rrd))
@@ -253,7 +266,7 @@ def test_recording_logs_each_mesh_once_its_poses_the_lights_and_the_camera(
                 poses.setdefault(path, []).extend(["row"] * chunk.num_rows)
     assert len(meshes) == len(g.ALL_PIECES) and set(meshes.values()) == {1}
     assert len(poses["scene/pieces/whiteknight2"]) > 5  # carried: posed along its way
-    assert len(poses["scene/pieces/blackking1"]) == 1   # at rest: posed once
+    assert len(poses["scene/pieces/blackking1"]) == 1  # at rest: posed once
     assert {"scene/lights", "scene/camera"} <= roots
 
 
@@ -266,7 +279,7 @@ def test_every_board_texture_puts_dark_squares_where_they_belong(texture: str) -
     def at(square: str) -> float:
         x, y = g.square_center(square)
         c, r = int((x + plate / 2) / plate * 256), int((plate / 2 - y) / plate * 256)
-        return float(tex[r - 2:r + 2, c - 2:c + 2].mean())
+        return float(tex[r - 2 : r + 2, c - 2 : c + 2].mean())
 
     assert at("a1") + 40 < at("b1") and at("h8") + 40 < at("h7")
     assert abs(float(tex[2:6, 2:6].mean()) - 255 * float(np.mean(look.border_rgb))) < 20

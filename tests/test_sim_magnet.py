@@ -64,8 +64,9 @@ def test_no_scatter_by_default() -> None:
     assert _dist_mm(world, "whitepawn5", "e4") < 0.1
 
 
-def _carry_max_lateral_accel(world: World, arm: ArmId, traj_arm: ArmId,
-                             traj: ArmTrajectory) -> float:
+def _carry_max_lateral_accel(
+    world: World, arm: ArmId, traj_arm: ArmId, traj: ArmTrajectory
+) -> float:
     """Run a trajectory; the largest lateral acceleration of the tip while it holds a piece
     (second difference of the tip's xy at the physics step)."""
     world.start_trajectory(traj)
@@ -80,7 +81,7 @@ def _carry_max_lateral_accel(world: World, arm: ArmId, traj_arm: ArmId,
         xy.append(world.tip_xyz(arm)[:2])
         if len(xy) >= 3:
             (x0, y0), (x1, y1), (x2, y2) = xy[-3:]
-            worst = max(worst, math.hypot(x2 - 2 * x1 + x0, y2 - 2 * y1 + y0) / dt ** 2)
+            worst = max(worst, math.hypot(x2 - 2 * x1 + x0, y2 - 2 * y1 + y0) / dt**2)
     return worst
 
 
@@ -89,8 +90,9 @@ def test_planned_carries_stay_inside_the_planners_lateral_bound(case: str) -> No
     plan = examples.planned(case)
     world = World(SimConfig(slip_accel_m_s2=PAPER_CELL.magnet.slip_accel_m_s2))
     world.reset(examples.CASES[case].fen)
-    worst = _carry_max_lateral_accel(world, plan.trajectory.arm, plan.trajectory.arm,
-                                     plan.trajectory)
+    worst = _carry_max_lateral_accel(
+        world, plan.trajectory.arm, plan.trajectory.arm, plan.trajectory
+    )
     bound = lateral_acceleration_bound_m_s2(examples.CONFIG.carrying)
     assert 0.5 < worst <= bound * 1.05, (worst, bound)
     assert not any("slipped" in f for f in world.fault_log)
@@ -106,7 +108,8 @@ def test_planner_limits_are_checked_against_the_slip_limit() -> None:
 
 
 def test_the_planner_refuses_to_start_with_carrying_limits_past_the_slip_limit(
-        capsys: pytest.CaptureFixture[str]) -> None:
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     from services.planner.__main__ import main
 
     with pytest.raises(SystemExit) as exc:

@@ -16,9 +16,13 @@ from services.sim.world import World
 START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
 # One piece of every type, white and black arms, to free squares.
 MOVES: list[tuple[ArmId, str, str, str]] = [
-    ("w", "whitepawn5", "e2", "e4"), ("w", "whiteknight2", "g1", "f3"),
-    ("b", "blackbishop1", "c8", "c5"), ("b", "blackrook1", "a8", "a5"),
-    ("w", "whitequeen1", "d1", "d3"), ("b", "blackking1", "e8", "e6")]
+    ("w", "whitepawn5", "e2", "e4"),
+    ("w", "whiteknight2", "g1", "f3"),
+    ("b", "blackbishop1", "c8", "c5"),
+    ("b", "blackrook1", "a8", "a5"),
+    ("w", "whitequeen1", "d1", "d3"),
+    ("b", "blackking1", "e8", "e6"),
+]
 
 
 def _carry(world: World, arm: ArmId, piece: str, src: str, dst: str) -> float:
@@ -69,10 +73,12 @@ def test_magnet_grips_only_the_piece_under_and_touching_it() -> None:
     world.reset(START_FEN)
     h = g.PIECES["pawn"].height_m
     x, y = g.square_center("e2")
-    for target, expect in [((x + 0.012, y, h), None),   # beside the axis
-                           ((x, y, h + 0.01), None),    # 1 cm above the top
-                           ((x, y + g.SQUARE_M / 2, h), None),  # between e2 and e3
-                           ((x + 0.002, y, h + 0.001), "whitepawn5")]:
+    for target, expect in [
+        ((x + 0.012, y, h), None),  # beside the axis
+        ((x, y, h + 0.01), None),  # 1 cm above the top
+        ((x, y + g.SQUARE_M / 2, h), None),  # between e2 and e3
+        ((x + 0.002, y, h + 0.001), "whitepawn5"),
+    ]:
         world.run_trajectory(examples.straight("w", world.tip_xyz("w"), target))
         assert world.set_magnet("w", True) == expect, target
         assert world.holding("w") == expect

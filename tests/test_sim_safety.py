@@ -48,6 +48,7 @@ MEETING_DELAY_S = 1.4
 
 # --- the pure core --------------------------------------------------------------------------------
 
+
 def test_scene_watch_sees_what_is_nearer_outside_the_arms_and_learns_what_the_arm_left() -> None:
     watch = SceneWatch(CONFIG)
     floor = np.full((64, 64), 1.2, np.float32)
@@ -83,16 +84,16 @@ def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_d
         return [watch.check(scene, none).intrusion for _ in range(n)]
 
     piece = floor.copy()
-    piece[30:34, 30:34] = height - 0.06           # a knight put down on an empty square
+    piece[30:34, 30:34] = height - 0.06  # a knight put down on an empty square
     seen = frames(piece, settle + 3)
-    assert all(seen[:settle - 1]) and not any(seen[settle - 1:])
+    assert all(seen[: settle - 1]) and not any(seen[settle - 1 :])
     hovering = floor.copy()
-    hovering[30:34, 30:34] = height - 0.15        # a hand held still over the board
+    hovering[30:34, 30:34] = height - 0.15  # a hand held still over the board
     assert all(frames(hovering, settle + 3))
     from_edge = floor.copy()
-    from_edge[30:34, 0:34] = height - 0.06        # low and still, but it comes from outside
+    from_edge[30:34, 0:34] = height - 0.06  # low and still, but it comes from outside
     assert all(frames(from_edge, settle + 3))
-    unknown = SceneWatch(CONFIG)                  # no camera height: nothing settles
+    unknown = SceneWatch(CONFIG)  # no camera height: nothing settles
     unknown.start(floor, none)
     assert all(unknown.check(piece, none).intrusion for _ in range(settle + 3))
 
@@ -110,10 +111,10 @@ def test_guard_stops_with_ruckig_holds_and_resumes_after_half_a_second_clear() -
     stopped = next(e for e in guard.events if e.kind == "stopped")
     assert stopped.latency_s is not None and 0.05 < stopped.latency_s < 0.1
     t = 1.0
-    for _ in range(10):            # the intrusion lasts 0.6 s more
+    for _ in range(10):  # the intrusion lasts 0.6 s more
         t += 1 / 15
         guard.frame(t, True)
-    for _ in range(8):             # clear since the first of 8 frames (0.47 s): holding
+    for _ in range(8):  # clear since the first of 8 frames (0.47 s): holding
         t += 1 / 15
         guard.frame(t, False)
         assert guard.halted and guard.rate(t) == 0.0
@@ -129,7 +130,7 @@ def test_guard_halts_when_frames_stop_and_times_out_a_hand_that_stays() -> None:
     guard.start(0.0)
     guard.frame(0.0, False)
     guard.no_frame(0.1)
-    assert not guard.halted          # one late frame is not yet a lost camera
+    assert not guard.halted  # one late frame is not yet a lost camera
     guard.no_frame(0.2)
     assert guard.halted and guard.events[0].kind == "camera_loss"
     other = Guard(MonitorConfig(hold_timeout_s=2.0))
@@ -146,7 +147,7 @@ def test_an_intrusion_that_vanishes_under_an_arm_is_waited_for() -> None:
     guard.start(0.0)
     guard.frame(0.0, True, touches_arm=True)
     t = 0.0
-    while t < CONFIG.hidden_s + CONFIG.clear_s - 0.1:    # unseen: maybe under the arm
+    while t < CONFIG.hidden_s + CONFIG.clear_s - 0.1:  # unseen: maybe under the arm
         t += 1 / 15
         guard.frame(t, False)
         assert guard.halted
@@ -157,6 +158,7 @@ def test_an_intrusion_that_vanishes_under_an_arm_is_waited_for() -> None:
 
 
 # --- speed and separation monitoring: the pure core ---------------------------------------------
+
 
 def test_the_protective_separation_is_the_hand_s_travel_while_seen_late_and_stopping() -> None:
     full = protective_separation_m(CONFIG, 1.0)
@@ -176,7 +178,7 @@ def test_speed_factor_halts_within_the_protective_separation_and_slows_beyond_it
     assert half == pytest.approx((1 + CONFIG.min_speed) / 2)
     assert speed_factor(p + CONFIG.slow_band_m, p, CONFIG) == 1.0
     assert speed_factor(float("inf"), p, CONFIG) == 1.0
-    assert speed_factor(float("nan"), p, CONFIG) == 0.0          # unmeasured: halt
+    assert speed_factor(float("nan"), p, CONFIG) == 0.0  # unmeasured: halt
 
 
 def test_separation_is_the_least_horizontal_distance_to_the_path_s_capsules() -> None:
@@ -197,15 +199,16 @@ def test_pixels_to_board_undoes_the_camera_s_projection() -> None:
         col, row, d = spec.project(tuple(p))
         pix.append((row - 0.5, col - 0.5))
         depth.append(d)
-    back = pixels_to_board(spec.position_m, spec.axes(), spec.focal_px, (64, 64),
-                           np.array(pix), np.array(depth))
+    back = pixels_to_board(
+        spec.position_m, spec.axes(), spec.focal_px, (64, 64), np.array(pix), np.array(depth)
+    )
     assert np.allclose(back, truth, atol=1e-9)
 
 
 def test_the_slow_down_s_ramp_is_limited_by_the_magnet_s_slip() -> None:
     assert slow_rate_accel_limit(float("inf"), 1.4, 0.4, CONFIG) == CONFIG.slow_rate_accel
     assert slow_rate_accel_limit(4.0, 1.41, 0.42, CONFIG) == CONFIG.slow_rate_accel
-    weak = slow_rate_accel_limit(2.0, 1.2, 0.4, CONFIG)     # (2 / 1.25 - 1.2) / 0.4
+    weak = slow_rate_accel_limit(2.0, 1.2, 0.4, CONFIG)  # (2 / 1.25 - 1.2) / 0.4
     assert weak == pytest.approx(1.0)
     # The plan's own sideways acceleration plus the ramp's, with the margin, stays under.
     assert (1.2 + weak * 0.4) * 1.25 <= 2.0 + 1e-9
@@ -222,8 +225,8 @@ def test_guard_slows_for_a_far_hand_speeds_up_once_clear_and_halts_when_it_comes
         guard.frame(t, True, speed=0.5, separation_m=0.35)
     assert guard.rate(t) == pytest.approx(0.5)
     rates = [guard.rate(k * 0.01) for k in range(int(t * 100))]
-    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(rates))      # a smooth ramp down
-    for _ in range(9):                               # clear for the clear time: full speed
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(rates))  # a smooth ramp down
+    for _ in range(9):  # clear for the clear time: full speed
         t += 1 / 15
         guard.frame(t, False)
     assert not guard.slowed and guard.rate(t + 2.0) == 1.0
@@ -244,6 +247,7 @@ def test_guard_slows_for_a_far_hand_speeds_up_once_clear_and_halts_when_it_comes
 
 # --- in the MuJoCo cell ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def e2e4() -> ArmTrajectory:
     planner = PlannerConfig()
@@ -252,9 +256,15 @@ def e2e4() -> ArmTrajectory:
     return build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
 
 
-def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = None,
-         camera_loss: tuple[float, float] | None = None, reach: Reach | None = None,
-         config: MonitorConfig = CONFIG) -> tuple[World, SafetyReport, dict[str, Any]]:
+def _run(
+    traj: ArmTrajectory,
+    *,
+    monitor_on: bool,
+    intrusion: float | None = None,
+    camera_loss: tuple[float, float] | None = None,
+    reach: Reach | None = None,
+    config: MonitorConfig = CONFIG,
+) -> tuple[World, SafetyReport, dict[str, Any]]:
     """Run the trajectory as the sim's motion loop does; what the arm held when it stopped."""
     world = World()
     world.reset(chess.STARTING_FEN)
@@ -272,8 +282,9 @@ def _run(traj: ArmTrajectory, *, monitor_on: bool, intrusion: float | None = Non
         while world.busy("w"):
             world.step(5)
             safety.tick()
-            stops = [e for e in (safety.guard.events if safety.guard else [])
-                     if e.kind == "stopped"]
+            stops = [
+                e for e in (safety.guard.events if safety.guard else []) if e.kind == "stopped"
+            ]
             if stops and "held_at_stop" not in seen:
                 seen["held_at_stop"] = world.holding("w")
                 seen["tip_at_stop"] = world.tip_xyz("w")
@@ -295,13 +306,14 @@ def _pawn_error_mm(world: World) -> float:
 
 
 def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
-        e2e4: ArmTrajectory) -> None:
+    e2e4: ArmTrajectory,
+) -> None:
     world, report, seen = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
     kinds = [e.kind for e in report.events]
     assert kinds == ["intrusion", "halt", "stopped", "resume"]
     assert seen["held_at_stop"] == "whitepawn5"
     moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])
-    assert float(np.linalg.norm(moved)) < 0.002      # standing while held
+    assert float(np.linalg.norm(moved)) < 0.002  # standing while held
     assert report.hand_contacts == 0
     assert report.least_distance_m is not None and report.least_distance_m > 0.03
     assert report.events[0].least_distance_m == pytest.approx(report.reach_least_m[0])
@@ -310,8 +322,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
     assert world.holding("w") is None
 
 
-def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(
-        e2e4: ArmTrajectory) -> None:
+def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(e2e4: ArmTrajectory) -> None:
     _, guarded, _ = _run(e2e4, monitor_on=True, intrusion=MEETING_DELAY_S)
     assert [e.kind for e in guarded.events][:2] == ["intrusion", "halt"]
     assert guarded.hand_contacts == 0
@@ -320,28 +331,34 @@ def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(
     assert report.events == ()
     assert report.hand_contacts > 0
     assert report.least_distance_m is not None and report.least_distance_m < 0
-    assert _pawn_error_mm(world) < 1.0          # the hand pushes nothing
+    assert _pawn_error_mm(world) < 1.0  # the hand pushes nothing
 
 
 def _far_reach() -> Reach:
     """A spectator leaning in at the a8 corner during e2e4: about 30 cm from the white arm's
     path at its nearest, beyond the protective separation (27 cm at full speed)."""
-    return Reach(start_s=0.3, start_xyz_m=(-0.45, 0.25, 0.18), stop_xyz_m=(-0.22, 0.20, 0.15),
-                 reach_s=0.7, dwell_s=1.5)
+    return Reach(
+        start_s=0.3,
+        start_xyz_m=(-0.45, 0.25, 0.18),
+        stop_xyz_m=(-0.22, 0.20, 0.15),
+        reach_s=0.7,
+        dwell_s=1.5,
+    )
 
 
 def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
-        e2e4: ArmTrajectory) -> None:
+    e2e4: ArmTrajectory,
+) -> None:
     _, alone, plain = _run(e2e4, monitor_on=True)
     assert alone.events == ()
     world, report, seen = _run(e2e4, monitor_on=True, reach=_far_reach())
     kinds = [e.kind for e in report.events]
-    assert kinds == ["intrusion", "slow", "full_speed"]          # slowed, never halted
+    assert kinds == ["intrusion", "slow", "full_speed"]  # slowed, never halted
     slow = report.events[1]
     assert slow.speed_factor is not None and CONFIG.min_speed <= slow.speed_factor < 1.0
     assert slow.separation_m is not None
     assert slow.separation_m > protective_separation_m(CONFIG, 1.0) * 0.9
-    assert seen["duration_s"] > plain["duration_s"] + 0.2        # a longer motion
+    assert seen["duration_s"] > plain["duration_s"] + 0.2  # a longer motion
     assert report.hand_contacts == 0
     assert _pawn_error_mm(world) < 1.0 and world.holding("w") is None
     # The same hand reaching onto the path (toward e4, as the arm carries the pawn) halts it.
@@ -351,15 +368,19 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
     assert halt.separation_m is not None
     assert halt.separation_m <= protective_separation_m(CONFIG, 1.0)
     # With speed and separation monitoring off, the far hand halts the arm as any sighting.
-    _, halted, _ = _run(e2e4, monitor_on=True, reach=_far_reach(),
-                        config=MonitorConfig(separation=False))
+    _, halted, _ = _run(
+        e2e4, monitor_on=True, reach=_far_reach(), config=MonitorConfig(separation=False)
+    )
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
 
 
 def test_an_early_move_with_a_bad_square_or_piece_is_refused_bad_fault() -> None:
     safety = WorkspaceSafety(World())
-    for piece, square, delay in (("whiteknight2", "i9", 0.5), ("knight", "f3", 0.5),
-                                 ("whiteknight2", "f3", -1.0)):
+    for piece, square, delay in (
+        ("whiteknight2", "i9", 0.5),
+        ("knight", "f3", 0.5),
+        ("whiteknight2", "f3", -1.0),
+    ):
         with pytest.raises(Refused) as exc:
             safety.arm_early_move(piece, square, delay)
         assert exc.value.code == "bad_fault" and "early_move" in exc.value.message
@@ -379,8 +400,13 @@ def test_a_lost_camera_halts_the_arm_until_frames_come_back(e2e4: ArmTrajectory)
 
 def test_a_hand_that_stays_refuses_the_motion_workspace_occupied(e2e4: ArmTrajectory) -> None:
     x, y = g.square_center("e4")
-    stay = Reach(start_s=0.5, start_xyz_m=(0.45, y, 0.18), stop_xyz_m=(x + 0.05, y, 0.15),
-                 reach_s=0.6, dwell_s=30.0)
+    stay = Reach(
+        start_s=0.5,
+        start_xyz_m=(0.45, y, 0.18),
+        stop_xyz_m=(x + 0.05, y, 0.15),
+        reach_s=0.6,
+        dwell_s=30.0,
+    )
     with pytest.raises(Refused) as exc:
         _run(e2e4, monitor_on=True, reach=stay, config=MonitorConfig(hold_timeout_s=3.0))
     assert exc.value.code == "workspace_occupied"
@@ -389,19 +415,25 @@ def test_a_hand_that_stays_refuses_the_motion_workspace_occupied(e2e4: ArmTrajec
 
 # --- over the bus ---------------------------------------------------------------------------------
 
+
 def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes_is_reported(
-        start_service: ServiceStarter, bus_options: BusOptions, e2e4: ArmTrajectory) -> None:
+    start_service: ServiceStarter, bus_options: BusOptions, e2e4: ArmTrajectory
+) -> None:
     from schemas import keys
     from schemas.messages import FaultCommand, OkReply, SafetyQuery, TrajectoryDone
     from services.common import bus
 
     start_service("sim", "--safety-monitor", "on", "--hold-timeout", "2")
     with bus.client_session(bus_options) as session:
+
         def ask(route, msg, reply, **kw):  # type: ignore[no-untyped-def]
             return bus.request(session, keys.build(route, **kw), msg, reply, timeout_s=60.0)
 
-        ask(keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
-                                                delay_s=MEETING_DELAY_S), OkReply)
+        ask(
+            keys.Routes.SIM_FAULT,
+            FaultCommand(fault="intrusion", square="e4", delay_s=MEETING_DELAY_S),
+            OkReply,
+        )
         done = ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
         assert done.duration_s > e2e4.points[-1].t_s + 0.5
         report = ask(keys.Routes.SIM_SAFETY, SafetyQuery(monitor="keep"), SafetyReport)
@@ -409,9 +441,11 @@ def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes
         assert report.hand_contacts == 0 and len(report.reach_least_m) == 1
         # The arm is back at rest: the same motion again (its magnet finds no pawn on e2),
         # now with a hand that stays 30 s.
-        ask(keys.Routes.SIM_FAULT, FaultCommand(fault="intrusion", square="e4",
-                                                delay_s=MEETING_DELAY_S, duration_s=30.0),
-            OkReply)
+        ask(
+            keys.Routes.SIM_FAULT,
+            FaultCommand(fault="intrusion", square="e4", delay_s=MEETING_DELAY_S, duration_s=30.0),
+            OkReply,
+        )
         with pytest.raises(bus.BusError) as err:
             ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
         assert err.value.code == "workspace_occupied"
@@ -463,4 +497,4 @@ def test_the_early_mover_halts_the_robot_which_finishes_its_move_when_clear(wind
     kinds = [e.kind for e in report.events]
     assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
     assert report.hand_contacts == 0
-    assert square == "e4"           # the robot's own move, finished after the hand had gone
+    assert square == "e4"  # the robot's own move, finished after the hand had gone

@@ -66,8 +66,10 @@ def _targets(arm: ArmId) -> list[tuple[str, tuple[float, float]]]:
 @pytest.mark.parametrize("arm", ["w", "b"])
 def test_ik_fk_round_trip_matches_mujoco_tip_site(world: World, arm: ArmId) -> None:
     spec = g.ARMS[arm]
-    qadr = [world.model.jnt_qposadr[world.model.joint(n).id]
-            for n in (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")]
+    qadr = [
+        world.model.jnt_qposadr[world.model.joint(n).id]
+        for n in (f"arm_{arm}_shoulder", f"arm_{arm}_elbow", f"arm_{arm}_quill")
+    ]
     site = world.model.site(f"arm_{arm}_tip").id
     saved = world.data.qpos.copy()
     try:
@@ -90,7 +92,7 @@ def _square_mean(img: np.ndarray, cam: sim_model.CameraConfig, square: str) -> f
     h = g.SQUARE_M * 0.35
     c0, r0 = sim_model.board_to_pixel(cam, x - h, y + h)
     c1, r1 = sim_model.board_to_pixel(cam, x + h, y - h)
-    return float(img[int(r0):int(r1), int(c0):int(c1)].mean())
+    return float(img[int(r0) : int(r1), int(c0) : int(c1)].mean())
 
 
 def test_empty_board_colours_and_frame(world: World) -> None:
@@ -107,8 +109,10 @@ def test_empty_board_colours_and_frame(world: World) -> None:
     assert abs(float(img[int(r), int(c)]) - 255 * sim_model.BORDER_GRAY) < 12
 
 
-@pytest.mark.parametrize(("piece", "square"), [("whitequeen1", "d5"), ("blackpawn3", "b2"),
-                                               ("blackknight1", "g7"), ("whiterook2", "a1")])
+@pytest.mark.parametrize(
+    ("piece", "square"),
+    [("whitequeen1", "d5"), ("blackpawn3", "b2"), ("blackknight1", "g7"), ("whiterook2", "a1")],
+)
 def test_teleported_piece_shows_on_its_square(world: World, piece: str, square: str) -> None:
     world.reset("8/8/8/8/8/8/8/8 w - - 0 1")
     empty = world.render().copy()
@@ -147,9 +151,11 @@ def test_teleport_off_goes_to_capturing_arms_tray(world: World) -> None:
 def test_teleport_refusals_change_nothing(world: World) -> None:
     world.reset(START_FEN)
     qpos = world.data.qpos.copy()
-    for piece, space, code in [("whitepawn9", "e4", "unknown_piece"),
-                               ("whitepawn5", "i9", "unknown_space"),
-                               ("whitepawn5", "e7", "occupied")]:
+    for piece, space, code in [
+        ("whitepawn9", "e4", "unknown_piece"),
+        ("whitepawn5", "i9", "unknown_space"),
+        ("whitepawn5", "e7", "occupied"),
+    ]:
         with pytest.raises(Refused) as err:
             world.teleport(piece, space)
         assert err.value.code == code
@@ -170,8 +176,9 @@ def test_reset_uses_reserve_and_faults_when_exhausted(world: World) -> None:
 
 
 def test_camera_offset_moves_the_image_and_sizes_are_configurable() -> None:
-    shifted = sim_model.CameraConfig(offset_xyz_m=(0.005, 0.0, 0.0),
-                                     offset_rpy_rad=(0.0, 0.0, math.radians(1.0)))
+    shifted = sim_model.CameraConfig(
+        offset_xyz_m=(0.005, 0.0, 0.0), offset_rpy_rad=(0.0, 0.0, math.radians(1.0))
+    )
     wide = sim_model.CameraConfig(width_px=320, height_px=240, rgb=True)
     images = []
     for cam in (sim_model.CameraConfig(), shifted, wide):
@@ -201,8 +208,7 @@ def test_sleeping_world_moves_pieces_like_an_awake_one() -> None:
         asleep_before = w.sleeping_pieces()
         h = g.PIECES["pawn"].height_m
         # e2 -> c4 carried low and fast, straight over the black pawn on d3.
-        w.run_trajectory(examples.pick_place("w", "e2", "c4", carry_z_m=h + 0.02,
-                                             config=KNOCKING))
+        w.run_trajectory(examples.pick_place("w", "e2", "c4", carry_z_m=h + 0.02, config=KNOCKING))
         w.step(300)
         ends.append(({p.piece: p for p in w.piece_poses()}, asleep_before, w.sleeping_pieces()))
         w.close()
@@ -223,7 +229,8 @@ def test_sleeping_world_moves_pieces_like_an_awake_one() -> None:
 
 
 def test_trajectory_check_refuses_the_first_fault_a_point_by_point_check_finds(
-        world: World) -> None:
+    world: World,
+) -> None:
     """check_trajectory screens all points at once; on trajectories with faults put in at
     random (joint, Cartesian or time values) it refuses exactly what checking each point in
     order refuses: the same first point, code and message."""

@@ -22,12 +22,15 @@ def solver() -> Iterator[Solver]:
         yield s
 
 
-@pytest.mark.parametrize(("fen", "mate"), [
-    ("6k1/5ppp/8/8/8/8/8/R5K1 w - - 0 1", "a1a8"),              # back-rank mate
-    ("rnbqkbnr/ppppp2p/5p2/6p1/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 3", "d1h5"),  # fool's mate
-    ("k7/8/1K6/8/8/8/8/6Q1 w - - 0 1", "g1g8"),                 # queen to the back rank
-    ("6rk/6pp/8/6N1/8/8/8/6K1 w - - 0 1", "g5f7"),              # smothered mate
-])
+@pytest.mark.parametrize(
+    ("fen", "mate"),
+    [
+        ("6k1/5ppp/8/8/8/8/8/R5K1 w - - 0 1", "a1a8"),  # back-rank mate
+        ("rnbqkbnr/ppppp2p/5p2/6p1/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 3", "d1h5"),  # fool's mate
+        ("k7/8/1K6/8/8/8/8/6Q1 w - - 0 1", "g1g8"),  # queen to the back rank
+        ("6rk/6pp/8/6N1/8/8/8/6K1 w - - 0 1", "g5f7"),  # smothered mate
+    ],
+)
 def test_mate_in_one_is_found(solver: Solver, fen: str, mate: str) -> None:
     reply = solver.best_move(BestMoveRequest(fen=fen, depth=6))
     board = chess.Board(fen)
@@ -43,14 +46,17 @@ def test_special_move_fields_castling_en_passant_promotion() -> None:
     castle = chess.Board("r3k2r/8/8/8/8/8/8/R3K2R w KQkq - 0 1")
     short = anatomy(castle, chess.Move.from_uci("e1g1"))
     assert (short.san, short.rook_from_square, short.rook_to_square) == ("O-O", "h1", "f1")
-    long = anatomy(chess.Board("r3k2r/8/8/8/8/8/8/R3K2R b KQkq - 0 1"),
-                   chess.Move.from_uci("e8c8"))
+    long = anatomy(chess.Board("r3k2r/8/8/8/8/8/8/R3K2R b KQkq - 0 1"), chess.Move.from_uci("e8c8"))
     assert (long.san, long.rook_from_square, long.rook_to_square) == ("O-O-O", "a8", "d8")
     ep = anatomy(chess.Board("4k3/8/8/3pP3/8/8/8/4K3 w - d6 0 2"), chess.Move.from_uci("e5d6"))
     assert (ep.captured_piece, ep.captured_square, ep.to_square) == ("pawn", "d5", "d6")
     promo = anatomy(chess.Board("1r2k3/P7/8/8/8/8/8/4K3 w - - 0 1"), chess.Move.from_uci("a7b8n"))
     assert (promo.promotion, promo.captured_piece, promo.captured_square, promo.piece) == (
-        "knight", "rook", "b8", "pawn")
+        "knight",
+        "rook",
+        "b8",
+        "pawn",
+    )
 
 
 def test_engine_reply_carries_the_anatomy(solver: Solver) -> None:
@@ -62,13 +68,16 @@ def test_engine_reply_carries_the_anatomy(solver: Solver) -> None:
     assert reply.move == anatomy(chess.Board(fen), chess.Move.from_uci(reply.move.uci))
 
 
-@pytest.mark.parametrize(("fen", "code"), [
-    ("not a fen", "invalid_fen"),
-    ("8/8/8/8/8/8/8/8 w - - 0 1", "impossible_position"),
-    ("4k3/8/8/8/8/8/8/3QK2q b - - 0 1", "impossible_position"),  # side not to move in check
-    ("7k/5Q2/6K1/8/8/8/8/8 b - - 0 1", "game_over"),           # stalemate
-    ("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1", "game_over"),           # checkmate
-])
+@pytest.mark.parametrize(
+    ("fen", "code"),
+    [
+        ("not a fen", "invalid_fen"),
+        ("8/8/8/8/8/8/8/8 w - - 0 1", "impossible_position"),
+        ("4k3/8/8/8/8/8/8/3QK2q b - - 0 1", "impossible_position"),  # side not to move in check
+        ("7k/5Q2/6K1/8/8/8/8/8 b - - 0 1", "game_over"),  # stalemate
+        ("7k/6Q1/6K1/8/8/8/8/8 b - - 0 1", "game_over"),  # checkmate
+    ],
+)
 def test_bad_positions_are_refused_by_name(solver: Solver, fen: str, code: str) -> None:
     with pytest.raises(Refused) as info:
         solver.best_move(BestMoveRequest(fen=fen, movetime_s=0.05))
@@ -78,18 +87,22 @@ def test_bad_positions_are_refused_by_name(solver: Solver, fen: str, code: str) 
 
 def test_bad_limits_and_strength_are_refused(solver: Solver) -> None:
     start = chess.STARTING_FEN
-    for request, code in ((BestMoveRequest(fen=start, movetime_s=-1.0), "bad_limit"),
-                          (BestMoveRequest(fen=start, depth=0), "bad_limit"),
-                          (BestMoveRequest(fen=start, skill_level=21), "bad_strength"),
-                          (BestMoveRequest(fen=start, elo=100), "bad_strength")):
+    for request, code in (
+        (BestMoveRequest(fen=start, movetime_s=-1.0), "bad_limit"),
+        (BestMoveRequest(fen=start, depth=0), "bad_limit"),
+        (BestMoveRequest(fen=start, skill_level=21), "bad_strength"),
+        (BestMoveRequest(fen=start, elo=100), "bad_strength"),
+    ):
         with pytest.raises(Refused) as info:
             solver.best_move(request)
         assert info.value.code == code
 
 
 def test_strength_settings_still_give_legal_moves(solver: Solver) -> None:
-    for request in (BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, skill_level=0),
-                    BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, elo=1400)):
+    for request in (
+        BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, skill_level=0),
+        BestMoveRequest(fen=chess.STARTING_FEN, movetime_s=0.05, elo=1400),
+    ):
         reply = solver.best_move(request)
         assert chess.Move.from_uci(reply.move.uci) in chess.Board().legal_moves
 
@@ -144,16 +157,16 @@ def test_skill_searches_to_the_depth_stockfish_picks_at() -> None:
 
 
 def test_a_seeded_stockfish_skill_says_it_is_emulated(solver: Solver) -> None:
-    weak = solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6, skill_level=3,
-                                            seed=1))
+    weak = solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6, skill_level=3, seed=1))
     assert weak.skill_emulated
     assert not solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6)).skill_emulated
 
 
 def test_seeded_skill_is_reproducible(solver: Solver) -> None:
     def move(seed: int) -> str:
-        return solver.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=6,
-                                                skill_level=0, seed=seed)).move.uci
+        return solver.best_move(
+            BestMoveRequest(fen=chess.STARTING_FEN, depth=6, skill_level=0, seed=seed)
+        ).move.uci
 
     first = [move(seed) for seed in range(6)]
     assert [move(seed) for seed in range(6)] == first

@@ -36,11 +36,11 @@ def toga() -> Iterator[Solver]:
         yield s
 
 
-def test_toga_skill_is_emulated_seeded_and_its_missing_options_are_never_set(
-        toga: Solver) -> None:
+def test_toga_skill_is_emulated_seeded_and_its_missing_options_are_never_set(toga: Solver) -> None:
     def move(seed: int) -> BestMoveReply:
-        return toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, depth=4, skill_level=0,
-                                              seed=seed))
+        return toga.best_move(
+            BestMoveRequest(fen=chess.STARTING_FEN, depth=4, skill_level=0, seed=seed)
+        )
 
     first = [move(seed) for seed in range(6)]
     assert all(r.skill_emulated and r.engine_name == "Toga II 3.0" for r in first)
@@ -63,8 +63,9 @@ def test_an_engine_that_cannot_be_weakened_is_refused_in_one_line() -> None:
 def test_the_engine_sees_the_repetition_in_the_game_history(engine: str) -> None:
     fen = _after(REPEAT_START, REPEAT_MOVES)
     with Solver(SolverConfig(engine_path=find_engine(engine))) as solver:
-        with_history = solver.best_move(BestMoveRequest(
-            fen=fen, start_fen=REPEAT_START, moves_uci=REPEAT_MOVES, depth=8))
+        with_history = solver.best_move(
+            BestMoveRequest(fen=fen, start_fen=REPEAT_START, moves_uci=REPEAT_MOVES, depth=8)
+        )
         fen_only = solver.best_move(BestMoveRequest(fen=fen, depth=8))
     assert (with_history.move.uci, with_history.score_cp) == ("f6g8", 0)
     assert fen_only.score_cp is not None and fen_only.score_cp < -200
@@ -72,22 +73,33 @@ def test_the_engine_sees_the_repetition_in_the_game_history(engine: str) -> None
 
 def test_a_history_that_does_not_lead_to_the_fen_is_refused(toga: Solver) -> None:
     with pytest.raises(Refused, match=r"moves_uci\[1\] 'e2e4' is not legal"):
-        toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN,
-                                       moves_uci=("e2e4", "e2e4")))
+        toga.best_move(
+            BestMoveRequest(
+                fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN, moves_uci=("e2e4", "e2e4")
+            )
+        )
     with pytest.raises(Refused, match="lead to"):
-        toga.best_move(BestMoveRequest(fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN,
-                                       moves_uci=("e2e4",)))
+        toga.best_move(
+            BestMoveRequest(
+                fen=chess.STARTING_FEN, start_fen=chess.STARTING_FEN, moves_uci=("e2e4",)
+            )
+        )
 
 
-def test_each_side_gets_its_own_engine_on_the_bus(start_service: ServiceStarter,
-                                                  bus_options: BusOptions) -> None:
+def test_each_side_gets_its_own_engine_on_the_bus(
+    start_service: ServiceStarter, bus_options: BusOptions
+) -> None:
     start_service("solver", "--engine-white", "toga2")
     names = {}
     with bus.client_session(bus_options) as session:
         for side in ("white", "black", None):
-            reply = bus.request(session, keys.build(Routes.SOLVER_BEST_MOVE),
-                                BestMoveRequest(fen=chess.STARTING_FEN, depth=3,
-                                                side_engine=side), BestMoveReply, timeout_s=20)
+            reply = bus.request(
+                session,
+                keys.build(Routes.SOLVER_BEST_MOVE),
+                BestMoveRequest(fen=chess.STARTING_FEN, depth=3, side_engine=side),
+                BestMoveReply,
+                timeout_s=20,
+            )
             names[side] = reply.engine_name
     assert names["white"] == "Toga II 3.0"
     assert names["black"].startswith("Stockfish") and names[None] == names["black"]

@@ -22,18 +22,23 @@ from tests.conftest import ServiceStarter
 
 def _ask(options: BusOptions, request: BestMoveRequest) -> BestMoveReply:
     with bus.client_session(options) as session:
-        return bus.request(session, keys.build(Routes.SOLVER_BEST_MOVE), request, BestMoveReply,
-                           timeout_s=20)
+        return bus.request(
+            session, keys.build(Routes.SOLVER_BEST_MOVE), request, BestMoveReply, timeout_s=20
+        )
 
 
 def _engine_children(pid: int) -> list[int]:
     # The engine is spawned from python-chess's event-loop thread: look in every thread.
-    return [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
-            for c in (task / "children").read_text().split()]
+    return [
+        int(c)
+        for task in Path(f"/proc/{pid}/task").iterdir()
+        for c in (task / "children").read_text().split()
+    ]
 
 
-def test_solver_service_answers_and_refuses(start_service: ServiceStarter,
-                                            bus_options: BusOptions) -> None:
+def test_solver_service_answers_and_refuses(
+    start_service: ServiceStarter, bus_options: BusOptions
+) -> None:
     proc = start_service("solver")
     reply = _ask(bus_options, BestMoveRequest(fen="6k1/5ppp/8/8/8/8/8/R5K1 w - - 0 1", depth=5))
     assert (reply.move.uci, reply.move.san, reply.mate_in) == ("a1a8", "Ra8#", 1)
@@ -66,7 +71,11 @@ def test_solver_service_answers_and_refuses(start_service: ServiceStarter,
 def test_missing_engine_exits_with_a_reason(bus_endpoint: str) -> None:
     result = subprocess.run(
         ["python", "-m", "services.solver", "--bus", bus_endpoint, "--engine", "/nope/sf"],
-        capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent,
-        env={**os.environ, "PATH": str(Path(sys.executable).parent) + ":" + os.environ["PATH"]})
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parent.parent,
+        env={**os.environ, "PATH": str(Path(sys.executable).parent) + ":" + os.environ["PATH"]},
+    )
     assert result.returncode == 2
     assert "/nope/sf" in result.stderr

@@ -28,8 +28,9 @@ PLIES = 12
 
 def _pids(module: str, bus: str) -> list[int]:
     """PIDs of `python -m services.<module> --bus <bus>` processes (not their children)."""
-    found = subprocess.run(["pgrep", "-f", f"services.{module} --bus {bus}"],
-                           capture_output=True, text=True).stdout.split()
+    found = subprocess.run(
+        ["pgrep", "-f", f"services.{module} --bus {bus}"], capture_output=True, text=True
+    ).stdout.split()
     return [int(p) for p in found if int(p) != os.getpid()]
 
 
@@ -42,13 +43,27 @@ def _plies_done(state: Path) -> int:
 
 def test_kill_each_service_in_turn_and_the_game_completes(tmp_path: Path) -> None:
     rng = random.Random(8)
-    kill_at = dict(zip(VICTIMS, sorted(rng.sample(range(1, PLIES - 1), len(VICTIMS))),
-                       strict=True))
+    kill_at = dict(zip(VICTIMS, sorted(rng.sample(range(1, PLIES - 1), len(VICTIMS))), strict=True))
     bus = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "game"
-    run = subprocess.Popen(["bash", "deploy/run_all.sh", "--bus", bus, "--out", str(out),
-                            "--max-plies", str(PLIES), "--movetime", "0.05"], cwd=ROOT,
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            bus,
+            "--out",
+            str(out),
+            "--max-plies",
+            str(PLIES),
+            "--movetime",
+            "0.05",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     killed: dict[str, int] = {}
     deadline = time.monotonic() + 900
     try:

@@ -33,16 +33,28 @@ def test_policy_doubles_the_backoff_resets_it_after_a_stable_run_and_gives_up() 
 
 def _spec(tmp_path: Path, services: dict[str, list[str]], **extra: object) -> Path:
     spec = tmp_path / "supervisor.json"
-    spec.write_text(json.dumps({"services": [
-        {"name": name, "argv": argv, "log": str(tmp_path / f"{name}.log")}
-        for name, argv in services.items()], **extra}))
+    spec.write_text(
+        json.dumps(
+            {
+                "services": [
+                    {"name": name, "argv": argv, "log": str(tmp_path / f"{name}.log")}
+                    for name, argv in services.items()
+                ],
+                **extra,
+            }
+        )
+    )
     return spec
 
 
 def _supervise(spec: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "services.supervisor", "--spec", str(spec)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.supervisor", "--spec", str(spec)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def _alive(pid: int) -> bool:
@@ -91,21 +103,34 @@ def test_no_service_outlives_a_killed_supervisor(tmp_path: Path) -> None:
     # A real router, and a service that starts a child of its own, which nothing tells to
     # stop: it must go with its service's process group. The guard must go too.
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    spawner = [sys.executable, "-c",
-               "import subprocess, sys, time; "
-               "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)']); "
-               "time.sleep(600)"]
-    spec = _spec(tmp_path, {"router": [sys.executable, "-m", "services.router", "--listen",
-                                       endpoint],
-                            "spawner": spawner})
+    spawner = [
+        sys.executable,
+        "-c",
+        "import subprocess, sys, time; "
+        "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)']); "
+        "time.sleep(600)",
+    ]
+    spec = _spec(
+        tmp_path,
+        {
+            "router": [sys.executable, "-m", "services.router", "--listen", endpoint],
+            "spawner": spawner,
+        },
+    )
     sup = _supervise(spec)
     deadline = time.monotonic() + 60
     pids: list[int] = []
     while time.monotonic() < deadline and len(pids) < 4:  # guard, router, spawner, its child
-        children = subprocess.run(["pgrep", "-P", str(sup.pid)], capture_output=True,
-                                  text=True).stdout.split()
-        grand = [p for c in children for p in subprocess.run(
-            ["pgrep", "-P", c], capture_output=True, text=True).stdout.split()]
+        children = subprocess.run(
+            ["pgrep", "-P", str(sup.pid)], capture_output=True, text=True
+        ).stdout.split()
+        grand = [
+            p
+            for c in children
+            for p in subprocess.run(
+                ["pgrep", "-P", c], capture_output=True, text=True
+            ).stdout.split()
+        ]
         pids = [int(p) for p in children + grand]
         time.sleep(0.1)
     assert len(pids) == 4, pids

@@ -39,8 +39,20 @@ def two_hosts() -> Iterator[tuple[str, str, str]]:
     ip("netns", "add", hub)
     try:
         ip("netns", "add", cell)
-        ip("link", "add", f"cbh{tag}", "netns", hub, "type", "veth", "peer", "name",
-           f"cbc{tag}", "netns", cell)
+        ip(
+            "link",
+            "add",
+            f"cbh{tag}",
+            "netns",
+            hub,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            f"cbc{tag}",
+            "netns",
+            cell,
+        )
         for ns, dev, addr in ((hub, f"cbh{tag}", hub_ip), (cell, f"cbc{tag}", cell_ip)):
             ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
             ip("-n", ns, "link", "set", dev, "up")
@@ -60,8 +72,9 @@ def config(tmp: Path, name: str, hub_ip: str) -> str:
     return str(path)
 
 
-def test_two_boards_play_through_two_routers_across_hosts(two_hosts: tuple[str, str, str],
-                                                           tmp_path: Path) -> None:
+def test_two_boards_play_through_two_routers_across_hosts(
+    two_hosts: tuple[str, str, str], tmp_path: Path
+) -> None:
     hub, cell_host, hub_ip = two_hosts
     procs: list[subprocess.Popen[bytes]] = []
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -69,27 +82,54 @@ def test_two_boards_play_through_two_routers_across_hosts(two_hosts: tuple[str, 
 
     def start(ns: str, name: str, *args: str, log: str) -> subprocess.Popen[bytes]:
         out = open(tmp_path / f"{log}.log", "wb")  # noqa: SIM115 (closed with the process)
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m",
-                                 f"services.{name}", *args], cwd=ROOT, env=env, stdout=out,
-                                stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, "-m", f"services.{name}", *args],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
         procs.append(proc)
         return proc
 
     try:
-        start(hub, "router", "--zenoh-config", config(tmp_path, "router.json5", hub_ip),
-              log="hub-router")
+        start(
+            hub,
+            "router",
+            "--zenoh-config",
+            config(tmp_path, "router.json5", hub_ip),
+            log="hub-router",
+        )
         service_conf = config(tmp_path, "service.json5", hub_ip)
         for name in ("vision", "planner", "solver"):
             start(hub, name, "--zenoh-config", service_conf, "--replica", "1", log=name)
-        start(cell_host, "router", "--zenoh-config",
-              config(tmp_path, "host-router.json5", hub_ip), log="cell-router")
+        start(
+            cell_host,
+            "router",
+            "--zenoh-config",
+            config(tmp_path, "host-router.json5", hub_ip),
+            log="cell-router",
+        )
         conductors = []
         for i, board in enumerate(BOARDS):
             bus = ("--bus", "tcp/127.0.0.1:7447", "--cell", board)
             start(cell_host, "sim", *bus, "--seed", str(i + 1), log=f"{board}-sim")
-            conductors.append(start(
-                cell_host, "conductor", *bus, "--max-plies", str(PLIES), "--movetime", "0.05",
-                "--seed", str(i + 1), "--out", str(tmp_path / board), log=f"{board}-conductor"))
+            conductors.append(
+                start(
+                    cell_host,
+                    "conductor",
+                    *bus,
+                    "--max-plies",
+                    str(PLIES),
+                    "--movetime",
+                    "0.05",
+                    "--seed",
+                    str(i + 1),
+                    "--out",
+                    str(tmp_path / board),
+                    log=f"{board}-conductor",
+                )
+            )
         deadline = time.monotonic() + 400
         for proc in conductors:
             try:
@@ -98,8 +138,12 @@ def test_two_boards_play_through_two_routers_across_hosts(two_hosts: tuple[str, 
                 code = None
             logs = "\n".join(p.read_text()[-2000:] for p in sorted(tmp_path.glob("*.log")))
             assert code == 0, f"a conductor ended with {code}:\n{logs}"
-        listening = subprocess.run(["ip", "netns", "exec", cell_host, "ss", "-ltnH"],
-                                   check=True, capture_output=True, text=True).stdout
+        listening = subprocess.run(
+            ["ip", "netns", "exec", cell_host, "ss", "-ltnH"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
     finally:
         stop_all(procs)
 
@@ -108,7 +152,9 @@ def test_two_boards_play_through_two_routers_across_hosts(two_hosts: tuple[str, 
         plies = report["plies"]
         assert len(plies) == PLIES, board
         assert all(p["detection_ok"] and p["detected_uci"] == p["move_uci"] for p in plies), (
-            board, [(p["move_uci"], p["detected_uci"]) for p in plies])
+            board,
+            [(p["move_uci"], p["detected_uci"]) for p in plies],
+        )
         assert (tmp_path / board / "game.pgn").read_text().count(".") >= PLIES // 2
     # The cell host exposes nothing: its router and services listen on loopback only.
     addresses = [line.split()[3] for line in listening.splitlines() if line.strip()]

@@ -37,13 +37,22 @@ if TYPE_CHECKING:
     from playwright.sync_api import BrowserContext, Playwright
     from playwright.sync_api import Page as PlaywrightPage
 CHROMIUM = shutil.which("chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 """Offline: Playwright's own browser download is not reachable, nor is anything else."""
 WATCH_RE = re.compile(r"watch live at (http://127\.0\.0\.1:\d+/\?url=\S+)")
-SAVE_BLUEPRINT_JS = ("() => { try { return Array.from(window._handle.save_blueprint()); } "
-                     "catch (e) { return null; } }")
+SAVE_BLUEPRINT_JS = (
+    "() => { try { return Array.from(window._handle.save_blueprint()); } "
+    "catch (e) { return null; } }"
+)
 """The viewer's active blueprint as RRD bytes (null before the viewer has started)."""
 
 
@@ -68,8 +77,9 @@ def active_view_names(page: PlaywrightPage, tmp: Path) -> list[str] | None:
     return sorted(blueprint_view_names(active))
 
 
-def wait_view_names(page: PlaywrightPage, tmp: Path, want: list[str] | None,
-                    timeout_s: float) -> list[str] | None:
+def wait_view_names(
+    page: PlaywrightPage, tmp: Path, want: list[str] | None, timeout_s: float
+) -> list[str] | None:
     """Poll (bounded) until the active blueprint's named views are `want` (None: until there
     is an active blueprint at all); returns the last seen."""
     deadline = time.monotonic() + timeout_s
@@ -85,13 +95,17 @@ def wait_view_names(page: PlaywrightPage, tmp: Path, want: list[str] | None,
 def open_browser(pw: Playwright, tmp: Path) -> BrowserContext:
     """Headless Chromium with a fresh profile, offline."""
     return pw.chromium.launch_persistent_context(
-        str(tmp / "chromium-profile"), executable_path=CHROMIUM, args=CHROMIUM_ARGS,
-        viewport={"width": 1400, "height": 900})
+        str(tmp / "chromium-profile"),
+        executable_path=CHROMIUM,
+        args=CHROMIUM_ARGS,
+        viewport={"width": 1400, "height": 900},
+    )
 
 
 def python(code: str, env: dict[str, str]) -> None:
-    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stdout + done.stderr
 
 
@@ -117,17 +131,39 @@ recording.close_recording()
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (deploy/setup.sh installs it)")
 def test_a_viewer_showing_data_switches_to_the_layout_when_it_arrives(tmp_path: Path) -> None:
     sink_port, web_port = free_port(), free_port()
-    env = {**os.environ, recording.RERUN_URL_ENV: recording.sink_url(sink_port),
-           recording.RECORDING_ID_ENV: "web-viewer-test", "RERUN_ANALYTICS": "0"}
+    env = {
+        **os.environ,
+        recording.RERUN_URL_ENV: recording.sink_url(sink_port),
+        recording.RECORDING_ID_ENV: "web-viewer-test",
+        "RERUN_ANALYTICS": "0",
+    }
     recorder = [sys.executable, "-m", "services.recorder"]
-    procs = [subprocess.Popen([*recorder, "sink", "--port", str(sink_port), "--save",
-                               str(tmp_path / "recording.rrd")], cwd=ROOT, env=env)]
+    procs = [
+        subprocess.Popen(
+            [
+                *recorder,
+                "sink",
+                "--port",
+                str(sink_port),
+                "--save",
+                str(tmp_path / "recording.rrd"),
+            ],
+            cwd=ROOT,
+            env=env,
+        )
+    ]
     want = sorted(layout_view_names(tmp_path))
     try:
-        procs.append(subprocess.Popen([*recorder, "web", "--port", str(web_port), "--sink",
-                                       str(sink_port)], cwd=ROOT, env=env))
-        url = (f"http://127.0.0.1:{web_port}/?url="
-               + urllib.parse.quote(recording.sink_url(sink_port), safe=""))
+        procs.append(
+            subprocess.Popen(
+                [*recorder, "web", "--port", str(web_port), "--sink", str(sink_port)],
+                cwd=ROOT,
+                env=env,
+            )
+        )
+        url = f"http://127.0.0.1:{web_port}/?url=" + urllib.parse.quote(
+            recording.sink_url(sink_port), safe=""
+        )
         wait_port(recording.sink_url(sink_port).replace("rerun+", ""), 60)
         wait_port(url, 60)
         python(SIM_STAND_IN, env)
@@ -152,11 +188,29 @@ def test_a_viewer_showing_data_switches_to_the_layout_when_it_arrives(tmp_path: 
 def test_the_live_web_viewer_shows_the_recordings_layout_during_a_game(tmp_path: Path) -> None:
     out = tmp_path / "game"
     web_port = free_port()
-    game = subprocess.Popen(["bash", "deploy/run_all.sh", "--bus", f"tcp/127.0.0.1:{free_port()}",
-                             "--out", str(out), "--movetime", "0.05", "--realtime", "1",
-                             "--max-plies", "8", "--web", str(web_port)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+    game = subprocess.Popen(
+        [
+            "bash",
+            "deploy/run_all.sh",
+            "--bus",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--out",
+            str(out),
+            "--movetime",
+            "0.05",
+            "--realtime",
+            "1",
+            "--max-plies",
+            "8",
+            "--web",
+            str(web_port),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     seen: list[str] = []
     want = sorted(layout_view_names(tmp_path))
     shown: list[str] | None = None

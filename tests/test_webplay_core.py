@@ -13,9 +13,16 @@ from services.webplay import core
 
 
 def view(**changes: object) -> GameView:
-    base: dict[str, object] = {"game_id": "g1", "seq": 1, "fen": chess.STARTING_FEN, "ply": 0,
-                               "white": "human", "black": "robot",
-                               "start_fen": chess.STARTING_FEN, "activity": "waiting_for_you"}
+    base: dict[str, object] = {
+        "game_id": "g1",
+        "seq": 1,
+        "fen": chess.STARTING_FEN,
+        "ply": 0,
+        "white": "human",
+        "black": "robot",
+        "start_fen": chess.STARTING_FEN,
+        "activity": "waiting_for_you",
+    }
     base.update(changes)
     return GameView(**base)  # type: ignore[arg-type]
 
@@ -30,8 +37,9 @@ def refused(code: str, fn: object, *args: object) -> str:
 def test_origin_and_token() -> None:
     allowed = core.allowed_origins("127.0.0.1", 8080)
     core.check_origin("http://localhost:8080", allowed)
-    assert "evil.example" in refused("bad_origin", core.check_origin, "http://evil.example",
-                                     allowed)
+    assert "evil.example" in refused(
+        "bad_origin", core.check_origin, "http://evil.example", allowed
+    )
     refused("bad_origin", core.check_origin, "http://127.0.0.1:8081", allowed)
     refused("no_origin", core.check_origin, None, allowed)
     core.check_token("s3cret", "s3cret")
@@ -40,25 +48,38 @@ def test_origin_and_token() -> None:
     refused("bad_token", core.check_token, "guess", "s3cret")
 
 
-@pytest.mark.parametrize(("text", "code"), [
-    ("{oops", "bad_json"), ("[]", "bad_message"), ('{"type": "shout"}', "bad_message"),
-    ('{"type": "action", "action": "castle", "game_id": "g1", "ply": 0}', "bad_message"),
-    ('{"type": "action", "action": "move", "game_id": "", "ply": 0, "move": "e4"}',
-     "bad_message"),
-    ('{"type": "action", "action": "move", "game_id": "g1", "ply": true, "move": "e4"}',
-     "bad_message"),
-    ('{"type": "action", "action": "move", "game_id": "g1", "ply": 0}', "bad_message"),
-    ('{"type": "action", "action": "move", "game_id": "g1", "ply": 0, "move": "<script>"}',
-     "bad_message"),
-    ('{"type": "hello", "pad": "' + "x" * 3000 + '"}', "bad_message"),
-])
+@pytest.mark.parametrize(
+    ("text", "code"),
+    [
+        ("{oops", "bad_json"),
+        ("[]", "bad_message"),
+        ('{"type": "shout"}', "bad_message"),
+        ('{"type": "action", "action": "castle", "game_id": "g1", "ply": 0}', "bad_message"),
+        (
+            '{"type": "action", "action": "move", "game_id": "", "ply": 0, "move": "e4"}',
+            "bad_message",
+        ),
+        (
+            '{"type": "action", "action": "move", "game_id": "g1", "ply": true, "move": "e4"}',
+            "bad_message",
+        ),
+        ('{"type": "action", "action": "move", "game_id": "g1", "ply": 0}', "bad_message"),
+        (
+            '{"type": "action", "action": "move", "game_id": "g1", "ply": 0, "move": "<script>"}',
+            "bad_message",
+        ),
+        ('{"type": "hello", "pad": "' + "x" * 3000 + '"}', "bad_message"),
+    ],
+)
 def test_malformed_messages_are_refused(text: str, code: str) -> None:
     refused(code, core.parse_message, text)
 
 
 def test_an_action_must_fit_the_game_shown() -> None:
-    msg = core.parse_message('{"type": "action", "action": "move", "game_id": "g1", "ply": 0, '
-                             '"move": "e7e8q", "token": "t"}')
+    msg = core.parse_message(
+        '{"type": "action", "action": "move", "game_id": "g1", "ply": 0, '
+        '"move": "e7e8q", "token": "t"}'
+    )
     assert core.check_action(msg, view()).move == "e7e8q"
     refused("no_game", core.check_action, msg, None)
     refused("stale_game", core.check_action, msg, view(game_id="g2"))
@@ -66,8 +87,9 @@ def test_an_action_must_fit_the_game_shown() -> None:
     refused("not_your_turn", core.check_action, msg, view(activity="thinking"))
     black_to_move = chess.Board()
     black_to_move.push_san("e4")
-    assert "robot's turn" in refused("not_your_turn", core.check_action, msg,
-                                     view(fen=black_to_move.fen()))
+    assert "robot's turn" in refused(
+        "not_your_turn", core.check_action, msg, view(fen=black_to_move.fen())
+    )
     refused("not_your_turn", core.check_action, msg, view(result="0-1", activity="over"))
 
 
@@ -99,9 +121,21 @@ def test_an_idle_holder_gives_the_seat_to_another_tab_after_an_hour() -> None:
 
 def test_actions_are_the_typed_lines_the_loop_knows() -> None:
     from schemas.messages import HumanAction
+
     def line(action: str, move: str = "") -> str:
-        return action_line(HumanAction(game_id="g", ply=0, action=action,  # type: ignore[arg-type]
-                                       move=move))
-    assert [line("move", "e4"), line("draw_claim"), line("draw_claim", "Nf3"),
-            line("draw_offer", "e4"), line("resign")] == ["e4", "draw", "draw Nf3",
-                                                          "offer e4", "resign"]
+        return action_line(
+            HumanAction(
+                game_id="g",
+                ply=0,
+                action=action,  # type: ignore[arg-type]
+                move=move,
+            )
+        )
+
+    assert [
+        line("move", "e4"),
+        line("draw_claim"),
+        line("draw_claim", "Nf3"),
+        line("draw_offer", "e4"),
+        line("resign"),
+    ] == ["e4", "draw", "draw Nf3", "offer e4", "resign"]

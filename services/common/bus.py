@@ -109,16 +109,24 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every service takes to join the bus."""
     group = parser.add_argument_group("bus")
     run_options.add_bus_target_arguments(group, keys.DEFAULT_CELL)
-    group.add_argument("--listen", action="append", default=None,
-                       help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)",
+    )
     group.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
 
 
 def add_replica_argument(parser: argparse.ArgumentParser) -> None:
     """The flag of the pooled services (vision, planner, solver): serve every cell."""
-    parser.add_argument("--replica", default=None, metavar="ID",
-                        help="serve every cell's requests as this replica of a pool (1-8 "
-                             "characters of a-z, 0-9); without it, serve --cell only")
+    parser.add_argument(
+        "--replica",
+        default=None,
+        metavar="ID",
+        help="serve every cell's requests as this replica of a pool (1-8 "
+        "characters of a-z, 0-9); without it, serve --cell only",
+    )
 
 
 def options_from_args(args: argparse.Namespace) -> BusOptions:
@@ -208,12 +216,21 @@ def _declare_querier(session: zenoh.Session, key: str) -> zenoh.Querier:
     # Express: a request and its reply are sent at once, never held back to fill a batch.
     # No consolidation: each Progress reaches the requester as it is sent (Zenoh's default
     # would hold every reply on the key back until the last).
-    return session.declare_querier(key, timeout=QUERY_LIFETIME_S, express=True,
-                                   consolidation=zenoh.ConsolidationMode.NONE)
+    return session.declare_querier(
+        key, timeout=QUERY_LIFETIME_S, express=True, consolidation=zenoh.ConsolidationMode.NONE
+    )
 
 
-def request(session: zenoh.Session, key: str, payload: Message, reply_type: type[R], *,
-            timeout_s: float, match_wait_s: float = 5.0, queriers: Queriers | None = None) -> R:
+def request(
+    session: zenoh.Session,
+    key: str,
+    payload: Message,
+    reply_type: type[R],
+    *,
+    timeout_s: float,
+    match_wait_s: float = 5.0,
+    queriers: Queriers | None = None,
+) -> R:
     """Send a query and return its reply, decoded; raise BusError on anything else.
 
     The deadline is `timeout_s` after the query went out, moved on by each Progress reply to
@@ -235,9 +252,11 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
         cancel = zenoh.CancellationToken()
         # Straight from Zenoh's thread into the queue (no Python thread between): as fast as
         # its channel, and unlike the channel it can be waited on with a deadline.
-        querier.get(zenoh.handlers.Callback(replies.put, lambda: replies.put(None),
-                                            indirect=False),
-                    payload=payload.to_wire(), cancellation_token=cancel)
+        querier.get(
+            zenoh.handlers.Callback(replies.put, lambda: replies.put(None), indirect=False),
+            payload=payload.to_wire(),
+            cancellation_token=cancel,
+        )
         deadline = time.monotonic() + timeout_s
         while True:
             try:
@@ -245,12 +264,12 @@ def request(session: zenoh.Session, key: str, payload: Message, reply_type: type
             except queue.Empty:
                 cancel.cancel()
                 waited = f" ({progress} progress replies)" if progress else ""
-                raise BusError(f"{key}: no reply within {timeout_s:.1f} s{waited}",
-                               code="timeout") from None
+                raise BusError(
+                    f"{key}: no reply within {timeout_s:.1f} s{waited}", code="timeout"
+                ) from None
             if reply is None:
                 # The query ended without an answer: the replier left (killed, restarting).
-                raise BusError(f"{key}: the service went away before it replied",
-                               code="no_reply")
+                raise BusError(f"{key}: the service went away before it replied", code="no_reply")
             step = progress_of(reply)
             if step is None:
                 return _decode_reply(key, reply, reply_type)
@@ -288,8 +307,7 @@ def _decode_reply(key: str, reply: zenoh.Reply, reply_type: type[R]) -> R:
         data = ok.payload.to_bytes()
         if reply_type is not ErrorReply and kind_of(data) == ErrorReply.KIND:
             error = ErrorReply.from_wire(data)
-            raise BusError(f"{error.service or key}: {error.message}", code=error.code,
-                           reply=error)
+            raise BusError(f"{error.service or key}: {error.message}", code=error.code, reply=error)
         return reply_type.from_wire(data)
     except MessageError as exc:
         raise BusError(f"{key}: malformed reply: {exc}", code="bad_reply") from None
@@ -300,8 +318,9 @@ def _matching(querier: zenoh.Querier) -> bool:
     return bool(getattr(status, "matching", status))
 
 
-def wait_for_services(session: zenoh.Session, cell: str, names: list[str], *,
-                      timeout_s: float) -> None:
+def wait_for_services(
+    session: zenoh.Session, cell: str, names: list[str], *, timeout_s: float
+) -> None:
     """Block until every named service has a liveliness token; raise BusError naming the absent."""
     deadline = time.monotonic() + timeout_s
     missing = set(names)
@@ -311,16 +330,20 @@ def wait_for_services(session: zenoh.Session, cell: str, names: list[str], *,
             break
         time.sleep(ALIVE_POLL_S)
     if missing:
-        raise BusError(f"services not alive after {timeout_s:.0f} s: {', '.join(sorted(missing))}",
-                       code="timeout")
+        raise BusError(
+            f"services not alive after {timeout_s:.0f} s: {', '.join(sorted(missing))}",
+            code="timeout",
+        )
 
 
 def alive_services(session: zenoh.Session, cell: str) -> set[str]:
     """Names of the services that serve this cell now: the cell's own liveliness tokens, and
     the pooled services with at least one replica."""
     names: set[str] = set()
-    for selector in (keys.wildcard(keys.Routes.ALIVE, cell),
-                     keys.wildcard(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL)):
+    for selector in (
+        keys.wildcard(keys.Routes.ALIVE, cell),
+        keys.wildcard(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL),
+    ):
         for reply in session.liveliness().get(selector, timeout=LIVELINESS_TIMEOUT_S):
             if reply.ok is not None:
                 parsed = keys.parse(str(reply.ok.key_expr))
@@ -353,11 +376,13 @@ class ReplicaPool:
         self.answered: Counter[str] = Counter()
         """Replies per replica so far (the plain key counts as "")."""
         self._subscriber = session.liveliness().declare_subscriber(
-            keys.replica_tokens(service), self._on_token, history=True)
+            keys.replica_tokens(service), self._on_token, history=True
+        )
         # The subscriber's history arrives in the background: the first request (a resumed
         # conductor's) must not see an empty or partial pool, so ask for the tokens once now.
-        for reply in session.liveliness().get(keys.replica_tokens(service),
-                                              timeout=self.MATCH_WAIT_S):
+        for reply in session.liveliness().get(
+            keys.replica_tokens(service), timeout=self.MATCH_WAIT_S
+        ):
             if reply.ok is not None:
                 self._on_token(reply.ok)
 
@@ -384,32 +409,50 @@ class ReplicaPool:
             self._turn += 1
         return live[start:] + live[:start]
 
-    def request(self, key: Callable[[str | None], str], payload: Message, reply_type: type[R],
-                *, timeout_s: float) -> R:
+    def request(
+        self,
+        key: Callable[[str | None], str],
+        payload: Message,
+        reply_type: type[R],
+        *,
+        timeout_s: float,
+    ) -> R:
         """Send to the replicas in turn until one replies; `key(replica)` is the request's key
         for a replica (None: the plain key)."""
         order = self.order()
         if not order:
-            reply = request(self.session, key(None), payload, reply_type, timeout_s=timeout_s,
-                            queriers=self.queriers)
+            reply = request(
+                self.session,
+                key(None),
+                payload,
+                reply_type,
+                timeout_s=timeout_s,
+                queriers=self.queriers,
+            )
             self.answered[""] += 1
             return reply
         lost: list[str] = []
         for replica in order:
             try:
-                reply = request(self.session, key(replica), payload, reply_type,
-                                timeout_s=timeout_s, match_wait_s=self.MATCH_WAIT_S,
-                                queriers=self.queriers)
+                reply = request(
+                    self.session,
+                    key(replica),
+                    payload,
+                    reply_type,
+                    timeout_s=timeout_s,
+                    match_wait_s=self.MATCH_WAIT_S,
+                    queriers=self.queriers,
+                )
                 self.answered[replica] += 1
                 return reply
             except BusError as exc:
                 if exc.code not in LOST_CODES:
                     raise
-                log.warning("%s replica %s gave no reply (%s); trying the next", self.service,
-                            replica, exc)
+                log.warning(
+                    "%s replica %s gave no reply (%s); trying the next", self.service, replica, exc
+                )
                 lost.append(f"{replica}: {exc}")
-        raise BusError(f"{self.service}: no replica replied ({'; '.join(lost)})",
-                       code="no_reply")
+        raise BusError(f"{self.service}: no replica replied ({'; '.join(lost)})", code="no_reply")
 
     def close(self) -> None:
         """Stop following the tokens."""
@@ -446,14 +489,17 @@ class RequestCount:
         try:
             raw = json.loads(path.read_text())
             self.by_cell: Counter[str] = Counter(
-                {str(k): int(v) for k, v in dict(raw.get("by_cell", {})).items()})
+                {str(k): int(v) for k, v in dict(raw.get("by_cell", {})).items()}
+            )
         except (OSError, ValueError, TypeError, AttributeError):
             self.by_cell = Counter()
 
     def add(self, cell: str) -> None:
         self.by_cell[cell] += 1
-        body = {"requests": sum(self.by_cell.values()),
-                "by_cell": dict(sorted(self.by_cell.items()))}
+        body = {
+            "requests": sum(self.by_cell.values()),
+            "by_cell": dict(sorted(self.by_cell.items())),
+        }
         tmp = self.path.with_name(self.path.name + ".tmp")
         try:
             tmp.write_text(json.dumps(body) + "\n")
@@ -486,8 +532,11 @@ class Service:
         self._after: list[Callable[[], None]] = []
         self._answering = False
         counts = os.environ.get(run_options.REQUESTS_DIR_ENV)
-        self._requests = (RequestCount(Path(counts) / f"{name}-{self.replica}.requests.json")
-                          if counts and self.replica is not None else None)
+        self._requests = (
+            RequestCount(Path(counts) / f"{name}-{self.replica}.requests.json")
+            if counts and self.replica is not None
+            else None
+        )
         self._current: _Pending | None = None
         """The request whose handler runs now (its Progress replies go to its query)."""
         self.progress_sent = 0
@@ -507,8 +556,9 @@ class Service:
         """Answer queries on a route; the handler gets the decoded request, returns the reply."""
         self.serve_route_per_cell(route, lambda request, _cell: handler(request), arm=arm)
 
-    def serve_route_per_cell(self, route: keys.Routes, handler: CellHandler, *,
-                             arm: str | None = None) -> None:
+    def serve_route_per_cell(
+        self, route: keys.Routes, handler: CellHandler, *, arm: str | None = None
+    ) -> None:
         """Like serve_route, and the handler also gets the cell the request came from (a pool
         replica serves many: state kept per board, like vision's calibration, is per cell)."""
         request_type = route.value.request
@@ -531,16 +581,20 @@ class Service:
             try:
                 cell = keys.parse(key).cell
             except keys.KeyGrammarError as exc:
-                query.reply_err(ErrorReply(code="bad_request", message=str(exc),
-                                           service=self.name).to_wire())
+                query.reply_err(
+                    ErrorReply(code="bad_request", message=str(exc), service=self.name).to_wire()
+                )
                 query.drop()
                 return
             self._queue.put(_Pending(query, handler, request_type, key, cell))
 
         # Complete: a plain query goes to one replica, not to all of them.
         for replica in (None, self.replica):
-            self._declared.append(self.session.declare_queryable(
-                keys.build(route, keys.ANY_CELL, replica=replica), enqueue_any, complete=True))
+            self._declared.append(
+                self.session.declare_queryable(
+                    keys.build(route, keys.ANY_CELL, replica=replica), enqueue_any, complete=True
+                )
+            )
 
     def serve_route_at_once(self, route: keys.Routes, handler: Handler) -> None:
         """Answer a route on Zenoh's own thread, at once, even while this service's thread runs
@@ -551,8 +605,11 @@ class Service:
         key = self.key(route)
 
         def answer(query: zenoh.Query) -> None:
-            self._reply(_Pending(query, lambda request, _cell: handler(request), request_type,
-                                 key, self.cell))
+            self._reply(
+                _Pending(
+                    query, lambda request, _cell: handler(request), request_type, key, self.cell
+                )
+            )
 
         self._declared.append(self.session.declare_queryable(key, answer))
 
@@ -565,28 +622,46 @@ class Service:
             self._publishers[key] = pub
         pub.put(message.to_wire())
 
-    def request(self, route: keys.Routes, payload: Message, reply_type: type[R], *,
-                timeout_s: float, arm: str | None = None) -> R:
+    def request(
+        self,
+        route: keys.Routes,
+        payload: Message,
+        reply_type: type[R],
+        *,
+        timeout_s: float,
+        arm: str | None = None,
+    ) -> R:
         """Query another service on a route; returns its reply, typed by `reply_type` (the
         route's reply type: TypeError otherwise), or raises BusError. Pooled routes go to the
         service's replicas in turn (ReplicaPool)."""
         if reply_type is not route.value.reply:
-            raise TypeError(f"{route.name} replies {route.value.reply.__name__}, "
-                            f"not {reply_type.__name__}")
+            raise TypeError(
+                f"{route.name} replies {route.value.reply.__name__}, not {reply_type.__name__}"
+            )
         pool_name = route.value.pool
         if pool_name is None:
-            return request(self.session, self.key(route, arm=arm), payload, reply_type,
-                           timeout_s=timeout_s, queriers=self._queriers)
+            return request(
+                self.session,
+                self.key(route, arm=arm),
+                payload,
+                reply_type,
+                timeout_s=timeout_s,
+                queriers=self._queriers,
+            )
         return self.pool(pool_name).request(
-            lambda replica: keys.build(route, self.cell, replica=replica), payload,
-            reply_type, timeout_s=timeout_s)
+            lambda replica: keys.build(route, self.cell, replica=replica),
+            payload,
+            reply_type,
+            timeout_s=timeout_s,
+        )
 
     def pool(self, service: str) -> ReplicaPool:
         """The replicas of a pooled service as this process sees them (made on first use)."""
         pool = self._pools.get(service)
         if pool is None:
-            pool = self._pools[service] = ReplicaPool(self.session, service, self.cell,
-                                                      self._queriers)
+            pool = self._pools[service] = ReplicaPool(
+                self.session, service, self.cell, self._queriers
+            )
         return pool
 
     def after_reply(self, work: Callable[[], None]) -> None:
@@ -617,10 +692,11 @@ class Service:
             return
         within_s = 2 * step_s + PROGRESS_MARGIN_S
         try:
-            pending.query.reply(pending.key, Progress(next_reply_within_s=within_s,
-                                                      detail=detail,
-                                                      service=self.name).to_wire(),
-                                express=True)
+            pending.query.reply(
+                pending.key,
+                Progress(next_reply_within_s=within_s, detail=detail, service=self.name).to_wire(),
+                express=True,
+            )
         except zenoh.ZError as exc:
             log.warning("%s: could not send progress on %s: %s", self.name, pending.key, exc)
             return
@@ -667,10 +743,16 @@ class Service:
     def announce(self) -> None:
         """Declare this service's liveliness token (idempotent)."""
         if self._token is None:
-            key = (keys.build(keys.Routes.ALIVE, self.cell, service=self.name)
-                   if self.replica is None else
-                   keys.build(keys.Routes.REPLICA_ALIVE, keys.POOL_CELL, service=self.name,
-                              replica=self.replica))
+            key = (
+                keys.build(keys.Routes.ALIVE, self.cell, service=self.name)
+                if self.replica is None
+                else keys.build(
+                    keys.Routes.REPLICA_ALIVE,
+                    keys.POOL_CELL,
+                    service=self.name,
+                    replica=self.replica,
+                )
+            )
             self._token = self.session.liveliness().declare_token(key)
 
     def _answer(self, pending: _Pending) -> None:
@@ -698,8 +780,9 @@ class Service:
             reply = ErrorReply(code=exc.code, message=exc.message, service=self.name)
         except Exception as exc:
             log.exception("%s: handler for %s failed", self.name, pending.key)
-            reply = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}",
-                               service=self.name)
+            reply = ErrorReply(
+                code="internal", message=f"{type(exc).__name__}: {exc}", service=self.name
+            )
         try:
             pending.query.reply(pending.key, reply.to_wire(), express=True)
         except zenoh.ZError as exc:

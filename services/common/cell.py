@@ -25,6 +25,7 @@ from services.common import kinematics as kin
 Vec3 = tuple[float, float, float]
 Rgb = tuple[float, float, float]
 
+
 class CellError(ValueError):
     """A cell file that cannot be used; the text is one line naming the key or the fault."""
 
@@ -105,8 +106,11 @@ class CameraSpec:
         if depth <= 1e-9:
             return (math.nan, math.nan, depth)
         f = self.focal_px
-        return (self.width_px / 2.0 + f * _dot(d, right) / depth,
-                self.height_px / 2.0 - f * _dot(d, up) / depth, depth)
+        return (
+            self.width_px / 2.0 + f * _dot(d, right) / depth,
+            self.height_px / 2.0 - f * _dot(d, up) / depth,
+            depth,
+        )
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,7 @@ PAPER_CELL = Cell()
 
 # --- vector helpers -----------------------------------------------------------------------------
 
+
 def _sub(a: Vec3, b: Vec3) -> Vec3:
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
@@ -174,8 +179,10 @@ def _cross(a: Vec3, b: Vec3) -> Vec3:
 def _normalized(v: Vec3, key: str) -> Vec3:
     n = math.sqrt(_dot(v, v))
     if n < 1e-9:
-        raise CellError(f"{key}: degenerate camera pose (the camera looks along its up "
-                        "direction, or at its own position)")
+        raise CellError(
+            f"{key}: degenerate camera pose (the camera looks along its up "
+            "direction, or at its own position)"
+        )
     return (v[0] / n, v[1] / n, v[2] / n)
 
 
@@ -200,6 +207,7 @@ def camera_quat(axes: tuple[Vec3, Vec3, Vec3]) -> tuple[float, float, float, flo
 
 
 # --- parsing ------------------------------------------------------------------------------------
+
 
 class _Table:
     """One TOML table being read: every key taken is ticked off; what is left is unknown."""
@@ -234,21 +242,30 @@ def _unit_hint(name: str) -> str:
 
 
 def _kind(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
 
 
-def _number(lo: float, hi: float, unit: str = "", *, open_lo: bool = False
-            ) -> Callable[[Any, str], float]:
+def _number(
+    lo: float, hi: float, unit: str = "", *, open_lo: bool = False
+) -> Callable[[Any, str], float]:
     def parse(value: Any, key: str) -> float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise CellError(f"{key}: want a number{unit and ' in ' + unit}, got {_kind(value)} "
-                            f"{value!r}")
+            raise CellError(
+                f"{key}: want a number{unit and ' in ' + unit}, got {_kind(value)} {value!r}"
+            )
         v = float(value)
         if math.isnan(v) or v < lo or v > hi or (open_lo and v == lo):
             rng = f"{'more than ' if open_lo else ''}{lo:g}..{hi:g}{unit and ' ' + unit}"
             raise CellError(f"{key} = {value!r}: want {rng} (check the unit)")
         return v
+
     return parse
 
 
@@ -259,6 +276,7 @@ def _integer(lo: int, hi: int) -> Callable[[Any, str], int]:
         if not lo <= value <= hi:
             raise CellError(f"{key} = {value}: want {lo}..{hi}")
         return value
+
     return parse
 
 
@@ -267,6 +285,7 @@ def _choice(*options: str) -> Callable[[Any, str], str]:
         if value not in options:
             raise CellError(f"{key} = {value!r}: want one of {' | '.join(options)}")
         return str(value)
+
     return parse
 
 
@@ -287,6 +306,7 @@ def _vector(n: int, item: Callable[[Any, str], float]) -> Callable[[Any, str], t
         if not isinstance(value, list) or len(value) != n:
             raise CellError(f"{key}: want a list of {n} numbers, got {_kind(value)} {value!r}")
         return tuple(item(v, f"{key}[{i}]") for i, v in enumerate(value))
+
     return parse
 
 
@@ -298,6 +318,7 @@ def _interval(item: Callable[[Any, str], float]) -> Callable[[Any, str], tuple[f
         if not lo < hi:
             raise CellError(f"{key} = {value!r}: want [low, high] with low < high")
         return (lo, hi)
+
     return parse
 
 
@@ -319,22 +340,26 @@ def _parse_board(t: _Table, base: Cell) -> tuple[float, float, BoardLook]:
         dark_rgb=t.take("dark_rgb", look.dark_rgb, _RGB),
         border_rgb=t.take("border_rgb", look.border_rgb, _RGB),
         texture=t.take("texture", look.texture, _choice("flat", "wood", "vinyl")),
-        texture_seed=t.take("texture_seed", look.texture_seed, _integer(0, 2 ** 63 - 1)))
+        texture_seed=t.take("texture_seed", look.texture_seed, _integer(0, 2**63 - 1)),
+    )
     t.done()
     return square, border, out
 
 
 def _parse_pieces(t: _Table, base: Cell) -> tuple[dict[str, g.PieceSpec], PiecesLook]:
     look = base.pieces
-    out = PiecesLook(set=t.take("set", look.set, _choice("staunton", "shapes")),
-                     white_rgb=t.take("white_rgb", look.white_rgb, _RGB),
-                     black_rgb=t.take("black_rgb", look.black_rgb, _RGB))
+    out = PiecesLook(
+        set=t.take("set", look.set, _choice("staunton", "shapes")),
+        white_rgb=t.take("white_rgb", look.white_rgb, _RGB),
+        black_rgb=t.take("black_rgb", look.black_rgb, _RGB),
+    )
     heights, bases = t.sub("height_m"), t.sub("base_m")
     sizes: dict[str, g.PieceSpec] = {}
     for kind, spec in base.geometry.pieces.items():
         sizes[kind] = g.PieceSpec(
             height_m=heights.take(kind, spec.height_m, _number(0.01, 0.3, "m")),
-            base_diameter_m=bases.take(kind, spec.base_diameter_m, _number(0.005, 0.2, "m")))
+            base_diameter_m=bases.take(kind, spec.base_diameter_m, _number(0.005, 0.2, "m")),
+        )
     heights.done()
     bases.done()
     t.done()
@@ -351,7 +376,8 @@ def _parse_camera(t: _Table, base: CameraSpec) -> CameraSpec:
         height_px=t.take("height_px", base.height_px, _integer(16, 4096)),
         color=t.take("color", base.color, _choice("gray", "rgb")),
         noise_std=t.take("noise_std", base.noise_std, _number(0.0, 64.0, "gray levels")),
-        light_jitter=t.take("light_jitter", base.light_jitter, _number(0.0, 0.9)))
+        light_jitter=t.take("light_jitter", base.light_jitter, _number(0.0, 0.9)),
+    )
     t.done()
     return out
 
@@ -363,9 +389,13 @@ def _parse_lights(value: Any) -> tuple[Light, ...]:
     for i, item in enumerate(value):
         t = _Table(item, f"light[{i}]")
         d = Light()
-        lights.append(Light(position_m=t.take("position_m", d.position_m, _XYZ),
-                            diffuse=t.take("diffuse", d.diffuse, _UNIT),
-                            shadows=t.take("shadows", d.shadows, _boolean)))
+        lights.append(
+            Light(
+                position_m=t.take("position_m", d.position_m, _XYZ),
+                diffuse=t.take("diffuse", d.diffuse, _UNIT),
+                shadows=t.take("shadows", d.shadows, _boolean),
+            )
+        )
         t.done()
     return tuple(lights)
 
@@ -375,29 +405,34 @@ def _parse_arm(t: _Table, spec: g.ArmSpec) -> g.ArmSpec:
     out = replace(
         spec,
         base_xy_m=t.take("base_m", spec.base_xy_m, _XY),
-        base_yaw_rad=t.take("yaw_rad", spec.base_yaw_rad, _number(-2 * math.pi, 2 * math.pi,
-                                                                   "rad")),
+        base_yaw_rad=t.take(
+            "yaw_rad", spec.base_yaw_rad, _number(-2 * math.pi, 2 * math.pi, "rad")
+        ),
         upper_link_m=t.take("upper_link_m", spec.upper_link_m, _number(0.05, 2.0, "m")),
         fore_link_m=t.take("fore_link_m", spec.fore_link_m, _number(0.05, 2.0, "m")),
         link_height_m=t.take("link_height_m", spec.link_height_m, _POSITIVE_LENGTH),
         shoulder_range_rad=t.take("shoulder_range_rad", spec.shoulder_range_rad, _ANGLE_RANGE),
         elbow_range_rad=t.take("elbow_range_rad", spec.elbow_range_rad, _ANGLE_RANGE),
-        quill_range_m=t.take("quill_range_m", spec.quill_range_m,
-                             _interval(_number(0.0, 2.0, "m"))),
-        shoulder_max_velocity_rad_s=t.take("shoulder_max_velocity_rad_s",
-                                           spec.shoulder_max_velocity_rad_s, speed),
-        elbow_max_velocity_rad_s=t.take("elbow_max_velocity_rad_s",
-                                        spec.elbow_max_velocity_rad_s, speed),
-        quill_max_velocity_m_s=t.take("quill_max_velocity_m_s", spec.quill_max_velocity_m_s,
-                                      speed),
+        quill_range_m=t.take(
+            "quill_range_m", spec.quill_range_m, _interval(_number(0.0, 2.0, "m"))
+        ),
+        shoulder_max_velocity_rad_s=t.take(
+            "shoulder_max_velocity_rad_s", spec.shoulder_max_velocity_rad_s, speed
+        ),
+        elbow_max_velocity_rad_s=t.take(
+            "elbow_max_velocity_rad_s", spec.elbow_max_velocity_rad_s, speed
+        ),
+        quill_max_velocity_m_s=t.take("quill_max_velocity_m_s", spec.quill_max_velocity_m_s, speed),
         rest_xyz_m=t.take("rest_m", spec.rest_xyz_m, _XYZ),
         max_speed_m_s=t.take("max_speed_m_s", spec.max_speed_m_s, speed),
         max_accel_m_s2=t.take("max_accel_m_s2", spec.max_accel_m_s2, speed),
         max_jerk_m_s3=t.take("max_jerk_m_s3", spec.max_jerk_m_s3, _number(0.0, 1e4, open_lo=True)),
         carry_max_speed_m_s=t.take("carry_max_speed_m_s", spec.carry_max_speed_m_s, speed),
         carry_max_accel_m_s2=t.take("carry_max_accel_m_s2", spec.carry_max_accel_m_s2, speed),
-        carry_max_jerk_m_s3=t.take("carry_max_jerk_m_s3", spec.carry_max_jerk_m_s3,
-                                   _number(0.0, 1e4, open_lo=True)))
+        carry_max_jerk_m_s3=t.take(
+            "carry_max_jerk_m_s3", spec.carry_max_jerk_m_s3, _number(0.0, 1e4, open_lo=True)
+        ),
+    )
     t.done()
     return out
 
@@ -409,7 +444,8 @@ def _parse_trays(t: _Table, base: g.TrayLayout) -> g.TrayLayout:
         pitch_m=t.take("pitch_m", base.pitch_m, _number(0.01, 0.2, "m")),
         origin_xy_m=t.take("origin_m", base.origin_xy_m, _XY),
         reserve_columns=t.take("reserve_columns", base.reserve_columns, _integer(1, 10)),
-        reserve_origin_xy_m=t.take("reserve_origin_m", base.reserve_origin_xy_m, _XY))
+        reserve_origin_xy_m=t.take("reserve_origin_m", base.reserve_origin_xy_m, _XY),
+    )
     t.done()
     return out
 
@@ -417,10 +453,13 @@ def _parse_trays(t: _Table, base: g.TrayLayout) -> g.TrayLayout:
 def _parse_magnet(t: _Table, base: MagnetSpec) -> MagnetSpec:
     out = MagnetSpec(
         grip_radius_m=t.take("grip_radius_m", base.grip_radius_m, _number(0.001, 0.05, "m")),
-        release_scatter_mm=t.take("release_scatter_mm", base.release_scatter_mm,
-                                  _number(0.0, 20.0, "mm")),
-        slip_accel_m_s2=t.take("slip_accel_m_s2", base.slip_accel_m_s2,
-                               _number(0.0, math.inf, "m/s^2", open_lo=True)))
+        release_scatter_mm=t.take(
+            "release_scatter_mm", base.release_scatter_mm, _number(0.0, 20.0, "mm")
+        ),
+        slip_accel_m_s2=t.take(
+            "slip_accel_m_s2", base.slip_accel_m_s2, _number(0.0, math.inf, "m/s^2", open_lo=True)
+        ),
+    )
     t.done()
     return out
 
@@ -443,10 +482,18 @@ def parse_cell(data: Mapping[str, Any], *, name: str = "paper", path: str | None
     trays = _parse_trays(top.sub("trays"), base.geometry.trays)
     magnet = _parse_magnet(top.sub("magnet"), base.magnet)
     top.done()
-    geometry = g.Geometry(square_m=square, border_m=border, pieces=sizes, arms=arms,
-                          trays=trays)
-    cell = Cell(name=name, path=path, geometry=geometry, board=board, pieces=pieces_look,
-                camera=camera, lights=lights, ambient=ambient, magnet=magnet)
+    geometry = g.Geometry(square_m=square, border_m=border, pieces=sizes, arms=arms, trays=trays)
+    cell = Cell(
+        name=name,
+        path=path,
+        geometry=geometry,
+        board=board,
+        pieces=pieces_look,
+        camera=camera,
+        lights=lights,
+        ambient=ambient,
+        magnet=magnet,
+    )
     check_cell(cell)
     return cell
 
@@ -483,8 +530,10 @@ def check_cell(cell: Cell) -> None:
     geo = cell.geometry
     for kind, spec in geo.pieces.items():
         if spec.base_diameter_m > geo.square_m:
-            raise CellError(f"pieces.base_m.{kind} = {spec.base_diameter_m:g} m is wider than a "
-                            f"square (board.square_m = {geo.square_m:g} m)")
+            raise CellError(
+                f"pieces.base_m.{kind} = {spec.base_diameter_m:g} m is wider than a "
+                f"square (board.square_m = {geo.square_m:g} m)"
+            )
     _check_reach(geo)
     _check_camera(cell.camera, geo)
 
@@ -494,29 +543,44 @@ def _check_reach(geo: g.Geometry) -> None:
     carry = 2 * tallest + CARRY_CLEARANCE_M
     for arm, spec in geo.arms.items():
         if spec.quill_range_m[1] < carry:
-            raise CellError(f"arms.{arm}.quill_range_m: the top {spec.quill_range_m[1]:g} m is "
-                            f"below the carry height {carry:.3f} m (two tallest pieces and "
-                            f"{CARRY_CLEARANCE_M} m)")
+            raise CellError(
+                f"arms.{arm}.quill_range_m: the top {spec.quill_range_m[1]:g} m is "
+                f"below the carry height {carry:.3f} m (two tallest pieces and "
+                f"{CARRY_CLEARANCE_M} m)"
+            )
         if spec.link_height_m < carry:
-            raise CellError(f"arms.{arm}.link_height_m = {spec.link_height_m:g} m: the links "
-                            f"would hit a carried piece (carry height {carry:.3f} m)")
+            raise CellError(
+                f"arms.{arm}.link_height_m = {spec.link_height_m:g} m: the links "
+                f"would hit a carried piece (carry height {carry:.3f} m)"
+            )
         targets = [(f"square {f}{r}", geo.square_center(f + r)) for f in g.FILES for r in g.RANKS]
-        targets += [(f"trays slot {s} of arm {arm}", geo.tray_slot_xy(arm, s))
-                    for s in range(geo.trays.slots)]
+        targets += [
+            (f"trays slot {s} of arm {arm}", geo.tray_slot_xy(arm, s))
+            for s in range(geo.trays.slots)
+        ]
         color = spec.color
-        targets += [(f"reserve slot of {n}", geo.reserve_slot_xy(n))
-                    for n, (c, _) in g.RESERVE_PIECES.items() if c == color]
+        targets += [
+            (f"reserve slot of {n}", geo.reserve_slot_xy(n))
+            for n, (c, _) in g.RESERVE_PIECES.items()
+            if c == color
+        ]
         for what, (x, y) in targets:
-            if abs(x) < geo.half_plate_m + 1e-9 and abs(y) < geo.half_plate_m + 1e-9 and (
-                    what.startswith(("trays", "reserve"))):
-                raise CellError(f"{what} at ({x:.3f}, {y:.3f}) m lies on the board plate "
-                                f"(half width {geo.half_plate_m:.3f} m): move [trays]")
+            if (
+                abs(x) < geo.half_plate_m + 1e-9
+                and abs(y) < geo.half_plate_m + 1e-9
+                and (what.startswith(("trays", "reserve")))
+            ):
+                raise CellError(
+                    f"{what} at ({x:.3f}, {y:.3f}) m lies on the board plate "
+                    f"(half width {geo.half_plate_m:.3f} m): move [trays]"
+                )
             for z in (0.0, tallest):
                 try:
                     kin.inverse(spec, x, y, z)
                 except kin.Unreachable as exc:
-                    raise CellError(f"arms.{arm} cannot reach {what} at ({x:.3f}, {y:.3f}) m: "
-                                    f"{exc}") from None
+                    raise CellError(
+                        f"arms.{arm} cannot reach {what} at ({x:.3f}, {y:.3f}) m: {exc}"
+                    ) from None
         try:
             kin.inverse(spec, *spec.rest_xyz_m)
         except kin.Unreachable as exc:
@@ -531,21 +595,30 @@ def _check_camera(cam: CameraSpec, geo: g.Geometry) -> None:
     for x, y, corner in ((-h, h, "a8"), (h, h, "h8"), (h, -h, "h1"), (-h, -h, "a1")):
         col, row, depth = cam.project((x, y, 0.0))
         if depth <= 0:
-            raise CellError(f"camera does not see the whole board: the {corner} corner of the "
-                            "board is behind it (check camera.position_m and look_at_m)")
+            raise CellError(
+                f"camera does not see the whole board: the {corner} corner of the "
+                "board is behind it (check camera.position_m and look_at_m)"
+            )
         if not (0.0 <= col <= cam.width_px and 0.0 <= row <= cam.height_px):
-            raise CellError(f"camera does not see the whole board: the {corner} corner of the "
-                            f"board falls at pixel ({col:.0f}, {row:.0f}), outside the "
-                            f"{cam.width_px}x{cam.height_px} image (check camera.position_m, "
-                            "look_at_m and fovy_deg)")
+            raise CellError(
+                f"camera does not see the whole board: the {corner} corner of the "
+                f"board falls at pixel ({col:.0f}, {row:.0f}), outside the "
+                f"{cam.width_px}x{cam.height_px} image (check camera.position_m, "
+                "look_at_m and fovy_deg)"
+            )
 
 
 # --- the --cell-file flag -----------------------------------------------------------------------
 
+
 def add_cell_argument(parser: argparse.ArgumentParser) -> None:
     """`--cell-file FILE` (default: the built-in paper cell, deploy/cells/paper.toml)."""
-    parser.add_argument("--cell-file", default=None, metavar="FILE",
-                        help="the cell as a TOML file (docs/CELL.md; default: the paper's cell)")
+    parser.add_argument(
+        "--cell-file",
+        default=None,
+        metavar="FILE",
+        help="the cell as a TOML file (docs/CELL.md; default: the paper's cell)",
+    )
 
 
 def cell_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Cell:

@@ -7,8 +7,12 @@ import chess
 from schemas.messages import Color, MoveAnatomy, PieceType
 
 PIECE_TYPE_NAMES: dict[int, PieceType] = {
-    chess.PAWN: "pawn", chess.KNIGHT: "knight", chess.BISHOP: "bishop",
-    chess.ROOK: "rook", chess.QUEEN: "queen", chess.KING: "king",
+    chess.PAWN: "pawn",
+    chess.KNIGHT: "knight",
+    chess.BISHOP: "bishop",
+    chess.ROOK: "rook",
+    chess.QUEEN: "queen",
+    chess.KING: "king",
 }
 """python-chess piece type -> its name in messages and piece names."""
 

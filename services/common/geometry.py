@@ -254,8 +254,7 @@ class Geometry:
     """Frame around the 8x8 squares; the board plate is 8*square_m + 2*border_m wide."""
     pieces: dict[str, PieceSpec] = field(default_factory=lambda: dict(_PAPER_PIECES))
     """Size of each piece type."""
-    arms: dict[ArmId, ArmSpec] = field(
-        default_factory=lambda: {a: paper_arm(a) for a in ARM_IDS})
+    arms: dict[ArmId, ArmSpec] = field(default_factory=lambda: {a: paper_arm(a) for a in ARM_IDS})
     """Arm `w` and arm `b`."""
     trays: TrayLayout = field(default_factory=TrayLayout)
     """Discard trays and reserve plates."""

@@ -18,10 +18,15 @@ from services.common.refusal import Refused
 def encode(pixels: np.ndarray, stamp_s: float) -> Image:
     """The Image message of a frame: mono8 for (rows, cols), rgb8 for (rows, cols, 3)."""
     h, w = pixels.shape[:2]
-    return Image(width_px=w, height_px=h, encoding="rgb8" if pixels.ndim == 3 else "mono8",
-                 stamp_s=stamp_s,
-                 data_b64=base64.b64encode(np.ascontiguousarray(pixels, dtype=np.uint8)
-                                           .tobytes()).decode("ascii"))
+    return Image(
+        width_px=w,
+        height_px=h,
+        encoding="rgb8" if pixels.ndim == 3 else "mono8",
+        stamp_s=stamp_s,
+        data_b64=base64.b64encode(np.ascontiguousarray(pixels, dtype=np.uint8).tobytes()).decode(
+            "ascii"
+        ),
+    )
 
 
 def decode(msg: Image) -> np.ndarray:
@@ -29,8 +34,10 @@ def decode(msg: Image) -> np.ndarray:
     channels = 3 if msg.encoding == "rgb8" else 1
     raw = np.frombuffer(base64.b64decode(msg.data_b64), np.uint8)
     if raw.size != msg.width_px * msg.height_px * channels:
-        raise Refused("bad_image", f"image has {raw.size} bytes, want "
-                      f"{msg.width_px}x{msg.height_px}x{channels}")
+        raise Refused(
+            "bad_image",
+            f"image has {raw.size} bytes, want {msg.width_px}x{msg.height_px}x{channels}",
+        )
     shape = (msg.height_px, msg.width_px) + ((3,) if channels == 3 else ())
     return raw.reshape(shape)
 

@@ -51,10 +51,14 @@ def forward_many(spec: ArmSpec, joints: npt.NDArray[np.float64]) -> npt.NDArray[
     a1 = spec.base_yaw_rad + joints[:, 0]
     a2 = a1 + joints[:, 1]
     bx, by = spec.base_xy_m
-    out: npt.NDArray[np.float64] = np.stack([
-        bx + spec.upper_link_m * np.cos(a1) + spec.fore_link_m * np.cos(a2),
-        by + spec.upper_link_m * np.sin(a1) + spec.fore_link_m * np.sin(a2),
-        joints[:, 2]], axis=1)
+    out: npt.NDArray[np.float64] = np.stack(
+        [
+            bx + spec.upper_link_m * np.cos(a1) + spec.fore_link_m * np.cos(a2),
+            by + spec.upper_link_m * np.sin(a1) + spec.fore_link_m * np.sin(a2),
+            joints[:, 2],
+        ],
+        axis=1,
+    )
     return out
 
 
@@ -87,10 +91,14 @@ def inverse(spec: ArmSpec, x_m: float, y_m: float, z_m: float) -> Joints:
     if c2 > 1 + 1e-12 or c2 < -1 - 1e-12:
         raise Unreachable(
             f"arm {spec.arm}: ({x_m:.3f}, {y_m:.3f}) is {math.sqrt(d2):.3f} m from the shoulder, "
-            f"outside the reach {abs(l1 - l2):.3f}..{l1 + l2:.3f} m")
+            f"outside the reach {abs(l1 - l2):.3f}..{l1 + l2:.3f} m"
+        )
     q2 = spec.elbow_sign * math.acos(max(-1.0, min(1.0, c2)))
-    q1 = _wrap(math.atan2(dy, dx) - spec.base_yaw_rad
-               - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
+    q1 = _wrap(
+        math.atan2(dy, dx)
+        - spec.base_yaw_rad
+        - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+    )
     joints = Joints(q1, q2, z_m)
     check_limits(spec, joints)
     return joints
@@ -105,13 +113,19 @@ def inverse_many(spec: ArmSpec, xyz_m: npt.NDArray[np.float64]) -> npt.NDArray[n
     c2 = (dx * dx + dy * dy - l1 * l1 - l2 * l2) / (2 * l1 * l2)
     with np.errstate(invalid="ignore"):
         q2 = spec.elbow_sign * np.arccos(np.clip(c2, -1.0, 1.0))
-        q1 = (np.arctan2(dy, dx) - spec.base_yaw_rad
-              - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)) + math.pi) % (
-                  2 * math.pi) - math.pi
+        q1 = (
+            np.arctan2(dy, dx)
+            - spec.base_yaw_rad
+            - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+            + math.pi
+        ) % (2 * math.pi) - math.pi
     z = xyz_m[:, 2]
     ok = np.isfinite(xyz_m).all(axis=1) & (np.abs(c2) <= 1 + 1e-12)
-    for values, (lo, hi) in ((q1, spec.shoulder_range_rad), (q2, spec.elbow_range_rad),
-                             (z, spec.quill_range_m)):
+    for values, (lo, hi) in (
+        (q1, spec.shoulder_range_rad),
+        (q2, spec.elbow_range_rad),
+        (z, spec.quill_range_m),
+    ):
         ok &= (values >= lo - 1e-9) & (values <= hi + 1e-9)
     if not ok.all():
         bad = int(np.argmin(ok))
@@ -129,7 +143,8 @@ def check_limits(spec: ArmSpec, joints: Joints) -> None:
     ):
         if not lo - 1e-9 <= value <= hi + 1e-9:
             raise Unreachable(
-                f"arm {spec.arm}: {name} {value:.4f} is outside its limits [{lo}, {hi}]")
+                f"arm {spec.arm}: {name} {value:.4f} is outside its limits [{lo}, {hi}]"
+            )
 
 
 def reachable(spec: ArmSpec, x_m: float, y_m: float, z_m: float) -> bool:

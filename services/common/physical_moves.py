@@ -61,8 +61,9 @@ def space_xy(space: str, geo: g.Geometry = g.PAPER) -> tuple[float, float]:
     parts = space.split(":")
     if len(parts) == 2 and parts[0] == "reserve":
         return geo.reserve_slot_xy(parts[1])
-    raise ValueError(f"unknown space {space!r}: want a square, tray:<arm>:<slot> or "
-                     "reserve:<piece>")
+    raise ValueError(
+        f"unknown space {space!r}: want a square, tray:<arm>:<slot> or reserve:<piece>"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,8 +82,14 @@ class Carry:
     """Where it stands after."""
 
 
-def carries(facts: MoveAnatomy, *, pieces: Mapping[str, str] | None, tray_used: Mapping[str, int],
-            reserve_piece: str | None, by_robot: bool) -> list[Carry]:
+def carries(
+    facts: MoveAnatomy,
+    *,
+    pieces: Mapping[str, str] | None,
+    tray_used: Mapping[str, int],
+    reserve_piece: str | None,
+    by_robot: bool,
+) -> list[Carry]:
     """The carries a move means, in order. `facts` is the move's anatomy (chess_moves.anatomy),
     `pieces` square -> piece name (None: names unknown, `piece` left None), `tray_used` arm ->
     filled slots, `reserve_piece` the piece a promotion fetches (required when it promotes),
@@ -98,8 +105,15 @@ def carries(facts: MoveAnatomy, *, pieces: Mapping[str, str] | None, tray_used: 
 
     def to_tray(color: Color, kind: PieceType, square: str) -> None:
         arm = mover_arm if by_robot else g.captor_arm(color)
-        out.append(Carry(piece=name(square), kind=kind, color=color, from_space=square,
-                         to_space=tray_space(arm, tray[arm])))
+        out.append(
+            Carry(
+                piece=name(square),
+                kind=kind,
+                color=color,
+                from_space=square,
+                to_space=tray_space(arm, tray[arm]),
+            )
+        )
         tray[arm] += 1
 
     if facts.captured_piece is not None:
@@ -109,21 +123,46 @@ def carries(facts: MoveAnatomy, *, pieces: Mapping[str, str] | None, tray_used: 
         if reserve_piece is None:
             raise ValueError(f"{facts.uci} promotes: name the reserve piece it fetches")
         to_tray(mover, facts.piece, facts.from_square)
-        out.append(Carry(piece=g.canonical_piece(reserve_piece), kind=facts.promotion,
-                         color=mover, from_space=reserve_space(reserve_piece),
-                         to_space=facts.to_square))
+        out.append(
+            Carry(
+                piece=g.canonical_piece(reserve_piece),
+                kind=facts.promotion,
+                color=mover,
+                from_space=reserve_space(reserve_piece),
+                to_space=facts.to_square,
+            )
+        )
     else:
-        out.append(Carry(piece=name(facts.from_square), kind=facts.piece, color=mover,
-                         from_space=facts.from_square, to_space=facts.to_square))
+        out.append(
+            Carry(
+                piece=name(facts.from_square),
+                kind=facts.piece,
+                color=mover,
+                from_space=facts.from_square,
+                to_space=facts.to_square,
+            )
+        )
     if facts.rook_from_square is not None:
         assert facts.rook_to_square is not None
-        out.append(Carry(piece=name(facts.rook_from_square), kind="rook", color=mover,
-                         from_space=facts.rook_from_square, to_space=facts.rook_to_square))
+        out.append(
+            Carry(
+                piece=name(facts.rook_from_square),
+                kind="rook",
+                color=mover,
+                from_space=facts.rook_from_square,
+                to_space=facts.rook_to_square,
+            )
+        )
     return out
 
 
-def apply_carries(moves: list[Carry], *, pieces: MutableMapping[str, str],
-                  tray_used: MutableMapping[str, int], reserve_used: list[str]) -> None:
+def apply_carries(
+    moves: list[Carry],
+    *,
+    pieces: MutableMapping[str, str],
+    tray_used: MutableMapping[str, int],
+    reserve_used: list[str],
+) -> None:
     """Book the carries, in order: the square -> name map, tray counts, reserve pieces used."""
     for c in moves:
         assert c.piece is not None, "apply_carries needs named pieces"

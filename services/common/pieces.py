@@ -22,8 +22,10 @@ def placement_of(fen: str) -> dict[str, tuple[str, str]]:
     """Square -> (colour, type) from a FEN or its placement field; ValueError when invalid."""
     board = chess.Board(None)
     board.set_board_fen(fen.strip().split(" ")[0])
-    return {chess.square_name(sq): (color_name(p.color), PIECE_TYPE_NAMES[p.piece_type])
-            for sq, p in board.piece_map().items()}
+    return {
+        chess.square_name(sq): (color_name(p.color), PIECE_TYPE_NAMES[p.piece_type])
+        for sq, p in board.piece_map().items()
+    }
 
 
 def placement_fen(placement: dict[str, tuple[str, str]]) -> str:
@@ -59,8 +61,9 @@ def assign_pieces(placement: dict[str, tuple[str, str]]) -> dict[str, str]:
                 have = sum(1 for ck in g.START_PIECES.values() if ck[:2] == (c, k))
                 have += sum(1 for ck in g.RESERVE_PIECES.values() if ck == (c, k))
                 need = sum(1 for v in placement.values() if v == (c, k))
-                raise PieceSetError(f"position needs {need} {c} {k}(s); the start set and "
-                                    f"reserve hold {have}")
+                raise PieceSetError(
+                    f"position needs {need} {c} {k}(s); the start set and reserve hold {have}"
+                )
             reserve.pop(pick)
         out[sq] = pick
     return out

@@ -88,14 +88,19 @@ def cell_targets(text: str) -> dict[str, tuple[str, str]]:
     except json.JSONDecodeError as exc:
         raise ValueError(f"{CELL_RECORDINGS_ENV} is not JSON: {exc}") from None
     if not isinstance(raw, dict):
-        raise ValueError(f"{CELL_RECORDINGS_ENV} must be an object of cell -> "
-                         '{"url", "recording_id"}')
+        raise ValueError(
+            f'{CELL_RECORDINGS_ENV} must be an object of cell -> {{"url", "recording_id"}}'
+        )
     out: dict[str, tuple[str, str]] = {}
     for cell, target in raw.items():
-        if not (isinstance(target, dict) and isinstance(target.get("url"), str)
-                and isinstance(target.get("recording_id"), str)):
-            raise ValueError(f"{CELL_RECORDINGS_ENV}: cell {cell!r} wants "
-                             '{"url": ..., "recording_id": ...}')
+        if not (
+            isinstance(target, dict)
+            and isinstance(target.get("url"), str)
+            and isinstance(target.get("recording_id"), str)
+        ):
+            raise ValueError(
+                f'{CELL_RECORDINGS_ENV}: cell {cell!r} wants {{"url": ..., "recording_id": ...}}'
+            )
         out[str(cell)] = (target["url"], target["recording_id"])
     return out
 
@@ -127,9 +132,11 @@ def for_cell(cell: str) -> Iterator[None]:
 
 def per_cell(handler: Callable[[Any], T]) -> Callable[[Any, str], T]:
     """A request handler that logs into the recording of the cell the request came from."""
+
     def in_cell(request: Any, cell: str) -> T:
         with for_cell(cell):
             return handler(request)
+
     return in_cell
 
 
@@ -191,23 +198,41 @@ def _tip_label(magnet_on: bool, label: str | None) -> str:
     return label or ("on" if magnet_on else "off")
 
 
-def log_tip(arm: str, xyz: tuple[float, float, float], *, magnet_on: bool,
-            label: str | None = None) -> None:
+def log_tip(
+    arm: str, xyz: tuple[float, float, float], *, magnet_on: bool, label: str | None = None
+) -> None:
     """An arm's magnet tip in the scene (`scene/arm/<arm>/magnet`), red while it is on."""
     if _enabled:
-        rr.log(f"scene/arm/{arm}/magnet", rr.Points3D(
-            [xyz], radii=TIP_RADIUS_M, colors=[MAGNET_ON_RGB if magnet_on else MAGNET_OFF_RGB],
-            labels=[_tip_label(magnet_on, label)]))
+        rr.log(
+            f"scene/arm/{arm}/magnet",
+            rr.Points3D(
+                [xyz],
+                radii=TIP_RADIUS_M,
+                colors=[MAGNET_ON_RGB if magnet_on else MAGNET_OFF_RGB],
+                labels=[_tip_label(magnet_on, label)],
+            ),
+        )
 
 
-def send_tips(arm: str, times_s: list[float], xyz: list[tuple[float, float, float]],
-              magnet_on: list[bool], labels: list[str | None]) -> None:
+def send_tips(
+    arm: str,
+    times_s: list[float],
+    xyz: list[tuple[float, float, float]],
+    magnet_on: list[bool],
+    labels: list[str | None],
+) -> None:
     """`log_tip` for many sim times at once (one row each, the same content)."""
     if _enabled and times_s:
-        send_rows(f"scene/arm/{arm}/magnet", times_s, rr.Points3D.columns(
-            positions=xyz, radii=[TIP_RADIUS_M] * len(xyz),
-            colors=[MAGNET_ON_RGB if on else MAGNET_OFF_RGB for on in magnet_on],
-            labels=[_tip_label(on, lb) for on, lb in zip(magnet_on, labels, strict=True)]))
+        send_rows(
+            f"scene/arm/{arm}/magnet",
+            times_s,
+            rr.Points3D.columns(
+                positions=xyz,
+                radii=[TIP_RADIUS_M] * len(xyz),
+                colors=[MAGNET_ON_RGB if on else MAGNET_OFF_RGB for on in magnet_on],
+                labels=[_tip_label(on, lb) for on, lb in zip(magnet_on, labels, strict=True)],
+            ),
+        )
 
 
 def send_rows(entity_path: str, times_s: Any, columns: Any) -> None:
@@ -216,8 +241,9 @@ def send_rows(entity_path: str, times_s: Any, columns: Any) -> None:
     if _enabled and len(times_s):
         # Rounded to the nanosecond as set_time rounds (TimeColumn would truncate floats).
         nanos = np.round(np.asarray(times_s, np.float64) * 1e9).astype("timedelta64[ns]")
-        rr.send_columns(entity_path, indexes=[rr.TimeColumn(SIM_TIMELINE, duration=nanos)],
-                        columns=columns)
+        rr.send_columns(
+            entity_path, indexes=[rr.TimeColumn(SIM_TIMELINE, duration=nanos)], columns=columns
+        )
 
 
 def send_series(entity_path: str, times_s: np.ndarray, values: np.ndarray) -> None:
@@ -245,21 +271,33 @@ def default_blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.Spatial3DView(name="3D scene", origin="/scene"),
                 rrb.TextLogView(name="moves, refusals, faults", origin="/log"),
-                row_shares=[3, 1]),
+                row_shares=[3, 1],
+            ),
             rrb.Vertical(
                 rrb.Horizontal(
                     rrb.Spatial2DView(name="camera + vision", origin="/camera"),
-                    rrb.Spatial2DView(name="board", origin="/board")),
+                    rrb.Spatial2DView(name="board", origin="/board"),
+                ),
                 rrb.Tabs(
-                    rrb.TimeSeriesView(name="tip speed (m/s)", origin="/motion",
-                                       contents=[f"/motion/{arm}/tip_speed/**" for arm in ARMS]),
-                    rrb.TimeSeriesView(name="joints (rad, quill m)", origin="/motion",
-                                       contents=[f"/motion/{arm}/joints/**" for arm in ARMS])),
-                row_shares=[3, 2]),
-            column_shares=[3, 2]),
+                    rrb.TimeSeriesView(
+                        name="tip speed (m/s)",
+                        origin="/motion",
+                        contents=[f"/motion/{arm}/tip_speed/**" for arm in ARMS],
+                    ),
+                    rrb.TimeSeriesView(
+                        name="joints (rad, quill m)",
+                        origin="/motion",
+                        contents=[f"/motion/{arm}/joints/**" for arm in ARMS],
+                    ),
+                ),
+                row_shares=[3, 2],
+            ),
+            column_shares=[3, 2],
+        ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=SIM_TIMELINE, play_state="following"))
+        rrb.TimePanel(timeline=SIM_TIMELINE, play_state="following"),
+    )
 
 
 def send_layout() -> None:

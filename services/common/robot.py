@@ -105,8 +105,14 @@ def check_reachable(geo: g.Geometry, arm: ArmId, xyz: Xyz) -> None:
 class RobotAdapter:
     """Serves a Robot's routes on a bus.Service (handlers run one at a time)."""
 
-    def __init__(self, robot: Robot, service: bus.Service, *, geo: g.Geometry,
-                 on_fatal: Callable[[BaseException], None] | None = None):
+    def __init__(
+        self,
+        robot: Robot,
+        service: bus.Service,
+        *,
+        geo: g.Geometry,
+        on_fatal: Callable[[BaseException], None] | None = None,
+    ):
         self.robot = robot
         self.geo = geo
         """The cell's geometry: move targets are checked against its arms."""
@@ -123,12 +129,17 @@ class RobotAdapter:
         s.serve_route(keys.Routes.ROBOT_TELEPORT, self._guard(self.on_teleport))
         s.serve_route(keys.Routes.ROBOT_RESET, self._guard(self.on_reset))
         for arm in g.ARM_IDS:
-            s.serve_route(keys.Routes.ARM_TRAJECTORY,
-                          self._guard(self._for_arm(arm, self.on_trajectory)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MOVE_TO,
-                          self._guard(self._for_arm(arm, self.on_move_to)), arm=arm)
-            s.serve_route(keys.Routes.ARM_MAGNET,
-                          self._guard(self._for_arm(arm, self.on_magnet)), arm=arm)
+            s.serve_route(
+                keys.Routes.ARM_TRAJECTORY,
+                self._guard(self._for_arm(arm, self.on_trajectory)),
+                arm=arm,
+            )
+            s.serve_route(
+                keys.Routes.ARM_MOVE_TO, self._guard(self._for_arm(arm, self.on_move_to)), arm=arm
+            )
+            s.serve_route(
+                keys.Routes.ARM_MAGNET, self._guard(self._for_arm(arm, self.on_magnet)), arm=arm
+            )
 
     def serve_route(self, route: keys.Routes, handler: Callable[[Any], Message]) -> None:
         """A backend's own route (sim faults, gateway statistics), guarded like the others."""
@@ -137,14 +148,16 @@ class RobotAdapter:
     def _guard(self, handler: Callable[[Any], Message]) -> Callable[[Any], Message]:
         """Refusals into the recording's log; a broken link (OSError, with on_fatal set)
         ends the service."""
+
         def handle(msg: Any) -> Message:
             try:
                 return handler(msg)
             except Refused as exc:
                 log.warning("%s: refused: %s (%s)", self.service.name, exc.message, exc.code)
                 recording.set_sim_time(self.robot.stamp_s)
-                recording.note(self.service.name, f"refused: {exc.message} ({exc.code})",
-                               level="WARN")
+                recording.note(
+                    self.service.name, f"refused: {exc.message} ({exc.code})", level="WARN"
+                )
                 raise
             except OSError as exc:
                 if self.on_fatal is None:
@@ -152,22 +165,29 @@ class RobotAdapter:
                 log.error("the link to the robot failed: %s; the service stops", exc)
                 self.on_fatal(exc)
                 raise Refused("link_failed", f"the link to the robot failed: {exc}") from None
+
         return handle
 
     @staticmethod
     def _for_arm(arm: ArmId, handler: Callable[[ArmId, Any], Message]) -> Callable[[Any], Message]:
         def handle(msg: Any) -> Message:
             if msg.arm != arm:
-                raise Refused("arm_mismatch", f"message for arm {msg.arm!r} sent to arm "
-                              f"{arm}'s key")
+                raise Refused(
+                    "arm_mismatch", f"message for arm {msg.arm!r} sent to arm {arm}'s key"
+                )
             return handler(arm, msg)
+
         return handle
 
     # --- handlers --------------------------------------------------------------------------------
 
     def on_ready(self, _msg: Empty) -> ReadyReply:
-        return ReadyReply(ready=self.robot.ready(), backend=self.robot.backend,
-                          stamp_s=self.robot.stamp_s, boot_id=self.boot_id)
+        return ReadyReply(
+            ready=self.robot.ready(),
+            backend=self.robot.backend,
+            stamp_s=self.robot.stamp_s,
+            boot_id=self.boot_id,
+        )
 
     def on_image(self, _msg: Empty) -> Image:
         pixels = self.robot.image()

@@ -14,9 +14,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The rendezvous router's endpoint when --bus is not given."""
 DEFAULT_READY_TIMEOUT_S = 120.0
 """How long a conductor waits for the services it needs."""
-PAPER_MONITOR_LINE = ("the robot speaks the paper dialect: Table 3 has no halt, so the "
-                      "workspace monitor can act only between commands (an arm in a move is "
-                      "not stopped)")
+PAPER_MONITOR_LINE = (
+    "the robot speaks the paper dialect: Table 3 has no halt, so the "
+    "workspace monitor can act only between commands (an arm in a move is "
+    "not stopped)"
+)
 """What a run whose hardware gateway watches the workspace says once, at start, when the robot
 speaks the paper dialect (the orchestrator prints it, the gateway logs it)."""
 GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
@@ -37,36 +39,89 @@ def default_game_dir() -> Path:
 
 def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: str) -> None:
     """Which bus and which cell on it: --bus, --cell, --zenoh-config."""
-    group.add_argument("--bus", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
-                       help="Zenoh endpoint of the rendezvous router (default %(default)s)")
-    group.add_argument("--cell", default=default_cell, metavar="ID",
-                       help="cell id on the bus (board + arm pair)")
-    group.add_argument("--zenoh-config", default=None, metavar="FILE",
-                       help="Zenoh JSON5 config file; replaces the loopback defaults")
+    group.add_argument(
+        "--bus",
+        default=DEFAULT_ENDPOINT,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of the rendezvous router (default %(default)s)",
+    )
+    group.add_argument(
+        "--cell", default=default_cell, metavar="ID", help="cell id on the bus (board + arm pair)"
+    )
+    group.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="Zenoh JSON5 config file; replaces the loopback defaults",
+    )
 
 
 def add_game_arguments(p: argparse._ActionsContainer) -> None:
     """The game options the orchestrator also reads: sides, engines, seed, sim speed, the game
     directory and resume, the PGN to replay, the services' ready timeout."""
-    p.add_argument("--white", choices=("robot", "human"), default="robot",
-                   help="who plays white (default robot)")
-    p.add_argument("--black", choices=("robot", "human"), default="robot",
-                   help="who plays black (default robot)")
-    p.add_argument("--pgn-in", type=Path, default=None, metavar="FILE",
-                   help="robots play this PGN's mainline instead of asking the engine")
-    p.add_argument("--engine", default=None, metavar="PATH",
-                   help="the solver's UCI engine (default Stockfish; recorded in the PGN)")
-    p.add_argument("--engine-white", default=None, metavar="PATH",
-                   help="white's own UCI engine (the solver's)")
-    p.add_argument("--engine-black", default=None, metavar="PATH",
-                   help="black's own UCI engine (the solver's)")
-    p.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="seeds the engine's skill draws and the sim's noise and lighting")
-    p.add_argument("--realtime", type=float, default=0.0, metavar="F",
-                   help="sim speed: 0 as fast as possible (default), 1 wall clock")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="game directory (a match's: the match directory)")
-    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                   help="continue the game (or the match) in DIR")
-    p.add_argument("--ready-timeout", type=float, default=DEFAULT_READY_TIMEOUT_S,
-                   metavar="S", help="seconds a conductor waits for the services")
+    p.add_argument(
+        "--white",
+        choices=("robot", "human"),
+        default="robot",
+        help="who plays white (default robot)",
+    )
+    p.add_argument(
+        "--black",
+        choices=("robot", "human"),
+        default="robot",
+        help="who plays black (default robot)",
+    )
+    p.add_argument(
+        "--pgn-in",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="robots play this PGN's mainline instead of asking the engine",
+    )
+    p.add_argument(
+        "--engine",
+        default=None,
+        metavar="PATH",
+        help="the solver's UCI engine (default Stockfish; recorded in the PGN)",
+    )
+    p.add_argument(
+        "--engine-white", default=None, metavar="PATH", help="white's own UCI engine (the solver's)"
+    )
+    p.add_argument(
+        "--engine-black", default=None, metavar="PATH", help="black's own UCI engine (the solver's)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="seeds the engine's skill draws and the sim's noise and lighting",
+    )
+    p.add_argument(
+        "--realtime",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="sim speed: 0 as fast as possible (default), 1 wall clock",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="game directory (a match's: the match directory)",
+    )
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="continue the game (or the match) in DIR",
+    )
+    p.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=DEFAULT_READY_TIMEOUT_S,
+        metavar="S",
+        help="seconds a conductor waits for the services",
+    )

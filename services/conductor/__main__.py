@@ -47,46 +47,97 @@ def build_parser() -> argparse.ArgumentParser:
     run_options.add_game_arguments(p)
     p.add_argument("--max-plies", type=int, default=None, help="stop after N plies (result *)")
     p.add_argument("--start-fen", default=None, help="start from this position")
-    p.add_argument("--robot-url", default=None,
-                   help="the robot's udp://HOST:PORT when no sim plays (PGN Site)")
+    p.add_argument(
+        "--robot-url", default=None, help="the robot's udp://HOST:PORT when no sim plays (PGN Site)"
+    )
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
     p.add_argument("--skill-white", type=int, default=None, help="Skill Level 0..20 for white")
     p.add_argument("--skill-black", type=int, default=None, help="Skill Level 0..20 for black")
-    p.add_argument("--time-control", default=None, metavar="BASE+INC",
-                   help="a clock for both sides: BASE seconds, INC added after each move")
-    p.add_argument("--time-control-white", default=None, metavar="BASE+INC",
-                   help="white's own clock (wins over --time-control)")
-    p.add_argument("--time-control-black", default=None, metavar="BASE+INC",
-                   help="black's own clock (wins over --time-control)")
-    p.add_argument("--no-draw-claims", action="store_true",
-                   help="robots never claim a draw: play on to fivefold repetition or the "
-                        "75-move rule")
-    p.add_argument("--intrusions", type=float, default=0.0, metavar="P",
-                   help="a spectator's hand reaches into the workspace during a robot ply "
-                        "with probability P (seeded; sim only), moving nothing")
-    p.add_argument("--safety-monitor", choices=("auto", "on", "off"), default="auto",
-                   help="the sim's workspace monitor: on by default when a side is human or "
-                        "--intrusions is above 0; on/off forces it")
-    p.add_argument("--human-early", type=float, default=0.0, metavar="P",
-                   help="the early mover: with probability P per robot ply (seeded; sim "
-                        "only) the human's hand reaches for their next move before the robot "
-                        "has finished (while a captured piece goes to the tray, or the arm "
-                        "goes home); needs a human side")
-    p.add_argument("--human-hand", choices=("sim", "teleport"), default="sim",
-                   help="a human side's moves on the board: sim (default) a person's hand, "
-                        "which the camera sees, at human speed; teleport: pieces jump there")
-    p.add_argument("--restarts-log", type=Path, default=None,
-                   help="the supervisor's restarts.jsonl: report.json lists its entries as "
-                        "service_restarts (run_all.sh passes it)")
-    p.add_argument("--human-input", choices=("stdin", "bus"), default=None,
-                   help="where a human side's moves come from: typed on standard input "
-                        "(default), or from the bus (game/human_action: a page, services/webplay)")
-    p.add_argument("--play-web", type=int, nargs="?", const=8080, default=None, metavar="PORT",
-                   help="the human plays from a page (services/webplay on 127.0.0.1:PORT, "
-                        "default 8080, started beside it): implies --human-input bus")
+    p.add_argument(
+        "--time-control",
+        default=None,
+        metavar="BASE+INC",
+        help="a clock for both sides: BASE seconds, INC added after each move",
+    )
+    p.add_argument(
+        "--time-control-white",
+        default=None,
+        metavar="BASE+INC",
+        help="white's own clock (wins over --time-control)",
+    )
+    p.add_argument(
+        "--time-control-black",
+        default=None,
+        metavar="BASE+INC",
+        help="black's own clock (wins over --time-control)",
+    )
+    p.add_argument(
+        "--no-draw-claims",
+        action="store_true",
+        help="robots never claim a draw: play on to fivefold repetition or the 75-move rule",
+    )
+    p.add_argument(
+        "--intrusions",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="a spectator's hand reaches into the workspace during a robot ply "
+        "with probability P (seeded; sim only), moving nothing",
+    )
+    p.add_argument(
+        "--safety-monitor",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="the sim's workspace monitor: on by default when a side is human or "
+        "--intrusions is above 0; on/off forces it",
+    )
+    p.add_argument(
+        "--human-early",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="the early mover: with probability P per robot ply (seeded; sim "
+        "only) the human's hand reaches for their next move before the robot "
+        "has finished (while a captured piece goes to the tray, or the arm "
+        "goes home); needs a human side",
+    )
+    p.add_argument(
+        "--human-hand",
+        choices=("sim", "teleport"),
+        default="sim",
+        help="a human side's moves on the board: sim (default) a person's hand, "
+        "which the camera sees, at human speed; teleport: pieces jump there",
+    )
+    p.add_argument(
+        "--restarts-log",
+        type=Path,
+        default=None,
+        help="the supervisor's restarts.jsonl: report.json lists its entries as "
+        "service_restarts (run_all.sh passes it)",
+    )
+    p.add_argument(
+        "--human-input",
+        choices=("stdin", "bus"),
+        default=None,
+        help="where a human side's moves come from: typed on standard input "
+        "(default), or from the bus (game/human_action: a page, services/webplay)",
+    )
+    p.add_argument(
+        "--play-web",
+        type=int,
+        nargs="?",
+        const=8080,
+        default=None,
+        metavar="PORT",
+        help="the human plays from a page (services/webplay on 127.0.0.1:PORT, "
+        "default 8080, started beside it): implies --human-input bus",
+    )
     add_cell_argument(p)
-    p.add_argument("--check", action="store_true",
-                   help="check the options (one line, exit 2, when one is wrong) and exit")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check the options (one line, exit 2, when one is wrong) and exit",
+    )
     return p
 
 
@@ -105,9 +156,12 @@ def pgn_mainline(path: Path) -> SourceGame:
     if game.errors:
         raise UsageError(f"--pgn-in {path}: {game.errors[0]}")
     result = game.headers.get("Result", "*")
-    return SourceGame([m.uci() for m in game.mainline_moves()], game.board().fen(),
-                      result if result in PGN_RESULTS else "*",
-                      game.headers.get("Termination", ""))
+    return SourceGame(
+        [m.uci() for m in game.mainline_moves()],
+        game.board().fen(),
+        result if result in PGN_RESULTS else "*",
+        game.headers.get("Termination", ""),
+    )
 
 
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[^/:\[\]]+):(\d+)$")
@@ -117,8 +171,10 @@ def check_endpoint(endpoint: str) -> None:
     """UsageError unless `endpoint` is a Zenoh endpoint with a host and a port."""
     match = ENDPOINT.match(endpoint)
     if match is None or not 1 <= int(match.group(3)) <= 65535:
-        raise UsageError(f"--bus {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447 "
-                         "(protocol/host:port, port 1..65535)")
+        raise UsageError(
+            f"--bus {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447 "
+            "(protocol/host:port, port 1..65535)"
+        )
     try:
         zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
     except zenoh.ZError as exc:
@@ -146,10 +202,13 @@ def check_hands(args: argparse.Namespace) -> None:
         raise UsageError(f"--intrusions {args.intrusions} must be a probability in 0..1")
     if not 0 <= args.human_early <= 1:
         raise UsageError(f"--human-early {args.human_early} must be a probability in 0..1")
-    if (args.human_early > 0 and "human" not in (args.white, args.black)
-            and args.resume is None):
-        raise UsageError(f"--human-early {args.human_early:g} needs a human side (--white "
-                         "human or --black human): it is the human who reaches early")
+    if args.human_early > 0 and "human" not in (args.white, args.black) and args.resume is None:
+        raise UsageError(
+            f"--human-early {args.human_early:g} needs a human side (--white "
+            "human or --black human): it is the human who reaches early"
+        )
+
+
 def check_game_dir(args: argparse.Namespace, cell: Cell) -> None:
     """UsageError unless --resume names a saved game played in `cell`'s geometry, or --out a
     directory that holds no game yet."""
@@ -164,12 +223,16 @@ def check_game_dir(args: argparse.Namespace, cell: Cell) -> None:
         except CellError as exc:
             raise UsageError(f"--resume {args.resume}: its cell file: {exc}") from None
         if not same:
-            raise UsageError(f"--resume {args.resume} was played in the cell "
-                             f"{played_in or 'paper (built in)'}, whose geometry differs from "
-                             "--cell-file's: pass that --cell-file")
+            raise UsageError(
+                f"--resume {args.resume} was played in the cell "
+                f"{played_in or 'paper (built in)'}, whose geometry differs from "
+                "--cell-file's: pass that --cell-file"
+            )
     elif args.out is not None and (args.out / persistence.STATE_FILE).exists():
-        raise UsageError(f"--out {args.out} already holds a game: continue it with --resume "
-                         f"{args.out}, or choose another directory")
+        raise UsageError(
+            f"--out {args.out} already holds a game: continue it with --resume "
+            f"{args.out}, or choose another directory"
+        )
 
 
 def check_engine_options(args: argparse.Namespace) -> None:
@@ -180,9 +243,11 @@ def check_engine_options(args: argparse.Namespace) -> None:
         skill = getattr(args, f"skill_{side}")
         if skill is not None and not 0 <= skill <= 20:
             raise UsageError(f"--skill-{side} {skill} must be in 0..20")
-    for option, text in (("--time-control", args.time_control),
-                         ("--time-control-white", args.time_control_white),
-                         ("--time-control-black", args.time_control_black)):
+    for option, text in (
+        ("--time-control", args.time_control),
+        ("--time-control-white", args.time_control_white),
+        ("--time-control-black", args.time_control_black),
+    ):
         if text is not None:
             try:
                 parse_time_control(text)
@@ -194,14 +259,20 @@ def check_human_input(args: argparse.Namespace) -> None:
     """--play-web and --human-input: where a human side's moves come from."""
     if args.play_web is not None:
         if args.human_input == "stdin":
-            raise UsageError("--play-web takes the human's moves from the page: it cannot go "
-                             "with --human-input stdin")
+            raise UsageError(
+                "--play-web takes the human's moves from the page: it cannot go "
+                "with --human-input stdin"
+            )
         if not 1 <= args.play_web <= 65535:
             raise UsageError(f"--play-web {args.play_web}: the port must be in 1..65535")
-    if (args.play_web is not None or args.human_input == "bus") and "human" not in (
-            args.white, args.black) and args.resume is None:
-        raise UsageError("--play-web and --human-input bus need a human side (--white human "
-                         "or --black human)")
+    if (
+        (args.play_web is not None or args.human_input == "bus")
+        and "human" not in (args.white, args.black)
+        and args.resume is None
+    ):
+        raise UsageError(
+            "--play-web and --human-input bus need a human side (--white human or --black human)"
+        )
 
 
 def check_args(args: argparse.Namespace) -> SourceGame | None:
@@ -230,19 +301,31 @@ def check_args(args: argparse.Namespace) -> SourceGame | None:
 
 def settings(args: argparse.Namespace) -> Settings:
     """The session's settings from the parsed (and checked) options."""
-    return Settings(bus=bus.options_from_args(args), out=args.out, resume=args.resume,
-                    start_fen=args.start_fen, white=args.white, black=args.black,
-                    movetime=args.movetime, skill_white=args.skill_white,
-                    skill_black=args.skill_black, seed=args.seed, max_plies=args.max_plies,
-                    robot_url=args.robot_url, ready_timeout=args.ready_timeout,
-                    restarts_log=args.restarts_log, cell=load_cell(args.cell_file),
-                    time_control_white=args.time_control_white or args.time_control,
-                    time_control_black=args.time_control_black or args.time_control,
-                    draw_claims=not args.no_draw_claims,
-                    human_input="bus" if args.play_web is not None or args.human_input == "bus"
-                    else "stdin", intrusions=args.intrusions,
-                    safety_monitor=args.safety_monitor, human_hand=args.human_hand,
-                    human_early=args.human_early)
+    return Settings(
+        bus=bus.options_from_args(args),
+        out=args.out,
+        resume=args.resume,
+        start_fen=args.start_fen,
+        white=args.white,
+        black=args.black,
+        movetime=args.movetime,
+        skill_white=args.skill_white,
+        skill_black=args.skill_black,
+        seed=args.seed,
+        max_plies=args.max_plies,
+        robot_url=args.robot_url,
+        ready_timeout=args.ready_timeout,
+        restarts_log=args.restarts_log,
+        cell=load_cell(args.cell_file),
+        time_control_white=args.time_control_white or args.time_control,
+        time_control_black=args.time_control_black or args.time_control,
+        draw_claims=not args.no_draw_claims,
+        human_input="bus" if args.play_web is not None or args.human_input == "bus" else "stdin",
+        intrusions=args.intrusions,
+        safety_monitor=args.safety_monitor,
+        human_hand=args.human_hand,
+        human_early=args.human_early,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

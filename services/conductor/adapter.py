@@ -71,9 +71,15 @@ class EngineSettings:
 class BusPorts:
     """Ports implemented with bus requests; every failure becomes a GameFault with a reason."""
 
-    def __init__(self, service: Service, engine: EngineSettings, *,
-                 request_timeout_s: float = 30.0, retry_window_s: float = 60.0,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        service: Service,
+        engine: EngineSettings,
+        *,
+        request_timeout_s: float = 30.0,
+        retry_window_s: float = 60.0,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         self.service = service
         self.engine = engine
         self.timeout_s = request_timeout_s
@@ -94,9 +100,16 @@ class BusPorts:
         self.safety: SafetyDriver | None = None
         """The sim's workspace monitor and spectator (set by the session on a sim)."""
 
-    def _ask(self, route: Routes, payload: Message, reply_type: type[R], *,
-             timeout_s: float | None = None, arm: ArmId | None = None,
-             stateful: bool = False) -> R:
+    def _ask(
+        self,
+        route: Routes,
+        payload: Message,
+        reply_type: type[R],
+        *,
+        timeout_s: float | None = None,
+        arm: ArmId | None = None,
+        stateful: bool = False,
+    ) -> R:
         """One request. A service that does not answer (dead, restarting) is retried with
         bounded backoff — unless the request changes the robot (`stateful`): a restarted robot
         has lost its board, so the loop must re-synchronise instead (ServiceLost)."""
@@ -104,8 +117,9 @@ class BusPorts:
         delay = 0.5
         while True:
             try:
-                reply = self.service.request(route, payload, reply_type,
-                                             timeout_s=timeout_s or self.timeout_s, arm=arm)
+                reply = self.service.request(
+                    route, payload, reply_type, timeout_s=timeout_s or self.timeout_s, arm=arm
+                )
                 if stateful and route is not Routes.ROBOT_READY:
                     # A robot restarted by its supervisor answers at once, on a fresh board:
                     # what it did for us is void if its boot id changed. A motion's reply says
@@ -119,8 +133,11 @@ class BusPorts:
                 lost = exc.code in LOST_CODES
                 if lost and stateful:
                     raise ServiceLost(f"{route.value.pattern}: {exc}") from None
-                if (not lost or time.monotonic() + delay > deadline
-                        or threading.get_ident() != self._game_thread):
+                if (
+                    not lost
+                    or time.monotonic() + delay > deadline
+                    or threading.get_ident() != self._game_thread
+                ):
                     # Off the game's thread (work prepared ahead) nothing is retried: the ply
                     # redoes the request itself, with retries it reports.
                     raise GameFault(f"{route.value.pattern}: {exc}") from None
@@ -139,8 +156,7 @@ class BusPorts:
         last = "no answer"
         while time.monotonic() < deadline:
             try:
-                reply = self.service.request(Routes.ROBOT_READY, Empty(), ReadyReply,
-                                             timeout_s=5.0)
+                reply = self.service.request(Routes.ROBOT_READY, Empty(), ReadyReply, timeout_s=5.0)
                 if reply.ready:
                     self.has_truth = reply.backend == "sim"
                     self.boot_id = reply.boot_id
@@ -159,8 +175,7 @@ class BusPorts:
 
     def _same_robot(self, boot_id: str) -> None:
         if self.boot_id is not None and boot_id != self.boot_id:
-            raise ServiceLost(f"the robot restarted (boot {self.boot_id[:8]} -> "
-                              f"{boot_id[:8]})")
+            raise ServiceLost(f"the robot restarted (boot {self.boot_id[:8]} -> {boot_id[:8]})")
 
     def image(self) -> Image:
         reply = self._ask(Routes.ROBOT_IMAGE, Empty(), Image, stateful=True)
@@ -170,45 +185,68 @@ class BusPorts:
     def teleport(self, piece: str, space: str) -> None:
         if self.safety is not None:
             self.safety.human_moved()
-        self._ask(Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space), OkReply,
-                  stateful=True)
+        self._ask(
+            Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space), OkReply, stateful=True
+        )
 
     def reset(self, fen: str) -> None:
         self._ask(Routes.ROBOT_RESET, ResetCommand(fen=fen), OkReply, stateful=True)
 
-    def best_move(self, board: chess.Board, color: Color, movetime_s: float | None = None
-                  ) -> BestMoveReply:
+    def best_move(
+        self, board: chess.Board, color: Color, movetime_s: float | None = None
+    ) -> BestMoveReply:
         """The engine's move in `board`, given with the game's history (start + moves), by
         the engine the solver has for `color` (or its default one), in `movetime_s` (a
         clock's share) or the game's --movetime."""
         skill = self.engine.skill_white if color == "white" else self.engine.skill_black
         movetime_s = self.engine.movetime_s if movetime_s is None else movetime_s
-        request = BestMoveRequest(fen=board.fen(), movetime_s=movetime_s,
-                                  skill_level=skill, seed=self.engine.seed,
-                                  start_fen=board.root().fen(),
-                                  moves_uci=tuple(m.uci() for m in board.move_stack),
-                                  side_engine=color, stamp_s=self.stamp_s)
-        return self._ask(Routes.SOLVER_BEST_MOVE, request, BestMoveReply,
-                         timeout_s=SOLVER_TIMEOUT_S + 2 * movetime_s)
+        request = BestMoveRequest(
+            fen=board.fen(),
+            movetime_s=movetime_s,
+            skill_level=skill,
+            seed=self.engine.seed,
+            start_fen=board.root().fen(),
+            moves_uci=tuple(m.uci() for m in board.move_stack),
+            side_engine=color,
+            stamp_s=self.stamp_s,
+        )
+        return self._ask(
+            Routes.SOLVER_BEST_MOVE,
+            request,
+            BestMoveReply,
+            timeout_s=SOLVER_TIMEOUT_S + 2 * movetime_s,
+        )
 
     def plan(self, request: PlanRequest) -> PlanReply:
-        return self._ask(Routes.PLANNER_PLAN, dataclasses.replace(request, stamp_s=self.stamp_s),
-                         PlanReply, timeout_s=COMPUTE_TIMEOUT_S)
+        return self._ask(
+            Routes.PLANNER_PLAN,
+            dataclasses.replace(request, stamp_s=self.stamp_s),
+            PlanReply,
+            timeout_s=COMPUTE_TIMEOUT_S,
+        )
 
     def execute(self, trajectory: ArmTrajectory) -> float:
         if self.safety is not None:
             self.safety.before_motion(trajectory)
         duration = trajectory.points[-1].t_s if trajectory.points else 0.0
         # Generous: a real-time robot takes the trajectory's duration plus settling.
-        reply = self._ask(Routes.ARM_TRAJECTORY, trajectory, TrajectoryDone, arm=trajectory.arm,
-                          timeout_s=self.timeout_s + 3.0 * duration, stateful=True)
+        reply = self._ask(
+            Routes.ARM_TRAJECTORY,
+            trajectory,
+            TrajectoryDone,
+            arm=trajectory.arm,
+            timeout_s=self.timeout_s + 3.0 * duration,
+            stateful=True,
+        )
         return reply.duration_s
 
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
-        return self._ask(Routes.VISION_DETECT_MOVE,
-                         DetectMoveRequest(fen_before=fen, image_before=before,
-                                           image_after=after), DetectMoveReply,
-                         timeout_s=COMPUTE_TIMEOUT_S)
+        return self._ask(
+            Routes.VISION_DETECT_MOVE,
+            DetectMoveRequest(fen_before=fen, image_before=before, image_after=after),
+            DetectMoveReply,
+            timeout_s=COMPUTE_TIMEOUT_S,
+        )
 
     def record_vision_inputs(self, fen: str, before: Image, after: Image) -> None:
         log_vision_input(before, "before", fen)
@@ -216,9 +254,12 @@ class BusPorts:
 
     def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
         log_vision_input(image, "read", expected_fen or "")
-        return self._ask(Routes.VISION_READ_BOARD,
-                         ReadBoardRequest(image=image, expected_fen=expected_fen),
-                         ReadBoardReply, timeout_s=COMPUTE_TIMEOUT_S)
+        return self._ask(
+            Routes.VISION_READ_BOARD,
+            ReadBoardRequest(image=image, expected_fen=expected_fen),
+            ReadBoardReply,
+            timeout_s=COMPUTE_TIMEOUT_S,
+        )
 
     def truth(self) -> PiecePoses | None:
         """Ground truth for the report, when a sim provides it (never on hardware)."""
@@ -235,16 +276,29 @@ class BusPorts:
             self.on_confirmed_image(image)
         recording.set_sim_time(state.stamp_s)
         recording.set_ply(state.ply)
-        recording.log("game/move", rr.TextLog(f"{state.ply} {state.last_move_uci} "
-                                              f"{state.last_move_san}"))
-        recording.log("game/state", rr.TextLog(
-            f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci}) -> {state.fen}"))
+        recording.log(
+            "game/move", rr.TextLog(f"{state.ply} {state.last_move_uci} {state.last_move_san}")
+        )
+        recording.log(
+            "game/state",
+            rr.TextLog(
+                f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci}) -> {state.fen}"
+            ),
+        )
         recording.log("game/ply", rr.Scalars(float(state.ply)))
-        recording.log(PLY_ENTITY, rr.AnyValues(ply_number=state.ply, uci=state.last_move_uci,
-                                               san=state.last_move_san, fen_after=state.fen,
-                                               result=state.result or "*"))
-        recording.note(SERVICE_NAME, f"ply {state.ply}: {state.last_move_san} "
-                                     f"({state.last_move_uci})")
+        recording.log(
+            PLY_ENTITY,
+            rr.AnyValues(
+                ply_number=state.ply,
+                uci=state.last_move_uci,
+                san=state.last_move_san,
+                fen_after=state.fen,
+                result=state.result or "*",
+            ),
+        )
+        recording.note(
+            SERVICE_NAME, f"ply {state.ply}: {state.last_move_san} ({state.last_move_uci})"
+        )
         if recording.enabled():
             log_board(state.fen)
         # A ply is done: send it now, not at the next batch, so that a run killed right after
@@ -277,8 +331,10 @@ def log_board(fen: str) -> None:
         centers.append((chess.square_file(square) + 0.5, 7.5 - chess.square_rank(square)))
         colors.append((250, 250, 250) if piece.color == chess.WHITE else (20, 20, 20))
         labels.append(piece.symbol())
-    recording.log("board/pieces", rr.Points2D(centers, radii=0.33, colors=colors,
-                                              labels=labels, show_labels=True))
+    recording.log(
+        "board/pieces",
+        rr.Points2D(centers, radii=0.33, colors=colors, labels=labels, show_labels=True),
+    )
 
 
 def log_board_squares() -> None:
@@ -288,9 +344,15 @@ def log_board_squares() -> None:
         for r in range(8):
             squares[7 - r, f] = (181, 136, 99) if (f + r) % 2 == 0 else (240, 217, 181)
     recording.log("board/squares", rr.Image(squares), static=True)
-    recording.log("board/names", rr.Points2D(
-        [(f + 0.5, 8.3) for f in range(8)] + [(-0.3, 7.5 - r) for r in range(8)],
-        radii=0.01, labels=list("abcdefgh") + [str(r + 1) for r in range(8)]), static=True)
+    recording.log(
+        "board/names",
+        rr.Points2D(
+            [(f + 0.5, 8.3) for f in range(8)] + [(-0.3, 7.5 - r) for r in range(8)],
+            radii=0.01,
+            labels=list("abcdefgh") + [str(r + 1) for r in range(8)],
+        ),
+        static=True,
+    )
 
 
 def log_ply_row(row: PlyRecord) -> None:

@@ -47,10 +47,13 @@ def parse_time_control(text: str) -> TimeControl:
     match = TIME_CONTROL.match(text.strip())
     if match is None:
         if text.strip().startswith("+"):
-            raise ValueError(f"{text!r} has an increment but no base: write BASE+INC in "
-                             "seconds, e.g. 300+3")
-        raise ValueError(f"{text!r} is not BASE+INC in seconds (e.g. 300+3, or 300 with no "
-                         "increment; no negative values)")
+            raise ValueError(
+                f"{text!r} has an increment but no base: write BASE+INC in seconds, e.g. 300+3"
+            )
+        raise ValueError(
+            f"{text!r} is not BASE+INC in seconds (e.g. 300+3, or 300 with no "
+            "increment; no negative values)"
+        )
     base, inc = float(match.group(1)), float(match.group(2) or 0.0)
     if base <= 0:
         raise ValueError(f"{text!r}: the base must be more than 0 seconds (e.g. 300+3)")
@@ -69,8 +72,9 @@ def robot_charge_s(wall_s: float, execute_wall_s: float, motion_s: float) -> flo
     return max(0.0, wall_s - execute_wall_s) + motion_s
 
 
-def think_time_s(remaining_s: float, increment_s: float, expected_motion_s: float,
-                 cap_s: float) -> float:
+def think_time_s(
+    remaining_s: float, increment_s: float, expected_motion_s: float, cap_s: float
+) -> float:
     """The engine's time for a robot's move: a share of what its clock holds beyond the motion
     it expects, plus the increment, never more than that spare time, the cap (--movetime), nor
     less than MIN_THINK_S. A robot short of time moves sooner."""
@@ -102,12 +106,15 @@ class Clocks:
     """Both sides' clocks (a side without a time control has none); `remaining_s` is what
     each holds between plies (state.json keeps it for --resume)."""
 
-    def __init__(self, controls: Mapping[Color, TimeControl | None],
-                 remaining_s: Mapping[Color, float]):
+    def __init__(
+        self, controls: Mapping[Color, TimeControl | None], remaining_s: Mapping[Color, float]
+    ):
         self.controls = dict(controls)
         self.remaining_s: dict[Color, float] = {
-            color: remaining_s.get(color, tc.base_s) for color, tc in controls.items()
-            if tc is not None}
+            color: remaining_s.get(color, tc.base_s)
+            for color, tc in controls.items()
+            if tc is not None
+        }
 
     def runs(self, color: Color) -> bool:
         return color in self.remaining_s

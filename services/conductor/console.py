@@ -18,12 +18,14 @@ def progress_line(row: PlyRecord) -> str:
         ok = "ok (board read)" if row.detection_ok is None else "unread (board read ok)"
     errors = row.placement_error_mm.values()
     # No ground truth (a hardware robot, a failed truth request): say so, never "0.0 mm".
-    placement = (f"max placement error {max(errors):.1f} mm" if errors else "placement n/a")
+    placement = f"max placement error {max(errors):.1f} mm" if errors else "placement n/a"
     clock = f"  clock {clock_text(row.clock_s)}" if row.clock_s is not None else ""
-    return (f"ply {row.ply:3d}  {row.color:5s} {row.actor:5s}  {row.san:8s} "
-            f"({row.move_uci})  vision {ok}  solver {t.solver_ms:.0f} ms  "
-            f"plan {t.plan_ms:.0f} ms  motion {t.motion_s:.1f} s  "
-            f"wall {t.wall_s:.1f} s  {placement}{clock}")
+    return (
+        f"ply {row.ply:3d}  {row.color:5s} {row.actor:5s}  {row.san:8s} "
+        f"({row.move_uci})  vision {ok}  solver {t.solver_ms:.0f} ms  "
+        f"plan {t.plan_ms:.0f} ms  motion {t.motion_s:.1f} s  "
+        f"wall {t.wall_s:.1f} s  {placement}{clock}"
+    )
 
 
 def stdin_input(_board: chess.Board, prompt: str) -> str:

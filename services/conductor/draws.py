@@ -11,8 +11,10 @@ from services.conductor.ports import GameEnd
 CLAIM_MAX_SCORE_CP = 50
 """A robot playing a human claims an available draw unless its engine scores the position above
 this (+0.5 pawns, from the robot's side)."""
-DRAW_RULES = {"threefold_repetition": "threefold repetition",
-              "fifty_moves": "fifty moves without a capture or pawn move"}
+DRAW_RULES = {
+    "threefold_repetition": "threefold repetition",
+    "fifty_moves": "fifty moves without a capture or pawn move",
+}
 """report.json's termination token of each claimable draw -> the rule in words."""
 
 

@@ -40,24 +40,30 @@ def parse_move(board: chess.Board, text: str) -> chess.Move:
         move = None
     if move is not None:
         if not move:
-            raise MoveInputError(f"{text} is a null move (a pass), which the rules do not "
-                                 f"allow; legal moves: {_legal_list(board)}")
+            raise MoveInputError(
+                f"{text} is a null move (a pass), which the rules do not "
+                f"allow; legal moves: {_legal_list(board)}"
+            )
         if move in board.legal_moves:
             return move
         raise MoveInputError(f"{text} is not legal here; legal moves: {_legal_list(board)}")
     try:
         move = board.parse_san(text)
     except chess.IllegalMoveError:
-        raise MoveInputError(f"{text} is not legal here; legal moves: {_legal_list(board)}"
-                             ) from None
+        raise MoveInputError(
+            f"{text} is not legal here; legal moves: {_legal_list(board)}"
+        ) from None
     except chess.AmbiguousMoveError:
         raise MoveInputError(f"{text} is ambiguous: say which piece (e.g. Nbd2)") from None
     except ValueError:
-        raise MoveInputError(f"cannot read {text!r} as a move (SAN like Nf3, UCI like g1f3)"
-                             ) from None
+        raise MoveInputError(
+            f"cannot read {text!r} as a move (SAN like Nf3, UCI like g1f3)"
+        ) from None
     if not move:  # python-chess reads "--", "Z0", "0000", "@@@@" as a null move
-        raise MoveInputError(f"{text} is a null move (a pass), which the rules do not allow; "
-                             f"legal moves: {_legal_list(board)}")
+        raise MoveInputError(
+            f"{text} is a null move (a pass), which the rules do not allow; "
+            f"legal moves: {_legal_list(board)}"
+        )
     return move
 
 
@@ -77,9 +83,14 @@ def claimable_draw(board: chess.Board) -> str | None:
 
 def why_no_draw(board: chess.Board) -> str:
     """Why a draw claim is refused here (for the human)."""
+
     def key(b: chess.Board) -> tuple[str, bool, int, int | None]:
-        return (b.board_fen(), b.turn, b.castling_rights,
-                b.ep_square if b.has_legal_en_passant() else None)
+        return (
+            b.board_fen(),
+            b.turn,
+            b.castling_rights,
+            b.ep_square if b.has_legal_en_passant() else None,
+        )
 
     seen, wanted, trial = 0, key(board), board.copy()
     while True:
@@ -87,8 +98,10 @@ def why_no_draw(board: chess.Board) -> str:
         if not trial.move_stack:
             break
         trial.pop()
-    return (f"this position has occurred {seen} time(s), a claim needs 3; "
-            f"{board.halfmove_clock // 2} of 50 moves without a capture or pawn move")
+    return (
+        f"this position has occurred {seen} time(s), a claim needs 3; "
+        f"{board.halfmove_clock // 2} of 50 moves without a capture or pawn move"
+    )
 
 
 def board_diagram(board: chess.Board, pov: chess.Color) -> str:
@@ -114,8 +127,16 @@ def board_diagram(board: chess.Board, pov: chess.Color) -> str:
     return "\n".join(lines)
 
 
-PGN_TERMINATIONS = ("abandoned", "adjudication", "death", "emergency", "normal",
-                    "rules infraction", "time forfeit", "unterminated")
+PGN_TERMINATIONS = (
+    "abandoned",
+    "adjudication",
+    "death",
+    "emergency",
+    "normal",
+    "rules infraction",
+    "time forfeit",
+    "unterminated",
+)
 """The PGN standard's Termination values (section 9.8.1)."""
 TIME_ENDINGS = ("time_forfeit", "timeout_vs_insufficient_material")
 
@@ -175,7 +196,7 @@ class RowTexts:
 
     def texts(self, plies: Sequence[PlyRecord], new: dict[int, str]) -> list[str]:
         """The texts of all rows, `new` filling those `missing` named (and kept from now)."""
-        kept = self._texts[:len(plies)]
+        kept = self._texts[: len(plies)]
         for i, text in sorted(new.items()):
             if i < len(kept):
                 kept[i] = (plies[i], text)
@@ -216,13 +237,21 @@ class GameRecord:
     def to_message(self, plies: Sequence[PlyRecord] | None = None) -> GameRecordFile:
         """The typed state.json message (with `plies` instead of the record's, if given)."""
         return GameRecordFile(
-            state_version=self.state_version, start_fen=self.start_fen,
-            moves_uci=tuple(self.moves_uci), pieces=dict(self.pieces),
-            tray_used=dict(self.tray_used), reserve_used=tuple(self.reserve_used),
-            plies=tuple(self.plies if plies is None else plies), pending_uci=self.pending_uci,
-            options=self.options, result=self.result, termination=self.termination,
-            termination_text=self.termination_text, faults=tuple(self.faults),
-            clocks_s={color: left for color, left in self.clocks_s.items()})
+            state_version=self.state_version,
+            start_fen=self.start_fen,
+            moves_uci=tuple(self.moves_uci),
+            pieces=dict(self.pieces),
+            tray_used=dict(self.tray_used),
+            reserve_used=tuple(self.reserve_used),
+            plies=tuple(self.plies if plies is None else plies),
+            pending_uci=self.pending_uci,
+            options=self.options,
+            result=self.result,
+            termination=self.termination,
+            termination_text=self.termination_text,
+            faults=tuple(self.faults),
+            clocks_s={color: left for color, left in self.clocks_s.items()},
+        )
 
     def to_json(self) -> str:
         """state.json: `to_message()` as indented JSON. Each ply row's text is kept while the
@@ -239,16 +268,25 @@ class GameRecord:
         if msg.state_version != STATE_VERSION:
             raise MessageError(f"state_version {msg.state_version} is not {STATE_VERSION}")
         record = cls(
-            start_fen=msg.start_fen, moves_uci=list(msg.moves_uci), pieces=dict(msg.pieces),
-            tray_used=dict(msg.tray_used), reserve_used=list(msg.reserve_used),
+            start_fen=msg.start_fen,
+            moves_uci=list(msg.moves_uci),
+            pieces=dict(msg.pieces),
+            tray_used=dict(msg.tray_used),
+            reserve_used=list(msg.reserve_used),
             plies=list(msg.plies),
-            pending_uci=msg.pending_uci, options=msg.options, result=msg.result,
-            termination=msg.termination, faults=list(msg.faults),
+            pending_uci=msg.pending_uci,
+            options=msg.options,
+            result=msg.result,
+            termination=msg.termination,
+            faults=list(msg.faults),
             termination_text=msg.termination_text,
-            clocks_s={color: msg.clocks_s[color] for color in COLORS if color in msg.clocks_s})
+            clocks_s={color: msg.clocks_s[color] for color in COLORS if color in msg.clocks_s},
+        )
         if set(msg.clocks_s) - set(COLORS):
-            raise MessageError(f"clocks_s: {', '.join(sorted(set(msg.clocks_s) - set(COLORS)))} "
-                               "is not a colour (white, black)")
+            raise MessageError(
+                f"clocks_s: {', '.join(sorted(set(msg.clocks_s) - set(COLORS)))} "
+                "is not a colour (white, black)"
+            )
         check_record(record)
         return record
 
@@ -282,8 +320,9 @@ def check_record(rec: GameRecord) -> None:
         try:
             board.parse_uci(rec.pending_uci)
         except ValueError:
-            raise MessageError(f"pending_uci {rec.pending_uci!r} is not a legal move in the "
-                               "saved position") from None
+            raise MessageError(
+                f"pending_uci {rec.pending_uci!r} is not a legal move in the saved position"
+            ) from None
     occupied = {chess.square_name(sq) for sq in chess.SQUARES if board.piece_at(sq)}
     if set(rec.pieces) != occupied:
         wrong = sorted(set(rec.pieces) ^ occupied)
@@ -304,21 +343,27 @@ class Game:
             self.board.push_uci(uci)
 
     @classmethod
-    def new(cls, start_fen: str = chess.STARTING_FEN, options: GameOptions | None = None
-            ) -> Game:
+    def new(cls, start_fen: str = chess.STARTING_FEN, options: GameOptions | None = None) -> Game:
         """A fresh game from a position whose pieces were placed by the sim's reset rule."""
         board = chess.Board(start_fen)
         status = board.status()
         if status != chess.STATUS_VALID:
-            problems = ", ".join(f.name.lower().replace("_", " ") for f in chess.Status
-                                 if f and f in status and f.name)
+            problems = ", ".join(
+                f.name.lower().replace("_", " ")
+                for f in chess.Status
+                if f and f in status and f.name
+            )
             raise ValueError(f"start FEN {start_fen!r} is not a valid position: {problems}")
         pieces = assign_pieces(placement_of(start_fen))
         used = set(pieces.values())
         tray = {arm: len(lacking) for arm, lacking in start_trays(pieces).items()}
-        record = GameRecord(start_fen=board.fen(), pieces=pieces, tray_used=tray,
-                            reserve_used=[n for n in g.RESERVE_PIECES if n in used],
-                            options=options or GameOptions())
+        record = GameRecord(
+            start_fen=board.fen(),
+            pieces=pieces,
+            tray_used=tray,
+            reserve_used=[n for n in g.RESERVE_PIECES if n in used],
+            options=options or GameOptions(),
+        )
         return cls(record)
 
     @property
@@ -350,19 +395,31 @@ class Game:
         """What the move physically moves from this position (services.common.physical_moves)."""
         facts = anatomy(self.board, move)
         reserve = self.next_reserve(facts.color, facts.promotion) if facts.promotion else None
-        return carries(facts, pieces=self.record.pieces, tray_used=self.record.tray_used,
-                       reserve_piece=reserve, by_robot=by_robot)
+        return carries(
+            facts,
+            pieces=self.record.pieces,
+            tray_used=self.record.tray_used,
+            reserve_piece=reserve,
+            by_robot=by_robot,
+        )
 
     def hand_teleports(self, move: chess.Move) -> list[Teleport]:
         """What a human hand does for a move, as sim teleports (captures to `off` first)."""
-        return [Teleport(c.piece, teleport_space(c))
-                for c in self.carries(move, by_robot=False) if c.piece is not None]
+        return [
+            Teleport(c.piece, teleport_space(c))
+            for c in self.carries(move, by_robot=False)
+            if c.piece is not None
+        ]
 
     def advance(self, move: chess.Move, *, by_robot: bool) -> None:
         """Play a confirmed move: board, piece map, trays, reserve."""
         rec = self.record
-        apply_carries(self.carries(move, by_robot=by_robot), pieces=rec.pieces,
-                      tray_used=rec.tray_used, reserve_used=rec.reserve_used)
+        apply_carries(
+            self.carries(move, by_robot=by_robot),
+            pieces=rec.pieces,
+            tray_used=rec.tray_used,
+            reserve_used=rec.reserve_used,
+        )
         self.board.push(move)
         rec.moves_uci.append(move.uci())
         rec.pending_uci = None
@@ -387,7 +444,8 @@ class Game:
         game.headers["Result"] = rec.result
         game.headers["PlyCount"] = str(self.ply)
         game.headers["Termination"] = pgn_termination(
-            rec.termination, rec.result, rec.options.pgn_termination)
+            rec.termination, rec.result, rec.options.pgn_termination
+        )
         if rec.termination_text:  # the detail, as a comment on the result
             node.comments.append(rec.termination_text)
         return game.accept(chess.pgn.StringExporter(columns=80)) + "\n"

@@ -48,8 +48,9 @@ def action_line(action: HumanAction) -> str:
 class BusHumanDesk:
     """Human input from `game/human_action` and the game's view out on `game/view`."""
 
-    def __init__(self, service: Service, game_id: str, *,
-                 view: Callable[[Activity, str, int], GameView]):
+    def __init__(
+        self, service: Service, game_id: str, *, view: Callable[[Activity, str, int], GameView]
+    ):
         self.service = service
         self.game_id = game_id
         self._view = view
@@ -99,8 +100,9 @@ class BusHumanDesk:
             payload = query.payload
             action = HumanAction.from_wire(payload.to_bytes() if payload is not None else b"")
         except MessageError as exc:
-            self._reply(query, ErrorReply(code="bad_request", message=str(exc),
-                                          service="conductor"))
+            self._reply(
+                query, ErrorReply(code="bad_request", message=str(exc), service="conductor")
+            )
             return
         with self._lock:
             refusal = self._refusal(action)
@@ -111,14 +113,20 @@ class BusHumanDesk:
 
     def _refusal(self, action: HumanAction) -> tuple[str, str] | None:
         if action.game_id != self.game_id:
-            return "stale_game", (f"game {action.game_id!r} is not the game being played "
-                                  f"({self.game_id}): reload the page")
+            return "stale_game", (
+                f"game {action.game_id!r} is not the game being played "
+                f"({self.game_id}): reload the page"
+            )
         if self._awaiting is None:
-            return "not_your_turn", ("no human move is asked for now (the robot side is "
-                                     f"{self._activity.replace('_', ' ')})")
+            return "not_your_turn", (
+                "no human move is asked for now (the robot side is "
+                f"{self._activity.replace('_', ' ')})"
+            )
         if action.ply != self._awaiting:
-            return "stale_ply", (f"the move was made at ply {action.ply}, the game is at ply "
-                                 f"{self._awaiting}: reload the page")
+            return "stale_ply", (
+                f"the move was made at ply {action.ply}, the game is at ply "
+                f"{self._awaiting}: reload the page"
+            )
         return None
 
     def human_input(self, board: chess.Board, prompt: str) -> str:
@@ -141,8 +149,9 @@ class BusHumanDesk:
                 if refusal is None:
                     self._current = query
             if refusal is not None:
-                self._reply(query, ErrorReply(code=refusal[0], message=refusal[1],
-                                              service="conductor"))
+                self._reply(
+                    query, ErrorReply(code=refusal[0], message=refusal[1], service="conductor")
+                )
                 continue
             return action_line(action)
 
@@ -176,8 +185,10 @@ class BusHumanDesk:
                 _, query = self._actions.get_nowait()
             except queue.Empty:
                 break
-            self._reply(query, ErrorReply(code="not_your_turn", message="the game is over",
-                                          service="conductor"))
+            self._reply(
+                query,
+                ErrorReply(code="not_your_turn", message="the game is over", service="conductor"),
+            )
         with contextlib.suppress(zenoh.ZError):
             self._queryable.undeclare()
 
@@ -188,4 +199,3 @@ class BusHumanDesk:
             log.warning("conductor: could not answer a human action: %s", exc)
         finally:
             query.drop()
-

@@ -55,8 +55,9 @@ def human_command(board: chess.Board, text: str, *, robot_opponent: bool) -> Hum
         position = draws.after(board, move)
         rule = claimable_draw(position)
         if rule is None:
-            raise MoveInputError(f"no draw to claim after {board.san(move)}: "
-                                 f"{why_no_draw(position)}")
+            raise MoveInputError(
+                f"no draw to claim after {board.san(move)}: {why_no_draw(position)}"
+            )
         return HumanChoice(move, claim_after=draws.claimed(rule, color, board.san(move)))
     if command == "offer":
         if len(words) == 1:

@@ -53,8 +53,9 @@ class Ahead:
         self.started = time.perf_counter()
         self.result: Prepared | None = None
         self._done = threading.Event()
-        threading.Thread(target=self._run, args=(work,), name="conductor-ahead",
-                         daemon=True).start()
+        threading.Thread(
+            target=self._run, args=(work,), name="conductor-ahead", daemon=True
+        ).start()
 
     def _run(self, work: Callable[[], Prepared]) -> None:
         try:
@@ -73,9 +74,15 @@ def record_copy(game: Game) -> GameRecord:
     """A private copy of the game's record without its ply rows (they only grow, and are not
     needed to choose or plan a move), made on the game's thread for the helper."""
     rec = game.record
-    return replace(rec, moves_uci=list(rec.moves_uci), pieces=dict(rec.pieces),
-                   tray_used=dict(rec.tray_used), reserve_used=list(rec.reserve_used),
-                   plies=[], faults=[])
+    return replace(
+        rec,
+        moves_uci=list(rec.moves_uci),
+        pieces=dict(rec.pieces),
+        tray_used=dict(rec.tray_used),
+        reserve_used=list(rec.reserve_used),
+        plies=[],
+        faults=[],
+    )
 
 
 def start(game: Game, move: chess.Move, pick: PickMove, plan: Plan) -> Ahead:
@@ -93,18 +100,31 @@ def start(game: Game, move: chess.Move, pick: PickMove, plan: Plan) -> Ahead:
         next_move, reply = pick(trial)
         engine_done = time.perf_counter()
         slot, reserve = trial.robot_plan_inputs(next_move)
-        reply_plan = plan(PlanRequest(fen=trial.board.fen(), move_uci=next_move.uci(),
-                                      discard_slot=slot, reserve_piece=reserve))
+        reply_plan = plan(
+            PlanRequest(
+                fen=trial.board.fen(),
+                move_uci=next_move.uci(),
+                discard_slot=slot,
+                reserve_piece=reserve,
+            )
+        )
         done = time.perf_counter()
-        return Prepared(move=next_move, reply=reply, engine_done=engine_done,
-                        inputs=(slot, reserve), plan=reply_plan,
-                        plan_ms=(done - engine_done) * 1000.0, done=done)
+        return Prepared(
+            move=next_move,
+            reply=reply,
+            engine_done=engine_done,
+            inputs=(slot, reserve),
+            plan=reply_plan,
+            plan_ms=(done - engine_done) * 1000.0,
+            done=done,
+        )
 
     return Ahead(game.ply + 1, after.fen(), work)
 
 
-def take(ahead: Ahead | None, game: Game, started: float, timing: PlyTiming
-         ) -> tuple[Prepared | None, PlyTiming]:
+def take(
+    ahead: Ahead | None, game: Game, started: float, timing: PlyTiming
+) -> tuple[Prepared | None, PlyTiming]:
     """The move and plan prepared for this ply, if the game is where they assumed (same ply and
     position, same discard slot and reserve piece); None: do them now. With their times in
     `timing`: solver_ms and plan_ms as measured on the helper, solver_wait_ms the part of the
@@ -117,6 +137,9 @@ def take(ahead: Ahead | None, game: Game, started: float, timing: PlyTiming
         return None, timing
     solver_ms = ready.reply.engine_ms if ready.reply else 0.0
     return ready, replace(
-        timing, solver_ms=solver_ms,
+        timing,
+        solver_ms=solver_ms,
         solver_wait_ms=min(solver_ms, max(0.0, (ready.engine_done - started) * 1000.0)),
-        plan_ms=ready.plan_ms, ahead_ms=(min(started, ready.done) - ahead.started) * 1000.0)
+        plan_ms=ready.plan_ms,
+        ahead_ms=(min(started, ready.done) - ahead.started) * 1000.0,
+    )

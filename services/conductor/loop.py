@@ -64,8 +64,9 @@ def rounded(timing: PlyTiming, wall_s: float) -> PlyTiming:
     """The report's figures: milliseconds to 0.01, seconds to 0.001, `wall_s` filled in."""
     values = {f.name: float(getattr(timing, f.name)) for f in fields(PlyTiming)}
     values["wall_s"] = wall_s
-    return PlyTiming(**{name: round(v, 3 if name.endswith("_s") else 2)
-                        for name, v in values.items()})
+    return PlyTiming(
+        **{name: round(v, 3 if name.endswith("_s") else 2) for name, v in values.items()}
+    )
 
 
 @dataclass
@@ -106,10 +107,18 @@ class Hooks:
 class Conductor:
     """Plays plies of a Game through the ports, recording report rows."""
 
-    def __init__(self, game: Game, ports: Ports, sides: Sides, *,
-                 clocks: Clocks | None = None, draw_claims: bool = True,
-                 movetime_s: float = 0.1, geo: g.Geometry = g.PAPER,
-                 hooks: Hooks | None = None):
+    def __init__(
+        self,
+        game: Game,
+        ports: Ports,
+        sides: Sides,
+        *,
+        clocks: Clocks | None = None,
+        draw_claims: bool = True,
+        movetime_s: float = 0.1,
+        geo: g.Geometry = g.PAPER,
+        hooks: Hooks | None = None,
+    ):
         self.game, self.ports, self.sides = game, ports, sides
         self.hooks = hooks or Hooks()
         self.geo = geo
@@ -173,19 +182,23 @@ class Conductor:
         moves = self.sides.pgn_moves
         if moves is not None:
             if game.ply >= len(moves):
-                raise GameFault(f"the PGN has only {len(moves)} plies; ply {game.ply + 1} "
-                                "has no move")
+                raise GameFault(
+                    f"the PGN has only {len(moves)} plies; ply {game.ply + 1} has no move"
+                )
             move = chess.Move.from_uci(moves[game.ply])
             if move not in board.legal_moves:
-                raise GameFault(f"PGN move {moves[game.ply]} is illegal at ply "
-                                f"{game.ply + 1}")
+                raise GameFault(f"PGN move {moves[game.ply]} is illegal at ply {game.ply + 1}")
             return move, None
         color = color_name(board.turn)
         if self.clocks is not None and self.clocks.runs(color):
             control = self.clocks.controls[color]
             assert control is not None
-            think = think_time_s(self.clocks.left_s(color), control.increment_s,
-                                 self._motion_s.get(color, MOTION_GUESS_S), self.movetime_s)
+            think = think_time_s(
+                self.clocks.left_s(color),
+                control.increment_s,
+                self._motion_s.get(color, MOTION_GUESS_S),
+                self.movetime_s,
+            )
             reply = self.ports.best_move(board, color, movetime_s=think)
         else:
             reply = self.ports.best_move(board, color)
@@ -196,8 +209,9 @@ class Conductor:
         if reply is None:
             return
         rec = self.game.record
-        rec.options = with_engine(rec.options, color_name(self.game.board.turn),
-                                  reply.engine_name, reply.skill_emulated)
+        rec.options = with_engine(
+            rec.options, color_name(self.game.board.turn), reply.engine_name, reply.skill_emulated
+        )
 
     def read_human_move(self) -> chess.Move:
         """Show the board, then ask until the human types a legal move (SAN or UCI) or a
@@ -213,16 +227,18 @@ class Conductor:
         self.activity("waiting_for_you", f"{color} to move")
         for _ in range(1000):
             try:
-                text = hooks.human_input(board, f"{color} to move (SAN or UCI, or help)"
-                                                f"{self._clocks_shown()}: ")
+                text = hooks.human_input(
+                    board, f"{color} to move (SAN or UCI, or help){self._clocks_shown()}: "
+                )
             except EOFError:
                 raise GameFault("standard input ended while waiting for a human move") from None
             self._flag_before_move()
             move = self._take_human_line(board, text)
             if move is not None:
                 if hooks.on_accepted:
-                    hooks.on_accepted(f"{board.san(move)}: the hand makes it, then the "
-                                      "camera confirms it")
+                    hooks.on_accepted(
+                        f"{board.san(move)}: the hand makes it, then the camera confirms it"
+                    )
                 return move
         raise GameFault("no legal move after 1000 tries")
 
@@ -231,8 +247,9 @@ class Conductor:
         claimed or offered with it is noted; GameEnd on resign or a granted claim."""
         hooks = self.hooks
         try:
-            choice = human_command(board, text,
-                                   robot_opponent=self.sides.actor(not board.turn) == "robot")
+            choice = human_command(
+                board, text, robot_opponent=self.sides.actor(not board.turn) == "robot"
+            )
         except MoveInputError as exc:
             if hooks.on_prompt_error:
                 hooks.on_prompt_error(f"refused: {exc}")
@@ -259,7 +276,8 @@ class Conductor:
         elapsed = time.perf_counter() - self._turn_started
         shown = ", ".join(
             f"{c.capitalize()} {clock_text(self.clocks.left_s(c, elapsed if c == mover else 0))}"
-            for c in self.clocks.remaining_s)
+            for c in self.clocks.remaining_s
+        )
         return f" [clocks: {shown}]"
 
     def clock_elapsed_s(self) -> float:
@@ -301,10 +319,12 @@ class Conductor:
         if offered is None:
             return
         robot = color_name(board.turn).capitalize()
-        if self.sides.pgn_moves is None and reply is not None and \
-                self._robot_claims(board, reply):
-            raise GameEnd("1/2-1/2", "draw_agreed",
-                          f"draw agreed: {offered.capitalize()} offered, {robot} accepted")
+        if self.sides.pgn_moves is None and reply is not None and self._robot_claims(board, reply):
+            raise GameEnd(
+                "1/2-1/2",
+                "draw_agreed",
+                f"draw agreed: {offered.capitalize()} offered, {robot} accepted",
+            )
         self.offer_answer = f"{robot} declined the draw offer"
 
     def play_ply(self) -> PlyRecord:
@@ -334,14 +354,16 @@ class Conductor:
         self.activity("verifying", f"vision reads {san} from the camera")
         expected = board.copy()
         expected.push(move)
-        detection, reread, faults, vision_ms = self.board_check.verify(game, move, expected,
-                                                                        before, after)
+        detection, reread, faults, vision_ms = self.board_check.verify(
+            game, move, expected, before, after
+        )
         self._timing = replace(self._timing, vision_ms=vision_ms)
         faults, self.carried_faults = [*self.carried_faults, *faults], []
         if faults:
             self._ahead = None  # when in doubt: the next ply starts afresh
-        after = self.board_check.repair(game, move, expected, detection, reread, after, actor,
-                                        faults)
+        after = self.board_check.repair(
+            game, move, expected, detection, reread, after, actor, faults
+        )
         clock_s, used_s = self._charge_clock(color, actor, started, expected, san)
         t = time.perf_counter()
         errors = placement_errors_mm(self.ports.truth(), targets)
@@ -349,13 +371,22 @@ class Conductor:
         game.advance(move, by_robot=actor == "robot")
         read_right = detection.move_uci == move.uci()
         row = PlyRecord(
-            ply=game.ply, color=color, actor=actor, move_uci=move.uci(), san=san,
-            detected_uci=detection.move_uci, detection_ok=read_right,
+            ply=game.ply,
+            color=color,
+            actor=actor,
+            move_uci=move.uci(),
+            san=san,
+            detected_uci=detection.move_uci,
+            detection_ok=read_right,
             detection_confidence=detection.confidence,
-            confirmed_by="detection" if read_right else "board_read", fen_after=game.fen,
+            confirmed_by="detection" if read_right else "board_read",
+            fen_after=game.fen,
             timing=rounded(self._timing, time.perf_counter() - started),
-            placement_error_mm=errors, faults=tuple(faults), clock_s=clock_s,
-            clock_used_s=used_s)
+            placement_error_mm=errors,
+            faults=tuple(faults),
+            clock_s=clock_s,
+            clock_used_s=used_s,
+        )
         self._confirmed(row, after, faults)
         return row
 
@@ -363,16 +394,25 @@ class Conductor:
         """A ply's row is in: record it, publish the position, tell the listener."""
         game = self.game
         game.record.plies.append(row)
-        self.ports.publish(GameState(fen=game.fen, ply=game.ply, last_move_uci=row.move_uci,
-                                     last_move_san=row.san, result=game.record.result,
-                                     stamp_s=after.stamp_s), after)
+        self.ports.publish(
+            GameState(
+                fen=game.fen,
+                ply=game.ply,
+                last_move_uci=row.move_uci,
+                last_move_san=row.san,
+                result=game.record.result,
+                stamp_s=after.stamp_s,
+            ),
+            after,
+        )
         if not faults:
             self._last_image = after
         if self.hooks.on_ply:
             self.hooks.on_ply(row)
 
-    def _charge_clock(self, color: Color, actor: Actor, started: float,
-                      after: chess.Board, san: str) -> tuple[float | None, float | None]:
+    def _charge_clock(
+        self, color: Color, actor: Actor, started: float, after: chess.Board, san: str
+    ) -> tuple[float | None, float | None]:
         """The mover's clock once its move is confirmed: (clock after the move, time used),
         (None, None) without a clock. A robot is charged its motion in robot time
         (clock.robot_charge_s), a human wall time. A flag that fell during the move ends the
@@ -382,20 +422,23 @@ class Conductor:
         if self.clocks is None or not self.clocks.runs(color):
             return None, None
         wall = time.perf_counter() - started
-        used = (robot_charge_s(wall, self._timing.execute_wall_s, self._timing.motion_s)
-                if actor == "robot" else wall)
+        used = (
+            robot_charge_s(wall, self._timing.execute_wall_s, self._timing.motion_s)
+            if actor == "robot"
+            else wall
+        )
         flagged = not after.turn
         if self.clocks.charge(color, used):
-            self.flag_fell = GameEnd(*flag_result(after, flagged),
-                                     flag_text(after, flagged, san))
+            self.flag_fell = GameEnd(*flag_result(after, flagged), flag_text(after, flagged, san))
         self.game.record.clocks_s = dict(self.clocks.remaining_s)
         return self.clocks.remaining_s[color], round(used, 3)
 
     def _image(self) -> Image:
         t = time.perf_counter()
         image = self.ports.image()
-        self._timing = replace(self._timing, image_ms=self._timing.image_ms
-                               + (time.perf_counter() - t) * 1000.0)
+        self._timing = replace(
+            self._timing, image_ms=self._timing.image_ms + (time.perf_counter() - t) * 1000.0
+        )
         return image
 
     def robot_turn(self, started: float | None = None) -> chess.Move:
@@ -405,13 +448,17 @@ class Conductor:
         game, ports = self.game, self.ports
         board = game.board
         rule = claimable_draw(board)
-        if rule is not None and self._robot_claims(board, None) \
-                and self.sides.actor(not board.turn) == "robot":
+        if (
+            rule is not None
+            and self._robot_claims(board, None)
+            and self.sides.actor(not board.turn) == "robot"
+        ):
             raise draws.claimed(rule, color_name(board.turn).capitalize())
         self.activity("thinking")
         ahead, self._ahead = self._ahead, None
-        ready, self._timing = lookahead.take(ahead, game, started or time.perf_counter(),
-                                             self._timing)
+        ready, self._timing = lookahead.take(
+            ahead, game, started or time.perf_counter(), self._timing
+        )
         if ready is not None:
             move, plan, reply = ready.move, ready.plan, ready.reply
             self._note_engine(ready.reply)
@@ -420,10 +467,20 @@ class Conductor:
             solver_ms = reply.engine_ms if reply else 0.0
             slot, reserve = game.robot_plan_inputs(move)
             t = time.perf_counter()
-            plan = ports.plan(PlanRequest(fen=game.board.fen(), move_uci=move.uci(),
-                                          discard_slot=slot, reserve_piece=reserve))
-            self._timing = replace(self._timing, solver_ms=solver_ms, solver_wait_ms=solver_ms,
-                                   plan_ms=(time.perf_counter() - t) * 1000.0)
+            plan = ports.plan(
+                PlanRequest(
+                    fen=game.board.fen(),
+                    move_uci=move.uci(),
+                    discard_slot=slot,
+                    reserve_piece=reserve,
+                )
+            )
+            self._timing = replace(
+                self._timing,
+                solver_ms=solver_ms,
+                solver_wait_ms=solver_ms,
+                plan_ms=(time.perf_counter() - t) * 1000.0,
+            )
         self._timing = replace(self._timing, plan_compute_ms=plan.plan_ms)
         self._answer_offer(board, reply)
         self._robot_claim(board, move, reply)
@@ -433,12 +490,14 @@ class Conductor:
         self.activity("moving", f"the arm plays {board.san(move)}")
         t = time.perf_counter()
         motion_s = ports.execute(plan.trajectory)
-        self._timing = replace(self._timing, motion_s=motion_s,
-                               execute_wall_s=time.perf_counter() - t)
+        self._timing = replace(
+            self._timing, motion_s=motion_s, execute_wall_s=time.perf_counter() - t
+        )
         return move
 
-    def _robot_claim(self, board: chess.Board, move: chess.Move,
-                     reply: BestMoveReply | None) -> None:
+    def _robot_claim(
+        self, board: chess.Board, move: chess.Move, reply: BestMoveReply | None
+    ) -> None:
         """The robot's draw claim once its move is known: GameEnd (no move) when the position
         allows one now, else a claim made with `move` when the position after it allows one
         (claim_after); nothing when it does not claim (`_robot_claims`)."""
@@ -454,10 +513,12 @@ class Conductor:
         """Start preparing the next ply's robot move and plan, assuming `move` goes through;
         nothing when the next side is a human, or the game ends with this move or this ply."""
         game = self.game
-        if (self.sides.actor(not game.board.turn) != "robot" or self.claim_after is not None
-                or (self.last_ply is not None and game.ply + 1 >= self.last_ply)
-                or (self.sides.pgn_moves is not None
-                    and game.ply + 1 >= len(self.sides.pgn_moves))):
+        if (
+            self.sides.actor(not game.board.turn) != "robot"
+            or self.claim_after is not None
+            or (self.last_ply is not None and game.ply + 1 >= self.last_ply)
+            or (self.sides.pgn_moves is not None and game.ply + 1 >= len(self.sides.pgn_moves))
+        ):
             return
         self._ahead = lookahead.start(game, move, self._pick_move, self.ports.plan)
 

@@ -36,6 +36,5 @@ def with_engine(opts: GameOptions, color: Color, name: str, emulated: bool) -> G
     """The options once `color`'s engine answered: its name (kept when it gave none) and
     whether its skill was emulated."""
     if color == "white":
-        return replace(opts, engine_white=name or opts.engine_white,
-                       skill_emulated_white=emulated)
+        return replace(opts, engine_white=name or opts.engine_white, skill_emulated_white=emulated)
     return replace(opts, engine_black=name or opts.engine_black, skill_emulated_black=emulated)

@@ -50,14 +50,39 @@ def read_restarts(path: Path | None) -> list[dict[str, Any]] | None:
 
 RECENTRED_MARK = "off centre; re-centred"
 """In a ply's fault line, what the re-centring repair writes (repair.BoardCheck._recentre)."""
-ROW_KEYS = ("ply", "color", "actor", "move_uci", "san", "detected_uci", "detection_ok",
-            "detection_confidence", "confirmed_by", "fen_after", "timing",
-            "placement_error_mm", "faults", "clock_s", "clock_used_s")
+ROW_KEYS = (
+    "ply",
+    "color",
+    "actor",
+    "move_uci",
+    "san",
+    "detected_uci",
+    "detection_ok",
+    "detection_confidence",
+    "confirmed_by",
+    "fen_after",
+    "timing",
+    "placement_error_mm",
+    "faults",
+    "clock_s",
+    "clock_used_s",
+)
 """A report.json row's keys in their order (docs/ARCHITECTURE.md); `safety` follows when the
 ply has one."""
-TIMING_KEYS = ("vision_ms", "solver_ms", "solver_wait_ms", "ahead_ms", "plan_ms",
-               "plan_compute_ms", "motion_s", "execute_wall_s", "image_ms", "truth_ms",
-               "persist_ms", "wall_s")
+TIMING_KEYS = (
+    "vision_ms",
+    "solver_ms",
+    "solver_wait_ms",
+    "ahead_ms",
+    "plan_ms",
+    "plan_compute_ms",
+    "motion_s",
+    "execute_wall_s",
+    "image_ms",
+    "truth_ms",
+    "persist_ms",
+    "wall_s",
+)
 """A row's `timing` keys in their order."""
 
 
@@ -77,8 +102,11 @@ def report_row(ply: PlyRecord) -> dict[str, Any]:
     return row
 
 
-def report(game: Game, restarts: list[dict[str, Any]] | None = None,
-           rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+def report(
+    game: Game,
+    restarts: list[dict[str, Any]] | None = None,
+    rows: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """report.json per docs/ARCHITECTURE.md; `service_restarts` only when there is a log;
     `rows`: what goes under `plies` (None: each ply's report_row)."""
     rec = game.record
@@ -87,19 +115,25 @@ def report(game: Game, restarts: list[dict[str, Any]] | None = None,
     if rows is None:
         rows = [report_row(p) for p in rec.plies]
     out: dict[str, Any] = {
-        "schema_version": REPORT_SCHEMA_VERSION, "result": rec.result,
-        "termination": rec.termination, "termination_text": rec.termination_text,
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "result": rec.result,
+        "termination": rec.termination,
+        "termination_text": rec.termination_text,
         "pgn_termination": pgn_termination(rec.termination, rec.result, opts.pgn_termination),
         "draw_claims": opts.draw_claims,
         "time_control": controls if any(controls.values()) else None,
         "clocks_s": dict(rec.clocks_s) if rec.clocks_s else None,
-        "start_fen": rec.start_fen, "final_fen": game.fen, "faults": rec.faults,
+        "start_fen": rec.start_fen,
+        "final_fen": game.fen,
+        "faults": rec.faults,
         "recentrings": recentrings(rec.plies),
-        "cell": {"name": opts.cell or "paper", "path": opts.cell_file or None}}
+        "cell": {"name": opts.cell or "paper", "path": opts.cell_file or None},
+    }
     if restarts is not None:
         out["service_restarts"] = restarts
-    figures = safety_summary([{"safety": asdict(p.safety)} for p in rec.plies
-                              if p.safety is not None])
+    figures = safety_summary(
+        [{"safety": asdict(p.safety)} for p in rec.plies if p.safety is not None]
+    )
     if figures is not None:
         out["safety"] = figures
     out["plies"] = rows
@@ -126,8 +160,13 @@ def report_text(game: Game, restarts: list[dict[str, Any]] | None = None) -> str
     return ReportTexts().text(game, restarts)
 
 
-def save(out_dir: Path, game: Game, headers: dict[str, str],
-         restarts_log: Path | None = None, texts: ReportTexts | None = None) -> None:
+def save(
+    out_dir: Path,
+    game: Game,
+    headers: dict[str, str],
+    restarts_log: Path | None = None,
+    texts: ReportTexts | None = None,
+) -> None:
     """Persist everything after a ply (state first: it is what resume trusts); the report
     takes the supervisor's restarts from `restarts_log` as they stand now."""
     save_state(out_dir, game)

@@ -23,8 +23,11 @@ def robot_name(opts: GameOptions, color: Color) -> str:
         return "ChessBot robot (moves of --pgn-in)"
     engine = engine_of(opts, color) or "UCI engine"
     skill = skill_of(opts, color)
-    strength = "full strength" if skill is None or skill >= 20 else (
-        f"skill {skill}" + (" emulated" if skill_emulated(opts, color) else ""))
+    strength = (
+        "full strength"
+        if skill is None or skill >= 20
+        else (f"skill {skill}" + (" emulated" if skill_emulated(opts, color) else ""))
+    )
     return f"ChessBot robot ({engine}, {strength})"
 
 
@@ -32,14 +35,20 @@ def headers_for(game: Game) -> dict[str, str]:
     """The PGN tag pairs: the Seven Tag Roster, then the program's (Result, PlyCount and
     Termination come from the game itself)."""
     opts = game.record.options
-    headers = {"Event": "ChessBot game", "Site": opts.site or "ChessBot MuJoCo sim",
-               "Date": opts.date, "Round": "-"}
+    headers = {
+        "Event": "ChessBot game",
+        "Site": opts.site or "ChessBot MuJoCo sim",
+        "Date": opts.date,
+        "Round": "-",
+    }
     for color in COLORS:
-        headers[color.capitalize()] = ("Human" if actor_of(opts, color) == "human"
-                                       else robot_name(opts, color))
+        headers[color.capitalize()] = (
+            "Human" if actor_of(opts, color) == "human" else robot_name(opts, color)
+        )
     for color in COLORS:
-        headers[f"{color.capitalize()}Type"] = ("human" if actor_of(opts, color) == "human"
-                                                else "program")
+        headers[f"{color.capitalize()}Type"] = (
+            "human" if actor_of(opts, color) == "human" else "program"
+        )
     white, black = time_control_of(opts, "white"), time_control_of(opts, "black")
     if white or black:
         # One TimeControl for both sides; a per-side clock of each is its own tag.

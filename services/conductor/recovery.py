@@ -24,8 +24,10 @@ def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
     image = ports.image()
     read = ports.read_board(image, game.fen)
     if not read.matches_expected:
-        raise GameFault(f"{what}: the camera does not show the expected position; squares "
-                        f"{', '.join(read.mismatched_squares)} differ")
+        raise GameFault(
+            f"{what}: the camera does not show the expected position; squares "
+            f"{', '.join(read.mismatched_squares)} differ"
+        )
     return image
 
 
@@ -35,8 +37,9 @@ def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     read = ports.read_board(ports.image(), game.fen)
     if read.matches_expected:
         if rec.pending_uci:
-            rec.faults.append(f"resume: pending move {rec.pending_uci} was not executed; "
-                              "it is played again")
+            rec.faults.append(
+                f"resume: pending move {rec.pending_uci} was not executed; it is played again"
+            )
         rec.pending_uci = None
         return
     if rec.pending_uci:
@@ -52,8 +55,10 @@ def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
     fresh = Game.new(game.fen)
     rec.tray_used, rec.reserve_used = fresh.record.tray_used, fresh.record.reserve_used
     rec.pending_uci = None
-    rec.faults.append(f"resume: the robot's board did not match (squares "
-                      f"{', '.join(read.mismatched_squares)}); set up the persisted position")
+    rec.faults.append(
+        f"resume: the robot's board did not match (squares "
+        f"{', '.join(read.mismatched_squares)}); set up the persisted position"
+    )
     verify_board(ports, game, what="resume")
 
 
@@ -68,11 +73,22 @@ def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> 
     targets = ply_targets(game, move, by_robot=actor == "robot", geo=geo)
     errors = placement_errors_mm(ports.truth(), targets)
     game.advance(move, by_robot=actor == "robot")
-    rec.plies.append(PlyRecord(
-        ply=game.ply, color=color, actor=actor, move_uci=move.uci(), san=san,
-        detected_uci=None, detection_ok=None, detection_confidence=None,
-        confirmed_by="board_read", fen_after=game.fen, timing=NO_TIME,
-        placement_error_mm=errors,
-        clock_s=rec.clocks_s.get(color),  # the time it took before the crash is not known
-        faults=("resume: executed before the crash; confirmed by a full board read",)))
+    rec.plies.append(
+        PlyRecord(
+            ply=game.ply,
+            color=color,
+            actor=actor,
+            move_uci=move.uci(),
+            san=san,
+            detected_uci=None,
+            detection_ok=None,
+            detection_confidence=None,
+            confirmed_by="board_read",
+            fen_after=game.fen,
+            timing=NO_TIME,
+            placement_error_mm=errors,
+            clock_s=rec.clocks_s.get(color),  # the time it took before the crash is not known
+            faults=("resume: executed before the crash; confirmed by a full board read",),
+        )
+    )
     printed(progress_line(rec.plies[-1]))

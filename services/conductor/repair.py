@@ -53,8 +53,9 @@ class BoardCheck:
         self.ask_human: HumanInput | None = None
         """Asks the human to put a wrong board right (None: a human's wrong board stops)."""
 
-    def verify(self, game: Game, move: chess.Move, expected: chess.Board, before: Image,
-               after: Image) -> tuple[DetectMoveReply, ReadBoardReply | None, list[str], float]:
+    def verify(
+        self, game: Game, move: chess.Move, expected: chess.Board, before: Image, after: Image
+    ) -> tuple[DetectMoveReply, ReadBoardReply | None, list[str], float]:
         """Vision's reading of the move; where it disagrees with what was made, a fault and a
         full board read against the expected position. Returns the detection, that read (None
         when the detection agreed), the ply's faults so far and the detection's milliseconds."""
@@ -73,14 +74,24 @@ class BoardCheck:
             return detection, None, faults, vision_ms
         seen = detection.move_uci or "no legal move"
         squares = ", ".join(detection.desync_squares) or "none named"
-        faults.append(f"detection: vision read {seen} (confidence "
-                      f"{detection.confidence:.2f}; {detection.reason or 'no reason'}; "
-                      f"squares {squares}) but {move.uci()} was executed")
+        faults.append(
+            f"detection: vision read {seen} (confidence "
+            f"{detection.confidence:.2f}; {detection.reason or 'no reason'}; "
+            f"squares {squares}) but {move.uci()} was executed"
+        )
         return detection, ports.read_board(after, expected.fen()), faults, vision_ms
 
-    def repair(self, game: Game, move: chess.Move, expected: chess.Board,
-               detection: DetectMoveReply, reread: ReadBoardReply | None, after: Image,
-               actor: Actor, faults: list[str]) -> Image:
+    def repair(
+        self,
+        game: Game,
+        move: chess.Move,
+        expected: chess.Board,
+        detection: DetectMoveReply,
+        reread: ReadBoardReply | None,
+        after: Image,
+        actor: Actor,
+        faults: list[str],
+    ) -> Image:
         """Put the board right after verify: a board that does not show the move is repaired
         or stops the game (GameFault); pieces far off centre are re-centred. Returns the
         latest image of the board."""
@@ -91,17 +102,26 @@ class BoardCheck:
             else:
                 what = f"ply {game.ply + 1} ({game.board.san(move)})"
                 if actor == "robot":
-                    reread, after = self._replace_dropped(game, move, expected, reread,
-                                                          what, detection, faults)
+                    reread, after = self._replace_dropped(
+                        game, move, expected, reread, what, detection, faults
+                    )
                 else:
-                    reread, after = self._ask_human(game, move, expected, reread, what,
-                                                    detection, faults)
+                    reread, after = self._ask_human(
+                        game, move, expected, reread, what, detection, faults
+                    )
             offsets = reread.off_centre_xy_m
         return self._recentre(game, move, expected, offsets, actor, faults) or after
 
-    def _replace_dropped(self, game: Game, move: chess.Move, expected: chess.Board,
-                         read: ReadBoardReply, what: str, detection: DetectMoveReply,
-                         faults: list[str]) -> tuple[ReadBoardReply, Image]:
+    def _replace_dropped(
+        self,
+        game: Game,
+        move: chess.Move,
+        expected: chess.Board,
+        read: ReadBoardReply,
+        what: str,
+        detection: DetectMoveReply,
+        faults: list[str],
+    ) -> tuple[ReadBoardReply, Image]:
         """The board does not show the robot's move: re-place its dropped piece; GameFault
         naming the squares when that is not what happened or does not work (or when a person
         moved one of their pieces before the robot finished: they put it back)."""
@@ -114,27 +134,43 @@ class BoardCheck:
             dx, dy = read.off_centre_xy_m.get(seen_on, (0.0, 0.0))[:2]
             cx, cy = self.geo.square_center(seen_on)
             name = game_after(game, move).record.pieces.get(belongs_on, "the piece")
-            self._reposition(game, move, expected, "robot",
-                             Reposition(square=belongs_on, x_m=cx + dx, y_m=cy + dy))
+            self._reposition(
+                game,
+                move,
+                expected,
+                "robot",
+                Reposition(square=belongs_on, x_m=cx + dx, y_m=cy + dy),
+            )
             image = self.ports.image()
             check = self.ports.read_board(image, expected.fen())
             if check.matches_expected:
-                faults.append(f"repaired: {name} of {move.uci()} lay on {seen_on} instead "
-                              f"of {belongs_on} (dropped?); re-placed on {belongs_on}")
+                faults.append(
+                    f"repaired: {name} of {move.uci()} lay on {seen_on} instead "
+                    f"of {belongs_on} (dropped?); re-placed on {belongs_on}"
+                )
                 return check, image
             read = check
         raise GameFault(board_fault(what, read, detection))
 
-    def _ask_human(self, game: Game, move: chess.Move, expected: chess.Board,
-                   read: ReadBoardReply, what: str, detection: DetectMoveReply,
-                   faults: list[str]) -> tuple[ReadBoardReply, Image]:
+    def _ask_human(
+        self,
+        game: Game,
+        move: chess.Move,
+        expected: chess.Board,
+        read: ReadBoardReply,
+        what: str,
+        detection: DetectMoveReply,
+        faults: list[str],
+    ) -> tuple[ReadBoardReply, Image]:
         """The board does not show the human's move: ask the human to put it right, a few
         times; GameFault naming the squares when it stays wrong."""
         ask = self.ask_human
         for _ in range(HUMAN_FIX_TRIES if ask is not None else 0):
             assert ask is not None
-            prompt = (f"{board_fault(what, read, detection, stopped=False)}: put the pieces "
-                      "right and press Enter (or type stop): ")
+            prompt = (
+                f"{board_fault(what, read, detection, stopped=False)}: put the pieces "
+                "right and press Enter (or type stop): "
+            )
             try:
                 text = ask(game.board, prompt)
             except EOFError:
@@ -144,29 +180,43 @@ class BoardCheck:
             image = self.ports.image()
             read = self.ports.read_board(image, expected.fen())
             if read.matches_expected:
-                faults.append(f"human fixed the board after {move.uci()}; a full read "
-                              "matches it")
+                faults.append(f"human fixed the board after {move.uci()}; a full read matches it")
                 return read, image
         raise GameFault(board_fault(what, read, detection))
 
-    def _reposition(self, game: Game, move: chess.Move, expected: chess.Board, actor: Actor,
-                    fix: Reposition) -> None:
+    def _reposition(
+        self, game: Game, move: chess.Move, expected: chess.Board, actor: Actor, fix: Reposition
+    ) -> None:
         """Plan and execute one reposition in the position after `move` (`expected`), by the
         arm on the square's half of the board (both reach every square)."""
         arm: ArmId = "w" if fix.square[1] in "1234" else "b"
         slots = game_after(game, move, by_robot=actor == "robot").record.tray_used
-        plan = self.ports.plan(PlanRequest(fen=expected.fen(), move_uci="",
-                                           discard_slot=slots[arm], repositions=(fix,),
-                                           arm=arm))
+        plan = self.ports.plan(
+            PlanRequest(
+                fen=expected.fen(),
+                move_uci="",
+                discard_slot=slots[arm],
+                repositions=(fix,),
+                arm=arm,
+            )
+        )
         self.ports.execute(plan.trajectory)
 
-    def _recentre(self, game: Game, move: chess.Move, expected: chess.Board,
-                  offsets: dict[str, tuple[float, ...]], actor: Actor, faults: list[str]
-                  ) -> Image | None:
+    def _recentre(
+        self,
+        game: Game,
+        move: chess.Move,
+        expected: chess.Board,
+        offsets: dict[str, tuple[float, ...]],
+        actor: Actor,
+        faults: list[str],
+    ) -> Image | None:
         """Re-centre every piece standing more than RECENTRE_MM off; returns the last check
         image (None when nothing was done). GameFault if a check shows a wrong board."""
-        far = sorted((sq for sq, d in offsets.items() if math.hypot(d[0], d[1]) * 1e3
-                      > RECENTRE_MM), key=lambda sq: -math.hypot(*offsets[sq][:2]))
+        far = sorted(
+            (sq for sq, d in offsets.items() if math.hypot(d[0], d[1]) * 1e3 > RECENTRE_MM),
+            key=lambda sq: -math.hypot(*offsets[sq][:2]),
+        )
         if not far:
             return None
         names = game_after(game, move).record.pieces
@@ -174,32 +224,41 @@ class BoardCheck:
         for sq in far[:MAX_RECENTRES]:
             dx, dy = offsets[sq][:2]
             cx, cy = self.geo.square_center(sq)
-            self._reposition(game, move, expected, actor,
-                             Reposition(square=sq, x_m=cx + dx, y_m=cy + dy))
+            self._reposition(
+                game, move, expected, actor, Reposition(square=sq, x_m=cx + dx, y_m=cy + dy)
+            )
             image = self.ports.image()
             check = self.ports.read_board(image, expected.fen())
             if not check.matches_expected:
-                raise GameFault(f"ply {game.ply + 1}: re-centring the piece on {sq} left "
-                                f"a wrong board; squares {', '.join(check.mismatched_squares)} "
-                                "differ; game stopped without advancing")
+                raise GameFault(
+                    f"ply {game.ply + 1}: re-centring the piece on {sq} left "
+                    f"a wrong board; squares {', '.join(check.mismatched_squares)} "
+                    "differ; game stopped without advancing"
+                )
             now = check.off_centre_mm.get(sq, 0.0)
             mm = math.hypot(dx, dy) * 1e3
-            faults.append(f"repaired: {names.get(sq, 'the piece')} on {sq} was {mm:.1f} mm off "
-                          f"centre; re-centred" + (f" (still {now:.1f} mm off)"
-                                                   if now > RECENTRE_MM else ""))
+            faults.append(
+                f"repaired: {names.get(sq, 'the piece')} on {sq} was {mm:.1f} mm off "
+                f"centre; re-centred" + (f" (still {now:.1f} mm off)" if now > RECENTRE_MM else "")
+            )
         return image
 
 
-def board_fault(what: str, read: ReadBoardReply, detection: DetectMoveReply, *,
-                stopped: bool = True) -> str:
+def board_fault(
+    what: str, read: ReadBoardReply, detection: DetectMoveReply, *, stopped: bool = True
+) -> str:
     """The one line naming the squares where the board does not show the move."""
-    text = (f"{what}: the board does not show the move; squares "
-            f"{', '.join(read.mismatched_squares)} differ")
+    text = (
+        f"{what}: the board does not show the move; squares "
+        f"{', '.join(read.mismatched_squares)} differ"
+    )
     if detection.desync_squares:
         text += f" (vision saw changes at {', '.join(detection.desync_squares)})"
     if stopped:
-        text += ("; game stopped without advancing (a piece fallen or standing between "
-                 "squares? put it right, then --resume)")
+        text += (
+            "; game stopped without advancing (a piece fallen or standing between "
+            "squares? put it right, then --resume)"
+        )
     return text
 
 
@@ -223,23 +282,32 @@ def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, s
     a, b = (chess.parse_square(s) for s in read.mismatched_squares)
     for on, home in ((a, b), (b, a)):
         piece = seen.piece_at(on)
-        if (piece is not None and expected.piece_at(home) == piece
-                and seen.piece_at(home) is None and expected.piece_at(on) is None):
+        if (
+            piece is not None
+            and expected.piece_at(home) == piece
+            and seen.piece_at(home) is None
+            and expected.piece_at(on) is None
+        ):
             return chess.square_name(on), chess.square_name(home)
     return None
 
 
-def ply_targets(game: Game, move: chess.Move, *, by_robot: bool,
-                geo: g.Geometry = g.PAPER) -> dict[str, tuple[float, float]]:
+def ply_targets(
+    game: Game, move: chess.Move, *, by_robot: bool, geo: g.Geometry = g.PAPER
+) -> dict[str, tuple[float, float]]:
     """Where each piece a ply moves should end up (square centre or tray slot centre)."""
     return targets_xy(game.carries(move, by_robot=by_robot), geo)
 
 
-def placement_errors_mm(truth: PiecePoses | None,
-                        targets: dict[str, tuple[float, float]]) -> dict[str, float]:
+def placement_errors_mm(
+    truth: PiecePoses | None, targets: dict[str, tuple[float, float]]
+) -> dict[str, float]:
     """Ground-truth distance of each moved piece from its target; {} without ground truth."""
     if truth is None:
         return {}
     poses = {p.piece: p for p in truth.poses}
-    return {name: round(math.hypot(poses[name].x_m - x, poses[name].y_m - y) * 1000.0, 3)
-            for name, (x, y) in targets.items() if name in poses}
+    return {
+        name: round(math.hypot(poses[name].x_m - x, poses[name].y_m - y) * 1000.0, 3)
+        for name, (x, y) in targets.items()
+        if name in poses
+    }

@@ -82,8 +82,17 @@ def early_windows(traj: ArmTrajectory) -> list[tuple[float, float]]:
 class SafetyDriver:
     """Talks to the sim's sim/safety and sim/fault routes for one game."""
 
-    def __init__(self, service: Service, *, intrusions: float, monitor: bool, seed: int,
-                 human_hand: bool = False, early: float = 0.0, human_arm: ArmId | None = None):
+    def __init__(
+        self,
+        service: Service,
+        *,
+        intrusions: float,
+        monitor: bool,
+        seed: int,
+        human_hand: bool = False,
+        early: float = 0.0,
+        human_arm: ArmId | None = None,
+    ):
         self.service = service
         self.early = early if human_arm is not None else 0.0
         """Probability of the early mover in a robot ply (--human-early)."""
@@ -109,25 +118,37 @@ class SafetyDriver:
         """Switch the sim's monitor for this game (and forget what came before); on a
         hardware robot, take the gateway's monitor's events instead."""
         try:
-            self.service.request(Routes.SIM_SAFETY,
-                                 SafetyQuery(monitor="on" if self.monitor else "off",
-                                             human_hand="on" if self.human_hand else "off"),
-                                 SafetyReport, timeout_s=SAFETY_TIMEOUT_S)
+            self.service.request(
+                Routes.SIM_SAFETY,
+                SafetyQuery(
+                    monitor="on" if self.monitor else "off",
+                    human_hand="on" if self.human_hand else "off",
+                ),
+                SafetyReport,
+                timeout_s=SAFETY_TIMEOUT_S,
+            )
             return
         except BusError as exc:
             missing = exc
         try:
-            self.service.request(Routes.GATEWAY_HARDWARE_SAFETY, SafetyQuery(), SafetyReport,
-                                 timeout_s=SAFETY_TIMEOUT_S)
+            self.service.request(
+                Routes.GATEWAY_HARDWARE_SAFETY,
+                SafetyQuery(),
+                SafetyReport,
+                timeout_s=SAFETY_TIMEOUT_S,
+            )
             self.route = Routes.GATEWAY_HARDWARE_SAFETY
             self.intrusions, self.early, self.human_hand = 0.0, 0.0, False
             return
         except BusError:
             self.available = False
         if self.monitor or self.intrusions > 0 or self.early > 0:
-            log.warning("no sim/safety on this robot (%s), and no hardware gateway monitor "
-                        "(gateway/hardware/safety): no simulated hands and no safety rows in "
-                        "report.json", missing)
+            log.warning(
+                "no sim/safety on this robot (%s), and no hardware gateway monitor "
+                "(gateway/hardware/safety): no simulated hands and no safety rows in "
+                "report.json",
+                missing,
+            )
 
     def before_motion(self, traj: ArmTrajectory) -> None:
         """With probability `intrusions`, a spectator's hand during this trajectory: toward
@@ -144,9 +165,12 @@ class SafetyDriver:
         duration = traj.points[-1].t_s
         delay = self._rng.uniform(0.0, max(duration - 0.3, 0.0))
         try:
-            self.service.request(Routes.SIM_FAULT, FaultCommand(
-                fault="intrusion", square=destination_square(traj), delay_s=delay), OkReply,
-                timeout_s=SAFETY_TIMEOUT_S)
+            self.service.request(
+                Routes.SIM_FAULT,
+                FaultCommand(fault="intrusion", square=destination_square(traj), delay_s=delay),
+                OkReply,
+                timeout_s=SAFETY_TIMEOUT_S,
+            )
         except BusError as exc:
             log.warning("intrusion not sent: %s", exc)
 
@@ -159,10 +183,12 @@ class SafetyDriver:
         delay = self._early_rng.uniform(max(start - 0.4, 0.0), max(end - 0.6, start - 0.4, 0.0))
         square = destination_square(traj)
         try:
-            self.service.request(Routes.SIM_FAULT, FaultCommand(
-                fault="early_hand", square=square, delay_s=delay,
-                arm=self.human_arm), OkReply,
-                timeout_s=SAFETY_TIMEOUT_S)
+            self.service.request(
+                Routes.SIM_FAULT,
+                FaultCommand(fault="early_hand", square=square, delay_s=delay, arm=self.human_arm),
+                OkReply,
+                timeout_s=SAFETY_TIMEOUT_S,
+            )
         except BusError as exc:
             log.warning("early mover not sent: %s", exc)
 
@@ -177,17 +203,21 @@ class SafetyDriver:
         if not self.available:
             return None
         try:
-            rep = self.service.request(self.route, SafetyQuery(), SafetyReport,
-                                       timeout_s=SAFETY_TIMEOUT_S)
+            rep = self.service.request(
+                self.route, SafetyQuery(), SafetyReport, timeout_s=SAFETY_TIMEOUT_S
+            )
         except BusError as exc:
             log.warning("no safety report for the ply: %s", exc)
             return None
-        return {"monitor_on": rep.monitor_on,
-                "events": [dataclasses.asdict(e) for e in rep.events],
-                "hand_contacts": rep.hand_contacts if rep.clock == "sim" else None,
-                "least_distance_m": rep.least_distance_m,
-                "reach_least_m": list(rep.reach_least_m),
-                "monitor_frames": rep.monitor_frames, "clock": rep.clock}
+        return {
+            "monitor_on": rep.monitor_on,
+            "events": [dataclasses.asdict(e) for e in rep.events],
+            "hand_contacts": rep.hand_contacts if rep.clock == "sim" else None,
+            "least_distance_m": rep.least_distance_m,
+            "reach_least_m": list(rep.reach_least_m),
+            "monitor_frames": rep.monitor_frames,
+            "clock": rep.clock,
+        }
 
 
 def _sum_known(values: list[int | None]) -> int | None:
@@ -226,23 +256,25 @@ def summary(plies: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 def summary_line(s: dict[str, Any]) -> str:
     """The one line run_all.sh prints at the end."""
+
     def mm(v: float | None) -> str:
         return "n/a" if v is None else f"{v * 1000:.0f} mm"
 
     def ms(v: float | None) -> str:
         return "n/a" if v is None else f"{v * 1000:.0f} ms"
 
-    return (f"safety: monitor {'on' if s['monitor_on'] else 'off'}, {s['hand_reaches']} hand "
-            f"reaches, {s['intrusions']} intrusions seen, {s['halts']} halts, "
-            f"{s['resumes']} resumes, {s.get('slows', 0)} slow-downs, "
-            f"{'n/a' if s['hand_contacts'] is None else s['hand_contacts']} "
-            f"hand-arm contacts, least distance "
-            f"{mm(s['least_distance_m'])} (p5 {mm(s['least_distance_p5_m'])}), halt latency "
-            f"p50 {ms(s['halt_latency_p50_s'])} p95 {ms(s['halt_latency_p95_s'])}")
+    return (
+        f"safety: monitor {'on' if s['monitor_on'] else 'off'}, {s['hand_reaches']} hand "
+        f"reaches, {s['intrusions']} intrusions seen, {s['halts']} halts, "
+        f"{s['resumes']} resumes, {s.get('slows', 0)} slow-downs, "
+        f"{'n/a' if s['hand_contacts'] is None else s['hand_contacts']} "
+        f"hand-arm contacts, least distance "
+        f"{mm(s['least_distance_m'])} (p5 {mm(s['least_distance_p5_m'])}), halt latency "
+        f"p50 {ms(s['halt_latency_p50_s'])} p95 {ms(s['halt_latency_p95_s'])}"
+    )
 
 
-def moved_before_finished(placement: str, expected: chess.Board, mover: chess.Color
-                          ) -> str | None:
+def moved_before_finished(placement: str, expected: chess.Board, mover: chess.Color) -> str | None:
     """The early mover who actually moved a piece: where a full board read (`placement`, a
     board FEN) after the `mover`'s ply differs from the position it should show only by the
     other side's pieces (one left its square; it stands elsewhere or is gone, perhaps on a
@@ -262,7 +294,7 @@ def moved_before_finished(placement: str, expected: chess.Board, mover: chess.Co
         if want == got:
             continue
         if want is not None and want.color == mover and (got is None or got.color == mover):
-            return None                      # a robot's piece missing or changed: not theirs
+            return None  # a robot's piece missing or changed: not theirs
         if got is not None and got.color == mover:
             return None
         if want is not None:
@@ -276,8 +308,12 @@ def moved_before_finished(placement: str, expected: chess.Board, mover: chess.Co
         name = f"{chess.COLOR_NAMES[piece.color]} {chess.piece_name(piece.piece_type)}"
         now = arrived.get(piece, [])
         where = f"seen on {', '.join(chess.square_name(s) for s in now)}" if now else "gone"
-        parts.append(f"the {name} left {chess.square_name(sq)} ({where}): put it back on "
-                     f"{chess.square_name(sq)}")
-    return ("; ".join(parts) + ", then --resume: a piece moved before the robot had finished "
-            "its move is not taken (the robot's move comes first, and vision confirms it "
-            "before the other side moves)")
+        parts.append(
+            f"the {name} left {chess.square_name(sq)} ({where}): put it back on "
+            f"{chess.square_name(sq)}"
+        )
+    return (
+        "; ".join(parts) + ", then --resume: a piece moved before the robot had finished "
+        "its move is not taken (the robot's move comes first, and vision confirms it "
+        "before the other side moves)"
+    )

@@ -112,14 +112,24 @@ class Settings:
 def new_options(args: Settings, source: SourceGame | None) -> GameOptions:
     """The options a new game starts with (state.json keeps them for --resume)."""
     return GameOptions(
-        white=args.white, black=args.black, movetime=args.movetime,
-        skill_white=args.skill_white, skill_black=args.skill_black, seed=args.seed,
-        max_plies=args.max_plies, pgn_moves=tuple(source.moves_uci) if source else None,
+        white=args.white,
+        black=args.black,
+        movetime=args.movetime,
+        skill_white=args.skill_white,
+        skill_black=args.skill_black,
+        seed=args.seed,
+        max_plies=args.max_plies,
+        pgn_moves=tuple(source.moves_uci) if source else None,
         pgn_result=source.result if source else "*",
-        pgn_termination=source.termination if source else "", site=args.robot_url or "",
-        draw_claims=args.draw_claims, time_control_white=args.time_control_white,
-        time_control_black=args.time_control_black, cell=args.cell.name,
-        cell_file=args.cell.path or "", date=datetime.date.today().strftime("%Y.%m.%d"))
+        pgn_termination=source.termination if source else "",
+        site=args.robot_url or "",
+        draw_claims=args.draw_claims,
+        time_control_white=args.time_control_white,
+        time_control_black=args.time_control_black,
+        cell=args.cell.name,
+        cell_file=args.cell.path or "",
+        date=datetime.date.today().strftime("%Y.%m.%d"),
+    )
 
 
 def clocks_of(game: Game) -> Clocks | None:
@@ -136,12 +146,14 @@ def clocks_of(game: Game) -> Clocks | None:
 
 def ply_safety(row: dict[str, Any]) -> PlySafety:
     """A ply's safety row (SafetyDriver.after_ply) as the report's typed record."""
-    return PlySafety(monitor_on=row["monitor_on"],
-                     events=tuple(SafetyEvent(**e) for e in row["events"]),
-                     hand_contacts=row["hand_contacts"],
-                     least_distance_m=row["least_distance_m"],
-                     reach_least_m=tuple(row["reach_least_m"]),
-                     monitor_frames=row["monitor_frames"])
+    return PlySafety(
+        monitor_on=row["monitor_on"],
+        events=tuple(SafetyEvent(**e) for e in row["events"]),
+        hand_contacts=row["hand_contacts"],
+        least_distance_m=row["least_distance_m"],
+        reach_least_m=tuple(row["reach_least_m"]),
+        monitor_frames=row["monitor_frames"],
+    )
 
 
 def run(args: Settings, source: SourceGame | None) -> int:
@@ -186,20 +198,24 @@ class Session:
 
     def save(self) -> None:
         """game.pgn, state.json and report.json as the game stands."""
-        persistence.save(self.out, self.game, headers_for(self.game), self.args.restarts_log,
-                         texts=self.report)
+        persistence.save(
+            self.out, self.game, headers_for(self.game), self.args.restarts_log, texts=self.report
+        )
 
     def start(self) -> None:
         """Services ready, the board set up (or the saved game resumed) and confirmed by the
         camera, the game loop made."""
         args, opts = self.args, self.opts
         self.service.announce()
-        self.ports = ports = BusPorts(self.service, EngineSettings(
-            opts.movetime, opts.skill_white, opts.skill_black, opts.seed))
+        self.ports = ports = BusPorts(
+            self.service,
+            EngineSettings(opts.movetime, opts.skill_white, opts.skill_black, opts.seed),
+        )
         needed = ["vision", "planner"] + (["solver"] if opts.pgn_moves is None else [])
         try:
-            bus.wait_for_services(self.service.session, self.service.cell, needed,
-                                  timeout_s=args.ready_timeout)
+            bus.wait_for_services(
+                self.service.session, self.service.cell, needed, timeout_s=args.ready_timeout
+            )
         except bus.BusError as exc:
             raise GameFault(str(exc)) from None
         ports.wait_ready(args.ready_timeout)
@@ -232,13 +248,16 @@ class Session:
         """The sim's workspace monitor for this game (nothing behind a hardware robot)."""
         args, opts = self.args, self.opts
         human = "human" in (opts.white, opts.black)
-        human_arm: ArmId | None = (None if not human else "w" if opts.white == "human"
-                                   else "b")
-        self.safety = SafetyDriver(self.service, intrusions=args.intrusions, seed=args.seed,
-                                   monitor=monitor_wanted(args.safety_monitor, human=human,
-                                                          intrusions=args.intrusions),
-                                   human_hand=human and args.human_hand == "sim",
-                                   early=args.human_early, human_arm=human_arm)
+        human_arm: ArmId | None = None if not human else "w" if opts.white == "human" else "b"
+        self.safety = SafetyDriver(
+            self.service,
+            intrusions=args.intrusions,
+            seed=args.seed,
+            monitor=monitor_wanted(args.safety_monitor, human=human, intrusions=args.intrusions),
+            human_hand=human and args.human_hand == "sim",
+            early=args.human_early,
+            human_arm=human_arm,
+        )
         if self.ports.has_truth:
             self.safety.start()
             self.ports.safety = self.safety
@@ -252,12 +271,21 @@ class Session:
         def view(activity: Activity, detail: str, seq: int) -> GameView:
             conductor = self.conductor
             return game_view(
-                game, game_id=game_id, seq=seq, activity=activity, detail=detail,
-                engines=engines_of(game), clocks=self.clocks,
+                game,
+                game_id=game_id,
+                seq=seq,
+                activity=activity,
+                detail=detail,
+                engines=engines_of(game),
+                clocks=self.clocks,
                 elapsed_s=conductor.clock_elapsed_s(),
-                draw_offer=(f"{conductor.draw_offer.capitalize()} offers a draw"
-                            if conductor.draw_offer else conductor.offer_answer),
-                wall_time_s=time.time())
+                draw_offer=(
+                    f"{conductor.draw_offer.capitalize()} offers a draw"
+                    if conductor.draw_offer
+                    else conductor.offer_answer
+                ),
+                wall_time_s=time.time(),
+            )
 
         desk = BusHumanDesk(self.service, game_id, view=view)
         self.ports.on_confirmed_image = desk.camera
@@ -274,17 +302,31 @@ class Session:
             if desk is not None:
                 desk.refused(text)
 
-        hooks = Hooks(human_input=desk.human_input if desk else stdin_input,
-                      human_fix=desk.fix_board if desk else None,
-                      on_ply=self._on_ply, on_prompt_error=refused,
-                      on_accepted=desk.accepted if desk else None,
-                      persist=lambda: persistence.save_state(self.out, self.game),
-                      show=printed, on_activity=desk.on_activity if desk else None)
-        sides = Sides(white=opts.white, black=opts.black,
-                      pgn_moves=list(opts.pgn_moves) if opts.pgn_moves is not None else None)
-        conductor = Conductor(self.game, self.ports, sides, hooks=hooks, clocks=self.clocks,
-                              geo=self.args.cell.geometry, draw_claims=opts.draw_claims,
-                              movetime_s=opts.movetime)
+        hooks = Hooks(
+            human_input=desk.human_input if desk else stdin_input,
+            human_fix=desk.fix_board if desk else None,
+            on_ply=self._on_ply,
+            on_prompt_error=refused,
+            on_accepted=desk.accepted if desk else None,
+            persist=lambda: persistence.save_state(self.out, self.game),
+            show=printed,
+            on_activity=desk.on_activity if desk else None,
+        )
+        sides = Sides(
+            white=opts.white,
+            black=opts.black,
+            pgn_moves=list(opts.pgn_moves) if opts.pgn_moves is not None else None,
+        )
+        conductor = Conductor(
+            self.game,
+            self.ports,
+            sides,
+            hooks=hooks,
+            clocks=self.clocks,
+            geo=self.args.cell.geometry,
+            draw_claims=opts.draw_claims,
+            movetime_s=opts.movetime,
+        )
         conductor.last_ply = opts.max_plies
         return conductor
 
@@ -317,8 +359,11 @@ class Session:
         if opts.max_plies is not None and game.ply >= opts.max_plies:
             finish(game, "*", "max_plies")
             return True
-        if (opts.pgn_moves is not None and game.ply >= len(opts.pgn_moves)
-                and conductor.sides.actor(game.board.turn) == "robot"):
+        if (
+            opts.pgn_moves is not None
+            and game.ply >= len(opts.pgn_moves)
+            and conductor.sides.actor(game.board.turn) == "robot"
+        ):
             finish(game, opts.pgn_result, "pgn_end")
             return True
         return False
@@ -358,14 +403,17 @@ class Session:
         rec = game.record
         self.show("over", rec.termination_text)
         if "human" in (opts.white, opts.black):
-            printed(board_diagram(game.board, chess.WHITE if opts.white == "human"
-                                  else chess.BLACK))
-        shown = ", ".join(f"{c.capitalize()} {clock_text(left)}"
-                          for c, left in rec.clocks_s.items())
-        printed(f"game over: {rec.result} ({rec.termination_text}) after {game.ply} plies"
-                + (f"; clocks {shown}" if shown else ""))
+            printed(
+                board_diagram(game.board, chess.WHITE if opts.white == "human" else chess.BLACK)
+            )
+        shown = ", ".join(
+            f"{c.capitalize()} {clock_text(left)}" for c, left in rec.clocks_s.items()
+        )
+        printed(
+            f"game over: {rec.result} ({rec.termination_text}) after {game.ply} plies"
+            + (f"; clocks {shown}" if shown else "")
+        )
         figures = safety_summary([persistence.report_row(p) for p in rec.plies])
         if figures is not None:
             printed(safety_line(figures))
-        printed(f"outputs: {self.out / persistence.PGN_FILE}, "
-                f"{self.out / persistence.REPORT_FILE}")
+        printed(f"outputs: {self.out / persistence.PGN_FILE}, {self.out / persistence.REPORT_FILE}")

@@ -26,9 +26,19 @@ def san_moves(game: Game) -> tuple[str, ...]:
     return tuple(out)
 
 
-def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail: str,
-              engines: dict[str, str], clocks: Clocks | None, elapsed_s: float,
-              draw_offer: str, wall_time_s: float) -> GameView:
+def game_view(
+    game: Game,
+    *,
+    game_id: str,
+    seq: int,
+    activity: Activity,
+    detail: str,
+    engines: dict[str, str],
+    clocks: Clocks | None,
+    elapsed_s: float,
+    draw_offer: str,
+    wall_time_s: float,
+) -> GameView:
     """The view of `game` now: `elapsed_s` into the side to move's turn (its clock runs
     while the game is on); legal moves only while a human is to move and asked for one."""
     board = game.board
@@ -37,8 +47,11 @@ def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail:
     sides = {c: actor_of(opts, c) for c in COLORS}
     king = board.king(board.turn)
     check = chess.square_name(king) if board.is_check() and king is not None else None
-    legal = (tuple(m.uci() for m in board.legal_moves)
-             if activity == "waiting_for_you" and sides[mover] == "human" else ())
+    legal = (
+        tuple(m.uci() for m in board.legal_moves)
+        if activity == "waiting_for_you" and sides[mover] == "human"
+        else ()
+    )
     clocks_s: dict[str, float] = {}
     running: Color | None = None
     if clocks is not None:
@@ -48,15 +61,29 @@ def game_view(game: Game, *, game_id: str, seq: int, activity: Activity, detail:
             clocks_s[color] = round(max(0.0, clocks.left_s(color, spent)), 3)
         if on and clocks.runs(mover):
             running = mover
-    controls: dict[str, str] = {c: str(time_control_of(opts, c)) for c in COLORS
-                                if time_control_of(opts, c)}
-    return GameView(game_id=game_id, seq=seq, fen=game.fen, ply=game.ply,
-                    white=sides["white"], black=sides["black"],
-                    start_fen=game.record.start_fen, san_moves=san_moves(game),
-                    last_move_uci=game.record.moves_uci[-1] if game.record.moves_uci else None,
-                    check_square=check, legal_moves_uci=legal, activity=activity,
-                    detail=detail, engines=engines, time_control=controls, clocks_s=clocks_s,
-                    clock_running=running, draw_offer=draw_offer,
-                    result=game.record.result or "*",
-                    termination_text=game.record.termination_text,
-                    wall_time_s=wall_time_s)
+    controls: dict[str, str] = {
+        c: str(time_control_of(opts, c)) for c in COLORS if time_control_of(opts, c)
+    }
+    return GameView(
+        game_id=game_id,
+        seq=seq,
+        fen=game.fen,
+        ply=game.ply,
+        white=sides["white"],
+        black=sides["black"],
+        start_fen=game.record.start_fen,
+        san_moves=san_moves(game),
+        last_move_uci=game.record.moves_uci[-1] if game.record.moves_uci else None,
+        check_square=check,
+        legal_moves_uci=legal,
+        activity=activity,
+        detail=detail,
+        engines=engines,
+        time_control=controls,
+        clocks_s=clocks_s,
+        clock_running=running,
+        draw_offer=draw_offer,
+        result=game.record.result or "*",
+        termination_text=game.record.termination_text,
+        wall_time_s=wall_time_s,
+    )

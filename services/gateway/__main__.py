@@ -49,43 +49,94 @@ def _host_port(text: str) -> tuple[str, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m services.gateway", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m services.gateway",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     bus.add_bus_arguments(p)
     p.add_argument("role", choices=("inbound", "hardware"))
-    p.add_argument("--udp-listen", type=_host_port, default=_host_port(DEFAULT_UDP_LISTEN),
-                   help="inbound: UDP address to listen on (default %(default)s)")
-    p.add_argument("--robot", default=DEFAULT_ROBOT,
-                   help="hardware: the robot's UDP address (default %(default)s)")
-    p.add_argument("--local-host", default="127.0.0.1",
-                   help="hardware: local address to send from (default %(default)s)")
-    p.add_argument("--local-port", type=int, default=DEFAULT_LOCAL_PORT,
-                   help="hardware: local UDP port (default %(default)s; 0: any free port)")
-    p.add_argument("--allow-remote", action="store_true",
-                   help="allow a non-loopback UDP address (off by default: loopback only)")
-    p.add_argument("--tolerance-mm", type=float, default=TOLERANCE_M * 1000,
-                   help="hardware: path-following tolerance of the `a` stream (the "
-                        "default keeps the planner's clearance, see subsample.TOLERANCE_M)")
-    p.add_argument("--resend-s", type=float, default=0.2,
-                   help="hardware: resend a command after this much silence")
-    p.add_argument("--move-deadline-s", type=float, default=20.0,
-                   help="hardware: give up on one `a` (a `g`: past its plan's end) after "
-                        "this long")
-    p.add_argument("--command-deadline-s", type=float, default=10.0,
-                   help="hardware: give up on r, i, p, m after this long")
-    p.add_argument("--dialect", choices=DIALECTS, default=None,
-                   help="protocol dialect (default tagged; hardware: or ?dialect= in --robot)")
-    p.add_argument("--move-resend-s", type=float, default=None,
-                   help="hardware: resend an `a` or `g` after this long (default: --resend-s "
-                        "tagged, 2.0 paper: an untagged copy of a move runs again)")
-    p.add_argument("--settle-s", type=float, default=0.2,
-                   help="hardware, paper dialect: the network's reordering window; after a "
-                        "resent command the link waits this long around an `r` probe")
-    p.add_argument("--safety-monitor", choices=("on", "off"), default="off",
-                   help="hardware: watch the robot's camera while an arm moves and halt it "
-                        "for an intrusion (tagged: `i` on a second socket during a plan, `h` "
-                        "to halt; paper: an `i` between commands, which wait while something "
-                        "is in the view)")
+    p.add_argument(
+        "--udp-listen",
+        type=_host_port,
+        default=_host_port(DEFAULT_UDP_LISTEN),
+        help="inbound: UDP address to listen on (default %(default)s)",
+    )
+    p.add_argument(
+        "--robot",
+        default=DEFAULT_ROBOT,
+        help="hardware: the robot's UDP address (default %(default)s)",
+    )
+    p.add_argument(
+        "--local-host",
+        default="127.0.0.1",
+        help="hardware: local address to send from (default %(default)s)",
+    )
+    p.add_argument(
+        "--local-port",
+        type=int,
+        default=DEFAULT_LOCAL_PORT,
+        help="hardware: local UDP port (default %(default)s; 0: any free port)",
+    )
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a non-loopback UDP address (off by default: loopback only)",
+    )
+    p.add_argument(
+        "--tolerance-mm",
+        type=float,
+        default=TOLERANCE_M * 1000,
+        help="hardware: path-following tolerance of the `a` stream (the "
+        "default keeps the planner's clearance, see subsample.TOLERANCE_M)",
+    )
+    p.add_argument(
+        "--resend-s",
+        type=float,
+        default=0.2,
+        help="hardware: resend a command after this much silence",
+    )
+    p.add_argument(
+        "--move-deadline-s",
+        type=float,
+        default=20.0,
+        help="hardware: give up on one `a` (a `g`: past its plan's end) after this long",
+    )
+    p.add_argument(
+        "--command-deadline-s",
+        type=float,
+        default=10.0,
+        help="hardware: give up on r, i, p, m after this long",
+    )
+    p.add_argument(
+        "--dialect",
+        choices=DIALECTS,
+        default=None,
+        help="protocol dialect (default tagged; hardware: or ?dialect= in --robot)",
+    )
+    p.add_argument(
+        "--move-resend-s",
+        type=float,
+        default=None,
+        help="hardware: resend an `a` or `g` after this long (default: --resend-s "
+        "tagged, 2.0 paper: an untagged copy of a move runs again)",
+    )
+    p.add_argument(
+        "--settle-s",
+        type=float,
+        default=0.2,
+        help="hardware, paper dialect: the network's reordering window; after a "
+        "resent command the link waits this long around an `r` probe",
+    )
+    p.add_argument(
+        "--safety-monitor",
+        choices=("on", "off"),
+        default="off",
+        help="hardware: watch the robot's camera while an arm moves and halt it "
+        "for an intrusion (tagged: `i` on a second socket during a plan, `h` "
+        "to halt; paper: an `i` between commands, which wait while something "
+        "is in the view)",
+    )
     p.add_argument("--log-level", default="INFO")
     add_cell_argument(p)
     return p
@@ -95,18 +146,25 @@ def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway.inbound import InboundGateway
 
     if not is_loopback(args.udp_listen[0]) and not args.allow_remote:
-        print(f"gateway: {args.udp_listen[0]} is not loopback; pass --allow-remote",
-              file=sys.stderr)
+        print(
+            f"gateway: {args.udp_listen[0]} is not loopback; pass --allow-remote", file=sys.stderr
+        )
         return 2
     failed: list[BaseException] = []
     with bus.Service("gateway-inbound", bus.options_from_args(args)) as service:
+
         def fatal(exc: BaseException) -> None:
             failed.append(exc)
             service.stop()
 
         try:
-            gateway = InboundGateway(service, args.udp_listen, cell=cell,
-                                     dialect=args.dialect or "tagged", on_fatal=fatal)
+            gateway = InboundGateway(
+                service,
+                args.udp_listen,
+                cell=cell,
+                dialect=args.dialect or "tagged",
+                on_fatal=fatal,
+            )
         except OSError as exc:
             print(f"gateway: cannot listen on {args.udp_listen}: {exc}", file=sys.stderr)
             return 1
@@ -117,8 +175,10 @@ def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
         gateway.start()
         host, port = gateway.address
         logging.getLogger("chessbot.gateway").info("inbound: UDP on %s:%d", host, port)
-        print(f"gateway inbound: listening on udp://{host}:{port} ({gateway.dialect} "
-              "dialect)", flush=True)
+        print(
+            f"gateway inbound: listening on udp://{host}:{port} ({gateway.dialect} dialect)",
+            flush=True,
+        )
         try:
             service.serve()
         finally:
@@ -139,46 +199,73 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
         print(f"gateway: --cell-file: {exc}", file=sys.stderr)
         return 2
     try:
-        robot_addr, dialect = robot_target(args.robot, args.dialect, args.local_host,
-                                           args.allow_remote)
+        robot_addr, dialect = robot_target(
+            args.robot, args.dialect, args.local_host, args.allow_remote
+        )
     except ValueError as exc:
         print(f"gateway: {exc}", file=sys.stderr)
         return 2
     try:
         channel = hardware.UdpChannel(robot_addr, (args.local_host, args.local_port))
     except OSError as exc:
-        print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}",
-              file=sys.stderr)
+        print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}", file=sys.stderr)
         return 1
     link: Link | PaperLink
     if dialect == "paper":
-        link = PaperLink(channel.send, channel.receive, time.monotonic,
-                         resend_s=args.resend_s, settle_s=args.settle_s,
-                         image_bytes=image_bytes)
+        link = PaperLink(
+            channel.send,
+            channel.receive,
+            time.monotonic,
+            resend_s=args.resend_s,
+            settle_s=args.settle_s,
+            image_bytes=image_bytes,
+        )
         move_resend = 2.0 if args.move_resend_s is None else args.move_resend_s
     else:
-        link = Link(channel.send, channel.receive, time.monotonic,
-                    first_seq=int(time.time() * 1000), resend_s=args.resend_s,
-                    image_bytes=image_bytes)
+        link = Link(
+            channel.send,
+            channel.receive,
+            time.monotonic,
+            first_seq=int(time.time() * 1000),
+            resend_s=args.resend_s,
+            image_bytes=image_bytes,
+        )
         move_resend = args.move_resend_s
-    robot = hardware.UdpRobot(link, move_deadline_s=args.move_deadline_s,
-                              command_deadline_s=args.command_deadline_s,
-                              move_resend_s=move_resend)
-    monitor = (_monitor(args, cell, robot, robot_addr, dialect, image_bytes)
-               if args.safety_monitor == "on" else None)
+    robot = hardware.UdpRobot(
+        link,
+        move_deadline_s=args.move_deadline_s,
+        command_deadline_s=args.command_deadline_s,
+        move_resend_s=move_resend,
+    )
+    monitor = (
+        _monitor(args, cell, robot, robot_addr, dialect, image_bytes)
+        if args.safety_monitor == "on"
+        else None
+    )
     failed: list[BaseException] = []
     rerun_on = recording.init_recording("gateway-hardware")
     try:
         with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
+
             def fatal(exc: BaseException) -> None:
                 failed.append(exc)
                 service.stop()
 
-            hardware.serve(robot, service, channel=channel, geo=cell.geometry,
-                           camera=cell.camera, monitor=monitor,
-                           tolerance_m=args.tolerance_mm / 1e3, on_fatal=fatal)
-            print(f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
-                  f"{args.local_host}:{channel.sock.getsockname()[1]}", flush=True)
+            hardware.serve(
+                robot,
+                service,
+                channel=channel,
+                geo=cell.geometry,
+                camera=cell.camera,
+                monitor=monitor,
+                tolerance_m=args.tolerance_mm / 1e3,
+                on_fatal=fatal,
+            )
+            print(
+                f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
+                f"{args.local_host}:{channel.sock.getsockname()[1]}",
+                flush=True,
+            )
             service.run()
     finally:
         logging.getLogger("chessbot.gateway").info("link: %s", link.stats.split())
@@ -191,8 +278,14 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     return 0
 
 
-def _monitor(args: argparse.Namespace, cell: Cell, robot: UdpRobot,
-             robot_addr: tuple[str, int], dialect: str, image_bytes: int) -> LinkMonitor:
+def _monitor(
+    args: argparse.Namespace,
+    cell: Cell,
+    robot: UdpRobot,
+    robot_addr: tuple[str, int],
+    dialect: str,
+    image_bytes: int,
+) -> LinkMonitor:
     """The workspace monitor: in the tagged dialect on a link of its own (a second socket,
     its own seqs: the main link waits for the `g`), in the paper dialect on the main link,
     between commands (said once, here, at start)."""
@@ -203,23 +296,31 @@ def _monitor(args: argparse.Namespace, cell: Cell, robot: UdpRobot,
     camera = cell.camera
     if dialect == "paper":
         print(f"gateway hardware: {PAPER_LINE}", flush=True)
-        return LinkMonitor(lambda: hardware.pixels(camera, robot.image()), None,
-                           camera=camera, geo=cell.geometry)
+        return LinkMonitor(
+            lambda: hardware.pixels(camera, robot.image()), None, camera=camera, geo=cell.geometry
+        )
     channel = hardware.UdpChannel(robot_addr, (args.local_host, 0))
-    link = Link(channel.send, channel.receive, time.monotonic,
-                first_seq=int(time.time() * 1000), resend_s=args.resend_s,
-                image_bytes=image_bytes)
+    link = Link(
+        channel.send,
+        channel.receive,
+        time.monotonic,
+        first_seq=int(time.time() * 1000),
+        resend_s=args.resend_s,
+        image_bytes=image_bytes,
+    )
     eyes = hardware.UdpRobot(link, command_deadline_s=args.command_deadline_s)
-    return LinkMonitor(lambda: hardware.pixels(camera, eyes.image()), eyes.halt,
-                       camera=camera, geo=cell.geometry)
+    return LinkMonitor(
+        lambda: hardware.pixels(camera, eyes.image()), eyes.halt, camera=camera, geo=cell.geometry
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     cell = cell_from_args(parser, args)
-    logging.basicConfig(level=args.log_level,
-                        format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=args.log_level, format=f"%(asctime)s gateway-{args.role} %(levelname)s %(message)s"
+    )
     recording.init_recording(f"gateway-{args.role}")
     try:
         return run_inbound(args, cell) if args.role == "inbound" else run_hardware(args, cell)

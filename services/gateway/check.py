@@ -34,8 +34,13 @@ def parse_robot_url(url: str) -> tuple[tuple[str, int], Dialect | None]:
         port = parts.port
     except ValueError:
         port = None
-    if (parts.scheme != "udp" or not parts.hostname or port is None
-            or parts.path not in ("", "/") or parts.fragment):
+    if (
+        parts.scheme != "udp"
+        or not parts.hostname
+        or port is None
+        or parts.path not in ("", "/")
+        or parts.fragment
+    ):
         raise ValueError(f"robot address {url!r}: {want}")
     dialect: Dialect | None = None
     if parts.query:
@@ -48,8 +53,9 @@ def parse_robot_url(url: str) -> tuple[tuple[str, int], Dialect | None]:
     return (parts.hostname, port), dialect
 
 
-def robot_target(url: str, dialect: Dialect | None, local_host: str,
-                 allow_remote: bool) -> tuple[tuple[str, int], Dialect]:
+def robot_target(
+    url: str, dialect: Dialect | None, local_host: str, allow_remote: bool
+) -> tuple[tuple[str, int], Dialect]:
     """((host, port), dialect) the gateway drives; ValueError (one line) when the URL is bad,
     it contradicts --dialect, or an address is off loopback without allow_remote."""
     addr, url_dialect = parse_robot_url(url)
@@ -58,8 +64,10 @@ def robot_target(url: str, dialect: Dialect | None, local_host: str,
     if not allow_remote:
         for what, host in (("robot", addr[0]), ("local address", local_host)):
             if not is_loopback(host):
-                raise ValueError(f"{what} {host} is not loopback; pass --allow-remote to "
-                                 "drive a robot on another machine")
+                raise ValueError(
+                    f"{what} {host} is not loopback; pass --allow-remote to "
+                    "drive a robot on another machine"
+                )
     return addr, url_dialect or dialect or DEFAULT_DIALECT
 
 

@@ -115,10 +115,16 @@ class UdpRobot:
     """The robot behind a link, command by command; raises Refused naming the command
     and the reply."""
 
-    def __init__(self, link: Link | PaperLink, *, move_deadline_s: float = MOVE_DEADLINE_S,
-                 command_deadline_s: float = COMMAND_DEADLINE_S,
-                 move_resend_s: float | None = None, plans_ok: bool | None = None,
-                 on_command: Callable[[proto.Command, float], None] | None = None):
+    def __init__(
+        self,
+        link: Link | PaperLink,
+        *,
+        move_deadline_s: float = MOVE_DEADLINE_S,
+        command_deadline_s: float = COMMAND_DEADLINE_S,
+        move_resend_s: float | None = None,
+        plans_ok: bool | None = None,
+        on_command: Callable[[proto.Command, float], None] | None = None,
+    ):
         self.link = link
         self.dialect: Dialect = "paper" if isinstance(link, PaperLink) else "tagged"
         self.move_deadline_s = move_deadline_s
@@ -137,27 +143,34 @@ class UdpRobot:
         timeout when it is on)."""
         self._next_plan = int(time.time() * 1000) % proto.MAX_PLAN_ID
 
-    def _do(self, command: proto.Command, *, move: bool = False,
-            deadline_s: float | None = None) -> proto.Reply:
+    def _do(
+        self, command: proto.Command, *, move: bool = False, deadline_s: float | None = None
+    ) -> proto.Reply:
         text = proto.format_command(command)
         deadline_s = deadline_s or (self.move_deadline_s if move else self.command_deadline_s)
         if self.on_command is not None:
             self.on_command(command, self.link.longest_exchange_s(text, deadline_s))
         brief = short(text)
         try:
-            reply = self.link.exchange(text, deadline_s=deadline_s,
-                                       resend_s=self.move_resend_s if move else None)
+            reply = self.link.exchange(
+                text, deadline_s=deadline_s, resend_s=self.move_resend_s if move else None
+            )
         except LinkTimeout as exc:
             raise Refused("robot_timeout", f"robot: {exc}") from None
         if self.link.stats.commands % SPLIT_EVERY == 0:
             log.info("link: %s", self.link.stats.split())
         if reply.kind == "err":
             if reply.code == "tag_refused":
-                raise Refused("tag_refused", f"robot refused {brief!r} with "
-                                   f"'err,{reply.code}': it speaks only the paper dialect; "
-                                   "drive it with ?dialect=paper")
-            raise Refused(reply.code or "robot_error", f"robot refused {brief!r}: "
-                               f"'err,{reply.body.decode('ascii', 'replace')}'")
+                raise Refused(
+                    "tag_refused",
+                    f"robot refused {brief!r} with "
+                    f"'err,{reply.code}': it speaks only the paper dialect; "
+                    "drive it with ?dialect=paper",
+                )
+            raise Refused(
+                reply.code or "robot_error",
+                f"robot refused {brief!r}: 'err,{reply.body.decode('ascii', 'replace')}'",
+            )
         return reply
 
     def ready(self) -> bool:
@@ -166,8 +179,7 @@ class UdpRobot:
     def image(self) -> bytes:
         reply = self._do(proto.GetImage())
         if reply.kind != "image":
-            raise Refused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an "
-                               "image")
+            raise Refused("bad_reply", f"robot answered 'i' with {reply.kind!r}, not an image")
         return reply.body
 
     def teleport(self, piece: str, space: str) -> None:
@@ -196,14 +208,22 @@ class UdpRobot:
                 self._expect_ok(self._do(chunk), "s")
             except Refused as exc:
                 if exc.code == "unknown_command" and chunk.index == 0:
-                    log.warning("the robot does not know timed plans (%s); sending Table 3 "
-                                "moves from now on", exc.message)
+                    log.warning(
+                        "the robot does not know timed plans (%s); sending Table 3 "
+                        "moves from now on",
+                        exc.message,
+                    )
                     self.plans_ok = False
                     return False
                 raise
-        self._expect_ok(self._do(proto.RunPlan(arm, plan), move=True,
-                                 deadline_s=self.move_deadline_s + self.hold_s
-                                 + traj.points[-1].t_s), "g")
+        self._expect_ok(
+            self._do(
+                proto.RunPlan(arm, plan),
+                move=True,
+                deadline_s=self.move_deadline_s + self.hold_s + traj.points[-1].t_s,
+            ),
+            "g",
+        )
         end = traj.points[-1]
         self.arms[arm].xyz = (end.x_m, end.y_m, end.z_m)
         if traj.magnet_events:
@@ -213,8 +233,7 @@ class UdpRobot:
     @staticmethod
     def _expect_ok(reply: proto.Reply, what: str) -> None:
         if reply.kind != "ok":
-            raise Refused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, "
-                               "not ok")
+            raise Refused("bad_reply", f"robot answered {what!r} with {reply.kind!r}, not ok")
 
 
 def pixels(camera: CameraSpec, data: bytes) -> np.ndarray:
@@ -223,22 +242,36 @@ def pixels(camera: CameraSpec, data: bytes) -> np.ndarray:
     return np.frombuffer(data, np.uint8).reshape(shape)
 
 
-def serve(robot: UdpRobot, service: bus.Service, *, channel: UdpChannel | None = None,
-          tolerance_m: float = TOLERANCE_M, clock: Callable[[], float] = time.monotonic,
-          geo: g.Geometry = g.PAPER, camera: CameraSpec = PAPER_CELL.camera,
-          on_fatal: Callable[[BaseException], None] | None = None,
-          monitor: LinkMonitor | None = None) -> RobotAdapter:
+def serve(
+    robot: UdpRobot,
+    service: bus.Service,
+    *,
+    channel: UdpChannel | None = None,
+    tolerance_m: float = TOLERANCE_M,
+    clock: Callable[[], float] = time.monotonic,
+    geo: g.Geometry = g.PAPER,
+    camera: CameraSpec = PAPER_CELL.camera,
+    on_fatal: Callable[[BaseException], None] | None = None,
+    monitor: LinkMonitor | None = None,
+) -> RobotAdapter:
     """The robot routes on `service` with a UdpRobot behind them, and the link statistics;
     `geo` and `camera` are the cell's (targets are checked against its arms; images have its
     camera's size and colour); `on_fatal` is called with a socket error (the link is
     gone)."""
-    hardware = HardwareRobot(robot, service, channel=channel, tolerance_m=tolerance_m,
-                             clock=clock, geo=geo, camera=camera, monitor=monitor)
+    hardware = HardwareRobot(
+        robot,
+        service,
+        channel=channel,
+        tolerance_m=tolerance_m,
+        clock=clock,
+        geo=geo,
+        camera=camera,
+        monitor=monitor,
+    )
     adapter = RobotAdapter(hardware, service, geo=geo, on_fatal=on_fatal)
     adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_STATS, hardware.on_stats)
     if monitor is not None:
-        adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_SAFETY,
-                            lambda _q: monitor.report())
+        adapter.serve_route(keys.Routes.GATEWAY_HARDWARE_SAFETY, lambda _q: monitor.report())
     return adapter
 
 
@@ -248,10 +281,18 @@ class HardwareRobot:
 
     backend: Backend = "hardware"
 
-    def __init__(self, robot: UdpRobot, service: bus.Service, *,
-                 channel: UdpChannel | None = None, tolerance_m: float = TOLERANCE_M,
-                 clock: Callable[[], float] = time.monotonic, geo: g.Geometry = g.PAPER,
-                 camera: CameraSpec = PAPER_CELL.camera, monitor: LinkMonitor | None = None):
+    def __init__(
+        self,
+        robot: UdpRobot,
+        service: bus.Service,
+        *,
+        channel: UdpChannel | None = None,
+        tolerance_m: float = TOLERANCE_M,
+        clock: Callable[[], float] = time.monotonic,
+        geo: g.Geometry = g.PAPER,
+        camera: CameraSpec = PAPER_CELL.camera,
+        monitor: LinkMonitor | None = None,
+    ):
         self.robot = robot
         self.monitor = monitor
         """The workspace monitor (services/gateway/monitor.py), or None when it is off."""
@@ -287,14 +328,20 @@ class HardwareRobot:
         if not recording.enabled():
             return
         recording.set_sim_time(self.stamp_s)
-        recording.log(COMMANDS_ENTITY, rr.TextLog(text if len(text) <= 120
-                                                  else text[:117] + "...", level="DEBUG"))
+        recording.log(
+            COMMANDS_ENTITY,
+            rr.TextLog(text if len(text) <= 120 else text[:117] + "...", level="DEBUG"),
+        )
         if isinstance(command, proto.MoveArm):
-            recording.log(f"scene/arm/{command.arm}/target",
-                          rr.Points3D([(command.x_m, command.y_m, command.z_m)], radii=0.004))
+            recording.log(
+                f"scene/arm/{command.arm}/target",
+                rr.Points3D([(command.x_m, command.y_m, command.z_m)], radii=0.004),
+            )
         elif isinstance(command, proto.PlanChunk):
-            recording.log(f"scene/arm/{command.arm}/setpoints",
-                          rr.Points3D([p[1:] for p in command.points], radii=0.002))
+            recording.log(
+                f"scene/arm/{command.arm}/setpoints",
+                rr.Points3D([p[1:] for p in command.points], radii=0.002),
+            )
 
     # --- Robot -----------------------------------------------------------------------------------
 
@@ -311,8 +358,9 @@ class HardwareRobot:
             raise Refused("unknown_piece", str(exc)) from None
         spaces = ("off",) if self.robot.dialect == "paper" else ("off", "reserve")
         if space not in spaces and not g.is_square(space):
-            raise Refused("unknown_space", f"unknown space {space!r}: want "
-                          f"a1..h8 or {' or '.join(spaces)}")
+            raise Refused(
+                "unknown_space", f"unknown space {space!r}: want a1..h8 or {' or '.join(spaces)}"
+            )
         self.robot.teleport(name, space)
         return f"{name} -> {space}"
 
@@ -353,8 +401,7 @@ class HardwareRobot:
             if isinstance(step, MoveStep):
                 check_reachable(self.geo, arm, (step.x_m, step.y_m, step.z_m))
         start = self._clock()
-        between = (None if self.monitor is None
-                   else self.monitor.between(self._sweep(arm, traj)))
+        between = None if self.monitor is None else self.monitor.between(self._sweep(arm, traj))
         for step in steps:
             if between is not None:
                 between()
@@ -371,8 +418,10 @@ class HardwareRobot:
         """Where the arms go: the moving one along its points, the other where it was last
         sent (its rest pose before any command)."""
         other = next(a for a in self.geo.arms if a != arm)
-        return {arm: [(p.x_m, p.y_m, p.z_m) for p in traj.points],
-                other: [self.robot.arms[other].xyz or self.geo.arms[other].rest_xyz_m]}
+        return {
+            arm: [(p.x_m, p.y_m, p.z_m) for p in traj.points],
+            other: [self.robot.arms[other].xyz or self.geo.arms[other].rest_xyz_m],
+        }
 
     def _watched_plan(self, arm: ArmId, traj: ArmTrajectory) -> bool:
         """run_plan with the monitor watching (when it is on); a hold past its timeout is
@@ -384,9 +433,12 @@ class HardwareRobot:
                 return self.robot.run_plan(arm, traj)
         except Refused as exc:
             if self.monitor.timed_out is not None:
-                raise Refused("workspace_occupied", f"{self.monitor.timed_out}; the arms "
-                              "stand where they stopped: clear the workspace and resume the "
-                              "game (--resume)") from exc
+                raise Refused(
+                    "workspace_occupied",
+                    f"{self.monitor.timed_out}; the arms "
+                    "stand where they stopped: clear the workspace and resume the "
+                    "game (--resume)",
+                ) from exc
             raise
 
     def move_to(self, arm: ArmId, xyz: Xyz, progress: Progress) -> TrajectoryDone:
@@ -409,29 +461,49 @@ class HardwareRobot:
 
     def on_stats(self, _msg: Empty) -> GatewayStats:
         st = self.robot.link.stats
-        return GatewayStats(role="hardware",
-                            datagrams_received=self.channel.received if self.channel else 0,
-                            commands_sent=st.commands, datagrams_sent=st.datagrams,
-                            resends=st.resends, stray_replies=st.stray_replies,
-                            timeouts=st.timeouts, dialect=self.robot.dialect,
-                            probes=st.probes)
+        return GatewayStats(
+            role="hardware",
+            datagrams_received=self.channel.received if self.channel else 0,
+            commands_sent=st.commands,
+            datagrams_sent=st.datagrams,
+            resends=st.resends,
+            stray_replies=st.stray_replies,
+            timeouts=st.timeouts,
+            dialect=self.robot.dialect,
+            probes=st.probes,
+        )
 
     # --- arm states ------------------------------------------------------------------------------
 
     def _done(self, arm: ArmId, duration_s: float) -> TrajectoryDone:
         x, y, z = self.robot.arms[arm].xyz or (0.0, 0.0, 0.0)
-        return TrajectoryDone(arm=arm, duration_s=duration_s,
-                              stamp_s=self.stamp_s, final_x_m=x, final_y_m=y, final_z_m=z)
+        return TrajectoryDone(
+            arm=arm,
+            duration_s=duration_s,
+            stamp_s=self.stamp_s,
+            final_x_m=x,
+            final_y_m=y,
+            final_z_m=z,
+        )
 
     def _arm_state(self, arm: ArmId) -> ArmState | None:
         pose = self.robot.arms[arm]
         if pose.xyz is None:
             return None
         j = kin.inverse(self.geo.arms[arm], *pose.xyz)
-        return ArmState(arm=arm, stamp_s=self.stamp_s, x_m=pose.xyz[0],
-                        y_m=pose.xyz[1], z_m=pose.xyz[2], shoulder_rad=j.shoulder_rad,
-                        elbow_rad=j.elbow_rad, quill_m=j.quill_m, magnet_on=pose.magnet_on,
-                        holding=None, busy=False)
+        return ArmState(
+            arm=arm,
+            stamp_s=self.stamp_s,
+            x_m=pose.xyz[0],
+            y_m=pose.xyz[1],
+            z_m=pose.xyz[2],
+            shoulder_rad=j.shoulder_rad,
+            elbow_rad=j.elbow_rad,
+            quill_m=j.quill_m,
+            magnet_on=pose.magnet_on,
+            holding=None,
+            busy=False,
+        )
 
     def _log_tip(self, arm: ArmId) -> None:
         pose = self.robot.arms[arm]

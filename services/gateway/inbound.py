@@ -90,26 +90,32 @@ def image_bytes(image: Image, camera: CameraSpec = PAPER_CELL.camera) -> bytes:
     """A bus Image -> the image datagram of the cell's camera (the paper's: 62,500 bytes of
     gray), row-major, gray or RGB as the cell says; ValueError when it cannot be one."""
     if (image.width_px, image.height_px) != (camera.width_px, camera.height_px):
-        raise ValueError(f"the camera gives {image.width_px}x{image.height_px} px; the cell's "
-                         f"UDP image is {camera.width_px}x{camera.height_px}")
+        raise ValueError(
+            f"the camera gives {image.width_px}x{image.height_px} px; the cell's "
+            f"UDP image is {camera.width_px}x{camera.height_px}"
+        )
     try:
         if camera.color == "rgb":
             if image.encoding != "rgb8":
-                raise ValueError(f"the camera gives {image.encoding}; the cell's UDP image is "
-                                 "rgb8")
+                raise ValueError(f"the camera gives {image.encoding}; the cell's UDP image is rgb8")
             return base64.b64decode(image.data_b64)
         return image_codec.decode_gray(image).tobytes()
     except Refused as exc:
         raise ValueError(exc.message) from None
 
 
-
 class InboundGateway:
     """UDP server on `listen` translating the protocol to the robot routes of `service`."""
 
-    def __init__(self, service: bus.Service, listen: Address, *, dialect: Dialect = "tagged",
-                 cell: Cell = PAPER_CELL,
-                 on_fatal: Callable[[BaseException], None] | None = None):
+    def __init__(
+        self,
+        service: bus.Service,
+        listen: Address,
+        *,
+        dialect: Dialect = "tagged",
+        cell: Cell = PAPER_CELL,
+        on_fatal: Callable[[BaseException], None] | None = None,
+    ):
         if dialect not in DIALECTS:
             raise ValueError(f"dialect {dialect!r}: want {' or '.join(DIALECTS)}")
         proto.udp_image_bytes(cell.camera)
@@ -140,12 +146,15 @@ class InboundGateway:
         self._replayed = 0
         self._at: dict[str, proto.MoveArm] = {}
         """arm -> the last `a` executed for it (worker thread only)."""
-        self._threads = [threading.Thread(target=self._receive_loop, name="udp-receive",
-                                          daemon=True),
-                         threading.Thread(target=self._work_loop, args=(self._jobs,),
-                                          name="udp-worker", daemon=True),
-                         threading.Thread(target=self._work_loop, args=(self._urgent,),
-                                          name="udp-urgent", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._receive_loop, name="udp-receive", daemon=True),
+            threading.Thread(
+                target=self._work_loop, args=(self._jobs,), name="udp-worker", daemon=True
+            ),
+            threading.Thread(
+                target=self._work_loop, args=(self._urgent,), name="udp-urgent", daemon=True
+            ),
+        ]
         service.serve_route(keys.Routes.GATEWAY_INBOUND_STATS, self.on_stats)
 
     def start(self) -> None:
@@ -164,12 +173,17 @@ class InboundGateway:
     def on_stats(self, _msg: Empty) -> GatewayStats:
         """Counters since start."""
         with self._lock:
-            return GatewayStats(role="inbound", datagrams_received=self._received,
-                                commands_executed=sum(self._executed.values()),
-                                executed_by_command=dict(self._executed),
-                                errors_sent=self._errors, duplicates_ignored=self._duplicates,
-                                replies_replayed=self._replayed, dialect=self.dialect,
-                                controller_restarts=self.cache.restarts)
+            return GatewayStats(
+                role="inbound",
+                datagrams_received=self._received,
+                commands_executed=sum(self._executed.values()),
+                executed_by_command=dict(self._executed),
+                errors_sent=self._errors,
+                duplicates_ignored=self._duplicates,
+                replies_replayed=self._replayed,
+                dialect=self.dialect,
+                controller_restarts=self.cache.restarts,
+            )
 
     # --- receive thread --------------------------------------------------------------------------
 
@@ -182,8 +196,7 @@ class InboundGateway:
             except OSError as exc:
                 if self._stop.is_set():
                     return
-                log.error("UDP receive on %s:%d failed: %s; the gateway stops", *self.address,
-                          exc)
+                log.error("UDP receive on %s:%d failed: %s; the gateway stops", *self.address, exc)
                 self._stop.set()
                 if self.on_fatal is not None:
                     self.on_fatal(exc)
@@ -210,8 +223,12 @@ class InboundGateway:
                 restarts = self.cache.restarts
                 seen, stored = self.cache.check(sender, seq, text)
                 if self.cache.restarts != restarts:
-                    log.info("controller %s:%d restarted (seq %d); its old replies are "
-                             "forgotten", sender[0], sender[1], seq)
+                    log.info(
+                        "controller %s:%d restarted (seq %d); its old replies are forgotten",
+                        sender[0],
+                        sender[1],
+                        seq,
+                    )
             if seen is Seen.RUNNING:
                 with self._lock:
                     self._duplicates += 1
@@ -222,19 +239,24 @@ class InboundGateway:
                 self._send(sender, proto.tag(seq, stored or b""))
                 return
             if seen is Seen.STALE:
-                self._send_error(sender, seq, "stale_seq", f"seq {seq} was seen but is "
-                                 "forgotten; not executed")
+                self._send_error(
+                    sender, seq, "stale_seq", f"seq {seq} was seen but is forgotten; not executed"
+                )
                 return
         command = request.command
         motion = isinstance(command, proto.RunPlan | proto.MoveArm)
         with self._lock:
-            live = (isinstance(command, proto.GetImage) and self.dialect == "tagged"
-                    and self._motions > 0)
+            live = (
+                isinstance(command, proto.GetImage)
+                and self.dialect == "tagged"
+                and self._motions > 0
+            )
             self._motions += motion
         urgent = live or isinstance(command, proto.Halt)
         try:
             (self._urgent if urgent else self._jobs).put_nowait(
-                _Job(sender, seq, command, live=live))
+                _Job(sender, seq, command, live=live)
+            )
         except queue.Full:
             with self._lock:
                 self._motions -= motion
@@ -294,27 +316,41 @@ class InboundGateway:
             points, magnet = self.plans.take(sender, command.arm, command.plan)
             traj = plans.to_trajectory(command.arm, points, magnet, geo=self.cell.geometry)
             self._at.pop(command.arm, None)
-            s.request(keys.Routes.ARM_TRAJECTORY, traj, TrajectoryDone, arm=command.arm,
-                      timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s)
+            s.request(
+                keys.Routes.ARM_TRAJECTORY,
+                traj,
+                TrajectoryDone,
+                arm=command.arm,
+                timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s,
+            )
             return proto.OK_REPLY
         if isinstance(command, proto.Halt):
-            s.request(keys.Routes.ROBOT_HALT, HaltCommand(
-                halt=command.on, reason=f"UDP h from {sender[0]}:{sender[1]}"), OkReply,
-                timeout_s=REQUEST_TIMEOUT_S)
+            s.request(
+                keys.Routes.ROBOT_HALT,
+                HaltCommand(halt=command.on, reason=f"UDP h from {sender[0]}:{sender[1]}"),
+                OkReply,
+                timeout_s=REQUEST_TIMEOUT_S,
+            )
             return proto.OK_REPLY
         if isinstance(command, proto.Ready):
-            ready = s.request(keys.Routes.ROBOT_READY, Empty(), ReadyReply,
-                              timeout_s=REQUEST_TIMEOUT_S)
-            return proto.READY_REPLY if ready.ready else proto.error_reply(
-                "not_ready", "the robot does not accept commands now")
+            ready = s.request(
+                keys.Routes.ROBOT_READY, Empty(), ReadyReply, timeout_s=REQUEST_TIMEOUT_S
+            )
+            return (
+                proto.READY_REPLY
+                if ready.ready
+                else proto.error_reply("not_ready", "the robot does not accept commands now")
+            )
         if isinstance(command, proto.GetImage):
-            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
-                              timeout_s=REQUEST_TIMEOUT_S)
+            image = s.request(keys.Routes.ROBOT_IMAGE, Empty(), Image, timeout_s=REQUEST_TIMEOUT_S)
             return image_bytes(image, self.cell.camera)
         if isinstance(command, proto.Teleport):
-            s.request(keys.Routes.ROBOT_TELEPORT,
-                      TeleportCommand(piece=command.piece, space=command.space), OkReply,
-                      timeout_s=REQUEST_TIMEOUT_S)
+            s.request(
+                keys.Routes.ROBOT_TELEPORT,
+                TeleportCommand(piece=command.piece, space=command.space),
+                OkReply,
+                timeout_s=REQUEST_TIMEOUT_S,
+            )
             return proto.OK_REPLY
         if isinstance(command, proto.MoveArm):
             if self._at.get(command.arm) == command:
@@ -322,37 +358,49 @@ class InboundGateway:
                     self._replayed += 1
                 return proto.OK_REPLY
             self._at.pop(command.arm, None)
-            done = s.request(keys.Routes.ARM_MOVE_TO,
-                      MoveToPointCommand(arm=command.arm,
-                                         x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
-                      TrajectoryDone, arm=command.arm, timeout_s=MOVE_TIMEOUT_S)
+            done = s.request(
+                keys.Routes.ARM_MOVE_TO,
+                MoveToPointCommand(
+                    arm=command.arm, x_m=command.x_m, y_m=command.y_m, z_m=command.z_m
+                ),
+                TrajectoryDone,
+                arm=command.arm,
+                timeout_s=MOVE_TIMEOUT_S,
+            )
             recording.set_sim_time(done.stamp_s)
             self._at[command.arm] = command
             return proto.OK_REPLY
-        s.request(keys.Routes.ARM_MAGNET,
-                  MagnetCommand(arm=command.arm, on=command.on),
-                  OkReply, arm=command.arm, timeout_s=REQUEST_TIMEOUT_S)
+        s.request(
+            keys.Routes.ARM_MAGNET,
+            MagnetCommand(arm=command.arm, on=command.on),
+            OkReply,
+            arm=command.arm,
+            timeout_s=REQUEST_TIMEOUT_S,
+        )
         return proto.OK_REPLY
 
     def _live_image(self) -> Image:
         """A frame of the moving scene (robot/live_image), or robot/image when the sim
         rendered none in time (`no_frame`) or serves no such route (an older sim)."""
         try:
-            return self.service.request(keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image,
-                                        timeout_s=REQUEST_TIMEOUT_S)
+            return self.service.request(
+                keys.Routes.ROBOT_LIVE_IMAGE, Empty(), Image, timeout_s=REQUEST_TIMEOUT_S
+            )
         except bus.BusError as exc:
             if exc.code not in ("no_frame", "no_reply", "timeout"):
                 raise
-        return self.service.request(keys.Routes.ROBOT_IMAGE, Empty(), Image,
-                                    timeout_s=REQUEST_TIMEOUT_S)
+        return self.service.request(
+            keys.Routes.ROBOT_IMAGE, Empty(), Image, timeout_s=REQUEST_TIMEOUT_S
+        )
 
     # --- sending ---------------------------------------------------------------------------------
 
     def _send_error(self, sender: Address, seq: int | None, code: str, detail: str) -> None:
         with self._lock:
             self._errors += 1
-        recording.note("gateway-inbound", f"err,{code} to {sender[0]}:{sender[1]}: {detail}",
-                       level="WARN")
+        recording.note(
+            "gateway-inbound", f"err,{code} to {sender[0]}:{sender[1]}: {detail}", level="WARN"
+        )
         self._send(sender, proto.tag(seq, proto.error_reply(code, detail)))
 
     def _send(self, sender: Address, datagram: bytes) -> None:

@@ -49,9 +49,16 @@ class LinkMonitor:
     """Watches the view while an arm moves, through `image` (an `i` on a link of its own in
     the tagged dialect) and `halt` (an `h` on that link; None in the paper dialect)."""
 
-    def __init__(self, image: Callable[[], np.ndarray], halt: Callable[[bool], None] | None, *,
-                 camera: CameraSpec, geo: g.Geometry, config: WatchConfig | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        image: Callable[[], np.ndarray],
+        halt: Callable[[bool], None] | None,
+        *,
+        camera: CameraSpec,
+        geo: g.Geometry,
+        config: WatchConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.image = image
         self.halt = halt
         self.camera = camera
@@ -81,9 +88,15 @@ class LinkMonitor:
             events, self._events = tuple(self._events), []
             frames = self.stats.frames - self._reported_frames
             self._reported_frames = self.stats.frames
-        return SafetyReport(stamp_s=self.clock() - self._t0, monitor_on=True, events=events,
-                            hand_contacts=0, least_distance_m=None, monitor_frames=frames,
-                            clock="wall")
+        return SafetyReport(
+            stamp_s=self.clock() - self._t0,
+            monitor_on=True,
+            events=events,
+            hand_contacts=0,
+            least_distance_m=None,
+            monitor_frames=frames,
+            clock="wall",
+        )
 
     def _watch(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> ImageWatch:
         mask = sweep_mask(self.camera, self.geo, paths, self.config)
@@ -103,8 +116,9 @@ class LinkMonitor:
         self.timed_out = None
         watch, policy = self._watch(paths), HaltPolicy(self.config)
         stop = threading.Event()
-        thread = threading.Thread(target=self._loop, args=(watch, policy, stop),
-                                  name="workspace-monitor", daemon=True)
+        thread = threading.Thread(
+            target=self._loop, args=(watch, policy, stop), name="workspace-monitor", daemon=True
+        )
         thread.start()
         try:
             yield
@@ -153,15 +167,17 @@ class LinkMonitor:
             self._event("intrusion", t)
         self.halt(action == "halt")
         # The halt's latency: from the frame that showed the hand to the robot's `h` reply.
-        self._event("halt" if action == "halt" else "resume", self.clock(),
-                    self.clock() - t if action == "halt" else None)
+        self._event(
+            "halt" if action == "halt" else "resume",
+            self.clock(),
+            self.clock() - t if action == "halt" else None,
+        )
         if action == "halt":
             self.stats.halts += 1
             log.warning("workspace monitor: intrusion (%d blocks): halt sent", sight.blocks)
         else:
             self.stats.resumes += 1
-            log.warning("workspace monitor: clear for %.1f s: halt lifted",
-                        self.config.clear_s)
+            log.warning("workspace monitor: clear for %.1f s: halt lifted", self.config.clear_s)
 
     def between(self, paths: Mapping[ArmId, Sequence[Xyz]]) -> Callable[[], None]:
         """Paper dialect: a check to call before each command of a stream; it returns once
@@ -184,6 +200,9 @@ class LinkMonitor:
                     log.warning("workspace monitor: intrusion; the next command waits")
                 if policy.timed_out is not None:
                     self._event("timeout", self.clock())
-                    raise Refused("workspace_occupied", f"{policy.timed_out}; clear the "
-                                  "workspace and resume the game (--resume)")
+                    raise Refused(
+                        "workspace_occupied",
+                        f"{policy.timed_out}; clear the workspace and resume the game (--resume)",
+                    )
+
         return check

@@ -54,20 +54,22 @@ def setpoints(traj: ArmTrajectory, *, tolerance_m: float = PLAN_TOLERANCE_M) -> 
         a, b = stack.pop()
         if b - a < 2:
             continue
-        s = (t[a + 1:b] - t[a]) / (t[b] - t[a])
+        s = (t[a + 1 : b] - t[a]) / (t[b] - t[a])
         interp = xyz[a] + s[:, None] * (xyz[b] - xyz[a])
-        d = np.linalg.norm(xyz[a + 1:b] - interp, axis=1)
+        d = np.linalg.norm(xyz[a + 1 : b] - interp, axis=1)
         k = int(np.argmax(d))
         if d[k] > tolerance_m:
             mid = a + 1 + k
             keep.add(mid)
             stack += [(a, mid), (mid, b)]
-    return [(float(t[i]), float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2]))
-            for i in sorted(keep)]
+    return [
+        (float(t[i]), float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])) for i in sorted(keep)
+    ]
 
 
-def chunks(arm: ArmId, plan: int, traj: ArmTrajectory, *,
-           tolerance_m: float = PLAN_TOLERANCE_M) -> list[proto.PlanChunk]:
+def chunks(
+    arm: ArmId, plan: int, traj: ArmTrajectory, *, tolerance_m: float = PLAN_TOLERANCE_M
+) -> list[proto.PlanChunk]:
     """A trajectory as the `s` chunks of plan `plan`, each datagram within the size limit."""
     points = setpoints(traj, tolerance_m=tolerance_m)
     magnet = [(e.t_s, e.on) for e in traj.magnet_events]
@@ -80,8 +82,9 @@ def chunks(arm: ArmId, plan: int, traj: ArmTrajectory, *,
     used = 0
     for _, rec in records:
         pts, mags = groups[-1]
-        one = (proto.chunk_records((rec,), ()) if len(rec) == 4 else
-               proto.chunk_records((), (rec,)))[0]
+        one = (
+            proto.chunk_records((rec,), ()) if len(rec) == 4 else proto.chunk_records((), (rec,))
+        )[0]
         if used + len(one) + 1 > room and (pts or mags):
             groups.append(([], []))
             pts, mags = groups[-1]
@@ -97,18 +100,25 @@ def chunks(arm: ArmId, plan: int, traj: ArmTrajectory, *,
         if not groups[i][0]:
             groups[i][0].append(groups[i - 1][0][-1])
     if len(groups) > proto.MAX_PLAN_CHUNKS:
-        raise Refused("plan_too_long", f"{len(points)} setpoints need {len(groups)} chunks; "
-                        f"at most {proto.MAX_PLAN_CHUNKS}")
-    return [proto.PlanChunk(arm=arm, plan=plan, index=i, count=len(groups), points=tuple(p),
-                            magnet=tuple(m)) for i, (p, m) in enumerate(groups)]
+        raise Refused(
+            "plan_too_long",
+            f"{len(points)} setpoints need {len(groups)} chunks; at most {proto.MAX_PLAN_CHUNKS}",
+        )
+    return [
+        proto.PlanChunk(
+            arm=arm, plan=plan, index=i, count=len(groups), points=tuple(p), magnet=tuple(m)
+        )
+        for i, (p, m) in enumerate(groups)
+    ]
 
 
 class PlanStore:
     """The robot side's uploaded chunks, per sender, bounded in senders and plans."""
 
     def __init__(self) -> None:
-        self._plans: OrderedDict[object, OrderedDict[tuple[str, int],
-                                                     dict[int, proto.PlanChunk]]] = OrderedDict()
+        self._plans: OrderedDict[
+            object, OrderedDict[tuple[str, int], dict[int, proto.PlanChunk]]
+        ] = OrderedDict()
 
     def add(self, sender: object, chunk: proto.PlanChunk) -> None:
         """Store a chunk (a repeat replaces itself); Refused when it contradicts the plan."""
@@ -122,13 +132,17 @@ class PlanStore:
         while len(plans) > MAX_PLANS_PER_SENDER:
             plans.popitem(last=False)
         if parts and next(iter(parts.values())).count != chunk.count:
-            raise Refused("bad_plan", f"plan {chunk.plan} chunk {chunk.index} says "
-                            f"{chunk.count} chunks, an earlier one "
-                            f"{next(iter(parts.values())).count}")
+            raise Refused(
+                "bad_plan",
+                f"plan {chunk.plan} chunk {chunk.index} says "
+                f"{chunk.count} chunks, an earlier one "
+                f"{next(iter(parts.values())).count}",
+            )
         parts[chunk.index] = chunk
 
-    def take(self, sender: object, arm: ArmId, plan: int) -> tuple[list[Setpoint],
-                                                                 list[tuple[float, bool]]]:
+    def take(
+        self, sender: object, arm: ArmId, plan: int
+    ) -> tuple[list[Setpoint], list[tuple[float, bool]]]:
         """The whole plan, removed from the store; Refused `unknown_plan` or
         `incomplete_plan`."""
         parts = self._plans.get(sender, OrderedDict()).get((arm, plan))
@@ -137,8 +151,10 @@ class PlanStore:
         count = next(iter(parts.values())).count
         missing = [i for i in range(count) if i not in parts]
         if missing:
-            raise Refused("incomplete_plan", f"plan {plan} lacks chunk(s) "
-                            f"{' '.join(map(str, missing[:8]))} of {count}")
+            raise Refused(
+                "incomplete_plan",
+                f"plan {plan} lacks chunk(s) {' '.join(map(str, missing[:8]))} of {count}",
+            )
         del self._plans[sender][(arm, plan)]
         points: list[Setpoint] = []
         magnet: list[tuple[float, bool]] = []
@@ -147,15 +163,23 @@ class PlanStore:
                 if points and p[0] <= points[-1][0]:
                     if p == points[-1]:
                         continue  # the setpoint a magnet-only chunk carried along
-                    raise Refused("bad_plan", f"plan {plan} chunk {i}: setpoint time "
-                                    f"{p[0]:g} s does not increase")
+                    raise Refused(
+                        "bad_plan",
+                        f"plan {plan} chunk {i}: setpoint time {p[0]:g} s does not increase",
+                    )
                 points.append(p)
             magnet += parts[i].magnet
         return points, magnet
 
 
-def to_trajectory(arm: ArmId, points: list[Setpoint], magnet: list[tuple[float, bool]], *,
-                  geo: g.Geometry, period_s: float = ROBOT_PERIOD_S) -> ArmTrajectory:
+def to_trajectory(
+    arm: ArmId,
+    points: list[Setpoint],
+    magnet: list[tuple[float, bool]],
+    *,
+    geo: g.Geometry,
+    period_s: float = ROBOT_PERIOD_S,
+) -> ArmTrajectory:
     """Setpoints -> a fixed-rate trajectory interpolated linearly in time; Refused when the
     plan does not start at t = 0, or a magnet switch lies outside it."""
     if not points or points[0][0] != 0.0:
@@ -177,10 +201,22 @@ def to_trajectory(arm: ArmId, points: list[Setpoint], magnet: list[tuple[float, 
             j = kin.inverse(spec, float(x), float(y), float(z))
         except kin.Unreachable as exc:
             raise Refused("outside_workspace", f"plan at {ts:.3f} s: {exc}") from None
-        out.append(TrajectoryPoint(t_s=float(ts), x_m=float(x), y_m=float(y), z_m=float(z),
-                                   shoulder_rad=j.shoulder_rad, elbow_rad=j.elbow_rad,
-                                   quill_m=j.quill_m))
-    return ArmTrajectory(arm=arm, sample_period_s=period_s,
-                         points=tuple(out),
-                         magnet_events=tuple(MagnetEvent(t_s=min(ts, end), on=on)
-                                             for ts, on in sorted(magnet, key=lambda m: m[0])))
+        out.append(
+            TrajectoryPoint(
+                t_s=float(ts),
+                x_m=float(x),
+                y_m=float(y),
+                z_m=float(z),
+                shoulder_rad=j.shoulder_rad,
+                elbow_rad=j.elbow_rad,
+                quill_m=j.quill_m,
+            )
+        )
+    return ArmTrajectory(
+        arm=arm,
+        sample_period_s=period_s,
+        points=tuple(out),
+        magnet_events=tuple(
+            MagnetEvent(t_s=min(ts, end), on=on) for ts, on in sorted(magnet, key=lambda m: m[0])
+        ),
+    )

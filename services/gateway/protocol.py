@@ -51,9 +51,16 @@ _NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 _NON_FINITE = {"nan", "inf", "infinity"}
 _SEQ_RE = re.compile(r"^\d{1,18}$")
 _FIELDS = {"r": 1, "i": 1, "p": 3, "a": 5, "m": 3, "g": 3, "h": 2}
-_FORMS = {"r": "r", "i": "i", "p": "p,<piece>,<space>", "a": "a,<arm>,<x>,<y>,<z>",
-          "m": "m,<arm>,<0|1>", "g": "g,<arm>,<plan>", "h": "h,<0|1>",
-          "s": "s,<arm>,<plan>,<chunk>,<chunks>,<t>,<x>,<y>,<z>|m,<t>,<0|1>..."}
+_FORMS = {
+    "r": "r",
+    "i": "i",
+    "p": "p,<piece>,<space>",
+    "a": "a,<arm>,<x>,<y>,<z>",
+    "m": "m,<arm>,<0|1>",
+    "g": "g,<arm>,<plan>",
+    "h": "h,<0|1>",
+    "s": "s,<arm>,<plan>,<chunk>,<chunks>,<t>,<x>,<y>,<z>|m,<t>,<0|1>...",
+}
 PAPER_COMMANDS = frozenset("ripam")
 """Table 3: all that the `paper` dialect knows."""
 MAX_PLAN_ID = 10**9
@@ -186,8 +193,9 @@ def split_tag(datagram: bytes) -> tuple[int | None, str]:
 
     The tag is split off first so that even an error reply can carry it back."""
     if len(datagram) > MAX_COMMAND_BYTES:
-        raise Refused("oversize", f"{len(datagram)} bytes; commands are at most "
-                         f"{MAX_COMMAND_BYTES}")
+        raise Refused(
+            "oversize", f"{len(datagram)} bytes; commands are at most {MAX_COMMAND_BYTES}"
+        )
     try:
         text = datagram.decode("ascii")
     except UnicodeDecodeError:
@@ -198,8 +206,9 @@ def split_tag(datagram: bytes) -> tuple[int | None, str]:
         tag, _, text = text.partition("#")
         tag = tag.strip()
         if not _SEQ_RE.match(tag):
-            raise Refused("bad_seq", f"sequence tag {_show(tag)} is not 1-{MAX_SEQ_DIGITS} "
-                             "decimal digits")
+            raise Refused(
+                "bad_seq", f"sequence tag {_show(tag)} is not 1-{MAX_SEQ_DIGITS} decimal digits"
+            )
         seq = int(tag)
     return seq, text.strip()
 
@@ -217,8 +226,9 @@ def parse(datagram: bytes, dialect: Dialect = "tagged", geo: g.Geometry = g.PAPE
     dialect refuses tags (`tag_refused`) and everything beyond Table 3."""
     seq, text = split_tag(datagram)
     if seq is not None and dialect == "paper":
-        raise Refused("tag_refused", "this robot speaks the paper dialect: Table 3 only; "
-                         "no <seq># tags")
+        raise Refused(
+            "tag_refused", "this robot speaks the paper dialect: Table 3 only; no <seq># tags"
+        )
     return Request(seq=seq, command=parse_command(text, dialect, geo))
 
 
@@ -263,8 +273,9 @@ def _command_name(fields: list[str], dialect: Dialect) -> str:
         known = "r, i, p, a or m" if dialect == "paper" else "r, i, p, a, m, s, g or h"
         raise Refused("unknown_command", f"unknown command {_show(name)}; want {known}")
     if len(fields) != want:
-        raise Refused("field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), "
-                         f"got {len(fields)}")
+        raise Refused(
+            "field_count", f"{name} takes {want} field(s) ({_FORMS[name]}), got {len(fields)}"
+        )
     return name
 
 
@@ -289,8 +300,10 @@ def _piece(text: str) -> str:
     try:
         return g.canonical_piece(text)
     except ValueError:
-        raise Refused("unknown_piece", f"unknown piece {_show(text)}; want "
-                         "<white|black><type><n> e.g. whitepawn5") from None
+        raise Refused(
+            "unknown_piece",
+            f"unknown piece {_show(text)}; want <white|black><type><n> e.g. whitepawn5",
+        ) from None
 
 
 def _space(text: str, dialect: Dialect) -> str:
@@ -336,13 +349,15 @@ def _plan_chunk(fields: list[str], geo: g.Geometry) -> PlanChunk:
         if not t > last_t or t < 0:
             raise Refused("bad_plan", f"field {i}: setpoint time {t:g} s does not increase")
         last_t = t
-        x_m, y_m, z_m = uu_to_m(*(_number(f, a) for f, a in zip(fields[i + 1:i + 4], "xyz",
-                                                                  strict=True)))
+        x_m, y_m, z_m = uu_to_m(
+            *(_number(f, a) for f, a in zip(fields[i + 1 : i + 4], "xyz", strict=True))
+        )
         check_target(geo, arm, x_m, y_m, z_m)
         points.append((t, x_m, y_m, z_m))
         i += 4
-    return PlanChunk(arm=arm, plan=plan, index=index, count=count, points=tuple(points),
-                     magnet=tuple(magnet))
+    return PlanChunk(
+        arm=arm, plan=plan, index=index, count=count, points=tuple(points), magnet=tuple(magnet)
+    )
 
 
 def _number(text: str, axis: str) -> float:
@@ -384,14 +399,19 @@ def format_command(command: Command) -> str:
     if isinstance(command, Halt):
         return f"h,{1 if command.on else 0}"
     if isinstance(command, PlanChunk):
-        return ",".join([f"s,{command.arm},{command.plan},{command.index},{command.count}",
-                         *chunk_records(command.points, command.magnet)])
+        return ",".join(
+            [
+                f"s,{command.arm},{command.plan},{command.index},{command.count}",
+                *chunk_records(command.points, command.magnet),
+            ]
+        )
     x, y, z = m_to_uu(command.x_m, command.y_m, command.z_m)
     return f"a,{command.arm},{_num(x)},{_num(y)},{_num(z)}"
 
 
-def chunk_records(points: tuple[tuple[float, float, float, float], ...],
-                  magnet: tuple[tuple[float, bool], ...]) -> list[str]:
+def chunk_records(
+    points: tuple[tuple[float, float, float, float], ...], magnet: tuple[tuple[float, bool], ...]
+) -> list[str]:
     """The records of a chunk in time order (a magnet switch after the setpoint at its time);
     setpoints to 0.01 uu (2 um), times to 0.1 ms."""
     out: list[tuple[float, int, str]] = []
@@ -420,8 +440,11 @@ def tag(seq: int | None, body: bytes) -> bytes:
 def error_reply(code: str, detail: str = "") -> bytes:
     """`err,<code>: <detail>` (no commas in either)."""
     code = _clean(code) or "error"
-    return f"err,{code}: {_clean(detail)}".encode("ascii") if detail else (
-        f"err,{code}".encode("ascii"))
+    return (
+        f"err,{code}: {_clean(detail)}".encode("ascii")
+        if detail
+        else (f"err,{code}".encode("ascii"))
+    )
 
 
 READY_REPLY = b"ready"
@@ -456,9 +479,11 @@ def udp_image_bytes(camera: CameraSpec) -> int:
     when that exceeds one datagram (with a cell file the image is what its camera sees)."""
     n = camera.width_px * camera.height_px * (3 if camera.color == "rgb" else 1)
     if n > MAX_DATAGRAM_BYTES:
-        raise ValueError(f"the cell's camera image ({camera.width_px}x{camera.height_px} "
-                         f"{camera.color}) is {n} bytes, more than one UDP datagram "
-                         f"({MAX_DATAGRAM_BYTES}): the UDP `i` reply cannot carry it")
+        raise ValueError(
+            f"the cell's camera image ({camera.width_px}x{camera.height_px} "
+            f"{camera.color}) is {n} bytes, more than one UDP datagram "
+            f"({MAX_DATAGRAM_BYTES}): the UDP `i` reply cannot carry it"
+        )
     return n
 
 
@@ -467,7 +492,7 @@ def parse_reply(datagram: bytes, image_bytes: int = IMAGE_BYTES) -> Reply:
     is `image_bytes` long: the cell camera's width x height x channels)."""
     seq: int | None = None
     body = datagram
-    head = datagram[:MAX_SEQ_DIGITS + 1]
+    head = datagram[: MAX_SEQ_DIGITS + 1]
     if b"#" in head:
         t, _, rest = datagram.partition(b"#")
         if t.isdigit():

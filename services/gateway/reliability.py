@@ -58,8 +58,14 @@ class SeqCache:
     """Commands and replies of recent tagged commands, per sender; bounded in senders, seqs
     per sender and bytes."""
 
-    def __init__(self, *, window: int = 1024, max_senders: int = 64,
-                 max_bytes: int = 8 << 20, restart_gap: int = 64):
+    def __init__(
+        self,
+        *,
+        window: int = 1024,
+        max_senders: int = 64,
+        max_bytes: int = 8 << 20,
+        restart_gap: int = 64,
+    ):
         self.window = window
         self.max_senders = max_senders
         self.max_bytes = max_bytes
@@ -77,8 +83,9 @@ class SeqCache:
             log = self._new_log(sender)
         self._senders.move_to_end(sender)
         entry = log.entries.get(seq)
-        restarted = (seq < log.highest - self.restart_gap
-                     or (entry is not None and entry[0] != command))
+        restarted = seq < log.highest - self.restart_gap or (
+            entry is not None and entry[0] != command
+        )
         if restarted:
             self.restarts += 1
             self._drop(sender)
@@ -178,10 +185,12 @@ class LinkStats:
     def split(self) -> str:
         """Where the link's time went, for a log line."""
         kinds = " ".join(f"{k}={n}" for k, n in sorted(self.by_command.items()))
-        return (f"{self.commands} commands ({kinds}), {self.datagrams} datagrams, "
-                f"{self.resends} resends, {self.probes} probes; waited "
-                f"{self.reply_wait_s:.1f} s for replies, {self.settle_wait_s:.1f} s settling, "
-                f"{self.probe_wait_s:.1f} s for probes")
+        return (
+            f"{self.commands} commands ({kinds}), {self.datagrams} datagrams, "
+            f"{self.resends} resends, {self.probes} probes; waited "
+            f"{self.reply_wait_s:.1f} s for replies, {self.settle_wait_s:.1f} s settling, "
+            f"{self.probe_wait_s:.1f} s for probes"
+        )
 
 
 def short(command: str) -> str:
@@ -230,11 +239,18 @@ class Attempt:
         return f"; the last unusable reply was {_show(self.last_stray)}" if self.last_stray else ""
 
 
-def send_until(send: Callable[[bytes], None], receive: Callable[[float], bytes | None],
-               clock: Callable[[], float], stats: LinkStats, datagram: bytes, *,
-               every_s: float, end_s: float,
-               judge: Callable[[proto.Reply], Verdict],
-               image_bytes: int = proto.IMAGE_BYTES) -> Attempt:
+def send_until(
+    send: Callable[[bytes], None],
+    receive: Callable[[float], bytes | None],
+    clock: Callable[[], float],
+    stats: LinkStats,
+    datagram: bytes,
+    *,
+    every_s: float,
+    end_s: float,
+    judge: Callable[[proto.Reply], Verdict],
+    image_bytes: int = proto.IMAGE_BYTES,
+) -> Attempt:
     """Send `datagram`, and again after every `every_s` of silence, until `judge` takes a
     reply or the clock passes `end_s` (the stop-and-wait loop both dialects share). An image
     reply is `image_bytes` long (the cell camera's image)."""
@@ -275,9 +291,16 @@ class Link:
     timeout; `clock()` is monotonic seconds.
     """
 
-    def __init__(self, send: Callable[[bytes], None],
-                 receive: Callable[[float], bytes | None], clock: Callable[[], float], *,
-                 first_seq: int, resend_s: float = 0.2, image_bytes: int = proto.IMAGE_BYTES):
+    def __init__(
+        self,
+        send: Callable[[bytes], None],
+        receive: Callable[[float], bytes | None],
+        clock: Callable[[], float],
+        *,
+        first_seq: int,
+        resend_s: float = 0.2,
+        image_bytes: int = proto.IMAGE_BYTES,
+    ):
         self._send = send
         self.image_bytes = image_bytes
         """Length of an image reply (the cell camera's width x height x channels)."""
@@ -294,8 +317,9 @@ class Link:
         """The most an `exchange` with this deadline can take: the deadline."""
         return deadline_s
 
-    def exchange(self, command: str, *, deadline_s: float,
-                 resend_s: float | None = None) -> proto.Reply:
+    def exchange(
+        self, command: str, *, deadline_s: float, resend_s: float | None = None
+    ) -> proto.Reply:
         """Send one command and return its reply; LinkTimeout after deadline_s without one.
 
         An untagged `err,tag_refused` is taken as the answer: a paper-dialect robot says so
@@ -314,12 +338,22 @@ class Link:
                 return Verdict.NAME if reply.seq is None or _busy(reply) else Verdict.STRAY
             return Verdict.TAKE
 
-        attempt = send_until(self._send, self._receive, self._clock, self.stats, datagram,
-                             every_s=self.resend_s if resend_s is None else resend_s,
-                             end_s=start + deadline_s, judge=judge, image_bytes=self.image_bytes)
+        attempt = send_until(
+            self._send,
+            self._receive,
+            self._clock,
+            self.stats,
+            datagram,
+            every_s=self.resend_s if resend_s is None else resend_s,
+            end_s=start + deadline_s,
+            judge=judge,
+            image_bytes=self.image_bytes,
+        )
         if attempt.reply is None:
-            raise LinkTimeout(f"no reply to {short(command)!r} (seq {seq}) within "
-                              f"{deadline_s:.1f} s{attempt.timeout_detail()}")
+            raise LinkTimeout(
+                f"no reply to {short(command)!r} (seq {seq}) within "
+                f"{deadline_s:.1f} s{attempt.timeout_detail()}"
+            )
         if attempt.reply.seq is not None:
             self.stats.reply_wait_s += self._clock() - start
         return attempt.reply
@@ -365,10 +399,16 @@ class PaperLink:
     be the real network's window, no more (0.2 s by default; loopback needs ~0.05 s).
     """
 
-    def __init__(self, send: Callable[[bytes], None],
-                 receive: Callable[[float], bytes | None], clock: Callable[[], float], *,
-                 resend_s: float = 0.2, settle_s: float = 0.2,
-                 image_bytes: int = proto.IMAGE_BYTES):
+    def __init__(
+        self,
+        send: Callable[[bytes], None],
+        receive: Callable[[float], bytes | None],
+        clock: Callable[[], float],
+        *,
+        resend_s: float = 0.2,
+        settle_s: float = 0.2,
+        image_bytes: int = proto.IMAGE_BYTES,
+    ):
         self._send = send
         self.image_bytes = image_bytes
         """Length of an image reply (the cell camera's width x height x channels)."""
@@ -388,16 +428,18 @@ class PaperLink:
         probe's reply, each wait within the deadline."""
         return 2 * deadline_s + 2 * self.settle_s
 
-    def exchange(self, command: str, *, deadline_s: float,
-                 resend_s: float | None = None) -> proto.Reply:
+    def exchange(
+        self, command: str, *, deadline_s: float, resend_s: float | None = None
+    ) -> proto.Reply:
         """Send one Table 3 command and return its reply; LinkTimeout after deadline_s."""
         if command[0] == "i" and self._image_unflushed is not None:
             self._flush(self._image_unflushed, deadline_s)
         self.stats.commands += 1
         self.stats.by_command[command[0]] = self.stats.by_command.get(command[0], 0) + 1
         start = self._clock()
-        reply, _, last_send = self._until(command, deadline_s,
-                                          self.resend_s if resend_s is None else resend_s)
+        reply, _, last_send = self._until(
+            command, deadline_s, self.resend_s if resend_s is None else resend_s
+        )
         self.stats.reply_wait_s += self._clock() - start
         if command[0] == "i":
             self._image_unflushed = max(last_send, self._clock())
@@ -409,8 +451,9 @@ class PaperLink:
         while self._receive(0.0) is not None:
             self.stats.stray_replies += 1
 
-    def _until(self, command: str, deadline_s: float,
-               every: float) -> tuple[proto.Reply, int, float]:
+    def _until(
+        self, command: str, deadline_s: float, every: float
+    ) -> tuple[proto.Reply, int, float]:
         """(reply, copies sent, time of the last copy)."""
         want = EXPECTED_REPLY[command[0]]
         self._drain()
@@ -422,13 +465,22 @@ class PaperLink:
                 return Verdict.TAKE
             return Verdict.STRAY
 
-        attempt = send_until(self._send, self._receive, self._clock, self.stats,
-                             command.encode("ascii"), every_s=every,
-                             end_s=self._clock() + deadline_s, judge=judge,
-                             image_bytes=self.image_bytes)
+        attempt = send_until(
+            self._send,
+            self._receive,
+            self._clock,
+            self.stats,
+            command.encode("ascii"),
+            every_s=every,
+            end_s=self._clock() + deadline_s,
+            judge=judge,
+            image_bytes=self.image_bytes,
+        )
         if attempt.reply is None:
-            raise LinkTimeout(f"no reply to {short(command)!r} within {deadline_s:.1f} s"
-                              f"{attempt.timeout_detail()}")
+            raise LinkTimeout(
+                f"no reply to {short(command)!r} within {deadline_s:.1f} s"
+                f"{attempt.timeout_detail()}"
+            )
         return attempt.reply, attempt.copies, attempt.last_send_s
 
     def _flush(self, since: float, deadline_s: float) -> None:

@@ -49,8 +49,9 @@ class MagnetStep:
 Step = MoveStep | MagnetStep
 
 
-def subsample(traj: ArmTrajectory, *, tolerance_m: float = TOLERANCE_M,
-              rest_speed_m_s: float = REST_SPEED_M_S) -> list[Step]:
+def subsample(
+    traj: ArmTrajectory, *, tolerance_m: float = TOLERANCE_M, rest_speed_m_s: float = REST_SPEED_M_S
+) -> list[Step]:
     """The command sequence for a trajectory: moves through the kept points, magnet switches
     after the move to the point where the plan switches them."""
     if not traj.points:
@@ -97,7 +98,7 @@ def _stops(xyz: np.ndarray, t: np.ndarray, rest_speed: float) -> list[int]:
             j = i
             while j + 1 < n and rest[j + 1]:
                 j += 1
-            out.append(i + int(np.argmin(speed[i:j + 1])))
+            out.append(i + int(np.argmin(speed[i : j + 1])))
             i = j + 1
         else:
             i += 1
@@ -112,7 +113,7 @@ def _douglas_peucker(xyz: np.ndarray, first: int, last: int, tol: float) -> list
         a, b = stack.pop()
         if b - a < 2:
             continue
-        seg = xyz[a + 1:b]
+        seg = xyz[a + 1 : b]
         d = _distance_to_segment(seg, xyz[a], xyz[b])
         k = int(np.argmax(d))
         if d[k] > tol:

@@ -51,8 +51,9 @@ class WatchConfig:
     """Halted longer than this: the motion is given up (the game stops resumably)."""
 
 
-def _segment_mask(shape: tuple[int, int], segments: Sequence[tuple[np.ndarray, np.ndarray,
-                                                                   float]]) -> np.ndarray:
+def _segment_mask(
+    shape: tuple[int, int], segments: Sequence[tuple[np.ndarray, np.ndarray, float]]
+) -> np.ndarray:
     """Blocks (rows, cols) whose centre lies within a segment's radius (block units)."""
     rows, cols = shape
     cc, rr = np.meshgrid(np.arange(cols) + 0.5, np.arange(rows) + 0.5)
@@ -60,9 +61,12 @@ def _segment_mask(shape: tuple[int, int], segments: Sequence[tuple[np.ndarray, n
     for p0, p1, radius in segments:
         d = p1 - p0
         length2 = float(d @ d)
-        u = np.zeros(shape) if length2 < 1e-12 else np.clip(
-            ((cc - p0[0]) * d[0] + (rr - p0[1]) * d[1]) / length2, 0.0, 1.0)
-        mask |= (cc - (p0[0] + u * d[0])) ** 2 + (rr - (p0[1] + u * d[1])) ** 2 <= radius ** 2
+        u = (
+            np.zeros(shape)
+            if length2 < 1e-12
+            else np.clip(((cc - p0[0]) * d[0] + (rr - p0[1]) * d[1]) / length2, 0.0, 1.0)
+        )
+        mask |= (cc - (p0[0] + u * d[0])) ** 2 + (rr - (p0[1] + u * d[1])) ** 2 <= radius**2
     return mask
 
 
@@ -76,12 +80,16 @@ def _arm_segments(geo: g.Geometry, arm: ArmId, xyz: Xyz) -> list[tuple[Xyz, Xyz]
     bx, by = spec.base_xy_m
     ex, ey = kin.elbow_xy(spec, joints)
     x, y, z = xyz
-    return [((bx, by, zl), (ex, ey, zl)), ((ex, ey, zl), (x, y, zl)),
-            ((x, y, max(z - 0.05, 0.0)), (x, y, zl + 0.1))]
+    return [
+        ((bx, by, zl), (ex, ey, zl)),
+        ((ex, ey, zl), (x, y, zl)),
+        ((x, y, max(z - 0.05, 0.0)), (x, y, zl + 0.1)),
+    ]
 
 
-def sweep_mask(camera: CameraSpec, geo: g.Geometry, paths: Mapping[ArmId, Sequence[Xyz]],
-               config: WatchConfig) -> np.ndarray:
+def sweep_mask(
+    camera: CameraSpec, geo: g.Geometry, paths: Mapping[ArmId, Sequence[Xyz]], config: WatchConfig
+) -> np.ndarray:
     """Blocks any arm covers at any of its poses (arm -> tip positions; an arm that does not
     move gives one). Parts are projected with the camera's pinhole."""
     b = config.block_px
@@ -93,8 +101,7 @@ def sweep_mask(camera: CameraSpec, geo: g.Geometry, paths: Mapping[ArmId, Sequen
                 c0, r0, d0 = camera.project(p0)
                 c1, r1, d1 = camera.project(p1)
                 radius = config.arm_radius_m * camera.focal_px / min(d0, d1) / b
-                segments.append((np.array([c0 / b, r0 / b]), np.array([c1 / b, r1 / b]),
-                                 radius))
+                segments.append((np.array([c0 / b, r0 / b]), np.array([c1 / b, r1 / b]), radius))
     return _segment_mask(shape, segments)
 
 
@@ -113,7 +120,7 @@ def blocks(frame: np.ndarray, block_px: int) -> np.ndarray:
     if gray.ndim == 3:
         gray = gray.mean(axis=2)
     rows, cols = gray.shape[0] // block_px, gray.shape[1] // block_px
-    cut = gray[:rows * block_px, :cols * block_px]
+    cut = gray[: rows * block_px, : cols * block_px]
     out: np.ndarray = cut.reshape(rows, block_px, cols, block_px).mean(axis=(1, 3))
     return out
 
@@ -165,8 +172,10 @@ class HaltPolicy:
                 return "halt"
             since = self._halted_since if self._halted_since is not None else t_s
             if t_s - since > self.config.hold_timeout_s and self.timed_out is None:
-                self.timed_out = (f"the workspace stayed occupied for more than "
-                                  f"{self.config.hold_timeout_s:.0f} s")
+                self.timed_out = (
+                    f"the workspace stayed occupied for more than "
+                    f"{self.config.hold_timeout_s:.0f} s"
+                )
             return None
         if not self.halted:
             return None

@@ -42,8 +42,7 @@ def print_help() -> None:
     the conductor's --help."""
     build_parser().print_help()
     print("\nEvery other option goes to the conductor:\n", flush=True)
-    subprocess.run([sys.executable, "-m", "services.conductor", "--help"], cwd=ROOT,
-                   check=False)
+    subprocess.run([sys.executable, "-m", "services.conductor", "--help"], cwd=ROOT, check=False)
 
 
 def check_with_services(req: RunRequest) -> bool:
@@ -53,15 +52,32 @@ def check_with_services(req: RunRequest) -> bool:
     if plan.single:
         where = ["--resume" if plan.resume else "--out", str(plan.match_dir)]
     cell_file = req.options.cell_file_args()
-    conductor = [sys.executable, "-m", "services.conductor", "--check", "--bus", plan.bus,
-                 *req.conductor_args, *cell_file, *where]
+    conductor = [
+        sys.executable,
+        "-m",
+        "services.conductor",
+        "--check",
+        "--bus",
+        plan.bus,
+        *req.conductor_args,
+        *cell_file,
+        *where,
+    ]
     if subprocess.run(conductor, cwd=ROOT, check=False).returncode != 0:
         return False
     if req.robot is None:
         return True
-    gateway = [sys.executable, "-m", "services.gateway.check", req.robot,
-               "--dialect", req.dialect or "", "--local-host", req.local_host,
-               *(["--allow-remote"] if req.allow_remote else [])]
+    gateway = [
+        sys.executable,
+        "-m",
+        "services.gateway.check",
+        req.robot,
+        "--dialect",
+        req.dialect or "",
+        "--local-host",
+        req.local_host,
+        *(["--allow-remote"] if req.allow_remote else []),
+    ]
     return subprocess.run(gateway, cwd=ROOT, check=False).returncode == 0
 
 
@@ -97,8 +113,11 @@ def main(argv: list[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
-    return play_game(req, runner, interrupted) if req.plan.single else play_match(
-        req, runner, interrupted)
+    return (
+        play_game(req, runner, interrupted)
+        if req.plan.single
+        else play_match(req, runner, interrupted)
+    )
 
 
 PAGE_WAIT_S = 60.0
@@ -143,14 +162,26 @@ def play_game(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> i
         if req.options.play_web_port is not None:
             port = req.options.play_web_port
             listening = wait_listening(port, PAGE_WAIT_S)
-            say(f"play at http://127.0.0.1:{port}/?token={req.env[TOKEN_ENV]}"
-                + ("" if listening else f" (not answering yet: see {run.board.logs}/webplay.log)"))
+            say(
+                f"play at http://127.0.0.1:{port}/?token={req.env[TOKEN_ENV]}"
+                + ("" if listening else f" (not answering yet: see {run.board.logs}/webplay.log)")
+            )
         if req.viewer:
             with (run.board.logs / "viewer.log").open("ab") as log:
                 viewer = subprocess.Popen(
-                    [sys.executable, "-m", "services.recorder", "viewer", "--sink",
-                     str(run.sink_port)], stdout=log, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL, start_new_session=True)
+                    [
+                        sys.executable,
+                        "-m",
+                        "services.recorder",
+                        "viewer",
+                        "--sink",
+                        str(run.sink_port),
+                    ],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
         if req.serve:
             print(f"run_all: services up on {req.plan.bus}; Ctrl-C stops them", flush=True)
             code = runner.serve()
@@ -179,10 +210,15 @@ def play_match(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> 
     started = time.monotonic()
     plan.match_dir.mkdir(parents=True, exist_ok=True)
     if not plan.resume:
-        (plan.match_dir / RUN_FILE).write_text(json.dumps({"argv": list(req.argv)}, indent=1)
-                                               + "\n")
-    print(f"match: {len(plan.boards)} boards, {plan.replicas} replicas on {plan.bus}; outputs "
-          f"in {plan.match_dir}", file=sys.stderr, flush=True)
+        (plan.match_dir / RUN_FILE).write_text(
+            json.dumps({"argv": list(req.argv)}, indent=1) + "\n"
+        )
+    print(
+        f"match: {len(plan.boards)} boards, {plan.replicas} replicas on {plan.bus}; outputs "
+        f"in {plan.match_dir}",
+        file=sys.stderr,
+        flush=True,
+    )
     ended: float | None = None
     try:
         runner.start()
@@ -197,8 +233,10 @@ def play_match(req: RunRequest, runner: MatchRunner, interrupted: list[int]) -> 
     for name in (MATCH_PGN, CROSSTABLE, MATCH_JSON, RUN_FILE):
         print(f"  {name:<15}{plan.match_dir / name}")
     for board in plan.boards:
-        print(f"  {board.cell + '/':<15}{board.game_dir}  (game.pgn, report.json, "
-              "recording.rrd, logs/)")
+        print(
+            f"  {board.cell + '/':<15}{board.game_dir}  (game.pgn, report.json, "
+            "recording.rrd, logs/)"
+        )
     if interrupted:
         return 130
     return 0 if summary.complete else 1

@@ -49,16 +49,36 @@ TOKEN_ENV = "CHESSBOT_WEBPLAY_TOKEN"
 visible to every user of the machine)."""
 ENGINE_DIRS = "/usr/games"
 """Debian installs its chess engines here, off the default PATH."""
-VALUED = ("--bus", "--out", "--resume", "--seed", "--realtime", "--engine", "--engine-white",
-          "--engine-black", "--robot", "--pgn-in", "--zenoh-config", "--dialect", "--local-host",
-          "--record-motion-hz", "--record-camera-hz", "--record-batch-s", "--boards",
-          "--replicas", "--cell-file", "--cell")
+VALUED = (
+    "--bus",
+    "--out",
+    "--resume",
+    "--seed",
+    "--realtime",
+    "--engine",
+    "--engine-white",
+    "--engine-black",
+    "--robot",
+    "--pgn-in",
+    "--zenoh-config",
+    "--dialect",
+    "--local-host",
+    "--record-motion-hz",
+    "--record-camera-hz",
+    "--record-batch-s",
+    "--boards",
+    "--replicas",
+    "--cell-file",
+    "--cell",
+)
 """Options that take a value: given last, or with an empty value, each is one line."""
 PATHS = ("--out", "--resume", "--pgn-in", "--zenoh-config", "--cell-file")
 ENGINES = ("--engine", "--engine-white", "--engine-black")
-RECORD_ENV = {"record_motion_hz": "CHESSBOT_RECORD_MOTION_HZ",
-              "record_camera_hz": "CHESSBOT_RECORD_CAMERA_HZ",
-              "record_batch_s": "RERUN_FLUSH_TICK_SECS"}
+RECORD_ENV = {
+    "record_motion_hz": "CHESSBOT_RECORD_MOTION_HZ",
+    "record_camera_hz": "CHESSBOT_RECORD_CAMERA_HZ",
+    "record_batch_s": "RERUN_FLUSH_TICK_SECS",
+}
 PORT_PROBES, PORT_PROBE_GAP_S = 5, 0.2
 """A port is taken when it is held at each of these probes, this far apart."""
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[^/:\[\]]+):(\d+)$")
@@ -89,48 +109,109 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The orchestrator's own options and those it shares with the conductor; the rest of the
     conductor's (python -m services.conductor --help) are passed on to it."""
-    p = OneLineParser(prog="deploy/run_all.sh", allow_abbrev=False, add_help=False,
-                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                      description=DESCRIPTION)
+    p = OneLineParser(
+        prog="deploy/run_all.sh",
+        allow_abbrev=False,
+        add_help=False,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=DESCRIPTION,
+    )
     p.add_argument("-h", "--help", action="store_true", help="this help, then the conductor's")
-    p.add_argument("--check", action="store_true",
-                   help="check every option (one line, exit 2, when one is wrong) and exit")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check every option (one line, exit 2, when one is wrong) and exit",
+    )
     run_options.add_bus_target_arguments(p, DEFAULT_CELL)
     run_options.add_game_arguments(p)
-    p.add_argument("--serve", action="store_true",
-                   help="the services and the sim's UDP gateway on 8555; play nothing")
-    p.add_argument("--robot", default=None, metavar="udp://HOST:PORT",
-                   help="no sim: the hardware gateway drives a UDP robot")
-    p.add_argument("--dialect", default=None, metavar="|".join(sorted(DIALECTS)),
-                   help="the UDP link's dialect (default tagged; docs/PROTOCOL.md)")
+    p.add_argument(
+        "--serve",
+        action="store_true",
+        help="the services and the sim's UDP gateway on 8555; play nothing",
+    )
+    p.add_argument(
+        "--robot",
+        default=None,
+        metavar="udp://HOST:PORT",
+        help="no sim: the hardware gateway drives a UDP robot",
+    )
+    p.add_argument(
+        "--dialect",
+        default=None,
+        metavar="|".join(sorted(DIALECTS)),
+        help="the UDP link's dialect (default tagged; docs/PROTOCOL.md)",
+    )
     p.add_argument("--allow-remote", action="store_true", help="a --robot off loopback")
-    p.add_argument("--local-host", default="127.0.0.1", metavar="ADDR",
-                   help="the address the hardware gateway sends from (default %(default)s)")
-    p.add_argument("--clean-camera", action="store_true",
-                   help="sim images without sensor noise and lighting change")
-    p.add_argument("--vision-pipeline", default=None,
-                   metavar="|".join(run_options.VISION_PIPELINES),
-                   help=f"vision's pipeline (default {run_options.VISION_PIPELINES[0]}; "
-                        "docs/VISION.md)")
+    p.add_argument(
+        "--local-host",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="the address the hardware gateway sends from (default %(default)s)",
+    )
+    p.add_argument(
+        "--clean-camera",
+        action="store_true",
+        help="sim images without sensor noise and lighting change",
+    )
+    p.add_argument(
+        "--vision-pipeline",
+        default=None,
+        metavar="|".join(run_options.VISION_PIPELINES),
+        help=f"vision's pipeline (default {run_options.VISION_PIPELINES[0]}; docs/VISION.md)",
+    )
     p.add_argument("--viewer", action="store_true", help="Rerun's viewer on the live game")
-    p.add_argument("--web", type=int, default=None, metavar="PORT",
-                   help=f"Rerun's web viewer on 127.0.0.1:PORT (default {WEB_PORT})")
-    p.add_argument("--play-web", type=int, default=None, metavar="PORT",
-                   help=f"a human side plays from a page on 127.0.0.1:PORT (default "
-                        f"{PLAY_WEB_PORT}); the URL with its token is printed")
-    p.add_argument("--record-motion-hz", default=None, metavar="N",
-                   help="arm and piece updates per second of sim time (docs/RECORDING.md)")
-    p.add_argument("--record-camera-hz", default=None, metavar="N",
-                   help="extra camera frames per second while an arm moves")
-    p.add_argument("--record-batch-s", default=None, metavar="S",
-                   help="seconds between each service's sends to the recording")
-    p.add_argument("--boards", default=None, metavar="N",
-                   help=f"a match of N boards at once, 1..{MAX_BOARDS} (docs/MATCH.md)")
-    p.add_argument("--replicas", default=None, metavar="K",
-                   help=f"a match's replicas of vision, planner and solver, 1..{MAX_REPLICAS}")
-    p.add_argument("--cell-file", type=Path, default=None, metavar="FILE",
-                   help="the cell's file, passed to the sim, vision, planner, gateway and "
-                        "conductor")
+    p.add_argument(
+        "--web",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help=f"Rerun's web viewer on 127.0.0.1:PORT (default {WEB_PORT})",
+    )
+    p.add_argument(
+        "--play-web",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help=f"a human side plays from a page on 127.0.0.1:PORT (default "
+        f"{PLAY_WEB_PORT}); the URL with its token is printed",
+    )
+    p.add_argument(
+        "--record-motion-hz",
+        default=None,
+        metavar="N",
+        help="arm and piece updates per second of sim time (docs/RECORDING.md)",
+    )
+    p.add_argument(
+        "--record-camera-hz",
+        default=None,
+        metavar="N",
+        help="extra camera frames per second while an arm moves",
+    )
+    p.add_argument(
+        "--record-batch-s",
+        default=None,
+        metavar="S",
+        help="seconds between each service's sends to the recording",
+    )
+    p.add_argument(
+        "--boards",
+        default=None,
+        metavar="N",
+        help=f"a match of N boards at once, 1..{MAX_BOARDS} (docs/MATCH.md)",
+    )
+    p.add_argument(
+        "--replicas",
+        default=None,
+        metavar="K",
+        help=f"a match's replicas of vision, planner and solver, 1..{MAX_REPLICAS}",
+    )
+    p.add_argument(
+        "--cell-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the cell's file, passed to the sim, vision, planner, gateway and conductor",
+    )
     return p
 
 
@@ -251,8 +332,9 @@ def check_port_free(kind: int, host: str, port: int, what: str) -> None:
             return
         if probe + 1 < PORT_PROBES:
             time.sleep(PORT_PROBE_GAP_S)
-    raise RunError(f"{what}: port {port} on {host} is taken (another run, or another "
-                   "program, holds it)")
+    raise RunError(
+        f"{what}: port {port} on {host} is taken (another run, or another program, holds it)"
+    )
 
 
 def check_bus_port(endpoint: str) -> None:
@@ -270,8 +352,7 @@ def check_ports(req: RunRequest) -> None:
     just before anything starts."""
     check_bus_port(req.plan.bus)
     if req.options.play_web_port is not None:
-        check_port_free(socket.SOCK_STREAM, "127.0.0.1", req.options.play_web_port,
-                        "--play-web")
+        check_port_free(socket.SOCK_STREAM, "127.0.0.1", req.options.play_web_port, "--play-web")
     if req.options.inbound is not None:
         host, _, port = req.options.inbound.listen.rpartition(":")
         if port.isdigit():
@@ -296,8 +377,7 @@ def resumed_match_argv(match_dir: Path, given: list[str]) -> list[str]:
     except (OSError, ValueError, AttributeError):
         saved = None
     if not (isinstance(saved, list) and all(isinstance(a, str) for a in saved)):
-        raise RunError(f"--resume {match_dir}: {RUN_FILE} there does not hold a match's "
-                       "options")
+        raise RunError(f"--resume {match_dir}: {RUN_FILE} there does not hold a match's options")
     now = _without(given, ("--resume", "--out"))
     boards = [_option(saved, "--boards"), _option(now, "--boards")]
     if boards[1] is not None and boards[1] != boards[0]:
@@ -322,50 +402,82 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
     _check_directories(resume, out, match=match, match_resume=match_resume)
     if args.cell_file is not None and not args.cell_file.is_file():
         raise RunError(f"--cell-file {args.cell_file}: no such file")
-    if (args.vision_pipeline is not None
-            and args.vision_pipeline not in run_options.VISION_PIPELINES):
-        raise RunError(f"--vision-pipeline {args.vision_pipeline}: want "
-                       f"{' or '.join(run_options.VISION_PIPELINES)}")
+    if (
+        args.vision_pipeline is not None
+        and args.vision_pipeline not in run_options.VISION_PIPELINES
+    ):
+        raise RunError(
+            f"--vision-pipeline {args.vision_pipeline}: want "
+            f"{' or '.join(run_options.VISION_PIPELINES)}"
+        )
     if args.dialect is not None and args.dialect not in DIALECTS:
         raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
     conductor = _conductor_args(args, rest)
-    run_dir = (resume or out or run_options.default_game_dir())
+    run_dir = resume or out or run_options.default_game_dir()
     if match:
         boards = check_count("--boards", args.boards or "1", MAX_BOARDS)
         replicas = check_count("--replicas", args.replicas or "1", MAX_REPLICAS)
-        plan = plan_match(match_dir=run_dir, bus=args.bus, boards=boards, replicas=replicas,
-                          seed=args.seed, conductor_args=conductor, resume=match_resume)
+        plan = plan_match(
+            match_dir=run_dir,
+            bus=args.bus,
+            boards=boards,
+            replicas=replicas,
+            seed=args.seed,
+            conductor_args=conductor,
+            resume=match_resume,
+        )
     else:
-        plan = plan_game(game_dir=run_dir, bus=args.bus, seed=args.seed,
-                         conductor_args=conductor, cell=args.cell, resume=resume is not None)
+        plan = plan_game(
+            game_dir=run_dir,
+            bus=args.bus,
+            seed=args.seed,
+            conductor_args=conductor,
+            cell=args.cell,
+            resume=resume is not None,
+        )
     options = _service_options(args, rest)
-    env = {name: getattr(args, key) for key, name in RECORD_ENV.items()
-           if getattr(args, key) is not None}
+    env = {
+        name: getattr(args, key)
+        for key, name in RECORD_ENV.items()
+        if getattr(args, key) is not None
+    }
     if args.play_web is not None:
         env[TOKEN_ENV] = secrets.token_urlsafe(16)
-    return RunRequest(plan=plan, options=options, conductor_args=tuple(conductor),
-                      serve=args.serve, viewer=args.viewer, env=env, check_only=args.check,
-                      argv=tuple(_without(given, ("--out", "--resume"))), robot=args.robot,
-                      dialect=args.dialect, local_host=args.local_host,
-                      allow_remote=args.allow_remote)
+    return RunRequest(
+        plan=plan,
+        options=options,
+        conductor_args=tuple(conductor),
+        serve=args.serve,
+        viewer=args.viewer,
+        env=env,
+        check_only=args.check,
+        argv=tuple(_without(given, ("--out", "--resume"))),
+        robot=args.robot,
+        dialect=args.dialect,
+        local_host=args.local_host,
+        allow_remote=args.allow_remote,
+    )
 
 
 def _refuse_front_ends(args: argparse.Namespace) -> None:
     """What --play-web, --serve and --robot cannot be, alone or together."""
     if args.play_web is not None and args.serve:
-        raise RunError("--play-web plays from a page, --serve plays nothing: they exclude "
-                       "each other")
+        raise RunError(
+            "--play-web plays from a page, --serve plays nothing: they exclude each other"
+        )
     if args.play_web is not None and not 1 <= args.play_web <= 65535:
         raise RunError(f"--play-web {args.play_web}: the port must be in 1..65535")
     if args.robot is not None and args.serve:
         raise RunError("--robot and --serve exclude each other (--serve is the robot side)")
     if args.robot is not None and not re.fullmatch(r"udp://.*:.*", args.robot):
-        raise RunError(f"--robot {args.robot}: want udp://HOST:PORT"
-                       f"[?dialect={'|'.join(sorted(DIALECTS))}]")
+        raise RunError(
+            f"--robot {args.robot}: want udp://HOST:PORT[?dialect={'|'.join(sorted(DIALECTS))}]"
+        )
 
 
-def _check_directories(resume: Path | None, out: Path | None, *, match: bool,
-                       match_resume: bool) -> None:
+def _check_directories(
+    resume: Path | None, out: Path | None, *, match: bool, match_resume: bool
+) -> None:
     """--resume names a game (or match) to continue; --out, when new, names an empty place."""
     if resume is not None:
         if out is not None and out != resume:
@@ -376,8 +488,10 @@ def _check_directories(resume: Path | None, out: Path | None, *, match: bool,
             raise RunError(f"--resume {resume}: no state.json there, nothing to resume")
     elif out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
         what = "match" if match else "game"
-        raise RunError(f"--out {out} already exists: continue that {what} with --resume "
-                       f"{out}, or choose another directory")
+        raise RunError(
+            f"--out {out} already exists: continue that {what} with --resume "
+            f"{out}, or choose another directory"
+        )
 
 
 def _service_options(args: argparse.Namespace, rest: list[str]) -> ServiceOptions:
@@ -385,13 +499,23 @@ def _service_options(args: argparse.Namespace, rest: list[str]) -> ServiceOption
     robot = None if args.robot is None else _robot_link(args, rest)
     serve_at = os.environ.get("CHESSBOT_GATEWAY_LISTEN", "127.0.0.1:8555")
     return ServiceOptions(
-        realtime=args.realtime, clean_camera=args.clean_camera, engine=args.engine,
-        engine_white=args.engine_white, engine_black=args.engine_black,
-        zenoh_config=args.zenoh_config, cell_file=args.cell_file,
-        vision_pipeline=args.vision_pipeline, robot=robot,
-        inbound=(InboundLink(listen=serve_at, dialect=args.dialect,
-                             allow_remote=args.allow_remote) if args.serve else None),
-        web_port=args.web, play_web_port=args.play_web)
+        realtime=args.realtime,
+        clean_camera=args.clean_camera,
+        engine=args.engine,
+        engine_white=args.engine_white,
+        engine_black=args.engine_black,
+        zenoh_config=args.zenoh_config,
+        cell_file=args.cell_file,
+        vision_pipeline=args.vision_pipeline,
+        robot=robot,
+        inbound=(
+            InboundLink(listen=serve_at, dialect=args.dialect, allow_remote=args.allow_remote)
+            if args.serve
+            else None
+        ),
+        web_port=args.web,
+        play_web_port=args.play_web,
+    )
 
 
 def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
@@ -401,26 +525,37 @@ def _refuse_in_match(args: argparse.Namespace, match_resume: bool) -> None:
     if args.robot is not None:
         raise RunError("--robot drives one robot: a match's boards are sims")
     if args.resume is not None and not match_resume:
-        raise RunError(f"--resume {args.resume} holds one game, not a match: continue it "
-                       "without --boards and --replicas")
+        raise RunError(
+            f"--resume {args.resume} holds one game, not a match: continue it "
+            "without --boards and --replicas"
+        )
     if args.viewer or args.web is not None:
-        raise RunError("--viewer and --web watch one game: open a board's recording.rrd (or "
-                       "its live sink) instead")
+        raise RunError(
+            "--viewer and --web watch one game: open a board's recording.rrd (or "
+            "its live sink) instead"
+        )
     if args.play_web is not None:
-        raise RunError("--play-web plays one game from a page: it does not go with --boards "
-                       "or --replicas")
+        raise RunError(
+            "--play-web plays one game from a page: it does not go with --boards or --replicas"
+        )
     if args.dialect is not None or args.allow_remote or args.local_host != "127.0.0.1":
-        raise RunError("--dialect, --allow-remote and --local-host are for --robot, which a "
-                       "match does not take")
+        raise RunError(
+            "--dialect, --allow-remote and --local-host are for --robot, which a "
+            "match does not take"
+        )
 
 
 def _robot_link(args: argparse.Namespace, rest: list[str]) -> RobotLink:
     """The hardware gateway's link to --robot."""
-    return RobotLink(url=args.robot, local_host=args.local_host,
-                     local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
-                     dialect=args.dialect, allow_remote=args.allow_remote,
-                     extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
-                     monitor=_monitor_wanted(args, rest))
+    return RobotLink(
+        url=args.robot,
+        local_host=args.local_host,
+        local_port=int(os.environ.get("CHESSBOT_GATEWAY_LOCAL_PORT", "8556")),
+        dialect=args.dialect,
+        allow_remote=args.allow_remote,
+        extra=tuple(shlex.split(os.environ.get("CHESSBOT_GATEWAY_ARGS", ""))),
+        monitor=_monitor_wanted(args, rest),
+    )
 
 
 def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
@@ -441,13 +576,25 @@ def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
 def _conductor_args(args: argparse.Namespace, rest: list[str]) -> list[str]:
     """The conductor's options: those this module shares with it, then the ones it passed on.
     The bus, cell, directories and seed are the plan's, per board."""
-    out = [*rest, "--white", args.white, "--black", args.black,
-           "--realtime", f"{args.realtime:g}", "--seed", str(args.seed)]
-    for flag, value in (("--pgn-in", args.pgn_in), ("--engine", args.engine),
-                        ("--engine-white", args.engine_white),
-                        ("--engine-black", args.engine_black),
-                        ("--zenoh-config", args.zenoh_config),
-                        ("--robot-url", args.robot)):
+    out = [
+        *rest,
+        "--white",
+        args.white,
+        "--black",
+        args.black,
+        "--realtime",
+        f"{args.realtime:g}",
+        "--seed",
+        str(args.seed),
+    ]
+    for flag, value in (
+        ("--pgn-in", args.pgn_in),
+        ("--engine", args.engine),
+        ("--engine-white", args.engine_white),
+        ("--engine-black", args.engine_black),
+        ("--zenoh-config", args.zenoh_config),
+        ("--robot-url", args.robot),
+    ):
         if value is not None:
             out += [flag, str(value)]
     if args.play_web is not None:

@@ -25,8 +25,15 @@ RESTARTS_FILE = "restarts.jsonl"
 POOLED = ("vision", "planner", "solver")
 """The services a match shares between its boards (each started K times with --replica)."""
 
-BOARD_OWNED = ("--out", "--resume", "--seed", "--cell", "--bus", "--restarts-log",
-               "--ready-timeout")
+BOARD_OWNED = (
+    "--out",
+    "--resume",
+    "--seed",
+    "--cell",
+    "--bus",
+    "--restarts-log",
+    "--ready-timeout",
+)
 """Conductor options the match sets per board (the ones the caller gave are replaced)."""
 REFUSED_SIDES = ("--white", "--black")
 
@@ -121,51 +128,97 @@ def check_conductor_args(args: Sequence[str]) -> None:
     cannot type the moves of several boards) or a --resume (a match starts fresh)."""
     for side in REFUSED_SIDES:
         if "human" in _option_value(args, side):
-            raise MatchError(f"{side} human: a match is robots only (one terminal cannot play "
-                             "several boards); play a human game without --boards")
+            raise MatchError(
+                f"{side} human: a match is robots only (one terminal cannot play "
+                "several boards); play a human game without --boards"
+            )
     if _option_value(args, "--resume"):
-        raise MatchError("--resume: a match is not resumed as a whole; resume one board's game "
-                         "with run_all.sh --resume <match dir>/board<i>")
+        raise MatchError(
+            "--resume: a match is not resumed as a whole; resume one board's game "
+            "with run_all.sh --resume <match dir>/board<i>"
+        )
 
 
-def plan_match(*, match_dir: Path, bus: str, boards: int, replicas: int, seed: int,
-               conductor_args: Sequence[str], resume: bool = False) -> MatchPlan:
+def plan_match(
+    *,
+    match_dir: Path,
+    bus: str,
+    boards: int,
+    replicas: int,
+    seed: int,
+    conductor_args: Sequence[str],
+    resume: bool = False,
+) -> MatchPlan:
     """The match's layout; MatchError for a refused option."""
     check_conductor_args(conductor_args)
     timeouts = _option_value(conductor_args, "--ready-timeout")
     return MatchPlan(
-        match_dir=match_dir, bus=bus, replicas=replicas, seed=seed, resume=resume,
+        match_dir=match_dir,
+        bus=bus,
+        replicas=replicas,
+        seed=seed,
+        resume=resume,
         conductor_args=strip_board_owned(conductor_args),
         ready_timeout_s=float(timeouts[-1]) if timeouts else 120.0 + 30.0 * boards,
-        boards=tuple(Board(number=i, cell=f"board{i}", seed=seed + i - 1,
-                           game_dir=match_dir / f"board{i}") for i in range(1, boards + 1)))
+        boards=tuple(
+            Board(number=i, cell=f"board{i}", seed=seed + i - 1, game_dir=match_dir / f"board{i}")
+            for i in range(1, boards + 1)
+        ),
+    )
 
 
-def plan_game(*, game_dir: Path, bus: str, seed: int, conductor_args: Sequence[str],
-              cell: str = DEFAULT_CELL, resume: bool = False) -> MatchPlan:
+def plan_game(
+    *,
+    game_dir: Path,
+    bus: str,
+    seed: int,
+    conductor_args: Sequence[str],
+    cell: str = DEFAULT_CELL,
+    resume: bool = False,
+) -> MatchPlan:
     """A single game's layout: a match of one board in `game_dir`, on `cell`."""
     timeouts = _option_value(conductor_args, "--ready-timeout")
     return MatchPlan(
-        match_dir=game_dir, bus=bus, replicas=1, seed=seed, single=True, resume=resume,
+        match_dir=game_dir,
+        bus=bus,
+        replicas=1,
+        seed=seed,
+        single=True,
+        resume=resume,
         conductor_args=strip_board_owned(conductor_args),
         ready_timeout_s=float(timeouts[-1]) if timeouts else DEFAULT_READY_TIMEOUT_S,
-        boards=(Board(number=1, cell=cell, seed=seed, game_dir=game_dir),))
+        boards=(Board(number=1, cell=cell, seed=seed, game_dir=game_dir),),
+    )
 
 
-def conductor_argv(plan: MatchPlan, board: Board, python: str, *, resume: bool,
-                   cell_file: Path | None = None) -> list[str]:
+def conductor_argv(
+    plan: MatchPlan, board: Board, python: str, *, resume: bool, cell_file: Path | None = None
+) -> list[str]:
     """A board's conductor command: its cell, directory and seed; a resumed one keeps only
     what resume needs (the saved game keeps the options it was started with)."""
-    head = [python, "-m", "services.conductor", "--bus", plan.bus, "--cell", board.cell,
-            "--restarts-log", str(board.restarts_log),
-            "--ready-timeout", f"{plan.ready_timeout_s:g}",
-            *(["--cell-file", str(cell_file)] if cell_file is not None else [])]
+    head = [
+        python,
+        "-m",
+        "services.conductor",
+        "--bus",
+        plan.bus,
+        "--cell",
+        board.cell,
+        "--restarts-log",
+        str(board.restarts_log),
+        "--ready-timeout",
+        f"{plan.ready_timeout_s:g}",
+        *(["--cell-file", str(cell_file)] if cell_file is not None else []),
+    ]
     if resume:
         configs = _option_value(plan.conductor_args, "--zenoh-config")
-        return [*head, "--resume", str(board.game_dir),
-                *(["--zenoh-config", configs[-1]] if configs else [])]
-    return [*head, "--out", str(board.game_dir), "--seed", str(board.seed),
-            *plan.conductor_args]
+        return [
+            *head,
+            "--resume",
+            str(board.game_dir),
+            *(["--zenoh-config", configs[-1]] if configs else []),
+        ]
+    return [*head, "--out", str(board.game_dir), "--seed", str(board.seed), *plan.conductor_args]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -178,8 +231,12 @@ class ServiceSpec:
     stop_last: bool = False
 
     def to_dict(self) -> dict[str, object]:
-        return {"name": self.name, "argv": list(self.argv), "log": str(self.log),
-                "stop_last": self.stop_last}
+        return {
+            "name": self.name,
+            "argv": list(self.argv),
+            "log": str(self.log),
+            "stop_last": self.stop_last,
+        }
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,8 +299,11 @@ class ServiceOptions:
 
     def solver_args(self) -> list[str]:
         out = []
-        for flag, value in (("--engine", self.engine), ("--engine-white", self.engine_white),
-                            ("--engine-black", self.engine_black)):
+        for flag, value in (
+            ("--engine", self.engine),
+            ("--engine-white", self.engine_white),
+            ("--engine-black", self.engine_black),
+        ):
             if value:
                 out += [flag, value]
         return out
@@ -262,91 +322,190 @@ def _py(python: str, module: str, *args: str) -> tuple[str, ...]:
     return (python, "-m", module, *args)
 
 
-def board_services(plan: MatchPlan, board: Board, python: str, options: ServiceOptions, *,
-                   sink_port: int) -> list[ServiceSpec]:
+def board_services(
+    plan: MatchPlan, board: Board, python: str, options: ServiceOptions, *, sink_port: int
+) -> list[ServiceSpec]:
     """A board's own processes: its recording sink (stopped last, so it receives what the
     others flush on their way out), its sim (or, with --robot, the hardware gateway in its
     place), and in a single game the web viewer and the inbound UDP gateway when asked."""
     bus = ["--bus", plan.bus, *options.zenoh_args()]
     cell = ["--cell", board.cell]
-    out = [ServiceSpec(name="recorder", log=board.logs / "recorder.log", stop_last=True,
-                       argv=_py(python, "services.recorder", "sink", "--port", str(sink_port),
-                                "--save", str(board.game_dir / "recording.rrd")))]
+    out = [
+        ServiceSpec(
+            name="recorder",
+            log=board.logs / "recorder.log",
+            stop_last=True,
+            argv=_py(
+                python,
+                "services.recorder",
+                "sink",
+                "--port",
+                str(sink_port),
+                "--save",
+                str(board.game_dir / "recording.rrd"),
+            ),
+        )
+    ]
     robot = options.robot
     if robot is None:
-        out.append(ServiceSpec(name="sim", log=board.logs / "sim.log", argv=_py(
-            python, "services.sim", "--bus", plan.bus, *cell, "--seed", str(board.seed),
-            *options.sim_args(), *options.zenoh_args(), *options.cell_file_args())))
+        out.append(
+            ServiceSpec(
+                name="sim",
+                log=board.logs / "sim.log",
+                argv=_py(
+                    python,
+                    "services.sim",
+                    "--bus",
+                    plan.bus,
+                    *cell,
+                    "--seed",
+                    str(board.seed),
+                    *options.sim_args(),
+                    *options.zenoh_args(),
+                    *options.cell_file_args(),
+                ),
+            )
+        )
     else:
-        out.append(ServiceSpec(name="gateway-hardware", log=board.logs / "gateway-hardware.log",
-                               argv=_py(python, "services.gateway", *bus, *cell,
-                                        *options.cell_file_args(), "hardware",
-                                        "--robot", robot.url, "--local-host", robot.local_host,
-                                        "--local-port", str(robot.local_port),
-                                        *(["--dialect", robot.dialect] if robot.dialect else []),
-                                        *(["--safety-monitor", "on"] if robot.monitor else []),
-                                        *robot.extra,
-                                        *(["--allow-remote"] if robot.allow_remote else []))))
+        out.append(
+            ServiceSpec(
+                name="gateway-hardware",
+                log=board.logs / "gateway-hardware.log",
+                argv=_py(
+                    python,
+                    "services.gateway",
+                    *bus,
+                    *cell,
+                    *options.cell_file_args(),
+                    "hardware",
+                    "--robot",
+                    robot.url,
+                    "--local-host",
+                    robot.local_host,
+                    "--local-port",
+                    str(robot.local_port),
+                    *(["--dialect", robot.dialect] if robot.dialect else []),
+                    *(["--safety-monitor", "on"] if robot.monitor else []),
+                    *robot.extra,
+                    *(["--allow-remote"] if robot.allow_remote else []),
+                ),
+            )
+        )
     if options.web_port is not None:
-        out.append(ServiceSpec(name="recorder-web", log=board.logs / "recorder-web.log",
-                               argv=_py(python, "services.recorder", "web", "--port",
-                                        str(options.web_port), "--sink", str(sink_port))))
+        out.append(
+            ServiceSpec(
+                name="recorder-web",
+                log=board.logs / "recorder-web.log",
+                argv=_py(
+                    python,
+                    "services.recorder",
+                    "web",
+                    "--port",
+                    str(options.web_port),
+                    "--sink",
+                    str(sink_port),
+                ),
+            )
+        )
     if options.play_web_port is not None:
         # The page embeds Rerun's web viewer when it runs too; the token is in the environment.
-        viewer = ([] if options.web_port is None else ["--rerun-url", web_viewer_url(
-            options.web_port, sink_port)])
-        out.append(ServiceSpec(name="webplay", log=board.logs / "webplay.log",
-                               argv=_py(python, "services.webplay", *bus, *cell,
-                                        "--port", str(options.play_web_port), *viewer)))
+        viewer = (
+            []
+            if options.web_port is None
+            else ["--rerun-url", web_viewer_url(options.web_port, sink_port)]
+        )
+        out.append(
+            ServiceSpec(
+                name="webplay",
+                log=board.logs / "webplay.log",
+                argv=_py(
+                    python,
+                    "services.webplay",
+                    *bus,
+                    *cell,
+                    "--port",
+                    str(options.play_web_port),
+                    *viewer,
+                ),
+            )
+        )
     inbound = options.inbound
     if inbound is not None:
-        out.append(ServiceSpec(name="gateway-inbound", log=board.logs / "gateway-inbound.log",
-                               argv=_py(python, "services.gateway", *bus, *cell,
-                                        *options.cell_file_args(), "inbound",
-                                        "--udp-listen", inbound.listen,
-                                        *(["--dialect", inbound.dialect]
-                                          if inbound.dialect else []),
-                                        *(["--allow-remote"] if inbound.allow_remote else []))))
+        out.append(
+            ServiceSpec(
+                name="gateway-inbound",
+                log=board.logs / "gateway-inbound.log",
+                argv=_py(
+                    python,
+                    "services.gateway",
+                    *bus,
+                    *cell,
+                    *options.cell_file_args(),
+                    "inbound",
+                    "--udp-listen",
+                    inbound.listen,
+                    *(["--dialect", inbound.dialect] if inbound.dialect else []),
+                    *(["--allow-remote"] if inbound.allow_remote else []),
+                ),
+            )
+        )
     return out
 
 
 def web_viewer_url(web_port: int, sink_port: int) -> str:
     """Rerun's web viewer showing the board's live sink."""
-    return (f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{sink_port}"
-            "%2Fproxy")
+    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{sink_port}%2Fproxy"
 
 
 def pool_services(plan: MatchPlan, python: str, options: ServiceOptions) -> list[ServiceSpec]:
     """The shared processes: the bus's router, and K replicas each of vision, planner and
     solver (`<service>-<replica>`, replica ids r1..rK), which answer every board. In a single
     game one of each serves the board's cell alone, named by its service."""
-    out = [ServiceSpec(name="router", log=plan.logs / "router.log",
-                       argv=_py(python, "services.router", "--listen", plan.bus))]
-    for replica in ([None] if plan.single else replica_ids(plan.replicas)):
+    out = [
+        ServiceSpec(
+            name="router",
+            log=plan.logs / "router.log",
+            argv=_py(python, "services.router", "--listen", plan.bus),
+        )
+    ]
+    for replica in [None] if plan.single else replica_ids(plan.replicas):
         for service in POOLED:
             extra = options.solver_args() if service == "solver" else []
             files = options.cell_file_args() if service in ("vision", "planner") else []
             if service == "vision" and options.vision_pipeline is not None:
                 extra = ["--pipeline", options.vision_pipeline]
             name = service if replica is None else f"{service}-{replica}"
-            serves = (["--cell", plan.boards[0].cell] if replica is None
-                      else ["--replica", replica])
-            out.append(ServiceSpec(
-                name=name, log=plan.logs / f"{name}.log",
-                argv=_py(python, f"services.{service}", "--bus", plan.bus, *serves, *extra,
-                         *options.zenoh_args(), *files)))
+            serves = ["--cell", plan.boards[0].cell] if replica is None else ["--replica", replica]
+            out.append(
+                ServiceSpec(
+                    name=name,
+                    log=plan.logs / f"{name}.log",
+                    argv=_py(
+                        python,
+                        f"services.{service}",
+                        "--bus",
+                        plan.bus,
+                        *serves,
+                        *extra,
+                        *options.zenoh_args(),
+                        *files,
+                    ),
+                )
+            )
     return out
 
 
-def supervised(plan: MatchPlan, python: str, options: ServiceOptions,
-               sink_ports: Sequence[int]) -> dict[Path, list[ServiceSpec]]:
+def supervised(
+    plan: MatchPlan, python: str, options: ServiceOptions, sink_ports: Sequence[int]
+) -> dict[Path, list[ServiceSpec]]:
     """Every supervisor of the run, by the logs directory its spec and restarts.jsonl live in:
     the shared processes in the run's logs/, each board's own in its game directory's logs/.
     A single game's board directory is the run's, so it has one supervisor for everything."""
     out: dict[Path, list[ServiceSpec]] = {plan.logs: pool_services(plan, python, options)}
     for board, port in zip(plan.boards, sink_ports, strict=True):
         out.setdefault(board.logs, []).extend(
-            board_services(plan, board, python, options, sink_port=port))
+            board_services(plan, board, python, options, sink_port=port)
+        )
     return out
 
 

@@ -66,8 +66,10 @@ class BoardRun:
 
     @property
     def recording_env(self) -> dict[str, str]:
-        return {recording.RERUN_URL_ENV: recording.sink_url(self.sink_port),
-                recording.RECORDING_ID_ENV: self.recording_id}
+        return {
+            recording.RERUN_URL_ENV: recording.sink_url(self.sink_port),
+            recording.RECORDING_ID_ENV: self.recording_id,
+        }
 
 
 class MatchRunner:
@@ -81,9 +83,14 @@ class MatchRunner:
         self._print_lock = threading.Lock()
         self.supervisors: list[subprocess.Popen[bytes]] = []
         stamp = f"{int(time.time())}-{os.getpid()}"
-        self.runs = [BoardRun(board=b, sink_port=free_port(),
-                              recording_id=_recording_id(b, f"chessbot-{stamp}-{b.cell}"))
-                     for b in plan.boards]
+        self.runs = [
+            BoardRun(
+                board=b,
+                sink_port=free_port(),
+                recording_id=_recording_id(b, f"chessbot-{stamp}-{b.cell}"),
+            )
+            for b in plan.boards
+        ]
 
     def say(self, prefix: str, line: str) -> None:
         """One whole line of output, never interleaved with another board's; a single game's
@@ -94,31 +101,39 @@ class MatchRunner:
             else:
                 print(f"{prefix:<8}| {line}", flush=True)
 
-    def _supervisor(self, spec_services: list[ServiceSpec], logs: Path,
-                    env: dict[str, str]) -> subprocess.Popen[bytes]:
+    def _supervisor(
+        self, spec_services: list[ServiceSpec], logs: Path, env: dict[str, str]
+    ) -> subprocess.Popen[bytes]:
         logs.mkdir(parents=True, exist_ok=True)
         spec = logs / "supervisor.json"
         spec.write_text(json.dumps(supervisor_spec(spec_services), indent=1) + "\n")
         with (logs / "supervisor.log").open("ab") as log:
-            return subprocess.Popen([self.python, "-m", "services.supervisor", "--spec", str(spec)],
-                                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env={**os.environ, **env},
-                                    preexec_fn=die_with_parent(os.getpid()))
+            return subprocess.Popen(
+                [self.python, "-m", "services.supervisor", "--spec", str(spec)],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, **env},
+                preexec_fn=die_with_parent(os.getpid()),
+            )
 
     def start(self) -> None:
         """The shared processes, then every board's own. In a match the replicas record each
         board's part into that board's sink (CHESSBOT_CELL_RECORDINGS); in a single game every
         service records into the one sink."""
-        cells = {r.board.cell: {"url": recording.sink_url(r.sink_port),
-                                "recording_id": r.recording_id} for r in self.runs}
+        cells = {
+            r.board.cell: {"url": recording.sink_url(r.sink_port), "recording_id": r.recording_id}
+            for r in self.runs
+        }
         by_logs = {r.board.logs: r for r in self.runs}
-        pool_env = {recording.CELL_RECORDINGS_ENV: json.dumps(cells),
-                    run_options.REQUESTS_DIR_ENV: str(self.plan.logs)}
+        pool_env = {
+            recording.CELL_RECORDINGS_ENV: json.dumps(cells),
+            run_options.REQUESTS_DIR_ENV: str(self.plan.logs),
+        }
         for run in self.runs:
             run.board.game_dir.mkdir(parents=True, exist_ok=True)
             (run.board.game_dir / "recording_id").write_text(run.recording_id + "\n")
-        groups = supervised(self.plan, self.python, self.options,
-                            [r.sink_port for r in self.runs])
+        groups = supervised(self.plan, self.python, self.options, [r.sink_port for r in self.runs])
         for logs, specs in groups.items():
             board = by_logs.get(logs)
             env = board.recording_env if board is not None else pool_env
@@ -130,31 +145,44 @@ class MatchRunner:
         log_path = run.board.logs / "conductor.log"
         resume = self.plan.resume and (run.board.game_dir / "state.json").is_file()
         while not self.stopping.is_set():
-            argv = conductor_argv(self.plan, run.board, self.python, resume=resume,
-                                  cell_file=self.options.cell_file)
+            argv = conductor_argv(
+                self.plan, run.board, self.python, resume=resume, cell_file=self.options.cell_file
+            )
             env = {**os.environ, **run.recording_env}
             if self.plan.single:  # the terminal's: a human types moves into it
-                proc = subprocess.Popen(argv, text=True, env=env,
-                                        preexec_fn=die_with_parent(os.getpid()))
+                proc = subprocess.Popen(
+                    argv, text=True, env=env, preexec_fn=die_with_parent(os.getpid())
+                )
                 run.conductor = proc
                 run.exit_code = proc.wait()
             else:
                 with log_path.open("a") as log:
-                    proc = subprocess.Popen(argv, stdout=subprocess.PIPE,
-                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            text=True, env=env,
-                                            preexec_fn=die_with_parent(os.getpid()))
+                    proc = subprocess.Popen(
+                        argv,
+                        stdout=subprocess.PIPE,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        text=True,
+                        env=env,
+                        preexec_fn=die_with_parent(os.getpid()),
+                    )
                     run.conductor = proc
                     self._relay(run, proc.stdout, log)
                     run.exit_code = proc.wait()
             killed = run.exit_code < 0 and run.exit_code != -signal.SIGINT
-            if (not killed or self.stopping.is_set() or run.resumes >= MAX_RESUMES
-                    or not (run.board.game_dir / "state.json").is_file()):
+            if (
+                not killed
+                or self.stopping.is_set()
+                or run.resumes >= MAX_RESUMES
+                or not (run.board.game_dir / "state.json").is_file()
+            ):
                 break
             run.resumes += 1
             resume = True
-            self.say(run.board.cell, f"the conductor died (signal {-run.exit_code}); resuming "
-                                     f"from {run.board.game_dir}")
+            self.say(
+                run.board.cell,
+                f"the conductor died (signal {-run.exit_code}); resuming from {run.board.game_dir}",
+            )
         run.wall_s = time.monotonic() - started
 
     def _relay(self, run: BoardRun, stream: IO[str] | None, log: IO[str]) -> None:
@@ -169,8 +197,9 @@ class MatchRunner:
         """Every board at once; returns when every board's game is over (or stop() was
         called)."""
         for run in self.runs:
-            run.thread = threading.Thread(target=self._play, args=(run,), name=run.board.cell,
-                                          daemon=True)
+            run.thread = threading.Thread(
+                target=self._play, args=(run,), name=run.board.cell, daemon=True
+            )
             run.thread.start()
         for run in self.runs:
             assert run.thread is not None
@@ -207,21 +236,36 @@ class MatchRunner:
             d = run.board.game_dir
             report = _read_json(d / "report.json")
             pgn = (d / "game.pgn").read_text() if (d / "game.pgn").is_file() else None
-            out.append(s.BoardOutcome(
-                board=run.board.number, cell=run.board.cell,
-                game_dir=os.path.relpath(d, self.plan.match_dir), seed=run.board.seed,
-                report=report, pgn=pgn, restarts=_read_jsonl(run.board.restarts_log),
-                wall_s=run.wall_s, conductor_exit=run.exit_code, conductor_resumes=run.resumes))
+            out.append(
+                s.BoardOutcome(
+                    board=run.board.number,
+                    cell=run.board.cell,
+                    game_dir=os.path.relpath(d, self.plan.match_dir),
+                    seed=run.board.seed,
+                    report=report,
+                    pgn=pgn,
+                    restarts=_read_jsonl(run.board.restarts_log),
+                    wall_s=run.wall_s,
+                    conductor_exit=run.exit_code,
+                    conductor_resumes=run.resumes,
+                )
+            )
         return out
 
     def write_outputs(self, wall_s: float) -> MatchSummary:
         outcomes = self.outcomes()
-        counts = {p.name.removesuffix(REQUESTS_SUFFIX): _read_json(p) or {}
-                  for p in self.plan.logs.glob(f"*{REQUESTS_SUFFIX}")}
-        summary = s.summarize(outcomes, replicas=self.plan.replicas, seed=self.plan.seed,
-                              wall_s=wall_s,
-                              pool_restarts=_read_jsonl(self.plan.logs / RESTARTS_FILE),
-                              requests=counts)
+        counts = {
+            p.name.removesuffix(REQUESTS_SUFFIX): _read_json(p) or {}
+            for p in self.plan.logs.glob(f"*{REQUESTS_SUFFIX}")
+        }
+        summary = s.summarize(
+            outcomes,
+            replicas=self.plan.replicas,
+            seed=self.plan.seed,
+            wall_s=wall_s,
+            pool_restarts=_read_jsonl(self.plan.logs / RESTARTS_FILE),
+            requests=counts,
+        )
         d = self.plan.match_dir
         (d / MATCH_JSON).write_text(json.dumps(json.loads(summary.to_json()), indent=1) + "\n")
         (d / MATCH_PGN).write_text(s.match_pgn(outcomes))

@@ -24,13 +24,16 @@ def config_from_args(args: argparse.Namespace, cell: Cell = PAPER_CELL) -> Plann
 
     return PlannerConfig(
         geometry=cell.geometry,
-        free=MotionLimits(max_velocity_m_s=pick(args.vmax, free.max_velocity_m_s),
-                          max_acceleration_m_s2=pick(args.amax, free.max_acceleration_m_s2),
-                          max_jerk_m_s3=pick(args.jmax, free.max_jerk_m_s3)),
+        free=MotionLimits(
+            max_velocity_m_s=pick(args.vmax, free.max_velocity_m_s),
+            max_acceleration_m_s2=pick(args.amax, free.max_acceleration_m_s2),
+            max_jerk_m_s3=pick(args.jmax, free.max_jerk_m_s3),
+        ),
         carrying=MotionLimits(
             max_velocity_m_s=pick(args.carry_vmax, carrying.max_velocity_m_s),
             max_acceleration_m_s2=pick(args.carry_amax, carrying.max_acceleration_m_s2),
-            max_jerk_m_s3=pick(args.carry_jmax, carrying.max_jerk_m_s3)),
+            max_jerk_m_s3=pick(args.carry_jmax, carrying.max_jerk_m_s3),
+        ),
         clearance_m=args.clearance,
         pre_grip_dwell_s=args.pre_grip_dwell,
         pre_release_dwell_s=args.pre_release_dwell,
@@ -50,17 +53,36 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--carry-vmax", type=float, default=None)
     g.add_argument("--carry-amax", type=float, default=None)
     g.add_argument("--carry-jmax", type=float, default=None)
-    g.add_argument("--clearance", type=float, default=d.clearance_m,
-                   help="m between the carried piece and every other piece top")
-    g.add_argument("--pre-grip-dwell", type=float, default=d.pre_grip_dwell_s,
-                   help="s at rest on a piece before the magnet switches on")
-    g.add_argument("--pre-release-dwell", type=float, default=d.pre_release_dwell_s,
-                   help="s at rest before the magnet lets go")
-    g.add_argument("--post-switch-dwell", type=float, default=d.post_switch_dwell_s,
-                   help="s at rest after a switch (a real magnet's pull-in or release time)")
+    g.add_argument(
+        "--clearance",
+        type=float,
+        default=d.clearance_m,
+        help="m between the carried piece and every other piece top",
+    )
+    g.add_argument(
+        "--pre-grip-dwell",
+        type=float,
+        default=d.pre_grip_dwell_s,
+        help="s at rest on a piece before the magnet switches on",
+    )
+    g.add_argument(
+        "--pre-release-dwell",
+        type=float,
+        default=d.pre_release_dwell_s,
+        help="s at rest before the magnet lets go",
+    )
+    g.add_argument(
+        "--post-switch-dwell",
+        type=float,
+        default=d.post_switch_dwell_s,
+        help="s at rest after a switch (a real magnet's pull-in or release time)",
+    )
     g.add_argument("--sample-rate", type=float, default=1.0 / d.sample_period_s, help="Hz")
-    g.add_argument("--stop-at-every-point", action="store_true",
-                   help="no pass-through velocities (slower; for comparison)")
+    g.add_argument(
+        "--stop-at-every-point",
+        action="store_true",
+        help="no pass-through velocities (slower; for comparison)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,8 +101,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     init_recording(SERVICE_NAME)
     service = PlannerService(config, bus.options_from_args(args))
-    logging.info("serving plans for cell %s: %s", cell.name,
-                 {k: v for k, v in dataclasses.asdict(config).items() if k != "geometry"})
+    logging.info(
+        "serving plans for cell %s: %s",
+        cell.name,
+        {k: v for k, v in dataclasses.asdict(config).items() if k != "geometry"},
+    )
     service.run()
     close_recording()
     return 0

@@ -45,12 +45,19 @@ class Standing:
     """Footprint radius."""
 
 
-def standing_piece(space: str, x_m: float, y_m: float, piece: PieceType,
-             geo: geometry.Geometry) -> Standing:
+def standing_piece(
+    space: str, x_m: float, y_m: float, piece: PieceType, geo: geometry.Geometry
+) -> Standing:
     """A Standing of a piece type sized as the cell says."""
     spec = geo.pieces[piece]
-    return Standing(space=space, x_m=x_m, y_m=y_m, piece=piece, height_m=spec.height_m,
-                    radius_m=spec.base_diameter_m / 2)
+    return Standing(
+        space=space,
+        x_m=x_m,
+        y_m=y_m,
+        piece=piece,
+        height_m=spec.height_m,
+        radius_m=spec.base_diameter_m / 2,
+    )
 
 
 def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, MoveAnatomy]:
@@ -73,8 +80,9 @@ def parse_position(fen: str, move_uci: str) -> tuple[chess.Board, chess.Move, Mo
     return board, move, facts
 
 
-def standing_pieces(board: chess.Board, arm: str, discard_slot: int,
-                    geo: geometry.Geometry = geometry.PAPER) -> list[Standing]:
+def standing_pieces(
+    board: chess.Board, arm: str, discard_slot: int, geo: geometry.Geometry = geometry.PAPER
+) -> list[Standing]:
     """Every piece the arm may meet: the board's, the arm's taken tray slots (below
     discard_slot, as UNKNOWN_TRAY_PIECE) and every reserve slot of both colours."""
     out: list[Standing] = []
@@ -95,8 +103,10 @@ def carry_height_m(board: chess.Board, carried: PieceType, config: PlannerConfig
     """Tip height while carrying: tallest piece on the board + the carried piece + clearance,
     so the carried piece's bottom clears every piece top by the clearance."""
     sizes = config.geometry.pieces
-    tallest = max((sizes[PIECE_TYPE_NAMES[p.piece_type]].height_m
-                   for p in board.piece_map().values()), default=0.0)
+    tallest = max(
+        (sizes[PIECE_TYPE_NAMES[p.piece_type]].height_m for p in board.piece_map().values()),
+        default=0.0,
+    )
     # Tray and reserve pieces are never taller than a king, which is always on the board.
     tallest = max(tallest, sizes[UNKNOWN_TRAY_PIECE].height_m)
     return tallest + sizes[carried].height_m + config.clearance_m
@@ -104,8 +114,9 @@ def carry_height_m(board: chess.Board, carried: PieceType, config: PlannerConfig
 
 def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
     if reserve_piece is None:
-        raise Refused("bad_reserve", f"{facts.uci} promotes: the request names no "
-                        "reserve_piece to fetch")
+        raise Refused(
+            "bad_reserve", f"{facts.uci} promotes: the request names no reserve_piece to fetch"
+        )
     try:
         full = geometry.canonical_piece(reserve_piece)
     except ValueError as exc:
@@ -114,24 +125,43 @@ def _check_reserve(facts: MoveAnatomy, reserve_piece: str | None) -> str:
         raise Refused("bad_reserve", f"{reserve_piece!r} is not a reserve piece")
     color, kind = geometry.RESERVE_PIECES[full]
     if color != facts.color or kind != facts.promotion:
-        raise Refused("bad_reserve", f"{facts.uci} promotes to a {facts.color} "
-                        f"{facts.promotion}, but {full} is a {color} {kind}")
+        raise Refused(
+            "bad_reserve",
+            f"{facts.uci} promotes to a {facts.color} "
+            f"{facts.promotion}, but {full} is a {color} {kind}",
+        )
     return full
 
 
-def plan_actions(board: chess.Board, facts: MoveAnatomy, *, discard_slot: int,
-                 reserve_piece: str | None, config: PlannerConfig) -> list[PickPlaceAction]:
+def plan_actions(
+    board: chess.Board,
+    facts: MoveAnatomy,
+    *,
+    discard_slot: int,
+    reserve_piece: str | None,
+    config: PlannerConfig,
+) -> list[PickPlaceAction]:
     """Ordered pick/place actions for the move described by `facts` in `board`."""
     slots_needed = int(facts.captured_piece is not None) + int(facts.promotion is not None)
     slots = config.geometry.trays.slots
     if slots_needed and not 0 <= discard_slot <= slots - slots_needed:
-        raise Refused("tray_full", f"{facts.uci} needs {slots_needed} tray slot(s) from "
-                        f"{discard_slot}, the tray has 0..{slots - 1}")
+        raise Refused(
+            "tray_full",
+            f"{facts.uci} needs {slots_needed} tray slot(s) from "
+            f"{discard_slot}, the tray has 0..{slots - 1}",
+        )
     reserve = _check_reserve(facts, reserve_piece) if facts.promotion else None
     arm = geometry.arm_of(facts.color)
-    return [PickPlaceAction(piece=c.kind, color=c.color, pick_space=c.from_space,
-                            place_space=c.to_space,
-                            grip_height_m=config.geometry.pieces[c.kind].height_m,
-                            carry_height_m=carry_height_m(board, c.kind, config))
-            for c in carries(facts, pieces=None, tray_used={arm: discard_slot},
-                             reserve_piece=reserve, by_robot=True)]
+    return [
+        PickPlaceAction(
+            piece=c.kind,
+            color=c.color,
+            pick_space=c.from_space,
+            place_space=c.to_space,
+            grip_height_m=config.geometry.pieces[c.kind].height_m,
+            carry_height_m=carry_height_m(board, c.kind, config),
+        )
+        for c in carries(
+            facts, pieces=None, tray_used={arm: discard_slot}, reserve_piece=reserve, by_robot=True
+        )
+    ]

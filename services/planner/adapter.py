@@ -39,9 +39,12 @@ def plan_reply(request: PlanRequest, config: PlannerConfig) -> tuple[PlanReply, 
 def straight_move_reply(request: StraightMoveRequest, config: PlannerConfig) -> ArmTrajectory:
     """The point move's trajectory with config.point_move's limits, sampling and slow-downs."""
     pm = config.point_move
-    timing = replace(config, sample_period_s=pm.sample_period_s,
-                     velocity_retry_factor=pm.velocity_retry_factor,
-                     velocity_retries=pm.velocity_retries)
+    timing = replace(
+        config,
+        sample_period_s=pm.sample_period_s,
+        velocity_retry_factor=pm.velocity_retry_factor,
+        velocity_retries=pm.velocity_retries,
+    )
     start = (request.start_x_m, request.start_y_m, request.start_z_m)
     end = (request.end_x_m, request.end_y_m, request.end_z_m)
     return straight_move(request.arm, start, end, pm.limits, timing)
@@ -53,32 +56,38 @@ def log_plan(plan: Plan, request: PlanRequest) -> None:
         return
     recording.set_sim_time(request.stamp_s)
     samples = plan.samples
-    carrying = np.array([plan.segments[int(s)].leg.carrying is not None
-                         for s in samples.segment])
+    carrying = np.array([plan.segments[int(s)].leg.carrying is not None for s in samples.segment])
     strips, colors = [], []
     start = 0
     for i in range(1, len(carrying) + 1):
         if i == len(carrying) or carrying[i] != carrying[start]:
-            strips.append(samples.xyz_m[start:i + 1:PATH_STEP])
+            strips.append(samples.xyz_m[start : i + 1 : PATH_STEP])
             colors.append((230, 120, 30) if carrying[start] else (60, 140, 230))
             start = i
-    rr.log(f"scene/plan/{plan.trajectory.arm}", rr.LineStrips3D(strips, colors=colors,
-                                                                 radii=0.002))
-    recording.note(SERVICE_NAME, f"{request.move_uci or 'repair'}: {len(plan.actions)} actions, "
-                                 f"{plan.motion_s:.2f} s motion")
+    rr.log(f"scene/plan/{plan.trajectory.arm}", rr.LineStrips3D(strips, colors=colors, radii=0.002))
+    recording.note(
+        SERVICE_NAME,
+        f"{request.move_uci or 'repair'}: {len(plan.actions)} actions, "
+        f"{plan.motion_s:.2f} s motion",
+    )
 
 
 class PlannerService:
     """Binds the planner core to the bus."""
 
-    def __init__(self, config: PlannerConfig, options: BusOptions,
-                 on_plan: Callable[[Plan, PlanRequest], None] = log_plan):
+    def __init__(
+        self,
+        config: PlannerConfig,
+        options: BusOptions,
+        on_plan: Callable[[Plan, PlanRequest], None] = log_plan,
+    ):
         self.config = config
         self._on_plan = on_plan
         self.service = Service(SERVICE_NAME, options)
         self.service.serve_route_per_cell(Routes.PLANNER_PLAN, self.handle_plan)
-        self.service.serve_route_per_cell(Routes.PLANNER_STRAIGHT_MOVE,
-                                          recording.per_cell(self.handle_straight_move))
+        self.service.serve_route_per_cell(
+            Routes.PLANNER_STRAIGHT_MOVE, recording.per_cell(self.handle_straight_move)
+        )
 
     def handle_plan(self, request: PlanRequest, cell: str) -> PlanReply:
         """One plan request from a cell; the path is drawn into that cell's recording after
@@ -86,17 +95,26 @@ class PlannerService:
         try:
             reply, plan = plan_reply(request, self.config)
         except Refused as exc:
-            log.info("refused %s in %s: %s (%s)", request.move_uci, request.fen, exc.message,
-                     exc.code)
+            log.info(
+                "refused %s in %s: %s (%s)", request.move_uci, request.fen, exc.message, exc.code
+            )
             with recording.for_cell(cell):
                 recording.set_sim_time(request.stamp_s)
-                recording.note(SERVICE_NAME, f"refused {request.move_uci or 'repair'}: "
-                                             f"{exc.message} ({exc.code})", level="WARN")
+                recording.note(
+                    SERVICE_NAME,
+                    f"refused {request.move_uci or 'repair'}: {exc.message} ({exc.code})",
+                    level="WARN",
+                )
             raise
         self.service.after_reply(lambda: self._record(cell, plan, request))
-        log.info("%s: %d actions, %.2f s motion, %d samples, planned in %.0f ms",
-                 request.move_uci, len(reply.actions), plan.motion_s,
-                 len(reply.trajectory.points), reply.plan_ms)
+        log.info(
+            "%s: %d actions, %.2f s motion, %d samples, planned in %.0f ms",
+            request.move_uci,
+            len(reply.actions),
+            plan.motion_s,
+            len(reply.trajectory.points),
+            reply.plan_ms,
+        )
         return reply
 
     def _record(self, cell: str, plan: Plan, request: PlanRequest) -> None:

@@ -25,9 +25,11 @@ class MotionLimits:
 
     def scaled(self, factor: float) -> MotionLimits:
         """The same motion slowed down in time by 1/factor (v*f, a*f^2, j*f^3)."""
-        return MotionLimits(max_velocity_m_s=self.max_velocity_m_s * factor,
-                            max_acceleration_m_s2=self.max_acceleration_m_s2 * factor ** 2,
-                            max_jerk_m_s3=self.max_jerk_m_s3 * factor ** 3)
+        return MotionLimits(
+            max_velocity_m_s=self.max_velocity_m_s * factor,
+            max_acceleration_m_s2=self.max_acceleration_m_s2 * factor**2,
+            max_jerk_m_s3=self.max_jerk_m_s3 * factor**3,
+        )
 
 
 def _free() -> MotionLimits:
@@ -142,15 +144,22 @@ def check_slip(config: PlannerConfig, slip_accel_m_s2: float) -> None:
             raise ValueError(
                 f"planner {what} acceleration {limits.max_acceleration_m_s2} m/s^2 per axis "
                 f"allows {bound:.2f} m/s^2 sideways; with margin {SLIP_MARGIN} that passes the "
-                f"magnet's slip limit {slip_accel_m_s2} m/s^2")
+                f"magnet's slip limit {slip_accel_m_s2} m/s^2"
+            )
+
+
 def cell_limits(geo: g.Geometry) -> tuple[MotionLimits, MotionLimits]:
     """The free and carrying tip limits of a cell: the lower of its two arms' (one planner
     config serves both arms)."""
     arms = list(geo.arms.values())
-    free = MotionLimits(max_velocity_m_s=min(a.max_speed_m_s for a in arms),
-                        max_acceleration_m_s2=min(a.max_accel_m_s2 for a in arms),
-                        max_jerk_m_s3=min(a.max_jerk_m_s3 for a in arms))
-    carrying = MotionLimits(max_velocity_m_s=min(a.carry_max_speed_m_s for a in arms),
-                            max_acceleration_m_s2=min(a.carry_max_accel_m_s2 for a in arms),
-                            max_jerk_m_s3=min(a.carry_max_jerk_m_s3 for a in arms))
+    free = MotionLimits(
+        max_velocity_m_s=min(a.max_speed_m_s for a in arms),
+        max_acceleration_m_s2=min(a.max_accel_m_s2 for a in arms),
+        max_jerk_m_s3=min(a.max_jerk_m_s3 for a in arms),
+    )
+    carrying = MotionLimits(
+        max_velocity_m_s=min(a.carry_max_speed_m_s for a in arms),
+        max_acceleration_m_s2=min(a.carry_max_accel_m_s2 for a in arms),
+        max_jerk_m_s3=min(a.carry_max_jerk_m_s3 for a in arms),
+    )
     return free, carrying

@@ -97,8 +97,9 @@ class Plan:
     """Segments that were re-timed for joint speed: index -> limit scale factor."""
 
 
-def _via_points(a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConfig,
-                depth: int = 0) -> list[Vec3]:
+def _via_points(
+    a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConfig, depth: int = 0
+) -> list[Vec3]:
     """Via points that keep the straight xy line a-b away from the shoulder axis."""
     ax, ay, bx, by = a[0] - base[0], a[1] - base[1], b[0] - base[0], b[1] - base[1]
     dx, dy = bx - ax, by - ay
@@ -117,14 +118,24 @@ def _via_points(a: Vec3, b: Vec3, base: tuple[float, float], config: PlannerConf
         ux, uy = -dy / n, dx / n
     else:
         ux, uy = cx / d, cy / d
-    via = (base[0] + ux * config.via_base_distance_m, base[1] + uy * config.via_base_distance_m,
-           max(a[2], b[2]))
-    return [*_via_points(a, via, base, config, depth + 1), via,
-            *_via_points(via, b, base, config, depth + 1)]
+    via = (
+        base[0] + ux * config.via_base_distance_m,
+        base[1] + uy * config.via_base_distance_m,
+        max(a[2], b[2]),
+    )
+    return [
+        *_via_points(a, via, base, config, depth + 1),
+        via,
+        *_via_points(via, b, base, config, depth + 1),
+    ]
 
 
-def build_path(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
-               config: PlannerConfig) -> Path:
+def build_path(
+    actions: Sequence[PickPlaceAction],
+    arm: ArmId,
+    standing: Sequence[Standing],
+    config: PlannerConfig,
+) -> Path:
     """The seven-point paths of the actions, chained, from rest to rest."""
     geo = config.geometry
     spec = geo.arms[arm]
@@ -150,37 +161,88 @@ def build_path(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
     for k, act in enumerate(actions):
         sets.append(tuple(occupancy.values()))
         before = len(sets) - 1
-        px, py = (act.pick_xy_m[0], act.pick_xy_m[1]) if act.pick_xy_m else (
-            space_xy(act.pick_space, geo))
+        px, py = (
+            (act.pick_xy_m[0], act.pick_xy_m[1])
+            if act.pick_xy_m
+            else (space_xy(act.pick_space, geo))
+        )
         qx, qy = space_xy(act.place_space, geo)
         above_pick = Waypoint(xyz_m=(px, py, act.carry_height_m), stop=False, kind="above")
         above_place = Waypoint(xyz_m=(qx, qy, act.carry_height_m), stop=False, kind="above")
-        empty = Leg(carrying=None, action_index=k, exclude_space=None, obstacle_set=before,
-                    near_spaces=(*released, act.pick_space))
-        to_grip = Leg(carrying=None, action_index=k, exclude_space=act.pick_space,
-                      obstacle_set=before)
-        held = Leg(carrying=act.piece, action_index=k, exclude_space=act.pick_space,
-                   obstacle_set=before)
+        empty = Leg(
+            carrying=None,
+            action_index=k,
+            exclude_space=None,
+            obstacle_set=before,
+            near_spaces=(*released, act.pick_space),
+        )
+        to_grip = Leg(
+            carrying=None, action_index=k, exclude_space=act.pick_space, obstacle_set=before
+        )
+        held = Leg(
+            carrying=act.piece, action_index=k, exclude_space=act.pick_space, obstacle_set=before
+        )
         go(above_pick, empty, config.free)
-        go(Waypoint(xyz_m=(px, py, act.grip_height_m), stop=True, kind="grip",
-                    dwell_s=grip_pre + post, magnet_on=True, switch_after_s=grip_pre),
-           to_grip, config.free, straight=True)
+        go(
+            Waypoint(
+                xyz_m=(px, py, act.grip_height_m),
+                stop=True,
+                kind="grip",
+                dwell_s=grip_pre + post,
+                magnet_on=True,
+                switch_after_s=grip_pre,
+            ),
+            to_grip,
+            config.free,
+            straight=True,
+        )
         go(above_pick, held, config.carrying, straight=True)
         go(above_place, held, config.carrying)
-        go(Waypoint(xyz_m=(qx, qy, act.grip_height_m), stop=True, kind="grip",
-                    dwell_s=release_pre + post, magnet_on=False, switch_after_s=release_pre),
-           held, config.carrying, straight=True)
+        go(
+            Waypoint(
+                xyz_m=(qx, qy, act.grip_height_m),
+                stop=True,
+                kind="grip",
+                dwell_s=release_pre + post,
+                magnet_on=False,
+                switch_after_s=release_pre,
+            ),
+            held,
+            config.carrying,
+            straight=True,
+        )
         occupancy.pop(act.pick_space, None)
         occupancy[act.place_space] = standing_piece(act.place_space, qx, qy, act.piece, geo)
         sets.append(tuple(occupancy.values()))
-        go(above_place, Leg(carrying=None, action_index=k, exclude_space=act.place_space,
-                            obstacle_set=len(sets) - 1), config.free, straight=True)
+        go(
+            above_place,
+            Leg(
+                carrying=None,
+                action_index=k,
+                exclude_space=act.place_space,
+                obstacle_set=len(sets) - 1,
+            ),
+            config.free,
+            straight=True,
+        )
         released = (act.place_space,)
-    go(Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest"),
-       Leg(carrying=None, action_index=-1, exclude_space=None, obstacle_set=len(sets) - 1,
-           near_spaces=released), config.free)
-    return Path(waypoints=tuple(waypoints), legs=tuple(legs), limits=tuple(limits),
-                obstacle_sets=tuple(sets))
+    go(
+        Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest"),
+        Leg(
+            carrying=None,
+            action_index=-1,
+            exclude_space=None,
+            obstacle_set=len(sets) - 1,
+            near_spaces=released,
+        ),
+        config.free,
+    )
+    return Path(
+        waypoints=tuple(waypoints),
+        legs=tuple(legs),
+        limits=tuple(limits),
+        obstacle_sets=tuple(sets),
+    )
 
 
 def _stretch_is_clear(segments: Sequence[Segment], path: Path, config: PlannerConfig) -> bool:
@@ -194,8 +256,14 @@ def _stretch_is_clear(segments: Sequence[Segment], path: Path, config: PlannerCo
     starts = np.array([s.start_time_s for s in segments])
     index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(segments) - 1)
     xyz = positions(segments, times, index)
-    probe = Samples(period_s=dt, t_s=times, xyz_m=xyz, joints=np.zeros_like(xyz),
-                    segment=index.astype(np.int64), magnet_events=())
+    probe = Samples(
+        period_s=dt,
+        t_s=times,
+        xyz_m=xyz,
+        joints=np.zeros_like(xyz),
+        segment=index.astype(np.int64),
+        magnet_events=(),
+    )
     worst = safety.clearance_m(probe, segments, path.obstacle_sets, config)
     return not worst.conflict(config.lateral_clearance_m)
 
@@ -204,8 +272,14 @@ def _end_s(segments: Sequence[Segment]) -> float:
     return segments[-1].start_time_s + segments[-1].duration_s
 
 
-def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], start_s: float,
-                config: PlannerConfig) -> list[Segment] | None:
+def _best_blend(
+    path: Path,
+    i: int,
+    j: int,
+    limits: Sequence[MotionLimits],
+    start_s: float,
+    config: PlannerConfig,
+) -> list[Segment] | None:
     """The quickest blend of the stretch from stop i to stop j that keeps the clearance
     margins on every sample, over the tops (config.blend_lifts_m above the higher end, and
     the path's own) and config.blend_fractions; None when none does or the stretch cannot
@@ -214,21 +288,31 @@ def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], star
     Candidates are checked quickest first. A lower top and more overlap only bring the
     xy motion closer to the pieces, so once (top, fraction) fails, every candidate with a
     top and a fraction no higher is skipped unchecked: a few checks per stretch."""
-    wps = path.waypoints[i:j + 1]
-    lowest = MotionLimits(max_velocity_m_s=min(m.max_velocity_m_s for m in limits),
-                          max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in limits),
-                          max_jerk_m_s3=min(m.max_jerk_m_s3 for m in limits))
+    wps = path.waypoints[i : j + 1]
+    lowest = MotionLimits(
+        max_velocity_m_s=min(m.max_velocity_m_s for m in limits),
+        max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in limits),
+        max_jerk_m_s3=min(m.max_jerk_m_s3 for m in limits),
+    )
     ends = max(wps[0].xyz_m[2], wps[-1].xyz_m[2])
     highest = max(w.xyz_m[2] for w in wps)
-    tops: list[float | None] = [ends + dz for dz in sorted(config.blend_lifts_m)
-                                if ends + dz < highest]
+    tops: list[float | None] = [
+        ends + dz for dz in sorted(config.blend_lifts_m) if ends + dz < highest
+    ]
     tops.append(None)  # the path's own top: the highest
     candidates: list[tuple[float, int, int, list[Segment]]] = []
     for ti, top in enumerate(tops):
         for fi, fraction in enumerate(sorted(config.blend_fractions)):
-            blended = blend_stretch(wps, path.legs[i:j], lowest, fraction, start_s=start_s,
-                                    first_leg=i, top_z_m=top,
-                                    min_vertical_m=config.blend_min_vertical_m)
+            blended = blend_stretch(
+                wps,
+                path.legs[i:j],
+                lowest,
+                fraction,
+                start_s=start_s,
+                first_leg=i,
+                top_z_m=top,
+                min_vertical_m=config.blend_min_vertical_m,
+            )
             if blended is None:
                 return None
             candidates.append((_end_s(blended), ti, fi, blended))
@@ -243,9 +327,18 @@ def _best_blend(path: Path, i: int, j: int, limits: Sequence[MotionLimits], star
     return None
 
 
-def _tighten_one_end(found: list[Segment], path: Path, ti: int, fi: int,
-                     tops: Sequence[float | None], limits: MotionLimits, start_s: float, i: int,
-                     j: int, config: PlannerConfig) -> list[Segment]:
+def _tighten_one_end(
+    found: list[Segment],
+    path: Path,
+    ti: int,
+    fi: int,
+    tops: Sequence[float | None],
+    limits: MotionLimits,
+    start_s: float,
+    i: int,
+    j: int,
+    config: PlannerConfig,
+) -> list[Segment]:
     """The chosen blend uses one fraction at both ends; often only one end needs it. Try
     more overlap at the lowering end, then at the lifting end (bisection over the smaller
     fractions: a few checks each)."""
@@ -256,10 +349,17 @@ def _tighten_one_end(found: list[Segment], path: Path, ti: int, fi: int,
         while lo < hi:
             mid = (lo + hi) // 2
             s_f, e_f = (start_f, mid) if side == "end" else (mid, end_f)
-            trial = blend_stretch(path.waypoints[i:j + 1], path.legs[i:j], limits,
-                                  fractions[s_f], start_s=start_s, first_leg=i,
-                                  top_z_m=tops[ti], min_vertical_m=config.blend_min_vertical_m,
-                                  end_fraction=fractions[e_f])
+            trial = blend_stretch(
+                path.waypoints[i : j + 1],
+                path.legs[i:j],
+                limits,
+                fractions[s_f],
+                start_s=start_s,
+                first_leg=i,
+                top_z_m=tops[ti],
+                min_vertical_m=config.blend_min_vertical_m,
+                end_fraction=fractions[e_f],
+            )
             if trial is not None and _stretch_is_clear(trial, path, config):
                 hi, found = mid, trial
             else:
@@ -282,8 +382,9 @@ def time_path(path: Path, limits: Sequence[MotionLimits], config: PlannerConfig)
         j = next(k for k in range(i + 1, len(wps)) if wps[k].stop or k == len(wps) - 1)
         chosen = _best_blend(path, i, j, limits[i:j], t, config)
         if chosen is None:
-            chosen = time_segments(wps[i:j + 1], path.legs[i:j], limits[i:j], config,
-                                   start_s=t, first_leg=i)
+            chosen = time_segments(
+                wps[i : j + 1], path.legs[i:j], limits[i:j], config, start_s=t, first_leg=i
+            )
         segments.extend(chosen)
         last = chosen[-1]
         t = last.start_time_s + last.duration_s + last.end.dwell_s
@@ -294,17 +395,27 @@ def time_path(path: Path, limits: Sequence[MotionLimits], config: PlannerConfig)
 def _to_message(arm: ArmId, samples: Samples) -> ArmTrajectory:
     # From the sample arrays directly (thousands of points: a constructor call each was a
     # tenth of a quiet move's planning), and the reply is encoded from the same columns.
-    points = records_from_columns(TrajectoryPoint, {
-        "t_s": samples.t_s, "x_m": samples.xyz_m[:, 0], "y_m": samples.xyz_m[:, 1],
-        "z_m": samples.xyz_m[:, 2], "shoulder_rad": samples.joints[:, 0],
-        "elbow_rad": samples.joints[:, 1], "quill_m": samples.joints[:, 2]})
+    points = records_from_columns(
+        TrajectoryPoint,
+        {
+            "t_s": samples.t_s,
+            "x_m": samples.xyz_m[:, 0],
+            "y_m": samples.xyz_m[:, 1],
+            "z_m": samples.xyz_m[:, 2],
+            "shoulder_rad": samples.joints[:, 0],
+            "elbow_rad": samples.joints[:, 1],
+            "quill_m": samples.joints[:, 2],
+        },
+    )
     events = tuple(MagnetEvent(t_s=t, on=on) for t, on in samples.magnet_events)
-    return ArmTrajectory(arm=arm, sample_period_s=samples.period_s, points=points,
-                         magnet_events=events)
+    return ArmTrajectory(
+        arm=arm, sample_period_s=samples.period_s, points=points, magnet_events=events
+    )
 
 
-def straight_move(arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits,
-                  config: PlannerConfig) -> ArmTrajectory:
+def straight_move(
+    arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits, config: PlannerConfig
+) -> ArmTrajectory:
     """A straight rest-to-rest move of the tip (a robot's own point move, UDP `a`), re-timed
     slower (config.velocity_retry_factor, config.velocity_retries times) while a joint would
     be too fast; Refused `unreachable` (a sample out of reach) or `joint_velocity`."""
@@ -319,13 +430,22 @@ def straight_move(arm: ArmId, start: Vec3, end: Vec3, limits: MotionLimits,
             return _to_message(arm, samples)
         ratio = max(too_fast.values())
         limits = limits.scaled(min(config.velocity_retry_factor, 1.0 / ratio))
-    raise Refused("joint_velocity", f"arm {arm}: the straight line to {end} still needs "
-                  f"{ratio:.2f}x the joint speed limit after {config.velocity_retries} "
-                  "slow-downs (it passes too near the shoulder)")
+    raise Refused(
+        "joint_velocity",
+        f"arm {arm}: the straight line to {end} still needs "
+        f"{ratio:.2f}x the joint speed limit after {config.velocity_retries} "
+        "slow-downs (it passes too near the shoulder)",
+    )
 
 
-def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequence[Standing],
-               config: PlannerConfig, *, other_joints: Joints | None = None) -> Plan:
+def build_plan(
+    actions: Sequence[PickPlaceAction],
+    arm: ArmId,
+    standing: Sequence[Standing],
+    config: PlannerConfig,
+    *,
+    other_joints: Joints | None = None,
+) -> Plan:
     """Time, sample and check the actions' path; Refused names the first failed check.
     `other_joints`: where the other arm stands still (None: at rest; else halted mid-board).
 
@@ -337,8 +457,9 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
     path = build_path(actions, arm, standing, config)
     factors = [1.0] * len(path.legs)
     for attempt in range(config.velocity_retries + 1):
-        limits = [lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors,
-                                                                      strict=True)]
+        limits = [
+            lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors, strict=True)
+        ]
         segments = time_path(path, limits, config)
         samples = sample(segments, spec, config)
         too_fast = safety.joint_velocity_violations(spec, samples)
@@ -346,10 +467,13 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
             break
         if attempt == config.velocity_retries:
             worst = max(too_fast, key=lambda i: too_fast[i])
-            raise Refused("joint_velocity", f"segment {worst} ({segments[worst].start.kind} "
-                            f"-> {segments[worst].end.kind}) still needs "
-                            f"{too_fast[worst]:.2f}x the joint speed limit after "
-                            f"{attempt} slow-downs")
+            raise Refused(
+                "joint_velocity",
+                f"segment {worst} ({segments[worst].start.kind} "
+                f"-> {segments[worst].end.kind}) still needs "
+                f"{too_fast[worst]:.2f}x the joint speed limit after "
+                f"{attempt} slow-downs",
+            )
         for i, ratio in too_fast.items():
             factors[segments[i].leg_index] *= min(config.velocity_retry_factor, 1.0 / ratio)
     safety.check_above_board(samples)
@@ -364,42 +488,59 @@ def build_plan(actions: Sequence[PickPlaceAction], arm: ArmId, standing: Sequenc
             raise
         # Blends were checked stretch by stretch; should the whole plan still come too
         # close, today's point-to-point path is planned instead.
-        return build_plan(actions, arm, standing, replace(config, blend_fractions=()),
-                          other_joints=other_joints)
+        return build_plan(
+            actions, arm, standing, replace(config, blend_fractions=()), other_joints=other_joints
+        )
     safety.check_other_arm(spec, other, samples, config, other_joints)
     tightest = safety.clearance_m(samples, segments, path.obstacle_sets, config)
     other_d, _ = safety.other_arm_distance_m(spec, other, samples, other_joints)
-    return Plan(actions=tuple(actions), trajectory=_to_message(arm, samples), path=path,
-                segments=tuple(segments), samples=samples,
-                motion_s=total_duration_s(segments), clearance_vertical_m=tightest.vertical_m,
-                clearance_lateral_m=tightest.lateral_m,
-                clearance_margin_m=tightest.vertical_margin_m, other_arm_distance_m=other_d,
-                slowdowns={i: f for i, f in enumerate(factors) if f != 1.0})
+    return Plan(
+        actions=tuple(actions),
+        trajectory=_to_message(arm, samples),
+        path=path,
+        segments=tuple(segments),
+        samples=samples,
+        motion_s=total_duration_s(segments),
+        clearance_vertical_m=tightest.vertical_m,
+        clearance_lateral_m=tightest.lateral_m,
+        clearance_margin_m=tightest.vertical_margin_m,
+        other_arm_distance_m=other_d,
+        slowdowns={i: f for i, f in enumerate(factors) if f != 1.0},
+    )
 
 
-def plan_move(request: PlanRequest, config: PlannerConfig, *,
-              clock: Callable[[], float] = time.perf_counter) -> tuple[Plan, float]:
+def plan_move(
+    request: PlanRequest, config: PlannerConfig, *, clock: Callable[[], float] = time.perf_counter
+) -> tuple[Plan, float]:
     """Plan a request; returns the plan and the wall milliseconds it took (clock injected)."""
     started = clock()
     if not request.move_uci:
         board, by, fixes = reposition_actions(request, config)
-        plan = build_plan(fixes, by, standing_pieces(board, by, request.discard_slot,
-                                                     config.geometry), config)
+        plan = build_plan(
+            fixes, by, standing_pieces(board, by, request.discard_slot, config.geometry), config
+        )
         return plan, (clock() - started) * 1000.0
     if request.repositions:
-        raise Refused("bad_request", "repositions go in a request of their own (with an "
-                        "empty move_uci)")
+        raise Refused(
+            "bad_request", "repositions go in a request of their own (with an empty move_uci)"
+        )
     board, _, facts = parse_position(request.fen, request.move_uci)
     arm: ArmId = geometry.arm_of(facts.color)
-    actions = plan_actions(board, facts, discard_slot=request.discard_slot,
-                           reserve_piece=request.reserve_piece, config=config)
+    actions = plan_actions(
+        board,
+        facts,
+        discard_slot=request.discard_slot,
+        reserve_piece=request.reserve_piece,
+        config=config,
+    )
     others = standing_pieces(board, arm, request.discard_slot, config.geometry)
     plan = build_plan(actions, arm, others, config)
     return plan, (clock() - started) * 1000.0
 
 
-def reposition_actions(request: PlanRequest, config: PlannerConfig
-                       ) -> tuple[chess.Board, ArmId, list[PickPlaceAction]]:
+def reposition_actions(
+    request: PlanRequest, config: PlannerConfig
+) -> tuple[chess.Board, ArmId, list[PickPlaceAction]]:
     """A repositions-only request as actions: each picks its piece where it was measured and
     puts it on its square's centre. Refused names a bad square or a point off the board."""
     try:
@@ -416,17 +557,28 @@ def reposition_actions(request: PlanRequest, config: PlannerConfig
             raise Refused("bad_reposition", f"reposition to {r.square!r}: not a square")
         piece = board.piece_at(chess.parse_square(r.square))
         if piece is None:
-            raise Refused("bad_reposition", f"reposition to {r.square}: the position has "
-                            "no piece there")
+            raise Refused(
+                "bad_reposition", f"reposition to {r.square}: the position has no piece there"
+            )
         if not (abs(r.x_m) < half and abs(r.y_m) < half):
-            raise Refused("outside_workspace", f"reposition of the piece of {r.square}: "
-                            f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares")
+            raise Refused(
+                "outside_workspace",
+                f"reposition of the piece of {r.square}: "
+                f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares",
+            )
         kind = PIECE_TYPE_NAMES[piece.piece_type]
         color = color_name(piece.color)
-        actions.append(PickPlaceAction(
-            piece=kind, color=color, pick_space=r.square, place_space=r.square,
-            grip_height_m=config.geometry.pieces[kind].height_m,
-            carry_height_m=carry_height_m(board, kind, config), pick_xy_m=(r.x_m, r.y_m)))
+        actions.append(
+            PickPlaceAction(
+                piece=kind,
+                color=color,
+                pick_space=r.square,
+                place_space=r.square,
+                grip_height_m=config.geometry.pieces[kind].height_m,
+                carry_height_m=carry_height_m(board, kind, config),
+                pick_xy_m=(r.x_m, r.y_m),
+            )
+        )
     return board, arm, actions
 
 
@@ -443,7 +595,7 @@ def _from_rest_s(distance_m: float, limits: MotionLimits) -> float:
     any profile that keeps it); by symmetry also the least time to cover it ending at rest."""
     d, a, j = abs(distance_m), limits.max_acceleration_m_s2, limits.max_jerk_m_s3
     t1 = a / j
-    p1, v1 = j * t1 ** 3 / 6.0, a * t1 / 2.0
+    p1, v1 = j * t1**3 / 6.0, a * t1 / 2.0
     if d <= p1:
         return float((6.0 * d / j) ** (1.0 / 3.0))
     rest = d - p1
@@ -468,13 +620,15 @@ def lower_bound_motion_s(path: Path, config: PlannerConfig) -> float:
         if not wps[i].stop:
             continue
         lims = path.limits[start:i]
-        lowest = MotionLimits(max_velocity_m_s=min(m.max_velocity_m_s for m in lims),
-                              max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in lims),
-                              max_jerk_m_s3=min(m.max_jerk_m_s3 for m in lims))
+        lowest = MotionLimits(
+            max_velocity_m_s=min(m.max_velocity_m_s for m in lims),
+            max_acceleration_m_s2=min(m.max_acceleration_m_s2 for m in lims),
+            max_jerk_m_s3=min(m.max_jerk_m_s3 for m in lims),
+        )
         a, b = wps[start].xyz_m, wps[i].xyz_m
         traj = ruckig_segment(a, b, lowest)
         xy = max(traj.independent_min_durations[:2])
-        top = min(max(a[2], b[2]) + lift, max(w.xyz_m[2] for w in wps[start:i + 1]))
+        top = min(max(a[2], b[2]) + lift, max(w.xyz_m[2] for w in wps[start : i + 1]))
         if xy > 0.0:
             for end in (wps[start], wps[i]):
                 if end.kind == "grip":

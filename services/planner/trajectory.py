@@ -137,9 +137,14 @@ def _unit(v: Sequence[float]) -> Vec3:
     return (v[0] / n, v[1] / n, v[2] / n)
 
 
-def ruckig_segment(start: Vec3, end: Vec3, limits: MotionLimits, *,
-                   start_velocity: Vec3 = (0.0, 0.0, 0.0),
-                   end_velocity: Vec3 = (0.0, 0.0, 0.0)) -> ruckig.Trajectory:
+def ruckig_segment(
+    start: Vec3,
+    end: Vec3,
+    limits: MotionLimits,
+    *,
+    start_velocity: Vec3 = (0.0, 0.0, 0.0),
+    end_velocity: Vec3 = (0.0, 0.0, 0.0),
+) -> ruckig.Trajectory:
     """One phase-synchronized Cartesian segment; Refused `trajectory` if ruckig fails."""
     inp = ruckig.InputParameter(3)
     inp.current_position = list(start)
@@ -178,9 +183,15 @@ def _same_xy(a: Waypoint, b: Waypoint) -> bool:
     return math.hypot(a.xyz_m[0] - b.xyz_m[0], a.xyz_m[1] - b.xyz_m[1]) < 1e-9
 
 
-def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
-                  limits: Sequence[MotionLimits], config: PlannerConfig, *, start_s: float = 0.0,
-                  first_leg: int = 0) -> list[Segment]:
+def time_segments(
+    waypoints: Sequence[Waypoint],
+    legs: Sequence[Leg],
+    limits: Sequence[MotionLimits],
+    config: PlannerConfig,
+    *,
+    start_s: float = 0.0,
+    first_leg: int = 0,
+) -> list[Segment]:
     """Ruckig segments through the waypoints; legs[i] and limits[i] hold from point i to i+1.
     `start_s`, `first_leg`: where these waypoints start on the plan's timeline and legs."""
     n = len(waypoints)
@@ -189,28 +200,47 @@ def time_segments(waypoints: Sequence[Waypoint], legs: Sequence[Leg],
     velocities: list[Vec3] = [(0.0, 0.0, 0.0)] * n
     if config.pass_through:
         for i in range(1, n - 1):
-            speed = config.pass_through_fraction * min(limits[i - 1].max_velocity_m_s,
-                                                       limits[i].max_velocity_m_s)
+            speed = config.pass_through_fraction * min(
+                limits[i - 1].max_velocity_m_s, limits[i].max_velocity_m_s
+            )
             velocities[i] = pass_velocity(waypoints[i - 1], waypoints[i], waypoints[i + 1], speed)
     segments: list[Segment] = []
     t = start_s
     for i in range(n - 1):
         a, b = waypoints[i], waypoints[i + 1]
-        traj = ruckig_segment(a.xyz_m, b.xyz_m, limits[i], start_velocity=velocities[i],
-                              end_velocity=velocities[i + 1])
-        seg = Segment(start=a, end=b, leg=legs[i], limits=limits[i], start_time_s=t,
-                      duration_s=traj.duration,
-                      min_duration_s=max(traj.independent_min_durations),
-                      start_velocity=velocities[i], end_velocity=velocities[i + 1],
-                      trajectory=traj, leg_index=first_leg + i)
+        traj = ruckig_segment(
+            a.xyz_m,
+            b.xyz_m,
+            limits[i],
+            start_velocity=velocities[i],
+            end_velocity=velocities[i + 1],
+        )
+        seg = Segment(
+            start=a,
+            end=b,
+            leg=legs[i],
+            limits=limits[i],
+            start_time_s=t,
+            duration_s=traj.duration,
+            min_duration_s=max(traj.independent_min_durations),
+            start_velocity=velocities[i],
+            end_velocity=velocities[i + 1],
+            trajectory=traj,
+            leg_index=first_leg + i,
+        )
         segments.append(seg)
         t += traj.duration + b.dwell_s
     return segments
 
 
-def _rest_to_rest(start: Sequence[float], end: Sequence[float], limits: MotionLimits, *,
-                  start_acceleration: float = 0.0,
-                  end_acceleration: float = 0.0) -> ruckig.Trajectory:
+def _rest_to_rest(
+    start: Sequence[float],
+    end: Sequence[float],
+    limits: MotionLimits,
+    *,
+    start_acceleration: float = 0.0,
+    end_acceleration: float = 0.0,
+) -> ruckig.Trajectory:
     """Time-optimal profile in len(start) axes (phase-synchronized) from rest to rest, or
     (one axis) from or to standstill with a given acceleration (the apex of a lift)."""
     dofs = len(start)
@@ -231,8 +261,9 @@ def _rest_to_rest(start: Sequence[float], end: Sequence[float], limits: MotionLi
     return traj
 
 
-def _time_at_fraction(profile: ruckig.Trajectory, start: float, end: float,
-                      fraction: float) -> float:
+def _time_at_fraction(
+    profile: ruckig.Trajectory, start: float, end: float, fraction: float
+) -> float:
     """First time a 1-D profile from start to end has covered `fraction` of the way."""
     if abs(end - start) < 1e-9 or fraction <= 0.0:
         return 0.0
@@ -261,9 +292,19 @@ class Blend:
     """A stretch as overlapped profiles: z up (0 .. up.duration), xy across (from
     `across_start_s`), z down (from `down_start_s`); positions add up."""
 
-    def __init__(self, start: Vec3, end: Vec3, top_z_m: float, limits: MotionLimits, *,
-                 fraction: float, column_at_start: bool, column_at_end: bool,
-                 min_vertical_m: float = 0.0, end_fraction: float | None = None):
+    def __init__(
+        self,
+        start: Vec3,
+        end: Vec3,
+        top_z_m: float,
+        limits: MotionLimits,
+        *,
+        fraction: float,
+        column_at_start: bool,
+        column_at_end: bool,
+        min_vertical_m: float = 0.0,
+        end_fraction: float | None = None,
+    ):
         self.start, self.end, self.top_z_m = start, end, top_z_m
         # Lateral motion waits for `fraction` of the lift, and at least min_vertical_m of it
         # (likewise before the lowering ends).
@@ -275,8 +316,9 @@ class Blend:
         self.down = _rest_to_rest([top_z_m], [end[2]], limits)
         self.across = _rest_to_rest(start[:2], end[:2], limits)
         up_s, down_s, across_s = self.up.duration, self.down.duration, self.across.duration
-        self.across_start_s = (_time_at_fraction(self.up, start[2], top_z_m, f_up)
-                               if column_at_start else 0.0)
+        self.across_start_s = (
+            _time_at_fraction(self.up, start[2], top_z_m, f_up) if column_at_start else 0.0
+        )
         self.across_end_s = self.across_start_s + across_s
         if column_at_end:
             # The lowering may have done (1 - fraction) of its way when xy arrives.
@@ -358,10 +400,18 @@ class _Window:
         return self.blend.positions(self.offset_s + np.minimum(times, self.length_s))
 
 
-def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: MotionLimits,
-                  fraction: float, *, start_s: float, first_leg: int,
-                  top_z_m: float | None = None, min_vertical_m: float = 0.0,
-                  end_fraction: float | None = None) -> list[Segment] | None:
+def blend_stretch(
+    waypoints: Sequence[Waypoint],
+    legs: Sequence[Leg],
+    limits: MotionLimits,
+    fraction: float,
+    *,
+    start_s: float,
+    first_leg: int,
+    top_z_m: float | None = None,
+    min_vertical_m: float = 0.0,
+    end_fraction: float | None = None,
+) -> list[Segment] | None:
     """A stop-to-stop stretch as one Blend cut into windows (lift, across, lower), each on
     the leg the unblended path has there; None when the stretch is not a plain
     lift - across - lower (via points, or no point at the top). `top_z_m`: the height of
@@ -369,8 +419,12 @@ def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: Mo
     own fraction (default: `fraction`)."""
     first, last = waypoints[0], waypoints[-1]
     inner = waypoints[1:-1]
-    if not (first.stop and last.stop) or not inner or len(inner) > 2 or any(
-            w.stop or w.kind != "above" for w in inner):
+    if (
+        not (first.stop and last.stop)
+        or not inner
+        or len(inner) > 2
+        or any(w.stop or w.kind != "above" for w in inner)
+    ):
         return None
     column_at_start = _same_xy(inner[0], first)
     column_at_end = _same_xy(inner[-1], last)
@@ -378,11 +432,22 @@ def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: Mo
         return None
     if len(inner) == 1 and column_at_start == column_at_end:
         return None
-    top = max(w.xyz_m[2] for w in waypoints) if top_z_m is None else max(
-        top_z_m, first.xyz_m[2], last.xyz_m[2])
-    blend = Blend(first.xyz_m, last.xyz_m, top, limits, fraction=fraction,
-                  column_at_start=column_at_start, column_at_end=column_at_end,
-                  min_vertical_m=min_vertical_m, end_fraction=end_fraction)
+    top = (
+        max(w.xyz_m[2] for w in waypoints)
+        if top_z_m is None
+        else max(top_z_m, first.xyz_m[2], last.xyz_m[2])
+    )
+    blend = Blend(
+        first.xyz_m,
+        last.xyz_m,
+        top,
+        limits,
+        fraction=fraction,
+        column_at_start=column_at_start,
+        column_at_end=column_at_end,
+        min_vertical_m=min_vertical_m,
+        end_fraction=end_fraction,
+    )
     cuts = [0.0]
     if column_at_start:
         cuts.append(blend.across_start_s)
@@ -393,13 +458,25 @@ def blend_stretch(waypoints: Sequence[Waypoint], legs: Sequence[Leg], limits: Mo
     for k, leg in enumerate(legs):
         a, b = cuts[k], cuts[k + 1]
         pos, _, _ = blend.at_time(b)
-        end = last if k == len(legs) - 1 else Waypoint(
-            xyz_m=(pos[0], pos[1], pos[2]), stop=False, kind="above")
+        end = (
+            last
+            if k == len(legs) - 1
+            else Waypoint(xyz_m=(pos[0], pos[1], pos[2]), stop=False, kind="above")
+        )
         begin = first if k == 0 else segments[-1].end
-        segments.append(Segment(start=begin, end=end, leg=leg, limits=limits,
-                                start_time_s=start_s + a, duration_s=b - a,
-                                min_duration_s=b - a, trajectory=_Window(blend, a, b - a),
-                                leg_index=first_leg + k))
+        segments.append(
+            Segment(
+                start=begin,
+                end=end,
+                leg=leg,
+                limits=limits,
+                start_time_s=start_s + a,
+                duration_s=b - a,
+                min_duration_s=b - a,
+                trajectory=_Window(blend, a, b - a),
+                leg_index=first_leg + k,
+            )
+        )
     return segments
 
 
@@ -409,8 +486,9 @@ def total_duration_s(segments: Sequence[Segment]) -> float:
     return last.start_time_s + last.duration_s + last.end.dwell_s
 
 
-def positions(segments: Sequence[Segment], times: FloatArray,
-              seg_index: npt.NDArray[np.intp]) -> FloatArray:
+def positions(
+    segments: Sequence[Segment], times: FloatArray, seg_index: npt.NDArray[np.intp]
+) -> FloatArray:
     """Tip positions (n, 3) at plan times, each in its segment (index given); a time at or
     past a segment's end holds its end point (its dwell)."""
     xyz = np.empty((len(times), 3))
@@ -453,14 +531,22 @@ def sample(segments: Sequence[Segment], spec: ArmSpec, config: PlannerConfig) ->
     events: list[tuple[float, bool]] = []
     for seg in segments:
         if seg.end.magnet_on is not None:
-            events.append((seg.start_time_s + seg.duration_s + seg.end.switch_after_s,
-                           seg.end.magnet_on))
-    return Samples(period_s=dt, t_s=t_all, xyz_m=xyz, joints=joints,
-                   segment=seg_index.astype(np.int64), magnet_events=tuple(events))
+            events.append(
+                (seg.start_time_s + seg.duration_s + seg.end.switch_after_s, seg.end.magnet_on)
+            )
+    return Samples(
+        period_s=dt,
+        t_s=t_all,
+        xyz_m=xyz,
+        joints=joints,
+        segment=seg_index.astype(np.int64),
+        magnet_events=tuple(events),
+    )
 
 
-def finite_differences(values: FloatArray, period_s: float) -> tuple[FloatArray, FloatArray,
-                                                                       FloatArray]:
+def finite_differences(
+    values: FloatArray, period_s: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Velocity, acceleration and jerk of (n, k) samples by backward differences."""
     v = np.diff(values, axis=0) / period_s
     a = np.diff(v, axis=0) / period_s

@@ -57,18 +57,38 @@ def command(args: argparse.Namespace) -> list[str]:
     """The Rerun command line for one role (a sink's: saving to args.save as it is)."""
     exe = rerun_binary()
     if args.role == "sink":
-        return [exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(args.port),
-                "--server-memory-limit", SERVER_MEMORY_LIMIT, "--save", str(args.save)]
+        return [
+            exe,
+            "--serve-grpc",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(args.port),
+            "--server-memory-limit",
+            SERVER_MEMORY_LIMIT,
+            "--save",
+            str(args.save),
+        ]
     if args.role == "web":
-        return [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
-                sink_url(args.sink)]
+        return [
+            exe,
+            "--serve-web",
+            "--bind",
+            "127.0.0.1",
+            "--web-viewer-port",
+            str(args.port),
+            sink_url(args.sink),
+        ]
     # The native viewer also runs a server of its own: keep it on loopback too.
     return [exe, "--bind", "127.0.0.1", "--connect", sink_url(args.sink)]
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m services.recorder", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m services.recorder",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     roles = p.add_subparsers(dest="role", required=True)
     sink = roles.add_parser("sink", help="the run's recording sink")
     sink.add_argument("--port", type=int, required=True, help="gRPC port on 127.0.0.1")
@@ -92,8 +112,11 @@ def finish(path: Path) -> str | None:
     if not path.exists() or path.stat().st_size == 0:
         return None
     copy = path.with_name(path.name + ".finishing")
-    merged = subprocess.run([rerun_binary(), "rrd", "merge", "--continue-on-error", str(path),
-                             "-o", str(copy)], capture_output=True, text=True)
+    merged = subprocess.run(
+        [rerun_binary(), "rrd", "merge", "--continue-on-error", str(path), "-o", str(copy)],
+        capture_output=True,
+        text=True,
+    )
     if merged.returncode != 0 or not copy.exists():
         copy.unlink(missing_ok=True)
         lines = (merged.stderr or merged.stdout).strip().splitlines()

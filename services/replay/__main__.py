@@ -29,14 +29,23 @@ from services.replay.vision_check import check_vision, own_vision, table
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="chessbot replay", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="chessbot replay",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("recording", type=Path, help="a recording.rrd (finished or still growing)")
     p.add_argument("--pgn", type=Path, default=None, help="write the game as PGN to this file")
-    p.add_argument("--vision", action="store_true",
-                   help="re-read every ply's recorded images with the vision service of today")
-    p.add_argument("--bus", default=None,
-                   help="Zenoh endpoint whose vision service to use (default: start one)")
+    p.add_argument(
+        "--vision",
+        action="store_true",
+        help="re-read every ply's recorded images with the vision service of today",
+    )
+    p.add_argument(
+        "--bus",
+        default=None,
+        help="Zenoh endpoint whose vision service to use (default: start one)",
+    )
     p.add_argument("--cell", default=keys.DEFAULT_CELL, help="cell id of that vision service")
     return p
 

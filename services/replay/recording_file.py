@@ -93,20 +93,35 @@ def read_recording(path: Path) -> tuple[list[RecordedPly], list[VisionInput]]:
             continue
         batch = chunk.to_record_batch()
         if chunk.entity_path == PLY_ENTITY:
-            for ply, uci, san, fen in zip(_column(batch, "ply_number"), _column(batch, "uci"),
-                                          _column(batch, "san"), _column(batch, "fen_after"),
-                                          strict=True):
+            for ply, uci, san, fen in zip(
+                _column(batch, "ply_number"),
+                _column(batch, "uci"),
+                _column(batch, "san"),
+                _column(batch, "fen_after"),
+                strict=True,
+            ):
                 if ply is not None and uci:
                     plies[int(ply)] = RecordedPly(int(ply), str(uci), str(san), str(fen))
             continue
-        for i, (role, fen, stamp, blob) in enumerate(zip(
-                _column(batch, "role"), _column(batch, "fen"), _column(batch, "sim_time"),
-                _column(batch, "EncodedImage:blob"), strict=True)):
+        for i, (role, fen, stamp, blob) in enumerate(
+            zip(
+                _column(batch, "role"),
+                _column(batch, "fen"),
+                _column(batch, "sim_time"),
+                _column(batch, "EncodedImage:blob"),
+                strict=True,
+            )
+        ):
             if role is None or blob is None:
                 continue
             data = bytes(blob) if not isinstance(blob, bytes) else blob
-            inputs.append((int(stamp or 0), order * 100000 + i,
-                           VisionInput(str(role), str(fen), int(stamp or 0), data)))
+            inputs.append(
+                (
+                    int(stamp or 0),
+                    order * 100000 + i,
+                    VisionInput(str(role), str(fen), int(stamp or 0), data),
+                )
+            )
     inputs.sort(key=lambda t: (t[0], t[1]))
     return [plies[p] for p in sorted(plies)], [v for _, _, v in inputs]
 
@@ -147,9 +162,11 @@ def entity_roots(path: Path) -> set[str]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return {chunk.entity_path.strip("/").split("/")[0]
-                for chunk in RrdReader(str(path)).stream()
-                if not chunk.entity_path.startswith("/__")}
+        return {
+            chunk.entity_path.strip("/").split("/")[0]
+            for chunk in RrdReader(str(path)).stream()
+            if not chunk.entity_path.startswith("/__")
+        }
 
 
 def pgn_text(plies: list[PlyInputs]) -> str:
@@ -175,4 +192,3 @@ def pgn_text(plies: list[PlyInputs]) -> str:
     out = io.StringIO()
     print(game, file=out, end="\n\n")
     return out.getvalue()
-

@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 VISION_TIMEOUT_S = 30.0
 """The longest one re-read waits for vision's answer."""
 
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -31,13 +32,24 @@ def _free_port() -> int:
 def own_vision() -> Iterator[str]:
     """A router and a vision service of our own on free loopback ports; yields the endpoint."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-m", "services.router", "--listen", endpoint],
-                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "services.router", "--listen", endpoint],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         time.sleep(0.3)
-        procs.append(subprocess.Popen([sys.executable, "-m", "services.vision", "--bus",
-                                       endpoint], cwd=ROOT, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "services.vision", "--bus", endpoint],
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         yield endpoint
     finally:
         for proc in reversed(procs):
@@ -59,8 +71,13 @@ class Check:
     agrees: bool
 
 
-def check_vision(plies: list[PlyInputs], endpoint: str, *, cell: str = keys.DEFAULT_CELL,
-                 ready_timeout_s: float = 60.0) -> list[Check]:
+def check_vision(
+    plies: list[PlyInputs],
+    endpoint: str,
+    *,
+    cell: str = keys.DEFAULT_CELL,
+    ready_timeout_s: float = 60.0,
+) -> list[Check]:
     """Each ply's recorded before/after images through the vision service on `endpoint`."""
     checks = []
     with bus.client_session(bus.BusOptions(connect=(endpoint,))) as session:
@@ -70,11 +87,15 @@ def check_vision(plies: list[PlyInputs], endpoint: str, *, cell: str = keys.DEFA
             if p.before is None or p.after is None:
                 checks.append(Check(p.record.ply, p.record.uci, "(no images recorded)", False))
                 continue
-            request = DetectMoveRequest(fen_before=p.fen_before, image_before=p.before.message(),
-                                        image_after=p.after.message())
+            request = DetectMoveRequest(
+                fen_before=p.fen_before,
+                image_before=p.before.message(),
+                image_after=p.after.message(),
+            )
             try:
-                reply = bus.request(session, key, request, DetectMoveReply,
-                                    timeout_s=VISION_TIMEOUT_S)
+                reply = bus.request(
+                    session, key, request, DetectMoveReply, timeout_s=VISION_TIMEOUT_S
+                )
                 seen = reply.move_uci or f"desync ({', '.join(reply.desync_squares)})"
             except bus.BusError as exc:
                 seen = f"refused: {exc}"
@@ -85,10 +106,12 @@ def check_vision(plies: list[PlyInputs], endpoint: str, *, cell: str = keys.DEFA
 def table(checks: list[Check]) -> str:
     """The agreement table, one line a ply."""
     lines = [f"{'ply':>4}  {'recorded':<8}  {'vision now':<28}  agrees"]
-    lines += [f"{c.ply:>4}  {c.recorded:<8}  {c.seen:<28}  {'yes' if c.agrees else 'NO'}"
-              for c in checks]
+    lines += [
+        f"{c.ply:>4}  {c.recorded:<8}  {c.seen:<28}  {'yes' if c.agrees else 'NO'}" for c in checks
+    ]
     bad = [c.ply for c in checks if not c.agrees]
-    lines.append(f"{len(checks) - len(bad)}/{len(checks)} plies agree"
-                 + (f"; disagreement at ply {', '.join(map(str, bad))}" if bad else ""))
+    lines.append(
+        f"{len(checks) - len(bad)}/{len(checks)} plies agree"
+        + (f"; disagreement at ply {', '.join(map(str, bad))}" if bad else "")
+    )
     return "\n".join(lines)
-

@@ -20,16 +20,18 @@ CLOSE_TIMEOUT_S = 3.0
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
-    parser.add_argument("--listen", default=DEFAULT_ENDPOINT,
-                        help="endpoint to listen on (default %(default)s)")
+    parser.add_argument(
+        "--listen", default=DEFAULT_ENDPOINT, help="endpoint to listen on (default %(default)s)"
+    )
     parser.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file instead")
     args = parser.parse_args(argv)
     # A plain flag: Event.set() in a handler can deadlock on the lock Event.wait() holds.
     stop_signal: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: stop_signal.append(signum))
-    options = BusOptions(connect=(), listen=(args.listen,), mode="router",
-                         config_file=args.zenoh_config)
+    options = BusOptions(
+        connect=(), listen=(args.listen,), mode="router", config_file=args.zenoh_config
+    )
     where = f"the endpoints of {args.zenoh_config}" if args.zenoh_config else args.listen
     try:
         session = open_session(options)

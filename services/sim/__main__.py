@@ -30,52 +30,102 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
     p = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__)
     bus.add_bus_arguments(p)
     add_cell_argument(p)
-    p.add_argument("--realtime", type=float, default=0.0,
-                   help="sim speed: 0 = as fast as possible (default), 1 = wall clock")
+    p.add_argument(
+        "--realtime",
+        type=float,
+        default=0.0,
+        help="sim speed: 0 = as fast as possible (default), 1 = wall clock",
+    )
     p.add_argument("--seed", type=int, default=0, help="seeds camera noise and lighting")
-    p.add_argument("--camera-width", type=int, default=None,
-                   help="image columns (default: the cell's camera.width_px)")
-    p.add_argument("--camera-height", type=int, default=None,
-                   help="image rows (default: the cell's camera.height_px)")
+    p.add_argument(
+        "--camera-width",
+        type=int,
+        default=None,
+        help="image columns (default: the cell's camera.width_px)",
+    )
+    p.add_argument(
+        "--camera-height",
+        type=int,
+        default=None,
+        help="image rows (default: the cell's camera.height_px)",
+    )
     p.add_argument("--rgb", action="store_true", help="rgb8 images whatever the cell says")
-    p.add_argument("--noise-std", type=float, default=None,
-                   help="Gaussian sensor noise, gray levels (default: the cell's "
-                        "camera.noise_std; 0 = off)")
-    p.add_argument("--lighting-jitter", type=float, default=None,
-                   help="per-frame relative light change (0.1 = +-10%%; default: the cell's "
-                        "camera.light_jitter; 0 = off)")
-    p.add_argument("--camera-offset-mm", type=_triple, default=(0.0, 0.0, 0.0),
-                   help="camera position error x,y,z in mm")
-    p.add_argument("--camera-offset-deg", type=_triple, default=(0.0, 0.0, 0.0),
-                   help="camera orientation error roll,pitch,yaw in degrees")
+    p.add_argument(
+        "--noise-std",
+        type=float,
+        default=None,
+        help="Gaussian sensor noise, gray levels (default: the cell's camera.noise_std; 0 = off)",
+    )
+    p.add_argument(
+        "--lighting-jitter",
+        type=float,
+        default=None,
+        help="per-frame relative light change (0.1 = +-10%%; default: the cell's "
+        "camera.light_jitter; 0 = off)",
+    )
+    p.add_argument(
+        "--camera-offset-mm",
+        type=_triple,
+        default=(0.0, 0.0, 0.0),
+        help="camera position error x,y,z in mm",
+    )
+    p.add_argument(
+        "--camera-offset-deg",
+        type=_triple,
+        default=(0.0, 0.0, 0.0),
+        help="camera orientation error roll,pitch,yaw in degrees",
+    )
     p.add_argument("--start-fen", default=START_FEN, help="position set up at start")
-    p.add_argument("--safety-monitor", choices=("on", "off"), default="off",
-                   help="the workspace monitor at start (default off; a conductor switches it "
-                        "for its game over sim/safety: on when a side is human or intrusions "
-                        "are simulated)")
-    p.add_argument("--monitor-hz", type=float, default=MonitorConfig.frame_hz,
-                   help="monitor frames per second of sim time while an arm moves "
-                        "(default %(default)s)")
-    p.add_argument("--monitor-size", type=int, default=MonitorConfig.width_px,
-                   help="the monitor's depth stream, pixels a side (default %(default)s)")
-    p.add_argument("--hold-timeout", type=float, default=MonitorConfig.hold_timeout_s,
-                   help="sim seconds an intrusion may last before the motion is refused "
-                        "`workspace_occupied` (default %(default)s)")
-    p.add_argument("--separation", choices=("on", "off"), default="on",
-                   help="speed and separation monitoring: a hand seen beyond the protective "
-                        "separation of the moving arms' path slows them instead of halting "
-                        "them (default on; off: every sighting halts)")
+    p.add_argument(
+        "--safety-monitor",
+        choices=("on", "off"),
+        default="off",
+        help="the workspace monitor at start (default off; a conductor switches it "
+        "for its game over sim/safety: on when a side is human or intrusions "
+        "are simulated)",
+    )
+    p.add_argument(
+        "--monitor-hz",
+        type=float,
+        default=MonitorConfig.frame_hz,
+        help="monitor frames per second of sim time while an arm moves (default %(default)s)",
+    )
+    p.add_argument(
+        "--monitor-size",
+        type=int,
+        default=MonitorConfig.width_px,
+        help="the monitor's depth stream, pixels a side (default %(default)s)",
+    )
+    p.add_argument(
+        "--hold-timeout",
+        type=float,
+        default=MonitorConfig.hold_timeout_s,
+        help="sim seconds an intrusion may last before the motion is refused "
+        "`workspace_occupied` (default %(default)s)",
+    )
+    p.add_argument(
+        "--separation",
+        choices=("on", "off"),
+        default="on",
+        help="speed and separation monitoring: a hand seen beyond the protective "
+        "separation of the moving arms' path slows them instead of halting "
+        "them (default on; off: every sighting halts)",
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     if args.realtime < 0 or not math.isfinite(args.realtime):
         p.error("--realtime must be >= 0")
-    for flag, positive in (("--monitor-hz", args.monitor_hz),
-                           ("--monitor-size", args.monitor_size),
-                           ("--hold-timeout", args.hold_timeout)):
+    for flag, positive in (
+        ("--monitor-hz", args.monitor_hz),
+        ("--monitor-size", args.monitor_size),
+        ("--hold-timeout", args.hold_timeout),
+    ):
         if not (positive > 0 and math.isfinite(positive)):
             p.error(f"{flag} must be a finite number > 0, got {positive}")
-    for flag, value in (("--noise-std", args.noise_std),
-                        ("--lighting-jitter", args.lighting_jitter)):
+    for flag, value in (
+        ("--noise-std", args.noise_std),
+        ("--lighting-jitter", args.lighting_jitter),
+    ):
         if value is not None and (value < 0 or not math.isfinite(value)):
             p.error(f"{flag} must be a finite number >= 0, got {value}")
     return args, cell_from_args(p, args)
@@ -90,10 +140,12 @@ def camera_from_args(args: argparse.Namespace, cell: Cell) -> CameraConfig:
         height_px=cam.height_px if args.camera_height is None else args.camera_height,
         rgb=cam.rgb or args.rgb,
         noise_std=cam.noise_std if args.noise_std is None else args.noise_std,
-        lighting_jitter=(cam.lighting_jitter if args.lighting_jitter is None
-                         else args.lighting_jitter),
+        lighting_jitter=(
+            cam.lighting_jitter if args.lighting_jitter is None else args.lighting_jitter
+        ),
         offset_xyz_m=_scaled(args.camera_offset_mm, 1e-3),
-        offset_rpy_rad=_scaled(args.camera_offset_deg, math.pi / 180))
+        offset_rpy_rad=_scaled(args.camera_offset_deg, math.pi / 180),
+    )
 
 
 def _scaled(v: tuple[float, float, float], k: float) -> tuple[float, float, float]:
@@ -110,8 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     from services.sim.safety import WorkspaceSafety
     from services.sim.world import SimConfig, World
 
-    world = World(SimConfig(cell=cell, camera=camera_from_args(args, cell), seed=args.seed,
-                            release_scatter_mm=None))
+    world = World(
+        SimConfig(
+            cell=cell, camera=camera_from_args(args, cell), seed=args.seed, release_scatter_mm=None
+        )
+    )
     try:
         world.reset(args.start_fen)
     except Refused as exc:
@@ -119,15 +174,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rerun_on = recording.init_recording("sim")
     with bus.Service("sim", bus.options_from_args(args)) as service:
-        monitor = MonitorConfig(frame_hz=args.monitor_hz, width_px=args.monitor_size,
-                                height_px=args.monitor_size, hold_timeout_s=args.hold_timeout,
-                                separation=args.separation == "on")
-        safety = WorkspaceSafety(world, monitor, monitor_on=args.safety_monitor == "on",
-                                 seed=args.seed)
-        adapter = sim_adapter.serve(world, service, realtime=args.realtime,
-                                    rerun_enabled=rerun_on, safety=safety)
-        logging.getLogger("chessbot.sim").info("sim ready on cell %s (cell file %s)",
-                                               service.cell, cell.path or "paper, built in")
+        monitor = MonitorConfig(
+            frame_hz=args.monitor_hz,
+            width_px=args.monitor_size,
+            height_px=args.monitor_size,
+            hold_timeout_s=args.hold_timeout,
+            separation=args.separation == "on",
+        )
+        safety = WorkspaceSafety(
+            world, monitor, monitor_on=args.safety_monitor == "on", seed=args.seed
+        )
+        adapter = sim_adapter.serve(
+            world, service, realtime=args.realtime, rerun_enabled=rerun_on, safety=safety
+        )
+        logging.getLogger("chessbot.sim").info(
+            "sim ready on cell %s (cell file %s)", service.cell, cell.path or "paper, built in"
+        )
         sim = cast(sim_adapter.SimRobot, adapter.robot)
 
         def tick() -> None:

@@ -61,6 +61,7 @@ log = logging.getLogger("chessbot.sim")
 def _rgb8(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
     return (int(rgb[0] * 255), int(rgb[1] * 255), int(rgb[2] * 255))
 
+
 ARM_STATE_RATE_HZ = 20.0
 """Arm state publications per second of sim time while moving."""
 STEPS_PER_CHUNK = 5
@@ -80,15 +81,28 @@ PLANNER_TIMEOUT_S = 15.0
 planner killed while it worked only ends by timing out)."""
 
 
-def serve(world: World, service: bus.Service, *, realtime: float = 0.0,
-          rerun_enabled: bool = False, sleep: Callable[[float], None] = time.sleep,
-          clock: Callable[[], float] = time.monotonic,
-          safety: WorkspaceSafety | None = None) -> RobotAdapter:
+def serve(
+    world: World,
+    service: bus.Service,
+    *,
+    realtime: float = 0.0,
+    rerun_enabled: bool = False,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+    safety: WorkspaceSafety | None = None,
+) -> RobotAdapter:
     """The world's robot routes and the sim's own routes on `service`; the adapter's tick
     publishes the arm states while idle. `safety`: the workspace monitor and the hand (a
     monitor that is off by default when not given)."""
-    sim = SimRobot(world, service, realtime=realtime, rerun_enabled=rerun_enabled,
-                   sleep=sleep, clock=clock, safety=safety)
+    sim = SimRobot(
+        world,
+        service,
+        realtime=realtime,
+        rerun_enabled=rerun_enabled,
+        sleep=sleep,
+        clock=clock,
+        safety=safety,
+    )
     adapter = RobotAdapter(sim, service, geo=world.geo)
     adapter.serve_route(keys.Routes.SIM_TRUTH, sim.on_truth)
     adapter.serve_route(keys.Routes.SIM_FAULT, sim.on_fault)
@@ -118,11 +132,17 @@ class SimRobot:
 
     backend: Backend = "sim"
 
-    def __init__(self, world: World, service: bus.Service, *, realtime: float = 0.0,
-                 rerun_enabled: bool = False,
-                 sleep: Callable[[float], None] = time.sleep,
-                 clock: Callable[[], float] = time.monotonic,
-                 safety: WorkspaceSafety | None = None):
+    def __init__(
+        self,
+        world: World,
+        service: bus.Service,
+        *,
+        realtime: float = 0.0,
+        rerun_enabled: bool = False,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+        safety: WorkspaceSafety | None = None,
+    ):
         self.world = world
         self.safety = safety or WorkspaceSafety(world)
         """The workspace monitor and the spectator's hand (services/sim/safety.py)."""
@@ -147,8 +167,7 @@ class SimRobot:
         self.live = LiveFrames()
         """Camera frames for robot/live_image, mid-motion too."""
         self._hand_shown = False
-        self._last_tip: dict[str, tuple[float, tuple[float, float, float],
-                                        tuple[float, ...]]] = {}
+        self._last_tip: dict[str, tuple[float, tuple[float, float, float], tuple[float, ...]]] = {}
         if rerun_enabled:
             self._log_static()
             self._log_pieces()
@@ -173,7 +192,8 @@ class SimRobot:
         """Move a piece by hand: a square, or `off` (the capturing arm's next tray slot)."""
         if self.safety.human_hand:
             where = self.world.move_by_hand(
-                piece, space, on_step=self._log_human_step if self.rerun_enabled else None)
+                piece, space, on_step=self._log_human_step if self.rerun_enabled else None
+            )
             if self.rerun_enabled:
                 self._log_hand(self.world.time_s)
                 self._send_samples()
@@ -209,17 +229,30 @@ class SimRobot:
         refusals (`unreachable`, `joint_velocity`) come back as they are, no planner on the
         bus is `no_planner`."""
         x, y, z = self.world.tip_xyz(arm)
-        request = StraightMoveRequest(arm=arm, start_x_m=x, start_y_m=y,
-                                      start_z_m=z, end_x_m=xyz[0], end_y_m=xyz[1],
-                                      end_z_m=xyz[2])
+        request = StraightMoveRequest(
+            arm=arm,
+            start_x_m=x,
+            start_y_m=y,
+            start_z_m=z,
+            end_x_m=xyz[0],
+            end_y_m=xyz[1],
+            end_z_m=xyz[2],
+        )
         try:
-            traj = self.service.request(keys.Routes.PLANNER_STRAIGHT_MOVE, request,
-                                        ArmTrajectory, timeout_s=PLANNER_TIMEOUT_S)
+            traj = self.service.request(
+                keys.Routes.PLANNER_STRAIGHT_MOVE,
+                request,
+                ArmTrajectory,
+                timeout_s=PLANNER_TIMEOUT_S,
+            )
         except bus.BusError as exc:
             if exc.reply is not None:
                 raise Refused(exc.code, exc.reply.message) from None
-            raise Refused("no_planner", f"arm {arm}: no planner timed the point move "
-                          f"(the sim plans none; is the planner running?): {exc}") from None
+            raise Refused(
+                "no_planner",
+                f"arm {arm}: no planner timed the point move "
+                f"(the sim plans none; is the planner running?): {exc}",
+            ) from None
         return self.run_trajectory(traj, progress)
 
     def magnet(self, arm: ArmId, on: bool) -> str:
@@ -254,8 +287,9 @@ class SimRobot:
         elif msg.fault == "intrusion":
             detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s)
         elif msg.fault == "early_hand":
-            detail = self.safety.arm_intrusion(msg.square, msg.delay_s, msg.duration_s,
-                                               early_side=msg.arm or "w")
+            detail = self.safety.arm_intrusion(
+                msg.square, msg.delay_s, msg.duration_s, early_side=msg.arm or "w"
+            )
         elif msg.fault == "early_move":
             detail = self.safety.arm_early_move(msg.piece, msg.square, msg.delay_s)
         elif msg.fault == "camera_loss":
@@ -329,8 +363,11 @@ class SimRobot:
         done = world.take_done(arm)
         if done is None:
             world.reset_arms()
-            raise Refused("timeout", f"arm {arm}: motion did not finish within "
-                          f"{MAX_MOTION_S} s of sim time; arms reset to rest")
+            raise Refused(
+                "timeout",
+                f"arm {arm}: motion did not finish within "
+                f"{MAX_MOTION_S} s of sim time; arms reset to rest",
+            )
         progress()
         self._after_command()
         return done
@@ -357,10 +394,11 @@ class SimRobot:
         if not self.rerun_enabled:
             return
         self._log_hand(self.world.time_s)
-        for e in self.safety.events[self._safety_logged:]:
+        for e in self.safety.events[self._safety_logged :]:
             recording.set_sim_time(e.t_s)
-            extra = ("" if e.latency_s is None
-                     else f" {e.latency_s * 1000:.0f} ms after the first frame")
+            extra = (
+                "" if e.latency_s is None else f" {e.latency_s * 1000:.0f} ms after the first frame"
+            )
             if e.least_distance_m is not None:
                 extra += f", least hand-arm distance {e.least_distance_m * 1000:.0f} mm"
             recording.note("sim", f"safety: {e.kind}{extra}", level="WARN")
@@ -396,20 +434,43 @@ class SimRobot:
                 centers.append((x, y, -0.0005))
                 sizes.append((geo.square_m / 2, geo.square_m / 2, 0.0005))
                 colors.append(_rgb8(rgb))
-        rr.log("scene/board", rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors,
-                                         fill_mode="solid"), static=True)
-        rr.log("scene/board/frame", rr.LineStrips3D(
-            [[(-half, -half, 0), (half, -half, 0), (half, half, 0), (-half, half, 0),
-              (-half, -half, 0)]]), static=True)
+        rr.log(
+            "scene/board",
+            rr.Boxes3D(centers=centers, half_sizes=sizes, colors=colors, fill_mode="solid"),
+            static=True,
+        )
+        rr.log(
+            "scene/board/frame",
+            rr.LineStrips3D(
+                [
+                    [
+                        (-half, -half, 0),
+                        (half, -half, 0),
+                        (half, half, 0),
+                        (-half, half, 0),
+                        (-half, -half, 0),
+                    ]
+                ]
+            ),
+            static=True,
+        )
         self._log_camera()
         for arm in g.ARM_IDS:
             for kind in ("executed", "planned"):
                 width = 1.0 if kind == "planned" else 2.5
-                rr.log(f"motion/{arm}/joints/{kind}", rr.SeriesLines(
-                    names=[f"{arm} {j} {kind}" for j in ("shoulder", "elbow", "quill")],
-                    widths=width), static=True)
-                rr.log(f"motion/{arm}/tip_speed/{kind}", rr.SeriesLines(
-                    names=f"{arm} tip {kind}", widths=width), static=True)
+                rr.log(
+                    f"motion/{arm}/joints/{kind}",
+                    rr.SeriesLines(
+                        names=[f"{arm} {j} {kind}" for j in ("shoulder", "elbow", "quill")],
+                        widths=width,
+                    ),
+                    static=True,
+                )
+                rr.log(
+                    f"motion/{arm}/tip_speed/{kind}",
+                    rr.SeriesLines(names=f"{arm} tip {kind}", widths=width),
+                    static=True,
+                )
         if self._staunton:
             self._log_look_static()
             return
@@ -417,11 +478,18 @@ class SimRobot:
             color, kind = g.piece_color_type(name)
             spec = geo.pieces[kind]
             rgb = cell.pieces.white_rgb if color == "white" else cell.pieces.black_rgb
-            rr.log(f"scene/pieces/{name}", rr.Boxes3D(
-                centers=[(0.0, 0.0, spec.height_m / 2)],
-                half_sizes=[(spec.base_diameter_m / 2, spec.base_diameter_m / 2,
-                             spec.height_m / 2)],
-                colors=[_rgb8(rgb)], fill_mode="solid"), static=True)
+            rr.log(
+                f"scene/pieces/{name}",
+                rr.Boxes3D(
+                    centers=[(0.0, 0.0, spec.height_m / 2)],
+                    half_sizes=[
+                        (spec.base_diameter_m / 2, spec.base_diameter_m / 2, spec.height_m / 2)
+                    ],
+                    colors=[_rgb8(rgb)],
+                    fill_mode="solid",
+                ),
+                static=True,
+            )
 
     def _log_camera(self) -> None:
         """The camera's frustum where the sim renders from (`scene/camera`: its pose, and a
@@ -430,13 +498,22 @@ class SimRobot:
         cam = self.world.camera
         pos, quat = sim_model.camera_pose(cam)
         w, x, y, z = quat
-        rr.log("scene/camera", rr.Transform3D(translation=pos,
-                                              quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
-               static=True)
-        rr.log("scene/camera", rr.Pinhole(focal_length=cam.focal_px,
-                                          width=cam.width_px, height=cam.height_px,
-                                          camera_xyz=rr.ViewCoordinates.RUB,
-                                          image_plane_distance=0.15), static=True)
+        rr.log(
+            "scene/camera",
+            rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+            static=True,
+        )
+        rr.log(
+            "scene/camera",
+            rr.Pinhole(
+                focal_length=cam.focal_px,
+                width=cam.width_px,
+                height=cam.height_px,
+                camera_xyz=rr.ViewCoordinates.RUB,
+                image_plane_distance=0.15,
+            ),
+            static=True,
+        )
 
     def _log_look_static(self) -> None:
         """The Staunton look: each piece's mesh once (placed by its Transform3D), the lights
@@ -446,21 +523,44 @@ class SimRobot:
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
             mesh = sim_look.merged_piece_mesh(look, kind, color)
-            rr.log(f"scene/pieces/{name}", rr.Mesh3D(
-                vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
-                albedo_factor=[int(c * 255) for c in mesh.rgb]), static=True)
+            rr.log(
+                f"scene/pieces/{name}",
+                rr.Mesh3D(
+                    vertex_positions=mesh.vertices,
+                    triangle_indices=mesh.faces,
+                    albedo_factor=[int(c * 255) for c in mesh.rgb],
+                ),
+                static=True,
+            )
         for i, light in enumerate(look.lights):
-            rr.log(f"scene/lights/light{i}", rr.Points3D(
-                [light.position_m], radii=0.02, colors=[(255, 230, 150)],
-                labels=[f"light {light.diffuse:.2f}" + (" shadows" if light.shadows else "")]),
-                static=True)
+            rr.log(
+                f"scene/lights/light{i}",
+                rr.Points3D(
+                    [light.position_m],
+                    radii=0.02,
+                    colors=[(255, 230, 150)],
+                    labels=[f"light {light.diffuse:.2f}" + (" shadows" if light.shadows else "")],
+                ),
+                static=True,
+            )
         cam = self.world.camera
         pos, (qw, qx, qy, qz) = sim_model.camera_pose(cam)
-        rr.log("scene/camera", rr.Transform3D(
-            translation=pos, quaternion=rr.Quaternion(xyzw=[qx, qy, qz, qw])), static=True)
-        rr.log("scene/camera", rr.Pinhole(
-            focal_length=cam.focal_px, width=cam.width_px, height=cam.height_px,
-            camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.1), static=True)
+        rr.log(
+            "scene/camera",
+            rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=[qx, qy, qz, qw])),
+            static=True,
+        )
+        rr.log(
+            "scene/camera",
+            rr.Pinhole(
+                focal_length=cam.focal_px,
+                width=cam.width_px,
+                height=cam.height_px,
+                camera_xyz=rr.ViewCoordinates.RUB,
+                image_plane_distance=0.1,
+            ),
+            static=True,
+        )
 
     def _log_pieces(self) -> None:
         """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
@@ -504,11 +604,13 @@ class SimRobot:
         assert hand.reach is not None
         c, s = math.cos(hand.reach.yaw_rad), math.sin(hand.reach.yaw_rad)
         back = HAND_LENGTH_M
-        strip = [(pos[0] - c * back, pos[1] - s * back, pos[2] + 0.06),
-                 (pos[0] - c * 0.11, pos[1] - s * 0.11, pos[2] + 0.01), pos]
+        strip = [
+            (pos[0] - c * back, pos[1] - s * back, pos[2] + 0.06),
+            (pos[0] - c * 0.11, pos[1] - s * 0.11, pos[2] + 0.01),
+            pos,
+        ]
         recording.set_sim_time(t)
-        recording.log("scene/hand", rr.LineStrips3D([strip], radii=0.025,
-                                                    colors=[(205, 158, 133)]))
+        recording.log("scene/hand", rr.LineStrips3D([strip], radii=0.025, colors=[(205, 158, 133)]))
         self._hand_shown = True
 
     def _log_arms(self) -> None:
@@ -524,16 +626,19 @@ class SimRobot:
             last = self._last_tip.get(arm)
             if last is not None:
                 ls, le, lu, lon = last[2]
-                if (abs(s - ls) < 1e-5 and abs(e - le) < 1e-5 and abs(u - lu) < 1e-5
-                        and abs(pose[3] - lon) < 1e-5):
+                if (
+                    abs(s - ls) < 1e-5
+                    and abs(e - le) < 1e-5
+                    and abs(u - lu) < 1e-5
+                    and abs(pose[3] - lon) < 1e-5
+                ):
                     continue
             ex, ey = kin.elbow_xy(spec, kin.Joints(s, e, u))
             zl = spec.link_height_m
             bx, by = spec.base_xy_m
             rows = self._arm_samples.setdefault(arm, _ArmSamples())
             rows.times_s.append(t)
-            rows.strips.append([(bx, by, 0.0), (bx, by, zl), (ex, ey, zl), (x, y, zl),
-                                (x, y, z)])
+            rows.strips.append([(bx, by, 0.0), (bx, by, zl), (ex, ey, zl), (x, y, zl), (x, y, z)])
             rows.tips.append((x, y, z))
             rows.magnet_on.append(on)
             rows.labels.append(self.world.holding(arm))
@@ -549,19 +654,31 @@ class SimRobot:
         would make, at a fraction of the cost)."""
         for arm, rows in self._arm_samples.items():
             # As one (rows, 5, 3) array: a sixth of the cost of converting nested lists.
-            recording.send_rows(f"scene/arm/{arm}/links", rows.times_s, rr.LineStrips3D.columns(
-                strips=np.array(rows.strips), radii=np.full(len(rows.strips),
-                                                            ARM_LINK_RADIUS_M)))
+            recording.send_rows(
+                f"scene/arm/{arm}/links",
+                rows.times_s,
+                rr.LineStrips3D.columns(
+                    strips=np.array(rows.strips), radii=np.full(len(rows.strips), ARM_LINK_RADIUS_M)
+                ),
+            )
             recording.send_tips(arm, rows.times_s, rows.tips, rows.magnet_on, rows.labels)
-            recording.send_series(f"motion/{arm}/joints/executed", np.array(rows.times_s),
-                                  np.array(rows.joints))
-            recording.send_series(f"motion/{arm}/tip_speed/executed",
-                                  np.array(rows.speed_times_s), np.array(rows.speeds))
+            recording.send_series(
+                f"motion/{arm}/joints/executed", np.array(rows.times_s), np.array(rows.joints)
+            )
+            recording.send_series(
+                f"motion/{arm}/tip_speed/executed",
+                np.array(rows.speed_times_s),
+                np.array(rows.speeds),
+            )
         for i, (times, xyz) in self._piece_samples.items():
             wxyz = self._piece_quats.get(i)
-            pose = (rr.Transform3D.columns(translation=np.array(xyz),
-                                           quaternion=np.array(wxyz)[:, [1, 2, 3, 0]])
-                    if wxyz else rr.Transform3D.columns(translation=np.array(xyz)))
+            pose = (
+                rr.Transform3D.columns(
+                    translation=np.array(xyz), quaternion=np.array(wxyz)[:, [1, 2, 3, 0]]
+                )
+                if wxyz
+                else rr.Transform3D.columns(translation=np.array(xyz))
+            )
             recording.send_rows(f"scene/pieces/{g.ALL_PIECES[i]}", times, pose)
         self._arm_samples = {}
         self._piece_samples = {}
@@ -570,13 +687,13 @@ class SimRobot:
     def _log_planned(self, traj: ArmTrajectory) -> None:
         """The trajectory's tip speed and joint angles at the sim times it will run."""
         step = max(1, round(1.0 / (PLANNED_LOG_HZ * max(traj.sample_period_s, 1e-6))))
-        cols = field_array(traj.points, "t_s", "x_m", "y_m", "z_m", "shoulder_rad",
-                           "elbow_rad", "quill_m")[::step]
+        cols = field_array(
+            traj.points, "t_s", "x_m", "y_m", "z_m", "shoulder_rad", "elbow_rad", "quill_m"
+        )[::step]
         if len(cols) < 2:
             return
         t = cols[:, 0] + self.world.time_s
-        speed = np.linalg.norm(np.diff(cols[:, 1:4], axis=0), axis=1) / np.maximum(
-            np.diff(t), 1e-9)
+        speed = np.linalg.norm(np.diff(cols[:, 1:4], axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
         base = f"motion/{traj.arm}"
         recording.send_series(f"{base}/tip_speed/planned", t[1:], speed)
         recording.send_series(f"{base}/joints/planned", t, cols[:, 4:7])

@@ -20,32 +20,34 @@ loses nothing, and the bake costs a quarter."""
 class ShadowBake:
     """The board texture's albedo, and the shadows last drawn on it."""
 
-    def __init__(self, model: mujoco.MjModel, look: sim_look.SceneLook,
-                 piece_bodies: np.ndarray):
+    def __init__(self, model: mujoco.MjModel, look: sim_look.SceneLook, piece_bodies: np.ndarray):
         names = [model.texture(i).name for i in range(model.ntex)]
         self._tex = names.index(sim_look.BOARD_TEXTURE_NAME)
         self._px = int(model.tex_width[self._tex])
         adr = int(model.tex_adr[self._tex])
         self._span = slice(adr, adr + self._px * self._px * 3)
-        self._albedo = model.tex_data[self._span].reshape(self._px, self._px, 3).astype(
-            np.float32)
+        self._albedo = model.tex_data[self._span].reshape(self._px, self._px, 3).astype(np.float32)
         self._bodies = piece_bodies
         self._discs = [sim_look.piece_discs(look, n) for n in g.ALL_PIECES]
         self._lights = sim_look.shadow_lights(look)
         self._half_plate_m = look.geometry.half_plate_m
         self._baked_at: np.ndarray | None = None
 
-    def update(self, model: mujoco.MjModel, data: mujoco.MjData,
-               renderer: mujoco.Renderer) -> bool:
+    def update(self, model: mujoco.MjModel, data: mujoco.MjData, renderer: mujoco.Renderer) -> bool:
         """Bake and upload when a piece moved since the last bake; True when it did."""
         pos = data.xpos[self._bodies]
         if self._baked_at is not None and np.abs(pos - self._baked_at).max() < MOVED_M:
             return False
         self._baked_at = pos.copy()
         rot = data.xmat[self._bodies].reshape(-1, 3, 3)
-        coarse = sim_shadows.shadow_factor(self._discs, pos, rot, self._lights,
-                                           half_plate_m=self._half_plate_m,
-                                           px=self._px // MASK_STEP).astype(np.float32)
+        coarse = sim_shadows.shadow_factor(
+            self._discs,
+            pos,
+            rot,
+            self._lights,
+            half_plate_m=self._half_plate_m,
+            px=self._px // MASK_STEP,
+        ).astype(np.float32)
         factor = np.repeat(np.repeat(coarse, MASK_STEP, axis=0), MASK_STEP, axis=1)
         shaded = self._albedo * factor[:, :, None]
         model.tex_data[self._span] = np.rint(shaded).astype(np.uint8).reshape(-1)

@@ -56,12 +56,15 @@ def hand_mjcf() -> str:
     """The hand's mocap body (fingertips at its origin, forearm along its -x) and its class
     defaults, for the cell's worldbody."""
     rgba = f"{SKIN_RGB[0]} {SKIN_RGB[1]} {SKIN_RGB[2]} 1"
-    common = (f'contype="0" conaffinity="{HAND_BIT}" group="1" rgba="{rgba}" '
-              f'solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"')
+    common = (
+        f'contype="0" conaffinity="{HAND_BIT}" group="1" rgba="{rgba}" '
+        f'solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"'
+    )
     fingers = "\n      ".join(
         f'<geom name="hand_finger{i}" type="capsule" size="0.009" {common} '
         f'fromto="{-FINGER_M} {y:.4f} 0.005 -0.004 {y:.4f} 0"/>'
-        for i, y in enumerate((-0.027, -0.009, 0.009, 0.027)))
+        for i, y in enumerate((-0.027, -0.009, 0.009, 0.027))
+    )
     x0 = -FINGER_M - 0.075
     px, py, pz = PARK_XYZ_M
     return f"""<body name="hand" mocap="true" pos="{px} {py} {pz}">
@@ -143,8 +146,9 @@ class Reach:
     @property
     def yaw_rad(self) -> float:
         """Heading of the fingers (from start toward stop)."""
-        return math.atan2(self.stop_xyz_m[1] - self.start_xyz_m[1],
-                          self.stop_xyz_m[0] - self.start_xyz_m[0])
+        return math.atan2(
+            self.stop_xyz_m[1] - self.start_xyz_m[1], self.stop_xyz_m[0] - self.start_xyz_m[0]
+        )
 
     def position(self) -> tuple[float, float, float] | None:
         """Fingertips now; None before the reach and after it (parked)."""
@@ -164,20 +168,31 @@ def reach_for(square: str, start_s: float, rng: np.random.Generator, arm: str) -
     side = -1.0 if arm == "w" else 1.0
     start = (side * START_R_M, y + float(rng.uniform(-0.05, 0.05)), HOVER_Z_M + 0.03)
     stop = (x + side * STANDOFF_M, y, HOVER_Z_M)
-    return Reach(start_s=start_s, start_xyz_m=start, stop_xyz_m=stop,
-                 reach_s=float(rng.uniform(0.5, 0.9)), dwell_s=float(rng.uniform(0.3, 1.2)))
+    return Reach(
+        start_s=start_s,
+        start_xyz_m=start,
+        stop_xyz_m=stop,
+        reach_s=float(rng.uniform(0.5, 0.9)),
+        dwell_s=float(rng.uniform(0.3, 1.2)),
+    )
 
 
-def early_reach_for(square: str, start_s: float, rng: np.random.Generator,
-                    human_side: float) -> Reach:
+def early_reach_for(
+    square: str, start_s: float, rng: np.random.Generator, human_side: float
+) -> Reach:
     """The early mover (the Moscow case): the human reaches from their side of the board
     (`human_side` -1: white's, y < 0; +1: black's) for a piece on `square`, at human speed,
     before the robot has finished; over the pieces at the quill's height, like a spectator's
     reach, and out again when it has waited (it stops short of an arm that stands)."""
     x, y = g.square_center(square)
     start = (x + float(rng.uniform(-0.08, 0.08)), human_side * START_R_M, HOVER_Z_M + 0.03)
-    return Reach(start_s=start_s, start_xyz_m=start, stop_xyz_m=(x, y, HOVER_Z_M),
-                 reach_s=float(rng.uniform(0.5, 0.9)), dwell_s=float(rng.uniform(0.3, 1.2)))
+    return Reach(
+        start_s=start_s,
+        start_xyz_m=start,
+        stop_xyz_m=(x, y, HOVER_Z_M),
+        reach_s=float(rng.uniform(0.5, 0.9)),
+        dwell_s=float(rng.uniform(0.3, 1.2)),
+    )
 
 
 class HandBody:
@@ -187,14 +202,21 @@ class HandBody:
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self.mocap = int(model.body_mocapid[body])
         self.geoms = np.flatnonzero(model.geom_bodyid == body)
-        arm_bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"arm_{a}_{p}")
-                      for a in g.ARMS for p in ("upper", "fore", "quill")]
-        self.arm_geoms = np.flatnonzero(np.isin(model.geom_bodyid, arm_bodies)
-                                        & (model.geom_contype & HAND_BIT != 0))
+        arm_bodies = [
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"arm_{a}_{p}")
+            for a in g.ARMS
+            for p in ("upper", "fore", "quill")
+        ]
+        self.arm_geoms = np.flatnonzero(
+            np.isin(model.geom_bodyid, arm_bodies) & (model.geom_contype & HAND_BIT != 0)
+        )
         self._model = model
-        self._bits = (model.geom_conaffinity[self.geoms].copy(),
-                      model.geom_contype[self.arm_geoms].copy(),
-                      model.body_conaffinity[body], model.body_contype.copy())
+        self._bits = (
+            model.geom_conaffinity[self.geoms].copy(),
+            model.geom_contype[self.arm_geoms].copy(),
+            model.body_conaffinity[body],
+            model.body_contype.copy(),
+        )
         self._bodies = np.unique(model.geom_bodyid[self.arm_geoms])
         self._hand_body = body
         self._collide(False)
@@ -257,14 +279,18 @@ class HandBody:
         if n == 0:
             return 0
         pairs = data.contact.geom[:n]
-        hit = int(np.count_nonzero(np.isin(pairs, self.geoms).any(axis=1)
-                                   & np.isin(pairs, self.arm_geoms).any(axis=1)))
+        hit = int(
+            np.count_nonzero(
+                np.isin(pairs, self.geoms).any(axis=1) & np.isin(pairs, self.arm_geoms).any(axis=1)
+            )
+        )
         if hit:
             self.contacts += 1
         return hit
 
-    def distance_m(self, model: mujoco.MjModel, data: mujoco.MjData,
-                   within_m: float = 0.5) -> float:
+    def distance_m(
+        self, model: mujoco.MjModel, data: mujoco.MjData, within_m: float = 0.5
+    ) -> float:
         """Least distance between the hand and any arm part now (within_m when farther);
         folded into `least_m`."""
         best = within_m
@@ -351,9 +377,14 @@ class Carry:
         return self.start_s + sum(self.durations_s)
 
 
-def carry_for(piece_xy: tuple[float, float], piece_height_m: float,
-              target_xy: tuple[float, float], start_s: float, human_side: float,
-              rng: np.random.Generator) -> Carry:
+def carry_for(
+    piece_xy: tuple[float, float],
+    piece_height_m: float,
+    target_xy: tuple[float, float],
+    start_s: float,
+    human_side: float,
+    rng: np.random.Generator,
+) -> Carry:
     """A person's move of a piece from `piece_xy` to `target_xy` (already scattered), reached
     from their side of the board (`human_side` -1: white's, y < 0; +1: black's): 1.5-4 s in
     all with a hesitation before it, seeded by `rng`."""
@@ -362,8 +393,16 @@ def carry_for(piece_xy: tuple[float, float], piece_height_m: float,
     top = piece_height_m
     (px, py), (tx, ty) = piece_xy, target_xy
     start = (px + float(rng.uniform(-0.08, 0.08)), human_side * START_R_M, carry_z + 0.03)
-    points = [start, (px, py, carry_z), (px, py, top), (px, py, carry_z), (tx, ty, carry_z),
-              (tx, ty, top + PUT_DOWN_M), (tx, ty, carry_z), start]
+    points = [
+        start,
+        (px, py, carry_z),
+        (px, py, top),
+        (px, py, carry_z),
+        (tx, ty, carry_z),
+        (tx, ty, top + PUT_DOWN_M),
+        (tx, ty, carry_z),
+        start,
+    ]
     lengths = [math.dist(a, b) for a, b in itertools.pairwise(points)]
     total = float(rng.uniform(1.5, 4.0))
     hesitation = float(rng.uniform(0.0, 0.3)) * total

@@ -45,8 +45,11 @@ class LiveFrames:
             with self._lock:
                 if ask in self._asks:
                     self._asks.remove(ask)
-            raise Refused("no_frame", f"the sim rendered no frame within {self.wait_s:g} s "
-                          "(busy with a command that is no motion): ask robot/image")
+            raise Refused(
+                "no_frame",
+                f"the sim rendered no frame within {self.wait_s:g} s "
+                "(busy with a command that is no motion): ask robot/image",
+            )
         return ask.frame
 
     def serve(self, render: Callable[[], np.ndarray]) -> None:

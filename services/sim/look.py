@@ -89,13 +89,23 @@ class SceneLook:
     @classmethod
     def from_cell(cls, cell: cellfile.Cell) -> SceneLook:
         """The look a cell file describes: with no [[light]], the paper's headlight."""
-        return cls(piece_set=cell.pieces.set, white_rgb=cell.pieces.white_rgb,
-                   black_rgb=cell.pieces.black_rgb, light_rgb=cell.board.light_rgb,
-                   dark_rgb=cell.board.dark_rgb, border_rgb=cell.board.border_rgb,
-                   texture=cell.board.texture, texture_seed=cell.board.texture_seed,
-                   lights=tuple(Light(position_m=lt.position_m, diffuse=lt.diffuse,
-                                      shadows=lt.shadows) for lt in cell.lights),
-                   ambient=cell.ambient, headlight=not cell.lights, geometry=cell.geometry)
+        return cls(
+            piece_set=cell.pieces.set,
+            white_rgb=cell.pieces.white_rgb,
+            black_rgb=cell.pieces.black_rgb,
+            light_rgb=cell.board.light_rgb,
+            dark_rgb=cell.board.dark_rgb,
+            border_rgb=cell.board.border_rgb,
+            texture=cell.board.texture,
+            texture_seed=cell.board.texture_seed,
+            lights=tuple(
+                Light(position_m=lt.position_m, diffuse=lt.diffuse, shadows=lt.shadows)
+                for lt in cell.lights
+            ),
+            ambient=cell.ambient,
+            headlight=not cell.lights,
+            geometry=cell.geometry,
+        )
 
     @property
     def shadows(self) -> bool:
@@ -115,17 +125,26 @@ class SceneLook:
 
 STAUNTON_LOOK = SceneLook(
     piece_set="staunton",
-    white_rgb=(0.90, 0.76, 0.54), black_rgb=(0.11, 0.08, 0.07),
-    light_rgb=(0.86, 0.70, 0.48), dark_rgb=(0.47, 0.28, 0.15),
-    border_rgb=(0.30, 0.17, 0.09), texture="wood", texture_seed=1,
-    lights=(Light(position_m=(-0.45, -0.55, 1.1), diffuse=0.62, shadows=True),
-            Light(position_m=(0.6, 0.4, 1.0), diffuse=0.18, shadows=False)),
-    ambient=0.32, headlight=False)
+    white_rgb=(0.90, 0.76, 0.54),
+    black_rgb=(0.11, 0.08, 0.07),
+    light_rgb=(0.86, 0.70, 0.48),
+    dark_rgb=(0.47, 0.28, 0.15),
+    border_rgb=(0.30, 0.17, 0.09),
+    texture="wood",
+    texture_seed=1,
+    lights=(
+        Light(position_m=(-0.45, -0.55, 1.1), diffuse=0.62, shadows=True),
+        Light(position_m=(0.6, 0.4, 1.0), diffuse=0.18, shadows=False),
+    ),
+    ambient=0.32,
+    headlight=False,
+)
 """Boxwood and ebony on walnut and maple, a key light from white's left casting soft shadows,
 a weak fill from the other side, some ambient."""
 
 
 # --- MJCF fragments ----------------------------------------------------------------------------
+
 
 def _f(*values: float) -> str:
     return " ".join(f"{v:.6g}" for v in values)
@@ -136,10 +155,11 @@ def visual_xml(look: SceneLook, headlight_ambient: float, headlight_diffuse: flo
     the look's ambient term (a spot light's own ambient fades with its cone, as OpenGL's does,
     and would leave the cell's edges black)."""
     if look.headlight:
-        return (f'<headlight ambient="{_f(*(3 * [headlight_ambient]))}" '
-                f'diffuse="{_f(*(3 * [headlight_diffuse]))}" specular="0 0 0"/>')
-    return (f'<headlight ambient="{_f(*(3 * [look.ambient]))}" diffuse="0 0 0" '
-            'specular="0 0 0"/>')
+        return (
+            f'<headlight ambient="{_f(*(3 * [headlight_ambient]))}" '
+            f'diffuse="{_f(*(3 * [headlight_diffuse]))}" specular="0 0 0"/>'
+        )
+    return f'<headlight ambient="{_f(*(3 * [look.ambient]))}" diffuse="0 0 0" specular="0 0 0"/>'
 
 
 def lights_xml(look: SceneLook) -> str:
@@ -155,7 +175,8 @@ def lights_xml(look: SceneLook) -> str:
             f'castshadow="{str(light.shadows and look.shadow_maps).lower()}" '
             f'bulbradius="{light.bulb_radius_m:.6g}" cutoff="{light.cutoff_deg:.6g}" '
             f'exponent="0" diffuse="{_f(*(3 * [light.diffuse]))}" '
-            f'ambient="{_f(*(3 * [amb]))}" specular="0.08 0.08 0.08"/>')
+            f'ambient="{_f(*(3 * [amb]))}" specular="0.08 0.08 0.08"/>'
+        )
     return "\n    ".join(out)
 
 
@@ -167,8 +188,7 @@ def mesh_name(kind: str, color: str) -> str:
 def staunton_parts(kind: str, color: str, geo: g.Geometry) -> list[staunton.Mesh]:
     """The meshes of one piece at the cell's size for its type."""
     spec = geo.pieces[kind]
-    return staunton.piece_meshes(kind, color, height_m=spec.height_m,
-                                 base_m=spec.base_diameter_m)
+    return staunton.piece_meshes(kind, color, height_m=spec.height_m, base_m=spec.base_diameter_m)
 
 
 def staunton_assets_xml(look: SceneLook) -> str:
@@ -176,38 +196,47 @@ def staunton_assets_xml(look: SceneLook) -> str:
     merged into one mesh, so a piece is one draw (per-geom cost shows on a CPU renderer)."""
     out = []
     for kind in g.PIECE_TYPES:
-        for color in (g.COLORS if kind == "knight" else g.COLORS[:1]):
+        for color in g.COLORS if kind == "knight" else g.COLORS[:1]:
             mesh = merged_piece_mesh(look, kind, color)
-            out.append(f'<mesh name="{mesh_name(kind, color)}" '
-                       f'vertex="{_f(*mesh.vertices.ravel())}" '
-                       f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>')
+            out.append(
+                f'<mesh name="{mesh_name(kind, color)}" '
+                f'vertex="{_f(*mesh.vertices.ravel())}" '
+                f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>'
+            )
     return "\n    ".join(out)
 
 
 def staunton_geoms(kind: str, color: str) -> list[str]:
     """The visual-only mesh geom of one Staunton piece (collision stays the body's cylinder)."""
-    return [f'<geom class="visual" material="piece_{color}" type="mesh" '
-            f'mesh="{mesh_name(kind, color)}"/>']
+    return [
+        f'<geom class="visual" material="piece_{color}" type="mesh" '
+        f'mesh="{mesh_name(kind, color)}"/>'
+    ]
 
 
 def board_xml(look: SceneLook) -> str:
     """Textured looks: one plane over the board plate showing squares and border."""
     half = look.geometry.half_plate_m
-    return (f'<geom name="board_top" class="visual" material="board_top" type="plane" '
-            f'size="{_f(half, half, 0.02)}" pos="0 0 -0.0001"/>')
+    return (
+        f'<geom name="board_top" class="visual" material="board_top" type="plane" '
+        f'size="{_f(half, half, 0.02)}" pos="0 0 -0.0001"/>'
+    )
 
 
 def board_assets_xml(look: SceneLook) -> str:
     """The texture (placeholder pixels, replaced by `apply_textures`) and its material."""
     shine = 0.25 if look.texture == "vinyl" else 0.1
     n = BOARD_TEXTURE_PX
-    return (f'<texture name="{BOARD_TEXTURE_NAME}" type="2d" builtin="flat" width="{n}" '
-            f'height="{n}" rgb1="0.5 0.5 0.5"/>\n    '
-            f'<material name="board_top" texture="{BOARD_TEXTURE_NAME}" texrepeat="1 1" '
-            f'texuniform="false" specular="{shine}" shininess="0.3" reflectance="0"/>')
+    return (
+        f'<texture name="{BOARD_TEXTURE_NAME}" type="2d" builtin="flat" width="{n}" '
+        f'height="{n}" rgb1="0.5 0.5 0.5"/>\n    '
+        f'<material name="board_top" texture="{BOARD_TEXTURE_NAME}" texrepeat="1 1" '
+        f'texuniform="false" specular="{shine}" shininess="0.3" reflectance="0"/>'
+    )
 
 
 # --- the board texture -----------------------------------------------------------------------
+
 
 def _smooth_noise(rng: np.random.Generator, n: int, cells: int) -> np.ndarray:
     """(n, n) value noise in [-1, 1]: a random (cells+1)^2 grid, bilinearly interpolated."""
@@ -230,8 +259,7 @@ def _wood(rng: np.random.Generator, n: int, rgb: Rgb) -> np.ndarray:
     b = (y, x)[along]
     centre = rng.uniform(-2.0, 2.0)
     wobble = 0.06 * _smooth_noise(rng, n, 3) + 0.015 * _smooth_noise(rng, n, 9)
-    rings = np.sin(2 * math.pi * (np.abs(b - centre) * rng.uniform(9, 14) + wobble * 4
-                                  + 0.08 * a))
+    rings = np.sin(2 * math.pi * (np.abs(b - centre) * rng.uniform(9, 14) + wobble * 4 + 0.08 * a))
     fibres = _smooth_noise(rng, n, 40) * 0.5 + rng.normal(0, 0.25, (n, n))
     shade = 1.0 + 0.06 * rings + 0.035 * fibres + 0.05 * _smooth_noise(rng, n, 2)
     out: np.ndarray = np.clip(np.asarray(rgb)[None, None, :] * shade[:, :, None], 0.0, 1.0)
@@ -256,7 +284,7 @@ def board_texture(look: SceneLook, *, px: int = BOARD_TEXTURE_PX) -> np.ndarray:
     edges = np.rint((border_m + square_m * np.arange(9)) / plate * px).astype(int)
     if look.texture == "wood":
         img[:] = _wood(rng, px, look.border_rgb)
-    for ri in range(8):          # image row block ri: rank 8 - ri
+    for ri in range(8):  # image row block ri: rank 8 - ri
         for fi in range(8):
             dark = (fi + (7 - ri)) % 2 == 0
             rgb = look.dark_rgb if dark else look.light_rgb
@@ -268,12 +296,12 @@ def board_texture(look: SceneLook, *, px: int = BOARD_TEXTURE_PX) -> np.ndarray:
                 tile = _vinyl(rng, size, rgb)
             else:
                 tile = np.broadcast_to(np.asarray(rgb), (size, size, 3))
-            img[r0:r1, c0:c1] = tile[:r1 - r0, :c1 - c0]
-    if look.texture == "wood":   # a thin dark inlay line between squares and border
+            img[r0:r1, c0:c1] = tile[: r1 - r0, : c1 - c0]
+    if look.texture == "wood":  # a thin dark inlay line between squares and border
         w = max(1, px // 400)
         for e in (edges[0], edges[8]):
-            img[e - w:e + w, edges[0] - w:edges[8] + w] *= 0.45
-            img[edges[0] - w:edges[8] + w, e - w:e + w] *= 0.45
+            img[e - w : e + w, edges[0] - w : edges[8] + w] *= 0.45
+            img[edges[0] - w : edges[8] + w, e - w : e + w] *= 0.45
     out: np.ndarray = np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)
     return out
 
@@ -293,7 +321,7 @@ def apply_textures(model: Any, look: SceneLook) -> None:
         raise ValueError(f"board texture is {img.shape[:2]}, the model's is {(h, w)}")
     # MuJoCo maps the texture's row 0 to the plane's +y edge, as the image has it.
     adr = int(model.tex_adr[t])
-    model.tex_data[adr:adr + w * h * 3] = img.reshape(-1)
+    model.tex_data[adr : adr + w * h * 3] = img.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -315,22 +343,31 @@ def merged_piece_mesh(look: SceneLook, kind: str, color: str) -> PieceMeshes:
         verts.append(m.vertices)
         faces.append(m.faces + base)
         base += len(m.vertices)
-    return PieceMeshes(np.concatenate(verts), np.concatenate(faces),
-                       look.white_rgb if color == "white" else look.black_rgb)
+    return PieceMeshes(
+        np.concatenate(verts),
+        np.concatenate(faces),
+        look.white_rgb if color == "white" else look.black_rgb,
+    )
 
 
 def shadow_lights(look: SceneLook) -> list[sim_shadows.ShadowLight]:
     """The look's shadow-casting lights for the bake: each takes its share of the light on
     the board (diffuse at the board centre's incidence, over ambient plus every diffuse)."""
+
     def at_centre(light: Light) -> float:
         px, py, pz = light.position_m
         return light.diffuse * pz / math.sqrt(px * px + py * py + pz * pz)
 
     total = look.ambient + sum(at_centre(light) for light in look.lights)
-    return [sim_shadows.ShadowLight(position_m=light.position_m,
-                                    darkness=at_centre(light) / total,
-                                    bulb_radius_m=light.bulb_radius_m)
-            for light in look.lights if light.shadows and total > 0]
+    return [
+        sim_shadows.ShadowLight(
+            position_m=light.position_m,
+            darkness=at_centre(light) / total,
+            bulb_radius_m=light.bulb_radius_m,
+        )
+        for light in look.lights
+        if light.shadows and total > 0
+    ]
 
 
 def piece_discs(look: SceneLook, name: str) -> np.ndarray:
@@ -339,5 +376,6 @@ def piece_discs(look: SceneLook, name: str) -> np.ndarray:
     if look.piece_set == "staunton":
         return sim_shadows.discs_of(merged_piece_mesh(look, kind, color).vertices)
     spec = look.geometry.pieces[kind]
-    return np.array([(z, 0.0, 0.0, spec.base_diameter_m / 2)
-                     for z in np.linspace(0.0, spec.height_m, 4)])
+    return np.array(
+        [(z, 0.0, 0.0, spec.base_diameter_m / 2) for z in np.linspace(0.0, spec.height_m, 4)]
+    )

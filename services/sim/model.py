@@ -138,18 +138,30 @@ class CameraConfig:
     @classmethod
     def from_cell(cls, cam: cellfile.CameraSpec) -> CameraConfig:
         """The camera a cell file describes, with its noise and light jitter."""
-        return cls(width_px=cam.width_px, height_px=cam.height_px, rgb=cam.color == "rgb",
-                   position_m=cam.position_m, look_at_m=cam.look_at_m, up=cam.up,
-                   fovy_deg=cam.fovy_deg, noise_std=cam.noise_std,
-                   lighting_jitter=cam.light_jitter)
+        return cls(
+            width_px=cam.width_px,
+            height_px=cam.height_px,
+            rgb=cam.color == "rgb",
+            position_m=cam.position_m,
+            look_at_m=cam.look_at_m,
+            up=cam.up,
+            fovy_deg=cam.fovy_deg,
+            noise_std=cam.noise_std,
+            lighting_jitter=cam.light_jitter,
+        )
 
     @property
     def spec(self) -> cellfile.CameraSpec:
         """The nominal pinhole (no mounting error)."""
-        return cellfile.CameraSpec(position_m=self.position_m, look_at_m=self.look_at_m,
-                                   up=self.up, fovy_deg=self.fovy_deg, width_px=self.width_px,
-                                   height_px=self.height_px,
-                                   color="rgb" if self.rgb else "gray")
+        return cellfile.CameraSpec(
+            position_m=self.position_m,
+            look_at_m=self.look_at_m,
+            up=self.up,
+            fovy_deg=self.fovy_deg,
+            width_px=self.width_px,
+            height_px=self.height_px,
+            color="rgb" if self.rgb else "gray",
+        )
 
     @property
     def height_m(self) -> float:
@@ -162,16 +174,18 @@ class CameraConfig:
         return self.spec.focal_px
 
 
-def board_to_pixel(cam: CameraConfig, x_m: float, y_m: float,
-                   z_m: float = 0.0) -> tuple[float, float]:
+def board_to_pixel(
+    cam: CameraConfig, x_m: float, y_m: float, z_m: float = 0.0
+) -> tuple[float, float]:
     """Nominal camera (no offset): board point -> (col, row), continuous; pixel (i, j) covers
     [i, i+1) x [j, j+1), so its centre is (i + 0.5, j + 0.5)."""
     col, row, _ = cam.spec.project((x_m, y_m, z_m))
     return (col, row)
 
 
-def camera_pose(cam: CameraConfig) -> tuple[tuple[float, float, float],
-                                             tuple[float, float, float, float]]:
+def camera_pose(
+    cam: CameraConfig,
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """Camera position and quaternion (w, x, y, z) in the world, offset included.
 
     The nominal orientation looks from position_m at look_at_m with `up` up (MuJoCo: the
@@ -185,20 +199,29 @@ def camera_pose(cam: CameraConfig) -> tuple[tuple[float, float, float],
     return (px + ox, py + oy, pz + oz), _quat_mul(base, _quat_rpy(roll, pitch, yaw))
 
 
-def _quat_mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]
-              ) -> tuple[float, float, float, float]:
+def _quat_mul(
+    a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 def _quat_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def piece_gray(color: str) -> float:
@@ -219,26 +242,34 @@ def piece_visual_geoms(kind: str, color: str, spec: g.PieceSpec) -> list[str]:
     vis = 'class="visual"'
     half = h / 2
     if kind == "pawn":
-        return [f'<geom {vis} {mat} type="cylinder" size="{_f(d * PAWN_DIAMETER_FRAC / 2, half)}" '
-                f'pos="0 0 {half:.12g}"/>']
+        return [
+            f'<geom {vis} {mat} type="cylinder" size="{_f(d * PAWN_DIAMETER_FRAC / 2, half)}" '
+            f'pos="0 0 {half:.12g}"/>'
+        ]
     if kind == "rook":
         s = d * ROOK_SIDE_FRAC / 2
         return [f'<geom {vis} {mat} type="box" size="{_f(s, s, half)}" pos="0 0 {half:.12g}"/>']
     if kind == "knight":
-        return [f'<geom {vis} {mat} type="box" '
-                f'size="{_f(d * KNIGHT_LENGTH_FRAC / 2, d * KNIGHT_WIDTH_FRAC / 2, half)}" '
-                f'pos="0 0 {half:.12g}"/>']
+        return [
+            f'<geom {vis} {mat} type="box" '
+            f'size="{_f(d * KNIGHT_LENGTH_FRAC / 2, d * KNIGHT_WIDTH_FRAC / 2, half)}" '
+            f'pos="0 0 {half:.12g}"/>'
+        ]
     if kind == "bishop":
         return [f'<geom {vis} {mat} type="mesh" mesh="bishop"/>']
     if kind == "queen":
         r = d * QUEEN_DIAMETER_FRAC / 2
-        return [f'<geom {vis} {mat} type="cylinder" size="{_f(r, half)}" pos="0 0 {half:.12g}"/>',
-                f'<geom {vis} {marker} type="cylinder" size="{_f(r * QUEEN_MARKER_FRAC, 0.0005)}" '
-                f'pos="0 0 {h + 0.0003:.12g}"/>']
+        return [
+            f'<geom {vis} {mat} type="cylinder" size="{_f(r, half)}" pos="0 0 {half:.12g}"/>',
+            f'<geom {vis} {marker} type="cylinder" size="{_f(r * QUEEN_MARKER_FRAC, 0.0005)}" '
+            f'pos="0 0 {h + 0.0003:.12g}"/>',
+        ]
     if kind == "king":
         a, b = d * KING_SPAN_FRAC / 2, d * KING_BAR_FRAC / 2
-        return [f'<geom {vis} {mat} type="box" size="{_f(a, b, half)}" pos="0 0 {half:.12g}"/>',
-                f'<geom {vis} {mat} type="box" size="{_f(b, a, half)}" pos="0 0 {half:.12g}"/>']
+        return [
+            f'<geom {vis} {mat} type="box" size="{_f(a, b, half)}" pos="0 0 {half:.12g}"/>',
+            f'<geom {vis} {mat} type="box" size="{_f(b, a, half)}" pos="0 0 {half:.12g}"/>',
+        ]
     raise ValueError(f"unknown piece type {kind!r}")
 
 
@@ -260,16 +291,21 @@ def _piece_body(name: str, look: SceneLook) -> str:
     color, kind = g.piece_color_type(name)
     spec = geo.pieces[kind]
     x, y = geo.initial_piece_xy(name)
-    visual = (sim_look.staunton_geoms(kind, color) if look.piece_set == "staunton"
-              else piece_visual_geoms(kind, color, spec))
+    visual = (
+        sim_look.staunton_geoms(kind, color)
+        if look.piece_set == "staunton"
+        else piece_visual_geoms(kind, color, spec)
+    )
     geoms = "\n      ".join(visual)
-    return (f'<body name="piece_{name}" pos="{_f(x, y, 0.0)}">\n'
-            f'      <freejoint name="{name}"/>\n'
-            f'      <geom class="piece_collision" type="cylinder" '
-            f'size="{_f(spec.base_diameter_m / 2, spec.height_m / 2)}" '
-            f'pos="0 0 {spec.height_m / 2:.12g}"/>\n'
-            f'      {geoms}\n'
-            f'    </body>')
+    return (
+        f'<body name="piece_{name}" pos="{_f(x, y, 0.0)}">\n'
+        f'      <freejoint name="{name}"/>\n'
+        f'      <geom class="piece_collision" type="cylinder" '
+        f'size="{_f(spec.base_diameter_m / 2, spec.height_m / 2)}" '
+        f'pos="0 0 {spec.height_m / 2:.12g}"/>\n'
+        f"      {geoms}\n"
+        f"    </body>"
+    )
 
 
 def _arm_bodies(spec: g.ArmSpec) -> str:
@@ -317,8 +353,11 @@ def _arm_actuators(spec: g.ArmSpec) -> str:
     slo, shi = spec.shoulder_range_rad
     elo, ehi = spec.elbow_range_rad
     qlo, qhi = spec.quill_range_m
-    sv, ev, qv = (spec.shoulder_max_velocity_rad_s, spec.elbow_max_velocity_rad_s,
-                  spec.quill_max_velocity_m_s)
+    sv, ev, qv = (
+        spec.shoulder_max_velocity_rad_s,
+        spec.elbow_max_velocity_rad_s,
+        spec.quill_max_velocity_m_s,
+    )
     return f"""
     <position name="arm_{a}_shoulder_pos" joint="arm_{a}_shoulder" kp="{SHOULDER_KP}"
               ctrlrange="{_f(slo, shi)}"/>
@@ -339,10 +378,14 @@ def _static_scenery(geo: g.Geometry, look: SceneLook) -> str:
 
     parts: list[str] = []
     half_board = geo.half_plate_m
-    parts.append('<geom name="table" class="visual" material="table" type="box" '
-                 'size="1.0 1.0 0.01" pos="0 0 -0.013"/>')
-    parts.append(f'<geom name="board_frame" class="visual" material="border" type="box" '
-                 f'size="{_f(half_board, half_board, 0.01)}" pos="0 0 -0.011"/>')
+    parts.append(
+        '<geom name="table" class="visual" material="table" type="box" '
+        'size="1.0 1.0 0.01" pos="0 0 -0.013"/>'
+    )
+    parts.append(
+        f'<geom name="board_frame" class="visual" material="border" type="box" '
+        f'size="{_f(half_board, half_board, 0.01)}" pos="0 0 -0.011"/>'
+    )
     hs = geo.square_m / 2
     if look.texture != "flat":
         parts.append(sim_look.board_xml(look))
@@ -350,21 +393,27 @@ def _static_scenery(geo: g.Geometry, look: SceneLook) -> str:
         for ri, r in enumerate(g.RANKS):
             x, y = geo.square_center(f + r)
             mat = "dark" if (fi + ri) % 2 == 0 else "light"
-            parts.append(f'<geom name="sq_{f}{r}" class="visual" material="{mat}" type="box" '
-                         f'size="{_f(hs, hs, 0.0005)}" pos="{_f(x, y, -0.0005)}"/>')
+            parts.append(
+                f'<geom name="sq_{f}{r}" class="visual" material="{mat}" type="box" '
+                f'size="{_f(hs, hs, 0.0005)}" pos="{_f(x, y, -0.0005)}"/>'
+            )
     for arm in g.ARM_IDS:
         xy = [geo.tray_slot_xy(arm, s) for s in range(geo.trays.slots)]
         parts.append(_plate(f"tray_{arm}", xy, geo.trays.pitch_m))
         for s, (x, y) in enumerate(xy):
-            parts.append(f'<geom name="tray_{arm}_slot{s:02d}" class="visual" material="slot" '
-                         f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>')
+            parts.append(
+                f'<geom name="tray_{arm}_slot{s:02d}" class="visual" material="slot" '
+                f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>'
+            )
     for color in g.COLORS:
         names = [n for n, (c, _) in g.RESERVE_PIECES.items() if c == color]
         xy = [geo.reserve_slot_xy(n) for n in names]
         parts.append(_plate(f"reserve_{color}", xy, geo.trays.pitch_m))
         for n, (x, y) in zip(names, xy, strict=True):
-            parts.append(f'<geom name="reserve_slot_{n}" class="visual" material="slot" '
-                         f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>')
+            parts.append(
+                f'<geom name="reserve_slot_{n}" class="visual" material="slot" '
+                f'type="cylinder" size="0.012 0.0005" pos="{_f(x, y, -0.0015)}"/>'
+            )
     return "\n    ".join(parts)
 
 
@@ -373,8 +422,10 @@ def _plate(name: str, xy: list[tuple[float, float]], pitch_m: float) -> str:
     m = pitch_m / 2
     cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
     hx, hy = (max(xs) - min(xs)) / 2 + m, (max(ys) - min(ys)) / 2 + m
-    return (f'<geom name="{name}" class="visual" material="tray" type="box" '
-            f'size="{_f(hx, hy, 0.001)}" pos="{_f(cx, cy, -0.003)}"/>')
+    return (
+        f'<geom name="{name}" class="visual" material="tray" type="box" '
+        f'size="{_f(hx, hy, 0.001)}" pos="{_f(cx, cy, -0.003)}"/>'
+    )
 
 
 def _visual_and_defaults(cam: CameraConfig, look: SceneLook) -> str:
@@ -407,24 +458,40 @@ def _visual_and_defaults(cam: CameraConfig, look: SceneLook) -> str:
 
 def _materials(look: SceneLook) -> str:
     """The MJCF materials: squares, border, table, pieces and their markers, trays, arms."""
+
     def mat(name: str, rgb: tuple[float, float, float]) -> str:
-        return (f'<material name="{name}" rgba="{_f(*rgb, 1.0)}" specular="0" shininess="0" '
-                f'reflectance="0"/>')
+        return (
+            f'<material name="{name}" rgba="{_f(*rgb, 1.0)}" specular="0" shininess="0" '
+            f'reflectance="0"/>'
+        )
 
     def gmat(name: str, v: float) -> str:
         return mat(name, (v, v, v))
 
-    return "\n    ".join([
-        mat("light", look.light_rgb), mat("dark", look.dark_rgb),
-        mat("border", look.border_rgb), gmat("table", TABLE_GRAY),
-        mat("piece_white", look.white_rgb), mat("piece_black", look.black_rgb),
-        gmat("marker_white", WHITE_MARKER_GRAY), gmat("marker_black", BLACK_MARKER_GRAY),
-        gmat("tray", TRAY_GRAY), gmat("slot", SLOT_MARK_GRAY),
-        mat("arm", ARM_RGB), mat("magnet", MAGNET_RGB)])
+    return "\n    ".join(
+        [
+            mat("light", look.light_rgb),
+            mat("dark", look.dark_rgb),
+            mat("border", look.border_rgb),
+            gmat("table", TABLE_GRAY),
+            mat("piece_white", look.white_rgb),
+            mat("piece_black", look.black_rgb),
+            gmat("marker_white", WHITE_MARKER_GRAY),
+            gmat("marker_black", BLACK_MARKER_GRAY),
+            gmat("tray", TRAY_GRAY),
+            gmat("slot", SLOT_MARK_GRAY),
+            mat("arm", ARM_RGB),
+            mat("magnet", MAGNET_RGB),
+        ]
+    )
 
 
-def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = None, *,
-               look: SceneLook | None = None) -> str:
+def build_mjcf(
+    cam: CameraConfig | None = None,
+    cell: cellfile.Cell | None = None,
+    *,
+    look: SceneLook | None = None,
+) -> str:
     """The MJCF text of a cell (default: the paper's): board, 52 pieces, trays, reserve, both
     arms, lights, and the camera `cam` (default: the cell's own, noise-free), in `look`
     (services/sim/look.py; None: the cell's). A textured look needs `look.apply_textures` on
@@ -443,7 +510,9 @@ def build_mjcf(cam: CameraConfig | None = None, cell: cellfile.Cell | None = Non
     welds = "\n    ".join(
         f'<weld name="weld_{a}_{n}" body1="arm_{a}_quill" body2="piece_{n}" active="false" '
         f'solref="{_f(*WELD_SOLREF)}"/>'
-        for a in g.ARM_IDS for n in g.ALL_PIECES)
+        for a in g.ARM_IDS
+        for n in g.ALL_PIECES
+    )
     return f"""<mujoco model="chessbot_cell">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic"/>

@@ -126,8 +126,11 @@ def capsule_mask(shape: tuple[int, int], capsules: Sequence[Capsule]) -> np.ndar
     for (c0, r0), (c1, r1), radius in capsules:
         dc, dr = c1 - c0, r1 - r0
         length2 = dc * dc + dr * dr
-        u = np.zeros(shape) if length2 < 1e-12 else np.clip(
-            ((cc - c0) * dc + (rr - r0) * dr) / length2, 0.0, 1.0)
+        u = (
+            np.zeros(shape)
+            if length2 < 1e-12
+            else np.clip(((cc - c0) * dc + (rr - r0) * dr) / length2, 0.0, 1.0)
+        )
         mask |= (cc - (c0 + u * dc)) ** 2 + (rr - (r0 + u * dr)) ** 2 <= radius * radius
     return mask
 
@@ -193,21 +196,32 @@ class SceneWatch:
             self.expected[settle] = frame[settle]
             self._pending[:] = False
         self._masked = arm_mask.copy()
-        return Verdict(intrusion=intrusion, changed=changed, pixels=pixels,
-                       touches_arm=touches, settled=settled)
+        return Verdict(
+            intrusion=intrusion,
+            changed=changed,
+            pixels=pixels,
+            touches_arm=touches,
+            settled=settled,
+        )
 
     def _settles(self, changed: np.ndarray, frame: np.ndarray) -> bool:
         """A change that touches no edge of the view and has stood still (the same pixels,
         their depth within 5 mm) for `settle_s` of frames: a thing put down."""
         edge = changed[0].any() or changed[-1].any() or changed[:, 0].any() or changed[:, -1].any()
         depth = frame[changed]
-        if (edge or self.camera_height_m is None
-                or self.camera_height_m - float(depth.min()) > self.config.settle_height_m):
+        if (
+            edge
+            or self.camera_height_m is None
+            or self.camera_height_m - float(depth.min()) > self.config.settle_height_m
+        ):
             self._still = None
             return False
         still = self._still
-        if (still is not None and np.array_equal(still[0], changed)
-                and bool((np.abs(still[1] - depth) < 0.005).all())):
+        if (
+            still is not None
+            and np.array_equal(still[0], changed)
+            and bool((np.abs(still[1] - depth) < 0.005).all())
+        ):
             self._still = (changed, depth, still[2] + 1)
         else:
             self._still = (changed.copy(), depth, 1)
@@ -217,8 +231,9 @@ class SceneWatch:
         return False
 
 
-def _rate_profile(rate: float, accel: float, target: float, config: MonitorConfig, *,
-                  gentle: bool = False) -> Trajectory:
+def _rate_profile(
+    rate: float, accel: float, target: float, config: MonitorConfig, *, gentle: bool = False
+) -> Trajectory:
     """Ruckig: the clock rate from (rate, accel) to `target` at zero acceleration; `gentle`:
     a slow-down's limits, not a stop's."""
     inp = InputParameter(1)
@@ -288,8 +303,7 @@ class Guard:
             if ramp.target == 0.0 and not self._stopped_logged:
                 self._stopped_logged = True
                 first = self._halt_from_s if self._halt_from_s is not None else ramp.start_s
-                self.events.append(SafetyEvent(kind="stopped", t_s=t_s,
-                                               latency_s=t_s - first))
+                self.events.append(SafetyEvent(kind="stopped", t_s=t_s, latency_s=t_s - first))
             return ramp.target
         _, v, _ = ramp.traj.at_time(tau)
         return min(max(float(v[0]), 0.0), 1.0)
@@ -306,16 +320,24 @@ class Guard:
         if abs(rate - target) < 1e-9 and abs(accel) < 1e-9:
             self._ramp, self._held_rate = None, target
             return
-        self._ramp = _Ramp(t_s, _rate_profile(rate, accel, target, self.config, gentle=gentle),
-                           target)
+        self._ramp = _Ramp(
+            t_s, _rate_profile(rate, accel, target, self.config, gentle=gentle), target
+        )
 
     def start(self, t_s: float) -> None:
         """A motion begins: frames are due from now."""
         self._last_frame_s = t_s
 
-    def frame(self, t_s: float, intrusion: bool, *, what: SafetyEventKind = "intrusion",
-              touches_arm: bool = False, speed: float | None = None,
-              separation_m: float | None = None) -> None:
+    def frame(
+        self,
+        t_s: float,
+        intrusion: bool,
+        *,
+        what: SafetyEventKind = "intrusion",
+        touches_arm: bool = False,
+        speed: float | None = None,
+        separation_m: float | None = None,
+    ) -> None:
         """A monitor frame at t: something in the workspace, or clear. An intrusion last
         seen touching an arm's image and then gone may be under the arm: it must be seen
         away from the arms (or leave the view from there) before the clear time starts.
@@ -338,8 +360,13 @@ class Guard:
         else:
             self._clear(t_s)
 
-    def _seen(self, t_s: float, what: SafetyEventKind, speed: float | None = None,
-              separation_m: float | None = None) -> None:
+    def _seen(
+        self,
+        t_s: float,
+        what: SafetyEventKind,
+        speed: float | None = None,
+        separation_m: float | None = None,
+    ) -> None:
         """Something in the workspace: slow down for it while it is far enough from the
         path, else halt; give up once it has stayed too long."""
         self._clear_since_s = None
@@ -352,17 +379,22 @@ class Guard:
         elif not self._halted:
             self._halt(t_s, separation_m)
         elif t_s - self._seen_since_s > self.config.hold_timeout_s and not self.timed_out:
-            self.timed_out = (f"the workspace stayed occupied for more than "
-                              f"{self.config.hold_timeout_s:.0f} s of sim time "
-                              f"(since t={self._seen_since_s:.2f} s)")
+            self.timed_out = (
+                f"the workspace stayed occupied for more than "
+                f"{self.config.hold_timeout_s:.0f} s of sim time "
+                f"(since t={self._seen_since_s:.2f} s)"
+            )
             self.events.append(SafetyEvent(kind="timeout", t_s=t_s))
 
     def _clear(self, t_s: float) -> None:
         """Nothing seen: resume once it has been clear for the clear time."""
         if self._clear_since_s is None:
             self._clear_since_s = t_s
-        if (self._halted and not self.commanded
-                and t_s - self._clear_since_s >= self.config.clear_s - 1e-9):
+        if (
+            self._halted
+            and not self.commanded
+            and t_s - self._clear_since_s >= self.config.clear_s - 1e-9
+        ):
             self._halted = False
             self._seen_since_s = None
             self.events.append(SafetyEvent(kind="resume", t_s=t_s))
@@ -379,15 +411,23 @@ class Guard:
         episode's slow event keeps the lowest speed and the least separation."""
         if not self._slowed:
             self._slowed = True
-            self.events.append(SafetyEvent(kind="slow", t_s=t_s, speed_factor=speed,
-                                           separation_m=separation_m))
+            self.events.append(
+                SafetyEvent(kind="slow", t_s=t_s, speed_factor=speed, separation_m=separation_m)
+            )
         else:
             i = max(k for k, e in enumerate(self.events) if e.kind == "slow")
             old = self.events[i]
-            least = (separation_m if old.separation_m is None or separation_m is None
-                     else min(old.separation_m, separation_m))
-            self.events[i] = SafetyEvent(kind="slow", t_s=old.t_s, separation_m=least,
-                                         speed_factor=min(old.speed_factor or 1.0, speed))
+            least = (
+                separation_m
+                if old.separation_m is None or separation_m is None
+                else min(old.separation_m, separation_m)
+            )
+            self.events[i] = SafetyEvent(
+                kind="slow",
+                t_s=old.t_s,
+                separation_m=least,
+                speed_factor=min(old.speed_factor or 1.0, speed),
+            )
         if abs(speed - self._target) > 0.02:
             self._target = speed
             self._ramp_to(t_s, speed, gentle=True)
@@ -429,8 +469,9 @@ class Guard:
         if self._slowed:
             first = t_s
         self._slowed, self._target, self._halt_from_s = False, 1.0, first
-        self.events.append(SafetyEvent(kind="halt", t_s=t_s, latency_s=t_s - first,
-                                       separation_m=separation_m))
+        self.events.append(
+            SafetyEvent(kind="halt", t_s=t_s, latency_s=t_s - first, separation_m=separation_m)
+        )
         self._ramp_to(t_s, 0.0)
 
     @property
@@ -458,6 +499,7 @@ def stop_distance_bound(config: MonitorConfig) -> float:
 
 
 # --- speed and separation monitoring (ISO/TS 15066) -----------------------------------------------
+
 
 def stop_time_s(rate: float, config: MonitorConfig) -> float:
     """Sim seconds a controlled stop from clock rate `rate` takes."""
@@ -487,8 +529,13 @@ def speed_factor(separation_m: float, protective_m: float, config: MonitorConfig
     return config.min_speed + (1.0 - config.min_speed) * u
 
 
-def slow_rate_accel_limit(slip_accel_m_s2: float, plan_accel_m_s2: float, plan_speed_m_s: float,
-                          config: MonitorConfig, margin: float = 1.25) -> float:
+def slow_rate_accel_limit(
+    slip_accel_m_s2: float,
+    plan_accel_m_s2: float,
+    plan_speed_m_s: float,
+    config: MonitorConfig,
+    margin: float = 1.25,
+) -> float:
     """The slow-down's clock-rate acceleration that keeps a carried piece on the magnet: time
     scaling adds rate' x the plan's speed to its own acceleration (at a rate <= 1, which only
     lowers the plan's part), and the sum with `margin` stays under the slip limit. The
@@ -499,8 +546,9 @@ def slow_rate_accel_limit(slip_accel_m_s2: float, plan_accel_m_s2: float, plan_s
     return max(min(config.slow_rate_accel, room / plan_speed_m_s), 0.1)
 
 
-def least_separation_m(points_xy: np.ndarray, segments_xy: np.ndarray,
-                       radii_m: np.ndarray) -> float:
+def least_separation_m(
+    points_xy: np.ndarray, segments_xy: np.ndarray, radii_m: np.ndarray
+) -> float:
     """Least horizontal distance between points (n, 2) and capsules: segments (k, 2, 2) with
     radii (k,); inf with no points or no segments (nothing moves)."""
     if len(points_xy) == 0 or len(segments_xy) == 0:
@@ -515,10 +563,14 @@ def least_separation_m(points_xy: np.ndarray, segments_xy: np.ndarray,
     return float(max(dist.min(), 0.0))
 
 
-def pixels_to_board(position_m: tuple[float, float, float],
-                    axes: tuple[tuple[float, float, float], ...], focal_px: float,
-                    size_px: tuple[int, int], pixels: np.ndarray, depth_m: np.ndarray
-                    ) -> np.ndarray:
+def pixels_to_board(
+    position_m: tuple[float, float, float],
+    axes: tuple[tuple[float, float, float], ...],
+    focal_px: float,
+    size_px: tuple[int, int],
+    pixels: np.ndarray,
+    depth_m: np.ndarray,
+) -> np.ndarray:
     """Board-frame points (n, 3) of pixels (n, 2: row, col) at their depth (m along the
     optical axis, as MuJoCo's depth stream gives it): the pinhole's projection undone."""
     right, up, back = (np.asarray(v, float) for v in axes)
@@ -526,6 +578,7 @@ def pixels_to_board(position_m: tuple[float, float, float],
     c = (pixels[:, 1] + 0.5 - cols / 2.0) / focal_px
     r = (rows / 2.0 - (pixels[:, 0] + 0.5)) / focal_px
     d = depth_m[:, None]
-    out: np.ndarray = (np.asarray(position_m, float)[None]
-                       + d * (c[:, None] * right[None] + r[:, None] * up[None] - back[None]))
+    out: np.ndarray = np.asarray(position_m, float)[None] + d * (
+        c[:, None] * right[None] + r[:, None] * up[None] - back[None]
+    )
     return out

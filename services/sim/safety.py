@@ -43,8 +43,7 @@ ARM_HALF_WIDTH_M = 0.02
 the quill with a carried piece's foot (up to 4 cm across)."""
 
 
-def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float
-                 ) -> list[Capsule]:
+def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float) -> list[Capsule]:
     """Every arm's parts as image capsules from its measured joints: both links at their
     top face, the quill from the tip (or the carried piece's foot) up to its top."""
     out: list[Capsule] = []
@@ -79,8 +78,14 @@ class WorkspaceSafety:
     """The monitor, the hand and their figures for one World. The motion loop calls
     `begin_motion`, then `tick` every few physics steps, then `end_motion`."""
 
-    def __init__(self, world: World, config: MonitorConfig | None = None, *,
-                 monitor_on: bool = False, seed: int = 0):
+    def __init__(
+        self,
+        world: World,
+        config: MonitorConfig | None = None,
+        *,
+        monitor_on: bool = False,
+        seed: int = 0,
+    ):
         self.world = world
         self.config = config or MonitorConfig()
         self.monitor_on = monitor_on
@@ -88,8 +93,9 @@ class WorkspaceSafety:
         """Teleports are made by a person's hand (World.move_by_hand)."""
         self._rng = np.random.default_rng([seed, 23])
         cam = world.camera
-        self.cam = dataclasses.replace(cam, width_px=self.config.width_px,
-                                       height_px=self.config.height_px)
+        self.cam = dataclasses.replace(
+            cam, width_px=self.config.width_px, height_px=self.config.height_px
+        )
         """The monitor's stream: the same camera at a small resolution."""
         self._renderer: mujoco.Renderer | None = None
         self._intrusion: tuple[str, float, float] | None = None
@@ -117,14 +123,16 @@ class WorkspaceSafety:
 
     # --- commands --------------------------------------------------------------------------------
 
-    def arm_intrusion(self, square: str, delay_s: float, dwell_s: float = 0.0, *,
-                      early_side: str | None = None) -> str:
+    def arm_intrusion(
+        self, square: str, delay_s: float, dwell_s: float = 0.0, *, early_side: str | None = None
+    ) -> str:
         """The next trajectory gets a spectator's reach toward `square`, `delay_s` in;
         `dwell_s` > 0: the hand stays that long (0: drawn). `early_side` (w or b): the early
         mover's reach instead, from that colour's side of the board."""
         if early_side is not None and early_side not in g.ARM_IDS:
-            raise Refused("bad_fault", f"early_hand: arm {early_side!r}: want w or b (the "
-                          "human's side)")
+            raise Refused(
+                "bad_fault", f"early_hand: arm {early_side!r}: want w or b (the human's side)"
+            )
         if square not in {f + r for f in g.FILES for r in g.RANKS}:
             raise Refused("bad_fault", f"intrusion: {square!r} is not a square (a1..h8)")
         if not (delay_s >= 0 and math.isfinite(delay_s)):
@@ -146,14 +154,18 @@ class WorkspaceSafety:
         if piece not in g.ALL_PIECES:
             raise Refused("bad_fault", f"early_move: {piece!r} is not a piece name")
         self._early_move = (piece, square, delay_s)
-        return (f"the human's hand moves {piece} to {square} {delay_s:.2f} s into the next "
-                "trajectory, before the robot has finished")
+        return (
+            f"the human's hand moves {piece} to {square} {delay_s:.2f} s into the next "
+            "trajectory, before the robot has finished"
+        )
 
     def arm_camera_loss(self, delay_s: float, duration_s: float) -> str:
         """The next trajectory's monitor frames stop for `duration_s`, `delay_s` in."""
         if not (delay_s >= 0 and duration_s > 0 and math.isfinite(delay_s + duration_s)):
-            raise Refused("bad_fault", f"camera_loss: delay_s {delay_s} must be >= 0 and "
-                          f"duration_s {duration_s} > 0")
+            raise Refused(
+                "bad_fault",
+                f"camera_loss: delay_s {delay_s} must be >= 0 and duration_s {duration_s} > 0",
+            )
         self._camera_loss = (delay_s, duration_s)
         return f"the camera stops {delay_s:.2f} s into the next trajectory for {duration_s} s"
 
@@ -179,9 +191,13 @@ class WorkspaceSafety:
             square, delay, dwell = self._intrusion
             self._intrusion = None
             moving = next((a for a in g.ARM_IDS if w.busy(a)), "w")
-            reach = (reach_for(square, t0 + delay, self._rng, moving) if self._early_side is None
-                     else early_reach_for(square, t0 + delay, self._rng,
-                                          -1.0 if self._early_side == "w" else 1.0))
+            reach = (
+                reach_for(square, t0 + delay, self._rng, moving)
+                if self._early_side is None
+                else early_reach_for(
+                    square, t0 + delay, self._rng, -1.0 if self._early_side == "w" else 1.0
+                )
+            )
             if dwell > 0:
                 reach.dwell_s = dwell
             w.hand.start(reach)
@@ -229,8 +245,9 @@ class WorkspaceSafety:
             return
         # On the frame clock, not from the tick that read it: 15 frames a sim second on
         # average whatever the physics chunk.
-        self._next_frame_s = max(self._next_frame_s + self.config.period_s,
-                                 t + 0.5 * self.config.period_s)
+        self._next_frame_s = max(
+            self._next_frame_s + self.config.period_s, t + 0.5 * self.config.period_s
+        )
         lost = self._loss_window is not None and self._loss_window[0] <= t < self._loss_window[1]
         if lost:
             guard.no_frame(t)
@@ -242,14 +259,23 @@ class WorkspaceSafety:
         verdict = self.watch.check(depth, mask)
         self.last_verdict, self.last_depth = verdict, depth
         speed, separation = self._speed_for(t, guard, depth, verdict)
-        guard.frame(t, verdict.intrusion, touches_arm=verdict.touches_arm, speed=speed,
-                    separation_m=separation)
+        guard.frame(
+            t,
+            verdict.intrusion,
+            touches_arm=verdict.touches_arm,
+            speed=speed,
+            separation_m=separation,
+        )
         if guard.timed_out:
-            raise Refused("workspace_occupied", f"{guard.timed_out}; the arms stand where "
-                          "they stopped: clear the workspace and resume the game (--resume)")
+            raise Refused(
+                "workspace_occupied",
+                f"{guard.timed_out}; the arms stand where "
+                "they stopped: clear the workspace and resume the game (--resume)",
+            )
 
-    def _speed_for(self, t_s: float, guard: Guard, depth: np.ndarray, verdict: Verdict
-                   ) -> tuple[float | None, float | None]:
+    def _speed_for(
+        self, t_s: float, guard: Guard, depth: np.ndarray, verdict: Verdict
+    ) -> tuple[float | None, float | None]:
         """Speed and separation monitoring: the speed factor for this frame's intrusion from
         its separation to the moving arms' path ahead (None, None: no intrusion, monitoring
         off, or already halted: a halt holds until the workspace is clear)."""
@@ -257,11 +283,18 @@ class WorkspaceSafety:
             return None, None
         rows, cols = np.nonzero(verdict.changed)
         spec = self.cam.spec
-        points = pixels_to_board(spec.position_m, spec.axes(), spec.focal_px, depth.shape,
-                                 np.stack([rows, cols], axis=1), depth[rows, cols])
+        points = pixels_to_board(
+            spec.position_m,
+            spec.axes(),
+            spec.focal_px,
+            depth.shape,
+            np.stack([rows, cols], axis=1),
+            depth[rows, cols],
+        )
         segments = self._path_segments()
-        separation = least_separation_m(points[:, :2], segments,
-                                        np.full(len(segments), ARM_HALF_WIDTH_M))
+        separation = least_separation_m(
+            points[:, :2], segments, np.full(len(segments), ARM_HALF_WIDTH_M)
+        )
         protective = protective_separation_m(self.config, guard.rate(t_s))
         return speed_factor(separation, protective, self.config), separation
 
@@ -291,8 +324,10 @@ class WorkspaceSafety:
             ahead = self.world.path_ahead(arm, 0.0, 1)
             if ahead is not None:
                 speed, accel = _tip_peaks(ahead[1])
-                limit = min(limit, slow_rate_accel_limit(self.world.slip_accel_m_s2, accel,
-                                                         speed, self.config))
+                limit = min(
+                    limit,
+                    slow_rate_accel_limit(self.world.slip_accel_m_s2, accel, speed, self.config),
+                )
         return dataclasses.replace(self.config, slow_rate_accel=limit)
 
     def _apply_halt(self, t_s: float, *, standing: bool = False) -> None:
@@ -318,7 +353,7 @@ class WorkspaceSafety:
         reach = w.hand.reach
         if reach is not None:
             if reach.phase == "wait":
-                w.hand.stop()             # the motion ended before the hand came
+                w.hand.stop()  # the motion ended before the hand came
                 w.hand.carried = None
                 w.hand.place(w.data, w.time_s, 0.0)
                 self._reach_open = False
@@ -344,14 +379,16 @@ class WorkspaceSafety:
 
     def _arms_still(self) -> bool:
         d = self.world.data
-        return all(float(np.abs(d.qvel[self.world.arm_dofs(a)]).max()) < ARM_STILL_RAD_S
-                   for a in g.ARM_IDS)
+        return all(
+            float(np.abs(d.qvel[self.world.arm_dofs(a)]).max()) < ARM_STILL_RAD_S for a in g.ARM_IDS
+        )
 
     def _depth(self) -> np.ndarray:
         """One frame of the monitor's stream: depth (m) from the overhead camera."""
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.world.model, self.cam.height_px,
-                                             self.cam.width_px)
+            self._renderer = mujoco.Renderer(
+                self.world.model, self.cam.height_px, self.cam.width_px
+            )
             self._renderer.enable_depth_rendering()
         self._renderer.update_scene(self.world.data, "overhead")
         depth: np.ndarray = self._renderer.render()
@@ -361,10 +398,15 @@ class WorkspaceSafety:
         """Events and ground truth since the last report (then forgotten)."""
         w = self.world
         least = w.hand.least_m if math.isfinite(w.hand.least_m) else None
-        out = SafetyReport(stamp_s=w.time_s, monitor_on=self.monitor_on,
-                           events=tuple(self.events), hand_contacts=w.hand.contacts,
-                           least_distance_m=least, monitor_frames=self.frames,
-                           reach_least_m=tuple(self.reach_least_m))
+        out = SafetyReport(
+            stamp_s=w.time_s,
+            monitor_on=self.monitor_on,
+            events=tuple(self.events),
+            hand_contacts=w.hand.contacts,
+            least_distance_m=least,
+            monitor_frames=self.frames,
+            reach_least_m=tuple(self.reach_least_m),
+        )
         self.events = []
         self.frames = 0
         w.hand.contacts = 0

@@ -53,9 +53,15 @@ def discs_of(vertices: np.ndarray, levels: int = DISC_LEVELS) -> np.ndarray:
     return np.array(out)
 
 
-def shadow_factor(discs: Sequence[np.ndarray], positions_m: np.ndarray,
-                  rotations: np.ndarray, lights: Sequence[ShadowLight], *,
-                  half_plate_m: float, px: int) -> np.ndarray:
+def shadow_factor(
+    discs: Sequence[np.ndarray],
+    positions_m: np.ndarray,
+    rotations: np.ndarray,
+    lights: Sequence[ShadowLight],
+    *,
+    half_plate_m: float,
+    px: int,
+) -> np.ndarray:
     """(px, px) albedo factor over the board plate (row 0 along +y, column 0 along -x): 1 in
     the light, 1 - darkness where a light's view of the board is blocked.
 
@@ -78,11 +84,12 @@ def shadow_factor(discs: Sequence[np.ndarray], positions_m: np.ndarray,
             r0 = max(int((half_plate_m - float((sy + reach).max())) / texel), 0)
             r1 = min(math.ceil((half_plate_m - float((sy - reach).min())) / texel), px)
             if c0 >= c1 or r0 >= r1:
-                continue   # a piece in a tray or the reserve: its shadow is off the board
+                continue  # a piece in a tray or the reserve: its shadow is off the board
             xs = -half_plate_m + (np.arange(c0, c1) + 0.5) * texel
             ys = half_plate_m - (np.arange(r0, r1) + 0.5) * texel
-            dist = np.hypot(ys[None, :, None] - sy[:, None, None],
-                            xs[None, None, :] - sx[:, None, None])
+            dist = np.hypot(
+                ys[None, :, None] - sy[:, None, None], xs[None, None, :] - sx[:, None, None]
+            )
             cover = np.clip((sr[:, None, None] - dist) / soft[:, None, None] + 0.5, 0.0, 1.0)
             np.maximum(mask[r0:r1, c0:c1], cover.max(axis=0), out=mask[r0:r1, c0:c1])
         lit -= light.darkness * mask

@@ -40,8 +40,15 @@ class Mesh:
     """(m, 3) vertex indices."""
 
 
-def lathe(name: str, profile: Profile, *, base_radius_m: float, height_m: float,
-          segments: int = SEGMENTS, warp: Warp | None = None) -> Mesh:
+def lathe(
+    name: str,
+    profile: Profile,
+    *,
+    base_radius_m: float,
+    height_m: float,
+    segments: int = SEGMENTS,
+    warp: Warp | None = None,
+) -> Mesh:
     """Turn a profile about z: a pole vertex at each end, a ring of `segments` vertices for
     every inner profile point, quads between rings, fans at the poles (closed and manifold)."""
     pts = np.asarray(profile, dtype=float)
@@ -74,8 +81,14 @@ def lathe(name: str, profile: Profile, *, base_radius_m: float, height_m: float,
     return Mesh(name, vertices, np.array(faces, dtype=np.int64))
 
 
-def prism(name: str, polygon: Sequence[tuple[float, float]], lo: float, hi: float,
-          axis: str = "z", taper: Sequence[float] | None = None) -> Mesh:
+def prism(
+    name: str,
+    polygon: Sequence[tuple[float, float]],
+    lo: float,
+    hi: float,
+    axis: str = "z",
+    taper: Sequence[float] | None = None,
+) -> Mesh:
     """A convex polygon (counter-clockwise, metres) extruded from lo to hi along an axis:
     `z` takes the polygon in (x, y), `x` in (y, z). `taper`: per corner, a factor on lo and hi
     (a knight's muzzle narrower than its skull). Each face has its own vertices, so that it
@@ -84,8 +97,9 @@ def prism(name: str, polygon: Sequence[tuple[float, float]], lo: float, hi: floa
     n = len(poly)
     if n < 3:
         raise ValueError(f"{name}: a prism needs a polygon of 3 or more corners")
-    area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1)
-                         * poly[:, 1]))
+    area2 = float(
+        np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    )
     if area2 <= 0:
         raise ValueError(f"{name}: the polygon must wind counter-clockwise")
     f = np.ones(n) if taper is None else np.asarray(taper, dtype=float)
@@ -110,8 +124,9 @@ def prism(name: str, polygon: Sequence[tuple[float, float]], lo: float, hi: floa
     return Mesh(name, np.concatenate(verts), np.array(faces, dtype=np.int64))
 
 
-def _arc(rc: float, zc: float, radius: float, deg0: float, deg1: float,
-         n: int) -> list[tuple[float, float]]:
+def _arc(
+    rc: float, zc: float, radius: float, deg0: float, deg1: float, n: int
+) -> list[tuple[float, float]]:
     """Profile points on a circle (a ball's outline), from angle deg0 to deg1 (0: outward)."""
     out = []
     for k in range(n + 1):
@@ -121,8 +136,14 @@ def _arc(rc: float, zc: float, radius: float, deg0: float, deg1: float,
 
 
 _FOOT: list[tuple[float, float]] = [
-    (0.0, 0.0), (1.0, 0.0), (1.0, 0.045), (0.93, 0.075), (0.84, 0.095), (0.86, 0.125),
-    (0.72, 0.16)]
+    (0.0, 0.0),
+    (1.0, 0.0),
+    (1.0, 0.045),
+    (0.93, 0.075),
+    (0.84, 0.095),
+    (0.86, 0.125),
+    (0.72, 0.16),
+]
 """The turned foot every piece stands on (base radius 1 at z=0): rim, bevel, bead."""
 
 
@@ -130,18 +151,36 @@ def _pawn(height_m: float, base_m: float) -> list[Mesh]:
     rb_h = 0.125
     """Ball radius as a fraction of the height; its centre sits rb_h below the top."""
     rb_r = rb_h * height_m / (base_m / 2)
-    ball = [(rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
-            for a in (-55, -30, 0, 30, 60)]
-    profile = [*_FOOT, (0.55, 0.26), (0.42, 0.42), (0.38, 0.56), (0.66, 0.60), (0.66, 0.64),
-               (0.34, 0.68), *ball, (0.0, 1.0)]
+    ball = [
+        (rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
+        for a in (-55, -30, 0, 30, 60)
+    ]
+    profile = [
+        *_FOOT,
+        (0.55, 0.26),
+        (0.42, 0.42),
+        (0.38, 0.56),
+        (0.66, 0.60),
+        (0.66, 0.64),
+        (0.34, 0.68),
+        *ball,
+        (0.0, 1.0),
+    ]
     return [lathe("body", profile, base_radius_m=base_m / 2, height_m=height_m)]
 
 
 def _rook(height_m: float, base_m: float) -> list[Mesh]:
     r0 = base_m / 2
     z_rim = 0.84
-    profile = [*_FOOT, (0.66, 0.24), (0.60, 0.55), (0.62, 0.62), (0.80, 0.68), (0.80, z_rim),
-               (0.0, z_rim)]
+    profile = [
+        *_FOOT,
+        (0.66, 0.24),
+        (0.60, 0.55),
+        (0.62, 0.62),
+        (0.80, 0.68),
+        (0.80, z_rim),
+        (0.0, z_rim),
+    ]
     parts = [lathe("body", profile, base_radius_m=r0, height_m=height_m)]
     merlons = 6
     r_in, r_out = 0.56 * r0, 0.80 * r0 * math.cos(math.pi / SEGMENTS)
@@ -160,20 +199,45 @@ def _bishop(height_m: float, base_m: float) -> list[Mesh]:
     r0 = base_m / 2
     rb_h = 0.045
     rb_r = rb_h * height_m / r0
-    mitre = [(0.30, 0.57), (0.46, 0.61), (0.56, 0.65), (0.60, 0.69), (0.59, 0.72),
-             (0.55, 0.75), (0.49, 0.78), (0.41, 0.81), (0.32, 0.84), (0.22, 0.87),
-             (0.12, 0.895)]
-    ball = [(rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
-            for a in (-60, -20, 20, 60)]
-    profile = [*_FOOT, (0.50, 0.24), (0.36, 0.40), (0.30, 0.50), (0.58, 0.53), (0.58, 0.555),
-               *mitre, *ball, (0.0, 1.0)]
+    mitre = [
+        (0.30, 0.57),
+        (0.46, 0.61),
+        (0.56, 0.65),
+        (0.60, 0.69),
+        (0.59, 0.72),
+        (0.55, 0.75),
+        (0.49, 0.78),
+        (0.41, 0.81),
+        (0.32, 0.84),
+        (0.22, 0.87),
+        (0.12, 0.895),
+    ]
+    ball = [
+        (rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
+        for a in (-60, -20, 20, 60)
+    ]
+    profile = [
+        *_FOOT,
+        (0.50, 0.24),
+        (0.36, 0.40),
+        (0.30, 0.50),
+        (0.58, 0.53),
+        (0.58, 0.555),
+        *mitre,
+        *ball,
+        (0.0, 1.0),
+    ]
     # The mitre's cut: a slot falling from the front (+x) toward the back, to past the axis.
     slope, z0, half_w = 0.9, 0.70 * height_m, 0.022 * height_m
 
     def cut(r: np.ndarray, z: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = r * np.cos(t)
-        in_slot = ((np.abs(z - (z0 + slope * x)) < half_w) & (x > -0.1 * r0)
-                   & (z > 0.60 * height_m) & (z < 0.88 * height_m))
+        in_slot = (
+            (np.abs(z - (z0 + slope * x)) < half_w)
+            & (x > -0.1 * r0)
+            & (z > 0.60 * height_m)
+            & (z < 0.88 * height_m)
+        )
         return np.where(in_slot, r * 0.25, r), z
 
     return [lathe("body", profile, base_radius_m=r0, height_m=height_m, warp=cut)]
@@ -183,11 +247,28 @@ def _queen(height_m: float, base_m: float) -> list[Mesh]:
     r0 = base_m / 2
     rb_h = 0.05
     rb_r = rb_h * height_m / r0
-    ball = [(rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
-            for a in (-60, -20, 20, 60)]
-    profile = [*_FOOT, (0.52, 0.24), (0.36, 0.42), (0.30, 0.55), (0.56, 0.58), (0.56, 0.61),
-               (0.32, 0.64), (0.40, 0.72), (0.56, 0.79), (0.62, 0.83), (0.50, 0.835),
-               (0.34, 0.86), (0.20, 0.89), (0.10, 0.905), *ball, (0.0, 1.0)]
+    ball = [
+        (rb_r * math.cos(math.radians(a)), 1.0 - rb_h + rb_h * math.sin(math.radians(a)))
+        for a in (-60, -20, 20, 60)
+    ]
+    profile = [
+        *_FOOT,
+        (0.52, 0.24),
+        (0.36, 0.42),
+        (0.30, 0.55),
+        (0.56, 0.58),
+        (0.56, 0.61),
+        (0.32, 0.64),
+        (0.40, 0.72),
+        (0.56, 0.79),
+        (0.62, 0.83),
+        (0.50, 0.835),
+        (0.34, 0.86),
+        (0.20, 0.89),
+        (0.10, 0.905),
+        *ball,
+        (0.0, 1.0),
+    ]
     points, amp = 7, 0.05 * height_m
 
     def coronet(r: np.ndarray, z: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,9 +281,21 @@ def _queen(height_m: float, base_m: float) -> list[Mesh]:
 def _king(height_m: float, base_m: float) -> list[Mesh]:
     r0 = base_m / 2
     z_top = 0.82
-    profile = [*_FOOT, (0.52, 0.24), (0.37, 0.42), (0.31, 0.53), (0.56, 0.56), (0.56, 0.59),
-               (0.33, 0.62), (0.42, 0.70), (0.58, 0.77), (0.60, 0.79), (0.42, 0.80),
-               (0.20, z_top), (0.0, z_top)]
+    profile = [
+        *_FOOT,
+        (0.52, 0.24),
+        (0.37, 0.42),
+        (0.31, 0.53),
+        (0.56, 0.56),
+        (0.56, 0.59),
+        (0.33, 0.62),
+        (0.42, 0.70),
+        (0.58, 0.77),
+        (0.60, 0.79),
+        (0.42, 0.80),
+        (0.20, z_top),
+        (0.0, z_top),
+    ]
     h = height_m
     t, w = 0.07 * r0, 0.11 * r0
     vertical = prism("cross_post", [(-w, -t), (w, -t), (w, t), (-w, t)], (z_top - 0.01) * h, h)
@@ -234,8 +327,11 @@ def _knight(height_m: float, base_m: float, facing: float) -> list[Mesh]:
     for k, (poly, half) in enumerate(zip(_KNIGHT_HEAD, _KNIGHT_WIDTH, strict=True)):
         yz = [(facing * f * r0, u * height_m) for f, u in poly]
         fwd = [f for f, _ in poly]
-        taper = ([1.0 - (1.0 - _KNIGHT_TAPER) * (f - min(fwd)) / (max(fwd) - min(fwd))
-                  for f in fwd] if k == 2 else None)
+        taper = (
+            [1.0 - (1.0 - _KNIGHT_TAPER) * (f - min(fwd)) / (max(fwd) - min(fwd)) for f in fwd]
+            if k == 2
+            else None
+        )
         if facing < 0:
             yz.reverse()
             taper = taper[::-1] if taper else None

@@ -189,8 +189,9 @@ def board_assignment(fen: str) -> dict[str, str]:
 
 def _point_columns(traj: ArmTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A trajectory's times (n,), joints (n, 3) and Cartesian setpoints (n, 3)."""
-    rows = field_array(traj.points, "t_s", "shoulder_rad", "elbow_rad", "quill_m", "x_m", "y_m",
-                       "z_m")
+    rows = field_array(
+        traj.points, "t_s", "shoulder_rad", "elbow_rad", "quill_m", "x_m", "y_m", "z_m"
+    )
     return rows[:, 0], rows[:, 1:4], rows[:, 4:7]
 
 
@@ -200,16 +201,18 @@ Limits = tuple[tuple[tuple[float, float], float, str], ...]
 
 def joint_limits(spec: g.ArmSpec) -> Limits:
     """An arm's joint ranges and speed limits, as `check_point` reads them."""
-    return ((spec.shoulder_range_rad, spec.shoulder_max_velocity_rad_s, "shoulder"),
-            (spec.elbow_range_rad, spec.elbow_max_velocity_rad_s, "elbow"),
-            (spec.quill_range_m, spec.quill_max_velocity_m_s, "quill"))
+    return (
+        (spec.shoulder_range_rad, spec.shoulder_max_velocity_rad_s, "shoulder"),
+        (spec.elbow_range_rad, spec.elbow_max_velocity_rad_s, "elbow"),
+        (spec.quill_range_m, spec.quill_max_velocity_m_s, "quill"),
+    )
 
 
-def _suspect_points(spec: g.ArmSpec, limits: Limits, t: np.ndarray, q: np.ndarray,
-                    xyz: np.ndarray) -> np.ndarray:
+def _suspect_points(
+    spec: g.ArmSpec, limits: Limits, t: np.ndarray, q: np.ndarray, xyz: np.ndarray
+) -> np.ndarray:
     """Which points may fail a check (with a margin): every point's checks at once."""
-    suspect = ~np.isfinite(q).all(axis=1) | ~np.isfinite(xyz).all(axis=1) | (
-        xyz[:, 2] < -ROUNDOFF)
+    suspect = ~np.isfinite(q).all(axis=1) | ~np.isfinite(xyz).all(axis=1) | (xyz[:, 2] < -ROUNDOFF)
     for c, ((lo, hi), _, _) in enumerate(limits):
         suspect |= ~((q[:, c] >= lo - ROUNDOFF) & (q[:, c] <= hi + ROUNDOFF))
     fk_err = np.linalg.norm(kin.forward_many(spec, q) - xyz, axis=1)
@@ -230,27 +233,35 @@ def _check_magnet_events(traj: ArmTrajectory) -> None:
     t_prev = -1.0
     for e in traj.magnet_events:
         if not 0 <= e.t_s <= last_t + ROUNDOFF or e.t_s < t_prev:
-            raise Refused("bad_trajectory", f"magnet event at t={e.t_s} s is outside "
-                           f"0..{last_t:.3f} s or out of order")
+            raise Refused(
+                "bad_trajectory",
+                f"magnet event at t={e.t_s} s is outside 0..{last_t:.3f} s or out of order",
+            )
         t_prev = e.t_s
 
 
-def check_point(spec: g.ArmSpec, limits: Limits, i: int, p: TrajectoryPoint,
-                prev: TrajectoryPoint | None) -> None:
+def check_point(
+    spec: g.ArmSpec, limits: Limits, i: int, p: TrajectoryPoint, prev: TrajectoryPoint | None
+) -> None:
     """One trajectory point's checks, in order: joint limits, below the board, FK, speed
     since the point before (Refused naming the first that fails)."""
     q = (p.shoulder_rad, p.elbow_rad, p.quill_m)
     for value, ((lo, hi), _, name) in zip(q, limits, strict=True):
         if not lo - ROUNDOFF <= value <= hi + ROUNDOFF:
-            raise Refused("joint_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
-                           f"{value:.4f} outside its limits [{lo}, {hi}]")
+            raise Refused(
+                "joint_limit",
+                f"point {i} (t={p.t_s:.3f} s): {name} {value:.4f} outside its limits [{lo}, {hi}]",
+            )
     if p.z_m < -ROUNDOFF:
         raise Refused("below_board", f"point {i}: z {p.z_m:.4f} m is below the board")
     fx, fy, fz = kin.forward(spec, kin.Joints(*q))
     err = math.dist((fx, fy, fz), (p.x_m, p.y_m, p.z_m))
     if err > FK_TOLERANCE_M:
-        raise Refused("bad_trajectory", f"point {i}: Cartesian setpoint is {err * 1e3:.1f}"
-                       " mm from the forward kinematics of its joints")
+        raise Refused(
+            "bad_trajectory",
+            f"point {i}: Cartesian setpoint is {err * 1e3:.1f}"
+            " mm from the forward kinematics of its joints",
+        )
     if prev is not None:
         dt = p.t_s - prev.t_s
         if not dt > 0:
@@ -259,8 +270,11 @@ def check_point(spec: g.ArmSpec, limits: Limits, i: int, p: TrajectoryPoint,
         for value, before, (_, vmax, name) in zip(q, pq, limits, strict=True):
             speed = abs(value - before) / dt
             if speed > vmax * VELOCITY_TOLERANCE:
-                raise Refused("velocity_limit", f"point {i} (t={p.t_s:.3f} s): {name} "
-                               f"speed {speed:.3f} exceeds its limit {vmax}")
+                raise Refused(
+                    "velocity_limit",
+                    f"point {i} (t={p.t_s:.3f} s): {name} "
+                    f"speed {speed:.3f} exceeds its limit {vmax}",
+                )
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -276,17 +290,24 @@ class World:
         self.geo = self.cell.geometry
         self.look = self.config.look or sim_look.SceneLook.from_cell(self.cell)
         magnet = self.cell.magnet
-        self.release_scatter_mm = (magnet.release_scatter_mm if self.config.release_scatter_mm
-                                   is None else self.config.release_scatter_mm)
+        self.release_scatter_mm = (
+            magnet.release_scatter_mm
+            if self.config.release_scatter_mm is None
+            else self.config.release_scatter_mm
+        )
         """Sigma of a release's landing, per axis (mm)."""
-        self.slip_accel_m_s2 = (magnet.slip_accel_m_s2 if self.config.slip_accel_m_s2 is None
-                                else self.config.slip_accel_m_s2)
+        self.slip_accel_m_s2 = (
+            magnet.slip_accel_m_s2
+            if self.config.slip_accel_m_s2 is None
+            else self.config.slip_accel_m_s2
+        )
         """Lateral magnet acceleration above which a carried piece slides."""
         self.camera = self.config.camera or replace(
-            sim_model.CameraConfig.from_cell(self.cell.camera), noise_std=0.0,
-            lighting_jitter=0.0)
+            sim_model.CameraConfig.from_cell(self.cell.camera), noise_std=0.0, lighting_jitter=0.0
+        )
         self.model = mujoco.MjModel.from_xml_string(
-            sim_model.build_mjcf(self.camera, self.cell, look=self.look))
+            sim_model.build_mjcf(self.camera, self.cell, look=self.look)
+        )
         sim_look.apply_textures(self.model, self.look)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(self.config.seed)
@@ -314,8 +335,7 @@ class World:
         self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
         self._piece_tree = {n: int(m.body_treeid[b]) for n, b in self._piece_body.items()}
         self._piece_ids = np.array([self._piece_body[n] for n in g.ALL_PIECES])
-        self._bake = (ShadowBake(m, self.look, self._piece_ids)
-                      if self.look.baked_shadows else None)
+        self._bake = ShadowBake(m, self.look, self._piece_ids) if self.look.baked_shadows else None
         self.hand = HandBody(m)
         """The spectator's hand (services/sim/hand.py): parked until given a reach."""
         self.motion_rate: Callable[[float], float] | None = None
@@ -358,23 +378,29 @@ class World:
             js = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
             self._arm_qadr[a] = qadr = [int(m.jnt_qposadr[j]) for j in js]
             self._arm_dadr[a] = [int(m.jnt_dofadr[j]) for j in js]
-            self._arm_pos_act[a] = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR,
-                                                      f"{n}_pos") for n in names]
-            self._arm_vel_act[a] = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR,
-                                                      f"{n}_vel") for n in names]
+            self._arm_pos_act[a] = [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_pos") for n in names
+            ]
+            self._arm_vel_act[a] = [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_vel") for n in names
+            ]
             self._tip_site[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"arm_{a}_tip")
-            self._quill_body[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
-                                                    f"arm_{a}_quill")
+            self._quill_body[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"arm_{a}_quill")
             acts = [*self._arm_pos_act[a], *self._arm_vel_act[a]]
             if acts != list(range(acts[0], acts[0] + 2 * len(names))) or qadr != list(
-                    range(qadr[0], qadr[0] + len(names))):
-                raise RuntimeError(f"arm {a}: actuators or joints are not contiguous in the "
-                                   "model; the executor writes them as one slice")
+                range(qadr[0], qadr[0] + len(names))
+            ):
+                raise RuntimeError(
+                    f"arm {a}: actuators or joints are not contiguous in the "
+                    "model; the executor writes them as one slice"
+                )
             self._ctrl_slice[a] = slice(acts[0], acts[0] + 2 * len(names))
             self._qpos_slice[a] = slice(qadr[0], qadr[0] + len(names))
         self._weld: dict[tuple[str, str], int] = {
             (a, n): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"weld_{a}_{n}")
-            for a in g.ARM_IDS for n in g.ALL_PIECES}
+            for a in g.ARM_IDS
+            for n in g.ALL_PIECES
+        }
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -417,8 +443,9 @@ class World:
         """True while an arm runs a motion."""
         return self._exec[_check_arm(self.geo, arm).arm] is not None
 
-    def path_ahead(self, arm: ArmId, horizon_s: float, samples: int = 8
-                   ) -> tuple[np.ndarray, ArmTrajectory] | None:
+    def path_ahead(
+        self, arm: ArmId, horizon_s: float, samples: int = 8
+    ) -> tuple[np.ndarray, ArmTrajectory] | None:
         """A moving arm's joint setpoints (samples, 3) from where its trajectory's clock is
         now to `horizon_s` of that clock ahead (the workspace monitor's path), and the
         trajectory; None at rest."""
@@ -434,10 +461,19 @@ class World:
     def arm_state(self, arm: ArmId) -> ArmState:
         """An arm's state message."""
         s, e, u, x, y, z = self.arm_pose(arm)
-        return ArmState(arm=arm, stamp_s=self.time_s, x_m=x, y_m=y, z_m=z,
-                        shoulder_rad=s, elbow_rad=e, quill_m=u,
-                        magnet_on=self._magnet_on[arm], holding=self._holding[arm],
-                        busy=self._exec[arm] is not None)
+        return ArmState(
+            arm=arm,
+            stamp_s=self.time_s,
+            x_m=x,
+            y_m=y,
+            z_m=z,
+            shoulder_rad=s,
+            elbow_rad=e,
+            quill_m=u,
+            magnet_on=self._magnet_on[arm],
+            holding=self._holding[arm],
+            busy=self._exec[arm] is not None,
+        )
 
     def piece_pose(self, name: str) -> PiecePose:
         """Ground truth of one piece: base centre, tilt, square."""
@@ -447,8 +483,14 @@ class World:
         zz = float(self.data.xmat[b][8])
         tilt = math.acos(max(-1.0, min(1.0, zz)))
         square = self.geo.square_at(float(p[0]), float(p[1]))
-        return PiecePose(piece=name, x_m=float(p[0]), y_m=float(p[1]), z_m=float(p[2]),
-                         tilt_rad=tilt, square=square)
+        return PiecePose(
+            piece=name,
+            x_m=float(p[0]),
+            y_m=float(p[1]),
+            z_m=float(p[2]),
+            tilt_rad=tilt,
+            square=square,
+        )
 
     def piece_poses(self) -> list[PiecePose]:
         """Ground truth of every piece (start set and reserve)."""
@@ -488,9 +530,9 @@ class World:
 
     def _place(self, name: str, x: float, y: float, yaw: float = 0.0) -> None:
         qa, da = self._piece_qadr[name], self._piece_dadr[name]
-        self.data.qpos[qa:qa + 3] = (x, y, 0.0)
-        self.data.qpos[qa + 3:qa + 7] = _yaw_quat(yaw)
-        self.data.qvel[da:da + 6] = 0.0
+        self.data.qpos[qa : qa + 3] = (x, y, 0.0)
+        self.data.qpos[qa + 3 : qa + 7] = _yaw_quat(yaw)
+        self.data.qvel[da : da + 6] = 0.0
 
     def _wake(self, pieces: list[str] | None = None) -> None:
         """Let pieces settle again before they may sleep (after mj_forward). MuJoCo wakes a
@@ -526,8 +568,9 @@ class World:
             sx, sy = self.geo.tray_slot_xy(arm, s)
             if not any(math.hypot(p.x_m - sx, p.y_m - sy) < SLOT_RADIUS_M for p in poses):
                 return s
-        raise Refused("tray_full",
-                      f"arm {arm}'s tray has no free slot (all {self.geo.trays.slots})")
+        raise Refused(
+            "tray_full", f"arm {arm}'s tray has no free slot (all {self.geo.trays.slots})"
+        )
 
     def teleport(self, piece: str, space: str) -> str:
         """Put a piece upright on a square, or (`off`) into the next free slot of the tray of
@@ -539,8 +582,9 @@ class World:
         self._wake([name])
         return where
 
-    def move_by_hand(self, piece: str, space: str,
-                     on_step: Callable[[], None] | None = None) -> str:
+    def move_by_hand(
+        self, piece: str, space: str, on_step: Callable[[], None] | None = None
+    ) -> str:
         """A person's hand moves the piece where `teleport` would put it, with a person's
         scatter, and withdraws; sim time passes (1.5-4 s). The hand comes from the side of the
         piece's colour, a captured piece's (`off`) from the capturer's. `on_step` is called
@@ -569,10 +613,17 @@ class World:
         dx, dy = np.clip(self._magnet_rng.normal(0.0, sigma, 2), -clip, clip)
         kind = g.piece_color_type(name)[1]
         qa = self._piece_qadr[name]
-        px, py = self.data.qpos[qa:qa + 2].tolist()
-        self.hand.start(carry_for((px, py), self.geo.pieces[kind].height_m,
-                                  (x + float(dx), y + float(dy)), start_s, human_side,
-                                  self._magnet_rng))
+        px, py = self.data.qpos[qa : qa + 2].tolist()
+        self.hand.start(
+            carry_for(
+                (px, py),
+                self.geo.pieces[kind].height_m,
+                (x + float(dx), y + float(dy)),
+                start_s,
+                human_side,
+                self._magnet_rng,
+            )
+        )
         self.hand.carried = name
         return where
 
@@ -586,9 +637,9 @@ class World:
         if carry.carrying:
             kind = g.piece_color_type(name)[1]
             qa, da = self._piece_qadr[name], self._piece_dadr[name]
-            self.data.qpos[qa:qa + 3] = (pos[0], pos[1], pos[2] - self.geo.pieces[kind].height_m)
-            self.data.qpos[qa + 3:qa + 7] = (1.0, 0.0, 0.0, 0.0)
-            self.data.qvel[da:da + 6] = 0.0
+            self.data.qpos[qa : qa + 3] = (pos[0], pos[1], pos[2] - self.geo.pieces[kind].height_m)
+            self.data.qpos[qa + 3 : qa + 7] = (1.0, 0.0, 0.0, 0.0)
+            self.data.qvel[da : da + 6] = 0.0
             carry.held = True
         elif carry.held:
             carry.held = False
@@ -607,8 +658,9 @@ class World:
             where = tray_space(arm, slot)
         elif space == "reserve":
             if name not in g.RESERVE_PIECES:
-                raise Refused("not_reserve", f"{name} is a start piece; only reserve pieces "
-                               "go to `reserve`")
+                raise Refused(
+                    "not_reserve", f"{name} is a start piece; only reserve pieces go to `reserve`"
+                )
             x, y = self.geo.reserve_slot_xy(name)
             where = "reserve"
         elif name in self._place_at:
@@ -622,8 +674,7 @@ class World:
             x, y = self.geo.square_center(space)
             where = space
         else:
-            raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or "
-                           "reserve")
+            raise Refused("unknown_space", f"unknown space {space!r}: want a1..h8, off or reserve")
         return name, x, y, where
 
     def reset(self, fen: str) -> dict[str, str]:
@@ -659,17 +710,20 @@ class World:
             raise Refused("piece_held", f"{name} is held by arm {holder}'s magnet")
         finite = math.isfinite(dx_m) and math.isfinite(dy_m)
         if not finite or math.hypot(dx_m, dy_m) > NUDGE_MAX_M:
-            raise Refused("bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most "
-                          f"{NUDGE_MAX_M:g} m")
+            raise Refused(
+                "bad_fault", f"nudge ({dx_m}, {dy_m}) m: want finite, at most {NUDGE_MAX_M:g} m"
+            )
         qa, da = self._piece_qadr[name], self._piece_dadr[name]
         self.data.qpos[qa] += dx_m
         self.data.qpos[qa + 1] += dy_m
-        self.data.qvel[da:da + 6] = 0.0
+        self.data.qvel[da : da + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
         self._wake([name])
         p = self.piece_pose(name)
-        what = (f"{name} nudged by ({dx_m * 1e3:.1f}, {dy_m * 1e3:.1f}) mm to "
-                f"({p.x_m:.4f}, {p.y_m:.4f}) on {p.square}")
+        what = (
+            f"{name} nudged by ({dx_m * 1e3:.1f}, {dy_m * 1e3:.1f}) mm to "
+            f"({p.x_m:.4f}, {p.y_m:.4f}) on {p.square}"
+        )
         self.fault_log.append(what)
         return what
 
@@ -724,8 +778,12 @@ class World:
             self._set_ctrl(a, q, (0.0, 0.0, 0.0))
             self._exec[a] = None
 
-    def _set_ctrl(self, arm: ArmId, q: tuple[float, float, float] | np.ndarray,
-                  v: tuple[float, float, float] | np.ndarray) -> None:
+    def _set_ctrl(
+        self,
+        arm: ArmId,
+        q: tuple[float, float, float] | np.ndarray,
+        v: tuple[float, float, float] | np.ndarray,
+    ) -> None:
         self.data.ctrl[self._arm_pos_act[arm]] = q
         self.data.ctrl[self._arm_vel_act[arm]] = v
 
@@ -744,8 +802,11 @@ class World:
             top = self.data.xpos[b] + axis * self.geo.pieces[kind].height_m
             horiz = math.hypot(tip[0] - top[0], tip[1] - top[1])
             gap = abs(tip[2] - top[2])
-            if horiz <= self.cell.magnet.grip_radius_m and gap <= MAGNET_CAPTURE_GAP_M and (
-                    best is None or horiz < best[0]):
+            if (
+                horiz <= self.cell.magnet.grip_radius_m
+                and gap <= MAGNET_CAPTURE_GAP_M
+                and (best is None or horiz < best[0])
+            ):
                 best = (horiz, n)
         return best[1] if best else None
 
@@ -790,10 +851,13 @@ class World:
             self.data.eq_active[self._weld[(arm, piece)]] = 0
             sigma = self.release_scatter_mm * 1e-3
             if scatter and sigma > 0:
-                d = np.clip(self._magnet_rng.normal(0.0, sigma, 2),
-                            -SCATTER_CLIP_SIGMAS * sigma, SCATTER_CLIP_SIGMAS * sigma)
+                d = np.clip(
+                    self._magnet_rng.normal(0.0, sigma, 2),
+                    -SCATTER_CLIP_SIGMAS * sigma,
+                    SCATTER_CLIP_SIGMAS * sigma,
+                )
                 qa = self._piece_qadr[piece]
-                self.data.qpos[qa:qa + 2] += d
+                self.data.qpos[qa : qa + 2] += d
                 mujoco.mj_forward(self.model, self.data)
             self._wake([piece])
         self._holding[arm] = None
@@ -823,14 +887,16 @@ class World:
             rx, ry = -(a - limit) * ax / a, -(a - limit) * ay / a
             if not slip.slipped:
                 slip.slipped = True
-                self.fault_log.append(f"arm {arm}: {self._holding[arm]} slipped under the "
-                                      f"magnet (lateral acceleration {a:.2f} m/s^2 > "
-                                      f"{limit:.2f})")
+                self.fault_log.append(
+                    f"arm {arm}: {self._holding[arm]} slipped under the "
+                    f"magnet (lateral acceleration {a:.2f} m/s^2 > "
+                    f"{limit:.2f})"
+                )
         else:
             rx, ry = -ax - limit * vx / v, -ay - limit * vy / v
         nvx, nvy = vx + rx * dt, vy + ry * dt
         if v > 0.0 and nvx * vx + nvy * vy <= 0.0:
-            nvx = nvy = 0.0        # friction stopped the slide: the piece sticks again
+            nvx = nvy = 0.0  # friction stopped the slide: the piece sticks again
         slip.vel = (nvx, nvy)
         # The slide, from the world into the quill's frame (where the weld holds the piece).
         r = d.xmat[self._quill_body[arm]].reshape(3, 3)
@@ -847,8 +913,9 @@ class World:
         mismatch, a start away from the arm's pose, magnet events outside the motion."""
         self._check_trajectory(traj, *_point_columns(traj))
 
-    def _check_trajectory(self, traj: ArmTrajectory, t: np.ndarray, q: np.ndarray,
-                          xyz: np.ndarray) -> None:
+    def _check_trajectory(
+        self, traj: ArmTrajectory, t: np.ndarray, q: np.ndarray, xyz: np.ndarray
+    ) -> None:
         spec = _check_arm(self.geo, traj.arm)
         pts = traj.points
         if not pts:
@@ -864,12 +931,17 @@ class World:
             check_point(spec, limits, i, pts[i], pts[i - 1] if i > 0 else None)
         now = self.joints(spec.arm)
         first = pts[0]
-        if (abs(first.shoulder_rad - now.shoulder_rad) > START_TOLERANCE_RAD
-                or abs(first.elbow_rad - now.elbow_rad) > START_TOLERANCE_RAD
-                or abs(first.quill_m - now.quill_m) > START_TOLERANCE_M):
-            raise Refused("bad_start", f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
-                           f"{first.elbow_rad:.3f}, {first.quill_m:.4f}), arm {spec.arm} is at "
-                           f"({now.shoulder_rad:.3f}, {now.elbow_rad:.3f}, {now.quill_m:.4f})")
+        if (
+            abs(first.shoulder_rad - now.shoulder_rad) > START_TOLERANCE_RAD
+            or abs(first.elbow_rad - now.elbow_rad) > START_TOLERANCE_RAD
+            or abs(first.quill_m - now.quill_m) > START_TOLERANCE_M
+        ):
+            raise Refused(
+                "bad_start",
+                f"trajectory starts at joints ({first.shoulder_rad:.3f}, "
+                f"{first.elbow_rad:.3f}, {first.quill_m:.4f}), arm {spec.arm} is at "
+                f"({now.shoulder_rad:.3f}, {now.elbow_rad:.3f}, {now.quill_m:.4f})",
+            )
         _check_magnet_events(traj)
         if self.busy(spec.arm):
             raise Refused("busy", f"arm {spec.arm} is already moving")
@@ -893,10 +965,15 @@ class World:
         self._done[traj.arm] = None
         self._stalled[traj.arm] = None
         self._exec[traj.arm] = _Executor(
-            traj=traj, start_s=self.time_s, setpoints=setpoints,
-            events=[(e.t_s, e.on) for e in traj.magnet_events], end_s=end_s, timestep_s=dt,
+            traj=traj,
+            start_s=self.time_s,
+            setpoints=setpoints,
+            events=[(e.t_s, e.on) for e in traj.magnet_events],
+            end_s=end_s,
+            timestep_s=dt,
             ctrl=self.data.ctrl[self._ctrl_slice[traj.arm]],
-            qpos=self.data.qpos[self._qpos_slice[traj.arm]])
+            qpos=self.data.qpos[self._qpos_slice[traj.arm]],
+        )
 
     def abort_motion(self, arm: ArmId) -> None:
         """Stop an arm's motion where it stands (setpoint = measured pose, zero velocity),
@@ -967,8 +1044,11 @@ class World:
         stuck arm drop its piece would only add a second fault."""
         s, e, u = ex.qpos.tolist()
         ts, te, tu = ex.ctrl[:3].tolist()
-        if (abs(ts - s) <= STALL_ERROR_RAD and abs(te - e) <= STALL_ERROR_RAD
-                and abs(tu - u) <= STALL_ERROR_M):
+        if (
+            abs(ts - s) <= STALL_ERROR_RAD
+            and abs(te - e) <= STALL_ERROR_RAD
+            and abs(tu - u) <= STALL_ERROR_M
+        ):
             ex.lagging_since_s = None
             return
         q = ex.qpos
@@ -988,7 +1068,8 @@ class World:
             f"arm {arm} stalled at t={self.time_s - ex.start_s:.2f} s of its trajectory: "
             f"{names[worst]} {float(err[worst]):.3f} {unit} from its setpoint for "
             f"{STALL_TIMEOUT_S} s; stopped where it is, magnet "
-            f"{'on' if self._magnet_on[arm] else 'off'}")
+            f"{'on' if self._magnet_on[arm] else 'off'}"
+        )
         self.fault_log.append(self._stalled[arm] or "")
 
     def _drive(self, arm: ArmId, ex: _Executor, rate: float = 1.0) -> None:
@@ -1003,15 +1084,21 @@ class World:
                 self._drop_after_s.pop(arm, None)
                 self._drop_after_s.pop(None, None)
                 dropped = self.set_magnet(arm, False)
-                self.fault_log.append(f"arm {arm} dropped {dropped} {after:.2f} s after the "
-                                      "grip (drop_next_carry fault)")
+                self.fault_log.append(
+                    f"arm {arm} dropped {dropped} {after:.2f} s after the "
+                    "grip (drop_next_carry fault)"
+                )
         if tau >= ex.end_s:
             self._exec[arm] = None
             x, y, z = self.tip_xyz(arm)
-            self._done[arm] = TrajectoryDone(arm=arm,
-                                             duration_s=self.time_s - ex.start_s,
-                                             stamp_s=self.time_s, final_x_m=x, final_y_m=y,
-                                             final_z_m=z)
+            self._done[arm] = TrajectoryDone(
+                arm=arm,
+                duration_s=self.time_s - ex.start_s,
+                stamp_s=self.time_s,
+                final_x_m=x,
+                final_y_m=y,
+                final_z_m=z,
+            )
             return
         k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
         ex.ctrl[:] = ex.setpoints[k]
@@ -1045,8 +1132,7 @@ class World:
         cam = self.camera
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = (
-                self.look.shadow_maps)
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.look.shadow_maps
         if self._bake is not None:
             self._bake.update(self.model, self.data, self._renderer)
         hl = self.model.vis.headlight

@@ -27,29 +27,45 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--engine-black", default=None, help="UCI engine for black's moves")
     d = {f.name: f.default for f in fields(SolverConfig)}
     parser.add_argument("--threads", type=int, default=d["threads"], help="engine threads")
-    parser.add_argument("--hash-mb", type=int, default=d["hash_mb"],
-                        help="engine hash table size")
-    parser.add_argument("--movetime", type=float, default=d["default_movetime_s"],
-                        help="seconds per move when a request sets no limit")
+    parser.add_argument("--hash-mb", type=int, default=d["hash_mb"], help="engine hash table size")
+    parser.add_argument(
+        "--movetime",
+        type=float,
+        default=d["default_movetime_s"],
+        help="seconds per move when a request sets no limit",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="solver: %(message)s")
     try:
         engine_path = find_engine(args.engine)
-        sides = {side: find_engine(path) for side, path in
-                 (("white", args.engine_white), ("black", args.engine_black)) if path}
+        sides = {
+            side: find_engine(path)
+            for side, path in (("white", args.engine_white), ("black", args.engine_black))
+            if path
+        }
     except Refused as exc:
         print(f"solver: {exc.message}", file=sys.stderr)
         return 2
 
     def config(path: str) -> SolverConfig:
-        return SolverConfig(engine_path=path, threads=args.threads, hash_mb=args.hash_mb,
-                            default_movetime_s=args.movetime)
+        return SolverConfig(
+            engine_path=path,
+            threads=args.threads,
+            hash_mb=args.hash_mb,
+            default_movetime_s=args.movetime,
+        )
 
     init_recording(SERVICE_NAME)
-    service = SolverService(Solver(config(engine_path)), bus.options_from_args(args),
-                            side_solvers={side: Solver(config(p)) for side, p in sides.items()})
-    logging.info("serving best moves with %s%s", engine_path,
-                 "".join(f", {side}: {p}" for side, p in sides.items()))
+    service = SolverService(
+        Solver(config(engine_path)),
+        bus.options_from_args(args),
+        side_solvers={side: Solver(config(p)) for side, p in sides.items()},
+    )
+    logging.info(
+        "serving best moves with %s%s",
+        engine_path,
+        "".join(f", {side}: {p}" for side, p in sides.items()),
+    )
     service.run()
     close_recording()
     return 0

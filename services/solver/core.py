@@ -43,9 +43,11 @@ def find_engine(explicit: str | None = None) -> str:
         return on_path
     if os.access(DEBIAN_STOCKFISH, os.X_OK):
         return DEBIAN_STOCKFISH
-    raise Refused("engine_missing",
-                      "no Stockfish found: pass --engine, put stockfish on PATH, or install "
-                      "Debian's stockfish package (/usr/games/stockfish)")
+    raise Refused(
+        "engine_missing",
+        "no Stockfish found: pass --engine, put stockfish on PATH, or install "
+        "Debian's stockfish package (/usr/games/stockfish)",
+    )
 
 
 @dataclass(frozen=True)
@@ -87,17 +89,20 @@ def history_board(request: BestMoveRequest) -> chess.Board:
     try:
         board = chess.Board(request.start_fen)
     except ValueError as exc:
-        raise Refused("invalid_fen",
-                          f"invalid start_fen {request.start_fen!r}: {exc}") from None
+        raise Refused("invalid_fen", f"invalid start_fen {request.start_fen!r}: {exc}") from None
     for i, uci in enumerate(request.moves_uci):
         try:
             board.push(board.parse_uci(uci))
         except ValueError:
-            raise Refused("bad_history", f"moves_uci[{i}] {uci!r} is not legal after "
-                              f"{' '.join(request.moves_uci[:i]) or 'the start'}") from None
+            raise Refused(
+                "bad_history",
+                f"moves_uci[{i}] {uci!r} is not legal after "
+                f"{' '.join(request.moves_uci[:i]) or 'the start'}",
+            ) from None
     if board.fen() != request.fen:
-        raise Refused("bad_history", f"start_fen + moves_uci lead to {board.fen()!r}, "
-                          f"not fen {request.fen!r}")
+        raise Refused(
+            "bad_history", f"start_fen + moves_uci lead to {board.fen()!r}, not fen {request.fen!r}"
+        )
     return board
 
 
@@ -106,18 +111,25 @@ def validate_request(request: BestMoveRequest, config: SolverConfig) -> chess.Bo
     board = history_board(request)
     status = board.status()
     if status != chess.STATUS_VALID:
-        problems = [flag.name.lower().replace("_", " ") for flag in chess.Status
-                    if flag and flag in status and flag.name]
-        raise Refused("impossible_position",
-                          f"impossible position {request.fen!r}: {', '.join(problems)}")
+        problems = [
+            flag.name.lower().replace("_", " ")
+            for flag in chess.Status
+            if flag and flag in status and flag.name
+        ]
+        raise Refused(
+            "impossible_position", f"impossible position {request.fen!r}: {', '.join(problems)}"
+        )
     outcome = board.outcome(claim_draw=False)
     if outcome is not None:
-        raise Refused("game_over",
-                          f"the game is already over ({outcome.termination.name.lower()}, "
-                          f"{outcome.result()}) in {request.fen!r}")
+        raise Refused(
+            "game_over",
+            f"the game is already over ({outcome.termination.name.lower()}, "
+            f"{outcome.result()}) in {request.fen!r}",
+        )
     if request.movetime_s is not None and not 0 < request.movetime_s <= config.max_search_s:
-        raise Refused("bad_limit",
-                          f"movetime_s {request.movetime_s} must be in (0, {config.max_search_s}]")
+        raise Refused(
+            "bad_limit", f"movetime_s {request.movetime_s} must be in (0, {config.max_search_s}]"
+        )
     if request.depth is not None and not 1 <= request.depth <= 100:
         raise Refused("bad_limit", f"depth {request.depth} must be in 1..100")
     if request.nodes is not None and request.nodes < 1:
@@ -134,32 +146,41 @@ def search_limit(request: BestMoveRequest, config: SolverConfig) -> chess.engine
     if request.movetime_s is not None:
         return chess.engine.Limit(time=request.movetime_s)
     if request.depth is not None or request.nodes is not None:
-        return chess.engine.Limit(depth=request.depth, nodes=request.nodes,
-                                  time=config.max_search_s)
+        return chess.engine.Limit(
+            depth=request.depth, nodes=request.nodes, time=config.max_search_s
+        )
     return chess.engine.Limit(time=config.default_movetime_s)
 
 
-def strength_options(request: BestMoveRequest, available: Mapping[str, object], name: str
-                     ) -> dict[str, str | int | bool]:
+def strength_options(
+    request: BestMoveRequest, available: Mapping[str, object], name: str
+) -> dict[str, str | int | bool]:
     """UCI options for the request's strength, only those the engine declares; full strength
     when the request sets none. Refused when the engine cannot give what is asked."""
     if request.elo is not None:
         if "UCI_Elo" not in available or "UCI_LimitStrength" not in available:
-            raise Refused("bad_strength", f"engine {name} has no UCI_Elo option: an Elo "
-                              "limit cannot be set (use a skill level)")
-        return _present({"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20},
-                        available)
+            raise Refused(
+                "bad_strength",
+                f"engine {name} has no UCI_Elo option: an Elo "
+                "limit cannot be set (use a skill level)",
+            )
+        return _present(
+            {"UCI_LimitStrength": True, "UCI_Elo": request.elo, "Skill Level": 20}, available
+        )
     if _weakened(request) and "Skill Level" not in available and "MultiPV" not in available:
-        raise Refused("bad_strength", f"engine {name} has neither a Skill Level nor a "
-                          "MultiPV option: it cannot be weakened")
+        raise Refused(
+            "bad_strength",
+            f"engine {name} has neither a Skill Level nor a MultiPV option: it cannot be weakened",
+        )
     if _emulate_skill(request, available):
         return _present({"UCI_LimitStrength": False, "Skill Level": 20}, available)
     level = 20 if request.skill_level is None else request.skill_level
     return _present({"UCI_LimitStrength": False, "Skill Level": level}, available)
 
 
-def _present(options: dict[str, str | int | bool], available: Mapping[str, object]
-             ) -> dict[str, str | int | bool]:
+def _present(
+    options: dict[str, str | int | bool], available: Mapping[str, object]
+) -> dict[str, str | int | bool]:
     return {k: v for k, v in options.items() if k in available}
 
 
@@ -219,10 +240,10 @@ EngineFactory = Callable[[SolverConfig], chess.engine.SimpleEngine]
 
 def open_engine(config: SolverConfig) -> chess.engine.SimpleEngine:
     """Start the engine and set threads and hash, where it has those options."""
-    engine = chess.engine.SimpleEngine.popen_uci(config.engine_path,
-                                                 timeout=config.command_timeout_s)
-    engine.configure(_present({"Threads": config.threads, "Hash": config.hash_mb},
-                              engine.options))
+    engine = chess.engine.SimpleEngine.popen_uci(
+        config.engine_path, timeout=config.command_timeout_s
+    )
+    engine.configure(_present({"Threads": config.threads, "Hash": config.hash_mb}, engine.options))
     return engine
 
 
@@ -257,8 +278,9 @@ class Solver:
             try:
                 self._engine = self._factory(self.config)
             except (OSError, chess.engine.EngineError, TimeoutError) as exc:
-                raise Refused("engine_failed",
-                                  f"cannot start engine {self.config.engine_path}: {exc}") from None
+                raise Refused(
+                    "engine_failed", f"cannot start engine {self.config.engine_path}: {exc}"
+                ) from None
         return self._engine
 
     def best_move(self, request: BestMoveRequest) -> BestMoveReply:
@@ -277,10 +299,17 @@ class Solver:
                 if emulated:
                     result = self._seeded_skill_play(engine, board, limit, request, options)
                 else:
-                    result = engine.play(board, limit, info=chess.engine.INFO_SCORE
-                                         | chess.engine.INFO_PV, options=options)
-            except (chess.engine.EngineError, chess.engine.EngineTerminatedError,
-                    TimeoutError) as exc:
+                    result = engine.play(
+                        board,
+                        limit,
+                        info=chess.engine.INFO_SCORE | chess.engine.INFO_PV,
+                        options=options,
+                    )
+            except (
+                chess.engine.EngineError,
+                chess.engine.EngineTerminatedError,
+                TimeoutError,
+            ) as exc:
                 last_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 log.warning("engine failed on attempt %d (%s); restarting", attempt, last_error)
                 self._restart()
@@ -289,21 +318,33 @@ class Solver:
             if result.move is None:
                 raise Refused("no_move", f"engine returned no move for {request.fen!r}")
             return _reply(board, result, engine_ms, name, emulated)
-        raise Refused("engine_failed",
-                          f"engine failed twice on {request.fen!r} (last: {last_error}); "
-                          "it was restarted and will be used for the next request")
+        raise Refused(
+            "engine_failed",
+            f"engine failed twice on {request.fen!r} (last: {last_error}); "
+            "it was restarted and will be used for the next request",
+        )
 
-    def _seeded_skill_play(self, engine: chess.engine.SimpleEngine, board: chess.Board,
-                           limit: chess.engine.Limit, request: BestMoveRequest,
-                           options: dict[str, str | int | bool]) -> chess.engine.PlayResult:
+    def _seeded_skill_play(
+        self,
+        engine: chess.engine.SimpleEngine,
+        board: chess.Board,
+        limit: chess.engine.Limit,
+        request: BestMoveRequest,
+        options: dict[str, str | int | bool],
+    ) -> chess.engine.PlayResult:
         """A weakened move whose random part comes from the request's seed (0 without one):
         a MultiPV search to the depth Stockfish would pick at (`skill_limit`), then
         skill_pick over the candidates."""
         # A new game object makes python-chess send ucinewgame (a clean hash): with a depth
         # or node limit and one thread, the same position then gives the same candidates.
         assert request.skill_level is not None
-        infos = engine.analyse(board, skill_limit(limit, request.skill_level),
-                               multipv=SKILL_MULTIPV, game=object(), options=options)
+        infos = engine.analyse(
+            board,
+            skill_limit(limit, request.skill_level),
+            multipv=SKILL_MULTIPV,
+            game=object(),
+            options=options,
+        )
         candidates = [i for i in infos if i.get("pv") and i.get("score") is not None]
         values = [internal_value(i["score"].relative) for i in candidates]
         rng = random.Random(f"{request.seed or 0}:{board.fen()}")
@@ -333,14 +374,18 @@ class Solver:
         if self._engine is not None:
             try:
                 self._engine.quit()
-            except (chess.engine.EngineError, chess.engine.EngineTerminatedError,
-                    TimeoutError):
+            except (chess.engine.EngineError, chess.engine.EngineTerminatedError, TimeoutError):
                 self._engine.close()
             self._engine = None
 
 
-def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float,
-           engine_name: str, skill_emulated: bool) -> BestMoveReply:
+def _reply(
+    board: chess.Board,
+    result: chess.engine.PlayResult,
+    engine_ms: float,
+    engine_name: str,
+    skill_emulated: bool,
+) -> BestMoveReply:
     assert result.move is not None
     score = result.info.get("score")
     score_cp = mate_in = None
@@ -351,6 +396,12 @@ def _reply(board: chess.Board, result: chess.engine.PlayResult, engine_ms: float
     pv = [m.uci() for m in result.info.get("pv", [])] or [result.move.uci()]
     if pv[0] != result.move.uci():
         pv = [result.move.uci()]
-    return BestMoveReply(move=anatomy(board, result.move), score_cp=score_cp, mate_in=mate_in,
-                         pv_uci=tuple(pv), engine_ms=engine_ms, engine_name=engine_name,
-                         skill_emulated=skill_emulated)
+    return BestMoveReply(
+        move=anatomy(board, result.move),
+        score_cp=score_cp,
+        mate_in=mate_in,
+        pv_uci=tuple(pv),
+        engine_ms=engine_ms,
+        engine_name=engine_name,
+        skill_emulated=skill_emulated,
+    )

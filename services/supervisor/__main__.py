@@ -53,9 +53,14 @@ class Child:
         self.close_log()
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self.log_file = self.log_path.open("ab")
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, process_group=0,
-                                     preexec_fn=die_with_parent(os.getpid()))
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdout=self.log_file,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            process_group=0,
+            preexec_fn=die_with_parent(os.getpid()),
+        )
         if guard is not None:
             guard.write(f"{self.proc.pid}\n")
             guard.flush()
@@ -77,10 +82,16 @@ def load_spec(path: Path) -> list[Child]:
     raw: dict[str, Any] = json.loads(path.read_text())
     max_restarts = int(raw.get("max_restarts", 5))
     stable_s = float(raw.get("stable_s", STABLE_S))
-    return [Child(s["name"], list(s["argv"]), Path(s["log"]),
-                  RestartState(max_restarts=max_restarts, stable_s=stable_s),
-                  stop_last=bool(s.get("stop_last", False)))
-            for s in raw["services"]]
+    return [
+        Child(
+            s["name"],
+            list(s["argv"]),
+            Path(s["log"]),
+            RestartState(max_restarts=max_restarts, stable_s=stable_s),
+            stop_last=bool(s.get("stop_last", False)),
+        )
+        for s in raw["services"]
+    ]
 
 
 def stop_all(children: list[Child]) -> None:
@@ -120,8 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     gave_up = False
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: stop_signal.append(signum))
-    guard = subprocess.Popen([sys.executable, "-m", "services.supervisor.guard"],
-                             stdin=subprocess.PIPE, text=True, process_group=0)
+    guard = subprocess.Popen(
+        [sys.executable, "-m", "services.supervisor.guard"],
+        stdin=subprocess.PIPE,
+        text=True,
+        process_group=0,
+    )
     assert guard.stdin is not None
     for c in children:
         c.start(guard.stdin)
@@ -136,18 +151,32 @@ def main(argv: list[str] | None = None) -> int:
             if code is None:
                 continue
             if not c.policy.exited(now):
-                print(f"supervisor: {c.name} exited ({code}) and used up "
-                      f"{c.policy.max_restarts} restarts; stopping everything", flush=True)
+                print(
+                    f"supervisor: {c.name} exited ({code}) and used up "
+                    f"{c.policy.max_restarts} restarts; stopping everything",
+                    flush=True,
+                )
                 gave_up = True
                 break
             if c.policy.due(now):
                 waited = c.policy.restarting(now)
                 c.start(guard.stdin)
-                print(f"supervisor: restarted {c.name} (exit {code}, restart "
-                      f"{c.policy.restarts})", flush=True)
+                print(
+                    f"supervisor: restarted {c.name} (exit {code}, restart {c.policy.restarts})",
+                    flush=True,
+                )
                 with restarts_log.open("a") as f:
-                    f.write(json.dumps({"service": c.name, "exit": code, "backoff_s": waited,
-                                        "wall_time": time.time()}) + "\n")
+                    f.write(
+                        json.dumps(
+                            {
+                                "service": c.name,
+                                "exit": code,
+                                "backoff_s": waited,
+                                "wall_time": time.time(),
+                            }
+                        )
+                        + "\n"
+                    )
     stop_all(children)
     guard.stdin.close()
     guard.wait(timeout=30)

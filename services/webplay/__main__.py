@@ -33,15 +33,28 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m services.webplay", description=__doc__)
     bus.add_bus_arguments(p)
     p.add_argument("--port", type=int, default=8080, help="TCP port of the page (default 8080)")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="address to bind (anything but loopback needs --allow-remote)")
-    p.add_argument("--allow-remote", action="store_true",
-                   help="allow --host off loopback: other machines can reach the page")
-    p.add_argument("--rerun-url", default="",
-                   help="Rerun's web viewer URL, embedded beside the board (run_all.sh --web)")
-    p.add_argument("--idle-release-s", type=float, default=core.IDLE_RELEASE_S,
-                   help="a tab holding the move that sent nothing for this long gives it up "
-                        "to another tab with the token (default 3600)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (anything but loopback needs --allow-remote)",
+    )
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --host off loopback: other machines can reach the page",
+    )
+    p.add_argument(
+        "--rerun-url",
+        default="",
+        help="Rerun's web viewer URL, embedded beside the board (run_all.sh --web)",
+    )
+    p.add_argument(
+        "--idle-release-s",
+        type=float,
+        default=core.IDLE_RELEASE_S,
+        help="a tab holding the move that sent nothing for this long gives it up "
+        "to another tab with the token (default 3600)",
+    )
     return p
 
 
@@ -52,8 +65,9 @@ def check_host(host: str, allow_remote: bool) -> str | None:
     except ValueError:
         return f"--host {host!r} is not an IP address"
     if not loopback and not allow_remote:
-        return (f"--host {host} is reachable from other machines: add --allow-remote if that "
-                "is meant")
+        return (
+            f"--host {host} is reachable from other machines: add --allow-remote if that is meant"
+        )
     return None
 
 
@@ -89,22 +103,32 @@ def main(argv: list[str] | None = None) -> int:
     # environment, which other local users cannot read, unlike a command line.
     token = os.environ.get(TOKEN_ENV) or core.new_token()
     with bus.Service(NAME, bus.options_from_args(args)) as service:
-        play = WebPlay(service, token=token, host=args.host, port=args.port,
-                       rerun_url=args.rerun_url, idle_release_s=args.idle_release_s)
+        play = WebPlay(
+            service,
+            token=token,
+            host=args.host,
+            port=args.port,
+            rerun_url=args.rerun_url,
+            idle_release_s=args.idle_release_s,
+        )
 
         def ready() -> None:
             if args.host not in ("127.0.0.1", "localhost", "::1"):
-                print(f"webplay: listening on {args.host}:{args.port}, reachable from other "
-                      "machines (--allow-remote); only the token keeps others from moving",
-                      flush=True)
-            print(f"webplay: play from http://{args.host}:{args.port}/?token={token}",
-                  flush=True)
+                print(
+                    f"webplay: listening on {args.host}:{args.port}, reachable from other "
+                    "machines (--allow-remote); only the token keeps others from moving",
+                    flush=True,
+                )
+            print(f"webplay: play from http://{args.host}:{args.port}/?token={token}", flush=True)
 
         try:
             asyncio.run(serve(play, args.host, args.port, ready))
         except OSError as exc:
-            print(f"webplay: cannot listen on {args.host}:{args.port}: {exc.strerror}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"webplay: cannot listen on {args.host}:{args.port}: {exc.strerror}",
+                file=sys.stderr,
+                flush=True,
+            )
             return 1
         finally:
             play.close()

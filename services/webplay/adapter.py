@@ -50,8 +50,16 @@ def png_b64(image: Image) -> str:
 class WebPlay:
     """The server: the latest view and images, the sockets, the seat."""
 
-    def __init__(self, service: Service, *, token: str, host: str, port: int,
-                 rerun_url: str = "", idle_release_s: float = core.IDLE_RELEASE_S):
+    def __init__(
+        self,
+        service: Service,
+        *,
+        token: str,
+        host: str,
+        port: int,
+        rerun_url: str = "",
+        idle_release_s: float = core.IDLE_RELEASE_S,
+    ):
         self.service = service
         self.token = token
         self.origins = core.allowed_origins(host, port)
@@ -71,11 +79,16 @@ class WebPlay:
     def subscribe(self, loop: asyncio.AbstractEventLoop) -> None:
         """Follow the game: each publication is handed to the event loop."""
         self._loop = loop
-        for route, handler in ((Routes.GAME_VIEW, self._on_view),
-                               (Routes.GAME_CAMERA, self._on_camera),
-                               (Routes.VISION_OVERLAY, self._on_overlay)):
-            self._subscribers.append(self.service.session.declare_subscriber(
-                self.service.key(route), self._bridge(route, handler)))
+        for route, handler in (
+            (Routes.GAME_VIEW, self._on_view),
+            (Routes.GAME_CAMERA, self._on_camera),
+            (Routes.VISION_OVERLAY, self._on_overlay),
+        ):
+            self._subscribers.append(
+                self.service.session.declare_subscriber(
+                    self.service.key(route), self._bridge(route, handler)
+                )
+            )
 
     def _bridge(self, route: Routes, handler: Any) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -86,6 +99,7 @@ class WebPlay:
                 return
             if self._loop is not None:
                 self._loop.call_soon_threadsafe(handler, message)
+
         return on_sample
 
     def _on_view(self, view: Message) -> None:
@@ -137,8 +151,10 @@ class WebPlay:
 
     async def index(self, _request: web.Request) -> web.StreamResponse:
         # The page reads its token from its own URL; it holds no secret of its own.
-        return web.FileResponse(STATIC / "index.html", headers={
-            "Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+        return web.FileResponse(
+            STATIC / "index.html",
+            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"},
+        )
 
     async def socket(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=30.0, max_msg_size=core.MAX_MESSAGE_BYTES * 4)
@@ -153,8 +169,9 @@ class WebPlay:
         self.sockets[tab] = ws
         limit = core.RateLimit()
         try:
-            await ws.send_json({"type": "hello", "tab": tab, "role": "watcher",
-                                "rerun_url": self.rerun_url})
+            await ws.send_json(
+                {"type": "hello", "tab": tab, "role": "watcher", "rerun_url": self.rerun_url}
+            )
             if self.view is not None:
                 await ws.send_json({"type": "view", "view": json.loads(self.view.to_json())})
             for kind, data in list(self.images.items()):
@@ -162,21 +179,38 @@ class WebPlay:
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:
                     if msg.type == WSMsgType.BINARY:
-                        await ws.send_json({"type": "refused", "code": "bad_message",
-                                            "reason": "binary frames are not understood"})
+                        await ws.send_json(
+                            {
+                                "type": "refused",
+                                "code": "bad_message",
+                                "reason": "binary frames are not understood",
+                            }
+                        )
                     continue
                 if not limit.allow(time.monotonic()):
-                    await ws.send_json({"type": "refused", "code": "rate_limited",
-                                        "reason": "too many messages: slow down"})
+                    await ws.send_json(
+                        {
+                            "type": "refused",
+                            "code": "rate_limited",
+                            "reason": "too many messages: slow down",
+                        }
+                    )
                     continue
                 await ws.send_json(await self.handle(tab, msg.data))
         finally:
             del self.sockets[tab]
             heir = self.seats.leave(tab)
             if heir is not None and heir in self.sockets:
-                await self._send(self.sockets[heir], json.dumps(
-                    {"type": "role", "role": "player",
-                     "reason": "the tab that held the move closed"}))
+                await self._send(
+                    self.sockets[heir],
+                    json.dumps(
+                        {
+                            "type": "role",
+                            "role": "player",
+                            "reason": "the tab that held the move closed",
+                        }
+                    ),
+                )
         return ws
 
     async def handle(self, tab: str, text: str) -> dict[str, Any]:
@@ -187,8 +221,11 @@ class WebPlay:
             core.check_token(msg.token, self.token)
             if msg.type == "hello":
                 player = self.seats.join(tab, now)
-                return {"type": "role", "role": "player" if player else "watcher",
-                        "reason": "" if player else "another tab holds the move"}
+                return {
+                    "type": "role",
+                    "role": "player" if player else "watcher",
+                    "reason": "" if player else "another tab holds the move",
+                }
             self.seats.may_move(tab, now)
             action = core.check_action(msg, self.view)
         except Refused as exc:
@@ -198,14 +235,28 @@ class WebPlay:
     async def forward(self, action: HumanAction) -> dict[str, Any]:
         """The conductor's answer to an action."""
         try:
-            reply = await asyncio.to_thread(self.service.request, Routes.GAME_HUMAN_ACTION,
-                                            action, OkReply, timeout_s=ACTION_TIMEOUT_S)
+            reply = await asyncio.to_thread(
+                self.service.request,
+                Routes.GAME_HUMAN_ACTION,
+                action,
+                OkReply,
+                timeout_s=ACTION_TIMEOUT_S,
+            )
         except BusError as exc:
             reason = exc.reply.message if exc.reply is not None else str(exc)
-            return {"type": "refused", "code": exc.code, "reason": reason,
-                    "action": action.action, "move": action.move}
-        return {"type": "accepted", "detail": reply.detail, "action": action.action,
-                "move": action.move}
+            return {
+                "type": "refused",
+                "code": exc.code,
+                "reason": reason,
+                "action": action.action,
+                "move": action.move,
+            }
+        return {
+            "type": "accepted",
+            "detail": reply.detail,
+            "action": action.action,
+            "move": action.move,
+        }
 
     def close(self) -> None:
         for sub in self._subscribers:

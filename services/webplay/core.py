@@ -44,11 +44,14 @@ def check_origin(origin: str | None, allowed: frozenset[str]) -> None:
     """Refused unless the socket was opened by a page of this server (a browser always sends
     Origin with a WebSocket; another site's page sends its own)."""
     if not origin:
-        raise Refused("no_origin", "the socket has no Origin header: open the page this "
-                                   "server printed")
+        raise Refused(
+            "no_origin", "the socket has no Origin header: open the page this server printed"
+        )
     if origin not in allowed:
-        raise Refused("bad_origin", f"a page from {origin} may not use this game (only "
-                                    f"{', '.join(sorted(allowed))})")
+        raise Refused(
+            "bad_origin",
+            f"a page from {origin} may not use this game (only {', '.join(sorted(allowed))})",
+        )
 
 
 def check_token(given: object, token: str) -> None:
@@ -74,14 +77,13 @@ class ClientMessage:
 def parse_message(text: str | bytes) -> ClientMessage:
     """A page's message; Refused `bad_json` / `bad_message` naming what is wrong."""
     if len(text) > MAX_MESSAGE_BYTES:
-        raise Refused("bad_message", f"message of {len(text)} bytes; at most "
-                                     f"{MAX_MESSAGE_BYTES}")
+        raise Refused("bad_message", f"message of {len(text)} bytes; at most {MAX_MESSAGE_BYTES}")
     try:
         raw: Any = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise Refused("bad_json", f"not JSON: {exc}") from None
     if not isinstance(raw, dict):
-        raise Refused("bad_message", "a message is a JSON object with a \"type\"")
+        raise Refused("bad_message", 'a message is a JSON object with a "type"')
     kind = raw.get("type")
     if kind == "hello":
         return ClientMessage("hello", token=raw.get("token"))
@@ -92,8 +94,12 @@ def parse_message(text: str | bytes) -> ClientMessage:
 
 def _action(raw: dict[str, Any]) -> ClientMessage:
     """An `action` message's fields, checked."""
-    action, game_id, ply, move = (raw.get("action"), raw.get("game_id"), raw.get("ply"),
-                                  raw.get("move", ""))
+    action, game_id, ply, move = (
+        raw.get("action"),
+        raw.get("game_id"),
+        raw.get("ply"),
+        raw.get("move", ""),
+    )
     if action not in ACTIONS:
         raise Refused("bad_message", f"action {action!r} is not one of {', '.join(ACTIONS)}")
     if not isinstance(game_id, str) or not game_id:
@@ -107,8 +113,9 @@ def _action(raw: dict[str, Any]) -> ClientMessage:
         raise Refused("bad_message", f"move {move[:20]!r} is neither UCI (e2e4, e7e8q) nor SAN")
     if action == "move" and not move:
         raise Refused("bad_message", "a move action needs a move")
-    return ClientMessage("action", token=raw.get("token"), game_id=game_id, ply=ply,
-                         action=action, move=move)
+    return ClientMessage(
+        "action", token=raw.get("token"), game_id=game_id, ply=ply, action=action, move=move
+    )
 
 
 def check_action(msg: ClientMessage, view: GameView | None) -> HumanAction:
@@ -118,19 +125,21 @@ def check_action(msg: ClientMessage, view: GameView | None) -> HumanAction:
     if view is None:
         raise Refused("no_game", "no game is being played yet")
     if msg.game_id != view.game_id:
-        raise Refused("stale_game", f"game {msg.game_id!r} is over or was never played here: "
-                                    "reload the page")
+        raise Refused(
+            "stale_game", f"game {msg.game_id!r} is over or was never played here: reload the page"
+        )
     if msg.ply != view.ply:
-        raise Refused("stale_ply", f"the page showed ply {msg.ply}, the game is at ply "
-                                   f"{view.ply}")
+        raise Refused("stale_ply", f"the page showed ply {msg.ply}, the game is at ply {view.ply}")
     mover = "white" if view.fen.split()[1] == "w" else "black"
     if view.result != "*" or view.activity == "over":
         raise Refused("not_your_turn", f"the game is over ({view.result})")
     if (view.white if mover == "white" else view.black) != "human":
         raise Refused("not_your_turn", f"it is the robot's turn ({mover} to move)")
     if view.activity != "waiting_for_you":
-        raise Refused("not_your_turn", f"your move is being made: the robot side is "
-                                       f"{view.activity.replace('_', ' ')}")
+        raise Refused(
+            "not_your_turn",
+            f"your move is being made: the robot side is {view.activity.replace('_', ' ')}",
+        )
     return HumanAction(game_id=msg.game_id, ply=msg.ply, action=msg.action, move=msg.move)
 
 
@@ -190,7 +199,9 @@ class Seats:
         if self.holder is not None and self.holder != tab:
             idle = now_s - self._authed.get(self.holder, now_s)
             if idle < self.idle_release_s:
-                raise Refused("watching", "another tab holds the move; this one watches "
-                                          "(close that tab to move here)")
+                raise Refused(
+                    "watching",
+                    "another tab holds the move; this one watches (close that tab to move here)",
+                )
         self.holder = tab
         self._authed[tab] = now_s
