@@ -56,8 +56,8 @@ def send(bus_endpoint: str, route: keys.Routes, msg: object) -> object:
         return bus.request(
             session,
             keys.build(route),
-            msg,
-            reply_type,  # type: ignore[arg-type]
+            msg,  # type: ignore[arg-type]
+            reply_type,
             timeout_s=30.0,
         )
 

@@ -135,8 +135,10 @@ def test_paper_robot_runs_a_repeated_a_at_once(
 
 
 def test_hardware_gateway_drives_a_paper_robot_through_lossy_udp(
-    paper_robot: tuple[str, int], bus_options: bus.BusOptions, controller_bus: str
-) -> None:  # noqa: F811
+    paper_robot: tuple[str, int],
+    bus_options: bus.BusOptions,
+    controller_bus: str,  # noqa: F811
+) -> None:
     proxy = LossyProxy(paper_robot, seed=8)
     hw = start_hardware(
         controller_bus,
@@ -251,8 +253,12 @@ class ScriptedRobot:
     ],
 )
 def test_bad_robot_replies_name_the_command_and_the_reply(
-    controller_bus: str, dialect: str, answer: bytes, code: str, shown: str
-) -> None:  # noqa: F811
+    controller_bus: str,  # noqa: F811
+    dialect: str,
+    answer: bytes,
+    code: str,
+    shown: str,
+) -> None:
     robot = ScriptedRobot(answer)
     hw = start_hardware(
         controller_bus,

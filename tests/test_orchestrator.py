@@ -58,8 +58,8 @@ PORTS = (7001, 7002)
 def _long(parser: object) -> set[str]:
     return {
         o
-        for a in parser._actions
-        for o in a.option_strings  # type: ignore[attr-defined]
+        for a in parser._actions  # type: ignore[attr-defined]
+        for o in a.option_strings
         if o.startswith("--")
     }
 

@@ -249,10 +249,8 @@ def test_the_sims_arm_and_piece_motion_is_in_the_recording_sample_by_sample(
         assert carried == moved, (arm, carried, moved)
         for piece in moved:
             heights = [
-                xyz[0][2]
-                for _, xyz in _rows(  # type: ignore[index]
-                    rrd, f"/scene/pieces/{piece}", "Transform3D:translation"
-                )
+                xyz[0][2]  # type: ignore[index]
+                for _, xyz in _rows(rrd, f"/scene/pieces/{piece}", "Transform3D:translation")
             ]
             assert max(heights) > 0.01 and heights[-1] < max(heights) - 0.01, (piece, heights)
 

@@ -223,10 +223,10 @@ def test_error_replies_name_the_fault_and_change_nothing(sim) -> None:  # type: 
     assert isinstance(done, TrajectoryDone) and done.duration_s >= good.points[-1].t_s
 
 
-def test_rerun_recording_and_clean_shutdown(
+def test_rerun_recording_and_clean_shutdown(  # type: ignore[no-untyped-def]
     start_service,
     bus_options,
-    monkeypatch,  # type: ignore[no-untyped-def]
+    monkeypatch,
     tmp_path,
 ) -> None:
     start_service("planner")
