@@ -59,6 +59,12 @@ def add_bus_target_arguments(group: argparse._ActionsContainer, default_cell: st
 def add_game_arguments(p: argparse._ActionsContainer) -> None:
     """The game options the orchestrator also reads: sides, engines, seed, sim speed, the game
     directory and resume, the PGN to replay, the services' ready timeout."""
+    _add_side_arguments(p)
+    _add_run_arguments(p)
+
+
+def _add_side_arguments(p: argparse._ActionsContainer) -> None:
+    """Who plays each side, and the moves or engines the robots play."""
     p.add_argument(
         "--white",
         choices=("robot", "human"),
@@ -90,6 +96,10 @@ def add_game_arguments(p: argparse._ActionsContainer) -> None:
     p.add_argument(
         "--engine-black", default=None, metavar="PATH", help="black's own UCI engine (the solver's)"
     )
+
+
+def _add_run_arguments(p: argparse._ActionsContainer) -> None:
+    """The run itself: its seed and speed, its directory, resume, and the ready timeout."""
     p.add_argument(
         "--seed",
         type=int,

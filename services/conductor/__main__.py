@@ -45,6 +45,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m services.conductor", description=__doc__)
     bus.add_bus_arguments(p)
     run_options.add_game_arguments(p)
+    _add_game_arguments(p)
+    _add_clock_arguments(p)
+    _add_human_arguments(p)
+    add_cell_argument(p)
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check the options (one line, exit 2, when one is wrong) and exit",
+    )
+    return p
+
+
+def _add_game_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the game starts and stops, and how its engines play."""
     p.add_argument("--max-plies", type=int, default=None, help="stop after N plies (result *)")
     p.add_argument("--start-fen", default=None, help="start from this position")
     p.add_argument(
@@ -53,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--movetime", type=float, default=0.1, help="engine seconds per move")
     p.add_argument("--skill-white", type=int, default=None, help="Skill Level 0..20 for white")
     p.add_argument("--skill-black", type=int, default=None, help="Skill Level 0..20 for black")
+
+
+def _add_clock_arguments(p: argparse.ArgumentParser) -> None:
+    """The sides' clocks and the robots' draw claims."""
     p.add_argument(
         "--time-control",
         default=None,
@@ -76,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="robots never claim a draw: play on to fivefold repetition or the 75-move rule",
     )
+
+
+def _add_human_arguments(p: argparse.ArgumentParser) -> None:
+    """People near the board: spectators' hands, the monitor, a human side and its input."""
     p.add_argument(
         "--intrusions",
         type=float,
@@ -132,13 +154,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="the human plays from a page (services/webplay on 127.0.0.1:PORT, "
         "default 8080, started beside it): implies --human-input bus",
     )
-    add_cell_argument(p)
-    p.add_argument(
-        "--check",
-        action="store_true",
-        help="check the options (one line, exit 2, when one is wrong) and exit",
-    )
-    return p
 
 
 PGN_RESULTS = ("1-0", "0-1", "1/2-1/2", "*")

@@ -33,8 +33,9 @@ from services.gateway.check import is_loopback, robot_target
 from services.gateway.subsample import TOLERANCE_M
 
 if TYPE_CHECKING:
-    from services.gateway.hardware import UdpRobot
+    from services.gateway.hardware import UdpChannel, UdpRobot
     from services.gateway.monitor import LinkMonitor
+    from services.gateway.reliability import Link, PaperLink
 
 DEFAULT_UDP_LISTEN = "127.0.0.1:8555"
 DEFAULT_ROBOT = "udp://127.0.0.1:8555"
@@ -56,6 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bus.add_bus_arguments(p)
     p.add_argument("role", choices=("inbound", "hardware"))
+    _add_address_arguments(p)
+    _add_link_arguments(p)
+    p.add_argument(
+        "--safety-monitor",
+        choices=("on", "off"),
+        default="off",
+        help="hardware: watch the robot's camera while an arm moves and halt it "
+        "for an intrusion (tagged: `i` on a second socket during a plan, `h` "
+        "to halt; paper: an `i` between commands, which wait while something "
+        "is in the view)",
+    )
+    p.add_argument("--log-level", default="INFO")
+    add_cell_argument(p)
+    return p
+
+
+def _add_address_arguments(p: argparse.ArgumentParser) -> None:
+    """The UDP addresses: where inbound listens, where the robot is, which may be remote."""
     p.add_argument(
         "--udp-listen",
         type=_host_port,
@@ -83,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="allow a non-loopback UDP address (off by default: loopback only)",
     )
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """The UDP link to the robot: its dialect, its resends, deadlines and tolerance."""
     p.add_argument(
         "--tolerance-mm",
         type=float,
@@ -128,18 +151,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="hardware, paper dialect: the network's reordering window; after a "
         "resent command the link waits this long around an `r` probe",
     )
-    p.add_argument(
-        "--safety-monitor",
-        choices=("on", "off"),
-        default="off",
-        help="hardware: watch the robot's camera while an arm moves and halt it "
-        "for an intrusion (tagged: `i` on a second socket during a plan, `h` "
-        "to halt; paper: an `i` between commands, which wait while something "
-        "is in the view)",
-    )
-    p.add_argument("--log-level", default="INFO")
-    add_cell_argument(p)
-    return p
 
 
 def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
@@ -191,7 +202,6 @@ def run_inbound(args: argparse.Namespace, cell: Cell) -> int:
 
 def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     from services.gateway import hardware
-    from services.gateway.reliability import Link, PaperLink
 
     try:
         image_bytes = proto.udp_image_bytes(cell.camera)
@@ -210,6 +220,39 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
     except OSError as exc:
         print(f"gateway: cannot bind {args.local_host}:{args.local_port}: {exc}", file=sys.stderr)
         return 1
+    link, move_resend = _link(args, channel, dialect, image_bytes)
+    robot = hardware.UdpRobot(
+        link,
+        move_deadline_s=args.move_deadline_s,
+        command_deadline_s=args.command_deadline_s,
+        move_resend_s=move_resend,
+    )
+    monitor = (
+        _monitor(args, cell, robot, robot_addr, dialect, image_bytes)
+        if args.safety_monitor == "on"
+        else None
+    )
+    failed: list[BaseException] = []
+    rerun_on = recording.init_recording("gateway-hardware")
+    try:
+        _serve_hardware(args, cell, robot, channel, monitor, dialect, failed)
+    finally:
+        logging.getLogger("chessbot.gateway").info("link: %s", link.stats.split())
+        channel.close()
+        if rerun_on:
+            recording.close_recording()
+    if failed:
+        print(f"gateway: UDP link failed: {failed[0]}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _link(
+    args: argparse.Namespace, channel: UdpChannel, dialect: str, image_bytes: int
+) -> tuple[Link | PaperLink, float | None]:
+    """The link over `channel` for `dialect`, and the resend period of its moves."""
+    from services.gateway.reliability import Link, PaperLink
+
     link: Link | PaperLink
     if dialect == "paper":
         link = PaperLink(
@@ -231,51 +274,43 @@ def run_hardware(args: argparse.Namespace, cell: Cell) -> int:
             image_bytes=image_bytes,
         )
         move_resend = args.move_resend_s
-    robot = hardware.UdpRobot(
-        link,
-        move_deadline_s=args.move_deadline_s,
-        command_deadline_s=args.command_deadline_s,
-        move_resend_s=move_resend,
-    )
-    monitor = (
-        _monitor(args, cell, robot, robot_addr, dialect, image_bytes)
-        if args.safety_monitor == "on"
-        else None
-    )
-    failed: list[BaseException] = []
-    rerun_on = recording.init_recording("gateway-hardware")
-    try:
-        with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
+    return link, move_resend
 
-            def fatal(exc: BaseException) -> None:
-                failed.append(exc)
-                service.stop()
 
-            hardware.serve(
-                robot,
-                service,
-                channel=channel,
-                geo=cell.geometry,
-                camera=cell.camera,
-                monitor=monitor,
-                tolerance_m=args.tolerance_mm / 1e3,
-                on_fatal=fatal,
-            )
-            print(
-                f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
-                f"{args.local_host}:{channel.sock.getsockname()[1]}",
-                flush=True,
-            )
-            service.run()
-    finally:
-        logging.getLogger("chessbot.gateway").info("link: %s", link.stats.split())
-        channel.close()
-        if rerun_on:
-            recording.close_recording()
-    if failed:
-        print(f"gateway: UDP link failed: {failed[0]}", file=sys.stderr)
-        return 1
-    return 0
+def _serve_hardware(
+    args: argparse.Namespace,
+    cell: Cell,
+    robot: UdpRobot,
+    channel: UdpChannel,
+    monitor: LinkMonitor | None,
+    dialect: str,
+    failed: list[BaseException],
+) -> None:
+    """Serve the robot routes on the bus until stopped; a fatal link error goes to `failed`."""
+    from services.gateway import hardware
+
+    with bus.Service("gateway-hardware", bus.options_from_args(args)) as service:
+
+        def fatal(exc: BaseException) -> None:
+            failed.append(exc)
+            service.stop()
+
+        hardware.serve(
+            robot,
+            service,
+            channel=channel,
+            geo=cell.geometry,
+            camera=cell.camera,
+            monitor=monitor,
+            tolerance_m=args.tolerance_mm / 1e3,
+            on_fatal=fatal,
+        )
+        print(
+            f"gateway hardware: robot {args.robot} ({dialect} dialect) from udp://"
+            f"{args.local_host}:{channel.sock.getsockname()[1]}",
+            flush=True,
+        )
+        service.run()
 
 
 def _monitor(

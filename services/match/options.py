@@ -124,6 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run_options.add_bus_target_arguments(p, DEFAULT_CELL)
     run_options.add_game_arguments(p)
+    _add_robot_arguments(p)
+    _add_view_arguments(p)
+    _add_recording_arguments(p)
+    _add_match_arguments(p)
+    return p
+
+
+def _add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """What plays the moves: the sim, or a UDP robot through the hardware gateway."""
     p.add_argument(
         "--serve",
         action="store_true",
@@ -148,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ADDR",
         help="the address the hardware gateway sends from (default %(default)s)",
     )
+
+
+def _add_view_arguments(p: argparse.ArgumentParser) -> None:
+    """The camera and vision, and who watches or plays from a page."""
     p.add_argument(
         "--clean-camera",
         action="store_true",
@@ -175,6 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"a human side plays from a page on 127.0.0.1:PORT (default "
         f"{PLAY_WEB_PORT}); the URL with its token is printed",
     )
+
+
+def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
+    """How densely the Rerun recording samples the game (docs/RECORDING.md)."""
     p.add_argument(
         "--record-motion-hz",
         default=None,
@@ -193,6 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="seconds between each service's sends to the recording",
     )
+
+
+def _add_match_arguments(p: argparse.ArgumentParser) -> None:
+    """A match of several boards, its replicas, and the cell's file."""
     p.add_argument(
         "--boards",
         default=None,
@@ -212,7 +233,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="the cell's file, passed to the sim, vision, planner, gateway and conductor",
     )
-    return p
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -400,18 +420,7 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         _refuse_in_match(args, match_resume)
     _refuse_front_ends(args)
     _check_directories(resume, out, match=match, match_resume=match_resume)
-    if args.cell_file is not None and not args.cell_file.is_file():
-        raise RunError(f"--cell-file {args.cell_file}: no such file")
-    if (
-        args.vision_pipeline is not None
-        and args.vision_pipeline not in run_options.VISION_PIPELINES
-    ):
-        raise RunError(
-            f"--vision-pipeline {args.vision_pipeline}: want "
-            f"{' or '.join(run_options.VISION_PIPELINES)}"
-        )
-    if args.dialect is not None and args.dialect not in DIALECTS:
-        raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
+    _refuse_bad_values(args)
     conductor = _conductor_args(args, rest)
     run_dir = resume or out or run_options.default_game_dir()
     if match:
@@ -435,21 +444,13 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
             cell=args.cell,
             resume=resume is not None,
         )
-    options = _service_options(args, rest)
-    env = {
-        name: getattr(args, key)
-        for key, name in RECORD_ENV.items()
-        if getattr(args, key) is not None
-    }
-    if args.play_web is not None:
-        env[TOKEN_ENV] = secrets.token_urlsafe(16)
     return RunRequest(
         plan=plan,
-        options=options,
+        options=_service_options(args, rest),
         conductor_args=tuple(conductor),
         serve=args.serve,
         viewer=args.viewer,
-        env=env,
+        env=_environment(args),
         check_only=args.check,
         argv=tuple(_without(given, ("--out", "--resume"))),
         robot=args.robot,
@@ -457,6 +458,34 @@ def request(args: argparse.Namespace, rest: list[str], given: list[str]) -> RunR
         local_host=args.local_host,
         allow_remote=args.allow_remote,
     )
+
+
+def _refuse_bad_values(args: argparse.Namespace) -> None:
+    """A --cell-file that is not there, an unknown --vision-pipeline or --dialect."""
+    if args.cell_file is not None and not args.cell_file.is_file():
+        raise RunError(f"--cell-file {args.cell_file}: no such file")
+    if (
+        args.vision_pipeline is not None
+        and args.vision_pipeline not in run_options.VISION_PIPELINES
+    ):
+        raise RunError(
+            f"--vision-pipeline {args.vision_pipeline}: want "
+            f"{' or '.join(run_options.VISION_PIPELINES)}"
+        )
+    if args.dialect is not None and args.dialect not in DIALECTS:
+        raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")
+
+
+def _environment(args: argparse.Namespace) -> dict[str, str]:
+    """The services' environment: the recording's rates, and a page's token."""
+    env = {
+        name: getattr(args, key)
+        for key, name in RECORD_ENV.items()
+        if getattr(args, key) is not None
+    }
+    if args.play_web is not None:
+        env[TOKEN_ENV] = secrets.token_urlsafe(16)
+    return env
 
 
 def _refuse_front_ends(args: argparse.Namespace) -> None:

@@ -37,6 +37,17 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
         help="sim speed: 0 = as fast as possible (default), 1 = wall clock",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds camera noise and lighting")
+    _add_camera_arguments(p)
+    p.add_argument("--start-fen", default=START_FEN, help="position set up at start")
+    _add_monitor_arguments(p)
+    p.add_argument("--log-level", default="INFO")
+    args = p.parse_args(argv)
+    _check_numbers(p, args)
+    return args, cell_from_args(p, args)
+
+
+def _add_camera_arguments(p: argparse.ArgumentParser) -> None:
+    """The camera's image, its noise and lighting, and its pose error."""
     p.add_argument(
         "--camera-width",
         type=int,
@@ -75,7 +86,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
         default=(0.0, 0.0, 0.0),
         help="camera orientation error roll,pitch,yaw in degrees",
     )
-    p.add_argument("--start-fen", default=START_FEN, help="position set up at start")
+
+
+def _add_monitor_arguments(p: argparse.ArgumentParser) -> None:
+    """The workspace monitor: on or off, its depth stream, how it halts or slows the arms."""
     p.add_argument(
         "--safety-monitor",
         choices=("on", "off"),
@@ -111,8 +125,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
         "separation of the moving arms' path slows them instead of halting "
         "them (default on; off: every sighting halts)",
     )
-    p.add_argument("--log-level", default="INFO")
-    args = p.parse_args(argv)
+
+
+def _check_numbers(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse (exit 2, naming the flag) a number out of its range."""
     if args.realtime < 0 or not math.isfinite(args.realtime):
         p.error("--realtime must be >= 0")
     for flag, positive in (
@@ -128,7 +144,6 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Cell]
     ):
         if value is not None and (value < 0 or not math.isfinite(value)):
             p.error(f"{flag} must be a finite number >= 0, got {value}")
-    return args, cell_from_args(p, args)
 
 
 def camera_from_args(args: argparse.Namespace, cell: Cell) -> CameraConfig:
