@@ -20,7 +20,7 @@ human promotes goes to the other side's tray.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Callable, Mapping, MutableMapping
 from dataclasses import dataclass
 
 from schemas.messages import Color, MoveAnatomy, PieceType
@@ -123,11 +123,23 @@ def carries(
         if reserve_piece is None:
             raise ValueError(f"{facts.uci} promotes: name the reserve piece it fetches")
         to_tray(mover, facts.piece, facts.from_square)
+    out.extend(_board_carries(facts, name, reserve_piece))
+    return out
+
+
+def _board_carries(
+    facts: MoveAnatomy, name: Callable[[str], str | None], reserve_piece: str | None
+) -> list[Carry]:
+    """The carries onto the board, after any to a tray: the mover's piece (a promotion: the
+    reserve piece it fetches), then a castling rook. `name` maps a square to its piece name."""
+    out: list[Carry] = []
+    if facts.promotion is not None:
+        assert reserve_piece is not None
         out.append(
             Carry(
                 piece=g.canonical_piece(reserve_piece),
                 kind=facts.promotion,
-                color=mover,
+                color=facts.color,
                 from_space=reserve_space(reserve_piece),
                 to_space=facts.to_square,
             )
@@ -137,7 +149,7 @@ def carries(
             Carry(
                 piece=name(facts.from_square),
                 kind=facts.piece,
-                color=mover,
+                color=facts.color,
                 from_space=facts.from_square,
                 to_space=facts.to_square,
             )
@@ -148,7 +160,7 @@ def carries(
             Carry(
                 piece=name(facts.rook_from_square),
                 kind="rook",
-                color=mover,
+                color=facts.color,
                 from_space=facts.rook_from_square,
                 to_space=facts.rook_to_square,
             )

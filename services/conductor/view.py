@@ -52,15 +52,7 @@ def game_view(
         if activity == "waiting_for_you" and sides[mover] == "human"
         else ()
     )
-    clocks_s: dict[str, float] = {}
-    running: Color | None = None
-    if clocks is not None:
-        on = activity not in ("over", "halted")
-        for color in clocks.remaining_s:
-            spent = elapsed_s if on and color == mover else 0.0
-            clocks_s[color] = round(max(0.0, clocks.left_s(color, spent)), 3)
-        if on and clocks.runs(mover):
-            running = mover
+    clocks_s, running = _clock_view(clocks, activity, mover, elapsed_s)
     controls: dict[str, str] = {
         c: str(time_control_of(opts, c)) for c in COLORS if time_control_of(opts, c)
     }
@@ -87,3 +79,20 @@ def game_view(
         termination_text=game.record.termination_text,
         wall_time_s=wall_time_s,
     )
+
+
+def _clock_view(
+    clocks: Clocks | None, activity: Activity, mover: Color, elapsed_s: float
+) -> tuple[dict[str, float], Color | None]:
+    """Each side's time left, `elapsed_s` taken off the mover's while the game is on, and
+    the side whose clock runs (None: no clocks, or none running)."""
+    clocks_s: dict[str, float] = {}
+    running: Color | None = None
+    if clocks is not None:
+        on = activity not in ("over", "halted")
+        for color in clocks.remaining_s:
+            spent = elapsed_s if on and color == mover else 0.0
+            clocks_s[color] = round(max(0.0, clocks.left_s(color, spent)), 3)
+        if on and clocks.runs(mover):
+            running = mover
+    return clocks_s, running

@@ -313,17 +313,7 @@ class InboundGateway:
             self.plans.add(sender, command)
             return proto.OK_REPLY
         if isinstance(command, proto.RunPlan):
-            points, magnet = self.plans.take(sender, command.arm, command.plan)
-            traj = plans.to_trajectory(command.arm, points, magnet, geo=self.cell.geometry)
-            self._at.pop(command.arm, None)
-            s.request(
-                keys.Routes.ARM_TRAJECTORY,
-                traj,
-                TrajectoryDone,
-                arm=command.arm,
-                timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s,
-            )
-            return proto.OK_REPLY
+            return self._run_plan(command, sender)
         if isinstance(command, proto.Halt):
             s.request(
                 keys.Routes.ROBOT_HALT,
@@ -353,23 +343,7 @@ class InboundGateway:
             )
             return proto.OK_REPLY
         if isinstance(command, proto.MoveArm):
-            if self._at.get(command.arm) == command:
-                with self._lock:
-                    self._replayed += 1
-                return proto.OK_REPLY
-            self._at.pop(command.arm, None)
-            done = s.request(
-                keys.Routes.ARM_MOVE_TO,
-                MoveToPointCommand(
-                    arm=command.arm, x_m=command.x_m, y_m=command.y_m, z_m=command.z_m
-                ),
-                TrajectoryDone,
-                arm=command.arm,
-                timeout_s=MOVE_TIMEOUT_S,
-            )
-            recording.set_sim_time(done.stamp_s)
-            self._at[command.arm] = command
-            return proto.OK_REPLY
+            return self._move_arm(command)
         s.request(
             keys.Routes.ARM_MAGNET,
             MagnetCommand(arm=command.arm, on=command.on),
@@ -377,6 +351,39 @@ class InboundGateway:
             arm=command.arm,
             timeout_s=REQUEST_TIMEOUT_S,
         )
+        return proto.OK_REPLY
+
+    def _run_plan(self, command: proto.RunPlan, sender: Address) -> bytes:
+        """`g`: the sender's uploaded plan as one trajectory, replied to when it has run."""
+        points, magnet = self.plans.take(sender, command.arm, command.plan)
+        traj = plans.to_trajectory(command.arm, points, magnet, geo=self.cell.geometry)
+        self._at.pop(command.arm, None)
+        self.service.request(
+            keys.Routes.ARM_TRAJECTORY,
+            traj,
+            TrajectoryDone,
+            arm=command.arm,
+            timeout_s=MOVE_TIMEOUT_S + traj.points[-1].t_s,
+        )
+        return proto.OK_REPLY
+
+    def _move_arm(self, command: proto.MoveArm) -> bytes:
+        """`a`: move to the point, replied to when there; a repeat of the arm's last `a`
+        (an untagged resend) is answered without moving again."""
+        if self._at.get(command.arm) == command:
+            with self._lock:
+                self._replayed += 1
+            return proto.OK_REPLY
+        self._at.pop(command.arm, None)
+        done = self.service.request(
+            keys.Routes.ARM_MOVE_TO,
+            MoveToPointCommand(arm=command.arm, x_m=command.x_m, y_m=command.y_m, z_m=command.z_m),
+            TrajectoryDone,
+            arm=command.arm,
+            timeout_s=MOVE_TIMEOUT_S,
+        )
+        recording.set_sim_time(done.stamp_s)
+        self._at[command.arm] = command
         return proto.OK_REPLY
 
     def _live_image(self) -> Image:

@@ -328,128 +328,146 @@ def board_services(
     """A board's own processes: its recording sink (stopped last, so it receives what the
     others flush on their way out), its sim (or, with --robot, the hardware gateway in its
     place), and in a single game the web viewer and the inbound UDP gateway when asked."""
-    bus = ["--bus", plan.bus, *options.zenoh_args()]
-    cell = ["--cell", board.cell]
-    out = [
-        ServiceSpec(
-            name="recorder",
-            log=board.logs / "recorder.log",
-            stop_last=True,
-            argv=_py(
-                python,
-                "services.recorder",
-                "sink",
-                "--port",
-                str(sink_port),
-                "--save",
-                str(board.game_dir / "recording.rrd"),
-            ),
-        )
-    ]
-    robot = options.robot
-    if robot is None:
-        out.append(
-            ServiceSpec(
-                name="sim",
-                log=board.logs / "sim.log",
-                argv=_py(
-                    python,
-                    "services.sim",
-                    "--bus",
-                    plan.bus,
-                    *cell,
-                    "--seed",
-                    str(board.seed),
-                    *options.sim_args(),
-                    *options.zenoh_args(),
-                    *options.cell_file_args(),
-                ),
-            )
-        )
+    bus_cell = ["--bus", plan.bus, *options.zenoh_args(), "--cell", board.cell]
+    out = [_recorder(board, python, sink_port)]
+    if options.robot is None:
+        out.append(_sim(plan, board, python, options))
     else:
-        out.append(
-            ServiceSpec(
-                name="gateway-hardware",
-                log=board.logs / "gateway-hardware.log",
-                argv=_py(
-                    python,
-                    "services.gateway",
-                    *bus,
-                    *cell,
-                    *options.cell_file_args(),
-                    "hardware",
-                    "--robot",
-                    robot.url,
-                    "--local-host",
-                    robot.local_host,
-                    "--local-port",
-                    str(robot.local_port),
-                    *(["--dialect", robot.dialect] if robot.dialect else []),
-                    *(["--safety-monitor", "on"] if robot.monitor else []),
-                    *robot.extra,
-                    *(["--allow-remote"] if robot.allow_remote else []),
-                ),
-            )
-        )
+        out.append(_hardware_gateway(board, python, options, options.robot, bus_cell))
     if options.web_port is not None:
-        out.append(
-            ServiceSpec(
-                name="recorder-web",
-                log=board.logs / "recorder-web.log",
-                argv=_py(
-                    python,
-                    "services.recorder",
-                    "web",
-                    "--port",
-                    str(options.web_port),
-                    "--sink",
-                    str(sink_port),
-                ),
-            )
-        )
+        out.append(_recorder_web(board, python, options.web_port, sink_port))
     if options.play_web_port is not None:
-        # The page embeds Rerun's web viewer when it runs too; the token is in the environment.
-        viewer = (
-            []
-            if options.web_port is None
-            else ["--rerun-url", web_viewer_url(options.web_port, sink_port)]
-        )
-        out.append(
-            ServiceSpec(
-                name="webplay",
-                log=board.logs / "webplay.log",
-                argv=_py(
-                    python,
-                    "services.webplay",
-                    *bus,
-                    *cell,
-                    "--port",
-                    str(options.play_web_port),
-                    *viewer,
-                ),
-            )
-        )
-    inbound = options.inbound
-    if inbound is not None:
-        out.append(
-            ServiceSpec(
-                name="gateway-inbound",
-                log=board.logs / "gateway-inbound.log",
-                argv=_py(
-                    python,
-                    "services.gateway",
-                    *bus,
-                    *cell,
-                    *options.cell_file_args(),
-                    "inbound",
-                    "--udp-listen",
-                    inbound.listen,
-                    *(["--dialect", inbound.dialect] if inbound.dialect else []),
-                    *(["--allow-remote"] if inbound.allow_remote else []),
-                ),
-            )
-        )
+        port = options.play_web_port
+        out.append(_webplay(board, python, options, port, bus_cell, sink_port))
+    if options.inbound is not None:
+        out.append(_inbound_gateway(board, python, options, options.inbound, bus_cell))
     return out
+
+
+def _recorder(board: Board, python: str, sink_port: int) -> ServiceSpec:
+    """The board's recording sink, saving to its game directory; stopped last."""
+    return ServiceSpec(
+        name="recorder",
+        log=board.logs / "recorder.log",
+        stop_last=True,
+        argv=_py(
+            python,
+            "services.recorder",
+            "sink",
+            "--port",
+            str(sink_port),
+            "--save",
+            str(board.game_dir / "recording.rrd"),
+        ),
+    )
+
+
+def _sim(plan: MatchPlan, board: Board, python: str, options: ServiceOptions) -> ServiceSpec:
+    """The board's sim, seeded with the board's seed."""
+    return ServiceSpec(
+        name="sim",
+        log=board.logs / "sim.log",
+        argv=_py(
+            python,
+            "services.sim",
+            "--bus",
+            plan.bus,
+            "--cell",
+            board.cell,
+            "--seed",
+            str(board.seed),
+            *options.sim_args(),
+            *options.zenoh_args(),
+            *options.cell_file_args(),
+        ),
+    )
+
+
+def _hardware_gateway(
+    board: Board, python: str, options: ServiceOptions, robot: RobotLink, bus_cell: list[str]
+) -> ServiceSpec:
+    """The hardware gateway, in the sim's place, driving the UDP robot of --robot."""
+    return ServiceSpec(
+        name="gateway-hardware",
+        log=board.logs / "gateway-hardware.log",
+        argv=_py(
+            python,
+            "services.gateway",
+            *bus_cell,
+            *options.cell_file_args(),
+            "hardware",
+            "--robot",
+            robot.url,
+            "--local-host",
+            robot.local_host,
+            "--local-port",
+            str(robot.local_port),
+            *(["--dialect", robot.dialect] if robot.dialect else []),
+            *(["--safety-monitor", "on"] if robot.monitor else []),
+            *robot.extra,
+            *(["--allow-remote"] if robot.allow_remote else []),
+        ),
+    )
+
+
+def _recorder_web(board: Board, python: str, web_port: int, sink_port: int) -> ServiceSpec:
+    """Rerun's web viewer of the board's sink."""
+    return ServiceSpec(
+        name="recorder-web",
+        log=board.logs / "recorder-web.log",
+        argv=_py(
+            python,
+            "services.recorder",
+            "web",
+            "--port",
+            str(web_port),
+            "--sink",
+            str(sink_port),
+        ),
+    )
+
+
+def _webplay(
+    board: Board,
+    python: str,
+    options: ServiceOptions,
+    port: int,
+    bus_cell: list[str],
+    sink_port: int,
+) -> ServiceSpec:
+    """The page a human plays from; it embeds Rerun's web viewer when that runs too (the
+    token is in the environment)."""
+    viewer = (
+        []
+        if options.web_port is None
+        else ["--rerun-url", web_viewer_url(options.web_port, sink_port)]
+    )
+    return ServiceSpec(
+        name="webplay",
+        log=board.logs / "webplay.log",
+        argv=_py(python, "services.webplay", *bus_cell, "--port", str(port), *viewer),
+    )
+
+
+def _inbound_gateway(
+    board: Board, python: str, options: ServiceOptions, inbound: InboundLink, bus_cell: list[str]
+) -> ServiceSpec:
+    """The inbound UDP gateway: a UDP controller drives the sim."""
+    return ServiceSpec(
+        name="gateway-inbound",
+        log=board.logs / "gateway-inbound.log",
+        argv=_py(
+            python,
+            "services.gateway",
+            *bus_cell,
+            *options.cell_file_args(),
+            "inbound",
+            "--udp-listen",
+            inbound.listen,
+            *(["--dialect", inbound.dialect] if inbound.dialect else []),
+            *(["--allow-remote"] if inbound.allow_remote else []),
+        ),
+    )
 
 
 def web_viewer_url(web_port: int, sink_port: int) -> str:
