@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import chess
 import numpy as np
@@ -137,30 +137,71 @@ def build_path(
     config: PlannerConfig,
 ) -> Path:
     """The seven-point paths of the actions, chained, from rest to rest."""
-    geo = config.geometry
-    spec = geo.arms[arm]
-    waypoints: list[Waypoint] = [Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest")]
-    legs: list[Leg] = []
-    limits: list[MotionLimits] = []
+    spec = config.geometry.arms[arm]
+    path = _PathBuilder(
+        config, spec.base_xy_m, [Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest")]
+    )
     occupancy = {o.space: o for o in standing}
-    sets: list[tuple[Standing, ...]] = []
-
-    def go(point: Waypoint, leg: Leg, lim: MotionLimits, *, straight: bool = False) -> None:
-        if not straight:
-            for via in _via_points(waypoints[-1].xyz_m, point.xyz_m, spec.base_xy_m, config):
-                waypoints.append(Waypoint(xyz_m=via, stop=False, kind="via"))
-                legs.append(leg)
-                limits.append(lim)
-        waypoints.append(point)
-        legs.append(leg)
-        limits.append(lim)
-
-    post = config.post_switch_dwell_s
-    grip_pre, release_pre = config.pre_grip_dwell_s, config.pre_release_dwell_s
     released: tuple[str, ...] = ()
     for k, act in enumerate(actions):
-        sets.append(tuple(occupancy.values()))
-        before = len(sets) - 1
+        path.pick_and_place(k, act, occupancy, released)
+        released = (act.place_space,)
+    path.go(
+        Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest"),
+        Leg(
+            carrying=None,
+            action_index=-1,
+            exclude_space=None,
+            obstacle_set=len(path.sets) - 1,
+            near_spaces=released,
+        ),
+        config.free,
+    )
+    return Path(
+        waypoints=tuple(path.waypoints),
+        legs=tuple(path.legs),
+        limits=tuple(path.limits),
+        obstacle_sets=tuple(path.sets),
+    )
+
+
+@dataclass
+class _PathBuilder:
+    """A path being built: its waypoints, each one's leg and limits, the obstacle sets."""
+
+    config: PlannerConfig
+    base_xy_m: tuple[float, float]
+    waypoints: list[Waypoint]
+    legs: list[Leg] = field(default_factory=list)
+    limits: list[MotionLimits] = field(default_factory=list)
+    sets: list[tuple[Standing, ...]] = field(default_factory=list)
+
+    def go(self, point: Waypoint, leg: Leg, lim: MotionLimits, *, straight: bool = False) -> None:
+        """Add `point`; unless `straight`, through the via points the line to it needs."""
+        if not straight:
+            last = self.waypoints[-1].xyz_m
+            for via in _via_points(last, point.xyz_m, self.base_xy_m, self.config):
+                self.waypoints.append(Waypoint(xyz_m=via, stop=False, kind="via"))
+                self.legs.append(leg)
+                self.limits.append(lim)
+        self.waypoints.append(point)
+        self.legs.append(leg)
+        self.limits.append(lim)
+
+    def pick_and_place(
+        self,
+        k: int,
+        act: PickPlaceAction,
+        occupancy: dict[str, Standing],
+        released: tuple[str, ...],
+    ) -> None:
+        """Action `k`'s seven-point path (less the rests); books the piece's move in
+        `occupancy`. `released` is the space the previous action let go of."""
+        config, geo = self.config, self.config.geometry
+        post = config.post_switch_dwell_s
+        grip_pre, release_pre = config.pre_grip_dwell_s, config.pre_release_dwell_s
+        self.sets.append(tuple(occupancy.values()))
+        before = len(self.sets) - 1
         px, py = (
             (act.pick_xy_m[0], act.pick_xy_m[1])
             if act.pick_xy_m
@@ -182,66 +223,37 @@ def build_path(
         held = Leg(
             carrying=act.piece, action_index=k, exclude_space=act.pick_space, obstacle_set=before
         )
-        go(above_pick, empty, config.free)
-        go(
-            Waypoint(
-                xyz_m=(px, py, act.grip_height_m),
-                stop=True,
-                kind="grip",
-                dwell_s=grip_pre + post,
-                magnet_on=True,
-                switch_after_s=grip_pre,
-            ),
-            to_grip,
-            config.free,
-            straight=True,
-        )
-        go(above_pick, held, config.carrying, straight=True)
-        go(above_place, held, config.carrying)
-        go(
-            Waypoint(
-                xyz_m=(qx, qy, act.grip_height_m),
-                stop=True,
-                kind="grip",
-                dwell_s=release_pre + post,
-                magnet_on=False,
-                switch_after_s=release_pre,
-            ),
-            held,
-            config.carrying,
-            straight=True,
-        )
+        self.go(above_pick, empty, config.free)
+        grip = _magnet_point(px, py, act.grip_height_m, pre_s=grip_pre, post_s=post, on=True)
+        self.go(grip, to_grip, config.free, straight=True)
+        self.go(above_pick, held, config.carrying, straight=True)
+        self.go(above_place, held, config.carrying)
+        release = _magnet_point(qx, qy, act.grip_height_m, pre_s=release_pre, post_s=post, on=False)
+        self.go(release, held, config.carrying, straight=True)
         occupancy.pop(act.pick_space, None)
         occupancy[act.place_space] = standing_piece(act.place_space, qx, qy, act.piece, geo)
-        sets.append(tuple(occupancy.values()))
-        go(
-            above_place,
-            Leg(
-                carrying=None,
-                action_index=k,
-                exclude_space=act.place_space,
-                obstacle_set=len(sets) - 1,
-            ),
-            config.free,
-            straight=True,
-        )
-        released = (act.place_space,)
-    go(
-        Waypoint(xyz_m=spec.rest_xyz_m, stop=True, kind="rest"),
-        Leg(
+        self.sets.append(tuple(occupancy.values()))
+        leave = Leg(
             carrying=None,
-            action_index=-1,
-            exclude_space=None,
-            obstacle_set=len(sets) - 1,
-            near_spaces=released,
-        ),
-        config.free,
-    )
-    return Path(
-        waypoints=tuple(waypoints),
-        legs=tuple(legs),
-        limits=tuple(limits),
-        obstacle_sets=tuple(sets),
+            action_index=k,
+            exclude_space=act.place_space,
+            obstacle_set=len(self.sets) - 1,
+        )
+        self.go(above_place, leave, config.free, straight=True)
+
+
+def _magnet_point(
+    x: float, y: float, z: float, *, pre_s: float, post_s: float, on: bool
+) -> Waypoint:
+    """A stop at grip height where the magnet switches `on` (or off) after `pre_s`, the arm
+    staying `post_s` more."""
+    return Waypoint(
+        xyz_m=(x, y, z),
+        stop=True,
+        kind="grip",
+        dwell_s=pre_s + post_s,
+        magnet_on=on,
+        switch_after_s=pre_s,
     )
 
 
@@ -455,27 +467,7 @@ def build_plan(
     spec = config.geometry.arms[arm]
     other = config.geometry.arms["b" if arm == "w" else "w"]
     path = build_path(actions, arm, standing, config)
-    factors = [1.0] * len(path.legs)
-    for attempt in range(config.velocity_retries + 1):
-        limits = [
-            lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors, strict=True)
-        ]
-        segments = time_path(path, limits, config)
-        samples = sample(segments, spec, config)
-        too_fast = safety.joint_velocity_violations(spec, samples)
-        if not too_fast:
-            break
-        if attempt == config.velocity_retries:
-            worst = max(too_fast, key=lambda i: too_fast[i])
-            raise Refused(
-                "joint_velocity",
-                f"segment {worst} ({segments[worst].start.kind} "
-                f"-> {segments[worst].end.kind}) still needs "
-                f"{too_fast[worst]:.2f}x the joint speed limit after "
-                f"{attempt} slow-downs",
-            )
-        for i, ratio in too_fast.items():
-            factors[segments[i].leg_index] *= min(config.velocity_retry_factor, 1.0 / ratio)
+    segments, samples, factors = _time_within_joint_speeds(path, spec, config)
     safety.check_above_board(samples)
     safety.check_joint_limits(spec, samples)
     excess = safety.cartesian_limit_excess(samples, segments)
@@ -507,6 +499,35 @@ def build_plan(
         other_arm_distance_m=other_d,
         slowdowns={i: f for i, f in enumerate(factors) if f != 1.0},
     )
+
+
+def _time_within_joint_speeds(
+    path: Path, spec: geometry.ArmSpec, config: PlannerConfig
+) -> tuple[list[Segment], Samples, list[float]]:
+    """The path timed and sampled, its legs slowed (each leg's factor returned) until no
+    joint is too fast; Refused `joint_velocity` when the retries run out."""
+    factors = [1.0] * len(path.legs)
+    for attempt in range(config.velocity_retries + 1):
+        limits = [
+            lim.scaled(f) if f != 1.0 else lim for lim, f in zip(path.limits, factors, strict=True)
+        ]
+        segments = time_path(path, limits, config)
+        samples = sample(segments, spec, config)
+        too_fast = safety.joint_velocity_violations(spec, samples)
+        if not too_fast:
+            break
+        if attempt == config.velocity_retries:
+            worst = max(too_fast, key=lambda i: too_fast[i])
+            raise Refused(
+                "joint_velocity",
+                f"segment {worst} ({segments[worst].start.kind} "
+                f"-> {segments[worst].end.kind}) still needs "
+                f"{too_fast[worst]:.2f}x the joint speed limit after "
+                f"{attempt} slow-downs",
+            )
+        for i, ratio in too_fast.items():
+            factors[segments[i].leg_index] *= min(config.velocity_retry_factor, 1.0 / ratio)
+    return segments, samples, factors
 
 
 def plan_move(

@@ -417,21 +417,11 @@ def blend_stretch(
     lift - across - lower (via points, or no point at the top). `top_z_m`: the height of
     the top instead of the path's (never below either end); `end_fraction`: the lowering's
     own fraction (default: `fraction`)."""
+    columns = _lift_across_lower(waypoints)
+    if columns is None:
+        return None
+    column_at_start, column_at_end = columns
     first, last = waypoints[0], waypoints[-1]
-    inner = waypoints[1:-1]
-    if (
-        not (first.stop and last.stop)
-        or not inner
-        or len(inner) > 2
-        or any(w.stop or w.kind != "above" for w in inner)
-    ):
-        return None
-    column_at_start = _same_xy(inner[0], first)
-    column_at_end = _same_xy(inner[-1], last)
-    if len(inner) == 2 and not (column_at_start and column_at_end):
-        return None
-    if len(inner) == 1 and column_at_start == column_at_end:
-        return None
     top = (
         max(w.xyz_m[2] for w in waypoints)
         if top_z_m is None
@@ -448,6 +438,44 @@ def blend_stretch(
         min_vertical_m=min_vertical_m,
         end_fraction=end_fraction,
     )
+    return _windows(blend, columns, first, last, legs, limits, start_s=start_s, first_leg=first_leg)
+
+
+def _lift_across_lower(waypoints: Sequence[Waypoint]) -> tuple[bool, bool] | None:
+    """Whether a stop-to-stop stretch lifts straight up at its start and lowers straight down
+    at its end; None when it is not a plain lift - across - lower."""
+    first, last = waypoints[0], waypoints[-1]
+    inner = waypoints[1:-1]
+    if (
+        not (first.stop and last.stop)
+        or not inner
+        or len(inner) > 2
+        or any(w.stop or w.kind != "above" for w in inner)
+    ):
+        return None
+    column_at_start = _same_xy(inner[0], first)
+    column_at_end = _same_xy(inner[-1], last)
+    if len(inner) == 2 and not (column_at_start and column_at_end):
+        return None
+    if len(inner) == 1 and column_at_start == column_at_end:
+        return None
+    return column_at_start, column_at_end
+
+
+def _windows(
+    blend: Blend,
+    columns: tuple[bool, bool],
+    first: Waypoint,
+    last: Waypoint,
+    legs: Sequence[Leg],
+    limits: MotionLimits,
+    *,
+    start_s: float,
+    first_leg: int,
+) -> list[Segment]:
+    """The blend cut into one segment per leg (lift, across, lower), each a window of it;
+    `columns`: whether it lifts straight up at the start, lowers straight down at the end."""
+    column_at_start, column_at_end = columns
     cuts = [0.0]
     if column_at_start:
         cuts.append(blend.across_start_s)
