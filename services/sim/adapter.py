@@ -58,6 +58,26 @@ from services.sim.world import World
 log = logging.getLogger("chessbot.sim")
 
 
+def _log_motion_series() -> None:
+    """The joint and tip-speed series of each arm, executed (thick) and planned (thin)."""
+    for arm in g.ARM_IDS:
+        for kind in ("executed", "planned"):
+            width = 1.0 if kind == "planned" else 2.5
+            rr.log(
+                f"motion/{arm}/joints/{kind}",
+                rr.SeriesLines(
+                    names=[f"{arm} {j} {kind}" for j in ("shoulder", "elbow", "quill")],
+                    widths=width,
+                ),
+                static=True,
+            )
+            rr.log(
+                f"motion/{arm}/tip_speed/{kind}",
+                rr.SeriesLines(names=f"{arm} tip {kind}", widths=width),
+                static=True,
+            )
+
+
 def _rgb8(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
     return (int(rgb[0] * 255), int(rgb[1] * 255), int(rgb[2] * 255))
 
@@ -424,6 +444,16 @@ class SimRobot:
 
     def _log_static(self) -> None:
         rr.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_board()
+        self._log_camera()
+        _log_motion_series()
+        if self._staunton:
+            self._log_look_static()
+            return
+        self._log_piece_boxes()
+
+    def _log_board(self) -> None:
+        """The board's squares in the cell's colours, and its outline."""
         cell, geo = self.world.cell, self.world.geo
         half = geo.half_board_m
         centers, sizes, colors = [], [], []
@@ -454,26 +484,10 @@ class SimRobot:
             ),
             static=True,
         )
-        self._log_camera()
-        for arm in g.ARM_IDS:
-            for kind in ("executed", "planned"):
-                width = 1.0 if kind == "planned" else 2.5
-                rr.log(
-                    f"motion/{arm}/joints/{kind}",
-                    rr.SeriesLines(
-                        names=[f"{arm} {j} {kind}" for j in ("shoulder", "elbow", "quill")],
-                        widths=width,
-                    ),
-                    static=True,
-                )
-                rr.log(
-                    f"motion/{arm}/tip_speed/{kind}",
-                    rr.SeriesLines(names=f"{arm} tip {kind}", widths=width),
-                    static=True,
-                )
-        if self._staunton:
-            self._log_look_static()
-            return
+
+    def _log_piece_boxes(self) -> None:
+        """Each piece as a box of its base and height, in its side's colour."""
+        cell, geo = self.world.cell, self.world.geo
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
             spec = geo.pieces[kind]

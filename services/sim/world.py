@@ -318,18 +318,7 @@ class World:
         m = self.model
         self._index_pieces()
         self._index_arms()
-        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
-        self._holding: dict[ArmId, str | None] = dict.fromkeys(g.ARM_IDS, None)
-        self._exec: dict[ArmId, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
-        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARM_IDS, None)
-        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
-        self._drop_after_s: dict[str | None, float] = {}
-        """Armed drop faults: arm (None: any) -> seconds after the next grip."""
-        self._place_at: dict[str, tuple[float, float]] = {}
-        """Armed place_between faults: piece -> where its next teleport puts it."""
-        self._gains = (m.actuator_gainprm.copy(), m.actuator_biasprm.copy())
-        self.fault_log: list[str] = []
-        """What the injected faults did, in order (tests and logs)."""
+        self._init_arm_state()
         self._renderer: mujoco.Renderer | None = None
         self._base_headlight = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy())
         self._base_lights = (m.light_ambient.copy(), m.light_diffuse.copy())
@@ -347,6 +336,21 @@ class World:
         # that pass fails (a contact frame between bodies not yet positioned).
         if self.config.sleep:
             m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+
+    def _init_arm_state(self) -> None:
+        """Each arm's magnet, held piece and motion, and the faults armed (none yet)."""
+        self._magnet_on: dict[str, bool] = dict.fromkeys(g.ARM_IDS, False)
+        self._holding: dict[ArmId, str | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._exec: dict[ArmId, _Executor | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._done: dict[str, TrajectoryDone | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._stalled: dict[str, str | None] = dict.fromkeys(g.ARM_IDS, None)
+        self._drop_after_s: dict[str | None, float] = {}
+        """Armed drop faults: arm (None: any) -> seconds after the next grip."""
+        self._place_at: dict[str, tuple[float, float]] = {}
+        """Armed place_between faults: piece -> where its next teleport puts it."""
+        self._gains = (self.model.actuator_gainprm.copy(), self.model.actuator_biasprm.copy())
+        self.fault_log: list[str] = []
+        """What the injected faults did, in order (tests and logs)."""
 
     def _index_pieces(self) -> None:
         """Each piece's joint addresses (position, velocity) and body in the model."""

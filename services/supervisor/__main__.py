@@ -144,43 +144,44 @@ def main(argv: list[str] | None = None) -> int:
     print(f"supervisor: started {', '.join(c.name for c in children)}", flush=True)
     while not stop_signal and not gave_up:
         time.sleep(0.1)
-        now = time.monotonic()
-        for c in children:
-            assert c.proc is not None
-            code = c.proc.poll()
-            if code is None:
-                continue
-            if not c.policy.exited(now):
-                print(
-                    f"supervisor: {c.name} exited ({code}) and used up "
-                    f"{c.policy.max_restarts} restarts; stopping everything",
-                    flush=True,
-                )
-                gave_up = True
-                break
-            if c.policy.due(now):
-                waited = c.policy.restarting(now)
-                c.start(guard.stdin)
-                print(
-                    f"supervisor: restarted {c.name} (exit {code}, restart {c.policy.restarts})",
-                    flush=True,
-                )
-                with restarts_log.open("a") as f:
-                    f.write(
-                        json.dumps(
-                            {
-                                "service": c.name,
-                                "exit": code,
-                                "backoff_s": waited,
-                                "wall_time": time.time(),
-                            }
-                        )
-                        + "\n"
-                    )
+        gave_up = _tend(children, guard.stdin, restarts_log, time.monotonic())
     stop_all(children)
     guard.stdin.close()
     guard.wait(timeout=30)
     return 1 if gave_up else 0
+
+
+def _tend(children: list[Child], guard_stdin: IO[str], restarts_log: Path, now: float) -> bool:
+    """Restart each exited child that is due (logged to `restarts_log`); True when one has
+    used up its restarts (said on stdout): everything stops."""
+    for c in children:
+        assert c.proc is not None
+        code = c.proc.poll()
+        if code is None:
+            continue
+        if not c.policy.exited(now):
+            print(
+                f"supervisor: {c.name} exited ({code}) and used up "
+                f"{c.policy.max_restarts} restarts; stopping everything",
+                flush=True,
+            )
+            return True
+        if c.policy.due(now):
+            waited = c.policy.restarting(now)
+            c.start(guard_stdin)
+            print(
+                f"supervisor: restarted {c.name} (exit {code}, restart {c.policy.restarts})",
+                flush=True,
+            )
+            record = {
+                "service": c.name,
+                "exit": code,
+                "backoff_s": waited,
+                "wall_time": time.time(),
+            }
+            with restarts_log.open("a") as f:
+                f.write(json.dumps(record) + "\n")
+    return False
 
 
 if __name__ == "__main__":
