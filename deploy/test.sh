@@ -8,6 +8,8 @@ bash deploy/setup.sh
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 echo "== ruff"
 .venv/bin/ruff check .
+echo "== ruff format"
+.venv/bin/ruff format --check .
 echo "== mypy"
 .venv/bin/mypy
 echo "== pytest"
