@@ -168,6 +168,25 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
     pts, _ = saddle_points(gray)
     if len(pts) < min_corners:
         raise BoardNotFound(f"no chequer board found: only {len(pts)} square corners in view")
+    best = _largest_grid(pts)
+    if len(best) < min_corners:
+        raise BoardNotFound(f"no chequer board found: the best grid of square corners has "
+                            f"{len(best)} corners, want {min_corners}")
+    ij = np.array(list(best), np.int64)
+    px = pts[list(best.values())].astype(np.float64)
+    ij, px = _drop_off_fit(ij, px, min_corners)
+    keep = _chequer_corners(gray, ij, px)
+    if keep.sum() >= min_corners:
+        ij, px = ij[keep], px[keep]
+    ij = ij - ij.min(axis=0)
+    h = _fit(ij, px)
+    assert h is not None
+    return Grid(ij=ij, px=px, homography=h)
+
+
+def _largest_grid(pts: np.ndarray) -> dict[tuple[int, int], int]:
+    """The largest grid grown from a seed cell (a corner, two neighbours, the fourth corner
+    of their cell), over the first 120 corners' seeds until one is large enough."""
     d = np.linalg.norm(pts[None, :, :] - pts[:, None, :], axis=2)
     np.fill_diagonal(d, np.inf)
     near = np.argsort(d, axis=1)[:, :8]
@@ -176,21 +195,11 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
     for c in range(min(len(pts), 120)):
         for x in range(len(near[c])):
             for y in range(x + 1, len(near[c])):
-                a, b = near[c][x], near[c][y]
-                u, v = pts[a] - pts[c], pts[b] - pts[c]
-                lu, lv = float(np.hypot(*u)), float(np.hypot(*v))
-                if not (0.6 < lu / lv < 1.6):
-                    continue
-                cos = float(np.dot(u, v)) / (lu * lv)
-                if abs(cos) > 0.7:
-                    continue
-                diag = pts[c] + u + v
-                k = int(np.argmin(np.linalg.norm(pts - diag, axis=1)))
-                if float(np.linalg.norm(pts[k] - diag)) > 0.25 * min(lu, lv) or k in (a, b, c):
+                seed = _seed_cell(pts, c, int(near[c][x]), int(near[c][y]))
+                if seed is None:
                     continue
                 tried += 1
-                grown = _grow(pts, pts, {(0, 0): c, (1, 0): int(a), (0, 1): int(b),
-                                         (1, 1): k})
+                grown = _grow(pts, pts, seed)
                 if len(grown) > len(best):
                     best = grown
                 break
@@ -198,12 +207,29 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
                 break
         if len(best) >= 40 or (tried > 60 and len(best) >= 25):
             break
-    if len(best) < min_corners:
-        raise BoardNotFound(f"no chequer board found: the best grid of square corners has "
-                            f"{len(best)} corners, want {min_corners}")
-    ij = np.array(list(best), np.int64)
-    px = pts[list(best.values())].astype(np.float64)
-    # Saddles of a piece's outline that happened to lie near a grid point: off the fit.
+    return best
+
+
+def _seed_cell(pts: np.ndarray, c: int, a: int, b: int) -> dict[tuple[int, int], int] | None:
+    """Corners c, a, b and the one nearest c + (a - c) + (b - c) as a grid cell, when the two
+    sides are alike in length, far from parallel, and that fourth corner is there."""
+    u, v = pts[a] - pts[c], pts[b] - pts[c]
+    lu, lv = float(np.hypot(*u)), float(np.hypot(*v))
+    if not (0.6 < lu / lv < 1.6):
+        return None
+    cos = float(np.dot(u, v)) / (lu * lv)
+    if abs(cos) > 0.7:
+        return None
+    diag = pts[c] + u + v
+    k = int(np.argmin(np.linalg.norm(pts - diag, axis=1)))
+    if float(np.linalg.norm(pts[k] - diag)) > 0.25 * min(lu, lv) or k in (a, b, c):
+        return None
+    return {(0, 0): c, (1, 0): a, (0, 1): b, (1, 1): k}
+
+
+def _drop_off_fit(ij: np.ndarray, px: np.ndarray, min_corners: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Saddles of a piece's outline that happened to lie near a grid point: off the fit."""
     for _ in range(3):
         h = _fit(ij, px)
         assert h is not None
@@ -212,13 +238,7 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
         if keep.all() or keep.sum() < min_corners:
             break
         ij, px = ij[keep], px[keep]
-    keep = _chequer_corners(gray, ij, px)
-    if keep.sum() >= min_corners:
-        ij, px = ij[keep], px[keep]
-    ij = ij - ij.min(axis=0)
-    h = _fit(ij, px)
-    assert h is not None
-    return Grid(ij=ij, px=px, homography=h)
+    return ij, px
 
 
 def _chequer_corners(gray: np.ndarray, ij: np.ndarray, px: np.ndarray) -> np.ndarray:

@@ -160,16 +160,7 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     diff = changed_pixels(before, change)
     touched = touched_squares(before, diff)
     after.adopt_fits(before, diff.astype(bool))
-    legal = list(board.legal_moves)
-    candidates = [m for m in legal if chess.square_name(m.from_square) in touched
-                  and chess.square_name(m.to_square) in touched] or legal
-    scores: dict[str, float] = {}
-    anatomy: dict[str, dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]] = {}
-    for move in candidates:
-        ch = changed_squares(board, move)
-        anatomy[move.uci()] = ch
-        scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
-                                 for s, (b, a) in ch.items())
+    scores, anatomy = _scored_moves(board, touched, after)
     min_area = int(config.min_change_area_frac * config.px_per_square ** 2)
 
     def changed() -> list[str]:
@@ -201,16 +192,42 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     left = change_blobs(before, after, min_area, config.change_threshold, ignore=explained)
     extra = sorted({s for blob in left for s in blob_squares(after, blob)})
     if bad or extra:
-        what = []
-        if bad:
-            what.append(f"{best} does not fit {', '.join(sorted(set(bad)))}")
-        if extra:
-            what.append(f"changes at {', '.join(extra)} that {best} does not explain")
-        return desync("; ".join(what), best)
+        return desync(_misfit_reason(best, bad, extra), best)
     conf = float(np.clip((s1 - max(s2, 0.0)) / s1, 0.0, 1.0))
     if type_margin is not None and type_margin[0] < conf:
         conf, runner = type_margin
     return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, change)
+
+
+Anatomy = dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]
+"""Square -> (what stands there before, after) for the squares a move changes."""
+
+
+def _scored_moves(board: chess.Board, touched: set[str], after: BoardImage
+                  ) -> tuple[dict[str, float], dict[str, Anatomy]]:
+    """Each candidate move's score (what the after image gains by it) and the squares it
+    changes; the candidates are the legal moves whose squares both changed, or all of them."""
+    legal = list(board.legal_moves)
+    candidates = [m for m in legal if chess.square_name(m.from_square) in touched
+                  and chess.square_name(m.to_square) in touched] or legal
+    scores: dict[str, float] = {}
+    anatomy: dict[str, Anatomy] = {}
+    for move in candidates:
+        ch = changed_squares(board, move)
+        anatomy[move.uci()] = ch
+        scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
+                                 for s, (b, a) in ch.items())
+    return scores, anatomy
+
+
+def _misfit_reason(best: str, bad: list[str], extra: list[str]) -> str:
+    """A desync's reason: the squares the best move does not fit, the changes it leaves."""
+    what = []
+    if bad:
+        what.append(f"{best} does not fit {', '.join(sorted(set(bad)))}")
+    if extra:
+        what.append(f"changes at {', '.join(extra)} that {best} does not explain")
+    return "; ".join(what)
 
 
 def _promotion_choice(board: chess.Board, uci: str, after: BoardImage
@@ -230,8 +247,8 @@ def _promotion_choice(board: chess.Board, uci: str, after: BoardImage
     return best, (0.0, runner)
 
 
-def _misfits(anatomy: dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]],
-             before: BoardImage, after: BoardImage) -> tuple[list[str], np.ndarray]:
+def _misfits(anatomy: Anatomy, before: BoardImage, after: BoardImage
+             ) -> tuple[list[str], np.ndarray]:
     """The squares a move changes whose after image does not show what it leaves there, and
     the pixels its pieces cover before and after (the change it explains)."""
     config = before.model.config
