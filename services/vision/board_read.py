@@ -8,6 +8,13 @@ occupied square's piece type, and a position that can stand on a board.
   and mirrored, as spectra over the patch's angles, so that a piece's patch is compared with
   all of them at every turn at once (a circular correlation by FFT), on the samples both can
   tell.
+- `TopBank`: a black piece's cross-section, free of the view: its walls are black too and
+  lengthen its outline away from the camera's foot, by as much as the square is far from it,
+  so a knight's outline from rank 8 is a rook's. On a plane at the piece's height the walls
+  reach inward from the true top, on the board plane outward from the true base: what shows
+  the piece on both is the cross-section (of a convex prism, exactly). Each type's height is
+  the one at which the start position's pieces of the type agree best with each other and
+  with the other colour's tops.
 - `plausible`: the nearest type of each piece, then the position made one a board can hold
   (one king a side, no pawn on its first or last rank, no more pieces of a type than the start
   set and the promotions its missing pawns allow), changing the pieces that cost least.
@@ -19,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import chess
+import cv2
 import numpy as np
 
 from services.vision import look as lk
@@ -34,6 +42,14 @@ GAIN_BAND = 0.05
 """Squares whose light ratio is within this share of each other count as one group."""
 START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
                chess.KING: 1}
+TOP_Z = tuple(0.8 + 0.1 * k for k in range(13))
+"""Heights (squares) tried for a type's top (a pawn's is about one square, a king's two; lower
+ones let a triangle's wide smeared outline pass for a low top)."""
+TOP_PATCH_W = 2.0
+"""Weight of the patches' distance added to the tops' once confirmed moves have added
+patches from all over the board (the known position's alone are lengthened by their walls)."""
+TOP_GRID = tuple(0.05 * k - 0.6 for k in range(25))
+"""Offsets (squares) of the grid about the square's centre where a piece's centre is sought."""
 TYPES = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
 
 
@@ -249,3 +265,145 @@ def _first_fault(pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, fl
 def _always(types: tuple[int, ...]) -> Callable[[int], tuple[int, ...]]:
     """The same types for every square."""
     return lambda _s: types
+
+
+def _project(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
+    """Nx3 board points -> Nx2 image points: the pose's pinhole by matrix product (as
+    BoardPose.project, which has no distortion either, at a tenth of the cost for many)."""
+    r, _ = cv2.Rodrigues(maps.pose.rvec)
+    cam = pts @ r.T + maps.pose.tvec.reshape(1, 3)
+    uvw = cam @ maps.pose.camera_matrix.T
+    out: np.ndarray = uvw[:, :2] / uvw[:, 2:3]
+    return out
+
+
+def _shows(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: np.ndarray,
+           xy: np.ndarray, z_m: np.ndarray, color: bool
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(which of the board-frame points xy at heights z_m show the piece's colour on the
+    plane and on the board plane below, which can tell, the samples on the plane): one
+    sample of each, all at once."""
+    want = 2 if color else 3
+    pts = np.concatenate([np.column_stack([xy, z_m]),
+                          np.column_stack([xy, np.zeros(len(xy))])])
+    vals = sampling.sample(img, _project(maps, pts))
+    cls = look.classify(np.concatenate([squares, squares]), vals) == want
+    seen = (lk._on_board(maps, pts) if look.frame_like[color] else np.ones(len(pts), bool))
+    n = len(xy)
+    return cls[:n] & cls[n:] & seen[:n] & seen[n:], seen[:n] & seen[n:], vals[:n]
+
+
+def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int],
+                color: bool, z: float) -> list[np.ndarray]:
+    """Each piece's polar patch (as look.patch_of: outline, shade, which samples tell) of
+    what shows its colour both z squares up and on the board plane, about the centre of
+    that: its cross-section, where z is its height."""
+    s = maps.pose.square_m
+    sq = np.array(squares, int)
+    centre = np.array([sampling.square_xy(q, s) for q in squares]).reshape(-1, 2)
+    grid = np.array([(u, v) for u in TOP_GRID for v in TOP_GRID]) * s
+    xy = (centre[:, None, :] + grid[None, :, :]).reshape(-1, 2)
+    shown, _, _ = _shows(look, maps, img, np.repeat(sq, len(grid)), xy,
+                         np.full(len(xy), z * s), color)
+    fg = np.asarray(shown).reshape(len(sq), len(grid))
+    cnt = np.maximum(fg.sum(axis=1), 1)[:, None]
+    found = np.asarray(fg.sum(axis=1) > 0)
+    mid = np.where(found[:, None],
+                   centre + (fg[:, :, None] * grid[None]).sum(axis=1) / cnt, centre)
+    rs = np.array([r * s for r in lk.PATCH_R])[:, None]
+    ring = np.column_stack([(rs * lk._PATCH_COS).ravel(), (rs * lk._PATCH_SIN).ravel()])
+    xy = (mid[:, None, :] + ring[None]).reshape(-1, 2)
+    per = len(ring)
+    outline, seen, vals = _shows(look, maps, img, np.repeat(sq, per), xy,
+                                 np.full(len(xy), z * s), color)
+    ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
+    shade = np.clip((vals / np.maximum(look.level[np.repeat(sq, per)] * look.gain,
+                                       1.0)).mean(axis=1) / ref, 0.0, 2.0)
+    out = np.stack([outline, shade * outline, seen]).astype(np.float32)
+    return list(out.reshape(3, len(sq), len(lk.PATCH_R), lk.PATCH_A).transpose(1, 0, 2, 3))
+
+
+def bank_of(kinds_patches: dict[int, list[np.ndarray]], color: bool) -> PatchBank:
+    """A PatchBank of one colour from type -> patches (each and its mirror image)."""
+    rows, kinds = [], []
+    for t, seen in kinds_patches.items():
+        for p in seen:
+            for q in (p, p[:, :, ::-1]):
+                rows.append(_exemplar_terms(q))
+                kinds.append(t)
+    spec = np.ascontiguousarray(np.fft.rfft(np.stack(rows), axis=-1)[..., :FREQS].transpose(
+        1, 3, 2, 0)).astype(np.complex64)
+    return PatchBank({color: spec, not color: spec[..., :0]},
+                     {color: np.array(kinds, int), not color: np.zeros(0, int)}, ())
+
+
+@dataclass
+class TopBank:
+    """One colour's cross-sections as learned from the known position: each type's height
+    (squares) and its pieces' top patches there."""
+
+    color: bool
+    heights: dict[int, float]
+    bank: PatchBank
+
+    @classmethod
+    def learn(cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board,
+              color: bool) -> TopBank | None:
+        """Each type's height: where its pieces' top patches agree best with each other and
+        with the other colour's patches of the type (whose tops alone show their colour);
+        None when the position lacks a type of either colour."""
+        own: dict[int, list[int]] = {t: [] for t in TYPES}
+        other: dict[int, list[np.ndarray]] = {t: [] for t in TYPES}
+        for s, p in board.piece_map().items():
+            if p.color == color:
+                own[p.piece_type].append(s)
+            else:
+                other[p.piece_type].append(lk.patch_of(look, maps, img, s, p.color))
+        if not all(own[t] and other[t] for t in TYPES):
+            return None
+        heights: dict[int, float] = {}
+        tops: dict[int, list[np.ndarray]] = {}
+        for t in TYPES:
+            ref = bank_of({t: other[t]}, color)
+            best: tuple[float, float, list[np.ndarray]] | None = None
+            for z in TOP_Z:
+                ps = top_patches(look, maps, img, own[t], color, z)
+                score = float(ref.distances(ps, color).mean()) + _spread(ps, color)
+                if best is None or score < best[0]:
+                    best = (score, z, ps)
+            assert best is not None
+            heights[t], tops[t] = best[1], best[2]
+        return cls(color, heights, bank_of(tops, color))
+
+    def costs(self, look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int]
+              ) -> list[dict[int, float]]:
+        """For each piece, type -> the distance of its top patch at the type's height to the
+        nearest learned one of the type."""
+        out: list[dict[int, float]] = [{} for _ in squares]
+        kinds = self.bank.types[self.color]
+        for t in TYPES:
+            d = self.bank.distances(top_patches(look, maps, img, squares, self.color,
+                                                self.heights[t]), self.color)
+            for row, c in zip(d, out, strict=True):
+                c[t] = float(row[kinds == t].min())
+        return out
+
+
+def with_tops(patch: list[dict[int, float]], tops: list[dict[int, float]], moved: bool
+              ) -> list[dict[int, float]]:
+    """Each piece's type costs from its top patch, plus TOP_PATCH_W times its patch's once
+    the game's moves have added patches (`moved`), on the types both know."""
+    if not moved:
+        return tops
+    return [{t: c[t] + TOP_PATCH_W * p[t] for t in c if t in p}
+            for p, c in zip(patch, tops, strict=True)]
+
+
+def _spread(patches: list[np.ndarray], color: bool) -> float:
+    """Mean distance between each of the patches and the others (0 for one)."""
+    if len(patches) < 2:
+        return 0.0
+    d = bank_of({0: patches}, color).distances(patches, color)
+    for i in range(len(patches)):
+        d[i, 2 * i:2 * i + 2] = np.nan
+    return float(np.nanmean(d))

@@ -114,9 +114,12 @@ class LearnedVision:
         self.last_extra: list[np.ndarray] = []
         """The change blobs the last detection found unexplained (for debugging views)."""
         self._bank: board_read.PatchBank | None = None
+        """The learned patches as read_board compares them (rebuilt as the look learns)."""
         self._first_patches: board_read.Patches = {}
         """The patches learned from the known position (the bank keeps them all game)."""
-        """The learned patches as read_board compares them (rebuilt as the look learns)."""
+        self._tops: board_read.TopBank | None = None
+        """The black pieces' cross-sections learned from the known position (read_board's
+        types of black pieces: their walls, black too, lengthen their patches)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -134,6 +137,8 @@ class LearnedVision:
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
         self._first_patches = {k: list(v) for k, v in self.look.patches.items()}
+        self._tops = board_read.TopBank.learn(self.look, self.maps, lk.channels(image), board,
+                                              chess.BLACK)
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -541,10 +546,23 @@ class LearnedVision:
         out: dict[int, tuple[bool, dict[int, float]]] = {}
         for color in (True, False):
             squares = [s for s, c in colors.items() if c == color]
-            patches = [lk.patch_of(self.look, self.maps, img, s, color) for s in squares]
-            out.update(zip(squares, ((color, c) for c in self._bank.costs(patches, color)),
-                           strict=True))
+            tops = self._tops is not None and self._tops.color == color
+            moved = self._moved_patches(color)
+            costs = (self._bank.costs([lk.patch_of(self.look, self.maps, img, s, color)
+                                       for s in squares], color) if moved or not tops
+                     else [{} for _ in squares])
+            if tops and self._tops is not None:
+                costs = board_read.with_tops(costs, self._tops.costs(
+                    self.look, self.maps, img, squares), moved)
+            out.update(zip(squares, ((color, c) for c in costs), strict=True))
         return out
+
+    def _moved_patches(self, color: bool) -> bool:
+        """Whether confirmed moves have added patches of the colour's pieces (seen all over
+        the board, unlike the known position's)."""
+        assert self.look is not None
+        return any(len(self.look.patches.get((color, t), []))
+                   > len(self._first_patches.get((color, t), [])) for t in board_read.TYPES)
 
 
 PALE = 1.05
