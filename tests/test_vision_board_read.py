@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import chess
 
-from services.vision.board_read import plausible, with_tops
+from services.vision.board_read import plausible
 
 P, N, B, R, Q, K = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN,
                     chess.KING)
@@ -57,10 +57,3 @@ def test_no_more_pieces_of_a_type_than_the_start_set_and_the_missing_pawns_allow
     del costs[chess.H2]
     assert sorted(_symbols(plausible(costs))[s] for s in ("b3", "c3", "d3")) == ["N", "N", "N"]
 
-
-def test_the_plane_patches_count_with_the_tops_only_once_moves_have_taught_them() -> None:
-    patch = [{P: 0.0, N: 3.0}]
-    tops = [{P: 2.0, N: 1.0}]
-    assert with_tops(patch, tops, moved=False) == [{P: 2.0, N: 1.0}]
-    got = with_tops(patch, tops, moved=True)[0]
-    assert got[P] < got[N]  # twice the patches' distance outweighs the tops'

@@ -45,9 +45,6 @@ START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, c
 TOP_Z = tuple(0.8 + 0.1 * k for k in range(13))
 """Heights (squares) tried for a type's top (a pawn's is about one square, a king's two; lower
 ones let a triangle's wide smeared outline pass for a low top)."""
-TOP_PATCH_W = 2.0
-"""Weight of the patches' distance added to the tops' once confirmed moves have added
-patches from all over the board (the known position's alone are lengthened by their walls)."""
 TOP_GRID = tuple(0.05 * k - 0.6 for k in range(25))
 """Offsets (squares) of the grid about the square's centre where a piece's centre is sought."""
 TYPES = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
@@ -305,7 +302,7 @@ def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[
     xy = (centre[:, None, :] + grid[None, :, :]).reshape(-1, 2)
     shown, _, _ = _shows(look, maps, img, np.repeat(sq, len(grid)), xy,
                          np.full(len(xy), z * s), color)
-    fg = np.asarray(shown).reshape(len(sq), len(grid))
+    fg = np.stack([_own_piece(row) for row in np.asarray(shown).reshape(len(sq), len(grid))])
     cnt = np.maximum(fg.sum(axis=1), 1)[:, None]
     found = np.asarray(fg.sum(axis=1) > 0)
     mid = np.where(found[:, None],
@@ -316,11 +313,32 @@ def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[
     per = len(ring)
     outline, seen, vals = _shows(look, maps, img, np.repeat(sq, per), xy,
                                  np.full(len(xy), z * s), color)
+    n, step = len(TOP_GRID), TOP_GRID[1] - TOP_GRID[0]
+    cell = np.rint((xy - np.repeat(centre, per, axis=0)) / (step * s) + (n - 1) / 2).astype(int)
+    inside = ((cell >= 0) & (cell < n)).all(axis=1)
+    ij = np.clip(cell, 0, n - 1)
+    own = inside & fg[np.repeat(np.arange(len(sq)), per), ij[:, 0] * n + ij[:, 1]]
+    outline = outline & own
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
     shade = np.clip((vals / np.maximum(look.level[np.repeat(sq, per)] * look.gain,
                                        1.0)).mean(axis=1) / ref, 0.0, 2.0)
     out = np.stack([outline, shade * outline, seen]).astype(np.float32)
     return list(out.reshape(3, len(sq), len(lk.PATCH_R), lk.PATCH_A).transpose(1, 0, 2, 3))
+
+
+def _own_piece(shown: np.ndarray) -> np.ndarray:
+    """Of a square's TOP_GRID cells that show the piece's colour, the piece's own: the
+    connected group nearest the square's centre, one cell wider (not a neighbour's edge)."""
+    n = len(TOP_GRID)
+    mask = shown.reshape(n, n).astype(np.uint8)
+    if not mask.any():
+        return shown.astype(bool)
+    _, labels = cv2.connectedComponents(mask, connectivity=8)
+    rows, cols = np.nonzero(mask)
+    near = int(np.argmin((rows - (n - 1) / 2) ** 2 + (cols - (n - 1) / 2) ** 2))
+    own = (labels == labels[rows[near], cols[near]]).astype(np.uint8)
+    out: np.ndarray = (cv2.dilate(own, np.ones((3, 3), np.uint8)) > 0).ravel()
+    return out
 
 
 def bank_of(kinds_patches: dict[int, list[np.ndarray]], color: bool) -> PatchBank:
@@ -387,16 +405,6 @@ class TopBank:
             for row, c in zip(d, out, strict=True):
                 c[t] = float(row[kinds == t].min())
         return out
-
-
-def with_tops(patch: list[dict[int, float]], tops: list[dict[int, float]], moved: bool
-              ) -> list[dict[int, float]]:
-    """Each piece's type costs from its top patch, plus TOP_PATCH_W times its patch's once
-    the game's moves have added patches (`moved`), on the types both know."""
-    if not moved:
-        return tops
-    return [{t: c[t] + TOP_PATCH_W * p[t] for t in c if t in p}
-            for p, c in zip(patch, tops, strict=True)]
 
 
 def _spread(patches: list[np.ndarray], color: bool) -> float:

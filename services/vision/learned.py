@@ -546,23 +546,13 @@ class LearnedVision:
         out: dict[int, tuple[bool, dict[int, float]]] = {}
         for color in (True, False):
             squares = [s for s, c in colors.items() if c == color]
-            tops = self._tops is not None and self._tops.color == color
-            moved = self._moved_patches(color)
-            costs = (self._bank.costs([lk.patch_of(self.look, self.maps, img, s, color)
-                                       for s in squares], color) if moved or not tops
-                     else [{} for _ in squares])
-            if tops and self._tops is not None:
-                costs = board_read.with_tops(costs, self._tops.costs(
-                    self.look, self.maps, img, squares), moved)
+            if self._tops is not None and self._tops.color == color:
+                costs = self._tops.costs(self.look, self.maps, img, squares)
+            else:
+                costs = self._bank.costs([lk.patch_of(self.look, self.maps, img, s, color)
+                                          for s in squares], color)
             out.update(zip(squares, ((color, c) for c in costs), strict=True))
         return out
-
-    def _moved_patches(self, color: bool) -> bool:
-        """Whether confirmed moves have added patches of the colour's pieces (seen all over
-        the board, unlike the known position's)."""
-        assert self.look is not None
-        return any(len(self.look.patches.get((color, t), []))
-                   > len(self._first_patches.get((color, t), [])) for t in board_read.TYPES)
 
 
 PALE = 1.05
