@@ -137,8 +137,7 @@ def test_a_frames_light_is_measured_whatever_stands_where() -> None:
 def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
     """A --resume read, no move seen: the black pieces' walls, black too, lengthen their
     outline with the view, so from the start position's patches alone a knight or rook in
-    mid-board was a pawn. Their cross-sections (board_read.TopBank, at each type's height as
-    learned) read every type right; a king's height learned above a pawn's."""
+    mid-board was a pawn. Their cross-sections (board_read.TopBank) read every type right."""
     cell = cellfile.load_cell(SHIPPED[0])
     world = cell_world(cell, SEED, noise_std=2.0, light_jitter=0.0)
     try:
@@ -148,8 +147,6 @@ def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
         vision.learn(world.render(), chess.STARTING_FEN)
         tops = vision._tops
         assert tops is not None and tops.color == chess.BLACK
-        h = tops.heights
-        assert h[chess.PAWN] < h[chess.KING], h
         fen = "4k3/1p6/2n1r3/3b1n2/2r1q3/3b4/8/4K3 w - - 0 1"
         scene.reset(fen)
         seen = vision.read_board(world.render())

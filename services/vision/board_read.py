@@ -10,11 +10,9 @@ occupied square's piece type, and a position that can stand on a board.
   tell.
 - `TopBank`: a black piece's cross-section, free of the view: its walls are black too and
   lengthen its outline away from the camera's foot, by as much as the square is far from it,
-  so a knight's outline from rank 8 is a rook's. On a plane at the piece's height the walls
-  reach inward from the true top, on the board plane outward from the true base: what shows
-  the piece on both is the cross-section (of a convex prism, exactly). Each type's height is
-  the one at which the start position's pieces of the type agree best with each other and
-  with the other colour's tops.
+  so a knight's outline from rank 8 is a rook's. On a plane at about the piece's height the
+  walls reach inward from the true top, on the board plane outward from the true base: what
+  shows the piece on both is its cross-section (of a convex prism at its height, exactly).
 - `plausible`: the nearest type of each piece, then the position made one a board can hold
   (one king a side, no pawn on its first or last rank, no more pieces of a type than the start
   set and the promotions its missing pawns allow), changing the pieces that cost least.
@@ -42,9 +40,12 @@ GAIN_BAND = 0.05
 """Squares whose light ratio is within this share of each other count as one group."""
 START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
                chess.KING: 1}
-TOP_Z = tuple(0.8 + 0.1 * k for k in range(13))
-"""Heights (squares) tried for a type's top (a pawn's is about one square, a king's two; lower
-ones let a triangle's wide smeared outline pass for a low top)."""
+TOP_Z = 1.1
+"""Height (squares) of the plane a black piece's cross-section is taken at: about the lowest
+pieces' tops. Above a piece's top its cross-section shrinks (a rook's square becomes a pawn's
+disc: 1.3 squares misread one rook in six of a game's positions), below it widens by little
+(0.9: a queen became a knight in one position in thirty); per type heights fitted to the
+start position were no better and varied with the learning image's noise."""
 TOP_GRID = tuple(0.05 * k - 0.6 for k in range(25))
 """Offsets (squares) of the grid about the square's centre where a piece's centre is sought."""
 TYPES = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
@@ -357,61 +358,30 @@ def bank_of(kinds_patches: dict[int, list[np.ndarray]], color: bool) -> PatchBan
 
 @dataclass
 class TopBank:
-    """One colour's cross-sections as learned from the known position: each type's height
-    (squares) and its pieces' top patches there."""
+    """One colour's cross-sections as learned from the known position (top_patches at TOP_Z,
+    its pieces' and their mirror images)."""
 
     color: bool
-    heights: dict[int, float]
     bank: PatchBank
 
     @classmethod
     def learn(cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board,
               color: bool) -> TopBank | None:
-        """Each type's height: where its pieces' top patches agree best with each other and
-        with the other colour's patches of the type (whose tops alone show their colour);
-        None when the position lacks a type of either colour."""
+        """The bank of the position's pieces of the colour; None when it lacks a type."""
         own: dict[int, list[int]] = {t: [] for t in TYPES}
-        other: dict[int, list[np.ndarray]] = {t: [] for t in TYPES}
         for s, p in board.piece_map().items():
             if p.color == color:
                 own[p.piece_type].append(s)
-            else:
-                other[p.piece_type].append(lk.patch_of(look, maps, img, s, p.color))
-        if not all(own[t] and other[t] for t in TYPES):
+        if not all(own.values()):
             return None
-        heights: dict[int, float] = {}
-        tops: dict[int, list[np.ndarray]] = {}
-        for t in TYPES:
-            ref = bank_of({t: other[t]}, color)
-            best: tuple[float, float, list[np.ndarray]] | None = None
-            for z in TOP_Z:
-                ps = top_patches(look, maps, img, own[t], color, z)
-                score = float(ref.distances(ps, color).mean()) + _spread(ps, color)
-                if best is None or score < best[0]:
-                    best = (score, z, ps)
-            assert best is not None
-            heights[t], tops[t] = best[1], best[2]
-        return cls(color, heights, bank_of(tops, color))
+        return cls(color, bank_of({t: top_patches(look, maps, img, own[t], color, TOP_Z)
+                                   for t in TYPES}, color))
 
     def costs(self, look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int]
               ) -> list[dict[int, float]]:
-        """For each piece, type -> the distance of its top patch at the type's height to the
-        nearest learned one of the type."""
-        out: list[dict[int, float]] = [{} for _ in squares]
+        """For each piece, type -> the distance of its top patch to the nearest learned one
+        of the type."""
         kinds = self.bank.types[self.color]
-        for t in TYPES:
-            d = self.bank.distances(top_patches(look, maps, img, squares, self.color,
-                                                self.heights[t]), self.color)
-            for row, c in zip(d, out, strict=True):
-                c[t] = float(row[kinds == t].min())
-        return out
-
-
-def _spread(patches: list[np.ndarray], color: bool) -> float:
-    """Mean distance between each of the patches and the others (0 for one)."""
-    if len(patches) < 2:
-        return 0.0
-    d = bank_of({0: patches}, color).distances(patches, color)
-    for i in range(len(patches)):
-        d[i, 2 * i:2 * i + 2] = np.nan
-    return float(np.nanmean(d))
+        d = self.bank.distances(top_patches(look, maps, img, squares, self.color, TOP_Z),
+                                self.color)
+        return [{t: float(row[kinds == t].min()) for t in TYPES} for row in d]
