@@ -381,6 +381,8 @@ class TopBank:
               ) -> list[dict[int, float]]:
         """For each piece, type -> the distance of its top patch to the nearest learned one
         of the type."""
+        if not squares:
+            return []
         kinds = self.bank.types[self.color]
         d = self.bank.distances(top_patches(look, maps, img, squares, self.color, TOP_Z),
                                 self.color)
