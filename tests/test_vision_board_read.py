@@ -56,3 +56,4 @@ def test_no_more_pieces_of_a_type_than_the_start_set_and_the_missing_pawns_allow
     # With a pawn missing, one knight may be a promoted one.
     del costs[chess.H2]
     assert sorted(_symbols(plausible(costs))[s] for s in ("b3", "c3", "d3")) == ["N", "N", "N"]
+

@@ -8,6 +8,11 @@ occupied square's piece type, and a position that can stand on a board.
   and mirrored, as spectra over the patch's angles, so that a piece's patch is compared with
   all of them at every turn at once (a circular correlation by FFT), on the samples both can
   tell.
+- `TopBank`: a black piece's cross-section, free of the view: its walls are black too and
+  lengthen its outline away from the camera's foot, by as much as the square is far from it,
+  so a knight's outline from rank 8 is a rook's. On a plane at about the piece's height the
+  walls reach inward from the true top, on the board plane outward from the true base: what
+  shows the piece on both is its cross-section (of a convex prism at its height, exactly).
 - `plausible`: the nearest type of each piece, then the position made one a board can hold
   (one king a side, no pawn on its first or last rank, no more pieces of a type than the start
   set and the promotions its missing pawns allow), changing the pieces that cost least.
@@ -19,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import chess
+import cv2
 import numpy as np
 
 from services.vision import look as lk
@@ -34,6 +40,14 @@ GAIN_BAND = 0.05
 """Squares whose light ratio is within this share of each other count as one group."""
 START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
                chess.KING: 1}
+TOP_Z = 1.1
+"""Height (squares) of the plane a black piece's cross-section is taken at: about the lowest
+pieces' tops. Above a piece's top its cross-section shrinks (a rook's square becomes a pawn's
+disc: 1.3 squares misread one rook in six of a game's positions), below it widens by little
+(0.9: a queen became a knight in one position in thirty); per type heights fitted to the
+start position were no better and varied with the learning image's noise."""
+TOP_GRID = tuple(0.05 * k - 0.6 for k in range(25))
+"""Offsets (squares) of the grid about the square's centre where a piece's centre is sought."""
 TYPES = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
 
 
@@ -249,3 +263,127 @@ def _first_fault(pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, fl
 def _always(types: tuple[int, ...]) -> Callable[[int], tuple[int, ...]]:
     """The same types for every square."""
     return lambda _s: types
+
+
+def _project(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
+    """Nx3 board points -> Nx2 image points: the pose's pinhole by matrix product (as
+    BoardPose.project, which has no distortion either, at a tenth of the cost for many)."""
+    r, _ = cv2.Rodrigues(maps.pose.rvec)
+    cam = pts @ r.T + maps.pose.tvec.reshape(1, 3)
+    uvw = cam @ maps.pose.camera_matrix.T
+    out: np.ndarray = uvw[:, :2] / uvw[:, 2:3]
+    return out
+
+
+def _shows(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: np.ndarray,
+           xy: np.ndarray, z_m: np.ndarray, color: bool
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(which of the board-frame points xy at heights z_m show the piece's colour on the
+    plane and on the board plane below, which can tell, the samples on the plane): one
+    sample of each, all at once."""
+    want = 2 if color else 3
+    pts = np.concatenate([np.column_stack([xy, z_m]),
+                          np.column_stack([xy, np.zeros(len(xy))])])
+    vals = sampling.sample(img, _project(maps, pts))
+    cls = look.classify(np.concatenate([squares, squares]), vals) == want
+    seen = (lk._on_board(maps, pts) if look.frame_like[color] else np.ones(len(pts), bool))
+    n = len(xy)
+    return cls[:n] & cls[n:] & seen[:n] & seen[n:], seen[:n] & seen[n:], vals[:n]
+
+
+def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int],
+                color: bool, z: float) -> list[np.ndarray]:
+    """Each piece's polar patch (as look.patch_of: outline, shade, which samples tell) of
+    what shows its colour both z squares up and on the board plane, about the centre of
+    that: its cross-section, where z is its height."""
+    s = maps.pose.square_m
+    sq = np.array(squares, int)
+    centre = np.array([sampling.square_xy(q, s) for q in squares]).reshape(-1, 2)
+    grid = np.array([(u, v) for u in TOP_GRID for v in TOP_GRID]) * s
+    xy = (centre[:, None, :] + grid[None, :, :]).reshape(-1, 2)
+    shown, _, _ = _shows(look, maps, img, np.repeat(sq, len(grid)), xy,
+                         np.full(len(xy), z * s), color)
+    fg = np.stack([_own_piece(row) for row in np.asarray(shown).reshape(len(sq), len(grid))])
+    cnt = np.maximum(fg.sum(axis=1), 1)[:, None]
+    found = np.asarray(fg.sum(axis=1) > 0)
+    mid = np.where(found[:, None],
+                   centre + (fg[:, :, None] * grid[None]).sum(axis=1) / cnt, centre)
+    rs = np.array([r * s for r in lk.PATCH_R])[:, None]
+    ring = np.column_stack([(rs * lk._PATCH_COS).ravel(), (rs * lk._PATCH_SIN).ravel()])
+    xy = (mid[:, None, :] + ring[None]).reshape(-1, 2)
+    per = len(ring)
+    outline, seen, vals = _shows(look, maps, img, np.repeat(sq, per), xy,
+                                 np.full(len(xy), z * s), color)
+    n, step = len(TOP_GRID), TOP_GRID[1] - TOP_GRID[0]
+    cell = np.rint((xy - np.repeat(centre, per, axis=0)) / (step * s) + (n - 1) / 2).astype(int)
+    inside = ((cell >= 0) & (cell < n)).all(axis=1)
+    ij = np.clip(cell, 0, n - 1)
+    own = inside & fg[np.repeat(np.arange(len(sq)), per), ij[:, 0] * n + ij[:, 1]]
+    outline = outline & own
+    ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
+    shade = np.clip((vals / np.maximum(look.level[np.repeat(sq, per)] * look.gain,
+                                       1.0)).mean(axis=1) / ref, 0.0, 2.0)
+    out = np.stack([outline, shade * outline, seen]).astype(np.float32)
+    return list(out.reshape(3, len(sq), len(lk.PATCH_R), lk.PATCH_A).transpose(1, 0, 2, 3))
+
+
+def _own_piece(shown: np.ndarray) -> np.ndarray:
+    """Of a square's TOP_GRID cells that show the piece's colour, the piece's own: the
+    connected group nearest the square's centre, one cell wider (not a neighbour's edge)."""
+    n = len(TOP_GRID)
+    mask = shown.reshape(n, n).astype(np.uint8)
+    if not mask.any():
+        return shown.astype(bool)
+    _, labels = cv2.connectedComponents(mask, connectivity=8)
+    rows, cols = np.nonzero(mask)
+    near = int(np.argmin((rows - (n - 1) / 2) ** 2 + (cols - (n - 1) / 2) ** 2))
+    own = (labels == labels[rows[near], cols[near]]).astype(np.uint8)
+    out: np.ndarray = (cv2.dilate(own, np.ones((3, 3), np.uint8)) > 0).ravel()
+    return out
+
+
+def bank_of(kinds_patches: dict[int, list[np.ndarray]], color: bool) -> PatchBank:
+    """A PatchBank of one colour from type -> patches (each and its mirror image)."""
+    rows, kinds = [], []
+    for t, seen in kinds_patches.items():
+        for p in seen:
+            for q in (p, p[:, :, ::-1]):
+                rows.append(_exemplar_terms(q))
+                kinds.append(t)
+    spec = np.ascontiguousarray(np.fft.rfft(np.stack(rows), axis=-1)[..., :FREQS].transpose(
+        1, 3, 2, 0)).astype(np.complex64)
+    return PatchBank({color: spec, not color: spec[..., :0]},
+                     {color: np.array(kinds, int), not color: np.zeros(0, int)}, ())
+
+
+@dataclass
+class TopBank:
+    """One colour's cross-sections as learned from the known position (top_patches at TOP_Z,
+    its pieces' and their mirror images)."""
+
+    color: bool
+    bank: PatchBank
+
+    @classmethod
+    def learn(cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board,
+              color: bool) -> TopBank | None:
+        """The bank of the position's pieces of the colour; None when it lacks a type."""
+        own: dict[int, list[int]] = {t: [] for t in TYPES}
+        for s, p in board.piece_map().items():
+            if p.color == color:
+                own[p.piece_type].append(s)
+        if not all(own.values()):
+            return None
+        return cls(color, bank_of({t: top_patches(look, maps, img, own[t], color, TOP_Z)
+                                   for t in TYPES}, color))
+
+    def costs(self, look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int]
+              ) -> list[dict[int, float]]:
+        """For each piece, type -> the distance of its top patch to the nearest learned one
+        of the type."""
+        if not squares:
+            return []
+        kinds = self.bank.types[self.color]
+        d = self.bank.distances(top_patches(look, maps, img, squares, self.color, TOP_Z),
+                                self.color)
+        return [{t: float(row[kinds == t].min()) for t in TYPES} for row in d]

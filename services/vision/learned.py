@@ -132,9 +132,12 @@ class LearnedVision:
         """Per side, the recent exponents of its pieces' light change to the board's."""
         """The change blobs the last detection found unexplained (for debugging views)."""
         self._bank: board_read.PatchBank | None = None
+        """The learned patches as read_board compares them (rebuilt as the look learns)."""
         self._first_patches: board_read.Patches = {}
         """The patches learned from the known position (the bank keeps them all game)."""
-        """The learned patches as read_board compares them (rebuilt as the look learns)."""
+        self._tops: board_read.TopBank | None = None
+        """The black pieces' cross-sections learned from the known position (read_board's
+        types of black pieces: their walls, black too, lengthen their patches)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -152,6 +155,8 @@ class LearnedVision:
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
         self._first_patches = {k: list(v) for k, v in self.look.patches.items()}
+        self._tops = board_read.TopBank.learn(self.look, self.maps, lk.channels(image), board,
+                                              chess.BLACK)
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -725,9 +730,12 @@ class LearnedVision:
         out: dict[int, tuple[bool, dict[int, float]]] = {}
         for color in (True, False):
             squares = [s for s, c in colors.items() if c == color]
-            patches = [lk.patch_of(self.look, self.maps, img, s, color) for s in squares]
-            out.update(zip(squares, ((color, c) for c in self._bank.costs(patches, color)),
-                           strict=True))
+            if self._tops is not None and self._tops.color == color:
+                costs = self._tops.costs(self.look, self.maps, img, squares)
+            else:
+                costs = self._bank.costs([lk.patch_of(self.look, self.maps, img, s, color)
+                                          for s in squares], color)
+            out.update(zip(squares, ((color, c) for c in costs), strict=True))
         return out
 
 
