@@ -49,14 +49,11 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import chess
 import cv2
 import numpy as np
-from vision_cellfiles import SHIPPED, cell_world, random_cells
-from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
-from vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
 
 from services.common import cell as cellfile
 from services.sim.look import STAUNTON_LOOK
@@ -64,6 +61,9 @@ from services.sim.world import World
 from services.vision.core import VisionCore
 from services.vision.learned import LearnedVision
 from services.vision.learned_core import intrinsics_for_cell
+from tests.vision_cellfiles import SHIPPED, cell_world, random_cells
+from tests.vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
+from tests.vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE_REV = "97edf9f"
@@ -83,12 +83,19 @@ def baseline_module(rev: str, module: str) -> ModuleType | None:
     pkg = tmp / "vision_base"
     pkg.mkdir()
     try:
-        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", rev,
-                                "services/vision/"], check=True, capture_output=True,
-                               text=True).stdout.split()
+        names = subprocess.run(
+            ["git", "-C", str(ROOT), "ls-tree", "--name-only", rev, "services/vision/"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.split()
         for name in names:
-            text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{name}"], check=True,
-                                  capture_output=True, text=True).stdout
+            text = subprocess.run(
+                ["git", "-C", str(ROOT), "show", f"{rev}:{name}"],
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
             (pkg / Path(name).name).write_text(text.replace("services.vision", "vision_base"))
     except subprocess.CalledProcessError as exc:
         print(f"baseline: revision {rev} not readable ({exc.stderr.strip()}); no baseline")
@@ -115,40 +122,78 @@ def pct(values: list[float], q: float) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--random-plies", type=int, default=None,
-                        help="random-game plies (default 1200; --cell-file: see --plies)")
-    parser.add_argument("--per-kind", type=int, default=4,
-                        help="random surroundings per special move (promotions: x16 squares "
-                             "x4 pieces x push/captures)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--random-plies",
+        type=int,
+        default=None,
+        help="random-game plies (default 1200; --cell-file: see --plies)",
+    )
+    parser.add_argument(
+        "--per-kind",
+        type=int,
+        default=4,
+        help="random surroundings per special move (promotions: x16 squares "
+        "x4 pieces x push/captures)",
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
     parser.add_argument("--baseline-plies", type=int, default=150)
     parser.add_argument("--boards", type=int, default=10, help="full-board reads")
-    parser.add_argument("--cell", choices=("overhead", "oblique"),
-                        help="learned vision on this cell")
-    parser.add_argument("--look", choices=("shapes", "staunton"), default="shapes",
-                        help="with --cell: the sim's piece set and board (staunton: "
-                             "services/sim/look.py STAUNTON_LOOK, wood board, baked shadows)")
-    parser.add_argument("--randomize", type=int, default=0, metavar="N",
-                        help="learned vision on N random cells (with --cell-file: N variations "
-                             "of that cell file; alone: of the tests' run-time cells)")
-    parser.add_argument("--cell-file", metavar="FILE", action="append",
-                        help="learned vision on the sim's World built from this cell file "
-                             "(repeat for several; 'shipped': deploy/cells/paper.toml and "
-                             "tournament.toml)")
-    parser.add_argument("--plies", type=int, default=2000,
-                        help="with --cell-file: plies a cell, the special moves first, random-"
-                             "game plies for the rest (--random-plies overrides the rest)")
-    parser.add_argument("--noise-std", type=float, default=None,
-                        help="with --cell-file: sensor noise (default: the cell file's)")
-    parser.add_argument("--lighting-jitter", type=float, default=None,
-                        help="with --cell-file: light change a frame (default: the cell "
-                             "file's)")
-    parser.add_argument("--learned-baseline", default="", metavar="REV",
-                        help="with --cell-file: also read the plies and the full boards "
-                             "with services/vision as at REV, on the same images")
+    parser.add_argument(
+        "--cell", choices=("overhead", "oblique"), help="learned vision on this cell"
+    )
+    parser.add_argument(
+        "--look",
+        choices=("shapes", "staunton"),
+        default="shapes",
+        help="with --cell: the sim's piece set and board (staunton: "
+        "services/sim/look.py STAUNTON_LOOK, wood board, baked shadows)",
+    )
+    parser.add_argument(
+        "--randomize",
+        type=int,
+        default=0,
+        metavar="N",
+        help="learned vision on N random cells (with --cell-file: N variations "
+        "of that cell file; alone: of the tests' run-time cells)",
+    )
+    parser.add_argument(
+        "--cell-file",
+        metavar="FILE",
+        action="append",
+        help="learned vision on the sim's World built from this cell file "
+        "(repeat for several; 'shipped': deploy/cells/paper.toml and "
+        "tournament.toml)",
+    )
+    parser.add_argument(
+        "--plies",
+        type=int,
+        default=2000,
+        help="with --cell-file: plies a cell, the special moves first, random-"
+        "game plies for the rest (--random-plies overrides the rest)",
+    )
+    parser.add_argument(
+        "--noise-std",
+        type=float,
+        default=None,
+        help="with --cell-file: sensor noise (default: the cell file's)",
+    )
+    parser.add_argument(
+        "--lighting-jitter",
+        type=float,
+        default=None,
+        help="with --cell-file: light change a frame (default: the cell file's)",
+    )
+    parser.add_argument(
+        "--learned-baseline",
+        default="",
+        metavar="REV",
+        help="with --cell-file: also read the plies and the full boards "
+        "with services/vision as at REV, on the same images",
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as the vision service runs
     if args.cell_file:
@@ -163,8 +208,9 @@ def main() -> None:
     world = make_world(True, seed=args.seed)
     rng = random.Random(args.seed)
     plies: list[tuple[str, str, Any, Any]] = []  # (fen, uci, before, after)
-    for ply in random_game_plies(world, seed=args.seed, plies=args.random_plies,
-                                 max_offset_m=0.008):
+    for ply in random_game_plies(
+        world, seed=args.seed, plies=args.random_plies, max_offset_m=0.008
+    ):
         plies.append((ply.fen_before, ply.move.uci(), ply.before, ply.after))
     game = list(plies)
     scene = Scene(world, rng, 0.008)
@@ -195,29 +241,43 @@ def main() -> None:
         else:
             conf[kind].append(result.confidence)
 
-    print(f"{len(plies)} plies ({args.random_plies} random-game plies + special moves), "
-          f"perturbed camera, pieces up to 8 mm off centre at any turn")
+    print(
+        f"{len(plies)} plies ({args.random_plies} random-game plies + special moves), "
+        f"perturbed camera, pieces up to 8 mm off centre at any turn"
+    )
     print(f"misread plies: {sum(misread.values())}")
     for e in examples:
         print("  " + e)
     print(f"{'kind':14s} {'plies':>6s} {'misread':>8s} {'conf min':>9s} {'p5':>6s} {'p50':>6s}")
-    for kind in ("quiet", "capture", "castling", "en passant", "promotion q", "promotion r",
-                 "promotion b", "promotion n"):
+    for kind in (
+        "quiet",
+        "capture",
+        "castling",
+        "en passant",
+        "promotion q",
+        "promotion r",
+        "promotion b",
+        "promotion n",
+    ):
         c = conf.get(kind, [])
         n = len(c) + misread.get(kind, 0)
         if c:
-            print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d} {min(c):9.3f} "
-                  f"{pct(c, 0.05):6.3f} {statistics.median(c):6.3f}")
+            print(
+                f"{kind:14s} {n:6d} {misread.get(kind, 0):8d} {min(c):9.3f} "
+                f"{pct(c, 0.05):6.3f} {statistics.median(c):6.3f}"
+            )
         else:
             print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d}")
 
-    print(f"move inference, all {len(ms)} plies shuffled (no image reused): p50 "
-          f"{statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms")
+    print(
+        f"move inference, all {len(ms)} plies shuffled (no image reused): p50 "
+        f"{statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms"
+    )
 
     # Per ply as the service works in a game: the plies of the random games in order (each
     # before-image is the last after-image), detect_move plus the off-centre report.
     base = baseline_core(args.baseline) if args.baseline else None
-    sub = game[:args.baseline_plies]
+    sub = game[: args.baseline_plies]
     timed: dict[str, list[float]] = {"new": [], "baseline": []}
     cpu: dict[str, list[float]] = {"new": [], "baseline": []}
     wrong_in: dict[str, int] = {"new": 0, "baseline": 0}
@@ -238,17 +298,21 @@ def main() -> None:
                     wrong_in[label] += r.move_uci != uci
 
     def figures(label: str) -> str:
-        return (f"p50 {statistics.median(timed[label]):.1f} ms (CPU "
-                f"{statistics.median(cpu[label]):.1f} ms), p95 {pct(timed[label], 0.95):.1f} ms, "
-                f"{wrong_in[label]} misread")
+        return (
+            f"p50 {statistics.median(timed[label]):.1f} ms (CPU "
+            f"{statistics.median(cpu[label]):.1f} ms), p95 {pct(timed[label], 0.95):.1f} ms, "
+            f"{wrong_in[label]} misread"
+        )
 
-    line = (f"per ply in game order, {len(sub)} plies, templates built (detect_move + off-centre "
-            f"report): {figures('new')}")
+    line = (
+        f"per ply in game order, {len(sub)} plies, templates built (detect_move + off-centre "
+        f"report): {figures('new')}"
+    )
     if timed["baseline"]:
         line += f"; baseline {args.baseline}: {figures('baseline')}"
     print(line)
     if base is not None:
-        promo = [(f, u, bf, af) for f, u, bf, af in plies if len(u) == 5][:args.baseline_plies]
+        promo = [(f, u, bf, af) for f, u, bf, af in plies if len(u) == 5][: args.baseline_plies]
         base_conf = []
         base_bad = 0
         for fen, uci, before, after in promo:
@@ -258,9 +322,11 @@ def main() -> None:
             else:
                 base_bad += 1
         if base_conf:
-            print(f"baseline {args.baseline} on {len(promo)} of the promotions: {base_bad} "
-                  f"misread, confidence {min(base_conf):.3f}-{max(base_conf):.3f}, p50 "
-                  f"{statistics.median(base_conf):.3f}")
+            print(
+                f"baseline {args.baseline} on {len(promo)} of the promotions: {base_bad} "
+                f"misread, confidence {min(base_conf):.3f}-{max(base_conf):.3f}, p50 "
+                f"{statistics.median(base_conf):.3f}"
+            )
 
     # Full-board reads: fresh positions from the random plies' after-boards.
     reads: list[float] = []
@@ -268,7 +334,7 @@ def main() -> None:
     reads_cpu: list[float] = []
     base_cpu: list[float] = []
     wrong = base_bad = 0
-    for fen, uci, _before, after in plies[:args.boards]:
+    for fen, uci, _before, after in plies[: args.boards]:
         board = chess.Board(fen)
         board.push_uci(uci)
         want = board.board_fen()
@@ -283,22 +349,34 @@ def main() -> None:
             base_reads.append((time.perf_counter() - t0) * 1e3)
             base_cpu.append((time.process_time() - c0) * 1e3)
             base_bad += got_b != want
-    line = (f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms (CPU "
-            f"{statistics.median(reads_cpu):.0f} ms), {wrong} wrong")
+    line = (
+        f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms (CPU "
+        f"{statistics.median(reads_cpu):.0f} ms), {wrong} wrong"
+    )
     if base_reads:
-        line += (f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms (CPU "
-                 f"{statistics.median(base_cpu):.0f} ms), {base_bad} wrong")
+        line += (
+            f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms (CPU "
+            f"{statistics.median(base_cpu):.0f} ms), {base_bad} wrong"
+        )
     print(line)
 
 
-def cell_plies(world: World, render: Callable[[], np.ndarray], rng: random.Random,
-               n_random: int, per_kind: int, seed: int) -> list[tuple[str, str, Any, Any]]:
+def cell_plies(
+    world: World,
+    render: Callable[[], np.ndarray],
+    rng: random.Random,
+    n_random: int,
+    per_kind: int,
+    seed: int,
+) -> list[tuple[str, str, Any, Any]]:
     """(fen, uci, before, after): seeded random games (restarting at their end), then the
     special moves in random surroundings."""
     out: list[tuple[str, str, Any, Any]] = [
         (p.fen_before, p.move.uci(), p.before, p.after)
-        for p in random_game_plies(world, seed=seed, plies=n_random, max_offset_m=0.008,
-                                   rng=rng, render=render)]
+        for p in random_game_plies(
+            world, seed=seed, plies=n_random, max_offset_m=0.008, rng=rng, render=render
+        )
+    ]
     scene = Scene(world, rng, 0.008)
     for _kind, fen, uci in special_cases(seed, per_kind):
         scene.reset(fen)
@@ -315,20 +393,28 @@ def learned_main(args: argparse.Namespace) -> None:
     if args.randomize:
         for i in range(args.randomize):
             base = OVERHEAD if i % 2 == 0 else OBLIQUE
-            cells.append((f"random {i} about {'overhead' if i % 2 == 0 else 'oblique'}",
-                          random_look(rng, base)))
+            cells.append(
+                (
+                    f"random {i} about {'overhead' if i % 2 == 0 else 'oblique'}",
+                    random_look(rng, base),
+                )
+            )
     else:
         base = OVERHEAD if args.cell == "overhead" else OBLIQUE
-        scene = STAUNTON_LOOK if args.look == "staunton" else None
-        cells.append((args.cell + (" staunton" if scene else ""),
-                      CellLook(**{**base.__dict__, "noise_std": 3.0, "lighting_jitter": 0.1,
-                                  "scene": scene})))
+        staunton = STAUNTON_LOOK if args.look == "staunton" else None
+        cells.append(
+            (
+                args.cell + (" staunton" if staunton else ""),
+                CellLook(
+                    **{**base.__dict__, "noise_std": 3.0, "lighting_jitter": 0.1, "scene": staunton}
+                ),
+            )
+        )
     total_bad = total = 0
     all_ms: dict[str, list[float]] = defaultdict(list)
     for name, look in cells:
         cw = CellWorld(look, seed=args.seed)
-        plies = cell_plies(cw.world, cw.render, rng, args.random_plies, args.per_kind,
-                           args.seed)
+        plies = cell_plies(cw.world, cw.render, rng, args.random_plies, args.per_kind, args.seed)
         vision = LearnedVision(cw.intrinsics())
         scene = Scene(cw.world, rng, 0.008)
         scene.reset(chess.STARTING_FEN)
@@ -365,7 +451,7 @@ def learned_main(args: argparse.Namespace) -> None:
         all_ms[size] += ms
         reads, read_ms, squares_wrong = 0, [], 0
         exact = 0
-        for fen, uci, _b, after in plies[:args.boards]:
+        for fen, uci, _b, after in plies[: args.boards]:
             board = chess.Board(fen)
             board.push_uci(uci)
             t0 = time.perf_counter()
@@ -379,21 +465,25 @@ def learned_main(args: argparse.Namespace) -> None:
         bad_n = sum(misread.values())
         total_bad += bad_n
         total += len(plies)
-        print(f"{name} ({size}, lamp {'yes' if look.lamp_m else 'no'}): {len(plies)} plies, "
-              f"{bad_n} misread ({refused} of them refused as desync, "
-              f"{bad_n - refused} wrong moves), learn {learn_ms:.0f} ms, move p50 "
-              f"{statistics.median(ms):.1f} ms; full-board {exact}/{reads} exact, "
-              f"{100 * (1 - squares_wrong / max(64 * reads, 1)):.2f} % squares, p50 "
-              f"{statistics.median(read_ms) if read_ms else 0:.0f} ms")
+        print(
+            f"{name} ({size}, lamp {'yes' if look.lamp_m else 'no'}): {len(plies)} plies, "
+            f"{bad_n} misread ({refused} of them refused as desync, "
+            f"{bad_n - refused} wrong moves), learn {learn_ms:.0f} ms, move p50 "
+            f"{statistics.median(ms):.1f} ms; full-board {exact}/{reads} exact, "
+            f"{100 * (1 - squares_wrong / max(64 * reads, 1)):.2f} % squares, p50 "
+            f"{statistics.median(read_ms) if read_ms else 0:.0f} ms"
+        )
         for e in examples:
             print("    " + e)
         for kind in sorted(set(conf) | set(misread)):
             c, mg = conf.get(kind, []), margin.get(kind, [])
             if c:
-                print(f"    {kind:12s} {len(c) + misread.get(kind, 0):5d} plies "
-                      f"{misread.get(kind, 0):3d} misread  conf p5 {pct(c, 0.05):.3f} p50 "
-                      f"{statistics.median(c):.3f}  margin p5 {pct(mg, 0.05):.3f} p50 "
-                      f"{statistics.median(mg):.3f}")
+                print(
+                    f"    {kind:12s} {len(c) + misread.get(kind, 0):5d} plies "
+                    f"{misread.get(kind, 0):3d} misread  conf p5 {pct(c, 0.05):.3f} p50 "
+                    f"{statistics.median(c):.3f}  margin p5 {pct(mg, 0.05):.3f} p50 "
+                    f"{statistics.median(mg):.3f}"
+                )
         if args.cell == "overhead" and not args.randomize and look.scene is None:
             old = VisionCore()
             wrong, old_ms = 0, []
@@ -401,14 +491,19 @@ def learned_main(args: argparse.Namespace) -> None:
                 t0 = time.perf_counter()
                 wrong += old.detect_move(fen, before, after).move_uci != uci
                 old_ms.append((time.perf_counter() - t0) * 1e3)
-            print(f"  same-run baseline (services/vision/core.py, the sim's look by heart): "
-                  f"{wrong} misread, move p50 {statistics.median(old_ms):.1f} ms")
+            print(
+                f"  same-run baseline (services/vision/core.py, the sim's look by heart): "
+                f"{wrong} misread, move p50 {statistics.median(old_ms):.1f} ms"
+            )
         cw.close()
-    print(f"all cells: {total_bad} misread of {total} plies; move p50 " + ", ".join(
-        f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items()))
+    print(
+        f"all cells: {total_bad} misread of {total} plies; move p50 "
+        + ", ".join(f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items())
+    )
 
 
 # --- cell files: the sim's real World ----------------------------------------------------------
+
 
 @dataclass
 class Reads:
@@ -448,18 +543,24 @@ def read_plies(reader: Any, plies: list[tuple[str, str, Any, Any]]) -> Reads:
 def print_reads(label: str, r: Reads) -> None:
     if not r.ms:
         return
-    print(f"  {label}: {r.bad} misread of {len(r.ms)} ({r.refused} refused as desync, "
-          f"{r.bad - r.refused} wrong moves), move p50 {statistics.median(r.ms):.1f} ms, "
-          f"p95 {pct(r.ms, 0.95):.1f} ms")
+    print(
+        f"  {label}: {r.bad} misread of {len(r.ms)} ({r.refused} refused as desync, "
+        f"{r.bad - r.refused} wrong moves), move p50 {statistics.median(r.ms):.1f} ms, "
+        f"p95 {pct(r.ms, 0.95):.1f} ms"
+    )
     for e in r.examples:
         print("      " + e)
     for kind in sorted(set(r.conf) | set(r.misread)):
         c, mg = r.conf.get(kind, []), r.margin.get(kind, [])
-        line = f"    {kind:12s} {len(c) + r.misread.get(kind, 0):5d} plies " \
-               f"{r.misread.get(kind, 0):4d} misread"
+        line = (
+            f"    {kind:12s} {len(c) + r.misread.get(kind, 0):5d} plies "
+            f"{r.misread.get(kind, 0):4d} misread"
+        )
         if c:
-            line += (f"  conf p5 {pct(c, 0.05):.3f} p50 {statistics.median(c):.3f}  margin p5 "
-                     f"{pct(mg, 0.05):.3f} p50 {statistics.median(mg):.3f}")
+            line += (
+                f"  conf p5 {pct(c, 0.05):.3f} p50 {statistics.median(c):.3f}  margin p5 "
+                f"{pct(mg, 0.05):.3f} p50 {statistics.median(mg):.3f}"
+            )
         print(line)
 
 
@@ -478,8 +579,13 @@ def random_positions(n: int, seed: int) -> list[str]:
     return out
 
 
-def read_boards(readers: dict[str, Any], world: World, render: Callable[[], np.ndarray],
-                fens: list[str], seed: int) -> None:
+def read_boards(
+    readers: dict[str, Any],
+    world: World,
+    render: Callable[[], np.ndarray],
+    fens: list[str],
+    seed: int,
+) -> None:
     """Full-board reads of random positions (pieces off centre, turned), every reader on the
     same images: squares right, boards exact, time."""
     scene = Scene(world, random.Random(seed), 0.008)
@@ -501,14 +607,19 @@ def read_boards(readers: dict[str, Any], world: World, render: Callable[[], np.n
             wrong[label] += len(bad)
             exact[label] += not bad
             if bad and len(examples[label]) < 3:
-                examples[label].append(", ".join(
-                    f"{chess.square_name(s)} {want.get(s) or '-'}->{seen.get(s) or '-'}"
-                    for s in bad[:4]))
+                examples[label].append(
+                    ", ".join(
+                        f"{chess.square_name(s)} {want.get(s) or '-'}->{seen.get(s) or '-'}"
+                        for s in bad[:4]
+                    )
+                )
     for label in readers:
         n = len(fens)
-        print(f"  full-board read, {label}: {100 * (1 - wrong[label] / (64 * n)):.2f} % of "
-              f"squares, {exact[label]}/{n} boards exact, p50 "
-              f"{statistics.median(ms[label]):.0f} ms, p95 {pct(ms[label], 0.95):.0f} ms")
+        print(
+            f"  full-board read, {label}: {100 * (1 - wrong[label] / (64 * n)):.2f} % of "
+            f"squares, {exact[label]}/{n} boards exact, p50 "
+            f"{statistics.median(ms[label]):.0f} ms, p95 {pct(ms[label], 0.95):.0f} ms"
+        )
         for e in examples[label]:
             print("      " + e)
 
@@ -518,36 +629,53 @@ def _reads_like_the_paper(cell: cellfile.Cell) -> bool:
     look, lights and camera pose."""
     p = cellfile.PAPER_CELL
     pose = ("position_m", "look_at_m", "up", "fovy_deg", "width_px", "height_px", "color")
-    return (cell.board == p.board and cell.pieces == p.pieces and cell.lights == p.lights
-            and cell.ambient == p.ambient and cell.geometry == p.geometry
-            and all(getattr(cell.camera, k) == getattr(p.camera, k) for k in pose))
+    return (
+        cell.board == p.board
+        and cell.pieces == p.pieces
+        and cell.lights == p.lights
+        and cell.ambient == p.ambient
+        and cell.geometry == p.geometry
+        and all(getattr(cell.camera, k) == getattr(p.camera, k) for k in pose)
+    )
 
 
-def run_cell(args: argparse.Namespace, cell: cellfile.Cell, base_learned: ModuleType | None
-             ) -> tuple[int, int, str, list[float]]:
+def run_cell(
+    args: argparse.Namespace, cell: cellfile.Cell, base_learned: ModuleType | None
+) -> tuple[int, int, str, list[float]]:
     """One cell's figures; (misread, plies, image kind, move times)."""
-    world = cell_world(cell, args.seed, noise_std=args.noise_std,
-                       light_jitter=args.lighting_jitter)
+    world = cell_world(cell, args.seed, noise_std=args.noise_std, light_jitter=args.lighting_jitter)
     cam = world.camera
     size = f"{cam.width_px}x{cam.height_px} {'RGB' if cam.rgb else 'gray'}"
-    lights = (", ".join(f"lamp at {tuple(round(v, 2) for v in lt.position_m)} "
-                        f"{lt.diffuse:.2f}" for lt in cell.lights) or "headlight")
-    print(f"{cell.name} ({size}, {cell.pieces.set}, {cell.board.texture} "
-          f"{cell.board.texture_seed}, {lights}, ambient {cell.ambient:.2f}, noise "
-          f"{cam.noise_std:g}, light change {cam.lighting_jitter:g}, camera at "
-          f"{tuple(round(v, 3) for v in cell.camera.position_m)} fovy "
-          f"{cell.camera.fovy_deg:.1f})")
+    lights = (
+        ", ".join(
+            f"lamp at {tuple(round(v, 2) for v in lt.position_m)} {lt.diffuse:.2f}"
+            for lt in cell.lights
+        )
+        or "headlight"
+    )
+    print(
+        f"{cell.name} ({size}, {cell.pieces.set}, {cell.board.texture} "
+        f"{cell.board.texture_seed}, {lights}, ambient {cell.ambient:.2f}, noise "
+        f"{cam.noise_std:g}, light change {cam.lighting_jitter:g}, camera at "
+        f"{tuple(round(v, 3) for v in cell.camera.position_m)} fovy "
+        f"{cell.camera.fovy_deg:.1f})"
+    )
     rng = random.Random(args.seed)
     n_special = len(special_cases(args.seed, args.per_kind))
-    n_random = (args.random_plies if args.random_plies is not None
-                else max(0, args.plies - n_special))
+    n_random = (
+        args.random_plies if args.random_plies is not None else max(0, args.plies - n_special)
+    )
     plies = cell_plies(world, world.render, rng, n_random, args.per_kind, args.seed)
     readers: dict[str, Any] = {}
     Scene(world, rng, 0.008).reset(chess.STARTING_FEN)
     first = world.render()  # every reader learns from the same image
-    for label, cls in (("learned", LearnedVision),
-                       (f"learned at {args.learned_baseline}",
-                        base_learned.LearnedVision if base_learned else None)):
+    for label, cls in (
+        ("learned", LearnedVision),
+        (
+            f"learned at {args.learned_baseline}",
+            base_learned.LearnedVision if base_learned else None,
+        ),
+    ):
         if cls is None:
             continue
         vision = cls(intrinsics_for_cell(cell))
@@ -568,8 +696,9 @@ def run_cell(args: argparse.Namespace, cell: cellfile.Cell, base_learned: Module
     for label, reader in readers.items():  # every reader the same plies: each learns from them
         results[label] = read_plies(reader, plies)
         print_reads(label, results[label])
-    read_boards(readers, world, world.render, random_positions(args.boards, args.seed + 1),
-                args.seed)
+    read_boards(
+        readers, world, world.render, random_positions(args.boards, args.seed + 1), args.seed
+    )
     world.close()
     return results["learned"].bad, len(plies), size, results["learned"].ms
 
@@ -581,18 +710,20 @@ def cellfile_main(args: argparse.Namespace) -> None:
         bases = tuple(cellfile.load_cell(f) for f in files)
     except cellfile.CellError as exc:
         sys.exit(f"bench_vision: --cell-file: {exc}")
-    cells = (random_cells(args.randomize, args.seed, bases) if args.randomize
-             else list(bases))
-    base_learned = (baseline_module(args.learned_baseline, "learned")
-                    if args.learned_baseline else None)
+    cells = random_cells(args.randomize, args.seed, bases) if args.randomize else list(bases)
+    base_learned = (
+        baseline_module(args.learned_baseline, "learned") if args.learned_baseline else None
+    )
     bad = total = 0
     all_ms: dict[str, list[float]] = defaultdict(list)
     for cell in cells:
         b, n, size, ms = run_cell(args, cell, base_learned)
         bad, total = bad + b, total + n
         all_ms[size] += ms
-    print(f"all {len(cells)} cells: {bad} misread of {total} plies; move p50 " + ", ".join(
-        f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items() if v))
+    print(
+        f"all {len(cells)} cells: {bad} misread of {total} plies; move p50 "
+        + ", ".join(f"{k} {statistics.median(v):.1f} ms" for k, v in all_ms.items() if v)
+    )
 
 
 if __name__ == "__main__":

@@ -19,17 +19,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_vision
 import cv2
 from quantiles import percentile
-from vision_scenes import make_world, random_game_plies
 
 from schemas.messages import DetectMoveRequest
 from services.common import image_codec
 from services.vision import adapter
+from tests.vision_scenes import make_world, random_game_plies
 
 BASELINE_REV = "28a1287"
 """main before the fast handler."""
@@ -54,39 +54,51 @@ def play(service: Any, requests: list[tuple[DetectMoveRequest, str]]) -> dict[st
 
 def line(label: str, r: dict[str, Any]) -> str:
     w, c = r["wall"][1:], r["cpu"][1:]
-    return (f"{label:22s} first ply (calibrates) {r['wall'][0]:6.0f} ms; then p50 "
-            f"{statistics.median(w):5.2f} ms (CPU {statistics.median(c):5.2f}), p95 "
-            f"{percentile(w, 0.95):5.2f} ms, mean {statistics.mean(w):5.2f} ms; all plies "
-            f"{sum(r['wall']) / 1e3:5.2f} s; {r['wrong']} misread")
+    return (
+        f"{label:22s} first ply (calibrates) {r['wall'][0]:6.0f} ms; then p50 "
+        f"{statistics.median(w):5.2f} ms (CPU {statistics.median(c):5.2f}), p95 "
+        f"{percentile(w, 0.95):5.2f} ms, mean {statistics.mean(w):5.2f} ms; all plies "
+        f"{sum(r['wall']) / 1e3:5.2f} s; {r['wrong']} misread"
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--plies", type=int, default=200)
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
-    parser.add_argument("--rounds", type=int, default=2,
-                        help="fresh services per tree, alternating")
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="fresh services per tree, alternating"
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)  # as the vision service runs
 
     world = make_world(True, seed=args.seed)
     requests: list[tuple[DetectMoveRequest, str]] = []
     for ply in random_game_plies(world, seed=args.seed, plies=args.plies, max_offset_m=0.008):
-        requests.append((DetectMoveRequest(
-            fen_before=ply.fen_before, image_before=image_codec.encode(ply.before, 1.0),
-            image_after=image_codec.encode(ply.after, 2.0)), ply.move.uci()))
+        requests.append(
+            (
+                DetectMoveRequest(
+                    fen_before=ply.fen_before,
+                    image_before=image_codec.encode(ply.before, 1.0),
+                    image_after=image_codec.encode(ply.after, 2.0),
+                ),
+                ply.move.uci(),
+            )
+        )
     world.close()
     base = bench_vision.baseline_module(args.baseline, "adapter") if args.baseline else None
-    print(f"{len(requests)} plies of seeded random games, mono8 "
-          f"{requests[0][0].image_after.width_px}x{requests[0][0].image_after.height_px}, "
-          "perturbed camera, noise, changing light; recording off")
+    print(
+        f"{len(requests)} plies of seeded random games, mono8 "
+        f"{requests[0][0].image_after.width_px}x{requests[0][0].image_after.height_px}, "
+        "perturbed camera, noise, changing light; recording off"
+    )
     for rnd in range(args.rounds):
         print(line(f"this tree (round {rnd + 1})", play(adapter.VisionService(), requests)))
         if base is not None:
-            print(line(f"{args.baseline} (round {rnd + 1})",
-                       play(base.VisionService(), requests)))
+            print(line(f"{args.baseline} (round {rnd + 1})", play(base.VisionService(), requests)))
 
 
 if __name__ == "__main__":

@@ -7,8 +7,7 @@ import chess
 
 from services.vision.board_read import plausible
 
-P, N, B, R, Q, K = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN,
-                    chess.KING)
+P, N, B, R, Q, K = (chess.PAWN, chess.KNIGHT, chess.BISHOP, chess.ROOK, chess.QUEEN, chess.KING)
 
 
 def _costs(**cheapest: tuple[bool, int, int]) -> dict[int, tuple[bool, dict[int, float]]]:
@@ -48,12 +47,17 @@ def test_no_pawn_stands_on_its_first_or_last_rank() -> None:
 
 def test_no_more_pieces_of_a_type_than_the_start_set_and_the_missing_pawns_allow() -> None:
     pawns = {f"{f}2": (True, P, B) for f in "abcdefgh"}
-    costs = _costs(e1=(True, K, Q), e8=(False, K, Q), b3=(True, N, P), c3=(True, N, B),
-                   d3=(True, N, R), **pawns)
+    costs = _costs(
+        e1=(True, K, Q),
+        e8=(False, K, Q),
+        b3=(True, N, P),
+        c3=(True, N, B),
+        d3=(True, N, R),
+        **pawns,
+    )
     costs[chess.D3][1][R] = 0.5  # of the three knights d3 is the cheapest to change
     got = _symbols(plausible(costs))
     assert sorted(got[s] for s in ("b3", "c3", "d3")) == ["N", "N", "R"] and got["d3"] == "R"
     # With a pawn missing, one knight may be a promoted one.
     del costs[chess.H2]
     assert sorted(_symbols(plausible(costs))[s] for s in ("b3", "c3", "d3")) == ["N", "N", "N"]
-

@@ -10,11 +10,11 @@ import random
 import chess
 import numpy as np
 import pytest
-from vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
-from vision_scenes import Scene
 
 from services.common import cell as cellfile
 from services.vision.learned import LearnedVision
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
+from tests.vision_scenes import Scene
 
 SEED = 11
 CELLS = random_cells(8, SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))
@@ -42,8 +42,7 @@ def test_pose_and_orientation_are_recovered_at_random_poses(cell: cellfile.Cell)
         assert vision.pose is not None
         geo = cell.geometry
         centres = [(*geo.square_center(chess.square_name(s)), 0.0) for s in chess.SQUARES]
-        err = np.linalg.norm(vision.pose.project(np.array(centres)) - _truth(cell, centres),
-                             axis=1)
+        err = np.linalg.norm(vision.pose.project(np.array(centres)) - _truth(cell, centres), axis=1)
         assert err.max() < 1.5, f"worst square {chess.square_name(int(err.argmax()))}"
         eye, target = np.asarray(cell.camera.position_m), np.asarray(cell.camera.look_at_m)
         off_vertical = math.degrees(math.acos((eye - target)[2] / np.linalg.norm(eye - target)))
@@ -68,7 +67,7 @@ def test_the_random_cells_vary_what_the_issue_asks() -> None:
 
 def _random_fens(n: int, seed: int) -> list[str]:
     rng = random.Random(seed)
-    out = []
+    out: list[str] = []
     while len(out) < n:
         board = chess.Board()
         for _ in range(rng.randint(10, 80)):
@@ -99,7 +98,8 @@ def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
             want = chess.Board(fen).piece_map()
             assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
             assert {s: p for s, p in seen.items() if p.color} == {
-                s: p for s, p in want.items() if p.color}, fen
+                s: p for s, p in want.items() if p.color
+            }, fen
             kings = [p for p in seen.values() if p.piece_type == chess.KING]
             assert sorted(p.color for p in kings) == [False, True]
     finally:
@@ -152,6 +152,7 @@ def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
         seen = vision.read_board(world.render())
         want = chess.Board(fen).piece_map()
         assert {chess.square_name(s): p.symbol() for s, p in seen.items()} == {
-            chess.square_name(s): p.symbol() for s, p in want.items()}
+            chess.square_name(s): p.symbol() for s, p in want.items()
+        }
     finally:
         world.close()

@@ -10,13 +10,13 @@ import re
 import chess
 import numpy as np
 import pytest
-from vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 from services.common import geometry as g
 from services.sim import model as sim_model
 from services.vision import config as vconfig
 from services.vision.calibration import calibrate
 from services.vision.core import VisionCore
+from tests.vision_scenes import Scene, make_world, random_game_plies, special_cases
 
 OFFSET_M = 0.008
 
@@ -36,8 +36,10 @@ def test_look_matches_the_sim() -> None:
 
 def _geoms(kind: str) -> list[dict[str, str]]:
     """The attributes of the sim's visual geoms of one piece type (its MJCF text)."""
-    return [dict(re.findall(r'(\w+)="([^"]*)"', geom))
-            for geom in sim_model.piece_visual_geoms(kind, "white", g.PIECES[kind])]
+    return [
+        dict(re.findall(r'(\w+)="([^"]*)"', geom))
+        for geom in sim_model.piece_visual_geoms(kind, "white", g.PIECES[kind])
+    ]
 
 
 def _nums(text: str) -> list[float]:
@@ -58,8 +60,9 @@ def test_footprints_heights_and_camera_match_the_sim() -> None:
         assert 2 * half == pytest.approx(look.heights_m[kind])
     marker = _geoms("queen")[1]
     assert marker["material"] == "marker_white"
-    assert _nums(marker["size"])[0] == pytest.approx(look.queen_marker_frac * _nums(
-        _geoms("queen")[0]["size"])[0])
+    assert _nums(marker["size"])[0] == pytest.approx(
+        look.queen_marker_frac * _nums(_geoms("queen")[0]["size"])[0]
+    )
     for kind in ("rook", "knight", "king"):
         boxes = _geoms(kind)
         assert len(boxes) == len(fp[kind])
@@ -67,7 +70,8 @@ def test_footprints_heights_and_camera_match_the_sim() -> None:
             assert box["type"] == "box"
             a, b, half = _nums(box["size"])
             assert np.array(sorted(part)) == pytest.approx(
-                np.array(sorted([(-a, -b), (a, -b), (a, b), (-a, b)])))
+                np.array(sorted([(-a, -b), (a, -b), (a, b), (-a, b)]))
+            )
             assert 2 * half == pytest.approx(look.heights_m[kind])
     (bishop,) = _geoms("bishop")
     assert bishop["type"] == "mesh"
@@ -79,7 +83,8 @@ def test_footprints_heights_and_camera_match_the_sim() -> None:
     assert verts[:, 2].max() == pytest.approx(look.heights_m["bishop"])
     cam = sim_model.CameraConfig()
     assert vconfig.VisionConfig().focal_px_per_image_px == pytest.approx(
-        cam.focal_px / cam.height_px)
+        cam.focal_px / cam.height_px
+    )
 
 
 def test_calibration_finds_the_plate_corners() -> None:
@@ -97,10 +102,16 @@ def test_calibration_finds_the_plate_corners() -> None:
 MOVE_CASES = [
     ("normal", chess.STARTING_FEN, "e2e4"),
     ("capture", "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 2", "e4d5"),
-    ("white castles short", "r3k2r/pppq1ppp/2n2n2/2bpp3/2BPP3/2N2N2/PPPQ1PPP/R3K2R w KQkq - 0 8",
-     "e1g1"),
-    ("black castles long", "r3k2r/pppq1ppp/2n2n2/2bpp3/2BPP3/2N2N2/PPPQ1PPP/R4RK1 b kq - 1 8",
-     "e8c8"),
+    (
+        "white castles short",
+        "r3k2r/pppq1ppp/2n2n2/2bpp3/2BPP3/2N2N2/PPPQ1PPP/R3K2R w KQkq - 0 8",
+        "e1g1",
+    ),
+    (
+        "black castles long",
+        "r3k2r/pppq1ppp/2n2n2/2bpp3/2BPP3/2N2N2/PPPQ1PPP/R4RK1 b kq - 1 8",
+        "e8c8",
+    ),
     ("en passant", "rnbqkbnr/ppp1p1pp/8/3pPp2/8/8/PPPP1PPP/RNBQKBNR w KQkq f6 0 3", "e5f6"),
     ("promotion", "8/4P1k1/8/8/8/8/6K1/8 w - - 0 1", "e7e8q"),
     ("underpromotion knight", "8/4P1k1/8/8/8/8/6K1/8 w - - 0 1", "e7e8n"),
@@ -130,8 +141,9 @@ def test_random_games_read_without_error(perturbed: bool) -> None:
     core = VisionCore()
     errors = []
     count = 0
-    for ply in random_game_plies(world, seed=2024, plies=210,
-                                 max_offset_m=OFFSET_M if perturbed else 0.0):
+    for ply in random_game_plies(
+        world, seed=2024, plies=210, max_offset_m=OFFSET_M if perturbed else 0.0
+    ):
         result = core.detect_move(ply.fen_before, ply.before, ply.after)
         count += 1
         if result.move_uci != ply.move.uci():
@@ -164,8 +176,14 @@ def test_special_moves_read_with_a_margin_under_noise() -> None:
     piece type of a promotion chosen by a clear margin over the next type."""
     cases = special_subset()
     kinds = {k for k, _, _ in cases}
-    assert kinds == {"promotion q", "promotion r", "promotion b", "promotion n", "castling",
-                     "en passant"}
+    assert kinds == {
+        "promotion q",
+        "promotion r",
+        "promotion b",
+        "promotion n",
+        "castling",
+        "en passant",
+    }
     assert sum(k == "castling" for k, _, _ in cases) == 4
     world = make_world(True, seed=8)
     scene = Scene(world, random.Random(6), OFFSET_M)
@@ -204,6 +222,7 @@ def test_piece_left_between_squares_is_a_desync() -> None:
     scene.put(scene.names.pop("g1"), "f3")
     scene.place_off_centre("whiteknight2", "f3")
     import mujoco  # the knight stands half-way between f3 and g3
+
     j = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, "whiteknight2")
     world.data.qpos[int(world.model.jnt_qposadr[j])] += 0.026
     mujoco.mj_forward(world.model, world.data)
@@ -215,6 +234,7 @@ def test_piece_left_between_squares_is_a_desync() -> None:
 def _move_plus(change: str) -> str | None:
     """The classic core's reply to e2e4 made together with one unrelated change."""
     import mujoco
+
     world = make_world(False)
     scene = Scene(world, random.Random(0))
     scene.reset(chess.STARTING_FEN)

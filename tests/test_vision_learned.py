@@ -14,9 +14,8 @@ import cv2
 import mujoco
 import numpy as np
 import pytest
-from vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, look_at_quat, random_look
-from vision_scenes import Scene, reserve_ok
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.sim.look import STAUNTON_LOOK
@@ -24,6 +23,8 @@ from services.vision import board_pose
 from services.vision.board_pose import BoardNotFound
 from services.vision.learned import LearnedVision, PositionMismatch
 from services.vision.look import CannotLearn
+from tests.vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, look_at_quat, random_look
+from tests.vision_scenes import Scene, reserve_ok
 
 ROOT = Path(__file__).resolve().parent.parent
 LEARNED_MODULES = ("board_pose", "sampling", "look", "learned")
@@ -43,8 +44,9 @@ def _true_projection(look: CellLook, xyz: np.ndarray) -> np.ndarray:
     return out
 
 
-def _learned(look: CellLook, fen: str = chess.STARTING_FEN, seed: int = 0
-             ) -> tuple[CellWorld, Scene, LearnedVision]:
+def _learned(
+    look: CellLook, fen: str = chess.STARTING_FEN, seed: int = 0
+) -> tuple[CellWorld, Scene, LearnedVision]:
     cw = CellWorld(look, seed=seed)
     scene = Scene(cw.world, random.Random(seed), 0.008)
     scene.reset(fen)
@@ -55,10 +57,14 @@ def _learned(look: CellLook, fen: str = chess.STARTING_FEN, seed: int = 0
 
 def _cells() -> list[CellLook]:
     rng = random.Random(7)
-    return [OVERHEAD, OBLIQUE, replace(OVERHEAD, roll_deg=90.0),
-            replace(OVERHEAD, roll_deg=33.0, fovy_deg=36.0),
-            replace(OBLIQUE, eye_m=(-0.62, 0.05, 0.6), roll_deg=200.0),
-            *(random_look(rng, OVERHEAD if i % 2 == 0 else OBLIQUE) for i in range(4))]
+    return [
+        OVERHEAD,
+        OBLIQUE,
+        replace(OVERHEAD, roll_deg=90.0),
+        replace(OVERHEAD, roll_deg=33.0, fovy_deg=36.0),
+        replace(OBLIQUE, eye_m=(-0.62, 0.05, 0.6), roll_deg=200.0),
+        *(random_look(rng, OVERHEAD if i % 2 == 0 else OBLIQUE) for i in range(4)),
+    ]
 
 
 @pytest.mark.parametrize("look", _cells(), ids=lambda c: f"eye{c.eye_m}_roll{c.roll_deg:.0f}")
@@ -78,15 +84,15 @@ def test_pose_and_a1_are_found_at_any_camera(look: CellLook) -> None:
         if off_vertical > 20:
             assert np.linalg.norm(vision.pose.camera_m - eye) < 0.02
         centres = np.array([(*g.square_center(f + r), 0.0) for f in g.FILES for r in g.RANKS])
-        err = np.linalg.norm(vision.pose.project(centres) - _true_projection(look, centres),
-                             axis=1)
+        err = np.linalg.norm(vision.pose.project(centres) - _true_projection(look, centres), axis=1)
         assert err.max() < 1.5
     finally:
         cw.close()
 
 
-def _play(cw: CellWorld, scene: Scene, vision: LearnedVision, plies: int, seed: int
-          ) -> tuple[int, int]:
+def _play(
+    cw: CellWorld, scene: Scene, vision: LearnedVision, plies: int, seed: int
+) -> tuple[int, int]:
     """Random legal plies read from their images: (wrong moves confirmed, refusals)."""
     rng = random.Random(seed)
     board = chess.Board()
@@ -179,9 +185,15 @@ def _desync_case(change: str, look: CellLook = OVERHEAD) -> str | None:
         elif change == "arm":
             spec = g.ARMS["w"]
             joints = kin.inverse(spec, 0.05, 0.0, 0.15)
-            adr = [int(cw.world.model.jnt_qposadr[mujoco.mj_name2id(
-                cw.world.model, mujoco.mjtObj.mjOBJ_JOINT, n)]) for n in _arm_joints("w")]
-            cw.world.data.qpos[adr] = (joints.shoulder_rad, joints.elbow_rad, joints.quill_m)
+            arm_adr = [
+                int(
+                    cw.world.model.jnt_qposadr[
+                        mujoco.mj_name2id(cw.world.model, mujoco.mjtObj.mjOBJ_JOINT, n)
+                    ]
+                )
+                for n in _arm_joints("w")
+            ]
+            cw.world.data.qpos[arm_adr] = (joints.shoulder_rad, joints.elbow_rad, joints.quill_m)
         mujoco.mj_forward(cw.world.model, cw.world.data)
         result = vision.detect_move(chess.STARTING_FEN, before, cw.render())
         if result.move_uci is None:
@@ -191,8 +203,9 @@ def _desync_case(change: str, look: CellLook = OVERHEAD) -> str | None:
         cw.close()
 
 
-def _arm_joints(arm: str) -> list[str]:
+def _arm_joints(arm: ArmId) -> list[str]:
     from services.sim.world import arm_joint_names
+
     return list(arm_joint_names(arm))
 
 
@@ -210,7 +223,8 @@ def test_the_same_move_alone_is_read() -> None:
 
 @pytest.mark.parametrize("change", ["knocked", "knocked into the shadow", "gone", "arm"])
 def test_on_the_staunton_cell_a_legal_move_plus_an_unrelated_change_is_a_desync(
-        change: str) -> None:
+    change: str,
+) -> None:
     """In gray a moved piece's shadow is a change no square of the move holds; vision takes
     a one-way, shadow-deep change near the move for it, never a knocked neighbour (one on the
     side the shadow falls to as well), a piece gone or an arm."""
@@ -267,15 +281,21 @@ def test_a_first_image_not_of_the_given_position_names_the_squares() -> None:
         cw.close()
 
 
-@pytest.mark.parametrize(("light", "refusal", "says"), [
-    (0.44, CannotLearn, r"look alike: contrast 1?\d\.\d gray levels, want at least 12"),
-    (0.42, BoardNotFound, r"no chequer board found: .* 0 corners")])
+@pytest.mark.parametrize(
+    ("light", "refusal", "says"),
+    [
+        (0.44, CannotLearn, r"look alike: contrast 1?\d\.\d gray levels, want at least 12"),
+        (0.42, BoardNotFound, r"no chequer board found: .* 0 corners"),
+    ],
+)
 def test_a_board_whose_squares_look_alike_is_refused_with_its_contrast(
-        light: float, refusal: type[Exception], says: str) -> None:
+    light: float, refusal: type[Exception], says: str
+) -> None:
     """Light squares 0.44 over dark 0.40: the chequer is found but is too faint to learn, and
     the refusal gives the measured contrast; at 0.42 not even its corners are found."""
-    look = replace(OVERHEAD, light_square=(light,) * 3, dark_square=(0.40, 0.40, 0.40),
-                   noise_std=2.0)
+    look = replace(
+        OVERHEAD, light_square=(light,) * 3, dark_square=(0.40, 0.40, 0.40), noise_std=2.0
+    )
     cw = CellWorld(look)
     try:
         cw.world.reset(chess.STARTING_FEN)
@@ -291,8 +311,13 @@ def test_a_dark_wooden_board_in_a_dark_frame_is_learned() -> None:
     """Brown squares, the dark one nearly as dark as its frame, the light dimmed, seen
     obliquely in RGB: found by its corners, learned, played (a lamp's shadows are not yet
     told from black pieces: bench_vision --randomize counts those cells)."""
-    look = replace(OBLIQUE, light_square=(0.45, 0.33, 0.22), dark_square=(0.18, 0.11, 0.07),
-                   border=(0.05, 0.04, 0.03), headlight=0.6)
+    look = replace(
+        OBLIQUE,
+        light_square=(0.45, 0.33, 0.22),
+        dark_square=(0.18, 0.11, 0.07),
+        border=(0.05, 0.04, 0.03),
+        headlight=0.6,
+    )
     cw, scene, vision = _learned(look)
     try:
         assert vision.look is not None and vision.look.contrast > 12
@@ -314,23 +339,42 @@ def test_learned_vision_is_told_nothing_of_the_sim() -> None:
                 imported |= {f"{node.module}.{a.name}" for a in node.names}
             elif isinstance(node, ast.Import):
                 imported |= {a.name for a in node.names}
-        forbidden = [m for m in imported if m.startswith(("services.sim", "services.common",
-                                                          "services.vision.config",
-                                                          "services.vision.calibration",
-                                                          "services.vision.squares"))]
+        forbidden = [
+            m
+            for m in imported
+            if m.startswith(
+                (
+                    "services.sim",
+                    "services.common",
+                    "services.vision.config",
+                    "services.vision.calibration",
+                    "services.vision.squares",
+                )
+            )
+        ]
         assert not forbidden, f"{name}.py imports {forbidden}"
 
 
 def test_camera_matrix_from_fov_or_calibration() -> None:
     from schemas.messages import CameraIntrinsics
-    a = board_pose.camera_matrix(CameraIntrinsics(width_px=640, height_px=480, fovy_deg=45.0,
-                                                  square_m=0.05))
+
+    a = board_pose.camera_matrix(
+        CameraIntrinsics(width_px=640, height_px=480, fovy_deg=45.0, square_m=0.05)
+    )
     f = 240 / math.tan(math.radians(22.5))
-    assert np.allclose(a, [[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]])
-    b = board_pose.camera_matrix(CameraIntrinsics(width_px=640, height_px=480, fx_px=500.0,
-                                                  fy_px=510.0, cx_px=321.0, cy_px=240.0,
-                                                  square_m=0.05))
-    assert np.allclose(b, [[500, 0, 320.5], [0, 510, 239.5], [0, 0, 1]])
+    assert np.allclose(a, np.array([[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]]))
+    b = board_pose.camera_matrix(
+        CameraIntrinsics(
+            width_px=640,
+            height_px=480,
+            fx_px=500.0,
+            fy_px=510.0,
+            cx_px=321.0,
+            cy_px=240.0,
+            square_m=0.05,
+        )
+    )
+    assert np.allclose(b, np.array([[500, 0, 320.5], [0, 510, 239.5], [0, 0, 1]]))
     with pytest.raises(ValueError, match="fovy_deg or fx_px"):
         board_pose.camera_matrix(CameraIntrinsics(width_px=640, height_px=480, square_m=0.05))
 
@@ -349,11 +393,20 @@ def test_the_squares_a_move_changes_follow_the_rules() -> None:
                 played = board.copy(stack=False)
                 played.push(move)
                 before, after = board.piece_map(), played.piece_map()
-                want = {s: (before.get(s), after.get(s)) for s in set(before) | set(after)
-                        if before.get(s) != after.get(s)}
+                want = {
+                    s: (before.get(s), after.get(s))
+                    for s in set(before) | set(after)
+                    if before.get(s) != after.get(s)
+                }
                 assert _changed_squares(board, move) == want
-                kinds |= {k for k, on in (("castling", board.is_castling(move)),
-                                          ("en passant", board.is_en_passant(move)),
-                                          ("promotion", bool(move.promotion))) if on}
+                kinds |= {
+                    k
+                    for k, on in (
+                        ("castling", board.is_castling(move)),
+                        ("en passant", board.is_en_passant(move)),
+                        ("promotion", bool(move.promotion)),
+                    )
+                    if on
+                }
             board.push(rng.choice(list(board.legal_moves)))
     assert kinds == {"castling", "en passant", "promotion"}

@@ -15,8 +15,6 @@ import chess
 import chess.pgn
 import numpy as np
 import pytest
-from vision_cells import OVERHEAD, CellWorld
-from vision_scenes import Scene
 
 from schemas.keys import Routes, build
 from schemas.messages import (
@@ -33,26 +31,43 @@ from services.sim.world import SimConfig, World
 from services.vision.learned import PositionMismatch
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 from tests.conftest import ROOT, ServiceStarter
+from tests.vision_cells import OVERHEAD, CellWorld
+from tests.vision_scenes import Scene
 
 PGN = ROOT / "tests" / "data" / "special_moves.pgn"
 
 
-def _play(start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path,
-          *cell: str) -> dict:  # type: ignore[type-arg]
+def _play(start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path, *cell: str) -> dict:  # type: ignore[type-arg]
     start_service("sim", *cell)
     start_service("vision", "--pipeline", "learned", *cell)
     start_service("planner", *cell)
     start_service("solver")
-    result = subprocess.run([sys.executable, "-m", "services.conductor", "--bus", bus_endpoint,
-                             "--pgn-in", str(PGN), "--out", str(tmp_path), *cell], cwd=ROOT,
-                            capture_output=True, text=True, timeout=900)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--pgn-in",
+            str(PGN),
+            "--out",
+            str(tmp_path),
+            *cell,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert result.returncode == 0, result.stderr
     report: dict = json.loads((tmp_path / "report.json").read_text())  # type: ignore[type-arg]
     return report
 
 
 def test_learned_vision_reads_every_ply_of_the_special_moves_game(
-        start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path) -> None:
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
     """On the paper cell (tests/data/staunton_overhead.toml, its camera over the Staunton
     look, is not read exactly yet: docs/VISION.md)."""
     report = _play(start_service, bus_endpoint, tmp_path)
@@ -60,18 +75,27 @@ def test_learned_vision_reads_every_ply_of_the_special_moves_game(
     assert game is not None
     expected = [m.uci() for m in game.mainline_moves()]
     assert [p["move_uci"] for p in report["plies"]] == expected
-    misread = [(p["ply"], p["move_uci"], p["detected_uci"]) for p in report["plies"]
-               if not p["detection_ok"]]
+    misread = [
+        (p["ply"], p["move_uci"], p["detected_uci"])
+        for p in report["plies"]
+        if not p["detection_ok"]
+    ]
     assert misread == [], misread
 
 
 def _image(a: np.ndarray) -> Image:
-    return Image(width_px=a.shape[1], height_px=a.shape[0], encoding="mono8", stamp_s=0.0,
-                 data_b64=base64.b64encode(a.tobytes()).decode())
+    return Image(
+        width_px=a.shape[1],
+        height_px=a.shape[0],
+        encoding="mono8",
+        stamp_s=0.0,
+        data_b64=base64.b64encode(a.tobytes()).decode(),
+    )
 
 
 def test_the_learned_service_learns_from_the_first_known_position(
-        start_service: ServiceStarter, bus_options: BusOptions) -> None:
+    start_service: ServiceStarter, bus_options: BusOptions
+) -> None:
     start_service("vision", "--pipeline", "learned")
     cw = CellWorld(OVERHEAD)
     try:
@@ -83,30 +107,50 @@ def test_the_learned_service_learns_from_the_first_known_position(
     finally:
         cw.close()
     with client_session(bus_options) as s:
-        cal = request(s, build(Routes.VISION_CALIBRATE), _image(start), CalibrateReply,
-                      timeout_s=20)
+        cal = request(
+            s, build(Routes.VISION_CALIBRATE), _image(start), CalibrateReply, timeout_s=20
+        )
         # before a known position: the chequer is found, not which corner is a1
         assert cal.ok and cal.corners_px == () and "known position" in cal.detail
         with pytest.raises(BusError) as exc:
-            request(s, build(Routes.VISION_READ_BOARD), ReadBoardRequest(image=_image(start)),
-                    ReadBoardReply, timeout_s=20)
+            request(
+                s,
+                build(Routes.VISION_READ_BOARD),
+                ReadBoardRequest(image=_image(start)),
+                ReadBoardReply,
+                timeout_s=20,
+            )
         assert exc.value.code == "no_board" and "expected_fen" in str(exc.value)
-        first = request(s, build(Routes.VISION_READ_BOARD),
-                        ReadBoardRequest(image=_image(start), expected_fen=chess.STARTING_FEN),
-                        ReadBoardReply, timeout_s=20)
+        first = request(
+            s,
+            build(Routes.VISION_READ_BOARD),
+            ReadBoardRequest(image=_image(start), expected_fen=chess.STARTING_FEN),
+            ReadBoardReply,
+            timeout_s=20,
+        )
         assert first.matches_expected is True
-        rep = request(s, build(Routes.VISION_DETECT_MOVE),
-                      DetectMoveRequest(fen_before=chess.STARTING_FEN, image_before=_image(start),
-                                        image_after=_image(after)), DetectMoveReply,
-                      timeout_s=20)
+        rep = request(
+            s,
+            build(Routes.VISION_DETECT_MOVE),
+            DetectMoveRequest(
+                fen_before=chess.STARTING_FEN, image_before=_image(start), image_after=_image(after)
+            ),
+            DetectMoveReply,
+            timeout_s=20,
+        )
         assert rep.move_uci == "e2e4", rep.reason
-        board = request(s, build(Routes.VISION_READ_BOARD),
-                        ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
-                        ReadBoardReply, timeout_s=20)
+        board = request(
+            s,
+            build(Routes.VISION_READ_BOARD),
+            ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
+            ReadBoardReply,
+            timeout_s=20,
+        )
         assert board.mismatched_squares == ("e2", "e4") and board.matches_expected is False
         assert board.placement == "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR"
-        cal = request(s, build(Routes.VISION_CALIBRATE), _image(after), CalibrateReply,
-                      timeout_s=20)
+        cal = request(
+            s, build(Routes.VISION_CALIBRATE), _image(after), CalibrateReply, timeout_s=20
+        )
         assert cal.ok and len(cal.corners_px) == 8
 
 
@@ -131,12 +175,14 @@ def test_the_learned_service_takes_only_the_cameras_intrinsics_from_a_cell() -> 
     assert intrinsics_for_cell(staunton) == intrinsics_for_cell(PAPER_CELL)
     i = intrinsics_for_cell(PAPER_CELL)
     assert (i.width_px, i.height_px, i.fovy_deg, i.square_m) == (
-        PAPER_CELL.camera.width_px, PAPER_CELL.camera.height_px, PAPER_CELL.camera.fovy_deg,
-        PAPER_CELL.geometry.square_m)
+        PAPER_CELL.camera.width_px,
+        PAPER_CELL.camera.height_px,
+        PAPER_CELL.camera.fovy_deg,
+        PAPER_CELL.geometry.square_m,
+    )
 
 
-def test_a_first_detection_of_another_position_and_an_image_without_a_board_are_refused(
-) -> None:
+def test_a_first_detection_of_another_position_and_an_image_without_a_board_are_refused() -> None:
     cw = CellWorld(OVERHEAD)
     try:
         Scene(cw.world, random.Random(0)).reset(chess.STARTING_FEN)

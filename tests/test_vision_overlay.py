@@ -15,9 +15,15 @@ def outlines(size_px: int = 25) -> dict[str, np.ndarray]:
     for f, file in enumerate("abcdefgh"):
         for r, rank in enumerate("12345678"):
             x0, y0 = f * size_px + 0.5, (7 - r) * size_px + 0.5
-            out[file + rank] = np.array([[x0, y0], [x0 + size_px, y0],
-                                         [x0 + size_px, y0 + size_px], [x0, y0 + size_px],
-                                         [x0, y0]])
+            out[file + rank] = np.array(
+                [
+                    [x0, y0],
+                    [x0 + size_px, y0],
+                    [x0 + size_px, y0 + size_px],
+                    [x0, y0 + size_px],
+                    [x0, y0],
+                ]
+            )
     return out
 
 

@@ -6,7 +6,6 @@ import base64
 
 import chess
 import numpy as np
-from vision_scenes import make_world
 
 from schemas.keys import Routes, build
 from schemas.messages import (
@@ -18,11 +17,17 @@ from schemas.messages import (
     ReadBoardRequest,
 )
 from services.common.bus import BusOptions, client_session, request
+from tests.vision_scenes import make_world
 
 
 def _image(a: np.ndarray) -> Image:
-    return Image(width_px=a.shape[1], height_px=a.shape[0], encoding="mono8", stamp_s=0.0,
-                 data_b64=base64.b64encode(a.tobytes()).decode())
+    return Image(
+        width_px=a.shape[1],
+        height_px=a.shape[0],
+        encoding="mono8",
+        stamp_s=0.0,
+        data_b64=base64.b64encode(a.tobytes()).decode(),
+    )
 
 
 def test_service_answers(start_service, bus_options: BusOptions) -> None:  # type: ignore[no-untyped-def]
@@ -35,27 +40,47 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
     world.teleport("blackknight2", "f6")
     after_reply = world.render()
     with client_session(bus_options) as s:
-        cal = request(s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply,
-                      timeout_s=20)
+        cal = request(
+            s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply, timeout_s=20
+        )
         assert cal.ok and len(cal.corners_px) == 8
-        rep = request(s, build(Routes.VISION_DETECT_MOVE),
-                      DetectMoveRequest(fen_before=chess.STARTING_FEN, image_before=_image(before),
-                                        image_after=_image(after)), DetectMoveReply, timeout_s=20)
+        rep = request(
+            s,
+            build(Routes.VISION_DETECT_MOVE),
+            DetectMoveRequest(
+                fen_before=chess.STARTING_FEN,
+                image_before=_image(before),
+                image_after=_image(after),
+            ),
+            DetectMoveReply,
+            timeout_s=20,
+        )
         assert rep.move_uci == "e2e4"
         # The next ply's before-image is this after-image (a game's chain: vision knows the
         # picture and does not decode it again); a before-image that is not the last
         # after-image is read as sent.
         fen_e4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
-        for fen, first, second, want in ((fen_e4, after, after_reply, "g8f6"),
-                                         (chess.STARTING_FEN, before, after, "e2e4")):
-            rep = request(s, build(Routes.VISION_DETECT_MOVE),
-                          DetectMoveRequest(fen_before=fen, image_before=_image(first),
-                                            image_after=_image(second)), DetectMoveReply,
-                          timeout_s=20)
+        for fen, first, second, want in (
+            (fen_e4, after, after_reply, "g8f6"),
+            (chess.STARTING_FEN, before, after, "e2e4"),
+        ):
+            rep = request(
+                s,
+                build(Routes.VISION_DETECT_MOVE),
+                DetectMoveRequest(
+                    fen_before=fen, image_before=_image(first), image_after=_image(second)
+                ),
+                DetectMoveReply,
+                timeout_s=20,
+            )
             assert rep.move_uci == want, rep.reason
-        board = request(s, build(Routes.VISION_READ_BOARD),
-                        ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
-                        ReadBoardReply, timeout_s=20)
+        board = request(
+            s,
+            build(Routes.VISION_READ_BOARD),
+            ReadBoardRequest(image=_image(after), expected_fen=chess.STARTING_FEN),
+            ReadBoardReply,
+            timeout_s=20,
+        )
         assert board.placement == "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR"
         assert board.mismatched_squares == ("e2", "e4") and board.matches_expected is False
 
@@ -83,5 +108,6 @@ def test_sim_service_renders_with_noise_and_lighting_by_default() -> None:
     assert 1.0 < float(np.std(diff - np.mean(diff))) < 10.0
     clean = frames(["--seed", "1", "--noise-std", "0", "--lighting-jitter", "0"])
     assert np.array_equal(clean[0], clean[1])
-    assert np.array_equal(clean[0], frames(["--seed", "2", "--noise-std", "0",
-                                            "--lighting-jitter", "0"])[0])
+    assert np.array_equal(
+        clean[0], frames(["--seed", "2", "--noise-std", "0", "--lighting-jitter", "0"])[0]
+    )

@@ -28,13 +28,21 @@ SHIPPED = (ROOT / "deploy/cells/paper.toml", ROOT / "deploy/cells/tournament.tom
 Rgb = tuple[float, float, float]
 
 
-def cell_world(cell: cellfile.Cell, seed: int = 0, *, noise_std: float | None = None,
-               light_jitter: float | None = None) -> World:
+def cell_world(
+    cell: cellfile.Cell,
+    seed: int = 0,
+    *,
+    noise_std: float | None = None,
+    light_jitter: float | None = None,
+) -> World:
     """The sim's World of a cell, its camera with the cell's noise and light change (or those
     given), rendering as the sim service does."""
     cam = sim_model.CameraConfig.from_cell(cell.camera)
-    cam = replace(cam, noise_std=cam.noise_std if noise_std is None else noise_std,
-                  lighting_jitter=cam.lighting_jitter if light_jitter is None else light_jitter)
+    cam = replace(
+        cam,
+        noise_std=cam.noise_std if noise_std is None else noise_std,
+        lighting_jitter=cam.lighting_jitter if light_jitter is None else light_jitter,
+    )
     return World(SimConfig(cell=cell, camera=cam, seed=seed))
 
 
@@ -48,8 +56,13 @@ def _tinted(rng: random.Random, lo: float, hi: float, hue: Rgb) -> Rgb:
     return tuple(min(1.0, max(0.0, v * h * (1 + rng.uniform(-0.05, 0.05)))) for h in hue)  # type: ignore[return-value]
 
 
-_HUES: tuple[Rgb, ...] = ((1.0, 1.0, 1.0), (1.15, 0.95, 0.75), (1.2, 0.9, 0.6),
-                          (0.85, 1.1, 0.8), (0.9, 0.95, 1.15))
+_HUES: tuple[Rgb, ...] = (
+    (1.0, 1.0, 1.0),
+    (1.15, 0.95, 0.75),
+    (1.2, 0.9, 0.6),
+    (0.85, 1.1, 0.8),
+    (0.9, 0.95, 1.15),
+)
 """Gray, two woods, a green vinyl, a blue one (each a tint of the drawn level)."""
 
 
@@ -63,14 +76,20 @@ def _colours(rng: random.Random, dark: bool) -> tuple[cellfile.BoardLook, cellfi
         border = _tinted(rng, 0.03, 0.07, hue)
     else:
         light, dk = _tinted(rng, 0.5, 0.8, hue), _tinted(rng, 0.18, 0.42, hue)
-        border = _tinted(rng, 0.03, 0.12, hue) if rng.random() < 0.4 else _tinted(
-            rng, 0.2, 0.6, hue)
-    white = _tinted(rng, min(1.0, 1.15 * max(light)) / max(hue), 1.0 / max(hue),
-                    rng.choice(_HUES[:3]))
+        border = (
+            _tinted(rng, 0.03, 0.12, hue) if rng.random() < 0.4 else _tinted(rng, 0.2, 0.6, hue)
+        )
+    white = _tinted(
+        rng, min(1.0, 1.15 * max(light)) / max(hue), 1.0 / max(hue), rng.choice(_HUES[:3])
+    )
     black = _tinted(rng, 0.02, 0.6 * min(dk), (1.0, 1.0, 1.0))
-    board = cellfile.BoardLook(light_rgb=light, dark_rgb=dk, border_rgb=border,
-                               texture=rng.choice(("flat", "wood", "vinyl")),
-                               texture_seed=rng.randrange(1_000_000))
+    board = cellfile.BoardLook(
+        light_rgb=light,
+        dark_rgb=dk,
+        border_rgb=border,
+        texture=rng.choice(("flat", "wood", "vinyl")),
+        texture_seed=rng.randrange(1_000_000),
+    )
     return board, cellfile.PiecesLook(white_rgb=white, black_rgb=black)
 
 
@@ -80,9 +99,16 @@ def _lights(rng: random.Random, low_lamp: bool) -> tuple[tuple[cellfile.Light, .
     if low_lamp:
         a = rng.uniform(0, 2 * math.pi)
         r, z = rng.uniform(0.45, 0.7), rng.uniform(0.3, 0.55)
-        return ((cellfile.Light(position_m=(r * math.cos(a), r * math.sin(a), z),
-                                diffuse=rng.uniform(0.55, 0.85), shadows=True),),
-                rng.uniform(0.12, 0.25))
+        return (
+            (
+                cellfile.Light(
+                    position_m=(r * math.cos(a), r * math.sin(a), z),
+                    diffuse=rng.uniform(0.55, 0.85),
+                    shadows=True,
+                ),
+            ),
+            rng.uniform(0.12, 0.25),
+        )
     kind = rng.random()
     if kind < 0.35:
         return (), rng.uniform(0.3, 0.6)
@@ -90,17 +116,23 @@ def _lights(rng: random.Random, low_lamp: bool) -> tuple[tuple[cellfile.Light, .
     for _ in range(1 if kind < 0.7 else 2):
         a = rng.uniform(0, 2 * math.pi)
         r = rng.uniform(0.0, 0.6)
-        lights.append(cellfile.Light(position_m=(r * math.cos(a), r * math.sin(a),
-                                                 rng.uniform(0.9, 1.6)),
-                                     diffuse=rng.uniform(0.3, 0.7),
-                                     shadows=rng.random() < 0.6))
+        lights.append(
+            cellfile.Light(
+                position_m=(r * math.cos(a), r * math.sin(a), rng.uniform(0.9, 1.6)),
+                diffuse=rng.uniform(0.3, 0.7),
+                shadows=rng.random() < 0.6,
+            )
+        )
     return tuple(lights), rng.uniform(0.2, 0.4)
 
 
 def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues: v turned by `angle` about the unit `axis`."""
-    out: np.ndarray = (v * math.cos(angle) + np.cross(axis, v) * math.sin(angle)
-                       + axis * np.dot(axis, v) * (1 - math.cos(angle)))
+    out: np.ndarray = (
+        v * math.cos(angle)
+        + np.cross(axis, v) * math.sin(angle)
+        + axis * np.dot(axis, v) * (1 - math.cos(angle))
+    )
     return out
 
 
@@ -112,21 +144,30 @@ def _camera(rng: random.Random, base: cellfile.CameraSpec) -> cellfile.CameraSpe
     d = math.radians(10.0)
     v = _rotate(eye - target, np.array([0.0, 0.0, 1.0]), rng.uniform(-d, d))
     level = np.cross(v, [0.0, 0.0, 1.0])
-    level = level / np.linalg.norm(level) if np.linalg.norm(level) > 1e-9 else np.array(
-        [1.0, 0.0, 0.0])
+    level = (
+        level / np.linalg.norm(level) if np.linalg.norm(level) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    )
     v = _rotate(v, level, rng.uniform(-d, d))
     new_eye = target + v + np.array([rng.uniform(-0.05, 0.05) for _ in range(3)])
     new_target = target + np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0])
     right, up, _back = (np.asarray(a) for a in base.axes())
     roll = rng.uniform(0, 2 * math.pi)
     new_up = math.cos(roll) * up + math.sin(roll) * right
-    return replace(base, position_m=tuple(float(x) for x in new_eye),  # type: ignore[arg-type]
-                   look_at_m=tuple(float(x) for x in new_target),  # type: ignore[arg-type]
-                   up=tuple(float(x) for x in new_up))  # type: ignore[arg-type]
+    return replace(base, position_m=_xyz(new_eye), look_at_m=_xyz(new_target), up=_xyz(new_up))
 
 
-def random_cell(rng: random.Random, base: cellfile.Cell, *, dark: bool | None = None,
-                low_lamp: bool | None = None, name: str = "random") -> cellfile.Cell:
+def _xyz(v: np.ndarray) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])
+
+
+def random_cell(
+    rng: random.Random,
+    base: cellfile.Cell,
+    *,
+    dark: bool | None = None,
+    low_lamp: bool | None = None,
+    name: str = "random",
+) -> cellfile.Cell:
     """One variation of `base` drawn from `rng` (see the module's docstring); `dark` and
     `low_lamp` force a dark board in a dark frame or a single low lamp (None: drawn). The
     geometry, the arms and the piece set stay the base's."""
@@ -135,16 +176,22 @@ def random_cell(rng: random.Random, base: cellfile.Cell, *, dark: bool | None = 
     board, pieces = _colours(rng, dark)
     lights, ambient = _lights(rng, low_lamp)
     camera = _camera(rng, base.camera)
-    cell = replace(base, name=name, path=None, board=board,
-                   pieces=replace(pieces, set=base.pieces.set), lights=lights,
-                   ambient=ambient, camera=camera)
+    cell = replace(
+        base,
+        name=name,
+        path=None,
+        board=board,
+        pieces=replace(pieces, set=base.pieces.set),
+        lights=lights,
+        ambient=ambient,
+        camera=camera,
+    )
     for _ in range(40):  # widen the lens until the whole board is in the image
         try:
             cellfile.check_cell(cell)
             return cell
         except cellfile.CellError:
-            cell = replace(cell, camera=replace(cell.camera,
-                                                fovy_deg=cell.camera.fovy_deg * 1.03))
+            cell = replace(cell, camera=replace(cell.camera, fovy_deg=cell.camera.fovy_deg * 1.03))
     raise AssertionError(f"no lens shows the whole board from {cell.camera}")
 
 
@@ -155,7 +202,13 @@ def random_cells(n: int, seed: int, bases: tuple[cellfile.Cell, ...]) -> list[ce
     out = []
     for i in range(n):
         base = bases[i % len(bases)]
-        out.append(random_cell(rng, base, dark=True if i % 4 == 0 else None,
-                               low_lamp=True if i % 4 == 1 else None,
-                               name=f"random{i}-{base.name}"))
+        out.append(
+            random_cell(
+                rng,
+                base,
+                dark=True if i % 4 == 0 else None,
+                low_lamp=True if i % 4 == 1 else None,
+                name=f"random{i}-{base.name}",
+            )
+        )
     return out

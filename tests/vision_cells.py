@@ -63,8 +63,9 @@ OBLIQUE = CellLook(eye_m=(0.62, 0.0, 0.72), fovy_deg=45.0, width_px=640, height_
 side the sim's parked arms stand between it and the board)."""
 
 
-def look_at_quat(eye: tuple[float, float, float], target: tuple[float, float, float],
-                 roll_deg: float) -> np.ndarray:
+def look_at_quat(
+    eye: tuple[float, float, float], target: tuple[float, float, float], roll_deg: float
+) -> np.ndarray:
     """MuJoCo camera quaternion looking from eye to target (camera -z forward, +y up)."""
     e, t = np.asarray(eye, float), np.asarray(target, float)
     f = (t - e) / np.linalg.norm(t - e)
@@ -81,19 +82,25 @@ def look_at_quat(eye: tuple[float, float, float], target: tuple[float, float, fl
 
 def _edited_mjcf(look: CellLook, original: str) -> str:
     q = look_at_quat(look.eye_m, look.target_m, look.roll_deg)
-    cam = (f'<camera name="overhead" pos="{" ".join(f"{v:.6g}" for v in look.eye_m)}" '
-           f'quat="{" ".join(f"{v:.9g}" for v in q)}" fovy="{look.fovy_deg:.9g}"/>')
+    cam = (
+        f'<camera name="overhead" pos="{" ".join(f"{v:.6g}" for v in look.eye_m)}" '
+        f'quat="{" ".join(f"{v:.9g}" for v in q)}" fovy="{look.fovy_deg:.9g}"/>'
+    )
     text = re.sub(r'<camera name="overhead"[^>]*/>', cam, original)
-    text = re.sub(r'<global offwidth="\d+" offheight="\d+"',
-                  f'<global offwidth="{max(look.width_px, 640)}" '
-                  f'offheight="{max(look.height_px, 480)}"', text)
+    text = re.sub(
+        r'<global offwidth="\d+" offheight="\d+"',
+        f'<global offwidth="{max(look.width_px, 640)}" offheight="{max(look.height_px, 480)}"',
+        text,
+    )
     text = text.replace('shadowsize="0"', 'shadowsize="2048"')
     if look.lamp_m is not None:
         s = look.lamp_strength
-        lamp = (f'<light name="lamp" pos="{" ".join(f"{v:.6g}" for v in look.lamp_m)}" '
-                f'dir="{-look.lamp_m[0]:.6g} {-look.lamp_m[1]:.6g} {-look.lamp_m[2]:.6g}" '
-                f'directional="false" castshadow="true" diffuse="{s} {s} {s}" '
-                f'ambient="0 0 0" specular="0 0 0" attenuation="1 0 0" cutoff="80"/>')
+        lamp = (
+            f'<light name="lamp" pos="{" ".join(f"{v:.6g}" for v in look.lamp_m)}" '
+            f'dir="{-look.lamp_m[0]:.6g} {-look.lamp_m[1]:.6g} {-look.lamp_m[2]:.6g}" '
+            f'directional="false" castshadow="true" diffuse="{s} {s} {s}" '
+            f'ambient="0 0 0" specular="0 0 0" attenuation="1 0 0" cutoff="80"/>'
+        )
         text = text.replace("<worldbody>", "<worldbody>\n    " + lamp, 1)
     return text
 
@@ -104,29 +111,40 @@ class CellWorld:
     def __init__(self, look: CellLook, seed: int = 0):
         self.look = look
         original = sim_model.build_mjcf
-        with mock.patch.object(sim_model, "build_mjcf",
-                               lambda *a, **k: _edited_mjcf(look, original(*a, **k))):
+        with mock.patch.object(
+            sim_model, "build_mjcf", lambda *a, **k: _edited_mjcf(look, original(*a, **k))
+        ):
             self.world = World(SimConfig(seed=seed, look=look.scene))
         m = self.world.model
-        for name, rgb in (("light", look.light_square), ("dark", look.dark_square),
-                          ("border", look.border), ("piece_white", look.white_piece),
-                          ("marker_white", look.white_piece), ("piece_black", look.black_piece),
-                          ("marker_black", look.black_piece)):
+        for name, rgb in (
+            ("light", look.light_square),
+            ("dark", look.dark_square),
+            ("border", look.border),
+            ("piece_white", look.white_piece),
+            ("marker_white", look.white_piece),
+            ("piece_black", look.black_piece),
+            ("marker_black", look.black_piece),
+        ):
             if rgb is not None:
                 m.mat_rgba[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, name)][:3] = rgb
         m.vis.headlight.ambient[:] *= look.headlight
         m.vis.headlight.diffuse[:] *= look.headlight
         self._rng = np.random.default_rng(seed)
-        self._light0 = (m.vis.headlight.ambient.copy(), m.vis.headlight.diffuse.copy(),
-                        m.light_diffuse.copy(), m.light_ambient.copy())
+        self._light0 = (
+            m.vis.headlight.ambient.copy(),
+            m.vis.headlight.diffuse.copy(),
+            m.light_diffuse.copy(),
+            m.light_ambient.copy(),
+        )
         self._renderer = mujoco.Renderer(m, look.height_px, look.width_px)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = look.lamp_m is not None
 
     def render(self) -> np.ndarray:
         """HxW uint8 gray or HxWx3 RGB, noise and light change added when the look has them."""
         if self.look.lighting_jitter > 0:
-            k = 1.0 + float(self._rng.uniform(-self.look.lighting_jitter,
-                                              self.look.lighting_jitter))
+            k = 1.0 + float(
+                self._rng.uniform(-self.look.lighting_jitter, self.look.lighting_jitter)
+            )
             m = self.world.model
             m.vis.headlight.ambient[:] = self._light0[0] * k
             m.vis.headlight.diffuse[:] = self._light0[1] * k
@@ -137,8 +155,11 @@ class CellWorld:
             bake.update(self.world.model, self.world.data, self._renderer)
         self._renderer.update_scene(self.world.data, "overhead")
         rgb = self._renderer.render().astype(np.float32)
-        img = rgb if self.look.rgb else (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1]
-                                         + 0.114 * rgb[..., 2])
+        img = (
+            rgb
+            if self.look.rgb
+            else (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2])
+        )
         if self.look.noise_std > 0:
             img = img + self._rng.normal(0.0, self.look.noise_std, img.shape)
         out: np.ndarray = np.clip(np.rint(img), 0, 255).astype(np.uint8)
@@ -146,8 +167,12 @@ class CellWorld:
 
     def intrinsics(self) -> CameraIntrinsics:
         """What vision is told: resolution, field of view, square size."""
-        return CameraIntrinsics(width_px=self.look.width_px, height_px=self.look.height_px,
-                                fovy_deg=self.look.fovy_deg, square_m=g.SQUARE_M)
+        return CameraIntrinsics(
+            width_px=self.look.width_px,
+            height_px=self.look.height_px,
+            fovy_deg=self.look.fovy_deg,
+            square_m=g.SQUARE_M,
+        )
 
     def close(self) -> None:
         """Free the renderer and the World's."""
@@ -172,12 +197,17 @@ def random_look(rng: random.Random, base: CellLook) -> CellLook:
     ang = math.atan2(ey, ex) + yaw if r > 1e-6 else 0.0
     dist = math.sqrt(ex * ex + ey * ey + ez * ez)
     elev = math.atan2(ez, r) + tilt
-    eye = (dist * math.cos(elev) * math.cos(ang) + rng.uniform(-0.05, 0.05),
-           dist * math.cos(elev) * math.sin(ang) + rng.uniform(-0.05, 0.05),
-           dist * math.sin(elev) + rng.uniform(-0.05, 0.05))
+    eye = (
+        dist * math.cos(elev) * math.cos(ang) + rng.uniform(-0.05, 0.05),
+        dist * math.cos(elev) * math.sin(ang) + rng.uniform(-0.05, 0.05),
+        dist * math.sin(elev) + rng.uniform(-0.05, 0.05),
+    )
     if r < 1e-6:  # overhead: tilt it instead of orbiting
-        eye = (dist * math.sin(tilt) + rng.uniform(-0.05, 0.05),
-               dist * math.sin(yaw) + rng.uniform(-0.05, 0.05), ez + rng.uniform(-0.05, 0.05))
+        eye = (
+            dist * math.sin(tilt) + rng.uniform(-0.05, 0.05),
+            dist * math.sin(yaw) + rng.uniform(-0.05, 0.05),
+            ez + rng.uniform(-0.05, 0.05),
+        )
     target = (rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0)
     # A set must stand out from its board: white pieces at least 1.15 times as bright as the
     # light squares, black ones at most 0.6 times the dark squares (drawn below).
@@ -195,9 +225,20 @@ def random_look(rng: random.Random, base: CellLook) -> CellLook:
     # The sim's overhead camera sees the board edge to edge: turned, its corners would leave
     # the image, so a turned camera gets a lens that sees the diagonal.
     fovy = base.fovy_deg * (1.5 if r < 1e-6 else 1.0)
-    return replace(base, eye_m=eye, target_m=target, roll_deg=roll, fovy_deg=fovy,
-                   light_square=light_sq, dark_square=dark_sq, border=border,
-                   white_piece=_rgb(rng, min(1.0, 1.15 * max(light_sq)), 1.0, 0.02),
-                   black_piece=_rgb(rng, 0.02, 0.6 * min(dark_sq)),
-                   headlight=headlight, lamp_m=lamp, lamp_strength=rng.uniform(0.4, 0.8),
-                   noise_std=rng.uniform(0.0, 3.0), lighting_jitter=0.1)
+    return replace(
+        base,
+        eye_m=eye,
+        target_m=target,
+        roll_deg=roll,
+        fovy_deg=fovy,
+        light_square=light_sq,
+        dark_square=dark_sq,
+        border=border,
+        white_piece=_rgb(rng, min(1.0, 1.15 * max(light_sq)), 1.0, 0.02),
+        black_piece=_rgb(rng, 0.02, 0.6 * min(dark_sq)),
+        headlight=headlight,
+        lamp_m=lamp,
+        lamp_strength=rng.uniform(0.4, 0.8),
+        noise_std=rng.uniform(0.0, 3.0),
+        lighting_jitter=0.1,
+    )

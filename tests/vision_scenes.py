@@ -27,7 +27,9 @@ from services.sim.world import SimConfig, World
 PERTURBED_CAMERA = sim_model.CameraConfig(
     offset_xyz_m=(0.004, -0.003, 0.003),
     offset_rpy_rad=(math.radians(0.3), math.radians(-0.3), math.radians(1.0)),
-    noise_std=3.0, lighting_jitter=0.12)
+    noise_std=3.0,
+    lighting_jitter=0.12,
+)
 """Camera 4-5 mm off, turned 1 degree about its axis and tilted 0.3 degree, noise 3 gray levels,
 +-12 % light from frame to frame (so before and after images differ in lighting)."""
 
@@ -76,9 +78,9 @@ class Scene:
         x, y = self.world.geo.square_center(square)  # the cell's squares, not the paper's
         j = mujoco.mj_name2id(self.world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
         adr = int(self.world.model.jnt_qposadr[j])
-        self.world.data.qpos[adr:adr + 2] = (x + r * math.cos(a), y + r * math.sin(a))
+        self.world.data.qpos[adr : adr + 2] = (x + r * math.cos(a), y + r * math.sin(a))
         yaw = self.rng.uniform(0, 2 * math.pi)
-        self.world.data.qpos[adr + 3:adr + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self.world.data.qpos[adr + 3 : adr + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
     def put(self, name: str, square: str) -> None:
         """Teleport a piece to a square (nudged)."""
@@ -91,8 +93,9 @@ class Scene:
         fr, to = chess.square_name(move.from_square), chess.square_name(move.to_square)
         mover = self.names.pop(fr)
         if board.is_en_passant(move):
-            cap = chess.square_name(chess.square(chess.square_file(move.to_square),
-                                                 chess.square_rank(move.from_square)))
+            cap = chess.square_name(
+                chess.square(chess.square_file(move.to_square), chess.square_rank(move.from_square))
+            )
             self.world.teleport(self.names.pop(cap), "off")
         elif board.is_capture(move):
             self.world.teleport(self.names.pop(to), "off")
@@ -100,8 +103,11 @@ class Scene:
             self.world.teleport(mover, "off")
             color = "white" if board.turn == chess.WHITE else "black"
             kind = PIECE_TYPE_NAMES[move.promotion]
-            mover = next(n for n, ck in g.RESERVE_PIECES.items()
-                         if ck == (color, kind) and n not in self.used_reserve)
+            mover = next(
+                n
+                for n, ck in g.RESERVE_PIECES.items()
+                if ck == (color, kind) and n not in self.used_reserve
+            )
             self.used_reserve.add(mover)
         self.put(mover, to)
         if board.is_castling(move):
@@ -123,9 +129,15 @@ def reserve_ok(board: chess.Board, move: chess.Move) -> bool:
     return have < start + g.RESERVE_COUNTS[PIECE_TYPE_NAMES[move.promotion]]
 
 
-def random_game_plies(world: World, *, seed: int, plies: int, max_offset_m: float = 0.0,
-                      rng: random.Random | None = None,
-                      render: Callable[[], np.ndarray] | None = None) -> Iterator[Ply]:
+def random_game_plies(
+    world: World,
+    *,
+    seed: int,
+    plies: int,
+    max_offset_m: float = 0.0,
+    rng: random.Random | None = None,
+    render: Callable[[], np.ndarray] | None = None,
+) -> Iterator[Ply]:
     """Seeded random legal plies (restarting when a game ends), with before/after renders;
     `rng` (instead of one seeded with `seed`) and `render` (instead of world.render, e.g. a
     camera of a cell of tests/vision_cells.py) when the caller has its own."""
@@ -159,15 +171,17 @@ _FILLERS = "NBRQnbrq"
 """At most one extra piece of each kind, so the reserve always has the promotion's piece."""
 
 
-def _special_board(rng: random.Random, fixed: dict[str, str], turn: bool,
-                   fillers: int) -> chess.Board | None:
+def _special_board(
+    rng: random.Random, fixed: dict[str, str], turn: bool, fillers: int
+) -> chess.Board | None:
     """`fixed` pieces (square -> symbol) plus both kings and a few random pieces away from
     them; None when the position is not legal."""
     board = chess.Board(None)
     for sq, sym in fixed.items():
         board.set_piece_at(chess.parse_square(sq), chess.Piece.from_symbol(sym))
-    free = [s for s in chess.SQUARES if board.piece_at(s) is None
-            and 1 <= chess.square_rank(s) <= 6]
+    free = [
+        s for s in chess.SQUARES if board.piece_at(s) is None and 1 <= chess.square_rank(s) <= 6
+    ]
     rng.shuffle(free)
     for sym in ("K", "k"):
         if sym not in fixed.values():
@@ -189,31 +203,59 @@ def special_cases(seed: int, per_kind: int) -> list[tuple[str, str, str]]:
         white = to[1] == "8"
         fr = to[0] + ("7" if white else "2")
         for letter in "qrbn":
-            cases.append((f"promotion {letter}", {fr: "P" if white else "p"}, white,
-                          fr + to + letter, ""))
+            cases.append(
+                (f"promotion {letter}", {fr: "P" if white else "p"}, white, fr + to + letter, "")
+            )
             f = g.FILES.index(to[0])
             for df in (-1, 1):
                 if 0 <= f + df < 8:
                     target = g.FILES[f + df] + to[1]
-                    cases.append((f"promotion {letter}", {fr: "P" if white else "p",
-                                                          target: "r" if white else "R"},
-                                  white, fr + target + letter, "capture"))
+                    cases.append(
+                        (
+                            f"promotion {letter}",
+                            {fr: "P" if white else "p", target: "r" if white else "R"},
+                            white,
+                            fr + target + letter,
+                            "capture",
+                        )
+                    )
     for white in (True, False):
         rank = "1" if white else "8"
         k, r = ("K", "R") if white else ("k", "r")
         for rook_file, to_file in (("h", "g"), ("a", "c")):
-            cases.append(("castling", {"e" + rank: k, rook_file + rank: r}, white,
-                          "e" + rank + to_file + rank, "castle"))
+            cases.append(
+                (
+                    "castling",
+                    {"e" + rank: k, rook_file + rank: r},
+                    white,
+                    "e" + rank + to_file + rank,
+                    "castle",
+                )
+            )
         for f in range(8):
             for df in (-1, 1):
                 if 0 <= f + df < 8:
                     a, b = g.FILES[f], g.FILES[f + df]
                     if white:
-                        cases.append(("en passant", {a + "5": "P", b + "5": "p"}, True,
-                                      a + "5" + b + "6", b + "6"))
+                        cases.append(
+                            (
+                                "en passant",
+                                {a + "5": "P", b + "5": "p"},
+                                True,
+                                a + "5" + b + "6",
+                                b + "6",
+                            )
+                        )
                     else:
-                        cases.append(("en passant", {a + "4": "p", b + "4": "P"}, False,
-                                      a + "4" + b + "3", b + "3"))
+                        cases.append(
+                            (
+                                "en passant",
+                                {a + "4": "p", b + "4": "P"},
+                                False,
+                                a + "4" + b + "3",
+                                b + "3",
+                            )
+                        )
     for kind, fixed, white, uci, extra in cases:
         reps = {"castling": 3 * per_kind, "en passant": max(1, per_kind // 2)}.get(kind, per_kind)
         for _ in range(reps):
@@ -223,8 +265,9 @@ def special_cases(seed: int, per_kind: int) -> list[tuple[str, str, str]]:
                     continue
                 if extra == "castle":
                     rank = "1" if white else "8"
-                    board.castling_rights = chess.BB_SQUARES[chess.parse_square(
-                        ("h" if uci[2] == "g" else "a") + rank)]
+                    board.castling_rights = chess.BB_SQUARES[
+                        chess.parse_square(("h" if uci[2] == "g" else "a") + rank)
+                    ]
                 elif len(extra) == 2 and extra[1] in "36":
                     board.ep_square = chess.parse_square(extra)
                 if board.is_valid() and chess.Move.from_uci(uci) in board.legal_moves:

@@ -19,12 +19,15 @@ def main() -> None:
     bus.add_bus_arguments(parser)
     bus.add_replica_argument(parser)
     add_cell_argument(parser)
-    parser.add_argument("--pipeline", choices=run_options.VISION_PIPELINES,
-                        default=run_options.VISION_PIPELINES[0],
-                        help="classic: today's vision, which knows the sim's look; learned: "
-                             "the vision that learns the board from the first image of a "
-                             "known position, told only the cell's camera intrinsics and "
-                             "square size (docs/VISION.md)")
+    parser.add_argument(
+        "--pipeline",
+        choices=run_options.VISION_PIPELINES,
+        default=run_options.VISION_PIPELINES[0],
+        help="classic: today's vision, which knows the sim's look; learned: "
+        "the vision that learns the board from the first image of a "
+        "known position, told only the cell's camera intrinsics and "
+        "square size (docs/VISION.md)",
+    )
     args = parser.parse_args()
     cell = cell_from_args(parser, args)
     config = for_cell(cell)
@@ -32,8 +35,11 @@ def main() -> None:
     # Vision's images are small: OpenCV's worker threads cost more to wake than they save
     # (connected components took 2 ms instead of 0.3 ms on a busy 2-core machine).
     cv2.setNumThreads(1)
-    run(bus.options_from_args(args), config,
-        intrinsics_for_cell(cell) if args.pipeline == "learned" else None)
+    run(
+        bus.options_from_args(args),
+        config,
+        intrinsics_for_cell(cell) if args.pipeline == "learned" else None,
+    )
 
 
 if __name__ == "__main__":

@@ -41,19 +41,24 @@ log = logging.getLogger(NAME)
 
 def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]:
     """The off_centre_mm / off_centre_xy_m reply fields of measured offsets."""
-    return {"off_centre_mm": {sq: round(math.hypot(dx, dy) * 1e3, 2)
-                              for sq, (dx, dy) in offsets.items()},
-            "off_centre_xy_m": {sq: (round(dx, 5), round(dy, 5))
-                                for sq, (dx, dy) in offsets.items()}}
+    return {
+        "off_centre_mm": {
+            sq: round(math.hypot(dx, dy) * 1e3, 2) for sq, (dx, dy) in offsets.items()
+        },
+        "off_centre_xy_m": {sq: (round(dx, 5), round(dy, 5)) for sq, (dx, dy) in offsets.items()},
+    }
 
 
 class VisionService:
     """Handlers around one VisionCore per cell: a pool replica serves many boards, and each
     board has its own camera, calibration and last image."""
 
-    def __init__(self, after_reply: Callable[[Callable[[], None]], None] | None = None,
-                 config: VisionConfig | None = None,
-                 overlay: OverlaySink | None = None) -> None:
+    def __init__(
+        self,
+        after_reply: Callable[[Callable[[], None]], None] | None = None,
+        config: VisionConfig | None = None,
+        overlay: OverlaySink | None = None,
+    ) -> None:
         self.config = config or VisionConfig()
         """What vision knows before it sees an image (the cell's camera intrinsics)."""
         self.cores: dict[str, VisionCore] = {}
@@ -81,16 +86,21 @@ class VisionService:
             cal = self.core(cell).calibrate(image_codec.decode_gray(msg))
         except CalibrationError as exc:
             return CalibrateReply(ok=False, detail=str(exc))
-        return CalibrateReply(ok=True, corners_px=tuple(float(v) + 0.5
-                                                        for v in cal.corners_px.ravel()),
-                              reprojection_error_px=cal.edge_rms_px)
+        return CalibrateReply(
+            ok=True,
+            corners_px=tuple(float(v) + 0.5 for v in cal.corners_px.ravel()),
+            reprojection_error_px=cal.edge_rms_px,
+        )
 
     def detect_move(self, req: DetectMoveRequest, cell: str) -> DetectMoveReply:
         started = time.perf_counter()
         core = self.core(cell)
         last = self._last_after.pop(cell, None)
-        before_px = (last[1] if last is not None and last[0] == _frame_key(req.image_before)
-                     else image_codec.decode_gray(req.image_before))
+        before_px = (
+            last[1]
+            if last is not None and last[0] == _frame_key(req.image_before)
+            else image_codec.decode_gray(req.image_before)
+        )
         after_px = image_codec.decode_gray(req.image_after)
         try:
             result = core.detect_move(req.fen_before, before_px, after_px)
@@ -108,21 +118,35 @@ class VisionService:
             self._after_reply(lambda: self._record(cell, core, cal, result, stamp_s))
             sink = self._overlay
             if sink is not None and sink.wanted(cell):
-                self._after_reply(lambda: sink.put(cell, overlay_image(
-                    after_px, square_outlines_px(cal),
-                    changed_squares(core.square_heat(result.change_map, cal), result),
-                    result.move_uci, stamp_s)))
-        return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
-                               runner_up_uci=result.runner_up_uci,
-                               runner_up_confidence=result.runner_up_confidence,
-                               desync_squares=result.desync_squares, reason=result.reason,
-                               vision_ms=ms, **off_centre_fields(offsets))
+                self._after_reply(
+                    lambda: sink.put(
+                        cell,
+                        overlay_image(
+                            after_px,
+                            square_outlines_px(cal),
+                            changed_squares(core.square_heat(result.change_map, cal), result),
+                            result.move_uci,
+                            stamp_s,
+                        ),
+                    )
+                )
+        return DetectMoveReply(
+            move_uci=result.move_uci,
+            confidence=result.confidence,
+            runner_up_uci=result.runner_up_uci,
+            runner_up_confidence=result.runner_up_confidence,
+            desync_squares=result.desync_squares,
+            reason=result.reason,
+            vision_ms=ms,
+            **off_centre_fields(offsets),
+        )
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
         try:
             placement, offsets = self.core(cell).read_board_offsets(
-                image_codec.decode_gray(req.image))
+                image_codec.decode_gray(req.image)
+            )
         except (CalibrationError, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
         mismatched: tuple[str, ...] = ()
@@ -130,13 +154,22 @@ class VisionService:
         if req.expected_fen:
             mismatched = inference.mismatched_squares(placement, req.expected_fen)
             matches = not mismatched
-        return ReadBoardReply(placement=placement, mismatched_squares=mismatched,
-                              matches_expected=matches,
-                              vision_ms=(time.perf_counter() - started) * 1e3,
-                              **off_centre_fields(offsets))
+        return ReadBoardReply(
+            placement=placement,
+            mismatched_squares=mismatched,
+            matches_expected=matches,
+            vision_ms=(time.perf_counter() - started) * 1e3,
+            **off_centre_fields(offsets),
+        )
 
-    def _record(self, cell: str, core: VisionCore, cal: Calibration,
-                result: inference.MoveResult, stamp_s: float) -> None:
+    def _record(
+        self,
+        cell: str,
+        core: VisionCore,
+        cal: Calibration,
+        result: inference.MoveResult,
+        stamp_s: float,
+    ) -> None:
         """One detection's overlay into the cell's recording."""
         try:
             with recording.for_cell(cell):
@@ -146,8 +179,9 @@ class VisionService:
         except Exception:  # a failed overlay must not stop the ones after it
             log.exception("vision overlay of cell %s not recorded", cell)
 
-    def _log(self, cell: str, core: VisionCore, cal: Calibration,
-             result: inference.MoveResult) -> None:
+    def _log(
+        self, cell: str, core: VisionCore, cal: Calibration, result: inference.MoveResult
+    ) -> None:
         """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
         and the per-square change (`vision/square_heat`), drawn with the calibration the
         detection used (`cal`), at the after-image's sim time."""
@@ -160,20 +194,35 @@ class VisionService:
             drawn = self._outlines[cell] = (cal, square_outlines_px(cal))
         outline = drawn[1]
         changed = changed_squares(heat, result)
-        recording.log("camera/image/changed", rr.LineStrips2D(
-            [outline[sq] for sq in changed], colors=(255, 200, 0), radii=0.6,
-            labels=list(changed)))
+        recording.log(
+            "camera/image/changed",
+            rr.LineStrips2D(
+                [outline[sq] for sq in changed],
+                colors=(255, 200, 0),
+                radii=0.6,
+                labels=list(changed),
+            ),
+        )
         if result.move_uci:
             a, b = result.move_uci[:2], result.move_uci[2:4]
             ca, cb = outline[a][:4].mean(axis=0), outline[b][:4].mean(axis=0)
-            recording.log("camera/image/move", rr.Arrows2D(
-                origins=[ca], vectors=[cb - ca], colors=(40, 220, 40), radii=1.0,
-                labels=[f"{result.move_uci} ({result.confidence:.2f})"]))
+            recording.log(
+                "camera/image/move",
+                rr.Arrows2D(
+                    origins=[ca],
+                    vectors=[cb - ca],
+                    colors=(40, 220, 40),
+                    radii=1.0,
+                    labels=[f"{result.move_uci} ({result.confidence:.2f})"],
+                ),
+            )
         else:
             recording.log("camera/image/move", rr.Clear(recursive=False))
-        text = (f"{result.move_uci} ({result.confidence:.2f}), runner-up "
-                f"{result.runner_up_uci}" if result.move_uci else
-                f"desync {', '.join(result.desync_squares)}: {result.reason}")
+        text = (
+            f"{result.move_uci} ({result.confidence:.2f}), runner-up {result.runner_up_uci}"
+            if result.move_uci
+            else f"desync {', '.join(result.desync_squares)}: {result.reason}"
+        )
         recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
 
 
@@ -205,11 +254,15 @@ class LearnedVisionService:
             result = self.core(cell).detect_move(req.fen_before, before, after)
         except (BoardNotFound, CannotLearn, PositionMismatch, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
-        return DetectMoveReply(move_uci=result.move_uci, confidence=result.confidence,
-                               runner_up_uci=result.runner_up_uci,
-                               runner_up_confidence=result.runner_up_confidence,
-                               desync_squares=result.desync_squares, reason=result.reason,
-                               vision_ms=(time.perf_counter() - started) * 1e3)
+        return DetectMoveReply(
+            move_uci=result.move_uci,
+            confidence=result.confidence,
+            runner_up_uci=result.runner_up_uci,
+            runner_up_confidence=result.runner_up_confidence,
+            desync_squares=result.desync_squares,
+            reason=result.reason,
+            vision_ms=(time.perf_counter() - started) * 1e3,
+        )
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
@@ -217,9 +270,12 @@ class LearnedVisionService:
             read = self.core(cell).read_board(image_codec.decode(req.image), req.expected_fen)
         except (BoardNotFound, CannotLearn, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
-        return ReadBoardReply(placement=read.placement, mismatched_squares=read.mismatched,
-                              matches_expected=read.matches,
-                              vision_ms=(time.perf_counter() - started) * 1e3)
+        return ReadBoardReply(
+            placement=read.placement,
+            mismatched_squares=read.mismatched,
+            matches_expected=read.matches,
+            vision_ms=(time.perf_counter() - started) * 1e3,
+        )
 
 
 class OverlaySink:
@@ -233,7 +289,8 @@ class OverlaySink:
         pub = self._publishers.get(cell)
         if pub is None:
             pub = self._publishers[cell] = self.service.session.declare_publisher(
-                keys.build(Routes.VISION_OVERLAY, cell))
+                keys.build(Routes.VISION_OVERLAY, cell)
+            )
         return pub
 
     def wanted(self, cell: str) -> bool:
@@ -243,22 +300,37 @@ class OverlaySink:
         self._publisher(cell).put(image.to_wire())
 
 
-def overlay_image(after_px: np.ndarray, outline: dict[str, np.ndarray],
-                  changed: tuple[str, ...], move_uci: str | None, stamp_s: float) -> Image:
+def overlay_image(
+    after_px: np.ndarray,
+    outline: dict[str, np.ndarray],
+    changed: tuple[str, ...],
+    move_uci: str | None,
+    stamp_s: float,
+) -> Image:
     """The after-image in colour with what vision saw drawn on it: the squares that changed
     (yellow) and the detected move (a green arrow), as the recording's overlay shows them."""
     import cv2
 
-    rgb = np.ascontiguousarray(np.repeat(after_px[:, :, None], 3, axis=2)) \
-        if after_px.ndim == 2 else after_px.copy()
+    rgb = (
+        np.ascontiguousarray(np.repeat(after_px[:, :, None], 3, axis=2))
+        if after_px.ndim == 2
+        else after_px.copy()
+    )
     for sq in changed:
         pts = np.round(outline[sq] - 0.5).astype(np.int32)
         cv2.polylines(rgb, [pts], True, (255, 200, 0), 1, cv2.LINE_AA)
     if move_uci:
         a = outline[move_uci[:2]][:4].mean(axis=0) - 0.5
         b = outline[move_uci[2:4]][:4].mean(axis=0) - 0.5
-        cv2.arrowedLine(rgb, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), (40, 220, 40), 2,
-                        cv2.LINE_AA, tipLength=0.25)
+        cv2.arrowedLine(
+            rgb,
+            (int(a[0]), int(a[1])),
+            (int(b[0]), int(b[1])),
+            (40, 220, 40),
+            2,
+            cv2.LINE_AA,
+            tipLength=0.25,
+        )
     return image_codec.encode(rgb, stamp_s)
 
 
@@ -295,15 +367,18 @@ def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str
     return tuple(sorted(names))
 
 
-def run(options: BusOptions, config: VisionConfig | None = None,
-        learned: CameraIntrinsics | None = None) -> None:
+def run(
+    options: BusOptions, config: VisionConfig | None = None, learned: CameraIntrinsics | None = None
+) -> None:
     """Serve the vision routes until SIGINT/SIGTERM: with today's pipeline, or with the
     learned one when `learned` gives the camera's intrinsics."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
         handlers: VisionService | LearnedVisionService = (
             VisionService(service.after_reply, config, OverlaySink(service))
-            if learned is None else LearnedVisionService(learned))
+            if learned is None
+            else LearnedVisionService(learned)
+        )
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)

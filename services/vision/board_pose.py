@@ -37,8 +37,12 @@ class BoardNotFound(Exception):
 
 def camera_matrix(intr: CameraIntrinsics) -> np.ndarray:
     """3x3 K in OpenCV's pixel convention, from the fov or the given matrix."""
-    if intr.fx_px is not None and intr.fy_px is not None and intr.cx_px is not None \
-            and intr.cy_px is not None:
+    if (
+        intr.fx_px is not None
+        and intr.fy_px is not None
+        and intr.cx_px is not None
+        and intr.cy_px is not None
+    ):
         fx, fy, cx, cy = intr.fx_px, intr.fy_px, intr.cx_px - 0.5, intr.cy_px - 0.5
     elif intr.fovy_deg is not None:
         fy = (intr.height_px / 2.0) / math.tan(math.radians(intr.fovy_deg) / 2.0)
@@ -64,8 +68,15 @@ def _chess_response(img: np.ndarray, radius: float) -> np.ndarray:
     ring = []
     for k in range(16):
         a = 2 * math.pi * k / 16
-        ring.append(cv2.remap(img, xs + radius * math.cos(a), ys + radius * math.sin(a),
-                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        ring.append(
+            cv2.remap(
+                img,
+                xs + radius * math.cos(a),
+                ys + radius * math.sin(a),
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
+        )
     total = np.zeros_like(img)
     for k in range(4):
         total += np.abs(ring[k] + ring[k + 8] - ring[k + 4] - ring[k + 12])
@@ -95,8 +106,12 @@ def saddle_points(gray: np.ndarray, max_points: int = 400) -> tuple[np.ndarray, 
     if len(pts):
         win = max(2, round(2 * scale))
         refined: np.ndarray = cv2.cornerSubPix(
-            gray, pts.reshape(-1, 1, 2).copy(), (win, win), (-1, -1),
-            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.03)).reshape(-1, 2)
+            gray,
+            pts.reshape(-1, 1, 2).copy(),
+            (win, win),
+            (-1, -1),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.03),
+        ).reshape(-1, 2)
         pts = refined.astype(np.float32)
     return pts, strength[order]
 
@@ -124,8 +139,9 @@ def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _grow(pts: np.ndarray, tree_px: np.ndarray, seed: dict[tuple[int, int], int]
-          ) -> dict[tuple[int, int], int]:
+def _grow(
+    pts: np.ndarray, tree_px: np.ndarray, seed: dict[tuple[int, int], int]
+) -> dict[tuple[int, int], int]:
     """Grow a grid match from a seed cell (grid point -> index of its saddle point)."""
     match = dict(seed)
     for _ in range(40):
@@ -134,8 +150,9 @@ def _grow(pts: np.ndarray, tree_px: np.ndarray, seed: dict[tuple[int, int], int]
         if h is None:
             break
         used = set(match.values())
-        frontier = {(i + di, j + dj) for i, j in match for di, dj in
-                    ((1, 0), (-1, 0), (0, 1), (0, -1))} - set(match)
+        frontier = {
+            (i + di, j + dj) for i, j in match for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+        } - set(match)
         if not frontier:
             break
         fr = np.array(sorted(frontier), np.float64)
@@ -170,8 +187,10 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
         raise BoardNotFound(f"no chequer board found: only {len(pts)} square corners in view")
     best = _largest_grid(pts)
     if len(best) < min_corners:
-        raise BoardNotFound(f"no chequer board found: the best grid of square corners has "
-                            f"{len(best)} corners, want {min_corners}")
+        raise BoardNotFound(
+            f"no chequer board found: the best grid of square corners has "
+            f"{len(best)} corners, want {min_corners}"
+        )
     ij = np.array(list(best), np.int64)
     px = pts[list(best.values())].astype(np.float64)
     ij, px = _drop_off_fit(ij, px, min_corners)
@@ -227,8 +246,9 @@ def _seed_cell(pts: np.ndarray, c: int, a: int, b: int) -> dict[tuple[int, int],
     return {(0, 0): c, (1, 0): a, (0, 1): b, (1, 1): k}
 
 
-def _drop_off_fit(ij: np.ndarray, px: np.ndarray, min_corners: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _drop_off_fit(
+    ij: np.ndarray, px: np.ndarray, min_corners: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Saddles of a piece's outline that happened to lie near a grid point: off the fit."""
     for _ in range(3):
         h = _fit(ij, px)
@@ -252,12 +272,17 @@ def _chequer_corners(gray: np.ndarray, ij: np.ndarray, px: np.ndarray) -> np.nda
     q = {}
     for di, dj in ((d, d), (-d, -d), (d, -d), (-d, d)):
         pts = _apply(h, f + np.array([di, dj])).astype(np.float32)
-        q[(di > 0, dj > 0)] = cv2.remap(gray, pts[:, 0].reshape(1, -1), pts[:, 1].reshape(1, -1),
-                                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-                                        ).ravel()
+        q[(di > 0, dj > 0)] = cv2.remap(
+            gray,
+            pts[:, 0].reshape(1, -1),
+            pts[:, 1].reshape(1, -1),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).ravel()
     pol = q[(True, True)] + q[(False, False)] - q[(True, False)] - q[(False, True)]
-    alike = (np.abs(q[(True, True)] - q[(False, False)])
-             + np.abs(q[(True, False)] - q[(False, True)]))
+    alike = np.abs(q[(True, True)] - q[(False, False)]) + np.abs(
+        q[(True, False)] - q[(False, True)]
+    )
     sign = np.where((ij.sum(axis=1) % 2) == 0, 1.0, -1.0) * np.sign(pol)
     major = 1.0 if np.sum(sign > 0) >= np.sum(sign < 0) else -1.0
     keep: np.ndarray = (sign == major) & (alike < 0.6 * np.abs(pol)) & (np.abs(pol) > 8.0)
@@ -281,8 +306,13 @@ class BoardPose:
 
     def project(self, xyz_m: np.ndarray) -> np.ndarray:
         """Nx3 board points -> Nx2 image points (OpenCV convention)."""
-        out, _ = cv2.projectPoints(np.asarray(xyz_m, np.float64).reshape(-1, 1, 3), self.rvec,
-                                   self.tvec, self.camera_matrix, None)
+        out, _ = cv2.projectPoints(
+            np.asarray(xyz_m, np.float64).reshape(-1, 1, 3),
+            self.rvec,
+            self.tvec,
+            self.camera_matrix,
+            None,
+        )
         res: np.ndarray = out.reshape(-1, 2)
         return res
 
@@ -302,27 +332,30 @@ class BoardPose:
 def _turns() -> list[np.ndarray]:
     """The four turns of the grid and their mirror images (2x2 integer matrices): the grid's
     axes come out in either handedness; the mirrored placement fits no camera."""
-    turns = [np.array([[1, 0], [0, 1]]), np.array([[0, -1], [1, 0]]),
-             np.array([[-1, 0], [0, -1]]), np.array([[0, 1], [-1, 0]])]
+    turns = [
+        np.array([[1, 0], [0, 1]]),
+        np.array([[0, -1], [1, 0]]),
+        np.array([[-1, 0], [0, -1]]),
+        np.array([[0, 1], [-1, 0]]),
+    ]
     return turns + [t @ np.array([[1, 0], [0, -1]]) for t in turns]
 
 
-def solve(px: np.ndarray, k: np.ndarray, square_m: float, board_ij: np.ndarray
-          ) -> BoardPose | None:
+def solve(px: np.ndarray, k: np.ndarray, square_m: float, board_ij: np.ndarray) -> BoardPose | None:
     """solvePnP of image corners `px` whose board lines are `board_ij` (line 0..8 along the
     files, along the ranks)."""
     obj = np.zeros((len(px), 3))
     obj[:, 0] = (board_ij[:, 0] - 4) * square_m
     obj[:, 1] = (board_ij[:, 1] - 4) * square_m
-    ok, rvec, tvec = cv2.solvePnP(obj, px.reshape(-1, 1, 2), k, None,
-                                  flags=cv2.SOLVEPNP_IPPE)
+    ok, rvec, tvec = cv2.solvePnP(obj, px.reshape(-1, 1, 2), k, None, flags=cv2.SOLVEPNP_IPPE)
     if not ok:
         return None
     rvec, tvec = cv2.solvePnPRefineLM(obj, px.reshape(-1, 1, 2), k, None, rvec, tvec)
     proj, _ = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, k, None)
     rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - px) ** 2, axis=1))))
-    pose = BoardPose(rvec=rvec, tvec=tvec, camera_matrix=k, square_m=square_m, rms_px=rms,
-                     corners_used=len(px))
+    pose = BoardPose(
+        rvec=rvec, tvec=tvec, camera_matrix=k, square_m=square_m, rms_px=rms, corners_used=len(px)
+    )
     if pose.camera_m[2] <= 0:
         return None  # the camera under the board: the grid's mirror, not a view of it
     return pose

@@ -38,8 +38,14 @@ FREQS = 13
 a fifteen-degree detail and up)."""
 GAIN_BAND = 0.05
 """Squares whose light ratio is within this share of each other count as one group."""
-START_COUNT = {chess.PAWN: 8, chess.KNIGHT: 2, chess.BISHOP: 2, chess.ROOK: 2, chess.QUEEN: 1,
-               chess.KING: 1}
+START_COUNT = {
+    chess.PAWN: 8,
+    chess.KNIGHT: 2,
+    chess.BISHOP: 2,
+    chess.ROOK: 2,
+    chess.QUEEN: 1,
+    chess.KING: 1,
+}
 TOP_Z = 1.1
 """Height (squares) of the plane a black piece's cross-section is taken at: about the lowest
 pieces' tops. Above a piece's top its cross-section shrinks (a rook's square becomes a pawn's
@@ -55,10 +61,12 @@ def frame_gain(look: lk.Look, maps: SquareMaps, img: np.ndarray) -> float:
     """This frame's light over the learned one's, from the squares' bases: the median of the
     largest group of squares whose ratios agree within GAIN_BAND (the empty squares)."""
     med = np.median(sampling.sample(img, maps.base_px), axis=1)  # 64 x C
-    light = np.array([(chess.square_file(s) + chess.square_rank(s)) % 2 == 1
-                      for s in chess.SQUARES])
-    own = np.where(light[:, None], look.centroids["light"][None, :],
-                   look.centroids["dark"][None, :])
+    light = np.array(
+        [(chess.square_file(s) + chess.square_rank(s)) % 2 == 1 for s in chess.SQUARES]
+    )
+    own = np.where(
+        light[:, None], look.centroids["light"][None, :], look.centroids["dark"][None, :]
+    )
     ratio = (med / np.maximum(look.level * own, 1e-3)).mean(axis=1)
     near = np.abs(ratio[:, None] - ratio[None, :]) <= GAIN_BAND * ratio[None, :]
     best = int(np.argmax(near.sum(axis=0)))
@@ -83,10 +91,11 @@ class PatchBank:
     @staticmethod
     def stamp_of(look: lk.Look) -> tuple[int, ...]:
         """What the bank was built from: the look and its newest patch of each kind."""
-        return (id(look), *(id(look.patches[k][-1]) if look.patches.get(k) else 0
-                            for k in sorted(look.patches)),
-                *(id(look.shapes[k][-1]) if look.shapes.get(k) else 0
-                  for k in sorted(look.shapes)))
+        return (
+            id(look),
+            *(id(look.patches[k][-1]) if look.patches.get(k) else 0 for k in sorted(look.patches)),
+            *(id(look.shapes[k][-1]) if look.shapes.get(k) else 0 for k in sorted(look.shapes)),
+        )
 
     @classmethod
     def build(cls, look: lk.Look, first: Patches | None = None) -> PatchBank:
@@ -99,16 +108,18 @@ class PatchBank:
             rows, kinds = [], []
             for t in TYPES:
                 # Of the other colour where this one has none (as look.patch_type does).
-                seen = (kept(look, first, (color, t))
-                        or kept(look, first, (not color, t)))
+                seen = kept(look, first, (color, t)) or kept(look, first, (not color, t))
                 for p in seen:
                     for q in (p, p[:, :, ::-1]):
                         rows.append(_exemplar_terms(q))
                         kinds.append(t)
-            spectra[color] = (np.ascontiguousarray(np.fft.rfft(
-                np.stack(rows), axis=-1)[..., :FREQS].transpose(1, 3, 2, 0)).astype(
-                np.complex64) if rows else np.zeros((5, FREQS, len(lk.PATCH_R), 0),
-                                                    np.complex64))
+            spectra[color] = (
+                np.ascontiguousarray(
+                    np.fft.rfft(np.stack(rows), axis=-1)[..., :FREQS].transpose(1, 3, 2, 0)
+                ).astype(np.complex64)
+                if rows
+                else np.zeros((5, FREQS, len(lk.PATCH_R), 0), np.complex64)
+            )
             types[color] = np.array(kinds, int)
         bank = cls(spectra, types, cls.stamp_of(look))
         bank.by_shape = shape_misses(look) < bank.misses(look, first)
@@ -119,14 +130,19 @@ class PatchBank:
         look.PATCH_GRAY_W) over the samples both can tell between each patch and each learned
         one, at its best turn."""
         spec = self.spectra[color]  # (terms, freqs, radii, E)
-        fb = np.conj(np.fft.rfft(np.stack([_piece_terms(p) for p in patches]),
-                                 axis=-1)[..., :FREQS]).astype(np.complex64)  # N x 5 x R x F
+        fb = np.conj(
+            np.fft.rfft(np.stack([_piece_terms(p) for p in patches]), axis=-1)[..., :FREQS]
+        ).astype(np.complex64)  # N x 5 x R x F
         # c[k] = sum over radii and angles a of A(a + k) B(a), for each term: a product of
         # (pieces x radii) and (radii x exemplars) per term and frequency.
         prod = np.ascontiguousarray(fb.transpose(1, 3, 0, 2)) @ spec  # 5 x F x N x E
         corr = np.fft.irfft(prod.transpose(2, 3, 0, 1), n=lk.PATCH_A, axis=-1)  # N E 5 turns
-        num = (corr[:, :, 0] + corr[:, :, 1] - 2.0 * corr[:, :, 2]
-               - 2.0 * lk.PATCH_GRAY_W * corr[:, :, 3])
+        num = (
+            corr[:, :, 0]
+            + corr[:, :, 1]
+            - 2.0 * corr[:, :, 2]
+            - 2.0 * lk.PATCH_GRAY_W * corr[:, :, 3]
+        )
         out: np.ndarray = (num / np.maximum(corr[:, :, 4], 1.0)).min(axis=2)
         return out
 
@@ -135,8 +151,10 @@ class PatchBank:
         if not patches or not self.spectra[color].shape[-1]:
             return [{} for _ in patches]
         kinds = self.types[color]
-        return [{t: float(row[kinds == t].min()) for t in TYPES if (kinds == t).any()}
-                for row in self.distances(patches, color)]
+        return [
+            {t: float(row[kinds == t].min()) for t in TYPES if (kinds == t).any()}
+            for row in self.distances(patches, color)
+        ]
 
     def misses(self, look: lk.Look, first: Patches | None = None) -> int:
         """Learned patches taken for another type when compared with all the others (each
@@ -149,7 +167,7 @@ class PatchBank:
             d = self.distances([p for _, p in own], color)
             kinds = self.types[color]
             for i, (t, _) in enumerate(own):
-                d[i, 2 * i:2 * i + 2] = np.inf
+                d[i, 2 * i : 2 * i + 2] = np.inf
                 near = {k: float(d[i][kinds == k].min()) for k in TYPES}
                 miss += min(near, key=near.__getitem__) != t
         return miss
@@ -188,8 +206,7 @@ def _shape_distance(feat: np.ndarray, cached: np.ndarray) -> float:
     """look.best_type's distance of a descriptor to the turned descriptors of one type."""
     nr = len(lk.SHAPE_R) * lk.SHAPE_N
     w = np.concatenate([np.full(nr, 1.0 / nr), np.full(len(feat) - nr, 0.5 / (len(feat) - nr))])
-    d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)
-         ).min(axis=1)
+    d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)).min(axis=1)
     return float(np.mean(np.sort(d)[:2]))
 
 
@@ -231,8 +248,9 @@ def plausible(costs: dict[int, tuple[bool, dict[int, float]]]) -> dict[int, ches
     return {s: chess.Piece(t, costs[s][0]) for s, t in pick.items()}
 
 
-def _first_fault(pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, float]]]
-                 ) -> tuple[list[int], Callable[[int], tuple[int, ...]]] | None:
+def _first_fault(
+    pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, float]]]
+) -> tuple[list[int], Callable[[int], tuple[int, ...]]] | None:
     """(the squares one of which must change, the types each may take) for the first way the
     position cannot stand; None when it can."""
     for s, t in pick.items():
@@ -244,19 +262,21 @@ def _first_fault(pick: dict[int, int], costs: dict[int, tuple[bool, dict[int, fl
         if side and not kings:
             return side, lambda _s: (chess.KING,)
         if len(kings) > 1:
-            return kings, lambda s: tuple(t for t in TYPES[:5]
-                                          if t != chess.PAWN or chess.square_rank(s) not in (0, 7))
+            return kings, lambda s: tuple(
+                t for t in TYPES[:5] if t != chess.PAWN or chess.square_rank(s) not in (0, 7)
+            )
         pawns = sum(pick[s] == chess.PAWN for s in side)
         count = {t: sum(pick[s] == t for s in side) for t in TYPES[1:5]}
         over = [t for t in TYPES[1:5] if count[t] > START_COUNT[t]]
         if pawns > 8:
-            return ([s for s in side if pick[s] == chess.PAWN],
-                    lambda _s: tuple(TYPES[1:5]))
+            return ([s for s in side if pick[s] == chess.PAWN], lambda _s: tuple(TYPES[1:5]))
         if sum(count[t] - START_COUNT[t] for t in over) > 8 - pawns:
             # A piece of a type over its start count becomes one under it (a pawn would
             # leave the promotions as many over as before).
-            return ([s for s in side if pick[s] in over],
-                    _always(tuple(t for t in TYPES[1:5] if t not in over)))
+            return (
+                [s for s in side if pick[s] in over],
+                _always(tuple(t for t in TYPES[1:5] if t not in over)),
+            )
     return None
 
 
@@ -275,24 +295,30 @@ def _project(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _shows(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: np.ndarray,
-           xy: np.ndarray, z_m: np.ndarray, color: bool
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _shows(
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    squares: np.ndarray,
+    xy: np.ndarray,
+    z_m: np.ndarray,
+    color: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(which of the board-frame points xy at heights z_m show the piece's colour on the
     plane and on the board plane below, which can tell, the samples on the plane): one
     sample of each, all at once."""
     want = 2 if color else 3
-    pts = np.concatenate([np.column_stack([xy, z_m]),
-                          np.column_stack([xy, np.zeros(len(xy))])])
+    pts = np.concatenate([np.column_stack([xy, z_m]), np.column_stack([xy, np.zeros(len(xy))])])
     vals = sampling.sample(img, _project(maps, pts))
     cls = look.classify(np.concatenate([squares, squares]), vals) == want
-    seen = (lk._on_board(maps, pts) if look.frame_like[color] else np.ones(len(pts), bool))
+    seen = lk._on_board(maps, pts) if look.frame_like[color] else np.ones(len(pts), bool)
     n = len(xy)
     return cls[:n] & cls[n:] & seen[:n] & seen[n:], seen[:n] & seen[n:], vals[:n]
 
 
-def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int],
-                color: bool, z: float) -> list[np.ndarray]:
+def top_patches(
+    look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int], color: bool, z: float
+) -> list[np.ndarray]:
     """Each piece's polar patch (as look.patch_of: outline, shade, which samples tell) of
     what shows its colour both z squares up and on the board plane, about the centre of
     that: its cross-section, where z is its height."""
@@ -301,19 +327,20 @@ def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[
     centre = np.array([sampling.square_xy(q, s) for q in squares]).reshape(-1, 2)
     grid = np.array([(u, v) for u in TOP_GRID for v in TOP_GRID]) * s
     xy = (centre[:, None, :] + grid[None, :, :]).reshape(-1, 2)
-    shown, _, _ = _shows(look, maps, img, np.repeat(sq, len(grid)), xy,
-                         np.full(len(xy), z * s), color)
+    shown, _, _ = _shows(
+        look, maps, img, np.repeat(sq, len(grid)), xy, np.full(len(xy), z * s), color
+    )
     fg = np.stack([_own_piece(row) for row in np.asarray(shown).reshape(len(sq), len(grid))])
     cnt = np.maximum(fg.sum(axis=1), 1)[:, None]
     found = np.asarray(fg.sum(axis=1) > 0)
-    mid = np.where(found[:, None],
-                   centre + (fg[:, :, None] * grid[None]).sum(axis=1) / cnt, centre)
+    mid = np.where(found[:, None], centre + (fg[:, :, None] * grid[None]).sum(axis=1) / cnt, centre)
     rs = np.array([r * s for r in lk.PATCH_R])[:, None]
     ring = np.column_stack([(rs * lk._PATCH_COS).ravel(), (rs * lk._PATCH_SIN).ravel()])
     xy = (mid[:, None, :] + ring[None]).reshape(-1, 2)
     per = len(ring)
-    outline, seen, vals = _shows(look, maps, img, np.repeat(sq, per), xy,
-                                 np.full(len(xy), z * s), color)
+    outline, seen, vals = _shows(
+        look, maps, img, np.repeat(sq, per), xy, np.full(len(xy), z * s), color
+    )
     n, step = len(TOP_GRID), TOP_GRID[1] - TOP_GRID[0]
     cell = np.rint((xy - np.repeat(centre, per, axis=0)) / (step * s) + (n - 1) / 2).astype(int)
     inside = ((cell >= 0) & (cell < n)).all(axis=1)
@@ -321,8 +348,11 @@ def top_patches(look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[
     own = inside & fg[np.repeat(np.arange(len(sq)), per), ij[:, 0] * n + ij[:, 1]]
     outline = outline & own
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
-    shade = np.clip((vals / np.maximum(look.level[np.repeat(sq, per)] * look.gain,
-                                       1.0)).mean(axis=1) / ref, 0.0, 2.0)
+    shade = np.clip(
+        (vals / np.maximum(look.level[np.repeat(sq, per)] * look.gain, 1.0)).mean(axis=1) / ref,
+        0.0,
+        2.0,
+    )
     out = np.stack([outline, shade * outline, seen]).astype(np.float32)
     return list(out.reshape(3, len(sq), len(lk.PATCH_R), lk.PATCH_A).transpose(1, 0, 2, 3))
 
@@ -350,10 +380,14 @@ def bank_of(kinds_patches: dict[int, list[np.ndarray]], color: bool) -> PatchBan
             for q in (p, p[:, :, ::-1]):
                 rows.append(_exemplar_terms(q))
                 kinds.append(t)
-    spec = np.ascontiguousarray(np.fft.rfft(np.stack(rows), axis=-1)[..., :FREQS].transpose(
-        1, 3, 2, 0)).astype(np.complex64)
-    return PatchBank({color: spec, not color: spec[..., :0]},
-                     {color: np.array(kinds, int), not color: np.zeros(0, int)}, ())
+    spec = np.ascontiguousarray(
+        np.fft.rfft(np.stack(rows), axis=-1)[..., :FREQS].transpose(1, 3, 2, 0)
+    ).astype(np.complex64)
+    return PatchBank(
+        {color: spec, not color: spec[..., :0]},
+        {color: np.array(kinds, int), not color: np.zeros(0, int)},
+        (),
+    )
 
 
 @dataclass
@@ -365,8 +399,9 @@ class TopBank:
     bank: PatchBank
 
     @classmethod
-    def learn(cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board,
-              color: bool) -> TopBank | None:
+    def learn(
+        cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board, color: bool
+    ) -> TopBank | None:
         """The bank of the position's pieces of the colour; None when it lacks a type."""
         own: dict[int, list[int]] = {t: [] for t in TYPES}
         for s, p in board.piece_map().items():
@@ -374,16 +409,20 @@ class TopBank:
                 own[p.piece_type].append(s)
         if not all(own.values()):
             return None
-        return cls(color, bank_of({t: top_patches(look, maps, img, own[t], color, TOP_Z)
-                                   for t in TYPES}, color))
+        return cls(
+            color,
+            bank_of({t: top_patches(look, maps, img, own[t], color, TOP_Z) for t in TYPES}, color),
+        )
 
-    def costs(self, look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int]
-              ) -> list[dict[int, float]]:
+    def costs(
+        self, look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int]
+    ) -> list[dict[int, float]]:
         """For each piece, type -> the distance of its top patch to the nearest learned one
         of the type."""
         if not squares:
             return []
         kinds = self.bank.types[self.color]
-        d = self.bank.distances(top_patches(look, maps, img, squares, self.color, TOP_Z),
-                                self.color)
+        d = self.bank.distances(
+            top_patches(look, maps, img, squares, self.color, TOP_Z), self.color
+        )
         return [{t: float(row[kinds == t].min()) for t in TYPES} for row in d]

@@ -55,8 +55,9 @@ class Calibration:
         """Canonical pixel size on the board surface."""
         return self.grid.square_m / self.px_per_square
 
-    def board_to_canonical(self, x_m: np.ndarray, y_m: np.ndarray,
-                           z_m: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def board_to_canonical(
+        self, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray | float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Where a board-frame point appears in the canonical image: its ray from the camera
         meets the board plane (so a piece's top shows shifted away from the camera's nadir)."""
         cx, cy, cz = self.camera_m
@@ -67,8 +68,9 @@ class Calibration:
         v = (-self.origin_m - py) / self.m_per_px - 0.5
         return u, v
 
-    def canonical_to_board(self, u: np.ndarray | float,
-                           v: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    def canonical_to_board(
+        self, u: np.ndarray | float, v: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Board-plane point shown at canonical pixel (u, v)."""
         x = self.origin_m + (np.asarray(u) + 0.5) * self.m_per_px
         y = -self.origin_m - (np.asarray(v) + 0.5) * self.m_per_px
@@ -114,8 +116,13 @@ def _edge_grid(rough: np.ndarray) -> _EdgeGrid:
         sides.append(np.full(len(ts), i))
     base, normal = np.concatenate(bases), np.concatenate(normals)
     pts = base[:, None, :] + _OFFSETS[None, :, None] * normal[:, None, :]
-    return _EdgeGrid(base, normal, np.concatenate(sides), pts[..., 0].astype(np.float32),
-                     pts[..., 1].astype(np.float32))
+    return _EdgeGrid(
+        base,
+        normal,
+        np.concatenate(sides),
+        pts[..., 0].astype(np.float32),
+        pts[..., 1].astype(np.float32),
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -124,15 +131,19 @@ def _grid_of(corners: tuple[float, ...]) -> _EdgeGrid:
     return _edge_grid(np.array(corners).reshape(4, 2))
 
 
-def _refine_sides(gray: np.ndarray, grid: _EdgeGrid, level: float,
-                  ) -> list[tuple[np.ndarray, np.ndarray, float]]:
+def _refine_sides(
+    gray: np.ndarray,
+    grid: _EdgeGrid,
+    level: float,
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """Fit the four plate edges: along each side, find the sub-pixel crossing of `level` on
     every gray profile across it, fit a line. Returns, per side (corner i to i+1), a point on
     the line, its direction and the RMS residual. All four sides are sampled in one remap and
     searched in one pass."""
     offs = _OFFSETS
-    prof = cv2.remap(gray, grid.map_x, grid.map_y, cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    prof = cv2.remap(
+        gray, grid.map_x, grid.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     # inside (dark frame) -> outside (table): per profile, the rise through `level` nearest
     # the rough edge
     rise = (prof[:, :-1] < level) & (prof[:, 1:] >= level)
@@ -152,8 +163,7 @@ def _refine_sides(gray: np.ndarray, grid: _EdgeGrid, level: float,
         vx, vy, x0, y0 = cv2.fitLine(arr, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
         point = np.array([x0, y0], dtype=np.float64)
         res = (arr - point) @ np.array([-vy, vx])
-        out.append((point, np.array([vx, vy], dtype=np.float64),
-                    float(np.sqrt(np.mean(res ** 2)))))
+        out.append((point, np.array([vx, vy], dtype=np.float64), float(np.sqrt(np.mean(res**2)))))
     return out
 
 
@@ -170,8 +180,9 @@ def _levels(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     if gray.ndim != 2 or min(gray.shape) < 32:
         raise CalibrationError(f"want a gray image, got shape {gray.shape}")
     img = gray.astype(np.float32)
-    rim = np.concatenate([img[:2].ravel(), img[-2:].ravel(), img[:, :2].ravel(),
-                          img[:, -2:].ravel()])
+    rim = np.concatenate(
+        [img[:2].ravel(), img[-2:].ravel(), img[:, :2].ravel(), img[:, -2:].ravel()]
+    )
     table = float(np.median(rim))
     if table < 40:
         raise CalibrationError(f"image too dark to find the board (table gray {table:.0f})")
@@ -181,8 +192,12 @@ def _levels(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return img, mask, 0.5 * (table + frame)
 
 
-def _corners(img: np.ndarray, grid: _EdgeGrid, level: float, rough: np.ndarray,
-             ) -> tuple[np.ndarray, float]:
+def _corners(
+    img: np.ndarray,
+    grid: _EdgeGrid,
+    level: float,
+    rough: np.ndarray,
+) -> tuple[np.ndarray, float]:
     sides = _refine_sides(img, grid, level)
     corners = np.array([_intersect(*sides[i - 1][:2], *sides[i][:2]) for i in range(4)])
     if np.max(np.abs(corners - rough)) > 4.0:
@@ -193,15 +208,16 @@ def _corners(img: np.ndarray, grid: _EdgeGrid, level: float, rough: np.ndarray,
 def find_corners(gray: np.ndarray) -> tuple[np.ndarray, float]:
     """Plate corners (4x2, a8 h8 h1 a1 side) to sub-pixel precision, and the edge-fit RMS."""
     img, mask, level = _levels(gray)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_NONE)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         raise CalibrationError("no dark board frame in the image")
     biggest = max(contours, key=cv2.contourArea)
     area = cv2.contourArea(biggest)
     if area < 0.15 * gray.size:
-        raise CalibrationError(f"largest dark outline covers only {area / gray.size:.0%} of the "
-                               "image: no board in view")
+        raise CalibrationError(
+            f"largest dark outline covers only {area / gray.size:.0%} of the "
+            "image: no board in view"
+        )
     hull = cv2.convexHull(biggest)
     quad = cv2.approxPolyDP(hull, 0.02 * cv2.arcLength(hull, True), True).reshape(-1, 2)
     if len(quad) != 4:
@@ -220,37 +236,60 @@ def calibrate(gray: np.ndarray, config: VisionConfig | None = None) -> Calibrati
     mpp = grid.square_m / pps
     origin = -(half_plate + config.margin_m)
     size = round(2 * -origin / mpp)
-    plate = np.array([[-half_plate, half_plate], [half_plate, half_plate],
-                      [half_plate, -half_plate], [-half_plate, -half_plate]])
-    canon = np.stack([(plate[:, 0] - origin) / mpp - 0.5, (-origin - plate[:, 1]) / mpp - 0.5],
-                     axis=1)
+    plate = np.array(
+        [
+            [-half_plate, half_plate],
+            [half_plate, half_plate],
+            [half_plate, -half_plate],
+            [-half_plate, -half_plate],
+        ]
+    )
+    canon = np.stack(
+        [(plate[:, 0] - origin) / mpp - 0.5, (-origin - plate[:, 1]) / mpp - 0.5], axis=1
+    )
     hom = cv2.getPerspectiveTransform(corners.astype(np.float32), canon.astype(np.float32))
     rows, cols = gray.shape
     # Camera position: straight above the board point seen at the principal point, at the
     # height the board's apparent size gives with the known focal length. (solvePnP on four
     # coplanar corners cannot tell a 1 degree tilt from a 20 mm shift; parallax needs neither.)
     f = config.focal_px_per_image_px * rows
-    centre = cv2.perspectiveTransform(np.array([[[(cols - 1) / 2.0, (rows - 1) / 2.0]]],
-                                               dtype=np.float32), hom)[0, 0]
+    centre = cv2.perspectiveTransform(
+        np.array([[[(cols - 1) / 2.0, (rows - 1) / 2.0]]], dtype=np.float32), hom
+    )[0, 0]
     side_px = float(np.mean(np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)))
     height = f * 2 * half_plate / side_px
-    cam = (origin + (float(centre[0]) + 0.5) * mpp, -origin - (float(centre[1]) + 0.5) * mpp,
-           height)
+    cam = (
+        origin + (float(centre[0]) + 0.5) * mpp,
+        -origin - (float(centre[1]) + 0.5) * mpp,
+        height,
+    )
     side = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
     if side.min() < 0.8 * side.max():
-        raise CalibrationError(f"board sides {side.round(1)} px are too unequal for a board "
-                               "seen from above")
-    return Calibration(corners_px=corners, homography=hom,
-                       camera_m=cam,
-                       edge_rms_px=rms, image_shape=(rows, cols), px_per_square=pps,
-                       size_px=size, origin_m=origin, grid=grid)
+        raise CalibrationError(
+            f"board sides {side.round(1)} px are too unequal for a board seen from above"
+        )
+    return Calibration(
+        corners_px=corners,
+        homography=hom,
+        camera_m=cam,
+        edge_rms_px=rms,
+        image_shape=(rows, cols),
+        px_per_square=pps,
+        size_px=size,
+        origin_m=origin,
+        grid=grid,
+    )
 
 
 def warp(gray: np.ndarray, cal: Calibration) -> np.ndarray:
     """The canonical top-down board (float32 gray), rank 8 at the top, file a on the left."""
-    return cv2.warpPerspective(gray.astype(np.float32), cal.homography,
-                               (cal.size_px, cal.size_px), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)
+    return cv2.warpPerspective(
+        gray.astype(np.float32),
+        cal.homography,
+        (cal.size_px, cal.size_px),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
 
 
 def corner_drift_px(gray: np.ndarray, cal: Calibration) -> float:

@@ -25,13 +25,22 @@ def _circle(radius_m: float, n: int = 24) -> Polygon:
 
 
 def _rect(half_x_m: float, half_y_m: float) -> Polygon:
-    return ((-half_x_m, -half_y_m), (half_x_m, -half_y_m), (half_x_m, half_y_m),
-            (-half_x_m, half_y_m))
+    return (
+        (-half_x_m, -half_y_m),
+        (half_x_m, -half_y_m),
+        (half_x_m, half_y_m),
+        (-half_x_m, half_y_m),
+    )
 
 
 def _triangle(radius_m: float) -> Polygon:
-    return tuple((radius_m * math.cos(math.pi / 2 + k * 2 * math.pi / 3),
-                  radius_m * math.sin(math.pi / 2 + k * 2 * math.pi / 3)) for k in range(3))
+    return tuple(
+        (
+            radius_m * math.cos(math.pi / 2 + k * 2 * math.pi / 3),
+            radius_m * math.sin(math.pi / 2 + k * 2 * math.pi / 3),
+        )
+        for k in range(3)
+    )
 
 
 def default_footprints() -> dict[str, tuple[Polygon, ...]]:
@@ -66,7 +75,8 @@ class PieceSetLook:
     """Share of the light a wall seen edge-on still gets (headlight ambient term)."""
     footprints: dict[str, tuple[Polygon, ...]] = field(default_factory=default_footprints)
     heights_m: dict[str, float] = field(
-        default_factory=lambda: {k: s.height_m for k, s in g.PIECES.items()})
+        default_factory=lambda: {k: s.height_m for k, s in g.PIECES.items()}
+    )
 
     def normalized(self, albedo: float) -> float:
         """A surface facing the camera in units where dark square = 0, light square = 1."""
@@ -118,9 +128,16 @@ class VisionConfig:
     rotation_step_deg: float = 15.0
     """Pieces are fitted at every rotation of this step: the arms have no wrist, so a carried
     piece turns with the forearm (and a human puts pieces down at any angle)."""
-    symmetry_deg: dict[str, float] = field(default_factory=lambda: {
-        "pawn": 360.0, "queen": 360.0, "rook": 90.0, "king": 90.0, "knight": 180.0,
-        "bishop": 120.0})
+    symmetry_deg: dict[str, float] = field(
+        default_factory=lambda: {
+            "pawn": 360.0,
+            "queen": 360.0,
+            "rook": 90.0,
+            "king": 90.0,
+            "knight": 180.0,
+            "bishop": 120.0,
+        }
+    )
     """Rotation after which a footprint looks the same again (discs: never turned)."""
 
     @property
@@ -135,5 +152,6 @@ def for_cell(cell: Cell) -> VisionConfig:
     colours, shapes, heights, pose or light (today's vision still assumes the paper's look,
     PieceSetLook; the next issue teaches it the board)."""
     fovy = math.radians(cell.camera.fovy_deg)
-    return VisionConfig(focal_px_per_image_px=0.5 / math.tan(fovy / 2.0),
-                        square_m=cell.geometry.square_m)
+    return VisionConfig(
+        focal_px_per_image_px=0.5 / math.tan(fovy / 2.0), square_m=cell.geometry.square_m
+    )

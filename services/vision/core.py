@@ -29,8 +29,9 @@ class VisionCore:
         self._last_after_gray: np.ndarray | None = None
         """The raw after-image of the last detect_move: a game's next before-image is the same
         picture, so its board image (and the fits cached on it) are used again."""
-        self._heat_boxes: tuple[calib.Calibration,
-                                list[tuple[int, int, int, int, int, int]]] | None = None
+        self._heat_boxes: (
+            tuple[calib.Calibration, list[tuple[int, int, int, int, int, int]]] | None
+        ) = None
         """The calibration `square_heat` last ran with, and each square's pixel box in it."""
 
     def calibrate(self, gray: np.ndarray) -> calib.Calibration:
@@ -56,12 +57,17 @@ class VisionCore:
         assert self.model is not None
         return BoardImage.from_canonical(self.model, calib.warp(gray, self.model.cal))
 
-    def detect_move(self, fen_before: str, before: np.ndarray,
-                    after: np.ndarray) -> inference.MoveResult:
+    def detect_move(
+        self, fen_before: str, before: np.ndarray, after: np.ndarray
+    ) -> inference.MoveResult:
         """The legal move between two images, or a desync."""
         previous = self.last_after
-        if (previous is not None and self._last_after_gray is not None
-                and self.model is previous.model and np.array_equal(before, self._last_after_gray)):
+        if (
+            previous is not None
+            and self._last_after_gray is not None
+            and self.model is previous.model
+            and np.array_equal(before, self._last_after_gray)
+        ):
             before_img = previous
         else:
             before_img = self.board_image(before)
@@ -69,8 +75,9 @@ class VisionCore:
         self._last_after_gray = after.copy()
         return inference.detect_move(fen_before, before_img, self.last_after)
 
-    def square_heat(self, change_map: np.ndarray,
-                    cal: calib.Calibration | None = None) -> np.ndarray:
+    def square_heat(
+        self, change_map: np.ndarray, cal: calib.Calibration | None = None
+    ) -> np.ndarray:
         """8x8 mean change per square (row 0 = rank 8, column 0 = file a): the paper's
         discretised difference image, generalised. `cal`: the calibration the change map was
         warped with (default: the current one)."""
@@ -86,8 +93,16 @@ class VisionCore:
                     x0, y0 = (f - 4) * s, (3 - r) * s
                     a = cal.board_to_canonical(np.array(x0), np.array(y0 + s))
                     b = cal.board_to_canonical(np.array(x0 + s), np.array(y0))
-                    boxes.append((r, f, int(a[1].item()), int(b[1].item()), int(a[0].item()),
-                                  int(b[0].item())))
+                    boxes.append(
+                        (
+                            r,
+                            f,
+                            int(a[1].item()),
+                            int(b[1].item()),
+                            int(a[0].item()),
+                            int(b[0].item()),
+                        )
+                    )
             self._heat_boxes = (cal, boxes)
         heat = np.zeros((8, 8), np.float32)
         for r, f, top, bottom, left, right in self._heat_boxes[1]:

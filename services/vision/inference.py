@@ -67,8 +67,9 @@ def _gain(img: BoardImage, square: str, h: tuple[str, str] | None) -> float:
     return 0.0 if h is None else img.fit(square, *h).gain
 
 
-def changed_squares(board: chess.Board, move: chess.Move) -> dict[str, tuple[
-        tuple[str, str] | None, tuple[str, str] | None]]:
+def changed_squares(
+    board: chess.Board, move: chess.Move
+) -> dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]:
     """Square -> (piece before, piece after) for every square the move changes."""
     before = board.piece_map()
     after_board = board.copy(stack=False)
@@ -81,8 +82,13 @@ def changed_squares(board: chess.Board, move: chess.Move) -> dict[str, tuple[
     return out
 
 
-def change_blobs(before: BoardImage, after: BoardImage, min_area_px: int,
-                 threshold: float, ignore: np.ndarray | None = None) -> list[np.ndarray]:
+def change_blobs(
+    before: BoardImage,
+    after: BoardImage,
+    min_area_px: int,
+    threshold: float,
+    ignore: np.ndarray | None = None,
+) -> list[np.ndarray]:
     """Connected regions where the two images differ (boolean masks), larger than min_area_px."""
     diff = np.abs(after.normalized - before.normalized) > threshold
     if ignore is not None:
@@ -112,8 +118,11 @@ def blob_squares(img: BoardImage, blob: np.ndarray) -> list[str]:
 def changed_pixels(before: BoardImage, change: np.ndarray) -> np.ndarray:
     """Where the two images differ by more than the config's threshold (specks opened away)."""
     config = before.model.config
-    out: np.ndarray = cv2.morphologyEx((change > config.change_threshold).astype(np.uint8),
-                                       cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    out: np.ndarray = cv2.morphologyEx(
+        (change > config.change_threshold).astype(np.uint8),
+        cv2.MORPH_OPEN,
+        np.ones((2, 2), np.uint8),
+    )
     return out
 
 
@@ -122,7 +131,7 @@ def touched_squares(before: BoardImage, diff: np.ndarray) -> set[str]:
     a minimum change area of changed pixels (`diff`, from changed_pixels)."""
     config = before.model.config
     integral = cv2.integral(diff)
-    need = 0.5 * config.min_change_area_frac * config.px_per_square ** 2
+    need = 0.5 * config.min_change_area_frac * config.px_per_square**2
     out = set()
     for sq, (v0, v1, u0, u1) in before.model.reach.items():
         count = integral[v1, u1] - integral[v0, u1] - integral[v1, u0] + integral[v0, u0]
@@ -131,8 +140,9 @@ def touched_squares(before: BoardImage, diff: np.ndarray) -> set[str]:
     return out
 
 
-def promotion_types(after: BoardImage, board_after: chess.Board, square: str
-                    ) -> list[tuple[str, float]]:
+def promotion_types(
+    after: BoardImage, board_after: chess.Board, square: str
+) -> list[tuple[str, float]]:
     """The promotion types ranked by how well each explains `square` in the after image, with
     the pixels of the pieces around it (as the move leaves them) discounted."""
     config = after.model.config
@@ -146,9 +156,12 @@ def promotion_types(after: BoardImage, board_after: chess.Board, square: str
             name = chess.square_name(other)
             total += after.coverage(name, h[1], after.fit(name, *h))
     free = 1.0 - np.clip(total, 0.0, 1.0)
-    scores = {PIECE_TYPE_NAMES[p]: after.explain(square, color, PIECE_TYPE_NAMES[p], weight=free,
-                                                 cap=config.type_loss_cap)
-              for p in (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)}
+    scores = {
+        PIECE_TYPE_NAMES[p]: after.explain(
+            square, color, PIECE_TYPE_NAMES[p], weight=free, cap=config.type_loss_cap
+        )
+        for p in (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+    }
     return sorted(scores.items(), key=lambda kv: kv[1], reverse=True)
 
 
@@ -161,7 +174,7 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     touched = touched_squares(before, diff)
     after.adopt_fits(before, diff.astype(bool))
     scores, anatomy = _scored_moves(board, touched, after)
-    min_area = int(config.min_change_area_frac * config.px_per_square ** 2)
+    min_area = int(config.min_change_area_frac * config.px_per_square**2)
 
     def changed() -> list[str]:
         """Squares where the images changed (only a desync names them)."""
@@ -182,8 +195,12 @@ def detect_move(fen_before: str, before: BoardImage, after: BoardImage) -> MoveR
     s2 = scores[others[0]] if others else 0.0
     runner = others[0] if others else None
     if s1 <= 0:
-        return desync("nothing changed that a legal move explains" if changed()
-                      else "no change between the images", best)
+        return desync(
+            "nothing changed that a legal move explains"
+            if changed()
+            else "no change between the images",
+            best,
+        )
     type_margin: tuple[float, str] | None = None
     if len(best) == 5:
         best, type_margin = _promotion_choice(board, best, after)
@@ -203,20 +220,25 @@ Anatomy = dict[str, tuple[tuple[str, str] | None, tuple[str, str] | None]]
 """Square -> (what stands there before, after) for the squares a move changes."""
 
 
-def _scored_moves(board: chess.Board, touched: set[str], after: BoardImage
-                  ) -> tuple[dict[str, float], dict[str, Anatomy]]:
+def _scored_moves(
+    board: chess.Board, touched: set[str], after: BoardImage
+) -> tuple[dict[str, float], dict[str, Anatomy]]:
     """Each candidate move's score (what the after image gains by it) and the squares it
     changes; the candidates are the legal moves whose squares both changed, or all of them."""
     legal = list(board.legal_moves)
-    candidates = [m for m in legal if chess.square_name(m.from_square) in touched
-                  and chess.square_name(m.to_square) in touched] or legal
+    candidates = [
+        m
+        for m in legal
+        if chess.square_name(m.from_square) in touched and chess.square_name(m.to_square) in touched
+    ] or legal
     scores: dict[str, float] = {}
     anatomy: dict[str, Anatomy] = {}
     for move in candidates:
         ch = changed_squares(board, move)
         anatomy[move.uci()] = ch
-        scores[move.uci()] = sum(_gain(after, s, a) - _gain(after, s, b)
-                                 for s, (b, a) in ch.items())
+        scores[move.uci()] = sum(
+            _gain(after, s, a) - _gain(after, s, b) for s, (b, a) in ch.items()
+        )
     return scores, anatomy
 
 
@@ -230,15 +252,15 @@ def _misfit_reason(best: str, bad: list[str], extra: list[str]) -> str:
     return "; ".join(what)
 
 
-def _promotion_choice(board: chess.Board, uci: str, after: BoardImage
-                      ) -> tuple[str, tuple[float, str]]:
+def _promotion_choice(
+    board: chess.Board, uci: str, after: BoardImage
+) -> tuple[str, tuple[float, str]]:
     """A promotion's piece type as the after image shows it, and the type's (confidence,
     runner-up move)."""
     board_after = board.copy(stack=False)
     board_after.push_uci(uci)
     kinds = promotion_types(after, board_after, uci[2:4])
-    letter: dict[str, str] = {PIECE_TYPE_NAMES[p]: chess.piece_symbol(p)
-                              for p in PIECE_TYPE_NAMES}
+    letter: dict[str, str] = {PIECE_TYPE_NAMES[p]: chess.piece_symbol(p) for p in PIECE_TYPE_NAMES}
     best = uci[:4] + letter[kinds[0][0]]
     runner = uci[:4] + letter[kinds[1][0]]
     e1, e2 = kinds[0][1], kinds[1][1]
@@ -247,8 +269,9 @@ def _promotion_choice(board: chess.Board, uci: str, after: BoardImage
     return best, (0.0, runner)
 
 
-def _misfits(anatomy: Anatomy, before: BoardImage, after: BoardImage
-             ) -> tuple[list[str], np.ndarray]:
+def _misfits(
+    anatomy: Anatomy, before: BoardImage, after: BoardImage
+) -> tuple[list[str], np.ndarray]:
     """The squares a move changes whose after image does not show what it leaves there, and
     the pixels its pieces cover before and after (the change it explains)."""
     config = before.model.config
@@ -262,8 +285,7 @@ def _misfits(anatomy: Anatomy, before: BoardImage, after: BoardImage
             explained |= after.silhouette_mask(s, a[1], loc.shift_px, angle_rad=loc.angle_rad)
         if b is not None:
             loc_b = before.fit(s, *b)
-            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px,
-                                                angle_rad=loc_b.angle_rad)
+            explained |= before.silhouette_mask(s, b[1], loc_b.shift_px, angle_rad=loc_b.angle_rad)
             if a is None and after.fit(s, *b).ratio >= config.present_frac:
                 bad.append(s)
     return bad, explained
@@ -290,8 +312,10 @@ def read_placement(img: BoardImage) -> dict[str, tuple[str, str]]:
     total = sum(cover.values(), np.zeros(img.normalized.shape, np.float32))
     for sq, (color, _) in out.items():
         free = 1.0 - np.clip(total - cover[sq], 0.0, 1.0)
-        scores = {kind: img.explain(sq, color, kind, weight=free, near=fits[sq].shift_px)
-                  for kind in g.PIECE_TYPES}
+        scores = {
+            kind: img.explain(sq, color, kind, weight=free, near=fits[sq].shift_px)
+            for kind in g.PIECE_TYPES
+        }
         out[sq] = (color, max(scores, key=lambda kind: scores[kind]))
     return out
 
@@ -320,8 +344,9 @@ def piece_offset_m(img: BoardImage, square: str, hyp: tuple[str, str]) -> tuple[
     return (du * cal.m_per_px * k, -dv * cal.m_per_px * k)
 
 
-def off_centre(img: BoardImage, placement: dict[str, tuple[str, str]]
-               ) -> dict[str, tuple[float, float]]:
+def off_centre(
+    img: BoardImage, placement: dict[str, tuple[str, str]]
+) -> dict[str, tuple[float, float]]:
     """Square -> (dx, dy) for the pieces of `placement` farther than the config's report
     threshold from their square's centre."""
     limit = img.model.config.report_off_centre_m

@@ -41,8 +41,9 @@ class PositionMismatch(Exception):
     def __init__(self, squares: list[str], seen: str):
         self.squares = squares
         self.seen = seen
-        super().__init__(f"the image does not show the given position at "
-                         f"{', '.join(squares)} (seen {seen})")
+        super().__init__(
+            f"the image does not show the given position at {', '.join(squares)} (seen {seen})"
+        )
 
 
 CHANGE_FRAC = 0.08
@@ -143,9 +144,11 @@ class LearnedVision:
 
     def _check_size(self, image: np.ndarray) -> None:
         if image.shape[:2] != (self.intrinsics.height_px, self.intrinsics.width_px):
-            raise BoardNotFound(f"image is {image.shape[1]}x{image.shape[0]} px, the camera's "
-                                f"intrinsics say {self.intrinsics.width_px}x"
-                                f"{self.intrinsics.height_px}")
+            raise BoardNotFound(
+                f"image is {image.shape[1]}x{image.shape[0]} px, the camera's "
+                f"intrinsics say {self.intrinsics.width_px}x"
+                f"{self.intrinsics.height_px}"
+            )
 
     def learn(self, image: np.ndarray, fen: str) -> None:
         """Find the board and learn its look from an image of `fen`'s position; BoardNotFound,
@@ -155,15 +158,17 @@ class LearnedVision:
         assert self.maps is not None
         self.look = lk.learn(image, self.maps, board)
         self._first_patches = {k: list(v) for k, v in self.look.patches.items()}
-        self._tops = board_read.TopBank.learn(self.look, self.maps, lk.channels(image), board,
-                                              chess.BLACK)
+        self._tops = board_read.TopBank.learn(
+            self.look, self.maps, lk.channels(image), board, chess.BLACK
+        )
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
             raise PositionMismatch(_names(wrong), _placement_fen(seen))
 
-    def check(self, image: np.ndarray, board: chess.Board
-              ) -> tuple[list[int], dict[int, chess.Piece]]:
+    def check(
+        self, image: np.ndarray, board: chess.Board
+    ) -> tuple[list[int], dict[int, chess.Piece]]:
         """The squares where this image contradicts `board`'s position (empty or occupied,
         the piece's colour), and what was read. Only squares seen nearly whole are checked: a
         piece half hidden behind a nearer one may show only walls as pale as the square
@@ -171,10 +176,15 @@ class LearnedVision:
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         seen = self.read_board(image)
         want = board.piece_map()
-        wrong = [s for s in chess.SQUARES
-                 if self._seen_share(s, set(want)) >= CHECK_SEEN
-                 and ((seen.get(s) is None) != (want.get(s) is None)
-                      or (s in seen and s in want and seen[s].color != want[s].color))]
+        wrong = [
+            s
+            for s in chess.SQUARES
+            if self._seen_share(s, set(want)) >= CHECK_SEEN
+            and (
+                (seen.get(s) is None) != (want.get(s) is None)
+                or (s in seen and s in want and seen[s].color != want[s].color)
+            )
+        ]
         return wrong, seen
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
@@ -192,8 +202,10 @@ class LearnedVision:
             if best is None or score > best[0]:
                 best = (score, pose, maps)
         if best is None:
-            raise BoardNotFound("no chequer board found: the corners found do not place a "
-                                "whole 8x8 board inside the image")
+            raise BoardNotFound(
+                "no chequer board found: the corners found do not place a "
+                "whole 8x8 board inside the image"
+            )
         self.pose, self.maps = best[1], best[2]
         return best[1]
 
@@ -207,9 +219,13 @@ class LearnedVision:
         obj = np.concatenate([(lines - 4) * s, np.zeros((len(lines), 1))], axis=1)
         pred = self.pose.project(obj).astype(np.float32)
         win = 3 if min(gray.shape) <= 300 else 4
-        ref = cv2.cornerSubPix(gray, pred.reshape(-1, 1, 2).copy(), (win, win), (-1, -1),
-                               (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.05)
-                               ).reshape(-1, 2)
+        ref = cv2.cornerSubPix(
+            gray,
+            pred.reshape(-1, 1, 2).copy(),
+            (win, win),
+            (-1, -1),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.05),
+        ).reshape(-1, 2)
         moved = ref - pred
         med = np.median(moved, axis=0)
         if float(np.hypot(*med)) < 0.35:
@@ -233,20 +249,21 @@ class LearnedVision:
 
     def _ready(self) -> tuple[BoardPose, SquareMaps, lk.Look]:
         if self.pose is None or self.maps is None or self.look is None:
-            raise BoardNotFound("vision has not learned the board yet: send the first image "
-                                "of a known position")
+            raise BoardNotFound(
+                "vision has not learned the board yet: send the first image of a known position"
+            )
         return self.pose, self.maps, self.look
 
-    def detect_move(self, fen_before: str, before: np.ndarray, after: np.ndarray
-                    ) -> MoveResult:
+    def detect_move(self, fen_before: str, before: np.ndarray, after: np.ndarray) -> MoveResult:
         """The legal move between two images, or a desync."""
         self._check_size(after)
         pose0, _, look = self._ready()
         b_img, a_img = lk.channels(before), lk.channels(after)
         if self._follow(_gray_u8(after)):
             h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose0))  # type: ignore[arg-type]
-            b_img = lk.channels(cv2.warpPerspective(before, h, before.shape[1::-1],
-                                                    borderMode=cv2.BORDER_REPLICATE))
+            b_img = lk.channels(
+                cv2.warpPerspective(before, h, before.shape[1::-1], borderMode=cv2.BORDER_REPLICATE)
+            )
         maps = self.maps
         assert maps is not None
         board = chess.Board(fen_before)
@@ -255,25 +272,33 @@ class LearnedVision:
         changed = self._changed(b_img, a_img, maps, board)
         frac = self._square_changes(changed, maps, board)
         touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
-        scores, anatomy = self._score_moves(board, frac, touched, a_img,
-                                            self._shadowy(changed, b_img, a_img, touched))
+        scores, anatomy = self._score_moves(
+            board, frac, touched, a_img, self._shadowy(changed, b_img, a_img, touched)
+        )
         if not scores:
-            return MoveResult(None, 0.0, None, 0.0, tuple(_names(touched)),
-                              "no legal move in the position", scores)
+            return MoveResult(
+                None,
+                0.0,
+                None,
+                0.0,
+                tuple(_names(touched)),
+                "no legal move in the position",
+                scores,
+            )
         if not touched:
             return MoveResult(None, 0.0, None, 0.0, (), "nothing changed", scores)
         ranked = sorted(scores, key=lambda u: scores[u], reverse=True)
         best = ranked[0]
         others = [u for u in ranked[1:] if u[:4] != best[:4]]
         runner = others[0] if others else None
-        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img,
-                                a_img)
+        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img, a_img)
         if refusal is not None:
             return replace(refusal, scores=scores)
         return self._confirm(best, runner, scores, anatomy, board, a_img)
 
-    def _square_changes(self, changed: np.ndarray, maps: SquareMaps, board: chess.Board
-                        ) -> np.ndarray:
+    def _square_changes(
+        self, changed: np.ndarray, maps: SquareMaps, board: chess.Board
+    ) -> np.ndarray:
         """Per square, the changed share of its foot (of its own part of the column where
         nearer pieces, standing before and after, hide nearly all of its foot)."""
         foot = maps.column_sum(changed, "foot") / np.maximum(maps.column_area("foot"), 1.0)
@@ -287,9 +312,14 @@ class LearnedVision:
                     frac[s] = col[s]
         return frac
 
-    def _score_moves(self, board: chess.Board, frac: np.ndarray, touched: set[int],
-                     a_img: np.ndarray, shadowy: set[int]
-                     ) -> tuple[dict[str, float], dict[str, Anatomy]]:
+    def _score_moves(
+        self,
+        board: chess.Board,
+        frac: np.ndarray,
+        touched: set[int],
+        a_img: np.ndarray,
+        shadowy: set[int],
+    ) -> tuple[dict[str, float], dict[str, Anatomy]]:
         """Every legal move's score: the changed share of the squares it changes, less what
         changed that it does not explain (the squares behind the ones it changes may change
         with them: a piece hides their feet; an empty square near them that changed as a
@@ -302,27 +332,46 @@ class LearnedVision:
             ch = _changed_squares(board, move)
             anatomy[move.uci()] = ch
             explained = set(ch).union(*(self.maps.hides[s] for s in ch))
-            explained |= {q for q in shadowy - explained if board.piece_at(q) is None
-                          and min(chess.square_distance(q, m) for m in ch) <= SHADOW_REACH}
-            scores[move.uci()] = float(sum(frac[s] - CHANGE_FRAC for s in ch)
-                                       - sum(frac[s] for s in touched - explained))
+            explained |= {
+                q
+                for q in shadowy - explained
+                if board.piece_at(q) is None
+                and min(chess.square_distance(q, m) for m in ch) <= SHADOW_REACH
+            }
+            scores[move.uci()] = float(
+                sum(frac[s] - CHANGE_FRAC for s in ch) - sum(frac[s] for s in touched - explained)
+            )
         for u in sorted(scores, key=lambda u: scores[u], reverse=True)[:6]:
             if scores[u] > 0:
                 scores[u] += APPEARANCE_WEIGHT * self._fits(a_img, board, anatomy[u])
         return scores, anatomy
 
-    def _refusal(self, uci: str, board: chess.Board, frac: np.ndarray, touched: set[int],
-                 ch: Anatomy, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray
-                 ) -> MoveResult | None:
+    def _refusal(
+        self,
+        uci: str,
+        board: chess.Board,
+        frac: np.ndarray,
+        touched: set[int],
+        ch: Anatomy,
+        changed: np.ndarray,
+        b_img: np.ndarray,
+        a_img: np.ndarray,
+    ) -> MoveResult | None:
         """The desync reply when `uci` cannot be confirmed (a square it changes did not
         change or does not look as it leaves it, or a change it does not explain), else
         None."""
         assert self.maps is not None
         missing = [s for s in ch if frac[s] < CHANGE_FRAC]
         if missing:
-            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(touched | set(missing))),
-                              f"no legal move explains the changes at "
-                              f"{', '.join(_names(touched))}", {})
+            return MoveResult(
+                None,
+                0.0,
+                uci,
+                0.0,
+                tuple(_names(touched | set(missing))),
+                f"no legal move explains the changes at {', '.join(_names(touched))}",
+                {},
+            )
         bad = self._misfits(a_img, board, uci, ch)
         extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci)
         if bad or extra:
@@ -330,15 +379,21 @@ class LearnedVision:
             if bad:
                 what.append(f"{uci} does not fit {', '.join(_names(bad))}")
             if extra:
-                what.append(f"changes at {', '.join(_names(extra))} that {uci} does not "
-                            "explain")
-            return MoveResult(None, 0.0, uci, 0.0, tuple(_names(set(bad) | extra)),
-                              "; ".join(what), {})
+                what.append(f"changes at {', '.join(_names(extra))} that {uci} does not explain")
+            return MoveResult(
+                None, 0.0, uci, 0.0, tuple(_names(set(bad) | extra)), "; ".join(what), {}
+            )
         return None
 
-    def _confirm(self, best: str, runner: str | None, scores: dict[str, float],
-                 anatomy: dict[str, Anatomy], board: chess.Board, a_img: np.ndarray
-                 ) -> MoveResult:
+    def _confirm(
+        self,
+        best: str,
+        runner: str | None,
+        scores: dict[str, float],
+        anatomy: dict[str, Anatomy],
+        board: chess.Board,
+        a_img: np.ndarray,
+    ) -> MoveResult:
         """The reply for a move that passed its checks: its confidence and margin, a close
         runner-up judged against it, a promotion's type; what it shows is kept."""
         assert self.maps is not None and self.look is not None
@@ -354,9 +409,17 @@ class LearnedVision:
                 unfit = self._misfits(a_img, board, best, both)
                 if not unfit:
                     # nearer pieces hide what would tell them apart: ask again, never guess
-                    return MoveResult(None, conf, runner, 0.0, tuple(_names(both)),
-                                      f"{best} or {runner}: the images do not tell them "
-                                      f"apart (confidence {conf:.2f})", scores, margin)
+                    return MoveResult(
+                        None,
+                        conf,
+                        runner,
+                        0.0,
+                        tuple(_names(both)),
+                        f"{best} or {runner}: the images do not tell them "
+                        f"apart (confidence {conf:.2f})",
+                        scores,
+                        margin,
+                    )
                 best, runner, ch = runner, best, anatomy[runner]
                 s1, s2 = s2, s1
                 conf = float(np.clip((s1 - max(s2, 0.0)) / max(abs(s1), 1e-9), 0.0, 1.0))
@@ -364,26 +427,37 @@ class LearnedVision:
                 # square the other does not fit), the scores ranked them the other way
                 margin = APPEARANCE_WEIGHT * len(unfit)
         if chess.Move.from_uci(best).promotion:
-            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin,
-                                                         runner)
+            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin, runner)
         if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
             # legality names the type of every moved piece but a promoted one
             after_board = board.copy(stack=False)
             after_board.push(chess.Move.from_uci(best))
-            self._refine(a_img, after_board, chess.Move.from_uci(best),
-                         [s for s, (_, a) in ch.items() if a is None])
+            self._refine(
+                a_img,
+                after_board,
+                chess.Move.from_uci(best),
+                [s for s, (_, a) in ch.items() if a is None],
+            )
             self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
-    def _promotion(self, best: str, board: chess.Board, a_img: np.ndarray, conf: float,
-                   margin: float, runner: str | None) -> tuple[str, float, float, str | None]:
+    def _promotion(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        conf: float,
+        margin: float,
+        runner: str | None,
+    ) -> tuple[str, float, float, str | None]:
         """A promotion with the type whose learned patch is nearest; the type's confidence
         and margin bound the move's."""
         assert self.maps is not None and self.look is not None
         move = chess.Move.from_uci(best)
         patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
-        types = lk.patch_type(self.look, patch, board.turn, (chess.QUEEN, chess.ROOK,
-                                                             chess.BISHOP, chess.KNIGHT))
+        types = lk.patch_type(
+            self.look, patch, board.turn, (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+        )
         t, d1 = types[0]
         d2 = types[1][1] if len(types) > 1 else 1.0
         best = best[:4] + chess.piece_symbol(t)
@@ -393,8 +467,9 @@ class LearnedVision:
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
 
-    def _changed(self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps,
-                 board: chess.Board) -> np.ndarray:
+    def _changed(
+        self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps, board: chess.Board
+    ) -> np.ndarray:
         """Pixels that changed between the images beyond noise and the frame's light change
         (computed where a square's reach is: nothing beside the board is a move). The light's
         change is not one factor: it is measured apart on the board and on each side's
@@ -414,24 +489,35 @@ class LearnedVision:
         g_hi = np.max(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
         g = gain.astype(np.float32).reshape(1, 1, -1)
         self._gains = (g_lo, g_hi)
-        d = np.maximum(np.maximum(a - np.minimum(b * g_hi, 255.0),
-                                  np.minimum(b * g_lo, 255.0) - a), 0.0)
+        d = np.maximum(
+            np.maximum(a - np.minimum(b * g_hi, 255.0), np.minimum(b * g_lo, 255.0) - a), 0.0
+        )
         # A saturated pixel does not follow the light: allow it the light's whole change.
         sat = (a >= 250.0) | (b >= 250.0)
         d = np.where(sat, np.maximum(d - 255.0 * np.abs(1.0 - g), 0.0), d)
-        diff = d[..., 0] if d.shape[2] == 1 else np.maximum(np.maximum(d[..., 0], d[..., 1]),
-                                                            d[..., 2])
+        diff = (
+            d[..., 0]
+            if d.shape[2] == 1
+            else np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])
+        )
         thr = self._change_thr()
         out = np.zeros(maps.shape, np.uint8)
         # an opening by a 2 x 2 square (OpenCV's MORPH_OPEN with an even kernel dilates with
         # the kernel unreflected: it would shift the mask a pixel)
         k = np.ones((2, 2), np.uint8)
-        out[r0:r1, c0:c1] = cv2.dilate(cv2.erode((diff > thr).astype(np.uint8), k,
-                                                 anchor=(0, 0)), k, anchor=(1, 1))
+        out[r0:r1, c0:c1] = cv2.dilate(
+            cv2.erode((diff > thr).astype(np.uint8), k, anchor=(0, 0)), k, anchor=(1, 1)
+        )
         return out
 
-    def _side_gains(self, gain: np.ndarray, maps: SquareMaps, b_img: np.ndarray,
-                    a_img: np.ndarray, board: chess.Board) -> list[np.ndarray]:
+    def _side_gains(
+        self,
+        gain: np.ndarray,
+        maps: SquareMaps,
+        b_img: np.ndarray,
+        a_img: np.ndarray,
+        board: chess.Board,
+    ) -> list[np.ndarray]:
         """Each side's pieces' light change: measured where it has enough pieces (and the
         exponent of it to the board's kept: piece = board ** exponent), from the kept
         exponent where it has not."""
@@ -453,11 +539,11 @@ class LearnedVision:
     def _change_thr(self) -> float:
         """Gray levels beyond the light's change from which a pixel changed."""
         assert self.look is not None
-        return max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise,
-                   4.0)
+        return max(0.25 * min(self.look.contrast, self.look.least_gap), 4.0 * self.look.noise, 4.0)
 
-    def _misfits(self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
-                 ) -> list[int]:
+    def _misfits(
+        self, img: np.ndarray, board: chess.Board, uci: str, squares: Iterable[int]
+    ) -> list[int]:
         """Of these squares, those that do not look as the move leaves them."""
         after_board = board.copy(stack=False)
         after_board.push(chess.Move.from_uci(uci))
@@ -471,8 +557,12 @@ class LearnedVision:
                 bad.append(s)
         return bad
 
-    def _fits(self, img: np.ndarray, board: chess.Board,
-              ch: dict[int, tuple[chess.Piece | None, chess.Piece | None]]) -> float:
+    def _fits(
+        self,
+        img: np.ndarray,
+        board: chess.Board,
+        ch: dict[int, tuple[chess.Piece | None, chess.Piece | None]],
+    ) -> float:
         """+1 for each square a move changes that looks as the move leaves it, -1 for each
         that does not (0 where nearer pieces hide it)."""
         occupied = set(board.piece_map())
@@ -499,8 +589,14 @@ class LearnedVision:
         pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
         return 1.0 - float(lk.occluded(self.maps, occupied, square, pts).mean())
 
-    def _votes(self, img: np.ndarray, square: int, occupied: set[int], low: bool = False,
-               shaded: bool = False) -> np.ndarray | None:
+    def _votes(
+        self,
+        img: np.ndarray,
+        square: int,
+        occupied: set[int],
+        low: bool = False,
+        shaded: bool = False,
+    ) -> np.ndarray | None:
         """Classes (look.CLASSES) of the square's base and axis samples that no nearer
         piece hides; None when too few are seen to tell (a piece's walls may look like the
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
@@ -538,8 +634,9 @@ class LearnedVision:
         cls = self.look.classify(np.full(len(vals), square), vals)
         n = vals / np.maximum(self.look.level[square] * self.look.gain, 1.0)
         cents = self.look.centroids
-        pale = np.linalg.norm(n, axis=1) > PALE * max(float(np.linalg.norm(cents["light"])),
-                                                       float(np.linalg.norm(cents["white"])))
+        pale = np.linalg.norm(n, axis=1) > PALE * max(
+            float(np.linalg.norm(cents["light"])), float(np.linalg.norm(cents["white"]))
+        )
         white = int(np.sum((cls == 2) | ((cls == 4) & pale)))
         black = int(np.sum(cls == 3))
         return None if white == black == 0 else white >= black
@@ -550,8 +647,9 @@ class LearnedVision:
         votes = self._votes(img, square, occupied, low=True, shaded=True)
         return votes is None or _foreign(votes, square) < PIECE_FRAC
 
-    def _shows_color(self, img: np.ndarray, square: int, color: bool, occupied: set[int],
-                     shaded: bool = False) -> bool:
+    def _shows_color(
+        self, img: np.ndarray, square: int, color: bool, occupied: set[int], shaded: bool = False
+    ) -> bool:
         """Enough samples show a piece, and no fewer of them the mover's colour than the
         other (a white piece's walls may show neither). `shaded`: the square may lie in a
         shadow (_votes)."""
@@ -559,16 +657,26 @@ class LearnedVision:
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
-        if color == chess.WHITE and img.shape[2] == 1 \
-                and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+        if (
+            color == chess.WHITE
+            and img.shape[2] == 1
+            and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
+        ):
             # in gray, on a dark square a sample paler than the square is a white piece (its
             # walls in a lamp's shade may look black; nothing of a black piece is pale)
             own += np.sum(votes == 4)
         return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
 
-    def _extra_changes(self, changed: np.ndarray, maps: SquareMaps, squares: list[int],
-                       b_img: np.ndarray, a_img: np.ndarray, board: chess.Board, uci: str
-                       ) -> set[int]:
+    def _extra_changes(
+        self,
+        changed: np.ndarray,
+        maps: SquareMaps,
+        squares: list[int],
+        b_img: np.ndarray,
+        a_img: np.ndarray,
+        board: chess.Board,
+        uci: str,
+    ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
         in gray, _shadow_like)."""
@@ -590,8 +698,9 @@ class LearnedVision:
             if after_board is None:
                 after_board = board.copy(stack=False)
                 after_board.push(chess.Move.from_uci(uci))
-            if a_img.shape[2] == 1 and self._shadow_like(blob, counts, b_img, a_img, squares,
-                                                         after_board):
+            if a_img.shape[2] == 1 and self._shadow_like(
+                blob, counts, b_img, a_img, squares, after_board
+            ):
                 continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
@@ -612,12 +721,16 @@ class LearnedVision:
         n = int(darker.sum() + lighter.sum())
         if n == 0 or max(darker.sum(), lighter.sum()) < SHADOW_ONE_WAY * n:
             return False
-        ratio = np.median(a[darker] / (b[darker] * g_lo)) if darker.sum() > lighter.sum() \
+        ratio = (
+            np.median(a[darker] / (b[darker] * g_lo))
+            if darker.sum() > lighter.sum()
             else np.median(b[lighter] * g_hi / a[lighter])
+        )
         return bool(ratio >= SHADOW_RATIO)
 
-    def _shadowy(self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray,
-                 squares: set[int]) -> set[int]:
+    def _shadowy(
+        self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray, squares: set[int]
+    ) -> set[int]:
         """Of these squares, those whose foot changed as a shadow changes it, in gray
         (_shade_change; none in colour, where a white piece's shade may keep the board's
         hue and a nearer piece hides most of a foot: a shadow is left to _extra_changes)."""
@@ -630,29 +743,43 @@ class LearnedVision:
             if not m.size:
                 continue
             h, w = m.shape
-            sel = m & (changed[r0:r0 + h, c0:c0 + w] > 0)
-            if sel.any() and self._shade_change(b_img[r0:r0 + h, c0:c0 + w][sel],
-                                                a_img[r0:r0 + h, c0:c0 + w][sel]):
+            sel = m & (changed[r0 : r0 + h, c0 : c0 + w] > 0)
+            if sel.any() and self._shade_change(
+                b_img[r0 : r0 + h, c0 : c0 + w][sel], a_img[r0 : r0 + h, c0 : c0 + w][sel]
+            ):
                 out.add(q)
         return out
 
-    def _shadow_like(self, blob: np.ndarray, counts: np.ndarray, b_img: np.ndarray,
-                     a_img: np.ndarray, squares: list[int], after_board: chess.Board) -> bool:
+    def _shadow_like(
+        self,
+        blob: np.ndarray,
+        counts: np.ndarray,
+        b_img: np.ndarray,
+        a_img: np.ndarray,
+        squares: list[int],
+        after_board: chess.Board,
+    ) -> bool:
         """Whether a change blob is a moved piece's shadow coming or going: near the move's
         squares (SHADOW_REACH), changed as a shadow changes pixels (_shade_change), and
         every piece under it still shows its colour (a white piece gone from a dark square
         darkens by a shadow's factor too)."""
         under = [int(q) for q in np.nonzero(counts)[0]]
-        if any(min(chess.square_distance(q, m) for m in squares) > SHADOW_REACH
-               for q in under if counts[q] >= 0.25 * counts.max()):
+        if any(
+            min(chess.square_distance(q, m) for m in squares) > SHADOW_REACH
+            for q in under
+            if counts[q] >= 0.25 * counts.max()
+        ):
             return False
         if not self._shade_change(b_img[blob], a_img[blob]):
             return False
         occupied = set(after_board.piece_map())
         for q in under:
             piece = after_board.piece_at(q)
-            if piece is not None and counts[q] >= 0.25 * counts.max() \
-                    and not self._shows_color(a_img, q, piece.color, occupied, shaded=True):
+            if (
+                piece is not None
+                and counts[q] >= 0.25 * counts.max()
+                and not self._shows_color(a_img, q, piece.color, occupied, shaded=True)
+            ):
                 return False
         return True
 
@@ -671,8 +798,9 @@ class LearnedVision:
         out[vs[d < SHADOW_CHROMA], us[d < SHADOW_CHROMA]] = True
         return out
 
-    def _refine(self, img: np.ndarray, board_after: chess.Board, move: chess.Move,
-                emptied: list[int]) -> None:
+    def _refine(
+        self, img: np.ndarray, board_after: chess.Board, move: chess.Move, emptied: list[int]
+    ) -> None:
         """Keep what this image shows of the moved piece's shape, and measure the light on
         the squares the move emptied."""
         assert self.maps is not None and self.look is not None
@@ -681,10 +809,16 @@ class LearnedVision:
             lk.relevel(self.look, self.maps, img, s, occupied)
         piece = board_after.piece_at(move.to_square)
         if piece is not None:
-            lk.add_shape(self.look, (piece.color, piece.piece_type),
-                         lk.shape_of(self.look, self.maps, img, move.to_square, piece.color))
-            lk.add_patch(self.look, (piece.color, piece.piece_type),
-                         lk.patch_of(self.look, self.maps, img, move.to_square, piece.color))
+            lk.add_shape(
+                self.look,
+                (piece.color, piece.piece_type),
+                lk.shape_of(self.look, self.maps, img, move.to_square, piece.color),
+            )
+            lk.add_patch(
+                self.look,
+                (piece.color, piece.piece_type),
+                lk.patch_of(self.look, self.maps, img, move.to_square, piece.color),
+            )
 
     # --- full-board read ---------------------------------------------------------------------
 
@@ -713,28 +847,40 @@ class LearnedVision:
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = self._axis_color(img, s, occ)
-            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None \
-                else color
+            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None else color
         return board_read.plausible(self._type_costs(img, colors))
 
-    def _type_costs(self, img: np.ndarray, colors: dict[int, bool]
-                    ) -> dict[int, tuple[bool, dict[int, float]]]:
+    def _type_costs(
+        self, img: np.ndarray, colors: dict[int, bool]
+    ) -> dict[int, tuple[bool, dict[int, float]]]:
         """Square -> (colour, type -> unlikeness of its patch to the type's learned ones)."""
         assert self.maps is not None and self.look is not None
         if self._bank is None or self._bank.stamp != board_read.PatchBank.stamp_of(self.look):
             self._bank = board_read.PatchBank.build(self.look, self._first_patches)
         if self._bank.by_shape:
-            return {s: (c, dict(lk.best_type(self.look, lk.shape_of(
-                self.look, self.maps, img, s, c), c, board_read.TYPES)))
-                for s, c in colors.items()}
+            return {
+                s: (
+                    c,
+                    dict(
+                        lk.best_type(
+                            self.look,
+                            lk.shape_of(self.look, self.maps, img, s, c),
+                            c,
+                            board_read.TYPES,
+                        )
+                    ),
+                )
+                for s, c in colors.items()
+            }
         out: dict[int, tuple[bool, dict[int, float]]] = {}
         for color in (True, False):
             squares = [s for s, c in colors.items() if c == color]
             if self._tops is not None and self._tops.color == color:
                 costs = self._tops.costs(self.look, self.maps, img, squares)
             else:
-                costs = self._bank.costs([lk.patch_of(self.look, self.maps, img, s, color)
-                                          for s in squares], color)
+                costs = self._bank.costs(
+                    [lk.patch_of(self.look, self.maps, img, s, color) for s in squares], color
+                )
             out.update(zip(squares, ((color, c) for c in costs), strict=True))
         return out
 
@@ -753,8 +899,9 @@ def _gray_u8(image: np.ndarray) -> np.ndarray:
     return out
 
 
-def _piece_gains(maps: SquareMaps, b_img: np.ndarray, a_img: np.ndarray, board: chess.Board
-                 ) -> dict[bool, np.ndarray]:
+def _piece_gains(
+    maps: SquareMaps, b_img: np.ndarray, a_img: np.ndarray, board: chess.Board
+) -> dict[bool, np.ndarray]:
     """Per side with PIECE_GAIN_SQUARES pieces or more, the median over its pieces of the
     median after / before ratio up their axes (per channel; most pieces did not move)."""
     out = {}
@@ -780,15 +927,17 @@ def _foreign(votes: np.ndarray, square: int) -> float:
     return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
 
 
-def _changed_squares(board: chess.Board, move: chess.Move
-                     ) -> dict[int, tuple[chess.Piece | None, chess.Piece | None]]:
+def _changed_squares(
+    board: chess.Board, move: chess.Move
+) -> dict[int, tuple[chess.Piece | None, chess.Piece | None]]:
     """Square -> (piece before, piece after) for every square the move changes (from the
     move's own rules, without playing it: this runs for every legal move of every ply)."""
     piece = board.piece_at(move.from_square)
     assert piece is not None
     arrives = chess.Piece(move.promotion, piece.color) if move.promotion else piece
     out: dict[int, tuple[chess.Piece | None, chess.Piece | None]] = {
-        move.from_square: (piece, None)}
+        move.from_square: (piece, None)
+    }
     if board.is_castling(move):
         rank = chess.square_rank(move.from_square)
         king_side = chess.square_file(move.to_square) > chess.square_file(move.from_square)
@@ -797,13 +946,20 @@ def _changed_squares(board: chess.Board, move: chess.Move
         king_to = chess.square(6 if king_side else 2, rank)
         rook = board.piece_at(rook_from)
         out.pop(move.from_square)
-        out.update({move.from_square: (piece, None), rook_from: (rook, None),
-                    king_to: (None, piece), rook_to: (None, rook)})
+        out.update(
+            {
+                move.from_square: (piece, None),
+                rook_from: (rook, None),
+                king_to: (None, piece),
+                rook_to: (None, rook),
+            }
+        )
         return out
     out[move.to_square] = (board.piece_at(move.to_square), arrives)
     if board.is_en_passant(move):
-        victim = chess.square(chess.square_file(move.to_square),
-                              chess.square_rank(move.from_square))
+        victim = chess.square(
+            chess.square_file(move.to_square), chess.square_rank(move.from_square)
+        )
         out[victim] = (board.piece_at(victim), None)
     return out
 

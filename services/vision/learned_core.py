@@ -24,8 +24,12 @@ from services.vision.learned import LearnedVision, MoveResult, PositionMismatch
 def intrinsics_for_cell(cell: Cell) -> CameraIntrinsics:
     """What the learned pipeline may take of a cell file: the camera's image size and
     vertical field of view, and the square size."""
-    return CameraIntrinsics(width_px=cell.camera.width_px, height_px=cell.camera.height_px,
-                            fovy_deg=cell.camera.fovy_deg, square_m=cell.geometry.square_m)
+    return CameraIntrinsics(
+        width_px=cell.camera.width_px,
+        height_px=cell.camera.height_px,
+        fovy_deg=cell.camera.fovy_deg,
+        square_m=cell.geometry.square_m,
+    )
 
 
 @dataclass(frozen=True)
@@ -59,11 +63,16 @@ class LearnedCore:
             grid = board_pose.find_grid(board_pose.to_gray(image))
         except board_pose.BoardNotFound as exc:
             return False, (), str(exc)
-        return True, (), (f"{len(grid.px)} chequer corners found; the board's orientation "
-                          "is learned from the first image of a known position")
+        return (
+            True,
+            (),
+            (
+                f"{len(grid.px)} chequer corners found; the board's orientation "
+                "is learned from the first image of a known position"
+            ),
+        )
 
-    def detect_move(self, fen_before: str, before: np.ndarray, after: np.ndarray
-                    ) -> MoveResult:
+    def detect_move(self, fen_before: str, before: np.ndarray, after: np.ndarray) -> MoveResult:
         """The move between two images; the before-image teaches vision the board when
         nothing has yet (BoardNotFound, CannotLearn or PositionMismatch when it cannot)."""
         if not self.learned:
@@ -79,7 +88,8 @@ class LearnedCore:
             if expected_fen is None:
                 raise board_pose.BoardNotFound(
                     "vision has not learned the board yet: send the first image with the "
-                    "position it shows (expected_fen)")
+                    "position it shows (expected_fen)"
+                )
             try:
                 self.vision.learn(image, expected_fen)
             except PositionMismatch as exc:
@@ -89,10 +99,10 @@ class LearnedCore:
             return BoardRead(_placement(self.vision.read_board(image)), (), None)
         wrong, seen = self.vision.check(image, chess.Board(expected_fen))
         want = chess.Board(expected_fen).piece_map()
-        shown = {s: (want[s] if s in want and want[s].color == p.color else p)
-                 for s, p in seen.items()}
-        return BoardRead(_placement(shown), tuple(chess.square_name(s) for s in wrong),
-                         not wrong)
+        shown = {
+            s: (want[s] if s in want and want[s].color == p.color else p) for s, p in seen.items()
+        }
+        return BoardRead(_placement(shown), tuple(chess.square_name(s) for s in wrong), not wrong)
 
 
 def _placement(placement: dict[int, chess.Piece]) -> str:

@@ -37,8 +37,9 @@ class CannotLearn(Exception):
     """The image does not let vision learn the board (the text names what and the measure)."""
 
 
-def occluded(maps: SquareMaps, occupied: set[int], square: int, pts: np.ndarray,
-             tall: bool = False) -> np.ndarray:
+def occluded(
+    maps: SquareMaps, occupied: set[int], square: int, pts: np.ndarray, tall: bool = False
+) -> np.ndarray:
     """Which of these image points of `square` a nearer occupied square's piece hides (its
     body; `tall`: anything its column may hold, for a check that must see past every piece)."""
     out = np.zeros(len(pts), bool)
@@ -99,16 +100,22 @@ class Look:
             # In colour, a shadow keeps its square's hue: a sample darker than its square but
             # of its hue, more than the pieces' and the other square's, is the square in shade.
             def hue_gap(ref: np.ndarray) -> np.ndarray:
-                cos = (n @ ref.T) / np.maximum(np.linalg.norm(n, axis=1)[:, None]
-                                               * np.linalg.norm(ref, axis=1)[None, :], 1e-9)
+                cos = (n @ ref.T) / np.maximum(
+                    np.linalg.norm(n, axis=1)[:, None] * np.linalg.norm(ref, axis=1)[None, :], 1e-9
+                )
                 out_: np.ndarray = np.arccos(np.clip(cos, -1.0, 1.0))
                 return out_
+
             gaps = hue_gap(cents)  # N x 4
             own_gap = gaps[np.arange(len(n)), own]
             others = np.where(np.arange(4)[None, :] == own[:, None], np.inf, gaps).min(axis=1)
             ratio = np.linalg.norm(n, axis=1) / np.linalg.norm(cents[own], axis=1)
-            shade = (own_gap < SHADE_HUE_RAD) & (own_gap < 0.5 * others) & (ratio > 0.15) \
+            shade = (
+                (own_gap < SHADE_HUE_RAD)
+                & (own_gap < 0.5 * others)
+                & (ratio > 0.15)
                 & (ratio < 1.0)
+            )
             out = np.where(shade, own, out)
         return out
 
@@ -139,8 +146,7 @@ def _on_board(maps: SquareMaps, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
-             ) -> np.ndarray:
+def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool) -> np.ndarray:
     """A piece's shape descriptor in this image, free of where on the square it stands:
     which samples show the piece's colour on rings about the centre of what does (its turn is
     left to best_type, which compares rings at every turn), and up its axis. Only the piece's
@@ -151,13 +157,13 @@ def shape_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     x, y = sampling.square_xy(square, s)
     g = np.linspace(-0.35, 0.35, 8) * s
     grid = np.array([(x + u, y + v, SHAPE_Z * s) for u in g for v in g])
-    cls = look.classify(np.full(len(grid), square),
-                        sampling.sample(img, maps.pose.project(grid)))
+    cls = look.classify(np.full(len(grid), square), sampling.sample(img, maps.pose.project(grid)))
     fg = (cls == want) & _on_board(maps, grid)
-    cx, cy = (grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y]))
+    cx, cy = grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y])
     ang = 2 * np.pi * np.arange(SHAPE_N) / SHAPE_N
-    pts = [(cx + r * s * np.cos(a), cy + r * s * np.sin(a), SHAPE_Z * s)
-           for r in SHAPE_R for a in ang]
+    pts = [
+        (cx + r * s * np.cos(a), cy + r * s * np.sin(a), SHAPE_Z * s) for r in SHAPE_R for a in ang
+    ]
     pts += [(cx, cy, z * s) for z in SHAPE_VERTICAL]
     arr = np.array(pts)
     cls = look.classify(np.full(len(arr), square), sampling.sample(img, maps.pose.project(arr)))
@@ -184,8 +190,7 @@ _PATCH_SIN = np.array([np.sin(a) for a in 2 * np.pi * np.arange(PATCH_A) / PATCH
 """The angles of a polar patch (each as patch_of computed it per sample before)."""
 
 
-def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool
-             ) -> np.ndarray:
+def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: bool) -> np.ndarray:
     """A piece's polar patch (4 x radii x angles): on a plane PATCH_Z squares up, about the
     centre of what shows the piece's colour, which samples do (its outline), the shade
     relative to the learned piece colour on the outline's samples, which samples can tell
@@ -198,10 +203,9 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
     x, y = sampling.square_xy(square, s)
     g = np.linspace(-0.45, 0.45, 19) * s
     grid = np.array([(x + u, y + v, PATCH_Z * s) for u in g for v in g])
-    cls = look.classify(np.full(len(grid), square),
-                        sampling.sample(img, maps.pose.project(grid)))
+    cls = look.classify(np.full(len(grid), square), sampling.sample(img, maps.pose.project(grid)))
     fg = (cls == want) & (_on_board(maps, grid) if look.frame_like[color] else True)
-    cx, cy = (grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y]))
+    cx, cy = grid[fg, :2].mean(axis=0) if fg.any() else np.array([x, y])
     if look.frame_like[color] and fg.any():
         # Beside the board the outline is unknown: its centre from the samples whose mirror
         # image about the centre is seen too (a piece cut by the board's edge keeps its centre).
@@ -212,15 +216,21 @@ def patch_of(look: Look, maps: SquareMaps, img: np.ndarray, square: int, color: 
             if both.any():
                 cx, cy = grid[fg][both, :2].mean(axis=0)
     rs = np.array([r * s for r in PATCH_R])[:, None]
-    pts = np.column_stack([(cx + rs * _PATCH_COS).ravel(), (cy + rs * _PATCH_SIN).ravel(),
-                           np.full(rs.size * PATCH_A, PATCH_Z * s)])
+    pts = np.column_stack(
+        [
+            (cx + rs * _PATCH_COS).ravel(),
+            (cy + rs * _PATCH_SIN).ravel(),
+            np.full(rs.size * PATCH_A, PATCH_Z * s),
+        ]
+    )
     vals = sampling.sample(img, maps.pose.project(pts))
     cls = look.classify(np.full(len(pts), square), vals)
     seen = np.ones(len(pts), bool) if not look.frame_like[color] else _on_board(maps, pts)
     outline = ((cls == want) & seen).astype(np.float32)
     ref = max(float(look.centroids["white" if color else "black"].mean()), 1e-3)
-    shade = np.clip((vals / np.maximum(look.level[square] * look.gain, 1.0)).mean(axis=1) / ref,
-                    0.0, 2.0)
+    shade = np.clip(
+        (vals / np.maximum(look.level[square] * look.gain, 1.0)).mean(axis=1) / ref, 0.0, 2.0
+    )
     seen_f = seen.astype(np.float32)
     out: np.ndarray = np.stack([outline, shade * outline, seen_f, shade * seen_f])
     return out.reshape(4, len(PATCH_R), PATCH_A).astype(np.float32)
@@ -233,8 +243,9 @@ def add_patch(look: Look, key: tuple[bool, int], patch: np.ndarray) -> None:
     del seen[:-MAX_SHAPES]
 
 
-def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...]
-               ) -> list[tuple[int, float]]:
+def patch_type(
+    look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...]
+) -> list[tuple[int, float]]:
     """Types ranked by how unlike `patch` the nearest seen patch of each is (of this colour;
     of the other where this one has none), `patch` at its best turn or mirror image."""
     # A white piece's detail is its lit top's shade, beside the board's (a crown's points,
@@ -242,10 +253,13 @@ def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...
     # a black piece's is its outline's, its shade is the noise of a dark surface.
     pick = [0, 3 if color else 1, 2]
     p = patch[pick]
-    turns = np.stack([np.roll(p, k, axis=2) for k in range(PATCH_A)]
-                     + [np.roll(p[:, :, ::-1], k, axis=2) for k in range(PATCH_A)])
-    w = np.array([1.0, PATCH_GRAY_W * (PATCH_WHITE_GRAY if color else 1.0)],
-                 np.float32)[None, None, :, None, None]
+    turns = np.stack(
+        [np.roll(p, k, axis=2) for k in range(PATCH_A)]
+        + [np.roll(p[:, :, ::-1], k, axis=2) for k in range(PATCH_A)]
+    )
+    w = np.array([1.0, PATCH_GRAY_W * (PATCH_WHITE_GRAY if color else 1.0)], np.float32)[
+        None, None, :, None, None
+    ]
     out = []
     for t in types:
         key = (color, t) if look.patches.get((color, t)) else (not color, t)
@@ -260,8 +274,7 @@ def patch_type(look: Look, patch: np.ndarray, color: bool, types: tuple[int, ...
     return sorted(out, key=lambda kv: kv[1])
 
 
-def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]
-            ) -> None:
+def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]) -> None:
     """Measure an empty square's light level again (where it stood under a piece at the
     start, it was only interpolated), where no nearer piece hides its base."""
     pts = maps.base_px[square]
@@ -280,8 +293,14 @@ def set_gain(look: Look, maps: SquareMaps, img: np.ndarray, empty: list[int]) ->
     if not empty:
         return
     med = np.median(sampling.sample(img, maps.base_px[empty]), axis=1)  # n x C
-    own = np.stack([look.centroids["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2
-                    else look.centroids["dark"] for s in empty])
+    own = np.stack(
+        [
+            look.centroids["light"]
+            if (chess.square_file(s) + chess.square_rank(s)) % 2
+            else look.centroids["dark"]
+            for s in empty
+        ]
+    )
     ratio = (med / np.maximum(look.level[empty] * own, 1e-3)).mean(axis=1)
     look.gain = float(np.clip(np.median(ratio), 0.5, 2.0))
 
@@ -311,14 +330,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     empty = [s for s in chess.SQUARES if s not in occupied]
     light = [s for s in empty if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1]
     dark = [s for s in empty if (chess.square_file(s) + chess.square_rank(s)) % 2 == 0]
-    if len(light) < 2 or len(dark) < 2:
-        raise CannotLearn(f"too few empty squares to learn the board ({len(light)} light, "
-                          f"{len(dark)} dark)")
-    gray = med.mean(axis=1)
-    contrast = float(np.median(gray[light]) - np.median(gray[dark]))
-    if contrast < MIN_CONTRAST:
-        raise CannotLearn(f"light and dark squares look alike: contrast {contrast:.1f} gray "
-                          f"levels, want at least {MIN_CONTRAST:.0f}")
+    contrast = _square_contrast(med, light, dark)
     ratio = np.median(med[light], axis=0) / np.maximum(np.median(med[dark], axis=0), 1.0)
     # Light level measured on every empty square (dark ones scaled up) and interpolated to
     # the occupied ones; there, the rim of the base samples (around the piece) measures it
@@ -328,8 +340,10 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
     level = _interpolate(known)
     norm_base = base / np.maximum(level[:, None, :], 1.0)
-    cents = {"light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
-             "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0)}
+    cents = {
+        "light": np.median(norm_base[light].reshape(-1, img.shape[2]), axis=0),
+        "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0),
+    }
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
     _rim_levels(level, base, maps, occupied, cents, gap)
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
@@ -340,22 +354,52 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         cents[name] = np.median(axis[sqs].reshape(-1, img.shape[2]), axis=0)
     names = list(cents)
     light_level = float(np.median(level.mean(axis=1)))
-    gaps = [float(np.linalg.norm(cents[a] - cents[b])) / np.sqrt(img.shape[2]) * light_level
-            for i, a in enumerate(names) for b in names[i + 1:]]
+    gaps = [
+        float(np.linalg.norm(cents[a] - cents[b])) / np.sqrt(img.shape[2]) * light_level
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+    ]
     spread = np.median(np.abs(base[empty] - med[empty][:, None, :]), axis=1).mean(axis=1)
-    look = Look(level=level, centroids=cents, contrast=contrast, dark_to_light=ratio,
-                noise=float(1.48 * np.median(spread)), least_gap=min(gaps),
-                frame_like=_frame_like(img, maps, level, cents))
+    look = Look(
+        level=level,
+        centroids=cents,
+        contrast=contrast,
+        dark_to_light=ratio,
+        noise=float(1.48 * np.median(spread)),
+        least_gap=min(gaps),
+        frame_like=_frame_like(img, maps, level, cents),
+    )
     for sq, piece in board.piece_map().items():
-        add_shape(look, (piece.color, piece.piece_type),
-                  shape_of(look, maps, img, sq, piece.color))
-        add_patch(look, (piece.color, piece.piece_type),
-                  patch_of(look, maps, img, sq, piece.color))
+        add_shape(look, (piece.color, piece.piece_type), shape_of(look, maps, img, sq, piece.color))
+        add_patch(look, (piece.color, piece.piece_type), patch_of(look, maps, img, sq, piece.color))
     return look
 
 
-def _rim_levels(level: np.ndarray, base: np.ndarray, maps: SquareMaps, occupied: set[int],
-                cents: dict[str, np.ndarray], gap: float) -> None:
+def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> float:
+    """The gray levels between the empty light and dark squares (per-square medians `med`);
+    CannotLearn when too few are empty or they look alike."""
+    if len(light) < 2 or len(dark) < 2:
+        raise CannotLearn(
+            f"too few empty squares to learn the board ({len(light)} light, {len(dark)} dark)"
+        )
+    gray = med.mean(axis=1)
+    contrast = float(np.median(gray[light]) - np.median(gray[dark]))
+    if contrast < MIN_CONTRAST:
+        raise CannotLearn(
+            f"light and dark squares look alike: contrast {contrast:.1f} gray "
+            f"levels, want at least {MIN_CONTRAST:.0f}"
+        )
+    return contrast
+
+
+def _rim_levels(
+    level: np.ndarray,
+    base: np.ndarray,
+    maps: SquareMaps,
+    occupied: set[int],
+    cents: dict[str, np.ndarray],
+    gap: float,
+) -> None:
     """An occupied square's light level (in place) from the rim of its base samples, where
     they show the square's own colour and no nearer piece hides them."""
     side = round(float(np.sqrt(maps.base_px.shape[1])))
@@ -364,36 +408,50 @@ def _rim_levels(level: np.ndarray, base: np.ndarray, maps: SquareMaps, occupied:
     rim_idx = np.nonzero(rim.ravel())[0]
     for s in occupied:
         hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
-        own = cents["light"] if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1 \
+        own = (
+            cents["light"]
+            if (chess.square_file(s) + chess.square_rank(s)) % 2 == 1
             else cents["dark"]
+        )
         vals = base[s][rim_idx][~hidden]
         ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
         if ok.sum() >= 4:
             level[s] = np.median(vals[ok], axis=0) / own
 
 
-def _frame_like(img: np.ndarray, maps: SquareMaps, level: np.ndarray,
-                cents: dict[str, np.ndarray]) -> dict[bool, bool]:
+def _frame_like(
+    img: np.ndarray, maps: SquareMaps, level: np.ndarray, cents: dict[str, np.ndarray]
+) -> dict[bool, bool]:
     """Per piece colour, whether what shows just beside the board (a quarter square out,
     along every edge, under the nearest edge square's light) is nearer that colour than both
     square colours are: a dark frame is a black piece's look-alike, never a white one's."""
     s = maps.pose.square_m
     out = 4.25 * s
     t = np.linspace(-3.5, 3.5, 8) * s
-    pts = np.array([(u, v, 0.0) for u in t for v in (-out, out)]
-                   + [(v, u, 0.0) for u in t for v in (-out, out)])
+    pts = np.array(
+        [(u, v, 0.0) for u in t for v in (-out, out)]
+        + [(v, u, 0.0) for u in t for v in (-out, out)]
+    )
     px = maps.pose.project(pts)
     h, w = img.shape[:2]
     inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
     if not inside.any():
         return {True: True, False: True}
-    edge = np.array([chess.square(int(np.clip(round(x / s + 3.5), 0, 7)),
-                                  int(np.clip(round(y / s + 3.5), 0, 7))) for x, y, _ in pts])
+    edge = np.array(
+        [
+            chess.square(
+                int(np.clip(round(x / s + 3.5), 0, 7)), int(np.clip(round(y / s + 3.5), 0, 7))
+            )
+            for x, y, _ in pts
+        ]
+    )
     n = sampling.sample(img, px[inside]) / np.maximum(level[edge[inside]], 1.0)
     frame = np.median(n, axis=0)
     squares = min(float(np.linalg.norm(frame - cents[c])) for c in ("light", "dark"))
-    return {color: float(np.linalg.norm(frame - cents[name])) < squares
-            for color, name in ((True, "white"), (False, "black"))}
+    return {
+        color: float(np.linalg.norm(frame - cents[name])) < squares
+        for color, name in ((True, "white"), (False, "black"))
+    }
 
 
 MAX_SHAPES = 24
@@ -426,12 +484,14 @@ def _turned(feat: np.ndarray) -> np.ndarray:
     """A shape descriptor at every turn of its rings and their mirror image (2N x len)."""
     nr = len(SHAPE_R) * SHAPE_N
     out: np.ndarray = np.concatenate(
-        [feat[TURNS], np.broadcast_to(feat[nr:], (len(TURNS), len(feat) - nr))], axis=1)
+        [feat[TURNS], np.broadcast_to(feat[nr:], (len(TURNS), len(feat) - nr))], axis=1
+    )
     return out
 
 
-def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
-              ) -> list[tuple[int, float]]:
+def best_type(
+    look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
+) -> list[tuple[int, float]]:
     """Types ranked by how unlike `feat` their seen descriptors are (of this colour; of the
     other colour where this one has none): the rings compared at every turn and its mirror
     image, the best kept, plus the axis samples at half weight; the mean of the two nearest
@@ -445,7 +505,8 @@ def best_type(look: Look, feat: np.ndarray, color: bool, types: tuple[int, ...]
         if not seen:
             continue
         cached = np.stack(look.turned[key])
-        d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)
-             ).min(axis=1)
+        d = (np.abs(cached - feat.astype(np.float32)[None, None, :]) @ w.astype(np.float32)).min(
+            axis=1
+        )
         out.append((t, float(np.mean(np.sort(d)[:2]))))
     return sorted(out, key=lambda kv: kv[1])

@@ -45,8 +45,10 @@ Region = tuple[int, int, np.ndarray]
 
 def square_xy(square: int, square_m: float) -> tuple[float, float]:
     """Centre of a python-chess square in the board frame."""
-    return ((chess.square_file(square) - 3.5) * square_m,
-            (chess.square_rank(square) - 3.5) * square_m)
+    return (
+        (chess.square_file(square) - 3.5) * square_m,
+        (chess.square_rank(square) - 3.5) * square_m,
+    )
 
 
 @dataclass
@@ -108,11 +110,22 @@ class SquareMaps:
         board = np.zeros(shape, np.uint8)
         cv2.fillConvexPoly(board, np.round(pose.outer_corners_px()).astype(np.int32), 1)
         base_px = np.array(base)
-        return cls(pose=pose, shape=shape, base_px=base_px, axis_px=np.array(axis),
-                   columns=columns, reaches=reaches, feet=feet,
-                   bodies=bodies, owns=_owns(columns, feet, depth, shape),
-                   depth_m=np.array(depth), board_mask=board.astype(bool),
-                   box=_box(reaches, shape), areas={}, hides=_hides(columns, base_px, depth))
+        return cls(
+            pose=pose,
+            shape=shape,
+            base_px=base_px,
+            axis_px=np.array(axis),
+            columns=columns,
+            reaches=reaches,
+            feet=feet,
+            bodies=bodies,
+            owns=_owns(columns, feet, depth, shape),
+            depth_m=np.array(depth),
+            board_mask=board.astype(bool),
+            box=_box(reaches, shape),
+            areas={},
+            hides=_hides(columns, base_px, depth),
+        )
 
     def _regions(self, which: str) -> list[Region]:
         return {"column": self.columns, "foot": self.feet, "own": self.owns}[which]
@@ -122,7 +135,7 @@ class SquareMaps:
         out = np.zeros(64)
         for sq, (r0, c0, m) in enumerate(self._regions(which)):
             if m.size:
-                out[sq] = float(img[r0:r0 + m.shape[0], c0:c0 + m.shape[1]][m].sum())
+                out[sq] = float(img[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]][m].sum())
         return out
 
     def column_area(self, which: str = "column") -> np.ndarray:
@@ -137,25 +150,35 @@ class SquareMaps:
         for sq in squares:
             r0, c0, m = self.reaches[sq]
             if m.size:
-                out[r0:r0 + m.shape[0], c0:c0 + m.shape[1]] |= m
+                out[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]] |= m
         return out
 
     def inside(self) -> bool:
         """True when every square's base is inside the image."""
         p = self.base_px.reshape(-1, 2)
         rows, cols = self.shape
-        return bool((p[:, 0] >= 0).all() and (p[:, 0] <= cols - 1).all()
-                    and (p[:, 1] >= 0).all() and (p[:, 1] <= rows - 1).all())
+        return bool(
+            (p[:, 0] >= 0).all()
+            and (p[:, 0] <= cols - 1).all()
+            and (p[:, 1] >= 0).all()
+            and (p[:, 1] <= rows - 1).all()
+        )
 
 
 def _box(regions: list[Region], shape: tuple[int, int]) -> tuple[int, int, int, int]:
     """Bounding box (row0, row1, col0, col1) of the regions, inside the image."""
-    rows = [r0 for r0, _, m in regions if m.size] + [r0 + m.shape[0] for r0, _, m in regions
-                                                      if m.size]
-    cols = [c0 for _, c0, m in regions if m.size] + [c0 + m.shape[1] for _, c0, m in regions
-                                                      if m.size]
-    return (max(0, min(rows)), min(shape[0], max(rows)), max(0, min(cols)),
-            min(shape[1], max(cols)))
+    rows = [r0 for r0, _, m in regions if m.size] + [
+        r0 + m.shape[0] for r0, _, m in regions if m.size
+    ]
+    cols = [c0 for _, c0, m in regions if m.size] + [
+        c0 + m.shape[1] for _, c0, m in regions if m.size
+    ]
+    return (
+        max(0, min(rows)),
+        min(shape[0], max(rows)),
+        max(0, min(cols)),
+        min(shape[1], max(cols)),
+    )
 
 
 def hit(region: Region, pts: np.ndarray) -> np.ndarray:
@@ -170,8 +193,7 @@ def hit(region: Region, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _hides(columns: list[Region], base_px: np.ndarray, depth: list[float]
-           ) -> list[frozenset[int]]:
+def _hides(columns: list[Region], base_px: np.ndarray, depth: list[float]) -> list[frozenset[int]]:
     """Per square, the farther squares at least 15 % of whose base samples its column
     covers."""
     flat = base_px.reshape(-1, 2)
@@ -179,34 +201,50 @@ def _hides(columns: list[Region], base_px: np.ndarray, depth: list[float]
     out = []
     for sq in range(64):
         share = np.bincount(owner[hit(columns[sq], flat)], minlength=64) / base_px.shape[1]
-        out.append(frozenset(int(o) for o in np.nonzero(share >= 0.15)[0]
-                             if o != sq and depth[o] > depth[sq]))
+        out.append(
+            frozenset(
+                int(o) for o in np.nonzero(share >= 0.15)[0] if o != sq and depth[o] > depth[sq]
+            )
+        )
     return out
 
 
-def _owns(columns: list[Region], feet: list[Region], depth: list[float],
-          shape: tuple[int, int]) -> list[Region]:
+def _owns(
+    columns: list[Region], feet: list[Region], depth: list[float], shape: tuple[int, int]
+) -> list[Region]:
     """Each column less the feet of the squares farther than it."""
     feet_all = np.zeros(shape, bool)
     owns: dict[int, Region] = {}
     for sq in sorted(range(64), key=lambda q: -depth[q]):
         r0, c0, m = columns[sq]
-        own = m & ~feet_all[r0:r0 + m.shape[0], c0:c0 + m.shape[1]] if m.size else m
+        own = m & ~feet_all[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]] if m.size else m
         owns[sq] = (r0, c0, own)
         fr0, fc0, fm = feet[sq]
         if fm.size:
-            feet_all[fr0:fr0 + fm.shape[0], fc0:fc0 + fm.shape[1]] |= fm
+            feet_all[fr0 : fr0 + fm.shape[0], fc0 : fc0 + fm.shape[1]] |= fm
     return [owns[sq] for sq in range(64)]
 
 
-def _prism(pose: BoardPose, x: float, y: float, half: float, shape: tuple[int, int],
-           height: float = COLUMN_SQUARES) -> Region:
+def _prism(
+    pose: BoardPose,
+    x: float,
+    y: float,
+    half: float,
+    shape: tuple[int, int],
+    height: float = COLUMN_SQUARES,
+) -> Region:
     """(row0, col0, mask) of the image region of the box of half-side `half` squares about
     (x, y), from the board up to `height` squares."""
     s = pose.square_m
     rows, cols = shape
-    foot = np.array([(x + a * s, y + b * s, z * s) for a in (-half, half) for b in (-half, half)
-                     for z in (0.0, height)])
+    foot = np.array(
+        [
+            (x + a * s, y + b * s, z * s)
+            for a in (-half, half)
+            for b in (-half, half)
+            for z in (0.0, height)
+        ]
+    )
     hull = cv2.convexHull(pose.project(foot).astype(np.float32)).reshape(-1, 2)
     r0 = int(max(0, np.floor(hull[:, 1].min())))
     c0 = int(max(0, np.floor(hull[:, 0].min())))

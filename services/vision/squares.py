@@ -97,8 +97,9 @@ def _raster(polys: list[np.ndarray], u0: int, v0: int, shape: tuple[int, int]) -
     for p in polys:
         q = np.stack([(p[:, 0] - u0 + 0.5) * ss - 0.5, (p[:, 1] - v0 + 0.5) * ss - 0.5], axis=1)
         cv2.fillPoly(canvas, [np.round(q * 16).astype(np.int32)], 255, cv2.LINE_8, shift=4)
-    out: np.ndarray = cv2.resize(canvas.astype(np.float32) / 255.0, (shape[1], shape[0]),
-                                 interpolation=cv2.INTER_AREA)
+    out: np.ndarray = cv2.resize(
+        canvas.astype(np.float32) / 255.0, (shape[1], shape[0]), interpolation=cv2.INTER_AREA
+    )
     return out
 
 
@@ -119,7 +120,7 @@ def _empty_board(cal: Calibration, config: VisionConfig) -> np.ndarray:
     inside = (np.abs(xx) < half) & (np.abs(yy) < half)
     f = np.floor(xx / grid.square_m + 4.0)
     r = np.floor(yy / grid.square_m + 4.0)
-    light = ((f + r) % 2 == 1)
+    light = (f + r) % 2 == 1
     out[inside & light] = 1.0
     out[inside & ~light] = 0.0
     board: np.ndarray = cv2.resize(out, (cal.size_px, cal.size_px), interpolation=cv2.INTER_AREA)
@@ -143,7 +144,7 @@ class PieceModel:
         self._ideals: dict[tuple[str, str, float, float, float, float], float] = {}
         self._windows: dict[str, tuple[int, int, int, int]] = {}
         r = self.shift_px
-        dv, du = np.mgrid[-r:r + 1, -r:r + 1]
+        dv, du = np.mgrid[-r : r + 1, -r : r + 1]
         self.shift_penalty = (1e-3 * (np.abs(du) + np.abs(dv))).astype(np.float32)
         """Prefers the centred fit among equals: a tiny penalty per pixel of shift."""
         self.square_px = {sq: self._square_px(sq) for sq in SQUARES}
@@ -172,17 +173,25 @@ class PieceModel:
         zs = np.array([0.0] * 4 + [max(self.config.look.heights_m.values())] * 4)
         u, v = self.cal.board_to_canonical(xs, ys, zs)
         n = self.cal.size_px
-        return (max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, n),
-                max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, n))
+        return (
+            max(int(np.floor(v.min())), 0),
+            min(int(np.ceil(v.max())) + 1, n),
+            max(int(np.floor(u.min())), 0),
+            min(int(np.ceil(u.max())) + 1, n),
+        )
 
     def _square_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixels well inside light / dark squares (for the gray-level normalization)."""
         e = self.empty
-        inner = cv2.erode(((e > 0.99) | (e < 0.01)).astype(np.uint8),
-                          np.ones((5, 5), np.uint8)).astype(bool)
+        inner = cv2.erode(
+            ((e > 0.99) | (e < 0.01)).astype(np.uint8), np.ones((5, 5), np.uint8)
+        ).astype(bool)
         plate = np.zeros(inner.shape, bool)
-        lo = round(self.cal.board_to_canonical(np.array(-self.cal.grid.half_board_m),
-                                                   np.array(0.0))[0].item())
+        lo = round(
+            self.cal.board_to_canonical(np.array(-self.cal.grid.half_board_m), np.array(0.0))[
+                0
+            ].item()
+        )
         hi = self.cal.size_px - lo
         plate[lo:hi, lo:hi] = True
         inner = inner & plate
@@ -230,9 +239,16 @@ class PieceModel:
             marker = np.minimum(_raster([np.stack([mu, mv], axis=1)], u0, v0, shape), top_cov)
         top = (top_cov - marker).astype(np.float32)
         side = np.clip(sil - top_cov, 0.0, 1.0).astype(np.float32)
-        t = Template(u0=u0, v0=v0, top=top, marker=marker.astype(np.float32), side=side,
-                     stack=np.ascontiguousarray(np.dstack([top, side, marker] if marker.any()
-                                                          else [top, side]), np.float32))
+        t = Template(
+            u0=u0,
+            v0=v0,
+            top=top,
+            marker=marker.astype(np.float32),
+            side=side,
+            stack=np.ascontiguousarray(
+                np.dstack([top, side, marker] if marker.any() else [top, side]), np.float32
+            ),
+        )
         self._templates[key] = t
         return t
 
@@ -245,8 +261,11 @@ class PieceModel:
         albedo = look.white_piece if color == "white" else look.black_piece
         cx, cy, cz = self.cal.camera_m
         x, y = self.cal.grid.square_center(square)
-        reach = (float(np.hypot(x - cx, y - cy)) + self.cal.grid.square_m / math.sqrt(2)
-                 + self.config.shift_m)
+        reach = (
+            float(np.hypot(x - cx, y - cy))
+            + self.cal.grid.square_m / math.sqrt(2)
+            + self.config.shift_m
+        )
         drop = max(cz - look.heights_m[kind], 1e-3)
         cos_max = reach / math.hypot(reach, drop)
         lit = look.ambient + (1.0 - look.ambient) * cos_max
@@ -259,28 +278,40 @@ class PieceModel:
         if hit is None:
             r = self.shift_px
             ts = [self.template(square, k, a) for k in g.PIECE_TYPES for a in self.angles_rad(k)]
-            hit = (min(t.v0 for t in ts) - r, max(t.v0 + t.top.shape[0] for t in ts) + r,
-                   min(t.u0 for t in ts) - r, max(t.u0 + t.top.shape[1] for t in ts) + r)
+            hit = (
+                min(t.v0 for t in ts) - r,
+                max(t.v0 + t.top.shape[0] for t in ts) + r,
+                min(t.u0 for t in ts) - r,
+                max(t.u0 + t.top.shape[1] for t in ts) + r,
+            )
             self._windows[square] = hit
         return hit
 
-    def ideal(self, square: str, kind: str, angle_rad: float,
-              values: tuple[float, float, float]) -> float:
+    def ideal(
+        self, square: str, kind: str, angle_rad: float, values: tuple[float, float, float]
+    ) -> float:
         """What the fit gain of a piece showing `values` (top, marker, walls: values(), as the
         image can show them) would be on a perfect image (cached: it depends on the empty board
         and the template only)."""
-        key = (square, kind, round(angle_rad, 6), round(values[0], 3), round(values[1], 3),
-               round(values[2], 3))
+        key = (
+            square,
+            kind,
+            round(angle_rad, 6),
+            round(values[0], 3),
+            round(values[1], 3),
+            round(values[2], 3),
+        )
         hit = self._ideals.get(key)
         if hit is not None:
             return hit
         t = self.template(square, kind, angle_rad)
         th, tw = t.top.shape
-        e = self.empty[t.v0:t.v0 + th, t.u0:t.u0 + tw]
-        c2 = self.config.loss_cap ** 2
+        e = self.empty[t.v0 : t.v0 + th, t.u0 : t.u0 + tw]
+        c2 = self.config.loss_cap**2
         total = 0.0
-        for mask, v, w in zip((t.top, t.marker, t.side), values,
-                              (1.0, 1.0, self.config.side_weight), strict=True):
+        for mask, v, w in zip(
+            (t.top, t.marker, t.side), values, (1.0, 1.0, self.config.side_weight), strict=True
+        ):
             total += w * float(np.sum(mask * np.minimum((v - e) ** 2, c2)))
         self._ideals[key] = total
         return total
@@ -289,8 +320,11 @@ class PieceModel:
         """Predicted normalized gray of a piece's top, marker and side walls."""
         look = self.config.look
         albedo = look.white_piece if color == "white" else look.black_piece
-        return (look.normalized(albedo), look.normalized(look.marker),
-                look.normalized(albedo * look.ambient))
+        return (
+            look.normalized(albedo),
+            look.normalized(look.marker),
+            look.normalized(albedo * look.ambient),
+        )
 
 
 @dataclass(frozen=True)
@@ -353,14 +387,18 @@ class BoardImage:
         """Per-pixel gains of a `color` piece's top, marker and (weighted) walls over the empty
         board in a window, as one 3-channel image (top, walls, marker: Template.stack's
         order)."""
-        c2 = self.model.config.loss_cap ** 2
+        c2 = self.model.config.loss_cap**2
         n, e = self.normalized[sl], self.model.empty[sl]
         vt, vm, vs = self.seen_values(color)
         empty_loss = np.minimum((n - e) ** 2, c2)
         w = self.model.config.side_weight
-        return np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
-                          w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
-                          empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
+        return np.dstack(
+            [
+                empty_loss - np.minimum((n - vt) ** 2, c2),
+                w * (empty_loss - np.minimum((n - vs) ** 2, c2)),
+                empty_loss - np.minimum((n - vm) ** 2, c2),
+            ]
+        ).astype(np.float32)
 
     def adopt_fits(self, earlier: BoardImage, changed: np.ndarray) -> None:
         """Take over `earlier`'s fits whose whole window (template at its fitted shift, grown by
@@ -374,12 +412,18 @@ class BoardImage:
             t = self.model.template(key[0], key[2], loc.angle_rad)
             th, tw = t.top.shape
             v0, u0 = t.v0 + loc.shift_px[1] - 2, t.u0 + loc.shift_px[0] - 2
-            if not changed[max(v0, 0):v0 + th + 4, max(u0, 0):u0 + tw + 4].any():
+            if not changed[max(v0, 0) : v0 + th + 4, max(u0, 0) : u0 + tw + 4].any():
                 self._fits[key] = loc
 
-    def explain(self, square: str, color: str, kind: str,
-                weight: np.ndarray | None = None, cap: float | None = None,
-                near: tuple[int, int] | None = None) -> float:
+    def explain(
+        self,
+        square: str,
+        color: str,
+        kind: str,
+        weight: np.ndarray | None = None,
+        cap: float | None = None,
+        near: tuple[int, int] | None = None,
+    ) -> float:
         """How much better a `color` `kind` explains its whole window than the empty board does,
         every pixel counted once: top and marker at their albedo, walls anywhere in their
         possible shade range (wall_range), best over shifts and rotations. `weight` (canonical,
@@ -406,19 +450,25 @@ class BoardImage:
         n, e = self.normalized[sl], self.model.empty[sl]
         d = np.maximum(np.maximum(lo - n, n - hi), 0.0)
         empty_loss = np.minimum((n - e) ** 2, c2)
-        gains = np.dstack([empty_loss - np.minimum((n - vt) ** 2, c2),
-                           empty_loss - np.minimum(d ** 2, c2),
-                           empty_loss - np.minimum((n - vm) ** 2, c2)]).astype(np.float32)
+        gains = np.dstack(
+            [
+                empty_loss - np.minimum((n - vt) ** 2, c2),
+                empty_loss - np.minimum(d**2, c2),
+                empty_loss - np.minimum((n - vm) ** 2, c2),
+            ]
+        ).astype(np.float32)
         if weight is not None:
             gains *= weight[sl][..., None]
 
         def score(i: int) -> float:
             t = ts[i]
             th, tw = t.top.shape
-            win = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
-                        t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
-            return float(cv2.matchTemplate(win[..., :t.stack.shape[2]], t.stack,
-                                           cv2.TM_CCORR).max())
+            win = gains[
+                t.v0 + lo_v - v0 : t.v0 + th + hi_v - v0, t.u0 + lo_u - u0 : t.u0 + tw + hi_u - u0
+            ]
+            return float(
+                cv2.matchTemplate(win[..., : t.stack.shape[2]], t.stack, cv2.TM_CCORR).max()
+            )
 
         return max(coarse_to_fine(len(ts), score, float))
 
@@ -428,11 +478,12 @@ class BoardImage:
         out = np.zeros(self.normalized.shape, np.float32)
         th, tw = t.top.shape
         v0, u0 = t.v0 + loc.shift_px[1], t.u0 + loc.shift_px[0]
-        out[v0:v0 + th, u0:u0 + tw] = t.silhouette
+        out[v0 : v0 + th, u0 : u0 + tw] = t.silhouette
         return out
 
-    def fit(self, square: str, color: str, kind: str,
-            near: tuple[int, int] | None = None) -> Located:
+    def fit(
+        self, square: str, color: str, kind: str, near: tuple[int, int] | None = None
+    ) -> Located:
         """Best fit of a `color` `kind` on `square` over shifts and rotations (cached). `near`
         (du, dv): search only config.near_px around it first (where another fit found the
         piece), and everywhere when the best lies on that search's edge."""
@@ -444,29 +495,41 @@ class BoardImage:
         span = (-r, r, -r, r)
         if near is not None:
             k = self.model.config.near_px
-            span = (max(-r, near[0] - k), min(r, near[0] + k),
-                    max(-r, near[1] - k), min(r, near[1] + k))
+            span = (
+                max(-r, near[0] - k),
+                min(r, near[0] + k),
+                max(-r, near[1] - k),
+                min(r, near[1] + k),
+            )
         best = self._best_turn(square, color, kind, span)
         if near is not None:
             lo_u, hi_u, lo_v, hi_v = span
             du, dv = best.shift_px
-            edge = ((du == lo_u and lo_u > -r) or (du == hi_u and hi_u < r)
-                    or (dv == lo_v and lo_v > -r) or (dv == hi_v and hi_v < r))
+            edge = (
+                (du == lo_u and lo_u > -r)
+                or (du == hi_u and hi_u < r)
+                or (dv == lo_v and lo_v > -r)
+                or (dv == hi_v and hi_v < r)
+            )
             if edge:
                 best = self._best_turn(square, color, kind, (-r, r, -r, r))
         self._fits[key] = best
         return best
 
-    def _best_turn(self, square: str, color: str, kind: str,
-                   span: tuple[int, int, int, int]) -> Located:
+    def _best_turn(
+        self, square: str, color: str, kind: str, span: tuple[int, int, int, int]
+    ) -> Located:
         angles = self.model.angles_rad(kind)
-        fits = coarse_to_fine(len(angles),
-                              lambda i: self._fit_at(square, color, kind, angles[i], span),
-                              lambda loc: loc.gain)
+        fits = coarse_to_fine(
+            len(angles),
+            lambda i: self._fit_at(square, color, kind, angles[i], span),
+            lambda loc: loc.gain,
+        )
         return max(fits, key=lambda loc: loc.gain)
 
-    def _fit_at(self, square: str, color: str, kind: str, angle_rad: float,
-                span: tuple[int, int, int, int]) -> Located:
+    def _fit_at(
+        self, square: str, color: str, kind: str, angle_rad: float, span: tuple[int, int, int, int]
+    ) -> Located:
         """The best shift within span = (du_min, du_max, dv_min, dv_max) at one rotation."""
         t = self.model.template(square, kind, angle_rad)
         r = self.model.shift_px
@@ -479,26 +542,38 @@ class BoardImage:
             gains = self._gains((slice(v0, v1), slice(u0, u1)), color)
             gains = np.ascontiguousarray(gains[..., :channels])
             self._window_gains[(square, color, channels)] = gains
-        patch = gains[t.v0 + lo_v - v0:t.v0 + th + hi_v - v0,
-                      t.u0 + lo_u - u0:t.u0 + tw + hi_u - u0]
+        patch = gains[
+            t.v0 + lo_v - v0 : t.v0 + th + hi_v - v0, t.u0 + lo_u - u0 : t.u0 + tw + hi_u - u0
+        ]
         # Prefer the centred, unturned fit among equals: a tiny penalty per pixel and radian.
-        score = (cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR)
-                 - self.model.shift_penalty[lo_v + r:hi_v + r + 1, lo_u + r:hi_u + r + 1]
-                 - 1e-3 * angle_rad)
+        score = (
+            cv2.matchTemplate(patch, t.stack, cv2.TM_CCORR)
+            - self.model.shift_penalty[lo_v + r : hi_v + r + 1, lo_u + r : hi_u + r + 1]
+            - 1e-3 * angle_rad
+        )
         iv, iu = np.unravel_index(int(np.argmax(score)), score.shape)
-        return Located(gain=float(score[iv, iu]),
-                       ideal=self.model.ideal(square, kind, angle_rad, self.seen_values(color)),
-                       shift_px=(int(iu) + lo_u, int(iv) + lo_v), angle_rad=angle_rad)
+        return Located(
+            gain=float(score[iv, iu]),
+            ideal=self.model.ideal(square, kind, angle_rad, self.seen_values(color)),
+            shift_px=(int(iu) + lo_u, int(iv) + lo_v),
+            angle_rad=angle_rad,
+        )
 
-    def silhouette_mask(self, square: str, kind: str, shift_px: tuple[int, int],
-                        dilate_px: int = 2, angle_rad: float = 0.0) -> np.ndarray:
+    def silhouette_mask(
+        self,
+        square: str,
+        kind: str,
+        shift_px: tuple[int, int],
+        dilate_px: int = 2,
+        angle_rad: float = 0.0,
+    ) -> np.ndarray:
         """Boolean canonical-size mask of a piece's silhouette at a shift and rotation (for
         change masks)."""
         t = self.model.template(square, kind, angle_rad)
         out: np.ndarray = np.zeros(self.normalized.shape, np.uint8)
         th, tw = t.top.shape
         v0, u0 = t.v0 + shift_px[1], t.u0 + shift_px[0]
-        out[v0:v0 + th, u0:u0 + tw] = (t.silhouette > 0.2).astype(np.uint8)
+        out[v0 : v0 + th, u0 : u0 + tw] = (t.silhouette > 0.2).astype(np.uint8)
         if dilate_px > 0:
             k = 2 * dilate_px + 1
             out = cv2.dilate(out, np.ones((k, k), np.uint8))
@@ -519,14 +594,18 @@ class BoardImage:
         dark = cv2.integral((n < 0.5 * black_top).astype(np.uint8))
         out: dict[str, tuple[str, ...]] = {}
         for sq, (v0, v1, u0, u1) in self.model.square_px.items():
-            colors = tuple(c for c, m in (("white", bright), ("black", dark))
-                           if m[v1, u1] - m[v0, u1] - m[v1, u0] + m[v0, u0] >= need)
+            colors = tuple(
+                c
+                for c, m in (("white", bright), ("black", dark))
+                if m[v1, u1] - m[v0, u1] - m[v1, u0] + m[v0, u0] >= need
+            )
             if colors:
                 out[sq] = colors
         return out
 
-    def read_square(self, square: str, colors: tuple[str, ...] = g.COLORS
-                    ) -> tuple[Hypothesis | None, Located | None]:
+    def read_square(
+        self, square: str, colors: tuple[str, ...] = g.COLORS
+    ) -> tuple[Hypothesis | None, Located | None]:
         """The best-explaining piece of `colors` on a square, or None when nothing explains
         enough."""
         best: tuple[Hypothesis, Located] | None = None
