@@ -192,85 +192,117 @@ def _special_board(
     return board if board.is_valid() else None
 
 
+Case = tuple[str, dict[str, str], bool, str, str]
+"""(kind, fixed pieces by square, white to move, uci, extra: "capture", "castle" or the en
+passant square)."""
+
+
 def special_cases(seed: int, per_kind: int) -> list[tuple[str, str, str]]:
     """(kind, fen, uci) cases: every promotion piece on every promotion square (pushes and,
     where a piece stands diagonally in front, captures), both castlings for both colours, en
     passant for both colours; `per_kind` random surroundings each."""
     rng = random.Random(seed)
+    cases = _promotion_cases()
+    for white in (True, False):
+        cases += _castling_cases(white) + _en_passant_cases(white)
     out: list[tuple[str, str, str]] = []
-    cases: list[tuple[str, dict[str, str], bool, str, str]] = []
+    for case in cases:
+        kind = case[0]
+        reps = {"castling": 3 * per_kind, "en passant": max(1, per_kind // 2)}.get(kind, per_kind)
+        for _ in range(reps):
+            fen = _surround(rng, case)
+            if fen is not None:
+                out.append((kind, fen, case[3]))
+    return out
+
+
+def _promotion_cases() -> list[Case]:
+    """Every promotion piece on every promotion square, as a push and as each capture."""
+    cases: list[Case] = []
     for to in PROMOTION_SQUARES:
         white = to[1] == "8"
         fr = to[0] + ("7" if white else "2")
+        pawn = "P" if white else "p"
         for letter in "qrbn":
-            cases.append(
-                (f"promotion {letter}", {fr: "P" if white else "p"}, white, fr + to + letter, "")
-            )
+            cases.append((f"promotion {letter}", {fr: pawn}, white, fr + to + letter, ""))
             f = g.FILES.index(to[0])
             for df in (-1, 1):
                 if 0 <= f + df < 8:
                     target = g.FILES[f + df] + to[1]
+                    victim = {target: "r" if white else "R"}
                     cases.append(
                         (
                             f"promotion {letter}",
-                            {fr: "P" if white else "p", target: "r" if white else "R"},
+                            {fr: pawn, **victim},
                             white,
                             fr + target + letter,
                             "capture",
                         )
                     )
-    for white in (True, False):
-        rank = "1" if white else "8"
-        k, r = ("K", "R") if white else ("k", "r")
-        for rook_file, to_file in (("h", "g"), ("a", "c")):
-            cases.append(
-                (
-                    "castling",
-                    {"e" + rank: k, rook_file + rank: r},
-                    white,
-                    "e" + rank + to_file + rank,
-                    "castle",
-                )
-            )
-        for f in range(8):
-            for df in (-1, 1):
-                if 0 <= f + df < 8:
-                    a, b = g.FILES[f], g.FILES[f + df]
-                    if white:
-                        cases.append(
-                            (
-                                "en passant",
-                                {a + "5": "P", b + "5": "p"},
-                                True,
-                                a + "5" + b + "6",
-                                b + "6",
-                            )
+    return cases
+
+
+def _castling_cases(white: bool) -> list[Case]:
+    """Both castlings of one colour."""
+    rank = "1" if white else "8"
+    k, r = ("K", "R") if white else ("k", "r")
+    return [
+        (
+            "castling",
+            {"e" + rank: k, rook_file + rank: r},
+            white,
+            "e" + rank + to_file + rank,
+            "castle",
+        )
+        for rook_file, to_file in (("h", "g"), ("a", "c"))
+    ]
+
+
+def _en_passant_cases(white: bool) -> list[Case]:
+    """Every en passant capture of one colour."""
+    cases: list[Case] = []
+    for f in range(8):
+        for df in (-1, 1):
+            if 0 <= f + df < 8:
+                a, b = g.FILES[f], g.FILES[f + df]
+                if white:
+                    cases.append(
+                        (
+                            "en passant",
+                            {a + "5": "P", b + "5": "p"},
+                            True,
+                            a + "5" + b + "6",
+                            b + "6",
                         )
-                    else:
-                        cases.append(
-                            (
-                                "en passant",
-                                {a + "4": "p", b + "4": "P"},
-                                False,
-                                a + "4" + b + "3",
-                                b + "3",
-                            )
+                    )
+                else:
+                    cases.append(
+                        (
+                            "en passant",
+                            {a + "4": "p", b + "4": "P"},
+                            False,
+                            a + "4" + b + "3",
+                            b + "3",
                         )
-    for kind, fixed, white, uci, extra in cases:
-        reps = {"castling": 3 * per_kind, "en passant": max(1, per_kind // 2)}.get(kind, per_kind)
-        for _ in range(reps):
-            for _try in range(50):
-                board = _special_board(rng, fixed, white, rng.randint(0, 6))
-                if board is None:
-                    continue
-                if extra == "castle":
-                    rank = "1" if white else "8"
-                    board.castling_rights = chess.BB_SQUARES[
-                        chess.parse_square(("h" if uci[2] == "g" else "a") + rank)
-                    ]
-                elif len(extra) == 2 and extra[1] in "36":
-                    board.ep_square = chess.parse_square(extra)
-                if board.is_valid() and chess.Move.from_uci(uci) in board.legal_moves:
-                    out.append((kind, board.fen(), uci))
-                    break
-    return out
+                    )
+    return cases
+
+
+def _surround(rng: random.Random, case: Case) -> str | None:
+    """A random position around the case's fixed pieces in which its move is legal (50
+    tries), or None."""
+    _kind, fixed, white, uci, extra = case
+    for _try in range(50):
+        board = _special_board(rng, fixed, white, rng.randint(0, 6))
+        if board is None:
+            continue
+        if extra == "castle":
+            rank = "1" if white else "8"
+            board.castling_rights = chess.BB_SQUARES[
+                chess.parse_square(("h" if uci[2] == "g" else "a") + rank)
+            ]
+        elif len(extra) == 2 and extra[1] in "36":
+            board.ep_square = chess.parse_square(extra)
+        if board.is_valid() and chess.Move.from_uci(uci) in board.legal_moves:
+            return board.fen()
+    return None
