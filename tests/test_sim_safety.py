@@ -6,6 +6,7 @@ live)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from typing import Any
 
@@ -282,6 +283,7 @@ def _run(
         while world.busy("w"):
             world.step(5)
             safety.tick()
+            _track_slide(world, seen)
             stops = [
                 e for e in (safety.guard.events if safety.guard else []) if e.kind == "stopped"
             ]
@@ -297,6 +299,20 @@ def _run(
     report = safety.report()
     safety.close()
     return world, report, seen
+
+
+def _track_slide(world: World, seen: dict[str, Any]) -> None:
+    """The carried piece's farthest slide under the magnet so far (mm, ground truth): its
+    horizontal offset from the tip against the offset it was gripped at."""
+    held = world.holding("w")
+    if held is None:
+        return
+    pose = next(p for p in world.piece_poses() if p.piece == held)
+    x, y, _ = world.tip_xyz("w")
+    offset = np.array([pose.x_m - x, pose.y_m - y])
+    gripped = seen.setdefault("gripped_offset", offset)
+    slide = float(np.linalg.norm(offset - gripped)) * 1000
+    seen["slide_mm"] = max(seen.get("slide_mm", 0.0), slide)
 
 
 def _pawn_error_mm(world: World) -> float:
@@ -372,6 +388,32 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
         e2e4, monitor_on=True, reach=_far_reach(), config=MonitorConfig(separation=False)
     )
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
+
+
+def test_a_slow_down_while_the_arm_carries_its_pawn_never_slips_it(e2e4: ArmTrajectory) -> None:
+    # The far hand 0.9 s in is seen 1.8 s in, while the pawn is on the magnet (1.1-2.4 s):
+    # the slowed clock must move the setpoints smoothly (a reference that advances in whole
+    # physics steps is a staircase whose stairs exceed the magnet's slip limit).
+    world, report, seen = _run(
+        e2e4, monitor_on=True, reach=dataclasses.replace(_far_reach(), start_s=0.9)
+    )
+    assert [e.kind for e in report.events] == ["intrusion", "slow", "full_speed"]
+    assert 1.15 < report.events[1].t_s < 2.35
+    assert not [f for f in world.fault_log if "slip" in f or "fell" in f]
+    assert seen["slide_mm"] < 0.1
+    assert _pawn_error_mm(world) < 1.0 and world.holding("w") is None
+
+
+def test_a_halt_at_carrying_speed_keeps_the_pawn_on_the_magnet(e2e4: ArmTrajectory) -> None:
+    # Halted at the carry's fastest (the hand 1.4 s in): the 84 ms brake asks a little more
+    # than the magnet's 4 m/s^2, so the pawn slides a millimetre or so and sticks again; it
+    # is never lost and is put down on e4.
+    world, report, seen = _run(e2e4, monitor_on=True, intrusion=1.4)
+    assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+    assert seen["held_at_stop"] == "whitepawn5"
+    assert not [f for f in world.fault_log if "fell" in f]
+    assert seen["slide_mm"] < 2.0
+    assert _pawn_error_mm(world) < 1.0 and world.holding("w") is None
 
 
 def test_an_early_move_with_a_bad_square_or_piece_is_refused_bad_fault() -> None:

@@ -138,6 +138,19 @@ class _Executor:
     growing while the workspace monitor slows or halts the arm (World.motion_rate)."""
 
 
+def _setpoint_between(setpoints: np.ndarray, k: float) -> np.ndarray:
+    """The setpoint at fractional physics step `k`, linear between its two steps. A slowed
+    clock advances less than a step per step: rounding to the nearest would hold the
+    reference, then jump a whole step: a staircase whose stairs are acceleration spikes at
+    the tip (a pawn carried through a slow-down slipped at 4.7 m/s^2, over the magnet's 4)."""
+    last = len(setpoints) - 1
+    k = min(max(k, 0.0), float(last))
+    i = min(int(k), max(last - 1, 0))
+    f = k - i if last > 0 else 0.0
+    out: np.ndarray = (1.0 - f) * setpoints[i] + f * setpoints[min(i + 1, last)]
+    return out
+
+
 @dataclass
 class _Slip:
     """A carried piece's slide under the magnet (World._slide)."""
@@ -1104,8 +1117,11 @@ class World:
                 final_z_m=z,
             )
             return
-        k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
-        ex.ctrl[:] = ex.setpoints[k]
+        if ex.lag_s == 0.0 and rate == 1.0:
+            k = min(max(round(tau / ex.timestep_s), 0), len(ex.setpoints) - 1)
+            ex.ctrl[:] = ex.setpoints[k]
+        else:
+            ex.ctrl[:] = _setpoint_between(ex.setpoints, tau / ex.timestep_s)
         if rate != 1.0:
             ex.ctrl[3:] *= rate  # velocity feed-forward along the slowed clock
 
