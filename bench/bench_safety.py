@@ -23,8 +23,14 @@ ply). From report.json:
 - halts and slows: the monitor's controlled stops, and its slow-downs for a hand seen beyond
   the protective separation of the moving arms' path (speed and separation monitoring);
 - halt latency: from the monitor frame that called the halt to the arms standing, p50/p95;
-- pieces dropped: plies whose moved pieces ended more than 5 mm from their targets or that
-  logged a fault; plies read right: vision's move detection read the executed move;
+- pieces dropped: plies with a fault row other than a re-centring (the board did not show the
+  move: a piece fell off the magnet or stands between squares, re-placed or resynchronised);
+  re-centred: the conductor's re-centrings of pieces vision saw over 4 mm off their square's
+  centre (the magnet's release scatter, 1.5 mm sigma, and an offset a piece was picked at add
+  up over its moves; with the monitor on, a halt's brake slides a carried piece a millimetre
+  or so too), counted apart, as off > 5 mm: plies with a piece (a tray's included) ending more
+  than 5 mm from its target after the ply's repairs;
+- plies read right: vision's move detection read the executed move;
 - sim speed: sim seconds of motion per wall second of execution (the monitor's cost), with
   the monitor on and off in games without intrusions (monitor off: today's speed).
 """
@@ -44,8 +50,11 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT))
 
 from quantiles import percentile  # noqa: E402
+
+from services.conductor.persistence import RECENTRED_MARK  # noqa: E402
 
 
 def random_game(plies: int, seed: int) -> tuple[str, str]:
@@ -114,9 +123,9 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
     rows = [p["safety"] for p in plies if p.get("safety")]
     least = [d for r in rows for d in r["reach_least_m"]]
     stops = [e["latency_s"] for r in rows for e in r["events"] if e["kind"] == "stopped"]
-    dropped = sum(
-        1 for p in plies if p["faults"] or any(v > 5.0 for v in p["placement_error_mm"].values())
-    )
+    dropped = sum(1 for p in plies if any(RECENTRED_MARK not in f for f in p["faults"]))
+    recentred = sum(1 for p in plies for f in p["faults"] if RECENTRED_MARK in f)
+    off = sum(1 for p in plies if any(v > 5.0 for v in p["placement_error_mm"].values()))
     motion = sum(p["timing"]["motion_s"] for p in plies)
     execute = sum(p["timing"]["execute_wall_s"] for p in plies)
     return {
@@ -137,6 +146,8 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
         "halt_p50_ms": percentile(stops, 0.5) * 1000 if stops else None,
         "halt_p95_ms": percentile(stops, 0.95) * 1000 if stops else None,
         "dropped": dropped,
+        "recentred": recentred,
+        "off_5mm": off,
         "read_right": sum(1 for p in plies if p["detection_ok"]),
         "sim_speed": motion / execute if execute else None,
         "execute_wall_s": execute,
@@ -154,7 +165,8 @@ def show(name: str, f: dict[str, Any], wall: float) -> None:
         f"contacts {f['contacts']:5d} "
         f"({f['reaches_touching']} reaches)  least min {num(f['least_min_mm'], ' mm')} "
         f"p5 {num(f['least_p5_mm'], ' mm')}  halt p50 {num(f['halt_p50_ms'], ' ms')} "
-        f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  read right "
+        f"p95 {num(f['halt_p95_ms'], ' ms')}  dropped {f['dropped']}  re-centred "
+        f"{f['recentred']}  off > 5 mm {f['off_5mm']}  read right "
         f"{f['read_right']}/{f['plies']}  sim speed {num(f['sim_speed'], 'x')}  "
         f"frames {f['frames']}  wall {wall:.0f} s"
     )
