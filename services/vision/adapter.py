@@ -229,8 +229,8 @@ class VisionService:
 class LearnedVisionService:
     """Handlers around one LearnedCore per cell (`--pipeline learned`): the same messages as
     VisionService, answered by the vision that learns each board from its first image of a
-    known position. No off-centre offsets yet (the re-centring repair is not asked for) and
-    no Rerun overlay."""
+    known position, with the moved pieces' and a read board's off-centre offsets (the
+    conductor's re-centring); no Rerun overlay."""
 
     def __init__(self, intrinsics: CameraIntrinsics) -> None:
         self.intrinsics = intrinsics
@@ -250,10 +250,16 @@ class LearnedVisionService:
         started = time.perf_counter()
         before = image_codec.decode(req.image_before)
         after = image_codec.decode(req.image_after)
+        core = self.core(cell)
         try:
-            result = self.core(cell).detect_move(req.fen_before, before, after)
+            result = core.detect_move(req.fen_before, before, after)
         except (BoardNotFound, CannotLearn, PositionMismatch, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
+        offsets = (
+            core.off_centre_after(req.fen_before, result.move_uci, after)
+            if result.move_uci is not None
+            else {}
+        )
         return DetectMoveReply(
             move_uci=result.move_uci,
             confidence=result.confidence,
@@ -262,6 +268,7 @@ class LearnedVisionService:
             desync_squares=result.desync_squares,
             reason=result.reason,
             vision_ms=(time.perf_counter() - started) * 1e3,
+            **off_centre_fields(offsets),
         )
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
@@ -275,6 +282,7 @@ class LearnedVisionService:
             mismatched_squares=read.mismatched,
             matches_expected=read.matches,
             vision_ms=(time.perf_counter() - started) * 1e3,
+            **off_centre_fields(read.off_centre_m),
         )
 
 

@@ -32,6 +32,7 @@ from schemas.messages import CameraIntrinsics
 from services.vision import board_pose, board_read, sampling
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
+from services.vision.off_centre import OffCentre
 from services.vision.sampling import SquareMaps
 
 
@@ -136,6 +137,8 @@ class LearnedVision:
         """The learned patches as read_board compares them (rebuilt as the look learns)."""
         self._first_patches: board_read.Patches = {}
         """The patches learned from the known position (the bank keeps them all game)."""
+        self._off: OffCentre | None = None
+        """How this cell's pieces' offsets are measured (learned with the look)."""
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
@@ -161,6 +164,7 @@ class LearnedVision:
         self._tops = board_read.TopBank.learn(
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
+        self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -819,6 +823,16 @@ class LearnedVision:
                 (piece.color, piece.piece_type),
                 lk.patch_of(self.look, self.maps, img, move.to_square, piece.color),
             )
+
+    def off_centre(
+        self, image: np.ndarray, pieces: dict[int, chess.Piece]
+    ) -> dict[int, tuple[float, float]]:
+        """Square -> (dx, dy) metres (board frame) of each of `pieces` from its square's
+        centre in this image, just read (its pose and light are the last detection's or
+        read's)."""
+        _, maps, look = self._ready()
+        assert self._off is not None
+        return self._off.measure(look, maps, lk.channels(image), pieces)
 
     # --- full-board read ---------------------------------------------------------------------
 

@@ -10,7 +10,7 @@ is read with what it learned. Told only the camera's intrinsics and the square s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import chess
 import numpy as np
@@ -19,6 +19,10 @@ from schemas.messages import CameraIntrinsics
 from services.common.cell import Cell
 from services.vision import board_pose
 from services.vision.learned import LearnedVision, MoveResult, PositionMismatch
+
+REPORT_OFF_CENTRE_M = 0.003
+"""Pieces farther than this from their square's centre are reported (as the classic core's
+report_off_centre_m); the conductor re-centres those beyond its own threshold."""
 
 
 def intrinsics_for_cell(cell: Cell) -> CameraIntrinsics:
@@ -40,6 +44,9 @@ class BoardRead:
     placement: str
     mismatched: tuple[str, ...]
     matches: bool | None
+    off_centre_m: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Square -> (dx, dy) metres, board frame, of the pieces farther than
+    REPORT_OFF_CENTRE_M off their square's centre."""
 
 
 class LearnedCore:
@@ -79,6 +86,22 @@ class LearnedCore:
             self.vision.learn(before, fen_before)
         return self.vision.detect_move(fen_before, before, after)
 
+    def off_centre_after(
+        self, fen_before: str, move_uci: str, after: np.ndarray
+    ) -> dict[str, tuple[float, float]]:
+        """The moved pieces' offsets (their destination squares: a castling's rook too) in
+        the after-image of a detected move, those beyond REPORT_OFF_CENTRE_M."""
+        board = chess.Board(fen_before)
+        move = chess.Move.from_uci(move_uci)
+        castle = board.is_castling(move)
+        board.push(move)
+        moved = [move.to_square]
+        if castle:
+            rank = chess.square_rank(move.to_square)
+            moved.append(chess.square(5 if chess.square_file(move.to_square) == 6 else 3, rank))
+        pieces = {s: p for s in moved if (p := board.piece_at(s)) is not None}
+        return _reported(self.vision.off_centre(after, pieces))
+
     def read_board(self, image: np.ndarray, expected_fen: str | None) -> BoardRead:
         """What the board shows. Against an expected position, each square is checked where
         no nearer piece hides it: empty or occupied and the piece's colour (the type of a
@@ -96,13 +119,30 @@ class LearnedCore:
                 return BoardRead(exc.seen, tuple(exc.squares), False)
             return BoardRead(chess.Board(expected_fen).board_fen(), (), True)
         if expected_fen is None:
-            return BoardRead(_placement(self.vision.read_board(image)), (), None)
+            seen = self.vision.read_board(image)
+            return BoardRead(
+                _placement(seen), (), None, _reported(self.vision.off_centre(image, seen))
+            )
         wrong, seen = self.vision.check(image, chess.Board(expected_fen))
         want = chess.Board(expected_fen).piece_map()
         shown = {
             s: (want[s] if s in want and want[s].color == p.color else p) for s, p in seen.items()
         }
-        return BoardRead(_placement(shown), tuple(chess.square_name(s) for s in wrong), not wrong)
+        return BoardRead(
+            _placement(shown),
+            tuple(chess.square_name(s) for s in wrong),
+            not wrong,
+            _reported(self.vision.off_centre(image, shown)),
+        )
+
+
+def _reported(offsets: dict[int, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    """Square name -> offset of those beyond REPORT_OFF_CENTRE_M."""
+    return {
+        chess.square_name(s): d
+        for s, d in offsets.items()
+        if float(np.hypot(*d)) > REPORT_OFF_CENTRE_M
+    }
 
 
 def _placement(placement: dict[int, chess.Piece]) -> str:

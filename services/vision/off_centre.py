@@ -1,0 +1,292 @@
+"""How far each piece stands off its square's centre, from one image (the conductor re-centres
+a piece far off: the magnet grips a piece only within its grip radius).
+
+Two measures, each colour taking the one that suits it (chosen on the learning image):
+
+- The footprint: what shows something other than the square behind it both on a plane about a
+  piece's height up and on the board plane below (board_read's cross-section). On the board
+  plane a piece's walls and top reach outward from its base, away from the camera's foot, on
+  the upper plane inward, so what both show is the piece itself, wherever the camera is; its
+  centroid is the base's centre. Exact where the piece's walls show (a black piece's are
+  black); a white piece's lit walls look like a light square and only its top is left, seen
+  outward of its base by the parallax of its height.
+- The top: the centroid on the board plane of what shows the piece's own colour (its top, seen
+  along the camera's rays), C + (X - C) cz / (cz - h) for a piece at X of apparent height h
+  and the camera at C (height cz). h is learned per colour and type from the learning image,
+  whose pieces stand on their squares' centres as a set-up leaves them.
+
+A colour takes the footprint when the footprints of its pieces in the learning image scatter
+about their squares' centres (no parallax left in them: FOOTPRINT_BIAS_M), else the top.
+Where a footprint runs beside the board, only the samples whose mirror image about the
+centroid is seen count, as look.patch_of does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import chess
+import cv2
+import numpy as np
+
+from services.vision import board_read, sampling
+from services.vision import look as lk
+from services.vision.sampling import SquareMaps
+
+GRID = tuple(0.025 * k - 0.6 for k in range(49))
+"""Offsets (squares) about the square's centre of the samples a piece is sought on."""
+NEAR_SQUARES = 0.25
+"""A piece's cells reach within this (squares) of where it is sought (8 mm off centre is
+0.15 squares of the paper cell's)."""
+Z_SQUARES = board_read.TOP_Z
+"""Height (squares) of the footprint's upper plane."""
+FOOTPRINT_BIAS_M = 0.0015
+"""A colour whose learned footprints lie on average this far or more outward of their
+squares' centres (away from the camera's foot) is measured by its top instead."""
+
+
+@dataclass
+class OffCentre:
+    """What the learning image taught of measuring offsets: which colours take the
+    footprint, and each (colour, type)'s apparent height for the top measure."""
+
+    footprint: dict[bool, bool]
+    height_m: dict[tuple[bool, int], float]
+
+    @classmethod
+    def learn(
+        cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
+    ) -> OffCentre:
+        """From an image of `board`'s position, its pieces on their squares' centres."""
+        s = maps.pose.square_m
+        cam = maps.pose.camera_m
+        foot = np.asarray(cam[:2], float)
+        footprint: dict[bool, bool] = {}
+        height: dict[tuple[bool, int], float] = {}
+        for color in (True, False):
+            own = {q: p for q, p in board.piece_map().items() if p.color == color}
+            got = footprints(look, maps, img, list(own), set(board.piece_map()))
+            bias = [
+                float(np.dot(d, _unit(np.array(sampling.square_xy(q, s)) - foot)))
+                for q, d in got.items()
+            ]
+            footprint[color] = bool(bias) and float(np.mean(bias)) < FOOTPRINT_BIAS_M
+            guess = {t: s for t in board_read.TYPES}
+            for _ in range(2):
+                tops = top_centres(
+                    look,
+                    maps,
+                    img,
+                    {q: (color, guess[p.piece_type]) for q, p in own.items()},
+                    set(board.piece_map()),
+                )
+                guess.update(_fit_heights(tops, own, foot, float(cam[2]), s))
+            height.update({(color, t): h for t, h in guess.items()})
+        return cls(footprint, height)
+
+    def measure(
+        self, look: lk.Look, maps: SquareMaps, img: np.ndarray, pieces: dict[int, chess.Piece]
+    ) -> dict[int, tuple[float, float]]:
+        """Square -> (dx, dy) metres in the board frame of each piece's base from its
+        square's centre (a piece not found is left out)."""
+        s = maps.pose.square_m
+        cam = maps.pose.camera_m
+        foot = np.asarray(cam[:2], float)
+        out: dict[int, tuple[float, float]] = {}
+        feet = [q for q, p in pieces.items() if self.footprint.get(p.color, True)]
+        for q, d in footprints(look, maps, img, feet, set(pieces)).items():
+            out[q] = (float(d[0]), float(d[1]))
+        rest = {q: (p.color, self._height(p)) for q, p in pieces.items() if q not in feet}
+        for q, a in top_centres(look, maps, img, rest, set(pieces)).items():
+            h = self._height(pieces[q])
+            x = foot + (a - foot) * (float(cam[2]) - h) / float(cam[2])
+            d = x - np.array(sampling.square_xy(q, s))
+            out[q] = (float(d[0]), float(d[1]))
+        return out
+
+    def _height(self, piece: chess.Piece) -> float:
+        """The learned apparent height of a piece's colour and type (of the colour's nearest
+        learned type where its own was not in the learning image)."""
+        h = self.height_m.get((piece.color, piece.piece_type))
+        if h is not None:
+            return h
+        own = [v for (c, _), v in self.height_m.items() if c == piece.color]
+        return float(np.median(own)) if own else 0.0
+
+
+def _fit_heights(
+    tops: dict[int, np.ndarray],
+    pieces: dict[int, chess.Piece],
+    foot: np.ndarray,
+    cz: float,
+    square_m: float,
+) -> dict[int, float]:
+    """Type -> the apparent height that puts its pieces' tops where they showed, the pieces
+    on their squares' centres (least squares along the rays from the camera's foot; a type
+    too near the foot to tell is left out)."""
+    out: dict[int, float] = {}
+    for t in board_read.TYPES:
+        num = den = 0.0
+        for q, p in pieces.items():
+            if p.piece_type == t and q in tops:
+                r = np.array(sampling.square_xy(q, square_m)) - foot
+                num += float(np.dot(tops[q] - foot, r))
+                den += float(np.dot(r, r))
+        if den > (0.5 * square_m) ** 2 and num > 0:
+            out[t] = cz * (1.0 - den / num)
+    return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    out: np.ndarray = v / n if n > 1e-9 else v * 0.0
+    return out
+
+
+def footprints(
+    look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int], occupied: set[int]
+) -> dict[int, np.ndarray]:
+    """Square -> the piece's footprint centre less the square's centre (board frame,
+    metres), for the pieces on `squares`."""
+    s = maps.pose.square_m
+    grid = np.array([(u, v) for u in GRID for v in GRID]) * s
+    out: dict[int, np.ndarray] = {}
+    for q in squares:
+        xy = np.array(sampling.square_xy(q, s))[None, :] + grid
+        shown, seen = _occupied(look, maps, img, xy, Z_SQUARES * s)
+        fg = _own(shown, _rivals(q, occupied, s, lambda xy: xy) / s)
+        if fg.any():
+            out[q] = _centroid(grid, fg, seen)
+    return out
+
+
+def top_centres(
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    pieces: dict[int, tuple[bool, float]],
+    occupied: set[int],
+) -> dict[int, np.ndarray]:
+    """Square -> board-plane centroid (board frame, metres) of what shows the piece's own
+    colour (its top and lit walls, seen along the camera's rays), sought about where a piece
+    of the given (colour, apparent height) on the square's centre shows its top (a tall
+    piece's top on an edge square shows a third of a square beyond its base)."""
+    s = maps.pose.square_m
+    cam = maps.pose.camera_m
+    foot = np.asarray(cam[:2], float)
+    grid = np.array([(u, v) for u in GRID for v in GRID]) * s
+    out: dict[int, np.ndarray] = {}
+    for q, (color, h) in pieces.items():
+        k = float(cam[2]) / max(float(cam[2]) - h, 1e-6)
+
+        def shown_at(xy: np.ndarray, k: float = k) -> np.ndarray:
+            out_: np.ndarray = foot + (xy - foot) * k
+            return out_
+
+        centre = shown_at(np.array(sampling.square_xy(q, s)))
+        pts = np.column_stack([centre[None, :] + grid, np.zeros(len(grid))])
+        sq, inside = _ground_square(maps, pts)
+        # Beside the board only where the frame cannot look like the piece (a tall piece's
+        # top on an edge square shows over the frame).
+        seen = inside if look.frame_like[color] else np.ones(len(pts), bool)
+        cls = look.classify(sq, sampling.sample(img, board_read._project(maps, pts)))
+        fg = _own((cls == (2 if color else 3)) & seen, _rivals(q, occupied, s, shown_at) / s)
+        if fg.any():
+            out[q] = centre + _centroid(grid, fg, seen)
+    return out
+
+
+def _ground_square(maps: SquareMaps, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the square each board-frame point's line of sight meets the board plane in, whether
+    it meets it inside the squares)."""
+    cam = maps.pose.camera_m
+    t = cam[2] / np.maximum(cam[2] - pts[:, 2], 1e-6)
+    ground = cam[None, :2] + t[:, None] * (pts[:, :2] - cam[None, :2])
+    fr = np.floor(ground / maps.pose.square_m + 4.0).astype(int)
+    inside = ((fr >= 0) & (fr < 8)).all(axis=1)
+    fr = np.clip(fr, 0, 7)
+    return fr[:, 1] * 8 + fr[:, 0], inside
+
+
+def _occupied(
+    look: lk.Look, maps: SquareMaps, img: np.ndarray, xy: np.ndarray, z_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(which board-frame points xy show something other than the square behind them both
+    z_m up and on the board plane, which are seen against the squares on both)."""
+    n = len(xy)
+    pts = np.concatenate(
+        [np.column_stack([xy, np.full(n, z_m)]), np.column_stack([xy, np.zeros(n)])]
+    )
+    sq, inside = _ground_square(maps, pts)
+    cls = look.classify(sq, sampling.sample(img, board_read._project(maps, pts)))
+    occ = (cls >= 2) & inside
+    return occ[:n] & occ[n:], inside[:n] & inside[n:]
+
+
+def _rivals(
+    square: int, occupied: set[int], square_m: float, shown_at: Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """Where the occupied neighbours of a square show their pieces (shown_at of their
+    centres), relative to where the square's own shows."""
+    f, r = chess.square_file(square), chess.square_rank(square)
+    near = [
+        chess.square(f + i, r + j)
+        for i in (-1, 0, 1)
+        for j in (-1, 0, 1)
+        if (i or j) and 0 <= f + i < 8 and 0 <= r + j < 8
+    ]
+    own = shown_at(np.array(sampling.square_xy(square, square_m)))
+    pts = [shown_at(np.array(sampling.square_xy(n, square_m))) - own for n in near if n in occupied]
+    return np.array(pts).reshape(-1, 2)
+
+
+def _own(shown: np.ndarray, rivals: np.ndarray) -> np.ndarray:
+    """The piece's own GRID cells: those nearer its centre than any rival's (where an
+    occupied neighbour's piece shows, grid-relative, in squares: two pieces may touch),
+    gaps of one cell closed (a thin ring where a queen's marker disc meets its top blurs
+    into a square's gray), then the largest connected group that reaches within
+    NEAR_SQUARES of the centre (not a neighbour's edge, nor a marker disc alone), its holes
+    filled (the marker shows neither colour)."""
+    n = len(GRID)
+    mask = shown.reshape(n, n).astype(np.uint8)
+    if len(rivals):
+        cells = np.array([(u, v) for u in GRID for v in GRID])
+        d_rival = ((cells[:, None, :] - rivals[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+        mask &= ((cells**2).sum(axis=1) <= d_rival).reshape(n, n).astype(np.uint8)
+    if not mask.any():
+        return np.zeros(n * n, bool)
+    closed = np.maximum(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), mask)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=4)
+    g = np.asarray(GRID)
+    near = (g[:, None] ** 2 + g[None, :] ** 2) <= NEAR_SQUARES**2
+    reach = set(np.unique(labels[near & (closed > 0)]).tolist()) - {0}
+    if not reach:
+        return np.zeros(n * n, bool)
+    best = max(reach, key=lambda k: int(stats[k, cv2.CC_STAT_AREA]))
+    own = (labels == best).astype(np.uint8)
+    # What the border reaches without crossing the group is outside it; the rest is in.
+    outside = np.pad(1 - own, 1, constant_values=1)
+    cv2.floodFill(outside, None, (0, 0), 2)
+    out: np.ndarray = (outside[1:-1, 1:-1] != 2).ravel()
+    return out
+
+
+def _centroid(grid: np.ndarray, fg: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Centre of the footprint's cells; where some cells are not seen, of the cells whose
+    mirror image about the centre is seen too."""
+    c: np.ndarray = grid[fg].mean(axis=0)
+    if seen.all():
+        return c
+    step = grid[1, 1] - grid[0, 1] if len(grid) > 1 else 1.0
+    n = len(GRID)
+    for _ in range(3):
+        mirror = 2 * c[None, :] - grid[fg]
+        ij = np.rint(mirror / step + (n - 1) / 2).astype(int)
+        inside = ((ij >= 0) & (ij < n)).all(axis=1)
+        ok = np.zeros(len(ij), bool)
+        k = ij[inside, 0] * n + ij[inside, 1]
+        ok[inside] = seen[k]
+        if ok.any():
+            c = grid[fg][ok].mean(axis=0)
+    return c

@@ -1,0 +1,109 @@
+"""The learned vision's off-centre offsets (services/vision/off_centre.py) on the paper cell's
+renders (overhead 250x250 gray, shapes set), against the sim's piece poses: within the bound
+bench/bench_off_centre.py measured, and reported in the service core's replies as the classic
+core reports them (board frame, metres, only beyond 3 mm)."""
+
+from __future__ import annotations
+
+import random
+
+import chess
+import mujoco
+import numpy as np
+import pytest
+
+from services.common import cell as cellfile
+from services.vision.learned import LearnedVision
+from services.vision.learned_core import REPORT_OFF_CENTRE_M, LearnedCore
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
+from tests.vision_scenes import Scene
+
+BOUND_MM = 4.0
+"""Largest error allowed: the bench measured p50 0.48, p95 1.38, max 3.10 mm over 1,895
+pieces (two 30-ply games, seed 1)."""
+
+
+def _truth_mm(scene: Scene, square: int) -> np.ndarray:
+    name = scene.names[chess.square_name(square)]
+    pose = scene.world.piece_pose(name)
+    cx, cy = scene.world.geo.square_center(chess.square_name(square))
+    return np.array([pose.x_m - cx, pose.y_m - cy]) * 1e3
+
+
+@pytest.fixture(scope="module")
+def game() -> tuple[Scene, LearnedVision, chess.Board, np.ndarray]:
+    """The paper cell learned from a set-up start position, then 16 random plies whose
+    pieces land up to 8 mm off centre; the last image."""
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, 3)
+    rng = random.Random(3)
+    scene = Scene(world, rng, 0.0)
+    board = chess.Board()
+    scene.reset(board.fen())
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(world.render(), board.fen())
+    scene.max_offset_m = 0.008
+    for _ in range(16):
+        move = rng.choice(list(board.legal_moves))
+        scene.play(board, move)
+        board.push(move)
+    return scene, vision, board, world.render()
+
+
+def test_every_piece_offset_is_measured_within_the_bound(
+    game: tuple[Scene, LearnedVision, chess.Board, np.ndarray],
+) -> None:
+    scene, vision, board, image = game
+    seen = vision.read_board(image)
+    got = vision.off_centre(image, seen)
+    assert set(got) == set(board.piece_map())
+    err = [float(np.hypot(*(_truth_mm(scene, s) - np.array(got[s]) * 1e3))) for s in got]
+    assert max(err) <= BOUND_MM
+    moved = [s for s in got if np.hypot(*_truth_mm(scene, s)) > 4.5]
+    assert moved, "the scene has pieces far off centre"
+    assert all(np.hypot(*got[s]) * 1e3 > 4.0 for s in moved)
+
+
+def test_black_is_measured_by_its_footprint_and_white_by_its_top(
+    game: tuple[Scene, LearnedVision, chess.Board, np.ndarray],
+) -> None:
+    """A black piece's walls are black (its footprint is its base); a white piece's lit walls
+    look like a light square, so its top and its learned height are used."""
+    off = game[1]._off
+    assert off is not None
+    assert off.footprint == {chess.WHITE: False, chess.BLACK: True}
+    heights = [off.height_m[(chess.WHITE, t)] for t in (chess.PAWN, chess.BISHOP, chess.KING)]
+    assert heights == sorted(heights) and 0.03 < heights[0] < heights[-1] < 0.12
+
+
+def test_the_core_reports_the_moved_piece_and_a_read_boards_pieces_beyond_3_mm() -> None:
+    """A knight put 6 mm off g1f3's square is reported on f3 (board frame, metres); the
+    same move put down on the centre reports nothing; a read board reports it too."""
+    cell = cellfile.load_cell(SHIPPED[0])
+    world = cell_world(cell, 0)
+    scene = Scene(world, random.Random(0))
+    board = chess.Board()
+    scene.reset(board.fen())
+    before = world.render()
+    core = LearnedCore(intrinsics(cell))
+    assert core.read_board(before, board.fen()).matches
+    scene.play(board, chess.Move.from_uci("g1f3"))
+    centred = world.render()
+    name = scene.names["f3"]
+    j = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    adr = int(world.model.jnt_qposadr[j])
+    world.data.qpos[adr] -= 0.006
+    mujoco.mj_forward(world.model, world.data)
+    off = world.render()
+    for after, far in ((centred, False), (off, True)):
+        result = core.detect_move(board.fen(), before, after)
+        assert result.move_uci == "g1f3"
+        got = core.off_centre_after(board.fen(), "g1f3", after)
+        assert ("f3" in got) == far
+        if far:
+            dx, dy = got["f3"]
+            assert abs(dx + 0.006) < 0.002 and abs(dy) < 0.002
+    board.push_uci("g1f3")
+    read = core.read_board(off, board.fen())
+    assert read.matches and "f3" in read.off_centre_m
+    assert all(np.hypot(*d) > REPORT_OFF_CENTRE_M for d in read.off_centre_m.values())
