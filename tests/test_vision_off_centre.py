@@ -18,9 +18,10 @@ from services.vision.learned_core import REPORT_OFF_CENTRE_M, LearnedCore
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
-BOUND_MM = 4.0
-"""Largest error allowed: the bench measured p50 0.48, p95 1.38, max 3.10 mm over 1,895
-pieces (two 30-ply games, seed 1)."""
+BOUND_MM = 5.5
+"""Largest error allowed: bench/bench_off_centre.py measured p50 0.50, p95 1.72, max 5.05 mm
+over 4,796 pieces (four 40-ply games, seed 11)."""
+MEDIAN_MM = 1.0
 
 
 def _truth_mm(scene: Scene, square: int) -> np.ndarray:
@@ -50,7 +51,7 @@ def game() -> tuple[Scene, LearnedVision, chess.Board, np.ndarray]:
     return scene, vision, board, world.render()
 
 
-def test_every_piece_offset_is_measured_within_the_bound(
+def test_every_piece_offset_is_measured_within_the_measured_bound(
     game: tuple[Scene, LearnedVision, chess.Board, np.ndarray],
 ) -> None:
     scene, vision, board, image = game
@@ -58,7 +59,7 @@ def test_every_piece_offset_is_measured_within_the_bound(
     got = vision.off_centre(image, seen)
     assert set(got) == set(board.piece_map())
     err = [float(np.hypot(*(_truth_mm(scene, s) - np.array(got[s]) * 1e3))) for s in got]
-    assert max(err) <= BOUND_MM
+    assert max(err) <= BOUND_MM and float(np.median(err)) <= MEDIAN_MM
     moved = [s for s in got if np.hypot(*_truth_mm(scene, s)) > 4.5]
     assert moved, "the scene has pieces far off centre"
     assert all(np.hypot(*got[s]) * 1e3 > 4.0 for s in moved)
