@@ -530,9 +530,8 @@ class SimRobot:
         )
 
     def _log_look_static(self) -> None:
-        """The Staunton look: each piece's mesh once (placed by its Transform3D), the lights
-        as labelled points, the camera as a pinhole at its pose (MuJoCo's camera looks along
-        its -z with +y up: Rerun's RUB)."""
+        """The Staunton look: each piece's mesh once (placed by its Transform3D) and the lights
+        as labelled points (the camera is _log_camera's, whatever the look)."""
         look = self.world.look
         for name in g.ALL_PIECES:
             color, kind = g.piece_color_type(name)
@@ -557,24 +556,6 @@ class SimRobot:
                 ),
                 static=True,
             )
-        cam = self.world.camera
-        pos, (qw, qx, qy, qz) = sim_model.camera_pose(cam)
-        rr.log(
-            "scene/camera",
-            rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=[qx, qy, qz, qw])),
-            static=True,
-        )
-        rr.log(
-            "scene/camera",
-            rr.Pinhole(
-                focal_length=cam.focal_px,
-                width=cam.width_px,
-                height=cam.height_px,
-                camera_xyz=rr.ViewCoordinates.RUB,
-                image_plane_distance=0.1,
-            ),
-            static=True,
-        )
 
     def _log_pieces(self) -> None:
         """Sample each piece that moved PIECE_LOG_M or more since it was last sampled (all of
