@@ -31,6 +31,7 @@ from services.vision.board_pose import BoardNotFound
 from services.vision.calibration import Calibration, CalibrationError
 from services.vision.config import VisionConfig
 from services.vision.core import VisionCore
+from services.vision.learned import MoveResult as LearnedMoveResult
 from services.vision.learned import PositionMismatch
 from services.vision.learned_core import LearnedCore
 from services.vision.look import CannotLearn
@@ -47,6 +48,24 @@ def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]
         },
         "off_centre_xy_m": {sq: (round(dx, 5), round(dy, 5)) for sq, (dx, dy) in offsets.items()},
     }
+
+
+def move_reply(
+    result: inference.MoveResult | LearnedMoveResult,
+    vision_ms: float,
+    offsets: dict[str, tuple[float, float]],
+) -> DetectMoveReply:
+    """The reply to detect_move from either pipeline's result."""
+    return DetectMoveReply(
+        move_uci=result.move_uci,
+        confidence=result.confidence,
+        runner_up_uci=result.runner_up_uci,
+        runner_up_confidence=result.runner_up_confidence,
+        desync_squares=result.desync_squares,
+        reason=result.reason,
+        vision_ms=vision_ms,
+        **off_centre_fields(offsets),
+    )
 
 
 class VisionService:
@@ -130,16 +149,7 @@ class VisionService:
                         ),
                     )
                 )
-        return DetectMoveReply(
-            move_uci=result.move_uci,
-            confidence=result.confidence,
-            runner_up_uci=result.runner_up_uci,
-            runner_up_confidence=result.runner_up_confidence,
-            desync_squares=result.desync_squares,
-            reason=result.reason,
-            vision_ms=ms,
-            **off_centre_fields(offsets),
-        )
+        return move_reply(result, ms, offsets)
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
@@ -260,16 +270,7 @@ class LearnedVisionService:
             if result.move_uci is not None
             else {}
         )
-        return DetectMoveReply(
-            move_uci=result.move_uci,
-            confidence=result.confidence,
-            runner_up_uci=result.runner_up_uci,
-            runner_up_confidence=result.runner_up_confidence,
-            desync_squares=result.desync_squares,
-            reason=result.reason,
-            vision_ms=(time.perf_counter() - started) * 1e3,
-            **off_centre_fields(offsets),
-        )
+        return move_reply(result, (time.perf_counter() - started) * 1e3, offsets)
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
