@@ -9,6 +9,7 @@ import argparse
 import datetime
 import os
 from pathlib import Path
+from typing import Literal
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The rendezvous router's endpoint when --bus is not given."""
@@ -26,6 +27,18 @@ GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
 VISION_PIPELINES = ("classic", "learned")
 """Vision's pipelines (docs/VISION.md), the default first: classic knows the sim's look; learned
 learns the board from the first image of a known position."""
+MonitorMode = Literal["auto", "on", "off"]
+"""--safety-monitor: on with a human side or simulated intrusions (auto), or forced."""
+
+
+def monitor_wanted(mode: MonitorMode, *, human: bool, intrusions: float) -> bool:
+    """On by default whenever a side is human or intrusions are simulated; forced by mode
+    (the conductor's sim monitor and the orchestrator's hardware gateway decide alike)."""
+    if mode != "auto":
+        return mode == "on"
+    return human or intrusions > 0
+
+
 REQUESTS_DIR_ENV = "CHESSBOT_REQUESTS_DIR"
 """Where a pool replica keeps its count of answered requests (services.common.bus): the
 orchestrator sets it for a match's replicas and reads the counts into match.json."""

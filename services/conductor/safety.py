@@ -12,7 +12,7 @@ import dataclasses
 import logging
 import math
 import random
-from typing import Any, Literal
+from typing import Any
 
 import chess
 import numpy as np
@@ -32,15 +32,7 @@ from services.common.bus import BusError, Service
 
 log = logging.getLogger("chessbot.conductor")
 
-MonitorMode = Literal["auto", "on", "off"]
 SAFETY_TIMEOUT_S = 5.0
-
-
-def monitor_wanted(mode: MonitorMode, *, human: bool, intrusions: float) -> bool:
-    """On by default whenever a side is human or intrusions are simulated; forced by mode."""
-    if mode != "auto":
-        return mode == "on"
-    return human or intrusions > 0
 
 
 def destination_square(traj: ArmTrajectory) -> str:

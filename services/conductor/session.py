@@ -48,7 +48,7 @@ from services.conductor.options import time_control_of
 from services.conductor.pgn_tags import engines_of, finish, headers_for
 from services.conductor.ports import GameEnd, GameFault, ServiceLost
 from services.conductor.recovery import resume, verify_board
-from services.conductor.safety import MonitorMode, SafetyDriver, monitor_wanted
+from services.conductor.safety import SafetyDriver
 from services.conductor.safety import summary as safety_summary
 from services.conductor.safety import summary_line as safety_line
 from services.conductor.view import game_view
@@ -100,7 +100,7 @@ class Settings:
     square centres into placement errors."""
     intrusions: float = 0.0
     """Probability of a spectator's hand in each robot ply (--intrusions; sim only)."""
-    safety_monitor: MonitorMode = "auto"
+    safety_monitor: run_options.MonitorMode = "auto"
     """The sim's workspace monitor: auto (on with a human side or intrusions), on, off."""
     human_hand: str = "sim"
     """sim: a person's hand the camera sees makes a human side's moves; teleport: teleports."""
@@ -253,7 +253,9 @@ class Session:
             self.service,
             intrusions=args.intrusions,
             seed=args.seed,
-            monitor=monitor_wanted(args.safety_monitor, human=human, intrusions=args.intrusions),
+            monitor=run_options.monitor_wanted(
+                args.safety_monitor, human=human, intrusions=args.intrusions
+            ),
             human_hand=human and args.human_hand == "sim",
             early=args.human_early,
             human_arm=human_arm,

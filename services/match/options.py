@@ -588,18 +588,19 @@ def _robot_link(args: argparse.Namespace, rest: list[str]) -> RobotLink:
 
 
 def _monitor_wanted(args: argparse.Namespace, rest: list[str]) -> bool:
-    """The workspace monitor, as the conductor decides it (services/conductor/safety.py
-    monitor_wanted): `--safety-monitor on|off` among its options, else on with a human side
-    (a hardware robot has no simulated intrusions)."""
-    mode = "auto"
+    """The workspace monitor behind a hardware gateway, by the conductor's rule
+    (run_options.monitor_wanted): `--safety-monitor` among its options, a human side (a
+    hardware robot has no simulated intrusions)."""
+    given = "auto"
     for i, arg in enumerate(rest):
         if arg == "--safety-monitor" and i + 1 < len(rest):
-            mode = rest[i + 1]
+            given = rest[i + 1]
         elif arg.startswith("--safety-monitor="):
-            mode = arg.partition("=")[2]
-    if mode in ("on", "off"):
-        return mode == "on"
-    return "human" in (args.white, args.black)
+            given = arg.partition("=")[2]
+    mode: run_options.MonitorMode = "on" if given == "on" else "off" if given == "off" else "auto"
+    return run_options.monitor_wanted(
+        mode, human="human" in (args.white, args.black), intrusions=0.0
+    )
 
 
 def _conductor_args(args: argparse.Namespace, rest: list[str]) -> list[str]:
