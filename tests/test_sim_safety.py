@@ -17,13 +17,14 @@ import pytest
 from schemas.messages import ArmTrajectory, SafetyReport
 from services.common import geometry as g
 from services.common.bus import BusOptions
-from services.common.cell import CameraSpec
+from services.common.cell import PAPER_CELL, PAPER_FOVY_DEG, CameraSpec, Cell, MonitorSpec
 from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import PlannerConfig
 from services.planner.core import build_plan
 from services.sim.hand import Reach
 from services.sim.monitor import (
+    DepthPinhole,
     Guard,
     MonitorConfig,
     SceneWatch,
@@ -36,7 +37,7 @@ from services.sim.monitor import (
     stop_time_s,
 )
 from services.sim.safety import WorkspaceSafety
-from services.sim.world import World
+from services.sim.world import SimConfig, World
 from tests.conftest import ServiceStarter
 
 CONFIG = MonitorConfig()
@@ -79,8 +80,11 @@ def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_d
     floor = np.full((64, 64), height, np.float32)
     none = np.zeros((64, 64), bool)
 
+    above = CameraSpec(position_m=(0.0, 0.0, height), width_px=64, height_px=64)
+    pinhole = DepthPinhole(above.position_m, above.axes(), above.focal_px)
+
     def frames(scene: np.ndarray, n: int) -> list[bool]:
-        watch = SceneWatch(CONFIG, camera_height_m=height)
+        watch = SceneWatch(CONFIG, pinhole)
         watch.start(floor, none)
         return [watch.check(scene, none).intrusion for _ in range(n)]
 
@@ -94,7 +98,7 @@ def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_d
     from_edge = floor.copy()
     from_edge[30:34, 0:34] = height - 0.06  # low and still, but it comes from outside
     assert all(frames(from_edge, settle + 3))
-    unknown = SceneWatch(CONFIG)  # no camera height: nothing settles
+    unknown = SceneWatch(CONFIG)  # no sensor pose: nothing settles
     unknown.start(floor, none)
     assert all(unknown.check(piece, none).intrusion for _ in range(settle + 3))
 
@@ -265,9 +269,10 @@ def _run(
     camera_loss: tuple[float, float] | None = None,
     reach: Reach | None = None,
     config: MonitorConfig = CONFIG,
+    cell: Cell = PAPER_CELL,
 ) -> tuple[World, SafetyReport, dict[str, Any]]:
     """Run the trajectory as the sim's motion loop does; what the arm held when it stopped."""
-    world = World()
+    world = World(SimConfig(cell=cell))
     world.reset(chess.STARTING_FEN)
     safety = WorkspaceSafety(world, config, monitor_on=monitor_on)
     if intrusion is not None:
@@ -301,6 +306,19 @@ def _run(
     return world, report, seen
 
 
+def _slowed_then_halted(kinds: list[str]) -> bool:
+    """Seen, perhaps slowed for while far (the monitor's wide view sees a hand well before it
+    is near), then halted, stood and resumed."""
+    if "halt" not in kinds:
+        return False
+    halt = kinds.index("halt")
+    return (
+        kinds[0] == "intrusion"
+        and set(kinds[1:halt]) <= {"slow"}
+        and kinds[halt:] == ["halt", "stopped", "resume"]
+    )
+
+
 def _track_slide(world: World, seen: dict[str, Any]) -> None:
     """The carried piece's farthest slide under the magnet so far (mm, ground truth): its
     horizontal offset from the tip against the offset it was gripped at."""
@@ -325,8 +343,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
     e2e4: ArmTrajectory,
 ) -> None:
     world, report, seen = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
-    kinds = [e.kind for e in report.events]
-    assert kinds == ["intrusion", "halt", "stopped", "resume"]
+    assert _slowed_then_halted([e.kind for e in report.events])
     assert seen["held_at_stop"] == "whitepawn5"
     moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])
     assert float(np.linalg.norm(moved)) < 0.002  # standing while held
@@ -340,7 +357,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
 
 def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(e2e4: ArmTrajectory) -> None:
     _, guarded, _ = _run(e2e4, monitor_on=True, intrusion=MEETING_DELAY_S)
-    assert [e.kind for e in guarded.events][:2] == ["intrusion", "halt"]
+    assert _slowed_then_halted([e.kind for e in guarded.events])
     assert guarded.hand_contacts == 0
     assert guarded.least_distance_m is not None and guarded.least_distance_m > 0.03
     world, report, _ = _run(e2e4, monitor_on=False, intrusion=MEETING_DELAY_S)
@@ -380,7 +397,7 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
     # The same hand reaching onto the path (toward e4, as the arm carries the pawn) halts it.
     _, on_path, _ = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
     halt = next(e for e in on_path.events if e.kind == "halt")
-    assert "slow" not in [e.kind for e in on_path.events]
+    assert _slowed_then_halted([e.kind for e in on_path.events])
     assert halt.separation_m is not None
     assert halt.separation_m <= protective_separation_m(CONFIG, 1.0)
     # With speed and separation monitoring off, the far hand halts the arm as any sighting.
@@ -388,6 +405,39 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
         e2e4, monitor_on=True, reach=_far_reach(), config=MonitorConfig(separation=False)
     )
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
+
+
+NARROW_VIEW = dataclasses.replace(
+    PAPER_CELL, monitor=MonitorSpec(fovy_deg=PAPER_FOVY_DEG, width_px=64, height_px=64)
+)
+"""The monitor as it was: the vision camera's own view (the board and its edge) at 64x64."""
+
+
+def test_a_hand_over_the_tray_outside_the_vision_camera_s_view_halts_the_arm_going_home(
+    e2e4: ArmTrajectory,
+) -> None:
+    # The hand comes in from the h-file side over white's tray (x 0.28..0.43 m), where the
+    # arm goes home after e4 (rest 0.34, -0.27): an intrusion (the tray is workspace).
+    over_tray = (0.33, -0.25, 0.18)
+    reach = Reach(
+        start_s=2.2,
+        start_xyz_m=(0.75, -0.25, 0.20),
+        stop_xyz_m=over_tray,
+        reach_s=0.7,
+        dwell_s=2.0,
+    )
+    world, report, _ = _run(e2e4, monitor_on=True, reach=reach)
+    col, row, _ = world.camera.spec.project(over_tray)
+    assert not (0 <= col <= world.camera.width_px and 0 <= row <= world.camera.height_px)
+    kinds = [e.kind for e in report.events]
+    assert _slowed_then_halted(kinds)
+    halt = report.events[kinds.index("halt")]
+    assert 2.2 < halt.t_s < 3.2  # while the arm goes home, before it is there
+    assert report.hand_contacts == 0
+    assert report.least_distance_m is not None and report.least_distance_m > 0.03
+    # The old monitor, the vision camera's view, never sees that hand.
+    _, narrow, _ = _run(e2e4, monitor_on=True, reach=reach, cell=NARROW_VIEW)
+    assert narrow.events == ()
 
 
 def test_a_slow_down_while_the_arm_carries_its_pawn_never_slips_it(e2e4: ArmTrajectory) -> None:
@@ -409,7 +459,7 @@ def test_a_halt_at_carrying_speed_keeps_the_pawn_on_the_magnet(e2e4: ArmTrajecto
     # than the magnet's 4 m/s^2, so the pawn slides a millimetre or so and sticks again; it
     # is never lost and is put down on e4.
     world, report, seen = _run(e2e4, monitor_on=True, intrusion=1.4)
-    assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+    assert _slowed_then_halted([e.kind for e in report.events])
     assert seen["held_at_stop"] == "whitepawn5"
     assert not [f for f in world.fault_log if "fell" in f]
     assert seen["slide_mm"] < 2.0
@@ -479,7 +529,7 @@ def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes
         done = ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
         assert done.duration_s > e2e4.points[-1].t_s + 0.5
         report = ask(keys.Routes.SIM_SAFETY, SafetyQuery(monitor="keep"), SafetyReport)
-        assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+        assert _slowed_then_halted([e.kind for e in report.events])
         assert report.hand_contacts == 0 and len(report.reach_least_m) == 1
         # The arm is back at rest: the same motion again (its magnet finds no pawn on e2),
         # now with a hand that stays 30 s.
@@ -537,6 +587,7 @@ def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str | None]:
 def test_the_early_mover_halts_the_robot_which_finishes_its_move_when_clear(window: str) -> None:
     report, square = _early(True, window)
     kinds = [e.kind for e in report.events]
-    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    assert "halt" in kinds and kinds.count("halt") == kinds.count("resume")
+    assert kinds[0] == "intrusion" and set(kinds[1 : kinds.index("halt")]) <= {"slow"}
     assert report.hand_contacts == 0
     assert square == "e4"  # the robot's own move, finished after the hand had gone

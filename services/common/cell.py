@@ -113,6 +113,94 @@ class CameraSpec:
         )
 
 
+MONITOR_MARGIN_M = 0.25
+"""How far around the workspace (board plate, trays, reserve) the monitor's default view
+reaches: ISO 13855's separation for a hand, 1.6 m/s over the monitor's reaction and the arms'
+stop (about 0.15 s), is about 25 cm."""
+MONITOR_WATCH_HEIGHT_M = 0.2
+"""The margin is in view up to this height over the board: a hand above the pieces."""
+MONITOR_MAX_FOVY_DEG = 150.0
+"""The widest default view (a sensor cannot see what lies behind it)."""
+
+
+@dataclass(frozen=True)
+class MonitorSpec:
+    """The workspace monitor's depth sensor (issue 23): a pinhole depth camera of its own,
+    wider than the vision camera, so that a hand is seen well before it reaches an arm. By
+    default it sits where the vision camera is (an RGB-D unit's depth stream, or a safety
+    sensor mounted beside it) with a view sized to the workspace and `MONITOR_MARGIN_M`
+    around it; the vision camera and its images are not touched."""
+
+    position_m: Vec3 = (0.0, 0.0, 1.2)
+    """Optical centre (default: the vision camera's)."""
+    look_at_m: Vec3 = (0.0, 0.0, 0.0)
+    """A point on the optical axis (default: the vision camera's)."""
+    up: Vec3 = (0.0, 1.0, 0.0)
+    """A direction shown as up in the depth image (default: the vision camera's)."""
+    fovy_deg: float = 71.0
+    """Vertical field of view (default: `monitor_fovy_deg`, the least whole degree that
+    shows the workspace and its margin; 71 for the paper cell)."""
+    width_px: int = 128
+    """Depth image columns."""
+    height_px: int = 128
+    """Depth image rows."""
+
+    @property
+    def pinhole(self) -> CameraSpec:
+        """The sensor as a pinhole camera (its intrinsics and pose)."""
+        return CameraSpec(
+            position_m=self.position_m,
+            look_at_m=self.look_at_m,
+            up=self.up,
+            fovy_deg=self.fovy_deg,
+            width_px=self.width_px,
+            height_px=self.height_px,
+        )
+
+
+def workspace_box_m(geo: g.Geometry) -> tuple[float, float, float, float]:
+    """(x_lo, x_hi, y_lo, y_hi) of the workspace seen from above: the board plate and every
+    tray and reserve slot with half a pitch around it (the area an intrusion is watched in)."""
+    h, half = geo.half_plate_m, geo.trays.pitch_m / 2
+    pts = [geo.tray_slot_xy(a, s) for a in g.ARM_IDS for s in range(geo.trays.slots)]
+    pts += [geo.reserve_slot_xy(n) for n in g.RESERVE_PIECES]
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    return (
+        min(-h, min(xs) - half),
+        max(h, max(xs) + half),
+        min(-h, min(ys) - half),
+        max(h, max(ys) + half),
+    )
+
+
+def _box_corners(geo: g.Geometry, margin_m: float, top_m: float) -> list[Vec3]:
+    x0, x1, y0, y1 = workspace_box_m(geo)
+    return [
+        (x, y, z)
+        for x in (x0 - margin_m, x1 + margin_m)
+        for y in (y0 - margin_m, y1 + margin_m)
+        for z in (0.0, top_m)
+    ]
+
+
+def monitor_fovy_deg(pose: CameraSpec, geo: g.Geometry, width_px: int, height_px: int) -> float:
+    """The least whole-degree vertical field of view from `pose` (its position, look-at and
+    up) at that image size that shows the workspace with `MONITOR_MARGIN_M` around it, up to
+    `MONITOR_WATCH_HEIGHT_M` (at most `MONITOR_MAX_FOVY_DEG`)."""
+    right, up, back = pose.axes()
+    need = 0.0
+    for p in _box_corners(geo, MONITOR_MARGIN_M, MONITOR_WATCH_HEIGHT_M):
+        d = _sub(p, pose.position_m)
+        depth = -_dot(d, back)
+        if depth <= 1e-9:
+            return MONITOR_MAX_FOVY_DEG
+        need = max(
+            need, abs(_dot(d, up)) / depth, abs(_dot(d, right)) / depth * height_px / width_px
+        )
+    fovy = math.ceil(math.degrees(2.0 * math.atan(need)) - 1e-9)
+    return float(min(fovy, MONITOR_MAX_FOVY_DEG))
+
+
 @dataclass(frozen=True)
 class Light:
     """A point light (with none, a headlight at the camera lights the cell, as in the paper)."""
@@ -155,6 +243,8 @@ class Cell:
     ambient: float = 0.45
     """Ambient light level 0..1 (with no [[light]], the headlight adds 1 - ambient diffuse)."""
     magnet: MagnetSpec = field(default_factory=MagnetSpec)
+    monitor: MonitorSpec = field(default_factory=MonitorSpec)
+    """The workspace monitor's depth sensor."""
 
 
 PAPER_CELL = Cell()
@@ -382,6 +472,31 @@ def _parse_camera(t: _Table, base: CameraSpec) -> CameraSpec:
     return out
 
 
+def _parse_monitor(t: _Table, camera: CameraSpec, geo: g.Geometry) -> MonitorSpec:
+    """`[monitor]`: pose keys left out take the vision camera's; a field of view left out
+    is sized to the workspace and its margin (`monitor_fovy_deg`)."""
+    d = MonitorSpec()
+    pose = CameraSpec(
+        position_m=t.take("position_m", camera.position_m, _XYZ),
+        look_at_m=t.take("look_at_m", camera.look_at_m, _XYZ),
+        up=t.take("up", camera.up, _vector(3, _number(-1e3, 1e3))),
+    )
+    width = t.take("width_px", d.width_px, _integer(16, 480))
+    height = t.take("height_px", d.height_px, _integer(16, 480))
+    fovy = t.take("fovy_deg", None, _number(1.0, 170.0, "deg"))
+    t.done()
+    if fovy is None:
+        fovy = monitor_fovy_deg(pose, geo, width, height)
+    return MonitorSpec(
+        position_m=pose.position_m,
+        look_at_m=pose.look_at_m,
+        up=pose.up,
+        fovy_deg=fovy,
+        width_px=width,
+        height_px=height,
+    )
+
+
 def _parse_lights(value: Any) -> tuple[Light, ...]:
     if not isinstance(value, list):
         raise CellError(f"light: want [[light]] tables, got {_kind(value)}")
@@ -481,8 +596,10 @@ def parse_cell(data: Mapping[str, Any], *, name: str = "paper", path: str | None
     arms_t.done()
     trays = _parse_trays(top.sub("trays"), base.geometry.trays)
     magnet = _parse_magnet(top.sub("magnet"), base.magnet)
+    monitor_t = top.sub("monitor")
     top.done()
     geometry = g.Geometry(square_m=square, border_m=border, pieces=sizes, arms=arms, trays=trays)
+    monitor = _parse_monitor(monitor_t, camera, geometry)
     cell = Cell(
         name=name,
         path=path,
@@ -493,6 +610,7 @@ def parse_cell(data: Mapping[str, Any], *, name: str = "paper", path: str | None
         lights=lights,
         ambient=ambient,
         magnet=magnet,
+        monitor=monitor,
     )
     check_cell(cell)
     return cell
@@ -536,6 +654,7 @@ def check_cell(cell: Cell) -> None:
             )
     _check_reach(geo)
     _check_camera(cell.camera, geo)
+    _check_monitor(cell.monitor, geo)
 
 
 def _check_reach(geo: g.Geometry) -> None:
@@ -605,6 +724,24 @@ def _check_camera(cam: CameraSpec, geo: g.Geometry) -> None:
                 f"board falls at pixel ({col:.0f}, {row:.0f}), outside the "
                 f"{cam.width_px}x{cam.height_px} image (check camera.position_m, "
                 "look_at_m and fovy_deg)"
+            )
+
+
+def _check_monitor(monitor: MonitorSpec, geo: g.Geometry) -> None:
+    """The monitor must see the whole workspace (board plate, trays, reserve) at the board's
+    surface: an intrusion is anything there."""
+    pin = monitor.pinhole
+    try:
+        pin.axes()
+    except CellError as exc:
+        raise CellError(str(exc).replace("camera.", "monitor.")) from None
+    for x, y, _ in _box_corners(geo, 0.0, 0.0)[::2]:
+        col, row, depth = pin.project((x, y, 0.0))
+        if depth <= 0 or not (0.0 <= col <= pin.width_px and 0.0 <= row <= pin.height_px):
+            raise CellError(
+                f"monitor does not see the whole workspace: its corner ({x:.3f}, {y:.3f}) m "
+                "(board, trays and reserve) falls outside the depth image (check "
+                "monitor.position_m, look_at_m and fovy_deg, or leave fovy_deg out)"
             )
 
 

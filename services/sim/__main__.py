@@ -107,8 +107,9 @@ def _add_monitor_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--monitor-size",
         type=int,
-        default=MonitorConfig.width_px,
-        help="the monitor's depth stream, pixels a side (default %(default)s)",
+        default=None,
+        help="the monitor's depth stream, pixels a side (default: the cell's [monitor] size, "
+        "128x128 for the paper cell)",
     )
     p.add_argument(
         "--hold-timeout",
@@ -133,7 +134,7 @@ def _check_numbers(p: argparse.ArgumentParser, args: argparse.Namespace) -> None
         p.error("--realtime must be >= 0")
     for flag, positive in (
         ("--monitor-hz", args.monitor_hz),
-        ("--monitor-size", args.monitor_size),
+        ("--monitor-size", 1 if args.monitor_size is None else args.monitor_size),
         ("--hold-timeout", args.hold_timeout),
     ):
         if not (positive > 0 and math.isfinite(positive)):

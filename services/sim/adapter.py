@@ -410,7 +410,7 @@ class SimRobot:
 
     def _log_safety(self) -> None:
         """The monitor's new events in the log and the last monitor frame's mask (red where
-        something was in the way) over the camera image, at their sim times."""
+        something was in the way) in the monitor sensor's own frame, at their sim times."""
         if not self.rerun_enabled:
             return
         self._log_hand(self.world.time_s)
@@ -427,7 +427,7 @@ class SimRobot:
         if verdict is not None and verdict.changed.any():
             overlay = np.zeros((*verdict.changed.shape, 4), np.uint8)
             overlay[verdict.changed] = (255, 0, 0, 160)
-            recording.log("camera/monitor_mask", rr.Image(overlay))
+            recording.log("monitor/mask", rr.Image(overlay))
         recording.set_sim_time(self.world.time_s)
 
     def _after_command(self) -> None:

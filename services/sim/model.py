@@ -199,6 +199,19 @@ def camera_pose(
     return (px + ox, py + oy, pz + oz), _quat_mul(base, _quat_rpy(roll, pitch, yaw))
 
 
+MONITOR_CAMERA = "monitor"
+"""The workspace monitor's depth sensor in the model (the cell's `[monitor]`)."""
+
+
+def monitor_camera_xml(monitor: cellfile.MonitorSpec) -> str:
+    """The monitor's own camera: its pose and field of view (it renders depth only)."""
+    quat = cellfile.camera_quat(monitor.pinhole.axes())
+    return (
+        f'<camera name="{MONITOR_CAMERA}" pos="{_f(*monitor.position_m)}" '
+        f'quat="{_f(*quat)}" fovy="{monitor.fovy_deg:.12g}"/>'
+    )
+
+
 def _quat_mul(
     a: tuple[float, float, float, float], b: tuple[float, float, float, float]
 ) -> tuple[float, float, float, float]:
@@ -529,6 +542,7 @@ def build_mjcf(
     {_static_scenery(geo, look)}
     {sim_look.lights_xml(look)}
     <camera name="overhead" pos="{_f(*pos)}" quat="{_f(*quat)}" fovy="{cam.fovy_deg:.12g}"/>
+    {monitor_camera_xml(cell.monitor)}
     {pieces}
     {arms}
     {hand_mjcf()}

@@ -2,12 +2,13 @@
 expected scene nor the arms, and what the arms do about it (issue 23). No MuJoCo, no bus;
 time is passed in.
 
-`SceneWatch` compares each monitor frame (a small depth stream of the overhead camera, in
-metres from the camera) with the expected scene, the arms masked out from their known poses.
-The expected scene is the first frame of a motion; what changes under an arm (a piece lifted,
-put down) becomes expected once the arm has moved on, since only the arm was there. Anything
-that comes nearer the camera than the expected scene by `near_m` over `min_pixels` pixels is
-an intrusion.
+`SceneWatch` compares each monitor frame (a small depth stream of the cell's monitor sensor,
+`[monitor]` in the cell file: wider than the vision camera, so that it sees the board, trays,
+reserve and a margin around them; in metres along its optical axis) with the expected scene,
+the arms masked out from their known poses. The expected scene is the first frame of a
+motion; what changes under an arm (a piece lifted, put down) becomes expected once the arm has
+moved on, since only the arm was there. Anything that comes nearer the sensor than the expected
+scene by `near_m` over `min_pixels` pixels is an intrusion.
 
 `Guard` turns the verdicts into the motion's clock rate: a controlled stop on the first frame
 that shows an intrusion within the protective separation of the moving arms' path (or when
@@ -41,15 +42,18 @@ class MonitorConfig:
 
     frame_hz: float = 15.0
     """Monitor frames per second of sim time while an arm moves."""
-    width_px: int = 64
-    """The monitor's stream: a small depth image of the overhead camera."""
-    height_px: int = 64
+    width_px: int | None = None
+    """The monitor's stream size (None: the cell's `[monitor]` size)."""
+    height_px: int | None = None
     near_m: float = 0.02
     """A pixel this much nearer the camera than expected has something in the way."""
     min_pixels: int = 3
     """An intrusion covers at least this many such pixels."""
     arm_margin_px: float = 1.5
     """Added around every projected arm part (the pose is known; its image is not exact)."""
+    touch_m: float = 0.065
+    """An intrusion this close (at the board) to the arms' mask may reach under an arm's image
+    by the next frame: a hand at 1 m/s travels 6.7 cm a frame at 15 frames a second."""
     clear_s: float = 0.5
     """The workspace must be clear this long before the arms resume."""
     hold_timeout_s: float = 60.0
@@ -101,8 +105,33 @@ class MonitorConfig:
 
 
 TOUCH_PX = 8
-"""An intrusion this close to the arms' mask may reach under an arm's image by the next frame
-(a hand at 1 m/s travels about 9 pixels a frame)."""
+"""`touch_m` in pixels when the sensor's pose is not known (64 pixels over the paper's
+52 cm view)."""
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class DepthPinhole:
+    """The monitor sensor's pose and focal length: what puts a depth pixel back into the
+    board frame (its own, not the vision camera's)."""
+
+    position_m: Vec3
+    axes: tuple[Vec3, Vec3, Vec3]
+    """Right, up, back (MuJoCo's camera axes) in the board frame."""
+    focal_px: float
+
+    def board_points(
+        self, shape: tuple[int, int], pixels: np.ndarray, depth_m: np.ndarray
+    ) -> np.ndarray:
+        """Board-frame points (n, 3) of pixels (n, 2: row, col) at their depths."""
+        return pixels_to_board(self.position_m, self.axes, self.focal_px, shape, pixels, depth_m)
+
+    def pixels_for(self, metres: float) -> int:
+        """A distance on the board, at the view's centre, in whole pixels (at least 1)."""
+        back = np.asarray(self.axes[2], float)
+        range_m = float(np.dot(np.asarray(self.position_m, float), back))
+        return max(1, math.ceil(metres * self.focal_px / max(range_m, 1e-6) - 1e-9))
 
 
 def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
@@ -116,6 +145,21 @@ def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
         grown[:, :-1] |= out[:, 1:]
         out = grown
     return out
+
+
+def clustered(changed: np.ndarray) -> np.ndarray:
+    """The changed pixels that have a changed 8-neighbour: a hand is a blob, while a lone
+    pixel is an edge that flickers (a piece settling a fraction of a millimetre on a pixel's
+    boundary). All of them when none has a neighbour (nothing is left out unseen)."""
+    padded = np.pad(changed, 1)
+    rows, cols = changed.shape
+    neighbours = np.zeros(changed.shape, np.int8)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                neighbours += padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols]
+    out: np.ndarray = changed & (neighbours > 0)
+    return out if out.any() else changed
 
 
 def capsule_mask(shape: tuple[int, int], capsules: Sequence[Capsule]) -> np.ndarray:
@@ -152,10 +196,11 @@ class Verdict:
 class SceneWatch:
     """The expected scene and the intrusion decision, frame by frame."""
 
-    def __init__(self, config: MonitorConfig, camera_height_m: float | None = None):
+    def __init__(self, config: MonitorConfig, pinhole: DepthPinhole | None = None):
         self.config = config
-        self.camera_height_m = camera_height_m
-        """The camera's height over the board (depth -> height); None: nothing settles."""
+        self.pinhole = pinhole
+        """The sensor's pose (depth -> height over the board); None: nothing settles."""
+        self.touch_px = TOUCH_PX if pinhole is None else pinhole.pixels_for(config.touch_m)
         self.expected: np.ndarray | None = None
         self._masked: np.ndarray | None = None
         self._pending: np.ndarray | None = None
@@ -186,7 +231,7 @@ class SceneWatch:
             self.expected[changed] = frame[changed]
             settled, intrusion, pixels = pixels, False, 0
             changed = np.zeros_like(changed)
-        near = _dilate(arm_mask, TOUCH_PX)
+        near = _dilate(arm_mask, self.touch_px)
         touches = intrusion and bool((changed & near).any())
         left = self._masked & ~arm_mask
         if intrusion:
@@ -204,6 +249,12 @@ class SceneWatch:
             settled=settled,
         )
 
+    def _height_m(self, changed: np.ndarray, depth: np.ndarray) -> float:
+        """The highest of the changed pixels over the board (the sensor's own pose)."""
+        assert self.pinhole is not None
+        points = self.pinhole.board_points(changed.shape, np.argwhere(changed), depth)
+        return float(points[:, 2].max())
+
     def _settles(self, changed: np.ndarray, frame: np.ndarray) -> bool:
         """A change that touches no edge of the view and has stood still (the same pixels,
         their depth within 5 mm) for `settle_s` of frames: a thing put down."""
@@ -211,8 +262,8 @@ class SceneWatch:
         depth = frame[changed]
         if (
             edge
-            or self.camera_height_m is None
-            or self.camera_height_m - float(depth.min()) > self.config.settle_height_m
+            or self.pinhole is None
+            or self._height_m(changed, depth) > self.config.settle_height_m
         ):
             self._still = None
             return False

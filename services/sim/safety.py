@@ -1,5 +1,6 @@
-"""The workspace monitor in the sim: the overhead camera's small depth stream read at
-`frame_hz` of sim time while an arm moves, the arms masked out from their measured poses,
+"""The workspace monitor in the sim: the cell's monitor sensor (`[monitor]`: a wide depth
+camera of its own, by default at the vision camera's position) read at `frame_hz` of sim
+time while an arm moves, the arms masked out from their measured poses,
 the verdicts turned into every trajectory's clock rate (services/sim/monitor.py); and the
 spectator's hand, its reaches and their ground truth (services/sim/hand.py).
 
@@ -25,18 +26,21 @@ from services.sim import model as sim_model
 from services.sim.hand import ARM_STILL_RAD_S, KEEPOUT_M, early_reach_for, reach_for
 from services.sim.monitor import (
     Capsule,
+    DepthPinhole,
     Guard,
     MonitorConfig,
     SceneWatch,
     Verdict,
     capsule_mask,
+    clustered,
     least_separation_m,
-    pixels_to_board,
     protective_separation_m,
     slow_rate_accel_limit,
     speed_factor,
 )
 from services.sim.world import World
+
+Xyz = tuple[float, float, float]
 
 ARM_HALF_WIDTH_M = 0.02
 """Half the width of an arm part seen from above, for the separation: a link (3 cm wide) or
@@ -44,25 +48,27 @@ the quill with a carried piece's foot (up to 4 cm across)."""
 
 
 def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float) -> list[Capsule]:
-    """Every arm's parts as image capsules from its measured joints: both links at their
-    top face, the quill from the tip (or the carried piece's foot) up to its top."""
+    """Every arm's parts as image capsules of camera `cam` from its measured joints: both
+    links at their top face, the quill from the tip (or the carried piece's foot) up to its
+    top. A radius is scaled at the nearer end's depth (any pose, not only from above)."""
     out: list[Capsule] = []
     t = sim_model.LINK_THICKNESS_M
+    spec = cam.spec
 
-    def px(x: float, y: float, z: float) -> tuple[float, float]:
-        return sim_model.board_to_pixel(cam, x, y, z)
+    def capsule(a: Xyz, b: Xyz, radius_m: float) -> Capsule:
+        c0, r0, d0 = spec.project(a)
+        c1, r1, d1 = spec.project(b)
+        near = max(min(d0, d1), 1e-3)
+        return ((c0, r0), (c1, r1), radius_m * spec.focal_px / near + margin_px)
 
-    def scale(z: float) -> float:
-        return cam.focal_px / (cam.height_m - z)
-
-    for arm, spec in world.geo.arms.items():
+    for arm, arm_spec in world.geo.arms.items():
         s, e, u, x, y, z = world.arm_pose(arm)
-        zl = spec.link_height_m
-        bx, by = spec.base_xy_m
-        ex, ey = kin.elbow_xy(spec, kin.Joints(s, e, u))
+        zl = arm_spec.link_height_m
+        bx, by = arm_spec.base_xy_m
+        ex, ey = kin.elbow_xy(arm_spec, kin.Joints(s, e, u))
         top = zl + 2 * t
-        out.append((px(bx, by, zl + t), px(ex, ey, zl + t), t / 2 * scale(zl + t) + margin_px))
-        out.append((px(ex, ey, top), px(x, y, top), t / 2 * scale(top) + margin_px))
+        out.append(capsule((bx, by, zl + t), (ex, ey, zl + t), t / 2))
+        out.append(capsule((ex, ey, top), (x, y, top), t / 2))
         held = world.holding(arm)
         foot, radius = z, max(sim_model.MAGNET_RADIUS_M, 0.006)
         if held is not None:
@@ -70,8 +76,22 @@ def arm_capsules(world: World, cam: sim_model.CameraConfig, margin_px: float) ->
             foot = z - world.geo.pieces[kind].height_m
             radius = max(radius, world.geo.pieces[kind].base_diameter_m / 2)
         quill_top = z + zl + t + sim_model.QUILL_ABOVE_LINK_M
-        out.append((px(x, y, foot), px(x, y, quill_top), radius * scale(quill_top) + margin_px))
+        out.append(capsule((x, y, foot), (x, y, quill_top), radius))
     return out
+
+
+def monitor_camera(world: World, config: MonitorConfig) -> sim_model.CameraConfig:
+    """The monitor's own sensor (the cell's `[monitor]`), at the config's size if it sets one:
+    not the vision camera, whose view ends at the board's edge."""
+    m = world.cell.monitor
+    cam = sim_model.CameraConfig.from_cell(m.pinhole)
+    return dataclasses.replace(
+        cam,
+        width_px=config.width_px or m.width_px,
+        height_px=config.height_px or m.height_px,
+        noise_std=0.0,
+        lighting_jitter=0.0,
+    )
 
 
 class WorkspaceSafety:
@@ -92,11 +112,10 @@ class WorkspaceSafety:
         self.human_hand = False
         """Teleports are made by a person's hand (World.move_by_hand)."""
         self._rng = np.random.default_rng([seed, 23])
-        cam = world.camera
-        self.cam = dataclasses.replace(
-            cam, width_px=self.config.width_px, height_px=self.config.height_px
-        )
-        """The monitor's stream: the same camera at a small resolution."""
+        self.cam = monitor_camera(world, self.config)
+        """The monitor's stream: its own depth sensor (pose, field of view, size)."""
+        spec = self.cam.spec
+        self.pinhole = DepthPinhole(spec.position_m, spec.axes(), spec.focal_px)
         self._renderer: mujoco.Renderer | None = None
         self._intrusion: tuple[str, float, float] | None = None
         self._early_side: str | None = None
@@ -221,7 +240,7 @@ class WorkspaceSafety:
             return
         self.guard = Guard(self._slip_safe_config())
         self.guard.start(t0)
-        self.watch = SceneWatch(self.config, camera_height_m=self.cam.height_m)
+        self.watch = SceneWatch(self.config, self.pinhole)
         w.motion_rate = self.guard.rate
         self._apply_halt(t0, standing=True)
         self._next_frame_s = t0
@@ -281,15 +300,9 @@ class WorkspaceSafety:
         off, or already halted: a halt holds until the workspace is clear)."""
         if not (verdict.intrusion and self.config.separation) or guard.halted:
             return None, None
-        rows, cols = np.nonzero(verdict.changed)
-        spec = self.cam.spec
-        points = pixels_to_board(
-            spec.position_m,
-            spec.axes(),
-            spec.focal_px,
-            depth.shape,
-            np.stack([rows, cols], axis=1),
-            depth[rows, cols],
+        rows, cols = np.nonzero(clustered(verdict.changed))
+        points = self.pinhole.board_points(
+            depth.shape, np.stack([rows, cols], axis=1), depth[rows, cols]
         )
         segments = self._path_segments()
         separation = least_separation_m(
@@ -384,13 +397,13 @@ class WorkspaceSafety:
         )
 
     def _depth(self) -> np.ndarray:
-        """One frame of the monitor's stream: depth (m) from the overhead camera."""
+        """One frame of the monitor's stream: depth (m along its axis) from its own sensor."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(
                 self.world.model, self.cam.height_px, self.cam.width_px
             )
             self._renderer.enable_depth_rendering()
-        self._renderer.update_scene(self.world.data, "overhead")
+        self._renderer.update_scene(self.world.data, sim_model.MONITOR_CAMERA)
         depth: np.ndarray = self._renderer.render()
         return depth
 
