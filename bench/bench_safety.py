@@ -32,7 +32,10 @@ ply). From report.json:
   than 5 mm from its target after the ply's repairs;
 - plies read right: vision's move detection read the executed move;
 - sim speed: sim seconds of motion per wall second of execution (the monitor's cost), with
-  the monitor on and off in games without intrusions (monitor off: today's speed).
+  the monitor on and off in games without intrusions (monitor off: today's speed);
+- frame cost: in process, before the games, one monitor frame (depth render, the arms' mask,
+  the scene check) with the cell's own monitor sensor and with the old view (the vision
+  camera's, 64x64) in the same run, median over `--cost-frames` frames each.
 """
 
 from __future__ import annotations
@@ -77,6 +80,74 @@ def random_game(plies: int, seed: int) -> tuple[str, str]:
         board.push(move)
     pgn = " ".join(f"{i // 2 + 1}. {s}" if i % 2 == 0 else s for i, s in enumerate(sans))
     return pgn + " *\n", "".join(f"{s}\n" for s in sans[0::2])
+
+
+START_FEN = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
+
+
+def frame_cost(cell: Any, frames: int) -> dict[str, float]:
+    """Median ms per monitor frame part (render, mask, check) for this cell's sensor, the
+    arms moving through e2e4 (in process: the sim's own WorkspaceSafety)."""
+    import chess
+
+    from services.planner.actions import parse_position, plan_actions, standing_pieces
+    from services.planner.config import PlannerConfig
+    from services.planner.core import build_plan
+    from services.sim.monitor import SceneWatch, capsule_mask
+    from services.sim.safety import WorkspaceSafety, arm_capsules
+    from services.sim.world import SimConfig, World
+
+    planner = PlannerConfig()
+    board, _, facts = parse_position(chess.STARTING_FEN, "e2e4")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+    world = World(SimConfig(cell=cell))
+    world.reset(START_FEN)
+    safety = WorkspaceSafety(world, monitor_on=False)
+    watch = SceneWatch(safety.config, safety.pinhole)
+    parts: dict[str, list[float]] = {"render": [], "mask": [], "check": []}
+    world.start_trajectory(traj)
+    step = max(1, int(traj.points[-1].t_s / frames / world.model.opt.timestep))
+    for _ in range(frames):
+        world.step(step)
+        t0 = time.perf_counter()
+        depth = safety._depth()
+        t1 = time.perf_counter()
+        mask = capsule_mask(depth.shape, arm_capsules(world, safety.cam, 1.5))
+        t2 = time.perf_counter()
+        watch.check(depth, mask)
+        t3 = time.perf_counter()
+        for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+            parts[k].append(v * 1000)
+    safety.close()
+    out = {k: statistics.median(v) for k, v in parts.items()}
+    out["frame"] = sum(out.values())
+    return out
+
+
+def show_frame_cost(frames: int) -> None:
+    """The monitor's per-frame cost, its own sensor against the old narrow view."""
+    import dataclasses
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.common import cell as cellfile
+
+    paper = cellfile.PAPER_CELL
+    narrow = dataclasses.replace(
+        paper,
+        monitor=cellfile.MonitorSpec(fovy_deg=cellfile.PAPER_FOVY_DEG, width_px=64, height_px=64),
+    )
+    m = paper.monitor
+    for name, cell in (
+        (f"own sensor {m.width_px}x{m.height_px} {m.fovy_deg:g} deg", paper),
+        ("old view (vision camera) 64x64", narrow),
+    ):
+        f = frame_cost(cell, frames)
+        print(
+            f"frame cost, {name:34s} render {f['render']:.2f} ms  mask {f['mask']:.2f} ms  "
+            f"check {f['check']:.2f} ms  frame {f['frame']:.2f} ms"
+        )
 
 
 def play(
@@ -192,9 +263,17 @@ def main() -> int:
         default=40,
         help="plies of each early-mover game (half of them the robot's)",
     )
+    parser.add_argument(
+        "--cost-frames",
+        type=int,
+        default=200,
+        help="monitor frames timed in process for the frame cost (0: none)",
+    )
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--bus", default="tcp/127.0.0.1:7493")
     args = parser.parse_args()
+    if args.cost_frames > 0:
+        show_frame_cost(args.cost_frames)
     configs = [
         (
             "intrusions, monitor on",

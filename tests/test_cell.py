@@ -217,6 +217,9 @@ slip_accel_m_s2 = 4.0
         ("[trays]\nslots = 10", "trays.slots = 10: want 15..64"),
         ("[magnet]\nrelease_scatter_mm = -1", "magnet.release_scatter_mm"),
         ("name = 3", "name: want a one-line name"),
+        ("[monitor]\nrange_m = 3", "unknown key monitor.range_m"),
+        ("[monitor]\nfovy_deg = 200", "monitor.fovy_deg = 200"),
+        ("[monitor]\nwidth_px = 4096", "monitor.width_px = 4096: want 16..480"),
     ],
 )
 def test_a_bad_key_is_refused_naming_it(text: str, names: str, tmp_path: Path) -> None:
@@ -276,6 +279,89 @@ def test_a_camera_that_does_not_see_the_whole_board_is_refused(
 ) -> None:
     message = _refused(f"[camera]\n{camera}", tmp_path)
     assert why in message
+
+
+def _in_view(cam: cellfile.CameraSpec, point: tuple[float, float, float]) -> bool:
+    col, row, depth = cam.project(point)
+    return depth > 0 and 0 <= col <= cam.width_px and 0 <= row <= cam.height_px
+
+
+def _margin_corners(geo: g.Geometry, margin_m: float) -> list[tuple[float, float, float]]:
+    x0, x1, y0, y1 = cellfile.workspace_box_m(geo)
+    return [
+        (x, y, z)
+        for x in (x0 - margin_m, x1 + margin_m)
+        for y in (y0 - margin_m, y1 + margin_m)
+        for z in (0.0, cellfile.MONITOR_WATCH_HEIGHT_M)
+    ]
+
+
+@pytest.mark.parametrize("path", CELLS, ids=[p.stem for p in CELLS])
+def test_the_monitor_sees_trays_reserve_and_a_margin_the_vision_camera_does_not(
+    path: Path,
+) -> None:
+    """Issue 23: an intrusion is anything in the board, tray or reserve area; the vision
+    camera sees the board and its edge only, the monitor's sensor all of it and 25 cm more."""
+    c = load_cell(path)
+    monitor = c.monitor.pinhole
+    slots = [
+        c.geometry.tray_slot_xy(a, s) for a in g.ARM_IDS for s in (0, c.geometry.trays.slots - 1)
+    ]
+    slots += [c.geometry.reserve_slot_xy(n) for n in g.RESERVE_PIECES]
+    for x, y in slots:
+        assert _in_view(monitor, (x, y, 0.0))
+    assert not all(_in_view(c.camera, (x, y, 0.0)) for x, y in slots)
+    assert all(_in_view(monitor, p) for p in _margin_corners(c.geometry, cellfile.MONITOR_MARGIN_M))
+    assert not all(_in_view(monitor, p) for p in _margin_corners(c.geometry, 0.35))
+
+
+def test_a_cell_without_monitor_gets_one_at_its_camera_sized_to_the_workspace(
+    tmp_path: Path,
+) -> None:
+    c = _cell("[camera]\nposition_m = [0.0, -0.1, 1.4]\nfovy_deg = 22.0", tmp_path)
+    m = c.monitor
+    assert (m.position_m, m.look_at_m, m.up) == (c.camera.position_m, (0, 0, 0), (0, 1, 0))
+    assert (m.width_px, m.height_px) == (128, 128)
+    assert m.fovy_deg == cellfile.monitor_fovy_deg(m.pinhole, c.geometry, 128, 128)
+    assert all(_in_view(m.pinhole, p) for p in _margin_corners(c.geometry, 0.25))
+    narrower = dataclasses.replace(m, fovy_deg=m.fovy_deg - 1.0).pinhole
+    assert not all(_in_view(narrower, p) for p in _margin_corners(c.geometry, 0.25))
+    assert c.camera.fovy_deg == 22.0  # the vision camera is not touched
+    given = _cell(
+        "[monitor]\nposition_m = [0.0, 0.0, 1.5]\nfovy_deg = 80.0\nwidth_px = 96", tmp_path
+    )
+    assert (given.monitor.position_m, given.monitor.fovy_deg) == ((0.0, 0.0, 1.5), 80.0)
+    assert (given.monitor.width_px, given.monitor.height_px) == (96, 128)
+
+
+@pytest.mark.parametrize(
+    ("monitor", "why"),
+    [
+        ("fovy_deg = 24.45", "monitor does not see the whole workspace"),
+        ("look_at_m = [0.0, 0.0, 2.0]", "monitor does not see the whole workspace"),
+        ("up = [0.0, 0.0, 1.0]", "monitor.up"),
+    ],
+)
+def test_a_monitor_that_does_not_see_the_workspace_is_refused(
+    monitor: str, why: str, tmp_path: Path
+) -> None:
+    assert why in _refused(f"[monitor]\n{monitor}", tmp_path)
+
+
+def test_the_model_has_the_monitor_s_camera_and_the_vision_camera_as_before() -> None:
+    import mujoco
+
+    text = sim_model.build_mjcf()
+    narrow = dataclasses.replace(
+        cellfile.PAPER_CELL, monitor=cellfile.MonitorSpec(fovy_deg=10.0, width_px=64)
+    )
+    other = sim_model.build_mjcf(None, narrow)
+    overhead = [ln for ln in text.splitlines() if 'name="overhead"' in ln]
+    assert overhead == [ln for ln in other.splitlines() if 'name="overhead"' in ln]
+    model = mujoco.MjModel.from_xml_string(text)
+    cam = model.camera(sim_model.MONITOR_CAMERA)
+    assert float(model.cam_fovy[cam.id]) == pytest.approx(cellfile.PAPER_CELL.monitor.fovy_deg)
+    assert tuple(model.cam_pos[cam.id]) == pytest.approx(cellfile.PAPER_CELL.monitor.position_m)
 
 
 def test_the_tournament_camera_is_oblique_from_the_side() -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Sequence
 from typing import Any
 
 import chess
@@ -306,7 +307,7 @@ def _run(
     return world, report, seen
 
 
-def _slowed_then_halted(kinds: list[str]) -> bool:
+def _slowed_then_halted(kinds: Sequence[str]) -> bool:
     """Seen, perhaps slowed for while far (the monitor's wide view sees a hand well before it
     is near), then halted, stood and resumed."""
     if "halt" not in kinds:

@@ -485,6 +485,10 @@ def _parse_monitor(t: _Table, camera: CameraSpec, geo: g.Geometry) -> MonitorSpe
     height = t.take("height_px", d.height_px, _integer(16, 480))
     fovy = t.take("fovy_deg", None, _number(1.0, 170.0, "deg"))
     t.done()
+    try:
+        pose.axes()
+    except CellError as exc:
+        raise CellError(str(exc).replace("camera.", "monitor.")) from None
     if fovy is None:
         fovy = monitor_fovy_deg(pose, geo, width, height)
     return MonitorSpec(
@@ -599,6 +603,7 @@ def parse_cell(data: Mapping[str, Any], *, name: str = "paper", path: str | None
     monitor_t = top.sub("monitor")
     top.done()
     geometry = g.Geometry(square_m=square, border_m=border, pieces=sizes, arms=arms, trays=trays)
+    camera.axes()  # a degenerate camera is named as such, not as the monitor it defaults
     monitor = _parse_monitor(monitor_t, camera, geometry)
     cell = Cell(
         name=name,
@@ -731,10 +736,6 @@ def _check_monitor(monitor: MonitorSpec, geo: g.Geometry) -> None:
     """The monitor must see the whole workspace (board plate, trays, reserve) at the board's
     surface: an intrusion is anything there."""
     pin = monitor.pinhole
-    try:
-        pin.axes()
-    except CellError as exc:
-        raise CellError(str(exc).replace("camera.", "monitor.")) from None
     for x, y, _ in _box_corners(geo, 0.0, 0.0)[::2]:
         col, row, depth = pin.project((x, y, 0.0))
         if depth <= 0 or not (0.0 <= col <= pin.width_px and 0.0 <= row <= pin.height_px):
