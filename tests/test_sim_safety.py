@@ -30,6 +30,7 @@ from services.sim.monitor import (
     MonitorConfig,
     SceneWatch,
     capsule_mask,
+    clustered,
     least_separation_m,
     pixels_to_board,
     protective_separation_m,
@@ -209,6 +210,24 @@ def test_pixels_to_board_undoes_the_camera_s_projection() -> None:
         spec.position_m, spec.axes(), spec.focal_px, (64, 64), np.array(pix), np.array(depth)
     )
     assert np.allclose(back, truth, atol=1e-9)
+
+
+def test_the_separation_s_pixels_are_the_blob_not_a_lone_flickering_edge() -> None:
+    changed = np.zeros((16, 16), bool)
+    changed[2:5, 3:6] = True  # a hand
+    changed[12, 12] = True  # one pixel at a piece's edge
+    kept = clustered(changed)
+    assert kept[2:5, 3:6].all() and not kept[12, 12]
+    lone = np.zeros((16, 16), bool)
+    lone[1, 1] = lone[8, 8] = lone[14, 3] = True  # nothing but lone pixels: all of them count
+    assert (clustered(lone) == lone).all()
+
+
+def test_the_touch_margin_is_metres_at_the_sensor_s_own_scale() -> None:
+    old = CameraSpec(width_px=64, height_px=64)  # the vision camera's view at 64x64
+    wide = CameraSpec(fovy_deg=71.0, width_px=128, height_px=128)
+    px = [DepthPinhole(c.position_m, c.axes(), c.focal_px).pixels_for(0.065) for c in (old, wide)]
+    assert px == [8, 5]  # 8 mm and 13 mm pixels at the board
 
 
 def test_the_slow_down_s_ramp_is_limited_by_the_magnet_s_slip() -> None:
