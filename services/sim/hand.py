@@ -6,11 +6,12 @@ geoms collide only with the arms' parts (contype/conaffinity bit 2: never with p
 board), with a near-zero contact stiffness on both sides: a contact is listed in MuJoCo's
 contact list, where the safety bench counts it, and pushes nothing. The camera sees it.
 
-`Reach` is the pure part: a minimum-jerk reach from outside the camera's view to a point
-short of the target square, a dwell, the same way back, advanced step by step. A person sees
-a robot that stands in the way and stops short of it (`KEEPOUT_M`), waiting out the dwell
-there; a robot that moves into the hand is not foreseen. That is the case the monitor is for:
-with it off, the arm runs into the hand. `HandBody` writes the pose into the model and reads
+`Reach` is the pure part: a minimum-jerk reach from beside the board (outside the vision
+camera's view, inside the monitor sensor's) to a point short of the target square, a dwell,
+the same way back, advanced step by step. A person sees a robot that stands in the way and
+stops short of it (`KEEPOUT_M`), waiting out the dwell there; a robot that moves into the
+hand is not foreseen. That is the case the monitor is for: with it off, the arm runs into the
+hand. `HandBody` writes the pose into the model and reads
 the contacts and distances between the hand and the arms (ground truth: for reports, the
 bench and the person's own eyes, never for the monitor).
 """
@@ -35,7 +36,7 @@ CONTACT_SOLIMP = "0.0001 0.0001 0.001 0.5 2"
 nine tenths of the arm's acceleration into the hand, tens of newtons). Listed, no push."""
 SKIN_RGB = (0.80, 0.62, 0.52)
 PARK_XYZ_M = (0.0, -1.6, 0.4)
-"""Where the hand waits, far outside the camera's view."""
+"""Where the hand waits, outside every camera's view (the monitor's wide one included)."""
 HOVER_Z_M = 0.15
 """The fingers' height over the board while reaching: above the tallest piece (king 9.6 cm)
 with room, at the height the quill passes through (so a hand meets a moving arm)."""
@@ -43,7 +44,8 @@ STANDOFF_M = 0.0
 """The fingertips stop this far short of the target square's centre: right over it, where the
 quill comes down."""
 START_R_M = 0.45
-"""The reach starts this far from the board centre, outside the camera's view."""
+"""The reach starts at rest this far from the board centre: outside the vision camera's view,
+inside the monitor's (which sees it from the reach's first frame)."""
 KEEPOUT_M = 0.06
 """A person's hand stops this far from a robot arm that stands still in its way."""
 ARM_STILL_RAD_S = 0.05
@@ -161,9 +163,8 @@ class Reach:
 def reach_for(square: str, start_s: float, rng: np.random.Generator, arm: str) -> Reach:
     """A spectator's reach toward a square across the files, at human speed (0.5-0.9 s each
     way, a dwell of 0.3-1.2 s), seeded by `rng`. It comes from the side away from the moving
-    `arm`'s tray and rest pose (white's east, black's west): the trays lie outside the overhead
-    camera's view, where no monitor on this camera could see a hand (a cell that wants them
-    watched needs a camera that covers them)."""
+    `arm`'s tray and rest pose (white's east, black's west), as when the monitor could not see
+    the trays, so that the safety bench's figures compare across runs."""
     x, y = g.square_center(square)
     side = -1.0 if arm == "w" else 1.0
     start = (side * START_R_M, y + float(rng.uniform(-0.05, 0.05)), HOVER_Z_M + 0.03)
