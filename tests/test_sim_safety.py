@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import chess
@@ -18,10 +20,17 @@ import pytest
 from schemas.messages import ArmTrajectory, SafetyReport
 from services.common import geometry as g
 from services.common.bus import BusOptions
-from services.common.cell import PAPER_CELL, PAPER_FOVY_DEG, CameraSpec, Cell, MonitorSpec
+from services.common.cell import (
+    PAPER_CELL,
+    PAPER_FOVY_DEG,
+    CameraSpec,
+    Cell,
+    MonitorSpec,
+    load_cell,
+)
 from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
-from services.planner.config import PlannerConfig
+from services.planner.config import PlannerConfig, cell_limits
 from services.planner.core import build_plan
 from services.sim.hand import Reach
 from services.sim.monitor import (
@@ -425,6 +434,39 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
         e2e4, monitor_on=True, reach=_far_reach(), config=MonitorConfig(separation=False)
     )
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
+
+
+CAPTURE_E4D5 = "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 2"
+
+
+@pytest.mark.parametrize("name", ["paper", "tournament"])
+def test_a_capture_to_the_tray_alone_is_no_intrusion_in_the_monitor_s_wide_view(name: str) -> None:
+    """The arms and what they carry are masked in the sensor's own frame: exd5 takes the pawn
+    to the tray (now in view) and goes home with nothing seen."""
+    cell = load_cell(Path(__file__).resolve().parents[1] / "deploy" / "cells" / f"{name}.toml")
+    free, carrying = cell_limits(cell.geometry)
+    planner = PlannerConfig(geometry=cell.geometry, free=free, carrying=carrying)
+    board, _, facts = parse_position(CAPTURE_E4D5, "e4d5")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+    world = World(SimConfig(cell=cell))
+    world.reset(CAPTURE_E4D5)
+    safety = WorkspaceSafety(world, monitor_on=True)
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    try:
+        while world.busy("w"):
+            world.step(5)
+            safety.tick()
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    assert report.monitor_frames > 50 and report.events == ()
+    poses = {p.piece: p for p in world.piece_poses()}
+    assert poses["whitepawn5"].square == "d5"
+    tx, ty = cell.geometry.tray_slot_xy("w", 0)
+    assert math.hypot(poses["blackpawn4"].x_m - tx, poses["blackpawn4"].y_m - ty) < 0.01
 
 
 NARROW_VIEW = dataclasses.replace(
