@@ -497,9 +497,12 @@ def test_a_hand_over_the_tray_outside_the_vision_camera_s_view_halts_the_arm_goi
     assert 2.2 < halt.t_s < 3.2  # while the arm goes home, before it is there
     assert report.hand_contacts == 0
     assert report.least_distance_m is not None and report.least_distance_m > 0.03
-    # The old monitor, the vision camera's view, never sees that hand.
-    _, narrow, _ = _run(e2e4, monitor_on=True, reach=reach, cell=NARROW_VIEW)
+    # The old monitor, the vision camera's view, never sees that hand, which the arm going
+    # home passes within a finger's width of, as with no monitor at all.
+    fresh = dataclasses.replace(reach, phase="wait", clock_s=0.0, waited_s=0.0, u=0.0)
+    _, narrow, _ = _run(e2e4, monitor_on=True, reach=fresh, cell=NARROW_VIEW)
     assert narrow.events == ()
+    assert narrow.least_distance_m is not None and narrow.least_distance_m < 0.03
 
 
 def test_a_slow_down_while_the_arm_carries_its_pawn_never_slips_it(e2e4: ArmTrajectory) -> None:
