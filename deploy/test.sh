@@ -13,4 +13,7 @@ echo "== ruff format"
 echo "== mypy"
 .venv/bin/mypy
 echo "== pytest"
-.venv/bin/python -m pytest "$@"
+# Two workers, one test file each at a time: most of the suite's time is real processes waiting
+# on each other (lossy UDP, deadlines, a browser), so two files at once roughly halve it on two
+# cores. CHESSBOT_TEST_WORKERS=0 runs it in one process.
+.venv/bin/python -m pytest -n "${CHESSBOT_TEST_WORKERS:-2}" --dist loadfile "$@"
