@@ -25,7 +25,8 @@ single low lamp."""
 
 def _truth(cell: cellfile.Cell, xyz: list[tuple[float, float, float]]) -> np.ndarray:
     """Where the cell's camera shows board points (OpenCV's convention: pixel centres)."""
-    return np.array([cell.camera.project(p)[:2] for p in xyz]) - 0.5
+    pixels: np.ndarray = np.array([cell.camera.project(p)[:2] for p in xyz]) - 0.5
+    return pixels
 
 
 @pytest.mark.parametrize("cell", CELLS, ids=lambda c: c.name)

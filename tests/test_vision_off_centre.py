@@ -28,7 +28,8 @@ def _truth_mm(scene: Scene, square: int) -> np.ndarray:
     name = scene.names[chess.square_name(square)]
     pose = scene.world.piece_pose(name)
     cx, cy = scene.world.geo.square_center(chess.square_name(square))
-    return np.array([pose.x_m - cx, pose.y_m - cy]) * 1e3
+    offset_mm: np.ndarray = np.array([pose.x_m - cx, pose.y_m - cy]) * 1e3
+    return offset_mm
 
 
 @pytest.fixture(scope="module")

@@ -269,7 +269,8 @@ def _wood(rng: np.random.Generator, n: int, rgb: Rgb) -> np.ndarray:
 def _vinyl(rng: np.random.Generator, n: int, rgb: Rgb) -> np.ndarray:
     """A printed vinyl square: the colour with a faint mottle."""
     shade = 1.0 + 0.025 * _smooth_noise(rng, n, 6) + rng.normal(0, 0.01, (n, n))
-    return np.clip(np.asarray(rgb)[None, None, :] * shade[:, :, None], 0.0, 1.0)
+    out: np.ndarray = np.clip(np.asarray(rgb)[None, None, :] * shade[:, :, None], 0.0, 1.0)
+    return out
 
 
 def board_texture(look: SceneLook, *, px: int = BOARD_TEXTURE_PX) -> np.ndarray:
