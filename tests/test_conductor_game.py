@@ -19,6 +19,7 @@ from schemas.messages import (
     PiecePoses,
     PlanReply,
     PlanRequest,
+    PlyRecord,
     ReadBoardReply,
 )
 from services.common import geometry as g
@@ -169,6 +170,66 @@ def test_loop_resyncs_by_full_read_or_stops_without_advancing() -> None:
     with pytest.raises(GameFault, match="squares e4, e2 differ"):
         Conductor(game, FakePorts(game, vision_lies=True, board_matches=False), Sides()).play_ply()
     assert game.ply == 0 and game.record.pending_uci == "a2a3"
+
+
+class KnockedKnight(FakePorts):
+    """The robot's a2a3 is made, but its arm knocked black's g8 knight onto h6: vision cannot
+    read the move, the board read shows the knight off its square until an arm re-places it."""
+
+    def __init__(self, game: Game):
+        super().__init__(game, vision_lies=True, board_matches=False)
+        self.executed = 0
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        self.executed += 1
+        return super().execute(trajectory)
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        if self.executed >= 2:  # the move, then the re-placing
+            return ReadBoardReply(placement="", matches_expected=True, mismatched_squares=())
+        seen = chess.Board()
+        seen.push_uci("a2a3")
+        seen.remove_piece_at(chess.G8)
+        seen.set_piece_at(chess.H6, chess.Piece(chess.KNIGHT, chess.BLACK))
+        return ReadBoardReply(
+            placement=seen.board_fen(), matches_expected=False, mismatched_squares=("g8", "h6")
+        )
+
+
+def _knocked_ply(sides: Sides, hand_seen: bool | None) -> tuple[Game, KnockedKnight, PlyRecord]:
+    game = Game.new()
+    ports = KnockedKnight(game)
+    hooks = Hooks(hand_seen=None if hand_seen is None else lambda: hand_seen)
+    row = Conductor(game, ports, sides, hooks=hooks).play_ply()
+    return game, ports, row
+
+
+PUT_BACK = r"the black knight left g8 \(seen on h6\): put it back on g8"
+
+
+@pytest.mark.parametrize(
+    ("sides", "hand_seen"),
+    [(Sides(), None), (Sides(), False), (Sides(black="human"), False)],
+    ids=["robots-no-monitor", "robots-no-hand-seen", "human-no-hand-seen"],
+)
+def test_a_piece_the_arm_knocked_off_its_square_is_re_placed_by_the_arm(
+    sides: Sides, hand_seen: bool | None
+) -> None:
+    game, ports, row = _knocked_ply(sides, hand_seen)
+    assert game.ply == 1 and ports.executed == 2
+    assert any("lay on h6 instead of g8" in f for f in row.faults), row.faults
+
+
+@pytest.mark.parametrize(
+    ("sides", "hand_seen"),
+    [(Sides(black="human"), None), (Sides(black="human"), True), (Sides(), True)],
+    ids=["human-no-monitor", "human-hand-seen", "robots-spectator-hand-seen"],
+)
+def test_a_piece_a_hand_may_have_moved_is_asked_back_not_re_placed(
+    sides: Sides, hand_seen: bool | None
+) -> None:
+    with pytest.raises(GameFault, match=PUT_BACK):
+        _knocked_ply(sides, hand_seen)
 
 
 class CallLog(FakePorts):

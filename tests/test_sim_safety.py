@@ -540,3 +540,33 @@ def test_the_early_mover_halts_the_robot_which_finishes_its_move_when_clear(wind
     assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
     assert report.hand_contacts == 0
     assert square == "e4"  # the robot's own move, finished after the hand had gone
+
+
+def test_a_plys_reports_taken_in_parts_merge_into_one_row() -> None:
+    """hand_seen asks the monitor mid-ply, which empties its report: the ply's row must still
+    hold everything, in order."""
+    from schemas.messages import SafetyEvent, SafetyReport
+    from services.conductor.safety import merged
+
+    first = SafetyReport(
+        stamp_s=1.0,
+        monitor_on=True,
+        events=(SafetyEvent(kind="intrusion", t_s=0.5), SafetyEvent(kind="halt", t_s=0.5)),
+        hand_contacts=2,
+        least_distance_m=0.04,
+        monitor_frames=15,
+        reach_least_m=(0.04,),
+    )
+    last = SafetyReport(
+        stamp_s=3.0,
+        monitor_on=True,
+        events=(SafetyEvent(kind="resume", t_s=2.0),),
+        hand_contacts=1,
+        least_distance_m=None,
+        monitor_frames=30,
+    )
+    row = merged([first, last])
+    assert [e.kind for e in row.events] == ["intrusion", "halt", "resume"]
+    assert (row.hand_contacts, row.least_distance_m, row.monitor_frames) == (3, 0.04, 45)
+    assert row.reach_least_m == (0.04,) and row.stamp_s == 3.0
+    assert merged([last]) is last

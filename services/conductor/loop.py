@@ -53,7 +53,14 @@ from services.conductor.clock import (
 from services.conductor.game import Game, MoveInputError, board_diagram, claimable_draw
 from services.conductor.human_input import human_command
 from services.conductor.options import with_engine
-from services.conductor.ports import ActivityListener, GameEnd, GameFault, HumanInput, Ports
+from services.conductor.ports import (
+    ActivityListener,
+    GameEnd,
+    GameFault,
+    HandSeen,
+    HumanInput,
+    Ports,
+)
 from services.conductor.repair import BoardCheck, placement_errors_mm, ply_targets
 
 NO_TIME = PlyTiming(vision_ms=0.0, solver_ms=0.0, plan_ms=0.0, motion_s=0.0, wall_s=0.0)
@@ -102,6 +109,8 @@ class Hooks:
     """Shows the human the board and help."""
     on_activity: ActivityListener | None = None
     """What the robot side does now."""
+    hand_seen: HandSeen | None = None
+    """Whether the workspace monitor saw a hand in this ply: who moved a piece the ply did not."""
 
 
 class Conductor:
@@ -123,7 +132,9 @@ class Conductor:
         self.hooks = hooks or Hooks()
         self.geo = geo
         """The cell's geometry: square centres for re-placing and placement errors."""
-        self.board_check = BoardCheck(ports, geo)
+        humans = frozenset(c for c in chess.COLORS if sides.actor(c) == "human")
+        self.board_check = BoardCheck(ports, geo, humans)
+        self.board_check.hand_seen = self.hooks.hand_seen
         self.board_check.ask_human = self.hooks.human_fix or self.hooks.human_input
         self.claim_after: GameEnd | None = None
         """A draw claimed with the move just played ("draw MOVE", or a robot's claim with its

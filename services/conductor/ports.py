@@ -60,5 +60,7 @@ class Ports(Protocol):
 
 HumanInput = Callable[[chess.Board, str], str]
 """(board, prompt) -> a line typed by the human (raises EOFError when input ends)."""
+HandSeen = Callable[[], "bool | None"]
+"""Whether the workspace monitor has seen a hand in the ply so far (None: no monitor watched)."""
 ActivityListener = Callable[[Activity, str], None]
 """(activity, detail): what the robot side does now (GameView.activity), for a page."""

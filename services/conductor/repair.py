@@ -32,7 +32,7 @@ from schemas.messages import (
 from services.common import geometry as g
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
-from services.conductor.ports import GameFault, HumanInput, Ports
+from services.conductor.ports import GameFault, HandSeen, HumanInput, Ports
 from services.conductor.safety import moved_before_finished
 
 RECENTRE_MM = 4.0
@@ -46,10 +46,16 @@ HUMAN_FIX_TRIES = 3
 class BoardCheck:
     """Verifies each ply's move from the camera and puts the board right, through the ports."""
 
-    def __init__(self, ports: Ports, geo: g.Geometry = g.PAPER):
+    def __init__(
+        self, ports: Ports, geo: g.Geometry = g.PAPER, humans: frozenset[chess.Color] = frozenset()
+    ):
         self.ports = ports
         self.geo = geo
         """The cell's geometry: square centres for re-placing."""
+        self.humans = humans
+        """The sides a person plays."""
+        self.hand_seen: HandSeen | None = None
+        """Whether the workspace monitor saw a hand in this ply (None: nothing asks)."""
         self.ask_human: HumanInput | None = None
         """Asks the human to put a wrong board right (None: a human's wrong board stops)."""
 
@@ -125,9 +131,10 @@ class BoardCheck:
         """The board does not show the robot's move: re-place its dropped piece; GameFault
         naming the squares when that is not what happened or does not work (or when a person
         moved one of their pieces before the robot finished: they put it back)."""
-        early = moved_before_finished(read.placement, expected, game.board.turn)
-        if early is not None:
-            raise GameFault(f"{what}: {early}")
+        if self._hand_may_have_moved(game.board.turn):
+            early = moved_before_finished(read.placement, expected, game.board.turn)
+            if early is not None:
+                raise GameFault(f"{what}: {early}")
         found = misplaced_piece(read, expected)
         if found is not None:
             seen_on, belongs_on = found
@@ -151,6 +158,15 @@ class BoardCheck:
                 return check, image
             read = check
         raise GameFault(board_fault(what, read, detection))
+
+    def _hand_may_have_moved(self, mover: chess.Color) -> bool:
+        """Whether a person's hand may have moved the other side's piece in the mover's ply:
+        the workspace monitor saw one, or, where no monitor watched, the other side is a
+        person's. Otherwise the arm knocked it, and the arm re-places it."""
+        seen = self.hand_seen() if self.hand_seen is not None else None
+        if seen is None:
+            return (not mover) in self.humans
+        return seen
 
     def _ask_human(
         self,

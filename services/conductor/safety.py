@@ -102,6 +102,8 @@ class SafetyDriver:
         self.available = True
         """False when neither a sim nor a hardware gateway's monitor answers: nothing more is
         asked."""
+        self._held: list[SafetyReport] = []
+        """This ply's reports taken before its end (hand_seen), for its row."""
         self.route = Routes.SIM_SAFETY
         """Where the ply's safety rows come from: the sim, or the hardware gateway's
         monitor (gateway/hardware/safety: its events on its own clock, no hands to send)."""
@@ -189,18 +191,37 @@ class SafetyDriver:
         early mover in it."""
         self._early_open = False
 
-    def after_ply(self) -> dict[str, Any] | None:
-        """The ply's safety row (PlySafety as a dict), or None without a sim."""
-        self._early_open = True
-        if not self.available:
-            return None
+    def _ask(self) -> SafetyReport | None:
+        """The monitor's report since the last ask (None: none came)."""
         try:
-            rep = self.service.request(
+            return self.service.request(
                 self.route, SafetyQuery(), SafetyReport, timeout_s=SAFETY_TIMEOUT_S
             )
         except BusError as exc:
             log.warning("no safety report for the ply: %s", exc)
             return None
+
+    def hand_seen(self) -> bool | None:
+        """Whether the monitor has seen something come into the workspace in this ply so far
+        (its own events, never the sim's ground truth); None when no monitor watched."""
+        if not self.available or not self.monitor:
+            return None
+        rep = self._ask()
+        if rep is None:
+            return None
+        self._held.append(rep)
+        return any(e.kind == "intrusion" for r in self._held for e in r.events)
+
+    def after_ply(self) -> dict[str, Any] | None:
+        """The ply's safety row (PlySafety as a dict), or None without a sim."""
+        self._early_open = True
+        if not self.available:
+            return None
+        last = self._ask()
+        held, self._held = self._held, []
+        if last is None:
+            return None
+        rep = merged([*held, last])
         return {
             "monitor_on": rep.monitor_on,
             "events": [dataclasses.asdict(e) for e in rep.events],
@@ -210,6 +231,21 @@ class SafetyDriver:
             "monitor_frames": rep.monitor_frames,
             "clock": rep.clock,
         }
+
+
+def merged(reports: list[SafetyReport]) -> SafetyReport:
+    """One report for a ply asked in parts: events and reaches in order, counts summed."""
+    if len(reports) == 1:
+        return reports[0]
+    least = [r.least_distance_m for r in reports if r.least_distance_m is not None]
+    return dataclasses.replace(
+        reports[-1],
+        events=tuple(e for r in reports for e in r.events),
+        hand_contacts=sum(r.hand_contacts for r in reports),
+        least_distance_m=min(least) if least else None,
+        monitor_frames=sum(r.monitor_frames for r in reports),
+        reach_least_m=tuple(d for r in reports for d in r.reach_least_m),
+    )
 
 
 def _sum_known(values: list[int | None]) -> int | None:

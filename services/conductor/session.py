@@ -313,6 +313,7 @@ class Session:
             persist=lambda: persistence.save_state(self.out, self.game),
             show=printed,
             on_activity=desk.on_activity if desk else None,
+            hand_seen=self.safety.hand_seen if self.safety is not None else None,
         )
         sides = Sides(
             white=opts.white,
