@@ -397,12 +397,13 @@ def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(e2e4: ArmT
 
 
 def _far_reach() -> Reach:
-    """A spectator leaning in at the a8 corner during e2e4: about 30 cm from the white arm's
-    path at its nearest, beyond the protective separation (27 cm at full speed)."""
+    """A spectator leaning in over a7 during e2e4 (clear of black's arm at rest at the a8
+    corner, which a person does not brush past): 28 cm from the white arm's path at its
+    nearest, beyond the protective separation (27 cm at full speed)."""
     return Reach(
         start_s=0.3,
-        start_xyz_m=(-0.45, 0.25, 0.18),
-        stop_xyz_m=(-0.22, 0.20, 0.15),
+        start_xyz_m=(-0.45, 0.14, 0.18),
+        stop_xyz_m=(-0.24, 0.12, 0.15),
         reach_s=0.7,
         dwell_s=1.5,
     )
@@ -467,6 +468,36 @@ def test_a_capture_to_the_tray_alone_is_no_intrusion_in_the_monitor_s_wide_view(
     assert poses["whitepawn5"].square == "d5"
     tx, ty = cell.geometry.tray_slot_xy("w", 0)
     assert math.hypot(poses["blackpawn4"].x_m - tx, poses["blackpawn4"].y_m - ty) < 0.01
+
+
+def test_a_person_stops_short_of_an_arm_at_rest_while_the_other_arm_moves() -> None:
+    """The spectator's own eyes: reaching from the east for f1 during black's Bb5-f1, the hand
+    passes white's arm standing at rest (0.34, -0.27); it stops 6 cm short of it rather than
+    brushing past (it came within 10-18 mm when only a wholly still robot stopped it)."""
+    fen = "8/8/8/Pb3kp1/3P3p/1P2KN2/7P/8 b - - 6 49"
+    planner = PlannerConfig()
+    board, _, facts = parse_position(fen, "b5f1")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "b", standing_pieces(board, "b", 0), planner).trajectory
+    x, y = g.square_center("f1")
+    world = World()
+    world.reset(fen)
+    safety = WorkspaceSafety(world, monitor_on=False)
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    world.hand.start(Reach(0.3, (0.45, y - 0.05, 0.18), (x, y, 0.15), reach_s=0.7, dwell_s=0.5))
+    blocked = False
+    try:
+        while world.busy("b"):
+            world.step(5)
+            safety.tick()
+            blocked |= world.hand.blocked
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    assert blocked and report.hand_contacts == 0
+    assert report.least_distance_m is not None and report.least_distance_m > 0.04
 
 
 NARROW_VIEW = dataclasses.replace(

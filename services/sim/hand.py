@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from schemas.messages import ArmId
 from services.common import geometry as g
 
 HAND_BIT = 2
@@ -211,6 +212,12 @@ class HandBody:
         self.arm_geoms = np.flatnonzero(
             np.isin(model.geom_bodyid, arm_bodies) & (model.geom_contype & HAND_BIT != 0)
         )
+        per_arm = {a: arm_bodies[3 * i : 3 * i + 3] for i, a in enumerate(g.ARMS)}
+        self.geoms_of_arm: dict[ArmId, np.ndarray] = {
+            a: self.arm_geoms[np.isin(model.geom_bodyid[self.arm_geoms], bodies)]
+            for a, bodies in per_arm.items()
+        }
+        """Each arm's geoms that the hand can meet (a person stops short of one that stands)."""
         self._model = model
         self._bits = (
             model.geom_conaffinity[self.geoms].copy(),
@@ -288,6 +295,21 @@ class HandBody:
         if hit:
             self.contacts += 1
         return hit
+
+    def arms_within(
+        self, model: mujoco.MjModel, data: mujoco.MjData, within_m: float
+    ) -> list[ArmId]:
+        """The arms with a part within `within_m` of the hand now (not folded into
+        `least_m`: for the person's own eyes)."""
+        return [
+            arm
+            for arm, geoms in self.geoms_of_arm.items()
+            if any(
+                mujoco.mj_geomDistance(model, data, h, a, within_m, None) < within_m
+                for h in self.geoms.tolist()
+                for a in geoms.tolist()
+            )
+        ]
 
     def distance_m(
         self, model: mujoco.MjModel, data: mujoco.MjData, within_m: float = 0.5

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from schemas.codec import field_array
-from schemas.messages import ArmTrajectory, SafetyEvent, SafetyReport
+from schemas.messages import ArmId, ArmTrajectory, SafetyEvent, SafetyReport
 from services.common import geometry as g
 from services.common import kinematics as kin
 from services.common.refusal import Refused
@@ -254,8 +254,11 @@ class WorkspaceSafety:
             d = w.hand.distance_m(w.model, w.data)
             self._reach_least = min(self._reach_least, d)
             # The person's own eyes (not the monitor's): a hand stops short of an arm that
-            # stands in its way.
-            w.hand.blocked = d < KEEPOUT_M and self._arms_still()
+            # stands in its way, while the other arm moves too (it brushed past white's arm at
+            # rest, 15-18 mm, reaching for rank 1 during black's moves).
+            w.hand.blocked = d < KEEPOUT_M and any(
+                self._arm_still(a) for a in w.hand.arms_within(w.model, w.data, KEEPOUT_M)
+            )
         elif self._reach_open and w.hand.reach is None:
             self._attach_least()
         self._apply_halt(t)
@@ -390,11 +393,9 @@ class WorkspaceSafety:
                     events[i] = dataclasses.replace(events[i], least_distance_m=least)
                     return
 
-    def _arms_still(self) -> bool:
+    def _arm_still(self, arm: ArmId) -> bool:
         d = self.world.data
-        return all(
-            float(np.abs(d.qvel[self.world.arm_dofs(a)]).max()) < ARM_STILL_RAD_S for a in g.ARM_IDS
-        )
+        return float(np.abs(d.qvel[self.world.arm_dofs(arm)]).max()) < ARM_STILL_RAD_S
 
     def _depth(self) -> np.ndarray:
         """One frame of the monitor's stream: depth (m along its axis) from its own sensor."""
