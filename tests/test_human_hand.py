@@ -49,6 +49,9 @@ def test_the_hand_makes_every_kind_of_move_and_vision_reads_it(
     took = world.time_s - t0
     assert 1.5 * len(teleports) <= took <= 4.0 * len(teleports) + 0.1
     assert world.hand.reach is None and not world.hand.active()
+    # The person's hand never touches the robot arms standing at rest (the one above the
+    # tray a captured piece goes to included).
+    assert world.hand.contacts == 0
     for tp in teleports:
         pose = next(p for p in world.piece_poses() if p.piece == g.canonical_piece(tp.piece))
         assert pose.tilt_rad < 0.01 and abs(pose.z_m) < 0.002
@@ -57,3 +60,26 @@ def test_the_hand_makes_every_kind_of_move_and_vision_reads_it(
             assert math.hypot(pose.x_m - x, pose.y_m - y) < 0.0065  # 3 sigma, both axes
     result = VisionCore().detect_move(fen, before, world.render())
     assert result.move_uci == uci, result.reason
+
+
+TRAY_FILLERS = [
+    f"black{kind}{i}"
+    for kind, n in (("pawn", 8), ("knight", 2), ("bishop", 2))
+    for i in range(1, n + 1)
+] + ["blackrook1", "blackrook2", "blackqueen"]
+
+
+@pytest.mark.parametrize("already", [0, 8, 14])
+def test_a_capture_carried_to_a_filling_tray_never_touches_the_arm_resting_above_it(
+    already: int,
+) -> None:
+    """White's tray fills from the board's edge toward white's arm, whose quill rests above
+    its far rows: the hand carrying a captured pawn there keeps clear of it."""
+    fen = "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR w KQkq d6 0 2"
+    world = World()
+    world.reset(fen)
+    for name in [f for f in TRAY_FILLERS if f != "blackpawn4"][:already]:
+        world.teleport(name, "off")
+    captured = Game.new(fen).hand_teleports(chess.Move.from_uci("e4d5"))[0]
+    assert world.move_by_hand(captured.piece, captured.space) == f"tray:w:{already}"
+    assert world.hand.contacts == 0

@@ -333,8 +333,13 @@ class Carry:
 
     @property
     def yaw_rad(self) -> float:
-        """Heading of the fingers: from the start toward the piece."""
-        (x0, y0, _), (x1, y1, _) = self.points[0], self.points[1]
+        """Heading of the fingers: from where the arm came in (the start) toward the fingers
+        now, so the forearm trails back toward the person, as an arm pivots at its elbow. A
+        forearm held at the first heading swept over the tray beside the board, under the
+        robot arm resting above it."""
+        (x0, y0, _), (x1, y1, _) = self.points[0], self.position() or self.points[1]
+        if math.hypot(x1 - x0, y1 - y0) < 0.05:
+            x1, y1, _ = self.points[1]
         return math.atan2(y1 - y0, x1 - x0)
 
     @property
@@ -387,20 +392,25 @@ def carry_for(
 ) -> Carry:
     """A person's move of a piece from `piece_xy` to `target_xy` (already scattered), reached
     from their side of the board (`human_side` -1: white's, y < 0; +1: black's): 1.5-4 s in
-    all with a hesitation before it, seeded by `rng`."""
+    all with a hesitation before it, seeded by `rng`. A piece taken off the board is carried
+    to the tray only as high as the tray's pieces need (never a king), under the quill of the
+    robot arm that rests above the tray."""
     tallest = max(p.height_m for p in g.PIECES.values())
     carry_z = tallest + CARRY_CLEAR_M + piece_height_m
-    top = piece_height_m
     (px, py), (tx, ty) = piece_xy, target_xy
+    top = piece_height_m
+    on_board = max(abs(tx), abs(ty)) < 4 * g.SQUARE_M
+    captured = max(p.height_m for name, p in g.PIECES.items() if name != "king")
+    target_z = carry_z if on_board else captured + CARRY_CLEAR_M + piece_height_m
     start = (px + float(rng.uniform(-0.08, 0.08)), human_side * START_R_M, carry_z + 0.03)
     points = [
         start,
         (px, py, carry_z),
         (px, py, top),
         (px, py, carry_z),
-        (tx, ty, carry_z),
+        (tx, ty, target_z),
         (tx, ty, top + PUT_DOWN_M),
-        (tx, ty, carry_z),
+        (tx, ty, target_z),
         start,
     ]
     lengths = [math.dist(a, b) for a, b in itertools.pairwise(points)]
