@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, sampling
+from services.vision import board_pose, board_read, sampling, silhouette
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -81,6 +81,13 @@ SEEN_FRAC = 0.4
 PIECE_FRAC = 0.08
 """Share of a square's seen samples (base and axis) that show a piece's colour from which the
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
+
+PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+SIDE_CONFIRM_CONF = 0.1
+"""An oblique promotion's type is confirmed from this confidence of its side view (the gap
+to the next type over that type's distance); below it the move is refused."""
+SIDE_KEEP_CONF = 0.2
+"""A promoted piece's side view is kept as its type's from this confidence."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,10 @@ class LearnedVision:
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
+        self._sides = silhouette.SilhouetteBank()
+        """Side views of the pieces confirmed moves put down (an oblique promotion's type)."""
+        self._last_changed: np.ndarray | None = None
+        """The last detection's change mask (what a side view is cut from)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -274,6 +285,7 @@ class LearnedVision:
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps, board)
+        self._last_changed = changed
         frac = self._square_changes(changed, maps, board)
         touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
         scores, anatomy = self._score_moves(
@@ -431,7 +443,11 @@ class LearnedVision:
                 # square the other does not fit), the scores ranked them the other way
                 margin = APPEARANCE_WEIGHT * len(unfit)
         if chess.Move.from_uci(best).promotion:
-            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin, runner)
+            typed = self._type_promotion(best, board, a_img, conf, margin, runner)
+            if isinstance(typed, MoveResult):
+                return replace(typed, scores=scores)
+            best, conf, margin, runner = typed
+        self._keep_side_view(best, board, a_img, conf)
         if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
             # legality names the type of every moved piece but a promoted one
             after_board = board.copy(stack=False)
@@ -470,6 +486,76 @@ class LearnedVision:
             conf, margin = type_conf, d2 - d1
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
+
+    def _side_view(
+        self, board: chess.Board, move: chess.Move, a_img: np.ndarray
+    ) -> silhouette.Silhouette | None:
+        """The side view of the piece `move` puts down (None where the camera looks from
+        nearly above it, or no change mask is at hand)."""
+        assert self.maps is not None and self.look is not None
+        if self._last_changed is None or not silhouette.oblique(self.maps, move.to_square):
+            return None
+        after = board.copy(stack=False)
+        after.push(move)
+        occupied = set(board.piece_map()) | set(after.piece_map())
+        return silhouette.silhouette_of(
+            self.look, self.maps, self._last_changed, a_img, move.to_square, board.turn, occupied
+        )
+
+    def _type_promotion(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        conf: float,
+        margin: float,
+        runner: str | None,
+    ) -> tuple[str, float, float, str | None] | MoveResult:
+        """An oblique promotion's type by its side view (the nearest learned outline of the
+        mover's colour, or the one type not yet seen when the outline is beyond every seen
+        one's height); a refusal when the side views do not tell the types apart; the patch
+        (_promotion) where the view is from above or the game has shown no side view yet."""
+        move = chess.Move.from_uci(best)
+        sil = self._side_view(board, move, a_img)
+        if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
+            return self._promotion(best, board, a_img, conf, margin, runner)
+        ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
+        if novel is not None:
+            return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
+        d2 = ranked[1][1] if len(ranked) > 1 else 0.0
+        type_conf = float(np.clip((d2 - ranked[0][1]) / max(d2, 1e-9), 0.0, 1.0))
+        uci = best[:4] + chess.piece_symbol(ranked[0][0])
+        other = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
+        if type_conf < SIDE_CONFIRM_CONF:
+            return MoveResult(
+                None,
+                type_conf,
+                uci,
+                0.0,
+                (chess.square_name(move.to_square),),
+                f"{uci} or {other}: the promoted piece's side view does not tell them apart "
+                f"(confidence {type_conf:.2f})",
+                {},
+            )
+        if type_conf < conf:
+            return uci, type_conf, d2 - ranked[0][1], other
+        return uci, conf, margin, runner
+
+    def _keep_side_view(
+        self, best: str, board: chess.Board, a_img: np.ndarray, conf: float
+    ) -> None:
+        """Keep the side view of the piece a confirmed move put down (a promotion's only
+        when its type was clear: a wrong one kept draws the next ones to it)."""
+        move = chess.Move.from_uci(best)
+        piece = board.piece_at(move.from_square)
+        kind = move.promotion or (piece.piece_type if piece else None)
+        if kind not in PROMOTION_TYPES or board.is_castling(move):
+            return
+        if move.promotion and conf < SIDE_KEEP_CONF:
+            return
+        sil = self._side_view(board, move, a_img)
+        if sil is not None:
+            self._sides.add((board.turn, kind), sil)
 
     def _changed(
         self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps, board: chess.Board
