@@ -83,7 +83,7 @@ PIECE_FRAC = 0.08
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
 
 PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
-SIDE_CONFIRM_CONF = 0.1
+SIDE_CONFIRM_CONF = 0.2
 """An oblique promotion's type is confirmed from this confidence of its side view (the gap
 to the next type over that type's distance); below it the move is refused."""
 SIDE_KEEP_CONF = 0.2

@@ -1,0 +1,146 @@
+"""The learned vision on the oblique tournament cell (deploy/cells/tournament.toml, 640x480 RGB,
+50 degrees from vertical): a promotion's type from the promoted piece's side view
+(services/vision/silhouette.py), learned from the pieces the game's confirmed moves put down.
+
+Before the side view every queen promotion on this cell was read as another type: in the start
+position a same-coloured piece stands behind every piece, so its learned look was that of a
+queen behind a king."""
+
+from __future__ import annotations
+
+import random
+
+import chess
+import numpy as np
+import pytest
+
+from services.common import cell as cellfile
+from services.vision import silhouette as sv
+from services.vision.learned import LearnedVision
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
+from tests.vision_scenes import Scene
+
+SEED = 5
+TEACH = {
+    "q": [("7k/8/8/8/3Q4/8/8/K7 w - - 0 1", "d4d7"), ("7k/8/8/8/5Q2/8/8/K7 w - - 0 1", "f4b8")],
+    "r": [("7k/8/8/8/8/8/3R4/K7 w - - 0 1", "d2d7"), ("7k/8/8/8/8/8/6R1/K7 w - - 0 1", "g2g6")],
+    "b": [("7k/8/8/8/2B5/8/8/K7 w - - 0 1", "c4e6"), ("7k/8/8/8/4B3/8/8/K7 w - - 0 1", "e4b7")],
+    "n": [("7k/8/8/4N3/8/8/8/K7 w - - 0 1", "e5c6"), ("7k/8/8/8/3N4/8/8/K7 w - - 0 1", "d4e6")],
+}
+"""Quiet white moves of each type that a promotion can make, onto the far half (where white
+promotes); black's are their mirror images."""
+
+
+def _mirrored(fen: str, uci: str, white: bool) -> tuple[str, str]:
+    """The ply as given (white) or its mirror image (black's pieces, ranks flipped)."""
+    if white:
+        return fen, uci
+    move = chess.Move.from_uci(uci)
+    flipped = chess.Move(
+        chess.square_mirror(move.from_square),
+        chess.square_mirror(move.to_square),
+        move.promotion,
+    )
+    return chess.Board(fen).mirror().fen(), flipped.uci()
+
+
+def _ply(scene: Scene, vision: LearnedVision, fen: str, uci: str) -> str | None:
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+    return vision.detect_move(fen, before, scene.world.render()).move_uci
+
+
+@pytest.fixture(scope="module")
+def tournament():
+    cell = cellfile.load_cell(SHIPPED[1])
+    world = cell_world(cell, SEED)
+    scene = Scene(world, random.Random(SEED), 0.008)
+    scene.reset(chess.STARTING_FEN)
+    first = world.render()
+    yield cell, scene, first
+    world.close()
+
+
+def _learned(tournament, kinds: str, white: bool) -> tuple[Scene, LearnedVision]:
+    cell, scene, first = tournament
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(first, chess.STARTING_FEN)
+    for kind in kinds:
+        for fen, uci in TEACH[kind]:
+            fen, uci = _mirrored(fen, uci, white)
+            assert _ply(scene, vision, fen, uci) == uci
+    return scene, vision
+
+
+PROMOTIONS = (
+    ("8/8/8/2k5/8/8/2p1K3/8 b - - 0 1", "c2c1q"),
+    ("8/8/8/8/8/k6K/6p1/8 b - - 0 1", "g2g1q"),
+    ("8/1k6/8/8/3q4/8/5pK1/8 b - - 0 1", "f2f1q"),
+    ("8/8/8/2Kn4/8/2k5/7p/8 b - - 0 1", "h2h1q"),
+    ("8/8/8/8/2k5/8/3p2K1/8 b - - 0 1", "d2d1b"),
+    ("8/8/8/2K5/8/8/2kp4/2R5 b - - 0 1", "d2c1n"),
+    ("8/8/8/8/6K1/8/1k2p3/3R4 b - - 0 1", "e2d1r"),
+)
+"""Black promotions in the bench's surroundings that the patch read as another type (queens
+as knights or bishops, a bishop as a rook, a knight as a bishop, a rook as a knight)."""
+
+
+def test_oblique_promotions_are_typed_by_the_side_views_the_game_showed(tournament) -> None:
+    """After two moves of each of black's types, black's promotions to each type are read
+    with their type, the capture of a rook among them."""
+    scene, vision = _learned(tournament, "qrbn", white=False)
+    assert [_ply(scene, vision, fen, uci) for fen, uci in PROMOTIONS] == [
+        uci for _, uci in PROMOTIONS
+    ]
+    kinds = {k for c, k in vision._sides.kept if not c}
+    assert kinds == {chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT}
+
+
+def _pawn_rank(file: str) -> str:
+    """A FEN rank with a white pawn on `file`."""
+    i = "abcdefgh".index(file)
+    return (str(i) if i else "") + "P" + (str(7 - i) if i < 7 else "")
+
+
+def test_a_promotion_the_side_views_cannot_type_is_refused(tournament) -> None:
+    """Only rooks seen from the side: a queen promotion is neither a rook nor told apart from
+    the other unseen types by its height alone, so the move is refused naming its square (the
+    patch would have confirmed a type)."""
+    scene, vision = _learned(tournament, "r", white=True)
+    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8b"))
+    r = vision.detect_move(fen, before, scene.world.render())
+    assert r.move_uci is None
+    assert r.desync_squares == ("d8",)
+    assert "side view" in r.reason
+
+
+def _sil(rows: dict[int, tuple[int, int]]) -> sv.Silhouette:
+    """An outline filling columns [lo, hi) on each given row."""
+    shows = np.zeros((len(sv.BILLBOARD_Z), len(sv.BILLBOARD_T)), bool)
+    for z, (lo, hi) in rows.items():
+        shows[z, lo:hi] = True
+    return sv.Silhouette(shows, np.ones_like(shows))
+
+
+def test_side_views_are_compared_shifted_and_mirrored_and_a_taller_unseen_type_is_new() -> None:
+    """A piece 2 columns off and mirrored is at distance 0 from itself; a rank by distance;
+    an outline taller than every seen type's, with one type left unseen, is that type; one
+    within their heights is not."""
+    lean = _sil({z: (8, 12 + (z > 8)) for z in range(12)})
+    moved = sv.Silhouette(np.roll(lean.shows, 2, axis=1)[:, ::-1], lean.seen)
+    bank = sv.SilhouetteBank()
+    bank.add((True, chess.ROOK), lean)
+    assert sv.distances(moved, *bank._stacks[(True, chess.ROOK)]).min() == 0.0
+    bank.add((True, chess.BISHOP), _sil({z: (9, 12) for z in range(18)}))
+    bank.add((True, chess.KNIGHT), _sil({z: (7, 13) for z in range(10)}))
+    types = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+    ranked, novel = bank.rank(moved, True, types)
+    assert ranked[0][0] == chess.ROOK and novel is None
+    tall = _sil({z: (8, 13) for z in range(26)})
+    assert bank.rank(tall, True, types)[1] == chess.QUEEN
+    assert bank.rank(_sil({z: (8, 13) for z in range(15)}), True, types)[1] is None
+    assert bank.rank(tall, False, types) == ([], None)
