@@ -9,6 +9,7 @@ queen behind a king."""
 from __future__ import annotations
 
 import random
+from collections.abc import Iterator
 
 import chess
 import numpy as np
@@ -51,8 +52,12 @@ def _ply(scene: Scene, vision: LearnedVision, fen: str, uci: str) -> str | None:
     return vision.detect_move(fen, before, scene.world.render()).move_uci
 
 
+Tournament = tuple[cellfile.Cell, Scene, np.ndarray]
+"""The cell, its scene and the start position's image."""
+
+
 @pytest.fixture(scope="module")
-def tournament():
+def tournament() -> Iterator[Tournament]:
     cell = cellfile.load_cell(SHIPPED[1])
     world = cell_world(cell, SEED)
     scene = Scene(world, random.Random(SEED), 0.008)
@@ -62,7 +67,7 @@ def tournament():
     world.close()
 
 
-def _learned(tournament, kinds: str, white: bool) -> tuple[Scene, LearnedVision]:
+def _learned(tournament: Tournament, kinds: str, white: bool) -> tuple[Scene, LearnedVision]:
     cell, scene, first = tournament
     vision = LearnedVision(intrinsics(cell))
     vision.learn(first, chess.STARTING_FEN)
@@ -86,7 +91,9 @@ PROMOTIONS = (
 as knights or bishops, a bishop as a rook, a knight as a bishop, a rook as a knight)."""
 
 
-def test_oblique_promotions_are_typed_by_the_side_views_the_game_showed(tournament) -> None:
+def test_oblique_promotions_are_typed_by_the_side_views_the_game_showed(
+    tournament: Tournament,
+) -> None:
     """After two moves of each of black's types, black's promotions to each type are read
     with their type, the capture of a rook among them."""
     scene, vision = _learned(tournament, "qrbn", white=False)
@@ -103,7 +110,7 @@ def _pawn_rank(file: str) -> str:
     return (str(i) if i else "") + "P" + (str(7 - i) if i < 7 else "")
 
 
-def test_a_promotion_the_side_views_cannot_type_is_refused(tournament) -> None:
+def test_a_promotion_the_side_views_cannot_type_is_refused(tournament: Tournament) -> None:
     """Only rooks seen from the side: a queen promotion is neither a rook nor told apart from
     the other unseen types by its height alone, so the move is refused naming its square (the
     patch would have confirmed a type)."""
