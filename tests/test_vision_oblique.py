@@ -151,3 +151,22 @@ def test_side_views_are_compared_shifted_and_mirrored_and_a_taller_unseen_type_i
     assert bank.rank(tall, True, types)[1] == chess.QUEEN
     assert bank.rank(_sil({z: (8, 13) for z in range(15)}), True, types)[1] is None
     assert bank.rank(tall, False, types) == ([], None)
+
+
+def test_right_after_learning_an_oblique_promotion_the_patch_cannot_type_is_refused(
+    tournament: Tournament,
+) -> None:
+    """No move seen yet, so no side view: the start position's patches (pieces half hidden by
+    the one in front) took these queens and this bishop for rooks at confidence 0.05-0.08;
+    such a promotion is refused naming its square, never confirmed with that type."""
+    cell, scene, first = tournament
+    for fen, uci in PROMOTIONS[:5]:
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(first, chess.STARTING_FEN)
+        scene.reset(fen)
+        before = scene.world.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        r = vision.detect_move(fen, before, scene.world.render())
+        assert r.move_uci is None, uci
+        assert r.desync_squares == (uci[2:4],)
+        assert "patch" in r.reason

@@ -514,11 +514,19 @@ class LearnedVision:
         """An oblique promotion's type by its side view (the nearest learned outline of the
         mover's colour, or the one type not yet seen when the outline is beyond every seen
         one's height); a refusal when the side views do not tell the types apart; the patch
-        (_promotion) where the view is from above or the game has shown no side view yet."""
+        (_promotion) where the view is from above, and obliquely before the game has shown a
+        side view of the mover's colour (refused below SIDE_CONFIRM_CONF there too)."""
         move = chess.Move.from_uci(best)
         sil = self._side_view(board, move, a_img)
-        if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
+        if sil is None:
             return self._promotion(best, board, a_img, conf, margin, runner)
+        if not any(c == board.turn for c, _ in self._sides.kept):
+            # obliquely the start position's patches are those of pieces half hidden by the
+            # one in front: only a clear patch is taken
+            typed = self._promotion(best, board, a_img, conf, margin, runner)
+            if typed[1] < SIDE_CONFIRM_CONF:
+                return _type_refusal(typed[0], typed[3], typed[1], move.to_square, "patch")
+            return typed
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
@@ -527,16 +535,7 @@ class LearnedVision:
         uci = best[:4] + chess.piece_symbol(ranked[0][0])
         other = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
         if type_conf < SIDE_CONFIRM_CONF:
-            return MoveResult(
-                None,
-                type_conf,
-                uci,
-                0.0,
-                (chess.square_name(move.to_square),),
-                f"{uci} or {other}: the promoted piece's side view does not tell them apart "
-                f"(confidence {type_conf:.2f})",
-                {},
-            )
+            return _type_refusal(uci, other, type_conf, move.to_square, "side view")
         if type_conf < conf:
             return uci, type_conf, d2 - ranked[0][1], other
         return uci, conf, margin, runner
@@ -991,6 +990,20 @@ piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""
+
+
+def _type_refusal(uci: str, other: str | None, conf: float, square: int, by: str) -> MoveResult:
+    """The desync reply for a promotion whose type `by` cannot tell (naming its square)."""
+    return MoveResult(
+        None,
+        conf,
+        uci,
+        0.0,
+        (chess.square_name(square),),
+        f"{uci} or {other}: the promoted piece's {by} does not tell them apart "
+        f"(confidence {conf:.2f})",
+        {},
+    )
 
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
