@@ -645,6 +645,22 @@ class LearnedVision:
         black = int(np.sum(cls == 3))
         return None if white == black == 0 else white >= black
 
+    def _vote_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
+        """The colour of a piece whose axis shows neither (a white body in its own shade
+        looks like a dark square in gray): from the square's samples, white unless more show
+        black. In gray a sample darkened as a shadow does counts as the square (a piece's
+        shadow on its own base is no black piece) and on a dark square a paler one as white
+        (as _shows_color)."""
+        gray = img.shape[2] == 1
+        votes = self._votes(img, square, occupied, shaded=gray)
+        if votes is None:
+            votes = self._votes(img, square, set(), shaded=gray)
+        assert votes is not None
+        white = np.sum(votes == 2)
+        if gray and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
+            white += np.sum(votes == 4)
+        return bool(white >= np.sum(votes == 3))
+
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
@@ -861,7 +877,7 @@ class LearnedVision:
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = self._axis_color(img, s, occ)
-            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None else color
+            colors[s] = self._vote_color(img, s, occ) if color is None else color
         return board_read.plausible(self._type_costs(img, colors))
 
     def _type_costs(
