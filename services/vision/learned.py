@@ -68,6 +68,11 @@ SHADE_TOP = 0.75
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
+PROMOTION_MIN_CONF = 0.3
+"""Below this type confidence a promotion is refused (a desync naming its square) rather than
+confirmed: the learned patches are a poor model of a piece on the far ranks, where its light
+and view differ from the start pieces' (on the Staunton cell no wrong type was read this
+clear; a read board against the expected position puts it right)."""
 REFINE_TYPE_CONF = 0.5
 """A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
 one kept would draw the next promotions to it)."""
@@ -432,6 +437,8 @@ class LearnedVision:
                 margin = APPEARANCE_WEIGHT * len(unfit)
         if chess.Move.from_uci(best).promotion:
             best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin, runner)
+            if conf < PROMOTION_MIN_CONF:
+                return _unclear_promotion(best, runner, conf, margin, scores)
         if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
             # legality names the type of every moved piece but a promoted one
             after_board = board.copy(stack=False)
@@ -921,6 +928,24 @@ piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""
+
+
+def _unclear_promotion(
+    best: str, runner: str | None, conf: float, margin: float, scores: dict[str, float]
+) -> MoveResult:
+    """The refusal of a promotion whose type is unclear: a desync naming its square, with the
+    type's confidence and margin."""
+    return MoveResult(
+        None,
+        conf,
+        runner,
+        0.0,
+        (best[2:4],),
+        f"{best} or {runner}: the promoted piece's type is unclear (confidence "
+        f"{conf:.2f}, below {PROMOTION_MIN_CONF})",
+        scores,
+        margin,
+    )
 
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
