@@ -68,14 +68,17 @@ SHADE_TOP = 0.75
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
-PROMOTION_MIN_CONF = 0.3
-"""Below this type confidence a promotion is refused (a desync naming its square) rather than
-confirmed: the learned patches are a poor model of a piece on the far ranks, where its light
-and view differ from the start pieces' (on the Staunton cell no wrong type was read this
-clear; a read board against the expected position puts it right)."""
-REFINE_TYPE_CONF = 0.5
-"""A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
-one kept would draw the next promotions to it)."""
+PROMOTION_MIN_CONF = 0.1
+"""Below this type confidence a promotion is refused (a desync naming its square), not
+confirmed, on a cell whose start pieces are told apart (look.told_apart at least
+TOLD_APART): there no wrong type was read above 0.08."""
+PROMOTION_MIN_CONF_UNSURE = 0.4
+"""The same on a cell whose start pieces are not told apart, each from the others where it
+stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
+pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
+TOLD_APART = 0.75
+"""Share of the start's rooks, bishops and knights typed right with their own exemplars
+left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
@@ -144,6 +147,8 @@ class LearnedVision:
         """The patches learned from the known position (the bank keeps them all game)."""
         self._off: OffCentre | None = None
         """How this cell's pieces' offsets are measured (learned with the look)."""
+        self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
+        """The type confidence below which a promotion is refused (learned with the look)."""
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
@@ -170,6 +175,10 @@ class LearnedVision:
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
         self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
+        apart = lk.told_apart(self.look, self.maps, lk.channels(image), board)
+        self._promotion_floor = (
+            PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
+        )
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -437,19 +446,17 @@ class LearnedVision:
                 margin = APPEARANCE_WEIGHT * len(unfit)
         if chess.Move.from_uci(best).promotion:
             best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin, runner)
-            if conf < PROMOTION_MIN_CONF:
-                return _unclear_promotion(best, runner, conf, margin, scores)
-        if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
-            # legality names the type of every moved piece but a promoted one
-            after_board = board.copy(stack=False)
-            after_board.push(chess.Move.from_uci(best))
-            self._refine(
-                a_img,
-                after_board,
-                chess.Move.from_uci(best),
-                [s for s, (_, a) in ch.items() if a is None],
-            )
-            self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
+            if conf < self._promotion_floor:
+                return _unclear_promotion(best, runner, conf, margin, scores, self._promotion_floor)
+        after_board = board.copy(stack=False)
+        after_board.push(chess.Move.from_uci(best))
+        self._refine(
+            a_img,
+            after_board,
+            chess.Move.from_uci(best),
+            [s for s, (_, a) in ch.items() if a is None],
+        )
+        self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _promotion(
@@ -465,9 +472,12 @@ class LearnedVision:
         and margin bound the move's."""
         assert self.maps is not None and self.look is not None
         move = chess.Move.from_uci(best)
-        patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
-        types = lk.patch_type(
-            self.look, patch, board.turn, (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+        types = lk.promoted_type(
+            self.look,
+            lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            lk.shape_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            board.turn,
+            (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT),
         )
         t, d1 = types[0]
         d2 = types[1][1] if len(types) > 1 else 1.0
@@ -835,7 +845,7 @@ class LearnedVision:
         for s in emptied:
             lk.relevel(self.look, self.maps, img, s, occupied)
         piece = board_after.piece_at(move.to_square)
-        if piece is not None:
+        if piece is not None and not move.promotion:
             lk.add_shape(
                 self.look,
                 (piece.color, piece.piece_type),
@@ -931,7 +941,12 @@ empty square) beside one that shows a piece's colour."""
 
 
 def _unclear_promotion(
-    best: str, runner: str | None, conf: float, margin: float, scores: dict[str, float]
+    best: str,
+    runner: str | None,
+    conf: float,
+    margin: float,
+    scores: dict[str, float],
+    floor: float,
 ) -> MoveResult:
     """The refusal of a promotion whose type is unclear: a desync naming its square, with the
     type's confidence and margin."""
@@ -942,7 +957,7 @@ def _unclear_promotion(
         0.0,
         (best[2:4],),
         f"{best} or {runner}: the promoted piece's type is unclear (confidence "
-        f"{conf:.2f}, below {PROMOTION_MIN_CONF})",
+        f"{conf:.2f}, below {floor})",
         scores,
         margin,
     )

@@ -17,7 +17,7 @@ colour and each type's shape profile. Nothing of the set or the light is known b
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import chess
 import numpy as np
@@ -272,6 +272,67 @@ def patch_type(
         d = (diff * both).sum(axis=(2, 3)) / np.maximum(both.sum(axis=(2, 3)), 1.0)
         out.append((t, float(d.min()) * both[0, 0].size))
     return sorted(out, key=lambda kv: kv[1])
+
+
+def promoted_type(
+    look: Look,
+    patch: np.ndarray,
+    feat: np.ndarray,
+    color: bool,
+    types: tuple[int, ...],
+) -> list[tuple[int, float]]:
+    """Types ranked by the sum of the patch's distance (patch_type) and the shape
+    descriptor's (best_type), each divided by its mean over the types: on a piece far from
+    where its type was learned (a promotion, on the far ranks) the two err apart, so where
+    they agree the type is clearer."""
+    by_patch = dict(patch_type(look, patch, color, types))
+    by_shape = dict(best_type(look, feat, color, types))
+    kinds = [t for t in types if t in by_patch and t in by_shape]
+    if not kinds:
+        return []
+    mp = max(float(np.mean([by_patch[t] for t in kinds])), 1e-9)
+    ms = max(float(np.mean([by_shape[t] for t in kinds])), 1e-9)
+    return sorted(((t, by_patch[t] / mp + by_shape[t] / ms) for t in kinds), key=lambda kv: kv[1])
+
+
+PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+
+
+def told_apart(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> float:
+    """Share of the known position's rooks, bishops and knights whose type promoted_type
+    reads right with the piece's own exemplars left out: whether a piece standing elsewhere
+    than where its type was learned is typed right (on the paper cell 10 of 12; on the
+    Staunton cell, whose key light shapes each piece by where it stands, 0 to 3)."""
+    seen: dict[tuple[bool, int], int] = {}
+    right = total = 0
+    for sq, piece in board.piece_map().items():
+        key = (piece.color, piece.piece_type)
+        i = seen[key] = seen.get(key, -1) + 1
+        if piece.piece_type not in PROMOTION_TYPES[1:] or len(look.patches.get(key, [])) < 2:
+            continue
+        rest = replace(
+            look,
+            patches=_without(look.patches, key, i),
+            shapes=_without(look.shapes, key, i),
+            turned=_without(look.turned, key, i),
+        )
+        ranked = promoted_type(
+            rest,
+            patch_of(look, maps, img, sq, piece.color),
+            shape_of(look, maps, img, sq, piece.color),
+            piece.color,
+            PROMOTION_TYPES,
+        )
+        right += bool(ranked) and ranked[0][0] == piece.piece_type
+        total += 1
+    return right / total if total else 0.0
+
+
+def _without(
+    bank: dict[tuple[bool, int], list[np.ndarray]], key: tuple[bool, int], i: int
+) -> dict[tuple[bool, int], list[np.ndarray]]:
+    """A bank of exemplars less the i-th of a key's."""
+    return {k: [q for j, q in enumerate(v) if (k, j) != (key, i)] for k, v in bank.items()}
 
 
 def relevel(look: Look, maps: SquareMaps, img: np.ndarray, square: int, occupied: set[int]) -> None:
