@@ -1,0 +1,101 @@
+"""The learned vision's promotions and start-position learning on the Staunton overhead cell
+(tests/data/staunton_overhead.toml: turned boxwood and ebony pieces under a key light, in gray)
+and the paper cell, rendered by the sim's real World: a promotion is read right or refused as
+a desync naming its square, never confirmed with a wrong type."""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Iterator
+from pathlib import Path
+
+import chess
+import pytest
+
+from services.common import cell as cellfile
+from services.vision.learned import LearnedVision, MoveResult
+from services.vision.look import PROMOTION_TYPES
+from tests.vision_cellfiles import ROOT, cell_world, intrinsics
+from tests.vision_scenes import Scene
+
+STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
+PAPER = ROOT / "deploy" / "cells" / "paper.toml"
+SEED = 2
+FILES = "bg"
+
+
+def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
+    """Every promotion piece pushed to the last rank on FILES, both colours (two kings
+    beside it), read by a vision learned from the start position of the same World."""
+    cell = cellfile.load_cell(path)
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        for f in FILES:
+            for white in (True, False):
+                fr, to = (f + "7", f + "8") if white else (f + "2", f + "1")
+                board = chess.Board(None)
+                board.set_piece_at(chess.H5, chess.Piece(chess.KING, chess.WHITE))
+                board.set_piece_at(chess.A4, chess.Piece(chess.KING, chess.BLACK))
+                board.set_piece_at(chess.parse_square(fr), chess.Piece(chess.PAWN, white))
+                board.turn = white
+                for t in PROMOTION_TYPES:
+                    move = chess.Move.from_uci(fr + to + chess.piece_symbol(t))
+                    scene.reset(board.fen())
+                    before = world.render()
+                    scene.play(board, move)
+                    yield move, vision.detect_move(board.fen(), before, world.render())
+    finally:
+        world.close()
+
+
+def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell() -> None:
+    """Each promotion piece on a promotion square, both colours: the type read is the type
+    played, or the move is refused as a desync naming the promotion square, its confidence
+    below what the learned cell confirms and a margin to the runner-up type. (The start
+    pieces stand on the far side from where their colour promotes, under another light:
+    before, 13 of these 16 were confirmed with a wrong type.)"""
+    refused = 0
+    for move, r in _promotions(STAUNTON):
+        assert 0.0 <= r.confidence <= 1.0
+        if r.move_uci is None:
+            refused += 1
+            assert r.desync_squares == (chess.square_name(move.to_square),), r.reason
+            assert "type is unclear" in r.reason
+            assert r.runner_up_uci is not None and r.runner_up_uci[:4] == move.uci()[:4]
+        else:
+            assert r.move_uci == move.uci(), f"{move.uci()} read {r.move_uci} ({r.confidence:.2f})"
+    assert refused > 0  # the refusal is what these images make it do
+
+
+def test_promotions_on_the_paper_cell_are_confirmed() -> None:
+    """Where the start pieces tell the types apart wherever they stand (the paper's shapes
+    under the headlight), the floor is low: of each promotion piece on a promotion square,
+    both colours, at least three in four are read and confirmed, none with a wrong type (on
+    the Staunton cell's floor most would be refused)."""
+    results = list(_promotions(PAPER))
+    for move, r in results:
+        assert r.move_uci in (None, move.uci()), f"{move.uci()} read {r.move_uci}"
+    assert sum(r.move_uci is not None for _, r in results) >= 0.75 * len(results)
+
+
+@pytest.mark.parametrize("seed", [5, 22, 27])
+def test_the_staunton_start_is_learned_with_white_pieces_in_their_own_shade(seed: int) -> None:
+    """Start images whose white g1 knight, a1 rook or f2 pawn stands so that its axis shows
+    its shaded wall (the dark square's shade in gray) and its shadow falls on its square:
+    learned, not refused as showing a black piece there (before, each of these was)."""
+    cell = cellfile.load_cell(STAUNTON)
+    world = cell_world(cell, seed)
+    try:
+        Scene(world, random.Random(seed), 0.008).reset(chess.STARTING_FEN)
+        image = world.render()
+    finally:
+        world.close()
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(image, chess.STARTING_FEN)
+    seen = vision.read_board(image)
+    want = chess.Board().piece_map()
+    assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
