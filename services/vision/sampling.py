@@ -256,12 +256,22 @@ def _prism(
     return r0, c0, mask.astype(bool)
 
 
+SAMPLE_MAP_W = 4096
+"""Width of the map the points are laid out in for cv2.remap (which takes maps under 32767 a
+side: one row of every point failed on a full-board read of a board seen nearly full)."""
+
+
 def sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples of an HxW or HxWxC float32 image at ...x2 points -> ...xC."""
     flat = pts.reshape(-1, 2).astype(np.float32)
-    mx = np.ascontiguousarray(flat[:, 0]).reshape(1, -1)
-    my = np.ascontiguousarray(flat[:, 1]).reshape(1, -1)
+    n = flat.shape[0]
+    w = max(1, min(n, SAMPLE_MAP_W))
+    rows = -(-n // w)
+    grid = np.zeros((rows * w, 2), np.float32)
+    grid[:n] = flat
+    mx = np.ascontiguousarray(grid[:, 0]).reshape(rows, w)
+    my = np.ascontiguousarray(grid[:, 1]).reshape(rows, w)
     out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out = out.reshape(flat.shape[0], -1)
+    out = out.reshape(rows * w, -1)[:n]
     res: np.ndarray = out.reshape(*pts.shape[:-1], out.shape[-1])
     return res
