@@ -76,9 +76,10 @@ PROMOTION_MIN_CONF_UNSURE = 0.4
 """The same on a cell whose start pieces are not told apart, each from the others where it
 stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
 pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
-TOLD_APART = 0.75
+TOLD_APART = 0.55
 """Share of the start's rooks, bishops and knights typed right with their own exemplars
-left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF."""
+left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
+at seeds 0-15: the paper cell 7 to 12 of 12, the Staunton cell 1 to 6)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""

@@ -301,8 +301,8 @@ PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 def told_apart(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> float:
     """Share of the known position's rooks, bishops and knights whose type promoted_type
     reads right with the piece's own exemplars left out: whether a piece standing elsewhere
-    than where its type was learned is typed right (on the paper cell 10 of 12; on the
-    Staunton cell, whose key light shapes each piece by where it stands, 0 to 3)."""
+    than where its type was learned is typed right (on the paper cell 7 to 12 of 12; on the
+    Staunton cell, whose key light shapes each piece by where it stands, 1 to 6)."""
     seen: dict[tuple[bool, int], int] = {}
     right = total = 0
     for sq, piece in board.piece_map().items():
