@@ -588,6 +588,8 @@ def read_boards(
 ) -> None:
     """Full-board reads of random positions (pieces off centre, turned), every reader on the
     same images: squares right, boards exact, time."""
+    if not fens:
+        return
     scene = Scene(world, random.Random(seed), 0.008)
     wrong = {k: 0 for k in readers}
     exact = {k: 0 for k in readers}
