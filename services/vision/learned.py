@@ -666,18 +666,15 @@ class LearnedVision:
     def _vote_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """The colour of a piece whose axis shows neither (a white body in its own shade
         looks like a dark square in gray): from the square's samples, white unless more show
-        black. In gray a sample darkened as a shadow does counts as the square (a piece's
-        shadow on its own base is no black piece) and on a dark square a paler one as white
-        (as _shows_color)."""
+        black; in gray a sample darkened as a shadow does counts as the square (a piece's
+        shadow on its own base is no black piece). Paler samples are not counted white: a
+        black piece's pale marker (the paper queen's disc) is pale too."""
         gray = img.shape[2] == 1
         votes = self._votes(img, square, occupied, shaded=gray)
         if votes is None:
             votes = self._votes(img, square, set(), shaded=gray)
         assert votes is not None
-        white = np.sum(votes == 2)
-        if gray and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0:
-            white += np.sum(votes == 4)
-        return bool(white >= np.sum(votes == 3))
+        return bool(np.sum(votes == 2) >= np.sum(votes == 3))
 
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
