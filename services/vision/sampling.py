@@ -256,22 +256,21 @@ def _prism(
     return r0, c0, mask.astype(bool)
 
 
-SAMPLE_MAP_W = 4096
-"""Width of the map the points are laid out in for cv2.remap (which takes maps under 32767 a
-side: one row of every point failed on a full-board read of a board seen nearly full)."""
+SAMPLE_CHUNK = 32000
+"""Points sampled by one cv2.remap (which takes maps under 32767 points a side: one row of
+every point raised on a full-board read of a board seen nearly full)."""
 
 
 def sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples of an HxW or HxWxC float32 image at ...x2 points -> ...xC."""
     flat = pts.reshape(-1, 2).astype(np.float32)
-    n = flat.shape[0]
-    w = max(1, min(n, SAMPLE_MAP_W))
-    rows = -(-n // w)
-    grid = np.zeros((rows * w, 2), np.float32)
-    grid[:n] = flat
-    mx = np.ascontiguousarray(grid[:, 0]).reshape(rows, w)
-    my = np.ascontiguousarray(grid[:, 1]).reshape(rows, w)
-    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out = out.reshape(rows * w, -1)[:n]
+    parts = []
+    for i in range(0, max(flat.shape[0], 1), SAMPLE_CHUNK):
+        chunk = flat[i : i + SAMPLE_CHUNK]
+        mx = np.ascontiguousarray(chunk[:, 0]).reshape(1, -1)
+        my = np.ascontiguousarray(chunk[:, 1]).reshape(1, -1)
+        got = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        parts.append(got.reshape(chunk.shape[0], -1))
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts)
     res: np.ndarray = out.reshape(*pts.shape[:-1], out.shape[-1])
     return res
