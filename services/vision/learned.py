@@ -68,9 +68,18 @@ SHADE_TOP = 0.75
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
-REFINE_TYPE_CONF = 0.5
-"""A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
-one kept would draw the next promotions to it)."""
+PROMOTION_MIN_CONF = 0.1
+"""Below this type confidence a promotion is refused (a desync naming its square), not
+confirmed, on a cell whose start pieces are told apart (look.told_apart at least
+TOLD_APART): there no wrong type was read above 0.08."""
+PROMOTION_MIN_CONF_UNSURE = 0.4
+"""The same on a cell whose start pieces are not told apart, each from the others where it
+stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
+pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
+TOLD_APART = 0.55
+"""Share of the start's rooks, bishops and knights typed right with their own exemplars
+left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
+at seeds 0-15: the paper cell 7 to 12 of 12, the Staunton cell 1 to 6)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
@@ -146,6 +155,8 @@ class LearnedVision:
         """The patches learned from the known position (the bank keeps them all game)."""
         self._off: OffCentre | None = None
         """How this cell's pieces' offsets are measured (learned with the look)."""
+        self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
+        """The type confidence below which a promotion is refused (learned with the look)."""
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
@@ -176,6 +187,10 @@ class LearnedVision:
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
         self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
+        apart = lk.told_apart(self.look, self.maps, lk.channels(image), board)
+        self._promotion_floor = (
+            PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
+        )
         wrong, seen = self.check(image, board)
         if wrong:
             self.look = None
@@ -448,17 +463,17 @@ class LearnedVision:
                 return replace(typed, scores=scores)
             best, conf, margin, runner = typed
         self._keep_side_view(best, board, a_img, conf)
-        if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
-            # legality names the type of every moved piece but a promoted one
-            after_board = board.copy(stack=False)
-            after_board.push(chess.Move.from_uci(best))
-            self._refine(
-                a_img,
-                after_board,
-                chess.Move.from_uci(best),
-                [s for s, (_, a) in ch.items() if a is None],
-            )
-            self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
+        # legality names the type of every moved piece but a promoted one, which _refine
+        # keeps no exemplar of
+        after_board = board.copy(stack=False)
+        after_board.push(chess.Move.from_uci(best))
+        self._refine(
+            a_img,
+            after_board,
+            chess.Move.from_uci(best),
+            [s for s, (_, a) in ch.items() if a is None],
+        )
+        self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _promotion(
@@ -474,9 +489,12 @@ class LearnedVision:
         and margin bound the move's."""
         assert self.maps is not None and self.look is not None
         move = chess.Move.from_uci(best)
-        patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
-        types = lk.patch_type(
-            self.look, patch, board.turn, (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+        types = lk.promoted_type(
+            self.look,
+            lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            lk.shape_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            board.turn,
+            (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT),
         )
         t, d1 = types[0]
         d2 = types[1][1] if len(types) > 1 else 1.0
@@ -518,14 +536,17 @@ class LearnedVision:
         side view of the mover's colour (refused below SIDE_CONFIRM_CONF there too)."""
         move = chess.Move.from_uci(best)
         sil = self._side_view(board, move, a_img)
-        if sil is None:
-            return self._promotion(best, board, a_img, conf, margin, runner)
-        if not any(c == board.turn for c, _ in self._sides.kept):
+        if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
             # obliquely the start position's patches are those of pieces half hidden by the
             # one in front: only a clear patch is taken
+            floor = (
+                self._promotion_floor
+                if sil is None
+                else max(self._promotion_floor, SIDE_CONFIRM_CONF)
+            )
             typed = self._promotion(best, board, a_img, conf, margin, runner)
-            if typed[1] < SIDE_CONFIRM_CONF:
-                return _type_refusal(typed[0], typed[3], typed[1], move.to_square, "patch")
+            if typed[1] < floor:
+                return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], {}, floor)
             return typed
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
@@ -730,6 +751,19 @@ class LearnedVision:
         black = int(np.sum(cls == 3))
         return None if white == black == 0 else white >= black
 
+    def _vote_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
+        """The colour of a piece whose axis shows neither (a white body in its own shade
+        looks like a dark square in gray): from the square's samples, white unless more show
+        black; in gray a sample darkened as a shadow does counts as the square (a piece's
+        shadow on its own base is no black piece). Paler samples are not counted white: a
+        black piece's pale marker (the paper queen's disc) is pale too."""
+        gray = img.shape[2] == 1
+        votes = self._votes(img, square, occupied, shaded=gray)
+        if votes is None:
+            votes = self._votes(img, square, set(), shaded=gray)
+        assert votes is not None
+        return bool(np.sum(votes == 2) >= np.sum(votes == 3))
+
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
@@ -897,7 +931,7 @@ class LearnedVision:
         for s in emptied:
             lk.relevel(self.look, self.maps, img, s, occupied)
         piece = board_after.piece_at(move.to_square)
-        if piece is not None:
+        if piece is not None and not move.promotion:
             lk.add_shape(
                 self.look,
                 (piece.color, piece.piece_type),
@@ -946,7 +980,7 @@ class LearnedVision:
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = self._axis_color(img, s, occ)
-            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None else color
+            colors[s] = self._vote_color(img, s, occ) if color is None else color
         return board_read.plausible(self._type_costs(img, colors))
 
     def _type_costs(
@@ -1003,6 +1037,29 @@ def _type_refusal(uci: str, other: str | None, conf: float, square: int, by: str
         f"{uci} or {other}: the promoted piece's {by} does not tell them apart "
         f"(confidence {conf:.2f})",
         {},
+    )
+
+
+def _unclear_promotion(
+    best: str,
+    runner: str | None,
+    conf: float,
+    margin: float,
+    scores: dict[str, float],
+    floor: float,
+) -> MoveResult:
+    """The refusal of a promotion whose type is unclear: a desync naming its square, with the
+    type's confidence and margin."""
+    return MoveResult(
+        None,
+        conf,
+        runner,
+        0.0,
+        (best[2:4],),
+        f"{best} or {runner}: the promoted piece's type is unclear from its patch (confidence "
+        f"{conf:.2f}, below {floor})",
+        scores,
+        margin,
     )
 
 
