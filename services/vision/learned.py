@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, sampling
+from services.vision import board_pose, board_read, learn_check, sampling
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -165,10 +165,25 @@ class LearnedVision:
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
         self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
-        wrong, seen = self.check(image, board)
+        wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
             raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def _learn_check(
+        self, image: np.ndarray, board: chess.Board
+    ) -> tuple[list[int], dict[int, chess.Piece]]:
+        """check's answer for the image vision learns from: the squares seen nearly whole
+        where the image contradicts `board` (learn_check: shadows and a piece's lit walls
+        are no contradiction), and the blind read for the refusal's text."""
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
+        assert self.look is not None and self.maps is not None
+        want = set(board.piece_map())
+        seen_whole = [s for s in chess.SQUARES if self._seen_share(s, want) >= CHECK_SEEN]
+        wrong = learn_check.contradictions(
+            self.look, self.maps, lk.channels(image), board, seen_whole
+        )
+        return wrong, (self.read_board(image) if wrong else board.piece_map())
 
     def check(
         self, image: np.ndarray, board: chess.Board

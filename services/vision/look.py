@@ -337,7 +337,8 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     # again, where it is seen: only its samples that show the square's own colour under the
     # interpolated light (a lamp's gradient is not a plane: four empty ranks do not
     # extrapolate it; a piece's own samples would bias it).
-    known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
+    lit = _lit_medians(base, med, empty)
+    known = {s: lit[s] for s in light} | {s: lit[s] * ratio for s in dark}
     level = _interpolate(known)
     norm_base = base / np.maximum(level[:, None, :], 1.0)
     cents = {
@@ -375,6 +376,28 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     return look
 
 
+LIT_STEP = 1.3
+"""An empty square whose brightest samples are this much above its median is part lit, part
+in a shadow."""
+LIT_SHARE = 0.25
+"""Share of an empty square's base samples that must be lit to measure its light on them."""
+
+
+def _lit_medians(base: np.ndarray, med: np.ndarray, empty: list[int]) -> np.ndarray:
+    """Per square medians (64 x C) where an empty square's part-lit base measures its light
+    on the lit samples: a low lamp's long shadows cover most of some empty squares (their
+    median then is the shadow, and the lit rest looked like a white piece); a square in a
+    shadow whole stays as it is (it is that dark until the piece that shades it moves)."""
+    out = med.copy()
+    for s in empty:
+        gray = base[s].mean(axis=1)
+        top = float(np.percentile(gray, 90))
+        lit = gray >= 0.8 * top
+        if top > LIT_STEP * float(np.median(gray)) and lit.mean() >= LIT_SHARE:
+            out[s] = np.median(base[s][lit], axis=0)
+    return out
+
+
 def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> float:
     """The gray levels between the empty light and dark squares (per-square medians `med`);
     CannotLearn when too few are empty or they look alike."""
@@ -390,6 +413,13 @@ def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> floa
             f"levels, want at least {MIN_CONTRAST:.0f}"
         )
     return contrast
+
+
+RIM_BAND = float(np.log(1.15))
+"""How far (a factor) a rim sample may lie from its square's interpolated light to measure it
+again: a low lamp's long shadows fall on the rims of the occupied squares, and on a dark square
+a shadow is still nearer the dark colour than the light one (a shadowed rim made a black queen's
+square three times too dark, the queen white)."""
 
 
 def _rim_levels(
@@ -414,7 +444,11 @@ def _rim_levels(
             else cents["dark"]
         )
         vals = base[s][rim_idx][~hidden]
-        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
+        n = vals / np.maximum(level[s], 1.0)
+        ratio = np.linalg.norm(n, axis=1) / max(float(np.linalg.norm(own)), 1e-6)
+        ok = (np.linalg.norm(n - own, axis=1) < 0.4 * gap) & (
+            np.abs(np.log(np.maximum(ratio, 1e-6))) < RIM_BAND
+        )
         if ok.sum() >= 4:
             level[s] = np.median(vals[ok], axis=0) / own
 
