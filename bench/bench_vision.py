@@ -599,7 +599,12 @@ def read_boards(
         want = chess.Board(fen).piece_map()
         for label, reader in readers.items():
             t0 = time.perf_counter()
-            seen = reader.read_board(image)
+            try:
+                seen = reader.read_board(image)
+            except Exception as exc:  # a figure, not a test: a crash reads no square right
+                seen = {}
+                if len(examples[label]) < 3:
+                    examples[label].append(f"read_board failed: {str(exc)[:120]}")
             ms[label].append((time.perf_counter() - t0) * 1e3)
             if isinstance(seen, str):  # the classic core answers a placement
                 seen = chess.Board(seen + " w - - 0 1").piece_map()

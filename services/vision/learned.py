@@ -62,6 +62,12 @@ SHADOW_ONE_WAY = 0.85
 """Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
 SHADOW_RATIO = 0.35
 """The most a shadow darkens (after / before): what the ambient and other lamps leave."""
+PIECE_STEP = 2.0
+"""A shadow may darken a square to this many times what a black piece on it shows (and no
+deeper than SHADOW_RATIO where that is more)."""
+MOVED_SIDE = 0.15
+"""Share of a change blob's changed pixels on each side (darker, lighter) from which it is
+judged as a shadow that moved (both sides a shadow's change) rather than one way."""
 SHADE_TOP = 0.75
 """A sample taken for its square in a shadow is at most this share of the square's colour
 (paler ones may be a white piece, within 15 % of maple in gray)."""
@@ -725,7 +731,9 @@ class LearnedVision:
             self.last_extra.append(blob)
         return out
 
-    def _shade_change(self, before: np.ndarray, after: np.ndarray) -> bool:
+    def _shade_change(
+        self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
+    ) -> bool:
         """Whether these pixels (N x C, before and after) changed as a shadow coming or
         going changes them: one way (darker, or lighter, nearly everywhere: a knocked
         piece's outline leaves one side and covers the other) by no more than a shadow's
@@ -745,7 +753,37 @@ class LearnedVision:
             if darker.sum() > lighter.sum()
             else np.median(b[lighter] * g_hi / a[lighter])
         )
-        return bool(ratio >= SHADOW_RATIO)
+        return bool(ratio >= floor)
+
+    def _shadow_floor(self, square: int) -> float:
+        """The most a shadow may darken a blob mostly on this square: SHADOW_RATIO, or on a
+        square PIECE_STEP times paler than a black piece less (a low lamp's shadow leaves a
+        quarter of its light; a black piece come or gone on a light square changes it by
+        black / light, a tenth or so)."""
+        assert self.look is not None
+        own = "light" if (chess.square_file(square) + chess.square_rank(square)) % 2 else "dark"
+        cents = self.look.centroids
+        step = float(np.linalg.norm(cents["black"]) / max(float(np.linalg.norm(cents[own])), 1e-6))
+        return min(SHADOW_RATIO, PIECE_STEP * step)
+
+    def _shade_moved(
+        self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
+    ) -> bool:
+        """Whether these pixels changed as a shadow that moved with its piece: under a low
+        lamp a piece's long shadow leaves part of a square and falls on the part beside it,
+        one blob that is darker on one side and lighter on the other; each side must have
+        changed as a shadow coming (or going) does on its own (_shade_change)."""
+        g_lo, g_hi = (float(g.mean()) for g in self._gains)
+        b = before.astype(np.float64).mean(axis=1) + 1.0
+        a = after.astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        darker, lighter = a < b * g_lo - thr, a > b * g_hi + thr
+        n = int(darker.sum() + lighter.sum())
+        if n == 0 or min(darker.sum(), lighter.sum()) < MOVED_SIDE * n:
+            return False
+        return self._shade_change(before[darker], after[darker], floor) and self._shade_change(
+            before[lighter], after[lighter], floor
+        )
 
     def _shadowy(
         self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray, squares: set[int]
@@ -789,7 +827,10 @@ class LearnedVision:
             if counts[q] >= 0.25 * counts.max()
         ):
             return False
-        if not self._shade_change(b_img[blob], a_img[blob]):
+        floor = self._shadow_floor(int(np.argmax(counts)))
+        if not self._shade_change(b_img[blob], a_img[blob], floor) and not self._shade_moved(
+            b_img[blob], a_img[blob], floor
+        ):
             return False
         occupied = set(after_board.piece_map())
         for q in under:

@@ -379,7 +379,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
 LIT_STEP = 1.3
 """An empty square whose brightest samples are this much above its median is part lit, part
 in a shadow."""
-LIT_SHARE = 0.25
+LIT_SHARE = 0.1
 """Share of an empty square's base samples that must be lit to measure its light on them."""
 
 

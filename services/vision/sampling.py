@@ -256,12 +256,20 @@ def _prism(
     return r0, c0, mask.astype(bool)
 
 
+REMAP_ROW = 16384
+"""Points per row of a remap grid (OpenCV refuses rows of SHRT_MAX points or more: a
+full-board read of many pieces asked for more)."""
+
+
 def sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples of an HxW or HxWxC float32 image at ...x2 points -> ...xC."""
     flat = pts.reshape(-1, 2).astype(np.float32)
-    mx = np.ascontiguousarray(flat[:, 0]).reshape(1, -1)
-    my = np.ascontiguousarray(flat[:, 1]).reshape(1, -1)
+    # cv2.remap takes fewer than SHRT_MAX points a row: many rows of one row's worth
+    rows = -(-len(flat) // REMAP_ROW) if len(flat) > REMAP_ROW else 1
+    pad = np.zeros((rows * REMAP_ROW - len(flat), 2), np.float32) if rows > 1 else flat[:0]
+    grid = np.concatenate([flat, pad]).reshape(rows, -1, 2)
+    mx, my = np.ascontiguousarray(grid[..., 0]), np.ascontiguousarray(grid[..., 1])
     out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out = out.reshape(flat.shape[0], -1)
+    out = out.reshape(rows * mx.shape[1], -1)[: len(flat)]
     res: np.ndarray = out.reshape(*pts.shape[:-1], out.shape[-1])
     return res
