@@ -62,12 +62,14 @@ SHADOW_ONE_WAY = 0.85
 """Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
 SHADOW_RATIO = 0.35
 """The most a shadow darkens (after / before): what the ambient and other lamps leave."""
-PIECE_STEP = 2.0
+PIECE_STEP = 1.6
 """A shadow may darken a square to this many times what a black piece on it shows (and no
 deeper than SHADOW_RATIO where that is more)."""
 MOVED_SIDE = 0.15
 """Share of a change blob's changed pixels on each side (darker, lighter) from which it is
 judged as a shadow that moved (both sides a shadow's change) rather than one way."""
+LIT_TOL = 0.25
+"""How far from its square's learned colour the lit side of a moved shadow may be."""
 SHADE_TOP = 0.75
 """A sample taken for its square in a shadow is at most this share of the square's colour
 (paler ones may be a white piece, within 15 % of maple in gray)."""
@@ -627,7 +629,7 @@ class LearnedVision:
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
         of sight ends on the square itself when it is empty (higher ones then show what
         stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
-        gray, a sample of the square's own colour darkened as a shadow does (SHADOW_RATIO to
+        gray, a sample of the square's own colour darkened as a shadow does (_shadow_floor to
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
         left, or on a piece's square)."""
         assert self.maps is not None and self.look is not None
@@ -642,7 +644,8 @@ class LearnedVision:
             own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
             ref = float(self.look.centroids[lk.CLASSES[own]][0])
             n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
-            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= SHADE_TOP * ref), own, cls)
+            floor = self._shadow_floor(square)
+            cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -756,8 +759,9 @@ class LearnedVision:
         return bool(ratio >= floor)
 
     def _shadow_floor(self, square: int) -> float:
-        """The most a shadow may darken a blob mostly on this square: SHADOW_RATIO, or on a
-        square PIECE_STEP times paler than a black piece less (a low lamp's shadow leaves a
+        """The most a shadow may darken this square (a change blob mostly on it, or a sample
+        taken for it): SHADOW_RATIO, or on a square PIECE_STEP times paler than a black piece
+        less (a low lamp's shadow leaves a
         quarter of its light; a black piece come or gone on a light square changes it by
         black / light, a tenth or so)."""
         assert self.look is not None
@@ -767,12 +771,16 @@ class LearnedVision:
         return min(SHADOW_RATIO, PIECE_STEP * step)
 
     def _shade_moved(
-        self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
+        self, before: np.ndarray, after: np.ndarray, square: int, floor: float = SHADOW_RATIO
     ) -> bool:
-        """Whether these pixels changed as a shadow that moved with its piece: under a low
-        lamp a piece's long shadow leaves part of a square and falls on the part beside it,
-        one blob that is darker on one side and lighter on the other; each side must have
-        changed as a shadow coming (or going) does on its own (_shade_change)."""
+        """Whether these pixels (mostly on `square`) changed as a shadow that moved with its
+        piece: under a low lamp a piece's long shadow leaves part of a square and falls on
+        the part beside it, one blob darker on one side and lighter on the other. Each side
+        must have changed as a shadow does on its own (_shade_change), and be the square's
+        own colour in a shadow where it is darker (after on one side, before on the other)
+        and lit where it is lighter: a knocked white piece on a light square changes both
+        ways by a shadow's factor too, but shows its own colour, paler than the square."""
+        assert self.look is not None
         g_lo, g_hi = (float(g.mean()) for g in self._gains)
         b = before.astype(np.float64).mean(axis=1) + 1.0
         a = after.astype(np.float64).mean(axis=1) + 1.0
@@ -780,6 +788,12 @@ class LearnedVision:
         darker, lighter = a < b * g_lo - thr, a > b * g_hi + thr
         n = int(darker.sum() + lighter.sum())
         if n == 0 or min(darker.sum(), lighter.sum()) < MOVED_SIDE * n:
+            return False
+        own = "light" if (chess.square_file(square) + chess.square_rank(square)) % 2 else "dark"
+        lit = float(self.look.level[square].mean() * self.look.centroids[own].mean())
+        lit *= self.look.gain
+        shaded = max(np.median(a[darker]), np.median(b[lighter])) <= SHADE_TOP * lit
+        if not shaded or abs(float(np.median(a[lighter])) / max(lit, 1.0) - 1.0) > LIT_TOL:
             return False
         return self._shade_change(before[darker], after[darker], floor) and self._shade_change(
             before[lighter], after[lighter], floor
@@ -827,9 +841,10 @@ class LearnedVision:
             if counts[q] >= 0.25 * counts.max()
         ):
             return False
-        floor = self._shadow_floor(int(np.argmax(counts)))
+        main = int(np.argmax(counts))
+        floor = self._shadow_floor(main)
         if not self._shade_change(b_img[blob], a_img[blob], floor) and not self._shade_moved(
-            b_img[blob], a_img[blob], floor
+            b_img[blob], a_img[blob], main, floor
         ):
             return False
         occupied = set(after_board.piece_map())
