@@ -346,7 +346,8 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0),
     }
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
-    _rim_levels(level, base, maps, occupied, cents, gap)
+    whites = {q for q, p in board.piece_map().items() if p.color == chess.WHITE}
+    _rim_levels(level, base, maps, occupied, cents, gap, whites)
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
@@ -381,20 +382,37 @@ LIT_STEP = 1.3
 in a shadow."""
 LIT_SHARE = 0.1
 """Share of an empty square's base samples that must be lit to measure its light on them."""
+LIT_NEAR = 1.25
+"""The most a part-lit square's lit samples may be paler than the empty squares of its
+colour within two squares (the lamp's gradient across them)."""
 
 
 def _lit_medians(base: np.ndarray, med: np.ndarray, empty: list[int]) -> np.ndarray:
     """Per square medians (64 x C) where an empty square's part-lit base measures its light
     on the lit samples: a low lamp's long shadows cover most of some empty squares (their
-    median then is the shadow, and the lit rest looked like a white piece); a square in a
-    shadow whole stays as it is (it is that dark until the piece that shades it moves)."""
+    median then is the shadow, and the lit rest looked like a white piece). The lit part
+    must be no paler than LIT_NEAR times the empty squares of its colour about it (a white
+    piece on a square said to be empty is paler: the check must still see it); a square in
+    a shadow whole stays as it is (it is that dark until the piece that shades it moves)."""
     out = med.copy()
+    gray_med = med.mean(axis=1)
     for s in empty:
         gray = base[s].mean(axis=1)
         top = float(np.percentile(gray, 90))
         lit = gray >= 0.8 * top
-        if top > LIT_STEP * float(np.median(gray)) and lit.mean() >= LIT_SHARE:
-            out[s] = np.median(base[s][lit], axis=0)
+        if top <= LIT_STEP * float(np.median(gray)) or lit.mean() < LIT_SHARE:
+            continue
+        near = [
+            q
+            for q in empty
+            if q != s
+            and chess.square_distance(q, s) <= 2
+            and (chess.square_file(q) + chess.square_rank(q)) % 2
+            == (chess.square_file(s) + chess.square_rank(s)) % 2
+        ]
+        value = np.median(base[s][lit], axis=0)
+        if near and float(value.mean()) <= LIT_NEAR * float(gray_med[near].max()):
+            out[s] = value
     return out
 
 
@@ -422,6 +440,11 @@ a shadow is still nearer the dark colour than the light one (a shadowed rim made
 square three times too dark, the queen white)."""
 
 
+RIM_UP = float(np.log(1.35))
+"""How much paler than the interpolated light a black piece's rim may measure its square
+(a lamp's gradient is not a plane: four empty ranks do not extrapolate it)."""
+
+
 def _rim_levels(
     level: np.ndarray,
     base: np.ndarray,
@@ -429,9 +452,12 @@ def _rim_levels(
     occupied: set[int],
     cents: dict[str, np.ndarray],
     gap: float,
+    whites: set[int],
 ) -> None:
     """An occupied square's light level (in place) from the rim of its base samples, where
-    they show the square's own colour and no nearer piece hides them."""
+    they show the square's own colour and no nearer piece hides them; within RIM_BAND of
+    the interpolated light below it (a shadow), and above it too where a white piece stands
+    (its walls may be as pale), RIM_UP where a black one does (nothing of it is paler)."""
     side = round(float(np.sqrt(maps.base_px.shape[1])))
     rim = np.ones((side, side), bool)
     rim[1:-1, 1:-1] = False
@@ -446,9 +472,9 @@ def _rim_levels(
         vals = base[s][rim_idx][~hidden]
         n = vals / np.maximum(level[s], 1.0)
         ratio = np.linalg.norm(n, axis=1) / max(float(np.linalg.norm(own)), 1e-6)
-        ok = (np.linalg.norm(n - own, axis=1) < 0.4 * gap) & (
-            np.abs(np.log(np.maximum(ratio, 1e-6))) < RIM_BAND
-        )
+        log_r = np.log(np.maximum(ratio, 1e-6))
+        up = RIM_BAND if s in whites else RIM_UP
+        ok = (np.linalg.norm(n - own, axis=1) < 0.4 * gap) & (log_r > -RIM_BAND) & (log_r < up)
         if ok.sum() >= 4:
             level[s] = np.median(vals[ok], axis=0) / own
 
