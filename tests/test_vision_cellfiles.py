@@ -156,3 +156,62 @@ def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
         }
     finally:
         world.close()
+
+
+LAMP_SEED = 90417
+"""Issue 22's fresh seed: its three cells about the paper cell are a dark board in a
+near-black frame (under a lamp above) and two single low lamps beside the board (a vinyl and
+a wood board): before learn_check all three were refused as another position."""
+
+
+def _lamp_cell(index: int) -> cellfile.Cell:
+    return random_cells(3, LAMP_SEED, (cellfile.load_cell(SHIPPED[0]),))[index]
+
+
+@pytest.mark.parametrize("index", [0, 1, 2], ids=["dark frame", "low lamp vinyl", "low lamp wood"])
+def test_dark_frame_and_low_lamp_cells_are_learned_and_their_moves_read(index: int) -> None:
+    """Learned from the start image (a low lamp's shadows had read as black pieces, a shadowed
+    rim as a square's light, a white piece's lit walls as the light square under it), then the
+    first moves: g8f6 read, e2e4 read or refused as a desync (under the wood board's lamp the
+    pawn's shadow falls on d4 deeper than a shadow may), never another move."""
+    cell = _lamp_cell(index)
+    world = cell_world(cell, LAMP_SEED)
+    try:
+        scene = Scene(world, random.Random(LAMP_SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        board, read = chess.Board(), []
+        for uci in ("e2e4", "g8f6"):
+            before, move = world.render(), chess.Move.from_uci(uci)
+            scene.play(board, move)
+            read.append(vision.detect_move(board.fen(), before, world.render()).move_uci)
+            board.push(move)
+        assert read[0] in ("e2e4", None) and read[1] == "g8f6"
+        assert index == 2 or read[0] == "e2e4"
+    finally:
+        world.close()
+
+
+def test_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
+    """learn_check forgives shadows, not pieces: with the g1 knight gone and the e2 pawn on
+    e4 the low-lamp wood cell's first image is refused, naming e2 and e4."""
+    import mujoco
+
+    from services.vision.learned import PositionMismatch
+
+    cell = _lamp_cell(2)
+    world = cell_world(cell, LAMP_SEED)
+    try:
+        scene = Scene(world, random.Random(LAMP_SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        world.teleport(scene.names["g1"], "off")
+        world.teleport(scene.names["e2"], "e4")
+        mujoco.mj_forward(world.model, world.data)
+        vision = LearnedVision(intrinsics(cell))
+        with pytest.raises(PositionMismatch) as exc:
+            vision.learn(world.render(), chess.STARTING_FEN)
+        assert {"e2", "e4"} <= set(exc.value.squares)
+        assert vision.look is None
+    finally:
+        world.close()
