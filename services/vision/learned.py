@@ -631,7 +631,8 @@ class LearnedVision:
         stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
         gray, a sample of the square's own colour darkened as a shadow does (_shadow_floor to
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
-        left, or on a piece's square)."""
+        left, or on a piece's square), and on a light square a white-piece sample no paler
+        than the empty light squares' palest (look.light_top) too."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
@@ -640,12 +641,20 @@ class LearnedVision:
             return None
         vals = sampling.sample(img, pts)
         cls = self.look.classify(np.full(len(pts), square), vals)
+        light = float(self.look.centroids["light"][0]) * self.look.light_top * PALE_TOP
+        if img.shape[2] == 1 and float(self.look.centroids["white"][0]) < light:
+            # paler than any light square's sample: a white piece's top, though the learned
+            # white (a median over its tops and shaded walls) lies below the light squares
+            lit = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
+            cls = np.where(lit > light, 2, cls)
         if shaded and img.shape[2] == 1:
             own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
             ref = float(self.look.centroids[lk.CLASSES[own]][0])
             n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
             floor = self._shadow_floor(square)
             cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
+            if own == 0:  # a light square's grain may be nearer a pale set's white
+                cls = np.where((cls == 2) & (n <= self.look.light_top * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -685,15 +694,18 @@ class LearnedVision:
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
+        share = _foreign(votes, square)
         if (
             color == chess.WHITE
             and img.shape[2] == 1
             and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
         ):
             # in gray, on a dark square a sample paler than the square is a white piece (its
-            # walls in a lamp's shade may look black; nothing of a black piece is pale)
+            # walls in a lamp's shade may look black; nothing of a black piece is pale), at
+            # full weight (a pawn's lit top may cover a fifth of the square)
             own += np.sum(votes == 4)
-        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
+            share = float(np.mean(votes != 1))
+        return bool(share >= PIECE_FRAC and own >= max(other, 1))
 
     def _extra_changes(
         self,
@@ -971,6 +983,10 @@ class LearnedVision:
 
 
 PALE = 1.05
+PALE_TOP = 1.03
+"""In gray a sample this much paler than the palest empty light square's (look.light_top)
+is a white piece's lit top, whatever the learned white (a median over tops and shaded walls
+may lie below the light squares)."""
 """An axis sample this much paler than the light squares and the learned white is a white
 piece's lit top."""
 WALL_WEIGHT = 0.2

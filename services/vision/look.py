@@ -79,6 +79,10 @@ class Look:
     frame_like: dict[bool, bool] = field(default_factory=lambda: {True: True, False: True})
     """Piece colour -> whether what lies beside the board (the frame, the table) may look
     like a piece of it (then a piece's outline is not sought there)."""
+    light_top: float = 1.0
+    """The palest an empty light square's sample is (its grain, noise and the light across
+    it), as a share of the light squares' colour: a white piece's sample paler than this
+    is a piece, one within it may be the square (wood grain 6 % paler than maple)."""
     patches: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """(colour, type) -> the polar patches seen of it (patch_of; for patch_type: a promoted
     piece's type)."""
@@ -347,7 +351,16 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     }
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
     whites = {q for q, p in board.piece_map().items() if p.color == chess.WHITE}
-    _rim_levels(level, base, maps, occupied, cents, gap, whites)
+    _rim_levels(
+        level,
+        base,
+        maps,
+        occupied,
+        cents,
+        gap,
+        whites,
+        _white_step(img, maps, level, whites, cents),
+    )
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
@@ -370,6 +383,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         noise=float(1.48 * np.median(spread)),
         least_gap=min(gaps),
         frame_like=_frame_like(img, maps, level, cents),
+        light_top=_light_top(norm_base[light], cents["light"]),
     )
     for sq, piece in board.piece_map().items():
         add_shape(look, (piece.color, piece.piece_type), shape_of(look, maps, img, sq, piece.color))
@@ -416,6 +430,14 @@ def _lit_medians(base: np.ndarray, med: np.ndarray, empty: list[int]) -> np.ndar
     return out
 
 
+def _light_top(norm_light: np.ndarray, light: np.ndarray) -> float:
+    """Look.light_top from the empty light squares' normalized base samples (n x NB x C)."""
+    if not norm_light.size:
+        return 1.0
+    bright = np.linalg.norm(norm_light.reshape(-1, norm_light.shape[-1]), axis=1)
+    return float(np.percentile(bright, 99)) / max(float(np.linalg.norm(light)), 1e-6)
+
+
 def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> float:
     """The gray levels between the empty light and dark squares (per-square medians `med`);
     CannotLearn when too few are empty or they look alike."""
@@ -445,6 +467,23 @@ RIM_UP = float(np.log(1.35))
 (a lamp's gradient is not a plane: four empty ranks do not extrapolate it)."""
 
 
+def _white_step(
+    img: np.ndarray,
+    maps: SquareMaps,
+    level: np.ndarray,
+    whites: set[int],
+    cents: dict[str, np.ndarray],
+) -> float:
+    """log(white / light squares) under the interpolated light (before the rims measure it
+    again): how much paler than the light squares the white pieces are."""
+    if not whites:
+        return 0.0
+    sqs = sorted(whites)
+    axis = sampling.sample(img, maps.axis_px[sqs]) / np.maximum(level[sqs][:, None, :], 1.0)
+    white = np.median(axis.reshape(-1, img.shape[2]), axis=0)
+    return float(np.log(max(float(np.linalg.norm(white)), 1e-6) / np.linalg.norm(cents["light"])))
+
+
 def _rim_levels(
     level: np.ndarray,
     base: np.ndarray,
@@ -453,11 +492,13 @@ def _rim_levels(
     cents: dict[str, np.ndarray],
     gap: float,
     whites: set[int],
+    white_step: float,
 ) -> None:
     """An occupied square's light level (in place) from the rim of its base samples, where
     they show the square's own colour and no nearer piece hides them; within RIM_BAND of
     the interpolated light below it (a shadow), and above it too where a white piece stands
-    (its walls may be as pale), RIM_UP where a black one does (nothing of it is paler)."""
+    (its walls may be as pale; up to half the way to the learned white where that is paler),
+    RIM_UP where a black one does (nothing of it is paler)."""
     side = round(float(np.sqrt(maps.base_px.shape[1])))
     rim = np.ones((side, side), bool)
     rim[1:-1, 1:-1] = False
@@ -473,7 +514,7 @@ def _rim_levels(
         n = vals / np.maximum(level[s], 1.0)
         ratio = np.linalg.norm(n, axis=1) / max(float(np.linalg.norm(own)), 1e-6)
         log_r = np.log(np.maximum(ratio, 1e-6))
-        up = RIM_BAND if s in whites else RIM_UP
+        up = RIM_UP if s not in whites else float(np.clip(0.5 * white_step, RIM_BAND, RIM_UP))
         ok = (np.linalg.norm(n - own, axis=1) < 0.4 * gap) & (log_r > -RIM_BAND) & (log_r < up)
         if ok.sum() >= 4:
             level[s] = np.median(vals[ok], axis=0) / own
