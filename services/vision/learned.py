@@ -318,7 +318,10 @@ class LearnedVision:
         best = ranked[0]
         others = [u for u in ranked[1:] if u[:4] != best[:4]]
         runner = others[0] if others else None
-        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img, a_img)
+        rivals = _rival_squares(best, others, scores, anatomy)
+        refusal = self._refusal(
+            best, board, frac, touched, anatomy[best], changed, b_img, a_img, rivals
+        )
         if refusal is not None:
             return replace(refusal, scores=scores)
         return self._confirm(best, runner, scores, anatomy, board, a_img)
@@ -383,10 +386,11 @@ class LearnedVision:
         changed: np.ndarray,
         b_img: np.ndarray,
         a_img: np.ndarray,
+        rivals: frozenset[int] = frozenset(),
     ) -> MoveResult | None:
         """The desync reply when `uci` cannot be confirmed (a square it changes did not
         change or does not look as it leaves it, or a change it does not explain), else
-        None."""
+        None. `rivals`: squares other candidate moves fill (a change there is no shadow)."""
         assert self.maps is not None
         missing = [s for s in ch if frac[s] < CHANGE_FRAC]
         if missing:
@@ -400,7 +404,7 @@ class LearnedVision:
                 {},
             )
         bad = self._misfits(a_img, board, uci, ch)
-        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci)
+        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci, rivals)
         if bad or extra:
             what = []
             if bad:
@@ -716,10 +720,13 @@ class LearnedVision:
         a_img: np.ndarray,
         board: chess.Board,
         uci: str,
+        rivals: frozenset[int] = frozenset(),
     ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
-        in gray, _shadow_like)."""
+        in gray, _shadow_like, never on a square a rival candidate move fills: a rook gone
+        to b2 in a lamp's dark corner changed it by a shadow's factor, while its top over b3
+        made b8b3 the best)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -738,8 +745,10 @@ class LearnedVision:
             if after_board is None:
                 after_board = board.copy(stack=False)
                 after_board.push(chess.Move.from_uci(uci))
-            if a_img.shape[2] == 1 and self._shadow_like(
-                blob, counts, b_img, a_img, squares, after_board
+            if (
+                a_img.shape[2] == 1
+                and int(np.argmax(counts)) not in rivals
+                and self._shadow_like(blob, counts, b_img, a_img, squares, after_board)
             ):
                 continue
             out.add(int(np.argmax(counts)))
@@ -1026,6 +1035,22 @@ def _foreign(votes: np.ndarray, square: int) -> float:
     a shadow looks the same) of the other square colour."""
     del square
     return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
+
+
+def _rival_squares(
+    best: str, others: list[str], scores: dict[str, float], anatomy: dict[str, Anatomy]
+) -> frozenset[int]:
+    """The squares that candidate moves other than `best` (scored above zero) fill and
+    `best` does not change."""
+    mine = set(anatomy[best])
+    out = {
+        s
+        for u in others
+        if scores[u] > 0
+        for s, (_, after) in anatomy[u].items()
+        if after is not None and s not in mine
+    }
+    return frozenset(out)
 
 
 def _changed_squares(
