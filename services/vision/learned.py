@@ -635,8 +635,8 @@ class LearnedVision:
         stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
         gray, a sample of the square's own colour darkened as a shadow does (_shadow_floor to
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
-        left, or on a piece's square), and on a light square a white-piece sample no paler
-        than the empty light squares' palest (look.light_top) too."""
+        left, or on a piece's square), and (`low` too: is it empty?) on a light square a
+        white-piece sample no paler than the empty light squares' palest (look.light_top)."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
@@ -657,7 +657,7 @@ class LearnedVision:
             n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
             floor = self._shadow_floor(square)
             cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
-            if own == 0:  # a light square's grain may be nearer a pale set's white
+            if own == 0 and low:  # an empty light square's grain may be nearer a pale white
                 cls = np.where((cls == 2) & (n <= self.look.light_top * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
@@ -992,7 +992,10 @@ class LearnedVision:
 
 
 PALE = 1.05
-PALE_TOP = 1.03
+RIVAL_SHARE = 0.4
+"""A candidate move scored above this share of the best one's is its rival (the squares it
+fills are no shadow's)."""
+PALE_TOP = 1.1
 """In gray a sample this much paler than the palest empty light square's (look.light_top)
 is a white piece's lit top, whatever the learned white (a median over tops and shaded walls
 may lie below the light squares)."""
@@ -1040,13 +1043,13 @@ def _foreign(votes: np.ndarray, square: int) -> float:
 def _rival_squares(
     best: str, others: list[str], scores: dict[str, float], anatomy: dict[str, Anatomy]
 ) -> frozenset[int]:
-    """The squares that candidate moves other than `best` (scored above zero) fill and
-    `best` does not change."""
+    """The squares that candidate moves other than `best` (scored above RIVAL_SHARE of it)
+    fill and `best` does not change."""
     mine = set(anatomy[best])
     out = {
         s
         for u in others
-        if scores[u] > 0
+        if scores[u] > max(RIVAL_SHARE * scores[best], 0.0)
         for s, (_, after) in anatomy[u].items()
         if after is not None and s not in mine
     }

@@ -350,17 +350,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0),
     }
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
-    whites = {q for q, p in board.piece_map().items() if p.color == chess.WHITE}
-    _rim_levels(
-        level,
-        base,
-        maps,
-        occupied,
-        cents,
-        gap,
-        whites,
-        _white_step(img, maps, level, whites, cents),
-    )
+    _rim_levels(level, base, maps, board, cents, gap, img)
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
@@ -488,11 +478,10 @@ def _rim_levels(
     level: np.ndarray,
     base: np.ndarray,
     maps: SquareMaps,
-    occupied: set[int],
+    board: chess.Board,
     cents: dict[str, np.ndarray],
     gap: float,
-    whites: set[int],
-    white_step: float,
+    img: np.ndarray,
 ) -> None:
     """An occupied square's light level (in place) from the rim of its base samples, where
     they show the square's own colour and no nearer piece hides them; within RIM_BAND of
@@ -503,6 +492,9 @@ def _rim_levels(
     rim = np.ones((side, side), bool)
     rim[1:-1, 1:-1] = False
     rim_idx = np.nonzero(rim.ravel())[0]
+    occupied = set(board.piece_map())
+    whites = {q for q, p in board.piece_map().items() if p.color == chess.WHITE}
+    white_step = _white_step(img, maps, level, whites, cents)
     for s in occupied:
         hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
         own = (
