@@ -410,3 +410,17 @@ def test_the_squares_a_move_changes_follow_the_rules() -> None:
                 }
             board.push(rng.choice(list(board.legal_moves)))
     assert kinds == {"castling", "en passant", "promotion"}
+
+
+def test_many_points_are_sampled_at_once() -> None:
+    """A full-board read of a board full of pieces samples more points than one cv2.remap row
+    may hold (SHRT_MAX): sampling.sample reads them in rows, each as one point alone reads."""
+    from services.vision import sampling
+
+    rng = np.random.default_rng(0)
+    img = rng.random((60, 80, 1)).astype(np.float32)
+    pts = rng.random((40_000, 2)) * [79, 59]
+    many = sampling.sample(img, pts)
+    few = np.concatenate([sampling.sample(img, pts[i : i + 7]) for i in range(0, 70, 7)])
+    assert many.shape == (40_000, 1)
+    assert np.allclose(many[:70], few)
