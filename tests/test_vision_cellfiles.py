@@ -215,3 +215,27 @@ def test_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None
         assert vision.look is None
     finally:
         world.close()
+
+
+def test_in_colour_a_first_image_of_another_position_is_refused() -> None:
+    """In colour a shadow keeps its square's hue, so learn_check forgives no black-looking
+    change there and tells white by its hue, not by being paler than the light squares: on
+    the tournament cell (RGB, oblique) a black pawn on d6 and a white pawn on e4 are named."""
+    import mujoco
+
+    from services.vision.learned import PositionMismatch
+
+    cell = cellfile.load_cell(SHIPPED[1])
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        world.teleport(scene.names["e2"], "e4")
+        world.teleport(scene.names["d7"], "d6")
+        mujoco.mj_forward(world.model, world.data)
+        vision = LearnedVision(intrinsics(cell))
+        with pytest.raises(PositionMismatch) as exc:
+            vision.learn(world.render(), chess.STARTING_FEN)
+        assert {"d6", "e4"} <= set(exc.value.squares)
+    finally:
+        world.close()

@@ -16,7 +16,8 @@ while its top leans out of the axis samples. Learning asks less: whether the ima
   (with cast shadows a white piece in a neighbour's shadow may show black: not a refusal).
 
 Cast shadows are measured on the image itself: the share of the empty squares' base samples
-darker than their square's colour allows (`shadowed_share`).
+darker than their square's colour allows (`shadowed_share`); only in gray (in colour a
+shadow keeps its square's hue, which look.classify already reads as the square).
 """
 
 from __future__ import annotations
@@ -94,10 +95,11 @@ def _top_px(maps: SquareMaps, square: int) -> np.ndarray:
 def _classes(
     look: lk.Look, maps: SquareMaps, img: np.ndarray, square: int, pts: np.ndarray, near: set[int]
 ) -> np.ndarray:
-    """look.CLASSES of the points no nearer piece of `near` hides, a white-piece sample
-    counted white (2) only when it is paler than PALE of the light squares and nearer the
-    learned white than the light squares (else the light squares' class: a white piece's
-    walls in a lamp's light, or a light square under a brighter part of the lamp, look alike)."""
+    """look.CLASSES of the points no nearer piece of `near` hides; in gray a white-piece
+    sample counted white (2) only when it is paler than PALE of the light squares and nearer
+    the learned white than the light squares (else the other square colour's class: a white
+    piece's walls in a lamp's light, or a light square under a brighter part of the lamp,
+    look alike; in colour the hue tells them)."""
     hidden = lk.occluded(maps, near, square, pts)
     vals = sampling.sample(img, pts[~hidden])
     cls = look.classify(np.full(len(vals), square), vals)
@@ -105,7 +107,7 @@ def _classes(
     light = float(np.linalg.norm(look.centroids["light"]))
     white = float(np.linalg.norm(look.centroids["white"]))
     pale = bright >= max(PALE * light, 0.5 * (light + white))
-    out: np.ndarray = np.where((cls == 2) & ~pale, 4, cls)
+    out: np.ndarray = np.where((cls == 2) & ~pale, 4, cls) if vals.shape[1] == 1 else cls
     return out
 
 
@@ -120,7 +122,8 @@ def contradictions(
     `board`'s position (see the module's docstring)."""
     occupied = set(board.piece_map())
     empty = [s for s in chess.SQUARES if s not in occupied]
-    shadows = shadowed_share(look, maps, img, empty) >= CAST_SHADOWS
+    # in colour a shadow keeps its square's hue (look.classify): only gray needs forgiving
+    shadows = img.shape[2] == 1 and shadowed_share(look, maps, img, empty) >= CAST_SHADOWS
     out = []
     for s in squares:
         low = _classes(
