@@ -381,9 +381,9 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     return look
 
 
-LIT_STEP = 1.3
-"""An empty square whose brightest samples are this much above its median is part lit, part
-in a shadow."""
+LIT_DIM = 0.75
+"""An empty square whose darker samples' median is at most this share of its lit samples'
+is part lit, part in a shadow (a shadow leaves 0.15-0.55 of the light)."""
 LIT_SHARE = 0.1
 """Share of an empty square's base samples that must be lit to measure its light on them."""
 LIT_NEAR = 1.25
@@ -402,10 +402,11 @@ def _lit_medians(base: np.ndarray, med: np.ndarray, empty: list[int]) -> np.ndar
     gray_med = med.mean(axis=1)
     for s in empty:
         gray = base[s].mean(axis=1)
-        top = float(np.percentile(gray, 90))
-        lit = gray >= 0.8 * top
-        if top <= LIT_STEP * float(np.median(gray)) or lit.mean() < LIT_SHARE:
+        lit = gray >= 0.8 * float(np.percentile(gray, 90))
+        if lit.mean() < LIT_SHARE or lit.all():
             continue
+        if float(np.median(gray[~lit])) > LIT_DIM * float(np.median(gray[lit])):
+            continue  # no shadow: grain, or a white piece beside a light square
         near = [
             q
             for q in empty
