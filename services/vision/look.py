@@ -79,6 +79,10 @@ class Look:
     frame_like: dict[bool, bool] = field(default_factory=lambda: {True: True, False: True})
     """Piece colour -> whether what lies beside the board (the frame, the table) may look
     like a piece of it (then a piece's outline is not sought there)."""
+    light_top: float = 1.0
+    """The palest an empty light square's sample is (its grain, noise and the light across
+    it), as a share of the light squares' colour: a white piece's sample paler than this
+    is a piece, one within it may be the square (wood grain 6 % paler than maple)."""
     patches: dict[tuple[bool, int], list[np.ndarray]] = field(default_factory=dict)
     """(colour, type) -> the polar patches seen of it (patch_of; for patch_type: a promoted
     piece's type)."""
@@ -398,7 +402,8 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     # again, where it is seen: only its samples that show the square's own colour under the
     # interpolated light (a lamp's gradient is not a plane: four empty ranks do not
     # extrapolate it; a piece's own samples would bias it).
-    known = {s: med[s] for s in light} | {s: med[s] * ratio for s in dark}
+    lit = _lit_medians(base, med, empty)
+    known = {s: lit[s] for s in light} | {s: lit[s] * ratio for s in dark}
     level = _interpolate(known)
     norm_base = base / np.maximum(level[:, None, :], 1.0)
     cents = {
@@ -406,7 +411,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         "dark": np.median(norm_base[dark].reshape(-1, img.shape[2]), axis=0),
     }
     gap = float(np.linalg.norm(cents["light"] - cents["dark"]))
-    _rim_levels(level, base, maps, occupied, cents, gap)
+    _rim_levels(level, base, maps, board, cents, gap, img)
     axis = sampling.sample(img, maps.axis_px) / np.maximum(level[:, None, :], 1.0)
     for name, color in (("white", chess.WHITE), ("black", chess.BLACK)):
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
@@ -429,11 +434,60 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         noise=float(1.48 * np.median(spread)),
         least_gap=min(gaps),
         frame_like=_frame_like(img, maps, level, cents),
+        light_top=_light_top(norm_base[light], cents["light"]),
     )
     for sq, piece in board.piece_map().items():
         add_shape(look, (piece.color, piece.piece_type), shape_of(look, maps, img, sq, piece.color))
         add_patch(look, (piece.color, piece.piece_type), patch_of(look, maps, img, sq, piece.color))
     return look
+
+
+LIT_DIM = 0.75
+"""An empty square whose darker samples' median is at most this share of its lit samples'
+is part lit, part in a shadow (a shadow leaves 0.15-0.55 of the light)."""
+LIT_SHARE = 0.1
+"""Share of an empty square's base samples that must be lit to measure its light on them."""
+LIT_NEAR = 1.25
+"""The most a part-lit square's lit samples may be paler than the empty squares of its
+colour within two squares (the lamp's gradient across them)."""
+
+
+def _lit_medians(base: np.ndarray, med: np.ndarray, empty: list[int]) -> np.ndarray:
+    """Per square medians (64 x C) where an empty square's part-lit base measures its light
+    on the lit samples: a low lamp's long shadows cover most of some empty squares (their
+    median then is the shadow, and the lit rest looked like a white piece). The lit part
+    must be no paler than LIT_NEAR times the empty squares of its colour about it (a white
+    piece on a square said to be empty is paler: the check must still see it); a square in
+    a shadow whole stays as it is (it is that dark until the piece that shades it moves)."""
+    out = med.copy()
+    gray_med = med.mean(axis=1)
+    for s in empty:
+        gray = base[s].mean(axis=1)
+        lit = gray >= 0.8 * float(np.percentile(gray, 90))
+        if lit.mean() < LIT_SHARE or lit.all():
+            continue
+        if float(np.median(gray[~lit])) > LIT_DIM * float(np.median(gray[lit])):
+            continue  # no shadow: grain, or a white piece beside a light square
+        near = [
+            q
+            for q in empty
+            if q != s
+            and chess.square_distance(q, s) <= 2
+            and (chess.square_file(q) + chess.square_rank(q)) % 2
+            == (chess.square_file(s) + chess.square_rank(s)) % 2
+        ]
+        value = np.median(base[s][lit], axis=0)
+        if near and float(value.mean()) <= LIT_NEAR * float(gray_med[near].max()):
+            out[s] = value
+    return out
+
+
+def _light_top(norm_light: np.ndarray, light: np.ndarray) -> float:
+    """Look.light_top from the empty light squares' normalized base samples (n x NB x C)."""
+    if not norm_light.size:
+        return 1.0
+    bright = np.linalg.norm(norm_light.reshape(-1, norm_light.shape[-1]), axis=1)
+    return float(np.percentile(bright, 99)) / max(float(np.linalg.norm(light)), 1e-6)
 
 
 def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> float:
@@ -453,20 +507,56 @@ def _square_contrast(med: np.ndarray, light: list[int], dark: list[int]) -> floa
     return contrast
 
 
+RIM_BAND = float(np.log(1.15))
+"""How far (a factor) a rim sample may lie from its square's interpolated light to measure it
+again: a low lamp's long shadows fall on the rims of the occupied squares, and on a dark square
+a shadow is still nearer the dark colour than the light one (a shadowed rim made a black queen's
+square three times too dark, the queen white)."""
+
+
+RIM_UP = float(np.log(1.35))
+"""How much paler than the interpolated light a black piece's rim may measure its square
+(a lamp's gradient is not a plane: four empty ranks do not extrapolate it)."""
+
+
+def _white_step(
+    img: np.ndarray,
+    maps: SquareMaps,
+    level: np.ndarray,
+    whites: set[int],
+    cents: dict[str, np.ndarray],
+) -> float:
+    """log(white / light squares) under the interpolated light (before the rims measure it
+    again): how much paler than the light squares the white pieces are."""
+    if not whites:
+        return 0.0
+    sqs = sorted(whites)
+    axis = sampling.sample(img, maps.axis_px[sqs]) / np.maximum(level[sqs][:, None, :], 1.0)
+    white = np.median(axis.reshape(-1, img.shape[2]), axis=0)
+    return float(np.log(max(float(np.linalg.norm(white)), 1e-6) / np.linalg.norm(cents["light"])))
+
+
 def _rim_levels(
     level: np.ndarray,
     base: np.ndarray,
     maps: SquareMaps,
-    occupied: set[int],
+    board: chess.Board,
     cents: dict[str, np.ndarray],
     gap: float,
+    img: np.ndarray,
 ) -> None:
     """An occupied square's light level (in place) from the rim of its base samples, where
-    they show the square's own colour and no nearer piece hides them."""
+    they show the square's own colour and no nearer piece hides them; within RIM_BAND of
+    the interpolated light below it (a shadow), and above it too where a white piece stands
+    (its walls may be as pale; up to half the way to the learned white where that is paler),
+    RIM_UP where a black one does (nothing of it is paler)."""
     side = round(float(np.sqrt(maps.base_px.shape[1])))
     rim = np.ones((side, side), bool)
     rim[1:-1, 1:-1] = False
     rim_idx = np.nonzero(rim.ravel())[0]
+    occupied = set(board.piece_map())
+    whites = {q for q, p in board.piece_map().items() if p.color == chess.WHITE}
+    white_step = _white_step(img, maps, level, whites, cents)
     for s in occupied:
         hidden = occluded(maps, occupied, s, maps.base_px[s][rim_idx], tall=True)
         own = (
@@ -475,7 +565,11 @@ def _rim_levels(
             else cents["dark"]
         )
         vals = base[s][rim_idx][~hidden]
-        ok = np.linalg.norm(vals / np.maximum(level[s], 1.0) - own, axis=1) < 0.4 * gap
+        n = vals / np.maximum(level[s], 1.0)
+        ratio = np.linalg.norm(n, axis=1) / max(float(np.linalg.norm(own)), 1e-6)
+        log_r = np.log(np.maximum(ratio, 1e-6))
+        up = RIM_UP if s not in whites else float(np.clip(0.5 * white_step, RIM_BAND, RIM_UP))
+        ok = (np.linalg.norm(n - own, axis=1) < 0.4 * gap) & (log_r > -RIM_BAND) & (log_r < up)
         if ok.sum() >= 4:
             level[s] = np.median(vals[ok], axis=0) / own
 
