@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, sampling
+from services.vision import board_pose, board_read, learn_check, sampling, silhouette
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -62,15 +62,32 @@ SHADOW_ONE_WAY = 0.85
 """Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
 SHADOW_RATIO = 0.35
 """The most a shadow darkens (after / before): what the ambient and other lamps leave."""
+PIECE_STEP = 1.6
+"""A shadow may darken a square to this many times what a black piece on it shows (and no
+deeper than SHADOW_RATIO where that is more)."""
+MOVED_SIDE = 0.15
+"""Share of a change blob's changed pixels on each side (darker, lighter) from which it is
+judged as a shadow that moved (both sides a shadow's change) rather than one way."""
+LIT_TOL = 0.25
+"""How far from its square's learned colour the lit side of a moved shadow may be."""
 SHADE_TOP = 0.75
 """A sample taken for its square in a shadow is at most this share of the square's colour
 (paler ones may be a white piece, within 15 % of maple in gray)."""
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
-REFINE_TYPE_CONF = 0.5
-"""A promoted piece's shape is kept as its type's only when the type was this clear (a wrong
-one kept would draw the next promotions to it)."""
+PROMOTION_MIN_CONF = 0.1
+"""Below this type confidence a promotion is refused (a desync naming its square), not
+confirmed, on a cell whose start pieces are told apart (look.told_apart at least
+TOLD_APART): there no wrong type was read above 0.08."""
+PROMOTION_MIN_CONF_UNSURE = 0.4
+"""The same on a cell whose start pieces are not told apart, each from the others where it
+stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
+pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
+TOLD_APART = 0.55
+"""Share of the start's rooks, bishops and knights typed right with their own exemplars
+left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
+at seeds 0-15: the paper cell 7 to 12 of 12, the Staunton cell 1 to 6)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
@@ -81,6 +98,13 @@ SEEN_FRAC = 0.4
 PIECE_FRAC = 0.08
 """Share of a square's seen samples (base and axis) that show a piece's colour from which the
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
+
+PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+SIDE_CONFIRM_CONF = 0.2
+"""An oblique promotion's type is confirmed from this confidence of its side view (the gap
+to the next type over that type's distance); below it the move is refused."""
+SIDE_KEEP_CONF = 0.2
+"""A promoted piece's side view is kept as its type's from this confidence."""
 
 
 @dataclass(frozen=True)
@@ -139,9 +163,15 @@ class LearnedVision:
         """The patches learned from the known position (the bank keeps them all game)."""
         self._off: OffCentre | None = None
         """How this cell's pieces' offsets are measured (learned with the look)."""
+        self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
+        """The type confidence below which a promotion is refused (learned with the look)."""
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
+        self._sides = silhouette.SilhouetteBank()
+        """Side views of the pieces confirmed moves put down (an oblique promotion's type)."""
+        self._last_changed: np.ndarray | None = None
+        """The last detection's change mask (what a side view is cut from)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -165,10 +195,29 @@ class LearnedVision:
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
         self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
-        wrong, seen = self.check(image, board)
+        apart = lk.told_apart(self.look, self.maps, lk.channels(image), board)
+        self._promotion_floor = (
+            PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
+        )
+        wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
             raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def _learn_check(
+        self, image: np.ndarray, board: chess.Board
+    ) -> tuple[list[int], dict[int, chess.Piece]]:
+        """check's answer for the image vision learns from: the squares seen nearly whole
+        where the image contradicts `board` (learn_check: shadows and a piece's lit walls
+        are no contradiction), and the blind read for the refusal's text."""
+        self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
+        assert self.look is not None and self.maps is not None
+        want = set(board.piece_map())
+        seen_whole = [s for s in chess.SQUARES if self._seen_share(s, want) >= CHECK_SEEN]
+        wrong = learn_check.contradictions(
+            self.look, self.maps, lk.channels(image), board, seen_whole
+        )
+        return wrong, (self.read_board(image) if wrong else board.piece_map())
 
     def check(
         self, image: np.ndarray, board: chess.Board
@@ -274,6 +323,7 @@ class LearnedVision:
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps, board)
+        self._last_changed = changed
         frac = self._square_changes(changed, maps, board)
         touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
         scores, anatomy = self._score_moves(
@@ -295,7 +345,10 @@ class LearnedVision:
         best = ranked[0]
         others = [u for u in ranked[1:] if u[:4] != best[:4]]
         runner = others[0] if others else None
-        refusal = self._refusal(best, board, frac, touched, anatomy[best], changed, b_img, a_img)
+        rivals = _rival_squares(best, others, scores, anatomy)
+        refusal = self._refusal(
+            best, board, frac, touched, anatomy[best], changed, b_img, a_img, rivals
+        )
         if refusal is not None:
             return replace(refusal, scores=scores)
         return self._confirm(best, runner, scores, anatomy, board, a_img)
@@ -360,10 +413,11 @@ class LearnedVision:
         changed: np.ndarray,
         b_img: np.ndarray,
         a_img: np.ndarray,
+        rivals: frozenset[int] = frozenset(),
     ) -> MoveResult | None:
         """The desync reply when `uci` cannot be confirmed (a square it changes did not
         change or does not look as it leaves it, or a change it does not explain), else
-        None."""
+        None. `rivals`: squares other candidate moves fill (a change there is no shadow)."""
         assert self.maps is not None
         missing = [s for s in ch if frac[s] < CHANGE_FRAC]
         if missing:
@@ -377,7 +431,7 @@ class LearnedVision:
                 {},
             )
         bad = self._misfits(a_img, board, uci, ch)
-        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci)
+        extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci, rivals)
         if bad or extra:
             what = []
             if bad:
@@ -431,18 +485,22 @@ class LearnedVision:
                 # square the other does not fit), the scores ranked them the other way
                 margin = APPEARANCE_WEIGHT * len(unfit)
         if chess.Move.from_uci(best).promotion:
-            best, conf, margin, runner = self._promotion(best, board, a_img, conf, margin, runner)
-        if not chess.Move.from_uci(best).promotion or conf >= REFINE_TYPE_CONF:
-            # legality names the type of every moved piece but a promoted one
-            after_board = board.copy(stack=False)
-            after_board.push(chess.Move.from_uci(best))
-            self._refine(
-                a_img,
-                after_board,
-                chess.Move.from_uci(best),
-                [s for s, (_, a) in ch.items() if a is None],
-            )
-            self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
+            typed = self._type_promotion(best, board, a_img, conf, margin, runner)
+            if isinstance(typed, MoveResult):
+                return replace(typed, scores=scores)
+            best, conf, margin, runner = typed
+        self._keep_side_view(best, board, a_img, conf)
+        # legality names the type of every moved piece but a promoted one, which _refine
+        # keeps no exemplar of
+        after_board = board.copy(stack=False)
+        after_board.push(chess.Move.from_uci(best))
+        self._refine(
+            a_img,
+            after_board,
+            chess.Move.from_uci(best),
+            [s for s, (_, a) in ch.items() if a is None],
+        )
+        self._empty = [s for s in chess.SQUARES if after_board.piece_at(s) is None]
         return MoveResult(best, conf, runner, 1.0 - conf, (), "", scores, margin)
 
     def _promotion(
@@ -458,9 +516,12 @@ class LearnedVision:
         and margin bound the move's."""
         assert self.maps is not None and self.look is not None
         move = chess.Move.from_uci(best)
-        patch = lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn)
-        types = lk.patch_type(
-            self.look, patch, board.turn, (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+        types = lk.promoted_type(
+            self.look,
+            lk.patch_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            lk.shape_of(self.look, self.maps, a_img, move.to_square, board.turn),
+            board.turn,
+            (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT),
         )
         t, d1 = types[0]
         d2 = types[1][1] if len(types) > 1 else 1.0
@@ -470,6 +531,78 @@ class LearnedVision:
             conf, margin = type_conf, d2 - d1
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
+
+    def _side_view(
+        self, board: chess.Board, move: chess.Move, a_img: np.ndarray
+    ) -> silhouette.Silhouette | None:
+        """The side view of the piece `move` puts down (None where the camera looks from
+        nearly above it, or no change mask is at hand)."""
+        assert self.maps is not None and self.look is not None
+        if self._last_changed is None or not silhouette.oblique(self.maps, move.to_square):
+            return None
+        after = board.copy(stack=False)
+        after.push(move)
+        occupied = set(board.piece_map()) | set(after.piece_map())
+        return silhouette.silhouette_of(
+            self.look, self.maps, self._last_changed, a_img, move.to_square, board.turn, occupied
+        )
+
+    def _type_promotion(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        conf: float,
+        margin: float,
+        runner: str | None,
+    ) -> tuple[str, float, float, str | None] | MoveResult:
+        """An oblique promotion's type by its side view (the nearest learned outline of the
+        mover's colour, or the one type not yet seen when the outline is beyond every seen
+        one's height); a refusal when the side views do not tell the types apart; the patch
+        (_promotion) where the view is from above, and obliquely before the game has shown a
+        side view of the mover's colour (refused below SIDE_CONFIRM_CONF there too)."""
+        move = chess.Move.from_uci(best)
+        sil = self._side_view(board, move, a_img)
+        if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
+            # obliquely the start position's patches are those of pieces half hidden by the
+            # one in front: only a clear patch is taken
+            floor = (
+                self._promotion_floor
+                if sil is None
+                else max(self._promotion_floor, SIDE_CONFIRM_CONF)
+            )
+            typed = self._promotion(best, board, a_img, conf, margin, runner)
+            if typed[1] < floor:
+                return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], {}, floor)
+            return typed
+        ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
+        if novel is not None:
+            return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
+        d2 = ranked[1][1] if len(ranked) > 1 else 0.0
+        type_conf = float(np.clip((d2 - ranked[0][1]) / max(d2, 1e-9), 0.0, 1.0))
+        uci = best[:4] + chess.piece_symbol(ranked[0][0])
+        other = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
+        if type_conf < SIDE_CONFIRM_CONF:
+            return _type_refusal(uci, other, type_conf, move.to_square, "side view")
+        if type_conf < conf:
+            return uci, type_conf, d2 - ranked[0][1], other
+        return uci, conf, margin, runner
+
+    def _keep_side_view(
+        self, best: str, board: chess.Board, a_img: np.ndarray, conf: float
+    ) -> None:
+        """Keep the side view of the piece a confirmed move put down (a promotion's only
+        when its type was clear: a wrong one kept draws the next ones to it)."""
+        move = chess.Move.from_uci(best)
+        piece = board.piece_at(move.from_square)
+        kind = move.promotion or (piece.piece_type if piece else None)
+        if kind not in PROMOTION_TYPES or board.is_castling(move):
+            return
+        if move.promotion and conf < SIDE_KEEP_CONF:
+            return
+        sil = self._side_view(board, move, a_img)
+        if sil is not None:
+            self._sides.add((board.turn, kind), sil)
 
     def _changed(
         self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps, board: chess.Board
@@ -606,9 +739,10 @@ class LearnedVision:
         square behind it). `low`: to tell that it is empty: only the axis samples whose line
         of sight ends on the square itself when it is empty (higher ones then show what
         stands behind), and hidden wherever a nearer piece's column may reach. `shaded`: in
-        gray, a sample of the square's own colour darkened as a shadow does (SHADOW_RATIO to
+        gray, a sample of the square's own colour darkened as a shadow does (_shadow_floor to
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
-        left, or on a piece's square)."""
+        left, or on a piece's square), and (`low` too: is it empty?) on a light square a
+        white-piece sample no paler than the empty light squares' palest (look.light_top)."""
         assert self.maps is not None and self.look is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
@@ -617,11 +751,20 @@ class LearnedVision:
             return None
         vals = sampling.sample(img, pts)
         cls = self.look.classify(np.full(len(pts), square), vals)
+        light = float(self.look.centroids["light"][0]) * self.look.light_top * PALE_TOP
+        if img.shape[2] == 1 and float(self.look.centroids["white"][0]) < light:
+            # paler than any light square's sample: a white piece's top, though the learned
+            # white (a median over its tops and shaded walls) lies below the light squares
+            lit = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
+            cls = np.where(lit > light, 2, cls)
         if shaded and img.shape[2] == 1:
             own = 0 if (chess.square_file(square) + chess.square_rank(square)) % 2 else 1
             ref = float(self.look.centroids[lk.CLASSES[own]][0])
             n = vals[:, 0] / max(float(self.look.level[square][0]) * self.look.gain, 1.0)
-            cls = np.where((n >= SHADOW_RATIO * ref) & (n <= SHADE_TOP * ref), own, cls)
+            floor = self._shadow_floor(square)
+            cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
+            if own == 0 and low:  # an empty light square's grain may be nearer a pale white
+                cls = np.where((cls == 2) & (n <= self.look.light_top * ref), own, cls)
         out: np.ndarray = cls[~hidden]
         return out
 
@@ -645,6 +788,19 @@ class LearnedVision:
         black = int(np.sum(cls == 3))
         return None if white == black == 0 else white >= black
 
+    def _vote_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
+        """The colour of a piece whose axis shows neither (a white body in its own shade
+        looks like a dark square in gray): from the square's samples, white unless more show
+        black; in gray a sample darkened as a shadow does counts as the square (a piece's
+        shadow on its own base is no black piece). Paler samples are not counted white: a
+        black piece's pale marker (the paper queen's disc) is pale too."""
+        gray = img.shape[2] == 1
+        votes = self._votes(img, square, occupied, shaded=gray)
+        if votes is None:
+            votes = self._votes(img, square, set(), shaded=gray)
+        assert votes is not None
+        return bool(np.sum(votes == 2) >= np.sum(votes == 3))
+
     def _looks_empty(self, img: np.ndarray, square: int, occupied: set[int]) -> bool:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
@@ -661,15 +817,18 @@ class LearnedVision:
         if votes is None:
             return True
         own, other = np.sum(votes == (2 if color else 3)), np.sum(votes == (3 if color else 2))
+        share = _foreign(votes, square)
         if (
             color == chess.WHITE
             and img.shape[2] == 1
             and (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
         ):
             # in gray, on a dark square a sample paler than the square is a white piece (its
-            # walls in a lamp's shade may look black; nothing of a black piece is pale)
+            # walls in a lamp's shade may look black; nothing of a black piece is pale), at
+            # full weight (a pawn's lit top may cover a fifth of the square)
             own += np.sum(votes == 4)
-        return bool(_foreign(votes, square) >= PIECE_FRAC and own >= max(other, 1))
+            share = float(np.mean(votes != 1))
+        return bool(share >= PIECE_FRAC and own >= max(other, 1))
 
     def _extra_changes(
         self,
@@ -680,10 +839,13 @@ class LearnedVision:
         a_img: np.ndarray,
         board: chess.Board,
         uci: str,
+        rivals: frozenset[int] = frozenset(),
     ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
-        in gray, _shadow_like)."""
+        in gray, _shadow_like, never on a square a rival candidate move fills: a rook gone
+        to b2 in a lamp's dark corner changed it by a shadow's factor, while its top over b3
+        made b8b3 the best)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -702,15 +864,19 @@ class LearnedVision:
             if after_board is None:
                 after_board = board.copy(stack=False)
                 after_board.push(chess.Move.from_uci(uci))
-            if a_img.shape[2] == 1 and self._shadow_like(
-                blob, counts, b_img, a_img, squares, after_board
+            if (
+                a_img.shape[2] == 1
+                and int(np.argmax(counts)) not in rivals
+                and self._shadow_like(blob, counts, b_img, a_img, squares, after_board)
             ):
                 continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
         return out
 
-    def _shade_change(self, before: np.ndarray, after: np.ndarray) -> bool:
+    def _shade_change(
+        self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
+    ) -> bool:
         """Whether these pixels (N x C, before and after) changed as a shadow coming or
         going changes them: one way (darker, or lighter, nearly everywhere: a knocked
         piece's outline leaves one side and covers the other) by no more than a shadow's
@@ -730,7 +896,48 @@ class LearnedVision:
             if darker.sum() > lighter.sum()
             else np.median(b[lighter] * g_hi / a[lighter])
         )
-        return bool(ratio >= SHADOW_RATIO)
+        return bool(ratio >= floor)
+
+    def _shadow_floor(self, square: int) -> float:
+        """The most a shadow may darken this square (a change blob mostly on it, or a sample
+        taken for it): SHADOW_RATIO, or on a square PIECE_STEP times paler than a black piece
+        less (a low lamp's shadow leaves a
+        quarter of its light; a black piece come or gone on a light square changes it by
+        black / light, a tenth or so)."""
+        assert self.look is not None
+        own = "light" if (chess.square_file(square) + chess.square_rank(square)) % 2 else "dark"
+        cents = self.look.centroids
+        step = float(np.linalg.norm(cents["black"]) / max(float(np.linalg.norm(cents[own])), 1e-6))
+        return min(SHADOW_RATIO, PIECE_STEP * step)
+
+    def _shade_moved(
+        self, before: np.ndarray, after: np.ndarray, square: int, floor: float = SHADOW_RATIO
+    ) -> bool:
+        """Whether these pixels (mostly on `square`) changed as a shadow that moved with its
+        piece: under a low lamp a piece's long shadow leaves part of a square and falls on
+        the part beside it, one blob darker on one side and lighter on the other. Each side
+        must have changed as a shadow does on its own (_shade_change), and be the square's
+        own colour in a shadow where it is darker (after on one side, before on the other)
+        and lit where it is lighter: a knocked white piece on a light square changes both
+        ways by a shadow's factor too, but shows its own colour, paler than the square."""
+        assert self.look is not None
+        g_lo, g_hi = (float(g.mean()) for g in self._gains)
+        b = before.astype(np.float64).mean(axis=1) + 1.0
+        a = after.astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        darker, lighter = a < b * g_lo - thr, a > b * g_hi + thr
+        n = int(darker.sum() + lighter.sum())
+        if n == 0 or min(darker.sum(), lighter.sum()) < MOVED_SIDE * n:
+            return False
+        own = "light" if (chess.square_file(square) + chess.square_rank(square)) % 2 else "dark"
+        lit = float(self.look.level[square].mean() * self.look.centroids[own].mean())
+        lit *= self.look.gain
+        shaded = max(np.median(a[darker]), np.median(b[lighter])) <= SHADE_TOP * lit
+        if not shaded or abs(float(np.median(a[lighter])) / max(lit, 1.0) - 1.0) > LIT_TOL:
+            return False
+        return self._shade_change(before[darker], after[darker], floor) and self._shade_change(
+            before[lighter], after[lighter], floor
+        )
 
     def _shadowy(
         self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray, squares: set[int]
@@ -774,7 +981,11 @@ class LearnedVision:
             if counts[q] >= 0.25 * counts.max()
         ):
             return False
-        if not self._shade_change(b_img[blob], a_img[blob]):
+        main = int(np.argmax(counts))
+        floor = self._shadow_floor(main)
+        if not self._shade_change(b_img[blob], a_img[blob], floor) and not self._shade_moved(
+            b_img[blob], a_img[blob], main, floor
+        ):
             return False
         occupied = set(after_board.piece_map())
         for q in under:
@@ -812,7 +1023,7 @@ class LearnedVision:
         for s in emptied:
             lk.relevel(self.look, self.maps, img, s, occupied)
         piece = board_after.piece_at(move.to_square)
-        if piece is not None:
+        if piece is not None and not move.promotion:
             lk.add_shape(
                 self.look,
                 (piece.color, piece.piece_type),
@@ -861,7 +1072,7 @@ class LearnedVision:
             if _foreign(low if low is not None else votes, s) < PIECE_FRAC:
                 continue
             color = self._axis_color(img, s, occ)
-            colors[s] = bool(np.sum(votes == 2) >= np.sum(votes == 3)) if color is None else color
+            colors[s] = self._vote_color(img, s, occ) if color is None else color
         return board_read.plausible(self._type_costs(img, colors))
 
     def _type_costs(
@@ -900,11 +1111,55 @@ class LearnedVision:
 
 
 PALE = 1.05
+RIVAL_SHARE = 0.4
+"""A candidate move scored above this share of the best one's is its rival (the squares it
+fills are no shadow's)."""
+PALE_TOP = 1.1
+"""In gray a sample this much paler than the palest empty light square's (look.light_top)
+is a white piece's lit top, whatever the learned white (a median over tops and shaded walls
+may lie below the light squares)."""
 """An axis sample this much paler than the light squares and the learned white is a white
 piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""
+
+
+def _type_refusal(uci: str, other: str | None, conf: float, square: int, by: str) -> MoveResult:
+    """The desync reply for a promotion whose type `by` cannot tell (naming its square)."""
+    return MoveResult(
+        None,
+        conf,
+        uci,
+        0.0,
+        (chess.square_name(square),),
+        f"{uci} or {other}: the promoted piece's {by} does not tell them apart "
+        f"(confidence {conf:.2f})",
+        {},
+    )
+
+
+def _unclear_promotion(
+    best: str,
+    runner: str | None,
+    conf: float,
+    margin: float,
+    scores: dict[str, float],
+    floor: float,
+) -> MoveResult:
+    """The refusal of a promotion whose type is unclear: a desync naming its square, with the
+    type's confidence and margin."""
+    return MoveResult(
+        None,
+        conf,
+        runner,
+        0.0,
+        (best[2:4],),
+        f"{best} or {runner}: the promoted piece's type is unclear from its patch (confidence "
+        f"{conf:.2f}, below {floor})",
+        scores,
+        margin,
+    )
 
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
@@ -939,6 +1194,22 @@ def _foreign(votes: np.ndarray, square: int) -> float:
     a shadow looks the same) of the other square colour."""
     del square
     return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
+
+
+def _rival_squares(
+    best: str, others: list[str], scores: dict[str, float], anatomy: dict[str, Anatomy]
+) -> frozenset[int]:
+    """The squares that candidate moves other than `best` (scored above RIVAL_SHARE of it)
+    fill and `best` does not change."""
+    mine = set(anatomy[best])
+    out = {
+        s
+        for u in others
+        if scores[u] > max(RIVAL_SHARE * scores[best], 0.0)
+        for s, (_, after) in anatomy[u].items()
+        if after is not None and s not in mine
+    }
+    return frozenset(out)
 
 
 def _changed_squares(
