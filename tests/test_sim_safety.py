@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import chess
@@ -17,17 +20,26 @@ import pytest
 from schemas.messages import ArmTrajectory, SafetyReport
 from services.common import geometry as g
 from services.common.bus import BusOptions
-from services.common.cell import CameraSpec
+from services.common.cell import (
+    PAPER_CELL,
+    PAPER_FOVY_DEG,
+    CameraSpec,
+    Cell,
+    MonitorSpec,
+    load_cell,
+)
 from services.common.refusal import Refused
 from services.planner.actions import parse_position, plan_actions, standing_pieces
-from services.planner.config import PlannerConfig
+from services.planner.config import PlannerConfig, cell_limits
 from services.planner.core import build_plan
 from services.sim.hand import Reach
 from services.sim.monitor import (
+    DepthPinhole,
     Guard,
     MonitorConfig,
     SceneWatch,
     capsule_mask,
+    clustered,
     least_separation_m,
     pixels_to_board,
     protective_separation_m,
@@ -36,7 +48,7 @@ from services.sim.monitor import (
     stop_time_s,
 )
 from services.sim.safety import WorkspaceSafety
-from services.sim.world import World
+from services.sim.world import SimConfig, World
 from tests.conftest import ServiceStarter
 
 CONFIG = MonitorConfig()
@@ -79,8 +91,11 @@ def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_d
     floor = np.full((64, 64), height, np.float32)
     none = np.zeros((64, 64), bool)
 
+    above = CameraSpec(position_m=(0.0, 0.0, height), width_px=64, height_px=64)
+    pinhole = DepthPinhole(above.position_m, above.axes(), above.focal_px)
+
     def frames(scene: np.ndarray, n: int) -> list[bool]:
-        watch = SceneWatch(CONFIG, camera_height_m=height)
+        watch = SceneWatch(CONFIG, pinhole)
         watch.start(floor, none)
         return [watch.check(scene, none).intrusion for _ in range(n)]
 
@@ -94,7 +109,7 @@ def test_a_still_thing_put_down_inside_the_view_becomes_scene_and_a_hand_never_d
     from_edge = floor.copy()
     from_edge[30:34, 0:34] = height - 0.06  # low and still, but it comes from outside
     assert all(frames(from_edge, settle + 3))
-    unknown = SceneWatch(CONFIG)  # no camera height: nothing settles
+    unknown = SceneWatch(CONFIG)  # no sensor pose: nothing settles
     unknown.start(floor, none)
     assert all(unknown.check(piece, none).intrusion for _ in range(settle + 3))
 
@@ -206,6 +221,24 @@ def test_pixels_to_board_undoes_the_camera_s_projection() -> None:
     assert np.allclose(back, truth, atol=1e-9)
 
 
+def test_the_separation_s_pixels_are_the_blob_not_a_lone_flickering_edge() -> None:
+    changed = np.zeros((16, 16), bool)
+    changed[2:5, 3:6] = True  # a hand
+    changed[12, 12] = True  # one pixel at a piece's edge
+    kept = clustered(changed)
+    assert kept[2:5, 3:6].all() and not kept[12, 12]
+    lone = np.zeros((16, 16), bool)
+    lone[1, 1] = lone[8, 8] = lone[14, 3] = True  # nothing but lone pixels: all of them count
+    assert (clustered(lone) == lone).all()
+
+
+def test_the_touch_margin_is_metres_at_the_sensor_s_own_scale() -> None:
+    old = CameraSpec(width_px=64, height_px=64)  # the vision camera's view at 64x64
+    wide = CameraSpec(fovy_deg=71.0, width_px=128, height_px=128)
+    px = [DepthPinhole(c.position_m, c.axes(), c.focal_px).pixels_for(0.065) for c in (old, wide)]
+    assert px == [8, 5]  # 8 mm and 13 mm pixels at the board
+
+
 def test_the_slow_down_s_ramp_is_limited_by_the_magnet_s_slip() -> None:
     assert slow_rate_accel_limit(float("inf"), 1.4, 0.4, CONFIG) == CONFIG.slow_rate_accel
     assert slow_rate_accel_limit(4.0, 1.41, 0.42, CONFIG) == CONFIG.slow_rate_accel
@@ -265,9 +298,10 @@ def _run(
     camera_loss: tuple[float, float] | None = None,
     reach: Reach | None = None,
     config: MonitorConfig = CONFIG,
+    cell: Cell = PAPER_CELL,
 ) -> tuple[World, SafetyReport, dict[str, Any]]:
     """Run the trajectory as the sim's motion loop does; what the arm held when it stopped."""
-    world = World()
+    world = World(SimConfig(cell=cell))
     world.reset(chess.STARTING_FEN)
     safety = WorkspaceSafety(world, config, monitor_on=monitor_on)
     if intrusion is not None:
@@ -301,6 +335,19 @@ def _run(
     return world, report, seen
 
 
+def _slowed_then_halted(kinds: Sequence[str]) -> bool:
+    """Seen, perhaps slowed for while far (the monitor's wide view sees a hand well before it
+    is near), then halted, stood and resumed."""
+    if "halt" not in kinds:
+        return False
+    halt = kinds.index("halt")
+    return (
+        kinds[0] == "intrusion"
+        and set(kinds[1:halt]) <= {"slow"}
+        and kinds[halt:] == ["halt", "stopped", "resume"]
+    )
+
+
 def _track_slide(world: World, seen: dict[str, Any]) -> None:
     """The carried piece's farthest slide under the magnet so far (mm, ground truth): its
     horizontal offset from the tip against the offset it was gripped at."""
@@ -325,8 +372,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
     e2e4: ArmTrajectory,
 ) -> None:
     world, report, seen = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
-    kinds = [e.kind for e in report.events]
-    assert kinds == ["intrusion", "halt", "stopped", "resume"]
+    assert _slowed_then_halted([e.kind for e in report.events])
     assert seen["held_at_stop"] == "whitepawn5"
     moved = np.subtract(seen["tip_while_held"], seen["tip_at_stop"])
     assert float(np.linalg.norm(moved)) < 0.002  # standing while held
@@ -340,7 +386,7 @@ def test_a_hand_halts_the_arm_with_the_pawn_on_the_magnet_and_it_resumes(
 
 def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(e2e4: ArmTrajectory) -> None:
     _, guarded, _ = _run(e2e4, monitor_on=True, intrusion=MEETING_DELAY_S)
-    assert [e.kind for e in guarded.events][:2] == ["intrusion", "halt"]
+    assert _slowed_then_halted([e.kind for e in guarded.events])
     assert guarded.hand_contacts == 0
     assert guarded.least_distance_m is not None and guarded.least_distance_m > 0.03
     world, report, _ = _run(e2e4, monitor_on=False, intrusion=MEETING_DELAY_S)
@@ -351,12 +397,13 @@ def test_with_the_monitor_off_the_arm_runs_into_the_hand_it_halts_for(e2e4: ArmT
 
 
 def _far_reach() -> Reach:
-    """A spectator leaning in at the a8 corner during e2e4: about 30 cm from the white arm's
-    path at its nearest, beyond the protective separation (27 cm at full speed)."""
+    """A spectator leaning in over a7 during e2e4 (clear of black's arm at rest at the a8
+    corner, which a person does not brush past): 28 cm from the white arm's path at its
+    nearest, beyond the protective separation (27 cm at full speed)."""
     return Reach(
         start_s=0.3,
-        start_xyz_m=(-0.45, 0.25, 0.18),
-        stop_xyz_m=(-0.22, 0.20, 0.15),
+        start_xyz_m=(-0.45, 0.14, 0.18),
+        stop_xyz_m=(-0.24, 0.12, 0.15),
         reach_s=0.7,
         dwell_s=1.5,
     )
@@ -380,7 +427,7 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
     # The same hand reaching onto the path (toward e4, as the arm carries the pawn) halts it.
     _, on_path, _ = _run(e2e4, monitor_on=True, intrusion=CARRYING_DELAY_S)
     halt = next(e for e in on_path.events if e.kind == "halt")
-    assert "slow" not in [e.kind for e in on_path.events]
+    assert _slowed_then_halted([e.kind for e in on_path.events])
     assert halt.separation_m is not None
     assert halt.separation_m <= protective_separation_m(CONFIG, 1.0)
     # With speed and separation monitoring off, the far hand halts the arm as any sighting.
@@ -388,6 +435,105 @@ def test_a_hand_near_but_not_on_the_path_slows_the_arm_and_one_on_it_halts_it(
         e2e4, monitor_on=True, reach=_far_reach(), config=MonitorConfig(separation=False)
     )
     assert [e.kind for e in halted.events][:2] == ["intrusion", "halt"]
+
+
+CAPTURE_E4D5 = "rnbqkbnr/ppp1pppp/8/3p4/4P3/8/PPPP1PPP/RNBQKBNR w KQkq - 0 2"
+
+
+@pytest.mark.parametrize("name", ["paper", "tournament"])
+def test_a_capture_to_the_tray_alone_is_no_intrusion_in_the_monitor_s_wide_view(name: str) -> None:
+    """The arms and what they carry are masked in the sensor's own frame: exd5 takes the pawn
+    to the tray (now in view) and goes home with nothing seen."""
+    cell = load_cell(Path(__file__).resolve().parents[1] / "deploy" / "cells" / f"{name}.toml")
+    free, carrying = cell_limits(cell.geometry)
+    planner = PlannerConfig(geometry=cell.geometry, free=free, carrying=carrying)
+    board, _, facts = parse_position(CAPTURE_E4D5, "e4d5")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+    world = World(SimConfig(cell=cell))
+    world.reset(CAPTURE_E4D5)
+    safety = WorkspaceSafety(world, monitor_on=True)
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    try:
+        while world.busy("w"):
+            world.step(5)
+            safety.tick()
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    assert report.monitor_frames > 50 and report.events == ()
+    poses = {p.piece: p for p in world.piece_poses()}
+    assert poses["whitepawn5"].square == "d5"
+    tx, ty = cell.geometry.tray_slot_xy("w", 0)
+    assert math.hypot(poses["blackpawn4"].x_m - tx, poses["blackpawn4"].y_m - ty) < 0.01
+
+
+def test_a_person_stops_short_of_an_arm_at_rest_while_the_other_arm_moves() -> None:
+    """The spectator's own eyes: reaching from the east for f1 during black's Bb5-f1, the hand
+    passes white's arm standing at rest (0.34, -0.27); it stops 6 cm short of it rather than
+    brushing past (it came within 10-18 mm when only a wholly still robot stopped it)."""
+    fen = "8/8/8/Pb3kp1/3P3p/1P2KN2/7P/8 b - - 6 49"
+    planner = PlannerConfig()
+    board, _, facts = parse_position(fen, "b5f1")
+    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
+    traj = build_plan(actions, "b", standing_pieces(board, "b", 0), planner).trajectory
+    x, y = g.square_center("f1")
+    world = World()
+    world.reset(fen)
+    safety = WorkspaceSafety(world, monitor_on=False)
+    world.start_trajectory(traj)
+    safety.begin_motion()
+    world.hand.start(Reach(0.3, (0.45, y - 0.05, 0.18), (x, y, 0.15), reach_s=0.7, dwell_s=0.5))
+    blocked = False
+    try:
+        while world.busy("b"):
+            world.step(5)
+            safety.tick()
+            blocked |= world.hand.blocked
+    finally:
+        safety.end_motion()
+    report = safety.report()
+    safety.close()
+    assert blocked and report.hand_contacts == 0
+    assert report.least_distance_m is not None and report.least_distance_m > 0.04
+
+
+NARROW_VIEW = dataclasses.replace(
+    PAPER_CELL, monitor=MonitorSpec(fovy_deg=PAPER_FOVY_DEG, width_px=64, height_px=64)
+)
+"""The monitor as it was: the vision camera's own view (the board and its edge) at 64x64."""
+
+
+def test_a_hand_over_the_tray_outside_the_vision_camera_s_view_halts_the_arm_going_home(
+    e2e4: ArmTrajectory,
+) -> None:
+    # The hand comes in from the h-file side over white's tray (x 0.28..0.43 m), where the
+    # arm goes home after e4 (rest 0.34, -0.27): an intrusion (the tray is workspace).
+    over_tray = (0.33, -0.25, 0.18)
+    reach = Reach(
+        start_s=2.2,
+        start_xyz_m=(0.75, -0.25, 0.20),
+        stop_xyz_m=over_tray,
+        reach_s=0.7,
+        dwell_s=2.0,
+    )
+    world, report, _ = _run(e2e4, monitor_on=True, reach=reach)
+    col, row, _ = world.camera.spec.project(over_tray)
+    assert not (0 <= col <= world.camera.width_px and 0 <= row <= world.camera.height_px)
+    kinds = [e.kind for e in report.events]
+    assert _slowed_then_halted(kinds)
+    halt = report.events[kinds.index("halt")]
+    assert 2.2 < halt.t_s < 3.2  # while the arm goes home, before it is there
+    assert report.hand_contacts == 0
+    assert report.least_distance_m is not None and report.least_distance_m > 0.03
+    # The old monitor, the vision camera's view, never sees that hand, which the arm going
+    # home passes within a finger's width of, as with no monitor at all.
+    fresh = dataclasses.replace(reach, phase="wait", clock_s=0.0, waited_s=0.0, u=0.0)
+    _, narrow, _ = _run(e2e4, monitor_on=True, reach=fresh, cell=NARROW_VIEW)
+    assert narrow.events == ()
+    assert narrow.least_distance_m is not None and narrow.least_distance_m < 0.03
 
 
 def test_a_slow_down_while_the_arm_carries_its_pawn_never_slips_it(e2e4: ArmTrajectory) -> None:
@@ -409,7 +555,7 @@ def test_a_halt_at_carrying_speed_keeps_the_pawn_on_the_magnet(e2e4: ArmTrajecto
     # than the magnet's 4 m/s^2, so the pawn slides a millimetre or so and sticks again; it
     # is never lost and is put down on e4.
     world, report, seen = _run(e2e4, monitor_on=True, intrusion=1.4)
-    assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+    assert _slowed_then_halted([e.kind for e in report.events])
     assert seen["held_at_stop"] == "whitepawn5"
     assert not [f for f in world.fault_log if "fell" in f]
     assert seen["slide_mm"] < 2.0
@@ -479,7 +625,7 @@ def test_over_the_bus_a_hand_that_stays_refuses_the_trajectory_and_one_that_goes
         done = ask(keys.Routes.ARM_TRAJECTORY, e2e4, TrajectoryDone, arm="w")
         assert done.duration_s > e2e4.points[-1].t_s + 0.5
         report = ask(keys.Routes.SIM_SAFETY, SafetyQuery(monitor="keep"), SafetyReport)
-        assert [e.kind for e in report.events] == ["intrusion", "halt", "stopped", "resume"]
+        assert _slowed_then_halted([e.kind for e in report.events])
         assert report.hand_contacts == 0 and len(report.reach_least_m) == 1
         # The arm is back at rest: the same motion again (its magnet finds no pawn on e2),
         # now with a hand that stays 30 s.
@@ -537,7 +683,8 @@ def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str | None]:
 def test_the_early_mover_halts_the_robot_which_finishes_its_move_when_clear(window: str) -> None:
     report, square = _early(True, window)
     kinds = [e.kind for e in report.events]
-    assert kinds[:2] == ["intrusion", "halt"] and kinds.count("halt") == kinds.count("resume")
+    assert "halt" in kinds and kinds.count("halt") == kinds.count("resume")
+    assert kinds[0] == "intrusion" and set(kinds[1 : kinds.index("halt")]) <= {"slow"}
     assert report.hand_contacts == 0
     assert square == "e4"  # the robot's own move, finished after the hand had gone
 
