@@ -99,3 +99,38 @@ def test_the_staunton_start_is_learned_with_white_pieces_in_their_own_shade(seed
     seen = vision.read_board(image)
     want = chess.Board().piece_map()
     assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
+
+
+KING_STEPS = [
+    ("1k3b2/8/8/1p2ppp1/8/4K3/8/8 w - - 6 52", "e3e2"),
+    ("1k6/8/7b/1p2ppp1/8/8/3K4/8 w - - 10 54", "d2d1"),
+    ("8/2k5/7b/1p2ppp1/8/8/8/3K4 w - - 12 55", "d1e1"),
+    ("5b2/8/1k6/1p2ppp1/8/8/5K2/8 w - - 16 57", "f2e2"),
+    ("5b2/1k2p1p1/1p6/5p2/1K6/8/8/8 w - - 5 43", "b4a4"),
+]
+
+
+def test_a_kings_step_is_read_though_its_shadow_leaves_a_square_another_step_would_fill() -> None:
+    """Under the Staunton cell's key light a king's shadow lies on a neighbour square; when
+    the king steps away, that square changes by a shadow's factor. Another king step would
+    fill it, so such a change must not be excused as a shadow where the square shows a
+    piece: but where it still looks empty it is the shadow. (Before, all five were refused
+    with "changes at <the shadow's square> that <move> does not explain".)"""
+    cell = cellfile.load_cell(STAUNTON)
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.0)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        read = []
+        for fen, uci in KING_STEPS:
+            board = chess.Board(fen)
+            scene.reset(fen)
+            before = world.render()
+            scene.play(board, chess.Move.from_uci(uci))
+            r = vision.detect_move(fen, before, world.render())
+            read.append((uci, r.move_uci, r.reason))
+    finally:
+        world.close()
+    assert all(got == uci for uci, got, _ in read), read

@@ -843,9 +843,9 @@ class LearnedVision:
     ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
-        in gray, _shadow_like, never on a square a rival candidate move fills: a rook gone
-        to b2 in a lamp's dark corner changed it by a shadow's factor, while its top over b3
-        made b8b3 the best)."""
+        in gray, _shadow_like, never on a square a rival candidate move fills that does not
+        look empty: a rook gone to b2 in a lamp's dark corner changed it by a shadow's factor,
+        while its top over b3 made b8b3 the best)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
@@ -866,13 +866,21 @@ class LearnedVision:
                 after_board.push(chess.Move.from_uci(uci))
             if (
                 a_img.shape[2] == 1
-                and int(np.argmax(counts)) not in rivals
+                and not self._rival_filled(a_img, int(np.argmax(counts)), rivals, after_board)
                 and self._shadow_like(blob, counts, b_img, a_img, squares, after_board)
             ):
                 continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
         return out
+
+    def _rival_filled(
+        self, img: np.ndarray, square: int, rivals: frozenset[int], after_board: chess.Board
+    ) -> bool:
+        """Whether a rival candidate move fills this square and the image does not show it
+        empty: only then is its change no shadow. A king's shadow leaving a neighbour square
+        that a king move to it would fill is still a shadow while the square looks empty."""
+        return square in rivals and not self._looks_empty(img, square, set(after_board.piece_map()))
 
     def _shade_change(
         self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
