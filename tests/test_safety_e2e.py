@@ -55,6 +55,10 @@ def test_intrusions_halt_the_arms_and_are_reported(tmp_path: Path) -> None:
     assert summary["hand_reaches"] == 3 and summary["hand_contacts"] == 0
     assert summary["halts"] == kinds.count("halt")
     assert "safety: monitor on, 3 hand reaches" in run.stdout
+    # The recording's workspace monitor view: the sensor's depth with the mask over it.
+    from tests.test_recording import _entities
+
+    assert {"/monitor/depth", "/monitor/mask"} <= _entities(out / "recording.rrd")
 
 
 def test_a_wrong_intrusion_probability_is_one_line_and_exit_2() -> None:

@@ -264,7 +264,8 @@ def png(pixels: np.ndarray) -> rr.EncodedImage:
 
 
 def default_blueprint() -> rrb.Blueprint:
-    """The layout the viewer opens with: scene, camera + vision, board, motion plots, log;
+    """The layout the viewer opens with: scene, camera + vision, board, the workspace
+    monitor's depth and mask, motion plots, log;
     the time cursor follows the newest data (a live game)."""
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -277,6 +278,7 @@ def default_blueprint() -> rrb.Blueprint:
                 rrb.Horizontal(
                     rrb.Spatial2DView(name="camera + vision", origin="/camera"),
                     rrb.Spatial2DView(name="board", origin="/board"),
+                    rrb.Spatial2DView(name="workspace monitor", origin="/monitor"),
                 ),
                 rrb.Tabs(
                     rrb.TimeSeriesView(

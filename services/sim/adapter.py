@@ -409,8 +409,9 @@ class SimRobot:
         return next_send
 
     def _log_safety(self) -> None:
-        """The monitor's new events in the log and the last monitor frame's mask (red where
-        something was in the way) in the monitor sensor's own frame, at their sim times."""
+        """The monitor's new events in the log and the last monitor frame's depth with its
+        mask over it (red where something was in the way), in the monitor sensor's own frame
+        (the recording's "workspace monitor" view), at their sim times."""
         if not self.rerun_enabled:
             return
         self._log_hand(self.world.time_s)
@@ -423,10 +424,12 @@ class SimRobot:
                 extra += f", least hand-arm distance {e.least_distance_m * 1000:.0f} mm"
             recording.note("sim", f"safety: {e.kind}{extra}", level="WARN")
         self._safety_logged = len(self.safety.events)
-        verdict = self.safety.last_verdict
+        verdict, depth = self.safety.last_verdict, self.safety.last_depth
         if verdict is not None and verdict.changed.any():
             overlay = np.zeros((*verdict.changed.shape, 4), np.uint8)
             overlay[verdict.changed] = (255, 0, 0, 160)
+            if depth is not None and depth.shape == verdict.changed.shape:
+                recording.log("monitor/depth", rr.DepthImage(depth, meter=1.0))
             recording.log("monitor/mask", rr.Image(overlay))
         recording.set_sim_time(self.world.time_s)
 
