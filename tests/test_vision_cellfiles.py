@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
+from services.sim.world import World
 from services.vision.learned import LearnedVision
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
 from tests.vision_scenes import Scene
@@ -238,5 +239,56 @@ def test_in_colour_a_first_image_of_another_position_is_refused() -> None:
         with pytest.raises(PositionMismatch) as exc:
             vision.learn(world.render(), chess.STARTING_FEN)
         assert {"d6", "e4"} <= set(exc.value.squares)
+    finally:
+        world.close()
+
+
+RIVAL_FEN = "1Rb1kbnr/4p3/n1pp1p1p/5Pp1/8/5r2/3PPNPP/2B1KB1R w Kk - 7 18"
+"""Ply 35 of `bench_vision.py --cell-file deploy/cells/paper.toml --randomize 8 --seed 5` on its
+eighth cell (a single low lamp at (-0.05, -0.45, 0.39)): the white rook on b8 goes to b2.
+Here the other pieces stand centred (the trap is the rook's own: with the game's offsets too
+b8b3 was confirmed without _rival_filled)."""
+RIVAL_ROOK = {
+    "b8": (-0.132273, 0.18639, -0.965771, 0.259397),
+    "b2": (-0.135573, -0.129281, -0.608675, 0.79342),
+}
+"""The rook's pose in that ply (x, y and its yaw quaternion's w, z), before and after."""
+
+
+def _set_pose(world: World, name: str, pose: tuple[float, float, float, float]) -> None:
+    import mujoco
+
+    j = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    adr = int(world.model.jnt_qposadr[j])
+    world.data.qpos[adr : adr + 2] = pose[:2]
+    world.data.qpos[adr + 3 : adr + 7] = (pose[2], 0.0, 0.0, pose[3])
+    mujoco.mj_forward(world.model, world.data)
+
+
+@pytest.mark.parametrize("noise_seed", [0, 2])
+def test_a_change_on_a_square_a_rival_move_fills_is_no_shadow(noise_seed: int) -> None:
+    """_rival_filled: under a low lamp a rook gone b8b2 into the board's dark corner changes
+    b2 by no more than a shadow's factor, while its top over b3 makes b8b3 the best move.
+    Forgiven as b8b3's shadow, b2 let b8b3 be confirmed (with _rival_filled False both
+    seeds read b8b3); a change on a square a rival fills is no shadow: refused, or b8b2."""
+    cell = random_cells(8, 5, (cellfile.load_cell(SHIPPED[0]),))[7]
+    world = cell_world(cell, noise_seed)
+    try:
+        scene = Scene(world, random.Random(noise_seed))
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        scene.reset(RIVAL_FEN)
+        rook = scene.names["b8"]
+        _set_pose(world, rook, RIVAL_ROOK["b8"])
+        before = world.render()
+        world.teleport(rook, "b2")
+        _set_pose(world, rook, RIVAL_ROOK["b2"])
+        result = vision.detect_move(RIVAL_FEN, before, world.render())
+        assert result.move_uci in (None, "b8b2"), result.reason
+        # the trap is still set (else this ply no longer tests the rule): b8b3 scored best
+        assert (
+            result.move_uci == "b8b2" or max(result.scores, key=result.scores.__getitem__) == "b8b3"
+        )
     finally:
         world.close()
