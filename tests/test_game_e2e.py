@@ -158,15 +158,18 @@ def test_killed_conductor_resumes_without_losing_or_repeating_a_ply(
     assert report["termination"] == "max_plies"
 
 
-def test_bare_knights_end_by_a_draw_claim_long_before_move_75(
+def test_a_locked_fortress_ends_by_a_draw_claim_long_before_move_75(
     services: None, bus_endpoint: str, tmp_path: Path
 ) -> None:
-    """King and knight each: robots claim the threefold repetition or the fifty moves as an
-    arbiter would, instead of shuffling on to the automatic fivefold or 75-move endings."""
+    """Kings behind four locked pawn pairs, where no king can reach a pawn and nothing can be
+    taken: robots claim the threefold repetition or the fifty moves as an arbiter would,
+    instead of shuffling on to the automatic fivefold or 75-move endings. (Bare knights, as
+    before, could be traded when a loaded engine saw less, ending the game by insufficient
+    material instead.)"""
     result = conductor(
         bus_endpoint,
         "--start-fen",
-        "4k3/8/8/2n5/8/5N2/8/4K3 w - - 0 1",
+        "8/8/1k6/p1p1p1p1/P1P1P1P1/8/8/1K6 w - - 0 1",
         "--movetime",
         "0.05",
         "--out",
