@@ -573,7 +573,7 @@ class LearnedVision:
             )
             typed = self._promotion(best, board, a_img, conf, margin, runner)
             if typed[1] < floor:
-                return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], {}, floor)
+                return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
             return typed
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
@@ -583,7 +583,9 @@ class LearnedVision:
         uci = best[:4] + chess.piece_symbol(ranked[0][0])
         other = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
         if type_conf < SIDE_CONFIRM_CONF:
-            return _type_refusal(uci, other, type_conf, move.to_square, "side view")
+            return _unclear_promotion(
+                uci, other, type_conf, d2 - ranked[0][1], "side view", SIDE_CONFIRM_CONF
+            )
         if type_conf < conf:
             return uci, type_conf, d2 - ranked[0][1], other
         return uci, conf, margin, runner
@@ -1133,39 +1135,20 @@ WALL_WEIGHT = 0.2
 empty square) beside one that shows a piece's colour."""
 
 
-def _type_refusal(uci: str, other: str | None, conf: float, square: int, by: str) -> MoveResult:
-    """The desync reply for a promotion whose type `by` cannot tell (naming its square)."""
-    return MoveResult(
-        None,
-        conf,
-        uci,
-        0.0,
-        (chess.square_name(square),),
-        f"{uci} or {other}: the promoted piece's {by} does not tell them apart "
-        f"(confidence {conf:.2f})",
-        {},
-    )
-
-
 def _unclear_promotion(
-    best: str,
-    runner: str | None,
-    conf: float,
-    margin: float,
-    scores: dict[str, float],
-    floor: float,
+    best: str, runner: str | None, conf: float, margin: float, by: str, floor: float
 ) -> MoveResult:
-    """The refusal of a promotion whose type is unclear: a desync naming its square, with the
-    type's confidence and margin."""
+    """The refusal of a promotion whose type `by` (the patch, the side view) does not make
+    clear: a desync naming its square, with the type's confidence and margin."""
     return MoveResult(
         None,
         conf,
         runner,
         0.0,
         (best[2:4],),
-        f"{best} or {runner}: the promoted piece's type is unclear from its patch (confidence "
+        f"{best} or {runner}: the promoted piece's type is unclear from its {by} (confidence "
         f"{conf:.2f}, below {floor})",
-        scores,
+        {},
         margin,
     )
 
