@@ -86,6 +86,16 @@ def _entities(path: Path) -> set[str]:
             return set()
 
 
+def _live_entities(path: Path) -> set[str]:
+    """Entity paths in a file another process is still writing: empty while it holds no
+    recording yet, or while its last frame is half-written (the reader refuses the whole file
+    then, so the next look, a moment later, sees it whole)."""
+    try:
+        return _entities(path) if path.exists() else set()
+    except RuntimeError:
+        return set()
+
+
 @pytest.fixture(scope="module")
 def recorded_game(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 3-ply game; while it plays, a second reader connects to the live sink and must see
@@ -119,12 +129,16 @@ def recorded_game(tmp_path_factory: pytest.TempPathFactory) -> Path:
             stderr=subprocess.DEVNULL,
         )
         try:
+            # The reader may still be writing what it received when the game ends, so it is
+            # given a short grace after the game's end, within the same bound.
             deadline = time.monotonic() + 240
-            while time.monotonic() < deadline and proc.poll() is None:
-                if copy.exists() and "/camera/image" in _entities(copy):
-                    break
+            seen_live: set[str] = set()
+            while time.monotonic() < deadline and "/camera/image" not in seen_live:
+                if proc.poll() is not None:
+                    deadline = min(deadline, time.monotonic() + 30)
                 time.sleep(0.5)
-            assert "/camera/image" in _entities(copy), "the live reader saw no camera image"
+                seen_live = _live_entities(copy)
+            assert "/camera/image" in seen_live, "the live reader saw no camera image"
         finally:
             reader.terminate()
             reader.wait(timeout=20)
