@@ -532,7 +532,7 @@ def read_plies(reader: Any, plies: list[tuple[str, str, Any, Any]]) -> Reads:
         if r.move_uci != uci:
             out.misread[kind] += 1
             out.refused += r.move_uci is None
-            if len(out.examples) < 5:
+            if r.move_uci is not None or out.refused <= 5:  # every wrong move, 5 refusals
                 out.examples.append(f"{fen} {uci}: read {r.move_uci} ({r.reason})")
         else:
             out.conf[kind].append(r.confidence)

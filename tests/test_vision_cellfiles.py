@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import math
 import random
+from pathlib import Path
 
 import chess
+import cv2
 import numpy as np
 import pytest
 
@@ -292,3 +294,28 @@ def test_a_change_on_a_square_a_rival_move_fills_is_no_shadow(noise_seed: int) -
         )
     finally:
         world.close()
+
+
+RAKING_DIR = Path(__file__).parent / "data" / "vision"
+RAKING_FEN = "rnbq2nr/1pp2kp1/p4p1p/3pp3/4P2P/N4Q1N/P1PK1PP1/R1B2B1R w - - 0 9"
+"""Ply 16 of `bench_vision.py --cell-file deploy/cells/paper.toml --randomize 3 --seed
+20261224 --plies 60 --per-kind 0` on its second cell: a wood board under one lamp 0.43 m up
+and 0.6 m to the side, whose shadows reach two and a half squares. The white queen goes f3f4;
+the images, as the bench rendered them, are in tests/data/vision/raking_lamp_*.png."""
+
+
+def test_a_move_that_explains_less_than_what_changed_is_refused() -> None:
+    """The queen's long shadow leaves d3 and e3 and falls on d4 and e4: every legal move
+    scores below zero, f3d3 least so, and every square it does not explain passed as its
+    shadow. Confirmed, it was a wrong move; the best move must score above zero."""
+    cell = random_cells(3, 20261224, (cellfile.load_cell(SHIPPED[0]),))[1]
+    first, before, after = (
+        cv2.imread(str(RAKING_DIR / f"raking_lamp_{n}.png"), cv2.IMREAD_UNCHANGED)
+        for n in ("first", "before", "after")
+    )
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(first, chess.STARTING_FEN)
+    result = vision.detect_move(RAKING_FEN, before, after)
+    assert result.move_uci is None, f"confirmed {result.move_uci}"
+    assert "scores" in result.reason and "f3d3" in result.reason, result.reason
+    assert max(result.scores.values()) <= 0.0  # the trap is still set

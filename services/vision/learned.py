@@ -345,6 +345,18 @@ class LearnedVision:
         best = ranked[0]
         others = [u for u in ranked[1:] if u[:4] != best[:4]]
         runner = others[0] if others else None
+        if scores[best] <= 0.0:
+            # what changed outweighs what the best move changes: a guess, not a read
+            return MoveResult(
+                None,
+                0.0,
+                best,
+                0.0,
+                tuple(_names(touched)),
+                f"no legal move explains the changes at {', '.join(_names(touched))} "
+                f"(the best, {best}, scores {scores[best]:.2f})",
+                scores,
+            )
         rivals = _rival_squares(best, others, scores, anatomy)
         refusal = self._refusal(
             best, board, frac, touched, anatomy[best], changed, b_img, a_img, rivals
