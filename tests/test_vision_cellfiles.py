@@ -304,15 +304,18 @@ and 0.6 m to the side, whose shadows reach two and a half squares. The white que
 the images, as the bench rendered them, are in tests/data/vision/raking_lamp_*.png."""
 
 
+def _fixture(name: str) -> np.ndarray:
+    image = cv2.imread(str(RAKING_DIR / name), cv2.IMREAD_UNCHANGED)
+    assert image is not None, f"tests/data/vision/{name} is missing"
+    return np.asarray(image)
+
+
 def test_a_move_that_explains_less_than_what_changed_is_refused() -> None:
     """The queen's long shadow leaves d3 and e3 and falls on d4 and e4: every legal move
     scores below zero, f3d3 least so, and every square it does not explain passed as its
     shadow. Confirmed, it was a wrong move; the best move must score above zero."""
     cell = random_cells(3, 20261224, (cellfile.load_cell(SHIPPED[0]),))[1]
-    first, before, after = (
-        cv2.imread(str(RAKING_DIR / f"raking_lamp_{n}.png"), cv2.IMREAD_UNCHANGED)
-        for n in ("first", "before", "after")
-    )
+    first, before, after = (_fixture(f"raking_lamp_{n}.png") for n in ("first", "before", "after"))
     vision = LearnedVision(intrinsics(cell))
     vision.learn(first, chess.STARTING_FEN)
     result = vision.detect_move(RAKING_FEN, before, after)
