@@ -243,7 +243,18 @@ def _seed_cell(pts: np.ndarray, c: int, a: int, b: int) -> dict[tuple[int, int],
     k = int(np.argmin(np.linalg.norm(pts - diag, axis=1)))
     if float(np.linalg.norm(pts[k] - diag)) > 0.25 * min(lu, lv) or k in (a, b, c):
         return None
+    if _corner_between(pts, c, a, b, k, 0.15 * min(lu, lv)):
+        return None
     return {(0, 0): c, (1, 0): a, (0, 1): b, (1, 1): k}
+
+
+def _corner_between(pts: np.ndarray, c: int, a: int, b: int, k: int, tol: float) -> bool:
+    """Whether a corner lies at the middle of the cell c, a, k, b or of a side from c: then
+    its sides span two squares (every other corner of a row, or the squares' diagonals, form
+    a lattice too; from a low camera it grew larger than the board's own, hidden by pieces)."""
+    mids = np.array([pts[c] + pts[k], pts[c] + pts[a], pts[c] + pts[b]]) * 0.5
+    d = np.linalg.norm(pts[None, :, :] - mids[:, None, :], axis=2)
+    return bool(d.min() < tol)
 
 
 def _drop_off_fit(

@@ -23,6 +23,7 @@ shadow keeps its square's hue, which look.classify already reads as the square).
 from __future__ import annotations
 
 import chess
+import cv2
 import numpy as np
 
 from services.vision import look as lk
@@ -60,6 +61,12 @@ PALE_SEEN = 2
 piece's top, leaning out of the axis samples, may show in no more)."""
 CLEAR = 0.3
 """Share of a square's samples that must show the other colour for a colour contradiction."""
+SHADE_OVER_BLACK = 1.6
+"""In colour, where the image has cast shadows, a black-looking sample on a square said to be
+empty counts for a black piece only below this many times the learned black piece's
+brightness (normalized by the square's light): a low lamp's shadow on a vinyl board took the
+ambient light's tint, not its square's hue, and left the square 2 to 8 times the black
+pieces' brightness (random tournament cells at seeds 100 and 300), read as black rooks."""
 
 
 def shadowed_share(look: lk.Look, maps: SquareMaps, img: np.ndarray, empty: list[int]) -> float:
@@ -93,21 +100,118 @@ def _top_px(maps: SquareMaps, square: int) -> np.ndarray:
 
 
 def _classes(
-    look: lk.Look, maps: SquareMaps, img: np.ndarray, square: int, pts: np.ndarray, near: set[int]
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    square: int,
+    pts: np.ndarray,
+    near: set[int],
+    shaded: bool = False,
 ) -> np.ndarray:
     """look.CLASSES of the points no nearer piece of `near` hides; in gray a white-piece
     sample counted white (2) only when it is paler than PALE of the light squares and nearer
     the learned white than the light squares (else the other square colour's class: a white
     piece's walls in a lamp's light, or a light square under a brighter part of the lamp,
-    look alike; in colour the hue tells them)."""
+    look alike; in colour the hue tells them). `shaded` (colour, a square said to be empty):
+    what a shadow on the square may look like is the square (_shade)."""
     hidden = lk.occluded(maps, near, square, pts)
     vals = sampling.sample(img, pts[~hidden])
     cls = look.classify(np.full(len(vals), square), vals)
-    bright = np.linalg.norm(vals / np.maximum(look.level[square] * look.gain, 1.0), axis=1)
+    norm = vals / np.maximum(look.level[square] * look.gain, 1.0)
+    if shaded:
+        return np.where(_shade(look, square, norm, cls), 0 if _is_light(square) else 1, cls)
+    bright = np.linalg.norm(norm, axis=1)
     light = float(np.linalg.norm(look.centroids["light"]))
     white = float(np.linalg.norm(look.centroids["white"]))
     pale = bright >= max(PALE * light, 0.5 * (light + white))
     out: np.ndarray = np.where((cls == 2) & ~pale, 4, cls) if vals.shape[1] == 1 else cls
+    return out
+
+
+def _shows_piece(cls: np.ndarray, shadows: bool) -> bool:
+    """Whether an empty square's sample classes show a piece (in gray with cast shadows
+    only white's colour: a shadow is as dark as a black piece)."""
+    black = 0.0 if shadows else float(np.mean(cls == 3))
+    return float(np.mean(cls == 2)) + black >= PIECE_FRAC
+
+
+OFF_BOARD_OUT = 0.15
+"""How far (squares) beyond the board's edge the frame is sampled for what stands there."""
+
+
+def _off_board(
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    square: int,
+    pts: np.ndarray,
+    near: set[int],
+    cls: np.ndarray,
+) -> np.ndarray:
+    """Which samples (those _classes kept, their classes `cls`) of a piece's colour may be
+    something standing beside the board in front of the square (a tray's pieces beside the
+    h-file, from a low camera): the board's edge where the sample's ray leaves the board
+    towards the camera lies at most COLUMN_SQUARES under the ray and just beyond it shows
+    the same colour. A piece on the square leaves that edge as it is."""
+    keep = pts[~lk.occluded(maps, near, square, pts)]
+    out = np.zeros(len(keep), bool)
+    piece = (cls == 2) | (cls == 3)
+    cam = maps.pose.camera_m
+    s = maps.pose.square_m
+    if not piece.any() or max(abs(cam[0]), abs(cam[1])) <= 4 * s:
+        return out
+    g = _ground(maps, keep[piece])
+    u = cam[:2] - g
+    dist = np.linalg.norm(u, axis=1)
+    u = u / np.maximum(dist, 1e-9)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(u != 0, (np.sign(u) * 4 * s - g) / u, np.inf).min(axis=1)
+    e = g + (t + OFF_BOARD_OUT * s)[:, None] * u
+    low = (t + OFF_BOARD_OUT * s) * cam[2] / np.maximum(dist, 1e-9) < sampling.COLUMN_SQUARES * s
+    seen = look.classify(
+        np.full(len(e), square), sampling.sample(img, maps.pose.project(np.c_[e, np.zeros(len(e))]))
+    )
+    out[np.nonzero(piece)[0]] = low & (seen == cls[piece])
+    return out
+
+
+def _ground(maps: SquareMaps, px: np.ndarray) -> np.ndarray:
+    """N x 2 board-plane points (metres) the image points' rays meet."""
+    s = maps.pose.square_m
+    corners = np.array([[-4 * s, -4 * s], [4 * s, -4 * s], [4 * s, 4 * s], [-4 * s, 4 * s]])
+    img = maps.pose.project(np.c_[corners, np.zeros(4)])
+    h = cv2.getPerspectiveTransform(img.astype(np.float32), corners.astype(np.float32))
+    out: np.ndarray = cv2.perspectiveTransform(px.reshape(-1, 1, 2).astype(np.float64), h)
+    return out.reshape(-1, 2)
+
+
+def _is_light(square: int) -> bool:
+    return (chess.square_file(square) + chess.square_rank(square)) % 2 == 1
+
+
+def _hue_gap(n: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Angle (radians) between each normalized colour of `n` (N x 3) and `ref`."""
+    cos = (n @ ref) / np.maximum(np.linalg.norm(n, axis=1) * np.linalg.norm(ref), 1e-9)
+    out: np.ndarray = np.arccos(np.clip(cos, -1.0, 1.0))
+    return out
+
+
+def _shade(look: lk.Look, square: int, norm: np.ndarray, cls: np.ndarray) -> np.ndarray:
+    """Which samples read as a piece's colour (cls) are the square in a cast shadow: black
+    ones above SHADE_OVER_BLACK of the learned black's brightness; white ones darker than
+    the square and nearer its hue than white's, within look.SHADE_HUE_RAD (look.classify
+    takes a shadow for the square only where its hue is nearer than the other square's:
+    on a vinyl board of one hue in two shades a light square's shadow read white)."""
+    own = look.centroids["light" if _is_light(square) else "dark"]
+    bright = np.linalg.norm(norm, axis=1)
+    black = bright >= SHADE_OVER_BLACK * float(np.linalg.norm(look.centroids["black"]))
+    gap = _hue_gap(norm, own)
+    white = (
+        (bright < float(np.linalg.norm(own)))
+        & (gap < lk.SHADE_HUE_RAD)
+        & (gap < _hue_gap(norm, look.centroids["white"]))
+    )
+    out: np.ndarray = ((cls == 3) & black) | ((cls == 2) & white)
     return out
 
 
@@ -122,19 +226,22 @@ def contradictions(
     `board`'s position (see the module's docstring)."""
     occupied = set(board.piece_map())
     empty = [s for s in chess.SQUARES if s not in occupied]
-    # in colour a shadow keeps its square's hue (look.classify): only gray needs forgiving
+    # in gray a shadow is as dark as a black piece; in colour only one darker than
+    # SHADE_OVER_BLACK of black is, and it keeps its square's hue (_shade)
     shadows = img.shape[2] == 1 and shadowed_share(look, maps, img, empty) >= CAST_SHADOWS
     out = []
     for s in squares:
-        low = _classes(
-            look, maps, img, s, np.concatenate([maps.base_px[s], maps.axis_px[s]]), occupied
-        )
+        pts = np.concatenate([maps.base_px[s], maps.axis_px[s]])
+        low = _classes(look, maps, img, s, pts, occupied)
         if not len(low):
             continue
         piece = board.piece_at(s)
         if piece is None:
-            black = 0.0 if shadows else float(np.mean(low == 3))
-            if float(np.mean(low == 2)) + black >= PIECE_FRAC:
+            if img.shape[2] == 3:
+                low = _classes(look, maps, img, s, pts, occupied, shaded=True)
+            if _shows_piece(low, shadows) and _shows_piece(
+                np.where(_off_board(look, maps, img, s, pts, occupied, low), 0, low), shadows
+            ):
                 out.append(s)
             continue
         top = _classes(look, maps, img, s, _top_px(maps, s), occupied)
