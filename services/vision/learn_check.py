@@ -149,10 +149,12 @@ def _off_board(
     cls: np.ndarray,
 ) -> np.ndarray:
     """Which samples (those _classes kept, their classes `cls`) of a piece's colour may be
-    something standing beside the board in front of the square (a tray's pieces beside the
-    h-file, from a low camera): the board's edge where the sample's ray leaves the board
-    towards the camera lies at most COLUMN_SQUARES under the ray and just beyond it shows
-    the same colour. A piece on the square leaves that edge as it is."""
+    something beside the board: behind the square (the sample's ray, up the square's axis,
+    meets the ground beyond the board: the frame, a reserve tray's pieces beside the far
+    a-file) or in front of it (a tray's pieces beside the h-file, from a low camera: the
+    board's edge where the sample's ray leaves the board towards the camera lies at most
+    COLUMN_SQUARES under the ray and just beyond it shows the same colour; a piece on the
+    square leaves that edge as it is)."""
     keep = pts[~lk.occluded(maps, near, square, pts)]
     out = np.zeros(len(keep), bool)
     piece = (cls == 2) | (cls == 3)
@@ -171,7 +173,8 @@ def _off_board(
     seen = look.classify(
         np.full(len(e), square), sampling.sample(img, maps.pose.project(np.c_[e, np.zeros(len(e))]))
     )
-    out[np.nonzero(piece)[0]] = low & (seen == cls[piece])
+    beyond = np.abs(g).max(axis=1) > 4 * s
+    out[np.nonzero(piece)[0]] = beyond | (low & (seen == cls[piece]))
     return out
 
 

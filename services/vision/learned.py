@@ -95,6 +95,13 @@ CHECK_SEEN = 0.8
 """The first image is checked against its position on the squares seen at least this whole."""
 SEEN_FRAC = 0.4
 """A square is read only where nearer pieces leave at least this share of its samples seen."""
+WAY_STEP = 1.3
+"""How much paler or darker than its square a piece must be for its coming or going to change
+the square one way (_wrong_way)."""
+HIDDEN_EMPTY_FRAC = 0.25
+"""Share of a square's seen ground (_ground_foreign) showing something else from which a
+square that nearer pieces' columns hide is not empty (a nearer piece's body is a bound, not
+its outline: a little of it may spill over)."""
 PIECE_FRAC = 0.08
 """Share of a square's seen samples (base and axis) that show a piece's colour from which the
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
@@ -442,7 +449,16 @@ class LearnedVision:
                 f"no legal move explains the changes at {', '.join(_names(touched))}",
                 {},
             )
-        bad = self._misfits(a_img, board, uci, ch)
+        # a changed square behind the move's, that it says still holds its piece, must show
+        # it: under a low lamp the f2 pawn's shadow left g2 and fell on g4 as it went
+        # f2f4, and g2g4 (its f4 pawn over g4, the g2 ground behind h2's pawn) was confirmed
+        behind = {
+            q
+            for q in touched - set(ch)
+            if board.piece_at(q) is not None and any(q in self.maps.hides[m] for m in ch)
+        }
+        bad = self._misfits(a_img, board, uci, set(ch) | behind)
+        bad += [q for q in self._wrong_way(changed, b_img, a_img, ch) if q not in bad]
         extra = self._extra_changes(changed, self.maps, list(ch), b_img, a_img, board, uci, rivals)
         if bad or extra:
             what = []
@@ -819,7 +835,25 @@ class LearnedVision:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
         votes = self._votes(img, square, occupied, low=True, shaded=True)
-        return votes is None or _foreign(votes, square) < PIECE_FRAC
+        if votes is not None:
+            return _foreign(votes, square) < PIECE_FRAC
+        ground = self._ground_foreign(img, square, occupied)
+        return ground is None or ground < HIDDEN_EMPTY_FRAC
+
+    def _ground_foreign(self, img: np.ndarray, square: int, occupied: set[int]) -> float | None:
+        """Share of the square's base samples that no nearer piece's body hides showing
+        other than the square's own colour; None when too few are seen. Only a piece on
+        the square, or a nearer one beyond its body, shows over a square's ground: where
+        the columns of nearer pieces may hide all of it (from the h-file side, rank 2
+        behind its pawns) this still sees a pawn that stayed (under a low lamp the c2
+        pawn's shadow, gone from d2 to d3 as it went c2c3, had d2d3 confirmed)."""
+        assert self.maps is not None and self.look is not None
+        pts = self.maps.base_px[square]
+        seen = ~lk.occluded(self.maps, occupied, square, pts)
+        if seen.mean() < SEEN_FRAC:
+            return None
+        vals = sampling.sample(img, pts[seen])
+        return _foreign(self.look.classify(np.full(len(vals), square), vals), square)
 
     def _shows_color(
         self, img: np.ndarray, square: int, color: bool, occupied: set[int], shaded: bool = False
@@ -878,11 +912,9 @@ class LearnedVision:
             if after_board is None:
                 after_board = board.copy(stack=False)
                 after_board.push(chess.Move.from_uci(uci))
-            if (
-                a_img.shape[2] == 1
-                and not self._rival_filled(a_img, int(np.argmax(counts)), rivals, after_board)
-                and self._shadow_like(blob, counts, b_img, a_img, squares, after_board)
-            ):
+            if not self._rival_filled(
+                a_img, int(np.argmax(counts)), rivals, after_board
+            ) and self._shadow_like(blob, counts, b_img, a_img, squares, after_board):
                 continue
             out.add(int(np.argmax(counts)))
             self.last_extra.append(blob)
@@ -895,6 +927,54 @@ class LearnedVision:
         empty: only then is its change no shadow. A king's shadow leaving a neighbour square
         that a king move to it would fill is still a shadow while the square looks empty."""
         return square in rivals and not self._looks_empty(img, square, set(after_board.piece_map()))
+
+    def _wrong_way(
+        self, changed: np.ndarray, b_img: np.ndarray, a_img: np.ndarray, ch: Anatomy
+    ) -> list[int]:
+        """The squares a move changes whose foot changed one way (SHADOW_ONE_WAY of its
+        changed pixels) against the way its piece coming or going changes it: a white piece
+        leaving a dark square darkens it, a black one lightens any square, and the reverse
+        as they arrive (a white piece on a light square may do either: not judged). Under a
+        low lamp beside the a-file the c2 pawn's shadow left d2 and fell on d3 as it went
+        c2c3, and d2d3 was confirmed: d2 had lightened."""
+        assert self.maps is not None and self.look is not None
+        out: list[int] = []
+        for q, (before, after) in ch.items():
+            piece = before if after is None else after
+            if piece is None or (before is not None and after is not None):
+                continue
+            own = "light" if (chess.square_file(q) + chess.square_rank(q)) % 2 else "dark"
+            step = float(
+                np.linalg.norm(self.look.centroids["white" if piece.color else "black"])
+                / max(float(np.linalg.norm(self.look.centroids[own])), 1e-6)
+            )
+            if abs(np.log(step)) < np.log(WAY_STEP):
+                continue
+            r0, c0, m = self.maps.feet[q]
+            h, w = m.shape if m.size else (0, 0)
+            sel = m & (changed[r0 : r0 + h, c0 : c0 + w] > 0) if m.size else m
+            if not sel.any():
+                continue
+            way = self._one_way(
+                b_img[r0 : r0 + h, c0 : c0 + w][sel], a_img[r0 : r0 + h, c0 : c0 + w][sel]
+            )
+            lighter = (step > 1.0) == (after is not None)  # how the piece changes it
+            if way != 0 and (way > 0) != lighter:
+                out.append(q)
+        return out
+
+    def _one_way(self, before: np.ndarray, after: np.ndarray) -> int:
+        """+1 when these pixels (N x C) lightened nearly all (SHADOW_ONE_WAY), -1 when they
+        darkened, 0 otherwise (beyond the frame's light change)."""
+        b = before.astype(np.float64).mean(axis=1) + 1.0
+        a = after.astype(np.float64).mean(axis=1) + 1.0
+        thr = self._change_thr()
+        lighter = int(np.sum(a > b * float(self._gains[1].mean()) + thr))
+        darker = int(np.sum(a < b * float(self._gains[0].mean()) - thr))
+        n = lighter + darker
+        if n == 0:
+            return 0
+        return 1 if lighter >= SHADOW_ONE_WAY * n else (-1 if darker >= SHADOW_ONE_WAY * n else 0)
 
     def _shade_change(
         self, before: np.ndarray, after: np.ndarray, floor: float = SHADOW_RATIO
