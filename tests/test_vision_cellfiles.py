@@ -16,7 +16,7 @@ import pytest
 from services.common import cell as cellfile
 from services.sim.world import World
 from services.vision.learned import LearnedVision
-from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cell, random_cells
 from tests.vision_scenes import Scene
 
 SEED = 11
@@ -322,3 +322,72 @@ def test_a_move_that_explains_less_than_what_changed_is_refused() -> None:
     assert result.move_uci is None, f"confirmed {result.move_uci}"
     assert "scores" in result.reason and "f3d3" in result.reason, result.reason
     assert max(result.scores.values()) <= 0.0  # the trap is still set
+
+
+TOURNAMENT_LAMP = random_cells(2, 5, (cellfile.load_cell(SHIPPED[1]),))[1]
+"""`bench_vision.py --cell-file deploy/cells/tournament.toml --randomize 6 --seed 5`'s second
+cell: a wood board under one lamp 0.39 m up beside the a-file, whose pieces' shadows reach
+across the next file (the camera beside the h-file sees them on its side). Main refused its
+first image (a4's shadow read as a black piece)."""
+
+
+def test_a_random_tournament_cell_under_a_low_lamp_is_learned_and_no_shadow_is_a_move() -> None:
+    """Learned from the start image; then the pawns' long shadows leave the next file's pawn
+    and fall beyond it: c2c3 was confirmed as d2d3 (d2 lightened, as no white pawn leaving a
+    dark square does) and f2f4 as g2g4 (the g2 pawn it says stays on f2 does not show there).
+    Each ply is read or refused, never another move."""
+    world = cell_world(TOURNAMENT_LAMP, 5)
+    try:
+        scene = Scene(world, random.Random(5), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(TOURNAMENT_LAMP))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        board = chess.Board()
+        for uci in ("c2c3", "a7a5", "b2b4", "a5b4", "f2f4"):
+            before, move = world.render(), chess.Move.from_uci(uci)
+            scene.play(board, move)
+            read = vision.detect_move(board.fen(), before, world.render()).move_uci
+            assert read in (uci, None), f"{uci} read as {read}"
+            board.push(move)
+    finally:
+        world.close()
+
+
+def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
+    """learn_check forgives a low lamp's shadows in colour (darker than the square but of
+    its hue, or well above black's brightness) and what stands beside the board, not
+    pieces: on the low-lamp tournament cell a black pawn on d6, a white one on e4 and a black
+    one on h6 (the edge nearest the camera, beside the trays) are named."""
+    import mujoco
+
+    from services.vision.learned import PositionMismatch
+
+    world = cell_world(TOURNAMENT_LAMP, 5)
+    try:
+        scene = Scene(world, random.Random(5), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        for src, dst in (("e2", "e4"), ("d7", "d6"), ("h7", "h6")):
+            world.teleport(scene.names[src], dst)
+        mujoco.mj_forward(world.model, world.data)
+        vision = LearnedVision(intrinsics(TOURNAMENT_LAMP))
+        with pytest.raises(PositionMismatch) as exc:
+            vision.learn(world.render(), chess.STARTING_FEN)
+        assert {"d6", "e4", "h6"} <= set(exc.value.squares)
+    finally:
+        world.close()
+
+
+def test_a_low_camera_finds_the_board_not_every_other_corner() -> None:
+    """A random tournament cell's camera 0.52 m up: pieces hide the board's own corner grid
+    but for a few cells, and every other corner (two squares' diagonals, or two squares
+    along a row) grew a larger lattice: the pose was 33 cm off and the squares 'alike'. A
+    seed cell with a corner at its middle or a side's is no square: the camera within 2 cm."""
+    cell = random_cell(random.Random(109), cellfile.load_cell(SHIPPED[1]), low_lamp=True)
+    world = cell_world(cell, 109)
+    try:
+        Scene(world, random.Random(9), 0.008).reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        pose = vision.find_pose(world.render(), chess.Board())
+        assert np.linalg.norm(pose.camera_m - np.asarray(cell.camera.position_m)) < 0.02
+    finally:
+        world.close()

@@ -135,8 +135,11 @@ def _shows_piece(cls: np.ndarray, shadows: bool) -> bool:
     return float(np.mean(cls == 2)) + black >= PIECE_FRAC
 
 
-OFF_BOARD_OUT = 0.15
-"""How far (squares) beyond the board's edge the frame is sampled for what stands there."""
+OFF_BOARD_OUT = (0.8, 1.2, 1.6)
+"""How far (squares) beyond the board's edge it is sampled for what stands there: past the
+frame (the tournament's is 0.53 squares wide; a dark one looks like a black piece, the table
+beyond it does not); at least two of the three must show the sample's colour (a tray's
+pieces stand apart)."""
 
 
 def _off_board(
@@ -151,10 +154,10 @@ def _off_board(
     """Which samples (those _classes kept, their classes `cls`) of a piece's colour may be
     something beside the board: behind the square (the sample's ray, up the square's axis,
     meets the ground beyond the board: the frame, a reserve tray's pieces beside the far
-    a-file) or in front of it (a tray's pieces beside the h-file, from a low camera: the
-    board's edge where the sample's ray leaves the board towards the camera lies at most
-    COLUMN_SQUARES under the ray and just beyond it shows the same colour; a piece on the
-    square leaves that edge as it is)."""
+    a-file) or in front of it (a tray's pieces beside the h-file, from a low camera: where
+    the sample's ray leaves the board towards the camera it lies at most COLUMN_SQUARES over
+    the ground OFF_BOARD_OUT beyond the edge, and past the frame the ground shows the same
+    colour; a piece on the square leaves them as they are)."""
     keep = pts[~lk.occluded(maps, near, square, pts)]
     out = np.zeros(len(keep), bool)
     piece = (cls == 2) | (cls == 3)
@@ -168,13 +171,15 @@ def _off_board(
     u = u / np.maximum(dist, 1e-9)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(u != 0, (np.sign(u) * 4 * s - g) / u, np.inf).min(axis=1)
-    e = g + (t + OFF_BOARD_OUT * s)[:, None] * u
-    low = (t + OFF_BOARD_OUT * s) * cam[2] / np.maximum(dist, 1e-9) < sampling.COLUMN_SQUARES * s
-    seen = look.classify(
-        np.full(len(e), square), sampling.sample(img, maps.pose.project(np.c_[e, np.zeros(len(e))]))
-    )
+    low = (t + max(OFF_BOARD_OUT) * s) * cam[2] / np.maximum(dist, 1e-9)
+    alike = np.zeros(len(g), int)
+    for out_sq in OFF_BOARD_OUT:
+        e = g + (t + out_sq * s)[:, None] * u
+        px = maps.pose.project(np.c_[e, np.zeros(len(e))])
+        alike += look.classify(np.full(len(e), square), sampling.sample(img, px)) == cls[piece]
+    front = (low < sampling.COLUMN_SQUARES * s) & (alike >= 2)
     beyond = np.abs(g).max(axis=1) > 4 * s
-    out[np.nonzero(piece)[0]] = beyond | (low & (seen == cls[piece]))
+    out[np.nonzero(piece)[0]] = beyond | front
     return out
 
 
