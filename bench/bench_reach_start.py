@@ -37,37 +37,15 @@ FAR_START_M = 0.80
 """Beyond the paper monitor's view edge at the hand's height (0.73 m at 18 cm)."""
 
 
-def trajectory(fen: str, uci: str):  # type: ignore[no-untyped-def]
-    """The planner's real trajectory for white's move."""
-    from services.planner.actions import parse_position, plan_actions, standing_pieces
-    from services.planner.config import PlannerConfig
-    from services.planner.core import build_plan
-
-    planner = PlannerConfig()
-    board, _, facts = parse_position(fen, uci)
-    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
-    return build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
-
-
 def run(fen: str, traj, reach, monitor_on: bool) -> tuple[float, int, int]:  # type: ignore[no-untyped-def]
     """One motion with one reach: least distance (m), contact steps, halts."""
     from services.sim.safety import WorkspaceSafety
     from services.sim.world import World
+    from tests.safety_motion import follow
 
     world = World()
     world.reset(fen)
-    safety = WorkspaceSafety(world, monitor_on=monitor_on)
-    world.start_trajectory(traj)
-    safety.begin_motion()
-    world.hand.start(reach)
-    try:
-        while world.busy("w"):
-            world.step(5)
-            safety.tick()
-    finally:
-        safety.end_motion()
-    report = safety.report()
-    safety.close()
+    report, _ = follow(world, WorkspaceSafety(world, monitor_on=monitor_on), traj, reach=reach)
     world.close()
     least = report.least_distance_m if report.least_distance_m is not None else 0.5
     halts = sum(e.kind == "halt" for e in report.events)
@@ -81,10 +59,11 @@ def main() -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.common import geometry as g
     from services.sim.hand import HOVER_Z_M, START_R_M, Reach
+    from tests.safety_motion import move_trajectory
 
     rows: dict[tuple[float, bool], list[tuple[float, int, int]]] = {}
     for mi, (fen, uci) in enumerate(MOVES):
-        traj = trajectory(fen, uci)
+        traj = move_trajectory(fen, uci)
         x, y = g.square_center(uci[2:4])
         for k in range(args.reaches_per_move):
             rng = np.random.default_rng([k, mi, 23])

@@ -29,9 +29,7 @@ from services.common.cell import (
     load_cell,
 )
 from services.common.refusal import Refused
-from services.planner.actions import parse_position, plan_actions, standing_pieces
 from services.planner.config import PlannerConfig, cell_limits
-from services.planner.core import build_plan
 from services.sim.hand import Reach
 from services.sim.monitor import (
     DepthPinhole,
@@ -50,6 +48,7 @@ from services.sim.monitor import (
 from services.sim.safety import WorkspaceSafety
 from services.sim.world import SimConfig, World
 from tests.conftest import ServiceStarter
+from tests.safety_motion import follow, move_trajectory
 
 CONFIG = MonitorConfig()
 CARRYING_DELAY_S = 1.2
@@ -284,10 +283,7 @@ def test_guard_slows_for_a_far_hand_speeds_up_once_clear_and_halts_when_it_comes
 
 @pytest.fixture(scope="module")
 def e2e4() -> ArmTrajectory:
-    planner = PlannerConfig()
-    board, _, facts = parse_position(chess.STARTING_FEN, "e2e4")
-    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
-    return build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+    return move_trajectory(chess.STARTING_FEN, "e2e4")
 
 
 def _run(
@@ -309,29 +305,18 @@ def _run(
     if camera_loss is not None:
         safety.arm_camera_loss(*camera_loss)
     seen: dict[str, Any] = {}
-    world.start_trajectory(traj)
-    safety.begin_motion()
-    if reach is not None:
-        world.hand.start(reach)
-    try:
-        while world.busy("w"):
-            world.step(5)
-            safety.tick()
-            _track_slide(world, seen)
-            stops = [
-                e for e in (safety.guard.events if safety.guard else []) if e.kind == "stopped"
-            ]
-            if stops and "held_at_stop" not in seen:
-                seen["held_at_stop"] = world.holding("w")
-                seen["tip_at_stop"] = world.tip_xyz("w")
-            if seen.get("tip_at_stop") and safety.guard and safety.guard.halted:
-                seen["tip_while_held"] = world.tip_xyz("w")
-        done = world.take_done("w")
-        seen["duration_s"] = done.duration_s if done else None
-    finally:
-        safety.end_motion()
-    report = safety.report()
-    safety.close()
+
+    def watch() -> None:
+        _track_slide(world, seen)
+        stops = [e for e in (safety.guard.events if safety.guard else []) if e.kind == "stopped"]
+        if stops and "held_at_stop" not in seen:
+            seen["held_at_stop"] = world.holding("w")
+            seen["tip_at_stop"] = world.tip_xyz("w")
+        if seen.get("tip_at_stop") and safety.guard and safety.guard.halted:
+            seen["tip_while_held"] = world.tip_xyz("w")
+
+    report, done = follow(world, safety, traj, reach=reach, on_step=watch)
+    seen["duration_s"] = done.duration_s if done else None
     return world, report, seen
 
 
@@ -447,22 +432,10 @@ def test_a_capture_to_the_tray_alone_is_no_intrusion_in_the_monitor_s_wide_view(
     cell = load_cell(Path(__file__).resolve().parents[1] / "deploy" / "cells" / f"{name}.toml")
     free, carrying = cell_limits(cell.geometry)
     planner = PlannerConfig(geometry=cell.geometry, free=free, carrying=carrying)
-    board, _, facts = parse_position(CAPTURE_E4D5, "e4d5")
-    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
-    traj = build_plan(actions, "w", standing_pieces(board, "w", 0), planner).trajectory
+    traj = move_trajectory(CAPTURE_E4D5, "e4d5", planner)
     world = World(SimConfig(cell=cell))
     world.reset(CAPTURE_E4D5)
-    safety = WorkspaceSafety(world, monitor_on=True)
-    world.start_trajectory(traj)
-    safety.begin_motion()
-    try:
-        while world.busy("w"):
-            world.step(5)
-            safety.tick()
-    finally:
-        safety.end_motion()
-    report = safety.report()
-    safety.close()
+    report, _ = follow(world, WorkspaceSafety(world, monitor_on=True), traj)
     assert report.monitor_frames > 50 and report.events == ()
     poses = {p.piece: p for p in world.piece_poses()}
     assert poses["whitepawn5"].square == "d5"
@@ -475,27 +448,19 @@ def test_a_person_stops_short_of_an_arm_at_rest_while_the_other_arm_moves() -> N
     passes white's arm standing at rest (0.34, -0.27); it stops 6 cm short of it rather than
     brushing past (it came within 10-18 mm when only a wholly still robot stopped it)."""
     fen = "8/8/8/Pb3kp1/3P3p/1P2KN2/7P/8 b - - 6 49"
-    planner = PlannerConfig()
-    board, _, facts = parse_position(fen, "b5f1")
-    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
-    traj = build_plan(actions, "b", standing_pieces(board, "b", 0), planner).trajectory
+    traj = move_trajectory(fen, "b5f1")
     x, y = g.square_center("f1")
     world = World()
     world.reset(fen)
-    safety = WorkspaceSafety(world, monitor_on=False)
-    world.start_trajectory(traj)
-    safety.begin_motion()
-    world.hand.start(Reach(0.3, (0.45, y - 0.05, 0.18), (x, y, 0.15), reach_s=0.7, dwell_s=0.5))
-    blocked = False
-    try:
-        while world.busy("b"):
-            world.step(5)
-            safety.tick()
-            blocked |= world.hand.blocked
-    finally:
-        safety.end_motion()
-    report = safety.report()
-    safety.close()
+    blocked_steps: list[bool] = []
+    report, _ = follow(
+        world,
+        WorkspaceSafety(world, monitor_on=False),
+        traj,
+        reach=Reach(0.3, (0.45, y - 0.05, 0.18), (x, y, 0.15), reach_s=0.7, dwell_s=0.5),
+        on_step=lambda: blocked_steps.append(world.hand.blocked),
+    )
+    blocked = any(blocked_steps)
     assert blocked and report.hand_contacts == 0
     assert report.least_distance_m is not None and report.least_distance_m > 0.04
 
@@ -653,10 +618,7 @@ def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str | None]:
     the square the black pawn ended on."""
     from services.conductor.safety import early_windows
 
-    planner = PlannerConfig()
-    board, _, facts = parse_position(CAPTURE_FEN, "d5e4")
-    actions = plan_actions(board, facts, discard_slot=0, reserve_piece=None, config=planner)
-    traj = build_plan(actions, "b", standing_pieces(board, "b", 0), planner).trajectory
+    traj = move_trajectory(CAPTURE_FEN, "d5e4")
     windows = early_windows(traj)
     assert len(windows) == 2 and windows[-1][1] == traj.points[-1].t_s
     start, _ = windows[0 if window == "tray" else -1]
@@ -664,17 +626,8 @@ def _early(monitor_on: bool, window: str) -> tuple[SafetyReport, str | None]:
     world.reset(CAPTURE_FEN)
     safety = WorkspaceSafety(world, CONFIG, monitor_on=monitor_on)
     safety.arm_intrusion("e2", max(start - 0.3, 0.0), 1.0, early_side="w")
-    world.start_trajectory(traj)
-    safety.begin_motion()
-    try:
-        while world.busy("b"):
-            world.step(5)
-            safety.tick()
-        assert world.take_done("b") is not None
-    finally:
-        safety.end_motion()
-    report = safety.report()
-    safety.close()
+    report, done = follow(world, safety, traj)
+    assert done is not None
     pawn = next(p for p in world.piece_poses() if p.piece == "blackpawn4")
     return report, pawn.square
 
