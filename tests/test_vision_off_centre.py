@@ -15,6 +15,8 @@ import pytest
 from services.common import cell as cellfile
 from services.vision.learned import LearnedVision
 from services.vision.learned_core import REPORT_OFF_CENTRE_M, LearnedCore
+from services.vision.off_centre import MEASURABLE_M
+from tests.conftest import ROOT
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
@@ -109,3 +111,39 @@ def test_the_core_reports_the_moved_piece_and_a_read_boards_pieces_beyond_3_mm()
     read = core.read_board(off, board.fen())
     assert read.matches and "f3" in read.off_centre_m
     assert all(np.hypot(*d) > REPORT_OFF_CENTRE_M for d in read.off_centre_m.values())
+
+
+@pytest.mark.parametrize("name", ["tournament.toml", "staunton_overhead.toml"])
+def test_a_cell_whose_centred_pieces_read_off_centre_is_not_measured(name: str) -> None:
+    """From the oblique tournament camera, and over the Staunton set from overhead, the learned
+    measure reads the centred start pieces 5-10 mm off: it would send the arms to re-centre
+    pieces that stand well. Those colours are not measured: no offset is reported for them,
+    from a move or a read board, and the core names them; the paper cell's are measured."""
+    path = SHIPPED[1] if name == "tournament.toml" else ROOT / "tests" / "data" / name
+    cell = cellfile.load_cell(path)
+    world = cell_world(cell, 0)
+    try:
+        scene = Scene(world, random.Random(0))
+        board = chess.Board()
+        scene.reset(board.fen())
+        core = LearnedCore(intrinsics(cell))
+        assert core.read_board(world.render(), board.fen()).matches
+        off = core.vision.off_centre_measure
+        assert off is not None and min(off.learned_off_m.values()) > MEASURABLE_M
+        assert set(core.unmeasured()) == {"white", "black"}
+        scene.max_offset_m = 0.008
+        scene.play(board, chess.Move.from_uci("g1f3"))
+        board.push_uci("g1f3")
+        image = world.render()
+        assert core.vision.off_centre(image, board.piece_map()) == {}
+        assert core.read_board(image, board.fen()).off_centre_m == {}
+    finally:
+        world.close()
+
+
+def test_the_paper_cell_is_measured(
+    game: tuple[Scene, LearnedVision, chess.Board, np.ndarray],
+) -> None:
+    off = game[1].off_centre_measure
+    assert off is not None and max(off.learned_off_m.values()) < MEASURABLE_M
+    assert off.measured(chess.WHITE) and off.measured(chess.BLACK)

@@ -245,12 +245,28 @@ class LearnedVisionService:
     def __init__(self, intrinsics: CameraIntrinsics) -> None:
         self.intrinsics = intrinsics
         self.cores: dict[str, LearnedCore] = {}
+        self._told: set[str] = set()
 
     def core(self, cell: str) -> LearnedCore:
         core = self.cores.get(cell)
         if core is None:
             core = self.cores[cell] = LearnedCore(self.intrinsics)
         return core
+
+    def _say_learned(self, cell: str, core: LearnedCore) -> None:
+        """One line when a cell's board is first learned: what vision cannot measure there."""
+        if cell in self._told or not core.learned:
+            return
+        self._told.add(cell)
+        log.info("cell %s: board learned from the first image of a known position", cell)
+        for color, off_m in core.unmeasured().items():
+            log.info(
+                "cell %s: %s pieces' off-centre offsets not measured (the centred learning "
+                "image read %.1f mm off at the median); nothing is re-centred for them",
+                cell,
+                color,
+                off_m * 1e3,
+            )
 
     def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
         ok, corners, detail = self.core(cell).calibrate(image_codec.decode(msg))
@@ -265,6 +281,7 @@ class LearnedVisionService:
             result = core.detect_move(req.fen_before, before, after)
         except (BoardNotFound, CannotLearn, PositionMismatch, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
+        self._say_learned(cell, core)
         offsets = (
             core.off_centre_after(req.fen_before, result.move_uci, after)
             if result.move_uci is not None
@@ -274,10 +291,12 @@ class LearnedVisionService:
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
+        core = self.core(cell)
         try:
-            read = self.core(cell).read_board(image_codec.decode(req.image), req.expected_fen)
+            read = core.read_board(image_codec.decode(req.image), req.expected_fen)
         except (BoardNotFound, CannotLearn, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
+        self._say_learned(cell, core)
         return ReadBoardReply(
             placement=read.placement,
             mismatched_squares=read.mismatched,

@@ -1057,6 +1057,11 @@ class LearnedVision:
                 lk.patch_of(self.look, self.maps, img, move.to_square, piece.color),
             )
 
+    @property
+    def off_centre_measure(self) -> OffCentre | None:
+        """What learning taught of measuring offsets (None before learning)."""
+        return self._off
+
     def off_centre(
         self, image: np.ndarray, pieces: dict[int, chess.Piece]
     ) -> dict[int, tuple[float, float]]:

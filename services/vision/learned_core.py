@@ -59,6 +59,18 @@ class LearnedCore:
     def learned(self) -> bool:
         return self.vision.look is not None
 
+    def unmeasured(self) -> dict[str, float]:
+        """Colour -> the median offset (m) the learned off-centre measure read its centred
+        learning-image pieces at, for the colours whose offsets are therefore not measured."""
+        off = self.vision.off_centre_measure
+        if off is None:
+            return {}
+        return {
+            ("white" if c else "black"): m
+            for c, m in off.learned_off_m.items()
+            if not off.measured(c)
+        }
+
     def calibrate(self, image: np.ndarray) -> tuple[bool, tuple[float, ...], str]:
         """(ok, outer corners a8, h8, h1, a1 as x0,y0,..., detail). Before a known position
         only the chequer's corners can be found (which corner is a1 needs the position)."""

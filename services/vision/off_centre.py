@@ -19,12 +19,18 @@ A colour takes the footprint when the footprints of its pieces in the learning i
 about their squares' centres (no parallax left in them: FOOTPRINT_BIAS_M), else the top.
 Where a footprint runs beside the board, only the samples whose mirror image about the
 centroid is seen count, as look.patch_of does.
+
+Neither measure holds on every camera: from the oblique tournament camera nearer pieces hide
+the feet, and from overhead a Staunton piece's wide base and narrow top fit neither. So the
+learned measure reads the learning image back, whose pieces stand on their centres: a colour
+whose pieces it reads more than MEASURABLE_M off at the median is not measured (its pieces are
+left out of every answer, and nothing is re-centred for them) rather than measured wrong.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import chess
 import cv2
@@ -44,15 +50,26 @@ Z_SQUARES = board_read.TOP_Z
 FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
+MEASURABLE_M = 0.002
+"""A colour whose centred learning-image pieces the learned measure reads farther off than this
+at the median is not measured: the paper cell's read 0.3-0.8 mm, the tournament camera's and
+the overhead Staunton set's 5-10 mm, worse than saying zero (bench_off_centre: p50 error 7.0
+mm against the zero baseline's 0.0, and 1,540 of 1,711 pieces within 4 mm reported beyond)."""
 
 
 @dataclass
 class OffCentre:
     """What the learning image taught of measuring offsets: which colours take the
-    footprint, and each (colour, type)'s apparent height for the top measure."""
+    footprint, each (colour, type)'s apparent height for the top measure, and the median
+    offset the measure read each colour's centred pieces at (MEASURABLE_M)."""
 
     footprint: dict[bool, bool]
     height_m: dict[tuple[bool, int], float]
+    learned_off_m: dict[bool, float] = field(default_factory=dict)
+
+    def measured(self, color: bool) -> bool:
+        """Whether offsets of this colour's pieces are measured at all."""
+        return self.learned_off_m.get(color, 0.0) <= MEASURABLE_M
 
     @classmethod
     def learn(
@@ -83,13 +100,23 @@ class OffCentre:
                 )
                 guess.update(_fit_heights(tops, own, foot, float(cam[2]), s))
             height.update({(color, t): h for t, h in guess.items()})
-        return cls(footprint, height)
+        out = cls(footprint, height)
+        read = out.measure(look, maps, img, board.piece_map())
+        for color in (True, False):
+            off = [
+                float(np.hypot(*read[q]))
+                for q, p in board.piece_map().items()
+                if q in read and p.color == color
+            ]
+            out.learned_off_m[color] = float(np.median(off)) if off else float("inf")
+        return out
 
     def measure(
         self, look: lk.Look, maps: SquareMaps, img: np.ndarray, pieces: dict[int, chess.Piece]
     ) -> dict[int, tuple[float, float]]:
         """Square -> (dx, dy) metres in the board frame of each piece's base from its
-        square's centre (a piece not found is left out)."""
+        square's centre (a piece not found, or of a colour not measured, is left out)."""
+        pieces = {q: p for q, p in pieces.items() if self.measured(p.color)}
         s = maps.pose.square_m
         cam = maps.pose.camera_m
         foot = np.asarray(cam[:2], float)
