@@ -83,6 +83,51 @@ def test_learned_vision_reads_every_ply_of_the_special_moves_game(
     assert misread == [], misread
 
 
+TOURNAMENT = ("--cell-file", str(ROOT / "deploy" / "cells" / "tournament.toml"))
+
+
+def test_a_human_game_on_the_oblique_cell_is_read_from_its_images(
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
+    """White is a person whose hand carries the pieces into the oblique RGB camera's view
+    (put down with a person's scatter), black the robot; the learned vision reads every ply.
+    Nc3, Nf3 and Rb1 are legal whatever black replies (no black piece reaches their squares,
+    nor gives check, in two moves)."""
+    for name in ("sim", "planner"):
+        start_service(name, *TOURNAMENT)
+    start_service("solver")
+    start_service("vision", "--pipeline", "learned", *TOURNAMENT)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.conductor",
+            "--bus",
+            bus_endpoint,
+            "--white",
+            "human",
+            "--max-plies",
+            "6",
+            "--movetime",
+            "0.05",
+            "--out",
+            str(tmp_path),
+            *TOURNAMENT,
+        ],
+        cwd=ROOT,
+        input="Nc3\nNf3\nRb1\n",
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    plies = json.loads((tmp_path / "report.json").read_text())["plies"]
+    assert [p["actor"] for p in plies] == ["human", "robot"] * 3
+    assert [plies[i]["move_uci"] for i in (0, 2, 4)] == ["b1c3", "g1f3", "a1b1"]
+    misread = [(p["ply"], p["move_uci"], p["detected_uci"]) for p in plies if not p["detection_ok"]]
+    assert misread == [], misread
+
+
 def _image(a: np.ndarray) -> Image:
     return Image(
         width_px=a.shape[1],
