@@ -185,7 +185,7 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
     pts, _ = saddle_points(gray)
     if len(pts) < min_corners:
         raise BoardNotFound(f"no chequer board found: only {len(pts)} square corners in view")
-    best = _largest_grid(pts)
+    best = _largest_grid(pts, gray)
     if len(best) < min_corners:
         raise BoardNotFound(
             f"no chequer board found: the best grid of square corners has "
@@ -197,13 +197,16 @@ def find_grid(gray: np.ndarray, min_corners: int = 12) -> Grid:
     keep = _chequer_corners(gray, ij, px)
     if keep.sum() >= min_corners:
         ij, px = ij[keep], px[keep]
+    keep = ~_lone_edge(ij)
+    if keep.sum() >= min_corners:
+        ij, px = ij[keep], px[keep]
     ij = ij - ij.min(axis=0)
     h = _fit(ij, px)
     assert h is not None
     return Grid(ij=ij, px=px, homography=h)
 
 
-def _largest_grid(pts: np.ndarray) -> dict[tuple[int, int], int]:
+def _largest_grid(pts: np.ndarray, gray: np.ndarray) -> dict[tuple[int, int], int]:
     """The largest grid grown from a seed cell (a corner, two neighbours, the fourth corner
     of their cell), over the first 120 corners' seeds until one is large enough."""
     d = np.linalg.norm(pts[None, :, :] - pts[:, None, :], axis=2)
@@ -214,7 +217,7 @@ def _largest_grid(pts: np.ndarray) -> dict[tuple[int, int], int]:
     for c in range(min(len(pts), 120)):
         for x in range(len(near[c])):
             for y in range(x + 1, len(near[c])):
-                seed = _seed_cell(pts, c, int(near[c][x]), int(near[c][y]))
+                seed = _seed_cell(pts, gray, c, int(near[c][x]), int(near[c][y]))
                 if seed is None:
                     continue
                 tried += 1
@@ -229,7 +232,9 @@ def _largest_grid(pts: np.ndarray) -> dict[tuple[int, int], int]:
     return best
 
 
-def _seed_cell(pts: np.ndarray, c: int, a: int, b: int) -> dict[tuple[int, int], int] | None:
+def _seed_cell(
+    pts: np.ndarray, gray: np.ndarray, c: int, a: int, b: int
+) -> dict[tuple[int, int], int] | None:
     """Corners c, a, b and the one nearest c + (a - c) + (b - c) as a grid cell, when the two
     sides are alike in length, far from parallel, and that fourth corner is there."""
     u, v = pts[a] - pts[c], pts[b] - pts[c]
@@ -243,7 +248,7 @@ def _seed_cell(pts: np.ndarray, c: int, a: int, b: int) -> dict[tuple[int, int],
     k = int(np.argmin(np.linalg.norm(pts - diag, axis=1)))
     if float(np.linalg.norm(pts[k] - diag)) > 0.25 * min(lu, lv) or k in (a, b, c):
         return None
-    if _corner_between(pts, c, a, b, k, 0.15 * min(lu, lv)):
+    if _corner_between(pts, c, a, b, k, 0.15 * min(lu, lv)) or not _one_square(gray, pts[c], u, v):
         return None
     return {(0, 0): c, (1, 0): a, (0, 1): b, (1, 1): k}
 
@@ -255,6 +260,30 @@ def _corner_between(pts: np.ndarray, c: int, a: int, b: int, k: int, tol: float)
     mids = np.array([pts[c] + pts[k], pts[c] + pts[a], pts[c] + pts[b]]) * 0.5
     d = np.linalg.norm(pts[None, :, :] - mids[:, None, :], axis=2)
     return bool(d.min() < tol)
+
+
+def _one_square(gray: np.ndarray, c: np.ndarray, u: np.ndarray, v: np.ndarray) -> bool:
+    """Whether the cell c + s u + t v (0 < s, t < 1) is one square: its inside evenly shaded
+    (within half the step across its corner c), as no cell of a side and a diagonal (half in
+    a light square, half in a dark one; its corners a lattice too) or of two squares is."""
+    f = np.array([0.25, 0.5, 0.75])
+    st: np.ndarray = np.array(
+        [(x, y) for x in f for y in f] + [(0.3, 0.3), (-0.3, 0.3), (0.3, -0.3)]
+    )
+    pts = (c[None, :] + st[:, :1] * u[None, :] + st[:, 1:] * v[None, :]).astype(np.float32)
+    vals = cv2.remap(
+        gray,
+        pts[:, 0].reshape(1, -1),
+        pts[:, 1].reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).ravel()
+    step = max(abs(float(vals[9] - vals[10])), abs(float(vals[9] - vals[11])))
+    return float(np.ptp(vals[:9])) < CELL_EVEN * step
+
+
+CELL_EVEN = 0.5
+"""How uneven (a share of the step across its corner) a square's inside may look."""
 
 
 def _drop_off_fit(
@@ -270,6 +299,20 @@ def _drop_off_fit(
             break
         ij, px = ij[keep], px[keep]
     return ij, px
+
+
+def _lone_edge(ij: np.ndarray) -> np.ndarray:
+    """The corners alone on the grid's first or last line either way: where the frame meets
+    the squares its junction may pass for a corner (a grey frame beside a flat board's edge
+    placed the board a square off), an inner line all but one of whose corners pieces hide
+    loses little."""
+    out = np.zeros(len(ij), bool)
+    for axis in (0, 1):
+        for line in (ij[:, axis].min(), ij[:, axis].max()):
+            on = ij[:, axis] == line
+            if on.sum() == 1:
+                out |= on
+    return out
 
 
 def _chequer_corners(gray: np.ndarray, ij: np.ndarray, px: np.ndarray) -> np.ndarray:
