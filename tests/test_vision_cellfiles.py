@@ -377,15 +377,36 @@ def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused
         world.close()
 
 
-def test_a_low_camera_finds_the_board_not_every_other_corner() -> None:
-    """A random tournament cell's camera 0.52 m up: pieces hide the board's own corner grid
-    but for a few cells, and every other corner (two squares' diagonals, or two squares
-    along a row) grew a larger lattice: the pose was 33 cm off and the squares 'alike'. A
-    seed cell with a corner at its middle or a side's is no square: the camera within 2 cm."""
-    cell = random_cell(random.Random(109), cellfile.load_cell(SHIPPED[1]), low_lamp=True)
-    world = cell_world(cell, 109)
+def _survey_cell(seed: int, index: int) -> cellfile.Cell:
+    """The survey's random tournament cell `index` from `seed` (its own rng per cell)."""
+    return random_cell(
+        random.Random(seed + index),
+        cellfile.load_cell(SHIPPED[1]),
+        dark=True if index % 4 == 0 else None,
+        low_lamp=True if index % 4 == 1 else None,
+    )
+
+
+@pytest.mark.parametrize(
+    "cell",
+    [
+        _survey_cell(100, 9),
+        _survey_cell(300, 19),
+        random_cells(6, 5, (cellfile.load_cell(SHIPPED[1]),))[3],
+    ],
+    ids=["every other corner", "a side and a diagonal", "the frame's junction"],
+)
+def test_the_board_is_placed_on_its_own_corners(cell: cellfile.Cell) -> None:
+    """Random tournament cells whose board was placed wrong: a camera 0.52 m up, whose pieces
+    hide all but a few cells of the board's corner grid, grew a larger lattice of every other
+    corner (the pose 33 cm off, the squares 'alike'); a dark board's seed cell of a side and
+    a diagonal grew a lattice of the board's own corners, sheared (the camera a square off,
+    every square read wrong); a grey frame's junction with a flat board's edge passed for a
+    corner (the board a square off). A seed cell must be one square, and a corner alone on
+    the grid's edge line is dropped: the camera within 2 cm."""
+    world = cell_world(cell, 5)
     try:
-        Scene(world, random.Random(9), 0.008).reset(chess.STARTING_FEN)
+        Scene(world, random.Random(5), 0.008).reset(chess.STARTING_FEN)
         vision = LearnedVision(intrinsics(cell))
         pose = vision.find_pose(world.render(), chess.Board())
         assert np.linalg.norm(pose.camera_m - np.asarray(cell.camera.position_m)) < 0.02
