@@ -412,3 +412,30 @@ def test_the_board_is_placed_on_its_own_corners(cell: cellfile.Cell) -> None:
         assert np.linalg.norm(pose.camera_m - np.asarray(cell.camera.position_m)) < 0.02
     finally:
         world.close()
+
+
+ROOK_FEN = "1Rb1kbnr/4p3/n1pp1p1p/6p1/8/5r2/3PPNPP/2B1KB1R b Kk - 3 20"
+"""Ply 60 of `bench_vision.py --cell-file shipped --randomize 8 --plies 80 --seed 5` on its
+second cell (TOURNAMENT_LAMP's lamp, drawn about both shipped cells): the black rook goes f3a3
+and its shadow falls on b3, nearer the camera."""
+
+
+@pytest.mark.parametrize("offsets", [2, 3])
+def test_a_black_rooks_shadow_on_the_square_before_it_is_no_rook(offsets: int) -> None:
+    """From the h-file side b3 stands before a3: f3b3 explains a3's change (a rook on b3 hides
+    it), and the rook's shadow darkened b3 to the dark squares' colour, which counted as a
+    piece's wall: f3b3 was confirmed. A black piece's walls are black: refused, or f3a3."""
+    cell = random_cells(8, 5, tuple(cellfile.load_cell(p) for p in SHIPPED))[1]
+    world = cell_world(cell, 5)
+    try:
+        scene = Scene(world, random.Random(offsets), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        scene.reset(ROOK_FEN)
+        before = world.render()
+        scene.play(chess.Board(ROOK_FEN), chess.Move.from_uci("f3a3"))
+        read = vision.detect_move(ROOK_FEN, before, world.render()).move_uci
+        assert read in ("f3a3", None), f"f3a3 read as {read}"
+    finally:
+        world.close()

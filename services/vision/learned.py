@@ -877,10 +877,11 @@ class LearnedVision:
             own += np.sum(votes == 4)
             share = float(np.mean(votes != 1))
         if color == chess.BLACK and img.shape[2] == 3:
-            # in colour a black piece's walls are black too: the other square's colour on
-            # the square is a shadow (under a low lamp a rook gone f3a3 left its shadow on
-            # b3, nearer the camera, seen as the dark squares' colour, and f3b3 was confirmed)
-            share = float(np.mean((votes == 2) | (votes == 3)))
+            # in colour a black piece's walls are black too: neither the other square's
+            # colour (a shadow) nor white's (the lit square) on the square is one (under a
+            # low lamp a rook gone f3a3 left its shadow on b3, nearer the camera, seen as
+            # the dark squares' colour, and f3b3 was confirmed)
+            share = float(np.mean(votes == 3))
         return bool(share >= PIECE_FRAC and own >= max(other, 1))
 
     def _extra_changes(
