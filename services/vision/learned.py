@@ -98,10 +98,6 @@ SEEN_FRAC = 0.4
 WAY_STEP = 1.3
 """How much paler or darker than its square a piece must be for its coming or going to change
 the square one way (_wrong_way)."""
-HIDDEN_EMPTY_FRAC = 0.25
-"""Share of a square's seen ground (_ground_foreign) showing something else from which a
-square that nearer pieces' columns hide is not empty (a nearer piece's body is a bound, not
-its outline: a little of it may spill over)."""
 PIECE_FRAC = 0.08
 """Share of a square's seen samples (base and axis) that show a piece's colour from which the
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
@@ -835,25 +831,7 @@ class LearnedVision:
         """Hardly any sample where a piece would stand shows other than the square's own
         colour (a piece's walls may be shaded like the other squares)."""
         votes = self._votes(img, square, occupied, low=True, shaded=True)
-        if votes is not None:
-            return _foreign(votes, square) < PIECE_FRAC
-        ground = self._ground_foreign(img, square, occupied)
-        return ground is None or ground < HIDDEN_EMPTY_FRAC
-
-    def _ground_foreign(self, img: np.ndarray, square: int, occupied: set[int]) -> float | None:
-        """Share of the square's base samples that no nearer piece's body hides showing
-        other than the square's own colour; None when too few are seen. Only a piece on
-        the square, or a nearer one beyond its body, shows over a square's ground: where
-        the columns of nearer pieces may hide all of it (from the h-file side, rank 2
-        behind its pawns) this still sees a pawn that stayed (under a low lamp the c2
-        pawn's shadow, gone from d2 to d3 as it went c2c3, had d2d3 confirmed)."""
-        assert self.maps is not None and self.look is not None
-        pts = self.maps.base_px[square]
-        seen = ~lk.occluded(self.maps, occupied, square, pts)
-        if seen.mean() < SEEN_FRAC:
-            return None
-        vals = sampling.sample(img, pts[seen])
-        return _foreign(self.look.classify(np.full(len(vals), square), vals), square)
+        return votes is None or _foreign(votes, square) < PIECE_FRAC
 
     def _shows_color(
         self, img: np.ndarray, square: int, color: bool, occupied: set[int], shaded: bool = False
