@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, learn_check, sampling, silhouette
+from services.vision import board_pose, board_read, learn_check, radial_view, sampling, silhouette
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -105,6 +105,10 @@ SIDE_CONFIRM_CONF = 0.2
 to the next type over that type's distance); below it the move is refused."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
+VIEW_MIN_CONF = 0.15
+"""Below this type confidence of its radial view (radial_view) a promotion is refused. On the
+Staunton cell's black promotions (the bench's 176 at seeds 1, 2, 4 right after learning and
+after 300 plies, and the paper cell's) no wrong type was read above 0.09."""
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,11 @@ class LearnedVision:
         """Side views of the pieces confirmed moves put down (an oblique promotion's type)."""
         self._last_changed: np.ndarray | None = None
         """The last detection's change mask (what a side view is cut from)."""
+        self._views = radial_view.ViewBank()
+        """Radial views of the known position's pieces and of those confirmed moves put down."""
+        self._by_view = {chess.WHITE: False, chess.BLACK: False}
+        """Per colour, whether its promotions are typed by their radial view (learned: where
+        the patch does not tell the start pieces apart and the colour shows outlined)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -199,10 +208,21 @@ class LearnedVision:
         self._promotion_floor = (
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
         )
+        self._learn_views(image, board, apart)
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
             raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def _learn_views(self, image: np.ndarray, board: chess.Board, apart: float) -> None:
+        """Which colours' promotions the radial view types (where the start pieces' patches
+        are not told apart, `apart`, and the colour shows outlined), and their start views."""
+        assert self.look is not None and self.maps is not None
+        shown = radial_view.outlined(self.look)
+        self._by_view = {c: apart < TOLD_APART and shown[c] for c in (chess.WHITE, chess.BLACK)}
+        self._views = radial_view.ViewBank()
+        if any(self._by_view.values()):
+            self._views.learn(self.look, self.maps, lk.channels(image), board)
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
@@ -544,6 +564,30 @@ class LearnedVision:
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
 
+    def _promotion_by_view(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        conf: float,
+        margin: float,
+        runner: str | None,
+    ) -> tuple[str, float, float, str | None]:
+        """A promotion with the type whose kept radial view is nearest; the type's confidence
+        (the gap to the next type over its distance) and margin bound the move's."""
+        assert self.maps is not None and self.look is not None
+        move = chess.Move.from_uci(best)
+        view = radial_view.view_of(self.look, self.maps, a_img, move.to_square, board.turn)
+        types = self._views.rank(view, board.turn, PROMOTION_TYPES)
+        t, d1 = types[0]
+        d2 = types[1][1] if len(types) > 1 else d1
+        best = best[:4] + chess.piece_symbol(t)
+        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
+        if type_conf < conf:
+            conf, margin = type_conf, d2 - d1
+            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
+        return best, conf, margin, runner
+
     def _side_view(
         self, board: chess.Board, move: chess.Move, a_img: np.ndarray
     ) -> silhouette.Silhouette | None:
@@ -575,6 +619,13 @@ class LearnedVision:
         side view of the mover's colour (refused below SIDE_CONFIRM_CONF there too)."""
         move = chess.Move.from_uci(best)
         sil = self._side_view(board, move, a_img)
+        if sil is None and self._by_view[board.turn]:
+            typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
+            if typed[1] < VIEW_MIN_CONF:
+                return _unclear_promotion(
+                    typed[0], typed[3], typed[1], typed[2], "radial view", VIEW_MIN_CONF
+                )
+            return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
             # obliquely the start position's patches are those of pieces half hidden by the
             # one in front: only a clear patch is taken
@@ -1056,6 +1107,11 @@ class LearnedVision:
                 (piece.color, piece.piece_type),
                 lk.patch_of(self.look, self.maps, img, move.to_square, piece.color),
             )
+            if self._by_view[piece.color]:
+                self._views.add(
+                    (piece.color, piece.piece_type),
+                    radial_view.view_of(self.look, self.maps, img, move.to_square, piece.color),
+                )
 
     def off_centre(
         self, image: np.ndarray, pieces: dict[int, chess.Piece]
