@@ -13,7 +13,8 @@ import chess
 import pytest
 
 from services.common import cell as cellfile
-from services.vision.learned import LearnedVision, MoveResult
+from services.vision import radial_view
+from services.vision.learned import VIEW_MIN_CONF, LearnedVision, MoveResult
 from services.vision.look import PROMOTION_TYPES
 from tests.vision_cellfiles import ROOT, cell_world, intrinsics
 from tests.vision_scenes import Scene
@@ -52,14 +53,22 @@ def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
         world.close()
 
 
-def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell() -> None:
+@pytest.fixture(scope="module")
+def staunton_reads() -> list[tuple[chess.Move, MoveResult]]:
+    """The 16 promotions of _promotions on the Staunton cell, read once for the tests below."""
+    return list(_promotions(STAUNTON))
+
+
+def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell(
+    staunton_reads: list[tuple[chess.Move, MoveResult]],
+) -> None:
     """Each promotion piece on a promotion square, both colours: the type read is the type
     played, or the move is refused as a desync naming the promotion square, its confidence
     below what the learned cell confirms and a margin to the runner-up type. (The start
     pieces stand on the far side from where their colour promotes, under another light:
     before, 13 of these 16 were confirmed with a wrong type.)"""
     refused = 0
-    for move, r in _promotions(STAUNTON):
+    for move, r in staunton_reads:
         assert 0.0 <= r.confidence <= 1.0
         if r.move_uci is None:
             refused += 1
@@ -71,6 +80,45 @@ def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell() -> N
     assert refused > 0  # the refusal is what these images make it do
 
 
+def test_black_promotions_on_the_staunton_cell_are_read_by_their_radial_view(
+    staunton_reads: list[tuple[chess.Move, MoveResult]],
+) -> None:
+    """Ebony shows outlined on both square colours, so black's promoted pieces are typed by
+    their view along the line from the camera's foot: right after learning, at least 6 of
+    these 16 read right (before: 2, the rest refused), all of them black's, none wrong."""
+    right = [m.uci() for m, r in staunton_reads if r.move_uci == m.uci()]
+    assert all(r.move_uci in (None, m.uci()) for m, r in staunton_reads)
+    assert len(right) >= 6, right
+    assert sum(u[1] == "2" for u in right) >= 6, right
+
+
+def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
+    """Where two types' kept views are alike (here the knight's views kept for the bishop
+    too) the radial view's type confidence is below VIEW_MIN_CONF: the promotion is refused
+    as a desync naming its square, never confirmed as either type."""
+    cell = cellfile.load_cell(STAUNTON)
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.0)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        assert vision._by_view == {chess.WHITE: False, chess.BLACK: True}
+        kept = vision._views.kept
+        kept[(chess.BLACK, chess.BISHOP)] = list(kept[(chess.BLACK, chess.KNIGHT)])
+        board = chess.Board("8/8/8/7K/k7/8/6p1/8 b - - 0 1")
+        move = chess.Move.from_uci("g2g1n")
+        scene.reset(board.fen())
+        before = world.render()
+        scene.play(board, move)
+        r = vision.detect_move(board.fen(), before, world.render())
+    finally:
+        world.close()
+    assert r.move_uci is None, r
+    assert r.desync_squares == ("g1",)
+    assert "radial view" in r.reason and r.confidence < VIEW_MIN_CONF
+
+
 def test_promotions_on_the_paper_cell_are_confirmed() -> None:
     """Where the start pieces tell the types apart wherever they stand (the paper's shapes
     under the headlight), the floor is low: of each promotion piece on a promotion square,
@@ -80,6 +128,33 @@ def test_promotions_on_the_paper_cell_are_confirmed() -> None:
     for move, r in results:
         assert r.move_uci in (None, move.uci()), f"{move.uci()} read {r.move_uci}"
     assert sum(r.move_uci is not None for _, r in results) >= 0.75 * len(results)
+
+
+@pytest.mark.parametrize(
+    ("path", "outlined", "by_view"),
+    [
+        (STAUNTON, {True: False, False: True}, {True: False, False: True}),
+        (PAPER, {True: True, False: True}, {True: False, False: False}),
+    ],
+)
+def test_the_radial_view_types_a_colour_only_where_it_shows_outlined_and_the_patch_fails(
+    path: Path, outlined: dict[bool, bool], by_view: dict[bool, bool]
+) -> None:
+    """Learned from the start image: boxwood beside maple in gray is not outlined (its view
+    is the light's), ebony is; the paper's two colours both are, but its start pieces'
+    patches tell the types apart, so its promotions keep the patch and its floor of 0.1."""
+    cell = cellfile.load_cell(path)
+    world = cell_world(cell, SEED)
+    try:
+        Scene(world, random.Random(SEED), 0.008).reset(chess.STARTING_FEN)
+        image = world.render()
+    finally:
+        world.close()
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(image, chess.STARTING_FEN)
+    assert vision.look is not None
+    assert radial_view.outlined(vision.look) == outlined
+    assert vision._by_view == by_view
 
 
 @pytest.mark.parametrize("seed", [5, 22, 27])
