@@ -107,8 +107,8 @@ SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
 """Below this type confidence of its radial view (radial_view) a promotion is refused. On the
-Staunton cell's black promotions (the bench's 176 at seeds 1, 2, 4 right after learning and
-after 300 plies, and the paper cell's) no wrong type was read above 0.09."""
+Staunton cell's black promotions (the bench's at seeds 1, 2, 4, right after learning and after
+300 plies) no wrong type was read above 0.09 (on the paper cell's, where it is not used, 0.14)."""
 
 
 @dataclass(frozen=True)
