@@ -14,7 +14,13 @@ import pytest
 
 from services.common import cell as cellfile
 from services.vision import radial_view
-from services.vision.learned import VIEW_MIN_CONF, LearnedVision, MoveResult
+from services.vision.learned import (
+    VIEW_FEW,
+    VIEW_MIN_CONF,
+    VIEW_MIN_CONF_FEW,
+    LearnedVision,
+    MoveResult,
+)
 from services.vision.look import PROMOTION_TYPES
 from tests.vision_cellfiles import ROOT, cell_world, intrinsics
 from tests.vision_scenes import Scene
@@ -84,18 +90,21 @@ def test_black_promotions_on_the_staunton_cell_are_read_by_their_radial_view(
     staunton_reads: list[tuple[chess.Move, MoveResult]],
 ) -> None:
     """Ebony shows outlined on both square colours, so black's promoted pieces are typed by
-    their view along the line from the camera's foot: right after learning, at least 6 of
-    these 16 read right (before: 2, the rest refused), all of them black's, none wrong."""
+    their view along the line from the camera's foot: right after learning (the start
+    position's views only: the higher floor), at least 5 of these 16 read right (before: 2,
+    the rest refused), all of them black's, none wrong."""
     right = [m.uci() for m, r in staunton_reads if r.move_uci == m.uci()]
     assert all(r.move_uci in (None, m.uci()) for m, r in staunton_reads)
-    assert len(right) >= 6, right
-    assert sum(u[1] == "2" for u in right) >= 6, right
+    assert len(right) >= 5, right
+    assert sum(u[1] == "2" for u in right) >= 5, right
 
 
 def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
     """Where two types' kept views are alike (here the knight's views kept for the bishop
-    too) the radial view's type confidence is below VIEW_MIN_CONF: the promotion is refused
-    as a desync naming its square, never confirmed as either type."""
+    too) the radial view's type confidence is below the floor: the promotion is refused as a
+    desync naming its square, never confirmed as either type; the floor is VIEW_MIN_CONF_FEW
+    while a type has fewer than VIEW_FEW views (right after learning), VIEW_MIN_CONF once
+    every type has that many."""
     cell = cellfile.load_cell(STAUNTON)
     world = cell_world(cell, SEED)
     try:
@@ -111,12 +120,18 @@ def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
         scene.reset(board.fen())
         before = world.render()
         scene.play(board, move)
-        r = vision.detect_move(board.fen(), before, world.render())
+        after = world.render()
+        first = vision.detect_move(board.fen(), before, after)
+        for key in [k for k in kept if not k[0]]:
+            kept[key] = (kept[key] * VIEW_FEW)[:VIEW_FEW]
+        taught = vision.detect_move(board.fen(), before, after)
     finally:
         world.close()
-    assert r.move_uci is None, r
-    assert r.desync_squares == ("g1",)
-    assert "radial view" in r.reason and r.confidence < VIEW_MIN_CONF
+    for r, floor in ((first, VIEW_MIN_CONF_FEW), (taught, VIEW_MIN_CONF)):
+        assert r.move_uci is None, r
+        assert r.desync_squares == ("g1",)
+        assert "radial view" in r.reason and f"below {floor})" in r.reason, r.reason
+        assert r.confidence < floor
 
 
 def test_promotions_on_the_paper_cell_are_confirmed() -> None:

@@ -106,9 +106,16 @@ to the next type over that type's distance); below it the move is refused."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
-"""Below this type confidence of its radial view (radial_view) a promotion is refused. On the
-Staunton cell's black promotions (the bench's at seeds 1, 2, 4, right after learning and after
-300 plies) no wrong type was read above 0.09 (on the paper cell's, where it is not used, 0.14)."""
+"""Below this type confidence of its radial view (radial_view) a promotion is refused, where
+every type of the mover's colour has at least VIEW_FEW views kept. On the Staunton cell's
+black promotions after the bench's 300 random plies (seeds 1-5) no wrong type was read above
+0.03."""
+VIEW_MIN_CONF_FEW = 0.25
+"""The same while a type has fewer views (right after learning: the start position's two, the
+queen's one; a knight's head turned another way than its start views' drew other types to
+it: wrong types were read up to 0.2, at seeds 4 and 5)."""
+VIEW_FEW = 4
+"""Views of every type from which a colour's promotions take VIEW_MIN_CONF."""
 
 
 @dataclass(frozen=True)
@@ -621,9 +628,11 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is None and self._by_view[board.turn]:
             typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
-            if typed[1] < VIEW_MIN_CONF:
+            few = self._views.fewest(board.turn, PROMOTION_TYPES) < VIEW_FEW
+            floor = VIEW_MIN_CONF_FEW if few else VIEW_MIN_CONF
+            if typed[1] < floor:
                 return _unclear_promotion(
-                    typed[0], typed[3], typed[1], typed[2], "radial view", VIEW_MIN_CONF
+                    typed[0], typed[3], typed[1], typed[2], "radial view", floor
                 )
             return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):

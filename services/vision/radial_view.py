@@ -119,6 +119,10 @@ class ViewBank:
         for sq, piece in board.piece_map().items():
             self.add((piece.color, piece.piece_type), view_of(look, maps, img, sq, piece.color))
 
+    def fewest(self, color: bool, types: tuple[int, ...]) -> int:
+        """The fewest views kept of one of these types of this colour."""
+        return min(len(self.kept.get((color, t), [])) for t in types)
+
     def rank(
         self, view: np.ndarray, color: bool, types: tuple[int, ...]
     ) -> list[tuple[int, float]]:
