@@ -10,11 +10,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import chess
+import cv2
+import numpy as np
 import pytest
 
 from services.common import cell as cellfile
 from services.vision import radial_view
 from services.vision.learned import (
+    PROMOTION_MIN_CONF_FEW,
+    PROMOTION_MIN_CONF_UNSURE,
     VIEW_FEW,
     VIEW_MIN_CONF,
     VIEW_MIN_CONF_FEW,
@@ -224,3 +228,35 @@ def test_a_kings_step_is_read_though_its_shadow_leaves_a_square_another_step_wou
     finally:
         world.close()
     assert all(got == uci for uci, got, _ in read), read
+
+
+FIXTURES = Path(__file__).resolve().parent / "data" / "vision"
+FEW_FEN = "8/5P2/8/4K3/8/1B6/7k/8 w - - 0 1"
+"""A white bishop promotion on f8 of `bench_vision.py --cell-file
+tests/data/staunton_overhead.toml --plies 216 --per-kind 1 --seed 6` (no random plies: read
+right after learning); its images, as the bench rendered them, are in
+tests/data/vision/staunton_promotion_*.png."""
+
+
+def _image(name: str) -> np.ndarray:
+    image = cv2.imread(str(FIXTURES / name), cv2.IMREAD_UNCHANGED)
+    assert image is not None, f"tests/data/vision/{name} is missing"
+    return np.asarray(image)
+
+
+def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -> None:
+    """Boxwood is typed by its patch; with only the start position's patches, f7f8b comes out
+    a rook at a confidence above the Staunton cell's floor of 0.4 (confirmed, a wrong move):
+    while a type has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW, and the
+    move is refused naming f8."""
+    cell = cellfile.load_cell(STAUNTON)
+    first, before, after = (
+        _image(f"staunton_promotion_{n}.png") for n in ("first", "before", "after")
+    )
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(first, chess.STARTING_FEN)
+    r = vision.detect_move(FEW_FEN, before, after)
+    assert r.move_uci is None, f"confirmed {r.move_uci}"
+    assert r.desync_squares == ("f8",)
+    assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
+    assert PROMOTION_MIN_CONF_UNSURE <= r.confidence < PROMOTION_MIN_CONF_FEW  # the trap is set

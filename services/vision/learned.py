@@ -84,6 +84,10 @@ PROMOTION_MIN_CONF_UNSURE = 0.4
 """The same on a cell whose start pieces are not told apart, each from the others where it
 stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
 pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
+PROMOTION_MIN_CONF_FEW = 0.5
+"""The same while a type of the mover's colour has only the start position's patches (right
+after learning the Staunton cell, white types were read wrong up to 0.43 at seeds 2 and 6,
+right ones from 0.41; after the bench's 300 plies no wrong one above 0.3)."""
 TOLD_APART = 0.55
 """Share of the start's rooks, bishops and knights typed right with their own exemplars
 left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
@@ -571,6 +575,22 @@ class LearnedVision:
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
 
+    def _view_floor(self, color: bool) -> float:
+        """The radial view's type confidence below which a promotion is refused: higher while
+        a type of the colour has few views kept (right after learning)."""
+        few = self._views.fewest(color, PROMOTION_TYPES) < VIEW_FEW
+        return VIEW_MIN_CONF_FEW if few else VIEW_MIN_CONF
+
+    def _patch_floor(self, color: bool) -> float:
+        """The patch's type confidence below which a promotion is refused: the learned floor,
+        and on a cell whose start pieces are not told apart PROMOTION_MIN_CONF_FEW while a
+        type of the colour has fewer than VIEW_FEW patches (the start position's alone)."""
+        assert self.look is not None
+        if self._promotion_floor < PROMOTION_MIN_CONF_UNSURE:
+            return self._promotion_floor
+        fewest = min(len(self.look.patches.get((color, t), [])) for t in PROMOTION_TYPES)
+        return PROMOTION_MIN_CONF_FEW if fewest < VIEW_FEW else self._promotion_floor
+
     def _promotion_by_view(
         self,
         best: str,
@@ -628,8 +648,7 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is None and self._by_view[board.turn]:
             typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
-            few = self._views.fewest(board.turn, PROMOTION_TYPES) < VIEW_FEW
-            floor = VIEW_MIN_CONF_FEW if few else VIEW_MIN_CONF
+            floor = self._view_floor(board.turn)
             if typed[1] < floor:
                 return _unclear_promotion(
                     typed[0], typed[3], typed[1], typed[2], "radial view", floor
@@ -638,11 +657,8 @@ class LearnedVision:
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
             # obliquely the start position's patches are those of pieces half hidden by the
             # one in front: only a clear patch is taken
-            floor = (
-                self._promotion_floor
-                if sil is None
-                else max(self._promotion_floor, SIDE_CONFIRM_CONF)
-            )
+            floor = self._patch_floor(board.turn)
+            floor = floor if sil is None else max(floor, SIDE_CONFIRM_CONF)
             typed = self._promotion(best, board, a_img, conf, margin, runner)
             if typed[1] < floor:
                 return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
