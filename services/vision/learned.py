@@ -14,7 +14,9 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
   the squares it empties look empty, the squares it fills show the mover's colour and no
   change lies outside the columns of the squares it touches (an arm, a hand, a knocked
   neighbour, a piece gone elsewhere: a desync naming the squares, never a move). A promotion's
-  piece is the type whose learned shape is closest (look.shape_of).
+  piece is the type whose learned patch and shape are nearest (look.promoted_type), its
+  radial view's (radial_view) for a colour that shows outlined where those do not tell the
+  start pieces apart, its side view's obliquely (silhouette); refused when unclear.
 - `read_board(image)`: every square, nearest the camera first (so a nearer piece's column is
   known when a farther square is read), empty or a colour, and the type by shape.
 """
