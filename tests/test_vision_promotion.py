@@ -10,10 +10,21 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import chess
+import cv2
+import numpy as np
 import pytest
 
 from services.common import cell as cellfile
-from services.vision.learned import LearnedVision, MoveResult
+from services.vision import radial_view
+from services.vision.learned import (
+    PROMOTION_MIN_CONF_FEW,
+    PROMOTION_MIN_CONF_UNSURE,
+    VIEW_FEW,
+    VIEW_MIN_CONF,
+    VIEW_MIN_CONF_FEW,
+    LearnedVision,
+    MoveResult,
+)
 from services.vision.look import PROMOTION_TYPES
 from tests.vision_cellfiles import ROOT, cell_world, intrinsics
 from tests.vision_scenes import Scene
@@ -52,14 +63,22 @@ def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
         world.close()
 
 
-def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell() -> None:
+@pytest.fixture(scope="module")
+def staunton_reads() -> list[tuple[chess.Move, MoveResult]]:
+    """The 16 promotions of _promotions on the Staunton cell, read once for the tests below."""
+    return list(_promotions(STAUNTON))
+
+
+def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell(
+    staunton_reads: list[tuple[chess.Move, MoveResult]],
+) -> None:
     """Each promotion piece on a promotion square, both colours: the type read is the type
     played, or the move is refused as a desync naming the promotion square, its confidence
     below what the learned cell confirms and a margin to the runner-up type. (The start
     pieces stand on the far side from where their colour promotes, under another light:
     before, 13 of these 16 were confirmed with a wrong type.)"""
     refused = 0
-    for move, r in _promotions(STAUNTON):
+    for move, r in staunton_reads:
         assert 0.0 <= r.confidence <= 1.0
         if r.move_uci is None:
             refused += 1
@@ -71,6 +90,54 @@ def test_no_promotion_is_confirmed_with_a_wrong_type_on_the_staunton_cell() -> N
     assert refused > 0  # the refusal is what these images make it do
 
 
+def test_black_promotions_on_the_staunton_cell_are_read_by_their_radial_view(
+    staunton_reads: list[tuple[chess.Move, MoveResult]],
+) -> None:
+    """Ebony shows outlined on both square colours, so black's promoted pieces are typed by
+    their view along the line from the camera's foot: right after learning (the start
+    position's views only: the higher floor), at least 5 of these 16 read right (before: 2,
+    the rest refused), all of them black's, none wrong."""
+    right = [m.uci() for m, r in staunton_reads if r.move_uci == m.uci()]
+    assert all(r.move_uci in (None, m.uci()) for m, r in staunton_reads)
+    assert len(right) >= 5, right
+    assert sum(u[1] == "2" for u in right) >= 5, right
+
+
+def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
+    """Where two types' kept views are alike (here the knight's views kept for the bishop
+    too) the radial view's type confidence is below the floor: the promotion is refused as a
+    desync naming its square, never confirmed as either type; the floor is VIEW_MIN_CONF_FEW
+    while a type has fewer than VIEW_FEW views (right after learning), VIEW_MIN_CONF once
+    every type has that many."""
+    cell = cellfile.load_cell(STAUNTON)
+    world = cell_world(cell, SEED)
+    try:
+        scene = Scene(world, random.Random(SEED), 0.0)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        assert vision._by_view == {chess.WHITE: False, chess.BLACK: True}
+        kept = vision._views.kept
+        kept[(chess.BLACK, chess.BISHOP)] = list(kept[(chess.BLACK, chess.KNIGHT)])
+        board = chess.Board("8/8/8/7K/k7/8/6p1/8 b - - 0 1")
+        move = chess.Move.from_uci("g2g1n")
+        scene.reset(board.fen())
+        before = world.render()
+        scene.play(board, move)
+        after = world.render()
+        first = vision.detect_move(board.fen(), before, after)
+        for key in [k for k in kept if not k[0]]:
+            kept[key] = (kept[key] * VIEW_FEW)[:VIEW_FEW]
+        taught = vision.detect_move(board.fen(), before, after)
+    finally:
+        world.close()
+    for r, floor in ((first, VIEW_MIN_CONF_FEW), (taught, VIEW_MIN_CONF)):
+        assert r.move_uci is None, r
+        assert r.desync_squares == ("g1",)
+        assert "radial view" in r.reason and f"below {floor})" in r.reason, r.reason
+        assert r.confidence < floor
+
+
 def test_promotions_on_the_paper_cell_are_confirmed() -> None:
     """Where the start pieces tell the types apart wherever they stand (the paper's shapes
     under the headlight), the floor is low: of each promotion piece on a promotion square,
@@ -80,6 +147,33 @@ def test_promotions_on_the_paper_cell_are_confirmed() -> None:
     for move, r in results:
         assert r.move_uci in (None, move.uci()), f"{move.uci()} read {r.move_uci}"
     assert sum(r.move_uci is not None for _, r in results) >= 0.75 * len(results)
+
+
+@pytest.mark.parametrize(
+    ("path", "outlined", "by_view"),
+    [
+        (STAUNTON, {True: False, False: True}, {True: False, False: True}),
+        (PAPER, {True: True, False: True}, {True: False, False: False}),
+    ],
+)
+def test_the_radial_view_types_a_colour_only_where_it_shows_outlined_and_the_patch_fails(
+    path: Path, outlined: dict[bool, bool], by_view: dict[bool, bool]
+) -> None:
+    """Learned from the start image: boxwood beside maple in gray is not outlined (its view
+    is the light's), ebony is; the paper's two colours both are, but its start pieces'
+    patches tell the types apart, so its promotions keep the patch and its floor of 0.1."""
+    cell = cellfile.load_cell(path)
+    world = cell_world(cell, SEED)
+    try:
+        Scene(world, random.Random(SEED), 0.008).reset(chess.STARTING_FEN)
+        image = world.render()
+    finally:
+        world.close()
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(image, chess.STARTING_FEN)
+    assert vision.look is not None
+    assert radial_view.outlined(vision.look) == outlined
+    assert vision._by_view == by_view
 
 
 @pytest.mark.parametrize("seed", [5, 22, 27])
@@ -134,3 +228,35 @@ def test_a_kings_step_is_read_though_its_shadow_leaves_a_square_another_step_wou
     finally:
         world.close()
     assert all(got == uci for uci, got, _ in read), read
+
+
+FIXTURES = Path(__file__).resolve().parent / "data" / "vision"
+FEW_FEN = "8/5P2/8/4K3/8/1B6/7k/8 w - - 0 1"
+"""A white bishop promotion on f8 of `bench_vision.py --cell-file
+tests/data/staunton_overhead.toml --plies 216 --per-kind 1 --seed 6` (no random plies: read
+right after learning); its images, as the bench rendered them, are in
+tests/data/vision/staunton_promotion_*.png."""
+
+
+def _image(name: str) -> np.ndarray:
+    image = cv2.imread(str(FIXTURES / name), cv2.IMREAD_UNCHANGED)
+    assert image is not None, f"tests/data/vision/{name} is missing"
+    return np.asarray(image)
+
+
+def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -> None:
+    """Boxwood is typed by its patch; with only the start position's patches, f7f8b comes out
+    a rook at a confidence above the Staunton cell's floor of 0.4 (confirmed, a wrong move):
+    while a type has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW, and the
+    move is refused naming f8."""
+    cell = cellfile.load_cell(STAUNTON)
+    first, before, after = (
+        _image(f"staunton_promotion_{n}.png") for n in ("first", "before", "after")
+    )
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(first, chess.STARTING_FEN)
+    r = vision.detect_move(FEW_FEN, before, after)
+    assert r.move_uci is None, f"confirmed {r.move_uci}"
+    assert r.desync_squares == ("f8",)
+    assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
+    assert PROMOTION_MIN_CONF_UNSURE <= r.confidence < PROMOTION_MIN_CONF_FEW  # the trap is set

@@ -14,7 +14,9 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
   the squares it empties look empty, the squares it fills show the mover's colour and no
   change lies outside the columns of the squares it touches (an arm, a hand, a knocked
   neighbour, a piece gone elsewhere: a desync naming the squares, never a move). A promotion's
-  piece is the type whose learned shape is closest (look.shape_of).
+  piece is the type whose learned patch and shape are nearest (look.promoted_type), its
+  radial view's (radial_view) for a colour that shows outlined where those do not tell the
+  start pieces apart, its side view's obliquely (silhouette); refused when unclear.
 - `read_board(image)`: every square, nearest the camera first (so a nearer piece's column is
   known when a farther square is read), empty or a colour, and the type by shape.
 """
@@ -29,7 +31,7 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, learn_check, sampling, silhouette
+from services.vision import board_pose, board_read, learn_check, radial_view, sampling, silhouette
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -84,6 +86,10 @@ PROMOTION_MIN_CONF_UNSURE = 0.4
 """The same on a cell whose start pieces are not told apart, each from the others where it
 stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
 pieces are a poor model of a piece on the far ranks; wrong types were read up to 0.4)."""
+PROMOTION_MIN_CONF_FEW = 0.5
+"""The same while a type of the mover's colour has only the start position's patches (right
+after learning the Staunton cell, white types were read wrong up to 0.43 at seeds 2 and 6,
+right ones from 0.41; after the bench's 300 plies no wrong one above 0.3)."""
 TOLD_APART = 0.55
 """Share of the start's rooks, bishops and knights typed right with their own exemplars
 left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
@@ -108,6 +114,17 @@ SIDE_CONFIRM_CONF = 0.2
 to the next type over that type's distance); below it the move is refused."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
+VIEW_MIN_CONF = 0.15
+"""Below this type confidence of its radial view (radial_view) a promotion is refused, where
+every type of the mover's colour has at least VIEW_FEW views kept. On the Staunton cell's
+black promotions after the bench's 300 random plies (seeds 1-5) no wrong type was read above
+0.03."""
+VIEW_MIN_CONF_FEW = 0.25
+"""The same while a type has fewer views (right after learning: the start position's two, the
+queen's one; a knight's head turned another way than its start views' drew other types to
+it: wrong types were read up to 0.2, at seeds 4 and 5)."""
+VIEW_FEW = 4
+"""Views of every type from which a colour's promotions take VIEW_MIN_CONF."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +192,11 @@ class LearnedVision:
         """Side views of the pieces confirmed moves put down (an oblique promotion's type)."""
         self._last_changed: np.ndarray | None = None
         """The last detection's change mask (what a side view is cut from)."""
+        self._views = radial_view.ViewBank()
+        """Radial views of the known position's pieces and of those confirmed moves put down."""
+        self._by_view = {chess.WHITE: False, chess.BLACK: False}
+        """Per colour, whether its promotions are typed by their radial view (learned: where
+        the patch does not tell the start pieces apart and the colour shows outlined)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -202,10 +224,21 @@ class LearnedVision:
         self._promotion_floor = (
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
         )
+        self._learn_views(image, board, apart)
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
             raise PositionMismatch(_names(wrong), _placement_fen(seen))
+
+    def _learn_views(self, image: np.ndarray, board: chess.Board, apart: float) -> None:
+        """Which colours' promotions the radial view types (where the start pieces' patches
+        are not told apart, `apart`, and the colour shows outlined), and their start views."""
+        assert self.look is not None and self.maps is not None
+        shown = radial_view.outlined(self.look)
+        self._by_view = {c: apart < TOLD_APART and shown[c] for c in (chess.WHITE, chess.BLACK)}
+        self._views = radial_view.ViewBank()
+        if any(self._by_view.values()):
+            self._views.learn(self.look, self.maps, lk.channels(image), board)
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
@@ -556,6 +589,46 @@ class LearnedVision:
             runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
         return best, conf, margin, runner
 
+    def _view_floor(self, color: bool) -> float:
+        """The radial view's type confidence below which a promotion is refused: higher while
+        a type of the colour has few views kept (right after learning)."""
+        few = self._views.fewest(color, PROMOTION_TYPES) < VIEW_FEW
+        return VIEW_MIN_CONF_FEW if few else VIEW_MIN_CONF
+
+    def _patch_floor(self, color: bool) -> float:
+        """The patch's type confidence below which a promotion is refused: the learned floor,
+        and on a cell whose start pieces are not told apart PROMOTION_MIN_CONF_FEW while a
+        type of the colour has fewer than VIEW_FEW patches (the start position's alone)."""
+        assert self.look is not None
+        if self._promotion_floor < PROMOTION_MIN_CONF_UNSURE:
+            return self._promotion_floor
+        fewest = min(len(self.look.patches.get((color, t), [])) for t in PROMOTION_TYPES)
+        return PROMOTION_MIN_CONF_FEW if fewest < VIEW_FEW else self._promotion_floor
+
+    def _promotion_by_view(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        conf: float,
+        margin: float,
+        runner: str | None,
+    ) -> tuple[str, float, float, str | None]:
+        """A promotion with the type whose kept radial view is nearest; the type's confidence
+        (the gap to the next type over its distance) and margin bound the move's."""
+        assert self.maps is not None and self.look is not None
+        move = chess.Move.from_uci(best)
+        view = radial_view.view_of(self.look, self.maps, a_img, move.to_square, board.turn)
+        types = self._views.rank(view, board.turn, PROMOTION_TYPES)
+        t, d1 = types[0]
+        d2 = types[1][1] if len(types) > 1 else d1
+        best = best[:4] + chess.piece_symbol(t)
+        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
+        if type_conf < conf:
+            conf, margin = type_conf, d2 - d1
+            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
+        return best, conf, margin, runner
+
     def _side_view(
         self, board: chess.Board, move: chess.Move, a_img: np.ndarray
     ) -> silhouette.Silhouette | None:
@@ -587,14 +660,19 @@ class LearnedVision:
         side view of the mover's colour (refused below SIDE_CONFIRM_CONF there too)."""
         move = chess.Move.from_uci(best)
         sil = self._side_view(board, move, a_img)
+        if sil is None and self._by_view[board.turn]:
+            typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
+            floor = self._view_floor(board.turn)
+            if typed[1] < floor:
+                return _unclear_promotion(
+                    typed[0], typed[3], typed[1], typed[2], "radial view", floor
+                )
+            return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
             # obliquely the start position's patches are those of pieces half hidden by the
             # one in front: only a clear patch is taken
-            floor = (
-                self._promotion_floor
-                if sil is None
-                else max(self._promotion_floor, SIDE_CONFIRM_CONF)
-            )
+            floor = self._patch_floor(board.turn)
+            floor = floor if sil is None else max(floor, SIDE_CONFIRM_CONF)
             typed = self._promotion(best, board, a_img, conf, margin, runner)
             if typed[1] < floor:
                 return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
@@ -1120,6 +1198,11 @@ class LearnedVision:
                 (piece.color, piece.piece_type),
                 lk.patch_of(self.look, self.maps, img, move.to_square, piece.color),
             )
+            if self._by_view[piece.color]:
+                self._views.add(
+                    (piece.color, piece.piece_type),
+                    radial_view.view_of(self.look, self.maps, img, move.to_square, piece.color),
+                )
 
     @property
     def off_centre_measure(self) -> OffCentre | None:
