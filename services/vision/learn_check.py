@@ -6,8 +6,10 @@ camera turned 10 degrees a short white piece's lit walls look like the light squ
 while its top leans out of the axis samples. Learning asks less: whether the image
 *contradicts* the given position, square by square:
 
-- an expected empty square shows a piece: a white piece's colour, or (only where the image
-  has no cast shadows) a black piece's;
+- an expected empty square shows a piece: a white piece's colour, or (in gray only where the
+  image has no cast shadows) a black piece's; in colour what a shadow may look like is the
+  square (_shade), and nothing beside the board counts (_off_board: the frame and a reserve
+  tray behind an edge square, a tray's pieces in front of one);
 - an expected piece is not there: its square shows its own colour (a shadow on it counts as
   the square) and nothing of a piece's colour shows over it either (samples of its volume at
   the heights a piece's top may have: a short piece's top, out of the axis samples);
@@ -17,7 +19,7 @@ while its top leans out of the axis samples. Learning asks less: whether the ima
 
 Cast shadows are measured on the image itself: the share of the empty squares' base samples
 darker than their square's colour allows (`shadowed_share`); only in gray (in colour a
-shadow keeps its square's hue, which look.classify already reads as the square).
+shadow is told from a piece by its brightness against black's and its hue, _shade).
 """
 
 from __future__ import annotations
@@ -62,8 +64,8 @@ piece's top, leaning out of the axis samples, may show in no more)."""
 CLEAR = 0.3
 """Share of a square's samples that must show the other colour for a colour contradiction."""
 SHADE_OVER_BLACK = 1.6
-"""In colour, where the image has cast shadows, a black-looking sample on a square said to be
-empty counts for a black piece only below this many times the learned black piece's
+"""In colour a black-looking sample on a square said to be empty counts for a black piece
+only below this many times the learned black piece's
 brightness (normalized by the square's light): a low lamp's shadow on a vinyl board took the
 ambient light's tint, not its square's hue, and left the square 2 to 8 times the black
 pieces' brightness (random tournament cells at seeds 100 and 300), read as black rooks."""

@@ -953,9 +953,10 @@ class LearnedVision:
     ) -> set[int]:
         """Squares under change blobs that the reaches of `squares` do not cover, but for a
         moved piece's shadow (in colour, a change that shows a square's hue before and after;
-        in gray, _shadow_like, never on a square a rival candidate move fills that does not
-        look empty: a rook gone to b2 in a lamp's dark corner changed it by a shadow's factor,
-        while its top over b3 made b8b3 the best)."""
+        then, and in gray, _shadow_like (a low lamp's shadow took the ambient light's tint),
+        never on a square a rival candidate move fills that does not look empty: a rook gone
+        to b2 in a lamp's dark corner changed it by a shadow's factor, while its top over b3
+        made b8b3 the best)."""
         left = changed.copy()
         left[~maps.board_mask] = 0  # trays and the table: captured pieces go there
         left[maps.reach_mask(squares)] = 0
