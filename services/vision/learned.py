@@ -29,7 +29,14 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, learn_check, sampling, silhouette
+from services.vision import (
+    board_check,
+    board_pose,
+    board_read,
+    learn_check,
+    sampling,
+    silhouette,
+)
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -222,23 +229,46 @@ class LearnedVision:
     def check(
         self, image: np.ndarray, board: chess.Board
     ) -> tuple[list[int], dict[int, chess.Piece]]:
-        """The squares where this image contradicts `board`'s position (empty or occupied,
-        the piece's colour), and what was read. Only squares seen nearly whole are checked: a
-        piece half hidden behind a nearer one may show only walls as pale as the square
-        behind it."""
+        """The squares where this image contradicts `board`'s position (board_check: empty or
+        occupied, the piece's colour, a nearer piece's head no contradiction), and the
+        position as the image shows it: `board`'s, the blind read on those squares. Only
+        squares seen nearly whole are checked: a piece half hidden behind a nearer one may
+        show only walls as pale as the square behind it."""
+        self._check_size(image)
+        _, _, look = self._ready()
+        self._follow(_gray_u8(image))
+        assert self.maps is not None
+        img = lk.channels(image)
+        look.gain = board_read.frame_gain(look, self.maps, img)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
-        seen = self.read_board(image)
-        want = board.piece_map()
-        wrong = [
-            s
-            for s in chess.SQUARES
-            if self._seen_share(s, set(want)) >= CHECK_SEEN
-            and (
-                (seen.get(s) is None) != (want.get(s) is None)
-                or (s in seen and s in want and seen[s].color != want[s].color)
-            )
-        ]
-        return wrong, seen
+        wrong = [s for s in chess.SQUARES if self._contradicts(img, board, s)]
+        shown = board.piece_map()
+        if wrong:
+            seen = self.read_board(image)
+            for s in wrong:
+                shown.pop(s, None)
+                if s in seen:
+                    shown[s] = seen[s]
+        return wrong, shown
+
+    def _contradicts(self, img: np.ndarray, board: chess.Board, square: int) -> bool:
+        """Whether `square`, seen at least CHECK_SEEN whole, contradicts `board` there."""
+        assert self.maps is not None
+        occupied = set(board.piece_map())
+        pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
+        hidden = lk.occluded(self.maps, occupied, square, pts)
+        if 1.0 - float(hidden.mean()) < CHECK_SEEN:
+            return False
+        gray = img.shape[2] == 1
+        piece = board.piece_at(square)
+        on_dark = (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
+        return board_check.contradicts(
+            self._classes(img, square, pts, False, gray),
+            ~hidden,
+            board_check.heads(self.maps, board, square, pts),
+            piece,
+            white_on_dark_gray=gray and on_dark and piece is not None and piece.color,
+        )
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
         """The board and the camera pose in an image of `board`'s position (the placement of
@@ -757,12 +787,20 @@ class LearnedVision:
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
         left, or on a piece's square), and (`low` too: is it empty?) on a light square a
         white-piece sample no paler than the empty light squares' palest (look.light_top)."""
-        assert self.maps is not None and self.look is not None
+        assert self.maps is not None
         axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
         hidden = lk.occluded(self.maps, occupied, square, pts, tall=low)
         if hidden.mean() > 1.0 - SEEN_FRAC:
             return None
+        out: np.ndarray = self._classes(img, square, pts, low, shaded)[~hidden]
+        return out
+
+    def _classes(
+        self, img: np.ndarray, square: int, pts: np.ndarray, low: bool, shaded: bool
+    ) -> np.ndarray:
+        """_votes' class of each of these points of `square`, hidden or not."""
+        assert self.look is not None
         vals = sampling.sample(img, pts)
         cls = self.look.classify(np.full(len(pts), square), vals)
         light = float(self.look.centroids["light"][0]) * self.look.light_top * PALE_TOP
@@ -779,7 +817,7 @@ class LearnedVision:
             cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
             if own == 0 and low:  # an empty light square's grain may be nearer a pale white
                 cls = np.where((cls == 2) & (n <= self.look.light_top * ref), own, cls)
-        out: np.ndarray = cls[~hidden]
+        out: np.ndarray = cls
         return out
 
     def _axis_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool | None:
