@@ -1,0 +1,90 @@
+"""The learned vision's later board check (services/vision/board_check.py through
+LearnedVision.check and LearnedCore.read_board with an expected position) on images of a real
+game: ply 48 (Nb7-d8) of `run_all.sh --cell-file deploy/cells/tournament.toml
+--vision-pipeline learned --seed 3` (main 45416e0), where the blind read's check took the c7
+king's head for a piece on a7 and stopped the game. The images (the start, before and after
+Nb7-d8) were taken from its recording with services/replay/recording_file.read_recording and
+stored as JPEG (quality 85; the noisy 640x480 PNGs are 490 kB each), in tests/data/vision/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import chess
+import cv2
+import numpy as np
+import pytest
+
+from services.common import cell as cellfile
+from services.vision import board_check
+from services.vision.learned_core import LearnedCore, intrinsics_for_cell
+
+DATA = Path(__file__).parent / "data" / "vision"
+TOURNAMENT = Path(__file__).resolve().parent.parent / "deploy" / "cells" / "tournament.toml"
+BEFORE_FEN = "2r5/1nk1bppp/p3p3/1p2P3/3NN1PP/4P3/PP2K3/3R4 b - - 0 24"
+AFTER_FEN = "2rn4/2k1bppp/p3p3/1p2P3/3NN1PP/4P3/PP2K3/3R4 w - - 1 25"
+
+
+def _image(name: str) -> np.ndarray:
+    bgr = cv2.imread(str(DATA / f"tournament_ply48_{name}.jpg"), cv2.IMREAD_COLOR)
+    assert bgr is not None, f"tests/data/vision/tournament_ply48_{name}.jpg is missing"
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+
+
+@pytest.fixture(scope="module")
+def core() -> LearnedCore:
+    learned = LearnedCore(intrinsics_for_cell(cellfile.load_cell(TOURNAMENT)))
+    assert learned.read_board(_image("first"), chess.STARTING_FEN).matches is True
+    return learned
+
+
+def test_a_right_board_behind_a_tall_king_matches(core: LearnedCore) -> None:
+    """After Nb7-d8 a7 is empty, and the c7 king's head shows over it from this camera: the
+    board matches, and the placement is the position's."""
+    read = core.read_board(_image("after"), AFTER_FEN)
+    assert read.mismatched == () and read.matches is True
+    assert read.placement == chess.Board(AFTER_FEN).board_fen()
+
+
+def _changed(fen: str, square: str, piece: str | None) -> str:
+    board = chess.Board(fen)
+    board.set_piece_at(
+        chess.parse_square(square), chess.Piece.from_symbol(piece) if piece else None
+    )
+    return board.fen()
+
+
+@pytest.mark.parametrize(
+    ("expected", "wrong"),
+    [
+        (BEFORE_FEN, ("d8",)),  # the knight is on d8 (b7, behind the king, is not judged)
+        # a piece where none should be (and over a5, then expected seen whole)
+        (_changed(AFTER_FEN, "b5", None), ("a5", "b5")),
+        (_changed(AFTER_FEN, "f6", "p"), ("f6",)),  # a piece missing
+        (_changed(AFTER_FEN, "e5", "p"), ("e5",)),  # the other colour
+        (_changed(AFTER_FEN, "d8", "N"), ("d8",)),
+        (_changed(AFTER_FEN, "a7", "P"), ("a7",)),  # the black head over a7 is no white piece
+    ],
+    ids=["move-not-played", "extra", "missing", "white-as-black", "black-as-white", "head"],
+)
+def test_a_wrong_board_is_refused_naming_its_square(
+    core: LearnedCore, expected: str, wrong: tuple[str, ...]
+) -> None:
+    read = core.read_board(_image("after"), expected)
+    assert read.matches is False and read.mismatched == wrong
+
+
+def test_a_nearer_pieces_head_excuses_only_its_own_colour() -> None:
+    """Samples of an expected empty square that show black where a nearer black piece's
+    column reaches are its head; the same samples under a white piece's reach are a piece."""
+    cls = np.array([0] * 28 + [board_check.BLACK] * 5)
+    seen = np.ones(len(cls), bool)
+    reach = np.zeros((2, len(cls)), bool)
+    assert board_check.contradicts(cls, seen, reach, None)
+    reach[0, 28:] = True  # a black piece's column
+    assert not board_check.contradicts(cls, seen, reach, None)
+    assert board_check.contradicts(cls, seen, reach[::-1].copy(), None)
+    # an expected white piece: the black head is no other colour, but it shows no white
+    assert board_check.contradicts(cls, seen, reach, chess.Piece(chess.PAWN, chess.WHITE))
+    assert not board_check.contradicts(cls, seen, reach, chess.Piece(chess.PAWN, chess.BLACK))
+    assert not board_check.contradicts(cls, ~seen, reach, None)  # nothing seen: not judged
