@@ -8,6 +8,7 @@ stored as JPEG (quality 85; the noisy 640x480 PNGs are 490 kB each), in tests/da
 
 from __future__ import annotations
 
+import random
 from pathlib import Path
 
 import chess
@@ -16,8 +17,11 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
+from services.common.cell import PAPER_CELL
 from services.vision import board_check
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
+from tests.vision_cells import OVERHEAD, CellWorld
+from tests.vision_scenes import Scene
 
 DATA = Path(__file__).parent / "data" / "vision"
 TOURNAMENT = Path(__file__).resolve().parent.parent / "deploy" / "cells" / "tournament.toml"
@@ -88,3 +92,24 @@ def test_a_nearer_pieces_head_excuses_only_its_own_colour() -> None:
     assert board_check.contradicts(cls, seen, reach, chess.Piece(chess.PAWN, chess.WHITE))
     assert not board_check.contradicts(cls, seen, reach, chess.Piece(chess.PAWN, chess.BLACK))
     assert not board_check.contradicts(cls, ~seen, reach, None)  # nothing seen: not judged
+
+
+def test_in_gray_a_white_piece_gone_from_a_dark_square_is_refused() -> None:
+    """The overhead paper cell in gray, where a white piece's pale walls on a dark square show
+    as the light squares (counted as its own colour there): the start matches; with the g1
+    knight (a dark square) and the b1 knight (a light one) gone, both squares are named."""
+    cw = CellWorld(OVERHEAD)
+    try:
+        scene = Scene(cw.world, random.Random(0))
+        scene.reset(chess.STARTING_FEN)
+        start = cw.render()
+        scene.reset("rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/R1BQKB1R w KQkq - 0 1")
+        gone = cw.render()
+    finally:
+        cw.close()
+    assert start.ndim == 2 or start.shape[2] == 1
+    core = LearnedCore(intrinsics_for_cell(PAPER_CELL))
+    assert core.read_board(start, chess.STARTING_FEN).matches is True
+    assert core.read_board(start, chess.STARTING_FEN).matches is True  # learned: checked
+    read = core.read_board(gone, chess.STARTING_FEN)
+    assert read.matches is False and read.mismatched == ("b1", "g1")
