@@ -101,7 +101,7 @@ class Tally:
         return "; ".join(parts) + f"; {self.seconds:.1f} s"
 
 
-def run(args: argparse.Namespace) -> dict[str, Tally]:
+def run(args: argparse.Namespace) -> tuple[dict[str, Tally], dict[tuple[bool, int], float]]:
     plies, inputs = read_recording(Path(args.recording))
     core = LearnedCore(intrinsics_for_cell(load_cell(Path(args.cell_file))))
     first = next(v for v in inputs if v.role in ("read", "before"))
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> dict[str, Tally]:
                 whole = vision._seen_share(s, set(m.piece_map())) >= CHECK_SEEN
                 t.add(kind, whole, s in check(after, m))
             t.seconds += time.perf_counter() - t0
-    return tallies
+    return tallies, vision.heights
 
 
 def main() -> None:
@@ -138,8 +138,11 @@ def main() -> None:
     ap.add_argument("--cell-file", required=True)
     ap.add_argument("--mutations", type=int, default=2, help="of each kind a ply")
     ap.add_argument("--seed", type=int, default=0)
-    for name, tally in run(ap.parse_args()).items():
+    tallies, heights = run(ap.parse_args())
+    for name, tally in tallies.items():
         print(tally.line(name))
+    shown = {chess.Piece(t, c).symbol(): round(h, 2) for (c, t), h in sorted(heights.items())}
+    print(f"tallest side views the game showed (squares): {shown}")
 
 
 if __name__ == "__main__":

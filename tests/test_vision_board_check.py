@@ -78,6 +78,23 @@ def test_a_wrong_board_is_refused_naming_its_square(
     assert read.matches is False and read.mismatched == wrong
 
 
+def test_a_head_reaches_only_as_high_as_its_type_was_seen(core: LearnedCore) -> None:
+    """The c7 king's head over a7 is excused while no king move has shown how tall a king is
+    (the whole column), and when one showed it 1.65 squares tall; had the game shown black
+    kings 0.7 squares tall, what shows over a7 is no king's head but a piece."""
+    vision = core.vision
+    kept = dict(vision.heights)
+    board = chess.Board(AFTER_FEN)
+    try:
+        for king, wrong in ((None, []), (1.65, []), (0.7, [chess.A7])):
+            vision.heights = dict(kept)
+            if king is not None:
+                vision.heights[(chess.BLACK, chess.KING)] = king
+            assert vision.check(_image("after"), board)[0] == wrong, king
+    finally:
+        vision.heights = kept
+
+
 def test_a_nearer_pieces_head_excuses_only_its_own_colour() -> None:
     """Samples of an expected empty square that show black where a nearer black piece's
     column reaches are its head; the same samples under a white piece's reach are a piece."""

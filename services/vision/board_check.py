@@ -10,7 +10,9 @@ square no nearer piece's body hides for the most part is asked instead whether i
 
 - an expected empty square shows a piece: samples of a piece's colour (or, weighed
   WALL_WEIGHT, of the other square colour) where no nearer piece of that colour may reach
-  (its column, sampling.COLUMN_SQUARES high: its head may show there);
+  (Reach: its column up to the tallest side view of its type the game has shown, the whole
+  column for a type not shown yet); only its base and lowest axis samples (learned.LOW_AXIS:
+  higher ones look past an empty square at what stands behind it);
 - an expected piece is not there (too little of a piece shows: the square looks empty), or
   shows the other colour: fewer of its samples show its own colour than the other's, the
   other counted only where no nearer piece of that colour may reach.
@@ -32,19 +34,46 @@ PIECE_FRAC = 0.08
 occupied."""
 WALL_WEIGHT = 0.2
 """As learned.WALL_WEIGHT: a sample of the other square colour counts this much for a piece."""
+HEAD_SCALE, HEAD_MARGIN = 1.25, 0.2
+"""A type's head may reach this many times the tallest side view seen of it, and this many
+squares more (a side view's top is its highest billboard row showing the piece's colour: a
+lit boxwood crown may show the light squares' instead; the tournament game at seed 4 showed
+its white king 1.2 squares tall, 1.67 in truth)."""
 WHITE, BLACK, OTHER = 2, 3, 4
 """look.CLASSES indices: a white piece, a black piece, the other square colour."""
 
 
-def heads(maps: SquareMaps, board: chess.Board, square: int, pts: np.ndarray) -> np.ndarray:
-    """2 x N: which of these points of `square` the column of a nearer black (row 0) or
-    white (row 1) piece of `board` reaches (where that piece's head may show)."""
-    out = np.zeros((2, len(pts)), bool)
-    d = maps.depth_m[square]
-    for other, piece in board.piece_map().items():
-        if other != square and maps.depth_m[other] < d:
-            out[int(piece.color)] |= sampling.hit(maps.columns[other], pts)
-    return out
+class Reach:
+    """Where each nearer piece's head may show: its column up to the tallest side view of its
+    colour and type that the game's confirmed moves showed (LearnedVision.heights), scaled
+    and raised (HEAD_SCALE, HEAD_MARGIN); the whole column (sampling.COLUMN_SQUARES) for one
+    not shown yet."""
+
+    def __init__(self, maps: SquareMaps, heights: dict[tuple[bool, int], float]):
+        self.maps = maps
+        self.heights = heights
+        self._regions: dict[tuple[int, float], sampling.Region] = {}
+
+    def region(self, square: int, piece: chess.Piece) -> sampling.Region:
+        top = self.heights.get((piece.color, piece.piece_type))
+        if top is None:
+            return self.maps.columns[square]
+        h = round(min(HEAD_SCALE * top + HEAD_MARGIN, sampling.COLUMN_SQUARES), 2)
+        if (square, h) not in self._regions:
+            self._regions[(square, h)] = sampling.column_of(
+                self.maps.pose, square, h, self.maps.shape
+            )
+        return self._regions[(square, h)]
+
+    def heads(self, board: chess.Board, square: int, pts: np.ndarray) -> np.ndarray:
+        """2 x N: which of these points of `square` a nearer black (row 0) or white (row 1)
+        piece of `board` may cover (where its head may show)."""
+        out = np.zeros((2, len(pts)), bool)
+        d = self.maps.depth_m[square]
+        for other, piece in board.piece_map().items():
+            if other != square and self.maps.depth_m[other] < d:
+                out[int(piece.color)] |= sampling.hit(self.region(other, piece), pts)
+        return out
 
 
 def contradicts(

@@ -100,6 +100,9 @@ APPEARANCE_WEIGHT = 0.3
 units."""
 CHECK_SEEN = 0.8
 """The first image is checked against its position on the squares seen at least this whole."""
+LOW_AXIS = 2
+"""Axis samples (the lowest) whose line of sight ends on an empty square itself (higher ones
+then show what stands behind it)."""
 SEEN_FRAC = 0.4
 """A square is read only where nearer pieces leave at least this share of its samples seen."""
 PIECE_FRAC = 0.08
@@ -179,6 +182,8 @@ class LearnedVision:
         """Side views of the pieces confirmed moves put down (an oblique promotion's type)."""
         self._last_changed: np.ndarray | None = None
         """The last detection's change mask (what a side view is cut from)."""
+        self.heights: dict[tuple[bool, int], float] = {}
+        """(colour, type) -> the tallest side view (squares) confirmed moves showed of it."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -241,7 +246,8 @@ class LearnedVision:
         img = lk.channels(image)
         look.gain = board_read.frame_gain(look, self.maps, img)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
-        wrong = [s for s in chess.SQUARES if self._contradicts(img, board, s)]
+        reach = board_check.Reach(self.maps, self.heights)
+        wrong = [s for s in chess.SQUARES if self._contradicts(img, board, s, reach)]
         shown = board.piece_map()
         if wrong:
             seen = self.read_board(image)
@@ -251,7 +257,9 @@ class LearnedVision:
                     shown[s] = seen[s]
         return wrong, shown
 
-    def _contradicts(self, img: np.ndarray, board: chess.Board, square: int) -> bool:
+    def _contradicts(
+        self, img: np.ndarray, board: chess.Board, square: int, reach: board_check.Reach
+    ) -> bool:
         """Whether `square`, seen at least CHECK_SEEN whole, contradicts `board` there."""
         assert self.maps is not None
         occupied = set(board.piece_map())
@@ -261,11 +269,14 @@ class LearnedVision:
             return False
         gray = img.shape[2] == 1
         piece = board.piece_at(square)
+        if piece is None:  # higher axis samples of an empty square show what lies behind it
+            keep = self.maps.base_px.shape[1] + LOW_AXIS
+            pts, hidden = pts[:keep], hidden[:keep]
         on_dark = (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
         return board_check.contradicts(
-            self._classes(img, square, pts, False, gray),
+            self._classes(img, square, pts, piece is None, gray),
             ~hidden,
-            board_check.heads(self.maps, board, square, pts),
+            reach.heads(board, square, pts),
             piece,
             white_on_dark_gray=gray and on_dark and piece is not None and piece.color,
         )
@@ -532,6 +543,7 @@ class LearnedVision:
                 return replace(typed, scores=scores)
             best, conf, margin, runner = typed
         self._keep_side_view(best, board, a_img, conf)
+        self._keep_height(best, board, a_img)
         # legality names the type of every moved piece but a promoted one, which _refine
         # keeps no exemplar of
         after_board = board.copy(stack=False)
@@ -647,6 +659,27 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is not None:
             self._sides.add((board.turn, kind), sil)
+
+    def _keep_height(self, best: str, board: chess.Board, a_img: np.ndarray) -> None:
+        """Keep the tallest side view (its top, squares) a confirmed move (not a promotion,
+        not a castling) showed of its piece's colour and type: how far its head may reach
+        over the squares behind it (board_check.heads)."""
+        assert self.maps is not None
+        move = chess.Move.from_uci(best)
+        piece = board.piece_at(move.from_square)
+        if piece is None or move.promotion or board.is_castling(move):
+            return
+        # where the piece's former place lies behind its new head, the head did not change
+        # there (the same colour before and after): its top would read too low
+        z = np.array(silhouette.BILLBOARD_Z) >= sampling.BODY_SQUARES
+        t = np.abs(np.array(silhouette.BILLBOARD_T)) <= silhouette.TOP_HALF
+        head = silhouette.billboard_px(self.maps, move.to_square)[z][:, t].reshape(-1, 2)
+        if sampling.hit(self.maps.columns[move.from_square], head).any():
+            return
+        sil = self._side_view(board, move, a_img)
+        if sil is not None and sil.shows.any():
+            key = (piece.color, piece.piece_type)
+            self.heights[key] = max(self.heights.get(key, 0.0), sil.top)
 
     def _changed(
         self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps, board: chess.Board
@@ -788,7 +821,7 @@ class LearnedVision:
         left, or on a piece's square), and (`low` too: is it empty?) on a light square a
         white-piece sample no paler than the empty light squares' palest (look.light_top)."""
         assert self.maps is not None
-        axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
+        axis = self.maps.axis_px[square][:LOW_AXIS] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
         hidden = lk.occluded(self.maps, occupied, square, pts, tall=low)
         if hidden.mean() > 1.0 - SEEN_FRAC:

@@ -225,6 +225,12 @@ def _owns(
     return [owns[sq] for sq in range(64)]
 
 
+def column_of(pose: BoardPose, square: int, height: float, shape: tuple[int, int]) -> Region:
+    """A square's column cut at `height` squares (what a piece that tall may cover)."""
+    x, y = square_xy(square, pose.square_m)
+    return _prism(pose, x, y, 0.5 - COLUMN_INSET, shape, height)
+
+
 def _prism(
     pose: BoardPose,
     x: float,
