@@ -31,7 +31,15 @@ import cv2
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
-from services.vision import board_pose, board_read, learn_check, radial_view, sampling, silhouette
+from services.vision import (
+    board_check,
+    board_pose,
+    board_read,
+    learn_check,
+    radial_view,
+    sampling,
+    silhouette,
+)
 from services.vision import look as lk
 from services.vision.board_pose import BoardNotFound, BoardPose
 from services.vision.off_centre import OffCentre
@@ -99,6 +107,9 @@ APPEARANCE_WEIGHT = 0.3
 units."""
 CHECK_SEEN = 0.8
 """The first image is checked against its position on the squares seen at least this whole."""
+LOW_AXIS = 2
+"""Axis samples (the lowest) whose line of sight ends on an empty square itself (higher ones
+then show what stands behind it)."""
 SEEN_FRAC = 0.4
 """A square is read only where nearer pieces leave at least this share of its samples seen."""
 WAY_STEP = 1.3
@@ -197,6 +208,8 @@ class LearnedVision:
         self._by_view = {chess.WHITE: False, chess.BLACK: False}
         """Per colour, whether its promotions are typed by their radial view (learned: where
         the patch does not tell the start pieces apart and the colour shows outlined)."""
+        self.heights: dict[tuple[bool, int], float] = {}
+        """(colour, type) -> the tallest side view (squares) confirmed moves showed of it."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -258,23 +271,52 @@ class LearnedVision:
     def check(
         self, image: np.ndarray, board: chess.Board
     ) -> tuple[list[int], dict[int, chess.Piece]]:
-        """The squares where this image contradicts `board`'s position (empty or occupied,
-        the piece's colour), and what was read. Only squares seen nearly whole are checked: a
-        piece half hidden behind a nearer one may show only walls as pale as the square
-        behind it."""
+        """The squares where this image contradicts `board`'s position (board_check: empty or
+        occupied, the piece's colour, a nearer piece's head no contradiction), and the
+        position as the image shows it: `board`'s, the blind read on those squares. Only
+        squares seen nearly whole are checked: a piece half hidden behind a nearer one may
+        show only walls as pale as the square behind it."""
+        self._check_size(image)
+        _, _, look = self._ready()
+        self._follow(_gray_u8(image))
+        assert self.maps is not None
+        img = lk.channels(image)
+        look.gain = board_read.frame_gain(look, self.maps, img)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
-        seen = self.read_board(image)
-        want = board.piece_map()
-        wrong = [
-            s
-            for s in chess.SQUARES
-            if self._seen_share(s, set(want)) >= CHECK_SEEN
-            and (
-                (seen.get(s) is None) != (want.get(s) is None)
-                or (s in seen and s in want and seen[s].color != want[s].color)
-            )
-        ]
-        return wrong, seen
+        reach = board_check.Reach(self.maps, self.heights)
+        wrong = [s for s in chess.SQUARES if self._contradicts(img, board, s, reach)]
+        shown = board.piece_map()
+        if wrong:
+            seen = self.read_board(image)
+            for s in wrong:
+                shown.pop(s, None)
+                if s in seen:
+                    shown[s] = seen[s]
+        return wrong, shown
+
+    def _contradicts(
+        self, img: np.ndarray, board: chess.Board, square: int, reach: board_check.Reach
+    ) -> bool:
+        """Whether `square`, seen at least CHECK_SEEN whole, contradicts `board` there."""
+        assert self.maps is not None
+        occupied = set(board.piece_map())
+        pts = np.concatenate([self.maps.base_px[square], self.maps.axis_px[square]])
+        hidden = lk.occluded(self.maps, occupied, square, pts)
+        if 1.0 - float(hidden.mean()) < CHECK_SEEN:
+            return False
+        gray = img.shape[2] == 1
+        piece = board.piece_at(square)
+        if piece is None:  # higher axis samples of an empty square show what lies behind it
+            keep = self.maps.base_px.shape[1] + LOW_AXIS
+            pts, hidden = pts[:keep], hidden[:keep]
+        on_dark = (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
+        return board_check.contradicts(
+            self._classes(img, square, pts, piece is None, gray),
+            ~hidden,
+            reach.heads(board, square, pts),
+            piece,
+            white_on_dark_gray=gray and on_dark and piece is not None and piece.color,
+        )
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
         """The board and the camera pose in an image of `board`'s position (the placement of
@@ -547,6 +589,7 @@ class LearnedVision:
                 return replace(typed, scores=scores)
             best, conf, margin, runner = typed
         self._keep_side_view(best, board, a_img, conf)
+        self._keep_height(best, board, a_img)
         # legality names the type of every moved piece but a promoted one, which _refine
         # keeps no exemplar of
         after_board = board.copy(stack=False)
@@ -708,6 +751,27 @@ class LearnedVision:
         if sil is not None:
             self._sides.add((board.turn, kind), sil)
 
+    def _keep_height(self, best: str, board: chess.Board, a_img: np.ndarray) -> None:
+        """Keep the tallest side view (its top, squares) a confirmed move (not a promotion,
+        not a castling) showed of its piece's colour and type: how far its head may reach
+        over the squares behind it (board_check.heads)."""
+        assert self.maps is not None
+        move = chess.Move.from_uci(best)
+        piece = board.piece_at(move.from_square)
+        if piece is None or move.promotion or board.is_castling(move):
+            return
+        # where the piece's former place lies behind its new head, the head did not change
+        # there (the same colour before and after): its top would read too low
+        z = np.array(silhouette.BILLBOARD_Z) >= sampling.BODY_SQUARES
+        t = np.abs(np.array(silhouette.BILLBOARD_T)) <= silhouette.TOP_HALF
+        head = silhouette.billboard_px(self.maps, move.to_square)[z][:, t].reshape(-1, 2)
+        if sampling.hit(self.maps.columns[move.from_square], head).any():
+            return
+        sil = self._side_view(board, move, a_img)
+        if sil is not None and sil.shows.any():
+            key = (piece.color, piece.piece_type)
+            self.heights[key] = max(self.heights.get(key, 0.0), sil.top)
+
     def _changed(
         self, b_img: np.ndarray, a_img: np.ndarray, maps: SquareMaps, board: chess.Board
     ) -> np.ndarray:
@@ -847,12 +911,20 @@ class LearnedVision:
         SHADE_TOP of it) counts as the square (a neighbour's shadow on a square a piece
         left, or on a piece's square), and (`low` too: is it empty?) on a light square a
         white-piece sample no paler than the empty light squares' palest (look.light_top)."""
-        assert self.maps is not None and self.look is not None
-        axis = self.maps.axis_px[square][:2] if low else self.maps.axis_px[square]
+        assert self.maps is not None
+        axis = self.maps.axis_px[square][:LOW_AXIS] if low else self.maps.axis_px[square]
         pts = np.concatenate([self.maps.base_px[square], axis])
         hidden = lk.occluded(self.maps, occupied, square, pts, tall=low)
         if hidden.mean() > 1.0 - SEEN_FRAC:
             return None
+        out: np.ndarray = self._classes(img, square, pts, low, shaded)[~hidden]
+        return out
+
+    def _classes(
+        self, img: np.ndarray, square: int, pts: np.ndarray, low: bool, shaded: bool
+    ) -> np.ndarray:
+        """_votes' class of each of these points of `square`, hidden or not."""
+        assert self.look is not None
         vals = sampling.sample(img, pts)
         cls = self.look.classify(np.full(len(pts), square), vals)
         light = float(self.look.centroids["light"][0]) * self.look.light_top * PALE_TOP
@@ -869,7 +941,7 @@ class LearnedVision:
             cls = np.where((n >= floor * ref) & (n <= SHADE_TOP * ref), own, cls)
             if own == 0 and low:  # an empty light square's grain may be nearer a pale white
                 cls = np.where((cls == 2) & (n <= self.look.light_top * ref), own, cls)
-        out: np.ndarray = cls[~hidden]
+        out: np.ndarray = cls
         return out
 
     def _axis_color(self, img: np.ndarray, square: int, occupied: set[int]) -> bool | None:
