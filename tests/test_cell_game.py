@@ -19,34 +19,13 @@ import chess.pgn
 import pytest
 
 from services.common.cell import load_cell
+from tests.cell_toml import toml_lines
 from tests.conftest import ROOT, ServiceStarter
 from tests.placement import PLACEMENT_BOUND_MM, physics_faults
 
 CELLS = ROOT / "deploy" / "cells"
 SPECIAL = ROOT / "tests" / "data" / "special_moves.pgn"
 """En passant, capture-promotions (queen and knight), both castlings: trays and reserve too."""
-
-
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value) if value != float("inf") else "inf"
-
-
-def _tables(data: dict[str, Any], prefix: str = "") -> list[str]:
-    lines: list[str] = []
-    plain = {k: v for k, v in data.items() if not isinstance(v, dict)}
-    if prefix:
-        lines.append(f"[{prefix}]")
-    lines += [f"{k} = {_toml(v)}" for k, v in plain.items()]
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines += _tables(v, f"{prefix}.{k}" if prefix else k)
-    return lines
 
 
 def geometry_cell(source: Path, out: Path) -> Path:
@@ -74,7 +53,7 @@ def geometry_cell(source: Path, out: Path) -> Path:
         "trays": data["trays"],
         "magnet": data["magnet"],
     }
-    out.write_text("\n".join(_tables(keep)) + "\n")
+    out.write_text("\n".join(toml_lines(keep)) + "\n")
     return out
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import random
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from services.common import cell as cellfile
 from services.sim import model as sim_model
 from services.sim.world import SimConfig, World
 from services.vision.learned_core import intrinsics_for_cell
+from tests.cell_toml import toml_lines
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = (ROOT / "deploy/cells/paper.toml", ROOT / "deploy/cells/tournament.toml")
@@ -211,4 +213,37 @@ def random_cells(n: int, seed: int, bases: tuple[cellfile.Cell, ...]) -> list[ce
                 name=f"random{i}-{base.name}",
             )
         )
+    return out
+
+
+def write_cell_file(cell: cellfile.Cell, base: Path, out: Path) -> Path:
+    """`cell` (a variation of the cell file `base`) as a cell file, for real processes: the
+    base's tables with the variation's look, lights and camera pose (the geometry, arms and
+    monitor stay the base's)."""
+    data = tomllib.loads(base.read_text())
+    b, p, c = cell.board, cell.pieces, cell.camera
+    data["name"] = cell.name
+    data["board"].update(
+        light_rgb=list(b.light_rgb),
+        dark_rgb=list(b.dark_rgb),
+        border_rgb=list(b.border_rgb),
+        texture=b.texture,
+        texture_seed=b.texture_seed,
+    )
+    data["pieces"].update(white_rgb=list(p.white_rgb), black_rgb=list(p.black_rgb))
+    data["camera"].update(
+        position_m=list(c.position_m),
+        look_at_m=list(c.look_at_m),
+        up=list(c.up),
+        fovy_deg=c.fovy_deg,
+    )
+    data["ambient"] = {"level": cell.ambient}
+    data["light"] = [
+        {"position_m": list(lt.position_m), "diffuse": lt.diffuse, "shadows": lt.shadows}
+        for lt in cell.lights
+    ]
+    lines = toml_lines(data)
+    out.write_text("\n".join(lines) + "\n")
+    if cellfile.load_cell(out).name != cell.name:
+        raise AssertionError(f"{out} does not load as {cell.name}")
     return out
