@@ -38,10 +38,19 @@ from tests.vision_scenes import Scene
 PGN = ROOT / "tests" / "data" / "special_moves.pgn"
 
 
-def _play(start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path, *cell: str) -> dict:  # type: ignore[type-arg]
-    start_service("sim", *cell)
+def _conduct(
+    start_service: ServiceStarter,
+    bus_endpoint: str,
+    out: Path,
+    cell: tuple[str, ...],
+    *args: str,
+    stdin: str | None = None,
+) -> dict:  # type: ignore[type-arg]
+    """Every real process on `cell` (the learned vision), then the conductor with `args`;
+    its report (a conductor that fails fails the test, with what it printed)."""
+    for name in ("sim", "planner"):
+        start_service(name, *cell)
     start_service("vision", "--pipeline", "learned", *cell)
-    start_service("planner", *cell)
     start_service("solver")
     result = subprocess.run(
         [
@@ -50,20 +59,25 @@ def _play(start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path, *cel
             "services.conductor",
             "--bus",
             bus_endpoint,
-            "--pgn-in",
-            str(PGN),
+            *args,
             "--out",
-            str(tmp_path),
+            str(out),
             *cell,
         ],
         cwd=ROOT,
+        input=stdin,
         capture_output=True,
         text=True,
         timeout=900,
     )
-    assert result.returncode == 0, result.stderr
-    report: dict = json.loads((tmp_path / "report.json").read_text())  # type: ignore[type-arg]
+    assert result.returncode == 0, result.stdout + result.stderr
+    report: dict = json.loads((out / "report.json").read_text())  # type: ignore[type-arg]
     return report
+
+
+def _play(start_service: ServiceStarter, bus_endpoint: str, out: Path, *cell: str) -> dict:  # type: ignore[type-arg]
+    """The special-moves PGN played on `cell`."""
+    return _conduct(start_service, bus_endpoint, out, cell, "--pgn-in", str(PGN))
 
 
 RANDOM_SEED = 90417
@@ -124,35 +138,15 @@ def test_a_human_game_on_the_oblique_cell_is_read_from_its_images(
     (put down with a person's scatter), black the robot; the learned vision reads every ply.
     Nc3, Nf3 and Rb1 are legal whatever black replies (no black piece reaches their squares,
     nor gives check, in two moves)."""
-    for name in ("sim", "planner"):
-        start_service(name, *TOURNAMENT)
-    start_service("solver")
-    start_service("vision", "--pipeline", "learned", *TOURNAMENT)
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "services.conductor",
-            "--bus",
-            bus_endpoint,
-            "--white",
-            "human",
-            "--max-plies",
-            "6",
-            "--movetime",
-            "0.05",
-            "--out",
-            str(tmp_path),
-            *TOURNAMENT,
-        ],
-        cwd=ROOT,
-        input="Nc3\nNf3\nRb1\n",
-        capture_output=True,
-        text=True,
-        timeout=600,
+    report = _conduct(
+        start_service,
+        bus_endpoint,
+        tmp_path,
+        TOURNAMENT,
+        *("--white", "human", "--max-plies", "6", "--movetime", "0.05"),
+        stdin="Nc3\nNf3\nRb1\n",
     )
-    assert result.returncode == 0, result.stdout + result.stderr
-    plies = json.loads((tmp_path / "report.json").read_text())["plies"]
+    plies = report["plies"]
     assert [p["actor"] for p in plies] == ["human", "robot"] * 3
     assert [plies[i]["move_uci"] for i in (0, 2, 4)] == ["b1c3", "g1f3", "a1b1"]
     misread = [(p["ply"], p["move_uci"], p["detected_uci"]) for p in plies if not p["detection_ok"]]
