@@ -13,7 +13,8 @@ echo "== ruff format"
 echo "== mypy"
 .venv/bin/mypy
 echo "== pytest"
-# Two workers, one test file each at a time: most of the suite's time is real processes waiting
-# on each other (lossy UDP, deadlines, a browser), so two files at once roughly halve it on two
-# cores. CHESSBOT_TEST_WORKERS=0 runs it in one process.
-.venv/bin/python -m pytest -n "${CHESSBOT_TEST_WORKERS:-2}" --dist loadfile "$@"
+# Three workers, one test file each at a time: most of the suite's time is real processes
+# waiting on each other (lossy UDP, deadlines, a browser), so on two cores a third file beside
+# two keeps them busy (872 tests: 11 min 25 s against 13 min 58 s with two, back to back).
+# CHESSBOT_TEST_WORKERS=0 runs it in one process.
+.venv/bin/python -m pytest -n "${CHESSBOT_TEST_WORKERS:-3}" --dist loadfile "$@"
