@@ -23,7 +23,7 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import chess
@@ -623,14 +623,7 @@ class LearnedVision:
             board.turn,
             (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT),
         )
-        t, d1 = types[0]
-        d2 = types[1][1] if len(types) > 1 else 1.0
-        best = best[:4] + chess.piece_symbol(t)
-        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
-        if type_conf < conf:
-            conf, margin = type_conf, d2 - d1
-            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
-        return best, conf, margin, runner
+        return _bounded(_ranked_type(best, types, 1.0), conf, margin, runner)
 
     def _view_floor(self, color: bool) -> float:
         """The radial view's type confidence below which a promotion is refused: higher while
@@ -663,14 +656,7 @@ class LearnedVision:
         move = chess.Move.from_uci(best)
         view = radial_view.view_of(self.look, self.maps, a_img, move.to_square, board.turn)
         types = self._views.rank(view, board.turn, PROMOTION_TYPES)
-        t, d1 = types[0]
-        d2 = types[1][1] if len(types) > 1 else d1
-        best = best[:4] + chess.piece_symbol(t)
-        type_conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
-        if type_conf < conf:
-            conf, margin = type_conf, d2 - d1
-            runner = best[:4] + chess.piece_symbol(types[1][0]) if len(types) > 1 else None
-        return best, conf, margin, runner
+        return _bounded(_ranked_type(best, types, types[0][1]), conf, margin, runner)
 
     def _side_view(
         self, board: chess.Board, move: chess.Move, a_img: np.ndarray
@@ -723,17 +709,13 @@ class LearnedVision:
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
-        d2 = ranked[1][1] if len(ranked) > 1 else 0.0
-        type_conf = float(np.clip((d2 - ranked[0][1]) / max(d2, 1e-9), 0.0, 1.0))
-        uci = best[:4] + chess.piece_symbol(ranked[0][0])
-        other = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
+        typed = _ranked_type(best, ranked, 0.0)
+        uci, type_conf, type_margin, other = typed
         if type_conf < SIDE_CONFIRM_CONF:
             return _unclear_promotion(
-                uci, other, type_conf, d2 - ranked[0][1], "side view", SIDE_CONFIRM_CONF
+                uci, other, type_conf, type_margin, "side view", SIDE_CONFIRM_CONF
             )
-        if type_conf < conf:
-            return uci, type_conf, d2 - ranked[0][1], other
-        return uci, conf, margin, runner
+        return _bounded(typed, conf, margin, runner)
 
     def _keep_side_view(
         self, best: str, board: chess.Board, a_img: np.ndarray, conf: float
@@ -1370,6 +1352,29 @@ piece's lit top."""
 WALL_WEIGHT = 0.2
 """Weight of a sample that shows the other square colour (a piece's wall, or a shadow on an
 empty square) beside one that shows a piece's colour."""
+
+
+def _ranked_type(
+    best: str, ranked: Sequence[tuple[int, float]], lone_d2: float
+) -> tuple[str, float, float, str | None]:
+    """The promotion `best` as the nearest of `ranked` ((type, distance), nearest first): its
+    confidence (the gap to the next type over that type's distance), margin and runner-up; a
+    lone type is measured against `lone_d2`."""
+    t, d1 = ranked[0]
+    d2 = ranked[1][1] if len(ranked) > 1 else lone_d2
+    runner = best[:4] + chess.piece_symbol(ranked[1][0]) if len(ranked) > 1 else None
+    conf = float(np.clip((d2 - d1) / max(d2, 1e-9), 0.0, 1.0))
+    return best[:4] + chess.piece_symbol(t), conf, d2 - d1, runner
+
+
+def _bounded(
+    typed: tuple[str, float, float, str | None], conf: float, margin: float, runner: str | None
+) -> tuple[str, float, float, str | None]:
+    """The typed promotion, its confidence, margin and runner-up bounding the move's."""
+    uci, type_conf, type_margin, other = typed
+    if type_conf < conf:
+        return uci, type_conf, type_margin, other
+    return uci, conf, margin, runner
 
 
 def _unclear_promotion(
