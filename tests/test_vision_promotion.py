@@ -35,6 +35,20 @@ SEED = 2
 FILES = "bg"
 
 
+def _learned_at_start(cell: cellfile.Cell, seed: int) -> tuple[LearnedVision, np.ndarray]:
+    """A vision learned from the cell's start image (pieces nudged up to 8 mm, turned), and
+    that image."""
+    world = cell_world(cell, seed)
+    try:
+        Scene(world, random.Random(seed), 0.008).reset(chess.STARTING_FEN)
+        image = world.render()
+    finally:
+        world.close()
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(image, chess.STARTING_FEN)
+    return vision, image
+
+
 def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
     """Every promotion piece pushed to the last rank on FILES, both colours (two kings
     beside it), read by a vision learned from the start position of the same World."""
@@ -163,14 +177,7 @@ def test_the_radial_view_types_a_colour_only_where_it_shows_outlined_and_the_pat
     is the light's), ebony is; the paper's two colours both are, but its start pieces'
     patches tell the types apart, so its promotions keep the patch and its floor of 0.1."""
     cell = cellfile.load_cell(path)
-    world = cell_world(cell, SEED)
-    try:
-        Scene(world, random.Random(SEED), 0.008).reset(chess.STARTING_FEN)
-        image = world.render()
-    finally:
-        world.close()
-    vision = LearnedVision(intrinsics(cell))
-    vision.learn(image, chess.STARTING_FEN)
+    vision, _ = _learned_at_start(cell, SEED)
     assert vision.look is not None
     assert radial_view.outlined(vision.look) == outlined
     assert vision._by_view == by_view
@@ -182,14 +189,7 @@ def test_the_staunton_start_is_learned_with_white_pieces_in_their_own_shade(seed
     its shaded wall (the dark square's shade in gray) and its shadow falls on its square:
     learned, not refused as showing a black piece there (before, each of these was)."""
     cell = cellfile.load_cell(STAUNTON)
-    world = cell_world(cell, seed)
-    try:
-        Scene(world, random.Random(seed), 0.008).reset(chess.STARTING_FEN)
-        image = world.render()
-    finally:
-        world.close()
-    vision = LearnedVision(intrinsics(cell))
-    vision.learn(image, chess.STARTING_FEN)
+    vision, image = _learned_at_start(cell, seed)
     seen = vision.read_board(image)
     want = chess.Board().piece_map()
     assert {s: p.color for s, p in seen.items()} == {s: p.color for s, p in want.items()}
