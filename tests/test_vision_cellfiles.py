@@ -353,6 +353,38 @@ def test_a_random_tournament_cell_under_a_low_lamp_is_learned_and_no_shadow_is_a
         world.close()
 
 
+LOW_CAMERA = random_cells(4, 20261225, tuple(cellfile.load_cell(p) for p in SHIPPED))[3]
+"""`bench_vision.py --cell-file shipped --randomize 4 --seed 20261225`'s fourth cell: about the
+tournament cell, its camera 0.55 m up beside the h-file and one lamp 0.48 m up beside the
+a-file. A piece on the nearer file hides most of the farther file's feet."""
+
+
+def test_from_a_low_camera_a_move_behind_a_nearer_one_is_never_read_as_the_nearer() -> None:
+    """e2e4 cast its shadow on f4, and f2f4, which explains e2 and e4 as hidden behind f2
+    and f4, was confirmed at confidence 1.0 (so were c2c3 as d2d3, a7a6 as b7b6). Each ply
+    is read or refused, and the refusal names both moves."""
+    world = cell_world(LOW_CAMERA, 20261225)
+    try:
+        scene = Scene(world, random.Random(20261225), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(LOW_CAMERA))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        board = chess.Board()
+        hidden = []
+        for uci in ("b2b4", "h7h5", "h2h3", "g7g6", "e2e4", "c7c6", "c2c3", "a7a6"):
+            before, move = world.render(), chess.Move.from_uci(uci)
+            scene.play(board, move)
+            result = vision.detect_move(board.fen(), before, world.render())
+            assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
+            if "hide" in result.reason:
+                assert uci in result.reason, result.reason
+                hidden.append(uci)
+            board.push(move)
+        assert "e2e4" in hidden, hidden
+    finally:
+        world.close()
+
+
 def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
     """learn_check forgives a low lamp's shadows in colour (darker than the square but of
     its hue, or well above black's brightness) and what stands beside the board, not

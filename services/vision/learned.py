@@ -435,6 +435,19 @@ class LearnedVision:
                 f"(the best, {best}, scores {scores[best]:.2f})",
                 scores,
             )
+        hidden = self._hidden_rival(best, board, frac, anatomy)
+        if hidden is not None:
+            both = set(anatomy[best]) | set(anatomy[hidden])
+            return MoveResult(
+                None,
+                0.0,
+                hidden,
+                0.0,
+                tuple(_names(both)),
+                f"{best} or {hidden}: {best}'s squares hide {hidden}'s, which changed more "
+                "(the images do not tell them apart)",
+                scores,
+            )
         rivals = _rival_squares(best, others, scores, anatomy)
         refusal = self._refusal(
             best, board, frac, touched, anatomy[best], changed, b_img, a_img, rivals
@@ -492,6 +505,36 @@ class LearnedVision:
             if scores[u] > 0:
                 scores[u] += APPEARANCE_WEIGHT * self._fits(a_img, board, anatomy[u])
         return scores, anatomy
+
+    def _hidden_rival(
+        self, best: str, board: chess.Board, frac: np.ndarray, anatomy: dict[str, Anatomy]
+    ) -> str | None:
+        """A legal move other than `best` that `best` explains only as hidden behind its own
+        squares, whose destination `best`'s pieces hide (the look cannot rule it out), and
+        whose own squares changed more (mean changed share): None when none is.
+
+        From a low camera a piece on the nearer file hides the farther file's feet, so a move
+        there explains any change behind it. Under a lamp beside the a-file the true e2e4
+        cast its shadow on f4, and f2f4, which explained e2 and e4 as hidden behind f2 and
+        f4, was confirmed; yet e2 and e4 had changed more than f2 and f4. A foot that a
+        nearer piece comes to hide or leaves changes less than the square that piece comes
+        to or leaves."""
+        assert self.maps is not None
+        mine = set(anatomy[best])
+        behind = set().union(*(self.maps.hides[s] for s in mine))
+        own = float(np.mean([frac[s] for s in mine]))
+        after = board.copy(stack=False)
+        after.push(chess.Move.from_uci(best))
+        occupied = set(after.piece_map())
+        for u, ch in anatomy.items():
+            extra = set(ch) - mine
+            if u[:4] == best[:4] or not extra or not extra <= behind:
+                continue
+            if any(frac[s] < CHANGE_FRAC for s in ch) or float(np.mean(frac[list(ch)])) < own:
+                continue
+            if self._seen_share(chess.Move.from_uci(u).to_square, occupied) < SEEN_FRAC:
+                return u
+        return None
 
     def _refusal(
         self,
