@@ -153,6 +153,22 @@ def test_side_views_are_compared_shifted_and_mirrored_and_a_taller_unseen_type_i
     assert bank.rank(tall, False, types) == ([], None)
 
 
+def test_side_views_rank_every_type_on_as_many_exemplars() -> None:
+    """A type with many kept outlines must not win by having more chances: 24 rook outlines
+    of random widths and heights, one the knight's by chance, against one knight outline;
+    the knight's outline is ranked a knight, each type on its newest exemplar."""
+    rng = random.Random(7)
+    knight = _sil({z: (8, 13) for z in range(11)})
+    bank = sv.SilhouetteBank()
+    bank.add((True, chess.ROOK), knight)
+    for _ in range(23):
+        lo = rng.randrange(3, 8)
+        bank.add((True, chess.ROOK), _sil({z: (lo, 21 - lo) for z in range(rng.randrange(14, 20))}))
+    bank.add((True, chess.KNIGHT), _sil({z: (8, 13 + (z > 6)) for z in range(11)}))
+    ranked, _ = bank.rank(knight, True, (chess.ROOK, chess.KNIGHT))
+    assert ranked[0][0] == chess.KNIGHT, ranked
+
+
 def test_right_after_learning_an_oblique_promotion_the_patch_cannot_type_is_refused(
     tournament: Tournament,
 ) -> None:

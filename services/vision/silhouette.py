@@ -165,10 +165,19 @@ class SilhouetteBank:
     ) -> tuple[list[tuple[int, float]], int | None]:
         """(type, distance to its nearest exemplar) nearest first over the types seen, and
         the one type not yet seen when the outline's top lies beyond every seen one's
-        (NOVEL_TOP), else None."""
+        (NOVEL_TOP), else None.
+
+        Every type is measured on as many exemplars, its newest, as the type with fewest has:
+        the least of more distances is smaller by chance alone. On the tournament cell the
+        game had kept 24 outlines of white's rook and 4 of its knight, and 14 of 44 knight
+        promotions were read as rook promotions."""
         seen = [t for t in types if (color, t) in self._stacks]
+        n = min((len(self.kept[(color, t)]) for t in seen), default=0)
         ranked = sorted(
-            ((t, float(distances(sil, *self._stacks[(color, t)]).min())) for t in seen),
+            (
+                (t, float(distances(sil, *(a[-n:] for a in self._stacks[(color, t)])).min()))
+                for t in seen
+            ),
             key=lambda td: td[1],
         )
         unseen = [t for t in types if t not in seen]
