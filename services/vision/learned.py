@@ -123,6 +123,15 @@ PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 SIDE_CONFIRM_CONF = 0.2
 """An oblique promotion's type is confirmed from this confidence of its side view (the gap
 to the next type over that type's distance); below it the move is refused."""
+STANDS_SHARE = 0.25
+"""Share of a square's low samples showing a colour from which a piece of it stands there
+(LearnedVision._stands: a pawn on its square 0.39 obliquely, a queen 0.55)."""
+SIDE_FEW_KNIGHT = 2
+"""A promotion is typed by its side view only once the game has kept an outline of every
+promotion type of the mover's colour, and this many of its knight (a type not kept cannot be
+ruled out by the others' distances; a knight's outline changes as it turns: with one kept,
+seed 20261227's fourth random cell read two knight promotions and five bishop ones, the
+bishop never kept, as rook promotions)."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
@@ -435,19 +444,9 @@ class LearnedVision:
                 f"(the best, {best}, scores {scores[best]:.2f})",
                 scores,
             )
-        hidden = self._hidden_rival(best, board, frac, anatomy)
+        hidden = self._hidden_rival(best, board, frac, anatomy, a_img)
         if hidden is not None:
-            both = set(anatomy[best]) | set(anatomy[hidden])
-            return MoveResult(
-                None,
-                0.0,
-                hidden,
-                0.0,
-                tuple(_names(both)),
-                f"{best} or {hidden}: {best}'s squares hide {hidden}'s, which changed more "
-                "(the images do not tell them apart)",
-                scores,
-            )
+            return _hidden_refusal(best, hidden, anatomy, scores)
         rivals = _rival_squares(best, others, scores, anatomy)
         refusal = self._refusal(
             best, board, frac, touched, anatomy[best], changed, b_img, a_img, rivals
@@ -507,11 +506,17 @@ class LearnedVision:
         return scores, anatomy
 
     def _hidden_rival(
-        self, best: str, board: chess.Board, frac: np.ndarray, anatomy: dict[str, Anatomy]
+        self,
+        best: str,
+        board: chess.Board,
+        frac: np.ndarray,
+        anatomy: dict[str, Anatomy],
+        a_img: np.ndarray,
     ) -> str | None:
         """A legal move other than `best` that `best` explains only as hidden behind its own
-        squares, whose destination `best`'s pieces hide (the look cannot rule it out), and
-        whose own squares changed more (mean changed share): None when none is.
+        squares, whose destination `best`'s pieces hide (the look cannot rule it out), whose
+        own squares changed more (mean changed share), and that leaves `best`'s destination
+        without a clear piece of the mover's colour (_stands): None when none is.
 
         From a low camera a piece on the nearer file hides the farther file's feet, so a move
         there explains any change behind it. Under a lamp beside the a-file the true e2e4
@@ -532,9 +537,23 @@ class LearnedVision:
                 continue
             if any(frac[s] < CHANGE_FRAC for s in ch) or float(np.mean(frac[list(ch)])) < own:
                 continue
-            if self._seen_share(chess.Move.from_uci(u).to_square, occupied) < SEEN_FRAC:
+            if self._seen_share(chess.Move.from_uci(u).to_square, occupied) >= SEEN_FRAC:
+                continue
+            if not self._stands(a_img, board, u, chess.Move.from_uci(best).to_square):
                 return u
         return None
+
+    def _stands(self, img: np.ndarray, board: chess.Board, uci: str, square: int) -> bool:
+        """Whether a piece of the mover's colour clearly stands on `square` where `uci` leaves
+        it empty: STANDS_SHARE of its low samples (learned._votes) that `uci`'s pieces leave
+        seen show that colour. The queen's h5b5, seen beside the h-file, hid a5 whole and a5
+        changed more than b5, but b5 showed her (0.55 of its samples; a neighbour's pawn body
+        seen through an empty square's 0.13-0.14)."""
+        after = board.copy(stack=False)
+        after.push(chess.Move.from_uci(uci))
+        votes = self._votes(img, square, set(after.piece_map()), low=True)
+        mover = 2 if board.turn == chess.WHITE else 3
+        return votes is not None and float(np.mean(votes == mover)) >= STANDS_SHARE
 
     def _refusal(
         self,
@@ -752,6 +771,9 @@ class LearnedVision:
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
+        few = self._too_few_sides(best, board.turn)
+        if few is not None:
+            return few
         typed = _ranked_type(best, ranked, 0.0)
         uci, type_conf, type_margin, other = typed
         if type_conf < SIDE_CONFIRM_CONF:
@@ -759,6 +781,24 @@ class LearnedVision:
                 uci, other, type_conf, type_margin, "side view", SIDE_CONFIRM_CONF
             )
         return _bounded(typed, conf, margin, runner)
+
+    def _too_few_sides(self, best: str, color: bool) -> MoveResult | None:
+        """The refusal of a promotion while the game has kept no side view of one of the
+        mover's promotion types, or fewer than SIDE_FEW_KNIGHT of its knight; else None."""
+        kept = {t: len(self._sides.kept.get((color, t), [])) for t in PROMOTION_TYPES}
+        if all(n >= (SIDE_FEW_KNIGHT if t == chess.KNIGHT else 1) for t, n in kept.items()):
+            return None
+        counts = ", ".join(f"{chess.piece_name(t)} {n}" for t, n in kept.items())
+        return MoveResult(
+            None,
+            0.0,
+            None,
+            0.0,
+            (best[2:4],),
+            f"{best[:4]}: too few side views kept to type the promoted piece ({counts}; "
+            f"one of each type and {SIDE_FEW_KNIGHT} of the knight are needed)",
+            {},
+        )
 
     def _keep_side_view(
         self, best: str, board: chess.Board, a_img: np.ndarray, conf: float
@@ -1470,6 +1510,23 @@ def _foreign(votes: np.ndarray, square: int) -> float:
     a shadow looks the same) of the other square colour."""
     del square
     return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
+
+
+def _hidden_refusal(
+    best: str, hidden: str, anatomy: dict[str, Anatomy], scores: dict[str, float]
+) -> MoveResult:
+    """The desync reply when `best` explains `hidden` only as hidden behind it
+    (LearnedVision._hidden_rival)."""
+    return MoveResult(
+        None,
+        0.0,
+        hidden,
+        0.0,
+        tuple(_names(set(anatomy[best]) | set(anatomy[hidden]))),
+        f"{best} or {hidden}: {best}'s squares hide {hidden}'s, which changed more "
+        "(the images do not tell them apart)",
+        scores,
+    )
 
 
 def _rival_squares(
