@@ -17,7 +17,7 @@ import pytest
 
 from services.common import cell as cellfile
 from services.vision import silhouette as sv
-from services.vision.learned import LearnedVision
+from services.vision.learned import SIDE_FEW_KNIGHT, LearnedVision
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
@@ -186,3 +186,34 @@ def test_right_after_learning_an_oblique_promotion_the_patch_cannot_type_is_refu
         assert r.move_uci is None, uci
         assert r.desync_squares == (uci[2:4],)
         assert "patch" in r.reason
+
+
+def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
+    tournament: Tournament,
+) -> None:
+    """The queen promotion's own outline kept as the queen's, one outline of the rook and
+    the bishop: confirmed only once SIDE_FEW_KNIGHT outlines of the knight are kept too (a
+    knight's outline changes as it turns), and refused while the bishop has none."""
+    scene, vision = _learned(tournament, "r", white=True)
+    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8q"))
+    after = scene.world.render()
+    vision.detect_move(fen, before, after)  # refused: only rooks seen; the change mask is set
+    own = vision._side_view(chess.Board(fen), chess.Move.from_uci("d7d8q"), after)
+    assert own is not None and own.shows.any()
+    rook = vision._sides.kept[(True, chess.ROOK)]
+    assert rook
+    other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)  # far from the queen's
+    vision._sides.add((True, chess.QUEEN), own)
+    for _ in range(SIDE_FEW_KNIGHT - 1):
+        vision._sides.add((True, chess.KNIGHT), other)
+    for kind in (chess.BISHOP, chess.KNIGHT, None):
+        r = vision.detect_move(fen, before, after)
+        if kind is None:
+            assert r.move_uci == "d7d8q", r.reason
+        else:
+            assert r.move_uci is None and "too few side views" in r.reason, r
+            assert r.desync_squares == ("d8",)
+            vision._sides.add((True, kind), other)
