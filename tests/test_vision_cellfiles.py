@@ -385,6 +385,40 @@ def test_from_a_low_camera_a_move_behind_a_nearer_one_is_never_read_as_the_neare
         world.close()
 
 
+TWO_LAMPS = random_cells(4, 20261227, tuple(cellfile.load_cell(p) for p in SHIPPED))[0]
+"""`bench_vision.py --cell-file shipped --randomize 4 --seed 20261227`'s first cell: about the
+paper cell, a vinyl board under two lamps, in gray. A frame's light change (its flicker) moves
+what lies around the board and the pieces, and leaves the board's squares as they were."""
+
+
+FLICKER_GAME: tuple[str, ...] = ("b1a3", "b8c6", "a1b1", "a7a6", "a3b5", "h7h5")
+FLICKER_GAME += ("b5c7", "d8c7", "e2e4", "c7h2", "f1a6", "h2g1")
+"""The bench's first plies on that cell."""
+
+
+def test_a_flicker_that_leaves_the_board_as_it_was_is_no_change() -> None:
+    """The whole box's median light change (8 %) was applied to the board too, and every light
+    square was taken for a change: a3b5 was refused as 'no legal move explains the changes at
+    a2, a3, a4, a6, a8, b3, ...'. The board's own light change is measured on its empty
+    squares; each of these plies is read."""
+    world = cell_world(TWO_LAMPS, 20261227)
+    try:
+        scene = Scene(world, random.Random(20261227), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(TWO_LAMPS))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        board, read = chess.Board(), []
+        for uci in FLICKER_GAME:
+            before, move = world.render(), chess.Move.from_uci(uci)
+            scene.play(board, move)
+            result = vision.detect_move(board.fen(), before, world.render())
+            read.append(result.move_uci or result.reason)
+            board.push(move)
+        assert read == list(FLICKER_GAME)
+    finally:
+        world.close()
+
+
 def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
     """learn_check forgives a low lamp's shadows in colour (darker than the square but of
     its hue, or well above black's brightness) and what stands beside the board, not

@@ -854,7 +854,8 @@ class LearnedVision:
         # the light's change: the median ratio (most pixels did not change; a median of the
         # values themselves would jump between the light and dark squares' levels)
         gain = np.median((flat_a[::step] + 1.0) / (flat_b[::step] + 1.0), axis=0)
-        gains = [gain, *self._side_gains(gain, maps, b_img, a_img, board)]
+        gains = [gain, _board_gain(maps, b_img, a_img, board)]
+        gains += self._side_gains(gain, maps, b_img, a_img, board)
         g_lo = np.min(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
         g_hi = np.max(gains, axis=0).astype(np.float32).reshape(1, 1, -1)
         g = gain.astype(np.float32).reshape(1, 1, -1)
@@ -1497,6 +1498,21 @@ def _piece_gains(
         bv = sampling.sample(b_img, maps.axis_px[sqs]).astype(np.float64)
         av = sampling.sample(a_img, maps.axis_px[sqs]).astype(np.float64)
         out[color] = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
+    return out
+
+
+def _board_gain(
+    maps: SquareMaps, b_img: np.ndarray, a_img: np.ndarray, board: chess.Board
+) -> np.ndarray:
+    """The empty squares' light change: the median over them of the median after / before
+    ratio of their base samples (per channel). The whole box's median may follow the pieces
+    and what lies around the board instead: on seed 20261227's first random cell, under two
+    lamps, a frame's flicker changed the box by 8 % and left the board as it was, and every
+    light square was taken for a change."""
+    sqs = [s for s in chess.SQUARES if board.piece_at(s) is None]
+    bv = sampling.sample(b_img, maps.base_px[sqs]).astype(np.float64)
+    av = sampling.sample(a_img, maps.base_px[sqs]).astype(np.float64)
+    out: np.ndarray = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
     return out
 
 
