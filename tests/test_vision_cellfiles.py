@@ -419,6 +419,37 @@ def test_a_flicker_that_leaves_the_board_as_it_was_is_no_change() -> None:
         world.close()
 
 
+TOWARDS_BLACK = random_cells(6, 20261228, tuple(cellfile.load_cell(p) for p in SHIPPED))[0]
+"""`bench_vision.py --cell-file shipped --randomize 6 --seed 20261228`'s first cell: about the
+paper cell, its camera 0.15 m towards black's side, so it sees black's start ranks nearly from
+above and the first rank 16 degrees off vertical."""
+
+
+def test_a_promotion_leaning_unlike_its_start_pieces_is_typed_only_when_clear() -> None:
+    """Black's patches were learned on ranks 7 and 8: b2a1n and f2g1n were confirmed as rook
+    promotions at confidence 0.11 and 0.17. The patch is trusted there only from
+    PROMOTION_MIN_CONF_UNSURE; each is refused naming its square, never another type."""
+    world = cell_world(TOWARDS_BLACK, 20261228)
+    try:
+        scene = Scene(world, random.Random(20261228), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(TOWARDS_BLACK))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        for fen, uci in (
+            ("8/1b4k1/3K4/B7/q2N4/8/Qp6/R7 b - - 0 1", "b2a1n"),
+            ("8/k1K5/1n6/2Q5/3NB3/5R1q/5p2/6R1 b - - 0 1", "f2g1n"),
+        ):
+            scene.reset(fen)
+            before = world.render()
+            scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+            result = vision.detect_move(fen, before, world.render())
+            assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
+            if result.move_uci is None:
+                assert result.desync_squares == (uci[2:4],) and "patch" in result.reason
+    finally:
+        world.close()
+
+
 def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
     """learn_check forgives a low lamp's shadows in colour (darker than the square but of
     its hue, or well above black's brightness) and what stands beside the board, not

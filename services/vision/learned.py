@@ -123,6 +123,10 @@ PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 SIDE_CONFIRM_CONF = 0.2
 """An oblique promotion's type is confirmed from this confidence of its side view (the gap
 to the next type over that type's distance); below it the move is refused."""
+LEAN_TOL_DEG = 3.0
+"""Degrees off vertical by which a promotion square may be seen beyond (or short of) every
+start square of the mover's colour before its patch is trusted only from
+PROMOTION_MIN_CONF_UNSURE."""
 STANDS_SHARE = 0.25
 """Share of a square's low samples showing a colour from which a piece of it stands there
 (LearnedVision._stands: a pawn on its square 0.39 obliquely, a queen 0.55)."""
@@ -764,6 +768,8 @@ class LearnedVision:
             # one in front: only a clear patch is taken
             floor = self._patch_floor(board.turn)
             floor = floor if sil is None else max(floor, SIDE_CONFIRM_CONF)
+            if self._leans_apart(board.turn, move.to_square):
+                floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
             typed = self._promotion(best, board, a_img, conf, margin, runner)
             if typed[1] < floor:
                 return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
@@ -781,6 +787,26 @@ class LearnedVision:
                 uci, other, type_conf, type_margin, "side view", SIDE_CONFIRM_CONF
             )
         return _bounded(typed, conf, margin, runner)
+
+    def _leans_apart(self, color: bool, square: int) -> bool:
+        """Whether the camera sees `square` more than LEAN_TOL_DEG farther off vertical, or
+        nearer vertical, than every square of `color`'s start ranks, where its patches were
+        learned (a patch turns with its lean's direction, but one leaning more shows walls
+        its exemplars did not, one leaning less hides them: from a camera 0.15 m towards
+        black's side, seed 20261228's first random cell read black knights and rooks
+        promoted on the first rank as bishops at confidence 0.10-0.24, and from one 0.08 m
+        towards white's its fifth read black knights as rooks)."""
+        assert self.maps is not None
+        cam, side = self.maps.pose.camera_m, self.maps.pose.square_m
+
+        def off_vertical(sq: int) -> float:
+            x, y = sampling.square_xy(sq, side)
+            return float(np.degrees(np.arctan2(np.hypot(cam[0] - x, cam[1] - y), abs(cam[2]))))
+
+        ranks = (0, 1) if color == chess.WHITE else (6, 7)
+        start = [off_vertical(chess.square(f, r)) for f in range(8) for r in ranks]
+        seen = off_vertical(square)
+        return seen > max(start) + LEAN_TOL_DEG or seen < min(start) - LEAN_TOL_DEG
 
     def _too_few_sides(self, best: str, color: bool) -> MoveResult | None:
         """The refusal of a promotion while the game has kept no side view of one of the
