@@ -15,7 +15,7 @@ import pytest
 
 from services.common import cell as cellfile
 from services.sim.world import World
-from services.vision.learned import LearnedVision
+from services.vision.learned import LearnedVision, MoveResult
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cell, random_cells
 from tests.vision_scenes import Scene
 
@@ -324,6 +324,26 @@ def test_a_move_that_explains_less_than_what_changed_is_refused() -> None:
     assert max(result.scores.values()) <= 0.0  # the trap is still set
 
 
+def _read_game(cell: cellfile.Cell, seed: int, moves: tuple[str, ...]) -> list[MoveResult]:
+    """Each move of a game from the start position, played in the cell's world (pieces nudged
+    up to 8 mm), as a vision learned from the start image read it."""
+    world = cell_world(cell, seed)
+    try:
+        scene = Scene(world, random.Random(seed), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        board, out = chess.Board(), []
+        for uci in moves:
+            before, move = world.render(), chess.Move.from_uci(uci)
+            scene.play(board, move)
+            out.append(vision.detect_move(board.fen(), before, world.render()))
+            board.push(move)
+        return out
+    finally:
+        world.close()
+
+
 TOURNAMENT_LAMP = random_cells(2, 5, (cellfile.load_cell(SHIPPED[1]),))[1]
 """`bench_vision.py --cell-file deploy/cells/tournament.toml --randomize 6 --seed 5`'s second
 cell: a wood board under one lamp 0.39 m up beside the a-file, whose pieces' shadows reach
@@ -336,21 +356,9 @@ def test_a_random_tournament_cell_under_a_low_lamp_is_learned_and_no_shadow_is_a
     and fall beyond it: c2c3 was confirmed as d2d3 (d2 lightened, as no white pawn leaving a
     dark square does) and f2f4 as g2g4 (the g2 pawn it says stays on f2 does not show there).
     Each ply is read or refused, never another move."""
-    world = cell_world(TOURNAMENT_LAMP, 5)
-    try:
-        scene = Scene(world, random.Random(5), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(TOURNAMENT_LAMP))
-        vision.learn(world.render(), chess.STARTING_FEN)
-        board = chess.Board()
-        for uci in ("c2c3", "a7a5", "b2b4", "a5b4", "f2f4"):
-            before, move = world.render(), chess.Move.from_uci(uci)
-            scene.play(board, move)
-            read = vision.detect_move(board.fen(), before, world.render()).move_uci
-            assert read in (uci, None), f"{uci} read as {read}"
-            board.push(move)
-    finally:
-        world.close()
+    moves = ("c2c3", "a7a5", "b2b4", "a5b4", "f2f4")
+    for uci, result in zip(moves, _read_game(TOURNAMENT_LAMP, 5, moves), strict=True):
+        assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
 
 
 LOW_CAMERA = random_cells(4, 20261225, tuple(cellfile.load_cell(p) for p in SHIPPED))[3]
@@ -363,26 +371,14 @@ def test_from_a_low_camera_a_move_behind_a_nearer_one_is_never_read_as_the_neare
     """e2e4 cast its shadow on f4, and f2f4, which explains e2 and e4 as hidden behind f2
     and f4, was confirmed at confidence 1.0 (so were c2c3 as d2d3, a7a6 as b7b6). Each ply
     is read or refused, and the refusal names both moves."""
-    world = cell_world(LOW_CAMERA, 20261225)
-    try:
-        scene = Scene(world, random.Random(20261225), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(LOW_CAMERA))
-        vision.learn(world.render(), chess.STARTING_FEN)
-        board = chess.Board()
-        hidden = []
-        for uci in ("b2b4", "h7h5", "h2h3", "g7g6", "e2e4", "c7c6", "c2c3", "a7a6"):
-            before, move = world.render(), chess.Move.from_uci(uci)
-            scene.play(board, move)
-            result = vision.detect_move(board.fen(), before, world.render())
-            assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
-            if "hide" in result.reason:
-                assert uci in result.reason, result.reason
-                hidden.append(uci)
-            board.push(move)
-        assert "e2e4" in hidden, hidden
-    finally:
-        world.close()
+    moves = ("b2b4", "h7h5", "h2h3", "g7g6", "e2e4", "c7c6", "c2c3", "a7a6")
+    hidden = []
+    for uci, result in zip(moves, _read_game(LOW_CAMERA, 20261225, moves), strict=True):
+        assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
+        if "hide" in result.reason:
+            assert uci in result.reason, result.reason
+            hidden.append(uci)
+    assert "e2e4" in hidden, hidden
 
 
 TWO_LAMPS = random_cells(4, 20261227, tuple(cellfile.load_cell(p) for p in SHIPPED))[0]
@@ -401,22 +397,8 @@ def test_a_flicker_that_leaves_the_board_as_it_was_is_no_change() -> None:
     square was taken for a change: a3b5 was refused as 'no legal move explains the changes at
     a2, a3, a4, a6, a8, b3, ...'. The board's own light change is measured on its empty
     squares; each of these plies is read."""
-    world = cell_world(TWO_LAMPS, 20261227)
-    try:
-        scene = Scene(world, random.Random(20261227), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(TWO_LAMPS))
-        vision.learn(world.render(), chess.STARTING_FEN)
-        board, read = chess.Board(), []
-        for uci in FLICKER_GAME:
-            before, move = world.render(), chess.Move.from_uci(uci)
-            scene.play(board, move)
-            result = vision.detect_move(board.fen(), before, world.render())
-            read.append(result.move_uci or result.reason)
-            board.push(move)
-        assert read == list(FLICKER_GAME)
-    finally:
-        world.close()
+    read = [r.move_uci or r.reason for r in _read_game(TWO_LAMPS, 20261227, FLICKER_GAME)]
+    assert read == list(FLICKER_GAME)
 
 
 TOWARDS_BLACK = random_cells(6, 20261228, tuple(cellfile.load_cell(p) for p in SHIPPED))[0]
