@@ -36,7 +36,7 @@ import chess
 import cv2
 import numpy as np
 
-from services.vision import board_read, sampling
+from services.vision import board_read, rim, sampling
 from services.vision import look as lk
 from services.vision.sampling import SquareMaps
 
@@ -50,6 +50,10 @@ Z_SQUARES = board_read.TOP_Z
 FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
+CUTS = (1.0, 0.25, 0.12)
+"""The cuts (_classify) a colour's measure is learned at, the one reading its centred pieces
+nearest their centres kept: the Staunton set's shadows fall soft (a share of the lamps' light
+left) beside each piece, and on a dark square read black."""
 MEASURABLE_M = 0.002
 """A colour whose centred learning-image pieces the learned measure reads farther off than this
 at the median is not measured: the paper cell's read 0.3-0.8 mm, the tournament camera's and
@@ -59,13 +63,21 @@ mm against the zero baseline's 0.0, and 1,540 of 1,711 pieces within 4 mm report
 
 @dataclass
 class OffCentre:
-    """What the learning image taught of measuring offsets: which colours take the
-    footprint, each (colour, type)'s apparent height for the top measure, and the median
-    offset the measure read each colour's centred pieces at (MEASURABLE_M)."""
+    """What the learning image taught of measuring offsets: per colour its measure (the
+    footprint, the top or the rim) and cut, each (colour, type)'s apparent height for the top
+    measure and base radius for the rim, and the median offset the measure read each colour's
+    centred pieces at (MEASURABLE_M)."""
 
     footprint: dict[bool, bool]
     height_m: dict[tuple[bool, int], float]
     learned_off_m: dict[bool, float] = field(default_factory=dict)
+    cut: dict[bool, float] = field(default_factory=dict)
+    """Colour -> the share of the way from its learned colour to the square's beyond which a
+    sample is not taken for the piece (CUTS; 1: every sample look.classify gives it)."""
+    by_rim: dict[bool, bool] = field(default_factory=dict)
+    """Colour -> whether its pieces are measured by their base's rim (rim.py)."""
+    rim_m: dict[tuple[bool, int], float] = field(default_factory=dict)
+    """(colour, type) -> its base's learned radius (rim.py; a type without is unknown)."""
 
     def measured(self, color: bool) -> bool:
         """Whether offsets of this colour's pieces are measured at all."""
@@ -75,61 +87,123 @@ class OffCentre:
     def learn(
         cls, look: lk.Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
     ) -> OffCentre:
-        """From an image of `board`'s position, its pieces on their squares' centres."""
+        """From an image of `board`'s position, its pieces on their squares' centres: per
+        colour the footprint or the top, all of its colour (cut 1); where that reads its
+        centred pieces beyond MEASURABLE_M, whichever measure and cut (CUTS) reads them
+        nearest their centres."""
+        out = cls({}, {})
+        for color in (True, False):
+            best = cls._learn_colour(look, maps, img, board, color, 1.0, None)
+            if best.learned_off_m[color] > MEASURABLE_M:
+                for cut in CUTS:
+                    for kind in ("footprint", "top", "rim"):
+                        trial = cls._learn_colour(look, maps, img, board, color, cut, kind)
+                        if trial.learned_off_m[color] < best.learned_off_m[color]:
+                            best = trial
+            out.footprint.update(best.footprint)
+            out.height_m.update(best.height_m)
+            out.cut.update(best.cut)
+            out.by_rim.update(best.by_rim)
+            out.rim_m.update(best.rim_m)
+            out.learned_off_m.update(best.learned_off_m)
+        return out
+
+    @classmethod
+    def _learn_colour(
+        cls,
+        look: lk.Look,
+        maps: SquareMaps,
+        img: np.ndarray,
+        board: chess.Board,
+        color: bool,
+        cut: float,
+        kind: str | None,
+    ) -> OffCentre:
+        """One colour's measure at one cut (`kind`: which; None: the footprint where its
+        learned footprints show no parallax, FOOTPRINT_BIAS_M, else the top), and the median
+        offset it reads its centred pieces at."""
         s = maps.pose.square_m
         cam = maps.pose.camera_m
         foot = np.asarray(cam[:2], float)
-        footprint: dict[bool, bool] = {}
-        height: dict[tuple[bool, int], float] = {}
-        for color in (True, False):
-            own = {q: p for q, p in board.piece_map().items() if p.color == color}
-            got = footprints(look, maps, img, list(own), set(board.piece_map()))
+        occupied = set(board.piece_map())
+        own = {q: p for q, p in board.piece_map().items() if p.color == color}
+        feet = kind == "footprint"
+        if kind is None:
+            got = footprints(look, maps, img, {q: (color, cut) for q in own}, occupied)
             bias = [
                 float(np.dot(d, _unit(np.array(sampling.square_xy(q, s)) - foot)))
                 for q, d in got.items()
             ]
-            footprint[color] = bool(bias) and float(np.mean(bias)) < FOOTPRINT_BIAS_M
-            guess = {t: s for t in board_read.TYPES}
-            for _ in range(2):
-                tops = top_centres(
-                    look,
-                    maps,
-                    img,
-                    {q: (color, guess[p.piece_type]) for q, p in own.items()},
-                    set(board.piece_map()),
-                )
-                guess.update(_fit_heights(tops, own, foot, float(cam[2]), s))
-            height.update({(color, t): h for t, h in guess.items()})
-        out = cls(footprint, height)
+            feet = bool(bias) and float(np.mean(bias)) < FOOTPRINT_BIAS_M
+        guess = {t: s for t in board_read.TYPES}
+        for _ in range(2 if kind in (None, "top") else 0):
+            tops = top_centres(
+                look,
+                maps,
+                img,
+                {q: (color, guess[p.piece_type], cut) for q, p in own.items()},
+                occupied,
+            )
+            guess.update(_fit_heights(tops, own, foot, float(cam[2]), s))
+        out = cls({color: feet}, {(color, t): h for t, h in guess.items()}, cut={color: cut})
+        if kind == "rim":
+            out.by_rim[color] = True
+            out.rim_m = rim.learn_radii(look, maps, img, board, (color, cut))
         read = out.measure(look, maps, img, board.piece_map())
-        for color in (True, False):
-            off = [
-                float(np.hypot(*read[q]))
-                for q, p in board.piece_map().items()
-                if q in read and p.color == color
-            ]
-            out.learned_off_m[color] = float(np.median(off)) if off else float("inf")
+        off = [float(np.hypot(*read[q])) for q in own if q in read]
+        out.learned_off_m[color] = float(np.median(off)) if off else float("inf")
         return out
 
     def measure(
         self, look: lk.Look, maps: SquareMaps, img: np.ndarray, pieces: dict[int, chess.Piece]
     ) -> dict[int, tuple[float, float]]:
         """Square -> (dx, dy) metres in the board frame of each piece's base from its
-        square's centre (a piece not found, or of a colour not measured, is left out)."""
-        pieces = {q: p for q, p in pieces.items() if self.measured(p.color)}
+        square's centre (a piece not found, of a colour not measured, or whose rim does not
+        show, is left out)."""
+        occupied = set(pieces)
+        pieces = {q: p for q, p in pieces.items() if self.measured(p.color) and p.color in self.cut}
         s = maps.pose.square_m
         cam = maps.pose.camera_m
         foot = np.asarray(cam[:2], float)
-        out: dict[int, tuple[float, float]] = {}
-        feet = [q for q, p in pieces.items() if self.footprint.get(p.color, True)]
-        for q, d in footprints(look, maps, img, feet, set(pieces)).items():
+        out = self._by_rim(look, maps, img, pieces, occupied)
+        pieces = {q: p for q, p in pieces.items() if not self.by_rim.get(p.color, False)}
+        feet = {
+            q: (p.color, self.cut[p.color])
+            for q, p in pieces.items()
+            if self.footprint.get(p.color, True)
+        }
+        for q, d in footprints(look, maps, img, feet, occupied).items():
             out[q] = (float(d[0]), float(d[1]))
-        rest = {q: (p.color, self._height(p)) for q, p in pieces.items() if q not in feet}
-        for q, a in top_centres(look, maps, img, rest, set(pieces)).items():
+        rest = {
+            q: (p.color, self._height(p), self.cut[p.color])
+            for q, p in pieces.items()
+            if q not in feet
+        }
+        for q, a in top_centres(look, maps, img, rest, occupied).items():
             h = self._height(pieces[q])
             x = foot + (a - foot) * (float(cam[2]) - h) / float(cam[2])
             d = x - np.array(sampling.square_xy(q, s))
             out[q] = (float(d[0]), float(d[1]))
+        return out
+
+    def _by_rim(
+        self,
+        look: lk.Look,
+        maps: SquareMaps,
+        img: np.ndarray,
+        pieces: dict[int, chess.Piece],
+        occupied: set[int],
+    ) -> dict[int, tuple[float, float]]:
+        """The offsets of the pieces of the colours measured by their rim whose rim shows."""
+        out: dict[int, tuple[float, float]] = {}
+        for q, p in pieces.items():
+            r = self.rim_m.get((p.color, p.piece_type), 0.0)
+            if not self.by_rim.get(p.color, False) or r <= 0:
+                continue
+            pts = rim.rim_points(look, maps, img, q, (p.color, self.cut[p.color]), occupied)
+            if rim.enough(pts, maps, q, r):
+                d = rim.centre(pts, r)
+                out[q] = (float(d[0]), float(d[1]))
         return out
 
     def _height(self, piece: chess.Piece) -> float:
@@ -172,16 +246,20 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def footprints(
-    look: lk.Look, maps: SquareMaps, img: np.ndarray, squares: list[int], occupied: set[int]
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    pieces: dict[int, tuple[bool, float]],
+    occupied: set[int],
 ) -> dict[int, np.ndarray]:
     """Square -> the piece's footprint centre less the square's centre (board frame,
-    metres), for the pieces on `squares`."""
+    metres), for the pieces on `pieces`' squares (their colour and cut)."""
     s = maps.pose.square_m
     grid = np.array([(u, v) for u in GRID for v in GRID]) * s
     out: dict[int, np.ndarray] = {}
-    for q in squares:
+    for q, (color, cut) in pieces.items():
         xy = np.array(sampling.square_xy(q, s))[None, :] + grid
-        shown, seen = _occupied(look, maps, img, xy, Z_SQUARES * s)
+        shown, seen = _occupied(look, maps, img, xy, Z_SQUARES * s, (color, cut))
         fg = _own(shown, _rivals(q, occupied, s, lambda xy: xy) / s)
         if fg.any():
             out[q] = _centroid(grid, fg, seen)
@@ -192,19 +270,19 @@ def top_centres(
     look: lk.Look,
     maps: SquareMaps,
     img: np.ndarray,
-    pieces: dict[int, tuple[bool, float]],
+    pieces: dict[int, tuple[bool, float, float]],
     occupied: set[int],
 ) -> dict[int, np.ndarray]:
     """Square -> board-plane centroid (board frame, metres) of what shows the piece's own
     colour (its top and lit walls, seen along the camera's rays), sought about where a piece
-    of the given (colour, apparent height) on the square's centre shows its top (a tall
+    of the given (colour, apparent height, cut) on the square's centre shows its top (a tall
     piece's top on an edge square shows a third of a square beyond its base)."""
     s = maps.pose.square_m
     cam = maps.pose.camera_m
     foot = np.asarray(cam[:2], float)
     grid = np.array([(u, v) for u in GRID for v in GRID]) * s
     out: dict[int, np.ndarray] = {}
-    for q, (color, h) in pieces.items():
+    for q, (color, h, cut) in pieces.items():
         k = float(cam[2]) / max(float(cam[2]) - h, 1e-6)
 
         def shown_at(xy: np.ndarray, k: float = k) -> np.ndarray:
@@ -217,10 +295,28 @@ def top_centres(
         # Beside the board only where the frame cannot look like the piece (a tall piece's
         # top on an edge square shows over the frame).
         seen = inside if look.frame_like[color] else np.ones(len(pts), bool)
-        cls = look.classify(sq, sampling.sample(img, board_read._project(maps, pts)))
+        cls = _classify(look, sq, sampling.sample(img, board_read._project(maps, pts)), color, cut)
         fg = _own((cls == (2 if color else 3)) & seen, _rivals(q, occupied, s, shown_at) / s)
         if fg.any():
             out[q] = centre + _centroid(grid, fg, seen)
+    return out
+
+
+def _classify(
+    look: lk.Look, square_of: np.ndarray, values: np.ndarray, color: bool, cut: float
+) -> np.ndarray:
+    """look.classify, a sample of the piece's colour farther from its learned colour than
+    `cut` of the way to the nearer square colour taken for its square (a shadow on a dark
+    square is nearer black than the square, but paler than a black piece)."""
+    cls = look.classify(square_of, values)
+    if cut >= 1.0:
+        return cls
+    n = values / np.maximum(look.level[square_of] * look.gain, 1.0)
+    c = look.centroids["white" if color else "black"]
+    gap = min(float(np.linalg.norm(c - look.centroids[k])) for k in ("light", "dark"))
+    far = np.linalg.norm(n - c[None, :], axis=1) > cut * gap
+    own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
+    out: np.ndarray = np.where((cls == (2 if color else 3)) & far, own, cls)
     return out
 
 
@@ -237,16 +333,22 @@ def _ground_square(maps: SquareMaps, pts: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def _occupied(
-    look: lk.Look, maps: SquareMaps, img: np.ndarray, xy: np.ndarray, z_m: float
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    xy: np.ndarray,
+    z_m: float,
+    cut: tuple[bool, float],
 ) -> tuple[np.ndarray, np.ndarray]:
     """(which board-frame points xy show something other than the square behind them both
-    z_m up and on the board plane, which are seen against the squares on both)."""
+    z_m up and on the board plane, which are seen against the squares on both; `cut`: the
+    piece's colour and cut)."""
     n = len(xy)
     pts = np.concatenate(
         [np.column_stack([xy, np.full(n, z_m)]), np.column_stack([xy, np.zeros(n)])]
     )
     sq, inside = _ground_square(maps, pts)
-    cls = look.classify(sq, sampling.sample(img, board_read._project(maps, pts)))
+    cls = _classify(look, sq, sampling.sample(img, board_read._project(maps, pts)), *cut)
     occ = (cls >= 2) & inside
     return occ[:n] & occ[n:], inside[:n] & inside[n:]
 

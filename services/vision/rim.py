@@ -1,0 +1,127 @@
+"""A piece's offset from the near half of its base's outline (off_centre's third measure).
+
+Whatever the camera, on the board plane a piece's upper parts show beyond its base, away from
+the camera's foot: along each line from the foot, where the square gives way to the piece's
+colour is its base's rim, on the half facing the camera. A circle of the radius learned for
+the piece's colour and type (from the learning image, whose pieces stand on their centres)
+fitted to those rim points gives the base's centre. What a nearer piece hides, or a rival's
+ground holds, is not read: a rim seen on too few lines, or over too narrow an arc, leaves the
+piece unknown (the oblique camera's start position hides every foot but the nearest file's),
+rather than measured wrong.
+"""
+
+from __future__ import annotations
+
+import chess
+import numpy as np
+
+from services.vision import board_read, sampling
+from services.vision import look as lk
+from services.vision.sampling import SquareMaps
+
+RIM_A = tuple(0.02 * k - 0.7 for k in range(46))
+"""Offsets (squares) toward and away from the camera's foot at which each line is sampled."""
+RIM_B = tuple(0.02 * k - 0.6 for k in range(61))
+"""Offsets (squares) across, of the lines."""
+RIM_LINES = 8
+"""Fewest lines on which the rim must show."""
+RIM_ARC = 1.0
+"""The lines the rim shows on must span at least this many radii across."""
+RIM_REACH = 0.6
+"""A rim point lies within this (squares) of the square's centre."""
+
+
+def _frame(maps: SquareMaps, square: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the square's centre, the unit vector away from the camera's foot, across)."""
+    c = np.array(sampling.square_xy(square, maps.pose.square_m))
+    d = c - np.asarray(maps.pose.camera_m[:2], float)
+    n = float(np.linalg.norm(d))
+    u = d / n if n > 1e-6 else np.array([1.0, 0.0])
+    return c, u, np.array([-u[1], u[0]])
+
+
+def rim_points(
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    square: int,
+    piece: tuple[bool, float],
+    occupied: set[int],
+) -> np.ndarray:
+    """Rim points (board frame, metres, about the square's centre) of the piece of
+    `piece`'s (colour, cut) on `square`: per line from the camera's side, the first two cells
+    in a row that show its colour, where the cell before shows the square."""
+    from services.vision.off_centre import _classify, _ground_square, _rivals
+
+    s = maps.pose.square_m
+    c, u, w = _frame(maps, square)
+    a, b = np.array(RIM_A), np.array(RIM_B)
+    rel = a[:, None, None] * u[None, None, :] + b[None, :, None] * w[None, None, :]
+    flat = rel.reshape(-1, 2)
+    pts = np.column_stack([c[None, :] + flat * s, np.zeros(len(flat))])
+    sq, inside = _ground_square(maps, pts)
+    px = board_read._project(maps, pts)
+    cls = _classify(look, sq, sampling.sample(img, px), *piece)
+    rivals = _rivals(square, occupied, s, lambda xy: xy) / s
+    mine = np.ones(len(flat), bool)
+    if len(rivals):
+        d_rival = ((flat[:, None, :] - rivals[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+        mine = (flat**2).sum(axis=1) <= d_rival
+    seen = inside & mine & ~lk.occluded(maps, occupied, square, px)
+    shape = (len(a), len(b))
+    own = ((cls == (2 if piece[0] else 3)) & seen).reshape(shape)
+    ground = ((cls <= 1) & seen).reshape(shape)
+    pair = own[1:-1] & own[2:]
+    first = pair.argmax(axis=0) + 1
+    cols = np.arange(len(b))
+    ok = pair.any(axis=0) & ground[first - 1, cols]
+    at = np.column_stack([a[first] - 0.5 * (a[1] - a[0]), b])[ok]
+    at = at[(at**2).sum(axis=1) <= RIM_REACH**2]
+    out: np.ndarray = (at[:, :1] * u[None, :] + at[:, 1:] * w[None, :]) * s
+    return out
+
+
+def enough(points: np.ndarray, maps: SquareMaps, square: int, radius_m: float) -> bool:
+    """Whether rim points show on enough lines over a wide enough arc to fit a circle."""
+    if len(points) < RIM_LINES or radius_m <= 0:
+        return False
+    _, _, w = _frame(maps, square)
+    across = points @ w
+    return float(across.max() - across.min()) >= RIM_ARC * radius_m
+
+
+def centre(points: np.ndarray, radius_m: float) -> np.ndarray:
+    """The centre of the circle of this radius nearest the points (Gauss-Newton from the
+    square's centre; the points lie on the arc facing the camera)."""
+    c = np.zeros(2)
+    for _ in range(10):
+        d = points - c[None, :]
+        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        jac = -d / n[:, None]
+        step = np.linalg.lstsq(jac, radius_m - n, rcond=None)[0]
+        c = c + step
+        if float(np.hypot(*step)) < 1e-5:
+            break
+    return c
+
+
+def learn_radii(
+    look: lk.Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    board: chess.Board,
+    piece: tuple[bool, float],
+) -> dict[tuple[bool, int], float]:
+    """(colour, type) -> the median distance of its centred pieces' rim points from their
+    squares' centres, for the types some piece of `piece`'s (colour, cut) shows its rim."""
+    color = piece[0]
+    got: dict[int, list[float]] = {}
+    occupied = set(board.piece_map())
+    for q, p in board.piece_map().items():
+        if p.color != color:
+            continue
+        pts = rim_points(look, maps, img, q, piece, occupied)
+        r = float(np.median(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
+        if enough(pts, maps, q, r):
+            got.setdefault(p.piece_type, []).append(r)
+    return {(color, t): float(np.median(v)) for t, v in got.items()}
