@@ -3,7 +3,9 @@ truth (not a test): seeded random games on a cell file, every piece put down up 
 square's centre, each ply's after-image read whole (read_board) and the moved pieces read as a
 detected move leaves them. Prints the error's p50/p95 (mm), how often a piece more than 4 mm
 off (the conductor's re-centring threshold) is reported more than 4 mm off, and how often one
-less than 4 mm off is (a false re-centring costs a motion). Same-run baseline: saying zero.
+less than 4 mm off is (a false re-centring costs a motion); then the same per colour, with
+how many of its pieces were measured at all (a piece whose measure cannot see it is left
+out). Same-run baseline: saying zero.
 
 Run: MUJOCO_GL=egl python bench/bench_off_centre.py [--cell-file FILE] [--plies N] [--seed S]
 """
@@ -32,6 +34,8 @@ WORST = 0.0
 """Print each piece measured farther off than this (mm; --worst)."""
 Pair = tuple[np.ndarray, np.ndarray]
 """(true, measured) offset in mm."""
+Pairs = dict[bool, list[Pair]]
+"""Colour -> its pieces' pairs."""
 
 
 def truth_mm(scene: Scene, square: int) -> np.ndarray:
@@ -45,9 +49,10 @@ def truth_mm(scene: Scene, square: int) -> np.ndarray:
 
 def measure(
     cell: cellfile.Cell, plies: int, seed: int, start_off: bool
-) -> tuple[list[Pair], list[Pair], float]:
-    """(true, measured) mm pairs of every piece of each full read and of each move's moved
-    pieces, and the mean ms of one full read's offsets."""
+) -> tuple[Pairs, Pairs, list[int], float]:
+    """Per colour, (true, measured) mm pairs of every piece of each full read and of each
+    move's moved pieces; per colour, how many pieces the full reads held (measured or not,
+    index 1 white); and the mean ms of one full read's offsets."""
     world = cell_world(cell, seed)
     rng = random.Random(seed)
     scene = Scene(world, rng, 0.008 if start_off else 0.0)
@@ -56,8 +61,9 @@ def measure(
     vision = LearnedVision(intrinsics(cell))
     vision.learn(world.render(), board.fen())
     scene.max_offset_m = 0.008
-    full: list[Pair] = []
-    moved: list[Pair] = []
+    full: Pairs = {chess.WHITE: [], chess.BLACK: []}
+    moved: Pairs = {chess.WHITE: [], chess.BLACK: []}
+    held = [0, 0]
     ms: list[float] = []
     for _ in range(plies):
         moves = [m for m in board.legal_moves if reserve_ok(board, m)]
@@ -72,17 +78,18 @@ def measure(
         got = vision.off_centre(image, seen)
         ms.append((time.perf_counter() - t) * 1e3)
         for s, p in board.piece_map().items():
+            held[p.color] += 1
             if s in got and seen.get(s, p).color == p.color:
                 pair = (truth_mm(scene, s), np.array(got[s]) * 1e3)
-                full.append(pair)
+                full[p.color].append(pair)
                 if WORST and np.hypot(*(pair[0] - pair[1])) > WORST:
                     print(
                         f"  seed {seed} ply {board.ply()} {chess.square_name(s)} {p.symbol()}: "
                         f"true {pair[0].round(1)} measured {pair[1].round(1)} mm"
                     )
                 if s == move.to_square:
-                    moved.append(pair)
-    return full, moved, float(np.mean(ms)) if ms else 0.0
+                    moved[p.color].append(pair)
+    return full, moved, held, float(np.mean(ms)) if ms else 0.0
 
 
 def report(what: str, pairs: list[Pair]) -> None:
@@ -120,20 +127,27 @@ def main() -> None:
     global WORST
     WORST = args.worst
     cell = cellfile.load_cell(args.cell_file)
-    full: list[Pair] = []
-    moved: list[Pair] = []
+    full: Pairs = {chess.WHITE: [], chess.BLACK: []}
+    moved: Pairs = {chess.WHITE: [], chess.BLACK: []}
+    held = [0, 0]
     ms = []
     for g in range(args.games):
-        f, m, t = measure(cell, args.plies, args.seed + g, args.start_off)
-        full += f
-        moved += m
+        f, m, h, t = measure(cell, args.plies, args.seed + g, args.start_off)
+        for c in (chess.WHITE, chess.BLACK):
+            full[c] += f[c]
+            moved[c] += m[c]
+            held[c] += h[c]
         ms.append(t)
     print(
         f"cell {cell.name}: {args.games} games x {args.plies} plies; offsets of a full read "
         f"{np.mean(ms):.1f} ms"
     )
-    report("full reads", full)
-    report("moved pieces", moved)
+    report("full reads", full[chess.WHITE] + full[chess.BLACK])
+    report("moved pieces", moved[chess.WHITE] + moved[chess.BLACK])
+    for c, name in ((chess.WHITE, "white"), (chess.BLACK, "black")):
+        print(f"{name}: {len(full[c])} of {held[c]} pieces of the full reads measured")
+        report(f"  {name} full reads", full[c])
+        report(f"  {name} moved pieces", moved[c])
 
 
 if __name__ == "__main__":

@@ -54,6 +54,9 @@ CUTS = (1.0, 0.25, 0.12)
 """The cuts (_classify) a colour's measure is learned at, the one reading its centred pieces
 nearest their centres kept: the Staunton set's shadows fall soft (a share of the lamps' light
 left) beside each piece, and on a dark square read black."""
+MIN_READ = 2
+"""A measure must read at least this many of a colour's centred learning-image pieces (the
+oblique camera's start position shows the rims of the nearest file's two only)."""
 MEASURABLE_M = 0.002
 """A colour whose centred learning-image pieces the learned measure reads farther off than this
 at the median is not measured: the paper cell's read 0.3-0.8 mm, the tournament camera's and
@@ -78,6 +81,8 @@ class OffCentre:
     """Colour -> whether its pieces are measured by their base's rim (rim.py)."""
     rim_m: dict[tuple[bool, int], float] = field(default_factory=dict)
     """(colour, type) -> its base's learned radius (rim.py; a type without is unknown)."""
+    learned_n: dict[bool, int] = field(default_factory=dict)
+    """Colour -> how many of its centred learning-image pieces the measure read."""
 
     def measured(self, color: bool) -> bool:
         """Whether offsets of this colour's pieces are measured at all."""
@@ -89,8 +94,8 @@ class OffCentre:
     ) -> OffCentre:
         """From an image of `board`'s position, its pieces on their squares' centres: per
         colour the footprint or the top, all of its colour (cut 1); where that reads its
-        centred pieces beyond MEASURABLE_M, whichever measure and cut (CUTS) reads them
-        nearest their centres."""
+        centred pieces beyond MEASURABLE_M, whichever measure and cut (CUTS) reads the most
+        of them within it (the rim may leave pieces unknown), then the nearest."""
         out = cls({}, {})
         for color in (True, False):
             best = cls._learn_colour(look, maps, img, board, color, 1.0, None)
@@ -98,7 +103,7 @@ class OffCentre:
                 for cut in CUTS:
                     for kind in ("footprint", "top", "rim"):
                         trial = cls._learn_colour(look, maps, img, board, color, cut, kind)
-                        if trial.learned_off_m[color] < best.learned_off_m[color]:
+                        if _score(trial, color) > _score(best, color):
                             best = trial
             out.footprint.update(best.footprint)
             out.height_m.update(best.height_m)
@@ -106,6 +111,7 @@ class OffCentre:
             out.by_rim.update(best.by_rim)
             out.rim_m.update(best.rim_m)
             out.learned_off_m.update(best.learned_off_m)
+            out.learned_n.update(best.learned_n)
         return out
 
     @classmethod
@@ -151,7 +157,8 @@ class OffCentre:
             out.rim_m = rim.learn_radii(look, maps, img, board, (color, cut))
         read = out.measure(look, maps, img, board.piece_map())
         off = [float(np.hypot(*read[q])) for q in own if q in read]
-        out.learned_off_m[color] = float(np.median(off)) if off else float("inf")
+        out.learned_off_m[color] = float(np.median(off)) if len(off) >= MIN_READ else np.inf
+        out.learned_n[color] = len(off)
         return out
 
     def measure(
@@ -194,15 +201,19 @@ class OffCentre:
         pieces: dict[int, chess.Piece],
         occupied: set[int],
     ) -> dict[int, tuple[float, float]]:
-        """The offsets of the pieces of the colours measured by their rim whose rim shows."""
+        """The offsets of the pieces of the colours measured by their rim whose rim shows, on
+        the circle of its type's learned radius, else of the first of its colour's others it
+        fits (rim.fit: a type misread, or whose rim the learning image hid)."""
         out: dict[int, tuple[float, float]] = {}
         for q, p in pieces.items():
-            r = self.rim_m.get((p.color, p.piece_type), 0.0)
-            if not self.by_rim.get(p.color, False) or r <= 0:
+            own = self.rim_m.get((p.color, p.piece_type))
+            radii = [own] if own else []
+            radii += [r for (c, t), r in self.rim_m.items() if c == p.color and t != p.piece_type]
+            if not self.by_rim.get(p.color, False) or not radii:
                 continue
             pts = rim.rim_points(look, maps, img, q, (p.color, self.cut[p.color]), occupied)
-            if rim.enough(pts, maps, q, r):
-                d = rim.centre(pts, r)
+            d = rim.fit(pts, maps, q, radii)
+            if d is not None:
                 out[q] = (float(d[0]), float(d[1]))
         return out
 
@@ -214,6 +225,12 @@ class OffCentre:
             return h
         own = [v for (c, _), v in self.height_m.items() if c == piece.color]
         return float(np.median(own)) if own else 0.0
+
+
+def _score(trial: OffCentre, color: bool) -> tuple[bool, int, float]:
+    """Measured at all, then how many centred pieces read, then how near (larger: better)."""
+    off = trial.learned_off_m[color]
+    return (off <= MEASURABLE_M, trial.learned_n[color], -off)
 
 
 def _fit_heights(

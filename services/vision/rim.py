@@ -29,6 +29,20 @@ RIM_ARC = 1.0
 """The lines the rim shows on must span at least this many radii across."""
 RIM_REACH = 0.6
 """A rim point lies within this (squares) of the square's centre."""
+BETTER = 0.5
+"""Another type's radius is taken where the rim fits its circle this much closer than the read
+type's."""
+MAX_RADIUS = 0.45
+"""A base's radius (squares) is at most this (a base fits its square; FIDE's is 75-80 % of
+it across): a larger learned radius is something else's edge."""
+LEARN_LINES = 3
+"""Fewest lines on which a centred piece's rim must show to teach its radius (its centre is
+known: a short arc beside the nearer piece that hides the rest will do)."""
+ROUND = 0.1
+"""The rim points' distances from the centre (learned) or from the fitted circle (measured)
+scatter by at most this share of the radius (median absolute), and reach across at most this
+share beyond it: a rim that is no circle about the centre (a pale base's walls taken for a
+light square, its top's edge found instead) is not the base's."""
 
 
 def _frame(maps: SquareMaps, square: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -93,7 +107,7 @@ def enough(points: np.ndarray, maps: SquareMaps, square: int, radius_m: float) -
 def centre(points: np.ndarray, radius_m: float) -> np.ndarray:
     """The centre of the circle of this radius nearest the points (Gauss-Newton from the
     square's centre; the points lie on the arc facing the camera)."""
-    c = np.zeros(2)
+    c: np.ndarray = np.zeros(2)
     for _ in range(10):
         d = points - c[None, :]
         n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
@@ -105,6 +119,34 @@ def centre(points: np.ndarray, radius_m: float) -> np.ndarray:
     return c
 
 
+def fit(points: np.ndarray, maps: SquareMaps, square: int, radii: list[float]) -> np.ndarray | None:
+    """The centre of the circle, of one of these radii, that the rim points show enough of
+    (enough) and lie round (ROUND): of the first radius, unless another's circle they fit
+    within BETTER of its median distance off (a type misread: a rook read as a bishop); None
+    if none."""
+    fits: list[tuple[float, np.ndarray]] = []
+    for r in radii:
+        if not enough(points, maps, square, r):
+            continue
+        c = centre(points, r)
+        if round_about(points, c, maps, square, r):
+            off = float(np.median(np.abs(np.linalg.norm(points - c[None, :], axis=1) - r)))
+            fits.append((off if r == radii[0] else off / BETTER, c))
+    return min(fits, key=lambda f: f[0])[1] if fits else None
+
+
+def round_about(points: np.ndarray, c: np.ndarray, maps: SquareMaps, square: int, r: float) -> bool:
+    """Whether the rim points lie on the circle of radius r about c (ROUND)."""
+    n = np.linalg.norm(points - c[None, :], axis=1)
+    _, _, w = _frame(maps, square)
+    across = np.abs((points - c[None, :]) @ w)
+    return (
+        r > 0
+        and float(np.median(np.abs(n - r))) <= ROUND * r
+        and float(across.max()) <= (1 + ROUND) * r
+    )
+
+
 def learn_radii(
     look: lk.Look,
     maps: SquareMaps,
@@ -113,7 +155,8 @@ def learn_radii(
     piece: tuple[bool, float],
 ) -> dict[tuple[bool, int], float]:
     """(colour, type) -> the median distance of its centred pieces' rim points from their
-    squares' centres, for the types some piece of `piece`'s (colour, cut) shows its rim."""
+    squares' centres, for the types some piece of `piece`'s (colour, cut) shows its rim on
+    (LEARN_LINES, ROUND, MAX_RADIUS)."""
     color = piece[0]
     got: dict[int, list[float]] = {}
     occupied = set(board.piece_map())
@@ -121,7 +164,9 @@ def learn_radii(
         if p.color != color:
             continue
         pts = rim_points(look, maps, img, q, piece, occupied)
-        r = float(np.median(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
-        if enough(pts, maps, q, r):
+        if len(pts) < LEARN_LINES:
+            continue
+        r = float(np.median(np.linalg.norm(pts, axis=1)))
+        if r <= MAX_RADIUS * maps.pose.square_m and round_about(pts, np.zeros(2), maps, q, r):
             got.setdefault(p.piece_type, []).append(r)
     return {(color, t): float(np.median(v)) for t, v in got.items()}
