@@ -6,6 +6,7 @@ core reports them (board frame, metres, only beyond 3 mm)."""
 from __future__ import annotations
 
 import random
+from pathlib import Path
 
 import chess
 import mujoco
@@ -113,32 +114,81 @@ def test_the_core_reports_the_moved_piece_and_a_read_boards_pieces_beyond_3_mm()
     assert all(np.hypot(*d) > REPORT_OFF_CENTRE_M for d in read.off_centre_m.values())
 
 
-@pytest.mark.parametrize("name", ["tournament.toml", "staunton_overhead.toml"])
-def test_a_cell_whose_centred_pieces_read_off_centre_is_not_measured(name: str) -> None:
-    """From the oblique tournament camera, and over the Staunton set from overhead, the learned
-    measure reads the centred start pieces 5-10 mm off: it would send the arms to re-centre
-    pieces that stand well. Those colours are not measured: no offset is reported for them,
-    from a move or a read board, and the core names them; the paper cell's are measured."""
-    path = SHIPPED[1] if name == "tournament.toml" else ROOT / "tests" / "data" / name
+def _nudged(scene: Scene, square: str, dx: float, dy: float) -> np.ndarray:
+    """The image with the piece on `square` moved (dx, dy) metres (board frame)."""
+    world = scene.world
+    j = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, scene.names[square])
+    adr = int(world.model.jnt_qposadr[j])
+    world.data.qpos[adr : adr + 2] += (dx, dy)
+    mujoco.mj_forward(world.model, world.data)
+    image: np.ndarray = world.render()
+    return image
+
+
+def _learned(path: Path) -> tuple[Scene, LearnedCore, chess.Board, np.ndarray]:
+    """A cell learned from its centred start position: the scene, core, board and image."""
     cell = cellfile.load_cell(path)
-    world = cell_world(cell, 0)
+    scene = Scene(cell_world(cell, 0), random.Random(0))
+    board = chess.Board()
+    scene.reset(board.fen())
+    image = scene.world.render()
+    core = LearnedCore(intrinsics(cell))
+    assert core.read_board(image, board.fen()).matches
+    return scene, core, board, image
+
+
+def test_the_oblique_camera_measures_black_by_the_base_rims_it_sees() -> None:
+    """From the tournament camera the footprint and the top read the centred start pieces
+    5-10 mm off; the near half of a black base's rim, where no nearer piece hides it, reads
+    them within MEASURABLE_M: black is measured, a piece whose rim is hidden is left unknown
+    (not zero), and a knight put 6 mm toward the camera (the direction the image shows least)
+    or across is read within 2 mm. White's boxwood base on maple squares shows no rim: white
+    stays unmeasured and the core names it."""
+    scene, core, board, start = _learned(SHIPPED[1])
     try:
-        scene = Scene(world, random.Random(0))
-        board = chess.Board()
-        scene.reset(board.fen())
-        core = LearnedCore(intrinsics(cell))
-        assert core.read_board(world.render(), board.fen()).matches
         off = core.vision.off_centre_measure
-        assert off is not None and min(off.learned_off_m.values()) > MEASURABLE_M
-        assert set(core.unmeasured()) == {"white", "black"}
-        scene.max_offset_m = 0.008
-        scene.play(board, chess.Move.from_uci("g1f3"))
-        board.push_uci("g1f3")
-        image = world.render()
-        assert core.vision.off_centre(image, board.piece_map()) == {}
-        assert core.read_board(image, board.fen()).off_centre_m == {}
+        assert off is not None and off.by_rim[chess.BLACK]
+        assert off.learned_off_m[chess.BLACK] <= MEASURABLE_M < off.learned_off_m[chess.WHITE]
+        assert set(core.unmeasured()) == {"white"}
+        got = core.vision.off_centre(start, board.piece_map())
+        assert chess.H8 in got and chess.G8 not in got
+        assert all(board.piece_at(q).color == chess.BLACK for q in got)  # type: ignore[union-attr]
+        for uci in ("a2a3", "g8f6"):
+            scene.play(board, chess.Move.from_uci(uci))
+            board.push_uci(uci)
+        for dx, dy in ((0.006, 0.0), (-0.006, 0.004)):
+            image = _nudged(scene, "f6", dx, dy)
+            got = core.vision.off_centre(image, board.piece_map())
+            assert np.hypot(got[chess.F6][0] - dx, got[chess.F6][1] - dy) < 0.002
+            _nudged(scene, "f6", -dx, -dy)
+        read = core.read_board(scene.world.render(), board.fen())
+        assert read.matches and "f6" not in read.off_centre_m
     finally:
-        world.close()
+        scene.world.close()
+
+
+def test_overhead_staunton_black_is_measured_past_its_shadow() -> None:
+    """Over the Staunton set the key lamp casts each piece's soft shadow beside it, which on a
+    dark square reads black: the top measure reads black's centred start pieces 5 mm off. Only
+    samples near black's own colour taken (a cut, OffCentre.cut), they read within
+    MEASURABLE_M, and a pawn put 6 mm off is read within 2 mm; white (boxwood on a maple of
+    nearly its gray) stays unmeasured."""
+    scene, core, board, _ = _learned(ROOT / "tests" / "data" / "staunton_overhead.toml")
+    try:
+        off = core.vision.off_centre_measure
+        assert off is not None and off.cut[chess.BLACK] < 1.0
+        assert off.learned_off_m[chess.BLACK] <= MEASURABLE_M < off.learned_off_m[chess.WHITE]
+        assert set(core.unmeasured()) == {"white"}
+        for uci in ("a2a3", "e7e5"):
+            scene.play(board, chess.Move.from_uci(uci))
+            board.push_uci(uci)
+        image = _nudged(scene, "e5", 0.004, -0.0045)
+        got = core.vision.off_centre(image, board.piece_map())
+        assert np.hypot(got[chess.E5][0] - 0.004, got[chess.E5][1] + 0.0045) < 0.002
+        assert all(board.piece_at(q).color == chess.BLACK for q in got)  # type: ignore[union-attr]
+        assert "e5" in core.read_board(image, board.fen()).off_centre_m
+    finally:
+        scene.world.close()
 
 
 def test_the_paper_cell_is_measured(

@@ -50,10 +50,12 @@ Z_SQUARES = board_read.TOP_Z
 FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
-CUTS = (1.0, 0.25, 0.12)
-"""The cuts (_classify) a colour's measure is learned at, the one reading its centred pieces
-nearest their centres kept: the Staunton set's shadows fall soft (a share of the lamps' light
-left) beside each piece, and on a dark square read black."""
+CUTS = (0.25, 0.12)
+"""The cuts (_classify) the top and the rim are tried at where a colour's measure of all of its
+colour reads its centred pieces beyond MEASURABLE_M: the Staunton set's soft shadows (a share
+of the lamps' light left) beside each piece read black on a dark square, as does the blur of
+an ebony base's rim on the tournament's wood. Fewer than all three measures at three cuts:
+each try costs a look at every piece (learning the tournament cell took 4.5 s with nine)."""
 MIN_READ = 2
 """A measure must read at least this many of a colour's centred learning-image pieces (the
 oblique camera's start position shows the rims of the nearest file's two only)."""
@@ -76,7 +78,7 @@ class OffCentre:
     learned_off_m: dict[bool, float] = field(default_factory=dict)
     cut: dict[bool, float] = field(default_factory=dict)
     """Colour -> the share of the way from its learned colour to the square's beyond which a
-    sample is not taken for the piece (CUTS; 1: every sample look.classify gives it)."""
+    sample is not taken for the piece (1: every sample look.classify gives it; else CUTS)."""
     by_rim: dict[bool, bool] = field(default_factory=dict)
     """Colour -> whether its pieces are measured by their base's rim (rim.py)."""
     rim_m: dict[tuple[bool, int], float] = field(default_factory=dict)
@@ -94,16 +96,18 @@ class OffCentre:
     ) -> OffCentre:
         """From an image of `board`'s position, its pieces on their squares' centres: per
         colour the footprint or the top, all of its colour (cut 1); where that reads its
-        centred pieces beyond MEASURABLE_M, whichever measure and cut (CUTS) reads the most
-        of them within it (the rim may leave pieces unknown), then the nearest."""
+        centred pieces beyond MEASURABLE_M, whichever of the top and the rim, at whichever
+        cut (CUTS), reads the most of them within it (the rim leaves pieces whose rim is
+        hidden unknown), then the nearest."""
         out = cls({}, {})
         for color in (True, False):
             best = cls._learn_colour(look, maps, img, board, color, 1.0, None)
             if best.learned_off_m[color] > MEASURABLE_M:
                 for cut in CUTS:
-                    for kind in ("footprint", "top", "rim"):
+                    for kind in ("top", "rim"):
                         trial = cls._learn_colour(look, maps, img, board, color, cut, kind)
-                        if _score(trial, color) > _score(best, color):
+                        ok = trial.learned_off_m[color] <= MEASURABLE_M
+                        if ok and _score(trial, color) > _score(best, color):
                             best = trial
             out.footprint.update(best.footprint)
             out.height_m.update(best.height_m)
