@@ -1,7 +1,7 @@
 """How far each piece stands off its square's centre, from one image (the conductor re-centres
 a piece far off: the magnet grips a piece only within its grip radius).
 
-Two measures, each colour taking the one that suits it (chosen on the learning image):
+Three measures, each colour taking the one that suits it (chosen on the learning image):
 
 - The footprint: what shows something other than the square behind it both on a plane about a
   piece's height up and on the board plane below (board_read's cross-section). On the board
@@ -14,22 +14,27 @@ Two measures, each colour taking the one that suits it (chosen on the learning i
   along the camera's rays), C + (X - C) cz / (cz - h) for a piece at X of apparent height h
   and the camera at C (height cz). h is learned per colour and type from the learning image,
   whose pieces stand on their squares' centres as a set-up leaves them.
+- The rim (rim.py): a circle of the type's learned radius fitted to the near half of the
+  base's outline, where the square gives way to the piece along lines from the camera's foot;
+  a piece whose rim a nearer piece hides is unknown, left out.
 
 A colour takes the footprint when the footprints of its pieces in the learning image scatter
 about their squares' centres (no parallax left in them: FOOTPRINT_BIAS_M), else the top.
 Where a footprint runs beside the board, only the samples whose mirror image about the
 centroid is seen count, as look.patch_of does.
 
-Neither measure holds on every camera: from the oblique tournament camera nearer pieces hide
-the feet, and from overhead a Staunton piece's wide base and narrow top fit neither. So the
-learned measure reads the learning image back, whose pieces stand on their centres: a colour
-whose pieces it reads more than MEASURABLE_M off at the median is not measured (its pieces are
-left out of every answer, and nothing is re-centred for them) rather than measured wrong.
+Neither holds on every camera: from the oblique tournament camera nearer pieces hide the feet,
+and over the Staunton set from overhead the key lamp's soft shadows beside each piece read
+black on a dark square. So the learned measure reads the learning image back, whose pieces
+stand on their centres: where a colour's pieces read more than MEASURABLE_M off at the
+median, the top and the rim are tried with only the samples near the colour's own (CUTS), and
+the try that reads the most centred pieces within MEASURABLE_M kept; a colour none does is
+not measured (its pieces are left out of every answer, and nothing is re-centred for them)
+rather than measured wrong.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import chess
@@ -61,9 +66,11 @@ MIN_READ = 2
 oblique camera's start position shows the rims of the nearest file's two only)."""
 MEASURABLE_M = 0.002
 """A colour whose centred learning-image pieces the learned measure reads farther off than this
-at the median is not measured: the paper cell's read 0.3-0.8 mm, the tournament camera's and
-the overhead Staunton set's 5-10 mm, worse than saying zero (bench_off_centre: p50 error 7.0
-mm against the zero baseline's 0.0, and 1,540 of 1,711 pieces within 4 mm reported beyond)."""
+at the median is not measured by it: the paper cell's read 0.3-0.8 mm, the tournament
+camera's and the overhead Staunton set's 5-10 mm by the footprint and the top of all their
+colour, worse than saying zero (bench_off_centre: p50 error 7.0 mm against the zero
+baseline's 0.0, and 1,540 of 1,711 pieces within 4 mm reported beyond); black's rim and cut
+read them 0.1-0.4 mm there."""
 
 
 @dataclass
@@ -281,7 +288,7 @@ def footprints(
     for q, (color, cut) in pieces.items():
         xy = np.array(sampling.square_xy(q, s))[None, :] + grid
         shown, seen = _occupied(look, maps, img, xy, Z_SQUARES * s, (color, cut))
-        fg = _own(shown, _rivals(q, occupied, s, lambda xy: xy) / s)
+        fg = _own(shown, rim.rivals(q, occupied, s, lambda xy: xy) / s)
         if fg.any():
             out[q] = _centroid(grid, fg, seen)
     return out
@@ -312,45 +319,17 @@ def top_centres(
 
         centre = shown_at(np.array(sampling.square_xy(q, s)))
         pts = np.column_stack([centre[None, :] + grid, np.zeros(len(grid))])
-        sq, inside = _ground_square(maps, pts)
+        sq, inside = rim.ground_square(maps, pts)
         # Beside the board only where the frame cannot look like the piece (a tall piece's
         # top on an edge square shows over the frame).
         seen = inside if look.frame_like[color] else np.ones(len(pts), bool)
-        cls = _classify(look, sq, sampling.sample(img, board_read._project(maps, pts)), color, cut)
-        fg = _own((cls == (2 if color else 3)) & seen, _rivals(q, occupied, s, shown_at) / s)
+        cls = rim.classify(
+            look, sq, sampling.sample(img, board_read._project(maps, pts)), color, cut
+        )
+        fg = _own((cls == (2 if color else 3)) & seen, rim.rivals(q, occupied, s, shown_at) / s)
         if fg.any():
             out[q] = centre + _centroid(grid, fg, seen)
     return out
-
-
-def _classify(
-    look: lk.Look, square_of: np.ndarray, values: np.ndarray, color: bool, cut: float
-) -> np.ndarray:
-    """look.classify, a sample of the piece's colour farther from its learned colour than
-    `cut` of the way to the nearer square colour taken for its square (a shadow on a dark
-    square is nearer black than the square, but paler than a black piece)."""
-    cls = look.classify(square_of, values)
-    if cut >= 1.0:
-        return cls
-    n = values / np.maximum(look.level[square_of] * look.gain, 1.0)
-    c = look.centroids["white" if color else "black"]
-    gap = min(float(np.linalg.norm(c - look.centroids[k])) for k in ("light", "dark"))
-    far = np.linalg.norm(n - c[None, :], axis=1) > cut * gap
-    own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
-    out: np.ndarray = np.where((cls == (2 if color else 3)) & far, own, cls)
-    return out
-
-
-def _ground_square(maps: SquareMaps, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(the square each board-frame point's line of sight meets the board plane in, whether
-    it meets it inside the squares)."""
-    cam = maps.pose.camera_m
-    t = cam[2] / np.maximum(cam[2] - pts[:, 2], 1e-6)
-    ground = cam[None, :2] + t[:, None] * (pts[:, :2] - cam[None, :2])
-    fr = np.floor(ground / maps.pose.square_m + 4.0).astype(int)
-    inside = ((fr >= 0) & (fr < 8)).all(axis=1)
-    fr = np.clip(fr, 0, 7)
-    return fr[:, 1] * 8 + fr[:, 0], inside
 
 
 def _occupied(
@@ -368,27 +347,10 @@ def _occupied(
     pts = np.concatenate(
         [np.column_stack([xy, np.full(n, z_m)]), np.column_stack([xy, np.zeros(n)])]
     )
-    sq, inside = _ground_square(maps, pts)
-    cls = _classify(look, sq, sampling.sample(img, board_read._project(maps, pts)), *cut)
+    sq, inside = rim.ground_square(maps, pts)
+    cls = rim.classify(look, sq, sampling.sample(img, board_read._project(maps, pts)), *cut)
     occ = (cls >= 2) & inside
     return occ[:n] & occ[n:], inside[:n] & inside[n:]
-
-
-def _rivals(
-    square: int, occupied: set[int], square_m: float, shown_at: Callable[[np.ndarray], np.ndarray]
-) -> np.ndarray:
-    """Where the occupied neighbours of a square show their pieces (shown_at of their
-    centres), relative to where the square's own shows."""
-    f, r = chess.square_file(square), chess.square_rank(square)
-    near = [
-        chess.square(f + i, r + j)
-        for i in (-1, 0, 1)
-        for j in (-1, 0, 1)
-        if (i or j) and 0 <= f + i < 8 and 0 <= r + j < 8
-    ]
-    own = shown_at(np.array(sampling.square_xy(square, square_m)))
-    pts = [shown_at(np.array(sampling.square_xy(n, square_m))) - own for n in near if n in occupied]
-    return np.array(pts).reshape(-1, 2)
 
 
 def _own(shown: np.ndarray, rivals: np.ndarray) -> np.ndarray:

@@ -12,6 +12,8 @@ rather than measured wrong.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import chess
 import numpy as np
 
@@ -45,6 +47,53 @@ share beyond it: a rim that is no circle about the centre (a pale base's walls t
 light square, its top's edge found instead) is not the base's."""
 
 
+def classify(
+    look: lk.Look, square_of: np.ndarray, values: np.ndarray, color: bool, cut: float
+) -> np.ndarray:
+    """look.classify, a sample of the piece's colour farther from its learned colour than
+    `cut` of the way to the nearer square colour taken for its square (a shadow on a dark
+    square is nearer black than the square, but paler than a black piece)."""
+    cls = look.classify(square_of, values)
+    if cut >= 1.0:
+        return cls
+    n = values / np.maximum(look.level[square_of] * look.gain, 1.0)
+    c = look.centroids["white" if color else "black"]
+    gap = min(float(np.linalg.norm(c - look.centroids[k])) for k in ("light", "dark"))
+    far = np.linalg.norm(n - c[None, :], axis=1) > cut * gap
+    own = np.where((square_of // 8 + square_of % 8) % 2 == 1, 0, 1)
+    out: np.ndarray = np.where((cls == (2 if color else 3)) & far, own, cls)
+    return out
+
+
+def ground_square(maps: SquareMaps, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the square each board-frame point's line of sight meets the board plane in, whether
+    it meets it inside the squares)."""
+    cam = maps.pose.camera_m
+    t = cam[2] / np.maximum(cam[2] - pts[:, 2], 1e-6)
+    ground = cam[None, :2] + t[:, None] * (pts[:, :2] - cam[None, :2])
+    fr = np.floor(ground / maps.pose.square_m + 4.0).astype(int)
+    inside = ((fr >= 0) & (fr < 8)).all(axis=1)
+    fr = np.clip(fr, 0, 7)
+    return fr[:, 1] * 8 + fr[:, 0], inside
+
+
+def rivals(
+    square: int, occupied: set[int], square_m: float, shown_at: Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """Where the occupied neighbours of a square show their pieces (shown_at of their
+    centres), relative to where the square's own shows."""
+    f, r = chess.square_file(square), chess.square_rank(square)
+    near = [
+        chess.square(f + i, r + j)
+        for i in (-1, 0, 1)
+        for j in (-1, 0, 1)
+        if (i or j) and 0 <= f + i < 8 and 0 <= r + j < 8
+    ]
+    own = shown_at(np.array(sampling.square_xy(square, square_m)))
+    pts = [shown_at(np.array(sampling.square_xy(n, square_m))) - own for n in near if n in occupied]
+    return np.array(pts).reshape(-1, 2)
+
+
 def _frame(maps: SquareMaps, square: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(the square's centre, the unit vector away from the camera's foot, across)."""
     c = np.array(sampling.square_xy(square, maps.pose.square_m))
@@ -65,21 +114,19 @@ def rim_points(
     """Rim points (board frame, metres, about the square's centre) of the piece of
     `piece`'s (colour, cut) on `square`: per line from the camera's side, the first two cells
     in a row that show its colour, where the cell before shows the square."""
-    from services.vision.off_centre import _classify, _ground_square, _rivals
-
     s = maps.pose.square_m
     c, u, w = _frame(maps, square)
     a, b = np.array(RIM_A), np.array(RIM_B)
     rel = a[:, None, None] * u[None, None, :] + b[None, :, None] * w[None, None, :]
     flat = rel.reshape(-1, 2)
     pts = np.column_stack([c[None, :] + flat * s, np.zeros(len(flat))])
-    sq, inside = _ground_square(maps, pts)
+    sq, inside = ground_square(maps, pts)
     px = board_read._project(maps, pts)
-    cls = _classify(look, sq, sampling.sample(img, px), *piece)
-    rivals = _rivals(square, occupied, s, lambda xy: xy) / s
+    cls = classify(look, sq, sampling.sample(img, px), *piece)
+    near = rivals(square, occupied, s, lambda xy: xy) / s
     mine = np.ones(len(flat), bool)
-    if len(rivals):
-        d_rival = ((flat[:, None, :] - rivals[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    if len(near):
+        d_rival = ((flat[:, None, :] - near[None, :, :]) ** 2).sum(axis=2).min(axis=1)
         mine = (flat**2).sum(axis=1) <= d_rival
     seen = inside & mine & ~lk.occluded(maps, occupied, square, px)
     shape = (len(a), len(b))
