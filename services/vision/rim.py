@@ -31,9 +31,6 @@ RIM_ARC = 1.0
 """The lines the rim shows on must span at least this many radii across."""
 RIM_REACH = 0.6
 """A rim point lies within this (squares) of the square's centre."""
-BETTER = 0.5
-"""Another type's radius is taken where the rim fits its circle this much closer than the read
-type's."""
 MAX_RADIUS = 0.45
 """A base's radius (squares) is at most this (a base fits its square; FIDE's is 75-80 % of
 it across): a larger learned radius is something else's edge."""
@@ -167,19 +164,23 @@ def centre(points: np.ndarray, radius_m: float) -> np.ndarray:
 
 
 def fit(points: np.ndarray, maps: SquareMaps, square: int, radii: list[float]) -> np.ndarray | None:
-    """The centre of the circle, of one of these radii, that the rim points show enough of
-    (enough) and lie round (ROUND): of the first radius, unless another's circle they fit
-    within BETTER of its median distance off (a type misread: a rook read as a bishop); None
-    if none."""
-    fits: list[tuple[float, np.ndarray]] = []
-    for r in radii:
-        if not enough(points, maps, square, r):
-            continue
-        c = centre(points, r)
-        if round_about(points, c, maps, square, r):
-            off = float(np.median(np.abs(np.linalg.norm(points - c[None, :], axis=1) - r)))
-            fits.append((off if r == radii[0] else off / BETTER, c))
-    return min(fits, key=lambda f: f[0])[1] if fits else None
+    """The centre of the circle of the first of these radii (the read type's) that the rim
+    points show enough of (enough) and lie round (ROUND); None if none. Where the rim is seen
+    across both sides alike but narrower than that radius, the radius nearest its half-width
+    instead (a type misread: a rook read as a bishop fits the near arc nearly as well)."""
+    _, _, w = _frame(maps, square)
+    across = points @ w if len(points) else np.zeros(1)
+    lo, hi = float(across.min()), float(across.max())
+    half = 0.5 * (hi - lo)
+    first = [r for r in radii if enough(points, maps, square, r)][:1]
+    if first and half < (1 - ROUND) * first[0] and abs(hi + lo) <= ROUND * half:
+        first = [min(radii, key=lambda r: abs(r - half))]
+    for r in first + [r for r in radii if r not in first]:
+        if enough(points, maps, square, r):
+            c = centre(points, r)
+            if round_about(points, c, maps, square, r):
+                return c
+    return None
 
 
 def round_about(points: np.ndarray, c: np.ndarray, maps: SquareMaps, square: int, r: float) -> bool:
