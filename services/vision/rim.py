@@ -31,6 +31,9 @@ RIM_ARC = 1.0
 """The lines the rim shows on must span at least this many radii across."""
 RIM_REACH = 0.6
 """A rim point lies within this (squares) of the square's centre."""
+CLOSED = 0.6
+"""The rim's two ends lie at least this share of its half-width beyond its nearest point where
+its whole near half shows (a circle's: all of it; the grazing ends' last cells blur)."""
 MAX_RADIUS = 0.45
 """A base's radius (squares) is at most this (a base fits its square; FIDE's is 75-80 % of
 it across): a larger learned radius is something else's edge."""
@@ -165,15 +168,12 @@ def centre(points: np.ndarray, radius_m: float) -> np.ndarray:
 
 def fit(points: np.ndarray, maps: SquareMaps, square: int, radii: list[float]) -> np.ndarray | None:
     """The centre of the circle of the first of these radii (the read type's) that the rim
-    points show enough of (enough) and lie round (ROUND); None if none. Where the rim is seen
-    across both sides alike but narrower than that radius, the radius nearest its half-width
+    points show enough of (enough) and lie round (ROUND); None if none. Where the whole near
+    half shows (_closed) but narrower than that radius, the radius nearest its half-width
     instead (a type misread: a rook read as a bishop fits the near arc nearly as well)."""
-    _, _, w = _frame(maps, square)
-    across = points @ w if len(points) else np.zeros(1)
-    lo, hi = float(across.min()), float(across.max())
-    half = 0.5 * (hi - lo)
     first = [r for r in radii if enough(points, maps, square, r)][:1]
-    if first and half < (1 - ROUND) * first[0] and abs(hi + lo) <= ROUND * half:
+    half = _closed(points, maps, square) if first else float("inf")
+    if first and half < (1 - ROUND) * first[0]:
         first = [min(radii, key=lambda r: abs(r - half))]
     for r in first + [r for r in radii if r not in first]:
         if enough(points, maps, square, r):
@@ -181,6 +181,21 @@ def fit(points: np.ndarray, maps: SquareMaps, square: int, radii: list[float]) -
             if round_about(points, c, maps, square, r):
                 return c
     return None
+
+
+def _closed(points: np.ndarray, maps: SquareMaps, square: int) -> float:
+    """Half the rim's width across where it is seen to both its sides' ends (the two points
+    farthest across lie about as far from the camera as each other, and CLOSED of half the
+    width beyond the nearest point: the near half shows to its grazing ends); infinite where
+    not."""
+    _, u, w = _frame(maps, square)
+    across, along = points @ w, points @ u
+    lo, hi = int(np.argmin(across)), int(np.argmax(across))
+    half = 0.5 * float(across[hi] - across[lo])
+    depth = np.array([along[lo], along[hi]]) - float(along.min())
+    if abs(float(depth[0] - depth[1])) <= 2 * ROUND * half and depth.min() >= CLOSED * half:
+        return half
+    return float("inf")
 
 
 def round_about(points: np.ndarray, c: np.ndarray, maps: SquareMaps, square: int, r: float) -> bool:
