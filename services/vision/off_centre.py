@@ -56,11 +56,11 @@ FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
 CUTS = (0.25, 0.12)
-"""The cuts (_classify) the top and the rim are tried at where a colour's measure of all of its
-colour reads its centred pieces beyond MEASURABLE_M: the Staunton set's soft shadows (a share
-of the lamps' light left) beside each piece read black on a dark square, as does the blur of
-an ebony base's rim on the tournament's wood. Fewer than all three measures at three cuts:
-each try costs a look at every piece (learning the tournament cell took 4.5 s with nine)."""
+"""The cuts (rim.classify) the top and the rim are tried at where a colour's measure of all of
+its colour reads its centred pieces beyond MEASURABLE_M: the Staunton set's soft shadows (a
+share of the lamps' light left) beside each piece read black on a dark square, as does the blur
+of an ebony base's rim on the tournament's wood. Not every measure at every cut: each try
+looks at every piece again (nine tries took learning the tournament cell to 4.5 s)."""
 MIN_READ = 2
 """A measure must read at least this many of a colour's centred learning-image pieces (the
 oblique camera's start position shows the rims of the nearest file's two only)."""
