@@ -206,6 +206,7 @@ class LearnedVision:
         self._first_patches: board_read.Patches = {}
         """The patches learned from the known position (the bank keeps them all game)."""
         self._off: OffCentre | None = None
+        self._off_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
         """How this cell's pieces' offsets are measured (learned with the look)."""
         self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
         """The type confidence below which a promotion is refused (learned with the look)."""
@@ -245,7 +246,10 @@ class LearnedVision:
         self._tops = board_read.TopBank.learn(
             self.look, self.maps, lk.channels(image), board, chess.BLACK
         )
-        self._off = OffCentre.learn(self.look, self.maps, lk.channels(image), board)
+        self._off = None
+        # the look as learned: a confirmed move re-measures the light of the squares it empties
+        as_learned = replace(self.look, level=self.look.level.copy())
+        self._off_from = (as_learned, self.maps, lk.channels(image), board.copy(stack=False))
         apart = lk.told_apart(self.look, self.maps, lk.channels(image), board)
         self._promotion_floor = (
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
@@ -1371,7 +1375,13 @@ class LearnedVision:
 
     @property
     def off_centre_measure(self) -> OffCentre | None:
-        """What learning taught of measuring offsets (None before learning)."""
+        """What the learning image teaches of measuring offsets (None before learning).
+        Chosen on first use, not while learning: trying the measures on the learning image
+        takes longer than learning the look (0.5-0.9 s on a quiet machine), and no offset is
+        asked for before the first move."""
+        if self._off is None and self._off_from is not None:
+            self._off = OffCentre.learn(*self._off_from)
+            self._off_from = None
         return self._off
 
     def off_centre(
@@ -1381,8 +1391,9 @@ class LearnedVision:
         centre in this image, just read (its pose and light are the last detection's or
         read's)."""
         _, maps, look = self._ready()
-        assert self._off is not None
-        return self._off.measure(look, maps, lk.channels(image), pieces)
+        off = self.off_centre_measure
+        assert off is not None
+        return off.measure(look, maps, lk.channels(image), pieces)
 
     # --- full-board read ---------------------------------------------------------------------
 
