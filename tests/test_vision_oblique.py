@@ -17,7 +17,12 @@ import pytest
 
 from services.common import cell as cellfile
 from services.vision import silhouette as sv
-from services.vision.learned import SIDE_FEW_KNIGHT, LearnedVision
+from services.vision.learned import (
+    SIDE_CONFIRM_CONF,
+    SIDE_FEW_KNIGHT,
+    SIDE_KNIGHT_CONF,
+    LearnedVision,
+)
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
@@ -95,11 +100,12 @@ def test_oblique_promotions_are_typed_by_the_side_views_the_game_showed(
     tournament: Tournament,
 ) -> None:
     """After two moves of each of black's types, black's promotions to each type are read
-    with their type, the capture of a rook among them."""
+    with their type, the capture of a rook among them; the knight's (0.28) and the rook's
+    (0.22, the knight next), typed below SIDE_KNIGHT_CONF, are refused, never another type."""
     scene, vision = _learned(tournament, "qrbn", white=False)
-    assert [_ply(scene, vision, fen, uci) for fen, uci in PROMOTIONS] == [
-        uci for _, uci in PROMOTIONS
-    ]
+    reads = [_ply(scene, vision, fen, uci) for fen, uci in PROMOTIONS]
+    assert reads[:5] == [uci for _, uci in PROMOTIONS[:5]]
+    assert all(r in (uci, None) for r, (_, uci) in zip(reads, PROMOTIONS, strict=True)), reads
     kinds = {k for c, k in vision._sides.kept if not c}
     assert kinds == {chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT}
 
@@ -217,3 +223,56 @@ def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
             assert r.move_uci is None and "too few side views" in r.reason, r
             assert r.desync_squares == ("d8",)
             vision._sides.add((True, kind), other)
+
+
+def _trimmed(sil: sv.Silhouette, rows: int) -> sv.Silhouette:
+    """The outline with its top `rows` shown rows cleared."""
+    shows = sil.shows.copy()
+    for z in np.nonzero(shows.any(axis=1))[0][::-1][:rows]:
+        shows[z] = False
+    return sv.Silhouette(shows, sil.seen)
+
+
+def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_clearer(
+    tournament: Tournament,
+) -> None:
+    """Kept outlines that rank a queen promotion a queen, the knight next, at a confidence
+    between SIDE_CONFIRM_CONF and SIDE_KNIGHT_CONF: refused (a knight's outlines, turned
+    every way, come near other types' by chance); with the knight ranked last, confirmed."""
+    scene, vision = _learned(tournament, "", white=True)
+    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8q"))
+    after = scene.world.render()
+    vision.detect_move(fen, before, after)  # the change mask is set
+    own = vision._side_view(chess.Board(fen), chess.Move.from_uci("d7d8q"), after)
+    assert own is not None
+    far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
+
+    def dist(a: sv.Silhouette) -> float:
+        bank = sv.SilhouetteBank()
+        bank.add((True, chess.QUEEN), a)
+        return float(sv.distances(own, *bank._stacks[(True, chess.QUEEN)]).min())
+
+    pairs = [
+        (q, k)
+        for q in range(1, 6)
+        for k in range(q + 1, 10)
+        if dist(_trimmed(own, k)) > 0
+        and SIDE_CONFIRM_CONF
+        < 1 - dist(_trimmed(own, q)) / dist(_trimmed(own, k))
+        < SIDE_KNIGHT_CONF
+    ]
+    assert pairs, "no trim puts the knight's confidence between the two floors"
+    q, k = pairs[0]
+    for near, kind in ((chess.KNIGHT, None), (chess.ROOK, "d7d8q")):
+        vision._sides = sv.SilhouetteBank()
+        vision._sides.add((True, chess.QUEEN), _trimmed(own, q))
+        for t in (chess.ROOK, chess.BISHOP, chess.KNIGHT):
+            for _ in range(SIDE_FEW_KNIGHT):
+                vision._sides.add((True, t), _trimmed(own, k) if t == near else far)
+        r = vision.detect_move(fen, before, after)
+        assert r.move_uci == kind, r.reason
+        if kind is None:
+            assert "side view" in r.reason and str(SIDE_KNIGHT_CONF) in r.reason, r.reason

@@ -136,6 +136,11 @@ promotion type of the mover's colour, and this many of its knight (a type not ke
 ruled out by the others' distances; a knight's outline changes as it turns: with one kept,
 seed 20261227's fourth random cell read two knight promotions and five bishop ones, the
 bishop never kept, as rook promotions)."""
+SIDE_KNIGHT_CONF = 0.35
+"""The same where the knight ranks first or second: its kept outlines, turned every way, come
+near another type's by chance (seed 20261228's second and fourth random cells confirmed two
+bishops as knights, a knight as a bishop and a rook as a knight at 0.23-0.30, with 10-20
+knight outlines kept)."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
@@ -786,10 +791,10 @@ class LearnedVision:
             return few
         typed = _ranked_type(best, ranked, 0.0)
         uci, type_conf, type_margin, other = typed
-        if type_conf < SIDE_CONFIRM_CONF:
-            return _unclear_promotion(
-                uci, other, type_conf, type_margin, "side view", SIDE_CONFIRM_CONF
-            )
+        knight = chess.KNIGHT in [t for t, _ in ranked[:2]]
+        floor = SIDE_KNIGHT_CONF if knight else SIDE_CONFIRM_CONF
+        if type_conf < floor:
+            return _unclear_promotion(uci, other, type_conf, type_margin, "side view", floor)
         return _bounded(typed, conf, margin, runner)
 
     def _leans_apart(self, color: bool, square: int) -> bool:
