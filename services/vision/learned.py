@@ -35,6 +35,7 @@ from services.vision import (
     board_check,
     board_pose,
     board_read,
+    cast_shadow,
     learn_check,
     radial_view,
     sampling,
@@ -154,6 +155,10 @@ queen's one; a knight's head turned another way than its start views' drew other
 it: wrong types were read up to 0.2, at seeds 4 and 5)."""
 VIEW_FEW = 4
 """Views of every type from which a colour's promotions take VIEW_MIN_CONF."""
+SHADOW_AGREE_CONF = 0.25
+"""A promotion whose patch is below its floor is confirmed where its cast shadow
+(cast_shadow) names the same type and both type confidences are at least this (the Staunton
+cell's white promotions, seeds 1-2 after 300 random plies: none wrong agreed above 0.08)."""
 
 
 @dataclass(frozen=True)
@@ -229,6 +234,9 @@ class LearnedVision:
         the patch does not tell the start pieces apart and the colour shows outlined)."""
         self.heights: dict[tuple[bool, int], float] = {}
         """(colour, type) -> the tallest side view (squares) confirmed moves showed of it."""
+        self._shadows: cast_shadow.Shadows | None = None
+        """The lamp's foot and the start's back-rank shadows (learned where the start pieces'
+        patches are not told apart)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -260,6 +268,11 @@ class LearnedVision:
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
         )
         self._learn_views(image, board, apart)
+        self._shadows = (
+            cast_shadow.learn(self.look, self.maps, lk.channels(image), board)
+            if apart < TOLD_APART
+            else None
+        )
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
@@ -780,6 +793,10 @@ class LearnedVision:
             if self._leans_apart(board.turn, move.to_square):
                 floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
             typed = self._promotion(best, board, a_img, conf, margin, runner)
+            if typed[1] < floor and sil is None:
+                shadow = self._by_shadow(typed, a_img)
+                if shadow is not None:
+                    return shadow
             if typed[1] < floor:
                 return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
             return typed
@@ -834,6 +851,26 @@ class LearnedVision:
             f"one of each type and {SIDE_FEW_KNIGHT} of the knight are needed)",
             {},
         )
+
+    def _by_shadow(
+        self, typed: tuple[str, float, float, str | None], a_img: np.ndarray
+    ) -> tuple[str, float, float, str | None] | None:
+        """The patch's type `typed` (bounded by the move's) where the promoted piece's cast
+        shadow names the same type and both type confidences reach SHADOW_AGREE_CONF, its
+        confidence and margin the lesser of the two; None otherwise."""
+        assert self.maps is not None and self.look is not None
+        if self._shadows is None:
+            return None
+        square = chess.parse_square(typed[0][2:4])
+        ranked = cast_shadow.rank(
+            self._shadows, self.look, self.maps, a_img, square, PROMOTION_TYPES
+        )
+        if len(ranked) < 2:
+            return None
+        shadow = _ranked_type(typed[0], ranked, 0.0)
+        if shadow[0] != typed[0] or min(shadow[1], typed[1]) < SHADOW_AGREE_CONF:
+            return None
+        return shadow if shadow[1] < typed[1] else typed
 
     def _keep_side_view(
         self, best: str, board: chess.Board, a_img: np.ndarray, conf: float
