@@ -15,17 +15,18 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
-from services.vision import radial_view
+from services.vision import cast_shadow, radial_view
 from services.vision.learned import (
     PROMOTION_MIN_CONF_FEW,
     PROMOTION_MIN_CONF_UNSURE,
+    SHADOW_AGREE_CONF,
     VIEW_FEW,
     VIEW_MIN_CONF,
     VIEW_MIN_CONF_FEW,
     LearnedVision,
     MoveResult,
 )
-from services.vision.look import PROMOTION_TYPES
+from services.vision.look import PROMOTION_TYPES, channels
 from tests.vision_cellfiles import ROOT, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
@@ -248,7 +249,9 @@ def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -
     """Boxwood is typed by its patch; with only the start position's patches, f7f8b comes out
     a rook at a confidence above the Staunton cell's floor of 0.4 (confirmed, a wrong move):
     while a type has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW, and the
-    move is refused naming f8."""
+    move is refused naming f8. Its cast shadow names the rook too, but at 0.2, below
+    SHADOW_AGREE_CONF (at 0.42 where a shadow's end at the frame's edge, beyond which it
+    falls on the table, was taken for the piece's)."""
     cell = cellfile.load_cell(STAUNTON)
     first, before, after = (
         _image(f"staunton_promotion_{n}.png") for n in ("first", "before", "after")
@@ -260,3 +263,35 @@ def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -
     assert r.desync_squares == ("f8",)
     assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
     assert PROMOTION_MIN_CONF_UNSURE <= r.confidence < PROMOTION_MIN_CONF_FEW  # the trap is set
+
+
+SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"
+"""A white rook promotion capturing on d8, of the same bench's images as FEW_FEN (seed 6,
+right after learning), in tests/data/vision/staunton_shadow_*.png."""
+
+
+def test_a_white_promotion_the_patch_leaves_unclear_is_typed_where_its_shadow_agrees() -> None:
+    """Right after learning the patch reads c7d8r a rook at 0.32, below the floor of 0.5
+    (refused before); under the key light its cast shadow, against black's start back rank
+    where white promotes, names the rook too at more than SHADOW_AGREE_CONF: confirmed, at
+    the lesser of the two confidences."""
+    cell = cellfile.load_cell(STAUNTON)
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(_image("staunton_promotion_first.png"), chess.STARTING_FEN)
+    before, after = (_image(f"staunton_shadow_{n}.png") for n in ("before", "after"))
+    r = vision.detect_move(SHADOW_FEN, before, after)
+    assert r.move_uci == "c7d8r", r.reason
+    assert SHADOW_AGREE_CONF <= r.confidence < PROMOTION_MIN_CONF_FEW
+
+
+def test_a_cell_whose_pale_pawns_cast_no_shadow_learns_no_lamp() -> None:
+    """The paper cell's headlight casts no shadows: its white pawns show no dark region
+    beyond them, so no lamp is learned and no promotion is typed by a shadow (its black
+    pieces, dark themselves, would pass for shadows)."""
+    vision, image = _learned_at_start(cellfile.load_cell(PAPER), 1)
+    assert vision.look is not None and vision.maps is not None
+    board = chess.Board()
+    assert cast_shadow.learn(vision.look, vision.maps, channels(image), board) is None
+    staunton, first = _learned_at_start(cellfile.load_cell(STAUNTON), 1)
+    assert staunton.look is not None and staunton.maps is not None
+    assert cast_shadow.learn(staunton.look, staunton.maps, channels(first), board) is not None

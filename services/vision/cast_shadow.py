@@ -53,6 +53,9 @@ ground's light makes its length a least one."""
 EDGE_STEP = 0.1
 """A step in the ground's lit brightness (share, over EDGE_NEAR either way) that marks an
 edge between two grounds (the frame's wood and the table: 0.15)."""
+LAMP_PAWNS = 0.75
+"""Share of the paler side's start pawns that must cast a shadow for the cell to have a lamp
+(the Staunton cell: 8 of 8)."""
 FIT_T = np.arange(0.5, 1.3, 0.05)
 """The stretch of each start piece's shadow the lamp's foot is fitted on (squares)."""
 FIT_GRID = 0.1
@@ -203,10 +206,16 @@ def fit_foot(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) 
 
 
 def learn(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> Shadows | None:
-    """The lamp's foot and the shadows of the known position's back-rank pieces (None where
-    neither back rank shows a whole shadow of every promotion type: no lamp, or one whose
-    shadows fall on other pieces)."""
+    """The lamp's foot and the shadows of the known position's back-rank pieces; None where
+    the paler side's pawns do not cast shadows (LAMP_PAWNS of them: a dark piece's own body
+    is dark, a pale one's shadow is what is dark beside it; the paper cell's headlight casts
+    none: 1 of 8 seen), or neither back rank shows the shadow of every promotion type."""
     foot = fit_foot(look, maps, img, board)
+    pale = bool(look.centroids["white"].mean() >= look.centroids["black"].mean())
+    pawns = [q for q, p in board.piece_map().items() if p == chess.Piece(chess.PAWN, pale)]
+    cast = sum(measure(look, maps, img, q, foot) is not None for q in pawns)
+    if not pawns or cast < LAMP_PAWNS * len(pawns):
+        return None
     refs: dict[int, list[tuple[int, np.ndarray, bool]]] = {}
     for rank in (0, 7):
         got = []
