@@ -241,7 +241,9 @@ def rank(
 ) -> list[tuple[int, float]]:
     """Types ranked by how unlike the shadow of the piece on `square` the nearest start
     shadow of each on its rank is (empty where the rank has none or no shadow is seen); a
-    shadow the frame's edge cuts is only as long as it shows."""
+    shadow the frame's edge cuts is only as long as it shows, and its width is not compared
+    (cut, a queen's or a bishop's shadow ends as wide as a rook's: at seed 1 c7b8b and
+    d7c8q were confirmed as rooks)."""
     refs = shadows.refs.get(chess.square_rank(square))
     m = measure(look, maps, img, square, shadows.foot) if refs else None
     if refs is None or m is None:
@@ -256,5 +258,7 @@ def rank(
             # a cut shadow is at least as long as it shows: only the other's falling short
             # of it tells (nothing where both are cut)
             d[0] = 0.0 if cut and ref_cut else max(ref[0] - meas[0], 0.0) / SCALE[0]
+        if cut:
+            d[1:] = 0.0  # its width where it is cut is not its end's
         dist[t] = min(dist.get(t, np.inf), float(d.sum()))
     return sorted(dist.items(), key=lambda kv: kv[1])

@@ -155,10 +155,11 @@ queen's one; a knight's head turned another way than its start views' drew other
 it: wrong types were read up to 0.2, at seeds 4 and 5)."""
 VIEW_FEW = 4
 """Views of every type from which a colour's promotions take VIEW_MIN_CONF."""
-SHADOW_AGREE_CONF = 0.25
+SHADOW_AGREE_CONF = 0.3
 """A promotion whose patch is below its floor is confirmed where its cast shadow
-(cast_shadow) names the same type and both type confidences are at least this (the Staunton
-cell's white promotions, seeds 1-2 after 300 random plies: none wrong agreed above 0.08)."""
+(cast_shadow) names the same type and both type confidences are at least this. On the
+Staunton cell's white promotions (seeds 1-6, 530 of them, and 352 right after learning at
+seed 1) the highest a wrong type agreed at was 0.24 (a knight's shadow like a bishop's)."""
 
 
 @dataclass(frozen=True)
