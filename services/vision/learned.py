@@ -269,11 +269,7 @@ class LearnedVision:
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
         )
         self._learn_views(image, board, apart)
-        self._shadows = (
-            cast_shadow.learn(self.look, self.maps, lk.channels(image), board)
-            if apart < TOLD_APART
-            else None
-        )
+        self._shadows = self._learn_shadows(image, board, apart)
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
@@ -288,6 +284,18 @@ class LearnedVision:
         self._views = radial_view.ViewBank()
         if any(self._by_view.values()):
             self._views.learn(self.look, self.maps, lk.channels(image), board)
+
+    def _learn_shadows(
+        self, image: np.ndarray, board: chess.Board, apart: float
+    ) -> cast_shadow.Shadows | None:
+        """The lamp's foot and the start's back-rank shadows, where a promotion may be typed
+        by its shadow: the start pieces' patches are not told apart (`apart`) and the camera
+        sees a promotion square from nearly above (obliquely the side view types it)."""
+        assert self.look is not None and self.maps is not None
+        ranks = [q for q in chess.SQUARES if chess.square_rank(q) in (0, 7)]
+        if apart >= TOLD_APART or all(silhouette.oblique(self.maps, q) for q in ranks):
+            return None
+        return cast_shadow.learn(self.look, self.maps, lk.channels(image), board)
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
