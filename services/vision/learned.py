@@ -160,6 +160,11 @@ SHADOW_AGREE_CONF = 0.3
 (cast_shadow) names the same type and both type confidences are at least this. On the
 Staunton cell's white promotions (seeds 1-6, 530 of them, and 352 right after learning at
 seed 1) the highest a wrong type agreed at was 0.24 (a knight's shadow like a bishop's)."""
+SHADOW_CLEAR_CONF = 0.5
+"""... or where the shadow's type confidence is at least this and the patch's at least
+SHADOW_CLEAR_PATCH (the same images: wrong knights agreed with the shadow at 0.45-0.5 and the
+patch at 0.13, or the shadow above 0.5 and the patch at 0.07)."""
+SHADOW_CLEAR_PATCH = 0.15
 
 
 @dataclass(frozen=True)
@@ -865,8 +870,9 @@ class LearnedVision:
         self, typed: tuple[str, float, float, str | None], a_img: np.ndarray
     ) -> tuple[str, float, float, str | None] | None:
         """The patch's type `typed` (bounded by the move's) where the promoted piece's cast
-        shadow names the same type and both type confidences reach SHADOW_AGREE_CONF, its
-        confidence and margin the lesser of the two; None otherwise."""
+        shadow names the same type and both type confidences reach SHADOW_AGREE_CONF, or the
+        shadow's SHADOW_CLEAR_CONF and the patch's SHADOW_CLEAR_PATCH; its confidence and
+        margin the lesser of the two; None otherwise."""
         assert self.maps is not None and self.look is not None
         if self._shadows is None:
             return None
@@ -877,7 +883,9 @@ class LearnedVision:
         if len(ranked) < 2:
             return None
         shadow = _ranked_type(typed[0], ranked, 0.0)
-        if shadow[0] != typed[0] or min(shadow[1], typed[1]) < SHADOW_AGREE_CONF:
+        both = min(shadow[1], typed[1]) >= SHADOW_AGREE_CONF
+        clear = shadow[1] >= SHADOW_CLEAR_CONF and typed[1] >= SHADOW_CLEAR_PATCH
+        if shadow[0] != typed[0] or not (both or clear):
             return None
         return shadow if shadow[1] < typed[1] else typed
 
