@@ -104,13 +104,20 @@ def _lit(look: Look, maps: SquareMaps, img: np.ndarray, xy: np.ndarray) -> np.nd
     out[on] = look.level[r * 8 + f].mean(axis=1) * look.gain * own
     axis = np.argmax(np.abs(u), axis=1)
     bins = np.round(u[np.arange(len(u)), axis] / STEP).astype(int)
+    if on.all():
+        return out
+    keys, which = np.unique(np.column_stack([axis, bins])[~on], axis=0, return_inverse=True)
     along = np.linspace(-4.5, 4.5, 37)
-    for a, b in set(zip(axis[~on].tolist(), bins[~on].tolist(), strict=True)):
-        row = np.zeros((len(along), 2))
-        row[:, a], row[:, 1 - a] = b * STEP, along
-        px, inside = _ground(maps, img, row * s)
-        lit = np.percentile(_brightness(img, px[inside]), LIT_PCT) if inside.any() else 1.0
-        out[~on & (axis == a) & (bins == b)] = lit
+    rows = np.zeros((len(keys), len(along), 2))
+    pick = np.arange(len(keys))
+    rows[pick, :, keys[:, 0]] = (keys[:, 1] * STEP)[:, None]
+    rows[pick, :, 1 - keys[:, 0]] = along[None, :]
+    px, inside = _ground(maps, img, rows.reshape(-1, 2) * s)
+    seen = np.where(inside, _brightness(img, px), np.nan).reshape(len(keys), len(along))
+    lit = np.full(len(keys), 1.0)
+    some = inside.reshape(len(keys), len(along)).any(axis=1)
+    lit[some] = np.nanpercentile(seen[some], LIT_PCT, axis=1)
+    out[~on] = lit[which.ravel()]
     return out
 
 
