@@ -27,7 +27,7 @@ from services.vision.learned import (
     MoveResult,
 )
 from services.vision.look import PROMOTION_TYPES, channels
-from tests.vision_cellfiles import ROOT, cell_world, intrinsics
+from tests.vision_cellfiles import ROOT, cell_world, intrinsics, random_cells
 from tests.vision_scenes import Scene
 
 STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
@@ -295,3 +295,21 @@ def test_a_cell_whose_pale_pawns_cast_no_shadow_learns_no_lamp() -> None:
     staunton, first = _learned_at_start(cellfile.load_cell(STAUNTON), 1)
     assert staunton.look is not None and staunton.maps is not None
     assert cast_shadow.learn(staunton.look, staunton.maps, channels(first), board) is not None
+
+
+def test_back_rank_shadows_that_reach_a_neighbour_are_no_exemplars() -> None:
+    """Under a low lamp beside the a-file (`bench_vision.py --cell-file deploy/cells/paper.toml
+    --randomize 4 --seed 90417`, its second cell) each of white's back-rank pieces casts its
+    shadow along the rank onto its neighbour: as exemplars they had a black knight promotion,
+    c2b1n, confirmed as a rook. A start shadow that reaches another piece is no exemplar, so
+    rank 1 keeps none; black's rank 8, whose queen's side shadows fall clear, keeps one of
+    every type."""
+    cell = random_cells(4, 90417, (cellfile.load_cell(PAPER),))[1]
+    vision, image = _learned_at_start(cell, 90417)
+    assert vision.look is not None and vision.maps is not None
+    board, img = chess.Board(), channels(image)
+    shadows = cast_shadow.learn(vision.look, vision.maps, img, board)
+    assert shadows is not None and sorted(shadows.refs) == [7]
+    rank1 = [q for q in chess.SQUARES if chess.square_rank(q) == 0]
+    seen = [cast_shadow.measure(vision.look, vision.maps, img, q, shadows.foot) for q in rank1]
+    assert all(m is not None for m in seen)  # the trap: every one casts a shadow

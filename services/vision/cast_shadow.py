@@ -47,6 +47,13 @@ TIP_BACK = (0.1, 0.2, 0.35)
 SCALE = np.array([0.5, 0.08, 0.08, 0.08])
 """Spread of each measure (length per 100 squares from the foot; widths in squares): the
 distance to an exemplar sums the differences over these."""
+CLEAR_T = 0.5
+"""A shadow clear of other pieces is so from this far along it (squares: beyond the piece's
+own body, which an 8 mm offset takes into a neighbour's square) ..."""
+CLEAR_W = 0.25
+"""... and this near its line (squares: a neighbour's dark body beside it may join it) ..."""
+CLEAR_R = 0.35
+"""... comes no nearer another piece's square's centre than this (squares: its body)."""
 EDGE_NEAR = 4
 """Steps (STEP each: 0.1 squares in all) about a shadow's end within which a step in the
 ground's light makes its length a least one."""
@@ -133,12 +140,18 @@ def _ratio(
 
 
 def measure(
-    look: Look, maps: SquareMaps, img: np.ndarray, square: int, foot: np.ndarray
+    look: Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    square: int,
+    foot: np.ndarray,
+    others: set[int] | None = None,
 ) -> tuple[np.ndarray, bool] | None:
     """The shadow of the piece on `square`: its length per 100 squares of the piece's
     distance from the lamp's foot and its width TIP_BACK before its end (squares), and
     whether the frame's edge cuts it (its length is then a least one); None where no dark
-    region starts at the piece."""
+    region starts at the piece, or where it reaches the piece on one of the squares `others`
+    (its body joins the shadow, or the shadow falls on it)."""
     s = maps.pose.square_m
     c = np.array(sampling.square_xy(square, s))
     away = c - foot
@@ -154,11 +167,22 @@ def measure(
     if not ids:
         return None
     shadow = np.isin(labels, ids)
+    core = shadow & (RAY_T[:, None] >= CLEAR_T) & (np.abs(RAY_W)[None, :] <= CLEAR_W)
+    if others and _near_pieces(xy[core], s, others):
+        return None
     tip = int(np.nonzero(shadow.any(axis=1))[0].max())
     cut = tip == len(RAY_T) - 1 or not inside.reshape(mask.shape)[tip + 1].all()
     cut = cut or _at_edge(look, maps, img, xy[:, len(RAY_W) // 2], tip)
     widths = [shadow[max(tip - round(b / STEP), 0)].sum() * STEP for b in TIP_BACK]
     return np.array([RAY_T[tip] * s / n * 100, *widths]), bool(cut)
+
+
+def _near_pieces(xy: np.ndarray, s: float, squares: set[int]) -> bool:
+    """Whether any board-plane point (metres) lies within CLEAR_R of these squares' centres
+    (where their pieces stand)."""
+    centres = np.array([sampling.square_xy(q, s) for q in squares])
+    d = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=2)
+    return bool((d < CLEAR_R * s).any())
 
 
 def _at_edge(look: Look, maps: SquareMaps, img: np.ndarray, line: np.ndarray, tip: int) -> bool:
@@ -216,7 +240,9 @@ def learn(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> 
     """The lamp's foot and the shadows of the known position's back-rank pieces; None where
     the paler side's pawns do not cast shadows (LAMP_PAWNS of them: a dark piece's own body
     is dark, a pale one's shadow is what is dark beside it; the paper cell's headlight casts
-    none: 1 of 8 seen), or neither back rank shows the shadow of every promotion type."""
+    none: 1 of 8 seen), or neither back rank shows the shadow of every promotion type clear
+    of the other pieces (a low lamp beside the board casts a back-rank piece's shadow on its
+    neighbours: on a random cell c2b1n was confirmed as a rook)."""
     foot = fit_foot(look, maps, img, board)
     pale = bool(look.centroids["white"].mean() >= look.centroids["black"].mean())
     pawns = [q for q, p in board.piece_map().items() if p == chess.Piece(chess.PAWN, pale)]
@@ -230,7 +256,7 @@ def learn(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> 
             piece = board.piece_at(sq)
             if piece is None or piece.piece_type not in PROMOTION_TYPES:
                 continue
-            m = measure(look, maps, img, sq, foot)
+            m = measure(look, maps, img, sq, foot, set(board.piece_map()) - {sq})
             if m is not None:
                 got.append((piece.piece_type, m[0], m[1]))
         if {t for t, _, _ in got} >= set(PROMOTION_TYPES):
