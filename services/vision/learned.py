@@ -800,20 +800,7 @@ class LearnedVision:
                 )
             return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
-            # obliquely the start position's patches are those of pieces half hidden by the
-            # one in front: only a clear patch is taken
-            floor = self._patch_floor(board.turn)
-            floor = floor if sil is None else max(floor, SIDE_CONFIRM_CONF)
-            if self._leans_apart(board.turn, move.to_square):
-                floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
-            typed = self._promotion(best, board, a_img, conf, margin, runner)
-            if typed[1] < floor and sil is None:
-                shadow = self._by_shadow(typed, a_img)
-                if shadow is not None:
-                    return shadow
-            if typed[1] < floor:
-                return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
-            return typed
+            return self._by_patch(best, board, a_img, (conf, margin, runner), sil is None)
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
@@ -865,6 +852,30 @@ class LearnedVision:
             f"one of each type and {SIDE_FEW_KNIGHT} of the knight are needed)",
             {},
         )
+
+    def _by_patch(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        move_read: tuple[float, float, str | None],
+        above: bool,
+    ) -> tuple[str, float, float, str | None] | MoveResult:
+        """The promotion typed by its patch, refused below the floor (obliquely the start
+        position's patches are those of pieces half hidden by the one in front: only a clear
+        patch is taken); from above, below the floor, by the patch and the cast shadow
+        agreeing (_by_shadow). `move_read`: the move's confidence, margin and runner-up."""
+        floor = self._patch_floor(board.turn)
+        floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
+        if self._leans_apart(board.turn, chess.Move.from_uci(best).to_square):
+            floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
+        typed = self._promotion(best, board, a_img, *move_read)
+        shadow = self._by_shadow(typed, a_img) if typed[1] < floor and above else None
+        if shadow is not None:
+            return shadow
+        if typed[1] < floor:
+            return _unclear_promotion(typed[0], typed[3], typed[1], typed[2], "patch", floor)
+        return typed
 
     def _by_shadow(
         self, typed: tuple[str, float, float, str | None], a_img: np.ndarray
