@@ -241,8 +241,10 @@ class LearnedVision:
         self.heights: dict[tuple[bool, int], float] = {}
         """(colour, type) -> the tallest side view (squares) confirmed moves showed of it."""
         self._shadows: cast_shadow.Shadows | None = None
-        """The lamp's foot and the start's back-rank shadows (learned where the start pieces'
-        patches are not told apart)."""
+        """The lamp's foot and the start's back-rank shadows (learned on first use, _lamp)."""
+        self._shadows_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
+        """What _lamp learns them from (the look as learned, its maps, image and position),
+        where a promotion may be typed by its shadow (_casts_shadows)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -274,7 +276,8 @@ class LearnedVision:
             PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
         )
         self._learn_views(image, board, apart)
-        self._shadows = self._learn_shadows(image, board, apart)
+        self._shadows = None
+        self._shadows_from = self._off_from if self._casts_shadows(apart) else None
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
@@ -290,17 +293,23 @@ class LearnedVision:
         if any(self._by_view.values()):
             self._views.learn(self.look, self.maps, lk.channels(image), board)
 
-    def _learn_shadows(
-        self, image: np.ndarray, board: chess.Board, apart: float
-    ) -> cast_shadow.Shadows | None:
-        """The lamp's foot and the start's back-rank shadows, where a promotion may be typed
-        by its shadow: the start pieces' patches are not told apart (`apart`) and the camera
-        sees a promotion square from nearly above (obliquely the side view types it)."""
-        assert self.look is not None and self.maps is not None
+    def _casts_shadows(self, apart: float) -> bool:
+        """Whether a promotion may be typed by its cast shadow: the start pieces' patches are
+        not told apart (`apart`) and the camera sees a promotion square from nearly above
+        (obliquely the side view types it)."""
+        assert self.maps is not None
         ranks = [q for q in chess.SQUARES if chess.square_rank(q) in (0, 7)]
-        if apart >= TOLD_APART or all(silhouette.oblique(self.maps, q) for q in ranks):
-            return None
-        return cast_shadow.learn(self.look, self.maps, lk.channels(image), board)
+        maps = self.maps
+        return apart < TOLD_APART and not all(silhouette.oblique(maps, q) for q in ranks)
+
+    def _lamp(self) -> cast_shadow.Shadows | None:
+        """The lamp's foot and the start's back-rank shadows, learned on first use (a
+        promotion the patch leaves unclear) from the learning image as learned: 0.25-0.33 s
+        of CPU, more than the look takes."""
+        if self._shadows_from is not None:
+            self._shadows = cast_shadow.learn(*self._shadows_from)
+            self._shadows_from = None
+        return self._shadows
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
@@ -885,12 +894,11 @@ class LearnedVision:
         shadow's SHADOW_CLEAR_CONF and the patch's SHADOW_CLEAR_PATCH; its confidence and
         margin the lesser of the two; None otherwise."""
         assert self.maps is not None and self.look is not None
-        if self._shadows is None:
+        shadows = self._lamp()
+        if shadows is None:
             return None
         square = chess.parse_square(typed[0][2:4])
-        ranked = cast_shadow.rank(
-            self._shadows, self.look, self.maps, a_img, square, PROMOTION_TYPES
-        )
+        ranked = cast_shadow.rank(shadows, self.look, self.maps, a_img, square, PROMOTION_TYPES)
         if len(ranked) < 2:
             return None
         shadow = _ranked_type(typed[0], ranked, 0.0)
