@@ -17,7 +17,9 @@ import pytest
 from services.common import cell as cellfile
 from services.vision import cast_shadow, radial_view
 from services.vision.learned import (
+    PROMOTION_MIN_CONF,
     PROMOTION_MIN_CONF_FEW,
+    PROMOTION_MIN_CONF_FEW_APART,
     PROMOTION_MIN_CONF_UNSURE,
     SHADOW_AGREE_CONF,
     VIEW_FEW,
@@ -263,6 +265,32 @@ def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -
     assert r.desync_squares == ("f8",)
     assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
     assert PROMOTION_MIN_CONF_UNSURE <= r.confidence < PROMOTION_MIN_CONF_FEW  # the trap is set
+
+
+PAPER_FEW_FEN = "1r6/1KP1k3/8/8/B7/8/8/8 w - - 0 1"
+"""A white bishop promotion capturing on b8 of `bench_vision.py --cell-file
+deploy/cells/paper.toml --plies 200 --per-kind 4` (no random plies: read right after
+learning); its images, as the bench rendered them, are in
+tests/data/vision/paper_promotion_*.png."""
+
+
+def test_right_after_learning_the_paper_cell_types_a_promotion_only_when_clear() -> None:
+    """The paper cell's start pieces are told apart, so its floor is PROMOTION_MIN_CONF; but
+    with only the start position's patches, 84 of its 704 promotions came out another type,
+    up to 0.28, and c7b8b was confirmed as a knight at 0.15. While the read type or the
+    runner-up has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW_APART, and
+    the move is refused naming b8."""
+    cell = cellfile.load_cell(PAPER)
+    first, before, after = (
+        _image(f"paper_promotion_{n}.png") for n in ("first", "before", "after")
+    )
+    vision = LearnedVision(intrinsics(cell))
+    vision.learn(first, chess.STARTING_FEN)
+    r = vision.detect_move(PAPER_FEW_FEN, before, after)
+    assert r.move_uci is None, f"confirmed {r.move_uci}"
+    assert r.desync_squares == ("b8",)
+    assert f"below {PROMOTION_MIN_CONF_FEW_APART})" in r.reason, r.reason
+    assert PROMOTION_MIN_CONF <= r.confidence < PROMOTION_MIN_CONF_FEW_APART  # the trap is set
 
 
 SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"

@@ -99,6 +99,10 @@ PROMOTION_MIN_CONF_FEW = 0.5
 """The same while a type of the mover's colour has only the start position's patches (right
 after learning the Staunton cell, white types were read wrong up to 0.43 at seeds 2 and 6,
 right ones from 0.41; after the bench's 300 plies no wrong one above 0.3)."""
+PROMOTION_MIN_CONF_FEW_APART = 0.3
+"""The same on a cell whose start pieces are told apart (the paper cell: right after learning,
+its promotions at every square, --per-kind 4, had 84 of 704 typed wrong, up to 0.28, 14 of
+them above PROMOTION_MIN_CONF)."""
 TOLD_APART = 0.55
 """Share of the start's rooks, bishops and knights typed right with their own exemplars
 left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
@@ -742,15 +746,19 @@ class LearnedVision:
         few = self._views.fewest(color, PROMOTION_TYPES) < VIEW_FEW
         return VIEW_MIN_CONF_FEW if few else VIEW_MIN_CONF
 
-    def _patch_floor(self, color: bool) -> float:
-        """The patch's type confidence below which a promotion is refused: the learned floor,
-        and on a cell whose start pieces are not told apart PROMOTION_MIN_CONF_FEW while a
-        type of the colour has fewer than VIEW_FEW patches (the start position's alone)."""
+    def _patch_floor(self, color: bool, kinds: tuple[int, ...]) -> float:
+        """The patch's type confidence below which a promotion is refused: the learned floor;
+        PROMOTION_MIN_CONF_FEW_APART on a cell whose start pieces are told apart while one of
+        `kinds` (the read type and the runner-up) has fewer than VIEW_FEW patches (the start
+        position's alone), PROMOTION_MIN_CONF_FEW on one whose are not while any type of the
+        colour has."""
         assert self.look is not None
+        patches = self.look.patches
         if self._promotion_floor < PROMOTION_MIN_CONF_UNSURE:
-            return self._promotion_floor
-        fewest = min(len(self.look.patches.get((color, t), [])) for t in PROMOTION_TYPES)
-        return PROMOTION_MIN_CONF_FEW if fewest < VIEW_FEW else self._promotion_floor
+            few = min(len(patches.get((color, t), [])) for t in kinds) < VIEW_FEW
+            return PROMOTION_MIN_CONF_FEW_APART if few else self._promotion_floor
+        few = min(len(patches.get((color, t), [])) for t in PROMOTION_TYPES) < VIEW_FEW
+        return PROMOTION_MIN_CONF_FEW if few else self._promotion_floor
 
     def _promotion_by_view(
         self,
@@ -874,11 +882,12 @@ class LearnedVision:
         position's patches are those of pieces half hidden by the one in front: only a clear
         patch is taken); from above, below the floor, by the patch and the cast shadow
         agreeing (_by_shadow). `move_read`: the move's confidence, margin and runner-up."""
-        floor = self._patch_floor(board.turn)
+        typed = self._promotion(best, board, a_img, *move_read)
+        kinds = tuple(chess.Move.from_uci(u).promotion or chess.QUEEN for u in typed[::3] if u)
+        floor = self._patch_floor(board.turn, kinds)
         floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
         if self._leans_apart(board.turn, chess.Move.from_uci(best).to_square):
             floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
-        typed = self._promotion(best, board, a_img, *move_read)
         shadow = self._by_shadow(typed, a_img) if typed[1] < floor and above else None
         if shadow is not None:
             return shadow
