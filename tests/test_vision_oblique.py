@@ -194,21 +194,30 @@ def test_right_after_learning_an_oblique_promotion_the_patch_cannot_type_is_refu
         assert "patch" in r.reason
 
 
+def _queen_promotion(
+    tournament: Tournament, kinds: str
+) -> tuple[LearnedVision, str, np.ndarray, np.ndarray, sv.Silhouette]:
+    """A vision taught white's `kinds`, the fen, images and side view of a d7d8q promotion
+    it has read once (so its change mask is set)."""
+    scene, vision = _learned(tournament, kinds, white=True)
+    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8q"))
+    after = scene.world.render()
+    vision.detect_move(fen, before, after)
+    own = vision._side_view(chess.Board(fen), chess.Move.from_uci("d7d8q"), after)
+    assert own is not None and own.shows.any()
+    return vision, fen, before, after, own
+
+
 def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
     tournament: Tournament,
 ) -> None:
     """The queen promotion's own outline kept as the queen's, one outline of the rook and
     the bishop: confirmed only once SIDE_FEW_KNIGHT outlines of the knight are kept too (a
     knight's outline changes as it turns), and refused while the bishop has none."""
-    scene, vision = _learned(tournament, "r", white=True)
-    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
-    scene.reset(fen)
-    before = scene.world.render()
-    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8q"))
-    after = scene.world.render()
-    vision.detect_move(fen, before, after)  # refused: only rooks seen; the change mask is set
-    own = vision._side_view(chess.Board(fen), chess.Move.from_uci("d7d8q"), after)
-    assert own is not None and own.shows.any()
+    vision, fen, before, after, own = _queen_promotion(tournament, "r")
     rook = vision._sides.kept[(True, chess.ROOK)]
     assert rook
     other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)  # far from the queen's
@@ -239,15 +248,7 @@ def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_c
     """Kept outlines that rank a queen promotion a queen, the knight next, at a confidence
     between SIDE_CONFIRM_CONF and SIDE_KNIGHT_CONF: refused (a knight's outlines, turned
     every way, come near other types' by chance); with the knight ranked last, confirmed."""
-    scene, vision = _learned(tournament, "", white=True)
-    fen = f"7k/{_pawn_rank('d')}/8/8/8/8/8/K7 w - - 0 1"
-    scene.reset(fen)
-    before = scene.world.render()
-    scene.play(chess.Board(fen), chess.Move.from_uci("d7d8q"))
-    after = scene.world.render()
-    vision.detect_move(fen, before, after)  # the change mask is set
-    own = vision._side_view(chess.Board(fen), chess.Move.from_uci("d7d8q"), after)
-    assert own is not None
+    vision, fen, before, after, own = _queen_promotion(tournament, "")
     far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
 
     def dist(a: sv.Silhouette) -> float:

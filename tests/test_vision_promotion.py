@@ -247,6 +247,15 @@ def _image(name: str) -> np.ndarray:
     return np.asarray(image)
 
 
+def _fixture_read(cell_file: Path, prefix: str, fen: str) -> MoveResult:
+    """The ply of fixtures `prefix`_before and _after read by a vision learned from
+    `prefix`_first, the images of `bench_vision.py` on that cell file."""
+    first, before, after = (_image(f"{prefix}_{n}.png") for n in ("first", "before", "after"))
+    vision = LearnedVision(intrinsics(cellfile.load_cell(cell_file)))
+    vision.learn(first, chess.STARTING_FEN)
+    return vision.detect_move(fen, before, after)
+
+
 def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -> None:
     """Boxwood is typed by its patch; with only the start position's patches, f7f8b comes out
     a rook at a confidence above the Staunton cell's floor of 0.4 (confirmed, a wrong move):
@@ -254,13 +263,7 @@ def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -
     move is refused naming f8. Its cast shadow names the rook too, but at 0.2, below
     SHADOW_AGREE_CONF (at 0.42 where a shadow's end at the frame's edge, beyond which it
     falls on the table, was taken for the piece's)."""
-    cell = cellfile.load_cell(STAUNTON)
-    first, before, after = (
-        _image(f"staunton_promotion_{n}.png") for n in ("first", "before", "after")
-    )
-    vision = LearnedVision(intrinsics(cell))
-    vision.learn(first, chess.STARTING_FEN)
-    r = vision.detect_move(FEW_FEN, before, after)
+    r = _fixture_read(STAUNTON, "staunton_promotion", FEW_FEN)
     assert r.move_uci is None, f"confirmed {r.move_uci}"
     assert r.desync_squares == ("f8",)
     assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
@@ -280,13 +283,7 @@ def test_right_after_learning_the_paper_cell_types_a_promotion_only_when_clear()
     up to 0.28, and c7b8b was confirmed as a knight at 0.15. While the read type or the
     runner-up has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW_APART, and
     the move is refused naming b8."""
-    cell = cellfile.load_cell(PAPER)
-    first, before, after = (
-        _image(f"paper_promotion_{n}.png") for n in ("first", "before", "after")
-    )
-    vision = LearnedVision(intrinsics(cell))
-    vision.learn(first, chess.STARTING_FEN)
-    r = vision.detect_move(PAPER_FEW_FEN, before, after)
+    r = _fixture_read(PAPER, "paper_promotion", PAPER_FEW_FEN)
     assert r.move_uci is None, f"confirmed {r.move_uci}"
     assert r.desync_squares == ("b8",)
     assert f"below {PROMOTION_MIN_CONF_FEW_APART})" in r.reason, r.reason
