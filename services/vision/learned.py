@@ -226,8 +226,11 @@ class LearnedVision:
         self._first_patches: board_read.Patches = {}
         """The patches learned from the known position (the bank keeps them all game)."""
         self._off: OffCentre | None = None
+        """How this cell's pieces' offsets are measured (chosen on first use,
+        off_centre_measure)."""
         self._off_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
-        """How this cell's pieces' offsets are measured (learned with the look)."""
+        """What off_centre_measure chooses it from (the look as learned, its maps, image and
+        position)."""
         self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
         """The type confidence below which a promotion is refused (learned with the look)."""
         self._tops: board_read.TopBank | None = None
@@ -753,11 +756,11 @@ class LearnedVision:
         position's alone), PROMOTION_MIN_CONF_FEW on one whose are not while any type of the
         colour has."""
         assert self.look is not None
-        patches = self.look.patches
+        kept = {t: len(self.look.patches.get((color, t), [])) for t in PROMOTION_TYPES}
         if self._promotion_floor < PROMOTION_MIN_CONF_UNSURE:
-            few = min(len(patches.get((color, t), [])) for t in kinds) < VIEW_FEW
+            few = min(kept[t] for t in kinds) < VIEW_FEW
             return PROMOTION_MIN_CONF_FEW_APART if few else self._promotion_floor
-        few = min(len(patches.get((color, t), [])) for t in PROMOTION_TYPES) < VIEW_FEW
+        few = min(kept.values()) < VIEW_FEW
         return PROMOTION_MIN_CONF_FEW if few else self._promotion_floor
 
     def _promotion_by_view(
@@ -1619,9 +1622,16 @@ def _piece_gains(
         sqs = [s for s, p in board.piece_map().items() if p.color == color]
         if len(sqs) < PIECE_GAIN_SQUARES:
             continue
-        bv = sampling.sample(b_img, maps.axis_px[sqs]).astype(np.float64)
-        av = sampling.sample(a_img, maps.axis_px[sqs]).astype(np.float64)
-        out[color] = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
+        out[color] = _median_ratio(b_img, a_img, maps.axis_px[sqs])
+    return out
+
+
+def _median_ratio(b_img: np.ndarray, a_img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Per channel, the median over squares of the median after / before ratio of their
+    sample points (`pts`: squares x points x 2)."""
+    bv = sampling.sample(b_img, pts).astype(np.float64)
+    av = sampling.sample(a_img, pts).astype(np.float64)
+    out: np.ndarray = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
     return out
 
 
@@ -1634,10 +1644,7 @@ def _board_gain(
     lamps, a frame's flicker changed the box by 8 % and left the board as it was, and every
     light square was taken for a change."""
     sqs = [s for s in chess.SQUARES if board.piece_at(s) is None]
-    bv = sampling.sample(b_img, maps.base_px[sqs]).astype(np.float64)
-    av = sampling.sample(a_img, maps.base_px[sqs]).astype(np.float64)
-    out: np.ndarray = np.median(np.median((av + 1.0) / (bv + 1.0), axis=1), axis=0)
-    return out
+    return _median_ratio(b_img, a_img, maps.base_px[sqs])
 
 
 PIECE_GAIN_SQUARES = 4
