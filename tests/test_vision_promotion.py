@@ -256,6 +256,15 @@ def _fixture_read(cell_file: Path, prefix: str, fen: str) -> MoveResult:
     return vision.detect_move(fen, before, after)
 
 
+def _assert_refused_below(r: MoveResult, square: str, floor: float, trap: float) -> None:
+    """The promotion was refused naming `square`, below the patch floor `floor`, at a type
+    confidence from `trap` (the floor it would have passed: the trap is set)."""
+    assert r.move_uci is None, f"confirmed {r.move_uci}"
+    assert r.desync_squares == (square,)
+    assert f"below {floor})" in r.reason, r.reason
+    assert trap <= r.confidence < floor
+
+
 def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -> None:
     """Boxwood is typed by its patch; with only the start position's patches, f7f8b comes out
     a rook at a confidence above the Staunton cell's floor of 0.4 (confirmed, a wrong move):
@@ -264,10 +273,7 @@ def test_right_after_learning_a_white_promotion_takes_the_higher_patch_floor() -
     SHADOW_AGREE_CONF (at 0.42 where a shadow's end at the frame's edge, beyond which it
     falls on the table, was taken for the piece's)."""
     r = _fixture_read(STAUNTON, "staunton_promotion", FEW_FEN)
-    assert r.move_uci is None, f"confirmed {r.move_uci}"
-    assert r.desync_squares == ("f8",)
-    assert f"below {PROMOTION_MIN_CONF_FEW})" in r.reason, r.reason
-    assert PROMOTION_MIN_CONF_UNSURE <= r.confidence < PROMOTION_MIN_CONF_FEW  # the trap is set
+    _assert_refused_below(r, "f8", PROMOTION_MIN_CONF_FEW, PROMOTION_MIN_CONF_UNSURE)
 
 
 PAPER_FEW_FEN = "1r6/1KP1k3/8/8/B7/8/8/8 w - - 0 1"
@@ -284,10 +290,7 @@ def test_right_after_learning_the_paper_cell_types_a_promotion_only_when_clear()
     runner-up has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW_APART, and
     the move is refused naming b8."""
     r = _fixture_read(PAPER, "paper_promotion", PAPER_FEW_FEN)
-    assert r.move_uci is None, f"confirmed {r.move_uci}"
-    assert r.desync_squares == ("b8",)
-    assert f"below {PROMOTION_MIN_CONF_FEW_APART})" in r.reason, r.reason
-    assert PROMOTION_MIN_CONF <= r.confidence < PROMOTION_MIN_CONF_FEW_APART  # the trap is set
+    _assert_refused_below(r, "b8", PROMOTION_MIN_CONF_FEW_APART, PROMOTION_MIN_CONF)
 
 
 SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"
