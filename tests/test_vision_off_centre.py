@@ -74,7 +74,7 @@ def test_black_is_measured_by_its_footprint_and_white_by_its_top(
 ) -> None:
     """A black piece's walls are black (its footprint is its base); a white piece's lit walls
     look like a light square, so its top and its learned height are used."""
-    off = game[1]._off
+    off = game[1].off_centre_measure
     assert off is not None
     assert off.footprint == {chess.WHITE: False, chess.BLACK: True}
     heights = [off.height_m[(chess.WHITE, t)] for t in (chess.PAWN, chess.BISHOP, chess.KING)]
