@@ -29,7 +29,7 @@ from services.vision.learned import (
     MoveResult,
 )
 from services.vision.look import PROMOTION_TYPES, channels
-from tests.vision_cellfiles import ROOT, cell_world, intrinsics, random_cells
+from tests.vision_cellfiles import ROOT, SHIPPED, cell_world, intrinsics, random_cells
 from tests.vision_scenes import Scene
 
 STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
@@ -247,11 +247,13 @@ def _image(name: str) -> np.ndarray:
     return np.asarray(image)
 
 
-def _fixture_read(cell_file: Path, prefix: str, fen: str) -> MoveResult:
+def _fixture_read(cell: Path | cellfile.Cell, prefix: str, fen: str) -> MoveResult:
     """The ply of fixtures `prefix`_before and _after read by a vision learned from
-    `prefix`_first, the images of `bench_vision.py` on that cell file."""
+    `prefix`_first, the images of `bench_vision.py` on that cell (or cell file)."""
     first, before, after = (_image(f"{prefix}_{n}.png") for n in ("first", "before", "after"))
-    vision = LearnedVision(intrinsics(cellfile.load_cell(cell_file)))
+    vision = LearnedVision(
+        intrinsics(cell if isinstance(cell, cellfile.Cell) else cellfile.load_cell(cell))
+    )
     vision.learn(first, chess.STARTING_FEN)
     return vision.detect_move(fen, before, after)
 
@@ -291,6 +293,24 @@ def test_right_after_learning_the_paper_cell_types_a_promotion_only_when_clear()
     the move is refused naming b8."""
     r = _fixture_read(PAPER, "paper_promotion", PAPER_FEW_FEN)
     _assert_refused_below(r, "b8", PROMOTION_MIN_CONF_FEW_APART, PROMOTION_MIN_CONF)
+
+
+DARK_UNDER_LAMP = random_cells(6, 20261228, tuple(cellfile.load_cell(p) for p in SHIPPED))[4]
+"""`bench_vision.py --cell-file shipped --randomize 6 --seed 20261228`'s fifth cell: a dark
+board in a dark frame about the paper cell, under a lamp whose shadows are as dark as its
+black pieces. tests/data/vision/dark_lamp_first.png is the bench's learning image;
+dark_lamp_before and _after show DARK_FEN's h2h1q."""
+DARK_FEN = "8/8/4K3/8/8/5k2/7p/8 b - - 0 1"
+
+
+def test_promotions_of_a_colour_not_told_apart_are_typed_only_when_clear() -> None:
+    """In the learning image 5 of white's 6 start rooks, bishops and knights are typed right
+    with their own exemplars left out and 2 of black's: both together passed TOLD_APART, and
+    after 190 plies the bench confirmed b2a1n as b2a1r at 0.23. Black's promotions are typed
+    as on a cell not told apart: right after learning the floor is PROMOTION_MIN_CONF_FEW,
+    and h2h1q, read at a confidence the told-apart floor passes, is refused naming h1."""
+    r = _fixture_read(DARK_UNDER_LAMP, "dark_lamp", DARK_FEN)
+    _assert_refused_below(r, "h1", PROMOTION_MIN_CONF_FEW, PROMOTION_MIN_CONF_FEW_APART)
 
 
 SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"

@@ -90,7 +90,8 @@ square either changes: the one that fits is taken, neither or both is a refusal.
 PROMOTION_MIN_CONF = 0.1
 """Below this type confidence a promotion is refused (a desync naming its square), not
 confirmed, on a cell whose start pieces are told apart (look.told_apart at least
-TOLD_APART): there no wrong type was read above 0.08."""
+TOLD_APART, the mover's colour's at least COLOUR_APART): there no wrong type was read above
+0.08."""
 PROMOTION_MIN_CONF_UNSURE = 0.4
 """The same on a cell whose start pieces are not told apart, each from the others where it
 stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
@@ -107,6 +108,11 @@ TOLD_APART = 0.55
 """Share of the start's rooks, bishops and knights typed right with their own exemplars
 left out from which a cell's promotions are trusted down to PROMOTION_MIN_CONF (start images
 at seeds 0-15: the paper cell 7 to 12 of 12, the Staunton cell 1 to 6)."""
+COLOUR_APART = 0.5
+"""... and the share of one colour's from which that colour's are (on the paper cell at
+seeds 0-15 each colour 3 to 6 of 6; seed 20261228's fifth random cell, a dark board under a
+lamp whose shadows are as dark as its black pieces, white 5 of 6 and black 2: it read a
+black knight promoted on a1 as a rook at 0.23)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
@@ -231,8 +237,9 @@ class LearnedVision:
         self._off_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
         """What off_centre_measure chooses it from (the look as learned, its maps, image and
         position)."""
-        self._promotion_floor = PROMOTION_MIN_CONF_UNSURE
-        """The type confidence below which a promotion is refused (learned with the look)."""
+        self._promotion_floor = {c: PROMOTION_MIN_CONF_UNSURE for c in (chess.WHITE, chess.BLACK)}
+        """Per colour, the type confidence below which a promotion is refused (learned with
+        the look)."""
         self._tops: board_read.TopBank | None = None
         """The black pieces' cross-sections learned from the known position (read_board's
         types of black pieces: their walls, black too, lengthen their patches)."""
@@ -278,10 +285,14 @@ class LearnedVision:
         # the look as learned: a confirmed move re-measures the light of the squares it empties
         as_learned = replace(self.look, level=self.look.level.copy())
         self._off_from = (as_learned, self.maps, lk.channels(image), board.copy(stack=False))
-        apart = lk.told_apart(self.look, self.maps, lk.channels(image), board)
-        self._promotion_floor = (
-            PROMOTION_MIN_CONF if apart >= TOLD_APART else PROMOTION_MIN_CONF_UNSURE
-        )
+        counts = lk.told_apart(self.look, self.maps, lk.channels(image), board)
+        apart = lk.share(counts)
+        self._promotion_floor = {
+            c: PROMOTION_MIN_CONF
+            if apart >= TOLD_APART and lk.share({c: counts[c]}) >= COLOUR_APART
+            else PROMOTION_MIN_CONF_UNSURE
+            for c in (chess.WHITE, chess.BLACK)
+        }
         self._learn_views(image, board, apart)
         self._shadows = None
         self._shadows_from = self._off_from if self._casts_shadows(apart) else None
@@ -757,11 +768,12 @@ class LearnedVision:
         colour has."""
         assert self.look is not None
         kept = {t: len(self.look.patches.get((color, t), [])) for t in PROMOTION_TYPES}
-        if self._promotion_floor < PROMOTION_MIN_CONF_UNSURE:
+        floor = self._promotion_floor[color]
+        if floor < PROMOTION_MIN_CONF_UNSURE:
             few = min(kept[t] for t in kinds) < VIEW_FEW
-            return PROMOTION_MIN_CONF_FEW_APART if few else self._promotion_floor
+            return PROMOTION_MIN_CONF_FEW_APART if few else floor
         few = min(kept.values()) < VIEW_FEW
-        return PROMOTION_MIN_CONF_FEW if few else self._promotion_floor
+        return PROMOTION_MIN_CONF_FEW if few else floor
 
     def _promotion_by_view(
         self,

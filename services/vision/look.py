@@ -302,13 +302,15 @@ def promoted_type(
 PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 
 
-def told_apart(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> float:
-    """Share of the known position's rooks, bishops and knights whose type promoted_type
-    reads right with the piece's own exemplars left out: whether a piece standing elsewhere
-    than where its type was learned is typed right (on the paper cell 7 to 12 of 12; on the
-    Staunton cell, whose key light shapes each piece by where it stands, 1 to 6)."""
+def told_apart(
+    look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
+) -> dict[bool, tuple[int, int]]:
+    """Per colour, how many of the known position's rooks, bishops and knights promoted_type
+    reads right with the piece's own exemplars left out, of how many: whether a piece standing
+    elsewhere than where its type was learned is typed right (on the paper cell 7 to 12 of 12;
+    on the Staunton cell, whose key light shapes each piece by where it stands, 1 to 6)."""
     seen: dict[tuple[bool, int], int] = {}
-    right = total = 0
+    counts = {chess.WHITE: [0, 0], chess.BLACK: [0, 0]}
     for sq, piece in board.piece_map().items():
         key = (piece.color, piece.piece_type)
         i = seen[key] = seen.get(key, -1) + 1
@@ -327,8 +329,15 @@ def told_apart(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
             piece.color,
             PROMOTION_TYPES,
         )
-        right += bool(ranked) and ranked[0][0] == piece.piece_type
-        total += 1
+        counts[piece.color][0] += bool(ranked) and ranked[0][0] == piece.piece_type
+        counts[piece.color][1] += 1
+    return {c: (right, total) for c, (right, total) in counts.items()}
+
+
+def share(counts: dict[bool, tuple[int, int]]) -> float:
+    """The share right of told_apart's counts over both colours (0 where none was tried)."""
+    right = sum(r for r, _ in counts.values())
+    total = sum(t for _, t in counts.values())
     return right / total if total else 0.0
 
 
