@@ -19,7 +19,7 @@ from services.common import cell as cellfile
 from services.vision import silhouette as sv
 from services.vision.learned import (
     SIDE_CONFIRM_CONF,
-    SIDE_FEW_KNIGHT,
+    SIDE_FEW,
     SIDE_KNIGHT_CONF,
     LearnedVision,
 )
@@ -215,14 +215,14 @@ def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
     tournament: Tournament,
 ) -> None:
     """The queen promotion's own outline kept as the queen's, one outline of the rook and
-    the bishop: confirmed only once SIDE_FEW_KNIGHT outlines of the knight are kept too (a
+    the bishop: confirmed only once SIDE_FEW outlines of the knight are kept too (a
     knight's outline changes as it turns), and refused while the bishop has none."""
     vision, fen, before, after, own = _queen_promotion(tournament, "r")
     rook = vision._sides.kept[(True, chess.ROOK)]
     assert rook
     other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)  # far from the queen's
     vision._sides.add((True, chess.QUEEN), own)
-    for _ in range(SIDE_FEW_KNIGHT - 1):
+    for _ in range(SIDE_FEW - 1):
         vision._sides.add((True, chess.KNIGHT), other)
     for kind in (chess.BISHOP, chess.KNIGHT, None):
         r = vision.detect_move(fen, before, after)
@@ -271,7 +271,7 @@ def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_c
         vision._sides = sv.SilhouetteBank()
         vision._sides.add((True, chess.QUEEN), _trimmed(own, q))
         for t in (chess.ROOK, chess.BISHOP, chess.KNIGHT):
-            for _ in range(SIDE_FEW_KNIGHT):
+            for _ in range(SIDE_FEW):
                 vision._sides.add((True, t), _trimmed(own, k) if t == near else far)
         r = vision.detect_move(fen, before, after)
         assert r.move_uci == kind, r.reason

@@ -236,18 +236,33 @@ def fit_foot(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) 
     return out
 
 
-def learn(look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board) -> Shadows | None:
-    """The lamp's foot and the shadows of the known position's back-rank pieces; None where
-    the paler side's pawns do not cast shadows (LAMP_PAWNS of them: a dark piece's own body
-    is dark, a pale one's shadow is what is dark beside it; the paper cell's headlight casts
-    none: 1 of 8 seen), or neither back rank shows the shadow of every promotion type clear
-    of the other pieces (a low lamp beside the board casts a back-rank piece's shadow on its
-    neighbours: on a random cell c2b1n was confirmed as a rook)."""
+def lamp_foot(
+    look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
+) -> np.ndarray | None:
+    """The lamp's foot (board-frame xy, metres); None where the paler side's pawns do not
+    cast shadows (LAMP_PAWNS of them: a dark piece's own body is dark, a pale one's shadow is
+    what is dark beside it; the paper cell's headlight casts none: 1 of 8 seen)."""
     foot = fit_foot(look, maps, img, board)
     pale = bool(look.centroids["white"].mean() >= look.centroids["black"].mean())
     pawns = [q for q, p in board.piece_map().items() if p == chess.Piece(chess.PAWN, pale)]
     cast = sum(measure(look, maps, img, q, foot) is not None for q in pawns)
-    if not pawns or cast < LAMP_PAWNS * len(pawns):
+    return foot if pawns and cast >= LAMP_PAWNS * len(pawns) else None
+
+
+def learn(
+    look: Look,
+    maps: SquareMaps,
+    img: np.ndarray,
+    board: chess.Board,
+    foot: np.ndarray | None = None,
+) -> Shadows | None:
+    """The lamp's foot (lamp_foot's, unless given) and the shadows of the known position's
+    back-rank pieces; None where there is no foot, or neither back rank shows the shadow of
+    every promotion type clear of the other pieces (a low lamp beside the board casts a
+    back-rank piece's shadow on its neighbours: on a random cell c2b1n was confirmed as a
+    rook)."""
+    foot = lamp_foot(look, maps, img, board) if foot is None else foot
+    if foot is None:
         return None
     refs: dict[int, list[tuple[int, np.ndarray, bool]]] = {}
     for rank in (0, 7):

@@ -138,15 +138,23 @@ LEAN_TOL_DEG = 3.0
 """Degrees off vertical by which a promotion square may be seen beyond (or short of) every
 start square of the mover's colour before its patch is trusted only from
 PROMOTION_MIN_CONF_UNSURE."""
+LIT_APART = 1.25
+"""How many times farther from the lamp's foot (or nearer) than every start square of the
+mover's colour a promotion square may lie before its patch is trusted only from
+PROMOTION_MIN_CONF_FEW."""
 STANDS_SHARE = 0.25
 """Share of a square's low samples showing a colour from which a piece of it stands there
 (LearnedVision._stands: a pawn on its square 0.39 obliquely, a queen 0.55)."""
-SIDE_FEW_KNIGHT = 2
+SIDE_FEW = 2
 """A promotion is typed by its side view only once the game has kept an outline of every
 promotion type of the mover's colour, and this many of its knight (a type not kept cannot be
 ruled out by the others' distances; a knight's outline changes as it turns: with one kept,
 seed 20261227's fourth random cell read two knight promotions and five bishop ones, the
-bishop never kept, as rook promotions)."""
+bishop never kept, as rook promotions), and of every type of the darker colour where the
+first image shows cast shadows (learn_check.CAST_SHADOWS: from the side a dark piece's
+outline takes in what is as dark behind it, and one kept may be a poor view of its type:
+under seed 20261230's low lamps its second and sixth random cells had kept black's queen
+once, from d8d7, and read 34 black promotions as another type, up to 0.81)."""
 SIDE_KNIGHT_CONF = 0.35
 """The same where the knight ranks first or second: its kept outlines, turned every way, come
 near another type's by chance (seed 20261228's second and fourth random cells confirmed two
@@ -257,8 +265,14 @@ class LearnedVision:
         self._shadows: cast_shadow.Shadows | None = None
         """The lamp's foot and the start's back-rank shadows (learned on first use, _lamp)."""
         self._shadows_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
-        """What _lamp learns them from (the look as learned, its maps, image and position),
-        where a promotion may be typed by its shadow (_casts_shadows)."""
+        """What _lamp learns them from (the look as learned, its maps, image and position)."""
+        self._foot: np.ndarray | None = None
+        """Board-frame xy (metres) of the point under the lamp (learned on first use, _lamp)."""
+        self._shadow_typing = False
+        """Whether a promotion the patch leaves unclear may be typed by its shadow
+        (_casts_shadows)."""
+        self._cast_shadows = False
+        """Whether the learning image shows cast shadows (learn_check.CAST_SHADOWS)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -294,8 +308,12 @@ class LearnedVision:
             for c in (chess.WHITE, chess.BLACK)
         }
         self._learn_views(image, board, apart)
-        self._shadows = None
-        self._shadows_from = self._off_from if self._casts_shadows(apart) else None
+        self._shadows = self._foot = None
+        self._shadows_from = self._off_from
+        self._shadow_typing = self._casts_shadows(apart)
+        empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
+        shade = learn_check.shadowed_share(self.look, self.maps, lk.channels(image), empty)
+        self._cast_shadows = shade >= learn_check.CAST_SHADOWS
         wrong, seen = self._learn_check(image, board)
         if wrong:
             self.look = None
@@ -322,12 +340,34 @@ class LearnedVision:
 
     def _lamp(self) -> cast_shadow.Shadows | None:
         """The lamp's foot and the start's back-rank shadows, learned on first use (a
-        promotion the patch leaves unclear) from the learning image as learned: 0.25-0.33 s
-        of CPU, more than the look takes."""
+        promotion) from the learning image as learned: 0.25-0.33 s of CPU, more than the
+        look takes."""
         if self._shadows_from is not None:
-            self._shadows = cast_shadow.learn(*self._shadows_from)
+            self._foot = cast_shadow.lamp_foot(*self._shadows_from)
+            self._shadows = cast_shadow.learn(*self._shadows_from, foot=self._foot)
             self._shadows_from = None
         return self._shadows
+
+    def _lit_apart(self, color: bool, square: int) -> bool:
+        """Whether `square` lies more than LIT_APART times farther from the lamp's foot, or
+        nearer, than every square of `color`'s start ranks, where its patches were learned
+        (a low lamp lights a piece's top and walls by its elevation there: under seed
+        20261230's fifth random cell's lamp, 0.41 m high beside white's side, white's
+        promotions on the eighth rank, twice as far from its foot as the first, were typed
+        wrong as often as right, up to 0.46, and 12 were confirmed as rooks); False where
+        the cell has no lamp."""
+        assert self.maps is not None
+        self._lamp()
+        if self._foot is None:
+            return False
+        side = self.maps.pose.square_m
+
+        def far(sq: int) -> float:
+            return float(np.linalg.norm(np.array(sampling.square_xy(sq, side)) - self._foot))
+
+        ranks = (0, 1) if color == chess.WHITE else (6, 7)
+        start = [far(chess.square(f, r)) for f in range(8) for r in ranks]
+        return far(square) > LIT_APART * max(start) or far(square) < min(start) / LIT_APART
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
@@ -804,7 +844,13 @@ class LearnedVision:
         after.push(move)
         occupied = set(board.piece_map()) | set(after.piece_map())
         return silhouette.silhouette_of(
-            self.look, self.maps, self._last_changed, a_img, move.to_square, board.turn, occupied
+            self.look,
+            self.maps,
+            self._last_changed,
+            a_img,
+            move.to_square,
+            board.turn,
+            occupied,
         )
 
     def _type_promotion(
@@ -869,9 +915,12 @@ class LearnedVision:
 
     def _too_few_sides(self, best: str, color: bool) -> MoveResult | None:
         """The refusal of a promotion while the game has kept no side view of one of the
-        mover's promotion types, or fewer than SIDE_FEW_KNIGHT of its knight; else None."""
+        mover's promotion types, or fewer than SIDE_FEW of its knight (of every type, for the
+        darker colour under cast shadows); else None."""
         kept = {t: len(self._sides.kept.get((color, t), [])) for t in PROMOTION_TYPES}
-        if all(n >= (SIDE_FEW_KNIGHT if t == chess.KNIGHT else 1) for t, n in kept.items()):
+        shaded = self._cast_shadows and self.look is not None and lk.darker(self.look) == color
+        need = {t: SIDE_FEW if t == chess.KNIGHT or shaded else 1 for t in kept}
+        if all(n >= need[t] for t, n in kept.items()):
             return None
         counts = ", ".join(f"{chess.piece_name(t)} {n}" for t, n in kept.items())
         return MoveResult(
@@ -881,7 +930,7 @@ class LearnedVision:
             0.0,
             (best[2:4],),
             f"{best[:4]}: too few side views kept to type the promoted piece ({counts}; "
-            f"one of each type and {SIDE_FEW_KNIGHT} of the knight are needed)",
+            f"needed: {', '.join(f'{chess.piece_name(t)} {n}' for t, n in need.items())})",
             {},
         )
 
@@ -901,9 +950,13 @@ class LearnedVision:
         kinds = tuple(chess.Move.from_uci(u).promotion or chess.QUEEN for u in typed[::3] if u)
         floor = self._patch_floor(board.turn, kinds)
         floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
-        if self._leans_apart(board.turn, chess.Move.from_uci(best).to_square):
+        square = chess.Move.from_uci(best).to_square
+        if self._leans_apart(board.turn, square):
             floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
-        shadow = self._by_shadow(typed, a_img) if typed[1] < floor and above else None
+        if self._lit_apart(board.turn, square):
+            floor = max(floor, PROMOTION_MIN_CONF_FEW)
+        rescue = typed[1] < floor and above and self._shadow_typing
+        shadow = self._by_shadow(typed, a_img) if rescue else None
         if shadow is not None:
             return shadow
         if typed[1] < floor:

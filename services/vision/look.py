@@ -302,6 +302,11 @@ def promoted_type(
 PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 
 
+def darker(look: Look) -> bool:
+    """The colour whose learned pieces are the darker (chess.BLACK on every shipped set)."""
+    return bool(look.centroids["white"].mean() < look.centroids["black"].mean())
+
+
 def told_apart(
     look: Look, maps: SquareMaps, img: np.ndarray, board: chess.Board
 ) -> dict[bool, tuple[int, int]]:
