@@ -23,7 +23,7 @@ from services.vision.learned import (
     SIDE_KNIGHT_CONF,
     LearnedVision,
 )
-from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
 from tests.vision_scenes import Scene
 
 SEED = 5
@@ -232,6 +232,48 @@ def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
             assert r.move_uci is None and "too few side views" in r.reason, r
             assert r.desync_squares == ("d8",)
             vision._sides.add((True, kind), other)
+
+
+LOW_LAMP = random_cells(6, 20261230, tuple(cellfile.load_cell(p) for p in SHIPPED))[5]
+"""`bench_vision.py --cell-file shipped --randomize 6 --seed 20261230`'s sixth cell: about the
+tournament cell, under a single lamp 0.5 m above the table: its start image shows cast
+shadows."""
+
+
+def test_under_cast_shadows_a_dark_promotion_needs_two_outlines_of_every_type() -> None:
+    """From the side a black piece's outline takes in whatever as dark lies behind it: under
+    this lamp the bench kept black's queen once and confirmed 20 black promotions as another
+    type. With the promotion's own outline kept once as the queen's and two of every other
+    type, c2c1q is refused naming the counts; with it kept twice, confirmed."""
+    world = cell_world(LOW_LAMP, 20261230)
+    try:
+        scene = Scene(world, random.Random(20261230), 0.008)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(LOW_LAMP))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        fen, uci = "8/8/8/2k5/8/8/2p1K3/8 b - - 0 1", "c2c1q"
+        scene.reset(fen)
+        before = world.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+        after = world.render()
+        vision.detect_move(fen, before, after)
+        own = vision._side_view(chess.Board(fen), chess.Move.from_uci(uci), after)
+        assert own is not None and own.shows.any()
+        other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
+        for kind in (chess.ROOK, chess.BISHOP, chess.KNIGHT):
+            for _ in range(2):
+                vision._sides.add((False, kind), other)
+        for queens in (1, 2):
+            vision._sides.add((False, chess.QUEEN), own)
+            r = vision.detect_move(fen, before, after)
+            if queens == 2:
+                assert r.move_uci == uci, r.reason
+            else:
+                assert r.move_uci is None and "too few side views" in r.reason, r
+                assert "queen 1" in r.reason and "queen 2" in r.reason, r.reason
+                assert r.desync_squares == ("c1",)
+    finally:
+        world.close()
 
 
 def _trimmed(sil: sv.Silhouette, rows: int) -> sv.Silhouette:

@@ -313,6 +313,25 @@ def test_promotions_of_a_colour_not_told_apart_are_typed_only_when_clear() -> No
     _assert_refused_below(r, "h1", PROMOTION_MIN_CONF_FEW, PROMOTION_MIN_CONF_FEW_APART)
 
 
+FAR_LAMP = random_cells(6, 20261230, tuple(cellfile.load_cell(p) for p in SHIPPED))[4]
+"""`bench_vision.py --cell-file shipped --randomize 6 --seed 20261230`'s fifth cell: about the
+paper cell, its camera nearly above, under a single lamp 0.41 m high beside white's side: the
+eighth rank is twice as far from its foot as the first. tests/data/vision/far_lamp_first.png
+is the bench's learning image; far_lamp_before and _after show FAR_FEN's a7a8r."""
+FAR_FEN = "8/P7/8/Q2KB1k1/N7/1n6/5R2/8 w - - 0 1"
+
+
+def test_a_promotion_lit_unlike_its_start_pieces_is_typed_only_when_clear() -> None:
+    """White's start pieces are told apart here (6 of 6), but on the eighth rank the bench
+    typed white's promotions wrong as often as right, up to 0.46, and confirmed 12 as rooks.
+    Where a promotion square lies more than LIT_APART farther from the lamp's foot than the
+    mover's start squares the patch is trusted only from PROMOTION_MIN_CONF_FEW: a7a8r, read
+    as a queen at a confidence the told-apart floor passes, is refused naming a8."""
+    r = _fixture_read(FAR_LAMP, "far_lamp", FAR_FEN)
+    assert r.reason.startswith("a7a8q or a7a8r"), r.reason
+    _assert_refused_below(r, "a8", PROMOTION_MIN_CONF_FEW, PROMOTION_MIN_CONF_FEW_APART)
+
+
 SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"
 """A white rook promotion capturing on d8, of the same bench's images as FEW_FEN (seed 6,
 right after learning), in tests/data/vision/staunton_shadow_*.png."""
