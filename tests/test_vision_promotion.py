@@ -332,6 +332,34 @@ def test_a_promotion_lit_unlike_its_start_pieces_is_typed_only_when_clear() -> N
     _assert_refused_below(r, "a8", PROMOTION_MIN_CONF_FEW, PROMOTION_MIN_CONF_FEW_APART)
 
 
+LEANING_VIEW = random_cells(8, 20261231, tuple(cellfile.load_cell(p) for p in SHIPPED))[4]
+"""`bench_vision.py --cell-file shipped --randomize 8 --seed 20261231`'s fifth cell: about the
+paper cell, its camera 0.19 m towards white's side, so it sees white's start ranks nearly
+from above and the eighth rank 17 degrees off vertical; its start pieces are not told apart,
+so promotions are typed by their radial view. tests/data/vision/leaning_view_first.png is
+the bench's learning image; leaning_view_before and _after show LEANING_FEN's b7b8n."""
+LEANING_FEN = "8/1P2K3/8/8/8/8/7k/8 w - - 0 1"
+
+
+def test_a_promotion_leaning_unlike_its_start_views_is_typed_only_when_clear() -> None:
+    """White's radial views were learned on ranks 1 and 2: the bench confirmed 19 of white's
+    bishop and knight promotions on the eighth rank as rooks, at 0.16-0.31. The radial view
+    is trusted there, as the patch is, only from PROMOTION_MIN_CONF_UNSURE: with every type's
+    views kept VIEW_FEW times, b7b8n is read as a rook above VIEW_MIN_CONF and refused naming
+    b8."""
+    first, before, after = (_image(f"leaning_view_{n}.png") for n in ("first", "before", "after"))
+    vision = LearnedVision(intrinsics(LEANING_VIEW))
+    vision.learn(first, chess.STARTING_FEN)
+    assert vision._by_view[chess.WHITE]
+    kept = vision._views.kept
+    for key in [k for k in kept if k[0]]:
+        kept[key] = (kept[key] * VIEW_FEW)[:VIEW_FEW]
+    r = vision.detect_move(LEANING_FEN, before, after)
+    assert r.reason.startswith("b7b8r or"), r.reason
+    assert "radial view" in r.reason
+    _assert_refused_below(r, "b8", PROMOTION_MIN_CONF_UNSURE, VIEW_MIN_CONF)
+
+
 SHADOW_FEN = "3r4/k1P5/8/4K3/8/8/8/8 w - - 0 1"
 """A white rook promotion capturing on d8, of the same bench's images as FEW_FEN (seed 6,
 right after learning), in tests/data/vision/staunton_shadow_*.png."""

@@ -871,7 +871,7 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is None and self._by_view[board.turn]:
             typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
-            floor = self._view_floor(board.turn)
+            floor = self._apart_floor(board.turn, move.to_square, self._view_floor(board.turn))
             if typed[1] < floor:
                 return _unclear_promotion(
                     typed[0], typed[3], typed[1], typed[2], "radial view", floor
@@ -892,6 +892,17 @@ class LearnedVision:
         if type_conf < floor:
             return _unclear_promotion(uci, other, type_conf, type_margin, "side view", floor)
         return _bounded(typed, conf, margin, runner)
+
+    def _apart_floor(self, color: bool, square: int, floor: float) -> float:
+        """`floor`, raised where the start pieces, where the patches and radial views of
+        `color` were learned, are a poor model of a piece on `square`: to
+        PROMOTION_MIN_CONF_UNSURE where the camera sees it leaning apart (_leans_apart), to
+        PROMOTION_MIN_CONF_FEW where the lamp lights it apart (_lit_apart)."""
+        if self._leans_apart(color, square):
+            floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
+        if self._lit_apart(color, square):
+            floor = max(floor, PROMOTION_MIN_CONF_FEW)
+        return floor
 
     def _leans_apart(self, color: bool, square: int) -> bool:
         """Whether the camera sees `square` more than LEAN_TOL_DEG farther off vertical, or
@@ -950,11 +961,7 @@ class LearnedVision:
         kinds = tuple(chess.Move.from_uci(u).promotion or chess.QUEEN for u in typed[::3] if u)
         floor = self._patch_floor(board.turn, kinds)
         floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
-        square = chess.Move.from_uci(best).to_square
-        if self._leans_apart(board.turn, square):
-            floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
-        if self._lit_apart(board.turn, square):
-            floor = max(floor, PROMOTION_MIN_CONF_FEW)
+        floor = self._apart_floor(board.turn, chess.Move.from_uci(best).to_square, floor)
         rescue = typed[1] < floor and above and self._shadow_typing
         shadow = self._by_shadow(typed, a_img) if rescue else None
         if shadow is not None:
