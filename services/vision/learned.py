@@ -871,7 +871,9 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is None and self._by_view[board.turn]:
             typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
-            floor = self._apart_floor(board.turn, move.to_square, self._view_floor(board.turn))
+            floor = self._view_floor(board.turn)
+            if self._leans_apart(board.turn, move.to_square):
+                floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
             if typed[1] < floor:
                 return _unclear_promotion(
                     typed[0], typed[3], typed[1], typed[2], "radial view", floor
@@ -894,10 +896,10 @@ class LearnedVision:
         return _bounded(typed, conf, margin, runner)
 
     def _apart_floor(self, color: bool, square: int, floor: float) -> float:
-        """`floor`, raised where the start pieces, where the patches and radial views of
-        `color` were learned, are a poor model of a piece on `square`: to
-        PROMOTION_MIN_CONF_UNSURE where the camera sees it leaning apart (_leans_apart), to
-        PROMOTION_MIN_CONF_FEW where the lamp lights it apart (_lit_apart)."""
+        """The patch's `floor`, raised where the start pieces, where the patches of `color`
+        were learned, are a poor model of a piece on `square`: to PROMOTION_MIN_CONF_UNSURE
+        where the camera sees it leaning apart (_leans_apart), to PROMOTION_MIN_CONF_FEW
+        where the lamp lights it apart (_lit_apart)."""
         if self._leans_apart(color, square):
             floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
         if self._lit_apart(color, square):
