@@ -16,7 +16,14 @@ import pytest
 from services.common import cell as cellfile
 from services.sim.world import World
 from services.vision.learned import LearnedVision, MoveResult
-from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cell, random_cells
+from tests.vision_cellfiles import (
+    SHIPPED,
+    cell_world,
+    intrinsics,
+    learned_at_start,
+    random_cell,
+    random_cells,
+)
 from tests.vision_scenes import Scene
 
 SEED = 11
@@ -90,12 +97,7 @@ def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
     occupancy and colour right, every white piece's type right (black pieces' walls show in
     their colour and smear with the view: bench_vision counts those), one king a side."""
     cell = cellfile.load_cell(SHIPPED[0])
-    world = cell_world(cell, SEED)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED, 0.008) as (world, scene, vision):
         for fen in _random_fens(6, SEED):
             scene.reset(fen)
             seen = vision.read_board(world.render())
@@ -106,8 +108,6 @@ def test_a_whole_board_is_read_from_one_image_on_the_paper_cell() -> None:
             }, fen
             kings = [p for p in seen.values() if p.piece_type == chess.KING]
             assert sorted(p.color for p in kings) == [False, True]
-    finally:
-        world.close()
 
 
 def test_a_frames_light_is_measured_whatever_stands_where() -> None:
@@ -119,12 +119,11 @@ def test_a_frames_light_is_measured_whatever_stands_where() -> None:
     from services.vision import look as lk
 
     cell = cellfile.load_cell(SHIPPED[0])
-    world = cell_world(cell, SEED, noise_std=2.0, light_jitter=0.0)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED, 0.008, noise_std=2.0, light_jitter=0.0) as (
+        world,
+        scene,
+        vision,
+    ):
         scene.reset("rnbqkbnr/8/8/pppppppp/PPPPPPPP/RNBQKBNR/8/8 w - - 0 1")
         hl = world.model.vis.headlight
         hl.ambient[:] *= 0.8
@@ -134,8 +133,6 @@ def test_a_frames_light_is_measured_whatever_stands_where() -> None:
         assert look is not None and maps is not None
         gain = board_read.frame_gain(look, maps, img)
         assert abs(gain - 0.8) < 0.03
-    finally:
-        world.close()
 
 
 def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
@@ -143,12 +140,11 @@ def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
     outline with the view, so from the start position's patches alone a knight or rook in
     mid-board was a pawn. Their cross-sections (board_read.TopBank) read every type right."""
     cell = cellfile.load_cell(SHIPPED[0])
-    world = cell_world(cell, SEED, noise_std=2.0, light_jitter=0.0)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED, 0.008, noise_std=2.0, light_jitter=0.0) as (
+        world,
+        scene,
+        vision,
+    ):
         tops = vision._tops
         assert tops is not None and tops.color == chess.BLACK
         fen = "4k3/1p6/2n1r3/3b1n2/2r1q3/3b4/8/4K3 w - - 0 1"
@@ -158,8 +154,6 @@ def test_black_pieces_in_mid_board_are_read_right_after_learning() -> None:
         assert {chess.square_name(s): p.symbol() for s, p in seen.items()} == {
             chess.square_name(s): p.symbol() for s, p in want.items()
         }
-    finally:
-        world.close()
 
 
 LAMP_SEED = 90417
@@ -179,12 +173,7 @@ def test_dark_frame_and_low_lamp_cells_are_learned_and_their_moves_read(index: i
     first moves: g8f6 read, e2e4 read or refused as a desync (under the wood board's lamp the
     pawn's shadow falls on d4 deeper than a shadow may), never another move."""
     cell = _lamp_cell(index)
-    world = cell_world(cell, LAMP_SEED)
-    try:
-        scene = Scene(world, random.Random(LAMP_SEED), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, LAMP_SEED, 0.008) as (world, scene, vision):
         board, read = chess.Board(), []
         for uci in ("e2e4", "g8f6"):
             before, move = world.render(), chess.Move.from_uci(uci)
@@ -193,8 +182,6 @@ def test_dark_frame_and_low_lamp_cells_are_learned_and_their_moves_read(index: i
             board.push(move)
         assert read[0] in ("e2e4", None) and read[1] == "g8f6"
         assert index == 2 or read[0] == "e2e4"
-    finally:
-        world.close()
 
 
 def test_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:
@@ -274,12 +261,7 @@ def test_a_change_on_a_square_a_rival_move_fills_is_no_shadow(noise_seed: int) -
     Forgiven as b8b3's shadow, b2 let b8b3 be confirmed (with _rival_filled False both
     seeds read b8b3); a change on a square a rival fills is no shadow: refused, or b8b2."""
     cell = random_cells(8, 5, (cellfile.load_cell(SHIPPED[0]),))[7]
-    world = cell_world(cell, noise_seed)
-    try:
-        scene = Scene(world, random.Random(noise_seed))
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, noise_seed) as (world, scene, vision):
         scene.reset(RIVAL_FEN)
         rook = scene.names["b8"]
         _set_pose(world, rook, RIVAL_ROOK["b8"])
@@ -292,8 +274,6 @@ def test_a_change_on_a_square_a_rival_move_fills_is_no_shadow(noise_seed: int) -
         assert (
             result.move_uci == "b8b2" or max(result.scores, key=result.scores.__getitem__) == "b8b3"
         )
-    finally:
-        world.close()
 
 
 RAKING_DIR = Path(__file__).parent / "data" / "vision"
@@ -327,12 +307,7 @@ def test_a_move_that_explains_less_than_what_changed_is_refused() -> None:
 def _read_game(cell: cellfile.Cell, seed: int, moves: tuple[str, ...]) -> list[MoveResult]:
     """Each move of a game from the start position, played in the cell's world (pieces nudged
     up to 8 mm), as a vision learned from the start image read it."""
-    world = cell_world(cell, seed)
-    try:
-        scene = Scene(world, random.Random(seed), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, seed, 0.008) as (world, scene, vision):
         board, out = chess.Board(), []
         for uci in moves:
             before, move = world.render(), chess.Move.from_uci(uci)
@@ -340,8 +315,6 @@ def _read_game(cell: cellfile.Cell, seed: int, moves: tuple[str, ...]) -> list[M
             out.append(vision.detect_move(board.fen(), before, world.render()))
             board.push(move)
         return out
-    finally:
-        world.close()
 
 
 TOURNAMENT_LAMP = random_cells(2, 5, (cellfile.load_cell(SHIPPED[1]),))[1]
@@ -411,12 +384,7 @@ def test_a_promotion_leaning_unlike_its_start_pieces_is_typed_only_when_clear() 
     """Black's patches were learned on ranks 7 and 8: b2a1n and f2g1n were confirmed as rook
     promotions at confidence 0.11 and 0.17. The patch is trusted there only from
     PROMOTION_MIN_CONF_UNSURE; each is refused naming its square, never another type."""
-    world = cell_world(TOWARDS_BLACK, 20261228)
-    try:
-        scene = Scene(world, random.Random(20261228), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(TOWARDS_BLACK))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(TOWARDS_BLACK, 20261228, 0.008) as (world, scene, vision):
         for fen, uci in (
             ("8/1b4k1/3K4/B7/q2N4/8/Qp6/R7 b - - 0 1", "b2a1n"),
             ("8/k1K5/1n6/2Q5/3NB3/5R1q/5p2/6R1 b - - 0 1", "f2g1n"),
@@ -428,8 +396,6 @@ def test_a_promotion_leaning_unlike_its_start_pieces_is_typed_only_when_clear() 
             assert result.move_uci in (uci, None), f"{uci} read as {result.move_uci}"
             if result.move_uci is None:
                 assert result.desync_squares == (uci[2:4],) and "patch" in result.reason
-    finally:
-        world.close()
 
 
 def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused() -> None:

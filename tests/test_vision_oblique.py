@@ -23,7 +23,7 @@ from services.vision.learned import (
     SIDE_KNIGHT_CONF,
     LearnedVision,
 )
-from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, random_cells
+from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, learned_at_start, random_cells
 from tests.vision_scenes import Scene
 
 SEED = 5
@@ -245,12 +245,7 @@ def test_under_cast_shadows_a_dark_promotion_needs_two_outlines_of_every_type() 
     this lamp the bench kept black's queen once and confirmed 20 black promotions as another
     type. With the promotion's own outline kept once as the queen's and two of every other
     type, c2c1q is refused naming the counts; with it kept twice, confirmed."""
-    world = cell_world(LOW_LAMP, 20261230)
-    try:
-        scene = Scene(world, random.Random(20261230), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(LOW_LAMP))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(LOW_LAMP, 20261230, 0.008) as (world, scene, vision):
         fen, uci = "8/8/8/2k5/8/8/2p1K3/8 b - - 0 1", "c2c1q"
         scene.reset(fen)
         before = world.render()
@@ -272,8 +267,6 @@ def test_under_cast_shadows_a_dark_promotion_needs_two_outlines_of_every_type() 
                 assert r.move_uci is None and "too few side views" in r.reason, r
                 assert "queen 1" in r.reason and "queen 2" in r.reason, r.reason
                 assert r.desync_squares == ("c1",)
-    finally:
-        world.close()
 
 
 def _trimmed(sil: sv.Silhouette, rows: int) -> sv.Silhouette:

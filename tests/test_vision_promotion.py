@@ -29,7 +29,14 @@ from services.vision.learned import (
     MoveResult,
 )
 from services.vision.look import PROMOTION_TYPES, channels
-from tests.vision_cellfiles import ROOT, SHIPPED, cell_world, intrinsics, random_cells
+from tests.vision_cellfiles import (
+    ROOT,
+    SHIPPED,
+    cell_world,
+    intrinsics,
+    learned_at_start,
+    random_cells,
+)
 from tests.vision_scenes import Scene
 
 STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
@@ -56,12 +63,7 @@ def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
     """Every promotion piece pushed to the last rank on FILES, both colours (two kings
     beside it), read by a vision learned from the start position of the same World."""
     cell = cellfile.load_cell(path)
-    world = cell_world(cell, SEED)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.008)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED, 0.008) as (world, scene, vision):
         for f in FILES:
             for white in (True, False):
                 fr, to = (f + "7", f + "8") if white else (f + "2", f + "1")
@@ -76,8 +78,6 @@ def _promotions(path: Path) -> Iterator[tuple[chess.Move, MoveResult]]:
                     before = world.render()
                     scene.play(board, move)
                     yield move, vision.detect_move(board.fen(), before, world.render())
-    finally:
-        world.close()
 
 
 @pytest.fixture(scope="module")
@@ -127,12 +127,7 @@ def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
     while a type has fewer than VIEW_FEW views (right after learning), VIEW_MIN_CONF once
     every type has that many."""
     cell = cellfile.load_cell(STAUNTON)
-    world = cell_world(cell, SEED)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.0)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED) as (world, scene, vision):
         assert vision._by_view == {chess.WHITE: False, chess.BLACK: True}
         kept = vision._views.kept
         kept[(chess.BLACK, chess.BISHOP)] = list(kept[(chess.BLACK, chess.KNIGHT)])
@@ -146,8 +141,6 @@ def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:
         for key in [k for k in kept if not k[0]]:
             kept[key] = (kept[key] * VIEW_FEW)[:VIEW_FEW]
         taught = vision.detect_move(board.fen(), before, after)
-    finally:
-        world.close()
     for r, floor in ((first, VIEW_MIN_CONF_FEW), (taught, VIEW_MIN_CONF)):
         assert r.move_uci is None, r
         assert r.desync_squares == ("g1",)
@@ -214,12 +207,7 @@ def test_a_kings_step_is_read_though_its_shadow_leaves_a_square_another_step_wou
     piece: but where it still looks empty it is the shadow. (Before, all five were refused
     with "changes at <the shadow's square> that <move> does not explain".)"""
     cell = cellfile.load_cell(STAUNTON)
-    world = cell_world(cell, SEED)
-    try:
-        scene = Scene(world, random.Random(SEED), 0.0)
-        scene.reset(chess.STARTING_FEN)
-        vision = LearnedVision(intrinsics(cell))
-        vision.learn(world.render(), chess.STARTING_FEN)
+    with learned_at_start(cell, SEED) as (world, scene, vision):
         read = []
         for fen, uci in KING_STEPS:
             board = chess.Board(fen)
@@ -228,8 +216,6 @@ def test_a_kings_step_is_read_though_its_shadow_leaves_a_square_another_step_wou
             scene.play(board, chess.Move.from_uci(uci))
             r = vision.detect_move(fen, before, world.render())
             read.append((uci, r.move_uci, r.reason))
-    finally:
-        world.close()
     assert all(got == uci for uci, got, _ in read), read
 
 

@@ -13,17 +13,22 @@ from __future__ import annotations
 import math
 import random
 import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
+import chess
 import numpy as np
 
 from schemas.messages import CameraIntrinsics
 from services.common import cell as cellfile
 from services.sim import model as sim_model
 from services.sim.world import SimConfig, World
+from services.vision.learned import LearnedVision
 from services.vision.learned_core import intrinsics_for_cell
 from tests.cell_toml import toml_lines
+from tests.vision_scenes import Scene
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = (ROOT / "deploy/cells/paper.toml", ROOT / "deploy/cells/tournament.toml")
@@ -51,6 +56,27 @@ def cell_world(
 def intrinsics(cell: cellfile.Cell) -> CameraIntrinsics:
     """What vision is told of a cell (the service's own reading of the cell file)."""
     return intrinsics_for_cell(cell)
+
+
+@contextmanager
+def learned_at_start(
+    cell: cellfile.Cell,
+    seed: int,
+    max_offset_m: float = 0.0,
+    **world_options: float | None,
+) -> Iterator[tuple[World, Scene, LearnedVision]]:
+    """The cell's world (cell_world's options), its scene in the start position (pieces
+    nudged up to max_offset_m by random.Random(seed)) and a vision learned from its image;
+    the world is closed after."""
+    world = cell_world(cell, seed, **world_options)
+    try:
+        scene = Scene(world, random.Random(seed), max_offset_m)
+        scene.reset(chess.STARTING_FEN)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), chess.STARTING_FEN)
+        yield world, scene, vision
+    finally:
+        world.close()
 
 
 def _tinted(rng: random.Random, lo: float, hi: float, hue: Rgb) -> Rgb:
