@@ -17,6 +17,7 @@ from services.common import cell as cellfile
 from services.sim.world import World
 from services.vision.learned import LearnedVision, MoveResult
 from tests.vision_cellfiles import (
+    ROOT,
     SHIPPED,
     cell_world,
     intrinsics,
@@ -418,8 +419,34 @@ def test_in_colour_under_a_low_lamp_a_first_image_of_another_position_is_refused
         with pytest.raises(PositionMismatch) as exc:
             vision.learn(world.render(), chess.STARTING_FEN)
         assert {"d6", "e4", "h6"} <= set(exc.value.squares)
+        assert "gray levels from" not in str(exc.value)  # each colour stands out from both
     finally:
         world.close()
+
+
+FAINT_PAWNS = random_cells(4, 20261227, tuple(cellfile.load_cell(p) for p in SHIPPED))[2]
+"""`bench_vision.py --cell-file shipped --randomize 4 --seed 20261227`'s third cell: about the
+paper cell, its white pieces nearly the gray of its light squares.
+tests/data/vision/faint_pawn_first.png is the bench's start image."""
+
+
+def test_a_first_image_refused_where_a_piece_is_as_pale_as_its_square_says_so() -> None:
+    """The white pawn on c2 does not show against its light square: the image is refused
+    naming c2, and the error gives the measured gap between white's colour and the light
+    squares' (6 gray levels, under look.MIN_CONTRAST), not only the position it read."""
+    import cv2
+
+    from services.vision.learned import PositionMismatch
+    from services.vision.look import MIN_CONTRAST
+
+    first = cv2.imread(str(ROOT / "tests/data/vision/faint_pawn_first.png"), cv2.IMREAD_UNCHANGED)
+    assert first is not None, "tests/data/vision/faint_pawn_first.png is missing"
+    vision = LearnedVision(intrinsics(FAINT_PAWNS))
+    with pytest.raises(PositionMismatch) as exc:
+        vision.learn(first, chess.STARTING_FEN)
+    assert "c2" in exc.value.squares
+    assert "white pieces are" in str(exc.value) and "from the light squares" in str(exc.value)
+    assert f"vision needs {MIN_CONTRAST:.0f}" in str(exc.value)
 
 
 def _survey_cell(seed: int, index: int) -> cellfile.Cell:

@@ -50,11 +50,12 @@ from services.vision.sampling import SquareMaps
 class PositionMismatch(Exception):
     """The first image does not show the position it was said to show."""
 
-    def __init__(self, squares: list[str], seen: str):
+    def __init__(self, squares: list[str], seen: str, faint: str = ""):
         self.squares = squares
         self.seen = seen
         super().__init__(
             f"the image does not show the given position at {', '.join(squares)} (seen {seen})"
+            + (f"; {faint}" if faint else "")
         )
 
 
@@ -316,8 +317,31 @@ class LearnedVision:
         self._cast_shadows = shade >= learn_check.CAST_SHADOWS
         wrong, seen = self._learn_check(image, board)
         if wrong:
+            faint = self._faint(board, wrong)
             self.look = None
-            raise PositionMismatch(_names(wrong), _placement_fen(seen))
+            raise PositionMismatch(_names(wrong), _placement_fen(seen), faint)
+
+    def _faint(self, board: chess.Board, wrong: list[int]) -> str:
+        """What a refused first image's error adds where a piece said to stand on a square it
+        contradicts is of a colour less than look.MIN_CONTRAST gray levels from its square's
+        (the same least gap as between the squares): such a piece may not show at all (a
+        white pawn as pale as the light squares), and the position may be right."""
+        assert self.look is not None
+        pairs = sorted(
+            {
+                ("white" if p.color else "black", "light" if (sq + sq // 8) % 2 else "dark")
+                for sq in wrong
+                if (p := board.piece_at(sq)) is not None
+            }
+        )
+        notes = [
+            f"{piece} pieces are {g:.0f} gray levels from the {square} squares"
+            for piece, square in pairs
+            if (g := lk.gap(self.look, piece, square)) < lk.MIN_CONTRAST
+        ]
+        if not notes:
+            return ""
+        return f"{', '.join(notes)} (vision needs {lk.MIN_CONTRAST:.0f}): such a piece may not show"
 
     def _learn_views(self, image: np.ndarray, board: chess.Board, apart: float) -> None:
         """Which colours' promotions the radial view types (where the start pieces' patches

@@ -435,9 +435,7 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
     names = list(cents)
     light_level = float(np.median(level.mean(axis=1)))
     gaps = [
-        float(np.linalg.norm(cents[a] - cents[b])) / np.sqrt(img.shape[2]) * light_level
-        for i, a in enumerate(names)
-        for b in names[i + 1 :]
+        colour_gap(cents, a, b, light_level) for i, a in enumerate(names) for b in names[i + 1 :]
     ]
     spread = np.median(np.abs(base[empty] - med[empty][:, None, :]), axis=1).mean(axis=1)
     look = Look(
@@ -454,6 +452,17 @@ def learn(image: np.ndarray, maps: SquareMaps, board: chess.Board) -> Look:
         add_shape(look, (piece.color, piece.piece_type), shape_of(look, maps, img, sq, piece.color))
         add_patch(look, (piece.color, piece.piece_type), patch_of(look, maps, img, sq, piece.color))
     return look
+
+
+def colour_gap(cents: dict[str, np.ndarray], a: str, b: str, light_level: float) -> float:
+    """Gray levels between two learned colours (light-normalized centroids) under the
+    board's median light."""
+    return float(np.linalg.norm(cents[a] - cents[b]) / np.sqrt(len(cents[a])) * light_level)
+
+
+def gap(look: Look, a: str, b: str) -> float:
+    """colour_gap of a learned look's colours `a` and `b` (light, dark, white, black)."""
+    return colour_gap(look.centroids, a, b, float(np.median(look.level.mean(axis=1))))
 
 
 LIT_DIM = 0.75
