@@ -78,14 +78,7 @@ def shadowed_share(look: lk.Look, maps: SquareMaps, img: np.ndarray, empty: list
         return 0.0
     vals = sampling.sample(img, maps.base_px[empty]).mean(axis=2)  # n x NB
     own = np.array(
-        [
-            float(
-                look.centroids[
-                    "light" if (chess.square_file(s) + chess.square_rank(s)) % 2 else "dark"
-                ].mean()
-            )
-            for s in empty
-        ]
+        [float(look.centroids["light" if is_light(s) else "dark"].mean()) for s in empty]
     )
     ref = look.level[empty].mean(axis=1) * own * look.gain
     return float(np.mean(vals < SHADED * ref[:, None]))
@@ -121,7 +114,7 @@ def _classes(
     cls = look.classify(np.full(len(vals), square), vals)
     norm = vals / np.maximum(look.level[square] * look.gain, 1.0)
     if shaded:
-        return np.where(_shade(look, square, norm, cls), 0 if _is_light(square) else 1, cls)
+        return np.where(_shade(look, square, norm, cls), 0 if is_light(square) else 1, cls)
     bright = np.linalg.norm(norm, axis=1)
     light = float(np.linalg.norm(look.centroids["light"]))
     white = float(np.linalg.norm(look.centroids["white"]))
@@ -195,7 +188,8 @@ def _ground(maps: SquareMaps, px: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 2)
 
 
-def _is_light(square: int) -> bool:
+def is_light(square: int) -> bool:
+    """Whether a square is a light one (a1 is dark)."""
     return (chess.square_file(square) + chess.square_rank(square)) % 2 == 1
 
 
@@ -212,7 +206,7 @@ def _shade(look: lk.Look, square: int, norm: np.ndarray, cls: np.ndarray) -> np.
     the square and nearer its hue than white's, within look.SHADE_HUE_RAD (look.classify
     takes a shadow for the square only where its hue is nearer than the other square's:
     on a vinyl board of one hue in two shades a light square's shadow read white)."""
-    own = look.centroids["light" if _is_light(square) else "dark"]
+    own = look.centroids["light" if is_light(square) else "dark"]
     bright = np.linalg.norm(norm, axis=1)
     black = bright >= SHADE_OVER_BLACK * float(np.linalg.norm(look.centroids["black"]))
     gap = _hue_gap(norm, own)

@@ -23,7 +23,7 @@ Told only the camera's intrinsics and the square size (schemas.messages.CameraIn
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import chess
@@ -268,7 +268,10 @@ class LearnedVision:
         self._shadows_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
         """What _lamp learns them from (the look as learned, its maps, image and position)."""
         self._foot: np.ndarray | None = None
-        """Board-frame xy (metres) of the point under the lamp (learned on first use, _lamp)."""
+        """Board-frame xy (metres) of the point under the lamp (learned on first use,
+        _lamp_foot)."""
+        self._foot_from: tuple[lk.Look, SquareMaps, np.ndarray, chess.Board] | None = None
+        """What _lamp_foot learns it from (the same as _shadows_from)."""
         self._shadow_typing = False
         """Whether a promotion the patch leaves unclear may be typed by its shadow
         (_casts_shadows)."""
@@ -310,7 +313,7 @@ class LearnedVision:
         }
         self._learn_views(image, board, apart)
         self._shadows = self._foot = None
-        self._shadows_from = self._off_from
+        self._shadows_from = self._foot_from = self._off_from
         self._shadow_typing = self._casts_shadows(apart)
         empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         shade = learn_check.shadowed_share(self.look, self.maps, lk.channels(image), empty)
@@ -329,7 +332,7 @@ class LearnedVision:
         assert self.look is not None
         pairs = sorted(
             {
-                ("white" if p.color else "black", "light" if (sq + sq // 8) % 2 else "dark")
+                ("white" if p.color else "black", "light" if learn_check.is_light(sq) else "dark")
                 for sq in wrong
                 if (p := board.piece_at(sq)) is not None
             }
@@ -362,13 +365,23 @@ class LearnedVision:
         maps = self.maps
         return apart < TOLD_APART and not all(silhouette.oblique(maps, q) for q in ranks)
 
+    def _lamp_foot(self) -> np.ndarray | None:
+        """The lamp's foot (None where the cell has no lamp), learned on first use (a
+        promotion typed by its patch) from the learning image as learned."""
+        if self._foot_from is not None:
+            self._foot = cast_shadow.lamp_foot(*self._foot_from)
+            self._foot_from = None
+        return self._foot
+
     def _lamp(self) -> cast_shadow.Shadows | None:
         """The lamp's foot and the start's back-rank shadows, learned on first use (a
-        promotion) from the learning image as learned: 0.25-0.33 s of CPU, more than the
-        look takes."""
+        promotion the patch leaves unclear, where shadows may type it) from the learning
+        image as learned: 0.25-0.33 s of CPU, more than the look takes."""
         if self._shadows_from is not None:
-            self._foot = cast_shadow.lamp_foot(*self._shadows_from)
-            self._shadows = cast_shadow.learn(*self._shadows_from, foot=self._foot)
+            foot = self._lamp_foot()
+            self._shadows = (
+                None if foot is None else cast_shadow.learn(*self._shadows_from, foot=foot)
+            )
             self._shadows_from = None
         return self._shadows
 
@@ -381,17 +394,16 @@ class LearnedVision:
         wrong as often as right, up to 0.46, and 12 were confirmed as rooks); False where
         the cell has no lamp."""
         assert self.maps is not None
-        self._lamp()
-        if self._foot is None:
+        foot = self._lamp_foot()
+        if foot is None:
             return False
         side = self.maps.pose.square_m
 
         def far(sq: int) -> float:
-            return float(np.linalg.norm(np.array(sampling.square_xy(sq, side)) - self._foot))
+            return float(np.linalg.norm(np.array(sampling.square_xy(sq, side)) - foot))
 
-        ranks = (0, 1) if color == chess.WHITE else (6, 7)
-        start = [far(chess.square(f, r)) for f in range(8) for r in ranks]
-        return far(square) > LIT_APART * max(start) or far(square) < min(start) / LIT_APART
+        near, farthest = _start_range(color, far)
+        return far(square) > LIT_APART * farthest or far(square) < near / LIT_APART
 
     def _learn_check(
         self, image: np.ndarray, board: chess.Board
@@ -945,10 +957,9 @@ class LearnedVision:
             x, y = sampling.square_xy(sq, side)
             return float(np.degrees(np.arctan2(np.hypot(cam[0] - x, cam[1] - y), abs(cam[2]))))
 
-        ranks = (0, 1) if color == chess.WHITE else (6, 7)
-        start = [off_vertical(chess.square(f, r)) for f in range(8) for r in ranks]
+        least, most = _start_range(color, off_vertical)
         seen = off_vertical(square)
-        return seen > max(start) + LEAN_TOL_DEG or seen < min(start) - LEAN_TOL_DEG
+        return seen > most + LEAN_TOL_DEG or seen < least - LEAN_TOL_DEG
 
     def _too_few_sides(self, best: str, color: bool) -> MoveResult | None:
         """The refusal of a promotion while the game has kept no side view of one of the
@@ -1755,6 +1766,14 @@ def _foreign(votes: np.ndarray, square: int) -> float:
     a shadow looks the same) of the other square colour."""
     del square
     return float(np.mean((votes == 2) | (votes == 3)) + WALL_WEIGHT * np.mean(votes == 4))
+
+
+def _start_range(color: bool, measure: Callable[[int], float]) -> tuple[float, float]:
+    """The least and the most of `measure` over the squares of `color`'s start ranks (where
+    its patches and views were learned)."""
+    ranks = (0, 1) if color == chess.WHITE else (6, 7)
+    values = [measure(chess.square(f, r)) for f in range(8) for r in ranks]
+    return min(values), max(values)
 
 
 def _hidden_refusal(
