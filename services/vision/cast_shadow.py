@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from services.vision import sampling
-from services.vision.look import Look
+from services.vision.look import PROMOTION_TYPES, Look, darker
 from services.vision.sampling import SquareMaps
 
 STEP = 0.025
@@ -79,9 +79,6 @@ class Shadows:
     """Back rank (0 or 7) -> (type, measures, whether the frame's edge cuts it) of the start
     pieces there whose shadows were seen; a rank is kept only where every promotion type has
     one."""
-
-
-PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
 
 
 def _ground(maps: SquareMaps, img: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -243,7 +240,7 @@ def lamp_foot(
     cast shadows (LAMP_PAWNS of them: a dark piece's own body is dark, a pale one's shadow is
     what is dark beside it; the paper cell's headlight casts none: 1 of 8 seen)."""
     foot = fit_foot(look, maps, img, board)
-    pale = bool(look.centroids["white"].mean() >= look.centroids["black"].mean())
+    pale = not darker(look)
     pawns = [q for q, p in board.piece_map().items() if p == chess.Piece(chess.PAWN, pale)]
     cast = sum(measure(look, maps, img, q, foot) is not None for q in pawns)
     return foot if pawns and cast >= LAMP_PAWNS * len(pawns) else None
