@@ -21,6 +21,8 @@ from services.vision.learned import (
     SIDE_CONFIRM_CONF,
     SIDE_FEW,
     SIDE_KNIGHT_CONF,
+    SIDE_MIN_CONF_APART,
+    SIDE_VIEW_TOL_DEG,
     LearnedVision,
 )
 from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics, learned_at_start, random_cells
@@ -139,6 +141,10 @@ def _sil(rows: dict[int, tuple[int, int]]) -> sv.Silhouette:
     return sv.Silhouette(shows, np.ones_like(shows))
 
 
+VIEW_DEG = 40.0
+"""Degrees off vertical the bank's tests say their outlines were seen at (ranking ignores it)."""
+
+
 def test_side_views_are_compared_shifted_and_mirrored_and_a_taller_unseen_type_is_new() -> None:
     """A piece 2 columns off and mirrored is at distance 0 from itself; a rank by distance;
     an outline taller than every seen type's, with one type left unseen, is that type; one
@@ -146,10 +152,10 @@ def test_side_views_are_compared_shifted_and_mirrored_and_a_taller_unseen_type_i
     lean = _sil({z: (8, 12 + (z > 8)) for z in range(12)})
     moved = sv.Silhouette(np.roll(lean.shows, 2, axis=1)[:, ::-1], lean.seen)
     bank = sv.SilhouetteBank()
-    bank.add((True, chess.ROOK), lean)
+    bank.add((True, chess.ROOK), lean, VIEW_DEG)
     assert sv.distances(moved, *bank._stacks[(True, chess.ROOK)]).min() == 0.0
-    bank.add((True, chess.BISHOP), _sil({z: (9, 12) for z in range(18)}))
-    bank.add((True, chess.KNIGHT), _sil({z: (7, 13) for z in range(10)}))
+    bank.add((True, chess.BISHOP), _sil({z: (9, 12) for z in range(18)}), VIEW_DEG)
+    bank.add((True, chess.KNIGHT), _sil({z: (7, 13) for z in range(10)}), VIEW_DEG)
     types = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
     ranked, novel = bank.rank(moved, True, types)
     assert ranked[0][0] == chess.ROOK and novel is None
@@ -166,11 +172,15 @@ def test_side_views_rank_every_type_on_as_many_exemplars() -> None:
     rng = random.Random(7)
     knight = _sil({z: (8, 13) for z in range(11)})
     bank = sv.SilhouetteBank()
-    bank.add((True, chess.ROOK), knight)
+    bank.add((True, chess.ROOK), knight, VIEW_DEG)
     for _ in range(23):
         lo = rng.randrange(3, 8)
-        bank.add((True, chess.ROOK), _sil({z: (lo, 21 - lo) for z in range(rng.randrange(14, 20))}))
-    bank.add((True, chess.KNIGHT), _sil({z: (8, 13 + (z > 6)) for z in range(11)}))
+        bank.add(
+            (True, chess.ROOK),
+            _sil({z: (lo, 21 - lo) for z in range(rng.randrange(14, 20))}),
+            VIEW_DEG,
+        )
+    bank.add((True, chess.KNIGHT), _sil({z: (8, 13 + (z > 6)) for z in range(11)}), VIEW_DEG)
     ranked, _ = bank.rank(knight, True, (chess.ROOK, chess.KNIGHT))
     assert ranked[0][0] == chess.KNIGHT, ranked
 
@@ -221,9 +231,10 @@ def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
     rook = vision._sides.kept[(True, chess.ROOK)]
     assert rook
     other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)  # far from the queen's
-    vision._sides.add((True, chess.QUEEN), own)
+    d8 = vision._off_vertical(chess.D8)
+    vision._sides.add((True, chess.QUEEN), own, d8)
     for _ in range(SIDE_FEW - 1):
-        vision._sides.add((True, chess.KNIGHT), other)
+        vision._sides.add((True, chess.KNIGHT), other, d8)
     for kind in (chess.BISHOP, chess.KNIGHT, None):
         r = vision.detect_move(fen, before, after)
         if kind is None:
@@ -231,7 +242,7 @@ def test_a_promotion_is_refused_while_a_type_has_too_few_side_views(
         else:
             assert r.move_uci is None and "too few side views" in r.reason, r
             assert r.desync_squares == ("d8",)
-            vision._sides.add((True, kind), other)
+            vision._sides.add((True, kind), other, d8)
 
 
 LOW_LAMP = random_cells(6, 20261230, tuple(cellfile.load_cell(p) for p in SHIPPED))[5]
@@ -255,11 +266,12 @@ def test_under_cast_shadows_a_dark_promotion_needs_two_outlines_of_every_type() 
         own = vision._side_view(chess.Board(fen), chess.Move.from_uci(uci), after)
         assert own is not None and own.shows.any()
         other = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
+        c1 = vision._off_vertical(chess.C1)
         for kind in (chess.ROOK, chess.BISHOP, chess.KNIGHT):
             for _ in range(2):
-                vision._sides.add((False, kind), other)
+                vision._sides.add((False, kind), other, c1)
         for queens in (1, 2):
-            vision._sides.add((False, chess.QUEEN), own)
+            vision._sides.add((False, chess.QUEEN), own, c1)
             r = vision.detect_move(fen, before, after)
             if queens == 2:
                 assert r.move_uci == uci, r.reason
@@ -286,9 +298,11 @@ def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_c
     vision, fen, before, after, own = _queen_promotion(tournament, "")
     far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
 
+    d8 = vision._off_vertical(chess.D8)
+
     def dist(a: sv.Silhouette) -> float:
         bank = sv.SilhouetteBank()
-        bank.add((True, chess.QUEEN), a)
+        bank.add((True, chess.QUEEN), a, d8)
         return float(sv.distances(own, *bank._stacks[(True, chess.QUEEN)]).min())
 
     pairs = [
@@ -304,11 +318,51 @@ def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_c
     q, k = pairs[0]
     for near, kind in ((chess.KNIGHT, None), (chess.ROOK, "d7d8q")):
         vision._sides = sv.SilhouetteBank()
-        vision._sides.add((True, chess.QUEEN), _trimmed(own, q))
+        vision._sides.add((True, chess.QUEEN), _trimmed(own, q), d8)
         for t in (chess.ROOK, chess.BISHOP, chess.KNIGHT):
             for _ in range(SIDE_FEW):
-                vision._sides.add((True, t), _trimmed(own, k) if t == near else far)
+                vision._sides.add((True, t), _trimmed(own, k) if t == near else far, d8)
         r = vision.detect_move(fen, before, after)
         assert r.move_uci == kind, r.reason
         if kind is None:
             assert "side view" in r.reason and str(SIDE_KNIGHT_CONF) in r.reason, r.reason
+
+
+def test_a_side_view_whose_rival_was_kept_only_from_another_view_is_confirmed_only_when_clear(
+    tournament: Tournament,
+) -> None:
+    """Kept outlines that rank a queen promotion a queen, a rook next, at a confidence
+    between SIDE_CONFIRM_CONF and SIDE_MIN_CONF_APART: refused while every rook outline was
+    seen more than SIDE_VIEW_TOL_DEG off d8's view (from elsewhere a rook looks otherwise,
+    so it is not ruled out); with the same outlines kept at d8's view, confirmed."""
+    vision, fen, before, after, own = _queen_promotion(tournament, "")
+    far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
+    d8 = vision._off_vertical(chess.D8)
+
+    def conf(q: int, k: int) -> float:
+        bank = sv.SilhouetteBank()
+        bank.add((True, chess.QUEEN), _trimmed(own, q), d8)
+        bank.add((True, chess.ROOK), _trimmed(own, k), d8)
+        (first, d1), (_, d2) = bank.rank(own, True, (chess.QUEEN, chess.ROOK))[0]
+        return 1 - d1 / d2 if first == chess.QUEEN and d2 > 0 else 0.0
+
+    pairs = [
+        (q, k)
+        for q in range(1, 6)
+        for k in range(q + 1, 10)
+        if SIDE_KNIGHT_CONF < conf(q, k) < SIDE_MIN_CONF_APART
+    ]
+    assert pairs, "no trim puts the confidence between the two floors"
+    q, k = pairs[0]
+    for rook_deg, kind in ((d8 + SIDE_VIEW_TOL_DEG + 1, None), (d8, "d7d8q")):
+        vision._sides = sv.SilhouetteBank()
+        vision._sides.add((True, chess.QUEEN), _trimmed(own, q), d8)
+        vision._sides.add((True, chess.ROOK), _trimmed(own, k), rook_deg)
+        for t in (chess.BISHOP, chess.KNIGHT):
+            for _ in range(SIDE_FEW):
+                vision._sides.add((True, t), far, d8)
+        r = vision.detect_move(fen, before, after)
+        assert r.move_uci == kind, r.reason
+        if kind is None:
+            assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
+            assert r.desync_squares == ("d8",)

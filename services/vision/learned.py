@@ -161,6 +161,16 @@ SIDE_KNIGHT_CONF = 0.35
 near another type's by chance (seed 20261228's second and fourth random cells confirmed two
 bishops as knights, a knight as a bishop and a rook as a knight at 0.23-0.30, with 10-20
 knight outlines kept)."""
+SIDE_VIEW_TOL_DEG = 8.0
+"""Degrees off vertical by which a promotion square may be seen beyond (or short of) every
+kept outline of one of the mover's promotion types before its side view is trusted only from
+SIDE_MIN_CONF_APART (the billboard shows more of a piece's top, foreshortened, the more it is
+seen from above)."""
+SIDE_MIN_CONF_APART = 0.55
+"""The side view's floor there: seed 20261231's second and sixth random cells, whose kept
+knight or queen outlines were all seen 9-10 degrees off the promotion square's view, read
+a white knight as a queen at 0.31 and black queens and rooks as rooks and bishops at
+0.34-0.47."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
@@ -927,6 +937,8 @@ class LearnedVision:
         uci, type_conf, type_margin, other = typed
         knight = chess.KNIGHT in [t for t, _ in ranked[:2]]
         floor = SIDE_KNIGHT_CONF if knight else SIDE_CONFIRM_CONF
+        if self._viewed_apart(board.turn, move.to_square):
+            floor = max(floor, SIDE_MIN_CONF_APART)
         if type_conf < floor:
             return _unclear_promotion(uci, other, type_conf, type_margin, "side view", floor)
         return _bounded(typed, conf, margin, runner)
@@ -942,6 +954,23 @@ class LearnedVision:
             floor = max(floor, PROMOTION_MIN_CONF_FEW)
         return floor
 
+    def _viewed_apart(self, color: bool, square: int) -> bool:
+        """Whether the camera sees `square` more than SIDE_VIEW_TOL_DEG farther off vertical,
+        or nearer, than every kept outline of one of `color`'s promotion types."""
+        seen = self._off_vertical(square)
+        return any(
+            min(abs(d - seen) for d in views) > SIDE_VIEW_TOL_DEG
+            for t in PROMOTION_TYPES
+            if (views := self._sides.views_deg((color, t)))
+        )
+
+    def _off_vertical(self, square: int) -> float:
+        """Degrees off vertical at which the camera sees `square`'s centre."""
+        assert self.maps is not None
+        cam, side = self.maps.pose.camera_m, self.maps.pose.square_m
+        x, y = sampling.square_xy(square, side)
+        return float(np.degrees(np.arctan2(np.hypot(cam[0] - x, cam[1] - y), abs(cam[2]))))
+
     def _leans_apart(self, color: bool, square: int) -> bool:
         """Whether the camera sees `square` more than LEAN_TOL_DEG farther off vertical, or
         nearer vertical, than every square of `color`'s start ranks, where its patches were
@@ -950,15 +979,8 @@ class LearnedVision:
         black's side, seed 20261228's first random cell read black knights and rooks
         promoted on the first rank as bishops at confidence 0.10-0.24, and from one 0.08 m
         towards white's its fifth read black knights as rooks)."""
-        assert self.maps is not None
-        cam, side = self.maps.pose.camera_m, self.maps.pose.square_m
-
-        def off_vertical(sq: int) -> float:
-            x, y = sampling.square_xy(sq, side)
-            return float(np.degrees(np.arctan2(np.hypot(cam[0] - x, cam[1] - y), abs(cam[2]))))
-
-        least, most = _start_range(color, off_vertical)
-        seen = off_vertical(square)
+        least, most = _start_range(color, self._off_vertical)
+        seen = self._off_vertical(square)
         return seen > most + LEAN_TOL_DEG or seen < least - LEAN_TOL_DEG
 
     def _too_few_sides(self, best: str, color: bool) -> MoveResult | None:
@@ -1043,7 +1065,7 @@ class LearnedVision:
             return
         sil = self._side_view(board, move, a_img)
         if sil is not None:
-            self._sides.add((board.turn, kind), sil)
+            self._sides.add((board.turn, kind), sil, self._off_vertical(move.to_square))
 
     def _keep_height(self, best: str, board: chess.Board, a_img: np.ndarray) -> None:
         """Keep the tallest side view (its top, squares) a confirmed move (not a promotion,

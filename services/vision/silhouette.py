@@ -145,18 +145,20 @@ def distances(a: Silhouette, shows: np.ndarray, seen: np.ndarray) -> np.ndarray:
 class SilhouetteBank:
     """The side views the game has shown, per (colour, type)."""
 
-    kept: dict[tuple[bool, int], list[tuple[float, np.ndarray, np.ndarray]]] = field(
+    kept: dict[tuple[bool, int], list[tuple[float, np.ndarray, np.ndarray, float]]] = field(
         default_factory=dict
     )
-    """(colour, type) -> (outline top, its variants' shows and seen), newest last."""
+    """(colour, type) -> (outline top, its variants' shows and seen, the degrees off vertical
+    its square was seen at), newest last."""
     _stacks: dict[tuple[bool, int], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """(colour, type) -> every kept outline's variants stacked (rebuilt on add)."""
 
-    def add(self, key: tuple[bool, int], sil: Silhouette) -> None:
-        """Keep one outline (one that shows nothing teaches nothing)."""
+    def add(self, key: tuple[bool, int], sil: Silhouette, view_deg: float) -> None:
+        """Keep one outline, seen `view_deg` off vertical (one that shows nothing teaches
+        nothing)."""
         if sil.shows.any():
             got = self.kept.setdefault(key, [])
-            got.append((sil.top, *_variants(sil)))
+            got.append((sil.top, *_variants(sil), view_deg))
             del got[:-MAX_EXEMPLARS]
             self._stacks[key] = (np.stack([g[1] for g in got]), np.stack([g[2] for g in got]))
 
@@ -190,6 +192,10 @@ class SilhouetteBank:
             else None
         )
         return ranked, novel
+
+    def views_deg(self, key: tuple[bool, int]) -> list[float]:
+        """The degrees off vertical each kept outline of `key` was seen at."""
+        return [g[3] for g in self.kept.get(key, [])]
 
 
 def piece_key(board_after: chess.Board, square: int) -> tuple[bool, int] | None:
