@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
+from services.vision import look as lk
 from services.vision import silhouette as sv
 from services.vision.learned import (
     SIDE_CONFIRM_CONF,
@@ -366,3 +367,55 @@ def test_a_side_view_whose_rival_was_kept_only_from_another_view_is_confirmed_on
         if kind is None:
             assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
             assert r.desync_squares == ("d8",)
+
+
+def test_a_dark_promotion_with_one_outline_of_a_type_kept_is_confirmed_only_when_clear(
+    tournament: Tournament,
+) -> None:
+    """Black, the darker colour on this cell (no cast shadows in its first image): kept
+    outlines that rank a queen promotion a queen, a rook next, at a confidence between
+    SIDE_KNIGHT_CONF and SIDE_MIN_CONF_APART: refused while the queen and the rook have one
+    outline each (a dark piece's outline takes in what is as dark behind it, so one may be a
+    poor view of its type); with SIDE_FEW of each, confirmed."""
+    scene, vision = _learned(tournament, "", white=False)
+    assert vision.look is not None and lk.darker(vision.look) == chess.BLACK
+    assert not vision._cast_shadows
+    fen, uci = "k7/8/8/8/8/8/3p4/7K b - - 0 1", "d2d1q"
+    scene.reset(fen)
+    before = scene.world.render()
+    scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+    after = scene.world.render()
+    vision.detect_move(fen, before, after)
+    own = vision._side_view(chess.Board(fen), chess.Move.from_uci(uci), after)
+    assert own is not None and own.shows.any()
+    far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
+    d1 = vision._off_vertical(chess.D1)
+
+    def conf(q: int, k: int) -> float:
+        bank = sv.SilhouetteBank()
+        bank.add((False, chess.QUEEN), _trimmed(own, q), d1)
+        bank.add((False, chess.ROOK), _trimmed(own, k), d1)
+        (first, d_1), (_, d_2) = bank.rank(own, False, (chess.QUEEN, chess.ROOK))[0]
+        return 1 - d_1 / d_2 if first == chess.QUEEN and d_2 > 0 else 0.0
+
+    pairs = [
+        (q, k)
+        for q in range(1, 6)
+        for k in range(q + 1, 10)
+        if SIDE_KNIGHT_CONF < conf(q, k) < SIDE_MIN_CONF_APART
+    ]
+    assert pairs, "no trim puts the confidence between the two floors"
+    q, k = pairs[0]
+    for each, kind in ((1, None), (SIDE_FEW, uci)):
+        vision._sides = sv.SilhouetteBank()
+        for _ in range(each):
+            vision._sides.add((False, chess.QUEEN), _trimmed(own, q), d1)
+            vision._sides.add((False, chess.ROOK), _trimmed(own, k), d1)
+        for t in (chess.BISHOP, chess.KNIGHT):
+            for _ in range(SIDE_FEW):
+                vision._sides.add((False, t), far, d1)
+        r = vision.detect_move(fen, before, after)
+        assert r.move_uci == kind, r.reason
+        if kind is None:
+            assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
+            assert r.desync_squares == ("d1",)

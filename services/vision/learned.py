@@ -170,7 +170,9 @@ SIDE_MIN_CONF_APART = 0.55
 """The side view's floor there: seed 20261231's second and sixth random cells, whose kept
 knight or queen outlines were all seen 9-10 degrees off the promotion square's view, read
 a white knight as a queen at 0.31 and black queens and rooks as rooks and bishops at
-0.34-0.47."""
+0.34-0.47. The same floor holds for the darker colour while one of its promotion types has
+fewer than SIDE_FEW outlines kept: seed 20261231's fourth random cell, under a lamp 0.43 m
+up with one black bishop outline kept, read black bishop promotions as rooks at 0.27-0.39."""
 SIDE_KEEP_CONF = 0.2
 """A promoted piece's side view is kept as its type's from this confidence."""
 VIEW_MIN_CONF = 0.15
@@ -937,7 +939,7 @@ class LearnedVision:
         uci, type_conf, type_margin, other = typed
         knight = chess.KNIGHT in [t for t, _ in ranked[:2]]
         floor = SIDE_KNIGHT_CONF if knight else SIDE_CONFIRM_CONF
-        if self._viewed_apart(board.turn, move.to_square):
+        if self._lone_dark_side(board.turn) or self._viewed_apart(board.turn, move.to_square):
             floor = max(floor, SIDE_MIN_CONF_APART)
         if type_conf < floor:
             return _unclear_promotion(uci, other, type_conf, type_margin, "side view", floor)
@@ -953,6 +955,14 @@ class LearnedVision:
         if self._lit_apart(color, square):
             floor = max(floor, PROMOTION_MIN_CONF_FEW)
         return floor
+
+    def _lone_dark_side(self, color: bool) -> bool:
+        """Whether `color` is the darker one and a promotion type of it has fewer than
+        SIDE_FEW outlines kept (from the side a dark piece's outline takes in what is as dark
+        behind it, so one kept outline may be a poor view of its type)."""
+        dark = self.look is not None and lk.darker(self.look) == color
+        kept = self._sides.kept
+        return dark and any(len(kept.get((color, t), [])) < SIDE_FEW for t in PROMOTION_TYPES)
 
     def _viewed_apart(self, color: bool, square: int) -> bool:
         """Whether the camera sees `square` more than SIDE_VIEW_TOL_DEG farther off vertical,
