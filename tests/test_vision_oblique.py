@@ -329,6 +329,50 @@ def test_a_side_view_that_ranks_the_knight_near_the_top_is_confirmed_only_when_c
             assert "side view" in r.reason and str(SIDE_KNIGHT_CONF) in r.reason, r.reason
 
 
+def _queen_over_rook_trims(own: sv.Silhouette, color: bool) -> tuple[int, int]:
+    """Rows (q, k) to trim off a queen promotion's own outline so that, kept as the queen's
+    and the rook's, they rank it a queen, the rook next, at a confidence between
+    SIDE_KNIGHT_CONF and SIDE_MIN_CONF_APART."""
+
+    def conf(q: int, k: int) -> float:
+        bank = sv.SilhouetteBank()
+        bank.add((color, chess.QUEEN), _trimmed(own, q), VIEW_DEG)
+        bank.add((color, chess.ROOK), _trimmed(own, k), VIEW_DEG)
+        (first, d1), (_, d2) = bank.rank(own, color, (chess.QUEEN, chess.ROOK))[0]
+        return 1 - d1 / d2 if first == chess.QUEEN and d2 > 0 else 0.0
+
+    pairs = [
+        (q, k)
+        for q in range(1, 6)
+        for k in range(q + 1, 10)
+        if SIDE_KNIGHT_CONF < conf(q, k) < SIDE_MIN_CONF_APART
+    ]
+    assert pairs, "no trim puts the confidence between the two floors"
+    return pairs[0]
+
+
+def _read_at_apart_floor(
+    vision: LearnedVision,
+    ply: tuple[str, np.ndarray, np.ndarray],
+    square: str,
+    color: bool,
+    kept: list[tuple[int, sv.Silhouette, float]],
+    kind: str | None,
+) -> None:
+    """Read the promotion `ply` (fen, before, after) with only `kept` (type, outline, degrees
+    off vertical) as `color`'s side views: `kind` confirmed, or (None) refused below
+    SIDE_MIN_CONF_APART naming the promotion's `square`."""
+    fen, before, after = ply
+    vision._sides = sv.SilhouetteBank()
+    for t, sil, deg in kept:
+        vision._sides.add((color, t), sil, deg)
+    r = vision.detect_move(fen, before, after)
+    assert r.move_uci == kind, r.reason
+    if kind is None:
+        assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
+        assert r.desync_squares == (square,), r
+
+
 def test_a_side_view_whose_rival_was_kept_only_from_another_view_is_confirmed_only_when_clear(
     tournament: Tournament,
 ) -> None:
@@ -340,33 +384,11 @@ def test_a_side_view_whose_rival_was_kept_only_from_another_view_is_confirmed_on
     far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
     d8 = vision._off_vertical(chess.D8)
 
-    def conf(q: int, k: int) -> float:
-        bank = sv.SilhouetteBank()
-        bank.add((True, chess.QUEEN), _trimmed(own, q), d8)
-        bank.add((True, chess.ROOK), _trimmed(own, k), d8)
-        (first, d1), (_, d2) = bank.rank(own, True, (chess.QUEEN, chess.ROOK))[0]
-        return 1 - d1 / d2 if first == chess.QUEEN and d2 > 0 else 0.0
-
-    pairs = [
-        (q, k)
-        for q in range(1, 6)
-        for k in range(q + 1, 10)
-        if SIDE_KNIGHT_CONF < conf(q, k) < SIDE_MIN_CONF_APART
-    ]
-    assert pairs, "no trim puts the confidence between the two floors"
-    q, k = pairs[0]
+    q, k = _queen_over_rook_trims(own, True)
     for rook_deg, kind in ((d8 + SIDE_VIEW_TOL_DEG + 1, None), (d8, "d7d8q")):
-        vision._sides = sv.SilhouetteBank()
-        vision._sides.add((True, chess.QUEEN), _trimmed(own, q), d8)
-        vision._sides.add((True, chess.ROOK), _trimmed(own, k), rook_deg)
-        for t in (chess.BISHOP, chess.KNIGHT):
-            for _ in range(SIDE_FEW):
-                vision._sides.add((True, t), far, d8)
-        r = vision.detect_move(fen, before, after)
-        assert r.move_uci == kind, r.reason
-        if kind is None:
-            assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
-            assert r.desync_squares == ("d8",)
+        kept = [(chess.QUEEN, _trimmed(own, q), d8), (chess.ROOK, _trimmed(own, k), rook_deg)]
+        kept += [(t, far, d8) for t in (chess.BISHOP, chess.KNIGHT)] * SIDE_FEW
+        _read_at_apart_floor(vision, (fen, before, after), "d8", True, kept, kind)
 
 
 def test_a_dark_promotion_with_one_outline_of_a_type_kept_is_confirmed_only_when_clear(
@@ -391,31 +413,8 @@ def test_a_dark_promotion_with_one_outline_of_a_type_kept_is_confirmed_only_when
     far = sv.Silhouette(np.roll(own.shows, 6, axis=0), own.seen)
     d1 = vision._off_vertical(chess.D1)
 
-    def conf(q: int, k: int) -> float:
-        bank = sv.SilhouetteBank()
-        bank.add((False, chess.QUEEN), _trimmed(own, q), d1)
-        bank.add((False, chess.ROOK), _trimmed(own, k), d1)
-        (first, d_1), (_, d_2) = bank.rank(own, False, (chess.QUEEN, chess.ROOK))[0]
-        return 1 - d_1 / d_2 if first == chess.QUEEN and d_2 > 0 else 0.0
-
-    pairs = [
-        (q, k)
-        for q in range(1, 6)
-        for k in range(q + 1, 10)
-        if SIDE_KNIGHT_CONF < conf(q, k) < SIDE_MIN_CONF_APART
-    ]
-    assert pairs, "no trim puts the confidence between the two floors"
-    q, k = pairs[0]
+    q, k = _queen_over_rook_trims(own, False)
     for each, kind in ((1, None), (SIDE_FEW, uci)):
-        vision._sides = sv.SilhouetteBank()
-        for _ in range(each):
-            vision._sides.add((False, chess.QUEEN), _trimmed(own, q), d1)
-            vision._sides.add((False, chess.ROOK), _trimmed(own, k), d1)
-        for t in (chess.BISHOP, chess.KNIGHT):
-            for _ in range(SIDE_FEW):
-                vision._sides.add((False, t), far, d1)
-        r = vision.detect_move(fen, before, after)
-        assert r.move_uci == kind, r.reason
-        if kind is None:
-            assert "side view" in r.reason and str(SIDE_MIN_CONF_APART) in r.reason, r.reason
-            assert r.desync_squares == ("d1",)
+        kept = [(chess.QUEEN, _trimmed(own, q), d1), (chess.ROOK, _trimmed(own, k), d1)] * each
+        kept += [(t, far, d1) for t in (chess.BISHOP, chess.KNIGHT)] * SIDE_FEW
+        _read_at_apart_floor(vision, (fen, before, after), "d1", False, kept, kind)
