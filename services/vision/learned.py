@@ -892,13 +892,7 @@ class LearnedVision:
         after.push(move)
         occupied = set(board.piece_map()) | set(after.piece_map())
         return silhouette.silhouette_of(
-            self.look,
-            self.maps,
-            self._last_changed,
-            a_img,
-            move.to_square,
-            board.turn,
-            occupied,
+            self.look, self.maps, self._last_changed, a_img, move.to_square, board.turn, occupied
         )
 
     def _type_promotion(
@@ -960,9 +954,13 @@ class LearnedVision:
         """Whether `color` is the darker one and a promotion type of it has fewer than
         SIDE_FEW outlines kept (from the side a dark piece's outline takes in what is as dark
         behind it, so one kept outline may be a poor view of its type)."""
-        dark = self.look is not None and lk.darker(self.look) == color
         kept = self._sides.kept
-        return dark and any(len(kept.get((color, t), [])) < SIDE_FEW for t in PROMOTION_TYPES)
+        few = any(len(kept.get((color, t), [])) < SIDE_FEW for t in PROMOTION_TYPES)
+        return few and self._is_darker(color)
+
+    def _is_darker(self, color: bool) -> bool:
+        """Whether `color`'s learned pieces are the darker ones."""
+        return self.look is not None and lk.darker(self.look) == color
 
     def _viewed_apart(self, color: bool, square: int) -> bool:
         """Whether the camera sees `square` more than SIDE_VIEW_TOL_DEG farther off vertical,
@@ -998,7 +996,7 @@ class LearnedVision:
         mover's promotion types, or fewer than SIDE_FEW of its knight (of every type, for the
         darker colour under cast shadows); else None."""
         kept = {t: len(self._sides.kept.get((color, t), [])) for t in PROMOTION_TYPES}
-        shaded = self._cast_shadows and self.look is not None and lk.darker(self.look) == color
+        shaded = self._cast_shadows and self._is_darker(color)
         need = {t: SIDE_FEW if t == chess.KNIGHT or shaded else 1 for t in kept}
         if all(n >= need[t] for t, n in kept.items()):
             return None
