@@ -36,10 +36,18 @@ def _image(name: str) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def core() -> LearnedCore:
+def learned_core() -> LearnedCore:
     learned = LearnedCore(intrinsics_for_cell(cellfile.load_cell(TOURNAMENT)))
     assert learned.read_board(_image("first"), chess.STARTING_FEN).matches is True
     return learned
+
+
+@pytest.fixture()
+def core(learned_core: LearnedCore) -> LearnedCore:
+    """The learned core with no image whose position is known since learning (a check that
+    matches makes its image one): each test's check judges every square by what it shows."""
+    learned_core.vision._known = None
+    return learned_core
 
 
 def test_a_right_board_behind_a_tall_king_matches(core: LearnedCore) -> None:
@@ -88,6 +96,7 @@ def test_a_head_reaches_only_as_high_as_its_type_was_seen(core: LearnedCore) -> 
     try:
         for king, wrong in ((None, []), (1.65, []), (0.7, [chess.A7])):
             vision.heights = dict(kept)
+            vision._known = None  # the check before matched: its image is known now
             if king is not None:
                 vision.heights[(chess.BLACK, chess.KING)] = king
             assert vision.check(_image("after"), board)[0] == wrong, king
@@ -130,3 +139,56 @@ def test_in_gray_a_white_piece_gone_from_a_dark_square_is_refused() -> None:
     assert core.read_board(start, chess.STARTING_FEN).matches is True  # learned: checked
     read = core.read_board(gone, chess.STARTING_FEN)
     assert read.matches is False and read.mismatched == ("b1", "g1")
+
+
+STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
+CXD4_BEFORE = "rnbqkbnr/pp2pppp/3p4/2p5/3PP3/5N2/PPP2PPP/RNBQKB1R b KQkq - 0 3"
+CXD4_AFTER = "rnbqkbnr/pp2pppp/3p4/8/3pP3/5N2/PPP2PPP/RNBQKB1R w KQkq - 0 4"
+
+
+def _staunton(name: str) -> np.ndarray:
+    """Ply 6 (cxd4) of `run_all.sh --cell-file tests/data/staunton_overhead.toml
+    --vision-pipeline learned --seed 1` (main 9ca22f5): the start, the images the detection
+    compared, and the image after the d4 pawn was re-centred, as the vision service got them
+    (lossless PNG)."""
+    gray = cv2.imread(str(DATA / f"staunton_ply6_{name}.png"), cv2.IMREAD_GRAYSCALE)
+    assert gray is not None, f"tests/data/vision/staunton_ply6_{name}.png is missing"
+    return np.asarray(gray)
+
+
+def _staunton_core() -> LearnedCore:
+    learned = LearnedCore(intrinsics_for_cell(cellfile.load_cell(STAUNTON)))
+    assert learned.read_board(_staunton("first"), chess.STARTING_FEN).matches is True
+    return learned
+
+
+def test_a_square_unchanged_since_the_known_image_shows_what_it_showed() -> None:
+    """In gray a boxwood knight on maple reads as the square: told nothing of the image
+    before, the check takes b1's knight for missing. Since the detection's before-image (the
+    position the conductor last verified), b1 has not changed: the re-centred board matches,
+    and the move not made is still refused on the squares that changed."""
+    blind = _staunton_core()
+    assert blind.read_board(_staunton("recentred"), CXD4_AFTER).mismatched == ("b1",)
+    core = _staunton_core()
+    detected = core.detect_move(CXD4_BEFORE, _staunton("before"), _staunton("after"))
+    assert detected.move_uci == "c5d4"
+    read = core.read_board(_staunton("recentred"), CXD4_AFTER)
+    assert read.matches is True and read.mismatched == ()
+    assert core.read_board(_staunton("before"), CXD4_AFTER).mismatched == ("d4", "c5")
+
+
+def test_a_piece_expected_gone_from_a_square_that_did_not_change_still_stands_there() -> None:
+    """After cxd4, a board that has white's f1 bishop on e2 (a move the magnet missed): from
+    above in gray the bishop on f1 and the empty e2, both maple, read alike, and the blind
+    check names e2 and other white pieces on light squares. Neither square changed since the
+    detection's before-image: the check names both, and shows the bishop on f1 (what the
+    conductor's re-placing picks)."""
+    board = chess.Board(CXD4_AFTER)
+    board.push_uci("f1e2")
+    blind = _staunton_core()
+    assert blind.read_board(_staunton("after"), board.fen()).mismatched == ("b1", "e2", "e4")
+    core = _staunton_core()
+    core.detect_move(CXD4_BEFORE, _staunton("before"), _staunton("after"))
+    read = core.read_board(_staunton("after"), board.fen())
+    assert read.matches is False and read.mismatched == ("f1", "e2")
+    assert read.placement == chess.Board(CXD4_AFTER).board_fen()

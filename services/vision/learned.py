@@ -117,6 +117,10 @@ black knight promoted on a1 as a rook at 0.23)."""
 APPEARANCE_WEIGHT = 0.3
 """Score of one square that looks (or does not look) as a move leaves it, in changed-share
 units."""
+STILL_FRAC = 0.04
+"""A square whose foot changed less than this since the last known image plainly did not
+change (a board check: a moved piece's squares change 0.4-0.8 of theirs, a square the move
+left alone up to 0.3 beside a re-centred piece, 0.0 where the magnet missed the piece)."""
 CHECK_SEEN = 0.8
 """The first image is checked against its position on the squares seen at least this whole."""
 LOW_AXIS = 2
@@ -289,6 +293,9 @@ class LearnedVision:
         (_casts_shadows)."""
         self._cast_shadows = False
         """Whether the learning image shows cast shadows (learn_check.CAST_SHADOWS)."""
+        self._known: tuple[np.ndarray, chess.Board, BoardPose] | None = None
+        """The last image of a known position, with it and its pose (a detection's before-image,
+        the image the conductor last verified, or one a check found right: _since_known)."""
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -448,15 +455,49 @@ class LearnedVision:
         look.gain = board_read.frame_gain(look, self.maps, img)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         reach = board_check.Reach(self.maps, self.heights)
-        wrong = [s for s in chess.SQUARES if self._contradicts(img, board, s, reach)]
+        since = self._since_known(img, board)
+        wrong = [
+            s
+            for s in chess.SQUARES
+            if (
+                since[s] != board.piece_at(s)
+                if s in since
+                else self._contradicts(img, board, s, reach)
+            )
+        ]
+        if not wrong:
+            self._known = (image, board.copy(), self.pose)  # type: ignore[assignment]
         shown = board.piece_map()
         if wrong:
             seen = self.read_board(image)
             for s in wrong:
                 shown.pop(s, None)
-                if s in seen:
-                    shown[s] = seen[s]
+                piece = since[s] if s in since else seen.get(s)
+                if piece is not None:
+                    shown[s] = piece
         return wrong, shown
+
+    def _since_known(self, img: np.ndarray, board: chess.Board) -> dict[int, chess.Piece | None]:
+        """What the squares that have not changed since the last known image hold: what they
+        held then. A square whose foot changed less than a detection's change (CHANGE_FRAC)
+        where `board` agrees with that image, or that plainly did not change (STILL_FRAC)
+        where it does not: a camera's image is evidence of what changed, the position before
+        it is known. So a boxwood knight on maple, that reads as the square in gray, is still
+        there, and a piece the magnet missed still stands where it stood."""
+        if self._known is None:
+            return {}
+        ref, ref_board, ref_pose = self._known
+        assert self.maps is not None
+        kept = (self._gains, {c: list(v) for c, v in self._gain_exp.items()})
+        ref_img = lk.channels(self._in_pose(ref, ref_pose))
+        changed = self._changed(ref_img, img, self.maps, ref_board)
+        self._gains, self._gain_exp = kept
+        frac = self._square_changes(changed, self.maps, ref_board)
+        return {
+            s: ref_board.piece_at(s)
+            for s in chess.SQUARES
+            if frac[s] < (CHANGE_FRAC if ref_board.piece_at(s) == board.piece_at(s) else STILL_FRAC)
+        }
 
     def _contradicts(
         self, img: np.ndarray, board: chess.Board, square: int, reach: board_check.Reach
@@ -536,6 +577,13 @@ class LearnedVision:
         self.retracks += 1
         return True
 
+    def _in_pose(self, image: np.ndarray, pose: BoardPose) -> np.ndarray:
+        """An image taken at `pose` as the camera at its present pose would see the board."""
+        if pose is self.pose:
+            return image
+        h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose))  # type: ignore[arg-type]
+        return cv2.warpPerspective(image, h, image.shape[1::-1], borderMode=cv2.BORDER_REPLICATE)
+
     def _ground_h(self, pose: BoardPose) -> np.ndarray:
         s = self.square_m
         pts = np.array([[-4 * s, -4 * s], [4 * s, -4 * s], [4 * s, 4 * s], [-4 * s, 4 * s]])
@@ -553,15 +601,12 @@ class LearnedVision:
         """The legal move between two images, or a desync."""
         self._check_size(after)
         pose0, _, look = self._ready()
-        b_img, a_img = lk.channels(before), lk.channels(after)
-        if self._follow(_gray_u8(after)):
-            h = self._ground_h(self.pose) @ np.linalg.inv(self._ground_h(pose0))  # type: ignore[arg-type]
-            b_img = lk.channels(
-                cv2.warpPerspective(before, h, before.shape[1::-1], borderMode=cv2.BORDER_REPLICATE)
-            )
+        board = chess.Board(fen_before)
+        self._known = (before, board.copy(), pose0)
+        self._follow(_gray_u8(after))
+        b_img, a_img = lk.channels(self._in_pose(before, pose0)), lk.channels(after)
         maps = self.maps
         assert maps is not None
-        board = chess.Board(fen_before)
         self._empty = [s for s in chess.SQUARES if board.piece_at(s) is None]
         lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps, board)
