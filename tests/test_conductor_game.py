@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Any
 
@@ -23,10 +24,12 @@ from schemas.messages import (
     ReadBoardReply,
 )
 from services.common import geometry as g
+from services.common.cell import MagnetSpec
 from services.common.chess_moves import anatomy
 from services.conductor.game import Game, GameRecord, MoveInputError, parse_move, termination
 from services.conductor.loop import Conductor, Hooks, Sides
 from services.conductor.ports import GameEnd, GameFault
+from services.conductor.repair import SEARCH_TURNS
 
 
 def test_parse_move_accepts_san_and_uci_and_refuses_with_reasons() -> None:
@@ -230,6 +233,72 @@ def test_a_piece_a_hand_may_have_moved_is_asked_back_not_re_placed(
 ) -> None:
     with pytest.raises(GameFault, match=PUT_BACK):
         _knocked_ply(sides, hand_seen)
+
+
+class MissedPawn(FakePorts):
+    """The a2 pawn stands `off_m` from its square's centre, where vision does not measure it:
+    the robot's a2a3 leaves it on a2, and an arm's pick grips it only within the magnet's grip
+    radius of where it stands. Until one does, the board read shows it on a2 (typed a bishop:
+    a blind read's type) and a3 empty; from read `extra_from` on, also a change on h7."""
+
+    def __init__(self, game: Game, off_m: tuple[float, float], extra_from: int = 99):
+        super().__init__(game, vision_lies=True, board_matches=False)
+        x, y = g.square_center("a2")
+        self.at = (x + off_m[0], y + off_m[1])
+        self.picks: list[tuple[float, float]] = []
+        self.gripped = False
+        self.reads = 0
+        self.extra_from = extra_from
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        for fix in request.repositions:
+            self.picks.append((fix.x_m, fix.y_m))
+            near = math.dist((fix.x_m, fix.y_m), self.at) <= MagnetSpec().grip_radius_m
+            self.gripped = self.gripped or near
+        return super().plan(request)
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        self.reads += 1
+        if self.gripped:
+            return ReadBoardReply(placement="", matches_expected=True, mismatched_squares=())
+        seen = chess.Board()
+        seen.set_piece_at(chess.A2, chess.Piece(chess.BISHOP, chess.WHITE))
+        wrong: tuple[str, ...] = ("a3", "a2")
+        if self.reads >= self.extra_from:
+            seen.remove_piece_at(chess.H7)
+            wrong += ("h7",)
+        return ReadBoardReply(
+            placement=seen.board_fen(), matches_expected=False, mismatched_squares=wrong
+        )
+
+
+def test_a_piece_the_magnet_missed_is_sought_about_its_square_until_gripped() -> None:
+    game = Game.new()
+    ports = MissedPawn(game, (-0.0105, 0.004))
+    row = Conductor(game, ports, Sides()).play_ply()
+    assert game.ply == 1 and ports.gripped
+    x, y = g.square_center("a2")
+    assert ports.picks[0] == (x, y) and len(ports.picks) > 1  # the centre missed it
+    assert all(math.dist(p, (x, y)) < MagnetSpec().grip_radius_m for p in ports.picks)
+    assert any(
+        f"lay on a2 instead of a3 (missed?); re-placed on a3, gripped at pick {len(ports.picks)}"
+        in f
+        for f in row.faults
+    ), row.faults
+
+
+def test_a_piece_sought_in_vain_or_a_board_changed_otherwise_stops_the_game() -> None:
+    game = Game.new()
+    ports = MissedPawn(game, (0.02, 0.0))
+    with pytest.raises(GameFault, match="squares a3, a2 differ"):
+        Conductor(game, ports, Sides()).play_ply()
+    assert len(ports.picks) == 1 + len(SEARCH_TURNS) and game.ply == 0
+
+    game = Game.new()
+    ports = MissedPawn(game, (0.02, 0.0), extra_from=3)  # the move's read, then two picks
+    with pytest.raises(GameFault, match="squares a3, a2, h7 differ"):
+        Conductor(game, ports, Sides()).play_ply()
+    assert len(ports.picks) == 2 and game.ply == 0
 
 
 class CallLog(FakePorts):

@@ -39,6 +39,7 @@ from schemas.messages import (
     PlyTiming,
 )
 from services.common import geometry as g
+from services.common.cell import MagnetSpec
 from services.common.chess_moves import color_name
 from services.conductor import draws, lookahead
 from services.conductor.clock import (
@@ -126,6 +127,7 @@ class Conductor:
         draw_claims: bool = True,
         movetime_s: float = 0.1,
         geo: g.Geometry = g.PAPER,
+        grip_radius_m: float = MagnetSpec().grip_radius_m,
         hooks: Hooks | None = None,
     ):
         self.game, self.ports, self.sides = game, ports, sides
@@ -133,7 +135,7 @@ class Conductor:
         self.geo = geo
         """The cell's geometry: square centres for re-placing and placement errors."""
         humans = frozenset(c for c in chess.COLORS if sides.actor(c) == "human")
-        self.board_check = BoardCheck(ports, geo, humans)
+        self.board_check = BoardCheck(ports, geo, humans, grip_radius_m)
         self.board_check.hand_seen = self.hooks.hand_seen
         self.board_check.ask_human = self.hooks.human_fix or self.hooks.human_input
         self.claim_after: GameEnd | None = None

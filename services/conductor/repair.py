@@ -30,6 +30,7 @@ from schemas.messages import (
     Reposition,
 )
 from services.common import geometry as g
+from services.common.cell import MagnetSpec
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
 from services.conductor.ports import GameFault, HandSeen, HumanInput, Ports
@@ -41,17 +42,30 @@ MAX_RECENTRES = 4
 """Re-centres per ply at most (each is a motion and a check): every loop bounded."""
 HUMAN_FIX_TRIES = 3
 """Times a human is asked to put the board right before the game stops."""
+SEARCH_REACH = 0.75
+"""A piece the magnet left where it stood (its axis beyond the grip radius of where the arm
+sought it) is sought again this many grip radii away, in SEARCH_TURNS directions: from eight
+directions at 0.75 radii, a piece up to 1.6 radii off lies within one radius of one of them."""
+SEARCH_TURNS = (0, 4, 2, 6, 1, 5, 3, 7)
+"""The directions sought in (eighths of a turn from the board's +x): each next one the farthest
+from those tried."""
 
 
 class BoardCheck:
     """Verifies each ply's move from the camera and puts the board right, through the ports."""
 
     def __init__(
-        self, ports: Ports, geo: g.Geometry = g.PAPER, humans: frozenset[chess.Color] = frozenset()
+        self,
+        ports: Ports,
+        geo: g.Geometry = g.PAPER,
+        humans: frozenset[chess.Color] = frozenset(),
+        grip_radius_m: float = MagnetSpec().grip_radius_m,
     ):
         self.ports = ports
         self.geo = geo
         """The cell's geometry: square centres for re-placing."""
+        self.grip_radius_m = grip_radius_m
+        """The cell's magnet grip radius: how far a piece the arm missed is sought."""
         self.humans = humans
         """The sides a person plays."""
         self.hand_seen: HandSeen | None = None
@@ -141,23 +155,39 @@ class BoardCheck:
             dx, dy = read.off_centre_xy_m.get(seen_on, (0.0, 0.0))[:2]
             cx, cy = self.geo.square_center(seen_on)
             name = game_after(game, move).record.pieces.get(belongs_on, "the piece")
-            self._reposition(
-                game,
-                move,
-                expected,
-                "robot",
-                Reposition(square=belongs_on, x_m=cx + dx, y_m=cy + dy),
-            )
-            image = self.ports.image()
-            check = self.ports.read_board(image, expected.fen())
-            if check.matches_expected:
-                faults.append(
-                    f"repaired: {name} of {move.uci()} lay on {seen_on} instead "
-                    f"of {belongs_on} (dropped?); re-placed on {belongs_on}"
+            for tries, (sx, sy) in enumerate(self._search_offsets(), start=1):
+                self._reposition(
+                    game,
+                    move,
+                    expected,
+                    "robot",
+                    Reposition(square=belongs_on, x_m=cx + dx + sx, y_m=cy + dy + sy),
                 )
-                return check, image
-            read = check
+                image = self.ports.image()
+                check = self.ports.read_board(image, expected.fen())
+                if check.matches_expected:
+                    stayed = chess.parse_square(seen_on) == move.from_square
+                    why = "missed?" if stayed else "dropped?"
+                    sought = f", gripped at pick {tries}" if tries > 1 else ""
+                    faults.append(
+                        f"repaired: {name} of {move.uci()} lay on {seen_on} instead "
+                        f"of {belongs_on} ({why}); re-placed on {belongs_on}{sought}"
+                    )
+                    return check, image
+                read = check
+                if misplaced_piece(check, expected) != found:
+                    break  # the board changed otherwise: no more picks on a guess
         raise GameFault(board_fault(what, read, detection))
+
+    def _search_offsets(self) -> list[tuple[float, float]]:
+        """Where a misplaced piece is picked, about where vision saw it: there first, then
+        about it (SEARCH_REACH, SEARCH_TURNS) while the magnet lifts nothing, since a piece
+        whose offset vision does not measure may stand beyond the grip radius of its square's
+        centre (each release adds its scatter to where the last grip held it)."""
+        r = SEARCH_REACH * self.grip_radius_m
+        return [(0.0, 0.0)] + [
+            (r * math.cos(k * math.pi / 4), r * math.sin(k * math.pi / 4)) for k in SEARCH_TURNS
+        ]
 
     def _hand_may_have_moved(self, mover: chess.Color) -> bool:
         """Whether a person's hand may have moved the other side's piece in the mover's ply:
@@ -287,7 +317,8 @@ def game_after(game: Game, move: chess.Move, *, by_robot: bool = True) -> Game:
 
 def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, str] | None:
     """(square seen on, square it belongs on) when the read board differs from the expected one
-    by exactly one piece standing on the wrong square, else None."""
+    by exactly one piece standing on the wrong square, else None. The piece is matched by its
+    colour: the type vision gives a piece where none should be is a blind read."""
     seen = chess.Board(None)
     try:
         seen.set_board_fen(read.placement)
@@ -297,10 +328,11 @@ def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, s
         return None
     a, b = (chess.parse_square(s) for s in read.mismatched_squares)
     for on, home in ((a, b), (b, a)):
-        piece = seen.piece_at(on)
+        piece, belongs = seen.piece_at(on), expected.piece_at(home)
         if (
             piece is not None
-            and expected.piece_at(home) == piece
+            and belongs is not None
+            and belongs.color == piece.color
             and seen.piece_at(home) is None
             and expected.piece_at(on) is None
         ):

@@ -327,6 +327,7 @@ class Session:
             hooks=hooks,
             clocks=self.clocks,
             geo=self.args.cell.geometry,
+            grip_radius_m=self.args.cell.magnet.grip_radius_m,
             draw_claims=opts.draw_claims,
             movetime_s=opts.movetime,
         )
