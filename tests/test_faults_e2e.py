@@ -26,6 +26,7 @@ from schemas.messages import Empty, FaultCommand, OkReply, PiecePoses, TeleportC
 from services.common import bus
 from services.common import geometry as g
 from services.conductor.persistence import RECENTRED_MARK
+from services.conductor.repair import SEARCH_TURNS
 from tests.conftest import ROOT, ServiceStarter
 from tests.placement import PLACEMENT_BOUND_MM
 
@@ -285,3 +286,68 @@ def test_human_piece_between_squares_is_reported_until_fixed(
     first = report(out)["plies"][0]
     assert first["actor"] == "human" and not first["detection_ok"]
     assert any(f.startswith("human fixed the board after e2e4") for f in first["faults"])
+
+
+STAUNTON = ("--cell-file", str(ROOT / "tests" / "data" / "staunton_overhead.toml"))
+KNIGHT_OFF_M = (-0.0095, 0.0095)
+"""The g1 knight's nudge: 13.4 mm off its square, beyond the magnet's 8 mm grip radius of the
+centre, within it of only one direction the re-placing seeks in (135 degrees)."""
+
+
+MISS_PGN = "1. e4 e5 2. d4 d5 3. Nf3 *\n"
+"""The nudge goes in after the first ply; Nf3, the fifth, is the knight's first move."""
+
+
+def test_a_piece_the_magnet_missed_is_sought_until_gripped_and_the_move_made(
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
+    """The Staunton set from overhead, read by the learned vision, which does not measure a
+    white piece's offset: after 1. e4 the g1 knight is pushed 13 mm off, so Nf3's pick at g1's
+    centre lifts nothing. The board shows the knight still on g1; the arm seeks it about the
+    square until the magnet lifts it, and puts it on f3 (as far off as the grip held it: a
+    white piece is not re-centred there)."""
+    for name in ("sim", "planner"):
+        start_service(name, *STAUNTON)
+    start_service("vision", "--pipeline", "learned", *STAUNTON)
+    pgn = tmp_path / "miss_in.pgn"
+    pgn.write_text(MISS_PGN)
+    out = tmp_path / "game"
+    command = ["--bus", bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), *STAUNTON]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.conductor", *command],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        state = out / "state.json"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if state.is_file() and json.loads(state.read_text())["moves_uci"]:
+                break
+            time.sleep(0.05)
+        dx, dy = KNIGHT_OFF_M
+        ok = send(
+            bus_endpoint,
+            keys.Routes.SIM_FAULT,
+            FaultCommand(fault="nudge", piece="whiteknight2", dx_m=dx, dy_m=dy),
+        )
+        assert isinstance(ok, OkReply) and "on g1" in ok.detail
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stdout + stderr
+    assert legal_pgn(out) == ["e2e4", "e7e5", "d2d4", "d7d5", "g1f3"]
+    fifth = report(out)["plies"][4]
+    assert not fifth["detection_ok"]
+    assert any(
+        f.startswith("repaired: whiteknight2 of g1f3 lay on g1 instead of f3 (missed?)")
+        and f.endswith(f"gripped at pick {2 + SEARCH_TURNS.index(3)}")  # 3/8 turn: 135 deg
+        for f in fifth["faults"]
+    ), fifth["faults"]
+    truth = send(bus_endpoint, keys.Routes.SIM_TRUTH, Empty())
+    assert isinstance(truth, PiecePoses)
+    assert next(p.square for p in truth.poses if p.piece == "whiteknight2") == "f3"
