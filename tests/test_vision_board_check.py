@@ -162,31 +162,41 @@ def _staunton_core() -> LearnedCore:
     return learned
 
 
-def test_a_square_unchanged_since_the_known_image_shows_what_it_showed() -> None:
-    """In gray a boxwood knight on maple reads as the square: told nothing of the image
-    before, the check takes b1's knight for missing. Since the detection's before-image (the
-    position the conductor last verified), b1 has not changed: the re-centred board matches,
-    and the move not made is still refused on the squares that changed."""
-    blind = _staunton_core()
-    assert blind.read_board(_staunton("recentred"), CXD4_AFTER).mismatched == ("b1",)
+def test_in_gray_a_boxwood_piece_on_maple_stands_where_its_square_is_uneven() -> None:
+    """In gray a boxwood knight on maple reads as the square, and the check after d4's
+    re-centring took b1's knight for missing: what is uneven there is a piece (as learning
+    asks). A white piece expected on an even, empty square is still missing."""
     core = _staunton_core()
-    detected = core.detect_move(CXD4_BEFORE, _staunton("before"), _staunton("after"))
-    assert detected.move_uci == "c5d4"
     read = core.read_board(_staunton("recentred"), CXD4_AFTER)
     assert read.matches is True and read.mismatched == ()
-    assert core.read_board(_staunton("before"), CXD4_AFTER).mismatched == ("d4", "c5")
+    board = chess.Board(CXD4_AFTER)
+    board.set_piece_at(chess.E2, chess.Piece(chess.BISHOP, chess.WHITE))
+    assert _staunton_core().read_board(_staunton("recentred"), board.fen()).mismatched == ("e2",)
+
+
+def test_a_square_unchanged_since_a_matched_image_is_not_judged_by_its_look(
+    core: LearnedCore,
+) -> None:
+    """With b5's pawn left out of the position, the blind check names a5 too (b5's head
+    shows over it, and no piece is expected on b5 to excuse it). Once the image has matched
+    the true position, a5 and b5 have not changed since: a5 holds what it held (nothing), b5
+    still holds its pawn."""
+    wrong = _changed(AFTER_FEN, "b5", None)
+    assert core.read_board(_image("after"), wrong).mismatched == ("a5", "b5")
+    assert core.read_board(_image("after"), AFTER_FEN).matches is True
+    read = core.read_board(_image("after"), wrong)
+    assert read.mismatched == ("b5",) and read.placement == chess.Board(AFTER_FEN).board_fen()
 
 
 def test_a_piece_expected_gone_from_a_square_that_did_not_change_still_stands_there() -> None:
-    """After cxd4, a board that has white's f1 bishop on e2 (a move the magnet missed): from
-    above in gray the bishop on f1 and the empty e2, both maple, read alike, and the blind
-    check names e2 and other white pieces on light squares. Neither square changed since the
-    detection's before-image: the check names both, and shows the bishop on f1 (what the
+    """After cxd4, a board that has white's f1 bishop on e2 (a move the magnet missed): the
+    bishop still stands on f1, and the blind check names only e2 (the bishop's f1 is uneven,
+    as a piece's square is). Neither square changed since the detection's before-image: the check names both, and shows the bishop on f1 (what the
     conductor's re-placing picks)."""
     board = chess.Board(CXD4_AFTER)
     board.push_uci("f1e2")
     blind = _staunton_core()
-    assert blind.read_board(_staunton("after"), board.fen()).mismatched == ("b1", "e2", "e4")
+    assert blind.read_board(_staunton("after"), board.fen()).mismatched == ("e2",)
     core = _staunton_core()
     core.detect_move(CXD4_BEFORE, _staunton("before"), _staunton("after"))
     read = core.read_board(_staunton("after"), board.fen())

@@ -82,11 +82,14 @@ def contradicts(
     reach: np.ndarray,
     piece: chess.Piece | None,
     white_on_dark_gray: bool = False,
+    stands: bool = False,
 ) -> bool:
     """Whether a square's samples contradict `piece` (None: empty) on it. `cls`: each
     sample's class (look.CLASSES); `seen`: those no nearer piece's body hides; `reach`:
     heads() of the same samples. `white_on_dark_gray`: a white piece expected on a dark
-    square in gray, where its pale walls show as the light squares (learned._shows_color)."""
+    square in gray, where its pale walls show as the light squares (learned._shows_color).
+    `stands`: something stands on the square however little of a piece's colour shows (its
+    samples are uneven, learn_check.uneven): an expected piece is not taken for missing."""
     if not seen.any():
         return False
     cls, reach = cls[seen], reach[:, seen]
@@ -101,4 +104,6 @@ def contradicts(
         own += int(np.sum(cls == OTHER))
         share = float(np.mean(cls != 1))
     other = int(np.sum((cls == other_cls) & ~reach[int(not piece.color)]))
+    if stands:
+        return own < other
     return share < PIECE_FRAC or own < max(other, 1)

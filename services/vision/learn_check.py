@@ -249,12 +249,12 @@ def contradictions(
                 out.append(s)
             continue
         top = _classes(look, maps, img, s, _top_px(maps, s), occupied)
-        if _wrong_piece(low, top, _uneven(look, maps, img, s, occupied), s, piece.color, shadows):
+        if _wrong_piece(low, top, uneven(look, maps, img, s, occupied), s, piece.color, shadows):
             out.append(s)
     return out
 
 
-def _uneven(look: lk.Look, maps: SquareMaps, img: np.ndarray, square: int, near: set[int]) -> float:
+def uneven(look: lk.Look, maps: SquareMaps, img: np.ndarray, square: int, near: set[int]) -> float:
     """Share of a square's base and axis samples (those no nearer piece hides) unlike their
     median by more than UNEVEN_LEVEL of it and UNEVEN_NOISE times the noise: a white piece
     as pale as a light square still shows its walls, its marker, its shadow."""

@@ -515,12 +515,22 @@ class LearnedVision:
             keep = self.maps.base_px.shape[1] + LOW_AXIS
             pts, hidden = pts[:keep], hidden[:keep]
         on_dark = (chess.square_file(square) + chess.square_rank(square)) % 2 == 0
+        # in gray a boxwood piece on maple shows as the square; what is uneven is no empty
+        # square (as learning asks: learn_check.uneven)
+        stands = (
+            gray
+            and piece is not None
+            and self.look is not None
+            and learn_check.uneven(self.look, self.maps, img, square, occupied - {square})
+            >= learn_check.UNEVEN_FRAC
+        )
         return board_check.contradicts(
             self._classes(img, square, pts, piece is None, gray),
             ~hidden,
             reach.heads(board, square, pts),
             piece,
             white_on_dark_gray=gray and on_dark and piece is not None and piece.color,
+            stands=stands,
         )
 
     def find_pose(self, image: np.ndarray, board: chess.Board) -> BoardPose:
