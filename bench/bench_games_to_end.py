@@ -5,7 +5,9 @@ tree and, with `--baseline REV`, on the tree at git revision REV, on the very sa
     .venv/bin/python bench/bench_games_to_end.py --cell-file tests/data/staunton_overhead.toml \
         --vision-pipeline learned --games 4 --baseline 9ca22f5
 
-Per game and tree: the plies played of the game's, how it ended (the game's end, or the line the
+Per game and tree: the plies played of the game's, those whose detection vision confirmed at
+once, those that left a moved piece astray by the sim's ground truth (half a square from its
+target: a wrong board the game went on on), how it ended (the game's end, or the line the
 conductor stopped on), and the repairs its report.json lists (re-centrings, pieces re-placed,
 picks that sought a piece the magnet missed). A game that stops has stopped on a board vision
 did not confirm: the figures say how often a cell lets a game through, not how fast.
@@ -28,6 +30,9 @@ import chess.pgn
 from services.solver.core import find_engine
 
 ROOT = Path(__file__).resolve().parent.parent
+ASTRAY_MM = 26.0
+"""A moved piece farther than this from where the ply put it (half the paper cell's square, by
+the sim's ground truth) went astray unseen: the game went on on a wrong board."""
 
 
 def game_moves(seed: int, plies: int, opening: int, movetime_s: float) -> chess.pgn.Game:
@@ -94,9 +99,14 @@ def play(tree: Path, pgn: Path, out: Path, args: argparse.Namespace, seed: int) 
     sought = sum(", gripped at pick" in f for f in faults)
     replaced = sum(" re-placed on " in f for f in faults)
     plies = len(report["plies"])
+    read = sum(p["detection_ok"] for p in report["plies"])
+    astray = sum(
+        max(p["placement_error_mm"].values(), default=0.0) > ASTRAY_MM for p in report["plies"]
+    )
     return plies, (
-        f"{plies} plies; {report['recentrings']} re-centrings, {replaced} re-placed "
-        f"({sought} sought about the square); {end}"
+        f"{plies} plies, {read} read right at once, {astray} with a piece astray; "
+        f"{report['recentrings']} re-centrings, {replaced} re-placed ({sought} sought about "
+        f"the square); {end}"
     )
 
 
