@@ -5,10 +5,12 @@ A detection that disagrees with what was executed makes the loop re-read the who
 the board does not show the executed move the game stops with a fault: it never advances on a
 wrong board. A piece vision sees more than RECENTRE_MM off its square's centre is put back on
 the centre by an arm (planner repositions), then checked. A robot move whose piece ended on
-another square (dropped mid-carry, upright) is re-placed where the move says it belongs, then
-checked. A human move whose board is wrong (a piece left between squares) asks the human to put
-it right. Anything else stops the game with one line naming the squares; the move stays pending
-in the persisted state, so `--resume` after a human fixed the board goes on from there.
+another square (dropped mid-carry, upright), or stayed on its own (the magnet missed it), is
+re-placed where the move says it belongs, then checked; a piece still where it stood is sought
+about there, within the grip radius of where it may be. A human move whose board is wrong (a
+piece left between squares) asks the human to put it right. Anything else stops the game with
+one line naming the squares; the move stays pending in the persisted state, so `--resume`
+after a human fixed the board goes on from there.
 """
 
 from __future__ import annotations
