@@ -191,8 +191,8 @@ def test_a_square_unchanged_since_a_matched_image_is_not_judged_by_its_look(
 def test_a_piece_expected_gone_from_a_square_that_did_not_change_still_stands_there() -> None:
     """After cxd4, a board that has white's f1 bishop on e2 (a move the magnet missed): the
     bishop still stands on f1, and the blind check names only e2 (the bishop's f1 is uneven,
-    as a piece's square is). Neither square changed since the detection's before-image: the check names both, and shows the bishop on f1 (what the
-    conductor's re-placing picks)."""
+    as a piece's square is). Neither square changed since the detection's before-image: the
+    check names both, and shows the bishop on f1 (what the conductor's re-placing picks)."""
     board = chess.Board(CXD4_AFTER)
     board.push_uci("f1e2")
     blind = _staunton_core()

@@ -83,23 +83,30 @@ def _play(start_service: ServiceStarter, bus_endpoint: str, out: Path, *cell: st
 RANDOM_SEED = 90417
 RANDOM = random_cells(8, RANDOM_SEED, tuple(load_cell(p) for p in SHIPPED))
 """Eight variations, about the paper and the tournament cell in turn (the first a dark board
-in a dark frame, the second a single low lamp, the rest drawn). Two of them play the game
-to its end, below; the other six do not yet (docs/VISION.md): four stop at the board check
-after a refused ply (1, 5, 7, the low lamps at 0.43-0.54 m, and 2 in gray), two after a
-re-centring (4, a lamp 0.32 m up, and 6)."""
+in a dark frame, the second a single low lamp, the rest drawn). Four of them play the game
+to its end (0, 3, 6 and 7, below); the other four do not yet (docs/VISION.md): two stop at
+the board check after a refused ply under a low lamp whose shadow of the moved pawn reads as a
+piece (1 and 5, lamps 0.54 and 0.43 m up), two at a re-centring's check (2 in gray under a
+lamp, 4 under a lamp 0.32 m up). Before the check knew the last known image, 0 and 3 did."""
+STAUNTON = ROOT / "tests" / "data" / "staunton_overhead.toml"
 
 
-@pytest.mark.parametrize("index", [None, 0, 3], ids=["tournament", "random0", "random3"])
+@pytest.mark.parametrize(
+    "index",
+    [None, -1, 0, 3, 6, 7],
+    ids=["tournament", "staunton", "random0", "random3", "random6", "random7"],
+)
 def test_the_special_moves_game_is_played_to_its_end_on_cells_vision_was_not_shown(
     index: int | None, start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
 ) -> None:
     """Every real process, the learned vision told only the intrinsics: the shipped oblique
-    RGB cell and three seeded random cells (a dark frame about the paper cell, one about each
-    shipped cell with its colours, texture, light and camera pose drawn) play the
-    special-moves PGN to its last move. A ply vision refuses is settled by the board check;
-    the game never stops on a board that is right."""
-    path = SHIPPED[1]
-    if index is not None:
+    RGB cell, the paper cell with the Staunton look (boxwood and ebony in gray, a key light's
+    soft shadows) and four seeded random cells (a dark frame about the paper cell, the others
+    with their colours, texture, light and camera pose drawn) play the special-moves PGN to
+    its last move. A ply vision refuses is settled by the board check; the game never stops on
+    a board that is right."""
+    path = SHIPPED[1] if index is None else STAUNTON
+    if index is not None and index >= 0:
         variation = RANDOM[index]
         base = SHIPPED[index % 2]
         path = write_cell_file(variation, base, tmp_path / f"{variation.name}.toml")
@@ -240,7 +247,7 @@ def test_a_first_image_of_another_position_is_a_mismatch_and_teaches_nothing() -
 
 
 def test_the_learned_service_takes_only_the_cameras_intrinsics_from_a_cell() -> None:
-    staunton = load_cell(ROOT / "tests" / "data" / "staunton_overhead.toml")
+    staunton = load_cell(STAUNTON)
     assert staunton.pieces.set == "staunton"  # another look, the same camera and board
     assert intrinsics_for_cell(staunton) == intrinsics_for_cell(PAPER_CELL)
     i = intrinsics_for_cell(PAPER_CELL)
@@ -272,7 +279,7 @@ def test_a_first_detection_of_another_position_and_an_image_without_a_board_are_
 def test_the_staunton_look_in_gray_is_learned_and_its_start_read_exactly() -> None:
     """Boxwood on maple in gray, each piece's baked shadow on its own square and the next: a
     white rook in its shadow on a1 is white, read from its axis."""
-    cell = load_cell(ROOT / "tests" / "data" / "staunton_overhead.toml")
+    cell = load_cell(STAUNTON)
     world = World(SimConfig(cell=cell))
     try:
         world.reset(chess.STARTING_FEN)
