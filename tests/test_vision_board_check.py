@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
-from services.common.cell import PAPER_CELL
+from services.common.cell import PAPER_CELL, load_cell
+from services.sim.world import SimConfig, World
 from services.vision import board_check
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
+from tests.vision_cellfiles import SHIPPED, random_cells
 from tests.vision_cells import OVERHEAD, CellWorld
 from tests.vision_scenes import Scene
 
@@ -202,3 +204,39 @@ def test_a_piece_expected_gone_from_a_square_that_did_not_change_still_stands_th
     read = core.read_board(_staunton("after"), board.fen())
     assert read.matches is False and read.mismatched == ("f1", "e2")
     assert read.placement == chess.Board(CXD4_AFTER).board_fen()
+
+
+LOW_LAMP = random_cells(8, 90417, tuple(load_cell(p) for p in SHIPPED))[1]
+"""A random cell about the tournament camera, under one lamp 0.54 m up beside the a-file
+(test_vision_learned_service's RANDOM[1])."""
+AFTER_E4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
+
+
+def test_a_low_lamps_shadow_come_beyond_a_piece_is_no_piece_and_a_piece_put_there_is() -> None:
+    """After e2e4 under a low lamp the pawn's long shadow lies on f4, beyond it from the
+    lamp's foot, and reads as a piece: told nothing of the image before, the check names f4.
+    Since the detection's before-image f4 has darkened as a shadow darkens a square: the board
+    matches. A black pawn put down on f4 changes it by more than a shadow's factor."""
+    world = World(SimConfig(cell=LOW_LAMP, seed=0))
+    try:
+        scene = Scene(world, random.Random(0))
+        scene.reset(chess.STARTING_FEN)
+        before = world.render()
+        scene.play(chess.Board(), chess.Move.from_uci("e2e4"))
+        after = world.render()
+        scene.put(scene.names.pop("h7"), "f4")
+        pawn_on_f4 = world.render()
+    finally:
+        world.close()
+    blind = LearnedCore(intrinsics_for_cell(LOW_LAMP))
+    assert blind.read_board(before, chess.STARTING_FEN).matches is True
+    assert blind.read_board(after, AFTER_E4).mismatched == ("f4",)
+    core = LearnedCore(intrinsics_for_cell(LOW_LAMP))
+    core.read_board(before, chess.STARTING_FEN)
+    assert core.vision._in_cast_shadow(chess.Board(AFTER_E4), chess.F4)
+    assert not core.vision._in_cast_shadow(chess.Board(AFTER_E4), chess.D4)  # lamp-side
+    core.detect_move(chess.STARTING_FEN, before, after)
+    read = core.read_board(after, AFTER_E4)
+    assert read.matches is True and read.mismatched == ()
+    core.detect_move(chess.STARTING_FEN, before, after)  # the known image: before, again
+    assert "f4" in core.read_board(pawn_on_f4, AFTER_E4).mismatched
