@@ -108,22 +108,15 @@ NUDGE_PGN = "1. e4 e5 2. Nf3 Nc6 3. Bc4 Bc5 4. c3 Nf6 5. d3 d6 6. O-O O-O *\n"
 well under a second now, and the four of PGN were over before a nudge could land)."""
 
 
-def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, tmp_path: Path) -> None:
-    out = tmp_path / "game"
-    pgn = tmp_path / "nudge_in.pgn"
-    pgn.write_text(NUDGE_PGN)
+def nudged_game(
+    bus_endpoint: str, pgn: Path, out: Path, nudge: FaultCommand, square: str, *args: str
+) -> subprocess.CompletedProcess[str]:
+    """The conductor playing `pgn` into `out`, and `nudge` sent once its first ply is saved
+    (between plies, or inside the second: the sim runs one command at a time either way);
+    the nudged piece must stand on `square`."""
+    command = ["--bus", bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), *args]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.conductor",
-            "--bus",
-            bus_endpoint,
-            "--pgn-in",
-            str(pgn),
-            "--out",
-            str(out),
-        ],
+        [sys.executable, "-m", "services.conductor", *command],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -136,19 +129,23 @@ def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, tmp_path: 
             if state.is_file() and json.loads(state.read_text())["moves_uci"]:
                 break
             time.sleep(0.05)
-        # Between plies (or inside ply 2: the sim runs one command at a time either way).
-        ok = send(
-            bus_endpoint,
-            keys.Routes.SIM_FAULT,
-            FaultCommand(fault="nudge", piece="whiterook1", dx_m=0.007, dy_m=0.0),
-        )
-        assert isinstance(ok, OkReply) and "on a1" in ok.detail
-        _stdout, stderr = proc.communicate(timeout=300)
+        ok = send(bus_endpoint, keys.Routes.SIM_FAULT, nudge)
+        assert isinstance(ok, OkReply) and f"on {square}" in ok.detail
+        stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 0, stderr
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+
+def test_nudged_piece_is_recentred(services: None, bus_endpoint: str, tmp_path: Path) -> None:
+    out = tmp_path / "game"
+    pgn = tmp_path / "nudge_in.pgn"
+    pgn.write_text(NUDGE_PGN)
+    nudge = FaultCommand(fault="nudge", piece="whiterook1", dx_m=0.007, dy_m=0.0)
+    result = nudged_game(bus_endpoint, pgn, out, nudge, "a1")
+    assert result.returncode == 0, result.stderr
     assert legal_pgn(out) == [
         "e2e4",
         "e7e5",
@@ -306,40 +303,17 @@ def test_a_piece_the_magnet_missed_is_sought_until_gripped_and_the_move_made(
     centre lifts nothing. The board shows the knight still on g1; the arm seeks it about the
     square until the magnet lifts it, and puts it on f3 (as far off as the grip held it: a
     white piece is not re-centred there)."""
-    for name in ("sim", "planner"):
-        start_service(name, *STAUNTON)
+    # the sim at 4x wall clock: the plies before Nf3 last seconds, the nudge lands in them
+    start_service("sim", "--realtime", "4", *STAUNTON)
+    start_service("planner", *STAUNTON)
     start_service("vision", "--pipeline", "learned", *STAUNTON)
     pgn = tmp_path / "miss_in.pgn"
     pgn.write_text(MISS_PGN)
     out = tmp_path / "game"
-    command = ["--bus", bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), *STAUNTON]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.conductor", *command],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        state = out / "state.json"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if state.is_file() and json.loads(state.read_text())["moves_uci"]:
-                break
-            time.sleep(0.05)
-        dx, dy = KNIGHT_OFF_M
-        ok = send(
-            bus_endpoint,
-            keys.Routes.SIM_FAULT,
-            FaultCommand(fault="nudge", piece="whiteknight2", dx_m=dx, dy_m=dy),
-        )
-        assert isinstance(ok, OkReply) and "on g1" in ok.detail
-        stdout, stderr = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, stdout + stderr
+    dx, dy = KNIGHT_OFF_M
+    nudge = FaultCommand(fault="nudge", piece="whiteknight2", dx_m=dx, dy_m=dy)
+    result = nudged_game(bus_endpoint, pgn, out, nudge, "g1", *STAUNTON)
+    assert result.returncode == 0, result.stdout + result.stderr
     assert legal_pgn(out) == ["e2e4", "e7e5", "d2d4", "d7d5", "g1f3"]
     fifth = report(out)["plies"][4]
     assert not fifth["detection_ok"]
