@@ -83,28 +83,29 @@ def _play(start_service: ServiceStarter, bus_endpoint: str, out: Path, *cell: st
 RANDOM_SEED = 90417
 RANDOM = random_cells(8, RANDOM_SEED, tuple(load_cell(p) for p in SHIPPED))
 """Eight variations, about the paper and the tournament cell in turn (the first a dark board
-in a dark frame, the second a single low lamp, the rest drawn). Four of them play the game
-to its end (0, 3, 6 and 7, below); the other four do not yet (docs/VISION.md): two stop at
-the board check after a refused ply under a low lamp whose shadow of the moved pawn reads as a
-piece (1 and 5, lamps 0.54 and 0.43 m up), two at a re-centring's check (2 in gray under a
-lamp, 4 under a lamp 0.32 m up). Before the check knew the last known image, 0 and 3 did."""
+in a dark frame, the second a single low lamp, the rest drawn). Five of them play the game
+to its end (0, 1, 3, 6 and 7, below); the other three do not yet (docs/VISION.md): 5 stops at
+the board check after a refused ply (a lamp 0.43 m up: the square the moved pawn left lies in
+a neighbour's shadow and reads as a piece), 2 (gray, a lamp) and 4 (a lamp 0.32 m up) at a
+re-centring's or a refused ply's check. Before the check knew the last known image, 0 and 3
+did."""
 STAUNTON = ROOT / "tests" / "data" / "staunton_overhead.toml"
 
 
 @pytest.mark.parametrize(
     "index",
-    [None, -1, 0, 3, 6, 7],
-    ids=["tournament", "staunton", "random0", "random3", "random6", "random7"],
+    [None, -1, 0, 1, 3, 6, 7],
+    ids=["tournament", "staunton", "random0", "random1", "random3", "random6", "random7"],
 )
 def test_the_special_moves_game_is_played_to_its_end_on_cells_vision_was_not_shown(
     index: int | None, start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
 ) -> None:
     """Every real process, the learned vision told only the intrinsics: the shipped oblique
     RGB cell, the paper cell with the Staunton look (boxwood and ebony in gray, a key light's
-    soft shadows) and four seeded random cells (a dark frame about the paper cell, the others
-    with their colours, texture, light and camera pose drawn) play the special-moves PGN to
-    its last move. A ply vision refuses is settled by the board check; the game never stops on
-    a board that is right."""
+    soft shadows) and five seeded random cells (a dark frame about the paper cell, a low lamp
+    beside the a-file, the others with their colours, texture, light and camera pose drawn)
+    play the special-moves PGN to its last move. A ply vision refuses is settled by the board
+    check; the game never stops on a board that is right."""
     path = SHIPPED[1] if index is None else STAUNTON
     if index is not None and index >= 0:
         variation = RANDOM[index]
