@@ -212,11 +212,12 @@ LOW_LAMP = random_cells(8, 90417, tuple(load_cell(p) for p in SHIPPED))[1]
 AFTER_E4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
 
 
-def test_a_low_lamps_shadow_come_beyond_a_piece_is_no_piece_and_a_piece_put_there_is() -> None:
-    """After e2e4 under a low lamp the pawn's long shadow lies on f4, beyond it from the
-    lamp's foot, and reads as a piece: told nothing of the image before, the check names f4.
-    Since the detection's before-image f4 has darkened as a shadow darkens a square: the board
-    matches. A black pawn put down on f4 changes it by more than a shadow's factor."""
+def test_a_low_lamps_shadow_come_beside_a_piece_is_no_piece_and_a_piece_put_there_is() -> None:
+    """After e2e4 under a low lamp the pawn's long shadow lies on f4 and reads as a piece: told
+    nothing of the image before, the check names f4. Since the detection's before-image f4
+    has darkened as a shadow darkens a square: the board matches. A black pawn put down on f4
+    darkens it by more than a shadow's factor, a white knight put down on e3 lightens it: both
+    are named."""
     world = World(SimConfig(cell=LOW_LAMP, seed=0))
     try:
         scene = Scene(world, random.Random(0))
@@ -225,7 +226,8 @@ def test_a_low_lamps_shadow_come_beyond_a_piece_is_no_piece_and_a_piece_put_ther
         scene.play(chess.Board(), chess.Move.from_uci("e2e4"))
         after = world.render()
         scene.put(scene.names.pop("h7"), "f4")
-        pawn_on_f4 = world.render()
+        scene.put(scene.names.pop("b1"), "e3")
+        pieces_put = world.render()
     finally:
         world.close()
     blind = LearnedCore(intrinsics_for_cell(LOW_LAMP))
@@ -233,10 +235,9 @@ def test_a_low_lamps_shadow_come_beyond_a_piece_is_no_piece_and_a_piece_put_ther
     assert blind.read_board(after, AFTER_E4).mismatched == ("f4",)
     core = LearnedCore(intrinsics_for_cell(LOW_LAMP))
     core.read_board(before, chess.STARTING_FEN)
-    assert core.vision._in_cast_shadow(chess.Board(AFTER_E4), chess.F4)
-    assert not core.vision._in_cast_shadow(chess.Board(AFTER_E4), chess.D4)  # lamp-side
     core.detect_move(chess.STARTING_FEN, before, after)
     read = core.read_board(after, AFTER_E4)
     assert read.matches is True and read.mismatched == ()
     core.detect_move(chess.STARTING_FEN, before, after)  # the known image: before, again
-    assert "f4" in core.read_board(pawn_on_f4, AFTER_E4).mismatched
+    wrong = core.read_board(pieces_put, AFTER_E4).mismatched
+    assert "f4" in wrong and "e3" in wrong, wrong

@@ -70,10 +70,6 @@ hue."""
 SHADOW_REACH = 2
 """Squares (king steps) from a moved piece's squares within which its shadow may fall (a
 tall piece under a lamp 40 degrees up casts one about two squares long)."""
-SHADOW_COS = 0.7
-"""A square lies beyond a piece from the lamp's foot where the way from the piece to it is
-within 45 degrees of the way from the foot to the piece (a board check: its shadow falls
-there)."""
 SHADOW_ONE_WAY = 0.85
 """Share of a shadow blob's pixels that change the same way (all darker, or all lighter)."""
 SHADOW_RATIO = 0.35
@@ -224,12 +220,6 @@ class MoveResult:
 
 Anatomy = dict[int, tuple[chess.Piece | None, chess.Piece | None]]
 """Square -> (piece before, piece after) of every square a move changes."""
-
-
-def _cos(a: np.ndarray, b: np.ndarray) -> float:
-    """The cosine of the angle between two board-frame vectors (0 for a zero one)."""
-    n = float(np.linalg.norm(a) * np.linalg.norm(b))
-    return float(a @ b) / n if n > 0.0 else 0.0
 
 
 def _names(squares: list[int] | set[int]) -> list[str]:
@@ -517,44 +507,30 @@ class LearnedVision:
     def _shadows_cast(
         self, changed: np.ndarray, ref_img: np.ndarray, img: np.ndarray, board: chess.Board
     ) -> set[int]:
-        """The squares `board` leaves empty, where a lamp casts a piece's shadow
-        (_in_cast_shadow), whose foot changed since the known image as a shadow coming or
-        going changes it (_shade_change, _shade_moved, to the square's shadow floor): under
-        a low lamp a moved piece's long shadow reads as a black piece. A piece put down
-        there changes the square by more than a shadow's factor."""
+        """The squares `board` leaves empty, within SHADOW_REACH of a piece it puts down,
+        whose foot changed since the known image as a shadow coming or going changes a square
+        (_shade_change, to the square's shadow floor), or as a shadow that moved with its
+        piece (_shade_moved): under a low lamp a moved piece's long shadow reads as a black
+        piece. A piece put down there changes the square by more than a shadow's factor."""
         assert self.maps is not None
+        occupied = list(board.piece_map())
         out: set[int] = set()
         for q in chess.SQUARES:
             r0, c0, m = self.maps.feet[q]
-            if not m.size or not self._in_cast_shadow(board, q):
+            near = any(0 < chess.square_distance(p, q) <= SHADOW_REACH for p in occupied)
+            if not m.size or board.piece_at(q) is not None or not near:
                 continue
             win = np.s_[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]]
             sel = m & (changed[win] > 0)
             before, after = ref_img[win][sel], img[win][sel]
+            if not sel.any():
+                continue
             floor = self._shadow_floor(q)
-            if sel.any() and (
-                self._shade_change(before, after, floor)
-                or self._shade_moved(before, after, q, floor)
+            if self._shade_change(before, after, floor) or self._shade_moved(
+                before, after, q, floor
             ):
                 out.add(q)
         return out
-
-    def _in_cast_shadow(self, board: chess.Board, square: int) -> bool:
-        """Whether `square`, empty in `board`, lies beyond a piece `board` puts within
-        SHADOW_REACH of it, away from the lamp's foot: the lamp casts that piece's shadow
-        there (False without a lamp)."""
-        foot = self._lamp_foot()
-        if foot is None or board.piece_at(square) is not None:
-            return False
-        assert self.maps is not None
-        side = self.maps.pose.square_m
-        q = np.array(sampling.square_xy(square, side))
-        for p in board.piece_map():
-            if 0 < chess.square_distance(p, square) <= SHADOW_REACH:
-                xy = np.array(sampling.square_xy(p, side))
-                if _cos(xy - foot, q - xy) >= SHADOW_COS:
-                    return True
-        return False
 
     def _contradicts(
         self, img: np.ndarray, board: chess.Board, square: int, reach: board_check.Reach
