@@ -508,10 +508,11 @@ class LearnedVision:
         self, changed: np.ndarray, ref_img: np.ndarray, img: np.ndarray, board: chess.Board
     ) -> set[int]:
         """The squares `board` leaves empty, within SHADOW_REACH of a piece it puts down,
-        whose foot changed since the known image as a shadow coming or going changes a square
-        (_shade_change, to the square's shadow floor), or as a shadow that moved with its
-        piece (_shade_moved): under a low lamp a moved piece's long shadow reads as a black
-        piece. A piece put down there changes the square by more than a shadow's factor."""
+        whose foot has darkened since the known image as a shadow darkens a square
+        (_shade_change, to the square's shadow floor), or changed as a shadow that moved with
+        its piece (_shade_moved): under a low lamp a moved piece's long shadow reads as a
+        black piece. A piece put down there darkens the square by more than a shadow's
+        factor, or lightens it."""
         assert self.maps is not None
         occupied = list(board.piece_map())
         out: set[int] = set()
@@ -526,7 +527,10 @@ class LearnedVision:
             if not sel.any():
                 continue
             floor = self._shadow_floor(q)
-            if self._shade_change(before, after, floor) or self._shade_moved(
+            # only a shadow come: a white piece put on a light square lightens it by a
+            # shadow's factor, as a shadow gone does
+            darker = float(np.median(after.mean(axis=1) - before.mean(axis=1))) < 0.0
+            if (darker and self._shade_change(before, after, floor)) or self._shade_moved(
                 before, after, q, floor
             ):
                 out.add(q)
