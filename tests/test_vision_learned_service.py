@@ -85,9 +85,9 @@ RANDOM = random_cells(8, RANDOM_SEED, tuple(load_cell(p) for p in SHIPPED))
 """Eight variations, about the paper and the tournament cell in turn (the first a dark board
 in a dark frame, the second a single low lamp, the rest drawn). Five of them play the game
 to its end (0, 1, 3, 6 and 7, below); the other three do not yet (docs/VISION.md): 5 stops at
-its last ply's board check (O-O under a lamp 0.43 m up: h8 reads as a piece), 2 (gray, a
-lamp) and 4 (a lamp 0.32 m up) at a refused ply's or a re-centring's check. Before the check
-knew the last known image, 0 and 3 did."""
+ply 2's board check (a lamp 0.43 m up: h7, the square the pawn left, lies in a neighbour's
+shadow and reads as a piece), 2 (gray, a lamp) and 4 (a lamp 0.32 m up) at a re-centring's
+check. Before the check knew the last known image, 0 and 3 did."""
 STAUNTON = ROOT / "tests" / "data" / "staunton_overhead.toml"
 
 
