@@ -29,6 +29,7 @@ from services.conductor.persistence import RECENTRED_MARK
 from services.conductor.repair import SEARCH_TURNS
 from tests.conftest import ROOT, ServiceStarter
 from tests.placement import PLACEMENT_BOUND_MM
+from tests.vision_cellfiles import STAUNTON as STAUNTON_FILE
 
 PGN = "1. e4 e5 2. Nf3 Nc6 *\n"
 DROP_ONTO_E3_S = 0.575
@@ -285,7 +286,7 @@ def test_human_piece_between_squares_is_reported_until_fixed(
     assert any(f.startswith("human fixed the board after e2e4") for f in first["faults"])
 
 
-STAUNTON = ("--cell-file", str(ROOT / "tests" / "data" / "staunton_overhead.toml"))
+STAUNTON = ("--cell-file", str(STAUNTON_FILE))
 KNIGHT_OFF_M = (-0.0095, 0.0095)
 """The g1 knight's nudge: 13.4 mm off its square, beyond the magnet's 8 mm grip radius of the
 centre, within it of only one direction the re-placing seeks in (135 degrees)."""

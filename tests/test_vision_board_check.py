@@ -17,11 +17,12 @@ import numpy as np
 import pytest
 
 from services.common import cell as cellfile
-from services.common.cell import PAPER_CELL, load_cell
+from services.common.cell import PAPER_CELL
 from services.sim.world import SimConfig, World
 from services.vision import board_check
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
-from tests.vision_cellfiles import SHIPPED, random_cells
+from tests.test_vision_learned_service import RANDOM
+from tests.vision_cellfiles import STAUNTON
 from tests.vision_cells import OVERHEAD, CellWorld
 from tests.vision_scenes import Scene
 
@@ -143,7 +144,6 @@ def test_in_gray_a_white_piece_gone_from_a_dark_square_is_refused() -> None:
     assert read.matches is False and read.mismatched == ("b1", "g1")
 
 
-STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
 CXD4_BEFORE = "rnbqkbnr/pp2pppp/3p4/2p5/3PP3/5N2/PPP2PPP/RNBQKB1R b KQkq - 0 3"
 CXD4_AFTER = "rnbqkbnr/pp2pppp/3p4/8/3pP3/5N2/PPP2PPP/RNBQKB1R w KQkq - 0 4"
 
@@ -206,9 +206,8 @@ def test_a_piece_expected_gone_from_a_square_that_did_not_change_still_stands_th
     assert read.placement == chess.Board(CXD4_AFTER).board_fen()
 
 
-LOW_LAMP = random_cells(8, 90417, tuple(load_cell(p) for p in SHIPPED))[1]
-"""A random cell about the tournament camera, under one lamp 0.54 m up beside the a-file
-(test_vision_learned_service's RANDOM[1])."""
+LOW_LAMP = RANDOM[1]
+"""A random cell about the tournament camera, under one lamp 0.54 m up beside the a-file."""
 AFTER_E4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
 
 

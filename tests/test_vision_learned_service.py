@@ -31,7 +31,7 @@ from services.sim.world import SimConfig, World
 from services.vision.learned import PositionMismatch
 from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 from tests.conftest import ROOT, ServiceStarter
-from tests.vision_cellfiles import SHIPPED, random_cells, write_cell_file
+from tests.vision_cellfiles import SHIPPED, STAUNTON, random_cells, write_cell_file
 from tests.vision_cells import OVERHEAD, CellWorld
 from tests.vision_scenes import Scene
 
@@ -88,7 +88,6 @@ to its end (0, 1, 3, 6 and 7, below); the other three do not yet (docs/VISION.md
 ply 2's board check (a lamp 0.43 m up: h7, the square the pawn left, lies in a neighbour's
 shadow and reads as a piece), 2 (gray, a lamp) and 4 (a lamp 0.32 m up) at a re-centring's
 check. Before the check knew the last known image, 0 and 3 did."""
-STAUNTON = ROOT / "tests" / "data" / "staunton_overhead.toml"
 
 
 @pytest.mark.parametrize(

@@ -17,8 +17,7 @@ from services.common import cell as cellfile
 from services.vision.learned import LearnedVision
 from services.vision.learned_core import REPORT_OFF_CENTRE_M, LearnedCore
 from services.vision.off_centre import MEASURABLE_M
-from tests.conftest import ROOT
-from tests.vision_cellfiles import SHIPPED, cell_world, intrinsics
+from tests.vision_cellfiles import SHIPPED, STAUNTON, cell_world, intrinsics
 from tests.vision_scenes import Scene
 
 BOUND_MM = 5.5
@@ -173,7 +172,7 @@ def test_overhead_staunton_black_is_measured_past_its_shadow() -> None:
     samples near black's own colour taken (a cut, OffCentre.cut), they read within
     MEASURABLE_M, and a pawn put 6 mm off is read within 2 mm; white (boxwood on a maple of
     nearly its gray) stays unmeasured."""
-    scene, core, board, _ = _learned(ROOT / "tests" / "data" / "staunton_overhead.toml")
+    scene, core, board, _ = _learned(STAUNTON)
     try:
         off = core.vision.off_centre_measure
         assert off is not None and off.cut[chess.BLACK] < 1.0

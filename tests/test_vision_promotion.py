@@ -32,6 +32,7 @@ from services.vision.look import PROMOTION_TYPES, channels
 from tests.vision_cellfiles import (
     ROOT,
     SHIPPED,
+    STAUNTON,
     cell_world,
     intrinsics,
     learned_at_start,
@@ -39,7 +40,6 @@ from tests.vision_cellfiles import (
 )
 from tests.vision_scenes import Scene
 
-STAUNTON = Path(__file__).resolve().parent / "data" / "staunton_overhead.toml"
 PAPER = ROOT / "deploy" / "cells" / "paper.toml"
 SEED = 2
 FILES = "bg"

@@ -32,6 +32,8 @@ from tests.vision_scenes import Scene
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = (ROOT / "deploy/cells/paper.toml", ROOT / "deploy/cells/tournament.toml")
+STAUNTON = ROOT / "tests/data/staunton_overhead.toml"
+"""The paper cell with the Staunton look: boxwood and ebony in gray under a key light."""
 Rgb = tuple[float, float, float]
 
 
