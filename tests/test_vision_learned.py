@@ -162,6 +162,24 @@ def test_learns_from_a_given_position_and_a_knocked_camera_is_followed() -> None
         cw.close()
 
 
+def test_a_board_learned_without_some_types_is_still_read_whole() -> None:
+    """A --start-fen of kings and pawns teaches no knight, bishop, rook or queen: the
+    full-board read (and the board check built on it) types among the types it learned,
+    instead of failing on the ones it has no patch of."""
+    fen = "8/8/1k6/p1p1p1p1/P1P1P1P1/8/8/1K6 w - - 0 1"
+    cw, _, vision = _learned(OVERHEAD, fen)
+    try:
+        image = cw.render()
+        seen = vision.read_board(image)
+        wrong, _ = vision.check(image, chess.Board(fen))
+    finally:
+        cw.close()
+    assert {s: p.symbol() for s, p in seen.items()} == {
+        s: p.symbol() for s, p in chess.Board(fen).piece_map().items()
+    }
+    assert wrong == []
+
+
 STAUNTON = replace(OVERHEAD, scene=STAUNTON_LOOK)
 """The paper's camera over the sim's Staunton look (wood board, a key light whose shadows are
 baked into the board)."""

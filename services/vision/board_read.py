@@ -168,7 +168,7 @@ class PatchBank:
             kinds = self.types[color]
             for i, (t, _) in enumerate(own):
                 d[i, 2 * i : 2 * i + 2] = np.inf
-                near = {k: float(d[i][kinds == k].min()) for k in TYPES}
+                near = {k: float(d[i][kinds == k].min()) for k in TYPES if (kinds == k).any()}
                 miss += min(near, key=near.__getitem__) != t
         return miss
 
