@@ -22,7 +22,15 @@ import chess.pgn
 import pytest
 
 from schemas import keys
-from schemas.messages import Empty, FaultCommand, OkReply, PiecePoses, TeleportCommand
+from schemas.messages import (
+    Empty,
+    FaultCommand,
+    MoveToPointCommand,
+    OkReply,
+    PiecePoses,
+    TeleportCommand,
+    TrajectoryDone,
+)
 from services.common import bus
 from services.common import geometry as g
 from services.conductor.persistence import RECENTRED_MARK
@@ -207,11 +215,25 @@ def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
     assert report(out)["plies"] == [] and legal_pgn(out) == []
     # A human puts the pawn on e4; the resumed game confirms the pending move and goes on.
     send(bus_endpoint, keys.Routes.ROBOT_TELEPORT, TeleportCommand(piece="whitepawn5", space="e4"))
+    # The black arm stands lowered over d5, as a hand that stayed leaves an arm it halted
+    # mid-move: the resume brings it home first (else the robot refuses ply 2's motion, which
+    # starts at rest).
+    with bus.client_session(bus.BusOptions(connect=(bus_endpoint,))) as session:
+        bus.request(
+            session,
+            keys.build(keys.Routes.ARM_MOVE_TO, arm="b"),
+            MoveToPointCommand(arm="b", x_m=-0.026, y_m=0.026, z_m=0.07),
+            TrajectoryDone,
+            timeout_s=30.0,
+        )
     # (--pgn-in again: a resume waits for the solver unless the command line says PGN.)
     resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
     assert resumed.returncode == 0, resumed.stderr
     assert legal_pgn(out) == ["e2e4", "e7e5"]
     assert [p["ply"] for p in report(out)["plies"]] == [1, 2]
+    game_faults = report(out)["faults"]
+    homed = [f for f in game_faults if f.startswith("resume: arm b stood at (-0.026, 0.026,")]
+    assert homed and homed[0].endswith("away from rest; brought home"), game_faults
 
 
 def test_human_piece_between_squares_is_reported_until_fixed(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -12,11 +14,13 @@ from typing import TypeVar
 import chess
 import numpy as np
 import rerun as rr
+import zenoh
 
 from schemas.codec import Message
 from schemas.keys import Routes
 from schemas.messages import (
     ArmId,
+    ArmState,
     ArmTrajectory,
     BestMoveReply,
     BestMoveRequest,
@@ -26,6 +30,7 @@ from schemas.messages import (
     Empty,
     GameState,
     Image,
+    MoveToPointCommand,
     OkReply,
     PiecePoses,
     PlanReply,
@@ -55,6 +60,9 @@ COMPUTE_TIMEOUT_S = 15.0
 worked only ends by timing out, so this bounds what a crash costs before the retry."""
 SOLVER_TIMEOUT_S = 15.0
 """The solver's own hang detection restarts the engine after movetime + 5 s, then retries."""
+ARM_STATE_WAIT_S = 2.0
+"""How long an arm's published state is waited for (a robot publishes it at a steady rate,
+idle or not; one that publishes none is taken to be at rest)."""
 
 
 @dataclass(frozen=True)
@@ -187,6 +195,37 @@ class BusPorts:
             self.safety.human_moved()
         self._ask(
             Routes.ROBOT_TELEPORT, TeleportCommand(piece=piece, space=space), OkReply, stateful=True
+        )
+
+    def arm_tip(self, arm: ArmId) -> tuple[float, float, float] | None:
+        """The arm's tip (board frame, metres) as the robot publishes it, or None when no
+        state comes within ARM_STATE_WAIT_S."""
+        got: queue.Queue[ArmState] = queue.Queue(maxsize=1)
+
+        def on_state(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(queue.Full):
+                got.put_nowait(ArmState.from_wire(sample.payload.to_bytes()))
+
+        sub = self.service.session.declare_subscriber(
+            self.service.key(Routes.ARM_STATE, arm=arm), on_state
+        )
+        try:
+            state = got.get(timeout=ARM_STATE_WAIT_S)
+        except queue.Empty:
+            return None
+        finally:
+            sub.undeclare()
+        return state.x_m, state.y_m, state.z_m
+
+    def move_to(self, arm: ArmId, xyz: tuple[float, float, float]) -> None:
+        """A straight jerk-limited move of the arm's tip to a point (the robot times it)."""
+        self._ask(
+            Routes.ARM_MOVE_TO,
+            MoveToPointCommand(arm=arm, x_m=xyz[0], y_m=xyz[1], z_m=xyz[2]),
+            TrajectoryDone,
+            arm=arm,
+            timeout_s=self.timeout_s + 10.0,
+            stateful=True,
         )
 
     def reset(self, fen: str) -> None:

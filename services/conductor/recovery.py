@@ -3,6 +3,8 @@ after a restarted robot, each checked by a full board read before the game goes 
 
 from __future__ import annotations
 
+import math
+
 import chess
 
 from schemas.messages import Image, PlyRecord
@@ -31,9 +33,32 @@ def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
     return image
 
 
+PARK_TOLERANCE_M = 0.005
+"""An arm's tip farther than this from its rest point is brought home before the game goes on."""
+
+
+def park_arms(ports: BusPorts, game: Game, geo: g.Geometry) -> None:
+    """Bring home an arm a stop left away from rest (a hand that stayed halted it mid-move):
+    every plan starts at rest, and the robot refuses a motion that does not start where the
+    arm is. Straight up to the rest height first, clear of every piece, then across."""
+    for arm in g.ARM_IDS:
+        tip = ports.arm_tip(arm)
+        rest = geo.arms[arm].rest_xyz_m
+        if tip is None or math.dist(tip, rest) <= PARK_TOLERANCE_M:
+            continue
+        ports.move_to(arm, (tip[0], tip[1], rest[2]))
+        ports.move_to(arm, rest)
+        game.record.faults.append(
+            f"resume: arm {arm} stood at ({tip[0]:.3f}, {tip[1]:.3f}, {tip[2]:.3f}) m, away "
+            "from rest; brought home"
+        )
+
+
 def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
-    """Bring the robot's board and the persisted game together, or stop with a reason."""
+    """Bring the robot's arms home and its board and the persisted game together, or stop
+    with a reason."""
     rec = game.record
+    park_arms(ports, game, geo)
     read = ports.read_board(ports.image(), game.fen)
     if read.matches_expected:
         if rec.pending_uci:
