@@ -196,3 +196,27 @@ def test_the_paper_cell_is_measured(
     off = game[1].off_centre_measure
     assert off is not None and max(off.learned_off_m.values()) < MEASURABLE_M
     assert off.measured(chess.WHITE) and off.measured(chess.BLACK)
+
+
+def test_a_tall_piece_of_a_colour_measured_by_its_footprint_is_measured_by_its_top() -> None:
+    """Learned from kings and pawns (a --start-fen), white is measured by its footprint,
+    which its pawns show without parallax; the white king's top, seen outward, weighs in its
+    footprint (it read 10 mm off on e1's centre), so the king is measured by its top: moved
+    to e1 and put 5 mm off, it reads so. Drifting unseen, it was missed by the magnet."""
+    fen = "8/8/1k6/p1p1p1p1/P1P1P1P1/8/8/1K6 w - - 0 1"
+    cell = cellfile.load_cell(SHIPPED[0])
+    scene = Scene(cell_world(cell, 0), random.Random(0))
+    try:
+        scene.reset(fen)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(scene.world.render(), fen)
+        off = vision.off_centre_measure
+        assert off is not None and off.footprint[chess.WHITE]
+        assert (chess.WHITE, chess.KING) in off.by_top
+        assert (chess.WHITE, chess.PAWN) not in off.by_top
+        scene.put(scene.names.pop("b1"), "e1")
+        image = _nudged(scene, "e1", 0.005, 0.0)
+        got = vision.off_centre(image, {chess.E1: chess.Piece(chess.KING, chess.WHITE)})
+        assert float(np.hypot(*(_truth_mm(scene, chess.E1) - np.array(got[chess.E1]) * 1e3))) < 1.5
+    finally:
+        scene.world.close()

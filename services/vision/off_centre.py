@@ -19,9 +19,10 @@ Three measures, each colour taking the one that suits it (chosen on the learning
   a piece whose rim a nearer piece hides is unknown, left out.
 
 A colour takes the footprint when the footprints of its pieces in the learning image scatter
-about their squares' centres (no parallax left in them: FOOTPRINT_BIAS_M), else the top.
-Where a footprint runs beside the board, only the samples whose mirror image about the
-centroid is seen count, as look.patch_of does.
+about their squares' centres (no parallax left in them: FOOTPRINT_BIAS_M), else the top;
+of such a colour, a type whose own footprints lie well outward (a tall king's, TALL_BIAS_M)
+takes the top. Where a footprint runs beside the board, only the samples whose mirror image
+about the centroid is seen count, as look.patch_of does.
 
 Neither holds on every camera: from the oblique tournament camera nearer pieces hide the feet,
 and over the Staunton set from overhead the key lamp's soft shadows beside each piece read
@@ -55,6 +56,13 @@ Z_SQUARES = board_read.TOP_Z
 FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
+TALL_BIAS_M = 0.004
+"""A type of a colour measured by its footprint whose own learned footprints lie on average
+this far or more outward is measured by its top instead: as far as the conductor re-centres at
+(repair.RECENTRE_MM), so a centred piece would be re-centred and a drifted one missed. The
+paper cell's white king lies 4.7-12.8 mm out in the positions tried; its black king, 3.0-3.8
+mm, stays on its footprint: from the top, the dark border beside rank 8 reads as black and
+pulls a queen's top inward (a black queen 5.7 mm off on d8 read 1.5 mm the other way)."""
 CUTS = (0.25, 0.12)
 """The cuts (rim.classify) the top and the rim are tried at where a colour's measure of all of
 its colour reads its centred pieces beyond MEASURABLE_M: the Staunton set's soft shadows (a
@@ -92,6 +100,12 @@ class OffCentre:
     """(colour, type) -> its base's learned radius (rim.py; a type without is unknown)."""
     learned_n: dict[bool, int] = field(default_factory=dict)
     """Colour -> how many of its centred learning-image pieces the measure read."""
+    by_top: set[tuple[bool, int]] = field(default_factory=set)
+    """(colour, type)s of a colour measured by its footprint that are measured by their top
+    instead: their own learned footprints lie outward (TALL_BIAS_M). A tall piece's top,
+    seen outward by its parallax, weighs in its footprint: the paper cell's white king read
+    4-10 mm off on its square's centre while the colour's pawns, most of the colour, read
+    under 1 mm."""
 
     def measured(self, color: bool) -> bool:
         """Whether offsets of this colour's pieces are measured at all."""
@@ -123,6 +137,7 @@ class OffCentre:
             out.rim_m.update(best.rim_m)
             out.learned_off_m.update(best.learned_off_m)
             out.learned_n.update(best.learned_n)
+            out.by_top |= best.by_top
         return out
 
     @classmethod
@@ -145,13 +160,17 @@ class OffCentre:
         occupied = set(board.piece_map())
         own = {q: p for q, p in board.piece_map().items() if p.color == color}
         feet = kind == "footprint"
+        tall: set[tuple[bool, int]] = set()
         if kind is None:
             got = footprints(look, maps, img, {q: (color, cut) for q in own}, occupied)
-            bias = [
-                float(np.dot(d, _unit(np.array(sampling.square_xy(q, s)) - foot)))
-                for q, d in got.items()
-            ]
-            feet = bool(bias) and float(np.mean(bias)) < FOOTPRINT_BIAS_M
+            bias: dict[int, list[float]] = {}
+            for q, d in got.items():
+                out_m = float(np.dot(d, _unit(np.array(sampling.square_xy(q, s)) - foot)))
+                bias.setdefault(own[q].piece_type, []).append(out_m)
+            every = [b for per_type in bias.values() for b in per_type]
+            feet = bool(every) and float(np.mean(every)) < FOOTPRINT_BIAS_M
+            if feet:
+                tall = {(color, t) for t, b in bias.items() if np.mean(b) >= TALL_BIAS_M}
         guess = {t: s for t in board_read.TYPES}
         for _ in range(2 if kind in (None, "top") else 0):
             tops = top_centres(
@@ -162,7 +181,12 @@ class OffCentre:
                 occupied,
             )
             guess.update(_fit_heights(tops, own, foot, float(cam[2]), s))
-        out = cls({color: feet}, {(color, t): h for t, h in guess.items()}, cut={color: cut})
+        out = cls(
+            {color: feet},
+            {(color, t): h for t, h in guess.items()},
+            cut={color: cut},
+            by_top=tall,
+        )
         if kind == "rim":
             out.by_rim[color] = True
             out.rim_m = rim.learn_radii(look, maps, img, board, (color, cut))
@@ -188,7 +212,7 @@ class OffCentre:
         feet = {
             q: (p.color, self.cut[p.color])
             for q, p in pieces.items()
-            if self.footprint.get(p.color, True)
+            if self.footprint.get(p.color, True) and (p.color, p.piece_type) not in self.by_top
         }
         for q, d in footprints(look, maps, img, feet, occupied).items():
             out[q] = (float(d[0]), float(d[1]))
