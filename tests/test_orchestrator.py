@@ -204,7 +204,7 @@ def test_vision_pipeline_goes_to_every_vision_only_when_given(tmp_path: Path) ->
 
 def test_an_unknown_vision_pipeline_is_refused(tmp_path: Path) -> None:
     line = _refused(tmp_path, "--vision-pipeline", "magic", "--out", "g")
-    assert line == "run_all: --vision-pipeline magic: want classic or learned"
+    assert line == "run_all: --vision-pipeline magic: want learned or classic"
 
 
 def test_zenoh_config_and_cell_reach_every_bus_service(tmp_path: Path) -> None:

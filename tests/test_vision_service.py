@@ -31,6 +31,8 @@ def _image(a: np.ndarray) -> Image:
 
 
 def test_service_answers(start_service, bus_options: BusOptions) -> None:  # type: ignore[no-untyped-def]
+    """Calibrate finds the chequer at once but its corners only once a known position has
+    told vision which corner is a1; then moves and a board are read."""
     start_service("vision")
     world = make_world(False)
     world.reset(chess.STARTING_FEN)
@@ -43,7 +45,7 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
         cal = request(
             s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply, timeout_s=20
         )
-        assert cal.ok and len(cal.corners_px) == 8
+        assert cal.ok and cal.corners_px == () and "chequer corners found" in cal.detail
         rep = request(
             s,
             build(Routes.VISION_DETECT_MOVE),
@@ -56,9 +58,12 @@ def test_service_answers(start_service, bus_options: BusOptions) -> None:  # typ
             timeout_s=20,
         )
         assert rep.move_uci == "e2e4"
-        # The next ply's before-image is this after-image (a game's chain: vision knows the
-        # picture and does not decode it again); a before-image that is not the last
-        # after-image is read as sent.
+        cal = request(
+            s, build(Routes.VISION_CALIBRATE), _image(before), CalibrateReply, timeout_s=20
+        )
+        assert cal.ok and len(cal.corners_px) == 8
+        # The next ply (its before-image the last after-image), and a ply again from images
+        # sent before.
         fen_e4 = "rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1"
         for fen, first, second, want in (
             (fen_e4, after, after_reply, "g8f6"),

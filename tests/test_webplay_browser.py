@@ -218,7 +218,12 @@ def test_a_game_clicked_in_the_browser(
     report = json.loads((tmp_path / "game" / "report.json").read_text())
     plies = report["plies"]
     assert [p["move_uci"] for p in plies[::2]] == ["e1g1", "b7b8n"]
-    assert all(p["detection_ok"] for p in plies)
+    # Vision learned no knight from this position: it reads every ply but the promotion's
+    # type, and says so; the full board read confirms the promotion the page sent.
+    assert all(p["detection_ok"] for p in plies if p["move_uci"] != "b7b8n")
+    promotion = plies[2]
+    assert promotion["detected_uci"] is None and promotion["confirmed_by"] == "board_read"
+    assert "type is unclear" in promotion["faults"][0], promotion["faults"]
     assert (report["result"], report["termination"]) == ("0-1", "resignation")
 
 

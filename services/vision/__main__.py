@@ -23,10 +23,9 @@ def main() -> None:
         "--pipeline",
         choices=run_options.VISION_PIPELINES,
         default=run_options.VISION_PIPELINES[0],
-        help="classic: today's vision, which knows the sim's look; learned: "
-        "the vision that learns the board from the first image of a "
-        "known position, told only the cell's camera intrinsics and "
-        "square size (docs/VISION.md)",
+        help="learned (the default): the vision that learns the board from the first "
+        "image of a known position, told only the cell's camera intrinsics and square "
+        "size; classic: the vision that knows the sim's look (docs/VISION.md)",
     )
     args = parser.parse_args()
     cell = cell_from_args(parser, args)

@@ -50,8 +50,62 @@ def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]
     }
 
 
+AnyResult = inference.MoveResult | LearnedMoveResult
+
+
+def record(cell: str, stamp_s: float, draw: Callable[[], None]) -> None:
+    """One detection's overlay (`draw`) into the cell's recording, at the after-image's sim
+    time."""
+    try:
+        with recording.for_cell(cell):
+            if recording.enabled():
+                recording.set_sim_time(stamp_s)
+                draw()
+    except Exception:  # a failed overlay must not stop the ones after it
+        log.exception("vision overlay of cell %s not recorded", cell)
+
+
+def log_detection(heat: np.ndarray, outline: dict[str, np.ndarray], result: AnyResult) -> None:
+    """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`) and the
+    per-square change (`vision/square_heat`, 8 x 8, rank 8 first)."""
+    import rerun as rr
+
+    recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
+    changed = changed_squares(heat, result)
+    recording.log(
+        "camera/image/changed",
+        rr.LineStrips2D(
+            [outline[sq] for sq in changed],
+            colors=(255, 200, 0),
+            radii=0.6,
+            labels=list(changed),
+        ),
+    )
+    if result.move_uci:
+        a, b = result.move_uci[:2], result.move_uci[2:4]
+        ca, cb = outline[a][:4].mean(axis=0), outline[b][:4].mean(axis=0)
+        recording.log(
+            "camera/image/move",
+            rr.Arrows2D(
+                origins=[ca],
+                vectors=[cb - ca],
+                colors=(40, 220, 40),
+                radii=1.0,
+                labels=[f"{result.move_uci} ({result.confidence:.2f})"],
+            ),
+        )
+    else:
+        recording.log("camera/image/move", rr.Clear(recursive=False))
+    text = (
+        f"{result.move_uci} ({result.confidence:.2f}), runner-up {result.runner_up_uci}"
+        if result.move_uci
+        else f"desync {', '.join(result.desync_squares)}: {result.reason}"
+    )
+    recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
+
+
 def move_reply(
-    result: inference.MoveResult | LearnedMoveResult,
+    result: AnyResult,
     vision_ms: float,
     offsets: dict[str, tuple[float, float]],
 ) -> DetectMoveReply:
@@ -134,7 +188,9 @@ class VisionService:
         ms = (time.perf_counter() - started) * 1e3
         if core.model is not None:
             cal, stamp_s = core.model.cal, req.image_after.stamp_s
-            self._after_reply(lambda: self._record(cell, core, cal, result, stamp_s))
+            self._after_reply(
+                lambda: record(cell, stamp_s, lambda: self._log(cell, core, cal, result))
+            )
             sink = self._overlay
             if sink is not None and sink.wanted(cell):
                 self._after_reply(
@@ -172,80 +228,37 @@ class VisionService:
             **off_centre_fields(offsets),
         )
 
-    def _record(
-        self,
-        cell: str,
-        core: VisionCore,
-        cal: Calibration,
-        result: inference.MoveResult,
-        stamp_s: float,
-    ) -> None:
-        """One detection's overlay into the cell's recording."""
-        try:
-            with recording.for_cell(cell):
-                if recording.enabled():
-                    recording.set_sim_time(stamp_s)
-                    self._log(cell, core, cal, result)
-        except Exception:  # a failed overlay must not stop the ones after it
-            log.exception("vision overlay of cell %s not recorded", cell)
-
     def _log(
         self, cell: str, core: VisionCore, cal: Calibration, result: inference.MoveResult
     ) -> None:
-        """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`)
-        and the per-square change (`vision/square_heat`), drawn with the calibration the
-        detection used (`cal`), at the after-image's sim time."""
-        import rerun as rr
-
-        heat = core.square_heat(result.change_map, cal)
-        recording.log("vision/square_heat", rr.Tensor(heat, dim_names=("rank", "file")))
+        """The classic core's square heat and outlines, drawn with the calibration the
+        detection used (`cal`)."""
         drawn = self._outlines.get(cell)
         if drawn is None or drawn[0] is not cal:
             drawn = self._outlines[cell] = (cal, square_outlines_px(cal))
-        outline = drawn[1]
-        changed = changed_squares(heat, result)
-        recording.log(
-            "camera/image/changed",
-            rr.LineStrips2D(
-                [outline[sq] for sq in changed],
-                colors=(255, 200, 0),
-                radii=0.6,
-                labels=list(changed),
-            ),
-        )
-        if result.move_uci:
-            a, b = result.move_uci[:2], result.move_uci[2:4]
-            ca, cb = outline[a][:4].mean(axis=0), outline[b][:4].mean(axis=0)
-            recording.log(
-                "camera/image/move",
-                rr.Arrows2D(
-                    origins=[ca],
-                    vectors=[cb - ca],
-                    colors=(40, 220, 40),
-                    radii=1.0,
-                    labels=[f"{result.move_uci} ({result.confidence:.2f})"],
-                ),
-            )
-        else:
-            recording.log("camera/image/move", rr.Clear(recursive=False))
-        text = (
-            f"{result.move_uci} ({result.confidence:.2f}), runner-up {result.runner_up_uci}"
-            if result.move_uci
-            else f"desync {', '.join(result.desync_squares)}: {result.reason}"
-        )
-        recording.note(NAME, text, level="INFO" if result.move_uci else "WARN")
+        log_detection(core.square_heat(result.change_map, cal), drawn[1], result)
 
 
 class LearnedVisionService:
     """Handlers around one LearnedCore per cell (`--pipeline learned`): the same messages as
     VisionService, answered by the vision that learns each board from its first image of a
     known position, with the moved pieces' and a read board's off-centre offsets (the
-    conductor's re-centring); no Rerun overlay."""
+    conductor's re-centring), and the same overlay in the recording and on a page."""
 
-    def __init__(self, intrinsics: CameraIntrinsics) -> None:
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        after_reply: Callable[[Callable[[], None]], None] | None = None,
+        overlay: OverlaySink | None = None,
+    ) -> None:
         self.intrinsics = intrinsics
         self.cores: dict[str, LearnedCore] = {}
         self._told: set[str] = set()
+        self._after_reply = after_reply or (lambda work: work())
+        """Where a detection's overlay is logged (`Service.after_reply`: once the reply has
+        gone)."""
+        self._overlay = overlay
+        """Where the detection's overlay goes as an image (a player's page), if anywhere."""
 
     def core(self, cell: str) -> LearnedCore:
         core = self.cores.get(cell)
@@ -287,7 +300,34 @@ class LearnedVisionService:
             if result.move_uci is not None
             else {}
         )
-        return move_reply(result, (time.perf_counter() - started) * 1e3, offsets)
+        ms = (time.perf_counter() - started) * 1e3
+        self._show(cell, core, result, after, req.image_after.stamp_s)
+        return move_reply(result, ms, offsets)
+
+    def _show(
+        self,
+        cell: str,
+        core: LearnedCore,
+        result: LearnedMoveResult,
+        after: np.ndarray,
+        stamp_s: float,
+    ) -> None:
+        """The detection's overlay, once the reply has gone: into the recording, and to a
+        page that watches the cell."""
+        heat, outline = core.square_heat(), core.square_outlines_px()
+        if heat is None or not outline:
+            return
+        self._after_reply(
+            lambda: record(cell, stamp_s, lambda: log_detection(heat, outline, result))
+        )
+        sink = self._overlay
+        if sink is not None and sink.wanted(cell):
+            changed = changed_squares(heat, result)
+            self._after_reply(
+                lambda: sink.put(
+                    cell, overlay_image(after, outline, changed, result.move_uci, stamp_s)
+                )
+            )
 
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
@@ -384,7 +424,7 @@ def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
     return out
 
 
-def changed_squares(heat: np.ndarray, result: inference.MoveResult) -> tuple[str, ...]:
+def changed_squares(heat: np.ndarray, result: AnyResult) -> tuple[str, ...]:
     """The squares vision saw change: the desync squares, or the move's squares and every
     square with at least half the strongest change."""
     if not result.move_uci:
@@ -405,7 +445,7 @@ def run(
         handlers: VisionService | LearnedVisionService = (
             VisionService(service.after_reply, config, OverlaySink(service))
             if learned is None
-            else LearnedVisionService(learned)
+            else LearnedVisionService(learned, service.after_reply, OverlaySink(service))
         )
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)

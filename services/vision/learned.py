@@ -236,6 +236,10 @@ def _placement_fen(placement: dict[int, chess.Piece]) -> str:
 class LearnedVision:
     """One cell's vision: pose, look and the last image."""
 
+    square_change: np.ndarray | None = None
+    """The last detection's changed share of each square's foot, by square (a1 = 0): what the
+    recording's square heat and the overlay's changed squares show (set by detect_move)."""
+
     def __init__(self, intrinsics: CameraIntrinsics):
         self.intrinsics = intrinsics
         self.k = board_pose.camera_matrix(intrinsics)
@@ -247,11 +251,11 @@ class LearnedVision:
         self._empty: list[int] = []
         """The squares last known empty (where a frame's light is measured, look.set_gain)."""
         self.last_extra: list[np.ndarray] = []
+        """The change blobs the last detection found unexplained (for debugging views)."""
         self._gains: tuple[np.ndarray, np.ndarray] = (np.ones((1, 1, 1)), np.ones((1, 1, 1)))
         """The last frame's light change (the least and the most factor, _changed)."""
         self._gain_exp: dict[bool, list[np.ndarray]] = {}
         """Per side, the recent exponents of its pieces' light change to the board's."""
-        """The change blobs the last detection found unexplained (for debugging views)."""
         self._bank: board_read.PatchBank | None = None
         """The learned patches as read_board compares them (rebuilt as the look learns)."""
         self._first_patches: board_read.Patches = {}
@@ -658,7 +662,7 @@ class LearnedVision:
         lk.set_gain(look, maps, a_img, self._empty)
         changed = self._changed(b_img, a_img, maps, board)
         self._last_changed = changed
-        frac = self._square_changes(changed, maps, board)
+        frac = self.square_change = self._square_changes(changed, maps, board)
         touched = {s for s in chess.SQUARES if frac[s] >= CHANGE_FRAC}
         scores, anatomy = self._score_moves(
             board, frac, touched, a_img, self._shadowy(changed, b_img, a_img, touched)

@@ -54,6 +54,8 @@ class LearnedCore:
 
     def __init__(self, intrinsics: CameraIntrinsics):
         self.vision = LearnedVision(intrinsics)
+        self._outlines: tuple[board_pose.BoardPose, dict[str, np.ndarray]] | None = None
+        """The pose the square outlines were last drawn for, and them."""
 
     @property
     def learned(self) -> bool:
@@ -70,6 +72,34 @@ class LearnedCore:
             for c, m in off.learned_off_m.items()
             if not off.measured(c)
         }
+
+    def square_heat(self) -> np.ndarray | None:
+        """8 x 8 (row 0 = rank 8, column 0 = the a-file): the last detection's changed share of
+        each square's foot, as the recording's `vision/square_heat` shows it."""
+        change = self.vision.square_change
+        if change is None:
+            return None
+        heat = np.zeros((8, 8), np.float32)
+        for s in chess.SQUARES:
+            heat[7 - chess.square_rank(s), chess.square_file(s)] = change[s]
+        return heat
+
+    def square_outlines_px(self) -> dict[str, np.ndarray]:
+        """Each square's outline (5 x 2, closed) in camera pixels at the tracked pose, in
+        Rerun's convention (pixel centres at +0.5); empty before the board is learned."""
+        pose = self.vision.pose
+        if pose is None:
+            return {}
+        if self._outlines is None or self._outlines[0] is not pose:
+            s = pose.square_m
+            out: dict[str, np.ndarray] = {}
+            for sq in chess.SQUARES:
+                x0, y0 = (chess.square_file(sq) - 4) * s, (chess.square_rank(sq) - 4) * s
+                xs, ys = [x0, x0 + s, x0 + s, x0, x0], [y0, y0, y0 + s, y0 + s, y0]
+                corners = np.stack([xs, ys, np.zeros(5)], axis=1)
+                out[chess.square_name(sq)] = pose.project(corners) + 0.5
+            self._outlines = (pose, out)
+        return self._outlines[1]
 
     def calibrate(self, image: np.ndarray) -> tuple[bool, tuple[float, ...], str]:
         """(ok, outer corners a8, h8, h1, a1 as x0,y0,..., detail). Before a known position
