@@ -13,7 +13,7 @@ import pytest
 from services.common import geometry as g
 from services.conductor.game import Game
 from services.sim.world import World
-from services.vision.core import VisionCore
+from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 
 CASES = [
     ("plain", chess.STARTING_FEN, "e2e4"),
@@ -29,7 +29,9 @@ CASES = [
         "e8c8",
     ),
     ("en passant", "rnbqkbnr/ppp1p1pp/8/3pPp2/8/8/PPPP1PPP/RNBQKBNR w KQkq f6 0 3", "e5f6"),
-    ("promotion", "8/4P1k1/8/8/8/8/6K1/8 w - - 0 1", "e7e8q"),
+    # Vision types a promotion by what it learned of the type: the position shows a queen
+    # (a kings-and-pawns one is refused as a type unclear, test_vision_learned.py).
+    ("promotion", "1k6/4P3/8/8/8/8/8/RNBQK3 w - - 0 1", "e7e8q"),
 ]
 
 
@@ -58,7 +60,7 @@ def test_the_hand_makes_every_kind_of_move_and_vision_reads_it(
         if g.is_square(tp.space):
             x, y = g.square_center(tp.space)
             assert math.hypot(pose.x_m - x, pose.y_m - y) < 0.0065  # 3 sigma, both axes
-    result = VisionCore().detect_move(fen, before, world.render())
+    result = LearnedCore(intrinsics_for_cell(world.cell)).detect_move(fen, before, world.render())
     assert result.move_uci == uci, result.reason
 
 

@@ -969,11 +969,14 @@ class LearnedVision:
         runner: str | None,
     ) -> tuple[str, float, float, str | None]:
         """A promotion with the type whose kept radial view is nearest; the type's confidence
-        (the gap to the next type over its distance) and margin bound the move's."""
+        (the gap to the next type over its distance) and margin bound the move's. No view of
+        any promotion type kept (a kings-and-pawns position): confidence 0, a type unclear."""
         assert self.maps is not None and self.look is not None
         move = chess.Move.from_uci(best)
         view = radial_view.view_of(self.look, self.maps, a_img, move.to_square, board.turn)
         types = self._views.rank(view, board.turn, PROMOTION_TYPES)
+        if not types:
+            return best, 0.0, 0.0, runner
         return _bounded(_ranked_type(best, types, types[0][1]), conf, margin, runner)
 
     def _side_view(
