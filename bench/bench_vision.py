@@ -1,35 +1,30 @@
-"""Vision figures (not a test): move inference and full-board read times, misreads and the
-confidence per kind of move, on sim renders with the perturbed camera (4-5 mm and 1 degree off,
-noise 3 gray levels, +-12 % light per frame) and pieces up to 8 mm off centre at any turn.
+"""Vision figures (not a test): the vision that learns the board (services/vision/learned.py),
+told only the camera's intrinsics and the square size; move inference and full-board read
+times, misreads and the confidence and margin per kind of move, on sim renders with noise and
+light change, pieces up to 8 mm off centre at any turn.
 
 The plies: seeded random games, plus every promotion piece on every promotion square (pushes and
 captures, corners too), both castlings for both colours and en passant for both colours, each in
 random surroundings. Every ply is read from its two images alone; a misread is any ply whose read
-move is not the move played (a desync counts too).
+move is not the move played (a refusal counts too).
 
-Same-run baseline: `--baseline REV` reads the first `--baseline-plies` plies (and the board
-reads) also with services/vision as it was at git revision REV (default: the last commit before
-the fast, exact vision), on the same images.
+Cell files (issue 22 item 5, the default: deploy/cells/paper.toml): `--cell-file FILE
+[--randomize N --seed S]` renders through the sim's real World built from the cell file
+(tests/vision_cellfiles.py; `shipped`: paper.toml and tournament.toml), or through N seeded
+variations of it (colours, texture and its seed, lights with a single low lamp and dark boards
+in dark frames among them, the camera turned 10 degrees, moved 5 cm, the image turned any
+angle). `--plies` (2,000) plies a cell: the special moves (`--per-kind` surroundings each),
+random-game plies for the rest; then `--boards` full-board reads of random positions.
 
-Run: MUJOCO_GL=egl python bench/bench_vision.py [--random-plies N] [--per-kind N]
+The tests' run-time cells: `--cell overhead|oblique` (the sim's 250x250 gray overhead camera; a
+640x480 RGB camera 40 degrees off vertical beside the h-file) or `--randomize N` alone (N cells
+drawn from --seed about those two cameras).
 
-The vision that learns the board (services/vision/learned.py), told only the camera's
-intrinsics and the square size: `--cell overhead|oblique` (the sim's 250x250 gray overhead
-camera; a 640x480 RGB camera 40 degrees off vertical beside the h-file) or `--randomize N`
-(N cells drawn from --seed about those two cameras: +-10 deg and +-5 cm, any image rotation,
-board and piece colours, dark frames, the headlight dimmed or one low lamp with shadows).
-Each cell learns its look from the start position, then reads the random-game plies and the
-special moves; on the overhead cell the services/vision core of today reads the same images as
-the same-run baseline.
+Same-run baselines: `--learned-baseline REV` (the learned vision at git revision REV on the same
+images), and on the paper's look the classic core, the vision that knew the sim's look by heart,
+as it was at CLASSIC_REV (read from git: it left services/vision).
 
-Cell files (issue 22 item 5): `--cell-file FILE [--randomize N --seed S]` renders through the
-sim's real World built from the cell file (tests/vision_cellfiles.py; `shipped`: paper.toml and
-tournament.toml), or through N seeded variations of it (colours, texture and its seed, lights
-with a single low lamp and dark boards in dark frames among them, the camera turned 10 degrees,
-moved 5 cm, the image turned any angle). `--plies` (2,000) plies a cell: the special moves
-(`--per-kind` surroundings each), random-game plies for the rest; then `--boards` full-board
-reads of random positions. Same-run baselines: the classic core on the paper's look, and
-`--learned-baseline REV` (the learned vision at git revision REV on the same images).
+Run: MUJOCO_GL=egl python bench/bench_vision.py [--cell-file FILE] [--plies N] [--per-kind N]
 """
 
 from __future__ import annotations
@@ -58,16 +53,17 @@ import numpy as np
 from services.common import cell as cellfile
 from services.sim.look import STAUNTON_LOOK
 from services.sim.world import World
-from services.vision.core import VisionCore
 from services.vision.learned import LearnedVision
 from services.vision.learned_core import intrinsics_for_cell
 from tests.vision_cellfiles import SHIPPED, cell_world, random_cells
 from tests.vision_cells import OBLIQUE, OVERHEAD, CellLook, CellWorld, random_look
-from tests.vision_scenes import Scene, make_world, random_game_plies, reserve_ok, special_cases
+from tests.vision_scenes import Scene, random_game_plies, reserve_ok, special_cases
 
 ROOT = Path(__file__).resolve().parent.parent
-BASELINE_REV = "97edf9f"
-"""The last commit before the fast, exact vision."""
+CLASSIC_REV = "5d4b726"
+"""The last commit whose services/vision held the classic core, the vision that knew the sim's
+look by heart: the same-run baseline where a cell has the paper's look (read from git, as
+`--learned-baseline` is; the core itself left services/vision, issue 22 item 1)."""
 
 
 def baseline_core(rev: str) -> Any | None:
@@ -129,7 +125,7 @@ def main() -> None:
         "--random-plies",
         type=int,
         default=None,
-        help="random-game plies (default 1200; --cell-file: see --plies)",
+        help="random-game plies (--cell/--randomize alone: default 1200; else see --plies)",
     )
     parser.add_argument(
         "--per-kind",
@@ -139,8 +135,6 @@ def main() -> None:
         "x4 pieces x push/captures)",
     )
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--baseline", default=BASELINE_REV, help="git revision ('' = none)")
-    parser.add_argument("--baseline-plies", type=int, default=150)
     parser.add_argument("--boards", type=int, default=10, help="full-board reads")
     parser.add_argument(
         "--cell", choices=("overhead", "oblique"), help="learned vision on this cell"
@@ -199,166 +193,14 @@ def main() -> None:
     if args.cell_file:
         cellfile_main(args)
         return
-    if args.random_plies is None:
-        args.random_plies = 1200
     if args.cell or args.randomize:
+        if args.random_plies is None:
+            args.random_plies = 1200
         learned_main(args)
         return
 
-    world = make_world(True, seed=args.seed)
-    rng = random.Random(args.seed)
-    plies: list[tuple[str, str, Any, Any]] = []  # (fen, uci, before, after)
-    for ply in random_game_plies(
-        world, seed=args.seed, plies=args.random_plies, max_offset_m=0.008
-    ):
-        plies.append((ply.fen_before, ply.move.uci(), ply.before, ply.after))
-    game = list(plies)
-    scene = Scene(world, rng, 0.008)
-    for _kind, fen, uci in special_cases(args.seed, args.per_kind):
-        scene.reset(fen)
-        before = world.render()
-        scene.play(chess.Board(fen), chess.Move.from_uci(uci))
-        plies.append((fen, uci, before, world.render()))
-    # Interleave so the baseline's subset has every kind.
-    rng.shuffle(plies)
-
-    core = VisionCore()
-    conf: dict[str, list[float]] = defaultdict(list)
-    misread: dict[str, int] = defaultdict(int)
-    examples: list[str] = []
-    ms: list[float] = []
-    for fen, uci, before, after in plies:
-        # Shuffled: no before-image is the last after-image, so none is reused as in a game.
-        t0 = time.perf_counter()
-        result = core.detect_move(fen, before, after)
-        ms.append((time.perf_counter() - t0) * 1e3)
-        board = chess.Board(fen)
-        kind = kind_of(board, chess.Move.from_uci(uci))
-        if result.move_uci != uci:
-            misread[kind] += 1
-            if len(examples) < 8:
-                examples.append(f"{fen} {uci}: read {result.move_uci} ({result.reason})")
-        else:
-            conf[kind].append(result.confidence)
-
-    print(
-        f"{len(plies)} plies ({args.random_plies} random-game plies + special moves), "
-        f"perturbed camera, pieces up to 8 mm off centre at any turn"
-    )
-    print(f"misread plies: {sum(misread.values())}")
-    for e in examples:
-        print("  " + e)
-    print(f"{'kind':14s} {'plies':>6s} {'misread':>8s} {'conf min':>9s} {'p5':>6s} {'p50':>6s}")
-    for kind in (
-        "quiet",
-        "capture",
-        "castling",
-        "en passant",
-        "promotion q",
-        "promotion r",
-        "promotion b",
-        "promotion n",
-    ):
-        c = conf.get(kind, [])
-        n = len(c) + misread.get(kind, 0)
-        if c:
-            print(
-                f"{kind:14s} {n:6d} {misread.get(kind, 0):8d} {min(c):9.3f} "
-                f"{pct(c, 0.05):6.3f} {statistics.median(c):6.3f}"
-            )
-        else:
-            print(f"{kind:14s} {n:6d} {misread.get(kind, 0):8d}")
-
-    print(
-        f"move inference, all {len(ms)} plies shuffled (no image reused): p50 "
-        f"{statistics.median(ms):.1f} ms, p95 {pct(ms, 0.95):.1f} ms"
-    )
-
-    # Per ply as the service works in a game: the plies of the random games in order (each
-    # before-image is the last after-image), detect_move plus the off-centre report.
-    base = baseline_core(args.baseline) if args.baseline else None
-    sub = game[: args.baseline_plies]
-    timed: dict[str, list[float]] = {"new": [], "baseline": []}
-    cpu: dict[str, list[float]] = {"new": [], "baseline": []}
-    wrong_in: dict[str, int] = {"new": 0, "baseline": 0}
-    for label, reader in (("new", VisionCore()), ("baseline", base)):
-        if reader is None:
-            continue
-        for rep in range(2):  # the first pass builds the templates, as a game's first plies do
-            for fen, uci, before, after in sub:
-                t0, c0 = time.perf_counter(), time.process_time()
-                r = reader.detect_move(fen, before, after)
-                if r.move_uci is not None:
-                    b = chess.Board(fen)
-                    b.push_uci(r.move_uci)
-                    reader.off_centre_after(b.fen())
-                if rep == 1:
-                    timed[label].append((time.perf_counter() - t0) * 1e3)
-                    cpu[label].append((time.process_time() - c0) * 1e3)
-                    wrong_in[label] += r.move_uci != uci
-
-    def figures(label: str) -> str:
-        return (
-            f"p50 {statistics.median(timed[label]):.1f} ms (CPU "
-            f"{statistics.median(cpu[label]):.1f} ms), p95 {pct(timed[label], 0.95):.1f} ms, "
-            f"{wrong_in[label]} misread"
-        )
-
-    line = (
-        f"per ply in game order, {len(sub)} plies, templates built (detect_move + off-centre "
-        f"report): {figures('new')}"
-    )
-    if timed["baseline"]:
-        line += f"; baseline {args.baseline}: {figures('baseline')}"
-    print(line)
-    if base is not None:
-        promo = [(f, u, bf, af) for f, u, bf, af in plies if len(u) == 5][: args.baseline_plies]
-        base_conf = []
-        base_bad = 0
-        for fen, uci, before, after in promo:
-            r = base.detect_move(fen, before, after)
-            if r.move_uci == uci:
-                base_conf.append(r.confidence)
-            else:
-                base_bad += 1
-        if base_conf:
-            print(
-                f"baseline {args.baseline} on {len(promo)} of the promotions: {base_bad} "
-                f"misread, confidence {min(base_conf):.3f}-{max(base_conf):.3f}, p50 "
-                f"{statistics.median(base_conf):.3f}"
-            )
-
-    # Full-board reads: fresh positions from the random plies' after-boards.
-    reads: list[float] = []
-    base_reads: list[float] = []
-    reads_cpu: list[float] = []
-    base_cpu: list[float] = []
-    wrong = base_bad = 0
-    for fen, uci, _before, after in plies[: args.boards]:
-        board = chess.Board(fen)
-        board.push_uci(uci)
-        want = board.board_fen()
-        t0, c0 = time.perf_counter(), time.process_time()
-        got = core.read_board(after)
-        reads.append((time.perf_counter() - t0) * 1e3)
-        reads_cpu.append((time.process_time() - c0) * 1e3)
-        wrong += got != want
-        if base is not None:
-            t0, c0 = time.perf_counter(), time.process_time()
-            got_b = base.read_board(after)
-            base_reads.append((time.perf_counter() - t0) * 1e3)
-            base_cpu.append((time.process_time() - c0) * 1e3)
-            base_bad += got_b != want
-    line = (
-        f"full-board read, {len(reads)} boards: p50 {statistics.median(reads):.0f} ms (CPU "
-        f"{statistics.median(reads_cpu):.0f} ms), {wrong} wrong"
-    )
-    if base_reads:
-        line += (
-            f"; baseline {args.baseline}: p50 {statistics.median(base_reads):.0f} ms (CPU "
-            f"{statistics.median(base_cpu):.0f} ms), {base_bad} wrong"
-        )
-    print(line)
+    args.cell_file = [str(ROOT / "deploy/cells/paper.toml")]
+    cellfile_main(args)
 
 
 def cell_plies(
@@ -484,15 +326,19 @@ def learned_main(args: argparse.Namespace) -> None:
                     f"{statistics.median(c):.3f}  margin p5 {pct(mg, 0.05):.3f} p50 "
                     f"{statistics.median(mg):.3f}"
                 )
-        if args.cell == "overhead" and not args.randomize and look.scene is None:
-            old = VisionCore()
+        old = (
+            baseline_core(CLASSIC_REV)
+            if args.cell == "overhead" and not args.randomize and look.scene is None
+            else None
+        )
+        if old is not None:
             wrong, old_ms = 0, []
             for fen, uci, before, after in plies:
                 t0 = time.perf_counter()
                 wrong += old.detect_move(fen, before, after).move_uci != uci
                 old_ms.append((time.perf_counter() - t0) * 1e3)
             print(
-                f"  same-run baseline (services/vision/core.py, the sim's look by heart): "
+                f"  same-run baseline (the classic core at {CLASSIC_REV}, the sim's look): "
                 f"{wrong} misread, move p50 {statistics.median(old_ms):.1f} ms"
             )
         cw.close()
@@ -694,8 +540,9 @@ def run_cell(
             continue
         print(f"  {label}: learned in {(time.perf_counter() - t0) * 1e3:.0f} ms")
         readers[label] = vision
-    if _reads_like_the_paper(cell):
-        readers["classic core (same-run baseline)"] = VisionCore()
+    classic = baseline_core(CLASSIC_REV) if _reads_like_the_paper(cell) else None
+    if classic is not None:
+        readers[f"classic core at {CLASSIC_REV} (same-run baseline)"] = classic
     if "learned" not in readers:
         world.close()
         return len(plies), len(plies), size, []

@@ -1,11 +1,11 @@
 """Vision's detect-move handler as a game calls it (not a test): per ply, from the request's two
-Image messages to the reply, on a fresh service whose first ply calibrates, in game order (each
-before-image is the last after-image), with the perturbed, noisy camera and changing light.
+Image messages to the reply, on a fresh service whose first ply learns the board, in game order
+(each before-image is the last after-image), with the perturbed, noisy camera and changing light.
 
-Same-run baseline: the handler of services/vision at git revision `--baseline` (default: main
-before the fast handler), on the very same request messages, timed in the same process right
-after this tree's. The recording is off in both (the overlay's cost is printed on its own
-with --overlay: it runs after the reply in this tree, inside the handler in the baseline).
+Same-run baseline: the handler of services/vision at git revision `--baseline` (default: the
+last commit with the classic handler, which knew the sim's look; a revision without one runs
+its learned service), on the very same request messages, timed in the same process right
+after this tree's. The recording is off in both.
 
     MUJOCO_GL=egl .venv/bin/python bench/bench_vision_handler.py [--plies N] [--baseline REV]
 """
@@ -27,12 +27,22 @@ import cv2
 from quantiles import percentile
 
 from schemas.messages import DetectMoveRequest
+from services.common import cell as cellfile
 from services.common import image_codec
 from services.vision import adapter
+from services.vision.learned_core import intrinsics_for_cell
 from tests.vision_scenes import make_world, random_game_plies
 
-BASELINE_REV = "28a1287"
-"""main before the fast handler."""
+BASELINE_REV = bench_vision.CLASSIC_REV
+"""The last commit with the classic handler."""
+
+
+def _service(module: Any) -> Any:
+    """A fresh vision service of an adapter module: the classic one where it has it, else the
+    learned one (told the paper cell's intrinsics)."""
+    if hasattr(module, "VisionService"):
+        return module.VisionService()
+    return module.LearnedVisionService(intrinsics_for_cell(cellfile.load_cell()))
 
 
 def play(service: Any, requests: list[tuple[DetectMoveRequest, str]]) -> dict[str, Any]:
@@ -55,7 +65,7 @@ def play(service: Any, requests: list[tuple[DetectMoveRequest, str]]) -> dict[st
 def line(label: str, r: dict[str, Any]) -> str:
     w, c = r["wall"][1:], r["cpu"][1:]
     return (
-        f"{label:22s} first ply (calibrates) {r['wall'][0]:6.0f} ms; then p50 "
+        f"{label:22s} first ply (learns) {r['wall'][0]:6.0f} ms; then p50 "
         f"{statistics.median(w):5.2f} ms (CPU {statistics.median(c):5.2f}), p95 "
         f"{percentile(w, 0.95):5.2f} ms, mean {statistics.mean(w):5.2f} ms; all plies "
         f"{sum(r['wall']) / 1e3:5.2f} s; {r['wrong']} misread"
@@ -96,9 +106,9 @@ def main() -> None:
         "perturbed camera, noise, changing light; recording off"
     )
     for rnd in range(args.rounds):
-        print(line(f"this tree (round {rnd + 1})", play(adapter.VisionService(), requests)))
+        print(line(f"this tree (round {rnd + 1})", play(_service(adapter), requests)))
         if base is not None:
-            print(line(f"{args.baseline} (round {rnd + 1})", play(base.VisionService(), requests)))
+            print(line(f"{args.baseline} (round {rnd + 1})", play(_service(base), requests)))
 
 
 if __name__ == "__main__":

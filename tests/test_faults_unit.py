@@ -15,15 +15,10 @@ from services.conductor.repair import misplaced_piece
 from services.planner.config import PlannerConfig
 from services.planner.core import plan_move
 from services.sim.world import World
-from services.vision.core import VisionCore
+from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 
 
-@pytest.fixture(scope="module")
-def vision() -> VisionCore:
-    return VisionCore()
-
-
-def test_nudge_place_between_and_drop(vision: VisionCore) -> None:
+def test_nudge_place_between_and_drop() -> None:
     world = World()
     world.reset(chess.STARTING_FEN)
     x, y = g.square_center("b1")
@@ -52,11 +47,12 @@ def test_nudge_place_between_and_drop(vision: VisionCore) -> None:
     assert world.piece_on("e4") == "whitepawn5"
 
 
-def test_vision_measures_off_centre_pieces(vision: VisionCore) -> None:
+def test_vision_measures_off_centre_pieces() -> None:
     world = World()
     world.reset(chess.STARTING_FEN)
-    placement, offsets = vision.read_board_offsets(world.render())
-    assert placement == chess.Board().board_fen() and offsets == {}
+    vision = LearnedCore(intrinsics_for_cell(world.cell))
+    start = vision.read_board(world.render(), chess.STARTING_FEN)  # learns the board
+    assert start.placement == chess.Board().board_fen() and start.off_centre_m == {}
     pushes = {
         "whiteknight2": (0.007, 0.0),
         "blackking": (0.0, -0.007),
@@ -64,8 +60,9 @@ def test_vision_measures_off_centre_pieces(vision: VisionCore) -> None:
     }
     for piece, (dx, dy) in pushes.items():
         world.nudge(piece, dx, dy)
-    placement, offsets = vision.read_board_offsets(world.render())
-    assert placement == chess.Board().board_fen()
+    read = vision.read_board(world.render(), chess.STARTING_FEN)
+    offsets = read.off_centre_m
+    assert read.placement == chess.Board().board_fen() and read.matches
     assert set(offsets) == {"g1", "e8", "e2"}
     for square, piece in (("g1", "whiteknight2"), ("e8", "blackking"), ("e2", "whitepawn5")):
         mx, my = offsets[square]

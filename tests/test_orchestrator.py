@@ -202,9 +202,12 @@ def test_vision_pipeline_goes_to_every_vision_only_when_given(tmp_path: Path) ->
         assert not any("--pipeline" in argv for argv in _argvs(mode, tmp_path).values())
 
 
-def test_an_unknown_vision_pipeline_is_refused(tmp_path: Path) -> None:
+def test_an_unknown_or_removed_vision_pipeline_is_refused(tmp_path: Path) -> None:
     line = _refused(tmp_path, "--vision-pipeline", "magic", "--out", "g")
-    assert line == "run_all: --vision-pipeline magic: want learned or classic"
+    assert line == "run_all: --vision-pipeline magic: want learned"
+    line = _refused(tmp_path, "--vision-pipeline", "classic", "--out", "g")
+    assert line.startswith("run_all: --vision-pipeline classic: want learned (the classic")
+    assert "was removed" in line
 
 
 def test_zenoh_config_and_cell_reach_every_bus_service(tmp_path: Path) -> None:

@@ -24,11 +24,11 @@ import pytest
 import rerun as rr
 from rerun.chunk import Chunk, RrdReader
 
+from services.common import cell as cellfile
 from services.common import recording
 from services.recorder.__main__ import rerun_binary
 from services.replay import recording_file as replay
-from services.vision.adapter import square_outlines_px
-from services.vision.calibration import calibrate
+from services.vision.learned_core import LearnedCore, intrinsics_for_cell
 from tests.conftest import ROOT, free_port
 
 URL_RE = re.compile(r"live stream (rerun\+http://127\.0\.0\.1:\d+/proxy)")
@@ -269,9 +269,12 @@ def test_the_sims_arm_and_piece_motion_is_in_the_recording_sample_by_sample(
             assert max(heights) > 0.01 and heights[-1] < max(heights) - 0.01, (piece, heights)
 
 
-def _paint_out(after: np.ndarray, before: np.ndarray, square: str) -> np.ndarray:
-    """The after-image with `square` as the before-image shows it (the arrived piece gone)."""
-    outline = square_outlines_px(calibrate(before))[square]
+def _paint_out(after: np.ndarray, before: np.ndarray, fen: str, square: str) -> np.ndarray:
+    """The after-image with `square` as the before-image (of `fen`) shows it (the arrived piece
+    gone)."""
+    core = LearnedCore(intrinsics_for_cell(cellfile.load_cell()))
+    assert core.read_board(before, fen).matches  # learns the board and its pose
+    outline = core.square_outlines_px()[square]
     mask = np.zeros(after.shape[:2], np.uint8)
     cv2.fillPoly(mask, [np.round(outline[:4] - 0.5).astype(np.int32)], 1)
     painted = after.copy()
@@ -289,6 +292,7 @@ def test_an_altered_after_image_is_a_disagreement_naming_its_ply(
     painted = _paint_out(
         recording.decode_png(target.after.png),
         recording.decode_png(target.before.png),
+        target.fen_before,
         target.record.uci[2:4],
     )
     new_png = list(cv2.imencode(".png", painted)[1].tobytes())

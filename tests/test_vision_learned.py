@@ -28,6 +28,16 @@ from tests.vision_scenes import Scene, reserve_ok
 
 ROOT = Path(__file__).resolve().parent.parent
 LEARNED_MODULES = ("board_pose", "sampling", "look", "learned")
+ALLOWED_COMMON = {
+    "__main__": ("common", "bus", "run_options", "cell", "add_cell_argument", "cell_from_args"),
+    "adapter": (
+        *("common", "image_codec", "recording", "bus", "BusOptions", "Service"),
+        *("refusal", "Refused"),
+    ),
+    "learned_core": ("cell", "Cell"),
+}
+"""What of services.common each entry point may take: the bus, the image codec, the
+recording, and the cell file only to build the intrinsics message (learned_core)."""
 
 
 def _true_projection(look: CellLook, xyz: np.ndarray) -> np.ndarray:
@@ -178,6 +188,21 @@ def test_a_board_learned_without_some_types_is_still_read_whole() -> None:
         s: p.symbol() for s, p in chess.Board(fen).piece_map().items()
     }
     assert wrong == []
+
+
+def test_a_promotion_to_a_type_the_known_position_did_not_show_is_refused() -> None:
+    """Learned from kings and pawns, vision has no view of a queen, rook, bishop or knight:
+    e7e8q is refused as a type unclear (it raised an IndexError before), not guessed."""
+    fen = "8/4P3/8/2k5/8/8/6K1/8 w - - 0 1"
+    cw, scene, vision = _learned(OVERHEAD, fen)
+    try:
+        before = cw.render()
+        scene.play(chess.Board(fen), chess.Move.from_uci("e7e8q"))
+        result = vision.detect_move(fen, before, cw.render())
+    finally:
+        cw.close()
+    assert result.move_uci is None
+    assert "e7e8q" in result.reason and "type is unclear" in result.reason, result.reason
 
 
 STAUNTON = replace(OVERHEAD, scene=STAUNTON_LOOK)
@@ -345,10 +370,14 @@ def test_a_dark_wooden_board_in_a_dark_frame_is_learned() -> None:
         cw.close()
 
 
-def test_learned_vision_is_told_nothing_of_the_sim() -> None:
-    """The learned pipeline imports nothing from the sim, nor the project's piece geometry or
-    vision's sim-copied config: all it knows of a cell is the CameraIntrinsics message."""
-    for name in LEARNED_MODULES:
+def test_vision_is_told_nothing_of_the_sim() -> None:
+    """Vision's modules import nothing from the sim, nor the project's piece geometry: all the
+    core knows of a cell is the CameraIntrinsics message. Only the service's entry points (the
+    CLI, the bus adapter) take the common code that builds that message from the cell file and
+    carries it on the bus."""
+    modules = sorted(p.stem for p in (ROOT / "services" / "vision").glob("*.py"))
+    assert set(LEARNED_MODULES) <= set(modules)
+    for name in modules:
         tree = ast.parse((ROOT / "services" / "vision" / f"{name}.py").read_text())
         imported = set()
         for node in ast.walk(tree):
@@ -357,18 +386,12 @@ def test_learned_vision_is_told_nothing_of_the_sim() -> None:
                 imported |= {f"{node.module}.{a.name}" for a in node.names}
             elif isinstance(node, ast.Import):
                 imported |= {a.name for a in node.names}
+        allowed = ALLOWED_COMMON.get(name, ())
         forbidden = [
             m
             for m in imported
-            if m.startswith(
-                (
-                    "services.sim",
-                    "services.common",
-                    "services.vision.config",
-                    "services.vision.calibration",
-                    "services.vision.squares",
-                )
-            )
+            if m.startswith("services.sim")
+            or (m.startswith("services.common") and m.split(".")[-1] not in allowed)
         ]
         assert not forbidden, f"{name}.py imports {forbidden}"
 

@@ -24,9 +24,10 @@ PAPER_MONITOR_LINE = (
 speaks the paper dialect (the orchestrator prints it, the gateway logs it)."""
 GAMES_DIR = Path(__file__).resolve().parents[2] / "games"
 """Where runs go without --out."""
-VISION_PIPELINES = ("learned", "classic")
+VISION_PIPELINES = ("learned",)
 """Vision's pipelines (docs/VISION.md), the default first: learned learns the board from the
-first image of a known position; classic knows the sim's look (the benches' baseline)."""
+first image of a known position. (The classic one, which knew the sim's look by heart, left
+services/vision; `--vision-pipeline classic` is refused saying so.)"""
 MonitorMode = Literal["auto", "on", "off"]
 """--safety-monitor: on with a human side or simulated intrusions (auto), or forced."""
 

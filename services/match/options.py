@@ -468,9 +468,15 @@ def _refuse_bad_values(args: argparse.Namespace) -> None:
         args.vision_pipeline is not None
         and args.vision_pipeline not in run_options.VISION_PIPELINES
     ):
+        gone = (
+            " (the classic pipeline, which knew the sim's look, was removed: vision "
+            "learns the board it is shown)"
+            if args.vision_pipeline == "classic"
+            else ""
+        )
         raise RunError(
             f"--vision-pipeline {args.vision_pipeline}: want "
-            f"{' or '.join(run_options.VISION_PIPELINES)}"
+            f"{' or '.join(run_options.VISION_PIPELINES)}{gone}"
         )
     if args.dialect is not None and args.dialect not in DIALECTS:
         raise RunError(f"--dialect {args.dialect}: want {' or '.join(sorted(DIALECTS))}")

@@ -1,4 +1,5 @@
-"""python -m services.vision: the vision service (camera image -> board)."""
+"""python -m services.vision: the vision service (camera image -> board), told only the cell's
+camera intrinsics and square size."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import cv2
 from services.common import bus, run_options
 from services.common.cell import add_cell_argument, cell_from_args
 from services.vision.adapter import run
-from services.vision.config import for_cell
 from services.vision.learned_core import intrinsics_for_cell
 
 
@@ -23,22 +23,17 @@ def main() -> None:
         "--pipeline",
         choices=run_options.VISION_PIPELINES,
         default=run_options.VISION_PIPELINES[0],
-        help="learned (the default): the vision that learns the board from the first "
-        "image of a known position, told only the cell's camera intrinsics and square "
-        "size; classic: the vision that knows the sim's look (docs/VISION.md)",
+        help="learned (the only one): the vision that learns the board from the first image "
+        "of a known position, told only the cell's camera intrinsics and square size "
+        "(docs/VISION.md)",
     )
     args = parser.parse_args()
     cell = cell_from_args(parser, args)
-    config = for_cell(cell)
     logging.basicConfig(level=logging.INFO)
     # Vision's images are small: OpenCV's worker threads cost more to wake than they save
     # (connected components took 2 ms instead of 0.3 ms on a busy 2-core machine).
     cv2.setNumThreads(1)
-    run(
-        bus.options_from_args(args),
-        config,
-        intrinsics_for_cell(cell) if args.pipeline == "learned" else None,
-    )
+    run(bus.options_from_args(args), intrinsics_for_cell(cell))
 
 
 if __name__ == "__main__":

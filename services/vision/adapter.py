@@ -1,4 +1,5 @@
-"""The vision service on the bus: detect move, read board, calibrate; logs to Rerun."""
+"""The vision service on the bus: detect move, read board, calibrate, each cell read by the
+vision that learns it (learned_core.LearnedCore); logs to Rerun."""
 
 from __future__ import annotations
 
@@ -22,15 +23,10 @@ from schemas.messages import (
     ReadBoardReply,
     ReadBoardRequest,
 )
-from services.common import geometry as g
 from services.common import image_codec, recording
 from services.common.bus import BusOptions, Service
 from services.common.refusal import Refused
-from services.vision import inference
 from services.vision.board_pose import BoardNotFound
-from services.vision.calibration import Calibration, CalibrationError
-from services.vision.config import VisionConfig
-from services.vision.core import VisionCore
 from services.vision.learned import MoveResult as LearnedMoveResult
 from services.vision.learned import PositionMismatch
 from services.vision.learned_core import LearnedCore
@@ -50,9 +46,6 @@ def off_centre_fields(offsets: dict[str, tuple[float, float]]) -> dict[str, Any]
     }
 
 
-AnyResult = inference.MoveResult | LearnedMoveResult
-
-
 def record(cell: str, stamp_s: float, draw: Callable[[], None]) -> None:
     """One detection's overlay (`draw`) into the cell's recording, at the after-image's sim
     time."""
@@ -65,7 +58,9 @@ def record(cell: str, stamp_s: float, draw: Callable[[], None]) -> None:
         log.exception("vision overlay of cell %s not recorded", cell)
 
 
-def log_detection(heat: np.ndarray, outline: dict[str, np.ndarray], result: AnyResult) -> None:
+def log_detection(
+    heat: np.ndarray, outline: dict[str, np.ndarray], result: LearnedMoveResult
+) -> None:
     """Vision's view on the camera image (`camera/image/changed`, `camera/image/move`) and the
     per-square change (`vision/square_heat`, 8 x 8, rank 8 first)."""
     import rerun as rr
@@ -105,7 +100,7 @@ def log_detection(heat: np.ndarray, outline: dict[str, np.ndarray], result: AnyR
 
 
 def move_reply(
-    result: AnyResult,
+    result: LearnedMoveResult,
     vision_ms: float,
     offsets: dict[str, tuple[float, float]],
 ) -> DetectMoveReply:
@@ -120,123 +115,6 @@ def move_reply(
         vision_ms=vision_ms,
         **off_centre_fields(offsets),
     )
-
-
-class VisionService:
-    """Handlers around one VisionCore per cell: a pool replica serves many boards, and each
-    board has its own camera, calibration and last image."""
-
-    def __init__(
-        self,
-        after_reply: Callable[[Callable[[], None]], None] | None = None,
-        config: VisionConfig | None = None,
-        overlay: OverlaySink | None = None,
-    ) -> None:
-        self.config = config or VisionConfig()
-        """What vision knows before it sees an image (the cell's camera intrinsics)."""
-        self.cores: dict[str, VisionCore] = {}
-        self._outlines: dict[str, tuple[Calibration, dict[str, np.ndarray]]] = {}
-        """Per cell: the calibration the recording's square outlines were last drawn for, and
-        them."""
-        self._last_after: dict[str, tuple[tuple[int, int, str, str], np.ndarray]] = {}
-        """Per cell: the last detection's after-image, as sent and decoded. A game's next
-        before-image is the same picture: it is recognised by its bytes, not decoded again."""
-        self._after_reply = after_reply or (lambda work: work())
-        """Where a detection's overlay is logged: `Service.after_reply`, once the reply has
-        gone (it cost about 3 ms of the round trip), in order; at once without a service."""
-        self._overlay = overlay
-        """Where the detection's overlay goes as an image (a player's page), if anywhere."""
-
-    def core(self, cell: str) -> VisionCore:
-        """The cell's core (calibrated from its first image)."""
-        core = self.cores.get(cell)
-        if core is None:
-            core = self.cores[cell] = VisionCore(self.config)
-        return core
-
-    def calibrate(self, msg: Image, cell: str) -> CalibrateReply:
-        try:
-            cal = self.core(cell).calibrate(image_codec.decode_gray(msg))
-        except CalibrationError as exc:
-            return CalibrateReply(ok=False, detail=str(exc))
-        return CalibrateReply(
-            ok=True,
-            corners_px=tuple(float(v) + 0.5 for v in cal.corners_px.ravel()),
-            reprojection_error_px=cal.edge_rms_px,
-        )
-
-    def detect_move(self, req: DetectMoveRequest, cell: str) -> DetectMoveReply:
-        started = time.perf_counter()
-        core = self.core(cell)
-        last = self._last_after.pop(cell, None)
-        before_px = (
-            last[1]
-            if last is not None and last[0] == _frame_key(req.image_before)
-            else image_codec.decode_gray(req.image_before)
-        )
-        after_px = image_codec.decode_gray(req.image_after)
-        try:
-            result = core.detect_move(req.fen_before, before_px, after_px)
-        except (CalibrationError, ValueError) as exc:
-            raise Refused("no_board", str(exc)) from None
-        self._last_after[cell] = (_frame_key(req.image_after), after_px)
-        offsets: dict[str, tuple[float, float]] = {}
-        if result.move_uci is not None:
-            after = chess.Board(req.fen_before)
-            after.push_uci(result.move_uci)
-            offsets = core.off_centre_after(after.fen())
-        ms = (time.perf_counter() - started) * 1e3
-        if core.model is not None:
-            cal, stamp_s = core.model.cal, req.image_after.stamp_s
-            self._after_reply(
-                lambda: record(cell, stamp_s, lambda: self._log(cell, core, cal, result))
-            )
-            sink = self._overlay
-            if sink is not None and sink.wanted(cell):
-                self._after_reply(
-                    lambda: sink.put(
-                        cell,
-                        overlay_image(
-                            after_px,
-                            square_outlines_px(cal),
-                            changed_squares(core.square_heat(result.change_map, cal), result),
-                            result.move_uci,
-                            stamp_s,
-                        ),
-                    )
-                )
-        return move_reply(result, ms, offsets)
-
-    def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
-        started = time.perf_counter()
-        try:
-            placement, offsets = self.core(cell).read_board_offsets(
-                image_codec.decode_gray(req.image)
-            )
-        except (CalibrationError, ValueError) as exc:
-            raise Refused("no_board", str(exc)) from None
-        mismatched: tuple[str, ...] = ()
-        matches = None
-        if req.expected_fen:
-            mismatched = inference.mismatched_squares(placement, req.expected_fen)
-            matches = not mismatched
-        return ReadBoardReply(
-            placement=placement,
-            mismatched_squares=mismatched,
-            matches_expected=matches,
-            vision_ms=(time.perf_counter() - started) * 1e3,
-            **off_centre_fields(offsets),
-        )
-
-    def _log(
-        self, cell: str, core: VisionCore, cal: Calibration, result: inference.MoveResult
-    ) -> None:
-        """The classic core's square heat and outlines, drawn with the calibration the
-        detection used (`cal`)."""
-        drawn = self._outlines.get(cell)
-        if drawn is None or drawn[0] is not cal:
-            drawn = self._outlines[cell] = (cal, square_outlines_px(cal))
-        log_detection(core.square_heat(result.change_map, cal), drawn[1], result)
 
 
 class LearnedVisionService:
@@ -402,51 +280,26 @@ def overlay_image(
     return image_codec.encode(rgb, stamp_s)
 
 
-def _frame_key(msg: Image) -> tuple[int, int, str, str]:
-    """What makes two Image messages the same picture (the stamp aside)."""
-    return msg.width_px, msg.height_px, msg.encoding, msg.data_b64
-
-
-def square_outlines_px(cal: Calibration) -> dict[str, np.ndarray]:
-    """Each square's outline in camera pixels (Rerun's convention: pixel centres at +0.5)."""
-    inverse = np.linalg.inv(cal.homography)
-    out: dict[str, np.ndarray] = {}
-    for f, file in enumerate(g.FILES):
-        for r, rank in enumerate(g.RANKS):
-            s = cal.grid.square_m
-            x0, y0 = (f - 4) * s, (r - 4) * s
-            xs = np.array([x0, x0 + s, x0 + s, x0, x0])
-            ys = np.array([y0, y0, y0 + s, y0 + s, y0])
-            u, v = cal.board_to_canonical(xs, ys)
-            pts = np.stack([u, v, np.ones_like(u)])
-            img = inverse @ pts
-            out[file + rank] = (img[:2] / img[2]).T + 0.5
-    return out
-
-
-def changed_squares(heat: np.ndarray, result: AnyResult) -> tuple[str, ...]:
+def changed_squares(heat: np.ndarray, result: LearnedMoveResult) -> tuple[str, ...]:
     """The squares vision saw change: the desync squares, or the move's squares and every
     square with at least half the strongest change."""
     if not result.move_uci:
         return result.desync_squares
     strong = heat >= 0.5 * float(heat.max())
-    names = {g.FILES[f] + g.RANKS[7 - r] for r, f in zip(*np.nonzero(strong), strict=True)}
+    names = {
+        chess.FILE_NAMES[f] + chess.RANK_NAMES[7 - r]
+        for r, f in zip(*np.nonzero(strong), strict=True)
+    }
     names |= {result.move_uci[:2], result.move_uci[2:4]}
     return tuple(sorted(names))
 
 
-def run(
-    options: BusOptions, config: VisionConfig | None = None, learned: CameraIntrinsics | None = None
-) -> None:
-    """Serve the vision routes until SIGINT/SIGTERM: with today's pipeline, or with the
-    learned one when `learned` gives the camera's intrinsics."""
+def run(options: BusOptions, intrinsics: CameraIntrinsics) -> None:
+    """Serve the vision routes until SIGINT/SIGTERM, told only the camera's intrinsics and the
+    square size."""
     recording.init_recording(NAME)
     with Service(NAME, options) as service:
-        handlers: VisionService | LearnedVisionService = (
-            VisionService(service.after_reply, config, OverlaySink(service))
-            if learned is None
-            else LearnedVisionService(learned, service.after_reply, OverlaySink(service))
-        )
+        handlers = LearnedVisionService(intrinsics, service.after_reply, OverlaySink(service))
         service.serve_route_per_cell(Routes.VISION_DETECT_MOVE, handlers.detect_move)
         service.serve_route_per_cell(Routes.VISION_READ_BOARD, handlers.read_board)
         service.serve_route_per_cell(Routes.VISION_CALIBRATE, handlers.calibrate)

@@ -56,12 +56,12 @@ Z_SQUARES = board_read.TOP_Z
 FOOTPRINT_BIAS_M = 0.0015
 """A colour whose learned footprints lie on average this far or more outward of their
 squares' centres (away from the camera's foot) is measured by its top instead."""
-TALL_BIAS_M = 0.004
+TALL_BIAS_M = 0.0025
 """A type of a colour measured by its footprint whose own learned footprints lie on average
-this far or more outward is measured by its top instead: as far as the conductor re-centres at
-(repair.RECENTRE_MM), so a centred piece would be re-centred and a drifted one missed. The
-paper cell's white king lies 4.7-12.8 mm out in the positions tried; its black king, 3.0-3.8
-mm, stays on its footprint: from the top, the dark border beside rank 8 reads as black and
+this far or more outward is measured by its top instead. On the paper cell: the white king,
+learned from a kings-and-pawns position, lies 4.7-12.8 mm out, the black king 3.0-3.8 mm (by
+its footprint it read 7 mm off on e8 as 1 mm; by its top within 2.5 mm); the black queen's
+1.7 mm stays on its footprint: from the top, the dark border beside rank 8 reads as black and
 pulls a queen's top inward (a black queen 5.7 mm off on d8 read 1.5 mm the other way)."""
 CUTS = (0.25, 0.12)
 """The cuts (rim.classify) the top and the rim are tried at where a colour's measure of all of
