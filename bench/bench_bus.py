@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import base64
-import socket
 import statistics
 import subprocess
 import sys
@@ -34,6 +33,7 @@ from quantiles import percentile
 from schemas import keys, messages
 from schemas.messages import ArmState, DetectMoveRequest, Empty, Image, ReadyReply
 from services.common import bus
+from services.common.loopback import free_port as _free_port
 from services.planner.adapter import plan_reply
 from services.planner.examples import CASES, CONFIG
 
@@ -64,12 +64,6 @@ def baseline_messages(rev: str) -> types.ModuleType:
         "_bench_baseline_messages",
         text.replace("from schemas.codec import", "from _bench_baseline_codec import"),
     )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main() -> int:

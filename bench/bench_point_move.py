@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import socket
 import statistics
 import subprocess
 import sys
@@ -24,14 +23,9 @@ from schemas import keys
 from schemas.messages import ArmTrajectory, StraightMoveRequest
 from services.common import bus
 from services.common import geometry as g
+from services.common.loopback import free_port as _free_port
 from services.planner.adapter import straight_move_reply
 from services.planner.config import PlannerConfig
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _cases() -> dict[str, StraightMoveRequest]:

@@ -7,11 +7,12 @@ documented lighter and heavier settings (the default's figure is the baseline be
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+from services.common.loopback import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SETTINGS = {
@@ -20,12 +21,6 @@ SETTINGS = {
     "camera5": ["--record-camera-hz", "5"],
 }
 """run_all.sh options of each setting (docs/RECORDING.md)."""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def one_game(out: Path, plies: int, extra: list[str]) -> tuple[int, float]:

@@ -20,7 +20,6 @@ import math
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,15 +33,10 @@ import chess.pgn
 from schemas import keys
 from schemas.messages import FaultCommand, OkReply
 from services.common import bus
+from services.common.loopback import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SERVICES = ("sim", "vision", "planner", "solver", "conductor")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def plies_done(state: Path) -> tuple[int, dict[str, str]]:

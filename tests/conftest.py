@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from services.common import loopback
 from services.common.bus import BusOptions, client_session, wait_for_services
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -19,17 +20,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A TCP port on 127.0.0.1 that nothing listens on right now (services.common.loopback)."""
+    return loopback.free_port()
 
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing is bound to right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return loopback.free_port(socket.SOCK_DGRAM)
 
 
 def _wait_port(port: int, timeout_s: float) -> None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +24,7 @@ from typing import IO, Any
 
 from schemas.messages import MatchSummary
 from services.common import jsonl, recording, run_options
+from services.common.loopback import free_port
 from services.common.process import die_with_parent
 from services.match import summary as s
 from services.match.plan import (
@@ -43,12 +43,6 @@ STOP_WAIT_S = 60.0
 MATCH_JSON, MATCH_PGN, CROSSTABLE = "match.json", "match.pgn", "crosstable.txt"
 REQUESTS_SUFFIX = ".requests.json"
 """A replica's count of answered requests in the match's logs/ (services.common.bus)."""
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 @dataclass

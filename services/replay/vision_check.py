@@ -3,7 +3,6 @@ on a router and vision service of its own; the agreement table."""
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import time
@@ -15,17 +14,12 @@ from pathlib import Path
 from schemas import keys
 from schemas.messages import DetectMoveReply, DetectMoveRequest
 from services.common import bus
+from services.common.loopback import free_port as _free_port
 from services.replay.recording_file import PlyInputs
 
 ROOT = Path(__file__).resolve().parents[2]
 VISION_TIMEOUT_S = 30.0
 """The longest one re-read waits for vision's answer."""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextmanager
