@@ -394,3 +394,40 @@ def test_back_rank_shadows_that_reach_a_neighbour_are_no_exemplars() -> None:
     rank1 = [q for q in chess.SQUARES if chess.square_rank(q) == 0]
     seen = [cast_shadow.measure(vision.look, vision.maps, img, q, shadows.foot) for q in rank1]
     assert all(m is not None for m in seen)  # the trap: every one casts a shadow
+
+
+@pytest.mark.parametrize(("path", "by"), [(PAPER, "radial view"), (STAUNTON, "patch")])
+def test_an_under_promotion_typed_from_one_learned_piece_of_its_type_is_refused(
+    path: Path, by: str
+) -> None:
+    """Learned from a --start-fen with one white rook, bishop and knight, the one patch or
+    radial view of each cannot be told from its twins' (from such positions 16 of 96 hand
+    promotions were typed wrong, up to 0.64): a rook, bishop or knight promotion is refused
+    naming the lone piece (one typed a queen falls below the floor); a queen's is still read on
+    the paper cell."""
+    fen = "1k6/4P3/8/8/8/8/8/RNBQK3 w - - 0 1"
+    cell = cellfile.load_cell(path)
+    world = cell_world(cell, 0)
+    try:
+        scene = Scene(world, random.Random(0))
+        scene.reset(fen)
+        vision = LearnedVision(intrinsics(cell))
+        vision.learn(world.render(), fen)
+        reads = {}
+        for uci in ("e7e8r", "e7e8b", "e7e8n", "e7e8q"):
+            scene.reset(fen)
+            before = world.render()
+            scene.play(chess.Board(fen), chess.Move.from_uci(uci))
+            reads[uci] = vision.detect_move(fen, before, world.render())
+    finally:
+        world.close()
+    lone = 0
+    for uci in ("e7e8r", "e7e8b", "e7e8n"):
+        r = reads[uci]
+        assert r.move_uci is None and r.desync_squares == ("e8",), (uci, r)
+        if r.reason[4] != "q":  # typed a rook, bishop or knight (else its floor refused it)
+            assert f"unclear from its {by}: vision learned one " in r.reason, (uci, r.reason)
+            lone += 1
+    assert lone >= 2
+    if path == PAPER:
+        assert reads["e7e8q"].move_uci == "e7e8q", reads["e7e8q"].reason

@@ -1012,6 +1012,10 @@ class LearnedVision:
         sil = self._side_view(board, move, a_img)
         if sil is None and self._by_view[board.turn]:
             typed = self._promotion_by_view(best, board, a_img, conf, margin, runner)
+            kind = chess.Move.from_uci(typed[0]).promotion or chess.QUEEN
+            lone = _lone_under_promotion(kind, len(self._views.kept.get((board.turn, kind), [])))
+            if lone is not None:
+                return lone_exemplar_refusal(typed, lone, "radial view")
             floor = self._view_floor(board.turn)
             if self._leans_apart(board.turn, move.to_square):
                 floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
@@ -1125,6 +1129,12 @@ class LearnedVision:
         agreeing (_by_shadow). `move_read`: the move's confidence, margin and runner-up."""
         typed = self._promotion(best, board, a_img, *move_read)
         kinds = tuple(chess.Move.from_uci(u).promotion or chess.QUEEN for u in typed[::3] if u)
+        assert self.look is not None
+        lone = _lone_under_promotion(
+            kinds[0], len(self.look.patches.get((board.turn, kinds[0]), []))
+        )
+        if lone is not None:
+            return lone_exemplar_refusal(typed, lone, "patch")
         floor = self._patch_floor(board.turn, kinds)
         floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
         floor = self._apart_floor(board.turn, chess.Move.from_uci(best).to_square, floor)
@@ -1839,6 +1849,33 @@ def _unclear_promotion(
         (best[2:4],),
         f"{best} or {runner}: the promoted piece's type is unclear from its {by} (confidence "
         f"{conf:.2f}, below {floor})",
+        {},
+        margin,
+    )
+
+
+def _lone_under_promotion(kind: int, kept: int) -> str | None:
+    """The type's name where a promotion is typed a rook, bishop or knight from a single
+    kept exemplar (patch or radial view) of the colour's (a --start-fen with one of each):
+    one cannot be told from its twins' (from such positions 16 of 96 hand promotions were
+    typed wrong, at 0.28-0.64, all among rooks, bishops and knights); None otherwise (the
+    start position shows two of each, and a game adds more)."""
+    return chess.piece_name(kind) if kind != chess.QUEEN and kept <= 1 else None
+
+
+def lone_exemplar_refusal(
+    typed: tuple[str, float, float, str | None], kind: str, by: str
+) -> MoveResult:
+    """The refusal of an under-promotion typed from a single learned exemplar of its type."""
+    best, conf, margin, runner = typed
+    return MoveResult(
+        None,
+        conf,
+        runner,
+        0.0,
+        (best[2:4],),
+        f"{best} or {runner}: the promoted piece's type is unclear from its {by}: vision "
+        f"learned one {kind} of that colour only (confidence {conf:.2f})",
         {},
         margin,
     )
