@@ -74,9 +74,11 @@ def baseline_core(rev: str) -> Any | None:
 
 def baseline_module(rev: str, module: str) -> ModuleType | None:
     """Module `module` of services/vision at git revision `rev`, imported from a temporary copy
-    under another package name; None (with a note) when the revision is not there."""
+    under a package name of its own (two revisions, the learned baseline and the classic
+    core, are read side by side); None (with a note) when the revision is not there."""
     tmp = Path(tempfile.mkdtemp(prefix="vision_base_"))
-    pkg = tmp / "vision_base"
+    name_of_pkg = "vision_base_" + "".join(c if c.isalnum() else "_" for c in rev)
+    pkg = tmp / name_of_pkg
     pkg.mkdir()
     try:
         names = subprocess.run(
@@ -92,12 +94,12 @@ def baseline_module(rev: str, module: str) -> ModuleType | None:
                 capture_output=True,
                 text=True,
             ).stdout
-            (pkg / Path(name).name).write_text(text.replace("services.vision", "vision_base"))
+            (pkg / Path(name).name).write_text(text.replace("services.vision", name_of_pkg))
     except subprocess.CalledProcessError as exc:
         print(f"baseline: revision {rev} not readable ({exc.stderr.strip()}); no baseline")
         return None
     sys.path.insert(0, str(tmp))
-    return importlib.import_module(f"vision_base.{module}")
+    return importlib.import_module(f"{name_of_pkg}.{module}")
 
 
 def kind_of(board: chess.Board, move: chess.Move) -> str:
