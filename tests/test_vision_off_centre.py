@@ -220,3 +220,34 @@ def test_a_tall_piece_of_a_colour_measured_by_its_footprint_is_measured_by_its_t
         assert float(np.hypot(*(_truth_mm(scene, chess.E1) - np.array(got[chess.E1]) * 1e3))) < 1.5
     finally:
         scene.world.close()
+
+
+def test_every_eighth_detection_measures_every_piece() -> None:
+    """A rook knocked 7 mm before a ply's before-image shows in no detection; the moved
+    pieces' offsets never name it, but every WHOLE_BOARD_EVERY-th reply measures every piece,
+    so the conductor re-centres it then."""
+    from services.sim.world import World
+    from services.vision.learned_core import WHOLE_BOARD_EVERY, intrinsics_for_cell
+
+    world = World()
+    try:
+        board = chess.Board()
+        world.reset(board.fen())
+        core = LearnedCore(intrinsics_for_cell(world.cell))
+        assert core.read_board(world.render(), board.fen()).matches
+        names = dict(world.reset(board.fen()))
+        world.nudge("whiterook1", 0.007, 0.0)
+        moves = ["g1f3", "g8f6", "f3g1", "f6g8"] * 2
+        seen = []
+        for uci in moves[:WHOLE_BOARD_EVERY]:
+            before = world.render()
+            move = chess.Move.from_uci(uci)
+            world.teleport(names[uci[:2]], uci[2:4])
+            names[uci[2:4]] = names.pop(uci[:2])
+            after = world.render()
+            assert core.detect_move(board.fen(), before, after).move_uci == uci
+            seen.append("a1" in core.off_centre_after(board.fen(), uci, after))
+            board.push(move)
+    finally:
+        world.close()
+    assert seen == [False] * (WHOLE_BOARD_EVERY - 1) + [True]

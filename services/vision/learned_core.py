@@ -20,6 +20,11 @@ from services.common.cell import Cell
 from services.vision import board_pose
 from services.vision.learned import LearnedVision, MoveResult, PositionMismatch
 
+WHOLE_BOARD_EVERY = 8
+"""Every this many detected moves, the reply measures every piece's offset, not only the moved
+ones': a piece knocked between two plies' images (a hand, a neighbour's carry) shows in no
+detection and would drift unseen (the classic core measured every piece each ply; measuring
+all 32 costs about 60 ms, a ply's moved pieces a few)."""
 REPORT_OFF_CENTRE_M = 0.003
 """Pieces farther than this from their square's centre are reported (as the classic core's
 report_off_centre_m); the conductor re-centres those beyond its own threshold."""
@@ -56,6 +61,8 @@ class LearnedCore:
         self.vision = LearnedVision(intrinsics)
         self._outlines: tuple[board_pose.BoardPose, dict[str, np.ndarray]] | None = None
         """The pose the square outlines were last drawn for, and them."""
+        self._detected = 0
+        """Moves detected so far (every WHOLE_BOARD_EVERY-th reply measures every piece)."""
 
     @property
     def learned(self) -> bool:
@@ -132,7 +139,8 @@ class LearnedCore:
         self, fen_before: str, move_uci: str, after: np.ndarray
     ) -> dict[str, tuple[float, float]]:
         """The moved pieces' offsets (their destination squares: a castling's rook too) in
-        the after-image of a detected move, those beyond REPORT_OFF_CENTRE_M."""
+        the after-image of a detected move, and every WHOLE_BOARD_EVERY-th time every
+        piece's; those beyond REPORT_OFF_CENTRE_M."""
         board = chess.Board(fen_before)
         move = chess.Move.from_uci(move_uci)
         castle = board.is_castling(move)
@@ -141,6 +149,9 @@ class LearnedCore:
         if castle:
             rank = chess.square_rank(move.to_square)
             moved.append(chess.square(5 if chess.square_file(move.to_square) == 6 else 3, rank))
+        self._detected += 1
+        if self._detected % WHOLE_BOARD_EVERY == 0:
+            moved = list(board.piece_map())
         pieces = {s: p for s in moved if (p := board.piece_at(s)) is not None}
         return _reported(self.vision.off_centre(after, pieces))
 
