@@ -4,6 +4,10 @@ on a real bus started with --cell-file.
 Until vision reads the new look, the tournament cell is played with its geometry (board, piece
 sizes, arms, trays, magnet) and the look vision reads today: the `shapes` set, the paper's grays
 and headlight, and an overhead gray camera (a test cell written from tournament.toml).
+
+No ply is confirmed wrong; a promotion whose type the learned vision refuses (it types black's
+promotions on rank 1 from the start pieces on rank 8, seen from the other side) is confirmed by
+the full-board read that follows, as the conductor does for any refused ply.
 """
 
 from __future__ import annotations
@@ -94,10 +98,18 @@ def test_the_geometry_of_a_shipped_cell_plays_a_game(
     assert game is not None
     assert [p["move_uci"] for p in report["plies"]] == [m.uci() for m in game.mainline_moves()]
     assert report["termination"] == "pgn_end"
-    assert [p["ply"] for p in report["plies"] if not p["detection_ok"]] == []
+    # No move is confirmed wrong. Only a promotion's type may be refused (black's, typed from
+    # the start pieces seen at the board's far side), and then a full-board read confirms it.
+    assert [
+        p["ply"] for p in report["plies"] if p["detected_uci"] not in (None, p["move_uci"])
+    ] == []
+    refused = [(p["move_uci"], p["confirmed_by"]) for p in report["plies"] if not p["detection_ok"]]
+    assert [(uci, "board_read") for uci, _ in refused if len(uci) == 5] == refused
     faults = [f for p in report["plies"] for f in p["faults"]] + report["faults"]
-    assert physics_faults(faults) == []
-    assert report["recentrings"] == len(faults)
+    resync = [f for f in faults if f.startswith(("detection:", "resync:"))]
+    assert len(resync) == 2 * len(refused)
+    assert physics_faults([f for f in faults if f not in resync]) == []
+    assert report["recentrings"] == len(faults) - len(resync)
     worst = max(err for p in report["plies"] for err in p["placement_error_mm"].values())
     assert worst <= PLACEMENT_BOUND_MM
     assert report["cell"] == {"name": cell.name, "path": str(cell_file.resolve())}
