@@ -431,3 +431,35 @@ def test_an_under_promotion_typed_from_one_learned_piece_of_its_type_is_refused(
     assert lone >= 2
     if path == PAPER:
         assert reads["e7e8q"].move_uci == "e7e8q", reads["e7e8q"].reason
+
+
+UNSIDED_SEED = 20261299
+"""bench_vision's --randomize 4 seed whose two oblique Staunton cells each confirmed a wrong
+promotion from its patch before any side view was kept (a7b8q as a rook at 0.66, a2b1b at
+0.51)."""
+
+
+@pytest.mark.parametrize(
+    ("index", "fen", "uci"),
+    [
+        (1, "1r6/P7/8/1B6/6K1/8/2k5/8 w - - 0 1", "a7b8q"),
+        (3, "8/7K/8/8/6b1/2k5/p5r1/1R6 b - - 0 1", "a2b1b"),
+    ],
+)
+def test_an_oblique_promotion_before_any_side_view_is_refused_where_patches_do_not_tell(
+    index: int, fen: str, uci: str
+) -> None:
+    """Obliquely the side view types a promotion; before the game has shown one of the
+    mover's colour only the patch is left, and on a cell whose start pieces' patches are not
+    told apart it is not enough: the promotion is refused naming its square, never typed."""
+    cell = random_cells(4, UNSIDED_SEED, tuple(cellfile.load_cell(p) for p in SHIPPED))[index]
+    with learned_at_start(cell, UNSIDED_SEED, 0.008) as (world, scene, vision):
+        board = chess.Board(fen)
+        assert vision._promotion_floor[board.turn] >= PROMOTION_MIN_CONF_UNSURE
+        assert not any(c == board.turn for c, _ in vision._sides.kept)
+        scene.reset(fen)
+        before = world.render()
+        scene.play(board, chess.Move.from_uci(uci))
+        r = vision.detect_move(fen, before, world.render())
+    assert r.move_uci is None and r.desync_squares == (uci[2:4],), r
+    assert "no side view of that colour is kept yet" in r.reason, r.reason

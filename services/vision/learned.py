@@ -1025,7 +1025,7 @@ class LearnedVision:
                 )
             return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
-            return self._by_patch(best, board, a_img, (conf, margin, runner), sil is None)
+            return self._without_side_view(best, board, a_img, (conf, margin, runner), sil is None)
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
@@ -1114,6 +1114,21 @@ class LearnedVision:
             f"needed: {', '.join(f'{chess.piece_name(t)} {n}' for t, n in need.items())})",
             {},
         )
+
+    def _without_side_view(
+        self,
+        best: str,
+        board: chess.Board,
+        a_img: np.ndarray,
+        move_read: tuple[float, float, str | None],
+        above: bool,
+    ) -> tuple[str, float, float, str | None] | MoveResult:
+        """The promotion typed by its patch (_by_patch) where no side view types it: from
+        above, or obliquely before the game has shown one of the mover's colour; refused
+        there on a cell whose start patches do not tell the types apart (_unsided_refusal)."""
+        if not above and self._promotion_floor[board.turn] >= PROMOTION_MIN_CONF_UNSURE:
+            return _unsided_refusal(best, move_read[2], *move_read[:2])
+        return self._by_patch(best, board, a_img, move_read, above)
 
     def _by_patch(
         self,
@@ -1849,6 +1864,24 @@ def _unclear_promotion(
         (best[2:4],),
         f"{best} or {runner}: the promoted piece's type is unclear from its {by} (confidence "
         f"{conf:.2f}, below {floor})",
+        {},
+        margin,
+    )
+
+
+def _unsided_refusal(best: str, runner: str | None, conf: float, margin: float) -> MoveResult:
+    """The refusal of an oblique promotion before the game has shown a side view of the
+    mover's colour, on a cell whose start pieces' patches do not tell their types apart
+    (PROMOTION_MIN_CONF_UNSURE): there the patch is all that is left, and it is not enough
+    (seed 20261299's oblique Staunton cells: a7b8q typed a rook at 0.66, a2b1b at 0.51)."""
+    return MoveResult(
+        None,
+        conf,
+        runner,
+        0.0,
+        (best[2:4],),
+        f"{best[:4]}: the promoted piece's type is unclear: no side view of that colour is "
+        "kept yet, and the start position's patches do not tell its types apart",
         {},
         margin,
     )
