@@ -112,12 +112,12 @@ def test_black_promotions_on_the_staunton_cell_are_read_by_their_radial_view(
 ) -> None:
     """Ebony shows outlined on both square colours, so black's promoted pieces are typed by
     their view along the line from the camera's foot: right after learning (the start
-    position's views only: the higher floor), at least 5 of these 16 read right (before: 2,
-    the rest refused), all of them black's, none wrong."""
+    position's views only: the higher floor, VIEW_MIN_CONF_FEW), at least 3 of black's 8 read
+    right (before the radial view 2 of the 16; at a floor of 0.25, 5, where the bench's images
+    read wrong types too), none wrong."""
     right = [m.uci() for m, r in staunton_reads if r.move_uci == m.uci()]
     assert all(r.move_uci in (None, m.uci()) for m, r in staunton_reads)
-    assert len(right) >= 5, right
-    assert sum(u[1] == "2" for u in right) >= 5, right
+    assert sum(u[1] == "2" for u in right) >= 3, right
 
 
 def test_a_promotion_whose_radial_view_is_unclear_is_refused() -> None:

@@ -184,10 +184,13 @@ VIEW_MIN_CONF = 0.15
 every type of the mover's colour has at least VIEW_FEW views kept. On the Staunton cell's
 black promotions after the bench's 300 random plies (seeds 1-5) no wrong type was read above
 0.03."""
-VIEW_MIN_CONF_FEW = 0.25
+VIEW_MIN_CONF_FEW = 0.35
 """The same while a type has fewer views (right after learning: the start position's two, the
 queen's one; a knight's head turned another way than its start views' drew other types to
-it: wrong types were read up to 0.2, at seeds 4 and 5)."""
+it: wrong types were read up to 0.2, at seeds 4 and 5). From 0.25: on bench_vision's plies
+(special moves in sparse positions right after learning) the Staunton cell at seeds 1-3 read
+one wrong type at 0.26 (147 right), and seven shapes-set cells under lamps (--randomize 4,
+seeds 20261300-20261304) four at 0.30-0.34 (15 right); from 0.35 none (88 and 6 right)."""
 VIEW_FEW = 4
 """Views of every type from which a colour's promotions take VIEW_MIN_CONF."""
 SHADOW_AGREE_CONF = 0.3
