@@ -202,7 +202,11 @@ SHADOW_CLEAR_CONF = 0.5
 """... or where the shadow's type confidence is at least this and the patch's at least
 SHADOW_CLEAR_PATCH (the same images: wrong knights agreed with the shadow at 0.45-0.5 and the
 patch at 0.13, or the shadow above 0.5 and the patch at 0.07)."""
-SHADOW_CLEAR_PATCH = 0.15
+SHADOW_CLEAR_PATCH = 0.22
+"""From 0.15: on bench_vision's special moves right after learning, the Staunton cell at seed 2
+confirmed g7f8n as a bishop (patch 0.19, shadow 0.53), and a shapes-set cell under a lamp 1.6 m
+up (--randomize 4 --seed 20261305) g7h8q as a rook (patch 0.18, shadow 0.91); of the 82 right
+agreements there, 6 had the patch below 0.22 (refused now)."""
 
 
 @dataclass(frozen=True)
