@@ -274,11 +274,12 @@ tests/data/vision/paper_promotion_*.png."""
 def test_right_after_learning_the_paper_cell_types_a_promotion_only_when_clear() -> None:
     """The paper cell's start pieces are told apart, so its floor is PROMOTION_MIN_CONF; but
     with only the start position's patches, 84 of its 704 promotions came out another type,
-    up to 0.28, and c7b8b was confirmed as a knight at 0.15. While the read type or the
-    runner-up has fewer than VIEW_FEW patches the floor is PROMOTION_MIN_CONF_FEW_APART, and
-    the move is refused naming b8."""
+    up to 0.28, and c7b8b was confirmed as a knight at 0.15 (when that floor was 0.1). While
+    the read type or the runner-up has fewer than VIEW_FEW patches the floor is
+    PROMOTION_MIN_CONF_FEW_APART, and the move is refused naming b8, below that floor."""
     r = _fixture_read(PAPER, "paper_promotion", PAPER_FEW_FEN)
-    _assert_refused_below(r, "b8", PROMOTION_MIN_CONF_FEW_APART, PROMOTION_MIN_CONF)
+    _assert_refused_below(r, "b8", PROMOTION_MIN_CONF_FEW_APART, 0.1)
+    assert PROMOTION_MIN_CONF < PROMOTION_MIN_CONF_FEW_APART
 
 
 DARK_UNDER_LAMP = random_cells(6, 20261228, tuple(cellfile.load_cell(p) for p in SHIPPED))[4]

@@ -88,11 +88,14 @@ SHADE_TOP = 0.75
 AMBIGUOUS_CONF = 0.35
 """Below this confidence the best move and the runner-up are both judged by the look of every
 square either changes: the one that fits is taken, neither or both is a refusal."""
-PROMOTION_MIN_CONF = 0.1
+PROMOTION_MIN_CONF = 0.25
 """Below this type confidence a promotion is refused (a desync naming its square), not
 confirmed, on a cell whose start pieces are told apart (look.told_apart at least
-TOLD_APART, the mover's colour's at least COLOUR_APART): there no wrong type was read above
-0.08."""
+TOLD_APART, the mover's colour's at least COLOUR_APART). It was 0.1 (no wrong type above 0.08
+after 300 random plies) until bench_vision on paper.toml with 184 random plies before the
+special moves (--plies 400 --per-kind 1, seed 1) read six black knights promoted on the first
+rank as rooks at 0.11-0.21; over seeds 1-4 (707 promotions typed by the patch) none wrong from
+0.25, and 39 right ones below it refused."""
 PROMOTION_MIN_CONF_UNSURE = 0.4
 """The same on a cell whose start pieces are not told apart, each from the others where it
 stands (the Staunton cell: its key light shapes a piece by where it stands, so the start
