@@ -139,9 +139,13 @@ PIECE_FRAC = 0.08
 square counts as occupied (the smallest piece, shifted 8 mm, covers more)."""
 
 PROMOTION_TYPES = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
-SIDE_CONFIRM_CONF = 0.2
+SIDE_CONFIRM_CONF = 0.25
 """An oblique promotion's type is confirmed from this confidence of its side view (the gap
-to the next type over that type's distance); below it the move is refused."""
+to the next type over that type's distance); below it the move is refused. It was 0.2 until
+bench_vision on tournament.toml (--plies 400 --per-kind 1) confirmed two white knights as a
+queen (seed 7, 0.23) and a bishop (seed 2, 0.22); from 0.25 none of seeds 1, 2, 3 and 7 is
+wrong (39 of 465 right ones refused). Not higher: at 0.3 the refused knights keep no side
+view, and later ones were read as queens at 0.31 and 0.5 (seed 7)."""
 LEAN_TOL_DEG = 3.0
 """Degrees off vertical by which a promotion square may be seen beyond (or short of) every
 start square of the mover's colour before its patch is trusted only from
