@@ -1039,7 +1039,7 @@ class LearnedVision:
                 )
             return typed
         if sil is None or not any(c == board.turn for c, _ in self._sides.kept):
-            return self._without_side_view(best, board, a_img, (conf, margin, runner), sil is None)
+            return self._by_patch(best, board, a_img, (conf, margin, runner), sil is None)
         ranked, novel = self._sides.rank(sil, board.turn, PROMOTION_TYPES)
         if novel is not None:
             return best[:4] + chess.piece_symbol(novel), min(conf, SIDE_KEEP_CONF), margin, runner
@@ -1129,21 +1129,6 @@ class LearnedVision:
             {},
         )
 
-    def _without_side_view(
-        self,
-        best: str,
-        board: chess.Board,
-        a_img: np.ndarray,
-        move_read: tuple[float, float, str | None],
-        above: bool,
-    ) -> tuple[str, float, float, str | None] | MoveResult:
-        """The promotion typed by its patch (_by_patch) where no side view types it: from
-        above, or obliquely before the game has shown one of the mover's colour; refused
-        there on a cell whose start patches do not tell the types apart (_unsided_refusal)."""
-        if not above and self._promotion_floor[board.turn] >= PROMOTION_MIN_CONF_UNSURE:
-            return _unsided_refusal(best, move_read[2], *move_read[:2])
-        return self._by_patch(best, board, a_img, move_read, above)
-
     def _by_patch(
         self,
         best: str,
@@ -1155,7 +1140,11 @@ class LearnedVision:
         """The promotion typed by its patch, refused below the floor (obliquely the start
         position's patches are those of pieces half hidden by the one in front: only a clear
         patch is taken); from above, below the floor, by the patch and the cast shadow
-        agreeing (_by_shadow). `move_read`: the move's confidence, margin and runner-up."""
+        agreeing (_by_shadow). `move_read`: the move's confidence, margin and runner-up.
+        Obliquely (before the game has shown a side view of the mover's colour) refused on a
+        cell whose start patches do not tell the types apart (_unsided_refusal)."""
+        if not above and self._promotion_floor[board.turn] >= PROMOTION_MIN_CONF_UNSURE:
+            return _unsided_refusal(best, move_read[2], *move_read[:2])
         typed = self._promotion(best, board, a_img, *move_read)
         kinds = tuple(chess.Move.from_uci(u).promotion or chess.QUEEN for u in typed[::3] if u)
         assert self.look is not None
@@ -1869,18 +1858,23 @@ def _unclear_promotion(
     best: str, runner: str | None, conf: float, margin: float, by: str, floor: float
 ) -> MoveResult:
     """The refusal of a promotion whose type `by` (the patch, the side view) does not make
-    clear: a desync naming its square, with the type's confidence and margin."""
-    return MoveResult(
-        None,
-        conf,
+    clear."""
+    return _type_refused(
+        best,
         runner,
-        0.0,
-        (best[2:4],),
+        conf,
+        margin,
         f"{best} or {runner}: the promoted piece's type is unclear from its {by} (confidence "
         f"{conf:.2f}, below {floor})",
-        {},
-        margin,
     )
+
+
+def _type_refused(
+    best: str, runner: str | None, conf: float, margin: float, reason: str
+) -> MoveResult:
+    """A promotion refused for its type: a desync naming its square, with the type's
+    confidence and margin."""
+    return MoveResult(None, conf, runner, 0.0, (best[2:4],), reason, {}, margin)
 
 
 def _unsided_refusal(best: str, runner: str | None, conf: float, margin: float) -> MoveResult:
@@ -1888,16 +1882,13 @@ def _unsided_refusal(best: str, runner: str | None, conf: float, margin: float) 
     mover's colour, on a cell whose start pieces' patches do not tell their types apart
     (PROMOTION_MIN_CONF_UNSURE): there the patch is all that is left, and it is not enough
     (seed 20261299's oblique Staunton cells: a7b8q typed a rook at 0.66, a2b1b at 0.51)."""
-    return MoveResult(
-        None,
-        conf,
+    return _type_refused(
+        best,
         runner,
-        0.0,
-        (best[2:4],),
+        conf,
+        margin,
         f"{best[:4]}: the promoted piece's type is unclear: no side view of that colour is "
         "kept yet, and the start position's patches do not tell its types apart",
-        {},
-        margin,
     )
 
 
@@ -1915,16 +1906,13 @@ def lone_exemplar_refusal(
 ) -> MoveResult:
     """The refusal of an under-promotion typed from a single learned exemplar of its type."""
     best, conf, margin, runner = typed
-    return MoveResult(
-        None,
-        conf,
+    return _type_refused(
+        best,
         runner,
-        0.0,
-        (best[2:4],),
+        conf,
+        margin,
         f"{best} or {runner}: the promoted piece's type is unclear from its {by}: vision "
         f"learned one {kind} of that colour only (confidence {conf:.2f})",
-        {},
-        margin,
     )
 
 
