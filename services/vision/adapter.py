@@ -118,10 +118,10 @@ def move_reply(
 
 
 class LearnedVisionService:
-    """Handlers around one LearnedCore per cell (`--pipeline learned`): the same messages as
-    VisionService, answered by the vision that learns each board from its first image of a
-    known position, with the moved pieces' and a read board's off-centre offsets (the
-    conductor's re-centring), and the same overlay in the recording and on a page."""
+    """Handlers around one LearnedCore per cell: detect move, read board and calibrate,
+    answered by the vision that learns each board from its first image of a known position,
+    with the moved pieces' and a read board's off-centre offsets (the conductor's
+    re-centring), and the detection's overlay in the recording and on a page."""
 
     def __init__(
         self,

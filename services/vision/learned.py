@@ -1029,7 +1029,7 @@ class LearnedVision:
             kind = chess.Move.from_uci(typed[0]).promotion or chess.QUEEN
             lone = _lone_under_promotion(kind, len(self._views.kept.get((board.turn, kind), [])))
             if lone is not None:
-                return lone_exemplar_refusal(typed, lone, "radial view")
+                return _lone_exemplar_refusal(typed, lone, "radial view")
             floor = self._view_floor(board.turn)
             if self._leans_apart(board.turn, move.to_square):
                 floor = max(floor, PROMOTION_MIN_CONF_UNSURE)
@@ -1152,7 +1152,7 @@ class LearnedVision:
             kinds[0], len(self.look.patches.get((board.turn, kinds[0]), []))
         )
         if lone is not None:
-            return lone_exemplar_refusal(typed, lone, "patch")
+            return _lone_exemplar_refusal(typed, lone, "patch")
         floor = self._patch_floor(board.turn, kinds)
         floor = floor if above else max(floor, SIDE_CONFIRM_CONF)
         floor = self._apart_floor(board.turn, chess.Move.from_uci(best).to_square, floor)
@@ -1901,7 +1901,7 @@ def _lone_under_promotion(kind: int, kept: int) -> str | None:
     return chess.piece_name(kind) if kind != chess.QUEEN and kept <= 1 else None
 
 
-def lone_exemplar_refusal(
+def _lone_exemplar_refusal(
     typed: tuple[str, float, float, str | None], kind: str, by: str
 ) -> MoveResult:
     """The refusal of an under-promotion typed from a single learned exemplar of its type."""
