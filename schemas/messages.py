@@ -182,6 +182,9 @@ Activity = Literal[
 ]
 """What the robot side is doing: its engine thinks, an arm (or the hand) moves, vision checks
 the board, it waits for the human's move, it stopped on a fault, or the game is over."""
+PlanPart = Literal["whole", "victim", "rest"]
+"""Which part of a move a plan carries out (PlanRequest.part)."""
+
 HumanActionKind = Literal["move", "draw_claim", "draw_offer", "resign"]
 
 
@@ -619,6 +622,13 @@ class PlanRequest(Message):
     """Repositions only (empty move_uci): the arm that does them (None: the side to move's)."""
     stamp_s: float = 0.0
     """Robot time of the position planned in (places the planner's log on the sim timeline)."""
+    part: PlanPart = "whole"
+    """A capture may be planned in two parts, so the camera can see its victim gone before
+    the capturing piece is put down on its square: `victim` carries only the victim to the
+    tray, `rest` the rest of the move in the position with the victim already in the tray."""
+    victim_xy_m: tuple[float, ...] | None = None
+    """`victim` part: where to pick the victim when it is not at its square's centre (x, y:
+    where vision saw it, or where the arm seeks a victim the magnet missed)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -838,6 +848,9 @@ class PlyTiming:
     ahead_ms: float = 0.0
     """Engine search and planning for this ply done before it began, overlapped with the
     previous ply's execution and verification (0: none was)."""
+    victim_check_ms: float = 0.0
+    """A robot capture's check between its two plans that the victim left its square (the
+    image and the board read; any seeking's motion is in motion_s and execute_wall_s)."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from schemas.messages import PlanPart
 from services.common import geometry
 from services.common.physical_moves import space_xy
 from services.planner.core import plan_move
@@ -24,26 +25,38 @@ def world() -> Iterator[Any]:
 
 
 @pytest.mark.parametrize(
-    "name", ["capture", "castle_w_king", "castle_b_queen", "en_passant", "promotion"]
+    ("name", "parts"),
+    [
+        ("capture", ("whole",)),
+        ("castle_w_king", ("whole",)),
+        ("castle_b_queen", ("whole",)),
+        ("en_passant", ("whole",)),
+        ("promotion", ("whole",)),
+        ("capture", ("victim", "rest")),
+        ("en_passant", ("victim", "rest")),
+    ],
+    ids=lambda v: v if isinstance(v, str) else "+".join(v),
 )
-def test_plan_executes_in_sim(world: Any, name: str) -> None:
+def test_plan_executes_in_sim(world: Any, name: str, parts: tuple[PlanPart, ...]) -> None:
+    """Each plan (a capture's two parts one after the other) lands its pieces on target and
+    disturbs nothing else."""
     w = world
     req = CASES[name]
     board_before = w.reset(req.fen)
     color = "white" if " w " in req.fen else "black"
     arm = geometry.ARM_OF_COLOR[color]
     slot = w.free_tray_slot(arm)
-    req = dataclasses.replace(req, discard_slot=slot)
-    plan, _ = plan_move(req, CONFIG)
     before = {p.piece: p for p in w.piece_poses()}
     targets: dict[str, tuple[float, float]] = {}
-    for action in plan.actions:
-        if action.pick_space.startswith("reserve:"):
-            piece = action.pick_space.split(":", 1)[1]
-        else:
-            piece = board_before[action.pick_space]
-        targets[piece] = space_xy(action.place_space)
-    w.run_trajectory(plan.trajectory)
+    for part in parts:
+        plan, _ = plan_move(dataclasses.replace(req, discard_slot=slot, part=part), CONFIG)
+        for action in plan.actions:
+            if action.pick_space.startswith("reserve:"):
+                piece = action.pick_space.split(":", 1)[1]
+            else:
+                piece = board_before[action.pick_space]
+            targets[piece] = space_xy(action.place_space)
+        w.run_trajectory(plan.trajectory)
     after = {p.piece: p for p in w.piece_poses()}
     for piece, (x, y) in targets.items():
         err = math.hypot(after[piece].x_m - x, after[piece].y_m - y)

@@ -294,3 +294,45 @@ def test_bound_never_exceeds_a_plan_over_a_random_game() -> None:
             plan, _ = plan_move(req, config)
             assert lower_bound_motion_s(plan.path, CONFIG) <= plan.motion_s + 1e-9, move
         game.advance(move, by_robot=True)
+
+
+@pytest.mark.parametrize("name", ["capture", "en_passant", "capture_promotion"])
+def test_a_capture_in_two_parts_carries_what_the_whole_move_carries(name: str) -> None:
+    """`victim` carries only the victim to the tray; `rest` the others, from the next slot,
+    with the victim's square free (no obstacle) and its tray slot taken (an obstacle)."""
+    whole = planned(name)
+    victim, _ = plan_move(dataclasses.replace(CASES[name], part="victim"), CONFIG)
+    rest, _ = plan_move(dataclasses.replace(CASES[name], part="rest"), CONFIG)
+    assert victim.actions + rest.actions == whole.actions
+    assert victim.actions[0].place_space.startswith("tray:")
+    first = {o.space for o in rest.path.obstacle_sets[0]}  # before its first carry
+    assert victim.actions[0].pick_space not in first
+    assert victim.actions[0].place_space in first
+
+
+def test_the_victim_is_picked_where_the_request_says() -> None:
+    x, y = space_xy("d5")
+    request = dataclasses.replace(
+        CASES["capture"], part="victim", victim_xy_m=(x + 0.006, y - 0.004)
+    )
+    plan, _ = plan_move(request, CONFIG)
+    assert plan.actions[0].pick_xy_m == (x + 0.006, y - 0.004)
+    grips = [w for w in plan.path.waypoints if w.kind == "grip" and w.magnet_on]
+    assert [w.xyz_m[:2] for w in grips] == [(x + 0.006, y - 0.004)]
+
+
+@pytest.mark.parametrize(
+    ("change", "code", "text"),
+    [
+        ({"move_uci": "e4e5", "part": "victim"}, "bad_request", "e4e5 captures nothing"),
+        ({"part": "rest", "victim_xy_m": (0.0, 0.0)}, "bad_request", "only with part 'victim'"),
+        ({"part": "victim", "victim_xy_m": (0.3, 0.0)}, "outside_workspace", "victim of e4d5"),
+    ],
+    ids=["no-capture", "point-on-rest", "point-off-board"],
+)
+def test_a_part_that_does_not_fit_the_move_is_refused(
+    change: dict[str, object], code: str, text: str
+) -> None:
+    with pytest.raises(Refused, match=text) as caught:
+        plan_move(dataclasses.replace(CASES["capture"], **change), CONFIG)  # type: ignore[arg-type]
+    assert caught.value.code == code

@@ -8,8 +8,8 @@ passes closer than `min_base_distance_m` to the shoulder axis (IK fails or the j
 too fast there: the SCARA folds up) is bent through a via point at `via_base_distance_m`.
 
 Refusal codes (Refused): invalid_fen, illegal_move, bad_reserve, tray_full, unreachable,
-joint_velocity, clearance, other_arm, trajectory; repositions: bad_request, bad_reposition,
-outside_workspace.
+joint_velocity, clearance, other_arm, trajectory; repositions and a capture's parts:
+bad_request, bad_reposition, outside_workspace.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from schemas.messages import (
     ArmId,
     ArmTrajectory,
     MagnetEvent,
+    MoveAnatomy,
     PickPlaceAction,
     PlanRequest,
     TrajectoryPoint,
@@ -554,9 +555,49 @@ def plan_move(
         reserve_piece=request.reserve_piece,
         config=config,
     )
-    others = standing_pieces(board, arm, request.discard_slot, config.geometry)
+    actions, board, slots_used = move_part(request, facts, board, actions, config)
+    others = standing_pieces(board, arm, slots_used, config.geometry)
     plan = build_plan(actions, arm, others, config)
     return plan, (clock() - started) * 1000.0
+
+
+def move_part(
+    request: PlanRequest,
+    facts: MoveAnatomy,
+    board: chess.Board,
+    actions: list[PickPlaceAction],
+    config: PlannerConfig,
+) -> tuple[list[PickPlaceAction], chess.Board, int]:
+    """The actions of the part of the move the request asks for, the board they move in and
+    the tray slots taken before them. A capture's victim is always its first carry (to the
+    tray); `rest` plans what follows in the position with the victim gone and its slot taken.
+    Refused bad_request for a part of a move that captures nothing, or a victim point off the
+    board's squares."""
+    if request.victim_xy_m is not None and request.part != "victim":
+        raise Refused("bad_request", "victim_xy_m goes only with part 'victim'")
+    if request.part == "whole":
+        return actions, board, request.discard_slot
+    victim = facts.captured_square
+    if victim is None:
+        raise Refused(
+            "bad_request", f"{facts.uci} captures nothing: it has no part {request.part!r}"
+        )
+    if request.part == "rest":
+        without = board.copy(stack=False)
+        without.remove_piece_at(chess.parse_square(victim))
+        return actions[1:], without, request.discard_slot + 1
+    take = actions[0]
+    if request.victim_xy_m is not None:
+        x, y = request.victim_xy_m[:2]
+        half = config.geometry.half_board_m
+        if not (abs(x) < half and abs(y) < half):
+            raise Refused(
+                "outside_workspace",
+                f"the victim of {facts.uci} on {victim}: ({x:.3f}, {y:.3f}) m is off the "
+                "board's squares",
+            )
+        take = replace(take, pick_xy_m=(x, y))
+    return [take], board, request.discard_slot
 
 
 def reposition_actions(
