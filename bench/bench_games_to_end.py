@@ -98,6 +98,7 @@ def play(tree: Path, pgn: Path, out: Path, args: argparse.Namespace, seed: int) 
     end = stopped[-1] if stopped else f"ended: {report['result']} ({report['termination']})"
     sought = sum(", gripped at pick" in f for f in faults)
     replaced = sum(" re-placed on " in f for f in faults)
+    victims = sum("; lifted to the tray at pick" in f for f in faults)
     plies = len(report["plies"])
     read = sum(p["detection_ok"] for p in report["plies"])
     astray = sum(
@@ -106,7 +107,7 @@ def play(tree: Path, pgn: Path, out: Path, args: argparse.Namespace, seed: int) 
     return plies, (
         f"{plies} plies, {read} read right at once, {astray} with a piece astray; "
         f"{report['recentrings']} re-centrings, {replaced} re-placed ({sought} sought about "
-        f"the square); {end}"
+        f"the square), {victims} missed victims sought; {end}"
     )
 
 

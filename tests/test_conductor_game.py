@@ -809,3 +809,89 @@ def test_the_page_view_shows_only_the_confirmed_game() -> None:
     assert moving.legal_moves_uci == () and moving.fen == chess.STARTING_FEN
     over = game_view(game, activity="over", **args)
     assert over.clock_running is None and over.clocks_s == {"white": 290.0}
+
+
+class MissedVictim(FakePorts):
+    """After 1. e4 d5 the robot plays exd5, and black's d5 pawn stands `off_m` from its
+    square's centre, where vision does not measure it: a victim pick grips it only within the
+    magnet's grip radius of where it stands. Until one does, a board read shows d5 still
+    taken; from read `extra_from` on, also a change on h7. Vision reads the move made."""
+
+    def __init__(self, game: Game, off_m: tuple[float, float], extra_from: int = 99):
+        super().__init__(game, vision_lies=False, board_matches=True)
+        x, y = g.square_center("d5")
+        self.at = (x + off_m[0], y + off_m[1])
+        self.picks: list[tuple[float, float]] = []
+        self.parts: list[str] = []
+        """The part of each plan executed, in order."""
+        self.part_of: dict[int, str] = {}
+        self.gripped = False
+        self.reads = 0
+        self.extra_from = extra_from
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        if request.part == "victim":
+            pick = request.victim_xy_m or g.square_center("d5")
+            self.picks.append((pick[0], pick[1]))
+            near = math.dist(self.picks[-1], self.at) <= MagnetSpec().grip_radius_m
+            self.gripped = self.gripped or near
+        reply = super().plan(request)
+        self.part_of[id(reply.trajectory)] = request.part
+        return reply
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        self.parts.append(self.part_of[id(trajectory)])
+        return super().execute(trajectory)
+
+    def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
+        return DetectMoveReply(move_uci="e4d5", confidence=0.99)
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        self.reads += 1
+        wrong: tuple[str, ...] = () if self.gripped else ("d5",)
+        if self.reads >= self.extra_from:
+            wrong += ("h7",)
+        return ReadBoardReply(placement="", matches_expected=not wrong, mismatched_squares=wrong)
+
+
+def _exd5(ports_of: Any) -> tuple[Game, Any, Conductor]:
+    game = Game.new()
+    for uci in ("e2e4", "d7d5"):
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+    ports = ports_of(game)
+    return game, ports, Conductor(game, ports, Sides(pgn_moves=["e2e4", "d7d5", "e4d5"]))
+
+
+def test_a_capture_is_made_in_two_plans_with_the_victim_seen_gone_between() -> None:
+    game, ports, conductor = _exd5(lambda game: MissedVictim(game, (0.003, 0.0)))
+    row = conductor.play_ply()
+    assert ports.parts == ["victim", "rest"] and ports.picks == [g.square_center("d5")]
+    assert ports.reads == 1 and row.faults == () and game.ply == 3
+    assert row.timing.victim_check_ms > 0.0
+
+
+def test_a_victim_the_magnet_missed_is_sought_until_lifted_before_the_rest() -> None:
+    game, ports, conductor = _exd5(lambda game: MissedVictim(game, (-0.0095, 0.0095)))
+    row = conductor.play_ply()
+    x, y = g.square_center("d5")
+    assert ports.picks[0] == (x, y) and ports.gripped
+    assert ports.parts == ["victim"] * len(ports.picks) + ["rest"]  # the rest only once lifted
+    assert len(ports.picks) == 2 + SEARCH_TURNS.index(3)  # 3/8 turn: 135 degrees
+    assert row.faults == (
+        "repaired: blackpawn4 on d5, captured by e4d5, stayed on its square (missed?); "
+        f"lifted to the tray at pick {len(ports.picks)}",
+    )
+    assert game.ply == 3
+
+
+def test_a_victim_sought_in_vain_or_a_board_changed_otherwise_stops_before_the_rest() -> None:
+    game, ports, conductor = _exd5(lambda game: MissedVictim(game, (0.02, 0.0)))
+    with pytest.raises(GameFault, match="victim on d5 was not lifted to the tray in 9 picks"):
+        conductor.play_ply()
+    assert "rest" not in ports.parts and len(ports.picks) == 1 + len(SEARCH_TURNS)
+    assert game.ply == 2 and game.record.pending_uci == "e4d5"
+
+    game, ports, conductor = _exd5(lambda game: MissedVictim(game, (0.02, 0.0), extra_from=3))
+    with pytest.raises(GameFault, match="in 3 picks; squares d5, h7 differ"):
+        conductor.play_ply()
+    assert "rest" not in ports.parts and len(ports.picks) == 3

@@ -348,3 +348,38 @@ def test_a_piece_the_magnet_missed_is_sought_until_gripped_and_the_move_made(
     truth = send(bus_endpoint, keys.Routes.SIM_TRUTH, Empty())
     assert isinstance(truth, PiecePoses)
     assert next(p.square for p in truth.poses if p.piece == "whiteknight2") == "f3"
+
+
+MISSED_VICTIM_PGN = "1. e4 d5 2. Nc3 dxe4 *\n"
+"""The e4 pawn is nudged after the first ply; dxe4, the fourth, captures it."""
+
+
+def test_a_victim_the_magnet_missed_is_lifted_before_the_capturing_piece_comes_down(
+    start_service: ServiceStarter, bus_endpoint: str, tmp_path: Path
+) -> None:
+    """The Staunton set from overhead: after 1. e4 the e4 pawn is pushed 13 mm off (vision
+    does not measure a white piece there), so dxe4's victim pick at e4's centre lifts nothing.
+    The camera's check between the capture's two plans sees e4 still taken; the arm seeks the
+    pawn about the square until the magnet lifts it to the tray, and only then puts the d5
+    pawn down on e4 (before the check, it came down beside the pawn and pushed it away)."""
+    start_service("sim", "--realtime", "4", *STAUNTON)
+    start_service("planner", *STAUNTON)
+    start_service("vision", "--pipeline", "learned", *STAUNTON)
+    pgn = tmp_path / "victim_in.pgn"
+    pgn.write_text(MISSED_VICTIM_PGN)
+    out = tmp_path / "game"
+    dx, dy = KNIGHT_OFF_M
+    nudge = FaultCommand(fault="nudge", piece="whitepawn5", dx_m=dx, dy_m=dy)
+    result = nudged_game(bus_endpoint, pgn, out, nudge, "e4", *STAUNTON)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert legal_pgn(out) == ["e2e4", "d7d5", "b1c3", "d5e4"]
+    fourth = report(out)["plies"][3]
+    assert fourth["detection_ok"], fourth
+    assert (
+        "repaired: whitepawn5 on e4, captured by d5e4, stayed on its square (missed?); "
+        f"lifted to the tray at pick {2 + SEARCH_TURNS.index(3)}"  # 3/8 turn: 135 deg
+    ) in fourth["faults"], fourth["faults"]
+    truth = send(bus_endpoint, keys.Routes.SIM_TRUTH, Empty())
+    assert isinstance(truth, PiecePoses)
+    where = {p.piece: p.square for p in truth.poses}
+    assert where["blackpawn4"] == "e4" and where["whitepawn5"] is None

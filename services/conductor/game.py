@@ -9,14 +9,22 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import chess
 import chess.pgn
 
 from schemas.codec import MessageError
-from schemas.messages import COLORS, Color, GameOptions, GameRecordFile, PieceType, PlyRecord
+from schemas.messages import (
+    COLORS,
+    Color,
+    GameOptions,
+    GameRecordFile,
+    PieceType,
+    PlanRequest,
+    PlyRecord,
+)
 from services.common import geometry as g
 from services.common.chess_moves import anatomy
 from services.common.physical_moves import Carry, apply_carries, carries, teleport_space
@@ -390,6 +398,18 @@ class Game:
         arm = g.arm_of(facts.color)
         reserve = self.next_reserve(facts.color, facts.promotion) if facts.promotion else None
         return self.record.tray_used[arm], reserve
+
+    def plan_requests(self, move: chess.Move) -> tuple[PlanRequest, ...]:
+        """The plans a robot move is carried out in: one, or for a capture two (its victim to
+        the tray, then the rest), so the camera can see the victim gone before the capturing
+        piece is put down on its square (a victim the magnet missed is sought first)."""
+        slot, reserve = self.robot_plan_inputs(move)
+        whole = PlanRequest(
+            fen=self.board.fen(), move_uci=move.uci(), discard_slot=slot, reserve_piece=reserve
+        )
+        if not self.board.is_capture(move):
+            return (whole,)
+        return replace(whole, part="victim"), replace(whole, part="rest")
 
     def carries(self, move: chess.Move, *, by_robot: bool) -> list[Carry]:
         """What the move physically moves from this position (services.common.physical_moves)."""

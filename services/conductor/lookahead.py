@@ -1,5 +1,5 @@
 """The look-ahead: once a robot move is planned, the next ply's robot move (engine or PGN) and
-its plan are prepared on a helper thread while this move executes and is verified, assuming
+its plans are prepared on a helper thread while this move executes and is verified, assuming
 the executed move. The next ply uses them only when the game advanced exactly as assumed (same
 ply, same position, same discard slot and reserve piece) and the ply had no fault; otherwise
 they are dropped and redone on the game's thread."""
@@ -36,8 +36,9 @@ class Prepared:
     engine_done: float
     """perf_counter when the move was known."""
     inputs: tuple[int, str | None]
-    """The discard slot and reserve piece the plan was made for."""
-    plan: PlanReply
+    """The discard slot and reserve piece the plans were made for."""
+    plans: tuple[PlanReply, ...]
+    """The move's plans (Game.plan_requests: a capture's two parts)."""
     plan_ms: float
     done: float
     """perf_counter when the plan was back."""
@@ -99,22 +100,14 @@ def start(game: Game, move: chess.Move, pick: PickMove, plan: Plan) -> Ahead:
             raise GameEnd(*over, "the game ends with this move")
         next_move, reply = pick(trial)
         engine_done = time.perf_counter()
-        slot, reserve = trial.robot_plan_inputs(next_move)
-        reply_plan = plan(
-            PlanRequest(
-                fen=trial.board.fen(),
-                move_uci=next_move.uci(),
-                discard_slot=slot,
-                reserve_piece=reserve,
-            )
-        )
+        plans = tuple(plan(request) for request in trial.plan_requests(next_move))
         done = time.perf_counter()
         return Prepared(
             move=next_move,
             reply=reply,
             engine_done=engine_done,
-            inputs=(slot, reserve),
-            plan=reply_plan,
+            inputs=trial.robot_plan_inputs(next_move),
+            plans=plans,
             plan_ms=(done - engine_done) * 1000.0,
             done=done,
         )

@@ -1,6 +1,7 @@
 """The game loop (paper Fig. 4, done right), against injected ports: no bus here.
 
-Each ply: image before → robot: solver (or the PGN) → planner → robot executes; human: a typed
+Each ply: image before → robot: solver (or the PGN) → planner → robot executes (a capture in
+two plans, the camera checking between them that the victim left its square); human: a typed
 move (human_input.py) → the sim's hand teleports → image after → vision detects the move, and
 the board is put right where it does not show it (repair.py) → the game advances on the
 detected move; it never advances on a wrong board.
@@ -16,7 +17,7 @@ Two things overlap or are reused, each with a rule that falls back to doing the 
   where move detection sees it as it sees a change during a ply. A recovery or resume (the
   session calls `forget`), a ply that raised, or a ply that had any fault drops it, and the next
   ply takes a fresh image.
-- The next ply's robot move and plan are prepared while this one executes (lookahead.py).
+- The next ply's robot move and plans are prepared while this one executes (lookahead.py).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from schemas.messages import (
     Color,
     GameState,
     Image,
-    PlanRequest,
+    PlanReply,
     PlyRecord,
     PlyTiming,
 )
@@ -473,40 +474,50 @@ class Conductor:
             ahead, game, started or time.perf_counter(), self._timing
         )
         if ready is not None:
-            move, plan, reply = ready.move, ready.plan, ready.reply
+            move, plans, reply = ready.move, ready.plans, ready.reply
             self._note_engine(ready.reply)
         else:
             move, reply = self.choose_robot_move()
             solver_ms = reply.engine_ms if reply else 0.0
-            slot, reserve = game.robot_plan_inputs(move)
             t = time.perf_counter()
-            plan = ports.plan(
-                PlanRequest(
-                    fen=game.board.fen(),
-                    move_uci=move.uci(),
-                    discard_slot=slot,
-                    reserve_piece=reserve,
-                )
-            )
+            plans = tuple(ports.plan(request) for request in game.plan_requests(move))
             self._timing = replace(
                 self._timing,
                 solver_ms=solver_ms,
                 solver_wait_ms=solver_ms,
                 plan_ms=(time.perf_counter() - t) * 1000.0,
             )
-        self._timing = replace(self._timing, plan_compute_ms=plan.plan_ms)
+        self._timing = replace(self._timing, plan_compute_ms=sum(p.plan_ms for p in plans))
         self._answer_offer(board, reply)
         self._robot_claim(board, move, reply)
         self._flag_before_move()
         self._prepare_next(move)
         self._write_ahead(move)
         self.activity("moving", f"the arm plays {board.san(move)}")
-        t = time.perf_counter()
-        motion_s = ports.execute(plan.trajectory)
-        self._timing = replace(
-            self._timing, motion_s=motion_s, execute_wall_s=time.perf_counter() - t
-        )
+        self._execute(move, plans)
         return move
+
+    def _execute(self, move: chess.Move, plans: tuple[PlanReply, ...]) -> None:
+        """Run the move's plans; between a capture's two, the camera's check that its victim
+        left its square (BoardCheck.lift_victim, which seeks one the magnet missed)."""
+        t = time.perf_counter()
+        motion_s = self.ports.execute(plans[0].trajectory)
+        check_ms = 0.0
+        if len(plans) > 1:
+            c = time.perf_counter()
+            seek_s, seek_wall_s = self.board_check.lift_victim(
+                self.game, move, self.game.plan_requests(move)[0], self.carried_faults
+            )
+            check_ms = (time.perf_counter() - c - seek_wall_s) * 1000.0
+            motion_s += seek_s
+            for plan in plans[1:]:
+                motion_s += self.ports.execute(plan.trajectory)
+        self._timing = replace(
+            self._timing,
+            motion_s=motion_s,
+            execute_wall_s=time.perf_counter() - t - check_ms / 1000.0,
+            victim_check_ms=check_ms,
+        )
 
     def _robot_claim(
         self, board: chess.Board, move: chess.Move, reply: BestMoveReply | None

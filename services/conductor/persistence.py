@@ -78,6 +78,7 @@ TIMING_KEYS = (
     "plan_compute_ms",
     "motion_s",
     "execute_wall_s",
+    "victim_check_ms",
     "image_ms",
     "truth_ms",
     "persist_ms",

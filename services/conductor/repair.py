@@ -7,7 +7,9 @@ wrong board. A piece vision sees more than RECENTRE_MM off its square's centre i
 the centre by an arm (planner repositions), then checked. A robot move whose piece ended on
 another square (dropped mid-carry, upright), or stayed on its own (the magnet missed it), is
 re-placed where the move says it belongs, then checked; a piece still where it stood is sought
-about there, within the grip radius of where it may be. A human move whose board is wrong (a
+about there, within the grip radius of where it may be; so is a robot capture's victim still
+on its square after its own plan (lift_victim), before the capturing piece comes down on
+it. A human move whose board is wrong (a
 piece left between squares) asks the human to put it right. Anything else stops the game with
 one line naming the squares; the move stays pending in the persisted state, so `--resume`
 after a human fixed the board goes on from there.
@@ -18,6 +20,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from dataclasses import replace
 
 import chess
 
@@ -33,6 +36,7 @@ from schemas.messages import (
 )
 from services.common import geometry as g
 from services.common.cell import MagnetSpec
+from services.common.chess_moves import anatomy
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
 from services.conductor.ports import GameFault, HandSeen, HumanInput, Ports
@@ -180,6 +184,47 @@ class BoardCheck:
                 if misplaced_piece(check, expected) != found:
                     break  # the board changed otherwise: no more picks on a guess
         raise GameFault(board_fault(what, read, detection))
+
+    def lift_victim(
+        self, game: Game, move: chess.Move, victim: PlanRequest, faults: list[str]
+    ) -> tuple[float, float]:
+        """After a robot capture's first plan (`victim`: its victim to the tray): the camera's
+        check that the victim left its square before the capturing piece comes down on it.
+        One still there (the magnet missed a piece standing beyond its grip radius, whose
+        offset vision may not measure) is sought about where it stands, as a missed mover
+        is, until the check shows the square empty. Returns the seeking's motion (robot s)
+        and wall s; GameFault naming the square when the picks run out or the board changes
+        otherwise (the board is then as before the move, which stays pending)."""
+        square = anatomy(game.board, move).captured_square
+        assert square is not None and victim.part == "victim"
+        without = game.board.copy(stack=False)
+        without.remove_piece_at(chess.parse_square(square))
+        read = self.ports.read_board(self.ports.image(), without.fen())
+        if square not in read.mismatched_squares:
+            return 0.0, 0.0
+        first = read
+        dx, dy = read.off_centre_xy_m.get(square, (0.0, 0.0))[:2]
+        cx, cy = self.geo.square_center(square)
+        offsets = self._search_offsets()[0 if (dx, dy) != (0.0, 0.0) else 1 :]
+        motion_s, t = 0.0, time.perf_counter()
+        for tries, (sx, sy) in enumerate(offsets, start=2):
+            plan = self.ports.plan(replace(victim, victim_xy_m=(cx + dx + sx, cy + dy + sy)))
+            motion_s += self.ports.execute(plan.trajectory)
+            read = self.ports.read_board(self.ports.image(), without.fen())
+            if square not in read.mismatched_squares:
+                name = game.record.pieces.get(square, "the piece")
+                faults.append(
+                    f"repaired: {name} on {square}, captured by {move.uci()}, stayed on its "
+                    f"square (missed?); lifted to the tray at pick {tries}"
+                )
+                return motion_s, time.perf_counter() - t
+            if read.mismatched_squares != first.mismatched_squares:
+                break  # the board changed otherwise: no more picks on a guess
+        raise GameFault(
+            f"ply {game.ply + 1} ({game.board.san(move)}): the victim on {square} was not "
+            f"lifted to the tray in {tries} picks; squares "
+            f"{', '.join(read.mismatched_squares)} differ; game stopped without advancing"
+        )
 
     def _search_offsets(self) -> list[tuple[float, float]]:
         """Where a misplaced piece is picked, about where vision saw it: there first, then
