@@ -895,3 +895,63 @@ def test_a_victim_sought_in_vain_or_a_board_changed_otherwise_stops_before_the_r
     with pytest.raises(GameFault, match="in 3 picks; squares d5, h7 differ"):
         conductor.play_ply()
     assert "rest" not in ports.parts and len(ports.picks) == 3
+
+
+class HalfCapture(FakePorts):
+    """A resume's board after 1. e4 d5 with exd5 pending: each read answers from `shows`, the
+    position (a board FEN) the camera sees now, which the rest's execution turns into
+    `rest_makes`."""
+
+    def __init__(self, game: Game, shows: str, rest_makes: str):
+        super().__init__(game, vision_lies=False, board_matches=True)
+        self.shows, self.rest_makes = shows, rest_makes
+        self.parts: list[str] = []
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        self.parts.append(request.part)
+        return super().plan(request)
+
+    def execute(self, trajectory: ArmTrajectory) -> float:
+        self.shows = self.rest_makes
+        return super().execute(trajectory)
+
+    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+        want = chess.Board(expected_fen).board_fen() if expected_fen else ""
+        wrong = () if want == self.shows else ("d5",)
+        return ReadBoardReply(
+            placement=self.shows, matches_expected=not wrong, mismatched_squares=wrong
+        )
+
+
+def test_a_resume_finishes_a_capture_only_where_the_board_shows_its_victim_gone() -> None:
+    from typing import cast
+
+    from services.conductor.adapter import BusPorts
+    from services.conductor.recovery import finish_capture
+
+    def pending(uci: str = "e4d5") -> tuple[Game, chess.Board]:
+        game = Game.new()
+        for m in ("e2e4", "d7d5"):
+            game.advance(chess.Move.from_uci(m), by_robot=True)
+        game.record.pending_uci = uci
+        after = game.board.copy()
+        after.push_uci(uci)
+        return game, after
+
+    game, after = pending()
+    gone = game.board.copy()
+    gone.remove_piece_at(chess.D5)
+    ports = HalfCapture(game, gone.board_fen(), after.board_fen())
+    assert finish_capture(cast(BusPorts, ports), game, after) and ports.parts == ["rest"]
+
+    ports = HalfCapture(game, game.board.board_fen(), after.board_fen())  # nothing executed
+    assert not finish_capture(cast(BusPorts, ports), game, after) and ports.parts == []
+
+    game, after = pending("e4e5")  # not a capture: nothing to finish, whatever the board
+    ports = HalfCapture(game, gone.board_fen(), after.board_fen())
+    assert not finish_capture(cast(BusPorts, ports), game, after) and ports.parts == []
+
+    game, after = pending()
+    ports = HalfCapture(game, gone.board_fen(), gone.board_fen())  # the rest moved nothing
+    with pytest.raises(GameFault, match="resume: the rest of e4d5: the camera does not show"):
+        finish_capture(cast(BusPorts, ports), game, after)

@@ -28,12 +28,15 @@ from schemas.messages import (
     MoveToPointCommand,
     OkReply,
     PiecePoses,
+    PlanReply,
     TeleportCommand,
     TrajectoryDone,
 )
 from services.common import bus
 from services.common import geometry as g
+from services.conductor.game import Game
 from services.conductor.persistence import RECENTRED_MARK
+from services.conductor.recovery import CAPTURE_FINISHED
 from services.conductor.repair import SEARCH_TURNS
 from tests.conftest import ROOT, ServiceStarter
 from tests.placement import PLACEMENT_BOUND_MM
@@ -234,6 +237,53 @@ def test_piece_dropped_between_squares_stops_cleanly_and_resumes(
     game_faults = report(out)["faults"]
     homed = [f for f in game_faults if f.startswith("resume: arm b stood at (-0.026, 0.026,")]
     assert homed and homed[0].endswith("away from rest; brought home"), game_faults
+
+
+CAPTURE_PGN = "1. e4 d5 2. exd5 Qxd5 *\n"
+
+
+def test_a_capture_stopped_between_its_two_plans_is_finished_on_resume(
+    services: None, bus_endpoint: str, tmp_path: Path
+) -> None:
+    """A conductor that stopped after exd5's first plan (the d5 pawn in the tray, the e4 pawn
+    not yet moved): --resume finds the board with only the victim gone, runs the rest of the
+    move and confirms it by a full board read."""
+    pgn = tmp_path / "capture_in.pgn"
+    pgn.write_text(CAPTURE_PGN)
+    out = tmp_path / "game"
+    first = conductor(bus_endpoint, "--pgn-in", str(pgn), "--out", str(out), "--max-plies", "2")
+    assert first.returncode == 0, first.stderr
+    state_file = out / "state.json"
+    state = json.loads(state_file.read_text())
+    assert state["moves_uci"] == ["e2e4", "d7d5"]
+    game = Game.new()
+    for uci in state["moves_uci"]:
+        game.advance(chess.Move.from_uci(uci), by_robot=True)
+    victim_part = game.plan_requests(chess.Move.from_uci("e4d5"))[0]
+    plan = send(bus_endpoint, keys.Routes.PLANNER_PLAN, victim_part)
+    assert isinstance(plan, PlanReply) and victim_part.part == "victim"
+    with bus.client_session(bus.BusOptions(connect=(bus_endpoint,))) as session:
+        bus.request(
+            session,
+            keys.build(keys.Routes.ARM_TRAJECTORY, arm="w"),
+            plan.trajectory,
+            TrajectoryDone,
+            timeout_s=60.0,
+        )
+    state_file.write_text(
+        json.dumps(
+            {**state, "pending_uci": "e4d5", "options": {**state["options"], "max_plies": 3}}
+        )
+    )
+    resumed = conductor(bus_endpoint, "--resume", str(out), "--pgn-in", str(pgn))
+    assert resumed.returncode == 0, resumed.stderr
+    assert legal_pgn(out) == ["e2e4", "d7d5", "e4d5"]
+    third = report(out)["plies"][2]
+    assert third["confirmed_by"] == "board_read" and third["faults"] == [CAPTURE_FINISHED]
+    truth = send(bus_endpoint, keys.Routes.SIM_TRUTH, Empty())
+    assert isinstance(truth, PiecePoses)
+    where = {p.piece: p.square for p in truth.poses}
+    assert where["whitepawn5"] == "d5" and where["blackpawn4"] is None
 
 
 def test_human_piece_between_squares_is_reported_until_fixed(

@@ -9,7 +9,7 @@ import chess
 
 from schemas.messages import Image, PlyRecord
 from services.common import geometry as g
-from services.common.chess_moves import color_name
+from services.common.chess_moves import anatomy, color_name
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor.adapter import BusPorts
 from services.conductor.console import printed, progress_line
@@ -20,11 +20,11 @@ from services.conductor.ports import GameFault
 from services.conductor.repair import placement_errors_mm, ply_targets
 
 
-def verify_board(ports: BusPorts, game: Game, *, what: str) -> Image:
-    """Vision reads the whole board; GameFault naming the squares unless it matches. Returns
-    the image it read."""
+def verify_board(ports: BusPorts, fen: str, *, what: str) -> Image:
+    """Vision reads the whole board; GameFault naming the squares unless it shows the position
+    `fen`. Returns the image it read."""
     image = ports.image()
-    read = ports.read_board(image, game.fen)
+    read = ports.read_board(image, fen)
     if not read.matches_expected:
         raise GameFault(
             f"{what}: the camera does not show the expected position; squares "
@@ -74,6 +74,9 @@ def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
         if read_after.matches_expected:
             complete_pending(ports, game, geo)
             return
+        if finish_capture(ports, game, after):
+            complete_pending(ports, game, geo, CAPTURE_FINISHED)
+            return
     # A fresh robot (restarted sim): set the persisted position up and check it.
     ports.reset(game.fen)
     rec.pieces = assign_pieces(placement_of(game.fen))
@@ -84,10 +87,42 @@ def resume(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
         f"resume: the robot's board did not match (squares "
         f"{', '.join(read.mismatched_squares)}); set up the persisted position"
     )
-    verify_board(ports, game, what="resume")
+    verify_board(ports, game.fen, what="resume")
 
 
-def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> None:
+CAPTURE_FINISHED = (
+    "resume: the crash came between the capture's two plans (its victim already in the tray); "
+    "the rest of the move was executed and a full board read confirms it"
+)
+
+
+def finish_capture(ports: BusPorts, game: Game, after: chess.Board) -> bool:
+    """Whether the pending move is a robot capture that stopped between its two plans (the
+    board shows the position with only its victim gone) and now, its rest executed, shows
+    the position after it. False, touching nothing, when the board is not that."""
+    rec = game.record
+    move = chess.Move.from_uci(rec.pending_uci or "")
+    board = game.board
+    if actor_of(rec.options, color_name(board.turn)) != "robot" or not board.is_capture(move):
+        return False
+    square = anatomy(board, move).captured_square
+    assert square is not None
+    without = board.copy(stack=False)
+    without.remove_piece_at(chess.parse_square(square))
+    if not ports.read_board(ports.image(), without.fen()).matches_expected:
+        return False
+    rest = game.plan_requests(move)[-1]
+    ports.execute(ports.plan(rest).trajectory)
+    verify_board(ports, after.fen(), what=f"resume: the rest of {move.uci()}")
+    return True
+
+
+def complete_pending(
+    ports: BusPorts,
+    game: Game,
+    geo: g.Geometry = g.PAPER,
+    fault: str = "resume: executed before the crash; confirmed by a full board read",
+) -> None:
     """The crash came after the pending move was executed: confirm it from a full read."""
     rec = game.record
     move = chess.Move.from_uci(rec.pending_uci or "")
@@ -113,7 +148,7 @@ def complete_pending(ports: BusPorts, game: Game, geo: g.Geometry = g.PAPER) -> 
             timing=NO_TIME,
             placement_error_mm=errors,
             clock_s=rec.clocks_s.get(color),  # the time it took before the crash is not known
-            faults=("resume: executed before the crash; confirmed by a full board read",),
+            faults=(fault,),
         )
     )
     printed(progress_line(rec.plies[-1]))

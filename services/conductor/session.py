@@ -228,7 +228,7 @@ class Session:
         else:
             self.game = Game.new(self.start_fen, opts)
             ports.reset(self.start_fen)
-            confirmed = verify_board(ports, self.game, what="set-up")
+            confirmed = verify_board(ports, self.game.fen, what="set-up")
         recording.set_sim_time(ports.stamp_s)
         log_board(self.game.fen)
         self.clocks = clocks_of(self.game)
