@@ -67,9 +67,14 @@ def log_plan(plan: Plan, request: PlanRequest) -> None:
     rr.log(f"scene/plan/{plan.trajectory.arm}", rr.LineStrips3D(strips, colors=colors, radii=0.002))
     recording.note(
         SERVICE_NAME,
-        f"{request.move_uci or 'repair'}: {len(plan.actions)} actions, "
+        f"{request.move_uci or 'repair'}{_part_said(request)}: {len(plan.actions)} actions, "
         f"{plan.motion_s:.2f} s motion",
     )
+
+
+def _part_said(request: PlanRequest) -> str:
+    """A capture's part in the log line (nothing for a whole move)."""
+    return "" if request.part == "whole" else f" ({request.part})"
 
 
 class PlannerService:
