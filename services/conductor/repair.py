@@ -8,11 +8,10 @@ the centre by an arm (planner repositions), then checked. A robot move whose pie
 another square (dropped mid-carry, upright), or stayed on its own (the magnet missed it), is
 re-placed where the move says it belongs, then checked; a piece still where it stood is sought
 about there, within the grip radius of where it may be; so is a robot capture's victim still
-on its square after its own plan (lift_victim), before the capturing piece comes down on
-it. A human move whose board is wrong (a
-piece left between squares) asks the human to put it right. Anything else stops the game with
-one line naming the squares; the move stays pending in the persisted state, so `--resume`
-after a human fixed the board goes on from there.
+on its square after its own plan (lift_victim), before the capturing piece comes down on it.
+A human move whose board is wrong (a piece left between squares) asks the human to put it
+right. Anything else stops the game with one line naming the squares; the move stays pending
+in the persisted state, so `--resume` after a human fixed the board goes on from there.
 """
 
 from __future__ import annotations
@@ -36,7 +35,6 @@ from schemas.messages import (
 )
 from services.common import geometry as g
 from services.common.cell import MagnetSpec
-from services.common.chess_moves import anatomy
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
 from services.conductor.ports import GameFault, HandSeen, HumanInput, Ports
@@ -195,10 +193,7 @@ class BoardCheck:
         is, until the check shows the square empty. Returns the seeking's motion (robot s)
         and wall s; GameFault naming the square when the picks run out or the board changes
         otherwise (the board is then as before the move, which stays pending)."""
-        square = anatomy(game.board, move).captured_square
-        assert square is not None and victim.part == "victim"
-        without = game.board.copy(stack=False)
-        without.remove_piece_at(chess.parse_square(square))
+        square, without = game.victim_gone(move)
         read = self.ports.read_board(self.ports.image(), without.fen())
         if square not in read.mismatched_squares:
             return 0.0, 0.0
