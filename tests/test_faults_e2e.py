@@ -359,9 +359,34 @@ def test_human_piece_between_squares_is_reported_until_fixed(
 
 
 STAUNTON = ("--cell-file", str(STAUNTON_FILE))
-KNIGHT_OFF_M = (-0.0095, 0.0095)
-"""The g1 knight's nudge: 13.4 mm off its square, beyond the magnet's 8 mm grip radius of the
-centre, within it of only one direction the re-placing seeks in (135 degrees)."""
+NUDGE_M = (-0.0095, 0.0095)
+"""A white piece's nudge on the Staunton cell: 13.4 mm off its square, beyond the magnet's 8 mm
+grip radius of the centre, within it of only one direction the seeking picks in (135
+degrees)."""
+
+
+def staunton_nudged_game(
+    start_service: ServiceStarter,
+    bus_endpoint: str,
+    tmp_path: Path,
+    pgn_text: str,
+    piece: str,
+    square: str,
+) -> Path:
+    """`pgn_text` played on the Staunton overhead cell by every real process, the white `piece`
+    on `square` nudged by NUDGE_M after the first ply (vision does not measure a white piece's
+    offset there); the game's directory, once it ended well."""
+    # the sim at 4x wall clock: the first plies last seconds, the nudge lands in them
+    start_service("sim", "--realtime", "4", *STAUNTON)
+    start_service("planner", *STAUNTON)
+    start_service("vision", "--pipeline", "learned", *STAUNTON)
+    pgn = tmp_path / "nudged_in.pgn"
+    pgn.write_text(pgn_text)
+    out = tmp_path / "game"
+    nudge = FaultCommand(fault="nudge", piece=piece, dx_m=NUDGE_M[0], dy_m=NUDGE_M[1])
+    result = nudged_game(bus_endpoint, pgn, out, nudge, square, *STAUNTON)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return out
 
 
 MISS_PGN = "1. e4 e5 2. d4 d5 3. Nf3 *\n"
@@ -376,17 +401,9 @@ def test_a_piece_the_magnet_missed_is_sought_until_gripped_and_the_move_made(
     centre lifts nothing. The board shows the knight still on g1; the arm seeks it about the
     square until the magnet lifts it, and puts it on f3 (as far off as the grip held it: a
     white piece is not re-centred there)."""
-    # the sim at 4x wall clock: the plies before Nf3 last seconds, the nudge lands in them
-    start_service("sim", "--realtime", "4", *STAUNTON)
-    start_service("planner", *STAUNTON)
-    start_service("vision", "--pipeline", "learned", *STAUNTON)
-    pgn = tmp_path / "miss_in.pgn"
-    pgn.write_text(MISS_PGN)
-    out = tmp_path / "game"
-    dx, dy = KNIGHT_OFF_M
-    nudge = FaultCommand(fault="nudge", piece="whiteknight2", dx_m=dx, dy_m=dy)
-    result = nudged_game(bus_endpoint, pgn, out, nudge, "g1", *STAUNTON)
-    assert result.returncode == 0, result.stdout + result.stderr
+    out = staunton_nudged_game(
+        start_service, bus_endpoint, tmp_path, MISS_PGN, "whiteknight2", "g1"
+    )
     assert legal_pgn(out) == ["e2e4", "e7e5", "d2d4", "d7d5", "g1f3"]
     fifth = report(out)["plies"][4]
     assert not fifth["detection_ok"]
@@ -412,16 +429,9 @@ def test_a_victim_the_magnet_missed_is_lifted_before_the_capturing_piece_comes_d
     The camera's check between the capture's two plans sees e4 still taken; the arm seeks the
     pawn about the square until the magnet lifts it to the tray, and only then puts the d5
     pawn down on e4 (before the check, it came down beside the pawn and pushed it away)."""
-    start_service("sim", "--realtime", "4", *STAUNTON)
-    start_service("planner", *STAUNTON)
-    start_service("vision", "--pipeline", "learned", *STAUNTON)
-    pgn = tmp_path / "victim_in.pgn"
-    pgn.write_text(MISSED_VICTIM_PGN)
-    out = tmp_path / "game"
-    dx, dy = KNIGHT_OFF_M
-    nudge = FaultCommand(fault="nudge", piece="whitepawn5", dx_m=dx, dy_m=dy)
-    result = nudged_game(bus_endpoint, pgn, out, nudge, "e4", *STAUNTON)
-    assert result.returncode == 0, result.stdout + result.stderr
+    out = staunton_nudged_game(
+        start_service, bus_endpoint, tmp_path, MISSED_VICTIM_PGN, "whitepawn5", "e4"
+    )
     assert legal_pgn(out) == ["e2e4", "d7d5", "b1c3", "d5e4"]
     fourth = report(out)["plies"][3]
     assert fourth["detection_ok"], fourth
