@@ -778,6 +778,10 @@ class ReadBoardRequest(Message):
     """The frame."""
     expected_fen: str | None = None
     """When given, the reply says which squares differ from it."""
+    off_centre_squares: tuple[str, ...] | None = None
+    """The squares whose pieces' offsets the reply measures (None: every piece's). A check
+    that asks about one square (a capture's victim gone) skips measuring the others, which
+    costs most of a read."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -133,7 +133,9 @@ class FakePorts:
     def record_vision_inputs(self, fen: str, before: Image, after: Image) -> None:
         pass
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         return ReadBoardReply(
             placement="",
             matches_expected=self.board_matches,
@@ -187,7 +189,9 @@ class KnockedKnight(FakePorts):
         self.executed += 1
         return super().execute(trajectory)
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         if self.executed >= 2:  # the move, then the re-placing
             return ReadBoardReply(placement="", matches_expected=True, mismatched_squares=())
         seen = chess.Board()
@@ -257,7 +261,9 @@ class MissedPawn(FakePorts):
             self.gripped = self.gripped or near
         return super().plan(request)
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         self.reads += 1
         if self.gripped:
             return ReadBoardReply(placement="", matches_expected=True, mismatched_squares=())
@@ -825,6 +831,8 @@ class MissedVictim(FakePorts):
         self.parts: list[str] = []
         """The part of each plan executed, in order."""
         self.part_of: dict[int, str] = {}
+        self.offsets_asked: list[tuple[str, ...] | None] = []
+        """Each board read's offsets_of (the victim check measures the victim's alone)."""
         self.gripped = False
         self.reads = 0
         self.extra_from = extra_from
@@ -846,8 +854,11 @@ class MissedVictim(FakePorts):
     def detect(self, fen: str, before: Image, after: Image) -> DetectMoveReply:
         return DetectMoveReply(move_uci="e4d5", confidence=0.99)
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         self.reads += 1
+        self.offsets_asked.append(offsets_of)
         wrong: tuple[str, ...] = () if self.gripped else ("d5",)
         if self.reads >= self.extra_from:
             wrong += ("h7",)
@@ -867,6 +878,7 @@ def test_a_capture_is_made_in_two_plans_with_the_victim_seen_gone_between() -> N
     row = conductor.play_ply()
     assert ports.parts == ["victim", "rest"] and ports.picks == [g.square_center("d5")]
     assert ports.reads == 1 and row.faults == () and game.ply == 3
+    assert ports.offsets_asked == [("d5",)]
     assert row.timing.victim_check_ms > 0.0
 
 
@@ -915,7 +927,9 @@ class HalfCapture(FakePorts):
         self.shows = self.rest_makes
         return super().execute(trajectory)
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         want = chess.Board(expected_fen).board_fen() if expected_fen else ""
         wrong = () if want == self.shows else ("d5",)
         return ReadBoardReply(

@@ -205,6 +205,19 @@ def test_the_learned_service_learns_from_the_first_known_position(
             timeout_s=20,
         )
         assert first.matches_expected is True
+        with pytest.raises(BusError) as exc:
+            request(
+                s,
+                build(Routes.VISION_READ_BOARD),
+                ReadBoardRequest(
+                    image=_image(start),
+                    expected_fen=chess.STARTING_FEN,
+                    off_centre_squares=("e2", "z9"),
+                ),
+                ReadBoardReply,
+                timeout_s=20,
+            )
+        assert exc.value.code == "bad_request" and "'z9' is not a square" in str(exc.value)
         rep = request(
             s,
             build(Routes.VISION_DETECT_MOVE),

@@ -111,6 +111,10 @@ def test_the_core_reports_the_moved_piece_and_a_read_boards_pieces_beyond_3_mm()
     read = core.read_board(off, board.fen())
     assert read.matches and "f3" in read.off_centre_m
     assert all(np.hypot(*d) > REPORT_OFF_CENTRE_M for d in read.off_centre_m.values())
+    # A read asked to measure other squares only (a capture's victim check) leaves f3 out.
+    only = core.read_board(off, board.fen(), {chess.F3})
+    assert only.matches and set(only.off_centre_m) == {"f3"}
+    assert core.read_board(off, board.fen(), {chess.E2, chess.D1}).off_centre_m == {}
 
 
 def _nudged(scene: Scene, square: str, dx: float, dy: float) -> np.ndarray:

@@ -291,11 +291,13 @@ class BusPorts:
         log_vision_input(before, "before", fen)
         log_vision_input(after, "after", fen)
 
-    def read_board(self, image: Image, expected_fen: str | None) -> ReadBoardReply:
+    def read_board(
+        self, image: Image, expected_fen: str | None, offsets_of: tuple[str, ...] | None = None
+    ) -> ReadBoardReply:
         log_vision_input(image, "read", expected_fen or "")
         return self._ask(
             Routes.VISION_READ_BOARD,
-            ReadBoardRequest(image=image, expected_fen=expected_fen),
+            ReadBoardRequest(image=image, expected_fen=expected_fen, off_centre_squares=offsets_of),
             ReadBoardReply,
             timeout_s=COMPUTE_TIMEOUT_S,
         )

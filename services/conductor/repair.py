@@ -194,7 +194,7 @@ class BoardCheck:
         and wall s; GameFault naming the square when the picks run out or the board changes
         otherwise (the board is then as before the move, which stays pending)."""
         square, without = game.victim_gone(move)
-        read = self.ports.read_board(self.ports.image(), without.fen())
+        read = self.ports.read_board(self.ports.image(), without.fen(), (square,))
         if square not in read.mismatched_squares:
             return 0.0, 0.0
         first = read
@@ -205,7 +205,7 @@ class BoardCheck:
         for tries, (sx, sy) in enumerate(offsets, start=2):
             plan = self.ports.plan(replace(victim, victim_xy_m=(cx + dx + sx, cy + dy + sy)))
             motion_s += self.ports.execute(plan.trajectory)
-            read = self.ports.read_board(self.ports.image(), without.fen())
+            read = self.ports.read_board(self.ports.image(), without.fen(), (square,))
             if square not in read.mismatched_squares:
                 name = game.record.pieces.get(square, "the piece")
                 faults.append(

@@ -210,8 +210,9 @@ class LearnedVisionService:
     def read_board(self, req: ReadBoardRequest, cell: str) -> ReadBoardReply:
         started = time.perf_counter()
         core = self.core(cell)
+        squares = _squares(req.off_centre_squares)
         try:
-            read = core.read_board(image_codec.decode(req.image), req.expected_fen)
+            read = core.read_board(image_codec.decode(req.image), req.expected_fen, squares)
         except (BoardNotFound, CannotLearn, ValueError) as exc:
             raise Refused("no_board", str(exc)) from None
         self._say_learned(cell, core)
@@ -222,6 +223,18 @@ class LearnedVisionService:
             vision_ms=(time.perf_counter() - started) * 1e3,
             **off_centre_fields(read.off_centre_m),
         )
+
+
+def _squares(names: tuple[str, ...] | None) -> set[int] | None:
+    """The squares a request names (None: not limited); Refused bad_request naming one that
+    is not a square."""
+    if names is None:
+        return None
+    try:
+        return {chess.parse_square(n) for n in names}
+    except ValueError:
+        bad = next(n for n in names if n not in chess.SQUARE_NAMES)
+        raise Refused("bad_request", f"off_centre_squares: {bad!r} is not a square") from None
 
 
 class OverlaySink:

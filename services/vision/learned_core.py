@@ -10,6 +10,7 @@ is read with what it learned. Told only the camera's intrinsics and the square s
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import chess
@@ -155,11 +156,17 @@ class LearnedCore:
         pieces = {s: p for s in moved if (p := board.piece_at(s)) is not None}
         return _reported(self.vision.off_centre(after, pieces))
 
-    def read_board(self, image: np.ndarray, expected_fen: str | None) -> BoardRead:
+    def read_board(
+        self,
+        image: np.ndarray,
+        expected_fen: str | None,
+        off_centre_of: Collection[int] | None = None,
+    ) -> BoardRead:
         """What the board shows. Against an expected position, each square is checked where
         no nearer piece hides it: empty or occupied and the piece's colour (the type of a
         piece that moved is the one of the move vision read); without one, every square is
-        read, the type by its learned shape."""
+        read, the type by its learned shape. Offsets are measured of the pieces on
+        `off_centre_of` (None: of every piece)."""
         if not self.learned:
             if expected_fen is None:
                 raise board_pose.BoardNotFound(
@@ -174,7 +181,10 @@ class LearnedCore:
         if expected_fen is None:
             seen = self.vision.read_board(image)
             return BoardRead(
-                _placement(seen), (), None, _reported(self.vision.off_centre(image, seen))
+                _placement(seen),
+                (),
+                None,
+                _reported(self.vision.off_centre(image, _only(seen, off_centre_of))),
             )
         wrong, seen = self.vision.check(image, chess.Board(expected_fen))
         want = chess.Board(expected_fen).piece_map()
@@ -185,8 +195,15 @@ class LearnedCore:
             _placement(shown),
             tuple(chess.square_name(s) for s in wrong),
             not wrong,
-            _reported(self.vision.off_centre(image, shown)),
+            _reported(self.vision.off_centre(image, _only(shown, off_centre_of))),
         )
+
+
+def _only(
+    pieces: dict[int, chess.Piece], squares: Collection[int] | None
+) -> dict[int, chess.Piece]:
+    """The pieces on `squares` (None: all of them)."""
+    return pieces if squares is None else {s: p for s, p in pieces.items() if s in squares}
 
 
 def _reported(offsets: dict[int, tuple[float, float]]) -> dict[str, tuple[float, float]]:
