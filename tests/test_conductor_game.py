@@ -245,8 +245,17 @@ class MissedPawn(FakePorts):
     radius of where it stands. Until one does, the board read shows it on a2 (typed a bishop:
     a blind read's type) and a3 empty; from read `extra_from` on, also a change on h7."""
 
-    def __init__(self, game: Game, off_m: tuple[float, float], extra_from: int = 99):
+    def __init__(
+        self,
+        game: Game,
+        off_m: tuple[float, float],
+        extra_from: int = 99,
+        *,
+        a3_hidden: bool = False,
+    ):
         super().__init__(game, vision_lies=True, board_matches=False)
+        self.a3_hidden = a3_hidden
+        """The read cannot check a3 (an oblique camera's square behind nearer pieces)."""
         x, y = g.square_center("a2")
         self.at = (x + off_m[0], y + off_m[1])
         self.picks: list[tuple[float, float]] = []
@@ -269,7 +278,7 @@ class MissedPawn(FakePorts):
             return ReadBoardReply(placement="", matches_expected=True, mismatched_squares=())
         seen = chess.Board()
         seen.set_piece_at(chess.A2, chess.Piece(chess.BISHOP, chess.WHITE))
-        wrong: tuple[str, ...] = ("a3", "a2")
+        wrong: tuple[str, ...] = ("a2",) if self.a3_hidden else ("a3", "a2")
         if self.reads >= self.extra_from:
             seen.remove_piece_at(chess.H7)
             wrong += ("h7",)
@@ -278,9 +287,12 @@ class MissedPawn(FakePorts):
         )
 
 
-def test_a_piece_the_magnet_missed_is_sought_about_its_square_until_gripped() -> None:
+@pytest.mark.parametrize("a3_hidden", [False, True], ids=["a3-seen", "a3-hidden"])
+def test_a_piece_the_magnet_missed_is_sought_about_its_square_until_gripped(
+    a3_hidden: bool,
+) -> None:
     game = Game.new()
-    ports = MissedPawn(game, (-0.0105, 0.004))
+    ports = MissedPawn(game, (-0.0105, 0.004), a3_hidden=a3_hidden)
     row = Conductor(game, ports, Sides()).play_ply()
     assert game.ply == 1 and ports.gripped
     x, y = g.square_center("a2")

@@ -90,3 +90,27 @@ def test_misplaced_piece_is_one_piece_on_the_wrong_square() -> None:
         misplaced_piece(ReadBoardReply(placement="", mismatched_squares=("e4", "e2")), expected)
         is None
     )
+
+
+def test_a_mover_seen_only_on_its_origin_is_misplaced_where_its_destination_is_unchecked() -> None:
+    """An oblique camera's read may check the origin and not the destination (hidden behind
+    nearer pieces): a piece of the mover's colour still on the origin is the mover the magnet
+    missed, for the robot's own move; not a promotion's pawn, nor without the move."""
+    stayed = ReadBoardReply(
+        placement=chess.Board().board_fen(), mismatched_squares=("e2",), matches_expected=False
+    )
+    expected = chess.Board()
+    expected.push_uci("e2e4")
+    assert misplaced_piece(stayed, expected, chess.Move.from_uci("e2e4")) == ("e2", "e4")
+    assert misplaced_piece(stayed, expected) is None
+    black_on_origin = chess.Board()
+    black_on_origin.set_piece_at(chess.E2, chess.Piece(chess.PAWN, chess.BLACK))
+    other = ReadBoardReply(
+        placement=black_on_origin.board_fen(), mismatched_squares=("e2",), matches_expected=False
+    )
+    assert misplaced_piece(other, expected, chess.Move.from_uci("e2e4")) is None
+    promoting = chess.Board("4k3/P7/8/8/8/8/8/4K3 w - - 0 1")
+    seen = promoting.board_fen()
+    promoting.push_uci("a7a8q")
+    read = ReadBoardReply(placement=seen, mismatched_squares=("a7",), matches_expected=False)
+    assert misplaced_piece(read, promoting, chess.Move.from_uci("a7a8q")) is None

@@ -153,7 +153,7 @@ class BoardCheck:
             early = moved_before_finished(read.placement, expected, game.board.turn)
             if early is not None:
                 raise GameFault(f"{what}: {early}")
-        found = misplaced_piece(read, expected)
+        found = misplaced_piece(read, expected, move)
         if found is not None:
             seen_on, belongs_on = found
             dx, dy = read.off_centre_xy_m.get(seen_on, (0.0, 0.0))[:2]
@@ -179,7 +179,7 @@ class BoardCheck:
                     )
                     return check, image
                 read = check
-                if misplaced_piece(check, expected) != found:
+                if misplaced_piece(check, expected, move) != found:
                     break  # the board changed otherwise: no more picks on a guess
         raise GameFault(board_fault(what, read, detection))
 
@@ -357,15 +357,32 @@ def game_after(game: Game, move: chess.Move, *, by_robot: bool = True) -> Game:
     return trial
 
 
-def misplaced_piece(read: ReadBoardReply, expected: chess.Board) -> tuple[str, str] | None:
+def misplaced_piece(
+    read: ReadBoardReply, expected: chess.Board, move: chess.Move | None = None
+) -> tuple[str, str] | None:
     """(square seen on, square it belongs on) when the read board differs from the expected one
     by exactly one piece standing on the wrong square, else None. The piece is matched by its
-    colour: the type vision gives a piece where none should be is a blind read."""
+    colour: the type vision gives a piece where none should be is a blind read. With the
+    robot's `move` (not a promotion, whose pawn goes to the tray): also when only its origin
+    differs, still showing a piece of the mover's colour, and its destination is one the
+    read could not check (an oblique camera's square hidden behind nearer pieces): the magnet
+    missed the mover."""
     seen = chess.Board(None)
     try:
         seen.set_board_fen(read.placement)
     except ValueError:
         return None
+    if move is not None and move.promotion is None:
+        origin, dest = chess.square_name(move.from_square), chess.square_name(move.to_square)
+        left = seen.piece_at(move.from_square)
+        mover = expected.piece_at(move.to_square)
+        if (
+            read.mismatched_squares == (origin,)
+            and left is not None
+            and mover is not None
+            and left.color == mover.color
+        ):
+            return origin, dest
     if len(read.mismatched_squares) != 2:
         return None
     a, b = (chess.parse_square(s) for s in read.mismatched_squares)
