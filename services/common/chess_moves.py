@@ -58,3 +58,15 @@ def anatomy(board: chess.Board, move: chess.Move) -> MoveAnatomy:
         rook_to_square=rook_to,
         promotion=PIECE_TYPE_NAMES[move.promotion] if move.promotion else None,
     )
+
+
+def victim_gone(board: chess.Board, move: chess.Move) -> tuple[str, chess.Board]:
+    """A capture's victim square, and the position with only the victim taken off the board
+    (the capture's first part done: the planner's `rest`, the conductor's check between the
+    two); ValueError for a move that captures nothing."""
+    square = anatomy(board, move).captured_square
+    if square is None:
+        raise ValueError(f"{move.uci()} captures nothing")
+    gone = board.copy(stack=False)
+    gone.remove_piece_at(chess.parse_square(square))
+    return square, gone

@@ -411,16 +411,6 @@ class Game:
             return (whole,)
         return replace(whole, part="victim"), replace(whole, part="rest")
 
-    def victim_gone(self, move: chess.Move) -> tuple[str, chess.Board]:
-        """A capture's victim square, and the position between its two plans: the victim in
-        the tray, nothing else moved (ValueError for a move that captures nothing)."""
-        square = anatomy(self.board, move).captured_square
-        if square is None:
-            raise ValueError(f"{move.uci()} captures nothing")
-        gone = self.board.copy(stack=False)
-        gone.remove_piece_at(chess.parse_square(square))
-        return square, gone
-
     def carries(self, move: chess.Move, *, by_robot: bool) -> list[Carry]:
         """What the move physically moves from this position (services.common.physical_moves)."""
         facts = anatomy(self.board, move)

@@ -9,7 +9,7 @@ import chess
 
 from schemas.messages import Image, PlyRecord
 from services.common import geometry as g
-from services.common.chess_moves import color_name
+from services.common.chess_moves import color_name, victim_gone
 from services.common.pieces import assign_pieces, placement_of
 from services.conductor.adapter import BusPorts
 from services.conductor.console import printed, progress_line
@@ -105,7 +105,7 @@ def finish_capture(ports: BusPorts, game: Game, after: chess.Board) -> bool:
     board = game.board
     if actor_of(rec.options, color_name(board.turn)) != "robot" or not board.is_capture(move):
         return False
-    _, without = game.victim_gone(move)
+    _, without = victim_gone(board, move)
     if not ports.read_board(ports.image(), without.fen()).matches_expected:
         return False
     rest = game.plan_requests(move)[-1]

@@ -35,6 +35,7 @@ from schemas.messages import (
 )
 from services.common import geometry as g
 from services.common.cell import MagnetSpec
+from services.common.chess_moves import victim_gone
 from services.common.physical_moves import targets_xy
 from services.conductor.game import Game
 from services.conductor.ports import GameFault, HandSeen, HumanInput, Ports
@@ -193,7 +194,7 @@ class BoardCheck:
         is, until the check shows the square empty. Returns the seeking's motion (robot s)
         and wall s; GameFault naming the square when the picks run out or the board changes
         otherwise (the board is then as before the move, which stays pending)."""
-        square, without = game.victim_gone(move)
+        square, without = victim_gone(game.board, move)
         read = self.ports.read_board(self.ports.image(), without.fen(), (square,))
         if square not in read.mismatched_squares:
             return 0.0, 0.0

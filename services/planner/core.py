@@ -33,7 +33,7 @@ from schemas.messages import (
     TrajectoryPoint,
 )
 from services.common import geometry
-from services.common.chess_moves import PIECE_TYPE_NAMES, color_name
+from services.common.chess_moves import PIECE_TYPE_NAMES, color_name, victim_gone
 from services.common.kinematics import Joints
 from services.common.physical_moves import space_xy
 from services.common.refusal import Refused
@@ -577,27 +577,28 @@ def move_part(
         raise Refused("bad_request", "victim_xy_m goes only with part 'victim'")
     if request.part == "whole":
         return actions, board, request.discard_slot
-    victim = facts.captured_square
-    if victim is None:
+    if facts.captured_square is None:
         raise Refused(
             "bad_request", f"{facts.uci} captures nothing: it has no part {request.part!r}"
         )
+    victim, without = victim_gone(board, chess.Move.from_uci(facts.uci))
     if request.part == "rest":
-        without = board.copy(stack=False)
-        without.remove_piece_at(chess.parse_square(victim))
         return actions[1:], without, request.discard_slot + 1
     take = actions[0]
     if request.victim_xy_m is not None:
         x, y = request.victim_xy_m[:2]
-        half = config.geometry.half_board_m
-        if not (abs(x) < half and abs(y) < half):
-            raise Refused(
-                "outside_workspace",
-                f"the victim of {facts.uci} on {victim}: ({x:.3f}, {y:.3f}) m is off the "
-                "board's squares",
-            )
+        _on_squares(x, y, config, f"the victim of {facts.uci} on {victim}")
         take = replace(take, pick_xy_m=(x, y))
     return [take], board, request.discard_slot
+
+
+def _on_squares(x: float, y: float, config: PlannerConfig, what: str) -> None:
+    """Refused outside_workspace for a measured pick point off the board's squares."""
+    half = config.geometry.half_board_m
+    if not (abs(x) < half and abs(y) < half):
+        raise Refused(
+            "outside_workspace", f"{what}: ({x:.3f}, {y:.3f}) m is off the board's squares"
+        )
 
 
 def reposition_actions(
@@ -612,7 +613,6 @@ def reposition_actions(
     if not request.repositions:
         raise Refused("bad_request", "no move_uci and no repositions: nothing to plan")
     arm: ArmId = request.arm or geometry.arm_of(color_name(board.turn))
-    half = config.geometry.half_board_m
     actions: list[PickPlaceAction] = []
     for r in request.repositions:
         if not geometry.is_square(r.square):
@@ -622,12 +622,7 @@ def reposition_actions(
             raise Refused(
                 "bad_reposition", f"reposition to {r.square}: the position has no piece there"
             )
-        if not (abs(r.x_m) < half and abs(r.y_m) < half):
-            raise Refused(
-                "outside_workspace",
-                f"reposition of the piece of {r.square}: "
-                f"({r.x_m:.3f}, {r.y_m:.3f}) m is off the board's squares",
-            )
+        _on_squares(r.x_m, r.y_m, config, f"reposition of the piece of {r.square}")
         kind = PIECE_TYPE_NAMES[piece.piece_type]
         color = color_name(piece.color)
         actions.append(
